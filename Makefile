@@ -1,0 +1,20 @@
+# payloadctl: reproducible analyses. `make example` runs the main job on the bundled example.
+PAYLOADCTL ?= payloadctl
+OUT ?= out
+
+.PHONY: example test fixtures benchmarks clean
+
+example:
+	bash examples/run.sh $(OUT)
+
+test:
+	python -m pytest -q
+
+fixtures:
+	bash fixtures/make.sh
+
+benchmarks:
+	for b in benchmarks/bench_*.py; do python $$b || exit 1; done
+
+clean:
+	rm -rf $(OUT)

@@ -1,0 +1,35 @@
+"""The typer application that every command module registers on."""
+
+from __future__ import annotations
+
+import typer
+
+from .. import __version__
+
+app = typer.Typer(
+    name="payloadctl",
+    help=(
+        "Flight logs of a multirotor carrying a suspended payload in; identified models "
+        "and swing-damping MPC controllers out.\n\n"
+        "Pipeline: ingest -> smooth -> estimate-mass / estimate-length (white box) and "
+        "fit-dmdc / fit-havok / search (black box) -> predict -> export-mpc -> run-controller."
+    ),
+    no_args_is_help=True,
+    add_completion=False,
+    pretty_exceptions_enable=False,
+    rich_markup_mode="rich",
+)
+
+
+def _version(value: bool) -> None:
+    if value:
+        typer.echo(f"payloadctl {__version__}")
+        raise typer.Exit()
+
+
+@app.callback()
+def _root(
+    debug: bool = typer.Option(False, "--debug", help="Show a full traceback on errors."),
+    version: bool = typer.Option(False, "--version", callback=_version, is_eager=True, help="Print the version and exit."),
+) -> None:
+    """payloadctl."""

@@ -1,0 +1,104 @@
+"""Vehicle profile: vehicle mass, payload-angle sensor, thrust model, rigging offset, default ts.
+
+`Profile.from_dict` validates a parsed TOML document; file I/O is in `store.profile`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+from .errors import DataError
+
+
+@dataclass(frozen=True)
+class AxisCalibration:
+    """One joystick axis: angle_rad = radians(scale_deg * raw + offset_deg) - offset_rad."""
+
+    channel_id: int
+    scale_deg: float
+    offset_deg: float
+    offset_rad: float = 0.0
+
+
+@dataclass(frozen=True)
+class Profile:
+    name: str
+    vehicle_mass_kg: float
+    ts: float = 0.03
+    swing_source: str = "adc_report"
+    compose_with_attitude: bool = True
+    remove_mean: bool = True
+    about_y: AxisCalibration | None = None
+    about_x: AxisCalibration | None = None
+    thrust_model: str = "linear"
+    thr_mdl_fac: float | None = None
+    hover_thrust_noload: float | None = None
+    length_offset_m: float = 0.0
+    #: format-specific sections ([mavlink], [mcap], [csv]) kept as parsed
+    sections: dict = field(default_factory=dict)
+    #: the document as parsed, to write back with changes
+    document: dict = field(default_factory=dict, compare=False, repr=False)
+
+    @classmethod
+    def from_dict(cls, doc: dict, path: str | None = None) -> "Profile":
+        def get(table: dict, key: str, kind, where: str, default=...):
+            if key not in table:
+                if default is ...:
+                    raise DataError(f"profile key {where}{key} is missing", path)
+                return default
+            value = table[key]
+            if kind is float and isinstance(value, int) and not isinstance(value, bool):
+                value = float(value)
+            if not isinstance(value, kind) or isinstance(value, bool) and kind is not bool:
+                raise DataError(f"profile key {where}{key} must be {kind.__name__}, got {value!r}", path)
+            return value
+
+        def section(key: str) -> dict:
+            value = doc.get(key, {})
+            if not isinstance(value, dict):
+                raise DataError(f"profile key {key} must be a table", path)
+            return value
+
+        def axis(table: dict, key: str) -> AxisCalibration | None:
+            if key not in table:
+                return None
+            t = table[key]
+            where = f"swing_sensor.{key}."
+            return AxisCalibration(
+                channel_id=get(t, "channel_id", int, where),
+                scale_deg=get(t, "scale_deg", float, where),
+                offset_deg=get(t, "offset_deg", float, where),
+                offset_rad=get(t, "offset_rad", float, where, 0.0),
+            )
+
+        sensor, thrust, rigging = section("swing_sensor"), section("thrust"), section("rigging")
+        mass = get(doc, "vehicle_mass_kg", float, "")
+        ts = get(doc, "ts", float, "", 0.03)
+        if mass <= 0:
+            raise DataError(f"profile key vehicle_mass_kg must be positive, got {mass}", path)
+        if ts <= 0:
+            raise DataError(f"profile key ts must be positive, got {ts}", path)
+        model = get(thrust, "model", str, "thrust.", "linear")
+        if model not in ("linear", "px4"):
+            raise DataError(f"profile key thrust.model must be 'linear' or 'px4', got {model!r}", path)
+        known = {"name", "vehicle_mass_kg", "ts", "swing_sensor", "thrust", "rigging"}
+        return cls(
+            name=get(doc, "name", str, "", "vehicle"),
+            vehicle_mass_kg=mass,
+            ts=ts,
+            swing_source=get(sensor, "source", str, "swing_sensor.", "adc_report"),
+            compose_with_attitude=get(sensor, "compose_with_attitude", bool, "swing_sensor.", True),
+            remove_mean=get(sensor, "remove_mean", bool, "swing_sensor.", True),
+            about_y=axis(sensor, "about_y"),
+            about_x=axis(sensor, "about_x"),
+            thrust_model=model,
+            thr_mdl_fac=get(thrust, "thr_mdl_fac", float, "thrust.", None),
+            hover_thrust_noload=get(thrust, "hover_thrust_noload", float, "thrust.", None),
+            length_offset_m=get(rigging, "length_offset_m", float, "rigging.", 0.0),
+            sections={k: v for k, v in doc.items() if k not in known},
+            document=doc,
+        )
+
+    def summary(self) -> dict:
+        """What a table's metadata records of the profile."""
+        return {"name": self.name, "vehicle_mass_kg": self.vehicle_mass_kg, "length_offset_m": self.length_offset_m}

@@ -1,0 +1,28 @@
+"""Vehicle profiles on disk (TOML)."""
+
+from __future__ import annotations
+
+import tomllib
+from pathlib import Path
+
+import tomli_w
+
+from ..errors import DataError
+from ..profile import Profile
+from .atomic import write_bytes
+
+
+def read_profile(path) -> Profile:
+    path = Path(path)
+    try:
+        doc = tomllib.loads(path.read_text())
+    except FileNotFoundError:
+        raise DataError("profile not found", str(path)) from None
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
+        raise DataError(f"profile does not parse: {exc}", str(path)) from None
+    return Profile.from_dict(doc, str(path))
+
+
+def write_profile(path, document: dict) -> None:
+    """Write a profile document (e.g. with a calibrated rigging offset) atomically."""
+    write_bytes(path, tomli_w.dumps(document).encode())

@@ -1,0 +1,103 @@
+"""The canonical flight table: column names, units, and metadata conventions.
+
+Every stage reads and writes this table (docs/formats.md). Data are float64 columns
+on a uniform time grid of step `ts` seconds; metadata is a plain dict.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+import pandas as pd
+
+from . import __version__
+from .errors import DataError
+
+SCHEMA = "payloadctl.flight"
+SCHEMA_VERSION = 1
+
+#: canonical column -> unit
+UNITS: dict[str, str] = {
+    "time": "s",
+    "vn": "m/s",
+    "ve": "m/s",
+    "vd": "m/s",
+    "vn_sp": "m/s",
+    "ve_sp": "m/s",
+    "vd_sp": "m/s",
+    "an_sp": "m/s^2",
+    "ae_sp": "m/s^2",
+    "ad_sp": "m/s^2",
+    "swing_n": "rad",
+    "swing_e": "rad",
+    "hover_thrust": "1",
+    "qw": "1",
+    "qx": "1",
+    "qy": "1",
+    "qz": "1",
+    "battery_v": "V",
+}
+COLUMNS = tuple(UNITS)
+
+#: columns without which identification cannot run
+REQUIRED = ("time", "vn", "ve", "vd", "an_sp", "ae_sp", "ad_sp", "swing_n", "swing_e")
+
+#: which stage produces a column, for error messages
+PRODUCER = {c: "ingest" for c in COLUMNS}
+
+
+@dataclass
+class Flight:
+    """A flight table: `data` holds float64 columns, `meta` the table metadata.
+
+    meta keys: ts [s], source {name, sha256, format}, profile, history [{stage,
+    version, params}], gaps [[start_s, end_s], ...], ground_truth (simulated flights).
+    """
+
+    data: pd.DataFrame
+    meta: dict = field(default_factory=dict)
+
+    @property
+    def ts(self) -> float:
+        return float(self.meta["ts"])
+
+    def column(self, name: str, stage: str) -> np.ndarray:
+        """The column `name` as a float64 array; DataError naming the stage that makes it if absent."""
+        self.require([name], stage)
+        return self.data[name].to_numpy(dtype=np.float64)
+
+    def require(self, names, stage: str) -> None:
+        missing = [n for n in names if n not in self.data.columns]
+        if missing:
+            src = self.meta.get("source", {}).get("name", "flight table")
+            makers = sorted({PRODUCER.get(n, "ingest") for n in missing})
+            raise DataError(
+                f"{stage} needs column(s) {', '.join(missing)}, which the table lacks "
+                f"(produced by: {', '.join(makers)})",
+                src,
+            )
+
+    def with_stage(self, stage: str, params: dict, data: pd.DataFrame | None = None) -> "Flight":
+        """A new Flight with `stage` appended to the history (and optionally new data)."""
+        meta = dict(self.meta)
+        meta["history"] = list(meta.get("history", [])) + [
+            {"stage": stage, "version": __version__, "params": params}
+        ]
+        return Flight(self.data if data is None else data, meta)
+
+
+def new_meta(ts: float, source: dict, profile: dict | None = None, **extra) -> dict:
+    """Metadata for a fresh table."""
+    meta = {"ts": float(ts), "source": source, "profile": profile or {}, "history": [], "gaps": []}
+    meta.update(extra)
+    return meta
+
+
+def check_uniform(time: np.ndarray, ts: float, rtol: float = 1e-6) -> None:
+    """Raise DataError unless `time` is a uniform grid of step `ts`."""
+    if len(time) < 2:
+        raise DataError("flight table has fewer than two samples")
+    steps = np.diff(time)
+    if not np.all(np.abs(steps - ts) <= rtol * max(ts, 1.0) + 1e-9 * np.abs(time[1:])):
+        raise DataError(f"time column is not a uniform grid of step ts = {ts} s")
