@@ -1,0 +1,109 @@
+"""Benchmark of `payloadctl search` against a straightforward refit (issue 6).
+
+Grid: delays 2..30, rank 2..min(2q+1, 50), training 30/60/90 s on the real flight
+../shared/real-flights/l1.0-mp0.2-w0.5 (processed.csv through the thesis preset, smoothed with the
+default windows), honest protocol: 2676 combinations, each 10 rollouts of 666 samples (20 s).
+Prints, in one run: the refit's time (payloadctl.models.identified.identify + score per
+combination), the search's compute time once compiled, the speed-up, the whole `payloadctl search`
+call with a warm compile cache, and the largest relative score difference.
+
+    python benchmarks/bench_search.py [--method dmdc|havok] [--thesis-grid]
+
+--thesis-grid also times the thesis's practical grid (delays 2..120, rank 2..q, 24 training
+lengths from 5 s; about 150,000 combinations) through the CLI, with its progress bar.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+FLIGHT = Path(os.environ.get("PAYLOADCTL_SHARED", ROOT.parent / "shared")) / "real-flights" / "l1.0-mp0.2-w0.5"
+
+
+def cli(*args, **kw):
+    return subprocess.run([sys.executable, "-m", "payloadctl", *map(str, args)], check=True, capture_output=True,
+                          text=True, **kw)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--method", default="dmdc", choices=["dmdc", "havok"])
+    parser.add_argument("--thesis-grid", action="store_true")
+    parser.add_argument("--skip-refit", action="store_true", help="skip the (20-25 s) straightforward refit")
+    args = parser.parse_args()
+    if not (FLIGHT / "processed.csv").is_file():
+        print(f"skipped: {FLIGHT} is absent (../shared is not beside this clone)")
+        return
+
+    from payloadctl.models.identified import identify, score
+    from payloadctl.models.search import RankRange, SearchSpec, search, warm_up
+    from payloadctl.store.flight import read_flight
+
+    work = Path(tempfile.mkdtemp(prefix="bench_search."))
+    raw, table = work / "raw.parquet", work / "flight.parquet"
+    cli("ingest", FLIGHT / "processed.csv", "--format", "thesis-csv", "-o", raw)
+    cli("smooth", raw, "-o", table)
+    flight = read_flight(table)
+
+    spec = SearchSpec(args.method, tuple(range(2, 31)), RankRange(2, 50), (30.0, 60.0, 90.0), ("vn", "swing_n"),
+                      ("an_sp",))
+    compile_s = warm_up()
+    search([flight], ["f"], spec)  # first call: page in everything
+    best = np.inf
+    for _ in range(5):
+        t0 = time.perf_counter()
+        result = search([flight], ["f"], spec)
+        best = min(best, time.perf_counter() - t0)
+    cols = result.columns
+    n = len(cols["delays"])
+    print(f"grid: delays 2..30, rank 2..min(2q+1, 50), training 30/60/90 s, {args.method}: {n} combinations, "
+          f"10 rollouts x {result.windows[0]['test']['samples'] and 666} samples")
+    print(f"search compute (compiled, best of 5):  {best:8.3f} s   (kernel load/compile {compile_s:.2f} s)")
+
+    if not args.skip_refit:
+        t0 = time.perf_counter()
+        worst = 0.0
+        for i in range(n):
+            model = identify(flight, args.method, int(cols["delays"][i]), int(cols["rank"][i]),
+                             train_samples=int(cols["train_samples"][i]))
+            ref = score(model, flight)
+            mine = np.array([cols["nmae_vn"][i], cols["nmae_swing_n"][i]])
+            worst = max(worst, float(np.max(np.abs(mine - ref.nmae) / np.abs(ref.nmae))),
+                        abs(cols["max_eigenvalue_magnitude"][i] - model.eigenvalue_magnitudes[0]) / model.eigenvalue_magnitudes[0])
+        refit = time.perf_counter() - t0
+        print(f"straightforward refit (identify+score): {refit:8.3f} s   speed-up {refit / best:7.0f}x")
+        print(f"max relative difference (NMAE per output, largest |eigenvalue|): {worst:.2e}")
+
+    out = work / "search.parquet"
+    cmd = ["search", table, "--method", args.method, "--delays", "2:30", "--rank", "2:50",
+           "--train-seconds", "30,60,90", "-o", out, "--json"]
+    cli(*cmd)  # warm the compile cache
+    t0 = time.perf_counter()
+    summary = json.loads(cli(*cmd).stdout)
+    whole = time.perf_counter() - t0
+    print(f"whole `payloadctl search` call (warm cache): {whole:6.3f} s   (reported compute {summary['seconds']:.3f} s, "
+          f"compile/load {summary['compile_seconds']:.3f} s)")
+
+    if args.thesis_grid:
+        lengths = ",".join(str(5 * k) for k in range(1, 25))
+        t0 = time.perf_counter()
+        proc = subprocess.run([sys.executable, "-m", "payloadctl", "search", table, "--method", args.method,
+                               "--delays", "2:120", "--rank", "2:q", "--train-seconds", lengths, "--protocol", "thesis",
+                               "-o", work / "thesis-grid.parquet", "--json"], stdout=subprocess.PIPE, text=True, check=True)
+        summary = json.loads(proc.stdout)
+        print(f"thesis grid (delays 2..120, rank 2..q, 24 lengths 5..120 s, thesis protocol): "
+              f"{summary['combinations']} combinations in {time.perf_counter() - t0:.1f} s")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,96 @@
+"""`payloadctl fit-dmdc` and `fit-havok`: the thesis's black-box models (sec. 4.4-4.5) into model files."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import typer
+
+from ..errors import DataError, UsageError
+from .app import app
+from .common import JSON_OPTION, emit, input_path, output_option, parse_list
+
+TABLE_ARG = typer.Argument(..., help="Smoothed flight table (.parquet) from `payloadctl smooth`.")
+DELAYS = typer.Option(..., "--delays", "-q", min=1, help="Delay coordinates q (samples, the current one included).")
+RANK = typer.Option(..., "--rank", "-p", min=1, help="SVD truncation rank p.")
+TRAIN_SECONDS = typer.Option(None, "--train-seconds", help="Training length \\[s] (floor(T / ts) samples). Default: all samples after the test window (honest) or the whole record (thesis).")
+TRAIN_SAMPLES = typer.Option(None, "--train-samples", min=2, help="Training length \\[samples], instead of --train-seconds.")
+TEST_SECONDS = typer.Option(50.0, "--test-seconds", help="Test window: the first this many seconds of the table \\[s].")
+OUTPUTS = typer.Option(None, "--outputs", help="Comma-separated output columns (default from --axes: vn,swing_n).")
+INPUTS = typer.Option(None, "--inputs", help="Comma-separated input columns (default from --axes: an_sp).")
+AXES_OPT = typer.Option("n", "--axes", help="Plant preset: n (y = vn, swing_n; u = an_sp) or ne (y = vn, ve, swing_n, swing_e; u = an_sp, ae_sp).")
+PROTOCOL = typer.Option("honest", "--protocol", help="honest: training after the test window (plus half the smoothing window); thesis: the thesis code's in-sample protocol (reference/thesis-protocol.md).")
+SCALING = typer.Option("degrees", "--scaling", help="Units of the outputs inside the fit: degrees (angles in degrees, as the thesis code; the truncated SVD is not scale-invariant) or none (table units).")
+
+
+def plant(axes: str, outputs: str | None, inputs: str | None) -> tuple[list[str], list[str]]:
+    """Output and input columns from --axes, overridden by --outputs/--inputs."""
+    from ..models.identified import AXES
+
+    if axes not in AXES:
+        raise UsageError(f"--axes must be one of {', '.join(AXES)}, got {axes!r}")
+    return parse_list(outputs) or AXES[axes][0], parse_list(inputs) or AXES[axes][1]
+
+
+def fit_command(method: str, table: Path, output: Path, delays: int, rank: int, train_seconds, train_samples,
+                test_seconds, outputs, inputs, axes, protocol, scaling, stabilise, as_json) -> None:
+    from ..models.identified import identify
+    from ..numerics import single_threaded_blas
+    from ..store.flight import read_flight
+    from ..store.model import write_model
+
+    outs, ins = plant(axes, outputs, inputs)
+    flight = read_flight(input_path(table))
+    try:
+        with single_threaded_blas():
+            model = identify(flight, method, delays, rank, outs, ins, protocol, test_seconds, train_seconds,
+                             train_samples, stabilise, scaling)
+            radius = float(model.eigenvalue_magnitudes[0])
+    except DataError as exc:
+        raise DataError(exc.message, str(table)) from None
+    write_model(output, model)
+    train, test = model.windows["train"], model.windows["test"]
+    summary = {
+        "output": str(output), "method": method, "delays": delays, "rank": rank, "protocol": protocol,
+        "outputs": outs, "inputs": ins, "u_bar": model.u_bar.tolist(),
+        "train": {"start_s": train["start_s"], "stop_s": train["stop_s"], "samples": train["samples"]},
+        "test": {"start_s": test["start_s"], "stop_s": test["stop_s"], "samples": test["samples"]},
+        "spectral_radius": radius, "singular_values": len(model.singular_values),
+        **({"stabilise_passes": model.options["stabilise_passes"]} if method == "havok" else {}),
+    }
+    emit(summary, as_json,
+         f"{method} q = {delays}, p = {rank} ({protocol}): trained on {train['samples']} samples "
+         f"({train['start_s']:.2f}..{train['stop_s']:.2f} s), test window 0..{test['stop_s']:.2f} s; "
+         f"spectral radius {radius:.4f} -> {output}")
+
+
+@app.command("fit-dmdc")
+def fit_dmdc_command(
+    table: Path = TABLE_ARG,
+    output: Path = output_option("Model file to write (.json, schema payloadctl.model)."),
+    delays: int = DELAYS, rank: int = RANK,
+    train_seconds: float = TRAIN_SECONDS, train_samples: int = TRAIN_SAMPLES, test_seconds: float = TEST_SECONDS,
+    outputs: str = OUTPUTS, inputs: str = INPUTS, axes: str = AXES_OPT, protocol: str = PROTOCOL, scaling: str = SCALING,
+    as_json: bool = JSON_OPTION,
+) -> None:
+    """Fit DMDc with delay coordinates (thesis eqs. 4.4-4.10): G = [A A_d B] by truncated SVD.
+
+    The input's training mean u_bar is removed before fitting and stored in the model."""
+    fit_command("dmdc", table, output, delays, rank, train_seconds, train_samples, test_seconds, outputs, inputs,
+                axes, protocol, scaling, True, as_json)
+
+
+@app.command("fit-havok")
+def fit_havok_command(
+    table: Path = TABLE_ARG,
+    output: Path = output_option("Model file to write (.json, schema payloadctl.model)."),
+    delays: int = DELAYS, rank: int = RANK,
+    train_seconds: float = TRAIN_SECONDS, train_samples: int = TRAIN_SAMPLES, test_seconds: float = TEST_SECONDS,
+    outputs: str = OUTPUTS, inputs: str = INPUTS, axes: str = AXES_OPT, protocol: str = PROTOCOL, scaling: str = SCALING,
+    stabilise: bool = typer.Option(True, "--stabilise/--no-stabilise", help="The thesis code's eigenvalue correction of Lambda (|lambda| > 1 moved just inside the unit circle)."),
+    as_json: bool = JSON_OPTION,
+) -> None:
+    """Fit HAVOK with control (thesis eqs. 4.11-4.18): regression on the truncated SVD's time
+    series, the delay rows forced to the exact shift (Fig. 4.4)."""
+    fit_command("havok", table, output, delays, rank, train_seconds, train_samples, test_seconds, outputs, inputs,
+                axes, protocol, scaling, stabilise, as_json)

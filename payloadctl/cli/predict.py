@@ -1,0 +1,113 @@
+"""`payloadctl predict`: open-loop rollouts of a model on a flight table, scored by NMAE (sec. 4.6.2)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import typer
+
+from ..errors import DataError, UsageError
+from .app import app
+from .common import JSON_OPTION, emit, input_path, parse_list
+
+
+def _floats(text: str | None, option: str) -> list[float] | None:
+    items = parse_list(text)
+    if items is None:
+        return None
+    try:
+        return [float(t) for t in items]
+    except ValueError:
+        raise UsageError(f"{option} takes comma-separated numbers of seconds, got {text!r}") from None
+
+
+def _whitebox_parameters(mass_estimate: Path | None, length_estimate: Path | None) -> dict:
+    from ..store.estimates import read_length_estimate, read_mass_estimate
+
+    if mass_estimate is None or length_estimate is None:
+        raise UsageError("--whitebox needs --mass-estimate MASS.json and --length-estimate LENGTH.json")
+    mass = read_mass_estimate(input_path(mass_estimate))
+    length = read_length_estimate(input_path(length_estimate))
+    effective = length.get("effective_length_m") or length["cable_length_m"]
+    return {
+        "vehicle_mass": float(mass["vehicle_mass_kg"]),
+        "payload_mass": float(mass["payload_mass_kg"]),
+        "length": float(effective),
+        "damping": float(length.get("damping_per_s") or 0.0),
+    }
+
+
+@app.command("predict")
+def predict(
+    paths: list[Path] = typer.Argument(..., help="MODEL TABLE: a model file (.json) and a smoothed flight table (.parquet); with --whitebox only TABLE."),
+    output: Path = typer.Option(None, "-o", "--output", help="Write measured and predicted signals per rollout here (.parquet, schema payloadctl.prediction).", dir_okay=False),
+    rollouts: int = typer.Option(10, "--rollouts", min=1, help="Number of equispaced rollout starts in the test window (thesis: 10)."),
+    horizon_seconds: float = typer.Option(20.0, "--horizon-seconds", help="Length of each rollout \\[s] (thesis: 20)."),
+    start_seconds: str = typer.Option(None, "--start-seconds", help="Comma-separated rollout starts \\[s since the table's first sample], instead of the equispaced ones."),
+    protocol: str = typer.Option(None, "--protocol", help="Normalisation and start spacing: honest (range over the test window) or thesis (range over the whole record). Default: the model's own."),
+    whitebox: bool = typer.Option(False, "--whitebox", help="Roll out the linearised pendulum on a cart with the white-box estimates instead of a model file."),
+    mass_estimate: Path = typer.Option(None, "--mass-estimate", help="Mass estimate (.json from estimate-mass): vehicle and payload mass \\[kg].", dir_okay=False),
+    length_estimate: Path = typer.Option(None, "--length-estimate", help="Length estimate (.json from estimate-length): effective swing length \\[m], damping \\[1/s].", dir_okay=False),
+    test_seconds: float = typer.Option(50.0, "--test-seconds", help="With --whitebox: the test window, the first this many seconds \\[s] (a model file brings its own)."),
+    plot: Path = typer.Option(None, "--plot", help="Write a PNG of measured against predicted signals per output and rollout.", dir_okay=False),
+    as_json: bool = JSON_OPTION,
+) -> None:
+    """Open-loop rollouts from measured initial conditions (the newest output and the q - 1 before
+    it), driven by the measured input minus u_bar, scored by NMAE per output (eq. 4.20: mean
+    absolute error over each run / the output's range) and averaged over the runs."""
+    from ..models.identified import score, score_whitebox
+    from ..numerics import single_threaded_blas
+    from ..store.atomic import sha256_file, write_bytes
+    from ..store.flight import read_flight
+    from ..store.model import read_model, write_prediction
+
+    starts = _floats(start_seconds, "--start-seconds")
+    if whitebox:
+        if len(paths) != 1:
+            raise UsageError("predict --whitebox takes one TABLE (no model file)")
+        (table,) = paths
+        params = _whitebox_parameters(mass_estimate, length_estimate)
+        model_path, title = None, "white box (pendulum on a cart)"
+    else:
+        if len(paths) != 2:
+            raise UsageError("predict takes MODEL TABLE (or --whitebox TABLE)")
+        model_path, table = paths
+        model = read_model(input_path(model_path))
+        title = f"{model.method} q = {model.delays}, p = {model.rank}"
+    flight = read_flight(input_path(table))
+    try:
+        with single_threaded_blas():
+            if whitebox:
+                result = score_whitebox(flight, **params, test_seconds=test_seconds, n_rollouts=rollouts,
+                                        horizon_seconds=horizon_seconds, start_seconds=starts)
+                used = "honest"
+            else:
+                result = score(model, flight, protocol, rollouts, horizon_seconds, starts)
+                used = protocol or model.windows["protocol"]
+    except DataError as exc:
+        raise DataError(exc.message, str(table)) from None
+    ts = flight.ts
+    summary = {
+        **result.summary(),
+        "protocol": used,
+        "starts_s": [round(int(s) * ts, 9) for s in result.starts],
+        "horizon_samples": int(result.predicted.shape[1]),
+        "model": str(model_path) if model_path else "whitebox",
+        **({"whitebox": params} if whitebox else {}),
+    }
+    time = flight.data["time"].to_numpy(dtype=float)
+    if output is not None:
+        meta = {
+            **summary,
+            "model": {"path_name": model_path.name, "sha256": sha256_file(model_path)} if model_path else {"whitebox": params},
+            "table": {"sha256": flight.meta.get("sha256"), "source": flight.meta.get("source", {})},
+            "scale": result.scale.tolist(),
+        }
+        write_prediction(output, result, time, meta)
+    if plot is not None:
+        from ..plotting.models import prediction_png
+
+        write_bytes(plot, prediction_png(result, time, title))
+    per = ", ".join(f"{k} {v:.4f}" for k, v in summary["nmae"].items())
+    emit(summary, as_json, f"{title} ({used}): NMAE {per}; mean {summary['nmae_mean']:.4f} over {len(result.starts)} rollouts"
+         + (f" -> {output}" if output else ""))

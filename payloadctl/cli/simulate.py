@@ -1,0 +1,136 @@
+"""`payloadctl simulate`: fly the simulated plant and write a ULog, tlog, MCAP or flight table."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import typer
+
+from ..errors import UsageError
+from .app import app
+from .common import JSON_OPTION, emit, output_option
+
+DEFAULT_PROFILE = Path(__file__).resolve().parents[2] / "examples" / "honeybee.toml"
+FORMATS = {".ulg": "ulog", ".tlog": "tlog", ".mcap": "mcap", ".parquet": "parquet"}
+
+
+def output_format(path: Path) -> str:
+    """The format an output path's extension asks for (UsageError otherwise), checked before any work."""
+    fmt = FORMATS.get(path.suffix.lower())
+    if fmt is None:
+        raise UsageError(f"unknown output extension {path.suffix or '(none)'!r} (use {', '.join(FORMATS)})", str(path))
+    folder = path.parent if str(path.parent) else Path(".")
+    if not folder.is_dir():
+        raise UsageError(f"output folder {folder} does not exist", str(path))
+    if path.is_dir():
+        raise UsageError("output path is a folder", str(path))
+    return fmt
+
+
+def write_simulation(path: Path, fmt: str, result, profile, max_rate_hz: float | None) -> list[str]:
+    """Write `result` atomically in `fmt`; returns the paths written (a tlog gets a truth sidecar)."""
+    from ..store.atomic import atomic_path, write_json
+
+    if fmt == "parquet":
+        from ..store.flight import write_flight
+
+        write_flight(path, result.to_flight(profile.ts, profile.summary()))
+        return [str(path)]
+    with atomic_path(path) as tmp, open(tmp, "wb") as fh:
+        if fmt == "ulog":
+            from ..logs.ulog_writer import write_sim_ulog
+
+            write_sim_ulog(fh, result, profile, max_rate_hz)
+        elif fmt == "tlog":
+            from ..logs.tlog_writer import write_sim_tlog
+
+            write_sim_tlog(fh, result, max_rate_hz)
+        else:
+            from ..logs.mcap_writer import write_sim_mcap
+
+            write_sim_mcap(fh, result, max_rate_hz)
+    if fmt != "tlog":
+        return [str(path)]
+    sidecar = path.with_name(path.name + ".truth.json")
+    try:
+        write_json(sidecar, result.ground_truth())
+    except BaseException:
+        path.unlink(missing_ok=True)
+        raise
+    return [str(path), str(sidecar)]
+
+
+def _pair(text: str, option: str) -> tuple[float, float]:
+    try:
+        n, e = (float(v) for v in text.split(","))
+    except ValueError:
+        raise UsageError(f"{option} takes two numbers N,E, got {text!r}") from None
+    if not (math.isfinite(n) and math.isfinite(e)):
+        raise UsageError(f"{option} must be finite, got {text!r}")
+    return n, e
+
+
+@app.command("simulate")
+def simulate_command(
+    output: Path = output_option("Log to write; the extension picks the format: .ulg (PX4 ULog), .tlog (MAVLink), .mcap (ROS 2), .parquet (flight table)."),
+    payload: str = typer.Option("single", "--payload", help="Payload: single (pendulum), double (elongated: two masses), none."),
+    length: float = typer.Option(1.0, "--length", help="Cable length l \\[m] (double: upper link l1)."),
+    mass: float = typer.Option(0.2, "--mass", help="Payload mass mp \\[kg] (double: upper mass m1)."),
+    length2: float = typer.Option(0.6, "--length2", help="Double pendulum: lower link l2 \\[m]."),
+    mass2: float = typer.Option(0.1, "--mass2", help="Double pendulum: lower mass m2 \\[kg]."),
+    vehicle_mass: float = typer.Option(0.796, "--vehicle-mass", help="Vehicle mass m_q \\[kg] (Honeybee: 0.796)."),
+    axes: str = typer.Option("n", "--axes", help="n: north only (2D); ne: north and east (3D)."),
+    wind: float = typer.Option(0.0, "--wind", help="Mean wind speed \\[m/s]; gusts add 30% of it (std)."),
+    wind_direction: float = typer.Option(0.0, "--wind-direction", help="Direction the wind blows toward, clockwise from north \\[deg]."),
+    duration: float = typer.Option(600.0, "--duration", help="Flight duration \\[s]."),
+    seed: int = typer.Option(0, "--seed", help="Random seed \\[integer]: schedule, gusts, sensor noise."),
+    schedule_file: Path | None = typer.Option(None, "--schedule", help="Scripted setpoint steps: CSV or TOML rows of time_s \\[s], vn_sp, ve_sp \\[m/s]; default: random steps (thesis Table 4.1)."),
+    min_step: float = typer.Option(0.0, "--min-step", help="Random schedule: smallest setpoint magnitude \\[m/s]."),
+    max_step: float = typer.Option(3.0, "--max-step", help="Random schedule: largest setpoint magnitude \\[m/s]."),
+    pivot_offset: float = typer.Option(0.0, "--pivot-offset", help="Cable pivot below the vehicle's centre of mass \\[m]."),
+    damping: float = typer.Option(0.005, "--damping", help="Pivot damping \\[N m s/rad]."),
+    sensor_noise: float = typer.Option(0.3, "--sensor-noise", help="Swing-angle sensor noise std \\[deg], band-limited to 5 Hz."),
+    imu_offset: str = typer.Option("0.1,-0.05", "--imu-offset", help="IMU offset biasing the acceleration setpoint, north,east \\[m/s^2]."),
+    profile_path: Path = typer.Option(DEFAULT_PROFILE, "--profile", help="Vehicle profile (TOML): ADC calibration for adc_report, ts \\[s] of a .parquet output."),
+    log_rate: float | None = typer.Option(None, "--log-rate", help="Cap every logged stream at this rate \\[Hz] (default: PX4's rates, up to 200 Hz)."),
+    as_json: bool = JSON_OPTION,
+) -> None:
+    """Simulate a flight of a velocity-controlled multirotor carrying a suspended payload.
+
+    The plant: a PX4-like velocity PID (50 Hz) and a first-order attitude/thrust lag driving a
+    point-mass vehicle with a nonlinear single or double pendulum, wind gusts, a noisy swing
+    sensor and an IMU offset. Same arguments, byte-identical output; ground truth travels in
+    the file (a .truth.json sidecar beside a .tlog).
+    """
+    fmt = output_format(output)
+    if log_rate is not None and not log_rate > 0:
+        raise UsageError(f"--log-rate must be positive, got {log_rate}")
+    from ..sim import SimParams, random_step_schedule, simulate
+    from ..store.atomic import sha256_file
+    from ..store.profile import read_profile
+    from ..store.schedule import read_schedule
+
+    profile = read_profile(profile_path)
+    params = SimParams(
+        payload=payload, length=length, mass=mass, length2=length2, mass2=mass2, vehicle_mass=vehicle_mass,
+        axes=axes, wind_mean=wind, wind_direction_deg=wind_direction, pivot_offset=pivot_offset,
+        pivot_damping=damping, sensor_noise_std=math.radians(sensor_noise), imu_accel_offset=_pair(imu_offset, "--imu-offset"),
+    )
+    if schedule_file is not None:
+        schedule = read_schedule(schedule_file)
+    else:
+        schedule = random_step_schedule(duration, seed, axes, min_step=min_step, max_step=max_step)
+    controller = None
+    result = simulate(params, schedule, duration, seed, controller=controller)
+    written = write_simulation(output, fmt, result, profile, log_rate)
+
+    truth = result.ground_truth()
+    summary = {
+        "output": str(output), "format": fmt, "files": written, "bytes": output.stat().st_size,
+        "sha256": sha256_file(output), "duration_s": duration, "seed": seed, "payload": payload, "axes": axes,
+        "payload_mass_kg": truth["payload_mass_kg"], "cable_length_m": truth["cable_length_m"],
+        "hover_thrust_true": truth["hover_thrust_true"], "swing_frequency_rad_s": truth["swing_frequency_rad_s"],
+        "steps": len(schedule.time_s),
+    }
+    emit(summary, as_json, f"wrote {output} ({fmt}, {summary['bytes'] / 1e6:.2f} MB, {duration:g} s, seed {seed})")

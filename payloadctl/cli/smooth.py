@@ -1,0 +1,46 @@
+"""`payloadctl smooth`: the thesis's preprocessing smoothers (MATLAB smoothdata semantics)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import typer
+
+from ..errors import DataError, UsageError
+from ..smoothing import INPUT_COLUMNS, METHODS, STATE_COLUMNS, smooth_flight
+from ..store.flight import read_flight, write_flight
+from .app import app
+from .common import JSON_OPTION, emit, input_path, output_option
+
+_METHODS = "|".join(METHODS)
+
+
+@app.command("smooth")
+def smooth_command(
+    table: Path = typer.Argument(..., help="Flight table (.parquet) from `payloadctl ingest`."),
+    output: Path = output_option("Smoothed flight table to write (.parquet)."),
+    state_method: str = typer.Option("loess", help=f"Smoother for {', '.join(STATE_COLUMNS)}: {_METHODS}."),
+    state_window: int = typer.Option(20, help="State smoothing window \\[samples] (thesis: 20)."),
+    input_method: str = typer.Option("gaussian", help=f"Smoother for {', '.join(INPUT_COLUMNS)}: {_METHODS}."),
+    input_window: int = typer.Option(8, help="Input smoothing window \\[samples] (thesis: 6 until 2021-08-27, then 8)."),
+    as_json: bool = JSON_OPTION,
+) -> None:
+    """Smooth the states (loess: local quadratic, tricube weights) and the acceleration-setpoint
+    input (gaussian, sigma = window/5) as MATLAB's smoothdata does (thesis sec. 4.6.6).
+
+    Other columns pass through unchanged; method and window go into the table's history."""
+    for name, method, window in (("state", state_method, state_window), ("input", input_method, input_window)):
+        if method not in METHODS:
+            raise UsageError(f"--{name}-method must be one of {', '.join(METHODS)}, got {method!r}")
+        if window < 1 or (method == "loess" and window < 3) or (method == "sgolay" and window % 2 == 0):
+            raise UsageError(f"--{name}-window {window} does not suit {method} (loess: >= 3, sgolay: odd)")
+    flight = read_flight(input_path(table))
+    try:
+        smoothed = smooth_flight(flight, state_method, state_window, input_method, input_window)
+    except DataError as exc:
+        raise DataError(exc.message, str(table)) from None
+    write_flight(output, smoothed)
+    params = smoothed.meta["history"][-1]["params"]
+    emit({"output": str(output), "samples": len(smoothed.data), **params}, as_json,
+         f"smoothed {len(smoothed.data)} samples: states {state_method}/{state_window}, "
+         f"inputs {input_method}/{input_window} -> {output}")

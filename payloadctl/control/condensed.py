@@ -1,0 +1,213 @@
+"""The condensed MPC quadratic program (numpy only: the onboard runner builds it on load).
+
+Decision variables are the centred inputs over the horizon, u_0..u_{N-1} (stacked per step,
+nu each), plus one slack per predicted step when the swing bound is soft; the delay-embedded
+prediction x_k = A^k x_0 + sum_j A^(k-1-j) B u_j is folded into the cost, so the QP size does
+not grow with the number of delays.
+
+Cost: sum_{k=1}^{N-1} |C_v x_k - r|^2_Qv + |C_s x_k|^2_Qs  +  |x_N - M_v r|^2_P
+      + sum_k |u_k|^2_R + |u_k - u_{k-1}|^2_Rd  +  slack: w_q |e|^2 + w_l sum(e)
+Constraints: u_min - u_bar <= u_k <= u_max - u_bar; |u_k - u_{k-1}| <= rate * ts;
+|C_s x_k| <= swing_limit + e_k, e_k >= 0 (k = 1..N).
+Each tick only the vectors change: q, l, u are affine in (x_0, r, u_prev).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass
+class CondensedQP:
+    """OSQP data of the condensed MPC. Vectors are affine: v = v0 + Vx x0 + Vr r + Vu u_prev."""
+
+    P: np.ndarray  # (nz, nz) dense, symmetric
+    A: np.ndarray  # (m, nz) dense
+    q0: np.ndarray
+    q_x: np.ndarray
+    q_r: np.ndarray
+    q_u: np.ndarray
+    l0: np.ndarray
+    u0: np.ndarray
+    bound_x: np.ndarray  # (m, n): state-dependent part of both l and u (swing rows)
+    bound_u: np.ndarray  # (m, nu): u_prev-dependent part of both l and u (first rate rows)
+    n_inputs: int
+    horizon: int
+
+    def vectors(self, x0: np.ndarray, r: np.ndarray, u_prev: np.ndarray):
+        """q, l, u of this tick (centred inputs)."""
+        q = self.q0 + self.q_x @ x0 + self.q_r @ r + self.q_u @ u_prev
+        shift = self.bound_x @ x0 + self.bound_u @ u_prev
+        return q, self.l0 + shift, self.u0 + shift
+
+
+def prediction_matrices(A: np.ndarray, B: np.ndarray, horizon: int):
+    """Phi (N, n, n) and Gamma (N, n, N*nu) with x_{k+1} = Phi[k] x0 + Gamma[k] U."""
+    n, nu = B.shape
+    phi = np.empty((horizon, n, n))
+    gam = np.zeros((horizon, n, horizon * nu))
+    power = np.eye(n)
+    for k in range(horizon):
+        power = A @ power
+        phi[k] = power
+        if k:
+            gam[k, :, : k * nu] = A @ gam[k - 1, :, : k * nu]
+        gam[k, :, k * nu : (k + 1) * nu] = B
+    return phi, gam
+
+
+def condense(design: dict) -> CondensedQP:
+    """Build the QP from a controller design (the `model`, `weights`, `bounds` of a controller file).
+
+    design keys: A (n, n), B (n, nu), C (ny, n), velocity_outputs, swing_outputs (index lists
+    into the outputs), output_to_state (n, ny), terminal_cost (n, n), horizon, ts, u_bar (nu,),
+    weights {velocity, swing, input, input_rate, slack_quadratic, slack_linear},
+    bounds {accel_min, accel_max, rate_limit, swing_limit (None for no bound)}.
+    """
+    A, B, C = (np.asarray(design[k], dtype=float) for k in ("A", "B", "C"))
+    n, nu = B.shape
+    N = int(design["horizon"])
+    ts = float(design["ts"])
+    iv, isw = list(design["velocity_outputs"]), list(design["swing_outputs"])
+    w, bnd = design["weights"], design["bounds"]
+    u_bar = np.asarray(design["u_bar"], dtype=float)
+    Pt = np.asarray(design["terminal_cost"], dtype=float)
+    Mv = np.asarray(design["output_to_state"], dtype=float)[:, iv]  # state of a steady velocity
+    Cv, Cs = C[iv], C[isw]
+    nv = len(iv)
+    phi, gam = prediction_matrices(A, B, N)
+
+    nU = N * nu
+    H = np.zeros((nU, nU))
+    qx = np.zeros((nU, n))
+    qr = np.zeros((nU, nv))
+    Qv = float(w["velocity"]) * np.eye(nv)
+    Qs = float(w["swing"]) * np.eye(len(isw))
+    for k in range(N - 1):  # stage costs on x_1..x_{N-1}
+        Gv, Gs = Cv @ gam[k], Cs @ gam[k]
+        H += Gv.T @ Qv @ Gv + Gs.T @ Qs @ Gs
+        qx += Gv.T @ Qv @ Cv @ phi[k] + Gs.T @ Qs @ Cs @ phi[k]
+        qr -= Gv.T @ Qv
+    GN = gam[N - 1]
+    H += GN.T @ Pt @ GN
+    qx += GN.T @ Pt @ phi[N - 1]
+    qr -= GN.T @ Pt @ Mv
+    H += float(w["input"]) * np.eye(nU)
+    # rate penalty: D U - E u_prev, D the first-difference operator per input
+    D = np.eye(nU) - np.eye(nU, k=-nu)
+    E = np.zeros((nU, nu))
+    E[:nu] = np.eye(nu)
+    rd = float(w["input_rate"])
+    H += rd * D.T @ D
+    qu = -rd * D.T @ E
+
+    soft = bnd.get("swing_limit") is not None and len(isw) > 0
+    ns = N if soft else 0
+    nz = nU + ns
+    P = np.zeros((nz, nz))
+    P[:nU, :nU] = H
+    rows, lo, hi, bx, bu = [], [], [], [], []
+    # input bounds (absolute acceleration, u_bar added back)
+    rows.append(np.hstack([np.eye(nU), np.zeros((nU, ns))]))
+    lo.append(np.full(nU, float(bnd["accel_min"])) - np.tile(u_bar, N))
+    hi.append(np.full(nU, float(bnd["accel_max"])) - np.tile(u_bar, N))
+    bx.append(np.zeros((nU, n)))
+    bu.append(np.zeros((nU, nu)))
+    # rate bounds
+    step = float(bnd["rate_limit"]) * ts
+    rows.append(np.hstack([D, np.zeros((nU, ns))]))
+    lo.append(np.full(nU, -step))
+    hi.append(np.full(nU, step))
+    bx.append(np.zeros((nU, n)))
+    bu.append(E)
+    q_slack = np.zeros(0)
+    if soft:
+        P[nU:, nU:] = float(w["slack_quadratic"]) * np.eye(ns)
+        q_slack = np.full(ns, float(w["slack_linear"]))
+        smax = float(bnd["swing_limit"])
+        ones = np.zeros((N * len(isw), ns))
+        for k in range(N):
+            ones[k * len(isw) : (k + 1) * len(isw), k] = 1.0
+        Gs_all = np.vstack([Cs @ gam[k] for k in range(N)])
+        Ps_all = np.vstack([Cs @ phi[k] for k in range(N)])
+        m = Gs_all.shape[0]
+        rows.append(np.hstack([Gs_all, -ones]))  # s - e <= smax
+        lo.append(np.full(m, -np.inf))
+        hi.append(np.full(m, smax))
+        bx.append(-Ps_all)
+        bu.append(np.zeros((m, nu)))
+        rows.append(np.hstack([Gs_all, ones]))  # s + e >= -smax
+        lo.append(np.full(m, -smax))
+        hi.append(np.full(m, np.inf))
+        bx.append(-Ps_all)
+        bu.append(np.zeros((m, nu)))
+        rows.append(np.hstack([np.zeros((ns, nU)), np.eye(ns)]))  # e >= 0
+        lo.append(np.zeros(ns))
+        hi.append(np.full(ns, np.inf))
+        bx.append(np.zeros((ns, n)))
+        bu.append(np.zeros((ns, nu)))
+
+    def pad(M):
+        return np.vstack([M, np.zeros((ns,) + M.shape[1:])]) if ns else M
+
+    q_x, q_r, q_u = pad(qx), pad(qr), pad(qu)
+    q_const = np.concatenate([np.zeros(nU), q_slack])
+    P = 0.5 * (P + P.T)
+    return CondensedQP(
+        P=P,
+        A=np.vstack(rows),
+        q0=q_const,
+        q_x=q_x,
+        q_r=q_r,
+        q_u=q_u,
+        l0=np.concatenate(lo),
+        u0=np.concatenate(hi),
+        bound_x=np.vstack(bx),
+        bound_u=np.vstack(bu),
+        n_inputs=nu,
+        horizon=N,
+    )
+
+
+def expand_model(model: dict):
+    """(A, B, C, output_to_state) of a controller file's `model` section.
+
+    layout "delay": x_k = [y_k; y_{k-1}; ...; y_{k-q+1}], stored as the top rows A_top (ny, ny*q)
+    and B_top (ny, nu); the rows below are the exact shift. layout "state": A, B, C and
+    output_to_state (the state of a steady output, e.g. [v, 0, 0] for a velocity v) stored whole.
+    """
+    if model["layout"] == "delay":
+        A_top = np.asarray(model["A_top"], dtype=float)
+        B_top = np.asarray(model["B_top"], dtype=float)
+        ny, n = A_top.shape
+        q = n // ny
+        A = np.zeros((n, n))
+        A[:ny] = A_top
+        A[ny:, : n - ny] = np.eye(n - ny)
+        B = np.zeros((n, B_top.shape[1]))
+        B[:ny] = B_top
+        C = np.zeros((ny, n))
+        C[:, :ny] = np.eye(ny)
+        return A, B, C, np.tile(np.eye(ny), (q, 1))
+    return tuple(np.asarray(model[k], dtype=float) for k in ("A", "B", "C", "output_to_state"))
+
+
+def design_of(document: dict) -> dict:
+    """The `condense` input of a controller file."""
+    A, B, C, M = expand_model(document["model"])
+    return {
+        "A": A,
+        "B": B,
+        "C": C,
+        "output_to_state": M,
+        "velocity_outputs": document["roles"]["velocity_outputs"],
+        "swing_outputs": document["roles"]["swing_outputs"],
+        "terminal_cost": document["terminal_cost"],
+        "horizon": document["horizon"],
+        "ts": document["ts"],
+        "u_bar": document["u_bar"],
+        "weights": document["weights"],
+        "bounds": document["bounds"],
+    }

@@ -1,0 +1,282 @@
+"""Designing a swing-damping MPC from a linear model (pure numpy/scipy, no files).
+
+`export_controller` turns a `ControlModel` (an identified delay-embedded model, thesis eqs.
+4.4-4.18, or the white-box cart pendulum) into the content of a controller file: the model in
+compact form, a terminal cost from the discrete Riccati equation, a steady-state Kalman gain
+for the runner's state estimate, weights, bounds, solver settings and self-test cases.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..errors import DataError
+
+G = 9.80665
+
+#: input -> (tracked velocity output, its reference signal)
+VELOCITY_OF = {"an_sp": ("vn", "vn_sp"), "ae_sp": ("ve", "ve_sp")}
+UNIT_OF = {"vn": "m/s", "ve": "m/s", "swing_n": "rad", "swing_e": "rad", "swing2_n": "rad", "swing2_e": "rad"}
+
+DEFAULT_WEIGHTS = {
+    "velocity": 1.0,  # per (m/s)^2 per step
+    "swing": 1.0,  # per rad^2 per step
+    "input": 0.01,  # per (m/s^2)^2 per step
+    "input_rate": 2.0,  # per (m/s^2)^2 change per step
+    "slack_quadratic": 2.0e4,  # per rad^2 of swing-bound violation per step
+    "slack_linear": 2.0e2,  # per rad of violation per step (exact-penalty part)
+}
+DEFAULT_BOUNDS = {
+    "accel_limit": 3.0,  # m/s^2, symmetric
+    "rate_limit": 20.0,  # m/s^3
+    "swing_limit_deg": 11.5,  # deg, soft; None for no bound
+}
+#: OSQP at this size: check termination often, a fixed rho, warm start, no polishing
+DEFAULT_SOLVER = {
+    "adaptive_rho": False,
+    "rho": 0.1,
+    "check_termination": 5,
+    "warm_starting": True,
+    "polishing": False,
+    "eps_abs": 1e-3,
+    "eps_rel": 1e-3,
+    "max_iter": 1000,
+    "verbose": False,
+}
+#: estimator noise model: per-output standard deviations (measurement, and process per step)
+DEFAULT_NOISE = {
+    "measurement_std": {"vn": 0.02, "ve": 0.02, "swing": 0.01},
+    "process_std": {"vn": 0.01, "ve": 0.01, "swing": 0.004},
+}
+
+
+@dataclass
+class ControlModel:
+    """x_{k+1} = A x_k + B (u_k - u_bar), y_k = C x_k, on a grid of `ts` seconds."""
+
+    A: np.ndarray
+    B: np.ndarray
+    C: np.ndarray
+    output_to_state: np.ndarray  # (n, ny): the state of constant outputs y
+    outputs: list
+    inputs: list
+    ts: float
+    u_bar: np.ndarray
+    layout: str  # "delay" (x = [y_k; ...; y_{k-q+1}]) or "state"
+    delays: int | None = None
+    states: list | None = None
+    provenance: dict = field(default_factory=dict)
+
+    @property
+    def eigenvalue_magnitudes(self) -> np.ndarray:
+        return np.sort(np.abs(np.linalg.eigvals(self.A)))[::-1]
+
+
+def delay_model(A, B, outputs, inputs, ts, u_bar, delays, provenance=None) -> ControlModel:
+    """A delay-embedded model x_k = [y_k; ...; y_{k-q+1}] (thesis eq. 4.8)."""
+    ny = len(outputs)
+    n = ny * delays
+    A, B = np.asarray(A, dtype=float), np.asarray(B, dtype=float)
+    if A.shape != (n, n) or B.shape != (n, len(inputs)):
+        raise DataError(f"model matrices have shapes {A.shape}, {B.shape}; expected ({n}, {n}), ({n}, {len(inputs)})")
+    C = np.zeros((ny, n))
+    C[:, :ny] = np.eye(ny)
+    return ControlModel(A, B, C, np.tile(np.eye(ny), (delays, 1)), list(outputs), list(inputs), float(ts),
+                        np.asarray(u_bar, dtype=float), "delay", delays, None, provenance or {})
+
+
+def cart_pendulum_model(A, B, ts, u_bar=0.0, provenance=None) -> ControlModel:
+    """The white-box pendulum on a cart, state [vn, swing_n, swing_n_rate], input an_sp."""
+    C = np.array([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
+    M = np.array([[1.0, 0.0], [0.0, 1.0], [0.0, 0.0]])
+    return ControlModel(np.asarray(A, dtype=float), np.asarray(B, dtype=float).reshape(3, 1), C, M,
+                        ["vn", "swing_n"], ["an_sp"], float(ts), np.atleast_1d(np.asarray(u_bar, dtype=float)),
+                        "state", None, ["vn", "swing_n", "swing_n_rate"], provenance or {})
+
+
+def stabilise(model: ControlModel) -> ControlModel:
+    """Project eigenvalues outside the unit circle onto it (lambda -> lambda/|lambda|), keeping the real part."""
+    lam, V = np.linalg.eig(model.A)
+    outside = np.abs(lam) > 1.0
+    if not outside.any():
+        return model
+    lam = np.where(outside, lam / np.abs(lam), lam)
+    A = np.real(V @ np.diag(lam) @ np.linalg.inv(V))
+    layout, delays = model.layout, model.delays
+    if layout == "delay":
+        ny = len(model.outputs)
+        n = A.shape[0]
+        shift = np.zeros((n - ny, n))
+        shift[:, : n - ny] = np.eye(n - ny)
+        if not np.allclose(A[ny:], shift, atol=1e-12):  # no longer a pure delay line: store it whole
+            layout = "state"
+    return ControlModel(A, model.B, model.C, model.output_to_state, model.outputs, model.inputs, model.ts,
+                        model.u_bar, layout, delays, model.states, dict(model.provenance, stabilised=True))
+
+
+def roles(model: ControlModel) -> tuple[list, list, list]:
+    """(velocity output index per input, swing output indices, reference names)."""
+    iv, refs = [], []
+    for name in model.inputs:
+        if name not in VELOCITY_OF or VELOCITY_OF[name][0] not in model.outputs:
+            raise DataError(f"model input {name} has no matching velocity output (needs one of {sorted(VELOCITY_OF)})")
+        out, ref = VELOCITY_OF[name]
+        iv.append(model.outputs.index(out))
+        refs.append(ref)
+    isw = [i for i, name in enumerate(model.outputs) if name.startswith("swing")]
+    if not isw:
+        raise DataError("model has no swing-angle output (swing_*)")
+    return iv, isw, refs
+
+
+def swing_mode(model: ControlModel) -> dict | None:
+    """The oscillatory mode that dominates the input-to-swing response: frequency, damping, period.
+
+    Each complex mode is ranked by its static contribution to the swing outputs,
+    |C_s v_i| |w_i^T B| / |1 - lambda_i|.
+    """
+    _, isw, _ = roles(model)
+    lam, V = np.linalg.eig(model.A)
+    W = np.linalg.inv(V)
+    best, score = None, 0.0
+    for i, z in enumerate(lam):
+        angle = abs(np.angle(z))
+        if z.imag <= 0 or angle < 1e-3 or abs(z) < 1e-6:
+            continue
+        s = np.linalg.norm(model.C[isw] @ V[:, i]) * np.linalg.norm(W[i] @ model.B) / abs(1.0 - z)
+        if s > score:
+            best, score = z, s
+    if best is None:
+        return None
+    s = np.log(best) / model.ts
+    omega = abs(s)
+    return {"frequency_hz": float(abs(s.imag) / (2 * math.pi)), "damping_ratio": float(-s.real / omega),
+            "period_s": float(2 * math.pi / abs(s.imag))}
+
+
+def riccati(A, B, Q, R) -> np.ndarray:
+    """Solution P of the discrete algebraic Riccati equation (terminal cost, LQR)."""
+    from scipy.linalg import solve_discrete_are
+
+    try:
+        P = solve_discrete_are(A, B, Q, R)
+    except (np.linalg.LinAlgError, ValueError) as exc:
+        raise DataError(f"the discrete Riccati equation has no stabilising solution ({exc}); "
+                        "is the model stabilisable? try --stabilise") from None
+    return 0.5 * (P + P.T)
+
+
+def lqr_gain(A, B, Q, R) -> np.ndarray:
+    """K of u = -K (x - x_ref), the unconstrained infinite-horizon special case of the MPC."""
+    P = riccati(A, B, Q, R)
+    return np.linalg.solve(R + B.T @ P @ B, B.T @ P @ A)
+
+
+def kalman_gain(model: ControlModel, measurement_std: np.ndarray, process_std: np.ndarray) -> np.ndarray:
+    """Steady-state Kalman gain L of x = x_pred + L (y - C x_pred): process noise enters the
+    outputs' rows (the newest delay block, or the states that are outputs), measurement noise
+    each output."""
+    n = model.A.shape[0]
+    Gw = model.output_to_state if model.layout == "state" else model.C.T
+    W = Gw @ np.diag(np.asarray(process_std) ** 2) @ Gw.T + 1e-12 * np.eye(n)
+    Vm = np.diag(np.asarray(measurement_std) ** 2)
+    S = riccati(model.A.T, model.C.T, W, Vm)  # prior covariance
+    return S @ model.C.T @ np.linalg.inv(model.C @ S @ model.C.T + Vm)
+
+
+def _per_output(model: ControlModel, table: dict) -> np.ndarray:
+    return np.array([table.get(name, table.get("swing" if name.startswith("swing") else name)) for name in model.outputs],
+                    dtype=float)
+
+
+def export_controller(model: ControlModel, horizon: int | None = None, weights: dict | None = None,
+                      bounds: dict | None = None, solver: dict | None = None, noise: dict | None = None,
+                      with_lqr: bool = False, self_test_seed: int = 0) -> tuple[dict, list]:
+    """The content of a controller file for `model` (unsealed), and a list of warnings."""
+    warnings: list[str] = []
+    iv, isw, refs = roles(model)
+    w = dict(DEFAULT_WEIGHTS, **(weights or {}))
+    b = dict(DEFAULT_BOUNDS, **(bounds or {}))
+    settings = dict(DEFAULT_SOLVER, **(solver or {}))
+    nz = dict(DEFAULT_NOISE, **(noise or {}))
+    mode = swing_mode(model)
+    if horizon is None:
+        if mode is None:
+            raise DataError("model has no oscillatory swing mode to size the horizon from; give --horizon")
+        horizon = int(round(mode["period_s"] / model.ts))
+    elif mode is not None and horizon * model.ts < 0.5 * mode["period_s"]:
+        warnings.append(f"horizon {horizon} steps ({horizon * model.ts:.2f} s) is shorter than half the swing "
+                        f"period ({mode['period_s']:.2f} s)")
+    if horizon < 2:
+        raise DataError(f"horizon {horizon} is too short (at least 2 steps)")
+    C = model.C
+    Qy = np.zeros((len(model.outputs),) * 2)
+    Qy[iv, iv] = w["velocity"]
+    Qy[isw, isw] = w["swing"]
+    Q = C.T @ Qy @ C
+    R = (w["input"] + 1e-9) * np.eye(len(model.inputs))
+    P = riccati(model.A, model.B, Q, R)
+    L = kalman_gain(model, _per_output(model, nz["measurement_std"]), _per_output(model, nz["process_std"]))
+    limit = float(b["accel_limit"])
+    swing_limit = None if b.get("swing_limit_deg") is None else math.radians(float(b["swing_limit_deg"]))
+    if model.layout == "delay":
+        section = {"layout": "delay", "delays": model.delays, "A_top": model.A[: len(model.outputs)].tolist(),
+                   "B_top": model.B[: len(model.outputs)].tolist()}
+    else:
+        section = {"layout": "state", "A": model.A.tolist(), "B": model.B.tolist(), "C": C.tolist(),
+                   "output_to_state": model.output_to_state.tolist(), "states": model.states}
+        if model.delays:
+            section["delays"] = model.delays
+    doc = {
+        "ts": model.ts,
+        "signals": {
+            "outputs": [{"name": o, "unit": UNIT_OF.get(o, ""), "scale": 1.0} for o in model.outputs],
+            "inputs": [{"name": u, "unit": "m/s^2"} for u in model.inputs],
+            "references": [{"name": r, "unit": "m/s", "output": model.outputs[i]} for r, i in zip(refs, iv)],
+        },
+        "u_bar": model.u_bar.tolist(),
+        "model": section,
+        "roles": {"velocity_outputs": iv, "swing_outputs": isw},
+        "swing_mode": mode,
+        "terminal_cost": P.tolist(),
+        "estimator": {"kind": "steady-state kalman", "gain": L.tolist(),
+                      "measurement_std": _per_output(model, nz["measurement_std"]).tolist(),
+                      "process_std": _per_output(model, nz["process_std"]).tolist()},
+        "horizon": int(horizon),
+        "weights": {k: float(v) for k, v in w.items()},
+        "bounds": {"accel_min": -limit, "accel_max": limit, "rate_limit": float(b["rate_limit"]),
+                   "swing_limit": swing_limit},
+        "solver": {"name": "osqp", "settings": settings, "self_test_tolerance": 1e-6},
+        "provenance": dict(model.provenance, eigenvalue_magnitude_max=float(model.eigenvalue_magnitudes[0])),
+        "self_tests": [],
+    }
+    if with_lqr:
+        doc["lqr"] = {"gain": lqr_gain(model.A, model.B, Q, R).tolist(),
+                      "law": "u = u_bar - K (x - output_to_state y_ref)"}
+    doc["self_tests"] = self_test_cases(doc, model, iv, isw, seed=self_test_seed)
+    return doc, warnings
+
+
+def self_test_cases(doc: dict, model: ControlModel, iv, isw, seed: int = 0) -> list:
+    """Cases (state, reference, previous input -> first command), computed through the runner itself."""
+    from ..runner import Runner
+    from ..store.controller import seal
+
+    rng = np.random.default_rng(seed)
+    nu = len(model.inputs)
+    cases = []
+    for speed, swing in ((0.0, 0.0), (2.0, 0.0), (1.0, 0.15), (-1.5, -0.05)):
+        y = np.zeros(len(model.outputs))
+        y[isw] = swing
+        x = model.output_to_state @ y + 0.01 * rng.standard_normal(model.A.shape[0])
+        cases.append({"state": x.tolist(), "reference": [speed] * len(iv),
+                      "previous_input": (model.u_bar + 0.1 * np.sign(speed)).tolist(), "expected_command": [0.0] * nu})
+    trial = dict(doc, self_tests=cases)
+    runner = Runner(seal(trial), self_test=False)
+    for case in cases:
+        runner.solver.warm_start(x=np.zeros(runner.qp.P.shape[0]), y=np.zeros(runner.qp.A.shape[0]))
+        case["expected_command"] = runner.solve(case["state"], case["reference"], case["previous_input"]).tolist()
+    return cases

@@ -1,0 +1,137 @@
+"""CSV logs: the thesis's processed.csv, pyulog ulog2csv output, and generic CSV mapped by the
+profile's [csv] section."""
+
+from __future__ import annotations
+
+import re
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from ..errors import DataError
+from ..profile import Profile
+from . import px4
+from .raw import GROUPS, RawLog, Signal, group_of, rate_hz
+
+THESIS_COLUMNS = {  # canonical column -> (processed.csv column, factor)
+    "vn": ("vel.x", 1.0), "ve": ("vel.y", 1.0), "vd": ("vel.z", 1.0),
+    "vn_sp": ("vel_sp.x", 1.0), "ve_sp": ("vel_sp.y", 1.0), "vd_sp": ("vel_sp.z", 1.0),
+    "an_sp": ("acc_sp.x", 1.0), "ae_sp": ("acc_sp.y", 1.0), "ad_sp": ("acc_sp.z", 1.0),
+    "swing_n": ("angle.y", np.pi / 180), "swing_e": ("angle.x", -np.pi / 180),
+}  # fmt: skip
+TIME_UNITS = {"s": 1.0, "ms": 1e-3, "us": 1e-6}
+ULOG2CSV_NAME = re.compile(r"^(?:log_\d+_[0-9-]+|\d\d_\d\d_\d\d)_(?P<topic>.+)_(?P<instance>\d+)$")
+
+
+def _read_csv(path: Path) -> pd.DataFrame:
+    try:
+        return pd.read_csv(path)
+    except (pd.errors.ParserError, pd.errors.EmptyDataError, UnicodeDecodeError, ValueError) as exc:
+        raise DataError(f"CSV does not parse ({str(exc).splitlines()[0]})", str(path)) from None
+
+
+def _signals_from_table(table: pd.DataFrame, time: np.ndarray, mapping: dict, path: Path, source: str) -> dict[str, Signal]:
+    """One Signal per group from columns {canonical: (csv column, factor)} (rows with every value finite)."""
+    by_group: dict[str, dict] = {}
+    for column, spec in mapping.items():
+        by_group.setdefault(group_of(column), {})[column] = spec
+    signals = {}
+    for group, specs in by_group.items():
+        cols = GROUPS[group]
+        if set(specs) != set(cols):
+            continue  # a partial group (e.g. vn without ve) is not usable
+        try:
+            values = np.stack([pd.to_numeric(table[specs[c][0]], errors="coerce").to_numpy(float) * specs[c][1] for c in cols], 1)
+        except KeyError as exc:
+            raise DataError(f"CSV has no column {exc.args[0]!r} (has: {', '.join(map(str, table.columns))})", str(path)) from None
+        ok = np.isfinite(values).all(1) & np.isfinite(time)
+        signals[group] = Signal(time[ok], values[ok], cols, f"{source} {', '.join(specs[c][0] for c in cols)}")
+    return signals
+
+
+def read_thesis_csv(path: Path) -> RawLog:
+    """processed.csv: a uniform Ts grid already; the swing angles in degrees, mean removed."""
+    table = _read_csv(path)
+    missing = [c for c in ["time"] + [c for c, _ in THESIS_COLUMNS.values()] if c not in table.columns]
+    if missing:
+        raise DataError(f"not a thesis processed.csv: no column(s) {', '.join(missing)}", str(path))
+    time = table["time"].to_numpy(float)
+    raw = RawLog("thesis-csv", grid=time)
+    raw.signals = _signals_from_table(table, time, THESIS_COLUMNS, path, "processed.csv")
+    raw.sources = {g: s.source for g, s in raw.signals.items()}
+    raw.available = {c: round(rate_hz(time), 2) for c in table.columns if c != "time"}
+    raw.info = {"log_start_s": float(time[0]), "log_end_s": float(time[-1]), "swing_mean_removed": True}
+    return raw
+
+
+def _ulog2csv_files(path: Path) -> dict[str, Path]:
+    """topic -> CSV file (lowest instance) of a ulog2csv folder, or of one such file."""
+    files = sorted(path.glob("*.csv")) if path.is_dir() else [path]
+    found: dict[str, tuple[int, Path]] = {}
+    for f in files:
+        m = ULOG2CSV_NAME.match(f.stem)
+        if m is None:
+            known = sorted({t for layouts in px4.LAYOUTS.values() for t, _ in layouts} | set(px4.STATUS_TOPICS) | {"adc_report"}, key=len, reverse=True)
+            hit = next((t for t in known if re.search(rf"(^|_){t}_(\d+)$", f.stem)), None)
+            if hit is None:
+                continue
+            topic, instance = hit, int(f.stem.rsplit("_", 1)[1])
+        else:
+            topic, instance = m["topic"], int(m["instance"])
+        if topic not in found or instance < found[topic][0]:
+            found[topic] = (instance, f)
+    if not found:
+        raise DataError("no ulog2csv topic files (<log>_<topic>_<instance>.csv) found", str(path))
+    return {t: f for t, (_, f) in found.items()}
+
+
+def read_ulog_csv(path: Path, profile: Profile | None, groups, segment: bool) -> RawLog:
+    files = _ulog2csv_files(path)
+    needed = px4.topics_needed(groups, profile, segment)
+    topics = {}
+    for name in needed:
+        if name in files:
+            table = _read_csv(files[name])
+            if "timestamp" not in table.columns:
+                raise DataError("ulog2csv file has no timestamp column", str(files[name]))
+            topics[name] = {c: table[c].to_numpy() for c in table.columns}
+    raw = RawLog("ulog-csv")
+    px4.extract(topics, raw, groups, profile, segment)
+    raw.available = {}
+    for name, f in files.items():
+        with open(f) as fh:
+            n = sum(1 for _ in fh) - 1
+        stamps = topics[name]["timestamp"] * 1e-6 if name in topics else None
+        raw.available[name] = round(rate_hz(stamps), 2) if stamps is not None else float(n)
+    raw.info = {"files": {t: f.name for t, f in sorted(files.items())}}
+    return raw
+
+
+def read_generic_csv(path: Path, profile: Profile | None) -> RawLog:
+    """A CSV mapped by the profile's [csv] section: time, time_unit, [csv.columns], [csv.scale]."""
+    section = (profile.sections.get("csv") if profile else None) or {}
+    if not section:
+        raise DataError("a generic CSV needs a profile with a [csv] section mapping its columns (or use --format thesis-csv)", str(path))
+    time_col = section.get("time", "time")
+    unit = section.get("time_unit", "s")
+    if unit not in TIME_UNITS:
+        raise DataError(f"profile key csv.time_unit must be one of {', '.join(TIME_UNITS)}, got {unit!r}", profile and profile.document.get("_path"))
+    columns, scale = section.get("columns", {}), section.get("scale", {})
+    if not isinstance(columns, dict) or not columns:
+        raise DataError("profile key csv.columns must be a table {canonical = \"csv column\"}")
+    for key in list(columns) + list(scale):
+        try:
+            group_of(key)
+        except KeyError:
+            raise DataError(f"profile key csv.columns.{key} is not a canonical column") from None
+    table = _read_csv(path)
+    if time_col not in table.columns:
+        raise DataError(f"CSV has no time column {time_col!r} (profile key csv.time)", str(path))
+    time = pd.to_numeric(table[time_col], errors="coerce").to_numpy(float) * TIME_UNITS[unit]
+    mapping = {c: (str(src), float(scale.get(c, 1.0))) for c, src in columns.items()}
+    raw = RawLog("csv")
+    raw.signals = _signals_from_table(table, time, mapping, path, path.name)
+    raw.sources = {g: s.source for g, s in raw.signals.items()}
+    raw.available = {c: round(rate_hz(time), 2) for c in table.columns if c != time_col}
+    return raw

@@ -1,0 +1,249 @@
+"""`read_log`: any supported log to the canonical flight table on a uniform grid."""
+
+from __future__ import annotations
+
+import hashlib
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from ..errors import DataError, UsageError
+from ..profile import Profile
+from ..store.atomic import sha256_file
+from ..table import COLUMNS, REQUIRED, Flight, new_meta
+from . import resample, segment as segmenting, swing
+from .detect import FORMATS, detect_format
+from .raw import GROUPS, JOYSTICK, RawLog, group_of
+
+DEFAULT_MAX_GAP = 0.25  # s
+OPTIONAL = tuple(c for c in COLUMNS if c not in REQUIRED)
+
+
+def _read_raw(fmt: str, path: Path, profile: Profile | None, groups, segment: bool, everything: bool = False) -> RawLog:
+    if fmt == "ulog":
+        from .ulog import read_ulog
+
+        return read_ulog(path, profile, groups, segment, everything)
+    if fmt in ("tlog", "dataflash"):
+        from .mavlink import read_mavlink
+
+        return read_mavlink(path, profile, groups, segment, fmt)
+    if fmt == "mcap":
+        from .ros2_mcap import read_mcap
+
+        return read_mcap(path, profile, groups, segment)
+    from . import csv_logs
+
+    if fmt == "thesis-csv":
+        return csv_logs.read_thesis_csv(path)
+    if fmt == "ulog-csv":
+        return csv_logs.read_ulog_csv(path, profile, groups, segment)
+    return csv_logs.read_generic_csv(path, profile)
+
+
+def _sha256(path: Path) -> str:
+    if path.is_file():
+        return sha256_file(path)
+    h = hashlib.sha256()
+    for f in sorted(path.glob("*.csv")):
+        h.update(f"{f.name}\0{sha256_file(f)}\n".encode())
+    return h.hexdigest()
+
+
+def _provides(raw: RawLog) -> set[str]:
+    cols = {c for g in raw.signals if g in GROUPS for c in GROUPS[g]}
+    if "joystick" in raw.signals:
+        cols |= {"swing_n", "swing_e"}
+    return cols
+
+
+def _wanted(columns: list[str] | None) -> list[str]:
+    if columns is None:
+        return [c for c in COLUMNS if c != "time"]
+    unknown = [c for c in columns if c not in COLUMNS]
+    if unknown:
+        raise UsageError(f"--columns: unknown column(s) {', '.join(unknown)} (canonical: {', '.join(COLUMNS)})")
+    return [c for c in COLUMNS if c in columns and c != "time"]
+
+
+def _holdings(fmt: str, path: Path, profile: Profile | None) -> str:
+    """What the log holds, for messages: topic names with rates."""
+    try:
+        raw = _read_raw(fmt, path, profile, GROUPS, False, everything=True)
+    except DataError:
+        return "(could not list)"
+    return ", ".join(f"{k} ({v:g} Hz)" for k, v in raw.available.items()) or "nothing"
+
+
+def _window(raw: RawLog, used: list[str], start, end, segment: str | None, max_gap: float, path: Path) -> tuple[float, float, str | None]:
+    lo = max(raw.signals[g].time[0] for g in used)
+    hi = min(raw.signals[g].time[-1] for g in used)
+    chosen = None
+    if segment == "auto":
+        s0, s1 = segmenting.longest_span(raw.conditions)
+        start = s0 if start is None else max(start, s0)
+        end = s1 if end is None else min(end, s1)
+        chosen = f"{s0:.3f}..{s1:.3f} s"
+    start = lo if start is None else float(start)
+    end = hi if end is None else float(end)
+    if end <= start:
+        raise DataError(f"empty window: start {start:.3f} s is not before end {end:.3f} s", str(path))
+    if start < lo - max_gap or end > hi + max_gap:
+        limit = raw.sources.get(min(used, key=lambda g: raw.signals[g].time[-1]) if end > hi + max_gap else max(used, key=lambda g: raw.signals[g].time[0]), "")
+        lost = f" (the log is truncated: readable up to {raw.readable_until:.3f} s)" if raw.readable_until is not None else ""
+        raise DataError(
+            f"window {start:.3f}..{end:.3f} s is outside the log's data {lo:.3f}..{hi:.3f} s (limited by {limit}){lost}", str(path)
+        )
+    return start, end, chosen
+
+
+def read_log(
+    path,
+    profile: Profile | None = None,
+    *,
+    fmt: str | None = None,
+    ts: float | None = None,
+    start: float | None = None,
+    end: float | None = None,
+    segment: str | None = None,
+    columns: list[str] | None = None,
+    max_gap: float = DEFAULT_MAX_GAP,
+) -> Flight:
+    """Read the log at `path` into a Flight on the grid start, start + ts, ... <= end [s].
+
+    `columns` limits the table to those canonical columns (each then required); otherwise every
+    column the log and profile give, failing only if one of table.REQUIRED is missing.
+    `segment="auto"` picks the longest armed, in-air, velocity/offboard-controlled span.
+    Dropouts up to `max_gap` [s] are interpolated and listed in meta["gaps"]; longer ones fail.
+    """
+    path = Path(path)
+    fmt = fmt or detect_format(path)
+    if fmt not in FORMATS:
+        raise UsageError(f"--format must be one of {', '.join(FORMATS)}, got {fmt!r}")
+    if not path.exists():
+        raise DataError("file not found", str(path))
+    if fmt != "ulog-csv" and path.is_file() and path.stat().st_size == 0:
+        raise DataError("file is empty", str(path))
+    if max_gap <= 0 or (ts is not None and ts <= 0):
+        raise UsageError("--ts and --max-gap must be positive [s]")
+    wanted = _wanted(columns)
+    groups = sorted({group_of(c) for c in wanted})
+    try:
+        raw = _read_raw(fmt, path, profile, groups, segment == "auto")
+    except DataError as exc:
+        raise DataError(exc.message, exc.path or str(path)) from None
+
+    have = _provides(raw)
+    needed = wanted if columns is not None else [c for c in wanted if c in REQUIRED]
+    missing = [c for c in needed if c not in have]
+    if missing:
+        looked = sorted({raw.expected[group_of(c)] for c in missing if group_of(c) in raw.expected})
+        wants = f" (looked for {'; '.join(looked)})" if looked else ""
+        raise DataError(
+            f"log lacks column(s) {', '.join(missing)}{wants}; it holds: {_holdings(fmt, path, profile)}", str(path)
+        )
+    wanted = [c for c in wanted if c in have]
+    used = sorted({("joystick" if c in ("swing_n", "swing_e") and "joystick" in raw.signals else group_of(c)) for c in wanted})
+    if "joystick" in used and profile is not None and profile.compose_with_attitude:
+        if "attitude" not in raw.signals:
+            raise DataError(f"the profile composes the swing angles with the attitude, but the log has no vehicle_attitude; it holds: {_holdings(fmt, path, profile)}", str(path))
+        used = sorted(set(used) | {"attitude"})
+
+    start, end, chosen = _window(raw, used, start, end, segment, max_gap, path)
+    grid_ts = ts or (profile.ts if profile else None)
+    if raw.grid is not None and (grid_ts is None or abs(grid_ts - np.median(np.diff(raw.grid))) < 1e-9):
+        grid = raw.grid[(raw.grid >= start - 1e-9) & (raw.grid <= end + 1e-9)]
+        grid_ts = float(np.round(np.median(np.diff(raw.grid)), 9))
+        if len(grid) < 2:
+            raise DataError(f"window {start:.3f}..{end:.3f} s holds fewer than two rows", str(path))
+    else:
+        grid_ts = grid_ts or 0.03
+        try:
+            grid = resample.make_grid(start, end, grid_ts)
+        except DataError as exc:
+            raise DataError(exc.message, str(path)) from None
+
+    gaps = []
+    for g in used:
+        sig = raw.signals[g]
+        for a, b, lost in resample.find_gaps(sig.time, grid[0], grid[-1], grid_ts):
+            if lost > max_gap:
+                raise DataError(
+                    f"gap of {lost:.3f} s without data in {sig.source} between {a:.3f} and {b:.3f} s is longer than --max-gap {max_gap} s", str(path)
+                )
+            gaps.append((a, b))
+
+    values = {g: resample.linear(raw.signals[g].time, raw.signals[g].values, grid) for g in used}
+    data = {"time": grid}
+    for g in used:
+        if g != "joystick":
+            data.update(dict(zip(raw.signals[g].columns, values[g].T)))
+    if "joystick" in used:
+        joy = dict(zip(JOYSTICK, values["joystick"].T))
+        attitude = values["attitude"] if profile is not None and profile.compose_with_attitude else None
+        data["swing_n"], data["swing_e"] = swing.swing_angles(joy["joystick_y"], joy["joystick_x"], attitude)
+    remove_mean = profile is not None and profile.remove_mean and not raw.info.get("swing_mean_removed")
+    if remove_mean and "swing_n" in wanted:
+        data["swing_n"] = data["swing_n"] - data["swing_n"].mean()
+        data["swing_e"] = data["swing_e"] - data["swing_e"].mean()
+    table = pd.DataFrame({c: np.asarray(data[c], dtype=np.float64) for c in ("time", *wanted)})
+    bad = [c for c in table.columns if not np.isfinite(table[c].to_numpy()).all()]
+    if bad:
+        raise DataError(f"column(s) {', '.join(bad)} have non-finite samples in the window {grid[0]:.3f}..{grid[-1]:.3f} s", str(path))
+
+    source = {"name": path.name, "sha256": _sha256(path), "format": fmt}
+    meta = new_meta(grid_ts, source, profile.summary() if profile else {})
+    meta["gaps"] = resample.merge_gaps(gaps)
+    meta["warnings"] = list(raw.warnings)
+    meta["mapping"] = {g: raw.sources[g] for g in sorted({group_of(c) for c in wanted}) if g in raw.sources}
+    if raw.ground_truth is not None:
+        meta["ground_truth"] = raw.ground_truth
+    params = {
+        "format": fmt,
+        "profile": profile.name if profile else None,
+        "ts": grid_ts,
+        "start": float(grid[0]),
+        "end": float(grid[-1]),
+        "segment": segment,
+        "segment_span": chosen,
+        "columns": wanted,
+        "max_gap": max_gap,
+        "swing_mean_removed": bool(remove_mean),
+    }
+    return Flight(table, meta).with_stage("ingest", params)
+
+
+def inspect_log(path, profile: Profile | None = None, fmt: str | None = None) -> dict:
+    """What a log holds: format, firmware, duration, topics with rates [Hz], and which
+    canonical column the profile maps to what (with what is missing)."""
+    path = Path(path)
+    fmt = fmt or detect_format(path)
+    try:
+        raw = _read_raw(fmt, path, profile, GROUPS, True, everything=True)
+    except DataError as exc:
+        raise DataError(exc.message, exc.path or str(path)) from None
+    have = _provides(raw)
+    spans = [s.time for s in raw.signals.values() if len(s.time)]
+    t0 = min((t[0] for t in spans), default=raw.info.get("log_start_s"))
+    t1 = max((t[-1] for t in spans), default=raw.info.get("log_end_s"))
+    mapping = {",".join(GROUPS[g]): src for g, src in raw.sources.items() if g in GROUPS}
+    try:
+        span = segmenting.longest_span(raw.conditions)
+    except DataError:
+        span = None
+    return {
+        "path": str(path),
+        "format": fmt,
+        "info": {k: v for k, v in raw.info.items() if k != "files"},
+        "start_s": t0,
+        "end_s": t1,
+        "duration_s": None if t0 is None else round(t1 - t0, 3),
+        "topics": raw.available,
+        "mapping": mapping,
+        "missing": [c for c in COLUMNS if c != "time" and c not in have],
+        "missing_required": [c for c in REQUIRED if c != "time" and c not in have],
+        "segment_auto": None if span is None else list(span),
+        "warnings": raw.warnings,
+        "ground_truth": raw.ground_truth is not None,
+    }

@@ -1,0 +1,102 @@
+"""HAVOK adapted for control (thesis sec. 4.5, eqs. 4.11-4.18; protocol step 8)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..errors import DataError
+from .dmdc import check_data, pinv, truncated_svd
+from .rollout import delay_embedding, oldest_first, shift_state_space
+
+#: passes of the eigenvalue correction, and the margin of pass c: 10**(-14 + 2c)
+STABILISE_PASSES = 4
+
+
+def stabilise(lam: np.ndarray) -> tuple[np.ndarray, int]:
+    """The thesis code's eigenvalue correction of Lambda (protocol step 8).
+
+    While an eigenvalue has |lambda| > 1 (at most 4 passes, c = 0..3), move each such one to
+    lambda/|lambda| - 10^(-14+2c) and rebuild the matrix from its eigendecomposition, keeping
+    the real part. Returns the corrected matrix and the number of passes that changed it.
+    """
+    passes = 0
+    for c in range(STABILISE_PASSES):
+        values, vectors = np.linalg.eig(lam)
+        big = np.abs(values) > 1
+        if not big.any():
+            break
+        values[big] = values[big] / np.abs(values[big]) - 10.0 ** (-14 + 2 * c)
+        lam = np.real(np.linalg.solve(vectors.T, (vectors * values).T).T)
+        passes += 1
+    return lam, passes
+
+
+@dataclass(frozen=True)
+class HAVOKFit:
+    """A fitted HAVOK model a_{k+1} = A~ a_k + B~ u_k (eq. 4.12) with the shift rows forced (Fig. 4.4).
+
+    `A`, `B` are the newest-output rows (ny, ny*q), (ny, nu) in the newest-first order
+    x_k = [y_k; ...; y_{k-q+1}]; `A_tilde`, `B_tilde` the full matrices in the thesis's
+    oldest-first order a_k = [y_{k-q+1}; ...; y_k] (eq. 4.11).
+    """
+
+    A: np.ndarray
+    B: np.ndarray
+    singular_values: np.ndarray  # every singular value of Pi, descending
+    Lambda: np.ndarray  # (p, p) after the correction, eq. 4.17
+    stabilise_passes: int
+    delays: int
+    rank: int
+
+    @property
+    def A_d(self) -> np.ndarray:
+        """The delay block of the newest rows, (ny, ny*(q-1)), as DMDc's A_d."""
+        return self.A[:, self.A.shape[0] :]
+
+    def state_space(self) -> tuple[np.ndarray, np.ndarray]:
+        """(A_ss, B_ss) for x_k = [y_k; y_{k-1}; ...; y_{k-q+1}]."""
+        return shift_state_space(self.A, self.B, self.delays)
+
+    @property
+    def A_tilde(self) -> np.ndarray:
+        order = oldest_first(self.A.shape[0], self.delays)
+        a, _ = self.state_space()
+        return a[np.ix_(order, order)]
+
+    @property
+    def B_tilde(self) -> np.ndarray:
+        order = oldest_first(self.A.shape[0], self.delays)
+        return self.state_space()[1][order]
+
+
+def fit_havok(y: np.ndarray, u: np.ndarray, delays: int, rank: int, stabilise_eigenvalues: bool = True) -> HAVOKFit:
+    """Fit HAVOK to outputs y (N, ny) and centred inputs u (N, nu) with q = `delays`, p = `rank`.
+
+    SVD of Pi = [a_k; u_k], k = q-1 .. N-1 (eqs. 4.13-4.14), truncated to rank p;
+    Lambda = V2 pinv(V1) over the truncated right singular vectors (eqs. 4.16-4.17), optionally
+    stabilised; (U_p S_p) Lambda pinv(U_p S_p) (eq. 4.18) gives the newest-output rows; every
+    row below them is the exact shift with zero input.
+    """
+    y, u = check_data(y, u, delays, rank)
+    n, ny = y.shape
+    if n - delays < 1:
+        raise DataError(f"{n} training samples are too few for {delays} delays (need at least {delays + 1})")
+    pi = np.hstack([delay_embedding(y, delays), u[delays - 1 :]]).T
+    u_p, s_p, vt_p, s_all = truncated_svd(pi, rank, "HAVOK Hankel matrix Pi")
+    lam = vt_p[:, 1:] @ pinv(vt_p[:, :-1])
+    passes = 0
+    if stabilise_eigenvalues:
+        lam, passes = stabilise(lam)
+    us = u_p * s_p
+    top = (us[:ny] @ lam) @ (u_p.T / s_p[:, None])
+    return HAVOKFit(
+        A=top[:, : ny * delays],
+        B=top[:, ny * delays :],
+        singular_values=s_all,
+        Lambda=lam,
+        stabilise_passes=passes,
+        delays=delays,
+        rank=rank,
+    )

@@ -1,0 +1,227 @@
+"""Identified models as plain data, and the flight-level fit and score that CLI and search share.
+
+`identify` fits DMDc or HAVOK to a flight table under a protocol; `score` rolls a model out on a
+table and reports NMAE (sec. 4.6.2). Both only compute: files are read and written by
+payloadctl.store.model.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from functools import cached_property
+
+import numpy as np
+
+from .. import __version__
+from ..errors import DataError, UsageError
+from ..numerics import single_threaded_blas
+from ..table import UNITS, Flight
+from . import protocol as P
+from .dmdc import fit_dmdc
+from .havok import fit_havok
+from .metrics import nmae, output_range
+from .rollout import delay_states, oldest_first, run_rollouts
+
+METHODS = ("dmdc", "havok")
+#: how outputs are scaled inside the fit (the truncated SVD is not scale-invariant):
+#: "degrees" turns rad columns into degrees, as the thesis code fitted them; "none" keeps table units
+SCALINGS = ("degrees", "none")
+#: --axes presets: (outputs, inputs); the thesis's north-axis plant and its -xy flight
+AXES = {
+    "n": (["vn", "swing_n"], ["an_sp"]),
+    "ne": (["vn", "ve", "swing_n", "swing_e"], ["an_sp", "ae_sp"]),
+}
+
+
+@dataclass
+class IdentifiedModel:
+    """A delay-embedded linear model x_{k+1} = A x_k + B (u_k - u_bar), x_k = [y_k; ...; y_{k-q+1}].
+
+    `matrices` holds the method's own matrices (DMDc: A, A_d, B of eq. 4.5; HAVOK: A_tilde,
+    B_tilde of eq. 4.12 in the thesis's oldest-first order), `windows` the protocol and sample
+    ranges (Windows.to_dict), `provenance` the table's sha256, source and stage history.
+    """
+
+    method: str
+    delays: int
+    rank: int
+    ts: float
+    outputs: list[str]
+    inputs: list[str]
+    u_bar: np.ndarray  # (nu,)
+    A: np.ndarray  # (ny*q, ny*q)
+    B: np.ndarray  # (ny*q, nu)
+    singular_values: np.ndarray
+    windows: dict
+    provenance: dict
+    matrices: dict = field(default_factory=dict)
+    options: dict = field(default_factory=dict)  # havok: stabilise, stabilise_passes
+
+    @property
+    def n_outputs(self) -> int:
+        return len(self.outputs)
+
+    @cached_property
+    def eigenvalue_magnitudes(self) -> np.ndarray:
+        """|eigenvalues| of A, descending (computed on first use: O((ny q)^3))."""
+        with single_threaded_blas():
+            return np.sort(np.abs(np.linalg.eigvals(self.A)))[::-1]
+
+
+def table_arrays(flight: Flight, outputs: list[str], inputs: list[str], stage: str) -> tuple[np.ndarray, np.ndarray]:
+    """(y (N, ny), u (N, nu)) from a flight table; DataError naming missing columns or NaN."""
+    flight.require(list(outputs) + list(inputs), stage)
+    y = np.column_stack([flight.column(c, stage) for c in outputs])
+    u = np.column_stack([flight.column(c, stage) for c in inputs])
+    return y, u
+
+
+def identify(flight: Flight, method: str, delays: int, rank: int, outputs: list[str] | None = None,
+             inputs: list[str] | None = None, protocol: str = "honest", test_seconds: float = P.TEST_SECONDS,
+             train_seconds: float | None = None, train_samples: int | None = None,
+             stabilise: bool = True, scaling: str = "degrees") -> IdentifiedModel:
+    """Fit `method` ("dmdc" | "havok") with q = `delays`, p = `rank` to the training window of
+    `flight` under `protocol`; u_bar (sec. 4.6.6) is removed from the input before fitting.
+
+    With `scaling` "degrees" the angle outputs enter the fit in degrees (the thesis code's
+    units); the model is returned in table units either way."""
+    if method not in METHODS:
+        raise UsageError(f"unknown method {method!r}")
+    if scaling not in SCALINGS:
+        raise UsageError(f"unknown output scaling {scaling!r} (choose from {', '.join(SCALINGS)})")
+    outputs = list(outputs or AXES["n"][0])
+    inputs = list(inputs or AXES["n"][1])
+    y, u = table_arrays(flight, outputs, inputs, f"fit-{method}")
+    guard = P.smoothing_guard(flight.meta.get("history", [])) if protocol == "honest" else 0
+    windows = P.split(len(y), flight.ts, protocol, test_seconds, train_seconds, train_samples, guard)
+    u_bar = P.input_offset(u, windows)
+    t0, t1 = windows.train
+    factors = output_factors(outputs, scaling)
+    y_train, u_train = y[t0:t1] * factors, u[t0:t1] - u_bar
+    options = {"output_scaling": scaling, "output_factors": factors.tolist()}
+    with single_threaded_blas():
+        if method == "dmdc":
+            fit = fit_dmdc(y_train, u_train, delays, rank)
+        else:
+            fit = fit_havok(y_train, u_train, delays, rank, stabilise_eigenvalues=stabilise)
+            options.update(stabilise=bool(stabilise), stabilise_passes=fit.stabilise_passes)
+    a, b = unscale(*fit.state_space(), factors)
+    matrices = method_matrices(method, a, b, len(outputs), delays)
+    if not (np.all(np.isfinite(a)) and np.all(np.isfinite(b))):
+        raise DataError(f"the {method} fit produced non-finite matrices (q = {delays}, p = {rank})")
+    meta = flight.meta
+    windows_doc = windows.to_dict(flight.ts)
+    windows_doc["test_seconds"] = float(test_seconds)
+    return IdentifiedModel(
+        method=method, delays=int(delays), rank=int(rank), ts=flight.ts, outputs=outputs, inputs=inputs,
+        u_bar=u_bar, A=a, B=b, singular_values=fit.singular_values,
+        windows=windows_doc,
+        provenance={"table_sha256": meta.get("sha256"), "source": meta.get("source", {}),
+                    "history": meta.get("history", []), "payloadctl_version": __version__},
+        matrices=matrices, options=options,
+    )
+
+
+def output_factors(outputs: list[str], scaling: str) -> np.ndarray:
+    """Per-output factor applied before fitting: 180/pi for rad columns under "degrees", else 1."""
+    deg = 180.0 / np.pi
+    return np.array([deg if scaling == "degrees" and UNITS.get(o) == "rad" else 1.0 for o in outputs])
+
+
+def unscale(a: np.ndarray, b: np.ndarray, factors: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """A model fitted on D y, returned for y: A -> T^-1 A T, B -> T^-1 B with T = diag(D, ..., D)."""
+    t = np.tile(factors, a.shape[0] // len(factors))
+    if np.all(t == 1.0):
+        return a, b
+    return (a * t[None, :]) / t[:, None], b / t[:, None]
+
+
+def method_matrices(method: str, a: np.ndarray, b: np.ndarray, ny: int, delays: int) -> dict:
+    """The method's own matrices from the delay-embedded form: DMDc A, A_d, B (eq. 4.5);
+    HAVOK A_tilde, B_tilde (eq. 4.12) in the thesis's oldest-first order a_k."""
+    if method == "dmdc":
+        return {"A": a[:ny, :ny], "A_d": a[:ny, ny:], "B": b[:ny]}
+    order = oldest_first(ny, delays)
+    return {"A_tilde": a[np.ix_(order, order)], "B_tilde": b[order]}
+
+
+@dataclass(frozen=True)
+class Prediction:
+    """Rollouts and their scores: predicted and measured (runs, R, ny), NMAE per output (ny,)."""
+
+    outputs: list[str]
+    starts: np.ndarray  # 0-based start samples
+    predicted: np.ndarray
+    measured: np.ndarray
+    scale: np.ndarray  # NMAE normaliser per output (range)
+    nmae: np.ndarray
+
+    @property
+    def nmae_mean(self) -> float:
+        return float(np.mean(self.nmae))
+
+    def summary(self) -> dict:
+        return {"nmae": {o: float(v) for o, v in zip(self.outputs, self.nmae)}, "nmae_mean": self.nmae_mean}
+
+
+def plan_scoring(n_samples: int, ts: float, delays: int, windows: P.Windows, n_rollouts: int = P.ROLLOUTS,
+                 horizon_seconds: float = P.HORIZON_SECONDS,
+                 start_seconds: list[float] | None = None) -> tuple[np.ndarray, int]:
+    """(0-based rollout starts, horizon in samples) for a score."""
+    horizon = P.samples_for(horizon_seconds, ts)
+    if start_seconds:
+        starts = P.starts_from_seconds(start_seconds, ts, delays)
+    else:
+        starts = P.rollout_starts(windows, delays, horizon, n_rollouts)
+    return starts, horizon
+
+
+def scoring_windows(model_windows: dict, n_samples: int, ts: float, protocol: str | None) -> P.Windows:
+    """The windows to score on: the model's test window; normalisation as `protocol` says
+    (default the model's own protocol)."""
+    w = P.Windows.from_dict(model_windows)
+    protocol = P.check_protocol(protocol or w.protocol)
+    test_seconds = float(model_windows.get("test_seconds", P.TEST_SECONDS))
+    n_test = P.samples_before(test_seconds, ts)
+    if n_test > n_samples:
+        raise DataError(f"the table has {n_samples} samples, fewer than the model's {n_test}-sample test window")
+    scale = (0, n_samples) if protocol == "thesis" else (0, n_test)
+    return P.Windows(protocol, (0, n_test), w.train, w.offset, scale, w.guard)
+
+
+def score(model: IdentifiedModel, flight: Flight, protocol: str | None = None, n_rollouts: int = P.ROLLOUTS,
+          horizon_seconds: float = P.HORIZON_SECONDS, start_seconds: list[float] | None = None) -> Prediction:
+    """Open-loop rollouts of `model` on `flight` from measured initial conditions (the newest
+    output and the q - 1 before it) driven by the measured input minus u_bar; NMAE (eq. 4.20)."""
+    if abs(flight.ts - model.ts) > 1e-9 * model.ts:
+        raise DataError(f"the table's sample time {flight.ts} s differs from the model's {model.ts} s")
+    y, u = table_arrays(flight, model.outputs, model.inputs, "predict")
+    if not (np.all(np.isfinite(y)) and np.all(np.isfinite(u))):
+        raise DataError("the table holds NaN or infinite values in the model's outputs or inputs")
+    windows = scoring_windows(model.windows, len(y), flight.ts, protocol)
+    starts, horizon = plan_scoring(len(y), flight.ts, model.delays, windows, n_rollouts, horizon_seconds, start_seconds)
+    x0 = delay_states(y, starts, model.delays)
+    with single_threaded_blas():
+        predicted, measured = run_rollouts(model.A, model.B, x0, y, u - model.u_bar, starts, horizon)
+    scale = output_range(y, windows.scale)
+    return Prediction(list(model.outputs), starts, predicted, measured, scale, nmae(predicted, measured, scale))
+
+
+def score_whitebox(flight: Flight, vehicle_mass: float, payload_mass: float, length: float, damping: float = 0.0,
+                   test_seconds: float = P.TEST_SECONDS, n_rollouts: int = P.ROLLOUTS,
+                   horizon_seconds: float = P.HORIZON_SECONDS, start_seconds: list[float] | None = None) -> Prediction:
+    """Rollouts of the linearised pendulum on a cart (thesis Figs. 4.15-4.16) on the honest test
+    window, scored as `score` scores an identified model: outputs [vn, swing_n], input an_sp minus
+    its mean outside the test window; the initial swing rate by backward difference."""
+    from ..whitebox.cart_pendulum import cart_pendulum, initial_states
+
+    outputs, inputs = AXES["n"]
+    y, u = table_arrays(flight, outputs, inputs, "predict --whitebox")
+    guard = P.smoothing_guard(flight.meta.get("history", []))
+    windows = P.split(len(y), flight.ts, "honest", test_seconds, guard=guard)
+    a, b = cart_pendulum(vehicle_mass, payload_mass, length, flight.ts, damping)
+    starts, horizon = plan_scoring(len(y), flight.ts, 2, windows, n_rollouts, horizon_seconds, start_seconds)
+    x0 = initial_states(y[:, 0], y[:, 1], starts, flight.ts)
+    predicted, measured = run_rollouts(a, b, x0, y, u - P.input_offset(u, windows), starts, horizon)
+    scale = output_range(y, windows.scale)
+    return Prediction(outputs, starts, predicted, measured, scale, nmae(predicted, measured, scale))

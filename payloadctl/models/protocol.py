@@ -1,0 +1,158 @@
+"""Train/test windows, rollout starts, input offset and NMAE normalisation (thesis sec. 4.6.1-4.6.2).
+
+Two protocols:
+
+- ``honest`` (default): the test window is the first `test_seconds`; training starts after it
+  plus a guard of half the smoothing window (so no smoothed training sample saw test data);
+  u_bar is the mean training input; NMAE is normalised by each output's range over the test
+  window; 10 rollout starts spread evenly from the first start with full delays to the last
+  one that ends inside the test window.
+- ``thesis``: what the thesis code did for practical flights (reference/thesis-protocol.md):
+  training from t = 0 (overlapping the test window), u_bar and the normaliser over the whole
+  record, run i starting at q + i * floor((N_test - R - q) / 10) (0-based).
+
+Sample counts: the test window holds the samples with t - t0 < test_seconds (50 s at 0.03 s:
+1667); a training length or horizon of T seconds is floor(T / ts) samples (20 s: 666).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..errors import DataError, UsageError
+
+PROTOCOLS = ("honest", "thesis")
+TEST_SECONDS = 50.0
+HORIZON_SECONDS = 20.0
+ROLLOUTS = 10
+_EPS = 1e-9
+
+
+def samples_for(seconds: float, ts: float) -> int:
+    """floor(seconds / ts): samples in a span of `seconds` (training length, horizon)."""
+    return int(math.floor(seconds / ts + _EPS))
+
+
+def samples_before(seconds: float, ts: float) -> int:
+    """Samples with t - t0 < seconds: ceil(seconds / ts) (the test window)."""
+    return int(math.ceil(seconds / ts - _EPS))
+
+
+@dataclass(frozen=True)
+class Windows:
+    """0-based half-open sample ranges [start, stop) of one fit or score."""
+
+    protocol: str
+    test: tuple[int, int]
+    train: tuple[int, int]
+    offset: tuple[int, int]  # samples whose mean input is u_bar
+    scale: tuple[int, int]  # samples whose output range normalises NMAE
+    guard: int  # samples skipped between test and training windows (honest)
+
+    def to_dict(self, ts: float) -> dict:
+        def span(w):
+            return {"start_sample": w[0], "stop_sample": w[1], "samples": w[1] - w[0],
+                    "start_s": round(w[0] * ts, 9), "stop_s": round(w[1] * ts, 9)}
+
+        return {"protocol": self.protocol, "test": span(self.test), "train": span(self.train),
+                "input_offset": span(self.offset), "normalisation": span(self.scale), "guard_samples": self.guard}
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "Windows":
+        def w(key):
+            return (int(d[key]["start_sample"]), int(d[key]["stop_sample"]))
+
+        return cls(d["protocol"], w("test"), w("train"), w("input_offset"), w("normalisation"), int(d["guard_samples"]))
+
+
+def check_protocol(protocol: str) -> str:
+    if protocol not in PROTOCOLS:
+        raise UsageError(f"unknown protocol {protocol!r} (choose from {', '.join(PROTOCOLS)})")
+    return protocol
+
+
+def smoothing_guard(history: list[dict]) -> int:
+    """Half the widest smoothing window in a table's history (ceil), 0 if it was never smoothed."""
+    widest = 0
+    for stage in history or []:
+        if stage.get("stage") == "smooth":
+            params = stage.get("params", {})
+            for key in ("state_window", "input_window"):
+                method = params.get(key.replace("window", "method"))
+                if method != "none" and params.get(key) is not None:
+                    widest = max(widest, int(params[key]))
+    return (widest + 1) // 2
+
+
+def split(n_samples: int, ts: float, protocol: str = "honest", test_seconds: float = TEST_SECONDS,
+          train_seconds: float | None = None, train_samples: int | None = None, guard: int = 0) -> Windows:
+    """Train/test windows of a record of `n_samples` samples at step `ts` [s].
+
+    Training length: `train_samples`, else floor(train_seconds / ts), else (honest) the rest
+    of the record. DataError if the record is too short.
+    """
+    check_protocol(protocol)
+    if train_seconds is not None and train_samples is not None:
+        raise UsageError("give --train-seconds or --train-samples, not both")
+    n_test = samples_before(test_seconds, ts)
+    if n_test < 2 or n_test > n_samples:
+        raise DataError(f"the record has {n_samples} samples ({n_samples * ts:.2f} s), too short for a {test_seconds} s test window")
+    n_train = train_samples if train_samples is not None else (
+        samples_for(train_seconds, ts) if train_seconds is not None else None)
+    if protocol == "thesis":
+        if n_train is None:
+            n_train = n_samples
+        if n_train > n_samples:
+            raise DataError(f"{n_train} training samples requested but the record has {n_samples}")
+        whole = (0, n_samples)
+        return Windows("thesis", (0, n_test), (0, n_train), whole, whole, 0)
+    start = n_test + guard
+    available = n_samples - start
+    if n_train is None:
+        n_train = available
+    if n_train > available or n_train < 2:
+        raise DataError(
+            f"{n_train} training samples requested but only {max(available, 0)} follow the test window "
+            f"({n_test} samples) and the {guard}-sample smoothing guard"
+        )
+    train = (start, start + n_train)
+    return Windows("honest", (0, n_test), train, train, (0, n_test), guard)
+
+
+def rollout_starts(windows: Windows, delays: int, horizon: int, n_rollouts: int = ROLLOUTS) -> np.ndarray:
+    """0-based start samples of the rollouts in the test window (sec. 4.6.2).
+
+    thesis: q + i * floor((N_test - R - q) / n); honest: evenly from q - 1 (the first sample
+    with a full delay history) to N_test - R (the last run ends on the window's last sample).
+    """
+    t0, t1 = windows.test
+    n_test = t1 - t0
+    if n_rollouts < 1 or horizon < 2:
+        raise UsageError("need at least one rollout and a horizon of at least two samples")
+    if windows.protocol == "thesis":
+        interval = (n_test - horizon - delays) // n_rollouts
+        if interval < 0:
+            raise DataError(f"the {n_test}-sample test window is too short for {horizon}-sample rollouts with {delays} delays")
+        return t0 + delays + interval * np.arange(n_rollouts)
+    first, last = t0 + delays - 1, t1 - horizon
+    if last < first:
+        raise DataError(f"the {n_test}-sample test window is too short for {horizon}-sample rollouts with {delays} delays")
+    if n_rollouts == 1:
+        return np.array([first])
+    return first + (np.arange(n_rollouts) * (last - first)) // (n_rollouts - 1)
+
+
+def starts_from_seconds(start_seconds: list[float], ts: float, delays: int) -> np.ndarray:
+    """Start samples for explicit start times [s since the table's first sample] (rounded to the grid)."""
+    starts = np.array([int(round(s / ts)) for s in start_seconds], dtype=int)
+    if np.any(starts < delays - 1):
+        raise UsageError(f"a rollout start before {(delays - 1) * ts:.2f} s leaves no room for the {delays} delays")
+    return starts
+
+
+def input_offset(u: np.ndarray, windows: Windows) -> np.ndarray:
+    """u_bar: the mean input over the offset window (thesis sec. 4.6.6). (nu,)"""
+    return np.mean(u[windows.offset[0] : windows.offset[1]], axis=0)

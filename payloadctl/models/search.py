@@ -1,0 +1,597 @@
+"""Exhaustive hyperparameter search for DMDc and HAVOK (thesis sec. 4.6.2-4.6.3, 4.6.8), without refitting.
+
+One QR factorisation per training length serves every delay count q and rank p:
+- with the regressor x_k = [u_k, y_k, ..., y_{k-Q+1}] for the largest Q, every smaller q uses a column
+  prefix; the few early rows only a smaller q can use are added by a small QR of [R_prefix; extra rows];
+- the SVD of the data matrix Omega (DMDc, eq. 4.9) or [H; u] (HAVOK, eq. 4.14) equals, up to a row
+  permutation of U, the SVD of the small triangular factor R (Omega^T = Q R => Omega = V_R S (Q U_R)^T);
+- DMDc's rank-p solution (eq. 4.10) is the rank-(p-1) one plus a rank-one term;
+- HAVOK's V2^T V1 over all modes is U_R^T (Q[1:]^T Q[:-1]) U_R; each rank takes its leading block.
+The rollouts and scores run in compiled kernels (search_kernels.py). A core module: no files.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..errors import DataError
+from . import search_kernels as kernels
+
+METHODS = ("dmdc", "havok")
+
+
+def model_dimension(delays: int, n_outputs: int, n_inputs: int) -> int:
+    """Number of model coefficients D = (q ny)^2 + (q ny) nu (thesis eq. 4.23)."""
+    n = delays * n_outputs
+    return n * n + n * n_inputs
+
+
+@dataclass
+class ScoringWindow:
+    """What one training length is scored on: centred training record, test data, rollout starts.
+
+    y_train (N, ny), u_train (N, nu): the training samples (input already centred with u_bar);
+    y_test, u_test: the test window (input centred with the same u_bar); starts[q]: 0-based
+    rollout start indices into the test arrays for q delays (the newest measured sample of each
+    initial condition);
+    samples: scored samples per rollout, the exact first one included; weights (ny,): NMAE weights
+    1 / (max - min) of each output (eq. 4.20).
+    """
+
+    y_train: np.ndarray
+    u_train: np.ndarray
+    y_test: np.ndarray
+    u_test: np.ndarray
+    starts: dict  # delays -> (rollouts,) int array
+    samples: int
+    weights: np.ndarray
+
+
+@dataclass
+class Scores:
+    """Scores of every (delays, rank) combination for one training length (rows in grid order)."""
+
+    delays: np.ndarray  # (n,) int
+    rank: np.ndarray  # (n,) int
+    nmae: np.ndarray  # (n, ny)
+    radius: np.ndarray  # (n,) largest eigenvalue magnitude of the delay-embedded state matrix
+    seconds: float = 0.0
+
+
+def rank_limit(delays: int, n_outputs: int, n_inputs: int, n_train: int, method: str) -> int:
+    """The largest rank the data matrix of this combination can have (min of its two sizes)."""
+    c = n_inputs + n_outputs * delays
+    columns = n_train - delays + (1 if method == "havok" else 0)
+    return max(0, min(c, columns))
+
+
+def _regressors(y: np.ndarray, u: np.ndarray, first: int, last: int, q: int) -> np.ndarray:
+    """Rows k = first..last-1 of [u_k, y_k, y_{k-1}, ..., y_{k-q+1}] (needs k >= q - 1)."""
+    n = last - first
+    ny, nu = y.shape[1], u.shape[1]
+    X = np.empty((n, nu + ny * q))
+    X[:, :nu] = u[first:last]
+    for j in range(q):
+        X[:, nu + j * ny:nu + (j + 1) * ny] = y[first - j:last - j]
+    return X
+
+
+def _ranks_for(q: int, ranks, ny: int, nu: int, n_train: int, method: str, numerical: int) -> list[int]:
+    top = min(rank_limit(q, ny, nu, n_train, method), numerical)
+    return [int(p) for p in ranks(q) if 1 <= p <= top]
+
+
+def _numerical_rank(s: np.ndarray, shape: tuple[int, int]) -> int:
+    """Singular values above max(shape) * spacing(s_max) count (the rule of models.dmdc.truncated_svd)."""
+    if s.size == 0 or s[0] == 0.0:
+        return 0
+    return int(np.sum(s > max(shape) * np.spacing(s[0])))
+
+
+def dmdc_factors(y: np.ndarray, u: np.ndarray, delays: list[int], largest: int | None = None):
+    """Per delay count: the rank-one terms of G^T (eq. 4.10) in singular-value order, and the singular values.
+
+    Returns {q: (terms (pmax, ny, c), s)} where G_p = sum of the first p terms; columns of Omega are
+    k = q-1..N-2 (0-based) with target y_{k+1} (thesis-protocol.md step 7).
+    """
+    N, ny = y.shape
+    nu = u.shape[1]
+    Q = max(delays) if largest is None else largest
+    if N - Q < 1:
+        raise DataError(f"{N} training samples are too few for {Q} delays")
+    main = _regressors(y, u, Q - 1, N - 1, Q)
+    target_main = y[Q:N]
+    R = np.linalg.qr(np.hstack([main, target_main]), mode="r")
+    C = main.shape[1]
+    out = {}
+    for q in sorted(delays):
+        c = nu + ny * q
+        top = np.hstack([R[:c, :c], R[:c, C:C + ny]])
+        extra = np.hstack([_regressors(y, u, q - 1, Q - 1, q), y[q:Q]])  # rows k = q-1..Q-2
+        Rq = np.linalg.qr(np.vstack([top, extra]), mode="r")
+        w = N - q
+        k = min(c, Rq.shape[0])
+        Rcc = np.zeros((c, c))
+        Rcc[:k] = Rq[:k, :c]
+        z = np.zeros((c, ny))
+        z[:k] = Rq[:k, c:c + ny]
+        Ur, s, Vrt = np.linalg.svd(Rcc)
+        pmax = min(_numerical_rank(s, (c, w)), c, w)
+        coeff = (Ur[:, :pmax].T @ z) / s[:pmax, None]  # (pmax, ny): u_i^T z / s_i
+        terms = Vrt[:pmax, None, :] * coeff[:, :, None]  # (pmax, ny, c): v_i (u_i^T z / s_i)
+        out[q] = (np.ascontiguousarray(terms), s)
+    return out
+
+
+def havok_factors(y: np.ndarray, u: np.ndarray, delays: list[int], largest: int | None = None):
+    """Per delay count: M = V2^T V1 over all modes (eq. 4.16-4.17), the last row of V, U and s of [H; u].
+
+    Columns of [H; u] are k = q-1..N-1 (0-based; thesis-protocol.md step 8). Returns
+    {q: (M (c, c), last (c,), U (c, c), s (c,), pmax)}.
+    """
+    N, ny = y.shape
+    nu = u.shape[1]
+    Q = max(delays) if largest is None else largest
+    if N - Q + 1 < 2:
+        raise DataError(f"{N} training samples are too few for {Q} delays")
+    main = _regressors(y, u, Q - 1, N, Q)
+    Q1, R1 = np.linalg.qr(main, mode="reduced")
+    lag = Q1[1:].T @ Q1[:-1]  # sum_t Q1[t]^T Q1[t-1]
+    out = {}
+    for q in sorted(delays):
+        c = nu + ny * q
+        e = Q - q
+        r = min(c, R1.shape[0])
+        extra = _regressors(y, u, q - 1, Q - 1, q)  # rows k = q-1..Q-2, the earliest in time
+        B = np.vstack([extra, R1[:r, :c]])
+        Qs, Rq = np.linalg.qr(B, mode="reduced")
+        # K = W[1:]^T W[:-1] with W = blockdiag(I_e, Q1[:, :c]) in time order (extra rows first)
+        K = np.zeros((e + r, e + r))
+        for t in range(1, e):
+            K[t, t - 1] = 1.0
+        if e > 0:
+            K[e:, e - 1] = Q1[0, :r]
+        K[e:, e:] = lag[:r, :r]
+        Cq = Qs.T @ K @ Qs
+        last_q = Q1[-1, :r] @ Qs[e:]  # last row of Qf = W Qs
+        k = Rq.shape[0]
+        Rcc = np.zeros((c, c))
+        Rcc[:k] = Rq[:k, :c]
+        Ur, s, Vrt = np.linalg.svd(Rcc)
+        kk = Ur.shape[0]
+        Cfull = np.zeros((c, c))
+        Cfull[:Cq.shape[0], :Cq.shape[1]] = Cq
+        lastfull = np.zeros(c)
+        lastfull[:last_q.shape[0]] = last_q
+        M = Ur.T @ Cfull @ Ur  # V2^T V1 with V = Qf Ur
+        last = lastfull @ Ur
+        w = N - q + 1
+        pmax = min(_numerical_rank(s, (c, w)), c, w - 1)
+        out[q] = (M, last, np.ascontiguousarray(Vrt.T), s, pmax)
+    return out
+
+
+def _chunks(delays: list[int], ranks_by_q: dict[int, list[int]], ny: int, samples: int, rollouts: int, pieces: int):
+    """Split the combinations into chunks of about equal cost (rollouts ~ q, eigenvalues ~ q^3)."""
+    cost = {q: 4.0 * ny * ny * q * samples * rollouts + 10.0 * (ny * q) ** 3 for q in delays}
+    total = sum(cost[q] * len(ranks_by_q[q]) for q in delays)
+    target = max(total / max(pieces, 1), 1.0)
+    pair, first, last = [], [], []
+    offset = 0
+    for j, q in enumerate(delays):
+        n = len(ranks_by_q[q])
+        per = max(1, int(target // cost[q]))
+        for a in range(0, n, per):
+            pair.append(j)
+            first.append(offset + a)
+            last.append(offset + min(n, a + per))
+        offset += n
+    as_int = lambda v: np.asarray(v, dtype=np.int64)  # noqa: E731
+    return as_int(pair), as_int(first), as_int(last)
+
+
+def score_training_length(method: str, window: ScoringWindow, delays: list[int], ranks, stabilise: bool = True,
+                          largest: int | None = None, pieces: int = 64) -> Scores:
+    """Score every (delays, rank) combination on one training length.
+
+    `ranks(q)` gives the candidate ranks for q (clipped here to what the data matrix allows); `largest`
+    the Q of the shared factorisation (pass the grid's largest q when `delays` is part of a grid, so
+    every split of the grid gives the same bits). Rows come out ordered by delays, then rank. Scores equal fit + rollouts + NMAE of payloadctl.models up to
+    rounding.
+    """
+    if method not in METHODS:
+        raise ValueError(f"unknown method {method!r}")
+    t0 = time.perf_counter()
+    delays = sorted(set(int(q) for q in delays))
+    y = np.ascontiguousarray(window.y_train, dtype=float)
+    u = np.ascontiguousarray(window.u_train, dtype=float)
+    N, ny = y.shape
+    nu = u.shape[1]
+    factor = dmdc_factors if method == "dmdc" else havok_factors
+    factors = factor(y, u, delays, largest)
+    ranks_by_q = {}
+    for q in delays:
+        f = factors[q]
+        numerical = f[0].shape[0] if method == "dmdc" else f[4]
+        ranks_by_q[q] = _ranks_for(q, ranks, ny, nu, N, method, numerical)
+    delays = [q for q in delays if ranks_by_q[q]]
+    n = sum(len(ranks_by_q[q]) for q in delays)
+    q_col = np.concatenate([[q] * len(ranks_by_q[q]) for q in delays]).astype(np.int64) if n else np.empty(0, np.int64)
+    p_col = np.concatenate([ranks_by_q[q] for q in delays]).astype(np.int64) if n else np.empty(0, np.int64)
+    nmae = np.zeros((n, ny))
+    radius = np.zeros(n)
+    if n:
+        dims = np.array([[q, nu + ny * q, max(ranks_by_q[q])] for q in delays], dtype=np.int64)
+        starts = np.array([np.asarray(window.starts[q], dtype=np.int64) for q in delays], dtype=np.int64)
+        pair, first, last = _chunks(delays, ranks_by_q, ny, window.samples, starts.shape[1], pieces)
+        rows = np.arange(n, dtype=np.int64)
+        yt = np.ascontiguousarray(window.y_test, dtype=float)
+        ut = np.ascontiguousarray(window.u_test, dtype=float)
+        weights = np.ascontiguousarray(window.weights, dtype=float)
+        low = starts.min(axis=1) - (dims[:, 0] - 1)
+        if starts.size and (low.min() < 0 or starts.max() + window.samples > len(yt)):
+            raise DataError("the rollouts do not fit the test window for these delays")
+        if method == "dmdc":
+            parts, offsets, at = [], [], 0
+            for j, q in enumerate(delays):
+                terms = factors[q][0][: dims[j, 2]]
+                offsets.append(at)
+                parts.append(terms.ravel())
+                at += terms.size
+            kernels.score_dmdc(np.concatenate(parts), np.asarray(offsets, np.int64), dims, pair, first, last,
+                               p_col, rows, yt, ut, starts, int(window.samples), weights, nmae, radius)
+        else:
+            parts, offsets, at = [], [], 0
+            for q in delays:
+                M, lastrow, U, s, _ = factors[q]
+                block = np.concatenate([M.ravel(), lastrow, U.ravel(), s])
+                offsets.append(at)
+                parts.append(block)
+                at += block.size
+            kernels.score_havok(np.concatenate(parts), np.asarray(offsets, np.int64), dims, pair, first, last,
+                                p_col, rows, bool(stabilise), yt, ut, starts, int(window.samples), weights, nmae,
+                                radius)
+    return Scores(q_col, p_col, nmae, radius, time.perf_counter() - t0)
+
+
+# ---------------------------------------------------------------------------------------------
+# The grid on flight tables: windows per training length, units of work, pooling, selection
+
+
+@dataclass(frozen=True)
+class RankRange:
+    """Candidate ranks low..high; high None means up to the delay count q (the thesis's p <= q)."""
+
+    low: int
+    high: int | None
+
+    def __call__(self, delays: int) -> range:
+        return range(self.low, (delays if self.high is None else self.high) + 1)
+
+
+@dataclass(frozen=True)
+class SearchSpec:
+    """What to search and how to score it (the options of `payloadctl search`)."""
+
+    method: str
+    delays: tuple[int, ...]
+    ranks: RankRange
+    train_seconds: tuple[float, ...]
+    outputs: tuple[str, ...]
+    inputs: tuple[str, ...]
+    protocol: str = "honest"
+    test_seconds: float = 50.0
+    rollouts: int = 10
+    horizon_seconds: float = 20.0
+    stabilise: bool = True
+    scaling: str = "degrees"
+
+
+@dataclass
+class Unit:
+    """One piece of work: one flight, one training length, a group of delay counts."""
+
+    flight: int
+    length: int  # index into the training lengths
+    delays: list[int]
+    largest: int
+    window: ScoringWindow
+
+
+def training_lengths(flights, spec: SearchSpec) -> tuple[list[int], list[str]]:
+    """Training lengths in samples, clipped to what every flight holds, and messages saying so."""
+    from . import protocol as P
+
+    ts = flights[0].ts
+    if any(abs(f.ts - ts) > 1e-9 * ts for f in flights):
+        raise DataError("the tables have different sample times; search them separately")
+    available = []
+    for f in flights:
+        n = len(f.data)
+        if spec.protocol == "thesis":
+            available.append(n)
+        else:
+            guard = P.smoothing_guard(f.meta.get("history", []))
+            available.append(n - P.samples_before(spec.test_seconds, ts) - guard)
+    most = min(available)
+    lengths, notes = [], []
+    for seconds in spec.train_seconds:
+        n = P.samples_for(seconds, ts)
+        if n > most:
+            where = "the flight holds" if len(flights) == 1 else "every flight holds"
+            after = "" if spec.protocol == "thesis" else f" after the {spec.test_seconds:g} s test window"
+            notes.append(f"training length {seconds:g} s clipped to {most * ts:.2f} s ({most} samples), what {where}{after}")
+            n = most
+        if n not in lengths:
+            lengths.append(n)
+    if most < 2:
+        raise DataError("no training samples remain after the test window")
+    return lengths, notes
+
+
+def scoring_window(flight, spec: SearchSpec, n_train: int) -> tuple[ScoringWindow, dict]:
+    """The arrays one training length is scored on, prepared exactly as models.identified does
+    (windows, u_bar, output scaling, NMAE normaliser, rollout starts)."""
+    from . import protocol as P
+    from .identified import output_factors, table_arrays
+    from .metrics import output_range
+
+    y, u = table_arrays(flight, list(spec.outputs), list(spec.inputs), "search")
+    if not (np.all(np.isfinite(y)) and np.all(np.isfinite(u))):
+        raise DataError("the table holds NaN or infinite values in the outputs or inputs")
+    guard = P.smoothing_guard(flight.meta.get("history", [])) if spec.protocol == "honest" else 0
+    windows = P.split(len(y), flight.ts, spec.protocol, spec.test_seconds, train_samples=n_train, guard=guard)
+    u_bar = P.input_offset(u, windows)
+    factors = output_factors(list(spec.outputs), spec.scaling)
+    ys, uc = y * factors, u - u_bar
+    t0, t1 = windows.train
+    horizon = P.samples_for(spec.horizon_seconds, flight.ts)
+    starts = {q: np.asarray(P.rollout_starts(windows, q, horizon, spec.rollouts), dtype=np.int64) for q in spec.delays}
+    weights = 1.0 / output_range(ys, windows.scale)
+    window = ScoringWindow(ys[t0:t1], uc[t0:t1], ys, uc, starts, horizon, weights)
+    return window, windows.to_dict(flight.ts)
+
+
+def plan(flights, spec: SearchSpec, groups: int = 1) -> tuple[list[Unit], list[int], list[str]]:
+    """Units of work for every flight and training length; `groups` splits each one's delay counts
+    into groups of about equal cost (results do not depend on it: every unit factorises with the
+    grid's largest q)."""
+    lengths, notes = training_lengths(flights, spec)
+    delays = sorted(set(spec.delays))
+    largest = max(delays)
+    cost = np.cumsum([q * q for q in delays], dtype=float)
+    bounds = np.searchsorted(cost, cost[-1] * np.arange(1, groups) / groups, side="right")
+    parts = [p for p in np.split(np.asarray(delays), bounds) if len(p)]
+    units = []
+    for i, flight in enumerate(flights):
+        for j, n in enumerate(lengths):
+            window, _ = scoring_window(flight, spec, n)
+            units.extend(Unit(i, j, [int(q) for q in part], largest, window) for part in parts)
+    return units, lengths, notes
+
+
+def run_unit(spec: SearchSpec, unit: Unit) -> Scores:
+    """Score one unit with BLAS single-threaded (the kernels parallelise over combinations)."""
+    from ..numerics import single_threaded_blas
+
+    with single_threaded_blas():
+        return score_training_length(spec.method, unit.window, unit.delays, spec.ranks, spec.stabilise, unit.largest)
+
+
+def warm_up() -> float:
+    """Load (or compile, the first time) the kernels; returns the seconds it took."""
+    t0 = time.perf_counter()
+    rng = np.random.default_rng(0)
+    y, u = rng.standard_normal((40, 1)), rng.standard_normal((40, 1))
+    window = ScoringWindow(y, u, y, u, {2: np.array([1, 5])}, 4, np.ones(1))
+    for method in METHODS:
+        score_training_length(method, window, [2], RankRange(2, 2))
+    return time.perf_counter() - t0
+
+
+@dataclass
+class SearchResult:
+    """Every combination's scores per flight (and pooled over flights), as columns."""
+
+    spec: SearchSpec
+    flights: list[str]
+    ts: float
+    lengths: list[int]  # training lengths [samples]
+    columns: dict  # column name -> array, one row per (flight, length, delays, rank)
+    notes: list[str] = field(default_factory=list)
+    windows: list[dict] = field(default_factory=list)  # per flight, the longest training length's windows
+
+    def rows(self, flight: str) -> np.ndarray:
+        return np.flatnonzero(self.columns["flight"] == flight)
+
+    @property
+    def scope(self) -> str:
+        """The rows a selection is made from: the pooled rows for several flights."""
+        return "pooled" if len(self.flights) > 1 else self.flights[0]
+
+
+def assemble(spec: SearchSpec, names: list[str], ts: float, lengths: list[int], units: list[Unit],
+             scores: list[Scores], notes: list[str]) -> SearchResult:
+    """Join the units' scores into one table, ordered flight, training length, delays, rank, and
+    add pooled rows (mean NMAE over flights, stable only if stable on every flight)."""
+    ny = len(spec.outputs)
+    order = sorted(range(len(units)), key=lambda k: (units[k].flight, units[k].length, units[k].delays[0]))
+    parts = {k: [] for k in ("flight", "length", "delays", "rank", "nmae", "radius")}
+    for k in order:
+        sc = scores[k]
+        n = len(sc.delays)
+        parts["flight"].append(np.full(n, units[k].flight))
+        parts["length"].append(np.full(n, units[k].length))
+        parts["delays"].append(sc.delays)
+        parts["rank"].append(sc.rank)
+        parts["nmae"].append(sc.nmae.reshape(n, ny))
+        parts["radius"].append(sc.radius)
+    cat = {k: np.concatenate(v) if v else np.empty(0) for k, v in parts.items()}
+    flight_idx, length_idx = cat["flight"].astype(int), cat["length"].astype(int)
+    delays, rank = cat["delays"].astype(np.int64), cat["rank"].astype(np.int64)
+    nmae, radius = cat["nmae"].reshape(-1, ny), cat["radius"].astype(float)
+    if len(names) > 1:
+        keys = list(zip(length_idx, delays, rank))
+        per = [dict(zip([keys[i] for i in np.flatnonzero(flight_idx == f)], np.flatnonzero(flight_idx == f)))
+               for f in range(len(names))]
+        common = [key for key in dict.fromkeys(keys) if all(key in p for p in per)]  # on every flight
+        idx = np.array([[p[key] for p in per] for key in common], dtype=int).reshape(len(common), len(names))
+        flight_idx = np.concatenate([flight_idx, np.full(len(common), len(names))])
+        length_idx = np.concatenate([length_idx, np.array([k[0] for k in common], dtype=int)])
+        delays = np.concatenate([delays, np.array([k[1] for k in common], dtype=np.int64)])
+        rank = np.concatenate([rank, np.array([k[2] for k in common], dtype=np.int64)])
+        nmae = np.vstack([nmae, nmae[idx].mean(axis=1)])
+        radius = np.concatenate([radius, radius[idx].max(axis=1)])
+        labels = np.array(list(names) + ["pooled"], dtype=object)
+    else:
+        labels = np.array(list(names), dtype=object)
+    n_train = np.asarray(lengths, dtype=np.int64)[length_idx]
+    columns = {
+        "flight": labels[flight_idx],
+        "method": np.full(len(delays), spec.method, dtype=object),
+        "delays": delays,
+        "rank": rank,
+        "train_samples": n_train,
+        "train_seconds": np.round(n_train * ts, 9),
+    }
+    for o, name in enumerate(spec.outputs):
+        columns[f"nmae_{name}"] = nmae[:, o]
+    columns["nmae_mean"] = nmae.mean(axis=1)
+    columns["model_dimension"] = np.array([model_dimension(int(q), ny, len(spec.inputs)) for q in delays], dtype=np.int64)
+    columns["stable"] = radius < 1.0
+    columns["max_eigenvalue_magnitude"] = radius
+    return SearchResult(spec, list(names), ts, list(lengths), columns, list(notes))
+
+
+def select(result: SearchResult, how: str = "best", tolerance: float = 0.05, allow_unstable: bool = False,
+           scope: str | None = None) -> int | None:
+    """Row index of the selected combination among `scope`'s rows (default: pooled for several flights).
+
+    best: lowest mean NMAE. elbow: the most parsimonious model on the Pareto front of mean NMAE
+    against model dimension (eq. 4.23) whose error is within `tolerance` (relative) of the best
+    (thesis sec. 4.6.3, Figs. 4.6-4.7); at that dimension, the lowest error. Unstable models
+    (largest eigenvalue magnitude >= 1) only with `allow_unstable`. None if nothing qualifies.
+    Ties go to fewer delays, lower rank, shorter training.
+    """
+    if how not in ("best", "elbow"):
+        raise ValueError(f"unknown selection {how!r}")
+    cols = result.columns
+    rows = result.rows(scope or result.scope)
+    err = np.asarray(cols["nmae_mean"][rows], dtype=float)
+    ok = np.isfinite(err) & (np.asarray(cols["stable"][rows], dtype=bool) | allow_unstable)
+    rows, err = rows[ok], err[ok]
+    if rows.size == 0:
+        return None
+    key = np.lexsort((cols["train_samples"][rows], cols["rank"][rows], cols["delays"][rows], err))
+    if how == "best":
+        return int(rows[key[0]])
+    threshold = err[key[0]] * (1.0 + tolerance)
+    within = err <= threshold
+    dim = cols["model_dimension"][rows]
+    smallest = dim[within].min()
+    pick = within & (dim == smallest)
+    sub = np.flatnonzero(pick)
+    best = sub[np.lexsort((cols["train_samples"][rows][sub], cols["rank"][rows][sub], cols["delays"][rows][sub], err[sub]))[0]]
+    return int(rows[best])
+
+
+def pareto_front(result: SearchResult, allow_unstable: bool = False, scope: str | None = None) -> np.ndarray:
+    """Row indices on the Pareto front of mean NMAE against model dimension (ascending dimension)."""
+    cols = result.columns
+    rows = result.rows(scope or result.scope)
+    err = np.asarray(cols["nmae_mean"][rows], dtype=float)
+    ok = np.isfinite(err) & (np.asarray(cols["stable"][rows], dtype=bool) | allow_unstable)
+    rows, err = rows[ok], err[ok]
+    order = np.lexsort((err, cols["model_dimension"][rows]))
+    front, best = [], np.inf
+    for i in order:
+        if err[i] < best:
+            front.append(rows[i])
+            best = err[i]
+    return np.asarray(front, dtype=int)
+
+
+def _unit_task(spec: SearchSpec, unit: Unit, threads: int) -> Scores:
+    """A unit run by a worker process (local pool or Dask): `threads` numba threads."""
+    import numba
+
+    numba.set_num_threads(max(1, min(threads, numba.config.NUMBA_NUM_THREADS)))
+    return run_unit(spec, unit)
+
+
+def _worker_init() -> None:
+    warm_up()
+
+
+def execute(spec: SearchSpec, units: list[Unit], jobs: int = 1, scheduler: str | None = None,
+            on_done=None) -> list[Scores]:
+    """Run the units: in this process (jobs 1), in `jobs` local worker processes, or on a Dask
+    cluster (`scheduler` an address, or "local" for a LocalCluster of `jobs` workers). `on_done(k,
+    scores)` is called as each unit finishes. The scores do not depend on where a unit ran."""
+    results: list[Scores | None] = [None] * len(units)
+
+    def finished(k, sc):
+        results[k] = sc
+        if on_done is not None:
+            on_done(k, sc)
+
+    if scheduler is not None:
+        try:
+            from dask.distributed import Client, LocalCluster, as_completed
+        except ImportError:  # pragma: no cover - depends on the install
+            raise DataError("--scheduler needs dask.distributed: pip install 'payloadctl[distributed]'") from None
+        cluster = None
+        if scheduler == "local":
+            cluster = LocalCluster(n_workers=max(1, jobs), threads_per_worker=1, processes=True,
+                                   dashboard_address=None, silence_logs=40)
+            client = Client(cluster)
+        else:
+            try:
+                client = Client(scheduler, timeout=10)
+            except (OSError, TimeoutError) as exc:
+                raise DataError(f"cannot reach the Dask scheduler at {scheduler}: {exc}") from None
+        try:
+            futures = [client.submit(_unit_task, spec, unit, 1, pure=False) for unit in units]
+            index = {f.key: k for k, f in enumerate(futures)}
+            for future in as_completed(futures):
+                finished(index[future.key], future.result())
+        finally:
+            client.close()
+            if cluster is not None:
+                cluster.close()
+        return results
+    if jobs <= 1:
+        for k, unit in enumerate(units):
+            finished(k, run_unit(spec, unit))
+        return results
+    import concurrent.futures as cf
+    import multiprocessing as mp
+
+    with cf.ProcessPoolExecutor(max_workers=jobs, mp_context=mp.get_context("spawn"), initializer=_worker_init) as pool:
+        futures = {pool.submit(_unit_task, spec, unit, 1): k for k, unit in enumerate(units)}
+        for future in cf.as_completed(futures):
+            finished(futures[future], future.result())
+    return results
+
+
+def search(flights, names: list[str], spec: SearchSpec, jobs: int = 1, scheduler: str | None = None,
+           on_start=None, on_done=None) -> SearchResult:
+    """Score every combination of the grid on every flight (Flight objects; `names` label them).
+
+    `on_start(total_combinations)` and `on_done(combinations)` report progress."""
+    if spec.method not in METHODS:
+        raise DataError(f"unknown method {spec.method!r} (choose from {', '.join(METHODS)})")
+    groups = 1 if (jobs <= 1 and scheduler is None) else 4
+    units, lengths, notes = plan(flights, spec, groups)
+    if on_start is not None:
+        ny, nu = len(spec.outputs), len(spec.inputs)
+        total = sum(len(_ranks_for(q, spec.ranks, ny, nu, len(u.window.y_train), spec.method, 10**9)) for u in units
+                    for q in u.delays)
+        on_start(total)
+    scores = execute(spec, units, jobs, scheduler, None if on_done is None else (lambda k, sc: on_done(len(sc.delays))))
+    result = assemble(spec, names, flights[0].ts, lengths, units, scores, notes)
+    result.windows = [scoring_window(f, spec, max(lengths))[1] for f in flights]
+    return result

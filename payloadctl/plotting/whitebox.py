@@ -1,0 +1,74 @@
+"""Plots of the white-box estimates (matplotlib, Agg backend): mass convergence, swing spectrum, length fit."""
+
+from __future__ import annotations
+
+import io
+
+import numpy as np
+
+
+def _figure():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def _png(fig) -> bytes:
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=100, metadata={"Software": None})
+    return buf.getvalue()
+
+
+def mass_convergence_png(estimate, true_mass_kg: float | None = None) -> bytes:
+    """The RLS payload-mass estimate [kg] after each sample, against flight time [s]."""
+    plt = _figure()
+    fig, ax = plt.subplots(figsize=(8, 4))
+    t = estimate.time - estimate.time[0]
+    ax.plot(t, estimate.history_kg, label="RLS estimate")
+    ax.axhline(estimate.payload_mass_kg, color="k", lw=0.8, ls="--", label=f"final {estimate.payload_mass_kg:.3f} kg")
+    if true_mass_kg is not None:
+        ax.axhline(true_mass_kg, color="g", lw=0.8, label=f"truth {true_mass_kg:.3f} kg")
+    final, spread = estimate.payload_mass_kg, max(4 * estimate.std_kg, 0.05)
+    ax.set_ylim(final - spread, final + spread)
+    ax.set_xlabel("time since first sample used [s]")
+    ax.set_ylabel("payload mass [kg]")
+    ax.legend()
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    data = _png(fig)
+    plt.close(fig)
+    return data
+
+
+def length_png(estimate, ts: float) -> bytes:
+    """FFT: the swing spectrum with the search band and peaks; regression: both sides of the equation."""
+    plt = _figure()
+    fig, ax = plt.subplots(figsize=(8, 4))
+    if estimate.spectrum is not None:
+        s = estimate.spectrum
+        top = min(len(s.freq_hz), int(np.searchsorted(s.freq_hz, 2 * s.band_hz[1])))
+        ax.plot(s.freq_hz[:top], np.degrees(s.amplitude[:top]))
+        ax.axvspan(*s.band_hz, color="0.9", label="searched (3 m .. 0.2 m pendulum)")
+        for f in estimate.peaks_hz:
+            ax.axvline(f, color="r", lw=0.8, ls="--")
+        ax.set_xlabel("frequency [Hz]")
+        ax.set_ylabel("single-sided amplitude [deg]")
+        ax.set_title(f"FFT: peaks {', '.join(f'{f:.3f}' for f in estimate.peaks_hz)} Hz, "
+                     f"effective length {estimate.effective_length_m:.3f} m")
+        ax.legend()
+    else:
+        t = estimate.fit["time_index"] * ts
+        ax.plot(t, estimate.fit["rhs"], lw=0.8, label="-a cos(th) - g sin(th)")
+        ax.plot(t, estimate.fit["lhs"], lw=0.8, label="l th'' + c th' + offset + drag (fitted)")
+        ax.set_xlabel("time [s]")
+        ax.set_ylabel("[m/s^2]")
+        ax.set_title(f"regression: effective length {estimate.effective_length_m:.3f} m, R^2 {estimate.r_squared:.3f}")
+        ax.legend()
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    data = _png(fig)
+    plt.close(fig)
+    return data

@@ -1,0 +1,131 @@
+"""The onboard runner: load a controller file, keep the model state from measurements, and
+return each tick's acceleration setpoint. Depends only on numpy and osqp.
+
+    from payloadctl.runner import Runner
+    runner = Runner.load("controller.json")          # refuses on any failure (DataError)
+    an_sp, = runner.tick({"vn": 0.4, "swing_n": 0.02}, reference=[1.0])
+
+Each tick: the estimator predicts the model state with the last command and corrects it with
+the measured outputs (x = A x + B (u - u_bar); x += L (y - C x)), the QP's vectors are updated
+from (x, reference, previous command), OSQP solves warm-started, and the first input plus
+u_bar is returned, clipped to the input and rate bounds.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import osqp
+import scipy.sparse as sparse  # already loaded by osqp itself
+
+from .control.condensed import condense, design_of
+from .errors import DataError
+from .store.controller import read_controller, validate
+
+#: OSQP statuses whose solution the runner uses (an inaccurate or iteration-capped iterate is
+#: still feasible-ish and is clipped to the bounds; anything else is a failure)
+USABLE = {"solved", "solved inaccurate", "maximum iterations reached"}
+
+
+class Runner:
+    """A loaded, self-tested controller. Raises DataError from the constructor on any failure."""
+
+    def __init__(self, document: dict, path: str | None = None, self_test: bool = True):
+        try:
+            validate(document)
+        except DataError as exc:
+            raise DataError(exc.message, path) from None
+        self.document = document
+        self.path = path
+        self.ts = float(document["ts"])
+        sig = document["signals"]
+        self.outputs = [s["name"] for s in sig["outputs"]]
+        self.inputs = [s["name"] for s in sig["inputs"]]
+        self.references = [s["name"] for s in sig["references"]]
+        self.scale = np.array([float(s.get("scale", 1.0)) for s in sig["outputs"]])
+        design = design_of(document)
+        self.A, self.B, self.C = design["A"], design["B"], design["C"]
+        self.output_to_state = np.asarray(design["output_to_state"])
+        self.gain = np.asarray(document["estimator"]["gain"], dtype=float)
+        self.u_bar = np.asarray(document["u_bar"], dtype=float)
+        b = document["bounds"]
+        self.accel_min, self.accel_max = float(b["accel_min"]), float(b["accel_max"])
+        self.rate_step = float(b["rate_limit"]) * self.ts
+        self.nu = len(self.inputs)
+        self.qp = condense(design)
+        settings = dict(document["solver"]["settings"])
+        self.solver = osqp.OSQP()
+        P = sparse.triu(sparse.csc_matrix(self.qp.P), format="csc")
+        Aqp = sparse.csc_matrix(self.qp.A)
+        q, lo, hi = self.qp.vectors(np.zeros(self.A.shape[0]), np.zeros(len(self.references)), np.zeros(self.nu))
+        self.solver.setup(P, q, Aqp, lo, hi, **settings)
+        self.reset()
+        if self_test:
+            self._self_test(float(document["solver"]["self_test_tolerance"]))
+
+    @classmethod
+    def load(cls, path) -> "Runner":
+        return cls(read_controller(path), str(path))
+
+    def reset(self) -> None:
+        """Forget the measured history (the next tick initialises the state from its measurement)."""
+        self.state = None
+        self.last_command = self.u_bar.copy()
+        self.status = None
+        self.iterations = 0
+
+    def solve(self, state, reference, previous_input) -> np.ndarray:
+        """First command [m/s^2] of the MPC from a model state, references and the previous command."""
+        x = np.asarray(state, dtype=float)
+        r = np.asarray(reference, dtype=float)
+        previous_input = np.asarray(previous_input, dtype=float)
+        q, lo, hi = self.qp.vectors(x, r, previous_input - self.u_bar)
+        self.solver.update(q=q, l=lo, u=hi)
+        result = self.solver.solve(raise_error=False)
+        self.status = result.info.status
+        self.iterations = result.info.iter
+        if self.status not in USABLE or result.x is None or not np.all(np.isfinite(result.x[: self.nu])):
+            raise DataError(f"QP solver failed ({self.status})", self.path)
+        u = result.x[: self.nu] + self.u_bar
+        u = np.clip(u, previous_input - self.rate_step, previous_input + self.rate_step)
+        return np.clip(u, self.accel_min, self.accel_max)
+
+    def update_state(self, measurement) -> np.ndarray:
+        """Estimator step with the measured outputs (dict by name, or array in `outputs` order)."""
+        if isinstance(measurement, dict):
+            y = np.array([measurement[name] for name in self.outputs], dtype=float)
+        else:
+            y = np.asarray(measurement, dtype=float)
+        y = y * self.scale
+        if self.state is None:
+            self.state = self.output_to_state @ y
+        else:
+            pred = self.A @ self.state + self.B @ (self.last_command - self.u_bar)
+            self.state = pred + self.gain @ (y - self.C @ pred)
+        return self.state
+
+    def tick(self, measurement, reference) -> np.ndarray:
+        """One control period: estimator update, QP update, solve; returns the commands [m/s^2]."""
+        x = self.update_state(measurement)
+        self.last_command = self.solve(x, reference, self.last_command)
+        return self.last_command
+
+    def command(self, signals: dict) -> dict:
+        """One tick from named signals (outputs and references, e.g. vn, swing_n, vn_sp):
+        {input name: acceleration setpoint [m/s^2]}. The simulator hook and the MAVLink front
+        end both call this."""
+        u = self.tick(signals, [signals[name] for name in self.references])
+        return dict(zip(self.inputs, u.tolist()))
+
+    def _self_test(self, tolerance: float) -> None:
+        for i, case in enumerate(self.document["self_tests"]):
+            self.solver.warm_start(x=np.zeros(self.qp.P.shape[0]), y=np.zeros(self.qp.A.shape[0]))
+            got = self.solve(case["state"], case["reference"], case["previous_input"])
+            want = np.asarray(case["expected_command"])
+            if not np.allclose(got, want, rtol=0.0, atol=tolerance):
+                raise DataError(
+                    f"self-test {i} failed: command {got.tolist()} differs from the expected "
+                    f"{want.tolist()} by more than {tolerance} m/s^2",
+                    self.path,
+                )
+        self.solver.warm_start(x=np.zeros(self.qp.P.shape[0]), y=np.zeros(self.qp.A.shape[0]))
+

@@ -1,0 +1,67 @@
+"""The compiled time loop: controller ticks, held thrust setpoint, RK4 substeps, log rows."""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+from .controller import S_ACC, limit_acceleration, pid_tick
+from .plant import NSTATE, G, derivative, energy
+
+#: columns of the kernel's output rows
+OUT_Q, OUT_QD, OUT_F, OUT_ACC_SP, OUT_ACC, OUT_ENERGY = 0, 7, 14, 17, 20, 23
+NOUT = 24
+
+#: integer configuration layout
+C_RATIO, C_NSUB, C_PID, C_EXTERNAL = range(4)
+#: float configuration layout: log step [s], mass the thrust setpoint assumes [kg], IMU offset (3) [m/s^2]
+F_DT, F_MEST, F_IMU = 0, 1, 2
+
+
+@njit(cache=True)
+def run(x, S, i0, i1, v_sp, wind, v_noise, P, K, active, icfg, fcfg, ext_acc, out):
+    """Advance state x (and controller state S) over log samples i0..i1-1, writing out[i].
+
+    Row i holds the state at sample i and the acceleration setpoint in effect from it.
+    At every `ratio`-th sample the velocity PID ticks (if enabled) on the measured
+    velocity x' + v_noise[i]; with `external` the horizontal a_sp is ext_acc instead.
+    """
+    dt = fcfg[F_DT]
+    h = dt / icfg[C_NSUB]
+    n = x.shape[0]
+    k1, k2, k3, k4, xt = np.empty(n), np.empty(n), np.empty(n), np.empty(n), np.empty(n)
+    W = np.zeros((12, 7))
+    F_sp = np.empty(3)
+    vmeas = np.empty(3)
+    ctrl_dt = dt * icfg[C_RATIO]
+    for i in range(i0, i1):
+        if i % icfg[C_RATIO] == 0:
+            if icfg[C_PID]:
+                for k in range(3):
+                    vmeas[k] = x[7 + k] + v_noise[i, k]
+                pid_tick(vmeas, v_sp[i], S, K, ctrl_dt, not icfg[C_EXTERNAL])
+            if icfg[C_EXTERNAL]:
+                S[S_ACC] = ext_acc[0]
+                S[S_ACC + 1] = ext_acc[1]
+            limit_acceleration(S[S_ACC:S_ACC + 3], K)
+        for k in range(3):
+            F_sp[k] = fcfg[F_MEST] * (S[S_ACC + k] + fcfg[F_IMU + k])
+        F_sp[2] -= fcfg[F_MEST] * G
+        for s in range(icfg[C_NSUB]):
+            derivative(x, F_sp, wind[i], P, active, k1, W)
+            if s == 0:
+                out[i, OUT_Q:OUT_Q + NSTATE] = x
+                out[i, OUT_ACC_SP:OUT_ACC_SP + 3] = S[S_ACC:S_ACC + 3]
+                out[i, OUT_ACC:OUT_ACC + 3] = k1[7:10]
+                out[i, OUT_ENERGY] = energy(x, P)
+            for j in range(n):
+                xt[j] = x[j] + 0.5 * h * k1[j]
+            derivative(xt, F_sp, wind[i], P, active, k2, W)
+            for j in range(n):
+                xt[j] = x[j] + 0.5 * h * k2[j]
+            derivative(xt, F_sp, wind[i], P, active, k3, W)
+            for j in range(n):
+                xt[j] = x[j] + h * k3[j]
+            derivative(xt, F_sp, wind[i], P, active, k4, W)
+            for j in range(n):
+                x[j] += h / 6.0 * (k1[j] + 2.0 * k2[j] + 2.0 * k3[j] + k4[j])

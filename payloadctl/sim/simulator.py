@@ -1,0 +1,329 @@
+"""simulate(): the thesis's plant flown through a velocity-step schedule, logged at 200 Hz."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+import pandas as pd
+
+from .. import __version__
+from ..errors import UsageError
+from ..table import Flight, new_meta
+from . import plant, sensors
+from .controller import NSTATE as NCTRL
+from .controller import S_ACC, S_INT, S_VPREV, VelocityGains
+from .integrate import C_EXTERNAL, C_NSUB, C_PID, C_RATIO, F_DT, F_IMU, F_MEST, NOUT, OUT_ACC, OUT_ACC_SP, OUT_ENERGY, OUT_F, OUT_Q, OUT_QD, run
+from .schedule import Schedule
+
+G = plant.G
+
+
+@dataclass(frozen=True)
+class SimParams:
+    """Physical parameters of the simulated flight (SI units throughout).
+
+    Single pendulum: `mass` [kg] on a massless cable of `length` [m]. Double pendulum:
+    `mass` at `length` below the pivot and `mass2` a further `length2` below it (the
+    thesis's elongated payload). The pivot sits `pivot_offset` [m] below the vehicle's
+    centre of mass along the body z axis.
+    """
+
+    payload: str = "single"  # "single" | "double" | "none"
+    length: float = 1.0  # cable length l (l1) [m]
+    mass: float = 0.2  # payload mass mp (m1) [kg]
+    length2: float = 0.6  # lower link l2 [m] (double)
+    mass2: float = 0.1  # lower mass m2 [kg] (double)
+    vehicle_mass: float = 0.796  # m_q [kg] (Honeybee)
+    axes: str = "n"  # "n": north only (2D); "ne": north and east (3D)
+    pivot_offset: float = 0.0  # pivot below the centre of mass along body z [m]
+    pivot_damping: float = 0.005  # viscous damping at each joint [N m s/rad]
+    wind_mean: float = 0.0  # mean wind speed [m/s]
+    wind_direction_deg: float = 0.0  # direction the wind blows toward, clockwise from north [deg]
+    gust_fraction: float = 0.3  # gust standard deviation / mean wind speed [1]
+    gust_time_s: float = 2.0  # gust correlation time [s]
+    vehicle_drag: float = 0.03  # quadratic drag 0.5 rho Cd A of the vehicle [kg/m]
+    payload_drag: float = 0.002  # quadratic drag of each payload mass [kg/m]
+    thrust_lag_s: float = 0.06  # attitude/thrust first-order time constant [s]
+    max_thrust: float = 28.18  # total thrust at normalised thrust 1 [N] (bare Honeybee hovers at 0.277)
+    sensor_noise_std: float = math.radians(0.3)  # swing-angle sensor noise std [rad]
+    sensor_noise_hz: float = 5.0  # swing-angle noise bandwidth [Hz]
+    velocity_noise_std: float = 0.01  # velocity estimate noise std [m/s]
+    velocity_noise_hz: float = 5.0  # velocity noise bandwidth [Hz]
+    imu_accel_offset: tuple[float, float] = (0.1, -0.05)  # IMU offset biasing a_sp (north, east) [m/s^2]
+    hover_thrust_noise_std: float = 0.002  # hover-thrust estimate noise std [1]
+    hover_thrust_noise_time_s: float = 1.0  # its correlation time [s]
+    velocity_control: bool = True  # False: controller off, a_sp = 0 (free swing tests)
+    gains: VelocityGains = field(default_factory=VelocityGains)
+    initial_swing: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0)  # (a1, b1, a2, b2) [rad]
+    rate_hz: float = 200.0  # log rate [Hz]
+    control_rate_hz: float = 50.0  # velocity PID rate [Hz]
+    substeps: int = 2  # RK4 steps per log sample
+    clock_start_s: float = 10.0  # autopilot clock at the first sample [s]
+    altitude: float = 10.0  # initial height above the origin [m]
+
+    def __post_init__(self):
+        if self.payload not in ("single", "double", "none"):
+            raise UsageError(f"payload must be single, double or none, got {self.payload!r}")
+        if self.axes not in ("n", "ne"):
+            raise UsageError(f"axes must be 'n' or 'ne', got {self.axes!r}")
+        positive = {"vehicle_mass": self.vehicle_mass, "thrust_lag_s": self.thrust_lag_s, "max_thrust": self.max_thrust,
+                    "rate_hz": self.rate_hz, "control_rate_hz": self.control_rate_hz}
+        if self.payload != "none":
+            positive.update(length=self.length, mass=self.mass)
+        if self.payload == "double":
+            positive.update(length2=self.length2, mass2=self.mass2)
+        for name, value in positive.items():
+            if not (value > 0 and math.isfinite(value)):
+                raise UsageError(f"{name.replace('_', '-')} must be positive, got {value}")
+        non_negative = {"pivot_offset": self.pivot_offset, "pivot_damping": self.pivot_damping, "wind_mean": self.wind_mean,
+                        "sensor_noise_std": self.sensor_noise_std, "velocity_noise_std": self.velocity_noise_std,
+                        "vehicle_drag": self.vehicle_drag, "payload_drag": self.payload_drag,
+                        "hover_thrust_noise_std": self.hover_thrust_noise_std, "gust_fraction": self.gust_fraction}
+        for name, value in non_negative.items():
+            if not (value >= 0 and math.isfinite(value)):
+                raise UsageError(f"{name.replace('_', '-')} must be non-negative, got {value}")
+        ratio = self.rate_hz / self.control_rate_hz
+        if abs(ratio - round(ratio)) > 1e-9:
+            raise UsageError("rate_hz must be a whole multiple of control_rate_hz")
+        if self.payload_mass_total * G + self.vehicle_mass * G > 0.9 * self.max_thrust:
+            raise UsageError("vehicle and payload are too heavy to fly (hover thrust above 0.9)")
+
+    @property
+    def masses(self) -> tuple[float, float]:
+        """(m1, m2) [kg] actually hung."""
+        return {"none": (0.0, 0.0), "single": (self.mass, 0.0), "double": (self.mass, self.mass2)}[self.payload]
+
+    @property
+    def payload_mass_total(self) -> float:
+        return sum(self.masses)
+
+    @property
+    def total_mass(self) -> float:
+        return self.vehicle_mass + self.payload_mass_total
+
+    @property
+    def hover_thrust(self) -> float:
+        """True normalised hover thrust (m_q + m_p) g / T_max."""
+        return self.total_mass * G / self.max_thrust
+
+    @property
+    def swing_frequency(self) -> float | None:
+        """Small-angle free-swing frequency of a single pendulum, eq. 4.3 [rad/s]."""
+        if self.payload != "single":
+            return None
+        return math.sqrt(G / self.length * self.total_mass / self.vehicle_mass)
+
+    def to_dict(self) -> dict:
+        d = dataclasses.asdict(self)
+        d["imu_accel_offset"] = list(self.imu_accel_offset)
+        d["initial_swing"] = list(self.initial_swing)
+        return d
+
+
+@dataclass
+class SimResult:
+    """A simulated flight: `log` (canonical columns on the 200 Hz log grid), `truth`
+    (parameters, seed, schedule, and true signals under "signals"), `raw` (extra logged
+    quantities the writers need: positions, vehicle acceleration, joystick angles)."""
+
+    log: dict
+    truth: dict
+    raw: dict
+
+    @property
+    def duration(self) -> float:
+        return float(self.truth["duration_s"])
+
+    def ground_truth(self) -> dict:
+        """What the files carry: everything in truth but the true signals (JSON-able)."""
+        return {k: v for k, v in self.truth.items() if k != "signals"}
+
+    def to_flight(self, ts: float = 0.03, profile: dict | None = None) -> Flight:
+        """The canonical flight table, linearly resampled onto a uniform grid of step ts [s]."""
+        t = self.log["time"]
+        n = int(math.floor((t[-1] - t[0]) / ts + 1e-9)) + 1
+        grid = t[0] + ts * np.arange(n)
+        data = {"time": grid}
+        for name, values in self.log.items():
+            if name != "time":
+                data[name] = np.interp(grid, t, values)
+        meta = new_meta(
+            ts,
+            {"name": "payloadctl simulate", "sha256": None, "format": "simulation"},
+            profile,
+            ground_truth=self.ground_truth(),
+        )
+        meta["history"] = [{"stage": "simulate", "version": __version__, "params": self.truth["params"]}]
+        return Flight(pd.DataFrame(data), meta)
+
+
+def _parameter_vector(p: SimParams) -> np.ndarray:
+    m1, m2 = p.masses
+    P = np.zeros(plant.NPARAM)
+    P[plant.P_MQ], P[plant.P_M1], P[plant.P_M2] = p.vehicle_mass, m1, m2
+    P[plant.P_L1], P[plant.P_L2], P[plant.P_H] = p.length, p.length2, p.pivot_offset
+    P[plant.P_C], P[plant.P_KQ], P[plant.P_KP], P[plant.P_TAU] = p.pivot_damping, p.vehicle_drag, p.payload_drag, p.thrust_lag_s
+    return P
+
+
+def _active(p: SimParams) -> np.ndarray:
+    east = p.axes == "ne"
+    single = p.payload != "none"
+    double = p.payload == "double"
+    return np.array([True, east, True, single, single and east, double, double and east])
+
+
+def simulate(params: SimParams, schedule: Schedule, duration: float = 600.0, seed: int = 0, controller=None) -> SimResult:
+    """Fly `schedule` for `duration` s. With `controller` (attribute ts [s], method
+    command(t, signals) -> (an_sp, ae_sp)), its output, held between calls every ts seconds,
+    replaces the velocity PID's horizontal acceleration setpoint; `t` is the autopilot clock
+    [s] and `signals` the measured {vn, ve, vd, swing_n, swing_e, vn_sp, ve_sp} at that instant."""
+    if not (duration > 0 and math.isfinite(duration)):
+        raise UsageError(f"duration must be positive, got {duration}")
+    p = params
+    dt = 1.0 / p.rate_hz
+    n = int(round(duration * p.rate_hz)) + 1
+    t_rel = dt * np.arange(n)
+    east = p.axes == "ne"
+    # exogenous inputs, each from its own stream so that switching one off leaves the others
+    streams = {k: np.random.default_rng([seed, i]) for i, k in enumerate(("wind", "velocity", "sensor", "hover"))}
+    wind = sensors.wind_series(streams["wind"], n, dt, p.wind_mean, p.wind_direction_deg,
+                               p.gust_fraction * p.wind_mean, p.gust_time_s, p.axes)
+    v_noise = sensors.band_limited_noise(streams["velocity"], n, p.velocity_noise_std, p.velocity_noise_hz, dt, 3)
+    if not east:
+        v_noise[:, 1] = 0.0
+    vn_sp, ve_sp = schedule.sample(t_rel)
+    if not east:
+        ve_sp = np.zeros(n)
+    v_sp = np.ascontiguousarray(np.stack([vn_sp, ve_sp, np.zeros(n)], axis=1))
+    imu = np.array([p.imu_accel_offset[0], p.imu_accel_offset[1] if east else 0.0, 0.0])
+
+    P, active, K = _parameter_vector(p), _active(p), p.gains.vector()
+    m_est = p.total_mass
+    x = np.zeros(plant.NSTATE)
+    x[2] = -p.altitude
+    x[3:7] = np.asarray(p.initial_swing, float) * active[3:7]
+    S = np.zeros(NCTRL)
+    S[S_VPREV:S_VPREV + 3] = np.nan
+    if p.velocity_control:  # start trimmed: integrator holds the steady offset against IMU bias and mean wind drag
+        w0 = wind[0]
+        drag = (p.vehicle_drag + p.payload_drag * bool(p.payload_mass_total)) * np.linalg.norm(w0) * w0
+        S[S_INT:S_INT + 3] = -imu - drag / m_est
+        S[S_INT + 2] = 0.0
+        S[S_ACC:S_ACC + 3] = S[S_INT:S_INT + 3]
+    x[14:17] = m_est * (S[S_ACC:S_ACC + 3] + imu - np.array([0.0, 0.0, G]))
+    ratio = int(round(p.rate_hz / p.control_rate_hz))
+    icfg = np.array([ratio, p.substeps, int(p.velocity_control), int(controller is not None)], dtype=np.int64)
+    fcfg = np.array([dt, m_est, *imu])
+    out = np.zeros((n, NOUT))
+    ext = np.zeros(2)
+    if controller is None:
+        run(x, S, 0, n, v_sp, wind, v_noise, P, K, active, icfg, fcfg, ext, out)
+    else:
+        _run_external(controller, x, S, n, dt, v_sp, wind, v_noise, P, K, active, icfg, fcfg, out, p, streams, seed)
+
+    return _assemble(p, schedule, duration, seed, t_rel, out, wind, v_noise, v_sp, imu, m_est, controller)
+
+
+def _run_external(controller, x, S, n, dt, v_sp, wind, v_noise, P, K, active, icfg, fcfg, out, p, streams, seed):
+    ts = float(controller.ts)
+    if not (ts > 0):
+        raise UsageError(f"controller.ts must be positive, got {ts}")
+    # the sensor noise of the swing angle, drawn exactly as _assemble will draw it
+    noise = _sensor_noise(p, seed, n, dt)
+    ext = np.zeros(2)
+    i, tick = 0, 0
+    while i < n:
+        nxt = min(n, int(round((tick + 1) * ts / dt)))
+        nxt = max(nxt, i + 1)
+        a, b = x[3], x[4]
+        d = sensors.cable_direction(np.array([a]), np.array([b]))[0]
+        signals = {
+            "vn": x[7] + v_noise[i, 0], "ve": x[8] + v_noise[i, 1], "vd": x[9] + v_noise[i, 2],
+            "swing_n": math.atan2(d[0], d[2]) + noise[i, 0], "swing_e": math.atan2(d[1], d[2]) + noise[i, 1],
+            "vn_sp": v_sp[i, 0], "ve_sp": v_sp[i, 1],
+        }
+        an, ae = controller.command(p.clock_start_s + i * dt, signals)
+        ext[0], ext[1] = float(an), float(ae) if p.axes == "ne" else 0.0
+        run(x, S, i, nxt, v_sp, wind, v_noise, P, K, active, icfg, fcfg, ext, out)
+        i, tick = nxt, tick + 1
+
+
+def _sensor_noise(p: SimParams, seed: int, n: int, dt: float) -> np.ndarray:
+    return sensors.band_limited_noise(np.random.default_rng([seed, 2]), n, p.sensor_noise_std, p.sensor_noise_hz, dt, 2)
+
+
+def _hover_thrust_series(p: SimParams, seed: int, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Logged hover-thrust estimate: converges from the bare-vehicle value (tau 1 s, valid
+    after 3 s) to the true hover thrust, plus band-limited noise."""
+    dt = t[1] - t[0]
+    ht0 = p.vehicle_mass * G / p.max_thrust
+    noise = sensors.band_limited_noise(np.random.default_rng([seed, 3]), len(t), p.hover_thrust_noise_std,
+                                       1.0 / (2 * np.pi * p.hover_thrust_noise_time_s), dt)[:, 0]
+    est = p.hover_thrust + (ht0 - p.hover_thrust) * np.exp(-t / 1.0) + noise
+    return est, (t >= 3.0).astype(float)
+
+
+def _assemble(p, schedule, duration, seed, t_rel, out, wind, v_noise, v_sp, imu, m_est, controller) -> SimResult:
+    n = len(t_rel)
+    dt = t_rel[1] - t_rel[0]
+    q, qd, F = out[:, OUT_Q:OUT_Q + 7], out[:, OUT_QD:OUT_QD + 7], out[:, OUT_F:OUT_F + 3]
+    acc_sp = out[:, OUT_ACC_SP:OUT_ACC_SP + 3]
+    # true attitude from the lagged thrust; the estimate is off by the IMU offset's tilt
+    R_true = sensors.tilt_rotation(F)
+    R_est = sensors.tilt_rotation(F - m_est * imu)
+    quat = sensors.quaternion(R_est)
+    d1 = sensors.cable_direction(q[:, 3], q[:, 4])
+    swing_n_true = np.arctan2(d1[:, 0], d1[:, 2])
+    swing_e_true = np.arctan2(d1[:, 1], d1[:, 2])
+    joy_y, joy_x = sensors.joystick_angles(R_true, d1)
+    noise = _sensor_noise(p, seed, n, dt)
+    if p.payload != "none":
+        joy_y, joy_x = joy_y + noise[:, 0], joy_x + noise[:, 1]
+    else:  # the gimbal hangs slack: noise about its rest position
+        joy_y, joy_x = noise[:, 0], noise[:, 1]
+    swing_n, swing_e = sensors.compose_swing(R_est, joy_y, joy_x)
+    hover, valid = _hover_thrust_series(p, seed, t_rel)
+    time = p.clock_start_s + t_rel
+    v_meas = qd[:, 0:3] + v_noise
+    log = {
+        "time": time,
+        "vn": v_meas[:, 0], "ve": v_meas[:, 1], "vd": v_meas[:, 2],
+        "vn_sp": v_sp[:, 0], "ve_sp": v_sp[:, 1], "vd_sp": v_sp[:, 2],
+        "an_sp": acc_sp[:, 0], "ae_sp": acc_sp[:, 1], "ad_sp": acc_sp[:, 2],
+        "swing_n": swing_n, "swing_e": swing_e,
+        "hover_thrust": hover,
+        "qw": quat[:, 0], "qx": quat[:, 1], "qy": quat[:, 2], "qz": quat[:, 3],
+    }
+    raw = {
+        "position": q[:, 0:3].copy(),
+        "acceleration": out[:, OUT_ACC:OUT_ACC + 3].copy(),
+        "joystick_about_y": joy_y, "joystick_about_x": joy_x,
+        "hover_thrust_valid": valid,
+        "thrust_sp_normalised": (acc_sp + imu - np.array([0.0, 0.0, G])) * (p.hover_thrust / G),
+    }
+    m1, m2 = p.masses
+    truth = {
+        "generator": f"payloadctl {__version__} simulate",
+        "seed": int(seed),
+        "duration_s": float(duration),
+        "params": p.to_dict(),
+        "schedule": schedule.to_dict(),
+        "payload_mass_kg": p.payload_mass_total,
+        "vehicle_mass_kg": p.vehicle_mass,
+        "cable_length_m": p.length if p.payload != "none" else None,
+        "hover_thrust_true": p.hover_thrust,
+        "hover_thrust_noload": p.vehicle_mass * G / p.max_thrust,
+        "swing_frequency_rad_s": p.swing_frequency,
+        "swing_damping_rate_per_s": (p.pivot_damping / (m1 * p.length ** 2)) if p.payload == "single" else None,
+        "external_controller": controller is not None,
+        "clock_start_s": p.clock_start_s,
+        "signals": {
+            "time": time, "position": q[:, 0:3], "velocity": qd[:, 0:3], "swing_n": swing_n_true, "swing_e": swing_e_true,
+            "angles": q[:, 3:7], "angle_rates": qd[:, 3:7], "thrust": F, "wind": wind, "energy": out[:, OUT_ENERGY],
+        },
+    }
+    return SimResult(log=log, truth=truth, raw=raw)

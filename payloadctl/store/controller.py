@@ -1,0 +1,173 @@
+"""Controller files (`controller.json`), schema `payloadctl.controller` v1 (docs/formats.md).
+
+Light on purpose: json, hashlib and numpy only, so the onboard runner can load it. The
+checksum is the sha256 of the canonical JSON of every key but `checksum`; a file must also be
+byte-identical to its canonical form, so any changed byte is refused.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import DataError
+from .atomic import dumps_json, write_bytes
+
+SCHEMA = "payloadctl.controller"
+SCHEMA_VERSION = 1
+
+#: limits no controller file may exceed, whatever it asks for
+HARD_LIMITS = {
+    "accel_abs_max": 15.0,  # m/s^2
+    "rate_limit_max": 500.0,  # m/s^3
+    "swing_limit_max": math.radians(60.0),  # rad
+    "ts_min": 0.002,  # s
+    "ts_max": 0.5,  # s
+    "horizon_max": 400,
+    "states_max": 2000,
+}
+
+REQUIRED = ("schema", "schema_version", "ts", "signals", "u_bar", "model", "roles", "terminal_cost",
+            "estimator", "horizon", "weights", "bounds", "solver", "provenance", "self_tests", "checksum")
+
+
+def checksum(document: dict) -> str:
+    """sha256 (hex) of the canonical JSON of `document` without its `checksum` key."""
+    body = {k: v for k, v in document.items() if k != "checksum"}
+    return hashlib.sha256(dumps_json(body).encode()).hexdigest()
+
+
+def seal(document: dict) -> dict:
+    """`document` with schema, version and a fresh checksum."""
+    doc = {k: v for k, v in document.items() if k != "checksum"}
+    doc["schema"], doc["schema_version"] = SCHEMA, SCHEMA_VERSION
+    doc["checksum"] = {"algorithm": "sha256", "value": checksum(doc)}
+    return doc
+
+
+def write_controller(path, document: dict) -> dict:
+    """Seal and write atomically; returns the sealed document."""
+    doc = seal(document)
+    write_bytes(path, dumps_json(doc).encode())
+    return doc
+
+
+def read_controller(path) -> dict:
+    """Read and validate a controller file (format, version, checksum, shapes, finite values, limits)."""
+    path = Path(path)
+    try:
+        raw = path.read_bytes()
+    except (FileNotFoundError, IsADirectoryError):
+        raise DataError("controller file not found", str(path)) from None
+    try:
+        doc = json.loads(raw)
+    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise DataError(f"not a controller file (JSON does not parse: {exc})", str(path)) from None
+    try:
+        validate(doc)
+        if dumps_json(doc).encode() != raw:
+            raise DataError("file differs from its canonical form (edited by hand?)")
+    except DataError as exc:
+        raise DataError(exc.message, str(path)) from None
+    return doc
+
+
+def _array(doc: dict, key: str, shape: tuple, where: dict | None = None) -> np.ndarray:
+    where = doc if where is None else where
+    try:
+        value = np.asarray(where[key], dtype=float)
+    except (KeyError, TypeError, ValueError):
+        raise DataError(f"controller key {key} is missing or not numeric") from None
+    if value.shape != shape:
+        raise DataError(f"controller key {key} has shape {value.shape}, expected {shape}")
+    if not np.all(np.isfinite(value)):
+        raise DataError(f"controller key {key} holds non-finite values")
+    return value
+
+
+def validate(doc) -> None:
+    """Raise DataError (no path) naming the first problem of a parsed controller document."""
+    if not isinstance(doc, dict) or doc.get("schema") != SCHEMA:
+        raise DataError(f"not a controller file (schema {doc.get('schema') if isinstance(doc, dict) else None!r})")
+    if doc.get("schema_version") != SCHEMA_VERSION:
+        raise DataError(f"controller file version {doc.get('schema_version')!r} is not supported "
+                        f"(this payloadctl reads version {SCHEMA_VERSION})")
+    missing = [k for k in REQUIRED if k not in doc]
+    if missing:
+        raise DataError(f"controller file lacks {', '.join(missing)}")
+    ck = doc["checksum"]
+    if not isinstance(ck, dict) or ck.get("algorithm") != "sha256" or ck.get("value") != checksum(doc):
+        raise DataError("checksum mismatch: the controller file is corrupt or was edited")
+    lim = HARD_LIMITS
+    ts, N = doc["ts"], doc["horizon"]
+    if not isinstance(ts, (int, float)) or not lim["ts_min"] <= ts <= lim["ts_max"]:
+        raise DataError(f"sample time ts = {ts!r} s is outside [{lim['ts_min']}, {lim['ts_max']}] s")
+    if not isinstance(N, int) or not 1 <= N <= lim["horizon_max"]:
+        raise DataError(f"horizon {N!r} is outside 1..{lim['horizon_max']}")
+    outputs, inputs = doc["signals"].get("outputs", []), doc["signals"].get("inputs", [])
+    ny, nu = len(outputs), len(inputs)
+    if ny < 1 or nu < 1:
+        raise DataError("controller file names no outputs or no inputs")
+    model = doc["model"]
+    if model.get("layout") == "delay":
+        q = model.get("delays")
+        if not isinstance(q, int) or q < 1:
+            raise DataError(f"model delays {q!r} is not a positive integer")
+        n = ny * q
+        _array(model, "A_top", (ny, n), model)
+        _array(model, "B_top", (ny, nu), model)
+    elif model.get("layout") == "state":
+        A = np.asarray(model.get("A", []), dtype=float)
+        n = A.shape[0] if A.ndim == 2 else -1
+        if n < 1:
+            raise DataError("model A is not a square matrix")
+        _array(model, "A", (n, n), model)
+        _array(model, "B", (n, nu), model)
+        _array(model, "C", (ny, n), model)
+        _array(model, "output_to_state", (n, ny), model)
+    else:
+        raise DataError(f"model layout {model.get('layout')!r} is not 'delay' or 'state'")
+    if n > lim["states_max"]:
+        raise DataError(f"model has {n} states, more than {lim['states_max']}")
+    _array(doc, "u_bar", (nu,))
+    _array(doc, "terminal_cost", (n, n))
+    _array(doc["estimator"], "gain", (n, ny), doc["estimator"])
+    roles = doc["roles"]
+    iv, isw = roles.get("velocity_outputs", []), roles.get("swing_outputs", [])
+    if len(iv) != nu or any(not isinstance(i, int) or not 0 <= i < ny for i in iv + isw):
+        raise DataError("roles name outputs that do not exist (one velocity output per input)")
+    w, b = doc["weights"], doc["bounds"]
+    for key in ("velocity", "swing", "input", "input_rate", "slack_quadratic", "slack_linear"):
+        value = w.get(key)
+        if not isinstance(value, (int, float)) or not math.isfinite(value) or value < 0:
+            raise DataError(f"weight {key} = {value!r} is not a finite non-negative number")
+    if w["input"] + w["input_rate"] <= 0:
+        raise DataError("weights input and input_rate are both zero (the QP would not be strictly convex)")
+    lo, hi, rate = b.get("accel_min"), b.get("accel_max"), b.get("rate_limit")
+    amax = lim["accel_abs_max"]
+    if not all(isinstance(v, (int, float)) for v in (lo, hi, rate)) or not -amax <= lo < hi <= amax:
+        raise DataError(f"acceleration bounds [{lo!r}, {hi!r}] m/s^2 are not within the hard limit +-{amax} m/s^2")
+    if not 0 < rate <= lim["rate_limit_max"]:
+        raise DataError(f"rate limit {rate!r} m/s^3 is outside (0, {lim['rate_limit_max']}]")
+    smax = b.get("swing_limit")
+    if smax is not None and (not isinstance(smax, (int, float)) or not 0 < smax <= lim["swing_limit_max"]):
+        raise DataError(f"swing limit {smax!r} rad is outside (0, {lim['swing_limit_max']:.4f}]")
+    u_bar = np.asarray(doc["u_bar"])
+    if np.any(u_bar <= lo) or np.any(u_bar >= hi):
+        raise DataError("input offset u_bar lies outside the acceleration bounds")
+    tests = doc["self_tests"]
+    if not isinstance(tests, list) or not tests:
+        raise DataError("controller file has no self-test cases")
+    nv = len(iv)
+    for i, case in enumerate(tests):
+        try:
+            _array(case, "state", (n,), case)
+            _array(case, "reference", (nv,), case)
+            _array(case, "previous_input", (nu,), case)
+            _array(case, "expected_command", (nu,), case)
+        except DataError as exc:
+            raise DataError(f"self-test {i}: {exc.message}") from None

@@ -1,0 +1,160 @@
+"""Identified-model files: canonical JSON, schema `payloadctl.model` v1 (docs/formats.md)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ..errors import DataError
+from ..models.identified import METHODS, IdentifiedModel
+from ..table import UNITS
+from .atomic import dumps_json, read_json, write_bytes
+
+SCHEMA = "payloadctl.model"
+SCHEMA_VERSION = 1
+
+
+def _matrix(a: np.ndarray) -> list:
+    return np.asarray(a, dtype=np.float64).tolist()
+
+
+def model_document(model: IdentifiedModel) -> dict:
+    """The JSON document of `model` (plain lists of floats: written back, they read bit-identical)."""
+    return {
+        "schema": SCHEMA,
+        "schema_version": SCHEMA_VERSION,
+        "method": model.method,
+        "delays": int(model.delays),
+        "rank": int(model.rank),
+        "ts": float(model.ts),
+        "outputs": [{"name": o, "unit": UNITS.get(o, "")} for o in model.outputs],
+        "inputs": [{"name": i, "unit": UNITS.get(i, "")} for i in model.inputs],
+        "u_bar": _matrix(model.u_bar),
+        "state": "x_k = [y_k; y_{k-1}; ...; y_{k-q+1}]; x_{k+1} = A x_k + B (u_k - u_bar); y_k = first len(outputs) entries",
+        "A": _matrix(model.A),
+        "B": _matrix(model.B),
+        "matrices": {k: _matrix(v) for k, v in sorted(model.matrices.items())},
+        "singular_values": _matrix(model.singular_values),
+        "eigenvalue_magnitudes": _matrix(model.eigenvalue_magnitudes),
+        "windows": model.windows,
+        "options": model.options,
+        "provenance": model.provenance,
+    }
+
+
+def model_bytes(model: IdentifiedModel) -> bytes:
+    return dumps_json(model_document(model)).encode()
+
+
+def write_model(path, model: IdentifiedModel) -> None:
+    """Write `model` atomically; the same model gives the same bytes."""
+    write_bytes(path, model_bytes(model))
+
+
+def _array(doc: dict, key: str, shape: tuple, path: str) -> np.ndarray:
+    try:
+        a = np.array(doc[key], dtype=np.float64)
+    except KeyError:
+        raise DataError(f"model file lacks {key!r}", path) from None
+    except (TypeError, ValueError):
+        raise DataError(f"model entry {key!r} is not a numeric array", path) from None
+    if a.shape != shape:
+        raise DataError(f"model entry {key!r} has shape {a.shape}, expected {shape}", path)
+    if not np.all(np.isfinite(a)):
+        raise DataError(f"model entry {key!r} holds non-finite values", path)
+    return a
+
+
+def read_model(path) -> IdentifiedModel:
+    """Read and validate a model file (schema, version, shapes, finiteness)."""
+    path = str(path)
+    doc = read_json(path)
+    if doc.get("schema") != SCHEMA:
+        raise DataError(f"not a payloadctl model file (schema {doc.get('schema')!r})", path)
+    if doc.get("schema_version") != SCHEMA_VERSION:
+        raise DataError(
+            f"model schema version {doc.get('schema_version')} is not supported (this payloadctl reads version {SCHEMA_VERSION})",
+            path,
+        )
+    try:
+        method, delays, rank, ts = doc["method"], doc["delays"], doc["rank"], doc["ts"]
+        outputs = [o["name"] for o in doc["outputs"]]
+        inputs = [i["name"] for i in doc["inputs"]]
+        windows, provenance, options = doc["windows"], doc["provenance"], doc.get("options", {})
+        matrices_doc = doc["matrices"]
+    except (KeyError, TypeError) as exc:
+        raise DataError(f"model file lacks or garbles {exc}", path) from None
+    if method not in METHODS:
+        raise DataError(f"unknown model method {method!r}", path)
+    if not (isinstance(delays, int) and delays >= 1 and isinstance(rank, int) and rank >= 1):
+        raise DataError("model delays and rank must be positive integers", path)
+    if not (isinstance(ts, (int, float)) and ts > 0):
+        raise DataError("model ts must be a positive number of seconds", path)
+    if not outputs or not inputs:
+        raise DataError("model has no outputs or no inputs", path)
+    ny, nu, n = len(outputs), len(inputs), len(outputs) * delays
+    a = _array(doc, "A", (n, n), path)
+    b = _array(doc, "B", (n, nu), path)
+    u_bar = _array(doc, "u_bar", (nu,), path)
+    sv = np.array(doc.get("singular_values", []), dtype=np.float64)
+    shapes = {"A": (ny, ny), "A_d": (ny, n - ny), "B": (ny, nu), "A_tilde": (n, n), "B_tilde": (n, nu)}
+    matrices = {k: _array(matrices_doc, k, shapes.get(k, np.shape(v)), path) for k, v in matrices_doc.items()}
+    for key in ("test", "train", "normalisation", "input_offset"):
+        if key not in windows:
+            raise DataError(f"model windows lack {key!r}", path)
+    return IdentifiedModel(method=method, delays=delays, rank=rank, ts=float(ts), outputs=outputs, inputs=inputs,
+                           u_bar=u_bar, A=a, B=b, singular_values=sv, windows=windows,
+                           provenance=provenance, matrices=matrices, options=options)
+
+
+PREDICTION_SCHEMA = "payloadctl.prediction"
+PREDICTION_VERSION = 1
+
+
+def write_prediction(path, prediction, time: np.ndarray, meta: dict) -> None:
+    """Rollouts as Parquet, one row per run and step: run, step, sample, time [s], then per output
+    `<name>` (measured) and `<name>_predicted`; `meta` (model, table, scores) as JSON under `payloadctl`."""
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    from .atomic import atomic_path
+
+    runs, horizon, _ = prediction.predicted.shape
+    samples = (prediction.starts[:, None] + np.arange(horizon)[None, :]).reshape(-1)
+    columns = {
+        "run": pa.array(np.repeat(np.arange(runs, dtype=np.int32), horizon)),
+        "step": pa.array(np.tile(np.arange(horizon, dtype=np.int32), runs)),
+        "sample": pa.array(samples.astype(np.int64)),
+        "time": pa.array(np.asarray(time, dtype=np.float64)[samples]),
+    }
+    units = {"run": "", "step": "", "sample": "", "time": "s"}
+    for j, name in enumerate(prediction.outputs):
+        columns[name] = pa.array(np.ascontiguousarray(prediction.measured[:, :, j].reshape(-1)))
+        columns[f"{name}_predicted"] = pa.array(np.ascontiguousarray(prediction.predicted[:, :, j].reshape(-1)))
+        units[name] = units[f"{name}_predicted"] = UNITS.get(name, "")
+    doc = {"schema": PREDICTION_SCHEMA, "schema_version": PREDICTION_VERSION, "units": units, **meta}
+    fields = [pa.field(k, v.type, metadata={b"unit": units[k].encode()}) for k, v in columns.items()]
+    schema = pa.schema(fields, metadata={b"payloadctl": dumps_json(doc).encode()})
+    table = pa.Table.from_arrays(list(columns.values()), schema=schema)
+    with atomic_path(path) as tmp:
+        pq.write_table(table, tmp, compression="zstd", write_statistics=False)
+
+
+def read_prediction(path):
+    """(DataFrame of the rollouts, metadata dict) of a prediction file."""
+    import json
+
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    path = str(path)
+    try:
+        table = pq.read_table(path)
+    except (FileNotFoundError, pa.ArrowInvalid, OSError) as exc:
+        raise DataError(f"not a prediction file ({str(exc).splitlines()[0]})", path) from None
+    raw = (table.schema.metadata or {}).get(b"payloadctl")
+    meta = json.loads(raw) if raw else {}
+    if meta.get("schema") != PREDICTION_SCHEMA:
+        raise DataError(f"not a prediction file (schema {meta.get('schema')!r})", path)
+    if meta.get("schema_version") != PREDICTION_VERSION:
+        raise DataError(f"prediction schema version {meta.get('schema_version')} is not supported", path)
+    return table.to_pandas(), meta

@@ -1,0 +1,162 @@
+"""Payload mass from the extra hover thrust (thesis sec. 4.3.1), by recursive least squares.
+
+With thrust T(u) of the normalised hover thrust u (linear, or PX4's THR_MDL_FAC curve
+T = (1 - f) u + f u^2), every hover sample gives a mass observation
+
+    y_k = m_q * (T(u_k) / T(u_ref) - 1)                                     [kg]
+
+with u_ref the bare vehicle's hover thrust. RLS with forgetting factor `forgetting` fits
+y_k = phi_k^T theta, phi_k = [1] (plain), or [1, t_k - t_0] with `sag="trend"`: the battery
+sags during a flight, so the hover thrust creeps up; the trend term absorbs that drift and
+the intercept is the mass at take-off, compared with the reference's take-off hover thrust.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..errors import DataError
+
+SAG_MODELS = ("none", "trend")
+
+
+def thrust(u: np.ndarray, thr_mdl_fac: float = 0.0) -> np.ndarray:
+    """Relative static thrust of normalised command u: PX4's model (1 - f) u + f u^2 (f = 0: linear)."""
+    return (1.0 - thr_mdl_fac) * u + thr_mdl_fac * u * u
+
+
+@dataclass
+class HoverSamples:
+    """The hover-thrust samples an estimate uses: time [s], hover thrust [1], and how many were dropped."""
+
+    time: np.ndarray
+    hover_thrust: np.ndarray
+    total: int
+    dropped_invalid: int
+    dropped_settling: int
+    dropped_manoeuvre: int
+
+
+def hover_samples(time, hover_thrust, accel_sp=None, settle_s: float = 10.0, max_accel: float = 1.0) -> HoverSamples:
+    """Valid (finite, positive) samples, `settle_s` [s] after the first valid one (PX4's estimator
+    converging), and, when `accel_sp` (samples, 3) [m/s^2] is given, only where the acceleration
+    setpoint's norm is below `max_accel` (hover, not manoeuvring)."""
+    time = np.asarray(time, float)
+    u = np.asarray(hover_thrust, float)
+    valid = np.isfinite(u) & (u > 0) & (u < 1)
+    if not valid.any():
+        raise DataError("the table has no valid hover_thrust samples")
+    settled = valid & (time >= time[valid][0] + settle_s)
+    keep = settled
+    if accel_sp is not None:
+        a = np.asarray(accel_sp, float)
+        calm = np.all(np.isfinite(a), axis=1) & (np.linalg.norm(np.nan_to_num(a), axis=1) < max_accel)
+        keep = settled & calm
+    if keep.sum() < 10:
+        raise DataError(
+            f"only {int(keep.sum())} hover samples left after dropping invalid, the first {settle_s:g} s "
+            f"and manoeuvres (|a_sp| >= {max_accel:g} m/s^2); need at least 10"
+        )
+    return HoverSamples(time[keep], u[keep], len(u), int((~valid).sum()),
+                        int((valid & ~settled).sum()), int((settled & ~keep).sum()))
+
+
+def reference_hover_thrust(samples: HoverSamples, sag: str = "none") -> float:
+    """The bare vehicle's hover thrust from a no-load flight: median, or the take-off value of a linear trend."""
+    if sag == "trend":
+        basis = np.stack([np.ones_like(samples.time), samples.time - samples.time[0]], 1)
+        coef, *_ = np.linalg.lstsq(basis, samples.hover_thrust, rcond=None)
+        return float(coef[0])
+    return float(np.median(samples.hover_thrust))
+
+
+def rls(phi: np.ndarray, y: np.ndarray, forgetting: float = 1.0, p0: float = 1e6):
+    """Recursive least squares with exponential forgetting (0 < forgetting <= 1).
+
+    Returns theta history (samples, params) and the final covariance factor P (params, params)
+    (the parameter covariance is sigma^2 * P)."""
+    n, k = phi.shape
+    theta = np.zeros(k)
+    P = np.eye(k) * p0
+    history = np.empty((n, k))
+    for i in range(n):
+        f = phi[i]
+        Pf = P @ f
+        gain = Pf / (forgetting + f @ Pf)
+        theta = theta + gain * (y[i] - f @ theta)
+        P = (P - np.outer(gain, Pf)) / forgetting
+        history[i] = theta
+    return history, P
+
+
+@dataclass
+class MassEstimate:
+    payload_mass_kg: float
+    std_kg: float
+    vehicle_mass_kg: float
+    hover_thrust_ref: float
+    thr_mdl_fac: float
+    sag: str
+    forgetting: float
+    samples_used: int
+    samples_total: int
+    sag_rate_kg_per_s: float | None
+    median_ratio_kg: float
+    #: convergence: time [s] and payload-mass estimate [kg] after each sample
+    time: np.ndarray
+    history_kg: np.ndarray
+
+
+def estimate_payload_mass(samples: HoverSamples, vehicle_mass_kg: float, hover_thrust_ref: float,
+                          thr_mdl_fac: float = 0.0, sag: str = "none", forgetting: float = 1.0) -> MassEstimate:
+    """Payload mass [kg] by RLS on the per-sample mass observations (module docstring)."""
+    if sag not in SAG_MODELS:
+        raise DataError(f"unknown sag model {sag!r} (choose from {', '.join(SAG_MODELS)})")
+    if not 0 < forgetting <= 1:
+        raise DataError(f"forgetting factor must be in (0, 1], got {forgetting}")
+    if not 0 < hover_thrust_ref < 1:
+        raise DataError(f"reference hover thrust must be between 0 and 1, got {hover_thrust_ref}")
+    ref = thrust(np.asarray(hover_thrust_ref), thr_mdl_fac)
+    y = vehicle_mass_kg * (thrust(samples.hover_thrust, thr_mdl_fac) / ref - 1.0)
+    t = samples.time - samples.time[0]
+    phi = np.ones((len(y), 1)) if sag == "none" else np.stack([np.ones_like(t), t], 1)
+    history, P = rls(phi, y, forgetting)
+    theta = history[-1]
+    resid = y - phi @ theta
+    # samples are strongly correlated (PX4's estimator is a filter): inflate by the lag-1 autocorrelation
+    r = resid - resid.mean()
+    rho = float(np.clip(np.dot(r[1:], r[:-1]) / max(np.dot(r, r), 1e-300), 0.0, 0.999))
+    dof = max(len(y) - phi.shape[1], 1)
+    sigma2 = float(np.dot(resid, resid) / dof)
+    std = float(np.sqrt(sigma2 * P[0, 0] * (1 + rho) / (1 - rho)))
+    return MassEstimate(
+        payload_mass_kg=float(theta[0]), std_kg=std, vehicle_mass_kg=float(vehicle_mass_kg),
+        hover_thrust_ref=float(hover_thrust_ref), thr_mdl_fac=float(thr_mdl_fac), sag=sag,
+        forgetting=float(forgetting), samples_used=len(y), samples_total=samples.total,
+        sag_rate_kg_per_s=None if sag == "none" else float(theta[1]),
+        median_ratio_kg=float(vehicle_mass_kg * (np.median(samples.hover_thrust) / hover_thrust_ref - 1.0)),
+        time=samples.time, history_kg=history[:, 0],
+    )
+
+
+def calibrate_thrust_curve(samples: HoverSamples, vehicle_mass_kg: float, hover_thrust_ref: float,
+                           known_payload_kg: float, sag: str = "none", forgetting: float = 1.0) -> float:
+    """The thrust-curve factor f in [0, 1] for which a flight with a known payload [kg] is estimated
+    exactly (bisection: the estimate grows with f when the payload raises the hover thrust)."""
+    def error(f):
+        return estimate_payload_mass(samples, vehicle_mass_kg, hover_thrust_ref, f, sag, forgetting).payload_mass_kg - known_payload_kg
+    lo, hi = 0.0, 1.0
+    e_lo, e_hi = error(lo), error(hi)
+    if e_lo * e_hi > 0:
+        raise DataError(f"no thrust-curve factor in [0, 1] explains a {known_payload_kg:g} kg payload "
+                        f"(estimates {e_lo + known_payload_kg:.3f} to {e_hi + known_payload_kg:.3f} kg)")
+    for _ in range(60):
+        mid = 0.5 * (lo + hi)
+        e_mid = error(mid)
+        if e_mid * e_lo > 0:
+            lo, e_lo = mid, e_mid
+        else:
+            hi = mid
+    return 0.5 * (lo + hi)

@@ -1,0 +1,96 @@
+"""estimate-mass: RLS on the hover thrust, thrust curves, simulated flights with known payloads."""
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from conftest import EXAMPLES
+from payloadctl.errors import DataError
+from payloadctl.sim import SimParams, random_step_schedule, simulate
+from payloadctl.store.estimates import read_mass_estimate
+from payloadctl.store.flight import write_flight
+from payloadctl.table import Flight, new_meta
+from payloadctl.whitebox import mass as wm
+
+PROFILE = EXAMPLES / "honeybee.toml"
+
+
+def test_rls_without_forgetting_is_batch_least_squares_and_forgetting_tracks():
+    rng = np.random.default_rng(0)
+    t = np.arange(500) * 0.1
+    phi = np.stack([np.ones_like(t), t], 1)
+    y = 0.2 + 0.001 * t + rng.normal(0, 0.01, len(t))
+    history, P = wm.rls(phi, y)
+    batch, *_ = np.linalg.lstsq(phi, y, rcond=None)
+    np.testing.assert_allclose(history[-1], batch, rtol=1e-6, atol=1e-9)
+    np.testing.assert_allclose(P, np.linalg.inv(phi.T @ phi), rtol=1e-4)
+    jump = np.where(np.arange(500) < 250, 0.1, 0.3)
+    tracked, _ = wm.rls(np.ones((500, 1)), jump, forgetting=0.95)
+    assert tracked[-1, 0] == pytest.approx(0.3, abs=1e-6)
+
+
+@pytest.mark.parametrize("fac", [0.0, 0.5])
+def test_thrust_curve_recovers_mass_exactly(fac):
+    M, mp = 0.796, 0.25
+    # hover thrust u solves (1-f) u + f u^2 = k (M + mp) g with the bare vehicle at u0
+    u0 = 0.28
+    target = wm.thrust(np.asarray(u0), fac) * (M + mp) / M
+    u = u0 * (M + mp) / M if fac == 0 else (-(1 - fac) + np.sqrt((1 - fac) ** 2 + 4 * fac * target)) / (2 * fac)
+    t = np.arange(0, 60, 0.03)
+    samples = wm.hover_samples(t, np.full_like(t, u), settle_s=0)
+    est = wm.estimate_payload_mass(samples, M, u0, fac)
+    assert est.payload_mass_kg == pytest.approx(mp, rel=1e-9)
+    assert est.samples_used == len(t)
+
+
+def test_trend_model_removes_a_linear_sag():
+    t = np.arange(0, 200, 0.03)
+    samples = wm.hover_samples(t, 0.31 * (1 + 0.0004 * t), settle_s=0)
+    ref = wm.reference_hover_thrust(wm.hover_samples(t, 0.28 * (1 + 0.0004 * t), settle_s=0), "trend")
+    est = wm.estimate_payload_mass(samples, 0.796, ref, sag="trend")
+    assert est.payload_mass_kg == pytest.approx(0.796 * (0.31 / 0.28 - 1), rel=1e-6)
+    assert est.sag_rate_kg_per_s > 0
+
+
+def test_hover_samples_drop_settling_and_manoeuvres():
+    t = np.arange(0, 30, 0.03)
+    u = np.where(t < 1, np.nan, 0.3)
+    acc = np.zeros((len(t), 3))
+    acc[500:600, 0] = 2.0
+    s = wm.hover_samples(t, u, acc, settle_s=5.0, max_accel=1.0)
+    assert s.time[0] >= 6.0 - 1e-9 and s.dropped_manoeuvre == 100
+    with pytest.raises(DataError, match="hover samples"):
+        wm.hover_samples(t[:100], u[:100], settle_s=5.0)
+
+
+def _sim_table(tmp_path, payload, mass, name, seed):
+    params = SimParams(payload=payload, mass=mass, length=1.0, wind_mean=0.5)
+    flight = simulate(params, random_step_schedule(120.0, seed=seed), 120.0, seed=seed).to_flight(0.03)
+    path = tmp_path / name
+    write_flight(path, flight)
+    return path
+
+
+@pytest.mark.parametrize("mass", [0.1, 0.3])
+def test_cli_mass_within_2_percent_on_simulated_flights(tmp_path, cli, mass):
+    noload = _sim_table(tmp_path, "none", 0.2, "noload.parquet", seed=4)
+    loaded = _sim_table(tmp_path, "single", mass, "loaded.parquet", seed=5)
+    out = tmp_path / "mass.json"
+    png = tmp_path / "mass.png"
+    r = cli("estimate-mass", loaded, "--profile", PROFILE, "--reference", noload, "-o", out, "--plot", png, "--json").json()
+    assert r["payload_mass_kg"] == pytest.approx(mass, rel=0.02)
+    assert 0 < r["std_kg"] < 0.02 * mass
+    doc = read_mass_estimate(out)
+    assert doc["payload_mass_kg"] == r["payload_mass_kg"] and doc["vehicle_mass_kg"] == 0.796
+    assert png.read_bytes()[:4] == b"\x89PNG"
+
+
+def test_cli_mass_bad_input(tmp_path, cli):
+    t = np.arange(1000) * 0.03
+    path = tmp_path / "nothrust.parquet"
+    write_flight(path, Flight(pd.DataFrame({"time": t, "vn": np.zeros_like(t)}),
+                              new_meta(0.03, {"name": "x", "sha256": None, "format": "test"})))
+    r = cli("estimate-mass", path, "--profile", PROFILE, "--reference", path, check=3)
+    assert "hover_thrust" in r.stderr
+    r = cli("estimate-mass", path, "--profile", PROFILE, check=2)
+    assert "--reference" in r.stderr

@@ -1,0 +1,132 @@
+"""Protocols (windows, starts, offsets), NMAE, model files: round trip, determinism, validation,
+and models fitted to simulated payload flights tracking them."""
+
+import json
+
+import numpy as np
+import pytest
+
+from payloadctl.errors import DataError, UsageError
+from payloadctl.models import protocol as P
+from payloadctl.models.identified import identify, score, score_whitebox
+from payloadctl.models.metrics import nmae, output_range
+from payloadctl.store.model import model_bytes, read_model, write_model
+
+
+def test_thesis_windows_and_starts_follow_the_protocol():
+    w = P.split(4564, 0.03, "thesis", 50.0, train_samples=3333)
+    assert (w.test, w.train, w.offset, w.scale) == ((0, 1667), (0, 3333), (0, 4564), (0, 4564))
+    starts = P.rollout_starts(w, delays=44, horizon=P.samples_for(20.0, 0.03), n_rollouts=10)
+    # 1-based s_i = q + 1 + i * floor((1667 - 666 - q) / 10)
+    assert P.samples_for(20.0, 0.03) == 666
+    np.testing.assert_array_equal(starts + 1, 44 + 1 + np.arange(10) * ((1667 - 666 - 44) // 10))
+    assert P.samples_for(5.0, 0.03) == 166 and P.samples_for(10.0, 0.03) == 333
+
+
+def test_honest_windows_never_overlap_and_skip_half_the_smoothing_window():
+    history = [{"stage": "ingest", "params": {}},
+               {"stage": "smooth", "params": {"state_method": "loess", "state_window": 20,
+                                              "input_method": "gaussian", "input_window": 6}}]
+    guard = P.smoothing_guard(history)
+    assert guard == 10
+    w = P.split(4564, 0.03, "honest", 50.0, train_seconds=60.0, guard=guard)
+    assert w.test == (0, 1667) and w.train == (1677, 1677 + 2000)
+    assert w.offset == w.train and w.scale == w.test
+    starts = P.rollout_starts(w, delays=30, horizon=666, n_rollouts=10)
+    assert starts[0] == 29 and starts[-1] == 1667 - 666 and np.all(np.diff(starts) > 0)
+    assert P.split(4564, 0.03, "honest", 50.0, guard=guard).train == (1677, 4564)
+
+
+def test_impossible_windows_are_refused():
+    with pytest.raises(UsageError, match="not both"):
+        P.split(4000, 0.03, "honest", train_seconds=10, train_samples=100)
+    with pytest.raises(DataError, match="only 2333 follow"):
+        P.split(4000, 0.03, "honest", train_seconds=100.0)
+    with pytest.raises(DataError, match="too short for a 50.0 s test window"):
+        P.split(1000, 0.03, "honest")
+    with pytest.raises(UsageError, match="unknown protocol"):
+        P.split(4000, 0.03, "insample")
+    w = P.split(2000, 0.03, "honest")
+    with pytest.raises(DataError, match="too short for 666-sample rollouts"):
+        P.rollout_starts(w, delays=1200, horizon=666)
+
+
+def test_nmae_is_range_normalised_mean_absolute_error_averaged_over_runs():
+    measured = np.zeros((2, 4, 2))
+    predicted = np.zeros((2, 4, 2))
+    predicted[0, :, 0] = 1.0  # run 0, output 0: MAE 1
+    predicted[1, 1, 1] = -4.0  # run 1, output 1: MAE 1
+    scale = np.array([2.0, 4.0])
+    np.testing.assert_allclose(nmae(predicted, measured, scale), [0.25, 0.125])
+    y = np.array([[0.0, 1.0], [2.0, -1.0], [1.0, 3.0]])
+    np.testing.assert_array_equal(output_range(y, (0, 3)), [2.0, 4.0])
+    with pytest.raises(DataError, match="constant"):
+        output_range(np.ones((5, 1)), (0, 5))
+
+
+@pytest.fixture(scope="module")
+def sim_flight():
+    """150 s of a simulated single-pendulum flight (l = 1 m, m_p = 0.2 kg), smoothed as the thesis did."""
+    from payloadctl.sim import SimParams, random_step_schedule, simulate
+    from payloadctl.smoothing import smooth_flight
+
+    result = simulate(SimParams(payload="single", length=1.0, mass=0.2), random_step_schedule(150, seed=3),
+                      duration=150.0, seed=3)
+    return smooth_flight(result.to_flight(ts=0.03), "loess", 20, "gaussian", 8)
+
+
+def test_models_track_a_simulated_payload_flight_out_of_sample(sim_flight):
+    # honest protocol: 50 s test window, 90 s of training after it; 10 rollouts of 20 s
+    for method in ("dmdc", "havok"):
+        model = identify(sim_flight, method, delays=40, rank=30, train_seconds=90.0)
+        assert model.windows["train"]["start_sample"] == 1667 + 10
+        pred = score(model, sim_flight)
+        nm = dict(zip(pred.outputs, pred.nmae))
+        # the swing is tracked closely; the velocity drifts under the open-loop input (offset, drag)
+        assert nm["swing_n"] < 0.04, nm
+        assert nm["vn"] < 0.2, nm
+        assert model.eigenvalue_magnitudes[0] < 1.001
+    # the pendulum on a cart with the true parameters: close on the swing too, as in Fig. 4.15
+    truth = score_whitebox(sim_flight, 0.796, 0.2, 1.0)
+    assert truth.nmae[1] < 0.08, truth.summary()
+    # a wrong length predicts the swing far worse
+    wrong = score_whitebox(sim_flight, 0.796, 0.2, 0.5)
+    assert wrong.nmae[1] > 2 * truth.nmae[1]
+
+
+def test_model_file_round_trips_and_is_deterministic(sim_flight, tmp_path):
+    model = identify(sim_flight, "havok", delays=12, rank=10, train_seconds=60.0, outputs=["vn", "swing_n"])
+    write_model(tmp_path / "a.json", model)
+    again = identify(sim_flight, "havok", delays=12, rank=10, train_seconds=60.0)
+    write_model(tmp_path / "b.json", again)
+    assert (tmp_path / "a.json").read_bytes() == (tmp_path / "b.json").read_bytes()
+    back = read_model(tmp_path / "a.json")
+    for key in ("A", "B", "u_bar", "singular_values"):
+        np.testing.assert_array_equal(getattr(back, key), getattr(model, key))
+    np.testing.assert_array_equal(back.eigenvalue_magnitudes, model.eigenvalue_magnitudes)
+    np.testing.assert_array_equal(back.matrices["A_tilde"], model.matrices["A_tilde"])
+    assert back.windows == model.windows and back.options == model.options
+    assert model_bytes(back) == (tmp_path / "a.json").read_bytes()
+    np.testing.assert_array_equal(score(back, sim_flight).nmae, score(model, sim_flight).nmae)
+    doc = json.loads((tmp_path / "a.json").read_text())
+    assert doc["schema"] == "payloadctl.model" and doc["outputs"][1] == {"name": "swing_n", "unit": "rad"}
+    assert len(doc["A"]) == 24 and doc["provenance"]["history"][-1]["stage"] == "smooth"
+
+
+@pytest.mark.parametrize(
+    "edit, message",
+    [
+        (lambda d: d.update(schema_version=99), "version 99 is not supported"),
+        (lambda d: d.update(schema="other"), "not a payloadctl model file"),
+        (lambda d: d["A"].pop(), "shape"),
+        (lambda d: d.pop("u_bar"), "lacks 'u_bar'"),
+        (lambda d: d.update(method="sindy"), "unknown model method"),
+    ],
+)
+def test_model_file_validation(sim_flight, tmp_path, edit, message):
+    model = identify(sim_flight, "dmdc", delays=5, rank=6, train_seconds=30.0)
+    doc = json.loads(model_bytes(model))
+    edit(doc)
+    (tmp_path / "m.json").write_text(json.dumps(doc))
+    with pytest.raises(DataError, match=message):
+        read_model(tmp_path / "m.json")
