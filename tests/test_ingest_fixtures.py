@@ -21,8 +21,9 @@ ADC_COUNT_RAD = np.radians(0.039)  # the ULog carries the joystick as 12-bit cou
 @pytest.fixture(scope="module", params=FLIGHTS)
 def ingested(request):
     name = request.param
-    if not (FIXTURES / f"{name}.ulg").is_file():
-        pytest.skip(f"fixture {name} not generated yet (fixtures/make.sh)")
+    missing = [ext for ext in ("ulg", "tlog", "mcap", "parquet") if not (FIXTURES / f"{name}.{ext}").is_file()]
+    if missing:
+        pytest.skip(f"fixture {name}.{{{','.join(missing)}}} not generated (fixtures/make.sh)")
     profile = read_profile(EXAMPLES / "honeybee.toml")
     return name, {ext: read_log(FIXTURES / f"{name}.{ext}", profile) for ext in ("ulg", "tlog", "mcap")}
 

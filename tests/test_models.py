@@ -121,6 +121,7 @@ def test_model_file_round_trips_and_is_deterministic(sim_flight, tmp_path):
         (lambda d: d["A"].pop(), "shape"),
         (lambda d: d.pop("u_bar"), "lacks 'u_bar'"),
         (lambda d: d.update(method="sindy"), "unknown model method"),
+        (lambda d: d["windows"].pop("train"), "windows are incomplete"),
     ],
 )
 def test_model_file_validation(sim_flight, tmp_path, edit, message):
@@ -130,3 +131,18 @@ def test_model_file_validation(sim_flight, tmp_path, edit, message):
     (tmp_path / "m.json").write_text(json.dumps(doc))
     with pytest.raises(DataError, match=message):
         read_model(tmp_path / "m.json")
+
+
+def test_black_box_follows_a_double_pendulum_where_the_white_box_cannot():
+    """Thesis sec. 4.6.9 (Figs. 4.16, 4.19): l1 = 1 m, m1 = 0.2 kg, l2 = 0.6 m, m2 = 0.1 kg."""
+    from payloadctl.sim import SimParams, random_step_schedule, simulate
+    from payloadctl.smoothing import smooth_flight
+
+    result = simulate(SimParams(payload="double", length=1.0, mass=0.2, length2=0.6, mass2=0.1),
+                      random_step_schedule(150, seed=3), duration=150.0, seed=3)
+    flight = smooth_flight(result.to_flight(ts=0.03), "loess", 20, "gaussian", 8)
+    black = score(identify(flight, "dmdc", delays=60, rank=40, train_seconds=90.0), flight)
+    assert black.nmae[1] < 0.03 and black.nmae[0] < 0.1, black.summary()
+    # the single pendulum at its best effective length still misses the two-frequency swing
+    white = min(score_whitebox(flight, 0.796, 0.3, length).nmae[1] for length in (1.0, 1.2, 1.4, 1.6))
+    assert white > 2.5 * black.nmae[1]

@@ -7,6 +7,7 @@ from pathlib import Path
 
 import typer
 from rich.console import Console
+from rich.markup import escape
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TaskProgressColumn, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
 err_console = Console(stderr=True)
@@ -23,16 +24,16 @@ def emit(summary: dict, as_json: bool, human: str | None = None) -> None:
     if as_json:
         typer.echo(json.dumps(summary, sort_keys=True, allow_nan=False, default=float))
     elif human:
-        err_console.print(human, highlight=False)
+        err_console.print(human, highlight=False, markup=False)
 
 
 def info(text: str, as_json: bool = False) -> None:
     """A human message on stderr (kept even with --json: stdout stays machine-readable)."""
-    err_console.print(text, highlight=False)
+    err_console.print(text, highlight=False, markup=False)
 
 
 def warn(text: str) -> None:
-    err_console.print(f"[yellow]warning:[/yellow] {text}", highlight=False)
+    err_console.print(f"[yellow]warning:[/yellow] {escape(text)}", highlight=False)
 
 
 def progress(disable: bool = False) -> Progress:

@@ -180,7 +180,9 @@ def simulate(params: SimParams, schedule: Schedule, duration: float = 600.0, see
     """Fly `schedule` for `duration` s. With `controller` (attribute ts [s], method
     command(t, signals) -> (an_sp, ae_sp)), its output, held between calls every ts seconds,
     replaces the velocity PID's horizontal acceleration setpoint; `t` is the autopilot clock
-    [s] and `signals` the measured {vn, ve, vd, swing_n, swing_e, vn_sp, ve_sp} at that instant."""
+    [s] and `signals` the measured {vn, ve, vd, swing_n, swing_e, vn_sp, ve_sp} at that instant
+    (velocities with the velocity noise; swing angles true plus the sensor noise, as an onboard
+    estimator composing the gimbal with the attitude would give them)."""
     if not (duration > 0 and math.isfinite(duration)):
         raise UsageError(f"duration must be positive, got {duration}")
     p = params
@@ -239,12 +241,11 @@ def _run_external(controller, x, S, n, dt, v_sp, wind, v_noise, P, K, active, ic
     while i < n:
         nxt = min(n, int(round((tick + 1) * ts / dt)))
         nxt = max(nxt, i + 1)
-        a, b = x[3], x[4]
-        d = sensors.cable_direction(np.array([a]), np.array([b]))[0]
+        a, b = float(x[3]), float(x[4])  # true swing: swing_n = a, swing_e = atan2(sin b, cos a cos b)
         signals = {
-            "vn": x[7] + v_noise[i, 0], "ve": x[8] + v_noise[i, 1], "vd": x[9] + v_noise[i, 2],
-            "swing_n": math.atan2(d[0], d[2]) + noise[i, 0], "swing_e": math.atan2(d[1], d[2]) + noise[i, 1],
-            "vn_sp": v_sp[i, 0], "ve_sp": v_sp[i, 1],
+            "vn": float(x[7] + v_noise[i, 0]), "ve": float(x[8] + v_noise[i, 1]), "vd": float(x[9] + v_noise[i, 2]),
+            "swing_n": a + float(noise[i, 0]), "swing_e": math.atan2(math.sin(b), math.cos(a) * math.cos(b)) + float(noise[i, 1]),
+            "vn_sp": float(v_sp[i, 0]), "ve_sp": float(v_sp[i, 1]),
         }
         an, ae = controller.command(p.clock_start_s + i * dt, signals)
         ext[0], ext[1] = float(an), float(ae) if p.axes == "ne" else 0.0

@@ -98,9 +98,14 @@ def read_model(path) -> IdentifiedModel:
     sv = np.array(doc.get("singular_values", []), dtype=np.float64)
     shapes = {"A": (ny, ny), "A_d": (ny, n - ny), "B": (ny, nu), "A_tilde": (n, n), "B_tilde": (n, nu)}
     matrices = {k: _array(matrices_doc, k, shapes.get(k, np.shape(v)), path) for k, v in matrices_doc.items()}
-    for key in ("test", "train", "normalisation", "input_offset"):
-        if key not in windows:
-            raise DataError(f"model windows lack {key!r}", path)
+    from ..models.protocol import PROTOCOLS, Windows
+
+    try:
+        parsed = Windows.from_dict(windows)
+    except (KeyError, TypeError, ValueError) as exc:
+        raise DataError(f"model windows are incomplete or garbled ({exc})", path) from None
+    if parsed.protocol not in PROTOCOLS:
+        raise DataError(f"unknown protocol {parsed.protocol!r} in the model windows", path)
     return IdentifiedModel(method=method, delays=delays, rank=rank, ts=float(ts), outputs=outputs, inputs=inputs,
                            u_bar=u_bar, A=a, B=b, singular_values=sv, windows=windows,
                            provenance=provenance, matrices=matrices, options=options)

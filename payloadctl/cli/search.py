@@ -1,0 +1,197 @@
+"""`payloadctl search`: every (delays, rank, training length) scored, a parsimonious pick (sec. 4.6.2-4.6.3)."""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import typer
+
+from ..errors import DataError, UsageError
+from .app import app
+from .common import JSON_OPTION, emit, err_console, info, input_path, output_option, parse_list, progress
+
+
+def parse_range(text: str, option: str, allow_q: bool = False) -> tuple[list[int] | None, int | None, bool]:
+    """'2:60' (inclusive), '2:60:2' (step), '5,10,20' (list); with allow_q the upper end may be 'q'.
+
+    Returns (values or None, low, upper-is-q)."""
+    try:
+        if ":" in text:
+            parts = text.split(":")
+            if len(parts) not in (2, 3):
+                raise ValueError
+            low = int(parts[0])
+            if allow_q and parts[1].strip() == "q":
+                if len(parts) == 3:
+                    raise ValueError
+                return None, low, True
+            high, step = int(parts[1]), int(parts[2]) if len(parts) == 3 else 1
+            if step < 1 or high < low:
+                raise ValueError
+            values = list(range(low, high + 1, step))
+        else:
+            values = sorted({int(v) for v in parse_list(text) or []})
+    except ValueError:
+        raise UsageError(f"{option} takes LOW:HIGH, LOW:HIGH:STEP or a comma list of integers"
+                         f"{' (HIGH may be q)' if allow_q else ''}, got {text!r}") from None
+    if not values or values[0] < 1:
+        raise UsageError(f"{option} needs values of at least 1, got {text!r}")
+    return values, values[0], False
+
+
+@app.command("search")
+def search_command(
+    tables: list[Path] = typer.Argument(..., help="Smoothed flight table(s) (.parquet); several are scored per flight and pooled (mean NMAE)."),
+    output: Path = output_option("Search table to write (.parquet, schema payloadctl.search): one row per flight and combination."),
+    method: str = typer.Option(..., "--method", help="dmdc (eqs. 4.4-4.10) or havok (eqs. 4.11-4.18)."),
+    delays: str = typer.Option("2:60", "--delays", help="Delay counts q [samples]: LOW:HIGH, LOW:HIGH:STEP or a comma list."),
+    rank: str = typer.Option("2:60", "--rank", help="SVD ranks p: LOW:HIGH (HIGH may be q: p <= q, the thesis's range), clipped per q to what the data matrix allows."),
+    train_seconds: str = typer.Option("30,60,90,120", "--train-seconds", help="Training lengths [s], comma-separated; longer than the flight holds after the test window is clipped."),
+    test_seconds: float = typer.Option(50.0, "--test-seconds", help="Test window: the first this many seconds [s]."),
+    rollouts: int = typer.Option(10, "--rollouts", min=1, help="Equispaced rollout starts in the test window (thesis: 10)."),
+    horizon_seconds: float = typer.Option(20.0, "--horizon-seconds", help="Length of each rollout [s] (thesis: 20)."),
+    select: str = typer.Option("best", "--select", help="best: lowest mean NMAE; elbow: the smallest model (eq. 4.23) on the Pareto front within --tolerance of the best."),
+    tolerance: float = typer.Option(0.05, "--tolerance", min=0.0, help="Relative NMAE tolerance of --select elbow (0.05 = within 5% of the best)."),
+    allow_unstable: bool = typer.Option(False, "--allow-unstable", help="Let models with an eigenvalue magnitude >= 1 be selected."),
+    protocol: str = typer.Option("honest", "--protocol", help="honest: training after the test window; thesis: the thesis code's in-sample protocol."),
+    axes: str = typer.Option("n", "--axes", help="Plant preset: n (y = vn, swing_n; u = an_sp) or ne (y = vn, ve, swing_n, swing_e; u = an_sp, ae_sp)."),
+    outputs: str = typer.Option(None, "--outputs", help="Comma-separated output columns (default from --axes)."),
+    inputs: str = typer.Option(None, "--inputs", help="Comma-separated input columns (default from --axes)."),
+    stabilise: bool = typer.Option(True, "--stabilise/--no-stabilise", help="HAVOK: the thesis code's eigenvalue correction of Lambda."),
+    jobs: int = typer.Option(1, "--jobs", "-j", min=1, help="Worker processes (1: this process, compiled kernels on all cores)."),
+    scheduler: str = typer.Option(None, "--scheduler", help="Dask scheduler ADDRESS, or 'local' for a LocalCluster of --jobs workers (pip install 'payloadctl[distributed]')."),
+    model: Path = typer.Option(None, "--model", help="Also write the selected model (.json), byte-identical to fit-dmdc/fit-havok with its settings (fitted on the first table).", dir_okay=False),
+    plot: Path = typer.Option(None, "--plot", help="Write a PNG: best NMAE against delays and training length, singular values with the chosen rank.", dir_okay=False),
+    as_json: bool = JSON_OPTION,
+) -> None:
+    """Score every combination of delays q, rank p and training length by mean NMAE over
+    equispaced open-loop rollouts in the test window (the metric of `predict`), then select one.
+
+    Scores equal a refit per combination (fit-dmdc/fit-havok then predict) to rounding, from one
+    factorisation per training length and compiled rollouts."""
+    from ..models import protocol as P
+    from ..models.search import METHODS, RankRange, SearchSpec, search, select as choose, warm_up
+    from ..store.flight import read_flight
+    from ..store.search import write_search
+    from .fit import plant
+
+    if method not in METHODS:
+        raise UsageError(f"--method must be one of {', '.join(METHODS)}, got {method!r}")
+    if select not in ("best", "elbow"):
+        raise UsageError(f"--select must be best or elbow, got {select!r}")
+    P.check_protocol(protocol)
+    delay_values, _, _ = parse_range(delays, "--delays")
+    rank_values, rank_low, up_to_q = parse_range(rank, "--rank", allow_q=True)
+    if rank_values is not None and rank_values != list(range(rank_values[0], rank_values[-1] + 1)):
+        raise UsageError("--rank takes a contiguous LOW:HIGH range")
+    try:
+        lengths = [float(t) for t in parse_list(train_seconds) or []]
+    except ValueError:
+        raise UsageError(f"--train-seconds takes comma-separated seconds, got {train_seconds!r}") from None
+    if not lengths or min(lengths) <= 0:
+        raise UsageError("--train-seconds needs positive lengths")
+    outs, ins = plant(axes, outputs, inputs)
+    spec = SearchSpec(method, tuple(delay_values), RankRange(rank_low, None if up_to_q else rank_values[-1]),
+                      tuple(lengths), tuple(outs), tuple(ins), protocol, test_seconds, rollouts, horizon_seconds,
+                      stabilise)
+    flights = []
+    for path in tables:
+        flights.append(read_flight(input_path(path)))
+    names = [p.stem for p in tables]
+    if len(set(names)) != len(names):
+        names = [str(p) for p in tables]
+
+    compile_seconds = warm_up()
+    bar = progress(disable=as_json and not err_console.is_terminal)
+    state = {"done": 0, "t0": time.perf_counter()}
+    with bar:
+        task = bar.add_task(f"search {method}", total=None, rate="")
+
+        def on_start(total):
+            bar.update(task, total=total)
+
+        def on_done(n):
+            state["done"] += n
+            rate = state["done"] / max(time.perf_counter() - state["t0"], 1e-9)
+            bar.update(task, completed=state["done"], rate=f"{rate:,.0f}/s")
+
+        t0 = time.perf_counter()
+        state["t0"] = t0
+        try:
+            result = search(flights, names, spec, jobs, scheduler, on_start, on_done)
+        except DataError as exc:
+            raise DataError(exc.message, exc.path or str(tables[0])) from None
+        seconds = time.perf_counter() - t0
+    for note in result.notes:
+        info(note)
+
+    picks = {how: choose(result, how, tolerance, allow_unstable) for how in ("best", "elbow")}
+    per_flight = {}
+    for name in result.flights:
+        per_flight[name] = {how: _row(result, choose(result, how, tolerance, allow_unstable, scope=name))
+                            for how in ("best", "elbow")}
+    if len(result.flights) > 1:
+        per_flight["pooled"] = {how: _row(result, picks[how]) for how in ("best", "elbow")}
+    chosen = picks[select]
+    selection = {"select": select, "tolerance": tolerance, "allow_unstable": allow_unstable,
+                 "scope": result.scope, "selected": _row(result, chosen), "per_flight": per_flight}
+    if chosen is None and (model is not None or plot is not None):
+        raise DataError("no stable model in the grid to write or plot (--allow-unstable selects anyway)", str(tables[0]))
+    sources = [{"name": n, "sha256": f.meta.get("sha256")} for n, f in zip(names, flights)]
+    write_search(output, result, selection, sources)
+
+    fitted = None
+    if model is not None or plot is not None:
+        fitted = _fit_selected(result, chosen, flights[0], tables[0])
+    if model is not None:
+        from ..store.model import write_model
+
+        write_model(model, fitted)
+    if plot is not None:
+        from ..plotting.search import search_png
+        from ..store.atomic import write_bytes
+
+        write_bytes(plot, search_png(result, chosen, fitted.singular_values, allow_unstable))
+
+    sel = selection["selected"]
+    summary = {"output": str(output), "method": method, "selected": sel, "select": select,
+               "best": per_flight[result.scope]["best"], "elbow": per_flight[result.scope]["elbow"],
+               "per_flight": per_flight, "combinations": int(len(result.rows(result.scope))),
+               "rows": int(len(result.columns["delays"])), "seconds": round(seconds, 6),
+               "compile_seconds": round(compile_seconds, 6), "notes": result.notes,
+               **({"model": str(model)} if model is not None else {}), **({"plot": str(plot)} if plot is not None else {})}
+    head = f"{method}: {summary['combinations']} combinations in {seconds:.3f} s (+{compile_seconds:.2f} s kernel load)"
+    if sel is None:
+        human = f"{head}; no stable model in the grid (--allow-unstable selects anyway) -> {output}"
+    else:
+        human = (f"{head}; {select}: q = {sel['delays']}, p = {sel['rank']}, {sel['train_seconds']:g} s training, "
+                 f"mean NMAE {sel['nmae_mean']:.4f} (best {summary['best']['nmae_mean']:.4f} at "
+                 f"q = {summary['best']['delays']}, p = {summary['best']['rank']}) -> {output}")
+    emit(summary, as_json, human)
+
+
+def _row(result, i) -> dict | None:
+    if i is None:
+        return None
+    c = result.columns
+    return {"delays": int(c["delays"][i]), "rank": int(c["rank"][i]), "train_seconds": float(c["train_seconds"][i]),
+            "train_samples": int(c["train_samples"][i]), "nmae_mean": float(c["nmae_mean"][i]),
+            "nmae": {o: float(c[f"nmae_{o}"][i]) for o in result.spec.outputs},
+            "model_dimension": int(c["model_dimension"][i]), "stable": bool(c["stable"][i]),
+            "max_eigenvalue_magnitude": float(c["max_eigenvalue_magnitude"][i])}
+
+
+def _fit_selected(result, i, flight, path):
+    """The selected model, fitted exactly as fit-dmdc/fit-havok do (same function, same options)."""
+    from ..models.identified import identify
+    from ..numerics import single_threaded_blas
+
+    spec, c = result.spec, result.columns
+    try:
+        with single_threaded_blas():
+            return identify(flight, spec.method, int(c["delays"][i]), int(c["rank"][i]), list(spec.outputs),
+                            list(spec.inputs), spec.protocol, spec.test_seconds, None, int(c["train_samples"][i]),
+                            spec.stabilise, spec.scaling)
+    except DataError as exc:
+        raise DataError(exc.message, str(path)) from None
