@@ -18,3 +18,7 @@ benchmarks:
 
 clean:
 	rm -rf $(OUT)
+
+# honest (out-of-sample) against thesis-protocol NMAE on the real flights in ../shared (MODELS)
+honest-table:
+	python benchmarks/honest_vs_thesis.py

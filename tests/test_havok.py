@@ -11,7 +11,8 @@ from test_dmdc import delay_system
 def test_full_rank_recovers_the_system_and_forces_the_shift_rows():
     y, u, a, a1, b = delay_system()
     fit = fit_havok(y, u, delays=2, rank=5)
-    np.testing.assert_allclose(fit.A, np.hstack([a, a1]), atol=1e-8)
+    np.testing.assert_allclose(fit.A, a, atol=1e-8)
+    np.testing.assert_allclose(fit.A_d, a1, atol=1e-8)
     np.testing.assert_allclose(fit.B, b, atol=1e-8)
     a_ss, b_ss = fit.state_space()
     np.testing.assert_array_equal(a_ss[2:], np.hstack([np.eye(2), np.zeros((2, 2))]))

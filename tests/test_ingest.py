@@ -171,6 +171,29 @@ def test_mcap_without_footer_reads_its_complete_chunks(tmp_path, logs):
         read_log(cut, start=100.0, end=129.0)
 
 
+def test_generic_csv_mapped_by_the_profile(tmp_path):
+    import pandas as pd
+
+    names = {"vn": "v_north", "ve": "v_east", "vd": "v_down", "an_sp": "a_n", "ae_sp": "a_e", "ad_sp": "a_d", "swing_n": "sn_deg", "swing_e": "se_deg"}
+    table = pd.DataFrame({"t_ms": SIGNALS["time"] * 1e3} | {src: SIGNALS[c] * (180 / np.pi if c.startswith("swing") else 1) for c, src in names.items()})
+    table.to_csv(tmp_path / "log.csv", index=False)
+    profile = tmp_path / "p.toml"
+    mapping = "\n".join(f'{c} = "{src}"' for c, src in names.items())
+    profile.write_text(
+        f'vehicle_mass_kg = 1.0\n[swing_sensor]\nremove_mean = false\n[csv]\ntime = "t_ms"\ntime_unit = "ms"\n[csv.columns]\n{mapping}\n'
+        f"[csv.scale]\nswing_n = {np.pi / 180!r}\nswing_e = {np.pi / 180!r}\n"
+    )
+    from payloadctl.store.profile import read_profile
+
+    flight = read_log(tmp_path / "log.csv", read_profile(profile))
+    assert flight.meta["source"]["format"] == "csv"
+    for column in names:
+        np.testing.assert_allclose(flight.data[column], _truth(flight, column), atol=1e-12, err_msg=column)
+    assert "vn_sp" not in flight.data  # optional and not mapped
+    with pytest.raises(DataError, match=r"\[csv\] section"):
+        read_log(tmp_path / "log.csv")
+
+
 def test_columns_limits_and_requires(logs):
     flight = read_log(logs / "a.tlog", columns=["hover_thrust"], ts=0.1)
     assert list(flight.data.columns) == ["time", "hover_thrust"] and flight.ts == 0.1

@@ -51,3 +51,12 @@ def test_recovers_the_simulated_signals_and_truth(ingested):
                 truth = truth - truth.mean()  # the profile's remove_mean
             rms = np.sqrt(np.mean((flight.data[column].to_numpy() - truth) ** 2))
             assert rms < tol, (ext, column, rms)
+
+
+def test_segment_auto_agrees_across_formats():
+    """ULog: vehicle_status; tlog: HEARTBEAT; MCAP (no state topic): the target type_mask pattern."""
+    name = "single-l1.0-mp0.2"
+    if not all((FIXTURES / f"{name}.{ext}").is_file() for ext in ("ulg", "tlog", "mcap")):
+        pytest.skip(f"fixture {name} not generated (fixtures/make.sh)")
+    spans = {ext: read_log(FIXTURES / f"{name}.{ext}", columns=["vn"], segment="auto").data["time"].iloc[[0, -1]].tolist() for ext in ("ulg", "tlog", "mcap")}
+    assert spans["ulg"] == pytest.approx(spans["tlog"], abs=0.05) and spans["ulg"] == pytest.approx(spans["mcap"], abs=0.05)

@@ -76,6 +76,7 @@ def test_ulog_reproduces_the_thesis_extraction(tmp_path):
     assert len(flight.meta["gaps"]) == 1 and 719 < flight.meta["gaps"][0][0] < 720
     assert flight.meta["source"]["format"] == "ulog"
     assert flight.meta["profile"]["name"] == "honeybee"
+    assert flight.meta["px4_parameters"]["THR_MDL_FAC"] == 0.0
 
 
 def test_double_pendulum_segment_auto_shows_the_swing(tmp_path):

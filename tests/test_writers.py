@@ -14,7 +14,7 @@ from conftest import FIXTURES, real_flight, run_cli
 from payloadctl.logs.mcap_writer import write_sim_mcap
 from payloadctl.logs.tlog_writer import EPOCH_S, write_sim_tlog
 from payloadctl.logs.ulog_writer import TOPICS, write_sim_ulog
-from payloadctl.sim import SimParams, random_step_schedule, simulate
+from payloadctl.sim import Schedule, SimParams, random_step_schedule, simulate
 from payloadctl.store.profile import read_profile
 
 PROFILE = read_profile(FIXTURES.parent / "examples" / "honeybee.toml")
@@ -193,3 +193,24 @@ def test_fixtures_exist_and_are_small():
             assert path.is_file(), path
             assert path.stat().st_size < 1_000_000, path
         assert (FIXTURES / f"{name}.tlog.truth.json").is_file()
+
+
+@pytest.mark.parametrize("ext", ["ulg", "tlog", "mcap"])
+def test_ingest_recovers_the_true_swing_from_each_fixture(ext):
+    """Round trip through the ingest reader: the ULog's raw ADC counts, composed with the
+    attitude, give the simulator's true swing angles back (to the sensor noise)."""
+    read_log = pytest.importorskip("payloadctl.logs").read_log
+    path = FIXTURES / f"single-l0.5-mp0.2-ne.{ext}"
+    truth = json.loads((FIXTURES / "single-l0.5-mp0.2-ne.tlog.truth.json").read_text())
+    flight = read_log(path, PROFILE)
+    sched = truth["schedule"]
+    again = simulate(SimParams.from_dict(truth["params"]), Schedule.steps(zip(sched["time_s"], sched["vn_sp"], sched["ve_sp"])),
+                     truth["duration_s"], seed=truth["seed"])
+    assert again.ground_truth() == truth  # the ground truth rebuilds the very flight
+    t = flight.data["time"].to_numpy()
+    s = again.truth["signals"]
+    for name in ("swing_n", "swing_e"):
+        true = np.interp(t, s["time"], s[name])
+        error = flight.data[name].to_numpy() - (true - true.mean())  # the profile removes the mean
+        assert np.std(error) < math.radians(0.45), name
+    assert np.max(np.abs(flight.data["vn"].to_numpy() - np.interp(t, s["time"], s["velocity"][:, 0]))) < 0.05

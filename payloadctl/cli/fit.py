@@ -8,14 +8,14 @@ import typer
 
 from ..errors import DataError, UsageError
 from .app import app
-from .common import JSON_OPTION, emit, input_path, output_option, parse_list
+from .common import JSON_OPTION, emit, input_path, output_option, parse_list, warn
 
 TABLE_ARG = typer.Argument(..., help="Smoothed flight table (.parquet) from `payloadctl smooth`.")
 DELAYS = typer.Option(..., "--delays", "-q", min=1, help="Delay coordinates q (samples, the current one included).")
 RANK = typer.Option(..., "--rank", "-p", min=1, help="SVD truncation rank p.")
-TRAIN_SECONDS = typer.Option(None, "--train-seconds", help="Training length \\[s] (floor(T / ts) samples). Default: all samples after the test window (honest) or the whole record (thesis).")
-TRAIN_SAMPLES = typer.Option(None, "--train-samples", min=2, help="Training length \\[samples], instead of --train-seconds.")
-TEST_SECONDS = typer.Option(50.0, "--test-seconds", help="Test window: the first this many seconds of the table \\[s].")
+TRAIN_SECONDS = typer.Option(None, "--train-seconds", help="Training length in seconds, floor(T / ts) samples. Default: all samples after the test window (honest) or the whole record (thesis).")
+TRAIN_SAMPLES = typer.Option(None, "--train-samples", min=2, help="Training length in samples, instead of --train-seconds.")
+TEST_SECONDS = typer.Option(50.0, "--test-seconds", help="Test window: the first this many seconds of the table.")
 OUTPUTS = typer.Option(None, "--outputs", help="Comma-separated output columns (default from --axes: vn,swing_n).")
 INPUTS = typer.Option(None, "--inputs", help="Comma-separated input columns (default from --axes: an_sp).")
 AXES_OPT = typer.Option("n", "--axes", help="Plant preset: n (y = vn, swing_n; u = an_sp) or ne (y = vn, ve, swing_n, swing_e; u = an_sp, ae_sp).")
@@ -49,6 +49,8 @@ def fit_command(method: str, table: Path, output: Path, delays: int, rank: int, 
     except DataError as exc:
         raise DataError(exc.message, str(table)) from None
     write_model(output, model)
+    if radius > 1.0:
+        warn(f"{output}: the model is unstable (spectral radius {radius:.4f} > 1): open-loop predictions grow without bound over long horizons")
     train, test = model.windows["train"], model.windows["test"]
     summary = {
         "output": str(output), "method": method, "delays": delays, "rank": rank, "protocol": protocol,

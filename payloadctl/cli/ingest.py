@@ -87,6 +87,6 @@ def _inspect_text(r: dict) -> str:
     lines += [f"    {col:<13} <- {src}" for col, src in r["mapping"].items()]
     lines.append(f"  missing: {', '.join(r['missing']) or 'nothing'}")
     if r["missing_required"]:
-        lines.append(f"  [red]missing required: {', '.join(r['missing_required'])}[/red]")
-    lines += [f"  [yellow]warning:[/yellow] {w}" for w in r["warnings"]]
+        lines.append(f"  missing required: {', '.join(r['missing_required'])} (ingest will refuse without --columns)")
+    lines += [f"  warning: {w}" for w in r["warnings"]]
     return "\n".join(lines)

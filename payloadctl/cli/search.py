@@ -102,7 +102,7 @@ def search_command(
     if len(set(names)) != len(names):
         names = [str(p) for p in tables]
 
-    compile_seconds = warm_up()
+    compile_seconds = warm_up(method)
     bar = progress(disable=as_json and not err_console.is_terminal)
     state = {"done": 0, "t0": time.perf_counter()}
     with bar:

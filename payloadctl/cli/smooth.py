@@ -20,9 +20,9 @@ def smooth_command(
     table: Path = typer.Argument(..., help="Flight table (.parquet) from `payloadctl ingest`."),
     output: Path = output_option("Smoothed flight table to write (.parquet)."),
     state_method: str = typer.Option("loess", help=f"Smoother for {', '.join(STATE_COLUMNS)}: {_METHODS}."),
-    state_window: int = typer.Option(20, help="State smoothing window \\[samples] (thesis: 20)."),
+    state_window: int = typer.Option(20, help="State smoothing window [samples] (thesis: 20)."),
     input_method: str = typer.Option("gaussian", help=f"Smoother for {', '.join(INPUT_COLUMNS)}: {_METHODS}."),
-    input_window: int = typer.Option(8, help="Input smoothing window \\[samples] (thesis: 6 until 2021-08-27, then 8)."),
+    input_window: int = typer.Option(8, help="Input smoothing window [samples] (thesis: 6 until 2021-08-27, then 8)."),
     as_json: bool = JSON_OPTION,
 ) -> None:
     """Smooth the states (loess: local quadratic, tricube weights) and the acceleration-setpoint

@@ -6,7 +6,6 @@ import copy
 from pathlib import Path
 
 import typer
-from rich.markup import escape
 
 from ..errors import DataError, UsageError
 from ..store.atomic import write_bytes
@@ -18,7 +17,7 @@ from ..whitebox import mass as wm
 from .app import app
 from .common import JSON_OPTION, emit, input_path, warn
 
-PROFILE_OPTION = typer.Option(..., "--profile", help="Vehicle profile (.toml): vehicle mass \\[kg], thrust model, rigging offset \\[m].")
+PROFILE_OPTION = typer.Option(..., "--profile", help="Vehicle profile (.toml): vehicle mass [kg], thrust model, rigging offset [m].")
 PLOT_OPTION = typer.Option(None, "--plot", help="Write a PNG plot here.", dir_okay=False)
 
 
@@ -50,21 +49,21 @@ def _hover(flight, settle_s, max_accel, path):
 def estimate_mass(
     table: Path = typer.Argument(..., help="Flight table (.parquet) with a hover_thrust column."),
     profile: Path = PROFILE_OPTION,
-    reference: Path = typer.Option(None, "--reference", help="No-load flight table (.parquet): the bare vehicle's hover thrust. Default: the profile's \\[thrust] hover_thrust_noload."),
-    thr_mdl_fac: float = typer.Option(None, "--thr-mdl-fac", help="Thrust curve factor f in T = (1-f) u + f u^2 \\[1], overriding the log's THR_MDL_FAC and the profile."),
+    reference: Path = typer.Option(None, "--reference", help="No-load flight table (.parquet): the bare vehicle's hover thrust. Default: the profile's [thrust] hover_thrust_noload."),
+    thr_mdl_fac: float = typer.Option(None, "--thr-mdl-fac", help="Thrust curve factor f in T = (1-f) u + f u^2 [1], overriding the log's THR_MDL_FAC and the profile."),
     sag: str = typer.Option("none", "--sag", help="Battery-sag model: none (constant), trend (linear drift over the flight, compare at take-off)."),
     forgetting: float = typer.Option(1.0, "--forgetting", help="RLS forgetting factor per sample, 0 < lambda <= 1 (1: ordinary least squares)."),
-    settle_seconds: float = typer.Option(10.0, "--settle-seconds", help="Drop this long after the first valid sample while PX4's estimator converges \\[s]."),
-    max_accel: float = typer.Option(1.0, "--max-accel", help="Use only samples with |acceleration setpoint| below this \\[m/s^2] (hover); 0 keeps all."),
-    true_mass: float = typer.Option(None, "--true-mass", help="Known payload mass \\[kg], to report the error."),
-    calibrate_known_mass: float = typer.Option(None, "--calibrate-known-mass", help="Known payload mass \\[kg]: fit the thrust-curve factor that explains it and write the profile with it (\\[thrust] model = px4, thr_mdl_fac) to -o."),
+    settle_seconds: float = typer.Option(10.0, "--settle-seconds", help="Drop this long after the first valid sample while PX4's estimator converges [s]."),
+    max_accel: float = typer.Option(1.0, "--max-accel", help="Use only samples with |acceleration setpoint| below this [m/s^2] (hover); 0 keeps all."),
+    true_mass: float = typer.Option(None, "--true-mass", help="Known payload mass [kg], to report the error."),
+    calibrate_known_mass: float = typer.Option(None, "--calibrate-known-mass", help="Known payload mass [kg]: fit the thrust-curve factor that explains it and write the profile with it ([thrust] model = px4, thr_mdl_fac) to -o."),
     plot: Path = PLOT_OPTION,
     output: Path = typer.Option(None, "-o", "--output", help="Mass estimate to write (.json, schema payloadctl.mass-estimate); with --calibrate-known-mass the calibrated profile (.toml).", dir_okay=False),
     as_json: bool = JSON_OPTION,
 ) -> None:
-    """Payload mass \\[kg] from the extra hover thrust by recursive least squares (thesis sec. 4.3.1).
+    """Payload mass [kg] from the extra hover thrust by recursive least squares (thesis sec. 4.3.1).
 
-    Thrust curve T = (1-f) u + f u^2: f from --thr-mdl-fac, else (profile \\[thrust] model = "px4")
+    Thrust curve T = (1-f) u + f u^2: f from --thr-mdl-fac, else (profile [thrust] model = "px4")
     the profile's thr_mdl_fac, else the log's THR_MDL_FAC parameter; model "linear": f = 0."""
     if calibrate_known_mass is not None and (output is None or calibrate_known_mass <= 0):
         raise UsageError("--calibrate-known-mass needs a positive mass [kg] and -o CALIBRATED.toml")
@@ -134,7 +133,7 @@ def estimate_mass(
              f"{hover_ref:.4f}; plain median ratio {est.median_ratio_kg:.3f} kg)")
     if true_mass is not None:
         human += f"; error {est.payload_mass_kg - true_mass:+.3f} kg"
-    emit(summary, as_json, escape(human))
+    emit(summary, as_json, human)
 
 
 @app.command("estimate-length")
@@ -143,18 +142,18 @@ def estimate_length(
     profile: Path = PROFILE_OPTION,
     method: str = typer.Option("regression", "--method", help="fft (thesis sec. 4.3.2: swing frequency, eq. 4.3) or regression (pendulum equation on the moving pivot)."),
     axis: str = typer.Option("n", "--axis", help="Swing axis: n (swing_n, vn) or e (swing_e, ve)."),
-    skip_seconds: float = typer.Option(3.0, "--skip-seconds", help="fft: seconds after each velocity step excluded from the spectrum \\[s]."),
-    min_step: float = typer.Option(0.3, "--min-step", help="fft: smallest velocity-setpoint change that counts as a step \\[m/s]."),
-    diff_window: float = typer.Option(1.2, "--diff-window", help="regression: Savitzky-Golay smoother span before differentiating \\[s]."),
-    payload_mass: float = typer.Option(None, "--payload-mass", help="Payload mass \\[kg] for eq. 4.3 (fft)."),
+    skip_seconds: float = typer.Option(3.0, "--skip-seconds", help="fft: seconds after each velocity step excluded from the spectrum [s]."),
+    min_step: float = typer.Option(0.3, "--min-step", help="fft: smallest velocity-setpoint change that counts as a step [m/s]."),
+    diff_window: float = typer.Option(1.2, "--diff-window", help="regression: Savitzky-Golay smoother span before differentiating [s]."),
+    payload_mass: float = typer.Option(None, "--payload-mass", help="Payload mass [kg] for eq. 4.3 (fft)."),
     mass_estimate: Path = typer.Option(None, "--mass-estimate", help="Payload mass from `estimate-mass -o mass.json` (fft).", dir_okay=False),
-    true_length: float = typer.Option(None, "--true-length", help="Known cable length \\[m]: report the percentage error (thesis eq. 7.1)."),
-    calibrate_known_length: float = typer.Option(None, "--calibrate-known-length", help="Known cable length \\[m]: compute the rigging offset and write the profile with it to -o."),
+    true_length: float = typer.Option(None, "--true-length", help="Known cable length [m]: report the percentage error (thesis eq. 7.1)."),
+    calibrate_known_length: float = typer.Option(None, "--calibrate-known-length", help="Known cable length [m]: compute the rigging offset and write the profile with it to -o."),
     plot: Path = PLOT_OPTION,
     output: Path = typer.Option(None, "-o", "--output", help="Length estimate (.json), or with --calibrate-known-length the calibrated profile (.toml).", dir_okay=False),
     as_json: bool = JSON_OPTION,
 ) -> None:
-    """Cable length \\[m] from the payload swing: FFT of the free swing (thesis) or an equation-error
+    """Cable length [m] from the payload swing: FFT of the free swing (thesis) or an equation-error
     regression l th'' + c th' + g sin th = -a cos th over the whole flight; minus the profile's rigging offset."""
     if method not in ("fft", "regression"):
         raise UsageError(f"--method must be fft or regression, got {method!r}")
@@ -216,7 +215,7 @@ def estimate_length(
 
         write_bytes(plot, length_png(est, flight.ts))
     if est.double_pendulum_like:
-        warn(escape(f"two well-separated swing frequencies ({est.peaks_hz[0]:.3f} and {est.peaks_hz[1]:.3f} Hz): "
+        warn((f"two well-separated swing frequencies ({est.peaks_hz[0]:.3f} and {est.peaks_hz[1]:.3f} Hz): "
              "the payload behaves like a double pendulum; the length is the dominant mode's effective length"))
     human = f"{method}: effective length {effective:.3f} m"
     if offset:
@@ -228,4 +227,4 @@ def estimate_length(
     human += f"; peaks {', '.join(f'{f:.3f}' for f in est.peaks_hz)} Hz"
     if true_length is not None:
         human += f"; error {summary['error_percent']:+.1f} % (eq. 7.1)"
-    emit(summary, as_json, escape(human))
+    emit(summary, as_json, human)

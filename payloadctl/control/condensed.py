@@ -194,9 +194,26 @@ def expand_model(model: dict):
     return tuple(np.asarray(model[k], dtype=float) for k in ("A", "B", "C", "output_to_state"))
 
 
+def augment_disturbance(A, B, C, M, terminal_cost):
+    """Add a constant input disturbance d to the state, x+ = A x + B (u + d), for offset-free
+    tracking (drag, wind, a wrong u_bar); the terminal cost does not weigh d."""
+    n, nu = B.shape
+    Aa = np.block([[A, B], [np.zeros((nu, n)), np.eye(nu)]])
+    Ba = np.vstack([B, np.zeros((nu, nu))])
+    Ca = np.hstack([C, np.zeros((C.shape[0], nu))])
+    Ma = np.vstack([M, np.zeros((nu, M.shape[1]))])
+    Pa = np.zeros((n + nu, n + nu))
+    Pa[:n, :n] = terminal_cost
+    return Aa, Ba, Ca, Ma, Pa
+
+
 def design_of(document: dict) -> dict:
-    """The `condense` input of a controller file."""
+    """The `condense` input of a controller file (the model augmented with the estimator's
+    input disturbance when the file asks for it)."""
     A, B, C, M = expand_model(document["model"])
+    P = np.asarray(document["terminal_cost"], dtype=float)
+    if document["estimator"].get("input_disturbance"):
+        A, B, C, M, P = augment_disturbance(A, B, C, M, P)
     return {
         "A": A,
         "B": B,
@@ -204,7 +221,7 @@ def design_of(document: dict) -> dict:
         "output_to_state": M,
         "velocity_outputs": document["roles"]["velocity_outputs"],
         "swing_outputs": document["roles"]["swing_outputs"],
-        "terminal_cost": document["terminal_cost"],
+        "terminal_cost": P,
         "horizon": document["horizon"],
         "ts": document["ts"],
         "u_bar": document["u_bar"],

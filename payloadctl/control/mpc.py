@@ -41,8 +41,9 @@ DEFAULT_SOLVER = {
     "check_termination": 5,
     "warm_starting": True,
     "polishing": False,
-    "eps_abs": 1e-3,
-    "eps_rel": 1e-3,
+    "eps_abs": 1e-4,
+    "eps_rel": 1e-4,
+    "check_dualgap": False,
     "max_iter": 1000,
     "verbose": False,
 }
@@ -50,6 +51,7 @@ DEFAULT_SOLVER = {
 DEFAULT_NOISE = {
     "measurement_std": {"vn": 0.02, "ve": 0.02, "swing": 0.01},
     "process_std": {"vn": 0.01, "ve": 0.01, "swing": 0.004},
+    "disturbance_std": 0.005,  # m/s^2 per step, None: no disturbance state
 }
 
 
@@ -175,16 +177,24 @@ def lqr_gain(A, B, Q, R) -> np.ndarray:
     return np.linalg.solve(R + B.T @ P @ B, B.T @ P @ A)
 
 
-def kalman_gain(model: ControlModel, measurement_std: np.ndarray, process_std: np.ndarray) -> np.ndarray:
+def kalman_gain(model: ControlModel, measurement_std, process_std, disturbance_std=None) -> np.ndarray:
     """Steady-state Kalman gain L of x = x_pred + L (y - C x_pred): process noise enters the
     outputs' rows (the newest delay block, or the states that are outputs), measurement noise
-    each output."""
-    n = model.A.shape[0]
+    each output; with `disturbance_std` [m/s^2 per step] the state is augmented with a
+    random-walk input disturbance (offset-free tracking)."""
+    from .condensed import augment_disturbance
+
+    A, C = model.A, model.C
     Gw = model.output_to_state if model.layout == "state" else model.C.T
-    W = Gw @ np.diag(np.asarray(process_std) ** 2) @ Gw.T + 1e-12 * np.eye(n)
+    W = Gw @ np.diag(np.asarray(process_std) ** 2) @ Gw.T
+    if disturbance_std is not None:
+        nu = model.B.shape[1]
+        A, _, C, _, _ = augment_disturbance(A, model.B, C, model.output_to_state, np.zeros_like(A))
+        W = np.block([[W, np.zeros((W.shape[0], nu))], [np.zeros((nu, W.shape[0])), disturbance_std ** 2 * np.eye(nu)]])
+    W = W + 1e-12 * np.eye(A.shape[0])
     Vm = np.diag(np.asarray(measurement_std) ** 2)
-    S = riccati(model.A.T, model.C.T, W, Vm)  # prior covariance
-    return S @ model.C.T @ np.linalg.inv(model.C @ S @ model.C.T + Vm)
+    S = riccati(A.T, C.T, W, Vm)  # prior covariance
+    return S @ C.T @ np.linalg.inv(C @ S @ C.T + Vm)
 
 
 def _per_output(model: ControlModel, table: dict) -> np.ndarray:
@@ -219,7 +229,8 @@ def export_controller(model: ControlModel, horizon: int | None = None, weights: 
     Q = C.T @ Qy @ C
     R = (w["input"] + 1e-9) * np.eye(len(model.inputs))
     P = riccati(model.A, model.B, Q, R)
-    L = kalman_gain(model, _per_output(model, nz["measurement_std"]), _per_output(model, nz["process_std"]))
+    dist = nz.get("disturbance_std")
+    L = kalman_gain(model, _per_output(model, nz["measurement_std"]), _per_output(model, nz["process_std"]), dist)
     limit = float(b["accel_limit"])
     swing_limit = None if b.get("swing_limit_deg") is None else math.radians(float(b["swing_limit_deg"]))
     if model.layout == "delay":
@@ -242,7 +253,8 @@ def export_controller(model: ControlModel, horizon: int | None = None, weights: 
         "roles": {"velocity_outputs": iv, "swing_outputs": isw},
         "swing_mode": mode,
         "terminal_cost": P.tolist(),
-        "estimator": {"kind": "steady-state kalman", "gain": L.tolist(),
+        "estimator": {"kind": "steady-state kalman", "gain": L.tolist(), "input_disturbance": dist is not None,
+                      "disturbance_std": dist,
                       "measurement_std": _per_output(model, nz["measurement_std"]).tolist(),
                       "process_std": _per_output(model, nz["process_std"]).tolist()},
         "horizon": int(horizon),
@@ -272,6 +284,8 @@ def self_test_cases(doc: dict, model: ControlModel, iv, isw, seed: int = 0) -> l
         y = np.zeros(len(model.outputs))
         y[isw] = swing
         x = model.output_to_state @ y + 0.01 * rng.standard_normal(model.A.shape[0])
+        if doc["estimator"]["input_disturbance"]:
+            x = np.concatenate([x, 0.05 * rng.standard_normal(nu)])
         cases.append({"state": x.tolist(), "reference": [speed] * len(iv),
                       "previous_input": (model.u_bar + 0.1 * np.sign(speed)).tolist(), "expected_command": [0.0] * nu})
     trial = dict(doc, self_tests=cases)

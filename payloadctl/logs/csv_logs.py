@@ -99,11 +99,9 @@ def read_ulog_csv(path: Path, profile: Profile | None, groups, segment: bool) ->
     raw = RawLog("ulog-csv")
     px4.extract(topics, raw, groups, profile, segment)
     raw.available = {}
-    for name, f in files.items():
-        with open(f) as fh:
-            n = sum(1 for _ in fh) - 1
-        stamps = topics[name]["timestamp"] * 1e-6 if name in topics else None
-        raw.available[name] = round(rate_hz(stamps), 2) if stamps is not None else float(n)
+    for name, f in sorted(files.items()):
+        stamps = topics[name]["timestamp"] if name in topics else pd.read_csv(f, usecols=["timestamp"])["timestamp"].to_numpy()
+        raw.available[name] = round(rate_hz(np.asarray(stamps, float) * 1e-6), 2)
     raw.info = {"files": {t: f.name for t, f in sorted(files.items())}}
     return raw
 
@@ -116,7 +114,7 @@ def read_generic_csv(path: Path, profile: Profile | None) -> RawLog:
     time_col = section.get("time", "time")
     unit = section.get("time_unit", "s")
     if unit not in TIME_UNITS:
-        raise DataError(f"profile key csv.time_unit must be one of {', '.join(TIME_UNITS)}, got {unit!r}", profile and profile.document.get("_path"))
+        raise DataError(f"profile key csv.time_unit must be one of {', '.join(TIME_UNITS)}, got {unit!r}")
     columns, scale = section.get("columns", {}), section.get("scale", {})
     if not isinstance(columns, dict) or not columns:
         raise DataError("profile key csv.columns must be a table {canonical = \"csv column\"}")

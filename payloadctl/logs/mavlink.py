@@ -38,6 +38,7 @@ DATAFLASH_DEFAULTS = {
     "swing_n": "NVF[Name=swing_n].Value", "swing_e": "NVF[Name=swing_e].Value",
     "hover_thrust": "CTUN.ThH", "battery_v": "BAT[Inst=0].Volt",
 }  # fmt: skip
+IGNORE_POSITION = 1 | 2 | 4  # POSITION_TARGET_TYPEMASK_{X,Y,Z}_IGNORE
 IGNORE_VELOCITY = 8 | 16 | 32  # POSITION_TARGET_TYPEMASK_V{X,Y,Z}_IGNORE
 IGNORE_ACCEL = 64 | 128 | 256 | 512  # A{X,Y,Z}_IGNORE, FORCE_SET (not an acceleration)
 ARMED_FLAG = 128  # MAV_MODE_FLAG_SAFETY_ARMED
@@ -89,7 +90,7 @@ def _read_tlog(path: Path, profile: Profile | None, groups, segment: bool) -> Ra
     raw = RawLog("tlog")
     counts = {log.id_to_name[k]: n for k, n in log.counts.items()}
     types = {"LOCAL_POSITION_NED", "POSITION_TARGET_LOCAL_NED", "ATTITUDE_QUATERNION", "NAMED_VALUE_FLOAT", "DEBUG_VECT", "HEARTBEAT", "EXTENDED_SYS_STATE"}
-    rows: dict[str, list] = {k: [] for k in ("vel", "vsp", "asp", "att", "hb", "land", "dbg")}
+    rows: dict[str, list] = {k: [] for k in ("vel", "vsp", "asp", "att", "hb", "land", "dbg", "mode")}
     named: dict[str, list] = {}
     autopilot_sys = None
     clock = []  # (tlog wall time [s], autopilot time [s]) pairs, to place HEARTBEATs on the autopilot clock
@@ -124,6 +125,7 @@ def _read_tlog(path: Path, profile: Profile | None, groups, segment: bool) -> Ra
             if kind == "LOCAL_POSITION_NED":
                 rows["vel"].append((t, m.vx, m.vy, m.vz))
             elif kind == "POSITION_TARGET_LOCAL_NED":
+                rows["mode"].append((t, velocity_control(m.type_mask)))
                 if not m.type_mask & IGNORE_VELOCITY:
                     rows["vsp"].append((t, m.vx, m.vy, m.vz))
                 if not m.type_mask & IGNORE_ACCEL:
@@ -185,6 +187,19 @@ def _read_tlog(path: Path, profile: Profile | None, groups, segment: bool) -> Ra
     return raw
 
 
+def velocity_control(type_mask: int) -> bool:
+    """A position target that commands velocity, not position (PX4's NaN-position pattern)."""
+    return (type_mask & IGNORE_POSITION) == IGNORE_POSITION and not type_mask & IGNORE_VELOCITY
+
+
+def target_pattern(rows: list, source: str) -> list[Signal]:
+    """--segment auto where no state is logged: the span of velocity-commanding targets."""
+    if not rows:
+        return []
+    a = np.asarray(rows, dtype=np.float64)
+    return [Signal(a[:, 0], a[:, 1] != 0, ("ok",), f"{source} velocity control (type_mask)")]
+
+
 def _tlog_conditions(rows: dict, offset: float) -> list[Signal]:
     conds = []
     if rows["hb"]:
@@ -199,7 +214,7 @@ def _tlog_conditions(rows: dict, offset: float) -> list[Signal]:
     if rows["land"]:
         land = np.asarray(rows["land"], dtype=np.float64)
         conds.append(Signal(land[:, 0] - offset, land[:, 1] == IN_AIR, ("ok",), "EXTENDED_SYS_STATE in air"))
-    return conds
+    return conds or target_pattern(rows["mode"], "POSITION_TARGET_LOCAL_NED")
 
 
 def _read_dataflash(path: Path, profile: Profile | None, groups) -> RawLog:
@@ -251,5 +266,7 @@ def _read_dataflash(path: Path, profile: Profile | None, groups) -> RawLog:
                 values.append(v[:, 0] if np.array_equal(t, t0) else np.interp(t0, t, v[:, 0]))
             raw.signals[group] = Signal(t0, np.stack(values, 1), cols, ", ".join(mapping[c] for c in cols))
     raw.sources = {g: s.source for g, s in raw.signals.items()}
-    raw.available = {k: round((n - 1) / (b - a), 2) if b > a else float(n) for k, (n, a, b) in sorted(seen.items())}
+    span = max((b for _, _, b in seen.values()), default=0.0) - min((a for _, a, _ in seen.values()), default=0.0)
+    every = {log.formats[i].name: n for i, n in enumerate(log.counts) if n and i in log.formats}  # all message types
+    raw.available = {k: round((n - 1) / span, 2) if span > 0 else float(n) for k, n in sorted(every.items())}
     return raw

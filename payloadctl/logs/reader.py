@@ -199,6 +199,8 @@ def read_log(
     meta["mapping"] = {g: raw.sources[g] for g in sorted({group_of(c) for c in wanted}) if g in raw.sources}
     if raw.ground_truth is not None:
         meta["ground_truth"] = raw.ground_truth
+    if raw.info.get("parameters"):
+        meta["px4_parameters"] = raw.info["parameters"]  # THR_MDL_FAC, MPC_THR_HOVER where the ULog has them
     params = {
         "format": fmt,
         "profile": profile.name if profile else None,

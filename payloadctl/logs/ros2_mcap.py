@@ -13,7 +13,7 @@ import numpy as np
 
 from ..errors import DataError
 from ..profile import Profile
-from .mavlink import IGNORE_ACCEL, IGNORE_VELOCITY, IN_AIR, _section
+from .mavlink import IGNORE_ACCEL, IGNORE_VELOCITY, IN_AIR, _section, target_pattern, velocity_control
 from .raw import GROUPS, RawLog, Signal, rate_hz
 
 MCAP_DEFAULTS = {
@@ -63,7 +63,7 @@ def read_mcap(path: Path, profile: Profile | None, groups, segment: bool) -> Raw
     topic_key = {cfg[k]: k for k in ("velocity", "target", "pose", "debug", "state", "extended_state", "battery")}
     factory = DecoderFactory()
     schemas, channels, decoders = {}, {}, {}
-    rows: dict[str, list] = {k: [] for k in ("velocity", "vsp", "asp", "pose", "state", "land", "battery")}
+    rows: dict[str, list] = {k: [] for k in ("velocity", "vsp", "asp", "pose", "state", "land", "battery", "mode")}
     named: dict[str, list] = {}
     counts: dict[str, list] = {}
     truth = None
@@ -133,6 +133,7 @@ def read_mcap(path: Path, profile: Profile | None, groups, segment: bool) -> Raw
         if rows["land"]:
             s = np.asarray(rows["land"], dtype=np.float64)
             raw.conditions.append(Signal(s[:, 0], s[:, 1] == IN_AIR, ("ok",), f"{cfg['extended_state']} in air"))
+        raw.conditions = raw.conditions or target_pattern(rows["mode"], cfg["target"])
     raw.available = {topic: round(rate_hz(np.asarray(t)), 2) for topic, t in sorted(counts.items())}
     for name, r in sorted(named.items()):
         raw.available[f"{cfg['debug']} {name}"] = round(rate_hz(np.asarray(r)[:, 0]), 2)
@@ -154,6 +155,7 @@ def _collect(key: str, msg, rows: dict, named: dict) -> None:
     if key == "velocity":
         rows["velocity"].append((t, *_enu_to_ned(msg.twist.linear)))
     elif key == "target":
+        rows["mode"].append((t, velocity_control(msg.type_mask)))
         if not msg.type_mask & IGNORE_VELOCITY:
             rows["vsp"].append((t, *_enu_to_ned(msg.velocity)))
         if not msg.type_mask & IGNORE_ACCEL:

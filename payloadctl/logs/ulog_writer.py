@@ -289,6 +289,7 @@ def sim_streams(result, profile, max_rate_hz: float | None = None) -> list[tuple
 def write_sim_ulog(fh, result, profile, max_rate_hz: float | None = None) -> None:
     """Write a simulated flight as a PX4 ULog to the open binary file `fh`."""
     from .. import __version__
+    from ..errors import UsageError
     from ..sim.export import truth_json
 
     streams = sim_streams(result, profile, max_rate_hz)
@@ -299,12 +300,16 @@ def write_sim_ulog(fh, result, profile, max_rate_hz: float | None = None) -> Non
     w.add_info("sys_name", "PX4")
     w.add_info("ver_hw", "PAYLOADCTL_SIM")
     w.add_info("ver_sw", f"payloadctl-{__version__}")
-    w.add_info("ver_sw_release", 0x010B0000, "uint32_t")  # reported as v1.11
+    w.add_info("ver_sw_release", 0x010B00FF, "uint32_t")  # v1.11.0 release (major, minor, patch, type)
     w.add_info("sys_os_name", "payloadctl")
     w.add_info("sys_toolchain", "payloadctl simulate")
     w.add_info("ver_data_format", 1, "uint32_t")
     w.add_info("time_ref_utc", 0, "int32_t")
-    w.add_info("payloadctl_truth", truth_json(result))
+    truth = truth_json(result)
+    if len(truth) > 65000:
+        raise UsageError(f"ground truth ({len(truth)} bytes, {len(result.truth['schedule']['time_s'])} steps) "
+                         "exceeds a ULog info message (64 kB): use a shorter --duration")
+    w.add_info("payloadctl_truth", truth)
     params = result.truth["params"]
     gains = params["gains"]
     for name, value in sorted({

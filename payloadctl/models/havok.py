@@ -37,12 +37,13 @@ def stabilise(lam: np.ndarray) -> tuple[np.ndarray, int]:
 class HAVOKFit:
     """A fitted HAVOK model a_{k+1} = A~ a_k + B~ u_k (eq. 4.12) with the shift rows forced (Fig. 4.4).
 
-    `A`, `B` are the newest-output rows (ny, ny*q), (ny, nu) in the newest-first order
-    x_k = [y_k; ...; y_{k-q+1}]; `A_tilde`, `B_tilde` the full matrices in the thesis's
-    oldest-first order a_k = [y_{k-q+1}; ...; y_k] (eq. 4.11).
+    The newest-output rows read as DMDc's eq. 4.5: y_{k+1} = A y_k + A_d d_k + B u_k with
+    `A` (ny, ny), `A_d` (ny, ny*(q-1)), `B` (ny, nu); `A_tilde`, `B_tilde` are the full
+    matrices in the thesis's oldest-first order a_k = [y_{k-q+1}; ...; y_k] (eq. 4.11).
     """
 
     A: np.ndarray
+    A_d: np.ndarray
     B: np.ndarray
     singular_values: np.ndarray  # every singular value of Pi, descending
     Lambda: np.ndarray  # (p, p) after the correction, eq. 4.17
@@ -50,14 +51,9 @@ class HAVOKFit:
     delays: int
     rank: int
 
-    @property
-    def A_d(self) -> np.ndarray:
-        """The delay block of the newest rows, (ny, ny*(q-1)), as DMDc's A_d."""
-        return self.A[:, self.A.shape[0] :]
-
     def state_space(self) -> tuple[np.ndarray, np.ndarray]:
         """(A_ss, B_ss) for x_k = [y_k; y_{k-1}; ...; y_{k-q+1}]."""
-        return shift_state_space(self.A, self.B, self.delays)
+        return shift_state_space(np.hstack([self.A, self.A_d]), self.B, self.delays)
 
     @property
     def A_tilde(self) -> np.ndarray:
@@ -92,7 +88,8 @@ def fit_havok(y: np.ndarray, u: np.ndarray, delays: int, rank: int, stabilise_ei
     us = u_p * s_p
     top = (us[:ny] @ lam) @ (u_p.T / s_p[:, None])
     return HAVOKFit(
-        A=top[:, : ny * delays],
+        A=top[:, :ny],
+        A_d=top[:, ny : ny * delays],
         B=top[:, ny * delays :],
         singular_values=s_all,
         Lambda=lam,

@@ -381,13 +381,13 @@ def run_unit(spec: SearchSpec, unit: Unit) -> Scores:
         return score_training_length(spec.method, unit.window, unit.delays, spec.ranks, spec.stabilise, unit.largest)
 
 
-def warm_up() -> float:
-    """Load (or compile, the first time) the kernels; returns the seconds it took."""
+def warm_up(methods=METHODS) -> float:
+    """Load (or compile, the first time) the kernels of `methods`; returns the seconds it took."""
     t0 = time.perf_counter()
     rng = np.random.default_rng(0)
     y, u = rng.standard_normal((40, 1)), rng.standard_normal((40, 1))
     window = ScoringWindow(y, u, y, u, {2: np.array([1, 5])}, 4, np.ones(1))
-    for method in METHODS:
+    for method in [methods] if isinstance(methods, str) else methods:
         score_training_length(method, window, [2], RankRange(2, 2))
     return time.perf_counter() - t0
 
@@ -522,8 +522,8 @@ def _unit_task(spec: SearchSpec, unit: Unit, threads: int) -> Scores:
     return run_unit(spec, unit)
 
 
-def _worker_init() -> None:
-    warm_up()
+def _worker_init(method: str) -> None:
+    warm_up(method)
 
 
 def execute(spec: SearchSpec, units: list[Unit], jobs: int = 1, scheduler: str | None = None,
@@ -570,7 +570,8 @@ def execute(spec: SearchSpec, units: list[Unit], jobs: int = 1, scheduler: str |
     import concurrent.futures as cf
     import multiprocessing as mp
 
-    with cf.ProcessPoolExecutor(max_workers=jobs, mp_context=mp.get_context("spawn"), initializer=_worker_init) as pool:
+    with cf.ProcessPoolExecutor(max_workers=jobs, mp_context=mp.get_context("spawn"), initializer=_worker_init,
+                                initargs=(spec.method,)) as pool:
         futures = {pool.submit(_unit_task, spec, unit, 1): k for k, unit in enumerate(units)}
         for future in cf.as_completed(futures):
             finished(futures[future], future.result())

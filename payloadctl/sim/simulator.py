@@ -85,6 +85,8 @@ class SimParams:
         for name, value in non_negative.items():
             if not (value >= 0 and math.isfinite(value)):
                 raise UsageError(f"{name.replace('_', '-')} must be non-negative, got {value}")
+        if not (isinstance(self.substeps, int) and self.substeps >= 1):
+            raise UsageError(f"substeps must be a positive integer, got {self.substeps!r}")
         ratio = self.rate_hz / self.control_rate_hz
         if abs(ratio - round(ratio)) > 1e-9:
             raise UsageError("rate_hz must be a whole multiple of control_rate_hz")
@@ -115,6 +117,17 @@ class SimParams:
         if self.payload != "single":
             return None
         return math.sqrt(G / self.length * self.total_mass / self.vehicle_mass)
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "SimParams":
+        """Inverse of to_dict (e.g. ground_truth["params"] of a simulated log)."""
+        d = dict(d)
+        if "gains" in d:
+            d["gains"] = VelocityGains(**d["gains"])
+        for key in ("imu_accel_offset", "initial_swing"):
+            if key in d:
+                d[key] = tuple(d[key])
+        return cls(**d)
 
     def to_dict(self) -> dict:
         d = dataclasses.asdict(self)
@@ -218,8 +231,10 @@ def simulate(params: SimParams, schedule: Schedule, duration: float = 600.0, see
         S[S_ACC:S_ACC + 3] = S[S_INT:S_INT + 3]
     x[14:17] = m_est * (S[S_ACC:S_ACC + 3] + imu - np.array([0.0, 0.0, G]))
     ratio = int(round(p.rate_hz / p.control_rate_hz))
-    icfg = np.array([ratio, p.substeps, int(p.velocity_control), int(controller is not None)], dtype=np.int64)
-    fcfg = np.array([dt, m_est, *imu])
+    icfg = np.zeros(4, dtype=np.int64)
+    icfg[C_RATIO], icfg[C_NSUB], icfg[C_PID], icfg[C_EXTERNAL] = ratio, p.substeps, p.velocity_control, controller is not None
+    fcfg = np.zeros(F_IMU + 3)
+    fcfg[F_DT], fcfg[F_MEST], fcfg[F_IMU:F_IMU + 3] = dt, m_est, imu
     out = np.zeros((n, NOUT))
     ext = np.zeros(2)
     if controller is None:

@@ -135,7 +135,8 @@ def validate(doc) -> None:
         raise DataError(f"model has {n} states, more than {lim['states_max']}")
     _array(doc, "u_bar", (nu,))
     _array(doc, "terminal_cost", (n, n))
-    _array(doc["estimator"], "gain", (n, ny), doc["estimator"])
+    ne = n + (nu if doc["estimator"].get("input_disturbance") else 0)  # estimator state
+    _array(doc["estimator"], "gain", (ne, ny), doc["estimator"])
     roles = doc["roles"]
     iv, isw = roles.get("velocity_outputs", []), roles.get("swing_outputs", [])
     if len(iv) != nu or any(not isinstance(i, int) or not 0 <= i < ny for i in iv + isw):
@@ -165,7 +166,7 @@ def validate(doc) -> None:
     nv = len(iv)
     for i, case in enumerate(tests):
         try:
-            _array(case, "state", (n,), case)
+            _array(case, "state", (ne,), case)
             _array(case, "reference", (nv,), case)
             _array(case, "previous_input", (nu,), case)
             _array(case, "expected_command", (nu,), case)

@@ -1,0 +1,137 @@
+"""payloadctl search: scores equal a refit, elbow selection, recovery of a known system, the CLI."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from payloadctl.models.identified import identify, score
+from payloadctl.models.search import RankRange, SearchResult, SearchSpec, model_dimension, search, select
+from payloadctl.store.flight import write_flight
+from payloadctl.store.search import read_search
+from payloadctl.table import Flight, new_meta
+
+sys.path.insert(0, str(Path(__file__).parent))
+from conftest import run_cli  # noqa: E402
+
+TS = 0.03
+
+
+def delay_system_flight(seconds: float, seed: int, noise: float = 0.002) -> Flight:
+    """A known stable linear delay system (a damped swing driven by a velocity loop) as a flight table:
+    v_{k+1} = 0.98 v_k + 0.03 a_k - 0.05 th_{k-2};  th_{k+1} = 1.96 th_k - 0.97 th_{k-1} + 0.004 (v_k - v_{k-1}) / TS
+    with piecewise-constant random acceleration steps, plus measurement noise."""
+    rng = np.random.default_rng(seed)
+    n = int(round(seconds / TS))
+    a = np.repeat(rng.uniform(-1.5, 1.5, n // 300 + 1), 300)[:n] + 0.2
+    v, th = np.zeros(n), np.zeros(n)
+    for k in range(3, n - 1):
+        v[k + 1] = 0.98 * v[k] + 0.03 * a[k] - 0.05 * th[k - 2]
+        th[k + 1] = 1.96 * th[k] - 0.97 * th[k - 1] + 0.004 * (v[k] - v[k - 1]) / TS
+    data = {"time": np.arange(n) * TS, "vn": v + noise * rng.standard_normal(n),
+            "swing_n": th + 0.1 * noise * rng.standard_normal(n), "an_sp": a}
+    return Flight(pd.DataFrame(data), new_meta(TS, {"name": f"delay-system-{seed}", "sha256": None, "format": "test"}))
+
+
+def spec(method, delays=range(2, 7), ranks=RankRange(2, 13), train=(30.0, 45.0), protocol="honest"):
+    return SearchSpec(method, tuple(delays), ranks, train, ("vn", "swing_n"), ("an_sp",), protocol=protocol)
+
+
+@pytest.mark.parametrize("method", ["dmdc", "havok"])
+@pytest.mark.parametrize("protocol", ["honest", "thesis"])
+def test_scores_equal_a_refit(method, protocol):
+    flight = delay_system_flight(100.0, seed=1)
+    result = search([flight], ["f"], spec(method, protocol=protocol))
+    c = result.columns
+    assert len(c["delays"]) == sum(len(range(2, min(13, 2 * q + 1) + 1)) for q in range(2, 7)) * 2
+    for i in range(len(c["delays"])):
+        model = identify(flight, method, int(c["delays"][i]), int(c["rank"][i]), protocol=protocol,
+                         train_samples=int(c["train_samples"][i]))
+        ref = score(model, flight)
+        np.testing.assert_allclose([c["nmae_vn"][i], c["nmae_swing_n"][i]], ref.nmae, rtol=1e-9)
+        np.testing.assert_allclose(c["max_eigenvalue_magnitude"][i], model.eigenvalue_magnitudes[0], rtol=1e-9)
+        assert c["model_dimension"][i] == (2 * c["delays"][i]) ** 2 + 2 * c["delays"][i]
+
+
+def _table(errors: dict, unstable=()) -> SearchResult:
+    """A hand-made result: {(delays, rank): nmae_mean} on one 30 s training length."""
+    keys = sorted(errors)
+    q = np.array([k[0] for k in keys])
+    radius = np.array([1.2 if k in unstable else 0.9 for k in keys])
+    cols = {"flight": np.array(["f"] * len(keys), dtype=object), "delays": q, "rank": np.array([k[1] for k in keys]),
+            "train_samples": np.full(len(keys), 1000), "train_seconds": np.full(len(keys), 30.0),
+            "nmae_mean": np.array([errors[k] for k in keys]), "stable": radius < 1,
+            "max_eigenvalue_magnitude": radius, "model_dimension": np.array([model_dimension(int(v), 2, 1) for v in q])}
+    return SearchResult(spec("dmdc"), ["f"], TS, [1000], cols)
+
+
+def test_elbow_takes_the_smallest_model_within_tolerance_and_never_an_unstable_one():
+    # a flat curve past q = 6: the best is at q = 20, but q = 6 is within 5 %
+    errors = {(q, 4): 0.2 / q if q < 6 else 0.0330 - 0.0001 * (q - 6) / 14 for q in range(2, 21)}
+    flat = _table(errors)
+    best, elbow = select(flat, "best"), select(flat, "elbow", 0.05)
+    assert flat.columns["delays"][best] == 20 and flat.columns["delays"][elbow] == 6
+    assert select(flat, "elbow", 0.0) == best
+    # a steep curve: elbow = best
+    steep = _table({(q, 4): 1.0 / q for q in range(2, 21)})
+    assert select(steep, "elbow") == select(steep, "best")
+    # the unstable best is skipped unless allowed
+    shaky = _table({(3, 2): 0.01, (8, 2): 0.05}, unstable={(3, 2)})
+    assert shaky.columns["delays"][select(shaky, "best")] == 8
+    assert shaky.columns["delays"][select(shaky, "elbow")] == 8
+    assert shaky.columns["delays"][select(shaky, "best", allow_unstable=True)] == 3
+
+
+def test_search_recovers_a_model_as_good_as_the_grids_best_on_held_out_data():
+    train_flight, held_out = delay_system_flight(100.0, seed=2), delay_system_flight(100.0, seed=3)
+    result = search([train_flight], ["f"], spec("dmdc", delays=range(1, 6), ranks=RankRange(1, 11), train=(45.0,)))
+    c = result.columns
+    held = []
+    for i in range(len(c["delays"])):
+        model = identify(train_flight, "dmdc", int(c["delays"][i]), int(c["rank"][i]), train_samples=int(c["train_samples"][i]))
+        held.append(score(model, held_out).nmae_mean)
+    chosen = select(result, "best")
+    assert held[chosen] <= 1.10 * min(held)
+    assert held[chosen] < 0.1  # 20 s open-loop rollouts of the true system (q = 3) with noisy starts
+    assert c["delays"][chosen] >= 3
+
+
+def test_cli_model_bytes_jobs_dask_and_clipping(tmp_path):
+    table = tmp_path / "flight.parquet"
+    write_flight(table, delay_system_flight(100.0, seed=4))
+    args = ["search", table, "--method", "dmdc", "--delays", "2:5", "--rank", "2:q", "--train-seconds", "30,60"]
+    one = run_cli(*args, "-o", tmp_path / "one.parquet", "--model", tmp_path / "best.json",
+                  "--plot", tmp_path / "search.png", "--select", "elbow", "--json")
+    summary = one.json()
+    assert "clipped to 49.98 s" in one.stderr  # 100 s - 50 s test window
+    sel = summary["selected"]
+    assert set(sel) >= {"delays", "rank", "train_seconds", "nmae_mean"} and summary["combinations"] == 10 * 2  # p = 2..q for q = 2..5, two lengths
+    assert summary["seconds"] > 0 and "compile_seconds" in summary
+    run_cli("fit-dmdc", table, "--delays", sel["delays"], "--rank", sel["rank"], "--train-samples", sel["train_samples"],
+            "-o", tmp_path / "fit.json")
+    assert (tmp_path / "fit.json").read_bytes() == (tmp_path / "best.json").read_bytes()
+    assert (tmp_path / "search.png").read_bytes()[:4] == b"\x89PNG"
+    rows, meta = read_search(tmp_path / "one.parquet")
+    assert len(rows) == 20 and meta["selection"]["selected"]["delays"] == sel["delays"]
+    assert list(rows.columns[-4:]) == ["nmae_mean", "model_dimension", "stable", "max_eigenvalue_magnitude"]
+    run_cli(*args, "--select", "elbow", "-o", tmp_path / "two.parquet", "--jobs", "2")
+    run_cli(*args, "--select", "elbow", "-o", tmp_path / "dask.parquet", "--scheduler", "local", "--jobs", "2")
+    reference = (tmp_path / "one.parquet").read_bytes()
+    assert (tmp_path / "two.parquet").read_bytes() == reference
+    assert (tmp_path / "dask.parquet").read_bytes() == reference
+    bad = run_cli("search", tmp_path / "missing.parquet", "--method", "dmdc", "-o", tmp_path / "x.parquet", check=3)
+    assert "missing.parquet" in bad.stderr and not (tmp_path / "x.parquet").exists()
+
+
+def test_several_flights_are_scored_each_and_pooled():
+    flights = [delay_system_flight(100.0, seed=5), delay_system_flight(100.0, seed=6)]
+    result = search(flights, ["a", "b"], spec("dmdc", delays=range(2, 4), ranks=RankRange(2, 4), train=(30.0,)))
+    c = result.columns
+    a, b, pooled = result.rows("a"), result.rows("b"), result.rows("pooled")
+    assert len(a) == len(b) == len(pooled) == 6
+    np.testing.assert_allclose(c["nmae_mean"][pooled], (c["nmae_mean"][a] + c["nmae_mean"][b]) / 2, rtol=1e-12)
+    assert select(result, "best") in set(pooled)
