@@ -21,6 +21,15 @@ llvm.add_symbol("payloadctl_dgeev", get_cython_function_address("scipy.linalg.cy
 _dgeev = types.ExternalFunction("payloadctl_dgeev", types.void(*[types.voidptr] * 14))
 
 
+@njit(cache=True, fastmath=True, inline="always")
+def _dot(a, b, n):
+    """sum a[m] b[m], m < n, reassociated freely (vectorised); rounding differs from BLAS only at 1e-16."""
+    acc = 0.0
+    for m in range(n):
+        acc += a[m] * b[m]
+    return acc
+
+
 @njit(cache=True, fastmath={"reassoc", "contract"})
 def _rollouts(G, q, y_test, u_test, starts, samples, weights, buf, err):
     """Mean-absolute error per output, weighted, averaged over rollouts (thesis sec. 4.6.2, eq. 4.20).
@@ -43,6 +52,7 @@ def _rollouts(G, q, y_test, u_test, starts, samples, weights, buf, err):
         for j in range(q):
             for i in range(ny):
                 buf[top + j * ny + i] = y_test[s - j, i]
+    gy = np.ascontiguousarray(G[:, nu:])
     for step in range(samples - 1):
         for r in range(nr):
             k = starts[r] + step
@@ -52,8 +62,7 @@ def _rollouts(G, q, y_test, u_test, starts, samples, weights, buf, err):
                 acc = 0.0
                 for i in range(nu):
                     acc += G[o, i] * u_test[k, i]
-                for m in range(width):
-                    acc += G[o, nu + m] * buf[pos + m]
+                acc += _dot(gy[o], buf[pos:pos + width], width)
                 buf[nxt + o] = acc
                 err[o] += abs(acc - y_test[k + 1, o])
     scale = 1.0 / (nr * samples)

@@ -1,0 +1,217 @@
+"""`payloadctl export-mpc` (model or white-box estimates -> controller file) and
+`payloadctl run-controller` (the onboard runner behind a MAVLink link to PX4)."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import typer
+
+from ..errors import DataError, UsageError
+from .app import app
+from .common import JSON_OPTION, emit, info, input_path, output_option, warn
+
+WEIGHT_KEYS = ("velocity", "swing", "input", "input_rate", "slack_quadratic", "slack_linear")
+
+
+def parse_weights(text: str | None) -> dict:
+    """'swing=10,input_rate=2' -> {'swing': 10.0, 'input_rate': 2.0}."""
+    if not text:
+        return {}
+    out = {}
+    for item in text.split(","):
+        key, _, value = item.partition("=")
+        key = key.strip()
+        if key not in WEIGHT_KEYS:
+            raise UsageError(f"--weights: unknown weight {key!r} (choose from {', '.join(WEIGHT_KEYS)})")
+        try:
+            out[key] = float(value)
+        except ValueError:
+            raise UsageError(f"--weights: {key} needs a number, got {value!r}") from None
+        if not (math.isfinite(out[key]) and out[key] >= 0):
+            raise UsageError(f"--weights: {key} must be finite and non-negative")
+    return out
+
+
+def _model_from_file(path: Path, stabilise: bool, tolerance: float):
+    import numpy as np
+
+    from ..control.mpc import delay_model, stabilise as project
+    from ..store.model import read_model
+
+    m = read_model(input_path(path))
+    provenance = {"model_file": str(path), "model_sha256": _sha(path), "method": m.method, "delays": m.delays,
+                  "rank": m.rank, "table_sha256": m.provenance.get("table_sha256"),
+                  "source": m.provenance.get("source"), "windows": m.windows}
+    cm = delay_model(m.A, m.B, m.outputs, m.inputs, m.ts, m.u_bar, m.delays, provenance)
+    radius = float(np.max(np.abs(np.linalg.eigvals(cm.A))))
+    if radius > 1.0 + tolerance:
+        if not stabilise:
+            raise DataError(f"the model's prediction is unstable (spectral radius {radius:.5f} > 1 + {tolerance:g}); "
+                            "pass --stabilise to project its eigenvalues onto the unit circle", str(path))
+        cm = project(cm)
+        cm.provenance["spectral_radius_before"] = radius
+    return cm
+
+
+def _sha(path: Path) -> str:
+    from ..store.atomic import sha256_file
+
+    return sha256_file(path)
+
+
+def _whitebox(mass_path: Path | None, length_path: Path | None, ts: float):
+    from ..control.mpc import cart_pendulum_model
+    from ..store.estimates import read_length_estimate, read_mass_estimate
+    from ..whitebox.cart_pendulum import cart_pendulum
+
+    if mass_path is None or length_path is None:
+        raise UsageError("--whitebox needs --mass-estimate and --length-estimate")
+    mass = read_mass_estimate(input_path(mass_path))
+    length = read_length_estimate(input_path(length_path))
+    damping = length.get("damping_per_s") or 0.0
+    cable = float(length.get("effective_length_m") or length["cable_length_m"])
+    try:
+        A, B = cart_pendulum(float(mass["vehicle_mass_kg"]), float(mass["payload_mass_kg"]), cable, ts, float(damping))
+    except DataError as exc:
+        raise DataError(exc.message, str(length_path)) from None
+    provenance = {"method": "whitebox", "mass_estimate": str(mass_path), "mass_estimate_sha256": _sha(mass_path),
+                  "length_estimate": str(length_path), "length_estimate_sha256": _sha(length_path),
+                  "payload_mass_kg": mass["payload_mass_kg"], "vehicle_mass_kg": mass["vehicle_mass_kg"],
+                  "length_m": cable, "damping_per_s": damping}
+    return cart_pendulum_model(A, B, ts, 0.0, provenance)
+
+
+@app.command("export-mpc")
+def export_mpc(
+    model: Path | None = typer.Argument(None, help="Model file from fit-dmdc, fit-havok or search (omit with --whitebox)."),
+    output: Path = output_option("Controller file to write (.json)."),
+    horizon: int | None = typer.Option(None, "--horizon", "-N", min=2, help="Prediction horizon \\[steps of ts]; default: one period of the identified swing mode."),
+    weights: str | None = typer.Option(None, "--weights", help="Cost weights, e.g. swing=10,input_rate=2: velocity \\[1/(m/s)^2], swing \\[1/rad^2], input and input_rate \\[1/(m/s^2)^2], slack_quadratic \\[1/rad^2], slack_linear \\[1/rad]."),
+    accel_limit: float = typer.Option(3.0, "--accel-limit", help="Horizontal acceleration bound \\[m/s^2], symmetric, on the command with u_bar added back."),
+    rate_limit: float = typer.Option(20.0, "--rate-limit", help="Bound on the command's rate of change \\[m/s^3]."),
+    swing_limit: str = typer.Option("11.5", "--swing-limit", help="Soft bound on every swing angle \\[deg] (slack with a heavy penalty), or 'none'."),
+    stabilise: bool = typer.Option(False, "--stabilise", help="Project model eigenvalues outside the unit circle onto it instead of refusing the model."),
+    stability_tolerance: float = typer.Option(1e-3, "--stability-tolerance", help="Spectral radius allowed above 1 before a model counts as unstable \\[1]."),
+    disturbance: float = typer.Option(0.005, "--disturbance-std", help="Estimator: input-disturbance random walk \\[m/s^2 per step] for offset-free tracking; 0 turns it off."),
+    whitebox: bool = typer.Option(False, "--whitebox", help="Build the linearised pendulum on a cart from white-box estimates (thesis Table 7.1) and add its LQR gain."),
+    mass_estimate: Path | None = typer.Option(None, "--mass-estimate", help="With --whitebox: mass estimate from estimate-mass."),
+    length_estimate: Path | None = typer.Option(None, "--length-estimate", help="With --whitebox: length estimate from estimate-length."),
+    ts: float = typer.Option(0.03, "--ts", help="With --whitebox: controller sample time \\[s]."),
+    codegen: Path | None = typer.Option(None, "--codegen", help="Also write OSQP's generated C solver, a tiny C runner and build.sh (gcc) into this folder."),
+    as_json: bool = JSON_OPTION,
+) -> None:
+    """Export a swing-damping linear MPC (condensed QP, OSQP) as a controller file for the onboard runner.
+
+    The MPC tracks the velocity reference while penalising swing, input and input rate, with
+    input and rate bounds and a soft swing bound; a Riccati terminal cost; a steady-state
+    Kalman filter (with an input disturbance) estimates the model state from measurements.
+    The file is checksummed and carries self-tests that the runner replays on load.
+    """
+    from ..control.mpc import export_controller
+    from ..numerics import single_threaded_blas
+    from ..runner import Runner
+    from ..store.controller import write_controller
+
+    if whitebox == (model is not None):
+        raise UsageError("give a MODEL file or --whitebox (with --mass-estimate and --length-estimate), not both")
+    if not (0 < accel_limit <= 15 and 0 < rate_limit <= 500):
+        raise UsageError("--accel-limit must be in (0, 15] m/s^2 and --rate-limit in (0, 500] m/s^3")
+    limit = None if swing_limit.strip().lower() == "none" else _float(swing_limit, "--swing-limit")
+    if limit is not None and not 0 < limit <= 60:
+        raise UsageError("--swing-limit must be in (0, 60] deg or 'none'")
+    if disturbance < 0:
+        raise UsageError("--disturbance-std must be non-negative")
+    source = str(model) if model is not None else str(length_estimate)
+    with single_threaded_blas():
+        cm = _whitebox(mass_estimate, length_estimate, ts) if whitebox else _model_from_file(model, stabilise, stability_tolerance)
+        from .. import __version__
+        import osqp
+
+        cm.provenance.update(payloadctl_version=__version__, osqp_version=osqp.__version__)
+        try:
+            doc, warnings = export_controller(
+                cm, horizon=horizon, weights=parse_weights(weights),
+                bounds={"accel_limit": accel_limit, "rate_limit": rate_limit, "swing_limit_deg": limit},
+                noise={"disturbance_std": disturbance or None}, with_lqr=whitebox)
+        except DataError as exc:
+            raise DataError(exc.message, source) from None
+        for text in warnings:
+            warn(f"{source}: {text}")
+        sealed = write_controller(output, doc)
+        runner = Runner(sealed, str(output))  # replays the self-tests, as the vehicle will
+        written = [str(output)]
+        build = None
+        if codegen is not None:
+            from ..control import codegen as cg
+
+            build = " ".join(cg.emit(runner, codegen))
+            written.append(str(codegen))
+    mode = doc["swing_mode"] or {}
+    summary = {
+        "output": str(output), "files": written, "method": cm.provenance.get("method"),
+        "horizon": doc["horizon"], "horizon_s": doc["horizon"] * cm.ts, "ts": cm.ts,
+        "swing_period_s": mode.get("period_s"), "swing_frequency_hz": mode.get("frequency_hz"),
+        "states": int(runner.A.shape[0]), "qp_variables": int(runner.qp.P.shape[0]),
+        "qp_constraints": int(runner.qp.A.shape[0]), "spectral_radius": float(cm.eigenvalue_magnitudes[0]),
+        "u_bar": doc["u_bar"], "bounds": doc["bounds"], "weights": doc["weights"],
+        "checksum": sealed["checksum"]["value"], "self_tests": len(doc["self_tests"]),
+        "lqr_gain": doc.get("lqr", {}).get("gain"), "build": build, "warnings": warnings,
+    }
+    human = (f"wrote {output}: horizon {doc['horizon']} steps ({doc['horizon'] * cm.ts:.2f} s), "
+             f"{summary['states']} states, {summary['qp_variables']} QP variables, self-tests passed")
+    if build:
+        human += f"\nC runner in {codegen}: build with `sh {codegen}/build.sh`"
+    emit(summary, as_json, human)
+
+
+def _float(text: str, option: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise UsageError(f"{option} needs a number, got {text!r}") from None
+    if not math.isfinite(value):
+        raise UsageError(f"{option} must be finite")
+    return value
+
+
+@app.command("run-controller")
+def run_controller(
+    controller: Path = typer.Argument(..., help="Controller file from export-mpc."),
+    connect: str = typer.Option("udp:127.0.0.1:14540", "--connect", help="pymavlink connection string of the PX4 offboard link (udp:HOST:PORT listens)."),
+    reference: str = typer.Option("0,0", "--reference", help="Velocity reference vn,ve \\[m/s] when PX4 sends no NAMED_VALUE_FLOAT vn_sp/ve_sp."),
+    duration: float | None = typer.Option(None, "--duration", help="Stop after this many seconds \\[s] (default: run until a safety stop)."),
+    stale_after: float = typer.Option(0.1, "--stale-after", help="A measurement older than this stops commanding \\[s]."),
+    prestream: float = typer.Option(1.0, "--prestream", help="Seconds of setpoint streaming before offboard mode is requested \\[s]."),
+    no_offboard: bool = typer.Option(False, "--no-offboard", help="Stream setpoints but never request offboard mode."),
+    connect_timeout: float = typer.Option(10.0, "--connect-timeout", help="Give up when no heartbeat and measurements arrive within this \\[s]."),
+    as_json: bool = JSON_OPTION,
+) -> None:
+    """Run the controller onboard: PX4 measurements in, SET_POSITION_TARGET_LOCAL_NED acceleration setpoints out.
+
+    type_mask 3135: position, velocity, yaw and yaw rate ignored; afx, afy from the MPC, afz
+    holds zero vertical speed. On a stale measurement, a missed deadline or a failed solve it
+    stops commanding (exit 3) so PX4's offboard-loss failsafe takes over.
+    """
+    from ..control.offboard import TYPE_MASK, OffboardLink
+    from ..runner import Runner
+
+    ref = [_float(v, "--reference") for v in reference.split(",")]
+    if not 1 <= len(ref) <= 2:
+        raise UsageError("--reference takes vn or vn,ve")
+    if not (stale_after > 0 and prestream >= 0 and connect_timeout > 0) or (duration is not None and duration <= 0):
+        raise UsageError("--stale-after, --connect-timeout and --duration must be positive, --prestream non-negative")
+    runner = Runner.load(input_path(controller))
+    info(f"loaded {controller}: ts {runner.ts} s, horizon {runner.qp.horizon}, self-tests passed; connecting {connect}")
+    link = OffboardLink(runner, connect, ref + [0.0] * (2 - len(ref)), stale_after, prestream, not no_offboard,
+                        duration, connect_timeout)
+    result = link.run()
+    result.update(controller=str(controller), connect=connect, type_mask=TYPE_MASK, ts=runner.ts)
+    if result["stopped"]:
+        if as_json:
+            emit(result, True)
+        raise DataError(f"stopped commanding after {result['setpoints_sent']} setpoints: {result['stopped']} "
+                        "(PX4's offboard-loss failsafe takes over)", connect)
+    emit(result, as_json, f"sent {result['setpoints_sent']} setpoints in {result['seconds']:.1f} s "
+                          f"(worst tick {result['worst_tick_ms']:.2f} ms)")
