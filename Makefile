@@ -22,3 +22,7 @@ clean:
 # honest (out-of-sample) against thesis-protocol NMAE on the real flights in ../shared (MODELS)
 honest-table:
 	python benchmarks/honest_vs_thesis.py
+
+# best and elbow picks of search on the real flights in ../shared (SEARCH)
+search-table:
+	python benchmarks/bench_search.py --real-flights

@@ -9,6 +9,10 @@ call with a warm compile cache, and the largest relative score difference.
 
     python benchmarks/bench_search.py [--method dmdc|havok] [--thesis-grid]
 
+--real-flights prints the closing note's table instead: for the five single- and double-pendulum
+flights with a processed.csv, the best and elbow picks of DMDc and HAVOK (honest protocol, delays
+2..40, rank 2..50, training 30/60/90/120 s clipped to what each flight holds).
+
 --thesis-grid also times the thesis's practical grid (delays 2..120, rank 2..q, 24 training
 lengths from 5 s; about 150,000 combinations) through the CLI, with its progress bar.
 """
@@ -27,7 +31,9 @@ from pathlib import Path
 import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
-FLIGHT = Path(os.environ.get("PAYLOADCTL_SHARED", ROOT.parent / "shared")) / "real-flights" / "l1.0-mp0.2-w0.5"
+FLIGHTS = Path(os.environ.get("PAYLOADCTL_SHARED", ROOT.parent / "shared")) / "real-flights"
+FLIGHT = FLIGHTS / "l1.0-mp0.2-w0.5"
+REAL = ("l0.5-mp0.2-w0.5", "l0.5-mp0.2-w0.5-xy", "l1.0-mp0.1-w0.5", "l1.0-mp0.2-w0.5", "dp-l1.0-0.6-w0.5")
 
 
 def cli(*args, **kw):
@@ -35,10 +41,52 @@ def cli(*args, **kw):
                           text=True, **kw)
 
 
+def refit_noise(flight, method, model, cols, i) -> float:
+    """How much the straightforward refit itself moves when its SVD is taken of the transpose
+    (mathematically the same model): the rounding floor of any comparison."""
+    from payloadctl.models import dmdc, havok
+    from payloadctl.models.identified import identify, score
+
+    original = dmdc.np.linalg.svd
+
+    def transposed(a, full_matrices=True, **kw):
+        v, s, ut = original(a.T, full_matrices=full_matrices, **kw)
+        return ut.T, s, v.T
+
+    ref = score(model, flight).nmae
+    dmdc.np.linalg.svd = transposed  # the module's numpy: patch only for this one refit
+    try:
+        other = identify(flight, method, int(cols["delays"][i]), int(cols["rank"][i]),
+                         train_samples=int(cols["train_samples"][i]))
+    finally:
+        dmdc.np.linalg.svd = original
+    return float(np.max(np.abs(score(other, flight).nmae - ref) / ref))
+
+
+def real_flight_table(work: Path) -> None:
+    """Best and elbow picks per real flight and method (honest protocol), as Markdown."""
+    for name in REAL:
+        raw, table = work / f"{name}.raw.parquet", work / f"{name}.parquet"
+        cli("ingest", FLIGHTS / name / "processed.csv", "--format", "thesis-csv", "-o", raw)
+        cli("smooth", raw, "-o", table)
+        axes = "ne" if name.endswith("-xy") else "n"
+        print(f"\n{name} (--axes {axes})\n")
+        print("| method | pick | delays q | rank p | train [s] | mean NMAE | model dim. | max abs eig. |")
+        print("|---|---|---|---|---|---|---|---|")
+        for method in ("dmdc", "havok"):
+            d = json.loads(cli("search", table, "--method", method, "--axes", axes, "--delays", "2:40", "--rank", "2:50",
+                               "--train-seconds", "30,60,90,120", "-o", work / f"{name}-{method}.parquet", "--json").stdout)
+            for how in ("best", "elbow"):
+                p = d[how]
+                print(f"| {method} | {how} | {p['delays']} | {p['rank']} | {p['train_seconds']:g} | {p['nmae_mean']:.4f} | "
+                      f"{p['model_dimension']} | {p['max_eigenvalue_magnitude']:.4f} |")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--method", default="dmdc", choices=["dmdc", "havok"])
     parser.add_argument("--thesis-grid", action="store_true")
+    parser.add_argument("--real-flights", action="store_true", help="print the real-flight table instead")
     parser.add_argument("--skip-refit", action="store_true", help="skip the (20-25 s) straightforward refit")
     args = parser.parse_args()
     if not (FLIGHT / "processed.csv").is_file():
@@ -46,10 +94,14 @@ def main() -> None:
         return
 
     from payloadctl.models.identified import identify, score
+    from payloadctl.models.protocol import samples_for
     from payloadctl.models.search import RankRange, SearchSpec, search, warm_up
     from payloadctl.store.flight import read_flight
 
     work = Path(tempfile.mkdtemp(prefix="bench_search."))
+    if args.real_flights:
+        real_flight_table(work)
+        return
     raw, table = work / "raw.parquet", work / "flight.parquet"
     cli("ingest", FLIGHT / "processed.csv", "--format", "thesis-csv", "-o", raw)
     cli("smooth", raw, "-o", table)
@@ -67,22 +119,32 @@ def main() -> None:
     cols = result.columns
     n = len(cols["delays"])
     print(f"grid: delays 2..30, rank 2..min(2q+1, 50), training 30/60/90 s, {args.method}: {n} combinations, "
-          f"10 rollouts x {result.windows[0]['test']['samples'] and 666} samples")
+          f"10 rollouts x {samples_for(20.0, flight.ts)} samples")
     print(f"search compute (compiled, best of 5):  {best:8.3f} s   (kernel load/compile {compile_s:.2f} s)")
 
     if not args.skip_refit:
         t0 = time.perf_counter()
-        worst = 0.0
+        diffs, worst_at = [], None
         for i in range(n):
             model = identify(flight, args.method, int(cols["delays"][i]), int(cols["rank"][i]),
                              train_samples=int(cols["train_samples"][i]))
             ref = score(model, flight)
             mine = np.array([cols["nmae_vn"][i], cols["nmae_swing_n"][i]])
-            worst = max(worst, float(np.max(np.abs(mine - ref.nmae) / np.abs(ref.nmae))),
-                        abs(cols["max_eigenvalue_magnitude"][i] - model.eigenvalue_magnitudes[0]) / model.eigenvalue_magnitudes[0])
+            d = max(float(np.max(np.abs(mine - ref.nmae) / np.abs(ref.nmae))),
+                    abs(cols["max_eigenvalue_magnitude"][i] - model.eigenvalue_magnitudes[0]) / model.eigenvalue_magnitudes[0])
+            if not diffs or d > max(diffs):
+                worst_at = (i, model)
+            diffs.append(d)
         refit = time.perf_counter() - t0
+        diffs = np.array(diffs)
         print(f"straightforward refit (identify+score): {refit:8.3f} s   speed-up {refit / best:7.0f}x")
-        print(f"max relative difference (NMAE per output, largest |eigenvalue|): {worst:.2e}")
+        i, model = worst_at
+        s = model.singular_values
+        print(f"relative score difference: max {diffs.max():.2e} (q = {cols['delays'][i]}, p = {cols['rank'][i]}, "
+              f"{cols['train_seconds'][i]:g} s, s_1/s_p = {s[0] / s[model.rank - 1]:.1e}), median {np.median(diffs):.1e}, "
+              f"{np.sum(diffs > 1e-9)} of {n} above 1e-9")
+        print(f"  the refit's own rounding noise there: {refit_noise(flight, args.method, model, cols, i):.2e} "
+              f"(same refit with the SVD of Omega^T instead of Omega)")
 
     out = work / "search.parquet"
     cmd = ["search", table, "--method", args.method, "--delays", "2:30", "--rank", "2:50",

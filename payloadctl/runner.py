@@ -57,6 +57,7 @@ class Runner:
         P = sparse.triu(sparse.csc_matrix(self.qp.P), format="csc")
         Aqp = sparse.csc_matrix(self.qp.A)
         q, lo, hi = self.qp.vectors(np.zeros(self.A.shape[0]), np.zeros(len(self.references)), np.zeros(self.nu))
+        self.shifted_warm_start = bool(settings.pop("shifted_warm_start", False))
         self.solver.setup(P, q, Aqp, lo, hi, **settings)
         self.reset()
         if self_test:
@@ -85,6 +86,8 @@ class Runner:
         self.iterations = result.info.iter
         if self.status not in USABLE or result.x is None or not np.all(np.isfinite(result.x[: self.nu])):
             raise DataError(f"QP solver failed ({self.status})", self.path)
+        if self.shifted_warm_start:  # start the next solve from this plan advanced by one step
+            self.solver.warm_start(x=result.x[self.qp.shift_variables], y=result.y[self.qp.shift_rows])
         u = result.x[: self.nu] + self.u_bar
         u = np.clip(u, previous_input - self.rate_step, previous_input + self.rate_step)
         return np.clip(u, self.accel_min, self.accel_max)

@@ -135,3 +135,20 @@ def test_several_flights_are_scored_each_and_pooled():
     assert len(a) == len(b) == len(pooled) == 6
     np.testing.assert_allclose(c["nmae_mean"][pooled], (c["nmae_mean"][a] + c["nmae_mean"][b]) / 2, rtol=1e-12)
     assert select(result, "best") in set(pooled)
+
+
+@pytest.mark.real
+def test_scores_equal_a_refit_on_a_real_flight(tmp_path):
+    from conftest import real_flight
+    from payloadctl.store.flight import read_flight
+
+    folder = real_flight("l1.0-mp0.2-w0.5")
+    run_cli("ingest", folder / "processed.csv", "--format", "thesis-csv", "-o", tmp_path / "raw.parquet")
+    run_cli("smooth", tmp_path / "raw.parquet", "-o", tmp_path / "flight.parquet")
+    flight = read_flight(tmp_path / "flight.parquet")
+    for method in ("dmdc", "havok"):
+        result = search([flight], ["f"], spec(method, delays=(2, 5, 9), ranks=RankRange(2, 19), train=(30.0, 60.0)))
+        c = result.columns
+        for i in range(0, len(c["delays"]), 2):
+            model = identify(flight, method, int(c["delays"][i]), int(c["rank"][i]), train_samples=int(c["train_samples"][i]))
+            np.testing.assert_allclose([c["nmae_vn"][i], c["nmae_swing_n"][i]], score(model, flight).nmae, rtol=1e-9)

@@ -12,7 +12,7 @@ from ..errors import DataError, UsageError
 from .app import app
 from .common import JSON_OPTION, emit, info, input_path, output_option, warn
 
-WEIGHT_KEYS = ("velocity", "swing", "input", "input_rate", "slack_quadratic", "slack_linear")
+WEIGHT_KEYS = ("velocity", "swing", "swing_rate", "input", "input_rate", "slack_quadratic", "slack_linear")
 
 
 def parse_weights(text: str | None) -> dict:
@@ -88,10 +88,10 @@ def export_mpc(
     model: Path | None = typer.Argument(None, help="Model file from fit-dmdc, fit-havok or search (omit with --whitebox)."),
     output: Path = output_option("Controller file to write (.json)."),
     horizon: int | None = typer.Option(None, "--horizon", "-N", min=2, help="Prediction horizon \\[steps of ts]; default: one period of the identified swing mode."),
-    weights: str | None = typer.Option(None, "--weights", help="Cost weights, e.g. swing=10,input_rate=2: velocity \\[1/(m/s)^2], swing \\[1/rad^2], input and input_rate \\[1/(m/s^2)^2], slack_quadratic \\[1/rad^2], slack_linear \\[1/rad]."),
+    weights: str | None = typer.Option(None, "--weights", help="Cost weights, e.g. swing=10,input_rate=2: velocity \\[1/(m/s)^2], swing \\[1/rad^2], swing_rate \\[1/(rad/s)^2], input and input_rate \\[1/(m/s^2)^2], slack_quadratic \\[1/rad^2], slack_linear \\[1/rad]."),
     accel_limit: float = typer.Option(3.0, "--accel-limit", help="Horizontal acceleration bound \\[m/s^2], symmetric, on the command with u_bar added back."),
     rate_limit: float = typer.Option(20.0, "--rate-limit", help="Bound on the command's rate of change \\[m/s^3]."),
-    swing_limit: str = typer.Option("11.5", "--swing-limit", help="Soft bound on every swing angle \\[deg] (slack with a heavy penalty), or 'none'."),
+    swing_limit: str = typer.Option("10.5", "--swing-limit", help="Soft bound on every swing angle \\[deg] (slack with a heavy penalty), or 'none'."),
     stabilise: bool = typer.Option(False, "--stabilise", help="Project model eigenvalues outside the unit circle onto it instead of refusing the model."),
     stability_tolerance: float = typer.Option(1e-3, "--stability-tolerance", help="Spectral radius allowed above 1 before a model counts as unstable \\[1]."),
     disturbance: float = typer.Option(0.005, "--disturbance-std", help="Estimator: input-disturbance random walk \\[m/s^2 per step] for offset-free tracking; 0 turns it off."),

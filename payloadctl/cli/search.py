@@ -59,6 +59,7 @@ def search_command(
     outputs: str = typer.Option(None, "--outputs", help="Comma-separated output columns (default from --axes)."),
     inputs: str = typer.Option(None, "--inputs", help="Comma-separated input columns (default from --axes)."),
     stabilise: bool = typer.Option(True, "--stabilise/--no-stabilise", help="HAVOK: the thesis code's eigenvalue correction of Lambda."),
+    stability: str = typer.Option("all", "--stability", help="all: the largest eigenvalue magnitude of every combination (an (ny q)^3 eigenvalue problem each, the dominant cost for q >> 30); selected: only of the combinations the selection examines, the others left empty."),
     jobs: int = typer.Option(1, "--jobs", "-j", min=1, help="Worker processes (1: this process, compiled kernels on all cores)."),
     scheduler: str = typer.Option(None, "--scheduler", help="Dask scheduler ADDRESS, or 'local' for a LocalCluster of --jobs workers (pip install 'payloadctl[distributed]')."),
     model: Path = typer.Option(None, "--model", help="Also write the selected model (.json), byte-identical to fit-dmdc/fit-havok with its settings (fitted on the first table).", dir_okay=False),
@@ -71,7 +72,7 @@ def search_command(
     Scores equal a refit per combination (fit-dmdc/fit-havok then predict) to rounding, from one
     factorisation per training length and compiled rollouts."""
     from ..models import protocol as P
-    from ..models.search import METHODS, RankRange, SearchSpec, search, select as choose, warm_up
+    from ..models.search import METHODS, RankRange, SearchSpec, lazy_radius, search, select as choose, warm_up
     from ..store.flight import read_flight
     from ..store.search import write_search
     from .fit import plant
@@ -80,6 +81,8 @@ def search_command(
         raise UsageError(f"--method must be one of {', '.join(METHODS)}, got {method!r}")
     if select not in ("best", "elbow"):
         raise UsageError(f"--select must be best or elbow, got {select!r}")
+    if stability not in ("all", "selected"):
+        raise UsageError(f"--stability must be all or selected, got {stability!r}")
     P.check_protocol(protocol)
     delay_values, _, _ = parse_range(delays, "--delays")
     rank_values, rank_low, up_to_q = parse_range(rank, "--rank", allow_q=True)
@@ -94,7 +97,7 @@ def search_command(
     outs, ins = plant(axes, outputs, inputs)
     spec = SearchSpec(method, tuple(delay_values), RankRange(rank_low, None if up_to_q else rank_values[-1]),
                       tuple(lengths), tuple(outs), tuple(ins), protocol, test_seconds, rollouts, horizon_seconds,
-                      stabilise)
+                      stabilise, eigenvalues=stability == "all")
     flights = []
     for path in tables:
         flights.append(read_flight(input_path(path)))
@@ -126,11 +129,15 @@ def search_command(
     for note in result.notes:
         info(note)
 
-    picks = {how: choose(result, how, tolerance, allow_unstable) for how in ("best", "elbow")}
-    per_flight = {}
-    for name in result.flights:
-        per_flight[name] = {how: _row(result, choose(result, how, tolerance, allow_unstable, scope=name))
-                            for how in ("best", "elbow")}
+    evaluate = None if spec.eigenvalues else lazy_radius(result, flights)
+    try:
+        picks = {how: choose(result, how, tolerance, allow_unstable, evaluate=evaluate) for how in ("best", "elbow")}
+        per_flight = {}
+        for name in result.flights:
+            per_flight[name] = {how: _row(result, choose(result, how, tolerance, allow_unstable, name, evaluate))
+                                for how in ("best", "elbow")}
+    except DataError as exc:
+        raise DataError(exc.message, exc.path or str(tables[0])) from None
     if len(result.flights) > 1:
         per_flight["pooled"] = {how: _row(result, picks[how]) for how in ("best", "elbow")}
     chosen = picks[select]
@@ -178,7 +185,7 @@ def _row(result, i) -> dict | None:
     return {"delays": int(c["delays"][i]), "rank": int(c["rank"][i]), "train_seconds": float(c["train_seconds"][i]),
             "train_samples": int(c["train_samples"][i]), "nmae_mean": float(c["nmae_mean"][i]),
             "nmae": {o: float(c[f"nmae_{o}"][i]) for o in result.spec.outputs},
-            "model_dimension": int(c["model_dimension"][i]), "stable": bool(c["stable"][i]),
+            "model_dimension": int(c["model_dimension"][i]), "stable": bool(c["max_eigenvalue_magnitude"][i] < 1.0),
             "max_eigenvalue_magnitude": float(c["max_eigenvalue_magnitude"][i])}
 
 

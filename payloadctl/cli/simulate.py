@@ -94,6 +94,8 @@ def simulate_command(
     imu_offset: str = typer.Option("0.1,-0.05", "--imu-offset", help="IMU offset biasing the acceleration setpoint, north,east [m/s^2]."),
     profile_path: Path = typer.Option(DEFAULT_PROFILE, "--profile", help="Vehicle profile (TOML): ADC calibration for adc_report, ts [s] of a .parquet output."),
     log_rate: float | None = typer.Option(None, "--log-rate", help="Cap every logged stream at this rate [Hz] (default: PX4's rates, up to 200 Hz)."),
+    controller_file: Path | None = typer.Option(None, "--controller", help="Closed loop: fly with this controller file (export-mpc) in place of the PID velocity loop's horizontal acceleration."),
+    compare_pid: bool = typer.Option(False, "--compare-pid", help="With --controller: also fly the same schedule and seed with the PID alone and report both (swing RMS/peak [rad], rise and settling times [s])."),
     as_json: bool = JSON_OPTION,
 ) -> None:
     """Simulate a flight of a velocity-controlled multirotor carrying a suspended payload.
@@ -122,6 +124,13 @@ def simulate_command(
     else:
         schedule = random_step_schedule(duration, seed, axes, min_step=min_step, max_step=max_step)
     controller = None
+    if controller_file is not None:  # closed loop with the onboard runner (export-mpc's controller file)
+        from ..control.closed_loop import RunnerHook
+        from ..runner import Runner
+
+        controller = RunnerHook(Runner.load(controller_file))
+    elif compare_pid:
+        raise UsageError("--compare-pid needs --controller")
     result = simulate(params, schedule, duration, seed, controller=controller)
     written = write_simulation(output, fmt, result, profile, log_rate)
 
@@ -133,4 +142,9 @@ def simulate_command(
         "hover_thrust_true": truth["hover_thrust_true"], "swing_frequency_rad_s": truth["swing_frequency_rad_s"],
         "steps": len(schedule.time_s),
     }
-    emit(summary, as_json, f"wrote {output} ({fmt}, {summary['bytes'] / 1e6:.2f} MB, {duration:g} s, seed {seed})")
+    human_loop = ""
+    if controller is not None:  # closed-loop metrics, and the PID-only baseline on the same schedule and seed
+        from ..control.closed_loop import closed_loop_report
+
+        summary["closed_loop"], human_loop = closed_loop_report(result, params, schedule, duration, seed, compare_pid)
+    emit(summary, as_json, f"wrote {output} ({fmt}, {summary['bytes'] / 1e6:.2f} MB, {duration:g} s, seed {seed}){human_loop}")

@@ -102,3 +102,36 @@ def compare(params, schedule, duration: float, runner, seed: int = 0) -> dict:
     ratio = {k: (mpc[k] / pid[k] if pid.get(k) else None)
              for k in ("swing_rms_rad", "swing_peak_rad", "rise_time_s", "settling_time_s")}
     return {"mpc": mpc, "pid": pid, "ratio": ratio}
+
+
+def step_test_schedule(steps: int = 4, seed: int = 0, interval_s: tuple = (12.0, 16.0), start_s: float = 2.0):
+    """A closed-loop test schedule of north steps of 2-3 m/s: setpoints alternate in sign with
+    magnitudes U(1, 1.5) m/s (the first step, from hover, is 1-1.5 m/s), each held U(interval_s) s."""
+    from ..sim import Schedule
+
+    rng = np.random.default_rng([seed, 7])
+    rows, t = [], start_s
+    for k in range(steps):
+        rows.append((round(t, 3), round(float((-1) ** k * rng.uniform(1.0, 1.5)), 3)))
+        t += rng.uniform(*interval_s)
+    return Schedule.steps(rows), t
+
+
+def closed_loop_report(result, params, schedule, duration: float, seed: int, compare_pid: bool) -> tuple[dict, str]:
+    """(summary, human text) of a closed-loop flight, with the PID-only baseline when asked."""
+    report = {"mpc": metrics(result)}
+    if compare_pid:
+        report["pid"] = metrics(fly(params, schedule, duration, seed, None))
+        report["ratio"] = {k: (report["mpc"][k] / report["pid"][k] if report["mpc"][k] is not None and report["pid"][k] else None)
+                           for k in ("swing_rms_rad", "swing_peak_rad", "rise_time_s", "settling_time_s")}
+    lines = []
+    for name in ("mpc", "pid"):
+        if name in report:
+            m = report[name]
+            lines.append(f"\n{name}: swing RMS {np.degrees(m['swing_rms_rad']):.2f} deg, peak {np.degrees(m['swing_peak_rad']):.2f} deg, "
+                         f"rise {_fmt(m['rise_time_s'])} s, settling {_fmt(m['settling_time_s'])} s")
+    return report, "".join(lines)
+
+
+def _fmt(value) -> str:
+    return "n/a" if value is None else f"{value:.2f}"

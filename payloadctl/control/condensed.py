@@ -5,7 +5,8 @@ nu each), plus one slack per predicted step when the swing bound is soft; the de
 prediction x_k = A^k x_0 + sum_j A^(k-1-j) B u_j is folded into the cost, so the QP size does
 not grow with the number of delays.
 
-Cost: sum_{k=1}^{N-1} |C_v x_k - r|^2_Qv + |C_s x_k|^2_Qs  +  |x_N - M_v r|^2_P
+Cost: sum_{k=1}^{N-1} |C_v x_k - r|^2_Qv + |C_s x_k|^2_Qs + |C_s (x_k - x_{k-1}) / ts|^2_Qr
+      +  |x_N - M_v r|^2_P
       + sum_k |u_k|^2_R + |u_k - u_{k-1}|^2_Rd  +  slack: w_q |e|^2 + w_l sum(e)
 Constraints: u_min - u_bar <= u_k <= u_max - u_bar; |u_k - u_{k-1}| <= rate * ts;
 |C_s x_k| <= swing_limit + e_k, e_k >= 0 (k = 1..N).
@@ -35,6 +36,8 @@ class CondensedQP:
     bound_u: np.ndarray  # (m, nu): u_prev-dependent part of both l and u (first rate rows)
     n_inputs: int
     horizon: int
+    shift_variables: np.ndarray  # index of each variable's successor one step later (warm start)
+    shift_rows: np.ndarray  # the same for the constraint rows (dual warm start)
 
     def vectors(self, x0: np.ndarray, r: np.ndarray, u_prev: np.ndarray):
         """q, l, u of this tick (centred inputs)."""
@@ -63,7 +66,7 @@ def condense(design: dict) -> CondensedQP:
 
     design keys: A (n, n), B (n, nu), C (ny, n), velocity_outputs, swing_outputs (index lists
     into the outputs), output_to_state (n, ny), terminal_cost (n, n), horizon, ts, u_bar (nu,),
-    weights {velocity, swing, input, input_rate, slack_quadratic, slack_linear},
+    weights {velocity, swing, swing_rate, input, input_rate, slack_quadratic, slack_linear},
     bounds {accel_min, accel_max, rate_limit, swing_limit (None for no bound)}.
     """
     A, B, C = (np.asarray(design[k], dtype=float) for k in ("A", "B", "C"))
@@ -90,6 +93,14 @@ def condense(design: dict) -> CondensedQP:
         H += Gv.T @ Qv @ Gv + Gs.T @ Qs @ Gs
         qx += Gv.T @ Qv @ Cv @ phi[k] + Gs.T @ Qs @ Cs @ phi[k]
         qr -= Gv.T @ Qv
+    wr = float(w.get("swing_rate", 0.0))
+    if wr > 0:  # swing-rate penalty on (C_s x_k - C_s x_{k-1}) / ts, k = 1..N-1: damps oscillation, not the lean
+        Qr = wr / ts**2 * np.eye(len(isw))
+        for k in range(N - 1):
+            Gd = Cs @ (gam[k] - (gam[k - 1] if k else 0.0))
+            Fd = Cs @ (phi[k] - (phi[k - 1] if k else np.eye(n)))
+            H += Gd.T @ Qr @ Gd
+            qx += Gd.T @ Qr @ Fd
     GN = gam[N - 1]
     H += GN.T @ Pt @ GN
     qx += GN.T @ Pt @ phi[N - 1]
@@ -149,6 +160,16 @@ def condense(design: dict) -> CondensedQP:
         bx.append(np.zeros((ns, n)))
         bu.append(np.zeros((ns, nu)))
 
+    def successor(count: int, per_step: int, offset: int) -> np.ndarray:
+        idx = np.arange(count)
+        return offset + np.minimum(idx + per_step, count - per_step + idx % per_step)
+
+    shift_vars = [successor(nU, nu, 0)] + ([successor(ns, 1, nU)] if ns else [])
+    shift_rows = [successor(nU, nu, 0), successor(nU, nu, nU)]
+    if soft:
+        m = N * len(isw)
+        shift_rows += [successor(m, len(isw), 2 * nU), successor(m, len(isw), 2 * nU + m), successor(ns, 1, 2 * nU + 2 * m)]
+
     def pad(M):
         return np.vstack([M, np.zeros((ns,) + M.shape[1:])]) if ns else M
 
@@ -168,6 +189,8 @@ def condense(design: dict) -> CondensedQP:
         bound_u=np.vstack(bu),
         n_inputs=nu,
         horizon=N,
+        shift_variables=np.concatenate(shift_vars),
+        shift_rows=np.concatenate(shift_rows),
     )
 
 

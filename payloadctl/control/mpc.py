@@ -24,6 +24,7 @@ UNIT_OF = {"vn": "m/s", "ve": "m/s", "swing_n": "rad", "swing_e": "rad", "swing2
 DEFAULT_WEIGHTS = {
     "velocity": 1.0,  # per (m/s)^2 per step
     "swing": 1.0,  # per rad^2 per step
+    "swing_rate": 3.0,  # per (rad/s)^2 per step: damps the residual oscillation without penalising the lean
     "input": 0.01,  # per (m/s^2)^2 per step
     "input_rate": 2.0,  # per (m/s^2)^2 change per step
     "slack_quadratic": 2.0e4,  # per rad^2 of swing-bound violation per step
@@ -32,17 +33,20 @@ DEFAULT_WEIGHTS = {
 DEFAULT_BOUNDS = {
     "accel_limit": 3.0,  # m/s^2, symmetric
     "rate_limit": 20.0,  # m/s^3
-    "swing_limit_deg": 11.5,  # deg, soft; None for no bound
+    "swing_limit_deg": 10.5,  # deg, soft; None for no bound
 }
-#: OSQP at this size: check termination often, a fixed rho, warm start, no polishing
+#: OSQP at this size: check termination every 5 iterations, a fixed rho, warm start from the
+#: previous plan shifted by one step (primal and dual), no polishing, no duality-gap test;
+#: with the shifted warm start the 1e-3 tolerances fly like 1e-4 at a fraction of the iterations
 DEFAULT_SOLVER = {
     "adaptive_rho": False,
     "rho": 0.1,
     "check_termination": 5,
     "warm_starting": True,
+    "shifted_warm_start": True,
     "polishing": False,
-    "eps_abs": 1e-4,
-    "eps_rel": 1e-4,
+    "eps_abs": 1e-3,
+    "eps_rel": 1e-3,
     "check_dualgap": False,
     "max_iter": 1000,
     "verbose": False,
@@ -159,16 +163,31 @@ def swing_mode(model: ControlModel) -> dict | None:
             "period_s": float(2 * math.pi / abs(s.imag))}
 
 
-def riccati(A, B, Q, R) -> np.ndarray:
-    """Solution P of the discrete algebraic Riccati equation (terminal cost, LQR)."""
+def riccati(A, B, Q, R, iterations: int = 5000) -> np.ndarray:
+    """Solution P of the discrete algebraic Riccati equation (terminal cost, LQR, Kalman).
+
+    Where scipy's Schur method fails (eigenvalues on the unit circle, as after --stabilise),
+    the Riccati difference equation is iterated from Q to convergence instead."""
     from scipy.linalg import solve_discrete_are
 
     try:
         P = solve_discrete_are(A, B, Q, R)
-    except (np.linalg.LinAlgError, ValueError) as exc:
-        raise DataError(f"the discrete Riccati equation has no stabilising solution ({exc}); "
-                        "is the model stabilisable? try --stabilise") from None
-    return 0.5 * (P + P.T)
+        if np.all(np.isfinite(P)):
+            return 0.5 * (P + P.T)
+    except (np.linalg.LinAlgError, ValueError):
+        pass
+    P = np.array(Q, dtype=float)
+    for _ in range(iterations):
+        BP = B.T @ P
+        nxt = Q + A.T @ P @ A - (BP @ A).T @ np.linalg.solve(R + BP @ B, BP @ A)
+        nxt = 0.5 * (nxt + nxt.T)
+        if not np.all(np.isfinite(nxt)):
+            break
+        if np.max(np.abs(nxt - P)) <= 1e-10 * max(1.0, np.max(np.abs(nxt))):
+            return nxt
+        P = nxt
+    raise DataError("the discrete Riccati equation has no stabilising solution; is the model stabilisable? "
+                    "try --stabilise")
 
 
 def lqr_gain(A, B, Q, R) -> np.ndarray:

@@ -8,8 +8,8 @@ acceleration afx, afy, afz is the setpoint; afz holds zero vertical speed, afz =
 
 Safety: setpoints stream for `prestream_s` before offboard mode is requested (PX4 refuses
 offboard without a live stream); if a measurement is older than `stale_after_s`, a tick
-starts later than one period after it was due, a tick takes longer than a period, or the QP
-fails, the front end stops commanding for good and returns, so PX4's offboard-loss failsafe
+starts later than one period after it was due, a tick takes longer than a period (the
+`late_after_s` slack, one period by default), or the QP fails, the front end stops commanding for good and returns, so PX4's offboard-loss failsafe
 (COM_OF_LOSS_T, COM_OBL_RC_ACT) takes over. It never sends a "last good" setpoint again.
 """
 
@@ -32,7 +32,8 @@ class OffboardLink:
 
     def __init__(self, runner, connect: str, reference=(0.0, 0.0), stale_after_s: float = 0.1,
                  prestream_s: float = 1.0, request_offboard: bool = True, duration_s: float | None = None,
-                 connect_timeout_s: float = 10.0, source_system: int = 1, source_component: int = 191):
+                 connect_timeout_s: float = 10.0, source_system: int = 1, source_component: int = 191,
+                 late_after_s: float | None = None):
         self.runner = runner
         self.connect = connect
         self.reference = {"vn_sp": float(reference[0]), "ve_sp": float(reference[1] if len(reference) > 1 else 0.0)}
@@ -41,6 +42,7 @@ class OffboardLink:
         self.request_offboard = request_offboard
         self.duration_s = duration_s
         self.connect_timeout_s = connect_timeout_s
+        self.late_after_s = runner.ts if late_after_s is None else late_after_s  # deadline slack [s]
         self.source = (source_system, source_component)
         self.values: dict[str, tuple[float, float]] = {}  # name -> (value, arrival monotonic time)
         self.sent = 0
@@ -117,7 +119,7 @@ class OffboardLink:
                 self._drain(link)
                 time.sleep(min(0.001, due - now))
                 continue
-            if now - due > ts:
+            if now - due > self.late_after_s:
                 stop = f"missed deadline (tick started {1e3 * (now - due):.1f} ms late)"
                 break
             self._drain(link)
@@ -133,7 +135,7 @@ class OffboardLink:
                 break
             elapsed = time.perf_counter() - tick_start
             self.worst_tick_s = max(self.worst_tick_s, elapsed)
-            if elapsed > ts:
+            if elapsed > self.late_after_s:
                 stop = f"missed deadline (tick took {1e3 * elapsed:.1f} ms)"
                 break
             boot_ms = int(1e3 * (now - start)) & 0xFFFFFFFF

@@ -194,13 +194,14 @@ def _chunks(delays: list[int], ranks_by_q: dict[int, list[int]], ny: int, sample
 
 
 def score_training_length(method: str, window: ScoringWindow, delays: list[int], ranks, stabilise: bool = True,
-                          largest: int | None = None, pieces: int = 64) -> Scores:
+                          largest: int | None = None, eigenvalues: bool = True, pieces: int = 64) -> Scores:
     """Score every (delays, rank) combination on one training length.
 
     `ranks(q)` gives the candidate ranks for q (clipped here to what the data matrix allows); `largest`
     the Q of the shared factorisation (pass the grid's largest q when `delays` is part of a grid, so
-    every split of the grid gives the same bits). Rows come out ordered by delays, then rank. Scores equal fit + rollouts + NMAE of payloadctl.models up to
-    rounding.
+    every split of the grid gives the same bits). Rows come out ordered by delays, then rank. Without
+    `eigenvalues` the spectral radius is left NaN (see `select`, which can evaluate it
+    lazily). Scores equal fit + rollouts + NMAE of payloadctl.models up to rounding.
     """
     if method not in METHODS:
         raise ValueError(f"unknown method {method!r}")
@@ -242,7 +243,7 @@ def score_training_length(method: str, window: ScoringWindow, delays: list[int],
                 parts.append(terms.ravel())
                 at += terms.size
             kernels.score_dmdc(np.concatenate(parts), np.asarray(offsets, np.int64), dims, pair, first, last,
-                               p_col, rows, yt, ut, starts, int(window.samples), weights, nmae, radius)
+                               p_col, rows, yt, ut, starts, int(window.samples), weights, bool(eigenvalues), nmae, radius)
         else:
             parts, offsets, at = [], [], 0
             for q in delays:
@@ -252,8 +253,8 @@ def score_training_length(method: str, window: ScoringWindow, delays: list[int],
                 parts.append(block)
                 at += block.size
             kernels.score_havok(np.concatenate(parts), np.asarray(offsets, np.int64), dims, pair, first, last,
-                                p_col, rows, bool(stabilise), yt, ut, starts, int(window.samples), weights, nmae,
-                                radius)
+                                p_col, rows, bool(stabilise), yt, ut, starts, int(window.samples), weights,
+                                bool(eigenvalues), nmae, radius)
     return Scores(q_col, p_col, nmae, radius, time.perf_counter() - t0)
 
 
@@ -288,6 +289,7 @@ class SearchSpec:
     horizon_seconds: float = 20.0
     stabilise: bool = True
     scaling: str = "degrees"
+    eigenvalues: bool = True  # spectral radius of every combination; else only of those a selection examines
 
 
 @dataclass
@@ -374,11 +376,13 @@ def plan(flights, spec: SearchSpec, groups: int = 1) -> tuple[list[Unit], list[i
 
 
 def run_unit(spec: SearchSpec, unit: Unit) -> Scores:
-    """Score one unit with BLAS single-threaded (the kernels parallelise over combinations)."""
-    from ..numerics import single_threaded_blas
+    """Score one unit with BLAS single-threaded; the kernels parallelise over combinations with
+    numba's threads (which the OpenMP limit of payloadctl.numerics would also cap, hence BLAS only)."""
+    from threadpoolctl import threadpool_limits
 
-    with single_threaded_blas():
-        return score_training_length(spec.method, unit.window, unit.delays, spec.ranks, spec.stabilise, unit.largest)
+    with threadpool_limits(limits=1, user_api="blas"):
+        return score_training_length(spec.method, unit.window, unit.delays, spec.ranks, spec.stabilise, unit.largest,
+                                     spec.eigenvalues)
 
 
 def warm_up(methods=METHODS) -> float:
@@ -467,51 +471,72 @@ def assemble(spec: SearchSpec, names: list[str], ts: float, lengths: list[int], 
 
 
 def select(result: SearchResult, how: str = "best", tolerance: float = 0.05, allow_unstable: bool = False,
-           scope: str | None = None) -> int | None:
+           scope: str | None = None, evaluate=None) -> int | None:
     """Row index of the selected combination among `scope`'s rows (default: pooled for several flights).
 
     best: lowest mean NMAE. elbow: the most parsimonious model on the Pareto front of mean NMAE
     against model dimension (eq. 4.23) whose error is within `tolerance` (relative) of the best
     (thesis sec. 4.6.3, Figs. 4.6-4.7); at that dimension, the lowest error. Unstable models
     (largest eigenvalue magnitude >= 1) only with `allow_unstable`. None if nothing qualifies.
-    Ties go to fewer delays, lower rank, shorter training.
+    Ties go to fewer delays, lower rank, shorter training. Rows whose spectral radius was not
+    computed (NaN) get it from `evaluate(row)` when given (it fills the columns in), else count
+    as unstable.
     """
     if how not in ("best", "elbow"):
         raise ValueError(f"unknown selection {how!r}")
     cols = result.columns
     rows = result.rows(scope or result.scope)
     err = np.asarray(cols["nmae_mean"][rows], dtype=float)
-    ok = np.isfinite(err) & (np.asarray(cols["stable"][rows], dtype=bool) | allow_unstable)
-    rows, err = rows[ok], err[ok]
-    if rows.size == 0:
-        return None
-    key = np.lexsort((cols["train_samples"][rows], cols["rank"][rows], cols["delays"][rows], err))
-    if how == "best":
-        return int(rows[key[0]])
-    threshold = err[key[0]] * (1.0 + tolerance)
-    within = err <= threshold
-    dim = cols["model_dimension"][rows]
-    smallest = dim[within].min()
-    pick = within & (dim == smallest)
-    sub = np.flatnonzero(pick)
-    best = sub[np.lexsort((cols["train_samples"][rows][sub], cols["rank"][rows][sub], cols["delays"][rows][sub], err[sub]))[0]]
-    return int(rows[best])
+    rows, err = rows[np.isfinite(err)], err[np.isfinite(err)]
+
+    def stable(i) -> bool:
+        if allow_unstable:
+            return True
+        if np.isnan(cols["max_eigenvalue_magnitude"][i]) and evaluate is not None:
+            evaluate(int(i))
+        return bool(cols["max_eigenvalue_magnitude"][i] < 1.0)
+
+    ties = (cols["train_samples"][rows], cols["rank"][rows], cols["delays"][rows])
+    best = next((i for i in rows[np.lexsort(ties + (err,))] if stable(i)), None)
+    if best is None or how == "best":
+        return None if best is None else int(best)
+    within = err <= cols["nmae_mean"][best] * (1.0 + tolerance)
+    sub, sub_err = rows[within], err[within]
+    order = np.lexsort((cols["train_samples"][sub], cols["rank"][sub], cols["delays"][sub], sub_err,
+                        cols["model_dimension"][sub]))
+    return int(next(i for i in sub[order] if stable(i)))
 
 
-def pareto_front(result: SearchResult, allow_unstable: bool = False, scope: str | None = None) -> np.ndarray:
-    """Row indices on the Pareto front of mean NMAE against model dimension (ascending dimension)."""
-    cols = result.columns
-    rows = result.rows(scope or result.scope)
-    err = np.asarray(cols["nmae_mean"][rows], dtype=float)
-    ok = np.isfinite(err) & (np.asarray(cols["stable"][rows], dtype=bool) | allow_unstable)
-    rows, err = rows[ok], err[ok]
-    order = np.lexsort((err, cols["model_dimension"][rows]))
-    front, best = [], np.inf
-    for i in order:
-        if err[i] < best:
-            front.append(rows[i])
-            best = err[i]
-    return np.asarray(front, dtype=int)
+def lazy_radius(result: SearchResult, flights) -> callable:
+    """An `evaluate` for `select`: the spectral radius of one row from the model fit-dmdc/fit-havok
+    would write (payloadctl.models.identified), over every flight for a pooled row."""
+    from .identified import identify
+
+    spec, cols = result.spec, result.columns
+    index = {(cols["flight"][i], cols["train_samples"][i], cols["delays"][i], cols["rank"][i]): i
+             for i in range(len(cols["delays"]))}
+
+    def one(k: int, row: int) -> float:
+        model = identify(flights[k], spec.method, int(cols["delays"][row]), int(cols["rank"][row]), list(spec.outputs),
+                         list(spec.inputs), spec.protocol, spec.test_seconds, None, int(cols["train_samples"][row]),
+                         spec.stabilise, spec.scaling)
+        return float(model.eigenvalue_magnitudes[0])
+
+    def evaluate(row: int) -> None:
+        key = (cols["train_samples"][row], cols["delays"][row], cols["rank"][row])
+        if cols["flight"][row] == "pooled":
+            per = [index[(name, *key)] for name in result.flights]
+            for k, i in enumerate(per):
+                if np.isnan(cols["max_eigenvalue_magnitude"][i]):
+                    cols["max_eigenvalue_magnitude"][i] = one(k, i)
+                    cols["stable"][i] = cols["max_eigenvalue_magnitude"][i] < 1.0
+            radius = max(cols["max_eigenvalue_magnitude"][i] for i in per)
+        else:
+            radius = one(result.flights.index(cols["flight"][row]), row)
+        cols["max_eigenvalue_magnitude"][row] = radius
+        cols["stable"][row] = radius < 1.0
+
+    return evaluate
 
 
 def _unit_task(spec: SearchSpec, unit: Unit, threads: int) -> Scores:

@@ -105,13 +105,15 @@ def _spectral_radius(G, q, ny, nu, comp, work):
 
 @njit(cache=True, parallel=True)
 def score_dmdc(terms, term_offsets, dims, chunk_pair, chunk_first, chunk_last, ranks, rows,
-               y_test, u_test, starts, samples, weights, nmae, radius):
+               y_test, u_test, starts, samples, weights, eigen, nmae, radius):
     """DMDc: G_p = sum of the first p rank-one terms (thesis eq. 4.10 column by column of the SVD).
 
     terms[term_offsets[j]:] holds, for delay count index j, the (cmax_j, ny, c_j) terms
     v_i (u_i^T z)^T / s_i in the order of the singular values. A chunk covers the combinations
     chunk_first..chunk_last (exclusive) of one delay index; `ranks[i]`, `rows[i]` give each
-    combination's rank and output row. dims[j] = (q, c, pmax).
+    combination's rank and output row. dims[j] = (q, c, pmax); starts[j] the rollout starts for
+    delay index j. With `eigen` false the spectral radius (an O((ny q)^3) eigenvalue problem per
+    combination, the dominant cost for large q) is left NaN.
     """
     ny = y_test.shape[1]
     nu = u_test.shape[1]
@@ -137,7 +139,7 @@ def score_dmdc(terms, term_offsets, dims, chunk_pair, chunk_first, chunk_last, r
             _rollouts(G, q, y_test, u_test, starts[j], samples, weights, buf, err)
             for o in range(ny):
                 nmae[rows[i], o] = err[o]
-            radius[rows[i]] = _spectral_radius(G, q, ny, nu, comp, work)
+            radius[rows[i]] = _spectral_radius(G, q, ny, nu, comp, work) if eigen else np.nan
 
 
 @njit(cache=True)
@@ -178,7 +180,7 @@ def havok_stabilise(L):
 
 @njit(cache=True, parallel=True)
 def score_havok(factors, factor_offsets, dims, chunk_pair, chunk_first, chunk_last, ranks, rows,
-                stabilise, y_test, u_test, starts, samples, weights, nmae, radius):
+                stabilise, y_test, u_test, starts, samples, weights, eigen, nmae, radius):
     """HAVOK: per combination, Lambda from the shared factors, the optional stabilisation, then the
     output rows of (U S) Lambda (U S)^+ (eq. 4.18) with the exact shift below them.
 
@@ -214,4 +216,4 @@ def score_havok(factors, factor_offsets, dims, chunk_pair, chunk_first, chunk_la
             _rollouts(G, q, y_test, u_test, starts[j], samples, weights, buf, err)
             for o in range(ny):
                 nmae[rows[i], o] = err[o]
-            radius[rows[i]] = _spectral_radius(G, q, ny, nu, comp, work)
+            radius[rows[i]] = _spectral_radius(G, q, ny, nu, comp, work) if eigen else np.nan

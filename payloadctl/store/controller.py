@@ -142,8 +142,8 @@ def validate(doc) -> None:
     if len(iv) != nu or any(not isinstance(i, int) or not 0 <= i < ny for i in iv + isw):
         raise DataError("roles name outputs that do not exist (one velocity output per input)")
     w, b = doc["weights"], doc["bounds"]
-    for key in ("velocity", "swing", "input", "input_rate", "slack_quadratic", "slack_linear"):
-        value = w.get(key)
+    for key in ("velocity", "swing", "swing_rate", "input", "input_rate", "slack_quadratic", "slack_linear"):
+        value = w.get(key, 0.0)
         if not isinstance(value, (int, float)) or not math.isfinite(value) or value < 0:
             raise DataError(f"weight {key} = {value!r} is not a finite non-negative number")
     if w["input"] + w["input_rate"] <= 0:

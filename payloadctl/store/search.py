@@ -51,11 +51,14 @@ def write_search(path, result, selection: dict, sources: list[dict]) -> None:
     cols = result.columns
     nmae_cols = [f"nmae_{o}" for o in result.spec.outputs]
     fields = list(HEAD) + [(c, pa.float64()) for c in nmae_cols] + list(TAIL)
+    unknown = np.isnan(np.asarray(cols["max_eigenvalue_magnitude"], dtype=float))  # not computed (--stability selected)
     arrays = []
     for name, typ in fields:
         values = cols[name]
         if typ == pa.string():
             arrays.append(pa.array([str(v) for v in values], type=typ))
+        elif name == "stable":
+            arrays.append(pa.array(np.asarray(values, dtype=bool), type=typ, mask=unknown))
         else:
             arrays.append(pa.array(np.asarray(values), type=typ))
     meta = search_meta(result, selection)

@@ -1,0 +1,87 @@
+"""export-mpc as a user runs it: identified model files (refusing unstable ones), the white-box
+path with its LQR gain, the default horizon, --codegen, and clean errors."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from payloadctl.store.controller import read_controller
+
+from mpc_helpers import cart_pendulum
+
+
+@pytest.fixture(scope="module")
+def model_file(tmp_path_factory):
+    """A DMDc model of a short simulated flight (l = 1 m), through the store's own writer."""
+    from payloadctl.models.identified import identify
+    from payloadctl.sim import SimParams, random_step_schedule, simulate
+    from payloadctl.smoothing import smooth_flight
+    from payloadctl.store.model import write_model
+
+    folder = tmp_path_factory.mktemp("model")
+    result = simulate(SimParams(length=1.0), random_step_schedule(200, seed=3), 200, seed=3)
+    model = identify(smooth_flight(result.to_flight(0.03)), "dmdc", 10, 10)
+    path = folder / "model.json"
+    write_model(path, model)
+    return path
+
+
+def test_export_from_a_model_file(cli, model_file, tmp_path):
+    out = tmp_path / "controller.json"
+    summary = cli("export-mpc", model_file, "-o", out, "--json").json()
+    assert 55 <= summary["horizon"] <= 66  # one swing period of l = 1 m at ts = 0.03 s (1.79 s)
+    assert summary["swing_period_s"] == pytest.approx(1.79, rel=0.05)
+    doc = read_controller(out)
+    assert doc["model"]["layout"] == "delay" and doc["model"]["delays"] == 10
+    assert doc["provenance"]["model_sha256"] and doc["provenance"]["osqp_version"]
+    assert doc["u_bar"] == json.loads(model_file.read_text())["u_bar"]  # added back to every command, sec. 4.6.6
+    again = tmp_path / "again.json"
+    cli("export-mpc", model_file, "-o", again)
+    assert again.read_bytes() == out.read_bytes()  # deterministic for Make
+    short = cli("export-mpc", model_file, "-o", tmp_path / "short.json", "--horizon", "20")
+    assert "shorter than half the swing period" in " ".join(short.stderr.split())
+
+
+def test_unstable_model_exits_3_unless_stabilised(cli, model_file, tmp_path):
+    doc = json.loads(model_file.read_text())
+    A = np.asarray(doc["A"])
+    A[:2] *= 1.02  # the fitted rows (the delay rows below stay the exact shift)
+    doc["A"] = A.tolist()
+    bad = tmp_path / "unstable.json"
+    bad.write_text(json.dumps(doc, sort_keys=True, indent=2) + "\n")
+    out = tmp_path / "c.json"
+    result = cli("export-mpc", bad, "-o", out, check=3)
+    assert f"payloadctl: error: {bad}:" in result.stderr and "--stabilise" in result.stderr
+    assert not out.exists()
+    summary = cli("export-mpc", bad, "-o", out, "--stabilise", "--json").json()
+    assert summary["spectral_radius"] <= 1.0 + 1e-9
+    assert read_controller(out)["model"]["layout"] == "state"
+
+
+def test_whitebox_export_with_lqr(cli, tmp_path):
+    from payloadctl.store.estimates import write_length_estimate, write_mass_estimate
+
+    write_mass_estimate(tmp_path / "mass.json", {"payload_mass_kg": 0.2, "std_kg": 0.01, "vehicle_mass_kg": 0.796})
+    write_length_estimate(tmp_path / "length.json", {
+        "cable_length_m": 1.0, "effective_length_m": 1.0, "damping_per_s": 0.02, "method": "fft",
+        "peaks_hz": [0.557], "vehicle_mass_kg": 0.796, "payload_mass_kg": 0.2})
+    out = tmp_path / "wb.json"
+    summary = cli("export-mpc", "--whitebox", "--mass-estimate", tmp_path / "mass.json", "--length-estimate",
+                  tmp_path / "length.json", "-o", out, "--json").json()
+    assert summary["horizon"] == 60 and summary["states"] == 4  # [vn, swing, rate] + input disturbance
+    K = np.asarray(summary["lqr_gain"])
+    A, B = cart_pendulum(1.0)
+    assert K.shape == (1, 3)
+    assert max(abs(np.linalg.eigvals(A - B @ K))) < 1.0  # the LQR gain stabilises the nominal plant
+    assert read_controller(out)["provenance"]["length_m"] == 1.0
+
+
+def test_usage_errors(cli, model_file, tmp_path):
+    assert cli("export-mpc", "-o", tmp_path / "x.json", check=2).code == 2
+    result = cli("export-mpc", model_file, "-o", tmp_path / "x.json", "--weights", "swingg=3", check=2)
+    assert "unknown weight 'swingg'" in result.stderr
+    result = cli("export-mpc", tmp_path / "missing.json", "-o", tmp_path / "x.json", check=3)
+    assert "missing.json: file not found" in result.stderr

@@ -1,0 +1,97 @@
+"""The MAVLink front end against a fake PX4 on 127.0.0.1: setpoint stream, type_mask, rate,
+values, the offboard request after the pre-stream, and the stop on stale measurements."""
+
+from __future__ import annotations
+
+import socket
+import threading
+import time
+
+import numpy as np
+import pytest
+
+pytest.importorskip("pymavlink")
+from pymavlink import mavutil  # noqa: E402
+
+from payloadctl.control.offboard import TYPE_MASK, OffboardLink  # noqa: E402
+from payloadctl.runner import Runner  # noqa: E402
+
+from mpc_helpers import controller_document  # noqa: E402
+
+
+def free_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def fake_px4(port: int, received: list, measure_for_s: float, run_for_s: float) -> None:
+    """PX4 stand-in: heartbeat, LOCAL_POSITION_NED and NAMED_VALUE_FLOAT swing_n at 50 Hz until
+    `measure_for_s`, recording every message it receives until `run_for_s`."""
+    link = mavutil.mavlink_connection(f"udpout:127.0.0.1:{port}", source_system=1, source_component=1)
+    t0 = time.monotonic()
+    while (now := time.monotonic() - t0) < run_for_s:
+        if now < measure_for_s:
+            ms = int(now * 1e3)
+            link.mav.heartbeat_send(2, 12, 0, 0, 4)
+            link.mav.local_position_ned_send(ms, 0.0, 0.0, -10.0, 0.5, 0.0, 0.02)
+            link.mav.named_value_float_send(ms, b"swing_n", 0.05)
+        while (msg := link.recv_match(blocking=False)) is not None:
+            received.append((time.monotonic() - t0, msg))
+        time.sleep(0.02)
+    link.close()
+
+
+def fly(measure_for_s: float, duration_s: float, slow_tick_s: float = 0.0, late_after_s: float = 0.5):
+    """The front end against the fake PX4; the deadline slack is generous (0.5 s) so that a
+    loaded test machine does not trip it, except where a test slows the ticks on purpose."""
+    runner = Runner(controller_document()[0])
+    if slow_tick_s:
+        command = runner.command
+        runner.command = lambda signals: (time.sleep(slow_tick_s), command(signals))[1]
+    port, received = free_port(), []
+    px4 = threading.Thread(target=fake_px4, args=(port, received, measure_for_s, duration_s + 0.8))
+    px4.start()
+    result = OffboardLink(runner, f"udpin:127.0.0.1:{port}", reference=(1.0, 0.0), duration_s=duration_s,
+                          prestream_s=0.5, stale_after_s=0.1, connect_timeout_s=5.0, late_after_s=late_after_s).run()
+    px4.join()
+    setpoints = [(t, m) for t, m in received if m.get_type() == "SET_POSITION_TARGET_LOCAL_NED"]
+    return runner, result, setpoints, received
+
+
+def test_setpoint_stream_type_mask_rate_and_values():
+    runner, result, setpoints, received = fly(measure_for_s=10.0, duration_s=1.5)
+    assert result["stopped"] is None and result["offboard_requested"]
+    assert TYPE_MASK == 0b110000111111  # position, velocity, yaw, yaw rate ignored; acceleration used
+    assert len(setpoints) == result["setpoints_sent"] >= 40  # 1.5 s at 33 Hz, a few lost to the start
+    first = setpoints[0][1]
+    assert all(m.type_mask == TYPE_MASK and m.coordinate_frame == mavutil.mavlink.MAV_FRAME_LOCAL_NED for _, m in setpoints)
+    # the stream's first value is the runner's command for the same measurements (a fresh
+    # runner, after the same untimed warm-up solve); MAVLink carries float32
+    twin = Runner(runner.document)
+    signals = {"vn": 0.5, "swing_n": 0.05, "vn_sp": 1.0}
+    twin.command(signals)
+    twin.reset()
+    expected = twin.command(signals)["an_sp"]
+    assert first.afx == pytest.approx(expected, abs=1e-6)
+    assert first.afz == pytest.approx(-0.02, abs=1e-6) and first.afy == 0.0
+    times = np.array([t for t, _ in setpoints])
+    assert (len(times) - 1) / (times[-1] - times[0]) == pytest.approx(1 / 0.03, rel=0.1)  # one per ts = 30 ms
+    commands = [(t, m) for t, m in received if m.get_type() == "COMMAND_LONG"]
+    assert len(commands) == 1 and commands[0][1].command == 176 and commands[0][1].param2 == 6
+    assert commands[0][0] - setpoints[0][0] >= 0.4  # offboard is requested only after the pre-stream
+
+
+def test_stale_measurements_stop_the_stream():
+    _, result, setpoints, _ = fly(measure_for_s=1.0, duration_s=3.0)
+    assert result["stopped"].startswith("stale measurement")
+    last = setpoints[-1][0]
+    assert last < 1.0 + 0.1 + 0.15  # nothing after the measurements went stale (plus delivery slack)
+    assert result["seconds"] < 1.5
+
+
+def test_missed_deadline_stops_the_stream():
+    """Ticks that take longer than the slack (here 60 ms against 50 ms) end the stream at once."""
+    _, result, setpoints, _ = fly(measure_for_s=3.0, duration_s=2.0, slow_tick_s=0.06, late_after_s=0.05)
+    assert result["stopped"].startswith("missed deadline (tick took")
+    assert result["setpoints_sent"] == 0 and not setpoints  # the first slow tick sends nothing
