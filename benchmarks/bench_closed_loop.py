@@ -7,7 +7,7 @@ band-limited to 5 Hz, velocity 0.01 m/s), ingest the ULog, smooth (thesis defaul
 DMDc hyperparameters (best mean NMAE), export-mpc with the defaults, then fly a different
 schedule (north steps of 2-3 m/s) with `simulate --controller --compare-pid --json`.
 
-    python benchmarks/bench_closed_loop.py [--weights swing=1,...] [--swing-limit 11.5] [--keep DIR]
+    python benchmarks/bench_closed_loop.py [--export "--swing-limit 11 --weights swing_rate=3"] [--keep DIR]
 """
 
 from __future__ import annotations
@@ -53,14 +53,13 @@ def run(name, plant, folder: Path, export_args, steps: int, seed: int) -> dict:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--weights")
-    ap.add_argument("--swing-limit")
+    ap.add_argument("--export", default="", help="extra export-mpc options, e.g. '--swing-limit 11 --weights swing_rate=3'")
     ap.add_argument("--steps", type=int, default=5)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--only", help="comma list of payload indices 0-3")
     ap.add_argument("--keep", type=Path, help="keep the work folders here")
     args = ap.parse_args()
-    export_args = (["--weights", args.weights] if args.weights else []) + (["--swing-limit", args.swing_limit] if args.swing_limit else [])
+    export_args = args.export.split()
     chosen = [PAYLOADS[int(i)] for i in args.only.split(",")] if args.only else PAYLOADS
     base = args.keep or Path(tempfile.mkdtemp(prefix="bench_closed_loop_"))
     deg = math.degrees

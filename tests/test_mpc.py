@@ -9,10 +9,8 @@ import numpy as np
 import pytest
 
 from payloadctl.control.condensed import condense, design_of, prediction_matrices
-from payloadctl.control.mpc import cart_pendulum_model, delay_model, export_controller, lqr_gain, stabilise, swing_mode
-from payloadctl.errors import DataError
+from payloadctl.control.mpc import cart_pendulum_model, delay_model, lqr_gain, stabilise, swing_mode
 from payloadctl.runner import Runner
-from payloadctl.store.controller import seal
 
 from mpc_helpers import cart_pendulum, controller_document
 
@@ -21,7 +19,8 @@ NO_DISTURBANCE = {"disturbance_std": None}
 
 def test_condensed_cost_equals_the_rollout_cost():
     """0.5 z'Pz + q'z + const equals the stage, terminal, input and rate costs of a rollout."""
-    doc, _ = controller_document(horizon=12, noise=NO_DISTURBANCE, bounds={"swing_limit_deg": None})
+    doc, _ = controller_document(horizon=12, noise=NO_DISTURBANCE, bounds={"swing_limit_deg": None},
+                                 weights={"swing_rate": 0.7})
     d = design_of(doc)
     qp = condense(d)
     A, B, C = d["A"], d["B"], d["C"]
@@ -33,10 +32,11 @@ def test_condensed_cost_equals_the_rollout_cost():
         x, J, prev = x0, 0.0, u_prev
         for k in range(N):
             J += w["input"] * U[k] ** 2 + w["input_rate"] * (U[k] - prev) ** 2
-            prev = U[k]
+            prev, before = U[k], x
             x = A @ x + B[:, 0] * U[k]
             if k < N - 1:
                 J += w["velocity"] * (C[0] @ x - r[0]) ** 2 + w["swing"] * (C[1] @ x) ** 2
+                J += w["swing_rate"] * (C[1] @ (x - before) / doc["ts"]) ** 2
         e = x - d["output_to_state"][:, 0] * r[0]
         return J + e @ P @ e
 
@@ -60,7 +60,7 @@ def test_prediction_matrices_match_a_simulation():
 def test_unconstrained_mpc_is_the_lqr_law():
     """With the Riccati terminal cost and no rate weight, any horizon gives u = -K x."""
     doc, _ = controller_document(horizon=15, noise=NO_DISTURBANCE, with_lqr=True,
-                                 weights={"input_rate": 0.0, "input": 0.05},
+                                 weights={"input_rate": 0.0, "input": 0.05, "swing_rate": 0.0},
                                  bounds={"swing_limit_deg": None, "accel_limit": 15.0, "rate_limit": 500.0},
                                  solver={"eps_abs": 1e-9, "eps_rel": 1e-9, "max_iter": 100000})
     runner = Runner(doc)

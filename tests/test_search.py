@@ -152,3 +152,21 @@ def test_scores_equal_a_refit_on_a_real_flight(tmp_path):
         for i in range(0, len(c["delays"]), 2):
             model = identify(flight, method, int(c["delays"][i]), int(c["rank"][i]), train_samples=int(c["train_samples"][i]))
             np.testing.assert_allclose([c["nmae_vn"][i], c["nmae_swing_n"][i]], score(model, flight).nmae, rtol=1e-9)
+
+
+def test_lazy_stability_selects_what_the_full_table_selects():
+    from dataclasses import replace
+
+    from payloadctl.models.search import lazy_radius
+
+    flight = delay_system_flight(100.0, seed=7)
+    full = search([flight], ["f"], spec("havok", delays=range(2, 6), ranks=RankRange(2, 9), train=(30.0,)))
+    lazy = search([flight], ["f"], replace(spec("havok", delays=range(2, 6), ranks=RankRange(2, 9), train=(30.0,)),
+                                           eigenvalues=False))
+    assert np.all(np.isnan(lazy.columns["max_eigenvalue_magnitude"]))
+    evaluate = lazy_radius(lazy, [flight])
+    for how in ("best", "elbow"):
+        row = select(lazy, how, evaluate=evaluate)
+        assert row == select(full, how)
+        np.testing.assert_allclose(lazy.columns["max_eigenvalue_magnitude"][row],
+                                   full.columns["max_eigenvalue_magnitude"][row], rtol=1e-9)

@@ -95,15 +95,6 @@ def fly(params, schedule, duration: float, seed: int = 0, runner=None):
     return simulate(params, schedule, duration=duration, seed=seed, controller=hook)
 
 
-def compare(params, schedule, duration: float, runner, seed: int = 0) -> dict:
-    """{"mpc": metrics, "pid": metrics, "ratio": mpc/pid} flying the same schedule and seed."""
-    mpc = metrics(fly(params, schedule, duration, seed, runner))
-    pid = metrics(fly(params, schedule, duration, seed, None))
-    ratio = {k: (mpc[k] / pid[k] if pid.get(k) else None)
-             for k in ("swing_rms_rad", "swing_peak_rad", "rise_time_s", "settling_time_s")}
-    return {"mpc": mpc, "pid": pid, "ratio": ratio}
-
-
 def step_test_schedule(steps: int = 4, seed: int = 0, interval_s: tuple = (12.0, 16.0), start_s: float = 2.0):
     """A closed-loop test schedule of north steps of 2-3 m/s: setpoints alternate in sign with
     magnitudes U(1, 1.5) m/s (the first step, from hover, is 1-1.5 m/s), each held U(interval_s) s."""

@@ -16,9 +16,13 @@ import time
 from dataclasses import dataclass, field
 
 import numpy as np
+from threadpoolctl import threadpool_limits
 
 from ..errors import DataError
+from . import protocol as P
 from . import search_kernels as kernels
+from .identified import identify, output_factors, table_arrays
+from .metrics import output_range
 
 METHODS = ("dmdc", "havok")
 
@@ -305,8 +309,6 @@ class Unit:
 
 def training_lengths(flights, spec: SearchSpec) -> tuple[list[int], list[str]]:
     """Training lengths in samples, clipped to what every flight holds, and messages saying so."""
-    from . import protocol as P
-
     ts = flights[0].ts
     if any(abs(f.ts - ts) > 1e-9 * ts for f in flights):
         raise DataError("the tables have different sample times; search them separately")
@@ -337,10 +339,6 @@ def training_lengths(flights, spec: SearchSpec) -> tuple[list[int], list[str]]:
 def scoring_window(flight, spec: SearchSpec, n_train: int) -> tuple[ScoringWindow, dict]:
     """The arrays one training length is scored on, prepared exactly as models.identified does
     (windows, u_bar, output scaling, NMAE normaliser, rollout starts)."""
-    from . import protocol as P
-    from .identified import output_factors, table_arrays
-    from .metrics import output_range
-
     y, u = table_arrays(flight, list(spec.outputs), list(spec.inputs), "search")
     if not (np.all(np.isfinite(y)) and np.all(np.isfinite(u))):
         raise DataError("the table holds NaN or infinite values in the outputs or inputs")
@@ -378,8 +376,6 @@ def plan(flights, spec: SearchSpec, groups: int = 1) -> tuple[list[Unit], list[i
 def run_unit(spec: SearchSpec, unit: Unit) -> Scores:
     """Score one unit with BLAS single-threaded; the kernels parallelise over combinations with
     numba's threads (which the OpenMP limit of payloadctl.numerics would also cap, hence BLAS only)."""
-    from threadpoolctl import threadpool_limits
-
     with threadpool_limits(limits=1, user_api="blas"):
         return score_training_length(spec.method, unit.window, unit.delays, spec.ranks, spec.stabilise, unit.largest,
                                      spec.eigenvalues)
@@ -510,8 +506,6 @@ def select(result: SearchResult, how: str = "best", tolerance: float = 0.05, all
 def lazy_radius(result: SearchResult, flights) -> callable:
     """An `evaluate` for `select`: the spectral radius of one row from the model fit-dmdc/fit-havok
     would write (payloadctl.models.identified), over every flight for a pooled row."""
-    from .identified import identify
-
     spec, cols = result.spec, result.columns
     index = {(cols["flight"][i], cols["train_samples"][i], cols["delays"][i], cols["rank"][i]): i
              for i in range(len(cols["delays"]))}
