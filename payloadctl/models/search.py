@@ -21,7 +21,7 @@ from threadpoolctl import threadpool_limits
 from ..errors import DataError
 from . import protocol as P
 from . import search_kernels as kernels
-from .identified import identify, output_factors, table_arrays
+from .identified import output_factors, table_arrays
 from .metrics import output_range
 
 METHODS = ("dmdc", "havok")
@@ -503,18 +503,49 @@ def select(result: SearchResult, how: str = "best", tolerance: float = 0.05, all
     return int(next(i for i in sub[order] if stable(i)))
 
 
+def combination_matrix(method: str, factors: dict, q: int, p: int, ny: int, nu: int, stabilise: bool = True) -> np.ndarray:
+    """G (ny, nu + ny q) of one combination from the shared factors, as the kernels build it:
+    y_{k+1} = G [u_k, y_k, ..., y_{k-q+1}]."""
+    if method == "dmdc":
+        G = np.zeros(factors[q][0].shape[1:])
+        for term in factors[q][0][:p]:
+            G += term
+        return G
+    M, last, U, s, _ = factors[q]
+    L = kernels.havok_lambda(M, last, p)
+    if stabilise:
+        L = kernels.havok_stabilise(L)
+    return (U[nu:nu + ny, :p] * s[:p]) @ L @ (U[:, :p] / s[:p]).T
+
+
+def spectral_radius(G: np.ndarray, q: int, ny: int, nu: int) -> float:
+    """Largest eigenvalue magnitude of the delay-embedded state matrix whose output rows G gives."""
+    n = ny * q
+    A = np.zeros((n, n))
+    A[:ny] = G[:, nu:]
+    A[ny:, : n - ny] = np.eye(n - ny)
+    return float(np.max(np.abs(np.linalg.eigvals(A))))
+
+
 def lazy_radius(result: SearchResult, flights) -> callable:
-    """An `evaluate` for `select`: the spectral radius of one row from the model fit-dmdc/fit-havok
-    would write (payloadctl.models.identified), over every flight for a pooled row."""
+    """An `evaluate` for `select` (--stability selected): the spectral radius of one row, from the
+    training length's shared factors (computed once per flight and length, then cached)."""
     spec, cols = result.spec, result.columns
+    ny, nu = len(spec.outputs), len(spec.inputs)
+    largest = max(spec.delays)
     index = {(cols["flight"][i], cols["train_samples"][i], cols["delays"][i], cols["rank"][i]): i
              for i in range(len(cols["delays"]))}
+    cache = {}
 
     def one(k: int, row: int) -> float:
-        model = identify(flights[k], spec.method, int(cols["delays"][row]), int(cols["rank"][row]), list(spec.outputs),
-                         list(spec.inputs), spec.protocol, spec.test_seconds, None, int(cols["train_samples"][row]),
-                         spec.stabilise, spec.scaling)
-        return float(model.eigenvalue_magnitudes[0])
+        n_train, q, p = int(cols["train_samples"][row]), int(cols["delays"][row]), int(cols["rank"][row])
+        if (k, n_train) not in cache:
+            window, _ = scoring_window(flights[k], spec, n_train)
+            factor = dmdc_factors if spec.method == "dmdc" else havok_factors
+            with threadpool_limits(limits=1, user_api="blas"):
+                cache[(k, n_train)] = factor(window.y_train, window.u_train, sorted(set(spec.delays)), largest)
+        G = combination_matrix(spec.method, cache[(k, n_train)], q, p, ny, nu, spec.stabilise)
+        return spectral_radius(G, q, ny, nu)
 
     def evaluate(row: int) -> None:
         key = (cols["train_samples"][row], cols["delays"][row], cols["rank"][row])
