@@ -119,9 +119,8 @@ def write_prediction(path, prediction, time: np.ndarray, meta: dict) -> None:
     """Rollouts as Parquet, one row per run and step: run, step, sample, time [s], then per output
     `<name>` (measured) and `<name>_predicted`; `meta` (model, table, scores) as JSON under `payloadctl`."""
     import pyarrow as pa
-    import pyarrow.parquet as pq
 
-    from .atomic import atomic_path
+    from .parquet import write_parquet
 
     runs, horizon, _ = prediction.predicted.shape
     samples = (prediction.starts[:, None] + np.arange(horizon)[None, :]).reshape(-1)
@@ -136,30 +135,12 @@ def write_prediction(path, prediction, time: np.ndarray, meta: dict) -> None:
         columns[name] = pa.array(np.ascontiguousarray(prediction.measured[:, :, j].reshape(-1)))
         columns[f"{name}_predicted"] = pa.array(np.ascontiguousarray(prediction.predicted[:, :, j].reshape(-1)))
         units[name] = units[f"{name}_predicted"] = UNITS.get(name, "")
-    doc = {"schema": PREDICTION_SCHEMA, "schema_version": PREDICTION_VERSION, "units": units, **meta}
-    fields = [pa.field(k, v.type, metadata={b"unit": units[k].encode()}) for k, v in columns.items()]
-    schema = pa.schema(fields, metadata={b"payloadctl": dumps_json(doc).encode()})
-    table = pa.Table.from_arrays(list(columns.values()), schema=schema)
-    with atomic_path(path) as tmp:
-        pq.write_table(table, tmp, compression="zstd", write_statistics=False)
+    write_parquet(path, columns, units, meta, PREDICTION_SCHEMA, PREDICTION_VERSION)
 
 
 def read_prediction(path):
     """(DataFrame of the rollouts, metadata dict) of a prediction file."""
-    import json
+    from .parquet import read_parquet
 
-    import pyarrow as pa
-    import pyarrow.parquet as pq
-
-    path = str(path)
-    try:
-        table = pq.read_table(path)
-    except (FileNotFoundError, pa.ArrowInvalid, OSError) as exc:
-        raise DataError(f"not a prediction file ({str(exc).splitlines()[0]})", path) from None
-    raw = (table.schema.metadata or {}).get(b"payloadctl")
-    meta = json.loads(raw) if raw else {}
-    if meta.get("schema") != PREDICTION_SCHEMA:
-        raise DataError(f"not a prediction file (schema {meta.get('schema')!r})", path)
-    if meta.get("schema_version") != PREDICTION_VERSION:
-        raise DataError(f"prediction schema version {meta.get('schema_version')} is not supported", path)
+    table, meta = read_parquet(path, PREDICTION_SCHEMA, PREDICTION_VERSION, "prediction file")
     return table.to_pandas(), meta
