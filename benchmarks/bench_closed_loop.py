@@ -5,7 +5,8 @@ the full pipeline runs as a user would, through the CLI: simulate a 300 s traini
 (random steps, thesis Table 4.1, the simulator's default sensor noise: swing 0.3 deg std
 band-limited to 5 Hz, velocity 0.01 m/s), ingest the ULog, smooth (thesis defaults), search
 DMDc hyperparameters (best mean NMAE), export-mpc with the defaults, then fly a different
-schedule (north steps of 2-3 m/s) with `simulate --controller --compare-pid --json`.
+schedule (north steps of 2-3 m/s) with `simulate --controller --compare-pid --json`, and
+checks issue 7's targets (swing RMS and peak <= 0.5 x PID's on every link, rise <= 1.4 x PID's).
 
     python benchmarks/bench_closed_loop.py [--export "--swing-limit 11 --weights swing_rate=3"] [--keep DIR]
 """
@@ -51,6 +52,18 @@ def run(name, plant, folder: Path, export_args, steps: int, seed: int) -> dict:
     return {"name": name, "q": sel["delays"], "p": sel["rank"], "horizon": exported["horizon"], **flown["closed_loop"]}
 
 
+def verdict(r: dict) -> str:
+    """Issue 7's targets per link: swing RMS and peak <= 0.5 x PID's, 10-90% rise <= 1.4 x PID's."""
+    mpc, pid = r["mpc"], r["pid"]
+    links = mpc.get("links", {"swing_n": mpc})
+    misses = [f"{name} {key.split('_')[1]} {v[key] / pid.get('links', {'swing_n': pid})[name][key]:.3f}"
+              for name, v in links.items() for key in ("swing_rms_rad", "swing_peak_rad")
+              if v[key] > 0.5 * pid.get("links", {"swing_n": pid})[name][key]]
+    if mpc["rise_time_s"] > 1.4 * pid["rise_time_s"]:
+        misses.append(f"rise {r['ratio']['rise_time_s']:.3f}")
+    return "met" if not misses else "missed: " + ", ".join(misses)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--export", default="", help="extra export-mpc options, e.g. '--swing-limit 11 --weights swing_rate=3'")
@@ -76,7 +89,7 @@ def main() -> None:
             print(f"{name if ctrl == 'mpc' else '':16} {r['q'] if ctrl == 'mpc' else '':>3} {r['p'] if ctrl == 'mpc' else '':>3} "
                   f"{r['horizon'] if ctrl == 'mpc' else '':>3} | {ctrl:4} {deg(m['swing_rms_rad']):8.2f} {deg(m['swing_peak_rad']):8.2f} "
                   f"{m['rise_time_s']:7.2f} {m['settling_time_s']:8.2f} | {ratios} | {links}", flush=True)
-        print(f"{'':16} ({time.perf_counter() - t0:.0f} s)", flush=True)
+        print(f"{'':16} targets: {verdict(r)} ({time.perf_counter() - t0:.0f} s)", flush=True)
 
 
 if __name__ == "__main__":

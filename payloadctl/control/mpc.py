@@ -22,14 +22,19 @@ VELOCITY_OF = {"an_sp": ("vn", "vn_sp"), "ae_sp": ("ve", "ve_sp")}
 UNIT_OF = {"vn": "m/s", "ve": "m/s", "swing_n": "rad", "swing_e": "rad", "swing2_n": "rad", "swing2_e": "rad"}
 
 DEFAULT_WEIGHTS = {
-    "velocity": 1.0,  # per (m/s)^2 per step
+    "velocity": 3.0,  # per (m/s)^2 per step
     "swing": 1.0,  # per rad^2 per step
-    "swing_rate": 3.0,  # per (rad/s)^2 per step: damps the residual oscillation without penalising the lean
+    "swing_rate": None,  # per (rad/s)^2 per step; None: SWING_ENERGY_WEIGHT / omega^2 of the identified swing mode
     "input": 0.01,  # per (m/s^2)^2 per step
     "input_rate": 2.0,  # per (m/s^2)^2 change per step
     "slack_quadratic": 2.0e4,  # per rad^2 of swing-bound violation per step
     "slack_linear": 2.0e2,  # per rad of violation per step (exact-penalty part)
 }
+#: weight [per rad^2 per step] on the swing rate measured in swing amplitude, (theta_dot / omega)^2: the
+#: kinetic part of the swing energy (l theta_dot^2 against g theta^2), so that it damps the residual
+#: oscillation alike for short and long cables without penalising the steady lean
+SWING_ENERGY_WEIGHT = 100.0
+FALLBACK_SWING_RATE = 3.0  # per (rad/s)^2 per step, for a model without an oscillatory swing mode
 DEFAULT_BOUNDS = {
     "accel_limit": 3.0,  # m/s^2, symmetric
     "rate_limit": 20.0,  # m/s^3
@@ -40,7 +45,7 @@ DEFAULT_BOUNDS = {
 #: with the shifted warm start the 1e-3 tolerances fly like 1e-4 at a fraction of the iterations
 DEFAULT_SOLVER = {
     "adaptive_rho": False,
-    "rho": 0.1,
+    "rho": None,  # None: RHO_PER_VELOCITY_WEIGHT x the velocity weight (ADMM's step follows the cost's scale)
     "check_termination": 5,
     "warm_starting": True,
     "shifted_warm_start": True,
@@ -51,6 +56,9 @@ DEFAULT_SOLVER = {
     "max_iter": 1000,
     "verbose": False,
 }
+#: OSQP's fixed rho per unit of velocity weight: scaling every weight by c scales the QP's cost by c,
+#: and rho scaled alike keeps ADMM's iterates (and tick times) the same
+RHO_PER_VELOCITY_WEIGHT = 0.1
 #: estimator noise model: per-output standard deviations (measurement, and process per step)
 DEFAULT_NOISE = {
     "measurement_std": {"vn": 0.02, "ve": 0.02, "swing": 0.01},
@@ -163,11 +171,25 @@ def swing_mode(model: ControlModel) -> dict | None:
             "period_s": float(2 * math.pi / abs(s.imag))}
 
 
+def swing_rate_weight(mode: dict | None) -> float:
+    """Default swing-rate weight [per (rad/s)^2 per step]: SWING_ENERGY_WEIGHT / omega_d^2 of the swing mode."""
+    if mode is None:
+        return FALLBACK_SWING_RATE
+    omega = 2 * math.pi / mode["period_s"]
+    return SWING_ENERGY_WEIGHT / omega**2
+
+
+#: per-step discount of the fallback terminal cost for models with marginally stable modes
+DISCOUNT = 0.999
+
+
 def riccati(A, B, Q, R, iterations: int = 5000) -> np.ndarray:
     """Solution P of the discrete algebraic Riccati equation (terminal cost, LQR, Kalman).
 
     Where scipy's Schur method fails (eigenvalues on the unit circle, as after --stabilise),
-    the Riccati difference equation is iterated from Q to convergence instead."""
+    the Riccati difference equation is iterated from Q to convergence instead; where that
+    diverges too (a mode on the unit circle that the input cannot reach but the cost weighs),
+    P is the discounted cost-to-go, the Riccati solution for (sqrt(DISCOUNT) A, sqrt(DISCOUNT) B)."""
     from scipy.linalg import solve_discrete_are
 
     try:
@@ -186,6 +208,14 @@ def riccati(A, B, Q, R, iterations: int = 5000) -> np.ndarray:
         if np.max(np.abs(nxt - P)) <= 1e-10 * max(1.0, np.max(np.abs(nxt))):
             return nxt
         P = nxt
+    scale = math.sqrt(DISCOUNT) if np.max(np.abs(np.linalg.eigvals(A))) <= 1.0 + 1e-9 else 0.0
+    if scale:
+        try:
+            P = solve_discrete_are(scale * A, scale * B, Q, R)
+            if np.all(np.isfinite(P)):
+                return 0.5 * (P + P.T)
+        except (np.linalg.LinAlgError, ValueError):
+            pass
     raise DataError("the discrete Riccati equation has no stabilising solution; is the model stabilisable? "
                     "try --stabilise")
 
@@ -232,6 +262,10 @@ def export_controller(model: ControlModel, horizon: int | None = None, weights: 
     settings = dict(DEFAULT_SOLVER, **(solver or {}))
     nz = dict(DEFAULT_NOISE, **(noise or {}))
     mode = swing_mode(model)
+    if w["swing_rate"] is None:
+        w["swing_rate"] = swing_rate_weight(mode)
+    if settings["rho"] is None:
+        settings["rho"] = RHO_PER_VELOCITY_WEIGHT * max(float(w["velocity"]), 1e-3)
     if horizon is None:
         if mode is None:
             raise DataError("model has no oscillatory swing mode to size the horizon from; give --horizon")
