@@ -9,7 +9,7 @@ import subprocess
 import numpy as np
 import pytest
 
-from payloadctl.control import codegen
+from payloadctl.store import codegen
 from payloadctl.runner import Runner
 
 from mpc_helpers import controller_document

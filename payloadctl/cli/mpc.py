@@ -144,7 +144,7 @@ def export_mpc(
         written = [str(output)]
         build = None
         if codegen is not None:
-            from ..control import codegen as cg
+            from ..store import codegen as cg
 
             build = " ".join(cg.emit(runner, codegen))
             written.append(str(codegen))
