@@ -5,6 +5,7 @@ from __future__ import annotations
 import time
 from pathlib import Path
 
+import numpy as np
 import typer
 
 from ..errors import DataError, UsageError
@@ -134,15 +135,15 @@ def search_command(
         picks = {how: choose(result, how, tolerance, allow_unstable, evaluate=evaluate) for how in ("best", "elbow")}
         per_flight = {}
         for name in result.flights:
-            per_flight[name] = {how: _row(result, choose(result, how, tolerance, allow_unstable, name, evaluate))
-                                for how in ("best", "elbow")}
+            per_flight[name] = {how: _row(result, choose(result, how, tolerance, allow_unstable, name, evaluate),
+                                          evaluate) for how in ("best", "elbow")}
     except DataError as exc:
         raise DataError(exc.message, exc.path or str(tables[0])) from None
     if len(result.flights) > 1:
-        per_flight["pooled"] = {how: _row(result, picks[how]) for how in ("best", "elbow")}
+        per_flight["pooled"] = {how: _row(result, picks[how], evaluate) for how in ("best", "elbow")}
     chosen = picks[select]
     selection = {"select": select, "tolerance": tolerance, "allow_unstable": allow_unstable,
-                 "scope": result.scope, "selected": _row(result, chosen), "per_flight": per_flight}
+                 "scope": result.scope, "selected": _row(result, chosen, evaluate), "per_flight": per_flight}
     if chosen is None and (model is not None or plot is not None):
         raise DataError("no stable model in the grid to write or plot (--allow-unstable selects anyway)", str(tables[0]))
     sources = [{"name": n, "sha256": f.meta.get("sha256")} for n, f in zip(names, flights)]
@@ -178,10 +179,13 @@ def search_command(
     emit(summary, as_json, human)
 
 
-def _row(result, i) -> dict | None:
+def _row(result, i, evaluate=None) -> dict | None:
+    """A pick as a JSON object; its spectral radius evaluated first where it was not computed."""
     if i is None:
         return None
     c = result.columns
+    if evaluate is not None and np.isnan(c["max_eigenvalue_magnitude"][i]):
+        evaluate(int(i))
     return {"delays": int(c["delays"][i]), "rank": int(c["rank"][i]), "train_seconds": float(c["train_seconds"][i]),
             "train_samples": int(c["train_samples"][i]), "nmae_mean": float(c["nmae_mean"][i]),
             "nmae": {o: float(c[f"nmae_{o}"][i]) for o in result.spec.outputs},

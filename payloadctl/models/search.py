@@ -539,13 +539,13 @@ def lazy_radius(result: SearchResult, flights) -> callable:
 
     def one(k: int, row: int) -> float:
         n_train, q, p = int(cols["train_samples"][row]), int(cols["delays"][row]), int(cols["rank"][row])
-        if (k, n_train) not in cache:
-            window, _ = scoring_window(flights[k], spec, n_train)
-            factor = dmdc_factors if spec.method == "dmdc" else havok_factors
-            with threadpool_limits(limits=1, user_api="blas"):
+        with threadpool_limits(limits=1, user_api="blas"):
+            if (k, n_train) not in cache:
+                window, _ = scoring_window(flights[k], spec, n_train)
+                factor = dmdc_factors if spec.method == "dmdc" else havok_factors
                 cache[(k, n_train)] = factor(window.y_train, window.u_train, sorted(set(spec.delays)), largest)
-        G = combination_matrix(spec.method, cache[(k, n_train)], q, p, ny, nu, spec.stabilise)
-        return spectral_radius(G, q, ny, nu)
+            G = combination_matrix(spec.method, cache[(k, n_train)], q, p, ny, nu, spec.stabilise)
+            return spectral_radius(G, q, ny, nu)
 
     def evaluate(row: int) -> None:
         key = (cols["train_samples"][row], cols["delays"][row], cols["rank"][row])
