@@ -52,14 +52,20 @@ def write_json(path, obj) -> None:
     write_bytes(path, dumps_json(obj).encode())
 
 
-def read_json(path) -> dict:
+def read_text(path, kind: str) -> str:
+    """The text of `path`; DataError naming the file if absent or not text (`kind` names the format)."""
     path = Path(path)
     try:
-        text = path.read_text()
+        return path.read_text()
     except FileNotFoundError:
-        raise DataError("file not found", str(path)) from None
+        raise DataError(f"{kind} not found", str(path)) from None
     except (IsADirectoryError, UnicodeDecodeError) as exc:
-        raise DataError(f"not a JSON file ({exc.__class__.__name__})", str(path)) from None
+        raise DataError(f"not a {kind} ({exc.__class__.__name__})", str(path)) from None
+
+
+def read_json(path) -> dict:
+    path = Path(path)
+    text = read_text(path, "JSON file")
     try:
         obj = json.loads(text)
     except json.JSONDecodeError as exc:

@@ -15,6 +15,7 @@ from pathlib import Path
 
 from ..errors import DataError, UsageError
 from ..sim.schedule import Schedule
+from .atomic import read_text
 
 KEYS = ("time_s", "vn_sp", "ve_sp")
 MAX_SPEED = 15.0  # m/s
@@ -22,12 +23,7 @@ MAX_SPEED = 15.0  # m/s
 
 def read_schedule(path) -> Schedule:
     path = Path(path)
-    try:
-        text = path.read_text()
-    except FileNotFoundError:
-        raise DataError("schedule file not found", str(path)) from None
-    except (IsADirectoryError, UnicodeDecodeError) as exc:
-        raise DataError(f"not a schedule file ({exc.__class__.__name__})", str(path)) from None
+    text = read_text(path, "schedule file")
     rows = _toml_rows(text, path) if path.suffix.lower() == ".toml" else _csv_rows(text, path)
     if not rows:
         raise DataError("schedule holds no steps", str(path))
