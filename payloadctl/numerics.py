@@ -7,8 +7,11 @@ import contextlib
 
 @contextlib.contextmanager
 def single_threaded_blas():
-    """Limit BLAS/OpenMP to one thread: on two cores, threaded BLAS makes small matrix work far slower."""
+    """Limit BLAS to one thread: on two cores, threaded BLAS makes small matrix work far slower.
+
+    OpenMP is left alone: it is numba's threading layer for the parallel search kernels.
+    """
     from threadpoolctl import threadpool_limits
 
-    with threadpool_limits(limits=1):
+    with threadpool_limits(limits=1, user_api="blas"):
         yield

@@ -16,9 +16,9 @@ import time
 from dataclasses import dataclass, field
 
 import numpy as np
-from threadpoolctl import threadpool_limits
 
 from ..errors import DataError
+from ..numerics import single_threaded_blas
 from . import protocol as P
 from . import search_kernels as kernels
 from .identified import output_factors, table_arrays
@@ -376,7 +376,7 @@ def plan(flights, spec: SearchSpec, groups: int = 1) -> tuple[list[Unit], list[i
 def run_unit(spec: SearchSpec, unit: Unit) -> Scores:
     """Score one unit with BLAS single-threaded; the kernels parallelise over combinations with
     numba's threads (which the OpenMP limit of payloadctl.numerics would also cap, hence BLAS only)."""
-    with threadpool_limits(limits=1, user_api="blas"):
+    with single_threaded_blas():
         return score_training_length(spec.method, unit.window, unit.delays, spec.ranks, spec.stabilise, unit.largest,
                                      spec.eigenvalues)
 
@@ -539,7 +539,7 @@ def lazy_radius(result: SearchResult, flights) -> callable:
 
     def one(k: int, row: int) -> float:
         n_train, q, p = int(cols["train_samples"][row]), int(cols["delays"][row]), int(cols["rank"][row])
-        with threadpool_limits(limits=1, user_api="blas"):
+        with single_threaded_blas():
             if (k, n_train) not in cache:
                 window, _ = scoring_window(flights[k], spec, n_train)
                 factor = dmdc_factors if spec.method == "dmdc" else havok_factors
