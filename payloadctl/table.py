@@ -43,9 +43,6 @@ COLUMNS = tuple(UNITS)
 #: columns without which identification cannot run
 REQUIRED = ("time", "vn", "ve", "vd", "an_sp", "ae_sp", "ad_sp", "swing_n", "swing_e")
 
-#: which stage produces a column, for error messages
-PRODUCER = {c: "ingest" for c in COLUMNS}
-
 
 @dataclass
 class Flight:
@@ -71,10 +68,9 @@ class Flight:
         missing = [n for n in names if n not in self.data.columns]
         if missing:
             src = self.meta.get("source", {}).get("name", "flight table")
-            makers = sorted({PRODUCER.get(n, "ingest") for n in missing})
             raise DataError(
                 f"{stage} needs column(s) {', '.join(missing)}, which the table lacks "
-                f"(produced by: {', '.join(makers)})",
+                "(produced by: ingest, from a log that has them)",
                 src,
             )
 
