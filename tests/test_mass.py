@@ -94,3 +94,18 @@ def test_cli_mass_bad_input(tmp_path, cli):
     assert "hover_thrust" in r.stderr
     r = cli("estimate-mass", path, "--profile", PROFILE, check=2)
     assert "--reference" in r.stderr
+
+
+def test_px4_thrust_model_reads_thr_mdl_fac_from_the_ulog(tmp_path):
+    """With [thrust] model = "px4" and no factor in the profile, the ULog's THR_MDL_FAC is used."""
+    from conftest import EXAMPLES, FIXTURES, run_cli
+
+    profile = tmp_path / "px4.toml"
+    profile.write_text((EXAMPLES / "honeybee.toml").read_text().replace('model = "linear"', 'model = "px4"'))
+    for name in ("single-l1.0-mp0.2", "noload"):
+        run_cli("ingest", FIXTURES / f"{name}.ulg", "--profile", profile, "-o", tmp_path / f"{name}.parquet")
+    out = run_cli("estimate-mass", tmp_path / "single-l1.0-mp0.2.parquet", "--profile", profile,
+                  "--reference", tmp_path / "noload.parquet", "--json").json()
+    assert out["thrust_curve_source"] == "log parameter THR_MDL_FAC"
+    assert out["thr_mdl_fac"] == 0.0
+    assert abs(out["payload_mass_kg"] - 0.2) < 0.004

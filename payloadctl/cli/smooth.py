@@ -8,7 +8,6 @@ import typer
 
 from ..errors import DataError, UsageError
 from ..smoothing import INPUT_COLUMNS, METHODS, STATE_COLUMNS, smooth_flight
-from ..store.flight import read_flight, write_flight
 from .app import app
 from .common import JSON_OPTION, emit, input_path, output_option
 
@@ -34,6 +33,8 @@ def smooth_command(
             raise UsageError(f"--{name}-method must be one of {', '.join(METHODS)}, got {method!r}")
         if window < 1 or (method == "loess" and window < 3) or (method == "sgolay" and window % 2 == 0):
             raise UsageError(f"--{name}-window {window} does not suit {method} (loess: >= 3, sgolay: odd)")
+    from ..store.flight import read_flight, write_flight
+
     flight = read_flight(input_path(table))
     try:
         smoothed = smooth_flight(flight, state_method, state_window, input_method, input_window)

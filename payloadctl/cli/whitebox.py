@@ -10,7 +10,6 @@ import typer
 from ..errors import DataError, UsageError
 from ..store.atomic import write_bytes
 from ..store.estimates import read_mass_estimate, write_length_estimate, write_mass_estimate
-from ..store.flight import read_flight
 from ..store.profile import read_profile, write_profile
 from ..whitebox import length as wl
 from ..whitebox import mass as wm
@@ -19,19 +18,6 @@ from .common import JSON_OPTION, emit, input_path, warn
 
 PROFILE_OPTION = typer.Option(..., "--profile", help="Vehicle profile (.toml): vehicle mass [kg], thrust model, rigging offset [m].")
 PLOT_OPTION = typer.Option(None, "--plot", help="Write a PNG plot here.", dir_okay=False)
-
-
-def _find_param(meta, name: str):
-    """A logged autopilot parameter anywhere in the table metadata (ingest keeps them under 'parameters')."""
-    if isinstance(meta, dict):
-        params = meta.get("parameters")
-        if isinstance(params, dict) and name in params:
-            return params[name]
-        for value in meta.values():
-            found = _find_param(value, name)
-            if found is not None:
-                return found
-    return None
 
 
 def _hover(flight, settle_s, max_accel, path):
@@ -68,6 +54,8 @@ def estimate_mass(
     if calibrate_known_mass is not None and (output is None or calibrate_known_mass <= 0):
         raise UsageError("--calibrate-known-mass needs a positive mass [kg] and -o CALIBRATED.toml")
     prof = read_profile(input_path(profile))
+    from ..store.flight import read_flight
+
     flight = read_flight(input_path(table))
     if sag not in wm.SAG_MODELS:
         raise UsageError(f"--sag must be one of {', '.join(wm.SAG_MODELS)}, got {sag!r}")
@@ -77,7 +65,7 @@ def estimate_mass(
     if thr_mdl_fac is not None:
         fac, fac_source = thr_mdl_fac, "command line"
     elif prof.thrust_model == "px4":
-        logged = _find_param(flight.meta, "THR_MDL_FAC")
+        logged = flight.meta.get("px4_parameters", {}).get("THR_MDL_FAC")  # ingest keeps the ULog's parameters
         if prof.thr_mdl_fac is not None:
             fac, fac_source = prof.thr_mdl_fac, "profile [thrust] thr_mdl_fac"
         elif logged is not None:
@@ -168,6 +156,8 @@ def estimate_length(
         payload_mass = float(read_mass_estimate(input_path(mass_estimate))["payload_mass_kg"])
     if method == "fft" and payload_mass is None:
         raise UsageError("--method fft needs the payload mass for eq. 4.3: --payload-mass KG or --mass-estimate mass.json")
+    from ..store.flight import read_flight
+
     flight = read_flight(input_path(table))
     swing_col, vel_col = f"swing_{axis}", f"v{axis}"
     needed = [swing_col, f"{vel_col}_sp"] if method == "fft" else [swing_col, vel_col]
