@@ -3,19 +3,15 @@ and rollout, as the thesis's Figs. 4.18-4.19 and 7.10-7.15."""
 
 from __future__ import annotations
 
-import io
-
 import numpy as np
 
 from ..table import UNITS
+from . import png_bytes, pyplot
 
 
 def prediction_png(prediction, time: np.ndarray, title: str) -> bytes:
     """One panel per output: the measured signal over the rollouts' span and each run's prediction."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot()
 
     ny = len(prediction.outputs)
     fig, axes = plt.subplots(ny, 1, figsize=(11, 2.6 * ny), sharex=True, squeeze=False)
@@ -38,7 +34,4 @@ def prediction_png(prediction, time: np.ndarray, title: str) -> bytes:
     axes[-1, 0].set_xlabel("time since the table's first sample [s]")
     fig.suptitle(f"{title}: mean NMAE {prediction.nmae_mean:.4f} over {runs} rollouts of {horizon} samples", fontsize=10)
     fig.tight_layout()
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=100, metadata={"Software": None})
-    plt.close(fig)
-    return buf.getvalue()
+    return png_bytes(fig)

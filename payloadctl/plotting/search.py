@@ -2,19 +2,16 @@
 
 from __future__ import annotations
 
-import io
-
 import numpy as np
+
+from . import png_bytes, pyplot
 
 
 def search_png(result, chosen: int, singular_values: np.ndarray, allow_unstable: bool = False) -> bytes:
     """Three panels over the selection scope's rows: best mean NMAE against delays (the Pareto
     elbow), best mean NMAE against training length (double descent, sec. 4.6.8), and the selected
     model's singular values with its truncation rank."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot()
 
     c = result.columns
     rows = result.rows(result.scope)
@@ -44,7 +41,4 @@ def search_png(result, chosen: int, singular_values: np.ndarray, allow_unstable:
                 title=f"q = {int(c['delays'][chosen])}, {c['train_seconds'][chosen]:g} s training")
     axes[2].legend(fontsize=8)
     fig.tight_layout()
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=100, metadata={"Software": None})
-    plt.close(fig)
-    return buf.getvalue()
+    return png_bytes(fig)

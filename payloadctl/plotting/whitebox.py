@@ -2,29 +2,14 @@
 
 from __future__ import annotations
 
-import io
-
 import numpy as np
 
-
-def _figure():
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    return plt
-
-
-def _png(fig) -> bytes:
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=100, metadata={"Software": None})
-    return buf.getvalue()
+from . import png_bytes, pyplot
 
 
 def mass_convergence_png(estimate, true_mass_kg: float | None = None) -> bytes:
     """The RLS payload-mass estimate [kg] after each sample, against flight time [s]."""
-    plt = _figure()
+    plt = pyplot()
     fig, ax = plt.subplots(figsize=(8, 4))
     t = estimate.time - estimate.time[0]
     ax.plot(t, estimate.history_kg, label="RLS estimate")
@@ -38,14 +23,12 @@ def mass_convergence_png(estimate, true_mass_kg: float | None = None) -> bytes:
     ax.legend()
     ax.grid(alpha=0.3)
     fig.tight_layout()
-    data = _png(fig)
-    plt.close(fig)
-    return data
+    return png_bytes(fig)
 
 
 def length_png(estimate, ts: float) -> bytes:
     """FFT: the swing spectrum with the search band and peaks; regression: both sides of the equation."""
-    plt = _figure()
+    plt = pyplot()
     fig, ax = plt.subplots(figsize=(8, 4))
     if estimate.spectrum is not None:
         s = estimate.spectrum
@@ -69,6 +52,4 @@ def length_png(estimate, ts: float) -> bytes:
         ax.legend()
     ax.grid(alpha=0.3)
     fig.tight_layout()
-    data = _png(fig)
-    plt.close(fig)
-    return data
+    return png_bytes(fig)
