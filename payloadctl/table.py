@@ -6,10 +6,7 @@ on a uniform time grid of step `ts` seconds; metadata is a plain dict.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
-
 import numpy as np
-import pandas as pd
 
 from . import __version__
 from .errors import DataError
@@ -44,28 +41,49 @@ COLUMNS = tuple(UNITS)
 REQUIRED = ("time", "vn", "ve", "vd", "an_sp", "ae_sp", "ad_sp", "swing_n", "swing_e")
 
 
-@dataclass
 class Flight:
     """A flight table: `data` holds float64 columns, `meta` the table metadata.
 
-    meta keys: ts [s], source {name, sha256, format}, profile, history [{stage,
-    version, params}], gaps [[start_s, end_s], ...], ground_truth (simulated flights).
+    `data` is given as a pandas DataFrame or as a dict of column name -> float64 array; a dict is
+    turned into a DataFrame on first use of `data` (so commands that only need columns, such as
+    search, never import pandas). meta keys: ts [s], source {name, sha256, format}, profile,
+    history [{stage, version, params}], gaps [[start_s, end_s], ...], ground_truth (simulated flights).
     """
 
-    data: pd.DataFrame
-    meta: dict = field(default_factory=dict)
+    def __init__(self, data, meta: dict | None = None):
+        self._data = data
+        self.meta = {} if meta is None else meta
+
+    @property
+    def data(self):
+        if isinstance(self._data, dict):
+            import pandas as pd
+
+            self._data = pd.DataFrame(self._data)
+        return self._data
+
+    @property
+    def names(self) -> list[str]:
+        """The column names, in table order."""
+        return list(self._data.keys()) if isinstance(self._data, dict) else list(self._data.columns)
 
     @property
     def ts(self) -> float:
         return float(self.meta["ts"])
 
+    def __len__(self) -> int:
+        return len(self.column("time", "table")) if isinstance(self._data, dict) else len(self._data)
+
     def column(self, name: str, stage: str) -> np.ndarray:
         """The column `name` as a float64 array; DataError naming the stage that makes it if absent."""
         self.require([name], stage)
-        return self.data[name].to_numpy(dtype=np.float64)
+        if isinstance(self._data, dict):
+            return np.asarray(self._data[name], dtype=np.float64)
+        return self._data[name].to_numpy(dtype=np.float64)
 
     def require(self, names, stage: str) -> None:
-        missing = [n for n in names if n not in self.data.columns]
+        present = set(self.names)
+        missing = [n for n in names if n not in present]
         if missing:
             src = self.meta.get("source", {}).get("name", "flight table")
             raise DataError(
@@ -74,13 +92,13 @@ class Flight:
                 src,
             )
 
-    def with_stage(self, stage: str, params: dict, data: pd.DataFrame | None = None) -> "Flight":
+    def with_stage(self, stage: str, params: dict, data=None) -> "Flight":
         """A new Flight with `stage` appended to the history (and optionally new data)."""
         meta = dict(self.meta)
         meta["history"] = list(meta.get("history", [])) + [
             {"stage": stage, "version": __version__, "params": params}
         ]
-        return Flight(self.data if data is None else data, meta)
+        return Flight(self._data if data is None else data, meta)
 
 
 def new_meta(ts: float, source: dict, profile: dict | None = None, **extra) -> dict:

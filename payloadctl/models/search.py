@@ -178,34 +178,46 @@ def havok_factors(y: np.ndarray, u: np.ndarray, delays: list[int], largest: int 
     return out
 
 
-def _chunks(delays: list[int], ranks_by_q: dict[int, list[int]], ny: int, samples: int, rollouts: int, pieces: int):
-    """Split the combinations into chunks of about equal cost (rollouts ~ q, eigenvalues ~ q^3)."""
-    cost = {q: 4.0 * ny * ny * q * samples * rollouts + 10.0 * (ny * q) ** 3 for q in delays}
-    total = sum(cost[q] * len(ranks_by_q[q]) for q in delays)
-    target = max(total / max(pieces, 1), 1.0)
-    pair, first, last = [], [], []
-    offset = 0
+SEGMENT = 32  # most consecutive ranks of one delay count in a segment (one warm-started chain)
+
+
+def segments(delays: list[int], ranks_by_q: dict[int, list[int]], ny: int, samples: int, rollouts: int, bins: int):
+    """Split each delay count's ranks into segments of at most SEGMENT consecutive ranks, as equal as
+    possible (boundaries depend only on the rank list, so results do not depend on the split), and
+    spread them over `bins` threads, longest first onto the least loaded bin.
+
+    Returns (pair, first, last, bin_start): segment h covers combinations first[h]..last[h] of delay
+    index pair[h]; segments are ordered by bin, bin b holding bin_start[b]..bin_start[b + 1].
+    """
+    cost = {q: ny * ny * q * samples * rollouts + 200.0 * (ny * q) ** 2 for q in delays}  # rollouts + eigenvalues
+    pieces, offset = [], 0
     for j, q in enumerate(delays):
         n = len(ranks_by_q[q])
-        per = max(1, int(target // cost[q]))
-        for a in range(0, n, per):
-            pair.append(j)
-            first.append(offset + a)
-            last.append(offset + min(n, a + per))
+        for part in np.array_split(np.arange(n), -(-n // SEGMENT)):
+            pieces.append((cost[q] * len(part), j, offset + part[0], offset + part[-1] + 1))
         offset += n
+    load, assigned = [0.0] * max(bins, 1), [[] for _ in range(max(bins, 1))]
+    for k in sorted(range(len(pieces)), key=lambda k: (-pieces[k][0], k)):
+        b = load.index(min(load))
+        load[b] += pieces[k][0]
+        assigned[b].append(k)
+    order = [k for b in assigned for k in sorted(b)]
     as_int = lambda v: np.asarray(v, dtype=np.int64)  # noqa: E731
-    return as_int(pair), as_int(first), as_int(last)
+    bin_start = as_int(np.cumsum([0] + [len(b) for b in assigned]))
+    return (as_int([pieces[k][1] for k in order]), as_int([pieces[k][2] for k in order]),
+            as_int([pieces[k][3] for k in order]), bin_start)
 
 
 def score_training_length(method: str, window: ScoringWindow, delays: list[int], ranks, stabilise: bool = True,
-                          largest: int | None = None, eigenvalues: bool = True, pieces: int = 64) -> Scores:
+                          largest: int | None = None, eigenvalues: bool = True, bins: int | None = None) -> Scores:
     """Score every (delays, rank) combination on one training length.
 
     `ranks(q)` gives the candidate ranks for q (clipped here to what the data matrix allows); `largest`
     the Q of the shared factorisation (pass the grid's largest q when `delays` is part of a grid, so
     every split of the grid gives the same bits). Rows come out ordered by delays, then rank. Without
     `eigenvalues` the spectral radius is left NaN (see `select`, which can evaluate it
-    lazily). Scores equal fit + rollouts + NMAE of payloadctl.models up to rounding.
+    lazily). `bins`: how many threads share the work (default: numba's thread count; the results do
+    not depend on it). Scores equal fit + rollouts + NMAE of payloadctl.models up to rounding.
     """
     if method not in METHODS:
         raise ValueError(f"unknown method {method!r}")
@@ -231,7 +243,11 @@ def score_training_length(method: str, window: ScoringWindow, delays: list[int],
     if n:
         dims = np.array([[q, nu + ny * q, max(ranks_by_q[q])] for q in delays], dtype=np.int64)
         starts = np.array([np.asarray(window.starts[q], dtype=np.int64) for q in delays], dtype=np.int64)
-        pair, first, last = _chunks(delays, ranks_by_q, ny, window.samples, starts.shape[1], pieces)
+        if bins is None:
+            from numba import get_num_threads
+
+            bins = get_num_threads()
+        pair, first, last, bin_start = segments(delays, ranks_by_q, ny, window.samples, starts.shape[1], bins)
         rows = np.arange(n, dtype=np.int64)
         yt = np.ascontiguousarray(window.y_test, dtype=float)
         ut = np.ascontiguousarray(window.u_test, dtype=float)
@@ -247,7 +263,7 @@ def score_training_length(method: str, window: ScoringWindow, delays: list[int],
                 parts.append(terms.ravel())
                 at += terms.size
             kernels.score_dmdc(np.concatenate(parts), np.asarray(offsets, np.int64), dims, pair, first, last,
-                               p_col, rows, yt, ut, starts, int(window.samples), weights, bool(eigenvalues), nmae, radius)
+                               bin_start, p_col, rows, yt, ut, starts, int(window.samples), weights, bool(eigenvalues), nmae, radius)
         else:
             parts, offsets, at = [], [], 0
             for q in delays:
@@ -257,7 +273,7 @@ def score_training_length(method: str, window: ScoringWindow, delays: list[int],
                 parts.append(block)
                 at += block.size
             kernels.score_havok(np.concatenate(parts), np.asarray(offsets, np.int64), dims, pair, first, last,
-                                p_col, rows, bool(stabilise), yt, ut, starts, int(window.samples), weights,
+                                bin_start, p_col, rows, bool(stabilise), yt, ut, starts, int(window.samples), weights,
                                 bool(eigenvalues), nmae, radius)
     return Scores(q_col, p_col, nmae, radius, time.perf_counter() - t0)
 
@@ -314,7 +330,7 @@ def training_lengths(flights, spec: SearchSpec) -> tuple[list[int], list[str]]:
         raise DataError("the tables have different sample times; search them separately")
     available = []
     for f in flights:
-        n = len(f.data)
+        n = len(f)
         if spec.protocol == "thesis":
             available.append(n)
         else:

@@ -118,22 +118,20 @@ PREDICTION_VERSION = 1
 def write_prediction(path, prediction, time: np.ndarray, meta: dict) -> None:
     """Rollouts as Parquet, one row per run and step: run, step, sample, time [s], then per output
     `<name>` (measured) and `<name>_predicted`; `meta` (model, table, scores) as JSON under `payloadctl`."""
-    import pyarrow as pa
-
-    from .parquet import write_parquet
+    from .parquet import numeric_array, write_parquet
 
     runs, horizon, _ = prediction.predicted.shape
     samples = (prediction.starts[:, None] + np.arange(horizon)[None, :]).reshape(-1)
     columns = {
-        "run": pa.array(np.repeat(np.arange(runs, dtype=np.int32), horizon)),
-        "step": pa.array(np.tile(np.arange(horizon, dtype=np.int32), runs)),
-        "sample": pa.array(samples.astype(np.int64)),
-        "time": pa.array(np.asarray(time, dtype=np.float64)[samples]),
+        "run": numeric_array(np.repeat(np.arange(runs, dtype=np.int32), horizon)),
+        "step": numeric_array(np.tile(np.arange(horizon, dtype=np.int32), runs)),
+        "sample": numeric_array(samples.astype(np.int64)),
+        "time": numeric_array(np.asarray(time, dtype=np.float64)[samples]),
     }
     units = {"run": "", "step": "", "sample": "", "time": "s"}
     for j, name in enumerate(prediction.outputs):
-        columns[name] = pa.array(np.ascontiguousarray(prediction.measured[:, :, j].reshape(-1)))
-        columns[f"{name}_predicted"] = pa.array(np.ascontiguousarray(prediction.predicted[:, :, j].reshape(-1)))
+        columns[name] = numeric_array(prediction.measured[:, :, j].reshape(-1))
+        columns[f"{name}_predicted"] = numeric_array(prediction.predicted[:, :, j].reshape(-1))
         units[name] = units[f"{name}_predicted"] = UNITS.get(name, "")
     write_parquet(path, columns, units, meta, PREDICTION_SCHEMA, PREDICTION_VERSION)
 

@@ -3,11 +3,10 @@
 from __future__ import annotations
 
 import numpy as np
-import pandas as pd
 import pyarrow as pa
 
 from ..errors import DataError
-from .parquet import read_parquet, write_parquet
+from .parquet import bool_array, numeric_array, read_parquet, string_array, write_parquet
 
 SCHEMA = "payloadctl.search"
 SCHEMA_VERSION = 1
@@ -49,18 +48,18 @@ def write_search(path, result, selection: dict, sources: list[dict]) -> None:
     for name, typ in fields:
         values = cols[name]
         if typ == pa.string():
-            arrays.append(pa.array([str(v) for v in values], type=typ))
+            arrays.append(string_array(values))
         elif name == "stable":
-            arrays.append(pa.array(np.asarray(values, dtype=bool), type=typ, mask=unknown))
+            arrays.append(bool_array(values, unknown))
         else:
-            arrays.append(pa.array(np.asarray(values), type=typ))
+            arrays.append(numeric_array(np.asarray(values, dtype=np.float64 if typ == pa.float64() else np.int64)))
     meta = search_meta(result, selection)
     meta["sources"] = sources
     write_parquet(path, dict(zip((n for n, _ in fields), arrays)), {}, meta, SCHEMA, SCHEMA_VERSION)
 
 
-def read_search(path) -> tuple[pd.DataFrame, dict]:
-    """Read and validate a search table: (rows, metadata)."""
+def read_search(path):
+    """Read and validate a search table: (rows as a pandas DataFrame, metadata)."""
     table, meta = read_parquet(path, SCHEMA, SCHEMA_VERSION, "search table")
     expected = [n for n, _ in HEAD] + [f"nmae_{o}" for o in meta["scoring"]["outputs"]] + [n for n, _ in TAIL]
     if table.column_names != expected:
