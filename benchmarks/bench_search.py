@@ -124,19 +124,21 @@ def main() -> None:
 
     if not args.skip_refit:
         t0 = time.perf_counter()
-        diffs, worst_at = [], None
+        diffs, radius_diffs, flips, worst_at = [], [], 0, None
         for i in range(n):
             model = identify(flight, args.method, int(cols["delays"][i]), int(cols["rank"][i]),
                              train_samples=int(cols["train_samples"][i]))
             ref = score(model, flight)
             mine = np.array([cols["nmae_vn"][i], cols["nmae_swing_n"][i]])
-            d = max(float(np.max(np.abs(mine - ref.nmae) / np.abs(ref.nmae))),
-                    abs(cols["max_eigenvalue_magnitude"][i] - model.eigenvalue_magnitudes[0]) / model.eigenvalue_magnitudes[0])
+            d = float(np.max(np.abs(mine - ref.nmae) / np.abs(ref.nmae)))
+            lapack = model.eigenvalue_magnitudes[0]
+            radius_diffs.append(abs(cols["max_eigenvalue_magnitude"][i] - lapack) / lapack)
+            flips += bool(cols["stable"][i]) != bool(lapack < 1.0)
             if not diffs or d > max(diffs):
                 worst_at = (i, model)
             diffs.append(d)
         refit = time.perf_counter() - t0
-        diffs = np.array(diffs)
+        diffs, radius_diffs = np.array(diffs), np.array(radius_diffs)
         print(f"straightforward refit (identify+score): {refit:8.3f} s   speed-up {refit / best:7.0f}x")
         i, model = worst_at
         s = model.singular_values
@@ -145,6 +147,8 @@ def main() -> None:
               f"{np.sum(diffs > 1e-9)} of {n} above 1e-9")
         print(f"  the refit's own rounding noise there: {refit_noise(flight, args.method, model, cols, i):.2e} "
               f"(same refit with the SVD of Omega^T instead of Omega)")
+        print(f"largest eigenvalue magnitude vs LAPACK on the refit: max relative difference {radius_diffs.max():.1e}, "
+              f"median {np.median(radius_diffs):.1e}; stable flag differs on {flips} of {n}")
 
     out = work / "search.parquet"
     cmd = ["search", table, "--method", args.method, "--delays", "2:30", "--rank", "2:50",

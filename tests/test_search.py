@@ -57,6 +57,25 @@ def test_scores_equal_a_refit(method, protocol):
         assert c["model_dimension"][i] == (2 * c["delays"][i]) ** 2 + 2 * c["delays"][i]
 
 
+@pytest.mark.parametrize("ny", [1, 2, 3])
+def test_kernel_spectral_radius_equals_lapacks(ny):
+    """The kernels' spectral radius (characteristic polynomial + Aberth iteration, warm-started from
+    the previous model's roots; three outputs go to LAPACK) equals numpy's eigenvalues of the block
+    companion matrix, for delay models with roots inside, near and outside the unit circle."""
+    from payloadctl.models import search_kernels as kernels
+    from payloadctl.models.search import spectral_radius
+
+    rng = np.random.default_rng(ny)
+    for q in (2, 7, 20):
+        n = ny * q
+        roots, warm = np.zeros(n, dtype=complex), False
+        for scale in (0.3, 0.9, 1.0, 1.1, 2.0):
+            G = rng.standard_normal((ny, 1 + n)) * scale / np.sqrt(n)
+            radius, warm = kernels._radius(G, q, 1, warm, np.empty(n + 1), roots)
+            assert warm == (ny <= 2)
+            assert radius == pytest.approx(spectral_radius(G, q, ny, 1), rel=1e-9)
+
+
 def _table(errors: dict, unstable=()) -> SearchResult:
     """A hand-made result: {(delays, rank): nmae_mean} on one 30 s training length."""
     keys = sorted(errors)
@@ -152,6 +171,7 @@ def test_scores_equal_a_refit_on_a_real_flight(tmp_path):
         for i in range(0, len(c["delays"]), 2):
             model = identify(flight, method, int(c["delays"][i]), int(c["rank"][i]), train_samples=int(c["train_samples"][i]))
             np.testing.assert_allclose([c["nmae_vn"][i], c["nmae_swing_n"][i]], score(model, flight).nmae, rtol=1e-9)
+            np.testing.assert_allclose(c["max_eigenvalue_magnitude"][i], model.eigenvalue_magnitudes[0], rtol=1e-7)
 
 
 def test_lazy_stability_selects_what_the_full_table_selects():

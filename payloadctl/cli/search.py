@@ -60,7 +60,7 @@ def search_command(
     outputs: str = typer.Option(None, "--outputs", help="Comma-separated output columns (default from --axes)."),
     inputs: str = typer.Option(None, "--inputs", help="Comma-separated input columns (default from --axes)."),
     stabilise: bool = typer.Option(True, "--stabilise/--no-stabilise", help="HAVOK: the thesis code's eigenvalue correction of Lambda."),
-    stability: str = typer.Option("all", "--stability", help="all: the largest eigenvalue magnitude of every combination (an (ny q)^3 eigenvalue problem each, the dominant cost for q >> 30); selected: only of the combinations the selection examines, the others left empty."),
+    stability: str = typer.Option("all", "--stability", help="all: the largest eigenvalue magnitude of every combination (roots of its characteristic polynomial, about a quarter of the compute; with more than two outputs an (ny q)^3 eigenvalue problem each); selected: only of the combinations the selection examines, the others left empty."),
     jobs: int = typer.Option(1, "--jobs", "-j", min=1, help="Worker processes (1: this process, compiled kernels on all cores)."),
     scheduler: str = typer.Option(None, "--scheduler", help="Dask scheduler ADDRESS, or 'local' for a LocalCluster of --jobs workers (pip install 'payloadctl[distributed]')."),
     model: Path = typer.Option(None, "--model", help="Also write the selected model (.json), byte-identical to fit-dmdc/fit-havok with its settings (fitted on the first table).", dir_okay=False),

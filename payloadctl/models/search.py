@@ -7,7 +7,9 @@ One QR factorisation per training length serves every delay count q and rank p:
   permutation of U, the SVD of the small triangular factor R (Omega^T = Q R => Omega = V_R S (Q U_R)^T);
 - DMDc's rank-p solution (eq. 4.10) is the rank-(p-1) one plus a rank-one term;
 - HAVOK's V2^T V1 over all modes is U_R^T (Q[1:]^T Q[:-1]) U_R; each rank takes its leading block.
-The rollouts and scores run in compiled kernels (search_kernels.py). A core module: no files.
+The rollouts, scores and spectral radii run in compiled kernels (search_kernels.py); the radius of
+each rank starts from the previous rank's eigenvalues (Aberth iteration on the characteristic
+polynomial), within segments of consecutive ranks. A core module: no files.
 """
 
 from __future__ import annotations

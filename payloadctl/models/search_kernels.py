@@ -4,6 +4,9 @@ Work comes in segments: consecutive ranks of one delay count, computed by one th
 A segment's boundaries depend only on the delay count's rank list (see search.segments), so the
 scores do not depend on how the segments are spread over threads, processes or machines.
 
+Every kernel uses numpy's error model: a division by zero (coinciding roots, a diverged rollout)
+gives inf or NaN, which the convergence tests and scores carry, instead of raising inside a thread.
+
 Coefficient layout (both methods): the prediction y_{k+1} = G x_k with the regressor
 x_k = [u_k, y_k, y_{k-1}, ..., y_{k-q+1}] (inputs first, so every smaller q is a column prefix).
 A trajectory buffer holds the outputs newest-first, so x_k's output part is one contiguous slice
@@ -12,13 +15,21 @@ and the delay shift is exact (values are never moved, only written once).
 
 from __future__ import annotations
 
+import llvmlite.binding as llvm
 import numpy as np
-from numba import njit, prange
+from numba import njit, prange, types
+from numba.extending import get_cython_function_address
+
+# LAPACK dgeev from SciPy's Cython LAPACK (numba loads SciPy's LAPACK anyway), bound by symbol name
+# so that compiled code can be cached; numba's own np.linalg.eigvals refuses complex eigenvalues of
+# a real matrix
+llvm.add_symbol("payloadctl_dgeev", get_cython_function_address("scipy.linalg.cython_lapack", "dgeev"))
+_dgeev = types.ExternalFunction("payloadctl_dgeev", types.void(*[types.voidptr] * 14))
 
 ABERTH_ITERATIONS = 200
 
 
-@njit(cache=True, fastmath=True, inline="always")
+@njit(cache=True, error_model="numpy", fastmath=True, inline="always")
 def _dot_pairs(g0, g1, x0, x1, n):
     """(g0.x0, g1.x0, g0.x1, g1.x1) over m < n: two output rows against two rollouts' states in one
     pass, reassociated freely (vectorised); rounding differs from BLAS only at 1e-16."""
@@ -34,7 +45,7 @@ def _dot_pairs(g0, g1, x0, x1, n):
     return a, b, c, d
 
 
-@njit(cache=True, fastmath={"reassoc", "contract"})
+@njit(cache=True, error_model="numpy", fastmath={"reassoc", "contract"})
 def _rollouts(G, q, y_test, u_test, starts, samples, weights, buf, err):
     """Mean-absolute error per output, weighted, averaged over rollouts (thesis sec. 4.6.2, eq. 4.20).
 
@@ -88,23 +99,35 @@ def _rollouts(G, q, y_test, u_test, starts, samples, weights, buf, err):
         err[o] *= weights[o] * scale
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _radius_lapack(G, q, nu):
     """Largest eigenvalue magnitude of the delay-embedded state matrix built from G's output rows:
-    LAPACK's eigenvalues (numba's np.linalg.eigvals, which loads SciPy's LAPACK on first use) of the
-    block companion matrix."""
+    LAPACK dgeev (eigenvalues only) on the block companion matrix; NaN if it fails."""
     ny = G.shape[0]
     n = ny * q
-    if not np.all(np.isfinite(G)):
-        return np.nan
-    comp = np.zeros((n, n))
-    comp[:ny] = G[:, nu:]
+    comp = np.zeros(n * n)  # column-major: entry (a, b) at b * n + a
+    for o in range(ny):
+        for m in range(n):
+            comp[m * n + o] = G[o, nu + m]
     for a in range(ny, n):
-        comp[a, a - ny] = 1.0
-    return np.max(np.abs(np.linalg.eigvals(comp)))
+        comp[(a - ny) * n + a] = 1.0
+    work = np.empty(8 * n)
+    jobs = np.array([ord("N")], dtype=np.uint8)
+    dims = np.array([n, n, 1, 1, work.shape[0] - 2 * n, 0], dtype=np.int32)
+    wr, wi, rest = work[:n], work[n:2 * n], work[2 * n:]
+    dummy = np.empty(1)
+    _dgeev(jobs.ctypes, jobs.ctypes, dims[0:].ctypes, comp.ctypes, dims[1:].ctypes, wr.ctypes, wi.ctypes,
+           dummy.ctypes, dims[2:].ctypes, dummy.ctypes, dims[3:].ctypes, rest.ctypes, dims[4:].ctypes,
+           dims[5:].ctypes)
+    if dims[5] != 0:
+        return np.nan
+    largest = 0.0
+    for a in range(n):
+        largest = max(largest, np.hypot(wr[a], wi[a]))
+    return largest
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _characteristic(G, q, nu, poly):
     """Coefficients, highest power first, of det(z^q I - sum_j A_j z^(q-j)) with A_j = G[:, nu + (j-1) ny:
     nu + j ny]: the characteristic polynomial (monic, degree ny q) of the delay-embedded state matrix.
@@ -130,7 +153,7 @@ def _characteristic(G, q, nu, poly):
             poly[a + b] += p[0, a] * p[3, b] - p[1, a] * p[2, b]
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, error_model="numpy", inline="always")
 def _value_and_slope(poly, mags, n, z):
     """p(z), p'(z) and Horner's rounding scale sum |c_k| |z|^(n-k) of the real polynomial poly (highest
     power first, degree n >= 2), in real arithmetic: dividing p by the real quadratic (t - z)(t - conj z)
@@ -153,7 +176,7 @@ def _value_and_slope(poly, mags, n, z):
     return value, slope, bound
 
 
-@njit(cache=True, fastmath={"reassoc", "contract"}, inline="always")
+@njit(cache=True, error_model="numpy", fastmath={"reassoc", "contract"}, inline="always")
 def _repulsion(roots, z, first, last):
     """sum of 1 / (z - roots[j]) over first <= j < last, as conj(gap) / |gap|^2 (vectorised)."""
     across, along = 0.0, 0.0
@@ -165,7 +188,7 @@ def _repulsion(roots, z, first, last):
     return complex(across, along)
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _aberth(poly, n, roots, cold):
     """All roots of the monic polynomial poly (highest power first, degree n) by Aberth-Ehrlich
     iteration, in place in `roots`: from a circle enclosing them (cold) or from the given roots (a
@@ -199,19 +222,19 @@ def _aberth(poly, n, roots, cold):
     return False
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _radius(G, q, nu, warm, poly, roots):
     """(largest eigenvalue magnitude of the delay-embedded state matrix, roots usable as the next warm start).
 
     One or two outputs: the characteristic polynomial's roots by Aberth iteration, O((ny q)^2) per
-    iteration and few iterations from the previous rank's roots (`warm`). More outputs, or no
-    convergence: LAPACK dgeev on the block companion matrix, O((ny q)^3).
+    iteration and few iterations from the previous rank's roots (`warm`; from a circle if that
+    fails). More outputs, or no convergence: LAPACK on the block companion matrix, O((ny q)^3).
     """
     ny = G.shape[0]
     n = ny * q
     if ny <= 2 and n >= 2:
         _characteristic(G, q, nu, poly)
-        if _aberth(poly, n, roots, not warm):
+        if _aberth(poly, n, roots, not warm) or (warm and _aberth(poly, n, roots, True)):
             largest = 0.0
             for i in range(n):
                 largest = max(largest, abs(roots[i]))
@@ -220,7 +243,7 @@ def _radius(G, q, nu, warm, poly, roots):
     return _radius_lapack(G, q, nu), False
 
 
-@njit(cache=True, parallel=True)
+@njit(cache=True, error_model="numpy", parallel=True)
 def score_dmdc(terms, term_offsets, dims, seg_pair, seg_first, seg_last, bin_start, ranks, rows,
                y_test, u_test, starts, samples, weights, eigen, nmae, radius):
     """DMDc: G_p = sum of the first p rank-one terms (thesis eq. 4.10 column by column of the SVD).
@@ -262,7 +285,7 @@ def score_dmdc(terms, term_offsets, dims, seg_pair, seg_first, seg_last, bin_sta
                     radius[rows[i]] = np.nan
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def havok_lambda(M, last, p):
     """Lambda = V2 pinv(V1) (eq. 4.17) for the first p modes, from M = V2^T V1 over all modes and
     the last row `last` of V (so V1^T V1 = I - last last^T, inverted by Sherman-Morrison)."""
@@ -276,7 +299,7 @@ def havok_lambda(M, last, p):
     return Mp
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def havok_stabilise(L):
     """The thesis code's eigenvalue correction (thesis-protocol.md step 8): up to 4 passes, each
     eigenvalue outside the unit circle moved to lambda/|lambda| - 10^(-14 + 2c), matrix rebuilt
@@ -298,7 +321,7 @@ def havok_stabilise(L):
     return L
 
 
-@njit(cache=True, parallel=True)
+@njit(cache=True, error_model="numpy", parallel=True)
 def score_havok(factors, factor_offsets, dims, seg_pair, seg_first, seg_last, bin_start, ranks, rows,
                 stabilise, y_test, u_test, starts, samples, weights, eigen, nmae, radius):
     """HAVOK: per combination, Lambda from the shared factors, the optional stabilisation, then the
