@@ -45,15 +45,52 @@ def _dot_pairs(g0, g1, x0, x1, n):
     return a, b, c, d
 
 
+@njit(cache=True, error_model="numpy", fastmath=True, inline="always")
+def _dot_quads(g0, g1, x0, x1, x2, x3, n):
+    """_dot_pairs for four rollouts: (g0.x0, g1.x0, g0.x1, g1.x1, ..., g1.x3)."""
+    a0 = 0.0
+    b0 = 0.0
+    a1 = 0.0
+    b1 = 0.0
+    a2 = 0.0
+    b2 = 0.0
+    a3 = 0.0
+    b3 = 0.0
+    for m in range(n):
+        a0 += g0[m] * x0[m]
+        b0 += g1[m] * x0[m]
+        a1 += g0[m] * x1[m]
+        b1 += g1[m] * x1[m]
+        a2 += g0[m] * x2[m]
+        b2 += g1[m] * x2[m]
+        a3 += g0[m] * x3[m]
+        b3 += g1[m] * x3[m]
+    return a0, b0, a1, b1, a2, b2, a3, b3
+
+
+@njit(cache=True, error_model="numpy", fastmath={"reassoc", "contract"}, inline="always")
+def _advance(G, o, o2, a, b, k, slot, buf, y_test, u_test, err):
+    """Finish outputs o, o2 of one rollout at time k + 1 from their state parts a, b: add the input
+    term, write them into the trajectory buffer at `slot`, add their absolute errors."""
+    for i in range(u_test.shape[1]):
+        a += G[o, i] * u_test[k, i]
+        b += G[o2, i] * u_test[k, i]
+    buf[slot + o] = a
+    buf[slot + o2] = b
+    err[o] += abs(a - y_test[k + 1, o])
+    if o2 != o:
+        err[o2] += abs(b - y_test[k + 1, o2])
+
+
 @njit(cache=True, error_model="numpy", fastmath={"reassoc", "contract"})
 def _rollouts(G, q, y_test, u_test, starts, samples, weights, buf, err):
     """Mean-absolute error per output, weighted, averaged over rollouts (thesis sec. 4.6.2, eq. 4.20).
 
     Each rollout starts from the measured y at `starts[r]` and the q - 1 samples before it, is fed the
     measured input and its own predictions; `samples` counts the scored samples, the exact first one
-    included. The rollouts advance in lockstep, two rollouts and two outputs per pass (independent
-    chains keep the CPU busy; an odd one out is paired with itself). `buf` is scratch of at least
-    len(starts) * (samples + q) * ny; `err` (ny,) receives the score.
+    included. The rollouts advance in lockstep, two outputs of four (then two) rollouts per pass over
+    the delay window (independent chains keep the CPU busy; an odd output or rollout is paired with
+    itself). `buf` is scratch of at least len(starts) * (samples + q) * ny; `err` (ny,) receives the score.
     """
     ny = y_test.shape[1]
     nu = u_test.shape[1]
@@ -71,29 +108,30 @@ def _rollouts(G, q, y_test, u_test, starts, samples, weights, buf, err):
     gy = np.ascontiguousarray(G[:, nu:])
     for step in range(samples - 1):
         row = (samples - 1 - step) * ny
-        for r in range(0, nr, 2):
-            r2 = min(r + 1, nr - 1)
-            k, k2 = starts[r] + step, starts[r2] + step
-            pos, pos2 = r * stride + row, r2 * stride + row
-            for o in range(0, ny, 2):
-                o2 = min(o + 1, ny - 1)
-                a, b, c, d = _dot_pairs(gy[o], gy[o2], buf[pos:pos + width], buf[pos2:pos2 + width], width)
-                for i in range(nu):
-                    a += G[o, i] * u_test[k, i]
-                    b += G[o2, i] * u_test[k, i]
-                    c += G[o, i] * u_test[k2, i]
-                    d += G[o2, i] * u_test[k2, i]
-                buf[pos - ny + o] = a
-                buf[pos - ny + o2] = b
-                buf[pos2 - ny + o] = c
-                buf[pos2 - ny + o2] = d
-                err[o] += abs(a - y_test[k + 1, o])
-                if o2 != o:
-                    err[o2] += abs(b - y_test[k + 1, o2])
-                if r2 != r:
-                    err[o] += abs(c - y_test[k2 + 1, o])
-                    if o2 != o:
-                        err[o2] += abs(d - y_test[k2 + 1, o2])
+        r = 0
+        while r < nr:
+            if nr - r >= 4:
+                p0 = r * stride + row
+                p1, p2, p3 = p0 + stride, p0 + 2 * stride, p0 + 3 * stride
+                for o in range(0, ny, 2):
+                    o2 = min(o + 1, ny - 1)
+                    a0, b0, a1, b1, a2, b2, a3, b3 = _dot_quads(gy[o], gy[o2], buf[p0:p0 + width], buf[p1:p1 + width],
+                                                                buf[p2:p2 + width], buf[p3:p3 + width], width)
+                    _advance(G, o, o2, a0, b0, starts[r] + step, p0 - ny, buf, y_test, u_test, err)
+                    _advance(G, o, o2, a1, b1, starts[r + 1] + step, p1 - ny, buf, y_test, u_test, err)
+                    _advance(G, o, o2, a2, b2, starts[r + 2] + step, p2 - ny, buf, y_test, u_test, err)
+                    _advance(G, o, o2, a3, b3, starts[r + 3] + step, p3 - ny, buf, y_test, u_test, err)
+                r += 4
+            else:
+                r2 = min(r + 1, nr - 1)
+                p0, p1 = r * stride + row, r2 * stride + row
+                for o in range(0, ny, 2):
+                    o2 = min(o + 1, ny - 1)
+                    a0, b0, a1, b1 = _dot_pairs(gy[o], gy[o2], buf[p0:p0 + width], buf[p1:p1 + width], width)
+                    _advance(G, o, o2, a0, b0, starts[r] + step, p0 - ny, buf, y_test, u_test, err)
+                    if r2 != r:
+                        _advance(G, o, o2, a1, b1, starts[r2] + step, p1 - ny, buf, y_test, u_test, err)
+                r += 2
     scale = 1.0 / (nr * samples)
     for o in range(ny):
         err[o] *= weights[o] * scale
@@ -153,27 +191,36 @@ def _characteristic(G, q, nu, poly):
             poly[a + b] += p[0, a] * p[3, b] - p[1, a] * p[2, b]
 
 
-@njit(cache=True, error_model="numpy", inline="always")
-def _value_and_slope(poly, mags, n, z):
-    """p(z), p'(z) and Horner's rounding scale sum |c_k| |z|^(n-k) of the real polynomial poly (highest
-    power first, degree n >= 2), in real arithmetic: dividing p by the real quadratic (t - z)(t - conj z)
-    = t^2 - a t - b leaves the remainder B1 (t - a) + B0, so p(z) = B1 (z - a) + B0; the quotient
-    s gives p'(z) = (z - conj z) s(z) + B1, and s(z) comes the same way (Knuth, TAOCP 4.6.4)."""
-    a, b, size = 2.0 * z.real, -(z.real * z.real + z.imag * z.imag), abs(z)
-    b2, b1 = 0.0, poly[0]  # quotient recurrence B_k = c_k + a B_(k-1) + b B_(k-2)
-    d2, d1 = 0.0, poly[0]  # the same on the B's (up to k = n - 2)
-    bound = abs(poly[0])
+@njit(cache=True, error_model="numpy", fastmath={"contract"}, inline="always")
+def _quadratic_horner(poly, mags, n, z, w):
+    """For two points z and w: p, p' and Horner's rounding scale sum |c_k| |x|^(n-k) of the real
+    polynomial poly (highest power first, degree n >= 2), in real arithmetic, the two recurrences
+    interleaved (independent chains). Dividing p by the real quadratic (t - z)(t - conj z) = t^2 - a t - b
+    leaves the remainder B1 (t - a) + B0, so p(z) = B1 (z - a) + B0; the quotient s gives
+    p'(z) = (z - conj z) s(z) + B1, and s(z) comes the same way (Knuth, TAOCP 4.6.4)."""
+    az, bz, sz = 2.0 * z.real, -(z.real * z.real + z.imag * z.imag), abs(z)
+    aw, bw, sw = 2.0 * w.real, -(w.real * w.real + w.imag * w.imag), abs(w)
+    z2, z1, zd2, zd1 = 0.0, poly[0], 0.0, poly[0]  # B_(k-2), B_(k-1) and the same on the B's, for z
+    w2, w1, wd2, wd1 = 0.0, poly[0], 0.0, poly[0]  # ... for w
+    zbound = wbound = abs(poly[0])
     for k in range(1, n - 1):
-        b2, b1 = b1, poly[k] + a * b1 + b * b2
-        d2, d1 = d1, b1 + a * d1 + b * d2
-        bound = bound * size + mags[k]
-    b2, b1 = b1, poly[n - 1] + a * b1 + b * b2
-    b0 = poly[n] + a * b1 + b * b2
-    bound = (bound * size + mags[n - 1]) * size + mags[n]
-    w = complex(-z.real, z.imag)  # z - a
-    value = b1 * w + b0
-    slope = complex(0.0, 2.0 * z.imag) * (d2 * w + d1) + b1
-    return value, slope, bound
+        z2, z1 = z1, poly[k] + az * z1 + bz * z2
+        w2, w1 = w1, poly[k] + aw * w1 + bw * w2
+        zd2, zd1 = zd1, z1 + az * zd1 + bz * zd2
+        wd2, wd1 = wd1, w1 + aw * wd1 + bw * wd2
+        zbound = zbound * sz + mags[k]
+        wbound = wbound * sw + mags[k]
+    z2, z1 = z1, poly[n - 1] + az * z1 + bz * z2
+    w2, w1 = w1, poly[n - 1] + aw * w1 + bw * w2
+    z0 = poly[n] + az * z1 + bz * z2
+    w0 = poly[n] + aw * w1 + bw * w2
+    zbound = (zbound * sz + mags[n - 1]) * sz + mags[n]
+    wbound = (wbound * sw + mags[n - 1]) * sw + mags[n]
+    zs, ws = complex(-z.real, z.imag), complex(-w.real, w.imag)  # z - a
+    zvalue, wvalue = z1 * zs + z0, w1 * ws + w0
+    zslope = complex(0.0, 2.0 * z.imag) * (zd2 * zs + zd1) + z1
+    wslope = complex(0.0, 2.0 * w.imag) * (wd2 * ws + wd1) + w1
+    return zvalue, zslope, zbound, wvalue, wslope, wbound
 
 
 @njit(cache=True, error_model="numpy", fastmath={"reassoc", "contract"}, inline="always")
@@ -202,23 +249,32 @@ def _aberth(poly, n, roots, cold):
         for i in range(n):
             roots[i] = radius * np.exp(1j * (2.0 * np.pi * i / n + 0.4))
     final = np.zeros(n, dtype=np.bool_)
+    active = np.empty(n, dtype=np.int64)
+    values, slopes, bounds = np.empty(n, dtype=np.complex128), np.empty(n, dtype=np.complex128), np.empty(n)
     tolerance = 4.0 * n * np.finfo(np.float64).eps
     for _ in range(ABERTH_ITERATIONS):
-        moving = 0
+        count = 0
         for i in range(n):
-            if final[i]:
-                continue
-            z = roots[i]
-            value, slope, bound = _value_and_slope(poly, mags, n, z)
-            if abs(value) <= tolerance * bound:
+            if not final[i]:
+                active[count] = i
+                count += 1
+        if count == 0:
+            return True
+        # p and p' at every unfinished root first, two at a time: a root moves only in its own
+        # update below, so this is the Gauss-Seidel sweep's evaluation
+        for t in range(0, count, 2):
+            i, j = active[t], active[min(t + 1, count - 1)]
+            values[i], slopes[i], bounds[i], values[j], slopes[j], bounds[j] = _quadratic_horner(
+                poly, mags, n, roots[i], roots[j])
+        for t in range(count):
+            i = active[t]
+            if abs(values[i]) <= tolerance * bounds[i]:
                 final[i] = True
                 continue
-            moving += 1
-            newton = value / slope
+            z = roots[i]
+            newton = values[i] / slopes[i]
             repulsion = _repulsion(roots, z, 0, i) + _repulsion(roots, z, i + 1, n)
             roots[i] = z - newton / (1.0 - newton * repulsion)
-        if moving == 0:
-            return True
     return False
 
 
