@@ -16,26 +16,29 @@ import typer
 
 from .app import app
 
-#: command modules; each registers its commands on `app` when imported
-COMMAND_MODULES = (
-    "simulate",
-    "ingest",
-    "smooth",
-    "whitebox",
-    "fit",
-    "predict",
-    "search",
-    "mpc",
-)
+#: command -> the module that registers it on `app` when imported
+COMMANDS = {
+    "simulate": "simulate",
+    "ingest": "ingest",
+    "smooth": "smooth",
+    "estimate-mass": "whitebox",
+    "estimate-length": "whitebox",
+    "fit-dmdc": "fit",
+    "fit-havok": "fit",
+    "predict": "predict",
+    "search": "search",
+    "export-mpc": "mpc",
+    "run-controller": "mpc",
+}
 
 
-def _register() -> None:
-    for name in COMMAND_MODULES:
-        try:
-            importlib.import_module(f"{__name__}.{name}")
-        except ModuleNotFoundError as exc:
-            if exc.name != f"{__name__}.{name}":
-                raise
+def _register(argv: list[str]) -> None:
+    """Import the module of the command being run; all of them for help or an unknown command
+    (importing every command module costs each call about 0.1 s)."""
+    name = next((a for a in argv if not a.startswith("-")), None)
+    modules = [COMMANDS[name]] if name in COMMANDS else list(dict.fromkeys(COMMANDS.values()))
+    for module in modules:
+        importlib.import_module(f"{__name__}.{module}")
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -45,7 +48,7 @@ def main(argv: list[str] | None = None) -> None:
 
     argv = sys.argv[1:] if argv is None else argv
     debug = "--debug" in argv or bool(os.environ.get("PAYLOADCTL_DEBUG"))
-    _register()
+    _register(argv)
     try:
         app(args=argv, prog_name="payloadctl", standalone_mode=False)
     except typer.Exit as exc:
@@ -74,3 +77,25 @@ def main(argv: list[str] | None = None) -> None:
             soft_wrap=True,
         )
         sys.exit(1)
+
+
+def run() -> None:
+    """Process entry point (console script, `python -m payloadctl`): `main`, then flush the standard
+    streams and end the process without the interpreter's teardown, which takes 0.2 s once numba's
+    kernels are loaded. Outputs are complete by then (written atomically, files closed)."""
+    try:
+        main()
+        code = 0
+    except SystemExit as exc:
+        if exc.code is None or isinstance(exc.code, int):
+            code = exc.code or 0
+        else:
+            print(exc.code, file=sys.stderr)
+            code = 1
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except (OSError, ValueError):  # a closed pipe: nothing left to say
+            pass
+    os._exit(code)
+
