@@ -180,7 +180,7 @@ def havok_factors(y: np.ndarray, u: np.ndarray, delays: list[int], largest: int 
     return out
 
 
-SEGMENT = 32  # most consecutive ranks of one delay count in a segment (one warm-started chain)
+SEGMENT = 64  # most consecutive ranks of one delay count in a segment (one warm-started chain)
 
 
 def segments(delays: list[int], ranks_by_q: dict[int, list[int]], ny: int, samples: int, rollouts: int, bins: int):

@@ -113,7 +113,8 @@ def _rollouts(G, q, y_test, u_test, starts, samples, weights, buf, err):
             if nr - r >= 4:
                 p0 = r * stride + row
                 p1, p2, p3 = p0 + stride, p0 + 2 * stride, p0 + 3 * stride
-                for o in range(0, ny, 2):
+                o = 0
+                while o < ny:  # not range(0, ny, 2): its trip count costs an integer division per pass
                     o2 = min(o + 1, ny - 1)
                     a0, b0, a1, b1, a2, b2, a3, b3 = _dot_quads(gy[o], gy[o2], buf[p0:p0 + width], buf[p1:p1 + width],
                                                                 buf[p2:p2 + width], buf[p3:p3 + width], width)
@@ -121,16 +122,19 @@ def _rollouts(G, q, y_test, u_test, starts, samples, weights, buf, err):
                     _advance(G, o, o2, a1, b1, starts[r + 1] + step, p1 - ny, buf, y_test, u_test, err)
                     _advance(G, o, o2, a2, b2, starts[r + 2] + step, p2 - ny, buf, y_test, u_test, err)
                     _advance(G, o, o2, a3, b3, starts[r + 3] + step, p3 - ny, buf, y_test, u_test, err)
+                    o += 2
                 r += 4
             else:
                 r2 = min(r + 1, nr - 1)
                 p0, p1 = r * stride + row, r2 * stride + row
-                for o in range(0, ny, 2):
+                o = 0
+                while o < ny:
                     o2 = min(o + 1, ny - 1)
                     a0, b0, a1, b1 = _dot_pairs(gy[o], gy[o2], buf[p0:p0 + width], buf[p1:p1 + width], width)
                     _advance(G, o, o2, a0, b0, starts[r] + step, p0 - ny, buf, y_test, u_test, err)
                     if r2 != r:
                         _advance(G, o, o2, a1, b1, starts[r2] + step, p1 - ny, buf, y_test, u_test, err)
+                    o += 2
                 r += 2
     scale = 1.0 / (nr * samples)
     for o in range(ny):
