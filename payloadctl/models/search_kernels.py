@@ -142,23 +142,20 @@ def _rollouts(G, q, y_test, u_test, starts, samples, weights, buf, err):
 
 
 @njit(cache=True, error_model="numpy")
-def _radius_lapack(G, q, nu):
-    """Largest eigenvalue magnitude of the delay-embedded state matrix built from G's output rows:
-    LAPACK dgeev (eigenvalues only) on the block companion matrix; NaN if it fails."""
-    ny = G.shape[0]
-    n = ny * q
-    comp = np.zeros(n * n)  # column-major: entry (a, b) at b * n + a
-    for o in range(ny):
-        for m in range(n):
-            comp[m * n + o] = G[o, nu + m]
-    for a in range(ny, n):
-        comp[(a - ny) * n + a] = 1.0
-    work = np.empty(8 * n)
+def _largest_magnitude(A):
+    """Largest eigenvalue magnitude of the square matrix A by LAPACK dgeev (eigenvalues only); NaN if
+    it fails."""
+    n = A.shape[0]
+    work = np.empty(n * n + 8 * n)
+    columns = work[: n * n]  # A in column-major order: entry (a, b) at b * n + a
+    for a in range(n):
+        for b in range(n):
+            columns[b * n + a] = A[a, b]
+    wr, wi, rest = work[n * n:n * n + n], work[n * n + n:n * n + 2 * n], work[n * n + 2 * n:]
     jobs = np.array([ord("N")], dtype=np.uint8)
-    dims = np.array([n, n, 1, 1, work.shape[0] - 2 * n, 0], dtype=np.int32)
-    wr, wi, rest = work[:n], work[n:2 * n], work[2 * n:]
+    dims = np.array([n, n, 1, 1, rest.shape[0], 0], dtype=np.int32)
     dummy = np.empty(1)
-    _dgeev(jobs.ctypes, jobs.ctypes, dims[0:].ctypes, comp.ctypes, dims[1:].ctypes, wr.ctypes, wi.ctypes,
+    _dgeev(jobs.ctypes, jobs.ctypes, dims[0:].ctypes, columns.ctypes, dims[1:].ctypes, wr.ctypes, wi.ctypes,
            dummy.ctypes, dims[2:].ctypes, dummy.ctypes, dims[3:].ctypes, rest.ctypes, dims[4:].ctypes,
            dims[5:].ctypes)
     if dims[5] != 0:
@@ -167,6 +164,19 @@ def _radius_lapack(G, q, nu):
     for a in range(n):
         largest = max(largest, np.hypot(wr[a], wi[a]))
     return largest
+
+
+@njit(cache=True, error_model="numpy")
+def _radius_lapack(G, q, nu):
+    """Largest eigenvalue magnitude of the delay-embedded state matrix built from G's output rows
+    (the block companion matrix), by LAPACK."""
+    ny = G.shape[0]
+    n = ny * q
+    comp = np.zeros((n, n))
+    comp[:ny] = G[:, nu:]
+    for a in range(ny, n):
+        comp[a, a - ny] = 1.0
+    return _largest_magnitude(comp)
 
 
 @njit(cache=True, error_model="numpy")
@@ -239,12 +249,21 @@ def _repulsion(roots, z, first, last):
     return complex(across, along)
 
 
+@njit(cache=True, error_model="numpy", inline="always")
+def _divide(a, b):
+    """a / b for complex numbers as a conj(b) / |b|^2, without the scaling branches of complex
+    division (an overflow only fails the convergence test; the caller then starts over or uses LAPACK)."""
+    scale = 1.0 / (b.real * b.real + b.imag * b.imag)
+    return complex((a.real * b.real + a.imag * b.imag) * scale, (a.imag * b.real - a.real * b.imag) * scale)
+
+
 @njit(cache=True, error_model="numpy")
 def _aberth(poly, n, roots, cold):
     """All roots of the monic polynomial poly (highest power first, degree n) by Aberth-Ehrlich
     iteration, in place in `roots`: from a circle enclosing them (cold) or from the given roots (a
-    nearby polynomial's, e.g. the previous rank's). A root is final once |p(z)| is within Horner's
-    rounding bound (backward error of order eps). False if some root did not get there."""
+    nearby polynomial's, e.g. the previous rank's). A root is final once |p(z)| (as |Re| + |Im|) is
+    within Horner's finite rounding bound (backward error of order eps). False if some root did not
+    get there."""
     mags = np.abs(poly[: n + 1])
     if cold:
         radius = 0.0
@@ -272,13 +291,14 @@ def _aberth(poly, n, roots, cold):
                 poly, mags, n, roots[i], roots[j])
         for t in range(count):
             i = active[t]
-            if abs(values[i]) <= tolerance * bounds[i]:
+            value, limit = values[i], tolerance * bounds[i]
+            if abs(value.real) + abs(value.imag) <= limit < np.inf:
                 final[i] = True
                 continue
             z = roots[i]
-            newton = values[i] / slopes[i]
+            newton = _divide(value, slopes[i])
             repulsion = _repulsion(roots, z, 0, i) + _repulsion(roots, z, i + 1, n)
-            roots[i] = z - newton / (1.0 - newton * repulsion)
+            roots[i] = z - _divide(newton, 1.0 - newton * repulsion)
     return False
 
 
@@ -363,8 +383,11 @@ def havok_lambda(M, last, p):
 def havok_stabilise(L):
     """The thesis code's eigenvalue correction (thesis-protocol.md step 8): up to 4 passes, each
     eigenvalue outside the unit circle moved to lambda/|lambda| - 10^(-14 + 2c), matrix rebuilt
-    from its eigendecomposition, real part kept."""
+    from its eigendecomposition, real part kept. A Lambda without such eigenvalues (the usual case)
+    is returned after an eigenvalues-only check."""
     p = L.shape[0]
+    if _largest_magnitude(L) <= 1.0:
+        return L
     for c in range(4):
         lam, W = np.linalg.eig(L.astype(np.complex128))
         mags = np.abs(lam)
