@@ -97,38 +97,41 @@ def _numerical_rank(s: np.ndarray, shape: tuple[int, int]) -> int:
     return int(np.sum(s > max(shape) * np.spacing(s[0])))
 
 
-def dmdc_factors(y: np.ndarray, u: np.ndarray, delays: list[int], largest: int | None = None):
-    """Per delay count: the rank-one terms of G^T (eq. 4.10) in singular-value order, and the singular values.
-
-    Returns {q: (terms (pmax, ny, c), s)} where G_p = sum of the first p terms; columns of Omega are
-    k = q-1..N-2 (0-based) with target y_{k+1} (thesis-protocol.md step 7).
+def dmdc_blocks(y: np.ndarray, u: np.ndarray, delays: list[int], largest: int | None = None):
+    """The DMDc factors of every delay count (sorted), as the kernels take them: (delays, terms,
+    term_offsets, svals, sval_offsets, pmax); delay index j's rank-one terms of G^T (eq. 4.10), in
+    singular-value order, are terms[term_offsets[j]:] as (pmax[j], ny, c_j) (G_p = sum of the first
+    p), its singular values svals[sval_offsets[j]:][:c_j]. Columns of Omega are k = q-1..N-2 (0-based)
+    with target y_{k+1} (thesis-protocol.md step 7).
     """
     N, ny = y.shape
     nu = u.shape[1]
-    Q = max(delays) if largest is None else largest
+    order = np.array(sorted(set(int(q) for q in delays)), dtype=np.int64)
+    Q = int(order[-1]) if largest is None else int(largest)
     if N - Q < 1:
         raise DataError(f"{N} training samples are too few for {Q} delays")
     main = _regressors(y, u, Q - 1, N - 1, Q)
-    target_main = y[Q:N]
-    R = np.linalg.qr(np.hstack([main, target_main]), mode="r")
-    C = main.shape[1]
+    R = np.ascontiguousarray(np.linalg.qr(np.hstack([main, y[Q:N]]), mode="r"))
+    widths = nu + ny * order
+    term_offsets = np.concatenate([[0], np.cumsum(widths * ny * widths)]).astype(np.int64)
+    sval_offsets = np.concatenate([[0], np.cumsum(widths)]).astype(np.int64)
+    terms, svals = np.zeros(term_offsets[-1]), np.zeros(sval_offsets[-1])
+    pmax = np.zeros(len(order), dtype=np.int64)
+    kernels.dmdc_prefix_factors(R, np.ascontiguousarray(y), np.ascontiguousarray(u), order, Q, terms,
+                                term_offsets[:-1], svals, sval_offsets[:-1], pmax)
+    return order, terms, term_offsets[:-1], svals, sval_offsets[:-1], pmax
+
+
+def dmdc_factors(y: np.ndarray, u: np.ndarray, delays: list[int], largest: int | None = None):
+    """Per delay count: the rank-one terms of G^T (eq. 4.10) in singular-value order, and the singular
+    values: {q: (terms (pmax, ny, c), s)} where G_p = sum of the first p terms (see dmdc_blocks)."""
+    ny, nu = y.shape[1], u.shape[1]
+    order, terms, term_offsets, svals, sval_offsets, pmax = dmdc_blocks(y, u, delays, largest)
     out = {}
-    for q in sorted(delays):
-        c = nu + ny * q
-        top = np.hstack([R[:c, :c], R[:c, C:C + ny]])
-        extra = np.hstack([_regressors(y, u, q - 1, Q - 1, q), y[q:Q]])  # rows k = q-1..Q-2
-        Rq = np.linalg.qr(np.vstack([top, extra]), mode="r")
-        w = N - q
-        k = min(c, Rq.shape[0])
-        Rcc = np.zeros((c, c))
-        Rcc[:k] = Rq[:k, :c]
-        z = np.zeros((c, ny))
-        z[:k] = Rq[:k, c:c + ny]
-        Ur, s, Vrt = np.linalg.svd(Rcc)
-        pmax = min(_numerical_rank(s, (c, w)), c, w)
-        coeff = (Ur[:, :pmax].T @ z) / s[:pmax, None]  # (pmax, ny): u_i^T z / s_i
-        terms = Vrt[:pmax, None, :] * coeff[:, :, None]  # (pmax, ny, c): v_i (u_i^T z / s_i)
-        out[q] = (np.ascontiguousarray(terms), s)
+    for j, q in enumerate(order):
+        c = nu + ny * int(q)
+        block = terms[term_offsets[j]:term_offsets[j] + pmax[j] * ny * c].reshape(pmax[j], ny, c)
+        out[int(q)] = (block, svals[sval_offsets[j]:sval_offsets[j] + c])
     return out
 
 
@@ -229,13 +232,13 @@ def score_training_length(method: str, window: ScoringWindow, delays: list[int],
     u = np.ascontiguousarray(window.u_train, dtype=float)
     N, ny = y.shape
     nu = u.shape[1]
-    factor = dmdc_factors if method == "dmdc" else havok_factors
-    factors = factor(y, u, delays, largest)
-    ranks_by_q = {}
-    for q in delays:
-        f = factors[q]
-        numerical = f[0].shape[0] if method == "dmdc" else f[4]
-        ranks_by_q[q] = _ranks_for(q, ranks, ny, nu, N, method, numerical)
+    if method == "dmdc":
+        blocks = dmdc_blocks(y, u, delays, largest)
+        numerical = dict(zip(blocks[0].tolist(), blocks[5].tolist()))
+    else:
+        factors = havok_factors(y, u, delays, largest)
+        numerical = {q: factors[q][4] for q in delays}
+    ranks_by_q = {q: _ranks_for(q, ranks, ny, nu, N, method, numerical[q]) for q in delays}
     delays = [q for q in delays if ranks_by_q[q]]
     n = sum(len(ranks_by_q[q]) for q in delays)
     q_col = np.concatenate([[q] * len(ranks_by_q[q]) for q in delays]).astype(np.int64) if n else np.empty(0, np.int64)
@@ -258,13 +261,9 @@ def score_training_length(method: str, window: ScoringWindow, delays: list[int],
         if starts.size and (low.min() < 0 or starts.max() + window.samples > len(yt)):
             raise DataError("the rollouts do not fit the test window for these delays")
         if method == "dmdc":
-            parts, offsets, at = [], [], 0
-            for j, q in enumerate(delays):
-                terms = factors[q][0][: dims[j, 2]]
-                offsets.append(at)
-                parts.append(terms.ravel())
-                at += terms.size
-            kernels.score_dmdc(np.concatenate(parts), np.asarray(offsets, np.int64), dims, pair, first, last,
+            order, terms, term_offsets = blocks[:3]
+            at = {q: term_offsets[j] for j, q in enumerate(order.tolist())}
+            kernels.score_dmdc(terms, np.array([at[q] for q in delays], dtype=np.int64), dims, pair, first, last,
                                bin_start, p_col, rows, yt, ut, starts, int(window.samples), weights, bool(eigenvalues), nmae, radius)
         else:
             parts, offsets, at = [], [], 0

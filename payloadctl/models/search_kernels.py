@@ -15,6 +15,8 @@ and the delay shift is exact (values are never moved, only written once).
 
 from __future__ import annotations
 
+import math
+
 import llvmlite.binding as llvm
 import numpy as np
 from numba import njit, prange, types
@@ -321,6 +323,64 @@ def _radius(G, q, nu, warm, poly, roots):
             if np.isfinite(largest):
                 return largest, True
     return _radius_lapack(G, q, nu), False
+
+
+@njit(cache=True, error_model="numpy", parallel=True)
+def dmdc_prefix_factors(R, y, u, delays, largest, terms, term_offsets, svals, sval_offsets, pmax):
+    """Per delay count q = delays[j] (in parallel): the rank-one terms v_i (u_i^T z) / s_i of G^T
+    (eq. 4.10) into terms[term_offsets[j]:] as (pmax_j, ny, c), the singular values into
+    svals[sval_offsets[j]:], the usable rank into pmax[j].
+
+    R is the triangular factor of [x_k, y_{k+1}] over k = Q-1..N-2 for the largest delay count
+    Q = `largest`; q uses its column prefix plus the rows k = q-1..Q-2 only it can use (one small
+    QR), then the SVD of the c x c factor. Numerical rank: singular values above
+    max(c, N - q) * spacing(s_1) (the rule of models.dmdc.truncated_svd).
+    """
+    N, ny = y.shape
+    nu = u.shape[1]
+    C = nu + ny * largest
+    count = delays.shape[0]
+    for h in prange(count):
+        # largest and smallest alternately, so that equal halves of the range (how the threads
+        # split it) cost about the same
+        j = count - 1 - h // 2 if h % 2 == 0 else h // 2
+        q = delays[j]
+        c = nu + ny * q
+        e = largest - q
+        top = min(c, R.shape[0])
+        B = np.zeros((top + e, c + ny))
+        B[:top, :c] = R[:top, :c]
+        B[:top, c:] = R[:top, C:C + ny]
+        for t in range(e):  # row k = q - 1 + t: [u_k, y_k, ..., y_{k-q+1}, y_{k+1}]
+            k = q - 1 + t
+            B[top + t, :nu] = u[k]
+            for d in range(q):
+                B[top + t, nu + d * ny:nu + (d + 1) * ny] = y[k - d]
+            B[top + t, c:] = y[k + 1]
+        _, Rq = np.linalg.qr(B)
+        kk = min(c, Rq.shape[0])
+        Rcc = np.zeros((c, c))
+        Rcc[:kk] = Rq[:kk, :c]
+        z = np.zeros((c, ny))
+        z[:kk] = Rq[:kk, c:c + ny]
+        Ur, sv, Vrt = np.linalg.svd(Rcc)
+        svals[sval_offsets[j]:sval_offsets[j] + c] = sv
+        rank = 0
+        if sv[0] > 0.0:
+            floor = max(c, N - q) * math.ldexp(1.0, math.frexp(sv[0])[1] - 53)  # max(shape) * spacing(s_1)
+            for i in range(c):
+                rank += sv[i] > floor
+        rank = min(rank, c, N - q)
+        pmax[j] = rank
+        base = term_offsets[j]
+        for i in range(rank):
+            for o in range(ny):
+                coeff = 0.0
+                for m in range(c):
+                    coeff += Ur[m, i] * z[m, o]
+                coeff /= sv[i]
+                for m in range(c):
+                    terms[base + (i * ny + o) * c + m] = Vrt[i, m] * coeff
 
 
 @njit(cache=True, error_model="numpy", parallel=True)
