@@ -68,12 +68,27 @@ def test_kernel_spectral_radius_equals_lapacks(ny):
     rng = np.random.default_rng(ny)
     for q in (2, 7, 20):
         n = ny * q
-        roots, warm = np.zeros(n, dtype=complex), False
+        roots, warm = np.zeros((2, n)), False
         for scale in (0.3, 0.9, 1.0, 1.1, 2.0):
             G = rng.standard_normal((ny, 1 + n)) * scale / np.sqrt(n)
             radius, warm = kernels._radius(G, q, 1, warm, np.empty(n + 1), roots)
             assert warm == (ny <= 2)
             assert radius == pytest.approx(spectral_radius(G, q, ny, 1), rel=1e-9)
+
+
+def test_a_diverging_rollout_scores_infinite_not_a_finite_number():
+    """Kernel scores of a model whose rollouts overflow stay non-finite (no fast-math assumptions
+    about inf and NaN), so that selection skips them."""
+    from payloadctl.models import search_kernels as kernels
+
+    q, samples = 3, 2000
+    G = np.zeros((2, 1 + 2 * q))
+    G[:, 1:3] = 3.0 * np.eye(2)  # y_{k+1} = 3 y_k: overflows within 700 steps
+    y, u = np.ones((samples + 20, 2)), np.zeros((samples + 20, 1))
+    starts = np.array([5, 7, 9, 11, 13], dtype=np.int64)
+    err = np.empty(2)
+    kernels._rollouts(G, q, y, u, starts, samples, np.ones(2), np.empty(len(starts) * (samples + q) * 2), err)
+    assert not np.any(np.isfinite(err))
 
 
 def _table(errors: dict, unstable=()) -> SearchResult:

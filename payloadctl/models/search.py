@@ -194,7 +194,9 @@ def segments(delays: list[int], ranks_by_q: dict[int, list[int]], ny: int, sampl
     Returns (pair, first, last, bin_start): segment h covers combinations first[h]..last[h] of delay
     index pair[h]; segments are ordered by bin, bin b holding bin_start[b]..bin_start[b + 1].
     """
-    cost = {q: ny * ny * q * samples * rollouts + 200.0 * (ny * q) ** 2 for q in delays}  # rollouts + eigenvalues
+    # measured cost per combination [ns]: rollout steps (a fixed part, then the delay window) and
+    # the eigenvalues (Aberth sweeps, ~ (ny q)^2)
+    cost = {q: samples * rollouts * (10.0 + 0.09 * ny * ny * q) + 24.0 * (ny * q) ** 2 for q in delays}
     pieces, offset = [], 0
     for j, q in enumerate(delays):
         n = len(ranks_by_q[q])

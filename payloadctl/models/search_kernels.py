@@ -31,7 +31,7 @@ _dgeev = types.ExternalFunction("payloadctl_dgeev", types.void(*[types.voidptr] 
 ABERTH_ITERATIONS = 200
 
 
-@njit(cache=True, error_model="numpy", fastmath=True, inline="always")
+@njit(cache=True, error_model="numpy", fastmath={"reassoc", "contract"}, inline="always")
 def _dot_pairs(g0, g1, x0, x1, n):
     """(g0.x0, g1.x0, g0.x1, g1.x1) over m < n: two output rows against two rollouts' states in one
     pass, reassociated freely (vectorised); rounding differs from BLAS only at 1e-16."""
@@ -47,7 +47,7 @@ def _dot_pairs(g0, g1, x0, x1, n):
     return a, b, c, d
 
 
-@njit(cache=True, error_model="numpy", fastmath=True, inline="always")
+@njit(cache=True, error_model="numpy", fastmath={"reassoc", "contract"}, inline="always")
 def _dot_quads(g0, g1, x0, x1, x2, x3, n):
     """_dot_pairs for four rollouts: (g0.x0, g1.x0, g0.x1, g1.x1, ..., g1.x3)."""
     a0 = 0.0
@@ -239,12 +239,14 @@ def _quadratic_horner(poly, mags, n, z, w):
     return zvalue, zslope, zbound, wvalue, wslope, wbound
 
 
-@njit(cache=True, error_model="numpy", fastmath={"reassoc", "contract"}, inline="always")
-def _repulsion(roots, z, first, last):
-    """sum of 1 / (z - roots[j]) over first <= j < last, as conj(gap) / |gap|^2 (vectorised)."""
+@njit(cache=True, error_model="numpy", fastmath={"reassoc", "contract", "arcp"}, inline="always")
+def _repulsion(real, imag, z, first, last):
+    """sum of 1 / (z - x_j) over first <= j < last, x_j = real[j] + i imag[j], as conj(gap) / |gap|^2
+    (vectorised; the roots split into real and imaginary parts for that)."""
     across, along = 0.0, 0.0
+    zr, zi = z.real, z.imag
     for j in range(first, last):
-        gr, gi = z.real - roots[j].real, z.imag - roots[j].imag
+        gr, gi = zr - real[j], zi - imag[j]
         scale = 1.0 / (gr * gr + gi * gi)
         across += gr * scale
         along -= gi * scale
@@ -262,7 +264,8 @@ def _divide(a, b):
 @njit(cache=True, error_model="numpy")
 def _aberth(poly, n, roots, cold):
     """All roots of the monic polynomial poly (highest power first, degree n) by Aberth-Ehrlich
-    iteration, in place in `roots`: from a circle enclosing them (cold) or from the given roots (a
+    iteration, in place in `roots` (2, >= n: real parts, imaginary parts): from a circle enclosing
+    them (cold) or from the given roots (a
     nearby polynomial's, e.g. the previous rank's). A root is final once |p(z)| (as |Re| + |Im|) is
     within Horner's finite rounding bound (backward error of order eps). False if some root did not
     get there."""
@@ -272,7 +275,8 @@ def _aberth(poly, n, roots, cold):
         for k in range(1, n + 1):
             radius = max(radius, mags[k] ** (1.0 / k))  # Fujiwara-type bound, up to a factor 2
         for i in range(n):
-            roots[i] = radius * np.exp(1j * (2.0 * np.pi * i / n + 0.4))
+            angle = 2.0 * np.pi * i / n + 0.4
+            roots[0, i], roots[1, i] = radius * np.cos(angle), radius * np.sin(angle)
     final = np.zeros(n, dtype=np.bool_)
     active = np.empty(n, dtype=np.int64)
     values, slopes, bounds = np.empty(n, dtype=np.complex128), np.empty(n, dtype=np.complex128), np.empty(n)
@@ -290,17 +294,18 @@ def _aberth(poly, n, roots, cold):
         for t in range(0, count, 2):
             i, j = active[t], active[min(t + 1, count - 1)]
             values[i], slopes[i], bounds[i], values[j], slopes[j], bounds[j] = _quadratic_horner(
-                poly, mags, n, roots[i], roots[j])
+                poly, mags, n, complex(roots[0, i], roots[1, i]), complex(roots[0, j], roots[1, j]))
         for t in range(count):
             i = active[t]
             value, limit = values[i], tolerance * bounds[i]
             if abs(value.real) + abs(value.imag) <= limit < np.inf:
                 final[i] = True
                 continue
-            z = roots[i]
+            z = complex(roots[0, i], roots[1, i])
             newton = _divide(value, slopes[i])
-            repulsion = _repulsion(roots, z, 0, i) + _repulsion(roots, z, i + 1, n)
-            roots[i] = z - _divide(newton, 1.0 - newton * repulsion)
+            repulsion = _repulsion(roots[0], roots[1], z, 0, i) + _repulsion(roots[0], roots[1], z, i + 1, n)
+            z -= _divide(newton, 1.0 - newton * repulsion)
+            roots[0, i], roots[1, i] = z.real, z.imag
     return False
 
 
@@ -319,7 +324,7 @@ def _radius(G, q, nu, warm, poly, roots):
         if _aberth(poly, n, roots, not warm) or (warm and _aberth(poly, n, roots, True)):
             largest = 0.0
             for i in range(n):
-                largest = max(largest, abs(roots[i]))
+                largest = max(largest, np.hypot(roots[0, i], roots[1, i]))
             if np.isfinite(largest):
                 return largest, True
     return _radius_lapack(G, q, nu), False
@@ -406,7 +411,7 @@ def score_dmdc(terms, term_offsets, dims, seg_pair, seg_first, seg_last, bin_sta
             G = np.zeros((ny, c))
             buf = np.empty(starts.shape[1] * (samples + q) * ny)
             err = np.empty(ny)
-            poly, roots = np.empty(n + 1), np.empty(n, dtype=np.complex128)
+            poly, roots = np.empty(n + 1), np.empty((2, n))
             warm = False
             done = 0
             for i in range(seg_first[h], seg_last[h]):
@@ -488,7 +493,7 @@ def score_havok(factors, factor_offsets, dims, seg_pair, seg_first, seg_last, bi
             s = factors[base + 2 * c * c + c:base + 2 * c * c + 2 * c]
             buf = np.empty(starts.shape[1] * (samples + q) * ny)
             err = np.empty(ny)
-            poly, roots = np.empty(n + 1), np.empty(n, dtype=np.complex128)
+            poly, roots = np.empty(n + 1), np.empty((2, n))
             warm = False
             for i in range(seg_first[h], seg_last[h]):
                 p = ranks[i]
