@@ -112,7 +112,7 @@ def main() -> None:
     compile_s = warm_up()
     search([flight], ["f"], spec)  # first call: page in everything
     best = np.inf
-    for _ in range(5):
+    for _ in range(10):
         t0 = time.perf_counter()
         result = search([flight], ["f"], spec)
         best = min(best, time.perf_counter() - t0)
@@ -120,7 +120,7 @@ def main() -> None:
     n = len(cols["delays"])
     print(f"grid: delays 2..30, rank 2..min(2q+1, 50), training 30/60/90 s, {args.method}: {n} combinations, "
           f"10 rollouts x {samples_for(20.0, flight.ts)} samples")
-    print(f"search compute (compiled, best of 5):  {best:8.3f} s   (kernel load/compile {compile_s:.2f} s)")
+    print(f"search compute (compiled, best of 10):  {best:8.3f} s   (kernel load/compile {compile_s:.2f} s)")
 
     if not args.skip_refit:
         t0 = time.perf_counter()
@@ -154,10 +154,12 @@ def main() -> None:
     cmd = ["search", table, "--method", args.method, "--delays", "2:30", "--rank", "2:50",
            "--train-seconds", "30,60,90", "-o", out, "--json"]
     cli(*cmd)  # warm the compile cache
-    t0 = time.perf_counter()
-    summary = json.loads(cli(*cmd).stdout)
-    whole = time.perf_counter() - t0
-    print(f"whole `payloadctl search` call (warm cache): {whole:6.3f} s   (reported compute {summary['seconds']:.3f} s, "
+    whole = np.inf
+    for _ in range(3):
+        t0 = time.perf_counter()
+        summary = json.loads(cli(*cmd).stdout)
+        whole = min(whole, time.perf_counter() - t0)
+    print(f"whole `payloadctl search` call (warm cache, best of 3): {whole:6.3f} s   (reported compute {summary['seconds']:.3f} s, "
           f"compile/load {summary['compile_seconds']:.3f} s)")
 
     if args.thesis_grid:

@@ -264,16 +264,18 @@ def _divide(a, b):
 @njit(cache=True, error_model="numpy")
 def _aberth(poly, n, roots, cold):
     """All roots of the monic polynomial poly (highest power first, degree n) by Aberth-Ehrlich
-    iteration, in place in `roots` (2, >= n: real parts, imaginary parts): from a circle enclosing
-    them (cold) or from the given roots (a
+    iteration, in place in `roots` (2, >= n: real parts, imaginary parts): from a circle (cold) or
+    from the given roots (a
     nearby polynomial's, e.g. the previous rank's). A root is final once |p(z)| (as |Re| + |Im|) is
     within Horner's finite rounding bound (backward error of order eps). False if some root did not
     get there."""
     mags = np.abs(poly[: n + 1])
     if cold:
-        radius = 0.0
-        for k in range(1, n + 1):
-            radius = max(radius, mags[k] ** (1.0 / k))  # Fujiwara-type bound, up to a factor 2
+        # a circle of the roots' geometric mean magnitude |c_n|^(1/n): about 4x fewer sweeps here
+        # than a circle enclosing them all
+        radius = mags[n] ** (1.0 / n)
+        if not 0.0 < radius < np.inf:
+            radius = 1.0
         for i in range(n):
             angle = 2.0 * np.pi * i / n + 0.4
             roots[0, i], roots[1, i] = radius * np.cos(angle), radius * np.sin(angle)
