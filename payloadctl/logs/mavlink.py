@@ -66,6 +66,19 @@ def _stack(rows: list[tuple], n: int) -> tuple[np.ndarray, np.ndarray]:
     return a[:, 0], a[:, 1:]
 
 
+def _messages(log, types):
+    """The log's messages of `types` in order (pymavlink's recv_match until it runs out); the log is
+    closed when they end or the reader stops."""
+    try:
+        while True:
+            m = log.recv_match(type=types)
+            if m is None:
+                return
+            yield m
+    finally:
+        log.close()
+
+
 def read_mavlink(path: Path, profile: Profile | None, groups, segment: bool, fmt: str) -> RawLog:
     if fmt == "dataflash":
         return _read_dataflash(path, profile, groups)
@@ -95,47 +108,41 @@ def _read_tlog(path: Path, profile: Profile | None, groups, segment: bool) -> Ra
     autopilot_sys = None
     clock = []  # (tlog wall time [s], autopilot time [s]) pairs, to place HEARTBEATs on the autopilot clock
     last = None
-    try:
-        while True:
-            m = log.recv_match(type=types)
-            if m is None:
-                break
-            kind = m.get_type()
-            if kind == "BAD_DATA":
-                continue
-            sysid = m.get_srcSystem()
-            if kind == "HEARTBEAT":
-                if m.autopilot in (MAV_AUTOPILOT_PX4, MAV_AUTOPILOT_ARDUPILOTMEGA) and (autopilot_sys in (None, sysid)):
-                    rows["hb"].append((m._timestamp, m.base_mode, m.custom_mode, m.autopilot))
-                continue
-            if autopilot_sys is None and kind == "LOCAL_POSITION_NED":
-                autopilot_sys = sysid
-            if autopilot_sys is not None and sysid != autopilot_sys:
-                continue
-            if kind == "EXTENDED_SYS_STATE":
-                rows["land"].append((m._timestamp, m.landed_state))
-                continue
-            if kind == "DEBUG_VECT":
-                if m.name == mapping["debug_vect"]:
-                    rows["dbg"].append((m.time_usec * 1e-6, m.x, m.y))
-                continue
-            t = m.time_boot_ms * 1e-3
-            clock.append((m._timestamp, t))
-            last = t
-            if kind == "LOCAL_POSITION_NED":
-                rows["vel"].append((t, m.vx, m.vy, m.vz))
-            elif kind == "POSITION_TARGET_LOCAL_NED":
-                rows["mode"].append((t, velocity_control(m.type_mask)))
-                if not m.type_mask & IGNORE_VELOCITY:
-                    rows["vsp"].append((t, m.vx, m.vy, m.vz))
-                if not m.type_mask & IGNORE_ACCEL:
-                    rows["asp"].append((t, m.afx, m.afy, m.afz))
-            elif kind == "ATTITUDE_QUATERNION":
-                rows["att"].append((t, m.q1, m.q2, m.q3, m.q4))
-            elif kind == "NAMED_VALUE_FLOAT":
-                named.setdefault(m.name, []).append((t, m.value))
-    finally:
-        log.close()
+    for m in _messages(log, types):
+        kind = m.get_type()
+        if kind == "BAD_DATA":
+            continue
+        sysid = m.get_srcSystem()
+        if kind == "HEARTBEAT":
+            if m.autopilot in (MAV_AUTOPILOT_PX4, MAV_AUTOPILOT_ARDUPILOTMEGA) and (autopilot_sys in (None, sysid)):
+                rows["hb"].append((m._timestamp, m.base_mode, m.custom_mode, m.autopilot))
+            continue
+        if autopilot_sys is None and kind == "LOCAL_POSITION_NED":
+            autopilot_sys = sysid
+        if autopilot_sys is not None and sysid != autopilot_sys:
+            continue
+        if kind == "EXTENDED_SYS_STATE":
+            rows["land"].append((m._timestamp, m.landed_state))
+            continue
+        if kind == "DEBUG_VECT":
+            if m.name == mapping["debug_vect"]:
+                rows["dbg"].append((m.time_usec * 1e-6, m.x, m.y))
+            continue
+        t = m.time_boot_ms * 1e-3
+        clock.append((m._timestamp, t))
+        last = t
+        if kind == "LOCAL_POSITION_NED":
+            rows["vel"].append((t, m.vx, m.vy, m.vz))
+        elif kind == "POSITION_TARGET_LOCAL_NED":
+            rows["mode"].append((t, velocity_control(m.type_mask)))
+            if not m.type_mask & IGNORE_VELOCITY:
+                rows["vsp"].append((t, m.vx, m.vy, m.vz))
+            if not m.type_mask & IGNORE_ACCEL:
+                rows["asp"].append((t, m.afx, m.afy, m.afz))
+        elif kind == "ATTITUDE_QUATERNION":
+            rows["att"].append((t, m.q1, m.q2, m.q3, m.q4))
+        elif kind == "NAMED_VALUE_FLOAT":
+            named.setdefault(m.name, []).append((t, m.value))
     if not clock and not rows["dbg"]:
         raise DataError("tlog holds no MAVLink message with an autopilot timestamp (LOCAL_POSITION_NED, ...)", str(path))
     for group, key, source in (
@@ -236,26 +243,20 @@ def _read_dataflash(path: Path, profile: Profile | None, groups) -> RawLog:
     types = {specs[c]["msg"] for c in wanted if c in specs}
     series: dict[str, list] = {c: [] for c in specs}
     seen: dict[str, list] = {}  # message -> [count, first, last TimeUS [s]]
-    try:
-        while True:
-            m = log.recv_match(type=types)
-            if m is None:
-                break
-            kind = m.get_type()
-            stamp = getattr(m, "TimeUS", 0) * 1e-6
-            entry = seen.setdefault(kind, [0, stamp, stamp])
-            entry[0], entry[2] = entry[0] + 1, stamp
-            for column in wanted:
-                spec = specs.get(column)
-                if spec is None or spec["msg"] != kind:
-                    continue
-                if spec["key"] and str(getattr(m, spec["key"], None)) != spec["value"]:
-                    continue
-                value = getattr(m, spec["field"], None)
-                if value is not None:
-                    series[column].append((m.TimeUS * 1e-6, float(value)))
-    finally:
-        log.close()
+    for m in _messages(log, types):
+        kind = m.get_type()
+        stamp = getattr(m, "TimeUS", 0) * 1e-6
+        entry = seen.setdefault(kind, [0, stamp, stamp])
+        entry[0], entry[2] = entry[0] + 1, stamp
+        for column in wanted:
+            spec = specs.get(column)
+            if spec is None or spec["msg"] != kind:
+                continue
+            if spec["key"] and str(getattr(m, spec["key"], None)) != spec["value"]:
+                continue
+            value = getattr(m, spec["field"], None)
+            if value is not None:
+                series[column].append((m.TimeUS * 1e-6, float(value)))
     raw = RawLog("dataflash")
     for group, cols in GROUPS.items():
         if all(series[c] for c in cols):

@@ -90,13 +90,6 @@ def _ranks_for(q: int, ranks, ny: int, nu: int, n_train: int, method: str, numer
     return [int(p) for p in ranks(q) if 1 <= p <= top]
 
 
-def _numerical_rank(s: np.ndarray, shape: tuple[int, int]) -> int:
-    """Singular values above max(shape) * spacing(s_max) count (the rule of models.dmdc.truncated_svd)."""
-    if s.size == 0 or s[0] == 0.0:
-        return 0
-    return int(np.sum(s > max(shape) * np.spacing(s[0])))
-
-
 def dmdc_blocks(y: np.ndarray, u: np.ndarray, delays: list[int], largest: int | None = None):
     """The DMDc factors of every delay count (sorted), as the kernels take them: (delays, terms,
     term_offsets, svals, sval_offsets, pmax); delay index j's rank-one terms of G^T (eq. 4.10), in
@@ -178,7 +171,7 @@ def havok_factors(y: np.ndarray, u: np.ndarray, delays: list[int], largest: int 
         M = Ur.T @ Cfull @ Ur  # V2^T V1 with V = Qf Ur
         last = lastfull @ Ur
         w = N - q + 1
-        pmax = min(_numerical_rank(s, (c, w)), c, w - 1)
+        pmax = min(kernels.numerical_rank(s, c, w), c, w - 1)
         out[q] = (M, last, np.ascontiguousarray(Vrt.T), s, pmax)
     return out
 

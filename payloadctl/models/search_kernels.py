@@ -332,6 +332,19 @@ def _radius(G, q, nu, warm, poly, roots):
     return _radius_lapack(G, q, nu), False
 
 
+@njit(cache=True, error_model="numpy")
+def numerical_rank(s, rows, cols):
+    """How many singular values s (descending) of a rows x cols matrix exceed max(rows, cols) *
+    spacing(s_1), the rule of models.dmdc.truncated_svd (MATLAB's rank tolerance)."""
+    if s.shape[0] == 0 or not s[0] > 0.0:
+        return 0
+    floor = max(rows, cols) * math.ldexp(1.0, math.frexp(s[0])[1] - 53)  # spacing(s_1)
+    count = 0
+    for value in s:
+        count += value > floor
+    return count
+
+
 @njit(cache=True, error_model="numpy", parallel=True)
 def dmdc_prefix_factors(R, y, u, delays, largest, terms, term_offsets, svals, sval_offsets, pmax):
     """Per delay count q = delays[j] (in parallel): the rank-one terms v_i (u_i^T z) / s_i of G^T
@@ -340,8 +353,7 @@ def dmdc_prefix_factors(R, y, u, delays, largest, terms, term_offsets, svals, sv
 
     R is the triangular factor of [x_k, y_{k+1}] over k = Q-1..N-2 for the largest delay count
     Q = `largest`; q uses its column prefix plus the rows k = q-1..Q-2 only it can use (one small
-    QR), then the SVD of the c x c factor. Numerical rank: singular values above
-    max(c, N - q) * spacing(s_1) (the rule of models.dmdc.truncated_svd).
+    QR), then the SVD of the c x c factor; the usable rank is its numerical_rank.
     """
     N, ny = y.shape
     nu = u.shape[1]
@@ -372,12 +384,7 @@ def dmdc_prefix_factors(R, y, u, delays, largest, terms, term_offsets, svals, sv
         z[:kk] = Rq[:kk, c:c + ny]
         Ur, sv, Vrt = np.linalg.svd(Rcc)
         svals[sval_offsets[j]:sval_offsets[j] + c] = sv
-        rank = 0
-        if sv[0] > 0.0:
-            floor = max(c, N - q) * math.ldexp(1.0, math.frexp(sv[0])[1] - 53)  # max(shape) * spacing(s_1)
-            for i in range(c):
-                rank += sv[i] > floor
-        rank = min(rank, c, N - q)
+        rank = min(numerical_rank(sv, c, N - q), c, N - q)
         pmax[j] = rank
         base = term_offsets[j]
         for i in range(rank):
