@@ -31,7 +31,7 @@ _dgeev = types.ExternalFunction("payloadctl_dgeev", types.void(*[types.voidptr] 
 ABERTH_ITERATIONS = 200
 
 
-@njit(cache=True, error_model="numpy", fastmath={"reassoc", "contract"}, inline="always")
+@njit(cache=True, error_model="numpy", fastmath={"reassoc", "contract"})
 def _dot_pairs(g0, g1, x0, x1, n):
     """(g0.x0, g1.x0, g0.x1, g1.x1) over m < n: two output rows against two rollouts' states in one
     pass, reassociated freely (vectorised); rounding differs from BLAS only at 1e-16."""
@@ -47,7 +47,7 @@ def _dot_pairs(g0, g1, x0, x1, n):
     return a, b, c, d
 
 
-@njit(cache=True, error_model="numpy", fastmath={"reassoc", "contract"}, inline="always")
+@njit(cache=True, error_model="numpy", fastmath={"reassoc", "contract"})
 def _dot_quads(g0, g1, x0, x1, x2, x3, n):
     """_dot_pairs for four rollouts: (g0.x0, g1.x0, g0.x1, g1.x1, ..., g1.x3)."""
     a0 = 0.0
@@ -70,7 +70,10 @@ def _dot_quads(g0, g1, x0, x1, x2, x3, n):
     return a0, b0, a1, b1, a2, b2, a3, b3
 
 
-@njit(cache=True, error_model="numpy", fastmath={"reassoc", "contract"}, inline="always")
+# Only the dot kernels may reassociate (that is what vectorises them); they stay separate functions
+# so that the flag does not spread to the short input loop below, which vectorised would cost a
+# tenth of a rollout step in trip-count checks.
+@njit(cache=True, error_model="numpy", fastmath={"contract"}, inline="always")
 def _advance(G, o, o2, a, b, k, slot, buf, y_test, u_test, err):
     """Finish outputs o, o2 of one rollout at time k + 1 from their state parts a, b: add the input
     term, write them into the trajectory buffer at `slot`, add their absolute errors."""
@@ -84,7 +87,7 @@ def _advance(G, o, o2, a, b, k, slot, buf, y_test, u_test, err):
         err[o2] += abs(b - y_test[k + 1, o2])
 
 
-@njit(cache=True, error_model="numpy", fastmath={"reassoc", "contract"})
+@njit(cache=True, error_model="numpy", fastmath={"contract"})
 def _rollouts(G, q, y_test, u_test, starts, samples, weights, buf, err):
     """Mean-absolute error per output, weighted, averaged over rollouts (thesis sec. 4.6.2, eq. 4.20).
 
