@@ -7,11 +7,14 @@ Prints, in one run: the refit's time (payloadctl.models.identified.identify + sc
 combination), the search's compute time once compiled, the speed-up, the whole `payloadctl search`
 call with a warm compile cache, and the largest relative score difference.
 
-    python benchmarks/bench_search.py [--method dmdc|havok] [--thesis-grid]
+    python benchmarks/bench_search.py [--method dmdc|havok] [--thesis-grid] [--exact-reference]
 
 --real-flights prints the closing note's table instead: for the five single- and double-pendulum
 flights with a processed.csv, the best and elbow picks of DMDc and HAVOK (honest protocol, delays
 2..40, rank 2..50, training 30/60/90/120 s clipped to what each flight holds).
+
+--exact-reference also refits every combination from an extended-precision (80-bit long double)
+QR and SVD and compares both the search and the double-precision refit with it (a few minutes).
 
 --thesis-grid also times the thesis's practical grid (delays 2..120, rank 2..q, 24 training
 lengths from 5 s; about 150,000 combinations) through the CLI, with its progress bar.
@@ -63,6 +66,85 @@ def refit_noise(flight, method, model, cols, i) -> float:
     return float(np.max(np.abs(score(other, flight).nmae - ref) / ref))
 
 
+def _householder_r(a: np.ndarray) -> np.ndarray:
+    """R of the QR factorisation of a (m >= n), in long double."""
+    a = a.astype(np.longdouble)
+    m, n = a.shape
+    for j in range(n):
+        x = a[j:, j]
+        norm = np.sqrt(np.sum(x * x))
+        if norm == 0:
+            continue
+        v = x.copy()
+        v[0] += norm if x[0] >= 0 else -norm
+        a[j:, j:] -= np.outer(v, (2 / np.sum(v * v)) * (v @ a[j:, j:]))
+    return np.triu(a[:n])
+
+
+def _jacobi_svd(r: np.ndarray):
+    """(U, s descending, V) of a square matrix by one-sided Jacobi rotations, in long double."""
+    a, n = r.astype(np.longdouble), r.shape[1]
+    v = np.eye(n, dtype=np.longdouble)
+    for _ in range(60):
+        rotated = False
+        for i in range(n - 1):
+            for j in range(i + 1, n):
+                aii, ajj, aij = a[:, i] @ a[:, i], a[:, j] @ a[:, j], a[:, i] @ a[:, j]
+                if abs(aij) <= 1e-18 * np.sqrt(aii * ajj):  # ten times long double epsilon
+                    continue
+                rotated = True
+                zeta = (ajj - aii) / (2 * aij)
+                t = (1 if zeta >= 0 else -1) / (abs(zeta) + np.sqrt(1 + zeta * zeta))
+                c = 1 / np.sqrt(1 + t * t)
+                for m in (a, v):
+                    mi = m[:, i].copy()
+                    m[:, i] = c * mi - c * t * m[:, j]
+                    m[:, j] = c * t * mi + c * m[:, j]
+        if not rotated:
+            break
+    s = np.sqrt(np.sum(a * a, axis=0))
+    order = np.argsort(-s.astype(float))
+    return a[:, order] / s[order], s[order], v[:, order]
+
+
+def exact_reference(flight, cols, searched: np.ndarray, refitted: np.ndarray) -> None:
+    """Score every DMDc combination from an extended-precision fit (G rounded to double once, rolled
+    out as the refit does) and print how far the search and the double refit are from it."""
+    from payloadctl.models import dmdc, identified
+
+    factors, original = {}, identified.fit_dmdc
+
+    def extended_fit(y, u, delays, rank):
+        y, u = dmdc.check_data(y, u, delays, rank)
+        n, ny = y.shape
+        regressors = np.hstack([dmdc.delay_embedding(y[:-1], delays), u[delays - 1:n - 1]])
+        c = regressors.shape[1]
+        if (delays, n) not in factors:
+            r = _householder_r(np.hstack([regressors, y[delays:]]))
+            factors[delays, n] = (*_jacobi_svd(r[:c, :c]), r[:c, c:])
+        u_r, s, v_r, z = factors[delays, n]
+        g = (((z.T @ u_r[:, :rank]) / s[:rank]) @ v_r[:, :rank].T).astype(float)
+        return dmdc.DMDcFit(g[:, :ny], g[:, ny:ny * delays], g[:, ny * delays:], s.astype(float), delays, rank)
+
+    identified.fit_dmdc = extended_fit
+    try:
+        exact = np.array([identified.score(identified.identify(flight, "dmdc", int(cols["delays"][i]), int(cols["rank"][i]),
+                                                               train_samples=int(cols["train_samples"][i])), flight).nmae
+                          for i in range(len(cols["delays"]))])
+    finally:
+        identified.fit_dmdc = original
+    for name, scores in (("search", searched), ("double-precision refit", refitted)):
+        print(f"{name} vs the extended-precision refit: {_relative(scores, exact)}")
+
+
+def _relative(scores: np.ndarray, reference: np.ndarray) -> str:
+    """Largest relative differences of per-state NMAE (rows x states) and of mean NMAE."""
+    per_state = np.max(np.abs(scores - reference) / np.abs(reference), axis=1)
+    mean = np.abs(scores.mean(axis=1) - reference.mean(axis=1)) / reference.mean(axis=1)
+    return (f"per state max {per_state.max():.2e} ({np.sum(per_state > 1e-9)} of {len(mean)} rows above 1e-9), "
+            f"mean NMAE max {mean.max():.2e} ({np.sum(mean > 1e-9)} above 1e-9)")
+
+
 def real_flight_table(work: Path) -> None:
     """Best and elbow picks per real flight and method (honest protocol), as Markdown."""
     for name in REAL:
@@ -87,6 +169,7 @@ def main() -> None:
     parser.add_argument("--method", default="dmdc", choices=["dmdc", "havok"])
     parser.add_argument("--thesis-grid", action="store_true")
     parser.add_argument("--real-flights", action="store_true", help="print the real-flight table instead")
+    parser.add_argument("--exact-reference", action="store_true", help="compare with an extended-precision refit")
     parser.add_argument("--skip-refit", action="store_true", help="skip the (20-25 s) straightforward refit")
     args = parser.parse_args()
     if not (FLIGHT / "processed.csv").is_file():
@@ -124,11 +207,12 @@ def main() -> None:
 
     if not args.skip_refit:
         t0 = time.perf_counter()
-        diffs, radius_diffs, flips, worst_at = [], [], 0, None
+        diffs, radius_diffs, flips, worst_at, refitted = [], [], 0, None, []
         for i in range(n):
             model = identify(flight, args.method, int(cols["delays"][i]), int(cols["rank"][i]),
                              train_samples=int(cols["train_samples"][i]))
             ref = score(model, flight)
+            refitted.append(ref.nmae)
             mine = np.array([cols["nmae_vn"][i], cols["nmae_swing_n"][i]])
             d = float(np.max(np.abs(mine - ref.nmae) / np.abs(ref.nmae)))
             lapack = model.eigenvalue_magnitudes[0]
@@ -145,10 +229,13 @@ def main() -> None:
         print(f"relative score difference: max {diffs.max():.2e} (q = {cols['delays'][i]}, p = {cols['rank'][i]}, "
               f"{cols['train_seconds'][i]:g} s, s_1/s_p = {s[0] / s[model.rank - 1]:.1e}), median {np.median(diffs):.1e}, "
               f"{np.sum(diffs > 1e-9)} of {n} above 1e-9")
+        print(f"  as rows: {_relative(np.column_stack([cols['nmae_vn'], cols['nmae_swing_n']]), np.array(refitted))}")
         print(f"  the refit's own rounding noise there: {refit_noise(flight, args.method, model, cols, i):.2e} "
               f"(same refit with the SVD of Omega^T instead of Omega)")
         print(f"largest eigenvalue magnitude vs LAPACK on the refit: max relative difference {radius_diffs.max():.1e}, "
               f"median {np.median(radius_diffs):.1e}; stable flag differs on {flips} of {n}")
+        if args.exact_reference and args.method == "dmdc":
+            exact_reference(flight, cols, np.column_stack([cols["nmae_vn"], cols["nmae_swing_n"]]), np.array(refitted))
 
     out = work / "search.parquet"
     cmd = ["search", table, "--method", args.method, "--delays", "2:30", "--rank", "2:50",

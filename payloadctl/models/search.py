@@ -29,8 +29,9 @@ from .metrics import output_range
 METHODS = ("dmdc", "havok")
 
 
-def model_dimension(delays: int, n_outputs: int, n_inputs: int) -> int:
-    """Number of model coefficients D = (q ny)^2 + (q ny) nu (thesis eq. 4.23)."""
+def model_dimension(delays, n_outputs: int, n_inputs: int):
+    """Number of model coefficients D = (q ny)^2 + (q ny) nu (thesis eq. 4.23); `delays` an int or
+    an integer array."""
     n = delays * n_outputs
     return n * n + n * n_inputs
 
@@ -87,7 +88,8 @@ def _regressors(y: np.ndarray, u: np.ndarray, first: int, last: int, q: int) -> 
 
 def _ranks_for(q: int, ranks, ny: int, nu: int, n_train: int, method: str, numerical: int) -> list[int]:
     top = min(rank_limit(q, ny, nu, n_train, method), numerical)
-    return [int(p) for p in ranks(q) if 1 <= p <= top]
+    candidates = ranks(q)  # a range of step 1
+    return list(range(max(candidates.start, 1), min(candidates.stop, top + 1)))
 
 
 def dmdc_blocks(y: np.ndarray, u: np.ndarray, delays: list[int], largest: int | None = None):
@@ -189,12 +191,16 @@ def segments(delays: list[int], ranks_by_q: dict[int, list[int]], ny: int, sampl
     """
     # measured cost per combination [ns]: rollout steps (a fixed part, then the delay window) and
     # the eigenvalues (Aberth sweeps, ~ (ny q)^2)
-    cost = {q: samples * rollouts * (10.0 + 0.09 * ny * ny * q) + 24.0 * (ny * q) ** 2 for q in delays}
+    cost = {q: samples * rollouts * (8.5 + 0.09 * ny * ny * q) + 24.0 * (ny * q) ** 2 for q in delays}
     pieces, offset = [], 0
     for j, q in enumerate(delays):
         n = len(ranks_by_q[q])
-        for part in np.array_split(np.arange(n), -(-n // SEGMENT)):
-            pieces.append((cost[q] * len(part), j, offset + part[0], offset + part[-1] + 1))
+        parts = -(-n // SEGMENT)
+        size, longer = divmod(n, parts)  # the first `longer` parts are one longer (as np.array_split)
+        for i in range(parts):
+            first = offset + i * size + min(i, longer)
+            length = size + (i < longer)
+            pieces.append((cost[q] * length, j, first, first + length))
         offset += n
     load, assigned = [0.0] * max(bins, 1), [[] for _ in range(max(bins, 1))]
     for k in sorted(range(len(pieces)), key=lambda k: (-pieces[k][0], k)):
@@ -212,7 +218,7 @@ def score_training_length(method: str, window: ScoringWindow, delays: list[int],
                           largest: int | None = None, eigenvalues: bool = True, bins: int | None = None) -> Scores:
     """Score every (delays, rank) combination on one training length.
 
-    `ranks(q)` gives the candidate ranks for q (clipped here to what the data matrix allows); `largest`
+    `ranks(q)` gives the candidate ranks for q as a range (clipped here to what the data matrix allows); `largest`
     the Q of the shared factorisation (pass the grid's largest q when `delays` is part of a grid, so
     every split of the grid gives the same bits). Rows come out ordered by delays, then rank. Without
     `eigenvalues` the spectral radius is left NaN (see `select`, which can evaluate it
@@ -472,7 +478,7 @@ def assemble(spec: SearchSpec, names: list[str], ts: float, lengths: list[int], 
     for o, name in enumerate(spec.outputs):
         columns[f"nmae_{name}"] = nmae[:, o]
     columns["nmae_mean"] = nmae.mean(axis=1)
-    columns["model_dimension"] = np.array([model_dimension(int(q), ny, len(spec.inputs)) for q in delays], dtype=np.int64)
+    columns["model_dimension"] = model_dimension(delays, ny, len(spec.inputs))
     columns["stable"] = radius < 1.0
     columns["max_eigenvalue_magnitude"] = radius
     return SearchResult(spec, list(names), ts, list(lengths), columns, list(notes))
