@@ -191,7 +191,7 @@ def segments(delays: list[int], ranks_by_q: dict[int, list[int]], ny: int, sampl
     """
     # measured cost per combination [ns]: rollout steps (a fixed part, then the delay window) and
     # the eigenvalues (Aberth sweeps, ~ (ny q)^2)
-    cost = {q: samples * rollouts * (8.5 + 0.09 * ny * ny * q) + 24.0 * (ny * q) ** 2 for q in delays}
+    cost = {q: samples * rollouts * (7.9 + 0.085 * ny * ny * q) + 24.0 * (ny * q) ** 2 for q in delays}
     pieces, offset = [], 0
     for j, q in enumerate(delays):
         n = len(ranks_by_q[q])

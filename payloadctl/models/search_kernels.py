@@ -48,8 +48,9 @@ def _dot_pairs(g0, g1, x0, x1, n):
 
 
 @njit(cache=True, error_model="numpy", fastmath={"reassoc", "contract"})
-def _dot_quads(g0, g1, x0, x1, x2, x3, n):
-    """_dot_pairs for four rollouts: (g0.x0, g1.x0, g0.x1, g1.x1, ..., g1.x3)."""
+def _dot_fives(g0, g1, x0, x1, x2, x3, x4, n):
+    """_dot_pairs for five rollouts (ten rollouts, the default, take two passes): (g0.x0, g1.x0, ...,
+    g1.x4). Ten accumulators still fit the 16 vector registers with the loaded operands."""
     a0 = 0.0
     b0 = 0.0
     a1 = 0.0
@@ -58,6 +59,8 @@ def _dot_quads(g0, g1, x0, x1, x2, x3, n):
     b2 = 0.0
     a3 = 0.0
     b3 = 0.0
+    a4 = 0.0
+    b4 = 0.0
     for m in range(n):
         a0 += g0[m] * x0[m]
         b0 += g1[m] * x0[m]
@@ -67,7 +70,9 @@ def _dot_quads(g0, g1, x0, x1, x2, x3, n):
         b2 += g1[m] * x2[m]
         a3 += g0[m] * x3[m]
         b3 += g1[m] * x3[m]
-    return a0, b0, a1, b1, a2, b2, a3, b3
+        a4 += g0[m] * x4[m]
+        b4 += g1[m] * x4[m]
+    return a0, b0, a1, b1, a2, b2, a3, b3, a4, b4
 
 
 # Only the dot kernels may reassociate (that is what vectorises them); they stay separate functions
@@ -93,7 +98,7 @@ def _rollouts(G, q, y_test, u_test, starts, samples, weights, buf, err):
 
     Each rollout starts from the measured y at `starts[r]` and the q - 1 samples before it, is fed the
     measured input and its own predictions; `samples` counts the scored samples, the exact first one
-    included. The rollouts advance in lockstep, two outputs of four (then two) rollouts per pass over
+    included. The rollouts advance in lockstep, two outputs of five (then two) rollouts per pass over
     the delay window (independent chains keep the CPU busy; an odd output or rollout is paired with
     itself). `buf` is scratch of at least len(starts) * (samples + q) * ny; `err` (ny,) receives the score.
     """
@@ -115,20 +120,22 @@ def _rollouts(G, q, y_test, u_test, starts, samples, weights, buf, err):
         row = (samples - 1 - step) * ny
         r = 0
         while r < nr:
-            if nr - r >= 4:
+            if nr - r >= 5:
                 p0 = r * stride + row
-                p1, p2, p3 = p0 + stride, p0 + 2 * stride, p0 + 3 * stride
+                p1, p2, p3, p4 = p0 + stride, p0 + 2 * stride, p0 + 3 * stride, p0 + 4 * stride
                 o = 0
                 while o < ny:  # not range(0, ny, 2): its trip count costs an integer division per pass
                     o2 = min(o + 1, ny - 1)
-                    a0, b0, a1, b1, a2, b2, a3, b3 = _dot_quads(gy[o], gy[o2], buf[p0:p0 + width], buf[p1:p1 + width],
-                                                                buf[p2:p2 + width], buf[p3:p3 + width], width)
+                    a0, b0, a1, b1, a2, b2, a3, b3, a4, b4 = _dot_fives(
+                        gy[o], gy[o2], buf[p0:p0 + width], buf[p1:p1 + width], buf[p2:p2 + width],
+                        buf[p3:p3 + width], buf[p4:p4 + width], width)
                     _advance(G, o, o2, a0, b0, starts[r] + step, p0 - ny, buf, y_test, u_test, err)
                     _advance(G, o, o2, a1, b1, starts[r + 1] + step, p1 - ny, buf, y_test, u_test, err)
                     _advance(G, o, o2, a2, b2, starts[r + 2] + step, p2 - ny, buf, y_test, u_test, err)
                     _advance(G, o, o2, a3, b3, starts[r + 3] + step, p3 - ny, buf, y_test, u_test, err)
+                    _advance(G, o, o2, a4, b4, starts[r + 4] + step, p4 - ny, buf, y_test, u_test, err)
                     o += 2
-                r += 4
+                r += 5
             else:
                 r2 = min(r + 1, nr - 1)
                 p0, p1 = r * stride + row, r2 * stride + row
