@@ -229,17 +229,19 @@ def _quadratic_horner(poly, mags, n, z, w):
     z2, z1, zd2, zd1 = 0.0, poly[0], 0.0, poly[0]  # B_(k-2), B_(k-1) and the same on the B's, for z
     w2, w1, wd2, wd1 = 0.0, poly[0], 0.0, poly[0]  # ... for w
     zbound = wbound = abs(poly[0])
+    # each recurrence adds its older term first, so that only one multiply-add per step waits for
+    # the previous step (half the latency of the textbook order)
     for k in range(1, n - 1):
-        z2, z1 = z1, poly[k] + az * z1 + bz * z2
-        w2, w1 = w1, poly[k] + aw * w1 + bw * w2
-        zd2, zd1 = zd1, z1 + az * zd1 + bz * zd2
-        wd2, wd1 = wd1, w1 + aw * wd1 + bw * wd2
+        z2, z1 = z1, (poly[k] + bz * z2) + az * z1
+        w2, w1 = w1, (poly[k] + bw * w2) + aw * w1
+        zd2, zd1 = zd1, (z1 + bz * zd2) + az * zd1
+        wd2, wd1 = wd1, (w1 + bw * wd2) + aw * wd1
         zbound = zbound * sz + mags[k]
         wbound = wbound * sw + mags[k]
-    z2, z1 = z1, poly[n - 1] + az * z1 + bz * z2
-    w2, w1 = w1, poly[n - 1] + aw * w1 + bw * w2
-    z0 = poly[n] + az * z1 + bz * z2
-    w0 = poly[n] + aw * w1 + bw * w2
+    z2, z1 = z1, (poly[n - 1] + bz * z2) + az * z1
+    w2, w1 = w1, (poly[n - 1] + bw * w2) + aw * w1
+    z0 = (poly[n] + bz * z2) + az * z1
+    w0 = (poly[n] + bw * w2) + aw * w1
     zbound = (zbound * sz + mags[n - 1]) * sz + mags[n]
     wbound = (wbound * sw + mags[n - 1]) * sw + mags[n]
     zs, ws = complex(-z.real, z.imag), complex(-w.real, w.imag)  # z - a
