@@ -76,6 +76,31 @@ def test_kernel_spectral_radius_equals_lapacks(ny):
             assert radius == pytest.approx(spectral_radius(G, q, ny, 1), rel=1e-9)
 
 
+@pytest.mark.parametrize("ny", [1, 2, 3])
+@pytest.mark.parametrize("rollouts", [1, 3, 7, 10, 12])
+def test_kernel_rollouts_equal_a_plain_loop(ny, rollouts):
+    """The kernel's lockstep passes (five, then two rollouts; outputs in pairs) against a plain
+    per-rollout, per-step simulation of y_{k+1} = G [u_k, y_k, ..., y_{k-q+1}] and its weighted MAE."""
+    from payloadctl.models import search_kernels as kernels
+
+    rng = np.random.default_rng(ny * 100 + rollouts)
+    q, nu, samples = 4, 2, 60
+    G = 0.15 * rng.standard_normal((ny, nu + ny * q))
+    y, u = rng.standard_normal((200, ny)), rng.standard_normal((200, nu))
+    starts = np.sort(rng.choice(np.arange(q, 200 - samples), rollouts, replace=False)).astype(np.int64)
+    weights = rng.uniform(0.5, 2.0, ny)
+    err = np.empty(ny)
+    kernels._rollouts(G, q, y, u, starts, samples, weights, np.empty(rollouts * (samples + q) * ny), err)
+    total = np.zeros(ny)
+    for s in starts:
+        window = [y[s - j] for j in range(q)]  # newest first
+        for k in range(s, s + samples - 1):
+            nxt = G @ np.concatenate([u[k], *window])
+            total += np.abs(nxt - y[k + 1])
+            window = [nxt] + window[:-1]
+    np.testing.assert_allclose(err, total * weights / (rollouts * samples), rtol=1e-12)
+
+
 def test_a_diverging_rollout_scores_infinite_not_a_finite_number():
     """Kernel scores of a model whose rollouts overflow stay non-finite (no fast-math assumptions
     about inf and NaN), so that selection skips them."""
