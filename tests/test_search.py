@@ -73,7 +73,7 @@ def test_kernel_spectral_radius_equals_lapacks(ny):
             G = rng.standard_normal((ny, 1 + n)) * scale / np.sqrt(n)
             radius, warm = kernels._radius(G, q, 1, warm, np.empty(n + 1), roots)
             assert warm == (ny <= 2)
-            assert radius == pytest.approx(spectral_radius(G, q, ny, 1), rel=1e-9)
+            assert radius == pytest.approx(spectral_radius(G, q, 1), rel=1e-9)
 
 
 @pytest.mark.parametrize("ny", [1, 2, 3])

@@ -25,6 +25,7 @@ from . import protocol as P
 from . import search_kernels as kernels
 from .identified import output_factors, table_arrays
 from .metrics import output_range
+from .rollout import shift_state_space
 
 METHODS = ("dmdc", "havok")
 
@@ -536,12 +537,9 @@ def combination_matrix(method: str, factors: dict, q: int, p: int, ny: int, nu: 
     return (U[nu:nu + ny, :p] * s[:p]) @ L @ (U[:, :p] / s[:p]).T
 
 
-def spectral_radius(G: np.ndarray, q: int, ny: int, nu: int) -> float:
+def spectral_radius(G: np.ndarray, q: int, nu: int) -> float:
     """Largest eigenvalue magnitude of the delay-embedded state matrix whose output rows G gives."""
-    n = ny * q
-    A = np.zeros((n, n))
-    A[:ny] = G[:, nu:]
-    A[ny:, : n - ny] = np.eye(n - ny)
+    A, _ = shift_state_space(G[:, nu:], G[:, :nu], q)
     return float(np.max(np.abs(np.linalg.eigvals(A))))
 
 
@@ -563,7 +561,7 @@ def lazy_radius(result: SearchResult, flights) -> callable:
                 factor = dmdc_factors if spec.method == "dmdc" else havok_factors
                 cache[(k, n_train)] = factor(window.y_train, window.u_train, sorted(set(spec.delays)), largest)
             G = combination_matrix(spec.method, cache[(k, n_train)], q, p, ny, nu, spec.stabilise)
-            return spectral_radius(G, q, ny, nu)
+            return spectral_radius(G, q, nu)
 
     def evaluate(row: int) -> None:
         key = (cols["train_samples"][row], cols["delays"][row], cols["rank"][row])
