@@ -98,6 +98,8 @@ class Runner:
             y = np.array([measurement[name] for name in self.outputs], dtype=float)
         else:
             y = np.asarray(measurement, dtype=float)
+        if not np.all(np.isfinite(y)):
+            raise DataError(f"non-finite measurement {dict(zip(self.outputs, y.tolist()))}", self.path)
         y = y * self.scale
         if self.state is None:
             self.state = self.output_to_state @ y

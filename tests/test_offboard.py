@@ -25,7 +25,8 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
-def fake_px4(port: int, received: list, measure_for_s: float, run_for_s: float) -> None:
+def fake_px4(port: int, received: list, measure_for_s: float, run_for_s: float, vz: float = 0.02,
+             swing: float = 0.05) -> None:
     """PX4 stand-in: heartbeat, LOCAL_POSITION_NED and NAMED_VALUE_FLOAT swing_n at 50 Hz until
     `measure_for_s`, recording every message it receives until `run_for_s`."""
     link = mavutil.mavlink_connection(f"udpout:127.0.0.1:{port}", source_system=1, source_component=1)
@@ -34,15 +35,15 @@ def fake_px4(port: int, received: list, measure_for_s: float, run_for_s: float) 
         if now < measure_for_s:
             ms = int(now * 1e3)
             link.mav.heartbeat_send(2, 12, 0, 0, 4)
-            link.mav.local_position_ned_send(ms, 0.0, 0.0, -10.0, 0.5, 0.0, 0.02)
-            link.mav.named_value_float_send(ms, b"swing_n", 0.05)
+            link.mav.local_position_ned_send(ms, 0.0, 0.0, -10.0, 0.5, 0.0, vz)
+            link.mav.named_value_float_send(ms, b"swing_n", swing)
         while (msg := link.recv_match(blocking=False)) is not None:
             received.append((time.monotonic() - t0, msg))
         time.sleep(0.02)
     link.close()
 
 
-def fly(measure_for_s: float, duration_s: float, slow_tick_s: float = 0.0, late_after_s: float = 0.5):
+def fly(measure_for_s: float, duration_s: float, slow_tick_s: float = 0.0, late_after_s: float = 0.5, **px4):
     """The front end against the fake PX4; the deadline slack is generous (0.5 s) so that a
     loaded test machine does not trip it, except where a test slows the ticks on purpose."""
     runner = Runner(controller_document()[0])
@@ -50,7 +51,7 @@ def fly(measure_for_s: float, duration_s: float, slow_tick_s: float = 0.0, late_
         command = runner.command
         runner.command = lambda signals: (time.sleep(slow_tick_s), command(signals))[1]
     port, received = free_port(), []
-    px4 = threading.Thread(target=fake_px4, args=(port, received, measure_for_s, duration_s + 0.8))
+    px4 = threading.Thread(target=fake_px4, args=(port, received, measure_for_s, duration_s + 0.8), kwargs=px4)
     px4.start()
     result = OffboardLink(runner, f"udpin:127.0.0.1:{port}", reference=(1.0, 0.0), duration_s=duration_s,
                           prestream_s=0.5, stale_after_s=0.1, connect_timeout_s=5.0, late_after_s=late_after_s).run()
@@ -95,3 +96,22 @@ def test_missed_deadline_stops_the_stream():
     _, result, setpoints, _ = fly(measure_for_s=3.0, duration_s=2.0, slow_tick_s=0.06, late_after_s=0.05)
     assert result["stopped"].startswith("missed deadline (tick took")
     assert result["setpoints_sent"] == 0 and not setpoints  # the first slow tick sends nothing
+
+
+@pytest.mark.parametrize("field", ["vz", "swing"])
+@pytest.mark.parametrize("value", [float("nan"), float("inf")])
+def test_non_finite_measurement_stops_before_any_setpoint(field, value):
+    """Hardening 1: a NaN or inf velocity (vertical too) or swing never reaches a setpoint."""
+    _, result, setpoints, _ = fly(measure_for_s=3.0, duration_s=1.0, **{field: value})
+    assert result["stopped"].startswith("non-finite measurement")
+    assert result["setpoints_sent"] == 0 and not setpoints
+
+
+def test_setpoint_is_checked_finite_field_by_field():
+    """Every field of the setpoint (the vertical one too) is checked before it is sent."""
+    runner = Runner(controller_document()[0])
+    link = OffboardLink(runner, "udpin:127.0.0.1:1")
+    good = link.setpoint({"vn": 0.5, "swing_n": 0.05, "vd": 0.1, "vn_sp": 1.0, "ve_sp": 0.0})
+    assert len(good) == 3 and good[2] == pytest.approx(-0.1)
+    runner.command = lambda signals: {"an_sp": float("nan")}
+    assert link.setpoint({"vn": 0.5, "swing_n": 0.05, "vd": 0.1, "vn_sp": 1.0, "ve_sp": 0.0}).startswith("non-finite setpoint")

@@ -9,12 +9,14 @@ acceleration afx, afy, afz is the setpoint; afz holds zero vertical speed, afz =
 Safety: setpoints stream for `prestream_s` before offboard mode is requested (PX4 refuses
 offboard without a live stream); if a measurement is older than `stale_after_s`, a tick
 starts later than one period after it was due, a tick takes longer than a period (the
-`late_after_s` slack, one period by default), or the QP fails, the front end stops commanding for good and returns, so PX4's offboard-loss failsafe
+`late_after_s` slack, one period by default), a measurement is not finite (NaN, inf), or the QP
+fails, the front end stops commanding for good and returns, so PX4's offboard-loss failsafe
 (COM_OF_LOSS_T, COM_OBL_RC_ACT) takes over. It never sends a "last good" setpoint again.
 """
 
 from __future__ import annotations
 
+import math
 import time
 
 from ..errors import DataError
@@ -79,6 +81,21 @@ class OffboardLink:
             out[name] = self.values[name][0] if name in self.values else self.reference[name]
         return out
 
+    def setpoint(self, signals: dict) -> tuple[float, float, float] | str:
+        """(afx, afy, afz) [m/s^2] for one tick, or the reason to stop commanding: a non-finite
+        measurement or reference, a failed solve, or a non-finite setpoint is never sent."""
+        bad = [name for name, value in signals.items() if not math.isfinite(value)]
+        if bad:
+            return f"non-finite measurement {', '.join(f'{n} = {signals[n]}' for n in sorted(bad))}"
+        try:
+            command = self.runner.command(signals)
+        except DataError as exc:
+            return exc.message
+        values = (command.get("an_sp", 0.0), command.get("ae_sp", 0.0), -K_VD * signals["vd"])
+        if not all(math.isfinite(v) for v in values):
+            return f"non-finite setpoint {values}"
+        return values
+
     def run(self) -> dict:
         from pymavlink import mavutil
 
@@ -107,8 +124,11 @@ class OffboardLink:
                 last_beat = now
             self._drain(link)
             time.sleep(0.002)
-        self.runner.command(self._signals(time.monotonic()))  # warm-up solve (cold start), not sent
+        warm = self.setpoint(self._signals(time.monotonic()))  # warm-up solve (cold start), not sent
         self.runner.reset()
+        if isinstance(warm, str):
+            return {"setpoints_sent": 0, "offboard_requested": False, "stopped": warm,
+                    "worst_tick_ms": 0.0, "seconds": 0.0}
         first = due = time.monotonic()
         requested, stop = False, None
         while True:
@@ -128,10 +148,9 @@ class OffboardLink:
                 stop = f"stale measurement (older than {1e3 * self.stale_after_s:.0f} ms)"
                 break
             tick_start = time.perf_counter()
-            try:
-                command = self.runner.command(signals)
-            except DataError as exc:
-                stop = exc.message
+            command = self.setpoint(signals)
+            if isinstance(command, str):
+                stop = command
                 break
             elapsed = time.perf_counter() - tick_start
             self.worst_tick_s = max(self.worst_tick_s, elapsed)
@@ -141,7 +160,7 @@ class OffboardLink:
             boot_ms = int(1e3 * (now - start)) & 0xFFFFFFFF
             link.mav.set_position_target_local_ned_send(
                 boot_ms, self.target[0], self.target[1], FRAME, TYPE_MASK, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0,
-                command.get("an_sp", 0.0), command.get("ae_sp", 0.0), -K_VD * signals["vd"], 0.0, 0.0)
+                *command, 0.0, 0.0)
             self.sent += 1
             if now - last_beat >= 1.0:
                 self._heartbeat(link, mav)
