@@ -26,3 +26,14 @@ class UsageError(PayloadctlError):
     """The command line asks for something impossible (exit code 2)."""
 
     exit_code = 2
+
+
+class Interrupted(BaseException):
+    """A signal (SIGINT, SIGTERM, SIGHUP) ended the command; a BaseException so that no
+    `except Exception` swallows it. The CLI exits 128 + the signal number."""
+
+    def __init__(self, signum: int):
+        import signal
+
+        super().__init__(signal.Signals(signum).name)
+        self.signum = signum

@@ -10,7 +10,9 @@ from __future__ import annotations
 
 import importlib
 import os
+import signal
 import sys
+import threading
 
 import typer
 
@@ -41,18 +43,47 @@ def _register(argv: list[str]) -> None:
         importlib.import_module(f"{__name__}.{module}")
 
 
+def _interrupt(signum, frame) -> None:
+    """Signal handler: stop worker processes at once, then unwind (outputs rolled back)."""
+    from ..errors import Interrupted
+
+    for sig in INTERRUPTS:  # a second signal while unwinding waits
+        signal.signal(sig, signal.SIG_IGN)
+    if "multiprocessing" in sys.modules:
+        import multiprocessing
+
+        for child in multiprocessing.active_children():
+            child.terminate()
+    raise Interrupted(signum)
+
+
+#: signals that end a command cleanly: no output, no temporary file, exit 128 + signal number
+INTERRUPTS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
+
+
 def main(argv: list[str] | None = None) -> None:
-    """Console-script entry point: run the app and map errors to exit codes."""
-    from ..errors import PayloadctlError
+    """Console-script entry point: run the app in one output transaction and map errors to exit codes."""
+    from ..errors import Interrupted, PayloadctlError
+    from ..store.atomic import transaction
     from .common import err_console
 
     argv = sys.argv[1:] if argv is None else argv
     debug = "--debug" in argv or bool(os.environ.get("PAYLOADCTL_DEBUG"))
+    if threading.current_thread() is threading.main_thread():
+        for sig in INTERRUPTS:
+            if signal.getsignal(sig) is not signal.SIG_IGN:  # nohup and background jobs keep ignoring
+                signal.signal(sig, _interrupt)
     _register(argv)
     try:
-        app(args=argv, prog_name="payloadctl", standalone_mode=False)
+        with transaction():
+            code = app(args=argv, prog_name="payloadctl", standalone_mode=False)
+            if isinstance(code, int) and code:  # typer returns a typer.Exit's code here
+                raise typer.Exit(code)
     except typer.Exit as exc:
         sys.exit(exc.exit_code)
+    except Interrupted as exc:
+        err_console.print(f"payloadctl: interrupted by {exc} (no output written)", markup=False, highlight=False)
+        sys.exit(128 + exc.signum)
     except typer.Abort:
         err_console.print("payloadctl: aborted")
         sys.exit(130)
@@ -62,6 +93,7 @@ def main(argv: list[str] | None = None) -> None:
         err_console.print(f"payloadctl: error: {exc}", markup=False, highlight=False, soft_wrap=True)
         sys.exit(exc.exit_code)
     except KeyboardInterrupt:
+        err_console.print("payloadctl: interrupted (no output written)", markup=False, highlight=False)
         sys.exit(130)
     except Exception as exc:
         if hasattr(exc, "show") and hasattr(exc, "exit_code"):  # the CLI parser's own usage errors

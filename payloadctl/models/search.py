@@ -589,6 +589,9 @@ def _unit_task(spec: SearchSpec, unit: Unit, threads: int) -> Scores:
 
 
 def _worker_init(method: str) -> None:
+    import signal
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C reaches the whole group: the parent ends the workers
     warm_up(method)
 
 

@@ -6,32 +6,130 @@ import contextlib
 import hashlib
 import json
 import os
+import shutil
+import signal
 import tempfile
+import threading
 from pathlib import Path
 
 from ..errors import DataError, UsageError
 
 
+#: signals whose handlers must not run half-way through a commit or a rollback
+_DEFERRED = {signal.SIGINT, signal.SIGTERM, signal.SIGHUP}
+
+#: (path, backup or None) of every output renamed into place in the open transaction, if any
+_journal: list[tuple[Path, Path | None]] | None = None
+
+
+@contextlib.contextmanager
+def _signals_deferred():
+    """Hold SIGINT, SIGTERM and SIGHUP until the block is done (they are delivered after it)."""
+    blocked = threading.current_thread() is threading.main_thread()
+    if blocked:
+        old = signal.pthread_sigmask(signal.SIG_BLOCK, _DEFERRED)
+    try:
+        yield
+    finally:
+        if blocked:
+            signal.pthread_sigmask(signal.SIG_SETMASK, old)
+
+
+def _remove(path: Path) -> None:
+    if path.is_dir() and not path.is_symlink():
+        shutil.rmtree(path, ignore_errors=True)
+    else:
+        with contextlib.suppress(FileNotFoundError):
+            path.unlink()
+
+
+@contextlib.contextmanager
+def transaction():
+    """Outputs written inside the block stand or fall together: on any exception (an error, an
+    interrupt) every output renamed into place is removed again and what it replaced restored,
+    so a failed or interrupted command leaves the files as they were. The CLI runs each command
+    in one."""
+    global _journal
+    outer, _journal = _journal, []
+    journal = _journal
+    try:
+        yield
+    except BaseException:
+        with _signals_deferred():
+            for path, backup in reversed(journal):
+                if backup is None:
+                    _remove(path)
+                else:
+                    if path.is_dir() and not path.is_symlink():
+                        _remove(path)
+                    os.replace(backup, path)
+        raise
+    else:
+        with _signals_deferred():
+            for _, backup in journal:
+                if backup is not None:
+                    _remove(backup)
+    finally:
+        _journal = outer
+
+
+def _temporary(path: Path, folder: bool = False) -> Path:
+    """A fresh temporary file (or folder) beside `path`, named .NAME.XXXX.tmp."""
+    parent = path.parent
+    if folder:
+        return Path(tempfile.mkdtemp(prefix=f".{path.name}.", suffix=".tmp", dir=parent))
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=parent)
+    os.close(fd)
+    return Path(tmp)
+
+
+def commit(tmp: Path, path: Path) -> None:
+    """Rename `tmp` onto `path`; inside a transaction, keep what `path` held until it ends."""
+    with _signals_deferred():
+        if _journal is not None:
+            backup = None
+            if path.is_dir() and not path.is_symlink():
+                backup = _temporary(path, folder=True)
+                os.replace(path, backup)
+            elif path.exists():
+                backup = _temporary(path)
+                os.unlink(backup)
+                try:
+                    os.link(path, backup)
+                except OSError:  # no hard links here: copy
+                    shutil.copy2(path, backup)
+            _journal.append((path, backup))
+        os.replace(tmp, path)
+
+
+def output_target(path) -> Path:
+    """The file an output path names: through a symbolic link to its target (the link stays)."""
+    path = Path(path)
+    return Path(os.path.realpath(path)) if path.is_symlink() else path
+
+
 @contextlib.contextmanager
 def atomic_path(path: str | os.PathLike):
-    """Yield a temporary path beside `path`; on success rename it onto `path`, else remove it."""
-    path = Path(path)
+    """Yield a temporary path beside `path`; on success rename it onto `path`, else remove it.
+    A symbolic link is written through (its target replaced, the link kept)."""
+    path = output_target(path)
     if path.is_dir():
         raise UsageError("output path is a folder", str(path))
     folder = path.parent if str(path.parent) else Path(".")
     if not folder.is_dir():
         raise UsageError(f"output folder {folder} does not exist", str(path))
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=folder)
-    os.close(fd)
-    umask = os.umask(0)
-    os.umask(umask)
-    os.chmod(tmp, 0o666 & ~umask)  # mkstemp makes 0600; outputs get the usual permissions
+    tmp = None
     try:
-        yield Path(tmp)
-        os.replace(tmp, path)
+        with _signals_deferred():  # an interrupt cannot strand the file between creation and the handler
+            tmp = _temporary(path)
+        umask = os.umask(0)
+        os.umask(umask)
+        os.chmod(tmp, 0o666 & ~umask)  # mkstemp makes 0600; outputs get the usual permissions
+        yield tmp
+        commit(tmp, path)
     except BaseException:
-        with contextlib.suppress(FileNotFoundError):
-            os.unlink(tmp)
+        if tmp is not None:
+            _remove(tmp)
         raise
 
 
