@@ -90,3 +90,47 @@ def test_6_sigterm_on_search_with_workers_ends_the_workers(tmp_path):
     assert proc.returncode == 143
     assert wait_for(lambda: not any(Path(f"/proc/{k}").exists() for k in kids), timeout=10)
     assert os.listdir(tmp_path) == []
+
+
+@pytest.fixture(scope="module")
+def work(tmp_path_factory):
+    """A folder with a log, a profile, a table and a model (copies: the tests try to overwrite them)."""
+    import shutil
+
+    folder = tmp_path_factory.mktemp("inputs")
+    shutil.copy(FIXTURES / "single-l1.0-mp0.2.ulg", folder / "raw.ulg")
+    shutil.copy(ROOT / "examples" / "honeybee.toml", folder / "prof.toml")
+    shutil.copy(FIXTURES / "single-l1.0-mp0.2.parquet", folder / "t.parquet")
+    run_cli("fit-dmdc", "t.parquet", "-o", "m.json", "-q", "3", "-p", "4", "--test-seconds", "20", cwd=folder)
+    os.symlink("raw.ulg", folder / "link.ulg")
+    os.link(folder / "raw.ulg", folder / "hard.ulg")
+    return folder
+
+
+SAME_PATH_CASES = {
+    "ingest -o log": ["ingest", "raw.ulg", "-o", "raw.ulg"],
+    "ingest -o symlink to log": ["ingest", "raw.ulg", "-o", "link.ulg"],
+    "ingest -o hard link to log": ["ingest", "raw.ulg", "-o", "hard.ulg"],
+    "ingest -o profile": ["ingest", "raw.ulg", "-p", "prof.toml", "-o", "prof.toml"],
+    "smooth -o table": ["smooth", "t.parquet", "-o", "t.parquet"],
+    "fit -o table": ["fit-dmdc", "t.parquet", "-o", "./t.parquet", "-q", "2", "-p", "2"],
+    "search --model X -o X": ["search", "t.parquet", "-o", "s.parquet", "--model", "s.parquet", "--method", "dmdc"],
+    "search -o table": ["search", "t.parquet", "-o", "t.parquet", "--method", "dmdc"],
+    "predict -o X --plot X": ["predict", "m.json", "t.parquet", "-o", "x.parquet", "--plot", "x.parquet"],
+    "predict -o model": ["predict", "m.json", "t.parquet", "-o", "m.json"],
+    "export-mpc -o model": ["export-mpc", "m.json", "-o", "m.json"],
+    "export-mpc --codegen model": ["export-mpc", "m.json", "-o", "c.json", "--codegen", "m.json"],
+    "estimate-mass -o profile": ["estimate-mass", "t.parquet", "--profile", "prof.toml", "-o", "prof.toml"],
+    "estimate-length --plot table": ["estimate-length", "t.parquet", "--profile", "prof.toml", "--plot", "t.parquet"],
+}
+
+
+@pytest.mark.parametrize("args", SAME_PATH_CASES.values(), ids=SAME_PATH_CASES.keys())
+def test_3_an_output_naming_an_input_is_refused_before_any_work(work, args):
+    """Case 3: an output that resolves to an input (or to another output) is a usage error (exit 2),
+    and the input is left byte-identical."""
+    before = {p.name: p.read_bytes() for p in work.iterdir() if p.is_file()}
+    r = run_cli(*args, check=2, cwd=work)
+    assert "refusing to overwrite" in r.stderr or "name the same file" in r.stderr or "names a file" in r.stderr
+    assert len(r.stderr.strip().splitlines()) == 1
+    assert {p.name: p.read_bytes() for p in work.iterdir() if p.is_file()} == before

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 from pathlib import Path
 
 import typer
@@ -66,3 +67,39 @@ def input_path(path: Path) -> Path:
     if not path.exists():
         raise DataError("file not found", str(path))
     return path
+
+
+def same_file(a: Path, b: Path) -> bool:
+    """Whether two paths name one file: the same inode where both exist (hard and symbolic links
+    included), the same resolved path otherwise."""
+    try:
+        return os.path.samefile(a, b)
+    except OSError:
+        return os.path.realpath(a) == os.path.realpath(b)
+
+
+def check_paths(inputs=(), outputs: dict | None = None, folders: dict | None = None) -> None:
+    """Before any work: refuse (UsageError, exit 2) an output that is one of the command's inputs
+    or another of its outputs, a file output that is a folder or lies in a missing folder, and a
+    folder output that is a file. `inputs`: paths (None skipped); `outputs`/`folders`: {option: path}."""
+    from ..errors import UsageError
+
+    ins = [Path(p) for p in inputs if p is not None]
+    outs = [(opt, Path(p), False) for opt, p in (outputs or {}).items() if p is not None]
+    outs += [(opt, Path(p), True) for opt, p in (folders or {}).items() if p is not None]
+    for i, (option, path, is_folder) in enumerate(outs):
+        for source in ins:
+            if same_file(path, source):
+                raise UsageError(f"{option} names an input of this command ({source}): refusing to overwrite it", str(path))
+        for other_option, other, _ in outs[:i]:
+            if same_file(path, other):
+                raise UsageError(f"{option} and {other_option} name the same file", str(path))
+        if is_folder:
+            if path.exists() and not path.is_dir():
+                raise UsageError(f"{option} names a file, not a folder", str(path))
+            continue
+        if path.is_dir():
+            raise UsageError(f"{option} names a folder", str(path))
+        folder = Path(os.path.realpath(path)).parent
+        if not folder.is_dir():
+            raise UsageError(f"{option}: output folder {path.parent} does not exist", str(path))

@@ -8,7 +8,7 @@ import typer
 
 from ..errors import DataError, UsageError
 from .app import app
-from .common import JSON_OPTION, emit, input_path, output_option, parse_list, warn
+from .common import JSON_OPTION, check_paths, emit, input_path, output_option, parse_list, warn
 
 TABLE_ARG = typer.Argument(..., help="Smoothed flight table (.parquet) from `payloadctl smooth`.")
 DELAYS = typer.Option(..., "--delays", "-q", min=1, help="Delay coordinates q (samples, the current one included).")
@@ -39,6 +39,7 @@ def fit_command(method: str, table: Path, output: Path, delays: int, rank: int, 
     from ..store.flight import read_flight
     from ..store.model import write_model
 
+    check_paths([table], {"-o": output})
     outs, ins = plant(axes, outputs, inputs)
     flight = read_flight(input_path(table))
     try:

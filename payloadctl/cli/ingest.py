@@ -8,7 +8,7 @@ import typer
 
 from ..errors import UsageError
 from .app import app
-from .common import JSON_OPTION, emit, info, output_option, parse_list, warn
+from .common import JSON_OPTION, check_paths, emit, info, output_option, parse_list, warn
 
 FORMAT_HELP = "Log format: ulog, tlog, dataflash, mcap, ulog-csv (ulog2csv folder or file), csv (mapped by the profile's [csv]), thesis-csv. Default: detected from content."
 
@@ -35,6 +35,7 @@ def ingest(
     from .common import input_path
 
     input_path(log)
+    check_paths([log, profile], {"-o": output})
     prof = read_profile(profile) if profile is not None else None
     if inspect:
         report = inspect_log(log, prof, fmt)

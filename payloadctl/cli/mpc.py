@@ -10,7 +10,7 @@ import typer
 
 from ..errors import DataError, UsageError
 from .app import app
-from .common import JSON_OPTION, emit, info, input_path, output_option, warn
+from .common import JSON_OPTION, check_paths, emit, info, input_path, output_option, warn
 
 WEIGHT_KEYS = ("velocity", "swing", "swing_rate", "input", "input_rate", "slack_quadratic", "slack_linear")
 
@@ -114,6 +114,7 @@ def export_mpc(
     from ..runner import Runner
     from ..store.controller import write_controller
 
+    check_paths([model, mass_estimate, length_estimate], {"-o": output}, {"--codegen": codegen})
     if whitebox == (model is not None):
         raise UsageError("give a MODEL file or --whitebox (with --mass-estimate and --length-estimate), not both")
     if not (0 < accel_limit <= 15 and 0 < rate_limit <= 500):

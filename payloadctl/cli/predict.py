@@ -8,7 +8,7 @@ import typer
 
 from ..errors import DataError, UsageError
 from .app import app
-from .common import JSON_OPTION, emit, input_path, parse_list
+from .common import JSON_OPTION, check_paths, emit, input_path, parse_list
 
 
 def _floats(text: str | None, option: str) -> list[float] | None:
@@ -61,6 +61,7 @@ def predict(
     from ..store.flight import read_flight
     from ..store.model import read_model, write_prediction
 
+    check_paths([*paths, mass_estimate, length_estimate], {"-o": output, "--plot": plot})
     starts = _floats(start_seconds, "--start-seconds")
     if whitebox:
         if len(paths) != 1:

@@ -10,7 +10,7 @@ import typer
 
 from ..errors import DataError, UsageError
 from .app import app
-from .common import JSON_OPTION, emit, err_console, info, input_path, output_option, parse_list, progress
+from .common import JSON_OPTION, check_paths, emit, err_console, info, input_path, output_option, parse_list, progress
 
 
 def parse_range(text: str, option: str, allow_q: bool = False) -> tuple[list[int] | None, int | None, bool]:
@@ -78,6 +78,7 @@ def search_command(
     from ..store.search import write_search
     from .fit import plant
 
+    check_paths(tables, {"-o": output, "--model": model, "--plot": plot})
     if method not in METHODS:
         raise UsageError(f"--method must be one of {', '.join(METHODS)}, got {method!r}")
     if select not in ("best", "elbow"):

@@ -9,7 +9,7 @@ import typer
 
 from ..errors import UsageError
 from .app import app
-from .common import JSON_OPTION, emit, output_option
+from .common import JSON_OPTION, check_paths, emit, output_option
 
 DEFAULT_PROFILE = Path(__file__).resolve().parents[2] / "examples" / "honeybee.toml"
 FORMATS = {".ulg": "ulog", ".tlog": "tlog", ".mcap": "mcap", ".parquet": "parquet"}
@@ -106,6 +106,8 @@ def simulate_command(
     the file (a .truth.json sidecar beside a .tlog).
     """
     fmt = output_format(output)
+    check_paths([profile_path, schedule_file, controller_file],
+                {"-o": output, **({"the truth sidecar": output.with_name(output.name + ".truth.json")} if fmt == "tlog" else {})})
     if log_rate is not None and not log_rate > 0:
         raise UsageError(f"--log-rate must be positive, got {log_rate}")
     from ..sim import SimParams, random_step_schedule, simulate

@@ -9,7 +9,7 @@ import typer
 from ..errors import DataError, UsageError
 from ..smoothing import INPUT_COLUMNS, METHODS, STATE_COLUMNS, smooth_flight
 from .app import app
-from .common import JSON_OPTION, emit, input_path, output_option
+from .common import JSON_OPTION, check_paths, emit, input_path, output_option
 
 _METHODS = "|".join(METHODS)
 
@@ -28,6 +28,7 @@ def smooth_command(
     input (gaussian, sigma = window/5) as MATLAB's smoothdata does (thesis sec. 4.6.6).
 
     Other columns pass through unchanged; method and window go into the table's history."""
+    check_paths([table], {"-o": output})
     for name, method, window in (("state", state_method, state_window), ("input", input_method, input_window)):
         if method not in METHODS:
             raise UsageError(f"--{name}-method must be one of {', '.join(METHODS)}, got {method!r}")

@@ -14,7 +14,7 @@ from ..store.profile import read_profile, write_profile
 from ..whitebox import length as wl
 from ..whitebox import mass as wm
 from .app import app
-from .common import JSON_OPTION, emit, input_path, warn
+from .common import JSON_OPTION, check_paths, emit, input_path, warn
 
 PROFILE_OPTION = typer.Option(..., "--profile", help="Vehicle profile (.toml): vehicle mass [kg], thrust model, rigging offset [m].")
 PLOT_OPTION = typer.Option(None, "--plot", help="Write a PNG plot here.", dir_okay=False)
@@ -51,6 +51,7 @@ def estimate_mass(
 
     Thrust curve T = (1-f) u + f u^2: f from --thr-mdl-fac, else (profile [thrust] model = "px4")
     the profile's thr_mdl_fac, else the log's THR_MDL_FAC parameter; model "linear": f = 0."""
+    check_paths([table, profile, reference], {"-o": output, "--plot": plot})
     if calibrate_known_mass is not None and (output is None or calibrate_known_mass <= 0):
         raise UsageError("--calibrate-known-mass needs a positive mass [kg] and -o CALIBRATED.toml")
     prof = read_profile(input_path(profile))
@@ -143,6 +144,7 @@ def estimate_length(
 ) -> None:
     """Cable length [m] from the payload swing: FFT of the free swing (thesis) or an equation-error
     regression l th'' + c th' + g sin th = -a cos th over the whole flight; minus the profile's rigging offset."""
+    check_paths([table, profile, mass_estimate], {"-o": output, "--plot": plot})
     if method not in ("fft", "regression"):
         raise UsageError(f"--method must be fft or regression, got {method!r}")
     if axis not in ("n", "e"):
