@@ -64,8 +64,10 @@ class Runner:
             self._self_test(float(document["solver"]["self_test_tolerance"]))
 
     @classmethod
-    def load(cls, path) -> "Runner":
-        return cls(read_controller(path), str(path))
+    def load(cls, path, trust_key=None) -> "Runner":
+        """The runner of a controller file; with `trust_key` (a public key file from `payloadctl
+        keygen`) only if the file is signed by that key (needs the `cryptography` package)."""
+        return cls(read_controller(path, trust_key), str(path))
 
     def reset(self) -> None:
         """Forget the measured history (the next tick initialises the state from its measurement)."""

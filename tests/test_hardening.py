@@ -134,3 +134,157 @@ def test_3_an_output_naming_an_input_is_refused_before_any_work(work, args):
     assert "refusing to overwrite" in r.stderr or "name the same file" in r.stderr or "names a file" in r.stderr
     assert len(r.stderr.strip().splitlines()) == 1
     assert {p.name: p.read_bytes() for p in work.iterdir() if p.is_file()} == before
+
+
+# --- case 4: controller files checked for meaning, and signed ---------------------------------
+
+def _controller_file(tmp_path, edit=None, name="c.json") -> Path:
+    """The test cart-pendulum controller, optionally edited, with its checksum recomputed."""
+    import copy
+
+    from mpc_helpers import controller_document
+    from payloadctl.store.atomic import dumps_json
+    from payloadctl.store.controller import seal
+
+    doc = copy.deepcopy(controller_document()[0])
+    if edit is not None:
+        edit(doc)
+    path = tmp_path / name
+    path.write_text(dumps_json(seal(doc)))
+    return path
+
+
+def _swap_labels(d):
+    a, b = d["signals"]["outputs"]
+    a["name"], b["name"] = b["name"], a["name"]
+
+
+def _swap_labels_and_roles(d):
+    _swap_labels(d)
+    d["roles"] = {"velocity_outputs": [1], "swing_outputs": [0]}
+    d["signals"]["references"][0]["output"] = "vn"
+
+
+def _negate(d, key):
+    d["model"][key] = (-__import__("numpy").asarray(d["model"][key])).tolist()
+
+
+TAMPERING = {
+    "reversed input effect": (lambda d: _negate(d, "B"), "wrong way"),
+    "swapped output labels": (_swap_labels, "drives output 'swing_n' as its velocity"),
+    "swapped output labels and roles": (_swap_labels_and_roles, "wrong way"),
+    "velocity scale -1": (lambda d: d["signals"]["outputs"][0].update(scale=-1.0), "output scales"),
+    "renamed input": (lambda d: d["signals"]["inputs"][0].update(name="accel_n"), "input names"),
+    "input renamed to the other axis": (lambda d: d["signals"]["inputs"][0].update(name="ae_sp"), "it must be ve"),
+    "renamed reference": (lambda d: d["signals"]["references"][0].update(name="ve_sp"), "reference 0 must be vn_sp"),
+    "self-test tolerance 1e9": (lambda d: d["solver"].update(self_test_tolerance=1e9), "self-test tolerance"),
+    "huge estimator gain": (lambda d: d["estimator"].update(
+        gain=(1e3 * __import__("numpy").asarray(d["estimator"]["gain"])).tolist()), "estimator gain"),
+    "solver max_iter 1e9": (lambda d: d["solver"]["settings"].update(max_iter=10**9), "max_iter"),
+    "unknown solver setting": (lambda d: d["solver"]["settings"].update(linsys_solver="evil"), "not one the runner accepts"),
+}
+
+
+@pytest.mark.parametrize("edit, message", TAMPERING.values(), ids=TAMPERING.keys())
+def test_4_edited_controller_with_recomputed_checksum_is_refused(tmp_path, edit, message):
+    """Case 4: each edit the issue lists passes the (recomputed) checksum and is refused on meaning."""
+    from payloadctl.errors import DataError
+    from payloadctl.runner import Runner
+    from payloadctl.store.controller import read_controller
+
+    path = _controller_file(tmp_path, edit)
+    with pytest.raises(DataError, match=message):
+        read_controller(path)
+    with pytest.raises(DataError, match=message):
+        Runner.load(path)
+
+
+def test_4_untouched_controller_still_loads(tmp_path):
+    from payloadctl.runner import Runner
+
+    assert Runner.load(_controller_file(tmp_path)).inputs == ["an_sp"]
+
+
+def test_4_run_controller_refuses_an_edited_file_before_connecting(tmp_path):
+    path = _controller_file(tmp_path, TAMPERING["renamed input"][0])
+    r = run_cli("run-controller", path, "--connect", "udpin:127.0.0.1:9", "--connect-timeout", "0.5", check=3)
+    assert "input names" in r.stderr and len(r.stderr.strip().splitlines()) == 1
+
+
+@pytest.fixture(scope="module")
+def keys(tmp_path_factory):
+    folder = tmp_path_factory.mktemp("keys")
+    run_cli("keygen", "-o", folder / "vehicle.key")
+    run_cli("keygen", "-o", folder / "other.key")
+    return folder
+
+
+def test_4_keygen_writes_a_private_key_0600_and_the_public_key_beside_it(keys):
+    assert (keys / "vehicle.key").stat().st_mode & 0o777 == 0o600
+    assert b"PRIVATE KEY" in (keys / "vehicle.key").read_bytes()
+    assert b"PUBLIC KEY" in (keys / "vehicle.pub").read_bytes()
+    before = (keys / "vehicle.key").read_bytes()
+    r = run_cli("keygen", "-o", keys / "vehicle.key", check=2)  # an existing key is never replaced
+    assert "refusing to replace a key" in r.stderr and (keys / "vehicle.key").read_bytes() == before
+
+
+def test_4_signed_controller_loads_under_its_trust_key_and_nothing_else_does(keys, tmp_path):
+    """Signature and trust: signed by the trusted key -> loads; unsigned, signed by another key,
+    or edited after signing (checksum recomputed) -> refused."""
+    import json
+
+    from payloadctl.errors import DataError
+    from payloadctl.runner import Runner
+    from payloadctl.store.atomic import dumps_json
+    from payloadctl.store.controller import read_controller, seal
+    from payloadctl.store.signing import sign
+
+    unsigned = _controller_file(tmp_path)
+    doc = read_controller(unsigned)
+    signed, other = tmp_path / "signed.json", tmp_path / "other.json"
+    signed.write_text(dumps_json(sign(doc, keys / "vehicle.key")))
+    other.write_text(dumps_json(sign(doc, keys / "other.key")))
+    trust = keys / "vehicle.pub"
+    assert Runner.load(signed, trust_key=trust).inputs == ["an_sp"]
+    assert Runner.load(unsigned).inputs == ["an_sp"]  # no trust key: checksum and meaning only
+    with pytest.raises(DataError, match="unsigned"):
+        Runner.load(unsigned, trust_key=trust)
+    with pytest.raises(DataError, match="not by the trusted key"):
+        Runner.load(other, trust_key=trust)
+    edited = json.loads(signed.read_text())
+    edited["bounds"]["rate_limit"] = 100.0  # a meaningful edit, checksum recomputed, signature kept
+    resealed = {**seal(edited), "signature": edited["signature"]}
+    (tmp_path / "edited.json").write_text(dumps_json(resealed))
+    with pytest.raises(DataError, match="does not verify"):
+        Runner.load(tmp_path / "edited.json", trust_key=trust)
+    # the private key never enters the file
+    private = (keys / "vehicle.key").read_text().split("-----")[2].strip()
+    assert private not in signed.read_text() and "PRIVATE" not in signed.read_text()
+
+
+def test_4_cli_signs_on_export_and_refuses_without_a_valid_signature(keys, work, tmp_path):
+    out = tmp_path / "c.json"
+    summary = run_cli("export-mpc", work / "m.json", "--stabilise", "-o", out, "--sign-key", keys / "vehicle.key",
+                      "--json").json()
+    assert summary["signed_by"] and summary["signed_by"] in out.read_text()
+    plain = tmp_path / "plain.json"
+    run_cli("export-mpc", work / "m.json", "--stabilise", "-o", plain)
+    for path, trust, message in ((plain, "vehicle.pub", "unsigned"), (out, "other.pub", "not by the trusted key")):
+        r = run_cli("simulate", "-o", tmp_path / "s.parquet", "--duration", "5", "--controller", path,
+                    "--trust-key", keys / trust, check=3)
+        assert message in r.stderr and len(r.stderr.strip().splitlines()) == 1
+        r = run_cli("run-controller", path, "--trust-key", keys / trust, "--connect", "udpin:127.0.0.1:9",
+                    "--connect-timeout", "0.5", check=3)
+        assert message in r.stderr
+    assert not (tmp_path / "s.parquet").exists()
+    run_cli("simulate", "-o", tmp_path / "s.parquet", "--duration", "5", "--controller", out,
+            "--trust-key", keys / "vehicle.pub")
+    assert (tmp_path / "s.parquet").exists()
+
+
+def test_4_runner_imports_cryptography_only_with_a_trust_key(tmp_path):
+    code = ("import sys; from payloadctl.runner import Runner; Runner.load(sys.argv[1]); "
+            "print('cryptography' in sys.modules)")
+    out = subprocess.run([sys.executable, "-c", code, str(_controller_file(tmp_path))], capture_output=True,
+                         text=True, env={**os.environ, "PYTHONPATH": str(ROOT)}, check=True).stdout
+    assert out.strip() == "False"

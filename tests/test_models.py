@@ -122,14 +122,28 @@ def test_model_file_round_trips_and_is_deterministic(sim_flight, tmp_path):
         (lambda d: d.pop("u_bar"), "lacks 'u_bar'"),
         (lambda d: d.update(method="sindy"), "unknown model method"),
         (lambda d: d["windows"].pop("train"), "windows are incomplete"),
+        (lambda d: d["B"][0].__setitem__(0, -d["B"][0][0]), "wrong way"),
+        (lambda d: d["outputs"].reverse(), "wrong way"),
     ],
 )
 def test_model_file_validation(sim_flight, tmp_path, edit, message):
+    """Each edit with the checksum recomputed (so the check after it is what refuses)."""
+    from payloadctl.store.controller import checksum
+
     model = identify(sim_flight, "dmdc", delays=5, rank=6, train_seconds=30.0)
     doc = json.loads(model_bytes(model))
     edit(doc)
+    doc["checksum"]["value"] = checksum(doc)
     (tmp_path / "m.json").write_text(json.dumps(doc))
     with pytest.raises(DataError, match=message):
+        read_model(tmp_path / "m.json")
+
+
+def test_model_file_edited_without_its_checksum_is_refused(sim_flight, tmp_path):
+    doc = json.loads(model_bytes(identify(sim_flight, "dmdc", delays=5, rank=6, train_seconds=30.0)))
+    doc["u_bar"][0] += 0.5
+    (tmp_path / "m.json").write_text(json.dumps(doc))
+    with pytest.raises(DataError, match="checksum mismatch"):
         read_model(tmp_path / "m.json")
 
 

@@ -50,6 +50,9 @@ def test_unstable_model_exits_3_unless_stabilised(cli, model_file, tmp_path):
     A = np.asarray(doc["A"])
     A[:2] *= 1.02  # the fitted rows (the delay rows below stay the exact shift)
     doc["A"] = A.tolist()
+    from payloadctl.store.controller import checksum
+
+    doc["checksum"]["value"] = checksum(doc)  # a model fitted this way, not a corrupt file
     bad = tmp_path / "unstable.json"
     bad.write_text(json.dumps(doc, sort_keys=True, indent=2) + "\n")
     out = tmp_path / "c.json"

@@ -31,6 +31,7 @@ COMMANDS = {
     "search": "search",
     "export-mpc": "mpc",
     "run-controller": "mpc",
+    "keygen": "keys",
 }
 
 

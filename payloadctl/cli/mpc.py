@@ -12,6 +12,7 @@ from ..errors import DataError, UsageError
 from .app import app
 from .common import JSON_OPTION, check_paths, emit, info, input_path, output_option, warn
 
+TRUST_KEY_OPTION = typer.Option(None, "--trust-key", help="Accept only a controller file signed by this public key (.pub from `payloadctl keygen`); an unsigned or otherwise signed file is refused (exit 3). Needs the cryptography package.", dir_okay=False)
 WEIGHT_KEYS = ("velocity", "swing", "swing_rate", "input", "input_rate", "slack_quadratic", "slack_linear")
 
 
@@ -100,6 +101,7 @@ def export_mpc(
     length_estimate: Path | None = typer.Option(None, "--length-estimate", help="With --whitebox: length estimate from estimate-length."),
     ts: float = typer.Option(0.03, "--ts", help="With --whitebox: controller sample time [s]."),
     codegen: Path | None = typer.Option(None, "--codegen", help="Also write OSQP's generated C solver, a tiny C runner and build.sh (gcc) into this folder."),
+    sign_key: Path | None = typer.Option(None, "--sign-key", help="Sign the controller file with this private key (from `payloadctl keygen`); the vehicle then loads it with --trust-key KEY.pub.", dir_okay=False),
     as_json: bool = JSON_OPTION,
 ) -> None:
     """Export a swing-damping linear MPC (condensed QP, OSQP) as a controller file for the onboard runner.
@@ -114,7 +116,7 @@ def export_mpc(
     from ..runner import Runner
     from ..store.controller import write_controller
 
-    check_paths([model, mass_estimate, length_estimate], {"-o": output}, {"--codegen": codegen})
+    check_paths([model, mass_estimate, length_estimate, sign_key], {"-o": output}, {"--codegen": codegen})
     if whitebox == (model is not None):
         raise UsageError("give a MODEL file or --whitebox (with --mass-estimate and --length-estimate), not both")
     if not (0 < accel_limit <= 15 and 0 < rate_limit <= 500):
@@ -140,7 +142,7 @@ def export_mpc(
             raise DataError(exc.message, source) from None
         for text in warnings:
             warn(f"{source}: {text}")
-        sealed = write_controller(output, doc)
+        sealed = write_controller(output, doc, sign_key)
         runner = Runner(sealed, str(output))  # replays the self-tests, as the vehicle will
         written = [str(output)]
         build = None
@@ -158,6 +160,7 @@ def export_mpc(
         "qp_constraints": int(runner.qp.A.shape[0]), "spectral_radius": float(cm.eigenvalue_magnitudes[0]),
         "u_bar": doc["u_bar"], "bounds": doc["bounds"], "weights": doc["weights"],
         "checksum": sealed["checksum"]["value"], "self_tests": len(doc["self_tests"]),
+        "signed_by": sealed.get("signature", {}).get("key_id"),
         "lqr_gain": doc.get("lqr", {}).get("gain"), "build": build, "warnings": warnings,
     }
     human = (f"wrote {output}: horizon {doc['horizon']} steps ({doc['horizon'] * cm.ts:.2f} s), "
@@ -187,6 +190,7 @@ def run_controller(
     prestream: float = typer.Option(1.0, "--prestream", help="Seconds of setpoint streaming before offboard mode is requested [s]."),
     no_offboard: bool = typer.Option(False, "--no-offboard", help="Stream setpoints but never request offboard mode."),
     connect_timeout: float = typer.Option(10.0, "--connect-timeout", help="Give up when no heartbeat and measurements arrive within this [s]."),
+    trust_key: Path | None = TRUST_KEY_OPTION,
     as_json: bool = JSON_OPTION,
 ) -> None:
     """Run the controller onboard: PX4 measurements in, SET_POSITION_TARGET_LOCAL_NED acceleration setpoints out.
@@ -203,7 +207,7 @@ def run_controller(
         raise UsageError("--reference takes vn or vn,ve")
     if not (stale_after > 0 and prestream >= 0 and connect_timeout > 0) or (duration is not None and duration <= 0):
         raise UsageError("--stale-after, --connect-timeout and --duration must be positive, --prestream non-negative")
-    runner = Runner.load(input_path(controller))
+    runner = Runner.load(input_path(controller), trust_key)
     info(f"loaded {controller}: ts {runner.ts} s, horizon {runner.qp.horizon}, self-tests passed; connecting {connect}")
     link = OffboardLink(runner, connect, ref + [0.0] * (2 - len(ref)), stale_after, prestream, not no_offboard,
                         duration, connect_timeout)

@@ -95,6 +95,7 @@ def simulate_command(
     profile_path: Path = typer.Option(DEFAULT_PROFILE, "--profile", help="Vehicle profile (TOML): ADC calibration for adc_report, ts [s] of a .parquet output."),
     log_rate: float | None = typer.Option(None, "--log-rate", help="Cap every logged stream at this rate [Hz] (default: PX4's rates, up to 200 Hz)."),
     controller_file: Path | None = typer.Option(None, "--controller", help="Closed loop: fly with this controller file (export-mpc) in place of the PID velocity loop's horizontal acceleration."),
+    trust_key: Path | None = typer.Option(None, "--trust-key", help="With --controller: accept only a controller file signed by this public key (.pub from `payloadctl keygen`).", dir_okay=False),
     compare_pid: bool = typer.Option(False, "--compare-pid", help="With --controller: also fly the same schedule and seed with the PID alone and report both (swing RMS/peak [rad], rise and settling times [s])."),
     as_json: bool = JSON_OPTION,
 ) -> None:
@@ -106,7 +107,7 @@ def simulate_command(
     the file (a .truth.json sidecar beside a .tlog).
     """
     fmt = output_format(output)
-    check_paths([profile_path, schedule_file, controller_file],
+    check_paths([profile_path, schedule_file, controller_file, trust_key],
                 {"-o": output, **({"the truth sidecar": output.with_name(output.name + ".truth.json")} if fmt == "tlog" else {})})
     if log_rate is not None and not log_rate > 0:
         raise UsageError(f"--log-rate must be positive, got {log_rate}")
@@ -130,9 +131,9 @@ def simulate_command(
         from ..control.closed_loop import RunnerHook
         from ..runner import Runner
 
-        controller = RunnerHook(Runner.load(controller_file))
-    elif compare_pid:
-        raise UsageError("--compare-pid needs --controller")
+        controller = RunnerHook(Runner.load(controller_file, trust_key))
+    elif compare_pid or trust_key is not None:
+        raise UsageError("--compare-pid and --trust-key need --controller")
     result = simulate(params, schedule, duration, seed, controller=controller)
     written = write_simulation(output, fmt, result, profile, log_rate)
 

@@ -14,11 +14,10 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..errors import DataError
+from ..store.controller import VELOCITY_OF  # input -> (tracked velocity output, its reference signal)
 
 G = 9.80665
 
-#: input -> (tracked velocity output, its reference signal)
-VELOCITY_OF = {"an_sp": ("vn", "vn_sp"), "ae_sp": ("ve", "ve_sp")}
 UNIT_OF = {"vn": "m/s", "ve": "m/s", "swing_n": "rad", "swing_e": "rad", "swing2_n": "rad", "swing2_e": "rad"}
 
 DEFAULT_WEIGHTS = {

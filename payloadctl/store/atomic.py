@@ -109,9 +109,10 @@ def output_target(path) -> Path:
 
 
 @contextlib.contextmanager
-def atomic_path(path: str | os.PathLike):
+def atomic_path(path: str | os.PathLike, mode: int | None = None):
     """Yield a temporary path beside `path`; on success rename it onto `path`, else remove it.
-    A symbolic link is written through (its target replaced, the link kept)."""
+    A symbolic link is written through (its target replaced, the link kept). `mode`: the file's
+    permissions (default 0666 less the umask)."""
     path = output_target(path)
     if path.is_dir():
         raise UsageError("output path is a folder", str(path))
@@ -122,9 +123,11 @@ def atomic_path(path: str | os.PathLike):
     try:
         with _signals_deferred():  # an interrupt cannot strand the file between creation and the handler
             tmp = _temporary(path)
-        umask = os.umask(0)
-        os.umask(umask)
-        os.chmod(tmp, 0o666 & ~umask)  # mkstemp makes 0600; outputs get the usual permissions
+        if mode is None:
+            umask = os.umask(0)
+            os.umask(umask)
+            mode = 0o666 & ~umask  # mkstemp makes 0600; outputs get the usual permissions
+        os.chmod(tmp, mode)
         yield tmp
         commit(tmp, path)
     except BaseException:
@@ -133,8 +136,8 @@ def atomic_path(path: str | os.PathLike):
         raise
 
 
-def write_bytes(path, payload: bytes) -> None:
-    with atomic_path(path) as tmp:
+def write_bytes(path, payload: bytes, mode: int | None = None) -> None:
+    with atomic_path(path, mode) as tmp:
         tmp.write_bytes(payload)
 
 

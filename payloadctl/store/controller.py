@@ -1,8 +1,12 @@
 """Controller files (`controller.json`), schema `payloadctl.controller` v1 (docs/formats.md).
 
 Light on purpose: json, hashlib and numpy only, so the onboard runner can load it. The
-checksum is the sha256 of the canonical JSON of every key but `checksum`; a file must also be
-byte-identical to its canonical form, so any changed byte is refused.
+checksum is the sha256 of the canonical JSON of every key but `checksum` and `signature`; a
+file must also be byte-identical to its canonical form, so any changed byte is refused. The
+checksum guards against corruption only: whatever it says, `validate` also checks that the file
+makes sense (signal names and roles the front end provides, the sign of each input's effect on
+its velocity, scales, estimator gain, solver settings, self-test tolerance within fixed limits).
+Against deliberate edits, sign the file (`store.signing`) and load it with a trust key.
 """
 
 from __future__ import annotations
@@ -29,35 +33,69 @@ HARD_LIMITS = {
     "ts_max": 0.5,  # s
     "horizon_max": 400,
     "states_max": 2000,
+    "output_scale": (0.1, 10.0),  # measurement scale factors [1]
+    "estimator_gain_abs_max": 10.0,  # largest |entry| of the estimator gain L
+    "self_test_tolerance_max": 1e-3,  # m/s^2
+}
+
+#: the front end's signals: per input (an acceleration setpoint [m/s^2]) its velocity output and
+#: velocity reference; the swing angles [rad] it can measure
+VELOCITY_OF = {"an_sp": ("vn", "vn_sp"), "ae_sp": ("ve", "ve_sp")}
+SWING_OUTPUTS = ("swing_n", "swing_e", "swing2_n", "swing2_e")
+
+#: the seconds over which an input's step must have moved its own velocity output forward
+RESPONSE_SECONDS = 0.3
+
+#: OSQP settings a controller file may carry, each with its allowed values
+_BOOL = (bool,)
+SOLVER_SETTINGS = {
+    "rho": (1e-6, 1e6), "sigma": (1e-9, 1.0), "alpha": (1e-3, 1.999), "scaling": (0, 100),
+    "adaptive_rho": _BOOL, "adaptive_rho_interval": (0, 10000), "adaptive_rho_tolerance": (1.0, 1e3),
+    "adaptive_rho_fraction": (0.0, 1.0), "max_iter": (1, 100000), "eps_abs": (1e-9, 1e-2),
+    "eps_rel": (1e-9, 1e-2), "eps_prim_inf": (1e-9, 1.0), "eps_dual_inf": (1e-9, 1.0),
+    "scaled_termination": _BOOL, "check_termination": (0, 10000), "check_dualgap": _BOOL,
+    "warm_starting": _BOOL, "shifted_warm_start": _BOOL, "polishing": _BOOL, "polish_refine_iter": (0, 100),
+    "delta": (1e-9, 1.0), "time_limit": (0.0, 1.0), "verbose": _BOOL,
 }
 
 REQUIRED = ("schema", "schema_version", "ts", "signals", "u_bar", "model", "roles", "terminal_cost",
             "estimator", "horizon", "weights", "bounds", "solver", "provenance", "self_tests", "checksum")
 
 
+def content(document: dict) -> bytes:
+    """The canonical JSON of `document` without its `checksum` and `signature`: what the
+    checksum and the signature cover."""
+    return dumps_json({k: v for k, v in document.items() if k not in ("checksum", "signature")}).encode()
+
+
 def checksum(document: dict) -> str:
-    """sha256 (hex) of the canonical JSON of `document` without its `checksum` key."""
-    body = {k: v for k, v in document.items() if k != "checksum"}
-    return hashlib.sha256(dumps_json(body).encode()).hexdigest()
+    """sha256 (hex) of the document's `content`."""
+    return hashlib.sha256(content(document)).hexdigest()
 
 
 def seal(document: dict) -> dict:
-    """`document` with schema, version and a fresh checksum."""
-    doc = {k: v for k, v in document.items() if k != "checksum"}
+    """`document` with schema, version and a fresh checksum (unsigned)."""
+    doc = {k: v for k, v in document.items() if k not in ("checksum", "signature")}
     doc["schema"], doc["schema_version"] = SCHEMA, SCHEMA_VERSION
     doc["checksum"] = {"algorithm": "sha256", "value": checksum(doc)}
     return doc
 
 
-def write_controller(path, document: dict) -> dict:
-    """Seal and write atomically; returns the sealed document."""
+def write_controller(path, document: dict, sign_key=None) -> dict:
+    """Seal (and with `sign_key`, a private key file from `payloadctl keygen`, sign) and write
+    atomically; returns the written document."""
     doc = seal(document)
+    if sign_key is not None:
+        from .signing import sign
+
+        doc = sign(doc, sign_key)
     write_bytes(path, dumps_json(doc).encode())
     return doc
 
 
-def read_controller(path) -> dict:
-    """Read and validate a controller file (format, version, checksum, shapes, finite values, limits)."""
+def read_controller(path, trust_key=None) -> dict:
+    """Read and validate a controller file (format, version, checksum, shapes, finite values,
+    limits, meaning); with `trust_key` (a public key file) also its signature by that key."""
     path = Path(path)
     try:
         raw = path.read_bytes()
@@ -71,6 +109,10 @@ def read_controller(path) -> dict:
         validate(doc)
         if dumps_json(doc).encode() != raw:
             raise DataError("file differs from its canonical form (edited by hand?)")
+        if trust_key is not None:
+            from .signing import verify
+
+            verify(doc, trust_key)
     except DataError as exc:
         raise DataError(exc.message, str(path)) from None
     return doc
@@ -172,3 +214,86 @@ def validate(doc) -> None:
             _array(case, "expected_command", (nu,), case)
         except DataError as exc:
             raise DataError(f"self-test {i}: {exc.message}") from None
+    check_meaning(doc, ne)
+
+
+def _number(value, low, high) -> bool:
+    return isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value) and low <= value <= high
+
+
+def check_meaning(doc: dict, estimator_states: int) -> None:
+    """Raise DataError unless a structurally valid controller document also makes sense: the
+    inputs, outputs and references are signals the front end provides, each in its role; each
+    input's step moves its own velocity forward; scales, estimator gain, solver settings and the
+    self-test tolerance lie within fixed limits."""
+    lim = HARD_LIMITS
+    sig, roles = doc["signals"], doc["roles"]
+    try:
+        outputs = [s["name"] for s in sig["outputs"]]
+        inputs = [s["name"] for s in sig["inputs"]]
+        references = [s["name"] for s in sig["references"]]
+        scales = [s.get("scale", 1.0) for s in sig["outputs"]]
+    except (KeyError, TypeError, AttributeError):
+        raise DataError("signals must be lists of {name, ...} objects") from None
+    known = [v for v, _ in VELOCITY_OF.values()] + list(SWING_OUTPUTS)
+    for kind, names, allowed in (("output", outputs, known), ("input", inputs, list(VELOCITY_OF))):
+        unknown = [n for n in names if n not in allowed]
+        if unknown or len(set(names)) != len(names):
+            raise DataError(f"{kind} names {names} are not distinct signals the front end provides "
+                            f"(choose from {', '.join(allowed)})")
+    iv, isw = roles["velocity_outputs"], roles["swing_outputs"]
+    for i, name in enumerate(inputs):
+        velocity, reference = VELOCITY_OF[name]
+        if outputs[iv[i]] != velocity:
+            raise DataError(f"input {name} drives output {outputs[iv[i]]!r} as its velocity; it must be {velocity}")
+        if i >= len(references) or references[i] != reference:
+            raise DataError(f"reference {i} must be {reference} (the velocity reference of input {name})")
+    if len(references) != len(inputs):
+        raise DataError(f"{len(references)} references for {len(inputs)} inputs")
+    if not isw or any(outputs[j] not in SWING_OUTPUTS for j in isw):
+        raise DataError(f"swing_outputs {isw} must name swing-angle outputs ({', '.join(SWING_OUTPUTS)})")
+    low, high = lim["output_scale"]
+    if not all(_number(v, low, high) for v in scales):
+        raise DataError(f"output scales {scales} are not all within [{low}, {high}]")
+    gain_max = float(np.max(np.abs(doc["estimator"]["gain"])))
+    if gain_max > lim["estimator_gain_abs_max"]:
+        raise DataError(f"estimator gain entry {gain_max:.4g} exceeds {lim['estimator_gain_abs_max']} in magnitude")
+    _check_input_effect(doc, iv, inputs)
+    solver = doc["solver"]
+    settings = solver.get("settings") if isinstance(solver, dict) else None
+    if not isinstance(settings, dict):
+        raise DataError("solver settings are missing")
+    for key, value in settings.items():
+        allowed = SOLVER_SETTINGS.get(key)
+        if allowed is None:
+            raise DataError(f"solver setting {key!r} is not one the runner accepts")
+        ok = isinstance(value, bool) if allowed is _BOOL else _number(value, *allowed)
+        if not ok:
+            raise DataError(f"solver setting {key} = {value!r} is outside its limits {allowed}")
+    tol = solver.get("self_test_tolerance")
+    if not _number(tol, 0.0, lim["self_test_tolerance_max"]) or tol <= 0:
+        raise DataError(f"self-test tolerance {tol!r} m/s^2 is outside (0, {lim['self_test_tolerance_max']}]")
+
+
+def _check_input_effect(doc: dict, iv: list, inputs: list) -> None:
+    from ..control.condensed import expand_model
+
+    A, B, C, _ = expand_model(doc["model"])
+    check_input_effect(A, B, C, float(doc["ts"]), [(i, iv[i], name) for i, name in enumerate(inputs)])
+
+
+def check_input_effect(A, B, C, ts: float, pairs) -> None:
+    """Raise DataError unless a unit step of each input raises its own velocity output after
+    RESPONSE_SECONDS (an acceleration setpoint speeds the vehicle up along its axis), so that a
+    reversed B, or labels swapped onto another output, is refused. `pairs`: (input index,
+    velocity output index, input name)."""
+    steps = max(1, round(RESPONSE_SECONDS / ts))
+    x = np.zeros_like(B)
+    for _ in range(steps):
+        x = A @ x + B
+    response = C @ x  # outputs x inputs, `steps` after the step
+    for i, j, name in pairs:
+        gain = float(response[j, i])
+        if not gain > 0:
+            raise DataError(f"a step of input {name} moves its velocity output the wrong way "
+                            f"({gain:+.4g} m/s after {steps * ts:.2f} s per m/s^2): reversed or mislabelled model")

@@ -8,9 +8,10 @@ from ..errors import DataError
 from ..models.identified import METHODS, IdentifiedModel
 from ..table import UNITS
 from .atomic import dumps_json, read_json, write_bytes
+from .controller import VELOCITY_OF, checksum, check_input_effect
 
 SCHEMA = "payloadctl.model"
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2
 
 
 def _matrix(a: np.ndarray) -> list:
@@ -18,8 +19,9 @@ def _matrix(a: np.ndarray) -> list:
 
 
 def model_document(model: IdentifiedModel) -> dict:
-    """The JSON document of `model` (plain lists of floats: written back, they read bit-identical)."""
-    return {
+    """The JSON document of `model` (plain lists of floats: written back, they read bit-identical),
+    with its checksum (sha256 of the canonical JSON of every other key)."""
+    doc = {
         "schema": SCHEMA,
         "schema_version": SCHEMA_VERSION,
         "method": model.method,
@@ -39,6 +41,8 @@ def model_document(model: IdentifiedModel) -> dict:
         "options": model.options,
         "provenance": model.provenance,
     }
+    doc["checksum"] = {"algorithm": "sha256", "value": checksum(doc)}
+    return doc
 
 
 def model_bytes(model: IdentifiedModel) -> bytes:
@@ -65,7 +69,7 @@ def _array(doc: dict, key: str, shape: tuple, path: str) -> np.ndarray:
 
 
 def read_model(path) -> IdentifiedModel:
-    """Read and validate a model file (schema, version, shapes, finiteness)."""
+    """Read and validate a model file (schema, version, checksum, shapes, finiteness, meaning)."""
     path = str(path)
     doc = read_json(path)
     if doc.get("schema") != SCHEMA:
@@ -75,6 +79,9 @@ def read_model(path) -> IdentifiedModel:
             f"model schema version {doc.get('schema_version')} is not supported (this payloadctl reads version {SCHEMA_VERSION})",
             path,
         )
+    ck = doc.get("checksum")
+    if not isinstance(ck, dict) or ck.get("algorithm") != "sha256" or ck.get("value") != checksum(doc):
+        raise DataError("checksum mismatch: the model file is corrupt or was edited", path)
     try:
         method, delays, rank, ts = doc["method"], doc["delays"], doc["rank"], doc["ts"]
         outputs = [o["name"] for o in doc["outputs"]]
@@ -91,10 +98,18 @@ def read_model(path) -> IdentifiedModel:
         raise DataError("model ts must be a positive number of seconds", path)
     if not outputs or not inputs:
         raise DataError("model has no outputs or no inputs", path)
+    if len(set(outputs)) != len(outputs) or len(set(inputs)) != len(inputs):
+        raise DataError(f"model outputs {outputs} or inputs {inputs} repeat a name", path)
     ny, nu, n = len(outputs), len(inputs), len(outputs) * delays
     a = _array(doc, "A", (n, n), path)
     b = _array(doc, "B", (n, nu), path)
     u_bar = _array(doc, "u_bar", (nu,), path)
+    pairs = [(i, outputs.index(VELOCITY_OF[name][0]), name) for i, name in enumerate(inputs)
+             if name in VELOCITY_OF and VELOCITY_OF[name][0] in outputs]
+    try:
+        check_input_effect(a, b, np.eye(ny, n), float(ts), pairs)
+    except DataError as exc:
+        raise DataError(exc.message, path) from None
     sv = np.array(doc.get("singular_values", []), dtype=np.float64)
     shapes = {"A": (ny, ny), "A_d": (ny, n - ny), "B": (ny, nu), "A_tilde": (n, n), "B_tilde": (n, nu)}
     matrices = {k: _array(matrices_doc, k, shapes.get(k, np.shape(v)), path) for k, v in matrices_doc.items()}
