@@ -288,3 +288,24 @@ def test_4_runner_imports_cryptography_only_with_a_trust_key(tmp_path):
     out = subprocess.run([sys.executable, "-c", code, str(_controller_file(tmp_path))], capture_output=True,
                          text=True, env={**os.environ, "PYTHONPATH": str(ROOT)}, check=True).stdout
     assert out.strip() == "False"
+
+
+NON_FINITE = {
+    "export-mpc --stability-tolerance nan": (["export-mpc", "m.json", "-o", "c.json", "--stability-tolerance", "nan"], "--stability-tolerance"),
+    "run-controller --stale-after inf": (["run-controller", "c.json", "--stale-after", "inf"], "--stale-after"),
+    "run-controller --duration nan": (["run-controller", "c.json", "--duration", "nan"], "--duration"),
+    "simulate --duration inf": (["simulate", "-o", "s.parquet", "--duration", "inf"], "--duration"),
+    "simulate --length nan": (["simulate", "-o", "s.parquet", "--length", "nan"], "--length"),
+    "ingest --ts nan": (["ingest", "raw.ulg", "-o", "f.parquet", "--ts", "nan"], "--ts"),
+    "predict --start-seconds inf": (["predict", "m.json", "t.parquet", "--start-seconds", "1,inf"], "--start-seconds"),
+    "search --train-seconds inf": (["search", "t.parquet", "-o", "s.parquet", "--method", "dmdc", "--train-seconds", "inf"], "--train-seconds"),
+    "estimate-mass --forgetting nan": (["estimate-mass", "t.parquet", "--profile", "prof.toml", "--forgetting", "nan"], "--forgetting"),
+}
+
+
+@pytest.mark.parametrize("args, option", NON_FINITE.values(), ids=NON_FINITE.keys())
+def test_9_nan_and_inf_options_are_refused(work, args, option):
+    """Case 9: a NaN or infinite number in any option is a usage error naming the option (exit 2)."""
+    r = run_cli(*args, check=2, cwd=work)
+    assert option in r.stderr and "finite" in r.stderr and len(r.stderr.strip().splitlines()) == 1
+    assert not (work / "c.json").exists() and not (work / "s.parquet").exists()

@@ -8,7 +8,10 @@ one-line message naming the file and the problem (a traceback only with `--debug
 
 from __future__ import annotations
 
+import functools
 import importlib
+import inspect
+import math
 import os
 import signal
 import sys
@@ -42,6 +45,27 @@ def _register(argv: list[str]) -> None:
     modules = [COMMANDS[name]] if name in COMMANDS else list(dict.fromkeys(COMMANDS.values()))
     for module in modules:
         importlib.import_module(f"{__name__}.{module}")
+    for command in app.registered_commands:
+        if not getattr(command.callback, "finite_floats", False):
+            command.callback = _finite_floats(command.callback)
+
+
+def _finite_floats(callback):
+    """`callback` refusing (exit 2) a NaN or infinite value of any of its float options, before it runs."""
+
+    @functools.wraps(callback)
+    def checked(**kwargs):
+        from ..errors import UsageError
+
+        for name, value in kwargs.items():
+            if isinstance(value, float) and not math.isfinite(value):
+                declared = getattr(inspect.signature(callback).parameters[name].default, "param_decls", None)
+                option = max(declared, key=len) if declared else name.upper()
+                raise UsageError(f"{option} must be a finite number, got {value}")
+        return callback(**kwargs)
+
+    checked.finite_floats = True
+    return checked
 
 
 def _interrupt(signum, frame) -> None:

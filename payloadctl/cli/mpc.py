@@ -124,8 +124,8 @@ def export_mpc(
     limit = None if swing_limit.strip().lower() == "none" else _float(swing_limit, "--swing-limit")
     if limit is not None and not 0 < limit <= 60:
         raise UsageError("--swing-limit must be in (0, 60] deg or 'none'")
-    if disturbance < 0:
-        raise UsageError("--disturbance-std must be non-negative")
+    if disturbance < 0 or stability_tolerance < 0:
+        raise UsageError("--disturbance-std and --stability-tolerance must be non-negative")
     source = str(model) if model is not None else str(length_estimate)
     with single_threaded_blas():
         cm = _whitebox(mass_estimate, length_estimate, ts) if whitebox else _model_from_file(model, stabilise, stability_tolerance)

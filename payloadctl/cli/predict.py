@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 
 import typer
@@ -16,9 +17,12 @@ def _floats(text: str | None, option: str) -> list[float] | None:
     if items is None:
         return None
     try:
-        return [float(t) for t in items]
+        values = [float(t) for t in items]
     except ValueError:
         raise UsageError(f"{option} takes comma-separated numbers of seconds, got {text!r}") from None
+    if not all(math.isfinite(v) for v in values):
+        raise UsageError(f"{option} takes finite numbers of seconds, got {text!r}")
+    return values
 
 
 def _whitebox_parameters(mass_estimate: Path | None, length_estimate: Path | None) -> dict:

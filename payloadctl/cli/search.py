@@ -94,8 +94,8 @@ def search_command(
         lengths = [float(t) for t in parse_list(train_seconds) or []]
     except ValueError:
         raise UsageError(f"--train-seconds takes comma-separated seconds, got {train_seconds!r}") from None
-    if not lengths or min(lengths) <= 0:
-        raise UsageError("--train-seconds needs positive lengths")
+    if not lengths or not all(0 < t < float("inf") for t in lengths):
+        raise UsageError("--train-seconds needs positive, finite lengths")
     outs, ins = plant(axes, outputs, inputs)
     spec = SearchSpec(method, tuple(delay_values), RankRange(rank_low, None if up_to_q else rank_values[-1]),
                       tuple(lengths), tuple(outs), tuple(ins), protocol, test_seconds, rollouts, horizon_seconds,
