@@ -309,3 +309,9 @@ def test_9_nan_and_inf_options_are_refused(work, args, option):
     r = run_cli(*args, check=2, cwd=work)
     assert option in r.stderr and "finite" in r.stderr and len(r.stderr.strip().splitlines()) == 1
     assert not (work / "c.json").exists() and not (work / "s.parquet").exists()
+
+
+def test_13_a_diverging_simulation_exits_non_zero_and_writes_nothing(tmp_path):
+    r = run_cli("simulate", "-o", "w.parquet", "--wind", "1e6", "--duration", "20", check=2, cwd=tmp_path)
+    assert "diverged" in r.stderr and len(r.stderr.strip().splitlines()) == 1
+    assert os.listdir(tmp_path) == []

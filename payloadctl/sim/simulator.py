@@ -241,7 +241,10 @@ def simulate(params: SimParams, schedule: Schedule, duration: float = 600.0, see
         run(x, S, 0, n, v_sp, wind, v_noise, P, K, active, icfg, fcfg, ext, out)
     else:
         _run_external(controller, x, S, n, dt, v_sp, wind, v_noise, P, K, active, icfg, fcfg, out, p, streams, seed)
-
+    diverged = ~np.all(np.isfinite(out), axis=1)
+    if diverged.any():
+        raise UsageError(f"the simulation diverged (non-finite state) at {t_rel[np.argmax(diverged)]:.3f} s: "
+                         "the parameters give no flyable plant (wind, masses, lengths?)")
     return _assemble(p, schedule, duration, seed, t_rel, out, wind, v_noise, v_sp, imu, m_est, controller)
 
 
