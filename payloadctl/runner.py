@@ -1,5 +1,6 @@
 """The onboard runner: load a controller file, keep the model state from measurements, and
-return each tick's acceleration setpoint. Depends only on numpy and osqp.
+return each tick's acceleration setpoint (or, for a shaper file, the shaped velocity
+setpoint: `ShaperRunner`). Depends only on numpy and osqp.
 
     from payloadctl.runner import Runner
     runner = Runner.load("controller.json")          # refuses on any failure (DataError)
@@ -18,6 +19,7 @@ import osqp
 import scipy.sparse as sparse  # already loaded by osqp itself
 
 from .control.condensed import condense, design_of
+from .control.shaper import Shaper, ShapedSetpoint
 from .errors import DataError
 from .store.controller import read_controller, validate
 
@@ -63,9 +65,16 @@ class Runner:
         if self_test:
             self._self_test(float(document["solver"]["self_test_tolerance"]))
 
+    #: what `command` returns: acceleration setpoints (a ShaperRunner's are velocity setpoints)
+    setpoint = "acceleration"
+
     @classmethod
-    def load(cls, path) -> "Runner":
-        return cls(read_controller(path), str(path))
+    def load(cls, path) -> "Runner | ShaperRunner":
+        """The runner of a controller file: an MPC, or a ShaperRunner for a file of kind "shaper"."""
+        document = read_controller(path)
+        if document.get("kind") == "shaper":
+            return ShaperRunner(document, str(path))
+        return cls(document, str(path))
 
     def reset(self) -> None:
         """Forget the measured history (the next tick initialises the state from its measurement)."""
@@ -132,3 +141,44 @@ class Runner:
                 )
         self.solver.warm_start(x=np.zeros(self.qp.P.shape[0]), y=np.zeros(self.qp.A.shape[0]))
 
+
+
+class ShaperRunner:
+    """A loaded, self-tested shaper file (kind "shaper"): the velocity-setpoint prefilter in
+    front of the vehicle's own velocity loop. `command` has the MPC runner's interface and
+    returns the shaped {vn_sp, ve_sp} [m/s]. Raises DataError from the constructor on any failure."""
+
+    setpoint = "velocity"
+
+    def __init__(self, document: dict, path: str | None = None, self_test: bool = True):
+        try:
+            validate(document)
+        except DataError as exc:
+            raise DataError(exc.message, path) from None
+        self.document = document
+        self.path = path
+        self.ts = float(document["ts"])
+        self.references = [s["name"] for s in document["signals"]["references"]]
+        sh = document["shaper"]
+        self.shaper = Shaper(np.asarray(sh["times_s"], dtype=float), np.asarray(sh["amplitudes"], dtype=float))
+        self.reset()
+        if self_test:
+            self._self_test()
+
+    def reset(self) -> None:
+        """Forget the past references (the next tick starts the shaper at rest at its reference)."""
+        self.filters = [ShapedSetpoint(self.shaper, self.ts) for _ in self.references]
+
+    def command(self, signals: dict) -> dict:
+        """One tick: {reference name: shaped velocity setpoint [m/s]} from the named references."""
+        return {name: f.step(float(signals[name])) for name, f in zip(self.references, self.filters)}
+
+    def _self_test(self, tolerance: float = 1e-9) -> None:
+        for i, case in enumerate(self.document["self_tests"]):
+            self.reset()
+            for k, (row, want) in enumerate(zip(case["references"], case["expected"])):
+                got = self.command(dict(zip(self.references, row)))
+                if not np.allclose([got[n] for n in self.references], want, rtol=0.0, atol=tolerance):
+                    raise DataError(f"self-test {i} failed at tick {k}: shaped {list(got.values())} differs from "
+                                    f"the expected {want}", self.path)
+        self.reset()

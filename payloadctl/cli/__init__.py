@@ -28,6 +28,7 @@ COMMANDS = {
     "predict": "predict",
     "search": "search",
     "export-mpc": "mpc",
+    "export-shaper": "shaping",
     "run-controller": "mpc",
 }
 

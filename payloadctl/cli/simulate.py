@@ -9,7 +9,7 @@ import typer
 
 from ..errors import UsageError
 from .app import app
-from .common import JSON_OPTION, emit, output_option
+from .common import JSON_OPTION, emit, input_path, output_option
 
 DEFAULT_PROFILE = Path(__file__).resolve().parents[2] / "examples" / "honeybee.toml"
 FORMATS = {".ulg": "ulog", ".tlog": "tlog", ".mcap": "mcap", ".parquet": "parquet"}
@@ -83,7 +83,7 @@ def simulate_command(
     axes: str = typer.Option("n", "--axes", help="n: north only (2D); ne: north and east (3D)."),
     wind: float = typer.Option(0.0, "--wind", help="Mean wind speed [m/s]; gusts add 30% of it (std)."),
     wind_direction: float = typer.Option(0.0, "--wind-direction", help="Direction the wind blows toward, clockwise from north [deg]."),
-    duration: float = typer.Option(600.0, "--duration", help="Flight duration [s]."),
+    duration: float | None = typer.Option(None, "--duration", help="Flight duration [s] (default 600; --scenario disturbance: 60)."),
     seed: int = typer.Option(0, "--seed", help="Random seed [integer]: schedule, gusts, sensor noise."),
     schedule_file: Path | None = typer.Option(None, "--schedule", help="Scripted setpoint steps: CSV or TOML rows of time_s [s], vn_sp, ve_sp [m/s]; default: random steps (thesis Table 4.1)."),
     min_step: float = typer.Option(0.0, "--min-step", help="Random schedule: smallest setpoint magnitude [m/s]."),
@@ -94,8 +94,11 @@ def simulate_command(
     imu_offset: str = typer.Option("0.1,-0.05", "--imu-offset", help="IMU offset biasing the acceleration setpoint, north,east [m/s^2]."),
     profile_path: Path = typer.Option(DEFAULT_PROFILE, "--profile", help="Vehicle profile (TOML): ADC calibration for adc_report, ts [s] of a .parquet output."),
     log_rate: float | None = typer.Option(None, "--log-rate", help="Cap every logged stream at this rate [Hz] (default: PX4's rates, up to 200 Hz)."),
-    controller_file: Path | None = typer.Option(None, "--controller", help="Closed loop: fly with this controller file (export-mpc) in place of the PID velocity loop's horizontal acceleration."),
-    compare_pid: bool = typer.Option(False, "--compare-pid", help="With --controller: also fly the same schedule and seed with the PID alone and report both (swing RMS/peak [rad], rise and settling times [s])."),
+    scenario: str | None = typer.Option(None, "--scenario", help="disturbance: a 60 s hover, the payload released from a 15 deg swing, 3 m/s wind steps of 1 s at 15, 30 and 45 s (instead of a schedule)."),
+    controller_file: Path | None = typer.Option(None, "--controller", help="Closed loop: fly with this controller file: an MPC (export-mpc) in place of the PID velocity loop's horizontal acceleration, or a shaper (export-shaper) on its velocity setpoint."),
+    compare: str | None = typer.Option(None, "--compare", help="Also fly the same schedule, seed and noise with each of pid (the velocity PID alone), zv, zvd, two-mode (input shapers tuned to the closed-loop swing mode of --shaper-from, else of --controller's model), comma-separated, and report all under closed_loop with ratios to PID (metrics in docs/formats.md)."),
+    compare_pid: bool = typer.Option(False, "--compare-pid", help="Alias of --compare pid."),
+    shaper_from: Path | None = typer.Option(None, "--shaper-from", help="Tune the --compare shapers from this length estimate (estimate-length: white-box pendulum) or MPC controller file."),
     as_json: bool = JSON_OPTION,
 ) -> None:
     """Simulate a flight of a velocity-controlled multirotor carrying a suspended payload.
@@ -108,7 +111,12 @@ def simulate_command(
     fmt = output_format(output)
     if log_rate is not None and not log_rate > 0:
         raise UsageError(f"--log-rate must be positive, got {log_rate}")
-    from ..sim import SimParams, random_step_schedule, simulate
+    compared = _compare_list(compare, compare_pid, controller_file, shaper_from)
+    if scenario not in (None, "disturbance"):
+        raise UsageError(f"--scenario must be 'disturbance', got {scenario!r}")
+    if scenario is not None and schedule_file is not None:
+        raise UsageError("--scenario and --schedule exclude each other")
+    from ..sim import SimParams, disturbance_scenario, random_step_schedule, simulate
     from ..store.atomic import sha256_file
     from ..store.profile import read_profile
     from ..store.schedule import read_schedule
@@ -119,19 +127,25 @@ def simulate_command(
         axes=axes, wind_mean=wind, wind_direction_deg=wind_direction, pivot_offset=pivot_offset,
         pivot_damping=damping, sensor_noise_std=math.radians(sensor_noise), imu_accel_offset=_pair(imu_offset, "--imu-offset"),
     )
-    if schedule_file is not None:
+    if scenario == "disturbance":
+        params, schedule, scenario_duration = disturbance_scenario(params)
+        duration = scenario_duration if duration is None else duration
+    duration = 600.0 if duration is None else duration
+    if scenario is None and schedule_file is not None:
         schedule = read_schedule(schedule_file)
-    else:
+    elif scenario is None:
         schedule = random_step_schedule(duration, seed, axes, min_step=min_step, max_step=max_step)
-    controller = None
-    if controller_file is not None:  # closed loop with the onboard runner (export-mpc's controller file)
-        from ..control.closed_loop import RunnerHook
+    runner = None
+    if controller_file is not None:  # closed loop with the onboard runner (an MPC or a shaper file)
         from ..runner import Runner
 
-        controller = RunnerHook(Runner.load(controller_file))
-    elif compare_pid:
-        raise UsageError("--compare-pid needs --controller")
-    result = simulate(params, schedule, duration, seed, controller=controller)
+        runner = Runner.load(input_path(controller_file))
+    shapers = _shapers(compared, shaper_from or controller_file, profile)
+    from ..control.closed_loop import RunnerHook, fly
+
+    if runner is not None:
+        runner.reset()
+    result = simulate(params, schedule, duration, seed, controller=RunnerHook(runner) if runner is not None else None)
     written = write_simulation(output, fmt, result, profile, log_rate)
 
     truth = result.ground_truth()
@@ -143,8 +157,53 @@ def simulate_command(
         "steps": len(schedule.time_s),
     }
     human_loop = ""
-    if controller is not None:  # closed-loop metrics, and the PID-only baseline on the same schedule and seed
+    if runner is not None or compared:  # closed-loop metrics, and the baselines on the same schedule, seed and noise
         from ..control.closed_loop import closed_loop_report
 
-        summary["closed_loop"], human_loop = closed_loop_report(result, params, schedule, duration, seed, compare_pid)
+        primary = "pid" if runner is None else ("shaper" if runner.setpoint == "velocity" else "mpc")
+        flights = {primary: result}
+        for name in compared:
+            if name not in flights:
+                flights[name] = fly(params, schedule, duration, seed, shapers.get(name))
+        summary["closed_loop"], human_loop = closed_loop_report(flights)
+        if shapers:
+            summary["shapers"] = {name: {"times_s": r.shaper.times_s.tolist(), "amplitudes": r.shaper.amplitudes.tolist(),
+                                         "modes": r.document["shaper"]["modes"]} for name, r in shapers.items()}
     emit(summary, as_json, f"wrote {output} ({fmt}, {summary['bytes'] / 1e6:.2f} MB, {duration:g} s, seed {seed}){human_loop}")
+
+
+COMPARE_NAMES = ("pid", "zv", "zvd", "two-mode")
+
+
+def _compare_list(compare: str | None, compare_pid: bool, controller_file, shaper_from) -> list[str]:
+    """The --compare names (with --compare-pid's pid), checked before any work."""
+    names = [n.strip() for n in (compare or "").split(",") if n.strip()]
+    if compare_pid and "pid" not in names:
+        names.insert(0, "pid")
+    unknown = [n for n in names if n not in COMPARE_NAMES]
+    if unknown:
+        raise UsageError(f"--compare: unknown controller {unknown[0]!r} (choose from {', '.join(COMPARE_NAMES)})")
+    if names and controller_file is None and shaper_from is None:
+        raise UsageError("--compare and --compare-pid need --controller or --shaper-from")
+    if shaper_from is not None and not any(n != "pid" for n in names):
+        raise UsageError("--shaper-from needs --compare with a shaper (zv, zvd, two-mode)")
+    return names
+
+
+def _shapers(names: list[str], source, profile) -> dict:
+    """{name: ShaperRunner} of the shapers among the --compare names, tuned from `source`."""
+    wanted = [n for n in names if n != "pid"]
+    if not wanted:
+        return {}
+    from ..control.shaper import shaper_document
+    from ..runner import ShaperRunner
+    from ..store.controller import seal
+    from .shaping import design_shaper, swing_modes_from, vehicle_gains
+
+    modes, provenance = swing_modes_from(Path(source), vehicle_gains(profile), profile.ts)
+    out = {}
+    for name in wanted:
+        doc = shaper_document(design_shaper(name, modes, source), name, modes[:2] if name == "two-mode" else modes[:1],
+                              provenance["ts"], provenance)
+        out[name] = ShaperRunner(seal(doc))
+    return out

@@ -189,3 +189,32 @@ def closed_loop_swing_modes(A, B, C, velocity_output: int, swing_outputs, ts: fl
     Bcl[n, 0] = ki * ts
     Cs = np.hstack([C[list(swing_outputs)], np.zeros((len(swing_outputs), 3))])
     return oscillatory_modes(Acl, Bcl, Cs, ts)
+
+
+#: the references a shaper file prefilters (both horizontal axes: the swing mode is the same)
+REFERENCES = ("vn_sp", "ve_sp")
+
+
+def self_test_references(shaper: Shaper, ts: float) -> list:
+    """A reference sequence [[vn_sp, ve_sp], ...] covering the shaper's whole length twice:
+    hover, a step, a reversal, with the east axis mirrored and halved."""
+    ticks = int(math.ceil(shaper.duration_s / ts)) + 3
+    north = [0.0] * 2 + [1.5] * ticks + [-2.0] * ticks
+    return [[v, -0.5 * v] for v in north]
+
+
+def shaper_document(shaper: Shaper, kind: str, modes: list, ts: float, provenance: dict | None = None) -> dict:
+    """The content of a shaper controller file (kind "shaper", docs/formats.md; unsealed):
+    impulses, the modes they were tuned to, and a self-test sequence through `ShapedSetpoint`."""
+    references = self_test_references(shaper, ts)
+    filters = [ShapedSetpoint(shaper, ts) for _ in REFERENCES]
+    expected = [[f.step(v) for f, v in zip(filters, row)] for row in references]
+    return {
+        "kind": "shaper",
+        "ts": float(ts),
+        "signals": {"references": [{"name": name, "unit": "m/s"} for name in REFERENCES]},
+        "shaper": {"type": kind, "times_s": shaper.times_s.tolist(), "amplitudes": shaper.amplitudes.tolist(),
+                   "modes": [{k: float(m[k]) for k in ("frequency_hz", "damping_ratio")} for m in modes]},
+        "provenance": provenance or {},
+        "self_tests": [{"references": references, "expected": expected}],
+    }

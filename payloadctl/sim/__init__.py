@@ -9,6 +9,6 @@ time loop in `integrate`, disturbances and the joystick sensor in `sensors`.
 
 from .controller import VelocityGains
 from .schedule import Schedule, random_step_schedule
-from .simulator import SimParams, SimResult, simulate
+from .simulator import SimParams, SimResult, disturbance_scenario, simulate
 
-__all__ = ["SimParams", "SimResult", "Schedule", "VelocityGains", "random_step_schedule", "simulate"]
+__all__ = ["SimParams", "SimResult", "Schedule", "VelocityGains", "disturbance_scenario", "random_step_schedule", "simulate"]

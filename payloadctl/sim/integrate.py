@@ -24,7 +24,8 @@ def run(x, S, i0, i1, v_sp, wind, v_noise, P, K, active, icfg, fcfg, ext_acc, ou
 
     Row i holds the state at sample i and the acceleration setpoint in effect from it.
     At every `ratio`-th sample the velocity PID ticks (if enabled) on the measured
-    velocity x' + v_noise[i]; with `external` the horizontal a_sp is ext_acc instead.
+    velocity x' + v_noise[i]; with `external` the horizontal a_sp is ext_acc instead, from
+    sample i0 on (the external controller's tick), whatever the PID's tick grid.
     """
     dt = fcfg[F_DT]
     h = dt / icfg[C_NSUB]
@@ -35,14 +36,15 @@ def run(x, S, i0, i1, v_sp, wind, v_noise, P, K, active, icfg, fcfg, ext_acc, ou
     vmeas = np.empty(3)
     ctrl_dt = dt * icfg[C_RATIO]
     for i in range(i0, i1):
-        if i % icfg[C_RATIO] == 0:
-            if icfg[C_PID]:
-                for k in range(3):
-                    vmeas[k] = x[7 + k] + v_noise[i, k]
-                pid_tick(vmeas, v_sp[i], S, K, ctrl_dt, not icfg[C_EXTERNAL])
-            if icfg[C_EXTERNAL]:
-                S[S_ACC] = ext_acc[0]
-                S[S_ACC + 1] = ext_acc[1]
+        tick = i % icfg[C_RATIO] == 0
+        if tick and icfg[C_PID]:
+            for k in range(3):
+                vmeas[k] = x[7 + k] + v_noise[i, k]
+            pid_tick(vmeas, v_sp[i], S, K, ctrl_dt, not icfg[C_EXTERNAL])
+        if icfg[C_EXTERNAL]:  # in effect from the sample it was computed at, not from the PID's next tick
+            S[S_ACC] = ext_acc[0]
+            S[S_ACC + 1] = ext_acc[1]
+        if tick or icfg[C_EXTERNAL]:
             limit_acceleration(S[S_ACC:S_ACC + 3], K)
         for k in range(3):
             F_sp[k] = fcfg[F_MEST] * (S[S_ACC + k] + fcfg[F_IMU + k])

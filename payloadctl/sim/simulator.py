@@ -44,6 +44,7 @@ class SimParams:
     wind_direction_deg: float = 0.0  # direction the wind blows toward, clockwise from north [deg]
     gust_fraction: float = 0.3  # gust standard deviation / mean wind speed [1]
     gust_time_s: float = 2.0  # gust correlation time [s]
+    gusts: tuple = ()  # discrete gusts ((start_s, duration_s, speed_mps), ...): wind steps toward wind_direction_deg
     vehicle_drag: float = 0.03  # quadratic drag 0.5 rho Cd A of the vehicle [kg/m]
     payload_drag: float = 0.002  # quadratic drag of each payload mass [kg/m]
     thrust_lag_s: float = 0.06  # attitude/thrust first-order time constant [s]
@@ -85,6 +86,9 @@ class SimParams:
         for name, value in non_negative.items():
             if not (value >= 0 and math.isfinite(value)):
                 raise UsageError(f"{name.replace('_', '-')} must be non-negative, got {value}")
+        for gust in self.gusts:
+            if len(gust) != 3 or not all(math.isfinite(v) for v in gust) or gust[0] < 0 or gust[1] <= 0:
+                raise UsageError(f"a gust is (start_s >= 0, duration_s > 0, speed_mps), got {gust!r}")
         if not (isinstance(self.substeps, int) and self.substeps >= 1):
             raise UsageError(f"substeps must be a positive integer, got {self.substeps!r}")
         ratio = self.rate_hz / self.control_rate_hz
@@ -127,12 +131,15 @@ class SimParams:
         for key in ("imu_accel_offset", "initial_swing"):
             if key in d:
                 d[key] = tuple(d[key])
+        if "gusts" in d:
+            d["gusts"] = tuple(tuple(float(v) for v in g) for g in d["gusts"])
         return cls(**d)
 
     def to_dict(self) -> dict:
         d = dataclasses.asdict(self)
         d["imu_accel_offset"] = list(self.imu_accel_offset)
         d["initial_swing"] = list(self.initial_swing)
+        d["gusts"] = [list(g) for g in self.gusts]
         return d
 
 
@@ -191,11 +198,15 @@ def _active(p: SimParams) -> np.ndarray:
 
 def simulate(params: SimParams, schedule: Schedule, duration: float = 600.0, seed: int = 0, controller=None) -> SimResult:
     """Fly `schedule` for `duration` s. With `controller` (attribute ts [s], method
-    command(t, signals) -> (an_sp, ae_sp)), its output, held between calls every ts seconds,
-    replaces the velocity PID's horizontal acceleration setpoint; `t` is the autopilot clock
-    [s] and `signals` the measured {vn, ve, vd, swing_n, swing_e, vn_sp, ve_sp} at that instant
-    (velocities with the velocity noise; swing angles true plus the sensor noise, as an onboard
-    estimator composing the gimbal with the attitude would give them)."""
+    command(t, signals) -> (north, east)), its output, held between calls every ts seconds and
+    in effect from the sample it was computed at, replaces the velocity PID's horizontal
+    acceleration setpoint [m/s^2] or, when the controller's attribute `setpoint` is "velocity",
+    the PID's velocity setpoint [m/s] (a prefilter such as an input shaper; the log's vn_sp,
+    ve_sp are then what the PID was given, truth["signals"]["reference"] the schedule's);
+    `t` is the autopilot clock [s] and `signals` the measured {vn, ve, vd, swing_n, swing_e,
+    vn_sp, ve_sp} at that instant (velocities with the velocity noise; swing angles true plus
+    the sensor noise, as an onboard estimator composing the gimbal with the attitude would
+    give them; vn_sp, ve_sp the schedule's)."""
     if not (duration > 0 and math.isfinite(duration)):
         raise UsageError(f"duration must be positive, got {duration}")
     p = params
@@ -207,6 +218,11 @@ def simulate(params: SimParams, schedule: Schedule, duration: float = 600.0, see
     streams = {k: np.random.default_rng([seed, i]) for i, k in enumerate(("wind", "velocity", "sensor", "hover"))}
     wind = sensors.wind_series(streams["wind"], n, dt, p.wind_mean, p.wind_direction_deg,
                                p.gust_fraction * p.wind_mean, p.gust_time_s, p.axes)
+    heading = math.radians(p.wind_direction_deg)
+    for start, length, speed in p.gusts:
+        on = (t_rel >= start) & (t_rel < start + length)
+        wind[on, 0] += speed * math.cos(heading)
+        wind[on, 1] += speed * math.sin(heading) if east else 0.0
     v_noise = sensors.band_limited_noise(streams["velocity"], n, p.velocity_noise_std, p.velocity_noise_hz, dt, 3)
     if not east:
         v_noise[:, 1] = 0.0
@@ -214,6 +230,7 @@ def simulate(params: SimParams, schedule: Schedule, duration: float = 600.0, see
     if not east:
         ve_sp = np.zeros(n)
     v_sp = np.ascontiguousarray(np.stack([vn_sp, ve_sp, np.zeros(n)], axis=1))
+    reference = v_sp[:, :2].copy()
     imu = np.array([p.imu_accel_offset[0], p.imu_accel_offset[1] if east else 0.0, 0.0])
 
     P, active, K = _parameter_vector(p), _active(p), p.gains.vector()
@@ -232,7 +249,9 @@ def simulate(params: SimParams, schedule: Schedule, duration: float = 600.0, see
     x[14:17] = m_est * (S[S_ACC:S_ACC + 3] + imu - np.array([0.0, 0.0, G]))
     ratio = int(round(p.rate_hz / p.control_rate_hz))
     icfg = np.zeros(4, dtype=np.int64)
-    icfg[C_RATIO], icfg[C_NSUB], icfg[C_PID], icfg[C_EXTERNAL] = ratio, p.substeps, p.velocity_control, controller is not None
+    velocity_setpoint = getattr(controller, "setpoint", "acceleration") == "velocity"
+    icfg[C_RATIO], icfg[C_NSUB], icfg[C_PID] = ratio, p.substeps, p.velocity_control
+    icfg[C_EXTERNAL] = controller is not None and not velocity_setpoint
     fcfg = np.zeros(F_IMU + 3)
     fcfg[F_DT], fcfg[F_MEST], fcfg[F_IMU:F_IMU + 3] = dt, m_est, imu
     out = np.zeros((n, NOUT))
@@ -240,12 +259,14 @@ def simulate(params: SimParams, schedule: Schedule, duration: float = 600.0, see
     if controller is None:
         run(x, S, 0, n, v_sp, wind, v_noise, P, K, active, icfg, fcfg, ext, out)
     else:
-        _run_external(controller, x, S, n, dt, v_sp, wind, v_noise, P, K, active, icfg, fcfg, out, p, streams, seed)
+        _run_external(controller, x, S, n, dt, v_sp, reference, wind, v_noise, P, K, active, icfg, fcfg, out, p, seed,
+                      velocity_setpoint)
 
-    return _assemble(p, schedule, duration, seed, t_rel, out, wind, v_noise, v_sp, imu, m_est, controller)
+    return _assemble(p, schedule, duration, seed, t_rel, out, wind, v_noise, v_sp, reference, imu, m_est, controller)
 
 
-def _run_external(controller, x, S, n, dt, v_sp, wind, v_noise, P, K, active, icfg, fcfg, out, p, streams, seed):
+def _run_external(controller, x, S, n, dt, v_sp, reference, wind, v_noise, P, K, active, icfg, fcfg, out, p, seed,
+                  velocity_setpoint):
     ts = float(controller.ts)
     if not (ts > 0):
         raise UsageError(f"controller.ts must be positive, got {ts}")
@@ -260,10 +281,14 @@ def _run_external(controller, x, S, n, dt, v_sp, wind, v_noise, P, K, active, ic
         signals = {
             "vn": float(x[7] + v_noise[i, 0]), "ve": float(x[8] + v_noise[i, 1]), "vd": float(x[9] + v_noise[i, 2]),
             "swing_n": a + float(noise[i, 0]), "swing_e": math.atan2(math.sin(b), math.cos(a) * math.cos(b)) + float(noise[i, 1]),
-            "vn_sp": float(v_sp[i, 0]), "ve_sp": float(v_sp[i, 1]),
+            "vn_sp": float(reference[i, 0]), "ve_sp": float(reference[i, 1]),
         }
-        an, ae = controller.command(p.clock_start_s + i * dt, signals)
-        ext[0], ext[1] = float(an), float(ae) if p.axes == "ne" else 0.0
+        north, east = controller.command(p.clock_start_s + i * dt, signals)
+        east = float(east) if p.axes == "ne" else 0.0
+        if velocity_setpoint:
+            v_sp[i:nxt, 0], v_sp[i:nxt, 1] = float(north), east
+        else:
+            ext[0], ext[1] = float(north), east
         run(x, S, i, nxt, v_sp, wind, v_noise, P, K, active, icfg, fcfg, ext, out)
         i, tick = nxt, tick + 1
 
@@ -283,7 +308,7 @@ def _hover_thrust_series(p: SimParams, seed: int, t: np.ndarray) -> tuple[np.nda
     return est, (t >= 3.0).astype(float)
 
 
-def _assemble(p, schedule, duration, seed, t_rel, out, wind, v_noise, v_sp, imu, m_est, controller) -> SimResult:
+def _assemble(p, schedule, duration, seed, t_rel, out, wind, v_noise, v_sp, reference, imu, m_est, controller) -> SimResult:
     n = len(t_rel)
     dt = t_rel[1] - t_rel[0]
     q, qd, F = out[:, OUT_Q:OUT_Q + 7], out[:, OUT_QD:OUT_QD + 7], out[:, OUT_F:OUT_F + 3]
@@ -339,7 +364,23 @@ def _assemble(p, schedule, duration, seed, t_rel, out, wind, v_noise, v_sp, imu,
         "clock_start_s": p.clock_start_s,
         "signals": {
             "time": time, "position": q[:, 0:3], "velocity": qd[:, 0:3], "swing_n": swing_n_true, "swing_e": swing_e_true,
+            "reference": reference,
             "angles": q[:, 3:7], "angle_rates": qd[:, 3:7], "thrust": F, "wind": wind, "energy": out[:, OUT_ENERGY],
         },
     }
     return SimResult(log=log, truth=truth, raw=raw)
+
+
+#: `simulate --scenario disturbance`: hover, the payload released from a swing, three gusts
+DISTURBANCE = {"duration_s": 60.0, "release_deg": 15.0, "gusts": ((15.0, 1.0, 3.0), (30.0, 1.0, 3.0), (45.0, 1.0, 3.0))}
+
+
+def disturbance_scenario(params: SimParams) -> tuple[SimParams, Schedule, float]:
+    """(params, schedule, duration) of the disturbance scenario: a 60 s hover (zero velocity
+    setpoint) with the payload released at rest from a 15 deg swing along north (every link),
+    and 3 m/s wind steps of 1 s at 15, 30 and 45 s toward `params.wind_direction_deg`, on top
+    of any wind and the sensor noise `params` ask for."""
+    a = math.radians(DISTURBANCE["release_deg"])
+    swing = (a, 0.0, a if params.payload == "double" else 0.0, 0.0)
+    p = dataclasses.replace(params, initial_swing=swing, gusts=tuple(params.gusts) + DISTURBANCE["gusts"])
+    return p, Schedule.steps([]), DISTURBANCE["duration_s"]

@@ -91,6 +91,8 @@ def _array(doc: dict, key: str, shape: tuple, where: dict | None = None) -> np.n
 
 def validate(doc) -> None:
     """Raise DataError (no path) naming the first problem of a parsed controller document."""
+    if isinstance(doc, dict) and doc.get("kind") == "shaper":
+        return validate_shaper(doc)
     if not isinstance(doc, dict) or doc.get("schema") != SCHEMA:
         raise DataError(f"not a controller file (schema {doc.get('schema') if isinstance(doc, dict) else None!r})")
     if doc.get("schema_version") != SCHEMA_VERSION:
@@ -172,3 +174,51 @@ def validate(doc) -> None:
             _array(case, "expected_command", (nu,), case)
         except DataError as exc:
             raise DataError(f"self-test {i}: {exc.message}") from None
+
+
+SHAPER_REQUIRED = ("schema", "schema_version", "kind", "ts", "signals", "shaper", "provenance", "self_tests", "checksum")
+SHAPER_REFERENCES = ("vn_sp", "ve_sp")
+SHAPER_MAX_DURATION_S = 30.0
+
+
+def validate_shaper(doc: dict) -> None:
+    """Raise DataError (no path) naming the first problem of a shaper controller document
+    (kind "shaper": impulses on the velocity setpoint, docs/formats.md)."""
+    if doc.get("schema") != SCHEMA:
+        raise DataError(f"not a controller file (schema {doc.get('schema')!r})")
+    if doc.get("schema_version") != SCHEMA_VERSION:
+        raise DataError(f"controller file version {doc.get('schema_version')!r} is not supported "
+                        f"(this payloadctl reads version {SCHEMA_VERSION})")
+    missing = [k for k in SHAPER_REQUIRED if k not in doc]
+    if missing:
+        raise DataError(f"shaper file lacks {', '.join(missing)}")
+    ck = doc["checksum"]
+    if not isinstance(ck, dict) or ck.get("algorithm") != "sha256" or ck.get("value") != checksum(doc):
+        raise DataError("checksum mismatch: the controller file is corrupt or was edited")
+    ts = doc["ts"]
+    if not isinstance(ts, (int, float)) or not HARD_LIMITS["ts_min"] <= ts <= HARD_LIMITS["ts_max"]:
+        raise DataError(f"sample time ts = {ts!r} s is outside [{HARD_LIMITS['ts_min']}, {HARD_LIMITS['ts_max']}] s")
+    refs = [r.get("name") if isinstance(r, dict) else None for r in doc["signals"].get("references", [])]
+    if not refs or any(r not in SHAPER_REFERENCES for r in refs) or len(set(refs)) != len(refs):
+        raise DataError(f"shaper references {refs!r} are not distinct names from {', '.join(SHAPER_REFERENCES)}")
+    sh = doc["shaper"]
+    times = np.asarray(sh.get("times_s", []), dtype=float) if isinstance(sh, dict) else np.zeros(0)
+    if times.ndim != 1 or not len(times):
+        raise DataError("shaper times_s is not a non-empty list")
+    amplitudes = _array(sh, "amplitudes", times.shape, sh)
+    if not np.all(np.isfinite(times)) or times[0] != 0 or np.any(np.diff(times) <= 0) or times[-1] > SHAPER_MAX_DURATION_S:
+        raise DataError(f"shaper times_s must start at 0, increase and end by {SHAPER_MAX_DURATION_S:g} s")
+    if abs(float(amplitudes.sum()) - 1.0) > 1e-9:
+        raise DataError(f"shaper amplitudes sum to {amplitudes.sum()!r}, not 1")
+    tests = doc["self_tests"]
+    if not isinstance(tests, list) or not tests:
+        raise DataError("controller file has no self-test cases")
+    for i, case in enumerate(tests):
+        rows = len(case.get("references", [])) if isinstance(case, dict) else 0
+        try:
+            _array(case, "references", (rows, len(refs)), case)
+            _array(case, "expected", (rows, len(refs)), case)
+        except DataError as exc:
+            raise DataError(f"self-test {i}: {exc.message}") from None
+        if not rows:
+            raise DataError(f"self-test {i} has no ticks")
