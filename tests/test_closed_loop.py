@@ -1,6 +1,6 @@
 """Issue 7's proof, as a user runs it: a training flight simulated with the default sensor
 noise (swing 0.3 deg std to 5 Hz, velocity 0.01 m/s), ingest, smooth, search, export-mpc with
-its defaults, then `simulate --controller --compare-pid --json` on a different schedule of
+its defaults, then `simulate --controller --compare pid,zv,zvd --json` on a different schedule of
 2-3 m/s steps, for a 1 m and a 0.5 m cable (benchmarks/bench_closed_loop.py prints every payload).
 
 l = 1 m meets the issue's targets: swing RMS and peak at most half of PID's, 10-90% rise at most
@@ -41,7 +41,7 @@ def fly_pipeline(work, length: float) -> dict:
         "--rank", "2:24", "--train-seconds", "240", "--model", "model.json")
     cli("export-mpc", "model.json", "-o", "controller.json")
     result = cli("simulate", "-o", "test.parquet", "--schedule", "steps.csv", "--duration", f"{duration:.3f}",
-                 "--seed", "7", *plant, "--controller", "controller.json", "--compare-pid", "--json")
+                 "--seed", "7", *plant, "--controller", "controller.json", "--compare", "pid,zv,zvd", "--json")
     return result.json()["closed_loop"]
 
 
@@ -64,6 +64,25 @@ def test_mpc_halves_the_swing_without_slowing_down_too_much(flown):
     assert mpc["settling_time_s"] < pid["settling_time_s"]  # PID's is its own overshoot
     assert math.degrees(mpc["swing_peak_rad"]) < 12.5  # the soft 10.5 deg bound, give or take the model
     assert mpc["steps"] == pid["steps"] == 4
+
+
+def test_shapers_fly_beside_the_mpc_on_the_same_schedule(flown):
+    """ZV and ZVD, tuned to the closed-loop swing mode of the controller file's model, scored
+    against the unshaped reference: less swing than PID, paid for in rise time."""
+    length, loop = flown
+    assert set(loop) == {"mpc", "pid", "zv", "zvd", "ratio"} and set(loop["ratio"]) == {"mpc", "zv", "zvd"}
+    for name in ("mpc", "pid", "zv", "zvd"):
+        m = loop[name]
+        assert m["steps"] == 4 and len(m["per_step"]) == 4
+        for key in ("overshoot_pct", "hold_velocity_error_rms_mps", "hold_swing_rms_rad", "rise_x_rms2", "classes"):
+            assert m[key] is not None
+    zv, zvd, pid = loop["zv"], loop["zvd"], loop["pid"]
+    assert zvd["swing_rms_rad"] < zv["swing_rms_rad"] < 0.6 * pid["swing_rms_rad"]
+    assert zvd["swing_peak_rad"] < 0.45 * pid["swing_peak_rad"]
+    assert pid["rise_time_s"] < zv["rise_time_s"] < zvd["rise_time_s"]
+    # PID's swing rings through every hold; the shapers' has died out
+    assert zvd["hold_swing_rms_rad"] < 0.5 * pid["hold_swing_rms_rad"]
+    assert loop["ratio"]["zvd"]["swing_rms_rad"] == pytest.approx(zvd["swing_rms_rad"] / pid["swing_rms_rad"])
 
 
 def test_step_metrics_on_a_known_response():
