@@ -203,6 +203,9 @@ def run_controller(
     if not (stale_after > 0 and prestream >= 0 and connect_timeout > 0) or (duration is not None and duration <= 0):
         raise UsageError("--stale-after, --connect-timeout and --duration must be positive, --prestream non-negative")
     runner = Runner.load(input_path(controller))
+    if runner.setpoint != "acceleration":
+        raise UsageError("run-controller sends acceleration setpoints; a shaper file prefilters the velocity "
+                         "setpoint and is flown by `simulate --controller` only", str(controller))
     info(f"loaded {controller}: ts {runner.ts} s, horizon {runner.qp.horizon}, self-tests passed; connecting {connect}")
     link = OffboardLink(runner, connect, ref + [0.0] * (2 - len(ref)), stale_after, prestream, not no_offboard,
                         duration, connect_timeout)
