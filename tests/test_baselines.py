@@ -135,3 +135,20 @@ def test_compare_needs_a_source_and_known_names(tmp_path):
     assert set(loop) == {"pid", "zv", "ratio"} and out["steps"] == 0
     # a hover: the shaper has nothing to shape, it flies exactly as PID
     assert loop["ratio"]["zv"]["swing_rms_rad"] == pytest.approx(1.0, abs=1e-9)
+
+
+def test_profile_velocity_gains_retune_the_shaper(tmp_path):
+    """A stiffer velocity loop in the profile's [velocity_controller] moves the closed-loop mode."""
+    from payloadctl.cli.simulate import DEFAULT_PROFILE
+
+    _length_estimate(tmp_path / "length.json")
+    stiff = tmp_path / "stiff.toml"
+    stiff.write_text(DEFAULT_PROFILE.read_text() + "\n[velocity_controller]\np_xy = 4.0\n")
+    base = run_cli("export-shaper", "--from", tmp_path / "length.json", "-o", tmp_path / "a.json", "--json").json()
+    other = run_cli("export-shaper", "--from", tmp_path / "length.json", "-o", tmp_path / "b.json", "--profile", stiff,
+                    "--json").json()
+    assert other["modes"][0]["frequency_hz"] < base["modes"][0]["frequency_hz"] - 0.01
+    bad = tmp_path / "bad.toml"
+    bad.write_text(DEFAULT_PROFILE.read_text() + "\n[velocity_controller]\np_z = 4.0\n")
+    res = run_cli("export-shaper", "--from", tmp_path / "length.json", "-o", tmp_path / "c.json", "--profile", bad, check=3)
+    assert "velocity_controller.p_z" in res.stderr and "bad.toml" in res.stderr and not (tmp_path / "c.json").exists()

@@ -18,20 +18,20 @@ GAINS_SECTION = "velocity_controller"
 GAIN_KEYS = ("p_xy", "i_xy", "d_xy", "veld_lp_hz")
 
 
-def vehicle_gains(profile):
+def vehicle_gains(profile, path=None):
     """The velocity PID gains of the profile's [velocity_controller] section (any key left out:
-    the Honeybee's, sim.controller.VelocityGains)."""
+    the Honeybee's, sim.controller.VelocityGains); errors name the profile file `path`."""
     from ..sim.controller import VelocityGains
 
     section = profile.sections.get(GAINS_SECTION, {})
     if not isinstance(section, dict):
-        raise DataError(f"profile key {GAINS_SECTION} must be a table")
+        raise DataError(f"profile key {GAINS_SECTION} must be a table", path)
     values = {}
     for key, value in section.items():
         if key not in GAIN_KEYS:
-            raise DataError(f"profile key {GAINS_SECTION}.{key} is unknown (choose from {', '.join(GAIN_KEYS)})")
+            raise DataError(f"profile key {GAINS_SECTION}.{key} is unknown (choose from {', '.join(GAIN_KEYS)})", path)
         if isinstance(value, bool) or not isinstance(value, (int, float)) or value < 0:
-            raise DataError(f"profile key {GAINS_SECTION}.{key} must be a non-negative number, got {value!r}")
+            raise DataError(f"profile key {GAINS_SECTION}.{key} must be a non-negative number, got {value!r}", path)
         values[key] = float(value)
     return VelocityGains(**values)
 
@@ -121,8 +121,9 @@ def export_shaper(
         raise UsageError(f"--kind must be one of {', '.join(SHAPER_KINDS)}, got {kind!r}")
     if ts is not None and not ts > 0:
         raise UsageError(f"--ts must be positive, got {ts}")
-    profile = read_profile(profile_path or DEFAULT_PROFILE)
-    modes, provenance = swing_modes_from(source, vehicle_gains(profile), ts or profile.ts)
+    profile_path = profile_path or DEFAULT_PROFILE
+    profile = read_profile(profile_path)
+    modes, provenance = swing_modes_from(source, vehicle_gains(profile, str(profile_path)), ts or profile.ts)
     tick = ts or provenance["ts"]
     shaper = design_shaper(kind, modes, source)
     from .. import __version__

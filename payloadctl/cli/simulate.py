@@ -140,7 +140,7 @@ def simulate_command(
         from ..runner import Runner
 
         runner = Runner.load(input_path(controller_file))
-    shapers = _shapers(compared, shaper_from or controller_file, profile)
+    shapers = _shapers(compared, shaper_from or controller_file, profile, profile_path)
     from ..control.closed_loop import RunnerHook, fly
 
     if runner is not None:
@@ -190,7 +190,7 @@ def _compare_list(compare: str | None, compare_pid: bool, controller_file, shape
     return names
 
 
-def _shapers(names: list[str], source, profile) -> dict:
+def _shapers(names: list[str], source, profile, profile_path) -> dict:
     """{name: ShaperRunner} of the shapers among the --compare names, tuned from `source`."""
     wanted = [n for n in names if n != "pid"]
     if not wanted:
@@ -200,7 +200,7 @@ def _shapers(names: list[str], source, profile) -> dict:
     from ..store.controller import seal
     from .shaping import design_shaper, swing_modes_from, vehicle_gains
 
-    modes, provenance = swing_modes_from(Path(source), vehicle_gains(profile), profile.ts)
+    modes, provenance = swing_modes_from(Path(source), vehicle_gains(profile, str(profile_path)), profile.ts)
     out = {}
     for name in wanted:
         doc = shaper_document(design_shaper(name, modes, source), name, modes[:2] if name == "two-mode" else modes[:1],
