@@ -151,13 +151,13 @@ class ShaperRunner:
     setpoint = "velocity"
 
     def __init__(self, document: dict, path: str | None = None, self_test: bool = True):
+        if document.get("kind") != "shaper":
+            raise DataError("not a shaper file (kind is not 'shaper')", path)
         try:
             validate(document)
         except DataError as exc:
             raise DataError(exc.message, path) from None
-        self.document = document
-        self.path = path
-        self.ts = float(document["ts"])
+        self.document, self.path, self.ts = document, path, float(document["ts"])
         self.references = [s["name"] for s in document["signals"]["references"]]
         sh = document["shaper"]
         self.shaper = Shaper(np.asarray(sh["times_s"], dtype=float), np.asarray(sh["amplitudes"], dtype=float))

@@ -33,6 +33,8 @@ HARD_LIMITS = {
 
 REQUIRED = ("schema", "schema_version", "ts", "signals", "u_bar", "model", "roles", "terminal_cost",
             "estimator", "horizon", "weights", "bounds", "solver", "provenance", "self_tests", "checksum")
+#: the keys of a shaper file (kind "shaper", `validate_shaper`)
+SHAPER_REQUIRED = ("schema", "schema_version", "kind", "ts", "signals", "shaper", "provenance", "self_tests", "checksum")
 
 
 def checksum(document: dict) -> str:
@@ -91,19 +93,19 @@ def _array(doc: dict, key: str, shape: tuple, where: dict | None = None) -> np.n
 
 def validate(doc) -> None:
     """Raise DataError (no path) naming the first problem of a parsed controller document."""
-    if isinstance(doc, dict) and doc.get("kind") == "shaper":
-        return validate_shaper(doc)
     if not isinstance(doc, dict) or doc.get("schema") != SCHEMA:
         raise DataError(f"not a controller file (schema {doc.get('schema') if isinstance(doc, dict) else None!r})")
     if doc.get("schema_version") != SCHEMA_VERSION:
         raise DataError(f"controller file version {doc.get('schema_version')!r} is not supported "
                         f"(this payloadctl reads version {SCHEMA_VERSION})")
-    missing = [k for k in REQUIRED if k not in doc]
+    missing = [k for k in (SHAPER_REQUIRED if doc.get("kind") == "shaper" else REQUIRED) if k not in doc]
     if missing:
         raise DataError(f"controller file lacks {', '.join(missing)}")
     ck = doc["checksum"]
     if not isinstance(ck, dict) or ck.get("algorithm") != "sha256" or ck.get("value") != checksum(doc):
         raise DataError("checksum mismatch: the controller file is corrupt or was edited")
+    if doc.get("kind") == "shaper":
+        return validate_shaper(doc)
     lim = HARD_LIMITS
     ts, N = doc["ts"], doc["horizon"]
     if not isinstance(ts, (int, float)) or not lim["ts_min"] <= ts <= lim["ts_max"]:
@@ -176,25 +178,14 @@ def validate(doc) -> None:
             raise DataError(f"self-test {i}: {exc.message}") from None
 
 
-SHAPER_REQUIRED = ("schema", "schema_version", "kind", "ts", "signals", "shaper", "provenance", "self_tests", "checksum")
 SHAPER_REFERENCES = ("vn_sp", "ve_sp")
 SHAPER_MAX_DURATION_S = 30.0
 
 
 def validate_shaper(doc: dict) -> None:
     """Raise DataError (no path) naming the first problem of a shaper controller document
-    (kind "shaper": impulses on the velocity setpoint, docs/formats.md)."""
-    if doc.get("schema") != SCHEMA:
-        raise DataError(f"not a controller file (schema {doc.get('schema')!r})")
-    if doc.get("schema_version") != SCHEMA_VERSION:
-        raise DataError(f"controller file version {doc.get('schema_version')!r} is not supported "
-                        f"(this payloadctl reads version {SCHEMA_VERSION})")
-    missing = [k for k in SHAPER_REQUIRED if k not in doc]
-    if missing:
-        raise DataError(f"shaper file lacks {', '.join(missing)}")
-    ck = doc["checksum"]
-    if not isinstance(ck, dict) or ck.get("algorithm") != "sha256" or ck.get("value") != checksum(doc):
-        raise DataError("checksum mismatch: the controller file is corrupt or was edited")
+    (kind "shaper": impulses on the velocity setpoint, docs/formats.md) after `validate` checked
+    its schema, version, keys and checksum."""
     ts = doc["ts"]
     if not isinstance(ts, (int, float)) or not HARD_LIMITS["ts_min"] <= ts <= HARD_LIMITS["ts_max"]:
         raise DataError(f"sample time ts = {ts!r} s is outside [{HARD_LIMITS['ts_min']}, {HARD_LIMITS['ts_max']}] s")
