@@ -36,6 +36,11 @@ UNITS: dict[str, str] = {
     "battery_v": "V",
 }
 COLUMNS = tuple(UNITS)
+#: columns a stage adds (not read from logs) -> unit
+DERIVED_UNITS: dict[str, str] = {
+    "swing_n_est": "rad", "swing_e_est": "rad", "swing_n_est_std": "rad", "swing_e_est_std": "rad",
+    "swing_n_measured": "rad", "swing_e_measured": "rad",
+}
 
 #: columns without which identification cannot run
 REQUIRED = ("time", "vn", "ve", "vd", "an_sp", "ae_sp", "ad_sp", "swing_n", "swing_e")

@@ -23,6 +23,7 @@ COMMANDS = {
     "smooth": "smooth",
     "estimate-mass": "whitebox",
     "estimate-length": "whitebox",
+    "estimate-swing": "swing",
     "fit-dmdc": "fit",
     "fit-havok": "fit",
     "predict": "predict",

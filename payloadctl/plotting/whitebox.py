@@ -53,3 +53,20 @@ def length_png(estimate, ts: float) -> bytes:
     ax.grid(alpha=0.3)
     fig.tight_layout()
     return png_bytes(fig)
+
+
+def swing_png(time, estimate, measured, ts: float) -> bytes:
+    """Estimated (and measured) swing angles [deg] against time, per axis."""
+    plt = pyplot()
+    fig, axes = plt.subplots(2, 1, figsize=(10, 5), sharex=True)
+    t = time - time[0]
+    for i, (ax, name) in enumerate(zip(axes, ("swing_n", "swing_e"))):
+        if measured is not None:
+            ax.plot(t, np.degrees(measured[:, i] - measured[:, i].mean()), color="0.5", lw=0.8, label="measured")
+        ax.plot(t, np.degrees(estimate[:, i]), lw=0.8, label="estimate")
+        ax.set_ylabel(f"{name} [deg]")
+        ax.grid(alpha=0.3)
+        ax.legend(loc="upper right")
+    axes[-1].set_xlabel("time [s]")
+    fig.tight_layout()
+    return png_bytes(fig)

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..errors import DataError
-from ..table import SCHEMA, SCHEMA_VERSION, UNITS, Flight, check_uniform
+from ..table import DERIVED_UNITS, SCHEMA, SCHEMA_VERSION, UNITS, Flight, check_uniform
 from .atomic import sha256_file
 from .parquet import float_column, numeric_array, read_parquet, write_parquet
 
@@ -17,7 +17,7 @@ def write_flight(path, flight: Flight) -> None:
         raise DataError("flight table has no time column", str(path))
     columns = {name: numeric_array(flight.column(name, "write")) for name in names}
     meta = {k: v for k, v in flight.meta.items() if k not in ("path", "sha256")}
-    write_parquet(path, columns, {c: UNITS.get(c, "") for c in names}, meta, SCHEMA, SCHEMA_VERSION)
+    write_parquet(path, columns, {c: UNITS.get(c, DERIVED_UNITS.get(c, "")) for c in names}, meta, SCHEMA, SCHEMA_VERSION)
 
 
 def read_flight(path) -> Flight:

@@ -1,0 +1,134 @@
+"""`payloadctl estimate-swing`: the swing angles from velocity and attitude, without a swing sensor."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import typer
+
+from ..errors import DataError, UsageError
+from .app import app
+from .common import JSON_OPTION, emit, info, input_path, output_option, warn
+
+VELOCITY, ATTITUDE = ("vn", "ve", "vd"), ("qw", "qx", "qy", "qz")
+#: a payload mass below this many standard deviations counts as no payload
+SIGNIFICANT_SIGMAS = 2.0
+
+
+def _ratio(mass_estimate: Path | None, mass_ratio: float | None) -> tuple[float | None, float, str | None]:
+    """(mass ratio or None for the joint fit, its relative std, where it came from)."""
+    if mass_ratio is not None:
+        if not 0 <= mass_ratio < 10:
+            raise UsageError(f"--mass-ratio must be in [0, 10), got {mass_ratio}")
+        return mass_ratio, 0.0, "--mass-ratio"
+    if mass_estimate is None:
+        return None, 0.0, None
+    from ..store.estimates import read_mass_estimate
+
+    doc = read_mass_estimate(input_path(mass_estimate))
+    mp, std, mq = float(doc["payload_mass_kg"]), float(doc.get("std_kg", 0.0)), float(doc["vehicle_mass_kg"])
+    if mp <= SIGNIFICANT_SIGMAS * std or mp <= 0:
+        return 0.0, 0.0, f"{mass_estimate} (payload {mp:.3f} +/- {std:.3f} kg: no payload)"
+    return mp / mq, std / mp, f"{mass_estimate} (payload {mp:.3f} +/- {std:.3f} kg)"
+
+
+@app.command("estimate-swing")
+def estimate_swing(
+    table: Path = typer.Argument(..., help="Flight table (.parquet) with velocity vn, ve, vd [m/s] and the attitude quaternion qw..qz."),
+    output: Path = output_option("Flight table to write (.parquet): the input plus swing_n_est, swing_e_est [rad] and their 1-sigma uncertainty *_std [rad]."),
+    mass_estimate: Path = typer.Option(None, "--mass-estimate", help="Payload mass from `estimate-mass -o mass.json` (mass ratio m_p / m_q from it). Default: the joint fit of force balance and pendulum.", dir_okay=False),
+    mass_ratio: float = typer.Option(None, "--mass-ratio", help="Mass ratio m_p / m_q [1] (0: no payload)."),
+    length_estimate: Path = typer.Option(None, "--length-estimate", help="Cable length from `estimate-length -o length.json` (its effective length [m]); default: fitted.", dir_okay=False),
+    causal: bool = typer.Option(False, "--causal", help="The recursive estimator the onboard runner uses (past samples only) instead of the zero-phase offline one."),
+    replace: bool = typer.Option(False, "--replace", help="Write the estimate as swing_n, swing_e for the rest of the pipeline (a measured swing is kept as swing_n_measured, swing_e_measured)."),
+    plot: Path = typer.Option(None, "--plot", help="Write a PNG of estimate (and measurement, where the table has one) against time.", dir_okay=False),
+    as_json: bool = JSON_OPTION,
+) -> None:
+    """Swing angles [rad] from the vehicle's own signals: the cable force in the horizontal force
+    balance m_q a = T_h + m_p g tan(theta) - D v (tilt from the attitude quaternion), band-limited,
+    fitted jointly with the pendulum driven by the vehicle's acceleration (docs/formats.md)."""
+    from ..store.estimates import read_length_estimate
+    from ..store.flight import read_flight, write_flight
+    from ..whitebox import swing_estimate as se
+
+    if mass_estimate is not None and mass_ratio is not None:
+        raise UsageError("give --mass-estimate or --mass-ratio, not both")
+    ratio, ratio_std, source = _ratio(mass_estimate, mass_ratio)
+    length = None
+    if length_estimate is not None:
+        length = float(read_length_estimate(input_path(length_estimate))["effective_length_m"])
+    flight = read_flight(input_path(table))
+    try:
+        flight.require(list(VELOCITY + ATTITUDE), "estimate-swing")
+    except DataError as exc:
+        raise DataError(exc.message + "; ingest keeps the attitude where the log has vehicle_attitude / ATTITUDE_QUATERNION", str(table)) from None
+    ts = flight.ts
+    if len(flight) * ts < 3 * se.SETTLE_S:
+        raise DataError(f"estimate-swing needs at least {3 * se.SETTLE_S:g} s of flight, the table has {len(flight) * ts:.1f} s", str(table))
+    v = np.stack([flight.column(c, "estimate-swing") for c in VELOCITY], 1)
+    q = np.stack([flight.column(c, "estimate-swing") for c in ATTITUDE], 1)
+    names = flight.names
+    measured_cols = next((c for c in (("swing_n_measured", "swing_e_measured"), ("swing_n", "swing_e"))
+                          if all(n in names for n in c)), None)
+    if "swing_n_measured" not in names and flight.meta.get("swing_estimator", {}).get("replaced"):
+        measured_cols = None  # swing_n is an earlier estimate, not a measurement
+
+    joint = se.fit_swing_model(v, q, ts, None, length)
+    if ratio is None:
+        if not joint.joint_fit["converged"]:
+            raise DataError("the joint fit of force balance and pendulum does not converge ("
+                            + "; ".join(joint.joint_fit["reasons"])
+                            + "): give the mass ratio with --mass-estimate mass.json (estimate-mass) or --mass-ratio", str(table))
+        model, source = joint, "joint fit of force balance and pendulum"
+    elif ratio > 0:
+        model = se.fit_swing_model(v, q, ts, ratio, length)
+        model.ratio_source = source
+    else:
+        model = se.SwingModel(0.0, 0.0, length or 1.0, 0.0, 0.0, 0.0, source, joint.joint_fit)
+    model.joint_fit = joint.joint_fit
+    if ratio is not None and joint.joint_fit["converged"] and ratio > 0 and abs(joint.ratio / ratio - 1) > 0.3:
+        warn(f"{table}: the joint fit's mass ratio {joint.ratio:.3f} differs from {source}'s {ratio:.3f} by more than 30 %")
+    if not model.ratio > 0:
+        info(f"{table}: no payload ({source}): the swing estimate is zero")
+        swing, std = np.zeros((len(v), 2)), np.zeros((len(v), 2))
+    elif causal:
+        observer = se.SwingObserver(model.to_dict(), ts)
+        swing = observer.run(v, q)
+        std = np.hypot(observer.std, swing * ratio_std)
+    else:
+        est = se.estimate_swing(v, q, ts, model, ratio_std)
+        swing, std = est.swing, est.std
+
+    data = {c: flight.column(c, "estimate-swing") for c in names}
+    comparison = None
+    if measured_cols is not None:
+        measured = np.stack([data[c] for c in measured_cols], 1)
+        comparison = se.compare_axes(swing, measured, ts)
+    for i, axis in enumerate("ne"):
+        data[f"swing_{axis}_est"], data[f"swing_{axis}_est_std"] = swing[:, i], std[:, i]
+    if replace:
+        if measured_cols == ("swing_n", "swing_e"):
+            data["swing_n_measured"], data["swing_e_measured"] = data["swing_n"], data["swing_e"]
+        data["swing_n"], data["swing_e"] = swing[:, 0].copy(), swing[:, 1].copy()
+    estimator = {**model.to_dict(), "causal": causal, "ts": ts, "replaced": replace, "band_hz": list(se.BAND_HZ)}
+    params = {"mass_source": source, "mass_ratio": model.ratio, "length_source": str(length_estimate) if length_estimate else "fitted",
+              "causal": causal, "replace": replace}
+    out = type(flight)(data, dict(flight.meta)).with_stage("estimate-swing", params)
+    out.meta["swing_estimator"] = estimator
+    write_flight(output, out)
+    if plot is not None:
+        from ..plotting.whitebox import swing_png
+        from ..store.atomic import write_bytes
+
+        write_bytes(plot, swing_png(data["time"], swing, None if measured_cols is None else np.stack([data[c] for c in measured_cols], 1), ts))
+    summary = {"output": str(output), "estimator": estimator, "comparison": comparison,
+               "estimate_rms_deg": [float(np.degrees(np.std(swing[:, i]))) for i in range(2)]}
+    human = (f"{output}: swing estimated ({'causal' if causal else 'offline'}) with mass ratio {model.ratio:.3f} "
+             f"({source}), drag {model.drag:.3f} 1/s, pendulum {model.length_m:.2f} m; "
+             f"RMS {summary['estimate_rms_deg'][0]:.2f} / {summary['estimate_rms_deg'][1]:.2f} deg (n / e)")
+    if comparison:
+        for ax, c in comparison.items():
+            fit = "zero estimate" if c["correlation"] is None else f"correlation {c['correlation']:.3f}, gain {c['gain']:.2f}, lag {c['lag_s']:+.3f} s"
+            human += f"\n  {ax}: {fit}, RMS error {c['rms_error_deg']:.2f} deg (measured RMS {c['measured_rms_deg']:.2f} deg)"
+    emit(summary, as_json, human)

@@ -1,0 +1,297 @@
+"""The swing angle without a swing sensor: from the vehicle's velocity and attitude.
+
+The cable pulls the vehicle. Horizontally, per axis of the heading frame (docs/formats.md,
+"Swing angles"), with the vehicle mass m_q, payload mass m_p, r = m_p / m_q, thrust T along
+minus the body z axis and a linear drag D v:
+
+    m_q a = T_h + m_p g tan(theta) - D v   ->   r g theta = a - (1 + r) f + d v      (1)
+
+where a is the vehicle's acceleration (the velocity's derivative), d = D / m_q, and
+f = T_h / (m_q + m_p) = (g - a_d) tan(tilt) the horizontal thrust per unit total mass (the
+thrust from the vertical balance near hover, the tilt from the attitude quaternion; thesis
+eq. 4.1's force balance written for the vehicle alone). The payload pulls the vehicle toward
+itself, so a payload displaced north (theta > 0) accelerates it north beyond what its thrust
+explains; sign convention of docs/formats.md, and the cable angle is small enough that
+tan(theta) ~ sin(theta) ~ theta. The amplitude scales with 1 / r: a mass ratio 30 % low makes
+the swing 30 % too large.
+
+The pendulum on the moving pivot (length l, damping ratio zeta, small angle),
+
+    theta'' + 2 zeta w theta' + w^2 theta = -a / l,   w^2 = g / l                      (2)
+
+driven by the same measured acceleration, makes (1) and (2) a joint regression for r and d
+(`fit_swing_model`): (2) filters a into theta_p, and (1) with theta = theta_p is linear in
+(r, d) for each (l, zeta) on a grid.
+
+Offline (`estimate_swing`): (1) with a central-difference a, band-limited by a zero-phase
+Butterworth band-pass (the high-pass removes the constant offset of a biased attitude estimate
+and the mean wind, the low-pass the differentiated velocity noise). Causal (`SwingObserver`):
+a steady-state Kalman filter on (2) with a random-walk offset b, measured through (1),
+z = theta + b + noise, using only past samples; numpy only, so that the onboard runner can
+import it.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+
+import numpy as np
+
+G = 9.80665  # m/s^2
+BAND_HZ = (0.05, 2.0)  # offline pass band [Hz]
+LENGTH_GRID_M = tuple(np.round(np.arange(0.3, 2.51, 0.05), 3))  # joint fit's pendulum lengths [m]
+ZETA_GRID = (0.0, 0.02, 0.05, 0.1, 0.2)
+SETTLE_S = 10.0  # joint fit: the pendulum filter's start-up transient left out [s]
+
+
+def quaternion_parts(q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(tan of the tilt toward north and east (n, 2), heading [rad] (n,)) of attitude
+    quaternions q (n, 4) [w, x, y, z], body FRD to NED: the thrust direction -R e_z."""
+    w, x, y, z = np.asarray(q, float).T
+    r02, r12, r22 = 2 * (x * z + w * y), 2 * (y * z - w * x), 1 - 2 * (x * x + y * y)
+    yaw = np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
+    return np.stack([-r02 / r22, -r12 / r22], 1), yaw
+
+
+def heading_frame(ne: np.ndarray, yaw: np.ndarray) -> np.ndarray:
+    """NED horizontal vectors (n, 2) in the heading frame of the swing angles: Rz(-yaw)."""
+    c, s = np.cos(yaw), np.sin(yaw)
+    return np.stack([c * ne[:, 0] + s * ne[:, 1], -s * ne[:, 0] + c * ne[:, 1]], 1)
+
+
+def force_terms(v: np.ndarray, q: np.ndarray, accel: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Heading-frame (a, f, v) of eq. (1), each (n, 2), from NED velocity v (n, 3) [m/s], its
+    derivative `accel` (n, 3) [m/s^2] and the attitude q (n, 4)."""
+    tilt, yaw = quaternion_parts(q)
+    f = (G - accel[:, 2:3]) * tilt
+    return heading_frame(accel[:, :2], yaw), heading_frame(f, yaw), heading_frame(np.asarray(v, float)[:, :2], yaw)
+
+
+def force_balance(a, f, v, ratio: float, drag: float) -> np.ndarray:
+    """Eq. (1) solved for theta [rad] (n, 2), unfiltered."""
+    return (a - (1.0 + ratio) * f + drag * v) / (ratio * G)
+
+
+def _bandpass(x: np.ndarray, ts: float, band=BAND_HZ) -> np.ndarray:
+    """Zero-phase second-order Butterworth band-pass (low-pass where band[0] is None) along axis 0."""
+    from scipy import signal
+
+    hi = min(band[1], 0.45 / ts)
+    b, a = signal.butter(2, hi if band[0] is None else [band[0], hi], btype="low" if band[0] is None else "band", fs=1.0 / ts)
+    return signal.filtfilt(b, a, x, axis=0)
+
+
+def pendulum_response(a: np.ndarray, ts: float, length: float, zeta: float) -> np.ndarray:
+    """Eq. (2): theta (n, k) driven by the pivot acceleration a (n, k), bilinear discretisation."""
+    from scipy import signal
+
+    w = np.sqrt(G / length)
+    b, den = signal.bilinear([-1.0 / length], [1.0, 2 * zeta * w, w * w], fs=1.0 / ts)
+    return signal.lfilter(b, den, a, axis=0)
+
+
+@dataclass
+class SwingModel:
+    """What eq. (1) and (2) need: mass ratio r = m_p / m_q, drag d [1/s], pendulum length [m] and
+    damping ratio, the measurement noise of eq. (1) [rad] and the pendulum's process noise
+    [rad/s per sqrt(s)]; `ratio_source` says where r came from, `joint_fit` the fit's outcome."""
+
+    ratio: float
+    drag: float
+    length_m: float
+    zeta: float
+    noise_rad: float
+    process_rad_s: float
+    ratio_source: str
+    joint_fit: dict
+    disagreement_rad: float = 0.0
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+def _terms(v, q, ts):
+    accel = np.gradient(np.asarray(v, float), ts, axis=0)
+    return force_terms(v, q, accel)
+
+
+def _regress(a, f, v, ts, length, zeta, ratio):
+    """Least squares of eq. (1) with theta = eq. (2)'s response, a - f = r (g theta + f) - d v,
+    band-limited, for (r, d) or d alone (r given): (r, d, relative residual)."""
+    ab, fb, vb = (_bandpass(x, ts) for x in (a, f, v))
+    th = pendulum_response(ab, ts, length, zeta)
+    k = min(int(SETTLE_S / ts), len(ab) // 4)
+    y, pend, vv = (ab - fb)[k:].ravel(), (G * th + fb)[k:].ravel(), -vb[k:].ravel()
+    if ratio is None:
+        r, d = np.linalg.lstsq(np.stack([pend, vv], 1), y, rcond=None)[0]
+    else:
+        r = ratio
+        d = float(np.dot(vv, y - r * pend) / max(np.dot(vv, vv), 1e-300))
+    resid = y - r * pend - d * vv
+    return float(r), float(d), float(np.sum(resid ** 2) / max(np.sum(y ** 2), 1e-300))
+
+
+def fit_swing_model(v, q, ts: float, ratio: float | None = None, length: float | None = None,
+                    max_residual: float = 0.5) -> SwingModel:
+    """Eq. (1) and (2) fitted jointly to velocity v (n, 3) [m/s] and attitude q (n, 4): the drag,
+    the pendulum length and damping ratio (over a grid, or `length` [m] given) and, when `ratio`
+    is None, the mass ratio. The joint fit converges when r > 0, the length is inside the grid
+    and the relative residual is below `max_residual`; `joint_fit` says which held."""
+    a, f, vh = _terms(v, q, ts)
+    lengths = (length,) if length is not None else LENGTH_GRID_M
+    best = None
+    for l in lengths:
+        for z in ZETA_GRID:
+            r, d, res = _regress(a, f, vh, ts, l, z, ratio)
+            if best is None or res < best[0]:
+                best = (res, l, z, r, d)
+    res, l, z, r, d = best
+    edge = length is None and l in (LENGTH_GRID_M[0], LENGTH_GRID_M[-1])
+    reasons = [text for bad, text in ((ratio is None and not r > 0, f"mass ratio {r:.3f} is not positive"),
+                                      (edge, f"length {l:.2f} m is at the grid's edge"),
+                                      (res > max_residual, f"relative residual {res:.2f} > {max_residual:g}")) if bad]
+    fit = {"ratio": r, "drag_per_s": d, "length_m": float(l), "zeta": float(z), "relative_residual": res,
+           "converged": not reasons, "reasons": reasons}
+    model = SwingModel(ratio=float(r), drag=float(d), length_m=float(l), zeta=float(z), noise_rad=0.0,
+                       process_rad_s=0.0, ratio_source="given" if ratio is not None else "joint fit", joint_fit=fit)
+    return _with_noise(model, a, f, vh, ts)
+
+
+def _with_noise(model: SwingModel, a, f, v, ts) -> SwingModel:
+    """The noise levels, from the data: of eq. (1), its content above the pass band; of eq. (2)
+    (the observer's process noise), its per-step residual on the band-limited estimate; and the
+    two equations' disagreement in the band (the estimate's uncertainty)."""
+    if not model.ratio > 0:
+        return model
+    raw = force_balance(a, f, v, model.ratio, model.drag)
+    th = _bandpass(raw, ts)
+    model.noise_rad = float(np.std(raw - _bandpass(raw, ts, (None, BAND_HZ[1]))))
+    w2, c = G / model.length_m, 2 * model.zeta * np.sqrt(G / model.length_m)
+    rate = np.gradient(th, ts, axis=0)
+    ab = _bandpass(a, ts)
+    model.process_rad_s = float(np.std(np.gradient(rate, ts, axis=0) + c * rate + w2 * th + ab / model.length_m) * np.sqrt(ts))
+    k = min(int(SETTLE_S / ts), len(th) // 4)
+    model.disagreement_rad = float(np.std((th - pendulum_response(ab, ts, model.length_m, model.zeta))[k:]))
+    return model
+
+
+@dataclass
+class SwingEstimate:
+    swing: np.ndarray  # (n, 2) [rad], heading frame (swing_n, swing_e)
+    std: np.ndarray  # (n, 2) [rad]
+
+
+def _std(theta: np.ndarray, model: SwingModel, ratio_std: float) -> np.ndarray:
+    """1-sigma uncertainty: eq. (1) and (2)'s disagreement in the band, plus the mass ratio's relative error."""
+    return np.sqrt(model.disagreement_rad ** 2 + (theta * ratio_std / max(model.ratio, 1e-12)) ** 2)
+
+
+def estimate_swing(v, q, ts: float, model: SwingModel, ratio_std: float = 0.0) -> SwingEstimate:
+    """Offline: eq. (1), band-limited with a zero-phase band-pass (module docstring); zero where
+    the model has no payload (r <= 0)."""
+    v = np.asarray(v, float)
+    if not model.ratio > 0:
+        zero = np.zeros((len(v), 2))
+        return SwingEstimate(zero, zero.copy())
+    a, f, vh = _terms(v, q, ts)
+    theta = _bandpass(force_balance(a, f, vh, model.ratio, model.drag), ts)
+    return SwingEstimate(theta, _std(theta, model, ratio_std))
+
+
+class SwingObserver:
+    """Causal estimate, one sample at a time: a steady-state Kalman filter on eq. (2) per axis,
+    state [theta, theta', b], driven by the backward-difference acceleration and measured by
+    eq. (1), z = theta + b. numpy only (the onboard runner uses it)."""
+
+    OFFSET_WALK = 0.002  # offset random walk [rad per sqrt(s)]: attitude bias and wind drift
+
+    def __init__(self, params: dict, ts: float):
+        self.ratio, self.drag = float(params["ratio"]), float(params["drag"])
+        self.ts = float(ts)
+        l, zeta = float(params["length_m"]), float(params["zeta"])
+        w = np.sqrt(G / l)
+        Ac = np.array([[0.0, 1.0, 0.0], [-w * w, -2 * zeta * w, 0.0], [0.0, 0.0, 0.0]])
+        self.A = _expm(Ac * self.ts)
+        self.B = np.array([0.0, -self.ts / l, 0.0])  # acceleration enters theta'' as -a / l
+        Q = np.diag([1e-12, float(params["process_rad_s"]) ** 2, self.OFFSET_WALK ** 2]) * self.ts
+        Rn = max(float(params["noise_rad"]), 1e-4) ** 2
+        H = np.array([1.0, 0.0, 1.0])
+        P = np.eye(3) * 0.1
+        for _ in range(5000):  # Riccati iteration to the steady state
+            Pp = self.A @ P @ self.A.T + Q
+            K = Pp @ H / (H @ Pp @ H + Rn)
+            P_new = Pp - np.outer(K, H @ Pp)
+            if np.max(np.abs(P_new - P)) < 1e-14:
+                break
+            P = P_new
+        self.gain = K
+        self.std = float(np.sqrt(max((P_new[0, 0]), 0.0)))
+        self.reset()
+
+    def reset(self) -> None:
+        self.x = None
+        self.v_prev = None
+
+    def update(self, v, q) -> np.ndarray:
+        """One sample: NED velocity v (3,) [m/s], attitude q (4,) -> heading-frame swing (2,) [rad]."""
+        v = np.asarray(v, float).reshape(1, 3)
+        accel = np.zeros((1, 3)) if self.v_prev is None else (v - self.v_prev) / self.ts
+        self.v_prev = v
+        a, f, vh = force_terms(v, np.asarray(q, float).reshape(1, 4), accel)
+        z = force_balance(a, f, vh, self.ratio, self.drag)[0]
+        if self.x is None:
+            self.x = np.zeros((3, 2))
+            self.x[2] = z  # the offset absorbs the first measurement
+        x = self.A @ self.x + np.outer(self.B, a[0])
+        self.x = x + np.outer(self.gain, z - x[0] - x[2])
+        return self.x[0].copy()
+
+    def run(self, v, q) -> np.ndarray:
+        """`update` over every sample of v (n, 3) and q (n, 4): (n, 2) [rad]."""
+        self.reset()
+        return np.array([self.update(v[i], q[i]) for i in range(len(v))])
+
+
+def _expm(M: np.ndarray) -> np.ndarray:
+    """Matrix exponential by scaling and squaring of a Taylor series (small matrices, numpy only)."""
+    s = max(0, int(np.ceil(np.log2(max(np.abs(M).sum(1).max(), 1e-300)))) + 1)
+    X = M / 2 ** s
+    E, term = np.eye(len(M)), np.eye(len(M))
+    for k in range(1, 16):
+        term = term @ X / k
+        E = E + term
+    for _ in range(s):
+        E = E @ E
+    return E
+
+
+def compare(estimate: np.ndarray, measured: np.ndarray, ts: float, max_lag_s: float = 1.0) -> dict:
+    """Estimate vs measured swing (one axis, [rad], same band): correlation, gain (least-squares
+    slope of the estimate on the measurement), lag [s] (cross-correlation peak, parabolic
+    interpolation; positive: the estimate is late), RMS error [deg], measured RMS [deg]."""
+    e, m = estimate - estimate.mean(), measured - measured.mean()
+    if not np.any(e):  # a zero estimate (no payload) has no correlation or lag
+        return {"correlation": None, "gain": 0.0, "lag_s": None, "rms_error_deg": float(np.degrees(np.std(m))),
+                "measured_rms_deg": float(np.degrees(np.std(m))), "estimate_rms_deg": 0.0}
+    k = int(round(max_lag_s / ts))
+    lags = np.arange(-k, k + 1)
+    xc = np.array([np.dot(e[max(j, 0):len(e) + min(j, 0)], m[max(-j, 0):len(m) - max(j, 0)]) for j in lags])
+    i = int(np.argmax(xc))
+    frac = 0.0
+    if 0 < i < len(xc) - 1:
+        den = xc[i - 1] - 2 * xc[i] + xc[i + 1]
+        frac = 0.5 * (xc[i - 1] - xc[i + 1]) / den if den != 0 else 0.0
+    return {
+        "correlation": float(np.corrcoef(e, m)[0, 1]),
+        "gain": float(np.dot(e, m) / max(np.dot(m, m), 1e-300)),
+        "lag_s": float((lags[i] + frac) * ts),
+        "rms_error_deg": float(np.degrees(np.sqrt(np.mean((e - m) ** 2)))),
+        "measured_rms_deg": float(np.degrees(np.std(m))),
+        "estimate_rms_deg": float(np.degrees(np.std(e))),
+    }
+
+
+def compare_axes(estimate: np.ndarray, measured: np.ndarray, ts: float) -> dict:
+    """`compare` per axis {"n", "e"}, both signals through the offline pass band (zero phase)."""
+    e, m = _bandpass(np.asarray(estimate, float), ts), _bandpass(np.asarray(measured, float), ts)
+    return {axis: compare(e[:, i], m[:, i], ts) for i, axis in enumerate("ne")}
