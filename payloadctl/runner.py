@@ -20,6 +20,7 @@ import scipy.sparse as sparse  # already loaded by osqp itself
 from .control.condensed import condense, design_of
 from .errors import DataError
 from .store.controller import read_controller, validate
+from .whitebox.swing_estimate import swing_observer
 
 #: OSQP statuses whose solution the runner uses (an inaccurate or iteration-capped iterate is
 #: still feasible-ish and is clipped to the bounds; anything else is a failure)
@@ -59,6 +60,7 @@ class Runner:
         q, lo, hi = self.qp.vectors(np.zeros(self.A.shape[0]), np.zeros(len(self.references)), np.zeros(self.nu))
         self.shifted_warm_start = bool(settings.pop("shifted_warm_start", False))
         self.solver.setup(P, q, Aqp, lo, hi, **settings)
+        self.swing = swing_observer(document, self.ts)  # None: the swing comes from a sensor
         self.reset()
         if self_test:
             self._self_test(float(document["solver"]["self_test_tolerance"]))
@@ -70,6 +72,8 @@ class Runner:
     def reset(self) -> None:
         """Forget the measured history (the next tick initialises the state from its measurement)."""
         self.state = None
+        if self.swing is not None:
+            self.swing.reset()
         self.last_command = self.u_bar.copy()
         self.status = None
         self.iterations = 0
@@ -115,7 +119,10 @@ class Runner:
     def command(self, signals: dict) -> dict:
         """One tick from named signals (outputs and references, e.g. vn, swing_n, vn_sp):
         {input name: acceleration setpoint [m/s^2]}. The simulator hook and the MAVLink front
-        end both call this."""
+        end both call this. With swing_source "estimate", swing_n/swing_e come from vn, ve, vd
+        and the attitude qw..qz instead."""
+        if self.swing is not None:
+            signals = {**signals, **self.swing.signals(signals)}
         u = self.tick(signals, [signals[name] for name in self.references])
         return dict(zip(self.inputs, u.tolist()))
 

@@ -86,6 +86,9 @@ def _inspect_text(r: dict) -> str:
     lines.append("  mapping:")
     lines += [f"    {col:<13} <- {src}" for col, src in r["mapping"].items()]
     lines.append(f"  missing: {', '.join(r['missing']) or 'nothing'}")
+    need = r["estimate_swing"]
+    lines.append(f"  swing sensor: {r['swing_sensor']}; estimate-swing needs {', '.join(need['needs'])}: "
+                 + (f"the log lacks {', '.join(need['missing'])}" if need["missing"] else "all present"))
     if r["missing_required"]:
         lines.append(f"  missing required: {', '.join(r['missing_required'])} (ingest will refuse without --columns)")
     lines += [f"  warning: {w}" for w in r["warnings"]]

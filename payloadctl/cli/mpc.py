@@ -99,6 +99,7 @@ def export_mpc(
     mass_estimate: Path | None = typer.Option(None, "--mass-estimate", help="With --whitebox: mass estimate from estimate-mass."),
     length_estimate: Path | None = typer.Option(None, "--length-estimate", help="With --whitebox: length estimate from estimate-length."),
     ts: float = typer.Option(0.03, "--ts", help="With --whitebox: controller sample time [s]."),
+    swing_estimator: Path | None = typer.Option(None, "--swing-estimator", help="A table written by `estimate-swing --replace` (the model learnt the estimated swing): the runner then estimates swing_n/swing_e each tick from velocity and attitude with that table's estimator (swing_source \"estimate\").", dir_okay=False),
     codegen: Path | None = typer.Option(None, "--codegen", help="Also write OSQP's generated C solver, a tiny C runner and build.sh (gcc) into this folder."),
     as_json: bool = JSON_OPTION,
 ) -> None:
@@ -139,6 +140,7 @@ def export_mpc(
             raise DataError(exc.message, source) from None
         for text in warnings:
             warn(f"{source}: {text}")
+        doc.update(_swing_source(swing_estimator))
         sealed = write_controller(output, doc)
         runner = Runner(sealed, str(output))  # replays the self-tests, as the vehicle will
         written = [str(output)]
@@ -158,12 +160,26 @@ def export_mpc(
         "u_bar": doc["u_bar"], "bounds": doc["bounds"], "weights": doc["weights"],
         "checksum": sealed["checksum"]["value"], "self_tests": len(doc["self_tests"]),
         "lqr_gain": doc.get("lqr", {}).get("gain"), "build": build, "warnings": warnings,
+        "swing_source": doc["swing_source"],
     }
     human = (f"wrote {output}: horizon {doc['horizon']} steps ({doc['horizon'] * cm.ts:.2f} s), "
              f"{summary['states']} states, {summary['qp_variables']} QP variables, self-tests passed")
     if build:
         human += f"\nC runner in {codegen}: build with `sh {codegen}/build.sh`"
     emit(summary, as_json, human)
+
+
+def _swing_source(table: Path | None) -> dict:
+    """The controller's swing_source (and swing_estimator) from an `estimate-swing` table, if given."""
+    if table is None:
+        return {"swing_source": "sensor"}
+    from ..store.controller import SWING_ESTIMATOR_KEYS
+    from ..store.flight import read_flight
+
+    est = read_flight(input_path(table)).meta.get("swing_estimator")
+    if not est or not est.get("replaced") or not est.get("ratio", 0) > 0:
+        raise DataError("--swing-estimator needs a table written by estimate-swing --replace with a payload (mass ratio > 0)", str(table))
+    return {"swing_source": "estimate", "swing_estimator": {k: float(est[k]) for k in SWING_ESTIMATOR_KEYS}}
 
 
 def _float(text: str, option: str) -> float:

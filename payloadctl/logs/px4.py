@@ -42,7 +42,7 @@ BRIDGE_S = 10.0  # [s] interruptions of the setpoint pattern / estimator validit
 def topics_needed(groups, profile: Profile | None, segment: bool) -> list[str]:
     """The topic names to load for `groups` (pyulog's message_name_filter_list)."""
     names = {topic for g in groups if g in LAYOUTS for topic, _ in LAYOUTS[g]}
-    if "swing" in groups:
+    if "swing" in groups and not no_sensor(profile):
         names.add(profile.swing_source if profile else "adc_report")
         if profile is None or profile.compose_with_attitude:
             names.add("vehicle_attitude")
@@ -50,6 +50,11 @@ def topics_needed(groups, profile: Profile | None, segment: bool) -> list[str]:
         names.update(STATUS_TOPICS)
         names.update({"vehicle_local_position_setpoint", "hover_thrust_estimate"})
     return sorted(names)
+
+
+def no_sensor(profile: Profile | None) -> bool:
+    """The profile's vehicle has no swing sensor ([swing_sensor] source = "none")."""
+    return profile is not None and profile.swing_source == "none"
 
 
 def _time(topic: Topic) -> np.ndarray:
@@ -92,7 +97,7 @@ def extract(topics: Mapping[str, Topic], raw: RawLog, groups, profile: Profile |
         else:
             if group in LAYOUTS:
                 raw.expected[group] = " or ".join(f"{name}.{','.join(fields)}" for name, fields in LAYOUTS[group])
-    if "swing" in groups:
+    if "swing" in groups and not no_sensor(profile):
         source = profile.swing_source if profile else "adc_report"
         if source not in topics:
             raw.expected["swing"] = f"{source} (profile swing_sensor.source)"

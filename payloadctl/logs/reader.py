@@ -18,6 +18,18 @@ from .raw import GROUPS, JOYSTICK, RawLog, group_of
 
 DEFAULT_MAX_GAP = 0.25  # s
 OPTIONAL = tuple(c for c in COLUMNS if c not in REQUIRED)
+SWING = ("swing_n", "swing_e")
+#: what `estimate-swing` needs where the vehicle has no swing sensor
+SWING_ESTIMATE_NEEDS = ("vn", "ve", "vd", "qw", "qx", "qy", "qz")
+
+
+def _no_sensor(profile: Profile | None) -> bool:
+    return profile is not None and profile.swing_source == "none"
+
+
+def _required(profile: Profile | None) -> tuple[str, ...]:
+    """table.REQUIRED, without the swing angles for a vehicle without a swing sensor."""
+    return tuple(c for c in REQUIRED if not (_no_sensor(profile) and c in SWING))
 
 
 def _read_raw(fmt: str, path: Path, profile: Profile | None, groups, segment: bool, everything: bool = False) -> RawLog:
@@ -128,6 +140,8 @@ def read_log(
     if max_gap <= 0 or (ts is not None and ts <= 0):
         raise UsageError("--ts and --max-gap must be positive [s]")
     wanted = _wanted(columns)
+    if columns is None and _no_sensor(profile):
+        wanted = [c for c in wanted if c not in SWING]
     groups = sorted({group_of(c) for c in wanted})
     try:
         raw = _read_raw(fmt, path, profile, groups, segment == "auto")
@@ -135,7 +149,7 @@ def read_log(
         raise DataError(exc.message, exc.path or str(path)) from None
 
     have = _provides(raw)
-    needed = wanted if columns is not None else [c for c in wanted if c in REQUIRED]
+    needed = wanted if columns is not None else [c for c in wanted if c in _required(profile)]
     missing = [c for c in needed if c not in have]
     if missing:
         looked = sorted({raw.expected[group_of(c)] for c in missing if group_of(c) in raw.expected})
@@ -244,7 +258,9 @@ def inspect_log(path, profile: Profile | None = None, fmt: str | None = None) ->
         "topics": raw.available,
         "mapping": mapping,
         "missing": [c for c in COLUMNS if c != "time" and c not in have],
-        "missing_required": [c for c in REQUIRED if c != "time" and c not in have],
+        "missing_required": [c for c in _required(profile) if c != "time" and c not in have],
+        "swing_sensor": "none (profile)" if _no_sensor(profile) else ("present" if "swing_n" in have else "absent"),
+        "estimate_swing": {"needs": list(SWING_ESTIMATE_NEEDS), "missing": [c for c in SWING_ESTIMATE_NEEDS if c not in have]},
         "segment_auto": None if span is None else list(span),
         "warnings": raw.warnings,
         "ground_truth": raw.ground_truth is not None,

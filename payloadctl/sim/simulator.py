@@ -193,9 +193,10 @@ def simulate(params: SimParams, schedule: Schedule, duration: float = 600.0, see
     """Fly `schedule` for `duration` s. With `controller` (attribute ts [s], method
     command(t, signals) -> (an_sp, ae_sp)), its output, held between calls every ts seconds,
     replaces the velocity PID's horizontal acceleration setpoint; `t` is the autopilot clock
-    [s] and `signals` the measured {vn, ve, vd, swing_n, swing_e, vn_sp, ve_sp} at that instant
-    (velocities with the velocity noise; swing angles true plus the sensor noise, as an onboard
-    estimator composing the gimbal with the attitude would give them)."""
+    [s] and `signals` the measured {vn, ve, vd, swing_n, swing_e, vn_sp, ve_sp, qw, qx, qy, qz} at
+    that instant (velocities with the velocity noise; swing angles true plus the sensor noise, as
+    an onboard estimator composing the gimbal with the attitude would give them; the attitude
+    estimate as logged, the thrust direction tilted by the IMU offset)."""
     if not (duration > 0 and math.isfinite(duration)):
         raise UsageError(f"duration must be positive, got {duration}")
     p = params
@@ -257,10 +258,12 @@ def _run_external(controller, x, S, n, dt, v_sp, wind, v_noise, P, K, active, ic
         nxt = min(n, int(round((tick + 1) * ts / dt)))
         nxt = max(nxt, i + 1)
         a, b = float(x[3]), float(x[4])  # true swing: swing_n = a, swing_e = atan2(sin b, cos a cos b)
+        quat = sensors.quaternion(sensors.tilt_rotation((x[14:17] - fcfg[F_MEST] * fcfg[F_IMU:F_IMU + 3])[None]))[0]
         signals = {
             "vn": float(x[7] + v_noise[i, 0]), "ve": float(x[8] + v_noise[i, 1]), "vd": float(x[9] + v_noise[i, 2]),
             "swing_n": a + float(noise[i, 0]), "swing_e": math.atan2(math.sin(b), math.cos(a) * math.cos(b)) + float(noise[i, 1]),
             "vn_sp": float(v_sp[i, 0]), "ve_sp": float(v_sp[i, 1]),
+            "qw": float(quat[0]), "qx": float(quat[1]), "qy": float(quat[2]), "qz": float(quat[3]),
         }
         an, ae = controller.command(p.clock_start_s + i * dt, signals)
         ext[0], ext[1] = float(an), float(ae) if p.axes == "ne" else 0.0

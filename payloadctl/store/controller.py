@@ -172,3 +172,26 @@ def validate(doc) -> None:
             _array(case, "expected_command", (nu,), case)
         except DataError as exc:
             raise DataError(f"self-test {i}: {exc.message}") from None
+    _validate_swing_source(doc)
+
+
+#: the causal swing estimator's parameters (whitebox.swing_estimate.SwingObserver)
+SWING_ESTIMATOR_KEYS = ("ratio", "drag", "length_m", "zeta", "noise_rad", "process_rad_s")
+
+
+def _validate_swing_source(doc: dict) -> None:
+    """`swing_source` "sensor" (default where absent) or "estimate", with `swing_estimator`."""
+    source = doc.get("swing_source", "sensor")
+    if source not in ("sensor", "estimate"):
+        raise DataError(f"swing_source {source!r} is not 'sensor' or 'estimate'")
+    if source == "sensor":
+        return
+    est = doc.get("swing_estimator")
+    if not isinstance(est, dict):
+        raise DataError("swing_source 'estimate' needs a swing_estimator table")
+    for key in SWING_ESTIMATOR_KEYS:
+        value = est.get(key)
+        if not isinstance(value, (int, float)) or isinstance(value, bool) or not math.isfinite(value):
+            raise DataError(f"swing_estimator.{key} = {value!r} is not a finite number")
+    if not (est["ratio"] > 0 and est["length_m"] > 0 and est["zeta"] >= 0 and est["noise_rad"] >= 0 and est["process_rad_s"] >= 0):
+        raise DataError("swing_estimator: ratio and length_m must be positive, zeta and the noise levels non-negative")

@@ -246,10 +246,22 @@ class SwingObserver:
         self.x = x + np.outer(self.gain, z - x[0] - x[2])
         return self.x[0].copy()
 
+    def signals(self, signals: dict) -> dict:
+        """`update` from named signals (vn, ve, vd, qw..qz): {"swing_n", "swing_e"} [rad]."""
+        th = self.update([signals[k] for k in ("vn", "ve", "vd")], [signals[k] for k in ("qw", "qx", "qy", "qz")])
+        return {"swing_n": float(th[0]), "swing_e": float(th[1])}
+
     def run(self, v, q) -> np.ndarray:
         """`update` over every sample of v (n, 3) and q (n, 4): (n, 2) [rad]."""
         self.reset()
         return np.array([self.update(v[i], q[i]) for i in range(len(v))])
+
+
+def swing_observer(controller: dict, ts: float) -> SwingObserver | None:
+    """The observer a controller document asks for (swing_source "estimate"), else None."""
+    if controller.get("swing_source", "sensor") != "estimate":
+        return None
+    return SwingObserver(controller["swing_estimator"], ts)
 
 
 def _expm(M: np.ndarray) -> np.ndarray:
