@@ -1,7 +1,8 @@
 """MAVLink front end of the runner: measurements from PX4 in, acceleration setpoints out (pymavlink).
 
 Inputs: LOCAL_POSITION_NED (vx, vy, vz [m/s]) and NAMED_VALUE_FLOAT "swing_n"/"swing_e"
-[rad] (optionally "vn_sp"/"ve_sp" [m/s], the velocity reference; otherwise the fixed
+[rad], or, for a controller with swing_source "estimate", ATTITUDE_QUATERNION (q1..q4) from
+which the runner estimates the swing (optionally "vn_sp"/"ve_sp" [m/s], the velocity reference; otherwise the fixed
 `reference`). Output every controller period: SET_POSITION_TARGET_LOCAL_NED in
 MAV_FRAME_LOCAL_NED with TYPE_MASK (position, velocity, yaw and yaw rate ignored: the
 acceleration afx, afy, afz is the setpoint; afz holds zero vertical speed, afz = -K_VD vd).
@@ -50,7 +51,9 @@ class OffboardLink:
 
     def _needed(self) -> list[str]:
         names = [n for n in self.runner.outputs]
-        return names + (["vd"] if "vd" not in names else [])
+        if self.runner.swing is not None:  # swing_source "estimate": velocity and attitude instead
+            names = [n for n in names if n not in ("swing_n", "swing_e")] + ["vn", "ve", "qw", "qx", "qy", "qz"]
+        return list(dict.fromkeys(names + ["vd"]))
 
     def _drain(self, link) -> None:
         now = time.monotonic()
@@ -61,6 +64,9 @@ class OffboardLink:
             kind = msg.get_type()
             if kind == "LOCAL_POSITION_NED":
                 for name, value in (("vn", msg.vx), ("ve", msg.vy), ("vd", msg.vz)):
+                    self.values[name] = (float(value), now)
+            elif kind == "ATTITUDE_QUATERNION":
+                for name, value in (("qw", msg.q1), ("qx", msg.q2), ("qy", msg.q3), ("qz", msg.q4)):
                     self.values[name] = (float(value), now)
             elif kind == "NAMED_VALUE_FLOAT":
                 name = msg.name.rstrip("\x00") if isinstance(msg.name, str) else msg.name.decode().rstrip("\x00")

@@ -1,0 +1,170 @@
+"""The swing angle without a swing sensor (payloadctl.whitebox.swing_estimate, estimate-swing):
+real Honeybee flights with attitude (../shared; skipped where absent), a simulated flight against
+the simulator's true swing, ingest without a sensor, --replace, and the runner's hook."""
+
+import numpy as np
+import pytest
+
+from conftest import FIXTURES, EXAMPLES, real_flight, run_cli
+from payloadctl.logs import read_log
+from payloadctl.profile import Profile
+from payloadctl.store.flight import read_flight, write_flight
+from payloadctl.whitebox import mass as wm
+from payloadctl.whitebox import swing_estimate as se
+
+TS = 0.03
+V, Q = ["vn", "ve", "vd"], ["qw", "qx", "qy", "qz"]
+
+
+def signals(flight):
+    d = flight.data
+    return d[V].to_numpy(), d[Q].to_numpy()
+
+
+def no_sensor_profile():
+    import tomllib
+
+    doc = tomllib.loads((EXAMPLES / "honeybee.toml").read_text())
+    doc["swing_sensor"] = {"source": "none"}
+    return Profile.from_dict(doc)
+
+
+def both(flight, model):
+    """(offline, causal) comparisons per axis against the flight's measured swing."""
+    v, q = signals(flight)
+    measured = flight.data[["swing_n", "swing_e"]].to_numpy()
+    offline = se.compare_axes(se.estimate_swing(v, q, TS, model).swing, measured, TS)
+    causal = se.compare_axes(se.SwingObserver(model.to_dict(), TS).run(v, q), measured, TS)
+    return offline, causal
+
+
+def hover_mass(flight, reference):
+    """The product's hover-thrust mass estimate (estimate-mass's defaults) as a mass ratio."""
+    def samples(f):
+        d = f.data
+        return wm.hover_samples(d.time.to_numpy(), d.hover_thrust.to_numpy(), d[["an_sp", "ae_sp", "ad_sp"]].to_numpy())
+    est = wm.estimate_payload_mass(samples(flight), 0.796, wm.reference_hover_thrust(samples(reference)))
+    return est.payload_mass_kg
+
+
+def assert_meets(comparison, offline: bool):
+    for axis, c in comparison.items():
+        if c["measured_rms_deg"] > 2.0:
+            assert c["correlation"] >= (0.95 if offline else 0.93), (axis, c)
+            assert abs(c["lag_s"]) <= (0.06 if offline else 0.12), (axis, c)
+
+
+@pytest.mark.real
+def test_l1_mp02_joint_fit_recovers_the_mass_and_the_swing():
+    flight = read_log(real_flight("l1.0-mp0.2-w0.5") / "processed.csv", fmt="thesis-csv")  # attitude from the sibling export
+    v, q = signals(flight)
+    model = se.fit_swing_model(v, q, TS)
+    assert model.joint_fit["converged"]
+    assert model.ratio * 0.796 == pytest.approx(0.2, abs=0.05)  # truth 0.2 kg; hover thrust says 0.146
+    assert model.length_m == pytest.approx(1.0, abs=0.1)
+    offline, causal = both(flight, model)
+    assert_meets(offline, True)
+    assert_meets(causal, False)
+    assert 0.7 <= offline["n"]["gain"] <= 1.45 and 0.7 <= causal["n"]["gain"] <= 1.45
+    assert offline["n"]["rms_error_deg"] < 1.5
+
+
+@pytest.mark.real
+def test_log124_and_noload_with_the_hover_thrust_mass():
+    profile = Profile.from_dict(__import__("tomllib").loads((EXAMPLES / "honeybee.toml").read_text()))
+    flight = read_log(next(real_flight("dp-l0.5-0.62-w0.5-random").glob("*.ulg")), profile, segment="auto")
+    noload = read_log(next(real_flight("noload-w0.5").glob("*.ulg")), profile, segment="auto")
+    v, q = signals(flight)
+    assert not se.fit_swing_model(v, q, TS).joint_fit["converged"]  # a double pendulum flown by hand
+    mp = hover_mass(flight, noload)
+    offline, causal = both(flight, se.fit_swing_model(v, q, TS, ratio=mp / 0.796))
+    assert_meets(offline, True)
+    assert_meets(causal, False)
+    # the hover-thrust mass is 0.2 kg for 0.3 kg hung: the swing comes out 1.6-1.9x too large
+    assert all(1.5 < c["gain"] < 1.95 for c in offline.values())
+    # no load: the hover-thrust mass is not significantly positive, and the joint fit does not converge
+    assert hover_mass(noload, noload) == pytest.approx(0.0, abs=0.02)
+    v0, q0 = signals(noload)
+    assert not se.fit_swing_model(v0, q0, TS).joint_fit["converged"]
+
+
+@pytest.fixture(scope="module")
+def simulated():
+    from payloadctl.sim.schedule import random_step_schedule
+    from payloadctl.sim.simulator import SimParams, simulate
+
+    result = simulate(SimParams(length=1.0, mass=0.2), random_step_schedule(150.0, seed=4), duration=150.0, seed=4)
+    return result, result.to_flight(TS)
+
+
+def test_simulated_offline_and_causal_against_the_true_swing(simulated):
+    result, flight = simulated
+    sig = result.truth["signals"]
+    true = np.interp(flight.data.time.to_numpy(), sig["time"], sig["swing_n"])
+    v, q = signals(flight)
+    model = se.fit_swing_model(v, q, TS)
+    assert model.joint_fit["converged"] and model.ratio == pytest.approx(0.2 / 0.796, rel=0.15)
+    assert model.length_m == pytest.approx(1.0, abs=0.1)
+    offline = se.compare_axes(se.estimate_swing(v, q, TS, model).swing, np.stack([true, true], 1), TS)["n"]
+    causal = se.compare_axes(se.SwingObserver(model.to_dict(), TS).run(v, q), np.stack([true, true], 1), TS)["n"]
+    assert offline["correlation"] > 0.9 and abs(offline["lag_s"]) < 0.03 and 0.8 < offline["gain"] < 1.25
+    assert causal["correlation"] > 0.95 and abs(causal["lag_s"]) < 0.06 and 0.8 < causal["gain"] < 1.25
+
+
+def test_observer_uses_only_past_samples(simulated):
+    _, flight = simulated
+    v, q = signals(flight)
+    model = se.fit_swing_model(v, q, TS)
+    full = se.SwingObserver(model.to_dict(), TS).run(v, q)
+    half = se.SwingObserver(model.to_dict(), TS).run(v[:2000], q[:2000])
+    np.testing.assert_array_equal(full[:2000], half)
+
+
+def test_ingest_without_a_swing_sensor_and_estimate_swing_replace(tmp_path, simulated):
+    profile = no_sensor_profile()
+    log = FIXTURES / "single-l1.0-mp0.2.ulg"
+    flight = read_log(log, profile)
+    assert "swing_n" not in flight.names and set(Q) <= set(flight.names)
+    report = __import__("payloadctl.logs", fromlist=["inspect_log"]).inspect_log(log, profile)
+    assert report["swing_sensor"] == "none (profile)" and report["estimate_swing"]["missing"] == []
+    assert "swing_n" not in report["missing_required"]
+    # --replace on a table with a measured swing: the estimate becomes swing_n, the measurement is kept
+    _, sim = simulated
+    write_flight(tmp_path / "f.parquet", sim)
+    out = run_cli("estimate-swing", tmp_path / "f.parquet", "-o", tmp_path / "e.parquet", "--replace", "--json").json()
+    assert out["comparison"]["n"]["correlation"] > 0.9 and out["estimator"]["replaced"]
+    replaced = read_flight(tmp_path / "e.parquet")
+    assert replaced.meta["history"][-1]["stage"] == "estimate-swing" and replaced.meta["history"][-1]["params"]["replace"]
+    np.testing.assert_array_equal(replaced.column("swing_n", "t"), replaced.column("swing_n_est", "t"))
+    np.testing.assert_array_equal(replaced.column("swing_n_measured", "t"), sim.data.swing_n.to_numpy())
+    # a second run compares against the kept measurement, not the earlier estimate
+    again = run_cli("estimate-swing", tmp_path / "e.parquet", "-o", tmp_path / "e2.parquet", "--json").json()
+    assert again["comparison"]["n"] == out["comparison"]["n"]
+    # no payload: a zero estimate; no attitude: a one-line error
+    zero = run_cli("estimate-swing", tmp_path / "f.parquet", "-o", tmp_path / "z.parquet", "--mass-ratio", "0", "--json").json()
+    assert zero["estimate_rms_deg"] == [0.0, 0.0]
+    bare = sim.data.drop(columns=Q)
+    write_flight(tmp_path / "b.parquet", type(sim)(bare, sim.meta))
+    r = run_cli("estimate-swing", tmp_path / "b.parquet", "-o", tmp_path / "x.parquet", check=3)
+    assert r.code == 3 and "qw" in r.stderr and not (tmp_path / "x.parquet").exists()
+
+
+def test_runner_estimates_the_swing_when_the_controller_says_so():
+    from mpc_helpers import controller_document
+    from payloadctl.runner import Runner
+    from payloadctl.store.controller import seal
+
+    doc, _ = controller_document()
+    params = {"ratio": 0.25, "drag": 0.1, "length_m": 1.0, "zeta": 0.02, "noise_rad": 0.02, "process_rad_s": 0.1}
+    estimating = seal({**doc, "swing_source": "estimate", "swing_estimator": params})
+    sensor, estimate = Runner(doc), Runner(estimating)
+    assert sensor.swing is None and estimate.swing is not None
+    tick = {"vn": 0.3, "ve": 0.0, "vd": 0.0, "qw": 0.999, "qx": 0.0, "qy": -0.03, "qz": 0.0, "vn_sp": 1.0, "ve_sp": 0.0}
+    a = estimate.command({**tick, "swing_n": 0.2, "swing_e": 0.0})
+    b = Runner(estimating).command({**tick, "swing_n": -0.2, "swing_e": 0.0})
+    assert a == b  # the measured swing is ignored
+    assert sensor.command({**tick, "swing_n": 0.2, "swing_e": 0.0}) != Runner(doc).command({**tick, "swing_n": -0.2, "swing_e": 0.0})
+    observer = se.SwingObserver(params, doc["ts"])
+    assert estimate.swing.gain == pytest.approx(observer.gain)
+    with pytest.raises(Exception, match="swing_estimator"):
+        Runner(seal({**doc, "swing_source": "estimate"}))
