@@ -111,9 +111,11 @@ def test_external_controller_replaces_the_horizontal_pid():
     ctl = Damper()
     r = simulate(SimParams(axes="ne"), Schedule.steps([(1.0, 1.0, 0.0)]), 12.0, controller=ctl)
     assert len(ctl.calls) == pytest.approx(12.0 / 0.03, abs=2)
-    assert set(ctl.calls[0][1]) == {"vn", "ve", "vd", "swing_n", "swing_e", "vn_sp", "ve_sp"}
+    assert set(ctl.calls[0][1]) == {"vn", "ve", "vd", "swing_n", "swing_e", "vn_sp", "ve_sp", "qw", "qx", "qy", "qz"}
     t0, _ = ctl.calls[100]
     i = int(round((t0 - r.log["time"][0]) * 200))
+    np.testing.assert_allclose([ctl.calls[100][1][k] for k in ("qw", "qx", "qy", "qz")],
+                               [r.log[k][i] for k in ("qw", "qx", "qy", "qz")], atol=1e-12)  # the logged attitude
     assert r.log["ae_sp"][i] == 0.25
     assert r.log["an_sp"][i] == pytest.approx(1.2 * (1.0 - ctl.calls[100][1]["vn"]))
     assert np.mean(r.log["vn"][-400:]) > 0.5  # the external loop flew the step
