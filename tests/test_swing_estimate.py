@@ -34,7 +34,7 @@ def both(flight, model):
     v, q = signals(flight)
     measured = flight.data[["swing_n", "swing_e"]].to_numpy()
     offline = se.compare_axes(se.estimate_swing(v, q, TS, model).swing, measured, TS)
-    causal = se.compare_axes(se.SwingObserver(model.to_dict(), TS).run(v, q), measured, TS)
+    causal = se.compare_axes(se.estimate_swing(v, q, TS, model, causal=True).swing, measured, TS)
     return offline, causal
 
 
@@ -106,8 +106,8 @@ def test_simulated_offline_and_causal_against_the_true_swing(simulated):
     assert model.joint_fit["converged"] and model.ratio == pytest.approx(0.2 / 0.796, rel=0.15)
     assert model.length_m == pytest.approx(1.0, abs=0.1)
     offline = se.compare_axes(se.estimate_swing(v, q, TS, model).swing, np.stack([true, true], 1), TS)["n"]
-    causal = se.compare_axes(se.SwingObserver(model.to_dict(), TS).run(v, q), np.stack([true, true], 1), TS)["n"]
-    assert offline["correlation"] > 0.9 and abs(offline["lag_s"]) < 0.03 and 0.8 < offline["gain"] < 1.25
+    causal = se.compare_axes(se.estimate_swing(v, q, TS, model, causal=True).swing, np.stack([true, true], 1), TS)["n"]
+    assert offline["correlation"] > 0.98 and abs(offline["lag_s"]) < 0.03 and 0.8 < offline["gain"] < 1.25
     assert causal["correlation"] > 0.95 and abs(causal["lag_s"]) < 0.06 and 0.8 < causal["gain"] < 1.25
 
 

@@ -40,7 +40,7 @@ def estimate_swing(
     mass_estimate: Path = typer.Option(None, "--mass-estimate", help="Payload mass from `estimate-mass -o mass.json` (mass ratio m_p / m_q from it). Default: the joint fit of force balance and pendulum.", dir_okay=False),
     mass_ratio: float = typer.Option(None, "--mass-ratio", help="Mass ratio m_p / m_q [1] (0: no payload)."),
     length_estimate: Path = typer.Option(None, "--length-estimate", help="Cable length from `estimate-length -o length.json` (its effective length [m]); default: fitted.", dir_okay=False),
-    causal: bool = typer.Option(False, "--causal", help="The recursive estimator the onboard runner uses (past samples only) instead of the zero-phase offline one."),
+    causal: bool = typer.Option(False, "--causal", help="The recursive estimator the onboard runner uses (past samples only) instead of the offline smoother (the same filter with a backward pass)."),
     replace: bool = typer.Option(False, "--replace", help="Write the estimate as swing_n, swing_e for the rest of the pipeline (a measured swing is kept as swing_n_measured, swing_e_measured)."),
     plot: Path = typer.Option(None, "--plot", help="Write a PNG of estimate (and measurement, where the table has one) against time.", dir_okay=False),
     as_json: bool = JSON_OPTION,
@@ -91,14 +91,8 @@ def estimate_swing(
         warn(f"{table}: the joint fit's mass ratio {joint.ratio:.3f} differs from {source}'s {ratio:.3f} by more than 30 %")
     if not model.ratio > 0:
         info(f"{table}: no payload ({source}): the swing estimate is zero")
-        swing, std = np.zeros((len(v), 2)), np.zeros((len(v), 2))
-    elif causal:
-        observer = se.SwingObserver(model.to_dict(), ts)
-        swing = observer.run(v, q)
-        std = np.hypot(observer.std, swing * ratio_std)
-    else:
-        est = se.estimate_swing(v, q, ts, model, ratio_std)
-        swing, std = est.swing, est.std
+    est = se.estimate_swing(v, q, ts, model, causal, ratio_std)
+    swing, std = est.swing, est.std
 
     data = {c: flight.column(c, "estimate-swing") for c in names}
     comparison = None

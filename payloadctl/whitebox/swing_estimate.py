@@ -23,12 +23,12 @@ driven by the same measured acceleration, makes (1) and (2) a joint regression f
 (`fit_swing_model`): (2) filters a into theta_p, and (1) with theta = theta_p is linear in
 (r, d) for each (l, zeta) on a grid.
 
-Offline (`estimate_swing`): (1) with a central-difference a, band-limited by a zero-phase
-Butterworth band-pass (the high-pass removes the constant offset of a biased attitude estimate
-and the mean wind, the low-pass the differentiated velocity noise). Causal (`SwingObserver`):
-a steady-state Kalman filter on (2) with a random-walk offset b, measured through (1),
-z = theta + b + noise, using only past samples; numpy only, so that the onboard runner can
-import it.
+The estimate (`SwingObserver`, `estimate_swing`): a steady-state Kalman filter on (2) with a
+random-walk offset b (a biased attitude estimate, the mean wind), measured through (1),
+z = theta + b + noise. Causal: the filter alone, past samples only, numpy only (the onboard
+runner imports it); offline: with the Rauch-Tung-Striebel backward pass. The joint fit and the
+noise levels use a zero-phase Butterworth band-pass (the high-pass removes the offset, the
+low-pass the differentiated velocity noise).
 """
 
 from __future__ import annotations
@@ -104,7 +104,6 @@ class SwingModel:
     process_rad_s: float
     ratio_source: str
     joint_fit: dict
-    disagreement_rad: float = 0.0
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -158,9 +157,8 @@ def fit_swing_model(v, q, ts: float, ratio: float | None = None, length: float |
 
 
 def _with_noise(model: SwingModel, a, f, v, ts) -> SwingModel:
-    """The noise levels, from the data: of eq. (1), its content above the pass band; of eq. (2)
-    (the observer's process noise), its per-step residual on the band-limited estimate; and the
-    two equations' disagreement in the band (the estimate's uncertainty)."""
+    """The observer's noise levels, from the data: of eq. (1), its content above the pass band;
+    of eq. (2) (process noise), its per-step residual on the band-limited eq. (1)."""
     if not model.ratio > 0:
         return model
     raw = force_balance(a, f, v, model.ratio, model.drag)
@@ -170,8 +168,6 @@ def _with_noise(model: SwingModel, a, f, v, ts) -> SwingModel:
     rate = np.gradient(th, ts, axis=0)
     ab = _bandpass(a, ts)
     model.process_rad_s = float(np.std(np.gradient(rate, ts, axis=0) + c * rate + w2 * th + ab / model.length_m) * np.sqrt(ts))
-    k = min(int(SETTLE_S / ts), len(th) // 4)
-    model.disagreement_rad = float(np.std((th - pendulum_response(ab, ts, model.length_m, model.zeta))[k:]))
     return model
 
 
@@ -181,27 +177,26 @@ class SwingEstimate:
     std: np.ndarray  # (n, 2) [rad]
 
 
-def _std(theta: np.ndarray, model: SwingModel, ratio_std: float) -> np.ndarray:
-    """1-sigma uncertainty: eq. (1) and (2)'s disagreement in the band, plus the mass ratio's relative error."""
-    return np.sqrt(model.disagreement_rad ** 2 + (theta * ratio_std / max(model.ratio, 1e-12)) ** 2)
-
-
-def estimate_swing(v, q, ts: float, model: SwingModel, ratio_std: float = 0.0) -> SwingEstimate:
-    """Offline: eq. (1), band-limited with a zero-phase band-pass (module docstring); zero where
-    the model has no payload (r <= 0)."""
+def estimate_swing(v, q, ts: float, model: SwingModel, causal: bool = False, ratio_std: float = 0.0) -> SwingEstimate:
+    """The swing from velocity v (n, 3) [m/s] and attitude q (n, 4): `SwingObserver`'s smoothed
+    estimate (offline) or its filtered one (`causal`); zero where the model has no payload (r <= 0).
+    The 1-sigma uncertainty is the observer's steady-state one plus the mass ratio's relative
+    error `ratio_std` times |theta|."""
     v = np.asarray(v, float)
     if not model.ratio > 0:
         zero = np.zeros((len(v), 2))
         return SwingEstimate(zero, zero.copy())
-    a, f, vh = _terms(v, q, ts)
-    theta = _bandpass(force_balance(a, f, vh, model.ratio, model.drag), ts)
-    return SwingEstimate(theta, _std(theta, model, ratio_std))
+    observer = SwingObserver(model.to_dict(), ts)
+    theta = observer.run(v, q) if causal else observer.smooth(v, q)
+    base = observer.std if causal else observer.smoothed_std
+    return SwingEstimate(theta, np.hypot(base, theta * ratio_std))
 
 
 class SwingObserver:
-    """Causal estimate, one sample at a time: a steady-state Kalman filter on eq. (2) per axis,
-    state [theta, theta', b], driven by the backward-difference acceleration and measured by
-    eq. (1), z = theta + b. numpy only (the onboard runner uses it)."""
+    """A steady-state Kalman filter on eq. (2) per axis, state [theta, theta', b], driven by the
+    backward-difference acceleration and measured by eq. (1), z = theta + b. `update` is causal
+    (one sample at a time, numpy only: the onboard runner uses it); `smooth` adds the
+    Rauch-Tung-Striebel backward pass over a whole flight (the offline estimate)."""
 
     OFFSET_WALK = 0.002  # offset random walk [rad per sqrt(s)]: attitude bias and wind drift
 
@@ -210,27 +205,41 @@ class SwingObserver:
         self.ts = float(ts)
         l, zeta = float(params["length_m"]), float(params["zeta"])
         w = np.sqrt(G / l)
-        Ac = np.array([[0.0, 1.0, 0.0], [-w * w, -2 * zeta * w, 0.0], [0.0, 0.0, 0.0]])
-        self.A = _expm(Ac * self.ts)
-        self.B = np.array([0.0, -self.ts / l, 0.0])  # acceleration enters theta'' as -a / l
+        M = np.zeros((4, 4))  # [[Ac, b], [0, 0]]: exact discretisation with the acceleration held over the step
+        M[:3, :3] = [[0.0, 1.0, 0.0], [-w * w, -2 * zeta * w, 0.0], [0.0, 0.0, 0.0]]
+        M[1, 3] = -1.0 / l  # acceleration enters theta'' as -a / l
+        E = _expm(M * self.ts)
+        self.A, self.B = E[:3, :3], E[:3, 3]
         Q = np.diag([1e-12, float(params["process_rad_s"]) ** 2, self.OFFSET_WALK ** 2]) * self.ts
         Rn = max(float(params["noise_rad"]), 1e-4) ** 2
         H = np.array([1.0, 0.0, 1.0])
         P = np.eye(3) * 0.1
-        for _ in range(5000):  # Riccati iteration to the steady state
+        for _ in range(20000):  # Riccati iteration to the steady state
             Pp = self.A @ P @ self.A.T + Q
             K = Pp @ H / (H @ Pp @ H + Rn)
             P_new = Pp - np.outer(K, H @ Pp)
-            if np.max(np.abs(P_new - P)) < 1e-14:
-                break
+            done = np.max(np.abs(P_new - P)) < 1e-15
             P = P_new
+            if done:
+                break
         self.gain = K
-        self.std = float(np.sqrt(max((P_new[0, 0]), 0.0)))
+        self.std = float(np.sqrt(max(P[0, 0], 0.0)))
+        Pp = self.A @ P @ self.A.T + Q
+        C = self.smoother_gain = P @ self.A.T @ np.linalg.inv(Pp)
+        S = P.copy()
+        for _ in range(20000):  # the smoother's steady-state covariance, S = P + C (S - Pp) C^T
+            S_new = P + C @ (S - Pp) @ C.T
+            done = np.max(np.abs(S_new - S)) < 1e-15
+            S = S_new
+            if done:
+                break
+        self.smoothed_std = float(np.sqrt(max(S[0, 0], 0.0)))
         self.reset()
 
     def reset(self) -> None:
         self.x = None
         self.v_prev = None
+        self.predicted = None
 
     def update(self, v, q) -> np.ndarray:
         """One sample: NED velocity v (3,) [m/s], attitude q (4,) -> heading-frame swing (2,) [rad]."""
@@ -242,8 +251,8 @@ class SwingObserver:
         if self.x is None:
             self.x = np.zeros((3, 2))
             self.x[2] = z  # the offset absorbs the first measurement
-        x = self.A @ self.x + np.outer(self.B, a[0])
-        self.x = x + np.outer(self.gain, z - x[0] - x[2])
+        self.predicted = self.A @ self.x + np.outer(self.B, a[0])
+        self.x = self.predicted + np.outer(self.gain, z - self.predicted[0] - self.predicted[2])
         return self.x[0].copy()
 
     def signals(self, signals: dict) -> dict:
@@ -251,10 +260,24 @@ class SwingObserver:
         th = self.update([signals[k] for k in ("vn", "ve", "vd")], [signals[k] for k in ("qw", "qx", "qy", "qz")])
         return {"swing_n": float(th[0]), "swing_e": float(th[1])}
 
-    def run(self, v, q) -> np.ndarray:
-        """`update` over every sample of v (n, 3) and q (n, 4): (n, 2) [rad]."""
+    def _forward(self, v, q) -> tuple[np.ndarray, np.ndarray]:
         self.reset()
-        return np.array([self.update(v[i], q[i]) for i in range(len(v))])
+        filtered, predicted = np.empty((len(v), 3, 2)), np.empty((len(v), 3, 2))
+        for i in range(len(v)):
+            self.update(v[i], q[i])
+            filtered[i], predicted[i] = self.x, self.predicted
+        return filtered, predicted
+
+    def run(self, v, q) -> np.ndarray:
+        """`update` over every sample of v (n, 3) and q (n, 4): the causal estimate (n, 2) [rad]."""
+        return self._forward(v, q)[0][:, 0].copy()
+
+    def smooth(self, v, q) -> np.ndarray:
+        """The fixed-interval (Rauch-Tung-Striebel) smoothed swing (n, 2) [rad] over the whole flight."""
+        x, predicted = self._forward(v, q)
+        for i in range(len(v) - 2, -1, -1):
+            x[i] = x[i] + self.smoother_gain @ (x[i + 1] - predicted[i + 1])
+        return x[:, 0].copy()
 
 
 def swing_observer(controller: dict, ts: float) -> SwingObserver | None:
