@@ -204,9 +204,10 @@ def simulate(params: SimParams, schedule: Schedule, duration: float = 600.0, see
     the PID's velocity setpoint [m/s] (a prefilter such as an input shaper; the log's vn_sp,
     ve_sp are then what the PID was given, truth["signals"]["reference"] the schedule's);
     `t` is the autopilot clock [s] and `signals` the measured {vn, ve, vd, swing_n, swing_e,
-    vn_sp, ve_sp} at that instant (velocities with the velocity noise; swing angles true plus
+    vn_sp, ve_sp, qw, qx, qy, qz} at that instant (velocities with the velocity noise; swing angles true plus
     the sensor noise, as an onboard estimator composing the gimbal with the attitude would
-    give them; vn_sp, ve_sp the schedule's)."""
+    give them; vn_sp, ve_sp the schedule's; the attitude estimate as logged,
+    the thrust direction tilted by the IMU offset)."""
     if not (duration > 0 and math.isfinite(duration)):
         raise UsageError(f"duration must be positive, got {duration}")
     p = params
@@ -281,10 +282,12 @@ def _run_external(controller, x, S, n, dt, v_sp, reference, wind, v_noise, P, K,
         nxt = min(n, int(round((tick + 1) * ts / dt)))
         nxt = max(nxt, i + 1)
         a, b = float(x[3]), float(x[4])  # true swing: swing_n = a, swing_e = atan2(sin b, cos a cos b)
+        quat = sensors.quaternion(sensors.tilt_rotation((x[14:17] - fcfg[F_MEST] * fcfg[F_IMU:F_IMU + 3])[None]))[0]
         signals = {
             "vn": float(x[7] + v_noise[i, 0]), "ve": float(x[8] + v_noise[i, 1]), "vd": float(x[9] + v_noise[i, 2]),
             "swing_n": a + float(noise[i, 0]), "swing_e": math.atan2(math.sin(b), math.cos(a) * math.cos(b)) + float(noise[i, 1]),
             "vn_sp": float(reference[i, 0]), "ve_sp": float(reference[i, 1]),
+            "qw": float(quat[0]), "qx": float(quat[1]), "qy": float(quat[2]), "qz": float(quat[3]),
         }
         north, east = controller.command(p.clock_start_s + i * dt, signals)
         east = float(east) if p.axes == "ne" else 0.0
