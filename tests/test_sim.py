@@ -111,7 +111,7 @@ def test_external_controller_replaces_the_horizontal_pid():
     ctl = Damper()
     r = simulate(SimParams(axes="ne"), Schedule.steps([(1.0, 1.0, 0.0)]), 12.0, controller=ctl)
     assert len(ctl.calls) == pytest.approx(12.0 / 0.03, abs=2)
-    assert set(ctl.calls[0][1]) == {"vn", "ve", "vd", "swing_n", "swing_e", "vn_sp", "ve_sp"}
+    assert set(ctl.calls[0][1]) == {"vn", "ve", "vd", "swing_n", "swing_e", "vn_sp", "ve_sp", "pn", "pe", "pd", "qw", "qx", "qy", "qz"}
     t0, _ = ctl.calls[100]
     i = int(round((t0 - r.log["time"][0]) * 200))
     assert r.log["ae_sp"][i] == 0.25

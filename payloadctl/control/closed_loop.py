@@ -10,12 +10,16 @@ next step; a step that never settles counts its whole interval), averaged over t
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 
 class RunnerHook:
     """The simulator's controller hook around a Runner: the same `Runner.command` the MAVLink
-    front end calls, with the north (and east) acceleration setpoints it returns."""
+    front end calls, with the north (and east) acceleration setpoints it returns; an axis the
+    controller has no input for stays with the vehicle's velocity loop (NaN), as it does over
+    MAVLink, never a zero acceleration by omission."""
 
     def __init__(self, runner):
         self.runner = runner
@@ -25,7 +29,7 @@ class RunnerHook:
     def command(self, t: float, signals: dict) -> tuple[float, float]:
         out = self.runner.command(signals)
         self.ticks += 1
-        return out.get("an_sp", 0.0), out.get("ae_sp", 0.0)
+        return out.get("an_sp", math.nan), out.get("ae_sp", math.nan)
 
 
 def swing_links(result) -> dict:

@@ -57,10 +57,11 @@ def limit_acceleration(acc, K):
 
 
 @njit(cache=True)
-def pid_tick(v, v_sp, S, K, dt, horizontal):
+def pid_tick(v, v_sp, S, K, dt, external):
     """One controller tick: update S in place and leave a_sp in S[S_ACC:S_ACC+3].
 
-    `horizontal` False leaves the horizontal a_sp and integrators to an external controller.
+    A finite `external[k]` (k = 0 north, 1 east) leaves that horizontal axis's a_sp and
+    integrator to an external controller; NaN lets the PID fly it.
     """
     if math.isnan(S[S_VPREV]):
         for k in range(3):
@@ -70,8 +71,9 @@ def pid_tick(v, v_sp, S, K, dt, horizontal):
         raw = (v[k] - S[S_VPREV + k]) / dt
         S[S_VDOT + k] += alpha * (raw - S[S_VDOT + k])
         S[S_VPREV + k] = v[k]
-    first = 0 if horizontal else 2
-    for k in range(first, 3):
+    for k in range(3):
+        if k < 2 and not math.isnan(external[k]):
+            continue
         p, i, d = (K[K_P_XY], K[K_I_XY], K[K_D_XY]) if k < 2 else (K[K_P_Z], K[K_I_Z], K[K_D_Z])
         err = v_sp[k] - v[k]
         lim = K[K_ACC_HOR] if k < 2 else max(K[K_ACC_UP], K[K_ACC_DOWN])

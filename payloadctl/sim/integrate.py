@@ -13,7 +13,7 @@ OUT_Q, OUT_QD, OUT_F, OUT_ACC_SP, OUT_ACC, OUT_ENERGY = 0, 7, 14, 17, 20, 23
 NOUT = 24
 
 #: integer configuration layout
-C_RATIO, C_NSUB, C_PID, C_EXTERNAL = range(4)
+C_RATIO, C_NSUB, C_PID = range(3)
 #: float configuration layout: log step [s], mass the thrust setpoint assumes [kg], IMU offset (3) [m/s^2]
 F_DT, F_MEST, F_IMU = 0, 1, 2
 
@@ -24,7 +24,8 @@ def run(x, S, i0, i1, v_sp, wind, v_noise, P, K, active, icfg, fcfg, ext_acc, ou
 
     Row i holds the state at sample i and the acceleration setpoint in effect from it.
     At every `ratio`-th sample the velocity PID ticks (if enabled) on the measured
-    velocity x' + v_noise[i]; with `external` the horizontal a_sp is ext_acc instead.
+    velocity x' + v_noise[i]; a finite ext_acc[k] replaces the horizontal a_sp of axis k
+    (0 north, 1 east), NaN leaves the axis to the PID.
     """
     dt = fcfg[F_DT]
     h = dt / icfg[C_NSUB]
@@ -39,10 +40,10 @@ def run(x, S, i0, i1, v_sp, wind, v_noise, P, K, active, icfg, fcfg, ext_acc, ou
             if icfg[C_PID]:
                 for k in range(3):
                     vmeas[k] = x[7 + k] + v_noise[i, k]
-                pid_tick(vmeas, v_sp[i], S, K, ctrl_dt, not icfg[C_EXTERNAL])
-            if icfg[C_EXTERNAL]:
-                S[S_ACC] = ext_acc[0]
-                S[S_ACC + 1] = ext_acc[1]
+                pid_tick(vmeas, v_sp[i], S, K, ctrl_dt, ext_acc)
+            for k in range(2):
+                if not np.isnan(ext_acc[k]):
+                    S[S_ACC + k] = ext_acc[k]
             limit_acceleration(S[S_ACC:S_ACC + 3], K)
         for k in range(3):
             F_sp[k] = fcfg[F_MEST] * (S[S_ACC + k] + fcfg[F_IMU + k])

@@ -15,7 +15,7 @@ from ..table import Flight, new_meta
 from . import plant, sensors
 from .controller import NSTATE as NCTRL
 from .controller import S_ACC, S_INT, S_VPREV, VelocityGains
-from .integrate import C_EXTERNAL, C_NSUB, C_PID, C_RATIO, F_DT, F_IMU, F_MEST, NOUT, OUT_ACC, OUT_ACC_SP, OUT_ENERGY, OUT_F, OUT_Q, OUT_QD, run
+from .integrate import C_NSUB, C_PID, C_RATIO, F_DT, F_IMU, F_MEST, NOUT, OUT_ACC, OUT_ACC_SP, OUT_ENERGY, OUT_F, OUT_Q, OUT_QD, run
 from .schedule import Schedule
 
 G = plant.G
@@ -191,11 +191,15 @@ def _active(p: SimParams) -> np.ndarray:
 
 def simulate(params: SimParams, schedule: Schedule, duration: float = 600.0, seed: int = 0, controller=None) -> SimResult:
     """Fly `schedule` for `duration` s. With `controller` (attribute ts [s], method
-    command(t, signals) -> (an_sp, ae_sp)), its output, held between calls every ts seconds,
-    replaces the velocity PID's horizontal acceleration setpoint; `t` is the autopilot clock
-    [s] and `signals` the measured {vn, ve, vd, swing_n, swing_e, vn_sp, ve_sp} at that instant
-    (velocities with the velocity noise; swing angles true plus the sensor noise, as an onboard
-    estimator composing the gimbal with the attitude would give them)."""
+    command(t, signals) -> (an_sp, ae_sp) or (an_sp, ae_sp, vn_sp, ve_sp)), its output, held
+    between calls every ts seconds, replaces the velocity PID's horizontal acceleration
+    setpoint per axis; a NaN acceleration leaves that axis to the PID, which then tracks the
+    returned velocity setpoint where it is finite (logged as the setpoint), else the
+    schedule's. `t` is the autopilot clock [s] and `signals` the measured {vn, ve, vd,
+    swing_n, swing_e, vn_sp, ve_sp} at that instant (velocities with the velocity noise;
+    swing angles true plus the sensor noise, as an onboard estimator composing the gimbal
+    with the attitude would give them; vn_sp, ve_sp the schedule's), with the vehicle's
+    position pn, pe, pd [m] and attitude estimate qw, qx, qy, qz as the logs carry them."""
     if not (duration > 0 and math.isfinite(duration)):
         raise UsageError(f"duration must be positive, got {duration}")
     p = params
@@ -231,12 +235,12 @@ def simulate(params: SimParams, schedule: Schedule, duration: float = 600.0, see
         S[S_ACC:S_ACC + 3] = S[S_INT:S_INT + 3]
     x[14:17] = m_est * (S[S_ACC:S_ACC + 3] + imu - np.array([0.0, 0.0, G]))
     ratio = int(round(p.rate_hz / p.control_rate_hz))
-    icfg = np.zeros(4, dtype=np.int64)
-    icfg[C_RATIO], icfg[C_NSUB], icfg[C_PID], icfg[C_EXTERNAL] = ratio, p.substeps, p.velocity_control, controller is not None
+    icfg = np.zeros(3, dtype=np.int64)
+    icfg[C_RATIO], icfg[C_NSUB], icfg[C_PID] = ratio, p.substeps, p.velocity_control
     fcfg = np.zeros(F_IMU + 3)
     fcfg[F_DT], fcfg[F_MEST], fcfg[F_IMU:F_IMU + 3] = dt, m_est, imu
     out = np.zeros((n, NOUT))
-    ext = np.zeros(2)
+    ext = np.full(2, np.nan)  # no external horizontal acceleration: the PID flies both axes
     if controller is None:
         run(x, S, 0, n, v_sp, wind, v_noise, P, K, active, icfg, fcfg, ext, out)
     else:
@@ -252,6 +256,7 @@ def _run_external(controller, x, S, n, dt, v_sp, wind, v_noise, P, K, active, ic
     # the sensor noise of the swing angle, drawn exactly as _assemble will draw it
     noise = _sensor_noise(p, seed, n, dt)
     ext = np.zeros(2)
+    m_est, imu = fcfg[F_MEST], fcfg[F_IMU:F_IMU + 3]
     i, tick = 0, 0
     while i < n:
         nxt = min(n, int(round((tick + 1) * ts / dt)))
@@ -261,9 +266,15 @@ def _run_external(controller, x, S, n, dt, v_sp, wind, v_noise, P, K, active, ic
             "vn": float(x[7] + v_noise[i, 0]), "ve": float(x[8] + v_noise[i, 1]), "vd": float(x[9] + v_noise[i, 2]),
             "swing_n": a + float(noise[i, 0]), "swing_e": math.atan2(math.sin(b), math.cos(a) * math.cos(b)) + float(noise[i, 1]),
             "vn_sp": float(v_sp[i, 0]), "ve_sp": float(v_sp[i, 1]),
+            "pn": float(x[0]), "pe": float(x[1]), "pd": float(x[2]),
         }
-        an, ae = controller.command(p.clock_start_s + i * dt, signals)
-        ext[0], ext[1] = float(an), float(ae) if p.axes == "ne" else 0.0
+        quat = sensors.quaternion(sensors.tilt_rotation(x[None, 14:17] - m_est * imu))[0]
+        signals.update(zip(("qw", "qx", "qy", "qz"), quat.tolist()))
+        command = controller.command(p.clock_start_s + i * dt, signals)
+        ext[0], ext[1] = float(command[0]), float(command[1]) if p.axes == "ne" else 0.0
+        for k, value in enumerate(command[2:4]):
+            if math.isfinite(value) and (k == 0 or p.axes == "ne"):
+                v_sp[i:nxt, k] = value
         run(x, S, i, nxt, v_sp, wind, v_noise, P, K, active, icfg, fcfg, ext, out)
         i, tick = nxt, tick + 1
 
