@@ -13,7 +13,7 @@ import pytest
 pytest.importorskip("pymavlink")
 from pymavlink import mavutil  # noqa: E402
 
-from payloadctl.control.offboard import TYPE_MASK, OffboardLink  # noqa: E402
+from payloadctl.control.offboard import TYPE_MASK, OffboardLink, type_mask  # noqa: E402
 from payloadctl.runner import Runner  # noqa: E402
 
 from mpc_helpers import controller_document  # noqa: E402
@@ -63,9 +63,12 @@ def test_setpoint_stream_type_mask_rate_and_values():
     runner, result, setpoints, received = fly(measure_for_s=10.0, duration_s=1.5)
     assert result["stopped"] is None and result["offboard_requested"]
     assert TYPE_MASK == 0b110000111111  # position, velocity, yaw, yaw rate ignored; acceleration used
+    assert type_mask(["an_sp", "ae_sp"]) == TYPE_MASK
+    # this controller is north-only: east goes as the reference velocity vy, afy ignored (never afy = 0)
+    assert type_mask(runner.inputs) == 0b110010101111 == 3247
     assert len(setpoints) == result["setpoints_sent"] >= 40  # 1.5 s at 33 Hz, a few lost to the start
     first = setpoints[0][1]
-    assert all(m.type_mask == TYPE_MASK and m.coordinate_frame == mavutil.mavlink.MAV_FRAME_LOCAL_NED for _, m in setpoints)
+    assert all(m.type_mask == 3247 and m.coordinate_frame == mavutil.mavlink.MAV_FRAME_LOCAL_NED for _, m in setpoints)
     # the stream's first value is the runner's command for the same measurements (a fresh
     # runner, after the same untimed warm-up solve); MAVLink carries float32
     twin = Runner(runner.document)
@@ -74,7 +77,7 @@ def test_setpoint_stream_type_mask_rate_and_values():
     twin.reset()
     expected = twin.command(signals)["an_sp"]
     assert first.afx == pytest.approx(expected, abs=1e-6)
-    assert first.afz == pytest.approx(-0.02, abs=1e-6) and first.afy == 0.0
+    assert first.afz == pytest.approx(-0.02, abs=1e-6) and np.isnan(first.afy) and first.vy == 0.0
     times = np.array([t for t, _ in setpoints])
     assert (len(times) - 1) / (times[-1] - times[0]) == pytest.approx(1 / 0.03, rel=0.1)  # one per ts = 30 ms
     commands = [(t, m) for t, m in received if m.get_type() == "COMMAND_LONG"]

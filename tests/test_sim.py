@@ -120,6 +120,25 @@ def test_external_controller_replaces_the_horizontal_pid():
     assert np.all(np.abs(r.log["ad_sp"]) < 1.0)  # vertical stays with the PID
 
 
+def test_external_controller_nan_leaves_an_axis_to_the_pid_and_can_set_its_velocity():
+    """The hook's NaN acceleration hands the axis back to the PID, which tracks the hook's
+    velocity setpoint where it gives one (logged as the setpoint), else the schedule's."""
+
+    class Mixed:
+        ts = 0.02
+
+        def command(self, t, signals):
+            return math.nan, math.nan, (0.6 if t > 13.0 else math.nan), math.nan
+
+    r = simulate(SimParams(axes="ne"), Schedule.steps([(1.0, -1.0, 0.5)]), 24.0, controller=Mixed())
+    t = r.log["time"] - r.log["time"][0]
+    assert np.all(r.log["vn_sp"][(t > 1.5) & (t < 2.9)] == -1.0) and np.all(r.log["vn_sp"][t > 3.1] == 0.6)
+    assert np.all(r.log["ve_sp"][t > 1.5] == 0.5)
+    late = t > 20.0
+    assert np.mean(r.log["vn"][late]) == pytest.approx(0.6, abs=0.05)
+    assert np.mean(r.log["ve"][late]) == pytest.approx(0.5, abs=0.05)
+
+
 def test_same_seed_same_flight_and_seed_matters():
     a = simulate(SimParams(wind_mean=1.0), random_step_schedule(30, 5), 30.0, seed=5)
     b = simulate(SimParams(wind_mean=1.0), random_step_schedule(30, 5), 30.0, seed=5)

@@ -186,15 +186,18 @@ def run_controller(
     prestream: float = typer.Option(1.0, "--prestream", help="Seconds of setpoint streaming before offboard mode is requested [s]."),
     no_offboard: bool = typer.Option(False, "--no-offboard", help="Stream setpoints but never request offboard mode."),
     connect_timeout: float = typer.Option(10.0, "--connect-timeout", help="Give up when no heartbeat and measurements arrive within this [s]."),
+    late_after: float | None = typer.Option(None, "--late-after", help="Deadline slack [s]: a tick starting this late or taking this long stops commanding (default: one controller period)."),
+    speed_up: float = typer.Option(1.0, "--speed-up", help="The vehicle's clock runs this many times faster than real time [1]: a simulated vehicle (simulate --mavlink --speed-up); every other time option is in vehicle seconds."),
     as_json: bool = JSON_OPTION,
 ) -> None:
     """Run the controller onboard: PX4 measurements in, SET_POSITION_TARGET_LOCAL_NED acceleration setpoints out.
 
     type_mask 3135: position, velocity, yaw and yaw rate ignored; afx, afy from the MPC, afz
-    holds zero vertical speed. On a stale measurement, a missed deadline or a failed solve it
+    holds zero vertical speed. A north-only controller sends type_mask 3247 instead: east as
+    the reference velocity vy (the vehicle's velocity loop holds it), afy ignored. On a stale measurement, a missed deadline or a failed solve it
     stops commanding (exit 3) so PX4's offboard-loss failsafe takes over.
     """
-    from ..control.offboard import TYPE_MASK, OffboardLink
+    from ..control.offboard import OffboardLink
     from ..runner import Runner
 
     ref = [_float(v, "--reference") for v in reference.split(",")]
@@ -202,12 +205,16 @@ def run_controller(
         raise UsageError("--reference takes vn or vn,ve")
     if not (stale_after > 0 and prestream >= 0 and connect_timeout > 0) or (duration is not None and duration <= 0):
         raise UsageError("--stale-after, --connect-timeout and --duration must be positive, --prestream non-negative")
+    if late_after is not None and not 0 < late_after <= 1.0:
+        raise UsageError(f"--late-after must be in (0, 1] s, got {late_after}")
+    if not 0.1 <= speed_up <= 20:
+        raise UsageError(f"--speed-up must be in [0.1, 20], got {speed_up}")
     runner = Runner.load(input_path(controller))
     info(f"loaded {controller}: ts {runner.ts} s, horizon {runner.qp.horizon}, self-tests passed; connecting {connect}")
     link = OffboardLink(runner, connect, ref + [0.0] * (2 - len(ref)), stale_after, prestream, not no_offboard,
-                        duration, connect_timeout)
+                        duration, connect_timeout, late_after_s=late_after, speed_up=speed_up)
     result = link.run()
-    result.update(controller=str(controller), connect=connect, type_mask=TYPE_MASK, ts=runner.ts)
+    result.update(controller=str(controller), connect=connect, type_mask=link.type_mask, ts=runner.ts)
     if result["stopped"]:
         if as_json:
             emit(result, True)

@@ -95,7 +95,11 @@ def simulate_command(
     profile_path: Path = typer.Option(DEFAULT_PROFILE, "--profile", help="Vehicle profile (TOML): ADC calibration for adc_report, ts [s] of a .parquet output."),
     log_rate: float | None = typer.Option(None, "--log-rate", help="Cap every logged stream at this rate [Hz] (default: PX4's rates, up to 200 Hz)."),
     controller_file: Path | None = typer.Option(None, "--controller", help="Closed loop: fly with this controller file (export-mpc) in place of the PID velocity loop's horizontal acceleration."),
-    compare_pid: bool = typer.Option(False, "--compare-pid", help="With --controller: also fly the same schedule and seed with the PID alone and report both (swing RMS/peak [rad], rise and settling times [s])."),
+    compare_pid: bool = typer.Option(False, "--compare-pid", help="With --controller or --mavlink: also fly the same schedule and seed with the PID alone and report both (swing RMS/peak [rad], rise and settling times [s])."),
+    mavlink: str | None = typer.Option(None, "--mavlink", help="Fly as a PX4-like vehicle on this MAVLink link, in real time: udp:127.0.0.1:PORT listens (PORT 0 picks a free one, printed on stderr), udpout:, tcp:, tcpin: likewise; loopback addresses only. Starts at the first HEARTBEAT of a peer (e.g. run-controller --connect udpout:127.0.0.1:PORT)."),
+    speed_up: float = typer.Option(1.0, "--speed-up", help="With --mavlink: run this many times faster than real time [1] (the clock in the messages stays the vehicle's); give the peer the same (run-controller --speed-up)."),
+    offboard_loss: float = typer.Option(1.0, "--offboard-loss-timeout", help="With --mavlink: PX4's COM_OF_LOSS_T [s of vehicle time]: OFFBOARD falls back to hold (AUTO.LOITER) when no valid setpoint came for this long."),
+    peer_timeout: float = typer.Option(30.0, "--peer-timeout", help="With --mavlink: give up (exit 3) when no peer HEARTBEAT arrives within this [s of wall time]."),
     as_json: bool = JSON_OPTION,
 ) -> None:
     """Simulate a flight of a velocity-controlled multirotor carrying a suspended payload.
@@ -124,14 +128,23 @@ def simulate_command(
     else:
         schedule = random_step_schedule(duration, seed, axes, min_step=min_step, max_step=max_step)
     controller = None
+    if mavlink is not None:
+        if controller_file is not None:
+            raise UsageError("--mavlink and --controller exclude each other (the MAVLink peer is the controller)")
+        check_vehicle_link(mavlink, speed_up, offboard_loss, peer_timeout)
+    elif (speed_up, offboard_loss, peer_timeout) != (1.0, 1.0, 30.0):
+        raise UsageError("--speed-up, --offboard-loss-timeout and --peer-timeout need --mavlink")
     if controller_file is not None:  # closed loop with the onboard runner (export-mpc's controller file)
         from ..control.closed_loop import RunnerHook
         from ..runner import Runner
 
         controller = RunnerHook(Runner.load(controller_file))
-    elif compare_pid:
-        raise UsageError("--compare-pid needs --controller")
-    result = simulate(params, schedule, duration, seed, controller=controller)
+    elif compare_pid and mavlink is None:
+        raise UsageError("--compare-pid needs --controller or --mavlink")
+    if mavlink is not None:
+        result = fly_over_mavlink(params, schedule, duration, seed, mavlink, speed_up, offboard_loss, peer_timeout)
+    else:
+        result = simulate(params, schedule, duration, seed, controller=controller)
     written = write_simulation(output, fmt, result, profile, log_rate)
 
     truth = result.ground_truth()
@@ -142,9 +155,58 @@ def simulate_command(
         "hover_thrust_true": truth["hover_thrust_true"], "swing_frequency_rad_s": truth["swing_frequency_rad_s"],
         "steps": len(schedule.time_s),
     }
+    if mavlink is not None:
+        summary["mavlink"] = result.truth["mavlink"]
     human_loop = ""
-    if controller is not None:  # closed-loop metrics, and the PID-only baseline on the same schedule and seed
+    if controller is not None or mavlink is not None:  # closed-loop metrics, and the PID-only baseline on the same schedule and seed
         from ..control.closed_loop import closed_loop_report
 
         summary["closed_loop"], human_loop = closed_loop_report(result, params, schedule, duration, seed, compare_pid)
     emit(summary, as_json, f"wrote {output} ({fmt}, {summary['bytes'] / 1e6:.2f} MB, {duration:g} s, seed {seed}){human_loop}")
+
+
+LINK_KINDS = ("udp", "udpin", "udpout", "tcp", "tcpin")
+
+
+def check_vehicle_link(connect: str, speed_up: float, offboard_loss: float, peer_timeout: float) -> None:
+    """UsageError unless `connect` is KIND:HOST:PORT on a loopback address and the timing
+    options are finite and in range (a simulated vehicle never listens on the network)."""
+    import ipaddress
+
+    kind, _, rest = connect.partition(":")
+    host, _, port = rest.rpartition(":")
+    if kind not in LINK_KINDS or not host or not port.isdigit() or int(port) > 65535:
+        raise UsageError(f"--mavlink takes KIND:HOST:PORT with KIND one of {', '.join(LINK_KINDS)}, got {connect!r}")
+    try:
+        loopback = host == "localhost" or ipaddress.ip_address(host.strip("[]")).is_loopback
+    except ValueError:
+        loopback = False
+    if not loopback:
+        raise UsageError(f"--mavlink: the simulated vehicle only uses loopback addresses (127.0.0.1, localhost, ::1), got {host!r}")
+    if int(port) == 0 and kind not in ("udp", "udpin"):
+        raise UsageError("--mavlink: port 0 (a free port) only for udp:/udpin:, which listen")
+    if not (0.1 <= speed_up <= 20):
+        raise UsageError(f"--speed-up must be in [0.1, 20], got {speed_up}")
+    if not (0.1 <= offboard_loss <= 60):
+        raise UsageError(f"--offboard-loss-timeout must be in [0.1, 60] s, got {offboard_loss}")
+    if not (0 < peer_timeout <= 3600):
+        raise UsageError(f"--peer-timeout must be in (0, 3600] s, got {peer_timeout}")
+
+
+def fly_over_mavlink(params, schedule, duration: float, seed: int, connect: str, speed_up: float,
+                     offboard_loss: float, peer_timeout: float):
+    """The simulated flight as a PX4-like vehicle on `connect` (sim.mavlink_vehicle), with its
+    MAVLink record in the result; mode changes are reported on stderr as they happen."""
+    from ..sim import simulate
+    from ..sim.mavlink_vehicle import MavlinkVehicle
+    from .common import info
+
+    with MavlinkVehicle(connect, speed_up, offboard_loss, params.control_rate_hz, on_event=info) as vehicle:
+        info(f"vehicle on {vehicle.address}: waiting up to {peer_timeout:g} s for a peer HEARTBEAT")
+        vehicle.wait_for_peer(peer_timeout)
+        info(f"peer connected: flying {duration:g} s at {speed_up:g}x real time in POSCTL")
+        result = simulate(params, schedule, duration, seed, controller=vehicle)
+    vehicle.record(result)
+    info(f"flight over: {vehicle.received} setpoints taken, {sum(vehicle.rejected.values())} refused, "
+         f"final mode {result.truth['mavlink']['final_mode']}, worst lag behind the clock {1e3 * vehicle.worst_lag_s:.1f} ms")
+    return result

@@ -5,16 +5,23 @@ Inputs: LOCAL_POSITION_NED (vx, vy, vz [m/s]) and NAMED_VALUE_FLOAT "swing_n"/"s
 `reference`). Output every controller period: SET_POSITION_TARGET_LOCAL_NED in
 MAV_FRAME_LOCAL_NED with TYPE_MASK (position, velocity, yaw and yaw rate ignored: the
 acceleration afx, afy, afz is the setpoint; afz holds zero vertical speed, afz = -K_VD vd).
+A horizontal axis the controller has no input for (ae_sp of a north-only controller) gets
+the reference velocity instead (`type_mask`): the vehicle's velocity loop holds it, so no
+zero acceleration is ever commanded by omission.
 
 Safety: setpoints stream for `prestream_s` before offboard mode is requested (PX4 refuses
 offboard without a live stream); if a measurement is older than `stale_after_s`, a tick
 starts later than one period after it was due, a tick takes longer than a period (the
 `late_after_s` slack, one period by default), or the QP fails, the front end stops commanding for good and returns, so PX4's offboard-loss failsafe
 (COM_OF_LOSS_T, COM_OBL_RC_ACT) takes over. It never sends a "last good" setpoint again.
+
+Times (periods, staleness, deadlines, pre-stream, duration, time_boot_ms) are in vehicle
+seconds; `speed_up` > 1 flies a simulated vehicle running that much faster than real time.
 """
 
 from __future__ import annotations
 
+import math
 import time
 
 from ..errors import DataError
@@ -25,6 +32,18 @@ FRAME = 1  # MAV_FRAME_LOCAL_NED
 PX4_CUSTOM_MAIN_MODE_OFFBOARD = 6
 MAV_CMD_DO_SET_MODE = 176
 K_VD = 1.0  # vertical speed hold gain [1/s]
+#: per horizontal axis (north, east): the controller input, its type_mask velocity and acceleration bits
+AXES = (("an_sp", 8, 64), ("ae_sp", 16, 128))
+
+
+def type_mask(inputs) -> int:
+    """TYPE_MASK, with each horizontal axis the controller has no input for switched from
+    acceleration to velocity (the reference: the vehicle's velocity loop holds that axis)."""
+    mask = TYPE_MASK
+    for name, velocity_bit, accel_bit in AXES:
+        if name not in inputs:
+            mask = (mask & ~velocity_bit) | accel_bit
+    return mask
 
 
 class OffboardLink:
@@ -33,7 +52,7 @@ class OffboardLink:
     def __init__(self, runner, connect: str, reference=(0.0, 0.0), stale_after_s: float = 0.1,
                  prestream_s: float = 1.0, request_offboard: bool = True, duration_s: float | None = None,
                  connect_timeout_s: float = 10.0, source_system: int = 1, source_component: int = 191,
-                 late_after_s: float | None = None):
+                 late_after_s: float | None = None, speed_up: float = 1.0):
         self.runner = runner
         self.connect = connect
         self.reference = {"vn_sp": float(reference[0]), "ve_sp": float(reference[1] if len(reference) > 1 else 0.0)}
@@ -43,6 +62,8 @@ class OffboardLink:
         self.duration_s = duration_s
         self.connect_timeout_s = connect_timeout_s
         self.late_after_s = runner.ts if late_after_s is None else late_after_s  # deadline slack [s]
+        self.speed_up = float(speed_up)
+        self.type_mask = type_mask(runner.inputs)
         self.source = (source_system, source_component)
         self.values: dict[str, tuple[float, float]] = {}  # name -> (value, arrival monotonic time)
         self.sent = 0
@@ -72,7 +93,7 @@ class OffboardLink:
         """Fresh measurements by name, or None when one is missing or stale."""
         out = {}
         for name in self._needed():
-            if name not in self.values or now - self.values[name][1] > self.stale_after_s:
+            if name not in self.values or now - self.values[name][1] > self.stale_after_s / self.speed_up:
                 return None
             out[name] = self.values[name][0]
         for name in ("vn_sp", "ve_sp"):
@@ -93,7 +114,8 @@ class OffboardLink:
         link.mav.heartbeat_send(mav.MAV_TYPE_ONBOARD_CONTROLLER, mav.MAV_AUTOPILOT_INVALID, 0, 0, mav.MAV_STATE_ACTIVE)
 
     def _loop(self, link, mav) -> dict:
-        ts = self.runner.ts
+        clock = self.speed_up  # vehicle seconds per wall second
+        ts, late_after = self.runner.ts / clock, self.late_after_s / clock
         start = time.monotonic()
         # wait for the autopilot and a first full set of measurements (no commands before)
         last_beat = -1.0
@@ -113,13 +135,13 @@ class OffboardLink:
         requested, stop = False, None
         while True:
             now = time.monotonic()
-            if self.duration_s is not None and now - first >= self.duration_s:
+            if self.duration_s is not None and clock * (now - first) >= self.duration_s:
                 break
             if now < due:
                 self._drain(link)
                 time.sleep(min(0.001, due - now))
                 continue
-            if now - due > self.late_after_s:
+            if now - due > late_after:
                 stop = f"missed deadline (tick started {1e3 * (now - due):.1f} ms late)"
                 break
             self._drain(link)
@@ -135,22 +157,33 @@ class OffboardLink:
                 break
             elapsed = time.perf_counter() - tick_start
             self.worst_tick_s = max(self.worst_tick_s, elapsed)
-            if elapsed > self.late_after_s:
+            if elapsed > late_after:
                 stop = f"missed deadline (tick took {1e3 * elapsed:.1f} ms)"
                 break
-            boot_ms = int(1e3 * (now - start)) & 0xFFFFFFFF
+            boot_ms = int(1e3 * clock * (now - start)) & 0xFFFFFFFF
             link.mav.set_position_target_local_ned_send(
-                boot_ms, self.target[0], self.target[1], FRAME, TYPE_MASK, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0,
-                command.get("an_sp", 0.0), command.get("ae_sp", 0.0), -K_VD * signals["vd"], 0.0, 0.0)
+                boot_ms, self.target[0], self.target[1], FRAME, self.type_mask, 0.0, 0.0, 0.0,
+                *self._horizontal(command, signals), -K_VD * signals["vd"], 0.0, 0.0)
             self.sent += 1
             if now - last_beat >= 1.0:
                 self._heartbeat(link, mav)
                 last_beat = now
-            if self.request_offboard and not requested and now - first >= self.prestream_s:
+            if self.request_offboard and not requested and clock * (now - first) >= self.prestream_s:
                 link.mav.command_long_send(self.target[0], self.target[1], MAV_CMD_DO_SET_MODE, 0,
                                            mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, PX4_CUSTOM_MAIN_MODE_OFFBOARD,
                                            0, 0, 0, 0, 0)
                 requested = True
             due += ts
         return {"setpoints_sent": self.sent, "offboard_requested": requested, "stopped": stop,
-                "worst_tick_ms": 1e3 * self.worst_tick_s, "seconds": time.monotonic() - first}
+                "worst_tick_ms": 1e3 * self.worst_tick_s, "seconds": clock * (time.monotonic() - first)}
+
+    def _horizontal(self, command: dict, signals: dict) -> tuple:
+        """(vx, vy, vz, afx, afy): the commanded accelerations, and the reference velocity on an
+        axis without input (its acceleration field NaN, ignored by the type_mask)."""
+        velocity, accel = [0.0, 0.0, 0.0], [0.0, 0.0]
+        for k, ((name, _, _), ref) in enumerate(zip(AXES, ("vn_sp", "ve_sp"))):
+            if name in command:
+                accel[k] = command[name]
+            else:
+                velocity[k], accel[k] = signals[ref], math.nan
+        return (*velocity, *accel)

@@ -37,10 +37,12 @@ class TlogWriter:
 
 
 def write_sim_tlog(fh, result, max_rate_hz: float | None = None) -> None:
-    """Write a simulated flight as a tlog: HEARTBEAT and EXTENDED_SYS_STATE at 1 Hz;
+    """Write a simulated flight as a tlog: HEARTBEAT (OFFBOARD, or the modes a MAVLink flight
+    flew in) and EXTENDED_SYS_STATE at 1 Hz;
     LOCAL_POSITION_NED, POSITION_TARGET_LOCAL_NED, ATTITUDE_QUATERNION and NAMED_VALUE_FLOAT
     swing_n, swing_e [rad], hover_thr [1] at the telemetry rate."""
     from ..sim.export import TELEMETRY_RATE, sample_index
+    from ..sim.mavlink_vehicle import BASE_MODE as VEHICLE_BASE_MODE
 
     log, raw = result.log, result.raw
     w = TlogWriter(fh)
@@ -53,8 +55,12 @@ def write_sim_tlog(fh, result, max_rate_hz: float | None = None) -> None:
         t = float(time[i])
         ms = int(round(t * 1e3))
         if i in slow:
+            mode, base = PX4_OFFBOARD, BASE_MODE
+            if "custom_mode" in raw:  # a flight over MAVLink (simulate --mavlink): the modes it flew in
+                mode = int(raw["custom_mode"][i])
+                base = VEHICLE_BASE_MODE[mode]
             w.write(t, mavlink.MAVLink_heartbeat_message(
-                mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_PX4, BASE_MODE, PX4_OFFBOARD, mavlink.MAV_STATE_ACTIVE, 3))
+                mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_PX4, base, mode, mavlink.MAV_STATE_ACTIVE, 3))
             w.write(t, mavlink.MAVLink_extended_sys_state_message(0, MAV_LANDED_STATE_IN_AIR))
         if i not in fast:
             continue

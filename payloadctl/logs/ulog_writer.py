@@ -281,6 +281,10 @@ def sim_streams(result, profile, max_rate_hz: float | None = None) -> list[tuple
     r["nav_state_timestamp"] = r["timestamp"][0]
     r["nav_state"], r["arming_state"], r["system_type"], r["system_id"], r["component_id"] = (
         NAV_STATE_OFFBOARD, ARMING_STATE_ARMED, 2, 1, 1)
+    if "custom_mode" in raw:  # a flight over MAVLink (simulate --mavlink): the modes it flew in
+        from ..sim.mavlink_vehicle import NAV_STATE
+
+        r["nav_state"] = [NAV_STATE[m] for m in raw["custom_mode"][i].tolist()]
     r["vehicle_type"] = 1
     out.append((VEHICLE_STATUS, r))
     return out

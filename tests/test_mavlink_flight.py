@@ -1,0 +1,257 @@
+"""The onboard chain flown for real over MAVLink on 127.0.0.1: `simulate --mavlink` (a PX4-like
+vehicle, 2x real time) flown by `run-controller` from another process, against the in-process
+`simulate --controller` on the same schedule and seed; the offboard-loss failsafe when
+run-controller is killed; OFFBOARD refused without a setpoint stream. Every process and wait
+is bounded in time; the vehicle binds port 0 and prints the port it got."""
+
+from __future__ import annotations
+
+import math
+import os
+import re
+import subprocess
+import sys
+import threading
+import time
+
+import numpy as np
+import pytest
+
+pytest.importorskip("pymavlink")
+from pymavlink import mavutil  # noqa: E402
+
+from payloadctl.sim.mavlink_vehicle import LOITER, OFFBOARD, POSCTL, braking_speed, custom_mode, setpoint_axes  # noqa: E402
+
+from conftest import run_cli  # noqa: E402
+from mpc_helpers import controller_document  # noqa: E402
+
+SPEED_UP = 2
+#: generous slack for a loaded test machine (vehicle seconds; 2x: half that in wall time)
+SLACK = ("--stale-after", "0.3", "--late-after", "0.2")
+
+
+class Process:
+    """`payloadctl ARGS` in the background, its stderr collected line by line."""
+
+    def __init__(self, *args, cwd):
+        self.proc = subprocess.Popen([sys.executable, "-m", "payloadctl", *map(str, args)], cwd=cwd, text=True,
+                                     stdout=subprocess.PIPE, stderr=subprocess.PIPE, env={**os.environ, "COLUMNS": "200"})
+        self.lines: list[str] = []
+        self.reader = threading.Thread(target=lambda: self.lines.extend(iter(self.proc.stderr.readline, "")), daemon=True)
+        self.reader.start()
+
+    def wait_for(self, pattern: str, timeout_s: float = 30.0) -> re.Match:
+        end = time.monotonic() + timeout_s
+        while time.monotonic() < end:
+            for line in list(self.lines):
+                if (m := re.search(pattern, line)) is not None:
+                    return m
+            if self.proc.poll() is not None and not self.reader.is_alive():
+                break
+            time.sleep(0.02)
+        self.proc.kill()
+        raise AssertionError(f"no {pattern!r} on stderr within {timeout_s} s:\n{''.join(self.lines)}")
+
+    def finish(self, timeout_s: float = 60.0) -> tuple[int, str]:
+        try:
+            out = self.proc.stdout.read() if self.proc.wait(timeout_s) is not None else ""
+        except subprocess.TimeoutExpired:
+            self.proc.kill()
+            raise
+        self.reader.join(5)
+        return self.proc.returncode, out
+
+
+def vehicle(work, schedule: str, duration: float, output: str, *extra) -> tuple[Process, int]:
+    (work / "schedule.csv").write_text(schedule)
+    v = Process("simulate", "--mavlink", "udp:127.0.0.1:0", "--speed-up", SPEED_UP, "--schedule", "schedule.csv",
+                "--duration", duration, "--seed", 3, "--json", "-o", output, *extra, cwd=work)
+    return v, int(v.wait_for(r"vehicle on udp:127\.0\.0\.1:(\d+)").group(1))
+
+
+@pytest.fixture(scope="module")
+def controller(tmp_path_factory):
+    from payloadctl.store.controller import write_controller
+
+    path = tmp_path_factory.mktemp("mavlink") / "controller.json"
+    write_controller(path, controller_document()[0])  # north-only: vn, swing_n -> an_sp
+    return path
+
+
+def test_run_controller_flies_the_vehicle_like_the_in_process_closed_loop(controller, tmp_path):
+    """North steps of 1.2 m/s and an east step of 0.4 m/s (axes ne), 18 s: the swing RMS over
+    MAVLink within 10% of `simulate --controller` on the same schedule and seed; east, which
+    this controller has no input for, flown by the vehicle's velocity loop in both."""
+    import json
+
+    import pandas as pd
+
+    schedule, duration = "time_s,vn_sp,ve_sp\n3,1.2,0.4\n11,-1.2,0.4\n", 18.0
+    plant = ("--axes", "ne")
+    v, port = vehicle(tmp_path, schedule, duration, "mavlink.parquet", *plant, "--compare-pid")
+    rc = run_cli("run-controller", controller, "--connect", f"udpout:127.0.0.1:{port}", "--speed-up", SPEED_UP,
+                 "--duration", duration - 0.5, *SLACK, "--json", cwd=tmp_path)
+    code, out = v.finish()
+    assert code == 0, "".join(v.lines)
+    flown, link = json.loads(out), rc.json()
+    assert link["stopped"] is None and link["type_mask"] == 3247  # east as velocity vy, afy ignored
+    record = flown["mavlink"]
+    assert [e["mode"] for e in record["events"]] == ["OFFBOARD"] and record["final_mode"] == "OFFBOARD"
+    assert record["offboard_s"] > duration - 2.0 and record["setpoints_rejected"] == {}
+    assert record["setpoints_received"] >= 0.95 * link["setpoints_sent"]
+
+    local = run_cli("simulate", "--controller", controller, "--schedule", "schedule.csv", "--duration", duration,
+                    "--seed", 3, *plant, "--json", "-o", "local.parquet", cwd=tmp_path).json()
+    over, here, pid = (d["swing_rms_rad"] for d in (flown["closed_loop"]["mpc"], local["closed_loop"]["mpc"],
+                                                    flown["closed_loop"]["pid"]))
+    print(f"swing RMS: over MAVLink {math.degrees(over):.3f} deg, in process {math.degrees(here):.3f} deg, "
+          f"PID alone {math.degrees(pid):.3f} deg")
+    assert over == pytest.approx(here, rel=0.10)
+    assert over < 0.7 * pid  # the link really carried the swing damping
+    for name in ("mavlink.parquet", "local.parquet"):  # east held at its reference, over the link and in process
+        table = pd.read_parquet(tmp_path / name)
+        late = table["time"] > table["time"].iloc[-1] - 3.0
+        assert table.loc[late, "ve"].mean() == pytest.approx(0.4, abs=0.05)
+
+
+def _tlog(path) -> dict:
+    """HEARTBEAT custom modes and NAMED_VALUE_FLOAT swing_n, LOCAL_POSITION_NED of a tlog, by time."""
+    log = mavutil.mavlink_connection(str(path))
+    out = {"mode": [], "swing": [], "position": []}
+    try:
+        while (m := log.recv_match(type=["HEARTBEAT", "NAMED_VALUE_FLOAT", "LOCAL_POSITION_NED"])) is not None:
+            if m.get_type() == "HEARTBEAT":
+                out["mode"].append((m._timestamp, m.custom_mode))
+            elif m.get_type() == "NAMED_VALUE_FLOAT" and m.name == "swing_n":
+                out["swing"].append((m.time_boot_ms * 1e-3, m.value))
+            elif m.get_type() == "LOCAL_POSITION_NED":
+                out["position"].append((m.time_boot_ms * 1e-3, m.x, m.vx))
+    finally:
+        log.close()
+    return {k: np.array(v) for k, v in out.items()}
+
+
+def test_killing_run_controller_mid_flight_falls_back_to_hold(controller, tmp_path):
+    """SIGKILL to run-controller while the vehicle flies at 1.2 m/s: after COM_OF_LOSS_T (1 s)
+    without a setpoint the vehicle brakes and holds (AUTO.LOITER) where the braking profile
+    stops it; its log's heartbeats and truth record it. The swing stays bounded: braking from
+    1.2 m/s at up to 2.2 m/s^2 swings the payload a little more than the PID's own 1.2 m/s step
+    on the same schedule (measured 14.1 against 12.1 deg), well under 1.5 times it, and the
+    hold's position loop then damps it (under half the peak in the last 3 s)."""
+    import json
+
+    v, port = vehicle(tmp_path, "time_s,vn_sp\n2,1.2\n", 16.0, "kill.tlog", "--compare-pid")
+    rc = Process("run-controller", controller, "--connect", f"udpout:127.0.0.1:{port}", "--speed-up", SPEED_UP,
+                 *SLACK, cwd=tmp_path)
+    v.wait_for(r"OFFBOARD: requested")
+    time.sleep(6.0 / SPEED_UP)  # about 6 s of vehicle time in OFFBOARD, 5 s after the 1.2 m/s step at t = 12 s
+    rc.proc.kill()
+    rc.finish(10)
+    code, out = v.finish()
+    assert code == 0, "".join(v.lines)
+    flown = json.loads(out)
+    record = flown["mavlink"]
+    assert [e["mode"] for e in record["events"]] == ["OFFBOARD", "AUTO.LOITER"] and record["final_mode"] == "AUTO.LOITER"
+    lost = record["events"][1]["time_s"]
+    assert "offboard lost" in record["events"][1]["event"]
+    assert lost - record["last_setpoint_s"] == pytest.approx(1.0, abs=0.03)  # COM_OF_LOSS_T, one 20 ms tick
+    assert 16.0 < lost < 22.0
+    # the vehicle's log says so: heartbeats OFFBOARD, then AUTO.LOITER to the end; the truth sidecar too
+    log = _tlog(tmp_path / "kill.tlog")
+    modes = log["mode"][:, 1].astype(int).tolist()
+    assert modes[0] == POSCTL and OFFBOARD in modes and modes[-3:] == [LOITER] * 3
+    truth = json.loads((tmp_path / "kill.tlog.truth.json").read_text())
+    assert truth["mavlink"]["events"] == record["events"]
+    # hold: swing bounded by the PID's own step response, the vehicle stopped near the hold point
+    t, swing = log["swing"].T
+    after = np.abs(swing[t > lost])
+    pid_peak = flown["closed_loop"]["pid"]["swing_peak_rad"]
+    print(f"kill: offboard lost at {lost:.2f} s; swing peak after it {math.degrees(after.max()):.2f} deg, "
+          f"last 3 s {math.degrees(after[-150:].max()):.2f} deg; PID-only step peak {math.degrees(pid_peak):.2f} deg; "
+          f"final speed {log['position'][-1, 2]:.3f} m/s")
+    assert after.max() <= 1.5 * pid_peak
+    assert after[-150:].max() <= 0.5 * after.max()  # decaying in the hold
+    tp, x, vx = log["position"].T
+    i = np.searchsorted(tp, lost)
+    stop = x[i] + sum(braking_speed(abs(vx[i]), tau) * 0.01 for tau in np.arange(0, 5, 0.01)) * np.sign(vx[i])
+    assert vx[i] > 1.0 and abs(vx[-1]) < 0.2
+    assert x[-1] == pytest.approx(stop, abs=0.3)  # held where the braking profile stopped it
+
+
+def test_offboard_is_refused_without_a_setpoint_stream(tmp_path):
+    """PX4's rule: DO_SET_MODE OFFBOARD is TEMPORARILY_REJECTED until setpoints stream; with a
+    stream it is accepted; a position setpoint is refused as not simulated; when the stream
+    stops the vehicle holds after COM_OF_LOSS_T."""
+    import json
+
+    v, port = vehicle(tmp_path, "time_s,vn_sp\n1,0.0\n", 6.0, "refuse.parquet", "--offboard-loss-timeout", "0.5")
+    link = mavutil.mavlink_connection(f"udpout:127.0.0.1:{port}", source_system=255, source_component=190)
+
+    def ack_of_offboard(stream: bool) -> int:
+        start = time.monotonic()
+        if stream:  # 0.2 s (0.4 s of vehicle time) of setpoints first, as PX4 wants
+            while time.monotonic() - start < 0.2:
+                send_setpoint(0b110000111111)
+                time.sleep(0.02)
+        link.mav.command_long_send(1, 1, 176, 0, 1, 6, 0, 0, 0, 0, 0)
+        while time.monotonic() - start < 2.0:
+            if stream:
+                send_setpoint(0b110000111111)
+            m = link.recv_match(type="COMMAND_ACK", blocking=True, timeout=0.02)
+            if m is not None and m.command == 176:
+                return m.result
+        raise AssertionError("no COMMAND_ACK")
+
+    def send_setpoint(mask):
+        link.mav.set_position_target_local_ned_send(0, 1, 1, 1, mask, 0, 0, 0, 0, 0, 0, 0.1, 0.0, 0.0, 0, 0)
+
+    try:
+        link.mav.heartbeat_send(18, 8, 0, 0, 4)
+        assert link.recv_match(type="HEARTBEAT", blocking=True, timeout=10) is not None
+        assert ack_of_offboard(stream=False) == 1  # MAV_RESULT_TEMPORARILY_REJECTED
+        send_setpoint(0b110111111000)  # a position setpoint: not taken, so still no stream
+        assert ack_of_offboard(stream=False) == 1
+        assert ack_of_offboard(stream=True) == 0  # MAV_RESULT_ACCEPTED
+    finally:
+        link.close()
+    code, out = v.finish()
+    assert code == 0, "".join(v.lines)
+    record = json.loads(out)["mavlink"]
+    assert [e["mode"] for e in record["events"]] == ["POSCTL", "POSCTL", "OFFBOARD", "AUTO.LOITER"]
+    assert record["events"][0]["event"].startswith("OFFBOARD refused")
+    assert record["setpoints_rejected"] == {"position setpoint (not simulated)": 1}
+    lost = record["events"][3]["time_s"]
+    assert lost - record["last_setpoint_s"] == pytest.approx(0.5, abs=0.03)
+
+
+def test_px4_modes_and_setpoint_rules():
+    assert custom_mode(6) == OFFBOARD == 6 << 16 and LOITER == (4 << 16) | (3 << 24) and POSCTL == 3 << 16
+
+    class Msg:
+        coordinate_frame, vx, vy, afx, afy = 1, 0.5, -0.25, 1.5, math.nan
+
+    def axes(mask, **fields):
+        m = Msg()
+        m.type_mask = mask
+        m.__dict__.update(fields)
+        return setpoint_axes(m)
+
+    assert axes(0b110000111111, afy=0.2) == (("accel", 1.5), ("accel", 0.2))
+    assert axes(3247) == (("accel", 1.5), ("velocity", -0.25))  # run-controller's north-only mask
+    assert axes(0b110000111111).startswith("non-finite")  # afy NaN where it is used
+    assert axes(0b110000000111).startswith("each horizontal axis")  # velocity and acceleration both
+    assert axes(0b110111111111).startswith("each horizontal axis")  # nothing for the axes
+    assert axes(0b111000111111 | 512).startswith("force")
+    assert axes(0b110000111111, coordinate_frame=8, afy=0.0).startswith("frame 8")
+
+
+@pytest.mark.parametrize("args, message", [
+    (("--mavlink", "udp:10.1.2.3:14540"), "loopback"),
+    (("--mavlink", "serial:/dev/ttyS0"), "KIND:HOST:PORT"),
+    (("--mavlink", "udpout:127.0.0.1:0"), "port 0"),
+    (("--mavlink", "udp:127.0.0.1:0", "--speed-up", "nan"), "--speed-up"),
+    (("--speed-up", "2"), "need --mavlink"),
+])
+def test_vehicle_link_options_are_checked_before_any_work(tmp_path, args, message):
+    r = run_cli("simulate", "-o", tmp_path / "x.parquet", "--duration", "5", *args, check=2)
+    assert message in r.stderr and not (tmp_path / "x.parquet").exists()
