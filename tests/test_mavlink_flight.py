@@ -251,7 +251,16 @@ def test_px4_modes_and_setpoint_rules():
     (("--mavlink", "udpout:127.0.0.1:0"), "port 0"),
     (("--mavlink", "udp:127.0.0.1:0", "--speed-up", "nan"), "--speed-up"),
     (("--speed-up", "2"), "need --mavlink"),
+    (("--mavlink", "udp:127.0.0.1:0", "--controller", "absent.json"), "exclude each other"),
 ])
 def test_vehicle_link_options_are_checked_before_any_work(tmp_path, args, message):
     r = run_cli("simulate", "-o", tmp_path / "x.parquet", "--duration", "5", *args, check=2)
     assert message in r.stderr and not (tmp_path / "x.parquet").exists()
+
+
+def test_vehicle_without_a_peer_gives_up_in_time(tmp_path):
+    start = time.monotonic()
+    r = run_cli("simulate", "-o", tmp_path / "x.parquet", "--duration", "5", "--mavlink", "udp:127.0.0.1:0",
+                "--peer-timeout", "0.5", check=3)
+    assert "no MAVLink peer sent a HEARTBEAT within 0.5 s" in r.stderr and not (tmp_path / "x.parquet").exists()
+    assert time.monotonic() - start < 15
