@@ -264,3 +264,27 @@ def test_vehicle_without_a_peer_gives_up_in_time(tmp_path):
                 "--peer-timeout", "0.5", check=3)
     assert "no MAVLink peer sent a HEARTBEAT within 0.5 s" in r.stderr and not (tmp_path / "x.parquet").exists()
     assert time.monotonic() - start < 15
+
+
+def test_logs_carry_the_modes_a_mavlink_flight_flew_in(tmp_path):
+    """ULog vehicle_status.nav_state and tlog HEARTBEAT custom_mode follow raw["custom_mode"]."""
+    from pyulog import ULog
+
+    from payloadctl.logs.tlog_writer import write_sim_tlog
+    from payloadctl.logs.ulog_writer import write_sim_ulog
+    from payloadctl.sim import Schedule, SimParams, simulate
+    from payloadctl.store.profile import read_profile
+
+    from conftest import EXAMPLES
+
+    result = simulate(SimParams(), Schedule.steps([(1.0, 0.5)]), 6.0)
+    t = result.log["time"] - result.log["time"][0]
+    result.raw["custom_mode"] = np.where(t < 2.0, POSCTL, np.where(t < 4.0, OFFBOARD, LOITER))
+    with open(tmp_path / "m.ulg", "wb") as fh:
+        write_sim_ulog(fh, result, read_profile(EXAMPLES / "honeybee.toml"))
+    with open(tmp_path / "m.tlog", "wb") as fh:
+        write_sim_tlog(fh, result)
+    status = ULog(str(tmp_path / "m.ulg"), ["vehicle_status"]).data_list[0].data["nav_state"]
+    assert status.tolist() == [2, 2, 14, 14, 4, 4, 4]  # 1 Hz: POSCTL, OFFBOARD, AUTO_LOITER
+    modes = _tlog(tmp_path / "m.tlog")["mode"][:, 1].astype(int).tolist()
+    assert modes == [POSCTL] * 2 + [OFFBOARD] * 2 + [LOITER] * 3

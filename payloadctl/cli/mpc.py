@@ -194,8 +194,9 @@ def run_controller(
 
     type_mask 3135: position, velocity, yaw and yaw rate ignored; afx, afy from the MPC, afz
     holds zero vertical speed. A north-only controller sends type_mask 3247 instead: east as
-    the reference velocity vy (the vehicle's velocity loop holds it), afy ignored. On a stale measurement, a missed deadline or a failed solve it
-    stops commanding (exit 3) so PX4's offboard-loss failsafe takes over.
+    the reference velocity vy (the vehicle's velocity loop holds it), afy ignored. On a stale
+    measurement, a missed deadline or a failed solve it stops commanding (exit 3) so PX4's
+    offboard-loss failsafe takes over.
     """
     from ..control.offboard import OffboardLink
     from ..runner import Runner

@@ -267,8 +267,8 @@ class MavlinkVehicle:
         """Put the MAVLink record into a SimResult: truth["mavlink"] and the per-sample
         raw["custom_mode"] the log writers turn into PX4 modes."""
         time_s = np.asarray(result.log["time"])
-        changes = np.array([t for t, _ in self.modes]) if self.modes else np.array([time_s[0]])
-        modes = np.array([m for _, m in self.modes] if self.modes else [POSCTL], dtype=np.int64)
+        changes = np.array([t for t, _ in self.modes])
+        modes = np.array([m for _, m in self.modes], dtype=np.int64)
         index = np.clip(np.searchsorted(changes, time_s + 1e-9, side="right") - 1, 0, len(modes) - 1)
         result.raw["custom_mode"] = modes[index]
         result.truth["mavlink"] = self.summary(float(time_s[-1]))
