@@ -114,6 +114,20 @@ def test_run_controller_flies_the_vehicle_like_the_in_process_closed_loop(contro
         assert table.loc[late, "ve"].mean() == pytest.approx(0.4, abs=0.05)
 
 
+def test_run_controller_stops_on_a_vehicle_clock_at_another_speed(controller, tmp_path):
+    """A vehicle at 2x flown without --speed-up: the clock check stops commanding (exit 3)
+    within about a second, and the vehicle, which may have entered OFFBOARD, holds."""
+    import json
+
+    v, port = vehicle(tmp_path, "time_s,vn_sp\n1,0.5\n", 10.0, "clock.parquet", "--offboard-loss-timeout", "0.5")
+    rc = run_cli("run-controller", controller, "--connect", f"udpout:127.0.0.1:{port}", "--prestream", "0.2",
+                 "--late-after", "0.2", "--json", check=3, cwd=tmp_path)
+    assert re.search(r"the vehicle's clock runs at (1\.[6-9]|2\.[0-4])\dx real time, not the 1x", rc.stderr), rc.stderr
+    assert rc.json()["seconds"] < 1.5
+    code, out = v.finish()
+    assert code == 0 and json.loads(out)["mavlink"]["final_mode"] in ("POSCTL", "AUTO.LOITER")
+
+
 def _tlog(path) -> dict:
     """HEARTBEAT custom modes and NAMED_VALUE_FLOAT swing_n, LOCAL_POSITION_NED of a tlog, by time."""
     log = mavutil.mavlink_connection(str(path))

@@ -16,7 +16,8 @@ starts later than one period after it was due, a tick takes longer than a period
 (COM_OF_LOSS_T, COM_OBL_RC_ACT) takes over. It never sends a "last good" setpoint again.
 
 Times (periods, staleness, deadlines, pre-stream, duration, time_boot_ms) are in vehicle
-seconds; `speed_up` > 1 flies a simulated vehicle running that much faster than real time.
+seconds; `speed_up` > 1 flies a simulated vehicle running that much faster than real time,
+and a vehicle clock (time_boot_ms) running at another rate stops commanding too.
 """
 
 from __future__ import annotations
@@ -68,6 +69,7 @@ class OffboardLink:
         self.values: dict[str, tuple[float, float]] = {}  # name -> (value, arrival monotonic time)
         self.sent = 0
         self.worst_tick_s = 0.0
+        self.clock_samples: list[tuple[float, float]] = []  # (vehicle time_boot [s], arrival) first and last
 
     def _needed(self) -> list[str]:
         names = [n for n in self.runner.outputs]
@@ -81,6 +83,7 @@ class OffboardLink:
                 return
             kind = msg.get_type()
             if kind == "LOCAL_POSITION_NED":
+                self._clock_sample(msg.time_boot_ms * 1e-3, now)
                 for name, value in (("vn", msg.vx), ("ve", msg.vy), ("vd", msg.vz)):
                     self.values[name] = (float(value), now)
             elif kind == "NAMED_VALUE_FLOAT":
@@ -88,6 +91,23 @@ class OffboardLink:
                 self.values[name] = (float(msg.value), now)
             elif kind == "HEARTBEAT" and msg.get_srcComponent() == 1:
                 self.target = (msg.get_srcSystem(), msg.get_srcComponent())
+
+    def _clock_sample(self, boot_s: float, now: float) -> None:
+        if self.clock_samples:
+            self.clock_samples[1] = (boot_s, now)
+        else:
+            self.clock_samples = [(boot_s, now), (boot_s, now)]
+
+    def clock_mismatch(self) -> str | None:
+        """Why the vehicle's clock (LOCAL_POSITION_NED time_boot_ms against arrival, over at
+        least 0.5 s) does not run at `speed_up` x real time (within 25%), or None."""
+        if not self.clock_samples or self.clock_samples[1][1] - self.clock_samples[0][1] < 0.5:
+            return None
+        (b0, w0), (b1, w1) = self.clock_samples
+        rate = (b1 - b0) / (w1 - w0)
+        if abs(rate / self.speed_up - 1.0) <= 0.25:
+            return None
+        return f"the vehicle's clock runs at {rate:.2f}x real time, not the {self.speed_up:g}x of --speed-up"
 
     def _signals(self, now: float) -> dict | None:
         """Fresh measurements by name, or None when one is missing or stale."""
@@ -148,6 +168,8 @@ class OffboardLink:
             signals = self._signals(time.monotonic())
             if signals is None:
                 stop = f"stale measurement (older than {1e3 * self.stale_after_s:.0f} ms)"
+                break
+            if (stop := self.clock_mismatch()) is not None:
                 break
             tick_start = time.perf_counter()
             try:
