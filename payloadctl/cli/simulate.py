@@ -96,7 +96,7 @@ def simulate_command(
     log_rate: float | None = typer.Option(None, "--log-rate", help="Cap every logged stream at this rate [Hz] (default: PX4's rates, up to 200 Hz)."),
     controller_file: Path | None = typer.Option(None, "--controller", help="Closed loop: fly with this controller file (export-mpc) in place of the PID velocity loop's horizontal acceleration."),
     compare_pid: bool = typer.Option(False, "--compare-pid", help="With --controller or --mavlink: also fly the same schedule and seed with the PID alone and report both (swing RMS/peak [rad], rise and settling times [s])."),
-    mavlink: str | None = typer.Option(None, "--mavlink", help="Fly as a PX4-like vehicle on this MAVLink link, in real time: udp:127.0.0.1:PORT listens (PORT 0 picks a free one, printed on stderr), udpout:, tcp:, tcpin: likewise; loopback addresses only. Starts at the first HEARTBEAT of a peer (e.g. run-controller --connect udpout:127.0.0.1:PORT)."),
+    mavlink: str | None = typer.Option(None, "--mavlink", help="Fly as a PX4-like vehicle on this MAVLink link, in real time: udp:127.0.0.1:PORT listens (PORT 0 picks a free one, printed on stderr); udpout:, tcp:, tcpin: as in pymavlink; loopback addresses only. Starts at the first HEARTBEAT of a peer (e.g. run-controller --connect udpout:127.0.0.1:PORT)."),
     speed_up: float = typer.Option(1.0, "--speed-up", help="With --mavlink: run this many times faster than real time [1] (the clock in the messages stays the vehicle's); give the peer the same (run-controller --speed-up)."),
     offboard_loss: float = typer.Option(1.0, "--offboard-loss-timeout", help="With --mavlink: PX4's COM_OF_LOSS_T [s of vehicle time]: OFFBOARD falls back to hold (AUTO.LOITER) when no valid setpoint came for this long."),
     peer_timeout: float = typer.Option(30.0, "--peer-timeout", help="With --mavlink: give up (exit 3) when no peer HEARTBEAT arrives within this [s of wall time]."),
@@ -178,11 +178,11 @@ def check_vehicle_link(connect: str, speed_up: float, offboard_loss: float, peer
     if kind not in LINK_KINDS or not host or not port.isdigit() or int(port) > 65535:
         raise UsageError(f"--mavlink takes KIND:HOST:PORT with KIND one of {', '.join(LINK_KINDS)}, got {connect!r}")
     try:
-        loopback = host == "localhost" or ipaddress.ip_address(host.strip("[]")).is_loopback
+        loopback = host == "localhost" or ipaddress.IPv4Address(host).is_loopback
     except ValueError:
         loopback = False
     if not loopback:
-        raise UsageError(f"--mavlink: the simulated vehicle only uses loopback addresses (127.0.0.1, localhost, ::1), got {host!r}")
+        raise UsageError(f"--mavlink: the simulated vehicle only uses loopback addresses (127.0.0.0/8, localhost), got {host!r}")
     if int(port) == 0 and kind not in ("udp", "udpin"):
         raise UsageError("--mavlink: port 0 (a free port) only for udp:/udpin:, which listen")
     if not (0.1 <= speed_up <= 20):
