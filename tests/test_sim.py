@@ -111,7 +111,7 @@ def test_external_controller_replaces_the_horizontal_pid():
     ctl = Damper()
     r = simulate(SimParams(axes="ne"), Schedule.steps([(1.0, 1.0, 0.0)]), 12.0, controller=ctl)
     assert len(ctl.calls) == pytest.approx(12.0 / 0.03, abs=2)
-    assert set(ctl.calls[0][1]) == {"vn", "ve", "vd", "swing_n", "swing_e", "vn_sp", "ve_sp", "qw", "qx", "qy", "qz"}
+    assert set(ctl.calls[0][1]) == {"vn", "ve", "vd", "swing_n", "swing_e", "vn_sp", "ve_sp", "pn", "pe", "pd", "qw", "qx", "qy", "qz"}
     t0, _ = ctl.calls[100]
     i = int(round((t0 - r.log["time"][0]) * 200))
     np.testing.assert_allclose([ctl.calls[100][1][k] for k in ("qw", "qx", "qy", "qz")],
@@ -120,6 +120,25 @@ def test_external_controller_replaces_the_horizontal_pid():
     assert r.log["an_sp"][i] == pytest.approx(1.2 * (1.0 - ctl.calls[100][1]["vn"]))
     assert np.mean(r.log["vn"][-400:]) > 0.5  # the external loop flew the step
     assert np.all(np.abs(r.log["ad_sp"]) < 1.0)  # vertical stays with the PID
+
+
+def test_external_controller_nan_leaves_an_axis_to_the_pid_and_can_set_its_velocity():
+    """The hook's NaN acceleration hands the axis back to the PID, which tracks the hook's
+    velocity setpoint where it gives one (logged as the setpoint), else the schedule's."""
+
+    class Mixed:
+        ts = 0.02
+
+        def command(self, t, signals):
+            return math.nan, math.nan, (0.6 if t > 13.0 else math.nan), math.nan
+
+    r = simulate(SimParams(axes="ne"), Schedule.steps([(1.0, -1.0, 0.5)]), 24.0, controller=Mixed())
+    t = r.log["time"] - r.log["time"][0]
+    assert np.all(r.log["vn_sp"][(t > 1.5) & (t < 2.9)] == -1.0) and np.all(r.log["vn_sp"][t > 3.1] == 0.6)
+    assert np.all(r.log["ve_sp"][t > 1.5] == 0.5)
+    late = t > 20.0
+    assert np.mean(r.log["vn"][late]) == pytest.approx(0.6, abs=0.05)
+    assert np.mean(r.log["ve"][late]) == pytest.approx(0.5, abs=0.05)
 
 
 def test_same_seed_same_flight_and_seed_matters():

@@ -100,6 +100,10 @@ def simulate_command(
     compare: str | None = typer.Option(None, "--compare", help="Also fly the same schedule, seed and noise with each of pid (the velocity PID alone), zv, zvd, two-mode (input shapers tuned to the closed-loop swing mode of --shaper-from, else of --controller's model), comma-separated, and report all under closed_loop with ratios to PID (metrics in docs/formats.md)."),
     compare_pid: bool = typer.Option(False, "--compare-pid", help="Alias of --compare pid."),
     shaper_from: Path | None = typer.Option(None, "--shaper-from", help="Tune the --compare shapers from this length estimate (estimate-length: white-box pendulum) or MPC controller file."),
+    mavlink: str | None = typer.Option(None, "--mavlink", help="Fly as a PX4-like vehicle on this MAVLink link, in real time: udp:127.0.0.1:PORT listens (PORT 0 picks a free one, printed on stderr); udpout:, tcp:, tcpin: as in pymavlink; loopback addresses only. Starts at the first HEARTBEAT of a peer (e.g. run-controller --connect udpout:127.0.0.1:PORT)."),
+    speed_up: float = typer.Option(1.0, "--speed-up", help="With --mavlink: run this many times faster than real time [1] (the clock in the messages stays the vehicle's); give the peer the same (run-controller --speed-up)."),
+    offboard_loss: float = typer.Option(1.0, "--offboard-loss-timeout", help="With --mavlink: PX4's COM_OF_LOSS_T [s of vehicle time]: OFFBOARD falls back to hold (AUTO.LOITER) when no valid setpoint came for this long."),
+    peer_timeout: float = typer.Option(30.0, "--peer-timeout", help="With --mavlink: give up (exit 3) when no peer HEARTBEAT arrives within this [s of wall time]."),
     as_json: bool = JSON_OPTION,
 ) -> None:
     """Simulate a flight of a velocity-controlled multirotor carrying a suspended payload.
@@ -114,7 +118,7 @@ def simulate_command(
                 {"-o": output, **({"the truth sidecar": output.with_name(output.name + ".truth.json")} if fmt == "tlog" else {})})
     if log_rate is not None and not log_rate > 0:
         raise UsageError(f"--log-rate must be positive, got {log_rate}")
-    compared = _compare_list(compare, compare_pid, controller_file, shaper_from)
+    compared = _compare_list(compare, compare_pid, controller_file or mavlink, shaper_from)
     if scenario not in (None, "disturbance"):
         raise UsageError(f"--scenario must be 'disturbance', got {scenario!r}")
     if scenario is not None and schedule_file is not None:
@@ -139,6 +143,12 @@ def simulate_command(
     elif scenario is None:
         schedule = random_step_schedule(duration, seed, axes, min_step=min_step, max_step=max_step)
     runner = None
+    if mavlink is not None:
+        if controller_file is not None:
+            raise UsageError("--mavlink and --controller exclude each other (the MAVLink peer is the controller)")
+        check_vehicle_link(mavlink, speed_up, offboard_loss, peer_timeout)
+    elif (speed_up, offboard_loss, peer_timeout) != (1.0, 1.0, 30.0):
+        raise UsageError("--speed-up, --offboard-loss-timeout and --peer-timeout need --mavlink")
     if controller_file is not None:  # closed loop with the onboard runner (an MPC or a shaper file)
         from ..runner import Runner
 
@@ -148,9 +158,12 @@ def simulate_command(
     shapers = _shapers(compared, shaper_from or controller_file, profile, profile_path)
     from ..control.closed_loop import RunnerHook, fly
 
-    if runner is not None:
-        runner.reset()
-    result = simulate(params, schedule, duration, seed, controller=RunnerHook(runner) if runner is not None else None)
+    if mavlink is not None:
+        result = fly_over_mavlink(params, schedule, duration, seed, mavlink, speed_up, offboard_loss, peer_timeout)
+    else:
+        if runner is not None:
+            runner.reset()
+        result = simulate(params, schedule, duration, seed, controller=RunnerHook(runner) if runner is not None else None)
     written = write_simulation(output, fmt, result, profile, log_rate)
 
     truth = result.ground_truth()
@@ -161,11 +174,13 @@ def simulate_command(
         "hover_thrust_true": truth["hover_thrust_true"], "swing_frequency_rad_s": truth["swing_frequency_rad_s"],
         "steps": len(schedule.time_s),
     }
+    if mavlink is not None:
+        summary["mavlink"] = result.truth["mavlink"]
     human_loop = ""
-    if runner is not None or compared:  # closed-loop metrics, and the baselines on the same schedule, seed and noise
+    if runner is not None or compared or mavlink is not None:  # closed-loop metrics, and the baselines on the same schedule, seed and noise
         from ..control.closed_loop import closed_loop_report
 
-        primary = "pid" if runner is None else ("shaper" if runner.setpoint == "velocity" else "mpc")
+        primary = "mpc" if mavlink is not None else "pid" if runner is None else ("shaper" if runner.setpoint == "velocity" else "mpc")
         flights = {primary: result}
         for name in compared:
             if name not in flights:
@@ -180,16 +195,17 @@ def simulate_command(
 COMPARE_NAMES = ("pid", "zv", "zvd", "two-mode")
 
 
-def _compare_list(compare: str | None, compare_pid: bool, controller_file, shaper_from) -> list[str]:
-    """The --compare names (with --compare-pid's pid), checked before any work."""
+def _compare_list(compare: str | None, compare_pid: bool, controller, shaper_from) -> list[str]:
+    """The --compare names (with --compare-pid's pid), checked before any work; `controller`:
+    the --controller file or the --mavlink peer, if any."""
     names = [n.strip() for n in (compare or "").split(",") if n.strip()]
     if compare_pid and "pid" not in names:
         names.insert(0, "pid")
     unknown = [n for n in names if n not in COMPARE_NAMES]
     if unknown:
         raise UsageError(f"--compare: unknown controller {unknown[0]!r} (choose from {', '.join(COMPARE_NAMES)})")
-    if names and controller_file is None and shaper_from is None:
-        raise UsageError("--compare and --compare-pid need --controller or --shaper-from")
+    if names and controller is None and shaper_from is None:
+        raise UsageError("--compare and --compare-pid need --controller, --mavlink or --shaper-from")
     if shaper_from is not None and not any(n != "pid" for n in names):
         raise UsageError("--shaper-from needs --compare with a shaper (zv, zvd, two-mode)")
     return names
@@ -212,3 +228,50 @@ def _shapers(names: list[str], source, profile, profile_path) -> dict:
                               provenance["ts"], provenance)
         out[name] = ShaperRunner(seal(doc))
     return out
+
+
+LINK_KINDS = ("udp", "udpin", "udpout", "tcp", "tcpin")
+
+
+def check_vehicle_link(connect: str, speed_up: float, offboard_loss: float, peer_timeout: float) -> None:
+    """UsageError unless `connect` is KIND:HOST:PORT on a loopback address and the timing
+    options are finite and in range (a simulated vehicle never listens on the network)."""
+    import ipaddress
+
+    kind, _, rest = connect.partition(":")
+    host, _, port = rest.rpartition(":")
+    if kind not in LINK_KINDS or not host or not port.isdigit() or int(port) > 65535:
+        raise UsageError(f"--mavlink takes KIND:HOST:PORT with KIND one of {', '.join(LINK_KINDS)}, got {connect!r}")
+    try:
+        loopback = host == "localhost" or ipaddress.IPv4Address(host).is_loopback
+    except ValueError:
+        loopback = False
+    if not loopback:
+        raise UsageError(f"--mavlink: the simulated vehicle only uses loopback addresses (127.0.0.0/8, localhost), got {host!r}")
+    if int(port) == 0 and kind not in ("udp", "udpin"):
+        raise UsageError("--mavlink: port 0 (a free port) only for udp:/udpin:, which listen")
+    if not (0.1 <= speed_up <= 20):
+        raise UsageError(f"--speed-up must be in [0.1, 20], got {speed_up}")
+    if not (0.1 <= offboard_loss <= 60):
+        raise UsageError(f"--offboard-loss-timeout must be in [0.1, 60] s, got {offboard_loss}")
+    if not (0 < peer_timeout <= 3600):
+        raise UsageError(f"--peer-timeout must be in (0, 3600] s, got {peer_timeout}")
+
+
+def fly_over_mavlink(params, schedule, duration: float, seed: int, connect: str, speed_up: float,
+                     offboard_loss: float, peer_timeout: float):
+    """The simulated flight as a PX4-like vehicle on `connect` (sim.mavlink_vehicle), with its
+    MAVLink record in the result; mode changes are reported on stderr as they happen."""
+    from ..sim import simulate
+    from ..sim.mavlink_vehicle import MavlinkVehicle
+    from .common import info
+
+    with MavlinkVehicle(connect, speed_up, offboard_loss, params.control_rate_hz, on_event=info) as vehicle:
+        info(f"vehicle on {vehicle.address}: waiting up to {peer_timeout:g} s for a peer HEARTBEAT")
+        vehicle.wait_for_peer(peer_timeout)
+        info(f"peer connected: flying {duration:g} s at {speed_up:g}x real time in POSCTL")
+        result = simulate(params, schedule, duration, seed, controller=vehicle)
+    vehicle.record(result)
+    info(f"flight over: {vehicle.received} setpoints taken, {sum(vehicle.rejected.values())} refused, "
+         f"final mode {result.truth['mavlink']['final_mode']}, worst lag behind the clock {1e3 * vehicle.worst_lag_s:.1f} ms")
+    return result

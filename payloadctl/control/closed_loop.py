@@ -37,8 +37,10 @@ RATIO_KEYS = ("swing_rms_rad", "swing_peak_rad", "rise_time_s", "settling_time_s
 
 class RunnerHook:
     """The simulator's controller hook around a runner: the same `command(signals)` the MAVLink
-    front end calls, returning the north and east acceleration setpoints of an MPC or, for a
-    runner whose `setpoint` is "velocity" (a shaper), the shaped velocity setpoints."""
+    front end calls, returning the north and east acceleration setpoints of an MPC (an axis the
+    controller has no input for stays with the vehicle's velocity loop: NaN, as it does over
+    MAVLink, never a zero acceleration by omission) or, for a runner whose `setpoint` is
+    "velocity" (a shaper), the shaped velocity setpoints."""
 
     def __init__(self, runner):
         self.runner = runner
@@ -52,7 +54,7 @@ class RunnerHook:
         self.ticks += 1
         if self.setpoint == "velocity":
             return out.get("vn_sp", signals["vn_sp"]), out.get("ve_sp", signals["ve_sp"])
-        return out.get("an_sp", 0.0), out.get("ae_sp", 0.0)
+        return out.get("an_sp", math.nan), out.get("ae_sp", math.nan)
 
 
 def swing_links(result, axis: str = "n") -> dict:
