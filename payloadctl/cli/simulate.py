@@ -205,7 +205,7 @@ def _compare_list(compare: str | None, compare_pid: bool, controller, shaper_fro
     if unknown:
         raise UsageError(f"--compare: unknown controller {unknown[0]!r} (choose from {', '.join(COMPARE_NAMES)})")
     if names and controller is None and shaper_from is None:
-        raise UsageError("--compare and --compare-pid need --controller, --mavlink or --shaper-from")
+        raise UsageError("--compare and --compare-pid need --controller or --shaper-from (or --mavlink, for pid)")
     if shaper_from is not None and not any(n != "pid" for n in names):
         raise UsageError("--shaper-from needs --compare with a shaper (zv, zvd, two-mode)")
     return names
