@@ -111,7 +111,7 @@ def test_external_controller_replaces_the_horizontal_pid():
     ctl = Damper()
     r = simulate(SimParams(axes="ne"), Schedule.steps([(1.0, 1.0, 0.0)]), 12.0, controller=ctl)
     assert len(ctl.calls) == pytest.approx(12.0 / 0.03, abs=2)
-    assert set(ctl.calls[0][1]) == {"vn", "ve", "vd", "swing_n", "swing_e", "vn_sp", "ve_sp", "pn", "pe", "pd", "qw", "qx", "qy", "qz"}
+    assert set(ctl.calls[0][1]) == {"vn", "ve", "vd", "swing_n", "swing_e", "vn_sp", "ve_sp", "pn", "pe", "pd"}
     t0, _ = ctl.calls[100]
     i = int(round((t0 - r.log["time"][0]) * 200))
     assert r.log["ae_sp"][i] == 0.25
@@ -126,12 +126,23 @@ def test_external_controller_nan_leaves_an_axis_to_the_pid_and_can_set_its_veloc
 
     class Mixed:
         ts = 0.02
+        attitude = True  # asks for the attitude estimate too
+
+        def __init__(self):
+            self.calls = []
 
         def command(self, t, signals):
+            self.calls.append((t, dict(signals)))
             return math.nan, math.nan, (0.6 if t > 13.0 else math.nan), math.nan
 
-    r = simulate(SimParams(axes="ne"), Schedule.steps([(1.0, -1.0, 0.5)]), 24.0, controller=Mixed())
+    hook = Mixed()
+    r = simulate(SimParams(axes="ne"), Schedule.steps([(1.0, -1.0, 0.5)]), 24.0, controller=hook)
     t = r.log["time"] - r.log["time"][0]
+    when, signals = hook.calls[200]
+    i = int(round((when - r.log["time"][0]) * 200))
+    for name in ("qw", "qx", "qy", "qz"):  # as the logs carry it
+        assert signals[name] == pytest.approx(r.log[name][i], abs=1e-12)
+    assert (signals["pn"], signals["pe"]) == pytest.approx(tuple(r.raw["position"][i, :2]), abs=1e-12)
     assert np.all(r.log["vn_sp"][(t > 1.5) & (t < 2.9)] == -1.0) and np.all(r.log["vn_sp"][t > 3.1] == 0.6)
     assert np.all(r.log["ve_sp"][t > 1.5] == 0.5)
     late = t > 20.0

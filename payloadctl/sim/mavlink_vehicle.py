@@ -92,6 +92,8 @@ class MavlinkVehicle:
     """The controller hook of `sim.simulate` that is a PX4-like vehicle on `connect` (a
     pymavlink connection string). Use as a context manager; `wait_for_peer` before flying."""
 
+    attitude = True  # the simulator adds the attitude estimate to the signals (ATTITUDE_QUATERNION)
+
     def __init__(self, connect: str, speed_up: float = 1.0, offboard_loss_s: float = 1.0,
                  rate_hz: float = 50.0, system: int = 1, component: int = 1, on_event=None):
         self.connect = connect

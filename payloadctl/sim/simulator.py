@@ -199,7 +199,8 @@ def simulate(params: SimParams, schedule: Schedule, duration: float = 600.0, see
     swing_n, swing_e, vn_sp, ve_sp} at that instant (velocities with the velocity noise;
     swing angles true plus the sensor noise, as an onboard estimator composing the gimbal
     with the attitude would give them; vn_sp, ve_sp the schedule's), with the vehicle's
-    position pn, pe, pd [m] and attitude estimate qw, qx, qy, qz as the logs carry them."""
+    position pn, pe, pd [m], and for a controller whose `attitude` attribute is true the
+    attitude estimate qw, qx, qy, qz as the logs carry it (0.1 ms a tick, so only on request)."""
     if not (duration > 0 and math.isfinite(duration)):
         raise UsageError(f"duration must be positive, got {duration}")
     p = params
@@ -257,6 +258,7 @@ def _run_external(controller, x, S, n, dt, v_sp, wind, v_noise, P, K, active, ic
     noise = _sensor_noise(p, seed, n, dt)
     ext = np.zeros(2)
     m_est, imu = fcfg[F_MEST], fcfg[F_IMU:F_IMU + 3]
+    attitude = bool(getattr(controller, "attitude", False))
     i, tick = 0, 0
     while i < n:
         nxt = min(n, int(round((tick + 1) * ts / dt)))
@@ -268,8 +270,9 @@ def _run_external(controller, x, S, n, dt, v_sp, wind, v_noise, P, K, active, ic
             "vn_sp": float(v_sp[i, 0]), "ve_sp": float(v_sp[i, 1]),
             "pn": float(x[0]), "pe": float(x[1]), "pd": float(x[2]),
         }
-        quat = sensors.quaternion(sensors.tilt_rotation(x[None, 14:17] - m_est * imu))[0]
-        signals.update(zip(("qw", "qx", "qy", "qz"), quat.tolist()))
+        if attitude:
+            quat = sensors.quaternion(sensors.tilt_rotation(x[None, 14:17] - m_est * imu))[0]
+            signals.update(zip(("qw", "qx", "qy", "qz"), quat.tolist()))
         command = controller.command(p.clock_start_s + i * dt, signals)
         ext[0], ext[1] = float(command[0]), float(command[1]) if p.axes == "ne" else 0.0
         for k, value in enumerate(command[2:4]):
