@@ -119,7 +119,7 @@ def test_run_controller_stops_on_a_vehicle_clock_at_another_speed(controller, tm
     within about a second, and the vehicle, which may have entered OFFBOARD, holds."""
     import json
 
-    v, port = vehicle(tmp_path, "time_s,vn_sp\n1,0.5\n", 10.0, "clock.parquet", "--offboard-loss-timeout", "0.5")
+    v, port = vehicle(tmp_path, "time_s,vn_sp\n1,0.5\n", 5.0, "clock.parquet", "--offboard-loss-timeout", "0.5")
     rc = run_cli("run-controller", controller, "--connect", f"udpout:127.0.0.1:{port}", "--prestream", "0.2",
                  "--late-after", "0.2", "--json", check=3, cwd=tmp_path)
     assert re.search(r"the vehicle's clock runs at (1\.[6-9]|2\.[0-4])\dx real time, not the 1x", rc.stderr), rc.stderr
