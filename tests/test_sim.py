@@ -129,11 +129,21 @@ def test_external_controller_nan_leaves_an_axis_to_the_pid_and_can_set_its_veloc
     class Mixed:
         ts = 0.02
 
+        def __init__(self):
+            self.calls = []
+
         def command(self, t, signals):
+            self.calls.append((t, dict(signals)))
             return math.nan, math.nan, (0.6 if t > 13.0 else math.nan), math.nan
 
-    r = simulate(SimParams(axes="ne"), Schedule.steps([(1.0, -1.0, 0.5)]), 24.0, controller=Mixed())
+    hook = Mixed()
+    r = simulate(SimParams(axes="ne"), Schedule.steps([(1.0, -1.0, 0.5)]), 24.0, controller=hook)
     t = r.log["time"] - r.log["time"][0]
+    when, signals = hook.calls[200]
+    i = int(round((when - r.log["time"][0]) * 200))
+    for name in ("qw", "qx", "qy", "qz"):  # as the logs carry it
+        assert signals[name] == pytest.approx(r.log[name][i], abs=1e-12)
+    assert (signals["pn"], signals["pe"]) == pytest.approx(tuple(r.raw["position"][i, :2]), abs=1e-12)
     assert np.all(r.log["vn_sp"][(t > 1.5) & (t < 2.9)] == -1.0) and np.all(r.log["vn_sp"][t > 3.1] == 0.6)
     assert np.all(r.log["ve_sp"][t > 1.5] == 0.5)
     late = t > 20.0
