@@ -55,7 +55,8 @@ def swing_modes_from(path: Path, gains, ts: float) -> tuple[list, dict]:
 
         doc = read_controller(path)
         if doc.get("kind") == "shaper":
-            raise DataError("is a shaper file already; give the MPC controller file or a length estimate", str(path))
+            raise DataError("is a shaper file; shapers are tuned from an MPC controller file or a length estimate "
+                            "(export-shaper --from, simulate --shaper-from)", str(path))
         A, B, C, _ = expand_model(doc["model"])
         outputs = [s["name"] for s in doc["signals"]["outputs"]]
         inputs = [s["name"] for s in doc["signals"]["inputs"]]
