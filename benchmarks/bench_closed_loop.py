@@ -39,7 +39,7 @@ import shlex
 import subprocess
 import sys
 import time
-from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures import ProcessPoolExecutor, as_completed
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -138,40 +138,40 @@ def step_schedule(folder: Path) -> list[str]:
     return ["--schedule", "steps5.csv", "--duration", f"{duration:.3f}", "--seed", "7"]
 
 
-def tasks_for(trained: dict, knob_values: list[str], quick: bool) -> list[dict]:
-    """Every flight of the benchmark (id = payload/case/controller)."""
+def tasks_for(name: str, t: dict, trained: dict, knob_values: list[str], quick: bool) -> list[dict]:
+    """Every flight of one trained payload (id = payload/case/controller); `trained`: all payloads
+    trained so far (the both-axes case also flies the north-only l = 1 m controller)."""
     tasks = []
-    for name, t in trained.items():
-        folder = Path(t["folder"])
-        plant = PAYLOADS[name]
-        shapers = "pid,zv,zvd,two-mode" if name == "double" else "pid,zv,zvd"
+    folder = Path(t["folder"])
+    plant = PAYLOADS[name]
+    shapers = "pid,zv,zvd,two-mode" if name == "double" else "pid,zv,zvd"
 
-        def add(case, controller, schedule, compare=None, plant_args=plant, label="mpc"):
-            tasks.append({"id": f"{name}/{case}/{label}", "folder": str(folder), "plant": plant_args,
-                          "schedule": schedule, "controller": controller, "compare": compare})
+    def add(case, controller, schedule, compare=None, plant_args=plant, label="mpc"):
+        tasks.append({"id": f"{name}/{case}/{label}", "folder": str(folder), "plant": plant_args,
+                      "schedule": schedule, "controller": controller, "compare": compare})
 
-        if name == "l1-ne":
-            add("random", "mpc.json", RANDOM, shapers)
-            if "l1" in trained:
-                add("random", str(Path(trained["l1"]["folder"]) / "mpc.json"), RANDOM, label="north-only")
-            continue
+    if name == "l1-ne":
         add("random", "mpc.json", RANDOM, shapers)
-        add("random", "whitebox.json", RANDOM, label="whitebox")
-        add("accel5", "mpc_a5.json", RANDOM)
-        steps = step_schedule(folder)
-        add("steps", "mpc.json", steps, shapers)
-        add("steps", "whitebox.json", steps, label="whitebox")
-        for value in knob_values:
-            add("steps", f"mpc_knob_{value}.json", steps, label=f"knob={value}")
-        add("disturbance", "mpc.json", ["--scenario", "disturbance", "--seed", "22"], shapers)
-        add("disturbance", "whitebox.json", ["--scenario", "disturbance", "--seed", "22"], label="whitebox")
-        if name == "l1":
-            for length in ("0.75", "1.3"):
-                wrong = ["--length", length]
-                add(f"model-error-{length}", "mpc.json", RANDOM, shapers, wrong)
-                add(f"model-error-{length}", "whitebox.json", RANDOM, None, wrong, "whitebox")
+        if "l1" in trained:
+            add("random", str(Path(trained["l1"]["folder"]) / "mpc.json"), RANDOM, label="north-only")
+        return tasks
+    add("random", "mpc.json", RANDOM, shapers)
+    add("random", "whitebox.json", RANDOM, label="whitebox")
+    add("accel5", "mpc_a5.json", RANDOM)
+    steps = step_schedule(folder)
+    add("steps", "mpc.json", steps, shapers)
+    add("steps", "whitebox.json", steps, label="whitebox")
+    for value in knob_values:
+        add("steps", f"mpc_knob_{value}.json", steps, label=f"knob={value}")
+    add("disturbance", "mpc.json", ["--scenario", "disturbance", "--seed", "22"], shapers)
+    add("disturbance", "whitebox.json", ["--scenario", "disturbance", "--seed", "22"], label="whitebox")
+    if name == "l1":
+        for length in ("0.75", "1.3"):
+            wrong = ["--length", length]
+            add(f"model-error-{length}", "mpc.json", RANDOM, shapers, wrong)
+            add(f"model-error-{length}", "whitebox.json", RANDOM, None, wrong, "whitebox")
     if quick:
-        tasks = [t for t in tasks if "/knob=" not in t["id"] and "/whitebox" not in t["id"]]
+        tasks = [t for t in tasks if "/whitebox" not in t["id"]]
     return tasks
 
 
@@ -363,16 +363,23 @@ def main() -> None:
         knob_values = []
     args.cache.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
-    with ProcessPoolExecutor(args.workers) as pool:
-        trained = dict(zip(names, pool.map(train, names, [args.cache] * len(names), [args.knob_option] * len(names),
-                                           [knob_values] * len(names))))
-        print(f"trained {len(names)} payloads ({time.perf_counter() - t0:.0f} s):", flush=True)
-        for n, t in trained.items():
-            print(f"  {n:7} q {t['delays']:3} p {t['rank']:3} horizon {t['horizon']:3}, model swing mode "
-                  f"{fmt(t['swing_mode'], 3)} Hz, white-box length {fmt(t.get('whitebox'), 3)} m, training {t['train_s']:.0f} s")
-        tasks = tasks_for(trained, knob_values, args.quick)
-        results = list(pool.map(fly, tasks))
-    table = collect(results)
+    trained, flights, tasks = {}, [], []
+    with ProcessPoolExecutor(args.workers) as pool:  # a payload's flights start as soon as it is trained
+        training = {pool.submit(train, n, args.cache, args.knob_option, knob_values): n for n in names}
+        for future in as_completed(training):
+            n = training[future]
+            trained[n] = t = future.result()
+            print(f"  trained {n:7} q {t['delays']:3} p {t['rank']:3} horizon {t['horizon']:3}, model swing mode "
+                  f"{fmt(t['swing_mode'], 3)} Hz, white-box length {fmt(t.get('whitebox'), 3)} m, training {t['train_s']:.0f} s"
+                  f" ({time.perf_counter() - t0:.0f} s)", flush=True)
+            if n != "l1-ne":  # the both-axes case also needs l1's controller: flown last
+                tasks += (new := tasks_for(n, t, trained, knob_values, args.quick))
+                flights += [pool.submit(fly, task) for task in new]
+        if "l1-ne" in trained:
+            tasks += (new := tasks_for("l1-ne", trained["l1-ne"], trained, knob_values, args.quick))
+            flights += [pool.submit(fly, task) for task in new]
+        results = [f.result() for f in flights]
+    table = {n: v for n, v in sorted(collect(results).items(), key=lambda item: names.index(item[0]))}
     titles = {"random": "random schedule (--duration 120 --seed 22)", "steps": "5 steps of 2-3 m/s",
               "disturbance": "--scenario disturbance (whole flight)", "accel5": "export-mpc --accel-limit 5, random schedule",
               "model-error-0.75": "l = 1 m controllers flown at l = 0.75 m (random)",
