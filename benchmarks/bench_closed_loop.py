@@ -11,7 +11,10 @@ and noise):
 
 - random: `--duration 120 --seed 22`; rise x RMS^2, swing peak, settling, hold velocity error;
 - steps: 5 north steps of 2-3 m/s; the MPC over its knob (`--knob-option`, `--knob-values`)
-  against the ZV and ZVD points (PNG plot of swing RMS vs rise time with `--plot`);
+  against the ZV and ZVD points (PNG plot of swing RMS vs rise time with `--plot`): the curve
+  passes at or below a shaper's point when, interpolated at the shaper's rise time, its swing
+  RMS is no higher, or when one of its points is both faster and swings less (a curve that
+  does not reach the shaper's rise time otherwise misses);
 - disturbance: `--scenario disturbance`;
 - model error: the l = 1 m controller flown at l = 0.75 and 1.3 m (random schedule);
 - accel-limit: `export-mpc --accel-limit 5` on every payload (random schedule);
@@ -306,12 +309,14 @@ def verdicts(table: dict, knob_values: list[str]) -> list[tuple]:
             continue
         pts = knob_curve(f, knob_values)
         for s in ("zv", "zvd"):
-            at = curve_at(pts, f[s]["rise_time_s"])
-            detail = (f"MPC at {s}'s rise {f[s]['rise_time_s']:.2f} s: " +
-                      (f"{DEG(at):.2f} deg vs {DEG(f[s]['swing_rms_rad']):.2f} deg" if at is not None else
-                       f"outside the curve's rise range {pts[0][1]:.2f}-{pts[-1][1]:.2f} s"))
-            check(f"steps {n}: MPC curve at or below the {s} point", None if len(pts) < 2 and at is None else
-                  (at is not None and at <= f[s]["swing_rms_rad"]), detail)
+            rise, rms = f[s]["rise_time_s"], f[s]["swing_rms_rad"]
+            at = curve_at(pts, rise)
+            dominant = [lab for lab, r, sw in pts if r <= rise and sw <= rms]  # faster and less swing
+            detail = (f"MPC at {s}'s rise {rise:.2f} s: " +
+                      (f"{DEG(at):.2f} deg vs {DEG(rms):.2f} deg" if at is not None else
+                       f"outside the curve's rise range {pts[0][1]:.2f}-{pts[-1][1]:.2f} s") +
+                      (f"; dominated by the MPC at {', '.join(dominant)}" if dominant else ""))
+            check(f"steps {n}: MPC curve at or below the {s} point", (at is not None and at <= rms) or bool(dominant), detail)
     # 3. disturbance
     for n in payloads:
         f = table[n].get("disturbance")
