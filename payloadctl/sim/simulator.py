@@ -140,6 +140,8 @@ class SimParams:
         d["imu_accel_offset"] = list(self.imu_accel_offset)
         d["initial_swing"] = list(self.initial_swing)
         d["gusts"] = [list(g) for g in self.gusts]
+        if not self.gusts:  # recorded only when any: the ground truth of flights without gusts is unchanged
+            del d["gusts"]
         return d
 
 
