@@ -315,3 +315,35 @@ def test_13_a_diverging_simulation_exits_non_zero_and_writes_nothing(tmp_path):
     r = run_cli("simulate", "-o", "w.parquet", "--wind", "1e6", "--duration", "20", check=2, cwd=tmp_path)
     assert "diverged" in r.stderr and len(r.stderr.strip().splitlines()) == 1
     assert os.listdir(tmp_path) == []
+
+
+NONSENSE = {
+    "simulate --seed -1": (["simulate", "-o", "s.parquet", "--duration", "2", "--seed", "-1"], 2, "--seed"),
+    "simulate --duration 1e-6": (["simulate", "-o", "s.parquet", "--duration", "1e-6"], 2, "duration"),
+    "simulate --length -99": (["simulate", "-o", "s.parquet", "--duration", "2", "--length", "-99"], 2, "length"),
+    "estimate-length --payload-mass -0.2": (["estimate-length", "t.parquet", "--profile", "prof.toml", "--method", "fft",
+                                              "--payload-mass", "-0.2"], 2, "--payload-mass"),
+    "estimate-length --true-length -99": (["estimate-length", "t.parquet", "--profile", "prof.toml", "--true-length", "-99"],
+                                          2, "--true-length"),
+    "estimate-length --diff-window -1": (["estimate-length", "t.parquet", "--profile", "prof.toml", "--diff-window", "-1"],
+                                         2, "--diff-window"),
+    "estimate-mass --true-mass -1": (["estimate-mass", "t.parquet", "--profile", "prof.toml", "--true-mass", "-1"], 2, "--true-mass"),
+    "smooth --state-window 1e9": (["smooth", "t.parquet", "-o", "s.parquet", "--state-window", "1000000000"], 2, "--state-window"),
+    "run-controller bad connection string": (["run-controller", "c.json", "--connect", "bogus:xx"], 2, "cannot open the MAVLink connection"),
+    "run-controller unknown host": (["run-controller", "c.json", "--connect", "udp:999.1.1.1:1"], 2, "cannot open the MAVLink connection"),
+    "run-controller missing serial device": (["run-controller", "c.json", "--connect", "/dev/nonexistent-tty"], 2, "cannot open"),
+    "malformed controller JSON": (["run-controller", "bad.json"], 3, "does not parse"),
+    "malformed model JSON": (["export-mpc", "bad.json", "-o", "c2.json"], 3, "not valid JSON"),
+    "unwritable output folder": (["simulate", "-o", "/proc/s.parquet", "--duration", "2"], 3, "cannot write"),
+}
+
+
+@pytest.mark.parametrize("args, code, message", NONSENSE.values(), ids=NONSENSE.keys())
+def test_14_bad_inputs_exit_2_or_3_with_one_line_not_an_internal_error(work, args, code, message):
+    """Case 14: inputs that gave "internal error" (exit 1) or were accepted as nonsense."""
+    (work / "bad.json").write_text("{not json")
+    if not (work / "c.json").exists():
+        run_cli("export-mpc", "m.json", "--stabilise", "-o", "c.json", cwd=work)
+    r = run_cli(*args, check=code, cwd=work)
+    assert message in r.stderr and "internal error" not in r.stderr
+    assert not (work / "s.parquet").exists()

@@ -117,6 +117,13 @@ def main(argv: list[str] | None = None) -> None:
             raise
         err_console.print(f"payloadctl: error: {exc}", markup=False, highlight=False, soft_wrap=True)
         sys.exit(exc.exit_code)
+    except OSError as exc:  # the system refused a read or write: disk full, read-only, permissions
+        if debug:
+            raise
+        where = f"{exc.filename}: " if exc.filename else ""
+        err_console.print(f"payloadctl: error: {where}{exc.strerror or exc}", markup=False, highlight=False,
+                          soft_wrap=True)
+        sys.exit(3)
     except KeyboardInterrupt:
         err_console.print("payloadctl: interrupted (no output written)", markup=False, highlight=False)
         sys.exit(130)

@@ -103,3 +103,12 @@ def check_paths(inputs=(), outputs: dict | None = None, folders: dict | None = N
         folder = Path(os.path.realpath(path)).parent
         if not folder.is_dir():
             raise UsageError(f"{option}: output folder {path.parent} does not exist", str(path))
+
+
+def positive(values: dict) -> None:
+    """Refuse (exit 2) any of {option: value} that is given and not positive."""
+    from ..errors import UsageError
+
+    for option, value in values.items():
+        if value is not None and not value > 0:
+            raise UsageError(f"{option} must be positive, got {value:g}")

@@ -84,7 +84,7 @@ def simulate_command(
     wind: float = typer.Option(0.0, "--wind", help="Mean wind speed [m/s]; gusts add 30% of it (std)."),
     wind_direction: float = typer.Option(0.0, "--wind-direction", help="Direction the wind blows toward, clockwise from north [deg]."),
     duration: float = typer.Option(600.0, "--duration", help="Flight duration [s]."),
-    seed: int = typer.Option(0, "--seed", help="Random seed [integer]: schedule, gusts, sensor noise."),
+    seed: int = typer.Option(0, "--seed", min=0, help="Random seed [integer]: schedule, gusts, sensor noise."),
     schedule_file: Path | None = typer.Option(None, "--schedule", help="Scripted setpoint steps: CSV or TOML rows of time_s [s], vn_sp, ve_sp [m/s]; default: random steps (thesis Table 4.1)."),
     min_step: float = typer.Option(0.0, "--min-step", help="Random schedule: smallest setpoint magnitude [m/s]."),
     max_step: float = typer.Option(3.0, "--max-step", help="Random schedule: largest setpoint magnitude [m/s]."),

@@ -37,6 +37,9 @@ def smooth_command(
     from ..store.flight import read_flight, write_flight
 
     flight = read_flight(input_path(table))
+    for name, window in (("state", state_window), ("input", input_window)):
+        if window > len(flight.data):
+            raise UsageError(f"--{name}-window {window} is longer than the table ({len(flight.data)} samples)")
     try:
         smoothed = smooth_flight(flight, state_method, state_window, input_method, input_window)
     except DataError as exc:

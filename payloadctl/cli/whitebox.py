@@ -14,7 +14,7 @@ from ..store.profile import read_profile, write_profile
 from ..whitebox import length as wl
 from ..whitebox import mass as wm
 from .app import app
-from .common import JSON_OPTION, check_paths, emit, input_path, warn
+from .common import JSON_OPTION, check_paths, emit, input_path, positive, warn
 
 PROFILE_OPTION = typer.Option(..., "--profile", help="Vehicle profile (.toml): vehicle mass [kg], thrust model, rigging offset [m].")
 PLOT_OPTION = typer.Option(None, "--plot", help="Write a PNG plot here.", dir_okay=False)
@@ -39,9 +39,9 @@ def estimate_mass(
     thr_mdl_fac: float = typer.Option(None, "--thr-mdl-fac", help="Thrust curve factor f in T = (1-f) u + f u^2 [1], overriding the log's THR_MDL_FAC and the profile."),
     sag: str = typer.Option("none", "--sag", help="Battery-sag model: none (constant), trend (linear drift over the flight, compare at take-off)."),
     forgetting: float = typer.Option(1.0, "--forgetting", help="RLS forgetting factor per sample, 0 < lambda <= 1 (1: ordinary least squares)."),
-    settle_seconds: float = typer.Option(10.0, "--settle-seconds", help="Drop this long after the first valid sample while PX4's estimator converges [s]."),
-    max_accel: float = typer.Option(1.0, "--max-accel", help="Use only samples with |acceleration setpoint| below this [m/s^2] (hover); 0 keeps all."),
-    true_mass: float = typer.Option(None, "--true-mass", help="Known payload mass [kg], to report the error."),
+    settle_seconds: float = typer.Option(10.0, "--settle-seconds", min=0.0, help="Drop this long after the first valid sample while PX4's estimator converges [s]."),
+    max_accel: float = typer.Option(1.0, "--max-accel", min=0.0, help="Use only samples with |acceleration setpoint| below this [m/s^2] (hover); 0 keeps all."),
+    true_mass: float = typer.Option(None, "--true-mass", min=0.0, help="Known payload mass [kg], to report the error."),
     calibrate_known_mass: float = typer.Option(None, "--calibrate-known-mass", help="Known payload mass [kg]: fit the thrust-curve factor that explains it and write the profile with it ([thrust] model = px4, thr_mdl_fac) to -o."),
     plot: Path = PLOT_OPTION,
     output: Path = typer.Option(None, "-o", "--output", help="Mass estimate to write (.json, schema payloadctl.mass-estimate); with --calibrate-known-mass the calibrated profile (.toml).", dir_okay=False),
@@ -52,6 +52,7 @@ def estimate_mass(
     Thrust curve T = (1-f) u + f u^2: f from --thr-mdl-fac, else (profile [thrust] model = "px4")
     the profile's thr_mdl_fac, else the log's THR_MDL_FAC parameter; model "linear": f = 0."""
     check_paths([table, profile, reference], {"-o": output, "--plot": plot})
+    positive({"--calibrate-known-mass": calibrate_known_mass})
     if calibrate_known_mass is not None and (output is None or calibrate_known_mass <= 0):
         raise UsageError("--calibrate-known-mass needs a positive mass [kg] and -o CALIBRATED.toml")
     prof = read_profile(input_path(profile))
@@ -131,8 +132,8 @@ def estimate_length(
     profile: Path = PROFILE_OPTION,
     method: str = typer.Option("regression", "--method", help="fft (thesis sec. 4.3.2: swing frequency, eq. 4.3) or regression (pendulum equation on the moving pivot)."),
     axis: str = typer.Option("n", "--axis", help="Swing axis: n (swing_n, vn) or e (swing_e, ve)."),
-    skip_seconds: float = typer.Option(3.0, "--skip-seconds", help="fft: seconds after each velocity step excluded from the spectrum [s]."),
-    min_step: float = typer.Option(0.3, "--min-step", help="fft: smallest velocity-setpoint change that counts as a step [m/s]."),
+    skip_seconds: float = typer.Option(3.0, "--skip-seconds", min=0.0, help="fft: seconds after each velocity step excluded from the spectrum [s]."),
+    min_step: float = typer.Option(0.3, "--min-step", min=0.0, help="fft: smallest velocity-setpoint change that counts as a step [m/s]."),
     diff_window: float = typer.Option(1.2, "--diff-window", help="regression: Savitzky-Golay smoother span before differentiating [s]."),
     payload_mass: float = typer.Option(None, "--payload-mass", help="Payload mass [kg] for eq. 4.3 (fft)."),
     mass_estimate: Path = typer.Option(None, "--mass-estimate", help="Payload mass from `estimate-mass -o mass.json` (fft).", dir_okay=False),
@@ -145,6 +146,8 @@ def estimate_length(
     """Cable length [m] from the payload swing: FFT of the free swing (thesis) or an equation-error
     regression l th'' + c th' + g sin th = -a cos th over the whole flight; minus the profile's rigging offset."""
     check_paths([table, profile, mass_estimate], {"-o": output, "--plot": plot})
+    positive({"--payload-mass": payload_mass, "--true-length": true_length, "--diff-window": diff_window,
+              "--calibrate-known-length": calibrate_known_length})
     if method not in ("fft", "regression"):
         raise UsageError(f"--method must be fft or regression, got {method!r}")
     if axis not in ("n", "e"):

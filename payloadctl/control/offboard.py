@@ -19,7 +19,7 @@ from __future__ import annotations
 import math
 import time
 
-from ..errors import DataError
+from ..errors import DataError, UsageError
 
 #: acceleration only: ignore x, y, z, vx, vy, vz, yaw, yaw rate (bits 0-5, 10, 11); FORCE bit clear
 TYPE_MASK = 1 | 2 | 4 | 8 | 16 | 32 | 1024 | 2048
@@ -99,7 +99,13 @@ class OffboardLink:
     def run(self) -> dict:
         from pymavlink import mavutil
 
-        link = mavutil.mavlink_connection(self.connect, source_system=self.source[0], source_component=self.source[1])
+        try:
+            link = mavutil.mavlink_connection(self.connect, source_system=self.source[0],
+                                              source_component=self.source[1])
+        except (OSError, ValueError, ImportError) as exc:  # a bad address, a missing device, no pyserial
+            raise UsageError(f"cannot open the MAVLink connection ({exc.__class__.__name__}: {exc}); "
+                             "e.g. udp:127.0.0.1:14540, udpout:HOST:PORT, tcp:HOST:PORT or /dev/ttyACM0",
+                             self.connect) from None
         self.target = None
         try:
             return self._loop(link, mavutil.mavlink)

@@ -196,8 +196,8 @@ def simulate(params: SimParams, schedule: Schedule, duration: float = 600.0, see
     [s] and `signals` the measured {vn, ve, vd, swing_n, swing_e, vn_sp, ve_sp} at that instant
     (velocities with the velocity noise; swing angles true plus the sensor noise, as an onboard
     estimator composing the gimbal with the attitude would give them)."""
-    if not (duration > 0 and math.isfinite(duration)):
-        raise UsageError(f"duration must be positive, got {duration}")
+    if not (duration >= 1.0 and math.isfinite(duration)):
+        raise UsageError(f"duration must be at least 1 s, got {duration}")
     p = params
     dt = 1.0 / p.rate_hz
     n = int(round(duration * p.rate_hz)) + 1

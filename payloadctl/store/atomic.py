@@ -130,9 +130,11 @@ def atomic_path(path: str | os.PathLike, mode: int | None = None):
         os.chmod(tmp, mode)
         yield tmp
         commit(tmp, path)
-    except BaseException:
+    except BaseException as exc:
         if tmp is not None:
             _remove(tmp)
+        if isinstance(exc, OSError):  # disk full, read-only, no permission: name the output, not the temporary
+            raise DataError(f"cannot write: {exc.strerror or exc}", str(path)) from None
         raise
 
 
