@@ -5,9 +5,30 @@
 
 from __future__ import annotations
 
+import difflib
 from dataclasses import dataclass, field
 
 from .errors import DataError
+
+#: the keys of each core table ("" the top level); the format sections are checked by their readers
+CORE_KEYS = {
+    "": ("name", "vehicle_mass_kg", "ts", "swing_sensor", "thrust", "rigging"),
+    "swing_sensor.": ("source", "compose_with_attitude", "remove_mean", "about_y", "about_x"),
+    "swing_sensor.about_y.": ("channel_id", "scale_deg", "offset_deg", "offset_rad"),
+    "swing_sensor.about_x.": ("channel_id", "scale_deg", "offset_deg", "offset_rad"),
+    "thrust.": ("model", "thr_mdl_fac", "hover_thrust_noload"),
+    "rigging.": ("length_offset_m",),
+}
+FORMAT_SECTIONS = ("mavlink", "dataflash", "mcap", "csv")
+
+
+def _check_keys(table: dict, where: str, allowed, path) -> None:
+    """Refuse an unknown key of a core table, suggesting the nearest known one."""
+    for key in table:
+        if key not in allowed:
+            near = difflib.get_close_matches(key, allowed, n=1, cutoff=0.6)
+            hint = f"; did you mean {where}{near[0]}?" if near else f" (known: {', '.join(allowed)})"
+            raise DataError(f"profile key {where}{key} is unknown{hint}", path)
 
 
 @dataclass(frozen=True)
@@ -64,6 +85,9 @@ class Profile:
                 return None
             t = table[key]
             where = f"swing_sensor.{key}."
+            if not isinstance(t, dict):
+                raise DataError(f"profile key swing_sensor.{key} must be a table", path)
+            _check_keys(t, where, CORE_KEYS[where], path)
             return AxisCalibration(
                 channel_id=get(t, "channel_id", int, where),
                 scale_deg=get(t, "scale_deg", float, where),
@@ -71,7 +95,10 @@ class Profile:
                 offset_rad=get(t, "offset_rad", float, where, 0.0),
             )
 
+        _check_keys(doc, "", CORE_KEYS[""] + FORMAT_SECTIONS, path)
         sensor, thrust, rigging = section("swing_sensor"), section("thrust"), section("rigging")
+        for where, table in (("swing_sensor.", sensor), ("thrust.", thrust), ("rigging.", rigging)):
+            _check_keys(table, where, CORE_KEYS[where], path)
         mass = get(doc, "vehicle_mass_kg", float, "")
         ts = get(doc, "ts", float, "", 0.03)
         if mass <= 0:
@@ -81,7 +108,7 @@ class Profile:
         model = get(thrust, "model", str, "thrust.", "linear")
         if model not in ("linear", "px4"):
             raise DataError(f"profile key thrust.model must be 'linear' or 'px4', got {model!r}", path)
-        known = {"name", "vehicle_mass_kg", "ts", "swing_sensor", "thrust", "rigging"}
+        known = set(CORE_KEYS[""])
         return cls(
             name=get(doc, "name", str, "", "vehicle"),
             vehicle_mass_kg=mass,

@@ -347,3 +347,20 @@ def test_14_bad_inputs_exit_2_or_3_with_one_line_not_an_internal_error(work, arg
     r = run_cli(*args, check=code, cwd=work)
     assert message in r.stderr and "internal error" not in r.stderr
     assert not (work / "s.parquet").exists()
+
+
+@pytest.mark.parametrize("line, message", [
+    ("[rigging]\nlength_ofset_m = 0.1\n", "rigging.length_ofset_m is unknown; did you mean rigging.length_offset_m?"),
+    ("[thrust]\nthr_mdl_fc = 0.3\n", "thrust.thr_mdl_fc is unknown; did you mean thrust.thr_mdl_fac?"),
+    ("vehicle_mass = 1.0\n", "vehicle_mass is unknown; did you mean vehicle_mass_kg?"),
+    ("[swing_sensor.about_y]\nchannel_id = 1\nscale_deg = 1.0\noffset_deg = 0.0\nofset_rad = 0.1\n",
+     "swing_sensor.about_y.ofset_rad is unknown; did you mean swing_sensor.about_y.offset_rad?"),
+])
+def test_12_unknown_profile_keys_are_errors_with_a_suggestion(tmp_path, line, message):
+    from payloadctl.errors import DataError
+    from payloadctl.store.profile import read_profile
+
+    (tmp_path / "p.toml").write_text("vehicle_mass_kg = 0.8\n" + line)
+    with pytest.raises(DataError, match=message.replace(".", r"\.").replace("?", r"\?")):
+        read_profile(tmp_path / "p.toml")
+    assert read_profile(ROOT / "examples" / "honeybee.toml").vehicle_mass_kg > 0  # the documented profile still reads
