@@ -364,3 +364,79 @@ def test_12_unknown_profile_keys_are_errors_with_a_suggestion(tmp_path, line, me
     with pytest.raises(DataError, match=message.replace(".", r"\.").replace("?", r"\?")):
         read_profile(tmp_path / "p.toml")
     assert read_profile(ROOT / "examples" / "honeybee.toml").vehicle_mass_kg > 0  # the documented profile still reads
+
+
+def test_7_codegen_replaces_only_what_it_generated(tmp_path):
+    """Case 7: --codegen DIR never deletes foreign content: a DIR/osqp with a file payloadctl did
+    not write is refused (exit 2) and kept, with no controller file left; a second export into
+    a folder of its own replaces its files and keeps the user's."""
+    import shutil
+
+    from payloadctl.runner import Runner
+    from payloadctl.store import codegen
+
+    runner = Runner.load(_controller_file(tmp_path))
+    gen = tmp_path / "gen"
+    (gen / "osqp").mkdir(parents=True)
+    (gen / "osqp" / "mine.c").write_text("precious")
+    with pytest.raises(Exception, match="did not generate"):
+        codegen.emit(runner, gen)
+    assert (gen / "osqp" / "mine.c").read_text() == "precious"
+    shutil.rmtree(gen / "osqp")
+    (gen / "notes.txt").write_text("keep me")
+    codegen.emit(runner, gen)
+    first = (gen / "osqp" / "payloadctl_workspace.c").read_bytes()
+    codegen.emit(runner, gen)  # its own output is replaced
+    assert (gen / "osqp" / "payloadctl_workspace.c").read_bytes() == first
+    assert (gen / "notes.txt").read_text() == "keep me" and (gen / "build.sh").stat().st_mode & 0o111
+    (gen / "osqp" / "added.c").write_text("user edit")
+    with pytest.raises(Exception, match="added.c"):
+        codegen.emit(runner, gen)
+    assert (gen / "osqp" / "added.c").exists()
+
+
+def test_5_7_failing_codegen_leaves_no_controller_file(work, tmp_path):
+    """Cases 5 and 7 through the CLI: export-mpc refuses a foreign osqp/ (exit 2), writes no controller."""
+    (tmp_path / "gen" / "osqp").mkdir(parents=True)
+    (tmp_path / "gen" / "osqp" / "mine.c").write_text("precious")
+    r = run_cli("export-mpc", work / "m.json", "--stabilise", "-o", tmp_path / "c.json", "--codegen", tmp_path / "gen",
+                check=2)
+    assert "did not generate" in r.stderr
+    assert not (tmp_path / "c.json").exists() and (tmp_path / "gen" / "osqp" / "mine.c").read_text() == "precious"
+
+
+def test_5_a_failing_plot_or_model_leaves_no_main_output(work, tmp_path):
+    """Case 5: predict -o P --plot BAD and search -o S --model BAD write nothing (and a file -o
+    would have replaced is restored)."""
+    out = tmp_path / "p.parquet"
+    out.write_bytes(b"old contents")
+    r = run_cli("predict", work / "m.json", work / "t.parquet", "-o", out, "--plot", "/proc/p.png", "--rollouts", "2",
+                "--horizon-seconds", "5", check=3)
+    assert "cannot write" in r.stderr and out.read_bytes() == b"old contents"
+    r = run_cli("search", work / "t.parquet", "-o", tmp_path / "s.parquet", "--method", "dmdc", "--delays", "2:4",
+                "--rank", "2:4", "--test-seconds", "20", "--horizon-seconds", "5", "--train-seconds", "5",
+                "--model", "/proc/m.json", check=3)
+    assert "cannot write" in r.stderr and not (tmp_path / "s.parquet").exists()
+    assert sorted(os.listdir(tmp_path)) == ["p.parquet"]
+
+
+def test_5_search_checks_its_output_folder_before_searching(work, tmp_path):
+    r = run_cli("search", work / "t.parquet", "-o", tmp_path / "missing" / "s.parquet", "--method", "dmdc", check=2)
+    assert "does not exist" in r.stderr and "combinations" not in r.stderr and "search dmdc" not in r.stderr
+
+
+def test_5_transaction_restores_replaced_files_on_any_exception(tmp_path):
+    from payloadctl.errors import Interrupted
+    from payloadctl.store.atomic import transaction, write_bytes
+
+    (tmp_path / "a").write_bytes(b"A0")
+    with pytest.raises(Interrupted):
+        with transaction():
+            write_bytes(tmp_path / "a", b"A1")
+            write_bytes(tmp_path / "b", b"B1")
+            assert (tmp_path / "a").read_bytes() == b"A1"
+            raise Interrupted(signal.SIGTERM)
+    assert sorted(os.listdir(tmp_path)) == ["a"] and (tmp_path / "a").read_bytes() == b"A0"
+    with transaction():
+        write_bytes(tmp_path / "a", b"A2")
+    assert sorted(os.listdir(tmp_path)) == ["a"] and (tmp_path / "a").read_bytes() == b"A2"

@@ -86,20 +86,22 @@ def _temporary(path: Path, folder: bool = False) -> Path:
 def commit(tmp: Path, path: Path) -> None:
     """Rename `tmp` onto `path`; inside a transaction, keep what `path` held until it ends."""
     with _signals_deferred():
+        backup = None
+        if path.is_dir() and not path.is_symlink():  # a folder cannot be renamed over: move it aside
+            backup = _temporary(path, folder=True)
+            os.replace(path, backup)
+        elif path.exists() and _journal is not None:
+            backup = _temporary(path)
+            os.unlink(backup)
+            try:
+                os.link(path, backup)
+            except OSError:  # no hard links here: copy
+                shutil.copy2(path, backup)
         if _journal is not None:
-            backup = None
-            if path.is_dir() and not path.is_symlink():
-                backup = _temporary(path, folder=True)
-                os.replace(path, backup)
-            elif path.exists():
-                backup = _temporary(path)
-                os.unlink(backup)
-                try:
-                    os.link(path, backup)
-                except OSError:  # no hard links here: copy
-                    shutil.copy2(path, backup)
             _journal.append((path, backup))
         os.replace(tmp, path)
+        if _journal is None and backup is not None:
+            _remove(backup)
 
 
 def output_target(path) -> Path:
@@ -109,24 +111,25 @@ def output_target(path) -> Path:
 
 
 @contextlib.contextmanager
-def atomic_path(path: str | os.PathLike, mode: int | None = None):
+def atomic_path(path: str | os.PathLike, mode: int | None = None, folder: bool = False):
     """Yield a temporary path beside `path`; on success rename it onto `path`, else remove it.
     A symbolic link is written through (its target replaced, the link kept). `mode`: the file's
-    permissions (default 0666 less the umask)."""
+    permissions (default 0666 less the umask). With `folder`, a temporary folder replaces the
+    folder `path` as a whole."""
     path = output_target(path)
-    if path.is_dir():
-        raise UsageError("output path is a folder", str(path))
-    folder = path.parent if str(path.parent) else Path(".")
-    if not folder.is_dir():
-        raise UsageError(f"output folder {folder} does not exist", str(path))
+    if path.is_dir() != folder and path.exists():
+        raise UsageError("output path is a folder" if not folder else "output path is a file", str(path))
+    parent = path.parent if str(path.parent) else Path(".")
+    if not parent.is_dir():
+        raise UsageError(f"output folder {parent} does not exist", str(path))
     tmp = None
     try:
         with _signals_deferred():  # an interrupt cannot strand the file between creation and the handler
-            tmp = _temporary(path)
+            tmp = _temporary(path, folder)
         if mode is None:
             umask = os.umask(0)
             os.umask(umask)
-            mode = 0o666 & ~umask  # mkstemp makes 0600; outputs get the usual permissions
+            mode = (0o777 if folder else 0o666) & ~umask  # mkstemp makes 0600; outputs get the usual permissions
         os.chmod(tmp, mode)
         yield tmp
         commit(tmp, path)
