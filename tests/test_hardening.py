@@ -440,3 +440,21 @@ def test_5_transaction_restores_replaced_files_on_any_exception(tmp_path):
     with transaction():
         write_bytes(tmp_path / "a", b"A2")
     assert sorted(os.listdir(tmp_path)) == ["a"] and (tmp_path / "a").read_bytes() == b"A2"
+
+
+def test_8_inspect_escapes_control_characters_from_the_log(tmp_path):
+    """Case 8: a NAMED_VALUE_FLOAT name with a terminal escape, CR and LF is shown escaped."""
+    import struct
+
+    from pymavlink.dialects.v20 import common as mavlink
+
+    data = (FIXTURES / "single-l1.0-mp0.2.tlog").read_bytes()
+    stamp = struct.unpack(">Q", data[:8])[0]
+    msg = mavlink.MAVLink_named_value_float_message(1000, b"\x1b[2J\rX\n", 0.5)
+    (tmp_path / "evil.tlog").write_bytes(struct.pack(">Q", stamp + 1000) + msg.pack(mavlink.MAVLink(None, 1, 1)) + data)
+    r = run_cli("ingest", "--inspect", tmp_path / "evil.tlog")
+    assert "\x1b" not in r.stderr and "\r" not in r.stderr
+    assert "NAMED_VALUE_FLOAT \\x1b[2J\\rX\\n" in r.stderr
+    from payloadctl.cli.common import printable
+
+    assert printable("a\x1b]0;title\x07b\u009b") == "a\\x1b]0;title\\x07b\\x9b"

@@ -90,7 +90,7 @@ def main(argv: list[str] | None = None) -> None:
     """Console-script entry point: run the app in one output transaction and map errors to exit codes."""
     from ..errors import Interrupted, PayloadctlError
     from ..store.atomic import transaction
-    from .common import err_console
+    from .common import err_console, printable
 
     argv = sys.argv[1:] if argv is None else argv
     debug = "--debug" in argv or bool(os.environ.get("PAYLOADCTL_DEBUG"))
@@ -115,7 +115,7 @@ def main(argv: list[str] | None = None) -> None:
     except PayloadctlError as exc:
         if debug:
             raise
-        err_console.print(f"payloadctl: error: {exc}", markup=False, highlight=False, soft_wrap=True)
+        err_console.print(f"payloadctl: error: {printable(exc)}", markup=False, highlight=False, soft_wrap=True)
         sys.exit(exc.exit_code)
     except OSError as exc:  # the system refused a read or write: disk full, read-only, permissions
         if debug:
@@ -135,7 +135,7 @@ def main(argv: list[str] | None = None) -> None:
         if debug:
             raise
         err_console.print(
-            f"payloadctl: internal error: {exc.__class__.__name__}: {exc} (rerun with --debug for a traceback)",
+            f"payloadctl: internal error: {exc.__class__.__name__}: {printable(exc)} (rerun with --debug for a traceback)",
             markup=False,
             highlight=False,
             soft_wrap=True,

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 from pathlib import Path
 
 import typer
@@ -20,21 +21,31 @@ def output_option(help_text: str, required: bool = True):
     return typer.Option(... if required else None, "-o", "--output", help=help_text, dir_okay=False, writable=True)
 
 
+_CONTROL = re.compile(r"[\x00-\x1f\x7f-\x9f]")
+_CONTROL_BUT_NEWLINE = re.compile(r"[\x00-\x09\x0b-\x1f\x7f-\x9f]")
+
+
+def printable(text, newlines: bool = False) -> str:
+    """`text` with control characters (terminal escapes, CR, LF unless `newlines`) shown as
+    Python escapes (\x1b, \r, \n), so that strings from a log cannot drive the terminal."""
+    return (_CONTROL_BUT_NEWLINE if newlines else _CONTROL).sub(lambda m: repr(m.group())[1:-1], str(text))
+
+
 def emit(summary: dict, as_json: bool, human: str | None = None) -> None:
     """Print `summary` as JSON on stdout, or the human text on stderr."""
     if as_json:
         typer.echo(json.dumps(summary, sort_keys=True, allow_nan=False, default=float))
     elif human:
-        err_console.print(human, highlight=False, markup=False)
+        err_console.print(printable(human, newlines=True), highlight=False, markup=False)
 
 
 def info(text: str, as_json: bool = False) -> None:
     """A human message on stderr (kept even with --json: stdout stays machine-readable)."""
-    err_console.print(text, highlight=False, markup=False)
+    err_console.print(printable(text, newlines=True), highlight=False, markup=False)
 
 
 def warn(text: str) -> None:
-    err_console.print(f"[yellow]warning:[/yellow] {escape(text)}", highlight=False)
+    err_console.print(f"[yellow]warning:[/yellow] {escape(printable(text))}", highlight=False)
 
 
 def progress(disable: bool = False) -> Progress:

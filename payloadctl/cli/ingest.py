@@ -8,7 +8,7 @@ import typer
 
 from ..errors import UsageError
 from .app import app
-from .common import JSON_OPTION, check_paths, emit, info, output_option, parse_list, warn
+from .common import JSON_OPTION, check_paths, emit, info, output_option, parse_list, printable as p, warn
 
 FORMAT_HELP = "Log format: ulog, tlog, dataflash, mcap, ulog-csv (ulog2csv folder or file), csv (mapped by the profile's [csv]), thesis-csv. Default: detected from content."
 
@@ -74,20 +74,21 @@ def ingest(
 
 
 def _inspect_text(r: dict) -> str:
-    lines = [f"{r['path']}: {r['format']}"]
+    """The human report; every string from the log is shown with its control characters escaped."""
+    lines = [f"{p(r['path'])}: {r['format']}"]
     for k, v in r["info"].items():
         if v not in (None, {}, ""):
-            lines.append(f"  {k}: {v}")
+            lines.append(f"  {p(k)}: {p(v)}")
     if r["duration_s"] is not None:
         lines.append(f"  data: {r['start_s']:.3f}..{r['end_s']:.3f} s ({r['duration_s']:.1f} s)")
     if r["segment_auto"]:
         lines.append(f"  segment auto: {r['segment_auto'][0]:.3f}..{r['segment_auto'][1]:.3f} s")
     lines.append("  topics (rate Hz):")
-    lines += [f"    {name:<40} {rate:g}" for name, rate in r["topics"].items()]
+    lines += [f"    {p(name):<40} {rate:g}" for name, rate in r["topics"].items()]
     lines.append("  mapping:")
-    lines += [f"    {col:<13} <- {src}" for col, src in r["mapping"].items()]
+    lines += [f"    {col:<13} <- {p(src)}" for col, src in r["mapping"].items()]
     lines.append(f"  missing: {', '.join(r['missing']) or 'nothing'}")
     if r["missing_required"]:
         lines.append(f"  missing required: {', '.join(r['missing_required'])} (ingest will refuse without --columns)")
-    lines += [f"  warning: {w}" for w in r["warnings"]]
+    lines += [f"  warning: {p(w)}" for w in r["warnings"]]
     return "\n".join(lines)
