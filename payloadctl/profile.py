@@ -103,8 +103,8 @@ class Profile:
         ts = get(doc, "ts", float, "", 0.03)
         if mass <= 0:
             raise DataError(f"profile key vehicle_mass_kg must be positive, got {mass}", path)
-        if ts <= 0:
-            raise DataError(f"profile key ts must be positive, got {ts}", path)
+        if not 0.001 <= ts <= 1.0:
+            raise DataError(f"profile key ts must be in [0.001, 1] s, got {ts}", path)
         model = get(thrust, "model", str, "thrust.", "linear")
         if model not in ("linear", "px4"):
             raise DataError(f"profile key thrust.model must be 'linear' or 'px4', got {model!r}", path)

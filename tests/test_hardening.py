@@ -458,3 +458,25 @@ def test_8_inspect_escapes_control_characters_from_the_log(tmp_path):
     from payloadctl.cli.common import printable
 
     assert printable("a\x1b]0;title\x07b\u009b") == "a\\x1b]0;title\\x07b\\x9b"
+
+
+def test_10_unbounded_options_are_refused_up_front(work, tmp_path, monkeypatch, capsys):
+    """Case 10: ingest --ts 1e-7, predict --rollouts 1000000 and a model too large for a
+    controller are refused before any work."""
+    r = run_cli("ingest", work / "raw.ulg", "-p", work / "prof.toml", "-o", tmp_path / "f.parquet", "--ts", "1e-7", check=2)
+    assert "below 0.001 s" in r.stderr
+    r = run_cli("predict", work / "m.json", work / "t.parquet", "--rollouts", "1000000", check=2)
+    assert "--rollouts" in r.stderr
+    from payloadctl.logs.resample import make_grid
+
+    with pytest.raises(Exception, match="more than"):
+        make_grid(0.0, 1e6, 0.001)
+    # the state-size limit is checked on the model file, before the design (in-process, a small limit)
+    from payloadctl import cli
+    from payloadctl.store import controller
+
+    monkeypatch.setitem(controller.HARD_LIMITS, "states_max", 5)
+    with pytest.raises(SystemExit) as exit_info:
+        cli.main(["export-mpc", str(work / "m.json"), "-o", str(tmp_path / "c.json"), "--stabilise"])
+    assert exit_info.value.code == 3 and "more than a controller may (5)" in capsys.readouterr().err
+    assert not (tmp_path / "c.json").exists()

@@ -87,17 +87,28 @@ INTERRUPTS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
 
 
 def main(argv: list[str] | None = None) -> None:
-    """Console-script entry point: run the app in one output transaction and map errors to exit codes."""
+    """Console-script entry point: run the app in one output transaction and map errors to exit
+    codes, with SIGINT, SIGTERM and SIGHUP turned into a clean stop (handlers restored after)."""
+    argv = sys.argv[1:] if argv is None else argv
+    debug = "--debug" in argv or bool(os.environ.get("PAYLOADCTL_DEBUG"))
+    previous = {}
+    if threading.current_thread() is threading.main_thread():
+        for sig in INTERRUPTS:
+            previous[sig] = signal.getsignal(sig)
+            if previous[sig] is not signal.SIG_IGN:  # nohup and background jobs keep ignoring
+                signal.signal(sig, _interrupt)
+    try:
+        _run(argv, debug)
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+
+
+def _run(argv: list[str], debug: bool) -> None:
     from ..errors import Interrupted, PayloadctlError
     from ..store.atomic import transaction
     from .common import err_console, printable
 
-    argv = sys.argv[1:] if argv is None else argv
-    debug = "--debug" in argv or bool(os.environ.get("PAYLOADCTL_DEBUG"))
-    if threading.current_thread() is threading.main_thread():
-        for sig in INTERRUPTS:
-            if signal.getsignal(sig) is not signal.SIG_IGN:  # nohup and background jobs keep ignoring
-                signal.signal(sig, _interrupt)
     _register(argv)
     try:
         with transaction():

@@ -42,6 +42,11 @@ def _model_from_file(path: Path, stabilise: bool, tolerance: float):
     from ..store.model import read_model
 
     m = read_model(input_path(path))
+    from ..store.controller import HARD_LIMITS
+
+    states = len(m.outputs) * m.delays
+    if states > HARD_LIMITS["states_max"]:
+        raise DataError(f"the model has {states} states, more than a controller may ({HARD_LIMITS['states_max']})", str(path))
     provenance = {"model_file": str(path), "model_sha256": _sha(path), "method": m.method, "delays": m.delays,
                   "rank": m.rank, "table_sha256": m.provenance.get("table_sha256"),
                   "source": m.provenance.get("source"), "windows": m.windows}
@@ -88,7 +93,7 @@ def _whitebox(mass_path: Path | None, length_path: Path | None, ts: float):
 def export_mpc(
     model: Path | None = typer.Argument(None, help="Model file from fit-dmdc, fit-havok or search (omit with --whitebox)."),
     output: Path = output_option("Controller file to write (.json)."),
-    horizon: int | None = typer.Option(None, "--horizon", "-N", min=2, help="Prediction horizon [steps of ts]; default: one period of the identified swing mode."),
+    horizon: int | None = typer.Option(None, "--horizon", "-N", min=2, max=400, help="Prediction horizon [steps of ts]; default: one period of the identified swing mode."),
     weights: str | None = typer.Option(None, "--weights", help="Cost weights per step, e.g. swing=10,input_rate=2: velocity [1/(m/s)^2] (default 3), swing [1/rad^2] (1), swing_rate [1/(rad/s)^2] (default 100/omega^2 from the identified swing mode omega [rad/s]), input (0.01) and input_rate (2) [1/(m/s^2)^2], slack_quadratic [1/rad^2] (2e4), slack_linear [1/rad] (200)."),
     accel_limit: float = typer.Option(3.0, "--accel-limit", help="Horizontal acceleration bound [m/s^2], symmetric, on the command with u_bar added back."),
     rate_limit: float = typer.Option(20.0, "--rate-limit", help="Bound on the command's rate of change [m/s^3]."),

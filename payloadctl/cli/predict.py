@@ -45,7 +45,7 @@ def _whitebox_parameters(mass_estimate: Path | None, length_estimate: Path | Non
 def predict(
     paths: list[Path] = typer.Argument(..., help="MODEL TABLE: a model file (.json) and a smoothed flight table (.parquet); with --whitebox only TABLE."),
     output: Path = typer.Option(None, "-o", "--output", help="Write measured and predicted signals per rollout here (.parquet, schema payloadctl.prediction).", dir_okay=False),
-    rollouts: int = typer.Option(10, "--rollouts", min=1, help="Number of equispaced rollout starts in the test window (thesis: 10)."),
+    rollouts: int = typer.Option(10, "--rollouts", min=1, max=1000, help="Number of equispaced rollout starts in the test window (thesis: 10)."),
     horizon_seconds: float = typer.Option(20.0, "--horizon-seconds", help="Length of each rollout in seconds (thesis: 20)."),
     start_seconds: str = typer.Option(None, "--start-seconds", help="Comma-separated rollout starts (s since the table's first sample), instead of the equispaced ones."),
     protocol: str = typer.Option(None, "--protocol", help="Normalisation and start spacing: honest (range over the test window) or thesis (range over the whole record). Default: the model's own."),

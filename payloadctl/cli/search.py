@@ -50,7 +50,7 @@ def search_command(
     rank: str = typer.Option("2:60", "--rank", help="SVD ranks p: LOW:HIGH (HIGH may be q: p <= q, the thesis's range), clipped per q to what the data matrix allows."),
     train_seconds: str = typer.Option("30,60,90,120", "--train-seconds", help="Training lengths [s], comma-separated; longer than the flight holds after the test window is clipped."),
     test_seconds: float = typer.Option(50.0, "--test-seconds", help="Test window: the first this many seconds [s]."),
-    rollouts: int = typer.Option(10, "--rollouts", min=1, help="Equispaced rollout starts in the test window (thesis: 10)."),
+    rollouts: int = typer.Option(10, "--rollouts", min=1, max=1000, help="Equispaced rollout starts in the test window (thesis: 10)."),
     horizon_seconds: float = typer.Option(20.0, "--horizon-seconds", help="Length of each rollout [s] (thesis: 20)."),
     select: str = typer.Option("best", "--select", help="best: lowest mean NMAE; elbow: the smallest model (eq. 4.23) on the Pareto front within --tolerance of the best."),
     tolerance: float = typer.Option(0.05, "--tolerance", min=0.0, help="Relative NMAE tolerance of --select elbow (0.05 = within 5% of the best)."),

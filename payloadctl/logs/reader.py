@@ -127,6 +127,8 @@ def read_log(
         raise DataError("file is empty", str(path))
     if max_gap <= 0 or (ts is not None and ts <= 0):
         raise UsageError("--ts and --max-gap must be positive [s]")
+    if ts is not None and ts < resample.TS_MIN:
+        raise UsageError(f"--ts {ts} s is below {resample.TS_MIN} s (1 kHz)")
     wanted = _wanted(columns)
     groups = sorted({group_of(c) for c in wanted})
     try:
