@@ -12,7 +12,7 @@ from . import __version__
 from .errors import DataError
 
 SCHEMA = "payloadctl.flight"
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2
 
 #: canonical column -> unit
 UNITS: dict[str, str] = {

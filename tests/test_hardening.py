@@ -480,3 +480,70 @@ def test_10_unbounded_options_are_refused_up_front(work, tmp_path, monkeypatch, 
         cli.main(["export-mpc", str(work / "m.json"), "-o", str(tmp_path / "c.json"), "--stabilise"])
     assert exit_info.value.code == 3 and "more than a controller may (5)" in capsys.readouterr().err
     assert not (tmp_path / "c.json").exists()
+
+
+def _processed_csv(path: Path, time) -> Path:
+    import numpy as np
+
+    cols = ["angle.x", "angle.y", "vel.x", "vel.y", "vel.z", "vel_sp.x", "vel_sp.y", "vel_sp.z",
+            "acc_sp.x", "acc_sp.y", "acc_sp.z"]
+    rows = ["time," + ",".join(cols)]
+    for k, t in enumerate(time):
+        rows.append(f"{float(t)!r}," + ",".join(f"{0.1 * np.sin(0.1 * k + j):.6f}" for j in range(len(cols))))
+    path.write_text("\n".join(rows) + "\n")
+    return path
+
+
+@pytest.mark.parametrize("edit, message", [
+    (lambda t: t[::-1].copy(), "does not increase strictly"),
+    (lambda t: __import__("numpy").insert(t, 50, t[50]), "does not increase strictly"),
+    (lambda t: t + __import__("numpy").random.default_rng(0).uniform(-0.004, 0.004, len(t)), "not a uniform grid"),
+])
+def test_11_thesis_csv_time_column_must_be_strictly_increasing_and_uniform(tmp_path, edit, message):
+    import numpy as np
+
+    good = _processed_csv(tmp_path / "good.csv", 372.38 + 0.03 * np.arange(200))
+    run_cli("ingest", good, "--format", "thesis-csv", "-o", tmp_path / "good.parquet")
+    bad = _processed_csv(tmp_path / "bad.csv", edit(372.38 + 0.03 * np.arange(200)))
+    r = run_cli("ingest", bad, "--format", "thesis-csv", "-o", tmp_path / "bad.parquet", check=3)
+    assert message in r.stderr and not (tmp_path / "bad.parquet").exists()
+
+
+def _rewrite_table(src: Path, dst: Path, vn_scale: float, reseal: bool) -> None:
+    """The table with vn scaled, its Parquet metadata kept (or its content checksum recomputed)."""
+    import json
+
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    from payloadctl.store.flight import content_checksum
+
+    table = pq.read_table(src)
+    vn = pa.array(table.column("vn").to_numpy() * vn_scale)
+    table = table.set_column(table.schema.get_field_index("vn"), table.schema.field("vn"), vn)
+    meta = json.loads(table.schema.metadata[b"payloadctl"])
+    if reseal:
+        data = {n: table.column(n).to_numpy() for n in table.column_names}
+        body = {k: v for k, v in meta.items() if k not in ("schema", "schema_version", "units")}
+        meta["content_sha256"] = content_checksum(data, body)
+    pq.write_table(table.replace_schema_metadata({b"payloadctl": json.dumps(meta).encode()}), dst)
+
+
+def test_11_flight_tables_carry_a_content_checksum_and_physical_ranges(tmp_path):
+    """Case 11: an edited table (valid Parquet) fails its checksum; velocities of 1e307 m/s with a
+    recomputed checksum fail the physical-range check; smooth refuses both (exit 3)."""
+    src = FIXTURES / "single-l1.0-mp0.2.parquet"
+    _rewrite_table(src, tmp_path / "edited.parquet", 1.001, reseal=False)
+    r = run_cli("smooth", tmp_path / "edited.parquet", "-o", tmp_path / "s.parquet", check=3)
+    assert "content checksum mismatch" in r.stderr
+    _rewrite_table(src, tmp_path / "huge.parquet", 1e307, reseal=True)
+    r = run_cli("fit-dmdc", tmp_path / "huge.parquet", "-o", tmp_path / "m.json", "-q", "2", "-p", "2", check=3)
+    assert "column vn holds" in r.stderr and "physical range" in r.stderr
+    _rewrite_table(src, tmp_path / "same.parquet", 1.0, reseal=True)  # the rewrite itself is faithful
+    run_cli("smooth", tmp_path / "same.parquet", "-o", tmp_path / "s.parquet")
+    flipped = bytearray(src.read_bytes())
+    for k in range(100):
+        flipped[4000 + 37 * k] ^= 0xFF
+    (tmp_path / "flipped.parquet").write_bytes(bytes(flipped))
+    r = run_cli("smooth", tmp_path / "flipped.parquet", "-o", tmp_path / "s2.parquet", check=3)
+    assert not (tmp_path / "s2.parquet").exists()

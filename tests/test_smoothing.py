@@ -99,6 +99,7 @@ def _table(tmp_path, n=300, nan_at=None):
     cols = {"time": t}
     for c in ["vn", "ve", "vd", "vn_sp", "ve_sp", "vd_sp", "an_sp", "ae_sp", "ad_sp", "swing_n", "swing_e", "hover_thrust"]:
         cols[c] = np.sin(t) + rng.normal(0, 0.1, n)
+    cols["hover_thrust"] = 0.3 + 0.1 * cols["hover_thrust"]  # normalised thrust: within [0, 1]
     if nan_at is not None:
         cols["swing_n"][nan_at] = np.nan
     flight = Flight(pd.DataFrame(cols), new_meta(0.03, {"name": "test.ulg", "sha256": "0", "format": "ulog"}))

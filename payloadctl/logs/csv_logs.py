@@ -50,13 +50,33 @@ def _signals_from_table(table: pd.DataFrame, time: np.ndarray, mapping: dict, pa
     return signals
 
 
+def _check_grid(time: np.ndarray, path: Path) -> None:
+    """A processed.csv's time column must be finite, strictly increasing and uniform (to 1 us)."""
+    steps = np.diff(time)
+    if len(time) < 2 or not np.all(np.isfinite(time)):
+        raise DataError("time column has fewer than two rows or non-finite values", str(path))
+    if not np.all(steps > 0):
+        row = int(np.argmax(steps <= 0)) + 1
+        raise DataError(f"time column does not increase strictly (row {row + 1}: {time[row]!r} after {time[row - 1]!r})",
+                        str(path))
+    ts = float(np.median(steps))
+    worst = int(np.argmax(np.abs(steps - ts)))
+    if abs(steps[worst] - ts) > 1e-6:
+        raise DataError(f"time column is not a uniform grid: step {steps[worst]:.6g} s at row {worst + 2} against "
+                        f"the median {ts:.6g} s", str(path))
+
+
 def read_thesis_csv(path: Path) -> RawLog:
     """processed.csv: a uniform Ts grid already; the swing angles in degrees, mean removed."""
     table = _read_csv(path)
     missing = [c for c in ["time"] + [c for c, _ in THESIS_COLUMNS.values()] if c not in table.columns]
     if missing:
         raise DataError(f"not a thesis processed.csv: no column(s) {', '.join(missing)}", str(path))
-    time = table["time"].to_numpy(float)
+    try:
+        time = table["time"].to_numpy(float)
+    except ValueError:
+        raise DataError("time column is not numeric", str(path)) from None
+    _check_grid(time, path)
     raw = RawLog("thesis-csv", grid=time)
     raw.signals = _signals_from_table(table, time, THESIS_COLUMNS, path, "processed.csv")
     raw.sources = {g: s.source for g, s in raw.signals.items()}

@@ -1,13 +1,47 @@
-"""Flight tables on disk: Parquet with the table metadata as JSON under the key `payloadctl`."""
+"""Flight tables on disk: Parquet with the table metadata as JSON under the key `payloadctl`,
+with a content checksum (columns and metadata) and a sanity check of physical ranges on load."""
 
 from __future__ import annotations
+
+import hashlib
 
 import numpy as np
 
 from ..errors import DataError
 from ..table import SCHEMA, SCHEMA_VERSION, UNITS, Flight, check_uniform
-from .atomic import sha256_file
+from .atomic import dumps_json, sha256_file
 from .parquet import float_column, numeric_array, read_parquet, write_parquet
+
+#: largest magnitude each kind of column may reach in a flight table (the unit decides the kind)
+PHYSICAL_LIMITS = {"m/s": 100.0, "m/s^2": 100.0, "rad": np.pi, "V": 100.0}
+#: quaternion components and the normalised hover thrust lie in [-1, 1] and [0, 1] (with slack)
+UNIT_RANGE = {"qw": (-1.01, 1.01), "qx": (-1.01, 1.01), "qy": (-1.01, 1.01), "qz": (-1.01, 1.01),
+              "hover_thrust": (0.0, 1.5)}
+
+
+def content_checksum(columns: dict[str, np.ndarray], meta: dict) -> str:
+    """sha256 of every column (name, then its float64 bytes, in table order) and of the
+    canonical JSON of the metadata without its checksum."""
+    h = hashlib.sha256()
+    for name, values in columns.items():
+        h.update(name.encode() + b"\0" + np.ascontiguousarray(values, dtype="<f8").tobytes())
+    h.update(dumps_json({k: v for k, v in meta.items() if k != "content_sha256"}).encode())
+    return h.hexdigest()
+
+
+def check_physical(data: dict[str, np.ndarray]) -> None:
+    """DataError naming the first column with an infinite value or one outside its physical range
+    (NaN, a missing sample, is left to the stage that reads the column)."""
+    for name, values in data.items():
+        if np.any(np.isinf(values)):
+            raise DataError(f"column {name} holds infinite values")
+        low, high = UNIT_RANGE.get(name, (-PHYSICAL_LIMITS.get(UNITS.get(name, ""), np.inf),
+                                          PHYSICAL_LIMITS.get(UNITS.get(name, ""), np.inf)))
+        finite = values[~np.isnan(values)]
+        if len(finite) and (finite.min() < low or finite.max() > high):
+            worst = finite.min() if finite.min() < low else finite.max()
+            raise DataError(f"column {name} holds {worst:.6g} {UNITS.get(name, '')}, outside the physical range "
+                            f"[{low:g}, {high:g}]")
 
 
 def write_flight(path, flight: Flight) -> None:
@@ -15,19 +49,24 @@ def write_flight(path, flight: Flight) -> None:
     names = flight.names
     if "time" not in names:
         raise DataError("flight table has no time column", str(path))
-    columns = {name: numeric_array(flight.column(name, "write")) for name in names}
-    meta = {k: v for k, v in flight.meta.items() if k not in ("path", "sha256")}
+    values = {name: flight.column(name, "write") for name in names}
+    meta = {k: v for k, v in flight.meta.items() if k not in ("path", "sha256", "content_sha256")}
+    meta["content_sha256"] = content_checksum(values, meta)
+    columns = {name: numeric_array(v) for name, v in values.items()}
     write_parquet(path, columns, {c: UNITS.get(c, "") for c in names}, meta, SCHEMA, SCHEMA_VERSION)
 
 
 def read_flight(path) -> Flight:
-    """Read and validate a flight table."""
+    """Read and validate a flight table: schema, content checksum, uniform time, physical ranges."""
     table, meta = read_parquet(path, SCHEMA, SCHEMA_VERSION, "flight table")
     data = {name: float_column(table, name) for name in table.column_names}
+    if meta.get("content_sha256") != content_checksum(data, meta):
+        raise DataError("content checksum mismatch: the flight table is corrupt or was edited", str(path))
     if "time" not in data:
         raise DataError("flight table has no time column", str(path))
     try:
         check_uniform(data["time"], float(meta["ts"]))
+        check_physical(data)
     except DataError as exc:
         raise DataError(exc.message, str(path)) from None
     meta["path"] = str(path)
