@@ -41,7 +41,7 @@ def run(name, plant, folder: Path, export_args, steps: int, seed: int) -> dict:
     schedule, duration = step_test_schedule(steps, seed)
     (folder / "steps.csv").write_text("time_s,vn_sp\n" + "".join(f"{t},{v}\n" for t, v in zip(schedule.time_s, schedule.vn_sp)))
     cli("simulate", "-o", "train.ulg", "--duration", 300, "--seed", 1, *plant, cwd=folder)
-    cli("ingest", "train.ulg", "-p", ROOT / "examples" / "honeybee.toml", "-o", "train.parquet", cwd=folder)
+    cli("ingest", "train.ulg", "--profile", ROOT / "examples" / "honeybee.toml", "-o", "train.parquet", cwd=folder)
     cli("smooth", "train.parquet", "-o", "smooth.parquet", cwd=folder)
     found = cli("search", "smooth.parquet", "-o", "search.parquet", "--method", "dmdc", "--delays", "4:24:2",
                 "--rank", "2:24", "--train-seconds", "120,240", "--model", "model.json", "--json", cwd=folder)

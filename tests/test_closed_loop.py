@@ -35,7 +35,7 @@ def fly_pipeline(work, length: float) -> dict:
 
     plant = ("--length", str(length))
     cli("simulate", "-o", "train.ulg", "--duration", "300", "--seed", "1", *plant)
-    cli("ingest", "train.ulg", "-p", EXAMPLES / "honeybee.toml", "-o", "train.parquet")
+    cli("ingest", "train.ulg", "--profile", EXAMPLES / "honeybee.toml", "-o", "train.parquet")
     cli("smooth", "train.parquet", "-o", "smooth.parquet")
     cli("search", "smooth.parquet", "-o", "search.parquet", "--method", "dmdc", "--delays", "4:24:4",
         "--rank", "2:24", "--train-seconds", "240", "--model", "model.json")

@@ -111,7 +111,7 @@ SAME_PATH_CASES = {
     "ingest -o log": ["ingest", "raw.ulg", "-o", "raw.ulg"],
     "ingest -o symlink to log": ["ingest", "raw.ulg", "-o", "link.ulg"],
     "ingest -o hard link to log": ["ingest", "raw.ulg", "-o", "hard.ulg"],
-    "ingest -o profile": ["ingest", "raw.ulg", "-p", "prof.toml", "-o", "prof.toml"],
+    "ingest -o profile": ["ingest", "raw.ulg", "--profile", "prof.toml", "-o", "prof.toml"],
     "smooth -o table": ["smooth", "t.parquet", "-o", "t.parquet"],
     "fit -o table": ["fit-dmdc", "t.parquet", "-o", "./t.parquet", "-q", "2", "-p", "2"],
     "search --model X -o X": ["search", "t.parquet", "-o", "s.parquet", "--model", "s.parquet", "--method", "dmdc"],
@@ -463,7 +463,7 @@ def test_8_inspect_escapes_control_characters_from_the_log(tmp_path):
 def test_10_unbounded_options_are_refused_up_front(work, tmp_path, monkeypatch, capsys):
     """Case 10: ingest --ts 1e-7, predict --rollouts 1000000 and a model too large for a
     controller are refused before any work."""
-    r = run_cli("ingest", work / "raw.ulg", "-p", work / "prof.toml", "-o", tmp_path / "f.parquet", "--ts", "1e-7", check=2)
+    r = run_cli("ingest", work / "raw.ulg", "--profile", work / "prof.toml", "-o", tmp_path / "f.parquet", "--ts", "1e-7", check=2)
     assert "below 0.001 s" in r.stderr
     r = run_cli("predict", work / "m.json", work / "t.parquet", "--rollouts", "1000000", check=2)
     assert "--rollouts" in r.stderr
@@ -547,3 +547,70 @@ def test_11_flight_tables_carry_a_content_checksum_and_physical_ranges(tmp_path)
     (tmp_path / "flipped.parquet").write_bytes(bytes(flipped))
     r = run_cli("smooth", tmp_path / "flipped.parquet", "-o", tmp_path / "s2.parquet", check=3)
     assert not (tmp_path / "s2.parquet").exists()
+
+
+def test_15_run_controller_opens_a_serial_link(tmp_path):
+    """Case 15: a serial device (here a pseudo-terminal) is a valid --connect (pyserial installed):
+    the runner opens it and waits for PX4, then stops on the connect timeout (exit 3), not on an import error."""
+    import pty
+
+    controller, device = _controller_file(tmp_path), None
+    master, slave = pty.openpty()
+    try:
+        device = os.ttyname(slave)
+        r = run_cli("run-controller", controller, "--connect", device, "--connect-timeout", "1", check=3)
+        assert "no heartbeat and measurements" in r.stderr
+    finally:
+        os.close(master)
+        os.close(slave)
+
+
+def test_15_debug_works_after_the_command(tmp_path):
+    r = run_cli("simulate", "-o", "/proc/x.parquet", "--duration", "1", "--debug", check=False, cwd=tmp_path)
+    assert r.code != 0 and "Traceback" in r.stderr and "No such option" not in r.stderr
+
+
+def test_15_truncated_tlog_is_warned_about(tmp_path):
+    data = (FIXTURES / "single-l1.0-mp0.2.tlog").read_bytes()
+    (tmp_path / "cut.tlog").write_bytes(data[:-7])
+    r = run_cli("ingest", tmp_path / "cut.tlog", "-o", tmp_path / "cut.parquet")
+    assert "not a whole MAVLink message" in r.stderr
+    assert "not a whole" not in run_cli("ingest", "--inspect", FIXTURES / "single-l1.0-mp0.2.tlog").stderr
+
+
+def test_15_a_fifo_input_is_refused_instead_of_blocking(tmp_path):
+    os.mkfifo(tmp_path / "pipe")
+    for args in (["smooth", "pipe", "-o", "s.parquet"], ["run-controller", "pipe"],
+                 ["estimate-length", FIXTURES / "single-l1.0-mp0.2.parquet", "--profile", "pipe"]):
+        proc = start_cli(*args, cwd=tmp_path)
+        out, err = proc.communicate(timeout=30)
+        assert proc.returncode == 2 and "not a regular file" in err
+
+
+def test_15_output_onto_a_symlink_writes_through_it(work, tmp_path):
+    (tmp_path / "real.parquet").write_bytes(b"old")
+    os.symlink("real.parquet", tmp_path / "link.parquet")
+    run_cli("smooth", work / "t.parquet", "-o", tmp_path / "link.parquet")
+    assert (tmp_path / "link.parquet").is_symlink() and os.readlink(tmp_path / "link.parquet") == "real.parquet"
+    assert (tmp_path / "real.parquet").read_bytes()[:4] == b"PAR1"
+
+
+def test_15_a_search_input_named_pooled_keeps_its_own_rows(work, tmp_path):
+    import shutil
+
+    import pyarrow.parquet as pq
+
+    shutil.copy(work / "t.parquet", tmp_path / "pooled.parquet")
+    shutil.copy(FIXTURES / "double-l1.0-0.6.parquet", tmp_path / "other.parquet")
+    run_cli("search", tmp_path / "pooled.parquet", tmp_path / "other.parquet", "-o", tmp_path / "s.parquet",
+            "--method", "dmdc", "--delays", "2:3", "--rank", "2:3", "--test-seconds", "20", "--horizon-seconds", "5",
+            "--train-seconds", "5")
+    flights = pq.read_table(tmp_path / "s.parquet").column("flight").to_pylist()
+    assert set(flights) == {str(tmp_path / "pooled.parquet"), str(tmp_path / "other.parquet"), "pooled"}
+    assert flights.count("pooled") == flights.count(str(tmp_path / "other.parquet"))
+
+
+def test_15_short_option_p_means_rank_only():
+    """-p is fit's rank (the thesis's p); the profile is --profile everywhere."""
+    assert "No such option: -p" in run_cli("ingest", "x.ulg", "-p", "prof.toml", "-o", "x.parquet", check=2).stderr
+    assert "-p" in run_cli("fit-dmdc", "--help").stdout

@@ -91,6 +91,7 @@ def main(argv: list[str] | None = None) -> None:
     codes, with SIGINT, SIGTERM and SIGHUP turned into a clean stop (handlers restored after)."""
     argv = sys.argv[1:] if argv is None else argv
     debug = "--debug" in argv or bool(os.environ.get("PAYLOADCTL_DEBUG"))
+    argv = [a for a in argv if a != "--debug"]  # accepted anywhere, before or after the command
     previous = {}
     if threading.current_thread() is threading.main_thread():
         for sig in INTERRUPTS:

@@ -72,12 +72,21 @@ def parse_list(text: str | None) -> list[str] | None:
 
 
 def input_path(path: Path) -> Path:
-    """Check an input file exists (DataError naming it otherwise)."""
+    """Check an input file exists (DataError naming it otherwise) and is a file or folder."""
     from ..errors import DataError
 
     if not path.exists():
         raise DataError("file not found", str(path))
+    _readable_kind(path)
     return path
+
+
+def _readable_kind(path: Path) -> None:
+    """Refuse (exit 2) a FIFO, device or socket as an input: reading it could block forever."""
+    from ..errors import UsageError
+
+    if path.exists() and not (path.is_file() or path.is_dir()):
+        raise UsageError("not a regular file (a FIFO, device or socket): refusing to read it", str(path))
 
 
 def same_file(a: Path, b: Path) -> bool:
@@ -96,6 +105,8 @@ def check_paths(inputs=(), outputs: dict | None = None, folders: dict | None = N
     from ..errors import UsageError
 
     ins = [Path(p) for p in inputs if p is not None]
+    for source in ins:
+        _readable_kind(source)
     outs = [(opt, Path(p), False) for opt, p in (outputs or {}).items() if p is not None]
     outs += [(opt, Path(p), True) for opt, p in (folders or {}).items() if p is not None]
     for i, (option, path, is_folder) in enumerate(outs):

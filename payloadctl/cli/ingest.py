@@ -16,7 +16,7 @@ FORMAT_HELP = "Log format: ulog, tlog, dataflash, mcap, ulog-csv (ulog2csv folde
 @app.command("ingest")
 def ingest(
     log: Path = typer.Argument(..., help="Flight log: PX4 .ulg, MAVLink .tlog, DataFlash .bin, ROS 2 .mcap, a ulog2csv folder or CSV, or a thesis processed.csv."),
-    profile: Path = typer.Option(None, "--profile", "-p", help="Vehicle profile TOML (swing sensor calibration, ts, format sections). Not needed for thesis-csv or hover-thrust-only CSVs.", dir_okay=False),
+    profile: Path = typer.Option(None, "--profile", help="Vehicle profile TOML (swing sensor calibration, ts, format sections). Not needed for thesis-csv or hover-thrust-only CSVs.", dir_okay=False),
     output: Path = output_option("Flight table to write (.parquet).", required=False),
     fmt: str = typer.Option(None, "--format", "-f", help=FORMAT_HELP),
     ts: float = typer.Option(None, "--ts", help="Sample step of the table [s]; default the profile's ts (0.03 s)."),

@@ -104,7 +104,7 @@ def search_command(
     for path in tables:
         flights.append(read_flight(input_path(path)))
     names = [p.stem for p in tables]
-    if len(set(names)) != len(names):
+    if len(set(names)) != len(names) or (len(names) > 1 and "pooled" in names):  # "pooled": the mean row
         names = [str(p) for p in tables]
 
     compile_seconds = warm_up(method)

@@ -95,12 +95,27 @@ def _open_tlog(path: Path):
             raise DataError(f"MAVLink tlog does not parse ({exc.__class__.__name__}: {exc})", str(path)) from None
 
 
+def _unparsed_tail(log) -> int:
+    """Bytes after the end of the last whole message pymavlink indexed (0 for a complete tlog)."""
+    offsets = [max(v) for v in log.offsets.values() if len(v)]
+    if not offsets:
+        return log.data_len
+    last = max(offsets)
+    marker, payload = log.data_map[last + 8], log.data_map[last + 9]
+    size = 8 + payload + (8 if marker == 0xFE else 12 + (13 if log.data_map[last + 10] & 1 else 0))
+    return log.data_len - (last + size)
+
+
 def _read_tlog(path: Path, profile: Profile | None, groups, segment: bool) -> RawLog:
     mapping = _section(profile, "mavlink", MAVLINK_DEFAULTS)
     if mapping["swing"] not in ("named_value_float", "debug_vect"):
         raise DataError(f"profile key mavlink.swing must be 'named_value_float' or 'debug_vect', got {mapping['swing']!r}")
     log = _open_tlog(path)
     raw = RawLog("tlog")
+    trailing = _unparsed_tail(log)
+    if trailing:
+        raw.warnings.append(f"the tlog ends with {trailing} byte(s) that are not a whole MAVLink message: "
+                            "truncated (a copy cut short, or the logger stopped mid-write)?")
     counts = {log.id_to_name[k]: n for k, n in log.counts.items()}
     types = {"LOCAL_POSITION_NED", "POSITION_TARGET_LOCAL_NED", "ATTITUDE_QUATERNION", "NAMED_VALUE_FLOAT", "DEBUG_VECT", "HEARTBEAT", "EXTENDED_SYS_STATE"}
     rows: dict[str, list] = {k: [] for k in ("vel", "vsp", "asp", "att", "hb", "land", "dbg", "mode")}
