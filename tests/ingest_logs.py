@@ -55,7 +55,9 @@ def signals(t0: float = 100.0, duration: float = 30.0, rate: float = 50.0) -> di
     return s
 
 
-def write_tlog(path, s: dict, wall0: float = 1.7e9, debug_vect: bool = False, drop: tuple | None = None, type_mask: int = 0b110000000111) -> None:
+def write_tlog(path, s: dict, wall0: float = 1.7e9, debug_vect: bool = False, drop: tuple | None = None, type_mask: int = 0b110000000111,
+               hover_drop: tuple | None = None) -> None:
+    """`drop` (start, end) [s]: no message at all then; `hover_drop`: no hover_thr then."""
     from pymavlink.dialects.v20 import common as mav
 
     link = mav.MAVLink(None, srcSystem=1, srcComponent=1)
@@ -81,7 +83,8 @@ def write_tlog(path, s: dict, wall0: float = 1.7e9, debug_vect: bool = False, dr
         else:
             put(t, mav.MAVLink_named_value_float_message(ms, b"swing_n", s["swing_n"][k]))
             put(t, mav.MAVLink_named_value_float_message(ms, b"swing_e", s["swing_e"][k]))
-        put(t, mav.MAVLink_named_value_float_message(ms, b"hover_thr", s["hover_thrust"][k]))
+        if not (hover_drop and hover_drop[0] <= t < hover_drop[1]):
+            put(t, mav.MAVLink_named_value_float_message(ms, b"hover_thr", s["hover_thrust"][k]))
         put(t, mav.MAVLink_position_target_local_ned_message(ms, 1, 0xFFF, 0, 0, 0, 9, 9, 9, 9, 9, 9, 0, 0))  # all ignored: skipped
     with open(path, "wb") as fh:
         fh.write(out)

@@ -614,3 +614,34 @@ def test_15_short_option_p_means_rank_only():
     """-p is fit's rank (the thesis's p); the profile is --profile everywhere."""
     assert "No such option: -p" in run_cli("ingest", "x.ulg", "-p", "prof.toml", "-o", "x.parquet", check=2).stderr
     assert "-p" in run_cli("fit-dmdc", "--help").stdout
+
+
+def test_16_a_dropout_in_an_optional_column_is_kept_in_the_metadata_not_refused(tmp_path):
+    """Case 16: a 1.7 s hover-thrust dropout leaves hover_thrust empty (NaN) there, listed in
+    meta["dropouts"] with a warning, and a swing-only stage runs; the same gap in a column asked
+    for with --columns is still refused; a window starting 0.3 s before the data is clipped."""
+    import numpy as np
+
+    from ingest_logs import signals, write_tlog
+    from payloadctl.store.flight import read_flight
+
+    sig = signals(rate=25.0)
+    write_tlog(tmp_path / "hover.tlog", sig, hover_drop=(110.0, 111.7))
+    r = run_cli("ingest", tmp_path / "hover.tlog", "-o", tmp_path / "f.parquet", "--json")
+    assert "hover_thrust left empty (NaN)" in r.stderr
+    flight = read_flight(tmp_path / "f.parquet")
+    (drop,) = flight.meta["dropouts"]
+    assert drop["columns"] == ["hover_thrust"] and drop["start_s"] < 110.0 < 111.7 < drop["end_s"]
+    t, hover = flight.data["time"].to_numpy(), flight.data["hover_thrust"].to_numpy()
+    assert np.all(np.isnan(hover[(t > 110.0) & (t < 111.65)])) and np.isfinite(hover[t < 109.9]).all()
+    assert np.isfinite(flight.data["swing_n"]).all() and flight.meta["gaps"] == []
+    run_cli("smooth", tmp_path / "f.parquet", "-o", tmp_path / "s.parquet")
+    length = run_cli("estimate-length", tmp_path / "s.parquet", "--profile", ROOT / "examples" / "honeybee.toml",
+                     "--json").json()
+    assert length["effective_length_m"] > 0
+    r = run_cli("ingest", tmp_path / "hover.tlog", "-o", tmp_path / "g.parquet", "--columns", "vn,hover_thrust", check=3)
+    assert "longer than --max-gap" in r.stderr
+    first = float(sig["time"][0])
+    r = run_cli("ingest", tmp_path / "hover.tlog", "-o", tmp_path / "w.parquet", "--start", first - 0.3, "--end", first + 5)
+    assert f"window start {first - 0.3:.3f} s clipped to {first:.3f} s" in r.stderr
+    assert read_flight(tmp_path / "w.parquet").data["time"].iloc[0] == pytest.approx(first)

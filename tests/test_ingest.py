@@ -117,8 +117,9 @@ def test_ulog_cut_short_or_corrupt_is_read_as_far_as_it_goes(tmp_path, logs):
     flight = read_log(cut, columns=["vn"], end=110.0)
     assert "cut short" in flight.meta["warnings"][0] and "not a complete message" in flight.meta["warnings"][0]
     np.testing.assert_allclose(flight.data["vn"], _truth(flight, "vn"), atol=2e-6)
-    with pytest.raises(DataError, match="outside the log's data .* truncated"):
-        read_log(cut, columns=["vn"], end=125.0)
+    clipped = read_log(cut, columns=["vn"], end=125.0)  # a window past the data is clipped, with a warning
+    assert any("clipped" in w and "truncated" in w for w in clipped.meta["warnings"])
+    assert clipped.data["time"].iloc[-1] < 125.0
     corrupt = bytearray(data)
     corrupt[len(data) // 2 : len(data) // 2 + 64] = bytes(64)  # zeroed message headers mid-file
     bad = tmp_path / "bad.ulg"
@@ -167,8 +168,9 @@ def test_mcap_without_footer_reads_its_complete_chunks(tmp_path, logs):
     flight = read_log(cut, end=105.0)
     assert "no footer" in flight.meta["warnings"][0]
     np.testing.assert_allclose(flight.data["vn"], _truth(flight, "vn"), atol=1e-12)
-    with pytest.raises(DataError, match="outside the log's data .* truncated"):
-        read_log(cut, start=100.0, end=129.0)
+    clipped = read_log(cut, start=100.0, end=129.0)  # a window past the data is clipped, with a warning
+    assert any("clipped" in w and "truncated" in w for w in clipped.meta["warnings"])
+    assert clipped.data["time"].iloc[-1] < 129.0
 
 
 def test_generic_csv_mapped_by_the_profile(tmp_path):

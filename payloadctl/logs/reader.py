@@ -76,7 +76,10 @@ def _holdings(fmt: str, path: Path, profile: Profile | None) -> str:
     return ", ".join(f"{k} ({v:g} Hz)" for k, v in raw.available.items()) or "nothing"
 
 
-def _window(raw: RawLog, used: list[str], start, end, segment: str | None, max_gap: float, path: Path) -> tuple[float, float, str | None]:
+def _window(raw: RawLog, used: list[str], start, end, segment: str | None, max_gap: float, path: Path,
+            warnings: list[str]) -> tuple[float, float, str | None]:
+    """The window [start, end] [s], clipped to where every used stream has data (with a warning);
+    a window that does not overlap the data at all is refused."""
     lo = max(raw.signals[g].time[0] for g in used)
     hi = min(raw.signals[g].time[-1] for g in used)
     chosen = None
@@ -89,12 +92,17 @@ def _window(raw: RawLog, used: list[str], start, end, segment: str | None, max_g
     end = hi if end is None else float(end)
     if end <= start:
         raise DataError(f"empty window: start {start:.3f} s is not before end {end:.3f} s", str(path))
-    if start < lo - max_gap or end > hi + max_gap:
-        limit = raw.sources.get(min(used, key=lambda g: raw.signals[g].time[-1]) if end > hi + max_gap else max(used, key=lambda g: raw.signals[g].time[0]), "")
-        lost = f" (the log is truncated: readable up to {raw.readable_until:.3f} s)" if raw.readable_until is not None else ""
-        raise DataError(
-            f"window {start:.3f}..{end:.3f} s is outside the log's data {lo:.3f}..{hi:.3f} s (limited by {limit}){lost}", str(path)
-        )
+    lost = f" (the log is truncated: readable up to {raw.readable_until:.3f} s)" if raw.readable_until is not None else ""
+    if start >= hi or end <= lo:
+        raise DataError(f"window {start:.3f}..{end:.3f} s is outside the log's data {lo:.3f}..{hi:.3f} s{lost}", str(path))
+    if start < lo - max_gap:
+        limit = raw.sources.get(max(used, key=lambda g: raw.signals[g].time[0]), "")
+        warnings.append(f"window start {start:.3f} s clipped to {lo:.3f} s, where the data begin (limited by {limit})")
+        start = lo
+    if end > hi + max_gap:
+        limit = raw.sources.get(min(used, key=lambda g: raw.signals[g].time[-1]), "")
+        warnings.append(f"window end {end:.3f} s clipped to {hi:.3f} s, where the data end (limited by {limit}){lost}")
+        end = hi
     return start, end, chosen
 
 
@@ -115,7 +123,10 @@ def read_log(
     `columns` limits the table to those canonical columns (each then required); otherwise every
     column the log and profile give, failing only if one of table.REQUIRED is missing.
     `segment="auto"` picks the longest armed, in-air, velocity/offboard-controlled span.
-    Dropouts up to `max_gap` [s] are interpolated and listed in meta["gaps"]; longer ones fail.
+    Dropouts up to `max_gap` [s] are interpolated and listed in meta["gaps"]; a longer one fails
+    in a required column (table.REQUIRED, or any of `columns`), and otherwise leaves its columns
+    NaN over the dropout, listed in meta["dropouts"] with a warning. A window reaching past the
+    data is clipped to it with a warning.
     """
     path = Path(path)
     fmt = fmt or detect_format(path)
@@ -152,7 +163,7 @@ def read_log(
             raise DataError(f"the profile composes the swing angles with the attitude, but the log has no vehicle_attitude; it holds: {_holdings(fmt, path, profile)}", str(path))
         used = sorted(set(used) | {"attitude"})
 
-    start, end, chosen = _window(raw, used, start, end, segment, max_gap, path)
+    start, end, chosen = _window(raw, used, start, end, segment, max_gap, path, raw.warnings)
     grid_ts = ts or (profile.ts if profile else None)
     if raw.grid is not None and (grid_ts is None or abs(grid_ts - np.median(np.diff(raw.grid))) < 1e-9):
         grid = raw.grid[(raw.grid >= start - 1e-9) & (raw.grid <= end + 1e-9)]
@@ -166,17 +177,26 @@ def read_log(
         except DataError as exc:
             raise DataError(exc.message, str(path)) from None
 
-    gaps = []
+    gaps, dropouts = [], []
+    values = {g: resample.linear(raw.signals[g].time, raw.signals[g].values, grid) for g in used}
     for g in used:
         sig = raw.signals[g]
         for a, b, lost in resample.find_gaps(sig.time, grid[0], grid[-1], grid_ts):
-            if lost > max_gap:
+            if lost <= max_gap:
+                gaps.append((a, b))
+                continue
+            composed = "joystick" in used and g == "attitude" and profile is not None and profile.compose_with_attitude
+            kept = [c for c in (GROUPS["swing"] if g == "joystick" else GROUPS[g] + (GROUPS["swing"] if composed else ()))
+                    if c in wanted]
+            if columns is not None or any(c in REQUIRED for c in kept):  # a column the table must have whole
                 raise DataError(
                     f"gap of {lost:.3f} s without data in {sig.source} between {a:.3f} and {b:.3f} s is longer than --max-gap {max_gap} s", str(path)
                 )
-            gaps.append((a, b))
+            values[g][(grid > a) & (grid < b)] = np.nan  # not interpolated: left empty for the stages to skip
+            dropouts.append({"columns": kept, "source": sig.source, "start_s": round(a, 6), "end_s": round(b, 6)})
+            raw.warnings.append(f"gap of {lost:.3f} s without data in {sig.source} between {a:.3f} and {b:.3f} s "
+                                f"(longer than --max-gap {max_gap} s): {', '.join(kept)} left empty (NaN) there")
 
-    values = {g: resample.linear(raw.signals[g].time, raw.signals[g].values, grid) for g in used}
     data = {"time": grid}
     for g in used:
         if g != "joystick":
@@ -190,13 +210,16 @@ def read_log(
         data["swing_n"] = data["swing_n"] - data["swing_n"].mean()
         data["swing_e"] = data["swing_e"] - data["swing_e"].mean()
     table = pd.DataFrame({c: np.asarray(data[c], dtype=np.float64) for c in ("time", *wanted)})
-    bad = [c for c in table.columns if not np.isfinite(table[c].to_numpy()).all()]
+    empty = {c for d in dropouts for c in d["columns"]}
+    bad = [c for c in table.columns if not np.isfinite(table[c].to_numpy()).all()
+           and (c not in empty or np.isinf(table[c].to_numpy()).any())]
     if bad:
         raise DataError(f"column(s) {', '.join(bad)} have non-finite samples in the window {grid[0]:.3f}..{grid[-1]:.3f} s", str(path))
 
     source = {"name": path.name, "sha256": _sha256(path), "format": fmt}
     meta = new_meta(grid_ts, source, profile.summary() if profile else {})
     meta["gaps"] = resample.merge_gaps(gaps)
+    meta["dropouts"] = dropouts
     meta["warnings"] = list(raw.warnings)
     meta["mapping"] = {g: raw.sources[g] for g in sorted({group_of(c) for c in wanted}) if g in raw.sources}
     if raw.ground_truth is not None:
