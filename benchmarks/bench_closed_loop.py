@@ -94,7 +94,7 @@ def train(name: str, cache: Path, knob_option: str | None, knob_values: list[str
     folder.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
     cli("simulate", "-o", "train.ulg", "--duration", TRAIN_SECONDS, "--seed", TRAIN_SEED, *plant, cwd=folder)
-    cli("ingest", "train.ulg", "-p", PROFILE, "-o", "train.parquet", cwd=folder)
+    cli("ingest", "train.ulg", "--profile", PROFILE, "-o", "train.parquet", cwd=folder)
     cli("smooth", "train.parquet", "-o", "smooth.parquet", cwd=folder)
     found = cli("search", "smooth.parquet", "-o", "search.parquet", "--method", "dmdc", *axes, "--model", "model.json",
                 "--json", cwd=folder)
@@ -108,7 +108,7 @@ def train(name: str, cache: Path, knob_option: str | None, knob_values: list[str
         out["knob"][value] = f"mpc_knob_{value}.json"
     if not axes:  # the white-box MPC: no-load reference, mass and length estimates
         cli("simulate", "-o", "noload.ulg", "--duration", 60, "--seed", 2, "--payload", "none", cwd=folder)
-        cli("ingest", "noload.ulg", "-p", PROFILE, "-o", "noload.parquet", cwd=folder)
+        cli("ingest", "noload.ulg", "--profile", PROFILE, "-o", "noload.parquet", cwd=folder)
         cli("estimate-mass", "train.parquet", "--profile", PROFILE, "--reference", "noload.parquet", "-o", "mass.json", cwd=folder)
         cli("estimate-length", "smooth.parquet", "--profile", PROFILE, "--mass-estimate", "mass.json", "-o", "length.json",
             cwd=folder)

@@ -89,17 +89,29 @@ INTERRUPTS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
 
 
 def main(argv: list[str] | None = None) -> None:
-    """Console-script entry point: run the app in one output transaction and map errors to exit codes."""
-    from ..errors import Interrupted, PayloadctlError
-    from ..store.atomic import transaction
-    from .common import err_console
-
+    """Console-script entry point: run the app in one output transaction and map errors to exit
+    codes, with SIGINT, SIGTERM and SIGHUP turned into a clean stop (handlers restored after)."""
     argv = sys.argv[1:] if argv is None else argv
     debug = "--debug" in argv or bool(os.environ.get("PAYLOADCTL_DEBUG"))
+    argv = [a for a in argv if a != "--debug"]  # accepted anywhere, before or after the command
+    previous = {}
     if threading.current_thread() is threading.main_thread():
         for sig in INTERRUPTS:
-            if signal.getsignal(sig) is not signal.SIG_IGN:  # nohup and background jobs keep ignoring
+            previous[sig] = signal.getsignal(sig)
+            if previous[sig] is not signal.SIG_IGN:  # nohup and background jobs keep ignoring
                 signal.signal(sig, _interrupt)
+    try:
+        _run(argv, debug)
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+
+
+def _run(argv: list[str], debug: bool) -> None:
+    from ..errors import Interrupted, PayloadctlError
+    from ..store.atomic import transaction
+    from .common import err_console, printable
+
     _register(argv)
     try:
         with transaction():
@@ -117,8 +129,15 @@ def main(argv: list[str] | None = None) -> None:
     except PayloadctlError as exc:
         if debug:
             raise
-        err_console.print(f"payloadctl: error: {exc}", markup=False, highlight=False, soft_wrap=True)
+        err_console.print(f"payloadctl: error: {printable(exc)}", markup=False, highlight=False, soft_wrap=True)
         sys.exit(exc.exit_code)
+    except OSError as exc:  # the system refused a read or write: disk full, read-only, permissions
+        if debug:
+            raise
+        where = f"{exc.filename}: " if exc.filename else ""
+        err_console.print(f"payloadctl: error: {where}{exc.strerror or exc}", markup=False, highlight=False,
+                          soft_wrap=True)
+        sys.exit(3)
     except KeyboardInterrupt:
         err_console.print("payloadctl: interrupted (no output written)", markup=False, highlight=False)
         sys.exit(130)
@@ -130,7 +149,7 @@ def main(argv: list[str] | None = None) -> None:
         if debug:
             raise
         err_console.print(
-            f"payloadctl: internal error: {exc.__class__.__name__}: {exc} (rerun with --debug for a traceback)",
+            f"payloadctl: internal error: {exc.__class__.__name__}: {printable(exc)} (rerun with --debug for a traceback)",
             markup=False,
             highlight=False,
             soft_wrap=True,

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 from pathlib import Path
 
 import typer
@@ -20,21 +21,31 @@ def output_option(help_text: str, required: bool = True):
     return typer.Option(... if required else None, "-o", "--output", help=help_text, dir_okay=False, writable=True)
 
 
+_CONTROL = re.compile(r"[\x00-\x1f\x7f-\x9f]")
+_CONTROL_BUT_NEWLINE = re.compile(r"[\x00-\x09\x0b-\x1f\x7f-\x9f]")
+
+
+def printable(text, newlines: bool = False) -> str:
+    """`text` with control characters (terminal escapes, CR, LF unless `newlines`) shown as
+    Python escapes (\x1b, \r, \n), so that strings from a log cannot drive the terminal."""
+    return (_CONTROL_BUT_NEWLINE if newlines else _CONTROL).sub(lambda m: repr(m.group())[1:-1], str(text))
+
+
 def emit(summary: dict, as_json: bool, human: str | None = None) -> None:
     """Print `summary` as JSON on stdout, or the human text on stderr."""
     if as_json:
         typer.echo(json.dumps(summary, sort_keys=True, allow_nan=False, default=float))
     elif human:
-        err_console.print(human, highlight=False, markup=False)
+        err_console.print(printable(human, newlines=True), highlight=False, markup=False)
 
 
 def info(text: str, as_json: bool = False) -> None:
     """A human message on stderr (kept even with --json: stdout stays machine-readable)."""
-    err_console.print(text, highlight=False, markup=False)
+    err_console.print(printable(text, newlines=True), highlight=False, markup=False)
 
 
 def warn(text: str) -> None:
-    err_console.print(f"[yellow]warning:[/yellow] {escape(text)}", highlight=False)
+    err_console.print(f"[yellow]warning:[/yellow] {escape(printable(text))}", highlight=False)
 
 
 def progress(disable: bool = False) -> Progress:
@@ -61,12 +72,21 @@ def parse_list(text: str | None) -> list[str] | None:
 
 
 def input_path(path: Path) -> Path:
-    """Check an input file exists (DataError naming it otherwise)."""
+    """Check an input file exists (DataError naming it otherwise) and is a file or folder."""
     from ..errors import DataError
 
     if not path.exists():
         raise DataError("file not found", str(path))
+    _readable_kind(path)
     return path
+
+
+def _readable_kind(path: Path) -> None:
+    """Refuse (exit 2) a FIFO, device or socket as an input: reading it could block forever."""
+    from ..errors import UsageError
+
+    if path.exists() and not (path.is_file() or path.is_dir()):
+        raise UsageError("not a regular file (a FIFO, device or socket): refusing to read it", str(path))
 
 
 def same_file(a: Path, b: Path) -> bool:
@@ -85,6 +105,8 @@ def check_paths(inputs=(), outputs: dict | None = None, folders: dict | None = N
     from ..errors import UsageError
 
     ins = [Path(p) for p in inputs if p is not None]
+    for source in ins:
+        _readable_kind(source)
     outs = [(opt, Path(p), False) for opt, p in (outputs or {}).items() if p is not None]
     outs += [(opt, Path(p), True) for opt, p in (folders or {}).items() if p is not None]
     for i, (option, path, is_folder) in enumerate(outs):
@@ -103,3 +125,12 @@ def check_paths(inputs=(), outputs: dict | None = None, folders: dict | None = N
         folder = Path(os.path.realpath(path)).parent
         if not folder.is_dir():
             raise UsageError(f"{option}: output folder {path.parent} does not exist", str(path))
+
+
+def positive(values: dict) -> None:
+    """Refuse (exit 2) any of {option: value} that is given and not positive."""
+    from ..errors import UsageError
+
+    for option, value in values.items():
+        if value is not None and not value > 0:
+            raise UsageError(f"{option} must be positive, got {value:g}")

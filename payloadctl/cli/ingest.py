@@ -8,7 +8,7 @@ import typer
 
 from ..errors import UsageError
 from .app import app
-from .common import JSON_OPTION, check_paths, emit, info, output_option, parse_list, warn
+from .common import JSON_OPTION, check_paths, emit, info, output_option, parse_list, printable as p, warn
 
 FORMAT_HELP = "Log format: ulog, tlog, dataflash, mcap, ulog-csv (ulog2csv folder or file), csv (mapped by the profile's [csv]), thesis-csv. Default: detected from content."
 
@@ -16,7 +16,7 @@ FORMAT_HELP = "Log format: ulog, tlog, dataflash, mcap, ulog-csv (ulog2csv folde
 @app.command("ingest")
 def ingest(
     log: Path = typer.Argument(..., help="Flight log: PX4 .ulg, MAVLink .tlog, DataFlash .bin, ROS 2 .mcap, a ulog2csv folder or CSV, or a thesis processed.csv."),
-    profile: Path = typer.Option(None, "--profile", "-p", help="Vehicle profile TOML (swing sensor calibration, ts, format sections). Not needed for thesis-csv or hover-thrust-only CSVs.", dir_okay=False),
+    profile: Path = typer.Option(None, "--profile", help="Vehicle profile TOML (swing sensor calibration, ts, format sections). Not needed for thesis-csv or hover-thrust-only CSVs.", dir_okay=False),
     output: Path = output_option("Flight table to write (.parquet).", required=False),
     fmt: str = typer.Option(None, "--format", "-f", help=FORMAT_HELP),
     ts: float = typer.Option(None, "--ts", help="Sample step of the table [s]; default the profile's ts (0.03 s)."),
@@ -74,23 +74,24 @@ def ingest(
 
 
 def _inspect_text(r: dict) -> str:
-    lines = [f"{r['path']}: {r['format']}"]
+    """The human report; every string from the log is shown with its control characters escaped."""
+    lines = [f"{p(r['path'])}: {r['format']}"]
     for k, v in r["info"].items():
         if v not in (None, {}, ""):
-            lines.append(f"  {k}: {v}")
+            lines.append(f"  {p(k)}: {p(v)}")
     if r["duration_s"] is not None:
         lines.append(f"  data: {r['start_s']:.3f}..{r['end_s']:.3f} s ({r['duration_s']:.1f} s)")
     if r["segment_auto"]:
         lines.append(f"  segment auto: {r['segment_auto'][0]:.3f}..{r['segment_auto'][1]:.3f} s")
     lines.append("  topics (rate Hz):")
-    lines += [f"    {name:<40} {rate:g}" for name, rate in r["topics"].items()]
+    lines += [f"    {p(name):<40} {rate:g}" for name, rate in r["topics"].items()]
     lines.append("  mapping:")
-    lines += [f"    {col:<13} <- {src}" for col, src in r["mapping"].items()]
+    lines += [f"    {col:<13} <- {p(src)}" for col, src in r["mapping"].items()]
     lines.append(f"  missing: {', '.join(r['missing']) or 'nothing'}")
     need = r["estimate_swing"]
     lines.append(f"  swing sensor: {r['swing_sensor']}; estimate-swing needs {', '.join(need['needs'])}: "
                  + (f"the log lacks {', '.join(need['missing'])}" if need["missing"] else "all present"))
     if r["missing_required"]:
         lines.append(f"  missing required: {', '.join(r['missing_required'])} (ingest will refuse without --columns)")
-    lines += [f"  warning: {w}" for w in r["warnings"]]
+    lines += [f"  warning: {p(w)}" for w in r["warnings"]]
     return "\n".join(lines)

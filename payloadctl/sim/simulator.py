@@ -213,8 +213,8 @@ def simulate(params: SimParams, schedule: Schedule, duration: float = 600.0, see
     attitude would give them; vn_sp, ve_sp the schedule's), with the vehicle's position pn, pe,
     pd [m] and attitude estimate qw, qx, qy, qz (the thrust direction tilted by the IMU offset)
     as the logs carry them."""
-    if not (duration > 0 and math.isfinite(duration)):
-        raise UsageError(f"duration must be positive, got {duration}")
+    if not (duration >= 1.0 and math.isfinite(duration)):
+        raise UsageError(f"duration must be at least 1 s, got {duration}")
     p = params
     dt = 1.0 / p.rate_hz
     n = int(round(duration * p.rate_hz)) + 1
