@@ -10,7 +10,8 @@ from dataclasses import dataclass, field
 
 from .errors import DataError
 
-#: the keys of each core table ("" the top level); the format sections are checked by their readers
+#: the keys of each core table ("" the top level); the other sections are checked by their readers
+#: (the log formats' by the log readers, velocity_controller's by cli.shaping.vehicle_gains)
 CORE_KEYS = {
     "": ("name", "vehicle_mass_kg", "ts", "swing_sensor", "thrust", "rigging"),
     "swing_sensor.": ("source", "compose_with_attitude", "remove_mean", "about_y", "about_x"),
@@ -19,7 +20,7 @@ CORE_KEYS = {
     "thrust.": ("model", "thr_mdl_fac", "hover_thrust_noload"),
     "rigging.": ("length_offset_m",),
 }
-FORMAT_SECTIONS = ("mavlink", "dataflash", "mcap", "csv")
+READER_SECTIONS = ("mavlink", "dataflash", "mcap", "csv", "velocity_controller")
 
 
 def _check_keys(table: dict, where: str, allowed, path) -> None:
@@ -95,7 +96,7 @@ class Profile:
                 offset_rad=get(t, "offset_rad", float, where, 0.0),
             )
 
-        _check_keys(doc, "", CORE_KEYS[""] + FORMAT_SECTIONS, path)
+        _check_keys(doc, "", CORE_KEYS[""] + READER_SECTIONS, path)
         sensor, thrust, rigging = section("swing_sensor"), section("thrust"), section("rigging")
         for where, table in (("swing_sensor.", sensor), ("thrust.", thrust), ("rigging.", rigging)):
             _check_keys(table, where, CORE_KEYS[where], path)
