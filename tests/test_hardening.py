@@ -69,7 +69,7 @@ def test_2_6_an_interrupt_exits_128_plus_signal_with_one_line_and_no_output(tmp_
 
 def test_6_sigterm_during_the_write_leaves_no_temporary_file(tmp_path):
     """Case 6: SIGTERM while the output's temporary file is being written: it is removed, no output."""
-    proc = start_cli("simulate", "-o", "out.ulg", "--duration", "1500", cwd=tmp_path)
+    proc = start_cli("simulate", "-o", "out.ulg", "--duration", "600", cwd=tmp_path)
     assert wait_for(lambda: any(n.endswith(".tmp") for n in os.listdir(tmp_path)) or proc.poll() is not None, step=0.001)
     assert proc.poll() is None, "the write finished before the signal could be sent"
     proc.send_signal(signal.SIGTERM)
@@ -645,3 +645,20 @@ def test_16_a_dropout_in_an_optional_column_is_kept_in_the_metadata_not_refused(
     r = run_cli("ingest", tmp_path / "hover.tlog", "-o", tmp_path / "w.parquet", "--start", first - 0.3, "--end", first + 5)
     assert f"window start {first - 0.3:.3f} s clipped to {first:.3f} s" in r.stderr
     assert read_flight(tmp_path / "w.parquet").data["time"].iloc[0] == pytest.approx(first)
+
+
+def test_6_an_interrupt_inside_a_critical_section_waits_for_its_end(tmp_path):
+    """A signal's Python handler can run at any bytecode (the kernel may deliver the signal to any
+    thread, so masking it is not enough): inside a temporary file's creation, a commit or a
+    rollback the interrupt is held and raised when the section ends."""
+    from payloadctl.errors import Interrupted
+    from payloadctl.store import atomic
+
+    reached = []
+    with pytest.raises(Interrupted):
+        with atomic._critical_section():
+            atomic.interrupt(Interrupted(signal.SIGTERM))
+            reached.append("after the interrupt")
+    assert reached == ["after the interrupt"]
+    with pytest.raises(Interrupted):
+        atomic.interrupt(Interrupted(signal.SIGTERM))  # outside a section: at once

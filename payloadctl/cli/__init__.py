@@ -71,15 +71,16 @@ def _finite_floats(callback):
 def _interrupt(signum, frame) -> None:
     """Signal handler: stop worker processes at once, then unwind (outputs rolled back)."""
     from ..errors import Interrupted
+    from ..store.atomic import interrupt
 
-    for sig in INTERRUPTS:  # a second signal while unwinding waits
+    for sig in INTERRUPTS:  # a second signal while unwinding is ignored
         signal.signal(sig, signal.SIG_IGN)
     if "multiprocessing" in sys.modules:
         import multiprocessing
 
         for child in multiprocessing.active_children():
             child.terminate()
-    raise Interrupted(signum)
+    interrupt(Interrupted(signum))
 
 
 #: signals that end a command cleanly: no output, no temporary file, exit 128 + signal number

@@ -7,32 +7,41 @@ import hashlib
 import json
 import os
 import shutil
-import signal
 import tempfile
-import threading
 from pathlib import Path
 
 from ..errors import DataError, UsageError
 
 
-#: signals whose handlers must not run half-way through a commit or a rollback
-_DEFERRED = {signal.SIGINT, signal.SIGTERM, signal.SIGHUP}
-
 #: (path, backup or None) of every output renamed into place in the open transaction, if any
 _journal: list[tuple[Path, Path | None]] | None = None
 
+#: depth of nested critical sections, and the interrupt that arrived inside one
+_critical = {"depth": 0, "pending": None}
+
+
+def interrupt(exc: BaseException) -> None:
+    """Raise `exc` (a signal handler's Interrupted) now, or, inside a critical section (creating a
+    temporary file, a commit, a rollback), as soon as it ends: a signal can reach any thread, so
+    masking it cannot keep its Python handler out of these sections; this can."""
+    if _critical["depth"]:
+        _critical["pending"] = exc
+    else:
+        raise exc
+
 
 @contextlib.contextmanager
-def _signals_deferred():
-    """Hold SIGINT, SIGTERM and SIGHUP until the block is done (they are delivered after it)."""
-    blocked = threading.current_thread() is threading.main_thread()
-    if blocked:
-        old = signal.pthread_sigmask(signal.SIG_BLOCK, _DEFERRED)
+def _critical_section():
+    """A critical section: an `interrupt` inside it is raised when it ends."""
+    _critical["depth"] += 1
     try:
         yield
     finally:
-        if blocked:
-            signal.pthread_sigmask(signal.SIG_SETMASK, old)
+        _critical["depth"] -= 1
+        pending = _critical["pending"]
+        if pending is not None and not _critical["depth"]:
+            _critical["pending"] = None
+            raise pending
 
 
 def _remove(path: Path) -> None:
@@ -55,7 +64,7 @@ def transaction():
     try:
         yield
     except BaseException:
-        with _signals_deferred():
+        with _critical_section():
             for path, backup in reversed(journal):
                 if backup is None:
                     _remove(path)
@@ -65,7 +74,7 @@ def transaction():
                     os.replace(backup, path)
         raise
     else:
-        with _signals_deferred():
+        with _critical_section():
             for _, backup in journal:
                 if backup is not None:
                     _remove(backup)
@@ -85,7 +94,7 @@ def _temporary(path: Path, folder: bool = False) -> Path:
 
 def commit(tmp: Path, path: Path) -> None:
     """Rename `tmp` onto `path`; inside a transaction, keep what `path` held until it ends."""
-    with _signals_deferred():
+    with _critical_section():
         backup = None
         if path.is_dir() and not path.is_symlink():  # a folder cannot be renamed over: move it aside
             backup = _temporary(path, folder=True)
@@ -124,7 +133,7 @@ def atomic_path(path: str | os.PathLike, mode: int | None = None, folder: bool =
         raise UsageError(f"output folder {parent} does not exist", str(path))
     tmp = None
     try:
-        with _signals_deferred():  # an interrupt cannot strand the file between creation and the handler
+        with _critical_section():  # an interrupt cannot strand the file between its creation and `tmp`
             tmp = _temporary(path, folder)
         if mode is None:
             umask = os.umask(0)

@@ -181,6 +181,8 @@ def validate(doc) -> None:
     _array(doc["estimator"], "gain", (ne, ny), doc["estimator"])
     roles = doc["roles"]
     iv, isw = roles.get("velocity_outputs", []), roles.get("swing_outputs", [])
+    if not isinstance(iv, list) or not isinstance(isw, list):
+        raise DataError("roles velocity_outputs and swing_outputs must be lists of output indices")
     if len(iv) != nu or any(not isinstance(i, int) or not 0 <= i < ny for i in iv + isw):
         raise DataError("roles name outputs that do not exist (one velocity output per input)")
     w, b = doc["weights"], doc["bounds"]
