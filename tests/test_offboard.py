@@ -115,3 +115,20 @@ def test_setpoint_is_checked_finite_field_by_field():
     assert len(good) == 3 and good[2] == pytest.approx(-0.1)
     runner.command = lambda signals: {"an_sp": float("nan")}
     assert link.setpoint({"vn": 0.5, "swing_n": 0.05, "vd": 0.1, "vn_sp": 1.0, "ve_sp": 0.0}).startswith("non-finite setpoint")
+
+
+def test_run_controller_exits_non_zero_on_a_nan_vertical_speed(tmp_path):
+    """Hardening 1 through the CLI: vz = NaN from the vehicle -> nothing sent, exit 3, one line."""
+    from conftest import run_cli
+    from payloadctl.store.atomic import dumps_json
+
+    path = tmp_path / "c.json"
+    path.write_text(dumps_json(controller_document()[0]))
+    port, received = free_port(), []
+    px4 = threading.Thread(target=fake_px4, args=(port, received, 4.0, 4.0), kwargs={"vz": float("nan")})
+    px4.start()
+    r = run_cli("run-controller", path, "--connect", f"udpin:127.0.0.1:{port}", "--connect-timeout", "3.5",
+                "--duration", "1", check=3)
+    px4.join()
+    assert "non-finite measurement vd = nan" in r.stderr
+    assert not [m for _, m in received if m.get_type() == "SET_POSITION_TARGET_LOCAL_NED"]
