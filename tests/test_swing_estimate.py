@@ -107,7 +107,7 @@ def test_simulated_offline_and_causal_against_the_true_swing(simulated):
     assert model.length_m == pytest.approx(1.0, abs=0.1)
     offline = se.compare_axes(se.estimate_swing(v, q, TS, model).swing, np.stack([true, true], 1), TS)["n"]
     causal = se.compare_axes(se.estimate_swing(v, q, TS, model, causal=True).swing, np.stack([true, true], 1), TS)["n"]
-    assert offline["correlation"] > 0.98 and abs(offline["lag_s"]) < 0.03 and 0.8 < offline["gain"] < 1.25
+    assert offline["correlation"] > 0.97 and abs(offline["lag_s"]) < 0.03 and 0.8 < offline["gain"] < 1.25
     assert causal["correlation"] > 0.95 and abs(causal["lag_s"]) < 0.06 and 0.8 < causal["gain"] < 1.25
 
 

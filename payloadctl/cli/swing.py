@@ -85,7 +85,7 @@ def estimate_swing(
         model = se.fit_swing_model(v, q, ts, ratio, length)
         model.ratio_source = source
     else:
-        model = se.SwingModel(0.0, 0.0, length or 1.0, 0.0, 0.0, 0.0, source, joint.joint_fit)
+        model = se.SwingModel(0.0, 0.0, length or 1.0, 0.0, 0.0, 0.0, source, joint.joint_fit, band_hz=se.BAND_HZ)
     model.joint_fit = joint.joint_fit
     if ratio is not None and joint.joint_fit["converged"] and ratio > 0 and abs(joint.ratio / ratio - 1) > 0.3:
         warn(f"{table}: the joint fit's mass ratio {joint.ratio:.3f} differs from {source}'s {ratio:.3f} by more than 30 %")
@@ -98,14 +98,15 @@ def estimate_swing(
     comparison = None
     if measured_cols is not None:
         measured = np.stack([data[c] for c in measured_cols], 1)
-        comparison = se.compare_axes(swing, measured, ts)
+        comparison = se.compare_axes(swing, measured, ts, model.band_hz)
     for i, axis in enumerate("ne"):
         data[f"swing_{axis}_est"], data[f"swing_{axis}_est_std"] = swing[:, i], std[:, i]
     if replace:
         if measured_cols == ("swing_n", "swing_e"):
             data["swing_n_measured"], data["swing_e_measured"] = data["swing_n"], data["swing_e"]
         data["swing_n"], data["swing_e"] = swing[:, 0].copy(), swing[:, 1].copy()
-    estimator = {**model.to_dict(), "causal": causal, "ts": ts, "replaced": replace, "band_hz": list(se.BAND_HZ)}
+    estimator = {**model.to_dict(), "causal": causal, "ts": ts, "replaced": replace}
+    estimator["band_hz"] = list(model.band_hz)
     params = {"mass_source": source, "mass_ratio": model.ratio, "length_source": str(length_estimate) if length_estimate else "fitted",
               "causal": causal, "replace": replace}
     out = type(flight)(data, dict(flight.meta)).with_stage("estimate-swing", params)

@@ -23,12 +23,13 @@ driven by the same measured acceleration, makes (1) and (2) a joint regression f
 (`fit_swing_model`): (2) filters a into theta_p, and (1) with theta = theta_p is linear in
 (r, d) for each (l, zeta) on a grid.
 
-The estimate (`SwingObserver`, `estimate_swing`): a steady-state Kalman filter on (2) with a
-random-walk offset b (a biased attitude estimate, the mean wind), measured through (1),
-z = theta + b + noise. Causal: the filter alone, past samples only, numpy only (the onboard
-runner imports it); offline: with the Rauch-Tung-Striebel backward pass. The joint fit and the
-noise levels use a zero-phase Butterworth band-pass (the high-pass removes the offset, the
-low-pass the differentiated velocity noise).
+Offline (`estimate_swing`): (1) with a central-difference a, band-limited by a zero-phase
+Butterworth band-pass (the high-pass removes the constant offset of a biased attitude estimate
+and the mean wind, the low-pass the differentiated velocity noise). It does not impose (2) on
+the estimate: a model identified from it learns the swing's dynamics from the data, not from
+(2). Causal (`SwingObserver`): a steady-state Kalman filter on (2) with a random-walk offset b,
+measured through (1), z = theta + b + noise, using only past samples; numpy only, so that the
+onboard runner can import it.
 """
 
 from __future__ import annotations
@@ -104,6 +105,8 @@ class SwingModel:
     process_rad_s: float
     ratio_source: str
     joint_fit: dict
+    disagreement_rad: float = 0.0
+    band_hz: tuple = BAND_HZ
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -114,17 +117,17 @@ def _terms(v, q, ts):
     return force_terms(v, q, accel)
 
 
-def _regress(a, f, v, ts, length, zeta, ratio):
+def _regress(ab, fb, vb, ts, length, zeta, ratio):
     """Least squares of eq. (1) with theta = eq. (2)'s response, a - f = r (g theta + f) - d v,
-    band-limited, for (r, d) or d alone (r given): (r, d, relative residual)."""
-    ab, fb, vb = (_bandpass(x, ts) for x in (a, f, v))
+    band-limited (ab, fb, vb), for (r >= 0, d) or d alone (r given): (r, d, relative residual)."""
     th = pendulum_response(ab, ts, length, zeta)
     k = min(int(SETTLE_S / ts), len(ab) // 4)
     y, pend, vv = (ab - fb)[k:].ravel(), (G * th + fb)[k:].ravel(), -vb[k:].ravel()
+    r = ratio
     if ratio is None:
         r, d = np.linalg.lstsq(np.stack([pend, vv], 1), y, rcond=None)[0]
-    else:
-        r = ratio
+        r = max(r, 0.0)  # a mass ratio is not negative: the constrained optimum is then on r = 0
+    if ratio is not None or r == 0.0:
         d = float(np.dot(vv, y - r * pend) / max(np.dot(vv, vv), 1e-300))
     resid = y - r * pend - d * vv
     return float(r), float(d), float(np.sum(resid ** 2) / max(np.sum(y ** 2), 1e-300))
@@ -137,28 +140,40 @@ def fit_swing_model(v, q, ts: float, ratio: float | None = None, length: float |
     is None, the mass ratio. The joint fit converges when r > 0, the length is inside the grid
     and the relative residual is below `max_residual`; `joint_fit` says which held."""
     a, f, vh = _terms(v, q, ts)
+    band = [_bandpass(x, ts) for x in (a, f, vh)]
     lengths = (length,) if length is not None else LENGTH_GRID_M
     best = None
     for l in lengths:
         for z in ZETA_GRID:
-            r, d, res = _regress(a, f, vh, ts, l, z, ratio)
+            r, d, res = _regress(*band, ts, l, z, ratio)
             if best is None or res < best[0]:
                 best = (res, l, z, r, d)
     res, l, z, r, d = best
     edge = length is None and l in (LENGTH_GRID_M[0], LENGTH_GRID_M[-1])
-    reasons = [text for bad, text in ((ratio is None and not r > 0, f"mass ratio {r:.3f} is not positive"),
+    reasons = [text for bad, text in ((ratio is None and not r > 0, "no positive mass ratio explains the data"),
                                       (edge, f"length {l:.2f} m is at the grid's edge"),
                                       (res > max_residual, f"relative residual {res:.2f} > {max_residual:g}")) if bad]
     fit = {"ratio": r, "drag_per_s": d, "length_m": float(l), "zeta": float(z), "relative_residual": res,
            "converged": not reasons, "reasons": reasons}
     model = SwingModel(ratio=float(r), drag=float(d), length_m=float(l), zeta=float(z), noise_rad=0.0,
-                       process_rad_s=0.0, ratio_source="given" if ratio is not None else "joint fit", joint_fit=fit)
+                       process_rad_s=0.0, ratio_source="given" if ratio is not None else "joint fit", joint_fit=fit,
+                       band_hz=estimate_band(float(l), float(r)))
     return _with_noise(model, a, f, vh, ts)
 
 
+def estimate_band(length_m: float, ratio: float) -> tuple[float, float]:
+    """The offline estimate's pass band [Hz]: BAND_HZ, its upper edge lowered to twice the swing
+    frequency of eq. 4.3 (w^2 = g / l (1 + r)): above it the differentiated velocity noise
+    outweighs the swing, and would teach a model identified from the estimate a swing that
+    follows the velocity's noise."""
+    mode_hz = np.sqrt(G / length_m * (1.0 + max(ratio, 0.0))) / (2 * np.pi)
+    return (BAND_HZ[0], float(min(BAND_HZ[1], 2.0 * mode_hz)))
+
+
 def _with_noise(model: SwingModel, a, f, v, ts) -> SwingModel:
-    """The observer's noise levels, from the data: of eq. (1), its content above the pass band;
-    of eq. (2) (process noise), its per-step residual on the band-limited eq. (1)."""
+    """The noise levels, from the data: of eq. (1), its content above the pass band; of eq. (2)
+    (the observer's process noise), its per-step residual on the band-limited eq. (1); and the
+    two equations' in-band RMS disagreement (the offline estimate's uncertainty)."""
     if not model.ratio > 0:
         return model
     raw = force_balance(a, f, v, model.ratio, model.drag)
@@ -168,6 +183,8 @@ def _with_noise(model: SwingModel, a, f, v, ts) -> SwingModel:
     rate = np.gradient(th, ts, axis=0)
     ab = _bandpass(a, ts)
     model.process_rad_s = float(np.std(np.gradient(rate, ts, axis=0) + c * rate + w2 * th + ab / model.length_m) * np.sqrt(ts))
+    k = min(int(SETTLE_S / ts), len(th) // 4)
+    model.disagreement_rad = float(np.std((th - pendulum_response(ab, ts, model.length_m, model.zeta))[k:]))
     return model
 
 
@@ -178,25 +195,28 @@ class SwingEstimate:
 
 
 def estimate_swing(v, q, ts: float, model: SwingModel, causal: bool = False, ratio_std: float = 0.0) -> SwingEstimate:
-    """The swing from velocity v (n, 3) [m/s] and attitude q (n, 4): `SwingObserver`'s smoothed
-    estimate (offline) or its filtered one (`causal`); zero where the model has no payload (r <= 0).
-    The 1-sigma uncertainty is the observer's steady-state one plus the mass ratio's relative
+    """The swing from velocity v (n, 3) [m/s] and attitude q (n, 4): offline, eq. (1) with central
+    differences through the zero-phase band-pass `model.band_hz`; `causal`, `SwingObserver`'s filter. Zero where
+    the model has no payload (r <= 0). 1-sigma uncertainty: offline, the in-band RMS disagreement
+    of eq. (1) and eq. (2); causal, the filter's steady-state one; plus the mass ratio's relative
     error `ratio_std` times |theta|."""
     v = np.asarray(v, float)
     if not model.ratio > 0:
         zero = np.zeros((len(v), 2))
         return SwingEstimate(zero, zero.copy())
-    observer = SwingObserver(model.to_dict(), ts)
-    theta = observer.run(v, q) if causal else observer.smooth(v, q)
-    base = observer.std if causal else observer.smoothed_std
+    if causal:
+        observer = SwingObserver(model.to_dict(), ts)
+        theta, base = observer.run(v, q), observer.std
+    else:
+        a, f, vh = _terms(v, q, ts)
+        theta, base = _bandpass(force_balance(a, f, vh, model.ratio, model.drag), ts, model.band_hz), model.disagreement_rad
     return SwingEstimate(theta, np.hypot(base, theta * ratio_std))
 
 
 class SwingObserver:
-    """A steady-state Kalman filter on eq. (2) per axis, state [theta, theta', b], driven by the
-    backward-difference acceleration and measured by eq. (1), z = theta + b. `update` is causal
-    (one sample at a time, numpy only: the onboard runner uses it); `smooth` adds the
-    Rauch-Tung-Striebel backward pass over a whole flight (the offline estimate)."""
+    """The causal estimate: a steady-state Kalman filter on eq. (2) per axis, state
+    [theta, theta', b], driven by the backward-difference acceleration and measured by eq. (1),
+    z = theta + b; one sample at a time, numpy only (the onboard runner uses it)."""
 
     OFFSET_WALK = 0.002  # offset random walk [rad per sqrt(s)]: attitude bias and wind drift
 
@@ -224,22 +244,11 @@ class SwingObserver:
                 break
         self.gain = K
         self.std = float(np.sqrt(max(P[0, 0], 0.0)))
-        Pp = self.A @ P @ self.A.T + Q
-        C = self.smoother_gain = P @ self.A.T @ np.linalg.inv(Pp)
-        S = P.copy()
-        for _ in range(20000):  # the smoother's steady-state covariance, S = P + C (S - Pp) C^T
-            S_new = P + C @ (S - Pp) @ C.T
-            done = np.max(np.abs(S_new - S)) < 1e-15
-            S = S_new
-            if done:
-                break
-        self.smoothed_std = float(np.sqrt(max(S[0, 0], 0.0)))
         self.reset()
 
     def reset(self) -> None:
         self.x = None
         self.v_prev = None
-        self.predicted = None
 
     def update(self, v, q) -> np.ndarray:
         """One sample: NED velocity v (3,) [m/s], attitude q (4,) -> heading-frame swing (2,) [rad]."""
@@ -251,8 +260,8 @@ class SwingObserver:
         if self.x is None:
             self.x = np.zeros((3, 2))
             self.x[2] = z  # the offset absorbs the first measurement
-        self.predicted = self.A @ self.x + np.outer(self.B, a[0])
-        self.x = self.predicted + np.outer(self.gain, z - self.predicted[0] - self.predicted[2])
+        x = self.A @ self.x + np.outer(self.B, a[0])
+        self.x = x + np.outer(self.gain, z - x[0] - x[2])
         return self.x[0].copy()
 
     def signals(self, signals: dict) -> dict:
@@ -260,24 +269,10 @@ class SwingObserver:
         th = self.update([signals[k] for k in ("vn", "ve", "vd")], [signals[k] for k in ("qw", "qx", "qy", "qz")])
         return {"swing_n": float(th[0]), "swing_e": float(th[1])}
 
-    def _forward(self, v, q) -> tuple[np.ndarray, np.ndarray]:
-        self.reset()
-        filtered, predicted = np.empty((len(v), 3, 2)), np.empty((len(v), 3, 2))
-        for i in range(len(v)):
-            self.update(v[i], q[i])
-            filtered[i], predicted[i] = self.x, self.predicted
-        return filtered, predicted
-
     def run(self, v, q) -> np.ndarray:
         """`update` over every sample of v (n, 3) and q (n, 4): the causal estimate (n, 2) [rad]."""
-        return self._forward(v, q)[0][:, 0].copy()
-
-    def smooth(self, v, q) -> np.ndarray:
-        """The fixed-interval (Rauch-Tung-Striebel) smoothed swing (n, 2) [rad] over the whole flight."""
-        x, predicted = self._forward(v, q)
-        for i in range(len(v) - 2, -1, -1):
-            x[i] = x[i] + self.smoother_gain @ (x[i + 1] - predicted[i + 1])
-        return x[:, 0].copy()
+        self.reset()
+        return np.array([self.update(v[i], q[i]) for i in range(len(v))])
 
 
 def swing_observer(controller: dict, ts: float) -> SwingObserver | None:
@@ -326,7 +321,7 @@ def compare(estimate: np.ndarray, measured: np.ndarray, ts: float, max_lag_s: fl
     }
 
 
-def compare_axes(estimate: np.ndarray, measured: np.ndarray, ts: float) -> dict:
-    """`compare` per axis {"n", "e"}, both signals through the offline pass band (zero phase)."""
-    e, m = _bandpass(np.asarray(estimate, float), ts), _bandpass(np.asarray(measured, float), ts)
+def compare_axes(estimate: np.ndarray, measured: np.ndarray, ts: float, band=BAND_HZ) -> dict:
+    """`compare` per axis {"n", "e"}, both signals through the same zero-phase pass band [Hz]."""
+    e, m = _bandpass(np.asarray(estimate, float), ts, band), _bandpass(np.asarray(measured, float), ts, band)
     return {axis: compare(e[:, i], m[:, i], ts) for i, axis in enumerate("ne")}
