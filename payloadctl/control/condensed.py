@@ -5,12 +5,14 @@ nu each), plus one slack per predicted step when the swing bound is soft; the de
 prediction x_k = A^k x_0 + sum_j A^(k-1-j) B u_j is folded into the cost, so the QP size does
 not grow with the number of delays.
 
-Cost: sum_{k=1}^{N-1} |C_v x_k - r|^2_Qv + |C_s x_k|^2_Qs + |C_s (x_k - x_{k-1}) / ts|^2_Qr
-      +  |x_N - M_v r|^2_P
+Cost: sum_{k=1}^{N-1} |C_v x_k - r_k|^2_Qv + |C_s x_k|^2_Qs + |C_s (x_k - x_{k-1}) / ts|^2_Qr
+      +  |x_N - M_v r_N|^2_P
       + sum_k |u_k|^2_R + |u_k - u_{k-1}|^2_Rd  +  slack: w_q |e|^2 + w_l sum(e)
 Constraints: u_min - u_bar <= u_k <= u_max - u_bar; |u_k - u_{k-1}| <= rate * ts;
 |C_s x_k| <= swing_limit + e_k, e_k >= 0 (k = 1..N).
-Each tick only the vectors change: q, l, u are affine in (x_0, r, u_prev).
+Each tick only the vectors change: q, l, u are affine in (x_0, r, u_prev); the reference is
+either one value per velocity output held over the horizon, or a trajectory r_1..r_N (the
+runner's reference generator, two degrees of freedom).
 """
 
 from __future__ import annotations
@@ -28,7 +30,7 @@ class CondensedQP:
     A: np.ndarray  # (m, nz) dense
     q0: np.ndarray
     q_x: np.ndarray
-    q_r: np.ndarray
+    q_r: np.ndarray  # (nz, nv): a reference held over the horizon
     q_u: np.ndarray
     l0: np.ndarray
     u0: np.ndarray
@@ -38,10 +40,12 @@ class CondensedQP:
     horizon: int
     shift_variables: np.ndarray  # index of each variable's successor one step later (warm start)
     shift_rows: np.ndarray  # the same for the constraint rows (dual warm start)
+    q_trajectory: np.ndarray  # (nz, N nv): a reference trajectory r_1..r_N, stacked per step
 
     def vectors(self, x0: np.ndarray, r: np.ndarray, u_prev: np.ndarray):
-        """q, l, u of this tick (centred inputs)."""
-        q = self.q0 + self.q_x @ x0 + self.q_r @ r + self.q_u @ u_prev
+        """q, l, u of this tick (centred inputs); r holds nv values (held) or N nv (a trajectory)."""
+        r = np.asarray(r, dtype=float).ravel()
+        q = self.q0 + self.q_x @ x0 + (self.q_r if r.size == self.q_r.shape[1] else self.q_trajectory) @ r + self.q_u @ u_prev
         shift = self.bound_x @ x0 + self.bound_u @ u_prev
         return q, self.l0 + shift, self.u0 + shift
 
@@ -85,14 +89,14 @@ def condense(design: dict) -> CondensedQP:
     nU = N * nu
     H = np.zeros((nU, nU))
     qx = np.zeros((nU, n))
-    qr = np.zeros((nU, nv))
+    qr = np.zeros((nU, N * nv))  # per step of the reference trajectory
     Qv = float(w["velocity"]) * np.eye(nv)
     Qs = float(w["swing"]) * np.eye(len(isw))
     for k in range(N - 1):  # stage costs on x_1..x_{N-1}
         Gv, Gs = Cv @ gam[k], Cs @ gam[k]
         H += Gv.T @ Qv @ Gv + Gs.T @ Qs @ Gs
         qx += Gv.T @ Qv @ Cv @ phi[k] + Gs.T @ Qs @ Cs @ phi[k]
-        qr -= Gv.T @ Qv
+        qr[:, k * nv:(k + 1) * nv] -= Gv.T @ Qv
     wr = float(w.get("swing_rate", 0.0))
     if wr > 0:  # swing-rate penalty on (C_s x_k - C_s x_{k-1}) / ts, k = 1..N-1: damps oscillation, not the lean
         Qr = wr / ts**2 * np.eye(len(isw))
@@ -104,7 +108,7 @@ def condense(design: dict) -> CondensedQP:
     GN = gam[N - 1]
     H += GN.T @ Pt @ GN
     qx += GN.T @ Pt @ phi[N - 1]
-    qr -= GN.T @ Pt @ Mv
+    qr[:, (N - 1) * nv:] -= GN.T @ Pt @ Mv
     H += float(w["input"]) * np.eye(nU)
     # rate penalty: D U - E u_prev, D the first-difference operator per input
     D = np.eye(nU) - np.eye(nU, k=-nu)
@@ -173,7 +177,7 @@ def condense(design: dict) -> CondensedQP:
     def pad(M):
         return np.vstack([M, np.zeros((ns,) + M.shape[1:])]) if ns else M
 
-    q_x, q_r, q_u = pad(qx), pad(qr), pad(qu)
+    q_x, q_t, q_u = pad(qx), pad(qr), pad(qu)
     q_const = np.concatenate([np.zeros(nU), q_slack])
     P = 0.5 * (P + P.T)
     return CondensedQP(
@@ -181,7 +185,7 @@ def condense(design: dict) -> CondensedQP:
         A=np.vstack(rows),
         q0=q_const,
         q_x=q_x,
-        q_r=q_r,
+        q_r=q_t.reshape(nz, N, nv).sum(axis=1),
         q_u=q_u,
         l0=np.concatenate(lo),
         u0=np.concatenate(hi),
@@ -191,6 +195,7 @@ def condense(design: dict) -> CondensedQP:
         horizon=N,
         shift_variables=np.concatenate(shift_vars),
         shift_rows=np.concatenate(shift_rows),
+        q_trajectory=q_t,
     )
 
 
