@@ -53,6 +53,10 @@ class Runner:
         self.accel_min, self.accel_max = float(b["accel_min"]), float(b["accel_max"])
         self.rate_step = float(b["rate_limit"]) * self.ts
         self.nu = len(self.inputs)
+        self.velocity_outputs = list(document["roles"]["velocity_outputs"])
+        #: the reference generator (two degrees of freedom): a ramp of this acceleration [m/s^2]
+        #: from the present generator value toward the reference, previewed over the horizon
+        self.reference_accel = (document.get("reference") or {}).get("acceleration_mps2")
         self.qp = condense(design)
         settings = dict(document["solver"]["settings"])
         self.solver = osqp.OSQP()
@@ -79,6 +83,7 @@ class Runner:
     def reset(self) -> None:
         """Forget the measured history (the next tick initialises the state from its measurement)."""
         self.state = None
+        self.generator = None
         self.last_command = self.u_bar.copy()
         self.status = None
         self.iterations = 0
@@ -115,10 +120,24 @@ class Runner:
             self.state = pred + self.gain @ (y - self.C @ pred)
         return self.state
 
+    def trajectory(self, reference) -> np.ndarray:
+        """The reference the QP tracks this tick: the held reference, or with a reference
+        generator the ramp r_k = g + clip(r - g, +-a k ts), k = 1..N, from its value g (the
+        measured velocity on the first tick), which then advances one step."""
+        r = np.asarray(reference, dtype=float)
+        if self.reference_accel is None:
+            return r
+        if self.generator is None:
+            self.generator = (self.C @ self.state)[self.velocity_outputs]
+        reach = float(self.reference_accel) * self.ts * np.arange(1, self.qp.horizon + 1)[:, None]
+        ramp = self.generator + np.clip(r - self.generator, -reach, reach)
+        self.generator = ramp[0]
+        return ramp
+
     def tick(self, measurement, reference) -> np.ndarray:
         """One control period: estimator update, QP update, solve; returns the commands [m/s^2]."""
         x = self.update_state(measurement)
-        self.last_command = self.solve(x, reference, self.last_command)
+        self.last_command = self.solve(x, self.trajectory(reference), self.last_command)
         return self.last_command
 
     def command(self, signals: dict) -> dict:

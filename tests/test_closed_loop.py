@@ -1,15 +1,9 @@
-"""Issue 7's proof, as a user runs it: a training flight simulated with the default sensor
+"""Issues 7 and 12 as a user runs them: a training flight simulated with the default sensor
 noise (swing 0.3 deg std to 5 Hz, velocity 0.01 m/s), ingest, smooth, search, export-mpc with
-its defaults, then `simulate --controller --compare pid,zv,zvd --json` on a different schedule of
-2-3 m/s steps, for a 1 m and a 0.5 m cable (benchmarks/bench_closed_loop.py prints every payload).
-
-l = 1 m meets the issue's targets: swing RMS and peak at most half of PID's, 10-90% rise at most
-1.4 times PID's (here RMS 0.46, peak 0.39, rise 1.31; other schedule seeds give RMS 0.46-0.50). l = 0.5 m meets the peak and rise targets, but its RMS is a few
-per cent above half of PID's: on this schedule that is the physical floor, not a tuning miss.
-Accelerating by dv needs an integral of the swing angle of about 1.25 dv / g whatever the
-controller does, so within a rise time R the swing's mean square is at least ~(1.25 * 0.8 dv / g)^2 / R;
-a short cable's PID swings little after each step, and at R = 1.4 x PID's rise that floor is
-about 0.5 of PID's RMS. The test pins the measured gap so that a regression still fails it.
+its defaults (the structured control model and the reference ramp), then `simulate --controller
+--compare pid,zv,zvd --json` on a different schedule of 2-3 m/s steps, for a 1 m and a 0.5 m
+cable (benchmarks/bench_closed_loop.py prints every payload and scenario). The MPC must beat
+the better input shaper on the swing-vs-rise trade, settle about as fast as PID and hold.
 """
 
 from __future__ import annotations
@@ -50,19 +44,18 @@ def flown(request, tmp_path_factory):
     return request.param, fly_pipeline(tmp_path_factory.mktemp(f"closed_loop_{request.param}"), request.param)
 
 
-#: swing RMS ratio each cable must reach (l = 0.5 m: the physical floor above, pinned)
-RMS_RATIO = {1.0: 0.5, 0.5: 0.56}
-
-
-def test_mpc_halves_the_swing_without_slowing_down_too_much(flown):
+def test_mpc_beats_the_better_shaper(flown):
+    """Issue 12's trade: rise x RMS^2 and swing peak at most 0.95 x those of the better shaper
+    (ZV or ZVD, the lower rise x RMS^2), settling at most 1.2 x PID's, no sustained oscillation."""
     length, loop = flown
     mpc, pid = loop["mpc"], loop["pid"]
+    better = min((loop["zv"], loop["zvd"]), key=lambda m: m["rise_x_rms2"])
     assert pid["peak_accel_sp_mps2"] > 4.0  # the schedule drives PID into its acceleration limit region
-    assert mpc["swing_rms_rad"] <= RMS_RATIO[length] * pid["swing_rms_rad"]
-    assert mpc["swing_peak_rad"] <= 0.5 * pid["swing_peak_rad"]
-    assert mpc["rise_time_s"] <= 1.4 * pid["rise_time_s"]
-    assert mpc["settling_time_s"] < pid["settling_time_s"]  # PID's is its own overshoot
-    assert math.degrees(mpc["swing_peak_rad"]) < 12.5  # the soft 10.5 deg bound, give or take the model
+    assert mpc["rise_x_rms2"] <= 0.95 * better["rise_x_rms2"]
+    assert mpc["swing_peak_rad"] <= 0.95 * better["swing_peak_rad"]
+    assert mpc["settling_time_s"] <= 1.2 * pid["settling_time_s"]
+    assert mpc["hold_velocity_error_rms_mps"] <= max(1.5 * pid["hold_velocity_error_rms_mps"], 0.05)
+    assert mpc["hold_swing_rms_rad"] < pid["hold_swing_rms_rad"]
     assert mpc["steps"] == pid["steps"] == 4
 
 

@@ -105,7 +105,7 @@ def test_swing_mode_of_a_delay_model():
 
 
 def test_soft_swing_bound_caps_the_swing_of_a_step():
-    """On the linear plant, a 2.5 m/s step: bounded at 11.5 deg vs unbounded."""
+    """On the linear plant, a 2.5 m/s step tracked as a step (no reference ramp): bounded at 11.5 deg vs unbounded."""
     A, B = cart_pendulum(1.0)
 
     def peak(doc):
@@ -117,8 +117,8 @@ def test_soft_swing_bound_caps_the_swing_of_a_step():
             worst = max(worst, abs(x[1]))
         return math.degrees(worst), x[0]
 
-    bounded, v1 = peak(controller_document()[0])
-    free, v2 = peak(controller_document(bounds={"swing_limit_deg": None})[0])
+    bounded, v1 = peak(controller_document(reference_accel=None)[0])
+    free, v2 = peak(controller_document(reference_accel=None, bounds={"swing_limit_deg": None})[0])
     assert bounded < 12.0 < free
     assert abs(v1 - 2.5) < 0.05 and abs(v2 - 2.5) < 0.05
 

@@ -35,9 +35,20 @@ def test_export_from_a_model_file(cli, model_file, tmp_path):
     assert 55 <= summary["horizon"] <= 66  # one swing period of l = 1 m at ts = 0.03 s (1.79 s)
     assert summary["swing_period_s"] == pytest.approx(1.79, rel=0.05)
     doc = read_controller(out)
-    assert doc["model"]["layout"] == "delay" and doc["model"]["delays"] == 10
+    # the default control model: the structured pendulum on both axes, fitted to the identified one
+    assert doc["model"]["layout"] == "state" and doc["model"]["states"][:4] == ["vn", "an", "swing_n", "swing_n_rate"]
+    assert [s["name"] for s in doc["signals"]["inputs"]] == ["an_sp", "ae_sp"]
+    fit = doc["provenance"]["structured_fit"]
+    assert fit[0] == fit[1] and fit[0]["omega_rad_s"] == pytest.approx(2 * np.pi / 1.79, rel=0.05)
+    assert doc["reference"] == {"kind": "ramp", "acceleration_mps2": 0.8}
     assert doc["provenance"]["model_sha256"] and doc["provenance"]["osqp_version"]
-    assert doc["u_bar"] == json.loads(model_file.read_text())["u_bar"]  # added back to every command, sec. 4.6.6
+    u_bar = json.loads(model_file.read_text())["u_bar"]
+    assert doc["u_bar"] == u_bar + [0.0]  # added back to every command, sec. 4.6.6; east: the disturbance state's job
+    plain = tmp_path / "identified.json"
+    cli("export-mpc", model_file, "-o", plain, "--control-model", "identified", "--reference-accel", "none")
+    identified = read_controller(plain)
+    assert identified["model"]["layout"] == "delay" and identified["model"]["delays"] == 10
+    assert identified["u_bar"] == u_bar and identified["reference"] is None
     again = tmp_path / "again.json"
     cli("export-mpc", model_file, "-o", again)
     assert again.read_bytes() == out.read_bytes()  # deterministic for Make

@@ -94,7 +94,9 @@ def export_mpc(
     swing_limit: str = typer.Option("10.5", "--swing-limit", help="Soft bound on every swing angle [deg] (slack with a heavy penalty), or 'none'."),
     stabilise: bool = typer.Option(False, "--stabilise", help="Project model eigenvalues outside the unit circle onto it instead of refusing the model."),
     stability_tolerance: float = typer.Option(1e-3, "--stability-tolerance", help="Spectral radius allowed above 1 before a model counts as unstable [1]."),
-    disturbance: float = typer.Option(0.005, "--disturbance-std", help="Estimator: input-disturbance random walk [m/s^2 per step] for offset-free tracking; 0 turns it off."),
+    disturbance: float = typer.Option(0.03, "--disturbance-std", help="Estimator: input-disturbance random walk [m/s^2 per step] for offset-free tracking (drag, wind, IMU offset); 0 turns it off."),
+    control_model: str = typer.Option("structured", "--control-model", help="What the MPC predicts with, from a MODEL file: structured (a pendulum with thrust lag on both horizontal axes, fitted to the identified model's swing mode and pulse responses; default) or identified (the delay-embedded model itself, its own axes only)."),
+    reference_accel: str = typer.Option("0.8", "--reference-accel", help="The knob on the swing-vs-rise curve [m/s^2]: the MPC tracks a ramp of this acceleration toward each new velocity reference (steady lean about atan(a/g)), damping the swing by feedback; lower: less swing, slower rise. 'none' tracks the step itself."),
     whitebox: bool = typer.Option(False, "--whitebox", help="Build the linearised pendulum on a cart from white-box estimates (thesis Table 7.1) and add its LQR gain."),
     mass_estimate: Path | None = typer.Option(None, "--mass-estimate", help="With --whitebox: mass estimate from estimate-mass."),
     length_estimate: Path | None = typer.Option(None, "--length-estimate", help="With --whitebox: length estimate from estimate-length."),
@@ -104,9 +106,12 @@ def export_mpc(
 ) -> None:
     """Export a swing-damping linear MPC (condensed QP, OSQP) as a controller file for the onboard runner.
 
-    The MPC tracks the velocity reference while penalising swing, input and input rate, with
-    input and rate bounds and a soft swing bound; a Riccati terminal cost; a steady-state
-    Kalman filter (with an input disturbance) estimates the model state from measurements.
+    By default the MPC predicts with a structured model (a pendulum under a thrust lag on both
+    horizontal axes) fitted to the identified model, so a north-only model also holds east
+    velocity. It tracks a ramp toward each velocity reference (--reference-accel) while
+    penalising swing, input and input rate, with input and rate bounds and a soft swing bound;
+    a Riccati terminal cost; a steady-state Kalman filter (with an input disturbance)
+    estimates the model state from measurements.
     The file is checksummed and carries self-tests that the runner replays on load.
     """
     from ..control.mpc import export_controller
@@ -123,9 +128,24 @@ def export_mpc(
         raise UsageError("--swing-limit must be in (0, 60] deg or 'none'")
     if disturbance < 0:
         raise UsageError("--disturbance-std must be non-negative")
+    if control_model not in ("structured", "identified"):
+        raise UsageError(f"--control-model must be structured or identified, got {control_model!r}")
+    ramp = None if reference_accel.strip().lower() == "none" else _float(reference_accel, "--reference-accel")
+    if ramp is not None and not 0 < ramp <= 15:
+        raise UsageError("--reference-accel must be in (0, 15] m/s^2 or 'none'")
     source = str(model) if model is not None else str(length_estimate)
     with single_threaded_blas():
-        cm = _whitebox(mass_estimate, length_estimate, ts) if whitebox else _model_from_file(model, stabilise, stability_tolerance)
+        if whitebox:
+            cm = _whitebox(mass_estimate, length_estimate, ts)
+        else:
+            cm = _model_from_file(model, stabilise, stability_tolerance)
+            if control_model == "structured":
+                from ..control.structured import structured_model
+
+                try:
+                    cm = structured_model(cm)
+                except DataError as exc:
+                    raise DataError(exc.message, source) from None
         from .. import __version__
         import osqp
 
@@ -134,7 +154,7 @@ def export_mpc(
             doc, warnings = export_controller(
                 cm, horizon=horizon, weights=parse_weights(weights),
                 bounds={"accel_limit": accel_limit, "rate_limit": rate_limit, "swing_limit_deg": limit},
-                noise={"disturbance_std": disturbance or None}, with_lqr=whitebox)
+                noise={"disturbance_std": disturbance or None}, with_lqr=whitebox, reference_accel=ramp)
         except DataError as exc:
             raise DataError(exc.message, source) from None
         for text in warnings:
@@ -151,6 +171,8 @@ def export_mpc(
     mode = doc["swing_mode"] or {}
     summary = {
         "output": str(output), "files": written, "method": cm.provenance.get("method"),
+        "control_model": "whitebox" if whitebox else control_model, "structured_fit": cm.provenance.get("structured_fit"),
+        "inputs": cm.inputs, "reference_accel_mps2": ramp,
         "horizon": doc["horizon"], "horizon_s": doc["horizon"] * cm.ts, "ts": cm.ts,
         "swing_period_s": mode.get("period_s"), "swing_frequency_hz": mode.get("frequency_hz"),
         "states": int(runner.A.shape[0]), "qp_variables": int(runner.qp.P.shape[0]),

@@ -63,8 +63,13 @@ RHO_PER_VELOCITY_WEIGHT = 0.1
 DEFAULT_NOISE = {
     "measurement_std": {"vn": 0.02, "ve": 0.02, "swing": 0.01},
     "process_std": {"vn": 0.01, "ve": 0.01, "swing": 0.004},
-    "disturbance_std": 0.005,  # m/s^2 per step, None: no disturbance state
+    "disturbance_std": 0.03,  # m/s^2 per step, None: no disturbance state (fast enough to follow drag as the speed changes)
 }
+#: the reference generator's ramp [m/s^2], the knob that picks the point on the swing-vs-rise
+#: curve: the MPC tracks a ramp of this acceleration toward each new velocity reference (a
+#: steady lean of about atan(a/g), 4.7 deg at 0.8), previewed over the horizon, and damps the
+#: swing by feedback; lower gives less swing and a slower rise, None tracks the step itself
+DEFAULT_REFERENCE_ACCEL = 0.8
 
 
 @dataclass
@@ -253,8 +258,10 @@ def _per_output(model: ControlModel, table: dict) -> np.ndarray:
 
 def export_controller(model: ControlModel, horizon: int | None = None, weights: dict | None = None,
                       bounds: dict | None = None, solver: dict | None = None, noise: dict | None = None,
-                      with_lqr: bool = False, self_test_seed: int = 0) -> tuple[dict, list]:
-    """The content of a controller file for `model` (unsealed), and a list of warnings."""
+                      with_lqr: bool = False, self_test_seed: int = 0,
+                      reference_accel: float | None = DEFAULT_REFERENCE_ACCEL) -> tuple[dict, list]:
+    """The content of a controller file for `model` (unsealed), and a list of warnings;
+    `reference_accel` [m/s^2] is the reference generator's ramp (None: the reference held)."""
     warnings: list[str] = []
     iv, isw, refs = roles(model)
     w = dict(DEFAULT_WEIGHTS, **(weights or {}))
@@ -311,6 +318,7 @@ def export_controller(model: ControlModel, horizon: int | None = None, weights: 
                       "measurement_std": _per_output(model, nz["measurement_std"]).tolist(),
                       "process_std": _per_output(model, nz["process_std"]).tolist()},
         "horizon": int(horizon),
+        "reference": None if reference_accel is None else {"kind": "ramp", "acceleration_mps2": float(reference_accel)},
         "weights": {k: float(v) for k, v in w.items()},
         "bounds": {"accel_min": -limit, "accel_max": limit, "rate_limit": float(b["rate_limit"]),
                    "swing_limit": swing_limit},

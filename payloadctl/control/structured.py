@@ -2,83 +2,62 @@
 
 Data flown under the velocity PID are correlated (the input is a function of the outputs), so
 a delay-embedded DMDc/HAVOK model (thesis eqs. 4.4-4.18) predicts well on such data but not
-necessarily under another feedback law: its velocity and swing responses can carry spurious,
-controllable modes that an aggressive MPC excites. What such models identify robustly is the
-swing modes' frequencies. The control model here keeps the physics of a pendulum chain hanging
-from the vehicle and takes only its free parameters from the identified model, per axis:
+under another feedback law: its velocity response to the acceleration input drifts (it has
+learnt the PID loop's correction), and an MPC that trusts it settles slowly or limit-cycles.
+What such models identify robustly is the swing mode. The control model keeps the physics of
+a pendulum hanging from the vehicle (thesis sec. 3.5, eq. 4.3) and takes only its free
+parameters from the identified model, per axis:
 
-    a'       = (u - a) / tau                                  thrust/attitude lag
-    v'       = c0 a + sum_i k_i eta_i                         vehicle velocity
-    eta_i''  = -w_i^2 eta_i - 2 z_i w_i eta_i' + b_i a        swing mode i
-    swing    = sum_i eta_i
+    a'      = (u - a) / tau                          thrust/attitude lag
+    v'      = (1 + k / g) a + k theta                vehicle velocity (k = g m_p / m_q)
+    theta'' = -w^2 theta - 2 z w theta' - (w^2 / g) a
 
-with the two laws every pendulum chain obeys in steady acceleration a (thesis eq. 4.3 is the
-one-link case): the cable hangs along the apparent gravity, sum_i b_i / w_i^2 = -1/g, and the
-whole system accelerates at a, c0 + sum_i k_i b_i / w_i^2 = 1. The lightly damped swing modes
-of the identified model give the number of modes and the starting point; every parameter is
-then fitted by least squares to the identified model's own responses to acceleration pulses.
+where the two couplings follow from the laws of a pendulum in steady acceleration a: it hangs
+along the apparent gravity (theta = -a / g) and the whole system accelerates at a. The
+dominant lightly damped swing mode of the identified model gives the starting (w, z); tau, w,
+z and k are then fitted by least squares to the identified model's own responses to
+acceleration pulses. One mode even for a double pendulum: its second mode is barely visible
+in the upper link's angle, and feedback on a poorly known mode does more harm than good.
 """
 
 from __future__ import annotations
 
 import math
-import os
 
 import numpy as np
 
 from ..errors import DataError
 from .mpc import G, VELOCITY_OF, ControlModel
 
-#: a mode counts as a swing mode when damped at most this much and contributing at least
-#: SWING_SHARE of the dominant mode's static swing response (swing_mode's ranking)
+#: a swing mode is damped at most this much (a well-damped mode is the velocity loop's)
 SWING_DAMPING_MAX = 0.2
-SWING_SHARE = float(os.environ.get("SHARE", "0.1"))
 #: fit bounds: lag tau [s], damping ratio, frequency within a factor of the identified one
 TAU_BOUNDS = (0.005, 0.5)
 DAMPING_BOUNDS = (0.0, 0.3)
 FREQUENCY_RANGE = 1.5
 
 
-def swing_modes(A: np.ndarray, B: np.ndarray, C_swing: np.ndarray, ts: float) -> list[dict]:
-    """The lightly damped modes of (A, B) that move the swing output (shaper.oscillatory_modes'
-    ranking), dominant first: [{omega [rad/s], damping_ratio}]."""
+def dominant_swing_mode(A: np.ndarray, B: np.ndarray, C_swing: np.ndarray, ts: float) -> dict | None:
+    """The lightly damped mode of (A, B) that moves the swing output most (shaper.oscillatory_modes'
+    ranking): {omega [rad/s], damping_ratio}, or None."""
     from .shaper import oscillatory_modes
 
-    modes = [m for m in oscillatory_modes(A, B, C_swing, ts) if m["damping_ratio"] <= SWING_DAMPING_MAX]
-    if not modes:
-        return []
-    top = modes[0]["weight"]
-    return [{"omega": 2 * math.pi * m["frequency_hz"] / math.sqrt(1.0 - m["damping_ratio"] ** 2),
-             "damping_ratio": max(m["damping_ratio"], 0.0)} for m in modes if m["weight"] >= SWING_SHARE * top]
+    for m in oscillatory_modes(A, B, C_swing, ts):
+        if m["damping_ratio"] <= SWING_DAMPING_MAX:
+            zeta = max(m["damping_ratio"], 0.0)
+            return {"omega": 2 * math.pi * m["frequency_hz"] / math.sqrt(1.0 - zeta**2), "damping_ratio": zeta}
+    return None
 
 
-def continuous_axis(tau: float, omegas, zetas, b, k) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Continuous (A, B, C) of one axis, state [v, a, eta_1, eta_1', ...], outputs [v, swing];
-    b holds all but the last mode's input gains (the lean law gives the last), c0 follows from
-    the momentum law."""
-    m = len(omegas)
-    w2 = np.asarray(omegas, dtype=float) ** 2
-    b = np.append(np.asarray(b, dtype=float), 0.0)
-    b[-1] = (-1.0 / G - np.sum(b[:-1] / w2[:-1])) * w2[-1]
-    k = np.asarray(k, dtype=float)
-    c0 = 1.0 - np.sum(k * b / w2)
-    n = 2 + 2 * m
-    A = np.zeros((n, n))
-    A[0, 1] = c0
-    A[1, 1] = -1.0 / tau
-    for i in range(m):
-        j = 2 + 2 * i
-        A[0, j] = k[i]
-        A[j, j + 1] = 1.0
-        A[j + 1, j] = -w2[i]
-        A[j + 1, j + 1] = -2.0 * zetas[i] * omegas[i]
-        A[j + 1, 1] = b[i]
-    Bc = np.zeros((n, 1))
-    Bc[1, 0] = 1.0 / tau
-    C = np.zeros((2, n))
-    C[0, 0] = 1.0
-    C[1, 2::2] = 1.0
-    return A, Bc, C
+def continuous_axis(tau: float, omega: float, zeta: float, k: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Continuous (A, B, C) of one axis, state [v, a, theta, theta'], outputs [v, theta]."""
+    A = np.array([[0.0, 1.0 + k / G, k, 0.0],
+                  [0.0, -1.0 / tau, 0.0, 0.0],
+                  [0.0, 0.0, 0.0, 1.0],
+                  [0.0, -omega**2 / G, -omega**2, -2.0 * zeta * omega]])
+    B = np.array([[0.0], [1.0 / tau], [0.0], [0.0]])
+    C = np.array([[1.0, 0.0, 0.0, 0.0], [0.0, 0.0, 1.0, 0.0]])
+    return A, B, C
 
 
 def discretise(A: np.ndarray, B: np.ndarray, ts: float) -> tuple[np.ndarray, np.ndarray]:
@@ -113,81 +92,71 @@ def response(A, B, C, u) -> np.ndarray:
 
 def fit_axis(A, B, C, ts: float, iv: int, isw: int, column: int) -> dict:
     """Fit one axis's structured model to input `column`'s responses of the identified (A, B, C)
-    in velocity output iv and swing output isw."""
+    in velocity output iv and swing output isw: {tau_s, omega_rad_s, damping_ratio, k_mps2_rad, fit_nrmse}."""
     from scipy.optimize import least_squares
 
-    modes = swing_modes(A, B[:, [column]], C[[isw]], ts)
-    if not modes:
+    mode = dominant_swing_mode(A, B[:, [column]], C[[isw]], ts)
+    if mode is None:
         raise DataError("the identified model has no lightly damped swing mode to build a structured control model from")
-    modes.sort(key=lambda m: m["omega"])
-    m = len(modes)
-    period = 2 * math.pi / modes[0]["omega"]
-    u = pulse_input(ts, period)
+    u = pulse_input(ts, 2 * math.pi / mode["omega"])
     target = response(A, B[:, [column]], C[[iv, isw]], u)
-    scale = np.sqrt(np.mean(target ** 2, axis=0)) + 1e-9
-    w0 = np.array([md["omega"] for md in modes])
-    # start: the one-link split of the lean among modes (b_i ~ -w_i^2 / (m g)), a light payload (k ~ 0.2 g / m)
-    x0 = np.concatenate([[0.06], w0, [md["damping_ratio"] for md in modes], -w0[:-1] ** 2 / (m * G), np.full(m, 0.2 * G / m)])
-    lo = np.concatenate([[TAU_BOUNDS[0]], w0 / FREQUENCY_RANGE, np.full(m, DAMPING_BOUNDS[0]), np.full(m - 1, -np.inf),
-                         np.full(m, -np.inf)])
-    hi = np.concatenate([[TAU_BOUNDS[1]], w0 * FREQUENCY_RANGE, np.full(m, DAMPING_BOUNDS[1]), np.full(m - 1, np.inf),
-                         np.full(m, np.inf)])
-    x0 = np.clip(x0, lo + 1e-9, hi - 1e-9)
-
-    def unpack(x):
-        return x[0], x[1:1 + m], x[1 + m:1 + 2 * m], x[1 + 2 * m:3 * m], x[3 * m:4 * m]
+    scale = np.sqrt(np.mean(target**2, axis=0)) + 1e-9
+    w0 = mode["omega"]
+    lo = np.array([TAU_BOUNDS[0], w0 / FREQUENCY_RANGE, DAMPING_BOUNDS[0], 0.0])
+    hi = np.array([TAU_BOUNDS[1], w0 * FREQUENCY_RANGE, DAMPING_BOUNDS[1], 5.0 * G])
+    x0 = np.clip([0.06, w0, mode["damping_ratio"], 0.2 * G], lo + 1e-9, hi - 1e-9)  # a light payload to start
 
     def residual(x):
-        Ad, Bd = discretise(*continuous_axis(*unpack(x))[:2], ts)
-        got = response(Ad, Bd, continuous_axis(*unpack(x))[2], u)
-        return ((got - target) / scale).ravel()
+        return ((response(*axis_matrices(*x, ts), u) - target) / scale).ravel()
 
     sol = least_squares(residual, x0, bounds=(lo, hi), x_scale="jac")
-    tau, omegas, zetas, b, k = unpack(sol.x)
-    fit_error = float(np.sqrt(np.mean(sol.fun ** 2)))
-    return {"tau_s": float(tau), "omega": omegas.tolist(), "damping_ratio": zetas.tolist(), "b": b.tolist(),
-            "k": k.tolist(), "fit_nrmse": fit_error}
+    tau, omega, zeta, k = (float(v) for v in sol.x)
+    return {"tau_s": tau, "omega_rad_s": omega, "damping_ratio": zeta, "k_mps2_rad": k,
+            "fit_nrmse": float(np.sqrt(np.mean(sol.fun**2)))}
 
 
-def axis_matrices(params: dict, ts: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Discrete (A, B, C) of one axis from fit_axis's parameters."""
-    A, B, C = continuous_axis(params["tau_s"], params["omega"], params["damping_ratio"], params["b"], params["k"])
+def axis_matrices(tau: float, omega: float, zeta: float, k: float, ts: float):
+    """Discrete (A, B, C) of one axis."""
+    A, B, C = continuous_axis(tau, omega, zeta, k)
     Ad, Bd = discretise(A, B, ts)
     return Ad, Bd, C
 
 
-def structured_model(model: ControlModel, axes_params: list | None = None) -> ControlModel:
-    """The structured control model of `model` (one fitted axis per input, block-diagonal), or
-    of given per-axis parameters. Outputs are ordered velocities first, then swings."""
-    iv_of, isw_of = [], []
-    for name in model.inputs:
-        vel = VELOCITY_OF[name][0]
-        swing = "swing_" + vel[1:]
-        if vel not in model.outputs or swing not in model.outputs:
-            raise DataError(f"a structured control model needs outputs {vel} and {swing} for input {name}")
-        iv_of.append(model.outputs.index(vel))
-        isw_of.append(model.outputs.index(swing))
-    if axes_params is None:
-        axes_params = [fit_axis(model.A, model.B, model.C, model.ts, iv, isw, j) for j, (iv, isw) in enumerate(zip(iv_of, isw_of))]
-    blocks = [axis_matrices(p, model.ts) for p in axes_params]
-    nu = len(blocks)
-    sizes = [b[0].shape[0] for b in blocks]
-    n = sum(sizes)
-    A, B, C = np.zeros((n, n)), np.zeros((n, nu)), np.zeros((2 * nu, n))
-    M = np.zeros((n, 2 * nu))
-    states, outputs = [], [None] * (2 * nu)
-    off = 0
-    for j, ((Ad, Bd, Cd), size) in enumerate(zip(blocks, sizes)):
-        sl = slice(off, off + size)
+def _parameters(fit: dict) -> tuple:
+    return fit["tau_s"], fit["omega_rad_s"], fit["damping_ratio"], fit["k_mps2_rad"]
+
+
+#: the horizontal axes a structured controller always flies: (input, velocity, swing output)
+AXES = (("an_sp", "vn", "swing_n"), ("ae_sp", "ve", "swing_e"))
+
+
+def structured_model(model: ControlModel, fits: list | None = None) -> ControlModel:
+    """The structured control model of `model` on both horizontal axes, block-diagonal, state
+    [vn, an, swing_n, swing_n_rate, ve, ...], outputs [vn, ve, swing_n, swing_e]. An axis the
+    identified model has no input for takes the other axis's fit (the pendulum swings alike in
+    every horizontal direction), so a north-only model gives a controller that also holds east
+    velocity and damps east swing. `fits` (one per axis) skips the fitting."""
+    if fits is None:
+        by_axis = {}
+        for name, vel, swing in AXES:
+            if name in model.inputs:
+                if vel not in model.outputs or swing not in model.outputs:
+                    raise DataError(f"a structured control model needs outputs {vel} and {swing} for input {name}")
+                by_axis[name] = fit_axis(model.A, model.B, model.C, model.ts, model.outputs.index(vel),
+                                         model.outputs.index(swing), model.inputs.index(name))
+        if not by_axis:
+            raise DataError(f"a structured control model needs input an_sp or ae_sp (the model has {model.inputs})")
+        fits = [by_axis.get(name) or next(iter(by_axis.values())) for name, _, _ in AXES]
+    A, B, C, M = np.zeros((8, 8)), np.zeros((8, 2)), np.zeros((4, 8)), np.zeros((8, 4))
+    states = []
+    for j, (fit, (_, vel, swing)) in enumerate(zip(fits, AXES)):
+        Ad, Bd, Cd = axis_matrices(*_parameters(fit), model.ts)
+        sl = slice(4 * j, 4 * j + 4)
         A[sl, sl], B[sl, j] = Ad, Bd[:, 0]
-        C[j, sl], C[nu + j, sl] = Cd[0], Cd[1]
-        M[off, j] = 1.0  # a steady velocity
-        M[off + 2, nu + j] = 1.0  # a steady swing angle, in the first mode
-        vel = VELOCITY_OF[model.inputs[j]][0]
-        outputs[j], outputs[nu + j] = vel, "swing_" + vel[1:]
-        axis = vel[1:]
-        states += [vel, f"a{axis}"] + [s for i in range(size // 2 - 1) for s in (f"mode{i + 1}_{axis}", f"mode{i + 1}_{axis}_rate")]
-        off += size
-    u_bar = np.asarray(model.u_bar, dtype=float)
-    provenance = dict(model.provenance, control_model="structured", structured_fit=axes_params)
-    return ControlModel(A, B, C, M, outputs, list(model.inputs), model.ts, u_bar, "state", None, states, provenance)
+        C[j, sl], C[2 + j, sl] = Cd
+        M[4 * j, j] = M[4 * j + 2, 2 + j] = 1.0  # a steady velocity; a steady swing angle
+        states += [vel, "a" + vel[1:], swing, swing + "_rate"]
+    u_bar = np.array([model.u_bar[model.inputs.index(name)] if name in model.inputs else 0.0 for name, _, _ in AXES])
+    provenance = dict(model.provenance, control_model="structured", structured_fit=fits)
+    return ControlModel(A, B, C, M, [a[1] for a in AXES] + [a[2] for a in AXES], [a[0] for a in AXES], model.ts,
+                        u_bar, "state", None, states, provenance)

@@ -143,6 +143,11 @@ def validate(doc) -> None:
     iv, isw = roles.get("velocity_outputs", []), roles.get("swing_outputs", [])
     if len(iv) != nu or any(not isinstance(i, int) or not 0 <= i < ny for i in iv + isw):
         raise DataError("roles name outputs that do not exist (one velocity output per input)")
+    ref = doc.get("reference")  # optional: the runner's reference generator
+    if ref is not None:
+        a = ref.get("acceleration_mps2") if isinstance(ref, dict) else None
+        if not isinstance(a, (int, float)) or ref.get("kind") != "ramp" or not 0 < a <= lim["accel_abs_max"]:
+            raise DataError(f"reference {ref!r} is not a ramp of acceleration in (0, {lim['accel_abs_max']}] m/s^2")
     w, b = doc["weights"], doc["bounds"]
     for key in ("velocity", "swing", "swing_rate", "input", "input_rate", "slack_quadratic", "slack_linear"):
         value = w.get(key, 0.0)
