@@ -1,0 +1,115 @@
+"""The structured control model: the pendulum's laws, the fit recovering known parameters from
+another model's responses, both axes from a north-only model, and the runner's reference ramp."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from payloadctl.control.mpc import G, ControlModel, delay_model, export_controller
+from payloadctl.control.structured import axis_matrices, continuous_axis, fit_axis, response, structured_model
+from payloadctl.runner import Runner
+from payloadctl.store.controller import seal
+
+TRUTH = {"tau_s": 0.06, "omega_rad_s": 3.3, "damping_ratio": 0.01, "k_mps2_rad": 2.46}
+
+
+def truth_axis(ts=0.03):
+    return axis_matrices(TRUTH["tau_s"], TRUTH["omega_rad_s"], TRUTH["damping_ratio"], TRUTH["k_mps2_rad"], ts)
+
+
+def test_steady_acceleration_leans_the_payload_along_the_apparent_gravity():
+    """At a constant acceleration a the swing settles at -a/g and the vehicle accelerates at a."""
+    A, B, _ = continuous_axis(0.06, 3.0, 0.2, 2.0)
+    # the steady state of (v', a, theta, theta') under u = a: a = u, theta'' = 0, v' = a
+    a = 1.5
+    theta = -a / G
+    x = np.array([0.0, a, theta, 0.0])
+    dx = A @ x + B[:, 0] * a
+    assert dx[1] == pytest.approx(0.0) and dx[3] == pytest.approx(0.0, abs=1e-12)
+    assert dx[0] == pytest.approx(a)
+
+
+def test_fit_recovers_the_parameters_of_a_known_axis():
+    """The fit of a model whose pulse responses are the structured axis itself finds its parameters."""
+    A, B, C = truth_axis()
+    fit = fit_axis(A, B, C, 0.03, 0, 1, 0)
+    assert fit["omega_rad_s"] == pytest.approx(TRUTH["omega_rad_s"], rel=1e-3)
+    assert fit["tau_s"] == pytest.approx(TRUTH["tau_s"], rel=1e-2)
+    assert fit["k_mps2_rad"] == pytest.approx(TRUTH["k_mps2_rad"], rel=1e-2)
+    assert fit["damping_ratio"] == pytest.approx(TRUTH["damping_ratio"], abs=2e-3)
+    assert fit["fit_nrmse"] < 1e-3
+
+
+def test_fit_ignores_a_drifting_velocity_response():
+    """A model whose velocity leaks away (what DMDc learns from PID-flown data) still gives the
+    pendulum's swing mode and coupling: the momentum law pins the velocity channel."""
+    A, B, C = truth_axis()
+    leaky = A.copy()
+    leaky[0, 0] = 0.995  # velocity decays with a 6 s time constant
+    fit = fit_axis(leaky, B, C, 0.03, 0, 1, 0)
+    assert fit["omega_rad_s"] == pytest.approx(TRUTH["omega_rad_s"], rel=0.02)
+    assert fit["k_mps2_rad"] == pytest.approx(TRUTH["k_mps2_rad"], rel=0.25)
+
+
+def test_north_only_model_gives_both_axes():
+    """A north-only delay model (an exact ARX form of the true axis) gives a block-diagonal
+    two-axis model whose east axis is the north fit, with the north u_bar and zero east."""
+    A, B, C = truth_axis()
+    rng = np.random.default_rng(0)
+    u = rng.standard_normal(4000)
+    x, Y = np.zeros(4), []
+    for k in range(4000):
+        Y.append(C @ x)
+        x = A @ x + B[:, 0] * u[k]
+    Y, q = np.array(Y), 4
+    rows = np.array([np.concatenate([Y[k - j] for j in range(q)] + [[u[k]]]) for k in range(q - 1, 3999)])
+    coef = np.linalg.lstsq(rows, Y[q:4000], rcond=None)[0].T
+    Ad = np.zeros((2 * q, 2 * q))
+    Ad[:2], Ad[2:, :-2] = coef[:, :-1], np.eye(2 * q - 2)
+    Bd = np.zeros((2 * q, 1))
+    Bd[:2, 0] = coef[:, -1]
+    model = structured_model(delay_model(Ad, Bd, ["vn", "swing_n"], ["an_sp"], 0.03, [-0.1], q))
+    assert model.inputs == ["an_sp", "ae_sp"] and model.outputs == ["vn", "ve", "swing_n", "swing_e"]
+    assert model.u_bar.tolist() == [-0.1, 0.0]
+    fits = model.provenance["structured_fit"]
+    assert fits[0] == fits[1] and fits[0]["omega_rad_s"] == pytest.approx(TRUTH["omega_rad_s"], rel=1e-3)
+    assert np.allclose(model.A[:4, 4:], 0) and np.allclose(model.A[:4, :4], model.A[4:, 4:])
+    pulse = np.r_[np.ones(30), np.zeros(200)]
+    north = response(model.A, model.B[:, [0]], model.C, pulse)
+    assert np.allclose(north[:, [1, 3]], 0)  # north input moves neither east output
+    assert np.allclose(north[:, [0, 2]], response(A, B, C, pulse), atol=1e-3)
+
+
+def test_runner_tracks_a_ramp_toward_the_reference():
+    """With a reference generator the runner's QP sees r_k = g + clip(r - g, +-a k ts) from the
+    measured velocity, advancing one step per tick; without one it sees the reference itself."""
+    A, B, C = truth_axis()
+
+    cm = ControlModel(A, B, C, np.array([[1.0, 0], [0, 0], [0, 1], [0, 0]]), ["vn", "swing_n"], ["an_sp"], 0.03,
+                      np.zeros(1), "state", None, ["vn", "an", "swing_n", "swing_n_rate"])
+    doc, _ = export_controller(cm, horizon=40, reference_accel=1.0)
+    runner = Runner(seal(doc))
+    runner.update_state({"vn": 0.5, "swing_n": 0.0})
+    ramp = runner.trajectory([2.0])
+    assert ramp.shape == (40, 1)
+    assert ramp[0, 0] == pytest.approx(0.5 + 0.03) and ramp[-1, 0] == pytest.approx(0.5 + 1.2)
+    assert runner.trajectory([2.0])[0, 0] == pytest.approx(0.5 + 0.06)
+    assert runner.trajectory([0.5])[-1, 0] == pytest.approx(0.5)  # back down to a nearer reference
+    held, _ = export_controller(cm, horizon=40, reference_accel=None)
+    assert held["reference"] is None
+    assert Runner(seal(held)).trajectory([2.0]).tolist() == [2.0]
+    # a step tracked through the ramp swings less than the step itself on the true plant
+    peaks = []
+    for document in (doc, held):
+        r = Runner(seal(document))
+        x, worst = np.zeros(4), 0.0
+        for _ in range(300):
+            u = r.tick({"vn": x[0], "swing_n": x[2]}, [2.0])
+            x = A @ x + B[:, 0] * u[0]
+            worst = max(worst, abs(x[2]))
+        peaks.append(math.degrees(worst))
+        assert x[0] == pytest.approx(2.0, abs=0.02)
+    assert peaks[0] < 0.8 * peaks[1]  # the held step meets the soft 10.5 deg bound; the 1 m/s^2 ramp leans about 6 deg
