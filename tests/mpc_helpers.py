@@ -26,3 +26,23 @@ def controller_document(length=1.0, ts=0.03, **kwargs):
     A, B = cart_pendulum(length, ts=ts)
     doc, warnings = export_controller(cart_pendulum_model(A, B, ts, u_bar=-0.1), **kwargs)
     return seal(doc), warnings
+
+
+def arx_delay_model(A, B, C, q, samples=3000, seed=0):
+    """(A, B) of a q-delay model x_k = [y_k; ...; y_{k-q+1}] fitted by least squares to a random-input
+    simulation of x+ = A x + B u, y = C x (exact when q covers the state)."""
+    rng = np.random.default_rng(seed)
+    u = rng.standard_normal(samples)
+    x, Y = np.zeros(A.shape[0]), []
+    for k in range(samples):
+        Y.append(C @ x)
+        x = A @ x + B[:, 0] * u[k]
+    Y = np.array(Y)
+    ny = Y.shape[1]
+    rows = np.array([np.concatenate([Y[k - j] for j in range(q)] + [[u[k]]]) for k in range(q - 1, samples - 1)])
+    coef = np.linalg.lstsq(rows, Y[q:samples], rcond=None)[0].T
+    Ad = np.zeros((ny * q, ny * q))
+    Ad[:ny], Ad[ny:, :-ny] = coef[:, :-1], np.eye(ny * q - ny)
+    Bd = np.zeros((ny * q, 1))
+    Bd[:ny, 0] = coef[:, -1]
+    return Ad, Bd

@@ -12,7 +12,7 @@ from payloadctl.control.condensed import condense, design_of, prediction_matrice
 from payloadctl.control.mpc import cart_pendulum_model, delay_model, lqr_gain, stabilise, swing_mode
 from payloadctl.runner import Runner
 
-from mpc_helpers import cart_pendulum, controller_document
+from mpc_helpers import arx_delay_model, cart_pendulum, controller_document
 
 NO_DISTURBANCE = {"disturbance_std": None}
 
@@ -86,20 +86,8 @@ def test_swing_mode_of_a_delay_model():
     """A 2-delay ARX model of the same pendulum has the same swing period."""
     A, B = cart_pendulum(1.0)
     # exact input-output form on y = [v, theta] needs the third state: fit it from a simulation
-    rng = np.random.default_rng(0)
-    u = rng.standard_normal(3000) * 0.5
-    x, Y = np.zeros(3), []
-    for k in range(3000):
-        Y.append(x[:2].copy())
-        x = A @ x + B[:, 0] * u[k]
-    Y = np.array(Y)
     q = 3
-    rows = np.array([np.concatenate([Y[k - j] for j in range(q)] + [[u[k]]]) for k in range(q - 1, 2999)])
-    G = np.linalg.lstsq(rows, Y[q:3000], rcond=None)[0].T
-    Afull = np.zeros((2 * q, 2 * q))
-    Afull[:2], Afull[2:, :-2] = G[:, :-1], np.eye(2 * q - 2)
-    Bfull = np.zeros((2 * q, 1))
-    Bfull[:2, 0] = G[:, -1]
+    Afull, Bfull = arx_delay_model(A, B, np.eye(3)[:2], q)
     mode = swing_mode(delay_model(Afull, Bfull, ["vn", "swing_n"], ["an_sp"], 0.03, [0.0], q))
     assert mode["period_s"] == pytest.approx(1.79, rel=0.01)
 

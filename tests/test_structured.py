@@ -13,6 +13,8 @@ from payloadctl.control.structured import axis_matrices, continuous_axis, fit_ax
 from payloadctl.runner import Runner
 from payloadctl.store.controller import seal
 
+from mpc_helpers import arx_delay_model
+
 TRUTH = {"tau_s": 0.06, "omega_rad_s": 3.3, "damping_ratio": 0.01, "k_mps2_rad": 2.46}
 
 
@@ -58,19 +60,8 @@ def test_north_only_model_gives_both_axes():
     """A north-only delay model (an exact ARX form of the true axis) gives a block-diagonal
     two-axis model whose east axis is the north fit, with the north u_bar and zero east."""
     A, B, C = truth_axis()
-    rng = np.random.default_rng(0)
-    u = rng.standard_normal(4000)
-    x, Y = np.zeros(4), []
-    for k in range(4000):
-        Y.append(C @ x)
-        x = A @ x + B[:, 0] * u[k]
-    Y, q = np.array(Y), 4
-    rows = np.array([np.concatenate([Y[k - j] for j in range(q)] + [[u[k]]]) for k in range(q - 1, 3999)])
-    coef = np.linalg.lstsq(rows, Y[q:4000], rcond=None)[0].T
-    Ad = np.zeros((2 * q, 2 * q))
-    Ad[:2], Ad[2:, :-2] = coef[:, :-1], np.eye(2 * q - 2)
-    Bd = np.zeros((2 * q, 1))
-    Bd[:2, 0] = coef[:, -1]
+    q = 4
+    Ad, Bd = arx_delay_model(A, B, C, q, samples=4000)
     model = structured_model(delay_model(Ad, Bd, ["vn", "swing_n"], ["an_sp"], 0.03, [-0.1], q))
     assert model.inputs == ["an_sp", "ae_sp"] and model.outputs == ["vn", "ve", "swing_n", "swing_e"]
     assert model.u_bar.tolist() == [-0.1, 0.0]

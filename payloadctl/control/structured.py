@@ -27,6 +27,7 @@ import math
 import numpy as np
 
 from ..errors import DataError
+from ..whitebox.cart_pendulum import zero_order_hold
 from .mpc import G, VELOCITY_OF, ControlModel
 
 #: a swing mode is damped at most this much (a well-damped mode is the velocity loop's)
@@ -58,17 +59,6 @@ def continuous_axis(tau: float, omega: float, zeta: float, k: float) -> tuple[np
     B = np.array([[0.0], [1.0 / tau], [0.0], [0.0]])
     C = np.array([[1.0, 0.0, 0.0, 0.0], [0.0, 0.0, 1.0, 0.0]])
     return A, B, C
-
-
-def discretise(A: np.ndarray, B: np.ndarray, ts: float) -> tuple[np.ndarray, np.ndarray]:
-    """Zero-order hold."""
-    from scipy.linalg import expm
-
-    n, m = B.shape
-    block = np.zeros((n + m, n + m))
-    block[:n, :n], block[:n, n:] = A * ts, B * ts
-    phi = expm(block)
-    return phi[:n, :n], phi[:n, n:]
 
 
 def pulse_input(ts: float, period: float) -> np.ndarray:
@@ -118,7 +108,7 @@ def fit_axis(A, B, C, ts: float, iv: int, isw: int, column: int) -> dict:
 def axis_matrices(tau: float, omega: float, zeta: float, k: float, ts: float):
     """Discrete (A, B, C) of one axis."""
     A, B, C = continuous_axis(tau, omega, zeta, k)
-    Ad, Bd = discretise(A, B, ts)
+    Ad, Bd = zero_order_hold(A, B, ts)
     return Ad, Bd, C
 
 

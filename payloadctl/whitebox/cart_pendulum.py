@@ -42,7 +42,11 @@ def cart_pendulum_continuous(vehicle_mass: float, payload_mass: float, length: f
 def cart_pendulum(vehicle_mass: float, payload_mass: float, length: float, ts: float,
                   damping: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
     """Discrete (A, B) at step `ts` [s] under a zero-order hold on a_sp."""
-    a, b = cart_pendulum_continuous(vehicle_mass, payload_mass, length, damping)
+    return zero_order_hold(*cart_pendulum_continuous(vehicle_mass, payload_mass, length, damping), ts)
+
+
+def zero_order_hold(a: np.ndarray, b: np.ndarray, ts: float) -> tuple[np.ndarray, np.ndarray]:
+    """Discrete (A, B) of the continuous (a, b) at step `ts` [s], input held between steps."""
     n, m = b.shape
     block = np.zeros((n + m, n + m))
     block[:n, :n], block[:n, n:] = a * ts, b * ts
