@@ -72,6 +72,13 @@ def test_north_only_model_gives_both_axes():
     north = response(model.A, model.B[:, [0]], model.C, pulse)
     assert np.allclose(north[:, [1, 3]], 0)  # north input moves neither east output
     assert np.allclose(north[:, [0, 2]], response(A, B, C, pulse), atol=1e-3)
+    # its controller holds east velocity: drifting east at 0.5 m/s it brakes east, not north
+    doc, _ = export_controller(model)
+    runner = Runner(seal(doc))
+    signals = {"vn": 0.0, "ve": 0.5, "swing_n": 0.0, "swing_e": 0.0, "vn_sp": 0.0, "ve_sp": 0.0}
+    for _ in range(5):
+        command = runner.command(signals)
+    assert command["ae_sp"] < -0.05 and abs(command["an_sp"] + 0.1) < 0.01  # north: u_bar only
 
 
 def test_runner_tracks_a_ramp_toward_the_reference():
