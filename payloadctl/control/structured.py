@@ -28,7 +28,7 @@ import numpy as np
 
 from ..errors import DataError
 from ..whitebox.cart_pendulum import zero_order_hold
-from .mpc import G, VELOCITY_OF, ControlModel
+from .mpc import G, ControlModel
 
 #: a swing mode is damped at most this much (a well-damped mode is the velocity loop's)
 SWING_DAMPING_MAX = 0.2
