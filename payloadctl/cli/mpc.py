@@ -91,7 +91,7 @@ def export_mpc(
     weights: str | None = typer.Option(None, "--weights", help="Cost weights per step, e.g. swing=10,input_rate=2: velocity [1/(m/s)^2] (default 3), swing [1/rad^2] (1), swing_rate [1/(rad/s)^2] (default 100/omega^2 from the identified swing mode omega [rad/s]), input (0.3) and input_rate (2) [1/(m/s^2)^2], slack_quadratic [1/rad^2] (2e3), slack_linear [1/rad] (0)."),
     accel_limit: float = typer.Option(3.0, "--accel-limit", help="Horizontal acceleration bound [m/s^2], symmetric, on the command with u_bar added back."),
     rate_limit: float = typer.Option(20.0, "--rate-limit", help="Bound on the command's rate of change [m/s^3]."),
-    swing_limit: str = typer.Option("10.5", "--swing-limit", help="Soft bound on every swing angle [deg] (slack with a heavy penalty), or 'none'."),
+    swing_limit: str = typer.Option("auto", "--swing-limit", help="Soft bound on every swing angle [deg] (slack with a quadratic penalty), 'none', or 'auto': twice the reference ramp's steady lean, 2 atan(a/g), at least 10.5 deg."),
     stabilise: bool = typer.Option(False, "--stabilise", help="Project model eigenvalues outside the unit circle onto it instead of refusing the model."),
     stability_tolerance: float = typer.Option(1e-3, "--stability-tolerance", help="Spectral radius allowed above 1 before a model counts as unstable [1]."),
     disturbance: float = typer.Option(0.03, "--disturbance-std", help="Estimator: input-disturbance random walk [m/s^2 per step] for offset-free tracking (drag, wind, IMU offset); 0 turns it off."),
@@ -123,9 +123,10 @@ def export_mpc(
         raise UsageError("give a MODEL file or --whitebox (with --mass-estimate and --length-estimate), not both")
     if not (0 < accel_limit <= 15 and 0 < rate_limit <= 500):
         raise UsageError("--accel-limit must be in (0, 15] m/s^2 and --rate-limit in (0, 500] m/s^3")
-    limit = None if swing_limit.strip().lower() == "none" else _float(swing_limit, "--swing-limit")
-    if limit is not None and not 0 < limit <= 60:
-        raise UsageError("--swing-limit must be in (0, 60] deg or 'none'")
+    text = swing_limit.strip().lower()
+    limit = None if text == "none" else "auto" if text == "auto" else _float(swing_limit, "--swing-limit")
+    if isinstance(limit, float) and not 0 < limit <= 60:
+        raise UsageError("--swing-limit must be in (0, 60] deg, 'none' or 'auto'")
     if disturbance < 0:
         raise UsageError("--disturbance-std must be non-negative")
     if control_model not in ("structured", "identified"):

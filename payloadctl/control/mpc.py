@@ -38,7 +38,7 @@ FALLBACK_SWING_RATE = 3.0  # per (rad/s)^2 per step, for a model without an osci
 DEFAULT_BOUNDS = {
     "accel_limit": 3.0,  # m/s^2, symmetric
     "rate_limit": 20.0,  # m/s^3
-    "swing_limit_deg": 10.5,  # deg, soft; None for no bound
+    "swing_limit_deg": "auto",  # deg, soft; None for no bound; "auto": swing_limit_auto_deg(reference ramp)
 }
 #: OSQP at this size: check termination every 5 iterations, a fixed rho, warm start from the
 #: previous plan shifted by one step (primal and dual), no polishing, no duality-gap test;
@@ -70,6 +70,17 @@ DEFAULT_NOISE = {
 #: steady lean of about atan(a/g), 4.7 deg at 0.8), previewed over the horizon, and damps the
 #: swing by feedback; lower gives less swing and a slower rise, None tracks the step itself
 DEFAULT_REFERENCE_ACCEL = 0.8
+#: the smallest automatic soft swing bound [deg]
+SWING_LIMIT_MIN_DEG = 10.5
+
+
+def swing_limit_auto_deg(reference_accel: float | None) -> float:
+    """The automatic soft swing bound [deg]: a safety net above the swing the reference asks for,
+    twice the ramp's steady lean (the peak of a pendulum released into a constant acceleration a
+    is 2 a / g), and at least SWING_LIMIT_MIN_DEG; so the knob is not capped by the bound."""
+    if reference_accel is None:
+        return SWING_LIMIT_MIN_DEG
+    return max(SWING_LIMIT_MIN_DEG, math.degrees(2.0 * math.atan(float(reference_accel) / G)))
 
 
 @dataclass
@@ -292,6 +303,8 @@ def export_controller(model: ControlModel, horizon: int | None = None, weights: 
     dist = nz.get("disturbance_std")
     L = kalman_gain(model, _per_output(model, nz["measurement_std"]), _per_output(model, nz["process_std"]), dist)
     limit = float(b["accel_limit"])
+    if b.get("swing_limit_deg") == "auto":
+        b["swing_limit_deg"] = swing_limit_auto_deg(reference_accel)
     swing_limit = None if b.get("swing_limit_deg") is None else math.radians(float(b["swing_limit_deg"]))
     if model.layout == "delay":
         section = {"layout": "delay", "delays": model.delays, "A_top": model.A[: len(model.outputs)].tolist(),
