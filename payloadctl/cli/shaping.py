@@ -18,20 +18,20 @@ GAINS_SECTION = "velocity_controller"
 GAIN_KEYS = ("p_xy", "i_xy", "d_xy", "veld_lp_hz")
 
 
-def vehicle_gains(profile):
+def vehicle_gains(profile, path=None):
     """The velocity PID gains of the profile's [velocity_controller] section (any key left out:
-    the Honeybee's, sim.controller.VelocityGains)."""
+    the Honeybee's, sim.controller.VelocityGains); errors name the profile file `path`."""
     from ..sim.controller import VelocityGains
 
     section = profile.sections.get(GAINS_SECTION, {})
     if not isinstance(section, dict):
-        raise DataError(f"profile key {GAINS_SECTION} must be a table")
+        raise DataError(f"profile key {GAINS_SECTION} must be a table", path)
     values = {}
     for key, value in section.items():
         if key not in GAIN_KEYS:
-            raise DataError(f"profile key {GAINS_SECTION}.{key} is unknown (choose from {', '.join(GAIN_KEYS)})")
+            raise DataError(f"profile key {GAINS_SECTION}.{key} is unknown (choose from {', '.join(GAIN_KEYS)})", path)
         if isinstance(value, bool) or not isinstance(value, (int, float)) or value < 0:
-            raise DataError(f"profile key {GAINS_SECTION}.{key} must be a non-negative number, got {value!r}")
+            raise DataError(f"profile key {GAINS_SECTION}.{key} must be a non-negative number, got {value!r}", path)
         values[key] = float(value)
     return VelocityGains(**values)
 
@@ -55,7 +55,8 @@ def swing_modes_from(path: Path, gains, ts: float) -> tuple[list, dict]:
 
         doc = read_controller(path)
         if doc.get("kind") == "shaper":
-            raise DataError("is a shaper file already; give the MPC controller file or a length estimate", str(path))
+            raise DataError("is a shaper file; shapers are tuned from an MPC controller file or a length estimate "
+                            "(export-shaper --from, simulate --shaper-from)", str(path))
         A, B, C, _ = expand_model(doc["model"])
         outputs = [s["name"] for s in doc["signals"]["outputs"]]
         inputs = [s["name"] for s in doc["signals"]["inputs"]]
@@ -121,8 +122,9 @@ def export_shaper(
         raise UsageError(f"--kind must be one of {', '.join(SHAPER_KINDS)}, got {kind!r}")
     if ts is not None and not ts > 0:
         raise UsageError(f"--ts must be positive, got {ts}")
-    profile = read_profile(profile_path or DEFAULT_PROFILE)
-    modes, provenance = swing_modes_from(source, vehicle_gains(profile), ts or profile.ts)
+    profile_path = profile_path or DEFAULT_PROFILE
+    profile = read_profile(profile_path)
+    modes, provenance = swing_modes_from(source, vehicle_gains(profile, str(profile_path)), ts or profile.ts)
     tick = ts or provenance["ts"]
     shaper = design_shaper(kind, modes, source)
     from .. import __version__
