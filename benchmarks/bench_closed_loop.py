@@ -24,7 +24,7 @@ and noise):
 It ends with a PASS/MISS verdict per "Done when" criterion. Training and export are cached per
 payload under `--cache` (keyed by their arguments); flights run in a pool of `--workers`.
 
-    python benchmarks/bench_closed_loop.py [--quick] [--knob-option "--weights swing=" --knob-values 0.3,1,3]
+    python benchmarks/bench_closed_loop.py [--quick] [--knob-option "--reference-accel" --knob-values 0.4,0.8,1.3,2.2]
         [--plot swing_vs_rise.png] [--cache DIR] [--workers 2] [--json results.json]
 
 Sustained oscillation (model error, accel-limit): `hold_velocity_error_rms_mps` above
@@ -353,8 +353,10 @@ def verdicts(table: dict, knob_values: list[str]) -> list[tuple]:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--knob-option", help="export-mpc option of the MPC's swing-vs-rise knob, e.g. '--weights swing=' (value appended)")
-    ap.add_argument("--knob-values", default="", help="comma list of knob values, e.g. 0.3,1,3")
+    ap.add_argument("--knob-option", default="--reference-accel",
+                    help="export-mpc option of the MPC's swing-vs-rise knob, e.g. '--weights swing=' (value appended); default the reference ramp")
+    ap.add_argument("--knob-values", default="0.4,0.6,0.8,1.0,1.3,1.7,2.2,3.0",
+                    help="comma list of knob values (default: ramps [m/s^2] from gentle to fast)")
     ap.add_argument("--quick", action="store_true", help="l = 1 m and the double pendulum only, no knob curve, no white-box")
     ap.add_argument("--only", help="comma list of payloads (l0.5, l1, l2, double, l1-ne)")
     ap.add_argument("--cache", type=Path, default=Path("/tmp/bench_closed_loop_cache"), help="training/export cache folder")
