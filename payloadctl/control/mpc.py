@@ -28,7 +28,7 @@ DEFAULT_WEIGHTS = {
     "input": 0.3,  # per (m/s^2)^2 per step (of the centred command: keeps it gentle, so velocity noise is not amplified)
     "input_rate": 2.0,  # per (m/s^2)^2 change per step
     "slack_quadratic": 2.0e3,  # per rad^2 of swing-bound violation per step (soft: a stiffer bound fights a disturbance hard enough to excite a double pendulum's second mode)
-    "slack_linear": 0.0,  # per rad of violation per step (exact-penalty part)
+    "slack_linear": 20.0,  # per rad of violation per step (exact-penalty part; keeps an unviolated slack firmly at zero, which ADMM needs to converge fast)
 }
 #: weight [per rad^2 per step] on the swing rate measured in swing amplitude, (theta_dot / omega)^2: the
 #: kinetic part of the swing energy (l theta_dot^2 against g theta^2), so that it damps the residual
