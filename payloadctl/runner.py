@@ -7,9 +7,10 @@ setpoint: `ShaperRunner`). Depends only on numpy and osqp.
     an_sp, = runner.tick({"vn": 0.4, "swing_n": 0.02}, reference=[1.0])
 
 Each tick: the estimator predicts the model state with the last command and corrects it with
-the measured outputs (x = A x + B (u - u_bar); x += L (y - C x)), the QP's vectors are updated
-from (x, reference, previous command), OSQP solves warm-started, and the first input plus
-u_bar is returned, clipped to the input and rate bounds.
+the measured outputs (x = A x + B (u - u_bar); x += L (y - C x)), the reference generator (if
+the file has one) ramps toward the reference, the QP's vectors are updated from (x, the
+reference or its ramp over the horizon, previous command), OSQP solves warm-started, and the
+first input plus u_bar is returned, clipped to the input and rate bounds.
 """
 
 from __future__ import annotations
