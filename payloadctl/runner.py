@@ -7,9 +7,10 @@ setpoint: `ShaperRunner`). Depends only on numpy and osqp.
     an_sp, = runner.tick({"vn": 0.4, "swing_n": 0.02}, reference=[1.0])
 
 Each tick: the estimator predicts the model state with the last command and corrects it with
-the measured outputs (x = A x + B (u - u_bar); x += L (y - C x)), the QP's vectors are updated
-from (x, reference, previous command), OSQP solves warm-started, and the first input plus
-u_bar is returned, clipped to the input and rate bounds.
+the measured outputs (x = A x + B (u - u_bar); x += L (y - C x)), the reference generator (if
+the file has one) ramps toward the reference, the QP's vectors are updated from (x, the
+reference or its ramp over the horizon, previous command), OSQP solves warm-started, and the
+first input plus u_bar is returned, clipped to the input and rate bounds.
 """
 
 from __future__ import annotations
@@ -54,6 +55,10 @@ class Runner:
         self.accel_min, self.accel_max = float(b["accel_min"]), float(b["accel_max"])
         self.rate_step = float(b["rate_limit"]) * self.ts
         self.nu = len(self.inputs)
+        self.velocity_outputs = list(document["roles"]["velocity_outputs"])
+        #: the reference generator (two degrees of freedom): a ramp of this acceleration [m/s^2]
+        #: from the present generator value toward the reference, previewed over the horizon
+        self.reference_accel = (document.get("reference") or {}).get("acceleration_mps2")
         self.qp = condense(design)
         settings = dict(document["solver"]["settings"])
         self.solver = osqp.OSQP()
@@ -85,6 +90,7 @@ class Runner:
         self.state = None
         if self.swing is not None:
             self.swing.reset()
+        self.generator = None
         self.last_command = self.u_bar.copy()
         self.status = None
         self.iterations = 0
@@ -123,10 +129,24 @@ class Runner:
             self.state = pred + self.gain @ (y - self.C @ pred)
         return self.state
 
+    def trajectory(self, reference) -> np.ndarray:
+        """The reference the QP tracks this tick: the held reference, or with a reference
+        generator the ramp r_k = g + clip(r - g, +-a k ts), k = 1..N, from its value g (the
+        measured velocity on the first tick), which then advances one step."""
+        r = np.asarray(reference, dtype=float)
+        if self.reference_accel is None:
+            return r
+        if self.generator is None:
+            self.generator = (self.C @ self.state)[self.velocity_outputs]
+        reach = float(self.reference_accel) * self.ts * np.arange(1, self.qp.horizon + 1)[:, None]
+        ramp = self.generator + np.clip(r - self.generator, -reach, reach)
+        self.generator = ramp[0]
+        return ramp
+
     def tick(self, measurement, reference) -> np.ndarray:
         """One control period: estimator update, QP update, solve; returns the commands [m/s^2]."""
         x = self.update_state(measurement)
-        self.last_command = self.solve(x, reference, self.last_command)
+        self.last_command = self.solve(x, self.trajectory(reference), self.last_command)
         return self.last_command
 
     def command(self, signals: dict) -> dict:

@@ -24,10 +24,10 @@ DEFAULT_WEIGHTS = {
     "velocity": 3.0,  # per (m/s)^2 per step
     "swing": 1.0,  # per rad^2 per step
     "swing_rate": None,  # per (rad/s)^2 per step; None: SWING_ENERGY_WEIGHT / omega^2 of the identified swing mode
-    "input": 0.01,  # per (m/s^2)^2 per step
+    "input": 0.3,  # per (m/s^2)^2 per step (of the centred command: keeps it gentle, so velocity noise is not amplified)
     "input_rate": 2.0,  # per (m/s^2)^2 change per step
-    "slack_quadratic": 2.0e4,  # per rad^2 of swing-bound violation per step
-    "slack_linear": 2.0e2,  # per rad of violation per step (exact-penalty part)
+    "slack_quadratic": 2.0e3,  # per rad^2 of swing-bound violation per step (soft: a stiffer bound fights a disturbance hard enough to excite a double pendulum's second mode)
+    "slack_linear": 20.0,  # per rad of violation per step (exact-penalty part; keeps an unviolated slack firmly at zero, which ADMM needs to converge fast)
 }
 #: weight [per rad^2 per step] on the swing rate measured in swing amplitude, (theta_dot / omega)^2: the
 #: kinetic part of the swing energy (l theta_dot^2 against g theta^2), so that it damps the residual
@@ -37,7 +37,7 @@ FALLBACK_SWING_RATE = 3.0  # per (rad/s)^2 per step, for a model without an osci
 DEFAULT_BOUNDS = {
     "accel_limit": 3.0,  # m/s^2, symmetric
     "rate_limit": 20.0,  # m/s^3
-    "swing_limit_deg": 10.5,  # deg, soft; None for no bound
+    "swing_limit_deg": "auto",  # deg, soft; None for no bound; "auto": swing_limit_auto_deg(reference ramp)
 }
 #: OSQP at this size: check termination every 5 iterations, a fixed rho, warm start from the
 #: previous plan shifted by one step (primal and dual), no polishing, no duality-gap test;
@@ -62,8 +62,24 @@ RHO_PER_VELOCITY_WEIGHT = 0.1
 DEFAULT_NOISE = {
     "measurement_std": {"vn": 0.02, "ve": 0.02, "swing": 0.01},
     "process_std": {"vn": 0.01, "ve": 0.01, "swing": 0.004},
-    "disturbance_std": 0.005,  # m/s^2 per step, None: no disturbance state
+    "disturbance_std": 0.03,  # m/s^2 per step, None: no disturbance state (fast enough to follow drag as the speed changes)
 }
+#: the reference generator's ramp [m/s^2], the knob that picks the point on the swing-vs-rise
+#: curve: the MPC tracks a ramp of this acceleration toward each new velocity reference (a
+#: steady lean of about atan(a/g), 4.7 deg at 0.8), previewed over the horizon, and damps the
+#: swing by feedback; lower gives less swing and a slower rise, None tracks the step itself
+DEFAULT_REFERENCE_ACCEL = 0.8
+#: the smallest automatic soft swing bound [deg]
+SWING_LIMIT_MIN_DEG = 10.5
+
+
+def swing_limit_auto_deg(reference_accel: float | None) -> float:
+    """The automatic soft swing bound [deg]: a safety net above the swing the reference asks for,
+    twice the ramp's steady lean (the peak of a pendulum released into a constant acceleration a
+    is 2 a / g), and at least SWING_LIMIT_MIN_DEG; so the knob is not capped by the bound."""
+    if reference_accel is None:
+        return SWING_LIMIT_MIN_DEG
+    return max(SWING_LIMIT_MIN_DEG, math.degrees(2.0 * math.atan(float(reference_accel) / G)))
 
 
 @dataclass
@@ -252,8 +268,10 @@ def _per_output(model: ControlModel, table: dict) -> np.ndarray:
 
 def export_controller(model: ControlModel, horizon: int | None = None, weights: dict | None = None,
                       bounds: dict | None = None, solver: dict | None = None, noise: dict | None = None,
-                      with_lqr: bool = False, self_test_seed: int = 0) -> tuple[dict, list]:
-    """The content of a controller file for `model` (unsealed), and a list of warnings."""
+                      with_lqr: bool = False, self_test_seed: int = 0,
+                      reference_accel: float | None = DEFAULT_REFERENCE_ACCEL) -> tuple[dict, list]:
+    """The content of a controller file for `model` (unsealed), and a list of warnings;
+    `reference_accel` [m/s^2] is the reference generator's ramp (None: the reference held)."""
     warnings: list[str] = []
     iv, isw, refs = roles(model)
     w = dict(DEFAULT_WEIGHTS, **(weights or {}))
@@ -284,6 +302,8 @@ def export_controller(model: ControlModel, horizon: int | None = None, weights: 
     dist = nz.get("disturbance_std")
     L = kalman_gain(model, _per_output(model, nz["measurement_std"]), _per_output(model, nz["process_std"]), dist)
     limit = float(b["accel_limit"])
+    if b.get("swing_limit_deg") == "auto":
+        b["swing_limit_deg"] = swing_limit_auto_deg(reference_accel)
     swing_limit = None if b.get("swing_limit_deg") is None else math.radians(float(b["swing_limit_deg"]))
     if model.layout == "delay":
         section = {"layout": "delay", "delays": model.delays, "A_top": model.A[: len(model.outputs)].tolist(),
@@ -310,6 +330,7 @@ def export_controller(model: ControlModel, horizon: int | None = None, weights: 
                       "measurement_std": _per_output(model, nz["measurement_std"]).tolist(),
                       "process_std": _per_output(model, nz["process_std"]).tolist()},
         "horizon": int(horizon),
+        "reference": None if reference_accel is None else {"kind": "ramp", "acceleration_mps2": float(reference_accel)},
         "weights": {k: float(v) for k, v in w.items()},
         "bounds": {"accel_min": -limit, "accel_max": limit, "rate_limit": float(b["rate_limit"]),
                    "swing_limit": swing_limit},
