@@ -264,11 +264,11 @@ def test_4_signed_controller_loads_under_its_trust_key_and_nothing_else_does(key
 
 def test_4_cli_signs_on_export_and_refuses_without_a_valid_signature(keys, work, tmp_path):
     out = tmp_path / "c.json"
-    summary = run_cli("export-mpc", work / "m.json", "--stabilise", "-o", out, "--sign-key", keys / "vehicle.key",
+    summary = run_cli("export-mpc", work / "m.json", "--stabilise", "--control-model", "identified", "-o", out, "--sign-key", keys / "vehicle.key",
                       "--json").json()
     assert summary["signed_by"] and summary["signed_by"] in out.read_text()
     plain = tmp_path / "plain.json"
-    run_cli("export-mpc", work / "m.json", "--stabilise", "-o", plain)
+    run_cli("export-mpc", work / "m.json", "--stabilise", "--control-model", "identified", "-o", plain)
     for path, trust, message in ((plain, "vehicle.pub", "unsigned"), (out, "other.pub", "not by the trusted key")):
         r = run_cli("simulate", "-o", tmp_path / "s.parquet", "--duration", "5", "--controller", path,
                     "--trust-key", keys / trust, check=3)
@@ -343,7 +343,7 @@ def test_14_bad_inputs_exit_2_or_3_with_one_line_not_an_internal_error(work, arg
     """Case 14: inputs that gave "internal error" (exit 1) or were accepted as nonsense."""
     (work / "bad.json").write_text("{not json")
     if not (work / "c.json").exists():
-        run_cli("export-mpc", "m.json", "--stabilise", "-o", "c.json", cwd=work)
+        run_cli("export-mpc", "m.json", "--stabilise", "--control-model", "identified", "-o", "c.json", cwd=work)
     r = run_cli(*args, check=code, cwd=work)
     assert message in r.stderr and "internal error" not in r.stderr
     assert not (work / "s.parquet").exists()
@@ -399,7 +399,7 @@ def test_5_7_failing_codegen_leaves_no_controller_file(work, tmp_path):
     """Cases 5 and 7 through the CLI: export-mpc refuses a foreign osqp/ (exit 2), writes no controller."""
     (tmp_path / "gen" / "osqp").mkdir(parents=True)
     (tmp_path / "gen" / "osqp" / "mine.c").write_text("precious")
-    r = run_cli("export-mpc", work / "m.json", "--stabilise", "-o", tmp_path / "c.json", "--codegen", tmp_path / "gen",
+    r = run_cli("export-mpc", work / "m.json", "--stabilise", "--control-model", "identified", "-o", tmp_path / "c.json", "--codegen", tmp_path / "gen",
                 check=2)
     assert "did not generate" in r.stderr
     assert not (tmp_path / "c.json").exists() and (tmp_path / "gen" / "osqp" / "mine.c").read_text() == "precious"
@@ -477,7 +477,7 @@ def test_10_unbounded_options_are_refused_up_front(work, tmp_path, monkeypatch, 
 
     monkeypatch.setitem(controller.HARD_LIMITS, "states_max", 5)
     with pytest.raises(SystemExit) as exit_info:
-        cli.main(["export-mpc", str(work / "m.json"), "-o", str(tmp_path / "c.json"), "--stabilise"])
+        cli.main(["export-mpc", str(work / "m.json"), "-o", str(tmp_path / "c.json"), "--stabilise", "--control-model", "identified"])
     assert exit_info.value.code == 3 and "more than a controller may (5)" in capsys.readouterr().err
     assert not (tmp_path / "c.json").exists()
 
