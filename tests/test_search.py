@@ -37,8 +37,10 @@ def delay_system_flight(seconds: float, seed: int, noise: float = 0.002) -> Flig
     return Flight(pd.DataFrame(data), new_meta(TS, {"name": f"delay-system-{seed}", "sha256": None, "format": "test"}))
 
 
-def spec(method, delays=range(2, 7), ranks=RankRange(2, 13), train=(30.0, 45.0), protocol="honest"):
-    return SearchSpec(method, tuple(delays), ranks, train, ("vn", "swing_n"), ("an_sp",), protocol=protocol)
+def spec(method, delays=range(2, 7), ranks=RankRange(2, 13), train=(30.0, 45.0), protocol="honest", select_on=None,
+         **kw):
+    return SearchSpec(method, tuple(delays), ranks, train, ("vn", "swing_n"), ("an_sp",), protocol=protocol,
+                      select_on=select_on or ("test" if protocol == "thesis" else "validation"), **kw)
 
 
 @pytest.mark.parametrize("method", ["dmdc", "havok"])
@@ -90,7 +92,7 @@ def test_kernel_rollouts_equal_a_plain_loop(ny, rollouts):
     starts = np.sort(rng.choice(np.arange(q, 200 - samples), rollouts, replace=False)).astype(np.int64)
     weights = rng.uniform(0.5, 2.0, ny)
     err = np.empty(ny)
-    kernels._rollouts(G, q, y, u, starts, samples, weights, np.empty(rollouts * (samples + q) * ny), err)
+    kernels._rollouts(G, q, y, u, starts, samples, weights, np.empty(rollouts * (samples + q) * ny), np.empty(rollouts * ny), err)
     total = np.zeros(ny)
     for s in starts:
         window = [y[s - j] for j in range(q)]  # newest first
@@ -112,7 +114,7 @@ def test_a_diverging_rollout_scores_infinite_not_a_finite_number():
     y, u = np.ones((samples + 20, 2)), np.zeros((samples + 20, 1))
     starts = np.array([5, 7, 9, 11, 13], dtype=np.int64)
     err = np.empty(2)
-    kernels._rollouts(G, q, y, u, starts, samples, np.ones(2), np.empty(len(starts) * (samples + q) * 2), err)
+    kernels._rollouts(G, q, y, u, starts, samples, np.ones(2), np.empty(len(starts) * (samples + q) * 2), np.empty(len(starts) * 2), err)
     assert not np.any(np.isfinite(err))
 
 
@@ -123,7 +125,8 @@ def _table(errors: dict, unstable=()) -> SearchResult:
     radius = np.array([1.2 if k in unstable else 0.9 for k in keys])
     cols = {"flight": np.array(["f"] * len(keys), dtype=object), "delays": q, "rank": np.array([k[1] for k in keys]),
             "train_samples": np.full(len(keys), 1000), "train_seconds": np.full(len(keys), 30.0),
-            "nmae_mean": np.array([errors[k] for k in keys]), "stable": radius < 1,
+            "nmae_mean": np.array([errors[k] for k in keys]), "validation_nmae": np.array([errors[k] for k in keys]),
+            "stable": radius < 1,
             "max_eigenvalue_magnitude": radius, "model_dimension": np.array([model_dimension(int(v), 2, 1) for v in q])}
     return SearchResult(spec("dmdc"), ["f"], TS, [1000], cols)
 

@@ -52,7 +52,12 @@ def search_command(
     test_seconds: float = typer.Option(50.0, "--test-seconds", help="Test window: the first this many seconds [s]."),
     rollouts: int = typer.Option(10, "--rollouts", min=1, help="Equispaced rollout starts in the test window (thesis: 10)."),
     horizon_seconds: float = typer.Option(20.0, "--horizon-seconds", help="Length of each rollout [s] (thesis: 20)."),
-    select: str = typer.Option("best", "--select", help="best: lowest mean NMAE; elbow: the smallest model (eq. 4.23) on the Pareto front within --tolerance of the best."),
+    select: str = typer.Option("best", "--select", help="best: lowest mean NMAE; elbow: the smallest model (eq. 4.23) on the Pareto front within --tolerance of the best (both on the --select-on data)."),
+    select_on: str = typer.Option(None, "--select-on", help="validation (default for --protocol honest): pick on rolling-origin folds inside the training span (or --validate-on), never reading the test window; test: the thesis's selection on the test window itself (its reported test NMAE is then optimistic; default for --protocol thesis)."),
+    validate_on: Path = typer.Option(None, "--validate-on", help="Cross-flight validation: score every combination's fit on this smoothed table of another flight of the same vehicle (its whole record) instead of the folds.", dir_okay=False),
+    folds: int = typer.Option(2, "--folds", min=1, help="Validation folds inside the training span (rolling origin: each fits beside its validation window)."),
+    validation_seconds: float = typer.Option(30.0, "--validation-seconds", help="Length of each fold's validation window [s] (at least --horizon-seconds)."),
+    validation_rollouts: int = typer.Option(5, "--validation-rollouts", min=1, help="Equispaced rollouts per validation fold."),
     tolerance: float = typer.Option(0.05, "--tolerance", min=0.0, help="Relative NMAE tolerance of --select elbow (0.05 = within 5% of the best)."),
     allow_unstable: bool = typer.Option(False, "--allow-unstable", help="Let models with an eigenvalue magnitude >= 1 be selected."),
     protocol: str = typer.Option("honest", "--protocol", help="honest: training after the test window; thesis: the thesis code's in-sample protocol."),
@@ -73,7 +78,7 @@ def search_command(
     Scores equal a refit per combination (fit-dmdc/fit-havok then predict) to rounding, from one
     factorisation per training length and compiled rollouts."""
     from ..models import protocol as P
-    from ..models.search import METHODS, RankRange, SearchSpec, lazy_radius, search, select as choose, warm_up
+    from ..models.search import METHODS, SELECT_ON, RankRange, SearchSpec, lazy_radius, search, select as choose, warm_up
     from ..store.flight import read_flight
     from ..store.search import write_search
     from .fit import plant
@@ -85,6 +90,15 @@ def search_command(
     if stability not in ("all", "selected"):
         raise UsageError(f"--stability must be all or selected, got {stability!r}")
     P.check_protocol(protocol)
+    select_on = select_on or ("test" if protocol == "thesis" else "validation")
+    if select_on not in SELECT_ON:
+        raise UsageError(f"--select-on must be validation or test, got {select_on!r}")
+    if select_on == "validation" and protocol != "honest":
+        raise UsageError("--select-on validation needs --protocol honest (the thesis protocol trains over the test window)")
+    if validate_on is not None and select_on != "validation":
+        raise UsageError("--validate-on needs --select-on validation")
+    if validation_seconds < horizon_seconds:
+        raise UsageError(f"--validation-seconds ({validation_seconds:g}) must be at least --horizon-seconds ({horizon_seconds:g})")
     delay_values, _, _ = parse_range(delays, "--delays")
     rank_values, rank_low, up_to_q = parse_range(rank, "--rank", allow_q=True)
     if rank_values is not None and rank_values != list(range(rank_values[0], rank_values[-1] + 1)):
@@ -98,10 +112,12 @@ def search_command(
     outs, ins = plant(axes, outputs, inputs)
     spec = SearchSpec(method, tuple(delay_values), RankRange(rank_low, None if up_to_q else rank_values[-1]),
                       tuple(lengths), tuple(outs), tuple(ins), protocol, test_seconds, rollouts, horizon_seconds,
-                      stabilise, eigenvalues=stability == "all")
+                      stabilise, eigenvalues=stability == "all", select_on=select_on, folds=folds,
+                      validation_seconds=validation_seconds, validation_rollouts=validation_rollouts)
     flights = []
     for path in tables:
         flights.append(read_flight(input_path(path)))
+    other = read_flight(input_path(validate_on)) if validate_on is not None else None
     names = [p.stem for p in tables]
     if len(set(names)) != len(names):
         names = [str(p) for p in tables]
@@ -123,7 +139,7 @@ def search_command(
         t0 = time.perf_counter()
         state["t0"] = t0
         try:
-            result = search(flights, names, spec, jobs, scheduler, on_start, on_done)
+            result = search(flights, names, spec, jobs, scheduler, on_start, on_done, other)
         except DataError as exc:
             raise DataError(exc.message, exc.path or str(tables[0])) from None
         seconds = time.perf_counter() - t0
@@ -142,7 +158,10 @@ def search_command(
     if len(result.flights) > 1:
         per_flight["pooled"] = {how: _row(result, picks[how], evaluate) for how in ("best", "elbow")}
     chosen = picks[select]
-    selection = {"select": select, "tolerance": tolerance, "allow_unstable": allow_unstable,
+    selection = {"select": select, "select_on": select_on, "validate_on": None if validate_on is None else validate_on.stem,
+                 "folds": folds if select_on == "validation" and validate_on is None else 0,
+                 "validation_seconds": validation_seconds, "validation_rollouts": validation_rollouts,
+                 "tolerance": tolerance, "allow_unstable": allow_unstable,
                  "scope": result.scope, "selected": _row(result, chosen, evaluate), "per_flight": per_flight}
     if chosen is None and (model is not None or plot is not None):
         raise DataError("no stable model in the grid to write or plot (--allow-unstable selects anyway)", str(tables[0]))
@@ -163,7 +182,7 @@ def search_command(
         write_bytes(plot, search_png(result, chosen, fitted.singular_values, allow_unstable))
 
     sel = selection["selected"]
-    summary = {"output": str(output), "method": method, "selected": sel, "select": select,
+    summary = {"output": str(output), "method": method, "selected": sel, "select": select, "select_on": select_on,
                "best": per_flight[result.scope]["best"], "elbow": per_flight[result.scope]["elbow"],
                "per_flight": per_flight, "combinations": int(len(result.rows(result.scope))),
                "rows": int(len(result.columns["delays"])), "seconds": round(seconds, 6),
@@ -173,9 +192,13 @@ def search_command(
     if sel is None:
         human = f"{head}; no stable model in the grid (--allow-unstable selects anyway) -> {output}"
     else:
-        human = (f"{head}; {select}: q = {sel['delays']}, p = {sel['rank']}, {sel['train_seconds']:g} s training, "
-                 f"mean NMAE {sel['nmae_mean']:.4f} (best {summary['best']['nmae_mean']:.4f} at "
-                 f"q = {summary['best']['delays']}, p = {summary['best']['rank']}) -> {output}")
+        where = "on the test window (thesis selection: optimistic)" if select_on == "test" else (
+            f"on {validate_on.stem}" if validate_on is not None else f"on {folds} validation folds")
+        val = "" if select_on == "test" else (
+            f"validation NMAE {sel['validation_nmae']:.4f} +/- {sel['validation_spread']:.4f}, ")
+        human = (f"{head}; {select} {where}: q = {sel['delays']}, p = {sel['rank']}, {sel['train_seconds']:g} s training, "
+                 f"{val}test NMAE {sel['test_nmae']:.4f} +/- {sel['test_spread']:.4f} (spread over rollouts"
+                 f"{'' if select_on == 'test' else ' and folds'}) -> {output}")
     emit(summary, as_json, human)
 
 
@@ -188,9 +211,16 @@ def _row(result, i, evaluate=None) -> dict | None:
         evaluate(int(i))
     return {"delays": int(c["delays"][i]), "rank": int(c["rank"][i]), "train_seconds": float(c["train_seconds"][i]),
             "train_samples": int(c["train_samples"][i]), "nmae_mean": float(c["nmae_mean"][i]),
+            "test_nmae": float(c["nmae_mean"][i]), "test_spread": float(c["nmae_spread"][i]),
+            "validation_nmae": _number(c["validation_nmae"][i]), "validation_spread": _number(c["validation_spread"][i]),
             "nmae": {o: float(c[f"nmae_{o}"][i]) for o in result.spec.outputs},
             "model_dimension": int(c["model_dimension"][i]), "stable": bool(c["max_eigenvalue_magnitude"][i] < 1.0),
             "max_eigenvalue_magnitude": float(c["max_eigenvalue_magnitude"][i])}
+
+
+def _number(x) -> float | None:
+    """A float for JSON; None where it is not a number (no validation with --select-on test)."""
+    return float(x) if np.isfinite(x) else None
 
 
 def _fit_selected(result, i, flight, path):

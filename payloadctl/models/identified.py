@@ -20,7 +20,7 @@ from . import protocol as P
 from .dmdc import fit_dmdc
 from .havok import fit_havok
 from .metrics import nmae, output_range
-from .rollout import delay_states, oldest_first, run_rollouts
+from .rollout import delay_states, oldest_first, run_rollouts, shift_state_space
 
 METHODS = ("dmdc", "havok")
 #: how outputs are scaled inside the fit (the truncated SVD is not scale-invariant):
@@ -120,6 +120,38 @@ def identify(flight: Flight, method: str, delays: int, rank: int, outputs: list[
                     "history": meta.get("history", []), "payloadctl_version": __version__},
         matrices=matrices, options=options,
     )
+
+
+def average_rows(rows: list[np.ndarray], u_bars: list[np.ndarray], nu: int) -> tuple[np.ndarray, np.ndarray]:
+    """Average delay models given by their output rows G_i = [B_i, A_i, A_d,i] (ny, nu + ny q_i) and
+    input offsets u_bar_i: the rows padded with zeros to the largest q and averaged, and the u_bar
+    whose offset term B u_bar is the least-squares match of the mean of B_i u_bar_i (exact when the
+    members share u_bar). Returns (G, u_bar)."""
+    width = max(r.shape[1] for r in rows)
+    G = np.zeros((rows[0].shape[0], width))
+    offset = np.zeros(rows[0].shape[0])
+    for r, ub in zip(rows, u_bars):
+        G[:, :r.shape[1]] += r / len(rows)
+        offset += r[:, :nu] @ ub / len(rows)
+    return G, np.linalg.lstsq(G[:, :nu], offset, rcond=None)[0]
+
+
+def average_models(models: list[IdentifiedModel]) -> IdentifiedModel:
+    """One delay model from several of one method, outputs and inputs (average_rows): a single linear
+    model that predict and export-mpc use as any other. Windows and provenance of the member with the
+    longest training window; `options.ensemble` lists the members."""
+    ny, nu = models[0].n_outputs, len(models[0].inputs)
+    rows = [np.hstack([m.B[:ny], m.A[:ny]]) for m in models]
+    G, u_bar = average_rows(rows, [m.u_bar for m in models], nu)
+    q = (G.shape[1] - nu) // ny
+    a, b = shift_state_space(G[:, nu:], G[:, :nu], q)
+    longest = max(models, key=lambda m: (m.windows["train"]["samples"], m.delays))
+    members = [{"delays": m.delays, "rank": m.rank, "train_samples": m.windows["train"]["samples"]} for m in models]
+    return IdentifiedModel(
+        method=longest.method, delays=q, rank=max(m.rank for m in models), ts=longest.ts, outputs=list(longest.outputs),
+        inputs=list(longest.inputs), u_bar=u_bar, A=a, B=b, singular_values=np.zeros(0), windows=longest.windows,
+        provenance=longest.provenance, matrices=method_matrices(longest.method, a, b, ny, q),
+        options={**longest.options, "ensemble": members})
 
 
 def output_factors(outputs: list[str], scaling: str) -> np.ndarray:

@@ -122,6 +122,38 @@ def split(n_samples: int, ts: float, protocol: str = "honest", test_seconds: flo
     return Windows("honest", (0, n_test), train, train, (0, n_test), guard)
 
 
+def validation_folds(windows: Windows, n_train: int, n_validation: int, folds: int) -> list[Windows]:
+    """Rolling-origin validation folds inside the training span of honest `windows` (issue 13).
+
+    `folds` validation windows of `n_validation` samples, evenly spread from the span's end to its
+    start; each fold fits on the `n_train` samples next to its window on the side with more room
+    (before it on a tie: fit on the earlier part, validate on the later), clipped to what that side
+    holds, with the smoothing guard in between. Each fold is a Windows whose `test` is the
+    validation window (rollouts and NMAE normaliser) and whose `train` the fit (and u_bar) window;
+    the test window is never touched. DataError if a fold leaves fewer than 2 fit samples.
+    """
+    a, b = windows.train
+    g = windows.guard
+    if folds < 1 or n_validation < 2:
+        raise UsageError("need at least one validation fold of at least two samples")
+    room = b - a - n_validation
+    out = []
+    for f in range(folds):
+        v0 = b - n_validation - (room * f) // max(folds - 1, 1) if folds > 1 else b - n_validation
+        v1 = v0 + n_validation
+        before, after = v0 - g - a, b - v1 - g
+        if before >= after:
+            fit = (max(a, v0 - g - n_train), v0 - g)
+        else:
+            fit = (v1 + g, min(b, v1 + g + n_train))
+        if room < 0 or fit[1] - fit[0] < 2:
+            raise DataError(
+                f"the {b - a}-sample training span is too short for {folds} validation folds of {n_validation} "
+                f"samples and a fit beside each (shorten the validation or the test window, or select on the test window)")
+        out.append(Windows("honest", (v0, v1), fit, fit, (v0, v1), g))
+    return out
+
+
 def rollout_starts(windows: Windows, delays: int, horizon: int, n_rollouts: int = ROLLOUTS) -> np.ndarray:
     """0-based start samples of the rollouts in the test window (sec. 4.6.2).
 

@@ -23,8 +23,8 @@ from ..errors import DataError
 from ..numerics import single_threaded_blas
 from . import protocol as P
 from . import search_kernels as kernels
-from .identified import output_factors, table_arrays
-from .metrics import output_range
+from .identified import average_rows, output_factors, table_arrays
+from .metrics import nmae_per_run, output_range
 from .rollout import shift_state_space
 
 METHODS = ("dmdc", "havok")
@@ -56,6 +56,7 @@ class ScoringWindow:
     starts: dict  # delays -> (rollouts,) int array
     samples: int
     weights: np.ndarray
+    u_bar: np.ndarray | None = None  # the input offset removed from u_train and u_test
 
 
 @dataclass
@@ -65,6 +66,7 @@ class Scores:
     delays: np.ndarray  # (n,) int
     rank: np.ndarray  # (n,) int
     nmae: np.ndarray  # (n, ny)
+    second: np.ndarray  # (n,) mean over rollouts of the squared per-rollout NMAE (mean over outputs)
     radius: np.ndarray  # (n,) largest eigenvalue magnitude of the delay-embedded state matrix
     seconds: float = 0.0
 
@@ -246,6 +248,7 @@ def score_training_length(method: str, window: ScoringWindow, delays: list[int],
     q_col = np.concatenate([[q] * len(ranks_by_q[q]) for q in delays]).astype(np.int64) if n else np.empty(0, np.int64)
     p_col = np.concatenate([ranks_by_q[q] for q in delays]).astype(np.int64) if n else np.empty(0, np.int64)
     nmae = np.zeros((n, ny))
+    second = np.zeros(n)
     radius = np.zeros(n)
     if n:
         dims = np.array([[q, nu + ny * q, max(ranks_by_q[q])] for q in delays], dtype=np.int64)
@@ -266,7 +269,7 @@ def score_training_length(method: str, window: ScoringWindow, delays: list[int],
             order, terms, term_offsets = blocks[:3]
             at = {q: term_offsets[j] for j, q in enumerate(order.tolist())}
             kernels.score_dmdc(terms, np.array([at[q] for q in delays], dtype=np.int64), dims, pair, first, last,
-                               bin_start, p_col, rows, yt, ut, starts, int(window.samples), weights, bool(eigenvalues), nmae, radius)
+                               bin_start, p_col, rows, yt, ut, starts, int(window.samples), weights, bool(eigenvalues), nmae, second, radius)
         else:
             parts, offsets, at = [], [], 0
             for q in delays:
@@ -277,8 +280,8 @@ def score_training_length(method: str, window: ScoringWindow, delays: list[int],
                 at += block.size
             kernels.score_havok(np.concatenate(parts), np.asarray(offsets, np.int64), dims, pair, first, last,
                                 bin_start, p_col, rows, bool(stabilise), yt, ut, starts, int(window.samples), weights,
-                                bool(eigenvalues), nmae, radius)
-    return Scores(q_col, p_col, nmae, radius, time.perf_counter() - t0)
+                                bool(eigenvalues), nmae, second, radius)
+    return Scores(q_col, p_col, nmae, second, radius, time.perf_counter() - t0)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -313,17 +316,31 @@ class SearchSpec:
     stabilise: bool = True
     scaling: str = "degrees"
     eigenvalues: bool = True  # spectral radius of every combination; else only of those a selection examines
+    select_on: str = "validation"  # validation: folds inside the training span (or --validate-on); test: the thesis's
+    folds: int = 2
+    validation_seconds: float = 30.0
+    validation_rollouts: int = 5  # per fold
+
+
+SELECT_ON = ("validation", "test")
 
 
 @dataclass
 class Unit:
-    """One piece of work: one flight, one training length, a group of delay counts."""
+    """One piece of work: one flight, one fit, a group of delay counts. `fold` -1 scores the fit of
+    training length `lengths[0]` on the test window; fold f >= 0 scores a validation fit, which
+    serves every training length in `lengths` (those clipped to the same fit)."""
 
     flight: int
-    length: int  # index into the training lengths
+    lengths: tuple[int, ...]  # indices into the training lengths
     delays: list[int]
     largest: int
     window: ScoringWindow
+    fold: int = -1
+
+    @property
+    def length(self) -> int:
+        return self.lengths[0]
 
 
 def training_lengths(flights, spec: SearchSpec) -> tuple[list[int], list[str]]:
@@ -355,29 +372,73 @@ def training_lengths(flights, spec: SearchSpec) -> tuple[list[int], list[str]]:
     return lengths, notes
 
 
-def scoring_window(flight, spec: SearchSpec, n_train: int) -> tuple[ScoringWindow, dict]:
-    """The arrays one training length is scored on, prepared exactly as models.identified does
-    (windows, u_bar, output scaling, NMAE normaliser, rollout starts)."""
+def _arrays(flight, spec: SearchSpec) -> tuple[np.ndarray, np.ndarray]:
+    """(outputs scaled for the fit, raw inputs) of a flight table."""
     y, u = table_arrays(flight, list(spec.outputs), list(spec.inputs), "search")
     if not (np.all(np.isfinite(y)) and np.all(np.isfinite(u))):
         raise DataError("the table holds NaN or infinite values in the outputs or inputs")
-    guard = P.smoothing_guard(flight.meta.get("history", [])) if spec.protocol == "honest" else 0
-    windows = P.split(len(y), flight.ts, spec.protocol, spec.test_seconds, train_samples=n_train, guard=guard)
+    return y * output_factors(list(spec.outputs), spec.scaling), u
+
+
+def _window(ys, u, windows: P.Windows, spec: SearchSpec, ts: float, rollouts: int, scored=None) -> ScoringWindow:
+    """Fit on windows.train (input centred with its u_bar), score on windows.test of `scored` (ys, u)
+    (default the same record), exactly as models.identified fits and scores."""
     u_bar = P.input_offset(u, windows)
-    factors = output_factors(list(spec.outputs), spec.scaling)
-    ys, uc = y * factors, u - u_bar
+    ys_s, u_s = (ys, u) if scored is None else scored
     t0, t1 = windows.train
-    horizon = P.samples_for(spec.horizon_seconds, flight.ts)
-    starts = {q: np.asarray(P.rollout_starts(windows, q, horizon, spec.rollouts), dtype=np.int64) for q in spec.delays}
-    weights = 1.0 / output_range(ys, windows.scale)
-    window = ScoringWindow(ys[t0:t1], uc[t0:t1], ys, uc, starts, horizon, weights)
-    return window, windows.to_dict(flight.ts)
+    horizon = P.samples_for(spec.horizon_seconds, ts)
+    starts = {q: np.asarray(P.rollout_starts(windows if scored is None else scored[2], q, horizon, rollouts),
+                            dtype=np.int64) for q in spec.delays}
+    scale = windows.scale if scored is None else scored[2].scale
+    return ScoringWindow(ys[t0:t1], u[t0:t1] - u_bar, ys_s, u_s - u_bar, starts, horizon, 1.0 / output_range(ys_s, scale),
+                         u_bar)
 
 
-def plan(flights, spec: SearchSpec, groups: int = 1) -> tuple[list[Unit], list[int], list[str]]:
-    """Units of work for every flight and training length; `groups` splits each one's delay counts
-    into groups of about equal cost (results do not depend on it: every unit factorises with the
-    grid's largest q)."""
+def _split(flight, spec: SearchSpec, n_train: int | None) -> P.Windows:
+    guard = P.smoothing_guard(flight.meta.get("history", [])) if spec.protocol == "honest" else 0
+    return P.split(len(flight), flight.ts, spec.protocol, spec.test_seconds, train_samples=n_train, guard=guard)
+
+
+def scoring_window(flight, spec: SearchSpec, n_train: int) -> tuple[ScoringWindow, dict]:
+    """The arrays one training length is scored on (test window), prepared exactly as
+    models.identified does (windows, u_bar, output scaling, NMAE normaliser, rollout starts)."""
+    ys, u = _arrays(flight, spec)
+    windows = _split(flight, spec, n_train)
+    return _window(ys, u, windows, spec, flight.ts, spec.rollouts), windows.to_dict(flight.ts)
+
+
+def validation_windows(flight, spec: SearchSpec, lengths: list[int], other=None) -> list[tuple[int, tuple, ScoringWindow]]:
+    """(fold, training-length indices served, window) of every distinct validation fit of `flight`.
+
+    Without `other`: the rolling-origin folds of protocol.validation_folds inside the honest training
+    span (the test window is never read). With `other` (a flight of the same vehicle): the fit of each
+    training length scored on the whole of `other` (spec.rollouts rollouts, normalised by its range)."""
+    ys, u = _arrays(flight, spec)
+    if other is not None:
+        yo, uo = _arrays(other, spec)
+        whole = P.Windows("honest", (0, len(yo)), (0, len(yo)), (0, len(yo)), (0, len(yo)), 0)
+        return [(0, (j,), _window(ys, u, _split(flight, spec, n), spec, flight.ts, spec.rollouts, (yo, uo, whole)))
+                for j, n in enumerate(lengths)]
+    span = _split(flight, spec, None)
+    n_val = P.samples_for(spec.validation_seconds, flight.ts)
+    out = []
+    for f in range(spec.folds):
+        fits = {}  # fit window -> training-length indices it serves
+        for j, n in enumerate(lengths):
+            fits.setdefault(P.validation_folds(span, n, n_val, spec.folds)[f], []).append(j)
+        out.extend((f, tuple(js), _window(ys, u, w, spec, flight.ts, spec.validation_rollouts)) for w, js in fits.items())
+    return out
+
+
+def plan(flights, spec: SearchSpec, groups: int = 1, validate_on=None) -> tuple[list[Unit], list[int], list[str]]:
+    """Units of work for every flight and training length (test window), and with spec.select_on
+    "validation" for every validation fit (folds, or the flight `validate_on`); `groups` splits each
+    one's delay counts into groups of about equal cost (results do not depend on it: every unit
+    factorises with the grid's largest q)."""
+    if spec.select_on not in SELECT_ON:
+        raise DataError(f"unknown selection data {spec.select_on!r} (choose from {', '.join(SELECT_ON)})")
+    if spec.select_on == "validation" and spec.protocol != "honest":
+        raise DataError("validation folds need the honest protocol (the thesis protocol trains over the test window)")
     lengths, notes = training_lengths(flights, spec)
     delays = sorted(set(spec.delays))
     largest = max(delays)
@@ -388,7 +449,10 @@ def plan(flights, spec: SearchSpec, groups: int = 1) -> tuple[list[Unit], list[i
     for i, flight in enumerate(flights):
         for j, n in enumerate(lengths):
             window, _ = scoring_window(flight, spec, n)
-            units.extend(Unit(i, j, [int(q) for q in part], largest, window) for part in parts)
+            units.extend(Unit(i, (j,), [int(q) for q in part], largest, window) for part in parts)
+        if spec.select_on == "validation":
+            for fold, js, window in validation_windows(flight, spec, lengths, validate_on):
+                units.extend(Unit(i, js, [int(q) for q in part], largest, window, fold) for part in parts)
     return units, lengths, notes
 
 
@@ -432,13 +496,23 @@ class SearchResult:
         return "pooled" if len(self.flights) > 1 else self.flights[0]
 
 
+def _spread(mean: np.ndarray, second: np.ndarray) -> np.ndarray:
+    """Standard deviation from a mean and a second moment (the spread over rollouts and folds)."""
+    return np.sqrt(np.maximum(second - mean * mean, 0.0))
+
+
 def assemble(spec: SearchSpec, names: list[str], ts: float, lengths: list[int], units: list[Unit],
              scores: list[Scores], notes: list[str]) -> SearchResult:
     """Join the units' scores into one table, ordered flight, training length, delays, rank, and
-    add pooled rows (mean NMAE over flights, stable only if stable on every flight)."""
+    add pooled rows (mean NMAE over flights, stable only if stable on every flight).
+
+    Test units give the test columns; validation units (folds) give validation_nmae, the mean over
+    folds of each fold's mean NMAE (NaN where a fold's fit does not allow the rank), and its spread
+    over all rollouts of all folds."""
     ny = len(spec.outputs)
-    order = sorted(range(len(units)), key=lambda k: (units[k].flight, units[k].length, units[k].delays[0]))
-    parts = {k: [] for k in ("flight", "length", "delays", "rank", "nmae", "radius")}
+    test = [k for k in range(len(units)) if units[k].fold < 0]
+    order = sorted(test, key=lambda k: (units[k].flight, units[k].length, units[k].delays[0]))
+    parts = {k: [] for k in ("flight", "length", "delays", "rank", "nmae", "second", "radius")}
     for k in order:
         sc = scores[k]
         n = len(sc.delays)
@@ -447,11 +521,29 @@ def assemble(spec: SearchSpec, names: list[str], ts: float, lengths: list[int], 
         parts["delays"].append(sc.delays)
         parts["rank"].append(sc.rank)
         parts["nmae"].append(sc.nmae.reshape(n, ny))
+        parts["second"].append(sc.second)
         parts["radius"].append(sc.radius)
     cat = {k: np.concatenate(v) if v else np.empty(0) for k, v in parts.items()}
     flight_idx, length_idx = cat["flight"].astype(int), cat["length"].astype(int)
     delays, rank = cat["delays"].astype(np.int64), cat["rank"].astype(np.int64)
-    nmae, radius = cat["nmae"].reshape(-1, ny), cat["radius"].astype(float)
+    nmae, second, radius = cat["nmae"].reshape(-1, ny), cat["second"].astype(float), cat["radius"].astype(float)
+    row_of = {key: i for i, key in enumerate(zip(flight_idx.tolist(), length_idx.tolist(), delays.tolist(), rank.tolist()))}
+    folds = max([u.fold for u in units] + [-1]) + 1
+    val = np.full((len(delays), max(folds, 1)), np.nan)
+    val_second = np.full((len(delays), max(folds, 1)), np.nan)
+    for k in range(len(units)):
+        unit, sc = units[k], scores[k]
+        if unit.fold < 0:
+            continue
+        fold_mean = sc.nmae.reshape(len(sc.delays), ny).mean(axis=1)
+        for j in unit.lengths:
+            for t, key in enumerate(zip(sc.delays.tolist(), sc.rank.tolist())):
+                i = row_of.get((unit.flight, j, *key))
+                if i is not None:
+                    val[i, unit.fold], val_second[i, unit.fold] = fold_mean[t], sc.second[t]
+    val_mean, val_second = val.mean(axis=1), val_second.mean(axis=1)  # NaN unless every fold scored the row
+    if folds == 0:
+        val_mean[:], val_second[:] = np.nan, np.nan
     if len(names) > 1:
         keys = list(zip(length_idx, delays, rank))
         per = [dict(zip([keys[i] for i in np.flatnonzero(flight_idx == f)], np.flatnonzero(flight_idx == f)))
@@ -463,6 +555,9 @@ def assemble(spec: SearchSpec, names: list[str], ts: float, lengths: list[int], 
         delays = np.concatenate([delays, np.array([k[1] for k in common], dtype=np.int64)])
         rank = np.concatenate([rank, np.array([k[2] for k in common], dtype=np.int64)])
         nmae = np.vstack([nmae, nmae[idx].mean(axis=1)])
+        second = np.concatenate([second, second[idx].mean(axis=1)])
+        val_mean = np.concatenate([val_mean, val_mean[idx].mean(axis=1)])
+        val_second = np.concatenate([val_second, val_second[idx].mean(axis=1)])
         radius = np.concatenate([radius, radius[idx].max(axis=1)])
         labels = np.array(list(names) + ["pooled"], dtype=object)
     else:
@@ -479,6 +574,9 @@ def assemble(spec: SearchSpec, names: list[str], ts: float, lengths: list[int], 
     for o, name in enumerate(spec.outputs):
         columns[f"nmae_{name}"] = nmae[:, o]
     columns["nmae_mean"] = nmae.mean(axis=1)
+    columns["nmae_spread"] = _spread(columns["nmae_mean"], second)
+    columns["validation_nmae"] = val_mean
+    columns["validation_spread"] = _spread(val_mean, val_second)
     columns["model_dimension"] = model_dimension(delays, ny, len(spec.inputs))
     columns["stable"] = radius < 1.0
     columns["max_eigenvalue_magnitude"] = radius
@@ -486,10 +584,12 @@ def assemble(spec: SearchSpec, names: list[str], ts: float, lengths: list[int], 
 
 
 def select(result: SearchResult, how: str = "best", tolerance: float = 0.05, allow_unstable: bool = False,
-           scope: str | None = None, evaluate=None) -> int | None:
+           scope: str | None = None, evaluate=None, on: str | None = None) -> int | None:
     """Row index of the selected combination among `scope`'s rows (default: pooled for several flights).
 
-    best: lowest mean NMAE. elbow: the most parsimonious model on the Pareto front of mean NMAE
+    The error is `on` (default spec.select_on): "validation" the validation_nmae column (folds inside
+    the training span, or another flight), "test" the test window's nmae_mean (the thesis's
+    selection, which makes the reported test error optimistic). best: lowest mean NMAE. elbow: the most parsimonious model on the Pareto front of mean NMAE
     against model dimension (eq. 4.23) whose error is within `tolerance` (relative) of the best
     (thesis sec. 4.6.3, Figs. 4.6-4.7); at that dimension, the lowest error. Unstable models
     (largest eigenvalue magnitude >= 1) only with `allow_unstable`. None if nothing qualifies.
@@ -501,7 +601,8 @@ def select(result: SearchResult, how: str = "best", tolerance: float = 0.05, all
         raise ValueError(f"unknown selection {how!r}")
     cols = result.columns
     rows = result.rows(scope or result.scope)
-    err = np.asarray(cols["nmae_mean"][rows], dtype=float)
+    column = "nmae_mean" if (on or result.spec.select_on) == "test" else "validation_nmae"
+    err = np.asarray(cols[column][rows], dtype=float)
     rows, err = rows[np.isfinite(err)], err[np.isfinite(err)]
 
     def stable(i) -> bool:
@@ -515,7 +616,7 @@ def select(result: SearchResult, how: str = "best", tolerance: float = 0.05, all
     best = next((i for i in rows[np.lexsort(ties + (err,))] if stable(i)), None)
     if best is None or how == "best":
         return None if best is None else int(best)
-    within = err <= cols["nmae_mean"][best] * (1.0 + tolerance)
+    within = err <= cols[column][best] * (1.0 + tolerance)
     sub, sub_err = rows[within], err[within]
     order = np.lexsort((cols["train_samples"][sub], cols["rank"][sub], cols["delays"][sub], sub_err,
                         cols["model_dimension"][sub]))
@@ -578,6 +679,127 @@ def lazy_radius(result: SearchResult, flights) -> callable:
         cols["stable"][row] = radius < 1.0
 
     return evaluate
+
+
+ENSEMBLE_BANDS = 5  # equal bands of the delay grid, one member per band and training length
+MARGINAL = 1.003  # largest eigenvalue magnitude an ensemble (and its members) may have
+
+
+def ensemble_members(result: SearchResult, scope: str | None = None, bands: int = ENSEMBLE_BANDS,
+                     radius_limit: float = MARGINAL) -> list[int]:
+    """Candidate members of the ensemble pick (issue 13), best validation NMAE first: for every
+    training length and each of `bands` equal bands of the delay grid, the row with the lowest
+    validation NMAE whose spectral radius is below `radius_limit` (marginally unstable allowed)."""
+    cols, spec = result.columns, result.spec
+    rows = result.rows(scope or result.scope)
+    err = np.asarray(cols["validation_nmae"][rows], dtype=float)
+    ok = np.isfinite(err) & (cols["max_eigenvalue_magnitude"][rows] < radius_limit)
+    edges = np.linspace(min(spec.delays), max(spec.delays) + 1, bands + 1)
+    band = np.searchsorted(edges, cols["delays"][rows], side="right") - 1
+    picks = []
+    for n in result.lengths:
+        for b in range(bands):
+            here = np.flatnonzero(ok & (band == b) & (cols["train_samples"][rows] == n))
+            if len(here):
+                k = here[np.lexsort((cols["rank"][rows][here], cols["delays"][rows][here], err[here]))[0]]
+                picks.append((err[k], int(rows[k])))
+    return [i for _, i in sorted(picks)]
+
+
+@dataclass
+class Ensemble:
+    """The ensemble pick: the accepted member rows, the averaged model (fitted on the first flight),
+    and its validation and test NMAE with their spreads (over rollouts, and folds), mean over flights."""
+
+    rows: list[int]
+    model: object  # models.identified.IdentifiedModel
+    validation_nmae: float
+    validation_spread: float
+    test_nmae: float
+    test_spread: float
+    nmae: np.ndarray  # test NMAE per output
+
+
+def _member_row(spec: SearchSpec, window: ScoringWindow, q: int, p: int, factors: np.ndarray) -> np.ndarray:
+    """Output rows G = [B, A, A_d] of one combination fitted on `window`, in table units."""
+    factor = dmdc_factors if spec.method == "dmdc" else havok_factors
+    ny, nu = len(spec.outputs), len(spec.inputs)
+    G = combination_matrix(spec.method, factor(window.y_train, window.u_train, [q], q), q, p, ny, nu, spec.stabilise)
+    t = np.tile(factors, q)
+    return np.hstack([G[:, :nu] / factors[:, None], G[:, nu:] * t[None, :] / factors[:, None]])
+
+
+def _score_rows(spec: SearchSpec, G: np.ndarray, u_bar: np.ndarray, window: ScoringWindow, factors: np.ndarray):
+    """(mean NMAE per output, second moment) of the table-unit model (G, u_bar) on `window`'s rollouts."""
+    ny, nu = len(spec.outputs), len(spec.inputs)
+    q = (G.shape[1] - nu) // ny
+    t = np.tile(factors, q)
+    Gs = np.ascontiguousarray(np.hstack([G[:, :nu] * factors[:, None], G[:, nu:] * factors[:, None] / t[None, :]]))
+    u = np.ascontiguousarray(window.u_test + (window.u_bar - u_bar))
+    starts = np.asarray(window.starts[q], dtype=np.int64)
+    err = np.empty(ny)
+    second = kernels._rollouts(Gs, q, np.ascontiguousarray(window.y_test), u, starts, int(window.samples),
+                               np.ascontiguousarray(window.weights), np.empty(len(starts) * (window.samples + q) * ny),
+                               np.empty(len(starts) * ny), err)
+    return err, second
+
+
+def ensemble(result: SearchResult, flights, validate_on=None, scope: str | None = None, bands: int = ENSEMBLE_BANDS,
+             radius_limit: float = MARGINAL) -> Ensemble | None:
+    """The ensemble pick: ensemble_members averaged into one delay model (identified.average_models),
+    greedily in validation order, a member kept only if the average stays below `radius_limit`
+    (decided on the fits of the first flight's training span). Scored on the validation data (each
+    member refitted on each fold's fit window) and once on every flight's test window. None if no
+    member qualifies. Nothing here reads the test window before the members are fixed."""
+    from .identified import average_models, identify
+    from .identified import score as score_model
+
+    spec, cols = result.spec, result.columns
+    candidates = ensemble_members(result, scope, bands, radius_limit)
+    if not candidates:
+        return None
+    ny, nu = len(spec.outputs), len(spec.inputs)
+    factors = output_factors(list(spec.outputs), spec.scaling)
+    combo = lambda i: (int(cols["delays"][i]), int(cols["rank"][i]), int(cols["train_samples"][i]))  # noqa: E731
+    with single_threaded_blas():
+        def fitted(flight):
+            return {i: identify(flight, spec.method, *combo(i)[:2], list(spec.outputs), list(spec.inputs), spec.protocol,
+                                spec.test_seconds, None, combo(i)[2], spec.stabilise, spec.scaling) for i in candidates}
+
+        first = fitted(flights[0])
+        kept = []
+        for i in candidates:
+            trial = average_models([first[k] for k in kept + [i]])
+            if not kept or np.max(trial.eigenvalue_magnitudes) < radius_limit:
+                kept.append(i)
+        val, val2, test, test2, per_output = [], [], [], [], []
+        for k, flight in enumerate(flights):
+            models = first if k == 0 else fitted(flight)
+            model = average_models([models[i] for i in kept])
+            if k == 0:
+                chosen = model
+            pred = score_model(model, flight, n_rollouts=spec.rollouts, horizon_seconds=spec.horizon_seconds)
+            runs = nmae_per_run(pred.predicted, pred.measured, pred.scale).mean(axis=1)
+            test.append(runs.mean())
+            test2.append(np.mean(runs * runs))
+            per_output.append(pred.nmae)
+            windows = {}
+            for fold, js, window in validation_windows(flight, spec, result.lengths, validate_on):
+                for j in js:
+                    windows[fold, j] = window
+            for fold in sorted({f for f, _ in windows}):
+                rows, u_bars = [], []
+                for i in kept:
+                    w = windows[fold, result.lengths.index(combo(i)[2])]
+                    rows.append(_member_row(spec, w, *combo(i)[:2], factors))
+                    u_bars.append(w.u_bar)
+                G, u_bar = average_rows(rows, u_bars, nu)
+                err, second = _score_rows(spec, G, u_bar, w, factors)
+                val.append(err.mean())
+                val2.append(second)
+    v, t = float(np.mean(val)), float(np.mean(test))
+    return Ensemble(kept, chosen, v, float(_spread(v, np.mean(val2))), t, float(_spread(t, np.mean(test2))),
+                    np.mean(per_output, axis=0))
 
 
 def _unit_task(spec: SearchSpec, unit: Unit, threads: int) -> Scores:
@@ -645,14 +867,16 @@ def execute(spec: SearchSpec, units: list[Unit], jobs: int = 1, scheduler: str |
 
 
 def search(flights, names: list[str], spec: SearchSpec, jobs: int = 1, scheduler: str | None = None,
-           on_start=None, on_done=None) -> SearchResult:
-    """Score every combination of the grid on every flight (Flight objects; `names` label them).
+           on_start=None, on_done=None, validate_on=None) -> SearchResult:
+    """Score every combination of the grid on every flight (Flight objects; `names` label them), on the
+    test window and (spec.select_on "validation") on validation data: folds inside each flight's
+    training span, or the flight `validate_on` (cross-flight validation).
 
     `on_start(total_combinations)` and `on_done(combinations)` report progress."""
     if spec.method not in METHODS:
         raise DataError(f"unknown method {spec.method!r} (choose from {', '.join(METHODS)})")
     groups = 1 if (jobs <= 1 and scheduler is None) else 4
-    units, lengths, notes = plan(flights, spec, groups)
+    units, lengths, notes = plan(flights, spec, groups, validate_on)
     if on_start is not None:
         ny, nu = len(spec.outputs), len(spec.inputs)
         total = sum(len(_ranks_for(q, spec.ranks, ny, nu, len(u.window.y_train), spec.method, 10**9)) for u in units

@@ -79,36 +79,40 @@ def _dot_fives(g0, g1, x0, x1, x2, x3, x4, n):
 # so that the flag does not spread to the short input loop below, which vectorised would cost a
 # tenth of a rollout step in trip-count checks.
 @njit(cache=True, error_model="numpy", fastmath={"contract"}, inline="always")
-def _advance(G, o, o2, a, b, k, slot, buf, y_test, u_test, err):
+def _advance(G, o, o2, a, b, k, slot, buf, y_test, u_test, err, e):
     """Finish outputs o, o2 of one rollout at time k + 1 from their state parts a, b: add the input
-    term, write them into the trajectory buffer at `slot`, add their absolute errors."""
+    term, write them into the trajectory buffer at `slot`, add their absolute errors to the
+    rollout's accumulators err[e:e + ny]."""
     for i in range(u_test.shape[1]):
         a += G[o, i] * u_test[k, i]
         b += G[o2, i] * u_test[k, i]
     buf[slot + o] = a
     buf[slot + o2] = b
-    err[o] += abs(a - y_test[k + 1, o])
+    err[e + o] += abs(a - y_test[k + 1, o])
     if o2 != o:
-        err[o2] += abs(b - y_test[k + 1, o2])
+        err[e + o2] += abs(b - y_test[k + 1, o2])
 
 
 @njit(cache=True, error_model="numpy", fastmath={"contract"})
-def _rollouts(G, q, y_test, u_test, starts, samples, weights, buf, err):
-    """Mean-absolute error per output, weighted, averaged over rollouts (thesis sec. 4.6.2, eq. 4.20).
+def _rollouts(G, q, y_test, u_test, starts, samples, weights, buf, runs, err):
+    """Mean-absolute error per output, weighted, averaged over rollouts (thesis sec. 4.6.2, eq. 4.20);
+    returns the mean over rollouts of the squared per-rollout NMAE (mean over outputs), the second
+    moment behind the spread over rollouts.
 
     Each rollout starts from the measured y at `starts[r]` and the q - 1 samples before it, is fed the
     measured input and its own predictions; `samples` counts the scored samples, the exact first one
     included. The rollouts advance in lockstep, two outputs of five (then two) rollouts per pass over
     the delay window (independent chains keep the CPU busy; an odd output or rollout is paired with
-    itself). `buf` is scratch of at least len(starts) * (samples + q) * ny; `err` (ny,) receives the score.
+    itself). `buf` is scratch of at least len(starts) * (samples + q) * ny, `runs` of len(starts) * ny
+    (each rollout's error sums); `err` (ny,) receives the score.
     """
     ny = y_test.shape[1]
     nu = u_test.shape[1]
     nr = starts.shape[0]
     width = ny * q
     stride = (samples + q) * ny
-    for o in range(ny):
-        err[o] = 0.0
+    for m in range(nr * ny):
+        runs[m] = 0.0
     for r in range(nr):
         s = starts[r]
         top = r * stride + (samples - 1) * ny  # slot of time s; time t sits at (s + samples - 1 - t) * ny
@@ -129,11 +133,11 @@ def _rollouts(G, q, y_test, u_test, starts, samples, weights, buf, err):
                     a0, b0, a1, b1, a2, b2, a3, b3, a4, b4 = _dot_fives(
                         gy[o], gy[o2], buf[p0:p0 + width], buf[p1:p1 + width], buf[p2:p2 + width],
                         buf[p3:p3 + width], buf[p4:p4 + width], width)
-                    _advance(G, o, o2, a0, b0, starts[r] + step, p0 - ny, buf, y_test, u_test, err)
-                    _advance(G, o, o2, a1, b1, starts[r + 1] + step, p1 - ny, buf, y_test, u_test, err)
-                    _advance(G, o, o2, a2, b2, starts[r + 2] + step, p2 - ny, buf, y_test, u_test, err)
-                    _advance(G, o, o2, a3, b3, starts[r + 3] + step, p3 - ny, buf, y_test, u_test, err)
-                    _advance(G, o, o2, a4, b4, starts[r + 4] + step, p4 - ny, buf, y_test, u_test, err)
+                    _advance(G, o, o2, a0, b0, starts[r] + step, p0 - ny, buf, y_test, u_test, runs, r * ny)
+                    _advance(G, o, o2, a1, b1, starts[r + 1] + step, p1 - ny, buf, y_test, u_test, runs, (r + 1) * ny)
+                    _advance(G, o, o2, a2, b2, starts[r + 2] + step, p2 - ny, buf, y_test, u_test, runs, (r + 2) * ny)
+                    _advance(G, o, o2, a3, b3, starts[r + 3] + step, p3 - ny, buf, y_test, u_test, runs, (r + 3) * ny)
+                    _advance(G, o, o2, a4, b4, starts[r + 4] + step, p4 - ny, buf, y_test, u_test, runs, (r + 4) * ny)
                     o += 2
                 r += 5
             else:
@@ -143,14 +147,25 @@ def _rollouts(G, q, y_test, u_test, starts, samples, weights, buf, err):
                 while o < ny:
                     o2 = min(o + 1, ny - 1)
                     a0, b0, a1, b1 = _dot_pairs(gy[o], gy[o2], buf[p0:p0 + width], buf[p1:p1 + width], width)
-                    _advance(G, o, o2, a0, b0, starts[r] + step, p0 - ny, buf, y_test, u_test, err)
+                    _advance(G, o, o2, a0, b0, starts[r] + step, p0 - ny, buf, y_test, u_test, runs, r * ny)
                     if r2 != r:
-                        _advance(G, o, o2, a1, b1, starts[r2] + step, p1 - ny, buf, y_test, u_test, err)
+                        _advance(G, o, o2, a1, b1, starts[r2] + step, p1 - ny, buf, y_test, u_test, runs, r2 * ny)
                     o += 2
                 r += 2
+    for o in range(ny):
+        err[o] = 0.0
+    second = 0.0
+    for r in range(nr):
+        run = 0.0
+        for o in range(ny):
+            err[o] += runs[r * ny + o]
+            run += runs[r * ny + o] * weights[o]
+        run /= samples * ny
+        second += run * run
     scale = 1.0 / (nr * samples)
     for o in range(ny):
         err[o] *= weights[o] * scale
+    return second / nr
 
 
 @njit(cache=True, error_model="numpy")
@@ -411,14 +426,15 @@ def dmdc_prefix_factors(R, y, u, delays, largest, terms, term_offsets, svals, sv
 
 @njit(cache=True, error_model="numpy", parallel=True)
 def score_dmdc(terms, term_offsets, dims, seg_pair, seg_first, seg_last, bin_start, ranks, rows,
-               y_test, u_test, starts, samples, weights, eigen, nmae, radius):
+               y_test, u_test, starts, samples, weights, eigen, nmae, second, radius):
     """DMDc: G_p = sum of the first p rank-one terms (thesis eq. 4.10 column by column of the SVD).
 
     terms[term_offsets[j]:] holds, for delay count index j, the (cmax_j, ny, c_j) terms
     v_i (u_i^T z)^T / s_i in the order of the singular values. Segment h covers the combinations
     seg_first[h]..seg_last[h] (exclusive) of delay index seg_pair[h]; bin b (one per thread) runs
     segments bin_start[b]..bin_start[b+1]. `ranks[i]`, `rows[i]` give each combination's rank and
-    output row; dims[j] = (q, c, pmax); starts[j] the rollout starts for delay index j. With `eigen`
+    output row; dims[j] = (q, c, pmax); starts[j] the rollout starts for delay index j. `second`
+    receives each combination's second moment of the per-rollout NMAE (see _rollouts). With `eigen`
     false the spectral radius is left NaN.
     """
     ny = y_test.shape[1]
@@ -432,6 +448,7 @@ def score_dmdc(terms, term_offsets, dims, seg_pair, seg_first, seg_last, bin_sta
             G = np.zeros((ny, c))
             buf = np.empty(starts.shape[1] * (samples + q) * ny)
             err = np.empty(ny)
+            runs = np.empty(starts.shape[1] * ny)
             poly, roots = np.empty(n + 1), np.empty((2, n))
             warm = False
             done = 0
@@ -442,7 +459,7 @@ def score_dmdc(terms, term_offsets, dims, seg_pair, seg_first, seg_last, bin_sta
                         for m in range(c):
                             G[o, m] += T[done, o, m]
                     done += 1
-                _rollouts(G, q, y_test, u_test, starts[j], samples, weights, buf, err)
+                second[rows[i]] = _rollouts(G, q, y_test, u_test, starts[j], samples, weights, buf, runs, err)
                 for o in range(ny):
                     nmae[rows[i], o] = err[o]
                 if eigen:
@@ -492,7 +509,7 @@ def havok_stabilise(L):
 
 @njit(cache=True, error_model="numpy", parallel=True)
 def score_havok(factors, factor_offsets, dims, seg_pair, seg_first, seg_last, bin_start, ranks, rows,
-                stabilise, y_test, u_test, starts, samples, weights, eigen, nmae, radius):
+                stabilise, y_test, u_test, starts, samples, weights, eigen, nmae, second, radius):
     """HAVOK: per combination, Lambda from the shared factors, the optional stabilisation, then the
     output rows of (U S) Lambda (U S)^+ (eq. 4.18) with the exact shift below them.
 
@@ -514,6 +531,7 @@ def score_havok(factors, factor_offsets, dims, seg_pair, seg_first, seg_last, bi
             s = factors[base + 2 * c * c + c:base + 2 * c * c + 2 * c]
             buf = np.empty(starts.shape[1] * (samples + q) * ny)
             err = np.empty(ny)
+            runs = np.empty(starts.shape[1] * ny)
             poly, roots = np.empty(n + 1), np.empty((2, n))
             warm = False
             for i in range(seg_first[h], seg_last[h]):
@@ -527,7 +545,7 @@ def score_havok(factors, factor_offsets, dims, seg_pair, seg_first, seg_last, bi
                     for m in range(c):
                         right[a, m] = U[m, a] / s[a]
                 G = left @ L @ right
-                _rollouts(G, q, y_test, u_test, starts[j], samples, weights, buf, err)
+                second[rows[i]] = _rollouts(G, q, y_test, u_test, starts[j], samples, weights, buf, runs, err)
                 for o in range(ny):
                     nmae[rows[i], o] = err[o]
                 if eigen:

@@ -1,4 +1,4 @@
-"""Search result tables: Parquet, schema `payloadctl.search` v1 (docs/formats.md, "Search table")."""
+"""Search result tables: Parquet, schema `payloadctl.search` v2 (docs/formats.md, "Search table")."""
 
 from __future__ import annotations
 
@@ -9,12 +9,13 @@ from ..errors import DataError
 from .parquet import bool_array, numeric_array, read_parquet, string_array, write_parquet
 
 SCHEMA = "payloadctl.search"
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2
 
 #: fixed leading columns and their Arrow types; nmae_<output> columns follow, then the tail
 HEAD = (("flight", pa.string()), ("method", pa.string()), ("delays", pa.int64()), ("rank", pa.int64()),
         ("train_samples", pa.int64()), ("train_seconds", pa.float64()))
-TAIL = (("nmae_mean", pa.float64()), ("model_dimension", pa.int64()), ("stable", pa.bool_()),
+TAIL = (("nmae_mean", pa.float64()), ("nmae_spread", pa.float64()), ("validation_nmae", pa.float64()),
+        ("validation_spread", pa.float64()), ("model_dimension", pa.int64()), ("stable", pa.bool_()),
         ("max_eigenvalue_magnitude", pa.float64()))
 
 
@@ -29,7 +30,9 @@ def search_meta(result, selection: dict) -> dict:
                  "train_samples": [int(n) for n in result.lengths]},
         "scoring": {"protocol": spec.protocol, "test_seconds": spec.test_seconds, "rollouts": spec.rollouts,
                     "horizon_seconds": spec.horizon_seconds, "outputs": list(spec.outputs),
-                    "inputs": list(spec.inputs), "stabilise": spec.stabilise, "output_scaling": spec.scaling},
+                    "inputs": list(spec.inputs), "stabilise": spec.stabilise, "output_scaling": spec.scaling,
+                    "select_on": spec.select_on, "folds": spec.folds, "validation_seconds": spec.validation_seconds,
+                    "validation_rollouts": spec.validation_rollouts},
         "ts": result.ts,
         "flights": result.flights,
         "windows": result.windows,
