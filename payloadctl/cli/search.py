@@ -52,7 +52,7 @@ def search_command(
     test_seconds: float = typer.Option(50.0, "--test-seconds", help="Test window: the first this many seconds [s]."),
     rollouts: int = typer.Option(10, "--rollouts", min=1, help="Equispaced rollout starts in the test window (thesis: 10)."),
     horizon_seconds: float = typer.Option(20.0, "--horizon-seconds", help="Length of each rollout [s] (thesis: 20)."),
-    select: str = typer.Option("best", "--select", help="best: lowest mean NMAE; elbow: the smallest model (eq. 4.23) on the Pareto front within --tolerance of the best (both on the --select-on data)."),
+    select: str = typer.Option(None, "--select", help="ensemble (default with --select-on validation): one averaged delay model of the best validated combination per training length and fifth of the delay range, marginally unstable allowed (largest eigenvalue magnitude < 1.003, the average too); best: lowest mean NMAE (default with --select-on test); elbow: the smallest model (eq. 4.23) on the Pareto front within --tolerance of the best (both on the --select-on data)."),
     select_on: str = typer.Option(None, "--select-on", help="validation (default for --protocol honest): pick on rolling-origin folds inside the training span (or --validate-on), never reading the test window; test: the thesis's selection on the test window itself (its reported test NMAE is then optimistic; default for --protocol thesis)."),
     validate_on: Path = typer.Option(None, "--validate-on", help="Cross-flight validation: score every combination's fit on this smoothed table of another flight of the same vehicle (its whole record) instead of the folds.", dir_okay=False),
     folds: int = typer.Option(2, "--folds", min=1, help="Validation folds inside the training span (rolling origin: each fits beside its validation window)."),
@@ -78,15 +78,16 @@ def search_command(
     Scores equal a refit per combination (fit-dmdc/fit-havok then predict) to rounding, from one
     factorisation per training length and compiled rollouts."""
     from ..models import protocol as P
-    from ..models.search import METHODS, SELECT_ON, RankRange, SearchSpec, lazy_radius, search, select as choose, warm_up
+    from ..models.search import (METHODS, SELECT_ON, RankRange, SearchSpec, ensemble, lazy_radius, search,
+                                 select as choose, warm_up)
     from ..store.flight import read_flight
     from ..store.search import write_search
     from .fit import plant
 
     if method not in METHODS:
         raise UsageError(f"--method must be one of {', '.join(METHODS)}, got {method!r}")
-    if select not in ("best", "elbow"):
-        raise UsageError(f"--select must be best or elbow, got {select!r}")
+    if select not in (None, "ensemble", "best", "elbow"):
+        raise UsageError(f"--select must be ensemble, best or elbow, got {select!r}")
     if stability not in ("all", "selected"):
         raise UsageError(f"--stability must be all or selected, got {stability!r}")
     P.check_protocol(protocol)
@@ -97,6 +98,9 @@ def search_command(
         raise UsageError("--select-on validation needs --protocol honest (the thesis protocol trains over the test window)")
     if validate_on is not None and select_on != "validation":
         raise UsageError("--validate-on needs --select-on validation")
+    select = select or ("best" if select_on == "test" else "ensemble")
+    if select == "ensemble" and (select_on == "test" or stability != "all"):
+        raise UsageError("--select ensemble needs --select-on validation and --stability all")
     if validation_seconds < horizon_seconds:
         raise UsageError(f"--validation-seconds ({validation_seconds:g}) must be at least --horizon-seconds ({horizon_seconds:g})")
     delay_values, _, _ = parse_range(delays, "--delays")
@@ -157,19 +161,28 @@ def search_command(
         raise DataError(exc.message, exc.path or str(tables[0])) from None
     if len(result.flights) > 1:
         per_flight["pooled"] = {how: _row(result, picks[how], evaluate) for how in ("best", "elbow")}
-    chosen = picks[select]
+    fitted, chosen = None, picks.get(select)
+    if select == "ensemble":
+        try:
+            pick = ensemble(result, flights, other)
+        except DataError as exc:
+            raise DataError(exc.message, exc.path or str(tables[0])) from None
+        chosen = None if pick is None else pick.rows[0]
+        fitted = None if pick is None else pick.model
+        sel_row = None if pick is None else _ensemble_row(result, pick)
+    else:
+        sel_row = _row(result, chosen, evaluate)
     selection = {"select": select, "select_on": select_on, "validate_on": None if validate_on is None else validate_on.stem,
                  "folds": folds if select_on == "validation" and validate_on is None else 0,
                  "validation_seconds": validation_seconds, "validation_rollouts": validation_rollouts,
                  "tolerance": tolerance, "allow_unstable": allow_unstable,
-                 "scope": result.scope, "selected": _row(result, chosen, evaluate), "per_flight": per_flight}
+                 "scope": result.scope, "selected": sel_row, "per_flight": per_flight}
     if chosen is None and (model is not None or plot is not None):
         raise DataError("no stable model in the grid to write or plot (--allow-unstable selects anyway)", str(tables[0]))
     sources = [{"name": n, "sha256": f.meta.get("sha256")} for n, f in zip(names, flights)]
     write_search(output, result, selection, sources)
 
-    fitted = None
-    if model is not None or plot is not None:
+    if fitted is None and (model is not None or plot is not None):
         fitted = _fit_selected(result, chosen, flights[0], tables[0])
     if model is not None:
         from ..store.model import write_model
@@ -179,9 +192,10 @@ def search_command(
         from ..plotting.search import search_png
         from ..store.atomic import write_bytes
 
-        write_bytes(plot, search_png(result, chosen, fitted.singular_values, allow_unstable))
+        singular = fitted.singular_values if select != "ensemble" else _fit_selected(result, chosen, flights[0], tables[0]).singular_values
+        write_bytes(plot, search_png(result, chosen, singular, allow_unstable))
 
-    sel = selection["selected"]
+    sel = sel_row
     summary = {"output": str(output), "method": method, "selected": sel, "select": select, "select_on": select_on,
                "best": per_flight[result.scope]["best"], "elbow": per_flight[result.scope]["elbow"],
                "per_flight": per_flight, "combinations": int(len(result.rows(result.scope))),
@@ -196,7 +210,9 @@ def search_command(
             f"on {validate_on.stem}" if validate_on is not None else f"on {folds} validation folds")
         val = "" if select_on == "test" else (
             f"validation NMAE {sel['validation_nmae']:.4f} +/- {sel['validation_spread']:.4f}, ")
-        human = (f"{head}; {select} {where}: q = {sel['delays']}, p = {sel['rank']}, {sel['train_seconds']:g} s training, "
+        what = (f"{len(sel['ensemble'])} models averaged, q <= {sel['delays']}" if select == "ensemble" else
+                f"q = {sel['delays']}, p = {sel['rank']}, {sel['train_seconds']:g} s training")
+        human = (f"{head}; {select} {where}: {what}, "
                  f"{val}test NMAE {sel['test_nmae']:.4f} +/- {sel['test_spread']:.4f} (spread over rollouts"
                  f"{'' if select_on == 'test' else ' and folds'}) -> {output}")
     emit(summary, as_json, human)
@@ -216,6 +232,25 @@ def _row(result, i, evaluate=None) -> dict | None:
             "nmae": {o: float(c[f"nmae_{o}"][i]) for o in result.spec.outputs},
             "model_dimension": int(c["model_dimension"][i]), "stable": bool(c["max_eigenvalue_magnitude"][i] < 1.0),
             "max_eigenvalue_magnitude": float(c["max_eigenvalue_magnitude"][i])}
+
+
+def _ensemble_row(result, pick) -> dict:
+    """The ensemble pick as a JSON object: its members, the averaged model's size and stability, its
+    validation and test NMAE with their spreads."""
+    from ..models.search import model_dimension
+
+    c, m = result.columns, pick.model
+    ny, nu = m.n_outputs, len(m.inputs)
+    radius = float(m.eigenvalue_magnitudes[0])
+    return {"ensemble": [{"delays": int(c["delays"][i]), "rank": int(c["rank"][i]), "train_seconds": float(c["train_seconds"][i]),
+                          "validation_nmae": float(c["validation_nmae"][i])} for i in pick.rows],
+            "delays": int(m.delays), "rank": int(m.rank), "train_samples": int(m.windows["train"]["samples"]),
+            "train_seconds": round(m.windows["train"]["samples"] * m.ts, 9), "nmae_mean": pick.test_nmae,
+            "nmae": {o: float(v) for o, v in zip(result.spec.outputs, pick.nmae)},
+            "test_nmae": pick.test_nmae, "test_spread": pick.test_spread,
+            "validation_nmae": pick.validation_nmae, "validation_spread": pick.validation_spread,
+            "model_dimension": int(model_dimension(m.delays, ny, nu)), "stable": radius < 1.0,
+            "max_eigenvalue_magnitude": radius}
 
 
 def _number(x) -> float | None:

@@ -79,9 +79,10 @@ def table_arrays(flight: Flight, outputs: list[str], inputs: list[str], stage: s
 def identify(flight: Flight, method: str, delays: int, rank: int, outputs: list[str] | None = None,
              inputs: list[str] | None = None, protocol: str = "honest", test_seconds: float = P.TEST_SECONDS,
              train_seconds: float | None = None, train_samples: int | None = None,
-             stabilise: bool = True, scaling: str = "degrees") -> IdentifiedModel:
+             stabilise: bool = True, scaling: str = "degrees", u_bar: np.ndarray | None = None) -> IdentifiedModel:
     """Fit `method` ("dmdc" | "havok") with q = `delays`, p = `rank` to the training window of
-    `flight` under `protocol`; u_bar (sec. 4.6.6) is removed from the input before fitting.
+    `flight` under `protocol`; u_bar (sec. 4.6.6; default the mean training input, or as given, as
+    for the members of an ensemble) is removed from the input before fitting.
 
     With `scaling` "degrees" the angle outputs enter the fit in degrees (the thesis code's
     units); the model is returned in table units either way."""
@@ -94,7 +95,7 @@ def identify(flight: Flight, method: str, delays: int, rank: int, outputs: list[
     y, u = table_arrays(flight, outputs, inputs, f"fit-{method}")
     guard = P.smoothing_guard(flight.meta.get("history", [])) if protocol == "honest" else 0
     windows = P.split(len(y), flight.ts, protocol, test_seconds, train_seconds, train_samples, guard)
-    u_bar = P.input_offset(u, windows)
+    u_bar = P.input_offset(u, windows) if u_bar is None else np.asarray(u_bar, dtype=float)
     t0, t1 = windows.train
     factors = output_factors(outputs, scaling)
     y_train, u_train = y[t0:t1] * factors, u[t0:t1] - u_bar
@@ -122,27 +123,25 @@ def identify(flight: Flight, method: str, delays: int, rank: int, outputs: list[
     )
 
 
-def average_rows(rows: list[np.ndarray], u_bars: list[np.ndarray], nu: int) -> tuple[np.ndarray, np.ndarray]:
-    """Average delay models given by their output rows G_i = [B_i, A_i, A_d,i] (ny, nu + ny q_i) and
-    input offsets u_bar_i: the rows padded with zeros to the largest q and averaged, and the u_bar
-    whose offset term B u_bar is the least-squares match of the mean of B_i u_bar_i (exact when the
-    members share u_bar). Returns (G, u_bar)."""
-    width = max(r.shape[1] for r in rows)
-    G = np.zeros((rows[0].shape[0], width))
-    offset = np.zeros(rows[0].shape[0])
-    for r, ub in zip(rows, u_bars):
+def average_rows(rows: list[np.ndarray]) -> np.ndarray:
+    """Average delay models sharing u_bar, given by their output rows G_i = [B_i, A_i, A_d,i]
+    (ny, nu + ny q_i): the rows padded with zeros to the largest q, then averaged (one linear model
+    whose prediction is the members' mean one-step prediction)."""
+    G = np.zeros((rows[0].shape[0], max(r.shape[1] for r in rows)))
+    for r in rows:
         G[:, :r.shape[1]] += r / len(rows)
-        offset += r[:, :nu] @ ub / len(rows)
-    return G, np.linalg.lstsq(G[:, :nu], offset, rcond=None)[0]
+    return G
 
 
 def average_models(models: list[IdentifiedModel]) -> IdentifiedModel:
-    """One delay model from several of one method, outputs and inputs (average_rows): a single linear
-    model that predict and export-mpc use as any other. Windows and provenance of the member with the
-    longest training window; `options.ensemble` lists the members."""
+    """One delay model from several of one method, outputs, inputs and u_bar (average_rows): a single
+    linear model that predict and export-mpc use as any other. Windows and provenance of the member
+    with the longest training window; `options.ensemble` lists the members."""
     ny, nu = models[0].n_outputs, len(models[0].inputs)
-    rows = [np.hstack([m.B[:ny], m.A[:ny]]) for m in models]
-    G, u_bar = average_rows(rows, [m.u_bar for m in models], nu)
+    if any(not np.array_equal(m.u_bar, models[0].u_bar) for m in models):
+        raise UsageError("only models with the same input offset u_bar can be averaged")
+    G = average_rows([np.hstack([m.B[:ny], m.A[:ny]]) for m in models])
+    u_bar = models[0].u_bar
     q = (G.shape[1] - nu) // ny
     a, b = shift_state_space(G[:, nu:], G[:, :nu], q)
     longest = max(models, key=lambda m: (m.windows["train"]["samples"], m.delays))

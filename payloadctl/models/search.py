@@ -720,11 +720,13 @@ class Ensemble:
     nmae: np.ndarray  # test NMAE per output
 
 
-def _member_row(spec: SearchSpec, window: ScoringWindow, q: int, p: int, factors: np.ndarray) -> np.ndarray:
-    """Output rows G = [B, A, A_d] of one combination fitted on `window`, in table units."""
+def _member_row(spec: SearchSpec, window: ScoringWindow, q: int, p: int, factors: np.ndarray, u_bar) -> np.ndarray:
+    """Output rows G = [B, A, A_d] of one combination fitted on `window` with the input offset
+    `u_bar` instead of the window's own, in table units."""
     factor = dmdc_factors if spec.method == "dmdc" else havok_factors
     ny, nu = len(spec.outputs), len(spec.inputs)
-    G = combination_matrix(spec.method, factor(window.y_train, window.u_train, [q], q), q, p, ny, nu, spec.stabilise)
+    u = np.ascontiguousarray(window.u_train + (window.u_bar - u_bar))
+    G = combination_matrix(spec.method, factor(window.y_train, u, [q], q), q, p, ny, nu, spec.stabilise)
     t = np.tile(factors, q)
     return np.hstack([G[:, :nu] / factors[:, None], G[:, nu:] * t[None, :] / factors[:, None]])
 
@@ -748,9 +750,11 @@ def ensemble(result: SearchResult, flights, validate_on=None, scope: str | None 
              radius_limit: float = MARGINAL) -> Ensemble | None:
     """The ensemble pick: ensemble_members averaged into one delay model (identified.average_models),
     greedily in validation order, a member kept only if the average stays below `radius_limit`
-    (decided on the fits of the first flight's training span). Scored on the validation data (each
-    member refitted on each fold's fit window) and once on every flight's test window. None if no
-    member qualifies. Nothing here reads the test window before the members are fixed."""
+    (decided on the fits of the first flight's training span). Every member is fitted with one input
+    offset, the mean input over the longest training length (so the average is exact). Scored on the
+    validation data (each member refitted on each fold's fit window, with the offset of the fold's
+    longest fit) and once on every flight's test window. None if no member qualifies. Nothing here
+    reads the test window before the members are fixed."""
     from .identified import average_models, identify
     from .identified import score as score_model
 
@@ -763,8 +767,10 @@ def ensemble(result: SearchResult, flights, validate_on=None, scope: str | None 
     combo = lambda i: (int(cols["delays"][i]), int(cols["rank"][i]), int(cols["train_samples"][i]))  # noqa: E731
     with single_threaded_blas():
         def fitted(flight):
+            u_bar = scoring_window(flight, spec, max(result.lengths))[0].u_bar
             return {i: identify(flight, spec.method, *combo(i)[:2], list(spec.outputs), list(spec.inputs), spec.protocol,
-                                spec.test_seconds, None, combo(i)[2], spec.stabilise, spec.scaling) for i in candidates}
+                                spec.test_seconds, None, combo(i)[2], spec.stabilise, spec.scaling, u_bar)
+                    for i in candidates}
 
         first = fitted(flights[0])
         kept = []
@@ -788,13 +794,10 @@ def ensemble(result: SearchResult, flights, validate_on=None, scope: str | None 
                 for j in js:
                     windows[fold, j] = window
             for fold in sorted({f for f, _ in windows}):
-                rows, u_bars = [], []
-                for i in kept:
-                    w = windows[fold, result.lengths.index(combo(i)[2])]
-                    rows.append(_member_row(spec, w, *combo(i)[:2], factors))
-                    u_bars.append(w.u_bar)
-                G, u_bar = average_rows(rows, u_bars, nu)
-                err, second = _score_rows(spec, G, u_bar, w, factors)
+                u_bar = windows[fold, len(result.lengths) - 1].u_bar
+                G = average_rows([_member_row(spec, windows[fold, result.lengths.index(combo(i)[2])], *combo(i)[:2],
+                                              factors, u_bar) for i in kept])
+                err, second = _score_rows(spec, G, u_bar, windows[fold, 0], factors)
                 val.append(err.mean())
                 val2.append(second)
     v, t = float(np.mean(val)), float(np.mean(test))

@@ -1,0 +1,295 @@
+"""payloadctl's default (honest) pick against standard identification methods (issue 13).
+
+Every method is scored with payloadctl's own rollouts (models.rollout) and NMAE (models.metrics) on
+the same smoothed tables and the same honest split: hyperparameters chosen on the validation folds
+inside the training span (models.protocol.validation_folds, the folds `payloadctl search` uses),
+the choice refitted on the training length it was validated for and scored once on the 50 s test
+window. The test window is read only for that final score.
+
+- payloadctl: `search`'s default pick (the ensemble of models.search.ensemble), and its single best
+  combination on validation (`--select best`);
+- ARX: least squares y_{k+1} = sum_i A_i y_{k-i} + sum_j B_j u_{k-j} (numpy), na output and nb input lags;
+- PyDMD DMDc (pip install pydmd): on the delay-embedded state, operator U Atilde U^T and B rolled out
+  from each test state;
+- N4SID (pip install nfoursid): the initial state of each rollout from the preceding samples (least
+  squares through the observability matrix), then simulated;
+- oracle: payloadctl's best single combination on the test window (`--select-on test`, optimistic).
+
+Every method may pick a marginally unstable model (largest eigenvalue magnitude below 1.003), as the
+ensemble may. Prints one Markdown table per flight and the mean. Peers not installed are skipped
+(`pip install '.[bench]'`).
+
+    python benchmarks/bench_identification.py [--flights NAME,...]
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import time
+import warnings
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+FLIGHTS = Path(os.environ.get("PAYLOADCTL_SHARED", ROOT.parent / "shared")) / "real-flights"
+DEFAULT = ("l1.0-mp0.2-w0.5", "l1.0-mp0.1-w0.5", "l0.5-mp0.2-w0.5", "dp-l1.0-0.6-w0.5", "l0.5-mp0.2-w0.5-xy")
+LIMIT = 1.003
+ARX_LAGS = [(na, nb) for na in (2, 5, 10, 20, 30, 40, 60) for nb in (1, 5, 10, 20)]
+DMD_GRID = [(q, r) for q in (5, 10, 20, 30, 40, 50, 60) for r in (4, 6, 8, 12, 16, 24, 32)]
+N4SID_GRID = [(rows, n) for rows in (10, 20, 30) for n in (2, 4, 6, 8, 12, 16)]
+
+
+class Split:
+    """A flight's arrays and the honest windows: the test split of every training length, the folds."""
+
+    def __init__(self, flight, spec, lengths):
+        from payloadctl.models import protocol as P
+        from payloadctl.models.search import _arrays, _split
+
+        self.y, self.u = _arrays(flight, spec)
+        self.horizon = P.samples_for(spec.horizon_seconds, flight.ts)
+        span = _split(flight, spec, None)
+        n_val = P.samples_for(spec.validation_seconds, flight.ts)
+        self.lengths = lengths
+        self.test = {n: _split(flight, spec, n) for n in lengths}
+        self.folds = {n: P.validation_folds(span, n, n_val, spec.folds) for n in lengths}
+        self.rollouts, self.val_rollouts = spec.rollouts, spec.validation_rollouts
+
+
+def _nmae(split, windows, rollouts, simulate, history: int) -> float:
+    """Mean NMAE over outputs of `simulate(starts)` -> predicted (runs, R, ny) on windows.test."""
+    from payloadctl.models import protocol as P
+    from payloadctl.models.metrics import nmae, output_range
+    from payloadctl.models.rollout import output_windows
+
+    starts = P.rollout_starts(windows, history, split.horizon, rollouts)
+    predicted = simulate(starts)
+    measured = output_windows(split.y, starts, split.horizon)
+    return float(np.mean(nmae(predicted, measured, output_range(split.y, windows.scale))))
+
+
+def pick(split, grid, fit, evaluate) -> tuple[float, float, tuple]:
+    """Hyperparameters with the lowest mean validation NMAE over the folds (models below LIMIT
+    only); refitted on the test split of its training length and scored once on the test window.
+    `fit(windows, h)` -> model or None; `evaluate(model, windows, rollouts)` -> NMAE."""
+    best = (np.inf, None)
+    for n in split.lengths:
+        for h in grid:
+            scores = []
+            for w in split.folds[n]:
+                m = fit(w, h)
+                if m is None:
+                    break
+                scores.append(evaluate(m, w, split.val_rollouts))
+            else:
+                v = float(np.mean(scores))
+                if np.isfinite(v) and v < best[0]:
+                    best = (v, (n, h))
+    if best[1] is None:
+        return np.nan, np.nan, None
+    n, h = best[1]
+    m = fit(split.test[n], h)
+    return best[0], (evaluate(m, split.test[n], split.rollouts) if m is not None else np.nan), (n, h)
+
+
+def _radius(a) -> float:
+    return float(np.max(np.abs(np.linalg.eigvals(a)))) if a.size else 0.0
+
+
+# --- ARX ----------------------------------------------------------------------------------------
+
+def arx_fit(split, w, h):
+    """Least-squares ARX on windows.train: state [y_k..y_{k-na+1}, u_{k-1}..u_{k-nb+1}]."""
+    na, nb = h
+    a0, a1 = w.train
+    y, u = split.y[a0:a1], split.u[a0:a1] - split.u[a0:a1].mean(axis=0)
+    ny, nu = y.shape[1], u.shape[1]
+    lag = max(na, nb)
+    k = np.arange(lag - 1, len(y) - 1)
+    X = np.hstack([y[k - i] for i in range(na)] + [u[k - j] for j in range(nb)])
+    theta = np.linalg.lstsq(X, y[k + 1], rcond=None)[0].T  # (ny, ny na + nu nb)
+    n = ny * na + nu * (nb - 1)
+    A, B = np.zeros((n, n)), np.zeros((n, nu))
+    A[:ny, :ny * na] = theta[:, :ny * na]
+    A[:ny, ny * na:] = theta[:, ny * na + nu:]
+    B[:ny] = theta[:, ny * na:ny * na + nu]
+    A[ny:ny * na, :ny * (na - 1)] = np.eye(ny * (na - 1))
+    if nb > 1:
+        B[ny * na:ny * na + nu] = np.eye(nu)
+        A[ny * na + nu:, ny * na:n - nu] = np.eye(nu * (nb - 2))
+    if _radius(A) >= LIMIT:
+        return None
+    return A, B, h, split.u[a0:a1].mean(axis=0)
+
+
+def arx_evaluate(split, m, w, rollouts):
+    from payloadctl.models.rollout import input_windows, rollout
+
+    A, B, (na, nb), u_bar = m
+    uc = split.u - u_bar
+
+    def simulate(starts):
+        x0 = np.stack([np.concatenate([split.y[s - i] for i in range(na)] + [uc[s - j] for j in range(1, nb)])
+                       for s in starts])
+        return rollout(A, B, x0, input_windows(uc, starts, split.horizon), split.y.shape[1])
+
+    return _nmae(split, w, rollouts, simulate, max(na, nb))
+
+
+# --- PyDMD DMDc ----------------------------------------------------------------------------------
+
+def dmd_fit(split, w, h):
+    from pydmd import DMDc
+
+    from payloadctl.models.rollout import delay_embedding
+
+    q, r = h
+    a0, a1 = w.train
+    y, u = split.y[a0:a1], split.u[a0:a1] - split.u[a0:a1].mean(axis=0)
+    if r > split.y.shape[1] * q:
+        return None
+    X = delay_embedding(y, q).T  # columns x_k, k = q-1..N-1
+    dmd = DMDc(svd_rank=r)
+    dmd.fit(X, u[q - 1:-1].T)
+    U = np.asarray(dmd.basis)
+    A = np.real(U @ dmd.operator.as_numpy_array @ U.T)
+    B = np.real(np.asarray(dmd.B)).reshape(X.shape[0], -1)
+    if not np.all(np.isfinite(A)) or _radius(A) >= LIMIT:
+        return None
+    return A, B, q, split.u[a0:a1].mean(axis=0)
+
+
+def dmd_evaluate(split, m, w, rollouts):
+    from payloadctl.models.rollout import delay_states, input_windows, rollout
+
+    A, B, q, u_bar = m
+    uc = split.u - u_bar
+    return _nmae(split, w, rollouts, lambda starts: rollout(A, B, delay_states(split.y, starts, q),
+                                                               input_windows(uc, starts, split.horizon),
+                                                               split.y.shape[1]), q)
+
+
+# --- N4SID ---------------------------------------------------------------------------------------
+
+def n4sid_fit(split, w, h):
+    import pandas as pd
+    from nfoursid.nfoursid import NFourSID
+
+    rows, n = h
+    a0, a1 = w.train
+    y, u = split.y[a0:a1], split.u[a0:a1] - split.u[a0:a1].mean(axis=0)
+    ny, nu = y.shape[1], u.shape[1]
+    if n > ny * rows:
+        return None
+    df = pd.DataFrame(np.hstack([y, u]), columns=[f"y{i}" for i in range(ny)] + [f"u{i}" for i in range(nu)])
+    sid = NFourSID(df, output_columns=[f"y{i}" for i in range(ny)], input_columns=[f"u{i}" for i in range(nu)],
+                   num_block_rows=rows)
+    sid.subspace_identification()
+    ss, _ = sid.system_identification(rank=n)
+    A, B, C, D = (np.asarray(m, dtype=float) for m in (ss.a, ss.b, ss.c, ss.d))
+    if not np.all(np.isfinite(A)) or _radius(A) >= LIMIT:
+        return None
+    return A, B, C, D, split.u[a0:a1].mean(axis=0)
+
+
+def n4sid_evaluate(split, m, w, rollouts):
+    """Initial state at each start from the 30 preceding samples (least squares), then simulated."""
+    A, B, C, D, u_bar = m
+    uc = split.u - u_bar
+    past = 30
+    n, ny = A.shape[0], C.shape[0]
+    O = np.vstack([C @ np.linalg.matrix_power(A, j) for j in range(past)])
+
+    def simulate(starts):
+        out = np.empty((len(starts), split.horizon, ny))
+        for r, s in enumerate(starts):
+            t0 = s - past + 1
+            free = np.zeros((past, ny))
+            x = np.zeros(n)
+            for j in range(past):  # the input-driven part from x = 0
+                free[j] = C @ x + D @ uc[t0 + j]
+                x = A @ x + B @ uc[t0 + j]
+            x0 = np.linalg.lstsq(O, (split.y[t0:s + 1] - free).reshape(-1), rcond=None)[0]
+            x = x0
+            for j in range(past - 1):
+                x = A @ x + B @ uc[t0 + j]
+            for k in range(split.horizon):  # x is the state at s + k
+                out[r, k] = C @ x + D @ uc[s + k]
+                x = A @ x + B @ uc[s + k]
+        return out
+
+    return _nmae(split, w, rollouts, simulate, past)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--flights", default=",".join(DEFAULT))
+    args = parser.parse_args()
+    warnings.filterwarnings("ignore", module="pydmd")  # its condition-number warning on every delay-embedded fit
+    if not FLIGHTS.is_dir():
+        print(f"skipped: {FLIGHTS} is absent (../shared is not beside this clone)")
+        return
+    from payloadctl.logs import read_log
+    from payloadctl.models.identified import AXES
+    from payloadctl.models.search import RankRange, SearchSpec, ensemble, search, select, warm_up
+    from payloadctl.numerics import single_threaded_blas
+    from payloadctl.smoothing import smooth_flight
+
+    peers = {"ARX": (arx_fit, arx_evaluate, ARX_LAGS, None)}
+    for name, module, fns, grid in (("PyDMD DMDc", "pydmd", (dmd_fit, dmd_evaluate), DMD_GRID),
+                                    ("N4SID", "nfoursid", (n4sid_fit, n4sid_evaluate), N4SID_GRID)):
+        try:
+            __import__(module)
+            peers[name] = (*fns, grid, None)
+        except ImportError:
+            print(f"{name}: skipped ({module} is not installed: pip install '.[bench]')")
+    warm_up("dmdc")
+    table = {}
+    for name in args.flights.split(","):
+        csv = FLIGHTS / name / "processed.csv"
+        if not csv.is_file():
+            print(f"{name}: skipped (no processed.csv)")
+            continue
+        flight = smooth_flight(read_log(csv, fmt="thesis-csv"), "loess", 20, "gaussian", 6)
+        outputs, inputs = AXES["ne" if name.endswith("-xy") else "n"]
+        spec = SearchSpec("dmdc", tuple(range(2, 61)), RankRange(2, 60), (30.0, 60.0, 90.0, 120.0), tuple(outputs),
+                          tuple(inputs))
+        t0 = time.perf_counter()
+        result = search([flight], [name], spec)
+        pick_ = ensemble(result, [flight])
+        seconds = time.perf_counter() - t0
+        c = result.columns
+        best, oracle = select(result, "best", allow_unstable=False), select(result, "best", on="test")
+        rows = {"payloadctl (default: ensemble)": (pick_.validation_nmae, pick_.test_nmae,
+                                                    f"{len(pick_.rows)} members, q <= {pick_.model.delays}"),
+                "payloadctl --select best": (c["validation_nmae"][best], c["nmae_mean"][best],
+                                             f"q {c['delays'][best]}, p {c['rank'][best]}, {c['train_seconds'][best]:g} s")}
+        split = Split(flight, spec, result.lengths)
+        with single_threaded_blas():
+            for peer, (fit, evaluate, grid, _) in peers.items():
+                v, t, h = pick(split, grid, lambda w, hh: fit(split, w, hh), lambda m, w, r: evaluate(split, m, w, r))
+                rows[peer] = (v, t, "-" if h is None else f"{h[1]}, {h[0] * flight.ts:.4g} s")
+        rows["oracle (--select-on test)"] = (np.nan, c["nmae_mean"][oracle],
+                                             f"q {c['delays'][oracle]}, p {c['rank'][oracle]}, {c['train_seconds'][oracle]:g} s")
+        table[name] = rows
+        print(f"\n{name} (search + ensemble {seconds:.1f} s)\n")
+        print("| method | validation NMAE | test NMAE | pick |")
+        print("|---|---|---|---|")
+        for method, (v, t, h) in rows.items():
+            print(f"| {method} | {v:.4f} | {t:.4f} | {h} |")
+        sys.stdout.flush()
+    if table:
+        print("\nmean test NMAE over the flights above\n")
+        print("| method | " + " | ".join(table) + " | mean |")
+        print("|---|" + "---|" * (len(table) + 1))
+        for method in next(iter(table.values())):
+            values = [table[f][method][1] for f in table]
+            print(f"| {method} | " + " | ".join(f"{v:.4f}" for v in values) + f" | {np.mean(values):.4f} |")
+
+
+if __name__ == "__main__":
+    main()
