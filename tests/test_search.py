@@ -149,7 +149,7 @@ def test_elbow_takes_the_smallest_model_within_tolerance_and_never_an_unstable_o
 
 
 def test_search_recovers_a_model_as_good_as_the_grids_best_on_held_out_data():
-    train_flight, held_out = delay_system_flight(100.0, seed=2), delay_system_flight(100.0, seed=3)
+    train_flight, held_out = delay_system_flight(150.0, seed=2), delay_system_flight(100.0, seed=3)
     result = search([train_flight], ["f"], spec("dmdc", delays=range(1, 6), ranks=RankRange(1, 11), train=(45.0,)))
     c = result.columns
     held = []
@@ -179,7 +179,12 @@ def test_cli_model_bytes_jobs_dask_and_clipping(tmp_path):
     assert (tmp_path / "search.png").read_bytes()[:4] == b"\x89PNG"
     rows, meta = read_search(tmp_path / "one.parquet")
     assert len(rows) == 20 and meta["selection"]["selected"]["delays"] == sel["delays"]
-    assert list(rows.columns[-4:]) == ["nmae_mean", "model_dimension", "stable", "max_eigenvalue_magnitude"]
+    assert list(rows.columns[-7:]) == ["nmae_mean", "nmae_spread", "validation_nmae", "validation_spread",
+                                       "model_dimension", "stable", "max_eigenvalue_magnitude"]
+    assert summary["select_on"] == "validation" and sel["validation_nmae"] > 0 and sel["test_spread"] > 0
+    assert sel["test_nmae"] == sel["nmae_mean"] == pytest.approx(
+        rows["nmae_mean"][(rows["delays"] == sel["delays"]) & (rows["rank"] == sel["rank"])
+                          & (rows["train_samples"] == sel["train_samples"])].item(), rel=1e-15)
     run_cli(*args, "--select", "elbow", "-o", tmp_path / "two.parquet", "--jobs", "2")
     run_cli(*args, "--select", "elbow", "-o", tmp_path / "dask.parquet", "--scheduler", "local", "--jobs", "2")
     reference = (tmp_path / "one.parquet").read_bytes()
@@ -233,3 +238,107 @@ def test_lazy_stability_selects_what_the_full_table_selects():
         assert row == select(full, how)
         np.testing.assert_allclose(lazy.columns["max_eigenvalue_magnitude"][row],
                                    full.columns["max_eigenvalue_magnitude"][row], rtol=1e-9)
+
+
+def _with_test_window_changed(flight: Flight, seconds: float = 50.0) -> Flight:
+    """The same flight with its outputs and input inside the first `seconds` (the test window) replaced."""
+    data = flight.data.copy()
+    n = int(np.ceil(seconds / TS - 1e-9))
+    rng = np.random.default_rng(99)
+    for c in ("vn", "swing_n", "an_sp"):
+        data.loc[: n - 1, c] = data[c].to_numpy()[:n][::-1] * 1.7 + 0.05 * rng.standard_normal(n)
+    return Flight(data, flight.meta)
+
+
+def test_the_default_pick_never_reads_the_test_window():
+    """Changing only the test window's data changes the test scores but neither the validation scores
+    nor the picks (best, elbow, ensemble members)."""
+    from payloadctl.models.search import ensemble
+
+    flight = delay_system_flight(160.0, seed=11)
+    other = _with_test_window_changed(flight)
+    grid = spec("dmdc", delays=range(2, 9), ranks=RankRange(2, 13), train=(30.0, 60.0, 90.0))
+    a, b = search([flight], ["f"], grid), search([other], ["f"], grid)
+    assert not np.allclose(a.columns["nmae_mean"], b.columns["nmae_mean"])
+    np.testing.assert_array_equal(a.columns["validation_nmae"], b.columns["validation_nmae"])
+    for how in ("best", "elbow"):
+        i, j = select(a, how), select(b, how)
+        assert (a.columns["delays"][i], a.columns["rank"][i], a.columns["train_seconds"][i]) == \
+            (b.columns["delays"][j], b.columns["rank"][j], b.columns["train_seconds"][j])
+    ea, eb = ensemble(a, [flight]), ensemble(b, [other])
+    assert ea.rows == eb.rows and ea.validation_nmae == eb.validation_nmae and ea.test_nmae != eb.test_nmae
+    np.testing.assert_array_equal(ea.model.A, eb.model.A)
+    # the thesis's selection on the test window does move
+    moved = [select(a, "best", on="test", allow_unstable=True), select(b, "best", on="test", allow_unstable=True)]
+    assert a.columns["nmae_mean"][moved[0]] != b.columns["nmae_mean"][moved[1]]
+
+
+def test_the_honest_pick_is_within_ten_percent_of_the_grids_best_test_score_on_a_known_system():
+    from payloadctl.models.search import ensemble
+
+    flight = delay_system_flight(160.0, seed=12)
+    result = search([flight], ["f"], spec("dmdc", delays=range(1, 9), ranks=RankRange(1, 13), train=(30.0, 60.0, 90.0)))
+    c = result.columns
+    oracle = c["nmae_mean"][select(result, "best", on="test")]
+    pick = ensemble(result, [flight])
+    assert pick.test_nmae <= 1.10 * oracle
+    assert c["nmae_mean"][select(result, "best")] <= 1.10 * oracle
+    assert 0 < pick.test_spread < pick.test_nmae and 0 < pick.validation_spread
+
+
+def test_the_ensemble_is_one_model_that_predict_scores_as_the_search_does(tmp_path):
+    """--model of the ensemble pick: a model file with the largest member delay count, whose predict
+    score is the search's test NMAE, and which export-mpc accepts."""
+    table = tmp_path / "flight.parquet"
+    write_flight(table, delay_system_flight(160.0, seed=13))
+    summary = run_cli("search", table, "--method", "dmdc", "--delays", "2:8", "--rank", "2:q", "--train-seconds", "30,60,90",
+                      "-o", tmp_path / "s.parquet", "--model", tmp_path / "m.json", "--json").json()
+    sel = summary["selected"]
+    assert summary["select"] == "ensemble" and len(sel["ensemble"]) >= 2
+    assert sel["delays"] == max(m["delays"] for m in sel["ensemble"]) and sel["max_eigenvalue_magnitude"] < 1.003
+    predicted = run_cli("predict", tmp_path / "m.json", table, "-o", tmp_path / "p.parquet", "--json").json()
+    assert predicted["nmae_mean"] == pytest.approx(sel["test_nmae"], rel=1e-9)
+    run_cli("export-mpc", tmp_path / "m.json", "-o", tmp_path / "c.json")
+
+
+def test_select_on_test_reproduces_the_thesis_pick():
+    """--select-on test picks what search picked before validation existed (recorded with the
+    previous release on this flight): q = 8, p = 4, 30 s, mean NMAE 0.0828346..."""
+    result = search([delay_system_flight(100.0, seed=4)], ["f"],
+                    spec("dmdc", delays=range(2, 9), ranks=RankRange(2, None), train=(30.0, 60.0), select_on="test"))
+    c = result.columns
+    assert np.all(np.isnan(c["validation_nmae"]))
+    for how in ("best", "elbow"):
+        i = select(result, how)
+        assert (c["delays"][i], c["rank"][i], c["train_seconds"][i]) == (8, 4, 30.0)
+        assert c["nmae_mean"][i] == pytest.approx(0.08283460407668576, rel=1e-12)
+
+
+def test_the_search_table_round_trips_both_columns(tmp_path):
+    from payloadctl.store.search import write_search
+
+    result = search([delay_system_flight(120.0, seed=14)], ["f"], spec("dmdc", delays=range(2, 5), ranks=RankRange(2, 6)))
+    write_search(tmp_path / "s.parquet", result, {"select": "best", "select_on": "validation"}, [])
+    rows, meta = read_search(tmp_path / "s.parquet")
+    for name in ("nmae_mean", "nmae_spread", "validation_nmae", "validation_spread"):
+        np.testing.assert_array_equal(rows[name].to_numpy(), result.columns[name])
+    assert np.all(np.isfinite(rows["validation_nmae"])) and meta["scoring"]["select_on"] == "validation"
+    assert meta["scoring"]["folds"] == 2
+
+
+def test_cross_flight_validation_scores_each_fit_on_the_other_flight():
+    flight, other = delay_system_flight(100.0, seed=15), delay_system_flight(100.0, seed=16)
+    result = search([flight], ["f"], spec("dmdc", delays=range(2, 5), ranks=RankRange(2, 6), train=(30.0,)),
+                    validate_on=other)
+    c = result.columns
+    i = select(result, "best")
+    model = identify(flight, "dmdc", int(c["delays"][i]), int(c["rank"][i]), train_samples=int(c["train_samples"][i]))
+    from payloadctl.models import protocol as P
+
+    whole = P.Windows("honest", (0, len(other)), (0, len(other)), (0, len(other)), (0, len(other)), 0)
+    starts = P.rollout_starts(whole, int(c["delays"][i]), P.samples_for(20.0, TS), 10)
+    ref = score(model, other, start_seconds=list(starts * TS))
+    y = other.data[["vn", "swing_n"]].to_numpy()
+    scale = y.max(axis=0) - y.min(axis=0)
+    expected = np.mean(np.mean(np.abs(ref.predicted - ref.measured), axis=1) / scale)
+    assert c["validation_nmae"][i] == pytest.approx(expected, rel=1e-9)

@@ -381,17 +381,15 @@ def _arrays(flight, spec: SearchSpec) -> tuple[np.ndarray, np.ndarray]:
 
 
 def _window(ys, u, windows: P.Windows, spec: SearchSpec, ts: float, rollouts: int, scored=None) -> ScoringWindow:
-    """Fit on windows.train (input centred with its u_bar), score on windows.test of `scored` (ys, u)
-    (default the same record), exactly as models.identified fits and scores."""
+    """Fit on windows.train (input centred with its u_bar), score on windows.test, exactly as
+    models.identified fits and scores; `scored` (ys, u, Windows) scores on another record instead."""
     u_bar = P.input_offset(u, windows)
-    ys_s, u_s = (ys, u) if scored is None else scored
+    ys_s, u_s, on = (ys, u, windows) if scored is None else scored
     t0, t1 = windows.train
     horizon = P.samples_for(spec.horizon_seconds, ts)
-    starts = {q: np.asarray(P.rollout_starts(windows if scored is None else scored[2], q, horizon, rollouts),
-                            dtype=np.int64) for q in spec.delays}
-    scale = windows.scale if scored is None else scored[2].scale
-    return ScoringWindow(ys[t0:t1], u[t0:t1] - u_bar, ys_s, u_s - u_bar, starts, horizon, 1.0 / output_range(ys_s, scale),
-                         u_bar)
+    starts = {q: np.asarray(P.rollout_starts(on, q, horizon, rollouts), dtype=np.int64) for q in spec.delays}
+    return ScoringWindow(ys[t0:t1], u[t0:t1] - u_bar, ys_s, u_s - u_bar, starts, horizon,
+                         1.0 / output_range(ys_s, on.scale), u_bar)
 
 
 def _split(flight, spec: SearchSpec, n_train: int | None) -> P.Windows:
