@@ -39,8 +39,8 @@ FLIGHTS = Path(os.environ.get("PAYLOADCTL_SHARED", ROOT.parent / "shared")) / "r
 DEFAULT = ("l1.0-mp0.2-w0.5", "l1.0-mp0.1-w0.5", "l0.5-mp0.2-w0.5", "dp-l1.0-0.6-w0.5", "l0.5-mp0.2-w0.5-xy")
 LIMIT = 1.003
 ARX_LAGS = [(na, nb) for na in (2, 5, 10, 20, 30, 40, 60) for nb in (1, 5, 10, 20)]
-DMD_GRID = [(q, r) for q in (5, 10, 20, 30, 40, 50, 60) for r in (4, 6, 8, 12, 16, 24, 32)]
-N4SID_GRID = [(rows, n) for rows in (10, 20, 30) for n in (2, 4, 6, 8, 12, 16)]
+DMD_GRID = [(q, r) for q in (10, 20, 40, 60) for r in (4, 8, 12, 16, 24)]
+N4SID_GRID = [(rows, n) for rows in (10, 20) for n in (2, 4, 6, 8, 12)]
 
 
 class Split:
