@@ -456,10 +456,11 @@ def plan(flights, spec: SearchSpec, groups: int = 1, validate_on=None) -> tuple[
 
 def run_unit(spec: SearchSpec, unit: Unit) -> Scores:
     """Score one unit with BLAS single-threaded; the kernels parallelise over combinations with
-    numba's threads (which the OpenMP limit of payloadctl.numerics would also cap, hence BLAS only)."""
+    numba's threads (which the OpenMP limit of payloadctl.numerics would also cap, hence BLAS only).
+    Validation units skip the spectral radius: a row's stability is that of its training-span fit."""
     with single_threaded_blas():
         return score_training_length(spec.method, unit.window, unit.delays, spec.ranks, spec.stabilise, unit.largest,
-                                     spec.eigenvalues)
+                                     spec.eigenvalues and unit.fold < 0)
 
 
 def warm_up(methods=METHODS) -> float:
