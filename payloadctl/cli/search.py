@@ -52,7 +52,12 @@ def search_command(
     test_seconds: float = typer.Option(50.0, "--test-seconds", help="Test window: the first this many seconds [s]."),
     rollouts: int = typer.Option(10, "--rollouts", min=1, max=1000, help="Equispaced rollout starts in the test window (thesis: 10)."),
     horizon_seconds: float = typer.Option(20.0, "--horizon-seconds", help="Length of each rollout [s] (thesis: 20)."),
-    select: str = typer.Option("best", "--select", help="best: lowest mean NMAE; elbow: the smallest model (eq. 4.23) on the Pareto front within --tolerance of the best."),
+    select: str = typer.Option(None, "--select", help="ensemble (default with --select-on validation): one averaged delay model of the best validated combination per training length and fifth of the delay range, marginally unstable allowed (largest eigenvalue magnitude < 1.003, the average too); best: lowest mean NMAE (default with --select-on test); elbow: the smallest model (eq. 4.23) on the Pareto front within --tolerance of the best (both on the --select-on data)."),
+    select_on: str = typer.Option(None, "--select-on", help="validation (default for --protocol honest): pick on rolling-origin folds inside the training span (or --validate-on), never reading the test window; test: the thesis's selection on the test window itself (its reported test NMAE is then optimistic; default for --protocol thesis)."),
+    validate_on: Path = typer.Option(None, "--validate-on", help="Cross-flight validation: score every combination's fit on this smoothed table of another flight of the same vehicle (its whole record) instead of the folds.", dir_okay=False),
+    folds: int = typer.Option(2, "--folds", min=1, help="Validation folds inside the training span (rolling origin: each fits beside its validation window)."),
+    validation_seconds: float = typer.Option(30.0, "--validation-seconds", help="Length of each fold's validation window [s] (at least --horizon-seconds)."),
+    validation_rollouts: int = typer.Option(5, "--validation-rollouts", min=1, help="Equispaced rollouts per validation fold."),
     tolerance: float = typer.Option(0.05, "--tolerance", min=0.0, help="Relative NMAE tolerance of --select elbow (0.05 = within 5% of the best)."),
     allow_unstable: bool = typer.Option(False, "--allow-unstable", help="Let models with an eigenvalue magnitude >= 1 be selected."),
     protocol: str = typer.Option("honest", "--protocol", help="honest: training after the test window; thesis: the thesis code's in-sample protocol."),
@@ -73,7 +78,8 @@ def search_command(
     Scores equal a refit per combination (fit-dmdc/fit-havok then predict) to rounding, from one
     factorisation per training length and compiled rollouts."""
     from ..models import protocol as P
-    from ..models.search import METHODS, RankRange, SearchSpec, lazy_radius, search, select as choose, warm_up
+    from ..models.search import (METHODS, SELECT_ON, RankRange, SearchSpec, ensemble, lazy_radius, search,
+                                 select as choose, warm_up)
     from ..store.flight import read_flight
     from ..store.search import write_search
     from .fit import plant
@@ -81,11 +87,23 @@ def search_command(
     check_paths(tables, {"-o": output, "--model": model, "--plot": plot})
     if method not in METHODS:
         raise UsageError(f"--method must be one of {', '.join(METHODS)}, got {method!r}")
-    if select not in ("best", "elbow"):
-        raise UsageError(f"--select must be best or elbow, got {select!r}")
+    if select not in (None, "ensemble", "best", "elbow"):
+        raise UsageError(f"--select must be ensemble, best or elbow, got {select!r}")
     if stability not in ("all", "selected"):
         raise UsageError(f"--stability must be all or selected, got {stability!r}")
     P.check_protocol(protocol)
+    select_on = select_on or ("test" if protocol == "thesis" else "validation")
+    if select_on not in SELECT_ON:
+        raise UsageError(f"--select-on must be validation or test, got {select_on!r}")
+    if select_on == "validation" and protocol != "honest":
+        raise UsageError("--select-on validation needs --protocol honest (the thesis protocol trains over the test window)")
+    if validate_on is not None and select_on != "validation":
+        raise UsageError("--validate-on needs --select-on validation")
+    select = select or ("best" if select_on == "test" else "ensemble")
+    if select == "ensemble" and (select_on == "test" or stability != "all"):
+        raise UsageError("--select ensemble needs --select-on validation and --stability all")
+    if validation_seconds < horizon_seconds:
+        raise UsageError(f"--validation-seconds ({validation_seconds:g}) must be at least --horizon-seconds ({horizon_seconds:g})")
     delay_values, _, _ = parse_range(delays, "--delays")
     rank_values, rank_low, up_to_q = parse_range(rank, "--rank", allow_q=True)
     if rank_values is not None and rank_values != list(range(rank_values[0], rank_values[-1] + 1)):
@@ -99,10 +117,12 @@ def search_command(
     outs, ins = plant(axes, outputs, inputs)
     spec = SearchSpec(method, tuple(delay_values), RankRange(rank_low, None if up_to_q else rank_values[-1]),
                       tuple(lengths), tuple(outs), tuple(ins), protocol, test_seconds, rollouts, horizon_seconds,
-                      stabilise, eigenvalues=stability == "all")
+                      stabilise, eigenvalues=stability == "all", select_on=select_on, folds=folds,
+                      validation_seconds=validation_seconds, validation_rollouts=validation_rollouts)
     flights = []
     for path in tables:
         flights.append(read_flight(input_path(path)))
+    other = read_flight(input_path(validate_on)) if validate_on is not None else None
     names = [p.stem for p in tables]
     if len(set(names)) != len(names) or (len(names) > 1 and "pooled" in names):  # "pooled": the mean row
         names = [str(p) for p in tables]
@@ -124,7 +144,7 @@ def search_command(
         t0 = time.perf_counter()
         state["t0"] = t0
         try:
-            result = search(flights, names, spec, jobs, scheduler, on_start, on_done)
+            result = search(flights, names, spec, jobs, scheduler, on_start, on_done, other)
         except DataError as exc:
             raise DataError(exc.message, exc.path or str(tables[0])) from None
         seconds = time.perf_counter() - t0
@@ -142,16 +162,28 @@ def search_command(
         raise DataError(exc.message, exc.path or str(tables[0])) from None
     if len(result.flights) > 1:
         per_flight["pooled"] = {how: _row(result, picks[how], evaluate) for how in ("best", "elbow")}
-    chosen = picks[select]
-    selection = {"select": select, "tolerance": tolerance, "allow_unstable": allow_unstable,
-                 "scope": result.scope, "selected": _row(result, chosen, evaluate), "per_flight": per_flight}
+    fitted, chosen = None, picks.get(select)
+    if select == "ensemble":
+        try:
+            pick = ensemble(result, flights, other)
+        except DataError as exc:
+            raise DataError(exc.message, exc.path or str(tables[0])) from None
+        chosen = None if pick is None else pick.rows[0]
+        fitted = None if pick is None else pick.model
+        sel_row = None if pick is None else _ensemble_row(result, pick)
+    else:
+        sel_row = _row(result, chosen, evaluate)
+    selection = {"select": select, "select_on": select_on, "validate_on": None if validate_on is None else validate_on.stem,
+                 "folds": folds if select_on == "validation" and validate_on is None else 0,
+                 "validation_seconds": validation_seconds, "validation_rollouts": validation_rollouts,
+                 "tolerance": tolerance, "allow_unstable": allow_unstable,
+                 "scope": result.scope, "selected": sel_row, "per_flight": per_flight}
     if chosen is None and (model is not None or plot is not None):
         raise DataError("no stable model in the grid to write or plot (--allow-unstable selects anyway)", str(tables[0]))
     sources = [{"name": n, "sha256": f.meta.get("sha256")} for n, f in zip(names, flights)]
     write_search(output, result, selection, sources)
 
-    fitted = None
-    if model is not None or plot is not None:
+    if fitted is None and (model is not None or plot is not None):
         fitted = _fit_selected(result, chosen, flights[0], tables[0])
     if model is not None:
         from ..store.model import write_model
@@ -161,10 +193,11 @@ def search_command(
         from ..plotting.search import search_png
         from ..store.atomic import write_bytes
 
-        write_bytes(plot, search_png(result, chosen, fitted.singular_values, allow_unstable))
+        singular = fitted.singular_values if select != "ensemble" else _fit_selected(result, chosen, flights[0], tables[0]).singular_values
+        write_bytes(plot, search_png(result, chosen, singular, allow_unstable))
 
-    sel = selection["selected"]
-    summary = {"output": str(output), "method": method, "selected": sel, "select": select,
+    sel = sel_row
+    summary = {"output": str(output), "method": method, "selected": sel, "select": select, "select_on": select_on,
                "best": per_flight[result.scope]["best"], "elbow": per_flight[result.scope]["elbow"],
                "per_flight": per_flight, "combinations": int(len(result.rows(result.scope))),
                "rows": int(len(result.columns["delays"])), "seconds": round(seconds, 6),
@@ -174,9 +207,15 @@ def search_command(
     if sel is None:
         human = f"{head}; no stable model in the grid (--allow-unstable selects anyway) -> {output}"
     else:
-        human = (f"{head}; {select}: q = {sel['delays']}, p = {sel['rank']}, {sel['train_seconds']:g} s training, "
-                 f"mean NMAE {sel['nmae_mean']:.4f} (best {summary['best']['nmae_mean']:.4f} at "
-                 f"q = {summary['best']['delays']}, p = {summary['best']['rank']}) -> {output}")
+        where = "on the test window (thesis selection: optimistic)" if select_on == "test" else (
+            f"on {validate_on.stem}" if validate_on is not None else f"on {folds} validation folds")
+        val = "" if select_on == "test" else (
+            f"validation NMAE {sel['validation_nmae']:.4f} +/- {sel['validation_spread']:.4f}, ")
+        what = (f"{len(sel['ensemble'])} models averaged, q <= {sel['delays']}" if select == "ensemble" else
+                f"q = {sel['delays']}, p = {sel['rank']}, {sel['train_seconds']:g} s training")
+        human = (f"{head}; {select} {where}: {what}, "
+                 f"{val}test NMAE {sel['test_nmae']:.4f} +/- {sel['test_spread']:.4f} (spread over rollouts"
+                 f"{'' if select_on == 'test' else ' and folds'}) -> {output}")
     emit(summary, as_json, human)
 
 
@@ -189,9 +228,35 @@ def _row(result, i, evaluate=None) -> dict | None:
         evaluate(int(i))
     return {"delays": int(c["delays"][i]), "rank": int(c["rank"][i]), "train_seconds": float(c["train_seconds"][i]),
             "train_samples": int(c["train_samples"][i]), "nmae_mean": float(c["nmae_mean"][i]),
+            "test_nmae": float(c["nmae_mean"][i]), "test_spread": float(c["nmae_spread"][i]),
+            "validation_nmae": _number(c["validation_nmae"][i]), "validation_spread": _number(c["validation_spread"][i]),
             "nmae": {o: float(c[f"nmae_{o}"][i]) for o in result.spec.outputs},
             "model_dimension": int(c["model_dimension"][i]), "stable": bool(c["max_eigenvalue_magnitude"][i] < 1.0),
             "max_eigenvalue_magnitude": float(c["max_eigenvalue_magnitude"][i])}
+
+
+def _ensemble_row(result, pick) -> dict:
+    """The ensemble pick as a JSON object: its members, the averaged model's size and stability, its
+    validation and test NMAE with their spreads."""
+    from ..models.search import model_dimension
+
+    c, m = result.columns, pick.model
+    ny, nu = m.n_outputs, len(m.inputs)
+    radius = float(m.eigenvalue_magnitudes[0])
+    return {"ensemble": [{"delays": int(c["delays"][i]), "rank": int(c["rank"][i]), "train_seconds": float(c["train_seconds"][i]),
+                          "validation_nmae": float(c["validation_nmae"][i])} for i in pick.rows],
+            "delays": int(m.delays), "rank": int(m.rank), "train_samples": int(m.windows["train"]["samples"]),
+            "train_seconds": round(m.windows["train"]["samples"] * m.ts, 9), "nmae_mean": pick.test_nmae,
+            "nmae": {o: float(v) for o, v in zip(result.spec.outputs, pick.nmae)},
+            "test_nmae": pick.test_nmae, "test_spread": pick.test_spread,
+            "validation_nmae": pick.validation_nmae, "validation_spread": pick.validation_spread,
+            "model_dimension": int(model_dimension(m.delays, ny, nu)), "stable": radius < 1.0,
+            "max_eigenvalue_magnitude": radius}
+
+
+def _number(x) -> float | None:
+    """A float for JSON; None where it is not a number (no validation with --select-on test)."""
+    return float(x) if np.isfinite(x) else None
 
 
 def _fit_selected(result, i, flight, path):

@@ -20,7 +20,7 @@ from . import protocol as P
 from .dmdc import fit_dmdc
 from .havok import fit_havok
 from .metrics import nmae, output_range
-from .rollout import delay_states, oldest_first, run_rollouts
+from .rollout import delay_states, oldest_first, run_rollouts, shift_state_space
 
 METHODS = ("dmdc", "havok")
 #: how outputs are scaled inside the fit (the truncated SVD is not scale-invariant):
@@ -79,9 +79,10 @@ def table_arrays(flight: Flight, outputs: list[str], inputs: list[str], stage: s
 def identify(flight: Flight, method: str, delays: int, rank: int, outputs: list[str] | None = None,
              inputs: list[str] | None = None, protocol: str = "honest", test_seconds: float = P.TEST_SECONDS,
              train_seconds: float | None = None, train_samples: int | None = None,
-             stabilise: bool = True, scaling: str = "degrees") -> IdentifiedModel:
+             stabilise: bool = True, scaling: str = "degrees", u_bar: np.ndarray | None = None) -> IdentifiedModel:
     """Fit `method` ("dmdc" | "havok") with q = `delays`, p = `rank` to the training window of
-    `flight` under `protocol`; u_bar (sec. 4.6.6) is removed from the input before fitting.
+    `flight` under `protocol`; u_bar (sec. 4.6.6; default the mean training input, or as given, as
+    for the members of an ensemble) is removed from the input before fitting.
 
     With `scaling` "degrees" the angle outputs enter the fit in degrees (the thesis code's
     units); the model is returned in table units either way."""
@@ -94,7 +95,7 @@ def identify(flight: Flight, method: str, delays: int, rank: int, outputs: list[
     y, u = table_arrays(flight, outputs, inputs, f"fit-{method}")
     guard = P.smoothing_guard(flight.meta.get("history", [])) if protocol == "honest" else 0
     windows = P.split(len(y), flight.ts, protocol, test_seconds, train_seconds, train_samples, guard)
-    u_bar = P.input_offset(u, windows)
+    u_bar = P.input_offset(u, windows) if u_bar is None else np.asarray(u_bar, dtype=float)
     t0, t1 = windows.train
     factors = output_factors(outputs, scaling)
     y_train, u_train = y[t0:t1] * factors, u[t0:t1] - u_bar
@@ -120,6 +121,36 @@ def identify(flight: Flight, method: str, delays: int, rank: int, outputs: list[
                     "history": meta.get("history", []), "payloadctl_version": __version__},
         matrices=matrices, options=options,
     )
+
+
+def average_rows(rows: list[np.ndarray]) -> np.ndarray:
+    """Average delay models sharing u_bar, given by their output rows G_i = [B_i, A_i, A_d,i]
+    (ny, nu + ny q_i): the rows padded with zeros to the largest q, then averaged (one linear model
+    whose prediction is the members' mean one-step prediction)."""
+    G = np.zeros((rows[0].shape[0], max(r.shape[1] for r in rows)))
+    for r in rows:
+        G[:, :r.shape[1]] += r / len(rows)
+    return G
+
+
+def average_models(models: list[IdentifiedModel]) -> IdentifiedModel:
+    """One delay model from several of one method, outputs, inputs and u_bar (average_rows): a single
+    linear model that predict and export-mpc use as any other. Windows and provenance of the member
+    with the longest training window; `options.ensemble` lists the members."""
+    ny, nu = models[0].n_outputs, len(models[0].inputs)
+    if any(not np.array_equal(m.u_bar, models[0].u_bar) for m in models):
+        raise UsageError("only models with the same input offset u_bar can be averaged")
+    G = average_rows([np.hstack([m.B[:ny], m.A[:ny]]) for m in models])
+    u_bar = models[0].u_bar
+    q = (G.shape[1] - nu) // ny
+    a, b = shift_state_space(G[:, nu:], G[:, :nu], q)
+    longest = max(models, key=lambda m: (m.windows["train"]["samples"], m.delays))
+    members = [{"delays": m.delays, "rank": m.rank, "train_samples": m.windows["train"]["samples"]} for m in models]
+    return IdentifiedModel(
+        method=longest.method, delays=q, rank=max(m.rank for m in models), ts=longest.ts, outputs=list(longest.outputs),
+        inputs=list(longest.inputs), u_bar=u_bar, A=a, B=b, singular_values=np.zeros(0), windows=longest.windows,
+        provenance=longest.provenance, matrices=method_matrices(longest.method, a, b, ny, q),
+        options={**longest.options, "ensemble": members})
 
 
 def output_factors(outputs: list[str], scaling: str) -> np.ndarray:
