@@ -32,7 +32,7 @@ def fly_pipeline(work, length: float) -> dict:
     cli("ingest", "train.ulg", "--profile", EXAMPLES / "honeybee.toml", "-o", "train.parquet")
     cli("smooth", "train.parquet", "-o", "smooth.parquet")
     cli("search", "smooth.parquet", "-o", "search.parquet", "--method", "dmdc", "--delays", "4:24:4",
-        "--rank", "2:24", "--train-seconds", "240", "--select-on", "test", "--model", "model.json")
+        "--rank", "2:24", "--train-seconds", "240", "--model", "model.json")
     cli("export-mpc", "model.json", "-o", "controller.json")
     result = cli("simulate", "-o", "test.parquet", "--schedule", "steps.csv", "--duration", f"{duration:.3f}",
                  "--seed", "7", *plant, "--controller", "controller.json", "--compare", "pid,zv,zvd", "--json")
