@@ -111,3 +111,16 @@ def test_runner_tracks_a_ramp_toward_the_reference():
         peaks.append(math.degrees(worst))
         assert x[0] == pytest.approx(2.0, abs=0.02)
     assert peaks[0] < 0.8 * peaks[1]  # the held step meets the soft 10.5 deg bound; the 1 m/s^2 ramp leans about 6 deg
+
+
+def test_fit_refuses_a_model_that_is_no_pendulum():
+    """A model whose velocity answers an acceleration pulse backwards fits no structured axis:
+    export refuses it (DataError) instead of controlling with a failed fit."""
+    from payloadctl.errors import DataError
+
+    A, B, C = truth_axis()
+    backwards = C.copy()
+    backwards[0] *= -1
+    with pytest.raises(DataError, match="do not fit a pendulum"):
+        fit_axis(A, B, backwards, 0.03, 0, 1, 0)
+    assert fit_axis(A, B, C, 0.03, 0, 1, 0)["fit_nrmse"] < 1e-3  # the same axis the right way round fits

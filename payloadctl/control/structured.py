@@ -61,6 +61,11 @@ def continuous_axis(tau: float, omega: float, zeta: float, k: float) -> tuple[np
     return A, B, C
 
 
+#: largest normalised RMS residual of a structured fit that is still a model of the same system
+#: (fits of identified models of the simulated Honeybee: 0.3-0.5; failed fits 10 or more)
+MAX_FIT_NRMSE = 1.0
+
+
 def pulse_input(ts: float, period: float) -> np.ndarray:
     """The fit's excitation [m/s^2]: a 1 s pulse, and after two swing periods a pulse of a
     third of a period the other way, then four periods at rest."""
@@ -101,8 +106,13 @@ def fit_axis(A, B, C, ts: float, iv: int, isw: int, column: int) -> dict:
 
     sol = least_squares(residual, x0, bounds=(lo, hi), x_scale="jac")
     tau, omega, zeta, k = (float(v) for v in sol.x)
+    nrmse = float(np.sqrt(np.mean(sol.fun**2)))
+    if not nrmse <= MAX_FIT_NRMSE:
+        raise DataError(f"the identified model's pulse responses do not fit a pendulum under a thrust lag (normalised "
+                        f"RMS residual {nrmse:.3g} > {MAX_FIT_NRMSE}): the model is no fit for control; re-identify it "
+                        "or control with the identified model itself")
     return {"tau_s": tau, "omega_rad_s": omega, "damping_ratio": zeta, "k_mps2_rad": k,
-            "fit_nrmse": float(np.sqrt(np.mean(sol.fun**2)))}
+            "fit_nrmse": nrmse}
 
 
 def axis_matrices(tau: float, omega: float, zeta: float, k: float, ts: float):
