@@ -82,7 +82,7 @@ def test_6_sigterm_on_search_with_workers_ends_the_workers(tmp_path):
     """Case 6: SIGTERM on `search -j 2` terminates its worker processes and writes nothing."""
     proc = start_cli("search", FIXTURES / "single-l1.0-mp0.2.parquet", "-o", "s.parquet", "--method", "dmdc",
                      "-j", "2", "--test-seconds", "20", "--horizon-seconds", "5", "--train-seconds", "30",
-                     "--delays", "2:200", cwd=tmp_path)
+                     "--delays", "2:200", "--select-on", "test", cwd=tmp_path)
     assert wait_for(lambda: len(children(proc.pid)) >= 3 or proc.poll() is not None)  # resource tracker + 2 workers
     kids = children(proc.pid)
     proc.send_signal(signal.SIGTERM)
@@ -415,7 +415,7 @@ def test_5_a_failing_plot_or_model_leaves_no_main_output(work, tmp_path):
     assert "cannot write" in r.stderr and out.read_bytes() == b"old contents"
     r = run_cli("search", work / "t.parquet", "-o", tmp_path / "s.parquet", "--method", "dmdc", "--delays", "2:4",
                 "--rank", "2:4", "--test-seconds", "20", "--horizon-seconds", "5", "--train-seconds", "5",
-                "--model", "/proc/m.json", check=3)
+                "--select-on", "test", "--model", "/proc/m.json", check=3)
     assert "cannot write" in r.stderr and not (tmp_path / "s.parquet").exists()
     assert sorted(os.listdir(tmp_path)) == ["p.parquet"]
 
@@ -604,7 +604,7 @@ def test_15_a_search_input_named_pooled_keeps_its_own_rows(work, tmp_path):
     shutil.copy(FIXTURES / "double-l1.0-0.6.parquet", tmp_path / "other.parquet")
     run_cli("search", tmp_path / "pooled.parquet", tmp_path / "other.parquet", "-o", tmp_path / "s.parquet",
             "--method", "dmdc", "--delays", "2:3", "--rank", "2:3", "--test-seconds", "20", "--horizon-seconds", "5",
-            "--train-seconds", "5")
+            "--train-seconds", "5", "--select-on", "test")
     flights = pq.read_table(tmp_path / "s.parquet").column("flight").to_pylist()
     assert set(flights) == {str(tmp_path / "pooled.parquet"), str(tmp_path / "other.parquet"), "pooled"}
     assert flights.count("pooled") == flights.count(str(tmp_path / "other.parquet"))

@@ -288,7 +288,8 @@ def test_the_honest_pick_is_within_ten_percent_of_the_grids_best_test_score_on_a
 
 def test_the_ensemble_is_one_model_that_predict_scores_as_the_search_does(tmp_path):
     """--model of the ensemble pick: a model file with the largest member delay count, whose predict
-    score is the search's test NMAE, and which export-mpc accepts."""
+    score is the search's test NMAE, and which export-mpc accepts (as an identified control model: the
+    synthetic system is no pendulum)."""
     table = tmp_path / "flight.parquet"
     write_flight(table, delay_system_flight(160.0, seed=13))
     summary = run_cli("search", table, "--method", "dmdc", "--delays", "2:8", "--rank", "2:q", "--train-seconds", "30,60,90",
@@ -298,7 +299,7 @@ def test_the_ensemble_is_one_model_that_predict_scores_as_the_search_does(tmp_pa
     assert sel["delays"] == max(m["delays"] for m in sel["ensemble"]) and sel["max_eigenvalue_magnitude"] < 1.003
     predicted = run_cli("predict", tmp_path / "m.json", table, "-o", tmp_path / "p.parquet", "--json").json()
     assert predicted["nmae_mean"] == pytest.approx(sel["test_nmae"], rel=1e-9)
-    run_cli("export-mpc", tmp_path / "m.json", "-o", tmp_path / "c.json")
+    run_cli("export-mpc", tmp_path / "m.json", "-o", tmp_path / "c.json", "--control-model", "identified")
 
 
 def test_select_on_test_reproduces_the_thesis_pick():
