@@ -36,9 +36,9 @@ payloadctl predict "$out/model.json" "$out/smooth.parquet" -o "$out/prediction.p
 payloadctl predict --whitebox --mass-estimate "$out/mass.json" --length-estimate "$out/length.json" \
     "$out/smooth.parquet" -o "$out/prediction-whitebox.parquet"
 
-step "export the swing-damping MPC and fly it in closed loop against PID (2-3 m/s steps)"
+step "export the swing-damping MPC and fly it in closed loop against PID and ZV/ZVD input shaping (2-3 m/s steps)"
 payloadctl export-mpc "$out/model.json" -o "$out/controller.json"
 payloadctl simulate --payload single --length 1.0 --mass 0.2 --duration 80 --seed 7 --min-step 2 --max-step 3 \
-    --controller "$out/controller.json" --compare-pid -o "$out/closed-loop.parquet"
+    --controller "$out/controller.json" --compare pid,zv,zvd -o "$out/closed-loop.parquet"
 
 printf '\nall outputs in %s/\n' "$out" >&2
