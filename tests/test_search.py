@@ -342,3 +342,34 @@ def test_cross_flight_validation_scores_each_fit_on_the_other_flight():
     scale = y.max(axis=0) - y.min(axis=0)
     expected = np.mean(np.mean(np.abs(ref.predicted - ref.measured), axis=1) / scale)
     assert c["validation_nmae"][i] == pytest.approx(expected, rel=1e-9)
+
+
+def test_validation_scores_equal_a_refit_on_each_fold_normalised_over_the_training_span():
+    """validation_nmae is the mean over folds of a plain refit on each fold's fit window (its own
+    u_bar) scored on the fold's validation window, every fold normalised by the output range over
+    the whole training span (a quiet fold's own tiny range would dominate the mean)."""
+    from payloadctl.models import protocol as P
+    from payloadctl.models.dmdc import fit_dmdc
+    from payloadctl.models.identified import output_factors, unscale
+    from payloadctl.models.metrics import nmae, output_range
+    from payloadctl.models.rollout import delay_states, run_rollouts
+
+    flight = delay_system_flight(160.0, seed=17)
+    grid = spec("dmdc", delays=range(2, 7), ranks=RankRange(2, 13), train=(30.0, 60.0))
+    c = search([flight], ["f"], grid).columns
+    y, u = flight.data[["vn", "swing_n"]].to_numpy(), flight.data[["an_sp"]].to_numpy()
+    span = P.split(len(y), TS, "honest")
+    scale = output_range(y, span.train)
+    assert not np.allclose(scale, output_range(y, (span.train[1] - 1000, span.train[1])))
+    horizon, factors = P.samples_for(20.0, TS), output_factors(["vn", "swing_n"], "degrees")
+    for i in (0, 7, len(c["delays"]) // 2, len(c["delays"]) - 1):
+        q, p, n = int(c["delays"][i]), int(c["rank"][i]), int(c["train_samples"][i])
+        folds = []
+        for fold in P.validation_folds(span, n, P.samples_for(30.0, TS), 2):
+            u_bar = u[fold.train[0]:fold.train[1]].mean(axis=0)
+            fit = fit_dmdc(y[fold.train[0]:fold.train[1]] * factors, u[fold.train[0]:fold.train[1]] - u_bar, q, p)
+            a, b = unscale(*fit.state_space(), factors)
+            starts = P.rollout_starts(fold, q, horizon, 5)
+            predicted, measured = run_rollouts(a, b, delay_states(y, starts, q), y, u - u_bar, starts, horizon)
+            folds.append(np.mean(nmae(predicted, measured, scale)))
+        assert c["validation_nmae"][i] == pytest.approx(np.mean(folds), rel=1e-8)

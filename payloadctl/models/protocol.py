@@ -129,8 +129,10 @@ def validation_folds(windows: Windows, n_train: int, n_validation: int, folds: i
     start; each fold fits on the `n_train` samples next to its window on the side with more room
     (before it on a tie: fit on the earlier part, validate on the later), clipped to what that side
     holds, with the smoothing guard in between. Each fold is a Windows whose `test` is the
-    validation window (rollouts and NMAE normaliser) and whose `train` the fit (and u_bar) window;
-    the test window is never touched. DataError if a fold leaves fewer than 2 fit samples.
+    validation window (rollouts) and whose `train` the fit (and u_bar) window; every fold's NMAE is
+    normalised by the output range over the whole training span, one yardstick for all folds (a
+    window's own range would let a quiet one, a hold with a tiny range, dominate the mean over
+    folds); the test window is never touched. DataError if a fold leaves fewer than 2 fit samples.
     """
     a, b = windows.train
     g = windows.guard
@@ -150,7 +152,7 @@ def validation_folds(windows: Windows, n_train: int, n_validation: int, folds: i
             raise DataError(
                 f"the {b - a}-sample training span is too short for {folds} validation folds of {n_validation} "
                 f"samples and a fit beside each (shorten the validation or the test window, or select on the test window)")
-        out.append(Windows("honest", (v0, v1), fit, fit, (v0, v1), g))
+        out.append(Windows("honest", (v0, v1), fit, fit, (a, b), g))
     return out
 
 
