@@ -16,9 +16,16 @@ from conftest import FIXTURES, ROOT, run_cli
 
 
 def start_cli(*args, cwd) -> subprocess.Popen:
+    """The CLI as a terminal starts it: the signals under test at their default disposition (a test
+    run under nohup or a background job inherits SIGHUP or SIGINT ignored, which the CLI rightly keeps)."""
     env = {**os.environ, "PYTHONPATH": str(ROOT), "COLUMNS": "120"}
+
+    def default_signals():
+        for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):
+            signal.signal(sig, signal.SIG_DFL)
+
     return subprocess.Popen([sys.executable, "-m", "payloadctl", *map(str, args)], cwd=cwd, env=env,
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, preexec_fn=default_signals)
 
 
 def handlers_installed(pid: int) -> bool:
