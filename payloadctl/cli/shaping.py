@@ -41,8 +41,6 @@ def swing_modes_from(path: Path, gains, ts: float) -> tuple[list, dict]:
     or a white-box length estimate (the linearised pendulum on a cart at step `ts`), closed with
     the velocity PID `gains` (control.shaper.closed_loop_swing_modes); provenance["ts"] is the
     model's step [s]."""
-    import numpy as np
-
     from ..control.shaper import closed_loop_swing_modes
     from ..store.atomic import read_json, sha256_file
 
@@ -66,6 +64,7 @@ def swing_modes_from(path: Path, gains, ts: float) -> tuple[list, dict]:
         B, ts = B[:, [inputs.index("an_sp")]], float(doc["ts"])
         provenance["model"] = "controller"
     elif doc.get("schema") == "payloadctl.length-estimate":
+        from ..control.mpc import cart_pendulum_model
         from ..store.estimates import read_length_estimate
         from ..whitebox.cart_pendulum import cart_pendulum
 
@@ -76,8 +75,9 @@ def swing_modes_from(path: Path, gains, ts: float) -> tuple[list, dict]:
             A, B = cart_pendulum(float(est["vehicle_mass_kg"]), payload, length, ts, float(est.get("damping_per_s") or 0.0))
         except DataError as exc:
             raise DataError(exc.message, str(path)) from None
-        C, swing = np.array([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0]]), [1]
-        outputs = ["vn", "swing_n"]
+        model = cart_pendulum_model(A, B, ts)
+        A, B, C, outputs = model.A, model.B, model.C, model.outputs
+        swing = [outputs.index("swing_n")]
         provenance.update(model="whitebox", length_m=length, payload_mass_kg=payload)
     else:
         raise DataError(f"not a controller file or a length estimate (schema {doc.get('schema')!r})", str(path))
