@@ -74,28 +74,21 @@ def estimate_swing(
     if "swing_n_measured" not in names and flight.meta.get("swing_estimator", {}).get("replaced"):
         measured_cols = None  # swing_n is an earlier estimate, not a measurement
 
-    joint = se.fit_swing_model(v, q, ts, None, length)
-    if ratio is None:
-        if not joint.joint_fit["converged"]:
-            raise DataError("the joint fit of force balance and pendulum does not converge ("
-                            + "; ".join(joint.joint_fit["reasons"])
-                            + "): give the mass ratio with --mass-estimate mass.json (estimate-mass) or --mass-ratio", str(table))
-        model, source = joint, "joint fit of force balance and pendulum"
-    elif ratio > 0:
-        model = se.fit_swing_model(v, q, ts, ratio, length)
-        model.ratio_source = source
-    else:
-        model = se.SwingModel(0.0, 0.0, length or 1.0, 0.0, 0.0, 0.0, source, joint.joint_fit, band_hz=se.BAND_HZ)
-    model.joint_fit = joint.joint_fit
-    if ratio is not None and joint.joint_fit["converged"] and ratio > 0 and abs(joint.ratio / ratio - 1) > 0.3:
-        warn(f"{table}: the joint fit's mass ratio {joint.ratio:.3f} differs from {source}'s {ratio:.3f} by more than 30 %")
+    try:
+        model = se.swing_model(v, q, ts, ratio, source, length)
+    except se.NoConvergence as exc:
+        raise DataError(exc.message + ": give the mass ratio with --mass-estimate mass.json (estimate-mass) or --mass-ratio",
+                        str(table)) from None
+    source, joint = model.ratio_source, model.joint_fit
+    if ratio is not None and joint["converged"] and ratio > 0 and abs(joint["ratio"] / ratio - 1) > 0.3:
+        warn(f"{table}: the joint fit's mass ratio {joint['ratio']:.3f} differs from {source}'s {ratio:.3f} by more than 30 %")
     if not model.ratio > 0:
         info(f"{table}: no payload ({source}): the swing estimate is zero")
     est = se.estimate_swing(v, q, ts, model, causal, ratio_std)
     swing, std = est.swing, est.std
 
     data = {c: flight.column(c, "estimate-swing") for c in names}
-    comparison = None
+    comparison = measured = None
     if measured_cols is not None:
         measured = np.stack([data[c] for c in measured_cols], 1)
         comparison = se.compare_axes(swing, measured, ts, model.band_hz)
@@ -116,7 +109,7 @@ def estimate_swing(
         from ..plotting.whitebox import swing_png
         from ..store.atomic import write_bytes
 
-        write_bytes(plot, swing_png(data["time"], swing, None if measured_cols is None else np.stack([data[c] for c in measured_cols], 1), ts))
+        write_bytes(plot, swing_png(data["time"], swing, measured, ts))
     summary = {"output": str(output), "estimator": estimator, "comparison": comparison,
                "estimate_rms_deg": [float(np.degrees(np.std(swing[:, i]))) for i in range(2)]}
     human = (f"{output}: swing estimated ({'causal' if causal else 'offline'}) with mass ratio {model.ratio:.3f} "

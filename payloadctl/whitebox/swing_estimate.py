@@ -38,6 +38,8 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
+from ..errors import DataError
+
 G = 9.80665  # m/s^2
 BAND_HZ = (0.05, 2.0)  # offline pass band [Hz]
 LENGTH_GRID_M = tuple(np.round(np.arange(0.3, 2.51, 0.05), 3))  # joint fit's pendulum lengths [m]
@@ -131,6 +133,32 @@ def _regress(ab, fb, vb, ts, length, zeta, ratio):
         d = float(np.dot(vv, y - r * pend) / max(np.dot(vv, vv), 1e-300))
     resid = y - r * pend - d * vv
     return float(r), float(d), float(np.sum(resid ** 2) / max(np.sum(y ** 2), 1e-300))
+
+
+class NoConvergence(DataError):
+    """The joint fit does not converge: the mass ratio must be given."""
+
+
+def swing_model(v, q, ts: float, ratio: float | None = None, ratio_source: str = "given",
+                length: float | None = None) -> SwingModel:
+    """The estimator's model for velocity v (n, 3) and attitude q (n, 4): the joint fit's (ratio
+    None; NoConvergence when it does not converge), with the mass ratio fixed (ratio > 0, from
+    `ratio_source`), or the zero estimate of no payload (ratio 0). `joint_fit` records the joint
+    fit's outcome either way."""
+    joint = fit_swing_model(v, q, ts, None, length)
+    if ratio is None:
+        if not joint.joint_fit["converged"]:
+            raise NoConvergence("the joint fit of force balance and pendulum does not converge ("
+                                + "; ".join(joint.joint_fit["reasons"]) + ")")
+        joint.ratio_source = "joint fit of force balance and pendulum"
+        return joint
+    if ratio > 0:
+        model = fit_swing_model(v, q, ts, ratio, length)
+        model.ratio_source = ratio_source
+    else:
+        model = SwingModel(0.0, 0.0, length or 1.0, 0.0, 0.0, 0.0, ratio_source, joint.joint_fit, band_hz=BAND_HZ)
+    model.joint_fit = joint.joint_fit
+    return model
 
 
 def fit_swing_model(v, q, ts: float, ratio: float | None = None, length: float | None = None,
