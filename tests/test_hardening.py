@@ -65,8 +65,9 @@ def children(pid: int) -> list[int]:
 def test_2_6_an_interrupt_exits_128_plus_signal_with_one_line_and_no_output(tmp_path, sig):
     """Cases 2 and 6: Ctrl-C (and SIGTERM, SIGHUP) during simulate: exit 130 (143, 129), one line
     on stderr, no output and no temporary file. The simulator's kernels are compiled first, and
-    the signal comes once the run is under way: one that lands while numba loads its kernel cache
-    (the first ~0.3 s of the command) can be swallowed by numba's loader (not a clean stop yet)."""
+    the signal comes once the run is under way: a SIGHUP 0.3 s after the handlers were in place
+    twice ended with exit 0 or 1 in full-suite runs in the background (not reproduced alone; cause
+    not found, numba's kernel-cache loading suspected)."""
     warm = tmp_path / "warm"
     warm.mkdir()
     run_cli("simulate", "-o", warm / "w.parquet", "--duration", "2")
