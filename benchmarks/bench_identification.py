@@ -6,8 +6,9 @@ inside the training span (models.protocol.validation_folds, the folds `payloadct
 the choice refitted on the training length it was validated for and scored once on the 50 s test
 window. The test window is read only for that final score.
 
-- payloadctl: `search`'s default pick (the ensemble of models.search.ensemble), and its single best
-  combination on validation (`--select best`);
+- payloadctl: `search`'s default pick (models.search.default_selection: the single best validated
+  combination where the folds fit every training length at full length, else the ensemble of
+  models.search.ensemble), and its single best combination on validation (`--select best`);
 - ARX: least squares y_{k+1} = sum_i A_i y_{k-i} + sum_j B_j u_{k-j} (numpy), na output and nb input lags;
 - PyDMD DMDc (pip install pydmd): on the delay-embedded state, operator U Atilde U^T and B rolled out
   from each test state;
@@ -17,9 +18,11 @@ window. The test window is read only for that final score.
 
 Every method may pick a marginally unstable model (largest eigenvalue magnitude below 1.003), as the
 ensemble may. Prints one Markdown table per flight and the mean. Peers not installed are skipped
-(`pip install '.[bench]'`).
+(`pip install '.[bench]'`). With --sim-seeds, also simulated 240 s flights (`payloadctl simulate`,
+single pendulum of 0.5, 1 and 2 m, double of 0.5 m, per seed): payloadctl's default pick, `--select
+best` and the grid's best on the test window.
 
-    python benchmarks/bench_identification.py [--flights NAME,...]
+    python benchmarks/bench_identification.py [--flights NAME,...] [--sim-seeds 3,4]
 """
 
 from __future__ import annotations
@@ -228,14 +231,17 @@ def n4sid_evaluate(split, m, w, rollouts):
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--flights", default=",".join(DEFAULT))
+    parser.add_argument("--sim-seeds", default="", help="comma-separated simulator seeds (none by default)")
     args = parser.parse_args()
+    if args.sim_seeds:
+        simulated([int(s) for s in args.sim_seeds.split(",")])
     warnings.filterwarnings("ignore", module="pydmd")  # its condition-number warning on every delay-embedded fit
     if not FLIGHTS.is_dir():
         print(f"skipped: {FLIGHTS} is absent (../shared is not beside this clone)")
         return
     from payloadctl.logs import read_log
     from payloadctl.models.identified import AXES
-    from payloadctl.models.search import RankRange, SearchSpec, ensemble, search, select, warm_up
+    from payloadctl.models.search import RankRange, SearchSpec, default_selection, ensemble, search, select, warm_up
     from payloadctl.numerics import single_threaded_blas
     from payloadctl.smoothing import smooth_flight
 
@@ -260,14 +266,16 @@ def main() -> None:
                           tuple(inputs))
         t0 = time.perf_counter()
         result = search([flight], [name], spec)
-        pick_ = ensemble(result, [flight])
+        rule = default_selection(result, [flight])
+        pick_ = ensemble(result, [flight]) if rule == "ensemble" else None
         seconds = time.perf_counter() - t0
         c = result.columns
         best, oracle = select(result, "best", allow_unstable=False), select(result, "best", on="test")
-        rows = {"payloadctl (default: ensemble)": (pick_.validation_nmae, pick_.test_nmae,
-                                                    f"{len(pick_.rows)} members, q <= {pick_.model.delays}"),
-                "payloadctl --select best": (c["validation_nmae"][best], c["nmae_mean"][best],
-                                             f"q {c['delays'][best]}, p {c['rank'][best]}, {c['train_seconds'][best]:g} s")}
+        single = (c["validation_nmae"][best], c["nmae_mean"][best],
+                  f"q {c['delays'][best]}, p {c['rank'][best]}, {c['train_seconds'][best]:g} s")
+        rows = {"payloadctl default": single if pick_ is None else (
+                    pick_.validation_nmae, pick_.test_nmae, f"ensemble: {len(pick_.rows)} members, q <= {pick_.model.delays}"),
+                "payloadctl --select best": single}
         split = Split(flight, spec, result.lengths)
         with single_threaded_blas():
             for peer, (fit, evaluate, grid, _) in peers.items():
@@ -276,7 +284,7 @@ def main() -> None:
         rows["oracle (--select-on test)"] = (np.nan, c["nmae_mean"][oracle],
                                              f"q {c['delays'][oracle]}, p {c['rank'][oracle]}, {c['train_seconds'][oracle]:g} s")
         table[name] = rows
-        print(f"\n{name} (search + ensemble {seconds:.1f} s)\n")
+        print(f"\n{name} (search + {rule} {seconds:.1f} s)\n")
         print("| method | validation NMAE | test NMAE | pick |")
         print("|---|---|---|---|")
         for method, (v, t, h) in rows.items():
@@ -289,6 +297,46 @@ def main() -> None:
         for method in next(iter(table.values())):
             values = [table[f][method][1] for f in table]
             print(f"| {method} | " + " | ".join(f"{v:.4f}" for v in values) + f" | {np.mean(values):.4f} |")
+
+
+def simulated(seeds: list[int]) -> None:
+    """The sim table: per simulated 240 s flight, the default pick's test NMAE, --select best's, the
+    grid's best on the test window and the default's ratio to it (issue 13: within 10 %)."""
+    import subprocess
+    import tempfile
+
+    from payloadctl.models.search import RankRange, SearchSpec, default_selection, ensemble, search, select, warm_up
+    from payloadctl.store.flight import read_flight
+
+    def cli(*args):
+        subprocess.run([sys.executable, "-m", "payloadctl", *map(str, args)], check=True, capture_output=True,
+                       env={**os.environ, "PYTHONPATH": str(ROOT)})
+
+    def simulated_flight(seed, payload, length, folder):
+        """`simulate` (240 s), `ingest --profile examples/honeybee.toml`, `smooth` with its defaults."""
+        f = Path(folder)
+        cli("simulate", "-o", f / "sim.ulg", "--duration", 240, "--seed", seed, "--payload", payload, "--length", length)
+        cli("ingest", f / "sim.ulg", "--profile", ROOT / "examples" / "honeybee.toml", "-o", f / "t.parquet")
+        cli("smooth", f / "t.parquet", "-o", f / "s.parquet")
+        return read_flight(f / "s.parquet")
+
+    warm_up("dmdc")
+    print("\n| simulated flight | default pick | test NMAE | --select best | grid best (test) | default / grid |")
+    print("|---|---|---|---|---|---|")
+    for seed in seeds:
+        for payload, length in (("single", 0.5), ("single", 1.0), ("single", 2.0), ("double", 0.5)):
+            with tempfile.TemporaryDirectory() as folder:
+                flight = simulated_flight(seed, payload, length, folder)
+            spec = SearchSpec("dmdc", tuple(range(2, 61)), RankRange(2, 60), (30.0, 60.0, 90.0, 120.0), ("vn", "swing_n"),
+                              ("an_sp",))
+            result = search([flight], ["sim"], spec)
+            c = result.columns
+            best, oracle = select(result, "best"), select(result, "best", on="test")
+            rule = default_selection(result, [flight])
+            test = c["nmae_mean"][best] if rule == "best" else ensemble(result, [flight]).test_nmae
+            print(f"| seed {seed}, {payload} {length:g} m | {rule} | {test:.4f} | {c['nmae_mean'][best]:.4f} | "
+                  f"{c['nmae_mean'][oracle]:.4f} | {test / c['nmae_mean'][oracle]:.2f} |")
+            sys.stdout.flush()
 
 
 if __name__ == "__main__":

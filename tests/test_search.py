@@ -286,6 +286,26 @@ def test_the_honest_pick_is_within_ten_percent_of_the_grids_best_test_score_on_a
     assert 0 < pick.test_spread < pick.test_nmae and 0 < pick.validation_spread
 
 
+def test_the_default_rule_is_the_single_best_where_the_folds_fit_every_length_and_the_ensemble_where_they_clip():
+    """default_selection: on a flight whose training span lets both folds fit every training length
+    whole, the single best on validation (within 10 % of the grid's best test score there); on a
+    shorter one, where the folds clip the 90 s length, the ensemble; with cross-flight validation
+    (each length validated whole), the single best again."""
+    from payloadctl.models.search import default_selection, folds_cover_lengths
+
+    grid = spec("dmdc", delays=range(1, 9), ranks=RankRange(1, 13), train=(30.0, 60.0, 90.0))
+    long = delay_system_flight(220.0, seed=12)
+    result = search([long], ["f"], grid)
+    assert folds_cover_lengths([long], grid, result.lengths) and default_selection(result, [long]) == "best"
+    c = result.columns
+    assert c["nmae_mean"][select(result, "best")] <= 1.10 * c["nmae_mean"][select(result, "best", on="test")]
+    short = delay_system_flight(160.0, seed=12)
+    clipped = search([short], ["f"], grid)
+    assert not folds_cover_lengths([short], grid, clipped.lengths)
+    assert default_selection(clipped, [short]) == "ensemble"
+    assert default_selection(clipped, [short], validate_on=long) == "best"
+
+
 def test_the_ensemble_is_one_model_that_predict_scores_as_the_search_does(tmp_path):
     """--model of the ensemble pick: a model file with the largest member delay count, whose predict
     score is the search's test NMAE, and which export-mpc accepts (as an identified control model: the

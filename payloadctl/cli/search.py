@@ -52,7 +52,7 @@ def search_command(
     test_seconds: float = typer.Option(50.0, "--test-seconds", help="Test window: the first this many seconds [s]."),
     rollouts: int = typer.Option(10, "--rollouts", min=1, max=1000, help="Equispaced rollout starts in the test window (thesis: 10)."),
     horizon_seconds: float = typer.Option(20.0, "--horizon-seconds", help="Length of each rollout [s] (thesis: 20)."),
-    select: str = typer.Option(None, "--select", help="ensemble (default with --select-on validation): one averaged delay model of the best validated combination per training length and fifth of the delay range, marginally unstable allowed (largest eigenvalue magnitude < 1.003, the average too); best: lowest mean NMAE (default with --select-on test); elbow: the smallest model (eq. 4.23) on the Pareto front within --tolerance of the best (both on the --select-on data)."),
+    select: str = typer.Option(None, "--select", help="auto (default with --select-on validation): best when the validation folds fit every training length at its full length (a flight long enough after the test window, or --validate-on), else ensemble; ensemble: one averaged delay model of the best validated combination per training length and fifth of the delay range, marginally unstable allowed (largest eigenvalue magnitude < 1.003, the average too); best: lowest mean NMAE (default with --select-on test); elbow: the smallest model (eq. 4.23) on the Pareto front within --tolerance of the best (all on the --select-on data)."),
     select_on: str = typer.Option(None, "--select-on", help="validation (default for --protocol honest): pick on rolling-origin folds inside the training span (or --validate-on), never reading the test window; test: the thesis's selection on the test window itself (its reported test NMAE is then optimistic; default for --protocol thesis)."),
     validate_on: Path = typer.Option(None, "--validate-on", help="Cross-flight validation: score every combination's fit on this smoothed table of another flight of the same vehicle (its whole record) instead of the folds.", dir_okay=False),
     folds: int = typer.Option(2, "--folds", min=1, help="Validation folds inside the training span (rolling origin: each fits beside its validation window)."),
@@ -78,8 +78,8 @@ def search_command(
     Scores equal a refit per combination (fit-dmdc/fit-havok then predict) to rounding, from one
     factorisation per training length and compiled rollouts."""
     from ..models import protocol as P
-    from ..models.search import (METHODS, SELECT_ON, RankRange, SearchSpec, ensemble, lazy_radius, search,
-                                 select as choose, warm_up)
+    from ..models.search import (METHODS, SELECT_ON, RankRange, SearchSpec, default_selection, ensemble, lazy_radius,
+                                 search, select as choose, warm_up)
     from ..store.flight import read_flight
     from ..store.search import write_search
     from .fit import plant
@@ -87,8 +87,8 @@ def search_command(
     check_paths(tables, {"-o": output, "--model": model, "--plot": plot})
     if method not in METHODS:
         raise UsageError(f"--method must be one of {', '.join(METHODS)}, got {method!r}")
-    if select not in (None, "ensemble", "best", "elbow"):
-        raise UsageError(f"--select must be ensemble, best or elbow, got {select!r}")
+    if select not in (None, "auto", "ensemble", "best", "elbow"):
+        raise UsageError(f"--select must be auto, ensemble, best or elbow, got {select!r}")
     if stability not in ("all", "selected"):
         raise UsageError(f"--stability must be all or selected, got {stability!r}")
     P.check_protocol(protocol)
@@ -99,9 +99,9 @@ def search_command(
         raise UsageError("--select-on validation needs --protocol honest (the thesis protocol trains over the test window)")
     if validate_on is not None and select_on != "validation":
         raise UsageError("--validate-on needs --select-on validation")
-    select = select or ("best" if select_on == "test" else "ensemble")
-    if select == "ensemble" and (select_on == "test" or stability != "all"):
-        raise UsageError("--select ensemble needs --select-on validation and --stability all")
+    select = select or ("best" if select_on == "test" else "auto")
+    if select in ("auto", "ensemble") and (select_on == "test" or stability != "all"):
+        raise UsageError(f"--select {select} needs --select-on validation and --stability all")
     if validation_seconds < horizon_seconds:
         raise UsageError(f"--validation-seconds ({validation_seconds:g}) must be at least --horizon-seconds ({horizon_seconds:g})")
     delay_values, _, _ = parse_range(delays, "--delays")
@@ -150,6 +150,8 @@ def search_command(
         seconds = time.perf_counter() - t0
     for note in result.notes:
         info(note)
+    if select == "auto":
+        select = default_selection(result, flights, other)
 
     evaluate = None if spec.eigenvalues else lazy_radius(result, flights)
     try:

@@ -680,6 +680,30 @@ def lazy_radius(result: SearchResult, flights) -> callable:
     return evaluate
 
 
+def folds_cover_lengths(flights, spec: SearchSpec, lengths: list[int], validate_on=None) -> bool:
+    """True when validation scores every training length at its real length: every fold of every
+    flight fits on the full `lengths[j]` samples (protocol.validation_folds clips none), or the
+    validation is on another flight (each training fit scored as it is)."""
+    if validate_on is not None:
+        return True
+    for flight in flights:
+        span = _split(flight, spec, None)
+        n_val = P.samples_for(spec.validation_seconds, flight.ts)
+        for n in lengths:
+            if any(w.train[1] - w.train[0] < n for w in P.validation_folds(span, n, n_val, spec.folds)):
+                return False
+    return True
+
+
+def default_selection(result: SearchResult, flights, validate_on=None) -> str:
+    """The default rule of `search` with validation (issue 13): "best", the single combination with the
+    lowest validation NMAE, when the folds validate every training length at its real length (a long
+    flight, or --validate-on); else "ensemble", the average over training lengths and delays, a hedge
+    where the folds clipped the long lengths and so cannot tell the lengths apart. Decided by the record
+    lengths and the grid alone, never by a score."""
+    return "best" if folds_cover_lengths(flights, result.spec, result.lengths, validate_on) else "ensemble"
+
+
 ENSEMBLE_BANDS = 5  # equal bands of the delay grid, one member per band and training length
 MARGINAL = 1.003  # largest eigenvalue magnitude an ensemble (and its members) may have
 
