@@ -3,7 +3,7 @@
 For each payload (single pendulum l = 0.5, 1, 2 m; the double pendulum l1 = 0.5, l2 = 0.6 m;
 and l = 1 m on both axes) the pipeline runs as a user would, through the CLI: simulate a
 240 s training flight (random steps, thesis Table 4.1, default sensor noise), ingest, smooth,
-search (DMDc, honest validation, `--select best`: see SEARCH_SELECT), export-mpc (defaults). A no-load flight, estimate-mass and
+search (DMDc, honest validation, defaults: see SEARCH_SELECT), export-mpc (defaults). A no-load flight, estimate-mass and
 estimate-length give the white-box MPC (`export-mpc --whitebox`) for context. Then every case
 flies with `simulate --controller ... --compare pid,zv,zvd --json` (shapers tuned to the
 closed-loop swing mode of the identified model; ratios to PID from the same schedule, seed
@@ -52,10 +52,11 @@ PAYLOADS = {"l0.5": ["--length", "0.5"], "l1": ["--length", "1.0"], "l2": ["--le
 SINGLE = ("l0.5", "l1", "l2")
 RANDOM = ["--duration", "120", "--seed", "22"]
 TRAIN_SECONDS, TRAIN_SEED = 240, 1
-#: the search's pick: validation-best (honest: it never reads the test window). The default ensemble
-#: averages models into smeared swing modes on these simulated flights (test NMAE 0.12-0.13 against
-#: 0.05-0.06), whose structured control fit export-mpc refuses
-SEARCH_SELECT = ["--select", "best"]
+#: the search's pick: its default (honest: it never reads the test window). On these 240 s flights the
+#: folds fit every training length whole, so the default is the single validation-best combination
+#: (the ensemble's smeared swing mode, whose structured control fit export-mpc refuses, is the
+#: default only on shorter flights)
+SEARCH_SELECT: list[str] = []
 DEG = math.degrees
 #: issue 12's "Done when" thresholds
 RISE_RMS2_VS_SHAPER = 0.95
