@@ -52,7 +52,7 @@ def search_command(
     test_seconds: float = typer.Option(50.0, "--test-seconds", help="Test window: the first this many seconds [s]."),
     rollouts: int = typer.Option(10, "--rollouts", min=1, max=1000, help="Equispaced rollout starts in the test window (thesis: 10)."),
     horizon_seconds: float = typer.Option(20.0, "--horizon-seconds", help="Length of each rollout [s] (thesis: 20)."),
-    select: str = typer.Option(None, "--select", help="auto (default with --select-on validation): best when the validation folds fit every training length at its full length (a flight long enough after the test window, or --validate-on), else ensemble; ensemble: one averaged delay model of the best validated combination per training length and fifth of the delay range, marginally unstable allowed (largest eigenvalue magnitude < 1.003, the average too); best: lowest mean NMAE (default with --select-on test); elbow: the smallest model (eq. 4.23) on the Pareto front within --tolerance of the best (all on the --select-on data)."),
+    select: str = typer.Option(None, "--select", help="auto (default with --select-on validation): the best combination when the validation folds fit every training length at its full length (a flight long enough after the test window, or --validate-on), else the ensemble, either with its input offset refined (the offset that minimises the rollout error on its own training data, not the mean input); ensemble: one averaged delay model of the best validated combination per training length and fifth of the delay range, marginally unstable allowed (largest eigenvalue magnitude < 1.003, the average too); best: lowest mean NMAE (default with --select-on test); elbow: the smallest model (eq. 4.23) on the Pareto front within --tolerance of the best (all on the --select-on data)."),
     select_on: str = typer.Option(None, "--select-on", help="validation (default for --protocol honest): pick on rolling-origin folds inside the training span (or --validate-on), never reading the test window; test: the thesis's selection on the test window itself (its reported test NMAE is then optimistic; default for --protocol thesis)."),
     validate_on: Path = typer.Option(None, "--validate-on", help="Cross-flight validation: score every combination's fit on this smoothed table of another flight of the same vehicle (its whole record) instead of the folds.", dir_okay=False),
     folds: int = typer.Option(2, "--folds", min=1, help="Validation folds inside the training span (rolling origin: each fits beside its validation window)."),
@@ -68,7 +68,7 @@ def search_command(
     stability: str = typer.Option("all", "--stability", help="all: the largest eigenvalue magnitude of every combination (roots of its characteristic polynomial, about a quarter of the compute; with more than two outputs an (ny q)^3 eigenvalue problem each); selected: only of the combinations the selection examines, the others left empty."),
     jobs: int = typer.Option(1, "--jobs", "-j", min=1, help="Worker processes (1: this process, compiled kernels on all cores)."),
     scheduler: str = typer.Option(None, "--scheduler", help="Dask scheduler ADDRESS, or 'local' for a LocalCluster of --jobs workers (pip install 'payloadctl[distributed]')."),
-    model: Path = typer.Option(None, "--model", help="Also write the selected model (.json), byte-identical to fit-dmdc/fit-havok with its settings (fitted on the first table).", dir_okay=False),
+    model: Path = typer.Option(None, "--model", help="Also write the selected model (.json, fitted on the first table); with --select best or elbow byte-identical to fit-dmdc/fit-havok with its settings, the auto and ensemble picks with their refined input offset.", dir_okay=False),
     plot: Path = typer.Option(None, "--plot", help="Write a PNG: best NMAE against delays and training length, singular values with the chosen rank.", dir_okay=False),
     as_json: bool = JSON_OPTION,
 ) -> None:
@@ -150,7 +150,8 @@ def search_command(
         seconds = time.perf_counter() - t0
     for note in result.notes:
         info(note)
-    if select == "auto":
+    auto = select == "auto"
+    if auto:
         select = default_selection(result, flights, other)
 
     evaluate = None if spec.eigenvalues else lazy_radius(result, flights)
@@ -165,9 +166,10 @@ def search_command(
     if len(result.flights) > 1:
         per_flight["pooled"] = {how: _row(result, picks[how], evaluate) for how in ("best", "elbow")}
     fitted, chosen = None, picks.get(select)
-    if select == "ensemble":
+    if auto or select == "ensemble":
+        members = None if select == "ensemble" else [i for i in [picks["best"]] if i is not None]
         try:
-            pick = ensemble(result, flights, other)
+            pick = ensemble(result, flights, other, members=members)
         except DataError as exc:
             raise DataError(exc.message, exc.path or str(tables[0])) from None
         chosen = None if pick is None else pick.rows[0]
@@ -175,7 +177,7 @@ def search_command(
         sel_row = None if pick is None else _ensemble_row(result, pick)
     else:
         sel_row = _row(result, chosen, evaluate)
-    selection = {"select": select, "select_on": select_on, "validate_on": None if validate_on is None else validate_on.stem,
+    selection = {"select": select, "auto": auto, "select_on": select_on, "validate_on": None if validate_on is None else validate_on.stem,
                  "folds": folds if select_on == "validation" and validate_on is None else 0,
                  "validation_seconds": validation_seconds, "validation_rollouts": validation_rollouts,
                  "tolerance": tolerance, "allow_unstable": allow_unstable,
@@ -195,11 +197,12 @@ def search_command(
         from ..plotting.search import search_png
         from ..store.atomic import write_bytes
 
-        singular = fitted.singular_values if select != "ensemble" else _fit_selected(result, chosen, flights[0], tables[0]).singular_values
+        singular = fitted.singular_values if len(fitted.singular_values) else _fit_selected(result, chosen, flights[0], tables[0]).singular_values
         write_bytes(plot, search_png(result, chosen, singular, allow_unstable))
 
     sel = sel_row
-    summary = {"output": str(output), "method": method, "selected": sel, "select": select, "select_on": select_on,
+    summary = {"output": str(output), "method": method, "selected": sel, "select": select, "auto": auto,
+               "select_on": select_on,
                "best": per_flight[result.scope]["best"], "elbow": per_flight[result.scope]["elbow"],
                "per_flight": per_flight, "combinations": int(len(result.rows(result.scope))),
                "rows": int(len(result.columns["delays"])), "seconds": round(seconds, 6),
@@ -215,6 +218,8 @@ def search_command(
             f"validation NMAE {sel['validation_nmae']:.4f} +/- {sel['validation_spread']:.4f}, ")
         what = (f"{len(sel['ensemble'])} models averaged, q <= {sel['delays']}" if select == "ensemble" else
                 f"q = {sel['delays']}, p = {sel['rank']}, {sel['train_seconds']:g} s training")
+        if auto or select == "ensemble":
+            what += ", input offset refined"
         human = (f"{head}; {select} {where}: {what}, "
                  f"{val}test NMAE {sel['test_nmae']:.4f} +/- {sel['test_spread']:.4f} (spread over rollouts"
                  f"{'' if select_on == 'test' else ' and folds'}) -> {output}")

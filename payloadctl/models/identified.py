@@ -7,7 +7,7 @@ payloadctl.store.model.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from functools import cached_property
 
 import numpy as np
@@ -20,7 +20,7 @@ from . import protocol as P
 from .dmdc import fit_dmdc
 from .havok import fit_havok
 from .metrics import nmae, output_range
-from .rollout import delay_states, oldest_first, run_rollouts, shift_state_space
+from .rollout import delay_states, oldest_first, rollout, run_rollouts, shift_state_space
 
 METHODS = ("dmdc", "havok")
 #: how outputs are scaled inside the fit (the truncated SVD is not scale-invariant):
@@ -131,6 +131,42 @@ def average_rows(rows: list[np.ndarray]) -> np.ndarray:
     for r in rows:
         G[:, :r.shape[1]] += r / len(rows)
     return G
+
+
+def offset_correction(G: np.ndarray, y: np.ndarray, u: np.ndarray, horizon: int, every: int) -> np.ndarray:
+    """The input offset d (nu,) that minimises the simulation error of the delay model G = [B, A, A_d]
+    (ny, nu + ny q) on its own training data y (N, ny), u (N, nu) (u already centred): open-loop
+    rollouts of `horizon` samples from every `every`-th sample, each output's error weighted by
+    1 / its range; the model predicts with u - d. Linear least squares: a rollout is linear in d
+    (its prediction minus d times the model's step response). The mean training input is a poor
+    offset where the record's mean acceleration or velocity is not zero (the offset then carries
+    dv/T and the drag at the mean speed), and a 20 s rollout drifts with every 0.01 m/s^2 of it."""
+    ny, nu = y.shape[1], u.shape[1]
+    q = (G.shape[1] - nu) // ny
+    a, b = shift_state_space(G[:, nu:], G[:, :nu], q)
+    starts = np.arange(q - 1, len(y) - horizon + 1, max(1, every))
+    if len(starts) == 0:
+        return np.zeros(nu)
+    predicted, measured = run_rollouts(a, b, delay_states(y, starts, q), y, u, starts, horizon)
+    step = np.stack([rollout(a, b[:, [j]], np.zeros((1, len(a))), np.ones((1, horizon - 1, 1)), ny)[0]
+                     for j in range(nu)], axis=2)  # (horizon, ny, nu)
+    w = 1.0 / output_range(y, (0, len(y)))
+    M = np.tile((step * w[None, :, None]).reshape(horizon * ny, nu), (len(starts), 1))
+    return np.linalg.lstsq(M, ((predicted - measured) * w).reshape(-1), rcond=None)[0]
+
+
+def refine_offset(model: IdentifiedModel, flight: Flight, horizon_seconds: float = P.HORIZON_SECONDS,
+                  every_seconds: float = 1.0) -> IdentifiedModel:
+    """`model` with u_bar moved by offset_correction on its training window of `flight` (rollouts
+    of `horizon_seconds` from every `every_seconds`); options.input_offset records it."""
+    y, u = table_arrays(flight, model.outputs, model.inputs, "search")
+    t0, t1 = model.windows["train"]["start_sample"], model.windows["train"]["stop_sample"]
+    G = np.hstack([model.B[:model.n_outputs], model.A[:model.n_outputs]])
+    with single_threaded_blas():
+        d = offset_correction(G, y[t0:t1], u[t0:t1] - model.u_bar, P.samples_for(horizon_seconds, model.ts),
+                              P.samples_for(every_seconds, model.ts))
+    return replace(model, u_bar=model.u_bar + d,
+                   options={**model.options, "input_offset": {"refined": True, "mean_input": model.u_bar.tolist()}})
 
 
 def average_models(models: list[IdentifiedModel]) -> IdentifiedModel:

@@ -770,19 +770,22 @@ def _score_rows(spec: SearchSpec, G: np.ndarray, u_bar: np.ndarray, window: Scor
 
 
 def ensemble(result: SearchResult, flights, validate_on=None, scope: str | None = None, bands: int = ENSEMBLE_BANDS,
-             radius_limit: float = MARGINAL) -> Ensemble | None:
+             radius_limit: float = MARGINAL, members: list[int] | None = None) -> Ensemble | None:
     """The ensemble pick: ensemble_members averaged into one delay model (identified.average_models),
     greedily in validation order, a member kept only if the average stays below `radius_limit`
     (decided on the fits of the first flight's training span). Every member is fitted with one input
     offset, the mean input over the longest training length (so the average is exact). Scored on the
     validation data (each member refitted on each fold's fit window, with the offset of the fold's
-    longest fit) and once on every flight's test window. None if no member qualifies. Nothing here
-    reads the test window before the members are fixed."""
-    from .identified import average_models, identify
+    longest fit) and once on every flight's test window. Before each score the average's input offset
+    is refined on the data it was fitted on (identified.offset_correction: the fold's fit window, or the
+    longest member's training window). `members` (rows) replaces ensemble_members: [row] is that single
+    combination with the refined offset. None if no member qualifies. Nothing here reads the test
+    window before the members are fixed."""
+    from .identified import average_models, identify, offset_correction, refine_offset
     from .identified import score as score_model
 
     spec, cols = result.spec, result.columns
-    candidates = ensemble_members(result, scope, bands, radius_limit)
+    candidates = ensemble_members(result, scope, bands, radius_limit) if members is None else list(members)
     if not candidates:
         return None
     ny, nu = len(spec.outputs), len(spec.inputs)
@@ -804,7 +807,7 @@ def ensemble(result: SearchResult, flights, validate_on=None, scope: str | None 
         val, val2, test, test2, per_output = [], [], [], [], []
         for k, flight in enumerate(flights):
             models = first if k == 0 else fitted(flight)
-            model = average_models([models[i] for i in kept])
+            model = refine_offset(average_models([models[i] for i in kept]), flight, spec.horizon_seconds)
             if k == 0:
                 chosen = model
             pred = score_model(model, flight, n_rollouts=spec.rollouts, horizon_seconds=spec.horizon_seconds)
@@ -820,6 +823,9 @@ def ensemble(result: SearchResult, flights, validate_on=None, scope: str | None 
                 u_bar = windows[fold, len(result.lengths) - 1].u_bar
                 G = average_rows([_member_row(spec, windows[fold, result.lengths.index(combo(i)[2])], *combo(i)[:2],
                                               factors, u_bar) for i in kept])
+                fit = windows[fold, len(result.lengths) - 1]
+                u_bar = u_bar + offset_correction(G, fit.y_train / factors, fit.u_train + (fit.u_bar - u_bar),
+                                                  fit.samples, P.samples_for(1.0, flights[k].ts))
                 err, second = _score_rows(spec, G, u_bar, windows[fold, 0], factors)
                 val.append(err.mean())
                 val2.append(second)
