@@ -8,7 +8,8 @@ window. The test window is read only for that final score.
 
 - payloadctl: `search`'s default pick (models.search.default_selection: the single best validated
   combination where the folds fit every training length at full length, else the ensemble of
-  models.search.ensemble), and its single best combination on validation (`--select best`);
+  models.search.ensemble; either with its input offset refined, identified.offset_correction), and
+  its single best combination on validation (`--select best`, the mean training input as offset);
 - ARX: least squares y_{k+1} = sum_i A_i y_{k-i} + sum_j B_j u_{k-j} (numpy), na output and nb input lags;
 - PyDMD DMDc (pip install pydmd): on the delay-embedded state, operator U Atilde U^T and B rolled out
   from each test state;
@@ -266,16 +267,15 @@ def main() -> None:
                           tuple(inputs))
         t0 = time.perf_counter()
         result = search([flight], [name], spec)
+        best, oracle = select(result, "best", allow_unstable=False), select(result, "best", on="test")
         rule = default_selection(result, [flight])
-        pick_ = ensemble(result, [flight]) if rule == "ensemble" else None
+        pick_ = ensemble(result, [flight], members=None if rule == "ensemble" else [best])
         seconds = time.perf_counter() - t0
         c = result.columns
-        best, oracle = select(result, "best", allow_unstable=False), select(result, "best", on="test")
-        single = (c["validation_nmae"][best], c["nmae_mean"][best],
-                  f"q {c['delays'][best]}, p {c['rank'][best]}, {c['train_seconds'][best]:g} s")
-        rows = {"payloadctl default": single if pick_ is None else (
-                    pick_.validation_nmae, pick_.test_nmae, f"ensemble: {len(pick_.rows)} members, q <= {pick_.model.delays}"),
-                "payloadctl --select best": single}
+        rows = {"payloadctl default": (pick_.validation_nmae, pick_.test_nmae,
+                                       f"{rule}: {len(pick_.rows)} member(s), q <= {pick_.model.delays}, offset refined"),
+                "payloadctl --select best": (c["validation_nmae"][best], c["nmae_mean"][best],
+                                             f"q {c['delays'][best]}, p {c['rank'][best]}, {c['train_seconds'][best]:g} s")}
         split = Split(flight, spec, result.lengths)
         with single_threaded_blas():
             for peer, (fit, evaluate, grid, _) in peers.items():
@@ -333,7 +333,7 @@ def simulated(seeds: list[int]) -> None:
             c = result.columns
             best, oracle = select(result, "best"), select(result, "best", on="test")
             rule = default_selection(result, [flight])
-            test = c["nmae_mean"][best] if rule == "best" else ensemble(result, [flight]).test_nmae
+            test = ensemble(result, [flight], members=None if rule == "ensemble" else [best]).test_nmae
             print(f"| seed {seed}, {payload} {length:g} m | {rule} | {test:.4f} | {c['nmae_mean'][best]:.4f} | "
                   f"{c['nmae_mean'][oracle]:.4f} | {test / c['nmae_mean'][oracle]:.2f} |")
             sys.stdout.flush()

@@ -306,6 +306,29 @@ def test_the_default_rule_is_the_single_best_where_the_folds_fit_every_length_an
     assert default_selection(clipped, [short], validate_on=long) == "best"
 
 
+def test_the_refined_input_offset_recovers_the_true_one_and_the_default_pick_carries_it(tmp_path):
+    """The known system's equilibrium input is 0, its mean training input -0.034 (net acceleration
+    over the record): offset_correction moves u_bar to within 1e-3 of 0 and the test NMAE falls
+    sevenfold. The default pick's model file has the refined offset and predict scores it as the
+    search reported."""
+    from payloadctl.models.identified import refine_offset
+
+    flight = delay_system_flight(160.0, seed=12)
+    model = identify(flight, "dmdc", 4, 8, train_seconds=90.0)
+    refined = refine_offset(model, flight)
+    assert model.u_bar[0] == pytest.approx(-0.0338, abs=1e-3) and abs(refined.u_bar[0]) < 1e-3
+    assert refined.options["input_offset"] == {"refined": True, "mean_input": model.u_bar.tolist()}
+    assert score(refined, flight).nmae_mean < score(model, flight).nmae_mean / 5
+    table = tmp_path / "flight.parquet"
+    write_flight(table, delay_system_flight(220.0, seed=12))
+    summary = run_cli("search", table, "--method", "dmdc", "--delays", "1:8", "--rank", "1:13", "--train-seconds", "30,60,90",
+                      "-o", tmp_path / "s.parquet", "--model", tmp_path / "m.json", "--json").json()
+    assert summary["select"] == "best" and summary["auto"] and len(summary["selected"]["ensemble"]) == 1
+    assert summary["selected"]["test_nmae"] < summary["best"]["test_nmae"]
+    predicted = run_cli("predict", tmp_path / "m.json", table, "-o", tmp_path / "p.parquet", "--json").json()
+    assert predicted["nmae_mean"] == pytest.approx(summary["selected"]["test_nmae"], rel=1e-9)
+
+
 def test_the_ensemble_is_one_model_that_predict_scores_as_the_search_does(tmp_path):
     """--model of the ensemble pick: a model file with the largest member delay count, whose predict
     score is the search's test NMAE, and which export-mpc accepts (as an identified control model: the
