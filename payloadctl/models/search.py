@@ -774,9 +774,9 @@ def ensemble(result: SearchResult, flights, validate_on=None, scope: str | None 
     """The ensemble pick: ensemble_members averaged into one delay model (identified.average_models),
     greedily in validation order, a member kept only if the average stays below `radius_limit`
     (decided on the fits of the first flight's training span). Every member is fitted with one input
-    offset, the mean input over the longest member's training length (so the average is exact). Scored on
-    the validation data (each member refitted on each fold's fit window, with the offset of the fold's
-    fit for that longest length) and once on every flight's test window. Before each score the average's input offset
+    offset, the mean input over the longest training length (so the average is exact). Scored on the
+    validation data (each member refitted on each fold's fit window, with the offset of the fold's
+    longest fit) and once on every flight's test window. Before each score the average's input offset
     is refined on the data it was fitted on (identified.offset_correction: the fold's fit window, or the
     longest member's training window). `members` (rows) replaces ensemble_members: [row] is that single
     combination with the refined offset. None if no member qualifies. Nothing here reads the test
@@ -791,10 +791,9 @@ def ensemble(result: SearchResult, flights, validate_on=None, scope: str | None 
     ny, nu = len(spec.outputs), len(spec.inputs)
     factors = output_factors(list(spec.outputs), spec.scaling)
     combo = lambda i: (int(cols["delays"][i]), int(cols["rank"][i]), int(cols["train_samples"][i]))  # noqa: E731
-    longest = max(combo(i)[2] for i in candidates)  # the members' common offset: the longest one's mean input
     with single_threaded_blas():
         def fitted(flight):
-            u_bar = scoring_window(flight, spec, longest)[0].u_bar
+            u_bar = scoring_window(flight, spec, max(result.lengths))[0].u_bar
             return {i: identify(flight, spec.method, *combo(i)[:2], list(spec.outputs), list(spec.inputs), spec.protocol,
                                 spec.test_seconds, None, combo(i)[2], spec.stabilise, spec.scaling, u_bar)
                     for i in candidates}
@@ -821,10 +820,10 @@ def ensemble(result: SearchResult, flights, validate_on=None, scope: str | None 
                 for j in js:
                     windows[fold, j] = window
             for fold in sorted({f for f, _ in windows}):
-                fit = windows[fold, result.lengths.index(longest)]
-                u_bar = fit.u_bar
+                u_bar = windows[fold, len(result.lengths) - 1].u_bar
                 G = average_rows([_member_row(spec, windows[fold, result.lengths.index(combo(i)[2])], *combo(i)[:2],
                                               factors, u_bar) for i in kept])
+                fit = windows[fold, len(result.lengths) - 1]
                 u_bar = u_bar + offset_correction(G, fit.y_train / factors, fit.u_train + (fit.u_bar - u_bar),
                                                   fit.samples, P.samples_for(1.0, flights[k].ts))
                 err, second = _score_rows(spec, G, u_bar, windows[fold, 0], factors)
