@@ -38,13 +38,16 @@ def both(flight, model):
     return offline, causal
 
 
-def hover_mass(flight, reference):
-    """The product's hover-thrust mass estimate (estimate-mass's defaults) as a mass ratio."""
-    def samples(f):
-        d = f.data
-        return wm.hover_samples(d.time.to_numpy(), d.hover_thrust.to_numpy(), d[["an_sp", "ae_sp", "ad_sp"]].to_numpy())
-    est = wm.estimate_payload_mass(samples(flight), 0.796, wm.reference_hover_thrust(samples(reference)))
-    return est.payload_mass_kg
+def hover_samples(flight):
+    """estimate-mass's default hover samples (the first 10 s and manoeuvres dropped)."""
+    d = flight.data
+    return wm.hover_samples(d.time.to_numpy(), d.hover_thrust.to_numpy(), d[["an_sp", "ae_sp", "ad_sp"]].to_numpy())
+
+
+def hover_mass(flight, reference, thr_mdl_fac=0.0):
+    """The product's hover-thrust mass estimate [kg] (estimate-mass's defaults, thrust-curve factor f)."""
+    ref = wm.reference_hover_thrust(hover_samples(reference))
+    return wm.estimate_payload_mass(hover_samples(flight), 0.796, ref, thr_mdl_fac).payload_mass_kg
 
 
 def assert_meets(comparison, offline: bool):
@@ -60,7 +63,8 @@ def test_l1_mp02_joint_fit_recovers_the_mass_and_the_swing():
     v, q = signals(flight)
     model = se.fit_swing_model(v, q, TS)
     assert model.joint_fit["converged"]
-    assert model.ratio * 0.796 == pytest.approx(0.2, abs=0.05)  # truth 0.2 kg; hover thrust says 0.146
+    assert model.ratio * 0.796 == pytest.approx(0.2, abs=0.05)  # truth 0.2 kg; linear hover thrust says 0.173
+    assert "hover_thrust" in flight.names  # the sibling hover_thrust_estimate export
     assert model.length_m == pytest.approx(1.0, abs=0.1)
     offline, causal = both(flight, model)
     assert_meets(offline, True)
@@ -70,20 +74,29 @@ def test_l1_mp02_joint_fit_recovers_the_mass_and_the_swing():
 
 
 @pytest.mark.real
-def test_log124_and_noload_with_the_hover_thrust_mass():
+def test_log124_and_noload_with_the_calibrated_hover_thrust_mass():
     profile = Profile.from_dict(__import__("tomllib").loads((EXAMPLES / "honeybee.toml").read_text()))
     flight = read_log(next(real_flight("dp-l0.5-0.62-w0.5-random").glob("*.ulg")), profile, segment="auto")
     noload = read_log(next(real_flight("noload-w0.5").glob("*.ulg")), profile, segment="auto")
     v, q = signals(flight)
     assert not se.fit_swing_model(v, q, TS).joint_fit["converged"]  # a double pendulum flown by hand
-    mp = hover_mass(flight, noload)
+    # the thrust curve calibrated once on another flight with a known payload (estimate-mass
+    # --calibrate-known-mass 0.2 on l1.0-mp0.2-w0.5, whose processed.csv brings its hover-thrust export)
+    calibration = read_log(real_flight("l1.0-mp0.2-w0.5") / "processed.csv", fmt="thesis-csv")
+    ref = wm.reference_hover_thrust(hover_samples(noload))
+    fac = wm.calibrate_thrust_curve(hover_samples(calibration), 0.796, ref, 0.2)
+    assert fac == pytest.approx(0.348, abs=0.01)
+    mp = hover_mass(flight, noload, fac)
+    assert mp == pytest.approx(0.247, abs=0.01)  # 0.3 kg hung; linear thrust says 0.213
     offline, causal = both(flight, se.fit_swing_model(v, q, TS, ratio=mp / 0.796))
     assert_meets(offline, True)
     assert_meets(causal, False)
-    # the hover-thrust mass is 0.2 kg for 0.3 kg hung: the swing comes out 1.6-1.9x too large
-    assert all(1.5 < c["gain"] < 1.95 for c in offline.values())
+    assert all(0.7 <= c["gain"] <= 1.45 for c in offline.values()), offline  # 1.39 / 1.40
+    # with the linear thrust curve the swing comes out 1.55-1.6x too large
+    linear, _ = both(flight, se.fit_swing_model(v, q, TS, ratio=hover_mass(flight, noload) / 0.796))
+    assert all(1.5 < c["gain"] < 1.7 for c in linear.values()), linear
     # no load: the hover-thrust mass is not significantly positive, and the joint fit does not converge
-    assert hover_mass(noload, noload) == pytest.approx(0.0, abs=0.02)
+    assert hover_mass(noload, noload, fac) == pytest.approx(0.0, abs=0.02)
     v0, q0 = signals(noload)
     assert not se.fit_swing_model(v0, q0, TS).joint_fit["converged"]
 

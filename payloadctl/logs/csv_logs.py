@@ -82,26 +82,32 @@ def read_thesis_csv(path: Path) -> RawLog:
     raw.sources = {g: s.source for g, s in raw.signals.items()}
     raw.available = {c: round(rate_hz(time), 2) for c in table.columns if c != "time"}
     raw.info = {"log_start_s": float(time[0]), "log_end_s": float(time[-1]), "swing_mean_removed": True}
-    _sibling_attitude(path, raw)
+    _sibling_topics(path, raw)
     return raw
 
 
-def _sibling_attitude(path: Path, raw: RawLog) -> None:
-    """The attitude from a ulog2csv `*_vehicle_attitude_<i>.csv` beside processed.csv (same PX4
-    clock), which the thesis's extraction used but did not keep."""
+#: ulog2csv exports beside a processed.csv that its table picks up: topic -> (group, fields)
+SIBLING_TOPICS = {"vehicle_attitude": ("attitude", "q[0..3]"), "hover_thrust_estimate": ("hover_thrust", "hover_thrust")}
+
+
+def _sibling_topics(path: Path, raw: RawLog) -> None:
+    """The attitude and the hover-thrust estimate from ulog2csv `*_vehicle_attitude_<i>.csv` and
+    `*_hover_thrust_estimate_<i>.csv` beside processed.csv (same PX4 clock), which the thesis's
+    extraction used but did not keep (estimate-swing needs the one, estimate-mass the other)."""
     try:
         files = _ulog2csv_files(path.parent)
     except DataError:
         return
-    if "vehicle_attitude" not in files:
-        return
-    att = _read_csv(files["vehicle_attitude"])
-    if "timestamp" not in att.columns:
-        raise DataError("ulog2csv file has no timestamp column", str(files["vehicle_attitude"]))
-    px4.extract({"vehicle_attitude": {c: att[c].to_numpy() for c in att.columns}}, raw, ["attitude"], None, False)
-    if "attitude" in raw.signals:
-        raw.sources["attitude"] = f"{files['vehicle_attitude'].name} q[0..3]"
-        raw.available["vehicle_attitude"] = round(rate_hz(raw.signals["attitude"].time), 2)
+    for topic, (group, fields) in SIBLING_TOPICS.items():
+        if topic not in files:
+            continue
+        table = _read_csv(files[topic])
+        if "timestamp" not in table.columns:
+            raise DataError("ulog2csv file has no timestamp column", str(files[topic]))
+        px4.extract({topic: {c: table[c].to_numpy() for c in table.columns}}, raw, [group], None, False)
+        if group in raw.signals:
+            raw.sources[group] = f"{files[topic].name} {fields}"
+            raw.available[topic] = round(rate_hz(raw.signals[group].time), 2)
 
 
 def _ulog2csv_files(path: Path) -> dict[str, Path]:
