@@ -181,3 +181,25 @@ def test_runner_estimates_the_swing_when_the_controller_says_so():
     assert estimate.swing.gain == pytest.approx(observer.gain)
     with pytest.raises(Exception, match="swing_estimator"):
         Runner(seal({**doc, "swing_source": "estimate"}))
+
+
+def test_simulated_double_pendulum_joint_fit_misses_the_mass_and_hover_thrust_does_not():
+    from payloadctl.sim.schedule import random_step_schedule
+    from payloadctl.sim.simulator import SimParams, simulate
+
+    params = SimParams(payload="double", length=0.5, mass=0.2, length2=0.62, mass2=0.1)
+    result = simulate(params, random_step_schedule(150.0, seed=5), duration=150.0, seed=5)
+    flight = result.to_flight(TS)
+    v, q = signals(flight)
+    true_ratio = 0.3 / 0.796
+    joint = se.fit_swing_model(v, q, TS)
+    # it converges, on the wrong ratio: the upper link does not follow a single pendulum
+    assert joint.joint_fit["converged"] and joint.ratio < 0.7 * true_ratio
+    mp = wm.estimate_payload_mass(hover_samples(flight), 0.796, result.truth["hover_thrust_noload"]).payload_mass_kg
+    assert mp == pytest.approx(0.3, abs=0.01)
+    sig = result.truth["signals"]
+    true = np.interp(flight.data.time.to_numpy(), sig["time"], sig["swing_n"])
+    model = se.fit_swing_model(v, q, TS, ratio=mp / 0.796)
+    for causal in (False, True):
+        c = se.compare_axes(se.estimate_swing(v, q, TS, model, causal=causal).swing, np.stack([true, true], 1), TS)["n"]
+        assert c["correlation"] > 0.95 and abs(c["lag_s"]) < 0.03 and 0.9 < c["gain"] < 1.1, (causal, c)

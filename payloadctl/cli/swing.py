@@ -77,7 +77,8 @@ def estimate_swing(
     try:
         model = se.swing_model(v, q, ts, ratio, source, length)
     except se.NoConvergence as exc:
-        raise DataError(exc.message + ": give the mass ratio with --mass-estimate mass.json (estimate-mass) or --mass-ratio",
+        raise DataError(exc.message + ": give the mass ratio with --mass-estimate mass.json (estimate-mass, its thrust curve calibrated once "
+                        "with --calibrate-known-mass on a flight with a known payload) or --mass-ratio",
                         str(table)) from None
     source, joint = model.ratio_source, model.joint_fit
     if ratio is not None and joint["converged"] and ratio > 0 and abs(joint["ratio"] / ratio - 1) > 0.3:
