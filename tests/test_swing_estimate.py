@@ -1,6 +1,7 @@
 """The swing angle without a swing sensor (payloadctl.whitebox.swing_estimate, estimate-swing):
 real Honeybee flights with attitude (../shared; skipped where absent), a simulated flight against
-the simulator's true swing, ingest without a sensor, --replace, and the runner's hook."""
+the simulator's true swing (single and double pendulum), ingest without a sensor, --replace, and
+the runner's hook."""
 
 import numpy as np
 import pytest
