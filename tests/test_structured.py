@@ -124,3 +124,13 @@ def test_fit_refuses_a_model_that_is_no_pendulum():
     with pytest.raises(DataError, match="do not fit a pendulum"):
         fit_axis(A, B, backwards, 0.03, 0, 1, 0)
     assert fit_axis(A, B, C, 0.03, 0, 1, 0)["fit_nrmse"] < 1e-3  # the same axis the right way round fits
+
+
+def test_refusal_names_a_smeared_swing_mode():
+    """An averaged model (search's ensemble) smears the swing mode into a well-damped one: the
+    refusal says so with the mode's frequency and damping (0.53 Hz, 0.25 here), not only a residual."""
+    from payloadctl.errors import DataError
+
+    A, B, C = axis_matrices(0.06, 3.3, 0.25, 2.46, 0.03)  # damping 0.25: no lightly damped mode
+    with pytest.raises(DataError, match=r"no lightly damped swing mode .* 0\.509 Hz damping 0\.25 \(100% of the swing"):
+        fit_axis(A, B, C, 0.03, 0, 1, 0)

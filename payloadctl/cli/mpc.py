@@ -155,7 +155,8 @@ def export_mpc(
                 try:
                     cm = structured_model(cm)
                 except DataError as exc:
-                    raise DataError(exc.message, source) from None
+                    raise DataError(f"{exc.message}; re-identify a single model (e.g. `search --select best`) or "
+                                    "export with --control-model identified", source) from None
         from .. import __version__
         import osqp
 

@@ -50,6 +50,20 @@ def dominant_swing_mode(A: np.ndarray, B: np.ndarray, C_swing: np.ndarray, ts: f
     return None
 
 
+def swing_modes_text(A, B, C_swing, ts: float, count: int = 2) -> str:
+    """The model's leading swing modes in words, for a refusal: a single well identified model
+    shows one lightly damped mode at the pendulum's frequency; an average of models (an
+    ensemble) smears it into a well-damped one, which no pendulum fits."""
+    from .shaper import oscillatory_modes
+
+    modes = oscillatory_modes(A, B, C_swing, ts)[:count]
+    if not modes:
+        return "it shows no oscillatory mode in the swing"
+    return "its leading swing modes: " + ", ".join(
+        f"{m['frequency_hz']:.3g} Hz damping {m['damping_ratio']:.2f} ({100 * m['weight']:.0f}% of the swing response)"
+        for m in modes) + f" (a well identified model shows one mode damped at most {SWING_DAMPING_MAX})"
+
+
 def continuous_axis(tau: float, omega: float, zeta: float, k: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Continuous (A, B, C) of one axis, state [v, a, theta, theta'], outputs [v, theta]."""
     A = np.array([[0.0, 1.0 + k / G, k, 0.0],
@@ -92,7 +106,8 @@ def fit_axis(A, B, C, ts: float, iv: int, isw: int, column: int) -> dict:
 
     mode = dominant_swing_mode(A, B[:, [column]], C[[isw]], ts)
     if mode is None:
-        raise DataError("the identified model has no lightly damped swing mode to build a structured control model from")
+        raise DataError("the identified model has no lightly damped swing mode (damping ratio at most "
+                        f"{SWING_DAMPING_MAX}) to build a structured control model from; {swing_modes_text(A, B[:, [column]], C[[isw]], ts)}")
     u = pulse_input(ts, 2 * math.pi / mode["omega"])
     target = response(A, B[:, [column]], C[[iv, isw]], u)
     scale = np.sqrt(np.mean(target**2, axis=0)) + 1e-9
@@ -109,8 +124,8 @@ def fit_axis(A, B, C, ts: float, iv: int, isw: int, column: int) -> dict:
     nrmse = float(np.sqrt(np.mean(sol.fun**2)))
     if not nrmse <= MAX_FIT_NRMSE:
         raise DataError(f"the identified model's pulse responses do not fit a pendulum under a thrust lag (normalised "
-                        f"RMS residual {nrmse:.3g} > {MAX_FIT_NRMSE}): the model is no fit for control; re-identify it "
-                        "or control with the identified model itself")
+                        f"RMS residual {nrmse:.3g} > {MAX_FIT_NRMSE}, started from its {mode['omega'] / (2 * math.pi):.3g} Hz "
+                        f"mode): the model is no fit for control; {swing_modes_text(A, B[:, [column]], C[[isw]], ts)}")
     return {"tau_s": tau, "omega_rad_s": omega, "damping_ratio": zeta, "k_mps2_rad": k,
             "fit_nrmse": nrmse}
 
