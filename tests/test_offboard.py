@@ -27,9 +27,9 @@ def free_port() -> int:
 
 
 def fake_px4(port: int, received: list, measure_for_s: float, run_for_s: float, vz: float = 0.02,
-             swing: float = 0.05) -> None:
-    """PX4 stand-in: heartbeat, LOCAL_POSITION_NED and NAMED_VALUE_FLOAT swing_n at 50 Hz until
-    `measure_for_s`, recording every message it receives until `run_for_s`."""
+             swing: float = 0.05, vn_sp=None) -> None:
+    """PX4 stand-in: heartbeat, LOCAL_POSITION_NED and NAMED_VALUE_FLOAT swing_n (and vn_sp(t)
+    when given) at 50 Hz until `measure_for_s`, recording every message it receives until `run_for_s`."""
     link = mavutil.mavlink_connection(f"udpout:127.0.0.1:{port}", source_system=1, source_component=1)
     t0 = time.monotonic()
     while (now := time.monotonic() - t0) < run_for_s:
@@ -38,16 +38,19 @@ def fake_px4(port: int, received: list, measure_for_s: float, run_for_s: float, 
             link.mav.heartbeat_send(2, 12, 0, 0, 4)
             link.mav.local_position_ned_send(ms, 0.0, 0.0, -10.0, 0.5, 0.0, vz)
             link.mav.named_value_float_send(ms, b"swing_n", swing)
+            if vn_sp is not None:
+                link.mav.named_value_float_send(ms, b"vn_sp", vn_sp(now))
         while (msg := link.recv_match(blocking=False)) is not None:
             received.append((time.monotonic() - t0, msg))
         time.sleep(0.02)
     link.close()
 
 
-def fly(measure_for_s: float, duration_s: float, slow_tick_s: float = 0.0, late_after_s: float = 0.5, **px4):
+def fly(measure_for_s: float, duration_s: float, slow_tick_s: float = 0.0, late_after_s: float = 0.5, runner=None,
+        **px4):
     """The front end against the fake PX4; the deadline slack is generous (0.5 s) so that a
     loaded test machine does not trip it, except where a test slows the ticks on purpose."""
-    runner = Runner(controller_document()[0])
+    runner = runner or Runner(controller_document()[0])
     if slow_tick_s:
         command = runner.command
         runner.command = lambda signals: (time.sleep(slow_tick_s), command(signals))[1]
@@ -85,6 +88,28 @@ def test_setpoint_stream_type_mask_rate_and_values():
     commands = [(t, m) for t, m in received if m.get_type() == "COMMAND_LONG"]
     assert len(commands) == 1 and commands[0][1].command == 176 and commands[0][1].param2 == 6
     assert commands[0][0] - setpoints[0][0] >= 0.4  # offboard is requested only after the pre-stream
+
+
+def test_a_shaper_file_streams_its_shaped_velocity_setpoints():
+    """A shaper file (kind shaper) flies over the link as velocity setpoints (type_mask 3527):
+    a ZV shaper for 1 Hz sends half of a 1 m/s step of vn_sp at once and the rest 0.5 s later."""
+    from payloadctl.control.shaper import shaper_document, zv
+    from payloadctl.runner import ShaperRunner
+    from payloadctl.store.controller import seal
+
+    shaper = ShaperRunner(seal(shaper_document(zv(1.0, 0.0), "zv", [{"frequency_hz": 1.0, "damping_ratio": 0.0}], 0.03)))
+    step_at = 1.0  # fake PX4 time [s]
+    runner, result, setpoints, _ = fly(measure_for_s=10.0, duration_s=2.5, runner=shaper,
+                                       vn_sp=lambda t: 1.0 if t >= step_at else 0.0)
+    assert result["stopped"] is None and type_mask(None) == 0b110111000111 == 3527
+    assert len(setpoints) == result["setpoints_sent"] >= 60
+    assert all(m.type_mask == 3527 and m.vz == 0.0 and m.vy == 0.0 and np.isnan(m.afx) for _, m in setpoints)
+    vx = np.array([m.vx for _, m in setpoints])
+    times = np.array([t for t, _ in setpoints])
+    assert vx[0] == 0.0 and vx[-1] == pytest.approx(1.0)
+    half = times[np.isclose(vx, 0.5, atol=1e-6)]  # the first impulse only
+    assert half[-1] - half[0] == pytest.approx(0.5, abs=0.1)
+    assert np.sum((vx > 1e-6) & (vx < 1 - 1e-6) & ~np.isclose(vx, 0.5, atol=1e-6)) <= 4  # the split ticks only
 
 
 def test_stale_measurements_stop_the_stream():

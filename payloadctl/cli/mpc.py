@@ -227,7 +227,7 @@ def _float(text: str, option: str) -> float:
 
 @app.command("run-controller")
 def run_controller(
-    controller: Path = typer.Argument(..., help="Controller file from export-mpc."),
+    controller: Path = typer.Argument(..., help="Controller file from export-mpc, or a shaper file from export-shaper (then the shaped velocity setpoints are sent)."),
     connect: str = typer.Option("udp:127.0.0.1:14540", "--connect", help="pymavlink connection string of the PX4 offboard link (udp:HOST:PORT listens)."),
     reference: str = typer.Option("0,0", "--reference", help="Velocity reference vn,ve [m/s] when PX4 sends no NAMED_VALUE_FLOAT vn_sp/ve_sp."),
     duration: float | None = typer.Option(None, "--duration", help="Stop after this many seconds [s] (default: run until a safety stop)."),
@@ -244,7 +244,9 @@ def run_controller(
 
     type_mask 3135: position, velocity, yaw and yaw rate ignored; afx, afy from the MPC, afz
     holds zero vertical speed. A north-only controller sends type_mask 3247 instead: east as
-    the reference velocity vy (the vehicle's velocity loop holds it), afy ignored. On a stale
+    the reference velocity vy (the vehicle's velocity loop holds it), afy ignored. A shaper
+    file sends type_mask 3527: the shaped velocity references vx, vy and vz = 0 (the vehicle's
+    velocity loop flies them), accelerations ignored. On a stale
     measurement, a missed deadline or a failed solve it stops commanding (exit 3) so PX4's
     offboard-loss failsafe takes over.
     """
@@ -261,10 +263,9 @@ def run_controller(
     if not 0.1 <= speed_up <= 20:
         raise UsageError(f"--speed-up must be in [0.1, 20], got {speed_up}")
     runner = Runner.load(input_path(controller), trust_key)
-    if runner.setpoint != "acceleration":
-        raise UsageError("run-controller sends acceleration setpoints; a shaper file prefilters the velocity "
-                         "setpoint and is flown by `simulate --controller` only", str(controller))
-    info(f"loaded {controller}: ts {runner.ts} s, horizon {runner.qp.horizon}, self-tests passed; connecting {connect}")
+    kind = (f"shaper {runner.document['shaper']['type']}, {runner.shaper.duration_s:.2f} s" if runner.setpoint == "velocity"
+            else f"horizon {runner.qp.horizon}")
+    info(f"loaded {controller}: ts {runner.ts} s, {kind}, self-tests passed; connecting {connect}")
     link = OffboardLink(runner, connect, ref + [0.0] * (2 - len(ref)), stale_after, prestream, not no_offboard,
                         duration, connect_timeout, late_after_s=late_after, speed_up=speed_up)
     result = link.run()

@@ -1,4 +1,5 @@
-"""MAVLink front end of the runner: measurements from PX4 in, acceleration setpoints out (pymavlink).
+"""MAVLink front end of the runner: measurements from PX4 in, acceleration setpoints out (pymavlink);
+for a shaper file (ShaperRunner) the shaped velocity setpoints out instead (VELOCITY_TYPE_MASK).
 
 Inputs: LOCAL_POSITION_NED (vx, vy, vz [m/s]) and NAMED_VALUE_FLOAT "swing_n"/"swing_e"
 [rad], or, for a controller with swing_source "estimate", ATTITUDE_QUATERNION (q1..q4) from
@@ -31,6 +32,8 @@ from ..errors import DataError, UsageError
 
 #: acceleration only: ignore x, y, z, vx, vy, vz, yaw, yaw rate (bits 0-5, 10, 11); FORCE bit clear
 TYPE_MASK = 1 | 2 | 4 | 8 | 16 | 32 | 1024 | 2048
+#: velocity only (a shaper file: the shaped velocity setpoint): ignore x, y, z, afx, afy, afz, yaw, yaw rate
+VELOCITY_TYPE_MASK = 1 | 2 | 4 | 64 | 128 | 256 | 1024 | 2048
 FRAME = 1  # MAV_FRAME_LOCAL_NED
 PX4_CUSTOM_MAIN_MODE_OFFBOARD = 6
 MAV_CMD_DO_SET_MODE = 176
@@ -41,7 +44,10 @@ AXES = (("an_sp", 8, 64), ("ae_sp", 16, 128))
 
 def type_mask(inputs) -> int:
     """TYPE_MASK, with each horizontal axis the controller has no input for switched from
-    acceleration to velocity (the reference: the vehicle's velocity loop holds that axis)."""
+    acceleration to velocity (the reference: the vehicle's velocity loop holds that axis);
+    `inputs` None (a shaper runner, which commands velocities): VELOCITY_TYPE_MASK."""
+    if inputs is None:
+        return VELOCITY_TYPE_MASK
     mask = TYPE_MASK
     for name, velocity_bit, accel_bit in AXES:
         if name not in inputs:
@@ -66,7 +72,8 @@ class OffboardLink:
         self.connect_timeout_s = connect_timeout_s
         self.late_after_s = runner.ts if late_after_s is None else late_after_s  # deadline slack [s]
         self.speed_up = float(speed_up)
-        self.type_mask = type_mask(runner.inputs)
+        self.velocity = getattr(runner, "setpoint", "acceleration") == "velocity"  # a shaper runner
+        self.type_mask = type_mask(None if self.velocity else runner.inputs)
         self.source = (source_system, source_component)
         self.values: dict[str, tuple[float, float]] = {}  # name -> (value, arrival monotonic time)
         self.sent = 0
@@ -74,6 +81,8 @@ class OffboardLink:
         self.clock_samples: list[tuple[float, float]] = []  # (vehicle time_boot [s], arrival) first and last
 
     def _needed(self) -> list[str]:
+        if self.velocity:  # a shaper needs only the references; the vehicle's velocity shows the link is alive
+            return ["vn", "ve", "vd"]
         names = [n for n in self.runner.outputs]
         if self.runner.swing is not None:  # swing_source "estimate": velocity and attitude instead
             names = [n for n in names if n not in ("swing_n", "swing_e")] + ["vn", "ve", "qw", "qx", "qy", "qz"]
@@ -138,6 +147,9 @@ class OffboardLink:
             command = self.runner.command(signals)
         except DataError as exc:
             return exc.message
+        if self.velocity:  # shaped velocity setpoints, zero vertical speed (the vehicle's velocity loop flies them)
+            values = (command["vn_sp"], command["ve_sp"], 0.0, math.nan, math.nan, math.nan)
+            return values if all(math.isfinite(v) for v in values[:3]) else f"non-finite setpoint {values}"
         values = (*self._horizontal(command, signals), -K_VD * signals["vd"])
         used = [values[3 + k] if name in command else values[k] for k, (name, _, _) in enumerate(AXES)] + [values[5]]
         if not all(math.isfinite(v) for v in used):
@@ -173,7 +185,7 @@ class OffboardLink:
             now = time.monotonic()
             if now - start > self.connect_timeout_s:
                 raise DataError(f"no heartbeat and measurements (LOCAL_POSITION_NED, NAMED_VALUE_FLOAT "
-                                f"{', '.join(self.runner.outputs)}) within {self.connect_timeout_s:g} s", self.connect)
+                                f"{', '.join(self._needed())}) within {self.connect_timeout_s:g} s", self.connect)
             if now - last_beat >= 1.0:
                 self._heartbeat(link, mav)
                 last_beat = now
