@@ -1,6 +1,7 @@
 """C code for vehicles whose runner is C/C++: OSQP's generated solver for the exported QP,
-the tick's affine data (q, l, u from state, reference and previous command, and the
-estimator), a tiny C runner, and the gcc build line (no network, no cmake)."""
+the tick's affine data (q, l, u from state, reference or the reference ramp over the horizon,
+and previous command, and the estimator), a tiny C runner with the reference generator, and the
+gcc build line (no network, no cmake)."""
 
 from __future__ import annotations
 
@@ -17,11 +18,14 @@ OSQP_INFTY = 1e30  # OSQP's infinity (bounds beyond it are clamped)
 
 RUNNER_C = r"""/* payloadctl C runner: the controller's first command from (state, reference, previous command).
  *
- *   payloadctl_command(x, r, u_prev, u_out)   one QP solve (warm-started from the last one)
+ *   payloadctl_command(x, r, u_prev, u_out)   one QP solve (warm-started from the last one); with a
+ *                                             reference ramp (PC_REF_ACCEL > 0) the QP tracks the
+ *                                             generator's ramp toward r, as the Python runner does
  *   payloadctl_update_state(x, y, u_prev)     the estimator step: x = A x + B (u - u_bar); x += L (y - C x)
+ *   payloadctl_reset()                        forget the generator (its next value starts at the state's velocity)
  *
  * Built as a program it reads n + nr + nu numbers (state, reference, previous command) from
- * stdin, solves from a cold start, and prints the commands [m/s^2], one per line.
+ * stdin, solves from a cold start (the first tick after a reset), and prints the commands [m/s^2], one per line.
  */
 #include <stdio.h>
 #include "osqp.h"
@@ -30,23 +34,52 @@ RUNNER_C = r"""/* payloadctl C runner: the controller's first command from (stat
 
 static double clip(double v, double lo, double hi) { return v < lo ? lo : (v > hi ? hi : v); }
 
-static void affine(double *out, const double *v0, const double *Mx, const double *Mr, const double *Mu,
+static void affine(double *out, const double *v0, const double *Mx, const double *Mr, int nr, const double *Mu,
                    int rows, const double *x, const double *r, const double *du) {
   for (int i = 0; i < rows; i++) {
     double s = 0.0;
     for (int j = 0; j < PC_N; j++) s += Mx[i * PC_N + j] * x[j];
-    if (Mr) for (int j = 0; j < PC_NR; j++) s += Mr[i * PC_NR + j] * r[j];
+    if (Mr) for (int j = 0; j < nr; j++) s += Mr[i * nr + j] * r[j];
     for (int j = 0; j < PC_NU; j++) s += Mu[i * PC_NU + j] * du[j];
     out[i] = v0[i] + s;
   }
 }
 
+/* the reference generator: r_k = g + clip(r - g, -a k ts, +a k ts), k = 1..N, from its value g
+ * (the state's velocity, PC_CV x, on the first tick after a reset), which then advances to r_1 */
+static double pc_generator[PC_NR];
+static int pc_generator_set = 0;
+
+void payloadctl_reset(void) { pc_generator_set = 0; }
+
+static void ramp(const double *x, const double *r, double *trajectory) {
+  if (!pc_generator_set) {
+    for (int j = 0; j < PC_NR; j++) {
+      double s = 0.0;
+      for (int i = 0; i < PC_N; i++) s += PC_CV[j * PC_N + i] * x[i];
+      pc_generator[j] = s;
+    }
+    pc_generator_set = 1;
+  }
+  for (int k = 1; k <= PC_HORIZON; k++) {
+    double reach = PC_REF_ACCEL * PC_TS * k;
+    for (int j = 0; j < PC_NR; j++)
+      trajectory[(k - 1) * PC_NR + j] = pc_generator[j] + clip(r[j] - pc_generator[j], -reach, reach);
+  }
+  for (int j = 0; j < PC_NR; j++) pc_generator[j] = trajectory[j];
+}
+
 int payloadctl_command(const double *x, const double *r, const double *u_prev, double *u_out) {
-  static double q[PC_NZ], l[PC_M], u[PC_M], shift[PC_M];
+  static double q[PC_NZ], l[PC_M], u[PC_M], shift[PC_M], trajectory[PC_HORIZON * PC_NR];
   double du[PC_NU];
   for (int j = 0; j < PC_NU; j++) du[j] = u_prev[j] - PC_U_BAR[j];
-  affine(q, PC_Q0, PC_QX, PC_QR, PC_QU, PC_NZ, x, r, du);
-  affine(shift, PC_ZERO_M, PC_BX, 0, PC_BU, PC_M, x, r, du);
+  if (PC_REF_ACCEL > 0) {
+    ramp(x, r, trajectory);
+    affine(q, PC_Q0, PC_QX, PC_QT, PC_HORIZON * PC_NR, PC_QU, PC_NZ, x, trajectory, du);
+  } else {
+    affine(q, PC_Q0, PC_QX, PC_QR, PC_NR, PC_QU, PC_NZ, x, r, du);
+  }
+  affine(shift, PC_ZERO_M, PC_BX, 0, 0, PC_BU, PC_M, x, r, du);
   for (int i = 0; i < PC_M; i++) { l[i] = PC_L0[i] + shift[i]; u[i] = PC_U0[i] + shift[i]; }
   osqp_update_data_vec(&payloadctl_solver, q, l, u);
   OSQPInt flag = osqp_solve(&payloadctl_solver);
@@ -163,9 +196,11 @@ def emit(runner, folder) -> list[str]:
         f"#define PC_N {n}", f"#define PC_NU {nu}", f"#define PC_NY {ny}", f"#define PC_NR {nr}",
         f"#define PC_NZ {qp.P.shape[0]}", f"#define PC_M {qp.A.shape[0]}",
         f"#define PC_TS {runner.ts!r}", f"#define PC_RATE_STEP {runner.rate_step!r}",
-        f"#define PC_ACCEL_MIN {runner.accel_min!r}", f"#define PC_ACCEL_MAX {runner.accel_max!r}", "",
+        f"#define PC_ACCEL_MIN {runner.accel_min!r}", f"#define PC_ACCEL_MAX {runner.accel_max!r}",
+        f"#define PC_HORIZON {qp.horizon}", f"#define PC_REF_ACCEL {float(runner.reference_accel or 0.0)!r}", "",
         _c_array("PC_U_BAR", runner.u_bar), _c_array("PC_SCALE", runner.scale),
         _c_array("PC_Q0", qp.q0), _c_array("PC_QX", qp.q_x), _c_array("PC_QR", qp.q_r), _c_array("PC_QU", qp.q_u),
+        _c_array("PC_QT", qp.q_trajectory), _c_array("PC_CV", runner.C[runner.velocity_outputs]),
         _c_array("PC_L0", qp.l0), _c_array("PC_U0", qp.u0), _c_array("PC_BX", qp.bound_x),
         _c_array("PC_BU", qp.bound_u), _c_array("PC_ZERO_M", np.zeros(qp.A.shape[0])),
         _c_array("PC_A", runner.A), _c_array("PC_B", runner.B), _c_array("PC_C", runner.C),
