@@ -161,3 +161,18 @@ def test_run_controller_exits_non_zero_on_a_nan_vertical_speed(tmp_path):
     px4.join()
     assert "non-finite measurement vd = nan" in r.stderr
     assert not [m for _, m in received if m.get_type() == "SET_POSITION_TARGET_LOCAL_NED"]
+
+
+def test_run_controller_takes_a_shaper_file(tmp_path):
+    """run-controller loads a shaper file (once refused, exit 2) and waits for the vehicle's
+    measurements like for an MPC: with no peer it gives up after --connect-timeout (exit 3)."""
+    from conftest import run_cli
+
+    from payloadctl.control.shaper import shaper_document, zvd
+    from payloadctl.store.controller import write_controller
+
+    write_controller(tmp_path / "shaper.json", shaper_document(zvd(0.5, 0.05), "zvd", [{"frequency_hz": 0.5, "damping_ratio": 0.05}], 0.03))
+    result = run_cli("run-controller", "shaper.json", "--connect", f"udpin:127.0.0.1:{free_port()}", "--connect-timeout", "0.5",
+                     check=3, cwd=tmp_path)
+    assert "shaper zvd, 2.00 s, self-tests passed" in result.stderr
+    assert "no heartbeat and measurements (LOCAL_POSITION_NED, NAMED_VALUE_FLOAT vn, ve, vd) within 0.5 s" in result.stderr
