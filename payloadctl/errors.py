@@ -1,11 +1,13 @@
-"""Errors that the CLI turns into one-line messages and exit codes."""
+"""The library's errors: builtin exception types (ValueError) that carry the file they concern.
+
+The CLI turns them into one-line messages and exit codes (3 for DataError, 2 for SettingError);
+a library user catches them as ValueError or by their own names.
+"""
 
 
 class PayloadctlError(Exception):
-    """Base error: bad or insufficient input data (exit code 3).
-
-    `path` names the file the problem is in, when there is one.
-    """
+    """Base error of payloadctl. `path` names the file the problem is in, when there is one;
+    `exit_code` is the CLI's exit status for it."""
 
     exit_code = 3
 
@@ -18,12 +20,13 @@ class PayloadctlError(Exception):
         return f"{self.path}: {self.message}" if self.path else self.message
 
 
-class DataError(PayloadctlError):
-    """The input data is bad, corrupt or insufficient (exit code 3)."""
+class DataError(PayloadctlError, ValueError):
+    """The input data are bad, corrupt or insufficient (the CLI exits 3)."""
 
 
-class UsageError(PayloadctlError):
-    """The command line asks for something impossible (exit code 2)."""
+class SettingError(PayloadctlError, ValueError):
+    """A function was asked for something impossible: an unknown method, contradictory settings,
+    an output that cannot be written (the CLI exits 2)."""
 
     exit_code = 2
 

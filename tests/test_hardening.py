@@ -655,7 +655,7 @@ def test_16_a_dropout_in_an_optional_column_is_kept_in_the_metadata_not_refused(
                      "--json").json()
     assert length["effective_length_m"] > 0
     r = run_cli("ingest", tmp_path / "hover.tlog", "-o", tmp_path / "g.parquet", "--columns", "vn,hover_thrust", check=3)
-    assert "longer than --max-gap" in r.stderr
+    assert "longer than the largest gap interpolated" in r.stderr
     first = float(sig["time"][0])
     r = run_cli("ingest", tmp_path / "hover.tlog", "-o", tmp_path / "w.parquet", "--start", first - 0.3, "--end", first + 5)
     assert f"window start {first - 0.3:.3f} s clipped to {first:.3f} s" in r.stderr

@@ -206,7 +206,7 @@ def test_columns_limits_and_requires(logs):
 def test_short_gaps_are_listed_long_ones_refused(logs):
     flight = read_log(logs / "gap.tlog", max_gap=1.0)
     assert flight.meta["gaps"] == [[109.96, 110.52]]  # the samples either side of the 0.5 s dropout at 25 Hz
-    with pytest.raises(DataError, match=r"gap of 0\.5\d\d s .* longer than --max-gap 0.25"):
+    with pytest.raises(DataError, match=r"gap of 0\.5\d\d s .* longer than the largest gap interpolated, max_gap = 0.25"):
         read_log(logs / "gap.tlog")
 
 
@@ -243,7 +243,7 @@ def test_bad_inputs_exit_3_without_output(tmp_path, capsys, logs):
     junk.write_bytes(bytes(range(256)) * 4)
     _refused(tmp_path, capsys, junk, match="not a flight log")
     _refused(tmp_path, capsys, logs / "a.tlog", "--start", "500", "--end", "510", match="outside the log's data")
-    _refused(tmp_path, capsys, logs / "gap.tlog", match="longer than --max-gap")
+    _refused(tmp_path, capsys, logs / "gap.tlog", match="longer than the largest gap interpolated")
     _refused(tmp_path, capsys, logs / "a.tlog", "--columns", "battery_v", match="it holds: ATTITUDE_QUATERNION")
     bad = tmp_path / "bad.toml"
     bad.write_text(HONEYBEE.read_text().replace("ts = 0.03", 'ts = "fast"'))

@@ -6,7 +6,7 @@ import json
 import numpy as np
 import pytest
 
-from payloadctl.errors import DataError, UsageError
+from payloadctl.errors import DataError, SettingError
 from payloadctl.models import protocol as P
 from payloadctl.models.identified import identify, score, score_whitebox
 from payloadctl.models.metrics import nmae, output_range
@@ -38,13 +38,13 @@ def test_honest_windows_never_overlap_and_skip_half_the_smoothing_window():
 
 
 def test_impossible_windows_are_refused():
-    with pytest.raises(UsageError, match="not both"):
+    with pytest.raises(SettingError, match="not both"):
         P.split(4000, 0.03, "honest", train_seconds=10, train_samples=100)
     with pytest.raises(DataError, match="only 2333 follow"):
         P.split(4000, 0.03, "honest", train_seconds=100.0)
     with pytest.raises(DataError, match="too short for a 50.0 s test window"):
         P.split(1000, 0.03, "honest")
-    with pytest.raises(UsageError, match="unknown protocol"):
+    with pytest.raises(SettingError, match="unknown protocol"):
         P.split(4000, 0.03, "insample")
     w = P.split(2000, 0.03, "honest")
     with pytest.raises(DataError, match="too short for 666-sample rollouts"):

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 import scipy.linalg
 
-from payloadctl.errors import UsageError
+from payloadctl.errors import SettingError
 from payloadctl.sim import Schedule, SimParams, random_step_schedule, simulate
 from payloadctl.sim.plant import G
 
@@ -174,7 +174,7 @@ def test_random_schedule_follows_table_4_1():
 @pytest.mark.parametrize("kwargs", [dict(length=-1.0), dict(mass=0.0), dict(payload="triple"), dict(axes="x"),
                                     dict(mass=3.0), dict(payload="double", mass2=-0.1)])
 def test_impossible_parameters_are_refused(kwargs):
-    with pytest.raises(UsageError):
+    with pytest.raises(SettingError):
         SimParams(**kwargs)
 
 

@@ -57,7 +57,7 @@ def _finite_floats(callback):
 
     @functools.wraps(callback)
     def checked(**kwargs):
-        from ..errors import UsageError
+        from .errors import UsageError
 
         for name, value in kwargs.items():
             if isinstance(value, float) and not math.isfinite(value):

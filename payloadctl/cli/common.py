@@ -83,7 +83,7 @@ def input_path(path: Path) -> Path:
 
 def _readable_kind(path: Path) -> None:
     """Refuse (exit 2) a FIFO, device or socket as an input: reading it could block forever."""
-    from ..errors import UsageError
+    from .errors import UsageError
 
     if path.exists() and not (path.is_file() or path.is_dir()):
         raise UsageError("not a regular file (a FIFO, device or socket): refusing to read it", str(path))
@@ -102,7 +102,7 @@ def check_paths(inputs=(), outputs: dict | None = None, folders: dict | None = N
     """Before any work: refuse (UsageError, exit 2) an output that is one of the command's inputs
     or another of its outputs, a file output that is a folder or lies in a missing folder, and a
     folder output that is a file. `inputs`: paths (None skipped); `outputs`/`folders`: {option: path}."""
-    from ..errors import UsageError
+    from .errors import UsageError
 
     ins = [Path(p) for p in inputs if p is not None]
     for source in ins:
@@ -129,7 +129,7 @@ def check_paths(inputs=(), outputs: dict | None = None, folders: dict | None = N
 
 def positive(values: dict) -> None:
     """Refuse (exit 2) any of {option: value} that is given and not positive."""
-    from ..errors import UsageError
+    from .errors import UsageError
 
     for option, value in values.items():
         if value is not None and not value > 0:

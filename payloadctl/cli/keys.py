@@ -6,7 +6,7 @@ from pathlib import Path
 
 import typer
 
-from ..errors import UsageError
+from .errors import UsageError
 from .app import app
 from .common import JSON_OPTION, check_paths, emit, output_option
 

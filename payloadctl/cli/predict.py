@@ -7,7 +7,9 @@ from pathlib import Path
 
 import typer
 
-from ..errors import DataError, UsageError
+from ..errors import DataError
+
+from .errors import UsageError
 from .app import app
 from .common import JSON_OPTION, check_paths, emit, input_path, parse_list
 

@@ -5,10 +5,11 @@ from __future__ import annotations
 import time
 from pathlib import Path
 
-import numpy as np
 import typer
 
-from ..errors import DataError, UsageError
+from ..errors import DataError
+
+from .errors import UsageError
 from .app import app
 from .common import JSON_OPTION, check_paths, emit, err_console, info, input_path, output_option, parse_list, progress
 
@@ -78,8 +79,8 @@ def search_command(
     Scores equal a refit per combination (fit-dmdc/fit-havok then predict) to rounding, from one
     factorisation per training length and compiled rollouts."""
     from ..models import protocol as P
-    from ..models.search import (METHODS, SELECT_ON, RankRange, SearchSpec, ensemble, lazy_radius, search,
-                                 select as choose, warm_up)
+    from ..models.search import METHODS, SELECT_ON, RankRange, SearchSpec, search, warm_up
+    from ..models.search_result import Search
     from ..store.flight import read_flight
     from ..store.search import write_search
     from .fit import plant
@@ -151,28 +152,13 @@ def search_command(
     for note in result.notes:
         info(note)
 
-    evaluate = None if spec.eigenvalues else lazy_radius(result, flights)
+    found = Search(result, flights, other)
     try:
-        picks = {how: choose(result, how, tolerance, allow_unstable, evaluate=evaluate) for how in ("best", "elbow")}
-        per_flight = {}
-        for name in result.flights:
-            per_flight[name] = {how: _row(result, choose(result, how, tolerance, allow_unstable, name, evaluate),
-                                          evaluate) for how in ("best", "elbow")}
+        pick = found.select(select, tolerance, allow_unstable)
     except DataError as exc:
         raise DataError(exc.message, exc.path or str(tables[0])) from None
-    if len(result.flights) > 1:
-        per_flight["pooled"] = {how: _row(result, picks[how], evaluate) for how in ("best", "elbow")}
-    fitted, chosen = None, picks.get(select)
-    if select == "ensemble":
-        try:
-            pick = ensemble(result, flights, other)
-        except DataError as exc:
-            raise DataError(exc.message, exc.path or str(tables[0])) from None
-        chosen = None if pick is None else pick.rows[0]
-        fitted = None if pick is None else pick.model
-        sel_row = None if pick is None else _ensemble_row(result, pick)
-    else:
-        sel_row = _row(result, chosen, evaluate)
+    per_flight, sel_row = pick.per_flight, pick.summary
+    chosen, fitted = (pick.rows[0] if pick.rows else None), pick.model
     selection = {"select": select, "select_on": select_on, "validate_on": None if validate_on is None else validate_on.stem,
                  "folds": folds if select_on == "validation" and validate_on is None else 0,
                  "validation_seconds": validation_seconds, "validation_rollouts": validation_rollouts,
@@ -219,56 +205,11 @@ def search_command(
     emit(summary, as_json, human)
 
 
-def _row(result, i, evaluate=None) -> dict | None:
-    """A pick as a JSON object; its spectral radius evaluated first where it was not computed."""
-    if i is None:
-        return None
-    c = result.columns
-    if evaluate is not None and np.isnan(c["max_eigenvalue_magnitude"][i]):
-        evaluate(int(i))
-    return {"delays": int(c["delays"][i]), "rank": int(c["rank"][i]), "train_seconds": float(c["train_seconds"][i]),
-            "train_samples": int(c["train_samples"][i]), "nmae_mean": float(c["nmae_mean"][i]),
-            "test_nmae": float(c["nmae_mean"][i]), "test_spread": float(c["nmae_spread"][i]),
-            "validation_nmae": _number(c["validation_nmae"][i]), "validation_spread": _number(c["validation_spread"][i]),
-            "nmae": {o: float(c[f"nmae_{o}"][i]) for o in result.spec.outputs},
-            "model_dimension": int(c["model_dimension"][i]), "stable": bool(c["max_eigenvalue_magnitude"][i] < 1.0),
-            "max_eigenvalue_magnitude": float(c["max_eigenvalue_magnitude"][i])}
-
-
-def _ensemble_row(result, pick) -> dict:
-    """The ensemble pick as a JSON object: its members, the averaged model's size and stability, its
-    validation and test NMAE with their spreads."""
-    from ..models.search import model_dimension
-
-    c, m = result.columns, pick.model
-    ny, nu = m.n_outputs, len(m.inputs)
-    radius = float(m.eigenvalue_magnitudes[0])
-    return {"ensemble": [{"delays": int(c["delays"][i]), "rank": int(c["rank"][i]), "train_seconds": float(c["train_seconds"][i]),
-                          "validation_nmae": float(c["validation_nmae"][i])} for i in pick.rows],
-            "delays": int(m.delays), "rank": int(m.rank), "train_samples": int(m.windows["train"]["samples"]),
-            "train_seconds": round(m.windows["train"]["samples"] * m.ts, 9), "nmae_mean": pick.test_nmae,
-            "nmae": {o: float(v) for o, v in zip(result.spec.outputs, pick.nmae)},
-            "test_nmae": pick.test_nmae, "test_spread": pick.test_spread,
-            "validation_nmae": pick.validation_nmae, "validation_spread": pick.validation_spread,
-            "model_dimension": int(model_dimension(m.delays, ny, nu)), "stable": radius < 1.0,
-            "max_eigenvalue_magnitude": radius}
-
-
-def _number(x) -> float | None:
-    """A float for JSON; None where it is not a number (no validation with --select-on test)."""
-    return float(x) if np.isfinite(x) else None
-
-
 def _fit_selected(result, i, flight, path):
-    """The selected model, fitted exactly as fit-dmdc/fit-havok do (same function, same options)."""
-    from ..models.identified import identify
-    from ..numerics import single_threaded_blas
+    """The selected model, fitted exactly as fit-dmdc/fit-havok do; errors name the table."""
+    from ..models.search_result import fit_row
 
-    spec, c = result.spec, result.columns
     try:
-        with single_threaded_blas():
-            return identify(flight, spec.method, int(c["delays"][i]), int(c["rank"][i]), list(spec.outputs),
-                            list(spec.inputs), spec.protocol, spec.test_seconds, None, int(c["train_samples"][i]),
-                            spec.stabilise, spec.scaling)
+        return fit_row(result, i, flight)
     except DataError as exc:
         raise DataError(exc.message, str(path)) from None

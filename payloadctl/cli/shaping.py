@@ -8,7 +8,9 @@ from pathlib import Path
 
 import typer
 
-from ..errors import DataError, UsageError
+from ..errors import DataError
+
+from .errors import UsageError
 from .app import app
 from .common import JSON_OPTION, emit, input_path, output_option
 

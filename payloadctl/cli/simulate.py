@@ -7,7 +7,7 @@ from pathlib import Path
 
 import typer
 
-from ..errors import UsageError
+from .errors import UsageError
 from .app import app
 from .common import JSON_OPTION, check_paths, emit, input_path, output_option
 

@@ -6,7 +6,9 @@ from pathlib import Path
 
 import typer
 
-from ..errors import DataError, UsageError
+from ..errors import DataError
+
+from .errors import UsageError
 from ..smoothing import INPUT_COLUMNS, METHODS, STATE_COLUMNS, smooth_flight
 from .app import app
 from .common import JSON_OPTION, check_paths, emit, input_path, output_option

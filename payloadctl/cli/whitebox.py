@@ -7,7 +7,9 @@ from pathlib import Path
 
 import typer
 
-from ..errors import DataError, UsageError
+from ..errors import DataError
+
+from .errors import UsageError
 from ..store.atomic import write_bytes
 from ..store.estimates import read_mass_estimate, write_length_estimate, write_mass_estimate
 from ..store.profile import read_profile, write_profile

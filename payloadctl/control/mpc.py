@@ -232,7 +232,7 @@ def riccati(A, B, Q, R, iterations: int = 5000) -> np.ndarray:
         except (np.linalg.LinAlgError, ValueError):
             pass
     raise DataError("the discrete Riccati equation has no stabilising solution; is the model stabilisable? "
-                    "try --stabilise")
+                    "project its eigenvalues onto the unit circle first (stabilise)")
 
 
 def lqr_gain(A, B, Q, R) -> np.ndarray:
@@ -285,7 +285,7 @@ def export_controller(model: ControlModel, horizon: int | None = None, weights: 
         settings["rho"] = RHO_PER_VELOCITY_WEIGHT * max(float(w["velocity"]), 1e-3)
     if horizon is None:
         if mode is None:
-            raise DataError("model has no oscillatory swing mode to size the horizon from; give --horizon")
+            raise DataError("model has no oscillatory swing mode to size the horizon from; give the horizon")
         horizon = int(round(mode["period_s"] / model.ts))
     elif mode is not None and horizon * model.ts < 0.5 * mode["period_s"]:
         warnings.append(f"horizon {horizon} steps ({horizon * model.ts:.2f} s) is shorter than half the swing "

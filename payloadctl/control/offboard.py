@@ -27,7 +27,7 @@ from __future__ import annotations
 import math
 import time
 
-from ..errors import DataError, UsageError
+from ..errors import DataError, SettingError
 
 #: acceleration only: ignore x, y, z, vx, vy, vz, yaw, yaw rate (bits 0-5, 10, 11); FORCE bit clear
 TYPE_MASK = 1 | 2 | 4 | 8 | 16 | 32 | 1024 | 2048
@@ -114,7 +114,7 @@ class OffboardLink:
         rate = (b1 - b0) / (w1 - w0)
         if abs(rate / self.speed_up - 1.0) <= 0.25:
             return None
-        return f"the vehicle's clock runs at {rate:.2f}x real time, not the {self.speed_up:g}x of --speed-up"
+        return f"the vehicle's clock runs at {rate:.2f}x real time, not the {self.speed_up:g}x speed-up asked for"
 
     def _signals(self, now: float) -> dict | None:
         """Fresh measurements by name, or None when one is missing or stale."""
@@ -151,7 +151,7 @@ class OffboardLink:
             link = mavutil.mavlink_connection(self.connect, source_system=self.source[0],
                                               source_component=self.source[1])
         except (OSError, ValueError, ImportError) as exc:  # a bad address, a missing device, no pyserial
-            raise UsageError(f"cannot open the MAVLink connection ({exc.__class__.__name__}: {exc}); "
+            raise SettingError(f"cannot open the MAVLink connection ({exc.__class__.__name__}: {exc}); "
                              "e.g. udp:127.0.0.1:14540, udpout:HOST:PORT, tcp:HOST:PORT or /dev/ttyACM0",
                              self.connect) from None
         self.target = None

@@ -149,7 +149,7 @@ def read_generic_csv(path: Path, profile: Profile | None) -> RawLog:
     """A CSV mapped by the profile's [csv] section: time, time_unit, [csv.columns], [csv.scale]."""
     section = (profile.sections.get("csv") if profile else None) or {}
     if not section:
-        raise DataError("a generic CSV needs a profile with a [csv] section mapping its columns (or use --format thesis-csv)", str(path))
+        raise DataError("a generic CSV needs a profile with a [csv] section mapping its columns (or read it as the thesis-csv format)", str(path))
     time_col = section.get("time", "time")
     unit = section.get("time_unit", "s")
     if unit not in TIME_UNITS:

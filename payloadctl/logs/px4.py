@@ -103,7 +103,7 @@ def extract(topics: Mapping[str, Topic], raw: RawLog, groups, profile: Profile |
             raw.expected["swing"] = f"{source} (profile swing_sensor.source)"
         else:
             if profile is None:
-                raise DataError(f"the swing angles come from {source}, whose calibration needs --profile")
+                raise DataError(f"the swing angles come from {source}, whose calibration needs a vehicle profile")
             raw.signals["joystick"] = _joystick(topics[source], source, profile)
             raw.sources["swing"] = raw.signals["joystick"].source + (
                 " composed with vehicle_attitude.q" if profile.compose_with_attitude else ""

@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from ..errors import DataError, UsageError
+from ..errors import DataError, SettingError
 from ..profile import Profile
 from ..store.atomic import sha256_file
 from ..table import COLUMNS, REQUIRED, Flight, new_meta
@@ -75,7 +75,7 @@ def _wanted(columns: list[str] | None) -> list[str]:
         return [c for c in COLUMNS if c != "time"]
     unknown = [c for c in columns if c not in COLUMNS]
     if unknown:
-        raise UsageError(f"--columns: unknown column(s) {', '.join(unknown)} (canonical: {', '.join(COLUMNS)})")
+        raise SettingError(f"unknown column(s) {', '.join(unknown)} (canonical: {', '.join(COLUMNS)})")
     return [c for c in COLUMNS if c in columns and c != "time"]
 
 
@@ -143,15 +143,15 @@ def read_log(
     path = Path(path)
     fmt = fmt or detect_format(path)
     if fmt not in FORMATS:
-        raise UsageError(f"--format must be one of {', '.join(FORMATS)}, got {fmt!r}")
+        raise SettingError(f"the log format must be one of {', '.join(FORMATS)}, got {fmt!r}")
     if not path.exists():
         raise DataError("file not found", str(path))
     if fmt != "ulog-csv" and path.is_file() and path.stat().st_size == 0:
         raise DataError("file is empty", str(path))
     if max_gap <= 0 or (ts is not None and ts <= 0):
-        raise UsageError("--ts and --max-gap must be positive [s]")
+        raise SettingError("the sample time ts and the largest gap max_gap must be positive [s]")
     if ts is not None and ts < resample.TS_MIN:
-        raise UsageError(f"--ts {ts} s is below {resample.TS_MIN} s (1 kHz)")
+        raise SettingError(f"the sample time ts = {ts} s is below {resample.TS_MIN} s (1 kHz)")
     wanted = _wanted(columns)
     if columns is None and _no_sensor(profile):
         wanted = [c for c in wanted if c not in SWING]
@@ -204,12 +204,12 @@ def read_log(
                     if c in wanted]
             if columns is not None or any(c in REQUIRED for c in kept):  # a column the table must have whole
                 raise DataError(
-                    f"gap of {lost:.3f} s without data in {sig.source} between {a:.3f} and {b:.3f} s is longer than --max-gap {max_gap} s", str(path)
+                    f"gap of {lost:.3f} s without data in {sig.source} between {a:.3f} and {b:.3f} s is longer than the largest gap interpolated, max_gap = {max_gap} s", str(path)
                 )
             values[g][(grid > a) & (grid < b)] = np.nan  # not interpolated: left empty for the stages to skip
             dropouts.append({"columns": kept, "source": sig.source, "start_s": round(a, 6), "end_s": round(b, 6)})
             raw.warnings.append(f"gap of {lost:.3f} s without data in {sig.source} between {a:.3f} and {b:.3f} s "
-                                f"(longer than --max-gap {max_gap} s): {', '.join(kept)} left empty (NaN) there")
+                                f"(longer than the largest gap interpolated, max_gap = {max_gap} s): {', '.join(kept)} left empty (NaN) there")
 
     data = {"time": grid}
     for g in used:

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..errors import DataError, UsageError
+from ..errors import DataError, SettingError
 
 
 #: the most rows a flight table may have (10 h at 0.03 s; 190 MB of float64 at 20 columns)
@@ -16,11 +16,11 @@ TS_MIN = 0.001
 def make_grid(start: float, end: float, ts: float) -> np.ndarray:
     """start, start + ts, ... up to end [s] (end included when it falls on the grid)."""
     if not ts >= TS_MIN:
-        raise UsageError(f"sample step ts = {ts} s is below {TS_MIN} s")
+        raise SettingError(f"sample step ts = {ts} s is below {TS_MIN} s")
     n = int(np.floor((end - start) / ts + 1e-6)) + 1
     if n > MAX_ROWS:
-        raise UsageError(f"window {start:.3f}..{end:.3f} s at ts = {ts} s would be {n} rows, more than {MAX_ROWS}: "
-                         "a larger --ts or a shorter --start/--end window")
+        raise SettingError(f"window {start:.3f}..{end:.3f} s at ts = {ts} s would be {n} rows, more than {MAX_ROWS}: "
+                         "a larger ts or a shorter start..end window")
     if n < 2:
         raise DataError(f"window {start:.3f}..{end:.3f} s holds fewer than two samples of ts = {ts} s")
     return start + ts * np.arange(n)

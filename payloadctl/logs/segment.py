@@ -12,7 +12,7 @@ def longest_span(conditions: list[Signal]) -> tuple[float, float]:
     """(start, end) [s] of the longest run in which all boolean `conditions` hold, each held
     from one sample to the next (false before its first sample and after its last)."""
     if not conditions:
-        raise DataError("--segment auto: the log holds no status topic or setpoint pattern to find the flight")
+        raise DataError("automatic segmentation: the log holds no status topic or setpoint pattern to find the flight")
     times = np.unique(np.concatenate([c.time for c in conditions]))
     ok = np.ones(len(times), bool)
     for c in conditions:
@@ -22,7 +22,7 @@ def longest_span(conditions: list[Signal]) -> tuple[float, float]:
         ok &= held
     if not ok.any():
         names = "; ".join(c.source for c in conditions)
-        raise DataError(f"--segment auto: no span in which all of ({names}) hold")
+        raise DataError(f"automatic segmentation: no span in which all of ({names}) hold")
     edges = np.diff(np.concatenate([[0], ok.astype(np.int8), [0]]))
     starts, stops = np.flatnonzero(edges == 1), np.flatnonzero(edges == -1) - 1
     k = int(np.argmax(times[stops] - times[starts]))

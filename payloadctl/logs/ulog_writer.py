@@ -293,7 +293,7 @@ def sim_streams(result, profile, max_rate_hz: float | None = None) -> list[tuple
 def write_sim_ulog(fh, result, profile, max_rate_hz: float | None = None) -> None:
     """Write a simulated flight as a PX4 ULog to the open binary file `fh`."""
     from .. import __version__
-    from ..errors import UsageError
+    from ..errors import SettingError
     from ..sim.export import truth_json
 
     streams = sim_streams(result, profile, max_rate_hz)
@@ -311,8 +311,8 @@ def write_sim_ulog(fh, result, profile, max_rate_hz: float | None = None) -> Non
     w.add_info("time_ref_utc", 0, "int32_t")
     truth = truth_json(result)
     if len(truth) > 65000:
-        raise UsageError(f"ground truth ({len(truth)} bytes, {len(result.truth['schedule']['time_s'])} steps) "
-                         "exceeds a ULog info message (64 kB): use a shorter --duration")
+        raise SettingError(f"ground truth ({len(truth)} bytes, {len(result.truth['schedule']['time_s'])} steps) "
+                         "exceeds a ULog info message (64 kB): simulate a shorter flight")
     w.add_info("payloadctl_truth", truth)
     params = result.truth["params"]
     gains = params["gains"]

@@ -13,7 +13,7 @@ from functools import cached_property
 import numpy as np
 
 from .. import __version__
-from ..errors import DataError, UsageError
+from ..errors import DataError, SettingError
 from ..numerics import single_threaded_blas
 from ..table import UNITS, Flight
 from . import protocol as P
@@ -86,10 +86,6 @@ def identify(flight: Flight, method: str, delays: int, rank: int, outputs: list[
 
     With `scaling` "degrees" the angle outputs enter the fit in degrees (the thesis code's
     units); the model is returned in table units either way."""
-    if method not in METHODS:
-        raise UsageError(f"unknown method {method!r}")
-    if scaling not in SCALINGS:
-        raise UsageError(f"unknown output scaling {scaling!r} (choose from {', '.join(SCALINGS)})")
     outputs = list(outputs or AXES["n"][0])
     inputs = list(inputs or AXES["n"][1])
     y, u = table_arrays(flight, outputs, inputs, f"fit-{method}")
@@ -97,30 +93,43 @@ def identify(flight: Flight, method: str, delays: int, rank: int, outputs: list[
     windows = P.split(len(y), flight.ts, protocol, test_seconds, train_seconds, train_samples, guard)
     u_bar = P.input_offset(u, windows) if u_bar is None else np.asarray(u_bar, dtype=float)
     t0, t1 = windows.train
-    factors = output_factors(outputs, scaling)
-    y_train, u_train = y[t0:t1] * factors, u[t0:t1] - u_bar
-    options = {"output_scaling": scaling, "output_factors": factors.tolist()}
-    with single_threaded_blas():
-        if method == "dmdc":
-            fit = fit_dmdc(y_train, u_train, delays, rank)
-        else:
-            fit = fit_havok(y_train, u_train, delays, rank, stabilise_eigenvalues=stabilise)
-            options.update(stabilise=bool(stabilise), stabilise_passes=fit.stabilise_passes)
-    a, b = unscale(*fit.state_space(), factors)
-    matrices = method_matrices(method, a, b, len(outputs), delays)
-    if not (np.all(np.isfinite(a)) and np.all(np.isfinite(b))):
-        raise DataError(f"the {method} fit produced non-finite matrices (q = {delays}, p = {rank})")
+    a, b, singular_values, matrices, options = fit_delay_model(method, y[t0:t1], u[t0:t1] - u_bar, delays, rank,
+                                                               outputs, stabilise, scaling)
     meta = flight.meta
     windows_doc = windows.to_dict(flight.ts)
     windows_doc["test_seconds"] = float(test_seconds)
     return IdentifiedModel(
         method=method, delays=int(delays), rank=int(rank), ts=flight.ts, outputs=outputs, inputs=inputs,
-        u_bar=u_bar, A=a, B=b, singular_values=fit.singular_values,
+        u_bar=u_bar, A=a, B=b, singular_values=singular_values,
         windows=windows_doc,
         provenance={"table_sha256": meta.get("sha256"), "source": meta.get("source", {}),
                     "history": meta.get("history", []), "payloadctl_version": __version__},
         matrices=matrices, options=options,
     )
+
+
+def fit_delay_model(method: str, y: np.ndarray, u: np.ndarray, delays: int, rank: int, outputs: list[str],
+                    stabilise: bool = True, scaling: str = "degrees"):
+    """Fit `method` to training outputs y (N, ny) and centred inputs u (N, nu): the delay-embedded
+    (A, B) in table units, every singular value, the method's own matrices and the fit options.
+
+    With `scaling` "degrees" the rad outputs (by their column names) enter the fit in degrees."""
+    if method not in METHODS:
+        raise SettingError(f"unknown method {method!r} (choose from {', '.join(METHODS)})")
+    if scaling not in SCALINGS:
+        raise SettingError(f"unknown output scaling {scaling!r} (choose from {', '.join(SCALINGS)})")
+    factors = output_factors(outputs, scaling)
+    options = {"output_scaling": scaling, "output_factors": factors.tolist()}
+    with single_threaded_blas():
+        if method == "dmdc":
+            fit = fit_dmdc(y * factors, u, delays, rank)
+        else:
+            fit = fit_havok(y * factors, u, delays, rank, stabilise_eigenvalues=stabilise)
+            options.update(stabilise=bool(stabilise), stabilise_passes=fit.stabilise_passes)
+    a, b = unscale(*fit.state_space(), factors)
+    if not (np.all(np.isfinite(a)) and np.all(np.isfinite(b))):
+        raise DataError(f"the {method} fit produced non-finite matrices (q = {delays}, p = {rank})")
+    return a, b, fit.singular_values, method_matrices(method, a, b, len(outputs), delays), options
 
 
 def average_rows(rows: list[np.ndarray]) -> np.ndarray:
@@ -139,7 +148,7 @@ def average_models(models: list[IdentifiedModel]) -> IdentifiedModel:
     with the longest training window; `options.ensemble` lists the members."""
     ny, nu = models[0].n_outputs, len(models[0].inputs)
     if any(not np.array_equal(m.u_bar, models[0].u_bar) for m in models):
-        raise UsageError("only models with the same input offset u_bar can be averaged")
+        raise SettingError("only models with the same input offset u_bar can be averaged")
     G = average_rows([np.hstack([m.B[:ny], m.A[:ny]]) for m in models])
     u_bar = models[0].u_bar
     q = (G.shape[1] - nu) // ny
@@ -247,7 +256,7 @@ def score_whitebox(flight: Flight, vehicle_mass: float, payload_mass: float, len
     from ..whitebox.cart_pendulum import cart_pendulum, initial_states
 
     outputs, inputs = AXES["n"]
-    y, u = table_arrays(flight, outputs, inputs, "predict --whitebox")
+    y, u = table_arrays(flight, outputs, inputs, "white-box prediction")
     guard = P.smoothing_guard(flight.meta.get("history", []))
     windows = P.split(len(y), flight.ts, "honest", test_seconds, guard=guard)
     a, b = cart_pendulum(vehicle_mass, payload_mass, length, flight.ts, damping)

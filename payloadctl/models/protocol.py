@@ -22,7 +22,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..errors import DataError, UsageError
+from ..errors import DataError, SettingError
 
 PROTOCOLS = ("honest", "thesis")
 TEST_SECONDS = 50.0
@@ -70,7 +70,7 @@ class Windows:
 
 def check_protocol(protocol: str) -> str:
     if protocol not in PROTOCOLS:
-        raise UsageError(f"unknown protocol {protocol!r} (choose from {', '.join(PROTOCOLS)})")
+        raise SettingError(f"unknown protocol {protocol!r} (choose from {', '.join(PROTOCOLS)})")
     return protocol
 
 
@@ -96,7 +96,7 @@ def split(n_samples: int, ts: float, protocol: str = "honest", test_seconds: flo
     """
     check_protocol(protocol)
     if train_seconds is not None and train_samples is not None:
-        raise UsageError("give --train-seconds or --train-samples, not both")
+        raise SettingError("give train_seconds or train_samples, not both")
     n_test = samples_before(test_seconds, ts)
     if n_test < 2 or n_test > n_samples:
         raise DataError(f"the record has {n_samples} samples ({n_samples * ts:.2f} s), too short for a {test_seconds} s test window")
@@ -137,7 +137,7 @@ def validation_folds(windows: Windows, n_train: int, n_validation: int, folds: i
     a, b = windows.train
     g = windows.guard
     if folds < 1 or n_validation < 2:
-        raise UsageError("need at least one validation fold of at least two samples")
+        raise SettingError("need at least one validation fold of at least two samples")
     room = b - a - n_validation
     out = []
     for f in range(folds):
@@ -165,7 +165,7 @@ def rollout_starts(windows: Windows, delays: int, horizon: int, n_rollouts: int 
     t0, t1 = windows.test
     n_test = t1 - t0
     if n_rollouts < 1 or horizon < 2:
-        raise UsageError("need at least one rollout and a horizon of at least two samples")
+        raise SettingError("need at least one rollout and a horizon of at least two samples")
     if windows.protocol == "thesis":
         interval = (n_test - horizon - delays) // n_rollouts
         if interval < 0:
@@ -183,7 +183,7 @@ def starts_from_seconds(start_seconds: list[float], ts: float, delays: int) -> n
     """Start samples for explicit start times [s since the table's first sample] (rounded to the grid)."""
     starts = np.array([int(round(s / ts)) for s in start_seconds], dtype=int)
     if np.any(starts < delays - 1):
-        raise UsageError(f"a rollout start before {(delays - 1) * ts:.2f} s leaves no room for the {delays} delays")
+        raise SettingError(f"a rollout start before {(delays - 1) * ts:.2f} s leaves no room for the {delays} delays")
     return starts
 
 

@@ -835,7 +835,7 @@ def execute(spec: SearchSpec, units: list[Unit], jobs: int = 1, scheduler: str |
         try:
             from dask.distributed import Client, LocalCluster, as_completed
         except ImportError:  # pragma: no cover - depends on the install
-            raise DataError("--scheduler needs dask.distributed: pip install 'payloadctl[distributed]'") from None
+            raise DataError("a Dask scheduler needs dask.distributed: pip install 'payloadctl[distributed]'") from None
         cluster = None
         if scheduler == "local":
             cluster = LocalCluster(n_workers=max(1, jobs), threads_per_worker=1, processes=True,

@@ -7,7 +7,7 @@ import math
 
 import numpy as np
 
-from ..errors import UsageError
+from ..errors import SettingError
 from ..profile import AxisCalibration, Profile
 
 #: native rates of the Honeybee's PX4 logger profile [Hz] (real log noload-w0.5)
@@ -46,7 +46,7 @@ def counts(angle: np.ndarray, axis: AxisCalibration) -> np.ndarray:
 def joystick_counts(result, profile: Profile, index: np.ndarray) -> dict[int, np.ndarray]:
     """{channel_id: counts} of the two joystick axes at the given samples."""
     if profile.about_y is None or profile.about_x is None:
-        raise UsageError(f"profile {profile.name!r} lacks swing_sensor.about_y/about_x calibrations needed to write adc_report")
+        raise SettingError(f"profile {profile.name!r} lacks swing_sensor.about_y/about_x calibrations needed to write adc_report")
     return {
         profile.about_y.channel_id: counts(result.raw["joystick_about_y"][index], profile.about_y),
         profile.about_x.channel_id: counts(result.raw["joystick_about_x"][index], profile.about_x),

@@ -6,7 +6,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..errors import UsageError
+from ..errors import SettingError
 
 #: thesis Table 4.1: velocity step [m/s] and step interval [s] ranges
 STEP_RANGE = (0.0, 3.0)
@@ -25,12 +25,12 @@ class Schedule:
     def __post_init__(self):
         t = np.asarray(self.time_s, dtype=float)
         if not (len(t) == len(self.vn_sp) == len(self.ve_sp)):
-            raise UsageError("schedule columns time_s, vn_sp, ve_sp differ in length")
+            raise SettingError("schedule columns time_s, vn_sp, ve_sp differ in length")
         values = np.concatenate([t, np.asarray(self.vn_sp, float), np.asarray(self.ve_sp, float)])
         if not np.all(np.isfinite(values)):
-            raise UsageError("schedule holds a non-finite value")
+            raise SettingError("schedule holds a non-finite value")
         if len(t) and (t[0] < 0 or np.any(np.diff(t) <= 0)):
-            raise UsageError("schedule times must be non-negative and strictly increasing")
+            raise SettingError("schedule times must be non-negative and strictly increasing")
 
     @classmethod
     def steps(cls, steps) -> "Schedule":
@@ -72,9 +72,9 @@ def random_step_schedule(
     "ne": north and east drawn independently). Same arguments, same schedule.
     """
     if axes not in ("n", "ne"):
-        raise UsageError(f"axes must be 'n' or 'ne', got {axes!r}")
+        raise SettingError(f"axes must be 'n' or 'ne', got {axes!r}")
     if not (0 <= min_step <= max_step) or not (0 < min_interval <= max_interval):
-        raise UsageError("step range must satisfy 0 <= min <= max and interval range 0 < min <= max")
+        raise SettingError("step range must satisfy 0 <= min <= max and interval range 0 < min <= max")
     rng = np.random.default_rng([seed, 41])
     times, vn, ve = [], [], []
     t = float(start_s)

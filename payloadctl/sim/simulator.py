@@ -10,7 +10,7 @@ import numpy as np
 import pandas as pd
 
 from .. import __version__
-from ..errors import UsageError
+from ..errors import SettingError
 from ..table import Flight, new_meta
 from . import plant, sensors
 from .controller import NSTATE as NCTRL
@@ -67,9 +67,9 @@ class SimParams:
 
     def __post_init__(self):
         if self.payload not in ("single", "double", "none"):
-            raise UsageError(f"payload must be single, double or none, got {self.payload!r}")
+            raise SettingError(f"payload must be single, double or none, got {self.payload!r}")
         if self.axes not in ("n", "ne"):
-            raise UsageError(f"axes must be 'n' or 'ne', got {self.axes!r}")
+            raise SettingError(f"axes must be 'n' or 'ne', got {self.axes!r}")
         positive = {"vehicle_mass": self.vehicle_mass, "thrust_lag_s": self.thrust_lag_s, "max_thrust": self.max_thrust,
                     "rate_hz": self.rate_hz, "control_rate_hz": self.control_rate_hz}
         if self.payload != "none":
@@ -78,24 +78,24 @@ class SimParams:
             positive.update(length2=self.length2, mass2=self.mass2)
         for name, value in positive.items():
             if not (value > 0 and math.isfinite(value)):
-                raise UsageError(f"{name.replace('_', '-')} must be positive, got {value}")
+                raise SettingError(f"{name.replace('_', '-')} must be positive, got {value}")
         non_negative = {"pivot_offset": self.pivot_offset, "pivot_damping": self.pivot_damping, "wind_mean": self.wind_mean,
                         "sensor_noise_std": self.sensor_noise_std, "velocity_noise_std": self.velocity_noise_std,
                         "vehicle_drag": self.vehicle_drag, "payload_drag": self.payload_drag,
                         "hover_thrust_noise_std": self.hover_thrust_noise_std, "gust_fraction": self.gust_fraction}
         for name, value in non_negative.items():
             if not (value >= 0 and math.isfinite(value)):
-                raise UsageError(f"{name.replace('_', '-')} must be non-negative, got {value}")
+                raise SettingError(f"{name.replace('_', '-')} must be non-negative, got {value}")
         for gust in self.gusts:
             if len(gust) != 3 or not all(math.isfinite(v) for v in gust) or gust[0] < 0 or gust[1] <= 0:
-                raise UsageError(f"a gust is (start_s >= 0, duration_s > 0, speed_mps), got {gust!r}")
+                raise SettingError(f"a gust is (start_s >= 0, duration_s > 0, speed_mps), got {gust!r}")
         if not (isinstance(self.substeps, int) and self.substeps >= 1):
-            raise UsageError(f"substeps must be a positive integer, got {self.substeps!r}")
+            raise SettingError(f"substeps must be a positive integer, got {self.substeps!r}")
         ratio = self.rate_hz / self.control_rate_hz
         if abs(ratio - round(ratio)) > 1e-9:
-            raise UsageError("rate_hz must be a whole multiple of control_rate_hz")
+            raise SettingError("rate_hz must be a whole multiple of control_rate_hz")
         if self.payload_mass_total * G + self.vehicle_mass * G > 0.9 * self.max_thrust:
-            raise UsageError("vehicle and payload are too heavy to fly (hover thrust above 0.9)")
+            raise SettingError("vehicle and payload are too heavy to fly (hover thrust above 0.9)")
 
     @property
     def masses(self) -> tuple[float, float]:
@@ -214,7 +214,7 @@ def simulate(params: SimParams, schedule: Schedule, duration: float = 600.0, see
     pd [m] and attitude estimate qw, qx, qy, qz (the thrust direction tilted by the IMU offset)
     as the logs carry them."""
     if not (duration >= 1.0 and math.isfinite(duration)):
-        raise UsageError(f"duration must be at least 1 s, got {duration}")
+        raise SettingError(f"duration must be at least 1 s, got {duration}")
     p = params
     dt = 1.0 / p.rate_hz
     n = int(round(duration * p.rate_hz)) + 1
@@ -268,7 +268,7 @@ def simulate(params: SimParams, schedule: Schedule, duration: float = 600.0, see
                       velocity_setpoint)
     diverged = ~np.all(np.isfinite(out), axis=1)
     if diverged.any():
-        raise UsageError(f"the simulation diverged (non-finite state) at {t_rel[np.argmax(diverged)]:.3f} s: "
+        raise SettingError(f"the simulation diverged (non-finite state) at {t_rel[np.argmax(diverged)]:.3f} s: "
                          "the parameters give no flyable plant (wind, masses, lengths?)")
     return _assemble(p, schedule, duration, seed, t_rel, out, wind, v_noise, v_sp, reference, imu, m_est, controller)
 
@@ -277,7 +277,7 @@ def _run_external(controller, x, S, n, dt, v_sp, reference, wind, v_noise, P, K,
                   velocity_setpoint):
     ts = float(controller.ts)
     if not (ts > 0):
-        raise UsageError(f"controller.ts must be positive, got {ts}")
+        raise SettingError(f"controller.ts must be positive, got {ts}")
     # the sensor noise of the swing angle, drawn exactly as _assemble will draw it
     noise = _sensor_noise(p, seed, n, dt)
     ext = np.full(2, np.nan)  # NaN: the PID flies the axis

@@ -10,7 +10,7 @@ import shutil
 import tempfile
 from pathlib import Path
 
-from ..errors import DataError, UsageError
+from ..errors import DataError, SettingError
 
 
 #: (path, backup or None) of every output renamed into place in the open transaction, if any
@@ -127,10 +127,10 @@ def atomic_path(path: str | os.PathLike, mode: int | None = None, folder: bool =
     folder `path` as a whole."""
     path = output_target(path)
     if path.is_dir() != folder and path.exists():
-        raise UsageError("output path is a folder" if not folder else "output path is a file", str(path))
+        raise SettingError("output path is a folder" if not folder else "output path is a file", str(path))
     parent = path.parent if str(path.parent) else Path(".")
     if not parent.is_dir():
-        raise UsageError(f"output folder {parent} does not exist", str(path))
+        raise SettingError(f"output folder {parent} does not exist", str(path))
     tmp = None
     try:
         with _critical_section():  # an interrupt cannot strand the file between its creation and `tmp`

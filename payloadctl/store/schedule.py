@@ -13,7 +13,7 @@ import math
 import tomllib
 from pathlib import Path
 
-from ..errors import DataError, UsageError
+from ..errors import DataError, SettingError
 from ..sim.schedule import Schedule
 from .atomic import read_text
 
@@ -35,7 +35,7 @@ def read_schedule(path) -> Schedule:
             raise DataError(f"step {k}: setpoint above {MAX_SPEED} m/s", str(path))
     try:
         return Schedule.steps([(r["time_s"], r["vn_sp"], r.get("ve_sp", 0.0)) for r in rows])
-    except UsageError as exc:
+    except SettingError as exc:
         raise DataError(exc.message, str(path)) from None
 
 

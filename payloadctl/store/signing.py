@@ -14,7 +14,7 @@ import base64
 import hashlib
 from pathlib import Path
 
-from ..errors import DataError, UsageError
+from ..errors import DataError, SettingError
 
 ALGORITHM = "ed25519"
 
@@ -58,16 +58,16 @@ def _read(path, private: bool):
     try:
         data = path.read_bytes()
     except (FileNotFoundError, IsADirectoryError):
-        raise UsageError(f"{kind} file not found", str(path)) from None
+        raise SettingError(f"{kind} file not found", str(path)) from None
     try:
         key = (serialization.load_pem_private_key(data, password=None) if private
                else serialization.load_pem_public_key(data))
     except (ValueError, TypeError) as exc:
         hint = " (give the .key file from payloadctl keygen)" if private else " (give the .pub file from payloadctl keygen)"
-        raise UsageError(f"not an unencrypted PEM {kind}: {str(exc).splitlines()[0]}{hint}", str(path)) from None
+        raise SettingError(f"not an unencrypted PEM {kind}: {str(exc).splitlines()[0]}{hint}", str(path)) from None
     wanted = ed25519.Ed25519PrivateKey if private else ed25519.Ed25519PublicKey
     if not isinstance(key, wanted):
-        raise UsageError(f"not an Ed25519 {kind}", str(path))
+        raise SettingError(f"not an Ed25519 {kind}", str(path))
     return key
 
 
