@@ -37,32 +37,6 @@ def parse_weights(text: str | None) -> dict:
     return out
 
 
-def _model_from_file(path: Path, stabilise: bool, tolerance: float):
-    import numpy as np
-
-    from ..control.mpc import delay_model, stabilise as project
-    from ..store.model import read_model
-
-    m = read_model(input_path(path))
-    from ..store.controller import HARD_LIMITS
-
-    states = len(m.outputs) * m.delays
-    if states > HARD_LIMITS["states_max"]:
-        raise DataError(f"the model has {states} states, more than a controller may ({HARD_LIMITS['states_max']})", str(path))
-    provenance = {"model_file": str(path), "model_sha256": _sha(path), "method": m.method, "delays": m.delays,
-                  "rank": m.rank, "table_sha256": m.provenance.get("table_sha256"),
-                  "source": m.provenance.get("source"), "windows": m.windows}
-    cm = delay_model(m.A, m.B, m.outputs, m.inputs, m.ts, m.u_bar, m.delays, provenance)
-    radius = float(np.max(np.abs(np.linalg.eigvals(cm.A))))
-    if radius > 1.0 + tolerance:
-        if not stabilise:
-            raise DataError(f"the model's prediction is unstable (spectral radius {radius:.5f} > 1 + {tolerance:g}); "
-                            "pass --stabilise to project its eigenvalues onto the unit circle", str(path))
-        cm = project(cm)
-        cm.provenance["spectral_radius_before"] = radius
-    return cm
-
-
 def _sha(path: Path) -> str:
     from ..store.atomic import sha256_file
 
@@ -70,25 +44,19 @@ def _sha(path: Path) -> str:
 
 
 def _whitebox(mass_path: Path | None, length_path: Path | None, ts: float):
-    from ..control.mpc import cart_pendulum_model
+    from ..control.export import whitebox_model
     from ..store.estimates import read_length_estimate, read_mass_estimate
-    from ..whitebox.cart_pendulum import cart_pendulum
 
     if mass_path is None or length_path is None:
         raise UsageError("--whitebox needs --mass-estimate and --length-estimate")
     mass = read_mass_estimate(input_path(mass_path))
     length = read_length_estimate(input_path(length_path))
-    damping = length.get("damping_per_s") or 0.0
-    cable = float(length.get("effective_length_m") or length["cable_length_m"])
+    files = {"mass_estimate": str(mass_path), "mass_estimate_sha256": _sha(mass_path),
+             "length_estimate": str(length_path), "length_estimate_sha256": _sha(length_path)}
     try:
-        A, B = cart_pendulum(float(mass["vehicle_mass_kg"]), float(mass["payload_mass_kg"]), cable, ts, float(damping))
+        return whitebox_model(mass, length, ts, files)
     except DataError as exc:
         raise DataError(exc.message, str(length_path)) from None
-    provenance = {"method": "whitebox", "mass_estimate": str(mass_path), "mass_estimate_sha256": _sha(mass_path),
-                  "length_estimate": str(length_path), "length_estimate_sha256": _sha(length_path),
-                  "payload_mass_kg": mass["payload_mass_kg"], "vehicle_mass_kg": mass["vehicle_mass_kg"],
-                  "length_m": cable, "damping_per_s": damping}
-    return cart_pendulum_model(A, B, ts, 0.0, provenance)
 
 
 @app.command("export-mpc")
@@ -124,7 +92,7 @@ def export_mpc(
     estimates the model state from measurements.
     The file is checksummed and carries self-tests that the runner replays on load.
     """
-    from ..control.mpc import export_controller
+    from ..control.export import UnstableModelError, design_controller, swing_source
     from ..numerics import single_threaded_blas
     from ..runner import Runner
     from ..store.controller import write_controller
@@ -146,32 +114,36 @@ def export_mpc(
     if ramp is not None and not 0 < ramp <= 15:
         raise UsageError("--reference-accel must be in (0, 15] m/s^2 or 'none'")
     source = str(model) if model is not None else str(length_estimate)
+    estimator = None
+    if swing_estimator is not None:
+        from ..store.flight import read_flight
+
+        estimator = read_flight(input_path(swing_estimator)).meta.get("swing_estimator") or {}
+        try:
+            swing_source(estimator)
+        except DataError as exc:
+            raise DataError(exc.message, str(swing_estimator)) from None
     with single_threaded_blas():
         if whitebox:
-            cm = _whitebox(mass_estimate, length_estimate, ts)
+            identified = _whitebox(mass_estimate, length_estimate, ts)
         else:
-            cm = _model_from_file(model, stabilise, stability_tolerance)
-            if control_model == "structured":
-                from ..control.structured import structured_model
+            from ..store.model import read_model
 
-                try:
-                    cm = structured_model(cm)
-                except DataError as exc:
-                    raise DataError(exc.message, source) from None
-        from .. import __version__
-        import osqp
-
-        cm.provenance.update(payloadctl_version=__version__, osqp_version=osqp.__version__)
+            identified = read_model(input_path(model))
         try:
-            doc, warnings = export_controller(
-                cm, horizon=horizon, weights=parse_weights(weights),
-                bounds={"accel_limit": accel_limit, "rate_limit": rate_limit, "swing_limit_deg": limit},
-                noise={"disturbance_std": disturbance or None}, with_lqr=whitebox, reference_accel=ramp)
+            design = design_controller(
+                identified, control_model=control_model, horizon=horizon, weights=parse_weights(weights),
+                accel_limit=accel_limit, rate_limit=rate_limit, swing_limit_deg=limit, stabilise=stabilise,
+                stability_tolerance=stability_tolerance, disturbance_std=disturbance, reference_accel=ramp,
+                swing_estimator=estimator,
+                provenance=None if whitebox else {"model_file": str(model), "model_sha256": _sha(model)})
+        except UnstableModelError as exc:
+            raise DataError(f"{exc.message}; pass --stabilise to project its eigenvalues onto the unit circle", source) from None
         except DataError as exc:
-            raise DataError(exc.message, source) from None
-        for text in warnings:
+            raise DataError(exc.message, exc.path or source) from None
+        doc, cm = design.document, design.model
+        for text in design.warnings:
             warn(f"{source}: {text}")
-        doc.update(_swing_source(swing_estimator))
         sealed = write_controller(output, doc, sign_key)
         runner = Runner(sealed, str(output))  # replays the self-tests, as the vehicle will
         written = [str(output)]
@@ -193,7 +165,7 @@ def export_mpc(
         "u_bar": doc["u_bar"], "bounds": doc["bounds"], "weights": doc["weights"],
         "checksum": sealed["checksum"]["value"], "self_tests": len(doc["self_tests"]),
         "signed_by": sealed.get("signature", {}).get("key_id"),
-        "lqr_gain": doc.get("lqr", {}).get("gain"), "build": build, "warnings": warnings,
+        "lqr_gain": doc.get("lqr", {}).get("gain"), "build": build, "warnings": design.warnings,
         "swing_source": doc["swing_source"],
     }
     human = (f"wrote {output}: horizon {doc['horizon']} steps ({doc['horizon'] * cm.ts:.2f} s), "
@@ -201,19 +173,6 @@ def export_mpc(
     if build:
         human += f"\nC runner in {codegen}: build with `sh {codegen}/build.sh`"
     emit(summary, as_json, human)
-
-
-def _swing_source(table: Path | None) -> dict:
-    """The controller's swing_source (and swing_estimator) from an `estimate-swing` table, if given."""
-    if table is None:
-        return {"swing_source": "sensor"}
-    from ..store.controller import SWING_ESTIMATOR_KEYS
-    from ..store.flight import read_flight
-
-    est = read_flight(input_path(table)).meta.get("swing_estimator")
-    if not est or not est.get("replaced") or not est.get("ratio", 0) > 0:
-        raise DataError("--swing-estimator needs a table written by estimate-swing --replace with a payload (mass ratio > 0)", str(table))
-    return {"swing_source": "estimate", "swing_estimator": {k: float(est[k]) for k in SWING_ESTIMATOR_KEYS}}
 
 
 def _float(text: str, option: str) -> float:
