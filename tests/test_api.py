@@ -1,0 +1,137 @@
+"""The public API: the tour in docs/api.md runs, its values are the CLI's, and the estimators,
+errors and imports behave as documented."""
+
+from __future__ import annotations
+
+import ast
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import payloadctl as pc
+
+ROOT = Path(__file__).resolve().parent.parent
+DOC = ROOT / "docs" / "api.md"
+FIXTURE = ROOT / "fixtures" / "single-l1.0-mp0.2.parquet"
+
+
+def _blocks() -> list[str]:
+    return re.findall(r"```python\n(.*?)```", DOC.read_text(), re.S)
+
+
+@pytest.fixture(scope="module")
+def tour(tmp_path_factory):
+    import os
+
+    here = os.getcwd()
+    os.chdir(ROOT)
+    try:
+        namespace: dict = {}
+        exec(compile(_blocks()[0], str(DOC), "exec"), namespace)
+    finally:
+        os.chdir(here)
+    return namespace
+
+
+def test_the_tour_is_short_and_imports_only_the_public_api():
+    code = _blocks()[0]
+    lines = [line for line in code.splitlines() if line.strip()]
+    assert len(lines) < 15
+    for block in _blocks():
+        for node in ast.walk(ast.parse(block)):
+            if isinstance(node, ast.ImportFrom):
+                assert node.module == "payloadctl"
+            elif isinstance(node, ast.Import):
+                assert all(a.name in ("payloadctl", "numpy") for a in node.names)
+            elif isinstance(node, ast.Attribute) and isinstance(node.value, ast.Name) and node.value.id == "pc":
+                assert node.attr in pc.__all__, node.attr
+
+
+def test_the_tour_gives_the_search_commands_values(tour, tmp_path):
+    """The tour's pick, refit and score are what `search --select best` reports and writes."""
+    from payloadctl.cli import main
+    from payloadctl.store.model import model_bytes
+
+    pick, model, table = tour["pick"], tour["model"], tour["table"]
+    assert len(table) == len(tour["found"].result.columns["delays"]) and set(table["flight"]) == {"flight0"}
+    assert tour["error"] == pytest.approx(pick.summary["test_nmae"], rel=1e-9)
+    assert 0.0 < tour["error"] < 0.5
+    pc.write_flight(tmp_path / "s.parquet", tour["flight"])
+    try:
+        main(["search", str(tmp_path / "s.parquet"), "--method", "dmdc", "--delays", "2:20", "--rank", "2:30",
+              "--train-seconds", "10,15", "--test-seconds", "15", "--horizon-seconds", "5",
+              "--validation-seconds", "6", "--select", "best", "-o", str(tmp_path / "t.parquet"),
+              "--model", str(tmp_path / "m.json")])
+    except SystemExit as done:
+        assert done.code in (0, None)
+    written = pc.read_model(tmp_path / "m.json")
+    assert (written.delays, written.rank) == (pick.summary["delays"], pick.summary["rank"])
+    np.testing.assert_array_equal(written.A, model.A_)
+    rows, _ = pc.read_search(tmp_path / "t.parquet")
+    np.testing.assert_array_equal(rows["nmae_mean"].to_numpy(), table["nmae_mean"].to_numpy())
+
+
+def test_the_tour_predicts_and_commands(tour):
+    model, predicted, history, inputs = tour["model"], tour["predicted"], tour["history"], tour["inputs"]
+    assert predicted.shape == (len(inputs) + 1, 2)
+    np.testing.assert_array_equal(predicted[0], history[-1])
+    # one step by hand: y_{k+1} = first rows of A x_k + B (u_k - u_bar)
+    x = history[::-1].reshape(-1)
+    step = model.A_[:2] @ x + model.B_[:2] @ (inputs[0] - model.u_bar_)
+    np.testing.assert_allclose(predicted[1], step, rtol=1e-12, atol=1e-12)
+    command = tour["command"]
+    assert set(command) == {"an_sp", "ae_sp"}
+    assert 0.0 < command["an_sp"] <= 3.0  # toward the 1 m/s reference, inside the bound
+    assert abs(command["ae_sp"]) < 1e-6
+
+
+def test_estimators_fit_flights_and_arrays_alike():
+    from payloadctl.models.identified import identify
+
+    flight = pc.smooth(pc.read_flight(FIXTURE))
+    for cls in (pc.DMDc, pc.HAVOK):
+        est = cls(delays=6, rank=5).fit(flight, test_seconds=15)
+        assert est is not None and est.spectral_radius_ > 0
+        ref = identify(flight, cls.method, 6, 5, test_seconds=15)
+        np.testing.assert_array_equal(est.A_, ref.A)
+        t0, t1 = ref.windows["train"]["start_sample"], ref.windows["train"]["stop_sample"]
+        y = flight.data[["vn", "swing_n"]].to_numpy()[t0:t1]
+        u = flight.data[["an_sp"]].to_numpy()[t0:t1]
+        arrays = cls(delays=6, rank=5).fit(y, u, ts=flight.ts)
+        np.testing.assert_allclose(arrays.A_, ref.A, rtol=1e-9, atol=1e-12)
+        np.testing.assert_allclose(arrays.u_bar_, ref.u_bar)
+        held_out = flight.data[["vn", "swing_n"]].to_numpy()[:375], flight.data[["an_sp"]].to_numpy()[:375]
+        assert 0.0 < arrays.score(*held_out, horizon_seconds=5) < 1.0
+
+
+def test_errors_are_value_errors_and_unfitted_estimators_refuse():
+    assert issubclass(pc.DataError, ValueError) and issubclass(pc.SettingError, ValueError)
+    with pytest.raises(ValueError, match="not fitted"):
+        pc.DMDc(delays=3, rank=2).predict(np.zeros((5, 1)), np.zeros((3, 2)))
+    with pytest.raises(pc.SettingError, match="method"):
+        pc.search(pc.read_flight(FIXTURE), "sindy")
+
+
+def test_the_package_loads_lazily():
+    """`import payloadctl` loads none of the heavy dependencies; the runner stays numpy + osqp."""
+    code = ("import sys, payloadctl; assert 'DMDc' in payloadctl.__all__; "
+            "heavy = [m for m in ('pandas', 'numba', 'scipy', 'typer', 'pyarrow') if m in sys.modules]; "
+            "assert not heavy, heavy")
+    subprocess.run([sys.executable, "-c", code], check=True, cwd=ROOT)
+
+
+def test_core_modules_do_not_reach_into_the_cli():
+    """No module outside cli/ imports it or its UsageError, and no core error message names a flag."""
+    flag = re.compile(r"""(?:Error|warn)\([^)]*?["'][^"']*?\s--[a-z]""")
+    for path in (ROOT / "payloadctl").rglob("*.py"):
+        rel = path.relative_to(ROOT / "payloadctl")
+        if rel.parts[0] in ("cli", "__main__.py"):
+            continue
+        text = path.read_text()
+        assert "UsageError" not in text, rel
+        assert not re.search(r"from \.+cli\b|import payloadctl\.cli|from payloadctl\.cli", text), rel
+        assert not flag.search(text), rel
