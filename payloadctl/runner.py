@@ -31,7 +31,17 @@ USABLE = {"solved", "solved inaccurate", "maximum iterations reached"}
 
 
 class Runner:
-    """A loaded, self-tested controller. Raises DataError from the constructor on any failure."""
+    """A loaded, self-tested controller. Raises DataError from the constructor on any failure.
+
+    Parameters
+    ----------
+    document : dict
+        A sealed controller document (`read_controller`, or `to_controller` in memory).
+    path : str, optional
+        The file it came from, named in errors.
+    self_test : bool
+        Replay the document's self-tests (as the vehicle does on load).
+    """
 
     def __init__(self, document: dict, path: str | None = None, self_test: bool = True):
         try:
@@ -77,9 +87,20 @@ class Runner:
 
     @classmethod
     def load(cls, path, trust_key=None) -> "Runner | ShaperRunner":
-        """The runner of a controller file: an MPC, or a ShaperRunner for a file of kind "shaper";
-        with `trust_key` (a public key file from `payloadctl keygen`) only if the file is signed by
-        that key (needs the `cryptography` package)."""
+        """The runner of a controller file: an MPC, or a ShaperRunner for a file of kind "shaper".
+
+        Parameters
+        ----------
+        path : str or path-like
+            The controller file.
+        trust_key : str or path-like, optional
+            A public key file from `payloadctl keygen`: the file must be signed by that key
+            (needs the `cryptography` package).
+
+        Returns
+        -------
+        Runner or ShaperRunner
+        """
         document = read_controller(path, trust_key)
         if document.get("kind") == "shaper":
             return ShaperRunner(document, str(path))
@@ -96,7 +117,22 @@ class Runner:
         self.iterations = 0
 
     def solve(self, state, reference, previous_input) -> np.ndarray:
-        """First command [m/s^2] of the MPC from a model state, references and the previous command."""
+        """First command of the MPC from a model state, references and the previous command.
+
+        Parameters
+        ----------
+        state : array_like
+            The model state (with the disturbance state, if the estimator has one).
+        reference : array_like
+            Velocity references [m/s], one per input, or their ramp over the horizon.
+        previous_input : array_like
+            The previous command [m/s^2] (the rate bound is relative to it).
+
+        Returns
+        -------
+        numpy.ndarray
+            The command [m/s^2], clipped to the input and rate bounds.
+        """
         x = np.asarray(state, dtype=float)
         r = np.asarray(reference, dtype=float)
         previous_input = np.asarray(previous_input, dtype=float)
@@ -114,7 +150,18 @@ class Runner:
         return np.clip(u, self.accel_min, self.accel_max)
 
     def update_state(self, measurement) -> np.ndarray:
-        """Estimator step with the measured outputs (dict by name, or array in `outputs` order)."""
+        """Estimator step with the measured outputs.
+
+        Parameters
+        ----------
+        measurement : dict or array_like
+            The outputs by name, or in `outputs` order.
+
+        Returns
+        -------
+        numpy.ndarray
+            The state estimate.
+        """
         if isinstance(measurement, dict):
             y = np.array([measurement[name] for name in self.outputs], dtype=float)
         else:
@@ -132,7 +179,18 @@ class Runner:
     def trajectory(self, reference) -> np.ndarray:
         """The reference the QP tracks this tick: the held reference, or with a reference
         generator the ramp r_k = g + clip(r - g, +-a k ts), k = 1..N, from its value g (the
-        measured velocity on the first tick), which then advances one step."""
+        measured velocity on the first tick), which then advances one step.
+
+        Parameters
+        ----------
+        reference : array_like
+            The velocity references [m/s].
+
+        Returns
+        -------
+        numpy.ndarray
+            The reference, or its ramp (N, n_references).
+        """
         r = np.asarray(reference, dtype=float)
         if self.reference_accel is None:
             return r
@@ -144,16 +202,39 @@ class Runner:
         return ramp
 
     def tick(self, measurement, reference) -> np.ndarray:
-        """One control period: estimator update, QP update, solve; returns the commands [m/s^2]."""
+        """One control period: estimator update, QP update, solve.
+
+        Parameters
+        ----------
+        measurement : dict or array_like
+            The measured outputs.
+        reference : array_like
+            The velocity references [m/s].
+
+        Returns
+        -------
+        numpy.ndarray
+            The commands [m/s^2].
+        """
         x = self.update_state(measurement)
         self.last_command = self.solve(x, self.trajectory(reference), self.last_command)
         return self.last_command
 
     def command(self, signals: dict) -> dict:
-        """One tick from named signals (outputs and references, e.g. vn, swing_n, vn_sp):
-        {input name: acceleration setpoint [m/s^2]}. The simulator hook and the MAVLink front
-        end both call this. With swing_source "estimate", swing_n/swing_e come from vn, ve, vd
-        and the attitude qw..qz instead."""
+        """One tick from named signals; the simulator hook and the MAVLink front end both call
+        this. With swing_source "estimate", swing_n/swing_e come from vn, ve, vd and the
+        attitude qw..qz instead.
+
+        Parameters
+        ----------
+        signals : dict
+            Outputs and references by name (e.g. vn, ve, swing_n, swing_e, vn_sp, ve_sp).
+
+        Returns
+        -------
+        dict
+            {input name: acceleration setpoint [m/s^2]}.
+        """
         if self.swing is not None:
             signals = {**signals, **self.swing.signals(signals)}
         u = self.tick(signals, [signals[name] for name in self.references])

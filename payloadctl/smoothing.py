@@ -130,9 +130,21 @@ INPUT_COLUMNS = ("an_sp", "ae_sp", "ad_sp")
 
 def smooth_flight(flight, state_method: str = "loess", state_window: int = 20,
                   input_method: str = "gaussian", input_window: int = 8):
-    """A new Flight with the state and input columns smoothed and the stage in its history.
+    """A new Flight with the state and input columns smoothed and the stage in its history
+    (thesis sec. 4.6.1). Other columns are untouched; NaN raises DataError naming the column and the time.
 
-    Other columns are untouched. NaN raises DataError naming the column and the time [s].
+    Parameters
+    ----------
+    flight : Flight
+        The table (vn, ve, vd, swing_n, swing_e; an_sp, ae_sp, ad_sp).
+    state_method, input_method : str
+        "loess", "gaussian", "sgolay" or "none", for the states and the inputs.
+    state_window, input_window : int
+        Window lengths [samples] (thesis: loess 20 on the states, gaussian 8 on the inputs).
+
+    Returns
+    -------
+    Flight
     """
     flight.require(STATE_COLUMNS + INPUT_COLUMNS, "smooth")
     data = flight.data.copy()

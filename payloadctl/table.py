@@ -49,10 +49,14 @@ REQUIRED = ("time", "vn", "ve", "vd", "an_sp", "ae_sp", "ad_sp", "swing_n", "swi
 class Flight:
     """A flight table: `data` holds float64 columns, `meta` the table metadata.
 
-    `data` is given as a pandas DataFrame or as a dict of column name -> float64 array; a dict is
-    turned into a DataFrame on first use of `data` (so commands that only need columns, such as
-    search, never import pandas). meta keys: ts [s], source {name, sha256, format}, profile,
-    history [{stage, version, params}], gaps [[start_s, end_s], ...], ground_truth (simulated flights).
+    Parameters
+    ----------
+    data : pandas.DataFrame or dict of str to numpy.ndarray
+        The columns (docs/formats.md names and units); a dict is turned into a DataFrame on first
+        use of `data` (so commands that only need columns, such as search, never import pandas).
+    meta : dict, optional
+        ts [s], source {name, sha256, format}, profile, history [{stage, version, params}],
+        gaps [[start_s, end_s], ...], ground_truth (simulated flights).
     """
 
     def __init__(self, data, meta: dict | None = None):
@@ -80,13 +84,34 @@ class Flight:
         return len(self.column("time", "table")) if isinstance(self._data, dict) else len(self._data)
 
     def column(self, name: str, stage: str) -> np.ndarray:
-        """The column `name` as a float64 array; DataError naming the stage that makes it if absent."""
+        """The column `name` as a float64 array.
+
+        Parameters
+        ----------
+        name : str
+            Column name.
+        stage : str
+            What needs the column, named in the DataError raised when it is absent.
+
+        Returns
+        -------
+        numpy.ndarray
+        """
         self.require([name], stage)
         if isinstance(self._data, dict):
             return np.asarray(self._data[name], dtype=np.float64)
         return self._data[name].to_numpy(dtype=np.float64)
 
     def require(self, names, stage: str) -> None:
+        """DataError unless the table has every column of `names`.
+
+        Parameters
+        ----------
+        names : list of str
+            Column names.
+        stage : str
+            What needs them, named in the error.
+        """
         present = set(self.names)
         missing = [n for n in names if n not in present]
         if missing:
@@ -98,7 +123,21 @@ class Flight:
             )
 
     def with_stage(self, stage: str, params: dict, data=None) -> "Flight":
-        """A new Flight with `stage` appended to the history (and optionally new data)."""
+        """A new Flight with `stage` appended to the history (and optionally new data).
+
+        Parameters
+        ----------
+        stage : str
+            The stage's name (e.g. "smooth").
+        params : dict
+            Its parameters, recorded in the history.
+        data : pandas.DataFrame or dict, optional
+            New columns (default the same).
+
+        Returns
+        -------
+        Flight
+        """
         meta = dict(self.meta)
         meta["history"] = list(meta.get("history", [])) + [
             {"stage": stage, "version": __version__, "params": params}

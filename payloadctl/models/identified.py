@@ -37,9 +37,31 @@ AXES = {
 class IdentifiedModel:
     """A delay-embedded linear model x_{k+1} = A x_k + B (u_k - u_bar), x_k = [y_k; ...; y_{k-q+1}].
 
-    `matrices` holds the method's own matrices (DMDc: A, A_d, B of eq. 4.5; HAVOK: A_tilde,
-    B_tilde of eq. 4.12 in the thesis's oldest-first order), `windows` the protocol and sample
-    ranges (Windows.to_dict), `provenance` the table's sha256, source and stage history.
+    Parameters
+    ----------
+    method : str
+        "dmdc" or "havok".
+    delays, rank : int
+        q and p.
+    ts : float
+        Sample time [s].
+    outputs, inputs : list of str
+        Column names of y and u.
+    u_bar : numpy.ndarray, shape (nu,)
+        Input offset (sec. 4.6.6).
+    A, B : numpy.ndarray
+        (ny q, ny q) and (ny q, nu).
+    singular_values : numpy.ndarray
+        Every singular value of the data matrix.
+    windows : dict
+        The protocol and sample ranges (Windows.to_dict).
+    provenance : dict
+        The table's sha256, source and stage history.
+    matrices : dict
+        The method's own matrices (DMDc: A, A_d, B of eq. 4.5; HAVOK: A_tilde, B_tilde of eq.
+        4.12 in the thesis's oldest-first order).
+    options : dict
+        Fit options (output scaling; HAVOK: stabilise, stabilise_passes).
     """
 
     method: str

@@ -28,8 +28,21 @@ SELECTIONS = ("ensemble", "best", "elbow")
 
 @dataclass
 class Selection:
-    """A pick: how it was made, its table row(s), its summary (the search command's `selected`),
-    the best and elbow picks per flight, and (ensemble) the averaged model."""
+    """A pick of `Search.select`.
+
+    Parameters
+    ----------
+    how : str
+        "ensemble", "best" or "elbow".
+    rows : list of int
+        Its row(s) in the table (the ensemble's members); empty when nothing qualifies.
+    summary : dict or None
+        What the search command reports as `selected`.
+    per_flight : dict
+        The best and elbow picks per flight (and pooled).
+    model : IdentifiedModel, optional
+        The ensemble's averaged model.
+    """
 
     how: str
     rows: list[int]
@@ -40,8 +53,20 @@ class Selection:
 
 @dataclass
 class Search:
-    """Every combination's scores (models.search.SearchResult) with the flights they were scored
-    on, and the select-then-refit workflow."""
+    """Every combination's scores with the flights they were scored on, and the select-then-refit
+    workflow (`search` returns one).
+
+    Parameters
+    ----------
+    result : models.search.SearchResult
+        The scores, as columns.
+    flights : list of Flight
+        The flights scored (the first is refitted on).
+    validate_on : Flight, optional
+        The cross-flight validation flight, if any.
+    selection : Selection, optional
+        The last pick.
+    """
 
     result: SearchResult
     flights: list = field(default_factory=list)
@@ -156,6 +181,8 @@ def search(flights, method: str = "dmdc", delays=range(2, 61), ranks=(2, 60), tr
         The plant: preset "n" or "ne", or explicit column names.
     protocol, test_seconds, rollouts, horizon_seconds : optional
         The scoring protocol (honest: training after the test window).
+    stabilise : bool
+        HAVOK: the thesis code's eigenvalue correction of Lambda.
     select_on : str, optional
         "validation" (default with the honest protocol) or "test".
     validate_on : Flight, optional

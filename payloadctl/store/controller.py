@@ -84,8 +84,22 @@ def seal(document: dict) -> dict:
 
 
 def write_controller(path, document: dict, sign_key=None) -> dict:
-    """Seal (and with `sign_key`, a private key file from `payloadctl keygen`, sign) and write
-    atomically; returns the written document."""
+    """Seal (checksum) and write a controller document atomically, optionally signed.
+
+    Parameters
+    ----------
+    path : str or path-like
+        The JSON controller file to write.
+    document : dict
+        The document (from `to_controller`).
+    sign_key : str or path-like, optional
+        A private key file from `payloadctl keygen`.
+
+    Returns
+    -------
+    dict
+        The written document.
+    """
     doc = seal(document)
     if sign_key is not None:
         from .signing import sign
@@ -97,7 +111,20 @@ def write_controller(path, document: dict, sign_key=None) -> dict:
 
 def read_controller(path, trust_key=None) -> dict:
     """Read and validate a controller file (format, version, checksum, shapes, finite values,
-    limits, meaning); with `trust_key` (a public key file) also its signature by that key."""
+    limits, meaning).
+
+    Parameters
+    ----------
+    path : str or path-like
+        A controller file from export-mpc or export-shaper.
+    trust_key : str or path-like, optional
+        A public key file: the file must be signed by that key.
+
+    Returns
+    -------
+    dict
+        The document.
+    """
     path = Path(path)
     try:
         raw = path.read_bytes()

@@ -45,7 +45,15 @@ def check_physical(data: dict[str, np.ndarray]) -> None:
 
 
 def write_flight(path, flight: Flight) -> None:
-    """Write `flight` atomically; the same table gives the same bytes."""
+    """Write `flight` atomically; the same table gives the same bytes.
+
+    Parameters
+    ----------
+    path : str or path-like
+        The Parquet file to write (schema payloadctl.flight).
+    flight : Flight
+        The table.
+    """
     names = flight.names
     if "time" not in names:
         raise DataError("flight table has no time column", str(path))
@@ -57,7 +65,17 @@ def write_flight(path, flight: Flight) -> None:
 
 
 def read_flight(path) -> Flight:
-    """Read and validate a flight table: schema, content checksum, uniform time, physical ranges."""
+    """Read and validate a flight table: schema, content checksum, uniform time, physical ranges.
+
+    Parameters
+    ----------
+    path : str or path-like
+        A Parquet flight table (from ingest, smooth, estimate-swing or simulate).
+
+    Returns
+    -------
+    Flight
+    """
     table, meta = read_parquet(path, SCHEMA, SCHEMA_VERSION, "flight table")
     data = {name: float_column(table, name) for name in table.column_names}
     if meta.get("content_sha256") != content_checksum(data, meta):

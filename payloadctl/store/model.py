@@ -50,7 +50,15 @@ def model_bytes(model: IdentifiedModel) -> bytes:
 
 
 def write_model(path, model: IdentifiedModel) -> None:
-    """Write `model` atomically; the same model gives the same bytes."""
+    """Write `model` atomically; the same model gives the same bytes.
+
+    Parameters
+    ----------
+    path : str or path-like
+        The JSON model file to write (schema payloadctl.model).
+    model : IdentifiedModel
+        The model (an estimator's `model_`).
+    """
     write_bytes(path, model_bytes(model))
 
 
@@ -69,7 +77,17 @@ def _array(doc: dict, key: str, shape: tuple, path: str) -> np.ndarray:
 
 
 def read_model(path) -> IdentifiedModel:
-    """Read and validate a model file (schema, version, checksum, shapes, finiteness, meaning)."""
+    """Read and validate a model file (schema, version, checksum, shapes, finiteness, meaning).
+
+    Parameters
+    ----------
+    path : str or path-like
+        A model file from fit-dmdc, fit-havok or search.
+
+    Returns
+    -------
+    IdentifiedModel
+    """
     path = str(path)
     doc = read_json(path)
     if doc.get("schema") != SCHEMA:

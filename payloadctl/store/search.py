@@ -62,7 +62,18 @@ def write_search(path, result, selection: dict, sources: list[dict]) -> None:
 
 
 def read_search(path):
-    """Read and validate a search table: (rows as a pandas DataFrame, metadata)."""
+    """Read and validate a search table.
+
+    Parameters
+    ----------
+    path : str or path-like
+        A search table from `payloadctl search`.
+
+    Returns
+    -------
+    tuple of (pandas.DataFrame, dict)
+        The rows (as `Search.to_pandas`) and the metadata (grid, scoring, selection).
+    """
     table, meta = read_parquet(path, SCHEMA, SCHEMA_VERSION, "search table")
     expected = [n for n, _ in HEAD] + [f"nmae_{o}" for o in meta["scoring"]["outputs"]] + [n for n, _ in TAIL]
     if table.column_names != expected:

@@ -152,7 +152,28 @@ DOUBLE_PEAK_RATIO = 0.15
 
 def fft_length(swing, velocity_sp, ts: float, vehicle_mass_kg: float, payload_mass_kg: float,
                skip_s: float = 3.0, min_step: float = 0.3) -> LengthEstimate:
-    """Thesis sec. 4.3.2 (module docstring); the effective length [m] of the dominant peak."""
+    """Cable length from the swing's spectrum (thesis sec. 4.3.2; module docstring): the effective
+    length [m] of the dominant peak.
+
+    Parameters
+    ----------
+    swing : array_like, shape (N,)
+        Swing angle [rad] along one axis.
+    velocity_sp : array_like, shape (N,)
+        Velocity setpoint [m/s] along that axis (its steps start the analysed segments).
+    ts : float
+        Sample time [s].
+    vehicle_mass_kg, payload_mass_kg : float
+        Masses [kg] (eq. 4.3).
+    skip_s : float
+        Seconds skipped after each step [s].
+    min_step : float
+        Smallest setpoint step [m/s].
+
+    Returns
+    -------
+    LengthEstimate
+    """
     spectrum = swing_spectrum(np.asarray(swing, float), np.asarray(velocity_sp, float), ts,
                               vehicle_mass_kg, payload_mass_kg, skip_s, min_step)
     # a decaying swing over a segment of T seconds has side lobes within about 2.5 / T of its
@@ -171,10 +192,26 @@ def fft_length(swing, velocity_sp, ts: float, vehicle_mass_kg: float, payload_ma
 
 def regression_length(swing, velocity, ts: float, window: int = 21, polyorder: int = 3) -> LengthEstimate:
     """Least squares for l [m] and c in l th'' + c th' + g sin th = -a cos th (module docstring).
+    Damping reported as c / l [1/s]; residual as the RMS equation error [m/s^2] and R^2 of the
+    fit against g sin th + a cos th.
 
-    `swing` [rad] and `velocity` [m/s] along one axis; `window` [samples, odd] of the
-    Savitzky-Golay smoother. Damping reported as c / l [1/s]; residual as the RMS equation
-    error [m/s^2] and R^2 of the fit against g sin th + a cos th."""
+    Parameters
+    ----------
+    swing : array_like, shape (N,)
+        Swing angle [rad] along one axis.
+    velocity : array_like, shape (N,)
+        Vehicle velocity [m/s] along that axis.
+    ts : float
+        Sample time [s].
+    window : int
+        Savitzky-Golay window [samples, odd].
+    polyorder : int
+        Savitzky-Golay polynomial order.
+
+    Returns
+    -------
+    LengthEstimate
+    """
     from scipy.signal import savgol_filter
 
     th = np.asarray(swing, float)

@@ -41,8 +41,26 @@ class HoverSamples:
 
 def hover_samples(time, hover_thrust, accel_sp=None, settle_s: float = 10.0, max_accel: float = 1.0) -> HoverSamples:
     """Valid (finite, positive) samples, `settle_s` [s] after the first valid one (PX4's estimator
-    converging), and, when `accel_sp` (samples, 3) [m/s^2] is given, only where the acceleration
-    setpoint's norm is below `max_accel` (hover, not manoeuvring)."""
+    converging), and, when `accel_sp` is given, only where the acceleration setpoint's norm is
+    below `max_accel` (hover, not manoeuvring).
+
+    Parameters
+    ----------
+    time : array_like, shape (N,)
+        Sample times [s].
+    hover_thrust : array_like, shape (N,)
+        PX4's hover-thrust estimate [0..1].
+    accel_sp : array_like, shape (N, 3), optional
+        Acceleration setpoints [m/s^2].
+    settle_s : float
+        Seconds skipped after the first valid sample [s].
+    max_accel : float
+        Largest setpoint norm counted as hover [m/s^2].
+
+    Returns
+    -------
+    HoverSamples
+    """
     time = np.asarray(time, float)
     u = np.asarray(hover_thrust, float)
     valid = np.isfinite(u) & (u > 0) & (u < 1)
@@ -111,7 +129,27 @@ class MassEstimate:
 
 def estimate_payload_mass(samples: HoverSamples, vehicle_mass_kg: float, hover_thrust_ref: float,
                           thr_mdl_fac: float = 0.0, sag: str = "none", forgetting: float = 1.0) -> MassEstimate:
-    """Payload mass [kg] by RLS on the per-sample mass observations (module docstring)."""
+    """Payload mass [kg] by RLS on the per-sample mass observations (module docstring).
+
+    Parameters
+    ----------
+    samples : HoverSamples
+        The hover samples (`hover_samples`).
+    vehicle_mass_kg : float
+        The bare vehicle's mass [kg].
+    hover_thrust_ref : float
+        The bare vehicle's hover thrust [0..1].
+    thr_mdl_fac : float
+        PX4's THR_MDL_FAC thrust-curve factor.
+    sag : str
+        Battery-sag model: "none" or "trend" (a linear drift of the observations).
+    forgetting : float
+        RLS forgetting factor in (0, 1].
+
+    Returns
+    -------
+    MassEstimate
+    """
     if sag not in SAG_MODELS:
         raise DataError(f"unknown sag model {sag!r} (choose from {', '.join(SAG_MODELS)})")
     if not 0 < forgetting <= 1:

@@ -141,10 +141,29 @@ class NoConvergence(DataError):
 
 def swing_model(v, q, ts: float, ratio: float | None = None, ratio_source: str = "given",
                 length: float | None = None) -> SwingModel:
-    """The estimator's model for velocity v (n, 3) and attitude q (n, 4): the joint fit's (ratio
-    None; NoConvergence when it does not converge), with the mass ratio fixed (ratio > 0, from
-    `ratio_source`), or the zero estimate of no payload (ratio 0). `joint_fit` records the joint
-    fit's outcome either way."""
+    """The swing estimator's model: the joint fit's (ratio None; NoConvergence when it does not
+    converge), with the mass ratio fixed (ratio > 0), or the zero estimate of no payload (ratio
+    0). `joint_fit` records the joint fit's outcome either way.
+
+    Parameters
+    ----------
+    v : array_like, shape (N, 3)
+        Velocity NED [m/s].
+    q : array_like, shape (N, 4)
+        Attitude quaternion (w, x, y, z).
+    ts : float
+        Sample time [s].
+    ratio : float, optional
+        Payload-to-vehicle mass ratio; None fits it.
+    ratio_source : str
+        Where a given ratio comes from (recorded).
+    length : float, optional
+        Pendulum length [m]; None fits it over a grid.
+
+    Returns
+    -------
+    SwingModel
+    """
     joint = fit_swing_model(v, q, ts, None, length)
     if ratio is None:
         if not joint.joint_fit["converged"]:
@@ -223,11 +242,31 @@ class SwingEstimate:
 
 
 def estimate_swing(v, q, ts: float, model: SwingModel, causal: bool = False, ratio_std: float = 0.0) -> SwingEstimate:
-    """The swing from velocity v (n, 3) [m/s] and attitude q (n, 4): offline, eq. (1) with central
-    differences through the zero-phase band-pass `model.band_hz`; `causal`, `SwingObserver`'s filter. Zero where
-    the model has no payload (r <= 0). 1-sigma uncertainty: offline, the in-band RMS disagreement
-    of eq. (1) and eq. (2); causal, the filter's steady-state one; plus the mass ratio's relative
-    error `ratio_std` times |theta|."""
+    """The swing from velocity and attitude: offline, eq. (1) with central differences through
+    the zero-phase band-pass `model.band_hz`; causal, `SwingObserver`'s filter. Zero where the
+    model has no payload (r <= 0). 1-sigma uncertainty: offline, the in-band RMS disagreement of
+    eq. (1) and eq. (2); causal, the filter's steady-state one; plus `ratio_std` times |theta|.
+
+    Parameters
+    ----------
+    v : array_like, shape (N, 3)
+        Velocity NED [m/s].
+    q : array_like, shape (N, 4)
+        Attitude quaternion (w, x, y, z).
+    ts : float
+        Sample time [s].
+    model : SwingModel
+        From `swing_model`.
+    causal : bool
+        The onboard (causal) filter instead of the offline estimate.
+    ratio_std : float
+        Relative error of the mass ratio.
+
+    Returns
+    -------
+    SwingEstimate
+        swing (N, 2) [rad] in the heading frame (swing_n, swing_e), and its std.
+    """
     v = np.asarray(v, float)
     if not model.ratio > 0:
         zero = np.zeros((len(v), 2))
