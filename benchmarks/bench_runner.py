@@ -24,7 +24,8 @@ def main() -> None:
     args = ap.parse_args()
 
     from payloadctl.control.closed_loop import RunnerHook, step_test_schedule
-    from payloadctl.control.mpc import delay_model, export_controller
+    from payloadctl.control.mpc import export_controller
+    from payloadctl.linear import delay_model
     from payloadctl.control.structured import structured_model
     from payloadctl.models.identified import identify
     from payloadctl.numerics import single_threaded_blas

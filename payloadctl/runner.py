@@ -16,19 +16,13 @@ first input plus u_bar is returned, clipped to the input and rate bounds.
 from __future__ import annotations
 
 import numpy as np
-import osqp
-import scipy.sparse as sparse  # already loaded by osqp itself
 
-from .control.condensed import condense, design_of
+from .control.condensed import design_of
+from .control.solver import MPCSolver
 from .control.shaper import Shaper, ShapedSetpoint
 from .errors import DataError
 from .store.controller import read_controller, validate
 from .whitebox.swing_estimate import swing_observer
-
-#: OSQP statuses whose solution the runner uses (an inaccurate or iteration-capped iterate is
-#: still feasible-ish and is clipped to the bounds; anything else is a failure)
-USABLE = {"solved", "solved inaccurate", "maximum iterations reached"}
-
 
 class Runner:
     """A loaded, self-tested controller. Raises DataError from the constructor on any failure.
@@ -61,22 +55,14 @@ class Runner:
         self.output_to_state = np.asarray(design["output_to_state"])
         self.gain = np.asarray(document["estimator"]["gain"], dtype=float)
         self.u_bar = np.asarray(document["u_bar"], dtype=float)
-        b = document["bounds"]
-        self.accel_min, self.accel_max = float(b["accel_min"]), float(b["accel_max"])
-        self.rate_step = float(b["rate_limit"]) * self.ts
         self.nu = len(self.inputs)
         self.velocity_outputs = list(document["roles"]["velocity_outputs"])
         #: the reference generator (two degrees of freedom): a ramp of this acceleration [m/s^2]
         #: from the present generator value toward the reference, previewed over the horizon
         self.reference_accel = (document.get("reference") or {}).get("acceleration_mps2")
-        self.qp = condense(design)
-        settings = dict(document["solver"]["settings"])
-        self.solver = osqp.OSQP()
-        P = sparse.triu(sparse.csc_matrix(self.qp.P), format="csc")
-        Aqp = sparse.csc_matrix(self.qp.A)
-        q, lo, hi = self.qp.vectors(np.zeros(self.A.shape[0]), np.zeros(len(self.references)), np.zeros(self.nu))
-        self.shifted_warm_start = bool(settings.pop("shifted_warm_start", False))
-        self.solver.setup(P, q, Aqp, lo, hi, **settings)
+        self.mpc = MPCSolver(design, document["solver"]["settings"], path)
+        self.qp, self.solver = self.mpc.qp, self.mpc.solver
+        self.accel_min, self.accel_max, self.rate_step = self.mpc.accel_min, self.mpc.accel_max, self.mpc.rate_step
         self.swing = swing_observer(document, self.ts)  # None: the swing comes from a sensor
         self.reset()
         if self_test:
@@ -113,8 +99,17 @@ class Runner:
             self.swing.reset()
         self.generator = None
         self.last_command = self.u_bar.copy()
-        self.status = None
-        self.iterations = 0
+        self.mpc.status, self.mpc.iterations = None, 0
+
+    @property
+    def status(self) -> str | None:
+        """OSQP's status of the last solve."""
+        return self.mpc.status
+
+    @property
+    def iterations(self) -> int:
+        """OSQP's iterations in the last solve."""
+        return self.mpc.iterations
 
     def solve(self, state, reference, previous_input) -> np.ndarray:
         """First command of the MPC from a model state, references and the previous command.
@@ -133,21 +128,7 @@ class Runner:
         numpy.ndarray
             The command [m/s^2], clipped to the input and rate bounds.
         """
-        x = np.asarray(state, dtype=float)
-        r = np.asarray(reference, dtype=float)
-        previous_input = np.asarray(previous_input, dtype=float)
-        q, lo, hi = self.qp.vectors(x, r, previous_input - self.u_bar)
-        self.solver.update(q=q, l=lo, u=hi)
-        result = self.solver.solve(raise_error=False)
-        self.status = result.info.status
-        self.iterations = result.info.iter
-        if self.status not in USABLE or result.x is None or not np.all(np.isfinite(result.x[: self.nu])):
-            raise DataError(f"QP solver failed ({self.status})", self.path)
-        if self.shifted_warm_start:  # start the next solve from this plan advanced by one step
-            self.solver.warm_start(x=result.x[self.qp.shift_variables], y=result.y[self.qp.shift_rows])
-        u = result.x[: self.nu] + self.u_bar
-        u = np.clip(u, previous_input - self.rate_step, previous_input + self.rate_step)
-        return np.clip(u, self.accel_min, self.accel_max)
+        return self.mpc.solve(state, reference, previous_input)
 
     def update_state(self, measurement) -> np.ndarray:
         """Estimator step with the measured outputs.
@@ -242,7 +223,7 @@ class Runner:
 
     def _self_test(self, tolerance: float) -> None:
         for i, case in enumerate(self.document["self_tests"]):
-            self.solver.warm_start(x=np.zeros(self.qp.P.shape[0]), y=np.zeros(self.qp.A.shape[0]))
+            self.mpc.cold_start()
             got = self.solve(case["state"], case["reference"], case["previous_input"])
             want = np.asarray(case["expected_command"])
             if not np.allclose(got, want, rtol=0.0, atol=tolerance):
@@ -251,7 +232,7 @@ class Runner:
                     f"{want.tolist()} by more than {tolerance} m/s^2",
                     self.path,
                 )
-        self.solver.warm_start(x=np.zeros(self.qp.P.shape[0]), y=np.zeros(self.qp.A.shape[0]))
+        self.mpc.cold_start()
 
 
 

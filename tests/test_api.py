@@ -135,3 +135,19 @@ def test_core_modules_do_not_reach_into_the_cli():
         assert "UsageError" not in text, rel
         assert not re.search(r"from \.+cli\b|import payloadctl\.cli|from payloadctl\.cli", text), rel
         assert not flag.search(text), rel
+
+
+def test_control_does_not_import_the_runner_and_one_shift_exists():
+    """control/ never imports payloadctl.runner (the runner imports control.condensed and
+    control.solver); the delay shift, the spectral radius and the unit-circle projection are
+    written once, in payloadctl/linear.py."""
+    for path in (ROOT / "payloadctl" / "control").glob("*.py"):
+        assert not re.search(r"from \.\.runner|import payloadctl\.runner|from payloadctl\.runner", path.read_text()), path
+    shift = re.compile(r"\[ny:, : ?n - ny\] = np\.eye\(n - ny\)")
+    radius = re.compile(r"np\.abs\(np\.linalg\.eigvals\(")
+    for path in (ROOT / "payloadctl").rglob("*.py"):
+        if path.name == "linear.py":
+            continue
+        text = path.read_text()
+        assert not shift.search(text), path
+        assert not radius.search(text), path

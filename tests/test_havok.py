@@ -2,7 +2,7 @@
 
 import numpy as np
 
-from payloadctl.models.havok import fit_havok, stabilise
+from payloadctl.models.havok import correct_eigenvalues, fit_havok
 from payloadctl.models.rollout import oldest_first
 
 from test_dmdc import delay_system
@@ -34,11 +34,11 @@ def test_stabilise_pulls_eigenvalues_inside_the_unit_circle():
     rng = np.random.default_rng(3)
     w = rng.standard_normal((4, 4))
     lam = np.real(w @ np.diag([1.3, 0.5, 1.02, -0.2]) @ np.linalg.inv(w))
-    fixed, passes = stabilise(lam)
+    fixed, passes = correct_eigenvalues(lam)
     mags = np.sort(np.abs(np.linalg.eigvals(fixed)))
     assert passes >= 1 and mags[-1] <= 1.0
     np.testing.assert_allclose(mags, [0.2, 0.5, 1 - 1e-14, 1 - 1e-14], atol=1e-9)
-    same, none = stabilise(np.diag([0.9, -0.5]))
+    same, none = correct_eigenvalues(np.diag([0.9, -0.5]))
     assert none == 0 and np.array_equal(same, np.diag([0.9, -0.5]))
 
 

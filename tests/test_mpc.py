@@ -9,7 +9,8 @@ import numpy as np
 import pytest
 
 from payloadctl.control.condensed import condense, design_of, prediction_matrices
-from payloadctl.control.mpc import cart_pendulum_model, delay_model, lqr_gain, stabilise, swing_mode
+from payloadctl.control.mpc import cart_pendulum_model, lqr_gain, swing_mode
+from payloadctl.linear import delay_model, project_eigenvalues
 from payloadctl.runner import Runner
 
 from mpc_helpers import arx_delay_model, cart_pendulum, controller_document
@@ -116,7 +117,7 @@ def test_unstable_model_is_refused_or_stabilised():
     A = A * 1.01
     model = cart_pendulum_model(A, B, 0.03)
     assert max(abs(np.linalg.eigvals(model.A))) > 1.0
-    fixed = stabilise(model)
+    fixed = project_eigenvalues(model)
     assert max(abs(np.linalg.eigvals(fixed.A))) == pytest.approx(1.0, abs=1e-9)
     K = lqr_gain(fixed.A, fixed.B, np.diag([1.0, 1.0, 0.0]), np.eye(1))
     assert max(abs(np.linalg.eigvals(fixed.A - fixed.B @ K))) < 1.0

@@ -8,7 +8,8 @@ import math
 import numpy as np
 import pytest
 
-from payloadctl.control.mpc import G, ControlModel, delay_model, export_controller
+from payloadctl.control.mpc import G, export_controller
+from payloadctl.linear import LinearModel, delay_model
 from payloadctl.control.structured import axis_matrices, continuous_axis, fit_axis, response, structured_model
 from payloadctl.runner import Runner
 from payloadctl.store.controller import seal
@@ -86,7 +87,7 @@ def test_runner_tracks_a_ramp_toward_the_reference():
     measured velocity, advancing one step per tick; without one it sees the reference itself."""
     A, B, C = truth_axis()
 
-    cm = ControlModel(A, B, C, np.array([[1.0, 0], [0, 0], [0, 1], [0, 0]]), ["vn", "swing_n"], ["an_sp"], 0.03,
+    cm = LinearModel(A, B, C, np.array([[1.0, 0], [0, 0], [0, 1], [0, 0]]), ["vn", "swing_n"], ["an_sp"], 0.03,
                       np.zeros(1), "state", None, ["vn", "an", "swing_n", "swing_n_rate"])
     doc, _ = export_controller(cm, horizon=40, reference_accel=1.0)
     runner = Runner(seal(doc))

@@ -21,6 +21,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..linear import delay_shift
+
 
 @dataclass
 class CondensedQP:
@@ -211,11 +213,7 @@ def expand_model(model: dict):
         B_top = np.asarray(model["B_top"], dtype=float)
         ny, n = A_top.shape
         q = n // ny
-        A = np.zeros((n, n))
-        A[:ny] = A_top
-        A[ny:, : n - ny] = np.eye(n - ny)
-        B = np.zeros((n, B_top.shape[1]))
-        B[:ny] = B_top
+        A, B = delay_shift(A_top, B_top, q)
         C = np.zeros((ny, n))
         C[:, :ny] = np.eye(ny)
         return A, B, C, np.tile(np.eye(ny), (q, 1))

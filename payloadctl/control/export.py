@@ -14,9 +14,9 @@ import warnings as _warnings
 from dataclasses import dataclass
 
 from ..errors import DataError, SettingError
-from ..store.controller import HARD_LIMITS, SWING_ESTIMATOR_KEYS, seal
-from .mpc import DEFAULT_REFERENCE_ACCEL, ControlModel, cart_pendulum_model, delay_model, export_controller
-from .mpc import stabilise as project_eigenvalues
+from ..store.controller import HARD_LIMITS, SWING_ESTIMATOR_KEYS, seal, validate
+from ..linear import LinearModel, delay_model, project_eigenvalues
+from .mpc import DEFAULT_REFERENCE_ACCEL, cart_pendulum_model, export_controller
 
 CONTROL_MODELS = ("structured", "identified")
 
@@ -38,11 +38,11 @@ class Design:
     """A designed controller: the sealed document, the model the MPC predicts with, warnings."""
 
     document: dict
-    model: ControlModel
+    model: LinearModel
     warnings: list
 
 
-def control_model_of(model, stabilise: bool = False, tolerance: float = 1e-3, provenance: dict | None = None) -> ControlModel:
+def control_model_of(model, stabilise: bool = False, tolerance: float = 1e-3, provenance: dict | None = None) -> LinearModel:
     """The delay-embedded control model of an identified model, checked for stability.
 
     Parameters
@@ -58,7 +58,7 @@ def control_model_of(model, stabilise: bool = False, tolerance: float = 1e-3, pr
 
     Returns
     -------
-    ControlModel
+    LinearModel
         The model as the MPC designer takes it.
     """
     m = getattr(model, "model_", model)
@@ -77,7 +77,7 @@ def control_model_of(model, stabilise: bool = False, tolerance: float = 1e-3, pr
     return cm
 
 
-def whitebox_model(mass_estimate: dict, length_estimate: dict, ts: float, provenance: dict | None = None) -> ControlModel:
+def whitebox_model(mass_estimate: dict, length_estimate: dict, ts: float, provenance: dict | None = None) -> LinearModel:
     """The linearised pendulum on a cart (thesis Table 7.1) from mass and length estimates.
 
     Parameters
@@ -91,7 +91,7 @@ def whitebox_model(mass_estimate: dict, length_estimate: dict, ts: float, proven
 
     Returns
     -------
-    ControlModel
+    LinearModel
         State [vn, swing_n, swing_n_rate], input an_sp.
     """
     from ..whitebox.cart_pendulum import cart_pendulum
@@ -129,7 +129,7 @@ def design_controller(model, *, control_model: str = "structured", horizon: int 
 
     if control_model not in CONTROL_MODELS:
         raise SettingError(f"the control model must be one of {', '.join(CONTROL_MODELS)}, got {control_model!r}")
-    whitebox = isinstance(model, ControlModel)
+    whitebox = isinstance(model, LinearModel)
     if whitebox:
         cm = model
     else:
@@ -144,7 +144,9 @@ def design_controller(model, *, control_model: str = "structured", horizon: int 
         bounds={"accel_limit": accel_limit, "rate_limit": rate_limit, "swing_limit_deg": swing_limit_deg},
         noise={"disturbance_std": disturbance_std or None}, with_lqr=whitebox, reference_accel=reference_accel)
     doc.update(swing_source(swing_estimator))
-    return Design(seal(doc), cm, notes)
+    sealed = seal(doc)
+    validate(sealed)
+    return Design(sealed, cm, notes)
 
 
 def to_controller(model, **options) -> dict:
@@ -152,7 +154,7 @@ def to_controller(model, **options) -> dict:
 
     Parameters
     ----------
-    model : IdentifiedModel, DMDc, HAVOK or ControlModel
+    model : IdentifiedModel, DMDc, HAVOK or LinearModel
         The identified model, or a white-box control model (`whitebox_model`, with an LQR gain).
     **options
         control_model ("structured" or "identified"), horizon [steps], weights, accel_limit

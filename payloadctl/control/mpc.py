@@ -1,6 +1,6 @@
 """Designing a swing-damping MPC from a linear model (pure numpy/scipy, no files).
 
-`export_controller` turns a `ControlModel` (an identified delay-embedded model, thesis eqs.
+`export_controller` turns a `linear.LinearModel` (an identified delay-embedded model, thesis eqs.
 4.4-4.18, or the white-box cart pendulum) into the content of a controller file: the model in
 compact form, a terminal cost from the discrete Riccati equation, a steady-state Kalman gain
 for the runner's state estimate, weights, bounds, solver settings and self-test cases.
@@ -9,16 +9,14 @@ for the runner's state estimate, weights, bounds, solver settings and self-test 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
 
 import numpy as np
 
 from ..errors import DataError
+from ..linear import UNITS, LinearModel, spectral_radius
 from ..store.controller import VELOCITY_OF  # input -> (tracked velocity output, its reference signal)
 
 G = 9.80665
-
-UNIT_OF = {"vn": "m/s", "ve": "m/s", "swing_n": "rad", "swing_e": "rad", "swing2_n": "rad", "swing2_e": "rad"}
 
 DEFAULT_WEIGHTS = {
     "velocity": 3.0,  # per (m/s)^2 per step
@@ -82,71 +80,16 @@ def swing_limit_auto_deg(reference_accel: float | None) -> float:
     return max(SWING_LIMIT_MIN_DEG, math.degrees(2.0 * math.atan(float(reference_accel) / G)))
 
 
-@dataclass
-class ControlModel:
-    """x_{k+1} = A x_k + B (u_k - u_bar), y_k = C x_k, on a grid of `ts` seconds."""
-
-    A: np.ndarray
-    B: np.ndarray
-    C: np.ndarray
-    output_to_state: np.ndarray  # (n, ny): the state of constant outputs y
-    outputs: list
-    inputs: list
-    ts: float
-    u_bar: np.ndarray
-    layout: str  # "delay" (x = [y_k; ...; y_{k-q+1}]) or "state"
-    delays: int | None = None
-    states: list | None = None
-    provenance: dict = field(default_factory=dict)
-
-    @property
-    def eigenvalue_magnitudes(self) -> np.ndarray:
-        return np.sort(np.abs(np.linalg.eigvals(self.A)))[::-1]
-
-
-def delay_model(A, B, outputs, inputs, ts, u_bar, delays, provenance=None) -> ControlModel:
-    """A delay-embedded model x_k = [y_k; ...; y_{k-q+1}] (thesis eq. 4.8)."""
-    ny = len(outputs)
-    n = ny * delays
-    A, B = np.asarray(A, dtype=float), np.asarray(B, dtype=float)
-    if A.shape != (n, n) or B.shape != (n, len(inputs)):
-        raise DataError(f"model matrices have shapes {A.shape}, {B.shape}; expected ({n}, {n}), ({n}, {len(inputs)})")
-    C = np.zeros((ny, n))
-    C[:, :ny] = np.eye(ny)
-    return ControlModel(A, B, C, np.tile(np.eye(ny), (delays, 1)), list(outputs), list(inputs), float(ts),
-                        np.asarray(u_bar, dtype=float), "delay", delays, None, provenance or {})
-
-
-def cart_pendulum_model(A, B, ts, u_bar=0.0, provenance=None) -> ControlModel:
+def cart_pendulum_model(A, B, ts, u_bar=0.0, provenance=None) -> LinearModel:
     """The white-box pendulum on a cart, state [vn, swing_n, swing_n_rate], input an_sp."""
     C = np.array([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
     M = np.array([[1.0, 0.0], [0.0, 1.0], [0.0, 0.0]])
-    return ControlModel(np.asarray(A, dtype=float), np.asarray(B, dtype=float).reshape(3, 1), C, M,
-                        ["vn", "swing_n"], ["an_sp"], float(ts), np.atleast_1d(np.asarray(u_bar, dtype=float)),
-                        "state", None, ["vn", "swing_n", "swing_n_rate"], provenance or {})
+    return LinearModel(np.asarray(A, dtype=float), np.asarray(B, dtype=float).reshape(3, 1), C, M,
+                       ["vn", "swing_n"], ["an_sp"], float(ts), np.atleast_1d(np.asarray(u_bar, dtype=float)),
+                       "state", None, ["vn", "swing_n", "swing_n_rate"], provenance or {})
 
 
-def stabilise(model: ControlModel) -> ControlModel:
-    """Project eigenvalues outside the unit circle onto it (lambda -> lambda/|lambda|), keeping the real part."""
-    lam, V = np.linalg.eig(model.A)
-    outside = np.abs(lam) > 1.0
-    if not outside.any():
-        return model
-    lam = np.where(outside, lam / np.abs(lam), lam)
-    A = np.real(V @ np.diag(lam) @ np.linalg.inv(V))
-    layout, delays = model.layout, model.delays
-    if layout == "delay":
-        ny = len(model.outputs)
-        n = A.shape[0]
-        shift = np.zeros((n - ny, n))
-        shift[:, : n - ny] = np.eye(n - ny)
-        if not np.allclose(A[ny:], shift, atol=1e-12):  # no longer a pure delay line: store it whole
-            layout = "state"
-    return ControlModel(A, model.B, model.C, model.output_to_state, model.outputs, model.inputs, model.ts,
-                        model.u_bar, layout, delays, model.states, dict(model.provenance, stabilised=True))
-
-
-def roles(model: ControlModel) -> tuple[list, list, list]:
+def roles(model: LinearModel) -> tuple[list, list, list]:
     """(velocity output index per input, swing output indices, reference names)."""
     iv, refs = [], []
     for name in model.inputs:
@@ -161,7 +104,7 @@ def roles(model: ControlModel) -> tuple[list, list, list]:
     return iv, isw, refs
 
 
-def swing_mode(model: ControlModel) -> dict | None:
+def swing_mode(model: LinearModel) -> dict | None:
     """The oscillatory mode that dominates the input-to-swing response: frequency, damping, period.
 
     Each complex mode is ranked by its static contribution to the swing outputs,
@@ -223,7 +166,7 @@ def riccati(A, B, Q, R, iterations: int = 5000) -> np.ndarray:
         if np.max(np.abs(nxt - P)) <= 1e-10 * max(1.0, np.max(np.abs(nxt))):
             return nxt
         P = nxt
-    scale = math.sqrt(DISCOUNT) if np.max(np.abs(np.linalg.eigvals(A))) <= 1.0 + 1e-9 else 0.0
+    scale = math.sqrt(DISCOUNT) if spectral_radius(A) <= 1.0 + 1e-9 else 0.0
     if scale:
         try:
             P = solve_discrete_are(scale * A, scale * B, Q, R)
@@ -241,7 +184,7 @@ def lqr_gain(A, B, Q, R) -> np.ndarray:
     return np.linalg.solve(R + B.T @ P @ B, B.T @ P @ A)
 
 
-def kalman_gain(model: ControlModel, measurement_std, process_std, disturbance_std=None) -> np.ndarray:
+def kalman_gain(model: LinearModel, measurement_std, process_std, disturbance_std=None) -> np.ndarray:
     """Steady-state Kalman gain L of x = x_pred + L (y - C x_pred): process noise enters the
     outputs' rows (the newest delay block, or the states that are outputs), measurement noise
     each output; with `disturbance_std` [m/s^2 per step] the state is augmented with a
@@ -261,12 +204,12 @@ def kalman_gain(model: ControlModel, measurement_std, process_std, disturbance_s
     return S @ C.T @ np.linalg.inv(C @ S @ C.T + Vm)
 
 
-def _per_output(model: ControlModel, table: dict) -> np.ndarray:
+def _per_output(model: LinearModel, table: dict) -> np.ndarray:
     return np.array([table.get(name, table.get("swing" if name.startswith("swing") else name)) for name in model.outputs],
                     dtype=float)
 
 
-def export_controller(model: ControlModel, horizon: int | None = None, weights: dict | None = None,
+def export_controller(model: LinearModel, horizon: int | None = None, weights: dict | None = None,
                       bounds: dict | None = None, solver: dict | None = None, noise: dict | None = None,
                       with_lqr: bool = False, self_test_seed: int = 0,
                       reference_accel: float | None = DEFAULT_REFERENCE_ACCEL) -> tuple[dict, list]:
@@ -316,7 +259,7 @@ def export_controller(model: ControlModel, horizon: int | None = None, weights: 
     doc = {
         "ts": model.ts,
         "signals": {
-            "outputs": [{"name": o, "unit": UNIT_OF.get(o, ""), "scale": 1.0} for o in model.outputs],
+            "outputs": [{"name": o, "unit": UNITS.get(o, ""), "scale": 1.0} for o in model.outputs],
             "inputs": [{"name": u, "unit": "m/s^2"} for u in model.inputs],
             "references": [{"name": r, "unit": "m/s", "output": model.outputs[i]} for r, i in zip(refs, iv)],
         },
@@ -345,10 +288,11 @@ def export_controller(model: ControlModel, horizon: int | None = None, weights: 
     return doc, warnings
 
 
-def self_test_cases(doc: dict, model: ControlModel, iv, isw, seed: int = 0) -> list:
-    """Cases (state, reference, previous input -> first command), computed through the runner itself."""
-    from ..runner import Runner
-    from ..store.controller import seal
+def self_test_cases(doc: dict, model: LinearModel, iv, isw, seed: int = 0) -> list:
+    """Cases (state, reference, previous input -> first command), computed by the runner's own
+    solver (control.solver), which replays them on load."""
+    from .condensed import design_of
+    from .solver import MPCSolver
 
     rng = np.random.default_rng(seed)
     nu = len(model.inputs)
@@ -361,9 +305,8 @@ def self_test_cases(doc: dict, model: ControlModel, iv, isw, seed: int = 0) -> l
             x = np.concatenate([x, 0.05 * rng.standard_normal(nu)])
         cases.append({"state": x.tolist(), "reference": [speed] * len(iv),
                       "previous_input": (model.u_bar + 0.1 * np.sign(speed)).tolist(), "expected_command": [0.0] * nu})
-    trial = dict(doc, self_tests=cases)
-    runner = Runner(seal(trial), self_test=False)
+    mpc = MPCSolver(design_of(doc), doc["solver"]["settings"])
     for case in cases:
-        runner.solver.warm_start(x=np.zeros(runner.qp.P.shape[0]), y=np.zeros(runner.qp.A.shape[0]))
-        case["expected_command"] = runner.solve(case["state"], case["reference"], case["previous_input"]).tolist()
+        mpc.cold_start()
+        case["expected_command"] = mpc.solve(case["state"], case["reference"], case["previous_input"]).tolist()
     return cases

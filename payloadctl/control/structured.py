@@ -28,7 +28,8 @@ import numpy as np
 
 from ..errors import DataError
 from ..whitebox.cart_pendulum import zero_order_hold
-from .mpc import G, ControlModel
+from ..linear import LinearModel
+from .mpc import G
 
 #: a swing mode is damped at most this much (a well-damped mode is the velocity loop's)
 SWING_DAMPING_MAX = 0.2
@@ -130,7 +131,7 @@ def _parameters(fit: dict) -> tuple:
 AXES = (("an_sp", "vn", "swing_n"), ("ae_sp", "ve", "swing_e"))
 
 
-def structured_model(model: ControlModel, fits: list | None = None) -> ControlModel:
+def structured_model(model: LinearModel, fits: list | None = None) -> LinearModel:
     """The structured control model of `model` on both horizontal axes, block-diagonal, state
     [vn, an, swing_n, swing_n_rate, ve, ...], outputs [vn, ve, swing_n, swing_e]. An axis the
     identified model has no input for takes the other axis's fit (the pendulum swings alike in
@@ -158,5 +159,5 @@ def structured_model(model: ControlModel, fits: list | None = None) -> ControlMo
         states += [vel, "a" + vel[1:], swing, swing + "_rate"]
     u_bar = np.array([model.u_bar[model.inputs.index(name)] if name in model.inputs else 0.0 for name, _, _ in AXES])
     provenance = dict(model.provenance, control_model="structured", structured_fit=fits)
-    return ControlModel(A, B, C, M, [a[1] for a in AXES] + [a[2] for a in AXES], [a[0] for a in AXES], model.ts,
+    return LinearModel(A, B, C, M, [a[1] for a in AXES] + [a[2] for a in AXES], [a[0] for a in AXES], model.ts,
                         u_bar, "state", None, states, provenance)

@@ -7,7 +7,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..errors import DataError
-from .rollout import delay_embedding, shift_state_space
+from ..linear import delay_shift
+from .rollout import delay_embedding
 
 
 def check_data(y: np.ndarray, u: np.ndarray, delays: int, rank: int) -> tuple[np.ndarray, np.ndarray]:
@@ -72,7 +73,7 @@ class DMDcFit:
 
     def state_space(self) -> tuple[np.ndarray, np.ndarray]:
         """(A_ss (ny*q, ny*q), B_ss (ny*q, nu)) for x_k = [y_k; y_{k-1}; ...; y_{k-q+1}]."""
-        return shift_state_space(np.hstack([self.A, self.A_d]), self.B, self.delays)
+        return delay_shift(np.hstack([self.A, self.A_d]), self.B, self.delays)
 
 
 def fit_dmdc(y: np.ndarray, u: np.ndarray, delays: int, rank: int) -> DMDcFit:

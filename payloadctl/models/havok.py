@@ -8,13 +8,14 @@ import numpy as np
 
 from ..errors import DataError
 from .dmdc import check_data, pinv, truncated_svd
-from .rollout import delay_embedding, oldest_first, shift_state_space
+from ..linear import delay_shift
+from .rollout import delay_embedding, oldest_first
 
 #: passes of the eigenvalue correction, and the margin of pass c: 10**(-14 + 2c)
 STABILISE_PASSES = 4
 
 
-def stabilise(lam: np.ndarray) -> tuple[np.ndarray, int]:
+def correct_eigenvalues(lam: np.ndarray) -> tuple[np.ndarray, int]:
     """The thesis code's eigenvalue correction of Lambda (protocol step 8).
 
     While an eigenvalue has |lambda| > 1 (at most 4 passes, c = 0..3), move each such one to
@@ -53,7 +54,7 @@ class HAVOKFit:
 
     def state_space(self) -> tuple[np.ndarray, np.ndarray]:
         """(A_ss, B_ss) for x_k = [y_k; y_{k-1}; ...; y_{k-q+1}]."""
-        return shift_state_space(np.hstack([self.A, self.A_d]), self.B, self.delays)
+        return delay_shift(np.hstack([self.A, self.A_d]), self.B, self.delays)
 
     @property
     def A_tilde(self) -> np.ndarray:
@@ -84,7 +85,7 @@ def fit_havok(y: np.ndarray, u: np.ndarray, delays: int, rank: int, stabilise_ei
     lam = vt_p[:, 1:] @ pinv(vt_p[:, :-1])
     passes = 0
     if stabilise_eigenvalues:
-        lam, passes = stabilise(lam)
+        lam, passes = correct_eigenvalues(lam)
     us = u_p * s_p
     top = (us[:ny] @ lam) @ (u_p.T / s_p[:, None])
     return HAVOKFit(

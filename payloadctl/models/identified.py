@@ -20,7 +20,8 @@ from . import protocol as P
 from .dmdc import fit_dmdc
 from .havok import fit_havok
 from .metrics import nmae, output_range
-from .rollout import delay_states, oldest_first, run_rollouts, shift_state_space
+from ..linear import delay_shift, eigenvalue_magnitudes
+from .rollout import delay_states, oldest_first, run_rollouts
 
 METHODS = ("dmdc", "havok")
 #: how outputs are scaled inside the fit (the truncated SVD is not scale-invariant):
@@ -87,7 +88,7 @@ class IdentifiedModel:
     def eigenvalue_magnitudes(self) -> np.ndarray:
         """|eigenvalues| of A, descending (computed on first use: O((ny q)^3))."""
         with single_threaded_blas():
-            return np.sort(np.abs(np.linalg.eigvals(self.A)))[::-1]
+            return eigenvalue_magnitudes(self.A)
 
 
 def table_arrays(flight: Flight, outputs: list[str], inputs: list[str], stage: str) -> tuple[np.ndarray, np.ndarray]:
@@ -174,7 +175,7 @@ def average_models(models: list[IdentifiedModel]) -> IdentifiedModel:
     G = average_rows([np.hstack([m.B[:ny], m.A[:ny]]) for m in models])
     u_bar = models[0].u_bar
     q = (G.shape[1] - nu) // ny
-    a, b = shift_state_space(G[:, nu:], G[:, :nu], q)
+    a, b = delay_shift(G[:, nu:], G[:, :nu], q)
     longest = max(models, key=lambda m: (m.windows["train"]["samples"], m.delays))
     members = [{"delays": m.delays, "rank": m.rank, "train_samples": m.windows["train"]["samples"]} for m in models]
     return IdentifiedModel(

@@ -10,6 +10,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..errors import DataError
+from ..linear import is_delay_shift
 
 
 def delay_embedding(y: np.ndarray, delays: int) -> np.ndarray:
@@ -19,19 +20,6 @@ def delay_embedding(y: np.ndarray, delays: int) -> np.ndarray:
     if rows < 1:
         raise DataError(f"{n} samples are too few for {delays} delays")
     return np.hstack([y[delays - 1 - j : delays - 1 - j + rows] for j in range(delays)])
-
-
-def shift_state_space(top_a: np.ndarray, top_b: np.ndarray, delays: int) -> tuple[np.ndarray, np.ndarray]:
-    """The delay-embedded (A, B) whose first ny rows are `top_a`, `top_b` and whose other rows
-    are the exact shift y_{k-j} -> y_{k-j} one slot older, with zero input (thesis Fig. 4.4)."""
-    ny = top_a.shape[0]
-    n = ny * delays
-    a = np.zeros((n, n))
-    a[:ny] = top_a
-    a[ny:, : n - ny] = np.eye(n - ny)
-    b = np.zeros((n, top_b.shape[1]))
-    b[:ny] = top_b
-    return a, b
 
 
 def oldest_first(ny: int, delays: int) -> np.ndarray:
@@ -68,7 +56,7 @@ def rollout(a: np.ndarray, b: np.ndarray, x0: np.ndarray, u: np.ndarray, n_outpu
     x = np.array(x0, dtype=np.float64).T  # (n, runs)
     out[:, 0] = x[:n_outputs].T
     ny = n_outputs
-    if is_shift_structured(a, b, ny):  # only the newest outputs need computing; the rest is a shift
+    if is_delay_shift(a, b, ny):  # only the newest outputs need computing; the rest is a shift
         top_a, top_b = np.ascontiguousarray(a[:ny]), np.ascontiguousarray(b[:ny])
         for k in range(steps - 1):
             newest = top_a @ x + top_b @ u[:, k].T
@@ -79,15 +67,6 @@ def rollout(a: np.ndarray, b: np.ndarray, x0: np.ndarray, u: np.ndarray, n_outpu
         x = a @ x + b @ u[:, k].T
         out[:, k + 1] = x[:ny].T
     return out
-
-
-def is_shift_structured(a: np.ndarray, b: np.ndarray, ny: int) -> bool:
-    """True when the rows below the first ny are the exact delay shift with zero input."""
-    n = a.shape[0]
-    if n == ny or n % ny:
-        return False
-    return (np.array_equal(a[ny:, : n - ny], np.eye(n - ny)) and not np.any(a[ny:, n - ny :])
-            and not np.any(b[ny:]))
 
 
 def check_in_range(starts: np.ndarray, horizon: int, n_samples: int) -> None:

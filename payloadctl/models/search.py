@@ -25,7 +25,7 @@ from . import protocol as P
 from . import search_kernels as kernels
 from .identified import average_rows, output_factors, table_arrays
 from .metrics import nmae_per_run, output_range
-from .rollout import shift_state_space
+from ..linear import delay_shift, spectral_radius as radius_of
 
 METHODS = ("dmdc", "havok")
 
@@ -633,14 +633,13 @@ def combination_matrix(method: str, factors: dict, q: int, p: int, ny: int, nu: 
     M, last, U, s, _ = factors[q]
     L = kernels.havok_lambda(M, last, p)
     if stabilise:
-        L = kernels.havok_stabilise(L)
+        L = kernels.havok_correct_eigenvalues(L)
     return (U[nu:nu + ny, :p] * s[:p]) @ L @ (U[:, :p] / s[:p]).T
 
 
 def spectral_radius(G: np.ndarray, q: int, nu: int) -> float:
     """Largest eigenvalue magnitude of the delay-embedded state matrix whose output rows G gives."""
-    A, _ = shift_state_space(G[:, nu:], G[:, :nu], q)
-    return float(np.max(np.abs(np.linalg.eigvals(A))))
+    return radius_of(delay_shift(G[:, nu:], G[:, :nu], q)[0])
 
 
 def lazy_radius(result: SearchResult, flights) -> callable:

@@ -483,7 +483,7 @@ def havok_lambda(M, last, p):
 
 
 @njit(cache=True, error_model="numpy")
-def havok_stabilise(L):
+def havok_correct_eigenvalues(L):
     """The thesis code's eigenvalue correction (thesis-protocol.md step 8): up to 4 passes, each
     eigenvalue outside the unit circle moved to lambda/|lambda| - 10^(-14 + 2c), matrix rebuilt
     from its eigendecomposition, real part kept. A Lambda without such eigenvalues (the usual case)
@@ -538,7 +538,7 @@ def score_havok(factors, factor_offsets, dims, seg_pair, seg_first, seg_last, bi
                 p = ranks[i]
                 L = havok_lambda(M, last, p)
                 if stabilise:
-                    L = havok_stabilise(L)
+                    L = havok_correct_eigenvalues(L)
                 left = U[nu:nu + ny, :p] * s[:p]
                 right = np.empty((p, c))
                 for a in range(p):

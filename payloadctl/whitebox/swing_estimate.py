@@ -249,12 +249,8 @@ def estimate_swing(v, q, ts: float, model: SwingModel, causal: bool = False, rat
 
     Parameters
     ----------
-    v : array_like, shape (N, 3)
-        Velocity NED [m/s].
-    q : array_like, shape (N, 4)
-        Attitude quaternion (w, x, y, z).
-    ts : float
-        Sample time [s].
+    v, q, ts
+        Velocity NED (N, 3) [m/s], attitude quaternion (N, 4) (w, x, y, z), sample time [s].
     model : SwingModel
         From `swing_model`.
     causal : bool

@@ -1,0 +1,122 @@
+"""The linear model that identification, control design and the onboard runner share (numpy only).
+
+x_{k+1} = A x_k + B (u_k - u_bar), y_k = C x_k on a grid of ts seconds. In the delay layout
+(thesis eq. 4.8, Fig. 4.4) x_k = [y_k; y_{k-1}; ...; y_{k-q+1}]: the first ny rows of (A, B)
+are the model, the rows below the exact delay shift with zero input. Here, once each: that shift
+(`delay_shift`), its test (`is_delay_shift`), the eigenvalue magnitudes and spectral radius, and
+the projection of eigenvalues onto the unit circle (`project_eigenvalues`; HAVOK's thesis
+correction of Lambda, models.havok.correct_eigenvalues, is a different rule with another name).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .errors import DataError
+
+#: units of the signals a controller knows
+UNITS = {"vn": "m/s", "ve": "m/s", "swing_n": "rad", "swing_e": "rad", "swing2_n": "rad", "swing2_e": "rad",
+         "an_sp": "m/s^2", "ae_sp": "m/s^2"}
+
+
+def delay_shift(top_a: np.ndarray, top_b: np.ndarray, delays: int) -> tuple[np.ndarray, np.ndarray]:
+    """The delay-layout (A, B) whose first ny rows are `top_a` (ny, ny q), `top_b` (ny, nu) and
+    whose other rows are the exact shift y_{k-j} -> y_{k-j} one slot older, with zero input
+    (thesis Fig. 4.4)."""
+    ny = top_a.shape[0]
+    n = ny * delays
+    a = np.zeros((n, n))
+    a[:ny] = top_a
+    a[ny:, : n - ny] = np.eye(n - ny)
+    b = np.zeros((n, top_b.shape[1]))
+    b[:ny] = top_b
+    return a, b
+
+
+def is_delay_shift(a: np.ndarray, b: np.ndarray | None, ny: int) -> bool:
+    """True when the rows of (A, B) below the first ny are the exact delay shift with zero input."""
+    n = a.shape[0]
+    if n == ny or n % ny:
+        return False
+    return (np.array_equal(a[ny:, : n - ny], np.eye(n - ny)) and not np.any(a[ny:, n - ny :])
+            and (b is None or not np.any(b[ny:])))
+
+
+def eigenvalue_magnitudes(a: np.ndarray) -> np.ndarray:
+    """|eigenvalues| of A, descending."""
+    return np.sort(np.abs(np.linalg.eigvals(a)))[::-1]
+
+
+def spectral_radius(a: np.ndarray) -> float:
+    """The largest eigenvalue magnitude of A."""
+    return float(np.max(np.abs(np.linalg.eigvals(a))))
+
+
+@dataclass
+class LinearModel:
+    """x_{k+1} = A x_k + B (u_k - u_bar), y_k = C x_k, on a grid of `ts` seconds.
+
+    `output_to_state` (n, ny) is the state of constant outputs y; `layout` "delay" (x = [y_k;
+    ...; y_{k-q+1}], `delays` q) or "state" (`states` names the entries); `outputs` and `inputs`
+    name the signals (units: `units`).
+    """
+
+    A: np.ndarray
+    B: np.ndarray
+    C: np.ndarray
+    output_to_state: np.ndarray
+    outputs: list
+    inputs: list
+    ts: float
+    u_bar: np.ndarray
+    layout: str
+    delays: int | None = None
+    states: list | None = None
+    provenance: dict = field(default_factory=dict)
+
+    @property
+    def eigenvalue_magnitudes(self) -> np.ndarray:
+        return eigenvalue_magnitudes(self.A)
+
+    @property
+    def spectral_radius(self) -> float:
+        return spectral_radius(self.A)
+
+    def units(self) -> dict:
+        """Signal name -> unit, for the outputs and inputs."""
+        return {name: UNITS.get(name, "") for name in [*self.outputs, *self.inputs]}
+
+
+def delay_model(A, B, outputs, inputs, ts, u_bar, delays, provenance=None) -> LinearModel:
+    """A delay-layout model x_k = [y_k; ...; y_{k-q+1}] (thesis eq. 4.8) from its (A, B)."""
+    ny = len(outputs)
+    n = ny * delays
+    A, B = np.asarray(A, dtype=float), np.asarray(B, dtype=float)
+    if A.shape != (n, n) or B.shape != (n, len(inputs)):
+        raise DataError(f"model matrices have shapes {A.shape}, {B.shape}; expected ({n}, {n}), ({n}, {len(inputs)})")
+    C = np.zeros((ny, n))
+    C[:, :ny] = np.eye(ny)
+    return LinearModel(A, B, C, np.tile(np.eye(ny), (delays, 1)), list(outputs), list(inputs), float(ts),
+                       np.asarray(u_bar, dtype=float), "delay", delays, None, provenance or {})
+
+
+def project_eigenvalues(model: LinearModel) -> LinearModel:
+    """Eigenvalues outside the unit circle projected onto it (lambda -> lambda/|lambda|), the real
+    part kept; a delay-layout model whose shift rows this changes becomes a "state" model."""
+    lam, V = np.linalg.eig(model.A)
+    outside = np.abs(lam) > 1.0
+    if not outside.any():
+        return model
+    lam = np.where(outside, lam / np.abs(lam), lam)
+    A = np.real(V @ np.diag(lam) @ np.linalg.inv(V))
+    layout = model.layout
+    if layout == "delay":
+        ny, n = len(model.outputs), A.shape[0]
+        shift = np.zeros((n - ny, n))
+        shift[:, : n - ny] = np.eye(n - ny)
+        if not np.allclose(A[ny:], shift, atol=1e-12):  # no longer a pure delay line: store it whole
+            layout = "state"
+    return LinearModel(A, model.B, model.C, model.output_to_state, model.outputs, model.inputs, model.ts,
+                       model.u_bar, layout, model.delays, model.states, dict(model.provenance, stabilised=True))
