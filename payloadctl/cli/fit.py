@@ -25,7 +25,7 @@ PROTOCOL = typer.Option("honest", "--protocol", help="honest: training after the
 SCALING = typer.Option("degrees", "--scaling", help="Units of the outputs inside the fit: degrees (angles in degrees, as the thesis code; the truncated SVD is not scale-invariant) or none (table units).")
 
 
-def plant(axes: str, outputs: str | None, inputs: str | None) -> tuple[list[str], list[str]]:
+def signal_columns(axes: str, outputs: str | None, inputs: str | None) -> tuple[list[str], list[str]]:
     """Output and input columns from --axes, overridden by --outputs/--inputs."""
     from ..models.identified import AXES
 
@@ -42,7 +42,7 @@ def fit_command(method: str, table: Path, output: Path, delays: int, rank: int, 
     from ..store.model import write_model
 
     check_paths([table], {"-o": output})
-    outs, ins = plant(axes, outputs, inputs)
+    outs, ins = signal_columns(axes, outputs, inputs)
     flight = read_flight(input_path(table))
     try:
         with single_threaded_blas():

@@ -83,7 +83,7 @@ def search_command(
     from ..models.search_result import Search
     from ..store.flight import read_flight
     from ..store.search import write_search
-    from .fit import plant
+    from .fit import signal_columns
 
     check_paths(tables, {"-o": output, "--model": model, "--plot": plot})
     if method not in METHODS:
@@ -115,7 +115,7 @@ def search_command(
         raise UsageError(f"--train-seconds takes comma-separated seconds, got {train_seconds!r}") from None
     if not lengths or not all(0 < t < float("inf") for t in lengths):
         raise UsageError("--train-seconds needs positive, finite lengths")
-    outs, ins = plant(axes, outputs, inputs)
+    outs, ins = signal_columns(axes, outputs, inputs)
     spec = SearchSpec(method, tuple(delay_values), RankRange(rank_low, None if up_to_q else rank_values[-1]),
                       tuple(lengths), tuple(outs), tuple(ins), protocol, test_seconds, rollouts, horizon_seconds,
                       stabilise, eigenvalues=stability == "all", select_on=select_on, folds=folds,

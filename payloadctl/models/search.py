@@ -339,7 +339,8 @@ class Unit:
     fold: int = -1
 
     @property
-    def length(self) -> int:
+    def length_index(self) -> int:
+        """The index of the training length this unit's fit has (the first of `lengths`)."""
         return self.lengths[0]
 
 
@@ -510,13 +511,13 @@ def assemble(spec: SearchSpec, names: list[str], ts: float, lengths: list[int], 
     over all rollouts of all folds."""
     ny = len(spec.outputs)
     test = [k for k in range(len(units)) if units[k].fold < 0]
-    order = sorted(test, key=lambda k: (units[k].flight, units[k].length, units[k].delays[0]))
+    order = sorted(test, key=lambda k: (units[k].flight, units[k].length_index, units[k].delays[0]))
     parts = {k: [] for k in ("flight", "length", "delays", "rank", "nmae", "second", "radius")}
     for k in order:
         sc = scores[k]
         n = len(sc.delays)
         parts["flight"].append(np.full(n, units[k].flight))
-        parts["length"].append(np.full(n, units[k].length))
+        parts["length"].append(np.full(n, units[k].length_index))
         parts["delays"].append(sc.delays)
         parts["rank"].append(sc.rank)
         parts["nmae"].append(sc.nmae.reshape(n, ny))
