@@ -48,7 +48,7 @@ class Split:
 
     def __init__(self, flight, spec, lengths):
         from payloadctl.models import protocol as P
-        from payloadctl.models.search import _arrays, _split
+        from payloadctl.models.search.grid import _arrays, _split
 
         self.y, self.u = _arrays(flight, spec)
         self.horizon = P.samples_for(spec.horizon_seconds, flight.ts)
@@ -235,7 +235,7 @@ def main() -> None:
         return
     from payloadctl.logs import read_log
     from payloadctl.models.identified import AXES
-    from payloadctl.models.search import RankRange, SearchSpec, ensemble, search, select, warm_up
+    from payloadctl.models.search import RankRange, SearchSpec, ensemble, run, select, warm_up
     from payloadctl.numerics import single_threaded_blas
     from payloadctl.smoothing import smooth_flight
 
@@ -259,7 +259,7 @@ def main() -> None:
         spec = SearchSpec("dmdc", tuple(range(2, 61)), RankRange(2, 60), (30.0, 60.0, 90.0, 120.0), tuple(outputs),
                           tuple(inputs))
         t0 = time.perf_counter()
-        result = search([flight], [name], spec)
+        result = run([flight], [name], spec)
         pick_ = ensemble(result, [flight])
         seconds = time.perf_counter() - t0
         c = result.columns

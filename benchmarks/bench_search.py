@@ -178,7 +178,7 @@ def main() -> None:
 
     from payloadctl.models.identified import identify, score
     from payloadctl.models.protocol import samples_for
-    from payloadctl.models.search import RankRange, SearchSpec, search, warm_up
+    from payloadctl.models.search import RankRange, SearchSpec, run, warm_up
     from payloadctl.store.flight import read_flight
 
     work = Path(tempfile.mkdtemp(prefix="bench_search."))
@@ -193,11 +193,11 @@ def main() -> None:
     spec = SearchSpec(args.method, tuple(range(2, 31)), RankRange(2, 50), (30.0, 60.0, 90.0), ("vn", "swing_n"),
                       ("an_sp",))
     compile_s = warm_up()
-    search([flight], ["f"], spec)  # first call: page in everything
+    run([flight], ["f"], spec)  # first call: page in everything
     best = np.inf
     for _ in range(10):
         t0 = time.perf_counter()
-        result = search([flight], ["f"], spec)
+        result = run([flight], ["f"], spec)
         best = min(best, time.perf_counter() - t0)
     cols = result.columns
     n = len(cols["delays"])

@@ -38,9 +38,9 @@ _API = {
     "DMDc": ("payloadctl.models.estimators", "DMDc"),
     "HAVOK": ("payloadctl.models.estimators", "HAVOK"),
     "IdentifiedModel": ("payloadctl.models.identified", "IdentifiedModel"),
-    "search": ("payloadctl.models.search_result", "search"),
-    "Search": ("payloadctl.models.search_result", "Search"),
-    "Selection": ("payloadctl.models.search_result", "Selection"),
+    "search": ("payloadctl.models.search", "search"),
+    "Search": ("payloadctl.models.search", "Search"),
+    "Selection": ("payloadctl.models.search", "Selection"),
     # control
     "to_controller": ("payloadctl.control.export", "to_controller"),
     "whitebox_model": ("payloadctl.control.export", "whitebox_model"),

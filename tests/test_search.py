@@ -10,7 +10,7 @@ import pandas as pd
 import pytest
 
 from payloadctl.models.identified import identify, score
-from payloadctl.models.search import RankRange, SearchResult, SearchSpec, model_dimension, search, select
+from payloadctl.models.search import RankRange, SearchResult, SearchSpec, model_dimension, run, select
 from payloadctl.store.flight import write_flight
 from payloadctl.store.search import read_search
 from payloadctl.table import Flight, new_meta
@@ -47,7 +47,7 @@ def spec(method, delays=range(2, 7), ranks=RankRange(2, 13), train=(30.0, 45.0),
 @pytest.mark.parametrize("protocol", ["honest", "thesis"])
 def test_scores_equal_a_refit(method, protocol):
     flight = delay_system_flight(100.0, seed=1)
-    result = search([flight], ["f"], spec(method, protocol=protocol))
+    result = run([flight], ["f"], spec(method, protocol=protocol))
     c = result.columns
     assert len(c["delays"]) == sum(len(range(2, min(13, 2 * q + 1) + 1)) for q in range(2, 7)) * 2
     for i in range(len(c["delays"])):
@@ -64,7 +64,7 @@ def test_kernel_spectral_radius_equals_lapacks(ny):
     """The kernels' spectral radius (characteristic polynomial + Aberth iteration, warm-started from
     the previous model's roots; three outputs go to LAPACK) equals numpy's eigenvalues of the block
     companion matrix, for delay models with roots inside, near and outside the unit circle."""
-    from payloadctl.models import search_kernels as kernels
+    from payloadctl.models.search import kernels
     from payloadctl.models.search import spectral_radius
 
     rng = np.random.default_rng(ny)
@@ -83,7 +83,7 @@ def test_kernel_spectral_radius_equals_lapacks(ny):
 def test_kernel_rollouts_equal_a_plain_loop(ny, rollouts):
     """The kernel's lockstep passes (five, then two rollouts; outputs in pairs) against a plain
     per-rollout, per-step simulation of y_{k+1} = G [u_k, y_k, ..., y_{k-q+1}] and its weighted MAE."""
-    from payloadctl.models import search_kernels as kernels
+    from payloadctl.models.search import kernels
 
     rng = np.random.default_rng(ny * 100 + rollouts)
     q, nu, samples = 4, 2, 60
@@ -106,7 +106,7 @@ def test_kernel_rollouts_equal_a_plain_loop(ny, rollouts):
 def test_a_diverging_rollout_scores_infinite_not_a_finite_number():
     """Kernel scores of a model whose rollouts overflow stay non-finite (no fast-math assumptions
     about inf and NaN), so that selection skips them."""
-    from payloadctl.models import search_kernels as kernels
+    from payloadctl.models.search import kernels
 
     q, samples = 3, 2000
     G = np.zeros((2, 1 + 2 * q))
@@ -150,7 +150,7 @@ def test_elbow_takes_the_smallest_model_within_tolerance_and_never_an_unstable_o
 
 def test_search_recovers_a_model_as_good_as_the_grids_best_on_held_out_data():
     train_flight, held_out = delay_system_flight(150.0, seed=2), delay_system_flight(100.0, seed=3)
-    result = search([train_flight], ["f"], spec("dmdc", delays=range(1, 6), ranks=RankRange(1, 11), train=(45.0,)))
+    result = run([train_flight], ["f"], spec("dmdc", delays=range(1, 6), ranks=RankRange(1, 11), train=(45.0,)))
     c = result.columns
     held = []
     for i in range(len(c["delays"])):
@@ -196,7 +196,7 @@ def test_cli_model_bytes_jobs_dask_and_clipping(tmp_path):
 
 def test_several_flights_are_scored_each_and_pooled():
     flights = [delay_system_flight(100.0, seed=5), delay_system_flight(100.0, seed=6)]
-    result = search(flights, ["a", "b"], spec("dmdc", delays=range(2, 4), ranks=RankRange(2, 4), train=(30.0,)))
+    result = run(flights, ["a", "b"], spec("dmdc", delays=range(2, 4), ranks=RankRange(2, 4), train=(30.0,)))
     c = result.columns
     a, b, pooled = result.rows("a"), result.rows("b"), result.rows("pooled")
     assert len(a) == len(b) == len(pooled) == 6
@@ -214,7 +214,7 @@ def test_scores_equal_a_refit_on_a_real_flight(tmp_path):
     run_cli("smooth", tmp_path / "raw.parquet", "-o", tmp_path / "flight.parquet")
     flight = read_flight(tmp_path / "flight.parquet")
     for method in ("dmdc", "havok"):
-        result = search([flight], ["f"], spec(method, delays=(2, 5, 9), ranks=RankRange(2, 19), train=(30.0, 60.0)))
+        result = run([flight], ["f"], spec(method, delays=(2, 5, 9), ranks=RankRange(2, 19), train=(30.0, 60.0)))
         c = result.columns
         for i in range(0, len(c["delays"]), 2):
             model = identify(flight, method, int(c["delays"][i]), int(c["rank"][i]), train_samples=int(c["train_samples"][i]))
@@ -228,8 +228,8 @@ def test_lazy_stability_selects_what_the_full_table_selects():
     from payloadctl.models.search import lazy_radius
 
     flight = delay_system_flight(100.0, seed=7)
-    full = search([flight], ["f"], spec("havok", delays=range(2, 6), ranks=RankRange(2, 9), train=(30.0,)))
-    lazy = search([flight], ["f"], replace(spec("havok", delays=range(2, 6), ranks=RankRange(2, 9), train=(30.0,)),
+    full = run([flight], ["f"], spec("havok", delays=range(2, 6), ranks=RankRange(2, 9), train=(30.0,)))
+    lazy = run([flight], ["f"], replace(spec("havok", delays=range(2, 6), ranks=RankRange(2, 9), train=(30.0,)),
                                            eigenvalues=False))
     assert np.all(np.isnan(lazy.columns["max_eigenvalue_magnitude"]))
     evaluate = lazy_radius(lazy, [flight])
@@ -258,7 +258,7 @@ def test_the_default_pick_never_reads_the_test_window():
     flight = delay_system_flight(160.0, seed=11)
     other = _with_test_window_changed(flight)
     grid = spec("dmdc", delays=range(2, 9), ranks=RankRange(2, 13), train=(30.0, 60.0, 90.0))
-    a, b = search([flight], ["f"], grid), search([other], ["f"], grid)
+    a, b = run([flight], ["f"], grid), run([other], ["f"], grid)
     assert not np.allclose(a.columns["nmae_mean"], b.columns["nmae_mean"])
     np.testing.assert_array_equal(a.columns["validation_nmae"], b.columns["validation_nmae"])
     for how in ("best", "elbow"):
@@ -277,7 +277,7 @@ def test_the_honest_pick_is_within_ten_percent_of_the_grids_best_test_score_on_a
     from payloadctl.models.search import ensemble
 
     flight = delay_system_flight(160.0, seed=12)
-    result = search([flight], ["f"], spec("dmdc", delays=range(1, 9), ranks=RankRange(1, 13), train=(30.0, 60.0, 90.0)))
+    result = run([flight], ["f"], spec("dmdc", delays=range(1, 9), ranks=RankRange(1, 13), train=(30.0, 60.0, 90.0)))
     c = result.columns
     oracle = c["nmae_mean"][select(result, "best", on="test")]
     pick = ensemble(result, [flight])
@@ -305,7 +305,7 @@ def test_the_ensemble_is_one_model_that_predict_scores_as_the_search_does(tmp_pa
 def test_select_on_test_reproduces_the_thesis_pick():
     """--select-on test picks what search picked before validation existed (recorded with the
     previous release on this flight): q = 8, p = 4, 30 s, mean NMAE 0.0828346..."""
-    result = search([delay_system_flight(100.0, seed=4)], ["f"],
+    result = run([delay_system_flight(100.0, seed=4)], ["f"],
                     spec("dmdc", delays=range(2, 9), ranks=RankRange(2, None), train=(30.0, 60.0), select_on="test"))
     c = result.columns
     assert np.all(np.isnan(c["validation_nmae"]))
@@ -318,7 +318,7 @@ def test_select_on_test_reproduces_the_thesis_pick():
 def test_the_search_table_round_trips_both_columns(tmp_path):
     from payloadctl.store.search import write_search
 
-    result = search([delay_system_flight(120.0, seed=14)], ["f"], spec("dmdc", delays=range(2, 5), ranks=RankRange(2, 6)))
+    result = run([delay_system_flight(120.0, seed=14)], ["f"], spec("dmdc", delays=range(2, 5), ranks=RankRange(2, 6)))
     write_search(tmp_path / "s.parquet", result, {"select": "best", "select_on": "validation"}, [])
     rows, meta = read_search(tmp_path / "s.parquet")
     for name in ("nmae_mean", "nmae_spread", "validation_nmae", "validation_spread"):
@@ -329,7 +329,7 @@ def test_the_search_table_round_trips_both_columns(tmp_path):
 
 def test_cross_flight_validation_scores_each_fit_on_the_other_flight():
     flight, other = delay_system_flight(100.0, seed=15), delay_system_flight(100.0, seed=16)
-    result = search([flight], ["f"], spec("dmdc", delays=range(2, 5), ranks=RankRange(2, 6), train=(30.0,)),
+    result = run([flight], ["f"], spec("dmdc", delays=range(2, 5), ranks=RankRange(2, 6), train=(30.0,)),
                     validate_on=other)
     c = result.columns
     i = select(result, "best")
@@ -357,7 +357,7 @@ def test_validation_scores_equal_a_refit_on_each_fold_normalised_over_the_traini
 
     flight = delay_system_flight(160.0, seed=17)
     grid = spec("dmdc", delays=range(2, 7), ranks=RankRange(2, 13), train=(30.0, 60.0))
-    c = search([flight], ["f"], grid).columns
+    c = run([flight], ["f"], grid).columns
     y, u = flight.data[["vn", "swing_n"]].to_numpy(), flight.data[["an_sp"]].to_numpy()
     span = P.split(len(y), TS, "honest")
     scale = output_range(y, span.train)

@@ -79,8 +79,7 @@ def search_command(
     Scores equal a refit per combination (fit-dmdc/fit-havok then predict) to rounding, from one
     factorisation per training length and compiled rollouts."""
     from ..models import protocol as P
-    from ..models.search import METHODS, SELECT_ON, RankRange, SearchSpec, search, warm_up
-    from ..models.search_result import Search
+    from ..models.search import METHODS, SELECT_ON, RankRange, Search, SearchSpec, run, warm_up
     from ..store.flight import read_flight
     from ..store.search import write_search
     from .fit import signal_columns
@@ -145,7 +144,7 @@ def search_command(
         t0 = time.perf_counter()
         state["t0"] = t0
         try:
-            result = search(flights, names, spec, jobs, scheduler, on_start, on_done, other)
+            result = run(flights, names, spec, jobs, scheduler, on_start, on_done, other)
         except DataError as exc:
             raise DataError(exc.message, exc.path or str(tables[0])) from None
         seconds = time.perf_counter() - t0
@@ -207,7 +206,7 @@ def search_command(
 
 def _fit_selected(result, i, flight, path):
     """The selected model, fitted exactly as fit-dmdc/fit-havok do; errors name the table."""
-    from ..models.search_result import fit_row
+    from ..models.search.result import fit_row
 
     try:
         return fit_row(result, i, flight)

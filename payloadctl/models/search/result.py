@@ -1,4 +1,7 @@
-"""A finished search as an object: its table, the selection, and the refit of the pick.
+"""Search results: the scores as columns (SearchResult, assembled from the units' scores, pooled
+over flights) and, around them, the select-then-refit object `Search` (to_pandas, select,
+fit_selected) that the search command and the Python API share.
+
 
     found = search(flight, "dmdc", delays=range(2, 21), ranks=(2, None))
     found.to_pandas()                      # one row per flight and combination
@@ -15,15 +18,118 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..errors import DataError, SettingError
-from ..numerics import single_threaded_blas
-from ..table import Flight
-from . import protocol as P
-from .identified import AXES, IdentifiedModel, identify
-from .search import (METHODS, SELECT_ON, RankRange, SearchResult, SearchSpec, ensemble, lazy_radius,
-                     model_dimension, search as run_search, select as choose)
+from ...errors import DataError, SettingError
+from ...numerics import single_threaded_blas
+from ...table import Flight
+from ..identified import IdentifiedModel, identify
+from .grid import SearchSpec, Unit, model_dimension
+from .scoring import Scores
+from .select import _spread, ensemble, lazy_radius, select as choose
 
 SELECTIONS = ("ensemble", "best", "elbow")
+
+
+@dataclass
+class SearchResult:
+    """Every combination's scores per flight (and pooled over flights), as columns."""
+
+    spec: SearchSpec
+    flights: list[str]
+    ts: float
+    lengths: list[int]  # training lengths [samples]
+    columns: dict  # column name -> array, one row per (flight, length, delays, rank)
+    notes: list[str] = field(default_factory=list)
+    windows: list[dict] = field(default_factory=list)  # per flight, the longest training length's windows
+
+    def rows(self, flight: str) -> np.ndarray:
+        return np.flatnonzero(self.columns["flight"] == flight)
+
+    @property
+    def scope(self) -> str:
+        """The rows a selection is made from: the pooled rows for several flights."""
+        return "pooled" if len(self.flights) > 1 else self.flights[0]
+
+
+def assemble(spec: SearchSpec, names: list[str], ts: float, lengths: list[int], units: list[Unit],
+             scores: list[Scores], notes: list[str]) -> SearchResult:
+    """Join the units' scores into one table, ordered flight, training length, delays, rank, and
+    add pooled rows (mean NMAE over flights, stable only if stable on every flight).
+
+    Test units give the test columns; validation units (folds) give validation_nmae, the mean over
+    folds of each fold's mean NMAE (NaN where a fold's fit does not allow the rank), and its spread
+    over all rollouts of all folds."""
+    ny = len(spec.outputs)
+    test = [k for k in range(len(units)) if units[k].fold < 0]
+    order = sorted(test, key=lambda k: (units[k].flight, units[k].length_index, units[k].delays[0]))
+    parts = {k: [] for k in ("flight", "length", "delays", "rank", "nmae", "second", "radius")}
+    for k in order:
+        sc = scores[k]
+        n = len(sc.delays)
+        parts["flight"].append(np.full(n, units[k].flight))
+        parts["length"].append(np.full(n, units[k].length_index))
+        parts["delays"].append(sc.delays)
+        parts["rank"].append(sc.rank)
+        parts["nmae"].append(sc.nmae.reshape(n, ny))
+        parts["second"].append(sc.second)
+        parts["radius"].append(sc.radius)
+    cat = {k: np.concatenate(v) if v else np.empty(0) for k, v in parts.items()}
+    flight_idx, length_idx = cat["flight"].astype(int), cat["length"].astype(int)
+    delays, rank = cat["delays"].astype(np.int64), cat["rank"].astype(np.int64)
+    nmae, second, radius = cat["nmae"].reshape(-1, ny), cat["second"].astype(float), cat["radius"].astype(float)
+    row_of = {key: i for i, key in enumerate(zip(flight_idx.tolist(), length_idx.tolist(), delays.tolist(), rank.tolist()))}
+    folds = max([u.fold for u in units] + [-1]) + 1
+    val = np.full((len(delays), max(folds, 1)), np.nan)
+    val_second = np.full((len(delays), max(folds, 1)), np.nan)
+    for k in range(len(units)):
+        unit, sc = units[k], scores[k]
+        if unit.fold < 0:
+            continue
+        fold_mean = sc.nmae.reshape(len(sc.delays), ny).mean(axis=1)
+        for j in unit.lengths:
+            for t, key in enumerate(zip(sc.delays.tolist(), sc.rank.tolist())):
+                i = row_of.get((unit.flight, j, *key))
+                if i is not None:
+                    val[i, unit.fold], val_second[i, unit.fold] = fold_mean[t], sc.second[t]
+    val_mean, val_second = val.mean(axis=1), val_second.mean(axis=1)  # NaN unless every fold scored the row
+    if folds == 0:
+        val_mean[:], val_second[:] = np.nan, np.nan
+    if len(names) > 1:
+        keys = list(zip(length_idx, delays, rank))
+        per = [dict(zip([keys[i] for i in np.flatnonzero(flight_idx == f)], np.flatnonzero(flight_idx == f)))
+               for f in range(len(names))]
+        common = [key for key in dict.fromkeys(keys) if all(key in p for p in per)]  # on every flight
+        idx = np.array([[p[key] for p in per] for key in common], dtype=int).reshape(len(common), len(names))
+        flight_idx = np.concatenate([flight_idx, np.full(len(common), len(names))])
+        length_idx = np.concatenate([length_idx, np.array([k[0] for k in common], dtype=int)])
+        delays = np.concatenate([delays, np.array([k[1] for k in common], dtype=np.int64)])
+        rank = np.concatenate([rank, np.array([k[2] for k in common], dtype=np.int64)])
+        nmae = np.vstack([nmae, nmae[idx].mean(axis=1)])
+        second = np.concatenate([second, second[idx].mean(axis=1)])
+        val_mean = np.concatenate([val_mean, val_mean[idx].mean(axis=1)])
+        val_second = np.concatenate([val_second, val_second[idx].mean(axis=1)])
+        radius = np.concatenate([radius, radius[idx].max(axis=1)])
+        labels = np.array(list(names) + ["pooled"], dtype=object)
+    else:
+        labels = np.array(list(names), dtype=object)
+    n_train = np.asarray(lengths, dtype=np.int64)[length_idx]
+    columns = {
+        "flight": labels[flight_idx],
+        "method": np.full(len(delays), spec.method, dtype=object),
+        "delays": delays,
+        "rank": rank,
+        "train_samples": n_train,
+        "train_seconds": np.round(n_train * ts, 9),
+    }
+    for o, name in enumerate(spec.outputs):
+        columns[f"nmae_{name}"] = nmae[:, o]
+    columns["nmae_mean"] = nmae.mean(axis=1)
+    columns["nmae_spread"] = _spread(columns["nmae_mean"], second)
+    columns["validation_nmae"] = val_mean
+    columns["validation_spread"] = _spread(val_mean, val_second)
+    columns["model_dimension"] = model_dimension(delays, ny, len(spec.inputs))
+    columns["stable"] = radius < 1.0
+    columns["max_eigenvalue_magnitude"] = radius
+    return SearchResult(spec, list(names), ts, list(lengths), columns, list(notes))
 
 
 @dataclass
@@ -147,7 +253,7 @@ class Search:
         DMDc or HAVOK
             The fitted estimator; its `model_` is the IdentifiedModel to write or export.
         """
-        from .estimators import estimator
+        from ..estimators import estimator
 
         selection = selection or self.selection or self.select()
         if not selection.rows:
@@ -155,72 +261,6 @@ class Search:
         if selection.model is not None and flight is None:
             return estimator(selection.model)
         return estimator(fit_row(self.result, selection.rows[0], flight or self.flights[0]))
-
-
-def search(flights, method: str = "dmdc", delays=range(2, 61), ranks=(2, 60), train_seconds=(30, 60, 90, 120), *,
-           axes: str = "n", outputs=None, inputs=None, protocol: str = "honest", test_seconds: float = P.TEST_SECONDS,
-           rollouts: int = P.ROLLOUTS, horizon_seconds: float = P.HORIZON_SECONDS, stabilise: bool = True,
-           select_on: str | None = None, validate_on: Flight | None = None, folds: int = 2,
-           validation_seconds: float = 30.0, validation_rollouts: int = 5, every_radius: bool = True,
-           jobs: int = 1, scheduler: str | None = None, names=None, on_start=None, on_done=None) -> Search:
-    """Score every (delays, rank, training length) on one or several flights (thesis sec. 4.6.2).
-
-    Parameters
-    ----------
-    flights : Flight or list of Flight
-        Smoothed flight tables of one sample time.
-    method : str
-        "dmdc" or "havok".
-    delays : iterable of int
-        Delay counts q [samples].
-    ranks : tuple (low, high)
-        SVD ranks p; high None means up to q (the thesis's p <= q).
-    train_seconds : iterable of float
-        Training lengths [s], clipped to what the flights hold after the test window.
-    axes, outputs, inputs : optional
-        The plant: preset "n" or "ne", or explicit column names.
-    protocol, test_seconds, rollouts, horizon_seconds : optional
-        The scoring protocol (honest: training after the test window).
-    stabilise : bool
-        HAVOK: the thesis code's eigenvalue correction of Lambda.
-    select_on : str, optional
-        "validation" (default with the honest protocol) or "test".
-    validate_on : Flight, optional
-        Another flight to validate on instead of folds inside the training span.
-    folds, validation_seconds, validation_rollouts : optional
-        The validation folds.
-    every_radius : bool
-        Compute every combination's spectral radius (else only those a selection examines).
-    jobs, scheduler : optional
-        Worker processes, or a Dask scheduler address.
-    names : list of str, optional
-        Labels of the flights in the table (default flight0, flight1, ...).
-    on_start, on_done : callable, optional
-        Progress callbacks (total combinations; combinations done).
-
-    Returns
-    -------
-    Search
-        The scores, ready to select and refit.
-    """
-    flights = [flights] if isinstance(flights, Flight) else list(flights)
-    if method not in METHODS:
-        raise SettingError(f"the method must be one of {', '.join(METHODS)}, got {method!r}")
-    P.check_protocol(protocol)
-    select_on = select_on or ("test" if protocol == "thesis" else "validation")
-    if select_on not in SELECT_ON or (select_on == "validation" and protocol != "honest"):
-        raise SettingError(f"selection on {select_on!r} needs the honest protocol and is validation or test")
-    if axes not in AXES:
-        raise SettingError(f"axes must be one of {', '.join(AXES)}, got {axes!r}")
-    low, high = ranks
-    spec = SearchSpec(method, tuple(int(q) for q in delays), RankRange(int(low), None if high in (None, "q") else int(high)),
-                      tuple(float(t) for t in train_seconds), tuple(outputs or AXES[axes][0]),
-                      tuple(inputs or AXES[axes][1]), protocol, test_seconds, rollouts, horizon_seconds, stabilise,
-                      eigenvalues=every_radius, select_on=select_on, folds=folds,
-                      validation_seconds=validation_seconds, validation_rollouts=validation_rollouts)
-    names = list(names or [f"flight{i}" for i in range(len(flights))])
-    result = run_search(flights, names, spec, jobs, scheduler, on_start, on_done, validate_on)
-    return Search(result, flights, validate_on)
 
 
 def row_summary(result: SearchResult, i, evaluate=None) -> dict | None:
@@ -268,3 +308,4 @@ def fit_row(result: SearchResult, i: int, flight: Flight) -> IdentifiedModel:
         return identify(flight, spec.method, int(c["delays"][i]), int(c["rank"][i]), list(spec.outputs),
                         list(spec.inputs), spec.protocol, spec.test_seconds, None, int(c["train_samples"][i]),
                         spec.stabilise, spec.scaling)
+

@@ -1,0 +1,150 @@
+"""Scoring one training length: every (delays, rank) combination's NMAE and spectral radius, in
+the compiled kernels, work split into segments of consecutive ranks over numba's threads."""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from ...errors import DataError
+from ...numerics import single_threaded_blas
+from . import kernels
+from .factors import _ranks_for, dmdc_blocks, havok_factors
+from .grid import METHODS, RankRange, ScoringWindow, SearchSpec, Unit
+
+@dataclass
+class Scores:
+    """Scores of every (delays, rank) combination for one training length (rows in grid order)."""
+
+    delays: np.ndarray  # (n,) int
+    rank: np.ndarray  # (n,) int
+    nmae: np.ndarray  # (n, ny)
+    second: np.ndarray  # (n,) mean over rollouts of the squared per-rollout NMAE (mean over outputs)
+    radius: np.ndarray  # (n,) largest eigenvalue magnitude of the delay-embedded state matrix
+    seconds: float = 0.0
+
+
+SEGMENT = 64  # most consecutive ranks of one delay count in a segment (one warm-started chain)
+
+
+def segments(delays: list[int], ranks_by_q: dict[int, list[int]], ny: int, samples: int, rollouts: int, bins: int):
+    """Split each delay count's ranks into segments of at most SEGMENT consecutive ranks, as equal as
+    possible (boundaries depend only on the rank list, so results do not depend on the split), and
+    spread them over `bins` threads, longest first onto the least loaded bin.
+
+    Returns (pair, first, last, bin_start): segment h covers combinations first[h]..last[h] of delay
+    index pair[h]; segments are ordered by bin, bin b holding bin_start[b]..bin_start[b + 1].
+    """
+    # measured cost per combination [ns]: rollout steps (a fixed part, then the delay window) and
+    # the eigenvalues (Aberth sweeps, ~ (ny q)^2)
+    cost = {q: samples * rollouts * (7.9 + 0.085 * ny * ny * q) + 24.0 * (ny * q) ** 2 for q in delays}
+    pieces, offset = [], 0
+    for j, q in enumerate(delays):
+        n = len(ranks_by_q[q])
+        parts = -(-n // SEGMENT)
+        size, longer = divmod(n, parts)  # the first `longer` parts are one longer (as np.array_split)
+        for i in range(parts):
+            first = offset + i * size + min(i, longer)
+            length = size + (i < longer)
+            pieces.append((cost[q] * length, j, first, first + length))
+        offset += n
+    load, assigned = [0.0] * max(bins, 1), [[] for _ in range(max(bins, 1))]
+    for k in sorted(range(len(pieces)), key=lambda k: (-pieces[k][0], k)):
+        b = load.index(min(load))
+        load[b] += pieces[k][0]
+        assigned[b].append(k)
+    order = [k for b in assigned for k in sorted(b)]
+    as_int = lambda v: np.asarray(v, dtype=np.int64)  # noqa: E731
+    bin_start = as_int(np.cumsum([0] + [len(b) for b in assigned]))
+    return (as_int([pieces[k][1] for k in order]), as_int([pieces[k][2] for k in order]),
+            as_int([pieces[k][3] for k in order]), bin_start)
+
+
+def score_training_length(method: str, window: ScoringWindow, delays: list[int], ranks, stabilise: bool = True,
+                          largest: int | None = None, eigenvalues: bool = True, bins: int | None = None) -> Scores:
+    """Score every (delays, rank) combination on one training length.
+
+    `ranks(q)` gives the candidate ranks for q as a range (clipped here to what the data matrix allows); `largest`
+    the Q of the shared factorisation (pass the grid's largest q when `delays` is part of a grid, so
+    every split of the grid gives the same bits). Rows come out ordered by delays, then rank. Without
+    `eigenvalues` the spectral radius is left NaN (see `select`, which can evaluate it
+    lazily). `bins`: how many threads share the work (default: numba's thread count; the results do
+    not depend on it). Scores equal fit + rollouts + NMAE of payloadctl.models up to rounding.
+    """
+    if method not in METHODS:
+        raise ValueError(f"unknown method {method!r}")
+    t0 = time.perf_counter()
+    delays = sorted(set(int(q) for q in delays))
+    y = np.ascontiguousarray(window.y_train, dtype=float)
+    u = np.ascontiguousarray(window.u_train, dtype=float)
+    N, ny = y.shape
+    nu = u.shape[1]
+    if method == "dmdc":
+        blocks = dmdc_blocks(y, u, delays, largest)
+        numerical = dict(zip(blocks[0].tolist(), blocks[5].tolist()))
+    else:
+        factors = havok_factors(y, u, delays, largest)
+        numerical = {q: factors[q][4] for q in delays}
+    ranks_by_q = {q: _ranks_for(q, ranks, ny, nu, N, method, numerical[q]) for q in delays}
+    delays = [q for q in delays if ranks_by_q[q]]
+    n = sum(len(ranks_by_q[q]) for q in delays)
+    q_col = np.concatenate([[q] * len(ranks_by_q[q]) for q in delays]).astype(np.int64) if n else np.empty(0, np.int64)
+    p_col = np.concatenate([ranks_by_q[q] for q in delays]).astype(np.int64) if n else np.empty(0, np.int64)
+    nmae = np.zeros((n, ny))
+    second = np.zeros(n)
+    radius = np.zeros(n)
+    if n:
+        dims = np.array([[q, nu + ny * q, max(ranks_by_q[q])] for q in delays], dtype=np.int64)
+        starts = np.array([np.asarray(window.starts[q], dtype=np.int64) for q in delays], dtype=np.int64)
+        if bins is None:
+            from numba import get_num_threads
+
+            bins = get_num_threads()
+        pair, first, last, bin_start = segments(delays, ranks_by_q, ny, window.samples, starts.shape[1], bins)
+        rows = np.arange(n, dtype=np.int64)
+        yt = np.ascontiguousarray(window.y_test, dtype=float)
+        ut = np.ascontiguousarray(window.u_test, dtype=float)
+        weights = np.ascontiguousarray(window.weights, dtype=float)
+        low = starts.min(axis=1) - (dims[:, 0] - 1)
+        if starts.size and (low.min() < 0 or starts.max() + window.samples > len(yt)):
+            raise DataError("the rollouts do not fit the test window for these delays")
+        if method == "dmdc":
+            order, terms, term_offsets = blocks[:3]
+            at = {q: term_offsets[j] for j, q in enumerate(order.tolist())}
+            kernels.score_dmdc(terms, np.array([at[q] for q in delays], dtype=np.int64), dims, pair, first, last,
+                               bin_start, p_col, rows, yt, ut, starts, int(window.samples), weights, bool(eigenvalues), nmae, second, radius)
+        else:
+            parts, offsets, at = [], [], 0
+            for q in delays:
+                M, lastrow, U, s, _ = factors[q]
+                block = np.concatenate([M.ravel(), lastrow, U.ravel(), s])
+                offsets.append(at)
+                parts.append(block)
+                at += block.size
+            kernels.score_havok(np.concatenate(parts), np.asarray(offsets, np.int64), dims, pair, first, last,
+                                bin_start, p_col, rows, bool(stabilise), yt, ut, starts, int(window.samples), weights,
+                                bool(eigenvalues), nmae, second, radius)
+    return Scores(q_col, p_col, nmae, second, radius, time.perf_counter() - t0)
+
+
+def run_unit(spec: SearchSpec, unit: Unit) -> Scores:
+    """Score one unit with BLAS single-threaded; the kernels parallelise over combinations with
+    numba's threads (which the OpenMP limit of payloadctl.numerics would also cap, hence BLAS only).
+    Validation units skip the spectral radius: a row's stability is that of its training-span fit."""
+    with single_threaded_blas():
+        return score_training_length(spec.method, unit.window, unit.delays, spec.ranks, spec.stabilise, unit.largest,
+                                     spec.eigenvalues and unit.fold < 0)
+
+
+def warm_up(methods=METHODS) -> float:
+    """Load (or compile, the first time) the kernels of `methods`; returns the seconds it took."""
+    t0 = time.perf_counter()
+    rng = np.random.default_rng(0)
+    y, u = rng.standard_normal((40, 1)), rng.standard_normal((40, 1))
+    window = ScoringWindow(y, u, y, u, {2: np.array([1, 5])}, 4, np.ones(1))
+    for method in [methods] if isinstance(methods, str) else methods:
+        score_training_length(method, window, [2], RankRange(2, 2))
+    return time.perf_counter() - t0
+

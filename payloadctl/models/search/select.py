@@ -1,0 +1,226 @@
+"""Selection (thesis sec. 4.6.3, issue 13): the best and elbow picks, the lazy spectral radius,
+and the ensemble pick (an average of the best validated models)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from ...numerics import single_threaded_blas
+from ..identified import average_rows, output_factors
+from ..metrics import nmae_per_run
+from . import kernels
+from .factors import combination_matrix, dmdc_factors, havok_factors, spectral_radius
+from .grid import ScoringWindow, SearchSpec, scoring_window, validation_windows
+
+if TYPE_CHECKING:
+    from .result import SearchResult
+
+def _spread(mean: np.ndarray, second: np.ndarray) -> np.ndarray:
+    """Standard deviation from a mean and a second moment (the spread over rollouts and folds)."""
+    return np.sqrt(np.maximum(second - mean * mean, 0.0))
+
+
+def select(result: SearchResult, how: str = "best", tolerance: float = 0.05, allow_unstable: bool = False,
+           scope: str | None = None, evaluate=None, on: str | None = None) -> int | None:
+    """Row index of the selected combination among `scope`'s rows (default: pooled for several flights).
+
+    The error is `on` (default spec.select_on): "validation" the validation_nmae column (folds inside
+    the training span, or another flight), "test" the test window's nmae_mean (the thesis's
+    selection, which makes the reported test error optimistic). best: lowest mean NMAE. elbow: the most parsimonious model on the Pareto front of mean NMAE
+    against model dimension (eq. 4.23) whose error is within `tolerance` (relative) of the best
+    (thesis sec. 4.6.3, Figs. 4.6-4.7); at that dimension, the lowest error. Unstable models
+    (largest eigenvalue magnitude >= 1) only with `allow_unstable`. None if nothing qualifies.
+    Ties go to fewer delays, lower rank, shorter training. Rows whose spectral radius was not
+    computed (NaN) get it from `evaluate(row)` when given (it fills the columns in), else count
+    as unstable.
+    """
+    if how not in ("best", "elbow"):
+        raise ValueError(f"unknown selection {how!r}")
+    cols = result.columns
+    rows = result.rows(scope or result.scope)
+    column = "nmae_mean" if (on or result.spec.select_on) == "test" else "validation_nmae"
+    err = np.asarray(cols[column][rows], dtype=float)
+    rows, err = rows[np.isfinite(err)], err[np.isfinite(err)]
+
+    def stable(i) -> bool:
+        if allow_unstable:
+            return True
+        if np.isnan(cols["max_eigenvalue_magnitude"][i]) and evaluate is not None:
+            evaluate(int(i))
+        return bool(cols["max_eigenvalue_magnitude"][i] < 1.0)
+
+    ties = (cols["train_samples"][rows], cols["rank"][rows], cols["delays"][rows])
+    best = next((i for i in rows[np.lexsort(ties + (err,))] if stable(i)), None)
+    if best is None or how == "best":
+        return None if best is None else int(best)
+    within = err <= cols[column][best] * (1.0 + tolerance)
+    sub, sub_err = rows[within], err[within]
+    order = np.lexsort((cols["train_samples"][sub], cols["rank"][sub], cols["delays"][sub], sub_err,
+                        cols["model_dimension"][sub]))
+    return int(next(i for i in sub[order] if stable(i)))
+
+
+def lazy_radius(result: SearchResult, flights) -> callable:
+    """An `evaluate` for `select` (--stability selected): the spectral radius of one row, from the
+    training length's shared factors (computed once per flight and length, then cached)."""
+    spec, cols = result.spec, result.columns
+    ny, nu = len(spec.outputs), len(spec.inputs)
+    largest = max(spec.delays)
+    index = {(cols["flight"][i], cols["train_samples"][i], cols["delays"][i], cols["rank"][i]): i
+             for i in range(len(cols["delays"]))}
+    cache = {}
+
+    def one(k: int, row: int) -> float:
+        n_train, q, p = int(cols["train_samples"][row]), int(cols["delays"][row]), int(cols["rank"][row])
+        with single_threaded_blas():
+            if (k, n_train) not in cache:
+                window, _ = scoring_window(flights[k], spec, n_train)
+                factor = dmdc_factors if spec.method == "dmdc" else havok_factors
+                cache[(k, n_train)] = factor(window.y_train, window.u_train, sorted(set(spec.delays)), largest)
+            G = combination_matrix(spec.method, cache[(k, n_train)], q, p, ny, nu, spec.stabilise)
+            return spectral_radius(G, q, nu)
+
+    def evaluate(row: int) -> None:
+        key = (cols["train_samples"][row], cols["delays"][row], cols["rank"][row])
+        if cols["flight"][row] == "pooled":
+            per = [index[(name, *key)] for name in result.flights]
+            for k, i in enumerate(per):
+                if np.isnan(cols["max_eigenvalue_magnitude"][i]):
+                    cols["max_eigenvalue_magnitude"][i] = one(k, i)
+                    cols["stable"][i] = cols["max_eigenvalue_magnitude"][i] < 1.0
+            radius = max(cols["max_eigenvalue_magnitude"][i] for i in per)
+        else:
+            radius = one(result.flights.index(cols["flight"][row]), row)
+        cols["max_eigenvalue_magnitude"][row] = radius
+        cols["stable"][row] = radius < 1.0
+
+    return evaluate
+
+
+ENSEMBLE_BANDS = 5  # equal bands of the delay grid, one member per band and training length
+
+MARGINAL = 1.003  # largest eigenvalue magnitude an ensemble (and its members) may have
+
+
+
+def ensemble_members(result: SearchResult, scope: str | None = None, bands: int = ENSEMBLE_BANDS,
+                     radius_limit: float = MARGINAL) -> list[int]:
+    """Candidate members of the ensemble pick (issue 13), best validation NMAE first: for every
+    training length and each of `bands` equal bands of the delay grid, the row with the lowest
+    validation NMAE whose spectral radius is below `radius_limit` (marginally unstable allowed)."""
+    cols, spec = result.columns, result.spec
+    rows = result.rows(scope or result.scope)
+    err = np.asarray(cols["validation_nmae"][rows], dtype=float)
+    ok = np.isfinite(err) & (cols["max_eigenvalue_magnitude"][rows] < radius_limit)
+    edges = np.linspace(min(spec.delays), max(spec.delays) + 1, bands + 1)
+    band = np.searchsorted(edges, cols["delays"][rows], side="right") - 1
+    picks = []
+    for n in result.lengths:
+        for b in range(bands):
+            here = np.flatnonzero(ok & (band == b) & (cols["train_samples"][rows] == n))
+            if len(here):
+                k = here[np.lexsort((cols["rank"][rows][here], cols["delays"][rows][here], err[here]))[0]]
+                picks.append((err[k], int(rows[k])))
+    return [i for _, i in sorted(picks)]
+
+
+@dataclass
+class Ensemble:
+    """The ensemble pick: the accepted member rows, the averaged model (fitted on the first flight),
+    and its validation and test NMAE with their spreads (over rollouts, and folds), mean over flights."""
+
+    rows: list[int]
+    model: object  # models.identified.IdentifiedModel
+    validation_nmae: float
+    validation_spread: float
+    test_nmae: float
+    test_spread: float
+    nmae: np.ndarray  # test NMAE per output
+
+
+def _member_row(spec: SearchSpec, window: ScoringWindow, q: int, p: int, factors: np.ndarray, u_bar) -> np.ndarray:
+    """Output rows G = [B, A, A_d] of one combination fitted on `window` with the input offset
+    `u_bar` instead of the window's own, in table units."""
+    factor = dmdc_factors if spec.method == "dmdc" else havok_factors
+    ny, nu = len(spec.outputs), len(spec.inputs)
+    u = np.ascontiguousarray(window.u_train + (window.u_bar - u_bar))
+    G = combination_matrix(spec.method, factor(window.y_train, u, [q], q), q, p, ny, nu, spec.stabilise)
+    t = np.tile(factors, q)
+    return np.hstack([G[:, :nu] / factors[:, None], G[:, nu:] * t[None, :] / factors[:, None]])
+
+
+def _score_rows(spec: SearchSpec, G: np.ndarray, u_bar: np.ndarray, window: ScoringWindow, factors: np.ndarray):
+    """(mean NMAE per output, second moment) of the table-unit model (G, u_bar) on `window`'s rollouts."""
+    ny, nu = len(spec.outputs), len(spec.inputs)
+    q = (G.shape[1] - nu) // ny
+    t = np.tile(factors, q)
+    Gs = np.ascontiguousarray(np.hstack([G[:, :nu] * factors[:, None], G[:, nu:] * factors[:, None] / t[None, :]]))
+    u = np.ascontiguousarray(window.u_test + (window.u_bar - u_bar))
+    starts = np.asarray(window.starts[q], dtype=np.int64)
+    err = np.empty(ny)
+    second = kernels._rollouts(Gs, q, np.ascontiguousarray(window.y_test), u, starts, int(window.samples),
+                               np.ascontiguousarray(window.weights), np.empty(len(starts) * (window.samples + q) * ny),
+                               np.empty(len(starts) * ny), err)
+    return err, second
+
+
+def ensemble(result: SearchResult, flights, validate_on=None, scope: str | None = None, bands: int = ENSEMBLE_BANDS,
+             radius_limit: float = MARGINAL) -> Ensemble | None:
+    """The ensemble pick: ensemble_members averaged into one delay model (identified.average_models),
+    greedily in validation order, a member kept only if the average stays below `radius_limit`
+    (decided on the fits of the first flight's training span). Every member is fitted with one input
+    offset, the mean input over the longest training length (so the average is exact). Scored on the
+    validation data (each member refitted on each fold's fit window, with the offset of the fold's
+    longest fit) and once on every flight's test window. None if no member qualifies. Nothing here
+    reads the test window before the members are fixed."""
+    from ..identified import average_models, identify
+    from ..identified import score as score_model
+
+    spec, cols = result.spec, result.columns
+    candidates = ensemble_members(result, scope, bands, radius_limit)
+    if not candidates:
+        return None
+    factors = output_factors(list(spec.outputs), spec.scaling)
+    combo = lambda i: (int(cols["delays"][i]), int(cols["rank"][i]), int(cols["train_samples"][i]))  # noqa: E731
+    with single_threaded_blas():
+        def fitted(flight):
+            u_bar = scoring_window(flight, spec, max(result.lengths))[0].u_bar
+            return {i: identify(flight, spec.method, *combo(i)[:2], list(spec.outputs), list(spec.inputs), spec.protocol,
+                                spec.test_seconds, None, combo(i)[2], spec.stabilise, spec.scaling, u_bar)
+                    for i in candidates}
+
+        first = fitted(flights[0])
+        kept = []
+        for i in candidates:
+            trial = average_models([first[k] for k in kept + [i]])
+            if not kept or np.max(trial.eigenvalue_magnitudes) < radius_limit:
+                kept.append(i)
+        val, val2, test, test2, per_output = [], [], [], [], []
+        for k, flight in enumerate(flights):
+            models = first if k == 0 else fitted(flight)
+            model = average_models([models[i] for i in kept])
+            if k == 0:
+                chosen = model
+            pred = score_model(model, flight, n_rollouts=spec.rollouts, horizon_seconds=spec.horizon_seconds)
+            runs = nmae_per_run(pred.predicted, pred.measured, pred.scale).mean(axis=1)
+            test.append(runs.mean())
+            test2.append(np.mean(runs * runs))
+            per_output.append(pred.nmae)
+            windows = {}
+            for fold, js, window in validation_windows(flight, spec, result.lengths, validate_on):
+                for j in js:
+                    windows[fold, j] = window
+            for fold in sorted({f for f, _ in windows}):
+                u_bar = windows[fold, len(result.lengths) - 1].u_bar
+                G = average_rows([_member_row(spec, windows[fold, result.lengths.index(combo(i)[2])], *combo(i)[:2],
+                                              factors, u_bar) for i in kept])
+                err, second = _score_rows(spec, G, u_bar, windows[fold, 0], factors)
+                val.append(err.mean())
+                val2.append(second)
+    v, t = float(np.mean(val)), float(np.mean(test))
+    return Ensemble(kept, chosen, v, float(_spread(v, np.mean(val2))), t, float(_spread(t, np.mean(test2))),
+                    np.mean(per_output, axis=0))
+
