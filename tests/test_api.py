@@ -151,3 +151,22 @@ def test_control_does_not_import_the_runner_and_one_shift_exists():
         text = path.read_text()
         assert not shift.search(text), path
         assert not radius.search(text), path
+
+
+def test_a_search_read_from_its_file_selects_as_the_fresh_one(tour, tmp_path):
+    """Search.read gives the object `search` returns: the same table, the same best and elbow
+    picks (no flights needed), the same refit once given the flight."""
+    from payloadctl.store.search import write_search
+
+    found = tour["found"]
+    write_search(tmp_path / "t.parquet", found.result, {}, [])
+    again = pc.Search.read(tmp_path / "t.parquet")
+    fresh, read = found.to_pandas(), again.to_pandas()
+    assert list(read.columns) == list(fresh.columns)
+    for name in fresh.columns:
+        np.testing.assert_array_equal(read[name].to_numpy(), fresh[name].to_numpy())
+    for how in ("best", "elbow"):
+        a, b = found.select(how), again.select(how)
+        assert a.rows == b.rows and a.summary == b.summary and a.per_flight == b.per_flight
+    refit = pc.Search.read(tmp_path / "t.parquet", [tour["flight"]]).fit_selected(again.select("best"))
+    np.testing.assert_array_equal(refit.A_, tour["model"].A_)
