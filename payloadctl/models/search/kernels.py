@@ -16,6 +16,7 @@ and the delay shift is exact (values are never moved, only written once).
 from __future__ import annotations
 
 import math
+from collections import namedtuple
 
 import llvmlite.binding as llvm
 import numpy as np
@@ -424,19 +425,29 @@ def dmdc_prefix_factors(R, y, u, delays, largest, terms, term_offsets, svals, sv
                     terms[base + (i * ny + o) * c + m] = Vrt[i, m] * coeff
 
 
+#: the work of a scoring kernel: segment h covers the combinations first[h]..last[h] (exclusive) of
+#: delay index pair[h]; bin b (one per thread) runs segments bin_start[b]..bin_start[b+1]; ranks[i],
+#: rows[i] give each combination's rank and output row (all int64 arrays)
+Segments = namedtuple("Segments", "pair first last bin_start ranks rows")
+#: what every combination is scored on: the test outputs and centred inputs, rollout starts per
+#: delay index (int64), scored samples per rollout, NMAE weights 1 / range per output
+TestData = namedtuple("TestData", "y u starts samples weights")
+#: where the scores go, one row per combination: NMAE per output, second moment, spectral radius
+Outputs = namedtuple("Outputs", "nmae second radius")
+
+
 @njit(cache=True, error_model="numpy", parallel=True)
-def score_dmdc(terms, term_offsets, dims, seg_pair, seg_first, seg_last, bin_start, ranks, rows,
-               y_test, u_test, starts, samples, weights, eigen, nmae, second, radius):
+def score_dmdc(terms, term_offsets, dims, segs, test, eigen, out):
     """DMDc: G_p = sum of the first p rank-one terms (thesis eq. 4.10 column by column of the SVD).
 
     terms[term_offsets[j]:] holds, for delay count index j, the (cmax_j, ny, c_j) terms
-    v_i (u_i^T z)^T / s_i in the order of the singular values. Segment h covers the combinations
-    seg_first[h]..seg_last[h] (exclusive) of delay index seg_pair[h]; bin b (one per thread) runs
-    segments bin_start[b]..bin_start[b+1]. `ranks[i]`, `rows[i]` give each combination's rank and
-    output row; dims[j] = (q, c, pmax); starts[j] the rollout starts for delay index j. `second`
-    receives each combination's second moment of the per-rollout NMAE (see _rollouts). With `eigen`
-    false the spectral radius is left NaN.
+    v_i (u_i^T z)^T / s_i in the order of the singular values; dims[j] = (q, c, pmax); `segs` a
+    Segments, `test` a TestData, `out` the Outputs (`second`: each combination's second moment of
+    the per-rollout NMAE, see _rollouts). With `eigen` false the spectral radius is left NaN.
     """
+    seg_pair, seg_first, seg_last, bin_start, ranks, rows = segs
+    y_test, u_test, starts, samples, weights = test
+    nmae, second, radius = out
     ny = y_test.shape[1]
     nu = u_test.shape[1]
     for b in prange(bin_start.shape[0] - 1):
@@ -508,15 +519,17 @@ def havok_correct_eigenvalues(L):
 
 
 @njit(cache=True, error_model="numpy", parallel=True)
-def score_havok(factors, factor_offsets, dims, seg_pair, seg_first, seg_last, bin_start, ranks, rows,
-                stabilise, y_test, u_test, starts, samples, weights, eigen, nmae, second, radius):
+def score_havok(factors, factor_offsets, dims, segs, stabilise, test, eigen, out):
     """HAVOK: per combination, Lambda from the shared factors, the optional stabilisation, then the
     output rows of (U S) Lambda (U S)^+ (eq. 4.18) with the exact shift below them.
 
     factors[factor_offsets[j]:] holds for delay index j, c = dims[j, 1]: M (c, c), last (c,),
-    U (c, c) (left singular vectors of [H; u], regressor order), s (c,). Segments and bins as in
-    score_dmdc.
+    U (c, c) (left singular vectors of [H; u], regressor order), s (c,). `segs`, `test`, `out`
+    as in score_dmdc.
     """
+    seg_pair, seg_first, seg_last, bin_start, ranks, rows = segs
+    y_test, u_test, starts, samples, weights = test
+    nmae, second, radius = out
     ny = y_test.shape[1]
     nu = u_test.shape[1]
     for b in prange(bin_start.shape[0] - 1):

@@ -110,11 +110,14 @@ def score_training_length(method: str, window: ScoringWindow, delays: list[int],
         low = starts.min(axis=1) - (dims[:, 0] - 1)
         if starts.size and (low.min() < 0 or starts.max() + window.samples > len(yt)):
             raise DataError("the rollouts do not fit the test window for these delays")
+        segs = kernels.Segments(pair, first, last, bin_start, p_col, rows)
+        test = kernels.TestData(yt, ut, starts, int(window.samples), weights)
+        out = kernels.Outputs(nmae, second, radius)
         if method == "dmdc":
             order, terms, term_offsets = blocks[:3]
             at = {q: term_offsets[j] for j, q in enumerate(order.tolist())}
-            kernels.score_dmdc(terms, np.array([at[q] for q in delays], dtype=np.int64), dims, pair, first, last,
-                               bin_start, p_col, rows, yt, ut, starts, int(window.samples), weights, bool(eigenvalues), nmae, second, radius)
+            kernels.score_dmdc(terms, np.array([at[q] for q in delays], dtype=np.int64), dims, segs, test,
+                               bool(eigenvalues), out)
         else:
             parts, offsets, at = [], [], 0
             for q in delays:
@@ -123,9 +126,8 @@ def score_training_length(method: str, window: ScoringWindow, delays: list[int],
                 offsets.append(at)
                 parts.append(block)
                 at += block.size
-            kernels.score_havok(np.concatenate(parts), np.asarray(offsets, np.int64), dims, pair, first, last,
-                                bin_start, p_col, rows, bool(stabilise), yt, ut, starts, int(window.samples), weights,
-                                bool(eigenvalues), nmae, second, radius)
+            kernels.score_havok(np.concatenate(parts), np.asarray(offsets, np.int64), dims, segs, bool(stabilise), test,
+                                bool(eigenvalues), out)
     return Scores(q_col, p_col, nmae, second, radius, time.perf_counter() - t0)
 
 
