@@ -20,7 +20,8 @@ import pytest
 pytest.importorskip("pymavlink")
 from pymavlink import mavutil  # noqa: E402
 
-from payloadctl.sim.mavlink_vehicle import LOITER, OFFBOARD, POSCTL, braking_speed, custom_mode, setpoint_axes  # noqa: E402
+from payloadctl.logs.px4_modes import LOITER, OFFBOARD, POSCTL, custom_mode  # noqa: E402
+from payloadctl.sim.mavlink_vehicle import braking_speed, setpoint_axes  # noqa: E402
 
 from conftest import run_cli  # noqa: E402
 from mpc_helpers import controller_document  # noqa: E402

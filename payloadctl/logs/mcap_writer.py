@@ -85,7 +85,7 @@ def enu_orientation(q_ned: np.ndarray) -> np.ndarray:
 def write_sim_mcap(fh, result, max_rate_hz: float | None = None) -> None:
     """Write a simulated flight as a ROS 2 MCAP (zstd chunks) with the ground truth as the
     metadata record `payloadctl_truth` (key "json")."""
-    from ..sim.export import TELEMETRY_RATE, sample_index, timestamps_us, truth_json
+    from .simulated import TELEMETRY_RATE, sample_index, timestamps_us, truth_json
 
     log, raw = result.log, result.raw
     writer = Writer(fh, compression=CompressionType.ZSTD)

@@ -41,8 +41,8 @@ def write_sim_tlog(fh, result, max_rate_hz: float | None = None) -> None:
     flew in) and EXTENDED_SYS_STATE at 1 Hz;
     LOCAL_POSITION_NED, POSITION_TARGET_LOCAL_NED, ATTITUDE_QUATERNION and NAMED_VALUE_FLOAT
     swing_n, swing_e [rad], hover_thr [1] at the telemetry rate."""
-    from ..sim.export import TELEMETRY_RATE, sample_index
-    from ..sim.mavlink_vehicle import BASE_MODE as VEHICLE_BASE_MODE
+    from .simulated import TELEMETRY_RATE, sample_index
+    from .px4_modes import BASE_MODE as VEHICLE_BASE_MODE
 
     log, raw = result.log, result.raw
     w = TlogWriter(fh)

@@ -212,7 +212,7 @@ REF_LAT, REF_LON, REF_ALT = -33.9281, 18.8656, 120.0  # Stellenbosch
 
 def sim_streams(result, profile, max_rate_hz: float | None = None) -> list[tuple[Topic, np.ndarray]]:
     """The simulated flight as PX4 topics (structured arrays), each at its logger rate."""
-    from ..sim.export import ULOG_RATES, joystick_counts, sample_index, timestamps_us
+    from .simulated import ULOG_RATES, joystick_counts, sample_index, timestamps_us
 
     log, raw = result.log, result.raw
     nan = np.float32(np.nan)
@@ -282,7 +282,7 @@ def sim_streams(result, profile, max_rate_hz: float | None = None) -> list[tuple
     r["nav_state"], r["arming_state"], r["system_type"], r["system_id"], r["component_id"] = (
         NAV_STATE_OFFBOARD, ARMING_STATE_ARMED, 2, 1, 1)
     if "custom_mode" in raw:  # a flight over MAVLink (simulate --mavlink): the modes it flew in
-        from ..sim.mavlink_vehicle import NAV_STATE
+        from .px4_modes import NAV_STATE
 
         r["nav_state"] = [NAV_STATE[m] for m in raw["custom_mode"][i].tolist()]
     r["vehicle_type"] = 1
@@ -294,7 +294,7 @@ def write_sim_ulog(fh, result, profile, max_rate_hz: float | None = None) -> Non
     """Write a simulated flight as a PX4 ULog to the open binary file `fh`."""
     from .. import __version__
     from ..errors import SettingError
-    from ..sim.export import truth_json
+    from .simulated import truth_json
 
     streams = sim_streams(result, profile, max_rate_hz)
     start = int(min(int(r["timestamp"][0]) for _, r in streams))
