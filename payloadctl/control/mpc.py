@@ -13,8 +13,7 @@ import math
 import numpy as np
 
 from ..errors import DataError
-from ..linear import UNITS, LinearModel, spectral_radius
-from ..store.controller import VELOCITY_OF  # input -> (tracked velocity output, its reference signal)
+from ..linear import UNITS, VELOCITY_OF, LinearModel, spectral_radius
 
 G = 9.80665
 

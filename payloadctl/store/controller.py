@@ -19,6 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import DataError
+from ..linear import SWING_OUTPUTS, VELOCITY_OF
 from .atomic import dumps_json, write_bytes
 
 SCHEMA = "payloadctl.controller"
@@ -38,10 +39,6 @@ HARD_LIMITS = {
     "self_test_tolerance_max": 1e-3,  # m/s^2
 }
 
-#: the front end's signals: per input (an acceleration setpoint [m/s^2]) its velocity output and
-#: velocity reference; the swing angles [rad] it can measure
-VELOCITY_OF = {"an_sp": ("vn", "vn_sp"), "ae_sp": ("ve", "ve_sp")}
-SWING_OUTPUTS = ("swing_n", "swing_e", "swing2_n", "swing2_e")
 
 #: the seconds over which an input's step must have moved its own velocity output forward
 RESPONSE_SECONDS = 0.3

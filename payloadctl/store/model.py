@@ -8,7 +8,8 @@ from ..errors import DataError
 from ..models.identified import METHODS, IdentifiedModel
 from ..table import UNITS
 from .atomic import dumps_json, read_json, write_bytes
-from .controller import VELOCITY_OF, checksum, check_input_effect
+from ..linear import VELOCITY_OF
+from .controller import checksum, check_input_effect
 
 SCHEMA = "payloadctl.model"
 SCHEMA_VERSION = 2
