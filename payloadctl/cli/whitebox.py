@@ -65,21 +65,10 @@ def estimate_mass(
         raise UsageError(f"--sag must be one of {', '.join(wm.SAG_MODELS)}, got {sag!r}")
     if not 0 < forgetting <= 1:
         raise UsageError(f"--forgetting must be in (0, 1], got {forgetting}")
-    # thrust curve: command line, else (px4 model) the profile's measured factor, else the log's THR_MDL_FAC
-    if thr_mdl_fac is not None:
-        fac, fac_source = thr_mdl_fac, "command line"
-    elif prof.thrust_model == "px4":
-        logged = flight.meta.get("px4_parameters", {}).get("THR_MDL_FAC")  # ingest keeps the ULog's parameters
-        if prof.thr_mdl_fac is not None:
-            fac, fac_source = prof.thr_mdl_fac, "profile [thrust] thr_mdl_fac"
-        elif logged is not None:
-            fac, fac_source = float(logged), "log parameter THR_MDL_FAC"
-        else:
-            raise DataError("thrust model px4 needs THR_MDL_FAC in the log or [thrust] thr_mdl_fac in the profile", str(profile))
-    else:
-        fac, fac_source = 0.0, "linear"
-    if not 0 <= fac <= 1:
-        raise UsageError(f"thrust curve factor must be in [0, 1], got {fac}")
+    try:
+        fac, fac_source = wm.thrust_curve_factor(prof, flight.meta, thr_mdl_fac)
+    except DataError as exc:
+        raise DataError(exc.message, str(profile)) from None
     if reference is None and prof.hover_thrust_noload is None:
         raise UsageError("estimate-mass needs --reference NOLOAD_TABLE or [thrust] hover_thrust_noload in the profile")
     samples = _hover(flight, settle_seconds, max_accel, table)
@@ -175,8 +164,8 @@ def estimate_length(
             est = wl.fft_length(swing, flight.column(f"{vel_col}_sp", "estimate-length"), flight.ts,
                                 prof.vehicle_mass_kg, payload_mass, skip_seconds, min_step)
         else:
-            window = max(5, int(round(diff_window / flight.ts)) // 2 * 2 + 1)
-            est = wl.regression_length(swing, flight.column(vel_col, "estimate-length"), flight.ts, window)
+            est = wl.regression_length(swing, flight.column(vel_col, "estimate-length"), flight.ts,
+                                       wl.differentiator_window(diff_window, flight.ts))
     except DataError as exc:
         raise DataError(exc.message, str(table)) from None
     effective = est.effective_length_m

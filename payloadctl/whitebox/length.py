@@ -190,6 +190,11 @@ def fft_length(swing, velocity_sp, ts: float, vehicle_mass_kg: float, payload_ma
     )
 
 
+def differentiator_window(seconds: float, ts: float) -> int:
+    """The Savitzky-Golay window [samples, odd, at least 5] spanning about `seconds` [s]."""
+    return max(5, int(round(seconds / ts)) // 2 * 2 + 1)
+
+
 def regression_length(swing, velocity, ts: float, window: int = 21, polyorder: int = 3) -> LengthEstimate:
     """Least squares for l [m] and c in l th'' + c th' + g sin th = -a cos th (module docstring).
     Damping reported as c / l [1/s]; residual as the RMS equation error [m/s^2] and R^2 of the

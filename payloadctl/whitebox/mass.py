@@ -17,7 +17,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..errors import DataError
+from ..errors import DataError, SettingError
 
 SAG_MODELS = ("none", "trend")
 
@@ -125,6 +125,28 @@ class MassEstimate:
     #: convergence: time [s] and payload-mass estimate [kg] after each sample
     time: np.ndarray
     history_kg: np.ndarray
+
+
+def thrust_curve_factor(profile, meta: dict, override: float | None = None) -> tuple[float, str]:
+    """The thrust-curve factor f of T = (1-f) u + f u^2 and where it comes from: `override`, else
+    (profile thrust model "px4") the profile's measured thr_mdl_fac, else the log's THR_MDL_FAC
+    parameter (ingest keeps the ULog's parameters in `meta`); a "linear" model has f = 0.
+    DataError when the px4 model finds neither, SettingError when f is outside [0, 1]."""
+    if override is not None:
+        fac, source = float(override), "command line"
+    elif profile.thrust_model == "px4":
+        logged = meta.get("px4_parameters", {}).get("THR_MDL_FAC")
+        if profile.thr_mdl_fac is not None:
+            fac, source = profile.thr_mdl_fac, "profile [thrust] thr_mdl_fac"
+        elif logged is not None:
+            fac, source = float(logged), "log parameter THR_MDL_FAC"
+        else:
+            raise DataError("thrust model px4 needs THR_MDL_FAC in the log or [thrust] thr_mdl_fac in the profile")
+    else:
+        fac, source = 0.0, "linear"
+    if not 0 <= fac <= 1:
+        raise SettingError(f"thrust curve factor must be in [0, 1], got {fac}")
+    return fac, source
 
 
 def estimate_payload_mass(samples: HoverSamples, vehicle_mass_kg: float, hover_thrust_ref: float,
