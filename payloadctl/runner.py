@@ -21,6 +21,7 @@ from .control.condensed import design_of
 from .control.solver import MPCSolver
 from .control.shaper import Shaper, ShapedSetpoint
 from .errors import DataError
+from .linear import LinearModel
 from .store.controller import read_controller, validate
 from .whitebox.swing_estimate import swing_observer
 
@@ -51,8 +52,12 @@ class Runner:
         self.references = [s["name"] for s in sig["references"]]
         self.scale = np.array([float(s.get("scale", 1.0)) for s in sig["outputs"]])
         design = design_of(document)
-        self.A, self.B, self.C = design["A"], design["B"], design["C"]
-        self.output_to_state = np.asarray(design["output_to_state"])
+        #: the model the estimator runs (with the input-disturbance state when the file has one)
+        self.model = LinearModel(design["A"], design["B"], design["C"], np.asarray(design["output_to_state"]),
+                                 self.outputs, self.inputs, self.ts, np.asarray(document["u_bar"], dtype=float),
+                                 document["model"]["layout"], document["model"].get("delays"),
+                                 document["model"].get("states"))
+        self.A, self.B, self.C, self.output_to_state = self.model.A, self.model.B, self.model.C, self.model.output_to_state
         self.gain = np.asarray(document["estimator"]["gain"], dtype=float)
         self.u_bar = np.asarray(document["u_bar"], dtype=float)
         self.nu = len(self.inputs)

@@ -15,7 +15,7 @@ from dataclasses import dataclass
 
 from ..errors import DataError, SettingError
 from ..store.controller import HARD_LIMITS, SWING_ESTIMATOR_KEYS, seal, validate
-from ..linear import LinearModel, delay_model, project_eigenvalues
+from ..linear import LinearModel, project_eigenvalues
 from .mpc import DEFAULT_REFERENCE_ACCEL, cart_pendulum_model, export_controller
 
 CONTROL_MODELS = ("structured", "identified")
@@ -67,7 +67,7 @@ def control_model_of(model, stabilise: bool = False, tolerance: float = 1e-3, pr
         raise DataError(f"the model has {states} states, more than a controller may ({HARD_LIMITS['states_max']})")
     info = {"method": m.method, "delays": m.delays, "rank": m.rank, "table_sha256": m.provenance.get("table_sha256"),
             "source": m.provenance.get("source"), "windows": m.windows, **(provenance or {})}
-    cm = delay_model(m.A, m.B, m.outputs, m.inputs, m.ts, m.u_bar, m.delays, info)
+    cm = m.linear(info)
     radius = float(cm.eigenvalue_magnitudes[0])
     if radius > 1.0 + tolerance:
         if not stabilise:

@@ -84,6 +84,22 @@ class IdentifiedModel:
     def n_outputs(self) -> int:
         return len(self.outputs)
 
+    def linear(self, provenance: dict | None = None):
+        """The model as the shared linear.LinearModel (delay layout), what control and the runner take.
+
+        Parameters
+        ----------
+        provenance : dict, optional
+            Provenance the control design carries into the controller file.
+
+        Returns
+        -------
+        linear.LinearModel
+        """
+        from ..linear import delay_model
+
+        return delay_model(self.A, self.B, self.outputs, self.inputs, self.ts, self.u_bar, self.delays, provenance)
+
     @cached_property
     def eigenvalue_magnitudes(self) -> np.ndarray:
         """|eigenvalues| of A, descending (computed on first use: O((ny q)^3))."""
