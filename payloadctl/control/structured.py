@@ -28,7 +28,13 @@ import numpy as np
 
 from ..errors import DataError
 from ..whitebox.cart_pendulum import zero_order_hold
-from .mpc import G, ControlModel
+from ..linear import LinearModel
+from .mpc import G
+
+
+class NoPendulumFitError(DataError):
+    """The identified model is no fit for a structured control model (no lightly damped swing mode,
+    or pulse responses no pendulum fits): a smeared model, such as an average of several."""
 
 #: a swing mode is damped at most this much (a well-damped mode is the velocity loop's)
 SWING_DAMPING_MAX = 0.2
@@ -106,7 +112,7 @@ def fit_axis(A, B, C, ts: float, iv: int, isw: int, column: int) -> dict:
 
     mode = dominant_swing_mode(A, B[:, [column]], C[[isw]], ts)
     if mode is None:
-        raise DataError("the identified model has no lightly damped swing mode (damping ratio at most "
+        raise NoPendulumFitError("the identified model has no lightly damped swing mode (damping ratio at most "
                         f"{SWING_DAMPING_MAX}) to build a structured control model from; {swing_modes_text(A, B[:, [column]], C[[isw]], ts)}")
     u = pulse_input(ts, 2 * math.pi / mode["omega"])
     target = response(A, B[:, [column]], C[[iv, isw]], u)
@@ -123,7 +129,7 @@ def fit_axis(A, B, C, ts: float, iv: int, isw: int, column: int) -> dict:
     tau, omega, zeta, k = (float(v) for v in sol.x)
     nrmse = float(np.sqrt(np.mean(sol.fun**2)))
     if not nrmse <= MAX_FIT_NRMSE:
-        raise DataError(f"the identified model's pulse responses do not fit a pendulum under a thrust lag (normalised "
+        raise NoPendulumFitError(f"the identified model's pulse responses do not fit a pendulum under a thrust lag (normalised "
                         f"RMS residual {nrmse:.3g} > {MAX_FIT_NRMSE}, started from its {mode['omega'] / (2 * math.pi):.3g} Hz "
                         f"mode): the model is no fit for control; {swing_modes_text(A, B[:, [column]], C[[isw]], ts)}")
     return {"tau_s": tau, "omega_rad_s": omega, "damping_ratio": zeta, "k_mps2_rad": k,
@@ -145,7 +151,7 @@ def _parameters(fit: dict) -> tuple:
 AXES = (("an_sp", "vn", "swing_n"), ("ae_sp", "ve", "swing_e"))
 
 
-def structured_model(model: ControlModel, fits: list | None = None) -> ControlModel:
+def structured_model(model: LinearModel, fits: list | None = None) -> LinearModel:
     """The structured control model of `model` on both horizontal axes, block-diagonal, state
     [vn, an, swing_n, swing_n_rate, ve, ...], outputs [vn, ve, swing_n, swing_e]. An axis the
     identified model has no input for takes the other axis's fit (the pendulum swings alike in
@@ -173,5 +179,5 @@ def structured_model(model: ControlModel, fits: list | None = None) -> ControlMo
         states += [vel, "a" + vel[1:], swing, swing + "_rate"]
     u_bar = np.array([model.u_bar[model.inputs.index(name)] if name in model.inputs else 0.0 for name, _, _ in AXES])
     provenance = dict(model.provenance, control_model="structured", structured_fit=fits)
-    return ControlModel(A, B, C, M, [a[1] for a in AXES] + [a[2] for a in AXES], [a[0] for a in AXES], model.ts,
+    return LinearModel(A, B, C, M, [a[1] for a in AXES] + [a[2] for a in AXES], [a[0] for a in AXES], model.ts,
                         u_bar, "state", None, states, provenance)

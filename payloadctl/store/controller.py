@@ -19,6 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import DataError
+from ..linear import SWING_OUTPUTS, VELOCITY_OF
 from .atomic import dumps_json, write_bytes
 
 SCHEMA = "payloadctl.controller"
@@ -38,10 +39,6 @@ HARD_LIMITS = {
     "self_test_tolerance_max": 1e-3,  # m/s^2
 }
 
-#: the front end's signals: per input (an acceleration setpoint [m/s^2]) its velocity output and
-#: velocity reference; the swing angles [rad] it can measure
-VELOCITY_OF = {"an_sp": ("vn", "vn_sp"), "ae_sp": ("ve", "ve_sp")}
-SWING_OUTPUTS = ("swing_n", "swing_e", "swing2_n", "swing2_e")
 
 #: the seconds over which an input's step must have moved its own velocity output forward
 RESPONSE_SECONDS = 0.3
@@ -84,8 +81,22 @@ def seal(document: dict) -> dict:
 
 
 def write_controller(path, document: dict, sign_key=None) -> dict:
-    """Seal (and with `sign_key`, a private key file from `payloadctl keygen`, sign) and write
-    atomically; returns the written document."""
+    """Seal (checksum) and write a controller document atomically, optionally signed.
+
+    Parameters
+    ----------
+    path : str or path-like
+        The JSON controller file to write.
+    document : dict
+        The document (from `to_controller`).
+    sign_key : str or path-like, optional
+        A private key file from `payloadctl keygen`.
+
+    Returns
+    -------
+    dict
+        The written document.
+    """
     doc = seal(document)
     if sign_key is not None:
         from .signing import sign
@@ -97,7 +108,20 @@ def write_controller(path, document: dict, sign_key=None) -> dict:
 
 def read_controller(path, trust_key=None) -> dict:
     """Read and validate a controller file (format, version, checksum, shapes, finite values,
-    limits, meaning); with `trust_key` (a public key file) also its signature by that key."""
+    limits, meaning).
+
+    Parameters
+    ----------
+    path : str or path-like
+        A controller file from export-mpc or export-shaper.
+    trust_key : str or path-like, optional
+        A public key file: the file must be signed by that key.
+
+    Returns
+    -------
+    dict
+        The document.
+    """
     path = Path(path)
     try:
         raw = path.read_bytes()

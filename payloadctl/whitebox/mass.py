@@ -17,7 +17,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..errors import DataError
+from ..errors import DataError, SettingError
 
 SAG_MODELS = ("none", "trend")
 
@@ -41,8 +41,26 @@ class HoverSamples:
 
 def hover_samples(time, hover_thrust, accel_sp=None, settle_s: float = 10.0, max_accel: float = 1.0) -> HoverSamples:
     """Valid (finite, positive) samples, `settle_s` [s] after the first valid one (PX4's estimator
-    converging), and, when `accel_sp` (samples, 3) [m/s^2] is given, only where the acceleration
-    setpoint's norm is below `max_accel` (hover, not manoeuvring)."""
+    converging), and, when `accel_sp` is given, only where the acceleration setpoint's norm is
+    below `max_accel` (hover, not manoeuvring).
+
+    Parameters
+    ----------
+    time : array_like, shape (N,)
+        Sample times [s].
+    hover_thrust : array_like, shape (N,)
+        PX4's hover-thrust estimate [0..1].
+    accel_sp : array_like, shape (N, 3), optional
+        Acceleration setpoints [m/s^2].
+    settle_s : float
+        Seconds skipped after the first valid sample [s].
+    max_accel : float
+        Largest setpoint norm counted as hover [m/s^2].
+
+    Returns
+    -------
+    HoverSamples
+    """
     time = np.asarray(time, float)
     u = np.asarray(hover_thrust, float)
     valid = np.isfinite(u) & (u > 0) & (u < 1)
@@ -109,9 +127,51 @@ class MassEstimate:
     history_kg: np.ndarray
 
 
+def thrust_curve_factor(profile, meta: dict, override: float | None = None) -> tuple[float, str]:
+    """The thrust-curve factor f of T = (1-f) u + f u^2 and where it comes from: `override`, else
+    (profile thrust model "px4") the profile's measured thr_mdl_fac, else the log's THR_MDL_FAC
+    parameter (ingest keeps the ULog's parameters in `meta`); a "linear" model has f = 0.
+    DataError when the px4 model finds neither, SettingError when f is outside [0, 1]."""
+    if override is not None:
+        fac, source = float(override), "command line"
+    elif profile.thrust_model == "px4":
+        logged = meta.get("px4_parameters", {}).get("THR_MDL_FAC")
+        if profile.thr_mdl_fac is not None:
+            fac, source = profile.thr_mdl_fac, "profile [thrust] thr_mdl_fac"
+        elif logged is not None:
+            fac, source = float(logged), "log parameter THR_MDL_FAC"
+        else:
+            raise DataError("thrust model px4 needs THR_MDL_FAC in the log or [thrust] thr_mdl_fac in the profile")
+    else:
+        fac, source = 0.0, "linear"
+    if not 0 <= fac <= 1:
+        raise SettingError(f"thrust curve factor must be in [0, 1], got {fac}")
+    return fac, source
+
+
 def estimate_payload_mass(samples: HoverSamples, vehicle_mass_kg: float, hover_thrust_ref: float,
                           thr_mdl_fac: float = 0.0, sag: str = "none", forgetting: float = 1.0) -> MassEstimate:
-    """Payload mass [kg] by RLS on the per-sample mass observations (module docstring)."""
+    """Payload mass [kg] by RLS on the per-sample mass observations (module docstring).
+
+    Parameters
+    ----------
+    samples : HoverSamples
+        The hover samples (`hover_samples`).
+    vehicle_mass_kg : float
+        The bare vehicle's mass [kg].
+    hover_thrust_ref : float
+        The bare vehicle's hover thrust [0..1].
+    thr_mdl_fac : float
+        PX4's THR_MDL_FAC thrust-curve factor.
+    sag : str
+        Battery-sag model: "none" or "trend" (a linear drift of the observations).
+    forgetting : float
+        RLS forgetting factor in (0, 1].
+
+    Returns
+    -------
+    MassEstimate
+    """
     if sag not in SAG_MODELS:
         raise DataError(f"unknown sag model {sag!r} (choose from {', '.join(SAG_MODELS)})")
     if not 0 < forgetting <= 1:
