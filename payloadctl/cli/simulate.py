@@ -91,6 +91,7 @@ def simulate_command(
     pivot_offset: float = typer.Option(0.0, "--pivot-offset", help="Cable pivot below the vehicle's centre of mass [m]."),
     damping: float = typer.Option(0.005, "--damping", help="Pivot damping [N m s/rad]."),
     sensor_noise: float = typer.Option(0.3, "--sensor-noise", help="Swing-angle sensor noise std [deg], band-limited to 5 Hz."),
+    battery: float = typer.Option(0.0, "--battery", min=0.0, help="Battery open-circuit voltage at take-off [V] (4S: 16.4 full, 14.8 nearly flat): logs battery_v, which sags with the charge drawn and the current, and the hover thrust rises as it does (thrust follows throttle times voltage); 0: no battery model."),
     imu_offset: str = typer.Option("0.1,-0.05", "--imu-offset", help="IMU offset biasing the acceleration setpoint, north,east [m/s^2]."),
     profile_path: Path = typer.Option(DEFAULT_PROFILE, "--profile", help="Vehicle profile (TOML): ADC calibration for adc_report, ts [s] of a .parquet output."),
     log_rate: float | None = typer.Option(None, "--log-rate", help="Cap every logged stream at this rate [Hz] (default: PX4's rates, up to 200 Hz)."),
@@ -133,6 +134,7 @@ def simulate_command(
         payload=payload, length=length, mass=mass, length2=length2, mass2=mass2, vehicle_mass=vehicle_mass,
         axes=axes, wind_mean=wind, wind_direction_deg=wind_direction, pivot_offset=pivot_offset,
         pivot_damping=damping, sensor_noise_std=math.radians(sensor_noise), imu_accel_offset=_pair(imu_offset, "--imu-offset"),
+        battery_v0=battery,
     )
     if scenario == "disturbance":
         params, schedule, scenario_duration = disturbance_scenario(params)

@@ -5,6 +5,7 @@ from __future__ import annotations
 import copy
 from pathlib import Path
 
+import numpy as np
 import typer
 
 from ..errors import DataError, UsageError
@@ -20,15 +21,19 @@ PROFILE_OPTION = typer.Option(..., "--profile", help="Vehicle profile (.toml): v
 PLOT_OPTION = typer.Option(None, "--plot", help="Write a PNG plot here.", dir_okay=False)
 
 
-def _hover(flight, settle_s, max_accel, path):
+def _hover(flight, settle_s, max_accel, path, voltage=False):
     accel = None
     if all(c in flight.data.columns for c in ("an_sp", "ae_sp", "ad_sp")) and max_accel > 0:
         accel = flight.data[["an_sp", "ae_sp", "ad_sp"]].to_numpy(float)
     try:
         return wm.hover_samples(flight.data["time"].to_numpy(float), flight.column("hover_thrust", "estimate-mass"),
-                                accel, settle_s, max_accel)
+                                accel, settle_s, max_accel, flight.data["battery_v"].to_numpy(float) if voltage else None)
     except DataError as exc:
         raise DataError(exc.message, str(path)) from None
+
+
+def _has_voltage(flight) -> bool:
+    return "battery_v" in flight.data.columns and bool(flight.data["battery_v"].notna().any())
 
 
 @app.command("estimate-mass")
@@ -42,6 +47,7 @@ def estimate_mass(
     settle_seconds: float = typer.Option(10.0, "--settle-seconds", min=0.0, help="Drop this long after the first valid sample while PX4's estimator converges [s]."),
     max_accel: float = typer.Option(1.0, "--max-accel", min=0.0, help="Use only samples with |acceleration setpoint| below this [m/s^2] (hover); 0 keeps all."),
     true_mass: float = typer.Option(None, "--true-mass", min=0.0, help="Known payload mass [kg], to report the error."),
+    voltage_compensation: bool = typer.Option(True, "--voltage-compensation/--no-voltage-compensation", help="Where the table and the --reference table both have battery_v [V], compare effective throttles u V / V_ref (V_ref: the reference's median voltage) instead of u."),
     calibrate_known_mass: float = typer.Option(None, "--calibrate-known-mass", help="Known payload mass [kg]: fit the thrust-curve factor that explains it and write the profile with it ([thrust] model = px4, thr_mdl_fac) to -o."),
     plot: Path = PLOT_OPTION,
     output: Path = typer.Option(None, "-o", "--output", help="Mass estimate to write (.json, schema payloadctl.mass-estimate); with --calibrate-known-mass the calibrated profile (.toml).", dir_okay=False),
@@ -80,9 +86,22 @@ def estimate_mass(
         raise UsageError(f"thrust curve factor must be in [0, 1], got {fac}")
     if reference is None and prof.hover_thrust_noload is None:
         raise UsageError("estimate-mass needs --reference NOLOAD_TABLE or [thrust] hover_thrust_noload in the profile")
-    samples = _hover(flight, settle_seconds, max_accel, table)
-    if reference is not None:
-        ref_samples = _hover(read_flight(input_path(reference)), settle_seconds, max_accel, reference)
+    ref_flight = read_flight(input_path(reference)) if reference is not None else None
+    if not voltage_compensation:
+        why_not = "off (--no-voltage-compensation)"
+    elif ref_flight is None:
+        why_not = "the reference is the profile's hover_thrust_noload, which has no battery voltage"
+    else:
+        why_not = next((f"{path} has no battery_v" for path, f in ((table, flight), (reference, ref_flight))
+                        if not _has_voltage(f)), None)
+    samples = _hover(flight, settle_seconds, max_accel, table, why_not is None)
+    compensation = {"applied": why_not is None, "reason": why_not or "battery_v in both tables", "v_ref_v": None}
+    if ref_flight is not None:
+        ref_samples = _hover(ref_flight, settle_seconds, max_accel, reference, why_not is None)
+        if why_not is None:
+            v_ref = float(np.median(ref_samples.voltage))
+            compensation.update(v_ref_v=v_ref, table_median_v=float(np.median(samples.voltage)))
+            samples, ref_samples = wm.compensate_voltage(samples, v_ref), wm.compensate_voltage(ref_samples, v_ref)
         hover_ref, ref_source = wm.reference_hover_thrust(ref_samples, sag), str(reference)
     else:
         hover_ref, ref_source = prof.hover_thrust_noload, "profile [thrust] hover_thrust_noload"
@@ -98,7 +117,7 @@ def estimate_mass(
         "hover_thrust_reference": est.hover_thrust_ref, "reference": ref_source,
         "thr_mdl_fac": est.thr_mdl_fac, "thrust_curve_source": fac_source, "sag": sag,
         "sag_rate_kg_per_s": est.sag_rate_kg_per_s, "forgetting": forgetting,
-        "median_ratio_kg": est.median_ratio_kg,
+        "median_ratio_kg": est.median_ratio_kg, "voltage_compensation": compensation,
         "samples_used": est.samples_used, "samples_total": est.samples_total,
         "samples_dropped": {"invalid": samples.dropped_invalid, "settling": samples.dropped_settling,
                             "manoeuvre": samples.dropped_manoeuvre},
@@ -120,7 +139,8 @@ def estimate_mass(
         write_bytes(plot, mass_convergence_png(est, true_mass))
     human = (f"payload mass {est.payload_mass_kg:.3f} +/- {est.std_kg:.3f} kg from {est.samples_used} of "
              f"{est.samples_total} samples (thrust curve f = {fac:g}, {fac_source}; reference hover thrust "
-             f"{hover_ref:.4f}; plain median ratio {est.median_ratio_kg:.3f} kg)")
+             f"{hover_ref:.4f}; plain median ratio {est.median_ratio_kg:.3f} kg; battery voltage compensation: "
+             f"{'on, V_ref = %.2f V' % compensation['v_ref_v'] if compensation['applied'] else compensation['reason']})")
     if true_mass is not None:
         human += f"; error {est.payload_mass_kg - true_mass:+.3f} kg"
     emit(summary, as_json, human)

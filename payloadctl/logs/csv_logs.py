@@ -87,13 +87,15 @@ def read_thesis_csv(path: Path) -> RawLog:
 
 
 #: ulog2csv exports beside a processed.csv that its table picks up: topic -> (group, fields)
-SIBLING_TOPICS = {"vehicle_attitude": ("attitude", "q[0..3]"), "hover_thrust_estimate": ("hover_thrust", "hover_thrust")}
+SIBLING_TOPICS = {"vehicle_attitude": ("attitude", "q[0..3]"), "hover_thrust_estimate": ("hover_thrust", "hover_thrust"),
+                  "battery_status": ("battery", "voltage_filtered_v (or voltage_v)")}
 
 
 def _sibling_topics(path: Path, raw: RawLog) -> None:
-    """The attitude and the hover-thrust estimate from ulog2csv `*_vehicle_attitude_<i>.csv` and
-    `*_hover_thrust_estimate_<i>.csv` beside processed.csv (same PX4 clock), which the thesis's
-    extraction used but did not keep (estimate-swing needs the one, estimate-mass the other)."""
+    """The attitude, the hover-thrust estimate and the battery voltage from ulog2csv
+    `*_vehicle_attitude_<i>.csv`, `*_hover_thrust_estimate_<i>.csv` and `*_battery_status_<i>.csv`
+    beside processed.csv (same PX4 clock), which the thesis's extraction did not keep
+    (estimate-swing needs the first, estimate-mass the others)."""
     try:
         files = _ulog2csv_files(path.parent)
     except DataError:

@@ -200,8 +200,13 @@ VEHICLE_STATUS = Topic("vehicle_status", _fields(
     "bool data_link_lost;uint8_t data_link_lost_counter;bool high_latency_data_link_lost;bool engine_failure;"
     "bool mission_failure;uint8_t failure_detector_status;uint8_t latest_arming_reason;"
     "uint8_t latest_disarming_reason;uint8_t[3] _padding0"))
+#: the fields of PX4 v1.11 battery_status the readers use (a subset: PX4 logs more)
+BATTERY_STATUS = Topic("battery_status", _fields(
+    "uint64_t timestamp;float voltage_v;float voltage_filtered_v;float current_a;float current_filtered_a;"
+    "float discharged_mah;float remaining;float scale;int32_t cell_count;bool connected;uint8_t warning;"
+    "uint8_t[6] _padding0"))
 TOPICS = (VEHICLE_LOCAL_POSITION, VEHICLE_LOCAL_POSITION_SETPOINT, VEHICLE_ATTITUDE, ADC_REPORT,
-          HOVER_THRUST_ESTIMATE, VEHICLE_STATUS)
+          HOVER_THRUST_ESTIMATE, VEHICLE_STATUS, BATTERY_STATUS)
 
 #: adc_report channel ids and the other channels' readings, as on the Honeybee
 ADC_CHANNELS = (0, 1, 2, 3, 4, 8, 10, 11, 12, 13, 14, 16)
@@ -287,6 +292,17 @@ def sim_streams(result, profile, max_rate_hz: float | None = None) -> list[tuple
         r["nav_state"] = [NAV_STATE[m] for m in raw["custom_mode"][i].tolist()]
     r["vehicle_type"] = 1
     out.append((VEHICLE_STATUS, r))
+
+    if "battery_v" in log:  # a simulated battery (simulate --battery)
+        i = sample_index(result, ULOG_RATES["battery_status"], max_rate_hz)
+        r = BATTERY_STATUS.empty(len(i))
+        r["timestamp"] = timestamps_us(result, i)
+        r["voltage_v"] = r["voltage_filtered_v"] = log["battery_v"][i]
+        r["current_a"] = r["current_filtered_a"] = raw["battery_current_a"][i]
+        dt = 1.0 / float(result.truth["params"]["rate_hz"])
+        r["discharged_mah"] = np.cumsum(raw["battery_current_a"])[i] * dt / 3.6
+        r["remaining"], r["scale"], r["cell_count"], r["connected"] = -1.0, -1.0, 4, 1
+        out.append((BATTERY_STATUS, r))
     return out
 
 

@@ -18,6 +18,7 @@ ULOG_RATES = {
     "vehicle_local_position_setpoint": 50.0,
     "hover_thrust_estimate": 50.0,
     "vehicle_status": 1.0,
+    "battery_status": 10.0,
 }
 #: telemetry (tlog, MCAP) stream rate [Hz]
 TELEMETRY_RATE = 50.0

@@ -56,6 +56,11 @@ class SimParams:
     imu_accel_offset: tuple[float, float] = (0.1, -0.05)  # IMU offset biasing a_sp (north, east) [m/s^2]
     hover_thrust_noise_std: float = 0.002  # hover-thrust estimate noise std [1]
     hover_thrust_noise_time_s: float = 1.0  # its correlation time [s]
+    battery_v0: float = 0.0  # battery open-circuit voltage at take-off [V]; 0: no battery model (thrust independent of it)
+    battery_v_nominal: float = 16.0  # voltage at which max_thrust holds [V]
+    battery_v_per_ah: float = 1.9  # open-circuit voltage drop per charge drawn [V/Ah] (4S 1.5 Ah: 2.8 V over its capacity)
+    battery_resistance_ohm: float = 0.05  # internal resistance [ohm]
+    battery_current_noload_a: float = 10.0  # current the bare vehicle draws in hover [A]
     velocity_control: bool = True  # False: controller off, a_sp = 0 (free swing tests)
     gains: VelocityGains = field(default_factory=VelocityGains)
     initial_swing: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0)  # (a1, b1, a2, b2) [rad]
@@ -82,7 +87,10 @@ class SimParams:
         non_negative = {"pivot_offset": self.pivot_offset, "pivot_damping": self.pivot_damping, "wind_mean": self.wind_mean,
                         "sensor_noise_std": self.sensor_noise_std, "velocity_noise_std": self.velocity_noise_std,
                         "vehicle_drag": self.vehicle_drag, "payload_drag": self.payload_drag,
-                        "hover_thrust_noise_std": self.hover_thrust_noise_std, "gust_fraction": self.gust_fraction}
+                        "hover_thrust_noise_std": self.hover_thrust_noise_std, "gust_fraction": self.gust_fraction,
+                        "battery_v0": self.battery_v0, "battery_v_per_ah": self.battery_v_per_ah,
+                        "battery_resistance_ohm": self.battery_resistance_ohm,
+                        "battery_current_noload_a": self.battery_current_noload_a}
         for name, value in non_negative.items():
             if not (value >= 0 and math.isfinite(value)):
                 raise UsageError(f"{name.replace('_', '-')} must be non-negative, got {value}")
@@ -94,6 +102,8 @@ class SimParams:
         ratio = self.rate_hz / self.control_rate_hz
         if abs(ratio - round(ratio)) > 1e-9:
             raise UsageError("rate_hz must be a whole multiple of control_rate_hz")
+        if not (self.battery_v_nominal > 0 and math.isfinite(self.battery_v_nominal)):
+            raise UsageError(f"battery-v-nominal must be positive, got {self.battery_v_nominal}")
         if self.payload_mass_total * G + self.vehicle_mass * G > 0.9 * self.max_thrust:
             raise UsageError("vehicle and payload are too heavy to fly (hover thrust above 0.9)")
 
@@ -314,14 +324,32 @@ def _sensor_noise(p: SimParams, seed: int, n: int, dt: float) -> np.ndarray:
     return sensors.band_limited_noise(np.random.default_rng([seed, 2]), n, p.sensor_noise_std, p.sensor_noise_hz, dt, 2)
 
 
-def _hover_thrust_series(p: SimParams, seed: int, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Logged hover-thrust estimate: converges from the bare-vehicle value (tau 1 s, valid
-    after 3 s) to the true hover thrust, plus band-limited noise."""
+def battery_state(p: SimParams, thrust_n: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray] | None:
+    """Battery terminal voltage [V] and current [A] under the thrust magnitude `thrust_n` [N]
+    (None without a battery model): V = V0 - k Q - R I, the open-circuit voltage falling by k [V/Ah] per charge Q
+    drawn, the current I growing as thrust^1.5 (rotor power, momentum theory) from the bare
+    vehicle's hover current."""
+    if p.battery_v0 <= 0:
+        return None
+    current = p.battery_current_noload_a * (np.asarray(thrust_n, float) / (p.vehicle_mass * G)) ** 1.5
+    charge_ah = np.concatenate([[0.0], np.cumsum(current[:-1]) * dt]) / 3600.0
+    return p.battery_v0 - p.battery_v_per_ah * charge_ah - p.battery_resistance_ohm * current, current
+
+
+def true_hover_thrust(p: SimParams, voltage: np.ndarray | None):
+    """The normalised thrust [1] that holds the vehicle: with a battery, thrust is
+    T_max u V / V_nominal (motor speed follows duty times voltage), so it rises as V sags."""
+    return p.hover_thrust if voltage is None else p.hover_thrust * p.battery_v_nominal / voltage
+
+
+def _hover_thrust_series(p: SimParams, seed: int, t: np.ndarray, hover_true) -> tuple[np.ndarray, np.ndarray]:
+    """Logged hover-thrust estimate: converges from the bare vehicle's (tau 1 s, valid after
+    3 s) to the true hover thrust `hover_true` [1], plus band-limited noise."""
     dt = t[1] - t[0]
     ht0 = p.vehicle_mass * G / p.max_thrust
     noise = sensors.band_limited_noise(np.random.default_rng([seed, 3]), len(t), p.hover_thrust_noise_std,
                                        1.0 / (2 * np.pi * p.hover_thrust_noise_time_s), dt)[:, 0]
-    est = p.hover_thrust + (ht0 - p.hover_thrust) * np.exp(-t / 1.0) + noise
+    est = hover_true + (ht0 - p.hover_thrust) * np.exp(-t / 1.0) + noise
     return est, (t >= 3.0).astype(float)
 
 
@@ -344,7 +372,10 @@ def _assemble(p, schedule, duration, seed, t_rel, out, wind, v_noise, v_sp, refe
     else:  # the gimbal hangs slack: noise about its rest position
         joy_y, joy_x = noise[:, 0], noise[:, 1]
     swing_n, swing_e = sensors.compose_swing(R_est, joy_y, joy_x)
-    hover, valid = _hover_thrust_series(p, seed, t_rel)
+    battery = battery_state(p, np.linalg.norm(F, axis=1), dt)
+    voltage = None if battery is None else battery[0]
+    hover_true = true_hover_thrust(p, voltage)
+    hover, valid = _hover_thrust_series(p, seed, t_rel, hover_true)
     time = p.clock_start_s + t_rel
     v_meas = qd[:, 0:3] + v_noise
     log = {
@@ -356,13 +387,17 @@ def _assemble(p, schedule, duration, seed, t_rel, out, wind, v_noise, v_sp, refe
         "hover_thrust": hover,
         "qw": quat[:, 0], "qx": quat[:, 1], "qy": quat[:, 2], "qz": quat[:, 3],
     }
+    if voltage is not None:
+        log["battery_v"] = voltage
     raw = {
         "position": q[:, 0:3].copy(),
         "acceleration": out[:, OUT_ACC:OUT_ACC + 3].copy(),
         "joystick_about_y": joy_y, "joystick_about_x": joy_x,
         "hover_thrust_valid": valid,
-        "thrust_sp_normalised": (acc_sp + imu - np.array([0.0, 0.0, G])) * (p.hover_thrust / G),
+        "thrust_sp_normalised": (acc_sp + imu - np.array([0.0, 0.0, G])) * (np.reshape(hover_true, (-1, 1)) / G),
     }
+    if battery is not None:
+        raw["battery_current_a"] = battery[1]
     m1, m2 = p.masses
     truth = {
         "generator": f"payloadctl {__version__} simulate",

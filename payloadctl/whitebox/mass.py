@@ -9,10 +9,17 @@ with u_ref the bare vehicle's hover thrust. RLS with forgetting factor `forgetti
 y_k = phi_k^T theta, phi_k = [1] (plain), or [1, t_k - t_0] with `sag="trend"`: the battery
 sags during a flight, so the hover thrust creeps up; the trend term absorbs that drift and
 the intercept is the mass at take-off, compared with the reference's take-off hover thrust.
+
+Battery voltage: an ESC drives its motor at duty u times the battery voltage V, so motor speed,
+and with it thrust, is a function of u V (for any thrust curve), not of u alone. Where both
+flights log the voltage, `compensate_voltage` replaces u by the effective throttle
+u V / V_ref (V_ref the reference flight's median voltage), which stays constant over a hover
+as the battery sags and compares flights flown on batteries in different states.
 """
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
@@ -29,7 +36,8 @@ def thrust(u: np.ndarray, thr_mdl_fac: float = 0.0) -> np.ndarray:
 
 @dataclass
 class HoverSamples:
-    """The hover-thrust samples an estimate uses: time [s], hover thrust [1], and how many were dropped."""
+    """The hover-thrust samples an estimate uses: time [s], hover thrust [1], battery voltage [V]
+    (None where not logged), and how many were dropped."""
 
     time: np.ndarray
     hover_thrust: np.ndarray
@@ -37,17 +45,23 @@ class HoverSamples:
     dropped_invalid: int
     dropped_settling: int
     dropped_manoeuvre: int
+    voltage: np.ndarray | None = None
 
 
-def hover_samples(time, hover_thrust, accel_sp=None, settle_s: float = 10.0, max_accel: float = 1.0) -> HoverSamples:
+def hover_samples(time, hover_thrust, accel_sp=None, settle_s: float = 10.0, max_accel: float = 1.0,
+                  voltage=None) -> HoverSamples:
     """Valid (finite, positive) samples, `settle_s` [s] after the first valid one (PX4's estimator
     converging), and, when `accel_sp` (samples, 3) [m/s^2] is given, only where the acceleration
-    setpoint's norm is below `max_accel` (hover, not manoeuvring)."""
+    setpoint's norm is below `max_accel` (hover, not manoeuvring). With `voltage` [V], a sample
+    also needs a finite positive voltage."""
     time = np.asarray(time, float)
     u = np.asarray(hover_thrust, float)
     valid = np.isfinite(u) & (u > 0) & (u < 1)
+    if voltage is not None:
+        voltage = np.asarray(voltage, float)
+        valid &= np.isfinite(voltage) & (voltage > 0)
     if not valid.any():
-        raise DataError("the table has no valid hover_thrust samples")
+        raise DataError("the table has no valid hover_thrust samples" + (" with a battery voltage" if voltage is not None else ""))
     settled = valid & (time >= time[valid][0] + settle_s)
     keep = settled
     if accel_sp is not None:
@@ -60,7 +74,18 @@ def hover_samples(time, hover_thrust, accel_sp=None, settle_s: float = 10.0, max
             f"and manoeuvres (|a_sp| >= {max_accel:g} m/s^2); need at least 10"
         )
     return HoverSamples(time[keep], u[keep], len(u), int((~valid).sum()),
-                        int((valid & ~settled).sum()), int((settled & ~keep).sum()))
+                        int((valid & ~settled).sum()), int((settled & ~keep).sum()),
+                        None if voltage is None else voltage[keep])
+
+
+def compensate_voltage(samples: HoverSamples, v_ref: float) -> HoverSamples:
+    """The samples with the hover thrust replaced by the effective throttle u V / v_ref [1]
+    (module docstring); v_ref [V] is the voltage the thrust curve refers to."""
+    if samples.voltage is None:
+        raise DataError("no battery voltage to compensate the hover thrust with")
+    if not (np.isfinite(v_ref) and v_ref > 0):
+        raise DataError(f"reference battery voltage must be positive, got {v_ref}")
+    return dataclasses.replace(samples, hover_thrust=samples.hover_thrust * samples.voltage / v_ref)
 
 
 def reference_hover_thrust(samples: HoverSamples, sag: str = "none") -> float:
