@@ -45,6 +45,7 @@ ARMED_FLAG = 128  # MAV_MODE_FLAG_SAFETY_ARMED
 PX4_VELOCITY_MODES = (3, 6)  # PX4 custom main mode POSCTL, OFFBOARD
 ARDUPILOT_VELOCITY_MODES = (4, 5, 16)  # GUIDED, LOITER, POSHOLD
 IN_AIR = 2  # MAV_LANDED_STATE_IN_AIR
+UNKNOWN_VOLTAGE = 65535  # SYS_STATUS.voltage_battery when the autopilot does not know it [mV]
 MAV_AUTOPILOT_ARDUPILOTMEGA, MAV_AUTOPILOT_PX4 = 3, 12
 FIELD_SPEC = re.compile(r"^(?P<msg>[A-Z0-9_]+)(?:\[(?P<key>\w+)=(?P<value>[^\]]+)\])?\.(?P<field>\w+)$")
 
@@ -117,8 +118,8 @@ def _read_tlog(path: Path, profile: Profile | None, groups, segment: bool) -> Ra
         raw.warnings.append(f"the tlog ends with {trailing} byte(s) that are not a whole MAVLink message: "
                             "truncated (a copy cut short, or the logger stopped mid-write)?")
     counts = {log.id_to_name[k]: n for k, n in log.counts.items()}
-    types = {"LOCAL_POSITION_NED", "POSITION_TARGET_LOCAL_NED", "ATTITUDE_QUATERNION", "NAMED_VALUE_FLOAT", "DEBUG_VECT", "HEARTBEAT", "EXTENDED_SYS_STATE"}
-    rows: dict[str, list] = {k: [] for k in ("vel", "vsp", "asp", "att", "hb", "land", "dbg", "mode")}
+    types = {"LOCAL_POSITION_NED", "POSITION_TARGET_LOCAL_NED", "ATTITUDE_QUATERNION", "NAMED_VALUE_FLOAT", "DEBUG_VECT", "HEARTBEAT", "EXTENDED_SYS_STATE", "SYS_STATUS"}
+    rows: dict[str, list] = {k: [] for k in ("vel", "vsp", "asp", "att", "hb", "land", "dbg", "mode", "bat")}
     named: dict[str, list] = {}
     autopilot_sys = None
     clock = []  # (tlog wall time [s], autopilot time [s]) pairs, to place HEARTBEATs on the autopilot clock
@@ -138,6 +139,10 @@ def _read_tlog(path: Path, profile: Profile | None, groups, segment: bool) -> Ra
             continue
         if kind == "EXTENDED_SYS_STATE":
             rows["land"].append((m._timestamp, m.landed_state))
+            continue
+        if kind == "SYS_STATUS":
+            if m.voltage_battery != UNKNOWN_VOLTAGE:
+                rows["bat"].append((m._timestamp, m.voltage_battery * 1e-3))
             continue
         if kind == "DEBUG_VECT":
             if m.name == mapping["debug_vect"]:
@@ -189,6 +194,10 @@ def _read_tlog(path: Path, profile: Profile | None, groups, segment: bool) -> Ra
         offset = float(np.median(wall - boot))  # tlog wall clock minus autopilot clock [s]
     else:
         offset = 0.0
+    if rows["bat"]:  # SYS_STATUS has no autopilot timestamp: placed by the tlog's wall clock
+        t, v = _stack(rows["bat"], 1)
+        raw.signals["battery"] = Signal(t - offset, v, GROUPS["battery"], "SYS_STATUS.voltage_battery / 1000")
+        raw.sources["battery"] = raw.signals["battery"].source
     if segment:
         raw.conditions = _tlog_conditions(rows, offset)
     span = (clock[-1][0] - clock[0][0]) if len(clock) > 1 else 0.0

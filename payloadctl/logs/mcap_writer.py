@@ -56,12 +56,21 @@ DEBUG_VALUE = _msgdef(
     "uint8 TYPE_NAMED_VALUE_FLOAT = 3\nuint8 TYPE_NAMED_VALUE_INT = 4\n",
     ("std_msgs/Header", HEADER), ("builtin_interfaces/Time", TIME),
 )
+BATTERY_STATE = _msgdef(
+    "std_msgs/Header header\nfloat32 voltage\nfloat32 temperature\nfloat32 current\nfloat32 charge\nfloat32 capacity\n"
+    "float32 design_capacity\nfloat32 percentage\nuint8 power_supply_status\nuint8 power_supply_health\n"
+    "uint8 power_supply_technology\nbool present\nfloat32[] cell_voltage\nfloat32[] cell_temperature\n"
+    "string location\nstring serial_number\n",
+    ("std_msgs/Header", HEADER), ("builtin_interfaces/Time", TIME),
+)
 TOPICS = {
     "velocity": ("/mavros/local_position/velocity_local", "geometry_msgs/msg/TwistStamped", TWIST_STAMPED),
     "pose": ("/mavros/local_position/pose", "geometry_msgs/msg/PoseStamped", POSE_STAMPED),
     "target": ("/mavros/setpoint_raw/target_local", "mavros_msgs/msg/PositionTarget", POSITION_TARGET),
     "debug": ("/mavros/debug_value/named_value_float", "mavros_msgs/msg/DebugValue", DEBUG_VALUE),
+    "battery": ("/mavros/battery", "sensor_msgs/msg/BatteryState", BATTERY_STATE),
 }
+BATTERY_EVERY = 10  # one BatteryState per this many telemetry samples (5 Hz)
 TYPE_MASK = 1 | 2 | 4 | 2048  # position and yaw rate ignored
 NAMED_VALUE_FLOAT = 3
 #: NED -> ENU and FRD -> FLU
@@ -89,7 +98,8 @@ def write_sim_mcap(fh, result, max_rate_hz: float | None = None) -> None:
 
     log, raw = result.log, result.raw
     writer = Writer(fh, compression=CompressionType.ZSTD)
-    schemas = {k: writer.register_msgdef(datatype, text) for k, (_, datatype, text) in TOPICS.items()}
+    schemas = {k: writer.register_msgdef(datatype, text) for k, (_, datatype, text) in TOPICS.items()
+               if k != "battery" or "battery_v" in log}
     i = sample_index(result, TELEMETRY_RATE, max_rate_hz)
     stamps = timestamps_us(result, i) * 1000
     pos = raw["position"][i]
@@ -117,5 +127,12 @@ def write_sim_mcap(fh, result, max_rate_hz: float | None = None) -> None:
         for name, key in (("swing_n", "swing_n"), ("swing_e", "swing_e"), ("hover_thr", "hover_thrust")):
             put("debug", {"header": header, "index": -1, "array_id": -1, "name": name, "value_float": c[key][j],
                           "value_int": 0, "data": [], "type": NAMED_VALUE_FLOAT})
+        if "battery" in schemas and j % BATTERY_EVERY == 0:
+            nan = float("nan")
+            put("battery", {"header": {**header, "frame_id": ""}, "voltage": c["battery_v"][j], "temperature": nan,
+                            "current": -float(raw["battery_current_a"][i[j]]), "charge": nan, "capacity": nan,
+                            "design_capacity": nan, "percentage": nan, "power_supply_status": 2,
+                            "power_supply_health": 0, "power_supply_technology": 3, "present": True,
+                            "cell_voltage": [], "cell_temperature": [], "location": "", "serial_number": ""})
     writer.add_metadata("payloadctl_truth", {"json": truth_json(result)})
     writer.finish()

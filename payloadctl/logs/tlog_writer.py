@@ -21,6 +21,7 @@ TYPE_MASK = 1 | 2 | 4 | 2048
 PX4_OFFBOARD = 6 << 16  # PX4 custom mode: main mode OFFBOARD
 BASE_MODE = 1 | 8 | 16 | 128  # custom mode enabled, guided, stabilize, safety armed
 MAV_LANDED_STATE_IN_AIR = 2
+BATTERY_RATE = 5.0  # SYS_STATUS rate [Hz]
 
 
 class TlogWriter:
@@ -40,7 +41,8 @@ def write_sim_tlog(fh, result, max_rate_hz: float | None = None) -> None:
     """Write a simulated flight as a tlog: HEARTBEAT (OFFBOARD, or the modes a MAVLink flight
     flew in) and EXTENDED_SYS_STATE at 1 Hz;
     LOCAL_POSITION_NED, POSITION_TARGET_LOCAL_NED, ATTITUDE_QUATERNION and NAMED_VALUE_FLOAT
-    swing_n, swing_e [rad], hover_thr [1] at the telemetry rate."""
+    swing_n, swing_e [rad], hover_thr [1] at the telemetry rate; SYS_STATUS (battery voltage
+    and current) at 5 Hz where the simulation has a battery."""
     from ..sim.export import TELEMETRY_RATE, sample_index
     from ..sim.mavlink_vehicle import BASE_MODE as VEHICLE_BASE_MODE
 
@@ -48,10 +50,11 @@ def write_sim_tlog(fh, result, max_rate_hz: float | None = None) -> None:
     w = TlogWriter(fh)
     fast = set(sample_index(result, TELEMETRY_RATE, max_rate_hz).tolist())
     slow = set(sample_index(result, 1.0).tolist())
+    battery = set(sample_index(result, BATTERY_RATE, max_rate_hz).tolist()) if "battery_v" in log else set()
     time = log["time"]
     pos = raw["position"]
     cols = {k: np.asarray(log[k], dtype=float).tolist() for k in log}
-    for i in sorted(fast | slow):
+    for i in sorted(fast | slow | battery):
         t = float(time[i])
         ms = int(round(t * 1e3))
         if i in slow:
@@ -62,6 +65,10 @@ def write_sim_tlog(fh, result, max_rate_hz: float | None = None) -> None:
             w.write(t, mavlink.MAVLink_heartbeat_message(
                 mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_PX4, base, mode, mavlink.MAV_STATE_ACTIVE, 3))
             w.write(t, mavlink.MAVLink_extended_sys_state_message(0, MAV_LANDED_STATE_IN_AIR))
+        if i in battery:
+            w.write(t, mavlink.MAVLink_sys_status_message(
+                0, 0, 0, 0, int(round(cols["battery_v"][i] * 1e3)), int(round(raw["battery_current_a"][i] * 100)), -1,
+                0, 0, 0, 0, 0, 0))
         if i not in fast:
             continue
         w.write(t, mavlink.MAVLink_local_position_ned_message(
