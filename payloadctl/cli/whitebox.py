@@ -88,12 +88,12 @@ def estimate_mass(
         raise UsageError("estimate-mass needs --reference NOLOAD_TABLE or [thrust] hover_thrust_noload in the profile")
     ref_flight = read_flight(input_path(reference)) if reference is not None else None
     if not voltage_compensation:
-        why_not = "off (--no-voltage-compensation)"
+        why_not = "--no-voltage-compensation"
     elif ref_flight is None:
         why_not = "the reference is the profile's hover_thrust_noload, which has no battery voltage"
     else:
-        why_not = next((f"{path} has no battery_v" for path, f in ((table, flight), (reference, ref_flight))
-                        if not _has_voltage(f)), None)
+        lacking = [str(path) for path, f in ((table, flight), (reference, ref_flight)) if not _has_voltage(f)]
+        why_not = f"no battery_v in {' nor '.join(dict.fromkeys(lacking))}" if lacking else None
     samples = _hover(flight, settle_seconds, max_accel, table, why_not is None)
     compensation = {"applied": why_not is None, "reason": why_not or "battery_v in both tables", "v_ref_v": None}
     if ref_flight is not None:
@@ -139,8 +139,8 @@ def estimate_mass(
         write_bytes(plot, mass_convergence_png(est, true_mass))
     human = (f"payload mass {est.payload_mass_kg:.3f} +/- {est.std_kg:.3f} kg from {est.samples_used} of "
              f"{est.samples_total} samples (thrust curve f = {fac:g}, {fac_source}; reference hover thrust "
-             f"{hover_ref:.4f}; plain median ratio {est.median_ratio_kg:.3f} kg; battery voltage compensation: "
-             f"{'on, V_ref = %.2f V' % compensation['v_ref_v'] if compensation['applied'] else compensation['reason']})")
+             f"{hover_ref:.4f}; plain median ratio {est.median_ratio_kg:.3f} kg; battery voltage compensation "
+             + (f"on, V_ref = {compensation['v_ref_v']:.2f} V)" if compensation["applied"] else f"off: {compensation['reason']})"))
     if true_mass is not None:
         human += f"; error {est.payload_mass_kg - true_mass:+.3f} kg"
     emit(summary, as_json, human)
