@@ -109,3 +109,53 @@ def test_px4_thrust_model_reads_thr_mdl_fac_from_the_ulog(tmp_path):
     assert out["thrust_curve_source"] == "log parameter THR_MDL_FAC"
     assert out["thr_mdl_fac"] == 0.0
     assert abs(out["payload_mass_kg"] - 0.2) < 0.004
+
+
+def test_voltage_compensation_removes_the_battery_state():
+    """Thrust follows u V: a reference on a flat, sagging pack and a payload flight on a fresh one
+    bias the plain hover-thrust ratio; the effective throttle u V / V_ref does not."""
+    M, mp, u_nominal = 0.796, 0.3, 0.277  # bare hover thrust at 16 V
+    t = np.arange(0, 90, 0.03)
+    v_ref_flight, v_flight = 14.8 - 0.008 * t, 16.4 - 0.012 * t  # [V]
+    ref = wm.hover_samples(t, u_nominal * 16.0 / v_ref_flight, settle_s=0, voltage=v_ref_flight)
+    loaded = wm.hover_samples(t, u_nominal * (M + mp) / M * 16.0 / v_flight, settle_s=0, voltage=v_flight)
+    plain = wm.estimate_payload_mass(loaded, M, wm.reference_hover_thrust(ref))
+    assert plain.payload_mass_kg < mp - 0.07  # 30 % low, as on the Honeybee's flat-battery reference
+    v_ref = float(np.median(ref.voltage))
+    comp_ref, comp = wm.compensate_voltage(ref, v_ref), wm.compensate_voltage(loaded, v_ref)
+    np.testing.assert_allclose(comp_ref.hover_thrust, u_nominal * 16.0 / v_ref, rtol=1e-12)  # constant over the sag
+    assert wm.estimate_payload_mass(comp, M, wm.reference_hover_thrust(comp_ref)).payload_mass_kg == pytest.approx(mp, rel=1e-9)
+    with pytest.raises(DataError, match="battery voltage"):
+        wm.compensate_voltage(wm.hover_samples(t, np.full_like(t, 0.3), settle_s=0), 16.0)
+    # a sample without a voltage is dropped as invalid
+    gappy = np.where(t < 20, np.nan, v_flight)
+    assert wm.hover_samples(t, np.full_like(t, 0.3), settle_s=0, voltage=gappy).dropped_invalid == int((t < 20).sum())
+
+
+def _battery_log(tmp_path, name, battery_v0, seed, ext, **kw):
+    """A 60 s simulated flight on a battery, written by the real writer and ingested."""
+    from conftest import run_cli
+
+    log = tmp_path / f"{name}.{ext}"
+    run_cli("simulate", "--battery", battery_v0, "--duration", 60, "--seed", seed, "-o", log, *kw.get("args", ()))
+    run_cli("ingest", log, "--profile", PROFILE, "-o", tmp_path / f"{name}.parquet")
+    return tmp_path / f"{name}.parquet"
+
+
+def test_cli_mass_voltage_compensated_with_a_flat_reference_battery(tmp_path, cli):
+    """The no-load reference flown on a nearly flat pack (as log_120), the payload on a fresh one,
+    each sagging under load: the plain ratio reads 0.3 kg as 0.22, the compensated one within 2 %."""
+    ref = _battery_log(tmp_path, "ref", 14.8, 10, "ulg", args=("--payload", "none"))
+    loaded = _battery_log(tmp_path, "loaded", 16.4, 23, "tlog", args=("--mass", 0.3))
+    r = cli("estimate-mass", loaded, "--profile", PROFILE, "--reference", ref, "--json").json()
+    assert r["voltage_compensation"]["applied"] and 13.5 < r["voltage_compensation"]["v_ref_v"] < 14.8
+    assert r["payload_mass_kg"] == pytest.approx(0.3, rel=0.02)
+    off = cli("estimate-mass", loaded, "--profile", PROFILE, "--reference", ref, "--no-voltage-compensation", "--json").json()
+    assert not off["voltage_compensation"]["applied"] and off["voltage_compensation"]["reason"] == "--no-voltage-compensation"
+    assert off["payload_mass_kg"] < 0.25
+    # a reference without battery_v: the plain ratio, saying why
+    from conftest import FIXTURES
+
+    plain = cli("estimate-mass", loaded, "--profile", PROFILE, "--reference", FIXTURES / "noload.parquet", "--json").json()
+    assert not plain["voltage_compensation"]["applied"]
+    assert plain["voltage_compensation"]["reason"] == f"no battery_v in {FIXTURES / 'noload.parquet'}"

@@ -79,6 +79,8 @@ def test_log124_and_noload_with_the_calibrated_hover_thrust_mass():
     profile = Profile.from_dict(__import__("tomllib").loads((EXAMPLES / "honeybee.toml").read_text()))
     flight = read_log(next(real_flight("dp-l0.5-0.62-w0.5-random").glob("*.ulg")), profile, segment="auto")
     noload = read_log(next(real_flight("noload-w0.5").glob("*.ulg")), profile, segment="auto")
+    # neither ULog logs battery_status, so estimate-mass cannot compensate the flat-battery reference
+    assert "battery_v" not in flight.names and "battery_v" not in noload.names
     v, q = signals(flight)
     assert not se.fit_swing_model(v, q, TS).joint_fit["converged"]  # a double pendulum flown by hand
     # the thrust curve calibrated once on another flight with a known payload (estimate-mass

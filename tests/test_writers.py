@@ -214,3 +214,37 @@ def test_ingest_recovers_the_true_swing_from_each_fixture(ext):
         error = flight.data[name].to_numpy() - (true - true.mean())  # the profile removes the mean
         assert np.std(error) < math.radians(0.45), name
     assert np.max(np.abs(flight.data["vn"].to_numpy() - np.interp(t, s["time"], s["velocity"][:, 0]))) < 0.05
+
+
+def test_simulated_battery_reaches_every_format_and_a_thesis_folder(tmp_path):
+    """simulate --battery: the voltage, sagging with the charge drawn, travels as ULog
+    battery_status, tlog SYS_STATUS and MCAP /mavros/battery, and ingest keeps it as battery_v;
+    a ulog2csv battery_status export beside a thesis processed.csv gives it too."""
+    import pandas as pd
+
+    from payloadctl.logs import read_log
+
+    result = simulate(SimParams(battery_v0=16.4), random_step_schedule(15, 3), 15.0, seed=3)
+    v = result.log["battery_v"]
+    assert 15.0 < v[-1] < v[0] < 16.4 and not {"battery_v0", "battery_v_nominal"} - set(result.truth["params"])
+    assert "battery_v0" not in simulate(SimParams(), random_step_schedule(2, 3), 2.0, seed=3).truth["params"]
+    for ext, write in (("ulg", lambda fh: write_sim_ulog(fh, result, PROFILE)), ("tlog", lambda fh: write_sim_tlog(fh, result)),
+                       ("mcap", lambda fh: write_sim_mcap(fh, result))):
+        path = tmp_path / f"f.{ext}"
+        with open(path, "wb") as fh:
+            write(fh)
+        table = read_log(path, PROFILE).data
+        # 10 Hz (ULog) or 5 Hz samples interpolated onto the grid: the R I ripple of manoeuvres is ~0.01 V
+        expect = np.interp(table.time, result.log["time"], v)
+        assert np.max(np.abs(table.battery_v - expect)) < 0.03, ext
+        assert abs(np.mean(table.battery_v - expect)) < 0.002, ext
+    folder = tmp_path / "thesis"
+    folder.mkdir()
+    t = np.round(np.arange(10.0, 20.0, 0.03), 2)
+    pd.DataFrame({"time": t, **{c: np.zeros_like(t) for c in ("angle.x", "angle.y", "vel.x", "vel.y", "vel.z", "vel_sp.x",
+                  "vel_sp.y", "vel_sp.z", "acc_sp.x", "acc_sp.y", "acc_sp.z")}}).to_csv(folder / "processed.csv", index=False)
+    stamps = np.arange(9.0, 21.0, 0.1)
+    pd.DataFrame({"timestamp": np.round(stamps * 1e6).astype(np.int64), "voltage_v": 15.0 - 0.01 * stamps,
+                  "voltage_filtered_v": 15.5 - 0.01 * stamps}).to_csv(folder / "log_7_battery_status_0.csv", index=False)
+    table = read_log(folder / "processed.csv", fmt="thesis-csv").data
+    np.testing.assert_allclose(table.battery_v, 15.5 - 0.01 * table.time, atol=1e-9)  # voltage_filtered_v first

@@ -206,7 +206,7 @@ BATTERY_STATUS = Topic("battery_status", _fields(
     "float discharged_mah;float remaining;float scale;int32_t cell_count;bool connected;uint8_t warning;"
     "uint8_t[6] _padding0"))
 TOPICS = (VEHICLE_LOCAL_POSITION, VEHICLE_LOCAL_POSITION_SETPOINT, VEHICLE_ATTITUDE, ADC_REPORT,
-          HOVER_THRUST_ESTIMATE, VEHICLE_STATUS, BATTERY_STATUS)
+          HOVER_THRUST_ESTIMATE, VEHICLE_STATUS)  # written for every flight; BATTERY_STATUS with a battery
 
 #: adc_report channel ids and the other channels' readings, as on the Honeybee
 ADC_CHANNELS = (0, 1, 2, 3, 4, 8, 10, 11, 12, 13, 14, 16)

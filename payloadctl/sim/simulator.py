@@ -152,6 +152,9 @@ class SimParams:
         d["gusts"] = [list(g) for g in self.gusts]
         if not self.gusts:  # recorded only when any: the ground truth of flights without gusts is unchanged
             del d["gusts"]
+        if self.battery_v0 <= 0:  # likewise the battery model's parameters
+            for key in [k for k in d if k.startswith("battery_")]:
+                del d[key]
         return d
 
 
