@@ -159,3 +159,12 @@ def test_cli_mass_voltage_compensated_with_a_flat_reference_battery(tmp_path, cl
     plain = cli("estimate-mass", loaded, "--profile", PROFILE, "--reference", FIXTURES / "noload.parquet", "--json").json()
     assert not plain["voltage_compensation"]["applied"]
     assert plain["voltage_compensation"]["reason"] == f"no battery_v in {FIXTURES / 'noload.parquet'}"
+    # PX4's own battery scaling already compensated the hover-thrust estimate: not twice
+    from payloadctl.store.flight import read_flight
+
+    scaled = read_flight(loaded)
+    scaled.meta["px4_parameters"] = {"MC_BAT_SCALE_EN": 1}
+    write_flight(tmp_path / "scaled.parquet", scaled)
+    r = cli("estimate-mass", tmp_path / "scaled.parquet", "--profile", PROFILE, "--reference", ref, "--json").json()
+    assert not r["voltage_compensation"]["applied"] and "MC_BAT_SCALE_EN" in r["voltage_compensation"]["reason"]
+    assert r["payload_mass_kg"] == off["payload_mass_kg"]

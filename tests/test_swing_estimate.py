@@ -81,6 +81,7 @@ def test_log124_and_noload_with_the_calibrated_hover_thrust_mass():
     noload = read_log(next(real_flight("noload-w0.5").glob("*.ulg")), profile, segment="auto")
     # neither ULog logs battery_status, so estimate-mass cannot compensate the flat-battery reference
     assert "battery_v" not in flight.names and "battery_v" not in noload.names
+    assert noload.meta["px4_parameters"]["MC_BAT_SCALE_EN"] == 0  # nor did PX4 scale the thrust by it
     v, q = signals(flight)
     assert not se.fit_swing_model(v, q, TS).joint_fit["converged"]  # a double pendulum flown by hand
     # the thrust curve calibrated once on another flight with a known payload (estimate-mass

@@ -92,8 +92,13 @@ def estimate_mass(
     elif ref_flight is None:
         why_not = "the reference is the profile's hover_thrust_noload, which has no battery voltage"
     else:
-        lacking = [str(path) for path, f in ((table, flight), (reference, ref_flight)) if not _has_voltage(f)]
-        why_not = f"no battery_v in {' nor '.join(dict.fromkeys(lacking))}" if lacking else None
+        pairs = ((table, flight), (reference, ref_flight))
+        lacking = [str(path) for path, f in pairs if not _has_voltage(f)]
+        scaled = [str(path) for path, f in pairs if f.meta.get("px4_parameters", {}).get("MC_BAT_SCALE_EN")]
+        if scaled:  # PX4 multiplies its thrust by battery_status.scale after the hover-thrust estimator
+            why_not = f"PX4 battery scaling (MC_BAT_SCALE_EN) already compensates the hover thrust of {' and '.join(dict.fromkeys(scaled))}"
+        else:
+            why_not = f"no battery_v in {' nor '.join(dict.fromkeys(lacking))}" if lacking else None
     samples = _hover(flight, settle_seconds, max_accel, table, why_not is None)
     compensation = {"applied": why_not is None, "reason": why_not or "battery_v in both tables", "v_ref_v": None}
     if ref_flight is not None:

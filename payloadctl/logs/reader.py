@@ -239,7 +239,7 @@ def read_log(
     if raw.ground_truth is not None:
         meta["ground_truth"] = raw.ground_truth
     if raw.info.get("parameters"):
-        meta["px4_parameters"] = raw.info["parameters"]  # THR_MDL_FAC, MPC_THR_HOVER where the ULog has them
+        meta["px4_parameters"] = raw.info["parameters"]  # THR_MDL_FAC, MPC_THR_HOVER, MC_BAT_SCALE_EN where the ULog has them
     params = {
         "format": fmt,
         "profile": profile.name if profile else None,

@@ -92,7 +92,7 @@ def read_ulog(path: Path, profile: Profile | None, groups, segment: bool, everyt
         "log_end_s": ulog.last_timestamp * 1e-6,
         "dropouts": len(ulog.dropouts),
         "appended_data": bool(ulog.has_data_appended),
-        "parameters": {k: ulog.initial_parameters[k] for k in ("THR_MDL_FAC", "MPC_THR_HOVER") if k in ulog.initial_parameters},
+        "parameters": {k: ulog.initial_parameters[k] for k in ("THR_MDL_FAC", "MPC_THR_HOVER", "MC_BAT_SCALE_EN") if k in ulog.initial_parameters},
     }
     truth = ulog.msg_info_dict.get("payloadctl_truth")
     if truth:
