@@ -6,9 +6,10 @@ inside the training span (models.protocol.validation_folds, the folds `payloadct
 the choice refitted on the training length it was validated for and scored once on the 50 s test
 window. The test window is read only for that final score.
 
-- payloadctl: `search`'s default pick (models.search.default_selection: the single best validated
-  combination where the folds fit every training length at full length, else the ensemble of
-  models.search.ensemble; either with its input offset refined, identified.offset_correction), and
+- payloadctl: `search`'s default pick (Search.select's "auto": models.search.default_selection, the
+  single best validated combination where the folds fit every training length at full length, else
+  the ensemble of models.search.ensemble; either with its input offset refined,
+  identified.offset_correction), and
   its single best combination on validation (`--select best`, the mean training input as offset);
 - ARX: least squares y_{k+1} = sum_i A_i y_{k-i} + sum_j B_j u_{k-j} (numpy), na output and nb input lags;
 - PyDMD DMDc (pip install pydmd): on the delay-embedded state, operator U Atilde U^T and B rolled out
@@ -52,7 +53,7 @@ class Split:
 
     def __init__(self, flight, spec, lengths):
         from payloadctl.models import protocol as P
-        from payloadctl.models.search import _arrays, _split
+        from payloadctl.models.search.grid import _arrays, _split
 
         self.y, self.u = _arrays(flight, spec)
         self.horizon = P.samples_for(spec.horizon_seconds, flight.ts)
@@ -242,7 +243,7 @@ def main() -> None:
         return
     from payloadctl.logs import read_log
     from payloadctl.models.identified import AXES
-    from payloadctl.models.search import RankRange, SearchSpec, default_selection, ensemble, search, select, warm_up
+    from payloadctl.models.search import RankRange, Search, SearchSpec, run, select, warm_up
     from payloadctl.numerics import single_threaded_blas
     from payloadctl.smoothing import smooth_flight
 
@@ -266,13 +267,12 @@ def main() -> None:
         spec = SearchSpec("dmdc", tuple(range(2, 61)), RankRange(2, 60), (30.0, 60.0, 90.0, 120.0), tuple(outputs),
                           tuple(inputs))
         t0 = time.perf_counter()
-        result = search([flight], [name], spec)
+        result = run([flight], [name], spec)
         best, oracle = select(result, "best", allow_unstable=False), select(result, "best", on="test")
-        rule = default_selection(result, [flight])
-        pick_ = ensemble(result, [flight], members=None if rule == "ensemble" else [best])
+        pick_ = Search(result, [flight]).select()  # the search's default, "auto"
         seconds = time.perf_counter() - t0
-        c = result.columns
-        rows = {"payloadctl default": (pick_.validation_nmae, pick_.test_nmae,
+        c, rule = result.columns, pick_.how
+        rows = {"payloadctl default": (pick_.summary["validation_nmae"], pick_.summary["test_nmae"],
                                        f"{rule}: {len(pick_.rows)} member(s), q <= {pick_.model.delays}, offset refined"),
                 "payloadctl --select best": (c["validation_nmae"][best], c["nmae_mean"][best],
                                              f"q {c['delays'][best]}, p {c['rank'][best]}, {c['train_seconds'][best]:g} s")}
@@ -305,7 +305,7 @@ def simulated(seeds: list[int]) -> None:
     import subprocess
     import tempfile
 
-    from payloadctl.models.search import RankRange, SearchSpec, default_selection, ensemble, search, select, warm_up
+    from payloadctl.models.search import RankRange, Search, SearchSpec, run, select, warm_up
     from payloadctl.store.flight import read_flight
 
     def cli(*args):
@@ -329,11 +329,11 @@ def simulated(seeds: list[int]) -> None:
                 flight = simulated_flight(seed, payload, length, folder)
             spec = SearchSpec("dmdc", tuple(range(2, 61)), RankRange(2, 60), (30.0, 60.0, 90.0, 120.0), ("vn", "swing_n"),
                               ("an_sp",))
-            result = search([flight], ["sim"], spec)
+            result = run([flight], ["sim"], spec)
             c = result.columns
             best, oracle = select(result, "best"), select(result, "best", on="test")
-            rule = default_selection(result, [flight])
-            test = ensemble(result, [flight], members=None if rule == "ensemble" else [best]).test_nmae
+            pick_ = Search(result, [flight]).select()  # the search's default, "auto"
+            rule, test = pick_.how, pick_.summary["test_nmae"]
             print(f"| seed {seed}, {payload} {length:g} m | {rule} | {test:.4f} | {c['nmae_mean'][best]:.4f} | "
                   f"{c['nmae_mean'][oracle]:.4f} | {test / c['nmae_mean'][oracle]:.2f} |")
             sys.stdout.flush()

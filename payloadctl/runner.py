@@ -16,22 +16,27 @@ first input plus u_bar is returned, clipped to the input and rate bounds.
 from __future__ import annotations
 
 import numpy as np
-import osqp
-import scipy.sparse as sparse  # already loaded by osqp itself
 
-from .control.condensed import condense, design_of
+from .control.condensed import design_of
+from .control.solver import MPCSolver
 from .control.shaper import Shaper, ShapedSetpoint
 from .errors import DataError
+from .linear import LinearModel
 from .store.controller import read_controller, validate
 from .whitebox.swing_estimate import swing_observer
 
-#: OSQP statuses whose solution the runner uses (an inaccurate or iteration-capped iterate is
-#: still feasible-ish and is clipped to the bounds; anything else is a failure)
-USABLE = {"solved", "solved inaccurate", "maximum iterations reached"}
-
-
 class Runner:
-    """A loaded, self-tested controller. Raises DataError from the constructor on any failure."""
+    """A loaded, self-tested controller. Raises DataError from the constructor on any failure.
+
+    Parameters
+    ----------
+    document : dict
+        A sealed controller document (`read_controller`, or `to_controller` in memory).
+    path : str, optional
+        The file it came from, named in errors.
+    self_test : bool
+        Replay the document's self-tests (as the vehicle does on load).
+    """
 
     def __init__(self, document: dict, path: str | None = None, self_test: bool = True):
         try:
@@ -47,26 +52,22 @@ class Runner:
         self.references = [s["name"] for s in sig["references"]]
         self.scale = np.array([float(s.get("scale", 1.0)) for s in sig["outputs"]])
         design = design_of(document)
-        self.A, self.B, self.C = design["A"], design["B"], design["C"]
-        self.output_to_state = np.asarray(design["output_to_state"])
+        #: the model the estimator runs (with the input-disturbance state when the file has one)
+        self.model = LinearModel(design["A"], design["B"], design["C"], np.asarray(design["output_to_state"]),
+                                 self.outputs, self.inputs, self.ts, np.asarray(document["u_bar"], dtype=float),
+                                 document["model"]["layout"], document["model"].get("delays"),
+                                 document["model"].get("states"))
+        self.A, self.B, self.C, self.output_to_state = self.model.A, self.model.B, self.model.C, self.model.output_to_state
         self.gain = np.asarray(document["estimator"]["gain"], dtype=float)
         self.u_bar = np.asarray(document["u_bar"], dtype=float)
-        b = document["bounds"]
-        self.accel_min, self.accel_max = float(b["accel_min"]), float(b["accel_max"])
-        self.rate_step = float(b["rate_limit"]) * self.ts
         self.nu = len(self.inputs)
         self.velocity_outputs = list(document["roles"]["velocity_outputs"])
         #: the reference generator (two degrees of freedom): a ramp of this acceleration [m/s^2]
         #: from the present generator value toward the reference, previewed over the horizon
         self.reference_accel = (document.get("reference") or {}).get("acceleration_mps2")
-        self.qp = condense(design)
-        settings = dict(document["solver"]["settings"])
-        self.solver = osqp.OSQP()
-        P = sparse.triu(sparse.csc_matrix(self.qp.P), format="csc")
-        Aqp = sparse.csc_matrix(self.qp.A)
-        q, lo, hi = self.qp.vectors(np.zeros(self.A.shape[0]), np.zeros(len(self.references)), np.zeros(self.nu))
-        self.shifted_warm_start = bool(settings.pop("shifted_warm_start", False))
-        self.solver.setup(P, q, Aqp, lo, hi, **settings)
+        self.mpc = MPCSolver(design, document["solver"]["settings"], path)
+        self.qp, self.solver = self.mpc.qp, self.mpc.solver
+        self.accel_min, self.accel_max, self.rate_step = self.mpc.accel_min, self.mpc.accel_max, self.mpc.rate_step
         self.swing = swing_observer(document, self.ts)  # None: the swing comes from a sensor
         self.reset()
         if self_test:
@@ -77,9 +78,20 @@ class Runner:
 
     @classmethod
     def load(cls, path, trust_key=None) -> "Runner | ShaperRunner":
-        """The runner of a controller file: an MPC, or a ShaperRunner for a file of kind "shaper";
-        with `trust_key` (a public key file from `payloadctl keygen`) only if the file is signed by
-        that key (needs the `cryptography` package)."""
+        """The runner of a controller file: an MPC, or a ShaperRunner for a file of kind "shaper".
+
+        Parameters
+        ----------
+        path : str or path-like
+            The controller file.
+        trust_key : str or path-like, optional
+            A public key file from `payloadctl keygen`: the file must be signed by that key
+            (needs the `cryptography` package).
+
+        Returns
+        -------
+        Runner or ShaperRunner
+        """
         document = read_controller(path, trust_key)
         if document.get("kind") == "shaper":
             return ShaperRunner(document, str(path))
@@ -92,29 +104,50 @@ class Runner:
             self.swing.reset()
         self.generator = None
         self.last_command = self.u_bar.copy()
-        self.status = None
-        self.iterations = 0
+        self.mpc.status, self.mpc.iterations = None, 0
+
+    @property
+    def status(self) -> str | None:
+        """OSQP's status of the last solve."""
+        return self.mpc.status
+
+    @property
+    def iterations(self) -> int:
+        """OSQP's iterations in the last solve."""
+        return self.mpc.iterations
 
     def solve(self, state, reference, previous_input) -> np.ndarray:
-        """First command [m/s^2] of the MPC from a model state, references and the previous command."""
-        x = np.asarray(state, dtype=float)
-        r = np.asarray(reference, dtype=float)
-        previous_input = np.asarray(previous_input, dtype=float)
-        q, lo, hi = self.qp.vectors(x, r, previous_input - self.u_bar)
-        self.solver.update(q=q, l=lo, u=hi)
-        result = self.solver.solve(raise_error=False)
-        self.status = result.info.status
-        self.iterations = result.info.iter
-        if self.status not in USABLE or result.x is None or not np.all(np.isfinite(result.x[: self.nu])):
-            raise DataError(f"QP solver failed ({self.status})", self.path)
-        if self.shifted_warm_start:  # start the next solve from this plan advanced by one step
-            self.solver.warm_start(x=result.x[self.qp.shift_variables], y=result.y[self.qp.shift_rows])
-        u = result.x[: self.nu] + self.u_bar
-        u = np.clip(u, previous_input - self.rate_step, previous_input + self.rate_step)
-        return np.clip(u, self.accel_min, self.accel_max)
+        """First command of the MPC from a model state, references and the previous command.
+
+        Parameters
+        ----------
+        state : array_like
+            The model state (with the disturbance state, if the estimator has one).
+        reference : array_like
+            Velocity references [m/s], one per input, or their ramp over the horizon.
+        previous_input : array_like
+            The previous command [m/s^2] (the rate bound is relative to it).
+
+        Returns
+        -------
+        numpy.ndarray
+            The command [m/s^2], clipped to the input and rate bounds.
+        """
+        return self.mpc.solve(state, reference, previous_input)
 
     def update_state(self, measurement) -> np.ndarray:
-        """Estimator step with the measured outputs (dict by name, or array in `outputs` order)."""
+        """Estimator step with the measured outputs.
+
+        Parameters
+        ----------
+        measurement : dict or array_like
+            The outputs by name, or in `outputs` order.
+
+        Returns
+        -------
+        numpy.ndarray
+            The state estimate.
+        """
         if isinstance(measurement, dict):
             y = np.array([measurement[name] for name in self.outputs], dtype=float)
         else:
@@ -132,7 +165,18 @@ class Runner:
     def trajectory(self, reference) -> np.ndarray:
         """The reference the QP tracks this tick: the held reference, or with a reference
         generator the ramp r_k = g + clip(r - g, +-a k ts), k = 1..N, from its value g (the
-        measured velocity on the first tick), which then advances one step."""
+        measured velocity on the first tick), which then advances one step.
+
+        Parameters
+        ----------
+        reference : array_like
+            The velocity references [m/s].
+
+        Returns
+        -------
+        numpy.ndarray
+            The reference, or its ramp (N, n_references).
+        """
         r = np.asarray(reference, dtype=float)
         if self.reference_accel is None:
             return r
@@ -144,16 +188,39 @@ class Runner:
         return ramp
 
     def tick(self, measurement, reference) -> np.ndarray:
-        """One control period: estimator update, QP update, solve; returns the commands [m/s^2]."""
+        """One control period: estimator update, QP update, solve.
+
+        Parameters
+        ----------
+        measurement : dict or array_like
+            The measured outputs.
+        reference : array_like
+            The velocity references [m/s].
+
+        Returns
+        -------
+        numpy.ndarray
+            The commands [m/s^2].
+        """
         x = self.update_state(measurement)
         self.last_command = self.solve(x, self.trajectory(reference), self.last_command)
         return self.last_command
 
     def command(self, signals: dict) -> dict:
-        """One tick from named signals (outputs and references, e.g. vn, swing_n, vn_sp):
-        {input name: acceleration setpoint [m/s^2]}. The simulator hook and the MAVLink front
-        end both call this. With swing_source "estimate", swing_n/swing_e come from vn, ve, vd
-        and the attitude qw..qz instead."""
+        """One tick from named signals; the simulator hook and the MAVLink front end both call
+        this. With swing_source "estimate", swing_n/swing_e come from vn, ve, vd and the
+        attitude qw..qz instead.
+
+        Parameters
+        ----------
+        signals : dict
+            Outputs and references by name (e.g. vn, ve, swing_n, swing_e, vn_sp, ve_sp).
+
+        Returns
+        -------
+        dict
+            {input name: acceleration setpoint [m/s^2]}.
+        """
         if self.swing is not None:
             signals = {**signals, **self.swing.signals(signals)}
         u = self.tick(signals, [signals[name] for name in self.references])
@@ -161,7 +228,7 @@ class Runner:
 
     def _self_test(self, tolerance: float) -> None:
         for i, case in enumerate(self.document["self_tests"]):
-            self.solver.warm_start(x=np.zeros(self.qp.P.shape[0]), y=np.zeros(self.qp.A.shape[0]))
+            self.mpc.cold_start()
             got = self.solve(case["state"], case["reference"], case["previous_input"])
             want = np.asarray(case["expected_command"])
             if not np.allclose(got, want, rtol=0.0, atol=tolerance):
@@ -170,7 +237,7 @@ class Runner:
                     f"{want.tolist()} by more than {tolerance} m/s^2",
                     self.path,
                 )
-        self.solver.warm_start(x=np.zeros(self.qp.P.shape[0]), y=np.zeros(self.qp.A.shape[0]))
+        self.mpc.cold_start()
 
 
 

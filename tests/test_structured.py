@@ -8,7 +8,8 @@ import math
 import numpy as np
 import pytest
 
-from payloadctl.control.mpc import G, ControlModel, delay_model, export_controller
+from payloadctl.control.mpc import G, export_controller
+from payloadctl.linear import LinearModel, delay_model
 from payloadctl.control.structured import axis_matrices, continuous_axis, fit_axis, response, structured_model
 from payloadctl.runner import Runner
 from payloadctl.store.controller import seal
@@ -86,7 +87,7 @@ def test_runner_tracks_a_ramp_toward_the_reference():
     measured velocity, advancing one step per tick; without one it sees the reference itself."""
     A, B, C = truth_axis()
 
-    cm = ControlModel(A, B, C, np.array([[1.0, 0], [0, 0], [0, 1], [0, 0]]), ["vn", "swing_n"], ["an_sp"], 0.03,
+    cm = LinearModel(A, B, C, np.array([[1.0, 0], [0, 0], [0, 1], [0, 0]]), ["vn", "swing_n"], ["an_sp"], 0.03,
                       np.zeros(1), "state", None, ["vn", "an", "swing_n", "swing_n_rate"])
     doc, _ = export_controller(cm, horizon=40, reference_accel=1.0)
     runner = Runner(seal(doc))
@@ -124,3 +125,13 @@ def test_fit_refuses_a_model_that_is_no_pendulum():
     with pytest.raises(DataError, match="do not fit a pendulum"):
         fit_axis(A, B, backwards, 0.03, 0, 1, 0)
     assert fit_axis(A, B, C, 0.03, 0, 1, 0)["fit_nrmse"] < 1e-3  # the same axis the right way round fits
+
+
+def test_refusal_names_a_smeared_swing_mode():
+    """An averaged model (search's ensemble) smears the swing mode into a well-damped one: the
+    refusal says so with the mode's frequency and damping (0.53 Hz, 0.25 here), not only a residual."""
+    from payloadctl.errors import DataError
+
+    A, B, C = axis_matrices(0.06, 3.3, 0.25, 2.46, 0.03)  # damping 0.25: no lightly damped mode
+    with pytest.raises(DataError, match=r"no lightly damped swing mode .* 0\.509 Hz damping 0\.25 \(100% of the swing"):
+        fit_axis(A, B, C, 0.03, 0, 1, 0)

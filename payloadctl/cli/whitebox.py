@@ -5,9 +5,12 @@ from __future__ import annotations
 import copy
 from pathlib import Path
 
+import numpy as np
 import typer
 
-from ..errors import DataError, UsageError
+from ..errors import DataError
+
+from .errors import UsageError
 from ..store.atomic import write_bytes
 from ..store.estimates import read_mass_estimate, write_length_estimate, write_mass_estimate
 from ..store.profile import read_profile, write_profile
@@ -20,15 +23,19 @@ PROFILE_OPTION = typer.Option(..., "--profile", help="Vehicle profile (.toml): v
 PLOT_OPTION = typer.Option(None, "--plot", help="Write a PNG plot here.", dir_okay=False)
 
 
-def _hover(flight, settle_s, max_accel, path):
+def _hover(flight, settle_s, max_accel, path, voltage=False):
     accel = None
     if all(c in flight.data.columns for c in ("an_sp", "ae_sp", "ad_sp")) and max_accel > 0:
         accel = flight.data[["an_sp", "ae_sp", "ad_sp"]].to_numpy(float)
     try:
         return wm.hover_samples(flight.data["time"].to_numpy(float), flight.column("hover_thrust", "estimate-mass"),
-                                accel, settle_s, max_accel)
+                                accel, settle_s, max_accel, flight.data["battery_v"].to_numpy(float) if voltage else None)
     except DataError as exc:
         raise DataError(exc.message, str(path)) from None
+
+
+def _has_voltage(flight) -> bool:
+    return "battery_v" in flight.data.columns and bool(flight.data["battery_v"].notna().any())
 
 
 @app.command("estimate-mass")
@@ -42,6 +49,7 @@ def estimate_mass(
     settle_seconds: float = typer.Option(10.0, "--settle-seconds", min=0.0, help="Drop this long after the first valid sample while PX4's estimator converges [s]."),
     max_accel: float = typer.Option(1.0, "--max-accel", min=0.0, help="Use only samples with |acceleration setpoint| below this [m/s^2] (hover); 0 keeps all."),
     true_mass: float = typer.Option(None, "--true-mass", min=0.0, help="Known payload mass [kg], to report the error."),
+    voltage_compensation: bool = typer.Option(True, "--voltage-compensation/--no-voltage-compensation", help="Where the table and the --reference table both have battery_v [V], compare effective throttles u V / V_ref (V_ref: the reference's median voltage) instead of u."),
     calibrate_known_mass: float = typer.Option(None, "--calibrate-known-mass", help="Known payload mass [kg]: fit the thrust-curve factor that explains it and write the profile with it ([thrust] model = px4, thr_mdl_fac) to -o."),
     plot: Path = PLOT_OPTION,
     output: Path = typer.Option(None, "-o", "--output", help="Mass estimate to write (.json, schema payloadctl.mass-estimate); with --calibrate-known-mass the calibrated profile (.toml).", dir_okay=False),
@@ -63,26 +71,33 @@ def estimate_mass(
         raise UsageError(f"--sag must be one of {', '.join(wm.SAG_MODELS)}, got {sag!r}")
     if not 0 < forgetting <= 1:
         raise UsageError(f"--forgetting must be in (0, 1], got {forgetting}")
-    # thrust curve: command line, else (px4 model) the profile's measured factor, else the log's THR_MDL_FAC
-    if thr_mdl_fac is not None:
-        fac, fac_source = thr_mdl_fac, "command line"
-    elif prof.thrust_model == "px4":
-        logged = flight.meta.get("px4_parameters", {}).get("THR_MDL_FAC")  # ingest keeps the ULog's parameters
-        if prof.thr_mdl_fac is not None:
-            fac, fac_source = prof.thr_mdl_fac, "profile [thrust] thr_mdl_fac"
-        elif logged is not None:
-            fac, fac_source = float(logged), "log parameter THR_MDL_FAC"
-        else:
-            raise DataError("thrust model px4 needs THR_MDL_FAC in the log or [thrust] thr_mdl_fac in the profile", str(profile))
-    else:
-        fac, fac_source = 0.0, "linear"
-    if not 0 <= fac <= 1:
-        raise UsageError(f"thrust curve factor must be in [0, 1], got {fac}")
+    try:
+        fac, fac_source = wm.thrust_curve_factor(prof, flight.meta, thr_mdl_fac)
+    except DataError as exc:
+        raise DataError(exc.message, str(profile)) from None
     if reference is None and prof.hover_thrust_noload is None:
         raise UsageError("estimate-mass needs --reference NOLOAD_TABLE or [thrust] hover_thrust_noload in the profile")
-    samples = _hover(flight, settle_seconds, max_accel, table)
-    if reference is not None:
-        ref_samples = _hover(read_flight(input_path(reference)), settle_seconds, max_accel, reference)
+    ref_flight = read_flight(input_path(reference)) if reference is not None else None
+    if not voltage_compensation:
+        why_not = "--no-voltage-compensation"
+    elif ref_flight is None:
+        why_not = "the reference is the profile's hover_thrust_noload, which has no battery voltage"
+    else:
+        pairs = ((table, flight), (reference, ref_flight))
+        lacking = [str(path) for path, f in pairs if not _has_voltage(f)]
+        scaled = [str(path) for path, f in pairs if f.meta.get("px4_parameters", {}).get("MC_BAT_SCALE_EN")]
+        if scaled:  # PX4 multiplies its thrust by battery_status.scale after the hover-thrust estimator
+            why_not = f"PX4 battery scaling (MC_BAT_SCALE_EN) already compensates the hover thrust of {' and '.join(dict.fromkeys(scaled))}"
+        else:
+            why_not = f"no battery_v in {' nor '.join(dict.fromkeys(lacking))}" if lacking else None
+    samples = _hover(flight, settle_seconds, max_accel, table, why_not is None)
+    compensation = {"applied": why_not is None, "reason": why_not or "battery_v in both tables", "v_ref_v": None}
+    if ref_flight is not None:
+        ref_samples = _hover(ref_flight, settle_seconds, max_accel, reference, why_not is None)
+        if why_not is None:
+            v_ref = float(np.median(ref_samples.voltage))
+            compensation.update(v_ref_v=v_ref, table_median_v=float(np.median(samples.voltage)))
+            samples, ref_samples = wm.compensate_voltage(samples, v_ref), wm.compensate_voltage(ref_samples, v_ref)
         hover_ref, ref_source = wm.reference_hover_thrust(ref_samples, sag), str(reference)
     else:
         hover_ref, ref_source = prof.hover_thrust_noload, "profile [thrust] hover_thrust_noload"
@@ -98,7 +113,7 @@ def estimate_mass(
         "hover_thrust_reference": est.hover_thrust_ref, "reference": ref_source,
         "thr_mdl_fac": est.thr_mdl_fac, "thrust_curve_source": fac_source, "sag": sag,
         "sag_rate_kg_per_s": est.sag_rate_kg_per_s, "forgetting": forgetting,
-        "median_ratio_kg": est.median_ratio_kg,
+        "median_ratio_kg": est.median_ratio_kg, "voltage_compensation": compensation,
         "samples_used": est.samples_used, "samples_total": est.samples_total,
         "samples_dropped": {"invalid": samples.dropped_invalid, "settling": samples.dropped_settling,
                             "manoeuvre": samples.dropped_manoeuvre},
@@ -120,7 +135,8 @@ def estimate_mass(
         write_bytes(plot, mass_convergence_png(est, true_mass))
     human = (f"payload mass {est.payload_mass_kg:.3f} +/- {est.std_kg:.3f} kg from {est.samples_used} of "
              f"{est.samples_total} samples (thrust curve f = {fac:g}, {fac_source}; reference hover thrust "
-             f"{hover_ref:.4f}; plain median ratio {est.median_ratio_kg:.3f} kg)")
+             f"{hover_ref:.4f}; plain median ratio {est.median_ratio_kg:.3f} kg; battery voltage compensation "
+             + (f"on, V_ref = {compensation['v_ref_v']:.2f} V)" if compensation["applied"] else f"off: {compensation['reason']})"))
     if true_mass is not None:
         human += f"; error {est.payload_mass_kg - true_mass:+.3f} kg"
     emit(summary, as_json, human)
@@ -173,8 +189,8 @@ def estimate_length(
             est = wl.fft_length(swing, flight.column(f"{vel_col}_sp", "estimate-length"), flight.ts,
                                 prof.vehicle_mass_kg, payload_mass, skip_seconds, min_step)
         else:
-            window = max(5, int(round(diff_window / flight.ts)) // 2 * 2 + 1)
-            est = wl.regression_length(swing, flight.column(vel_col, "estimate-length"), flight.ts, window)
+            est = wl.regression_length(swing, flight.column(vel_col, "estimate-length"), flight.ts,
+                                       wl.differentiator_window(diff_window, flight.ts))
     except DataError as exc:
         raise DataError(exc.message, str(table)) from None
     effective = est.effective_length_m

@@ -9,15 +9,22 @@ with u_ref the bare vehicle's hover thrust. RLS with forgetting factor `forgetti
 y_k = phi_k^T theta, phi_k = [1] (plain), or [1, t_k - t_0] with `sag="trend"`: the battery
 sags during a flight, so the hover thrust creeps up; the trend term absorbs that drift and
 the intercept is the mass at take-off, compared with the reference's take-off hover thrust.
+
+Battery voltage: an ESC drives its motor at duty u times the battery voltage V, so motor speed,
+and with it thrust, is a function of u V (for any thrust curve), not of u alone. Where both
+flights log the voltage, `compensate_voltage` replaces u by the effective throttle
+u V / V_ref (V_ref the reference flight's median voltage), which stays constant over a hover
+as the battery sags and compares flights flown on batteries in different states.
 """
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
 
-from ..errors import DataError
+from ..errors import DataError, SettingError
 
 SAG_MODELS = ("none", "trend")
 
@@ -29,7 +36,8 @@ def thrust(u: np.ndarray, thr_mdl_fac: float = 0.0) -> np.ndarray:
 
 @dataclass
 class HoverSamples:
-    """The hover-thrust samples an estimate uses: time [s], hover thrust [1], and how many were dropped."""
+    """The hover-thrust samples an estimate uses: time [s], hover thrust [1], battery voltage [V]
+    (None where not logged), and how many were dropped."""
 
     time: np.ndarray
     hover_thrust: np.ndarray
@@ -37,17 +45,43 @@ class HoverSamples:
     dropped_invalid: int
     dropped_settling: int
     dropped_manoeuvre: int
+    voltage: np.ndarray | None = None
 
 
-def hover_samples(time, hover_thrust, accel_sp=None, settle_s: float = 10.0, max_accel: float = 1.0) -> HoverSamples:
+def hover_samples(time, hover_thrust, accel_sp=None, settle_s: float = 10.0, max_accel: float = 1.0,
+                  voltage=None) -> HoverSamples:
     """Valid (finite, positive) samples, `settle_s` [s] after the first valid one (PX4's estimator
-    converging), and, when `accel_sp` (samples, 3) [m/s^2] is given, only where the acceleration
-    setpoint's norm is below `max_accel` (hover, not manoeuvring)."""
+    converging), and, when `accel_sp` is given, only where the acceleration setpoint's norm is
+    below `max_accel` (hover, not manoeuvring). With `voltage`, a sample also needs a finite
+    positive voltage.
+
+    Parameters
+    ----------
+    time : array_like, shape (N,)
+        Sample times [s].
+    hover_thrust : array_like, shape (N,)
+        PX4's hover-thrust estimate [0..1].
+    accel_sp : array_like, shape (N, 3), optional
+        Acceleration setpoints [m/s^2].
+    settle_s : float
+        Seconds skipped after the first valid sample [s].
+    max_accel : float
+        Largest setpoint norm counted as hover [m/s^2].
+    voltage : array_like, shape (N,), optional
+        Battery voltage [V].
+
+    Returns
+    -------
+    HoverSamples
+    """
     time = np.asarray(time, float)
     u = np.asarray(hover_thrust, float)
     valid = np.isfinite(u) & (u > 0) & (u < 1)
+    if voltage is not None:
+        voltage = np.asarray(voltage, float)
+        valid &= np.isfinite(voltage) & (voltage > 0)
     if not valid.any():
-        raise DataError("the table has no valid hover_thrust samples")
+        raise DataError("the table has no valid hover_thrust samples" + (" with a battery voltage" if voltage is not None else ""))
     settled = valid & (time >= time[valid][0] + settle_s)
     keep = settled
     if accel_sp is not None:
@@ -60,7 +94,18 @@ def hover_samples(time, hover_thrust, accel_sp=None, settle_s: float = 10.0, max
             f"and manoeuvres (|a_sp| >= {max_accel:g} m/s^2); need at least 10"
         )
     return HoverSamples(time[keep], u[keep], len(u), int((~valid).sum()),
-                        int((valid & ~settled).sum()), int((settled & ~keep).sum()))
+                        int((valid & ~settled).sum()), int((settled & ~keep).sum()),
+                        None if voltage is None else voltage[keep])
+
+
+def compensate_voltage(samples: HoverSamples, v_ref: float) -> HoverSamples:
+    """The samples with the hover thrust replaced by the effective throttle u V / v_ref [1]
+    (module docstring); v_ref [V] is the voltage the thrust curve refers to."""
+    if samples.voltage is None:
+        raise DataError("no battery voltage to compensate the hover thrust with")
+    if not (np.isfinite(v_ref) and v_ref > 0):
+        raise DataError(f"reference battery voltage must be positive, got {v_ref}")
+    return dataclasses.replace(samples, hover_thrust=samples.hover_thrust * samples.voltage / v_ref)
 
 
 def reference_hover_thrust(samples: HoverSamples, sag: str = "none") -> float:
@@ -109,9 +154,51 @@ class MassEstimate:
     history_kg: np.ndarray
 
 
+def thrust_curve_factor(profile, meta: dict, override: float | None = None) -> tuple[float, str]:
+    """The thrust-curve factor f of T = (1-f) u + f u^2 and where it comes from: `override`, else
+    (profile thrust model "px4") the profile's measured thr_mdl_fac, else the log's THR_MDL_FAC
+    parameter (ingest keeps the ULog's parameters in `meta`); a "linear" model has f = 0.
+    DataError when the px4 model finds neither, SettingError when f is outside [0, 1]."""
+    if override is not None:
+        fac, source = float(override), "command line"
+    elif profile.thrust_model == "px4":
+        logged = meta.get("px4_parameters", {}).get("THR_MDL_FAC")
+        if profile.thr_mdl_fac is not None:
+            fac, source = profile.thr_mdl_fac, "profile [thrust] thr_mdl_fac"
+        elif logged is not None:
+            fac, source = float(logged), "log parameter THR_MDL_FAC"
+        else:
+            raise DataError("thrust model px4 needs THR_MDL_FAC in the log or [thrust] thr_mdl_fac in the profile")
+    else:
+        fac, source = 0.0, "linear"
+    if not 0 <= fac <= 1:
+        raise SettingError(f"thrust curve factor must be in [0, 1], got {fac}")
+    return fac, source
+
+
 def estimate_payload_mass(samples: HoverSamples, vehicle_mass_kg: float, hover_thrust_ref: float,
                           thr_mdl_fac: float = 0.0, sag: str = "none", forgetting: float = 1.0) -> MassEstimate:
-    """Payload mass [kg] by RLS on the per-sample mass observations (module docstring)."""
+    """Payload mass [kg] by RLS on the per-sample mass observations (module docstring).
+
+    Parameters
+    ----------
+    samples : HoverSamples
+        The hover samples (`hover_samples`).
+    vehicle_mass_kg : float
+        The bare vehicle's mass [kg].
+    hover_thrust_ref : float
+        The bare vehicle's hover thrust [0..1].
+    thr_mdl_fac : float
+        PX4's THR_MDL_FAC thrust-curve factor.
+    sag : str
+        Battery-sag model: "none" or "trend" (a linear drift of the observations).
+    forgetting : float
+        RLS forgetting factor in (0, 1].
+
+    Returns
+    -------
+    MassEstimate
+    """
     if sag not in SAG_MODELS:
         raise DataError(f"unknown sag model {sag!r} (choose from {', '.join(SAG_MODELS)})")
     if not 0 < forgetting <= 1:
