@@ -25,9 +25,17 @@ _API = {
     "read_search": ("payloadctl.store.search", "read_search"),
     "read_controller": ("payloadctl.store.controller", "read_controller"),
     "write_controller": ("payloadctl.store.controller", "write_controller"),
+    "read_profile": ("payloadctl.store.profile", "read_profile"),
+    "write_profile": ("payloadctl.store.profile", "write_profile"),
+    "read_mass_estimate": ("payloadctl.store.estimates", "read_mass_estimate"),
+    "write_mass_estimate": ("payloadctl.store.estimates", "write_mass_estimate"),
+    "read_length_estimate": ("payloadctl.store.estimates", "read_length_estimate"),
+    "write_length_estimate": ("payloadctl.store.estimates", "write_length_estimate"),
     # preprocessing
     "smooth": ("payloadctl.smoothing", "smooth_flight"),
     # white box
+    "estimate_mass": ("payloadctl.whitebox.mass", "estimate_mass"),
+    "estimate_length": ("payloadctl.whitebox.length", "estimate_length"),
     "hover_samples": ("payloadctl.whitebox.mass", "hover_samples"),
     "estimate_payload_mass": ("payloadctl.whitebox.mass", "estimate_payload_mass"),
     "fft_length": ("payloadctl.whitebox.length", "fft_length"),

@@ -26,9 +26,14 @@ class DataError(PayloadctlError, ValueError):
 
 class SettingError(PayloadctlError, ValueError):
     """A function was asked for something impossible: an unknown method, contradictory settings,
-    an output that cannot be written (the CLI exits 2)."""
+    an output that cannot be written (the CLI exits 2). `setting` names the parameter at fault,
+    where there is one, for the CLI to name its option."""
 
     exit_code = 2
+
+    def __init__(self, message: str, path: str | None = None, setting: str | None = None):
+        super().__init__(message, path)
+        self.setting = setting
 
 
 class Interrupted(BaseException):

@@ -170,3 +170,43 @@ def test_a_search_read_from_its_file_selects_as_the_fresh_one(tour, tmp_path):
         assert a.rows == b.rows and a.summary == b.summary and a.per_flight == b.per_flight
     refit = pc.Search.read(tmp_path / "t.parquet", [tour["flight"]]).fit_selected(again.select("best"))
     np.testing.assert_array_equal(refit.A_, tour["model"].A_)
+
+
+def test_the_whitebox_calls_write_what_the_cli_writes(tmp_path):
+    """The white-box block of docs/api.md gives estimate-mass's and estimate-length's documents."""
+    import os
+
+    from payloadctl.cli import main
+
+    block = next(b for b in _blocks() if "estimate_mass" in b)
+    here, namespace = os.getcwd(), {}
+    os.chdir(ROOT)
+    try:
+        exec(compile(block, str(DOC), "exec"), namespace)
+        for args in (["estimate-mass", "fixtures/single-l1.0-mp0.2.parquet", "--profile", "examples/honeybee.toml",
+                      "--reference", "fixtures/noload.parquet", "--true-mass", "0.2", "-o", str(tmp_path / "m.json")],
+                     ["estimate-length", "fixtures/single-l1.0-mp0.2.parquet", "--profile", "examples/honeybee.toml",
+                      "--method", "fft", "--mass-estimate", str(tmp_path / "m.json"), "-o", str(tmp_path / "l.json")]):
+            try:
+                main(args)
+            except SystemExit as done:
+                assert done.code in (0, None)
+    finally:
+        os.chdir(here)
+    flight, profile, table = namespace["flight"], namespace["profile"], "fixtures/single-l1.0-mp0.2.parquet"
+    named = pc.estimate_mass(flight, profile, pc.read_flight(ROOT / "fixtures" / "noload.parquet"), true_mass_kg=0.2,
+                             names=(table, "fixtures/noload.parquet", "examples/honeybee.toml"))
+    assert named.to_dict() == {**namespace["mass"].to_dict(), "table": named.table, "reference": named.reference,
+                               "voltage_compensation": named.voltage_compensation}
+    length = pc.estimate_length(flight, profile, "fft", payload_mass_kg=namespace["mass"].estimate.payload_mass_kg, name=table)
+    assert length.to_dict() == {**namespace["length"].to_dict(), "table": length.table}
+    for report, written in ((named, pc.read_mass_estimate(tmp_path / "m.json")),
+                            (length, pc.read_length_estimate(tmp_path / "l.json"))):
+        assert {"schema": written["schema"], "schema_version": 1, **report.to_dict()} == written
+    assert namespace["mass"].estimate.payload_mass_kg == pytest.approx(0.2, abs=0.01)
+    assert namespace["length"].cable_length_m == pytest.approx(1.0, rel=0.1)
+    rigged = namespace["rigged"]
+    assert rigged.cable_length_m == pytest.approx(1.0, abs=1e-12)
+    assert rigged.calibrated_profile["rigging"]["length_offset_m"] == rigged.length_offset_m
+    with pytest.raises(pc.SettingError, match="unknown length method"):
+        pc.estimate_length(namespace["flight"], namespace["profile"], "spline")

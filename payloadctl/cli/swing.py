@@ -14,10 +14,6 @@ from .app import app
 from .common import JSON_OPTION, emit, info, input_path, output_option, warn
 
 VELOCITY, ATTITUDE = ("vn", "ve", "vd"), ("qw", "qx", "qy", "qz")
-#: a payload mass below this many standard deviations counts as no payload
-SIGNIFICANT_SIGMAS = 2.0
-
-
 def _ratio(mass_estimate: Path | None, mass_ratio: float | None) -> tuple[float | None, float, str | None]:
     """(mass ratio or None for the joint fit, its relative std, where it came from)."""
     if mass_ratio is not None:
@@ -27,12 +23,12 @@ def _ratio(mass_estimate: Path | None, mass_ratio: float | None) -> tuple[float 
     if mass_estimate is None:
         return None, 0.0, None
     from ..store.estimates import read_mass_estimate
+    from ..whitebox.swing_estimate import mass_ratio as ratio_of
 
     doc = read_mass_estimate(input_path(mass_estimate))
-    mp, std, mq = float(doc["payload_mass_kg"]), float(doc.get("std_kg", 0.0)), float(doc["vehicle_mass_kg"])
-    if mp <= SIGNIFICANT_SIGMAS * std or mp <= 0:
-        return 0.0, 0.0, f"{mass_estimate} (payload {mp:.3f} +/- {std:.3f} kg: no payload)"
-    return mp / mq, std / mp, f"{mass_estimate} (payload {mp:.3f} +/- {std:.3f} kg)"
+    ratio, ratio_std, significant = ratio_of(doc)
+    payload = f"payload {float(doc['payload_mass_kg']):.3f} +/- {float(doc.get('std_kg', 0.0)):.3f} kg"
+    return ratio, ratio_std, f"{mass_estimate} ({payload}{'' if significant else ': no payload'})"
 
 
 @app.command("estimate-swing")

@@ -2,15 +2,12 @@
 
 from __future__ import annotations
 
-import copy
 from pathlib import Path
 
-import numpy as np
 import typer
 
 from ..errors import DataError
-
-from .errors import UsageError
+from .errors import UsageError, options
 from ..store.atomic import write_bytes
 from ..store.estimates import read_mass_estimate, write_length_estimate, write_mass_estimate
 from ..store.profile import read_profile, write_profile
@@ -21,21 +18,6 @@ from .common import JSON_OPTION, check_paths, emit, input_path, positive, warn
 
 PROFILE_OPTION = typer.Option(..., "--profile", help="Vehicle profile (.toml): vehicle mass [kg], thrust model, rigging offset [m].")
 PLOT_OPTION = typer.Option(None, "--plot", help="Write a PNG plot here.", dir_okay=False)
-
-
-def _hover(flight, settle_s, max_accel, path, voltage=False):
-    accel = None
-    if all(c in flight.data.columns for c in ("an_sp", "ae_sp", "ad_sp")) and max_accel > 0:
-        accel = flight.data[["an_sp", "ae_sp", "ad_sp"]].to_numpy(float)
-    try:
-        return wm.hover_samples(flight.data["time"].to_numpy(float), flight.column("hover_thrust", "estimate-mass"),
-                                accel, settle_s, max_accel, flight.data["battery_v"].to_numpy(float) if voltage else None)
-    except DataError as exc:
-        raise DataError(exc.message, str(path)) from None
-
-
-def _has_voltage(flight) -> bool:
-    return "battery_v" in flight.data.columns and bool(flight.data["battery_v"].notna().any())
 
 
 @app.command("estimate-mass")
@@ -61,71 +43,26 @@ def estimate_mass(
     the profile's thr_mdl_fac, else the log's THR_MDL_FAC parameter; model "linear": f = 0."""
     check_paths([table, profile, reference], {"-o": output, "--plot": plot})
     positive({"--calibrate-known-mass": calibrate_known_mass})
-    if calibrate_known_mass is not None and (output is None or calibrate_known_mass <= 0):
+    if calibrate_known_mass is not None and output is None:
         raise UsageError("--calibrate-known-mass needs a positive mass [kg] and -o CALIBRATED.toml")
     prof = read_profile(input_path(profile))
     from ..store.flight import read_flight
 
     flight = read_flight(input_path(table))
-    if sag not in wm.SAG_MODELS:
-        raise UsageError(f"--sag must be one of {', '.join(wm.SAG_MODELS)}, got {sag!r}")
-    if not 0 < forgetting <= 1:
-        raise UsageError(f"--forgetting must be in (0, 1], got {forgetting}")
-    try:
-        fac, fac_source = wm.thrust_curve_factor(prof, flight.meta, thr_mdl_fac)
-    except DataError as exc:
-        raise DataError(exc.message, str(profile)) from None
-    if reference is None and prof.hover_thrust_noload is None:
-        raise UsageError("estimate-mass needs --reference NOLOAD_TABLE or [thrust] hover_thrust_noload in the profile")
     ref_flight = read_flight(input_path(reference)) if reference is not None else None
+    with options({"sag": "--sag", "forgetting": "--forgetting", "known_payload_kg": "--calibrate-known-mass",
+                  "reference": "--reference"}):
+        report = wm.estimate_mass(flight, prof, ref_flight, thr_mdl_fac=thr_mdl_fac, sag=sag, forgetting=forgetting,
+                                  settle_s=settle_seconds, max_accel=max_accel, voltage_compensation=voltage_compensation,
+                                  known_payload_kg=calibrate_known_mass, true_mass_kg=true_mass,
+                                  names=(str(table), str(reference), str(profile)))
     if not voltage_compensation:
-        why_not = "--no-voltage-compensation"
-    elif ref_flight is None:
-        why_not = "the reference is the profile's hover_thrust_noload, which has no battery voltage"
-    else:
-        pairs = ((table, flight), (reference, ref_flight))
-        lacking = [str(path) for path, f in pairs if not _has_voltage(f)]
-        scaled = [str(path) for path, f in pairs if f.meta.get("px4_parameters", {}).get("MC_BAT_SCALE_EN")]
-        if scaled:  # PX4 multiplies its thrust by battery_status.scale after the hover-thrust estimator
-            why_not = f"PX4 battery scaling (MC_BAT_SCALE_EN) already compensates the hover thrust of {' and '.join(dict.fromkeys(scaled))}"
-        else:
-            why_not = f"no battery_v in {' nor '.join(dict.fromkeys(lacking))}" if lacking else None
-    samples = _hover(flight, settle_seconds, max_accel, table, why_not is None)
-    compensation = {"applied": why_not is None, "reason": why_not or "battery_v in both tables", "v_ref_v": None}
-    if ref_flight is not None:
-        ref_samples = _hover(ref_flight, settle_seconds, max_accel, reference, why_not is None)
-        if why_not is None:
-            v_ref = float(np.median(ref_samples.voltage))
-            compensation.update(v_ref_v=v_ref, table_median_v=float(np.median(samples.voltage)))
-            samples, ref_samples = wm.compensate_voltage(samples, v_ref), wm.compensate_voltage(ref_samples, v_ref)
-        hover_ref, ref_source = wm.reference_hover_thrust(ref_samples, sag), str(reference)
-    else:
-        hover_ref, ref_source = prof.hover_thrust_noload, "profile [thrust] hover_thrust_noload"
-    try:
-        if calibrate_known_mass is not None:
-            fac = wm.calibrate_thrust_curve(samples, prof.vehicle_mass_kg, hover_ref, calibrate_known_mass, sag, forgetting)
-            fac_source = f"calibrated on {table} with a {calibrate_known_mass:g} kg payload"
-        est = wm.estimate_payload_mass(samples, prof.vehicle_mass_kg, hover_ref, fac, sag, forgetting)
-    except DataError as exc:
-        raise DataError(exc.message, str(table)) from None
-    summary = {
-        "payload_mass_kg": est.payload_mass_kg, "std_kg": est.std_kg, "vehicle_mass_kg": est.vehicle_mass_kg,
-        "hover_thrust_reference": est.hover_thrust_ref, "reference": ref_source,
-        "thr_mdl_fac": est.thr_mdl_fac, "thrust_curve_source": fac_source, "sag": sag,
-        "sag_rate_kg_per_s": est.sag_rate_kg_per_s, "forgetting": forgetting,
-        "median_ratio_kg": est.median_ratio_kg, "voltage_compensation": compensation,
-        "samples_used": est.samples_used, "samples_total": est.samples_total,
-        "samples_dropped": {"invalid": samples.dropped_invalid, "settling": samples.dropped_settling,
-                            "manoeuvre": samples.dropped_manoeuvre},
-        "settle_seconds": settle_seconds, "max_accel_m_s2": max_accel,
-        "table": {"path": str(table), "sha256": flight.meta.get("sha256")},
-    }
-    if true_mass is not None:
-        summary["error_kg"] = est.payload_mass_kg - true_mass
-    if calibrate_known_mass is not None:
-        document = copy.deepcopy(prof.document)
-        document.setdefault("thrust", {}).update(model="px4", thr_mdl_fac=fac)
-        write_profile(output, document)
+        report.voltage_compensation["reason"] = "--no-voltage-compensation"
+    est, compensation = report.estimate, report.voltage_compensation
+    fac, fac_source, hover_ref = est.thr_mdl_fac, report.thrust_curve_source, est.hover_thrust_ref
+    summary = report.to_dict()
+    if report.calibrated_profile is not None:
+        write_profile(output, report.calibrated_profile)
         summary["calibrated_profile"] = str(output)
     elif output is not None:
         write_mass_estimate(output, summary)
@@ -164,60 +101,25 @@ def estimate_length(
     check_paths([table, profile, mass_estimate], {"-o": output, "--plot": plot})
     positive({"--payload-mass": payload_mass, "--true-length": true_length, "--diff-window": diff_window,
               "--calibrate-known-length": calibrate_known_length})
-    if method not in ("fft", "regression"):
-        raise UsageError(f"--method must be fft or regression, got {method!r}")
-    if axis not in ("n", "e"):
-        raise UsageError(f"--axis must be n or e, got {axis!r}")
-    if calibrate_known_length is not None and (output is None or calibrate_known_length <= 0):
+    if calibrate_known_length is not None and output is None:
         raise UsageError("--calibrate-known-length needs a positive length [m] and -o CALIBRATED.toml")
     if payload_mass is not None and mass_estimate is not None:
         raise UsageError("give --payload-mass or --mass-estimate, not both")
     prof = read_profile(input_path(profile))
     if mass_estimate is not None:
         payload_mass = float(read_mass_estimate(input_path(mass_estimate))["payload_mass_kg"])
-    if method == "fft" and payload_mass is None:
-        raise UsageError("--method fft needs the payload mass for eq. 4.3: --payload-mass KG or --mass-estimate mass.json")
     from ..store.flight import read_flight
 
     flight = read_flight(input_path(table))
-    swing_col, vel_col = f"swing_{axis}", f"v{axis}"
-    needed = [swing_col, f"{vel_col}_sp"] if method == "fft" else [swing_col, vel_col]
-    try:
-        flight.require(needed, f"estimate-length --method {method}")
-        swing = flight.column(swing_col, "estimate-length")
-        if method == "fft":
-            est = wl.fft_length(swing, flight.column(f"{vel_col}_sp", "estimate-length"), flight.ts,
-                                prof.vehicle_mass_kg, payload_mass, skip_seconds, min_step)
-        else:
-            est = wl.regression_length(swing, flight.column(vel_col, "estimate-length"), flight.ts,
-                                       wl.differentiator_window(diff_window, flight.ts))
-    except DataError as exc:
-        raise DataError(exc.message, str(table)) from None
-    effective = est.effective_length_m
-    offset = prof.length_offset_m
-    if calibrate_known_length is not None:
-        offset = effective - calibrate_known_length
-    cable = effective - offset
-    summary = {
-        "cable_length_m": cable, "effective_length_m": effective, "length_offset_m": offset,
-        "method": method, "axis": axis, "peaks_hz": est.peaks_hz,
-        "double_pendulum_like": est.double_pendulum_like, "damping_per_s": est.damping_per_s,
-        "residual": est.residual, "r_squared": est.r_squared, "segments": est.segments, "samples": est.samples,
-        "vehicle_mass_kg": prof.vehicle_mass_kg, "payload_mass_kg": payload_mass,
-        "table": {"path": str(table), "sha256": flight.meta.get("sha256")},
-    }
-    if method == "fft":
-        summary["skip_seconds"] = skip_seconds
-    else:
-        summary["diff_window_s"] = diff_window
-    if true_length is not None:
-        summary["true_length_m"] = true_length
-        summary["error_percent"] = wl.percent_error(true_length, cable)
-        summary["error_percent_effective"] = wl.percent_error(true_length, effective)
-    if calibrate_known_length is not None:
-        document = copy.deepcopy(prof.document)
-        document.setdefault("rigging", {})["length_offset_m"] = offset
-        write_profile(output, document)
+    with options({"method": "--method", "axis": "--axis", "known_length_m": "--calibrate-known-length",
+                  "payload_mass_kg": "--payload-mass KG or --mass-estimate mass.json"}):
+        report = wl.estimate_length(flight, prof, method, axis, payload_mass_kg=payload_mass, skip_s=skip_seconds,
+                                    min_step=min_step, diff_window_s=diff_window, known_length_m=calibrate_known_length,
+                                    true_length_m=true_length, name=str(table))
+    est, effective, offset, cable = report.estimate, report.estimate.effective_length_m, report.length_offset_m, report.cable_length_m
+    summary = report.to_dict()
+    if report.calibrated_profile is not None:
+        write_profile(output, report.calibrated_profile)
         summary["calibrated_profile"] = str(output)
     elif output is not None:
         write_length_estimate(output, summary)

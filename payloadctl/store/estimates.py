@@ -48,16 +48,56 @@ def _read(path, schema: str) -> dict:
 
 
 def write_mass_estimate(path, document: dict) -> None:
+    """Write a mass estimate (schema payloadctl.mass-estimate v1) atomically as JSON.
+
+    Parameters
+    ----------
+    path : str or pathlib.Path
+        The file to write.
+    document : dict
+        The estimate (`MassReport.to_dict()` of `estimate_mass`); ValueError where it lacks a required key.
+    """
     _write(path, MASS_SCHEMA, document)
 
 
 def read_mass_estimate(path) -> dict:
+    """Read and validate a mass estimate file (DataError naming the file where it is not one).
+
+    Parameters
+    ----------
+    path : str or pathlib.Path
+        The estimate file (.json).
+
+    Returns
+    -------
+    dict
+    """
     return _read(path, MASS_SCHEMA)
 
 
 def write_length_estimate(path, document: dict) -> None:
+    """Write a length estimate (schema payloadctl.length-estimate v1) atomically as JSON.
+
+    Parameters
+    ----------
+    path : str or pathlib.Path
+        The file to write.
+    document : dict
+        The estimate (`LengthReport.to_dict()` of `estimate_length`); ValueError where it lacks a required key.
+    """
     _write(path, LENGTH_SCHEMA, document)
 
 
 def read_length_estimate(path) -> dict:
+    """Read and validate a length estimate file (DataError naming the file where it is not one).
+
+    Parameters
+    ----------
+    path : str or pathlib.Path
+        The estimate file (.json).
+
+    Returns
+    -------
+    dict
+    """
     return _read(path, LENGTH_SCHEMA)

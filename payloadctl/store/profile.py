@@ -13,6 +13,17 @@ from .atomic import write_bytes
 
 
 def read_profile(path) -> Profile:
+    """Read and validate a vehicle profile (TOML, docs/formats.md).
+
+    Parameters
+    ----------
+    path : str or pathlib.Path
+        The profile file.
+
+    Returns
+    -------
+    Profile
+    """
     path = Path(path)
     try:
         doc = tomllib.loads(path.read_text())
@@ -24,5 +35,13 @@ def read_profile(path) -> Profile:
 
 
 def write_profile(path, document: dict) -> None:
-    """Write a profile document (e.g. with a calibrated rigging offset) atomically."""
+    """Write a profile document (e.g. `MassReport.calibrated_profile`) atomically as TOML.
+
+    Parameters
+    ----------
+    path : str or pathlib.Path
+        The file to write.
+    document : dict
+        The profile document (`Profile.document` with changes).
+    """
     write_bytes(path, tomli_w.dumps(document).encode())

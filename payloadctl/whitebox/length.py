@@ -19,11 +19,12 @@
 
 from __future__ import annotations
 
+import copy
 from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..errors import DataError
+from ..errors import DataError, SettingError
 
 G = 9.81  # [m/s^2], as in the thesis's MATLAB
 #: pendulum lengths bounding the FFT search band [m] (thesis sec. 4.3.2)
@@ -273,3 +274,125 @@ def effective_double_length(m1: float, l1: float, m2: float, l2: float) -> float
 def percent_error(true_m: float, estimate_m: float) -> float:
     """Thesis eq. 7.1: PE = (l_actual - l_estimated) / l_actual * 100 [%]."""
     return (true_m - estimate_m) / true_m * 100.0
+
+
+METHODS = ("fft", "regression")
+AXES = ("n", "e")
+
+
+def rigging_offset(effective_length_m: float, known_length_m: float) -> float:
+    """The rigging offset [m] (effective pendulum length minus cable length) that a flight with a
+    known cable length [m] implies; the cable length of an estimate is its effective length minus it."""
+    return effective_length_m - known_length_m
+
+
+def calibrated_profile(document: dict, length_offset_m: float) -> dict:
+    """A copy of a profile document with [rigging] length_offset_m set."""
+    document = copy.deepcopy(document)
+    document.setdefault("rigging", {})["length_offset_m"] = length_offset_m
+    return document
+
+
+@dataclass
+class LengthReport:
+    """What `estimate_length` found: the estimate, the rigging offset taken off it, and the
+    `payloadctl.length-estimate` document (`to_dict`, docs/formats.md)."""
+
+    estimate: LengthEstimate
+    axis: str
+    length_offset_m: float
+    vehicle_mass_kg: float
+    payload_mass_kg: float | None
+    settings: dict
+    table: dict
+    true_length_m: float | None = None
+    #: the profile document with the calibrated rigging offset (`known_length_m`), else None
+    calibrated_profile: dict | None = field(default=None, repr=False)
+
+    @property
+    def cable_length_m(self) -> float:
+        """The effective length minus the rigging offset [m]."""
+        return self.estimate.effective_length_m - self.length_offset_m
+
+    def to_dict(self) -> dict:
+        """The estimate document (schema payloadctl.length-estimate without its header).
+
+        Returns
+        -------
+        dict
+        """
+        est, cable = self.estimate, self.cable_length_m
+        doc = {
+            "cable_length_m": cable, "effective_length_m": est.effective_length_m, "length_offset_m": self.length_offset_m,
+            "method": est.method, "axis": self.axis, "peaks_hz": est.peaks_hz,
+            "double_pendulum_like": est.double_pendulum_like, "damping_per_s": est.damping_per_s,
+            "residual": est.residual, "r_squared": est.r_squared, "segments": est.segments, "samples": est.samples,
+            "vehicle_mass_kg": self.vehicle_mass_kg, "payload_mass_kg": self.payload_mass_kg,
+            "table": dict(self.table), **self.settings,
+        }
+        if self.true_length_m is not None:
+            doc["true_length_m"] = self.true_length_m
+            doc["error_percent"] = percent_error(self.true_length_m, cable)
+            doc["error_percent_effective"] = percent_error(self.true_length_m, est.effective_length_m)
+        return doc
+
+
+def estimate_length(flight, profile, method: str = "regression", axis: str = "n", *, payload_mass_kg: float | None = None,
+                    skip_s: float = 3.0, min_step: float = 0.3, diff_window_s: float = 1.2,
+                    known_length_m: float | None = None, true_length_m: float | None = None,
+                    name: str = "flight table") -> LengthReport:
+    """Cable length [m] of a flight from its payload swing, less the profile's rigging offset (thesis sec. 4.3.2).
+
+    Parameters
+    ----------
+    flight : Flight
+        The loaded flight: swing_<axis> and v<axis> (regression) or v<axis>_sp (fft).
+    profile : Profile
+        The vehicle profile: vehicle mass [kg], rigging offset [m].
+    method : str
+        "fft" (`fft_length`, eq. 4.3) or "regression" (`regression_length`).
+    axis : str
+        Swing axis: "n" or "e".
+    payload_mass_kg : float, optional
+        Payload mass [kg]; the fft method needs it.
+    skip_s, min_step : float
+        fft: seconds skipped after each velocity step [s]; smallest step [m/s].
+    diff_window_s : float
+        regression: smoother span before differentiating [s].
+    known_length_m : float, optional
+        A known cable length [m]: calibrate the rigging offset on it (`LengthReport.calibrated_profile`).
+    true_length_m : float, optional
+        A known cable length [m] to report the error against (eq. 7.1).
+    name : str
+        How errors and the document name the flight (its path).
+
+    Returns
+    -------
+    LengthReport
+    """
+    if method not in METHODS:
+        raise SettingError(f"unknown length method {method!r} (choose from {', '.join(METHODS)})", setting="method")
+    if axis not in AXES:
+        raise SettingError(f"unknown swing axis {axis!r} (choose from {', '.join(AXES)})", setting="axis")
+    if method == "fft" and payload_mass_kg is None:
+        raise SettingError("the fft method needs the payload mass for eq. 4.3", setting="payload_mass_kg")
+    if known_length_m is not None and not known_length_m > 0:
+        raise SettingError(f"the known cable length must be positive [m], got {known_length_m}", setting="known_length_m")
+    swing_col, vel_col = f"swing_{axis}", f"v{axis}" + ("_sp" if method == "fft" else "")
+    purpose = f"the {method} length estimate"
+    try:
+        flight.require([swing_col, vel_col], purpose)
+        swing, velocity = flight.column(swing_col, purpose), flight.column(vel_col, purpose)
+        if method == "fft":
+            est = fft_length(swing, velocity, flight.ts, profile.vehicle_mass_kg, payload_mass_kg, skip_s, min_step)
+        else:
+            est = regression_length(swing, velocity, flight.ts, differentiator_window(diff_window_s, flight.ts))
+    except DataError as exc:
+        raise DataError(exc.message, name) from None
+    offset, calibrated = profile.length_offset_m, None
+    if known_length_m is not None:
+        offset = rigging_offset(est.effective_length_m, known_length_m)
+        calibrated = calibrated_profile(profile.document, offset)
+    settings = {"skip_seconds": skip_s} if method == "fft" else {"diff_window_s": diff_window_s}
+    return LengthReport(est, axis, offset, profile.vehicle_mass_kg, payload_mass_kg, settings,
+                        {"path": name, "sha256": flight.meta.get("sha256")}, true_length_m, calibrated)

@@ -19,8 +19,9 @@ as the battery sags and compares flights flown on batteries in different states.
 
 from __future__ import annotations
 
+import copy
 import dataclasses
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -200,9 +201,9 @@ def estimate_payload_mass(samples: HoverSamples, vehicle_mass_kg: float, hover_t
     MassEstimate
     """
     if sag not in SAG_MODELS:
-        raise DataError(f"unknown sag model {sag!r} (choose from {', '.join(SAG_MODELS)})")
+        raise SettingError(f"unknown sag model {sag!r} (choose from {', '.join(SAG_MODELS)})", setting="sag")
     if not 0 < forgetting <= 1:
-        raise DataError(f"forgetting factor must be in (0, 1], got {forgetting}")
+        raise SettingError(f"forgetting factor must be in (0, 1], got {forgetting}", setting="forgetting")
     if not 0 < hover_thrust_ref < 1:
         raise DataError(f"reference hover thrust must be between 0 and 1, got {hover_thrust_ref}")
     ref = thrust(np.asarray(hover_thrust_ref), thr_mdl_fac)
@@ -247,3 +248,157 @@ def calibrate_thrust_curve(samples: HoverSamples, vehicle_mass_kg: float, hover_
         else:
             hi = mid
     return 0.5 * (lo + hi)
+
+
+def calibrated_profile(document: dict, thr_mdl_fac: float) -> dict:
+    """A copy of a profile document with the thrust curve set to PX4's model with factor `thr_mdl_fac`."""
+    document = copy.deepcopy(document)
+    document.setdefault("thrust", {}).update(model="px4", thr_mdl_fac=thr_mdl_fac)
+    return document
+
+
+def _has_voltage(flight) -> bool:
+    return "battery_v" in flight.data.columns and bool(flight.data["battery_v"].notna().any())
+
+
+def _flight_hover(flight, settle_s: float, max_accel: float, name: str, voltage: bool) -> HoverSamples:
+    accel = None
+    if all(c in flight.data.columns for c in ("an_sp", "ae_sp", "ad_sp")) and max_accel > 0:
+        accel = flight.data[["an_sp", "ae_sp", "ad_sp"]].to_numpy(float)
+    try:
+        return hover_samples(flight.data["time"].to_numpy(float), flight.column("hover_thrust", "the mass estimate"),
+                             accel, settle_s, max_accel, flight.data["battery_v"].to_numpy(float) if voltage else None)
+    except DataError as exc:
+        raise DataError(exc.message, name) from None
+
+
+def _no_compensation(flight, reference, names, wanted: bool) -> str | None:
+    """Why the battery voltage cannot compensate the hover thrust, None where it can."""
+    if not wanted:
+        return "voltage compensation off"
+    if reference is None:
+        return "the reference is the profile's hover_thrust_noload, which has no battery voltage"
+    pairs = tuple(zip(names, (flight, reference)))
+    lacking = [name for name, f in pairs if not _has_voltage(f)]
+    scaled = [name for name, f in pairs if f.meta.get("px4_parameters", {}).get("MC_BAT_SCALE_EN")]
+    if scaled:  # PX4 multiplies its thrust by battery_status.scale after the hover-thrust estimator
+        return f"PX4 battery scaling (MC_BAT_SCALE_EN) already compensates the hover thrust of {' and '.join(dict.fromkeys(scaled))}"
+    return f"no battery_v in {' nor '.join(dict.fromkeys(lacking))}" if lacking else None
+
+
+@dataclass
+class MassReport:
+    """What `estimate_mass` found: the estimate, where its inputs came from, and the
+    `payloadctl.mass-estimate` document (`to_dict`, docs/formats.md)."""
+
+    estimate: MassEstimate
+    samples: HoverSamples
+    thrust_curve_source: str
+    reference: str
+    voltage_compensation: dict
+    settle_seconds: float
+    max_accel_m_s2: float
+    table: dict
+    true_mass_kg: float | None = None
+    #: the profile document with the calibrated thrust curve (`known_payload_kg`), else None
+    calibrated_profile: dict | None = field(default=None, repr=False)
+
+    def to_dict(self) -> dict:
+        """The estimate document (schema payloadctl.mass-estimate without its header).
+
+        Returns
+        -------
+        dict
+        """
+        est, samples = self.estimate, self.samples
+        doc = {
+            "payload_mass_kg": est.payload_mass_kg, "std_kg": est.std_kg, "vehicle_mass_kg": est.vehicle_mass_kg,
+            "hover_thrust_reference": est.hover_thrust_ref, "reference": self.reference,
+            "thr_mdl_fac": est.thr_mdl_fac, "thrust_curve_source": self.thrust_curve_source, "sag": est.sag,
+            "sag_rate_kg_per_s": est.sag_rate_kg_per_s, "forgetting": est.forgetting,
+            "median_ratio_kg": est.median_ratio_kg, "voltage_compensation": dict(self.voltage_compensation),
+            "samples_used": est.samples_used, "samples_total": est.samples_total,
+            "samples_dropped": {"invalid": samples.dropped_invalid, "settling": samples.dropped_settling,
+                                "manoeuvre": samples.dropped_manoeuvre},
+            "settle_seconds": self.settle_seconds, "max_accel_m_s2": self.max_accel_m_s2,
+            "table": dict(self.table),
+        }
+        if self.true_mass_kg is not None:
+            doc["error_kg"] = est.payload_mass_kg - self.true_mass_kg
+        return doc
+
+
+def estimate_mass(flight, profile, reference=None, *, thr_mdl_fac: float | None = None, sag: str = "none",
+                  forgetting: float = 1.0, settle_s: float = 10.0, max_accel: float = 1.0,
+                  voltage_compensation: bool = True, known_payload_kg: float | None = None,
+                  true_mass_kg: float | None = None, names=("flight table", "reference table", "profile")) -> MassReport:
+    """Payload mass [kg] of a flight from its extra hover thrust over a no-load reference (thesis sec. 4.3.1).
+
+    The reference hover thrust comes from the no-load `reference` flight, else the profile's
+    [thrust] hover_thrust_noload; the thrust curve from `thrust_curve_factor`, or, with
+    `known_payload_kg`, calibrated on this flight (`calibrate_thrust_curve`). The battery voltage
+    compensates the hover thrust where both flights log it and PX4 did not already scale it.
+
+    Parameters
+    ----------
+    flight : Flight
+        The loaded flight, with hover_thrust (and an_sp, ae_sp, ad_sp, battery_v where logged).
+    profile : Profile
+        The vehicle profile: vehicle mass [kg], thrust model.
+    reference : Flight, optional
+        A no-load flight of the same vehicle.
+    thr_mdl_fac : float, optional
+        Thrust-curve factor f in T = (1-f) u + f u^2 [1], overriding the profile and the log.
+    sag : str
+        Battery-sag model: "none" or "trend".
+    forgetting : float
+        RLS forgetting factor in (0, 1].
+    settle_s : float
+        Seconds dropped after the first valid sample [s].
+    max_accel : float
+        Largest acceleration-setpoint norm counted as hover [m/s^2]; 0 keeps all.
+    voltage_compensation : bool
+        Compare effective throttles u V / V_ref where the voltage allows it.
+    known_payload_kg : float, optional
+        A known payload [kg]: calibrate the thrust curve on it (`MassReport.calibrated_profile`).
+    true_mass_kg : float, optional
+        A known payload [kg] to report the error against.
+    names : tuple of str
+        How errors and the document name the flight, the reference and the profile (their paths).
+
+    Returns
+    -------
+    MassReport
+    """
+    if known_payload_kg is not None and not known_payload_kg > 0:
+        raise SettingError(f"the known payload must be a positive mass [kg], got {known_payload_kg}", setting="known_payload_kg")
+    name, ref_name, profile_name = names
+    try:
+        fac, fac_source = thrust_curve_factor(profile, flight.meta, thr_mdl_fac)
+    except DataError as exc:
+        raise DataError(exc.message, profile_name) from None
+    if reference is None and profile.hover_thrust_noload is None:
+        raise SettingError("the mass estimate needs a no-load reference flight or [thrust] hover_thrust_noload in the profile", setting="reference")
+    why_not = _no_compensation(flight, reference, names[:2], voltage_compensation)
+    samples = _flight_hover(flight, settle_s, max_accel, name, why_not is None)
+    compensation = {"applied": why_not is None, "reason": why_not or "battery_v in both tables", "v_ref_v": None}
+    if reference is not None:
+        ref_samples = _flight_hover(reference, settle_s, max_accel, ref_name, why_not is None)
+        if why_not is None:
+            v_ref = float(np.median(ref_samples.voltage))
+            compensation.update(v_ref_v=v_ref, table_median_v=float(np.median(samples.voltage)))
+            samples, ref_samples = compensate_voltage(samples, v_ref), compensate_voltage(ref_samples, v_ref)
+        hover_ref, ref_source = reference_hover_thrust(ref_samples, sag), ref_name
+    else:
+        hover_ref, ref_source = profile.hover_thrust_noload, "profile [thrust] hover_thrust_noload"
+    calibrated = None
+    try:
+        if known_payload_kg is not None:
+            fac = calibrate_thrust_curve(samples, profile.vehicle_mass_kg, hover_ref, known_payload_kg, sag, forgetting)
+            fac_source = f"calibrated on {name} with a {known_payload_kg:g} kg payload"
+            calibrated = calibrated_profile(profile.document, fac)
+        est = estimate_payload_mass(samples, profile.vehicle_mass_kg, hover_ref, fac, sag, forgetting)
+    except DataError as exc:
+        raise DataError(exc.message, name) from None
+    return MassReport(est, samples, fac_source, ref_source, compensation, settle_s, max_accel,
+                      {"path": name, "sha256": flight.meta.get("sha256")}, true_mass_kg, calibrated)

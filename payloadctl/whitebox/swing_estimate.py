@@ -135,6 +135,20 @@ def _regress(ab, fb, vb, ts, length, zeta, ratio):
     return float(r), float(d), float(np.sum(resid ** 2) / max(np.sum(y ** 2), 1e-300))
 
 
+#: a payload mass below this many standard deviations counts as no payload
+SIGNIFICANT_SIGMAS = 2.0
+
+
+def mass_ratio(estimate: dict) -> tuple[float, float, bool]:
+    """The payload-to-vehicle mass ratio m_p / m_q [1] of a mass estimate (`MassReport.to_dict()`,
+    or a file read by `read_mass_estimate`), its relative std [1], and whether the payload is
+    significant; a payload within SIGNIFICANT_SIGMAS of zero gives ratio 0 (no payload)."""
+    mp, std, mq = float(estimate["payload_mass_kg"]), float(estimate.get("std_kg", 0.0)), float(estimate["vehicle_mass_kg"])
+    if mp <= SIGNIFICANT_SIGMAS * std or mp <= 0:
+        return 0.0, 0.0, False
+    return mp / mq, std / mp, True
+
+
 class NoConvergence(DataError):
     """The joint fit does not converge: the mass ratio must be given."""
 
