@@ -80,15 +80,10 @@ FRD_TO_FLU = np.diag([1.0, -1.0, -1.0])
 
 def enu_orientation(q_ned: np.ndarray) -> np.ndarray:
     """Quaternions (n, 4) [w, x, y, z] of base_link FLU in ENU from PX4's FRD-in-NED ones."""
-    from ..sim.sensors import quaternion
+    from ..geometry import matrix_to_quaternion, quaternion_to_matrix
 
-    w, x, y, z = q_ned.T
-    R = np.stack([
-        np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], -1),
-        np.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], -1),
-        np.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], -1),
-    ], axis=-2)
-    return quaternion(NED_TO_ENU @ R @ FRD_TO_FLU)
+    R = quaternion_to_matrix(q_ned)
+    return matrix_to_quaternion(NED_TO_ENU @ R @ FRD_TO_FLU)
 
 
 def write_sim_mcap(fh, result, max_rate_hz: float | None = None) -> None:

@@ -10,25 +10,13 @@ from __future__ import annotations
 
 import numpy as np
 
-
-def quaternion_to_matrix(q: np.ndarray) -> np.ndarray:
-    """Rotation matrices (n, 3, 3) of quaternions q (n, 4) = [w, x, y, z], body to NED, used as
-    they are (component-wise interpolated quaternions are not renormalised)."""
-    w, x, y, z = q.T
-    return np.stack(
-        [
-            np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], -1),
-            np.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], -1),
-            np.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], -1),
-        ],
-        axis=-2,
-    )
+from ..geometry import heading, quaternion_to_matrix
 
 
 def remove_heading(q: np.ndarray) -> np.ndarray:
     """Quaternions (n, 4) with the Euler-ZYX yaw taken out: Rz(-yaw) q."""
     w, x, y, z = q.T
-    yaw = np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
+    yaw = heading(q)
     cw, sw = np.cos(yaw / 2), np.sin(yaw / 2)  # conj(q_yaw) = [cw, 0, 0, -sw]
     return np.stack([cw * w + sw * z, cw * x + sw * y, cw * y - sw * x, cw * z - sw * w], -1)
 

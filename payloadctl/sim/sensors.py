@@ -33,7 +33,6 @@ def _ar1(white, a):
     for k in range(1, white.shape[0]):
         out[k] = a * out[k - 1] + gain * white[k]
     return out
-    return std * out
 
 
 def wind_series(rng, n, dt, mean_speed, direction_deg, gust_std, gust_time_s, axes) -> np.ndarray:
@@ -59,16 +58,6 @@ def tilt_rotation(thrust: np.ndarray) -> np.ndarray:
     x /= np.linalg.norm(x, axis=1, keepdims=True)
     y = np.cross(z, x)
     return np.stack([x, y, z], axis=2)
-
-
-def quaternion(R: np.ndarray) -> np.ndarray:
-    """Quaternions (n, 4) [w, x, y, z] of rotations (n, 3, 3) with w > 0 (tilts below 90 deg)."""
-    w = 0.5 * np.sqrt(np.maximum(1.0 + R[:, 0, 0] + R[:, 1, 1] + R[:, 2, 2], 0.0))
-    q = np.stack(
-        [w, (R[:, 2, 1] - R[:, 1, 2]) / (4 * w), (R[:, 0, 2] - R[:, 2, 0]) / (4 * w), (R[:, 1, 0] - R[:, 0, 1]) / (4 * w)],
-        axis=1,
-    )
-    return q / np.linalg.norm(q, axis=1, keepdims=True)
 
 
 def joystick_angles(R: np.ndarray, d: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -11,6 +11,7 @@ import pandas as pd
 
 from .. import __version__
 from ..errors import SettingError
+from ..geometry import matrix_to_quaternion
 from ..table import Flight, new_meta
 from . import plant, sensors
 from .controller import NSTATE as NCTRL
@@ -300,7 +301,7 @@ def _run_external(controller, x, S, n, dt, v_sp, reference, wind, v_noise, P, K,
         nxt = min(n, int(round((tick + 1) * ts / dt)))
         nxt = max(nxt, i + 1)
         a, b = float(x[3]), float(x[4])  # true swing: swing_n = a, swing_e = atan2(sin b, cos a cos b)
-        quat = sensors.quaternion(sensors.tilt_rotation(x[None, 14:17] - m_est * imu))[0]
+        quat = matrix_to_quaternion(sensors.tilt_rotation(x[None, 14:17] - m_est * imu))[0]
         signals = {
             "vn": float(x[7] + v_noise[i, 0]), "ve": float(x[8] + v_noise[i, 1]), "vd": float(x[9] + v_noise[i, 2]),
             "swing_n": a + float(noise[i, 0]), "swing_e": math.atan2(math.sin(b), math.cos(a) * math.cos(b)) + float(noise[i, 1]),
@@ -364,7 +365,7 @@ def _assemble(p, schedule, duration, seed, t_rel, out, wind, v_noise, v_sp, refe
     # true attitude from the lagged thrust; the estimate is off by the IMU offset's tilt
     R_true = sensors.tilt_rotation(F)
     R_est = sensors.tilt_rotation(F - m_est * imu)
-    quat = sensors.quaternion(R_est)
+    quat = matrix_to_quaternion(R_est)
     d1 = sensors.cable_direction(q[:, 3], q[:, 4])
     swing_n_true = np.arctan2(d1[:, 0], d1[:, 2])
     swing_e_true = np.arctan2(d1[:, 1], d1[:, 2])

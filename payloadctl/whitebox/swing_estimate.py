@@ -39,6 +39,7 @@ from dataclasses import asdict, dataclass
 import numpy as np
 
 from ..errors import DataError
+from ..geometry import heading
 
 G = 9.80665  # m/s^2
 BAND_HZ = (0.05, 2.0)  # offline pass band [Hz]
@@ -50,10 +51,10 @@ SETTLE_S = 10.0  # joint fit: the pendulum filter's start-up transient left out 
 def quaternion_parts(q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """(tan of the tilt toward north and east (n, 2), heading [rad] (n,)) of attitude
     quaternions q (n, 4) [w, x, y, z], body FRD to NED: the thrust direction -R e_z."""
-    w, x, y, z = np.asarray(q, float).T
+    q = np.asarray(q, float)
+    w, x, y, z = q.T
     r02, r12, r22 = 2 * (x * z + w * y), 2 * (y * z - w * x), 1 - 2 * (x * x + y * y)
-    yaw = np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
-    return np.stack([-r02 / r22, -r12 / r22], 1), yaw
+    return np.stack([-r02 / r22, -r12 / r22], 1), heading(q)
 
 
 def heading_frame(ne: np.ndarray, yaw: np.ndarray) -> np.ndarray:
