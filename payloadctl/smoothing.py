@@ -146,7 +146,7 @@ def smooth_flight(flight, state_method: str = "loess", state_window: int = 20,
     -------
     Flight
     """
-    flight.require(STATE_COLUMNS + INPUT_COLUMNS, "smooth")
+    flight.require(STATE_COLUMNS + INPUT_COLUMNS, "smoothing")
     data = flight.data.copy()
     time = flight.data["time"].to_numpy()
     for columns, method, window in ((STATE_COLUMNS, state_method, state_window), (INPUT_COLUMNS, input_method, input_window)):

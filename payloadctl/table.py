@@ -81,35 +81,35 @@ class Flight:
         return float(self.meta["ts"])
 
     def __len__(self) -> int:
-        return len(self.column("time", "table")) if isinstance(self._data, dict) else len(self._data)
+        return len(self.column("time")) if isinstance(self._data, dict) else len(self._data)
 
-    def column(self, name: str, stage: str) -> np.ndarray:
+    def column(self, name: str, for_what: str | None = None) -> np.ndarray:
         """The column `name` as a float64 array.
 
         Parameters
         ----------
         name : str
             Column name.
-        stage : str
-            What needs the column, named in the DataError raised when it is absent.
+        for_what : str, optional
+            What needs the column ("the DMDc fit"), named in the DataError raised when it is absent.
 
         Returns
         -------
         numpy.ndarray
         """
-        self.require([name], stage)
+        self.require([name], for_what)
         if isinstance(self._data, dict):
             return np.asarray(self._data[name], dtype=np.float64)
         return self._data[name].to_numpy(dtype=np.float64)
 
-    def require(self, names, stage: str) -> None:
+    def require(self, names, for_what: str | None = None) -> None:
         """DataError unless the table has every column of `names`.
 
         Parameters
         ----------
         names : list of str
             Column names.
-        stage : str
+        for_what : str, optional
             What needs them, named in the error.
         """
         present = set(self.names)
@@ -117,7 +117,9 @@ class Flight:
         if missing:
             src = self.meta.get("source", {}).get("name", "flight table")
             raise DataError(
-                f"{stage} needs column(s) {', '.join(missing)}, which the table lacks "
+                (f"{for_what} needs column(s) {', '.join(missing)}, which the table lacks " if for_what
+                 else f"the table lacks column(s) {', '.join(missing)} ")
+                + 
                 "(produced by: ingest, from a log that has them)",
                 src,
             )

@@ -6,13 +6,13 @@ from __future__ import annotations
 import numpy as np
 from scipy.linalg import expm
 
-G = 9.80665
+from payloadctl.constants import GRAVITY
 
 
 def cart_pendulum(length=1.0, vehicle_mass=0.796, payload_mass=0.2, ts=0.03):
     """ZOH (A, B) of the linearised pendulum on a cart driven by the acceleration setpoint."""
     M, m, l = vehicle_mass, payload_mass, length
-    Ac = np.array([[0, m * G / M, 0], [0, 0, 1], [0, -G * (M + m) / (M * l), 0]])
+    Ac = np.array([[0, m * GRAVITY / M, 0], [0, 0, 1], [0, -GRAVITY * (M + m) / (M * l), 0]])
     Bc = np.array([[(M + m) / M], [0], [-(M + m) / (M * l)]])
     E = expm(np.block([[Ac, Bc], [np.zeros((1, 4))]]) * ts)
     return E[:3, :3], E[:3, 3:]

@@ -31,7 +31,7 @@ def test_c_runner_matches_python_runner(tmp_path):
         text = " ".join(repr(float(v)) for v in list(state) + list(ref) + list(prev))
         out = subprocess.run([str(tmp_path / "c" / codegen.BINARY)], input=text, capture_output=True, text=True)
         assert out.returncode == 0, out.stderr
-        runner.solver.warm_start(x=np.zeros(runner.qp.P.shape[0]), y=np.zeros(runner.qp.A.shape[0]))
+        runner.solver.warm_start(x=np.zeros(runner.qp.hessian.shape[0]), y=np.zeros(runner.qp.A.shape[0]))
         python = runner.solve(state, ref, prev)
         assert float(out.stdout) == pytest.approx(python[0], abs=1e-9)
 
@@ -57,12 +57,12 @@ def test_c_runner_ramps_the_reference_like_the_python_runner(tmp_path):
         assert out.returncode == 0, out.stderr
         runner.reset()
         runner.state = state
-        runner.solver.warm_start(x=np.zeros(runner.qp.P.shape[0]), y=np.zeros(runner.qp.A.shape[0]))
+        runner.solver.warm_start(x=np.zeros(runner.qp.hessian.shape[0]), y=np.zeros(runner.qp.A.shape[0]))
         trajectory = runner.trajectory([ref])
         assert trajectory[0, 0] == pytest.approx(speed + np.clip(ref - speed, -0.8 * runner.ts, 0.8 * runner.ts))
         python = runner.solve(state, trajectory, prev)
         assert float(out.stdout) == pytest.approx(python[0], abs=1e-9)
-        runner.solver.warm_start(x=np.zeros(runner.qp.P.shape[0]), y=np.zeros(runner.qp.A.shape[0]))
+        runner.solver.warm_start(x=np.zeros(runner.qp.hessian.shape[0]), y=np.zeros(runner.qp.A.shape[0]))
         held = runner.solve(state, [ref], prev)
         if abs(ref - speed) > 1.0:
             assert abs(held[0] - python[0]) > 0.01  # the ramp matters (1e-9 agreement against this)

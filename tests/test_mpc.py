@@ -45,7 +45,7 @@ def test_condensed_cost_equals_the_rollout_cost():
     base = cost(np.zeros(N))
     for _ in range(3):
         U = rng.standard_normal(N)
-        assert cost(U) - base == pytest.approx(U @ qp.P @ U + 2 * q @ U, rel=1e-9)
+        assert cost(U) - base == pytest.approx(U @ qp.hessian @ U + 2 * q @ U, rel=1e-9)
 
 
 def test_prediction_matrices_match_a_simulation():

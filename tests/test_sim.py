@@ -10,7 +10,7 @@ import scipy.linalg
 
 from payloadctl.errors import SettingError
 from payloadctl.sim import Schedule, SimParams, random_step_schedule, simulate
-from payloadctl.sim.plant import G
+from payloadctl.constants import GRAVITY
 
 #: a frictionless plant with the velocity controller off: free swing
 FREE = dict(velocity_control=False, pivot_damping=0.0, vehicle_drag=0.0, payload_drag=0.0,
@@ -28,14 +28,14 @@ def crossing_period(t: np.ndarray, x: np.ndarray) -> float:
 def test_small_swing_period_is_eq_4_3(axes):
     p = SimParams(length=1.0, mass=0.2, axes=axes, initial_swing=(0.02, 0.01 if axes == "ne" else 0.0, 0, 0), **FREE)
     s = simulate(p, Schedule.steps([]), 60.0).truth["signals"]
-    expected = 2 * math.pi * math.sqrt(p.length / G * p.vehicle_mass / (p.vehicle_mass + p.mass))
+    expected = 2 * math.pi * math.sqrt(p.length / GRAVITY * p.vehicle_mass / (p.vehicle_mass + p.mass))
     assert crossing_period(s["time"], s["angles"][:, 0]) == pytest.approx(expected, rel=1e-3)
 
 
 def test_energy_is_conserved_in_a_large_3d_swing():
     p = SimParams(length=0.8, mass=0.3, axes="ne", pivot_offset=0.05, initial_swing=(0.5, 0.3, 0, 0), **FREE)
     s = simulate(p, Schedule.steps([]), 60.0).truth["signals"]
-    swing_energy = p.mass * G * p.length * (1 - math.cos(0.5) * math.cos(0.3))
+    swing_energy = p.mass * GRAVITY * p.length * (1 - math.cos(0.5) * math.cos(0.3))
     assert np.ptp(s["energy"]) < 1e-3 * swing_energy
     assert np.max(np.abs(s["angles"][:, 1])) > 0.25  # it really swings in 3D
 
@@ -46,7 +46,7 @@ def test_double_pendulum_modes_match_the_linearisation():
     M = np.array([[mq + m1 + m2, (m1 + m2) * l1, m2 * l2],
                   [(m1 + m2) * l1, (m1 + m2) * l1 ** 2, m2 * l1 * l2],
                   [m2 * l2, m2 * l1 * l2, m2 * l2 ** 2]])
-    K = np.diag([0.0, (m1 + m2) * G * l1, m2 * G * l2])
+    K = np.diag([0.0, (m1 + m2) * GRAVITY * l1, m2 * GRAVITY * l2])
     w2, modes = scipy.linalg.eigh(K, M)
     for k in (1, 2):  # start at rest in mode shape k: the swing oscillates at that mode alone
         shape = modes[1:, k] / np.max(np.abs(modes[1:, k])) * 0.01
@@ -76,7 +76,7 @@ def test_hover_thrust_recovers_the_payload_mass_within_2_percent():
     p = SimParams(mass=0.2, wind_mean=0.5)
     r = simulate(p, random_step_schedule(120, seed=3), 120.0, seed=3)
     valid = r.raw["hover_thrust_valid"] > 0
-    ht0 = p.vehicle_mass * G / p.max_thrust
+    ht0 = p.vehicle_mass * GRAVITY / p.max_thrust
     assert ht0 == pytest.approx(0.277, abs=0.002)  # the real bare Honeybee hovers at 0.277
     mp = p.vehicle_mass * np.mean(r.log["hover_thrust"][valid]) / ht0 - p.vehicle_mass
     assert mp == pytest.approx(0.2, rel=0.02)

@@ -8,7 +8,8 @@ import math
 import numpy as np
 import pytest
 
-from payloadctl.control.mpc import G, export_controller
+from payloadctl.constants import GRAVITY
+from payloadctl.control.mpc import export_controller
 from payloadctl.linear import LinearModel, delay_model
 from payloadctl.control.structured import axis_matrices, continuous_axis, fit_axis, response, structured_model
 from payloadctl.runner import Runner
@@ -28,7 +29,7 @@ def test_steady_acceleration_leans_the_payload_along_the_apparent_gravity():
     A, B, _ = continuous_axis(0.06, 3.0, 0.2, 2.0)
     # the steady state of (v', a, theta, theta') under u = a: a = u, theta'' = 0, v' = a
     a = 1.5
-    theta = -a / G
+    theta = -a / GRAVITY
     x = np.array([0.0, a, theta, 0.0])
     dx = A @ x + B[:, 0] * a
     assert dx[1] == pytest.approx(0.0) and dx[3] == pytest.approx(0.0, abs=1e-12)

@@ -164,7 +164,7 @@ def export_mpc(
         "inputs": cm.inputs, "reference_accel_mps2": ramp,
         "horizon": doc["horizon"], "horizon_s": doc["horizon"] * cm.ts, "ts": cm.ts,
         "swing_period_s": mode.get("period_s"), "swing_frequency_hz": mode.get("frequency_hz"),
-        "states": int(runner.A.shape[0]), "qp_variables": int(runner.qp.P.shape[0]),
+        "states": int(runner.A.shape[0]), "qp_variables": int(runner.qp.hessian.shape[0]),
         "qp_constraints": int(runner.qp.A.shape[0]), "spectral_radius": float(cm.eigenvalue_magnitudes[0]),
         "u_bar": doc["u_bar"], "bounds": doc["bounds"], "weights": doc["weights"],
         "checksum": sealed["checksum"]["value"], "self_tests": len(doc["self_tests"]),

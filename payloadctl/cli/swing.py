@@ -64,8 +64,8 @@ def estimate_swing(
     ts = flight.ts
     if len(flight) * ts < 3 * se.SETTLE_S:
         raise DataError(f"estimate-swing needs at least {3 * se.SETTLE_S:g} s of flight, the table has {len(flight) * ts:.1f} s", str(table))
-    v = np.stack([flight.column(c, "estimate-swing") for c in VELOCITY], 1)
-    q = np.stack([flight.column(c, "estimate-swing") for c in ATTITUDE], 1)
+    v = np.stack([flight.column(c) for c in VELOCITY], 1)
+    q = np.stack([flight.column(c) for c in ATTITUDE], 1)
     names = flight.names
     measured_cols = next((c for c in (("swing_n_measured", "swing_e_measured"), ("swing_n", "swing_e"))
                           if all(n in names for n in c)), None)
@@ -86,7 +86,7 @@ def estimate_swing(
     est = se.estimate_swing(v, q, ts, model, causal, ratio_std)
     swing, std = est.swing, est.std
 
-    data = {c: flight.column(c, "estimate-swing") for c in names}
+    data = {c: flight.column(c) for c in names}
     comparison = measured = None
     if measured_cols is not None:
         measured = np.stack([data[c] for c in measured_cols], 1)

@@ -6,7 +6,6 @@ from pathlib import Path
 
 import typer
 
-from ..errors import DataError
 from .errors import UsageError, options
 from ..store.atomic import write_bytes
 from ..store.estimates import read_mass_estimate, write_length_estimate, write_mass_estimate

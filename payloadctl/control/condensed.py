@@ -28,7 +28,7 @@ from ..linear import delay_shift
 class CondensedQP:
     """OSQP data of the condensed MPC. Vectors are affine: v = v0 + Vx x0 + Vr r + Vu u_prev."""
 
-    P: np.ndarray  # (nz, nz) dense, symmetric
+    hessian: np.ndarray  # (nz, nz) dense, symmetric: OSQP's P
     A: np.ndarray  # (m, nz) dense
     q0: np.ndarray
     q_x: np.ndarray
@@ -123,8 +123,8 @@ def condense(design: dict) -> CondensedQP:
     soft = bnd.get("swing_limit") is not None and len(isw) > 0
     ns = N if soft else 0
     nz = nU + ns
-    P = np.zeros((nz, nz))
-    P[:nU, :nU] = H
+    hessian = np.zeros((nz, nz))
+    hessian[:nU, :nU] = H
     rows, lo, hi, bx, bu = [], [], [], [], []
     # input bounds (absolute acceleration, u_bar added back)
     rows.append(np.hstack([np.eye(nU), np.zeros((nU, ns))]))
@@ -141,7 +141,7 @@ def condense(design: dict) -> CondensedQP:
     bu.append(E)
     q_slack = np.zeros(0)
     if soft:
-        P[nU:, nU:] = float(w["slack_quadratic"]) * np.eye(ns)
+        hessian[nU:, nU:] = float(w["slack_quadratic"]) * np.eye(ns)
         q_slack = np.full(ns, float(w["slack_linear"]))
         smax = float(bnd["swing_limit"])
         ones = np.zeros((N * len(isw), ns))
@@ -181,9 +181,9 @@ def condense(design: dict) -> CondensedQP:
 
     q_x, q_t, q_u = pad(qx), pad(qr), pad(qu)
     q_const = np.concatenate([np.zeros(nU), q_slack])
-    P = 0.5 * (P + P.T)
+    hessian = 0.5 * (hessian + hessian.T)
     return CondensedQP(
-        P=P,
+        hessian=hessian,
         A=np.vstack(rows),
         q0=q_const,
         q_x=q_x,

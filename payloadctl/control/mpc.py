@@ -12,10 +12,10 @@ import math
 
 import numpy as np
 
+from ..constants import GRAVITY
 from ..errors import DataError
 from ..linear import UNITS, VELOCITY_OF, LinearModel, spectral_radius
 
-G = 9.80665
 
 DEFAULT_WEIGHTS = {
     "velocity": 3.0,  # per (m/s)^2 per step
@@ -76,7 +76,7 @@ def swing_limit_auto_deg(reference_accel: float | None) -> float:
     is 2 a / g), and at least SWING_LIMIT_MIN_DEG; so the knob is not capped by the bound."""
     if reference_accel is None:
         return SWING_LIMIT_MIN_DEG
-    return max(SWING_LIMIT_MIN_DEG, math.degrees(2.0 * math.atan(float(reference_accel) / G)))
+    return max(SWING_LIMIT_MIN_DEG, math.degrees(2.0 * math.atan(float(reference_accel) / GRAVITY)))
 
 
 def cart_pendulum_model(A, B, ts, u_bar=0.0, provenance=None) -> LinearModel:

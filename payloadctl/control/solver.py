@@ -30,15 +30,15 @@ class MPCSolver:
         settings = dict(settings)
         self.shifted_warm_start = bool(settings.pop("shifted_warm_start", False))
         self.solver = osqp.OSQP()
-        P = sparse.triu(sparse.csc_matrix(self.qp.P), format="csc")
+        hessian = sparse.triu(sparse.csc_matrix(self.qp.hessian), format="csc")
         q, lo, hi = self.qp.vectors(np.zeros(design["A"].shape[0]), np.zeros(len(design["velocity_outputs"])),
                                     np.zeros(self.nu))
-        self.solver.setup(P, q, sparse.csc_matrix(self.qp.A), lo, hi, **settings)
+        self.solver.setup(hessian, q, sparse.csc_matrix(self.qp.A), lo, hi, **settings)
         self.status, self.iterations = None, 0
 
     def cold_start(self) -> None:
         """Forget the previous plan (the next solve starts from zero)."""
-        self.solver.warm_start(x=np.zeros(self.qp.P.shape[0]), y=np.zeros(self.qp.A.shape[0]))
+        self.solver.warm_start(x=np.zeros(self.qp.hessian.shape[0]), y=np.zeros(self.qp.A.shape[0]))
 
     def solve(self, state, reference, previous_input) -> np.ndarray:
         """First command [m/s^2] from a model state, references and the previous command, clipped

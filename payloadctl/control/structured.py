@@ -29,7 +29,7 @@ import numpy as np
 from ..errors import DataError
 from ..whitebox.cart_pendulum import zero_order_hold
 from ..linear import LinearModel
-from .mpc import G
+from ..constants import GRAVITY
 
 
 class NoPendulumFitError(DataError):
@@ -72,10 +72,10 @@ def swing_modes_text(A, B, C_swing, ts: float, count: int = 2) -> str:
 
 def continuous_axis(tau: float, omega: float, zeta: float, k: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Continuous (A, B, C) of one axis, state [v, a, theta, theta'], outputs [v, theta]."""
-    A = np.array([[0.0, 1.0 + k / G, k, 0.0],
+    A = np.array([[0.0, 1.0 + k / GRAVITY, k, 0.0],
                   [0.0, -1.0 / tau, 0.0, 0.0],
                   [0.0, 0.0, 0.0, 1.0],
-                  [0.0, -omega**2 / G, -omega**2, -2.0 * zeta * omega]])
+                  [0.0, -omega**2 / GRAVITY, -omega**2, -2.0 * zeta * omega]])
     B = np.array([[0.0], [1.0 / tau], [0.0], [0.0]])
     C = np.array([[1.0, 0.0, 0.0, 0.0], [0.0, 0.0, 1.0, 0.0]])
     return A, B, C
@@ -119,8 +119,8 @@ def fit_axis(A, B, C, ts: float, iv: int, isw: int, column: int) -> dict:
     scale = np.sqrt(np.mean(target**2, axis=0)) + 1e-9
     w0 = mode["omega"]
     lo = np.array([TAU_BOUNDS[0], w0 / FREQUENCY_RANGE, DAMPING_BOUNDS[0], 0.0])
-    hi = np.array([TAU_BOUNDS[1], w0 * FREQUENCY_RANGE, DAMPING_BOUNDS[1], 5.0 * G])
-    x0 = np.clip([0.06, w0, mode["damping_ratio"], 0.2 * G], lo + 1e-9, hi - 1e-9)  # a light payload to start
+    hi = np.array([TAU_BOUNDS[1], w0 * FREQUENCY_RANGE, DAMPING_BOUNDS[1], 5.0 * GRAVITY])
+    x0 = np.clip([0.06, w0, mode["damping_ratio"], 0.2 * GRAVITY], lo + 1e-9, hi - 1e-9)  # a light payload to start
 
     def residual(x):
         return ((response(*axis_matrices(*x, ts), u) - target) / scale).ravel()

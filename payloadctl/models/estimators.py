@@ -16,7 +16,7 @@ import numpy as np
 
 from ..errors import DataError, SettingError
 from ..table import Flight
-from . import protocol as P
+from .protocol import HORIZON_SECONDS, ROLLOUTS, TEST_SECONDS, Windows, rollout_starts, samples_for
 from .identified import AXES, IdentifiedModel, fit_delay_model, identify, score as score_model
 from .metrics import nmae, output_range
 from .rollout import rollout
@@ -36,7 +36,7 @@ class _DelayEstimator:
         return {}
 
     def fit(self, y, u=None, *, outputs=None, inputs=None, ts: float = 1.0, protocol: str = "honest",
-            test_seconds: float = P.TEST_SECONDS, train_seconds: float | None = None, u_bar=None):
+            test_seconds: float = TEST_SECONDS, train_seconds: float | None = None, u_bar=None):
         """Fit the model and return the estimator.
 
         Parameters
@@ -81,7 +81,7 @@ class _DelayEstimator:
             self.method, y, u - u_bar, self.delays, self.rank, outputs, self._options().get("stabilise", True),
             self.scaling)
         whole = (0, len(y))
-        windows = P.Windows("honest", (0, 0), whole, whole, whole, 0).to_dict(ts)
+        windows = Windows("honest", (0, 0), whole, whole, whole, 0).to_dict(ts)
         windows["test_seconds"] = 0.0
         return self._set(IdentifiedModel(self.method, self.delays, self.rank, float(ts), outputs, inputs, u_bar, a, b,
                                          singular_values, windows, {"source": {"name": "arrays"}}, matrices, options))
@@ -143,7 +143,7 @@ class _DelayEstimator:
         x0 = h[::-1].reshape(1, -1)
         return rollout(m.A, m.B, x0, (u - m.u_bar)[None], m.n_outputs)[0]
 
-    def score(self, y, u=None, *, rollouts: int = P.ROLLOUTS, horizon_seconds: float = P.HORIZON_SECONDS) -> float:
+    def score(self, y, u=None, *, rollouts: int = ROLLOUTS, horizon_seconds: float = HORIZON_SECONDS) -> float:
         """Mean NMAE (eq. 4.20) of open-loop rollouts on data the model did not train on.
 
         Parameters
@@ -168,9 +168,9 @@ class _DelayEstimator:
             return score_model(m, y, n_rollouts=rollouts, horizon_seconds=horizon_seconds).nmae_mean
         y, u = _columns(y), _columns(u)
         whole = (0, len(y))
-        windows = P.Windows("honest", whole, whole, whole, whole, 0)
-        horizon = P.samples_for(horizon_seconds, m.ts)
-        starts = P.rollout_starts(windows, m.delays, horizon, rollouts)
+        windows = Windows("honest", whole, whole, whole, whole, 0)
+        horizon = samples_for(horizon_seconds, m.ts)
+        starts = rollout_starts(windows, m.delays, horizon, rollouts)
         preds = np.stack([self.predict(u[s:s + horizon - 1], y[s - m.delays + 1:s + 1]) for s in starts])
         measured = np.stack([y[s:s + horizon] for s in starts])
         return float(np.mean(nmae(preds, measured, output_range(y, whole))))

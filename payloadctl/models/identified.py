@@ -16,7 +16,8 @@ from .. import __version__
 from ..errors import DataError, SettingError
 from ..numerics import single_threaded_blas
 from ..table import UNITS, Flight
-from . import protocol as P
+from .protocol import (HORIZON_SECONDS, ROLLOUTS, TEST_SECONDS, Windows, check_protocol, input_offset, rollout_starts,
+                       samples_before, samples_for, smoothing_guard, split, starts_from_seconds)
 from .dmdc import fit_dmdc
 from .havok import fit_havok
 from .metrics import nmae, output_range
@@ -107,16 +108,16 @@ class IdentifiedModel:
             return eigenvalue_magnitudes(self.A)
 
 
-def table_arrays(flight: Flight, outputs: list[str], inputs: list[str], stage: str) -> tuple[np.ndarray, np.ndarray]:
-    """(y (N, ny), u (N, nu)) from a flight table; DataError naming missing columns or NaN."""
-    flight.require(list(outputs) + list(inputs), stage)
-    y = np.column_stack([flight.column(c, stage) for c in outputs])
-    u = np.column_stack([flight.column(c, stage) for c in inputs])
+def table_arrays(flight: Flight, outputs: list[str], inputs: list[str], for_what: str | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """(y (N, ny), u (N, nu)) from a flight table; DataError naming missing columns (and `for_what` needs them)."""
+    flight.require(list(outputs) + list(inputs), for_what)
+    y = np.column_stack([flight.column(c) for c in outputs])
+    u = np.column_stack([flight.column(c) for c in inputs])
     return y, u
 
 
 def identify(flight: Flight, method: str, delays: int, rank: int, outputs: list[str] | None = None,
-             inputs: list[str] | None = None, protocol: str = "honest", test_seconds: float = P.TEST_SECONDS,
+             inputs: list[str] | None = None, protocol: str = "honest", test_seconds: float = TEST_SECONDS,
              train_seconds: float | None = None, train_samples: int | None = None,
              stabilise: bool = True, scaling: str = "degrees", u_bar: np.ndarray | None = None) -> IdentifiedModel:
     """Fit `method` ("dmdc" | "havok") with q = `delays`, p = `rank` to the training window of
@@ -127,10 +128,10 @@ def identify(flight: Flight, method: str, delays: int, rank: int, outputs: list[
     units); the model is returned in table units either way."""
     outputs = list(outputs or AXES["n"][0])
     inputs = list(inputs or AXES["n"][1])
-    y, u = table_arrays(flight, outputs, inputs, f"fit-{method}")
-    guard = P.smoothing_guard(flight.meta.get("history", [])) if protocol == "honest" else 0
-    windows = P.split(len(y), flight.ts, protocol, test_seconds, train_seconds, train_samples, guard)
-    u_bar = P.input_offset(u, windows) if u_bar is None else np.asarray(u_bar, dtype=float)
+    y, u = table_arrays(flight, outputs, inputs, f"the {method} fit")
+    guard = smoothing_guard(flight.meta.get("history", [])) if protocol == "honest" else 0
+    windows = split(len(y), flight.ts, protocol, test_seconds, train_seconds, train_samples, guard)
+    u_bar = input_offset(u, windows) if u_bar is None else np.asarray(u_bar, dtype=float)
     t0, t1 = windows.train
     a, b, singular_values, matrices, options = fit_delay_model(method, y[t0:t1], u[t0:t1] - u_bar, delays, rank,
                                                                outputs, stabilise, scaling)
@@ -175,10 +176,10 @@ def average_rows(rows: list[np.ndarray]) -> np.ndarray:
     """Average delay models sharing u_bar, given by their output rows G_i = [B_i, A_i, A_d,i]
     (ny, nu + ny q_i): the rows padded with zeros to the largest q, then averaged (one linear model
     whose prediction is the members' mean one-step prediction)."""
-    G = np.zeros((rows[0].shape[0], max(r.shape[1] for r in rows)))
+    mean = np.zeros((rows[0].shape[0], max(r.shape[1] for r in rows)))
     for r in rows:
-        G[:, :r.shape[1]] += r / len(rows)
-    return G
+        mean[:, :r.shape[1]] += r / len(rows)
+    return mean
 
 
 def average_models(models: list[IdentifiedModel]) -> IdentifiedModel:
@@ -188,10 +189,10 @@ def average_models(models: list[IdentifiedModel]) -> IdentifiedModel:
     ny, nu = models[0].n_outputs, len(models[0].inputs)
     if any(not np.array_equal(m.u_bar, models[0].u_bar) for m in models):
         raise SettingError("only models with the same input offset u_bar can be averaged")
-    G = average_rows([np.hstack([m.B[:ny], m.A[:ny]]) for m in models])
+    output_rows = average_rows([np.hstack([m.B[:ny], m.A[:ny]]) for m in models])
     u_bar = models[0].u_bar
-    q = (G.shape[1] - nu) // ny
-    a, b = delay_shift(G[:, nu:], G[:, :nu], q)
+    q = (output_rows.shape[1] - nu) // ny
+    a, b = delay_shift(output_rows[:, nu:], output_rows[:, :nu], q)
     longest = max(models, key=lambda m: (m.windows["train"]["samples"], m.delays))
     members = [{"delays": m.delays, "rank": m.rank, "train_samples": m.windows["train"]["samples"]} for m in models]
     return IdentifiedModel(
@@ -243,38 +244,38 @@ class Prediction:
         return {"nmae": {o: float(v) for o, v in zip(self.outputs, self.nmae)}, "nmae_mean": self.nmae_mean}
 
 
-def plan_scoring(n_samples: int, ts: float, delays: int, windows: P.Windows, n_rollouts: int = P.ROLLOUTS,
-                 horizon_seconds: float = P.HORIZON_SECONDS,
+def plan_scoring(n_samples: int, ts: float, delays: int, windows: Windows, n_rollouts: int = ROLLOUTS,
+                 horizon_seconds: float = HORIZON_SECONDS,
                  start_seconds: list[float] | None = None) -> tuple[np.ndarray, int]:
     """(0-based rollout starts, horizon in samples) for a score."""
-    horizon = P.samples_for(horizon_seconds, ts)
+    horizon = samples_for(horizon_seconds, ts)
     if start_seconds:
-        starts = P.starts_from_seconds(start_seconds, ts, delays)
+        starts = starts_from_seconds(start_seconds, ts, delays)
     else:
-        starts = P.rollout_starts(windows, delays, horizon, n_rollouts)
+        starts = rollout_starts(windows, delays, horizon, n_rollouts)
     return starts, horizon
 
 
-def scoring_windows(model_windows: dict, n_samples: int, ts: float, protocol: str | None) -> P.Windows:
+def scoring_windows(model_windows: dict, n_samples: int, ts: float, protocol: str | None) -> Windows:
     """The windows to score on: the model's test window; normalisation as `protocol` says
     (default the model's own protocol)."""
-    w = P.Windows.from_dict(model_windows)
-    protocol = P.check_protocol(protocol or w.protocol)
-    test_seconds = float(model_windows.get("test_seconds", P.TEST_SECONDS))
-    n_test = P.samples_before(test_seconds, ts)
+    w = Windows.from_dict(model_windows)
+    protocol = check_protocol(protocol or w.protocol)
+    test_seconds = float(model_windows.get("test_seconds", TEST_SECONDS))
+    n_test = samples_before(test_seconds, ts)
     if n_test > n_samples:
         raise DataError(f"the table has {n_samples} samples, fewer than the model's {n_test}-sample test window")
     scale = (0, n_samples) if protocol == "thesis" else (0, n_test)
-    return P.Windows(protocol, (0, n_test), w.train, w.offset, scale, w.guard)
+    return Windows(protocol, (0, n_test), w.train, w.offset, scale, w.guard)
 
 
-def score(model: IdentifiedModel, flight: Flight, protocol: str | None = None, n_rollouts: int = P.ROLLOUTS,
-          horizon_seconds: float = P.HORIZON_SECONDS, start_seconds: list[float] | None = None) -> Prediction:
+def score(model: IdentifiedModel, flight: Flight, protocol: str | None = None, n_rollouts: int = ROLLOUTS,
+          horizon_seconds: float = HORIZON_SECONDS, start_seconds: list[float] | None = None) -> Prediction:
     """Open-loop rollouts of `model` on `flight` from measured initial conditions (the newest
     output and the q - 1 before it) driven by the measured input minus u_bar; NMAE (eq. 4.20)."""
     if abs(flight.ts - model.ts) > 1e-9 * model.ts:
         raise DataError(f"the table's sample time {flight.ts} s differs from the model's {model.ts} s")
-    y, u = table_arrays(flight, model.outputs, model.inputs, "predict")
+    y, u = table_arrays(flight, model.outputs, model.inputs, "the prediction")
     if not (np.all(np.isfinite(y)) and np.all(np.isfinite(u))):
         raise DataError("the table holds NaN or infinite values in the model's outputs or inputs")
     windows = scoring_windows(model.windows, len(y), flight.ts, protocol)
@@ -287,8 +288,8 @@ def score(model: IdentifiedModel, flight: Flight, protocol: str | None = None, n
 
 
 def score_whitebox(flight: Flight, vehicle_mass: float, payload_mass: float, length: float, damping: float = 0.0,
-                   test_seconds: float = P.TEST_SECONDS, n_rollouts: int = P.ROLLOUTS,
-                   horizon_seconds: float = P.HORIZON_SECONDS, start_seconds: list[float] | None = None) -> Prediction:
+                   test_seconds: float = TEST_SECONDS, n_rollouts: int = ROLLOUTS,
+                   horizon_seconds: float = HORIZON_SECONDS, start_seconds: list[float] | None = None) -> Prediction:
     """Rollouts of the linearised pendulum on a cart (thesis Figs. 4.15-4.16) on the honest test
     window, scored as `score` scores an identified model: outputs [vn, swing_n], input an_sp minus
     its mean outside the test window; the initial swing rate by backward difference."""
@@ -296,11 +297,11 @@ def score_whitebox(flight: Flight, vehicle_mass: float, payload_mass: float, len
 
     outputs, inputs = AXES["n"]
     y, u = table_arrays(flight, outputs, inputs, "white-box prediction")
-    guard = P.smoothing_guard(flight.meta.get("history", []))
-    windows = P.split(len(y), flight.ts, "honest", test_seconds, guard=guard)
+    guard = smoothing_guard(flight.meta.get("history", []))
+    windows = split(len(y), flight.ts, "honest", test_seconds, guard=guard)
     a, b = cart_pendulum(vehicle_mass, payload_mass, length, flight.ts, damping)
     starts, horizon = plan_scoring(len(y), flight.ts, 2, windows, n_rollouts, horizon_seconds, start_seconds)
     x0 = initial_states(y[:, 0], y[:, 1], starts, flight.ts)
-    predicted, measured = run_rollouts(a, b, x0, y, u - P.input_offset(u, windows), starts, horizon)
+    predicted, measured = run_rollouts(a, b, x0, y, u - input_offset(u, windows), starts, horizon)
     scale = output_range(y, windows.scale)
     return Prediction(outputs, starts, predicted, measured, scale, nmae(predicted, measured, scale))

@@ -6,7 +6,8 @@ import numpy as np
 from numba import njit
 
 from .controller import S_ACC, limit_acceleration, pid_tick
-from .plant import NSTATE, G, derivative, energy
+from ..constants import GRAVITY
+from .plant import NSTATE, derivative, energy
 
 #: columns of the kernel's output rows
 OUT_Q, OUT_QD, OUT_F, OUT_ACC_SP, OUT_ACC, OUT_ENERGY = 0, 7, 14, 17, 20, 23
@@ -51,7 +52,7 @@ def run(x, S, i0, i1, v_sp, wind, v_noise, P, K, active, icfg, fcfg, ext_acc, ou
             limit_acceleration(S[S_ACC:S_ACC + 3], K)
         for k in range(3):
             F_sp[k] = fcfg[F_MEST] * (S[S_ACC + k] + fcfg[F_IMU + k])
-        F_sp[2] -= fcfg[F_MEST] * G
+        F_sp[2] -= fcfg[F_MEST] * GRAVITY
         for s in range(icfg[C_NSUB]):
             derivative(x, F_sp, wind[i], P, active, k1, W)
             if s == 0:

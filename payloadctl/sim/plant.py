@@ -28,7 +28,7 @@ import math
 import numpy as np
 from numba import njit
 
-G = 9.80665  # m/s^2
+from ..constants import GRAVITY
 
 NQ = 7
 NSTATE = 2 * NQ + 3  # q, q', F
@@ -129,11 +129,11 @@ def derivative(x, F_sp, wind, P, active, dx, W):
         beta1[k] = h * zdd[k] + l1 * h1[k]
         beta2[k] = beta1[k] + l2 * h2[k]
     fq, f1, f2 = W[9, 0:3], W[9, 3:6], W[10, 0:3]
-    _drag(P[P_KQ], wind, qd[0:3], fq, mq, G)
+    _drag(P[P_KQ], wind, qd[0:3], fq, mq, GRAVITY)
     for k in range(3):
         fq[k] += F[k]
-    _drag(P[P_KP], wind, v1, f1, m1, G)
-    _drag(P[P_KP], wind, v2, f2, m2, G)
+    _drag(P[P_KP], wind, v1, f1, m1, GRAVITY)
+    _drag(P[P_KP], wind, v2, f2, m2, GRAVITY)
     for k in range(3):  # effective forces on the link masses
         f1[k] -= m1 * beta1[k]
         f2[k] -= m2 * beta2[k]
@@ -213,5 +213,5 @@ def energy(x, P):
         ke += 0.5 * (mq * qd[k] ** 2 + m1 * v1[k] ** 2 + m2 * v2 ** 2)
         pe -= F[k] * x[k]
         if k == 2:
-            pe -= G * (mq * x[2] + m1 * r1[2] + m2 * r2)
+            pe -= GRAVITY * (mq * x[2] + m1 * r1[2] + m2 * r2)
     return ke + pe

@@ -10,6 +10,7 @@ import numpy as np
 import pandas as pd
 
 from .. import __version__
+from ..constants import GRAVITY
 from ..errors import SettingError
 from ..geometry import matrix_to_quaternion
 from ..table import Flight, new_meta
@@ -19,7 +20,6 @@ from .controller import S_ACC, S_INT, S_VPREV, VelocityGains
 from .integrate import C_NSUB, C_PID, C_RATIO, F_DT, F_IMU, F_MEST, NOUT, OUT_ACC, OUT_ACC_SP, OUT_ENERGY, OUT_F, OUT_Q, OUT_QD, run
 from .schedule import Schedule
 
-G = plant.G
 
 
 @dataclass(frozen=True)
@@ -105,7 +105,7 @@ class SimParams:
             raise SettingError("rate_hz must be a whole multiple of control_rate_hz")
         if not (self.battery_v_nominal > 0 and math.isfinite(self.battery_v_nominal)):
             raise SettingError(f"battery-v-nominal must be positive, got {self.battery_v_nominal}")
-        if self.payload_mass_total * G + self.vehicle_mass * G > 0.9 * self.max_thrust:
+        if self.payload_mass_total * GRAVITY + self.vehicle_mass * GRAVITY > 0.9 * self.max_thrust:
             raise SettingError("vehicle and payload are too heavy to fly (hover thrust above 0.9)")
 
     @property
@@ -124,14 +124,14 @@ class SimParams:
     @property
     def hover_thrust(self) -> float:
         """True normalised hover thrust (m_q + m_p) g / T_max."""
-        return self.total_mass * G / self.max_thrust
+        return self.total_mass * GRAVITY / self.max_thrust
 
     @property
     def swing_frequency(self) -> float | None:
         """Small-angle free-swing frequency of a single pendulum, eq. 4.3 [rad/s]."""
         if self.payload != "single":
             return None
-        return math.sqrt(G / self.length * self.total_mass / self.vehicle_mass)
+        return math.sqrt(GRAVITY / self.length * self.total_mass / self.vehicle_mass)
 
     @classmethod
     def from_dict(cls, d: dict) -> "SimParams":
@@ -266,7 +266,7 @@ def simulate(params: SimParams, schedule: Schedule, duration: float = 600.0, see
         S[S_INT:S_INT + 3] = -imu - drag / m_est
         S[S_INT + 2] = 0.0
         S[S_ACC:S_ACC + 3] = S[S_INT:S_INT + 3]
-    x[14:17] = m_est * (S[S_ACC:S_ACC + 3] + imu - np.array([0.0, 0.0, G]))
+    x[14:17] = m_est * (S[S_ACC:S_ACC + 3] + imu - np.array([0.0, 0.0, GRAVITY]))
     ratio = int(round(p.rate_hz / p.control_rate_hz))
     icfg = np.zeros(3, dtype=np.int64)
     velocity_setpoint = getattr(controller, "setpoint", "acceleration") == "velocity"
@@ -335,7 +335,7 @@ def battery_state(p: SimParams, thrust_n: np.ndarray, dt: float) -> tuple[np.nda
     vehicle's hover current."""
     if p.battery_v0 <= 0:
         return None
-    current = p.battery_current_noload_a * (np.asarray(thrust_n, float) / (p.vehicle_mass * G)) ** 1.5
+    current = p.battery_current_noload_a * (np.asarray(thrust_n, float) / (p.vehicle_mass * GRAVITY)) ** 1.5
     charge_ah = np.concatenate([[0.0], np.cumsum(current[:-1]) * dt]) / 3600.0
     return p.battery_v0 - p.battery_v_per_ah * charge_ah - p.battery_resistance_ohm * current, current
 
@@ -350,7 +350,7 @@ def _hover_thrust_series(p: SimParams, seed: int, t: np.ndarray, hover_true) -> 
     """Logged hover-thrust estimate: converges from the bare vehicle's (tau 1 s, valid after
     3 s) to the true hover thrust `hover_true` [1], plus band-limited noise."""
     dt = t[1] - t[0]
-    ht0 = p.vehicle_mass * G / p.max_thrust
+    ht0 = p.vehicle_mass * GRAVITY / p.max_thrust
     noise = sensors.band_limited_noise(np.random.default_rng([seed, 3]), len(t), p.hover_thrust_noise_std,
                                        1.0 / (2 * np.pi * p.hover_thrust_noise_time_s), dt)[:, 0]
     est = hover_true + (ht0 - p.hover_thrust) * np.exp(-t / 1.0) + noise
@@ -398,7 +398,7 @@ def _assemble(p, schedule, duration, seed, t_rel, out, wind, v_noise, v_sp, refe
         "acceleration": out[:, OUT_ACC:OUT_ACC + 3].copy(),
         "joystick_about_y": joy_y, "joystick_about_x": joy_x,
         "hover_thrust_valid": valid,
-        "thrust_sp_normalised": (acc_sp + imu - np.array([0.0, 0.0, G])) * (np.reshape(hover_true, (-1, 1)) / G),
+        "thrust_sp_normalised": (acc_sp + imu - np.array([0.0, 0.0, GRAVITY])) * (np.reshape(hover_true, (-1, 1)) / GRAVITY),
     }
     if battery is not None:
         raw["battery_current_a"] = battery[1]
@@ -413,7 +413,7 @@ def _assemble(p, schedule, duration, seed, t_rel, out, wind, v_noise, v_sp, refe
         "vehicle_mass_kg": p.vehicle_mass,
         "cable_length_m": p.length if p.payload != "none" else None,
         "hover_thrust_true": p.hover_thrust,
-        "hover_thrust_noload": p.vehicle_mass * G / p.max_thrust,
+        "hover_thrust_noload": p.vehicle_mass * GRAVITY / p.max_thrust,
         "swing_frequency_rad_s": p.swing_frequency,
         "swing_damping_rate_per_s": (p.pivot_damping / (m1 * p.length ** 2)) if p.payload == "single" else None,
         "external_controller": controller is not None,

@@ -194,7 +194,7 @@ def emit(runner, folder) -> list[str]:
         "#ifndef PAYLOADCTL_CONTROLLER_DATA_H",
         "#define PAYLOADCTL_CONTROLLER_DATA_H",
         f"#define PC_N {n}", f"#define PC_NU {nu}", f"#define PC_NY {ny}", f"#define PC_NR {nr}",
-        f"#define PC_NZ {qp.P.shape[0]}", f"#define PC_M {qp.A.shape[0]}",
+        f"#define PC_NZ {qp.hessian.shape[0]}", f"#define PC_M {qp.A.shape[0]}",
         f"#define PC_TS {runner.ts!r}", f"#define PC_RATE_STEP {runner.rate_step!r}",
         f"#define PC_ACCEL_MIN {runner.accel_min!r}", f"#define PC_ACCEL_MAX {runner.accel_max!r}",
         f"#define PC_HORIZON {qp.horizon}", f"#define PC_REF_ACCEL {float(runner.reference_accel or 0.0)!r}", "",

@@ -57,7 +57,7 @@ def write_flight(path, flight: Flight) -> None:
     names = flight.names
     if "time" not in names:
         raise DataError("flight table has no time column", str(path))
-    values = {name: flight.column(name, "write") for name in names}
+    values = {name: flight.column(name) for name in names}
     meta = {k: v for k, v in flight.meta.items() if k not in ("path", "sha256", "content_sha256")}
     meta["content_sha256"] = content_checksum(values, meta)
     columns = {name: numeric_array(v) for name, v in values.items()}

@@ -16,9 +16,9 @@ from __future__ import annotations
 import numpy as np
 from scipy.linalg import expm
 
+from ..constants import GRAVITY
 from ..errors import DataError
 
-G = 9.80665  # [m/s^2]
 
 
 def cart_pendulum_continuous(vehicle_mass: float, payload_mass: float, length: float,
@@ -31,9 +31,9 @@ def cart_pendulum_continuous(vehicle_mass: float, payload_mass: float, length: f
         )
     total = vehicle_mass + payload_mass
     a = np.array([
-        [0.0, payload_mass / vehicle_mass * G, 0.0],
+        [0.0, payload_mass / vehicle_mass * GRAVITY, 0.0],
         [0.0, 0.0, 1.0],
-        [0.0, -G / length * total / vehicle_mass, -damping],
+        [0.0, -GRAVITY / length * total / vehicle_mass, -damping],
     ])
     b = np.array([[total / vehicle_mass], [0.0], [-total / (vehicle_mass * length)]])
     return a, b

@@ -26,7 +26,8 @@ import numpy as np
 
 from ..errors import DataError, SettingError
 
-G = 9.81  # [m/s^2], as in the thesis's MATLAB
+#: gravity [m/s^2] as the thesis's MATLAB takes it (eq. 4.3), not the standard constants.GRAVITY
+GRAVITY_THESIS = 9.81
 #: pendulum lengths bounding the FFT search band [m] (thesis sec. 4.3.2)
 LONGEST_M, SHORTEST_M = 3.0, 0.2
 RESOLUTION_HZ = 0.01
@@ -35,13 +36,13 @@ RESOLUTION_HZ = 0.01
 def pendulum_frequency_hz(length_m, vehicle_mass_kg: float, payload_mass_kg: float):
     """Eq. 4.3: natural frequency [Hz] of a payload on a cable of `length_m` under a free vehicle."""
     ratio = (vehicle_mass_kg + payload_mass_kg) / vehicle_mass_kg
-    return np.sqrt(G / np.asarray(length_m, float) * ratio) / (2 * np.pi)
+    return np.sqrt(GRAVITY_THESIS / np.asarray(length_m, float) * ratio) / (2 * np.pi)
 
 
 def length_from_frequency(freq_hz, vehicle_mass_kg: float, payload_mass_kg: float):
     """Eq. 4.3 solved for l [m]."""
     ratio = (vehicle_mass_kg + payload_mass_kg) / vehicle_mass_kg
-    return G / (2 * np.pi * np.asarray(freq_hz, float)) ** 2 * ratio
+    return GRAVITY_THESIS / (2 * np.pi * np.asarray(freq_hz, float)) ** 2 * ratio
 
 
 def velocity_steps(velocity_sp: np.ndarray, ts: float, min_step: float = 0.3, ramp_s: float = 1.0):
@@ -242,7 +243,7 @@ def regression_length(swing, velocity, ts: float, window: int = 21, polyorder: i
     # th'' is the noisiest signal (the swing sensor's noise, twice differentiated), so it is
     # the dependent variable: th'' = -(1/l) (g sin th + a cos th) - (c/l) th'. Noise in the
     # regressand does not bias least squares; as a regressor it would shrink l.
-    drive = G * np.sin(theta[keep]) + pivot[keep] * np.cos(theta[keep])
+    drive = GRAVITY_THESIS * np.sin(theta[keep]) + pivot[keep] * np.cos(theta[keep])
     # a constant absorbs a swing-angle offset (an attitude estimate tilted by an IMU bias) and
     # the mean wind force; the velocity term the payload's drag relative to the mean wind
     X = np.stack([drive, rate[keep], np.ones_like(drive), v_f[keep]], 1)
@@ -257,7 +258,7 @@ def regression_length(swing, velocity, ts: float, window: int = 21, polyorder: i
     rhs = -drive
     lhs = length * (target + X[:, 1:] @ coef[1:])
     ss = float(np.sum((rhs - rhs.mean()) ** 2))
-    freq = float(np.sqrt(G / length) / (2 * np.pi))
+    freq = float(np.sqrt(GRAVITY_THESIS / length) / (2 * np.pi))
     return LengthEstimate(
         method="regression", effective_length_m=length, peaks_hz=[freq], damping_per_s=damping,
         residual=float(np.sqrt(np.mean(resid**2))), r_squared=1.0 - float(np.sum(resid**2)) / ss if ss > 0 else None,
@@ -382,7 +383,7 @@ def estimate_length(flight, profile, method: str = "regression", axis: str = "n"
     purpose = f"the {method} length estimate"
     try:
         flight.require([swing_col, vel_col], purpose)
-        swing, velocity = flight.column(swing_col, purpose), flight.column(vel_col, purpose)
+        swing, velocity = flight.column(swing_col), flight.column(vel_col)
         if method == "fft":
             est = fft_length(swing, velocity, flight.ts, profile.vehicle_mass_kg, payload_mass_kg, skip_s, min_step)
         else:

@@ -38,10 +38,10 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
+from ..constants import GRAVITY
 from ..errors import DataError
 from ..geometry import heading
 
-G = 9.80665  # m/s^2
 BAND_HZ = (0.05, 2.0)  # offline pass band [Hz]
 LENGTH_GRID_M = tuple(np.round(np.arange(0.3, 2.51, 0.05), 3))  # joint fit's pendulum lengths [m]
 ZETA_GRID = (0.0, 0.02, 0.05, 0.1, 0.2)
@@ -67,13 +67,13 @@ def force_terms(v: np.ndarray, q: np.ndarray, accel: np.ndarray) -> tuple[np.nda
     """Heading-frame (a, f, v) of eq. (1), each (n, 2), from NED velocity v (n, 3) [m/s], its
     derivative `accel` (n, 3) [m/s^2] and the attitude q (n, 4)."""
     tilt, yaw = quaternion_parts(q)
-    f = (G - accel[:, 2:3]) * tilt
+    f = (GRAVITY - accel[:, 2:3]) * tilt
     return heading_frame(accel[:, :2], yaw), heading_frame(f, yaw), heading_frame(np.asarray(v, float)[:, :2], yaw)
 
 
 def force_balance(a, f, v, ratio: float, drag: float) -> np.ndarray:
     """Eq. (1) solved for theta [rad] (n, 2), unfiltered."""
-    return (a - (1.0 + ratio) * f + drag * v) / (ratio * G)
+    return (a - (1.0 + ratio) * f + drag * v) / (ratio * GRAVITY)
 
 
 def _bandpass(x: np.ndarray, ts: float, band=BAND_HZ) -> np.ndarray:
@@ -89,7 +89,7 @@ def pendulum_response(a: np.ndarray, ts: float, length: float, zeta: float) -> n
     """Eq. (2): theta (n, k) driven by the pivot acceleration a (n, k), bilinear discretisation."""
     from scipy import signal
 
-    w = np.sqrt(G / length)
+    w = np.sqrt(GRAVITY / length)
     b, den = signal.bilinear([-1.0 / length], [1.0, 2 * zeta * w, w * w], fs=1.0 / ts)
     return signal.lfilter(b, den, a, axis=0)
 
@@ -125,7 +125,7 @@ def _regress(ab, fb, vb, ts, length, zeta, ratio):
     band-limited (ab, fb, vb), for (r >= 0, d) or d alone (r given): (r, d, relative residual)."""
     th = pendulum_response(ab, ts, length, zeta)
     k = min(int(SETTLE_S / ts), len(ab) // 4)
-    y, pend, vv = (ab - fb)[k:].ravel(), (G * th + fb)[k:].ravel(), -vb[k:].ravel()
+    y, pend, vv = (ab - fb)[k:].ravel(), (GRAVITY * th + fb)[k:].ravel(), -vb[k:].ravel()
     r = ratio
     if ratio is None:
         r, d = np.linalg.lstsq(np.stack([pend, vv], 1), y, rcond=None)[0]
@@ -228,7 +228,7 @@ def estimate_band(length_m: float, ratio: float) -> tuple[float, float]:
     frequency of eq. 4.3 (w^2 = g / l (1 + r)): above it the differentiated velocity noise
     outweighs the swing, and would teach a model identified from the estimate a swing that
     follows the velocity's noise."""
-    mode_hz = np.sqrt(G / length_m * (1.0 + max(ratio, 0.0))) / (2 * np.pi)
+    mode_hz = np.sqrt(GRAVITY / length_m * (1.0 + max(ratio, 0.0))) / (2 * np.pi)
     return (BAND_HZ[0], float(min(BAND_HZ[1], 2.0 * mode_hz)))
 
 
@@ -241,7 +241,7 @@ def _with_noise(model: SwingModel, a, f, v, ts) -> SwingModel:
     raw = force_balance(a, f, v, model.ratio, model.drag)
     th = _bandpass(raw, ts)
     model.noise_rad = float(np.std(raw - _bandpass(raw, ts, (None, BAND_HZ[1]))))
-    w2, c = G / model.length_m, 2 * model.zeta * np.sqrt(G / model.length_m)
+    w2, c = GRAVITY / model.length_m, 2 * model.zeta * np.sqrt(GRAVITY / model.length_m)
     rate = np.gradient(th, ts, axis=0)
     ab = _bandpass(a, ts)
     model.process_rad_s = float(np.std(np.gradient(rate, ts, axis=0) + c * rate + w2 * th + ab / model.length_m) * np.sqrt(ts))
@@ -302,7 +302,7 @@ class SwingObserver:
         self.ratio, self.drag = float(params["ratio"]), float(params["drag"])
         self.ts = float(ts)
         l, zeta = float(params["length_m"]), float(params["zeta"])
-        w = np.sqrt(G / l)
+        w = np.sqrt(GRAVITY / l)
         M = np.zeros((4, 4))  # [[Ac, b], [0, 0]]: exact discretisation with the acceleration held over the step
         M[:3, :3] = [[0.0, 1.0, 0.0], [-w * w, -2 * zeta * w, 0.0], [0.0, 0.0, 0.0]]
         M[1, 3] = -1.0 / l  # acceleration enters theta'' as -a / l
