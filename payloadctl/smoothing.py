@@ -20,7 +20,7 @@ from __future__ import annotations
 import numpy as np
 from numpy.lib.stride_tricks import sliding_window_view
 
-from .errors import DataError
+from .errors import DataError, SettingError
 
 METHODS = ("loess", "gaussian", "sgolay", "none")
 
@@ -98,13 +98,18 @@ def _sgolay(y: np.ndarray, window: int) -> np.ndarray:
     return savgol_filter(y, window, 2, axis=0, mode="interp")
 
 
+def check_method(method: str, setting: str = "method") -> None:
+    """SettingError (naming the parameter `setting`) unless `method` is one of METHODS."""
+    if method not in METHODS:
+        raise SettingError(f"unknown smoothing method {method!r} (choose from {', '.join(METHODS)})", setting=setting)
+
+
 def smooth(x: np.ndarray, method: str, window: int) -> np.ndarray:
     """Smooth `x` (samples,) or (samples, channels) along samples with MATLAB smoothdata semantics.
 
     `window` is in samples. NaN in `x` raises DataError (the caller names column and time).
     """
-    if method not in METHODS:
-        raise DataError(f"unknown smoothing method {method!r} (choose from {', '.join(METHODS)})")
+    check_method(method)
     y = np.asarray(x, dtype=np.float64)
     if y.ndim not in (1, 2):
         raise DataError(f"smooth expects (samples,) or (samples, channels), got shape {y.shape}")
@@ -146,6 +151,8 @@ def smooth_flight(flight, state_method: str = "loess", state_window: int = 20,
     -------
     Flight
     """
+    check_method(state_method, "state_method")
+    check_method(input_method, "input_method")
     flight.require(STATE_COLUMNS + INPUT_COLUMNS, "smoothing")
     data = flight.data.copy()
     time = flight.data["time"].to_numpy()

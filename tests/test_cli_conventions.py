@@ -22,3 +22,23 @@ def test_each_command_is_dispatched_to_the_module_that_registers_it():
 def test_unknown_command_is_a_usage_error():
     r = run_cli("no-such-command", check=2)
     assert "No such command" in r.stderr
+
+
+
+def test_the_library_checks_choices_and_the_cli_names_its_option(tmp_path):
+    """One check per choice: the library raises SettingError naming its parameter, the CLI its option (exit 2)."""
+    import pytest
+
+    import payloadctl as pc
+    from conftest import EXAMPLES, FIXTURES
+
+    flight = pc.read_flight(FIXTURES / "single-l1.0-mp0.2.parquet")
+    with pytest.raises(pc.SettingError) as err:
+        pc.smooth(flight, input_method="spline")
+    assert err.value.setting == "input_method" and isinstance(err.value, ValueError)
+    for args, message in ((["smooth", "--input-method", "spline"], "--input-method: unknown smoothing method 'spline'"),
+                          (["estimate-length", "--profile", EXAMPLES / "honeybee.toml", "--method", "spline"],
+                           "--method: unknown length method 'spline'")):
+        r = run_cli(args[0], FIXTURES / "single-l1.0-mp0.2.parquet", *args[1:], "-o", tmp_path / "x.parquet", check=2)
+        assert message in r.stderr and "Traceback" not in r.stderr
+    assert not (tmp_path / "x.parquet").exists()

@@ -4,7 +4,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from payloadctl.errors import DataError
+from payloadctl.errors import DataError, SettingError
 from payloadctl.smoothing import loess_weights, smooth, window_offsets
 from payloadctl.store.flight import read_flight, write_flight
 from payloadctl.table import Flight, new_meta
@@ -87,8 +87,9 @@ def test_bad_input_raises_data_error():
     y[12] = np.nan
     with pytest.raises(DataError, match="sample 12"):
         smooth(y, "loess", 20)
-    with pytest.raises(DataError, match="unknown smoothing method"):
+    with pytest.raises(SettingError, match="unknown smoothing method") as err:
         smooth(np.ones(30), "lowess", 20)
+    assert err.value.setting == "method"
     with pytest.raises(DataError, match="odd window"):
         smooth(np.ones(30), "sgolay", 10)
 

@@ -10,7 +10,7 @@ import typer
 
 from ..errors import DataError
 
-from .errors import UsageError
+from .errors import UsageError, options
 from .app import app
 from .common import JSON_OPTION, check_paths, emit, info, input_path, output_option, warn
 
@@ -109,8 +109,6 @@ def export_mpc(
         raise UsageError("--swing-limit must be in (0, 60] deg, 'none' or 'auto'")
     if disturbance < 0 or stability_tolerance < 0:
         raise UsageError("--disturbance-std and --stability-tolerance must be non-negative")
-    if control_model not in ("structured", "identified"):
-        raise UsageError(f"--control-model must be structured or identified, got {control_model!r}")
     ramp = None if reference_accel.strip().lower() == "none" else _float(reference_accel, "--reference-accel")
     if ramp is not None and not 0 < ramp <= 15:
         raise UsageError("--reference-accel must be in (0, 15] m/s^2 or 'none'")
@@ -132,12 +130,13 @@ def export_mpc(
 
             identified = read_model(input_path(model))
         try:
-            design = design_controller(
-                identified, control_model=control_model, horizon=horizon, weights=parse_weights(weights),
-                accel_limit=accel_limit, rate_limit=rate_limit, swing_limit_deg=limit, stabilise=stabilise,
-                stability_tolerance=stability_tolerance, disturbance_std=disturbance, reference_accel=ramp,
-                swing_estimator=estimator,
-                provenance=None if whitebox else {"model_file": str(model), "model_sha256": _sha(model)})
+            with options({"control_model": "--control-model"}):
+                design = design_controller(
+                    identified, control_model=control_model, horizon=horizon, weights=parse_weights(weights),
+                    accel_limit=accel_limit, rate_limit=rate_limit, swing_limit_deg=limit, stabilise=stabilise,
+                    stability_tolerance=stability_tolerance, disturbance_std=disturbance, reference_accel=ramp,
+                    swing_estimator=estimator,
+                    provenance=None if whitebox else {"model_file": str(model), "model_sha256": _sha(model)})
         except UnstableModelError as exc:
             raise DataError(f"{exc.message}; pass --stabilise to project its eigenvalues onto the unit circle", source) from None
         except NoPendulumFitError as exc:

@@ -8,13 +8,12 @@ from pathlib import Path
 
 import typer
 
-from ..errors import DataError
+from ..errors import DataError, SettingError
 
-from .errors import UsageError
+from .errors import UsageError, options
 from .app import app
 from .common import JSON_OPTION, emit, input_path, output_option
 
-SHAPER_KINDS = ("zv", "zvd", "two-mode")
 #: profile section with the vehicle's velocity-loop gains (PX4 names in docs/formats.md)
 GAINS_SECTION = "velocity_controller"
 GAIN_KEYS = ("p_xy", "i_xy", "d_xy", "veld_lp_hz")
@@ -94,7 +93,10 @@ def design_shaper(kind: str, modes: list, source: Path):
     from ..control.shaper import design
 
     try:
-        return design(kind, modes)
+        with options({"kind": "--kind"}):
+            return design(kind, modes)
+    except SettingError:
+        raise
     except ValueError as exc:
         raise DataError(str(exc), str(source)) from None
 
@@ -120,8 +122,6 @@ def export_shaper(
     from ..store.profile import read_profile
     from .simulate import DEFAULT_PROFILE
 
-    if kind not in SHAPER_KINDS:
-        raise UsageError(f"--kind must be one of {', '.join(SHAPER_KINDS)}, got {kind!r}")
     if ts is not None and not ts > 0:
         raise UsageError(f"--ts must be positive, got {ts}")
     profile_path = profile_path or DEFAULT_PROFILE

@@ -8,7 +8,7 @@ import typer
 
 from ..errors import DataError
 
-from .errors import UsageError
+from .errors import UsageError, options
 from ..smoothing import INPUT_COLUMNS, METHODS, STATE_COLUMNS, smooth_flight
 from .app import app
 from .common import JSON_OPTION, check_paths, emit, input_path, output_option
@@ -32,9 +32,7 @@ def smooth_command(
     Other columns pass through unchanged; method and window go into the table's history."""
     check_paths([table], {"-o": output})
     for name, method, window in (("state", state_method, state_window), ("input", input_method, input_window)):
-        if method not in METHODS:
-            raise UsageError(f"--{name}-method must be one of {', '.join(METHODS)}, got {method!r}")
-        if window < 1 or (method == "loess" and window < 3) or (method == "sgolay" and window % 2 == 0):
+        if method in METHODS and (window < 1 or (method == "loess" and window < 3) or (method == "sgolay" and window % 2 == 0)):
             raise UsageError(f"--{name}-window {window} does not suit {method} (loess: >= 3, sgolay: odd)")
     from ..store.flight import read_flight, write_flight
 
@@ -43,7 +41,8 @@ def smooth_command(
         if window > len(flight.data):
             raise UsageError(f"--{name}-window {window} is longer than the table ({len(flight.data)} samples)")
     try:
-        smoothed = smooth_flight(flight, state_method, state_window, input_method, input_window)
+        with options({"state_method": "--state-method", "input_method": "--input-method"}):
+            smoothed = smooth_flight(flight, state_method, state_window, input_method, input_window)
     except DataError as exc:
         raise DataError(exc.message, str(table)) from None
     write_flight(output, smoothed)

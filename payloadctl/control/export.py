@@ -128,7 +128,8 @@ def design_controller(model, *, control_model: str = "structured", horizon: int 
     from .. import __version__
 
     if control_model not in CONTROL_MODELS:
-        raise SettingError(f"the control model must be one of {', '.join(CONTROL_MODELS)}, got {control_model!r}")
+        raise SettingError(f"the control model must be one of {', '.join(CONTROL_MODELS)}, got {control_model!r}",
+                           setting="control_model")
     whitebox = isinstance(model, LinearModel)
     if whitebox:
         cm = model

@@ -88,6 +88,8 @@ def two_mode(shaper_a: Shaper, shaper_b: Shaper) -> Shaper:
 
 
 KINDS = {"zv": zv, "zvd": zvd}
+#: the shaper kinds `design` builds
+SHAPER_KINDS = ("zv", "zvd", "two-mode")
 
 
 def design(kind: str, modes: list) -> Shaper:
@@ -100,7 +102,9 @@ def design(kind: str, modes: list) -> Shaper:
             raise ValueError("a two-mode shaper needs two swing modes; the model shows one")
         return two_mode(zvd(modes[0]["frequency_hz"], modes[0]["damping_ratio"]),
                         zvd(modes[1]["frequency_hz"], modes[1]["damping_ratio"]))
-    raise ValueError(f"unknown shaper kind {kind!r} (zv, zvd, two-mode)")
+    from ..errors import SettingError
+
+    raise SettingError(f"unknown shaper kind {kind!r} (choose from {', '.join(SHAPER_KINDS)})", setting="kind")
 
 
 class ShapedSetpoint:
