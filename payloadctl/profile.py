@@ -130,3 +130,12 @@ class Profile:
     def summary(self) -> dict:
         """What a table's metadata records of the profile."""
         return {"name": self.name, "vehicle_mass_kg": self.vehicle_mass_kg, "length_offset_m": self.length_offset_m}
+
+
+def updated_document(document: dict, section: str, **values) -> dict:
+    """A deep copy of a profile document with `values` set in its [section] (a calibration to write back)."""
+    import copy
+
+    document = copy.deepcopy(document)
+    document.setdefault(section, {}).update(values)
+    return document

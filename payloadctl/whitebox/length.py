@@ -19,12 +19,12 @@
 
 from __future__ import annotations
 
-import copy
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from ..errors import DataError, SettingError
+from ..profile import updated_document
 
 #: gravity [m/s^2] as the thesis's MATLAB takes it (eq. 4.3), not the standard constants.GRAVITY
 GRAVITY_THESIS = 9.81
@@ -287,13 +287,6 @@ def rigging_offset(effective_length_m: float, known_length_m: float) -> float:
     return effective_length_m - known_length_m
 
 
-def calibrated_profile(document: dict, length_offset_m: float) -> dict:
-    """A copy of a profile document with [rigging] length_offset_m set."""
-    document = copy.deepcopy(document)
-    document.setdefault("rigging", {})["length_offset_m"] = length_offset_m
-    return document
-
-
 @dataclass
 class LengthReport:
     """What `estimate_length` found: the estimate, the rigging offset taken off it, and the
@@ -393,7 +386,7 @@ def estimate_length(flight, profile, method: str = "regression", axis: str = "n"
     offset, calibrated = profile.length_offset_m, None
     if known_length_m is not None:
         offset = rigging_offset(est.effective_length_m, known_length_m)
-        calibrated = calibrated_profile(profile.document, offset)
+        calibrated = updated_document(profile.document, "rigging", length_offset_m=offset)
     settings = {"skip_seconds": skip_s} if method == "fft" else {"diff_window_s": diff_window_s}
     return LengthReport(est, axis, offset, profile.vehicle_mass_kg, payload_mass_kg, settings,
                         {"path": name, "sha256": flight.meta.get("sha256")}, true_length_m, calibrated)

@@ -19,13 +19,13 @@ as the battery sags and compares flights flown on batteries in different states.
 
 from __future__ import annotations
 
-import copy
 import dataclasses
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from ..errors import DataError, SettingError
+from ..profile import updated_document
 
 SAG_MODELS = ("none", "trend")
 
@@ -250,13 +250,6 @@ def calibrate_thrust_curve(samples: HoverSamples, vehicle_mass_kg: float, hover_
     return 0.5 * (lo + hi)
 
 
-def calibrated_profile(document: dict, thr_mdl_fac: float) -> dict:
-    """A copy of a profile document with the thrust curve set to PX4's model with factor `thr_mdl_fac`."""
-    document = copy.deepcopy(document)
-    document.setdefault("thrust", {}).update(model="px4", thr_mdl_fac=thr_mdl_fac)
-    return document
-
-
 def _has_voltage(flight) -> bool:
     return "battery_v" in flight.data.columns and bool(flight.data["battery_v"].notna().any())
 
@@ -396,7 +389,7 @@ def estimate_mass(flight, profile, reference=None, *, thr_mdl_fac: float | None 
         if known_payload_kg is not None:
             fac = calibrate_thrust_curve(samples, profile.vehicle_mass_kg, hover_ref, known_payload_kg, sag, forgetting)
             fac_source = f"calibrated on {name} with a {known_payload_kg:g} kg payload"
-            calibrated = calibrated_profile(profile.document, fac)
+            calibrated = updated_document(profile.document, "thrust", model="px4", thr_mdl_fac=fac)
         est = estimate_payload_mass(samples, profile.vehicle_mass_kg, hover_ref, fac, sag, forgetting)
     except DataError as exc:
         raise DataError(exc.message, name) from None
