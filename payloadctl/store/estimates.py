@@ -66,11 +66,12 @@ def read_mass_estimate(path) -> dict:
     Parameters
     ----------
     path : str or pathlib.Path
-        The estimate file (.json).
+        The `estimate-mass -o` file (.json).
 
     Returns
     -------
     dict
+        The document: payload_mass_kg, std_kg, vehicle_mass_kg [kg] and how they were found.
     """
     return _read(path, MASS_SCHEMA)
 
@@ -94,10 +95,11 @@ def read_length_estimate(path) -> dict:
     Parameters
     ----------
     path : str or pathlib.Path
-        The estimate file (.json).
+        The `estimate-length -o` file (.json).
 
     Returns
     -------
     dict
+        The document: cable_length_m, effective_length_m [m], damping_per_s, method, peaks_hz, ...
     """
     return _read(path, LENGTH_SCHEMA)
