@@ -14,10 +14,6 @@ from .app import app
 from .common import JSON_OPTION, emit, info, input_path, output_option, warn
 
 VELOCITY, ATTITUDE = ("vn", "ve", "vd"), ("qw", "qx", "qy", "qz")
-#: a payload mass below this many standard deviations counts as no payload
-SIGNIFICANT_SIGMAS = 2.0
-
-
 def _ratio(mass_estimate: Path | None, mass_ratio: float | None) -> tuple[float | None, float, str | None]:
     """(mass ratio or None for the joint fit, its relative std, where it came from)."""
     if mass_ratio is not None:
@@ -27,12 +23,12 @@ def _ratio(mass_estimate: Path | None, mass_ratio: float | None) -> tuple[float 
     if mass_estimate is None:
         return None, 0.0, None
     from ..store.estimates import read_mass_estimate
+    from ..whitebox.swing_estimate import mass_ratio as ratio_of
 
     doc = read_mass_estimate(input_path(mass_estimate))
-    mp, std, mq = float(doc["payload_mass_kg"]), float(doc.get("std_kg", 0.0)), float(doc["vehicle_mass_kg"])
-    if mp <= SIGNIFICANT_SIGMAS * std or mp <= 0:
-        return 0.0, 0.0, f"{mass_estimate} (payload {mp:.3f} +/- {std:.3f} kg: no payload)"
-    return mp / mq, std / mp, f"{mass_estimate} (payload {mp:.3f} +/- {std:.3f} kg)"
+    ratio, ratio_std, significant = ratio_of(doc)
+    payload = f"payload {float(doc['payload_mass_kg']):.3f} +/- {float(doc.get('std_kg', 0.0)):.3f} kg"
+    return ratio, ratio_std, f"{mass_estimate} ({payload}{'' if significant else ': no payload'})"
 
 
 @app.command("estimate-swing")
@@ -68,8 +64,8 @@ def estimate_swing(
     ts = flight.ts
     if len(flight) * ts < 3 * se.SETTLE_S:
         raise DataError(f"estimate-swing needs at least {3 * se.SETTLE_S:g} s of flight, the table has {len(flight) * ts:.1f} s", str(table))
-    v = np.stack([flight.column(c, "estimate-swing") for c in VELOCITY], 1)
-    q = np.stack([flight.column(c, "estimate-swing") for c in ATTITUDE], 1)
+    v = np.stack([flight.column(c) for c in VELOCITY], 1)
+    q = np.stack([flight.column(c) for c in ATTITUDE], 1)
     names = flight.names
     measured_cols = next((c for c in (("swing_n_measured", "swing_e_measured"), ("swing_n", "swing_e"))
                           if all(n in names for n in c)), None)
@@ -90,7 +86,7 @@ def estimate_swing(
     est = se.estimate_swing(v, q, ts, model, causal, ratio_std)
     swing, std = est.swing, est.std
 
-    data = {c: flight.column(c, "estimate-swing") for c in names}
+    data = {c: flight.column(c) for c in names}
     comparison = measured = None
     if measured_cols is not None:
         measured = np.stack([data[c] for c in measured_cols], 1)

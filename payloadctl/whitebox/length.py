@@ -23,9 +23,11 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..errors import DataError
+from ..errors import DataError, SettingError
+from ..profile import updated_document
 
-G = 9.81  # [m/s^2], as in the thesis's MATLAB
+#: gravity [m/s^2] as the thesis's MATLAB takes it (eq. 4.3), not the standard constants.GRAVITY
+GRAVITY_THESIS = 9.81
 #: pendulum lengths bounding the FFT search band [m] (thesis sec. 4.3.2)
 LONGEST_M, SHORTEST_M = 3.0, 0.2
 RESOLUTION_HZ = 0.01
@@ -34,13 +36,13 @@ RESOLUTION_HZ = 0.01
 def pendulum_frequency_hz(length_m, vehicle_mass_kg: float, payload_mass_kg: float):
     """Eq. 4.3: natural frequency [Hz] of a payload on a cable of `length_m` under a free vehicle."""
     ratio = (vehicle_mass_kg + payload_mass_kg) / vehicle_mass_kg
-    return np.sqrt(G / np.asarray(length_m, float) * ratio) / (2 * np.pi)
+    return np.sqrt(GRAVITY_THESIS / np.asarray(length_m, float) * ratio) / (2 * np.pi)
 
 
 def length_from_frequency(freq_hz, vehicle_mass_kg: float, payload_mass_kg: float):
     """Eq. 4.3 solved for l [m]."""
     ratio = (vehicle_mass_kg + payload_mass_kg) / vehicle_mass_kg
-    return G / (2 * np.pi * np.asarray(freq_hz, float)) ** 2 * ratio
+    return GRAVITY_THESIS / (2 * np.pi * np.asarray(freq_hz, float)) ** 2 * ratio
 
 
 def velocity_steps(velocity_sp: np.ndarray, ts: float, min_step: float = 0.3, ramp_s: float = 1.0):
@@ -241,7 +243,7 @@ def regression_length(swing, velocity, ts: float, window: int = 21, polyorder: i
     # th'' is the noisiest signal (the swing sensor's noise, twice differentiated), so it is
     # the dependent variable: th'' = -(1/l) (g sin th + a cos th) - (c/l) th'. Noise in the
     # regressand does not bias least squares; as a regressor it would shrink l.
-    drive = G * np.sin(theta[keep]) + pivot[keep] * np.cos(theta[keep])
+    drive = GRAVITY_THESIS * np.sin(theta[keep]) + pivot[keep] * np.cos(theta[keep])
     # a constant absorbs a swing-angle offset (an attitude estimate tilted by an IMU bias) and
     # the mean wind force; the velocity term the payload's drag relative to the mean wind
     X = np.stack([drive, rate[keep], np.ones_like(drive), v_f[keep]], 1)
@@ -256,7 +258,7 @@ def regression_length(swing, velocity, ts: float, window: int = 21, polyorder: i
     rhs = -drive
     lhs = length * (target + X[:, 1:] @ coef[1:])
     ss = float(np.sum((rhs - rhs.mean()) ** 2))
-    freq = float(np.sqrt(G / length) / (2 * np.pi))
+    freq = float(np.sqrt(GRAVITY_THESIS / length) / (2 * np.pi))
     return LengthEstimate(
         method="regression", effective_length_m=length, peaks_hz=[freq], damping_per_s=damping,
         residual=float(np.sqrt(np.mean(resid**2))), r_squared=1.0 - float(np.sum(resid**2)) / ss if ss > 0 else None,
@@ -273,3 +275,118 @@ def effective_double_length(m1: float, l1: float, m2: float, l2: float) -> float
 def percent_error(true_m: float, estimate_m: float) -> float:
     """Thesis eq. 7.1: PE = (l_actual - l_estimated) / l_actual * 100 [%]."""
     return (true_m - estimate_m) / true_m * 100.0
+
+
+METHODS = ("fft", "regression")
+AXES = ("n", "e")
+
+
+def rigging_offset(effective_length_m: float, known_length_m: float) -> float:
+    """The rigging offset [m] (effective pendulum length minus cable length) that a flight with a
+    known cable length [m] implies; the cable length of an estimate is its effective length minus it."""
+    return effective_length_m - known_length_m
+
+
+@dataclass
+class LengthReport:
+    """What `estimate_length` found: the estimate, the rigging offset taken off it, and the
+    `payloadctl.length-estimate` document (`to_dict`, docs/formats.md)."""
+
+    estimate: LengthEstimate
+    axis: str
+    length_offset_m: float
+    vehicle_mass_kg: float
+    payload_mass_kg: float | None
+    settings: dict
+    table: dict
+    true_length_m: float | None = None
+    #: the profile document with the calibrated rigging offset (`known_length_m`), else None
+    calibrated_profile: dict | None = field(default=None, repr=False)
+
+    @property
+    def cable_length_m(self) -> float:
+        """The effective length minus the rigging offset [m]."""
+        return self.estimate.effective_length_m - self.length_offset_m
+
+    def to_dict(self) -> dict:
+        """The estimate document (schema payloadctl.length-estimate without its header).
+
+        Returns
+        -------
+        dict
+        """
+        est, cable = self.estimate, self.cable_length_m
+        doc = {
+            "cable_length_m": cable, "effective_length_m": est.effective_length_m, "length_offset_m": self.length_offset_m,
+            "method": est.method, "axis": self.axis, "peaks_hz": est.peaks_hz,
+            "double_pendulum_like": est.double_pendulum_like, "damping_per_s": est.damping_per_s,
+            "residual": est.residual, "r_squared": est.r_squared, "segments": est.segments, "samples": est.samples,
+            "vehicle_mass_kg": self.vehicle_mass_kg, "payload_mass_kg": self.payload_mass_kg,
+            "table": dict(self.table), **self.settings,
+        }
+        if self.true_length_m is not None:
+            doc["true_length_m"] = self.true_length_m
+            doc["error_percent"] = percent_error(self.true_length_m, cable)
+            doc["error_percent_effective"] = percent_error(self.true_length_m, est.effective_length_m)
+        return doc
+
+
+def estimate_length(flight, profile, method: str = "regression", axis: str = "n", *, payload_mass_kg: float | None = None,
+                    skip_s: float = 3.0, min_step: float = 0.3, diff_window_s: float = 1.2,
+                    known_length_m: float | None = None, true_length_m: float | None = None,
+                    name: str = "flight table") -> LengthReport:
+    """Cable length [m] of a flight from its payload swing, less the profile's rigging offset (thesis sec. 4.3.2).
+
+    Parameters
+    ----------
+    flight : Flight
+        The loaded flight: swing_<axis> and v<axis> (regression) or v<axis>_sp (fft).
+    profile : Profile
+        The vehicle profile: vehicle mass [kg], rigging offset [m].
+    method : str
+        "fft" (`fft_length`, eq. 4.3) or "regression" (`regression_length`).
+    axis : str
+        Swing axis: "n" or "e".
+    payload_mass_kg : float, optional
+        Payload mass [kg]; the fft method needs it.
+    skip_s, min_step : float
+        fft: seconds skipped after each velocity step [s]; smallest step [m/s].
+    diff_window_s : float
+        regression: smoother span before differentiating [s].
+    known_length_m : float, optional
+        A known cable length [m]: calibrate the rigging offset on it (`LengthReport.calibrated_profile`).
+    true_length_m : float, optional
+        A known cable length [m] to report the error against (eq. 7.1).
+    name : str
+        How errors and the document name the flight (its path).
+
+    Returns
+    -------
+    LengthReport
+    """
+    if method not in METHODS:
+        raise SettingError(f"unknown length method {method!r} (choose from {', '.join(METHODS)})", setting="method")
+    if axis not in AXES:
+        raise SettingError(f"unknown swing axis {axis!r} (choose from {', '.join(AXES)})", setting="axis")
+    if method == "fft" and payload_mass_kg is None:
+        raise SettingError("the fft method needs the payload mass for eq. 4.3", setting="payload_mass_kg")
+    if known_length_m is not None and not known_length_m > 0:
+        raise SettingError(f"the known cable length must be positive [m], got {known_length_m}", setting="known_length_m")
+    swing_col, vel_col = f"swing_{axis}", f"v{axis}" + ("_sp" if method == "fft" else "")
+    purpose = f"the {method} length estimate"
+    try:
+        flight.require([swing_col, vel_col], purpose)
+        swing, velocity = flight.column(swing_col), flight.column(vel_col)
+        if method == "fft":
+            est = fft_length(swing, velocity, flight.ts, profile.vehicle_mass_kg, payload_mass_kg, skip_s, min_step)
+        else:
+            est = regression_length(swing, velocity, flight.ts, differentiator_window(diff_window_s, flight.ts))
+    except DataError as exc:
+        raise DataError(exc.message, name) from None
+    offset, calibrated = profile.length_offset_m, None
+    if known_length_m is not None:
+        offset = rigging_offset(est.effective_length_m, known_length_m)
+        calibrated = updated_document(profile.document, "rigging", length_offset_m=offset)
+    settings = {"skip_seconds": skip_s} if method == "fft" else {"diff_window_s": diff_window_s}
+    return LengthReport(est, axis, offset, profile.vehicle_mass_kg, payload_mass_kg, settings,
+                        {"path": name, "sha256": flight.meta.get("sha256")}, true_length_m, calibrated)

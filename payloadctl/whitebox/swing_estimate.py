@@ -38,9 +38,10 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
+from ..constants import GRAVITY
 from ..errors import DataError
+from ..geometry import heading
 
-G = 9.80665  # m/s^2
 BAND_HZ = (0.05, 2.0)  # offline pass band [Hz]
 LENGTH_GRID_M = tuple(np.round(np.arange(0.3, 2.51, 0.05), 3))  # joint fit's pendulum lengths [m]
 ZETA_GRID = (0.0, 0.02, 0.05, 0.1, 0.2)
@@ -50,10 +51,10 @@ SETTLE_S = 10.0  # joint fit: the pendulum filter's start-up transient left out 
 def quaternion_parts(q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """(tan of the tilt toward north and east (n, 2), heading [rad] (n,)) of attitude
     quaternions q (n, 4) [w, x, y, z], body FRD to NED: the thrust direction -R e_z."""
-    w, x, y, z = np.asarray(q, float).T
+    q = np.asarray(q, float)
+    w, x, y, z = q.T
     r02, r12, r22 = 2 * (x * z + w * y), 2 * (y * z - w * x), 1 - 2 * (x * x + y * y)
-    yaw = np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
-    return np.stack([-r02 / r22, -r12 / r22], 1), yaw
+    return np.stack([-r02 / r22, -r12 / r22], 1), heading(q)
 
 
 def heading_frame(ne: np.ndarray, yaw: np.ndarray) -> np.ndarray:
@@ -66,13 +67,13 @@ def force_terms(v: np.ndarray, q: np.ndarray, accel: np.ndarray) -> tuple[np.nda
     """Heading-frame (a, f, v) of eq. (1), each (n, 2), from NED velocity v (n, 3) [m/s], its
     derivative `accel` (n, 3) [m/s^2] and the attitude q (n, 4)."""
     tilt, yaw = quaternion_parts(q)
-    f = (G - accel[:, 2:3]) * tilt
+    f = (GRAVITY - accel[:, 2:3]) * tilt
     return heading_frame(accel[:, :2], yaw), heading_frame(f, yaw), heading_frame(np.asarray(v, float)[:, :2], yaw)
 
 
 def force_balance(a, f, v, ratio: float, drag: float) -> np.ndarray:
     """Eq. (1) solved for theta [rad] (n, 2), unfiltered."""
-    return (a - (1.0 + ratio) * f + drag * v) / (ratio * G)
+    return (a - (1.0 + ratio) * f + drag * v) / (ratio * GRAVITY)
 
 
 def _bandpass(x: np.ndarray, ts: float, band=BAND_HZ) -> np.ndarray:
@@ -88,7 +89,7 @@ def pendulum_response(a: np.ndarray, ts: float, length: float, zeta: float) -> n
     """Eq. (2): theta (n, k) driven by the pivot acceleration a (n, k), bilinear discretisation."""
     from scipy import signal
 
-    w = np.sqrt(G / length)
+    w = np.sqrt(GRAVITY / length)
     b, den = signal.bilinear([-1.0 / length], [1.0, 2 * zeta * w, w * w], fs=1.0 / ts)
     return signal.lfilter(b, den, a, axis=0)
 
@@ -124,7 +125,7 @@ def _regress(ab, fb, vb, ts, length, zeta, ratio):
     band-limited (ab, fb, vb), for (r >= 0, d) or d alone (r given): (r, d, relative residual)."""
     th = pendulum_response(ab, ts, length, zeta)
     k = min(int(SETTLE_S / ts), len(ab) // 4)
-    y, pend, vv = (ab - fb)[k:].ravel(), (G * th + fb)[k:].ravel(), -vb[k:].ravel()
+    y, pend, vv = (ab - fb)[k:].ravel(), (GRAVITY * th + fb)[k:].ravel(), -vb[k:].ravel()
     r = ratio
     if ratio is None:
         r, d = np.linalg.lstsq(np.stack([pend, vv], 1), y, rcond=None)[0]
@@ -133,6 +134,20 @@ def _regress(ab, fb, vb, ts, length, zeta, ratio):
         d = float(np.dot(vv, y - r * pend) / max(np.dot(vv, vv), 1e-300))
     resid = y - r * pend - d * vv
     return float(r), float(d), float(np.sum(resid ** 2) / max(np.sum(y ** 2), 1e-300))
+
+
+#: a payload mass below this many standard deviations counts as no payload
+SIGNIFICANT_SIGMAS = 2.0
+
+
+def mass_ratio(estimate: dict) -> tuple[float, float, bool]:
+    """The payload-to-vehicle mass ratio m_p / m_q [1] of a mass estimate (`MassReport.to_dict()`,
+    or a file read by `read_mass_estimate`), its relative std [1], and whether the payload is
+    significant; a payload within SIGNIFICANT_SIGMAS of zero gives ratio 0 (no payload)."""
+    mp, std, mq = float(estimate["payload_mass_kg"]), float(estimate.get("std_kg", 0.0)), float(estimate["vehicle_mass_kg"])
+    if mp <= SIGNIFICANT_SIGMAS * std or mp <= 0:
+        return 0.0, 0.0, False
+    return mp / mq, std / mp, True
 
 
 class NoConvergence(DataError):
@@ -213,7 +228,7 @@ def estimate_band(length_m: float, ratio: float) -> tuple[float, float]:
     frequency of eq. 4.3 (w^2 = g / l (1 + r)): above it the differentiated velocity noise
     outweighs the swing, and would teach a model identified from the estimate a swing that
     follows the velocity's noise."""
-    mode_hz = np.sqrt(G / length_m * (1.0 + max(ratio, 0.0))) / (2 * np.pi)
+    mode_hz = np.sqrt(GRAVITY / length_m * (1.0 + max(ratio, 0.0))) / (2 * np.pi)
     return (BAND_HZ[0], float(min(BAND_HZ[1], 2.0 * mode_hz)))
 
 
@@ -226,7 +241,7 @@ def _with_noise(model: SwingModel, a, f, v, ts) -> SwingModel:
     raw = force_balance(a, f, v, model.ratio, model.drag)
     th = _bandpass(raw, ts)
     model.noise_rad = float(np.std(raw - _bandpass(raw, ts, (None, BAND_HZ[1]))))
-    w2, c = G / model.length_m, 2 * model.zeta * np.sqrt(G / model.length_m)
+    w2, c = GRAVITY / model.length_m, 2 * model.zeta * np.sqrt(GRAVITY / model.length_m)
     rate = np.gradient(th, ts, axis=0)
     ab = _bandpass(a, ts)
     model.process_rad_s = float(np.std(np.gradient(rate, ts, axis=0) + c * rate + w2 * th + ab / model.length_m) * np.sqrt(ts))
@@ -287,7 +302,7 @@ class SwingObserver:
         self.ratio, self.drag = float(params["ratio"]), float(params["drag"])
         self.ts = float(ts)
         l, zeta = float(params["length_m"]), float(params["zeta"])
-        w = np.sqrt(G / l)
+        w = np.sqrt(GRAVITY / l)
         M = np.zeros((4, 4))  # [[Ac, b], [0, 0]]: exact discretisation with the acceleration held over the step
         M[:3, :3] = [[0.0, 1.0, 0.0], [-w * w, -2 * zeta * w, 0.0], [0.0, 0.0, 0.0]]
         M[1, 3] = -1.0 / l  # acceleration enters theta'' as -a / l
