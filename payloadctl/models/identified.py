@@ -204,7 +204,7 @@ def offset_correction(G: np.ndarray, y: np.ndarray, u: np.ndarray, horizon: int,
     return np.linalg.lstsq(M, ((predicted - measured) * w).reshape(-1), rcond=None)[0]
 
 
-def refine_offset(model: IdentifiedModel, flight: Flight, horizon_seconds: float = P.HORIZON_SECONDS,
+def refine_offset(model: IdentifiedModel, flight: Flight, horizon_seconds: float = HORIZON_SECONDS,
                   every_seconds: float = 1.0) -> IdentifiedModel:
     """`model` with u_bar moved by offset_correction on its training window of `flight` (rollouts
     of `horizon_seconds` from every `every_seconds`); options.input_offset records it."""
@@ -212,8 +212,8 @@ def refine_offset(model: IdentifiedModel, flight: Flight, horizon_seconds: float
     t0, t1 = model.windows["train"]["start_sample"], model.windows["train"]["stop_sample"]
     G = np.hstack([model.B[:model.n_outputs], model.A[:model.n_outputs]])
     with single_threaded_blas():
-        d = offset_correction(G, y[t0:t1], u[t0:t1] - model.u_bar, P.samples_for(horizon_seconds, model.ts),
-                              P.samples_for(every_seconds, model.ts))
+        d = offset_correction(G, y[t0:t1], u[t0:t1] - model.u_bar, samples_for(horizon_seconds, model.ts),
+                              samples_for(every_seconds, model.ts))
     return replace(model, u_bar=model.u_bar + d,
                    options={**model.options, "input_offset": {"refined": True, "mean_input": model.u_bar.tolist()}})
 
