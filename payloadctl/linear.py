@@ -5,7 +5,7 @@ x_{k+1} = A x_k + B (u_k - u_bar), y_k = C x_k on a grid of ts seconds. In the d
 are the model, the rows below the exact delay shift with zero input. Here, once each: that shift
 (`delay_shift`), its test (`is_delay_shift`), the eigenvalue magnitudes and spectral radius, and
 the projection of eigenvalues onto the unit circle (`project_eigenvalues`; HAVOK's thesis
-correction of Lambda, models.havok.correct_eigenvalues, is a different rule with another name).
+correction of Lambda, models.eigen.correct_eigenvalues, is a different rule with another name).
 """
 
 from __future__ import annotations

@@ -8,31 +8,9 @@ import numpy as np
 
 from ..errors import DataError
 from .dmdc import check_data, pinv, truncated_svd
+from .eigen import correct_eigenvalues
 from ..linear import delay_shift
 from .rollout import delay_embedding, oldest_first
-
-#: passes of the eigenvalue correction, and the margin of pass c: 10**(-14 + 2c)
-STABILISE_PASSES = 4
-
-
-def correct_eigenvalues(lam: np.ndarray) -> tuple[np.ndarray, int]:
-    """The thesis code's eigenvalue correction of Lambda (protocol step 8).
-
-    While an eigenvalue has |lambda| > 1 (at most 4 passes, c = 0..3), move each such one to
-    lambda/|lambda| - 10^(-14+2c) and rebuild the matrix from its eigendecomposition, keeping
-    the real part. Returns the corrected matrix and the number of passes that changed it.
-    """
-    passes = 0
-    for c in range(STABILISE_PASSES):
-        values, vectors = np.linalg.eig(lam)
-        big = np.abs(values) > 1
-        if not big.any():
-            break
-        values[big] = values[big] / np.abs(values[big]) - 10.0 ** (-14 + 2 * c)
-        lam = np.real(np.linalg.solve(vectors.T, (vectors * values).T).T)
-        passes += 1
-    return lam, passes
-
 
 @dataclass(frozen=True)
 class HAVOKFit:

@@ -8,6 +8,7 @@ import numpy as np
 
 from ...errors import DataError
 from ...linear import delay_shift, spectral_radius as radius_of
+from ..eigen import correct_eigenvalues
 from . import kernels
 
 def rank_limit(delays: int, n_outputs: int, n_inputs: int, n_train: int, method: str) -> int:
@@ -130,7 +131,7 @@ def combination_matrix(method: str, factors: dict, q: int, p: int, ny: int, nu: 
     M, last, U, s, _ = factors[q]
     L = kernels.havok_lambda(M, last, p)
     if stabilise:
-        L = kernels.havok_correct_eigenvalues(L)
+        L, _ = correct_eigenvalues(L)
     return (U[nu:nu + ny, :p] * s[:p]) @ L @ (U[:, :p] / s[:p]).T
 
 

@@ -18,16 +18,10 @@ from __future__ import annotations
 import math
 from collections import namedtuple
 
-import llvmlite.binding as llvm
 import numpy as np
-from numba import njit, prange, types
-from numba.extending import get_cython_function_address
+from numba import njit, prange
 
-# LAPACK dgeev from SciPy's Cython LAPACK (numba loads SciPy's LAPACK anyway), bound by symbol name
-# so that compiled code can be cached; numba's own np.linalg.eigvals refuses complex eigenvalues of
-# a real matrix
-llvm.add_symbol("payloadctl_dgeev", get_cython_function_address("scipy.linalg.cython_lapack", "dgeev"))
-_dgeev = types.ExternalFunction("payloadctl_dgeev", types.void(*[types.voidptr] * 14))
+from ..eigen import correct_eigenvalues, largest_magnitude
 
 ABERTH_ITERATIONS = 200
 
@@ -170,31 +164,6 @@ def _rollouts(G, q, y_test, u_test, starts, samples, weights, buf, runs, err):
 
 
 @njit(cache=True, error_model="numpy")
-def _largest_magnitude(A):
-    """Largest eigenvalue magnitude of the square matrix A by LAPACK dgeev (eigenvalues only); NaN if
-    it fails."""
-    n = A.shape[0]
-    work = np.empty(n * n + 8 * n)
-    columns = work[: n * n]  # A in column-major order: entry (a, b) at b * n + a
-    for a in range(n):
-        for b in range(n):
-            columns[b * n + a] = A[a, b]
-    wr, wi, rest = work[n * n:n * n + n], work[n * n + n:n * n + 2 * n], work[n * n + 2 * n:]
-    jobs = np.array([ord("N")], dtype=np.uint8)
-    dims = np.array([n, n, 1, 1, rest.shape[0], 0], dtype=np.int32)
-    dummy = np.empty(1)
-    _dgeev(jobs.ctypes, jobs.ctypes, dims[0:].ctypes, columns.ctypes, dims[1:].ctypes, wr.ctypes, wi.ctypes,
-           dummy.ctypes, dims[2:].ctypes, dummy.ctypes, dims[3:].ctypes, rest.ctypes, dims[4:].ctypes,
-           dims[5:].ctypes)
-    if dims[5] != 0:
-        return np.nan
-    largest = 0.0
-    for a in range(n):
-        largest = max(largest, np.hypot(wr[a], wi[a]))
-    return largest
-
-
-@njit(cache=True, error_model="numpy")
 def _radius_lapack(G, q, nu):
     """Largest eigenvalue magnitude of the delay-embedded state matrix built from G's output rows
     (the block companion matrix), by LAPACK."""
@@ -204,7 +173,7 @@ def _radius_lapack(G, q, nu):
     comp[:ny] = G[:, nu:]
     for a in range(ny, n):
         comp[a, a - ny] = 1.0
-    return _largest_magnitude(comp)
+    return largest_magnitude(comp)
 
 
 @njit(cache=True, error_model="numpy")
@@ -493,31 +462,6 @@ def havok_lambda(M, last, p):
     return Mp
 
 
-@njit(cache=True, error_model="numpy")
-def havok_correct_eigenvalues(L):
-    """The thesis code's eigenvalue correction (thesis-protocol.md step 8): up to 4 passes, each
-    eigenvalue outside the unit circle moved to lambda/|lambda| - 10^(-14 + 2c), matrix rebuilt
-    from its eigendecomposition, real part kept. A Lambda without such eigenvalues (the usual case)
-    is returned after an eigenvalues-only check."""
-    p = L.shape[0]
-    if _largest_magnitude(L) <= 1.0:
-        return L
-    for c in range(4):
-        lam, W = np.linalg.eig(L.astype(np.complex128))
-        mags = np.abs(lam)
-        if not np.any(mags > 1.0):
-            break
-        shrink = 10.0 ** (-14 + 2 * c)
-        for a in range(p):
-            if mags[a] > 1.0:
-                lam[a] = lam[a] / mags[a] - shrink
-        WD = W * lam  # columns scaled: W diag(lam)
-        # W diag(lam) W^{-1}: solve X W = WD, i.e. W^T X^T = WD^T
-        X = np.linalg.solve(W.T, WD.T).T
-        L = X.real.copy()
-    return L
-
-
 @njit(cache=True, error_model="numpy", parallel=True)
 def score_havok(factors, factor_offsets, dims, segs, stabilise, test, eigen, out):
     """HAVOK: per combination, Lambda from the shared factors, the optional stabilisation, then the
@@ -551,7 +495,7 @@ def score_havok(factors, factor_offsets, dims, segs, stabilise, test, eigen, out
                 p = ranks[i]
                 L = havok_lambda(M, last, p)
                 if stabilise:
-                    L = havok_correct_eigenvalues(L)
+                    L, _ = correct_eigenvalues(L)
                 left = U[nu:nu + ny, :p] * s[:p]
                 right = np.empty((p, c))
                 for a in range(p):
