@@ -63,7 +63,7 @@ def main() -> None:
                 simulate(params, schedule, duration, seed=7, controller=hook)
                 times, iters = hook.times, hook.iters
                 t = 1e3 * np.array(times[10:])
-                print(f"{label!s:>10} {N:4d} {'yes' if bound else 'no':>5} | {runner.A.shape[0]:6d} {runner.qp.P.shape[0]:4d} "
+                print(f"{label!s:>10} {N:4d} {'yes' if bound else 'no':>5} | {runner.A.shape[0]:6d} {runner.qp.hessian.shape[0]:4d} "
                       f"{runner.qp.A.shape[0]:4d} | {np.median(t):9.3f} {np.percentile(t, 99):7.3f} {t.max():7.2f} | "
                       f"{np.median(iters):9.0f} {np.percentile(iters, 99):9.0f}", flush=True)
 
