@@ -208,7 +208,7 @@ def refine_offset(model: IdentifiedModel, flight: Flight, horizon_seconds: float
                   every_seconds: float = 1.0) -> IdentifiedModel:
     """`model` with u_bar moved by offset_correction on its training window of `flight` (rollouts
     of `horizon_seconds` from every `every_seconds`); options.input_offset records it."""
-    y, u = table_arrays(flight, model.outputs, model.inputs, "search")
+    y, u = table_arrays(flight, model.outputs, model.inputs, "the input-offset refinement")
     t0, t1 = model.windows["train"]["start_sample"], model.windows["train"]["stop_sample"]
     G = np.hstack([model.B[:model.n_outputs], model.A[:model.n_outputs]])
     with single_threaded_blas():
