@@ -17,9 +17,10 @@ factorisations), `kernels` (compiled rollouts, scores and radii), `scoring` (one
 `executors` (in-process, processes, Dask; `run` and `search`).
 """
 
+from ..identified import METHODS
 from .executors import execute, run, search
 from .factors import combination_matrix, spectral_radius
-from .grid import METHODS, SELECT_ON, RankRange, ScoringWindow, SearchSpec, model_dimension, scoring_window
+from .grid import SELECT_ON, RankRange, ScoringWindow, SearchSpec, model_dimension, scoring_window
 from .result import Search, SearchResult, Selection, assemble
 from .scoring import score_training_length, warm_up
 from .select import (ENSEMBLE_BANDS, MARGINAL, Ensemble, default_selection, ensemble, ensemble_members,

@@ -7,9 +7,9 @@ from __future__ import annotations
 from ...errors import DataError, SettingError
 from ...table import Flight
 from .. import protocol as P
-from ..identified import AXES
+from ..identified import AXES, METHODS
 from .factors import _ranks_for
-from .grid import METHODS, SELECT_ON, RankRange, SearchSpec, Unit, plan, scoring_window
+from .grid import SELECT_ON, RankRange, SearchSpec, Unit, plan, scoring_window
 from .result import Search, SearchResult, assemble
 from .scoring import Scores, run_unit, warm_up
 

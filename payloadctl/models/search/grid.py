@@ -13,11 +13,7 @@ from .. import protocol as P
 from ..identified import output_factors, table_arrays
 from ..metrics import output_range
 
-METHODS = ("dmdc", "havok")
-
-
 SELECT_ON = ("validation", "test")
-
 
 
 def model_dimension(delays, n_outputs: int, n_inputs: int):

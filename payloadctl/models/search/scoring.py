@@ -10,9 +10,10 @@ import numpy as np
 
 from ...errors import DataError
 from ...numerics import single_threaded_blas
+from ..identified import METHODS
 from . import kernels
 from .factors import _ranks_for, dmdc_blocks, havok_factors
-from .grid import METHODS, RankRange, ScoringWindow, SearchSpec, Unit
+from .grid import RankRange, ScoringWindow, SearchSpec, Unit
 
 @dataclass
 class Scores:
