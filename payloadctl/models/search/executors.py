@@ -9,7 +9,7 @@ from ...table import Flight
 from .. import protocol as P
 from ..identified import AXES, METHODS
 from .factors import _ranks_for
-from .grid import SELECT_ON, RankRange, SearchSpec, Unit, plan, scoring_window
+from .grid import SELECT_ON, RankRange, SearchSpec, Unit, _split, plan
 from .result import Search, SearchResult, assemble
 from .scoring import Scores, run_unit, warm_up
 
@@ -98,7 +98,7 @@ def run(flights, names: list[str], spec: SearchSpec, jobs: int = 1, scheduler: s
         on_start(total)
     scores = execute(spec, units, jobs, scheduler, None if on_done is None else (lambda k, sc: on_done(len(sc.delays))))
     result = assemble(spec, names, flights[0].ts, lengths, units, scores, notes)
-    result.windows = [scoring_window(f, spec, max(lengths))[1] for f in flights]
+    result.windows = [_split(f, spec, max(lengths)).to_dict(f.ts) for f in flights]
     return result
 
 

@@ -152,12 +152,11 @@ def _split(flight, spec: SearchSpec, n_train: int | None) -> P.Windows:
     return P.split(len(flight), flight.ts, spec.protocol, spec.test_seconds, train_samples=n_train, guard=guard)
 
 
-def scoring_window(flight, spec: SearchSpec, n_train: int) -> tuple[ScoringWindow, dict]:
+def scoring_window(flight, spec: SearchSpec, n_train: int) -> ScoringWindow:
     """The arrays one training length is scored on (test window), prepared exactly as
     models.identified does (windows, u_bar, output scaling, NMAE normaliser, rollout starts)."""
     ys, u = _arrays(flight, spec)
-    windows = _split(flight, spec, n_train)
-    return _window(ys, u, windows, spec, flight.ts, spec.rollouts), windows.to_dict(flight.ts)
+    return _window(ys, u, _split(flight, spec, n_train), spec, flight.ts, spec.rollouts)
 
 
 def validation_windows(flight, spec: SearchSpec, lengths: list[int], other=None) -> list[tuple[int, tuple, ScoringWindow]]:
@@ -201,7 +200,7 @@ def plan(flights, spec: SearchSpec, groups: int = 1, validate_on=None) -> tuple[
     units = []
     for i, flight in enumerate(flights):
         for j, n in enumerate(lengths):
-            window, _ = scoring_window(flight, spec, n)
+            window = scoring_window(flight, spec, n)
             units.extend(Unit(i, (j,), [int(q) for q in part], largest, window) for part in parts)
         if spec.select_on == "validation":
             for fold, js, window in validation_windows(flight, spec, lengths, validate_on):

@@ -80,7 +80,7 @@ def lazy_radius(result: SearchResult, flights) -> callable:
         n_train, q, p = int(cols["train_samples"][row]), int(cols["delays"][row]), int(cols["rank"][row])
         with single_threaded_blas():
             if (k, n_train) not in cache:
-                window, _ = scoring_window(flights[k], spec, n_train)
+                window = scoring_window(flights[k], spec, n_train)
                 factor = dmdc_factors if spec.method == "dmdc" else havok_factors
                 cache[(k, n_train)] = factor(window.y_train, window.u_train, sorted(set(spec.delays)), largest)
             G = combination_matrix(spec.method, cache[(k, n_train)], q, p, ny, nu, spec.stabilise)
@@ -217,7 +217,7 @@ def ensemble(result: SearchResult, flights, validate_on=None, scope: str | None 
     combo = lambda i: (int(cols["delays"][i]), int(cols["rank"][i]), int(cols["train_samples"][i]))  # noqa: E731
     with single_threaded_blas():
         def fitted(flight):
-            u_bar = scoring_window(flight, spec, max(result.lengths))[0].u_bar
+            u_bar = scoring_window(flight, spec, max(result.lengths)).u_bar
             return {i: identify(flight, spec.method, *combo(i)[:2], list(spec.outputs), list(spec.inputs), spec.protocol,
                                 spec.test_seconds, None, combo(i)[2], spec.stabilise, spec.scaling, u_bar)
                     for i in candidates}
