@@ -276,11 +276,11 @@ class Search:
         if auto:
             how = default_selection(result, self.flights, self.validate_on)
         evaluate = self._evaluate
-        picks = {h: choose(result, h, tolerance, allow_unstable, evaluate=evaluate) for h in ("best", "elbow")}
-        per_flight = {name: {h: row_summary(result, choose(result, h, tolerance, allow_unstable, name, evaluate),
-                                            evaluate) for h in ("best", "elbow")} for name in result.flights}
-        if len(result.flights) > 1:
-            per_flight["pooled"] = {h: row_summary(result, picks[h], evaluate) for h in ("best", "elbow")}
+        scopes = result.flights + (["pooled"] if len(result.flights) > 1 else [])
+        rows = {name: {h: choose(result, h, tolerance, allow_unstable, name, evaluate) for h in ("best", "elbow")}
+                for name in scopes}
+        picks = rows[result.scope]
+        per_flight = {name: {h: row_summary(result, i, evaluate) for h, i in r.items()} for name, r in rows.items()}
         if auto or how == "ensemble":
             members = None if how == "ensemble" else [i for i in [picks["best"]] if i is not None]
             pick = ensemble(result, self.flights, self.validate_on, members=members)
