@@ -80,6 +80,7 @@ def search_command(
     factorisation per training length and compiled rollouts."""
     from ..models import protocol as P
     from ..models.search import METHODS, SELECT_ON, RankRange, Search, SearchSpec, run, warm_up
+    from ..models.search.result import SELECTIONS
     from ..store.flight import read_flight
     from ..store.search import write_search
     from .fit import signal_columns
@@ -87,7 +88,7 @@ def search_command(
     check_paths(tables, {"-o": output, "--model": model, "--plot": plot})
     if method not in METHODS:
         raise UsageError(f"--method must be one of {', '.join(METHODS)}, got {method!r}")
-    if select not in (None, "auto", "ensemble", "best", "elbow"):
+    if select not in (None, *SELECTIONS):
         raise UsageError(f"--select must be auto, ensemble, best or elbow, got {select!r}")
     if stability not in ("all", "selected"):
         raise UsageError(f"--stability must be all or selected, got {stability!r}")
