@@ -79,3 +79,34 @@ def read_search(path):
     if table.column_names != expected:
         raise DataError(f"search table columns {table.column_names} differ from {expected}", str(path))
     return table.to_pandas(), meta
+
+
+def read_search_result(path):
+    """Read a search table back into the models.search.SearchResult that wrote it (what `Search.read`
+    wraps): the spec from the metadata, the columns in their in-memory types; radii left uncomputed
+    (--stability selected) stay NaN and make the spec's `eigenvalues` False."""
+    from ..models.search.grid import RankRange, SearchSpec
+    from ..models.search.result import SearchResult
+
+    rows, meta = read_search(path)
+    grid, sc = meta["grid"], meta["scoring"]
+    radius = rows["max_eigenvalue_magnitude"].to_numpy(dtype=float)
+    spec = SearchSpec(meta["method"], tuple(grid["delays"]),
+                      RankRange(grid["rank_min"], None if grid["rank_max"] == "q" else grid["rank_max"]),
+                      tuple(grid["train_seconds_requested"]), tuple(sc["outputs"]), tuple(sc["inputs"]),
+                      sc["protocol"], sc["test_seconds"], sc["rollouts"], sc["horizon_seconds"], sc["stabilise"],
+                      sc["output_scaling"], eigenvalues=not np.isnan(radius).any(), select_on=sc["select_on"],
+                      folds=sc["folds"], validation_seconds=sc["validation_seconds"],
+                      validation_rollouts=sc["validation_rollouts"])
+    types = dict(HEAD + TAIL)
+    columns = {}
+    for name in rows.columns:
+        typ = types.get(name, pa.float64())
+        if typ == pa.string():
+            columns[name] = rows[name].to_numpy(dtype=object)
+        elif name == "stable":
+            columns[name] = radius < 1.0
+        else:
+            columns[name] = rows[name].to_numpy(dtype=np.int64 if typ == pa.int64() else float)
+    return SearchResult(spec, list(meta["flights"]), float(meta["ts"]), list(grid["train_samples"]), columns,
+                        list(meta["notes"]), list(meta["windows"]))

@@ -22,7 +22,7 @@ from ...errors import DataError, SettingError
 from ...numerics import single_threaded_blas
 from ...table import Flight
 from ..identified import IdentifiedModel, identify
-from .grid import RankRange, SearchSpec, Unit, model_dimension
+from .grid import SearchSpec, Unit, model_dimension
 from .scoring import Scores
 from .select import _spread, default_selection, ensemble, lazy_radius, select as choose
 
@@ -203,31 +203,9 @@ class Search:
         -------
         Search
         """
-        from ...store.search import read_search
+        from ...store.search import read_search_result
 
-        rows, meta = read_search(path)
-        grid, sc = meta["grid"], meta["scoring"]
-        radius = rows["max_eigenvalue_magnitude"].to_numpy(dtype=float)
-        spec = SearchSpec(meta["method"], tuple(grid["delays"]),
-                          RankRange(grid["rank_min"], None if grid["rank_max"] == "q" else grid["rank_max"]),
-                          tuple(grid["train_seconds_requested"]), tuple(sc["outputs"]), tuple(sc["inputs"]),
-                          sc["protocol"], sc["test_seconds"], sc["rollouts"], sc["horizon_seconds"], sc["stabilise"],
-                          sc["output_scaling"], eigenvalues=not np.isnan(radius).any(), select_on=sc["select_on"],
-                          folds=sc["folds"], validation_seconds=sc["validation_seconds"],
-                          validation_rollouts=sc["validation_rollouts"])
-        columns = {}
-        for name in rows.columns:
-            if name in ("flight", "method"):
-                columns[name] = rows[name].to_numpy(dtype=object)
-            elif name == "stable":
-                columns[name] = radius < 1.0
-            elif name in ("delays", "rank", "train_samples", "model_dimension"):
-                columns[name] = rows[name].to_numpy(dtype=np.int64)
-            else:
-                columns[name] = rows[name].to_numpy(dtype=float)
-        result = SearchResult(spec, list(meta["flights"]), float(meta["ts"]), list(grid["train_samples"]), columns,
-                              list(meta["notes"]), list(meta["windows"]))
-        return cls(result, list(flights or []), validate_on)
+        return cls(read_search_result(path), list(flights or []), validate_on)
 
     def to_pandas(self):
         """The search table as a DataFrame.
