@@ -12,7 +12,8 @@ import numpy as np
 
 from ...numerics import single_threaded_blas
 from .. import protocol as P
-from ..identified import average_rows, output_factors
+from ..identified import (average_models, average_rows, identify, offset_correction, output_factors, refine_offset,
+                          score as score_model)
 from ..metrics import nmae_per_run
 from . import kernels
 from .factors import combination_matrix, dmdc_factors, havok_factors, spectral_radius
@@ -206,9 +207,6 @@ def ensemble(result: SearchResult, flights, validate_on=None, scope: str | None 
     longest member's training window). `members` (rows) replaces ensemble_members: [row] is that single
     combination with the refined offset. None if no member qualifies. Nothing here reads the test
     window before the members are fixed."""
-    from ..identified import average_models, identify, offset_correction, refine_offset
-    from ..identified import score as score_model
-
     spec, cols = result.spec, result.columns
     candidates = ensemble_members(result, scope, bands, radius_limit) if members is None else list(members)
     if not candidates:
