@@ -204,8 +204,12 @@ def offset_correction(G: np.ndarray, y: np.ndarray, u: np.ndarray, horizon: int,
     return np.linalg.lstsq(M, ((predicted - measured) * w).reshape(-1), rcond=None)[0]
 
 
+#: spacing [s] of the rollout starts the input-offset refinement fits on
+OFFSET_EVERY_SECONDS = 1.0
+
+
 def refine_offset(model: IdentifiedModel, flight: Flight, horizon_seconds: float = HORIZON_SECONDS,
-                  every_seconds: float = 1.0) -> IdentifiedModel:
+                  every_seconds: float = OFFSET_EVERY_SECONDS) -> IdentifiedModel:
     """`model` with u_bar moved by offset_correction on its training window of `flight` (rollouts
     of `horizon_seconds` from every `every_seconds`); options.input_offset records it."""
     y, u = table_arrays(flight, model.outputs, model.inputs, "the input-offset refinement")

@@ -12,8 +12,8 @@ import numpy as np
 
 from ...numerics import single_threaded_blas
 from .. import protocol as P
-from ..identified import (average_models, average_rows, identify, offset_correction, output_factors, refine_offset,
-                          score as score_model)
+from ..identified import (OFFSET_EVERY_SECONDS, average_models, average_rows, identify, offset_correction,
+                          output_factors, refine_offset, score as score_model)
 from ..metrics import nmae_per_run
 from . import kernels
 from .factors import combination_matrix, dmdc_factors, havok_factors, spectral_radius
@@ -247,7 +247,7 @@ def ensemble(result: SearchResult, flights, validate_on=None, scope: str | None 
                                               factors, u_bar) for i in kept])
                 fit = windows[fold, len(result.lengths) - 1]
                 u_bar = u_bar + offset_correction(G, fit.y_train / factors, fit.u_train + (fit.u_bar - u_bar),
-                                                  fit.samples, P.samples_for(1.0, flights[k].ts))
+                                                  fit.samples, P.samples_for(OFFSET_EVERY_SECONDS, flights[k].ts))
                 err, second = _score_rows(spec, G, u_bar, windows[fold, 0], factors)
                 val.append(err.mean())
                 val2.append(second)
