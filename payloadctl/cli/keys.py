@@ -4,8 +4,6 @@ from __future__ import annotations
 
 from pathlib import Path
 
-import typer
-
 from .errors import UsageError
 from .app import app
 from .common import JSON_OPTION, check_paths, emit, output_option
