@@ -107,25 +107,15 @@ def swing_mode(model: LinearModel) -> dict | None:
     """The oscillatory mode that dominates the input-to-swing response: frequency, damping, period.
 
     Each complex mode is ranked by its static contribution to the swing outputs,
-    |C_s v_i| |w_i^T B| / |1 - lambda_i|.
+    |C_s v_i| |w_i^T B| / |1 - lambda_i| (shaper.oscillatory_modes with `static`).
     """
+    from .shaper import oscillatory_modes
+
     _, isw, _ = roles(model)
-    lam, V = np.linalg.eig(model.A)
-    W = np.linalg.inv(V)
-    best, score = None, 0.0
-    for i, z in enumerate(lam):
-        angle = abs(np.angle(z))
-        if z.imag <= 0 or angle < 1e-3 or abs(z) < 1e-6:
-            continue
-        s = np.linalg.norm(model.C[isw] @ V[:, i]) * np.linalg.norm(W[i] @ model.B) / abs(1.0 - z)
-        if s > score:
-            best, score = z, s
-    if best is None:
+    modes = oscillatory_modes(model.A, model.B, model.C[isw], model.ts, static=True)
+    if not modes or not modes[0].pop("weight") > 0:
         return None
-    s = np.log(best) / model.ts
-    omega = abs(s)
-    return {"frequency_hz": float(abs(s.imag) / (2 * math.pi)), "damping_ratio": float(-s.real / omega),
-            "period_s": float(2 * math.pi / abs(s.imag))}
+    return modes[0]
 
 
 def swing_rate_weight(mode: dict | None) -> float:

@@ -144,19 +144,20 @@ def _mode(z: complex, ts: float) -> dict:
             "period_s": float(2 * math.pi / abs(s.imag))}
 
 
-def oscillatory_modes(A, B, C_swing, ts: float) -> list:
+def oscillatory_modes(A, B, C_swing, ts: float, static: bool = False) -> list:
     """The oscillatory modes of x+ = A x + B r, ranked by their resonant peak in the swing
     outputs, |C_s v_i| |w_i^T B| / (1 - |lambda_i|) (the mode's frequency response at its own
     frequency: a lightly damped swing mode outranks a well-damped velocity-loop mode that
-    leans the payload as much); each {frequency_hz (damped), damping_ratio, period_s, weight
-    (share of the total score)}."""
+    leans the payload as much), or with `static` by their static contribution,
+    |C_s v_i| |w_i^T B| / |1 - lambda_i| (mpc.swing_mode's); each {frequency_hz (damped),
+    damping_ratio, period_s, weight (share of the total score)}."""
     lam, V = np.linalg.eig(np.asarray(A, dtype=float))
     W = np.linalg.inv(V)
     found = []
     for i, z in enumerate(lam):
         if z.imag <= 0 or abs(np.angle(z)) < 1e-3 or abs(z) < 1e-6:
             continue
-        score = np.linalg.norm(C_swing @ V[:, i]) * np.linalg.norm(W[i] @ B) / max(1.0 - abs(z), 1e-9)
+        score = np.linalg.norm(C_swing @ V[:, i]) * np.linalg.norm(W[i] @ B) / (abs(1.0 - z) if static else max(1.0 - abs(z), 1e-9))
         found.append((float(score), z))
     found.sort(key=lambda item: -item[0])
     total = sum(s for s, _ in found) or 1.0
