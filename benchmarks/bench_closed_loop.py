@@ -46,6 +46,9 @@ from concurrent.futures import ProcessPoolExecutor, as_completed
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+from payloadctl.control.closed_loop import ratio  # noqa: E402 (the tree this benchmark runs)
+
 PROFILE = ROOT / "examples" / "honeybee.toml"
 PAYLOADS = {"l0.5": ["--length", "0.5"], "l1": ["--length", "1.0"], "l2": ["--length", "2.0"],
             "double": ["--payload", "double", "--length", "0.5"], "l1-ne": ["--length", "1.0", "--axes", "ne"]}
@@ -138,7 +141,6 @@ def fly(task: dict) -> dict:
 
 def step_schedule(folder: Path) -> list[str]:
     """The 5-step schedule (2-3 m/s), written to folder/steps5.csv; simulate arguments."""
-    sys.path.insert(0, str(ROOT))
     from payloadctl.control.closed_loop import step_test_schedule
 
     schedule, duration = step_test_schedule(5, seed=0)
@@ -195,10 +197,6 @@ def collect(results: list[dict]) -> dict:
             if key not in ("ratio", "ratio_axes"):
                 flights[label if key in ("mpc", "shaper") else key] = m
     return table
-
-
-def ratio(m: dict, pid: dict, key: str) -> float | None:
-    return m[key] / pid[key] if m.get(key) is not None and pid.get(key) else None
 
 
 def sustained(m: dict, pid: dict) -> bool:

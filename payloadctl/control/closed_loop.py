@@ -198,9 +198,14 @@ def step_test_schedule(steps: int = 4, seed: int = 0, interval_s: tuple = (12.0,
     return Schedule.steps(rows), t
 
 
+def ratio(m: dict, base: dict, key: str) -> float | None:
+    """m[key] / base[key] (None where either is missing or the base is zero)."""
+    return m[key] / base[key] if m.get(key) is not None and base.get(key) else None
+
+
 def ratios(m: dict, base: dict) -> dict:
-    """m / base for each of RATIO_KEYS (None where either is missing or the base is zero)."""
-    return {k: (m[k] / base[k] if m.get(k) is not None and base.get(k) else None) for k in RATIO_KEYS}
+    """`ratio` for each of RATIO_KEYS."""
+    return {k: ratio(m, base, k) for k in RATIO_KEYS}
 
 
 def closed_loop_report(flights: dict) -> tuple[dict, str]:
