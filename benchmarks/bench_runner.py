@@ -25,7 +25,6 @@ def main() -> None:
 
     from payloadctl.control.closed_loop import RunnerHook, step_test_schedule
     from payloadctl.control.mpc import export_controller
-    from payloadctl.linear import delay_model
     from payloadctl.control.structured import structured_model
     from payloadctl.models.identified import identify
     from payloadctl.numerics import single_threaded_blas
@@ -51,7 +50,7 @@ def main() -> None:
     with single_threaded_blas():
         for q in map(int, args.delays.split(",")):
             model = identify(flight, "dmdc", q, min(2 * q, 24))
-            cm = delay_model(model.A, model.B, model.outputs, model.inputs, model.ts, model.u_bar, q)
+            cm = model.linear()
             cases = [(q, cm, N, bound) for N in map(int, args.horizons.split(",")) for bound in (None, 11.5)]
             structured = structured_model(cm)
             cases += [("structured", structured, N, bound) for _, _, N, bound in cases]
