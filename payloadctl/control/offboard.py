@@ -29,6 +29,7 @@ import math
 import time
 
 from ..errors import DataError, SettingError
+from ..linear import VELOCITY_OF
 
 #: acceleration only: ignore x, y, z, vx, vy, vz, yaw, yaw rate (bits 0-5, 10, 11); FORCE bit clear
 TYPE_MASK = 1 | 2 | 4 | 8 | 16 | 32 | 1024 | 2048
@@ -247,9 +248,9 @@ class OffboardLink:
         """(vx, vy, vz, afx, afy): the commanded accelerations, and the reference velocity on an
         axis without input (its acceleration field NaN, ignored by the type_mask)."""
         velocity, accel = [0.0, 0.0, 0.0], [0.0, 0.0]
-        for k, ((name, _, _), ref) in enumerate(zip(AXES, ("vn_sp", "ve_sp"))):
+        for k, (name, _, _) in enumerate(AXES):
             if name in command:
                 accel[k] = command[name]
             else:
-                velocity[k], accel[k] = signals[ref], math.nan
+                velocity[k], accel[k] = signals[VELOCITY_OF[name][1]], math.nan
         return (*velocity, *accel)
