@@ -19,6 +19,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..errors import SettingError
+
 
 @dataclass(frozen=True)
 class Shaper:
@@ -102,8 +104,6 @@ def design(kind: str, modes: list) -> Shaper:
             raise ValueError("a two-mode shaper needs two swing modes; the model shows one")
         return two_mode(zvd(modes[0]["frequency_hz"], modes[0]["damping_ratio"]),
                         zvd(modes[1]["frequency_hz"], modes[1]["damping_ratio"]))
-    from ..errors import SettingError
-
     raise SettingError(f"unknown shaper kind {kind!r} (choose from {', '.join(SHAPER_KINDS)})", setting="kind")
 
 
