@@ -67,6 +67,9 @@ class Runner:
         self.reference_accel = (document.get("reference") or {}).get("acceleration_mps2")
         self.mpc = MPCSolver(design, document["solver"]["settings"], path)
         self.qp, self.solver = self.mpc.qp, self.mpc.solver
+        #: the ramp's reach a k ts [m/s] at steps k = 1..N of the horizon (None: the reference held)
+        self.reach = (None if self.reference_accel is None
+                      else float(self.reference_accel) * self.ts * np.arange(1, self.qp.horizon + 1)[:, None])
         self.accel_min, self.accel_max, self.rate_step = self.mpc.accel_min, self.mpc.accel_max, self.mpc.rate_step
         self.swing = swing_observer(document, self.ts)  # None: the swing comes from a sensor
         self.reset()
@@ -178,12 +181,11 @@ class Runner:
             The reference, or its ramp (N, n_references).
         """
         r = np.asarray(reference, dtype=float)
-        if self.reference_accel is None:
+        if self.reach is None:
             return r
         if self.generator is None:
             self.generator = (self.C @ self.state)[self.velocity_outputs]
-        reach = float(self.reference_accel) * self.ts * np.arange(1, self.qp.horizon + 1)[:, None]
-        ramp = self.generator + np.clip(r - self.generator, -reach, reach)
+        ramp = self.generator + np.clip(r - self.generator, -self.reach, self.reach)
         self.generator = ramp[0]
         return ramp
 
