@@ -9,7 +9,7 @@ import typer
 
 from .errors import UsageError
 from .app import app
-from .common import JSON_OPTION, check_paths, emit, input_path, output_option
+from .common import JSON_OPTION, check_paths, emit, info, input_path, output_option
 
 DEFAULT_PROFILE = Path(__file__).resolve().parents[2] / "examples" / "honeybee.toml"
 FORMATS = {".ulg": "ulog", ".tlog": "tlog", ".mcap": "mcap", ".parquet": "parquet"}
@@ -266,7 +266,6 @@ def fly_over_mavlink(params, schedule, duration: float, seed: int, connect: str,
     MAVLink record in the result; mode changes are reported on stderr as they happen."""
     from ..sim import simulate
     from ..sim.mavlink_vehicle import MavlinkVehicle
-    from .common import info
 
     with MavlinkVehicle(connect, speed_up, offboard_loss, params.control_rate_hz, on_event=info) as vehicle:
         info(f"vehicle on {vehicle.address}: waiting up to {peer_timeout:g} s for a peer HEARTBEAT")
