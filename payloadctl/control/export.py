@@ -16,7 +16,7 @@ from dataclasses import dataclass
 from ..errors import DataError, SettingError
 from ..store.controller import HARD_LIMITS, SWING_ESTIMATOR_KEYS, seal, validate
 from ..linear import LinearModel, project_eigenvalues
-from .mpc import DEFAULT_REFERENCE_ACCEL, cart_pendulum_model, export_controller
+from .mpc import DEFAULT_BOUNDS, DEFAULT_NOISE, DEFAULT_REFERENCE_ACCEL, cart_pendulum_model, export_controller
 
 CONTROL_MODELS = ("structured", "identified")
 
@@ -118,9 +118,11 @@ def swing_source(estimator: dict | None) -> dict:
 
 
 def design_controller(model, *, control_model: str = "structured", horizon: int | None = None,
-                      weights: dict | None = None, accel_limit: float = 3.0, rate_limit: float = 20.0,
-                      swing_limit_deg="auto", stabilise: bool = False, stability_tolerance: float = 1e-3,
-                      disturbance_std: float = 0.03, reference_accel: float | None = DEFAULT_REFERENCE_ACCEL,
+                      weights: dict | None = None, accel_limit: float = DEFAULT_BOUNDS["accel_limit"],
+                      rate_limit: float = DEFAULT_BOUNDS["rate_limit"], swing_limit_deg=DEFAULT_BOUNDS["swing_limit_deg"],
+                      stabilise: bool = False, stability_tolerance: float = 1e-3,
+                      disturbance_std: float = DEFAULT_NOISE["disturbance_std"],
+                      reference_accel: float | None = DEFAULT_REFERENCE_ACCEL,
                       swing_estimator: dict | None = None, provenance: dict | None = None) -> Design:
     """`to_controller` with the control model and the warnings returned (what export-mpc reports)."""
     import osqp
