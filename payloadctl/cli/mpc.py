@@ -64,7 +64,7 @@ def export_mpc(
     model: Path | None = typer.Argument(None, help="Model file from fit-dmdc, fit-havok or search (omit with --whitebox)."),
     output: Path = output_option("Controller file to write (.json)."),
     horizon: int | None = typer.Option(None, "--horizon", "-N", min=2, max=400, help="Prediction horizon [steps of ts]; default: one period of the identified swing mode."),
-    weights: str | None = typer.Option(None, "--weights", help="Cost weights per step, e.g. swing=10,input_rate=2: velocity [1/(m/s)^2] (default 3), swing [1/rad^2] (1), swing_rate [1/(rad/s)^2] (default 100/omega^2 from the identified swing mode omega [rad/s]), input (0.3) and input_rate (2) [1/(m/s^2)^2], slack_quadratic [1/rad^2] (2e3), slack_linear [1/rad] (0)."),
+    weights: str | None = typer.Option(None, "--weights", help="Cost weights per step, e.g. swing=10,input_rate=2: velocity [1/(m/s)^2] (default 3), swing [1/rad^2] (1), swing_rate [1/(rad/s)^2] (default 100/omega^2 from the identified swing mode omega [rad/s]), input (0.3) and input_rate (2) [1/(m/s^2)^2], slack_quadratic [1/rad^2] (2e3), slack_linear [1/rad] (20)."),
     accel_limit: float = typer.Option(3.0, "--accel-limit", help="Horizontal acceleration bound [m/s^2], symmetric, on the command with u_bar added back."),
     rate_limit: float = typer.Option(20.0, "--rate-limit", help="Bound on the command's rate of change [m/s^3]."),
     swing_limit: str = typer.Option("auto", "--swing-limit", help="Soft bound on every swing angle [deg] (slack with a quadratic penalty), 'none', or 'auto': twice the reference ramp's steady lean, 2 atan(a/g), at least 10.5 deg."),
