@@ -11,12 +11,18 @@ def quaternion_to_matrix(q: np.ndarray) -> np.ndarray:
     w, x, y, z = q.T
     return np.stack(
         [
-            np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], -1),
-            np.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], -1),
-            np.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], -1),
+            np.stack([1 - 2 * (y * y + z * z), 2 * (x * y + w * z), 2 * (x * z - w * y)], -1),
+            np.stack([2 * (x * y - w * z), 1 - 2 * (x * x + z * z), 2 * (y * z + w * x)], -1),
+            body_z(q),
         ],
-        axis=-2,
+        axis=-1,
     )
+
+
+def body_z(q: np.ndarray) -> np.ndarray:
+    """The body z axis in NED (n, 3), the third column of `quaternion_to_matrix`, of quaternions q (n, 4)."""
+    w, x, y, z = q.T
+    return np.stack([2 * (x * z + w * y), 2 * (y * z - w * x), 1 - 2 * (x * x + y * y)], -1)
 
 
 def heading(q: np.ndarray) -> np.ndarray:

@@ -40,7 +40,7 @@ import numpy as np
 
 from ..constants import GRAVITY
 from ..errors import DataError
-from ..geometry import heading
+from ..geometry import body_z, heading
 
 BAND_HZ = (0.05, 2.0)  # offline pass band [Hz]
 LENGTH_GRID_M = tuple(np.round(np.arange(0.3, 2.51, 0.05), 3))  # joint fit's pendulum lengths [m]
@@ -52,9 +52,8 @@ def quaternion_parts(q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """(tan of the tilt toward north and east (n, 2), heading [rad] (n,)) of attitude
     quaternions q (n, 4) [w, x, y, z], body FRD to NED: the thrust direction -R e_z."""
     q = np.asarray(q, float)
-    w, x, y, z = q.T
-    r02, r12, r22 = 2 * (x * z + w * y), 2 * (y * z - w * x), 1 - 2 * (x * x + y * y)
-    return np.stack([-r02 / r22, -r12 / r22], 1), heading(q)
+    z = body_z(q)  # R e_z: minus the thrust direction
+    return -z[:, :2] / z[:, 2:], heading(q)
 
 
 def heading_frame(ne: np.ndarray, yaw: np.ndarray) -> np.ndarray:
