@@ -67,10 +67,7 @@ def estimate_swing(
     v = np.stack([flight.column(c) for c in VELOCITY], 1)
     q = np.stack([flight.column(c) for c in ATTITUDE], 1)
     names = flight.names
-    measured_cols = next((c for c in (("swing_n_measured", "swing_e_measured"), ("swing_n", "swing_e"))
-                          if all(n in names for n in c)), None)
-    if "swing_n_measured" not in names and flight.meta.get("swing_estimator", {}).get("replaced"):
-        measured_cols = None  # swing_n is an earlier estimate, not a measurement
+    measured_cols = se.measured_columns(names, flight.meta)
 
     try:
         model = se.swing_model(v, q, ts, ratio, source, length)
@@ -84,21 +81,15 @@ def estimate_swing(
     if not model.ratio > 0:
         info(f"{table}: no payload ({source}): the swing estimate is zero")
     est = se.estimate_swing(v, q, ts, model, causal, ratio_std)
-    swing, std = est.swing, est.std
+    swing = est.swing
 
     data = {c: flight.column(c) for c in names}
     comparison = measured = None
     if measured_cols is not None:
         measured = np.stack([data[c] for c in measured_cols], 1)
         comparison = se.compare_axes(swing, measured, ts, model.band_hz)
-    for i, axis in enumerate("ne"):
-        data[f"swing_{axis}_est"], data[f"swing_{axis}_est_std"] = swing[:, i], std[:, i]
-    if replace:
-        if measured_cols == ("swing_n", "swing_e"):
-            data["swing_n_measured"], data["swing_e_measured"] = data["swing_n"], data["swing_e"]
-        data["swing_n"], data["swing_e"] = swing[:, 0].copy(), swing[:, 1].copy()
-    estimator = {**model.to_dict(), "causal": causal, "ts": ts, "replaced": replace}
-    estimator["band_hz"] = list(model.band_hz)
+    data = est.columns(data, measured_cols, replace)
+    estimator = model.record(ts, causal, replace)
     params = {"mass_source": source, "mass_ratio": model.ratio, "length_source": str(length_estimate) if length_estimate else "fitted",
               "causal": causal, "replace": replace}
     out = type(flight)(data, dict(flight.meta)).with_stage("estimate-swing", params)

@@ -113,6 +113,11 @@ class SwingModel:
     def to_dict(self) -> dict:
         return asdict(self)
 
+    def record(self, ts: float, causal: bool, replaced: bool) -> dict:
+        """The table metadata `swing_estimator` (docs/formats.md): the model, sample time [s],
+        which estimate and whether it replaced swing_n, swing_e."""
+        return {**self.to_dict(), "causal": causal, "ts": ts, "replaced": replaced, "band_hz": list(self.band_hz)}
+
 
 def _terms(v, q, ts):
     accel = np.gradient(np.asarray(v, float), ts, axis=0)
@@ -253,6 +258,31 @@ def _with_noise(model: SwingModel, a, f, v, ts) -> SwingModel:
 class SwingEstimate:
     swing: np.ndarray  # (n, 2) [rad], heading frame (swing_n, swing_e)
     std: np.ndarray  # (n, 2) [rad]
+
+    def columns(self, table: dict, measured: tuple[str, str] | None, replace: bool) -> dict:
+        """The table's columns (name -> array) plus swing_n_est, swing_e_est and their *_std; with
+        `replace`, the estimate also as swing_n, swing_e, and a measured swing_n, swing_e (the
+        `measured` columns) kept as swing_n_measured, swing_e_measured."""
+        out = dict(table)
+        for i, axis in enumerate("ne"):
+            out[f"swing_{axis}_est"], out[f"swing_{axis}_est_std"] = self.swing[:, i], self.std[:, i]
+        if replace:
+            if measured == SWING:
+                out["swing_n_measured"], out["swing_e_measured"] = out["swing_n"], out["swing_e"]
+            out["swing_n"], out["swing_e"] = self.swing[:, 0].copy(), self.swing[:, 1].copy()
+        return out
+
+
+SWING, MEASURED = ("swing_n", "swing_e"), ("swing_n_measured", "swing_e_measured")
+
+
+def measured_columns(names, meta: dict) -> tuple[str, str] | None:
+    """The columns of a table (column `names`, metadata `meta`) holding a measured swing: those a
+    replacing estimate kept (MEASURED), else swing_n, swing_e unless such an estimate wrote them."""
+    found = next((c for c in (MEASURED, SWING) if all(n in names for n in c)), None)
+    if MEASURED[0] not in names and meta.get("swing_estimator", {}).get("replaced"):
+        return None  # swing_n is an earlier estimate, not a measurement
+    return found
 
 
 def estimate_swing(v, q, ts: float, model: SwingModel, causal: bool = False, ratio_std: float = 0.0) -> SwingEstimate:
