@@ -42,6 +42,11 @@ DERIVED_UNITS: dict[str, str] = {
     "swing_n_measured": "rad", "swing_e_measured": "rad",
 }
 
+
+def unit(column: str) -> str:
+    """The unit of a canonical or derived column, "" for any other."""
+    return UNITS.get(column, DERIVED_UNITS.get(column, ""))
+
 #: columns without which identification cannot run
 REQUIRED = ("time", "vn", "ve", "vd", "an_sp", "ae_sp", "ad_sp", "swing_n", "swing_e")
 

@@ -8,7 +8,7 @@ import hashlib
 import numpy as np
 
 from ..errors import DataError
-from ..table import DERIVED_UNITS, SCHEMA, SCHEMA_VERSION, UNITS, Flight, check_uniform
+from ..table import SCHEMA, SCHEMA_VERSION, Flight, check_uniform, unit
 from .atomic import dumps_json, sha256_file
 from .parquet import float_column, numeric_array, read_parquet, write_parquet
 
@@ -33,14 +33,14 @@ def check_physical(data: dict[str, np.ndarray]) -> None:
     """DataError naming the first column with an infinite value or one outside its physical range
     (NaN, a missing sample, is left to the stage that reads the column)."""
     for name, values in data.items():
-        unit = UNITS.get(name, DERIVED_UNITS.get(name, ""))
+        kind = unit(name)
         if np.any(np.isinf(values)):
             raise DataError(f"column {name} holds infinite values")
-        low, high = UNIT_RANGE.get(name, (-PHYSICAL_LIMITS.get(unit, np.inf), PHYSICAL_LIMITS.get(unit, np.inf)))
+        low, high = UNIT_RANGE.get(name, (-PHYSICAL_LIMITS.get(kind, np.inf), PHYSICAL_LIMITS.get(kind, np.inf)))
         finite = values[~np.isnan(values)]
         if len(finite) and (finite.min() < low or finite.max() > high):
             worst = finite.min() if finite.min() < low else finite.max()
-            raise DataError(f"column {name} holds {worst:.6g} {unit}, outside the physical range "
+            raise DataError(f"column {name} holds {worst:.6g} {kind}, outside the physical range "
                             f"[{low:g}, {high:g}]")
 
 
@@ -61,7 +61,7 @@ def write_flight(path, flight: Flight) -> None:
     meta = {k: v for k, v in flight.meta.items() if k not in ("path", "sha256", "content_sha256")}
     meta["content_sha256"] = content_checksum(values, meta)
     columns = {name: numeric_array(v) for name, v in values.items()}
-    write_parquet(path, columns, {c: UNITS.get(c, DERIVED_UNITS.get(c, "")) for c in names}, meta, SCHEMA, SCHEMA_VERSION)
+    write_parquet(path, columns, {c: unit(c) for c in names}, meta, SCHEMA, SCHEMA_VERSION)
 
 
 def read_flight(path) -> Flight:
