@@ -14,6 +14,7 @@ from ..store.atomic import sha256_file
 from ..table import COLUMNS, REQUIRED, Flight, new_meta
 from . import resample, segment as segmenting, swing
 from .detect import FORMATS, detect_format
+from .px4 import no_sensor
 from .raw import GROUPS, JOYSTICK, RawLog, group_of
 
 DEFAULT_MAX_GAP = 0.25  # s
@@ -23,13 +24,9 @@ SWING = ("swing_n", "swing_e")
 SWING_ESTIMATE_NEEDS = ("vn", "ve", "vd", "qw", "qx", "qy", "qz")
 
 
-def _no_sensor(profile: Profile | None) -> bool:
-    return profile is not None and profile.swing_source == "none"
-
-
 def _required(profile: Profile | None) -> tuple[str, ...]:
     """table.REQUIRED, without the swing angles for a vehicle without a swing sensor."""
-    return tuple(c for c in REQUIRED if not (_no_sensor(profile) and c in SWING))
+    return tuple(c for c in REQUIRED if not (no_sensor(profile) and c in SWING))
 
 
 def _read_raw(fmt: str, path: Path, profile: Profile | None, groups, segment: bool, everything: bool = False) -> RawLog:
@@ -153,7 +150,7 @@ def read_log(
     if ts is not None and ts < resample.TS_MIN:
         raise SettingError(f"the sample time ts = {ts} s is below {resample.TS_MIN} s (1 kHz)")
     wanted = _wanted(columns)
-    if columns is None and _no_sensor(profile):
+    if columns is None and no_sensor(profile):
         wanted = [c for c in wanted if c not in SWING]
     groups = sorted({group_of(c) for c in wanted})
     try:
@@ -284,7 +281,7 @@ def inspect_log(path, profile: Profile | None = None, fmt: str | None = None) ->
         "mapping": mapping,
         "missing": [c for c in COLUMNS if c != "time" and c not in have],
         "missing_required": [c for c in _required(profile) if c != "time" and c not in have],
-        "swing_sensor": "none (profile)" if _no_sensor(profile) else ("present" if "swing_n" in have else "absent"),
+        "swing_sensor": "none (profile)" if no_sensor(profile) else ("present" if "swing_n" in have else "absent"),
         "estimate_swing": {"needs": list(SWING_ESTIMATE_NEEDS), "missing": [c for c in SWING_ESTIMATE_NEEDS if c not in have]},
         "segment_auto": None if span is None else list(span),
         "warnings": raw.warnings,
