@@ -21,6 +21,7 @@ import numpy as np
 
 from ..errors import DataError
 from ..profile import Profile
+from .px4_modes import MAIN_OFFBOARD, MAIN_POSCTL
 from .raw import GROUPS, RawLog, Signal, rate_hz
 
 MAVLINK_DEFAULTS = {
@@ -42,7 +43,7 @@ IGNORE_POSITION = 1 | 2 | 4  # POSITION_TARGET_TYPEMASK_{X,Y,Z}_IGNORE
 IGNORE_VELOCITY = 8 | 16 | 32  # POSITION_TARGET_TYPEMASK_V{X,Y,Z}_IGNORE
 IGNORE_ACCEL = 64 | 128 | 256 | 512  # A{X,Y,Z}_IGNORE, FORCE_SET (not an acceleration)
 ARMED_FLAG = 128  # MAV_MODE_FLAG_SAFETY_ARMED
-PX4_VELOCITY_MODES = (3, 6)  # PX4 custom main mode POSCTL, OFFBOARD
+PX4_VELOCITY_MODES = (MAIN_POSCTL, MAIN_OFFBOARD)  # PX4 custom main modes
 ARDUPILOT_VELOCITY_MODES = (4, 5, 16)  # GUIDED, LOITER, POSHOLD
 IN_AIR = 2  # MAV_LANDED_STATE_IN_AIR
 UNKNOWN_VOLTAGE = 65535  # SYS_STATUS.voltage_battery when the autopilot does not know it [mV]

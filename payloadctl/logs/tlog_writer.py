@@ -14,11 +14,12 @@ import struct
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
+from .px4_modes import BASE_MODE as VEHICLE_BASE_MODE, OFFBOARD
+
 #: unix time [s] the autopilot clock's zero is mapped to in tlog timestamps (2021-08-20 09:00 UTC)
 EPOCH_S = 1_629_450_000
 #: POSITION_TARGET_LOCAL_NED type_mask: position and yaw rate ignored; velocity, acceleration, yaw used
 TYPE_MASK = 1 | 2 | 4 | 2048
-PX4_OFFBOARD = 6 << 16  # PX4 custom mode: main mode OFFBOARD
 BASE_MODE = 1 | 8 | 16 | 128  # custom mode enabled, guided, stabilize, safety armed
 MAV_LANDED_STATE_IN_AIR = 2
 BATTERY_RATE = 5.0  # SYS_STATUS rate [Hz]
@@ -44,7 +45,6 @@ def write_sim_tlog(fh, result, max_rate_hz: float | None = None) -> None:
     swing_n, swing_e [rad], hover_thr [1] at the telemetry rate; SYS_STATUS (battery voltage
     and current) at 5 Hz where the simulation has a battery."""
     from .simulated import TELEMETRY_RATE, sample_index
-    from .px4_modes import BASE_MODE as VEHICLE_BASE_MODE
 
     log, raw = result.log, result.raw
     w = TlogWriter(fh)
@@ -58,7 +58,7 @@ def write_sim_tlog(fh, result, max_rate_hz: float | None = None) -> None:
         t = float(time[i])
         ms = int(round(t * 1e3))
         if i in slow:
-            mode, base = PX4_OFFBOARD, BASE_MODE
+            mode, base = OFFBOARD, BASE_MODE
             if "custom_mode" in raw:  # a flight over MAVLink (simulate --mavlink): the modes it flew in
                 mode = int(raw["custom_mode"][i])
                 base = VEHICLE_BASE_MODE[mode]

@@ -16,6 +16,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .px4_modes import NAV_STATE, OFFBOARD
+
 MAGIC = b"ULog\x01\x12\x35"
 VERSION = 1
 SYNC_MAGIC = bytes([0x2F, 0x73, 0x13, 0x20, 0x25, 0x0C, 0xBB, 0x12])
@@ -211,7 +213,7 @@ TOPICS = (VEHICLE_LOCAL_POSITION, VEHICLE_LOCAL_POSITION_SETPOINT, VEHICLE_ATTIT
 #: adc_report channel ids and the other channels' readings, as on the Honeybee
 ADC_CHANNELS = (0, 1, 2, 3, 4, 8, 10, 11, 12, 13, 14, 16)
 ADC_IDLE = (1049, 8, 715, 592, 1531, 1391, 3256, 2068, 4039, 3149, 2182, 1698)
-NAV_STATE_OFFBOARD, ARMING_STATE_ARMED = 14, 2
+ARMING_STATE_ARMED = 2
 REF_LAT, REF_LON, REF_ALT = -33.9281, 18.8656, 120.0  # Stellenbosch
 
 
@@ -285,10 +287,8 @@ def sim_streams(result, profile, max_rate_hz: float | None = None) -> list[tuple
     r["timestamp"] = timestamps_us(result, i)
     r["nav_state_timestamp"] = r["timestamp"][0]
     r["nav_state"], r["arming_state"], r["system_type"], r["system_id"], r["component_id"] = (
-        NAV_STATE_OFFBOARD, ARMING_STATE_ARMED, 2, 1, 1)
+        NAV_STATE[OFFBOARD], ARMING_STATE_ARMED, 2, 1, 1)
     if "custom_mode" in raw:  # a flight over MAVLink (simulate --mavlink): the modes it flew in
-        from .px4_modes import NAV_STATE
-
         r["nav_state"] = [NAV_STATE[m] for m in raw["custom_mode"][i].tolist()]
     r["vehicle_type"] = 1
     out.append((VEHICLE_STATUS, r))
