@@ -224,7 +224,7 @@ def fit_swing_model(v, q, ts: float, ratio: float | None = None, length: float |
     model = SwingModel(ratio=float(r), drag=float(d), length_m=float(l), zeta=float(z), noise_rad=0.0,
                        process_rad_s=0.0, ratio_source="given" if ratio is not None else "joint fit", joint_fit=fit,
                        band_hz=estimate_band(float(l), float(r)))
-    return _with_noise(model, a, f, vh, ts)
+    return _with_noise(model, a, f, vh, band[0], ts)
 
 
 def estimate_band(length_m: float, ratio: float) -> tuple[float, float]:
@@ -236,10 +236,11 @@ def estimate_band(length_m: float, ratio: float) -> tuple[float, float]:
     return (BAND_HZ[0], float(min(BAND_HZ[1], 2.0 * mode_hz)))
 
 
-def _with_noise(model: SwingModel, a, f, v, ts) -> SwingModel:
+def _with_noise(model: SwingModel, a, f, v, ab, ts) -> SwingModel:
     """The noise levels, from the data: of eq. (1), its content above the pass band; of eq. (2)
     (the observer's process noise), its per-step residual on the band-limited eq. (1); and the
-    two equations' in-band RMS disagreement (the offline estimate's uncertainty)."""
+    two equations' in-band RMS disagreement (the offline estimate's uncertainty); `ab` is `a`
+    band-passed, as the fit has it."""
     if not model.ratio > 0:
         return model
     raw = force_balance(a, f, v, model.ratio, model.drag)
@@ -247,7 +248,6 @@ def _with_noise(model: SwingModel, a, f, v, ts) -> SwingModel:
     model.noise_rad = float(np.std(raw - _bandpass(raw, ts, (None, BAND_HZ[1]))))
     w2, c = GRAVITY / model.length_m, 2 * model.zeta * np.sqrt(GRAVITY / model.length_m)
     rate = np.gradient(th, ts, axis=0)
-    ab = _bandpass(a, ts)
     model.process_rad_s = float(np.std(np.gradient(rate, ts, axis=0) + c * rate + w2 * th + ab / model.length_m) * np.sqrt(ts))
     k = min(int(SETTLE_S / ts), len(th) // 4)
     model.disagreement_rad = float(np.std((th - pendulum_response(ab, ts, model.length_m, model.zeta))[k:]))
