@@ -77,7 +77,7 @@ class SimParams:
         if self.axes not in ("n", "ne"):
             raise SettingError(f"axes must be 'n' or 'ne', got {self.axes!r}")
         positive = {"vehicle_mass": self.vehicle_mass, "thrust_lag_s": self.thrust_lag_s, "max_thrust": self.max_thrust,
-                    "rate_hz": self.rate_hz, "control_rate_hz": self.control_rate_hz}
+                    "rate_hz": self.rate_hz, "control_rate_hz": self.control_rate_hz, "battery_v_nominal": self.battery_v_nominal}
         if self.payload != "none":
             positive.update(length=self.length, mass=self.mass)
         if self.payload == "double":
@@ -103,8 +103,6 @@ class SimParams:
         ratio = self.rate_hz / self.control_rate_hz
         if abs(ratio - round(ratio)) > 1e-9:
             raise SettingError("rate_hz must be a whole multiple of control_rate_hz")
-        if not (self.battery_v_nominal > 0 and math.isfinite(self.battery_v_nominal)):
-            raise SettingError(f"battery-v-nominal must be positive, got {self.battery_v_nominal}")
         if self.payload_mass_total * GRAVITY + self.vehicle_mass * GRAVITY > 0.9 * self.max_thrust:
             raise SettingError("vehicle and payload are too heavy to fly (hover thrust above 0.9)")
 
