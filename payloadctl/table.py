@@ -124,8 +124,7 @@ class Flight:
             raise DataError(
                 (f"{for_what} needs column(s) {', '.join(missing)}, which the table lacks " if for_what
                  else f"the table lacks column(s) {', '.join(missing)} ")
-                + 
-                "(produced by: ingest, from a log that has them)",
+                + "(produced by: ingest, from a log that has them)",
                 src,
             )
 
