@@ -7,7 +7,6 @@ from pathlib import Path
 import typer
 
 from ..errors import DataError
-
 from .errors import UsageError, options
 from ..smoothing import INPUT_COLUMNS, METHODS, STATE_COLUMNS, smooth_flight
 from .app import app

@@ -8,12 +8,13 @@ import numpy as np
 import typer
 
 from ..errors import DataError
-
 from .errors import UsageError
 from .app import app
 from .common import JSON_OPTION, emit, info, input_path, output_option, warn
 
 VELOCITY, ATTITUDE = ("vn", "ve", "vd"), ("qw", "qx", "qy", "qz")
+
+
 def _ratio(mass_estimate: Path | None, mass_ratio: float | None) -> tuple[float | None, float, str | None]:
     """(mass ratio or None for the joint fit, its relative std, where it came from)."""
     if mass_ratio is not None:

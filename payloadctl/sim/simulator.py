@@ -21,7 +21,6 @@ from .integrate import C_NSUB, C_PID, C_RATIO, F_DT, F_IMU, F_MEST, NOUT, OUT_AC
 from .schedule import Schedule
 
 
-
 @dataclass(frozen=True)
 class SimParams:
     """Physical parameters of the simulated flight (SI units throughout).

@@ -20,7 +20,6 @@ from ..constants import GRAVITY
 from ..errors import DataError
 
 
-
 def cart_pendulum_continuous(vehicle_mass: float, payload_mass: float, length: float,
                              damping: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
     """Continuous (A, B) of the linearised pendulum on a cart; masses [kg], length [m], damping [1/s]."""
