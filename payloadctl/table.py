@@ -42,6 +42,11 @@ DERIVED_UNITS: dict[str, str] = {
     "swing_n_measured": "rad", "swing_e_measured": "rad",
 }
 
+
+def unit(column: str) -> str:
+    """The unit of a canonical or derived column, "" for any other."""
+    return UNITS.get(column, DERIVED_UNITS.get(column, ""))
+
 #: columns without which identification cannot run
 REQUIRED = ("time", "vn", "ve", "vd", "an_sp", "ae_sp", "ad_sp", "swing_n", "swing_e")
 
@@ -119,8 +124,7 @@ class Flight:
             raise DataError(
                 (f"{for_what} needs column(s) {', '.join(missing)}, which the table lacks " if for_what
                  else f"the table lacks column(s) {', '.join(missing)} ")
-                + 
-                "(produced by: ingest, from a log that has them)",
+                + "(produced by: ingest, from a log that has them)",
                 src,
             )
 

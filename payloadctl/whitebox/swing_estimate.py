@@ -40,7 +40,7 @@ import numpy as np
 
 from ..constants import GRAVITY
 from ..errors import DataError
-from ..geometry import heading
+from ..geometry import body_z, heading
 
 BAND_HZ = (0.05, 2.0)  # offline pass band [Hz]
 LENGTH_GRID_M = tuple(np.round(np.arange(0.3, 2.51, 0.05), 3))  # joint fit's pendulum lengths [m]
@@ -52,9 +52,8 @@ def quaternion_parts(q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """(tan of the tilt toward north and east (n, 2), heading [rad] (n,)) of attitude
     quaternions q (n, 4) [w, x, y, z], body FRD to NED: the thrust direction -R e_z."""
     q = np.asarray(q, float)
-    w, x, y, z = q.T
-    r02, r12, r22 = 2 * (x * z + w * y), 2 * (y * z - w * x), 1 - 2 * (x * x + y * y)
-    return np.stack([-r02 / r22, -r12 / r22], 1), heading(q)
+    z = body_z(q)  # R e_z: minus the thrust direction
+    return -z[:, :2] / z[:, 2:], heading(q)
 
 
 def heading_frame(ne: np.ndarray, yaw: np.ndarray) -> np.ndarray:
@@ -113,6 +112,11 @@ class SwingModel:
 
     def to_dict(self) -> dict:
         return asdict(self)
+
+    def record(self, ts: float, causal: bool, replaced: bool) -> dict:
+        """The table metadata `swing_estimator` (docs/formats.md): the model, sample time [s],
+        which estimate and whether it replaced swing_n, swing_e."""
+        return {**self.to_dict(), "causal": causal, "ts": ts, "replaced": replaced, "band_hz": list(self.band_hz)}
 
 
 def _terms(v, q, ts):
@@ -220,7 +224,7 @@ def fit_swing_model(v, q, ts: float, ratio: float | None = None, length: float |
     model = SwingModel(ratio=float(r), drag=float(d), length_m=float(l), zeta=float(z), noise_rad=0.0,
                        process_rad_s=0.0, ratio_source="given" if ratio is not None else "joint fit", joint_fit=fit,
                        band_hz=estimate_band(float(l), float(r)))
-    return _with_noise(model, a, f, vh, ts)
+    return _with_noise(model, a, f, vh, band[0], ts)
 
 
 def estimate_band(length_m: float, ratio: float) -> tuple[float, float]:
@@ -232,10 +236,11 @@ def estimate_band(length_m: float, ratio: float) -> tuple[float, float]:
     return (BAND_HZ[0], float(min(BAND_HZ[1], 2.0 * mode_hz)))
 
 
-def _with_noise(model: SwingModel, a, f, v, ts) -> SwingModel:
+def _with_noise(model: SwingModel, a, f, v, ab, ts) -> SwingModel:
     """The noise levels, from the data: of eq. (1), its content above the pass band; of eq. (2)
     (the observer's process noise), its per-step residual on the band-limited eq. (1); and the
-    two equations' in-band RMS disagreement (the offline estimate's uncertainty)."""
+    two equations' in-band RMS disagreement (the offline estimate's uncertainty); `ab` is `a`
+    band-passed, as the fit has it."""
     if not model.ratio > 0:
         return model
     raw = force_balance(a, f, v, model.ratio, model.drag)
@@ -243,7 +248,6 @@ def _with_noise(model: SwingModel, a, f, v, ts) -> SwingModel:
     model.noise_rad = float(np.std(raw - _bandpass(raw, ts, (None, BAND_HZ[1]))))
     w2, c = GRAVITY / model.length_m, 2 * model.zeta * np.sqrt(GRAVITY / model.length_m)
     rate = np.gradient(th, ts, axis=0)
-    ab = _bandpass(a, ts)
     model.process_rad_s = float(np.std(np.gradient(rate, ts, axis=0) + c * rate + w2 * th + ab / model.length_m) * np.sqrt(ts))
     k = min(int(SETTLE_S / ts), len(th) // 4)
     model.disagreement_rad = float(np.std((th - pendulum_response(ab, ts, model.length_m, model.zeta))[k:]))
@@ -254,6 +258,31 @@ def _with_noise(model: SwingModel, a, f, v, ts) -> SwingModel:
 class SwingEstimate:
     swing: np.ndarray  # (n, 2) [rad], heading frame (swing_n, swing_e)
     std: np.ndarray  # (n, 2) [rad]
+
+    def columns(self, table: dict, measured: tuple[str, str] | None, replace: bool) -> dict:
+        """The table's columns (name -> array) plus swing_n_est, swing_e_est and their *_std; with
+        `replace`, the estimate also as swing_n, swing_e, and a measured swing_n, swing_e (the
+        `measured` columns) kept as swing_n_measured, swing_e_measured."""
+        out = dict(table)
+        for i, axis in enumerate("ne"):
+            out[f"swing_{axis}_est"], out[f"swing_{axis}_est_std"] = self.swing[:, i], self.std[:, i]
+        if replace:
+            if measured == SWING:
+                out["swing_n_measured"], out["swing_e_measured"] = out["swing_n"], out["swing_e"]
+            out["swing_n"], out["swing_e"] = self.swing[:, 0].copy(), self.swing[:, 1].copy()
+        return out
+
+
+SWING, MEASURED = ("swing_n", "swing_e"), ("swing_n_measured", "swing_e_measured")
+
+
+def measured_columns(names, meta: dict) -> tuple[str, str] | None:
+    """The columns of a table (column `names`, metadata `meta`) holding a measured swing: those a
+    replacing estimate kept (MEASURED), else swing_n, swing_e unless such an estimate wrote them."""
+    found = next((c for c in (MEASURED, SWING) if all(n in names for n in c)), None)
+    if MEASURED[0] not in names and meta.get("swing_estimator", {}).get("replaced"):
+        return None  # swing_n is an earlier estimate, not a measurement
+    return found
 
 
 def estimate_swing(v, q, ts: float, model: SwingModel, causal: bool = False, ratio_std: float = 0.0) -> SwingEstimate:
