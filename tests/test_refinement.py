@@ -1,0 +1,54 @@
+"""identified.rows_refinement: Gauss-Newton on the simulation error of a delay model's output rows."""
+
+import numpy as np
+
+from payloadctl.linear import delay_shift, eigenvalue_magnitudes
+from payloadctl.models.identified import rows_refinement
+from payloadctl.models.rollout import delay_states, input_windows, output_windows, rollout
+
+# a lightly damped swing (0.5 Hz at ts = 0.03 s) driven by the input, read by a leaky velocity:
+# y = [v, theta], x = [v_k, theta_k, v_{k-1}, theta_{k-1}], rows G = [B, A, A_d]
+TRUE = np.array([[0.03, 0.95, -0.05, 0.0, 0.0],
+                 [-0.002, 0.0, 1.9613, 0.0, -0.9940]])
+
+
+def simulated(G, n=3000, seed=0):
+    rng = np.random.default_rng(seed)
+    u = np.repeat(rng.normal(0.0, 1.0, n // 50 + 1), 50)[:n, None]  # steps held 1.5 s
+    a, b = delay_shift(G[:, 1:], G[:, :1], 2)
+    y = rollout(a, b, np.zeros((1, 4)), u[None, :-1], 2)[0]
+    return y, u
+
+
+def simulation_error(G, y, u, d=np.zeros(1), horizon=300, every=30):
+    starts = np.arange(1, len(y) - horizon + 1, every)
+    a, b = delay_shift(G[:, 1:], G[:, :1], 2)
+    predicted = rollout(a, b, delay_states(y, starts, 2), input_windows(u - d, starts, horizon), 2)
+    return float(np.sum((predicted - output_windows(y, starts, horizon)) ** 2))
+
+
+def test_rows_refinement_recovers_the_swing_and_offset():
+    """From rows whose swing is 2 % too fast and an input 0.05 off, the refinement recovers the true
+    rows to 1e-3 and the offset to 1e-4: the 9 s rollouts' error falls by more than 10^4."""
+    y, u = simulated(TRUE)
+    start = TRUE.copy()
+    start[1, 2] = 2 * np.cos(1.02 * np.arccos(TRUE[1, 2] / (2 * np.sqrt(0.994)))) * np.sqrt(0.994)
+    G, d = rows_refinement(start, y, u + 0.05, horizon=300, every=30, radius_limit=1.003)
+    assert simulation_error(G, y, u + 0.05, d) < 1e-4 * simulation_error(start, y, u + 0.05)
+    np.testing.assert_allclose(G, TRUE, atol=1e-3)
+    np.testing.assert_allclose(d, [0.05], atol=1e-4)
+
+
+def test_rows_refinement_keeps_the_radius_limit():
+    """No step is taken that puts an eigenvalue magnitude at or above radius_limit: from a swing damped
+    too fast, unlimited refinement reaches the true radius 0.997; with the limit 1e-3 above the start
+    (0.995) the result stays below it, still with a lower error than the start."""
+    y, u = simulated(TRUE)
+    start = TRUE.copy()
+    start[1, 4] = -0.99
+    radius = lambda G: eigenvalue_magnitudes(delay_shift(G[:, 1:], G[:, :1], 2)[0])[0]  # noqa: E731
+    free, _ = rows_refinement(start, y, u, horizon=300, every=30, radius_limit=1.5)
+    limit = radius(start) + 1e-3
+    G, _ = rows_refinement(start, y, u, horizon=300, every=30, radius_limit=limit)
+    assert radius(free) > limit and radius(G) < limit
+    assert simulation_error(G, y, u) < 0.1 * simulation_error(start, y, u)
