@@ -27,16 +27,18 @@ def simulation_error(G, y, u, d=np.zeros(1), horizon=300, every=30):
     return float(np.sum((predicted - output_windows(y, starts, horizon)) ** 2))
 
 
-def test_rows_refinement_recovers_the_swing_and_offset():
-    """From rows whose swing is 2 % too fast and an input 0.05 off, the refinement recovers the true
-    rows to 1e-3 and the offset to 1e-4: the 9 s rollouts' error falls by more than 10^4."""
+def test_rows_refinement_recovers_the_swing_under_a_drifting_offset():
+    """From rows whose swing is 2 % too fast, with the input offset drifting from 0 to 0.1 over the
+    record (no constant offset fits it), the refinement recovers the true rows to 2e-4 (from 1.3e-3 off; each rollout's
+    own offset is projected out) and returns about the mean offset, 0.05."""
     y, u = simulated(TRUE)
     start = TRUE.copy()
     start[1, 2] = 2 * np.cos(1.02 * np.arccos(TRUE[1, 2] / (2 * np.sqrt(0.994)))) * np.sqrt(0.994)
-    G, d = rows_refinement(start, y, u + 0.05, horizon=300, every=30, radius_limit=1.003)
-    assert simulation_error(G, y, u + 0.05, d) < 1e-4 * simulation_error(start, y, u + 0.05)
-    np.testing.assert_allclose(G, TRUE, atol=1e-3)
-    np.testing.assert_allclose(d, [0.05], atol=1e-4)
+    drifting = u + np.linspace(0.0, 0.1, len(u))[:, None]
+    G, d = rows_refinement(start, y, drifting, horizon=300, every=30, radius_limit=1.003)
+    assert np.abs(start - TRUE).max() > 1e-3
+    np.testing.assert_allclose(G, TRUE, atol=2e-4)
+    np.testing.assert_allclose(d, [0.05], atol=2e-3)
 
 
 def test_rows_refinement_keeps_the_radius_limit():

@@ -349,14 +349,16 @@ def score_whitebox(flight: Flight, vehicle_mass: float, payload_mass: float, len
 
 def rows_refinement(G: np.ndarray, y: np.ndarray, u: np.ndarray, horizon: int, every: int, radius_limit: float,
                     directions: int | None = None, iterations: int = 4) -> tuple[np.ndarray, np.ndarray]:
-    """(G', d): the output rows G = [B, A, A_d] (ny, nu + ny q) of a delay model and an input offset d
-    (nu,) (the model predicts with u - d) refined by Gauss-Newton on the simulation error, the error
-    `offset_correction` minimises (open-loop rollouts of `horizon` samples from every `every`-th sample
-    of y (N, ny), u (N, nu, centred), each output weighted by 1 / its range), squared, instead of the
-    one-step error the fit minimises. Each row moves within the `directions` (default 8 ny) leading
-    principal directions of the scaled regressor [u_k; x_k]; a rollout's sensitivity to a row is its
-    prediction's regressor convolved with the model's impulse response (FFT). A step is halved until
-    the error falls and the largest eigenvalue magnitude stays below `radius_limit`; none found stops."""
+    """(G', d): the output rows G = [B, A, A_d] (ny, nu + ny q) of a delay model refined by Gauss-Newton
+    on the simulation error instead of the one-step error the fit minimises, then the input offset d
+    (nu,) of offset_correction for G' (the model predicts with u - d). The error is offset_correction's:
+    open-loop rollouts of `horizon` samples from every `every`-th sample of y (N, ny), u (N, nu,
+    centred), each output weighted by 1 / its range, here squared and with each rollout's own best
+    input offset removed (its step response projected out), so that the rows fit the dynamics, not
+    the offset's drift over the record. Each row moves within the `directions` (default 8 ny)
+    leading principal directions of the scaled regressor [u_k; x_k]; a rollout's sensitivity to a row
+    is its predicted regressor convolved with the model's impulse response (FFT). A step is halved
+    until the plain error falls and the largest eigenvalue magnitude stays below `radius_limit`."""
     from scipy.fft import irfft, next_fast_len, rfft
 
     from .rollout import input_windows, output_windows
@@ -369,55 +371,50 @@ def rows_refinement(G: np.ndarray, y: np.ndarray, u: np.ndarray, horizon: int, e
         return G, np.zeros(nu)
     w = 1.0 / output_range(y, (0, len(y)))
     measured, x0 = output_windows(y, starts, horizon), delay_states(y, starts, q)
+    inputs = input_windows(u, starts, horizon)
     regressor = np.hstack([u[q - 1:-1], delay_states(y, np.arange(q - 1, len(y) - 1), q)])
     scale = 1.0 / np.concatenate([u.std(axis=0) + 1e-12, np.tile(1.0 / w, q)])
     basis = np.linalg.svd((regressor * scale).T, full_matrices=False)[0][:, :k_dir].T * scale  # (k, nu + n)
     k_dir = len(basis)
+    width = ny * k_dir
     history = np.stack([y[s - q + 1:s + 1] for s in starts])  # (runs, q, ny), oldest first
     nfft = next_fast_len(2 * horizon - 1, real=True)
-    width = ny * k_dir + nu
-
-    def simulate(G, d):
-        a, b = delay_shift(G[:, nu:], G[:, :nu], q)
-        return rollout(a, b, x0, input_windows(u - d, starts, horizon), ny), a, b
-
-    def cost(predicted):
-        return float(np.sum(((predicted - measured) * w) ** 2))
-
-    d = np.zeros(nu)
-    predicted, a, b = simulate(G, d)
-    current = cost(predicted)
     impulse = np.zeros((1, horizon - 1, 1))
     impulse[0, 0, 0] = 1.0
+
+    def simulate(G):
+        a, b = delay_shift(G[:, nu:], G[:, :nu], q)
+        predicted = rollout(a, b, x0, inputs, ny)
+        return predicted, a, b, float(np.sum(((predicted - measured) * w) ** 2))
+
+    predicted, a, b, current = simulate(G)
     for _ in range(iterations):
-        # h[m, o, i]: output o at step m after a unit injection into row i; step[m, o, j]: -B e_j held
+        # h[m, o, i]: output o at step m after a unit injection into row i; step: the response to -B e_j held
         h = np.stack([rollout(a, np.eye(n, 1, -i), np.zeros((1, n)), impulse, ny)[0] for i in range(ny)], axis=2)
-        step = -np.stack([rollout(a, b[:, [j]], np.zeros((1, n)), np.ones((1, horizon - 1, 1)), ny)[0]
-                          for j in range(nu)], axis=2) * w[:, None]
+        step = np.stack([rollout(a, b[:, [j]], np.zeros((1, n)), np.ones((1, horizon - 1, 1)), ny)[0]
+                         for j in range(nu)], axis=2) * w[:, None]
+        step = step.reshape(horizon * ny, nu)
+        drop = np.linalg.pinv(step)  # each rollout's offset: (nu, R ny)
         H = rfft(h * w[:, None], nfft, axis=0)
         seq = np.concatenate([history, predicted[:, 1:]], axis=1)  # (runs, q + R - 1, ny)
-        ud = input_windows(u - d, starts, horizon)
-        residual = (predicted - measured) * w
+        residual = ((predicted - measured) * w).reshape(len(starts), horizon * ny)
         normal, rhs = np.zeros((width, width)), np.zeros(width)
         for c in range(0, len(starts), 8):  # 8 runs at a time bound the memory
-            z = ud[c:c + 8] @ basis[:, :nu].T  # the predicted regressor along the directions: (runs, R - 1, k)
+            z = inputs[c:c + 8] @ basis[:, :nu].T  # the predicted regressor along the directions: (runs, R - 1, k)
             for j in range(q):
                 z += seq[c:c + 8, q - 1 - j:q - 1 - j + horizon - 1] @ basis[:, nu + j * ny:nu + (j + 1) * ny].T
-            Z = rfft(z, nfft, axis=1)
-            sens = irfft(np.einsum("rfk,foi->rfoik", Z, H), nfft, axis=1)[:, :horizon]  # (runs, R, ny, ny, k)
-            J = np.concatenate([sens.reshape(len(z), horizon, ny, ny * k_dir),
-                                np.broadcast_to(step[None], (len(z), horizon, ny, nu))], axis=3).reshape(-1, width)
+            sens = irfft(np.einsum("rfk,foi->rfoik", rfft(z, nfft, axis=1), H), nfft, axis=1)[:, :horizon]
+            J = sens.reshape(len(z), horizon * ny, width)  # (runs, R ny, ny k)
+            J = (J - np.einsum("ka,raw->rkw", step, np.einsum("ak,rkw->raw", drop, J))).reshape(-1, width)  # offsets out
             normal += J.T @ J
             rhs += J.T @ residual[c:c + 8].reshape(-1)
         delta = -np.linalg.solve(normal + 1e-6 * np.trace(normal) / width * np.eye(width), rhs)
         for halving in range(6):
-            t = 0.5 ** halving
-            trial_G = G + t * delta[:ny * k_dir].reshape(ny, k_dir) @ basis
-            trial_d = d + t * delta[ny * k_dir:]
-            trial, trial_a, trial_b = simulate(trial_G, trial_d)
-            if cost(trial) < current and eigenvalue_magnitudes(trial_a)[0] < radius_limit:
+            trial = simulate(G + 0.5 ** halving * delta.reshape(ny, k_dir) @ basis)
+            if trial[3] < current and eigenvalue_magnitudes(trial[1])[0] < radius_limit:
                 break
         else:
             break
-        G, d, predicted, a, b, current = trial_G, trial_d, trial, trial_a, trial_b, cost(trial)
-    return G, d
+        G = G + 0.5 ** halving * delta.reshape(ny, k_dir) @ basis
+        predicted, a, b, current = trial
+    return G, offset_correction(G, y, u, horizon, every)
