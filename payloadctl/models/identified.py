@@ -352,7 +352,7 @@ def rows_refinement(G: np.ndarray, y: np.ndarray, u: np.ndarray, horizon: int, e
     """(G', d): the output rows G = [B, A, A_d] (ny, nu + ny q) of a delay model refined by Gauss-Newton
     on the simulation error instead of the one-step error the fit minimises, then the input offset d
     (nu,) of offset_correction for G' (the model predicts with u - d). The error is offset_correction's:
-    open-loop rollouts of `horizon` samples from every `every`-th sample of y (N, ny), u (N, nu,
+    open-loop rollouts (sec. 4.6.2) of `horizon` samples from every `every`-th sample of y (N, ny), u (N, nu,
     centred), each output weighted by 1 / its range, here squared and with each rollout's own best
     input offset removed (its step response projected out), so that the rows fit the dynamics, not
     the offset's drift over the record. Each row moves within the `directions` (default 8 ny)
@@ -389,7 +389,7 @@ def rows_refinement(G: np.ndarray, y: np.ndarray, u: np.ndarray, horizon: int, e
 
     predicted, a, b, current = simulate(G)
     for _ in range(iterations):
-        # h[m, o, i]: output o at step m after a unit injection into row i; step: the response to -B e_j held
+        # h[m, o, i]: output o at step m after a unit injection into row i; step: the response to B e_j held
         h = np.stack([rollout(a, np.eye(n, 1, -i), np.zeros((1, n)), impulse, ny)[0] for i in range(ny)], axis=2)
         step = np.stack([rollout(a, b[:, [j]], np.zeros((1, n)), np.ones((1, horizon - 1, 1)), ny)[0]
                          for j in range(nu)], axis=2) * w[:, None]
@@ -410,11 +410,11 @@ def rows_refinement(G: np.ndarray, y: np.ndarray, u: np.ndarray, horizon: int, e
             rhs += J.T @ residual[c:c + 8].reshape(-1)
         delta = -np.linalg.solve(normal + 1e-6 * np.trace(normal) / width * np.eye(width), rhs)
         for halving in range(6):
-            trial = simulate(G + 0.5 ** halving * delta.reshape(ny, k_dir) @ basis)
+            trial_G = G + 0.5 ** halving * delta.reshape(ny, k_dir) @ basis
+            trial = simulate(trial_G)
             if trial[3] < current and eigenvalue_magnitudes(trial[1])[0] < radius_limit:
                 break
         else:
             break
-        G = G + 0.5 ** halving * delta.reshape(ny, k_dir) @ basis
-        predicted, a, b, current = trial
+        G, (predicted, a, b, current) = trial_G, trial
     return G, offset_correction(G, y, u, horizon, every)
