@@ -54,3 +54,26 @@ def test_rows_refinement_keeps_the_radius_limit():
     G, _ = rows_refinement(start, y, u, horizon=300, every=30, radius_limit=limit)
     assert radius(free) > limit and radius(G) < limit
     assert simulation_error(G, y, u) < 0.1 * simulation_error(start, y, u)
+
+
+def test_refine_rows_fixes_a_rank_truncated_fit_of_a_known_system():
+    """DMDc of tests/test_search's known delay system at too low a rank (q 4, p 3) misses the swing:
+    with its input offset refined (refine_offset) its test NMAE is 0.076; refine_rows brings it below
+    a fifth of that, keeps the model's matrices consistent with A and B, and records the refinement."""
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).parent))
+    from test_search import delay_system_flight
+
+    from payloadctl.models.identified import identify, refine_offset, refine_rows, score
+
+    flight = delay_system_flight(160.0, seed=12)
+    model = refine_offset(identify(flight, "dmdc", 4, 3, train_seconds=90.0), flight)
+    refined = refine_rows(model, flight, radius_limit=1.003)
+    assert score(model, flight).nmae_mean > 0.07
+    assert score(refined, flight).nmae_mean < score(model, flight).nmae_mean / 5
+    assert eigenvalue_magnitudes(refined.A)[0] < 1.003
+    np.testing.assert_array_equal(refined.matrices["A"], refined.A[:2, :2])
+    np.testing.assert_array_equal(refined.matrices["B"], refined.B[:2])
+    assert refined.options["rows_refinement"] == {"radius_limit": 1.003, "input_offset_before": model.u_bar.tolist()}

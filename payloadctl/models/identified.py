@@ -418,3 +418,20 @@ def rows_refinement(G: np.ndarray, y: np.ndarray, u: np.ndarray, horizon: int, e
             break
         G, (predicted, a, b, current) = trial_G, trial
     return G, offset_correction(G, y, u, horizon, every)
+
+
+def refine_rows(model: IdentifiedModel, flight: Flight, radius_limit: float, horizon_seconds: float = HORIZON_SECONDS,
+                every_seconds: float = OFFSET_EVERY_SECONDS) -> IdentifiedModel:
+    """`model` with its output rows and input offset refined by rows_refinement on its training
+    window of `flight` (rollouts of `horizon_seconds` from every `every_seconds`), its largest
+    eigenvalue magnitude kept below `radius_limit`; options.rows_refinement records it."""
+    y, u = table_arrays(flight, model.outputs, model.inputs, "the rows refinement")
+    t0, t1 = model.windows["train"]["start_sample"], model.windows["train"]["stop_sample"]
+    ny, nu = model.n_outputs, len(model.inputs)
+    with single_threaded_blas():
+        G, d = rows_refinement(np.hstack([model.B[:ny], model.A[:ny]]), y[t0:t1], u[t0:t1] - model.u_bar,
+                               samples_for(horizon_seconds, model.ts), samples_for(every_seconds, model.ts), radius_limit)
+    a, b = delay_shift(G[:, nu:], G[:, :nu], model.delays)
+    return replace(model, A=a, B=b, u_bar=model.u_bar + d, matrices=method_matrices(model.method, a, b, ny, model.delays),
+                   options={**model.options, "rows_refinement": {"radius_limit": float(radius_limit),
+                                                                 "input_offset_before": model.u_bar.tolist()}})
