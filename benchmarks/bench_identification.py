@@ -8,8 +8,8 @@ window. The test window is read only for that final score.
 
 - payloadctl: `search`'s default pick (Search.select's "auto": models.search.default_selection, the
   single best validated combination where the folds fit every training length at full length, else
-  the ensemble of models.search.ensemble; either with its input offset refined,
-  identified.offset_correction), and
+  the ensemble of models.search.ensemble; either with its input offset and output rows refined on its
+  training data, identified.offset_correction and identified.rows_refinement), and
   its single best combination on validation (`--select best`, the mean training input as offset);
 - ARX: least squares y_{k+1} = sum_i A_i y_{k-i} + sum_j B_j u_{k-j} (numpy), na output and nb input lags;
 - PyDMD DMDc (pip install pydmd): on the delay-embedded state, operator U Atilde U^T and B rolled out
@@ -273,7 +273,7 @@ def main() -> None:
         seconds = time.perf_counter() - t0
         c, rule = result.columns, pick_.how
         rows = {"payloadctl default": (pick_.summary["validation_nmae"], pick_.summary["test_nmae"],
-                                       f"{rule}: {len(pick_.rows)} member(s), q <= {pick_.model.delays}, offset refined"),
+                                       f"{rule}: {len(pick_.rows)} member(s), q <= {pick_.model.delays}, offset and rows refined"),
                 "payloadctl --select best": (c["validation_nmae"][best], c["nmae_mean"][best],
                                              f"q {c['delays'][best]}, p {c['rank'][best]}, {c['train_seconds'][best]:g} s")}
         split = Split(flight, spec, result.lengths)

@@ -308,6 +308,8 @@ def test_the_default_rule_is_the_single_best_where_the_folds_fit_every_length_an
     pick = found.select()
     assert pick.how == "best" and pick.auto and pick.rows == [select(result, "best")]
     assert pick.model.options["input_offset"]["refined"] and pick.model.delays == c["delays"][pick.rows[0]]
+    assert pick.model.options["rows_refinement"]["radius_limit"] == 1.003
+    assert np.max(pick.model.eigenvalue_magnitudes) < 1.003
     np.testing.assert_array_equal(found.fit_selected().u_bar_, pick.model.u_bar)
     hedge = Search(clipped, [short]).select()
     assert hedge.how == "ensemble" and hedge.auto and len(hedge.rows) >= 2

@@ -53,7 +53,7 @@ def search_command(
     test_seconds: float = typer.Option(50.0, "--test-seconds", help="Test window: the first this many seconds [s]."),
     rollouts: int = typer.Option(10, "--rollouts", min=1, max=1000, help="Equispaced rollout starts in the test window (thesis: 10)."),
     horizon_seconds: float = typer.Option(20.0, "--horizon-seconds", help="Length of each rollout [s] (thesis: 20)."),
-    select: str = typer.Option(None, "--select", help="auto (default with --select-on validation): the best combination when the validation folds fit every training length at its full length (a flight long enough after the test window, or --validate-on), else the ensemble, either with its input offset refined (the offset that minimises the rollout error on its own training data, not the mean input); ensemble: one averaged delay model of the best validated combination per training length and fifth of the delay range, marginally unstable allowed (largest eigenvalue magnitude < 1.003, the average too); best: lowest mean NMAE (default with --select-on test); elbow: the smallest model (eq. 4.23) on the Pareto front within --tolerance of the best (all on the --select-on data)."),
+    select: str = typer.Option(None, "--select", help="auto (default with --select-on validation): the best combination when the validation folds fit every training length at its full length (a flight long enough after the test window, or --validate-on), else the ensemble, either with its input offset and output rows refined (the offset and rows that minimise the rollout error on its own training data, not the mean input and the one-step fit); ensemble: one averaged delay model of the best validated combination per training length and fifth of the delay range, marginally unstable allowed (largest eigenvalue magnitude < 1.003, the average too); best: lowest mean NMAE (default with --select-on test); elbow: the smallest model (eq. 4.23) on the Pareto front within --tolerance of the best (all on the --select-on data)."),
     select_on: str = typer.Option(None, "--select-on", help="validation (default for --protocol honest): pick on rolling-origin folds inside the training span (or --validate-on), never reading the test window; test: the thesis's selection on the test window itself (its reported test NMAE is then optimistic; default for --protocol thesis)."),
     validate_on: Path = typer.Option(None, "--validate-on", help="Cross-flight validation: score every combination's fit on this smoothed table of another flight of the same vehicle (its whole record) instead of the folds.", dir_okay=False),
     folds: int = typer.Option(2, "--folds", min=1, help="Validation folds inside the training span (rolling origin: each fits beside its validation window)."),
@@ -69,7 +69,7 @@ def search_command(
     stability: str = typer.Option("all", "--stability", help="all: the largest eigenvalue magnitude of every combination (roots of its characteristic polynomial, about a quarter of the compute; with more than two outputs an (ny q)^3 eigenvalue problem each); selected: only of the combinations the selection examines, the others left empty."),
     jobs: int = typer.Option(1, "--jobs", "-j", min=1, help="Worker processes (1: this process, compiled kernels on all cores)."),
     scheduler: str = typer.Option(None, "--scheduler", help="Dask scheduler ADDRESS, or 'local' for a LocalCluster of --jobs workers (pip install 'payloadctl[distributed]')."),
-    model: Path = typer.Option(None, "--model", help="Also write the selected model (.json, fitted on the first table); with --select best or elbow byte-identical to fit-dmdc/fit-havok with its settings, the auto and ensemble picks with their refined input offset.", dir_okay=False),
+    model: Path = typer.Option(None, "--model", help="Also write the selected model (.json, fitted on the first table); with --select best or elbow byte-identical to fit-dmdc/fit-havok with its settings, the auto and ensemble picks with their refined input offset and output rows.", dir_okay=False),
     plot: Path = typer.Option(None, "--plot", help="Write a PNG: best NMAE against delays and training length, singular values with the chosen rank.", dir_okay=False),
     as_json: bool = JSON_OPTION,
 ) -> None:
@@ -202,7 +202,7 @@ def search_command(
         what = (f"{len(sel['ensemble'])} models averaged, q <= {sel['delays']}" if select == "ensemble" else
                 f"q = {sel['delays']}, p = {sel['rank']}, {sel['train_seconds']:g} s training")
         if auto or select == "ensemble":
-            what += ", input offset refined"
+            what += ", input offset and rows refined"
         human = (f"{head}; {select} {where}: {what}, "
                  f"{val}test NMAE {sel['test_nmae']:.4f} +/- {sel['test_spread']:.4f} (spread over rollouts"
                  f"{'' if select_on == 'test' else ' and folds'}) -> {output}")

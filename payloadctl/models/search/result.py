@@ -147,7 +147,7 @@ class Selection:
     per_flight : dict
         The best and elbow picks per flight (and pooled).
     model : IdentifiedModel, optional
-        The auto or ensemble pick's model (averaged, its input offset refined).
+        The auto or ensemble pick's model (averaged, its input offset and output rows refined).
     auto : bool
         True when the "auto" rule chose `how`.
     """
@@ -232,7 +232,7 @@ class Search:
         how : str, optional
             "auto" (default when selecting on validation data: "best" where the validation folds
             fit every training length whole or the validation is on another flight, else
-            "ensemble"; either with its input offset refined on its training data), "ensemble",
+            "ensemble"; either with its input offset and output rows refined on its training data), "ensemble",
             "best" (default on the test window) or "elbow".
         tolerance : float
             Relative NMAE tolerance of the elbow pick.
@@ -272,7 +272,7 @@ class Search:
 
     def fit_selected(self, selection: Selection | None = None, flight: Flight | None = None):
         """The selected model, fitted as fit-dmdc/fit-havok fit it (the auto and ensemble picks: their
-        model, averaged and with its input offset refined).
+        model, averaged and with its input offset and output rows refined).
 
         Parameters
         ----------

@@ -1,7 +1,7 @@
 """Selection (thesis sec. 4.6.3, issue 13): the best and elbow picks, the lazy spectral radius,
 the default rule (default_selection: the single best where the folds fit every training length
 whole, else the ensemble) and the ensemble pick (an average of the best validated models, or the
-given members, with its input offset refined)."""
+given members, with its input offset and output rows refined)."""
 
 from __future__ import annotations
 
@@ -13,7 +13,8 @@ import numpy as np
 from ...numerics import single_threaded_blas
 from .. import protocol as P
 from ..identified import (OFFSET_EVERY_SECONDS, average_models, average_rows, identify, offset_correction,
-                          output_factors, refine_offset, score as score_model)
+                          output_factors, refine_offset, refine_rows, rows_refinement,
+                          score as score_model)
 from ..metrics import nmae_per_run
 from . import kernels
 from .factors import combination_matrix, dmdc_factors, havok_factors, spectral_radius
@@ -202,10 +203,11 @@ def ensemble(result: SearchResult, flights, validate_on=None, scope: str | None 
     (decided on the fits of the first flight's training span). Every member is fitted with one input
     offset, the mean input over the longest training length (so the average is exact). Scored on the
     validation data (each member refitted on each fold's fit window, with the offset of the fold's
-    longest fit) and once on every flight's test window. Before each score the average's input offset
-    is refined on the data it was fitted on (identified.offset_correction: the fold's fit window, or the
-    longest member's training window). `members` (rows) replaces ensemble_members: [row] is that single
-    combination with the refined offset. None if no member qualifies. Nothing here reads the test
+    longest fit) and once on every flight's test window. Before each score the average's input offset,
+    then its output rows and offset, are refined on the data it was fitted on (identified.offset_correction,
+    identified.rows_refinement with `radius_limit`: the fold's fit window, or the longest member's
+    training window). `members` (rows) replaces ensemble_members: [row] is that single combination,
+    refined. None if no member qualifies. Nothing here reads the test
     window before the members are fixed."""
     spec, cols = result.spec, result.columns
     candidates = ensemble_members(result, scope, bands, radius_limit) if members is None else list(members)
@@ -229,7 +231,8 @@ def ensemble(result: SearchResult, flights, validate_on=None, scope: str | None 
         val, val2, test, test2, per_output = [], [], [], [], []
         for k, flight in enumerate(flights):
             models = first if k == 0 else fitted(flight)
-            model = refine_offset(average_models([models[i] for i in kept]), flight, spec.horizon_seconds)
+            model = refine_rows(refine_offset(average_models([models[i] for i in kept]), flight, spec.horizon_seconds),
+                                flight, radius_limit, spec.horizon_seconds)
             if k == 0:
                 chosen = model
             pred = score_model(model, flight, n_rollouts=spec.rollouts, horizon_seconds=spec.horizon_seconds)
@@ -246,8 +249,12 @@ def ensemble(result: SearchResult, flights, validate_on=None, scope: str | None 
                 G = average_rows([_member_row(spec, windows[fold, result.lengths.index(combo(i)[2])], *combo(i)[:2],
                                               factors, u_bar) for i in kept])
                 fit = windows[fold, len(result.lengths) - 1]
+                every = P.samples_for(OFFSET_EVERY_SECONDS, flights[k].ts)
                 u_bar = u_bar + offset_correction(G, fit.y_train / factors, fit.u_train + (fit.u_bar - u_bar),
-                                                  fit.samples, P.samples_for(OFFSET_EVERY_SECONDS, flights[k].ts))
+                                                  fit.samples, every)
+                G, d = rows_refinement(G, fit.y_train / factors, fit.u_train + (fit.u_bar - u_bar), fit.samples, every,
+                                       radius_limit)
+                u_bar = u_bar + d
                 err, second = _score_rows(spec, G, u_bar, windows[fold, 0], factors)
                 val.append(err.mean())
                 val2.append(second)
