@@ -21,7 +21,7 @@ from .protocol import (HORIZON_SECONDS, ROLLOUTS, TEST_SECONDS, Windows, check_p
 from .dmdc import fit_dmdc
 from .havok import fit_havok
 from .metrics import nmae, output_range
-from ..linear import delay_shift, eigenvalue_magnitudes
+from ..linear import delay_shift, eigenvalue_magnitudes, spectral_radius
 from .rollout import delay_states, oldest_first, rollout, run_rollouts
 
 METHODS = ("dmdc", "havok")
@@ -100,6 +100,11 @@ class IdentifiedModel:
         from ..linear import delay_model
 
         return delay_model(self.A, self.B, self.outputs, self.inputs, self.ts, self.u_bar, self.delays, provenance)
+
+    @property
+    def output_rows(self) -> np.ndarray:
+        """G = [B, A, A_d] (ny, nu + ny q): the rows that predict y_{k+1} from [u_k, x_k] (eq. 4.5)."""
+        return np.hstack([self.B[:self.n_outputs], self.A[:self.n_outputs]])
 
     @cached_property
     def eigenvalue_magnitudes(self) -> np.ndarray:
@@ -182,6 +187,24 @@ def average_rows(rows: list[np.ndarray]) -> np.ndarray:
     return mean
 
 
+def _starts_every(q: int, n_samples: int, horizon: int, every: int) -> np.ndarray:
+    """Rollout starts every `every`-th sample of a record of `n_samples` (the first with q samples of history)."""
+    return np.arange(q - 1, n_samples - horizon + 1, max(1, every))
+
+
+def _step_response(a: np.ndarray, b: np.ndarray, horizon: int, ny: int) -> np.ndarray:
+    """(horizon, ny, nu): the outputs from rest with input j held at 1 from step 0, for every j."""
+    return np.stack([rollout(a, b[:, [j]], np.zeros((1, len(a))), np.ones((1, horizon - 1, 1)), ny)[0]
+                     for j in range(b.shape[1])], axis=2)
+
+
+def _training_arrays(model: IdentifiedModel, flight: Flight, for_what: str) -> tuple[np.ndarray, np.ndarray]:
+    """y (N, ny) and the centred u - u_bar (N, nu) of `model`'s training window of `flight`."""
+    y, u = table_arrays(flight, model.outputs, model.inputs, for_what)
+    t0, t1 = model.windows["train"]["start_sample"], model.windows["train"]["stop_sample"]
+    return y[t0:t1], u[t0:t1] - model.u_bar
+
+
 def offset_correction(G: np.ndarray, y: np.ndarray, u: np.ndarray, horizon: int, every: int) -> np.ndarray:
     """The input offset d (nu,) that minimises the simulation error of the delay model G = [B, A, A_d]
     (ny, nu + ny q) on its own training data y (N, ny), u (N, nu) (u already centred): open-loop
@@ -193,12 +216,11 @@ def offset_correction(G: np.ndarray, y: np.ndarray, u: np.ndarray, horizon: int,
     ny, nu = y.shape[1], u.shape[1]
     q = (G.shape[1] - nu) // ny
     a, b = delay_shift(G[:, nu:], G[:, :nu], q)
-    starts = np.arange(q - 1, len(y) - horizon + 1, max(1, every))
+    starts = _starts_every(q, len(y), horizon, every)
     if len(starts) == 0:
         return np.zeros(nu)
     predicted, measured = run_rollouts(a, b, delay_states(y, starts, q), y, u, starts, horizon)
-    step = np.stack([rollout(a, b[:, [j]], np.zeros((1, len(a))), np.ones((1, horizon - 1, 1)), ny)[0]
-                     for j in range(nu)], axis=2)  # (horizon, ny, nu)
+    step = _step_response(a, b, horizon, ny)
     w = 1.0 / output_range(y, (0, len(y)))
     M = np.tile((step * w[None, :, None]).reshape(horizon * ny, nu), (len(starts), 1))
     return np.linalg.lstsq(M, ((predicted - measured) * w).reshape(-1), rcond=None)[0]
@@ -212,11 +234,9 @@ def refine_offset(model: IdentifiedModel, flight: Flight, horizon_seconds: float
                   every_seconds: float = OFFSET_EVERY_SECONDS) -> IdentifiedModel:
     """`model` with u_bar moved by offset_correction on its training window of `flight` (rollouts
     of `horizon_seconds` from every `every_seconds`); options.input_offset records it."""
-    y, u = table_arrays(flight, model.outputs, model.inputs, "the input-offset refinement")
-    t0, t1 = model.windows["train"]["start_sample"], model.windows["train"]["stop_sample"]
-    G = np.hstack([model.B[:model.n_outputs], model.A[:model.n_outputs]])
+    y, u = _training_arrays(model, flight, "the input-offset refinement")
     with single_threaded_blas():
-        d = offset_correction(G, y[t0:t1], u[t0:t1] - model.u_bar, samples_for(horizon_seconds, model.ts),
+        d = offset_correction(model.output_rows, y, u, samples_for(horizon_seconds, model.ts),
                               samples_for(every_seconds, model.ts))
     return replace(model, u_bar=model.u_bar + d,
                    options={**model.options, "input_offset": {"refined": True, "mean_input": model.u_bar.tolist()}})
@@ -229,7 +249,7 @@ def average_models(models: list[IdentifiedModel]) -> IdentifiedModel:
     ny, nu = models[0].n_outputs, len(models[0].inputs)
     if any(not np.array_equal(m.u_bar, models[0].u_bar) for m in models):
         raise SettingError("only models with the same input offset u_bar can be averaged")
-    output_rows = average_rows([np.hstack([m.B[:ny], m.A[:ny]]) for m in models])
+    output_rows = average_rows([m.output_rows for m in models])
     u_bar = models[0].u_bar
     q = (output_rows.shape[1] - nu) // ny
     a, b = delay_shift(output_rows[:, nu:], output_rows[:, :nu], q)
@@ -366,7 +386,7 @@ def rows_refinement(G: np.ndarray, y: np.ndarray, u: np.ndarray, horizon: int, e
     ny, nu = y.shape[1], u.shape[1]
     q = (G.shape[1] - nu) // ny
     n, k_dir = ny * q, directions or 8 * ny
-    starts = np.arange(q - 1, len(y) - horizon + 1, max(1, every))
+    starts = _starts_every(q, len(y), horizon, every)
     if len(starts) == 0:
         return G, np.zeros(nu)
     w = 1.0 / output_range(y, (0, len(y)))
@@ -389,11 +409,9 @@ def rows_refinement(G: np.ndarray, y: np.ndarray, u: np.ndarray, horizon: int, e
 
     predicted, a, b, current = simulate(G)
     for _ in range(iterations):
-        # h[m, o, i]: output o at step m after a unit injection into row i; step: the response to B e_j held
+        # h[m, o, i]: output o at step m after a unit injection into row i; step: the response to input j held
         h = np.stack([rollout(a, np.eye(n, 1, -i), np.zeros((1, n)), impulse, ny)[0] for i in range(ny)], axis=2)
-        step = np.stack([rollout(a, b[:, [j]], np.zeros((1, n)), np.ones((1, horizon - 1, 1)), ny)[0]
-                         for j in range(nu)], axis=2) * w[:, None]
-        step = step.reshape(horizon * ny, nu)
+        step = (_step_response(a, b, horizon, ny) * w[:, None]).reshape(horizon * ny, nu)
         drop = np.linalg.pinv(step)  # each rollout's offset: (nu, R ny)
         H = rfft(h * w[:, None], nfft, axis=0)
         seq = np.concatenate([history, predicted[:, 1:]], axis=1)  # (runs, q + R - 1, ny)
@@ -412,7 +430,7 @@ def rows_refinement(G: np.ndarray, y: np.ndarray, u: np.ndarray, horizon: int, e
         for halving in range(6):
             trial_G = G + 0.5 ** halving * delta.reshape(ny, k_dir) @ basis
             trial = simulate(trial_G)
-            if trial[3] < current and eigenvalue_magnitudes(trial[1])[0] < radius_limit:
+            if trial[3] < current and spectral_radius(trial[1]) < radius_limit:
                 break
         else:
             break
@@ -425,12 +443,11 @@ def refine_rows(model: IdentifiedModel, flight: Flight, radius_limit: float, hor
     """`model` with its output rows and input offset refined by rows_refinement on its training
     window of `flight` (rollouts of `horizon_seconds` from every `every_seconds`), its largest
     eigenvalue magnitude kept below `radius_limit`; options.rows_refinement records it."""
-    y, u = table_arrays(flight, model.outputs, model.inputs, "the rows refinement")
-    t0, t1 = model.windows["train"]["start_sample"], model.windows["train"]["stop_sample"]
+    y, u = _training_arrays(model, flight, "the rows refinement")
     ny, nu = model.n_outputs, len(model.inputs)
     with single_threaded_blas():
-        G, d = rows_refinement(np.hstack([model.B[:ny], model.A[:ny]]), y[t0:t1], u[t0:t1] - model.u_bar,
-                               samples_for(horizon_seconds, model.ts), samples_for(every_seconds, model.ts), radius_limit)
+        G, d = rows_refinement(model.output_rows, y, u, samples_for(horizon_seconds, model.ts),
+                               samples_for(every_seconds, model.ts), radius_limit)
     a, b = delay_shift(G[:, nu:], G[:, :nu], model.delays)
     return replace(model, A=a, B=b, u_bar=model.u_bar + d, matrices=method_matrices(model.method, a, b, ny, model.delays),
                    options={**model.options, "rows_refinement": {"radius_limit": float(radius_limit),
