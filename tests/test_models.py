@@ -113,6 +113,34 @@ def test_model_file_round_trips_and_is_deterministic(sim_flight, tmp_path):
     assert len(doc["A"]) == 24 and doc["provenance"]["history"][-1]["stage"] == "smooth"
 
 
+def test_model_file_carries_its_control_model(sim_flight, tmp_path):
+    """Issue 21: a search's model file carries the single model export-mpc builds on (its control
+    section), validated like the model; a file without one (fit-dmdc, version 2) is its own."""
+    from payloadctl.store.controller import checksum
+    from payloadctl.store.model import read_control_model
+
+    model = identify(sim_flight, "dmdc", delays=8, rank=6, train_seconds=60.0)
+    control = identify(sim_flight, "dmdc", delays=5, rank=6, train_seconds=30.0)
+    write_model(tmp_path / "m.json", model, control)
+    assert read_model(tmp_path / "m.json").delays == 8
+    back, section = read_control_model(tmp_path / "m.json")
+    assert section and back.delays == 5
+    np.testing.assert_array_equal(back.A, control.A)
+    write_model(tmp_path / "single.json", model)
+    assert read_control_model(tmp_path / "single.json")[1] is False
+    doc = json.loads((tmp_path / "single.json").read_text())
+    doc["schema_version"] = 2
+    doc["checksum"]["value"] = checksum(doc)
+    (tmp_path / "v2.json").write_text(json.dumps(doc))
+    assert read_control_model(tmp_path / "v2.json")[0].delays == 8
+    doc = json.loads((tmp_path / "m.json").read_text())
+    doc["control"]["B"][0][0] *= -1
+    doc["checksum"]["value"] = checksum(doc)
+    (tmp_path / "bad.json").write_text(json.dumps(doc))
+    with pytest.raises(DataError, match="control section: .*wrong way"):
+        read_control_model(tmp_path / "bad.json")
+
+
 @pytest.mark.parametrize(
     "edit, message",
     [

@@ -56,7 +56,21 @@ def test_export_from_a_model_file(cli, model_file, tmp_path):
     assert "shorter than half the swing period" in " ".join(short.stderr.split())
 
 
-def test_unstable_model_exits_3_unless_stabilised(cli, model_file, tmp_path):
+@pytest.fixture
+def estimates(tmp_path):
+    """White-box estimate files of the 1 m, 0.2 kg plant: (mass, length) paths."""
+    from payloadctl.store.estimates import write_length_estimate, write_mass_estimate
+
+    write_mass_estimate(tmp_path / "mass.json", {"payload_mass_kg": 0.2, "std_kg": 0.01, "vehicle_mass_kg": 0.796})
+    write_length_estimate(tmp_path / "length.json", {
+        "cable_length_m": 1.0, "effective_length_m": 1.0, "damping_per_s": 0.02, "method": "fft",
+        "peaks_hz": [0.557], "vehicle_mass_kg": 0.796, "payload_mass_kg": 0.2})
+    return tmp_path / "mass.json", tmp_path / "length.json"
+
+
+def test_unstable_model_is_refused_or_replaced_by_the_white_box(cli, model_file, tmp_path, estimates):
+    """Issue 21: an unstable model gives no controller; the error names the white-box fallback
+    (not --stabilise), which the estimates then build, saying why; --stabilise is never silent."""
     doc = json.loads(model_file.read_text())
     A = np.asarray(doc["A"])
     A[:2] *= 1.02  # the fitted rows (the delay rows below stay the exact shift)
@@ -68,23 +82,35 @@ def test_unstable_model_exits_3_unless_stabilised(cli, model_file, tmp_path):
     bad.write_text(json.dumps(doc, sort_keys=True, indent=2) + "\n")
     out = tmp_path / "c.json"
     result = cli("export-mpc", bad, "-o", out, check=3)
-    assert f"payloadctl: error: {bad}:" in result.stderr and "--stabilise" in result.stderr
+    assert f"payloadctl: error: {bad}:" in result.stderr and "unstable" in result.stderr
+    assert "--mass-estimate and --length-estimate" in result.stderr and "--stabilise" not in result.stderr
     assert not out.exists()
-    summary = cli("export-mpc", bad, "-o", out, "--stabilise", "--json").json()
-    assert summary["spectral_radius"] <= 1.0 + 1e-9
-    assert read_controller(out)["model"]["layout"] == "state"
+    mass, length = estimates
+    summary = cli("export-mpc", bad, "-o", out, "--mass-estimate", mass, "--length-estimate", length, "--json").json()
+    assert summary["built_on"]["model"] == "whitebox" and "unstable" in summary["built_on"]["reason"]
+    assert summary["lqr_gain"] is not None and summary["swing_period_s"] == pytest.approx(1.79, rel=0.02)  # 2 pi sqrt(l / (g (1 + mp / mq)))
+    assert read_controller(out)["provenance"]["built_on"] == summary["built_on"]
+    out.unlink()
+    # projected onto the unit circle, the scaled model's pendulum is off its own swing mode: refused
+    result = cli("export-mpc", bad, "-o", out, "--stabilise", check=3)
+    assert "is not the model's own dominant swing mode" in result.stderr and not out.exists()
+    summary = cli("export-mpc", bad, "-o", out, "--stabilise", "--control-model", "identified", "--json").json()
+    assert summary["spectral_radius"] <= 1.0 + 1e-9 and summary["built_on"]["model"] == "identified"
+    assert any("--stabilise projected" in w for w in summary["warnings"])
 
 
-def test_whitebox_export_with_lqr(cli, tmp_path):
-    from payloadctl.store.estimates import write_length_estimate, write_mass_estimate
+def test_a_good_model_is_kept_beside_the_estimates(cli, model_file, tmp_path, estimates):
+    """The fallback only where it is needed: a stable single model with a pendulum fit builds the controller."""
+    mass, length = estimates
+    summary = cli("export-mpc", model_file, "-o", tmp_path / "c.json", "--mass-estimate", mass,
+                  "--length-estimate", length, "--json").json()
+    assert summary["built_on"] == {"model": "identified", "reason": "the model file's single model (q = 10, p = 10)"}
 
-    write_mass_estimate(tmp_path / "mass.json", {"payload_mass_kg": 0.2, "std_kg": 0.01, "vehicle_mass_kg": 0.796})
-    write_length_estimate(tmp_path / "length.json", {
-        "cable_length_m": 1.0, "effective_length_m": 1.0, "damping_per_s": 0.02, "method": "fft",
-        "peaks_hz": [0.557], "vehicle_mass_kg": 0.796, "payload_mass_kg": 0.2})
+
+def test_whitebox_export_with_lqr(cli, tmp_path, estimates):
     out = tmp_path / "wb.json"
-    summary = cli("export-mpc", "--whitebox", "--mass-estimate", tmp_path / "mass.json", "--length-estimate",
-                  tmp_path / "length.json", "-o", out, "--json").json()
+    summary = cli("export-mpc", "--whitebox", "--mass-estimate", estimates[0], "--length-estimate",
+                  estimates[1], "-o", out, "--json").json()
     assert summary["horizon"] == 60 and summary["states"] == 4  # [vn, swing, rate] + input disturbance
     K = np.asarray(summary["lqr_gain"])
     A, B = cart_pendulum(1.0)

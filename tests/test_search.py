@@ -352,7 +352,12 @@ def test_the_ensemble_is_one_model_that_predict_scores_as_the_search_does(tmp_pa
     assert sel["delays"] == max(m["delays"] for m in sel["ensemble"]) and sel["max_eigenvalue_magnitude"] < 1.003
     predicted = run_cli("predict", tmp_path / "m.json", table, "-o", tmp_path / "p.parquet", "--json").json()
     assert predicted["nmae_mean"] == pytest.approx(sel["test_nmae"], rel=1e-9)
-    run_cli("export-mpc", tmp_path / "m.json", "-o", tmp_path / "c.json", "--control-model", "identified")
+    # the controller is built on the single best validated model the file carries beside the ensemble
+    best = summary["per_flight"]["flight"]["best"]
+    assert summary["control_model"]["delays"] == best["delays"] and summary["control_model"]["rank"] == best["rank"]
+    exported = run_cli("export-mpc", tmp_path / "m.json", "-o", tmp_path / "c.json", "--control-model", "identified",
+                       "--json").json()
+    assert exported["built_on"]["reason"].startswith(f"the single best validated model (q = {best['delays']}, ")
 
 
 def test_select_on_test_reproduces_the_thesis_pick():

@@ -48,7 +48,7 @@ def _whitebox(mass_path: Path | None, length_path: Path | None, ts: float):
     from ..store.estimates import read_length_estimate, read_mass_estimate
 
     if mass_path is None or length_path is None:
-        raise UsageError("--whitebox needs --mass-estimate and --length-estimate")
+        raise UsageError("--whitebox and the white-box fallback need both --mass-estimate and --length-estimate")
     mass = read_mass_estimate(input_path(mass_path))
     length = read_length_estimate(input_path(length_path))
     files = {"mass_estimate": str(mass_path), "mass_estimate_sha256": _sha(mass_path),
@@ -68,15 +68,15 @@ def export_mpc(
     accel_limit: float = typer.Option(3.0, "--accel-limit", help="Horizontal acceleration bound [m/s^2], symmetric, on the command with u_bar added back."),
     rate_limit: float = typer.Option(20.0, "--rate-limit", help="Bound on the command's rate of change [m/s^3]."),
     swing_limit: str = typer.Option("auto", "--swing-limit", help="Soft bound on every swing angle [deg] (slack with a quadratic penalty), 'none', or 'auto': twice the reference ramp's steady lean, 2 atan(a/g), at least 10.5 deg."),
-    stabilise: bool = typer.Option(False, "--stabilise", help="Project model eigenvalues outside the unit circle onto it instead of refusing the model."),
+    stabilise: bool = typer.Option(False, "--stabilise", help="Project model eigenvalues outside the unit circle onto it instead of refusing the model (a changed model, said in the summary: fly it on the simulator first; the remedy for an unstable model is the white-box fallback, --mass-estimate and --length-estimate)."),
     stability_tolerance: float = typer.Option(1e-3, "--stability-tolerance", help="Spectral radius allowed above 1 before a model counts as unstable [1]."),
     disturbance: float = typer.Option(0.03, "--disturbance-std", help="Estimator: input-disturbance random walk [m/s^2 per step] for offset-free tracking (drag, wind, IMU offset); 0 turns it off."),
     control_model: str = typer.Option("structured", "--control-model", help="What the MPC predicts with, from a MODEL file: structured (a pendulum with thrust lag on both horizontal axes, fitted to the identified model's swing mode and pulse responses; default) or identified (the delay-embedded model itself, its own axes only)."),
     reference_accel: str = typer.Option("0.8", "--reference-accel", help="The knob on the swing-vs-rise curve [m/s^2]: the MPC tracks a ramp of this acceleration toward each new velocity reference (steady lean about atan(a/g)), damping the swing by feedback; lower: less swing, slower rise. 'none' tracks the step itself."),
     whitebox: bool = typer.Option(False, "--whitebox", help="Build the linearised pendulum on a cart from white-box estimates (thesis Table 7.1) and add its LQR gain."),
-    mass_estimate: Path | None = typer.Option(None, "--mass-estimate", help="With --whitebox: mass estimate from estimate-mass."),
-    length_estimate: Path | None = typer.Option(None, "--length-estimate", help="With --whitebox: length estimate from estimate-length."),
-    ts: float = typer.Option(0.03, "--ts", help="With --whitebox: controller sample time [s]."),
+    mass_estimate: Path | None = typer.Option(None, "--mass-estimate", help="Mass estimate from estimate-mass: with --whitebox the model, with a MODEL file the fallback (with --length-estimate) where the identified model gives no acceptable controller."),
+    length_estimate: Path | None = typer.Option(None, "--length-estimate", help="Length estimate from estimate-length: with --whitebox the model, with a MODEL file the white-box fallback."),
+    ts: float = typer.Option(0.03, "--ts", help="With --whitebox: controller sample time [s] (the fallback takes the model's)."),
     swing_estimator: Path | None = typer.Option(None, "--swing-estimator", help="A table written by `estimate-swing --replace` (the model learnt the estimated swing): the runner then estimates swing_n/swing_e each tick from velocity and attitude with that table's estimator (swing_source \"estimate\").", dir_okay=False),
     codegen: Path | None = typer.Option(None, "--codegen", help="Also write OSQP's generated C solver, a tiny C runner and build.sh (gcc) into this folder."),
     sign_key: Path | None = typer.Option(None, "--sign-key", help="Sign the controller file with this private key (from `payloadctl keygen`); the vehicle then loads it with --trust-key KEY.pub.", dir_okay=False),
@@ -91,9 +91,15 @@ def export_mpc(
     a Riccati terminal cost; a steady-state Kalman filter (with an input disturbance)
     estimates the model state from measurements.
     The file is checksummed and carries self-tests that the runner replays on load.
+
+    From a search's model file the controller is built on its single best validated model (the
+    file's control section), not the ensemble the search reports for prediction. A model that
+    gives no acceptable controller (unstable, no pendulum fits it, or its structured pendulum is
+    off its own dominant swing mode by more than 5% in frequency or damped 0.2 or more) is refused,
+    or, given --mass-estimate and --length-estimate, replaced by the white-box MPC from the
+    flight's own estimates; the summary and the file's provenance.built_on say which and why.
     """
-    from ..control.export import UnstableModelError, design_controller, swing_source
-    from ..control.structured import NoPendulumFitError
+    from ..control.export import NO_CONTROLLER, design_controller, swing_source
     from ..numerics import single_threaded_blas
     from ..runner import Runner
     from ..store.controller import write_controller
@@ -123,25 +129,30 @@ def export_mpc(
         except DataError as exc:
             raise DataError(exc.message, str(swing_estimator)) from None
     with single_threaded_blas():
+        fallback = reason = None
         if whitebox:
             identified = _whitebox(mass_estimate, length_estimate, ts)
         else:
-            from ..store.model import read_model
+            from ..store.model import read_control_model
 
-            identified = read_model(input_path(model))
+            identified, section = read_control_model(input_path(model))
+            reason = (f"the single best validated model (q = {identified.delays}, p = {identified.rank}) in the model "
+                      "file's control section" if section else f"the model file's single model (q = {identified.delays}, "
+                      f"p = {identified.rank})")
+            if mass_estimate is not None or length_estimate is not None:
+                fallback = _whitebox(mass_estimate, length_estimate, identified.ts)
         try:
             with options({"control_model": "--control-model"}):
                 design = design_controller(
                     identified, control_model=control_model, horizon=horizon, weights=parse_weights(weights),
                     accel_limit=accel_limit, rate_limit=rate_limit, swing_limit_deg=limit, stabilise=stabilise,
                     stability_tolerance=stability_tolerance, disturbance_std=disturbance, reference_accel=ramp,
-                    swing_estimator=estimator,
+                    swing_estimator=estimator, fallback=fallback, reason=reason,
                     provenance=None if whitebox else {"model_file": str(model), "model_sha256": _sha(model)})
-        except UnstableModelError as exc:
-            raise DataError(f"{exc.message}; pass --stabilise to project its eigenvalues onto the unit circle", source) from None
-        except NoPendulumFitError as exc:
-            raise DataError(f"{exc.message}; re-identify a single model (e.g. `search --select best`) or export with "
-                            "--control-model identified", source) from None
+        except NO_CONTROLLER as exc:
+            raise DataError(f"no controller from this model: {exc.message}; give --mass-estimate and "
+                            "--length-estimate (estimate-mass, estimate-length) to fall back to the white-box MPC",
+                            source) from None
         except DataError as exc:
             raise DataError(exc.message, exc.path or source) from None
         doc, cm = design.document, design.model
@@ -169,9 +180,9 @@ def export_mpc(
         "checksum": sealed["checksum"]["value"], "self_tests": len(doc["self_tests"]),
         "signed_by": sealed.get("signature", {}).get("key_id"),
         "lqr_gain": doc.get("lqr", {}).get("gain"), "build": build, "warnings": design.warnings,
-        "swing_source": doc["swing_source"],
+        "swing_source": doc["swing_source"], "built_on": design.built_on,
     }
-    human = (f"wrote {output}: horizon {doc['horizon']} steps ({doc['horizon'] * cm.ts:.2f} s), "
+    human = (f"wrote {output}: built on the {design.built_on['model']} model ({design.built_on['reason']}), horizon {doc['horizon']} steps ({doc['horizon'] * cm.ts:.2f} s), "
              f"{summary['states']} states, {summary['qp_variables']} QP variables, self-tests passed")
     if build:
         human += f"\nC runner in {codegen}: build with `sh {codegen}/build.sh`"

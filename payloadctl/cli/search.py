@@ -69,7 +69,7 @@ def search_command(
     stability: str = typer.Option("all", "--stability", help="all: the largest eigenvalue magnitude of every combination (roots of its characteristic polynomial, about a quarter of the compute; with more than two outputs an (ny q)^3 eigenvalue problem each); selected: only of the combinations the selection examines, the others left empty."),
     jobs: int = typer.Option(1, "--jobs", "-j", min=1, help="Worker processes (1: this process, compiled kernels on all cores)."),
     scheduler: str = typer.Option(None, "--scheduler", help="Dask scheduler ADDRESS, or 'local' for a LocalCluster of --jobs workers (pip install 'payloadctl[distributed]')."),
-    model: Path = typer.Option(None, "--model", help="Also write the selected model (.json, fitted on the first table); with --select best or elbow byte-identical to fit-dmdc/fit-havok with its settings, the auto and ensemble picks with their refined input offset and output rows.", dir_okay=False),
+    model: Path = typer.Option(None, "--model", help="Also write the selected model (.json, fitted on the first table); with --select best or elbow byte-identical to fit-dmdc/fit-havok with its settings, the auto and ensemble picks with their refined input offset and output rows. The auto and ensemble picks' file also carries the single best validated model (fit-dmdc's fit of --select best) as its control section: the one export-mpc builds a controller from.", dir_okay=False),
     plot: Path = typer.Option(None, "--plot", help="Write a PNG: best NMAE against delays and training length, singular values with the chosen rank.", dir_okay=False),
     as_json: bool = JSON_OPTION,
 ) -> None:
@@ -172,10 +172,17 @@ def search_command(
 
     if fitted is None and (model is not None or plot is not None):
         fitted = _fit_selected(result, chosen, flights[0], tables[0])
+    control = None
     if model is not None:
         from ..store.model import write_model
 
-        write_model(model, fitted)
+        if pick.model is not None:  # averaged or refined: export-mpc builds on the single best validated fit
+            best = found.select("best", tolerance, allow_unstable)
+            if best.rows:
+                control = best.summary
+                write_model(model, fitted, _fit_selected(result, best.rows[0], flights[0], tables[0]))
+        if control is None:
+            write_model(model, fitted)
     if plot is not None:
         from ..plotting.search import search_png
         from ..store.atomic import write_bytes
@@ -190,7 +197,8 @@ def search_command(
                "per_flight": per_flight, "combinations": int(len(result.rows(result.scope))),
                "rows": int(len(result.columns["delays"])), "seconds": round(seconds, 6),
                "compile_seconds": round(compile_seconds, 6), "notes": result.notes,
-               **({"model": str(model)} if model is not None else {}), **({"plot": str(plot)} if plot is not None else {})}
+               **({"model": str(model), "control_model": control or sel} if model is not None else {}),
+               **({"plot": str(plot)} if plot is not None else {})}
     head = f"{method}: {summary['combinations']} combinations in {seconds:.3f} s (+{compile_seconds:.2f} s kernel load)"
     if sel is None:
         human = f"{head}; no stable model in the grid (--allow-unstable selects anyway) -> {output}"
@@ -206,6 +214,10 @@ def search_command(
         human = (f"{head}; {select} {where}: {what}, "
                  f"{val}test NMAE {sel['test_nmae']:.4f} +/- {sel['test_spread']:.4f} (spread over rollouts"
                  f"{'' if select_on == 'test' else ' and folds'}) -> {output}")
+        if control is not None:
+            human += (f"\n{model} also carries the single best {'validated ' if select_on == 'validation' else ''}model "
+                      f"(q = {control['delays']}, p = {control['rank']}, {control['train_seconds']:g} s training) as the "
+                      "one export-mpc builds a controller from")
     emit(summary, as_json, human)
 
 

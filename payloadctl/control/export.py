@@ -17,6 +17,7 @@ from ..errors import DataError, SettingError
 from ..store.controller import HARD_LIMITS, SWING_ESTIMATOR_KEYS, seal, validate
 from ..linear import LinearModel, project_eigenvalues
 from .mpc import DEFAULT_BOUNDS, DEFAULT_NOISE, DEFAULT_REFERENCE_ACCEL, cart_pendulum_model, export_controller
+from .structured import NoPendulumFitError, structured_model
 
 CONTROL_MODELS = ("structured", "identified")
 
@@ -33,13 +34,19 @@ class UnstableModelError(DataError):
         self.radius, self.tolerance = radius, tolerance
 
 
+#: why an identified model gives no acceptable controller (design_controller's fallback then applies)
+NO_CONTROLLER = (UnstableModelError, NoPendulumFitError)
+
+
 @dataclass
 class Design:
-    """A designed controller: the sealed document, the model the MPC predicts with, warnings."""
+    """A designed controller: the sealed document, the model the MPC predicts with, warnings, and
+    `built_on` (also the document's provenance.built_on): {model: "identified" or "whitebox", reason}."""
 
     document: dict
     model: LinearModel
     warnings: list
+    built_on: dict
 
 
 def control_model_of(model, stabilise: bool = False, tolerance: float = 1e-3, provenance: dict | None = None) -> LinearModel:
@@ -123,8 +130,13 @@ def design_controller(model, *, control_model: str = "structured", horizon: int 
                       stabilise: bool = False, stability_tolerance: float = 1e-3,
                       disturbance_std: float = DEFAULT_NOISE["disturbance_std"],
                       reference_accel: float | None = DEFAULT_REFERENCE_ACCEL,
-                      swing_estimator: dict | None = None, provenance: dict | None = None) -> Design:
-    """`to_controller` with the control model and the warnings returned (what export-mpc reports)."""
+                      swing_estimator: dict | None = None, provenance: dict | None = None,
+                      fallback: LinearModel | None = None, reason: str | None = None) -> Design:
+    """`to_controller` with the control model, the warnings and what it was built on returned (what
+    export-mpc reports). Where the identified model gives no acceptable controller (unstable, no
+    pendulum fits it, or its structured pendulum is not its own swing mode) and `fallback` (a
+    `whitebox_model`) is given, the controller is built on the white box instead; `reason` says
+    why the model given is the one to build on."""
     import osqp
 
     from .. import __version__
@@ -132,24 +144,34 @@ def design_controller(model, *, control_model: str = "structured", horizon: int 
     if control_model not in CONTROL_MODELS:
         raise SettingError(f"the control model must be one of {', '.join(CONTROL_MODELS)}, got {control_model!r}",
                            setting="control_model")
+    notes = []
     whitebox = isinstance(model, LinearModel)
     if whitebox:
-        cm = model
+        cm, built_on = model, {"model": "whitebox", "reason": reason or "the white-box mass and length estimates"}
     else:
-        cm = control_model_of(model, stabilise, stability_tolerance, provenance)
-        if control_model == "structured":
-            from .structured import structured_model
-
-            cm = structured_model(cm)
-    cm.provenance.update(payloadctl_version=__version__, osqp_version=osqp.__version__)
-    doc, notes = export_controller(
+        built_on = {"model": "identified", "reason": reason or "the identified model given"}
+        try:
+            cm = control_model_of(model, stabilise, stability_tolerance, provenance)
+            if "spectral_radius_before" in cm.provenance:
+                notes.append(f"--stabilise projected the model's eigenvalues onto the unit circle (spectral radius "
+                             f"{cm.provenance['spectral_radius_before']:.5f}): the controller predicts with a changed "
+                             "model; fly it on the simulator before the vehicle")
+            if control_model == "structured":
+                cm = structured_model(cm)
+        except NO_CONTROLLER as exc:
+            if fallback is None:
+                raise
+            cm, whitebox = fallback, True
+            built_on = {"model": "whitebox", "reason": f"fallback: {exc.message}"}
+    cm.provenance.update(payloadctl_version=__version__, osqp_version=osqp.__version__, built_on=built_on)
+    doc, warned = export_controller(
         cm, horizon=horizon, weights=weights,
         bounds={"accel_limit": accel_limit, "rate_limit": rate_limit, "swing_limit_deg": swing_limit_deg},
         noise={"disturbance_std": disturbance_std or None}, with_lqr=whitebox, reference_accel=reference_accel)
     doc.update(swing_source(swing_estimator))
     sealed = seal(doc)
     validate(sealed)
-    return Design(sealed, cm, notes)
+    return Design(sealed, cm, notes + warned, built_on)
 
 
 def to_controller(model, **options) -> dict:

@@ -42,6 +42,17 @@ SWING_DAMPING_MAX = 0.2
 TAU_BOUNDS = (0.005, 0.5)
 DAMPING_BOUNDS = (0.0, 0.3)
 FREQUENCY_RANGE = 1.5
+#: the guard on a structured fit (issue 21): its pendulum's frequency within this fraction of the
+#: identified model's own dominant swing mode, and its damping ratio below SWING_DAMPING_MAX. Fits
+#: outside flew limit cycles (1.8-9.4x PID's swing) on simulated flights cut to 15-120 s; chosen on
+#: those flights and checked on fresh seeds, payloads and the real flights (benchmarks/bench_own_flight.py)
+FREQUENCY_GUARD = 0.05
+
+
+class SwingModeMismatchError(NoPendulumFitError):
+    """The structured pendulum fitted to the pulse responses disagrees with the identified model's
+    own dominant swing mode (frequency off by more than FREQUENCY_GUARD, or damping at least
+    SWING_DAMPING_MAX): an MPC predicting with it would fight the real swing."""
 
 
 def dominant_swing_mode(A: np.ndarray, B: np.ndarray, C_swing: np.ndarray, ts: float) -> dict | None:
@@ -132,8 +143,24 @@ def fit_axis(A, B, C, ts: float, iv: int, isw: int, column: int) -> dict:
         raise NoPendulumFitError(f"the identified model's pulse responses do not fit a pendulum under a thrust lag (normalised "
                         f"RMS residual {nrmse:.3g} > {MAX_FIT_NRMSE}, started from its {mode['omega'] / (2 * math.pi):.3g} Hz "
                         f"mode): the model is no fit for control; {swing_modes_text(A, B[:, [column]], C[[isw]], ts)}")
-    return {"tau_s": tau, "omega_rad_s": omega, "damping_ratio": zeta, "k_mps2_rad": k,
-            "fit_nrmse": nrmse}
+    fit = {"tau_s": tau, "omega_rad_s": omega, "damping_ratio": zeta, "k_mps2_rad": k, "fit_nrmse": nrmse,
+           "mode_omega_rad_s": float(w0), "mode_damping_ratio": float(mode["damping_ratio"])}
+    check_swing_mode(fit)
+    return fit
+
+
+def check_swing_mode(fit: dict) -> None:
+    """Refuse a structured fit whose pendulum is not the identified model's dominant swing mode
+    (SwingModeMismatchError naming both): |omega / omega_mode - 1| <= FREQUENCY_GUARD and damping
+    ratio < SWING_DAMPING_MAX (issue 21's guard against limit-cycling controllers)."""
+    off = fit["omega_rad_s"] / fit["mode_omega_rad_s"] - 1.0
+    if abs(off) > FREQUENCY_GUARD or not fit["damping_ratio"] < SWING_DAMPING_MAX:
+        raise SwingModeMismatchError(
+            f"the structured pendulum fitted to the identified model ({fit['omega_rad_s'] / (2 * math.pi):.3g} Hz, "
+            f"damping {fit['damping_ratio']:.2f}) is not the model's own dominant swing mode "
+            f"({fit['mode_omega_rad_s'] / (2 * math.pi):.3g} Hz, damping {fit['mode_damping_ratio']:.2f}): frequency off by "
+            f"{100 * abs(off):.0f}% (at most {100 * FREQUENCY_GUARD:.0f}%) or damping at least {SWING_DAMPING_MAX}; "
+            "an MPC predicting with it would fight the real swing")
 
 
 def axis_matrices(tau: float, omega: float, zeta: float, k: float, ts: float):

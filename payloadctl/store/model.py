@@ -12,19 +12,29 @@ from ..linear import VELOCITY_OF
 from .controller import checksum, check_input_effect
 
 SCHEMA = "payloadctl.model"
-SCHEMA_VERSION = 2
+SCHEMA_VERSION = 3
+#: versions read: 2 has no `control` section (its model is its own control model)
+READABLE_VERSIONS = (2, 3)
 
 
 def _matrix(a: np.ndarray) -> list:
     return np.asarray(a, dtype=np.float64).tolist()
 
 
-def model_document(model: IdentifiedModel) -> dict:
+def model_document(model: IdentifiedModel, control: IdentifiedModel | None = None) -> dict:
     """The JSON document of `model` (plain lists of floats: written back, they read bit-identical),
-    with its checksum (sha256 of the canonical JSON of every other key)."""
-    doc = {
-        "schema": SCHEMA,
-        "schema_version": SCHEMA_VERSION,
+    with its checksum (sha256 of the canonical JSON of every other key); `control`, a single model
+    for export-mpc where `model` is not one (search's ensemble or refined pick), goes under `control`."""
+    doc = {"schema": SCHEMA, "schema_version": SCHEMA_VERSION, **_fields(model)}
+    if control is not None:
+        doc["control"] = _fields(control)
+    doc["checksum"] = {"algorithm": "sha256", "value": checksum(doc)}
+    return doc
+
+
+def _fields(model: IdentifiedModel) -> dict:
+    """A model's entries of the document (everything but schema, version, control and checksum)."""
+    return {
         "method": model.method,
         "delays": int(model.delays),
         "rank": int(model.rank),
@@ -42,15 +52,13 @@ def model_document(model: IdentifiedModel) -> dict:
         "options": model.options,
         "provenance": model.provenance,
     }
-    doc["checksum"] = {"algorithm": "sha256", "value": checksum(doc)}
-    return doc
 
 
-def model_bytes(model: IdentifiedModel) -> bytes:
-    return dumps_json(model_document(model)).encode()
+def model_bytes(model: IdentifiedModel, control: IdentifiedModel | None = None) -> bytes:
+    return dumps_json(model_document(model, control)).encode()
 
 
-def write_model(path, model: IdentifiedModel) -> None:
+def write_model(path, model: IdentifiedModel, control: IdentifiedModel | None = None) -> None:
     """Write `model` atomically; the same model gives the same bytes.
 
     Parameters
@@ -59,8 +67,11 @@ def write_model(path, model: IdentifiedModel) -> None:
         The JSON model file to write (schema payloadctl.model).
     model : IdentifiedModel
         The model (an estimator's `model_`).
+    control : IdentifiedModel, optional
+        The single model export-mpc builds a controller from, where `model` is not one (search:
+        the single best validated combination beside its ensemble or refined pick).
     """
-    write_bytes(path, model_bytes(model))
+    write_bytes(path, model_bytes(model, control))
 
 
 def _array(doc: dict, key: str, shape: tuple, path: str) -> np.ndarray:
@@ -90,17 +101,55 @@ def read_model(path) -> IdentifiedModel:
     IdentifiedModel
     """
     path = str(path)
+    return _parse(_document(path), path)
+
+
+def read_control_model(path) -> tuple[IdentifiedModel, bool]:
+    """The model export-mpc builds a controller from: the file's `control` section (search's single
+    best validated model) where it has one, else its model; and whether it was the section.
+
+    Parameters
+    ----------
+    path : str or path-like
+        A model file from fit-dmdc, fit-havok or search.
+
+    Returns
+    -------
+    (IdentifiedModel, bool)
+    """
+    path = str(path)
+    doc = _document(path)
+    if doc.get("control") is None:
+        return _parse(doc, path), False
+    if not isinstance(doc["control"], dict):
+        raise DataError("model entry 'control' is not a model section", path)
+    return _parse(doc["control"], path, "control section: "), True
+
+
+def _document(path: str) -> dict:
+    """A model file's JSON, its schema, version and checksum checked."""
     doc = read_json(path)
     if doc.get("schema") != SCHEMA:
         raise DataError(f"not a payloadctl model file (schema {doc.get('schema')!r})", path)
-    if doc.get("schema_version") != SCHEMA_VERSION:
+    if doc.get("schema_version") not in READABLE_VERSIONS:
         raise DataError(
-            f"model schema version {doc.get('schema_version')} is not supported (this payloadctl reads version {SCHEMA_VERSION})",
-            path,
-        )
+            f"model schema version {doc.get('schema_version')} is not supported (this payloadctl reads versions "
+            f"{', '.join(map(str, READABLE_VERSIONS))})", path)
     ck = doc.get("checksum")
     if not isinstance(ck, dict) or ck.get("algorithm") != "sha256" or ck.get("value") != checksum(doc):
         raise DataError("checksum mismatch: the model file is corrupt or was edited", path)
+    return doc
+
+
+def _parse(doc: dict, path: str, where: str = "") -> IdentifiedModel:
+    """The validated IdentifiedModel of a document's model entries (`where` prefixes the errors)."""
+    try:
+        return _entries(doc, path)
+    except DataError as exc:
+        raise DataError(where + exc.message, path) from None
+
+
+def _entries(doc: dict, path: str) -> IdentifiedModel:
     try:
         method, delays, rank, ts = doc["method"], doc["delays"], doc["rank"], doc["ts"]
         outputs = [o["name"] for o in doc["outputs"]]
