@@ -77,9 +77,16 @@ def test_cli_mass_within_2_percent_on_simulated_flights(tmp_path, cli, mass):
     loaded = _sim_table(tmp_path, "single", mass, "loaded.parquet", seed=5)
     out = tmp_path / "mass.json"
     png = tmp_path / "mass.png"
-    r = cli("estimate-mass", loaded, "--profile", PROFILE, "--reference", noload, "-o", out, "--plot", png, "--json").json()
+    run = cli("estimate-mass", loaded, "--profile", PROFILE, "--reference", noload, "-o", out, "--plot", png, "--json")
+    r = run.json()
     assert r["payload_mass_kg"] == pytest.approx(mass, rel=0.02)
-    assert 0 < r["std_kg"] < 0.02 * mass
+    assert 0 < r["statistical_std_kg"] < 0.02 * mass
+    # the profile's linear thrust curve is an assumption: a quadratic one reads about twice the mass, and
+    # the uncertainty says so (issue 21: the real double pendulum read 29% low with +/- 0.011 kg printed)
+    low, high = r["thrust_curve_range_kg"]
+    assert not r["thrust_curve_calibrated"] and low == pytest.approx(r["payload_mass_kg"]) and 1.8 * low < high < 2.6 * low
+    assert r["std_kg"] == pytest.approx(np.hypot(r["statistical_std_kg"], (high - low) / 2))
+    assert "thrust curve is uncalibrated" in run.stderr and "--calibrate-known-mass" in run.stderr
     doc = read_mass_estimate(out)
     assert doc["payload_mass_kg"] == r["payload_mass_kg"] and doc["vehicle_mass_kg"] == 0.796
     assert png.read_bytes()[:4] == b"\x89PNG"

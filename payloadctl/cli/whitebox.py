@@ -68,8 +68,14 @@ def estimate_mass(
     if plot is not None:
         from ..plotting.whitebox import mass_convergence_png
 
-        write_bytes(plot, mass_convergence_png(est, true_mass))
-    human = (f"payload mass {est.payload_mass_kg:.3f} +/- {est.std_kg:.3f} kg from {est.samples_used} of "
+        write_bytes(plot, mass_convergence_png(est, true_mass, report.thrust_curve_kg))
+    if report.thrust_curve_kg is not None:
+        low, high = report.thrust_curve_kg
+        warn(f"{table}: the thrust curve is uncalibrated ({fac_source}, f = {fac:g}): a linear to quadratic curve "
+             f"(f = 0..1) gives {low:.3f}..{high:.3f} kg; calibrate it once with --calibrate-known-mass on a flight "
+             "with a known payload (or set [thrust] model = \"px4\" and thr_mdl_fac in the profile)")
+    human = (f"payload mass {est.payload_mass_kg:.3f} +/- {report.std_kg:.3f} kg "
+             f"({'statistical and thrust curve' if report.thrust_curve_kg is not None else 'statistical'}) from {est.samples_used} of "
              f"{est.samples_total} samples (thrust curve f = {fac:g}, {fac_source}; reference hover thrust "
              f"{hover_ref:.4f}; plain median ratio {est.median_ratio_kg:.3f} kg; battery voltage compensation "
              + (f"on, V_ref = {compensation['v_ref_v']:.2f} V)" if compensation["applied"] else f"off: {compensation['reason']})"))

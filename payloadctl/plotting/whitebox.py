@@ -7,17 +7,25 @@ import numpy as np
 from . import png_bytes, pyplot
 
 
-def mass_convergence_png(estimate, true_mass_kg: float | None = None) -> bytes:
-    """The RLS payload-mass estimate [kg] after each sample, against flight time [s]."""
+def mass_convergence_png(estimate, true_mass_kg: float | None = None, thrust_curve_kg: tuple | None = None) -> bytes:
+    """The RLS payload-mass estimate [kg] after each sample, against flight time [s]; the range an
+    uncalibrated thrust curve allows (f = 0..1) shaded; the axis holds the estimate, the range and the truth."""
     plt = pyplot()
     fig, ax = plt.subplots(figsize=(8, 4))
     t = estimate.time - estimate.time[0]
     ax.plot(t, estimate.history_kg, label="RLS estimate")
     ax.axhline(estimate.payload_mass_kg, color="k", lw=0.8, ls="--", label=f"final {estimate.payload_mass_kg:.3f} kg")
+    shown = [estimate.payload_mass_kg]
+    if thrust_curve_kg is not None:
+        ax.axhspan(*thrust_curve_kg, color="0.9", label=f"thrust curve f = 0..1: {thrust_curve_kg[0]:.3f}..{thrust_curve_kg[1]:.3f} kg")
+        shown += list(thrust_curve_kg)
     if true_mass_kg is not None:
         ax.axhline(true_mass_kg, color="g", lw=0.8, label=f"truth {true_mass_kg:.3f} kg")
-    final, spread = estimate.payload_mass_kg, max(4 * estimate.std_kg, 0.05)
-    ax.set_ylim(final - spread, final + spread)
+        shown.append(true_mass_kg)
+    spread = max(4 * estimate.std_kg, 0.05)
+    low, high = min(shown), max(shown)
+    margin = max(0.1 * (high - low), spread)
+    ax.set_ylim(low - margin, high + margin)
     ax.set_xlabel("time since first sample used [s]")
     ax.set_ylabel("payload mass [kg]")
     ax.legend()

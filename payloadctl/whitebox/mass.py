@@ -177,6 +177,20 @@ def thrust_curve_factor(profile, meta: dict, override: float | None = None) -> t
     return fac, source
 
 
+#: thrust-curve sources that are assumptions, not measurements of this vehicle's curve: the mass
+#: is then uncertain over every factor f in [0, 1] (linear to quadratic thrust)
+UNCALIBRATED_CURVES = ("linear", "log parameter THR_MDL_FAC")
+
+
+def thrust_curve_range(samples: HoverSamples, vehicle_mass_kg: float, hover_thrust_ref: float, sag: str = "none",
+                       forgetting: float = 1.0) -> tuple[float, float]:
+    """The payload masses [kg] under a linear (f = 0) and a quadratic (f = 1) thrust curve, the two
+    ends of what an uncalibrated curve allows (thesis sec. 4.3.1's linear thrust is one end)."""
+    ends = [estimate_payload_mass(samples, vehicle_mass_kg, hover_thrust_ref, f, sag, forgetting).payload_mass_kg
+            for f in (0.0, 1.0)]
+    return min(ends), max(ends)
+
+
 def estimate_payload_mass(samples: HoverSamples, vehicle_mass_kg: float, hover_thrust_ref: float,
                           thr_mdl_fac: float = 0.0, sag: str = "none", forgetting: float = 1.0) -> MassEstimate:
     """Payload mass [kg] by RLS on the per-sample mass observations (module docstring).
@@ -295,6 +309,15 @@ class MassReport:
     true_mass_kg: float | None = None
     #: the profile document with the calibrated thrust curve (`known_payload_kg`), else None
     calibrated_profile: dict | None = field(default=None, repr=False)
+    #: payload masses [kg] at f = 0 and f = 1 where the thrust curve is uncalibrated (UNCALIBRATED_CURVES), else None
+    thrust_curve_kg: tuple | None = None
+
+    @property
+    def std_kg(self) -> float:
+        """The mass uncertainty [kg]: the estimate's statistical std and, where the thrust curve is
+        uncalibrated, half the range its factor f in [0, 1] allows, in quadrature."""
+        curve = 0.0 if self.thrust_curve_kg is None else 0.5 * (self.thrust_curve_kg[1] - self.thrust_curve_kg[0])
+        return float(np.hypot(self.estimate.std_kg, curve))
 
     def to_dict(self) -> dict:
         """The estimate document (schema payloadctl.mass-estimate without its header).
@@ -305,7 +328,10 @@ class MassReport:
         """
         est, samples = self.estimate, self.samples
         doc = {
-            "payload_mass_kg": est.payload_mass_kg, "std_kg": est.std_kg, "vehicle_mass_kg": est.vehicle_mass_kg,
+            "payload_mass_kg": est.payload_mass_kg, "std_kg": self.std_kg, "statistical_std_kg": est.std_kg,
+            "thrust_curve_calibrated": self.thrust_curve_kg is None,
+            "thrust_curve_range_kg": None if self.thrust_curve_kg is None else list(self.thrust_curve_kg),
+            "vehicle_mass_kg": est.vehicle_mass_kg,
             "hover_thrust_reference": est.hover_thrust_ref, "reference": self.reference,
             "thr_mdl_fac": est.thr_mdl_fac, "thrust_curve_source": self.thrust_curve_source, "sag": est.sag,
             "sag_rate_kg_per_s": est.sag_rate_kg_per_s, "forgetting": est.forgetting,
@@ -391,7 +417,9 @@ def estimate_mass(flight, profile, reference=None, *, thr_mdl_fac: float | None 
             fac_source = f"calibrated on {name} with a {known_payload_kg:g} kg payload"
             calibrated = updated_document(profile.document, "thrust", model="px4", thr_mdl_fac=fac)
         est = estimate_payload_mass(samples, profile.vehicle_mass_kg, hover_ref, fac, sag, forgetting)
+        curve = (thrust_curve_range(samples, profile.vehicle_mass_kg, hover_ref, sag, forgetting)
+                 if fac_source in UNCALIBRATED_CURVES else None)
     except DataError as exc:
         raise DataError(exc.message, name) from None
     return MassReport(est, samples, fac_source, ref_source, compensation, settle_s, max_accel,
-                      {"path": name, "sha256": flight.meta.get("sha256")}, true_mass_kg, calibrated)
+                      {"path": name, "sha256": flight.meta.get("sha256")}, true_mass_kg, calibrated, curve)

@@ -148,7 +148,8 @@ def mass_ratio(estimate: dict) -> tuple[float, float, bool]:
     """The payload-to-vehicle mass ratio m_p / m_q [1] of a mass estimate (`MassReport.to_dict()`,
     or a file read by `read_mass_estimate`), its relative std [1], and whether the payload is
     significant; a payload within SIGNIFICANT_SIGMAS of zero gives ratio 0 (no payload)."""
-    mp, std, mq = float(estimate["payload_mass_kg"]), float(estimate.get("std_kg", 0.0)), float(estimate["vehicle_mass_kg"])
+    std = float(estimate.get("statistical_std_kg", estimate.get("std_kg", 0.0)))  # is there a payload at all
+    mp, mq = float(estimate["payload_mass_kg"]), float(estimate["vehicle_mass_kg"])
     if mp <= SIGNIFICANT_SIGMAS * std or mp <= 0:
         return 0.0, 0.0, False
     return mp / mq, std / mp, True
