@@ -68,6 +68,8 @@ def test_velocity_steps_find_ramped_setpoint_changes():
 
 def test_percent_error_is_thesis_eq_7_1_and_effective_double_length():
     assert wl.percent_error(1.0, 0.8) == pytest.approx(20.0)
+    assert wl.error_words(1.0, 0.8) == "20.0 % shorter than the truth"
+    assert wl.error_words(0.5, 0.903) == "80.6 % longer than the truth"  # printed as "-80.6 %" before issue 21
     assert wl.effective_double_length(0.2, 1.0, 0.1, 0.6) == pytest.approx(1.2)
 
 

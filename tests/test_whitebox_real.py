@@ -56,6 +56,23 @@ def test_fft_sees_two_modes_on_the_double_pendulum():
     assert fft.double_pendulum_like and fft.peaks_hz[1] > 2 * fft.peaks_hz[0]
 
 
+def test_both_length_methods_name_the_double_pendulum(tmp_path, cli):
+    """Issue 21: the regression (the default) says double pendulum where the FFT does, and not on
+    a single pendulum; its second mode is the FFT's (about 1.2 Hz on the shared double pendulum)."""
+    for name, double in [("dp-l1.0-0.6-w0.5", True), ("l1.0-mp0.2-w0.5", False)]:
+        table = tmp_path / f"{name}.parquet"
+        write_flight(table, read_log(real_flight(name) / "processed.csv", fmt="thesis-csv"))
+        r = cli("estimate-length", table, "--profile", EXAMPLES / "honeybee.toml", "--true-length",
+                str(truth(name)["l"] if "l" in truth(name) else truth(name)["l1"]), "--json")
+        doc = r.json()
+        assert doc["double_pendulum_like"] is double, name
+        assert ("double pendulum" in r.stderr) is double
+        if double:
+            assert 1.0 < doc["peaks_hz"][1] < 1.4 and doc["peaks_hz"][0] < 0.6
+        human = cli("estimate-length", table, "--profile", EXAMPLES / "honeybee.toml", "--true-length", "1.0").stderr
+        assert "than the truth (eq. 7.1" in " ".join(human.split())
+
+
 def test_mass_against_noload_reference_documents_the_sag_limit():
     ref = wm.reference_hover_thrust(hover_samples("noload-w0.5"))
     errors = {}

@@ -144,5 +144,5 @@ def estimate_length(
         human += f"; damping {est.damping_per_s:.3f} 1/s, RMS residual {est.residual:.3f} m/s^2, R^2 {est.r_squared:.3f}"
     human += f"; peaks {', '.join(f'{f:.3f}' for f in est.peaks_hz)} Hz"
     if true_length is not None:
-        human += f"; error {summary['error_percent']:+.1f} % (eq. 7.1)"
+        human += f"; the cable length is {wl.error_words(true_length, cable)} (eq. 7.1: {summary['error_percent']:+.1f} %)"
     emit(summary, as_json, human)

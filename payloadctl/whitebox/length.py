@@ -267,6 +267,23 @@ def regression_length(swing, velocity, ts: float, window: int = 21, polyorder: i
     )
 
 
+def second_mode(est: LengthEstimate, flight, axis: str, vehicle_mass_kg: float, payload_mass_kg: float | None,
+                skip_s: float, min_step: float) -> None:
+    """A regression estimate names a double pendulum as the FFT does: where the swing's spectrum after
+    the steps (fft_length's test, the band for `payload_mass_kg` or none) shows a second, faster
+    mode, `est` gets double_pendulum_like and peaks_hz [its own frequency, the second mode's]."""
+    column = f"v{axis}_sp"
+    if column not in flight.data:
+        return
+    try:
+        fft = fft_length(flight.column(f"swing_{axis}"), flight.column(column), flight.ts, vehicle_mass_kg,
+                         payload_mass_kg or 0.0, skip_s, min_step)
+    except DataError:  # no steps to look at: the regression stands alone
+        return
+    if fft.double_pendulum_like:
+        est.double_pendulum_like, est.peaks_hz = True, [est.peaks_hz[0], fft.peaks_hz[1]]
+
+
 def effective_double_length(m1: float, l1: float, m2: float, l2: float) -> float:
     """Mass-weighted length (m1 l1 + m2 (l1 + l2)) / (m1 + m2) [m] of a two-mass payload."""
     return (m1 * l1 + m2 * (l1 + l2)) / (m1 + m2)
@@ -275,6 +292,12 @@ def effective_double_length(m1: float, l1: float, m2: float, l2: float) -> float
 def percent_error(true_m: float, estimate_m: float) -> float:
     """Thesis eq. 7.1: PE = (l_actual - l_estimated) / l_actual * 100 [%]."""
     return (true_m - estimate_m) / true_m * 100.0
+
+
+def error_words(true_m: float, estimate_m: float) -> str:
+    """The error of eq. 7.1 in words: "N % longer than the truth" or "N % shorter than the truth"."""
+    pe = percent_error(true_m, estimate_m)
+    return f"{abs(pe):.1f} % {'shorter' if pe > 0 else 'longer'} than the truth"
 
 
 METHODS = ("fft", "regression")
@@ -381,6 +404,7 @@ def estimate_length(flight, profile, method: str = "regression", axis: str = "n"
             est = fft_length(swing, velocity, flight.ts, profile.vehicle_mass_kg, payload_mass_kg, skip_s, min_step)
         else:
             est = regression_length(swing, velocity, flight.ts, differentiator_window(diff_window_s, flight.ts))
+            second_mode(est, flight, axis, profile.vehicle_mass_kg, payload_mass_kg, skip_s, min_step)
     except DataError as exc:
         raise DataError(exc.message, name) from None
     offset, calibrated = profile.length_offset_m, None
