@@ -269,3 +269,16 @@ def test_cli_json_and_inspect(tmp_path, capsys, logs):
     report = json.loads(stdout)
     assert report["format"] == "tlog" and "LOCAL_POSITION_NED" in report["topics"]
     assert report["missing"] == ["battery_v"] and report["missing_required"] == []
+
+
+def test_inspect_of_a_ulog_needs_no_profile():
+    """Issue 21: `ingest --inspect` shows a ULog without a profile and says the swing needs one."""
+    from conftest import FIXTURES
+
+    r = run_cli("ingest", "--inspect", FIXTURES / "single-l1.0-mp0.2.ulg", "--json")
+    report = r.json()
+    assert report["format"] == "ulog" and "adc_report" in report["topics"]
+    assert "vehicle_local_position.vx,vy,vz" in report["mapping"].values()
+    assert "need a vehicle profile (--profile)" in report["swing_sensor"] and "swing_n" in report["missing"]
+    with_profile = run_cli("ingest", "--inspect", FIXTURES / "single-l1.0-mp0.2.ulg", "--profile", HONEYBEE, "--json").json()
+    assert with_profile["swing_sensor"] == "present"

@@ -257,8 +257,10 @@ def inspect_log(path, profile: Profile | None = None, fmt: str | None = None) ->
     canonical column the profile maps to what (with what is missing)."""
     path = Path(path)
     fmt = fmt or detect_format(path)
+    # without a profile the log is shown all the same; only the swing, whose calibration is the profile's, is left out
+    groups = GROUPS if profile is not None else {g: c for g, c in GROUPS.items() if g != "swing"}
     try:
-        raw = _read_raw(fmt, path, profile, GROUPS, True, everything=True)
+        raw = _read_raw(fmt, path, profile, groups, True, everything=True)
     except DataError as exc:
         raise DataError(exc.message, exc.path or str(path)) from None
     have = _provides(raw)
@@ -281,7 +283,9 @@ def inspect_log(path, profile: Profile | None = None, fmt: str | None = None) ->
         "mapping": mapping,
         "missing": [c for c in COLUMNS if c != "time" and c not in have],
         "missing_required": [c for c in _required(profile) if c != "time" and c not in have],
-        "swing_sensor": "none (profile)" if no_sensor(profile) else ("present" if "swing_n" in have else "absent"),
+        "swing_sensor": ("not read: the swing sensor's mapping and calibration need a vehicle profile (--profile)"
+                         if profile is None and "swing_n" not in have else
+                         "none (profile)" if no_sensor(profile) else ("present" if "swing_n" in have else "absent")),
         "estimate_swing": {"needs": list(SWING_ESTIMATE_NEEDS), "missing": [c for c in SWING_ESTIMATE_NEEDS if c not in have]},
         "segment_auto": None if span is None else list(span),
         "warnings": raw.warnings,
