@@ -207,3 +207,22 @@ def test_simulated_double_pendulum_joint_fit_misses_the_mass_and_hover_thrust_do
     for causal in (False, True):
         c = se.compare_axes(se.estimate_swing(v, q, TS, model, causal=causal).swing, np.stack([true, true], 1), TS)["n"]
         assert c["correlation"] > 0.95 and abs(c["lag_s"]) < 0.03 and 0.9 < c["gain"] < 1.1, (causal, c)
+
+
+def test_estimate_swing_takes_the_profile(tmp_path, simulated):
+    """Issue 21: --profile like the other analysis commands; its vehicle mass makes the mass
+    estimate's payload the mass ratio."""
+    from conftest import EXAMPLES
+    from payloadctl.store.estimates import write_mass_estimate
+
+    _, sim = simulated
+    write_flight(tmp_path / "f.parquet", sim)
+    write_mass_estimate(tmp_path / "m.json", {"payload_mass_kg": 0.2, "std_kg": 0.01, "vehicle_mass_kg": 0.796})
+    heavy = tmp_path / "heavy.toml"
+    heavy.write_text((EXAMPLES / "honeybee.toml").read_text().replace("mass_kg = 0.796", "mass_kg = 1.0"))
+    assert heavy.read_text() != (EXAMPLES / "honeybee.toml").read_text()
+    for profile, ratio in [(EXAMPLES / "honeybee.toml", 0.2 / 0.796), (heavy, 0.2)]:
+        run_cli("estimate-swing", tmp_path / "f.parquet", "--profile", profile, "--mass-estimate", tmp_path / "m.json",
+                "-o", tmp_path / "e.parquet")
+        params = read_flight(tmp_path / "e.parquet").meta["history"][-1]["params"]
+        assert params["mass_ratio"] == pytest.approx(ratio)

@@ -15,8 +15,10 @@ from .common import JSON_OPTION, emit, info, input_path, output_option, warn
 VELOCITY, ATTITUDE = ("vn", "ve", "vd"), ("qw", "qx", "qy", "qz")
 
 
-def _ratio(mass_estimate: Path | None, mass_ratio: float | None) -> tuple[float | None, float, str | None]:
-    """(mass ratio or None for the joint fit, its relative std, where it came from)."""
+def _ratio(mass_estimate: Path | None, mass_ratio: float | None,
+           vehicle_mass_kg: float | None = None) -> tuple[float | None, float, str | None]:
+    """(mass ratio or None for the joint fit, its relative std, where it came from); `vehicle_mass_kg`
+    (the profile's) in place of the mass estimate's own."""
     if mass_ratio is not None:
         if not 0 <= mass_ratio < 10:
             raise UsageError(f"--mass-ratio must be in [0, 10), got {mass_ratio}")
@@ -27,6 +29,8 @@ def _ratio(mass_estimate: Path | None, mass_ratio: float | None) -> tuple[float 
     from ..whitebox.swing_estimate import mass_ratio as ratio_of
 
     doc = read_mass_estimate(input_path(mass_estimate))
+    if vehicle_mass_kg is not None:
+        doc = dict(doc, vehicle_mass_kg=vehicle_mass_kg)
     ratio, ratio_std, significant = ratio_of(doc)
     payload = f"payload {float(doc['payload_mass_kg']):.3f} +/- {float(doc.get('std_kg', 0.0)):.3f} kg"
     return ratio, ratio_std, f"{mass_estimate} ({payload}{'' if significant else ': no payload'})"
@@ -38,6 +42,7 @@ def estimate_swing(
     output: Path = output_option("Flight table to write (.parquet): the input plus swing_n_est, swing_e_est [rad] and their 1-sigma uncertainty *_std [rad]."),
     mass_estimate: Path = typer.Option(None, "--mass-estimate", help="Payload mass from `estimate-mass -o mass.json` (mass ratio m_p / m_q from it). Default: the joint fit of force balance and pendulum.", dir_okay=False),
     mass_ratio: float = typer.Option(None, "--mass-ratio", help="Mass ratio m_p / m_q [1] (0: no payload)."),
+    profile: Path = typer.Option(None, "--profile", help="Vehicle profile (.toml), as the other analysis commands take: its vehicle mass m_q [kg] makes --mass-estimate's payload the mass ratio (default: the estimate's own vehicle mass).", dir_okay=False),
     length_estimate: Path = typer.Option(None, "--length-estimate", help="Cable length from `estimate-length -o length.json` (its effective length [m]); default: fitted.", dir_okay=False),
     causal: bool = typer.Option(False, "--causal", help="The recursive estimator the onboard runner uses (past samples only) instead of the offline smoother (the same filter with a backward pass)."),
     replace: bool = typer.Option(False, "--replace", help="Write the estimate as swing_n, swing_e for the rest of the pipeline (a measured swing is kept as swing_n_measured, swing_e_measured)."),
@@ -53,7 +58,12 @@ def estimate_swing(
 
     if mass_estimate is not None and mass_ratio is not None:
         raise UsageError("give --mass-estimate or --mass-ratio, not both")
-    ratio, ratio_std, source = _ratio(mass_estimate, mass_ratio)
+    vehicle_mass = None
+    if profile is not None:
+        from ..store.profile import read_profile
+
+        vehicle_mass = read_profile(input_path(profile)).vehicle_mass_kg
+    ratio, ratio_std, source = _ratio(mass_estimate, mass_ratio, vehicle_mass)
     length = None
     if length_estimate is not None:
         length = float(read_length_estimate(input_path(length_estimate))["effective_length_m"])
