@@ -42,3 +42,23 @@ def test_the_library_checks_choices_and_the_cli_names_its_option(tmp_path):
         r = run_cli(args[0], FIXTURES / "single-l1.0-mp0.2.parquet", *args[1:], "-o", tmp_path / "x.parquet", check=2)
         assert message in r.stderr and "Traceback" not in r.stderr
     assert not (tmp_path / "x.parquet").exists()
+
+
+def test_a_parquet_output_named_csv_is_refused_before_any_work(tmp_path):
+    """Issue 21: `-o x.csv` never holds Parquet: every Parquet-writing command refuses it (exit 2),
+    naming the extension to use, and writes nothing."""
+    from conftest import EXAMPLES, FIXTURES
+
+    table = FIXTURES / "single-l1.0-mp0.2.parquet"
+    out = tmp_path / "x.csv"
+    commands = {
+        "ingest": ["ingest", FIXTURES / "single-l1.0-mp0.2.ulg", "--profile", EXAMPLES / "honeybee.toml"],
+        "smooth": ["smooth", table],
+        "search": ["search", table, "--method", "dmdc"],
+        "predict": ["predict", tmp_path / "model.json", table],
+        "estimate-swing": ["estimate-swing", table],
+    }
+    for name, args in commands.items():
+        r = run_cli(*args, "-o", out, check=2)
+        assert "writes a Parquet table: name it with the .parquet extension (not .csv)" in r.stderr, name
+        assert not out.exists()

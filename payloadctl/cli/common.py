@@ -98,11 +98,19 @@ def same_file(a: Path, b: Path) -> bool:
         return os.path.realpath(a) == os.path.realpath(b)
 
 
-def check_paths(inputs=(), outputs: dict | None = None, folders: dict | None = None) -> None:
+def check_paths(inputs=(), outputs: dict | None = None, folders: dict | None = None, parquet=()) -> None:
     """Before any work: refuse (UsageError, exit 2) an output that is one of the command's inputs
-    or another of its outputs, a file output that is a folder or lies in a missing folder, and a
-    folder output that is a file. `inputs`: paths (None skipped); `outputs`/`folders`: {option: path}."""
+    or another of its outputs, a file output that is a folder or lies in a missing folder, a
+    folder output that is a file, and a Parquet output (the options in `parquet`) named with
+    another extension (a .csv that would hold Parquet). `inputs`: paths (None skipped);
+    `outputs`/`folders`: {option: path}."""
     from .errors import UsageError
+
+    for option in parquet:
+        path = (outputs or {}).get(option)
+        if path is not None and Path(path).suffix.lower() != ".parquet":
+            raise UsageError(f"{option} writes a Parquet table: name it with the .parquet extension "
+                             f"(not {Path(path).suffix or 'none'})", str(path))
 
     ins = [Path(p) for p in inputs if p is not None]
     for source in ins:

@@ -35,7 +35,7 @@ def ingest(
     from .common import input_path
 
     input_path(log)
-    check_paths([log, profile], {"-o": output})
+    check_paths([log, profile], {"-o": output}, parquet=("-o",))
     prof = read_profile(profile) if profile is not None else None
     if inspect:
         report = inspect_log(log, prof, fmt)

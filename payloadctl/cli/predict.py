@@ -67,7 +67,7 @@ def predict(
     from ..store.flight import read_flight
     from ..store.model import read_model, write_prediction
 
-    check_paths([*paths, mass_estimate, length_estimate], {"-o": output, "--plot": plot})
+    check_paths([*paths, mass_estimate, length_estimate], {"-o": output, "--plot": plot}, parquet=("-o",))
     starts = _floats(start_seconds, "--start-seconds")
     if whitebox:
         if len(paths) != 1:

@@ -85,7 +85,7 @@ def search_command(
     from ..store.search import write_search
     from .fit import signal_columns
 
-    check_paths(tables, {"-o": output, "--model": model, "--plot": plot})
+    check_paths(tables, {"-o": output, "--model": model, "--plot": plot}, parquet=("-o",))
     if method not in METHODS:
         raise UsageError(f"--method must be one of {', '.join(METHODS)}, got {method!r}")
     if select not in (None, *SELECTIONS):

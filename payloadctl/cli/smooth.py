@@ -29,7 +29,7 @@ def smooth_command(
     input (gaussian, sigma = window/5) as MATLAB's smoothdata does (thesis sec. 4.6.6).
 
     Other columns pass through unchanged; method and window go into the table's history."""
-    check_paths([table], {"-o": output})
+    check_paths([table], {"-o": output}, parquet=("-o",))
     for name, method, window in (("state", state_method, state_window), ("input", input_method, input_window)):
         if method in METHODS and (window < 1 or (method == "loess" and window < 3) or (method == "sgolay" and window % 2 == 0)):
             raise UsageError(f"--{name}-window {window} does not suit {method} (loess: >= 3, sgolay: odd)")

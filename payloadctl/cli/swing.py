@@ -10,7 +10,7 @@ import typer
 from ..errors import DataError
 from .errors import UsageError
 from .app import app
-from .common import JSON_OPTION, emit, info, input_path, output_option, warn
+from .common import JSON_OPTION, check_paths, emit, info, input_path, output_option, warn
 
 VELOCITY, ATTITUDE = ("vn", "ve", "vd"), ("qw", "qx", "qy", "qz")
 
@@ -56,6 +56,7 @@ def estimate_swing(
     from ..store.flight import read_flight, write_flight
     from ..whitebox import swing_estimate as se
 
+    check_paths([table, mass_estimate, length_estimate, profile], {"-o": output, "--plot": plot}, parquet=("-o",))
     if mass_estimate is not None and mass_ratio is not None:
         raise UsageError("give --mass-estimate or --mass-ratio, not both")
     vehicle_mass = None
