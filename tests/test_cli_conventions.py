@@ -55,7 +55,7 @@ def test_a_parquet_output_named_csv_is_refused_before_any_work(tmp_path):
         "ingest": ["ingest", FIXTURES / "single-l1.0-mp0.2.ulg", "--profile", EXAMPLES / "honeybee.toml"],
         "smooth": ["smooth", table],
         "search": ["search", table, "--method", "dmdc"],
-        "predict": ["predict", tmp_path / "model.json", table],
+        "predict": ["predict", FIXTURES / "steps_n.csv", table],  # refused before the model is read
         "estimate-swing": ["estimate-swing", table],
     }
     for name, args in commands.items():

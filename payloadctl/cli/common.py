@@ -106,12 +106,6 @@ def check_paths(inputs=(), outputs: dict | None = None, folders: dict | None = N
     `outputs`/`folders`: {option: path}."""
     from .errors import UsageError
 
-    for option in parquet:
-        path = (outputs or {}).get(option)
-        if path is not None and Path(path).suffix.lower() != ".parquet":
-            raise UsageError(f"{option} writes a Parquet table: name it with the .parquet extension "
-                             f"(not {Path(path).suffix or 'none'})", str(path))
-
     ins = [Path(p) for p in inputs if p is not None]
     for source in ins:
         _readable_kind(source)
@@ -133,6 +127,11 @@ def check_paths(inputs=(), outputs: dict | None = None, folders: dict | None = N
         folder = Path(os.path.realpath(path)).parent
         if not folder.is_dir():
             raise UsageError(f"{option}: output folder {path.parent} does not exist", str(path))
+    for option in parquet:
+        path = (outputs or {}).get(option)
+        if path is not None and Path(path).suffix.lower() != ".parquet":
+            raise UsageError(f"{option} writes a Parquet table: name it with the .parquet extension "
+                             f"(not {Path(path).suffix or 'none'})", str(path))
 
 
 def positive(values: dict) -> None:
