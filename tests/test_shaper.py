@@ -99,3 +99,23 @@ def test_closed_loop_swing_mode_without_gains_is_the_free_pendulum_and_pid_shift
     assert 0.50 < loop[0]["frequency_hz"] < 0.545 < free[0]["frequency_hz"]
     assert 0.02 < loop[0]["damping_ratio"] < 0.06
     assert loop[0]["weight"] > 0.9
+
+
+def test_two_mode_shaper_from_a_length_estimate_shapes_the_second_swing_mode(tmp_path):
+    """Issue 21: from a length estimate that names a double pendulum, --kind two-mode shapes its
+    second swing mode (the FFT's 1.17 Hz on the shared double pendulum), never the velocity loop's
+    well-damped 0.08 Hz mode; a single pendulum's estimate has no second swing mode to shape."""
+    from conftest import run_cli
+    from payloadctl.store.estimates import write_length_estimate
+
+    doc = {"cable_length_m": 1.3, "effective_length_m": 1.3, "damping_per_s": 0.02, "method": "regression",
+           "peaks_hz": [0.44, 1.17], "double_pendulum_like": True, "vehicle_mass_kg": 0.796, "payload_mass_kg": 0.3}
+    write_length_estimate(tmp_path / "double.json", doc)
+    out = run_cli("export-shaper", "--from", tmp_path / "double.json", "--kind", "two-mode", "-o", tmp_path / "s.json",
+                  "--json").json()
+    assert out["times_s"][-1] < 3.0  # ZVD at the swing mode (one period, ~2 s) convolved with ZVD at 1.17 Hz (0.85 s)
+    shaped = sorted(m["frequency_hz"] for m in out["modes"] if m["damping_ratio"] <= 0.2)
+    assert shaped[-1] == pytest.approx(1.17)
+    write_length_estimate(tmp_path / "single.json", dict(doc, peaks_hz=[0.44], double_pendulum_like=False))
+    r = run_cli("export-shaper", "--from", tmp_path / "single.json", "--kind", "two-mode", "-o", tmp_path / "t.json", check=3)
+    assert "needs two swing modes" in r.stderr and not (tmp_path / "t.json").exists()

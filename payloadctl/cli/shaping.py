@@ -86,6 +86,11 @@ def swing_modes_from(path: Path, gains, ts: float) -> tuple[list, dict]:
     modes = closed_loop_swing_modes(A, B, C, outputs.index("vn"), swing, ts, gains)
     if not modes:
         raise DataError("the closed loop shows no oscillatory swing mode to shape", str(path))
+    if provenance["model"] == "whitebox" and est.get("double_pendulum_like") and len(est.get("peaks_hz") or []) > 1:
+        # the single pendulum has one swing mode: a double pendulum's second is the estimate's second peak
+        second = float(est["peaks_hz"][1])
+        modes.insert(1, {"frequency_hz": second, "damping_ratio": modes[0]["damping_ratio"], "period_s": 1.0 / second,
+                         "weight": 0.0, "source": "length estimate's second swing mode"})
     return modes, provenance
 
 

@@ -95,15 +95,21 @@ SHAPER_KINDS = ("zv", "zvd", "two-mode")
 
 
 def design(kind: str, modes: list) -> Shaper:
-    """A shaper of `kind` (zv, zvd; two-mode: ZVD per mode, convolved) for modes
-    [{frequency_hz, damping_ratio}, ...] ranked by weight (the first is the swing mode)."""
+    """A shaper of `kind` (zv, zvd; two-mode: ZVD per swing mode, the first two lightly damped
+    ones, convolved) for modes [{frequency_hz, damping_ratio}, ...] ranked by weight (the first is
+    the swing mode)."""
     if kind in KINDS:
         return KINDS[kind](modes[0]["frequency_hz"], modes[0]["damping_ratio"])
     if kind == "two-mode":
-        if len(modes) < 2:
-            raise ValueError("a two-mode shaper needs two swing modes; the model shows one")
-        return two_mode(zvd(modes[0]["frequency_hz"], modes[0]["damping_ratio"]),
-                        zvd(modes[1]["frequency_hz"], modes[1]["damping_ratio"]))
+        from .structured import SWING_DAMPING_MAX
+
+        # swing modes only: a well-damped mode is the velocity loop's (0.08 Hz on the Honeybee), not a link's
+        swing = [m for m in modes if m["damping_ratio"] <= SWING_DAMPING_MAX]
+        if len(swing) < 2:
+            raise ValueError(f"a two-mode shaper needs two swing modes (damping ratio at most {SWING_DAMPING_MAX}); "
+                             f"the model shows {len(swing)}")
+        return two_mode(zvd(swing[0]["frequency_hz"], swing[0]["damping_ratio"]),
+                        zvd(swing[1]["frequency_hz"], swing[1]["damping_ratio"]))
     raise SettingError(f"unknown shaper kind {kind!r} (choose from {', '.join(SHAPER_KINDS)})", setting="kind")
 
 
