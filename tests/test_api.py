@@ -210,3 +210,27 @@ def test_the_whitebox_calls_write_what_the_cli_writes(tmp_path):
     assert rigged.calibrated_profile["rigging"]["length_offset_m"] == rigged.length_offset_m
     with pytest.raises(pc.SettingError, match="unknown length method"):
         pc.estimate_length(namespace["flight"], namespace["profile"], "spline")
+
+
+def test_first_run_compile_is_announced(tmp_path, monkeypatch, caplog):
+    """Issue 21: before numba compiles the search kernels (first run, 1-3 min) one line says so:
+    to the CLI's callback, else as a "payloadctl" log warning; a cached run says nothing."""
+    import os
+    import subprocess
+    import sys
+
+    from payloadctl.models.search import scoring
+
+    empty = subprocess.run([sys.executable, "-c", "from payloadctl.models.search.scoring import kernels_cached; "
+                            "print(kernels_cached())"], capture_output=True, text=True,
+                           env={**os.environ, "NUMBA_CACHE_DIR": str(tmp_path)})
+    assert empty.stdout.strip() == "False"  # an empty cache: the next search compiles
+    said = []
+    scoring.warm_up("dmdc", said.append)
+    assert said == [] and scoring.kernels_cached()  # compiled (and cached) by now: nothing to announce
+    monkeypatch.setattr(scoring, "kernels_cached", lambda: False)
+    scoring.warm_up("dmdc", said.append)
+    assert said == [scoring.FIRST_COMPILE] and "first run only: about 1-3 minutes" in said[0]
+    with caplog.at_level("WARNING", logger="payloadctl"):
+        scoring.warm_up("dmdc")
+    assert scoring.FIRST_COMPILE in caplog.text

@@ -128,7 +128,7 @@ def search_command(
     if len(set(names)) != len(names) or (len(names) > 1 and "pooled" in names):  # "pooled": the mean row
         names = [str(p) for p in tables]
 
-    compile_seconds = warm_up(method)
+    compile_seconds = warm_up(method, info)
     bar = progress(disable=as_json and not err_console.is_terminal)
     state = {"done": 0, "t0": time.perf_counter()}
     with bar:

@@ -90,6 +90,7 @@ def run(flights, names: list[str], spec: SearchSpec, jobs: int = 1, scheduler: s
     if spec.method not in METHODS:
         raise DataError(f"unknown method {spec.method!r} (choose from {', '.join(METHODS)})")
     groups = 1 if (jobs <= 1 and scheduler is None) else 4
+    warm_up(spec.method)  # announces a first-run compile
     units, lengths, notes = plan(flights, spec, groups, validate_on)
     if on_start is not None:
         ny, nu = len(spec.outputs), len(spec.inputs)

@@ -141,8 +141,31 @@ def run_unit(spec: SearchSpec, unit: Unit) -> Scores:
                                      spec.eigenvalues and unit.fold < 0)
 
 
-def warm_up(methods=METHODS) -> float:
-    """Load (or compile, the first time) the kernels of `methods`; returns the seconds it took."""
+#: the one announcement of the first run's compile (docs/api.md)
+FIRST_COMPILE = ("compiling the search kernels (numba, first run only: about 1-3 minutes on 2 cores; "
+                 "cached on disk for every later run)")
+
+
+def kernels_cached() -> bool:
+    """Whether numba's on-disk cache holds any search kernel for the current source (a first run,
+    or a run after the kernels changed, compiles them)."""
+    try:
+        return any(f._cache._cache_file._load_index() for f in vars(kernels).values()
+                   if getattr(f, "py_func", None) is not None and f.py_func.__module__ == kernels.__name__)
+    except Exception:  # numba's cache layout is internal: when it cannot be read, say a compile may come
+        return False
+
+
+def warm_up(methods=METHODS, announce=None) -> float:
+    """Load (or compile, the first time) the kernels of `methods`; returns the seconds it took.
+    Before a compile, FIRST_COMPILE goes to `announce` (the CLI: one line on stderr), else to the
+    "payloadctl" logger as a warning (shown on stderr without any logging set up)."""
+    if not kernels_cached():
+        if announce is None:
+            import logging
+
+            announce = logging.getLogger("payloadctl").warning
+        announce(FIRST_COMPILE)
     t0 = time.perf_counter()
     rng = np.random.default_rng(0)
     y, u = rng.standard_normal((40, 1)), rng.standard_normal((40, 1))
