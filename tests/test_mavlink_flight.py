@@ -303,3 +303,25 @@ def test_logs_carry_the_modes_a_mavlink_flight_flew_in(tmp_path):
     assert status.tolist() == [2, 2, 14, 14, 4, 4, 4]  # 1 Hz: POSCTL, OFFBOARD, AUTO_LOITER
     modes = _tlog(tmp_path / "m.tlog")["mode"][:, 1].astype(int).tolist()
     assert modes == [POSCTL] * 2 + [OFFBOARD] * 2 + [LOITER] * 3
+
+
+def test_a_flight_no_controller_took_over_is_labelled_pid(tmp_path):
+    """Issue 21: a vehicle whose peer never streams setpoints flies its own PID the whole time, and
+    its closed-loop summary says pid, not mpc."""
+    import json
+
+    from pymavlink import mavutil
+
+    v, port = vehicle(tmp_path, "time_s,vn_sp\n1,1.0\n", 4.0, "pid.parquet")
+    peer = mavutil.mavlink_connection(f"udpout:127.0.0.1:{port}", source_system=1, source_component=191)
+    try:
+        while v.proc.poll() is None:
+            peer.mav.heartbeat_send(mavutil.mavlink.MAV_TYPE_ONBOARD_CONTROLLER, mavutil.mavlink.MAV_AUTOPILOT_INVALID,
+                                    0, 0, mavutil.mavlink.MAV_STATE_ACTIVE)
+            time.sleep(0.2)
+    finally:
+        peer.close()
+    code, out = v.finish()
+    assert code == 0, "".join(v.lines)
+    flown = json.loads(out)
+    assert flown["mavlink"]["offboard_s"] == 0 and "mpc" not in flown["closed_loop"] and "pid" in flown["closed_loop"]

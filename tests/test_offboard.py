@@ -176,3 +176,19 @@ def test_run_controller_takes_a_shaper_file(tmp_path):
                      check=3, cwd=tmp_path)
     assert "shaper zvd, 2.00 s, self-tests passed" in result.stderr
     assert "no heartbeat and measurements (LOCAL_POSITION_NED, NAMED_VALUE_FLOAT vn, ve, vd) within 0.5 s" in result.stderr
+
+
+def test_a_measurement_a_busy_machine_delays_is_not_stale():
+    """Issue 21: the loopback demo stopped after 4 setpoints on a busy laptop (stale after 100 ms):
+    by default a measurement 150 ms old still commands, one 300 ms old stops it, and the stop names
+    the option."""
+    import time
+
+    from payloadctl.control.offboard import STALE_AFTER_S
+
+    link = OffboardLink(Runner(controller_document()[0]), "udpin:127.0.0.1:1")
+    assert link.stale_after_s == STALE_AFTER_S == 0.25
+    now = time.monotonic()
+    for age, fresh in [(0.15, True), (0.3, False)]:
+        link.values = {name: (0.0, now - age) for name in ("vn", "swing_n", "vd")}
+        assert (link._signals(now) is not None) is fresh, age

@@ -8,6 +8,7 @@ from pathlib import Path
 
 import typer
 
+from ..control.offboard import STALE_AFTER_S
 from ..errors import DataError
 
 from .errors import UsageError, options
@@ -205,7 +206,7 @@ def run_controller(
     connect: str = typer.Option("udp:127.0.0.1:14540", "--connect", help="pymavlink connection string of the PX4 offboard link (udp:HOST:PORT listens)."),
     reference: str = typer.Option("0,0", "--reference", help="Velocity reference vn,ve [m/s] when PX4 sends no NAMED_VALUE_FLOAT vn_sp/ve_sp."),
     duration: float | None = typer.Option(None, "--duration", help="Stop after this many seconds [s] (default: run until a safety stop)."),
-    stale_after: float = typer.Option(0.1, "--stale-after", help="A measurement older than this stops commanding [s]."),
+    stale_after: float = typer.Option(STALE_AFTER_S, "--stale-after", help="A measurement older than this stops commanding [s] (a quarter of PX4's 1 s offboard-loss timeout)."),
     prestream: float = typer.Option(1.0, "--prestream", help="Seconds of setpoint streaming before offboard mode is requested [s]."),
     no_offboard: bool = typer.Option(False, "--no-offboard", help="Stream setpoints but never request offboard mode."),
     connect_timeout: float = typer.Option(10.0, "--connect-timeout", help="Give up when no heartbeat and measurements arrive within this [s]."),

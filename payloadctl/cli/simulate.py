@@ -182,7 +182,9 @@ def simulate_command(
     if runner is not None or compared or mavlink is not None:  # closed-loop metrics, and the baselines on the same schedule, seed and noise
         from ..control.closed_loop import closed_loop_report
 
-        primary = "mpc" if mavlink is not None else "pid" if runner is None else ("shaper" if runner.setpoint == "velocity" else "mpc")
+        # over MAVLink: the external controller's flight only where the vehicle flew OFFBOARD at all
+        primary = (("mpc" if result.truth["mavlink"]["offboard_s"] > 0 else "pid") if mavlink is not None else
+                   "pid" if runner is None else ("shaper" if runner.setpoint == "velocity" else "mpc"))
         flights = {primary: result}
         for name in compared:
             if name not in flights:

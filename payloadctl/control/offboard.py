@@ -56,10 +56,16 @@ def type_mask(inputs) -> int:
     return mask
 
 
+#: a measurement older than this stops commanding [s]: several missed updates of PX4's 30-50 Hz
+#: LOCAL_POSITION_NED, a quarter of its 1 s offboard-loss timeout (COM_OF_LOSS_T); 0.1 s stopped
+#: the loopback demo after 4 setpoints on a busy laptop (issue 21)
+STALE_AFTER_S = 0.25
+
+
 class OffboardLink:
     """Run `runner` against a MAVLink endpoint until `duration_s` passes or a safety stop."""
 
-    def __init__(self, runner, connect: str, reference=(0.0, 0.0), stale_after_s: float = 0.1,
+    def __init__(self, runner, connect: str, reference=(0.0, 0.0), stale_after_s: float = STALE_AFTER_S,
                  prestream_s: float = 1.0, request_offboard: bool = True, duration_s: float | None = None,
                  connect_timeout_s: float = 10.0, source_system: int = 1, source_component: int = 191,
                  late_after_s: float | None = None, speed_up: float = 1.0):
@@ -213,7 +219,7 @@ class OffboardLink:
             self._drain(link)
             signals = self._signals(time.monotonic())
             if signals is None:
-                stop = f"stale measurement (older than {1e3 * self.stale_after_s:.0f} ms)"
+                stop = f"stale measurement (older than {1e3 * self.stale_after_s:.0f} ms, --stale-after)"
                 break
             if (stop := self.clock_mismatch()) is not None:
                 break
