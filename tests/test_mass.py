@@ -175,3 +175,13 @@ def test_cli_mass_voltage_compensated_with_a_flat_reference_battery(tmp_path, cl
     r = cli("estimate-mass", tmp_path / "scaled.parquet", "--profile", PROFILE, "--reference", ref, "--json").json()
     assert not r["voltage_compensation"]["applied"] and "MC_BAT_SCALE_EN" in r["voltage_compensation"]["reason"]
     assert r["payload_mass_kg"] == off["payload_mass_kg"]
+
+
+def test_the_mass_plot_holds_the_truth_and_the_thrust_curve_range():
+    """Issue 21: the shared double pendulum read 0.213 kg for 0.3 kg, its truth line off the axis."""
+    from payloadctl.plotting.whitebox import mass_axis_limits
+
+    low, high = mass_axis_limits(0.213, 0.011, 0.3)
+    assert low < 0.213 and high > 0.3
+    low, high = mass_axis_limits(0.213, 0.011, 0.3, (0.213, 0.49))
+    assert low < 0.213 and high > 0.49

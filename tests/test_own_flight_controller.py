@@ -33,7 +33,9 @@ def ingest(folder, work, name: str):
     if processed.is_file():
         run_cli("ingest", processed, "-o", table)
         hover = work / f"{name}-hover.parquet"
-        run_cli("ingest", next(folder.glob("*_hover_thrust_estimate_0.csv")), "--columns", "hover_thrust", "-o", hover)
+        # l0.5-mp0.2-w0.5's hover-thrust export has a 0.34 s dropout (the default bridges 0.25 s)
+        run_cli("ingest", next(folder.glob("*_hover_thrust_estimate_0.csv")), "--columns", "hover_thrust", "--max-gap", "0.5",
+                "-o", hover)
         return table, hover
     run_cli("ingest", next(folder.glob("*.ulg")), "--profile", PROFILE, "--segment", "auto", "-o", table)
     return table, table

@@ -15,23 +15,27 @@ def mass_convergence_png(estimate, true_mass_kg: float | None = None, thrust_cur
     t = estimate.time - estimate.time[0]
     ax.plot(t, estimate.history_kg, label="RLS estimate")
     ax.axhline(estimate.payload_mass_kg, color="k", lw=0.8, ls="--", label=f"final {estimate.payload_mass_kg:.3f} kg")
-    shown = [estimate.payload_mass_kg]
     if thrust_curve_kg is not None:
         ax.axhspan(*thrust_curve_kg, color="0.9", label=f"thrust curve f = 0..1: {thrust_curve_kg[0]:.3f}..{thrust_curve_kg[1]:.3f} kg")
-        shown += list(thrust_curve_kg)
     if true_mass_kg is not None:
         ax.axhline(true_mass_kg, color="g", lw=0.8, label=f"truth {true_mass_kg:.3f} kg")
-        shown.append(true_mass_kg)
-    spread = max(4 * estimate.std_kg, 0.05)
-    low, high = min(shown), max(shown)
-    margin = max(0.1 * (high - low), spread)
-    ax.set_ylim(low - margin, high + margin)
+    ax.set_ylim(*mass_axis_limits(estimate.payload_mass_kg, estimate.std_kg, true_mass_kg, thrust_curve_kg))
     ax.set_xlabel("time since first sample used [s]")
     ax.set_ylabel("payload mass [kg]")
     ax.legend()
     ax.grid(alpha=0.3)
     fig.tight_layout()
     return png_bytes(fig)
+
+
+def mass_axis_limits(final_kg: float, std_kg: float, true_mass_kg: float | None = None,
+                     thrust_curve_kg: tuple | None = None) -> tuple[float, float]:
+    """The mass plot's y range [kg]: the estimate, the thrust-curve range and the truth inside it,
+    with a margin of 4 std (at least 0.05 kg) or a tenth of their span."""
+    shown = [final_kg] + list(thrust_curve_kg or ()) + ([] if true_mass_kg is None else [true_mass_kg])
+    low, high = min(shown), max(shown)
+    margin = max(0.1 * (high - low), 4 * std_kg, 0.05)
+    return low - margin, high + margin
 
 
 def length_png(estimate, ts: float) -> bytes:
