@@ -191,7 +191,7 @@ def _float(text: str, option: str) -> float:
 @app.command("run-controller")
 def run_controller(
     controller: Path = typer.Argument(..., help="Controller file from export-mpc, or a shaper file from export-shaper (then the shaped velocity setpoints are sent)."),
-    connect: str = typer.Option("udp:127.0.0.1:14540", "--connect", help="pymavlink connection string of the PX4 offboard link (udp:HOST:PORT listens)."),
+    connect: str = typer.Option("udp:127.0.0.1:14540", "--connect", help="MAVLink connection of the PX4 offboard link: udp://[HOST]:PORT or udpin://HOST:PORT listens, udpout://HOST:PORT sends, tcp://HOST:PORT, serial:///dev/ttyUSB0:BAUD [bit/s], or pymavlink's udp:HOST:PORT (listens), udpout:, tcp:, /dev/ttyACM0."),
     reference: str = typer.Option("0,0", "--reference", help="Velocity reference vn,ve [m/s] when PX4 sends no NAMED_VALUE_FLOAT vn_sp/ve_sp."),
     duration: float | None = typer.Option(None, "--duration", help="Stop after this many seconds [s] (default: run until a safety stop)."),
     stale_after: float = typer.Option(0.1, "--stale-after", help="A measurement older than this stops commanding [s]."),
@@ -225,6 +225,10 @@ def run_controller(
         raise UsageError(f"--late-after must be in (0, 1] s, got {late_after}")
     if not 0.1 <= speed_up <= 20:
         raise UsageError(f"--speed-up must be in [0.1, 20], got {speed_up}")
+    from ..logs.connection import parse_connection
+
+    with options({"connect": "--connect"}):
+        parse_connection(connect)
     runner = Runner.load(input_path(controller), trust_key)
     kind = (f"shaper {runner.document['shaper']['type']}, {runner.shaper.duration_s:.2f} s" if runner.setpoint == "velocity"
             else f"horizon {runner.qp.horizon}")

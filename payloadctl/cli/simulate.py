@@ -7,7 +7,7 @@ from pathlib import Path
 
 import typer
 
-from .errors import UsageError
+from .errors import UsageError, options
 from .app import app
 from .common import JSON_OPTION, check_paths, emit, info, input_path, output_option
 
@@ -148,7 +148,7 @@ def simulate_command(
     if mavlink is not None:
         if controller_file is not None:
             raise UsageError("--mavlink and --controller exclude each other (the MAVLink peer is the controller)")
-        check_vehicle_link(mavlink, speed_up, offboard_loss, peer_timeout)
+        mavlink = check_vehicle_link(mavlink, speed_up, offboard_loss, peer_timeout)
     elif (speed_up, offboard_loss, peer_timeout) != (1.0, 1.0, 30.0):
         raise UsageError("--speed-up, --offboard-loss-timeout and --peer-timeout need --mavlink")
     if controller_file is not None:  # closed loop with the onboard runner (an MPC or a shaper file)
@@ -232,25 +232,25 @@ def _shapers(names: list[str], source, profile, profile_path) -> dict:
     return out
 
 
-LINK_KINDS = ("udp", "udpin", "udpout", "tcp", "tcpin")
-
-
-def check_vehicle_link(connect: str, speed_up: float, offboard_loss: float, peer_timeout: float) -> None:
-    """UsageError unless `connect` is KIND:HOST:PORT on a loopback address and the timing
-    options are finite and in range (a simulated vehicle never listens on the network)."""
+def check_vehicle_link(connect: str, speed_up: float, offboard_loss: float, peer_timeout: float) -> str:
+    """The pymavlink string of `connect` (logs.connection's forms); UsageError unless it is a
+    network link on a loopback address and the timing options are finite and in range (a
+    simulated vehicle never listens on the network)."""
     import ipaddress
 
-    kind, _, rest = connect.partition(":")
-    host, _, port = rest.rpartition(":")
-    if kind not in LINK_KINDS or not host or not port.isdigit() or int(port) > 65535:
-        raise UsageError(f"--mavlink takes KIND:HOST:PORT with KIND one of {', '.join(LINK_KINDS)}, got {connect!r}")
+    from ..logs.connection import parse_connection
+
+    with options({"connect": "--mavlink"}):
+        link = parse_connection(connect)
+    if link.kind == "serial":
+        raise UsageError(f"--mavlink: the simulated vehicle uses a network link (udp://, tcp://), not a serial device, got {connect!r}")
     try:
-        loopback = host == "localhost" or ipaddress.IPv4Address(host).is_loopback
+        loopback = link.host == "localhost" or ipaddress.IPv4Address(link.host).is_loopback
     except ValueError:
         loopback = False
     if not loopback:
-        raise UsageError(f"--mavlink: the simulated vehicle only uses loopback addresses (127.0.0.0/8, localhost), got {host!r}")
-    if int(port) == 0 and kind not in ("udp", "udpin"):
+        raise UsageError(f"--mavlink: the simulated vehicle only uses loopback addresses (127.0.0.0/8, localhost), got {link.host!r}")
+    if link.port == 0 and link.kind != "udpin":
         raise UsageError("--mavlink: port 0 (a free port) only for udp:/udpin:, which listen")
     if not (0.1 <= speed_up <= 20):
         raise UsageError(f"--speed-up must be in [0.1, 20], got {speed_up}")
@@ -258,6 +258,7 @@ def check_vehicle_link(connect: str, speed_up: float, offboard_loss: float, peer
         raise UsageError(f"--offboard-loss-timeout must be in [0.1, 60] s, got {offboard_loss}")
     if not (0 < peer_timeout <= 3600):
         raise UsageError(f"--peer-timeout must be in (0, 3600] s, got {peer_timeout}")
+    return link.pymavlink
 
 
 def fly_over_mavlink(params, schedule, duration: float, seed: int, connect: str, speed_up: float,

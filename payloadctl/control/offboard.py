@@ -89,6 +89,17 @@ class OffboardLink:
             names = [n for n in names if n not in ("swing_n", "swing_e")] + ["vn", "ve", "qw", "qx", "qy", "qz"]
         return list(dict.fromkeys(names + ["vd"]))
 
+    def _sources(self) -> str:
+        """The needed measurements by the message that carries them, e.g. "LOCAL_POSITION_NED
+        vn, vd; NAMED_VALUE_FLOAT swing_n"."""
+        carriers = {"vn": "LOCAL_POSITION_NED", "ve": "LOCAL_POSITION_NED", "vd": "LOCAL_POSITION_NED",
+                    "qw": "ATTITUDE_QUATERNION", "qx": "ATTITUDE_QUATERNION", "qy": "ATTITUDE_QUATERNION",
+                    "qz": "ATTITUDE_QUATERNION"}
+        by_message: dict[str, list[str]] = {}
+        for name in self._needed():
+            by_message.setdefault(carriers.get(name, "NAMED_VALUE_FLOAT"), []).append(name)
+        return "; ".join(f"{message} {', '.join(names)}" for message, names in by_message.items())
+
     def _drain(self, link) -> None:
         now = time.monotonic()
         while True:
@@ -160,12 +171,15 @@ class OffboardLink:
     def run(self) -> dict:
         from pymavlink import mavutil
 
+        from ..logs.connection import parse_connection
+
+        address = parse_connection(self.connect)
         try:
-            link = mavutil.mavlink_connection(self.connect, source_system=self.source[0],
+            link = mavutil.mavlink_connection(address.pymavlink, baud=address.baud, source_system=self.source[0],
                                               source_component=self.source[1])
         except (OSError, ValueError, ImportError) as exc:  # a bad address, a missing device, no pyserial
             raise SettingError(f"cannot open the MAVLink connection ({exc.__class__.__name__}: {exc}); "
-                             "e.g. udp:127.0.0.1:14540, udpout:HOST:PORT, tcp:HOST:PORT or /dev/ttyACM0",
+                             "e.g. udp://:14540, udpout://HOST:PORT, tcp://HOST:PORT or serial:///dev/ttyACM0:57600",
                              self.connect) from None
         self.target = None
         try:
@@ -185,8 +199,8 @@ class OffboardLink:
         while self.target is None or self._signals(time.monotonic()) is None:
             now = time.monotonic()
             if now - start > self.connect_timeout_s:
-                raise DataError(f"no heartbeat and measurements (LOCAL_POSITION_NED, NAMED_VALUE_FLOAT "
-                                f"{', '.join(self._needed())}) within {self.connect_timeout_s:g} s", self.connect)
+                raise DataError(f"no heartbeat and measurements ({self._sources()}) within "
+                                f"{self.connect_timeout_s:g} s", self.connect)
             if now - last_beat >= 1.0:
                 self._heartbeat(link, mav)
                 last_beat = now
