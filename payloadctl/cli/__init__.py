@@ -49,7 +49,19 @@ def _register(argv: list[str]) -> None:
         importlib.import_module(f"{__name__}.{module}")
     for command in app.registered_commands:
         if not getattr(command.callback, "finite_floats", False):
+            _number_metavars(command.callback)
             command.callback = _finite_floats(command.callback)
+
+
+def _number_metavars(callback) -> None:
+    """Bounded numeric options (min=/max=) shown as <int> or <float> in --help (the bounds follow
+    the help text, e.g. [1<=x<=500]), not the parser's "<int range>"."""
+    from typer.models import ParameterInfo
+
+    for parameter in inspect.signature(callback).parameters.values():
+        info = parameter.default
+        if isinstance(info, ParameterInfo) and info.metavar is None and (info.min is not None or info.max is not None):
+            info.metavar = "<int>" if "int" in str(parameter.annotation) else "<float>"
 
 
 def _finite_floats(callback):

@@ -13,7 +13,7 @@ from .app import app
 from .common import JSON_OPTION, check_paths, emit, input_path, output_option, parse_list, warn
 
 TABLE_ARG = typer.Argument(..., help="Smoothed flight table (.parquet) from `payloadctl smooth`.")
-DELAYS = typer.Option(..., "--delays", "-q", min=1, help="Delay coordinates q (samples, the current one included).")
+DELAYS = typer.Option(..., "--delays", "-q", min=1, max=500, help="Delay coordinates q (samples, the current one included).")
 RANK = typer.Option(..., "--rank", "-p", min=1, help="SVD truncation rank p.")
 TRAIN_SECONDS = typer.Option(None, "--train-seconds", help="Training length in seconds, floor(T / ts) samples. Default: all samples after the test window (honest) or the whole record (thesis).")
 TRAIN_SAMPLES = typer.Option(None, "--train-samples", min=2, help="Training length in samples, instead of --train-seconds.")
@@ -31,7 +31,18 @@ def signal_columns(axes: str, outputs: str | None, inputs: str | None) -> tuple[
 
     if axes not in AXES:
         raise UsageError(f"--axes must be one of {', '.join(AXES)}, got {axes!r}")
-    return parse_list(outputs) or AXES[axes][0], parse_list(inputs) or AXES[axes][1]
+    outs, ins = parse_list(outputs) or AXES[axes][0], parse_list(inputs) or AXES[axes][1]
+    for option, names in (("--outputs", outs), ("--inputs", ins)):
+        twice = sorted({n for n in names if names.count(n) > 1})
+        if twice:
+            raise UsageError(f"{option} names {', '.join(twice)} more than once")
+        if "time" in names:
+            raise UsageError(f"{option}: time is the table's clock, not a signal")
+    both = [n for n in outs if n in ins]
+    if both:
+        raise UsageError(f"{', '.join(both)} cannot be both an output (--outputs) and an input (--inputs): "
+                         "a model cannot be driven by what it predicts")
+    return outs, ins
 
 
 def fit_command(method: str, table: Path, output: Path, delays: int, rank: int, train_seconds, train_samples,

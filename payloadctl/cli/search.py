@@ -67,7 +67,7 @@ def search_command(
     inputs: str = typer.Option(None, "--inputs", help="Comma-separated input columns (default from --axes)."),
     stabilise: bool = typer.Option(True, "--stabilise/--no-stabilise", help="HAVOK: the thesis code's eigenvalue correction of Lambda."),
     stability: str = typer.Option("all", "--stability", help="all: the largest eigenvalue magnitude of every combination (roots of its characteristic polynomial, about a quarter of the compute; with more than two outputs an (ny q)^3 eigenvalue problem each); selected: only of the combinations the selection examines, the others left empty."),
-    jobs: int = typer.Option(1, "--jobs", "-j", min=1, help="Worker processes (1: this process, compiled kernels on all cores)."),
+    jobs: int = typer.Option(1, "--jobs", "-j", min=1, max=256, help="Worker processes (1: this process, compiled kernels on all cores; at most one per unit of work is started)."),
     scheduler: str = typer.Option(None, "--scheduler", help="Dask scheduler ADDRESS, or 'local' for a LocalCluster of --jobs workers (pip install 'payloadctl[distributed]')."),
     model: Path = typer.Option(None, "--model", help="Also write the selected model (.json, fitted on the first table); with --select best or elbow byte-identical to fit-dmdc/fit-havok with its settings, the auto and ensemble picks with their refined input offset and output rows.", dir_okay=False),
     plot: Path = typer.Option(None, "--plot", help="Write a PNG: best NMAE against delays and training length, singular values with the chosen rank.", dir_okay=False),

@@ -54,7 +54,7 @@ def execute(spec: SearchSpec, units: list[Unit], jobs: int = 1, scheduler: str |
             try:
                 client = Client(scheduler, timeout=10)
             except (OSError, TimeoutError) as exc:
-                raise DataError(f"cannot reach the Dask scheduler at {scheduler}: {exc}") from None
+                raise DataError(f"cannot reach this Dask scheduler (--scheduler): {exc}", scheduler) from None
         try:
             futures = [client.submit(_unit_task, spec, unit, 1, pure=False) for unit in units]
             index = {f.key: k for k, f in enumerate(futures)}
@@ -72,7 +72,7 @@ def execute(spec: SearchSpec, units: list[Unit], jobs: int = 1, scheduler: str |
     import concurrent.futures as cf
     import multiprocessing as mp
 
-    with cf.ProcessPoolExecutor(max_workers=jobs, mp_context=mp.get_context("spawn"), initializer=_worker_init,
+    with cf.ProcessPoolExecutor(max_workers=min(jobs, len(units)), mp_context=mp.get_context("spawn"), initializer=_worker_init,
                                 initargs=(spec.method,)) as pool:
         futures = {pool.submit(_unit_task, spec, unit, 1): k for k, unit in enumerate(units)}
         for future in cf.as_completed(futures):
