@@ -54,7 +54,7 @@ def execute(spec: SearchSpec, units: list[Unit], jobs: int = 1, scheduler: str |
             try:
                 client = Client(scheduler, timeout=10)
             except (OSError, TimeoutError) as exc:
-                raise DataError(f"cannot reach this Dask scheduler (--scheduler): {exc}", scheduler) from None
+                raise DataError(f"cannot reach this Dask scheduler: {exc}", scheduler) from None
         try:
             futures = [client.submit(_unit_task, spec, unit, 1, pure=False) for unit in units]
             index = {f.key: k for k, f in enumerate(futures)}
