@@ -31,8 +31,10 @@ def _read_csv(path: Path) -> pd.DataFrame:
         raise DataError(f"CSV does not parse ({str(exc).splitlines()[0]})", str(path)) from None
 
 
-def _signals_from_table(table: pd.DataFrame, time: np.ndarray, mapping: dict, path: Path, source: str) -> dict[str, Signal]:
-    """One Signal per group from columns {canonical: (csv column, factor)} (rows with every value finite)."""
+def _signals_from_table(table: pd.DataFrame, time: np.ndarray, mapping: dict, path: Path, source: str,
+                        warnings: list[str]) -> dict[str, Signal]:
+    """One Signal per group from columns {canonical: (csv column, factor)} (rows with every value
+    finite; the rows left out are counted in `warnings`)."""
     by_group: dict[str, dict] = {}
     for column, spec in mapping.items():
         by_group.setdefault(group_of(column), {})[column] = spec
@@ -46,7 +48,15 @@ def _signals_from_table(table: pd.DataFrame, time: np.ndarray, mapping: dict, pa
         except KeyError as exc:
             raise DataError(f"CSV has no column {exc.args[0]!r} (has: {', '.join(map(str, table.columns))})", str(path)) from None
         ok = np.isfinite(values).all(1) & np.isfinite(time)
-        signals[group] = Signal(time[ok], values[ok], cols, f"{source} {', '.join(specs[c][0] for c in cols)}")
+        names = ", ".join(specs[c][0] for c in cols)
+        if ok.sum() < 2:
+            raise DataError(f"CSV column(s) {names} hold fewer than two rows of finite numbers "
+                            "(empty, NaN, infinite or non-numeric cells)", str(path))
+        if not ok.all():  # interpolated over like any dropout (and counted as gaps)
+            bad = np.flatnonzero(~ok)
+            warnings.append(f"{len(bad)} row(s) of {names} with an empty, NaN, infinite or non-numeric cell "
+                            f"(first at row {bad[0] + 2}, t = {time[bad[0]]:.3f} s): interpolated over")
+        signals[group] = Signal(time[ok], values[ok], cols, f"{source} {names}")
     return signals
 
 
@@ -78,7 +88,7 @@ def read_thesis_csv(path: Path) -> RawLog:
         raise DataError("time column is not numeric", str(path)) from None
     _check_grid(time, path)
     raw = RawLog("thesis-csv", grid=time)
-    raw.signals = _signals_from_table(table, time, THESIS_COLUMNS, path, "processed.csv")
+    raw.signals = _signals_from_table(table, time, THESIS_COLUMNS, path, "processed.csv", raw.warnings)
     raw.sources = {g: s.source for g, s in raw.signals.items()}
     raw.available = {c: round(rate_hz(time), 2) for c in table.columns if c != "time"}
     raw.info = {"log_start_s": float(time[0]), "log_end_s": float(time[-1]), "swing_mean_removed": True}
@@ -176,7 +186,7 @@ def read_generic_csv(path: Path, profile: Profile | None) -> RawLog:
     time = pd.to_numeric(table[time_col], errors="coerce").to_numpy(float) * TIME_UNITS[unit]
     mapping = {c: (str(src), float(scale.get(c, 1.0))) for c, src in columns.items()}
     raw = RawLog("csv")
-    raw.signals = _signals_from_table(table, time, mapping, path, path.name)
+    raw.signals = _signals_from_table(table, time, mapping, path, path.name, raw.warnings)
     raw.sources = {g: s.source for g, s in raw.signals.items()}
     raw.available = {c: round(rate_hz(time), 2) for c in table.columns if c != time_col}
     return raw

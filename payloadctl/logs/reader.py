@@ -11,6 +11,7 @@ import pandas as pd
 from ..errors import DataError, SettingError
 from ..profile import Profile
 from ..store.atomic import sha256_file
+from ..store.flight import check_physical
 from ..table import COLUMNS, REQUIRED, Flight, new_meta
 from . import resample, segment as segmenting, swing
 from .detect import FORMATS, detect_format
@@ -192,7 +193,7 @@ def read_log(
     values = {g: resample.linear(raw.signals[g].time, raw.signals[g].values, grid) for g in used}
     for g in used:
         sig = raw.signals[g]
-        for a, b, lost in resample.find_gaps(sig.time, grid[0], grid[-1], grid_ts):
+        for a, b, lost in resample.find_gaps(sig.time, grid[0], grid[-1], grid_ts, 3.0 if raw.grid is None else 1.5):
             if lost <= max_gap:
                 gaps.append((a, b))
                 continue
@@ -226,6 +227,10 @@ def read_log(
            and (c not in empty or np.isinf(table[c].to_numpy()).any())]
     if bad:
         raise DataError(f"column(s) {', '.join(bad)} have non-finite samples in the window {grid[0]:.3f}..{grid[-1]:.3f} s", str(path))
+    try:  # the flight table's own ranges, checked here to name the log (the writer checks them again)
+        check_physical({c: table[c].to_numpy() for c in table.columns})
+    except DataError as exc:
+        raise DataError(exc.message, str(path)) from None
 
     source = {"name": path.name, "sha256": _sha256(path), "format": fmt}
     meta = new_meta(grid_ts, source, profile.summary() if profile else {})

@@ -35,10 +35,11 @@ def linear(time: np.ndarray, values: np.ndarray, grid: np.ndarray) -> np.ndarray
     return out
 
 
-def find_gaps(time: np.ndarray, start: float, end: float, ts: float) -> list[tuple[float, float, float]]:
+def find_gaps(time: np.ndarray, start: float, end: float, ts: float, steps_apart: float = 3.0) -> list[tuple[float, float, float]]:
     """Dropouts within [start, end]: (last sample before, first sample after, time missing [s]),
-    where an interval between consecutive samples exceeds both ts and three times the signal's
-    median step; the time missing is the interval minus the median step."""
+    where an interval between consecutive samples exceeds both ts and `steps_apart` times the
+    signal's median step (1.5 on a log's own fixed grid: one row missing is a gap); the time
+    missing is the interval minus the median step."""
     lo = max(np.searchsorted(time, start, side="right") - 1, 0)
     hi = min(np.searchsorted(time, end, side="left") + 1, len(time))
     t = time[lo:hi]
@@ -46,7 +47,7 @@ def find_gaps(time: np.ndarray, start: float, end: float, ts: float) -> list[tup
         return []
     steps = np.diff(t)
     step = float(np.median(steps))
-    idx = np.flatnonzero(steps > max(ts, 3.0 * step))
+    idx = np.flatnonzero(steps > max(ts, steps_apart * step))
     return [(float(t[i]), float(t[i + 1]), float(steps[i] - step)) for i in idx]
 
 

@@ -44,8 +44,18 @@ def check_physical(data: dict[str, np.ndarray]) -> None:
                             f"[{low:g}, {high:g}]")
 
 
+def validate_flight(data: dict[str, np.ndarray], meta: dict) -> None:
+    """The checks a flight table passes when written and when loaded (DataError otherwise): a
+    time column on the uniform grid of step meta["ts"], every column within its physical range."""
+    if "time" not in data:
+        raise DataError("flight table has no time column")
+    check_uniform(data["time"], float(meta["ts"]))
+    check_physical(data)
+
+
 def write_flight(path, flight: Flight) -> None:
-    """Write `flight` atomically; the same table gives the same bytes.
+    """Write `flight` atomically, after the checks `read_flight` makes (validate_flight); the
+    same table gives the same bytes.
 
     Parameters
     ----------
@@ -55,10 +65,12 @@ def write_flight(path, flight: Flight) -> None:
         The table.
     """
     names = flight.names
-    if "time" not in names:
-        raise DataError("flight table has no time column", str(path))
-    values = {name: flight.column(name) for name in names}
+    values = {name: np.asarray(flight.column(name), dtype=float) for name in names}
     meta = {k: v for k, v in flight.meta.items() if k not in ("path", "sha256", "content_sha256")}
+    try:
+        validate_flight(values, meta)
+    except DataError as exc:  # what the next stage would refuse is never written
+        raise DataError(f"{exc.message} (not written)", str(path)) from None
     meta["content_sha256"] = content_checksum(values, meta)
     columns = {name: numeric_array(v) for name, v in values.items()}
     write_parquet(path, columns, {c: unit(c) for c in names}, meta, SCHEMA, SCHEMA_VERSION)
@@ -80,11 +92,8 @@ def read_flight(path) -> Flight:
     data = {name: float_column(table, name) for name in table.column_names}
     if meta.get("content_sha256") != content_checksum(data, meta):
         raise DataError("content checksum mismatch: the flight table is corrupt or was edited", str(path))
-    if "time" not in data:
-        raise DataError("flight table has no time column", str(path))
     try:
-        check_uniform(data["time"], float(meta["ts"]))
-        check_physical(data)
+        validate_flight(data, meta)
     except DataError as exc:
         raise DataError(exc.message, str(path)) from None
     meta["path"] = str(path)
