@@ -1,4 +1,4 @@
-"""Vehicle profile: vehicle mass, payload-angle sensor, thrust model, rigging offset, default ts.
+"""Vehicle profile: vehicle mass, payload-angle sensor, thrust model, rigging offset, battery cells, default ts.
 
 `Profile.from_dict` validates a parsed TOML document; file I/O is in `store.profile`.
 """
@@ -6,19 +6,22 @@
 from __future__ import annotations
 
 import difflib
+import math
 from dataclasses import dataclass, field
 
+from .battery import MAX_CELLS
 from .errors import DataError
 
 #: the keys of each core table ("" the top level); the other sections are checked by their readers
 #: (the log formats' by the log readers, velocity_controller's by cli.shaping.vehicle_gains)
 CORE_KEYS = {
-    "": ("name", "vehicle_mass_kg", "ts", "swing_sensor", "thrust", "rigging"),
+    "": ("name", "vehicle_mass_kg", "ts", "swing_sensor", "thrust", "rigging", "battery"),
     "swing_sensor.": ("source", "compose_with_attitude", "remove_mean", "about_y", "about_x"),
     "swing_sensor.about_y.": ("channel_id", "scale_deg", "offset_deg", "offset_rad"),
     "swing_sensor.about_x.": ("channel_id", "scale_deg", "offset_deg", "offset_rad"),
     "thrust.": ("model", "thr_mdl_fac", "hover_thrust_noload"),
     "rigging.": ("length_offset_m",),
+    "battery.": ("cells",),
 }
 READER_SECTIONS = ("mavlink", "dataflash", "mcap", "csv", "velocity_controller")
 
@@ -56,6 +59,8 @@ class Profile:
     thr_mdl_fac: float | None = None
     hover_thrust_noload: float | None = None
     length_offset_m: float = 0.0
+    #: cells in series of the flight pack (battery.voltage checks plausibility by it); None: from the voltage
+    battery_cells: int | None = None
     #: format-specific sections ([mavlink], [mcap], [csv]) kept as parsed
     sections: dict = field(default_factory=dict)
     #: the document as parsed, to write back with changes
@@ -73,6 +78,8 @@ class Profile:
                 value = float(value)
             if not isinstance(value, kind) or isinstance(value, bool) and kind is not bool:
                 raise DataError(f"profile key {where}{key} must be {kind.__name__}, got {value!r}", path)
+            if kind is float and not math.isfinite(value):
+                raise DataError(f"profile key {where}{key} must be a finite number, got {value!r}", path)
             return value
 
         def section(key: str) -> dict:
@@ -97,8 +104,8 @@ class Profile:
             )
 
         _check_keys(doc, "", CORE_KEYS[""] + READER_SECTIONS, path)
-        sensor, thrust, rigging = section("swing_sensor"), section("thrust"), section("rigging")
-        for where, table in (("swing_sensor.", sensor), ("thrust.", thrust), ("rigging.", rigging)):
+        sensor, thrust, rigging, battery = section("swing_sensor"), section("thrust"), section("rigging"), section("battery")
+        for where, table in (("swing_sensor.", sensor), ("thrust.", thrust), ("rigging.", rigging), ("battery.", battery)):
             _check_keys(table, where, CORE_KEYS[where], path)
         mass = get(doc, "vehicle_mass_kg", float, "")
         ts = get(doc, "ts", float, "", 0.03)
@@ -109,6 +116,15 @@ class Profile:
         model = get(thrust, "model", str, "thrust.", "linear")
         if model not in ("linear", "px4"):
             raise DataError(f"profile key thrust.model must be 'linear' or 'px4', got {model!r}", path)
+        cells = get(battery, "cells", int, "battery.", None)
+        if cells is not None and not 1 <= cells <= MAX_CELLS:
+            raise DataError(f"profile key battery.cells must be in [1, {MAX_CELLS}], got {cells}", path)
+        thr_mdl_fac = get(thrust, "thr_mdl_fac", float, "thrust.", None)
+        if thr_mdl_fac is not None and not 0.0 <= thr_mdl_fac <= 1.0:
+            raise DataError(f"profile key thrust.thr_mdl_fac must be in [0, 1], got {thr_mdl_fac}", path)
+        hover_noload = get(thrust, "hover_thrust_noload", float, "thrust.", None)
+        if hover_noload is not None and not 0.0 < hover_noload < 1.0:
+            raise DataError(f"profile key thrust.hover_thrust_noload must be in (0, 1), got {hover_noload}", path)
         known = set(CORE_KEYS[""])
         return cls(
             name=get(doc, "name", str, "", "vehicle"),
@@ -120,9 +136,10 @@ class Profile:
             about_y=axis(sensor, "about_y"),
             about_x=axis(sensor, "about_x"),
             thrust_model=model,
-            thr_mdl_fac=get(thrust, "thr_mdl_fac", float, "thrust.", None),
-            hover_thrust_noload=get(thrust, "hover_thrust_noload", float, "thrust.", None),
+            thr_mdl_fac=thr_mdl_fac,
+            hover_thrust_noload=hover_noload,
             length_offset_m=get(rigging, "length_offset_m", float, "rigging.", 0.0),
+            battery_cells=cells,
             sections={k: v for k, v in doc.items() if k not in known},
             document=doc,
         )

@@ -71,30 +71,38 @@ def _pair(text: str, option: str) -> tuple[float, float]:
     return n, e
 
 
+#: the longest flight simulated [s]: two hours, 1.4 million log samples
+MAX_DURATION_S = 7200.0
+#: SimParams field -> the option that sets it (their SettingErrors name the option)
+SIM_OPTIONS = {"length": "--length", "mass": "--mass", "length2": "--length2", "mass2": "--mass2",
+               "vehicle_mass": "--vehicle-mass", "battery_v0": "--battery", "wind_mean": "--wind",
+               "pivot_offset": "--pivot-offset", "pivot_damping": "--damping", "sensor_noise_std": "--sensor-noise"}
+
+
 @app.command("simulate")
 def simulate_command(
     output: Path = output_option("Log to write; the extension picks the format: .ulg (PX4 ULog), .tlog (MAVLink), .mcap (ROS 2), .parquet (flight table)."),
     payload: str = typer.Option("single", "--payload", help="Payload: single (pendulum), double (elongated: two masses), none."),
-    length: float = typer.Option(1.0, "--length", help="Cable length l [m] (double: upper link l1)."),
+    length: float = typer.Option(1.0, "--length", min=0.05, max=50.0, help="Cable length l [m] (double: upper link l1)."),
     mass: float = typer.Option(0.2, "--mass", help="Payload mass mp [kg] (double: upper mass m1)."),
-    length2: float = typer.Option(0.6, "--length2", help="Double pendulum: lower link l2 [m]."),
+    length2: float = typer.Option(0.6, "--length2", min=0.05, max=50.0, help="Double pendulum: lower link l2 [m]."),
     mass2: float = typer.Option(0.1, "--mass2", help="Double pendulum: lower mass m2 [kg]."),
     vehicle_mass: float = typer.Option(0.796, "--vehicle-mass", help="Vehicle mass m_q [kg] (Honeybee: 0.796)."),
     axes: str = typer.Option("n", "--axes", help="n: north only (2D); ne: north and east (3D)."),
-    wind: float = typer.Option(0.0, "--wind", help="Mean wind speed [m/s]; gusts add 30% of it (std)."),
+    wind: float = typer.Option(0.0, "--wind", min=0.0, help="Mean wind speed [m/s]; gusts add 30% of it (std)."),
     wind_direction: float = typer.Option(0.0, "--wind-direction", help="Direction the wind blows toward, clockwise from north [deg]."),
-    duration: float | None = typer.Option(None, "--duration", help="Flight duration [s] (default 600; --scenario disturbance: 60)."),
+    duration: float | None = typer.Option(None, "--duration", min=1.0, max=MAX_DURATION_S, help="Flight duration [s] (default 600; --scenario disturbance: 60)."),
     seed: int = typer.Option(0, "--seed", min=0, help="Random seed [integer]: schedule, gusts, sensor noise."),
     schedule_file: Path | None = typer.Option(None, "--schedule", help="Scripted setpoint steps: CSV or TOML rows of time_s [s], vn_sp, ve_sp [m/s]; default: random steps (thesis Table 4.1)."),
     min_step: float = typer.Option(0.0, "--min-step", help="Random schedule: smallest setpoint magnitude [m/s]."),
     max_step: float = typer.Option(3.0, "--max-step", help="Random schedule: largest setpoint magnitude [m/s]."),
-    pivot_offset: float = typer.Option(0.0, "--pivot-offset", help="Cable pivot below the vehicle's centre of mass [m]."),
-    damping: float = typer.Option(0.005, "--damping", help="Pivot damping [N m s/rad]."),
-    sensor_noise: float = typer.Option(0.3, "--sensor-noise", help="Swing-angle sensor noise std [deg], band-limited to 5 Hz."),
-    battery: float = typer.Option(0.0, "--battery", min=0.0, help="Battery open-circuit voltage at take-off [V] (4S: 16.4 full, 14.8 nearly flat): logs battery_v, which sags with the charge drawn and the current, and the hover thrust rises as it does (thrust follows throttle times voltage); 0: no battery model."),
+    pivot_offset: float = typer.Option(0.0, "--pivot-offset", min=0.0, help="Cable pivot below the vehicle's centre of mass [m]."),
+    damping: float = typer.Option(0.005, "--damping", min=0.0, help="Pivot damping [N m s/rad]."),
+    sensor_noise: float = typer.Option(0.3, "--sensor-noise", min=0.0, help="Swing-angle sensor noise std [deg], band-limited to 5 Hz."),
+    battery: float = typer.Option(0.0, "--battery", min=0.0, help="Battery open-circuit voltage at take-off [V] (the simulated 4S pack: 11.2-17.4; 16.4 full, 14.8 nearly flat; the flight must end before it is empty): logs battery_v, which sags with the charge drawn and the current, and the hover thrust rises as it does (thrust follows throttle times voltage); 0: no battery model."),
     imu_offset: str = typer.Option("0.1,-0.05", "--imu-offset", help="IMU offset biasing the acceleration setpoint, north,east [m/s^2]."),
     profile_path: Path = typer.Option(DEFAULT_PROFILE, "--profile", help="Vehicle profile (TOML): ADC calibration for adc_report, ts [s] of a .parquet output."),
-    log_rate: float | None = typer.Option(None, "--log-rate", help="Cap every logged stream at this rate [Hz] (default: PX4's rates, up to 200 Hz)."),
+    log_rate: float | None = typer.Option(None, "--log-rate", min=0.1, max=200.0, help="Cap every logged stream at this rate [Hz] (default: PX4's rates, up to 200 Hz)."),
     scenario: str | None = typer.Option(None, "--scenario", help="disturbance: a 60 s hover, the payload released from a 15 deg swing, 3 m/s wind steps of 1 s at 15, 30 and 45 s (instead of a schedule)."),
     controller_file: Path | None = typer.Option(None, "--controller", help="Closed loop: fly with this controller file: an MPC (export-mpc) in place of the PID velocity loop's horizontal acceleration, or a shaper (export-shaper) on its velocity setpoint."),
     trust_key: Path | None = typer.Option(None, "--trust-key", help="With --controller: accept only a controller file signed by this public key (.pub from `payloadctl keygen`).", dir_okay=False),
@@ -117,8 +125,6 @@ def simulate_command(
     fmt = output_format(output)
     check_paths([profile_path, schedule_file, controller_file, trust_key, shaper_from],
                 {"-o": output, **({"the truth sidecar": output.with_name(output.name + ".truth.json")} if fmt == "tlog" else {})})
-    if log_rate is not None and not log_rate > 0:
-        raise UsageError(f"--log-rate must be positive, got {log_rate}")
     compared = _compare_list(compare, compare_pid, controller_file or mavlink, shaper_from)
     if scenario not in (None, "disturbance"):
         raise UsageError(f"--scenario must be 'disturbance', got {scenario!r}")
@@ -130,12 +136,13 @@ def simulate_command(
     from ..store.schedule import read_schedule
 
     profile = read_profile(profile_path)
-    params = SimParams(
-        payload=payload, length=length, mass=mass, length2=length2, mass2=mass2, vehicle_mass=vehicle_mass,
-        axes=axes, wind_mean=wind, wind_direction_deg=wind_direction, pivot_offset=pivot_offset,
-        pivot_damping=damping, sensor_noise_std=math.radians(sensor_noise), imu_accel_offset=_pair(imu_offset, "--imu-offset"),
-        battery_v0=battery,
-    )
+    with options(SIM_OPTIONS):
+        params = SimParams(
+            payload=payload, length=length, mass=mass, length2=length2, mass2=mass2, vehicle_mass=vehicle_mass,
+            axes=axes, wind_mean=wind, wind_direction_deg=wind_direction, pivot_offset=pivot_offset,
+            pivot_damping=damping, sensor_noise_std=math.radians(sensor_noise), imu_accel_offset=_pair(imu_offset, "--imu-offset"),
+            battery_v0=battery,
+        )
     if scenario == "disturbance":
         params, schedule, scenario_duration = disturbance_scenario(params)
         duration = scenario_duration if duration is None else duration
@@ -165,7 +172,8 @@ def simulate_command(
     else:
         if runner is not None:
             runner.reset()
-        result = simulate(params, schedule, duration, seed, controller=RunnerHook(runner) if runner is not None else None)
+        with options({"duration": "--duration"}):
+            result = simulate(params, schedule, duration, seed, controller=RunnerHook(runner) if runner is not None else None)
     written = write_simulation(output, fmt, result, profile, log_rate)
 
     truth = result.ground_truth()

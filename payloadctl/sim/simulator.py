@@ -10,6 +10,7 @@ import numpy as np
 import pandas as pd
 
 from .. import __version__
+from ..battery import CELL_V_NOMINAL, pack_range
 from ..constants import GRAVITY
 from ..errors import SettingError
 from ..geometry import matrix_to_quaternion
@@ -83,7 +84,7 @@ class SimParams:
             positive.update(length2=self.length2, mass2=self.mass2)
         for name, value in positive.items():
             if not (value > 0 and math.isfinite(value)):
-                raise SettingError(f"{name.replace('_', '-')} must be positive, got {value}")
+                raise SettingError(f"{name.replace('_', '-')} must be positive, got {value}", setting=name)
         non_negative = {"pivot_offset": self.pivot_offset, "pivot_damping": self.pivot_damping, "wind_mean": self.wind_mean,
                         "sensor_noise_std": self.sensor_noise_std, "velocity_noise_std": self.velocity_noise_std,
                         "vehicle_drag": self.vehicle_drag, "payload_drag": self.payload_drag,
@@ -93,7 +94,7 @@ class SimParams:
                         "battery_current_noload_a": self.battery_current_noload_a}
         for name, value in non_negative.items():
             if not (value >= 0 and math.isfinite(value)):
-                raise SettingError(f"{name.replace('_', '-')} must be non-negative, got {value}")
+                raise SettingError(f"{name.replace('_', '-')} must be non-negative, got {value}", setting=name)
         for gust in self.gusts:
             if len(gust) != 3 or not all(math.isfinite(v) for v in gust) or gust[0] < 0 or gust[1] <= 0:
                 raise SettingError(f"a gust is (start_s >= 0, duration_s > 0, speed_mps), got {gust!r}")
@@ -102,8 +103,27 @@ class SimParams:
         ratio = self.rate_hz / self.control_rate_hz
         if abs(ratio - round(ratio)) > 1e-9:
             raise SettingError("rate_hz must be a whole multiple of control_rate_hz")
+        if self.battery_v0 > 0:
+            low, high = pack_range(self.battery_cells)
+            if not low <= self.battery_v0 <= high:
+                raise SettingError(f"a {self.battery_cells}-cell pack (nominal {self.battery_v_nominal:g} V) reads "
+                                   f"{low:.1f}-{high:.1f} V, got {self.battery_v0:g} V", setting="battery_v0")
         if self.payload_mass_total * GRAVITY + self.vehicle_mass * GRAVITY > 0.9 * self.max_thrust:
             raise SettingError("vehicle and payload are too heavy to fly (hover thrust above 0.9)")
+
+    @property
+    def battery_cells(self) -> int:
+        """Cells in series of the simulated pack: its nominal voltage over 3.7 V per cell."""
+        return max(1, round(self.battery_v_nominal / CELL_V_NOMINAL))
+
+    def battery_endurance_s(self) -> float:
+        """Seconds of hover until the terminal voltage falls to the pack's empty voltage
+        (`battery_state` at the hover current); inf without a battery model."""
+        if self.battery_v0 <= 0:
+            return math.inf
+        current = self.battery_current_noload_a * (self.total_mass / self.vehicle_mass) ** 1.5
+        margin = self.battery_v0 - self.battery_resistance_ohm * current - pack_range(self.battery_cells)[0]
+        return 3600.0 * margin / (self.battery_v_per_ah * current) if self.battery_v_per_ah > 0 else math.inf
 
     @property
     def masses(self) -> tuple[float, float]:
@@ -225,7 +245,11 @@ def simulate(params: SimParams, schedule: Schedule, duration: float = 600.0, see
     pd [m] and attitude estimate qw, qx, qy, qz (the thrust direction tilted by the IMU offset)
     as the logs carry them."""
     if not (duration >= 1.0 and math.isfinite(duration)):
-        raise SettingError(f"duration must be at least 1 s, got {duration}")
+        raise SettingError(f"duration must be at least 1 s, got {duration}", setting="duration")
+    if duration > params.battery_endurance_s():
+        raise SettingError(f"the battery ({params.battery_v0:g} V at take-off) is empty after about "
+                           f"{params.battery_endurance_s():.0f} s of hover, before the {duration:g} s flight ends",
+                           setting="duration")
     p = params
     dt = 1.0 / p.rate_hz
     n = int(round(duration * p.rate_hz)) + 1

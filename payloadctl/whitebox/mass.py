@@ -24,6 +24,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from ..battery import implausible_voltage
 from ..errors import DataError, SettingError
 from ..profile import updated_document
 
@@ -229,6 +230,18 @@ def estimate_payload_mass(samples: HoverSamples, vehicle_mass_kg: float, hover_t
     )
 
 
+def never_negative(est: MassEstimate) -> MassEstimate:
+    """`est` with a negative payload mass within 3 standard deviations of zero read as no payload
+    (0 kg); DataError for one further below: the hover thrust fell under the bare vehicle's, which
+    no payload does (a wrong reference flight, thrust curve or battery voltage)."""
+    if est.payload_mass_kg >= 0:
+        return est
+    if est.payload_mass_kg + 3.0 * est.std_kg < 0:
+        raise DataError(f"the hover thrust is below the no-load reference's: a payload of {est.payload_mass_kg:.3f} "
+                        f"+/- {est.std_kg:.3f} kg is no estimate (wrong reference flight, thrust curve or battery voltage?)")
+    return dataclasses.replace(est, payload_mass_kg=0.0)
+
+
 def calibrate_thrust_curve(samples: HoverSamples, vehicle_mass_kg: float, hover_thrust_ref: float,
                            known_payload_kg: float, sag: str = "none", forgetting: float = 1.0) -> float:
     """The thrust-curve factor f in [0, 1] for which a flight with a known payload [kg] is estimated
@@ -378,6 +391,11 @@ def estimate_mass(flight, profile, reference=None, *, thr_mdl_fac: float | None 
     if reference is not None:
         ref_samples = _flight_hover(reference, settle_s, max_accel, ref_name, why_not is None)
         if why_not is None:
+            for samples_of, table_name in ((samples, name), (ref_samples, ref_name)):
+                problem = implausible_voltage(samples_of.voltage, profile.battery_cells)
+                if problem is not None:
+                    raise DataError(f"battery_v is implausible: {problem}; fix the log or the profile's "
+                                    "[battery] cells, or compare without voltage compensation", table_name)
             v_ref = float(np.median(ref_samples.voltage))
             compensation.update(v_ref_v=v_ref, table_median_v=float(np.median(samples.voltage)))
             samples, ref_samples = compensate_voltage(samples, v_ref), compensate_voltage(ref_samples, v_ref)
@@ -390,7 +408,7 @@ def estimate_mass(flight, profile, reference=None, *, thr_mdl_fac: float | None 
             fac = calibrate_thrust_curve(samples, profile.vehicle_mass_kg, hover_ref, known_payload_kg, sag, forgetting)
             fac_source = f"calibrated on {name} with a {known_payload_kg:g} kg payload"
             calibrated = updated_document(profile.document, "thrust", model="px4", thr_mdl_fac=fac)
-        est = estimate_payload_mass(samples, profile.vehicle_mass_kg, hover_ref, fac, sag, forgetting)
+        est = never_negative(estimate_payload_mass(samples, profile.vehicle_mass_kg, hover_ref, fac, sag, forgetting))
     except DataError as exc:
         raise DataError(exc.message, name) from None
     return MassReport(est, samples, fac_source, ref_source, compensation, settle_s, max_accel,
