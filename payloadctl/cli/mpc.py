@@ -18,6 +18,10 @@ TRUST_KEY_OPTION = typer.Option(None, "--trust-key", help="Accept only a control
 WEIGHT_KEYS = ("velocity", "swing", "swing_rate", "input", "input_rate", "slack_quadratic", "slack_linear")
 
 
+#: the largest cost weight (beyond it the QP's conditioning, not the weight, decides the answer)
+MAX_WEIGHT = 1e6
+
+
 def parse_weights(text: str | None) -> dict:
     """'swing=10,input_rate=2' -> {'swing': 10.0, 'input_rate': 2.0}."""
     if not text:
@@ -32,8 +36,8 @@ def parse_weights(text: str | None) -> dict:
             out[key] = float(value)
         except ValueError:
             raise UsageError(f"--weights: {key} needs a number, got {value!r}") from None
-        if not (math.isfinite(out[key]) and out[key] >= 0):
-            raise UsageError(f"--weights: {key} must be finite and non-negative")
+        if not (math.isfinite(out[key]) and 0 <= out[key] <= MAX_WEIGHT):
+            raise UsageError(f"--weights: {key} must be in [0, {MAX_WEIGHT:g}], got {value.strip()}")
     return out
 
 
@@ -70,13 +74,13 @@ def export_mpc(
     swing_limit: str = typer.Option("auto", "--swing-limit", help="Soft bound on every swing angle [deg] (slack with a quadratic penalty), 'none', or 'auto': twice the reference ramp's steady lean, 2 atan(a/g), at least 10.5 deg."),
     stabilise: bool = typer.Option(False, "--stabilise", help="Project model eigenvalues outside the unit circle onto it instead of refusing the model."),
     stability_tolerance: float = typer.Option(1e-3, "--stability-tolerance", help="Spectral radius allowed above 1 before a model counts as unstable [1]."),
-    disturbance: float = typer.Option(0.03, "--disturbance-std", help="Estimator: input-disturbance random walk [m/s^2 per step] for offset-free tracking (drag, wind, IMU offset); 0 turns it off."),
+    disturbance: float = typer.Option(0.03, "--disturbance-std", min=0.0, max=1.0, help="Estimator: input-disturbance random walk [m/s^2 per step] for offset-free tracking (drag, wind, IMU offset); 0 turns it off."),
     control_model: str = typer.Option("structured", "--control-model", help="What the MPC predicts with, from a MODEL file: structured (a pendulum with thrust lag on both horizontal axes, fitted to the identified model's swing mode and pulse responses; default) or identified (the delay-embedded model itself, its own axes only)."),
     reference_accel: str = typer.Option("0.8", "--reference-accel", help="The knob on the swing-vs-rise curve [m/s^2]: the MPC tracks a ramp of this acceleration toward each new velocity reference (steady lean about atan(a/g)), damping the swing by feedback; lower: less swing, slower rise. 'none' tracks the step itself."),
     whitebox: bool = typer.Option(False, "--whitebox", help="Build the linearised pendulum on a cart from white-box estimates (thesis Table 7.1) and add its LQR gain."),
     mass_estimate: Path | None = typer.Option(None, "--mass-estimate", help="With --whitebox: mass estimate from estimate-mass."),
     length_estimate: Path | None = typer.Option(None, "--length-estimate", help="With --whitebox: length estimate from estimate-length."),
-    ts: float = typer.Option(0.03, "--ts", help="With --whitebox: controller sample time [s]."),
+    ts: float = typer.Option(0.03, "--ts", min=0.002, max=0.5, help="With --whitebox: controller sample time [s]."),
     swing_estimator: Path | None = typer.Option(None, "--swing-estimator", help="A table written by `estimate-swing --replace` (the model learnt the estimated swing): the runner then estimates swing_n/swing_e each tick from velocity and attitude with that table's estimator (swing_source \"estimate\").", dir_okay=False),
     codegen: Path | None = typer.Option(None, "--codegen", help="Also write OSQP's generated C solver, a tiny C runner and build.sh (gcc) into this folder."),
     sign_key: Path | None = typer.Option(None, "--sign-key", help="Sign the controller file with this private key (from `payloadctl keygen`); the vehicle then loads it with --trust-key KEY.pub.", dir_okay=False),

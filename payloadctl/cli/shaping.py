@@ -107,7 +107,7 @@ def export_shaper(
     output: Path = output_option("Shaper controller file to write (.json)."),
     kind: str = typer.Option("zvd", "--kind", help="zv (two impulses, half a swing period), zvd (three, one period; robust to frequency error) or two-mode (ZVD per swing mode, convolved: a double pendulum)."),
     profile_path: Path = typer.Option(None, "--profile", help="Vehicle profile (TOML): velocity PID gains from [velocity_controller], the shaper tick from ts [s] (default: the Honeybee's)."),
-    ts: float | None = typer.Option(None, "--ts", help="Shaper tick [s] (default: the controller file's, else the profile's)."),
+    ts: float | None = typer.Option(None, "--ts", min=0.002, max=0.5, help="Shaper tick [s] (default: the controller file's, else the profile's)."),
     as_json: bool = JSON_OPTION,
 ) -> None:
     """Export an input shaper: a prefilter of the velocity setpoint in front of the vehicle's own velocity loop.

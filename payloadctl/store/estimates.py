@@ -17,17 +17,39 @@ _REQUIRED = {
                     "vehicle_mass_kg", "payload_mass_kg"),
 }
 
-#: keys that must be finite numbers (payload_mass_kg of a length estimate and damping may be null)
+#: keys that must be finite numbers, with their smallest value (payload_mass_kg of a length
+#: estimate and damping may be null): a mass, a length or a spread is never negative
 _NUMERIC = {
-    MASS_SCHEMA: ("payload_mass_kg", "std_kg", "vehicle_mass_kg"),
-    LENGTH_SCHEMA: ("cable_length_m", "effective_length_m", "vehicle_mass_kg"),
+    MASS_SCHEMA: {"payload_mass_kg": 0.0, "std_kg": 0.0, "vehicle_mass_kg": 0.0},
+    LENGTH_SCHEMA: {"cable_length_m": 0.0, "effective_length_m": 0.0, "vehicle_mass_kg": 0.0},
 }
+#: keys that are either null or a number of at least this value
+_OPTIONAL = {MASS_SCHEMA: {}, LENGTH_SCHEMA: {"payload_mass_kg": 0.0}}
+#: keys that must be strictly above their smallest value
+_STRICT = ("vehicle_mass_kg", "cable_length_m", "effective_length_m")
+
+
+def _check(schema: str, doc: dict) -> None:
+    """DataError unless `doc` has the schema's keys with values in range: the one check of an
+    estimate document, made when it is written and when it is read."""
+    missing = [k for k in _REQUIRED[schema] if k not in doc]
+    if missing:
+        raise DataError(f"{schema} document lacks {', '.join(missing)}")
+    limits = {**_NUMERIC[schema], **{k: v for k, v in _OPTIONAL[schema].items() if doc.get(k) is not None}}
+    for key, low in limits.items():
+        value = doc[key]
+        if isinstance(value, bool) or not (isinstance(value, (int, float)) and math.isfinite(value)):
+            raise DataError(f"{key} must be a number, got {value!r}")
+        if value < low or (key in _STRICT and value <= low):
+            raise DataError(f"{key} = {value!r} is {'not positive' if key in _STRICT else 'negative'}: "
+                            "no mass or length is")
 
 
 def _write(path, schema: str, document: dict) -> None:
-    missing = [k for k in _REQUIRED[schema] if k not in document]
-    if missing:
-        raise ValueError(f"{schema} document lacks {', '.join(missing)}")
+    try:
+        _check(schema, document)
+    except DataError as exc:
+        raise DataError(f"{exc.message} (not written)", str(path)) from None
     write_json(path, {"schema": schema, "schema_version": VERSION, **document})
 
 
@@ -37,13 +59,10 @@ def _read(path, schema: str) -> dict:
         raise DataError(f"not a {schema} file (schema {doc.get('schema')!r})", str(path))
     if doc.get("schema_version") != VERSION:
         raise DataError(f"{schema} version {doc.get('schema_version')} is not supported (this payloadctl reads {VERSION})", str(path))
-    missing = [k for k in _REQUIRED[schema] if k not in doc]
-    if missing:
-        raise DataError(f"{schema} file lacks {', '.join(missing)}", str(path))
-    for key in _NUMERIC[schema]:
-        value = doc[key]
-        if isinstance(value, bool) or not (isinstance(value, (int, float)) and math.isfinite(value)):
-            raise DataError(f"{key} must be a number, got {value!r}", str(path))
+    try:
+        _check(schema, doc)
+    except DataError as exc:
+        raise DataError(exc.message, str(path)) from None
     return doc
 
 
@@ -55,7 +74,7 @@ def write_mass_estimate(path, document: dict) -> None:
     path : str or pathlib.Path
         The file to write.
     document : dict
-        The estimate (`MassReport.to_dict()` of `estimate_mass`); ValueError where it lacks a required key.
+        The estimate (`MassReport.to_dict()` of `estimate_mass`); DataError where it lacks a required key or one is out of range.
     """
     _write(path, MASS_SCHEMA, document)
 
@@ -84,7 +103,7 @@ def write_length_estimate(path, document: dict) -> None:
     path : str or pathlib.Path
         The file to write.
     document : dict
-        The estimate (`LengthReport.to_dict()` of `estimate_length`); ValueError where it lacks a required key.
+        The estimate (`LengthReport.to_dict()` of `estimate_length`); DataError where it lacks a required key or one is out of range.
     """
     _write(path, LENGTH_SCHEMA, document)
 
