@@ -16,6 +16,7 @@ import os
 import signal
 import sys
 import threading
+import warnings
 
 import typer
 
@@ -127,7 +128,9 @@ def _run(argv: list[str], debug: bool) -> None:
 
     _register(argv)
     try:
-        with transaction():
+        with transaction(), warnings.catch_warnings():
+            if not debug:  # numerical warnings (overflow, invalid value) are the library's; its errors say what failed
+                warnings.simplefilter("ignore", RuntimeWarning)
             code = app(args=argv, prog_name="payloadctl", standalone_mode=False)
             if isinstance(code, int) and code:  # typer returns a typer.Exit's code here
                 raise typer.Exit(code)

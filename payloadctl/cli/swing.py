@@ -15,11 +15,16 @@ from .common import JSON_OPTION, emit, info, input_path, output_option, warn
 VELOCITY, ATTITUDE = ("vn", "ve", "vd"), ("qw", "qx", "qy", "qz")
 
 
+#: the lightest payload the swing estimator can see, relative to the vehicle (the swing's amplitude
+#: in the force balance scales with 1 / ratio: below this it is the vehicle's own noise)
+MIN_MASS_RATIO = 1e-3
+
+
 def _ratio(mass_estimate: Path | None, mass_ratio: float | None) -> tuple[float | None, float, str | None]:
     """(mass ratio or None for the joint fit, its relative std, where it came from)."""
     if mass_ratio is not None:
-        if not 0 <= mass_ratio < 10:
-            raise UsageError(f"--mass-ratio must be in [0, 10), got {mass_ratio}")
+        if not (mass_ratio == 0 or MIN_MASS_RATIO <= mass_ratio < 10):
+            raise UsageError(f"--mass-ratio must be 0 (no payload) or in [{MIN_MASS_RATIO:g}, 10), got {mass_ratio:g}")
         return mass_ratio, 0.0, "--mass-ratio"
     if mass_estimate is None:
         return None, 0.0, None

@@ -5,6 +5,7 @@ from __future__ import annotations
 import contextlib
 import hashlib
 import json
+import math
 import os
 import shutil
 import tempfile
@@ -178,12 +179,31 @@ def read_text(path, kind: str) -> str:
         raise DataError(f"not a {kind} ({exc.__class__.__name__})", str(path)) from None
 
 
+def is_count(value) -> bool:
+    """Whether a parsed JSON value is an integer (JSON true and false are not, though Python's
+    bool is an int)."""
+    return isinstance(value, int) and not isinstance(value, bool)
+
+
+def is_number(value) -> bool:
+    """Whether a parsed JSON value is a finite number (not a bool)."""
+    return isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
+
+
+def _no_constant(name: str):
+    raise ValueError(f"{name} is not a JSON number")
+
+
 def read_json(path) -> dict:
     path = Path(path)
     text = read_text(path, "JSON file")
     try:
-        obj = json.loads(text)
+        obj = json.loads(text, parse_constant=_no_constant)
     except json.JSONDecodeError as exc:
+        raise DataError(f"not valid JSON: {exc}", str(path)) from None
+    except RecursionError:
+        raise DataError("JSON nested too deeply to be a payloadctl document", str(path)) from None
+    except ValueError as exc:  # NaN or Infinity, which JSON does not have
         raise DataError(f"not valid JSON: {exc}", str(path)) from None
     if not isinstance(obj, dict):
         raise DataError("JSON document is not an object", str(path))

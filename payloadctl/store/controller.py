@@ -20,7 +20,7 @@ import numpy as np
 
 from ..errors import DataError
 from ..linear import SWING_OUTPUTS, VELOCITY_OF
-from .atomic import dumps_json, write_bytes
+from .atomic import dumps_json, is_count, is_number, write_bytes
 
 SCHEMA = "payloadctl.controller"
 SCHEMA_VERSION = 1
@@ -174,9 +174,9 @@ def validate(doc) -> None:
         return validate_shaper(doc)
     lim = HARD_LIMITS
     ts, N = doc["ts"], doc["horizon"]
-    if not isinstance(ts, (int, float)) or not lim["ts_min"] <= ts <= lim["ts_max"]:
+    if not is_number(ts) or not lim["ts_min"] <= ts <= lim["ts_max"]:
         raise DataError(f"sample time ts = {ts!r} s is outside [{lim['ts_min']}, {lim['ts_max']}] s")
-    if not isinstance(N, int) or not 1 <= N <= lim["horizon_max"]:
+    if not is_count(N) or not 1 <= N <= lim["horizon_max"]:
         raise DataError(f"horizon {N!r} is outside 1..{lim['horizon_max']}")
     outputs, inputs = doc["signals"].get("outputs", []), doc["signals"].get("inputs", [])
     ny, nu = len(outputs), len(inputs)
@@ -185,7 +185,7 @@ def validate(doc) -> None:
     model = doc["model"]
     if model.get("layout") == "delay":
         q = model.get("delays")
-        if not isinstance(q, int) or q < 1:
+        if not is_count(q) or q < 1:
             raise DataError(f"model delays {q!r} is not a positive integer")
         n = ny * q
         _array(model, "A_top", (ny, n), model)
@@ -211,7 +211,7 @@ def validate(doc) -> None:
     iv, isw = roles.get("velocity_outputs", []), roles.get("swing_outputs", [])
     if not isinstance(iv, list) or not isinstance(isw, list):
         raise DataError("roles velocity_outputs and swing_outputs must be lists of output indices")
-    if len(iv) != nu or any(not isinstance(i, int) or not 0 <= i < ny for i in iv + isw):
+    if len(iv) != nu or any(not is_count(i) or not 0 <= i < ny for i in iv + isw):
         raise DataError("roles name outputs that do not exist (one velocity output per input)")
     ref = doc.get("reference")  # optional: the runner's reference generator
     if ref is not None:

@@ -2,10 +2,8 @@
 
 from __future__ import annotations
 
-import math
-
 from ..errors import DataError
-from .atomic import read_json, write_json
+from .atomic import is_number, read_json, write_json
 
 MASS_SCHEMA = "payloadctl.mass-estimate"
 LENGTH_SCHEMA = "payloadctl.length-estimate"
@@ -38,7 +36,7 @@ def _check(schema: str, doc: dict) -> None:
     limits = {**_NUMERIC[schema], **{k: v for k, v in _OPTIONAL[schema].items() if doc.get(k) is not None}}
     for key, low in limits.items():
         value = doc[key]
-        if isinstance(value, bool) or not (isinstance(value, (int, float)) and math.isfinite(value)):
+        if not is_number(value):
             raise DataError(f"{key} must be a number, got {value!r}")
         if value < low or (key in _STRICT and value <= low):
             raise DataError(f"{key} = {value!r} is {'not positive' if key in _STRICT else 'negative'}: "

@@ -7,7 +7,7 @@ import numpy as np
 from ..errors import DataError
 from ..models.identified import METHODS, IdentifiedModel
 from ..table import UNITS
-from .atomic import dumps_json, read_json, write_bytes
+from .atomic import dumps_json, is_count, is_number, read_json, write_bytes
 from ..linear import VELOCITY_OF
 from .controller import checksum, check_input_effect
 
@@ -111,9 +111,9 @@ def read_model(path) -> IdentifiedModel:
         raise DataError(f"model file lacks or garbles {exc}", path) from None
     if method not in METHODS:
         raise DataError(f"unknown model method {method!r}", path)
-    if not (isinstance(delays, int) and delays >= 1 and isinstance(rank, int) and rank >= 1):
+    if not all(is_count(k) and k >= 1 for k in (delays, rank)):
         raise DataError("model delays and rank must be positive integers", path)
-    if not (isinstance(ts, (int, float)) and ts > 0):
+    if not (is_number(ts) and ts > 0):
         raise DataError("model ts must be a positive number of seconds", path)
     if not outputs or not inputs:
         raise DataError("model has no outputs or no inputs", path)
@@ -129,7 +129,7 @@ def read_model(path) -> IdentifiedModel:
         check_input_effect(a, b, np.eye(ny, n), float(ts), pairs)
     except DataError as exc:
         raise DataError(exc.message, path) from None
-    sv = np.array(doc.get("singular_values", []), dtype=np.float64)
+    sv = _array(doc, "singular_values", (len(doc.get("singular_values") or []),), path) if doc.get("singular_values") else np.zeros(0)
     shapes = {"A": (ny, ny), "A_d": (ny, n - ny), "B": (ny, nu), "A_tilde": (n, n), "B_tilde": (n, nu)}
     matrices = {k: _array(matrices_doc, k, shapes.get(k, np.shape(v)), path) for k, v in matrices_doc.items()}
     from ..models.protocol import PROTOCOLS, Windows
