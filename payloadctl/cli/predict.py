@@ -93,10 +93,20 @@ def predict(
                 used = protocol or model.windows["protocol"]
     except DataError as exc:
         raise DataError(exc.message, str(table)) from None
+    if result.diverged:
+        worst = ", ".join(f"{o} {v:.3g}" for o, v in zip(result.outputs, result.nmae) if o in result.diverged)
+        raise DataError(f"the rollouts diverged (NMAE {worst}): the model is unstable on this flight; refit it "
+                        "(search selects stable models unless --allow-unstable; another --delays or --rank)", str(model_path))
+    in_sample = False
+    if not whitebox and starts and model.provenance.get("table_sha256") == flight.meta.get("sha256"):
+        from ..models.protocol import Windows, in_training
+
+        in_sample = in_training(Windows.from_dict(model.windows), result.starts, int(result.predicted.shape[1]))
     ts = flight.ts
     summary = {
         **result.summary(),
         "protocol": used,
+        "in_sample": in_sample,
         "starts_s": [round(int(s) * ts, 9) for s in result.starts],
         "horizon_samples": int(result.predicted.shape[1]),
         "model": str(model_path) if model_path else "whitebox",
@@ -116,5 +126,6 @@ def predict(
 
         write_bytes(plot, prediction_png(result, time, title))
     per = ", ".join(f"{k} {v:.4f}" for k, v in summary["nmae"].items())
-    emit(summary, as_json, f"{title} ({used}): NMAE {per}; mean {summary['nmae_mean']:.4f} over {len(result.starts)} rollouts"
+    label = f"{used} windows, in-sample: a rollout overlaps the training window" if in_sample else used
+    emit(summary, as_json, f"{title} ({label}): NMAE {per}; mean {summary['nmae_mean']:.4f} over {len(result.starts)} rollouts"
          + (f" -> {output}" if output else ""))

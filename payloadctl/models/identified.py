@@ -300,8 +300,18 @@ class Prediction:
     def nmae_mean(self) -> float:
         return float(np.mean(self.nmae))
 
+    @property
+    def diverged(self) -> list[str]:
+        """The outputs whose rollouts ran away: NMAE above DIVERGED_NMAE (a mean error that many
+        times the output's range) or not finite, as an unstable model's do."""
+        return [o for o, v in zip(self.outputs, self.nmae) if not v <= DIVERGED_NMAE]
+
     def summary(self) -> dict:
         return {"nmae": {o: float(v) for o, v in zip(self.outputs, self.nmae)}, "nmae_mean": self.nmae_mean}
+
+
+#: an NMAE above this is no prediction: the rollout diverged (mean error ten times the output's range)
+DIVERGED_NMAE = 10.0
 
 
 def plan_scoring(n_samples: int, ts: float, delays: int, windows: Windows, n_rollouts: int = ROLLOUTS,

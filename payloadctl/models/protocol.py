@@ -187,6 +187,13 @@ def starts_from_seconds(start_seconds: list[float], ts: float, delays: int) -> n
     return starts
 
 
+def in_training(windows: Windows, starts, horizon: int) -> bool:
+    """Whether any rollout [start, start + horizon) of a score overlaps the training window (on the
+    table the model was fitted on): an in-sample score, not an honest one."""
+    lo, hi = windows.train
+    return any(int(s) < hi and int(s) + horizon > lo for s in starts)
+
+
 def input_offset(u: np.ndarray, windows: Windows) -> np.ndarray:
     """u_bar: the mean input over the offset window (thesis sec. 4.6.6). (nu,)"""
     return np.mean(u[windows.offset[0] : windows.offset[1]], axis=0)
