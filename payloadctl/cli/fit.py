@@ -8,7 +8,7 @@ import typer
 
 from ..errors import DataError
 
-from .errors import UsageError
+from .errors import UsageError, options
 from .app import app
 from .common import JSON_OPTION, check_paths, emit, input_path, output_option, parse_list, warn
 
@@ -56,7 +56,7 @@ def fit_command(method: str, table: Path, output: Path, delays: int, rank: int, 
     outs, ins = signal_columns(axes, outputs, inputs)
     flight = read_flight(input_path(table))
     try:
-        with single_threaded_blas():
+        with single_threaded_blas(), options({"test_seconds": "--test-seconds"}):
             model = identify(flight, method, delays, rank, outs, ins, protocol, test_seconds, train_seconds,
                              train_samples, stabilise, scaling)
             radius = float(model.eigenvalue_magnitudes[0])

@@ -98,8 +98,11 @@ def split(n_samples: int, ts: float, protocol: str = "honest", test_seconds: flo
     if train_seconds is not None and train_samples is not None:
         raise SettingError("give train_seconds or train_samples, not both")
     n_test = samples_before(test_seconds, ts)
-    if n_test < 2 or n_test > n_samples:
-        raise DataError(f"the record has {n_samples} samples ({n_samples * ts:.2f} s), too short for a {test_seconds} s test window")
+    if n_test < 2:
+        raise SettingError(f"a test window of {test_seconds:g} s holds {n_test} samples of {ts:g} s; it needs at least 2",
+                           setting="test_seconds")
+    if n_test > n_samples:
+        raise DataError(f"the record has {n_samples} samples ({n_samples * ts:.2f} s), too short for a {test_seconds:g} s test window")
     n_train = train_samples if train_samples is not None else (
         samples_for(train_seconds, ts) if train_seconds is not None else None)
     if protocol == "thesis":
