@@ -16,6 +16,7 @@ import os
 import signal
 import sys
 import threading
+import traceback
 import warnings
 
 import typer
@@ -143,13 +144,13 @@ def _run(argv: list[str], debug: bool) -> None:
         err_console.print("payloadctl: aborted")
         sys.exit(130)
     except PayloadctlError as exc:
-        if debug:
-            raise
+        if debug:  # the traceback, then the same line and exit code as without --debug
+            traceback.print_exc()
         err_console.print(f"payloadctl: error: {printable(exc)}", markup=False, highlight=False, soft_wrap=True)
         sys.exit(exc.exit_code)
     except OSError as exc:  # the system refused a read or write: disk full, read-only, permissions
         if debug:
-            raise
+            traceback.print_exc()
         where = f"{exc.filename}: " if exc.filename else ""
         err_console.print(f"payloadctl: error: {where}{exc.strerror or exc}", markup=False, highlight=False,
                           soft_wrap=True)

@@ -98,7 +98,8 @@ def _open_tlog(path: Path):
 
 
 def _unparsed_tail(log) -> int:
-    """Bytes after the end of the last whole message pymavlink indexed (0 for a complete tlog)."""
+    """Bytes after the end of the last message pymavlink indexed: 0 for a complete tlog, negative
+    when that message itself is cut short."""
     offsets = [max(v) for v in log.offsets.values() if len(v)]
     if not offsets:
         return log.data_len
@@ -115,9 +116,10 @@ def _read_tlog(path: Path, profile: Profile | None, groups, segment: bool) -> Ra
     log = _open_tlog(path)
     raw = RawLog("tlog")
     trailing = _unparsed_tail(log)
-    if trailing:
-        raw.warnings.append(f"the tlog ends with {trailing} byte(s) that are not a whole MAVLink message: "
-                            "truncated (a copy cut short, or the logger stopped mid-write)?")
+    if trailing:  # negative: the last message pymavlink indexed runs past the end of the file
+        what = (f"ends with {trailing} byte(s) that are not a whole MAVLink message" if trailing > 0 else
+                f"ends in a message cut short by {-trailing} byte(s) (not a whole MAVLink message)")
+        raw.warnings.append(f"the tlog {what}: truncated (a copy cut short, or the logger stopped mid-write)?")
     counts = {log.id_to_name[k]: n for k, n in log.counts.items()}
     types = {"LOCAL_POSITION_NED", "POSITION_TARGET_LOCAL_NED", "ATTITUDE_QUATERNION", "NAMED_VALUE_FLOAT", "DEBUG_VECT", "HEARTBEAT", "EXTENDED_SYS_STATE", "SYS_STATUS"}
     rows: dict[str, list] = {k: [] for k in ("vel", "vsp", "asp", "att", "hb", "land", "dbg", "mode", "bat")}
