@@ -37,6 +37,7 @@ COMMANDS = {
     "export-shaper": "shaping",
     "run-controller": "mpc",
     "keygen": "keys",
+    "report": "report",
 }
 
 

@@ -1,0 +1,384 @@
+"""`payloadctl report`: the whole pipeline with its defaults on each flight, one page per flight.
+
+Each stage is the single command itself, run in this process with its own arguments (so the
+artefacts are the ones the single commands write, and the page's provenance lists the
+commands that rebuild them); the report then reads the artefacts back and renders the page."""
+
+from __future__ import annotations
+
+import contextlib
+import io
+import json
+import math
+import os
+import shlex
+from pathlib import Path
+
+import typer
+
+from ..errors import DataError, PayloadctlError
+from .app import app
+from .common import JSON_OPTION, emit, err_console, input_path, positive, progress
+from .errors import UsageError
+
+#: a stage's artefact per stage name (the file names the single commands are run with)
+ARTEFACTS = {
+    "ingest": "flight.parquet", "ingest reference": "noload.parquet", "estimate-mass": "mass.json",
+    "estimate-swing": "swing.parquet", "smooth": "smooth.parquet", "estimate-length": "length.json",
+    "search": "search.parquet", "predict": "prediction.parquet", "predict white box": "prediction-whitebox.parquet",
+    "export-mpc": "controller.json", "export-shaper": "shaper.json", "simulate steps": "closed-loop.parquet",
+    "simulate disturbance": "disturbance.parquet",
+}
+#: extra files a stage writes besides its artefact
+EXTRA = {"search": ("model.json",)}
+REPORT_FILES = ("report.json", "report.html")
+
+#: the closed-loop check flown in simulation: 40 s of 2-3 m/s steps (seed 7), then the disturbance scenario
+STEPS = ("--duration", "40", "--seed", "7", "--min-step", "2", "--max-step", "3")
+COMPARE = "pid,zv,zvd"
+ATTITUDE = ("qw", "qx", "qy", "qz")
+
+
+@app.command("report")
+def report_command(
+    flights: list[Path] = typer.Argument(..., help="Flight log(s): any format ingest reads (PX4 .ulg, .tlog, .bin, .mcap, ulog2csv, a thesis processed.csv)."),
+    profile: Path = typer.Option(..., "--profile", help="Vehicle profile (.toml): vehicle mass [kg], swing sensor (source \"none\": the swing is estimated), thrust model.", dir_okay=False),
+    reference: Path = typer.Option(None, "--reference", help="No-load flight log (or its flight table .parquet) of the same vehicle: the bare hover thrust for the payload mass. Default: the profile's hover_thrust_noload."),
+    known_mass: float = typer.Option(None, "--known-mass", help="Known payload mass [kg]: the mass estimate's error is reported beside it."),
+    output: Path = typer.Option(Path("report"), "-o", "--output", help="Folder to write: DIR/<flight>/ with every stage's artefact, report.json and report.html; DIR/index.html for several flights.", file_okay=False),
+    fmt: str = typer.Option(None, "--format", "-f", help="Log format of every FLIGHT (as ingest --format; default: detected from content)."),
+    jobs: int = typer.Option(1, "--jobs", "-j", min=1, help="Flights in parallel worker processes (1: one after another in this process)."),
+    scheduler: str = typer.Option(None, "--scheduler", help="Dask scheduler ADDRESS (or 'local' for a LocalCluster of --jobs workers), one flight per task (pip install 'payloadctl[distributed]')."),
+    as_json: bool = JSON_OPTION,
+) -> None:
+    """Run ingest, estimate-mass, estimate-swing, smooth, estimate-length, search, predict,
+    export-mpc, export-shaper and a closed-loop simulate with their defaults on each flight,
+    and write one self-contained page per flight (report.html) with its numbers (report.json).
+
+    A failed stage does not stop the others that do not need it: the page shows it with its
+    one-line error and the exit code is 3 (2 for a usage error). Same inputs, same bytes."""
+    from ..store.profile import read_profile
+
+    positive({"--known-mass": known_mass})
+    for path in [*flights, profile, reference]:
+        if path is not None:
+            input_path(path)
+    read_profile(profile)  # a broken profile stops the report before any work, naming the file
+    if output.exists() and not output.is_dir():
+        raise UsageError("-o names a file, not a folder", str(output))
+    names = flight_names(flights)
+    output.mkdir(parents=True, exist_ok=True)
+    jobs_list = [{"log": str(Path(f).resolve()), "profile": str(profile.resolve()),
+                  "reference": str(reference.resolve()) if reference is not None else None,
+                  "known_mass": known_mass, "format": fmt, "folder": str((output / n).resolve()), "name": n}
+                 for f, n in zip(flights, names)]
+    docs = _run_all(jobs_list, jobs, scheduler, quiet=as_json)
+    if len(docs) > 1:
+        from ..report.page import render_index
+        from ..store.atomic import transaction, write_bytes
+
+        with transaction():
+            write_bytes(output / "index.html", render_index(docs).encode())
+    failed = [(d["name"], s) for d in docs for s in d["stages"] if s["status"] == "failed"]
+    summary = {"output": str(output), "index": str(output / "index.html") if len(docs) > 1 else None,
+               "flights": [{"name": d["name"], "page": str(output / d["name"] / "report.html"),
+                            "report": str(output / d["name"] / "report.json"),
+                            "verdict": (d.get("controller") or {}).get("verdict", {}).get("decision"),
+                            "failed": [s["name"] for s in d["stages"] if s["status"] == "failed"]} for d in docs]}
+    lines = [f"{f['page']}: {f['verdict'] or 'no verdict'}" + (f" ({len(f['failed'])} stage(s) failed)" if f["failed"] else "")
+             for f in summary["flights"]]
+    emit(summary, as_json, "\n".join(lines))
+    for name, s in failed:
+        err_console.print(f"payloadctl: error: {name}: {s['name']} failed: {s['error']}", markup=False, highlight=False,
+                          soft_wrap=True)
+    if failed:
+        raise typer.Exit(2 if all(s["exit_code"] == 2 for _, s in failed) else 3)
+
+
+def flight_names(flights: list[Path]) -> list[str]:
+    """A folder name per flight: the file's stem, or parent-stem where stems repeat (processed.csv)."""
+    stems = [Path(f).stem for f in flights]
+    names = [s if stems.count(s) == 1 else f"{Path(f).resolve().parent.name}-{s}" for f, s in zip(flights, stems)]
+    for i, n in enumerate(names):
+        if names.count(n) > 1:
+            names[i] = f"{n}-{i + 1}"
+    return names
+
+
+def _run_all(jobs_list: list[dict], jobs: int, scheduler: str | None, quiet: bool) -> list[dict]:
+    """Every flight's report, in order: here, in worker processes or on a Dask cluster, with a
+    progress line per flight (stage by stage where the flights run in processes of this machine)."""
+    bar = progress(disable=quiet and not err_console.is_terminal)
+    with bar:
+        tasks = {j["name"]: bar.add_task(f"{j['name']}: waiting", total=len(STAGE_ORDER), rate="") for j in jobs_list}
+
+        def on_event(name, stage, done):
+            bar.update(tasks[name], description=f"{name}: {stage}", completed=done)
+
+        if scheduler is not None:
+            return _run_dask(jobs_list, jobs, scheduler, on_event)
+        if jobs <= 1 or len(jobs_list) == 1:
+            return [run_flight(j, on_event) for j in jobs_list]
+        return _run_processes(jobs_list, jobs, on_event)
+
+
+def _run_processes(jobs_list, jobs, on_event) -> list[dict]:
+    import concurrent.futures as cf
+    import multiprocessing as mp
+    import queue as queue_module
+
+    context = mp.get_context("spawn")
+    with context.Manager() as manager:
+        events = manager.Queue()
+        with cf.ProcessPoolExecutor(max_workers=min(jobs, len(jobs_list)), mp_context=context) as pool:
+            futures = [pool.submit(run_flight, j, None, events) for j in jobs_list]
+            while not all(f.done() for f in futures):
+                try:
+                    on_event(*events.get(timeout=0.2))
+                except queue_module.Empty:
+                    pass
+            return [f.result() for f in futures]
+
+
+def _run_dask(jobs_list, jobs, scheduler, on_event) -> list[dict]:
+    try:
+        from dask.distributed import Client, LocalCluster
+    except ImportError:  # pragma: no cover - depends on the install
+        raise DataError("a Dask scheduler needs dask.distributed: pip install 'payloadctl[distributed]'") from None
+    cluster = None
+    if scheduler == "local":
+        cluster = LocalCluster(n_workers=max(1, jobs), threads_per_worker=1, processes=True, dashboard_address=None,
+                               silence_logs=40)
+        client = Client(cluster)
+    else:
+        try:
+            client = Client(scheduler, timeout=10)
+        except (OSError, TimeoutError) as exc:
+            raise DataError(f"cannot reach the Dask scheduler at {scheduler}: {exc}") from None
+    try:
+        futures = [client.submit(run_flight, j, None, None, pure=False) for j in jobs_list]
+        docs = []
+        for j, future in zip(jobs_list, futures):
+            docs.append(future.result())
+            on_event(j["name"], "done", len(STAGE_ORDER))
+        return docs
+    finally:
+        client.close()
+        if cluster is not None:
+            cluster.close()
+
+
+STAGE_ORDER = ("ingest", "ingest reference", "estimate-mass", "estimate-swing", "smooth", "estimate-length", "search",
+               "predict", "predict white box", "baseline", "export-mpc", "export-shaper", "simulate steps",
+               "simulate disturbance", "page")
+
+
+def run_flight(job: dict, on_event=None, events=None) -> dict:
+    """One flight's stages in its folder `job["folder"]` (created), then report.json and
+    report.html there; returns the report document. Progress goes to `on_event(name, stage,
+    done)` here or, from a worker process, onto the `events` queue."""
+    from . import _register
+
+    _register([])  # every command module, as the single commands are run from here
+    folder = Path(job["folder"])
+    folder.mkdir(exist_ok=True)
+
+    def notify(stage):
+        done = STAGE_ORDER.index(stage) if stage in STAGE_ORDER else len(STAGE_ORDER)
+        if on_event is not None:
+            on_event(job["name"], stage, done)
+        if events is not None:
+            events.put((job["name"], stage, done))
+
+    here = os.getcwd()
+    os.chdir(folder)  # the stages write and name their artefacts relative to the flight's folder
+    try:
+        return _pipeline(job, folder, notify)
+    finally:
+        os.chdir(here)
+
+
+class _Stages:
+    """The stages run so far: status, command, one-line error, --json summary and warnings."""
+
+    def __init__(self, notify):
+        self.records: list[dict] = []
+        self.summaries: dict[str, dict] = {}
+        self.warnings: list[str] = []
+        self.notify = notify
+
+    def ok(self, name: str) -> bool:
+        return name in self.summaries
+
+    def skip(self, name: str, reason: str) -> None:
+        self.records.append({"name": name, "status": "skipped", "error": reason, "command": ""})
+
+    def run(self, name: str, argv: list[str], needs=()) -> dict | None:
+        """Run the single command `argv` (its --json summary captured) unless a stage it needs failed."""
+        missing = [n for n in needs if not self.ok(n)]
+        command = "payloadctl " + shlex.join(argv)
+        if missing:
+            self.records.append({"name": name, "status": "skipped", "command": command,
+                                 "error": f"needs {', '.join(missing)}"})
+            return None
+        self.notify(name)
+        for stale in (ARTEFACTS.get(name), *EXTRA.get(name, ())):
+            if stale:
+                Path(stale).unlink(missing_ok=True)  # an earlier run's file must not stand in for this one's
+        summary, error, code, warnings = run_command(argv)
+        self.warnings += [f"{name}: {w}" for w in warnings]
+        record = {"name": name, "status": "ok" if error is None else "failed", "command": command}
+        if error is not None:
+            record.update(error=error, exit_code=code)
+        else:
+            self.summaries[name] = summary
+        self.records.append(record)
+        return summary
+
+    def compute(self, name: str, function, needs=()):
+        """Run the report's own step `function()` (no command of its own); DataError -> failed."""
+        missing = [n for n in needs if not self.ok(n)]
+        if missing:
+            self.records.append({"name": name, "status": "skipped", "command": "", "error": f"needs {', '.join(missing)}"})
+            return None
+        self.notify(name)
+        try:
+            value = function()
+        except PayloadctlError as exc:
+            self.records.append({"name": name, "status": "failed", "command": "", "error": str(exc),
+                                 "exit_code": exc.exit_code})
+            return None
+        self.summaries[name] = {}
+        self.records.append({"name": name, "status": "ok", "command": ""})
+        return value
+
+
+def run_command(argv: list[str]) -> tuple[dict | None, str | None, int, list[str]]:
+    """(--json summary, one-line error or None, exit code, warnings) of one single command run
+    in this process, its outputs in a transaction of their own (a failure leaves none)."""
+    from ..store.atomic import transaction
+    from .common import printable
+
+    out, err = io.StringIO(), io.StringIO()
+    console_file = err_console.file
+    err_console.file = err
+    error, code = None, 0
+    try:
+        with contextlib.redirect_stdout(out), transaction():
+            app(args=[*argv, "--json"], standalone_mode=False)
+    except PayloadctlError as exc:
+        error, code = printable(exc), exc.exit_code
+    except typer.Exit as exc:
+        if exc.exit_code:
+            error, code = f"exit code {exc.exit_code}", exc.exit_code
+    except Exception as exc:  # the CLI parser's own usage errors, or a bug: one line either way
+        if hasattr(exc, "format_message") and hasattr(exc, "exit_code"):
+            error, code = printable(exc.format_message()), 2
+        else:
+            error, code = f"internal error: {exc.__class__.__name__}: {printable(exc)}", 1
+    finally:
+        err_console.file = console_file
+    warnings = [line.split("warning:", 1)[1].strip() for line in err.getvalue().splitlines() if "warning:" in line]
+    if error is not None:
+        return None, error, code, warnings
+    text = out.getvalue().strip().splitlines()
+    return (json.loads(text[-1]) if text else {}), None, 0, warnings
+
+
+def _pipeline(job: dict, folder: Path, notify) -> dict:
+    from ..store.profile import read_profile
+
+    def rel(path):
+        return None if path is None else os.path.relpath(path, folder)
+
+    log, profile_path, reference = rel(job["log"]), rel(job["profile"]), rel(job["reference"])
+    fmt = ["--format", job["format"]] if job["format"] else []
+    profile = read_profile(profile_path)
+    st = _Stages(notify)
+    st.run("ingest", ["ingest", log, "--profile", profile_path, "--segment", "auto", *fmt, "-o", "flight.parquet"])
+    if reference is None:
+        st.skip("ingest reference", "no --reference: the profile's hover_thrust_noload is used")
+    elif reference.endswith(".parquet"):
+        st.skip("ingest reference", f"--reference is a flight table ({reference})")
+    else:
+        st.run("ingest reference", ["ingest", reference, "--profile", profile_path, "--segment", "auto", "-o", "noload.parquet"])
+    ref_table = (reference if reference is not None and reference.endswith(".parquet")
+                 else "noload.parquet" if st.ok("ingest reference") else None)
+    known = ["--true-mass", repr(job["known_mass"])] if job["known_mass"] is not None else []
+    st.run("estimate-mass", ["estimate-mass", "flight.parquet", "--profile", profile_path,
+                             *(["--reference", ref_table] if ref_table else []), *known, "-o", "mass.json"],
+           needs=("ingest",))
+    sensor = profile.swing_source != "none"
+    table = "flight.parquet"
+    columns = set(st.summaries.get("ingest", {}).get("columns", []))
+    mass_arg = ["--mass-estimate", "mass.json"] if st.ok("estimate-mass") else []
+    if not sensor:  # no swing sensor: the estimate replaces the swing for the rest of the pipeline
+        st.run("estimate-swing", ["estimate-swing", "flight.parquet", *mass_arg, "--replace", "-o", "swing.parquet"],
+               needs=("ingest",))
+        table = "swing.parquet"
+    elif st.ok("ingest") and not set(ATTITUDE) <= columns:
+        st.skip("estimate-swing", "the log has no attitude quaternion to estimate the swing from (measured swing used)")
+    else:
+        st.run("estimate-swing", ["estimate-swing", "flight.parquet", *mass_arg, "-o", "swing.parquet"], needs=("ingest",))
+    base = ("ingest",) if sensor else ("estimate-swing",)
+    st.run("smooth", ["smooth", table, "-o", "smooth.parquet"], needs=base)
+    st.run("estimate-length", ["estimate-length", table, "--profile", profile_path, *mass_arg, "-o", "length.json"],
+           needs=base)
+    st.run("search", ["search", "smooth.parquet", "--method", "dmdc", "-o", "search.parquet", "--model", "model.json"],
+           needs=("smooth",))
+    predicted = st.run("predict", ["predict", "model.json", "smooth.parquet", "-o", "prediction.parquet"], needs=("search",))
+    starts = ["--start-seconds", ",".join(f"{s:g}" for s in predicted["starts_s"])] if predicted else []
+    st.run("predict white box", ["predict", "--whitebox", "--mass-estimate", "mass.json", "--length-estimate", "length.json",
+                                 *starts, "smooth.parquet", "-o", "prediction-whitebox.parquet"],
+           needs=("smooth", "estimate-mass", "estimate-length"))
+    baseline = st.compute("baseline", lambda: _baseline(predicted), needs=("predict",))
+    swing_estimator = ["--swing-estimator", "swing.parquet"] if not sensor and st.ok("estimate-swing") else []
+    st.run("export-mpc", ["export-mpc", "model.json", *swing_estimator, "-o", "controller.json"], needs=("search",))
+    shaper_from = "controller.json" if st.ok("export-mpc") else "length.json"
+    st.run("export-shaper", ["export-shaper", "--from", shaper_from, "--profile", profile_path, "-o", "shaper.json"],
+           needs=("export-mpc",) if st.ok("export-mpc") else ("estimate-length",))
+    plant = _plant(st)
+    if st.ok("export-mpc"):
+        loop = ["--controller", "controller.json", "--compare", COMPARE]
+    else:
+        loop = ["--shaper-from", "length.json", "--compare", COMPARE]
+    for name, scenario, out in (("simulate steps", list(STEPS), "closed-loop.parquet"),
+                                ("simulate disturbance", ["--scenario", "disturbance"], "disturbance.parquet")):
+        if plant is None:
+            st.skip(name, "needs estimate-mass and estimate-length (the plant the estimates describe)")
+            continue
+        st.run(name, ["simulate", "--payload", "single", "--length", f"{plant['cable_length_m']:.4f}",
+                      "--mass", f"{plant['payload_mass_kg']:.4f}", "--vehicle-mass", f"{plant['vehicle_mass_kg']:.4f}",
+                      *scenario, *loop, "--profile", profile_path, "-o", out],
+               needs=("export-mpc",) if st.ok("export-mpc") else ("estimate-length",))
+    notify("page")
+    from .report_page import assemble, write_page
+
+    doc, figures = assemble(job, st, profile, profile_path, table, plant, baseline)
+    write_page(doc, figures)
+    return doc
+
+
+def _plant(st: _Stages) -> dict | None:
+    """The simulated plant the white-box estimates describe (cable length, masses), or None."""
+    mass, length = st.summaries.get("estimate-mass"), st.summaries.get("estimate-length")
+    if not mass or not length:
+        return None
+    values = {"payload_mass_kg": float(mass["payload_mass_kg"]), "cable_length_m": float(length["cable_length_m"]),
+              "vehicle_mass_kg": float(mass["vehicle_mass_kg"])}
+    if not (values["payload_mass_kg"] > 0.01 and values["cable_length_m"] > 0.05 and all(map(math.isfinite, values.values()))):
+        return None
+    return values
+
+
+def _baseline(predicted: dict):
+    """The ARX baseline on the model's split, from the prediction's rollout starts."""
+    from ..numerics import single_threaded_blas
+    from ..report.baseline import arx_baseline
+    from ..store.flight import read_flight
+    from ..store.model import read_model
+
+    model, flight = read_model("model.json"), read_flight("smooth.parquet")
+    horizon_s = predicted["horizon_samples"] * model.ts
+    with single_threaded_blas():
+        return arx_baseline(model, flight, predicted["starts_s"], horizon_s)
