@@ -134,7 +134,7 @@ def search_landscape(delays, ranks, nmae, chosen: tuple[int, int] | None, label:
     fig, ax = plt.subplots(figsize=(7.5, 4.2))
     finite = grid[np.isfinite(grid)]
     norm = LogNorm(vmin=max(finite.min(), 1e-4), vmax=max(finite.max(), finite.min() * 1.01)) if finite.size else None
-    mesh = ax.pcolormesh(q_values, p_values, grid, shading="nearest", cmap="viridis_r", norm=norm, rasterized=False)
+    mesh = ax.pcolormesh(q_values, p_values, grid, shading="nearest", cmap="viridis_r", norm=norm, rasterized=True)
     fig.colorbar(mesh, ax=ax, label=label)
     if chosen is not None:
         ax.plot([chosen[0]], [chosen[1]], marker="*", color="r", markersize=14, label="pick")

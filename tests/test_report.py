@@ -1,0 +1,176 @@
+"""`payloadctl report`: the bundled example end to end (every stage, the page in a real headless
+browser, numbers equal to report.json's), a failing stage shown on the page, the verdict's rules."""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import shutil
+from pathlib import Path
+
+import pytest
+
+from conftest import EXAMPLES, FIXTURES, ROOT, run_cli
+
+CHROMIUM_ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking",
+                 "--disable-component-update", "--disable-sync", "--no-first-run"]
+
+
+def chromium() -> str | None:
+    for name in ("chromium", "chromium-browser"):
+        found = shutil.which(name)
+        if found:
+            return found
+    return "/usr/bin/chromium" if Path("/usr/bin/chromium").exists() else None
+
+
+@pytest.fixture(scope="module")
+def example_report(tmp_path_factory):
+    """The bundled example's report (every stage with its defaults; about a minute)."""
+    out = tmp_path_factory.mktemp("report")
+    r = run_cli("report", EXAMPLES / "flight-l1.0-mp0.2.ulg", "--profile", EXAMPLES / "honeybee.toml",
+                "--reference", FIXTURES / "noload.ulg", "--known-mass", "0.2", "-o", out, "--json")
+    folder = out / "flight-l1.0-mp0.2"
+    return r.json(), folder, json.loads((folder / "report.json").read_text())
+
+
+@pytest.mark.slow
+def test_the_example_report_runs_every_stage_and_recovers_the_payload(example_report):
+    summary, folder, doc = example_report
+    assert [s["name"] for s in doc["stages"] if s["status"] != "ok"] == []
+    for name in ("flight.parquet", "noload.parquet", "mass.json", "length.json", "smooth.parquet", "search.parquet",
+                 "model.json", "prediction.parquet", "controller.json", "shaper.json", "closed-loop.parquet",
+                 "disturbance.parquet", "report.html"):
+        assert (folder / name).is_file(), name
+    assert not [p for p in folder.iterdir() if p.name.startswith(".")]  # no temporary file left
+    w = doc["whitebox"]
+    assert abs(w["payload_mass_kg"] - 0.2) < 0.02 and abs(w["cable_length_m"] - 1.0) < 0.05
+    # the page's mass and length are the white-box commands' own outputs
+    mass = json.loads((folder / "mass.json").read_text())
+    length = json.loads((folder / "length.json").read_text())
+    assert w["payload_mass_kg"] == mass["payload_mass_kg"] and w["cable_length_m"] == length["cable_length_m"]
+    # a 1 m pendulum under a 0.8 kg vehicle swings at about 0.56 Hz (eq. 4.3)
+    assert abs(doc["identification"]["swing_modes"]["identified"]["frequency_hz"] - 0.56) < 0.05
+    ident = doc["identification"]
+    assert 0 < ident["test_nmae"] < 0.1 and 0 < ident["baseline"]["test_nmae"] < 1
+    assert doc["controller"]["verdict"]["decision"] in ("fly the MPC", "fly the ZVD shaper", "fly the ZV shaper", "do not fly")
+    assert summary["flights"][0]["verdict"] == doc["controller"]["verdict"]["decision"]
+    # the provenance lists the command that rebuilds each artefact, runnable in the flight's folder
+    commands = {s["name"]: s["command"] for s in doc["stages"]}
+    assert commands["smooth"] == "payloadctl smooth flight.parquet -o smooth.parquet"
+    assert (folder / "report.html").stat().st_size < 5e6
+
+
+def _browser_check(page_path: Path, doc: dict, screenshot: Path):
+    pytest.importorskip("playwright.sync_api")
+    exe = chromium()
+    if exe is None:
+        pytest.skip("no chromium on this machine (apt-get install chromium)")
+    from playwright.sync_api import sync_playwright
+
+    with sync_playwright() as p:
+        browser = p.chromium.launch(executable_path=exe, args=CHROMIUM_ARGS)
+        context = browser.new_context(offline=True, viewport={"width": 1000, "height": 1300})
+        page = context.new_page()
+        errors, requests = [], []
+        page.on("console", lambda m: errors.append(m.text) if m.type == "error" else None)
+        page.on("pageerror", lambda e: errors.append(str(e)))
+        page.on("request", lambda r: requests.append(r.url))
+        page.goto(page_path.resolve().as_uri())
+        page.wait_for_load_state("load")
+        figures = page.eval_on_selector_all("figure[data-figure]", """els => els.map(f => {
+            const svg = f.querySelector('svg'); const box = svg.getBoundingClientRect();
+            const longest = Math.max(0, ...[...svg.querySelectorAll('path')].map(p => (p.getAttribute('d') || '').length));
+            const images = [...svg.querySelectorAll('image')].filter(i => i.getBoundingClientRect().width > 50).length;
+            return {name: f.dataset.figure, width: box.width, height: box.height, longest, images}; })""")
+        numbers = page.eval_on_selector_all("[data-key]", "els => els.map(e => [e.dataset.key, e.textContent.trim()])")
+        page.screenshot(path=str(screenshot))
+        phone = context.new_page()
+        phone.set_viewport_size({"width": 390, "height": 844})
+        phone.goto(page_path.resolve().as_uri())
+        overflow = phone.evaluate("document.documentElement.scrollWidth - window.innerWidth")
+        browser.close()
+    assert errors == []
+    assert all(u.startswith("file://") for u in requests), requests
+    return figures, numbers, overflow
+
+
+@pytest.mark.slow
+def test_the_page_in_a_headless_browser(example_report, tmp_path):
+    """Opened from file:// with the network off: no console error, every figure drawn with data,
+    every number shown equal to report.json's, readable on a phone's width; a screenshot saved."""
+    from payloadctl.report.content import dig
+
+    _, folder, doc = example_report
+    shot = tmp_path / "report.png"
+    figures, numbers, overflow = _browser_check(folder / "report.html", doc, shot)
+    names = {f["name"] for f in figures}
+    assert names >= {"trajectory", "velocity", "hover_thrust", "swing", "length_fit", "landscape", "rollouts", "modes",
+                     "steps", "disturbance"}
+    for f in figures:
+        assert f["width"] > 200 and f["height"] > 100, f
+        assert f["longest"] > 400 or f["images"] >= 1, f  # a drawn line of many points, or the landscape's raster
+    assert len(numbers) > 30
+    for key, text in numbers:
+        value = dig(doc, key)
+        if isinstance(value, str):
+            assert text == value, key
+            continue
+        decimals = len(text.split(".")[1]) if "." in text else 0
+        assert abs(float(text) - value) <= 0.5 * 10 ** -decimals + 1e-12, (key, text, value)
+    assert overflow <= 1
+    assert shot.stat().st_size > 20_000
+    if os.environ.get("PAYLOADCTL_UPDATE_SCREENSHOT"):
+        shutil.copy(shot, ROOT / "docs" / "report.png")
+
+
+def test_a_failing_stage_is_shown_on_the_page_and_exits_3(tmp_path):
+    """The 30 s no-load flight is too short for search's 50 s test window: search and what
+    needs it fail, the rest stands, the page names the failed stage with its one-line error.
+    Run twice into two folders: every file byte-identical (no time stamp, no absolute path)."""
+    r = run_cli("report", FIXTURES / "noload.ulg", "--profile", EXAMPLES / "honeybee.toml", "-o", tmp_path / "a", check=3)
+    run_cli("report", FIXTURES / "noload.ulg", "--profile", EXAMPLES / "honeybee.toml", "-o", tmp_path / "b", check=3)
+    folder = tmp_path / "a" / "noload"
+    files = sorted(p.name for p in folder.iterdir())
+    assert files == sorted(p.name for p in (tmp_path / "b" / "noload").iterdir())
+    for name in files:
+        assert (folder / name).read_bytes() == (tmp_path / "b" / "noload" / name).read_bytes(), name
+    doc = json.loads((folder / "report.json").read_text())
+    status = {s["name"]: s["status"] for s in doc["stages"]}
+    assert status["ingest"] == "ok" and status["smooth"] == "ok" and status["search"] == "failed"
+    assert status["predict"] == "skipped" and status["export-mpc"] == "skipped"
+    error = next(s["error"] for s in doc["stages"] if s["name"] == "search")
+    assert "\n" not in error and error in (folder / "report.html").read_text().replace("&#x27;", "'")
+    assert f"search failed: {error}" in r.stderr and "Traceback" not in r.stderr
+    assert not (folder / "model.json").exists() and not (folder / "search.parquet").exists()
+    assert not [p for p in folder.iterdir() if p.name.startswith(".")]
+
+
+def test_usage_errors_name_the_option(tmp_path):
+    r = run_cli("report", EXAMPLES / "flight-l1.0-mp0.2.ulg", "--profile", EXAMPLES / "honeybee.toml",
+                "--known-mass", "-1", "-o", tmp_path, check=2)
+    assert "--known-mass" in r.stderr
+    r = run_cli("report", tmp_path / "absent.ulg", "--profile", EXAMPLES / "honeybee.toml", "-o", tmp_path, check=3)
+    assert "absent.ulg" in r.stderr and not list(tmp_path.iterdir())
+
+
+def _loop(ratios: dict) -> dict:
+    return {"ratio": {name: {"swing_rms_rad": s, "rise_time_s": r} for name, (s, r) in ratios.items()}}
+
+
+def test_the_verdict_follows_its_stated_thresholds():
+    from payloadctl.report.content import THRESHOLDS, verdict
+
+    calm = _loop({"mpc": (0.9, 1.0), "zvd": (0.9, 1.0)})
+    good_mpc = _loop({"mpc": (0.3, 1.5), "zvd": (0.5, 1.6), "zv": (0.6, 1.3)})
+    disturbance = _loop({"mpc": (0.5, 1.0), "zvd": (1.0, 1.0), "zv": (1.0, 1.0)})
+    assert verdict(good_mpc, disturbance, 0.03, 0.04)["decision"] == "fly the MPC"
+    # the model no better than the ARX baseline: the MPC is not flown, the shaper is
+    assert verdict(good_mpc, disturbance, 0.05, 0.04)["decision"] == "fly the ZVD shaper"
+    # too slow a rise for the MPC
+    slow = _loop({"mpc": (0.3, THRESHOLDS["rise_ratio_max"] + 0.1), "zvd": (0.5, 1.6)})
+    v = verdict(slow, disturbance, 0.03, 0.04)
+    assert v["decision"] == "fly the ZVD shaper" and any("mpc: rise_ratio" in r for r in v["reasons"])
+    assert verdict(calm, disturbance, 0.03, 0.04)["decision"] == "do not fly"
+    assert verdict(None, None, None, None)["decision"] == "do not fly"
