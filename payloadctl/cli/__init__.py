@@ -39,6 +39,7 @@ COMMANDS = {
     "export-shaper": "shaping",
     "run-controller": "mpc",
     "keygen": "keys",
+    "report": "report",
 }
 
 
