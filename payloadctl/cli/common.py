@@ -101,7 +101,7 @@ def same_file(a: Path, b: Path) -> bool:
 def check_paths(inputs=(), outputs: dict | None = None, folders: dict | None = None) -> None:
     """Before any work: refuse (UsageError, exit 2) an output that is one of the command's inputs
     or another of its outputs, a file output that is a folder or lies in a missing folder, and a
-    folder output that is a file. `inputs`: paths (None skipped); `outputs`/`folders`: {option: path}."""
+    folder output that is a file or lies in a missing folder (the folder itself is created). `inputs`: paths (None skipped); `outputs`/`folders`: {option: path}."""
     from .errors import UsageError
 
     ins = [Path(p) for p in inputs if p is not None]
@@ -119,6 +119,8 @@ def check_paths(inputs=(), outputs: dict | None = None, folders: dict | None = N
         if is_folder:
             if path.exists() and not path.is_dir():
                 raise UsageError(f"{option} names a file, not a folder", str(path))
+            if not path.exists() and not Path(os.path.realpath(path)).parent.is_dir():
+                raise UsageError(f"{option}: parent folder {path.parent} does not exist", str(path))
             continue
         if path.is_dir():
             raise UsageError(f"{option} names a folder", str(path))

@@ -83,6 +83,18 @@ def transaction():
         _journal = outer
 
 
+def make_folder(path) -> None:
+    """Create the folder `path` where missing (its parent must exist); inside a transaction, a
+    folder created here is removed again, with what was written into it, when the block fails."""
+    path = Path(path)
+    if path.is_dir():
+        return
+    with _critical_section():
+        path.mkdir()
+        if _journal is not None:
+            _journal.append((path, None))
+
+
 def _temporary(path: Path, folder: bool = False) -> Path:
     """A fresh temporary file (or folder) beside `path`, named .NAME.XXXX.tmp."""
     parent = path.parent

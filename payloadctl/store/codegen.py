@@ -5,12 +5,13 @@ gcc build line (no network, no cmake)."""
 
 from __future__ import annotations
 
+import shutil
 from pathlib import Path
 
 import numpy as np
 
-from ..errors import SettingError
-from .atomic import atomic_path, write_bytes
+from ..errors import DataError, SettingError
+from .atomic import atomic_path, make_folder, write_bytes
 
 PREFIX = "payloadctl_"
 BINARY = "payloadctl_runner"
@@ -178,11 +179,15 @@ def emit(runner, folder) -> list[str]:
     folder = Path(folder)
     if folder.exists() and not folder.is_dir():
         raise SettingError("codegen output exists and is not a folder", str(folder))
-    folder.mkdir(parents=True, exist_ok=True)
+    make_folder(folder)
     _refuse_foreign(folder)
     with atomic_path(folder / "osqp", folder=True) as osqp_dir:
-        runner.solver.codegen(str(osqp_dir), parameters="vectors", prefix=PREFIX, force_rewrite=True,
-                              include_codegen_src=True, compile=False)
+        try:
+            runner.solver.codegen(str(osqp_dir), parameters="vectors", prefix=PREFIX, force_rewrite=True,
+                                  include_codegen_src=True, compile=False)
+        except shutil.Error as exc:  # the copy of OSQP's sources failed: a list of (source, target, why)
+            problems = exc.args[0] if exc.args and isinstance(exc.args[0], list) else [("", "", str(exc))]
+            raise DataError(f"cannot write OSQP's C sources: {problems[0][2]}", str(folder)) from None
         for extra in ("emosqp.c", "setup.py", "bindings.cpp", "CMakeLists.txt", "Makefile"):  # not used by our build
             (osqp_dir / extra).unlink(missing_ok=True)
         written = sorted(f"osqp/{p.relative_to(osqp_dir).as_posix()}" for p in osqp_dir.rglob("*") if not p.is_dir())
