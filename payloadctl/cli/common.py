@@ -124,9 +124,11 @@ def check_paths(inputs=(), outputs: dict | None = None, folders: dict | None = N
             continue
         if path.is_dir():
             raise UsageError(f"{option} names a folder", str(path))
-        folder = Path(os.path.realpath(path)).parent
-        if not folder.is_dir():
-            raise UsageError(f"{option}: output folder {path.parent} does not exist", str(path))
+        target = Path(os.path.realpath(path))
+        if not target.parent.is_dir():
+            where = (f"{path.parent}" if not path.is_symlink() else
+                     f"{target.parent} (of the symlink's target {os.readlink(path)})")
+            raise UsageError(f"{option}: output folder {where} does not exist", str(path))
 
 
 def positive(values: dict) -> None:
