@@ -102,6 +102,10 @@ def write_controller(path, document: dict, sign_key=None) -> dict:
         from .signing import sign
 
         doc = sign(doc, sign_key)
+    try:
+        validate(doc)  # the loader's checks: nothing written that read_controller refuses
+    except DataError as exc:
+        raise DataError(f"{exc.message} (not written)", str(path)) from None
     write_bytes(path, dumps_json(doc).encode())
     return doc
 
@@ -131,6 +135,8 @@ def read_controller(path, trust_key=None) -> dict:
         doc = json.loads(raw)
     except (UnicodeDecodeError, json.JSONDecodeError) as exc:
         raise DataError(f"not a controller file (JSON does not parse: {exc})", str(path)) from None
+    except RecursionError:
+        raise DataError("not a controller file (JSON nested too deeply)", str(path)) from None
     try:
         validate(doc)
         if dumps_json(doc).encode() != raw:

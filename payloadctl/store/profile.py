@@ -44,4 +44,8 @@ def write_profile(path, document: dict) -> None:
     document : dict
         The profile document (`Profile.document` with changes).
     """
+    try:
+        Profile.from_dict(document, str(path))  # the loader's checks: nothing written that read_profile refuses
+    except DataError as exc:
+        raise DataError(f"{exc.message} (not written)", str(path)) from None
     write_bytes(path, tomli_w.dumps(document).encode())
