@@ -58,6 +58,37 @@ def spectral_radius(a: np.ndarray) -> float:
     return float(np.max(np.abs(np.linalg.eigvals(a))))
 
 
+#: the seconds over which an input's step must have moved its own velocity output forward
+RESPONSE_SECONDS = 0.3
+
+
+def velocity_pairs(outputs, inputs) -> list[tuple[int, int, str]]:
+    """(input index, index of its velocity output, input name) of every acceleration input whose
+    velocity (VELOCITY_OF) is among `outputs`."""
+    outputs = list(outputs)
+    return [(i, outputs.index(VELOCITY_OF[name][0]), name) for i, name in enumerate(inputs)
+            if name in VELOCITY_OF and VELOCITY_OF[name][0] in outputs]
+
+
+def wrong_way_inputs(A, B, C, ts: float, pairs) -> list[str]:
+    """The input-effect (direction) check: one message per input whose unit step does not raise its
+    own velocity output after RESPONSE_SECONDS (an acceleration setpoint speeds the vehicle up
+    along its axis), i.e. a reversed B or labels swapped onto another output; empty when all pass.
+    `pairs`: (input index, velocity output index, input name), as velocity_pairs gives."""
+    steps = max(1, round(RESPONSE_SECONDS / ts))
+    x = np.zeros_like(np.asarray(B, dtype=float))
+    for _ in range(steps):
+        x = A @ x + B
+    response = C @ x  # outputs x inputs, `steps` after the step
+    found = []
+    for i, j, name in pairs:
+        gain = float(response[j, i])
+        if not gain > 0:
+            found.append(f"a step of input {name} moves its velocity output the wrong way "
+                         f"({gain:+.4g} m/s after {steps * ts:.2f} s per m/s^2): reversed or mislabelled model")
+    return found
+
+
 @dataclass
 class LinearModel:
     """x_{k+1} = A x_k + B (u_k - u_bar), y_k = C x_k, on a grid of `ts` seconds.
@@ -91,6 +122,10 @@ class LinearModel:
     def units(self) -> dict:
         """Signal name -> unit, for the outputs and inputs."""
         return {name: UNITS.get(name, "") for name in [*self.outputs, *self.inputs]}
+
+    def wrong_way_inputs(self) -> list[str]:
+        """wrong_way_inputs of this model (empty when every input moves its velocity output forward)."""
+        return wrong_way_inputs(self.A, self.B, self.C, self.ts, velocity_pairs(self.outputs, self.inputs))
 
 
 def delay_model(A, B, outputs, inputs, ts, u_bar, delays, provenance=None) -> LinearModel:

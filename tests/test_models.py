@@ -122,8 +122,7 @@ def test_model_file_round_trips_and_is_deterministic(sim_flight, tmp_path):
         (lambda d: d.pop("u_bar"), "lacks 'u_bar'"),
         (lambda d: d.update(method="sindy"), "unknown model method"),
         (lambda d: d["windows"].pop("train"), "windows are incomplete"),
-        (lambda d: d["B"][0].__setitem__(0, -d["B"][0][0]), "wrong way"),
-        (lambda d: d["outputs"].reverse(), "wrong way"),
+        (lambda d: d["outputs"].__setitem__(1, d["outputs"][0]), "repeat a column"),
     ],
 )
 def test_model_file_validation(sim_flight, tmp_path, edit, message):
@@ -137,6 +136,42 @@ def test_model_file_validation(sim_flight, tmp_path, edit, message):
     (tmp_path / "m.json").write_text(json.dumps(doc))
     with pytest.raises(DataError, match=message):
         read_model(tmp_path / "m.json")
+
+
+@pytest.mark.parametrize("edit", [lambda d: d["B"][0].__setitem__(0, -d["B"][0][0]), lambda d: d["outputs"].reverse()],
+                         ids=["reversed B", "reversed outputs"])
+def test_wrong_way_model_is_read_and_scored_but_no_controller_is_made_from_it(sim_flight, tmp_path, edit):
+    """The direction check sits where a controller is made (issue 23, regression 1): read_model reads
+    the model and reports it in `warnings`; predict scores it; control_model_of refuses it."""
+    from payloadctl.control.export import control_model_of
+    from payloadctl.store.controller import checksum
+
+    model = identify(sim_flight, "dmdc", delays=5, rank=6, train_seconds=30.0)
+    assert model.warnings == []
+    doc = json.loads(model_bytes(model))
+    edit(doc)
+    doc["checksum"]["value"] = checksum(doc)
+    (tmp_path / "m.json").write_text(json.dumps(doc))
+    back = read_model(tmp_path / "m.json")
+    assert len(back.warnings) == 1 and "wrong way" in back.warnings[0]
+    assert np.all(np.isfinite(score(back, sim_flight).nmae))
+    with pytest.raises(DataError, match="wrong way"):
+        control_model_of(back)
+    control_model_of(model)
+
+
+def test_a_model_read_model_would_refuse_is_never_written(sim_flight, tmp_path):
+    """One validator at write and at load (issue 25 item 6)."""
+    from dataclasses import replace
+
+    model = identify(sim_flight, "dmdc", delays=5, rank=6, train_seconds=30.0)
+    with pytest.raises(DataError, match="repeat a column"):
+        write_model(tmp_path / "m.json", replace(model, outputs=["vn", "vn"]))
+    with pytest.raises(DataError, match="non-finite"):
+        write_model(tmp_path / "m.json", replace(model, A=model.A * np.nan))
+    assert not (tmp_path / "m.json").exists()
+    with pytest.raises(SettingError, match="repeat a column"):
+        identify(sim_flight, "dmdc", delays=5, rank=6, outputs=["vn", "vn"])
 
 
 def test_model_file_edited_without_its_checksum_is_refused(sim_flight, tmp_path):

@@ -8,7 +8,7 @@ import typer
 
 from ..errors import DataError
 
-from .errors import UsageError
+from .errors import UsageError, options
 from .app import app
 from .common import JSON_OPTION, check_paths, emit, input_path, output_option, parse_list, warn
 
@@ -27,11 +27,14 @@ SCALING = typer.Option("degrees", "--scaling", help="Units of the outputs inside
 
 def signal_columns(axes: str, outputs: str | None, inputs: str | None) -> tuple[list[str], list[str]]:
     """Output and input columns from --axes, overridden by --outputs/--inputs."""
-    from ..models.identified import AXES
+    from ..models.identified import AXES, check_signals
 
     if axes not in AXES:
         raise UsageError(f"--axes must be one of {', '.join(AXES)}, got {axes!r}")
-    return parse_list(outputs) or AXES[axes][0], parse_list(inputs) or AXES[axes][1]
+    outs, ins = parse_list(outputs) or AXES[axes][0], parse_list(inputs) or AXES[axes][1]
+    with options({"outputs": "--outputs", "inputs": "--inputs"}):
+        check_signals(outs, ins)  # the model validator's rule, before any work: no model a later stage refuses
+    return outs, ins
 
 
 def fit_command(method: str, table: Path, output: Path, delays: int, rank: int, train_seconds, train_samples,
@@ -54,6 +57,8 @@ def fit_command(method: str, table: Path, output: Path, delays: int, rank: int, 
     write_model(output, model)
     if radius > 1.0:
         warn(f"{output}: the model is unstable (spectral radius {radius:.4f} > 1): open-loop predictions grow without bound over long horizons")
+    for text in model.warnings:
+        warn(f"{output}: {text} (predict scores it; export-mpc refuses it)")
     train, test = model.windows["train"], model.windows["test"]
     summary = {
         "output": str(output), "method": method, "delays": delays, "rank": rank, "protocol": protocol,
@@ -62,6 +67,7 @@ def fit_command(method: str, table: Path, output: Path, delays: int, rank: int, 
         "test": {"start_s": test["start_s"], "stop_s": test["stop_s"], "samples": test["samples"]},
         "spectral_radius": radius, "singular_values": len(model.singular_values),
         **({"stabilise_passes": model.options["stabilise_passes"]} if method == "havok" else {}),
+        "warnings": model.warnings,
     }
     emit(summary, as_json,
          f"{method} q = {delays}, p = {rank} ({protocol}): trained on {train['samples']} samples "

@@ -11,7 +11,7 @@ from ..errors import DataError
 
 from .errors import UsageError
 from .app import app
-from .common import JSON_OPTION, check_paths, emit, input_path, parse_list
+from .common import JSON_OPTION, check_paths, emit, input_path, parse_list, warn
 
 
 def _floats(text: str | None, option: str) -> list[float] | None:
@@ -101,6 +101,7 @@ def predict(
         "horizon_samples": int(result.predicted.shape[1]),
         "model": str(model_path) if model_path else "whitebox",
         **({"whitebox": params} if whitebox else {}),
+        "warnings": [] if whitebox else model.warnings,
     }
     time = flight.data["time"].to_numpy(dtype=float)
     if output is not None:
@@ -115,6 +116,8 @@ def predict(
         from ..plotting.models import prediction_png
 
         write_bytes(plot, prediction_png(result, time, title))
+    for text in summary["warnings"]:
+        warn(f"{model_path}: {text} (scored; export-mpc refuses it)")
     per = ", ".join(f"{k} {v:.4f}" for k, v in summary["nmae"].items())
     emit(summary, as_json, f"{title} ({used}): NMAE {per}; mean {summary['nmae_mean']:.4f} over {len(result.starts)} rollouts"
          + (f" -> {output}" if output else ""))

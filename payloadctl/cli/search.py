@@ -11,7 +11,7 @@ from ..errors import DataError
 
 from .errors import UsageError
 from .app import app
-from .common import JSON_OPTION, check_paths, emit, err_console, info, input_path, output_option, parse_list, progress
+from .common import JSON_OPTION, check_paths, emit, err_console, info, input_path, output_option, parse_list, progress, warn
 
 
 def parse_range(text: str, option: str, allow_q: bool = False) -> tuple[list[int] | None, int | None, bool]:
@@ -176,6 +176,8 @@ def search_command(
         from ..store.model import write_model
 
         write_model(model, fitted)
+        for text in fitted.warnings:
+            warn(f"{model}: {text} (predict scores it; export-mpc refuses it)")
     if plot is not None:
         from ..plotting.search import search_png
         from ..store.atomic import write_bytes
@@ -190,6 +192,7 @@ def search_command(
                "per_flight": per_flight, "combinations": int(len(result.rows(result.scope))),
                "rows": int(len(result.columns["delays"])), "seconds": round(seconds, 6),
                "compile_seconds": round(compile_seconds, 6), "notes": result.notes,
+               "warnings": fitted.warnings if model is not None else [],
                **({"model": str(model)} if model is not None else {}), **({"plot": str(plot)} if plot is not None else {})}
     head = f"{method}: {summary['combinations']} combinations in {seconds:.3f} s (+{compile_seconds:.2f} s kernel load)"
     if sel is None:

@@ -60,6 +60,13 @@ def control_model_of(model, stabilise: bool = False, tolerance: float = 1e-3, pr
     -------
     LinearModel
         The model as the MPC designer takes it.
+
+    Raises
+    ------
+    DataError
+        An input moves its velocity output the wrong way (linear.wrong_way_inputs), or too many states.
+    UnstableModelError
+        The spectral radius exceeds 1 + `tolerance` and `stabilise` is off.
     """
     m = getattr(model, "model_", model)
     states = len(m.outputs) * m.delays
@@ -68,6 +75,9 @@ def control_model_of(model, stabilise: bool = False, tolerance: float = 1e-3, pr
     info = {"method": m.method, "delays": m.delays, "rank": m.rank, "table_sha256": m.provenance.get("table_sha256"),
             "source": m.provenance.get("source"), "windows": m.windows, **(provenance or {})}
     cm = m.linear(info)
+    wrong = cm.wrong_way_inputs()
+    if wrong:  # a poor model still predicts; a controller made from it would push the wrong way
+        raise DataError(wrong[0])
     radius = float(cm.eigenvalue_magnitudes[0])
     if radius > 1.0 + tolerance:
         if not stabilise:

@@ -21,7 +21,7 @@ from .protocol import (HORIZON_SECONDS, ROLLOUTS, TEST_SECONDS, Windows, check_p
 from .dmdc import fit_dmdc
 from .havok import fit_havok
 from .metrics import nmae, output_range
-from ..linear import delay_shift, eigenvalue_magnitudes, spectral_radius
+from ..linear import delay_shift, eigenvalue_magnitudes, spectral_radius, velocity_pairs, wrong_way_inputs
 from .rollout import delay_states, oldest_first, rollout, run_rollouts
 
 METHODS = ("dmdc", "havok")
@@ -112,6 +112,65 @@ class IdentifiedModel:
         with single_threaded_blas():
             return eigenvalue_magnitudes(self.A)
 
+    @property
+    def warnings(self) -> list[str]:
+        """What makes this model a poor one, though still a model fit, search and predict read and
+        score: each input moving its velocity output the wrong way (linear.wrong_way_inputs; a
+        controller is refused from such a model, control.export)."""
+        n = self.n_outputs * self.delays
+        return wrong_way_inputs(self.A, self.B, np.eye(self.n_outputs, n), self.ts,
+                                velocity_pairs(self.outputs, self.inputs))
+
+
+def check_signals(outputs, inputs) -> None:
+    """SettingError (setting "outputs" or "inputs") unless the outputs and the inputs are non-empty
+    lists of distinct column names, none of them `time` and none both an output and an input."""
+    for setting, names in (("outputs", list(outputs)), ("inputs", list(inputs))):
+        if not names or not all(isinstance(n, str) and n for n in names):
+            raise SettingError(f"the model needs at least one {setting[:-1]} column, got {names}", setting=setting)
+        if len(set(names)) != len(names):
+            raise SettingError(f"{setting} {names} repeat a column", setting=setting)
+        if "time" in names:
+            raise SettingError(f"time is the table's clock, not a model {setting[:-1]}", setting=setting)
+    both = sorted(set(outputs) & set(inputs))
+    if both:
+        raise SettingError(f"{', '.join(both)} cannot be both an output and an input", setting="inputs")
+
+
+def validate_model(model: IdentifiedModel) -> None:
+    """DataError (no path) naming the first thing that makes `model` one no stage can use: what
+    store.model checks before it writes a model and after it reads one. A poor model (unstable,
+    or an input moving its velocity the wrong way) is still a model: that is judged where a
+    controller is made (control.export)."""
+    from .protocol import PROTOCOLS
+
+    if model.method not in METHODS:
+        raise DataError(f"unknown model method {model.method!r}")
+    if not all(isinstance(v, int) and not isinstance(v, bool) and v >= 1 for v in (model.delays, model.rank)):
+        raise DataError("model delays and rank must be positive integers")
+    if not (isinstance(model.ts, (int, float)) and np.isfinite(model.ts) and model.ts > 0):
+        raise DataError("model ts must be a positive, finite number of seconds")
+    try:
+        check_signals(model.outputs, model.inputs)
+    except SettingError as exc:
+        raise DataError(f"model {exc.message}") from None
+    n, nu = model.n_outputs * model.delays, len(model.inputs)
+    for key, shape in (("A", (n, n)), ("B", (n, nu)), ("u_bar", (nu,))):
+        a = np.asarray(getattr(model, key))
+        if a.shape != shape:
+            raise DataError(f"model entry {key!r} has shape {a.shape}, expected {shape}")
+        if not np.all(np.isfinite(a)):
+            raise DataError(f"model entry {key!r} holds non-finite values")
+    for key, a in model.matrices.items():
+        if not np.all(np.isfinite(a)):
+            raise DataError(f"model entry {key!r} holds non-finite values")
+    try:
+        windows = Windows.from_dict(model.windows)
+    except (KeyError, TypeError, ValueError) as exc:
+        raise DataError(f"model windows are incomplete or garbled ({exc})") from None
+    if windows.protocol not in PROTOCOLS:
+        raise DataError(f"unknown protocol {windows.protocol!r} in the model windows")
+
 
 def table_arrays(flight: Flight, outputs: list[str], inputs: list[str], for_what: str | None = None) -> tuple[np.ndarray, np.ndarray]:
     """(y (N, ny), u (N, nu)) from a flight table; DataError naming missing columns (and `for_what` needs them)."""
@@ -133,6 +192,7 @@ def identify(flight: Flight, method: str, delays: int, rank: int, outputs: list[
     units); the model is returned in table units either way."""
     outputs = list(outputs or AXES["n"][0])
     inputs = list(inputs or AXES["n"][1])
+    check_signals(outputs, inputs)
     y, u = table_arrays(flight, outputs, inputs, f"the {method} fit")
     guard = smoothing_guard(flight.meta.get("history", [])) if protocol == "honest" else 0
     windows = split(len(y), flight.ts, protocol, test_seconds, train_seconds, train_samples, guard)

@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import DataError
-from ..linear import SWING_OUTPUTS, VELOCITY_OF
+from ..linear import SWING_OUTPUTS, VELOCITY_OF, wrong_way_inputs
 from .atomic import dumps_json, write_bytes
 
 SCHEMA = "payloadctl.controller"
@@ -39,9 +39,6 @@ HARD_LIMITS = {
     "self_test_tolerance_max": 1e-3,  # m/s^2
 }
 
-
-#: the seconds over which an input's step must have moved its own velocity output forward
-RESPONSE_SECONDS = 0.3
 
 #: OSQP settings a controller file may carry, each with its allowed values
 _BOOL = (bool,)
@@ -319,21 +316,11 @@ def _check_input_effect(doc: dict, iv: list, inputs: list) -> None:
 
 
 def check_input_effect(A, B, C, ts: float, pairs) -> None:
-    """Raise DataError unless a unit step of each input raises its own velocity output after
-    RESPONSE_SECONDS (an acceleration setpoint speeds the vehicle up along its axis), so that a
-    reversed B, or labels swapped onto another output, is refused. `pairs`: (input index,
-    velocity output index, input name)."""
-    steps = max(1, round(RESPONSE_SECONDS / ts))
-    x = np.zeros_like(B)
-    for _ in range(steps):
-        x = A @ x + B
-    response = C @ x  # outputs x inputs, `steps` after the step
-    for i, j, name in pairs:
-        gain = float(response[j, i])
-        if not gain > 0:
-            raise DataError(f"a step of input {name} moves its velocity output the wrong way "
-                            f"({gain:+.4g} m/s after {steps * ts:.2f} s per m/s^2): reversed or mislabelled model")
-
+    """Raise DataError with the first message of linear.wrong_way_inputs (a controller is never
+    made from, or loaded with, a model whose input moves its velocity the wrong way)."""
+    wrong = wrong_way_inputs(A, B, C, ts, pairs)
+    if wrong:
+        raise DataError(wrong[0])
 
 
 SHAPER_REFERENCES = ("vn_sp", "ve_sp")

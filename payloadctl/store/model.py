@@ -5,11 +5,10 @@ from __future__ import annotations
 import numpy as np
 
 from ..errors import DataError
-from ..models.identified import METHODS, IdentifiedModel
+from ..models.identified import IdentifiedModel, validate_model
 from ..table import UNITS
 from .atomic import dumps_json, read_json, write_bytes
-from ..linear import VELOCITY_OF
-from .controller import checksum, check_input_effect
+from .controller import checksum
 
 SCHEMA = "payloadctl.model"
 SCHEMA_VERSION = 2
@@ -47,11 +46,15 @@ def model_document(model: IdentifiedModel) -> dict:
 
 
 def model_bytes(model: IdentifiedModel) -> bytes:
+    """The canonical bytes of `model`, validated first (models.identified.validate_model, the check
+    read_model applies): no stage writes a model a later stage refuses."""
+    validate_model(model)
     return dumps_json(model_document(model)).encode()
 
 
 def write_model(path, model: IdentifiedModel) -> None:
-    """Write `model` atomically; the same model gives the same bytes.
+    """Write `model` atomically; the same model gives the same bytes; DataError (nothing written)
+    for a model read_model would refuse.
 
     Parameters
     ----------
@@ -109,40 +112,26 @@ def read_model(path) -> IdentifiedModel:
         matrices_doc = doc["matrices"]
     except (KeyError, TypeError) as exc:
         raise DataError(f"model file lacks or garbles {exc}", path) from None
-    if method not in METHODS:
-        raise DataError(f"unknown model method {method!r}", path)
-    if not (isinstance(delays, int) and delays >= 1 and isinstance(rank, int) and rank >= 1):
+    if not (isinstance(delays, int) and delays >= 1):
         raise DataError("model delays and rank must be positive integers", path)
-    if not (isinstance(ts, (int, float)) and ts > 0):
-        raise DataError("model ts must be a positive number of seconds", path)
     if not outputs or not inputs:
         raise DataError("model has no outputs or no inputs", path)
-    if len(set(outputs)) != len(outputs) or len(set(inputs)) != len(inputs):
-        raise DataError(f"model outputs {outputs} or inputs {inputs} repeat a name", path)
     ny, nu, n = len(outputs), len(inputs), len(outputs) * delays
     a = _array(doc, "A", (n, n), path)
     b = _array(doc, "B", (n, nu), path)
     u_bar = _array(doc, "u_bar", (nu,), path)
-    pairs = [(i, outputs.index(VELOCITY_OF[name][0]), name) for i, name in enumerate(inputs)
-             if name in VELOCITY_OF and VELOCITY_OF[name][0] in outputs]
-    try:
-        check_input_effect(a, b, np.eye(ny, n), float(ts), pairs)
-    except DataError as exc:
-        raise DataError(exc.message, path) from None
     sv = np.array(doc.get("singular_values", []), dtype=np.float64)
     shapes = {"A": (ny, ny), "A_d": (ny, n - ny), "B": (ny, nu), "A_tilde": (n, n), "B_tilde": (n, nu)}
     matrices = {k: _array(matrices_doc, k, shapes.get(k, np.shape(v)), path) for k, v in matrices_doc.items()}
-    from ..models.protocol import PROTOCOLS, Windows
-
+    model = IdentifiedModel(method=method, delays=delays, rank=rank, ts=ts, outputs=outputs, inputs=inputs,
+                            u_bar=u_bar, A=a, B=b, singular_values=sv, windows=windows,
+                            provenance=provenance, matrices=matrices, options=options)
     try:
-        parsed = Windows.from_dict(windows)
-    except (KeyError, TypeError, ValueError) as exc:
-        raise DataError(f"model windows are incomplete or garbled ({exc})", path) from None
-    if parsed.protocol not in PROTOCOLS:
-        raise DataError(f"unknown protocol {parsed.protocol!r} in the model windows", path)
-    return IdentifiedModel(method=method, delays=delays, rank=rank, ts=float(ts), outputs=outputs, inputs=inputs,
-                           u_bar=u_bar, A=a, B=b, singular_values=sv, windows=windows,
-                           provenance=provenance, matrices=matrices, options=options)
+        validate_model(model)
+    except DataError as exc:
+        raise DataError(exc.message, path) from None
+    model.ts = float(ts)
+    return model
 
 
 PREDICTION_SCHEMA = "payloadctl.prediction"
