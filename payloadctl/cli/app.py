@@ -18,6 +18,7 @@ app = typer.Typer(
     add_completion=False,
     pretty_exceptions_enable=False,
     rich_markup_mode=None,
+    add_help_option=False,  # the root's --help is `_help` below: typer's own builds a pydantic adapter on every call
 )
 
 
@@ -27,8 +28,16 @@ def _version(value: bool) -> None:
         raise typer.Exit()
 
 
+def _help(ctx: typer.Context, value: bool) -> None:
+    if value:
+        typer.echo(ctx.get_help())
+        raise typer.Exit()
+
+
 @app.callback()
 def _root(
+    help_: bool = typer.Option(False, "--help", callback=_help, is_eager=True, expose_value=False,
+                               help="Show this message and exit."),
     debug: bool = typer.Option(False, "--debug", help="Show a full traceback on errors."),
     version: bool = typer.Option(False, "--version", callback=_version, is_eager=True, help="Print the version and exit."),
 ) -> None:
