@@ -77,3 +77,28 @@ def test_refine_rows_fixes_a_rank_truncated_fit_of_a_known_system():
     np.testing.assert_array_equal(refined.matrices["A"], refined.A[:2, :2])
     np.testing.assert_array_equal(refined.matrices["B"], refined.B[:2])
     assert refined.options["rows_refinement"] == {"radius_limit": 1.003, "input_offset_before": model.u_bar.tolist()}
+
+
+def test_rollouts_of_a_delay_model_numpy_compiled_and_the_plain_recursion_agree():
+    """rollout.rollout's delay branch (a shift-free buffer) and its compiled copy fast_rollout, which
+    the refinement uses, against the plain recursion x_{k+1} = A x_k + B u_k (q = 5, two inputs)."""
+    from payloadctl.models.fast_rollout import fast_rollout
+
+    rng = np.random.default_rng(4)
+    ny, q, nu, runs, horizon = 2, 5, 2, 3, 400
+    top = rng.normal(0.0, 0.3, (ny, ny * q))
+    a, b = delay_shift(top, rng.normal(size=(ny, nu)), q)
+    a[:ny] /= 1.05 * np.max(eigenvalue_magnitudes(a))  # stable: the rollouts stay bounded
+    x0, u = rng.normal(size=(runs, ny * q)), rng.normal(size=(runs, horizon - 1, nu))
+    plain = np.empty((runs, horizon, ny))
+    x = x0.T.copy()
+    plain[:, 0] = x[:ny].T
+    for k in range(horizon - 1):
+        x = a @ x + b @ u[:, k].T
+        plain[:, k + 1] = x[:ny].T
+    scale = np.max(np.abs(plain))
+    assert np.max(np.abs(rollout(a, b, x0, u, ny) - plain)) < 1e-12 * scale
+    assert np.max(np.abs(fast_rollout(a, b, x0, u, ny) - plain)) < 1e-12 * scale
+    other = a.copy()
+    other[ny, 0] = 0.5  # not a delay shift: the compiled copy hands it to the numpy recursion
+    np.testing.assert_array_equal(fast_rollout(other, b, x0, u, ny), rollout(other, b, x0, u, ny))

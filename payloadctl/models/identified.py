@@ -254,7 +254,9 @@ def _starts_every(q: int, n_samples: int, horizon: int, every: int) -> np.ndarra
 
 def _step_response(a: np.ndarray, b: np.ndarray, horizon: int, ny: int) -> np.ndarray:
     """(horizon, ny, nu): the outputs from rest with input j held at 1 from step 0, for every j."""
-    return np.stack([rollout(a, b[:, [j]], np.zeros((1, len(a))), np.ones((1, horizon - 1, 1)), ny)[0]
+    from .fast_rollout import fast_rollout
+
+    return np.stack([fast_rollout(a, b[:, [j]], np.zeros((1, len(a))), np.ones((1, horizon - 1, 1)), ny)[0]
                      for j in range(b.shape[1])], axis=2)
 
 
@@ -427,6 +429,22 @@ def score_whitebox(flight: Flight, vehicle_mass: float, payload_mass: float, len
     return Prediction(outputs, starts, predicted, measured, scale, nmae(predicted, measured, scale))
 
 
+def _fft_length(n: int) -> int:
+    """The smallest 2^a 3^b 5^c >= n: a length pocketfft transforms fast."""
+    best = 1 << max(0, (n - 1).bit_length())
+    f5 = 1
+    while f5 < best:
+        f35 = f5
+        while f35 < best:
+            f = f35
+            while f < n:
+                f *= 2
+            best = min(best, f)
+            f35 *= 3
+        f5 *= 5
+    return best
+
+
 def rows_refinement(G: np.ndarray, y: np.ndarray, u: np.ndarray, horizon: int, every: int, radius_limit: float,
                     directions: int | None = None, iterations: int = 4) -> tuple[np.ndarray, np.ndarray]:
     """(G', d): the output rows G = [B, A, A_d] (ny, nu + ny q) of a delay model refined by Gauss-Newton
@@ -439,7 +457,9 @@ def rows_refinement(G: np.ndarray, y: np.ndarray, u: np.ndarray, horizon: int, e
     leading principal directions of the scaled regressor [u_k; x_k]; a rollout's sensitivity to a row
     is its predicted regressor convolved with the model's impulse response (FFT). A step is halved
     until the plain error falls and the largest eigenvalue magnitude stays below `radius_limit`."""
-    from scipy.fft import irfft, next_fast_len, rfft
+    from numpy.fft import irfft, rfft  # numpy's pocketfft: no scipy import for the refinement
+
+    from .fast_rollout import fast_rollout
 
     from .rollout import input_windows, output_windows
 
@@ -458,19 +478,19 @@ def rows_refinement(G: np.ndarray, y: np.ndarray, u: np.ndarray, horizon: int, e
     k_dir = len(basis)
     width = ny * k_dir
     history = np.stack([y[s - q + 1:s + 1] for s in starts])  # (runs, q, ny), oldest first
-    nfft = next_fast_len(2 * horizon - 1, real=True)
+    nfft = _fft_length(2 * horizon - 1)  # the circular convolution is the linear one
     impulse = np.zeros((1, horizon - 1, 1))
     impulse[0, 0, 0] = 1.0
 
     def simulate(G):
         a, b = delay_shift(G[:, nu:], G[:, :nu], q)
-        predicted = rollout(a, b, x0, inputs, ny)
+        predicted = fast_rollout(a, b, x0, inputs, ny)
         return predicted, a, b, float(np.sum(((predicted - measured) * w) ** 2))
 
     predicted, a, b, current = simulate(G)
     for _ in range(iterations):
         # h[m, o, i]: output o at step m after a unit injection into row i; step: the response to input j held
-        h = np.stack([rollout(a, np.eye(n, 1, -i), np.zeros((1, n)), impulse, ny)[0] for i in range(ny)], axis=2)
+        h = np.stack([fast_rollout(a, np.eye(n, 1, -i), np.zeros((1, n)), impulse, ny)[0] for i in range(ny)], axis=2)
         step = (_step_response(a, b, horizon, ny) * w[:, None]).reshape(horizon * ny, nu)
         drop = np.linalg.pinv(step)  # each rollout's offset: (nu, R ny)
         H = rfft(h * w[:, None], nfft, axis=0)

@@ -57,10 +57,18 @@ def rollout(a: np.ndarray, b: np.ndarray, x0: np.ndarray, u: np.ndarray, n_outpu
     out[:, 0] = x[:n_outputs].T
     ny = n_outputs
     if is_delay_shift(a, b, ny):  # only the newest outputs need computing; the rest is a shift
+        # the outputs newest-first in one buffer: x_k is the contiguous slice at slot `at` (y_k there,
+        # y_{k-1} in the next slot, ...), so the shift moves no values
         top_a, top_b = np.ascontiguousarray(a[:ny]), np.ascontiguousarray(b[:ny])
+        q = len(x) // ny
+        buf = np.empty(((steps - 1 + q) * ny, runs))
+        at = (steps - 1) * ny
+        buf[at:] = x
+        inputs = np.ascontiguousarray(u.transpose(1, 2, 0))  # (R-1, nu, runs)
         for k in range(steps - 1):
-            newest = top_a @ x + top_b @ u[:, k].T
-            x = np.vstack([newest, x[:-ny]])
+            newest = top_a @ buf[at:at + q * ny] + top_b @ inputs[k]
+            at -= ny
+            buf[at:at + ny] = newest
             out[:, k + 1] = newest.T
         return out
     for k in range(steps - 1):

@@ -170,15 +170,25 @@ class Ensemble:
     nmae: np.ndarray  # test NMAE per output
 
 
-def _member_row(spec: SearchSpec, window: ScoringWindow, q: int, p: int, factors: np.ndarray, u_bar) -> np.ndarray:
-    """Output rows G = [B, A, A_d] of one combination fitted on `window` with the input offset
-    `u_bar` instead of the window's own, in table units."""
+def _member_rows(spec: SearchSpec, windows: dict, members: list[tuple[int, int, int]], factors: np.ndarray,
+                 u_bar) -> list[np.ndarray]:
+    """Output rows G = [B, A, A_d] of each member (q, p, training-length index) fitted on its window
+    `windows[index]` with the input offset `u_bar` instead of the window's own, in table units: one
+    shared factorisation per window serves all its members (factors.dmdc_factors/havok_factors)."""
     factor = dmdc_factors if spec.method == "dmdc" else havok_factors
     ny, nu = len(spec.outputs), len(spec.inputs)
-    u = np.ascontiguousarray(window.u_train + (window.u_bar - u_bar))
-    G = combination_matrix(spec.method, factor(window.y_train, u, [q], q), q, p, ny, nu, spec.stabilise)
-    t = np.tile(factors, q)
-    return np.hstack([G[:, :nu] / factors[:, None], G[:, nu:] * t[None, :] / factors[:, None]])
+    shared = {}
+    for j in sorted({j for _, _, j in members}):
+        qs = sorted({q for q, _, jj in members if jj == j})
+        window = windows[j]
+        u = np.ascontiguousarray(window.u_train + (window.u_bar - u_bar))
+        shared[j] = factor(window.y_train, u, qs, qs[-1])
+    rows = []
+    for q, p, j in members:
+        G = combination_matrix(spec.method, shared[j], q, p, ny, nu, spec.stabilise)
+        t = np.tile(factors, q)
+        rows.append(np.hstack([G[:, :nu] / factors[:, None], G[:, nu:] * t[None, :] / factors[:, None]]))
+    return rows
 
 
 def _score_rows(spec: SearchSpec, G: np.ndarray, u_bar: np.ndarray, window: ScoringWindow, factors: np.ndarray):
@@ -246,8 +256,9 @@ def ensemble(result: SearchResult, flights, validate_on=None, scope: str | None 
                     windows[fold, j] = window
             for fold in sorted({f for f, _ in windows}):
                 u_bar = windows[fold, len(result.lengths) - 1].u_bar
-                G = average_rows([_member_row(spec, windows[fold, result.lengths.index(combo(i)[2])], *combo(i)[:2],
-                                              factors, u_bar) for i in kept])
+                G = average_rows(_member_rows(spec, {j: windows[fold, j] for j in range(len(result.lengths))},
+                                              [(*combo(i)[:2], result.lengths.index(combo(i)[2])) for i in kept],
+                                              factors, u_bar))
                 fit = windows[fold, len(result.lengths) - 1]
                 every = P.samples_for(OFFSET_EVERY_SECONDS, flights[k].ts)
                 u_bar = u_bar + offset_correction(G, fit.y_train / factors, fit.u_train + (fit.u_bar - u_bar),
