@@ -2,7 +2,8 @@
 
 import numpy as np
 
-from payloadctl.models.havok import correct_eigenvalues, fit_havok
+from payloadctl.models.eigen import correct_eigenvalues
+from payloadctl.models.havok import fit_havok
 from payloadctl.models.rollout import oldest_first
 
 from test_dmdc import delay_system
