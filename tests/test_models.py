@@ -122,7 +122,7 @@ def test_model_file_round_trips_and_is_deterministic(sim_flight, tmp_path):
         (lambda d: d.pop("u_bar"), "lacks 'u_bar'"),
         (lambda d: d.update(method="sindy"), "unknown model method"),
         (lambda d: d["windows"].pop("train"), "windows are incomplete"),
-        (lambda d: d["outputs"].__setitem__(1, d["outputs"][0]), "repeat a column"),
+        (lambda d: d["outputs"].__setitem__(1, d["outputs"][0]), "more than once"),
     ],
 )
 def test_model_file_validation(sim_flight, tmp_path, edit, message):
@@ -165,12 +165,12 @@ def test_a_model_read_model_would_refuse_is_never_written(sim_flight, tmp_path):
     from dataclasses import replace
 
     model = identify(sim_flight, "dmdc", delays=5, rank=6, train_seconds=30.0)
-    with pytest.raises(DataError, match="repeat a column"):
+    with pytest.raises(DataError, match="more than once"):
         write_model(tmp_path / "m.json", replace(model, outputs=["vn", "vn"]))
     with pytest.raises(DataError, match="non-finite"):
         write_model(tmp_path / "m.json", replace(model, A=model.A * np.nan))
     assert not (tmp_path / "m.json").exists()
-    with pytest.raises(SettingError, match="repeat a column"):
+    with pytest.raises(SettingError, match="more than once"):
         identify(sim_flight, "dmdc", delays=5, rank=6, outputs=["vn", "vn"])
 
 

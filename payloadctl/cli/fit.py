@@ -13,7 +13,7 @@ from .app import app
 from .common import JSON_OPTION, check_paths, emit, input_path, output_option, parse_list, warn
 
 TABLE_ARG = typer.Argument(..., help="Smoothed flight table (.parquet) from `payloadctl smooth`.")
-DELAYS = typer.Option(..., "--delays", "-q", min=1, help="Delay coordinates q (samples, the current one included).")
+DELAYS = typer.Option(..., "--delays", "-q", min=1, max=500, help="Delay coordinates q (samples, the current one included).")
 RANK = typer.Option(..., "--rank", "-p", min=1, help="SVD truncation rank p.")
 TRAIN_SECONDS = typer.Option(None, "--train-seconds", help="Training length in seconds, floor(T / ts) samples. Default: all samples after the test window (honest) or the whole record (thesis).")
 TRAIN_SAMPLES = typer.Option(None, "--train-samples", min=2, help="Training length in samples, instead of --train-seconds.")
@@ -48,7 +48,7 @@ def fit_command(method: str, table: Path, output: Path, delays: int, rank: int, 
     outs, ins = signal_columns(axes, outputs, inputs)
     flight = read_flight(input_path(table))
     try:
-        with single_threaded_blas():
+        with single_threaded_blas(), options({"test_seconds": "--test-seconds"}):
             model = identify(flight, method, delays, rank, outs, ins, protocol, test_seconds, train_seconds,
                              train_samples, stabilise, scaling)
             radius = float(model.eigenvalue_magnitudes[0])

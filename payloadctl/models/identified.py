@@ -128,13 +128,15 @@ def check_signals(outputs, inputs) -> None:
     for setting, names in (("outputs", list(outputs)), ("inputs", list(inputs))):
         if not names or not all(isinstance(n, str) and n for n in names):
             raise SettingError(f"the model needs at least one {setting[:-1]} column, got {names}", setting=setting)
-        if len(set(names)) != len(names):
-            raise SettingError(f"{setting} {names} repeat a column", setting=setting)
+        twice = sorted({n for n in names if names.count(n) > 1})
+        if twice:
+            raise SettingError(f"{setting} name {', '.join(twice)} more than once", setting=setting)
         if "time" in names:
-            raise SettingError(f"time is the table's clock, not a model {setting[:-1]}", setting=setting)
-    both = sorted(set(outputs) & set(inputs))
+            raise SettingError(f"time is the table's clock, not a signal ({setting})", setting=setting)
+    both = [n for n in outputs if n in inputs]
     if both:
-        raise SettingError(f"{', '.join(both)} cannot be both an output and an input", setting="inputs")
+        raise SettingError(f"{', '.join(both)} cannot be both an output and an input: a model cannot be driven by "
+                           "what it predicts", setting="inputs")
 
 
 def validate_model(model: IdentifiedModel) -> None:
@@ -148,8 +150,9 @@ def validate_model(model: IdentifiedModel) -> None:
         raise DataError(f"unknown model method {model.method!r}")
     if not all(isinstance(v, int) and not isinstance(v, bool) and v >= 1 for v in (model.delays, model.rank)):
         raise DataError("model delays and rank must be positive integers")
-    if not (isinstance(model.ts, (int, float)) and np.isfinite(model.ts) and model.ts > 0):
-        raise DataError("model ts must be a positive, finite number of seconds")
+    if not (isinstance(model.ts, (int, float)) and not isinstance(model.ts, bool) and np.isfinite(model.ts)
+            and model.ts > 0):
+        raise DataError("model ts must be a positive number of seconds")
     try:
         check_signals(model.outputs, model.inputs)
     except SettingError as exc:
@@ -362,8 +365,18 @@ class Prediction:
     def nmae_mean(self) -> float:
         return float(np.mean(self.nmae))
 
+    @property
+    def diverged(self) -> list[str]:
+        """The outputs whose rollouts ran away: NMAE above DIVERGED_NMAE (a mean error that many
+        times the output's range) or not finite, as an unstable model's do."""
+        return [o for o, v in zip(self.outputs, self.nmae) if not v <= DIVERGED_NMAE]
+
     def summary(self) -> dict:
         return {"nmae": {o: float(v) for o, v in zip(self.outputs, self.nmae)}, "nmae_mean": self.nmae_mean}
+
+
+#: an NMAE above this is no prediction: the rollout diverged (mean error ten times the output's range)
+DIVERGED_NMAE = 10.0
 
 
 def plan_scoring(n_samples: int, ts: float, delays: int, windows: Windows, n_rollouts: int = ROLLOUTS,

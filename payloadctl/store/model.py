@@ -7,7 +7,7 @@ import numpy as np
 from ..errors import DataError
 from ..models.identified import IdentifiedModel, validate_model
 from ..table import UNITS
-from .atomic import dumps_json, read_json, write_bytes
+from .atomic import dumps_json, is_count, read_json, write_bytes
 from .controller import checksum
 
 SCHEMA = "payloadctl.model"
@@ -112,7 +112,7 @@ def read_model(path) -> IdentifiedModel:
         matrices_doc = doc["matrices"]
     except (KeyError, TypeError) as exc:
         raise DataError(f"model file lacks or garbles {exc}", path) from None
-    if not (isinstance(delays, int) and delays >= 1):
+    if not (is_count(delays) and delays >= 1):  # before the shapes it sets; the rest: validate_model
         raise DataError("model delays and rank must be positive integers", path)
     if not outputs or not inputs:
         raise DataError("model has no outputs or no inputs", path)
@@ -120,7 +120,7 @@ def read_model(path) -> IdentifiedModel:
     a = _array(doc, "A", (n, n), path)
     b = _array(doc, "B", (n, nu), path)
     u_bar = _array(doc, "u_bar", (nu,), path)
-    sv = np.array(doc.get("singular_values", []), dtype=np.float64)
+    sv = _array(doc, "singular_values", (len(doc.get("singular_values") or []),), path) if doc.get("singular_values") else np.zeros(0)
     shapes = {"A": (ny, ny), "A_d": (ny, n - ny), "B": (ny, nu), "A_tilde": (n, n), "B_tilde": (n, nu)}
     matrices = {k: _array(matrices_doc, k, shapes.get(k, np.shape(v)), path) for k, v in matrices_doc.items()}
     model = IdentifiedModel(method=method, delays=delays, rank=rank, ts=ts, outputs=outputs, inputs=inputs,
