@@ -27,21 +27,13 @@ SCALING = typer.Option("degrees", "--scaling", help="Units of the outputs inside
 
 def signal_columns(axes: str, outputs: str | None, inputs: str | None) -> tuple[list[str], list[str]]:
     """Output and input columns from --axes, overridden by --outputs/--inputs."""
-    from ..models.identified import AXES
+    from ..models.identified import AXES, check_signals
 
     if axes not in AXES:
         raise UsageError(f"--axes must be one of {', '.join(AXES)}, got {axes!r}")
     outs, ins = parse_list(outputs) or AXES[axes][0], parse_list(inputs) or AXES[axes][1]
-    for option, names in (("--outputs", outs), ("--inputs", ins)):
-        twice = sorted({n for n in names if names.count(n) > 1})
-        if twice:
-            raise UsageError(f"{option} names {', '.join(twice)} more than once")
-        if "time" in names:
-            raise UsageError(f"{option}: time is the table's clock, not a signal")
-    both = [n for n in outs if n in ins]
-    if both:
-        raise UsageError(f"{', '.join(both)} cannot be both an output (--outputs) and an input (--inputs): "
-                         "a model cannot be driven by what it predicts")
+    with options({"outputs": "--outputs", "inputs": "--inputs"}):
+        check_signals(outs, ins)  # the model validator's rule, before any work: no model a later stage refuses
     return outs, ins
 
 
@@ -65,6 +57,8 @@ def fit_command(method: str, table: Path, output: Path, delays: int, rank: int, 
     write_model(output, model)
     if radius > 1.0:
         warn(f"{output}: the model is unstable (spectral radius {radius:.4f} > 1): open-loop predictions grow without bound over long horizons")
+    for text in model.warnings:
+        warn(f"{output}: {text} (predict scores it; export-mpc refuses it)")
     train, test = model.windows["train"], model.windows["test"]
     summary = {
         "output": str(output), "method": method, "delays": delays, "rank": rank, "protocol": protocol,
@@ -73,6 +67,7 @@ def fit_command(method: str, table: Path, output: Path, delays: int, rank: int, 
         "test": {"start_s": test["start_s"], "stop_s": test["stop_s"], "samples": test["samples"]},
         "spectral_radius": radius, "singular_values": len(model.singular_values),
         **({"stabilise_passes": model.options["stabilise_passes"]} if method == "havok" else {}),
+        "warnings": model.warnings,
     }
     emit(summary, as_json,
          f"{method} q = {delays}, p = {rank} ({protocol}): trained on {train['samples']} samples "
