@@ -110,7 +110,7 @@ def test_the_page_in_a_headless_browser(example_report, tmp_path):
                      "steps", "disturbance"}
     for f in figures:
         assert f["width"] > 200 and f["height"] > 100, f
-        assert f["longest"] > 400 or f["images"] >= 1, f  # a drawn line of many points, or the landscape's raster
+        assert f["longest"] > 150 or f["images"] >= 1, f  # a drawn line of several points (an axis frame is ~30 characters), or the landscape's raster
     assert len(numbers) > 30
     for key, text in numbers:
         value = dig(doc, key)

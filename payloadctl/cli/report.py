@@ -37,6 +37,8 @@ REPORT_FILES = ("report.json", "report.html")
 STEPS = ("--duration", "40", "--seed", "7", "--min-step", "2", "--max-step", "3")
 COMPARE = "pid,zv,zvd"
 ATTITUDE = ("qw", "qx", "qy", "qz")
+#: ingest's error where a log cannot be segmented (logs/segment.py)
+SEGMENT_ERROR = "automatic segmentation"
 
 
 @app.command("report")
@@ -49,6 +51,7 @@ def report_command(
     fmt: str = typer.Option(None, "--format", "-f", help="Log format of every FLIGHT (as ingest --format; default: detected from content)."),
     jobs: int = typer.Option(1, "--jobs", "-j", min=1, help="Flights in parallel worker processes (1: one after another in this process)."),
     scheduler: str = typer.Option(None, "--scheduler", help="Dask scheduler ADDRESS (or 'local' for a LocalCluster of --jobs workers), one flight per task (pip install 'payloadctl[distributed]')."),
+    reuse: bool = typer.Option(False, "--reuse", help="Keep each stage whose artefacts in DIR/<flight>/ are all newer than its inputs, as make does (the Makefile's `make report` chain); default: rerun every stage."),
     as_json: bool = JSON_OPTION,
 ) -> None:
     """Run ingest, estimate-mass, estimate-swing, smooth, estimate-length, search, predict,
@@ -70,7 +73,7 @@ def report_command(
     output.mkdir(parents=True, exist_ok=True)
     jobs_list = [{"log": str(Path(f).resolve()), "profile": str(profile.resolve()),
                   "reference": str(reference.resolve()) if reference is not None else None,
-                  "known_mass": known_mass, "format": fmt, "folder": str((output / n).resolve()), "name": n}
+                  "known_mass": known_mass, "format": fmt, "reuse": reuse, "folder": str((output / n).resolve()), "name": n}
                  for f, n in zip(flights, names)]
     docs = _run_all(jobs_list, jobs, scheduler, quiet=as_json)
     if len(docs) > 1:
@@ -199,41 +202,47 @@ def run_flight(job: dict, on_event=None, events=None) -> dict:
 
 
 class _Stages:
-    """The stages run so far: status, command, one-line error, --json summary and warnings."""
+    """The stages run so far: status, command, one-line error and warnings. With `reuse`, a
+    stage whose outputs are all newer than its inputs is kept, as make would keep it."""
 
-    def __init__(self, notify):
+    def __init__(self, notify, reuse: bool = False):
         self.records: list[dict] = []
-        self.summaries: dict[str, dict] = {}
         self.warnings: list[str] = []
         self.notify = notify
+        self.reuse = reuse
 
     def ok(self, name: str) -> bool:
-        return name in self.summaries
+        return any(r["name"] == name and r["status"] in ("ok", "reused") for r in self.records)
 
     def skip(self, name: str, reason: str) -> None:
         self.records.append({"name": name, "status": "skipped", "error": reason, "command": ""})
 
-    def run(self, name: str, argv: list[str], needs=()) -> dict | None:
-        """Run the single command `argv` (its --json summary captured) unless a stage it needs failed."""
+    def run(self, name: str, argv: list[str], needs=(), summary_file: str | None = None) -> bool:
+        """Run the single command `argv` unless a stage it needs failed; with `summary_file`
+        its --json summary is kept there (atomically). Whether it succeeded."""
         missing = [n for n in needs if not self.ok(n)]
         command = "payloadctl " + shlex.join(argv)
+        if summary_file:
+            command += f" --json > {summary_file}"
         if missing:
             self.records.append({"name": name, "status": "skipped", "command": command,
                                  "error": f"needs {', '.join(missing)}"})
-            return None
+            return False
+        outputs = [o for o in (ARTEFACTS.get(name), *EXTRA.get(name, ()), summary_file) if o]
+        inputs = [a for a in argv if a not in outputs and os.path.isfile(a)]
+        if self.reuse and _up_to_date(outputs, inputs):
+            self.records.append({"name": name, "status": "reused", "command": command})
+            return True
         self.notify(name)
-        for stale in (ARTEFACTS.get(name), *EXTRA.get(name, ())):
-            if stale:
-                Path(stale).unlink(missing_ok=True)  # an earlier run's file must not stand in for this one's
-        summary, error, code, warnings = run_command(argv)
+        for stale in outputs:
+            Path(stale).unlink(missing_ok=True)  # an earlier run's file must not stand in for this one's
+        summary, error, code, warnings = run_command(argv, summary_file)
         self.warnings += [f"{name}: {w}" for w in warnings]
         record = {"name": name, "status": "ok" if error is None else "failed", "command": command}
         if error is not None:
             record.update(error=error, exit_code=code)
-        else:
-            self.summaries[name] = summary
         self.records.append(record)
-        return summary
+        return error is None
 
     def compute(self, name: str, function, needs=()):
         """Run the report's own step `function()` (no command of its own); DataError -> failed."""
@@ -248,15 +257,23 @@ class _Stages:
             self.records.append({"name": name, "status": "failed", "command": "", "error": str(exc),
                                  "exit_code": exc.exit_code})
             return None
-        self.summaries[name] = {}
         self.records.append({"name": name, "status": "ok", "command": ""})
         return value
 
 
-def run_command(argv: list[str]) -> tuple[dict | None, str | None, int, list[str]]:
+def _up_to_date(outputs: list[str], inputs: list[str]) -> bool:
+    """Every output exists and is no older than every input (make's rule)."""
+    if not all(os.path.isfile(o) for o in outputs):
+        return False
+    oldest = min(os.path.getmtime(o) for o in outputs)
+    return all(os.path.getmtime(i) <= oldest for i in inputs)
+
+
+def run_command(argv: list[str], summary_file: str | None = None) -> tuple[dict | None, str | None, int, list[str]]:
     """(--json summary, one-line error or None, exit code, warnings) of one single command run
-    in this process, its outputs in a transaction of their own (a failure leaves none)."""
-    from ..store.atomic import transaction
+    in this process, its outputs (and the summary in `summary_file`) in a transaction of their
+    own: a failure leaves none."""
+    from ..store.atomic import transaction, write_json
     from .common import printable
 
     out, err = io.StringIO(), io.StringIO()
@@ -266,6 +283,8 @@ def run_command(argv: list[str]) -> tuple[dict | None, str | None, int, list[str
     try:
         with contextlib.redirect_stdout(out), transaction():
             app(args=[*argv, "--json"], standalone_mode=False)
+            if summary_file:
+                write_json(summary_file, json.loads(out.getvalue().strip().splitlines()[-1]))
     except PayloadctlError as exc:
         error, code = printable(exc), exc.exit_code
     except typer.Exit as exc:
@@ -294,8 +313,13 @@ def _pipeline(job: dict, folder: Path, notify) -> dict:
     log, profile_path, reference = rel(job["log"]), rel(job["profile"]), rel(job["reference"])
     fmt = ["--format", job["format"]] if job["format"] else []
     profile = read_profile(profile_path)
-    st = _Stages(notify)
-    st.run("ingest", ["ingest", log, "--profile", profile_path, "--segment", "auto", *fmt, "-o", "flight.parquet"])
+    st = _Stages(notify, job.get("reuse", False))
+    ingest = ["ingest", log, "--profile", profile_path, *fmt, "-o", "flight.parquet"]
+    if not st.run("ingest", [*ingest[:4], "--segment", "auto", *ingest[4:]]) and SEGMENT_ERROR in st.records[-1]["error"]:
+        # a log without the status topics (a thesis CSV) cannot be segmented: the whole log, said so on the page
+        reason = st.records.pop()["error"]
+        st.run("ingest", ingest)
+        st.warnings.append(f"ingest: --segment auto impossible ({reason.split(': ', 1)[-1]}): the whole log is used")
     if reference is None:
         st.skip("ingest reference", "no --reference: the profile's hover_thrust_noload is used")
     elif reference.endswith(".parquet"):
@@ -310,7 +334,7 @@ def _pipeline(job: dict, folder: Path, notify) -> dict:
            needs=("ingest",))
     sensor = profile.swing_source != "none"
     table = "flight.parquet"
-    columns = set(st.summaries.get("ingest", {}).get("columns", []))
+    columns = set(_flight_columns()) if st.ok("ingest") else set()
     mass_arg = ["--mass-estimate", "mass.json"] if st.ok("estimate-mass") else []
     if not sensor:  # no swing sensor: the estimate replaces the swing for the rest of the pipeline
         st.run("estimate-swing", ["estimate-swing", "flight.parquet", *mass_arg, "--replace", "-o", "swing.parquet"],
@@ -326,7 +350,8 @@ def _pipeline(job: dict, folder: Path, notify) -> dict:
            needs=base)
     st.run("search", ["search", "smooth.parquet", "--method", "dmdc", "-o", "search.parquet", "--model", "model.json"],
            needs=("smooth",))
-    predicted = st.run("predict", ["predict", "model.json", "smooth.parquet", "-o", "prediction.parquet"], needs=("search",))
+    st.run("predict", ["predict", "model.json", "smooth.parquet", "-o", "prediction.parquet"], needs=("search",))
+    predicted = _prediction_meta() if st.ok("predict") else None
     starts = ["--start-seconds", ",".join(f"{s:g}" for s in predicted["starts_s"])] if predicted else []
     st.run("predict white box", ["predict", "--whitebox", "--mass-estimate", "mass.json", "--length-estimate", "length.json",
                                  *starts, "smooth.parquet", "-o", "prediction-whitebox.parquet"],
@@ -344,13 +369,14 @@ def _pipeline(job: dict, folder: Path, notify) -> dict:
         loop = ["--shaper-from", "length.json", "--compare", COMPARE]
     for name, scenario, out in (("simulate steps", list(STEPS), "closed-loop.parquet"),
                                 ("simulate disturbance", ["--scenario", "disturbance"], "disturbance.parquet")):
+        summary_file = out.replace(".parquet", ".json")
         if plant is None:
             st.skip(name, "needs estimate-mass and estimate-length (the plant the estimates describe)")
             continue
         st.run(name, ["simulate", "--payload", "single", "--length", f"{plant['cable_length_m']:.4f}",
                       "--mass", f"{plant['payload_mass_kg']:.4f}", "--vehicle-mass", f"{plant['vehicle_mass_kg']:.4f}",
                       *scenario, *loop, "--profile", profile_path, "-o", out],
-               needs=("export-mpc",) if st.ok("export-mpc") else ("estimate-length",))
+               needs=("export-mpc",) if st.ok("export-mpc") else ("estimate-length",), summary_file=summary_file)
     notify("page")
     from .report_page import assemble, write_page
 
@@ -361,14 +387,29 @@ def _pipeline(job: dict, folder: Path, notify) -> dict:
 
 def _plant(st: _Stages) -> dict | None:
     """The simulated plant the white-box estimates describe (cable length, masses), or None."""
-    mass, length = st.summaries.get("estimate-mass"), st.summaries.get("estimate-length")
-    if not mass or not length:
+    from ..store.estimates import read_length_estimate, read_mass_estimate
+
+    if not (st.ok("estimate-mass") and st.ok("estimate-length")):
         return None
+    mass, length = read_mass_estimate("mass.json"), read_length_estimate("length.json")
     values = {"payload_mass_kg": float(mass["payload_mass_kg"]), "cable_length_m": float(length["cable_length_m"]),
               "vehicle_mass_kg": float(mass["vehicle_mass_kg"])}
     if not (values["payload_mass_kg"] > 0.01 and values["cable_length_m"] > 0.05 and all(map(math.isfinite, values.values()))):
         return None
     return values
+
+
+def _flight_columns() -> list[str]:
+    from ..store.flight import read_flight
+
+    return read_flight("flight.parquet").names
+
+
+def _prediction_meta() -> dict:
+    """predict's summary as its prediction file keeps it (scores, rollout starts [s], horizon)."""
+    from ..store.model import read_prediction
+
+    return read_prediction("prediction.parquet")[1]
 
 
 def _baseline(predicted: dict):

@@ -55,6 +55,12 @@ def write_page(doc: dict, figures: dict) -> None:
         write_bytes("report.html", render_flight_page(doc, figures).encode())
 
 
+def _read_json(path: str) -> dict:
+    from ..store.atomic import read_json
+
+    return read_json(path)
+
+
 def _flight(doc, figures, st, profile, table):
     from ..store.flight import read_flight
 
@@ -65,7 +71,7 @@ def _flight(doc, figures, st, profile, table):
     warnings = list(flight.meta.get("warnings", []))
     if sensor == "none":
         warnings.append("no swing sensor in the profile: the swing is estimated from velocity and attitude (estimate-swing)")
-    compensation = (st.summaries.get("estimate-mass") or {}).get("voltage_compensation") or {}
+    compensation = (_read_json("mass.json") if st.ok("estimate-mass") else {}).get("voltage_compensation") or {}
     if compensation and not compensation.get("applied"):
         warnings.append(f"payload mass not compensated for battery sag: {compensation.get('reason')}")
     if flight.meta.get("gaps"):
@@ -89,7 +95,7 @@ def _flight(doc, figures, st, profile, table):
     axes = [a for a in ("vn", "ve") if a in names and f"{a}_sp" in names]
     figures["velocity"] = F.velocity_tracking(t, {a: flight.column(a) for a in axes}, {a: flight.column(f"{a}_sp") for a in axes})
     if "hover_thrust" in names:
-        reference = (st.summaries.get("estimate-mass") or {}).get("hover_thrust_reference")
+        reference = _read_json("mass.json").get("hover_thrust_reference") if st.ok("estimate-mass") else None
         figures["hover_thrust"] = F.hover_thrust(t, flight.column("hover_thrust"), reference)
     measured = {a: flight.column(a) for a in ("swing_n", "swing_e") if a in names and sensor != "none"}
     estimated = {}
@@ -106,7 +112,9 @@ def _whitebox(doc, figures, st, profile, table):
     from ..whitebox import length as wl
     from ..whitebox.cart_pendulum import cart_pendulum
 
-    mass, length = st.summaries["estimate-mass"], st.summaries["estimate-length"]
+    from ..store.estimates import read_length_estimate, read_mass_estimate
+
+    mass, length = read_mass_estimate("mass.json"), read_length_estimate("length.json")
     ts = float(profile.ts)
     a, b = cart_pendulum(float(mass["vehicle_mass_kg"]), float(mass["payload_mass_kg"]),
                          float(length["effective_length_m"]), ts, float(length.get("damping_per_s") or 0.0))
@@ -134,9 +142,13 @@ def _whitebox(doc, figures, st, profile, table):
 def _identification(doc, figures, st, baseline):
     from ..control.mpc import swing_mode
     from ..store.model import read_model, read_prediction
-    from ..store.search import read_search_result
+    from ..store.search import read_search, read_search_result
 
-    search, predicted = st.summaries["search"], st.summaries["predict"]
+    result = read_search_result("search.parquet")
+    meta = read_search("search.parquet")[1]
+    search = {**meta["selection"], "method": meta["method"], "notes": meta.get("notes", []),
+              "combinations": int(len(result.rows(result.scope)))}
+    predicted = read_prediction("prediction.parquet")[1]
     sel = search.get("selected") or {}
     model = read_model("model.json")
     if search["select"] == "ensemble":
@@ -151,7 +163,7 @@ def _identification(doc, figures, st, baseline):
     ident = {"method": search["method"], "pick": pick, "why": why, "select": search["select"],
              "delays": int(model.delays), "rank": int(model.rank), "test_nmae": float(predicted["nmae_mean"]),
              "test_nmae_per_output": predicted["nmae"], "rollout_starts_s": predicted["starts_s"],
-             "whitebox_test_nmae": (st.summaries.get("predict white box") or {}).get("nmae_mean"),
+             "whitebox_test_nmae": read_prediction("prediction-whitebox.parquet")[1]["nmae_mean"] if st.ok("predict white box") else None,
              "notes": search.get("notes", [])}
     modes = {"identified": swing_mode(model.linear())}
     if doc.get("whitebox") and doc["whitebox"].get("swing_mode"):
@@ -164,7 +176,6 @@ def _identification(doc, figures, st, baseline):
                              "model_to_baseline": float(predicted["nmae_mean"]) / pred.nmae_mean}
     doc["identification"] = ident
 
-    result = read_search_result("search.parquet")
     rows = result.rows(result.scope)
     c = result.columns
     key = "nmae_mean" if search["select_on"] == "test" else "validation_nmae"
@@ -201,15 +212,20 @@ def _loop(summary: dict | None) -> dict | None:
 def _controller(doc, figures, st, plant):
     from ..store.flight import read_flight
 
-    steps, disturbance = _loop(st.summaries.get("simulate steps")), _loop(st.summaries.get("simulate disturbance"))
+    from ..store.controller import read_controller
+
+    steps = _loop(_read_json("closed-loop.json")) if st.ok("simulate steps") else None
+    disturbance = _loop(_read_json("disturbance.json")) if st.ok("simulate disturbance") else None
     ident = doc.get("identification") or {}
     verdict = C.verdict(steps, disturbance, ident.get("test_nmae"), (ident.get("baseline") or {}).get("test_nmae"))
-    mpc = st.summaries.get("export-mpc") or {}
-    shaper = st.summaries.get("export-shaper") or {}
+    mpc = read_controller("controller.json") if st.ok("export-mpc") else {}
+    shaper = read_controller("shaper.json") if st.ok("export-shaper") else {}
     doc["controller"] = {"plant": plant, "steps": steps, "disturbance": disturbance, "verdict": verdict,
-                         "reference_accel_mps2": mpc.get("reference_accel_mps2"), "horizon_s": mpc.get("horizon_s"),
-                         "mpc_swing_frequency_hz": mpc.get("swing_frequency_hz"),
-                         "shaper": {k: shaper.get(k) for k in ("kind", "times_s", "amplitudes", "duration_s")} if shaper else None}
+                         "reference_accel_mps2": (mpc.get("reference") or {}).get("acceleration_mps2"),
+                         "horizon_s": mpc["horizon"] * mpc["ts"] if mpc else None,
+                         "mpc_swing_frequency_hz": (mpc.get("swing_mode") or {}).get("frequency_hz"),
+                         "shaper": {"kind": shaper["shaper"]["type"], "times_s": shaper["shaper"]["times_s"],
+                                    "amplitudes": shaper["shaper"]["amplitudes"]} if shaper else None}
     for name, path, title in (("steps", "closed-loop.parquet", "velocity steps"),
                               ("disturbance", "disturbance.parquet", "disturbance scenario")):
         stage = "simulate " + name

@@ -50,7 +50,7 @@ def _finish(fig, axes) -> str:
 def trajectory(north_m: np.ndarray, east_m: np.ndarray) -> str:
     """Ground track [m]: north against east, integrated from the logged velocity."""
     plt = pyplot()
-    fig, ax = plt.subplots(figsize=(5.5, 4.5))
+    fig, ax = plt.subplots(figsize=(7.5, 3.6))
     e, n = _thin(east_m, north_m)
     ax.plot(e, n, lw=1.0)
     ax.plot(e[:1], n[:1], "o", color="g", label="start")
@@ -164,7 +164,7 @@ def swing_modes(modes: dict) -> str:
     """Swing modes in the s-plane: damped frequency [Hz] against decay rate [1/s], per source
     ({label: [{frequency_hz, damping_ratio}, ...]})."""
     plt = pyplot()
-    fig, ax = plt.subplots(figsize=(6.0, 3.6))
+    fig, ax = plt.subplots(figsize=(7.5, 3.2))
     for k, (label, found) in enumerate(modes.items()):
         f = np.array([m["frequency_hz"] for m in found])
         z = np.array([m["damping_ratio"] for m in found])

@@ -49,8 +49,21 @@ def _rows(rows) -> str:
 
 
 def _table(head, rows) -> str:
-    return ("<table><thead><tr>" + "".join(f"<th>{esc(h)}</th>" for h in head) + "</tr></thead><tbody>"
-            + _rows(rows) + "</tbody></table>")
+    """A table; `head` None: a key-value table without a heading row."""
+    top = "" if head is None else "<thead><tr>" + "".join(f"<th>{esc(h)}</th>" for h in head) + "</tr></thead>"
+    return f"<table>{top}<tbody>" + _rows(rows) + "</tbody></table>"
+
+
+def _summary(doc: dict) -> str:
+    """The answer first: the verdict and the numbers a field engineer asks for after landing."""
+    v = dig(doc, "controller.verdict.decision")
+    verdict = (f'<p class="{"verdict no" if v == "do not fly" else "verdict"}">{esc(v)}</p>' if v else "")
+    rows = [("payload", f'{number(doc, "whitebox.payload_mass_kg", unit="kg")} on {number(doc, "whitebox.cable_length_m", unit="m")}'),
+            ("swing mode", f'{number(doc, "whitebox.swing_mode.frequency_hz", unit="Hz")}, damping ratio '
+                           f'{number(doc, "whitebox.swing_mode.damping_ratio")}'),
+            ("model test NMAE", f'{number(doc, "identification.test_nmae", "{:.4f}")} against the ARX baseline\'s '
+                                f'{number(doc, "identification.baseline.test_nmae", "{:.4f}")}')]
+    return '<div class="summary">' + verdict + _table(None, rows) + "</div>"
 
 
 def _stage_note(doc: dict, *stages: str) -> str:
@@ -73,7 +86,7 @@ def _flight(doc: dict) -> str:
             ("signals missing", esc(", ".join(f.get("missing", [])) or "none")),
             ("swing", esc(f.get("swing_source", "")))]
     warnings = "".join(f'<p class="warn">{esc(w)}</p>' for w in f.get("warnings", []))
-    return "<h2 id='flight'>1. The flight</h2>" + _table(("", ""), rows) + (warnings or "<p>No warnings.</p>")
+    return "<h2 id='flight'>1. The flight</h2>" + _table(None, rows) + (warnings or "<p>No warnings.</p>")
 
 
 def _flight_itself(doc: dict, figures: dict) -> str:
@@ -183,7 +196,7 @@ def render_flight_page(doc: dict, figures: dict) -> str:
     nav = " &middot; ".join(f'<a href="#{a}">{t}</a>' for a, t in (
         ("flight", "flight"), ("flight-itself", "flight itself"), ("whitebox", "white box"),
         ("identification", "identification"), ("controller", "controller"), ("provenance", "provenance")))
-    body = (f"<h1>{esc(title)}</h1><p>{nav}</p>" + summary + _flight(doc) + _flight_itself(doc, figures)
+    body = (f"<h1>{esc(title)}</h1><p>{nav}</p>" + summary + _summary(doc) + _flight(doc) + _flight_itself(doc, figures)
             + _whitebox(doc, figures) + _identification(doc, figures) + _controller(doc, figures) + _provenance(doc))
     return _document(title, body)
 
