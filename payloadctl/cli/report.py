@@ -273,7 +273,7 @@ def run_command(argv: list[str], summary_file: str | None = None) -> tuple[dict 
     """(--json summary, one-line error or None, exit code, warnings) of one single command run
     in this process, its outputs (and the summary in `summary_file`) in a transaction of their
     own: a failure leaves none."""
-    from ..store.atomic import transaction, write_json
+    from ..store.atomic import transaction, write_bytes
     from .common import printable
 
     out, err = io.StringIO(), io.StringIO()
@@ -283,8 +283,8 @@ def run_command(argv: list[str], summary_file: str | None = None) -> tuple[dict 
     try:
         with contextlib.redirect_stdout(out), transaction():
             app(args=[*argv, "--json"], standalone_mode=False)
-            if summary_file:
-                write_json(summary_file, json.loads(out.getvalue().strip().splitlines()[-1]))
+            if summary_file:  # the bytes `COMMAND --json > FILE` leaves (the Makefile's rule)
+                write_bytes(summary_file, (out.getvalue().strip().splitlines()[-1] + "\n").encode())
     except PayloadctlError as exc:
         error, code = printable(exc), exc.exit_code
     except typer.Exit as exc:
