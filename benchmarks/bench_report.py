@@ -1,0 +1,84 @@
+"""Benchmark of `payloadctl report` (issue 22).
+
+1. The bundled example's report (examples/flight-l1.0-mp0.2.ulg with fixtures/noload.ulg, every
+   stage at its defaults) with numba's cache warm (goal: at most 30 s on a 2-core machine), and
+   with --cold once more with an empty numba cache (NUMBA_CACHE_DIR in a fresh folder).
+2. With --fleet: seven simulated 200 s flights (payloads 0.1-0.3 kg on 0.5-1.5 m cables, seeds
+   1-7) reported one after another (-j 1) and with -j 2 (goal: at most 0.6 of the serial time);
+   then the first once more through a profile without a swing sensor (estimate-swing --replace).
+
+    python benchmarks/bench_report.py [--cold] [--fleet]
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+PROFILE = ROOT / "examples" / "honeybee.toml"
+NOLOAD = ROOT / "fixtures" / "noload.ulg"
+#: (cable length [m], payload mass [kg], seed) of the fleet's flights
+FLEET = [(0.5, 0.2, 1), (0.75, 0.1, 2), (1.0, 0.2, 3), (1.25, 0.3, 4), (1.5, 0.2, 5), (1.0, 0.3, 6), (0.8, 0.15, 7)]
+
+
+def payloadctl(*args, env=None, check=True) -> float:
+    """Seconds one `payloadctl ARGS` call takes (a subprocess, as a user runs it)."""
+    t0 = time.perf_counter()
+    proc = subprocess.run([sys.executable, "-m", "payloadctl", *map(str, args)], capture_output=True, text=True,
+                          env={**os.environ, **(env or {})})
+    seconds = time.perf_counter() - t0
+    if check and proc.returncode not in (0, 3):
+        raise SystemExit(f"payloadctl {' '.join(map(str, args))} exited {proc.returncode}:\n{proc.stderr[-2000:]}")
+    return seconds
+
+
+def example(out: Path, env=None) -> float:
+    return payloadctl("report", ROOT / "examples" / "flight-l1.0-mp0.2.ulg", "--profile", PROFILE, "--reference", NOLOAD,
+                      "--known-mass", "0.2", "-o", out, "--json", env=env)
+
+
+def fleet(work: Path) -> tuple[float, float]:
+    """(serial seconds, -j 2 seconds) of the seven flights' report."""
+    blind = work / "no-sensor.toml"
+    blind.write_text(PROFILE.read_text().replace('source = "adc_report"', 'source = "none"'))
+    logs = []
+    for length, mass, seed in FLEET:
+        log = work / f"flight-l{length}-mp{mass}-s{seed}.ulg"
+        payloadctl("simulate", "--payload", "single", "--length", length, "--mass", mass, "--wind", 0.5, "--duration", 200,
+                   "--seed", seed, "--log-rate", 50, "--profile", PROFILE, "-o", log)
+        logs.append(log)
+    serial = payloadctl("report", *logs, "--profile", PROFILE, "--reference", NOLOAD, "-o", work / "serial", "--json")
+    parallel = payloadctl("report", *logs, "--profile", PROFILE, "--reference", NOLOAD, "-o", work / "parallel", "-j", 2,
+                          "--json")
+    blind_s = payloadctl("report", logs[0], "--profile", blind, "--reference", NOLOAD, "-o", work / "no-sensor", "--json")
+    print(f"first flight without a swing sensor: {blind_s:6.1f} s")
+    return serial, parallel
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--cold", action="store_true", help="also time the example with an empty numba cache")
+    parser.add_argument("--fleet", action="store_true", help="also time seven flights serially and with -j 2")
+    args = parser.parse_args()
+    with tempfile.TemporaryDirectory() as tmp:
+        work = Path(tmp)
+        example(work / "warm-up")
+        warm = example(work / "warm")
+        print(f"example report, numba cache warm: {warm:6.1f} s (goal 30 s)")
+        if args.cold:
+            cold = example(work / "cold", env={"NUMBA_CACHE_DIR": str(work / "numba-cache")})
+            print(f"example report, numba cache cold: {cold:6.1f} s")
+        if args.fleet:
+            serial, parallel = fleet(work)
+            print(f"seven flights, one after another: {serial:6.1f} s; -j 2: {parallel:6.1f} s "
+                  f"({parallel / serial:.2f}x, goal 0.6x)")
+
+
+if __name__ == "__main__":
+    main()
