@@ -12,7 +12,8 @@ app = typer.Typer(
         "Flight logs of a multirotor carrying a suspended payload in; identified models "
         "and swing-damping MPC controllers out.\n\n"
         "Pipeline: ingest -> smooth -> estimate-mass / estimate-length (white box) and "
-        "fit-dmdc / fit-havok / search (black box) -> predict -> export-mpc -> run-controller."
+        "fit-dmdc / fit-havok / search (black box) -> predict -> export-mpc -> run-controller. "
+        "`payloadctl report FLIGHT --profile vehicle.toml` runs them all and writes one page per flight."
     ),
     no_args_is_help=True,
     add_completion=False,
