@@ -16,6 +16,8 @@ import os
 import signal
 import sys
 import threading
+import traceback
+import warnings
 
 import typer
 
@@ -37,6 +39,7 @@ COMMANDS = {
     "export-shaper": "shaping",
     "run-controller": "mpc",
     "keygen": "keys",
+    "report": "report",
 }
 
 
@@ -49,7 +52,19 @@ def _register(argv: list[str]) -> None:
         importlib.import_module(f"{__name__}.{module}")
     for command in app.registered_commands:
         if not getattr(command.callback, "finite_floats", False):
+            _number_metavars(command.callback)
             command.callback = _finite_floats(command.callback)
+
+
+def _number_metavars(callback) -> None:
+    """Bounded numeric options (min=/max=) shown as <int> or <float> in --help (the bounds follow
+    the help text, e.g. [1<=x<=500]), not the parser's "<int range>"."""
+    from typer.models import ParameterInfo
+
+    for parameter in inspect.signature(callback).parameters.values():
+        info = parameter.default
+        if isinstance(info, ParameterInfo) and info.metavar is None and (info.min is not None or info.max is not None):
+            info.metavar = "<int>" if "int" in str(parameter.annotation) else "<float>"
 
 
 def _finite_floats(callback):
@@ -115,7 +130,9 @@ def _run(argv: list[str], debug: bool) -> None:
 
     _register(argv)
     try:
-        with transaction():
+        with transaction(), warnings.catch_warnings():
+            if not debug:  # numerical warnings (overflow, invalid value) are the library's; its errors say what failed
+                warnings.simplefilter("ignore", RuntimeWarning)
             code = app(args=argv, prog_name="payloadctl", standalone_mode=False)
             if isinstance(code, int) and code:  # typer returns a typer.Exit's code here
                 raise typer.Exit(code)
@@ -128,13 +145,13 @@ def _run(argv: list[str], debug: bool) -> None:
         err_console.print("payloadctl: aborted")
         sys.exit(130)
     except PayloadctlError as exc:
-        if debug:
-            raise
+        if debug:  # the traceback, then the same line and exit code as without --debug
+            traceback.print_exc()
         err_console.print(f"payloadctl: error: {printable(exc)}", markup=False, highlight=False, soft_wrap=True)
         sys.exit(exc.exit_code)
     except OSError as exc:  # the system refused a read or write: disk full, read-only, permissions
         if debug:
-            raise
+            traceback.print_exc()
         where = f"{exc.filename}: " if exc.filename else ""
         err_console.print(f"payloadctl: error: {where}{exc.strerror or exc}", markup=False, highlight=False,
                           soft_wrap=True)

@@ -11,7 +11,7 @@ from ..errors import DataError
 
 from .errors import UsageError
 from .app import app
-from .common import JSON_OPTION, check_paths, emit, err_console, info, input_path, output_option, parse_list, progress
+from .common import JSON_OPTION, check_paths, emit, err_console, info, input_path, output_option, parse_list, progress, warn
 
 
 def parse_range(text: str, option: str, allow_q: bool = False) -> tuple[list[int] | None, int | None, bool]:
@@ -67,7 +67,7 @@ def search_command(
     inputs: str = typer.Option(None, "--inputs", help="Comma-separated input columns (default from --axes)."),
     stabilise: bool = typer.Option(True, "--stabilise/--no-stabilise", help="HAVOK: the thesis code's eigenvalue correction of Lambda."),
     stability: str = typer.Option("all", "--stability", help="all: the largest eigenvalue magnitude of every combination (roots of its characteristic polynomial, about a quarter of the compute; with more than two outputs an (ny q)^3 eigenvalue problem each); selected: only of the combinations the selection examines, the others left empty."),
-    jobs: int = typer.Option(1, "--jobs", "-j", min=1, help="Worker processes (1: this process, compiled kernels on all cores)."),
+    jobs: int = typer.Option(1, "--jobs", "-j", min=1, max=256, help="Worker processes (1: this process, compiled kernels on all cores; at most one per unit of work is started)."),
     scheduler: str = typer.Option(None, "--scheduler", help="Dask scheduler ADDRESS, or 'local' for a LocalCluster of --jobs workers (pip install 'payloadctl[distributed]')."),
     model: Path = typer.Option(None, "--model", help="Also write the selected model (.json, fitted on the first table); with --select best or elbow byte-identical to fit-dmdc/fit-havok with its settings, the auto and ensemble picks with their refined input offset and output rows. The auto and ensemble picks' file also carries the single best validated model (fit-dmdc's fit of --select best) as its control section: the one export-mpc builds a controller from.", dir_okay=False),
     plot: Path = typer.Option(None, "--plot", help="Write a PNG: best NMAE against delays and training length, singular values with the chosen rank.", dir_okay=False),
@@ -176,13 +176,15 @@ def search_command(
     if model is not None:
         from ..store.model import write_model
 
+        control_fit = None
         if pick.model is not None:  # averaged or refined: export-mpc builds on the single best validated fit
             best = found.select("best", tolerance, allow_unstable)
             if best.rows:
                 control = best.summary
-                write_model(model, fitted, _fit_selected(result, best.rows[0], flights[0], tables[0]))
-        if control is None:
-            write_model(model, fitted)
+                control_fit = _fit_selected(result, best.rows[0], flights[0], tables[0])
+        write_model(model, fitted, control_fit)
+        for text in (control_fit or fitted).warnings:
+            warn(f"{model}: {text} (predict scores it; export-mpc refuses it)")
     if plot is not None:
         from ..plotting.search import search_png
         from ..store.atomic import write_bytes
@@ -197,6 +199,7 @@ def search_command(
                "per_flight": per_flight, "combinations": int(len(result.rows(result.scope))),
                "rows": int(len(result.columns["delays"])), "seconds": round(seconds, 6),
                "compile_seconds": round(compile_seconds, 6), "notes": result.notes,
+               "warnings": fitted.warnings if model is not None else [],
                **({"model": str(model), "control_model": control or sel} if model is not None else {}),
                **({"plot": str(plot)} if plot is not None else {})}
     head = f"{method}: {summary['combinations']} combinations in {seconds:.3f} s (+{compile_seconds:.2f} s kernel load)"

@@ -34,8 +34,12 @@ class UnstableModelError(DataError):
         self.radius, self.tolerance = radius, tolerance
 
 
+class WrongWayModelError(DataError):
+    """An input of the identified model moves its velocity output the wrong way (linear.wrong_way_inputs)."""
+
+
 #: why an identified model gives no acceptable controller (design_controller's fallback then applies)
-NO_CONTROLLER = (UnstableModelError, NoPendulumFitError)
+NO_CONTROLLER = (UnstableModelError, WrongWayModelError, NoPendulumFitError)
 
 
 @dataclass
@@ -67,6 +71,13 @@ def control_model_of(model, stabilise: bool = False, tolerance: float = 1e-3, pr
     -------
     LinearModel
         The model as the MPC designer takes it.
+
+    Raises
+    ------
+    DataError
+        An input moves its velocity output the wrong way (linear.wrong_way_inputs), or too many states.
+    UnstableModelError
+        The spectral radius exceeds 1 + `tolerance` and `stabilise` is off.
     """
     m = getattr(model, "model_", model)
     states = len(m.outputs) * m.delays
@@ -75,6 +86,9 @@ def control_model_of(model, stabilise: bool = False, tolerance: float = 1e-3, pr
     info = {"method": m.method, "delays": m.delays, "rank": m.rank, "table_sha256": m.provenance.get("table_sha256"),
             "source": m.provenance.get("source"), "windows": m.windows, **(provenance or {})}
     cm = m.linear(info)
+    wrong = cm.wrong_way_inputs()
+    if wrong:  # a poor model still predicts; a controller made from it would push the wrong way
+        raise WrongWayModelError(wrong[0])
     radius = float(cm.eigenvalue_magnitudes[0])
     if radius > 1.0 + tolerance:
         if not stabilise:

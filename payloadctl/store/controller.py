@@ -19,8 +19,8 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import DataError
-from ..linear import SWING_OUTPUTS, VELOCITY_OF
-from .atomic import dumps_json, write_bytes
+from ..linear import SWING_OUTPUTS, VELOCITY_OF, wrong_way_inputs
+from .atomic import dumps_json, is_count, is_number, write_bytes
 
 SCHEMA = "payloadctl.controller"
 SCHEMA_VERSION = 1
@@ -39,9 +39,6 @@ HARD_LIMITS = {
     "self_test_tolerance_max": 1e-3,  # m/s^2
 }
 
-
-#: the seconds over which an input's step must have moved its own velocity output forward
-RESPONSE_SECONDS = 0.3
 
 #: OSQP settings a controller file may carry, each with its allowed values
 _BOOL = (bool,)
@@ -102,6 +99,10 @@ def write_controller(path, document: dict, sign_key=None) -> dict:
         from .signing import sign
 
         doc = sign(doc, sign_key)
+    try:
+        validate(doc)  # the loader's checks: nothing written that read_controller refuses
+    except DataError as exc:
+        raise DataError(f"{exc.message} (not written)", str(path)) from None
     write_bytes(path, dumps_json(doc).encode())
     return doc
 
@@ -131,6 +132,8 @@ def read_controller(path, trust_key=None) -> dict:
         doc = json.loads(raw)
     except (UnicodeDecodeError, json.JSONDecodeError) as exc:
         raise DataError(f"not a controller file (JSON does not parse: {exc})", str(path)) from None
+    except RecursionError:
+        raise DataError("not a controller file (JSON nested too deeply)", str(path)) from None
     try:
         validate(doc)
         if dumps_json(doc).encode() != raw:
@@ -174,9 +177,9 @@ def validate(doc) -> None:
         return validate_shaper(doc)
     lim = HARD_LIMITS
     ts, N = doc["ts"], doc["horizon"]
-    if not isinstance(ts, (int, float)) or not lim["ts_min"] <= ts <= lim["ts_max"]:
+    if not is_number(ts) or not lim["ts_min"] <= ts <= lim["ts_max"]:
         raise DataError(f"sample time ts = {ts!r} s is outside [{lim['ts_min']}, {lim['ts_max']}] s")
-    if not isinstance(N, int) or not 1 <= N <= lim["horizon_max"]:
+    if not is_count(N) or not 1 <= N <= lim["horizon_max"]:
         raise DataError(f"horizon {N!r} is outside 1..{lim['horizon_max']}")
     outputs, inputs = doc["signals"].get("outputs", []), doc["signals"].get("inputs", [])
     ny, nu = len(outputs), len(inputs)
@@ -185,7 +188,7 @@ def validate(doc) -> None:
     model = doc["model"]
     if model.get("layout") == "delay":
         q = model.get("delays")
-        if not isinstance(q, int) or q < 1:
+        if not is_count(q) or q < 1:
             raise DataError(f"model delays {q!r} is not a positive integer")
         n = ny * q
         _array(model, "A_top", (ny, n), model)
@@ -211,7 +214,7 @@ def validate(doc) -> None:
     iv, isw = roles.get("velocity_outputs", []), roles.get("swing_outputs", [])
     if not isinstance(iv, list) or not isinstance(isw, list):
         raise DataError("roles velocity_outputs and swing_outputs must be lists of output indices")
-    if len(iv) != nu or any(not isinstance(i, int) or not 0 <= i < ny for i in iv + isw):
+    if len(iv) != nu or any(not is_count(i) or not 0 <= i < ny for i in iv + isw):
         raise DataError("roles name outputs that do not exist (one velocity output per input)")
     ref = doc.get("reference")  # optional: the runner's reference generator
     if ref is not None:
@@ -319,21 +322,11 @@ def _check_input_effect(doc: dict, iv: list, inputs: list) -> None:
 
 
 def check_input_effect(A, B, C, ts: float, pairs) -> None:
-    """Raise DataError unless a unit step of each input raises its own velocity output after
-    RESPONSE_SECONDS (an acceleration setpoint speeds the vehicle up along its axis), so that a
-    reversed B, or labels swapped onto another output, is refused. `pairs`: (input index,
-    velocity output index, input name)."""
-    steps = max(1, round(RESPONSE_SECONDS / ts))
-    x = np.zeros_like(B)
-    for _ in range(steps):
-        x = A @ x + B
-    response = C @ x  # outputs x inputs, `steps` after the step
-    for i, j, name in pairs:
-        gain = float(response[j, i])
-        if not gain > 0:
-            raise DataError(f"a step of input {name} moves its velocity output the wrong way "
-                            f"({gain:+.4g} m/s after {steps * ts:.2f} s per m/s^2): reversed or mislabelled model")
-
+    """Raise DataError with the first message of linear.wrong_way_inputs (a controller is never
+    made from, or loaded with, a model whose input moves its velocity the wrong way)."""
+    wrong = wrong_way_inputs(A, B, C, ts, pairs)
+    if wrong:
+        raise DataError(wrong[0])
 
 
 SHAPER_REFERENCES = ("vn_sp", "ve_sp")
