@@ -134,10 +134,10 @@ def test_model_file_carries_its_control_model(sim_flight, tmp_path):
     (tmp_path / "v2.json").write_text(json.dumps(doc))
     assert read_control_model(tmp_path / "v2.json")[0].delays == 8
     doc = json.loads((tmp_path / "m.json").read_text())
-    doc["control"]["B"][0][0] *= -1
+    doc["control"]["A"].pop()
     doc["checksum"]["value"] = checksum(doc)
     (tmp_path / "bad.json").write_text(json.dumps(doc))
-    with pytest.raises(DataError, match="control section: .*wrong way"):
+    with pytest.raises(DataError, match="control section: model entry 'A' has shape"):
         read_control_model(tmp_path / "bad.json")
 
 
