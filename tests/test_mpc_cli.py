@@ -86,6 +86,11 @@ def test_unstable_model_is_refused_or_replaced_by_the_white_box(cli, model_file,
     assert "--mass-estimate and --length-estimate" in result.stderr and "--stabilise" not in result.stderr
     assert not out.exists()
     mass, length = estimates
+    wrong = tmp_path / "wrong-length.json"
+    wrong.write_text(length.read_text().replace('"cable_length_m": 1.0', '"cable_length_m": -1.0').replace(
+        '"effective_length_m": 1.0', '"effective_length_m": -1.0'))
+    result = cli("export-mpc", bad, "-o", out, "--mass-estimate", mass, "--length-estimate", wrong, check=3)
+    assert "unstable" in result.stderr and "the white-box fallback is not possible either" in result.stderr
     summary = cli("export-mpc", bad, "-o", out, "--mass-estimate", mass, "--length-estimate", length, "--json").json()
     assert summary["built_on"]["model"] == "whitebox" and "unstable" in summary["built_on"]["reason"]
     assert summary["lqr_gain"] is not None and summary["swing_period_s"] == pytest.approx(1.79, rel=0.02)  # 2 pi sqrt(l / (g (1 + mp / mq)))

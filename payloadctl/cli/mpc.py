@@ -134,7 +134,7 @@ def export_mpc(
         except DataError as exc:
             raise DataError(exc.message, str(swing_estimator)) from None
     with single_threaded_blas():
-        fallback = reason = None
+        fallback = reason = no_fallback = None
         if whitebox:
             identified = _whitebox(mass_estimate, length_estimate, ts)
         else:
@@ -145,7 +145,10 @@ def export_mpc(
                       "file's control section" if section else f"the model file's single model (q = {identified.delays}, "
                       f"p = {identified.rank})")
             if mass_estimate is not None or length_estimate is not None:
-                fallback = _whitebox(mass_estimate, length_estimate, identified.ts)
+                try:
+                    fallback = _whitebox(mass_estimate, length_estimate, identified.ts)
+                except DataError as exc:  # said only if the identified model gives no controller either
+                    no_fallback = f"{exc.path}: {exc.message}" if exc.path else exc.message
         try:
             with options({"control_model": "--control-model"}):
                 design = design_controller(
@@ -155,9 +158,10 @@ def export_mpc(
                     swing_estimator=estimator, fallback=fallback, reason=reason,
                     provenance=None if whitebox else {"model_file": str(model), "model_sha256": _sha(model)})
         except NO_CONTROLLER as exc:
-            raise DataError(f"no controller from this model: {exc.message}; give --mass-estimate and "
-                            "--length-estimate (estimate-mass, estimate-length) to fall back to the white-box MPC",
-                            source) from None
+            remedy = (f"and the white-box fallback is not possible either ({no_fallback})" if no_fallback else
+                      "give --mass-estimate and --length-estimate (estimate-mass, estimate-length) to fall back to "
+                      "the white-box MPC")
+            raise DataError(f"no controller from this model: {exc.message}; {remedy}", source) from None
         except DataError as exc:
             raise DataError(exc.message, exc.path or source) from None
         doc, cm = design.document, design.model
