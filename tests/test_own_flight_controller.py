@@ -6,7 +6,7 @@ model file with its control section) through the library, then `export-mpc` with
 fallback and `export-shaper` with their defaults as a user runs them. The controller then flies
 the simulator built from that flight's own estimates (a single pendulum of the estimated length
 and mass) on a step schedule against the PID alone: less swing, and no sustained oscillation (the
-hold swing, after each step has settled, well below PID's).
+swing's oscillation once each step has settled, about its steady lean, well below PID's).
 """
 
 from __future__ import annotations
@@ -31,6 +31,22 @@ def hover_table(folder):
     from payloadctl.logs import read_log
 
     return read_log(next(folder.glob("*_hover_thrust_estimate_0.csv")), columns=["hover_thrust"], max_gap=MAX_GAP_S)
+
+
+def hold_oscillation_rad(result) -> float:
+    """RMS swing [rad] over the last closed_loop.HOLD_TAIL_S of every hold, each about its own mean:
+    the oscillation left once a step has settled (hold_swing_rms_rad also counts the steady lean
+    that drag gives a light payload at speed, which no controller removes)."""
+    import numpy as np
+
+    from payloadctl.control.closed_loop import HOLD_TAIL_S, swing_links
+
+    sig = result.truth["signals"]
+    time, reference = np.asarray(sig["time"]), np.asarray(sig["reference"])[:, 0]
+    swing = swing_links(result)["swing_n"]
+    ends = list(np.flatnonzero(np.abs(np.diff(reference)) > 1e-9) + 1)[1:] + [len(time)]
+    tails = [swing[(time > time[e - 1] - HOLD_TAIL_S) & (np.arange(len(time)) < e)] for e in ends]
+    return float(np.sqrt(np.mean(np.concatenate([t - t.mean() for t in tails]) ** 2)))
 
 
 @pytest.fixture(scope="module")
@@ -76,7 +92,7 @@ def test_real_flight_to_a_controller_that_damps_its_own_swing(name, noload, tmp_
 
     plant = SimParams(length=length["cable_length_m"], mass=max(mass["payload_mass_kg"], 0.02))
     schedule, duration = step_test_schedule(3, seed=5)
-    mpc = metrics(fly(plant, schedule, duration, 5, pc.Runner(pc.read_controller(tmp_path / "controller.json"))))
-    pid = metrics(fly(plant, schedule, duration, 5))
-    assert mpc["swing_rms_rad"] < 0.8 * pid["swing_rms_rad"], (name, exported["built_on"])
-    assert mpc["hold_swing_rms_rad"] < 0.5 * pid["hold_swing_rms_rad"], (name, exported["built_on"])  # no limit cycle
+    flown = fly(plant, schedule, duration, 5, pc.Runner(pc.read_controller(tmp_path / "controller.json")))
+    alone = fly(plant, schedule, duration, 5)
+    assert metrics(flown)["swing_rms_rad"] < 0.8 * metrics(alone)["swing_rms_rad"], (name, exported["built_on"])
+    assert hold_oscillation_rad(flown) < 0.5 * hold_oscillation_rad(alone), (name, exported["built_on"])  # no limit cycle
