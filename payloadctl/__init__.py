@@ -47,6 +47,7 @@ _API = {
     "HAVOK": ("payloadctl.models.estimators", "HAVOK"),
     "IdentifiedModel": ("payloadctl.models.identified", "IdentifiedModel"),
     "search": ("payloadctl.models.search", "search"),
+    "flight_windows": ("payloadctl.models.protocol", "flight_windows"),
     "Search": ("payloadctl.models.search", "Search"),
     "Selection": ("payloadctl.models.search", "Selection"),
     # control
@@ -58,6 +59,7 @@ _API = {
     "PayloadctlError": ("payloadctl.errors", "PayloadctlError"),
     "DataError": ("payloadctl.errors", "DataError"),
     "SettingError": ("payloadctl.errors", "SettingError"),
+    "WindowError": ("payloadctl.errors", "WindowError"),
 }
 
 __all__ = ["__version__", *_API]

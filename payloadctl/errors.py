@@ -24,6 +24,15 @@ class DataError(PayloadctlError, ValueError):
     """The input data are bad, corrupt or insufficient (the CLI exits 3)."""
 
 
+class WindowError(DataError):
+    """The flight is too short for a window of a fit or score. `window` names it ("test",
+    "horizon", "validation", "training", "delays"), for the CLI to name the option that changes it."""
+
+    def __init__(self, message: str, window: str, path: str | None = None):
+        super().__init__(message, path)
+        self.window = window
+
+
 class SettingError(PayloadctlError, ValueError):
     """A function was asked for something impossible: an unknown method, contradictory settings,
     an output that cannot be written (the CLI exits 2). `setting` names the parameter at fault,

@@ -42,7 +42,7 @@ def test_impossible_windows_are_refused():
         P.split(4000, 0.03, "honest", train_seconds=10, train_samples=100)
     with pytest.raises(DataError, match="only 2333 follow"):
         P.split(4000, 0.03, "honest", train_seconds=100.0)
-    with pytest.raises(DataError, match="too short for a 50.0 s test window"):
+    with pytest.raises(DataError, match="too short for a 50 s test window"):
         P.split(1000, 0.03, "honest")
     with pytest.raises(SettingError, match="unknown protocol"):
         P.split(4000, 0.03, "insample")

@@ -8,7 +8,7 @@ import typer
 
 from ..errors import DataError
 
-from .errors import UsageError
+from .errors import UsageError, window_error
 from .app import app
 from .common import JSON_OPTION, check_paths, emit, input_path, output_option, parse_list, warn
 
@@ -17,7 +17,7 @@ DELAYS = typer.Option(..., "--delays", "-q", min=1, help="Delay coordinates q (s
 RANK = typer.Option(..., "--rank", "-p", min=1, help="SVD truncation rank p.")
 TRAIN_SECONDS = typer.Option(None, "--train-seconds", help="Training length in seconds, floor(T / ts) samples. Default: all samples after the test window (honest) or the whole record (thesis).")
 TRAIN_SAMPLES = typer.Option(None, "--train-samples", min=2, help="Training length in samples, instead of --train-seconds.")
-TEST_SECONDS = typer.Option(50.0, "--test-seconds", help="Test window: the first this many seconds of the table.")
+TEST_SECONDS = typer.Option(None, "--test-seconds", help="Test window: the first this many seconds of the table. Default by the windows rule (see `search --help`): 50 s on a flight of 90 s or more, else 5/9 of it; the model file keeps it and the rule's 20 s (or scaled) rollout horizon for predict.")
 OUTPUTS = typer.Option(None, "--outputs", help="Comma-separated output columns (default from --axes: vn,swing_n).")
 INPUTS = typer.Option(None, "--inputs", help="Comma-separated input columns (default from --axes: an_sp).")
 AXES_OPT = typer.Option("n", "--axes", help="Plant preset: n (y = vn, swing_n; u = an_sp) or ne (y = vn, ve, swing_n, swing_e; u = an_sp, ae_sp).")
@@ -36,7 +36,9 @@ def signal_columns(axes: str, outputs: str | None, inputs: str | None) -> tuple[
 
 def fit_command(method: str, table: Path, output: Path, delays: int, rank: int, train_seconds, train_samples,
                 test_seconds, outputs, inputs, axes, protocol, scaling, stabilise, as_json) -> None:
-    from ..models.identified import identify
+    from ..errors import WindowError
+    from ..models.identified import identify, with_scoring
+    from ..models.protocol import HORIZON_SECONDS, ROLLOUTS, flight_windows
     from ..numerics import single_threaded_blas
     from ..store.flight import read_flight
     from ..store.model import write_model
@@ -45,12 +47,21 @@ def fit_command(method: str, table: Path, output: Path, delays: int, rank: int, 
     outs, ins = signal_columns(axes, outputs, inputs)
     flight = read_flight(input_path(table))
     try:
+        rule = flight_windows(len(flight), flight.ts)
+    except WindowError as exc:
+        if test_seconds is None:
+            raise window_error(exc, str(table)) from None
+        rule = None
+    test_seconds = rule.test_seconds if test_seconds is None else test_seconds
+    try:
         with single_threaded_blas():
             model = identify(flight, method, delays, rank, outs, ins, protocol, test_seconds, train_seconds,
                              train_samples, stabilise, scaling)
             radius = float(model.eigenvalue_magnitudes[0])
     except DataError as exc:
-        raise DataError(exc.message, str(table)) from None
+        raise window_error(exc, str(table)) from None
+    model = with_scoring(model, HORIZON_SECONDS if rule is None else rule.horizon_seconds, ROLLOUTS,
+                         None if rule is None else rule.to_dict())
     write_model(output, model)
     if radius > 1.0:
         warn(f"{output}: the model is unstable (spectral radius {radius:.4f} > 1): open-loop predictions grow without bound over long horizons")

@@ -9,9 +9,13 @@ import typer
 
 from ..errors import DataError
 
-from .errors import UsageError
+from .errors import UsageError, window_error
 from .app import app
 from .common import JSON_OPTION, check_paths, emit, input_path, parse_list
+
+
+#: predict's options for the windows of errors.WindowError (a model file brings its test window)
+PREDICT_WINDOWS = {"horizon": "--horizon-seconds (or --start-seconds)", "test": "--test-seconds (with --whitebox)"}
 
 
 def _floats(text: str | None, option: str) -> list[float] | None:
@@ -47,21 +51,23 @@ def _whitebox_parameters(mass_estimate: Path | None, length_estimate: Path | Non
 def predict(
     paths: list[Path] = typer.Argument(..., help="MODEL TABLE: a model file (.json) and a smoothed flight table (.parquet); with --whitebox only TABLE."),
     output: Path = typer.Option(None, "-o", "--output", help="Write measured and predicted signals per rollout here (.parquet, schema payloadctl.prediction).", dir_okay=False),
-    rollouts: int = typer.Option(10, "--rollouts", min=1, max=1000, help="Number of equispaced rollout starts in the test window (thesis: 10)."),
-    horizon_seconds: float = typer.Option(20.0, "--horizon-seconds", help="Length of each rollout in seconds (thesis: 20)."),
+    rollouts: int = typer.Option(None, "--rollouts", min=1, max=1000, help="Number of equispaced rollout starts in the test window. Default: the model file's (search, fit-*: 10, the thesis's), else 10."),
+    horizon_seconds: float = typer.Option(None, "--horizon-seconds", help="Length of each rollout [s]. Default: the model file's (the windows rule of `search --help`: 20 s on a flight of 90 s or more, scaled on shorter ones); with --whitebox or a model file without one, the windows rule on this table."),
     start_seconds: str = typer.Option(None, "--start-seconds", help="Comma-separated rollout starts (s since the table's first sample), instead of the equispaced ones."),
     protocol: str = typer.Option(None, "--protocol", help="Normalisation and start spacing: honest (range over the test window) or thesis (range over the whole record). Default: the model's own."),
     whitebox: bool = typer.Option(False, "--whitebox", help="Roll out the linearised pendulum on a cart with the white-box estimates instead of a model file."),
     mass_estimate: Path = typer.Option(None, "--mass-estimate", help="Mass estimate (.json from estimate-mass): vehicle and payload mass (kg).", dir_okay=False),
     length_estimate: Path = typer.Option(None, "--length-estimate", help="Length estimate (.json from estimate-length): effective swing length (m), damping (1/s).", dir_okay=False),
-    test_seconds: float = typer.Option(50.0, "--test-seconds", help="With --whitebox: the test window, the first this many seconds (a model file brings its own)."),
+    test_seconds: float = typer.Option(None, "--test-seconds", help="With --whitebox: the test window, the first this many seconds [s] (a model file brings its own). Default by the windows rule: 50 s on a flight of 90 s or more, else 5/9 of it."),
     plot: Path = typer.Option(None, "--plot", help="Write a PNG of measured against predicted signals per output and rollout.", dir_okay=False),
     as_json: bool = JSON_OPTION,
 ) -> None:
     """Open-loop rollouts from measured initial conditions (the newest output and the q - 1 before
     it), driven by the measured input minus u_bar, scored by NMAE per output (eq. 4.20: mean
     absolute error over each run / the output's range) and averaged over the runs."""
+    from ..errors import WindowError
     from ..models.identified import score, score_whitebox
+    from ..models.protocol import ROLLOUTS, flight_windows
     from ..numerics import single_threaded_blas
     from ..store.atomic import sha256_file, write_bytes
     from ..store.flight import read_flight
@@ -82,6 +88,14 @@ def predict(
         model = read_model(input_path(model_path))
         title = f"{model.method} q = {model.delays}, p = {model.rank}"
     flight = read_flight(input_path(table))
+    if horizon_seconds is None and (whitebox or "horizon_seconds" not in model.windows) or (whitebox and test_seconds is None):
+        try:
+            rule = flight_windows(len(flight), flight.ts)
+        except WindowError as exc:
+            raise window_error(exc, str(table)) from None
+        horizon_seconds = rule.horizon_seconds if horizon_seconds is None else horizon_seconds
+        test_seconds = rule.test_seconds if test_seconds is None else test_seconds
+    rollouts = ROLLOUTS if rollouts is None and whitebox else rollouts
     try:
         with single_threaded_blas():
             if whitebox:
@@ -92,7 +106,7 @@ def predict(
                 result = score(model, flight, protocol, rollouts, horizon_seconds, starts)
                 used = protocol or model.windows["protocol"]
     except DataError as exc:
-        raise DataError(exc.message, str(table)) from None
+        raise window_error(exc, str(table), PREDICT_WINDOWS) from None
     ts = flight.ts
     summary = {
         **result.summary(),

@@ -7,9 +7,9 @@ from pathlib import Path
 
 import typer
 
-from ..errors import DataError
+from ..errors import DataError, WindowError
 
-from .errors import UsageError
+from .errors import UsageError, window_error
 from .app import app
 from .common import JSON_OPTION, check_paths, emit, err_console, info, input_path, output_option, parse_list, progress
 
@@ -47,17 +47,17 @@ def search_command(
     tables: list[Path] = typer.Argument(..., help="Smoothed flight table(s) (.parquet); several are scored per flight and pooled (mean NMAE)."),
     output: Path = output_option("Search table to write (.parquet, schema payloadctl.search): one row per flight and combination."),
     method: str = typer.Option(..., "--method", help="dmdc (eqs. 4.4-4.10) or havok (eqs. 4.11-4.18)."),
-    delays: str = typer.Option("2:60", "--delays", help="Delay counts q [samples]: LOW:HIGH, LOW:HIGH:STEP or a comma list."),
+    delays: str = typer.Option(None, "--delays", help="Delay counts q [samples]: LOW:HIGH, LOW:HIGH:STEP or a comma list. Default by the windows rule: 2:60, the 60 scaled on flights under 90 s."),
     rank: str = typer.Option("2:60", "--rank", help="SVD ranks p: LOW:HIGH (HIGH may be q: p <= q, the thesis's range), clipped per q to what the data matrix allows."),
-    train_seconds: str = typer.Option("30,60,90,120", "--train-seconds", help="Training lengths [s], comma-separated; longer than the flight holds after the test window is clipped."),
-    test_seconds: float = typer.Option(50.0, "--test-seconds", help="Test window: the first this many seconds [s]."),
+    train_seconds: str = typer.Option(None, "--train-seconds", help="Training lengths [s], comma-separated; longer than the flight holds after the test window is clipped. Default by the windows rule: 30,60,90,120, scaled on flights under 90 s."),
+    test_seconds: float = typer.Option(None, "--test-seconds", help="Test window: the first this many seconds [s]. Default by the windows rule: 50 s (thesis) on a flight of 90 s or more, else 5/9 of the flight."),
     rollouts: int = typer.Option(10, "--rollouts", min=1, max=1000, help="Equispaced rollout starts in the test window (thesis: 10)."),
-    horizon_seconds: float = typer.Option(20.0, "--horizon-seconds", help="Length of each rollout [s] (thesis: 20)."),
+    horizon_seconds: float = typer.Option(None, "--horizon-seconds", help="Length of each rollout [s]. Default by the windows rule: 20 s (thesis), scaled on flights under 90 s; kept in the model file for predict."),
     select: str = typer.Option(None, "--select", help="auto (default with --select-on validation): the best combination when the validation folds fit every training length at its full length (a flight long enough after the test window, or --validate-on), else the ensemble, either with its input offset and output rows refined (the offset and rows that minimise the rollout error on its own training data, not the mean input and the one-step fit); ensemble: one averaged delay model of the best validated combination per training length and fifth of the delay range, marginally unstable allowed (largest eigenvalue magnitude < 1.003, the average too); best: lowest mean NMAE (default with --select-on test); elbow: the smallest model (eq. 4.23) on the Pareto front within --tolerance of the best (all on the --select-on data)."),
     select_on: str = typer.Option(None, "--select-on", help="validation (default for --protocol honest): pick on rolling-origin folds inside the training span (or --validate-on), never reading the test window; test: the thesis's selection on the test window itself (its reported test NMAE is then optimistic; default for --protocol thesis)."),
     validate_on: Path = typer.Option(None, "--validate-on", help="Cross-flight validation: score every combination's fit on this smoothed table of another flight of the same vehicle (its whole record) instead of the folds.", dir_okay=False),
     folds: int = typer.Option(2, "--folds", min=1, help="Validation folds inside the training span (rolling origin: each fits beside its validation window)."),
-    validation_seconds: float = typer.Option(30.0, "--validation-seconds", help="Length of each fold's validation window [s] (at least --horizon-seconds)."),
+    validation_seconds: float = typer.Option(None, "--validation-seconds", help="Length of each fold's validation window [s] (at least --horizon-seconds). Default by the windows rule: 30 s, scaled on flights under 90 s."),
     validation_rollouts: int = typer.Option(5, "--validation-rollouts", min=1, help="Equispaced rollouts per validation fold."),
     tolerance: float = typer.Option(0.05, "--tolerance", min=0.0, help="Relative NMAE tolerance of --select elbow (0.05 = within 5% of the best)."),
     allow_unstable: bool = typer.Option(False, "--allow-unstable", help="Let models with an eigenvalue magnitude >= 1 be selected."),
@@ -75,6 +75,13 @@ def search_command(
 ) -> None:
     """Score every combination of delays q, rank p and training length by mean NMAE over
     equispaced open-loop rollouts in the test window (the metric of `predict`), then select one.
+
+    Windows rule (the defaults of --test-seconds, --horizon-seconds, --validation-seconds,
+    --train-seconds, --delays): a flight of T >= 90 s gets the thesis's 50 s test window, 20 s
+    rollouts, 30 s validation windows, 30-120 s training and q = 2..60; a shorter one gets each
+    of them scaled by T / 90 (a 45 s flight: 25 s test, 10 s rollouts, q = 2..30); under 30 s
+    it exits 3 listing values that would fit. Options given override the rule; the model file
+    keeps the windows, which predict reuses.
 
     Scores equal a refit per combination (fit-dmdc/fit-havok then predict) to rounding, from one
     factorisation per training length and compiled rollouts."""
@@ -103,6 +110,25 @@ def search_command(
     select = select or ("best" if select_on == "test" else "auto")
     if select in ("auto", "ensemble") and (select_on == "test" or stability != "all"):
         raise UsageError(f"--select {select} needs --select-on validation and --stability all")
+    flights = []
+    for path in tables:
+        flights.append(read_flight(input_path(path)))
+    other = read_flight(input_path(validate_on)) if validate_on is not None else None
+    given = {"--test-seconds": test_seconds, "--horizon-seconds": horizon_seconds,
+             "--validation-seconds": validation_seconds, "--train-seconds": train_seconds, "--delays": delays}
+    shortest = min(range(len(flights)), key=lambda i: len(flights[i]))
+    try:
+        rule = P.flight_windows(len(flights[shortest]), flights[shortest].ts)
+    except WindowError as exc:
+        if any(v is None for v in given.values()):
+            raise window_error(exc, str(tables[shortest])) from None
+        rule = None  # every window given
+    if rule is not None:
+        test_seconds = rule.test_seconds if test_seconds is None else test_seconds
+        horizon_seconds = rule.horizon_seconds if horizon_seconds is None else horizon_seconds
+        validation_seconds = rule.validation_seconds if validation_seconds is None else validation_seconds
+        train_seconds = ",".join(f"{t:g}" for t in rule.train_seconds) if train_seconds is None else train_seconds
+        delays = f"{rule.delays[0]}:{rule.delays[1]}" if delays is None else delays
     if validation_seconds < horizon_seconds:
         raise UsageError(f"--validation-seconds ({validation_seconds:g}) must be at least --horizon-seconds ({horizon_seconds:g})")
     delay_values, _, _ = parse_range(delays, "--delays")
@@ -120,10 +146,14 @@ def search_command(
                       tuple(lengths), tuple(outs), tuple(ins), protocol, test_seconds, rollouts, horizon_seconds,
                       stabilise, eigenvalues=stability == "all", select_on=select_on, folds=folds,
                       validation_seconds=validation_seconds, validation_rollouts=validation_rollouts)
-    flights = []
-    for path in tables:
-        flights.append(read_flight(input_path(path)))
-    other = read_flight(input_path(validate_on)) if validate_on is not None else None
+    windows = {"test_seconds": test_seconds, "horizon_seconds": horizon_seconds, "validation_seconds": validation_seconds,
+               "train_seconds": list(spec.train_seconds), "delays": [min(delay_values), max(delay_values)],
+               "given": sorted(k for k, v in given.items() if v is not None),
+               "rule": None if rule is None else rule.to_dict()}
+    if rule is not None:
+        info(f"windows: test {test_seconds:g} s, horizon {horizon_seconds:g} s, validation {validation_seconds:g} s, "
+             f"training {train_seconds} s, delays {delays}; rule: {rule.reason}"
+             + (f"; given: {', '.join(windows['given'])}" if windows["given"] else ""))
     names = [p.stem for p in tables]
     if len(set(names)) != len(names) or (len(names) > 1 and "pooled" in names):  # "pooled": the mean row
         names = [str(p) for p in tables]
@@ -147,7 +177,7 @@ def search_command(
         try:
             result = run(flights, names, spec, jobs, scheduler, on_start, on_done, other)
         except DataError as exc:
-            raise DataError(exc.message, exc.path or str(tables[0])) from None
+            raise window_error(exc, str(tables[0])) from None
         seconds = time.perf_counter() - t0
     for note in result.notes:
         info(note)
@@ -156,7 +186,7 @@ def search_command(
     try:
         pick = found.select(select, tolerance, allow_unstable)
     except DataError as exc:
-        raise DataError(exc.message, exc.path or str(tables[0])) from None
+        raise window_error(exc, str(tables[0])) from None
     per_flight, sel_row = pick.per_flight, pick.summary
     chosen, fitted = (pick.rows[0] if pick.rows else None), pick.model
     select, auto = pick.how, pick.auto
@@ -164,7 +194,7 @@ def search_command(
                  "folds": folds if select_on == "validation" and validate_on is None else 0,
                  "validation_seconds": validation_seconds, "validation_rollouts": validation_rollouts,
                  "tolerance": tolerance, "allow_unstable": allow_unstable,
-                 "scope": result.scope, "selected": sel_row, "per_flight": per_flight}
+                 "scope": result.scope, "selected": sel_row, "per_flight": per_flight, "windows": windows}
     if chosen is None and (model is not None or plot is not None):
         raise DataError("no stable model in the grid to write or plot (--allow-unstable selects anyway)", str(tables[0]))
     sources = [{"name": n, "sha256": f.meta.get("sha256")} for n, f in zip(names, flights)]
@@ -173,9 +203,10 @@ def search_command(
     if fitted is None and (model is not None or plot is not None):
         fitted = _fit_selected(result, chosen, flights[0], tables[0])
     if model is not None:
+        from ..models.identified import with_scoring
         from ..store.model import write_model
 
-        write_model(model, fitted)
+        write_model(model, with_scoring(fitted, horizon_seconds, rollouts, windows["rule"]))
     if plot is not None:
         from ..plotting.search import search_png
         from ..store.atomic import write_bytes
@@ -185,7 +216,7 @@ def search_command(
 
     sel = sel_row
     summary = {"output": str(output), "method": method, "selected": sel, "select": select, "auto": auto,
-               "select_on": select_on,
+               "select_on": select_on, "windows": windows,
                "best": per_flight[result.scope]["best"], "elbow": per_flight[result.scope]["elbow"],
                "per_flight": per_flight, "combinations": int(len(result.rows(result.scope))),
                "rows": int(len(result.columns["delays"])), "seconds": round(seconds, 6),

@@ -329,10 +329,22 @@ def scoring_windows(model_windows: dict, n_samples: int, ts: float, protocol: st
     return Windows(protocol, (0, n_test), w.train, w.offset, scale, w.guard)
 
 
-def score(model: IdentifiedModel, flight: Flight, protocol: str | None = None, n_rollouts: int = ROLLOUTS,
-          horizon_seconds: float = HORIZON_SECONDS, start_seconds: list[float] | None = None) -> Prediction:
+def with_scoring(model: IdentifiedModel, horizon_seconds: float, n_rollouts: int, rule: dict | None = None) -> IdentifiedModel:
+    """`model` with its rollout horizon [s], rollout count and the windows rule's choice
+    (protocol.FlightWindows.to_dict) recorded in its windows: what `score` then uses by default."""
+    windows = {**model.windows, "horizon_seconds": float(horizon_seconds), "rollouts": int(n_rollouts)}
+    if rule is not None:
+        windows["rule"] = rule
+    return replace(model, windows=windows)
+
+
+def score(model: IdentifiedModel, flight: Flight, protocol: str | None = None, n_rollouts: int | None = None,
+          horizon_seconds: float | None = None, start_seconds: list[float] | None = None) -> Prediction:
     """Open-loop rollouts of `model` on `flight` from measured initial conditions (the newest
-    output and the q - 1 before it) driven by the measured input minus u_bar; NMAE (eq. 4.20)."""
+    output and the q - 1 before it) driven by the measured input minus u_bar; NMAE (eq. 4.20).
+    Rollout count and horizon [s] default to the model's own (`with_scoring`), else 10 and 20 s."""
+    n_rollouts = int(model.windows.get("rollouts", ROLLOUTS)) if n_rollouts is None else n_rollouts
+    horizon_seconds = float(model.windows.get("horizon_seconds", HORIZON_SECONDS)) if horizon_seconds is None else horizon_seconds
     if abs(flight.ts - model.ts) > 1e-9 * model.ts:
         raise DataError(f"the table's sample time {flight.ts} s differs from the model's {model.ts} s")
     y, u = table_arrays(flight, model.outputs, model.inputs, "the prediction")

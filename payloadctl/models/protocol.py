@@ -22,12 +22,17 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..errors import DataError, SettingError
+from ..errors import DataError, SettingError, WindowError
 
 PROTOCOLS = ("honest", "thesis")
 TEST_SECONDS = 50.0
 HORIZON_SECONDS = 20.0
+VALIDATION_SECONDS = 30.0
+TRAIN_SECONDS = (30.0, 60.0, 90.0, 120.0)
+DELAYS = (2, 60)
 ROLLOUTS = 10
+FULL_SECONDS = 90.0  # the thesis's windows from here up: 50 s test, 30 s validation, 10 s fits beside it
+SHORTEST_SECONDS = 30.0  # below this the scaled windows leave fits of under 3.3 s: no default model
 _EPS = 1e-9
 
 
@@ -99,7 +104,7 @@ def split(n_samples: int, ts: float, protocol: str = "honest", test_seconds: flo
         raise SettingError("give train_seconds or train_samples, not both")
     n_test = samples_before(test_seconds, ts)
     if n_test < 2 or n_test > n_samples:
-        raise DataError(f"the record has {n_samples} samples ({n_samples * ts:.2f} s), too short for a {test_seconds} s test window")
+        raise WindowError(f"the record has {n_samples} samples ({n_samples * ts:.2f} s), too short for a {test_seconds:g} s test window", "test")
     n_train = train_samples if train_samples is not None else (
         samples_for(train_seconds, ts) if train_seconds is not None else None)
     if protocol == "thesis":
@@ -114,10 +119,9 @@ def split(n_samples: int, ts: float, protocol: str = "honest", test_seconds: flo
     if n_train is None:
         n_train = available
     if n_train > available or n_train < 2:
-        raise DataError(
-            f"{n_train} training samples requested but only {max(available, 0)} follow the test window "
-            f"({n_test} samples) and the {guard}-sample smoothing guard"
-        )
+        raise WindowError(
+            f"{n_train} training samples requested but only {max(available, 0)} follow the {test_seconds:g} s test window "
+            f"({n_test} samples) and the {guard}-sample smoothing guard", "training" if available >= 2 else "test")
     train = (start, start + n_train)
     return Windows("honest", (0, n_test), train, train, (0, n_test), guard)
 
@@ -149,15 +153,18 @@ def validation_folds(windows: Windows, n_train: int, n_validation: int, folds: i
         else:
             fit = (v1 + g, min(b, v1 + g + n_train))
         if room < 0 or fit[1] - fit[0] < 2:
-            raise DataError(
-                f"the {b - a}-sample training span is too short for {folds} validation folds of {n_validation} "
-                f"samples and a fit beside each (shorten the validation or the test window, or select on the test window)")
+            raise WindowError(
+                f"the {b - a}-sample training span is too short for {folds} validation windows of {n_validation} "
+                f"samples and a fit beside each (shorten the validation or the test window, or select on the test window)",
+                "validation")
         out.append(Windows("honest", (v0, v1), fit, fit, (a, b), g))
     return out
 
 
-def rollout_starts(windows: Windows, delays: int, horizon: int, n_rollouts: int = ROLLOUTS) -> np.ndarray:
-    """0-based start samples of the rollouts in the test window (sec. 4.6.2).
+def rollout_starts(windows: Windows, delays: int, horizon: int, n_rollouts: int = ROLLOUTS,
+                   window: str = "test") -> np.ndarray:
+    """0-based start samples of the rollouts in the test window (sec. 4.6.2); `window` names it in
+    errors ("validation" where `windows` is a validation fold).
 
     thesis: q + i * floor((N_test - R - q) / n); honest: evenly from q - 1 (the first sample
     with a full delay history) to N_test - R (the last run ends on the window's last sample).
@@ -169,14 +176,19 @@ def rollout_starts(windows: Windows, delays: int, horizon: int, n_rollouts: int 
     if windows.protocol == "thesis":
         interval = (n_test - horizon - delays) // n_rollouts
         if interval < 0:
-            raise DataError(f"the {n_test}-sample test window is too short for {horizon}-sample rollouts with {delays} delays")
+            raise _rollouts_too_long(n_test, horizon, delays, window)
         return t0 + delays + interval * np.arange(n_rollouts)
     first, last = t0 + delays - 1, t1 - horizon
     if last < first:
-        raise DataError(f"the {n_test}-sample test window is too short for {horizon}-sample rollouts with {delays} delays")
+        raise _rollouts_too_long(n_test, horizon, delays, window)
     if n_rollouts == 1:
         return np.array([first])
     return first + (np.arange(n_rollouts) * (last - first)) // (n_rollouts - 1)
+
+
+def _rollouts_too_long(n_window: int, horizon: int, delays: int, window: str) -> WindowError:
+    return WindowError(f"the {n_window}-sample {window} window is too short for {horizon}-sample rollouts "
+                       f"with {delays} delays", "horizon" if window == "test" else window)
 
 
 def starts_from_seconds(start_seconds: list[float], ts: float, delays: int) -> np.ndarray:
@@ -190,3 +202,70 @@ def starts_from_seconds(start_seconds: list[float], ts: float, delays: int) -> n
 def input_offset(u: np.ndarray, windows: Windows) -> np.ndarray:
     """u_bar: the mean input over the offset window (thesis sec. 4.6.6). (nu,)"""
     return np.mean(u[windows.offset[0] : windows.offset[1]], axis=0)
+
+
+@dataclass(frozen=True)
+class FlightWindows:
+    """The default windows of a fit, score and search of one flight (see `flight_windows`):
+    seconds, delays as (lowest, highest) samples, and the rule's reason in words."""
+
+    usable_seconds: float
+    scale: float  # 1.0: the thesis's windows; below 1, every window scaled by it
+    test_seconds: float
+    horizon_seconds: float
+    validation_seconds: float
+    train_seconds: tuple[float, ...]
+    delays: tuple[int, int]
+    reason: str
+
+    def to_dict(self) -> dict:
+        return {"usable_seconds": self.usable_seconds, "scale": self.scale, "test_seconds": self.test_seconds,
+                "horizon_seconds": self.horizon_seconds, "validation_seconds": self.validation_seconds,
+                "train_seconds": list(self.train_seconds), "delays": list(self.delays), "reason": self.reason}
+
+
+def flight_windows(n_samples: int, ts: float) -> FlightWindows:
+    """The windows rule: the default windows of a flight of T = n_samples * ts seconds.
+
+    T >= 90 s (50 s test + 30 s validation + 10 s fits beside it): the thesis's windows (sec.
+    4.6.2: 50 s test, 20 s rollouts; 30 s validation, 30-120 s training, q = 2..60). Shorter:
+    every window, training length and the largest delay count scaled by T / 90 (rounded down to
+    0.1 s and whole samples), so the test window stays 5/9 of the flight and a rollout 2/5 of it.
+
+    Parameters
+    ----------
+    n_samples : int
+        Samples in the flight table (the shortest, for several).
+    ts : float
+        Sample step [s].
+
+    Returns
+    -------
+    FlightWindows
+        The windows and the rule's reason.
+
+    Raises
+    ------
+    WindowError
+        Under 30 s (fits beside the validation windows under 3.3 s); its `suggestion` holds the
+        scaled windows, which fit with the selection on the test window.
+    """
+    seconds = n_samples * ts
+    f = min(1.0, seconds / FULL_SECONDS)
+
+    def scaled(value: float) -> float:
+        return value if f == 1.0 else math.floor(value * f * 10 + _EPS) / 10
+
+    delays = (DELAYS[0], max(DELAYS[0], int(math.floor(DELAYS[1] * f + _EPS))))
+    if f == 1.0:
+        reason = f"the thesis's windows (the flight's {seconds:.1f} s hold at least {FULL_SECONDS:g} s)"
+    else:
+        reason = f"the thesis's windows scaled by {f:.3f} (the flight's {seconds:.1f} s of {FULL_SECONDS:g} s)"
+    out = FlightWindows(round(seconds, 6), round(f, 6), scaled(TEST_SECONDS), scaled(HORIZON_SECONDS),
+                        scaled(VALIDATION_SECONDS), tuple(scaled(t) for t in TRAIN_SECONDS), delays, reason)
+    if seconds < SHORTEST_SECONDS:
+        error = WindowError(f"the flight's {seconds:.1f} s are too short for any model with validation folds "
+                            f"(the windows rule needs {SHORTEST_SECONDS:g} s)", "flight")
+        error.suggestion = out  # the scaled windows, which fit with the selection on the test window
+        raise error
+    return out

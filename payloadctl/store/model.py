@@ -1,4 +1,4 @@
-"""Identified-model files: canonical JSON, schema `payloadctl.model` v1 (docs/formats.md)."""
+"""Identified-model files: canonical JSON, schema `payloadctl.model` v3, v2 still read (docs/formats.md)."""
 
 from __future__ import annotations
 
@@ -12,7 +12,8 @@ from ..linear import VELOCITY_OF
 from .controller import checksum, check_input_effect
 
 SCHEMA = "payloadctl.model"
-SCHEMA_VERSION = 2
+SCHEMA_VERSION = 3
+READS_VERSIONS = (2, 3)  # v3 adds windows.horizon_seconds, rollouts and rule (predict's defaults)
 
 
 def _matrix(a: np.ndarray) -> list:
@@ -93,11 +94,10 @@ def read_model(path) -> IdentifiedModel:
     doc = read_json(path)
     if doc.get("schema") != SCHEMA:
         raise DataError(f"not a payloadctl model file (schema {doc.get('schema')!r})", path)
-    if doc.get("schema_version") != SCHEMA_VERSION:
+    if doc.get("schema_version") not in READS_VERSIONS:
         raise DataError(
-            f"model schema version {doc.get('schema_version')} is not supported (this payloadctl reads version {SCHEMA_VERSION})",
-            path,
-        )
+            f"model schema version {doc.get('schema_version')} is not supported (this payloadctl reads versions "
+            f"{', '.join(map(str, READS_VERSIONS))})", path)
     ck = doc.get("checksum")
     if not isinstance(ck, dict) or ck.get("algorithm") != "sha256" or ck.get("value") != checksum(doc):
         raise DataError("checksum mismatch: the model file is corrupt or was edited", path)
@@ -140,9 +140,26 @@ def read_model(path) -> IdentifiedModel:
         raise DataError(f"model windows are incomplete or garbled ({exc})", path) from None
     if parsed.protocol not in PROTOCOLS:
         raise DataError(f"unknown protocol {parsed.protocol!r} in the model windows", path)
+    _check_scoring(windows, path)
     return IdentifiedModel(method=method, delays=delays, rank=rank, ts=float(ts), outputs=outputs, inputs=inputs,
                            u_bar=u_bar, A=a, B=b, singular_values=sv, windows=windows,
                            provenance=provenance, matrices=matrices, options=options)
+
+
+def _check_scoring(windows: dict, path: str) -> None:
+    """The scoring entries of version 3's windows, where present: horizon [s] and test window [s]
+    positive and finite, rollouts a positive integer, rule a mapping."""
+    for key, zero_ok in (("horizon_seconds", False), ("test_seconds", True)):  # an array fit's test window is 0 s
+        value = windows.get(key, 1.0)
+        number = not isinstance(value, bool) and isinstance(value, (int, float)) and bool(np.isfinite(value))
+        if not (number and (value > 0 or (zero_ok and value == 0))):
+            raise DataError(f"model windows.{key} must be a {'non-negative' if zero_ok else 'positive'} number "
+                            f"of seconds, got {value!r}", path)
+    rollouts = windows.get("rollouts", 1)
+    if isinstance(rollouts, bool) or not isinstance(rollouts, int) or rollouts < 1:
+        raise DataError(f"model windows.rollouts must be a positive integer, got {rollouts!r}", path)
+    if not isinstance(windows.get("rule", {}), dict):
+        raise DataError("model windows.rule must be a mapping (the windows rule's choice)", path)
 
 
 PREDICTION_SCHEMA = "payloadctl.prediction"

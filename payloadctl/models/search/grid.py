@@ -8,7 +8,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ...errors import DataError
+from ...errors import DataError, WindowError
 from .. import protocol as P
 from ..identified import output_factors, table_arrays
 from ..metrics import output_range
@@ -123,7 +123,7 @@ def training_lengths(flights, spec: SearchSpec) -> tuple[list[int], list[str]]:
         if n not in lengths:
             lengths.append(n)
     if most < 2:
-        raise DataError("no training samples remain after the test window")
+        raise WindowError(f"no training samples remain after the {spec.test_seconds:g} s test window", "test")
     return lengths, notes
 
 
@@ -135,14 +135,16 @@ def _arrays(flight, spec: SearchSpec) -> tuple[np.ndarray, np.ndarray]:
     return y * output_factors(list(spec.outputs), spec.scaling), u
 
 
-def _window(ys, u, windows: P.Windows, spec: SearchSpec, ts: float, rollouts: int, scored=None) -> ScoringWindow:
-    """Fit on windows.train (input centred with its u_bar), score on windows.test, exactly as
-    models.identified fits and scores; `scored` (ys, u, Windows) scores on another record instead."""
+def _window(ys, u, windows: P.Windows, spec: SearchSpec, ts: float, rollouts: int, scored=None,
+            name: str = "test") -> ScoringWindow:
+    """Fit on windows.train (input centred with its u_bar), score on windows.test (`name` in errors:
+    test or validation), exactly as models.identified fits and scores; `scored` (ys, u, Windows)
+    scores on another record instead."""
     u_bar = P.input_offset(u, windows)
     ys_s, u_s, on = (ys, u, windows) if scored is None else scored
     t0, t1 = windows.train
     horizon = P.samples_for(spec.horizon_seconds, ts)
-    starts = {q: np.asarray(P.rollout_starts(on, q, horizon, rollouts), dtype=np.int64) for q in spec.delays}
+    starts = {q: np.asarray(P.rollout_starts(on, q, horizon, rollouts, name), dtype=np.int64) for q in spec.delays}
     return ScoringWindow(ys[t0:t1], u[t0:t1] - u_bar, ys_s, u_s - u_bar, starts, horizon,
                          1.0 / output_range(ys_s, on.scale), u_bar)
 
@@ -169,7 +171,8 @@ def validation_windows(flight, spec: SearchSpec, lengths: list[int], other=None)
     if other is not None:
         yo, uo = _arrays(other, spec)
         whole = P.Windows("honest", (0, len(yo)), (0, len(yo)), (0, len(yo)), (0, len(yo)), 0)
-        return [(0, (j,), _window(ys, u, _split(flight, spec, n), spec, flight.ts, spec.rollouts, (yo, uo, whole)))
+        return [(0, (j,), _window(ys, u, _split(flight, spec, n), spec, flight.ts, spec.rollouts, (yo, uo, whole),
+                                      "validation"))
                 for j, n in enumerate(lengths)]
     span = _split(flight, spec, None)
     n_val = P.samples_for(spec.validation_seconds, flight.ts)
@@ -178,7 +181,7 @@ def validation_windows(flight, spec: SearchSpec, lengths: list[int], other=None)
         fits = {}  # fit window -> training-length indices it serves
         for j, n in enumerate(lengths):
             fits.setdefault(P.validation_folds(span, n, n_val, spec.folds)[f], []).append(j)
-        out.extend((f, tuple(js), _window(ys, u, w, spec, flight.ts, spec.validation_rollouts)) for w, js in fits.items())
+        out.extend((f, tuple(js), _window(ys, u, w, spec, flight.ts, spec.validation_rollouts, name="validation")) for w, js in fits.items())
     return out
 
 

@@ -8,7 +8,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ...errors import DataError
+from ...errors import WindowError
 from ...numerics import single_threaded_blas
 from ..identified import METHODS
 from . import kernels
@@ -110,7 +110,7 @@ def score_training_length(method: str, window: ScoringWindow, delays: list[int],
         weights = np.ascontiguousarray(window.weights, dtype=float)
         low = starts.min(axis=1) - (dims[:, 0] - 1)
         if starts.size and (low.min() < 0 or starts.max() + window.samples > len(yt)):
-            raise DataError("the rollouts do not fit the test window for these delays")
+            raise WindowError("the rollouts do not fit the test window for these delays", "horizon")
         segs = kernels.Segments(pair, first, last, bin_start, p_col, rows)
         test = kernels.TestData(yt, ut, starts, int(window.samples), weights)
         out = kernels.Outputs(nmae, second, radius)
