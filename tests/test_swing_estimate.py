@@ -77,8 +77,10 @@ def test_l1_mp02_joint_fit_recovers_the_mass_and_the_swing():
 @pytest.mark.real
 def test_log124_and_noload_with_the_calibrated_hover_thrust_mass():
     profile = Profile.from_dict(__import__("tomllib").loads((EXAMPLES / "honeybee.toml").read_text()))
-    flight = read_log(next(real_flight("dp-l0.5-0.62-w0.5-random").glob("*.ulg")), profile, segment="auto")
-    noload = read_log(next(real_flight("noload-w0.5").glob("*.ulg")), profile, segment="auto")
+    # the velocity-controlled spans (what --segment auto kept before it kept the climbs and descents too):
+    # the numbers below were measured on them
+    flight = read_log(next(real_flight("dp-l0.5-0.62-w0.5-random").glob("*.ulg")), profile, start=293.692, end=338.161)
+    noload = read_log(next(real_flight("noload-w0.5").glob("*.ulg")), profile, start=696.786, end=756.368)
     # neither ULog logs battery_status, so estimate-mass cannot compensate the flat-battery reference
     assert "battery_v" not in flight.names and "battery_v" not in noload.names
     assert noload.meta["px4_parameters"]["MC_BAT_SCALE_EN"] == 0  # nor did PX4 scale the thrust by it

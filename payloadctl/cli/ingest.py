@@ -22,7 +22,7 @@ def ingest(
     ts: float = typer.Option(None, "--ts", help="Sample step of the table [s]; default the profile's ts (0.03 s)."),
     start: float = typer.Option(None, "--start", help="Window start on the autopilot clock [s]; the first grid point."),
     end: float = typer.Option(None, "--end", help="Window end on the autopilot clock [s] (included when on the grid)."),
-    segment: str = typer.Option(None, "--segment", help="'auto': the longest span armed, in air, under velocity/offboard control (within --start/--end if given)."),
+    segment: str = typer.Option(None, "--segment", help="'auto': the airborne part between take-off and landing (armed and in the air in any mode: the land detector, else 0.2 m above the ground level), less the slack-cable ends below 1.5 m; within --start/--end if given."),
     columns: str = typer.Option(None, "--columns", help="Comma-separated canonical columns to keep (each then required), e.g. 'hover_thrust'. Default: all the log gives."),
     max_gap: float = typer.Option(0.25, "--max-gap", help="Longest dropout to interpolate over [s]; longer gaps are an error."),
     inspect: bool = typer.Option(False, "--inspect", help="Describe the log (format, firmware, duration, topics with rates [Hz], profile mapping, what is missing) instead of ingesting."),
@@ -63,7 +63,14 @@ def ingest(
         "warnings": flight.meta["warnings"],
     }
     if params["segment_span"]:
-        info(f"segment auto: flying span {params['segment_span']}")
+        summary["segment_auto"] = kept = params["segment_auto"]
+        ends = [f"take-off at {kept['take_off']:.1f} s" if kept["take_off"] is not None else "the log starts in the air",
+                f"landing at {kept['landing']:.1f} s" if kept["landing"] is not None else "the log ends in the air"]
+        cut = [f"{kept['trimmed_start_s']:.1f} s after take-off" if kept["trimmed_start_s"] else "",
+               f"{kept['trimmed_end_s']:.1f} s before landing" if kept["trimmed_end_s"] else ""]
+        trims = f"; trimmed {' and '.join(c for c in cut if c)} (slack cable)" if any(cut) else ""
+        info(f"segment auto: kept {kept['kept_s']:.1f} s of {kept['logged_s']:.1f} s logged "
+             f"({params['segment_span']}): {', '.join(ends)}{trims}; {kept['reason']}")
     emit(
         summary,
         as_json,

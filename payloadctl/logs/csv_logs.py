@@ -82,6 +82,8 @@ def read_thesis_csv(path: Path) -> RawLog:
     raw.sources = {g: s.source for g, s in raw.signals.items()}
     raw.available = {c: round(rate_hz(time), 2) for c in table.columns if c != "time"}
     raw.info = {"log_start_s": float(time[0]), "log_end_s": float(time[-1]), "swing_mean_removed": True}
+    # the extraction is cut to the flight already: --segment auto keeps it whole
+    raw.conditions = [Signal(time, np.ones((len(time), 1), bool), ("ok",), "processed.csv, the thesis's extraction of the flight")]
     _sibling_topics(path, raw)
     return raw
 

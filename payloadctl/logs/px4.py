@@ -14,7 +14,7 @@ import numpy as np
 from ..errors import DataError
 from ..profile import Profile
 from .raw import GROUPS, JOYSTICK, RawLog, Signal
-from .segment import bridge
+from .segment import bridge, height_condition
 
 Topic = Mapping[str, np.ndarray]  # field name -> array, including "timestamp" [us]
 
@@ -48,7 +48,7 @@ def topics_needed(groups, profile: Profile | None, segment: bool) -> list[str]:
             names.add("vehicle_attitude")
     if segment:
         names.update(STATUS_TOPICS)
-        names.update({"vehicle_local_position_setpoint", "hover_thrust_estimate"})
+        names.update({"vehicle_local_position", "vehicle_local_position_setpoint", "hover_thrust_estimate"})
     return sorted(names)
 
 
@@ -116,19 +116,38 @@ def extract(topics: Mapping[str, Topic], raw: RawLog, groups, profile: Profile |
                 )
     if segment:
         raw.conditions = flying_conditions(topics)
+        raw.height = height(topics)
+
+
+def height(topics: Mapping[str, Topic]) -> Signal | None:
+    """vehicle_local_position z (NED [m]), for the take-off, landing and slack-cable trims."""
+    position = topics.get("vehicle_local_position")
+    if position is None or "z" not in position:
+        return None
+    return Signal(_time(position), np.asarray(position["z"], dtype=np.float64)[:, None], ("z",), "vehicle_local_position.z")
 
 
 def flying_conditions(topics: Mapping[str, Topic]) -> list[Signal]:
-    """Boolean signals whose conjunction marks 'armed, in air, under velocity/offboard control'."""
+    """Boolean signals whose conjunction marks 'airborne': armed and in the air (the land
+    detector, else the height above the ground level), in any flight mode (climbs and descents
+    between position steps are flight); where neither says, armed under velocity/offboard control."""
     conds = []
     status, land = topics.get("vehicle_status"), topics.get("vehicle_land_detected")
+    z = height(topics)
+    in_air = None
+    if land is not None and "landed" in land:
+        in_air = Signal(_time(land), np.asarray(land["landed"]) == 0, ("ok",), "vehicle_land_detected in air")
+    elif z is not None:
+        in_air = height_condition(z)
     if status is not None and "arming_state" in status:
         ok = np.asarray(status["arming_state"]) == ARMED
-        if "nav_state" in status:
+        what = "vehicle_status armed"
+        if in_air is None and "nav_state" in status:
             ok &= np.isin(np.asarray(status["nav_state"]), VELOCITY_NAV_STATES)
-        conds.append(Signal(_time(status), ok, ("ok",), "vehicle_status armed, nav_state POSCTL/OFFBOARD"))
-    if land is not None and "landed" in land:
-        conds.append(Signal(_time(land), np.asarray(land["landed"]) == 0, ("ok",), "vehicle_land_detected in air"))
+            what += ", nav_state POSCTL/OFFBOARD"
+        conds.append(Signal(_time(status), ok, ("ok",), what))
+    if in_air is not None:
+        conds.append(in_air)
     if conds:
         return conds
     sp = topics.get("vehicle_local_position_setpoint")

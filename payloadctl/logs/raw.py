@@ -65,6 +65,7 @@ class RawLog:
     available: dict[str, float] = field(default_factory=dict)  # name -> rate [Hz]
     info: dict = field(default_factory=dict)
     conditions: list[Signal] = field(default_factory=list)
+    height: Signal | None = None  # NED z [m] for --segment auto's slack-cable trims, where logged
     warnings: list[str] = field(default_factory=list)
     grid: np.ndarray | None = None
     #: readable span [s] of a truncated log (None if complete)

@@ -93,10 +93,9 @@ def _window(raw: RawLog, used: list[str], start, end, segment: str | None, max_g
     hi = min(raw.signals[g].time[-1] for g in used)
     chosen = None
     if segment == "auto":
-        s0, s1 = segmenting.longest_span(raw.conditions)
-        start = s0 if start is None else max(start, s0)
-        end = s1 if end is None else min(end, s1)
-        chosen = f"{s0:.3f}..{s1:.3f} s"
+        chosen = segmenting.flight_span(raw.conditions, raw.height)  # within the used streams' data, no warning
+        start = max(chosen.start, lo) if start is None else max(start, chosen.start)
+        end = min(chosen.end, hi) if end is None else min(end, chosen.end)
     start = lo if start is None else float(start)
     end = hi if end is None else float(end)
     if end <= start:
@@ -131,7 +130,8 @@ def read_log(
 
     `columns` limits the table to those canonical columns (each then required); otherwise every
     column the log and profile give, failing only if one of table.REQUIRED is missing.
-    `segment="auto"` picks the longest armed, in-air, velocity/offboard-controlled span.
+    `segment="auto"` keeps the airborne span between take-off and landing, less its slack-cable
+    ends (logs.segment.flight_span; params["segment_auto"] says what and why).
     Dropouts up to `max_gap` [s] are interpolated and listed in meta["gaps"]; a longer one fails
     in a required column (table.REQUIRED, or any of `columns`), and otherwise leaves its columns
     NaN over the dropout, listed in meta["dropouts"] with a warning. A window reaching past the
@@ -244,7 +244,10 @@ def read_log(
         "start": float(grid[0]),
         "end": float(grid[-1]),
         "segment": segment,
-        "segment_span": chosen,
+        "segment_span": None if chosen is None else f"{grid[0]:.3f}..{grid[-1]:.3f} s",
+        **({} if chosen is None else {"segment_auto": {
+            **chosen.to_dict(), "kept_s": round(float(grid[-1] - grid[0]), 6),
+            "logged_s": round(max(raw.signals[g].time[-1] for g in used) - min(raw.signals[g].time[0] for g in used), 6)}}),
         "columns": wanted,
         "max_gap": max_gap,
         "swing_mean_removed": bool(remove_mean),
@@ -267,7 +270,8 @@ def inspect_log(path, profile: Profile | None = None, fmt: str | None = None) ->
     t1 = max((t[-1] for t in spans), default=raw.info.get("log_end_s"))
     mapping = {",".join(GROUPS[g]): src for g, src in raw.sources.items() if g in GROUPS}
     try:
-        span = segmenting.longest_span(raw.conditions)
+        found = segmenting.flight_span(raw.conditions, raw.height)
+        span = (found.start, found.end)
     except DataError:
         span = None
     return {
