@@ -151,6 +151,46 @@ class Flight:
         return Flight(self._data if data is None else data, meta)
 
 
+    def cut(self, start: float | None = None, end: float | None = None) -> "Flight":
+        """The rows with start <= time <= end [s, the table's clock: the autopilot's, as ingest
+        --start/--end], metadata kept and the cut appended to the history (stage "cut").
+
+        Parameters
+        ----------
+        start, end : float, optional
+            Window bounds [s]; None leaves that side uncut.
+
+        Returns
+        -------
+        Flight
+            Self where neither bound is given.
+
+        Raises
+        ------
+        DataError
+            Where the window holds fewer than two rows (naming the table's time span).
+        """
+        if start is None and end is None:
+            return self
+        time = self.column("time")
+        keep = np.ones(len(time), bool)
+        eps = 1e-9 * max(1.0, float(np.max(np.abs(time)))) if len(time) else 0.0
+        if start is not None:
+            keep &= time >= start - eps
+        if end is not None:
+            keep &= time <= end + eps
+        if keep.sum() < 2:
+            span = f"{time[0]:.3f}..{time[-1]:.3f} s" if len(time) else "no rows"
+            raise DataError(f"the window {'' if start is None else f'{start:g}'}..{'' if end is None else f'{end:g}'} s "
+                            f"holds {int(keep.sum())} rows of the table's {span}")
+        rows = np.flatnonzero(keep)
+        first, stop = int(rows[0]), int(rows[-1]) + 1
+        data = {name: self.column(name)[first:stop] for name in self.names}
+        params = {"start": None if start is None else float(start), "end": None if end is None else float(end),
+                  "first_s": float(time[first]), "last_s": float(time[stop - 1]), "rows": stop - first, "of_rows": len(time)}
+        return self.with_stage("cut", params, data)
+
+
 def new_meta(ts: float, source: dict, profile: dict | None = None, **extra) -> dict:
     """Metadata for a fresh table."""
     meta = {"ts": float(ts), "source": source, "profile": profile or {}, "history": [], "gaps": []}

@@ -14,8 +14,10 @@ from payloadctl.models import protocol as P
 from payloadctl.store.flight import write_flight
 
 sys.path.insert(0, str(Path(__file__).parent))
-from conftest import run_cli  # noqa: E402
+from conftest import EXAMPLES, run_cli  # noqa: E402
 from test_search import delay_system_flight  # noqa: E402
+
+EXAMPLES_PROFILE = EXAMPLES / "honeybee.toml"
 
 
 def test_long_flights_get_the_thesis_windows_and_short_ones_scaled():
@@ -97,3 +99,27 @@ def test_version_2_model_files_still_load_and_bad_windows_are_refused(tmp_path):
         read_model(write(lambda d: d["windows"].update(horizon_seconds=-1.0)))
     with pytest.raises(DataError, match="rollouts must be a positive integer"):
         read_model(write(lambda d: d["windows"].update(rollouts=2.5)))
+
+
+def test_every_stage_cuts_its_table_with_start_and_end(tmp_path):
+    from payloadctl.store.flight import read_flight
+
+    fixture = EXAMPLES.parent / "fixtures" / "single-l1.0-mp0.2.parquet"  # 10..40 s at 0.03 s
+    run_cli("smooth", fixture, "--start", "15", "--end", "30.5", "-o", tmp_path / "s.parquet")
+    cut = read_flight(tmp_path / "s.parquet")  # the content checksum holds
+    time = cut.data["time"].to_numpy()
+    assert time[0] == pytest.approx(15.01, abs=1e-9) and time[-1] == pytest.approx(30.49, abs=1e-9) and len(cut) == 517
+    stages = [h["stage"] for h in cut.meta["history"]]
+    assert stages == ["simulate", "cut", "smooth"] and cut.meta["history"][1]["params"]["of_rows"] == 1001
+    assert cut.meta["source"]["name"] == "payloadctl simulate" and "ground_truth" in cut.meta
+    table = tmp_path / "flight.parquet"
+    write_flight(table, delay_system_flight(60.0, seed=11))
+    fit = run_cli("fit-dmdc", table, "-q", "3", "-p", "5", "--start", "10", "-o", tmp_path / "m.json", "--json").json()
+    assert fit["test"]["stop_s"] == pytest.approx(27.72, abs=1e-6)  # 27.7 s: 5/9 of the 50 s kept, from its first row
+    pred = run_cli("predict", tmp_path / "m.json", table, "--start", "10", "--json").json()
+    assert pred["starts_s"][0] == pytest.approx(0.06, abs=1e-9)  # seconds since the cut's first row (q - 1 = 2 samples)
+    for command in (["search", table, "--method", "dmdc", "-o", tmp_path / "x.parquet"],
+                    ["estimate-length", table, "--profile", EXAMPLES_PROFILE, "-o", tmp_path / "l.json"]):
+        bad = run_cli(*command, "--start", "70", check=3).stderr
+        assert "holds 0 rows of the table's 0.000..59.970 s (change --start/--end)" in bad and "flight.parquet" in bad
+    assert run_cli("smooth", table, "--start", "9", "--end", "8", "-o", tmp_path / "y.parquet", check=2).code == 2

@@ -134,3 +134,24 @@ def positive(values: dict) -> None:
     for option, value in values.items():
         if value is not None and not value > 0:
             raise UsageError(f"{option} must be positive, got {value:g}")
+
+
+START_OPTION = typer.Option(None, "--start", help="Use the table's rows from this time on [s, the table's clock: the autopilot's, as ingest --start].")
+END_OPTION = typer.Option(None, "--end", help="Use the table's rows up to this time [s, the table's clock] (included).")
+
+
+def read_table(path: Path, start: float | None = None, end: float | None = None):
+    """The flight table at `path` (checked and validated), cut to --start/--end (Flight.cut: the
+    cut recorded in its history); errors name the file and the options."""
+    from ..errors import DataError
+    from ..store.flight import read_flight
+
+    flight = read_flight(input_path(path))
+    if start is not None and end is not None and end <= start:
+        from .errors import UsageError
+
+        raise UsageError(f"--end ({end:g} s) must be after --start ({start:g} s)")
+    try:
+        return flight.cut(start, end)
+    except DataError as exc:
+        raise DataError(f"{exc.message} (change --start/--end)", str(path)) from None

@@ -10,7 +10,7 @@ from ..errors import DataError
 
 from .errors import UsageError, window_error
 from .app import app
-from .common import JSON_OPTION, check_paths, emit, input_path, output_option, parse_list, warn
+from .common import END_OPTION, JSON_OPTION, START_OPTION, check_paths, emit, output_option, parse_list, read_table, warn
 
 TABLE_ARG = typer.Argument(..., help="Smoothed flight table (.parquet) from `payloadctl smooth`.")
 DELAYS = typer.Option(..., "--delays", "-q", min=1, help="Delay coordinates q (samples, the current one included).")
@@ -35,17 +35,16 @@ def signal_columns(axes: str, outputs: str | None, inputs: str | None) -> tuple[
 
 
 def fit_command(method: str, table: Path, output: Path, delays: int, rank: int, train_seconds, train_samples,
-                test_seconds, outputs, inputs, axes, protocol, scaling, stabilise, as_json) -> None:
+                test_seconds, outputs, inputs, axes, protocol, scaling, stabilise, as_json, start=None, end=None) -> None:
     from ..errors import WindowError
     from ..models.identified import identify, with_scoring
     from ..models.protocol import HORIZON_SECONDS, ROLLOUTS, flight_windows
     from ..numerics import single_threaded_blas
-    from ..store.flight import read_flight
     from ..store.model import write_model
 
     check_paths([table], {"-o": output})
     outs, ins = signal_columns(axes, outputs, inputs)
-    flight = read_flight(input_path(table))
+    flight = read_table(table, start, end)
     try:
         rule = flight_windows(len(flight), flight.ts)
     except WindowError as exc:
@@ -87,13 +86,14 @@ def fit_dmdc_command(
     delays: int = DELAYS, rank: int = RANK,
     train_seconds: float = TRAIN_SECONDS, train_samples: int = TRAIN_SAMPLES, test_seconds: float = TEST_SECONDS,
     outputs: str = OUTPUTS, inputs: str = INPUTS, axes: str = AXES_OPT, protocol: str = PROTOCOL, scaling: str = SCALING,
+    start: float = START_OPTION, end: float = END_OPTION,
     as_json: bool = JSON_OPTION,
 ) -> None:
     """Fit DMDc with delay coordinates (thesis eqs. 4.4-4.10): G = [A A_d B] by truncated SVD.
 
     The input's training mean u_bar is removed before fitting and stored in the model."""
     fit_command("dmdc", table, output, delays, rank, train_seconds, train_samples, test_seconds, outputs, inputs,
-                axes, protocol, scaling, True, as_json)
+                axes, protocol, scaling, True, as_json, start, end)
 
 
 @app.command("fit-havok")
@@ -104,9 +104,10 @@ def fit_havok_command(
     train_seconds: float = TRAIN_SECONDS, train_samples: int = TRAIN_SAMPLES, test_seconds: float = TEST_SECONDS,
     outputs: str = OUTPUTS, inputs: str = INPUTS, axes: str = AXES_OPT, protocol: str = PROTOCOL, scaling: str = SCALING,
     stabilise: bool = typer.Option(True, "--stabilise/--no-stabilise", help="The thesis code's eigenvalue correction of Lambda (|lambda| > 1 moved just inside the unit circle)."),
+    start: float = START_OPTION, end: float = END_OPTION,
     as_json: bool = JSON_OPTION,
 ) -> None:
     """Fit HAVOK with control (thesis eqs. 4.11-4.18): regression on the truncated SVD's time
     series, the delay rows forced to the exact shift (Fig. 4.4)."""
     fit_command("havok", table, output, delays, rank, train_seconds, train_samples, test_seconds, outputs, inputs,
-                axes, protocol, scaling, stabilise, as_json)
+                axes, protocol, scaling, stabilise, as_json, start, end)

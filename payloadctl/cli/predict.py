@@ -11,7 +11,7 @@ from ..errors import DataError
 
 from .errors import UsageError, window_error
 from .app import app
-from .common import JSON_OPTION, check_paths, emit, input_path, parse_list
+from .common import END_OPTION, JSON_OPTION, START_OPTION, check_paths, emit, input_path, parse_list, read_table
 
 
 #: predict's options for the windows of errors.WindowError (a model file brings its test window)
@@ -60,6 +60,7 @@ def predict(
     length_estimate: Path = typer.Option(None, "--length-estimate", help="Length estimate (.json from estimate-length): effective swing length (m), damping (1/s).", dir_okay=False),
     test_seconds: float = typer.Option(None, "--test-seconds", help="With --whitebox: the test window, the first this many seconds [s] (a model file brings its own). Default by the windows rule: 50 s on a flight of 90 s or more, else 5/9 of it."),
     plot: Path = typer.Option(None, "--plot", help="Write a PNG of measured against predicted signals per output and rollout.", dir_okay=False),
+    start: float = START_OPTION, end: float = END_OPTION,
     as_json: bool = JSON_OPTION,
 ) -> None:
     """Open-loop rollouts from measured initial conditions (the newest output and the q - 1 before
@@ -70,7 +71,6 @@ def predict(
     from ..models.protocol import ROLLOUTS, flight_windows
     from ..numerics import single_threaded_blas
     from ..store.atomic import sha256_file, write_bytes
-    from ..store.flight import read_flight
     from ..store.model import read_model, write_prediction
 
     check_paths([*paths, mass_estimate, length_estimate], {"-o": output, "--plot": plot})
@@ -87,7 +87,7 @@ def predict(
         model_path, table = paths
         model = read_model(input_path(model_path))
         title = f"{model.method} q = {model.delays}, p = {model.rank}"
-    flight = read_flight(input_path(table))
+    flight = read_table(table, start, end)
     if horizon_seconds is None and (whitebox or "horizon_seconds" not in model.windows) or (whitebox and test_seconds is None):
         try:
             rule = flight_windows(len(flight), flight.ts)

@@ -11,7 +11,8 @@ from ..errors import DataError, WindowError
 
 from .errors import UsageError, window_error
 from .app import app
-from .common import JSON_OPTION, check_paths, emit, err_console, info, input_path, output_option, parse_list, progress
+from .common import (END_OPTION, JSON_OPTION, START_OPTION, check_paths, emit, err_console, info, output_option,
+                     parse_list, progress, read_table)
 
 
 def parse_range(text: str, option: str, allow_q: bool = False) -> tuple[list[int] | None, int | None, bool]:
@@ -71,6 +72,7 @@ def search_command(
     scheduler: str = typer.Option(None, "--scheduler", help="Dask scheduler ADDRESS, or 'local' for a LocalCluster of --jobs workers (pip install 'payloadctl[distributed]')."),
     model: Path = typer.Option(None, "--model", help="Also write the selected model (.json, fitted on the first table); with --select best or elbow byte-identical to fit-dmdc/fit-havok with its settings, the auto and ensemble picks with their refined input offset and output rows.", dir_okay=False),
     plot: Path = typer.Option(None, "--plot", help="Write a PNG: best NMAE against delays and training length, singular values with the chosen rank.", dir_okay=False),
+    start: float = START_OPTION, end: float = END_OPTION,
     as_json: bool = JSON_OPTION,
 ) -> None:
     """Score every combination of delays q, rank p and training length by mean NMAE over
@@ -88,7 +90,6 @@ def search_command(
     from ..models import protocol as P
     from ..models.search import METHODS, SELECT_ON, RankRange, Search, SearchSpec, run, warm_up
     from ..models.search.result import SELECTIONS
-    from ..store.flight import read_flight
     from ..store.search import write_search
     from .fit import signal_columns
 
@@ -112,8 +113,8 @@ def search_command(
         raise UsageError(f"--select {select} needs --select-on validation and --stability all")
     flights = []
     for path in tables:
-        flights.append(read_flight(input_path(path)))
-    other = read_flight(input_path(validate_on)) if validate_on is not None else None
+        flights.append(read_table(path, start, end))
+    other = read_table(validate_on) if validate_on is not None else None
     given = {"--test-seconds": test_seconds, "--horizon-seconds": horizon_seconds,
              "--validation-seconds": validation_seconds, "--train-seconds": train_seconds, "--delays": delays}
     shortest = min(range(len(flights)), key=lambda i: len(flights[i]))

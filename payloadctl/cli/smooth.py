@@ -10,7 +10,7 @@ from ..errors import DataError
 from .errors import UsageError, options
 from ..smoothing import INPUT_COLUMNS, METHODS, STATE_COLUMNS, smooth_flight
 from .app import app
-from .common import JSON_OPTION, check_paths, emit, input_path, output_option
+from .common import END_OPTION, JSON_OPTION, START_OPTION, check_paths, emit, output_option, read_table
 
 _METHODS = "|".join(METHODS)
 
@@ -23,6 +23,7 @@ def smooth_command(
     state_window: int = typer.Option(20, help="State smoothing window [samples] (thesis: 20)."),
     input_method: str = typer.Option("gaussian", help=f"Smoother for {', '.join(INPUT_COLUMNS)}: {_METHODS}."),
     input_window: int = typer.Option(8, help="Input smoothing window [samples] (thesis: 6 until 2021-08-27, then 8)."),
+    start: float = START_OPTION, end: float = END_OPTION,
     as_json: bool = JSON_OPTION,
 ) -> None:
     """Smooth the states (loess: local quadratic, tricube weights) and the acceleration-setpoint
@@ -33,9 +34,9 @@ def smooth_command(
     for name, method, window in (("state", state_method, state_window), ("input", input_method, input_window)):
         if method in METHODS and (window < 1 or (method == "loess" and window < 3) or (method == "sgolay" and window % 2 == 0)):
             raise UsageError(f"--{name}-window {window} does not suit {method} (loess: >= 3, sgolay: odd)")
-    from ..store.flight import read_flight, write_flight
+    from ..store.flight import write_flight
 
-    flight = read_flight(input_path(table))
+    flight = read_table(table, start, end)
     for name, window in (("state", state_window), ("input", input_window)):
         if window > len(flight.data):
             raise UsageError(f"--{name}-window {window} is longer than the table ({len(flight.data)} samples)")

@@ -10,7 +10,7 @@ import typer
 from ..errors import DataError
 from .errors import UsageError
 from .app import app
-from .common import JSON_OPTION, emit, info, input_path, output_option, warn
+from .common import END_OPTION, JSON_OPTION, START_OPTION, emit, info, input_path, output_option, read_table, warn
 
 VELOCITY, ATTITUDE = ("vn", "ve", "vd"), ("qw", "qx", "qy", "qz")
 
@@ -42,13 +42,14 @@ def estimate_swing(
     causal: bool = typer.Option(False, "--causal", help="The recursive estimator the onboard runner uses (past samples only) instead of the offline smoother (the same filter with a backward pass)."),
     replace: bool = typer.Option(False, "--replace", help="Write the estimate as swing_n, swing_e for the rest of the pipeline (a measured swing is kept as swing_n_measured, swing_e_measured)."),
     plot: Path = typer.Option(None, "--plot", help="Write a PNG of estimate (and measurement, where the table has one) against time.", dir_okay=False),
+    start: float = START_OPTION, end: float = END_OPTION,
     as_json: bool = JSON_OPTION,
 ) -> None:
     """Swing angles [rad] from the vehicle's own signals: the cable force in the horizontal force
     balance m_q a = T_h + m_p g tan(theta) - D v (tilt from the attitude quaternion), band-limited,
     fitted jointly with the pendulum driven by the vehicle's acceleration (docs/formats.md)."""
     from ..store.estimates import read_length_estimate
-    from ..store.flight import read_flight, write_flight
+    from ..store.flight import write_flight
     from ..whitebox import swing_estimate as se
 
     if mass_estimate is not None and mass_ratio is not None:
@@ -57,7 +58,7 @@ def estimate_swing(
     length = None
     if length_estimate is not None:
         length = float(read_length_estimate(input_path(length_estimate))["effective_length_m"])
-    flight = read_flight(input_path(table))
+    flight = read_table(table, start, end)
     try:
         flight.require(list(VELOCITY + ATTITUDE), "estimate-swing")
     except DataError as exc:

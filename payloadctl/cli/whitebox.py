@@ -13,7 +13,7 @@ from ..store.profile import read_profile, write_profile
 from ..whitebox import length as wl
 from ..whitebox import mass as wm
 from .app import app
-from .common import JSON_OPTION, check_paths, emit, input_path, positive, warn
+from .common import END_OPTION, JSON_OPTION, START_OPTION, check_paths, emit, input_path, positive, read_table, warn
 
 PROFILE_OPTION = typer.Option(..., "--profile", help="Vehicle profile (.toml): vehicle mass [kg], thrust model, rigging offset [m].")
 PLOT_OPTION = typer.Option(None, "--plot", help="Write a PNG plot here.", dir_okay=False)
@@ -34,6 +34,7 @@ def estimate_mass(
     calibrate_known_mass: float = typer.Option(None, "--calibrate-known-mass", help="Known payload mass [kg]: fit the thrust-curve factor that explains it and write the profile with it ([thrust] model = px4, thr_mdl_fac) to -o."),
     plot: Path = PLOT_OPTION,
     output: Path = typer.Option(None, "-o", "--output", help="Mass estimate to write (.json, schema payloadctl.mass-estimate); with --calibrate-known-mass the calibrated profile (.toml).", dir_okay=False),
+    start: float = START_OPTION, end: float = END_OPTION,
     as_json: bool = JSON_OPTION,
 ) -> None:
     """Payload mass [kg] from the extra hover thrust by recursive least squares (thesis sec. 4.3.1).
@@ -45,10 +46,9 @@ def estimate_mass(
     if calibrate_known_mass is not None and output is None:
         raise UsageError("--calibrate-known-mass needs a positive mass [kg] and -o CALIBRATED.toml")
     prof = read_profile(input_path(profile))
-    from ..store.flight import read_flight
 
-    flight = read_flight(input_path(table))
-    ref_flight = read_flight(input_path(reference)) if reference is not None else None
+    flight = read_table(table, start, end)
+    ref_flight = read_table(reference) if reference is not None else None
     with options({"sag": "--sag", "forgetting": "--forgetting", "known_payload_kg": "--calibrate-known-mass",
                   "reference": "--reference"}):
         report = wm.estimate_mass(flight, prof, ref_flight, thr_mdl_fac=thr_mdl_fac, sag=sag, forgetting=forgetting,
@@ -93,6 +93,7 @@ def estimate_length(
     calibrate_known_length: float = typer.Option(None, "--calibrate-known-length", help="Known cable length [m]: compute the rigging offset and write the profile with it to -o."),
     plot: Path = PLOT_OPTION,
     output: Path = typer.Option(None, "-o", "--output", help="Length estimate (.json), or with --calibrate-known-length the calibrated profile (.toml).", dir_okay=False),
+    start: float = START_OPTION, end: float = END_OPTION,
     as_json: bool = JSON_OPTION,
 ) -> None:
     """Cable length [m] from the payload swing: FFT of the free swing (thesis) or an equation-error
@@ -107,9 +108,7 @@ def estimate_length(
     prof = read_profile(input_path(profile))
     if mass_estimate is not None:
         payload_mass = float(read_mass_estimate(input_path(mass_estimate))["payload_mass_kg"])
-    from ..store.flight import read_flight
-
-    flight = read_flight(input_path(table))
+    flight = read_table(table, start, end)
     with options({"method": "--method", "axis": "--axis", "known_length_m": "--calibrate-known-length",
                   "payload_mass_kg": "--payload-mass KG or --mass-estimate mass.json"}):
         report = wl.estimate_length(flight, prof, method, axis, payload_mass_kg=payload_mass, skip_s=skip_seconds,
