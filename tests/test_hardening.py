@@ -344,7 +344,7 @@ NONSENSE = {
                                          2, "--diff-window"),
     "estimate-mass --true-mass -1": (["estimate-mass", "t.parquet", "--profile", "prof.toml", "--true-mass", "-1"], 2, "--true-mass"),
     "smooth --state-window 1e9": (["smooth", "t.parquet", "-o", "s.parquet", "--state-window", "1000000000"], 2, "--state-window"),
-    "run-controller bad connection string": (["run-controller", "c.json", "--connect", "bogus:xx"], 2, "cannot open the MAVLink connection"),
+    "run-controller bad connection string": (["run-controller", "c.json", "--connect", "bogus:xx"], 2, "not a MAVLink connection string"),
     "run-controller unknown host": (["run-controller", "c.json", "--connect", "udp:999.1.1.1:1"], 2, "cannot open the MAVLink connection"),
     "run-controller missing serial device": (["run-controller", "c.json", "--connect", "/dev/nonexistent-tty"], 2, "cannot open"),
     "malformed controller JSON": (["run-controller", "bad.json"], 3, "does not parse"),

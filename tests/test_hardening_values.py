@@ -155,7 +155,7 @@ def test_bounded_options_show_their_type_not_a_range_metavar():
 
     for command in COMMANDS:
         for name, info in _options(command).items():
-            if getattr(info, "min", None) is not None or getattr(info, "max", None) is not None:
+            if getattr(info, "bounds", None) is not None:
                 assert info.metavar in ("<int>", "<float>"), (command, name)
     for command in ("fit-dmdc", "search"):
         text = run_cli(command, "--help").stdout
@@ -167,7 +167,7 @@ def test_the_ts_options_match_the_controller_limits():
 
     for command in ("export-mpc", "export-shaper"):
         ts = _options(command)["ts"]
-        assert (ts.min, ts.max) == (HARD_LIMITS["ts_min"], HARD_LIMITS["ts_max"])
+        assert ts.bounds == (HARD_LIMITS["ts_min"], HARD_LIMITS["ts_max"])
 
 
 def test_search_starts_no_more_workers_than_units(monkeypatch):

@@ -51,33 +51,54 @@ def _register(argv: list[str]) -> None:
         importlib.import_module(f"{__name__}.{module}")
     for command in app.registered_commands:
         if not getattr(command.callback, "finite_floats", False):
-            _number_metavars(command.callback)
+            _bound_options(command.callback)
             command.callback = _finite_floats(command.callback)
 
 
-def _number_metavars(callback) -> None:
-    """Bounded numeric options (min=/max=) shown as <int> or <float> in --help (the bounds follow
-    the help text, e.g. [1<=x<=500]), not the parser's "<int range>"."""
+def _bound_options(callback) -> None:
+    """Move the min=/max= of `callback`'s numeric options into their `bounds`, checked by
+    `_finite_floats` after the finiteness check (the parser's own range check would pass a NaN and
+    word an infinity as out of range), shown as <int> or <float> with the range after the help."""
     from typer.models import ParameterInfo
 
     for parameter in inspect.signature(callback).parameters.values():
         info = parameter.default
-        if isinstance(info, ParameterInfo) and info.metavar is None and (info.min is not None or info.max is not None):
-            info.metavar = "<int>" if "int" in str(parameter.annotation) else "<float>"
+        if isinstance(info, ParameterInfo) and (info.min is not None or info.max is not None):
+            info.bounds = (info.min, info.max)
+            info.min = info.max = None
+            info.metavar = info.metavar or ("<int>" if "int" in str(parameter.annotation) else "<float>")
+            low, high = info.bounds
+            shown = (f"{low:g} <= x <= {high:g}" if low is not None and high is not None else
+                     f"x >= {low:g}" if low is not None else f"x <= {high:g}")
+            info.help = f"{info.help or ''}  [{shown}]"
+
+
+def _range_text(low, high) -> str:
+    """'in [1, 500]', 'at least 0' or 'at most 7200'."""
+    if low is not None and high is not None:
+        return f"in [{low:g}, {high:g}]"
+    return f"at least {low:g}" if low is not None else f"at most {high:g}"
 
 
 def _finite_floats(callback):
-    """`callback` refusing (exit 2) a NaN or infinite value of any of its float options, before it runs."""
+    """`callback` refusing (exit 2), before it runs, a NaN or infinite value of any of its float
+    options and a numeric option outside its bounds (`_bound_options`)."""
 
     @functools.wraps(callback)
     def checked(**kwargs):
         from .errors import UsageError
 
+        parameters = inspect.signature(callback).parameters
         for name, value in kwargs.items():
+            info = parameters[name].default
+            declared = getattr(info, "param_decls", None)
+            option = max(declared, key=len) if declared else name.upper()
             if isinstance(value, float) and not math.isfinite(value):
-                declared = getattr(inspect.signature(callback).parameters[name].default, "param_decls", None)
-                option = max(declared, key=len) if declared else name.upper()
                 raise UsageError(f"{option} must be a finite number, got {value}")
+            low, high = getattr(info, "bounds", (None, None))
+            if value is not None and not isinstance(value, bool) and isinstance(value, (int, float)):
+                if low is not None and value < low or high is not None and value > high:
+                    raise UsageError(f"{option} must be {_range_text(low, high)}, got {value:g}")
         return callback(**kwargs)
 
     checked.finite_floats = True
