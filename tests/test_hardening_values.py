@@ -194,8 +194,8 @@ def test_search_starts_no_more_workers_than_units(monkeypatch):
 # --- nonsense refused ------------------------------------------------------------------------------
 
 @pytest.mark.parametrize("option, value, message", [
-    ("--outputs", "vn,vn", "--outputs names vn more than once"),
-    ("--inputs", "vn", "vn cannot be both an output"),
+    ("--outputs", "vn,vn", "name vn more than once"),
+    ("--inputs", "vn", "vn cannot be both an output and an input"),
     ("--outputs", "time,vn", "time is the table's clock"),
 ])
 def test_fit_refuses_repeated_time_and_two_sided_columns(work, option, value, message):
