@@ -7,6 +7,8 @@ from pathlib import Path
 
 import typer
 
+from ..errors import DataError
+
 from .errors import UsageError, options
 from .app import app
 from .common import JSON_OPTION, check_paths, emit, info, input_path, output_option
@@ -31,12 +33,16 @@ def output_format(path: Path) -> str:
 def write_simulation(path: Path, fmt: str, result, profile, max_rate_hz: float | None) -> list[str]:
     """Write `result` atomically in `fmt`; returns the paths written (a tlog gets a truth sidecar)."""
     from ..store.atomic import atomic_path, write_json
+    from ..store.flight import validate_flight, write_flight
 
+    flight = result.to_flight(profile.ts, profile.summary())
     if fmt == "parquet":
-        from ..store.flight import write_flight
-
-        write_flight(path, result.to_flight(profile.ts, profile.summary()))
+        write_flight(path, flight)
         return [str(path)]
+    try:  # a log is checked as the flight table that ingest will make of it: nothing it then refuses
+        validate_flight({c: flight.column(c) for c in flight.names}, flight.meta)
+    except DataError as exc:
+        raise DataError(f"{exc.message} (not written)", str(path)) from None
     with atomic_path(path) as tmp, open(tmp, "wb") as fh:
         if fmt == "ulog":
             from ..logs.ulog_writer import write_sim_ulog
