@@ -69,7 +69,7 @@ def search_command(
     stability: str = typer.Option("all", "--stability", help="all: the largest eigenvalue magnitude of every combination (roots of its characteristic polynomial, about a quarter of the compute; with more than two outputs an (ny q)^3 eigenvalue problem each); selected: only of the combinations the selection examines, the others left empty."),
     jobs: int = typer.Option(1, "--jobs", "-j", min=1, max=256, help="Worker processes (1: this process, compiled kernels on all cores; at most one per unit of work is started)."),
     scheduler: str = typer.Option(None, "--scheduler", help="Dask scheduler ADDRESS, or 'local' for a LocalCluster of --jobs workers (pip install 'payloadctl[distributed]')."),
-    model: Path = typer.Option(None, "--model", help="Also write the selected model (.json, fitted on the first table); with --select best or elbow byte-identical to fit-dmdc/fit-havok with its settings, the auto and ensemble picks with their refined input offset and output rows.", dir_okay=False),
+    model: Path = typer.Option(None, "--model", help="Also write the selected model (.json, fitted on the first table); with --select best or elbow byte-identical to fit-dmdc/fit-havok with its settings, the auto and ensemble picks with their refined input offset and output rows. The auto and ensemble picks' file also carries the single best validated model (fit-dmdc's fit of --select best) as its control section: the one export-mpc builds a controller from.", dir_okay=False),
     plot: Path = typer.Option(None, "--plot", help="Write a PNG: best NMAE against delays and training length, singular values with the chosen rank.", dir_okay=False),
     as_json: bool = JSON_OPTION,
 ) -> None:
@@ -85,7 +85,7 @@ def search_command(
     from ..store.search import write_search
     from .fit import signal_columns
 
-    check_paths(tables, {"-o": output, "--model": model, "--plot": plot})
+    check_paths(tables, {"-o": output, "--model": model, "--plot": plot}, parquet=("-o",))
     if method not in METHODS:
         raise UsageError(f"--method must be one of {', '.join(METHODS)}, got {method!r}")
     if select not in (None, *SELECTIONS):
@@ -128,7 +128,7 @@ def search_command(
     if len(set(names)) != len(names) or (len(names) > 1 and "pooled" in names):  # "pooled": the mean row
         names = [str(p) for p in tables]
 
-    compile_seconds = warm_up(method)
+    compile_seconds = warm_up(method, info)
     bar = progress(disable=as_json and not err_console.is_terminal)
     state = {"done": 0, "t0": time.perf_counter()}
     with bar:
@@ -172,11 +172,18 @@ def search_command(
 
     if fitted is None and (model is not None or plot is not None):
         fitted = _fit_selected(result, chosen, flights[0], tables[0])
+    control = None
     if model is not None:
         from ..store.model import write_model
 
-        write_model(model, fitted)
-        for text in fitted.warnings:
+        control_fit = None
+        if pick.model is not None:  # averaged or refined: export-mpc builds on the single best validated fit
+            best = found.select("best", tolerance, allow_unstable)
+            if best.rows:
+                control = best.summary
+                control_fit = _fit_selected(result, best.rows[0], flights[0], tables[0])
+        write_model(model, fitted, control_fit)
+        for text in (control_fit or fitted).warnings:
             warn(f"{model}: {text} (predict scores it; export-mpc refuses it)")
     if plot is not None:
         from ..plotting.search import search_png
@@ -193,7 +200,8 @@ def search_command(
                "rows": int(len(result.columns["delays"])), "seconds": round(seconds, 6),
                "compile_seconds": round(compile_seconds, 6), "notes": result.notes,
                "warnings": fitted.warnings if model is not None else [],
-               **({"model": str(model)} if model is not None else {}), **({"plot": str(plot)} if plot is not None else {})}
+               **({"model": str(model), "control_model": control or sel} if model is not None else {}),
+               **({"plot": str(plot)} if plot is not None else {})}
     head = f"{method}: {summary['combinations']} combinations in {seconds:.3f} s (+{compile_seconds:.2f} s kernel load)"
     if sel is None:
         human = f"{head}; no stable model in the grid (--allow-unstable selects anyway) -> {output}"
@@ -209,6 +217,10 @@ def search_command(
         human = (f"{head}; {select} {where}: {what}, "
                  f"{val}test NMAE {sel['test_nmae']:.4f} +/- {sel['test_spread']:.4f} (spread over rollouts"
                  f"{'' if select_on == 'test' else ' and folds'}) -> {output}")
+        if control is not None:
+            human += (f"\n{model} also carries the single best {'validated ' if select_on == 'validation' else ''}model "
+                      f"(q = {control['delays']}, p = {control['rank']}, {control['train_seconds']:g} s training) as the "
+                      "one export-mpc builds a controller from")
     emit(summary, as_json, human)
 
 
