@@ -174,3 +174,21 @@ def test_the_verdict_follows_its_stated_thresholds():
     assert v["decision"] == "fly the ZVD shaper" and any("mpc: rise_ratio" in r for r in v["reasons"])
     assert verdict(calm, disturbance, 0.03, 0.04)["decision"] == "do not fly"
     assert verdict(None, None, None, None)["decision"] == "do not fly"
+
+
+def test_the_fleet_index_has_a_row_per_flight_with_its_numbers():
+    from payloadctl.report.page import render_index
+
+    def doc(name, mass, verdict, failed=()):
+        return {"name": name, "stages": [{"name": s, "status": "failed"} for s in failed],
+                "whitebox": {"payload_mass_kg": mass, "cable_length_m": 1.0,
+                             "swing_mode": {"frequency_hz": 0.55, "damping_ratio": 0.02}},
+                "identification": {"test_nmae": 0.03, "baseline": {"test_nmae": 0.04}},
+                "controller": {"verdict": {"decision": verdict}}}
+
+    page = render_index([doc("a", 0.2, "fly the MPC"), doc("b", 0.1, "do not fly", ["search"])])
+    rows = re.findall(r"<tr>(.*?)</tr>", page)
+    assert len(rows) == 3  # heading and two flights
+    assert 'href="a/report.html"' in rows[1] and 'data-flight="a" data-key="whitebox.payload_mass_kg">0.200<' in rows[1]
+    assert "do not fly" in rows[2] and "search" in rows[2] and "fly the MPC" in rows[1]
+    assert "<script" not in page and "http" not in page

@@ -12,6 +12,7 @@ import json
 import math
 import os
 import shlex
+import time
 from pathlib import Path
 
 import typer
@@ -87,6 +88,7 @@ def report_command(
                "flights": [{"name": d["name"], "page": str(output / d["name"] / "report.html"),
                             "report": str(output / d["name"] / "report.json"),
                             "verdict": (d.get("controller") or {}).get("verdict", {}).get("decision"),
+                            "stage_seconds": d["stage_seconds"],
                             "failed": [s["name"] for s in d["stages"] if s["status"] == "failed"]} for d in docs]}
     lines = [f"{f['page']}: {f['verdict'] or 'no verdict'}" + (f" ({len(f['failed'])} stage(s) failed)" if f["failed"] else "")
              for f in summary["flights"]]
@@ -210,6 +212,7 @@ class _Stages:
         self.warnings: list[str] = []
         self.notify = notify
         self.reuse = reuse
+        self.seconds: dict[str, float] = {}  # wall time per stage run (the --json summary's, never a file's)
 
     def ok(self, name: str) -> bool:
         return any(r["name"] == name and r["status"] in ("ok", "reused") for r in self.records)
@@ -236,7 +239,9 @@ class _Stages:
         self.notify(name)
         for stale in outputs:
             Path(stale).unlink(missing_ok=True)  # an earlier run's file must not stand in for this one's
+        t0 = time.perf_counter()
         summary, error, code, warnings = run_command(argv, summary_file)
+        self.seconds[name] = round(time.perf_counter() - t0, 3)
         self.warnings += [f"{name}: {w}" for w in warnings]
         record = {"name": name, "status": "ok" if error is None else "failed", "command": command}
         if error is not None:
@@ -251,12 +256,14 @@ class _Stages:
             self.records.append({"name": name, "status": "skipped", "command": "", "error": f"needs {', '.join(missing)}"})
             return None
         self.notify(name)
+        t0 = time.perf_counter()
         try:
             value = function()
         except PayloadctlError as exc:
             self.records.append({"name": name, "status": "failed", "command": "", "error": str(exc),
                                  "exit_code": exc.exit_code})
             return None
+        self.seconds[name] = round(time.perf_counter() - t0, 3)
         self.records.append({"name": name, "status": "ok", "command": ""})
         return value
 
@@ -380,9 +387,11 @@ def _pipeline(job: dict, folder: Path, notify) -> dict:
     notify("page")
     from .report_page import assemble, write_page
 
+    t0 = time.perf_counter()
     doc, figures = assemble(job, st, profile, profile_path, table, plant, baseline)
     write_page(doc, figures)
-    return doc
+    st.seconds["page"] = round(time.perf_counter() - t0, 3)
+    return {**doc, "stage_seconds": st.seconds}
 
 
 def _plant(st: _Stages) -> dict | None:
