@@ -98,8 +98,11 @@ def split(n_samples: int, ts: float, protocol: str = "honest", test_seconds: flo
     if train_seconds is not None and train_samples is not None:
         raise SettingError("give train_seconds or train_samples, not both")
     n_test = samples_before(test_seconds, ts)
-    if n_test < 2 or n_test > n_samples:
-        raise DataError(f"the record has {n_samples} samples ({n_samples * ts:.2f} s), too short for a {test_seconds} s test window")
+    if n_test < 2:
+        raise SettingError(f"a test window of {test_seconds:g} s holds {n_test} samples of {ts:g} s; it needs at least 2",
+                           setting="test_seconds")
+    if n_test > n_samples:
+        raise DataError(f"the record has {n_samples} samples ({n_samples * ts:.2f} s), too short for a {test_seconds:g} s test window")
     n_train = train_samples if train_samples is not None else (
         samples_for(train_seconds, ts) if train_seconds is not None else None)
     if protocol == "thesis":
@@ -185,6 +188,13 @@ def starts_from_seconds(start_seconds: list[float], ts: float, delays: int) -> n
     if np.any(starts < delays - 1):
         raise SettingError(f"a rollout start before {(delays - 1) * ts:.2f} s leaves no room for the {delays} delays")
     return starts
+
+
+def in_training(windows: Windows, starts, horizon: int) -> bool:
+    """Whether any rollout [start, start + horizon) of a score overlaps the training window (on the
+    table the model was fitted on): an in-sample score, not an honest one."""
+    lo, hi = windows.train
+    return any(int(s) < hi and int(s) + horizon > lo for s in starts)
 
 
 def input_offset(u: np.ndarray, windows: Windows) -> np.ndarray:
