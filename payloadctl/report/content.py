@@ -90,15 +90,6 @@ def swing_mode_list(mode: dict | None) -> list[dict]:
     return [{"frequency_hz": float(mode["frequency_hz"]), "damping_ratio": float(mode["damping_ratio"])}]
 
 
-def pendulum_mode(length_m: float, vehicle_mass_kg: float, payload_mass_kg: float, damping_per_s: float) -> dict:
-    """The white box's swing mode: omega^2 = g/l (m_q + m_p)/m_q (eq. 4.3), decay d/2 [1/s]."""
-    from ..constants import GRAVITY
-
-    omega = math.sqrt(GRAVITY / length_m * (vehicle_mass_kg + payload_mass_kg) / vehicle_mass_kg)
-    zeta = min(damping_per_s / (2 * omega), 0.999)
-    return {"frequency_hz": omega * math.sqrt(1 - zeta ** 2) / (2 * math.pi), "damping_ratio": zeta}
-
-
 def integrate_position(velocity: np.ndarray, ts: float) -> np.ndarray:
     """Position [m] from velocity [m/s] by the trapezoidal rule, starting at 0."""
     v = np.asarray(velocity, dtype=float)

@@ -109,17 +109,6 @@ def length_regression(time_s, rhs, lhs, length_m: float, r_squared: float) -> st
     return _finish(fig, axes)
 
 
-def length_spectrum(freq_hz, amplitude_rad, peaks_hz, band_hz) -> str:
-    """The FFT method's swing spectrum [deg] with the searched band and the peaks."""
-    fig, axes = _figure(1, 3.0)
-    axes[0].plot(freq_hz, np.degrees(amplitude_rad), lw=0.9)
-    axes[0].axvspan(*band_hz, color="0.92", label="searched band")
-    for f in peaks_hz:
-        axes[0].axvline(f, color="r", lw=0.8, ls="--")
-    axes[0].set(xlabel="frequency [Hz]", ylabel="amplitude [deg]")
-    return _finish(fig, axes)
-
-
 def search_landscape(delays, ranks, nmae, chosen: tuple[int, int] | None, label: str) -> str:
     """Best NMAE over training lengths for each (delays q, rank p), log colour scale; the pick marked."""
     plt = pyplot()
