@@ -99,8 +99,10 @@ def _flight_itself(doc: dict, figures: dict) -> str:
 
 def _whitebox(doc: dict, figures: dict) -> str:
     w = doc.get("whitebox") or {}
-    rows = [("payload mass", f'{number(doc, "whitebox.payload_mass_kg")} &plusmn; {number(doc, "whitebox.payload_mass_std_kg", "{:.3f}")} kg',
-             esc(w.get("mass_method", ""))),
+    known = (f' (error {number(doc, "whitebox.mass_error_kg", "{:+.3f}")} kg against --known-mass)'
+             if w.get("mass_error_kg") is not None else "")
+    rows = [("payload mass", f'{number(doc, "whitebox.payload_mass_kg")} &plusmn; {number(doc, "whitebox.payload_mass_std_kg", "{:.3f}")} kg'
+             + known, esc(w.get("mass_method", ""))),
             ("cable length", f'{number(doc, "whitebox.cable_length_m")} m (effective {number(doc, "whitebox.effective_length_m")} m)',
              esc(w.get("length_method", ""))),
             ("swing frequency", number(doc, "whitebox.swing_mode.frequency_hz", "{:.3f}", "Hz"),
