@@ -71,10 +71,7 @@ def chain(tmp_path_factory):
         model = work / f"{name}.model.json"
         out["search"] = cli("search", table, "--method", "dmdc", "-o", work / f"{name}.search.parquet", "--model", model)
         out["model"] = json.loads(model.read_text())
-        try:
-            out["predict"] = cli("predict", model, table)
-        except AssertionError as exc:
-            out["predict"] = str(exc)
+        out["predict"] = cli("predict", model, table)
         out["truth"] = tomllib.loads((REAL_FLIGHTS / folder / "flight.toml").read_text())
         done[name] = out
     return done
@@ -100,9 +97,6 @@ def test_the_defaults_take_a_real_flight_to_a_validated_model(chain, name):
     assert abs(out["mass"]["payload_mass_kg"] - truth["mp"]) < 0.11  # linear, uncalibrated thrust curve: up to 30% low
     if truth["payload"] == "single":
         assert out["length"]["cable_length_m"] == pytest.approx(truth["l"], rel=0.15)
-    if isinstance(out["predict"], str):  # read_model's input-direction check refuses the no-load pick (issue 25 item 6)
-        assert truth["payload"] == "none" and "moves its velocity output the wrong way" in out["predict"], out["predict"]
-        pytest.xfail("the model file search wrote is refused by predict's direction check (issue 25 item 6, h23)")
     # predict reuses the model file's windows: the same rollouts as the search's test score
     assert out["predict"]["nmae_mean"] == pytest.approx(selected["test_nmae"], rel=1e-9)
     assert out["predict"]["horizon_samples"] == int(rule.horizon_seconds / 0.03 + 1e-9)

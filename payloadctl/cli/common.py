@@ -98,10 +98,12 @@ def same_file(a: Path, b: Path) -> bool:
         return os.path.realpath(a) == os.path.realpath(b)
 
 
-def check_paths(inputs=(), outputs: dict | None = None, folders: dict | None = None) -> None:
+def check_paths(inputs=(), outputs: dict | None = None, folders: dict | None = None, parquet=()) -> None:
     """Before any work: refuse (UsageError, exit 2) an output that is one of the command's inputs
-    or another of its outputs, a file output that is a folder or lies in a missing folder, and a
-    folder output that is a file. `inputs`: paths (None skipped); `outputs`/`folders`: {option: path}."""
+    or another of its outputs, a file output that is a folder or lies in a missing folder, a
+    folder output that is a file or lies in a missing folder (the folder itself is created), and a
+    Parquet output (the options in `parquet`) named with another extension (a .csv that would hold
+    Parquet). `inputs`: paths (None skipped); `outputs`/`folders`: {option: path}."""
     from .errors import UsageError
 
     ins = [Path(p) for p in inputs if p is not None]
@@ -119,12 +121,21 @@ def check_paths(inputs=(), outputs: dict | None = None, folders: dict | None = N
         if is_folder:
             if path.exists() and not path.is_dir():
                 raise UsageError(f"{option} names a file, not a folder", str(path))
+            if not path.exists() and not Path(os.path.realpath(path)).parent.is_dir():
+                raise UsageError(f"{option}: parent folder {path.parent} does not exist", str(path))
             continue
         if path.is_dir():
             raise UsageError(f"{option} names a folder", str(path))
-        folder = Path(os.path.realpath(path)).parent
-        if not folder.is_dir():
-            raise UsageError(f"{option}: output folder {path.parent} does not exist", str(path))
+        target = Path(os.path.realpath(path))
+        if not target.parent.is_dir():
+            where = (f"{path.parent}" if not path.is_symlink() else
+                     f"{target.parent} (of the symlink's target {os.readlink(path)})")
+            raise UsageError(f"{option}: output folder {where} does not exist", str(path))
+    for option in parquet:
+        path = (outputs or {}).get(option)
+        if path is not None and Path(path).suffix.lower() != ".parquet":
+            raise UsageError(f"{option} writes a Parquet table: name it with the .parquet extension "
+                             f"(not {Path(path).suffix or 'none'})", str(path))
 
 
 def positive(values: dict) -> None:

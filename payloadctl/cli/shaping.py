@@ -86,6 +86,11 @@ def swing_modes_from(path: Path, gains, ts: float) -> tuple[list, dict]:
     modes = closed_loop_swing_modes(A, B, C, outputs.index("vn"), swing, ts, gains)
     if not modes:
         raise DataError("the closed loop shows no oscillatory swing mode to shape", str(path))
+    if provenance["model"] == "whitebox" and est.get("double_pendulum_like") and len(est.get("peaks_hz") or []) > 1:
+        # the single pendulum has one swing mode: a double pendulum's second is the estimate's second peak
+        second = float(est["peaks_hz"][1])
+        modes.insert(1, {"frequency_hz": second, "damping_ratio": modes[0]["damping_ratio"], "period_s": 1.0 / second,
+                         "weight": 0.0, "source": "length estimate's second swing mode"})
     return modes, provenance
 
 
@@ -107,7 +112,7 @@ def export_shaper(
     output: Path = output_option("Shaper controller file to write (.json)."),
     kind: str = typer.Option("zvd", "--kind", help="zv (two impulses, half a swing period), zvd (three, one period; robust to frequency error) or two-mode (ZVD per swing mode, convolved: a double pendulum)."),
     profile_path: Path = typer.Option(None, "--profile", help="Vehicle profile (TOML): velocity PID gains from [velocity_controller], the shaper tick from ts [s] (default: the Honeybee's)."),
-    ts: float | None = typer.Option(None, "--ts", help="Shaper tick [s] (default: the controller file's, else the profile's)."),
+    ts: float | None = typer.Option(None, "--ts", min=0.002, max=0.5, help="Shaper tick [s] (default: the controller file's, else the profile's)."),
     as_json: bool = JSON_OPTION,
 ) -> None:
     """Export an input shaper: a prefilter of the velocity setpoint in front of the vehicle's own velocity loop.

@@ -11,6 +11,7 @@ import pandas as pd
 from ..errors import DataError, SettingError
 from ..profile import Profile
 from ..store.atomic import sha256_file
+from ..store.flight import check_physical
 from ..table import COLUMNS, REQUIRED, Flight, new_meta
 from . import resample, segment as segmenting, swing
 from .detect import FORMATS, detect_format
@@ -192,7 +193,7 @@ def read_log(
     values = {g: resample.linear(raw.signals[g].time, raw.signals[g].values, grid) for g in used}
     for g in used:
         sig = raw.signals[g]
-        for a, b, lost in resample.find_gaps(sig.time, grid[0], grid[-1], grid_ts):
+        for a, b, lost in resample.find_gaps(sig.time, grid[0], grid[-1], grid_ts, 3.0 if raw.grid is None else 1.5):
             if lost <= max_gap:
                 gaps.append((a, b))
                 continue
@@ -226,6 +227,10 @@ def read_log(
            and (c not in empty or np.isinf(table[c].to_numpy()).any())]
     if bad:
         raise DataError(f"column(s) {', '.join(bad)} have non-finite samples in the window {grid[0]:.3f}..{grid[-1]:.3f} s", str(path))
+    try:  # the flight table's own ranges, checked here to name the log (the writer checks them again)
+        check_physical({c: table[c].to_numpy() for c in table.columns})
+    except DataError as exc:
+        raise DataError(exc.message, str(path)) from None
 
     source = {"name": path.name, "sha256": _sha256(path), "format": fmt}
     meta = new_meta(grid_ts, source, profile.summary() if profile else {})
@@ -260,8 +265,10 @@ def inspect_log(path, profile: Profile | None = None, fmt: str | None = None) ->
     canonical column the profile maps to what (with what is missing)."""
     path = Path(path)
     fmt = fmt or detect_format(path)
+    # without a profile the log is shown all the same; only the swing, whose calibration is the profile's, is left out
+    groups = GROUPS if profile is not None else {g: c for g, c in GROUPS.items() if g != "swing"}
     try:
-        raw = _read_raw(fmt, path, profile, GROUPS, True, everything=True)
+        raw = _read_raw(fmt, path, profile, groups, True, everything=True)
     except DataError as exc:
         raise DataError(exc.message, exc.path or str(path)) from None
     have = _provides(raw)
@@ -285,7 +292,9 @@ def inspect_log(path, profile: Profile | None = None, fmt: str | None = None) ->
         "mapping": mapping,
         "missing": [c for c in COLUMNS if c != "time" and c not in have],
         "missing_required": [c for c in _required(profile) if c != "time" and c not in have],
-        "swing_sensor": "none (profile)" if no_sensor(profile) else ("present" if "swing_n" in have else "absent"),
+        "swing_sensor": ("not read: the swing sensor's mapping and calibration need a vehicle profile (--profile)"
+                         if profile is None and "swing_n" not in have else
+                         "none (profile)" if no_sensor(profile) else ("present" if "swing_n" in have else "absent")),
         "estimate_swing": {"needs": list(SWING_ESTIMATE_NEEDS), "missing": [c for c in SWING_ESTIMATE_NEEDS if c not in have]},
         "segment_auto": None if span is None else list(span),
         "warnings": raw.warnings,

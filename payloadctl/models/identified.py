@@ -21,7 +21,7 @@ from .protocol import (HORIZON_SECONDS, ROLLOUTS, TEST_SECONDS, Windows, check_p
 from .dmdc import fit_dmdc
 from .havok import fit_havok
 from .metrics import nmae, output_range
-from ..linear import delay_shift, eigenvalue_magnitudes, spectral_radius
+from ..linear import delay_shift, eigenvalue_magnitudes, spectral_radius, velocity_pairs, wrong_way_inputs
 from .rollout import delay_states, oldest_first, rollout, run_rollouts
 
 METHODS = ("dmdc", "havok")
@@ -112,6 +112,86 @@ class IdentifiedModel:
         with single_threaded_blas():
             return eigenvalue_magnitudes(self.A)
 
+    @property
+    def warnings(self) -> list[str]:
+        """What makes this model a poor one, though still a model fit, search and predict read and
+        score: each input moving its velocity output the wrong way (linear.wrong_way_inputs; a
+        controller is refused from such a model, control.export)."""
+        n = self.n_outputs * self.delays
+        return wrong_way_inputs(self.A, self.B, np.eye(self.n_outputs, n), self.ts,
+                                velocity_pairs(self.outputs, self.inputs))
+
+
+def check_signals(outputs, inputs) -> None:
+    """SettingError (setting "outputs" or "inputs") unless the outputs and the inputs are non-empty
+    lists of distinct column names, none of them `time` and none both an output and an input."""
+    for setting, names in (("outputs", list(outputs)), ("inputs", list(inputs))):
+        if not names or not all(isinstance(n, str) and n for n in names):
+            raise SettingError(f"the model needs at least one {setting[:-1]} column, got {names}", setting=setting)
+        twice = sorted({n for n in names if names.count(n) > 1})
+        if twice:
+            raise SettingError(f"{setting} name {', '.join(twice)} more than once", setting=setting)
+        if "time" in names:
+            raise SettingError(f"time is the table's clock, not a signal ({setting})", setting=setting)
+    both = [n for n in outputs if n in inputs]
+    if both:
+        raise SettingError(f"{', '.join(both)} cannot be both an output and an input: a model cannot be driven by "
+                           "what it predicts", setting="inputs")
+
+
+def validate_model(model: IdentifiedModel) -> None:
+    """DataError (no path) naming the first thing that makes `model` one no stage can use: what
+    store.model checks before it writes a model and after it reads one. A poor model (unstable,
+    or an input moving its velocity the wrong way) is still a model: that is judged where a
+    controller is made (control.export)."""
+    from .protocol import PROTOCOLS
+
+    if model.method not in METHODS:
+        raise DataError(f"unknown model method {model.method!r}")
+    if not all(isinstance(v, int) and not isinstance(v, bool) and v >= 1 for v in (model.delays, model.rank)):
+        raise DataError("model delays and rank must be positive integers")
+    if not (isinstance(model.ts, (int, float)) and not isinstance(model.ts, bool) and np.isfinite(model.ts)
+            and model.ts > 0):
+        raise DataError("model ts must be a positive number of seconds")
+    try:
+        check_signals(model.outputs, model.inputs)
+    except SettingError as exc:
+        raise DataError(f"model {exc.message}") from None
+    n, nu = model.n_outputs * model.delays, len(model.inputs)
+    for key, shape in (("A", (n, n)), ("B", (n, nu)), ("u_bar", (nu,))):
+        a = np.asarray(getattr(model, key))
+        if a.shape != shape:
+            raise DataError(f"model entry {key!r} has shape {a.shape}, expected {shape}")
+        if not np.all(np.isfinite(a)):
+            raise DataError(f"model entry {key!r} holds non-finite values")
+    for key, a in model.matrices.items():
+        if not np.all(np.isfinite(a)):
+            raise DataError(f"model entry {key!r} holds non-finite values")
+    try:
+        windows = Windows.from_dict(model.windows)
+    except (KeyError, TypeError, ValueError) as exc:
+        raise DataError(f"model windows are incomplete or garbled ({exc})") from None
+    if windows.protocol not in PROTOCOLS:
+        raise DataError(f"unknown protocol {windows.protocol!r} in the model windows")
+    _check_scoring(model.windows)
+
+
+def _check_scoring(windows: dict) -> None:
+    """The scoring entries of the windows (model file v3, `with_scoring`), where present: horizon
+    [s] positive, test window [s] non-negative (0 for an array fit), rollouts a positive integer,
+    rule a mapping."""
+    for key, zero_ok in (("horizon_seconds", False), ("test_seconds", True)):
+        value = windows.get(key, 1.0)
+        number = not isinstance(value, bool) and isinstance(value, (int, float)) and bool(np.isfinite(value))
+        if not (number and (value > 0 or (zero_ok and value == 0))):
+            raise DataError(f"model windows.{key} must be a {'non-negative' if zero_ok else 'positive'} number "
+                            f"of seconds, got {value!r}")
+    rollouts = windows.get("rollouts", 1)
+    if isinstance(rollouts, bool) or not isinstance(rollouts, int) or rollouts < 1:
+        raise DataError(f"model windows.rollouts must be a positive integer, got {rollouts!r}")
+    if not isinstance(windows.get("rule", {}), dict):
+        raise DataError("model windows.rule must be a mapping (the windows rule's choice)")
+
 
 def table_arrays(flight: Flight, outputs: list[str], inputs: list[str], for_what: str | None = None) -> tuple[np.ndarray, np.ndarray]:
     """(y (N, ny), u (N, nu)) from a flight table; DataError naming missing columns (and `for_what` needs them)."""
@@ -133,6 +213,7 @@ def identify(flight: Flight, method: str, delays: int, rank: int, outputs: list[
     units); the model is returned in table units either way."""
     outputs = list(outputs or AXES["n"][0])
     inputs = list(inputs or AXES["n"][1])
+    check_signals(outputs, inputs)
     y, u = table_arrays(flight, outputs, inputs, f"the {method} fit")
     guard = smoothing_guard(flight.meta.get("history", [])) if protocol == "honest" else 0
     windows = split(len(y), flight.ts, protocol, test_seconds, train_seconds, train_samples, guard)
@@ -194,7 +275,9 @@ def _starts_every(q: int, n_samples: int, horizon: int, every: int) -> np.ndarra
 
 def _step_response(a: np.ndarray, b: np.ndarray, horizon: int, ny: int) -> np.ndarray:
     """(horizon, ny, nu): the outputs from rest with input j held at 1 from step 0, for every j."""
-    return np.stack([rollout(a, b[:, [j]], np.zeros((1, len(a))), np.ones((1, horizon - 1, 1)), ny)[0]
+    from .fast_rollout import fast_rollout
+
+    return np.stack([fast_rollout(a, b[:, [j]], np.zeros((1, len(a))), np.ones((1, horizon - 1, 1)), ny)[0]
                      for j in range(b.shape[1])], axis=2)
 
 
@@ -300,8 +383,18 @@ class Prediction:
     def nmae_mean(self) -> float:
         return float(np.mean(self.nmae))
 
+    @property
+    def diverged(self) -> list[str]:
+        """The outputs whose rollouts ran away: NMAE above DIVERGED_NMAE (a mean error that many
+        times the output's range) or not finite, as an unstable model's do."""
+        return [o for o, v in zip(self.outputs, self.nmae) if not v <= DIVERGED_NMAE]
+
     def summary(self) -> dict:
         return {"nmae": {o: float(v) for o, v in zip(self.outputs, self.nmae)}, "nmae_mean": self.nmae_mean}
+
+
+#: an NMAE above this is no prediction: the rollout diverged (mean error ten times the output's range)
+DIVERGED_NMAE = 10.0
 
 
 def plan_scoring(n_samples: int, ts: float, delays: int, windows: Windows, n_rollouts: int = ROLLOUTS,
@@ -379,6 +472,22 @@ def score_whitebox(flight: Flight, vehicle_mass: float, payload_mass: float, len
     return Prediction(outputs, starts, predicted, measured, scale, nmae(predicted, measured, scale))
 
 
+def _fft_length(n: int) -> int:
+    """The smallest 2^a 3^b 5^c >= n: a length pocketfft transforms fast."""
+    best = 1 << max(0, (n - 1).bit_length())
+    f5 = 1
+    while f5 < best:
+        f35 = f5
+        while f35 < best:
+            f = f35
+            while f < n:
+                f *= 2
+            best = min(best, f)
+            f35 *= 3
+        f5 *= 5
+    return best
+
+
 def rows_refinement(G: np.ndarray, y: np.ndarray, u: np.ndarray, horizon: int, every: int, radius_limit: float,
                     directions: int | None = None, iterations: int = 4) -> tuple[np.ndarray, np.ndarray]:
     """(G', d): the output rows G = [B, A, A_d] (ny, nu + ny q) of a delay model refined by Gauss-Newton
@@ -391,7 +500,9 @@ def rows_refinement(G: np.ndarray, y: np.ndarray, u: np.ndarray, horizon: int, e
     leading principal directions of the scaled regressor [u_k; x_k]; a rollout's sensitivity to a row
     is its predicted regressor convolved with the model's impulse response (FFT). A step is halved
     until the plain error falls and the largest eigenvalue magnitude stays below `radius_limit`."""
-    from scipy.fft import irfft, next_fast_len, rfft
+    from numpy.fft import irfft, rfft  # numpy's pocketfft: no scipy import for the refinement
+
+    from .fast_rollout import fast_rollout
 
     from .rollout import input_windows, output_windows
 
@@ -410,19 +521,19 @@ def rows_refinement(G: np.ndarray, y: np.ndarray, u: np.ndarray, horizon: int, e
     k_dir = len(basis)
     width = ny * k_dir
     history = np.stack([y[s - q + 1:s + 1] for s in starts])  # (runs, q, ny), oldest first
-    nfft = next_fast_len(2 * horizon - 1, real=True)
+    nfft = _fft_length(2 * horizon - 1)  # the circular convolution is the linear one
     impulse = np.zeros((1, horizon - 1, 1))
     impulse[0, 0, 0] = 1.0
 
     def simulate(G):
         a, b = delay_shift(G[:, nu:], G[:, :nu], q)
-        predicted = rollout(a, b, x0, inputs, ny)
+        predicted = fast_rollout(a, b, x0, inputs, ny)
         return predicted, a, b, float(np.sum(((predicted - measured) * w) ** 2))
 
     predicted, a, b, current = simulate(G)
     for _ in range(iterations):
         # h[m, o, i]: output o at step m after a unit injection into row i; step: the response to input j held
-        h = np.stack([rollout(a, np.eye(n, 1, -i), np.zeros((1, n)), impulse, ny)[0] for i in range(ny)], axis=2)
+        h = np.stack([fast_rollout(a, np.eye(n, 1, -i), np.zeros((1, n)), impulse, ny)[0] for i in range(ny)], axis=2)
         step = (_step_response(a, b, horizon, ny) * w[:, None]).reshape(horizon * ny, nu)
         drop = np.linalg.pinv(step)  # each rollout's offset: (nu, R ny)
         H = rfft(h * w[:, None], nfft, axis=0)

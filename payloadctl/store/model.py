@@ -5,27 +5,35 @@ from __future__ import annotations
 import numpy as np
 
 from ..errors import DataError
-from ..models.identified import METHODS, IdentifiedModel
+from ..models.identified import IdentifiedModel, validate_model
 from ..table import UNITS
-from .atomic import dumps_json, read_json, write_bytes
-from ..linear import VELOCITY_OF
-from .controller import checksum, check_input_effect
+from .atomic import dumps_json, is_count, read_json, write_bytes
+from .controller import checksum
 
 SCHEMA = "payloadctl.model"
 SCHEMA_VERSION = 3
-READS_VERSIONS = (2, 3)  # v3 adds windows.horizon_seconds, rollouts and rule (predict's defaults)
+#: versions read: 2 has no `control` section (its model is its own control model)
+READABLE_VERSIONS = (2, 3)
 
 
 def _matrix(a: np.ndarray) -> list:
     return np.asarray(a, dtype=np.float64).tolist()
 
 
-def model_document(model: IdentifiedModel) -> dict:
+def model_document(model: IdentifiedModel, control: IdentifiedModel | None = None) -> dict:
     """The JSON document of `model` (plain lists of floats: written back, they read bit-identical),
-    with its checksum (sha256 of the canonical JSON of every other key)."""
-    doc = {
-        "schema": SCHEMA,
-        "schema_version": SCHEMA_VERSION,
+    with its checksum (sha256 of the canonical JSON of every other key); `control`, a single model
+    for export-mpc where `model` is not one (search's ensemble or refined pick), goes under `control`."""
+    doc = {"schema": SCHEMA, "schema_version": SCHEMA_VERSION, **_fields(model)}
+    if control is not None:
+        doc["control"] = _fields(control)
+    doc["checksum"] = {"algorithm": "sha256", "value": checksum(doc)}
+    return doc
+
+
+def _fields(model: IdentifiedModel) -> dict:
+    """A model's entries of the document (everything but schema, version, control and checksum)."""
+    return {
         "method": model.method,
         "delays": int(model.delays),
         "rank": int(model.rank),
@@ -43,16 +51,21 @@ def model_document(model: IdentifiedModel) -> dict:
         "options": model.options,
         "provenance": model.provenance,
     }
-    doc["checksum"] = {"algorithm": "sha256", "value": checksum(doc)}
-    return doc
 
 
-def model_bytes(model: IdentifiedModel) -> bytes:
-    return dumps_json(model_document(model)).encode()
+def model_bytes(model: IdentifiedModel, control: IdentifiedModel | None = None) -> bytes:
+    """The canonical bytes of `model` (and its `control` model), validated first
+    (models.identified.validate_model, the check read_model applies): no stage writes a model a
+    later stage refuses."""
+    validate_model(model)
+    if control is not None:
+        validate_model(control)
+    return dumps_json(model_document(model, control)).encode()
 
 
-def write_model(path, model: IdentifiedModel) -> None:
-    """Write `model` atomically; the same model gives the same bytes.
+def write_model(path, model: IdentifiedModel, control: IdentifiedModel | None = None) -> None:
+    """Write `model` atomically; the same model gives the same bytes; DataError (nothing written)
+    for a model read_model would refuse.
 
     Parameters
     ----------
@@ -60,8 +73,11 @@ def write_model(path, model: IdentifiedModel) -> None:
         The JSON model file to write (schema payloadctl.model).
     model : IdentifiedModel
         The model (an estimator's `model_`).
+    control : IdentifiedModel, optional
+        The single model export-mpc builds a controller from, where `model` is not one (search:
+        the single best validated combination beside its ensemble or refined pick).
     """
-    write_bytes(path, model_bytes(model))
+    write_bytes(path, model_bytes(model, control))
 
 
 def _array(doc: dict, key: str, shape: tuple, path: str) -> np.ndarray:
@@ -91,16 +107,55 @@ def read_model(path) -> IdentifiedModel:
     IdentifiedModel
     """
     path = str(path)
+    return _parse(_document(path), path)
+
+
+def read_control_model(path) -> tuple[IdentifiedModel, bool]:
+    """The model export-mpc builds a controller from: the file's `control` section (search's single
+    best validated model) where it has one, else its model; and whether it was the section.
+
+    Parameters
+    ----------
+    path : str or path-like
+        A model file from fit-dmdc, fit-havok or search.
+
+    Returns
+    -------
+    (IdentifiedModel, bool)
+    """
+    path = str(path)
+    doc = _document(path)
+    if doc.get("control") is None:
+        return _parse(doc, path), False
+    if not isinstance(doc["control"], dict):
+        raise DataError("model entry 'control' is not a model section", path)
+    return _parse(doc["control"], path, "control section: "), True
+
+
+def _document(path: str) -> dict:
+    """A model file's JSON, its schema, version and checksum checked."""
     doc = read_json(path)
     if doc.get("schema") != SCHEMA:
         raise DataError(f"not a payloadctl model file (schema {doc.get('schema')!r})", path)
-    if doc.get("schema_version") not in READS_VERSIONS:
+    if doc.get("schema_version") not in READABLE_VERSIONS:
         raise DataError(
             f"model schema version {doc.get('schema_version')} is not supported (this payloadctl reads versions "
-            f"{', '.join(map(str, READS_VERSIONS))})", path)
+            f"{', '.join(map(str, READABLE_VERSIONS))})", path)
     ck = doc.get("checksum")
     if not isinstance(ck, dict) or ck.get("algorithm") != "sha256" or ck.get("value") != checksum(doc):
         raise DataError("checksum mismatch: the model file is corrupt or was edited", path)
+    return doc
+
+
+def _parse(doc: dict, path: str, where: str = "") -> IdentifiedModel:
+    """The validated IdentifiedModel of a document's model entries (`where` prefixes the errors)."""
+    try:
+        return _entries(doc, path)
+    except DataError as exc:
+        raise DataError(where + exc.message, path) from None
+
+
+def _entries(doc: dict, path: str) -> IdentifiedModel:
     try:
         method, delays, rank, ts = doc["method"], doc["delays"], doc["rank"], doc["ts"]
         outputs = [o["name"] for o in doc["outputs"]]
@@ -109,57 +164,26 @@ def read_model(path) -> IdentifiedModel:
         matrices_doc = doc["matrices"]
     except (KeyError, TypeError) as exc:
         raise DataError(f"model file lacks or garbles {exc}", path) from None
-    if method not in METHODS:
-        raise DataError(f"unknown model method {method!r}", path)
-    if not (isinstance(delays, int) and delays >= 1 and isinstance(rank, int) and rank >= 1):
+    if not (is_count(delays) and delays >= 1):  # before the shapes it sets; the rest: validate_model
         raise DataError("model delays and rank must be positive integers", path)
-    if not (isinstance(ts, (int, float)) and ts > 0):
-        raise DataError("model ts must be a positive number of seconds", path)
     if not outputs or not inputs:
         raise DataError("model has no outputs or no inputs", path)
-    if len(set(outputs)) != len(outputs) or len(set(inputs)) != len(inputs):
-        raise DataError(f"model outputs {outputs} or inputs {inputs} repeat a name", path)
     ny, nu, n = len(outputs), len(inputs), len(outputs) * delays
     a = _array(doc, "A", (n, n), path)
     b = _array(doc, "B", (n, nu), path)
     u_bar = _array(doc, "u_bar", (nu,), path)
-    pairs = [(i, outputs.index(VELOCITY_OF[name][0]), name) for i, name in enumerate(inputs)
-             if name in VELOCITY_OF and VELOCITY_OF[name][0] in outputs]
-    try:
-        check_input_effect(a, b, np.eye(ny, n), float(ts), pairs)
-    except DataError as exc:
-        raise DataError(exc.message, path) from None
-    sv = np.array(doc.get("singular_values", []), dtype=np.float64)
+    sv = _array(doc, "singular_values", (len(doc.get("singular_values") or []),), path) if doc.get("singular_values") else np.zeros(0)
     shapes = {"A": (ny, ny), "A_d": (ny, n - ny), "B": (ny, nu), "A_tilde": (n, n), "B_tilde": (n, nu)}
     matrices = {k: _array(matrices_doc, k, shapes.get(k, np.shape(v)), path) for k, v in matrices_doc.items()}
-    from ..models.protocol import PROTOCOLS, Windows
-
+    model = IdentifiedModel(method=method, delays=delays, rank=rank, ts=ts, outputs=outputs, inputs=inputs,
+                            u_bar=u_bar, A=a, B=b, singular_values=sv, windows=windows,
+                            provenance=provenance, matrices=matrices, options=options)
     try:
-        parsed = Windows.from_dict(windows)
-    except (KeyError, TypeError, ValueError) as exc:
-        raise DataError(f"model windows are incomplete or garbled ({exc})", path) from None
-    if parsed.protocol not in PROTOCOLS:
-        raise DataError(f"unknown protocol {parsed.protocol!r} in the model windows", path)
-    _check_scoring(windows, path)
-    return IdentifiedModel(method=method, delays=delays, rank=rank, ts=float(ts), outputs=outputs, inputs=inputs,
-                           u_bar=u_bar, A=a, B=b, singular_values=sv, windows=windows,
-                           provenance=provenance, matrices=matrices, options=options)
-
-
-def _check_scoring(windows: dict, path: str) -> None:
-    """The scoring entries of version 3's windows, where present: horizon [s] and test window [s]
-    positive and finite, rollouts a positive integer, rule a mapping."""
-    for key, zero_ok in (("horizon_seconds", False), ("test_seconds", True)):  # an array fit's test window is 0 s
-        value = windows.get(key, 1.0)
-        number = not isinstance(value, bool) and isinstance(value, (int, float)) and bool(np.isfinite(value))
-        if not (number and (value > 0 or (zero_ok and value == 0))):
-            raise DataError(f"model windows.{key} must be a {'non-negative' if zero_ok else 'positive'} number "
-                            f"of seconds, got {value!r}", path)
-    rollouts = windows.get("rollouts", 1)
-    if isinstance(rollouts, bool) or not isinstance(rollouts, int) or rollouts < 1:
-        raise DataError(f"model windows.rollouts must be a positive integer, got {rollouts!r}", path)
-    if not isinstance(windows.get("rule", {}), dict):
-        raise DataError("model windows.rule must be a mapping (the windows rule's choice)", path)
+        validate_model(model)
+    except DataError as exc:
+        raise DataError(exc.message, path) from None
+    model.ts = float(ts)
+    return model
 
 
 PREDICTION_SCHEMA = "payloadctl.prediction"

@@ -54,7 +54,7 @@ def execute(spec: SearchSpec, units: list[Unit], jobs: int = 1, scheduler: str |
             try:
                 client = Client(scheduler, timeout=10)
             except (OSError, TimeoutError) as exc:
-                raise DataError(f"cannot reach the Dask scheduler at {scheduler}: {exc}") from None
+                raise DataError(f"cannot reach this Dask scheduler: {exc}", scheduler) from None
         try:
             futures = [client.submit(_unit_task, spec, unit, 1, pure=False) for unit in units]
             index = {f.key: k for k, f in enumerate(futures)}
@@ -72,7 +72,7 @@ def execute(spec: SearchSpec, units: list[Unit], jobs: int = 1, scheduler: str |
     import concurrent.futures as cf
     import multiprocessing as mp
 
-    with cf.ProcessPoolExecutor(max_workers=jobs, mp_context=mp.get_context("spawn"), initializer=_worker_init,
+    with cf.ProcessPoolExecutor(max_workers=min(jobs, len(units)), mp_context=mp.get_context("spawn"), initializer=_worker_init,
                                 initargs=(spec.method,)) as pool:
         futures = {pool.submit(_unit_task, spec, unit, 1): k for k, unit in enumerate(units)}
         for future in cf.as_completed(futures):
@@ -90,6 +90,7 @@ def run(flights, names: list[str], spec: SearchSpec, jobs: int = 1, scheduler: s
     if spec.method not in METHODS:
         raise DataError(f"unknown method {spec.method!r} (choose from {', '.join(METHODS)})")
     groups = 1 if (jobs <= 1 and scheduler is None) else 4
+    warm_up(spec.method)  # announces a first-run compile
     units, lengths, notes = plan(flights, spec, groups, validate_on)
     if on_start is not None:
         ny, nu = len(spec.outputs), len(spec.inputs)
