@@ -48,10 +48,17 @@ def test_read_rejects_non_tables(tmp_path):
         read_flight(tmp_path / "absent.parquet")
 
 
-def test_non_uniform_time_is_refused(tmp_path):
+def test_non_uniform_time_is_refused_on_write_and_on_load(tmp_path, monkeypatch):
+    from payloadctl.store import flight as flight_store
+
     f = _flight()
     f.data.loc[50, "time"] += 0.01
-    write_flight(tmp_path / "t.parquet", f)
+    with pytest.raises(DataError, match="not a uniform grid.*not written"):
+        write_flight(tmp_path / "t.parquet", f)
+    assert not (tmp_path / "t.parquet").exists()
+    with monkeypatch.context() as m:  # a file some other writer made: the loader refuses it
+        m.setattr(flight_store, "validate_flight", lambda data, meta: None)
+        write_flight(tmp_path / "t.parquet", f)
     with pytest.raises(DataError, match="not a uniform grid"):
         read_flight(tmp_path / "t.parquet")
 
