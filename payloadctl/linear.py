@@ -5,7 +5,9 @@ x_{k+1} = A x_k + B (u_k - u_bar), y_k = C x_k on a grid of ts seconds. In the d
 are the model, the rows below the exact delay shift with zero input. Here, once each: that shift
 (`delay_shift`), its test (`is_delay_shift`), the eigenvalue magnitudes and spectral radius, and
 the projection of eigenvalues onto the unit circle (`project_eigenvalues`; HAVOK's thesis
-correction of Lambda, models.eigen.correct_eigenvalues, is a different rule with another name).
+correction of Lambda, models.eigen.correct_eigenvalues, is a different rule with another name),
+the input-effect (direction) check (`wrong_way_inputs`) and a controller file's model section as
+matrices (`expand_model`).
 """
 
 from __future__ import annotations
@@ -139,6 +141,26 @@ def delay_model(A, B, outputs, inputs, ts, u_bar, delays, provenance=None) -> Li
     C[:, :ny] = np.eye(ny)
     return LinearModel(A, B, C, np.tile(np.eye(ny), (delays, 1)), list(outputs), list(inputs), float(ts),
                        np.asarray(u_bar, dtype=float), "delay", delays, None, provenance or {})
+
+
+def expand_model(model: dict):
+    """(A, B, C, output_to_state) of a controller file's `model` section (docs/formats.md; the one
+    reading of it that the store's meaning check, control design and the runner share).
+
+    layout "delay": x_k = [y_k; y_{k-1}; ...; y_{k-q+1}], stored as the top rows A_top (ny, ny*q)
+    and B_top (ny, nu); the rows below are the exact shift. layout "state": A, B, C and
+    output_to_state (the state of a steady output, e.g. [v, 0, 0] for a velocity v) stored whole.
+    """
+    if model["layout"] == "delay":
+        A_top = np.asarray(model["A_top"], dtype=float)
+        B_top = np.asarray(model["B_top"], dtype=float)
+        ny, n = A_top.shape
+        q = n // ny
+        A, B = delay_shift(A_top, B_top, q)
+        C = np.zeros((ny, n))
+        C[:, :ny] = np.eye(ny)
+        return A, B, C, np.tile(np.eye(ny), (q, 1))
+    return tuple(np.asarray(model[k], dtype=float) for k in ("A", "B", "C", "output_to_state"))
 
 
 def project_eigenvalues(model: LinearModel) -> LinearModel:

@@ -49,7 +49,7 @@ def swing_modes_from(path: Path, gains, ts: float) -> tuple[list, dict]:
     provenance = {"source": str(path), "source_sha256": sha256_file(path),
                   "gains": {k: getattr(gains, k) for k in GAIN_KEYS}}
     if doc.get("schema") == "payloadctl.controller":
-        from ..control.condensed import expand_model
+        from ..linear import expand_model
         from ..store.controller import read_controller
 
         doc = read_controller(path)

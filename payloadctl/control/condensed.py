@@ -21,7 +21,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..linear import delay_shift
+from ..linear import expand_model
 
 
 @dataclass
@@ -199,25 +199,6 @@ def condense(design: dict) -> CondensedQP:
         shift_rows=np.concatenate(shift_rows),
         q_trajectory=q_t,
     )
-
-
-def expand_model(model: dict):
-    """(A, B, C, output_to_state) of a controller file's `model` section.
-
-    layout "delay": x_k = [y_k; y_{k-1}; ...; y_{k-q+1}], stored as the top rows A_top (ny, ny*q)
-    and B_top (ny, nu); the rows below are the exact shift. layout "state": A, B, C and
-    output_to_state (the state of a steady output, e.g. [v, 0, 0] for a velocity v) stored whole.
-    """
-    if model["layout"] == "delay":
-        A_top = np.asarray(model["A_top"], dtype=float)
-        B_top = np.asarray(model["B_top"], dtype=float)
-        ny, n = A_top.shape
-        q = n // ny
-        A, B = delay_shift(A_top, B_top, q)
-        C = np.zeros((ny, n))
-        C[:, :ny] = np.eye(ny)
-        return A, B, C, np.tile(np.eye(ny), (q, 1))
-    return tuple(np.asarray(model[k], dtype=float) for k in ("A", "B", "C", "output_to_state"))
 
 
 def augment_disturbance(A, B, C, M, terminal_cost):

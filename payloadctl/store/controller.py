@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import DataError
-from ..linear import SWING_OUTPUTS, VELOCITY_OF, wrong_way_inputs
+from ..linear import SWING_OUTPUTS, VELOCITY_OF, expand_model, wrong_way_inputs
 from .atomic import dumps_json, is_count, is_number, write_bytes
 
 SCHEMA = "payloadctl.controller"
@@ -309,8 +309,6 @@ def check_meaning(doc: dict, estimator_states: int) -> None:
 
 
 def _check_input_effect(doc: dict, iv: list, inputs: list) -> None:
-    from ..control.condensed import expand_model
-
     A, B, C, _ = expand_model(doc["model"])
     check_input_effect(A, B, C, float(doc["ts"]), [(i, iv[i], name) for i, name in enumerate(inputs)])
 
