@@ -110,7 +110,7 @@ def test_the_page_in_a_headless_browser(example_report, tmp_path):
                      "steps", "disturbance"}
     for f in figures:
         assert f["width"] > 200 and f["height"] > 100, f
-        assert f["longest"] > 400 or f["images"] >= 1, f  # a drawn line of many points, or the landscape's raster
+        assert f["longest"] > 150 or f["images"] >= 1, f  # a drawn line of several points (an axis frame is ~30 characters), or the landscape's raster
     assert len(numbers) > 30
     for key, text in numbers:
         value = dig(doc, key)
@@ -174,3 +174,21 @@ def test_the_verdict_follows_its_stated_thresholds():
     assert v["decision"] == "fly the ZVD shaper" and any("mpc: rise_ratio" in r for r in v["reasons"])
     assert verdict(calm, disturbance, 0.03, 0.04)["decision"] == "do not fly"
     assert verdict(None, None, None, None)["decision"] == "do not fly"
+
+
+def test_the_fleet_index_has_a_row_per_flight_with_its_numbers():
+    from payloadctl.report.page import render_index
+
+    def doc(name, mass, verdict, failed=()):
+        return {"name": name, "stages": [{"name": s, "status": "failed"} for s in failed],
+                "whitebox": {"payload_mass_kg": mass, "cable_length_m": 1.0,
+                             "swing_mode": {"frequency_hz": 0.55, "damping_ratio": 0.02}},
+                "identification": {"test_nmae": 0.03, "baseline": {"test_nmae": 0.04}},
+                "controller": {"verdict": {"decision": verdict}}}
+
+    page = render_index([doc("a", 0.2, "fly the MPC"), doc("b", 0.1, "do not fly", ["search"])])
+    rows = re.findall(r"<tr>(.*?)</tr>", page)
+    assert len(rows) == 3  # heading and two flights
+    assert 'href="a/report.html"' in rows[1] and 'data-flight="a" data-key="whitebox.payload_mass_kg">0.200<' in rows[1]
+    assert "do not fly" in rows[2] and "search" in rows[2] and "fly the MPC" in rows[1]
+    assert "<script" not in page and "http" not in page

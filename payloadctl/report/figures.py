@@ -50,7 +50,7 @@ def _finish(fig, axes) -> str:
 def trajectory(north_m: np.ndarray, east_m: np.ndarray) -> str:
     """Ground track [m]: north against east, integrated from the logged velocity."""
     plt = pyplot()
-    fig, ax = plt.subplots(figsize=(5.5, 4.5))
+    fig, ax = plt.subplots(figsize=(7.5, 3.6))
     e, n = _thin(east_m, north_m)
     ax.plot(e, n, lw=1.0)
     ax.plot(e[:1], n[:1], "o", color="g", label="start")
@@ -109,17 +109,6 @@ def length_regression(time_s, rhs, lhs, length_m: float, r_squared: float) -> st
     return _finish(fig, axes)
 
 
-def length_spectrum(freq_hz, amplitude_rad, peaks_hz, band_hz) -> str:
-    """The FFT method's swing spectrum [deg] with the searched band and the peaks."""
-    fig, axes = _figure(1, 3.0)
-    axes[0].plot(freq_hz, np.degrees(amplitude_rad), lw=0.9)
-    axes[0].axvspan(*band_hz, color="0.92", label="searched band")
-    for f in peaks_hz:
-        axes[0].axvline(f, color="r", lw=0.8, ls="--")
-    axes[0].set(xlabel="frequency [Hz]", ylabel="amplitude [deg]")
-    return _finish(fig, axes)
-
-
 def search_landscape(delays, ranks, nmae, chosen: tuple[int, int] | None, label: str) -> str:
     """Best NMAE over training lengths for each (delays q, rank p), log colour scale; the pick marked."""
     plt = pyplot()
@@ -164,7 +153,7 @@ def swing_modes(modes: dict) -> str:
     """Swing modes in the s-plane: damped frequency [Hz] against decay rate [1/s], per source
     ({label: [{frequency_hz, damping_ratio}, ...]})."""
     plt = pyplot()
-    fig, ax = plt.subplots(figsize=(6.0, 3.6))
+    fig, ax = plt.subplots(figsize=(7.5, 3.2))
     for k, (label, found) in enumerate(modes.items()):
         f = np.array([m["frequency_hz"] for m in found])
         z = np.array([m["damping_ratio"] for m in found])
