@@ -183,7 +183,8 @@ def search_command(
                 control = best.summary
                 control_fit = _fit_selected(result, best.rows[0], flights[0], tables[0])
         write_model(model, fitted, control_fit)
-        for text in (control_fit or fitted).warnings:
+        warnings = (control_fit or fitted).warnings  # of the model export-mpc builds on
+        for text in warnings:
             warn(f"{model}: {text} (predict scores it; export-mpc refuses it)")
     if plot is not None:
         from ..plotting.search import search_png
@@ -199,7 +200,7 @@ def search_command(
                "per_flight": per_flight, "combinations": int(len(result.rows(result.scope))),
                "rows": int(len(result.columns["delays"])), "seconds": round(seconds, 6),
                "compile_seconds": round(compile_seconds, 6), "notes": result.notes,
-               "warnings": fitted.warnings if model is not None else [],
+               "warnings": warnings if model is not None else [],
                **({"model": str(model), "control_model": control or sel} if model is not None else {}),
                **({"plot": str(plot)} if plot is not None else {})}
     head = f"{method}: {summary['combinations']} combinations in {seconds:.3f} s (+{compile_seconds:.2f} s kernel load)"
