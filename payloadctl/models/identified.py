@@ -173,6 +173,24 @@ def validate_model(model: IdentifiedModel) -> None:
         raise DataError(f"model windows are incomplete or garbled ({exc})") from None
     if windows.protocol not in PROTOCOLS:
         raise DataError(f"unknown protocol {windows.protocol!r} in the model windows")
+    _check_scoring(model.windows)
+
+
+def _check_scoring(windows: dict) -> None:
+    """The scoring entries of the windows (model file v3, `with_scoring`), where present: horizon
+    [s] positive, test window [s] non-negative (0 for an array fit), rollouts a positive integer,
+    rule a mapping."""
+    for key, zero_ok in (("horizon_seconds", False), ("test_seconds", True)):
+        value = windows.get(key, 1.0)
+        number = not isinstance(value, bool) and isinstance(value, (int, float)) and bool(np.isfinite(value))
+        if not (number and (value > 0 or (zero_ok and value == 0))):
+            raise DataError(f"model windows.{key} must be a {'non-negative' if zero_ok else 'positive'} number "
+                            f"of seconds, got {value!r}")
+    rollouts = windows.get("rollouts", 1)
+    if isinstance(rollouts, bool) or not isinstance(rollouts, int) or rollouts < 1:
+        raise DataError(f"model windows.rollouts must be a positive integer, got {rollouts!r}")
+    if not isinstance(windows.get("rule", {}), dict):
+        raise DataError("model windows.rule must be a mapping (the windows rule's choice)")
 
 
 def table_arrays(flight: Flight, outputs: list[str], inputs: list[str], for_what: str | None = None) -> tuple[np.ndarray, np.ndarray]:
@@ -404,10 +422,22 @@ def scoring_windows(model_windows: dict, n_samples: int, ts: float, protocol: st
     return Windows(protocol, (0, n_test), w.train, w.offset, scale, w.guard)
 
 
-def score(model: IdentifiedModel, flight: Flight, protocol: str | None = None, n_rollouts: int = ROLLOUTS,
-          horizon_seconds: float = HORIZON_SECONDS, start_seconds: list[float] | None = None) -> Prediction:
+def with_scoring(model: IdentifiedModel, horizon_seconds: float, n_rollouts: int, rule: dict | None = None) -> IdentifiedModel:
+    """`model` with its rollout horizon [s], rollout count and the windows rule's choice
+    (protocol.FlightWindows.to_dict) recorded in its windows: what `score` then uses by default."""
+    windows = {**model.windows, "horizon_seconds": float(horizon_seconds), "rollouts": int(n_rollouts)}
+    if rule is not None:
+        windows["rule"] = rule
+    return replace(model, windows=windows)
+
+
+def score(model: IdentifiedModel, flight: Flight, protocol: str | None = None, n_rollouts: int | None = None,
+          horizon_seconds: float | None = None, start_seconds: list[float] | None = None) -> Prediction:
     """Open-loop rollouts of `model` on `flight` from measured initial conditions (the newest
-    output and the q - 1 before it) driven by the measured input minus u_bar; NMAE (eq. 4.20)."""
+    output and the q - 1 before it) driven by the measured input minus u_bar; NMAE (eq. 4.20).
+    Rollout count and horizon [s] default to the model's own (`with_scoring`), else 10 and 20 s."""
+    n_rollouts = int(model.windows.get("rollouts", ROLLOUTS)) if n_rollouts is None else n_rollouts
+    horizon_seconds = float(model.windows.get("horizon_seconds", HORIZON_SECONDS)) if horizon_seconds is None else horizon_seconds
     if abs(flight.ts - model.ts) > 1e-9 * model.ts:
         raise DataError(f"the table's sample time {flight.ts} s differs from the model's {model.ts} s")
     y, u = table_arrays(flight, model.outputs, model.inputs, "the prediction")

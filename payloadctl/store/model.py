@@ -1,4 +1,4 @@
-"""Identified-model files: canonical JSON, schema `payloadctl.model` v1 (docs/formats.md)."""
+"""Identified-model files: canonical JSON, schema `payloadctl.model` v3, v2 still read (docs/formats.md)."""
 
 from __future__ import annotations
 
