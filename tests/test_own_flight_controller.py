@@ -1,8 +1,8 @@
 """Issue 21: every shared real flight to a flyable controller (../shared/real-flights; skipped where absent).
 
 Each flight: ingest -> smooth -> estimate-mass (against the no-load flight) and estimate-length ->
-search (a coarse grid to stay lean; its windows the defaults where the flight holds them; the
-model file with its control section) through the library, then `export-mpc` with the white-box
+search (a coarse grid to stay lean; its windows the defaults, derived from the flight's length;
+the model file with its control section) through the library, then `export-mpc` with the white-box
 fallback and `export-shaper` with their defaults as a user runs them. The controller then flies
 the simulator built from that flight's own estimates (a single pendulum of the estimated length
 and mass) on a step schedule against the PID alone: less swing, and no sustained oscillation (the
@@ -18,11 +18,9 @@ from conftest import EXAMPLES, REAL_FLIGHTS, real_flight, run_cli
 pytestmark = pytest.mark.real
 FLIGHTS = ["l1.0-mp0.1-w0.5", "l1.0-mp0.2-w0.5", "l0.5-mp0.2-w0.5", "l0.5-mp0.2-w0.5-xy", "dp-l1.0-0.6-w0.5",
            "dp-l0.5-0.62-w0.5-random"]
-#: a coarse grid (the defaults' 2:60 x 2:60 take minutes per flight)
-GRID = {"delays": range(10, 61, 10), "ranks": (2, 20)}
-#: the 45 s in the air of the shared ULog hold no 50 s test window (until the search derives its windows)
-WINDOWS = {"dp-l0.5-0.62-w0.5-random": {"test_seconds": 15.0, "horizon_seconds": 6.0, "validation_seconds": 10.0,
-                                        "train_seconds": [25.0]}}
+#: a coarse grid: six delay counts up to the windows rule's largest and ranks 2-20 (the defaults'
+#: full 2:60 x 2:60 take minutes per flight)
+RANKS = (2, 20)
 #: l0.5-mp0.2-w0.5's hover-thrust export has a 0.34 s dropout (ingest bridges 0.25 s by default)
 MAX_GAP_S = 0.5
 
@@ -62,6 +60,7 @@ def test_real_flight_to_a_controller_that_damps_its_own_swing(name, noload, tmp_
     import payloadctl as pc
     from payloadctl.control.closed_loop import fly, metrics, step_test_schedule
     from payloadctl.logs import read_log
+    from payloadctl.models.protocol import flight_windows
     from payloadctl.sim import SimParams
 
     folder = real_flight(name)
@@ -76,7 +75,11 @@ def test_real_flight_to_a_controller_that_damps_its_own_swing(name, noload, tmp_
     length = pc.estimate_length(flight, profile).to_dict()
     pc.write_mass_estimate(tmp_path / "mass.json", mass)
     pc.write_length_estimate(tmp_path / "length.json", length)
-    found = pc.search(flight, "dmdc", **GRID, **WINDOWS.get(name, {}))
+    rule = flight_windows(len(flight), flight.ts)  # search's default windows, from the flight's length
+    step = max(rule.delays[1] // 6, 1)
+    found = pc.search(flight, "dmdc", delays=range(step, rule.delays[1] + 1, step), ranks=RANKS,
+                      train_seconds=rule.train_seconds, test_seconds=rule.test_seconds,
+                      horizon_seconds=rule.horizon_seconds, validation_seconds=rule.validation_seconds)
     pick = found.select()
     best = found.fit_selected(found.select("best")).model_
     pc.write_model(tmp_path / "model.json", found.fit_selected(pick).model_, best if pick.model is not None else None)
