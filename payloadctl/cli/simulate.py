@@ -284,6 +284,9 @@ def fly_over_mavlink(params, schedule, duration: float, seed: int, connect: str,
     from ..sim import simulate
     from ..sim.mavlink_vehicle import MavlinkVehicle
 
+    # the plant's compiled kernels load on their first call: a one-second flight first, so that
+    # loading them (up to a second on a busy machine) never pauses the live stream the peer checks
+    simulate(params, schedule, 1.0, seed)
     with MavlinkVehicle(connect, speed_up, offboard_loss, params.control_rate_hz, on_event=info) as vehicle:
         info(f"vehicle on {vehicle.address}: waiting up to {peer_timeout:g} s for a peer HEARTBEAT")
         vehicle.wait_for_peer(peer_timeout)
