@@ -8,12 +8,13 @@ from __future__ import annotations
 import difflib
 from dataclasses import dataclass, field
 
+from .control.limits import SECTION as LIMITS_SECTION, VehicleLimits
 from .errors import DataError
 
 #: the keys of each core table ("" the top level); the other sections are checked by their readers
 #: (the log formats' by the log readers, velocity_controller's by cli.shaping.vehicle_gains)
 CORE_KEYS = {
-    "": ("name", "vehicle_mass_kg", "ts", "swing_sensor", "thrust", "rigging"),
+    "": ("name", "vehicle_mass_kg", "ts", "swing_sensor", "thrust", "rigging", "limits"),
     "swing_sensor.": ("source", "compose_with_attitude", "remove_mean", "about_y", "about_x"),
     "swing_sensor.about_y.": ("channel_id", "scale_deg", "offset_deg", "offset_rad"),
     "swing_sensor.about_x.": ("channel_id", "scale_deg", "offset_deg", "offset_rad"),
@@ -56,6 +57,8 @@ class Profile:
     thr_mdl_fac: float | None = None
     hover_thrust_noload: float | None = None
     length_offset_m: float = 0.0
+    #: the vehicle's limits on the onboard runner's setpoints, from [limits] (control.limits)
+    limits: VehicleLimits = field(default_factory=VehicleLimits)
     #: format-specific sections ([mavlink], [mcap], [csv]) kept as parsed
     sections: dict = field(default_factory=dict)
     #: the document as parsed, to write back with changes
@@ -123,6 +126,7 @@ class Profile:
             thr_mdl_fac=get(thrust, "thr_mdl_fac", float, "thrust.", None),
             hover_thrust_noload=get(thrust, "hover_thrust_noload", float, "thrust.", None),
             length_offset_m=get(rigging, "length_offset_m", float, "rigging.", 0.0),
+            limits=VehicleLimits.from_section(doc.get(LIMITS_SECTION, {}), path),
             sections={k: v for k, v in doc.items() if k not in known},
             document=doc,
         )

@@ -18,12 +18,16 @@ from __future__ import annotations
 import numpy as np
 
 from .control.condensed import design_of
+from .control.limits import VehicleLimits
 from .control.solver import MPCSolver
 from .control.shaper import Shaper, ShapedSetpoint
 from .errors import DataError
-from .linear import LinearModel
+from .linear import VELOCITY_OF, LinearModel
 from .store.controller import read_controller, validate
 from .whitebox.swing_estimate import swing_observer
+
+#: reference name -> the measured velocity it sets (vn_sp -> vn)
+VELOCITY_OF_REFERENCE = {reference: velocity for velocity, reference in VELOCITY_OF.values()}
 
 class Runner:
     """A loaded, self-tested controller. Raises DataError from the constructor on any failure.
@@ -36,15 +40,20 @@ class Runner:
         The file it came from, named in errors.
     self_test : bool
         Replay the document's self-tests (as the vehicle does on load).
+    limits : VehicleLimits, optional
+        The vehicle's limits (default: PX4's defaults, `VehicleLimits()`); the file's own bounds
+        apply too, so the tighter of the two holds.
     """
 
-    def __init__(self, document: dict, path: str | None = None, self_test: bool = True):
+    def __init__(self, document: dict, path: str | None = None, self_test: bool = True,
+                 limits: VehicleLimits | None = None):
         try:
             validate(document)
         except DataError as exc:
             raise DataError(exc.message, path) from None
         self.document = document
         self.path = path
+        self.limits = limits or VehicleLimits()
         self.ts = float(document["ts"])
         sig = document["signals"]
         self.outputs = [s["name"] for s in sig["outputs"]]
@@ -80,7 +89,7 @@ class Runner:
     setpoint = "acceleration"
 
     @classmethod
-    def load(cls, path, trust_key=None) -> "Runner | ShaperRunner":
+    def load(cls, path, trust_key=None, limits: VehicleLimits | None = None) -> "Runner | ShaperRunner":
         """The runner of a controller file: an MPC, or a ShaperRunner for a file of kind "shaper".
 
         Parameters
@@ -90,6 +99,8 @@ class Runner:
         trust_key : str or path-like, optional
             A public key file from `payloadctl keygen`: the file must be signed by that key
             (needs the `cryptography` package).
+        limits : VehicleLimits, optional
+            The vehicle's limits on what the runner commands (default: `VehicleLimits()`).
 
         Returns
         -------
@@ -97,8 +108,8 @@ class Runner:
         """
         document = read_controller(path, trust_key)
         if document.get("kind") == "shaper":
-            return ShaperRunner(document, str(path))
-        return cls(document, str(path))
+            return ShaperRunner(document, str(path), limits=limits)
+        return cls(document, str(path), limits=limits)
 
     def reset(self) -> None:
         """Forget the measured history (the next tick initialises the state from its measurement)."""
@@ -190,7 +201,9 @@ class Runner:
         return ramp
 
     def tick(self, measurement, reference) -> np.ndarray:
-        """One control period: estimator update, QP update, solve.
+        """One control period: plausibility of the measurement and reference (DataError:
+        `VehicleLimits.check_signals`), estimator update, QP update, solve, and the command
+        bounded by the vehicle's limits as well as the file's.
 
         Parameters
         ----------
@@ -204,9 +217,18 @@ class Runner:
         numpy.ndarray
             The commands [m/s^2].
         """
+        y = measurement if isinstance(measurement, dict) else dict(zip(self.outputs, np.asarray(measurement, dtype=float)))
+        self._check({**{name: y[name] for name in self.outputs}, **dict(zip(self.references, np.ravel(reference)))})
         x = self.update_state(measurement)
-        self.last_command = self.solve(x, self.trajectory(reference), self.last_command)
+        u = self.solve(x, self.trajectory(reference), self.last_command)
+        self.last_command = self.limits.bound_acceleration(u, self.last_command, self.ts)
         return self.last_command
+
+    def _check(self, signals: dict) -> None:
+        try:
+            self.limits.check_signals(signals)
+        except DataError as exc:
+            raise DataError(exc.message, self.path) from None
 
     def command(self, signals: dict) -> dict:
         """One tick from named signals; the simulator hook and the MAVLink front end both call
@@ -223,6 +245,7 @@ class Runner:
         dict
             {input name: acceleration setpoint [m/s^2]}.
         """
+        self._check(signals)
         if self.swing is not None:
             signals = {**signals, **self.swing.signals(signals)}
         u = self.tick(signals, [signals[name] for name in self.references])
@@ -246,11 +269,14 @@ class Runner:
 class ShaperRunner:
     """A loaded, self-tested shaper file (kind "shaper"): the velocity-setpoint prefilter in
     front of the vehicle's own velocity loop. `command` has the MPC runner's interface and
-    returns the shaped {vn_sp, ve_sp} [m/s]. Raises DataError from the constructor on any failure."""
+    returns the shaped {vn_sp, ve_sp} [m/s], bounded by the vehicle's `limits` (speed, and its
+    rate by the acceleration limit, from the measured velocity on the first tick). Raises
+    DataError from the constructor on any failure."""
 
     setpoint = "velocity"
 
-    def __init__(self, document: dict, path: str | None = None, self_test: bool = True):
+    def __init__(self, document: dict, path: str | None = None, self_test: bool = True,
+                 limits: VehicleLimits | None = None):
         if document.get("kind") != "shaper":
             raise DataError("not a shaper file (kind is not 'shaper')", path)
         try:
@@ -258,6 +284,7 @@ class ShaperRunner:
         except DataError as exc:
             raise DataError(exc.message, path) from None
         self.document, self.path, self.ts = document, path, float(document["ts"])
+        self.limits = limits or VehicleLimits()
         self.references = [s["name"] for s in document["signals"]["references"]]
         sh = document["shaper"]
         self.shaper = Shaper(np.asarray(sh["times_s"], dtype=float), np.asarray(sh["amplitudes"], dtype=float))
@@ -268,16 +295,31 @@ class ShaperRunner:
     def reset(self) -> None:
         """Forget the past references (the next tick starts the shaper at rest at its reference)."""
         self.filters = [ShapedSetpoint(self.shaper, self.ts) for _ in self.references]
+        self.last_setpoint = None
+
+    def shaped(self, signals: dict) -> dict:
+        """The shaper alone (what the self-tests check): {reference name: sum_i A_i r(t - t_i) [m/s]}."""
+        return {name: f.step(float(signals[name])) for name, f in zip(self.references, self.filters)}
 
     def command(self, signals: dict) -> dict:
-        """One tick: {reference name: shaped velocity setpoint [m/s]} from the named references."""
-        return {name: f.step(float(signals[name])) for name, f in zip(self.references, self.filters)}
+        """One tick: {reference name: shaped velocity setpoint [m/s]} from the named references,
+        after the plausibility check of every signal (DataError: `VehicleLimits.check_signals`),
+        bounded by the vehicle's limits."""
+        try:
+            self.limits.check_signals(signals)
+        except DataError as exc:
+            raise DataError(exc.message, self.path) from None
+        shaped = self.shaped(signals)
+        if self.last_setpoint is None:  # the rate bound starts from the measured velocity, where given
+            self.last_setpoint = np.array([float(signals.get(VELOCITY_OF_REFERENCE[n], shaped[n])) for n in self.references])
+        self.last_setpoint = self.limits.bound_velocity([shaped[n] for n in self.references], self.last_setpoint, self.ts)
+        return dict(zip(self.references, self.last_setpoint.tolist()))
 
     def _self_test(self, tolerance: float = 1e-9) -> None:
         for i, case in enumerate(self.document["self_tests"]):
             self.reset()
             for k, (row, want) in enumerate(zip(case["references"], case["expected"])):
-                got = self.command(dict(zip(self.references, row)))
+                got = self.shaped(dict(zip(self.references, row)))
                 if not np.allclose([got[n] for n in self.references], want, rtol=0.0, atol=tolerance):
                     raise DataError(f"self-test {i} failed at tick {k}: shaped {list(got.values())} differs from "
                                     f"the expected {want}", self.path)

@@ -47,6 +47,21 @@ def unit(column: str) -> str:
     """The unit of a canonical or derived column, "" for any other."""
     return UNITS.get(column, DERIVED_UNITS.get(column, ""))
 
+
+#: largest magnitude each kind of signal may reach (the unit decides the kind)
+PHYSICAL_LIMITS = {"m/s": 100.0, "m/s^2": 100.0, "rad": np.pi, "V": 100.0}
+#: quaternion components and the normalised hover thrust lie in [-1, 1] and [0, 1] (with slack)
+UNIT_RANGE = {"qw": (-1.01, 1.01), "qx": (-1.01, 1.01), "qy": (-1.01, 1.01), "qz": (-1.01, 1.01),
+              "hover_thrust": (0.0, 1.5)}
+
+
+def physical_range(name: str) -> tuple[float, float]:
+    """(low, high) a signal of this name can physically take, in its unit (`unit`): the range a
+    flight table's columns are checked against on load and the onboard runner's measurements
+    each tick; (-inf, inf) for a signal of no known kind."""
+    limit = PHYSICAL_LIMITS.get(unit(name), np.inf)
+    return UNIT_RANGE.get(name, (-limit, limit))
+
 #: columns without which identification cannot run
 REQUIRED = ("time", "vn", "ve", "vd", "an_sp", "ae_sp", "ad_sp", "swing_n", "swing_e")
 

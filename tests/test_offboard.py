@@ -27,16 +27,17 @@ def free_port() -> int:
 
 
 def fake_px4(port: int, received: list, measure_for_s: float, run_for_s: float, vz: float = 0.02,
-             swing: float = 0.05, vn_sp=None) -> None:
-    """PX4 stand-in: heartbeat, LOCAL_POSITION_NED and NAMED_VALUE_FLOAT swing_n (and vn_sp(t)
-    when given) at 50 Hz until `measure_for_s`, recording every message it receives until `run_for_s`."""
-    link = mavutil.mavlink_connection(f"udpout:127.0.0.1:{port}", source_system=1, source_component=1)
+             swing: float = 0.05, vn_sp=None, vx: float = 0.5, system: int = 1, start_s: float = 0.0) -> None:
+    """PX4 stand-in (MAVLink system `system`, component 1): heartbeat, LOCAL_POSITION_NED and
+    NAMED_VALUE_FLOAT swing_n (and vn_sp(t) when given) at 50 Hz from `start_s` until
+    `measure_for_s`, recording every message it receives until `run_for_s`."""
+    link = mavutil.mavlink_connection(f"udpout:127.0.0.1:{port}", source_system=system, source_component=1)
     t0 = time.monotonic()
     while (now := time.monotonic() - t0) < run_for_s:
-        if now < measure_for_s:
+        if start_s <= now < measure_for_s:
             ms = int(now * 1e3)
             link.mav.heartbeat_send(2, 12, 0, 0, 4)
-            link.mav.local_position_ned_send(ms, 0.0, 0.0, -10.0, 0.5, 0.0, vz)
+            link.mav.local_position_ned_send(ms, 0.0, 0.0, -10.0, vx, 0.0, vz)
             link.mav.named_value_float_send(ms, b"swing_n", swing)
             if vn_sp is not None:
                 link.mav.named_value_float_send(ms, b"vn_sp", vn_sp(now))
@@ -47,9 +48,10 @@ def fake_px4(port: int, received: list, measure_for_s: float, run_for_s: float, 
 
 
 def fly(measure_for_s: float, duration_s: float, slow_tick_s: float = 0.0, late_after_s: float = 0.5, runner=None,
-        **px4):
-    """The front end against the fake PX4; the deadline slack is generous (0.5 s) so that a
-    loaded test machine does not trip it, except where a test slows the ticks on purpose."""
+        spoofer: dict | None = None, target_system: int | None = None, **px4):
+    """The front end against the fake PX4 (and a second sender with the `spoofer` keywords of
+    `fake_px4`, if given); the deadline slack is generous (0.5 s) so that a loaded test machine
+    does not trip it, except where a test slows the ticks on purpose."""
     runner = runner or Runner(controller_document()[0])
     if slow_tick_s:
         command = runner.command
@@ -57,9 +59,16 @@ def fly(measure_for_s: float, duration_s: float, slow_tick_s: float = 0.0, late_
     port, received = free_port(), []
     px4 = threading.Thread(target=fake_px4, args=(port, received, measure_for_s, duration_s + 0.8), kwargs=px4)
     px4.start()
+    other = None
+    if spoofer is not None:
+        other = threading.Thread(target=fake_px4, args=(port, received, measure_for_s, duration_s + 0.8), kwargs=spoofer)
+        other.start()
     result = OffboardLink(runner, f"udpin:127.0.0.1:{port}", reference=(1.0, 0.0), duration_s=duration_s,
-                          prestream_s=0.5, stale_after_s=0.1, connect_timeout_s=5.0, late_after_s=late_after_s).run()
+                          prestream_s=0.5, stale_after_s=0.1, connect_timeout_s=5.0, late_after_s=late_after_s,
+                          target_system=target_system).run()
     px4.join()
+    if other is not None:
+        other.join()
     setpoints = [(t, m) for t, m in received if m.get_type() == "SET_POSITION_TARGET_LOCAL_NED"]
     return runner, result, setpoints, received
 
@@ -92,7 +101,8 @@ def test_setpoint_stream_type_mask_rate_and_values():
 
 def test_a_shaper_file_streams_its_shaped_velocity_setpoints():
     """A shaper file (kind shaper) flies over the link as velocity setpoints (type_mask 3527):
-    a ZV shaper for 1 Hz sends half of a 1 m/s step of vn_sp at once and the rest 0.5 s later."""
+    a ZV shaper for 1 Hz sends half of a 1 m/s step of vn_sp and the rest 0.5 s later, each
+    change at most the vehicle's acceleration limit (5 m/s^2) per tick, from the measured 0.5 m/s."""
     from payloadctl.control.shaper import shaper_document, zv
     from payloadctl.runner import ShaperRunner
     from payloadctl.store.controller import seal
@@ -106,10 +116,13 @@ def test_a_shaper_file_streams_its_shaped_velocity_setpoints():
     assert all(m.type_mask == 3527 and m.vz == 0.0 and m.vy == 0.0 and np.isnan(m.afx) for _, m in setpoints)
     vx = np.array([m.vx for _, m in setpoints])
     times = np.array([t for t, _ in setpoints])
-    assert vx[0] == 0.0 and vx[-1] == pytest.approx(1.0)
+    step = 5.0 * 0.03  # VehicleLimits().accel_mps2 ts
+    assert vx[0] == pytest.approx(0.5 - step) and vx[-1] == pytest.approx(1.0)
+    assert np.max(np.abs(np.diff(vx))) <= step + 1e-6
     half = times[np.isclose(vx, 0.5, atol=1e-6)]  # the first impulse only
-    assert half[-1] - half[0] == pytest.approx(0.5, abs=0.1)
-    assert np.sum((vx > 1e-6) & (vx < 1 - 1e-6) & ~np.isclose(vx, 0.5, atol=1e-6)) <= 4  # the split ticks only
+    assert half[-1] - half[0] == pytest.approx(0.5 - 0.5 / 5.0, abs=0.1)  # less the ramp up to it
+    ramps = (vx > 1e-6) & (vx < 1 - 1e-6) & ~np.isclose(vx, 0.5, atol=1e-6)
+    assert np.sum(ramps) <= 2 * 3 + 2 + 4  # the ramps out of 0.5 m/s and between the levels, the split ticks
 
 
 def test_stale_measurements_stop_the_stream():

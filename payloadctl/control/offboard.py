@@ -36,6 +36,7 @@ TYPE_MASK = 1 | 2 | 4 | 8 | 16 | 32 | 1024 | 2048
 #: velocity only (a shaper file: the shaped velocity setpoint): ignore x, y, z, afx, afy, afz, yaw, yaw rate
 VELOCITY_TYPE_MASK = 1 | 2 | 4 | 64 | 128 | 256 | 1024 | 2048
 FRAME = 1  # MAV_FRAME_LOCAL_NED
+MAV_AUTOPILOT_INVALID = 8  # the autopilot type of a GCS or companion computer's heartbeat
 PX4_CUSTOM_MAIN_MODE_OFFBOARD = 6
 MAV_CMD_DO_SET_MODE = 176
 K_VD = 1.0  # vertical speed hold gain [1/s]
@@ -62,7 +63,7 @@ class OffboardLink:
     def __init__(self, runner, connect: str, reference=(0.0, 0.0), stale_after_s: float = 0.1,
                  prestream_s: float = 1.0, request_offboard: bool = True, duration_s: float | None = None,
                  connect_timeout_s: float = 10.0, source_system: int = 1, source_component: int = 191,
-                 late_after_s: float | None = None, speed_up: float = 1.0):
+                 late_after_s: float | None = None, speed_up: float = 1.0, target_system: int | None = None):
         self.runner = runner
         self.connect = connect
         self.reference = {"vn_sp": float(reference[0]), "ve_sp": float(reference[1] if len(reference) > 1 else 0.0)}
@@ -76,6 +77,11 @@ class OffboardLink:
         self.velocity = getattr(runner, "setpoint", "acceleration") == "velocity"  # a shaper runner
         self.type_mask = type_mask(None if self.velocity else runner.inputs)
         self.source = (source_system, source_component)
+        #: the autopilot listened to: (system, component) of the first autopilot HEARTBEAT (of
+        #: `target_system` when given); every other sender's messages are ignored and counted
+        self.target_system = target_system
+        self.target: tuple[int, int] | None = None
+        self.ignored: dict[str, int] = {}  # "system/component" -> messages ignored
         self.values: dict[str, tuple[float, float]] = {}  # name -> (value, arrival monotonic time)
         self.sent = 0
         self.worst_tick_s = 0.0
@@ -96,6 +102,16 @@ class OffboardLink:
             if msg is None:
                 return
             kind = msg.get_type()
+            if kind == "BAD_DATA":
+                continue
+            sender = (msg.get_srcSystem(), msg.get_srcComponent())
+            if self.target is None and kind == "HEARTBEAT" and self._is_autopilot(msg):
+                self.target = sender
+            if sender != self.target:  # before the autopilot's heartbeat nothing is taken
+                if self.target is not None:
+                    key = f"{sender[0]}/{sender[1]}"
+                    self.ignored[key] = self.ignored.get(key, 0) + 1
+                continue
             if kind == "LOCAL_POSITION_NED":
                 self._clock_sample(msg.time_boot_ms * 1e-3, now)
                 for name, value in (("vn", msg.vx), ("ve", msg.vy), ("vd", msg.vz)):
@@ -106,8 +122,11 @@ class OffboardLink:
             elif kind == "NAMED_VALUE_FLOAT":
                 name = msg.name.rstrip("\x00") if isinstance(msg.name, str) else msg.name.decode().rstrip("\x00")
                 self.values[name] = (float(msg.value), now)
-            elif kind == "HEARTBEAT" and msg.get_srcComponent() == 1:
-                self.target = (msg.get_srcSystem(), msg.get_srcComponent())
+
+    def _is_autopilot(self, msg) -> bool:
+        """A HEARTBEAT of an autopilot (component 1, an autopilot type), of `target_system` when given."""
+        return (msg.get_srcComponent() == 1 and msg.autopilot != MAV_AUTOPILOT_INVALID
+                and (self.target_system is None or msg.get_srcSystem() == self.target_system))
 
     def _clock_sample(self, boot_s: float, now: float) -> None:
         if self.clock_samples:
@@ -151,7 +170,9 @@ class OffboardLink:
         if self.velocity:  # shaped velocity setpoints, zero vertical speed (the vehicle's velocity loop flies them)
             values = (command["vn_sp"], command["ve_sp"], 0.0, math.nan, math.nan, math.nan)
             return values if all(math.isfinite(v) for v in values[:3]) else f"non-finite setpoint {values}"
-        values = (*self._horizontal(command, signals), -K_VD * signals["vd"])
+        bound = self.runner.limits.accel_mps2
+        afz = min(max(-K_VD * signals["vd"], -bound), bound)
+        values = (*self._horizontal(command, signals), afz)
         used = [values[3 + k] if name in command else values[k] for k, (name, _, _) in enumerate(AXES)] + [values[5]]
         if not all(math.isfinite(v) for v in used):
             return f"non-finite setpoint {values}"
@@ -167,7 +188,7 @@ class OffboardLink:
             raise SettingError(f"cannot open the MAVLink connection ({exc.__class__.__name__}: {exc}); "
                              "e.g. udp:127.0.0.1:14540, udpout:HOST:PORT, tcp:HOST:PORT or /dev/ttyACM0",
                              self.connect) from None
-        self.target = None
+        self.target, self.ignored = None, {}
         try:
             return self._loop(link, mavutil.mavlink)
         finally:
@@ -196,7 +217,7 @@ class OffboardLink:
         self.runner.reset()
         if isinstance(warm, str):
             return {"setpoints_sent": 0, "offboard_requested": False, "stopped": warm,
-                    "worst_tick_ms": 0.0, "seconds": 0.0}
+                    "worst_tick_ms": 0.0, "seconds": 0.0, **self._senders()}
         first = due = time.monotonic()
         requested, stop = False, None
         while True:
@@ -242,7 +263,11 @@ class OffboardLink:
                 requested = True
             due += ts
         return {"setpoints_sent": self.sent, "offboard_requested": requested, "stopped": stop,
-                "worst_tick_ms": 1e3 * self.worst_tick_s, "seconds": clock * (time.monotonic() - first)}
+                "worst_tick_ms": 1e3 * self.worst_tick_s, "seconds": clock * (time.monotonic() - first), **self._senders()}
+
+    def _senders(self) -> dict:
+        """The summary's autopilot listened to ("system/component") and messages ignored per other sender."""
+        return {"autopilot": f"{self.target[0]}/{self.target[1]}", "ignored_messages": dict(sorted(self.ignored.items()))}
 
     def _horizontal(self, command: dict, signals: dict) -> tuple:
         """(vx, vy, vz, afx, afy): the commanded accelerations, and the reference velocity on an

@@ -18,6 +18,8 @@ from pathlib import Path
 
 import numpy as np
 
+from ..control.limits import ACCEL_ABS_MAX, RATE_LIMIT_MAX
+from ..control.shaper import SHAPER_KINDS
 from ..errors import DataError
 from ..linear import SWING_OUTPUTS, VELOCITY_OF
 from .atomic import dumps_json, write_bytes
@@ -27,8 +29,8 @@ SCHEMA_VERSION = 1
 
 #: limits no controller file may exceed, whatever it asks for
 HARD_LIMITS = {
-    "accel_abs_max": 15.0,  # m/s^2
-    "rate_limit_max": 500.0,  # m/s^3
+    "accel_abs_max": ACCEL_ABS_MAX,  # m/s^2
+    "rate_limit_max": RATE_LIMIT_MAX,  # m/s^3
     "swing_limit_max": math.radians(60.0),  # rad
     "ts_min": 0.002,  # s
     "ts_max": 0.5,  # s
@@ -43,8 +45,10 @@ HARD_LIMITS = {
 #: the seconds over which an input's step must have moved its own velocity output forward
 RESPONSE_SECONDS = 0.3
 
-#: OSQP settings a controller file may carry, each with its allowed values
+#: OSQP settings a controller file may carry, each with its allowed values (_OFF: false only,
+#: a setting that prints, which would pollute `--json` and the vehicle's tick)
 _BOOL = (bool,)
+_OFF = (False,)
 SOLVER_SETTINGS = {
     "rho": (1e-6, 1e6), "sigma": (1e-9, 1.0), "alpha": (1e-3, 1.999), "scaling": (0, 100),
     "adaptive_rho": _BOOL, "adaptive_rho_interval": (0, 10000), "adaptive_rho_tolerance": (1.0, 1e3),
@@ -52,7 +56,7 @@ SOLVER_SETTINGS = {
     "eps_rel": (1e-9, 1e-2), "eps_prim_inf": (1e-9, 1.0), "eps_dual_inf": (1e-9, 1.0),
     "scaled_termination": _BOOL, "check_termination": (0, 10000), "check_dualgap": _BOOL,
     "warm_starting": _BOOL, "shifted_warm_start": _BOOL, "polishing": _BOOL, "polish_refine_iter": (0, 100),
-    "delta": (1e-9, 1.0), "time_limit": (0.0, 1.0), "verbose": _BOOL,
+    "delta": (1e-9, 1.0), "time_limit": (0.0, 1.0), "verbose": _OFF,
 }
 
 REQUIRED = ("schema", "schema_version", "ts", "signals", "u_bar", "model", "roles", "terminal_cost",
@@ -303,7 +307,10 @@ def check_meaning(doc: dict, estimator_states: int) -> None:
         allowed = SOLVER_SETTINGS.get(key)
         if allowed is None:
             raise DataError(f"solver setting {key!r} is not one the runner accepts")
-        ok = isinstance(value, bool) if allowed is _BOOL else _number(value, *allowed)
+        if allowed is _OFF and value is not False:
+            raise DataError(f"solver setting {key} = {value!r} must be false (the solver would print on stdout "
+                            "every tick, breaking --json)")
+        ok = value is False if allowed is _OFF else isinstance(value, bool) if allowed is _BOOL else _number(value, *allowed)
         if not ok:
             raise DataError(f"solver setting {key} = {value!r} is outside its limits {allowed}")
     tol = solver.get("self_test_tolerance")
@@ -338,6 +345,9 @@ def check_input_effect(A, B, C, ts: float, pairs) -> None:
 
 SHAPER_REFERENCES = ("vn_sp", "ve_sp")
 SHAPER_MAX_DURATION_S = 30.0
+#: the largest |amplitude| of any shaper's impulse (the kinds export-shaper designs, the ZV/ZVD
+#: families of control.shaper.SHAPER_KINDS, have non-negative ones; other kinds may be negative)
+SHAPER_AMPLITUDE_MAX = 1.0
 
 
 def validate_shaper(doc: dict) -> None:
@@ -359,6 +369,11 @@ def validate_shaper(doc: dict) -> None:
         raise DataError(f"shaper times_s must start at 0, increase and end by {SHAPER_MAX_DURATION_S:g} s")
     if abs(float(amplitudes.sum()) - 1.0) > 1e-9:
         raise DataError(f"shaper amplitudes sum to {amplitudes.sum()!r}, not 1")
+    kind = sh.get("type")
+    if kind in SHAPER_KINDS and np.any(amplitudes < 0):
+        raise DataError(f"shaper amplitudes {amplitudes.tolist()} of a {kind} shaper must be non-negative")
+    if np.any(np.abs(amplitudes) > SHAPER_AMPLITUDE_MAX):
+        raise DataError(f"shaper amplitudes {amplitudes.tolist()} exceed {SHAPER_AMPLITUDE_MAX:g} in magnitude")
     tests = doc["self_tests"]
     if not isinstance(tests, list) or not tests:
         raise DataError("controller file has no self-test cases")

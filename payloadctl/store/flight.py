@@ -8,16 +8,9 @@ import hashlib
 import numpy as np
 
 from ..errors import DataError
-from ..table import SCHEMA, SCHEMA_VERSION, Flight, check_uniform, unit
+from ..table import SCHEMA, SCHEMA_VERSION, Flight, check_uniform, physical_range, unit
 from .atomic import dumps_json, sha256_file
 from .parquet import float_column, numeric_array, read_parquet, write_parquet
-
-#: largest magnitude each kind of column may reach in a flight table (the unit decides the kind)
-PHYSICAL_LIMITS = {"m/s": 100.0, "m/s^2": 100.0, "rad": np.pi, "V": 100.0}
-#: quaternion components and the normalised hover thrust lie in [-1, 1] and [0, 1] (with slack)
-UNIT_RANGE = {"qw": (-1.01, 1.01), "qx": (-1.01, 1.01), "qy": (-1.01, 1.01), "qz": (-1.01, 1.01),
-              "hover_thrust": (0.0, 1.5)}
-
 
 def content_checksum(columns: dict[str, np.ndarray], meta: dict) -> str:
     """sha256 of every column (name, then its float64 bytes, in table order) and of the
@@ -36,7 +29,7 @@ def check_physical(data: dict[str, np.ndarray]) -> None:
         kind = unit(name)
         if np.any(np.isinf(values)):
             raise DataError(f"column {name} holds infinite values")
-        low, high = UNIT_RANGE.get(name, (-PHYSICAL_LIMITS.get(kind, np.inf), PHYSICAL_LIMITS.get(kind, np.inf)))
+        low, high = physical_range(name)
         finite = values[~np.isnan(values)]
         if len(finite) and (finite.min() < low or finite.max() > high):
             worst = finite.min() if finite.min() < low else finite.max()
