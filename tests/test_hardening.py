@@ -137,6 +137,15 @@ SAME_PATH_CASES = {
     "export-mpc --codegen model": ["export-mpc", "m.json", "-o", "c.json", "--codegen", "m.json"],
     "estimate-mass -o profile": ["estimate-mass", "t.parquet", "--profile", "prof.toml", "-o", "prof.toml"],
     "estimate-length --plot table": ["estimate-length", "t.parquet", "--profile", "prof.toml", "--plot", "t.parquet"],
+    # issue 25 High 2: the commands that still overwrote an input
+    "estimate-swing -o table": ["estimate-swing", "t.parquet", "-o", "t.parquet"],
+    "estimate-swing --plot table": ["estimate-swing", "t.parquet", "-o", "s.parquet", "--plot", "t.parquet"],
+    "estimate-swing --mass-estimate M -o M": ["estimate-swing", "t.parquet", "--mass-estimate", "m.json", "-o", "m.json"],
+    "export-shaper --from C -o C": ["export-shaper", "--from", "m.json", "-o", "m.json"],
+    "export-shaper --from C -o symlink to C": ["export-shaper", "--from", "raw.ulg", "-o", "link.ulg"],
+    "export-shaper --from C -o hard link to C": ["export-shaper", "--from", "raw.ulg", "-o", "hard.ulg"],
+    "export-mpc --swing-estimator E -o E": ["export-mpc", "m.json", "--swing-estimator", "t.parquet", "-o", "t.parquet"],
+    "search --validate-on X -o X": ["search", "t.parquet", "--validate-on", "raw.ulg", "-o", "hard.ulg"],
 }
 
 

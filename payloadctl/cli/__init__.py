@@ -48,15 +48,18 @@ def _register(argv: list[str]) -> None:
     for module in modules:
         importlib.import_module(f"{__name__}.{module}")
     for command in app.registered_commands:
-        if not getattr(command.callback, "finite_floats", False):
-            command.callback = _finite_floats(command.callback)
+        if not getattr(command.callback, "checked", False):
+            command.callback = _checked(command.callback)
 
 
-def _finite_floats(callback):
-    """`callback` refusing (exit 2) a NaN or infinite value of any of its float options, before it runs."""
+def _checked(callback):
+    """`callback` refusing (exit 2), before it runs, a NaN or infinite value of any of its float
+    options and an output that names one of its inputs or another output (the paths it declares
+    with common.reads and common.writes: `check_declared_paths`)."""
 
     @functools.wraps(callback)
     def checked(**kwargs):
+        from .common import check_declared_paths
         from .errors import UsageError
 
         for name, value in kwargs.items():
@@ -64,9 +67,10 @@ def _finite_floats(callback):
                 declared = getattr(inspect.signature(callback).parameters[name].default, "param_decls", None)
                 option = max(declared, key=len) if declared else name.upper()
                 raise UsageError(f"{option} must be a finite number, got {value}")
+        check_declared_paths(callback, kwargs)
         return callback(**kwargs)
 
-    checked.finite_floats = True
+    checked.checked = True
     return checked
 
 

@@ -17,8 +17,67 @@ err_console = Console(stderr=True, soft_wrap=True)
 JSON_OPTION = typer.Option(False, "--json", help="Print a machine-readable JSON summary on stdout (and nothing else there).")
 
 
-def output_option(help_text: str, required: bool = True):
-    return typer.Option(... if required else None, "-o", "--output", help=help_text, dir_okay=False, writable=True)
+#: the attribute of a typer Option/Argument declaring how its command uses the path: ("input",
+#: None) or ("output", also, folder), set by `reads` and `writes`
+PATH_ROLE = "payloadctl_path_role"
+
+
+def reads(parameter):
+    """Declare a command's typer Option or Argument (a path, or a list of paths) as an input:
+    checked with the command's other paths before it runs (`check_declared_paths`)."""
+    setattr(parameter, PATH_ROLE, ("input", None, False))
+    return parameter
+
+
+def writes(parameter, folder: bool = False, also=None):
+    """Declare a command's typer Option or Argument as an output (a folder with `folder`):
+    refused before the command runs when it names one of the command's inputs or another output
+    (`check_declared_paths`). `also`: path -> {description: path} of the files written beside it
+    (a key pair's .pub, a .tlog's sidecar)."""
+    setattr(parameter, PATH_ROLE, ("output", also, folder))
+    return parameter
+
+
+def output_option(help_text: str, required: bool = True, also=None):
+    return writes(typer.Option(... if required else None, "-o", "--output", help=help_text, dir_okay=False, writable=True), also=also)
+
+
+def path_parameters(callback) -> dict:
+    """{parameter name: (option name, role tuple or None)} of every parameter of a command whose
+    type is a path or a list of paths (role None: declared neither by `reads` nor by `writes`)."""
+    import inspect
+    import typing
+
+    hints = typing.get_type_hints(callback)
+    out = {}
+    for name, parameter in inspect.signature(callback).parameters.items():
+        kind = hints.get(name)
+        if Path not in (kind, *typing.get_args(kind)) and not any(Path in typing.get_args(a) for a in typing.get_args(kind)):
+            continue
+        declared = getattr(parameter.default, "param_decls", None)
+        option = declared[0] if declared else name.upper()
+        out[name] = (option, getattr(parameter.default, PATH_ROLE, None))
+    return out
+
+
+def check_declared_paths(callback, values: dict) -> None:
+    """`check_paths` on the paths a command declared with `reads` and `writes`, from the values
+    it is called with: the one check every command's inputs and outputs go through."""
+    inputs, outputs, folders = [], {}, {}
+    for name, (option, role) in path_parameters(callback).items():
+        value = values.get(name)
+        if role is None or value is None:
+            continue
+        paths = list(value) if isinstance(value, (list, tuple)) else [value]
+        kind, also, folder = role
+        if kind == "input":
+            inputs += paths
+            continue
+        for path in paths:
+            (folders if folder else outputs)[option] = path
+            if also is not None:
+                outputs.update(also(Path(path)))
+    check_paths(inputs, outputs, folders)
 
 
 _CONTROL = re.compile(r"[\x00-\x1f\x7f-\x9f]")

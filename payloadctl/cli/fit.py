@@ -10,9 +10,9 @@ from ..errors import DataError
 
 from .errors import UsageError
 from .app import app
-from .common import JSON_OPTION, check_paths, emit, input_path, output_option, parse_list, warn
+from .common import JSON_OPTION, emit, input_path, output_option, parse_list, reads, warn
 
-TABLE_ARG = typer.Argument(..., help="Smoothed flight table (.parquet) from `payloadctl smooth`.")
+TABLE_ARG = reads(typer.Argument(..., help="Smoothed flight table (.parquet) from `payloadctl smooth`."))
 DELAYS = typer.Option(..., "--delays", "-q", min=1, help="Delay coordinates q (samples, the current one included).")
 RANK = typer.Option(..., "--rank", "-p", min=1, help="SVD truncation rank p.")
 TRAIN_SECONDS = typer.Option(None, "--train-seconds", help="Training length in seconds, floor(T / ts) samples. Default: all samples after the test window (honest) or the whole record (thesis).")
@@ -41,7 +41,6 @@ def fit_command(method: str, table: Path, output: Path, delays: int, rank: int, 
     from ..store.flight import read_flight
     from ..store.model import write_model
 
-    check_paths([table], {"-o": output})
     outs, ins = signal_columns(axes, outputs, inputs)
     flight = read_flight(input_path(table))
     try:

@@ -8,15 +8,15 @@ import typer
 
 from .errors import UsageError
 from .app import app
-from .common import JSON_OPTION, check_paths, emit, info, output_option, parse_list, printable as p, warn
+from .common import JSON_OPTION, emit, info, output_option, parse_list, printable as p, reads, warn
 
 FORMAT_HELP = "Log format: ulog, tlog, dataflash, mcap, ulog-csv (ulog2csv folder or file), csv (mapped by the profile's [csv]), thesis-csv. Default: detected from content."
 
 
 @app.command("ingest")
 def ingest(
-    log: Path = typer.Argument(..., help="Flight log: PX4 .ulg, MAVLink .tlog, DataFlash .bin, ROS 2 .mcap, a ulog2csv folder or CSV, or a thesis processed.csv."),
-    profile: Path = typer.Option(None, "--profile", help="Vehicle profile TOML (swing sensor calibration, ts, format sections). Not needed for thesis-csv or hover-thrust-only CSVs.", dir_okay=False),
+    log: Path = reads(typer.Argument(..., help="Flight log: PX4 .ulg, MAVLink .tlog, DataFlash .bin, ROS 2 .mcap, a ulog2csv folder or CSV, or a thesis processed.csv.")),
+    profile: Path = reads(typer.Option(None, "--profile", help="Vehicle profile TOML (swing sensor calibration, ts, format sections). Not needed for thesis-csv or hover-thrust-only CSVs.", dir_okay=False)),
     output: Path = output_option("Flight table to write (.parquet).", required=False),
     fmt: str = typer.Option(None, "--format", "-f", help=FORMAT_HELP),
     ts: float = typer.Option(None, "--ts", help="Sample step of the table [s]; default the profile's ts (0.03 s)."),
@@ -35,7 +35,6 @@ def ingest(
     from .common import input_path
 
     input_path(log)
-    check_paths([log, profile], {"-o": output})
     prof = read_profile(profile) if profile is not None else None
     if inspect:
         report = inspect_log(log, prof, fmt)

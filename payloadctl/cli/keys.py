@@ -6,12 +6,18 @@ from pathlib import Path
 
 from .errors import UsageError
 from .app import app
-from .common import JSON_OPTION, check_paths, emit, output_option
+from .common import JSON_OPTION, emit, output_option
+
+
+def public_key_path(private_key: Path) -> Path:
+    """The public key `keygen` writes beside a private key: the same name with the suffix .pub."""
+    return private_key.with_suffix(".pub")
 
 
 @app.command("keygen")
 def keygen(
-    output: Path = output_option("Private key file to write (PEM, mode 0600); the public key goes beside it with the suffix .pub."),
+    output: Path = output_option("Private key file to write (PEM, mode 0600); the public key goes beside it with the suffix .pub.",
+                                 also=lambda path: {"the public key": public_key_path(path)}),
     as_json: bool = JSON_OPTION,
 ) -> None:
     """Make an Ed25519 key pair: sign controllers with `export-mpc --sign-key KEY`, load them on the
@@ -21,8 +27,7 @@ def keygen(
     from ..store.atomic import write_bytes
     from ..store.signing import generate
 
-    public = output.with_suffix(".pub")
-    check_paths([], {"-o": output, "the public key": public})
+    public = public_key_path(output)
     for path in (output, public):
         if path.exists() or path.is_symlink():
             raise UsageError("exists: refusing to replace a key (remove it first)", str(path))

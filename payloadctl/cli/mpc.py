@@ -12,9 +12,9 @@ from ..errors import DataError
 
 from .errors import UsageError, options
 from .app import app
-from .common import JSON_OPTION, check_paths, emit, info, input_path, output_option, warn
+from .common import JSON_OPTION, emit, info, input_path, output_option, reads, warn, writes
 
-TRUST_KEY_OPTION = typer.Option(None, "--trust-key", help="Accept only a controller file signed by this public key (.pub from `payloadctl keygen`); an unsigned or otherwise signed file is refused (exit 3). Needs the cryptography package.", dir_okay=False)
+TRUST_KEY_OPTION = reads(typer.Option(None, "--trust-key", help="Accept only a controller file signed by this public key (.pub from `payloadctl keygen`); an unsigned or otherwise signed file is refused (exit 3). Needs the cryptography package.", dir_okay=False))
 WEIGHT_KEYS = ("velocity", "swing", "swing_rate", "input", "input_rate", "slack_quadratic", "slack_linear")
 
 
@@ -61,7 +61,7 @@ def _whitebox(mass_path: Path | None, length_path: Path | None, ts: float):
 
 @app.command("export-mpc")
 def export_mpc(
-    model: Path | None = typer.Argument(None, help="Model file from fit-dmdc, fit-havok or search (omit with --whitebox)."),
+    model: Path | None = reads(typer.Argument(None, help="Model file from fit-dmdc, fit-havok or search (omit with --whitebox).")),
     output: Path = output_option("Controller file to write (.json)."),
     horizon: int | None = typer.Option(None, "--horizon", "-N", min=2, max=400, help="Prediction horizon [steps of ts]; default: one period of the identified swing mode."),
     weights: str | None = typer.Option(None, "--weights", help="Cost weights per step, e.g. swing=10,input_rate=2: velocity [1/(m/s)^2] (default 3), swing [1/rad^2] (1), swing_rate [1/(rad/s)^2] (default 100/omega^2 from the identified swing mode omega [rad/s]), input (0.3) and input_rate (2) [1/(m/s^2)^2], slack_quadratic [1/rad^2] (2e3), slack_linear [1/rad] (20)."),
@@ -74,12 +74,12 @@ def export_mpc(
     control_model: str = typer.Option("structured", "--control-model", help="What the MPC predicts with, from a MODEL file: structured (a pendulum with thrust lag on both horizontal axes, fitted to the identified model's swing mode and pulse responses; default) or identified (the delay-embedded model itself, its own axes only)."),
     reference_accel: str = typer.Option("0.8", "--reference-accel", help="The knob on the swing-vs-rise curve [m/s^2]: the MPC tracks a ramp of this acceleration toward each new velocity reference (steady lean about atan(a/g)), damping the swing by feedback; lower: less swing, slower rise. 'none' tracks the step itself."),
     whitebox: bool = typer.Option(False, "--whitebox", help="Build the linearised pendulum on a cart from white-box estimates (thesis Table 7.1) and add its LQR gain."),
-    mass_estimate: Path | None = typer.Option(None, "--mass-estimate", help="With --whitebox: mass estimate from estimate-mass."),
-    length_estimate: Path | None = typer.Option(None, "--length-estimate", help="With --whitebox: length estimate from estimate-length."),
+    mass_estimate: Path | None = reads(typer.Option(None, "--mass-estimate", help="With --whitebox: mass estimate from estimate-mass.")),
+    length_estimate: Path | None = reads(typer.Option(None, "--length-estimate", help="With --whitebox: length estimate from estimate-length.")),
     ts: float = typer.Option(0.03, "--ts", help="With --whitebox: controller sample time [s]."),
-    swing_estimator: Path | None = typer.Option(None, "--swing-estimator", help="A table written by `estimate-swing --replace` (the model learnt the estimated swing): the runner then estimates swing_n/swing_e each tick from velocity and attitude with that table's estimator (swing_source \"estimate\").", dir_okay=False),
-    codegen: Path | None = typer.Option(None, "--codegen", help="Also write OSQP's generated C solver, a tiny C runner and build.sh (gcc) into this folder."),
-    sign_key: Path | None = typer.Option(None, "--sign-key", help="Sign the controller file with this private key (from `payloadctl keygen`); the vehicle then loads it with --trust-key KEY.pub.", dir_okay=False),
+    swing_estimator: Path | None = reads(typer.Option(None, "--swing-estimator", help="A table written by `estimate-swing --replace` (the model learnt the estimated swing): the runner then estimates swing_n/swing_e each tick from velocity and attitude with that table's estimator (swing_source \"estimate\").", dir_okay=False)),
+    codegen: Path | None = writes(typer.Option(None, "--codegen", help="Also write OSQP's generated C solver, a tiny C runner and build.sh (gcc) into this folder."), folder=True),
+    sign_key: Path | None = reads(typer.Option(None, "--sign-key", help="Sign the controller file with this private key (from `payloadctl keygen`); the vehicle then loads it with --trust-key KEY.pub.", dir_okay=False)),
     as_json: bool = JSON_OPTION,
 ) -> None:
     """Export a swing-damping linear MPC (condensed QP, OSQP) as a controller file for the onboard runner.
@@ -98,7 +98,6 @@ def export_mpc(
     from ..runner import Runner
     from ..store.controller import write_controller
 
-    check_paths([model, mass_estimate, length_estimate, sign_key], {"-o": output}, {"--codegen": codegen})
     if whitebox == (model is not None):
         raise UsageError("give a MODEL file or --whitebox (with --mass-estimate and --length-estimate), not both")
     if not (0 < accel_limit <= 15 and 0 < rate_limit <= 500):
@@ -190,7 +189,7 @@ def _float(text: str, option: str) -> float:
 
 @app.command("run-controller")
 def run_controller(
-    controller: Path = typer.Argument(..., help="Controller file from export-mpc, or a shaper file from export-shaper (then the shaped velocity setpoints are sent)."),
+    controller: Path = reads(typer.Argument(..., help="Controller file from export-mpc, or a shaper file from export-shaper (then the shaped velocity setpoints are sent).")),
     connect: str = typer.Option("udp:127.0.0.1:14540", "--connect", help="pymavlink connection string of the PX4 offboard link (udp:HOST:PORT listens)."),
     reference: str = typer.Option("0,0", "--reference", help="Velocity reference vn,ve [m/s] when PX4 sends no NAMED_VALUE_FLOAT vn_sp/ve_sp."),
     duration: float | None = typer.Option(None, "--duration", help="Stop after this many seconds [s] (default: run until a safety stop)."),
@@ -201,6 +200,11 @@ def run_controller(
     trust_key: Path | None = TRUST_KEY_OPTION,
     late_after: float | None = typer.Option(None, "--late-after", help="Deadline slack [s]: a tick starting this late or taking this long stops commanding (default: one controller period)."),
     speed_up: float = typer.Option(1.0, "--speed-up", help="The vehicle's clock runs this many times faster than real time [1]: a simulated vehicle (simulate --mavlink --speed-up); every other time option is in vehicle seconds."),
+    profile_path: Path | None = reads(typer.Option(None, "--profile", help="Vehicle profile (TOML): the vehicle's limits from [limits] (default: the Honeybee's; left out there: PX4's MPC_XY_VEL_MAX 12 m/s, MPC_ACC_HOR_MAX 5 m/s^2). They bound what is sent whatever the controller file says.", dir_okay=False)),
+    max_speed: float | None = typer.Option(None, "--max-speed", help="The vehicle's speed limit [m/s] per horizontal axis (overrides the profile's limits.speed_mps): a larger --reference or link vn_sp/ve_sp is refused, shaped velocity setpoints are clipped to it."),
+    max_accel: float | None = typer.Option(None, "--max-accel", help="The vehicle's acceleration limit [m/s^2] (overrides limits.accel_mps2): acceleration setpoints and the rate of shaped velocity setpoints are clipped to it."),
+    max_jerk: float | None = typer.Option(None, "--max-jerk", help="The vehicle's limit on the acceleration setpoint's rate [m/s^3] (overrides limits.jerk_mps3)."),
+    target_system: int | None = typer.Option(None, "--target-system", min=1, max=255, help="Listen only to the autopilot of this MAVLink system id [1..255] (default: the first autopilot HEARTBEAT's); other senders are ignored and counted in the summary."),
     as_json: bool = JSON_OPTION,
 ) -> None:
     """Run the controller onboard: PX4 measurements in, SET_POSITION_TARGET_LOCAL_NED acceleration setpoints out.
@@ -215,23 +219,37 @@ def run_controller(
     """
     from ..control.offboard import OffboardLink
     from ..runner import Runner
+    from ..store.profile import read_profile
+    from .simulate import DEFAULT_PROFILE
 
     ref = [_float(v, "--reference") for v in reference.split(",")]
     if not 1 <= len(ref) <= 2:
         raise UsageError("--reference takes vn or vn,ve")
+    profile = read_profile(input_path(profile_path or DEFAULT_PROFILE))
+    try:
+        limits = profile.limits.overridden(speed_mps=max_speed, accel_mps2=max_accel, jerk_mps3=max_jerk)
+    except ValueError as exc:
+        raise UsageError(f"--max-speed, --max-accel, --max-jerk: {exc}") from None
+    for name, value in zip(("vn", "ve"), ref):
+        if abs(value) > limits.speed_mps:
+            raise UsageError(f"--reference {name} = {value:g} m/s is beyond the vehicle's speed limit {limits.speed_mps:g} m/s "
+                             "(--max-speed, or limits.speed_mps in --profile)")
     if not (stale_after > 0 and prestream >= 0 and connect_timeout > 0) or (duration is not None and duration <= 0):
         raise UsageError("--stale-after, --connect-timeout and --duration must be positive, --prestream non-negative")
     if late_after is not None and not 0 < late_after <= 1.0:
         raise UsageError(f"--late-after must be in (0, 1] s, got {late_after}")
     if not 0.1 <= speed_up <= 20:
         raise UsageError(f"--speed-up must be in [0.1, 20], got {speed_up}")
-    runner = Runner.load(input_path(controller), trust_key)
+    runner = Runner.load(input_path(controller), trust_key, limits)
     kind = (f"shaper {runner.document['shaper']['type']}, {runner.shaper.duration_s:.2f} s" if runner.setpoint == "velocity"
             else f"horizon {runner.qp.horizon}")
     info(f"loaded {controller}: ts {runner.ts} s, {kind}, self-tests passed; connecting {connect}")
     link = OffboardLink(runner, connect, ref + [0.0] * (2 - len(ref)), stale_after, prestream, not no_offboard,
-                        duration, connect_timeout, late_after_s=late_after, speed_up=speed_up)
+                        duration, connect_timeout, late_after_s=late_after, speed_up=speed_up, target_system=target_system)
     result = link.run()
+    if result["ignored_messages"]:
+        warn(f"ignored {sum(result['ignored_messages'].values())} message(s) from MAVLink senders other than the autopilot "
+             f"{result['autopilot']}: " + ", ".join(f"{n} from {k}" for k, n in result["ignored_messages"].items()))
     result.update(controller=str(controller), connect=connect, type_mask=link.type_mask, ts=runner.ts)
     if result["stopped"]:
         if as_json:

@@ -11,7 +11,7 @@ from ..errors import DataError
 
 from .errors import UsageError
 from .app import app
-from .common import JSON_OPTION, check_paths, emit, input_path, parse_list
+from .common import JSON_OPTION, emit, input_path, parse_list, reads, writes
 
 
 def _floats(text: str | None, option: str) -> list[float] | None:
@@ -45,17 +45,17 @@ def _whitebox_parameters(mass_estimate: Path | None, length_estimate: Path | Non
 
 @app.command("predict")
 def predict(
-    paths: list[Path] = typer.Argument(..., help="MODEL TABLE: a model file (.json) and a smoothed flight table (.parquet); with --whitebox only TABLE."),
-    output: Path = typer.Option(None, "-o", "--output", help="Write measured and predicted signals per rollout here (.parquet, schema payloadctl.prediction).", dir_okay=False),
+    paths: list[Path] = reads(typer.Argument(..., help="MODEL TABLE: a model file (.json) and a smoothed flight table (.parquet); with --whitebox only TABLE.")),
+    output: Path = writes(typer.Option(None, "-o", "--output", help="Write measured and predicted signals per rollout here (.parquet, schema payloadctl.prediction).", dir_okay=False)),
     rollouts: int = typer.Option(10, "--rollouts", min=1, max=1000, help="Number of equispaced rollout starts in the test window (thesis: 10)."),
     horizon_seconds: float = typer.Option(20.0, "--horizon-seconds", help="Length of each rollout in seconds (thesis: 20)."),
     start_seconds: str = typer.Option(None, "--start-seconds", help="Comma-separated rollout starts (s since the table's first sample), instead of the equispaced ones."),
     protocol: str = typer.Option(None, "--protocol", help="Normalisation and start spacing: honest (range over the test window) or thesis (range over the whole record). Default: the model's own."),
     whitebox: bool = typer.Option(False, "--whitebox", help="Roll out the linearised pendulum on a cart with the white-box estimates instead of a model file."),
-    mass_estimate: Path = typer.Option(None, "--mass-estimate", help="Mass estimate (.json from estimate-mass): vehicle and payload mass (kg).", dir_okay=False),
-    length_estimate: Path = typer.Option(None, "--length-estimate", help="Length estimate (.json from estimate-length): effective swing length (m), damping (1/s).", dir_okay=False),
+    mass_estimate: Path = reads(typer.Option(None, "--mass-estimate", help="Mass estimate (.json from estimate-mass): vehicle and payload mass (kg).", dir_okay=False)),
+    length_estimate: Path = reads(typer.Option(None, "--length-estimate", help="Length estimate (.json from estimate-length): effective swing length (m), damping (1/s).", dir_okay=False)),
     test_seconds: float = typer.Option(50.0, "--test-seconds", help="With --whitebox: the test window, the first this many seconds (a model file brings its own)."),
-    plot: Path = typer.Option(None, "--plot", help="Write a PNG of measured against predicted signals per output and rollout.", dir_okay=False),
+    plot: Path = writes(typer.Option(None, "--plot", help="Write a PNG of measured against predicted signals per output and rollout.", dir_okay=False)),
     as_json: bool = JSON_OPTION,
 ) -> None:
     """Open-loop rollouts from measured initial conditions (the newest output and the q - 1 before
@@ -67,7 +67,6 @@ def predict(
     from ..store.flight import read_flight
     from ..store.model import read_model, write_prediction
 
-    check_paths([*paths, mass_estimate, length_estimate], {"-o": output, "--plot": plot})
     starts = _floats(start_seconds, "--start-seconds")
     if whitebox:
         if len(paths) != 1:

@@ -11,7 +11,7 @@ from ..errors import DataError
 
 from .errors import UsageError
 from .app import app
-from .common import JSON_OPTION, check_paths, emit, err_console, info, input_path, output_option, parse_list, progress
+from .common import JSON_OPTION, emit, err_console, info, input_path, output_option, parse_list, progress, reads, writes
 
 
 def parse_range(text: str, option: str, allow_q: bool = False) -> tuple[list[int] | None, int | None, bool]:
@@ -44,7 +44,7 @@ def parse_range(text: str, option: str, allow_q: bool = False) -> tuple[list[int
 
 @app.command("search")
 def search_command(
-    tables: list[Path] = typer.Argument(..., help="Smoothed flight table(s) (.parquet); several are scored per flight and pooled (mean NMAE)."),
+    tables: list[Path] = reads(typer.Argument(..., help="Smoothed flight table(s) (.parquet); several are scored per flight and pooled (mean NMAE).")),
     output: Path = output_option("Search table to write (.parquet, schema payloadctl.search): one row per flight and combination."),
     method: str = typer.Option(..., "--method", help="dmdc (eqs. 4.4-4.10) or havok (eqs. 4.11-4.18)."),
     delays: str = typer.Option("2:60", "--delays", help="Delay counts q [samples]: LOW:HIGH, LOW:HIGH:STEP or a comma list."),
@@ -55,7 +55,7 @@ def search_command(
     horizon_seconds: float = typer.Option(20.0, "--horizon-seconds", help="Length of each rollout [s] (thesis: 20)."),
     select: str = typer.Option(None, "--select", help="auto (default with --select-on validation): the best combination when the validation folds fit every training length at its full length (a flight long enough after the test window, or --validate-on), else the ensemble, either with its input offset and output rows refined (the offset and rows that minimise the rollout error on its own training data, not the mean input and the one-step fit); ensemble: one averaged delay model of the best validated combination per training length and fifth of the delay range, marginally unstable allowed (largest eigenvalue magnitude < 1.003, the average too); best: lowest mean NMAE (default with --select-on test); elbow: the smallest model (eq. 4.23) on the Pareto front within --tolerance of the best (all on the --select-on data)."),
     select_on: str = typer.Option(None, "--select-on", help="validation (default for --protocol honest): pick on rolling-origin folds inside the training span (or --validate-on), never reading the test window; test: the thesis's selection on the test window itself (its reported test NMAE is then optimistic; default for --protocol thesis)."),
-    validate_on: Path = typer.Option(None, "--validate-on", help="Cross-flight validation: score every combination's fit on this smoothed table of another flight of the same vehicle (its whole record) instead of the folds.", dir_okay=False),
+    validate_on: Path = reads(typer.Option(None, "--validate-on", help="Cross-flight validation: score every combination's fit on this smoothed table of another flight of the same vehicle (its whole record) instead of the folds.", dir_okay=False)),
     folds: int = typer.Option(2, "--folds", min=1, help="Validation folds inside the training span (rolling origin: each fits beside its validation window)."),
     validation_seconds: float = typer.Option(30.0, "--validation-seconds", help="Length of each fold's validation window [s] (at least --horizon-seconds)."),
     validation_rollouts: int = typer.Option(5, "--validation-rollouts", min=1, help="Equispaced rollouts per validation fold."),
@@ -69,8 +69,8 @@ def search_command(
     stability: str = typer.Option("all", "--stability", help="all: the largest eigenvalue magnitude of every combination (roots of its characteristic polynomial, about a quarter of the compute; with more than two outputs an (ny q)^3 eigenvalue problem each); selected: only of the combinations the selection examines, the others left empty."),
     jobs: int = typer.Option(1, "--jobs", "-j", min=1, help="Worker processes (1: this process, compiled kernels on all cores)."),
     scheduler: str = typer.Option(None, "--scheduler", help="Dask scheduler ADDRESS, or 'local' for a LocalCluster of --jobs workers (pip install 'payloadctl[distributed]')."),
-    model: Path = typer.Option(None, "--model", help="Also write the selected model (.json, fitted on the first table); with --select best or elbow byte-identical to fit-dmdc/fit-havok with its settings, the auto and ensemble picks with their refined input offset and output rows.", dir_okay=False),
-    plot: Path = typer.Option(None, "--plot", help="Write a PNG: best NMAE against delays and training length, singular values with the chosen rank.", dir_okay=False),
+    model: Path = writes(typer.Option(None, "--model", help="Also write the selected model (.json, fitted on the first table); with --select best or elbow byte-identical to fit-dmdc/fit-havok with its settings, the auto and ensemble picks with their refined input offset and output rows.", dir_okay=False)),
+    plot: Path = writes(typer.Option(None, "--plot", help="Write a PNG: best NMAE against delays and training length, singular values with the chosen rank.", dir_okay=False)),
     as_json: bool = JSON_OPTION,
 ) -> None:
     """Score every combination of delays q, rank p and training length by mean NMAE over
@@ -85,7 +85,6 @@ def search_command(
     from ..store.search import write_search
     from .fit import signal_columns
 
-    check_paths(tables, {"-o": output, "--model": model, "--plot": plot})
     if method not in METHODS:
         raise UsageError(f"--method must be one of {', '.join(METHODS)}, got {method!r}")
     if select not in (None, *SELECTIONS):

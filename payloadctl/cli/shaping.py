@@ -12,7 +12,7 @@ from ..errors import DataError, SettingError
 
 from .errors import UsageError, options
 from .app import app
-from .common import JSON_OPTION, emit, input_path, output_option
+from .common import JSON_OPTION, emit, input_path, output_option, reads
 
 #: profile section with the vehicle's velocity-loop gains (PX4 names in docs/formats.md)
 GAINS_SECTION = "velocity_controller"
@@ -103,11 +103,12 @@ def design_shaper(kind: str, modes: list, source: Path):
 
 @app.command("export-shaper")
 def export_shaper(
-    source: Path = typer.Option(..., "--from", help="MPC controller file (export-mpc: its identified model) or length estimate (estimate-length: the white-box pendulum)."),
+    source: Path = reads(typer.Option(..., "--from", help="MPC controller file (export-mpc: its identified model) or length estimate (estimate-length: the white-box pendulum).")),
     output: Path = output_option("Shaper controller file to write (.json)."),
     kind: str = typer.Option("zvd", "--kind", help="zv (two impulses, half a swing period), zvd (three, one period; robust to frequency error) or two-mode (ZVD per swing mode, convolved: a double pendulum)."),
-    profile_path: Path = typer.Option(None, "--profile", help="Vehicle profile (TOML): velocity PID gains from [velocity_controller], the shaper tick from ts [s] (default: the Honeybee's)."),
+    profile_path: Path = reads(typer.Option(None, "--profile", help="Vehicle profile (TOML): velocity PID gains from [velocity_controller], the shaper tick from ts [s] (default: the Honeybee's).")),
     ts: float | None = typer.Option(None, "--ts", help="Shaper tick [s] (default: the controller file's, else the profile's)."),
+    sign_key: Path | None = reads(typer.Option(None, "--sign-key", help="Sign the shaper file with this private key (from `payloadctl keygen`); a vehicle with a trust key then flies it with run-controller --trust-key KEY.pub.", dir_okay=False)),
     as_json: bool = JSON_OPTION,
 ) -> None:
     """Export an input shaper: a prefilter of the velocity setpoint in front of the vehicle's own velocity loop.
@@ -132,11 +133,13 @@ def export_shaper(
     from .. import __version__
 
     provenance["payloadctl_version"] = __version__
-    sealed = write_controller(output, shaper_document(shaper, kind, modes[:2] if kind == "two-mode" else modes[:1], tick, provenance))
+    sealed = write_controller(output, shaper_document(shaper, kind, modes[:2] if kind == "two-mode" else modes[:1], tick, provenance),
+                              sign_key)
     ShaperRunner(sealed, str(output))  # replays the self-tests, as the vehicle will
     summary = {"output": str(output), "kind": kind, "ts": tick, "times_s": shaper.times_s.tolist(),
                "amplitudes": shaper.amplitudes.tolist(), "duration_s": shaper.duration_s,
-               "modes": modes[:2], "checksum": sealed["checksum"]["value"]}
+               "modes": modes[:2], "checksum": sealed["checksum"]["value"],
+               "signed_by": sealed.get("signature", {}).get("key_id")}
     emit(summary, as_json, f"wrote {output}: {kind} shaper, {len(shaper.times_s)} impulses over {shaper.duration_s:.2f} s, "
                            f"tuned to {modes[0]['frequency_hz']:.3f} Hz (damping {modes[0]['damping_ratio']:.3f}); self-tests passed")
 

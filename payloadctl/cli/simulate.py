@@ -9,7 +9,7 @@ import typer
 
 from .errors import UsageError
 from .app import app
-from .common import JSON_OPTION, check_paths, emit, info, input_path, output_option
+from .common import JSON_OPTION, emit, info, input_path, output_option, reads
 
 DEFAULT_PROFILE = Path(__file__).resolve().parents[2] / "examples" / "honeybee.toml"
 FORMATS = {".ulg": "ulog", ".tlog": "tlog", ".mcap": "mcap", ".parquet": "parquet"}
@@ -26,6 +26,16 @@ def output_format(path: Path) -> str:
     if path.is_dir():
         raise UsageError("output path is a folder", str(path))
     return fmt
+
+
+def truth_sidecar_path(path: Path) -> Path:
+    """The ground-truth sidecar written beside a simulated .tlog (`NAME.tlog.truth.json`)."""
+    return path.with_name(path.name + ".truth.json")
+
+
+def truth_sidecar(path: Path) -> dict:
+    """{description: path} of the file `simulate` writes beside its output: the sidecar of a .tlog."""
+    return {"the truth sidecar": truth_sidecar_path(path)} if FORMATS.get(path.suffix.lower()) == "tlog" else {}
 
 
 def write_simulation(path: Path, fmt: str, result, profile, max_rate_hz: float | None) -> list[str]:
@@ -52,7 +62,7 @@ def write_simulation(path: Path, fmt: str, result, profile, max_rate_hz: float |
             write_sim_mcap(fh, result, max_rate_hz)
     if fmt != "tlog":
         return [str(path)]
-    sidecar = path.with_name(path.name + ".truth.json")
+    sidecar = truth_sidecar_path(path)
     try:
         write_json(sidecar, result.ground_truth())
     except BaseException:
@@ -73,7 +83,7 @@ def _pair(text: str, option: str) -> tuple[float, float]:
 
 @app.command("simulate")
 def simulate_command(
-    output: Path = output_option("Log to write; the extension picks the format: .ulg (PX4 ULog), .tlog (MAVLink), .mcap (ROS 2), .parquet (flight table)."),
+    output: Path = output_option("Log to write; the extension picks the format: .ulg (PX4 ULog), .tlog (MAVLink), .mcap (ROS 2), .parquet (flight table).", also=truth_sidecar),
     payload: str = typer.Option("single", "--payload", help="Payload: single (pendulum), double (elongated: two masses), none."),
     length: float = typer.Option(1.0, "--length", help="Cable length l [m] (double: upper link l1)."),
     mass: float = typer.Option(0.2, "--mass", help="Payload mass mp [kg] (double: upper mass m1)."),
@@ -85,7 +95,7 @@ def simulate_command(
     wind_direction: float = typer.Option(0.0, "--wind-direction", help="Direction the wind blows toward, clockwise from north [deg]."),
     duration: float | None = typer.Option(None, "--duration", help="Flight duration [s] (default 600; --scenario disturbance: 60)."),
     seed: int = typer.Option(0, "--seed", min=0, help="Random seed [integer]: schedule, gusts, sensor noise."),
-    schedule_file: Path | None = typer.Option(None, "--schedule", help="Scripted setpoint steps: CSV or TOML rows of time_s [s], vn_sp, ve_sp [m/s]; default: random steps (thesis Table 4.1)."),
+    schedule_file: Path | None = reads(typer.Option(None, "--schedule", help="Scripted setpoint steps: CSV or TOML rows of time_s [s], vn_sp, ve_sp [m/s]; default: random steps (thesis Table 4.1).")),
     min_step: float = typer.Option(0.0, "--min-step", help="Random schedule: smallest setpoint magnitude [m/s]."),
     max_step: float = typer.Option(3.0, "--max-step", help="Random schedule: largest setpoint magnitude [m/s]."),
     pivot_offset: float = typer.Option(0.0, "--pivot-offset", help="Cable pivot below the vehicle's centre of mass [m]."),
@@ -93,14 +103,14 @@ def simulate_command(
     sensor_noise: float = typer.Option(0.3, "--sensor-noise", help="Swing-angle sensor noise std [deg], band-limited to 5 Hz."),
     battery: float = typer.Option(0.0, "--battery", min=0.0, help="Battery open-circuit voltage at take-off [V] (4S: 16.4 full, 14.8 nearly flat): logs battery_v, which sags with the charge drawn and the current, and the hover thrust rises as it does (thrust follows throttle times voltage); 0: no battery model."),
     imu_offset: str = typer.Option("0.1,-0.05", "--imu-offset", help="IMU offset biasing the acceleration setpoint, north,east [m/s^2]."),
-    profile_path: Path = typer.Option(DEFAULT_PROFILE, "--profile", help="Vehicle profile (TOML): ADC calibration for adc_report, ts [s] of a .parquet output."),
+    profile_path: Path = reads(typer.Option(DEFAULT_PROFILE, "--profile", help="Vehicle profile (TOML): ADC calibration for adc_report, ts [s] of a .parquet output.")),
     log_rate: float | None = typer.Option(None, "--log-rate", help="Cap every logged stream at this rate [Hz] (default: PX4's rates, up to 200 Hz)."),
     scenario: str | None = typer.Option(None, "--scenario", help="disturbance: a 60 s hover, the payload released from a 15 deg swing, 3 m/s wind steps of 1 s at 15, 30 and 45 s (instead of a schedule)."),
-    controller_file: Path | None = typer.Option(None, "--controller", help="Closed loop: fly with this controller file: an MPC (export-mpc) in place of the PID velocity loop's horizontal acceleration, or a shaper (export-shaper) on its velocity setpoint."),
-    trust_key: Path | None = typer.Option(None, "--trust-key", help="With --controller: accept only a controller file signed by this public key (.pub from `payloadctl keygen`).", dir_okay=False),
+    controller_file: Path | None = reads(typer.Option(None, "--controller", help="Closed loop: fly with this controller file: an MPC (export-mpc) in place of the PID velocity loop's horizontal acceleration, or a shaper (export-shaper) on its velocity setpoint.")),
+    trust_key: Path | None = reads(typer.Option(None, "--trust-key", help="With --controller: accept only a controller file signed by this public key (.pub from `payloadctl keygen`).", dir_okay=False)),
     compare: str | None = typer.Option(None, "--compare", help="Also fly the same schedule, seed and noise with each of pid (the velocity PID alone), zv, zvd, two-mode (input shapers tuned to the closed-loop swing mode of --shaper-from, else of --controller's model), comma-separated, and report all under closed_loop with ratios to PID (metrics in docs/formats.md)."),
     compare_pid: bool = typer.Option(False, "--compare-pid", help="Alias of --compare pid."),
-    shaper_from: Path | None = typer.Option(None, "--shaper-from", help="Tune the --compare shapers from this length estimate (estimate-length: white-box pendulum) or MPC controller file."),
+    shaper_from: Path | None = reads(typer.Option(None, "--shaper-from", help="Tune the --compare shapers from this length estimate (estimate-length: white-box pendulum) or MPC controller file.")),
     mavlink: str | None = typer.Option(None, "--mavlink", help="Fly as a PX4-like vehicle on this MAVLink link, in real time: udp:127.0.0.1:PORT listens (PORT 0 picks a free one, printed on stderr); udpout:, tcp:, tcpin: as in pymavlink; loopback addresses only. Starts at the first HEARTBEAT of a peer (e.g. run-controller --connect udpout:127.0.0.1:PORT)."),
     speed_up: float = typer.Option(1.0, "--speed-up", help="With --mavlink: run this many times faster than real time [1] (the clock in the messages stays the vehicle's); give the peer the same (run-controller --speed-up)."),
     offboard_loss: float = typer.Option(1.0, "--offboard-loss-timeout", help="With --mavlink: PX4's COM_OF_LOSS_T [s of vehicle time]: OFFBOARD falls back to hold (AUTO.LOITER) when no valid setpoint came for this long."),
@@ -115,8 +125,6 @@ def simulate_command(
     the file (a .truth.json sidecar beside a .tlog).
     """
     fmt = output_format(output)
-    check_paths([profile_path, schedule_file, controller_file, trust_key, shaper_from],
-                {"-o": output, **({"the truth sidecar": output.with_name(output.name + ".truth.json")} if fmt == "tlog" else {})})
     if log_rate is not None and not log_rate > 0:
         raise UsageError(f"--log-rate must be positive, got {log_rate}")
     compared = _compare_list(compare, compare_pid, controller_file or mavlink, shaper_from)
@@ -154,7 +162,7 @@ def simulate_command(
     if controller_file is not None:  # closed loop with the onboard runner (an MPC or a shaper file)
         from ..runner import Runner
 
-        runner = Runner.load(input_path(controller_file), trust_key)
+        runner = Runner.load(input_path(controller_file), trust_key, profile.limits)
     elif trust_key is not None:
         raise UsageError("--trust-key needs --controller")
     shapers = _shapers(compared, shaper_from or controller_file, profile, profile_path)
@@ -228,7 +236,7 @@ def _shapers(names: list[str], source, profile, profile_path) -> dict:
     for name in wanted:
         doc = shaper_document(design_shaper(name, modes, source), name, modes[:2] if name == "two-mode" else modes[:1],
                               provenance["ts"], provenance)
-        out[name] = ShaperRunner(seal(doc))
+        out[name] = ShaperRunner(seal(doc), limits=profile.limits)
     return out
 
 

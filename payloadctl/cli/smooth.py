@@ -10,14 +10,14 @@ from ..errors import DataError
 from .errors import UsageError, options
 from ..smoothing import INPUT_COLUMNS, METHODS, STATE_COLUMNS, smooth_flight
 from .app import app
-from .common import JSON_OPTION, check_paths, emit, input_path, output_option
+from .common import JSON_OPTION, emit, input_path, output_option, reads
 
 _METHODS = "|".join(METHODS)
 
 
 @app.command("smooth")
 def smooth_command(
-    table: Path = typer.Argument(..., help="Flight table (.parquet) from `payloadctl ingest`."),
+    table: Path = reads(typer.Argument(..., help="Flight table (.parquet) from `payloadctl ingest`.")),
     output: Path = output_option("Smoothed flight table to write (.parquet)."),
     state_method: str = typer.Option("loess", help=f"Smoother for {', '.join(STATE_COLUMNS)}: {_METHODS}."),
     state_window: int = typer.Option(20, help="State smoothing window [samples] (thesis: 20)."),
@@ -29,7 +29,6 @@ def smooth_command(
     input (gaussian, sigma = window/5) as MATLAB's smoothdata does (thesis sec. 4.6.6).
 
     Other columns pass through unchanged; method and window go into the table's history."""
-    check_paths([table], {"-o": output})
     for name, method, window in (("state", state_method, state_window), ("input", input_method, input_window)):
         if method in METHODS and (window < 1 or (method == "loess" and window < 3) or (method == "sgolay" and window % 2 == 0)):
             raise UsageError(f"--{name}-window {window} does not suit {method} (loess: >= 3, sgolay: odd)")

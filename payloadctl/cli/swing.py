@@ -10,7 +10,7 @@ import typer
 from ..errors import DataError
 from .errors import UsageError
 from .app import app
-from .common import JSON_OPTION, emit, info, input_path, output_option, warn
+from .common import JSON_OPTION, emit, info, input_path, output_option, reads, warn, writes
 
 VELOCITY, ATTITUDE = ("vn", "ve", "vd"), ("qw", "qx", "qy", "qz")
 
@@ -34,14 +34,14 @@ def _ratio(mass_estimate: Path | None, mass_ratio: float | None) -> tuple[float 
 
 @app.command("estimate-swing")
 def estimate_swing(
-    table: Path = typer.Argument(..., help="Flight table (.parquet) with velocity vn, ve, vd [m/s] and the attitude quaternion qw..qz."),
+    table: Path = reads(typer.Argument(..., help="Flight table (.parquet) with velocity vn, ve, vd [m/s] and the attitude quaternion qw..qz.")),
     output: Path = output_option("Flight table to write (.parquet): the input plus swing_n_est, swing_e_est [rad] and their 1-sigma uncertainty *_std [rad]."),
-    mass_estimate: Path = typer.Option(None, "--mass-estimate", help="Payload mass from `estimate-mass -o mass.json` (mass ratio m_p / m_q from it). Default: the joint fit of force balance and pendulum.", dir_okay=False),
+    mass_estimate: Path = reads(typer.Option(None, "--mass-estimate", help="Payload mass from `estimate-mass -o mass.json` (mass ratio m_p / m_q from it). Default: the joint fit of force balance and pendulum.", dir_okay=False)),
     mass_ratio: float = typer.Option(None, "--mass-ratio", help="Mass ratio m_p / m_q [1] (0: no payload)."),
-    length_estimate: Path = typer.Option(None, "--length-estimate", help="Cable length from `estimate-length -o length.json` (its effective length [m]); default: fitted.", dir_okay=False),
+    length_estimate: Path = reads(typer.Option(None, "--length-estimate", help="Cable length from `estimate-length -o length.json` (its effective length [m]); default: fitted.", dir_okay=False)),
     causal: bool = typer.Option(False, "--causal", help="The recursive estimator the onboard runner uses (past samples only) instead of the offline smoother (the same filter with a backward pass)."),
     replace: bool = typer.Option(False, "--replace", help="Write the estimate as swing_n, swing_e for the rest of the pipeline (a measured swing is kept as swing_n_measured, swing_e_measured)."),
-    plot: Path = typer.Option(None, "--plot", help="Write a PNG of estimate (and measurement, where the table has one) against time.", dir_okay=False),
+    plot: Path = writes(typer.Option(None, "--plot", help="Write a PNG of estimate (and measurement, where the table has one) against time.", dir_okay=False)),
     as_json: bool = JSON_OPTION,
 ) -> None:
     """Swing angles [rad] from the vehicle's own signals: the cable force in the horizontal force

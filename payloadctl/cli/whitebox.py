@@ -13,17 +13,17 @@ from ..store.profile import read_profile, write_profile
 from ..whitebox import length as wl
 from ..whitebox import mass as wm
 from .app import app
-from .common import JSON_OPTION, check_paths, emit, input_path, positive, warn
+from .common import JSON_OPTION, emit, input_path, positive, reads, warn, writes
 
-PROFILE_OPTION = typer.Option(..., "--profile", help="Vehicle profile (.toml): vehicle mass [kg], thrust model, rigging offset [m].")
-PLOT_OPTION = typer.Option(None, "--plot", help="Write a PNG plot here.", dir_okay=False)
+PROFILE_OPTION = reads(typer.Option(..., "--profile", help="Vehicle profile (.toml): vehicle mass [kg], thrust model, rigging offset [m]."))
+PLOT_OPTION = writes(typer.Option(None, "--plot", help="Write a PNG plot here.", dir_okay=False))
 
 
 @app.command("estimate-mass")
 def estimate_mass(
-    table: Path = typer.Argument(..., help="Flight table (.parquet) with a hover_thrust column."),
+    table: Path = reads(typer.Argument(..., help="Flight table (.parquet) with a hover_thrust column.")),
     profile: Path = PROFILE_OPTION,
-    reference: Path = typer.Option(None, "--reference", help="No-load flight table (.parquet): the bare vehicle's hover thrust. Default: the profile's [thrust] hover_thrust_noload."),
+    reference: Path = reads(typer.Option(None, "--reference", help="No-load flight table (.parquet): the bare vehicle's hover thrust. Default: the profile's [thrust] hover_thrust_noload.")),
     thr_mdl_fac: float = typer.Option(None, "--thr-mdl-fac", help="Thrust curve factor f in T = (1-f) u + f u^2 [1], overriding the log's THR_MDL_FAC and the profile."),
     sag: str = typer.Option("none", "--sag", help="Battery-sag model: none (constant), trend (linear drift over the flight, compare at take-off)."),
     forgetting: float = typer.Option(1.0, "--forgetting", help="RLS forgetting factor per sample, 0 < lambda <= 1 (1: ordinary least squares)."),
@@ -33,14 +33,13 @@ def estimate_mass(
     voltage_compensation: bool = typer.Option(True, "--voltage-compensation/--no-voltage-compensation", help="Where the table and the --reference table both have battery_v [V], compare effective throttles u V / V_ref (V_ref: the reference's median voltage) instead of u."),
     calibrate_known_mass: float = typer.Option(None, "--calibrate-known-mass", help="Known payload mass [kg]: fit the thrust-curve factor that explains it and write the profile with it ([thrust] model = px4, thr_mdl_fac) to -o."),
     plot: Path = PLOT_OPTION,
-    output: Path = typer.Option(None, "-o", "--output", help="Mass estimate to write (.json, schema payloadctl.mass-estimate); with --calibrate-known-mass the calibrated profile (.toml).", dir_okay=False),
+    output: Path = writes(typer.Option(None, "-o", "--output", help="Mass estimate to write (.json, schema payloadctl.mass-estimate); with --calibrate-known-mass the calibrated profile (.toml).", dir_okay=False)),
     as_json: bool = JSON_OPTION,
 ) -> None:
     """Payload mass [kg] from the extra hover thrust by recursive least squares (thesis sec. 4.3.1).
 
     Thrust curve T = (1-f) u + f u^2: f from --thr-mdl-fac, else (profile [thrust] model = "px4")
     the profile's thr_mdl_fac, else the log's THR_MDL_FAC parameter; model "linear": f = 0."""
-    check_paths([table, profile, reference], {"-o": output, "--plot": plot})
     positive({"--calibrate-known-mass": calibrate_known_mass})
     if calibrate_known_mass is not None and output is None:
         raise UsageError("--calibrate-known-mass needs a positive mass [kg] and -o CALIBRATED.toml")
@@ -80,7 +79,7 @@ def estimate_mass(
 
 @app.command("estimate-length")
 def estimate_length(
-    table: Path = typer.Argument(..., help="Flight table (.parquet): swing angles, velocity, velocity setpoint."),
+    table: Path = reads(typer.Argument(..., help="Flight table (.parquet): swing angles, velocity, velocity setpoint.")),
     profile: Path = PROFILE_OPTION,
     method: str = typer.Option("regression", "--method", help="fft (thesis sec. 4.3.2: swing frequency, eq. 4.3) or regression (pendulum equation on the moving pivot)."),
     axis: str = typer.Option("n", "--axis", help="Swing axis: n (swing_n, vn) or e (swing_e, ve)."),
@@ -88,16 +87,15 @@ def estimate_length(
     min_step: float = typer.Option(0.3, "--min-step", min=0.0, help="fft: smallest velocity-setpoint change that counts as a step [m/s]."),
     diff_window: float = typer.Option(1.2, "--diff-window", help="regression: Savitzky-Golay smoother span before differentiating [s]."),
     payload_mass: float = typer.Option(None, "--payload-mass", help="Payload mass [kg] for eq. 4.3 (fft)."),
-    mass_estimate: Path = typer.Option(None, "--mass-estimate", help="Payload mass from `estimate-mass -o mass.json` (fft).", dir_okay=False),
+    mass_estimate: Path = reads(typer.Option(None, "--mass-estimate", help="Payload mass from `estimate-mass -o mass.json` (fft).", dir_okay=False)),
     true_length: float = typer.Option(None, "--true-length", help="Known cable length [m]: report the percentage error (thesis eq. 7.1)."),
     calibrate_known_length: float = typer.Option(None, "--calibrate-known-length", help="Known cable length [m]: compute the rigging offset and write the profile with it to -o."),
     plot: Path = PLOT_OPTION,
-    output: Path = typer.Option(None, "-o", "--output", help="Length estimate (.json), or with --calibrate-known-length the calibrated profile (.toml).", dir_okay=False),
+    output: Path = writes(typer.Option(None, "-o", "--output", help="Length estimate (.json), or with --calibrate-known-length the calibrated profile (.toml).", dir_okay=False)),
     as_json: bool = JSON_OPTION,
 ) -> None:
     """Cable length [m] from the payload swing: FFT of the free swing (thesis) or an equation-error
     regression l th'' + c th' + g sin th = -a cos th over the whole flight; minus the profile's rigging offset."""
-    check_paths([table, profile, mass_estimate], {"-o": output, "--plot": plot})
     positive({"--payload-mass": payload_mass, "--true-length": true_length, "--diff-window": diff_window,
               "--calibrate-known-length": calibrate_known_length})
     if calibrate_known_length is not None and output is None:

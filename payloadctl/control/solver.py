@@ -27,7 +27,7 @@ class MPCSolver:
         b = design["bounds"]
         self.accel_min, self.accel_max = float(b["accel_min"]), float(b["accel_max"])
         self.rate_step = float(b["rate_limit"]) * float(design["ts"])
-        settings = dict(settings)
+        settings = {**settings, "verbose": False}  # never a banner on stdout (--json, the vehicle's tick)
         self.shifted_warm_start = bool(settings.pop("shifted_warm_start", False))
         self.solver = osqp.OSQP()
         hessian = sparse.triu(sparse.csc_matrix(self.qp.hessian), format="csc")

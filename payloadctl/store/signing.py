@@ -51,14 +51,59 @@ def generate() -> tuple[bytes, bytes, str]:
     return private_pem, public_pem, key_id(private.public_key())
 
 
+#: the largest key file read [bytes] (an Ed25519 PEM key is about 120)
+KEY_FILE_MAX_BYTES = 64 * 1024
+
+
+def read_key_file(path, private: bool) -> bytes:
+    """The bytes of a key file, refused (SettingError naming it) unless it is a regular file of at
+    most KEY_FILE_MAX_BYTES (a FIFO or device is never read, so never hangs) with permissions as
+    ssh requires: a private key owned by the user and neither group- nor world-accessible (mode
+    0600 or 0400); a public key owned by the user or root and neither group- nor world-writable,
+    in a folder likewise (a sticky /tmp too: anyone may create names there). Every command's
+    keys are read here."""
+    import os
+    import stat
+
+    path = Path(path)
+    kind = "private key" if private else "public key"
+    try:
+        fd = os.open(path, os.O_RDONLY | os.O_NONBLOCK | getattr(os, "O_NOCTTY", 0))
+    except (FileNotFoundError, IsADirectoryError, NotADirectoryError):
+        raise SettingError(f"{kind} file not found", str(path)) from None
+    try:
+        st = os.fstat(fd)
+        if not stat.S_ISREG(st.st_mode):
+            raise SettingError(f"{kind} is not a regular file (a FIFO, device or socket): refusing to read it", str(path))
+        if st.st_size > KEY_FILE_MAX_BYTES:
+            raise SettingError(f"{kind} file is {st.st_size} bytes, more than a key's {KEY_FILE_MAX_BYTES}", str(path))
+        mode, me = stat.S_IMODE(st.st_mode), os.getuid()
+        if private:
+            if st.st_uid != me:
+                raise SettingError(f"private key is owned by uid {st.st_uid}, not by you (uid {me})", str(path))
+            if mode & 0o077:
+                raise SettingError(f"private key is accessible by others (mode {mode:04o}); "
+                                   f"chmod 600 {path}", str(path))
+        else:
+            folder = path.resolve().parent
+            fs = folder.stat()
+            for what, where, s in (("public key", path, st), ("the public key's folder", folder, fs)):
+                if s.st_uid not in (me, 0):
+                    raise SettingError(f"{what} {where} is owned by uid {s.st_uid}, not by you or root", str(path))
+                if stat.S_IMODE(s.st_mode) & 0o022:
+                    raise SettingError(f"{what} {where} is writable by others (mode {stat.S_IMODE(s.st_mode):04o}): "
+                                       "anyone could replace the trusted key", str(path))
+        with os.fdopen(fd, "rb", closefd=False) as fh:
+            return fh.read(KEY_FILE_MAX_BYTES + 1)
+    finally:
+        os.close(fd)
+
+
 def _read(path, private: bool):
     serialization, ed25519, _ = _crypto()
     path = Path(path)
     kind = "private key" if private else "public key"
-    try:
-        data = path.read_bytes()
-    except (FileNotFoundError, IsADirectoryError):
-        raise SettingError(f"{kind} file not found", str(path)) from None
+    data = read_key_file(path, private)
     try:
         key = (serialization.load_pem_private_key(data, password=None) if private
                else serialization.load_pem_public_key(data))
