@@ -29,6 +29,15 @@ from .whitebox.swing_estimate import swing_observer
 #: reference name -> the measured velocity it sets (vn_sp -> vn)
 VELOCITY_OF_REFERENCE = {reference: velocity for velocity, reference in VELOCITY_OF.values()}
 
+
+def _check_signals(limits: VehicleLimits, signals: dict, path: str | None) -> None:
+    """`limits.check_signals`, its DataError naming the controller file `path`."""
+    try:
+        limits.check_signals(signals)
+    except DataError as exc:
+        raise DataError(exc.message, path) from None
+
+
 class Runner:
     """A loaded, self-tested controller. Raises DataError from the constructor on any failure.
 
@@ -218,17 +227,12 @@ class Runner:
             The commands [m/s^2].
         """
         y = measurement if isinstance(measurement, dict) else dict(zip(self.outputs, np.asarray(measurement, dtype=float)))
-        self._check({**{name: y[name] for name in self.outputs}, **dict(zip(self.references, np.ravel(reference)))})
+        _check_signals(self.limits, {**{name: y[name] for name in self.outputs},
+                                     **dict(zip(self.references, np.ravel(reference)))}, self.path)
         x = self.update_state(measurement)
         u = self.solve(x, self.trajectory(reference), self.last_command)
         self.last_command = self.limits.bound_acceleration(u, self.last_command, self.ts)
         return self.last_command
-
-    def _check(self, signals: dict) -> None:
-        try:
-            self.limits.check_signals(signals)
-        except DataError as exc:
-            raise DataError(exc.message, self.path) from None
 
     def command(self, signals: dict) -> dict:
         """One tick from named signals; the simulator hook and the MAVLink front end both call
@@ -245,7 +249,7 @@ class Runner:
         dict
             {input name: acceleration setpoint [m/s^2]}.
         """
-        self._check(signals)
+        _check_signals(self.limits, signals, self.path)
         if self.swing is not None:
             signals = {**signals, **self.swing.signals(signals)}
         u = self.tick(signals, [signals[name] for name in self.references])
@@ -305,10 +309,7 @@ class ShaperRunner:
         """One tick: {reference name: shaped velocity setpoint [m/s]} from the named references,
         after the plausibility check of every signal (DataError: `VehicleLimits.check_signals`),
         bounded by the vehicle's limits."""
-        try:
-            self.limits.check_signals(signals)
-        except DataError as exc:
-            raise DataError(exc.message, self.path) from None
+        _check_signals(self.limits, signals, self.path)
         shaped = self.shaped(signals)
         if self.last_setpoint is None:  # the rate bound starts from the measured velocity, where given
             self.last_setpoint = np.array([float(signals.get(VELOCITY_OF_REFERENCE[n], shaped[n])) for n in self.references])

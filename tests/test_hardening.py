@@ -145,7 +145,7 @@ SAME_PATH_CASES = {
     "export-shaper --from C -o symlink to C": ["export-shaper", "--from", "raw.ulg", "-o", "link.ulg"],
     "export-shaper --from C -o hard link to C": ["export-shaper", "--from", "raw.ulg", "-o", "hard.ulg"],
     "export-mpc --swing-estimator E -o E": ["export-mpc", "m.json", "--swing-estimator", "t.parquet", "-o", "t.parquet"],
-    "search --validate-on X -o X": ["search", "t.parquet", "--validate-on", "raw.ulg", "-o", "hard.ulg"],
+    "search --validate-on X -o X": ["search", "t.parquet", "--validate-on", "raw.ulg", "-o", "hard.ulg", "--method", "dmdc"],
 }
 
 

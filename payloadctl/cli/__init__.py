@@ -3,7 +3,10 @@
 Conventions every command follows: `-o/--output` names what it writes; `--json` prints a
 machine-readable summary on stdout and nothing else there; human messages and progress go
 to stderr; exit 0 on success, 2 on bad usage, 3 on bad or insufficient input data, with a
-one-line message naming the file and the problem (a traceback only with `--debug`).
+one-line message naming the file and the problem (a traceback only with `--debug`). Every
+path parameter is declared an input or an output (`common.reads`, `common.writes`); before a
+command runs, one check refuses (exit 2) an output naming one of its inputs or another output,
+through symbolic and hard links too (tests/test_paths.py enumerates every command).
 """
 
 from __future__ import annotations
