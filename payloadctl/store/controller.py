@@ -309,7 +309,7 @@ def check_meaning(doc: dict, estimator_states: int) -> None:
             raise DataError(f"solver setting {key!r} is not one the runner accepts")
         if allowed is _OFF and value is not False:
             raise DataError(f"solver setting {key} = {value!r} must be false (the solver would print on stdout "
-                            "every tick, breaking --json)")
+                            "on every tick)")
         ok = value is False if allowed is _OFF else isinstance(value, bool) if allowed is _BOOL else _number(value, *allowed)
         if not ok:
             raise DataError(f"solver setting {key} = {value!r} is outside its limits {allowed}")
