@@ -111,7 +111,7 @@ def simulate_command(
     sensor_noise: float = typer.Option(0.3, "--sensor-noise", min=0.0, help="Swing-angle sensor noise std [deg], band-limited to 5 Hz."),
     battery: float = typer.Option(0.0, "--battery", min=0.0, help="Battery open-circuit voltage at take-off [V] (the simulated 4S pack: 11.2-17.4; 16.4 full, 14.8 nearly flat; the flight must end before it is empty): logs battery_v, which sags with the charge drawn and the current, and the hover thrust rises as it does (thrust follows throttle times voltage); 0: no battery model."),
     imu_offset: str = typer.Option("0.1,-0.05", "--imu-offset", help="IMU offset biasing the acceleration setpoint, north,east [m/s^2]."),
-    profile_path: Path = reads(typer.Option(DEFAULT_PROFILE, "--profile", help="Vehicle profile (TOML): ADC calibration for adc_report, ts [s] of a .parquet output.")),
+    profile_path: Path = reads(typer.Option(DEFAULT_PROFILE, "--profile", help="Vehicle profile (TOML): ADC calibration for adc_report, ts [s] of a .parquet output, the vehicle's [limits] on what a --controller file commands.")),
     log_rate: float | None = typer.Option(None, "--log-rate", min=0.1, max=200.0, help="Cap every logged stream at this rate [Hz] (default: PX4's rates, up to 200 Hz)."),
     scenario: str | None = typer.Option(None, "--scenario", help="disturbance: a 60 s hover, the payload released from a 15 deg swing, 3 m/s wind steps of 1 s at 15, 30 and 45 s (instead of a schedule)."),
     controller_file: Path | None = reads(typer.Option(None, "--controller", help="Closed loop: fly with this controller file: an MPC (export-mpc) in place of the PID velocity loop's horizontal acceleration, or a shaper (export-shaper) on its velocity setpoint.")),
