@@ -5,7 +5,9 @@ x_{k+1} = A x_k + B (u_k - u_bar), y_k = C x_k on a grid of ts seconds. In the d
 are the model, the rows below the exact delay shift with zero input. Here, once each: that shift
 (`delay_shift`), its test (`is_delay_shift`), the eigenvalue magnitudes and spectral radius, and
 the projection of eigenvalues onto the unit circle (`project_eigenvalues`; HAVOK's thesis
-correction of Lambda, models.eigen.correct_eigenvalues, is a different rule with another name).
+correction of Lambda, models.eigen.correct_eigenvalues, is a different rule with another name),
+the input-effect (direction) check (`wrong_way_inputs`) and a controller file's model section as
+matrices (`expand_model`).
 """
 
 from __future__ import annotations
@@ -58,6 +60,37 @@ def spectral_radius(a: np.ndarray) -> float:
     return float(np.max(np.abs(np.linalg.eigvals(a))))
 
 
+#: the seconds over which an input's step must have moved its own velocity output forward
+RESPONSE_SECONDS = 0.3
+
+
+def velocity_pairs(outputs, inputs) -> list[tuple[int, int, str]]:
+    """(input index, index of its velocity output, input name) of every acceleration input whose
+    velocity (VELOCITY_OF) is among `outputs`."""
+    outputs = list(outputs)
+    return [(i, outputs.index(VELOCITY_OF[name][0]), name) for i, name in enumerate(inputs)
+            if name in VELOCITY_OF and VELOCITY_OF[name][0] in outputs]
+
+
+def wrong_way_inputs(A, B, C, ts: float, pairs) -> list[str]:
+    """The input-effect (direction) check: one message per input whose unit step does not raise its
+    own velocity output after RESPONSE_SECONDS (an acceleration setpoint speeds the vehicle up
+    along its axis), i.e. a reversed B or labels swapped onto another output; empty when all pass.
+    `pairs`: (input index, velocity output index, input name), as velocity_pairs gives."""
+    steps = max(1, round(RESPONSE_SECONDS / ts))
+    x = np.zeros_like(np.asarray(B, dtype=float))
+    for _ in range(steps):
+        x = A @ x + B
+    response = C @ x  # outputs x inputs, `steps` after the step
+    found = []
+    for i, j, name in pairs:
+        gain = float(response[j, i])
+        if not gain > 0:
+            found.append(f"a step of input {name} moves its velocity output the wrong way "
+                         f"({gain:+.4g} m/s after {steps * ts:.2f} s per m/s^2): reversed or mislabelled model")
+    return found
+
+
 @dataclass
 class LinearModel:
     """x_{k+1} = A x_k + B (u_k - u_bar), y_k = C x_k, on a grid of `ts` seconds.
@@ -92,6 +125,10 @@ class LinearModel:
         """Signal name -> unit, for the outputs and inputs."""
         return {name: UNITS.get(name, "") for name in [*self.outputs, *self.inputs]}
 
+    def wrong_way_inputs(self) -> list[str]:
+        """wrong_way_inputs of this model (empty when every input moves its velocity output forward)."""
+        return wrong_way_inputs(self.A, self.B, self.C, self.ts, velocity_pairs(self.outputs, self.inputs))
+
 
 def delay_model(A, B, outputs, inputs, ts, u_bar, delays, provenance=None) -> LinearModel:
     """A delay-layout model x_k = [y_k; ...; y_{k-q+1}] (thesis eq. 4.8) from its (A, B)."""
@@ -104,6 +141,26 @@ def delay_model(A, B, outputs, inputs, ts, u_bar, delays, provenance=None) -> Li
     C[:, :ny] = np.eye(ny)
     return LinearModel(A, B, C, np.tile(np.eye(ny), (delays, 1)), list(outputs), list(inputs), float(ts),
                        np.asarray(u_bar, dtype=float), "delay", delays, None, provenance or {})
+
+
+def expand_model(model: dict):
+    """(A, B, C, output_to_state) of a controller file's `model` section (docs/formats.md; the one
+    reading of it that the store's meaning check, control design and the runner share).
+
+    layout "delay": x_k = [y_k; y_{k-1}; ...; y_{k-q+1}], stored as the top rows A_top (ny, ny*q)
+    and B_top (ny, nu); the rows below are the exact shift. layout "state": A, B, C and
+    output_to_state (the state of a steady output, e.g. [v, 0, 0] for a velocity v) stored whole.
+    """
+    if model["layout"] == "delay":
+        A_top = np.asarray(model["A_top"], dtype=float)
+        B_top = np.asarray(model["B_top"], dtype=float)
+        ny, n = A_top.shape
+        q = n // ny
+        A, B = delay_shift(A_top, B_top, q)
+        C = np.zeros((ny, n))
+        C[:, :ny] = np.eye(ny)
+        return A, B, C, np.tile(np.eye(ny), (q, 1))
+    return tuple(np.asarray(model[k], dtype=float) for k in ("A", "B", "C", "output_to_state"))
 
 
 def project_eigenvalues(model: LinearModel) -> LinearModel:

@@ -18,28 +18,29 @@ JSON_OPTION = typer.Option(False, "--json", help="Print a machine-readable JSON 
 
 
 #: the attribute of a typer Option/Argument declaring how its command uses the path: ("input",
-#: None) or ("output", also, folder), set by `reads` and `writes`
+#: None, False, False) or ("output", also, folder, parquet), set by `reads` and `writes`
 PATH_ROLE = "payloadctl_path_role"
 
 
 def reads(parameter):
     """Declare a command's typer Option or Argument (a path, or a list of paths) as an input:
     checked with the command's other paths before it runs (`check_declared_paths`)."""
-    setattr(parameter, PATH_ROLE, ("input", None, False))
+    setattr(parameter, PATH_ROLE, ("input", None, False, False))
     return parameter
 
 
-def writes(parameter, folder: bool = False, also=None):
+def writes(parameter, folder: bool = False, also=None, parquet: bool = False):
     """Declare a command's typer Option or Argument as an output (a folder with `folder`):
     refused before the command runs when it names one of the command's inputs or another output
     (`check_declared_paths`). `also`: path -> {description: path} of the files written beside it
-    (a key pair's .pub, a .tlog's sidecar)."""
-    setattr(parameter, PATH_ROLE, ("output", also, folder))
+    (a key pair's .pub, a .tlog's sidecar); `parquet`: a Parquet table, named .parquet."""
+    setattr(parameter, PATH_ROLE, ("output", also, folder, parquet))
     return parameter
 
 
-def output_option(help_text: str, required: bool = True, also=None):
-    return writes(typer.Option(... if required else None, "-o", "--output", help=help_text, dir_okay=False, writable=True), also=also)
+def output_option(help_text: str, required: bool = True, also=None, parquet: bool = False):
+    return writes(typer.Option(... if required else None, "-o", "--output", help=help_text, dir_okay=False, writable=True),
+                  also=also, parquet=parquet)
 
 
 def path_parameters(callback) -> dict:
@@ -63,21 +64,23 @@ def path_parameters(callback) -> dict:
 def check_declared_paths(callback, values: dict) -> None:
     """`check_paths` on the paths a command declared with `reads` and `writes`, from the values
     it is called with: the one check every command's inputs and outputs go through."""
-    inputs, outputs, folders = [], {}, {}
+    inputs, outputs, folders, parquet = [], {}, {}, []
     for name, (option, role) in path_parameters(callback).items():
         value = values.get(name)
         if role is None or value is None:
             continue
         paths = list(value) if isinstance(value, (list, tuple)) else [value]
-        kind, also, folder = role
+        kind, also, folder, is_parquet = role
         if kind == "input":
             inputs += paths
             continue
+        if is_parquet:
+            parquet.append(option)
         for path in paths:
             (folders if folder else outputs)[option] = path
             if also is not None:
                 outputs.update(also(Path(path)))
-    check_paths(inputs, outputs, folders)
+    check_paths(inputs, outputs, folders, parquet)
 
 
 _CONTROL = re.compile(r"[\x00-\x1f\x7f-\x9f]")
@@ -157,10 +160,12 @@ def same_file(a: Path, b: Path) -> bool:
         return os.path.realpath(a) == os.path.realpath(b)
 
 
-def check_paths(inputs=(), outputs: dict | None = None, folders: dict | None = None) -> None:
+def check_paths(inputs=(), outputs: dict | None = None, folders: dict | None = None, parquet=()) -> None:
     """Before any work: refuse (UsageError, exit 2) an output that is one of the command's inputs
-    or another of its outputs, a file output that is a folder or lies in a missing folder, and a
-    folder output that is a file. `inputs`: paths (None skipped); `outputs`/`folders`: {option: path}."""
+    or another of its outputs, a file output that is a folder or lies in a missing folder, a
+    folder output that is a file or lies in a missing folder (the folder itself is created), and a
+    Parquet output (the options in `parquet`) named with another extension (a .csv that would hold
+    Parquet). `inputs`: paths (None skipped); `outputs`/`folders`: {option: path}."""
     from .errors import UsageError
 
     ins = [Path(p) for p in inputs if p is not None]
@@ -178,12 +183,21 @@ def check_paths(inputs=(), outputs: dict | None = None, folders: dict | None = N
         if is_folder:
             if path.exists() and not path.is_dir():
                 raise UsageError(f"{option} names a file, not a folder", str(path))
+            if not path.exists() and not Path(os.path.realpath(path)).parent.is_dir():
+                raise UsageError(f"{option}: parent folder {path.parent} does not exist", str(path))
             continue
         if path.is_dir():
             raise UsageError(f"{option} names a folder", str(path))
-        folder = Path(os.path.realpath(path)).parent
-        if not folder.is_dir():
-            raise UsageError(f"{option}: output folder {path.parent} does not exist", str(path))
+        target = Path(os.path.realpath(path))
+        if not target.parent.is_dir():
+            where = (f"{path.parent}" if not path.is_symlink() else
+                     f"{target.parent} (of the symlink's target {os.readlink(path)})")
+            raise UsageError(f"{option}: output folder {where} does not exist", str(path))
+    for option in parquet:
+        path = (outputs or {}).get(option)
+        if path is not None and Path(path).suffix.lower() != ".parquet":
+            raise UsageError(f"{option} writes a Parquet table: name it with the .parquet extension "
+                             f"(not {Path(path).suffix or 'none'})", str(path))
 
 
 def positive(values: dict) -> None:
@@ -193,3 +207,24 @@ def positive(values: dict) -> None:
     for option, value in values.items():
         if value is not None and not value > 0:
             raise UsageError(f"{option} must be positive, got {value:g}")
+
+
+START_OPTION = typer.Option(None, "--start", help="Use the table's rows from this time on [s, the table's clock: the autopilot's, as ingest --start].")
+END_OPTION = typer.Option(None, "--end", help="Use the table's rows up to this time [s, the table's clock] (included).")
+
+
+def read_table(path: Path, start: float | None = None, end: float | None = None):
+    """The flight table at `path` (checked and validated), cut to --start/--end (Flight.cut: the
+    cut recorded in its history); errors name the file and the options."""
+    from ..errors import DataError
+    from ..store.flight import read_flight
+
+    flight = read_flight(input_path(path))
+    if start is not None and end is not None and end <= start:
+        from .errors import UsageError
+
+        raise UsageError(f"--end ({end:g} s) must be after --start ({start:g} s)")
+    try:
+        return flight.cut(start, end)
+    except DataError as exc:
+        raise DataError(f"{exc.message} (change --start/--end)", str(path)) from None

@@ -21,7 +21,7 @@ import numpy as np
 from ..control.limits import ACCEL_ABS_MAX, RATE_LIMIT_MAX
 from ..control.shaper import SHAPER_KINDS
 from ..errors import DataError
-from ..linear import SWING_OUTPUTS, VELOCITY_OF
+from ..linear import SWING_OUTPUTS, VELOCITY_OF, expand_model, wrong_way_inputs
 from .atomic import dumps_json, is_count, is_number, write_bytes
 
 SCHEMA = "payloadctl.controller"
@@ -41,9 +41,6 @@ HARD_LIMITS = {
     "self_test_tolerance_max": 1e-3,  # m/s^2
 }
 
-
-#: the seconds over which an input's step must have moved its own velocity output forward
-RESPONSE_SECONDS = 0.3
 
 #: OSQP settings a controller file may carry, each with its allowed values (_OFF: false only,
 #: a setting that prints, which would pollute `--json` and the vehicle's tick)
@@ -106,6 +103,10 @@ def write_controller(path, document: dict, sign_key=None) -> dict:
         from .signing import sign
 
         doc = sign(doc, sign_key)
+    try:
+        validate(doc)  # the loader's checks: nothing written that read_controller refuses
+    except DataError as exc:
+        raise DataError(f"{exc.message} (not written)", str(path)) from None
     write_bytes(path, dumps_json(doc).encode())
     return doc
 
@@ -135,6 +136,8 @@ def read_controller(path, trust_key=None) -> dict:
         doc = json.loads(raw)
     except (UnicodeDecodeError, json.JSONDecodeError) as exc:
         raise DataError(f"not a controller file (JSON does not parse: {exc})", str(path)) from None
+    except RecursionError:
+        raise DataError("not a controller file (JSON nested too deeply)", str(path)) from None
     try:
         validate(doc)
         if dumps_json(doc).encode() != raw:
@@ -319,28 +322,16 @@ def check_meaning(doc: dict, estimator_states: int) -> None:
 
 
 def _check_input_effect(doc: dict, iv: list, inputs: list) -> None:
-    from ..control.condensed import expand_model
-
     A, B, C, _ = expand_model(doc["model"])
     check_input_effect(A, B, C, float(doc["ts"]), [(i, iv[i], name) for i, name in enumerate(inputs)])
 
 
 def check_input_effect(A, B, C, ts: float, pairs) -> None:
-    """Raise DataError unless a unit step of each input raises its own velocity output after
-    RESPONSE_SECONDS (an acceleration setpoint speeds the vehicle up along its axis), so that a
-    reversed B, or labels swapped onto another output, is refused. `pairs`: (input index,
-    velocity output index, input name)."""
-    steps = max(1, round(RESPONSE_SECONDS / ts))
-    x = np.zeros_like(B)
-    for _ in range(steps):
-        x = A @ x + B
-    response = C @ x  # outputs x inputs, `steps` after the step
-    for i, j, name in pairs:
-        gain = float(response[j, i])
-        if not gain > 0:
-            raise DataError(f"a step of input {name} moves its velocity output the wrong way "
-                            f"({gain:+.4g} m/s after {steps * ts:.2f} s per m/s^2): reversed or mislabelled model")
-
+    """Raise DataError with the first message of linear.wrong_way_inputs (a controller is never
+    made from, or loaded with, a model whose input moves its velocity the wrong way)."""
+    wrong = wrong_way_inputs(A, B, C, ts, pairs)
+    if wrong:
+        raise DataError(wrong[0])
 
 
 SHAPER_REFERENCES = ("vn_sp", "ve_sp")
