@@ -67,7 +67,7 @@ def test_every_output_naming_an_input_or_another_output_is_refused(tmp_path, nam
     # and distinct files pass the check
     for output in outputs:
         check_declared_paths(callback, {**{i: [target] if lst else target for i, lst in inputs.items()},
-                                        output: tmp_path / "new"})
+                                        output: tmp_path / "new.parquet"})
 
 
 def test_derived_outputs_are_checked_too(tmp_path):
