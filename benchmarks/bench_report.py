@@ -7,7 +7,7 @@
    1-7) reported one after another (-j 1) and with -j 2 (goal: at most 0.6 of the serial time);
    then the first once more through a profile without a swing sensor (estimate-swing --replace).
 
-    python benchmarks/bench_report.py [--cold] [--fleet]
+    python benchmarks/bench_report.py [--cold] [--fleet] [--no-example] [--keep DIR]
 """
 
 from __future__ import annotations
@@ -65,12 +65,16 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--cold", action="store_true", help="also time the example with an empty numba cache")
     parser.add_argument("--fleet", action="store_true", help="also time seven flights serially and with -j 2")
+    parser.add_argument("--no-example", action="store_true", help="skip the example's timing (with --fleet)")
+    parser.add_argument("--keep", type=Path, help="work in this folder and keep the reports (default: a temporary one)")
     args = parser.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
-        work = Path(tmp)
-        example(work / "warm-up")
-        warm = example(work / "warm")
-        print(f"example report, numba cache warm: {warm:6.1f} s (goal 30 s)")
+        work = args.keep or Path(tmp)
+        work.mkdir(parents=True, exist_ok=True)
+        if not args.no_example:
+            example(work / "warm-up")
+            warm = example(work / "warm")
+            print(f"example report, numba cache warm: {warm:6.1f} s (goal 30 s)")
         if args.cold:
             cold = example(work / "cold", env={"NUMBA_CACHE_DIR": str(work / "numba-cache")})
             print(f"example report, numba cache cold: {cold:6.1f} s")
