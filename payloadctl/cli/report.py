@@ -121,10 +121,10 @@ def _run_all(jobs_list: list[dict], jobs: int, scheduler: str | None, quiet: boo
             bar.update(tasks[name], description=f"{name}: {stage}", completed=done)
 
         if scheduler is not None:
-            return _run_dask(jobs_list, jobs, scheduler, on_event)
+            return _run_dask([{**j, "threads": 1} for j in jobs_list], jobs, scheduler, on_event)
         if jobs <= 1 or len(jobs_list) == 1:
             return [run_flight(j, on_event) for j in jobs_list]
-        return _run_processes(jobs_list, jobs, on_event)
+        return _run_processes([{**j, "threads": 1} for j in jobs_list], jobs, on_event)
 
 
 def _run_processes(jobs_list, jobs, on_event) -> list[dict]:
@@ -135,7 +135,8 @@ def _run_processes(jobs_list, jobs, on_event) -> list[dict]:
     context = mp.get_context("spawn")
     with context.Manager() as manager:
         events = manager.Queue()
-        with cf.ProcessPoolExecutor(max_workers=min(jobs, len(jobs_list)), mp_context=context) as pool:
+        with cf.ProcessPoolExecutor(max_workers=min(jobs, len(jobs_list)), mp_context=context,
+                                    initializer=_worker_init) as pool:
             futures = [pool.submit(run_flight, j, None, events) for j in jobs_list]
             while not all(f.done() for f in futures):
                 try:
@@ -143,6 +144,12 @@ def _run_processes(jobs_list, jobs, on_event) -> list[dict]:
                 except queue_module.Empty:
                     pass
             return [f.result() for f in futures]
+
+
+def _worker_init() -> None:
+    import signal
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C reaches the whole group: the parent ends the workers
 
 
 def _run_dask(jobs_list, jobs, scheduler, on_event) -> list[dict]:
@@ -185,6 +192,10 @@ def run_flight(job: dict, on_event=None, events=None) -> dict:
     from . import _register
 
     _register([])  # every command module, as the single commands are run from here
+    if job.get("threads"):  # one of several flights at once: the compiled kernels on one core each
+        import numba
+
+        numba.set_num_threads(max(1, min(job["threads"], numba.config.NUMBA_NUM_THREADS)))
     folder = Path(job["folder"])
     folder.mkdir(exist_ok=True)
 
