@@ -175,4 +175,4 @@ def test_run_controller_takes_a_shaper_file(tmp_path):
     result = run_cli("run-controller", "shaper.json", "--connect", f"udpin:127.0.0.1:{free_port()}", "--connect-timeout", "0.5",
                      check=3, cwd=tmp_path)
     assert "shaper zvd, 2.00 s, self-tests passed" in result.stderr
-    assert "no heartbeat and measurements (LOCAL_POSITION_NED, NAMED_VALUE_FLOAT vn, ve, vd) within 0.5 s" in result.stderr
+    assert "no heartbeat and measurements (LOCAL_POSITION_NED vn, ve, vd) within 0.5 s" in result.stderr

@@ -87,7 +87,10 @@ def test_bad_content_is_refused_even_with_a_valid_checksum(tmp_path, sealed, key
     doc = json.loads(dumps_json(sealed))
     doc[key] = value
     path = tmp_path / "bad.json"
-    write_controller(path, doc)
+    with pytest.raises(DataError, match=f"{message}.*not written"):  # the writer refuses what the loader would
+        write_controller(path, doc)
+    assert not path.exists()
+    path.write_text(dumps_json(seal(doc)))  # re-sealed by hand
     with pytest.raises(DataError, match=message):
         Runner.load(path)
 
