@@ -42,7 +42,7 @@ def test_impossible_windows_are_refused():
         P.split(4000, 0.03, "honest", train_seconds=10, train_samples=100)
     with pytest.raises(DataError, match="only 2333 follow"):
         P.split(4000, 0.03, "honest", train_seconds=100.0)
-    with pytest.raises(DataError, match="too short for a 50.0 s test window"):
+    with pytest.raises(DataError, match="too short for a 50 s test window"):
         P.split(1000, 0.03, "honest")
     with pytest.raises(SettingError, match="unknown protocol"):
         P.split(4000, 0.03, "insample")
@@ -111,6 +111,34 @@ def test_model_file_round_trips_and_is_deterministic(sim_flight, tmp_path):
     doc = json.loads((tmp_path / "a.json").read_text())
     assert doc["schema"] == "payloadctl.model" and doc["outputs"][1] == {"name": "swing_n", "unit": "rad"}
     assert len(doc["A"]) == 24 and doc["provenance"]["history"][-1]["stage"] == "smooth"
+
+
+def test_model_file_carries_its_control_model(sim_flight, tmp_path):
+    """Issue 21: a search's model file carries the single model export-mpc builds on (its control
+    section), validated like the model; a file without one (fit-dmdc, version 2) is its own."""
+    from payloadctl.store.controller import checksum
+    from payloadctl.store.model import read_control_model
+
+    model = identify(sim_flight, "dmdc", delays=8, rank=6, train_seconds=60.0)
+    control = identify(sim_flight, "dmdc", delays=5, rank=6, train_seconds=30.0)
+    write_model(tmp_path / "m.json", model, control)
+    assert read_model(tmp_path / "m.json").delays == 8
+    back, section = read_control_model(tmp_path / "m.json")
+    assert section and back.delays == 5
+    np.testing.assert_array_equal(back.A, control.A)
+    write_model(tmp_path / "single.json", model)
+    assert read_control_model(tmp_path / "single.json")[1] is False
+    doc = json.loads((tmp_path / "single.json").read_text())
+    doc["schema_version"] = 2
+    doc["checksum"]["value"] = checksum(doc)
+    (tmp_path / "v2.json").write_text(json.dumps(doc))
+    assert read_control_model(tmp_path / "v2.json")[0].delays == 8
+    doc = json.loads((tmp_path / "m.json").read_text())
+    doc["control"]["A"].pop()
+    doc["checksum"]["value"] = checksum(doc)
+    (tmp_path / "bad.json").write_text(json.dumps(doc))
+    with pytest.raises(DataError, match="control section: model entry 'A' has shape"):
+        read_control_model(tmp_path / "bad.json")
 
 
 @pytest.mark.parametrize(

@@ -77,8 +77,10 @@ def test_l1_mp02_joint_fit_recovers_the_mass_and_the_swing():
 @pytest.mark.real
 def test_log124_and_noload_with_the_calibrated_hover_thrust_mass():
     profile = Profile.from_dict(__import__("tomllib").loads((EXAMPLES / "honeybee.toml").read_text()))
-    flight = read_log(next(real_flight("dp-l0.5-0.62-w0.5-random").glob("*.ulg")), profile, segment="auto")
-    noload = read_log(next(real_flight("noload-w0.5").glob("*.ulg")), profile, segment="auto")
+    # the velocity-controlled spans (what --segment auto kept before it kept the climbs and descents too):
+    # the numbers below were measured on them
+    flight = read_log(next(real_flight("dp-l0.5-0.62-w0.5-random").glob("*.ulg")), profile, start=293.692, end=338.161)
+    noload = read_log(next(real_flight("noload-w0.5").glob("*.ulg")), profile, start=696.786, end=756.368)
     # neither ULog logs battery_status, so estimate-mass cannot compensate the flat-battery reference
     assert "battery_v" not in flight.names and "battery_v" not in noload.names
     assert noload.meta["px4_parameters"]["MC_BAT_SCALE_EN"] == 0  # nor did PX4 scale the thrust by it
@@ -207,3 +209,22 @@ def test_simulated_double_pendulum_joint_fit_misses_the_mass_and_hover_thrust_do
     for causal in (False, True):
         c = se.compare_axes(se.estimate_swing(v, q, TS, model, causal=causal).swing, np.stack([true, true], 1), TS)["n"]
         assert c["correlation"] > 0.95 and abs(c["lag_s"]) < 0.03 and 0.9 < c["gain"] < 1.1, (causal, c)
+
+
+def test_estimate_swing_takes_the_profile(tmp_path, simulated):
+    """Issue 21: --profile like the other analysis commands; its vehicle mass makes the mass
+    estimate's payload the mass ratio."""
+    from conftest import EXAMPLES
+    from payloadctl.store.estimates import write_mass_estimate
+
+    _, sim = simulated
+    write_flight(tmp_path / "f.parquet", sim)
+    write_mass_estimate(tmp_path / "m.json", {"payload_mass_kg": 0.2, "std_kg": 0.01, "vehicle_mass_kg": 0.796})
+    heavy = tmp_path / "heavy.toml"
+    heavy.write_text((EXAMPLES / "honeybee.toml").read_text().replace("mass_kg = 0.796", "mass_kg = 1.0"))
+    assert heavy.read_text() != (EXAMPLES / "honeybee.toml").read_text()
+    for profile, ratio in [(EXAMPLES / "honeybee.toml", 0.2 / 0.796), (heavy, 0.2)]:
+        run_cli("estimate-swing", tmp_path / "f.parquet", "--profile", profile, "--mass-estimate", tmp_path / "m.json",
+                "-o", tmp_path / "e.parquet")
+        params = read_flight(tmp_path / "e.parquet").meta["history"][-1]["params"]
+        assert params["mass_ratio"] == pytest.approx(ratio)

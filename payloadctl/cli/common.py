@@ -98,10 +98,12 @@ def same_file(a: Path, b: Path) -> bool:
         return os.path.realpath(a) == os.path.realpath(b)
 
 
-def check_paths(inputs=(), outputs: dict | None = None, folders: dict | None = None) -> None:
+def check_paths(inputs=(), outputs: dict | None = None, folders: dict | None = None, parquet=()) -> None:
     """Before any work: refuse (UsageError, exit 2) an output that is one of the command's inputs
-    or another of its outputs, a file output that is a folder or lies in a missing folder, and a
-    folder output that is a file or lies in a missing folder (the folder itself is created). `inputs`: paths (None skipped); `outputs`/`folders`: {option: path}."""
+    or another of its outputs, a file output that is a folder or lies in a missing folder, a
+    folder output that is a file or lies in a missing folder (the folder itself is created), and a
+    Parquet output (the options in `parquet`) named with another extension (a .csv that would hold
+    Parquet). `inputs`: paths (None skipped); `outputs`/`folders`: {option: path}."""
     from .errors import UsageError
 
     ins = [Path(p) for p in inputs if p is not None]
@@ -129,6 +131,11 @@ def check_paths(inputs=(), outputs: dict | None = None, folders: dict | None = N
             where = (f"{path.parent}" if not path.is_symlink() else
                      f"{target.parent} (of the symlink's target {os.readlink(path)})")
             raise UsageError(f"{option}: output folder {where} does not exist", str(path))
+    for option in parquet:
+        path = (outputs or {}).get(option)
+        if path is not None and Path(path).suffix.lower() != ".parquet":
+            raise UsageError(f"{option} writes a Parquet table: name it with the .parquet extension "
+                             f"(not {Path(path).suffix or 'none'})", str(path))
 
 
 def positive(values: dict) -> None:
@@ -138,3 +145,24 @@ def positive(values: dict) -> None:
     for option, value in values.items():
         if value is not None and not value > 0:
             raise UsageError(f"{option} must be positive, got {value:g}")
+
+
+START_OPTION = typer.Option(None, "--start", help="Use the table's rows from this time on [s, the table's clock: the autopilot's, as ingest --start].")
+END_OPTION = typer.Option(None, "--end", help="Use the table's rows up to this time [s, the table's clock] (included).")
+
+
+def read_table(path: Path, start: float | None = None, end: float | None = None):
+    """The flight table at `path` (checked and validated), cut to --start/--end (Flight.cut: the
+    cut recorded in its history); errors name the file and the options."""
+    from ..errors import DataError
+    from ..store.flight import read_flight
+
+    flight = read_flight(input_path(path))
+    if start is not None and end is not None and end <= start:
+        from .errors import UsageError
+
+        raise UsageError(f"--end ({end:g} s) must be after --start ({start:g} s)")
+    try:
+        return flight.cut(start, end)
+    except DataError as exc:
+        raise DataError(f"{exc.message} (change --start/--end)", str(path)) from None

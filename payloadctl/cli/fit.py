@@ -8,16 +8,16 @@ import typer
 
 from ..errors import DataError
 
-from .errors import UsageError, options
+from .errors import UsageError, options, window_error
 from .app import app
-from .common import JSON_OPTION, check_paths, emit, input_path, output_option, parse_list, warn
+from .common import END_OPTION, JSON_OPTION, START_OPTION, check_paths, emit, output_option, parse_list, read_table, warn
 
 TABLE_ARG = typer.Argument(..., help="Smoothed flight table (.parquet) from `payloadctl smooth`.")
 DELAYS = typer.Option(..., "--delays", "-q", min=1, max=500, help="Delay coordinates q (samples, the current one included).")
 RANK = typer.Option(..., "--rank", "-p", min=1, help="SVD truncation rank p.")
 TRAIN_SECONDS = typer.Option(None, "--train-seconds", help="Training length in seconds, floor(T / ts) samples. Default: all samples after the test window (honest) or the whole record (thesis).")
 TRAIN_SAMPLES = typer.Option(None, "--train-samples", min=2, help="Training length in samples, instead of --train-seconds.")
-TEST_SECONDS = typer.Option(50.0, "--test-seconds", help="Test window: the first this many seconds of the table.")
+TEST_SECONDS = typer.Option(None, "--test-seconds", help="Test window: the first this many seconds of the table. Default by the windows rule (see `search --help`): 50 s on a flight of 90 s or more, else 5/9 of it; the model file keeps it and the rule's 20 s (or scaled) rollout horizon for predict.")
 OUTPUTS = typer.Option(None, "--outputs", help="Comma-separated output columns (default from --axes: vn,swing_n).")
 INPUTS = typer.Option(None, "--inputs", help="Comma-separated input columns (default from --axes: an_sp).")
 AXES_OPT = typer.Option("n", "--axes", help="Plant preset: n (y = vn, swing_n; u = an_sp) or ne (y = vn, ve, swing_n, swing_e; u = an_sp, ae_sp).")
@@ -38,22 +38,32 @@ def signal_columns(axes: str, outputs: str | None, inputs: str | None) -> tuple[
 
 
 def fit_command(method: str, table: Path, output: Path, delays: int, rank: int, train_seconds, train_samples,
-                test_seconds, outputs, inputs, axes, protocol, scaling, stabilise, as_json) -> None:
-    from ..models.identified import identify
+                test_seconds, outputs, inputs, axes, protocol, scaling, stabilise, as_json, start=None, end=None) -> None:
+    from ..errors import WindowError
+    from ..models.identified import identify, with_scoring
+    from ..models.protocol import HORIZON_SECONDS, ROLLOUTS, flight_windows
     from ..numerics import single_threaded_blas
-    from ..store.flight import read_flight
     from ..store.model import write_model
 
     check_paths([table], {"-o": output})
     outs, ins = signal_columns(axes, outputs, inputs)
-    flight = read_flight(input_path(table))
+    flight = read_table(table, start, end)
+    try:
+        rule = flight_windows(len(flight), flight.ts)
+    except WindowError as exc:
+        if test_seconds is None:
+            raise window_error(exc, str(table)) from None
+        rule = None
+    test_seconds = rule.test_seconds if test_seconds is None else test_seconds
     try:
         with single_threaded_blas(), options({"test_seconds": "--test-seconds"}):
             model = identify(flight, method, delays, rank, outs, ins, protocol, test_seconds, train_seconds,
                              train_samples, stabilise, scaling)
             radius = float(model.eigenvalue_magnitudes[0])
     except DataError as exc:
-        raise DataError(exc.message, str(table)) from None
+        raise window_error(exc, str(table)) from None
+    model = with_scoring(model, HORIZON_SECONDS if rule is None else rule.horizon_seconds, ROLLOUTS,
+                         None if rule is None else rule.to_dict())
     write_model(output, model)
     if radius > 1.0:
         warn(f"{output}: the model is unstable (spectral radius {radius:.4f} > 1): open-loop predictions grow without bound over long horizons")
@@ -82,13 +92,14 @@ def fit_dmdc_command(
     delays: int = DELAYS, rank: int = RANK,
     train_seconds: float = TRAIN_SECONDS, train_samples: int = TRAIN_SAMPLES, test_seconds: float = TEST_SECONDS,
     outputs: str = OUTPUTS, inputs: str = INPUTS, axes: str = AXES_OPT, protocol: str = PROTOCOL, scaling: str = SCALING,
+    start: float = START_OPTION, end: float = END_OPTION,
     as_json: bool = JSON_OPTION,
 ) -> None:
     """Fit DMDc with delay coordinates (thesis eqs. 4.4-4.10): G = [A A_d B] by truncated SVD.
 
     The input's training mean u_bar is removed before fitting and stored in the model."""
     fit_command("dmdc", table, output, delays, rank, train_seconds, train_samples, test_seconds, outputs, inputs,
-                axes, protocol, scaling, True, as_json)
+                axes, protocol, scaling, True, as_json, start, end)
 
 
 @app.command("fit-havok")
@@ -99,9 +110,10 @@ def fit_havok_command(
     train_seconds: float = TRAIN_SECONDS, train_samples: int = TRAIN_SAMPLES, test_seconds: float = TEST_SECONDS,
     outputs: str = OUTPUTS, inputs: str = INPUTS, axes: str = AXES_OPT, protocol: str = PROTOCOL, scaling: str = SCALING,
     stabilise: bool = typer.Option(True, "--stabilise/--no-stabilise", help="The thesis code's eigenvalue correction of Lambda (|lambda| > 1 moved just inside the unit circle)."),
+    start: float = START_OPTION, end: float = END_OPTION,
     as_json: bool = JSON_OPTION,
 ) -> None:
     """Fit HAVOK with control (thesis eqs. 4.11-4.18): regression on the truncated SVD's time
     series, the delay rows forced to the exact shift (Fig. 4.4)."""
     fit_command("havok", table, output, delays, rank, train_seconds, train_samples, test_seconds, outputs, inputs,
-                axes, protocol, scaling, stabilise, as_json)
+                axes, protocol, scaling, stabilise, as_json, start, end)

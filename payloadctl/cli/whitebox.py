@@ -13,7 +13,7 @@ from ..store.profile import read_profile, write_profile
 from ..whitebox import length as wl
 from ..whitebox import mass as wm
 from .app import app
-from .common import JSON_OPTION, check_paths, emit, input_path, positive, warn
+from .common import END_OPTION, JSON_OPTION, START_OPTION, check_paths, emit, input_path, positive, read_table, warn
 
 PROFILE_OPTION = typer.Option(..., "--profile", help="Vehicle profile (.toml): vehicle mass [kg], thrust model, rigging offset [m].")
 PLOT_OPTION = typer.Option(None, "--plot", help="Write a PNG plot here.", dir_okay=False)
@@ -34,6 +34,7 @@ def estimate_mass(
     calibrate_known_mass: float = typer.Option(None, "--calibrate-known-mass", help="Known payload mass [kg]: fit the thrust-curve factor that explains it and write the profile with it ([thrust] model = px4, thr_mdl_fac) to -o."),
     plot: Path = PLOT_OPTION,
     output: Path = typer.Option(None, "-o", "--output", help="Mass estimate to write (.json, schema payloadctl.mass-estimate); with --calibrate-known-mass the calibrated profile (.toml).", dir_okay=False),
+    start: float = START_OPTION, end: float = END_OPTION,
     as_json: bool = JSON_OPTION,
 ) -> None:
     """Payload mass [kg] from the extra hover thrust by recursive least squares (thesis sec. 4.3.1).
@@ -45,10 +46,9 @@ def estimate_mass(
     if calibrate_known_mass is not None and output is None:
         raise UsageError("--calibrate-known-mass needs a positive mass [kg] and -o CALIBRATED.toml")
     prof = read_profile(input_path(profile))
-    from ..store.flight import read_flight
 
-    flight = read_flight(input_path(table))
-    ref_flight = read_flight(input_path(reference)) if reference is not None else None
+    flight = read_table(table, start, end)
+    ref_flight = read_table(reference) if reference is not None else None
     with options({"sag": "--sag", "forgetting": "--forgetting", "known_payload_kg": "--calibrate-known-mass",
                   "reference": "--reference"}):
         report = wm.estimate_mass(flight, prof, ref_flight, thr_mdl_fac=thr_mdl_fac, sag=sag, forgetting=forgetting,
@@ -68,8 +68,14 @@ def estimate_mass(
     if plot is not None:
         from ..plotting.whitebox import mass_convergence_png
 
-        write_bytes(plot, mass_convergence_png(est, true_mass))
-    human = (f"payload mass {est.payload_mass_kg:.3f} +/- {est.std_kg:.3f} kg from {est.samples_used} of "
+        write_bytes(plot, mass_convergence_png(est, true_mass, report.thrust_curve_kg))
+    if report.thrust_curve_kg is not None:
+        low, high = report.thrust_curve_kg
+        warn(f"{table}: the thrust curve is uncalibrated ({fac_source}, f = {fac:g}): a linear to quadratic curve "
+             f"(f = 0..1) gives {low:.3f}..{high:.3f} kg; calibrate it once with --calibrate-known-mass on a flight "
+             "with a known payload (or set [thrust] model = \"px4\" and thr_mdl_fac in the profile)")
+    human = (f"payload mass {est.payload_mass_kg:.3f} +/- {report.std_kg:.3f} kg "
+             f"({'statistical and thrust curve' if report.thrust_curve_kg is not None else 'statistical'}) from {est.samples_used} of "
              f"{est.samples_total} samples (thrust curve f = {fac:g}, {fac_source}; reference hover thrust "
              f"{hover_ref:.4f}; plain median ratio {est.median_ratio_kg:.3f} kg; battery voltage compensation "
              + (f"on, V_ref = {compensation['v_ref_v']:.2f} V)" if compensation["applied"] else f"off: {compensation['reason']})"))
@@ -93,6 +99,7 @@ def estimate_length(
     calibrate_known_length: float = typer.Option(None, "--calibrate-known-length", help="Known cable length [m]: compute the rigging offset and write the profile with it to -o."),
     plot: Path = PLOT_OPTION,
     output: Path = typer.Option(None, "-o", "--output", help="Length estimate (.json), or with --calibrate-known-length the calibrated profile (.toml).", dir_okay=False),
+    start: float = START_OPTION, end: float = END_OPTION,
     as_json: bool = JSON_OPTION,
 ) -> None:
     """Cable length [m] from the payload swing: FFT of the free swing (thesis) or an equation-error
@@ -107,9 +114,7 @@ def estimate_length(
     prof = read_profile(input_path(profile))
     if mass_estimate is not None:
         payload_mass = float(read_mass_estimate(input_path(mass_estimate))["payload_mass_kg"])
-    from ..store.flight import read_flight
-
-    flight = read_flight(input_path(table))
+    flight = read_table(table, start, end)
     with options({"method": "--method", "axis": "--axis", "known_length_m": "--calibrate-known-length",
                   "payload_mass_kg": "--payload-mass KG or --mass-estimate mass.json"}):
         report = wl.estimate_length(flight, prof, method, axis, payload_mass_kg=payload_mass, skip_s=skip_seconds,
@@ -138,5 +143,5 @@ def estimate_length(
         human += f"; damping {est.damping_per_s:.3f} 1/s, RMS residual {est.residual:.3f} m/s^2, R^2 {est.r_squared:.3f}"
     human += f"; peaks {', '.join(f'{f:.3f}' for f in est.peaks_hz)} Hz"
     if true_length is not None:
-        human += f"; error {summary['error_percent']:+.1f} % (eq. 7.1)"
+        human += f"; the cable length is {wl.error_words(true_length, cable)} (eq. 7.1: {summary['error_percent']:+.1f} %)"
     emit(summary, as_json, human)
