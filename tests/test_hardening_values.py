@@ -45,7 +45,7 @@ def work(tmp_path_factory):
     ("tcpin:0.0.0.0:5760", "tcpin", "0.0.0.0", 5760),
 ])
 def test_connection_strings_in_mavsdk_and_pymavlink_forms(text, kind, host, port):
-    from payloadctl.logs.connection import parse_connection
+    from payloadctl.control.connection import parse_connection
 
     link = parse_connection(text)
     assert (link.kind, link.host, link.port) == (kind, host, port)
@@ -53,7 +53,7 @@ def test_connection_strings_in_mavsdk_and_pymavlink_forms(text, kind, host, port
 
 
 def test_serial_connection_strings_carry_the_baud_rate():
-    from payloadctl.logs.connection import DEFAULT_BAUD, parse_connection
+    from payloadctl.control.connection import DEFAULT_BAUD, parse_connection
 
     assert parse_connection("serial:///dev/ttyUSB0:57600").device == "/dev/ttyUSB0"
     assert parse_connection("serial:///dev/ttyUSB0:921600").baud == 921600
@@ -72,7 +72,7 @@ def test_serial_connection_strings_carry_the_baud_rate():
 ])
 def test_bad_connection_strings_are_setting_errors(text, message):
     from payloadctl.errors import SettingError
-    from payloadctl.logs.connection import parse_connection
+    from payloadctl.control.connection import parse_connection
 
     with pytest.raises(SettingError, match=message.replace("[", r"\[").replace("]", r"\]")) as info:
         parse_connection(text)

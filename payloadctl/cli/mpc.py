@@ -245,7 +245,7 @@ def run_controller(
         raise UsageError(f"--late-after must be in (0, 1] s, got {late_after}")
     if not 0.1 <= speed_up <= 20:
         raise UsageError(f"--speed-up must be in [0.1, 20], got {speed_up}")
-    from ..logs.connection import parse_connection
+    from ..control.connection import parse_connection
 
     with options({"connect": "--connect"}):
         parse_connection(connect)

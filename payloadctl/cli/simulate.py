@@ -254,7 +254,7 @@ def check_vehicle_link(connect: str, speed_up: float, offboard_loss: float, peer
     simulated vehicle never listens on the network)."""
     import ipaddress
 
-    from ..logs.connection import parse_connection
+    from ..control.connection import parse_connection
 
     with options({"connect": "--mavlink"}):
         link = parse_connection(connect)

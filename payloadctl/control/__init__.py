@@ -6,5 +6,6 @@ predicts with to an identified model; `export` is the identified-model-to-contro
 (`to_controller`); `condensed` (numpy only) turns a controller file into its QP and `solver`
 sets it up in OSQP (both the onboard runner's); `shaper` designs ZV/ZVD input shapers;
 `closed_loop` flies the simulator with the runner in the loop; `offboard` is the MAVLink front
-end. Nothing here imports the runner; submodules are imported on use.
+end, `connection` parses its MAVLink connection strings. Nothing here imports the runner;
+submodules are imported on use.
 """

@@ -177,7 +177,7 @@ class OffboardLink:
     def run(self) -> dict:
         from pymavlink import mavutil
 
-        from ..logs.connection import parse_connection
+        from .connection import parse_connection
 
         address = parse_connection(self.connect)
         try:

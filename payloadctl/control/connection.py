@@ -1,6 +1,7 @@
-"""MAVLink connection strings: the MAVSDK URL forms and pymavlink's, parsed once into a `Link`.
+"""MAVLink connection strings (the runner's and the simulated vehicle's link): the MAVSDK URL forms
+and pymavlink's, parsed once into a `Link` (no import beyond the standard library).
 
-Accepted (docs/formats.md, "Connection strings"):
+Accepted (docs/formats.md, "MAVLink connection strings"):
 
 - MAVSDK: `udp://[HOST]:PORT` and `udpin://HOST:PORT` listen (no host: every interface),
   `udpout://HOST:PORT` sends, `tcp://HOST:PORT` connects, `tcpin://HOST:PORT` listens,
