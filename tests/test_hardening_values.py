@@ -537,3 +537,14 @@ def test_a_failed_codegen_removes_the_folder_it_created(work, tmp_path, monkeypa
     err = capsys.readouterr().err
     assert exit_info.value.code == 3 and "No space left on device" in err and "('src" not in err
     assert os.listdir(tmp_path) == []
+
+
+def test_a_real_thesis_csv_keeps_its_gap_count(tmp_path):
+    """One missing row is a gap only for the CSV's own columns: the ulog2csv topics beside a real
+    processed.csv (their own, jittery rates) gain none (50 spurious gaps when they were held to
+    the grid's 1.5 steps)."""
+    from conftest import real_flight
+
+    folder = real_flight("dp-l1.0-0.6-w0.5")
+    r = run_cli("ingest", folder / "processed.csv", "--format", "thesis-csv", "-o", tmp_path / "f.parquet", "--json")
+    assert r.json()["gaps"] == [] and r.json()["rows"] == 5342

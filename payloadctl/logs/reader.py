@@ -193,7 +193,8 @@ def read_log(
     values = {g: resample.linear(raw.signals[g].time, raw.signals[g].values, grid) for g in used}
     for g in used:
         sig = raw.signals[g]
-        for a, b, lost in resample.find_gaps(sig.time, grid[0], grid[-1], grid_ts, 3.0 if raw.grid is None else 1.5):
+        on_grid = raw.grid is not None and len(sig.time) > 1 and bool(np.isin(sig.time, raw.grid).all())
+        for a, b, lost in resample.find_gaps(sig.time, grid[0], grid[-1], grid_ts, 1.5 if on_grid else 3.0):
             if lost <= max_gap:
                 gaps.append((a, b))
                 continue

@@ -38,7 +38,7 @@ def linear(time: np.ndarray, values: np.ndarray, grid: np.ndarray) -> np.ndarray
 def find_gaps(time: np.ndarray, start: float, end: float, ts: float, steps_apart: float = 3.0) -> list[tuple[float, float, float]]:
     """Dropouts within [start, end]: (last sample before, first sample after, time missing [s]),
     where an interval between consecutive samples exceeds both ts and `steps_apart` times the
-    signal's median step (1.5 on a log's own fixed grid: one row missing is a gap); the time
+    signal's median step (1.5 for a signal sampled on a log's own fixed grid: one row missing is a gap); the time
     missing is the interval minus the median step."""
     lo = max(np.searchsorted(time, start, side="right") - 1, 0)
     hi = min(np.searchsorted(time, end, side="left") + 1, len(time))
