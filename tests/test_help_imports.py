@@ -26,7 +26,8 @@ def loaded_by(*args) -> set:
 
 
 @pytest.mark.parametrize("args, allowed", [(["--help"], {"numpy"}), (["search", "--help"], set()),
-                                           (["export-mpc", "--help"], set())])
+                                           (["export-mpc", "--help"], {"numpy"})])
 def test_help_imports_nothing_heavy(args, allowed):
-    """The root help imports every command module (numpy for the smoothers' and white box's names)."""
+    """The root help imports every command module (numpy for the smoothers' and white box's names,
+    export-mpc's for the offboard link's signal names)."""
     assert loaded_by(*args) & (HEAVY | {"numpy"}) <= allowed
