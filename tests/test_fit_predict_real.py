@@ -51,7 +51,8 @@ def test_predict_scores_every_model_fit_writes(tables, tmp_path, capsys, name):
     wrong_way = []
     for command, q, p in FITS:
         model = tmp_path / f"{command}-{q}-{p}.json"
-        code, out, err = invoke(capsys, command, tables[name], "-q", q, "-p", p, "-o", model, "--json")
+        split = ["--test-seconds", "50"] if name == "noload-w0.5" else []  # main's split of issue 23: 8.9 s to train on
+        code, out, err = invoke(capsys, command, tables[name], "-q", q, "-p", p, *split, "-o", model, "--json")
         assert code == 0, err
         fit = json.loads(out)
         code, out, err = invoke(capsys, "predict", model, tables[name], "--json")
@@ -62,7 +63,7 @@ def test_predict_scores_every_model_fit_writes(tables, tmp_path, capsys, name):
         assert all("wrong way" in w for w in fit["warnings"])
         if fit["warnings"]:
             wrong_way.append(model)
-    if name == "noload-w0.5":  # 8.9 s to train on: every fit at the default split ran the wrong way on main
+    if name == "noload-w0.5":  # 8.9 s to train on: every such fit ran the wrong way on bdb215d, and was refused
         assert wrong_way
     for model in wrong_way[:1]:  # ...and no controller is made from such a model, with the same message
         code, _, err = invoke(capsys, "export-mpc", model, "-o", tmp_path / "c.json")
