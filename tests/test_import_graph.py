@@ -36,13 +36,19 @@ def graph() -> dict:
     return {m: {i for i in imports_of(p) if i in modules and i != m} for m, p in modules.items()}
 
 
+#: the modules that design or run a controller (control.limits and control.shaper's kinds are constants the file layer checks against)
+DESIGN = ("payloadctl.control.condensed", "payloadctl.control.mpc", "payloadctl.control.export",
+          "payloadctl.control.structured", "payloadctl.control.solver", "payloadctl.control.closed_loop",
+          "payloadctl.control.offboard", "payloadctl.cli", "payloadctl.runner")
+
+
 def test_store_never_imports_control_and_models_never_import_the_controller_file():
     """The file layer reads and writes the core's types but runs none of its design (the direction
     check is linear.wrong_way_inputs, the controller's matrices linear.expand_model); the models
     never import the controller file's module."""
     for module, targets in graph().items():
         if module.startswith("payloadctl.store"):
-            bad = {t for t in targets if t.startswith(("payloadctl.control", "payloadctl.cli", "payloadctl.runner"))}
+            bad = {t for t in targets if t.startswith(DESIGN)}
             assert not bad, (module, bad)
         if module.startswith("payloadctl.models"):
             assert "payloadctl.store.controller" not in targets, module
