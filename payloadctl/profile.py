@@ -10,12 +10,13 @@ import math
 from dataclasses import dataclass, field
 
 from .battery import MAX_CELLS
+from .control.limits import SECTION as LIMITS_SECTION, VehicleLimits
 from .errors import DataError
 
 #: the keys of each core table ("" the top level); the other sections are checked by their readers
 #: (the log formats' by the log readers, velocity_controller's by cli.shaping.vehicle_gains)
 CORE_KEYS = {
-    "": ("name", "vehicle_mass_kg", "ts", "swing_sensor", "thrust", "rigging", "battery"),
+    "": ("name", "vehicle_mass_kg", "ts", "swing_sensor", "thrust", "rigging", "battery", "limits"),
     "swing_sensor.": ("source", "compose_with_attitude", "remove_mean", "about_y", "about_x"),
     "swing_sensor.about_y.": ("channel_id", "scale_deg", "offset_deg", "offset_rad"),
     "swing_sensor.about_x.": ("channel_id", "scale_deg", "offset_deg", "offset_rad"),
@@ -61,6 +62,8 @@ class Profile:
     length_offset_m: float = 0.0
     #: cells in series of the flight pack (battery.voltage checks plausibility by it); None: from the voltage
     battery_cells: int | None = None
+    #: the vehicle's limits on the onboard runner's setpoints, from [limits] (control.limits)
+    limits: VehicleLimits = field(default_factory=VehicleLimits)
     #: format-specific sections ([mavlink], [mcap], [csv]) kept as parsed
     sections: dict = field(default_factory=dict)
     #: the document as parsed, to write back with changes
@@ -140,6 +143,7 @@ class Profile:
             hover_thrust_noload=hover_noload,
             length_offset_m=get(rigging, "length_offset_m", float, "rigging.", 0.0),
             battery_cells=cells,
+            limits=VehicleLimits.from_section(doc.get(LIMITS_SECTION, {}), path),
             sections={k: v for k, v in doc.items() if k not in known},
             document=doc,
         )

@@ -45,7 +45,7 @@ def work(tmp_path_factory):
     ("tcpin:0.0.0.0:5760", "tcpin", "0.0.0.0", 5760),
 ])
 def test_connection_strings_in_mavsdk_and_pymavlink_forms(text, kind, host, port):
-    from payloadctl.logs.connection import parse_connection
+    from payloadctl.control.connection import parse_connection
 
     link = parse_connection(text)
     assert (link.kind, link.host, link.port) == (kind, host, port)
@@ -53,7 +53,7 @@ def test_connection_strings_in_mavsdk_and_pymavlink_forms(text, kind, host, port
 
 
 def test_serial_connection_strings_carry_the_baud_rate():
-    from payloadctl.logs.connection import DEFAULT_BAUD, parse_connection
+    from payloadctl.control.connection import DEFAULT_BAUD, parse_connection
 
     assert parse_connection("serial:///dev/ttyUSB0:57600").device == "/dev/ttyUSB0"
     assert parse_connection("serial:///dev/ttyUSB0:921600").baud == 921600
@@ -72,7 +72,7 @@ def test_serial_connection_strings_carry_the_baud_rate():
 ])
 def test_bad_connection_strings_are_setting_errors(text, message):
     from payloadctl.errors import SettingError
-    from payloadctl.logs.connection import parse_connection
+    from payloadctl.control.connection import parse_connection
 
     with pytest.raises(SettingError, match=message.replace("[", r"\[").replace("]", r"\]")) as info:
         parse_connection(text)
@@ -537,3 +537,14 @@ def test_a_failed_codegen_removes_the_folder_it_created(work, tmp_path, monkeypa
     err = capsys.readouterr().err
     assert exit_info.value.code == 3 and "No space left on device" in err and "('src" not in err
     assert os.listdir(tmp_path) == []
+
+
+def test_a_real_thesis_csv_keeps_its_gap_count(tmp_path):
+    """One missing row is a gap only for the CSV's own columns: the ulog2csv topics beside a real
+    processed.csv (their own, jittery rates) gain none (50 spurious gaps when they were held to
+    the grid's 1.5 steps)."""
+    from conftest import real_flight
+
+    folder = real_flight("dp-l1.0-0.6-w0.5")
+    r = run_cli("ingest", folder / "processed.csv", "--format", "thesis-csv", "-o", tmp_path / "f.parquet", "--json")
+    assert r.json()["gaps"] == [] and r.json()["rows"] == 5342

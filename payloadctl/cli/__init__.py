@@ -3,7 +3,10 @@
 Conventions every command follows: `-o/--output` names what it writes; `--json` prints a
 machine-readable summary on stdout and nothing else there; human messages and progress go
 to stderr; exit 0 on success, 2 on bad usage, 3 on bad or insufficient input data, with a
-one-line message naming the file and the problem (a traceback only with `--debug`).
+one-line message naming the file and the problem (a traceback only with `--debug`). Every
+path parameter is declared an input or an output (`common.reads`, `common.writes`); before a
+command runs, one check refuses (exit 2) an output naming one of its inputs or another output,
+through symbolic and hard links too (tests/test_paths.py enumerates every command).
 """
 
 from __future__ import annotations
@@ -51,14 +54,14 @@ def _register(argv: list[str]) -> None:
     for module in modules:
         importlib.import_module(f"{__name__}.{module}")
     for command in app.registered_commands:
-        if not getattr(command.callback, "finite_floats", False):
+        if not getattr(command.callback, "checked", False):
             _bound_options(command.callback)
-            command.callback = _finite_floats(command.callback)
+            command.callback = _checked(command.callback)
 
 
 def _bound_options(callback) -> None:
     """Move the min=/max= of `callback`'s numeric options into their `bounds`, checked by
-    `_finite_floats` after the finiteness check (the parser's own range check would pass a NaN and
+    `_checked` after the finiteness check (the parser's own range check would pass a NaN and
     word an infinity as out of range), shown as <int> or <float> with the range after the help."""
     from typer.models import ParameterInfo
 
@@ -81,12 +84,15 @@ def _range_text(low, high) -> str:
     return f"at least {low:g}" if low is not None else f"at most {high:g}"
 
 
-def _finite_floats(callback):
+def _checked(callback):
     """`callback` refusing (exit 2), before it runs, a NaN or infinite value of any of its float
-    options and a numeric option outside its bounds (`_bound_options`)."""
+    options, a numeric option outside its bounds (`_bound_options`) and an output that names one
+    of its inputs or another output (the paths it declares with common.reads and common.writes:
+    `check_declared_paths`)."""
 
     @functools.wraps(callback)
     def checked(**kwargs):
+        from .common import check_declared_paths
         from .errors import UsageError
 
         parameters = inspect.signature(callback).parameters
@@ -100,9 +106,10 @@ def _finite_floats(callback):
             if value is not None and not isinstance(value, bool) and isinstance(value, (int, float)):
                 if low is not None and value < low or high is not None and value > high:
                     raise UsageError(f"{option} must be {_range_text(low, high)}, got {value:g}")
+        check_declared_paths(callback, kwargs)
         return callback(**kwargs)
 
-    checked.finite_floats = True
+    checked.checked = True
     return checked
 
 

@@ -10,9 +10,9 @@ from ..errors import DataError
 
 from .errors import UsageError, options, window_error
 from .app import app
-from .common import END_OPTION, JSON_OPTION, START_OPTION, check_paths, emit, output_option, parse_list, read_table, warn
+from .common import END_OPTION, JSON_OPTION, START_OPTION, emit, output_option, parse_list, read_table, reads, warn
 
-TABLE_ARG = typer.Argument(..., help="Smoothed flight table (.parquet) from `payloadctl smooth`.")
+TABLE_ARG = reads(typer.Argument(..., help="Smoothed flight table (.parquet) from `payloadctl smooth`."))
 DELAYS = typer.Option(..., "--delays", "-q", min=1, max=500, help="Delay coordinates q (samples, the current one included).")
 RANK = typer.Option(..., "--rank", "-p", min=1, help="SVD truncation rank p.")
 TRAIN_SECONDS = typer.Option(None, "--train-seconds", help="Training length in seconds, floor(T / ts) samples. Default: all samples after the test window (honest) or the whole record (thesis).")
@@ -45,7 +45,6 @@ def fit_command(method: str, table: Path, output: Path, delays: int, rank: int, 
     from ..numerics import single_threaded_blas
     from ..store.model import write_model
 
-    check_paths([table], {"-o": output})
     outs, ins = signal_columns(axes, outputs, inputs)
     flight = read_table(table, start, end)
     try:

@@ -11,7 +11,8 @@ from ..errors import DataError
 
 from .errors import UsageError, window_error
 from .app import app
-from .common import END_OPTION, JSON_OPTION, START_OPTION, check_paths, emit, input_path, parse_list, read_table, warn
+from .common import (END_OPTION, JSON_OPTION, START_OPTION, emit, input_path, parse_list, read_table, reads, warn,
+                     writes)
 
 
 #: predict's options for the windows of errors.WindowError (a model file brings its test window)
@@ -49,17 +50,17 @@ def _whitebox_parameters(mass_estimate: Path | None, length_estimate: Path | Non
 
 @app.command("predict")
 def predict(
-    paths: list[Path] = typer.Argument(..., help="MODEL TABLE: a model file (.json) and a smoothed flight table (.parquet); with --whitebox only TABLE."),
-    output: Path = typer.Option(None, "-o", "--output", help="Write measured and predicted signals per rollout here (.parquet, schema payloadctl.prediction).", dir_okay=False),
+    paths: list[Path] = reads(typer.Argument(..., help="MODEL TABLE: a model file (.json) and a smoothed flight table (.parquet); with --whitebox only TABLE.")),
+    output: Path = writes(typer.Option(None, "-o", "--output", help="Write measured and predicted signals per rollout here (.parquet, schema payloadctl.prediction).", dir_okay=False), parquet=True),
     rollouts: int = typer.Option(None, "--rollouts", min=1, max=1000, help="Number of equispaced rollout starts in the test window. Default: the model file's (search, fit-*: 10, the thesis's), else 10."),
     horizon_seconds: float = typer.Option(None, "--horizon-seconds", help="Length of each rollout [s]. Default: the model file's (the windows rule of `search --help`: 20 s on a flight of 90 s or more, scaled on shorter ones); with --whitebox or a model file without one, the windows rule on this table."),
     start_seconds: str = typer.Option(None, "--start-seconds", help="Comma-separated rollout starts (s since the table's first sample), instead of the equispaced ones."),
     protocol: str = typer.Option(None, "--protocol", help="Normalisation and start spacing: honest (range over the test window) or thesis (range over the whole record). Default: the model's own."),
     whitebox: bool = typer.Option(False, "--whitebox", help="Roll out the linearised pendulum on a cart with the white-box estimates instead of a model file."),
-    mass_estimate: Path = typer.Option(None, "--mass-estimate", help="Mass estimate (.json from estimate-mass): vehicle and payload mass (kg).", dir_okay=False),
-    length_estimate: Path = typer.Option(None, "--length-estimate", help="Length estimate (.json from estimate-length): effective swing length (m), damping (1/s).", dir_okay=False),
+    mass_estimate: Path = reads(typer.Option(None, "--mass-estimate", help="Mass estimate (.json from estimate-mass): vehicle and payload mass (kg).", dir_okay=False)),
+    length_estimate: Path = reads(typer.Option(None, "--length-estimate", help="Length estimate (.json from estimate-length): effective swing length (m), damping (1/s).", dir_okay=False)),
     test_seconds: float = typer.Option(None, "--test-seconds", help="With --whitebox: the test window, the first this many seconds [s] (a model file brings its own). Default by the windows rule: 50 s on a flight of 90 s or more, else 5/9 of it."),
-    plot: Path = typer.Option(None, "--plot", help="Write a PNG of measured against predicted signals per output and rollout.", dir_okay=False),
+    plot: Path = writes(typer.Option(None, "--plot", help="Write a PNG of measured against predicted signals per output and rollout.", dir_okay=False)),
     start: float = START_OPTION, end: float = END_OPTION,
     as_json: bool = JSON_OPTION,
 ) -> None:
@@ -73,7 +74,6 @@ def predict(
     from ..store.atomic import sha256_file, write_bytes
     from ..store.model import read_model, write_prediction
 
-    check_paths([*paths, mass_estimate, length_estimate], {"-o": output, "--plot": plot}, parquet=("-o",))
     starts = _floats(start_seconds, "--start-seconds")
     if whitebox:
         if len(paths) != 1:

@@ -19,8 +19,7 @@ import typer
 
 from ..errors import DataError, PayloadctlError
 from .app import app
-from .common import JSON_OPTION, emit, err_console, input_path, positive, progress
-from .errors import UsageError
+from .common import JSON_OPTION, emit, err_console, input_path, positive, progress, reads, writes
 
 #: a stage's artefact per stage name (the file names the single commands are run with)
 ARTEFACTS = {
@@ -44,11 +43,11 @@ SEGMENT_ERROR = "automatic segmentation"
 
 @app.command("report")
 def report_command(
-    flights: list[Path] = typer.Argument(..., help="Flight log(s): any format ingest reads (PX4 .ulg, .tlog, .bin, .mcap, ulog2csv, a thesis processed.csv)."),
-    profile: Path = typer.Option(..., "--profile", help="Vehicle profile (.toml): vehicle mass [kg], swing sensor (source \"none\": the swing is estimated), thrust model.", dir_okay=False),
-    reference: Path = typer.Option(None, "--reference", help="No-load flight log (or its flight table .parquet) of the same vehicle: the bare hover thrust for the payload mass. Default: the profile's hover_thrust_noload."),
+    flights: list[Path] = reads(typer.Argument(..., help="Flight log(s): any format ingest reads (PX4 .ulg, .tlog, .bin, .mcap, ulog2csv, a thesis processed.csv).")),
+    profile: Path = reads(typer.Option(..., "--profile", help="Vehicle profile (.toml): vehicle mass [kg], swing sensor (source \"none\": the swing is estimated), thrust model.", dir_okay=False)),
+    reference: Path = reads(typer.Option(None, "--reference", help="No-load flight log (or its flight table .parquet) of the same vehicle: the bare hover thrust for the payload mass. Default: the profile's hover_thrust_noload.")),
     known_mass: float = typer.Option(None, "--known-mass", help="Known payload mass [kg]: the mass estimate's error is reported beside it."),
-    output: Path = typer.Option(Path("report"), "-o", "--output", help="Folder to write: DIR/<flight>/ with every stage's artefact, report.json and report.html; DIR/index.html for several flights.", file_okay=False),
+    output: Path = writes(typer.Option(Path("report"), "-o", "--output", help="Folder to write: DIR/<flight>/ with every stage's artefact, report.json and report.html; DIR/index.html for several flights.", file_okay=False), folder=True),
     fmt: str = typer.Option(None, "--format", "-f", help="Log format of every FLIGHT (as ingest --format; default: detected from content)."),
     jobs: int = typer.Option(1, "--jobs", "-j", min=1, help="Flights in parallel worker processes (1: one after another in this process)."),
     scheduler: str = typer.Option(None, "--scheduler", help="Dask scheduler ADDRESS (or 'local' for a LocalCluster of --jobs workers), one flight per task (pip install 'payloadctl[distributed]')."),
@@ -68,8 +67,6 @@ def report_command(
         if path is not None:
             input_path(path)
     read_profile(profile)  # a broken profile stops the report before any work, naming the file
-    if output.exists() and not output.is_dir():
-        raise UsageError("-o names a file, not a folder", str(output))
     names = flight_names(flights)
     output.mkdir(parents=True, exist_ok=True)
     jobs_list = [{"log": str(Path(f).resolve()), "profile": str(profile.resolve()),
@@ -121,10 +118,10 @@ def _run_all(jobs_list: list[dict], jobs: int, scheduler: str | None, quiet: boo
             bar.update(tasks[name], description=f"{name}: {stage}", completed=done)
 
         if scheduler is not None:
-            return _run_dask(jobs_list, jobs, scheduler, on_event)
+            return _run_dask([{**j, "threads": 1} for j in jobs_list], jobs, scheduler, on_event)
         if jobs <= 1 or len(jobs_list) == 1:
             return [run_flight(j, on_event) for j in jobs_list]
-        return _run_processes(jobs_list, jobs, on_event)
+        return _run_processes([{**j, "threads": 1} for j in jobs_list], jobs, on_event)
 
 
 def _run_processes(jobs_list, jobs, on_event) -> list[dict]:
@@ -135,7 +132,8 @@ def _run_processes(jobs_list, jobs, on_event) -> list[dict]:
     context = mp.get_context("spawn")
     with context.Manager() as manager:
         events = manager.Queue()
-        with cf.ProcessPoolExecutor(max_workers=min(jobs, len(jobs_list)), mp_context=context) as pool:
+        with cf.ProcessPoolExecutor(max_workers=min(jobs, len(jobs_list)), mp_context=context,
+                                    initializer=_worker_init) as pool:
             futures = [pool.submit(run_flight, j, None, events) for j in jobs_list]
             while not all(f.done() for f in futures):
                 try:
@@ -143,6 +141,12 @@ def _run_processes(jobs_list, jobs, on_event) -> list[dict]:
                 except queue_module.Empty:
                     pass
             return [f.result() for f in futures]
+
+
+def _worker_init() -> None:
+    import signal
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C reaches the whole group: the parent ends the workers
 
 
 def _run_dask(jobs_list, jobs, scheduler, on_event) -> list[dict]:
@@ -185,6 +189,10 @@ def run_flight(job: dict, on_event=None, events=None) -> dict:
     from . import _register
 
     _register([])  # every command module, as the single commands are run from here
+    if job.get("threads"):  # one of several flights at once: the compiled kernels on one core each
+        import numba
+
+        numba.set_num_threads(max(1, min(job["threads"], numba.config.NUMBA_NUM_THREADS)))
     folder = Path(job["folder"])
     folder.mkdir(exist_ok=True)
 

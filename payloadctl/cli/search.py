@@ -11,8 +11,8 @@ from ..errors import DataError, WindowError
 
 from .errors import UsageError, window_error
 from .app import app
-from .common import (END_OPTION, JSON_OPTION, START_OPTION, check_paths, emit, err_console, info, output_option,
-                     parse_list, progress, read_table, warn)
+from .common import (END_OPTION, JSON_OPTION, START_OPTION, emit, err_console, info, output_option, parse_list,
+                     progress, read_table, reads, warn, writes)
 
 
 def parse_range(text: str, option: str, allow_q: bool = False) -> tuple[list[int] | None, int | None, bool]:
@@ -45,8 +45,8 @@ def parse_range(text: str, option: str, allow_q: bool = False) -> tuple[list[int
 
 @app.command("search")
 def search_command(
-    tables: list[Path] = typer.Argument(..., help="Smoothed flight table(s) (.parquet); several are scored per flight and pooled (mean NMAE)."),
-    output: Path = output_option("Search table to write (.parquet, schema payloadctl.search): one row per flight and combination."),
+    tables: list[Path] = reads(typer.Argument(..., help="Smoothed flight table(s) (.parquet); several are scored per flight and pooled (mean NMAE).")),
+    output: Path = output_option("Search table to write (.parquet, schema payloadctl.search): one row per flight and combination.", parquet=True),
     method: str = typer.Option(..., "--method", help="dmdc (eqs. 4.4-4.10) or havok (eqs. 4.11-4.18)."),
     delays: str = typer.Option(None, "--delays", help="Delay counts q [samples]: LOW:HIGH, LOW:HIGH:STEP or a comma list. Default by the windows rule: 2:60, the 60 scaled on flights under 90 s."),
     rank: str = typer.Option("2:60", "--rank", help="SVD ranks p: LOW:HIGH (HIGH may be q: p <= q, the thesis's range), clipped per q to what the data matrix allows."),
@@ -56,7 +56,7 @@ def search_command(
     horizon_seconds: float = typer.Option(None, "--horizon-seconds", help="Length of each rollout [s]. Default by the windows rule: 20 s (thesis), scaled on flights under 90 s; kept in the model file for predict."),
     select: str = typer.Option(None, "--select", help="auto (default with --select-on validation): the best combination when the validation folds fit every training length at its full length (a flight long enough after the test window, or --validate-on), else the ensemble, either with its input offset and output rows refined (the offset and rows that minimise the rollout error on its own training data, not the mean input and the one-step fit); ensemble: one averaged delay model of the best validated combination per training length and fifth of the delay range, marginally unstable allowed (largest eigenvalue magnitude < 1.003, the average too); best: lowest mean NMAE (default with --select-on test); elbow: the smallest model (eq. 4.23) on the Pareto front within --tolerance of the best (all on the --select-on data)."),
     select_on: str = typer.Option(None, "--select-on", help="validation (default for --protocol honest): pick on rolling-origin folds inside the training span (or --validate-on), never reading the test window; test: the thesis's selection on the test window itself (its reported test NMAE is then optimistic; default for --protocol thesis)."),
-    validate_on: Path = typer.Option(None, "--validate-on", help="Cross-flight validation: score every combination's fit on this smoothed table of another flight of the same vehicle (its whole record) instead of the folds.", dir_okay=False),
+    validate_on: Path = reads(typer.Option(None, "--validate-on", help="Cross-flight validation: score every combination's fit on this smoothed table of another flight of the same vehicle (its whole record) instead of the folds.", dir_okay=False)),
     folds: int = typer.Option(2, "--folds", min=1, help="Validation folds inside the training span (rolling origin: each fits beside its validation window)."),
     validation_seconds: float = typer.Option(None, "--validation-seconds", help="Length of each fold's validation window [s] (at least --horizon-seconds). Default by the windows rule: 30 s, scaled on flights under 90 s."),
     validation_rollouts: int = typer.Option(5, "--validation-rollouts", min=1, help="Equispaced rollouts per validation fold."),
@@ -70,8 +70,8 @@ def search_command(
     stability: str = typer.Option("all", "--stability", help="all: the largest eigenvalue magnitude of every combination (roots of its characteristic polynomial, about a quarter of the compute; with more than two outputs an (ny q)^3 eigenvalue problem each); selected: only of the combinations the selection examines, the others left empty."),
     jobs: int = typer.Option(1, "--jobs", "-j", min=1, max=256, help="Worker processes (1: this process, compiled kernels on all cores; at most one per unit of work is started)."),
     scheduler: str = typer.Option(None, "--scheduler", help="Dask scheduler ADDRESS, or 'local' for a LocalCluster of --jobs workers (pip install 'payloadctl[distributed]')."),
-    model: Path = typer.Option(None, "--model", help="Also write the selected model (.json, fitted on the first table); with --select best or elbow byte-identical to fit-dmdc/fit-havok with its settings, the auto and ensemble picks with their refined input offset and output rows. The auto and ensemble picks' file also carries the single best validated model (fit-dmdc's fit of --select best) as its control section: the one export-mpc builds a controller from.", dir_okay=False),
-    plot: Path = typer.Option(None, "--plot", help="Write a PNG: best NMAE against delays and training length, singular values with the chosen rank.", dir_okay=False),
+    model: Path = writes(typer.Option(None, "--model", help="Also write the selected model (.json, fitted on the first table); with --select best or elbow byte-identical to fit-dmdc/fit-havok with its settings, the auto and ensemble picks with their refined input offset and output rows. The auto and ensemble picks' file also carries the single best validated model (fit-dmdc's fit of --select best) as its control section: the one export-mpc builds a controller from.", dir_okay=False)),
+    plot: Path = writes(typer.Option(None, "--plot", help="Write a PNG: best NMAE against delays and training length, singular values with the chosen rank.", dir_okay=False)),
     start: float = START_OPTION, end: float = END_OPTION,
     as_json: bool = JSON_OPTION,
 ) -> None:
@@ -93,7 +93,6 @@ def search_command(
     from ..store.search import write_search
     from .fit import signal_columns
 
-    check_paths(tables, {"-o": output, "--model": model, "--plot": plot}, parquet=("-o",))
     if method not in METHODS:
         raise UsageError(f"--method must be one of {', '.join(METHODS)}, got {method!r}")
     if select not in (None, *SELECTIONS):

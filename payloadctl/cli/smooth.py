@@ -10,15 +10,15 @@ from ..errors import DataError
 from .errors import UsageError, options
 from ..smoothing import INPUT_COLUMNS, METHODS, STATE_COLUMNS, smooth_flight
 from .app import app
-from .common import END_OPTION, JSON_OPTION, START_OPTION, check_paths, emit, output_option, read_table
+from .common import END_OPTION, JSON_OPTION, START_OPTION, emit, output_option, read_table, reads
 
 _METHODS = "|".join(METHODS)
 
 
 @app.command("smooth")
 def smooth_command(
-    table: Path = typer.Argument(..., help="Flight table (.parquet) from `payloadctl ingest`."),
-    output: Path = output_option("Smoothed flight table to write (.parquet)."),
+    table: Path = reads(typer.Argument(..., help="Flight table (.parquet) from `payloadctl ingest`.")),
+    output: Path = output_option("Smoothed flight table to write (.parquet).", parquet=True),
     state_method: str = typer.Option("loess", help=f"Smoother for {', '.join(STATE_COLUMNS)}: {_METHODS}."),
     state_window: int = typer.Option(20, help="State smoothing window [samples] (thesis: 20)."),
     input_method: str = typer.Option("gaussian", help=f"Smoother for {', '.join(INPUT_COLUMNS)}: {_METHODS}."),
@@ -30,7 +30,6 @@ def smooth_command(
     input (gaussian, sigma = window/5) as MATLAB's smoothdata does (thesis sec. 4.6.6).
 
     Other columns pass through unchanged; method and window go into the table's history."""
-    check_paths([table], {"-o": output}, parquet=("-o",))
     for name, method, window in (("state", state_method, state_window), ("input", input_method, input_window)):
         if method in METHODS and (window < 1 or (method == "loess" and window < 3) or (method == "sgolay" and window % 2 == 0)):
             raise UsageError(f"--{name}-window {window} does not suit {method} (loess: >= 3, sgolay: odd)")

@@ -10,7 +10,8 @@ import typer
 from ..errors import DataError
 from .errors import UsageError
 from .app import app
-from .common import END_OPTION, JSON_OPTION, START_OPTION, check_paths, emit, info, input_path, output_option, read_table, warn
+from .common import (END_OPTION, JSON_OPTION, START_OPTION, emit, info, input_path, output_option, read_table, reads,
+                     warn, writes)
 
 VELOCITY, ATTITUDE = ("vn", "ve", "vd"), ("qw", "qx", "qy", "qz")
 
@@ -43,15 +44,15 @@ def _ratio(mass_estimate: Path | None, mass_ratio: float | None,
 
 @app.command("estimate-swing")
 def estimate_swing(
-    table: Path = typer.Argument(..., help="Flight table (.parquet) with velocity vn, ve, vd [m/s] and the attitude quaternion qw..qz."),
-    output: Path = output_option("Flight table to write (.parquet): the input plus swing_n_est, swing_e_est [rad] and their 1-sigma uncertainty *_std [rad]."),
-    mass_estimate: Path = typer.Option(None, "--mass-estimate", help="Payload mass from `estimate-mass -o mass.json` (mass ratio m_p / m_q from it). Default: the joint fit of force balance and pendulum.", dir_okay=False),
+    table: Path = reads(typer.Argument(..., help="Flight table (.parquet) with velocity vn, ve, vd [m/s] and the attitude quaternion qw..qz.")),
+    output: Path = output_option("Flight table to write (.parquet): the input plus swing_n_est, swing_e_est [rad] and their 1-sigma uncertainty *_std [rad].", parquet=True),
+    mass_estimate: Path = reads(typer.Option(None, "--mass-estimate", help="Payload mass from `estimate-mass -o mass.json` (mass ratio m_p / m_q from it). Default: the joint fit of force balance and pendulum.", dir_okay=False)),
     mass_ratio: float = typer.Option(None, "--mass-ratio", help="Mass ratio m_p / m_q [1] (0: no payload)."),
-    profile: Path = typer.Option(None, "--profile", help="Vehicle profile (.toml), as the other analysis commands take: its vehicle mass m_q [kg] makes --mass-estimate's payload the mass ratio (default: the estimate's own vehicle mass).", dir_okay=False),
-    length_estimate: Path = typer.Option(None, "--length-estimate", help="Cable length from `estimate-length -o length.json` (its effective length [m]); default: fitted.", dir_okay=False),
+    profile: Path = reads(typer.Option(None, "--profile", help="Vehicle profile (.toml), as the other analysis commands take: its vehicle mass m_q [kg] makes --mass-estimate's payload the mass ratio (default: the estimate's own vehicle mass).", dir_okay=False)),
+    length_estimate: Path = reads(typer.Option(None, "--length-estimate", help="Cable length from `estimate-length -o length.json` (its effective length [m]); default: fitted.", dir_okay=False)),
     causal: bool = typer.Option(False, "--causal", help="The recursive estimator the onboard runner uses (past samples only) instead of the offline smoother (the same filter with a backward pass)."),
     replace: bool = typer.Option(False, "--replace", help="Write the estimate as swing_n, swing_e for the rest of the pipeline (a measured swing is kept as swing_n_measured, swing_e_measured)."),
-    plot: Path = typer.Option(None, "--plot", help="Write a PNG of estimate (and measurement, where the table has one) against time.", dir_okay=False),
+    plot: Path = writes(typer.Option(None, "--plot", help="Write a PNG of estimate (and measurement, where the table has one) against time.", dir_okay=False)),
     start: float = START_OPTION, end: float = END_OPTION,
     as_json: bool = JSON_OPTION,
 ) -> None:
@@ -62,7 +63,6 @@ def estimate_swing(
     from ..store.flight import write_flight
     from ..whitebox import swing_estimate as se
 
-    check_paths([table, mass_estimate, length_estimate, profile], {"-o": output, "--plot": plot}, parquet=("-o",))
     if mass_estimate is not None and mass_ratio is not None:
         raise UsageError("give --mass-estimate or --mass-ratio, not both")
     vehicle_mass = None
