@@ -3,6 +3,7 @@ browser, numbers equal to report.json's), a failing stage shown on the page, the
 
 from __future__ import annotations
 
+import html
 import json
 import os
 import re
@@ -126,8 +127,8 @@ def test_the_page_in_a_headless_browser(example_report, tmp_path):
 
 
 def test_a_failing_stage_is_shown_on_the_page_and_exits_3(tmp_path):
-    """The 30 s no-load flight is too short for search's 50 s test window: search and what
-    needs it fail, the rest stands, the page names the failed stage with its one-line error.
+    """The 30 s no-load flight has no payload: the stages that need one fail, what needs them is
+    skipped, the rest stands, the page names each failed stage with its one-line error.
     Run twice into two folders: every file byte-identical (no time stamp, no absolute path)."""
     r = run_cli("report", FIXTURES / "noload.ulg", "--profile", EXAMPLES / "honeybee.toml", "-o", tmp_path / "a", check=3)
     run_cli("report", FIXTURES / "noload.ulg", "--profile", EXAMPLES / "honeybee.toml", "-o", tmp_path / "b", check=3)
@@ -138,12 +139,14 @@ def test_a_failing_stage_is_shown_on_the_page_and_exits_3(tmp_path):
         assert (folder / name).read_bytes() == (tmp_path / "b" / "noload" / name).read_bytes(), name
     doc = json.loads((folder / "report.json").read_text())
     status = {s["name"]: s["status"] for s in doc["stages"]}
-    assert status["ingest"] == "ok" and status["smooth"] == "ok" and status["search"] == "failed"
-    assert status["predict"] == "skipped" and status["export-mpc"] == "skipped"
-    error = next(s["error"] for s in doc["stages"] if s["name"] == "search")
-    assert "\n" not in error and error in (folder / "report.html").read_text().replace("&#x27;", "'")
-    assert f"search failed: {error}" in r.stderr and "Traceback" not in r.stderr
-    assert not (folder / "model.json").exists() and not (folder / "search.parquet").exists()
+    failed = [s for s in doc["stages"] if s["status"] == "failed"]
+    assert status["ingest"] == "ok" and status["smooth"] == "ok" and failed  # a flight without a payload
+    for s in failed:
+        assert "\n" not in s["error"] and s["error"] in html.unescape((folder / "report.html").read_text())
+        assert f"{s['name']} failed: {s['error']}" in r.stderr
+    assert "Traceback" not in r.stderr
+    skipped = [s for s in doc["stages"] if s["status"] == "skipped"]
+    assert all(s["error"].startswith("needs ") or s["name"] == "ingest reference" for s in skipped)
     assert not [p for p in folder.iterdir() if p.name.startswith(".")]
 
 

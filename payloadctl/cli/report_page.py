@@ -117,7 +117,8 @@ def _whitebox(doc, figures, st, profile, table):
     mass, length = read_mass_estimate("mass.json"), read_length_estimate("length.json")
     ts = float(profile.ts)
     a, b = cart_pendulum(float(mass["vehicle_mass_kg"]), float(mass["payload_mass_kg"]),
-                         float(length["effective_length_m"]), ts, float(length.get("damping_per_s") or 0.0))
+                         float(length["effective_length_m"]), ts, max(float(length.get("damping_per_s") or 0.0), 0.0))
+    # (a regression on a flight without a payload can fit a slightly negative damping: no swing to damp)
     mode = swing_mode(cart_pendulum_model(a, b, ts))
     doc["whitebox"] = {
         "payload_mass_kg": float(mass["payload_mass_kg"]), "payload_mass_std_kg": float(mass["std_kg"]),
