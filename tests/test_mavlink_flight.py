@@ -262,7 +262,7 @@ def test_px4_modes_and_setpoint_rules():
 
 @pytest.mark.parametrize("args, message", [
     (("--mavlink", "udp:10.1.2.3:14540"), "loopback"),
-    (("--mavlink", "serial:/dev/ttyS0"), "KIND:HOST:PORT"),
+    (("--mavlink", "serial:/dev/ttyS0"), "not a MAVLink connection string"),
     (("--mavlink", "udpout:127.0.0.1:0"), "port 0"),
     (("--mavlink", "udp:127.0.0.1:0", "--speed-up", "nan"), "--speed-up"),
     (("--speed-up", "2"), "need --mavlink"),
