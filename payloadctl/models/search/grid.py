@@ -112,18 +112,23 @@ def training_lengths(flights, spec: SearchSpec) -> tuple[list[int], list[str]]:
             guard = P.smoothing_guard(f.meta.get("history", []))
             available.append(n - P.samples_before(spec.test_seconds, ts) - guard)
     most = min(available)
-    lengths, notes = [], []
+    lengths, clipped = [], []
     for seconds in spec.train_seconds:
         n = P.samples_for(seconds, ts)
         if n > most:
-            where = "the flight holds" if len(flights) == 1 else "every flight holds"
-            after = "" if spec.protocol == "thesis" else f" after the {spec.test_seconds:g} s test window"
-            notes.append(f"training length {seconds:g} s clipped to {most * ts:.2f} s ({most} samples), what {where}{after}")
+            clipped.append(seconds)
             n = most
         if n not in lengths:
             lengths.append(n)
     if most < 2:
         raise WindowError(f"no training samples remain after the {spec.test_seconds:g} s test window", "test")
+    notes = []
+    if clipped:
+        where = "the flight holds" if len(flights) == 1 else "every flight holds"
+        after = "" if spec.protocol == "thesis" else f" after the {spec.test_seconds:g} s test window"
+        named = ", ".join(f"{s:g}" for s in clipped)
+        notes.append(f"training length{'s' if len(clipped) > 1 else ''} {named} s clipped to {most * ts:.2f} s "
+                     f"({most} samples), what {where}{after}")
     return lengths, notes
 
 
