@@ -59,8 +59,8 @@ $(R)/prediction.parquet: $(R)/model.json $(R)/smooth.parquet
 $(R)/prediction-whitebox.parquet: $(R)/mass.json $(R)/length.json $(R)/smooth.parquet $(R)/prediction.parquet
 	$(RUN) predict --whitebox --mass-estimate mass.json --length-estimate length.json --start-seconds $(STARTS) smooth.parquet -o prediction-whitebox.parquet
 
-$(R)/controller.json: $(R)/model.json
-	$(RUN) export-mpc model.json -o controller.json
+$(R)/controller.json: $(R)/model.json $(R)/mass.json $(R)/length.json
+	$(RUN) export-mpc model.json --mass-estimate mass.json --length-estimate length.json -o controller.json
 
 $(R)/shaper.json: $(R)/controller.json $(PROFILE)
 	$(RUN) export-shaper --from controller.json --profile $(VEHICLE) -o shaper.json

@@ -37,6 +37,11 @@ def example_report(tmp_path_factory):
 
 
 @pytest.mark.slow
+def commands_of(doc: dict) -> dict:
+    """{stage: the single command that rebuilt its artefact} of a report.json."""
+    return {s["name"]: s["command"] for s in doc["stages"]}
+
+
 def test_the_example_report_runs_every_stage_and_recovers_the_payload(example_report):
     summary, folder, doc = example_report
     assert [s["name"] for s in doc["stages"] if s["status"] != "ok"] == []
@@ -57,6 +62,10 @@ def test_the_example_report_runs_every_stage_and_recovers_the_payload(example_re
     assert 0 < ident["test_nmae"] < 0.1 and 0 < ident["baseline"]["test_nmae"] < 1
     assert doc["controller"]["verdict"]["decision"] in ("fly the MPC", "fly the ZVD shaper", "fly the ZV shaper", "do not fly")
     assert summary["flights"][0]["verdict"] == doc["controller"]["verdict"]["decision"]
+    # the MPC says what it is built on; the white-box estimates are offered as export-mpc's fallback
+    built = json.loads((folder / "controller.json").read_text())["provenance"]["built_on"]
+    assert doc["controller"]["built_on"] == built and built["model"] in ("identified", "whitebox")
+    assert "--mass-estimate mass.json --length-estimate length.json" in commands_of(doc)["export-mpc"]
     # the provenance lists the command that rebuilds each artefact, runnable in the flight's folder
     commands = {s["name"]: s["command"] for s in doc["stages"]}
     assert commands["smooth"] == "payloadctl smooth flight.parquet -o smooth.parquet"

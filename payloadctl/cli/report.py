@@ -373,7 +373,10 @@ def _pipeline(job: dict, folder: Path, notify) -> dict:
            needs=("smooth", "estimate-mass", "estimate-length"))
     baseline = st.compute("baseline", lambda: _baseline(predicted), needs=("predict",))
     swing_estimator = ["--swing-estimator", "swing.parquet"] if not sensor and st.ok("estimate-swing") else []
-    st.run("export-mpc", ["export-mpc", "model.json", *swing_estimator, "-o", "controller.json"], needs=("search",))
+    fallback = (["--mass-estimate", "mass.json", "--length-estimate", "length.json"]
+                if st.ok("estimate-mass") and st.ok("estimate-length") else [])  # the white-box MPC where the model gives none
+    st.run("export-mpc", ["export-mpc", "model.json", *swing_estimator, *fallback, "-o", "controller.json"],
+           needs=("search",))
     shaper_from = "controller.json" if st.ok("export-mpc") else "length.json"
     st.run("export-shaper", ["export-shaper", "--from", shaper_from, "--profile", profile_path, "-o", "shaper.json"],
            needs=("export-mpc",) if st.ok("export-mpc") else ("estimate-length",))

@@ -225,6 +225,7 @@ def _controller(doc, figures, st, plant):
                          "reference_accel_mps2": (mpc.get("reference") or {}).get("acceleration_mps2"),
                          "horizon_s": mpc["horizon"] * mpc["ts"] if mpc else None,
                          "mpc_swing_frequency_hz": (mpc.get("swing_mode") or {}).get("frequency_hz"),
+                         "built_on": (mpc.get("provenance") or {}).get("built_on"),
                          "shaper": {"kind": shaper["shaper"]["type"], "times_s": shaper["shaper"]["times_s"],
                                     "amplitudes": shaper["shaper"]["amplitudes"]} if shaper else None}
     for name, path, title in (("steps", "closed-loop.parquet", "velocity steps"),

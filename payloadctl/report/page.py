@@ -165,6 +165,10 @@ def _controller(doc: dict, figures: dict) -> str:
         body += (f'<p class="{cls}" data-key="controller.verdict.decision">{esc(v["decision"])}</p>'
                  + "<ul>" + "".join(f"<li>{esc(r)}</li>" for r in v.get("reasons", [])) + "</ul>"
                  + "<p>Thresholds: " + esc("; ".join(f"{k} {val:g}" for k, val in v.get("thresholds", {}).items())) + "</p>")
+    built = c.get("built_on") or {}
+    if built:
+        body += (f'<p>The MPC is built on the <span data-key="controller.built_on.model">{esc(built["model"])}</span> '
+                 f'model: {esc(built.get("reason", ""))}.</p>')
     plant = c.get("plant") or {}
     if plant:
         body += (f'<p>Simulated plant (the estimates): payload {number(doc, "controller.plant.payload_mass_kg")} kg on '
