@@ -256,7 +256,7 @@ def main() -> None:
         except ImportError:
             print(f"{name}: skipped ({module} is not installed: pip install '.[bench]')")
     warm_up("dmdc")
-    table = {}
+    table, candidates, rho = {}, {}, {}
     for name in args.flights.split(","):
         csv = FLIGHTS / name / "processed.csv"
         if not csv.is_file():
@@ -276,6 +276,8 @@ def main() -> None:
                                        f"{rule}: {len(pick_.rows)} member(s), q <= {pick_.model.delays}, offset and rows refined"),
                 "payloadctl --select best": (c["validation_nmae"][best], c["nmae_mean"][best],
                                              f"q {c['delays'][best]}, p {c['rank'][best]}, {c['train_seconds'][best]:g} s")}
+        candidates[name] = candidate_scores(result, flight, best)
+        rho[name] = validation_rank_correlation(result)
         split = Split(flight, spec, result.lengths)
         with single_threaded_blas():
             for peer, (fit, evaluate, grid, _) in peers.items():
@@ -297,6 +299,85 @@ def main() -> None:
         for method in next(iter(table.values())):
             values = [table[f][method][1] for f in table]
             print(f"| {method} | " + " | ".join(f"{v:.4f}" for v in values) + f" | {np.mean(values):.4f} |")
+        print_rank_correlation(rho)
+        print_leave_one_flight_out(candidates, {f: {m: r[1] for m, r in rows.items()} for f, rows in table.items()})
+
+
+# --- the auto rule, leave one flight out ----------------------------------------------------------
+
+# Margins of the auto rule on short records: the ensemble unless its validation NMAE exceeds the single
+# best's by more than the margin (relative); inf is the rule by lengths alone (always the ensemble).
+MARGINS = (np.inf, 0.5, 0.3, 0.2, 0.1, 0.05, 0.0)
+
+
+def candidate_scores(result, flight, best) -> dict:
+    """What the auto rule could pick on `flight`: the ensemble and the single best (both refined, as
+    Search.select fits them), each with its validation NMAE, spread and test NMAE, and whether the folds
+    cover every training length (then the rule takes the single best whatever the margin)."""
+    from payloadctl.models.search import ensemble
+    from payloadctl.models.search.select import folds_cover_lengths
+
+    out = {"covered": folds_cover_lengths([flight], result.spec, result.lengths)}
+    for key, members in (("ensemble", None), ("best", [best])):
+        e = ensemble(result, [flight], members=members)
+        out[key] = (e.validation_nmae, e.validation_spread, e.test_nmae, len(e.rows))
+    return out
+
+
+def rule_pick(c: dict, margin: float) -> str:
+    """The auto rule with `margin` on one flight's candidates: "best" or "ensemble"."""
+    if c["covered"]:
+        return "best"
+    return "ensemble" if c["ensemble"][0] <= c["best"][0] * (1.0 + margin) else "best"
+
+
+def validation_rank_correlation(result) -> tuple[float, int]:
+    """Spearman rank correlation of validation NMAE against test NMAE over the grid's rows (finite
+    both), and the number of rows: how well validation orders the grid as the test window would."""
+    from scipy.stats import spearmanr
+
+    c = result.columns
+    v, t = np.asarray(c["validation_nmae"], float), np.asarray(c["nmae_mean"], float)
+    ok = np.isfinite(v) & np.isfinite(t)
+    return float(spearmanr(v[ok], t[ok]).statistic), int(ok.sum())
+
+
+def print_rank_correlation(rho: dict) -> None:
+    print("\nrank correlation (Spearman) of validation NMAE against test NMAE over the grid\n")
+    print("| flight | Spearman rho | grid rows |")
+    print("|---|---|---|")
+    for name, (r, n) in rho.items():
+        print(f"| {name} | {r:.3f} | {n} |")
+
+
+def print_leave_one_flight_out(candidates: dict, tests: dict) -> None:
+    """Each flight scored by the auto rule whose margin was chosen on the other flights only (lowest
+    mean test NMAE there; ties to the earlier margin in MARGINS), beside the old rule and the peers."""
+    test = lambda name, margin: candidates[name][rule_pick(candidates[name], margin)][2]  # noqa: E731
+    print("\ncandidates of the auto rule (validation NMAE +- spread / test NMAE)\n")
+    print("| flight | folds cover lengths | ensemble | single best | validation tells apart |")
+    print("|---|---|---|---|---|")
+    for name, c in candidates.items():
+        (ve, se, te, ne), (vb, sb, tb, _) = c["ensemble"], c["best"]
+        apart = abs(ve - vb) > max(se, sb)
+        print(f"| {name} | {c['covered']} | {ve:.4f} +- {se:.4f} / {te:.4f} ({ne} members) | "
+              f"{vb:.4f} +- {sb:.4f} / {tb:.4f} | {'yes' if apart else 'no'} |")
+    names = list(candidates)
+    print("\nleave-one-flight-out: test NMAE, margin chosen on the other flights\n")
+    peers = [m for m in next(iter(tests.values())) if not m.startswith("payloadctl") and not m.startswith("oracle")]
+    print("| flight | margin (chosen without it) | new rule | old rule (lengths alone) | " + " | ".join(peers) + " |")
+    print("|---|---|---|---|" + "---|" * len(peers))
+    new, old = [], []
+    for name in names:
+        others = [f for f in names if f != name] or [name]
+        margin = min(MARGINS, key=lambda m: np.mean([test(f, m) for f in others]))
+        new.append(test(name, margin))
+        old.append(test(name, np.inf))
+        print(f"| {name} | {margin:g} ({rule_pick(candidates[name], margin)}) | {new[-1]:.4f} | {old[-1]:.4f} | "
+              + " | ".join(f"{tests[name][p]:.4f}" for p in peers) + " |")
+    print(f"| mean | | {np.mean(new):.4f} | {np.mean(old):.4f} | "
+          + " | ".join(f"{np.mean([tests[n][p] for n in names]):.4f}" for p in peers) + " |")
+    sys.stdout.flush()
 
 
 def simulated(seeds: list[int]) -> None:

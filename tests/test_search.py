@@ -316,6 +316,35 @@ def test_the_default_rule_is_the_single_best_where_the_folds_fit_every_length_an
     assert hedge.summary["ensemble"] and Search(clipped, [short]).select("ensemble").rows == hedge.rows
 
 
+def test_auto_on_a_short_record_compares_the_ensemble_with_the_single_best_on_validation():
+    """auto_pick (issue 24): where the folds clip, both candidates are refined and validated; the
+    ensemble is taken unless its validation NMAE is more than the margin above the single best's
+    (margin -1: never; inf: always, the old rule by lengths alone), and the comparison carries both
+    scores and whether their difference exceeds the spread. On a long record: the single best, no
+    comparison. Search.select() reports the comparison in its summary."""
+    from payloadctl.models.search import ensemble
+    from payloadctl.models.search.select import AUTO_MARGIN, auto_pick
+
+    grid = spec("dmdc", delays=range(1, 9), ranks=RankRange(1, 13), train=(30.0, 60.0, 90.0))
+    short = delay_system_flight(160.0, seed=12)
+    result = run([short], ["f"], grid)
+    best = select(result, "best")
+    mixed, single = ensemble(result, [short]), ensemble(result, [short], members=[best])
+    how, pick, versus = auto_pick(result, [short], best)
+    assert versus["ensemble_validation_nmae"] == mixed.validation_nmae and versus["best_validation_nmae"] == single.validation_nmae
+    assert how == ("ensemble" if mixed.validation_nmae <= single.validation_nmae * (1 + AUTO_MARGIN) else "best")
+    assert pick.rows == (mixed.rows if how == "ensemble" else [best])
+    assert versus["told_apart"] == (abs(mixed.validation_nmae - single.validation_nmae)
+                                    > max(mixed.validation_spread, single.validation_spread))
+    assert auto_pick(result, [short], best, margin=-1.0)[:2][0] == "best"
+    never = auto_pick(result, [short], best, margin=-1.0)[1]
+    assert never.rows == [best] and never.validation_nmae == single.validation_nmae
+    assert auto_pick(result, [short], best, margin=np.inf)[1].rows == mixed.rows
+    assert Search(result, [short]).select().summary["auto_comparison"] == versus
+    long = delay_system_flight(220.0, seed=12)
+    assert auto_pick(run([long], ["f"], grid), [long], best)[0::2] == ("best", None)
+
+
 def test_the_refined_input_offset_recovers_the_true_one_and_the_default_pick_carries_it(tmp_path):
     """The known system's equilibrium input is 0, its mean training input -0.034 (net acceleration
     over the record): offset_correction moves u_bar to within 1e-3 of 0 and the test NMAE falls

@@ -249,6 +249,11 @@ def search_command(
         human = (f"{head}; {select} {where}: {what}, "
                  f"{val}test NMAE {sel['test_nmae']:.4f} +/- {sel['test_spread']:.4f} (spread over rollouts"
                  f"{'' if select_on == 'test' else ' and folds'}) -> {output}")
+        versus = sel.get("auto_comparison")
+        if versus is not None and not versus["told_apart"]:
+            human += (f"\nvalidation cannot tell the ensemble ({versus['ensemble_validation_nmae']:.4f} +/- "
+                      f"{versus['ensemble_validation_spread']:.4f}) from the single best ({versus['best_validation_nmae']:.4f}"
+                      f" +/- {versus['best_validation_spread']:.4f}): the difference is within the spread over folds")
         if control is not None:
             human += (f"\n{model} also carries the single best {'validated ' if select_on == 'validation' else ''}model "
                       f"(q = {control['delays']}, p = {control['rank']}, {control['train_seconds']:g} s training) as the "

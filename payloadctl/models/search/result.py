@@ -8,7 +8,7 @@ fit_selected) that the search command and the Python API share.
     pick = found.select("best")            # chosen on validation data unless the spec says test
     model = found.fit_selected()           # the pick as a fitted DMDc/HAVOK estimator
 
-The selection rules are models.search's (select, default_selection, ensemble); this module runs them in the order
+The selection rules are models.search's (select, auto_pick, ensemble); this module runs them in the order
 the `search` command reports them and fits the pick exactly as fit-dmdc/fit-havok do.
 """
 
@@ -24,7 +24,7 @@ from ...table import Flight
 from ..identified import IdentifiedModel, identify
 from .grid import SearchSpec, Unit, model_dimension
 from .scoring import Scores
-from .select import _spread, default_selection, ensemble, lazy_radius, select as choose
+from .select import _spread, auto_pick, ensemble, lazy_radius, select as choose
 
 SELECTIONS = ("auto", "ensemble", "best", "elbow")
 
@@ -231,8 +231,10 @@ class Search:
         ----------
         how : str, optional
             "auto" (default when selecting on validation data: "best" where the validation folds
-            fit every training length whole or the validation is on another flight, else
-            "ensemble"; either with its input offset and output rows refined on its training data), "ensemble",
+            fit every training length whole or the validation is on another flight, else the
+            ensemble unless its validation NMAE is more than select.AUTO_MARGIN above the single best's
+            (select.auto_pick; the summary's `auto_comparison` says whether validation told them apart);
+            either with its input offset and output rows refined on its training data), "ensemble",
             "best" (default on the test window) or "elbow".
         tolerance : float
             Relative NMAE tolerance of the elbow pick.
@@ -251,8 +253,6 @@ class Search:
         if how in ("auto", "ensemble") and (spec.select_on == "test" or not spec.eigenvalues):
             raise SettingError(f"the {how} pick needs validation data and every spectral radius")
         auto = how == "auto"
-        if auto:
-            how = default_selection(result, self.flights, self.validate_on)
         evaluate = self._evaluate
         scopes = result.flights + (["pooled"] if len(result.flights) > 1 else [])
         rows = {name: {h: choose(result, h, tolerance, allow_unstable, name, evaluate) for h in ("best", "elbow")}
@@ -260,11 +260,16 @@ class Search:
         picks = rows[result.scope]
         per_flight = {name: {h: row_summary(result, i, evaluate) for h, i in r.items()} for name, r in rows.items()}
         if auto or how == "ensemble":
-            members = None if how == "ensemble" else [i for i in [picks["best"]] if i is not None]
-            pick = ensemble(result, self.flights, self.validate_on, members=members)
+            comparison = None
+            if auto:
+                how, pick, comparison = auto_pick(result, self.flights, picks["best"], self.validate_on)
+            else:
+                pick = ensemble(result, self.flights, self.validate_on)
+            summary = None if pick is None else ensemble_summary(result, pick)
+            if summary is not None and comparison is not None:
+                summary["auto_comparison"] = comparison
             self.selection = (Selection(how, [], None, per_flight, auto=auto) if pick is None else
-                              Selection(how, list(pick.rows), ensemble_summary(result, pick), per_flight, pick.model,
-                                        auto))
+                              Selection(how, list(pick.rows), summary, per_flight, pick.model, auto))
         else:
             row = picks[how]
             self.selection = Selection(how, [] if row is None else [row], row_summary(result, row, evaluate), per_flight)

@@ -1,6 +1,6 @@
 """Selection (thesis sec. 4.6.3, issue 13): the best and elbow picks, the lazy spectral radius,
 the default rule (default_selection: the single best where the folds fit every training length
-whole, else the ensemble) and the ensemble pick (an average of the best validated models, or the
+whole, else auto_pick compares the ensemble with the single best on validation) and the ensemble pick (an average of the best validated models, or the
 given members, with its input offset and output rows refined)."""
 
 from __future__ import annotations
@@ -127,6 +127,34 @@ def default_selection(result: SearchResult, flights, validate_on=None) -> str:
     delays, a hedge where the folds clipped the long lengths and so cannot tell the lengths apart.
     Decided by the record lengths and the grid alone, never by a score."""
     return "best" if folds_cover_lengths(flights, result.spec, result.lengths, validate_on) else "ensemble"
+
+
+# Relative margin of the auto rule on short records: the ensemble unless its validation NMAE exceeds the
+# single best's by more than this (issue 24; chosen leave-one-flight-out, benchmarks/bench_identification.py).
+AUTO_MARGIN = 0.2
+
+
+def auto_pick(result: SearchResult, flights, best: int | None, validate_on=None,
+              margin: float = AUTO_MARGIN) -> tuple[str, Ensemble | None, dict | None]:
+    """The "auto" pick (issue 24): where the folds fit every training length (default_selection's
+    "best"), the single best row refined; else both candidates are refined and scored on validation
+    (ensemble) and the ensemble is taken unless its validation NMAE exceeds the single best's by more
+    than `margin` (relative). Returns (how, pick, comparison); the comparison (None on long records)
+    holds both validation NMAEs and spreads and `told_apart`: their difference exceeds the larger
+    spread over rollouts and folds."""
+    single = None if best is None else ensemble(result, flights, validate_on, members=[best])
+    if default_selection(result, flights, validate_on) == "best":
+        return "best", single, None
+    mixed = ensemble(result, flights, validate_on)
+    if mixed is None or single is None:
+        return ("best", single, None) if mixed is None else ("ensemble", mixed, None)
+    comparison = {"ensemble_validation_nmae": mixed.validation_nmae, "ensemble_validation_spread": mixed.validation_spread,
+                  "best_validation_nmae": single.validation_nmae, "best_validation_spread": single.validation_spread,
+                  "margin": margin, "told_apart": bool(abs(mixed.validation_nmae - single.validation_nmae)
+                                                       > max(mixed.validation_spread, single.validation_spread))}
+    if mixed.validation_nmae <= single.validation_nmae * (1.0 + margin):
+        return "ensemble", mixed, comparison
+    return "best", single, comparison
 
 
 ENSEMBLE_BANDS = 5  # equal bands of the delay grid, one member per band and training length
