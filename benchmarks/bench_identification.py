@@ -291,6 +291,7 @@ def main() -> None:
         print("|---|---|---|---|")
         for method, (v, t, h) in rows.items():
             print(f"| {method} | {v:.4f} | {t:.4f} | {h} |")
+        print(f"\nauto candidates: {candidates[name]}; validation-test Spearman rho {rho[name][0]:.3f}")
         sys.stdout.flush()
     if table:
         print("\nmean test NMAE over the flights above\n")
