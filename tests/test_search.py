@@ -375,7 +375,7 @@ def test_the_ensemble_is_one_model_that_predict_scores_as_the_search_does(tmp_pa
     table = tmp_path / "flight.parquet"
     write_flight(table, delay_system_flight(160.0, seed=13))
     summary = run_cli("search", table, "--method", "dmdc", "--delays", "2:8", "--rank", "2:q", "--train-seconds", "30,60,90",
-                      "-o", tmp_path / "s.parquet", "--model", tmp_path / "m.json", "--json").json()
+                      "--select", "ensemble", "-o", tmp_path / "s.parquet", "--model", tmp_path / "m.json", "--json").json()
     sel = summary["selected"]
     assert summary["select"] == "ensemble" and len(sel["ensemble"]) >= 2
     assert sel["delays"] == max(m["delays"] for m in sel["ensemble"]) and sel["max_eigenvalue_magnitude"] < 1.003
