@@ -82,8 +82,7 @@ def _flight(doc, figures, st, profile, table):
         "vehicle": profile.name, "vehicle_mass_kg": float(profile.vehicle_mass_kg),
         "log": flight.meta.get("source", {}).get("name", ""), "format": params.get("format"),
         "start_s": float(params["start"]), "end_s": float(params["end"]), "duration_s": float(time[-1] - time[0]),
-        "window_reason": (f"--segment auto: the longest span armed, in air, under velocity/offboard control ({params['segment_span']})"
-                          if params.get("segment_span") else "the whole log (no flying span could be told apart)"),
+        "window_reason": _window_reason(params),
         "signals": [c for c in flight.names if c != "time"], "missing": [c for c in EXPECTED if c not in names],
         "swing_source": "measured by the swing sensor" if sensor != "none" else "estimated (no swing sensor)",
         "warnings": warnings, "samples": len(time), "ts_s": float(flight.ts),
@@ -208,6 +207,18 @@ def _loop(summary: dict | None) -> dict | None:
     out = {name: {k: m.get(k) for k in C.LOOP_KEYS if k in m} for name, m in loop.items() if name != "ratio"}
     out["ratio"] = loop.get("ratio", {})
     return out
+
+
+def _window_reason(params: dict) -> str:
+    """Why the flight table holds the window it holds: ingest's own account of --segment auto."""
+    auto = params.get("segment_auto")
+    if not auto:
+        return "the whole log (no flying span could be told apart)"
+    landing = "the log ends in the air" if auto.get("landing") is None else f"landing at {auto['landing']:.1f} s"
+    take_off = "the log starts in the air" if auto.get("take_off") is None else f"take-off at {auto['take_off']:.1f} s"
+    return (f"--segment auto kept {auto['kept_s']:.1f} s of {auto['logged_s']:.1f} s logged ({params['segment_span']}): "
+            f"{take_off}, {landing}; {auto['reason']}; trimmed {auto['trimmed_start_s']:.1f} s after take-off and "
+            f"{auto['trimmed_end_s']:.1f} s before landing (slack cable)")
 
 
 def _controller(doc, figures, st, plant):
