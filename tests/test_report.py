@@ -66,6 +66,25 @@ def test_the_example_report_runs_every_stage_and_recovers_the_payload(example_re
     built = json.loads((folder / "controller.json").read_text())["provenance"]["built_on"]
     assert doc["controller"]["built_on"] == built and built["model"] in ("identified", "whitebox")
     assert "--mass-estimate mass.json --length-estimate length.json" in commands_of(doc)["export-mpc"]
+    # the swing-vs-rise curve: an export-mpc variant per --reference-accel, flown on the steps stage's schedule
+    curve = doc["controller"]["reference_accel_curve"]
+    assert [(p["controller"], p["reference_accel_mps2"]) for p in curve] == [
+        ("mpc", 0.4), ("mpc", 0.8), ("mpc", 1.6), ("zv", None), ("zvd", None)]
+    assert doc["controller"]["reference_accel_mps2"] == 0.8
+    steps = doc["controller"]["steps"]["ratio"]
+    by_name = {(p["controller"], p["reference_accel_mps2"]): p for p in curve}
+    for point, name in ((by_name["mpc", 0.8], "mpc"), (by_name["zv", None], "zv"), (by_name["zvd", None], "zvd")):
+        assert point["swing_rms_ratio"] == pytest.approx(steps[name]["swing_rms_rad"], rel=1e-9)
+        assert point["rise_ratio"] == pytest.approx(steps[name]["rise_time_s"], rel=1e-9)
+    for accel in (0.4, 1.6):
+        assert f"--reference-accel {accel:g} -o controller-accel{accel:g}.json" in commands_of(doc)[f"export-mpc accel {accel:g}"]
+        variant = json.loads((folder / f"controller-accel{accel:g}.json").read_text())
+        assert variant["reference"]["acceleration_mps2"] == accel
+        flown = json.loads((folder / f"closed-loop-accel{accel:g}.json").read_text())["closed_loop"]["mpc"]
+        pid = json.loads((folder / "closed-loop.json").read_text())["closed_loop"]["pid"]
+        assert by_name["mpc", accel]["swing_rms_ratio"] == pytest.approx(flown["swing_rms_rad"] / pid["swing_rms_rad"])
+    # a gentler ramp rises more slowly (the knob's direction)
+    assert by_name["mpc", 0.4]["rise_ratio"] > by_name["mpc", 0.8]["rise_ratio"] > by_name["mpc", 1.6]["rise_ratio"]
     # the provenance lists the command that rebuilds each artefact, runnable in the flight's folder
     commands = {s["name"]: s["command"] for s in doc["stages"]}
     assert commands["smooth"] == "payloadctl smooth flight.parquet -o smooth.parquet"
@@ -117,11 +136,14 @@ def test_the_page_in_a_headless_browser(example_report, tmp_path):
     figures, numbers, overflow = _browser_check(folder / "report.html", doc, shot)
     names = {f["name"] for f in figures}
     assert names >= {"trajectory", "velocity", "hover_thrust", "swing", "length_fit", "landscape", "rollouts", "modes",
-                     "steps", "disturbance"}
+                     "steps", "disturbance", "reference_accel"}
     for f in figures:
         assert f["width"] > 200 and f["height"] > 100, f
         assert f["longest"] > 150 or f["images"] >= 1, f  # a drawn line of several points (an axis frame is ~30 characters), or the landscape's raster
     assert len(numbers) > 30
+    shown = {key for key, _ in numbers}
+    curve = doc["controller"]["reference_accel_curve"]
+    assert {f"controller.reference_accel_curve.{i}.{k}" for i in range(len(curve)) for k in ("swing_rms_ratio", "rise_ratio")} <= shown
     for key, text in numbers:
         value = dig(doc, key)
         if isinstance(value, str):

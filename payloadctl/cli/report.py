@@ -29,6 +29,12 @@ ARTEFACTS = {
     "export-mpc": "controller.json", "export-shaper": "shaper.json", "simulate steps": "closed-loop.parquet",
     "simulate disturbance": "disturbance.parquet",
 }
+#: the MPC's --reference-accel values [m/s^2] flown beside export-mpc's default (0.8, the "simulate steps"
+#: stage itself) for the page's swing-vs-rise curve: each an export-mpc variant flown on the same steps
+CURVE_ACCELS = (0.4, 1.6)
+for _a in CURVE_ACCELS:
+    ARTEFACTS[f"export-mpc accel {_a:g}"] = f"controller-accel{_a:g}.json"
+    ARTEFACTS[f"simulate accel {_a:g}"] = f"closed-loop-accel{_a:g}.parquet"
 #: extra files a stage writes besides its artefact
 EXTRA = {"search": ("model.json",)}
 REPORT_FILES = ("report.json", "report.html")
@@ -179,7 +185,8 @@ def _run_dask(jobs_list, jobs, scheduler, on_event) -> list[dict]:
 
 STAGE_ORDER = ("ingest", "ingest reference", "estimate-mass", "estimate-swing", "smooth", "estimate-length", "search",
                "predict", "predict white box", "baseline", "export-mpc", "export-shaper", "simulate steps",
-               "simulate disturbance", "page")
+               "simulate disturbance", *(f"{s} accel {a:g}" for a in CURVE_ACCELS for s in ("export-mpc", "simulate")),
+               "page")
 
 
 def run_flight(job: dict, on_event=None, events=None) -> dict:
@@ -375,8 +382,8 @@ def _pipeline(job: dict, folder: Path, notify) -> dict:
     swing_estimator = ["--swing-estimator", "swing.parquet"] if not sensor and st.ok("estimate-swing") else []
     fallback = (["--mass-estimate", "mass.json", "--length-estimate", "length.json"]
                 if st.ok("estimate-mass") and st.ok("estimate-length") else [])  # the white-box MPC where the model gives none
-    st.run("export-mpc", ["export-mpc", "model.json", *swing_estimator, *fallback, "-o", "controller.json"],
-           needs=("search",))
+    export = ["export-mpc", "model.json", *swing_estimator, *fallback]
+    st.run("export-mpc", [*export, "-o", "controller.json"], needs=("search",))
     shaper_from = "controller.json" if st.ok("export-mpc") else "length.json"
     st.run("export-shaper", ["export-shaper", "--from", shaper_from, "--profile", profile_path, "-o", "shaper.json"],
            needs=("export-mpc",) if st.ok("export-mpc") else ("estimate-length",))
@@ -391,10 +398,18 @@ def _pipeline(job: dict, folder: Path, notify) -> dict:
         if plant is None:
             st.skip(name, "needs estimate-mass and estimate-length (the plant the estimates describe)")
             continue
-        st.run(name, ["simulate", "--payload", "single", "--length", f"{plant['cable_length_m']:.4f}",
-                      "--mass", f"{plant['payload_mass_kg']:.4f}", "--vehicle-mass", f"{plant['vehicle_mass_kg']:.4f}",
-                      *scenario, *loop, "--profile", profile_path, "-o", out],
+        st.run(name, ["simulate", *_plant_options(plant), *scenario, *loop, "--profile", profile_path, "-o", out],
                needs=("export-mpc",) if st.ok("export-mpc") else ("estimate-length",), summary_file=summary_file)
+    for accel in CURVE_ACCELS:  # the swing-vs-rise curve: the MPC alone on the same steps, PID's flight is the steps stage's
+        name, controller = f"accel {accel:g}", f"controller-accel{accel:g}.json"
+        st.run(f"export-mpc {name}", [*export, "--reference-accel", f"{accel:g}", "-o", controller], needs=("export-mpc",))
+        if plant is None:
+            st.skip(f"simulate {name}", "needs estimate-mass and estimate-length (the plant the estimates describe)")
+            continue
+        flown = f"closed-loop-accel{accel:g}.parquet"
+        st.run(f"simulate {name}", ["simulate", *_plant_options(plant), *STEPS, "--controller", controller, "--profile",
+                                    profile_path, "-o", flown],
+               needs=(f"export-mpc {name}", "simulate steps"), summary_file=flown.replace(".parquet", ".json"))
     notify("page")
     from .report_page import assemble, write_page
 
@@ -417,6 +432,12 @@ def _plant(st: _Stages) -> dict | None:
     if not (values["payload_mass_kg"] > 0.01 and values["cable_length_m"] > 0.05 and all(map(math.isfinite, values.values()))):
         return None
     return values
+
+
+def _plant_options(plant: dict) -> list[str]:
+    """simulate's options for the plant the estimates describe (`_plant`)."""
+    return ["--payload", "single", "--length", f"{plant['cable_length_m']:.4f}", "--mass", f"{plant['payload_mass_kg']:.4f}",
+            "--vehicle-mass", f"{plant['vehicle_mass_kg']:.4f}"]
 
 
 def _flight_columns() -> list[str]:

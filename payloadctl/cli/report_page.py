@@ -12,6 +12,7 @@ import numpy as np
 from ..errors import PayloadctlError
 from ..report import content as C
 from ..report import figures as F
+from .report import CURVE_ACCELS
 
 #: canonical columns a user expects a flight to have (the rest of table.COLUMNS are optional)
 EXPECTED = ("vn", "ve", "vd", "vn_sp", "ve_sp", "an_sp", "ae_sp", "swing_n", "swing_e", "hover_thrust", "battery_v",
@@ -239,6 +240,15 @@ def _controller(doc, figures, st, plant):
                          "built_on": (mpc.get("provenance") or {}).get("built_on"),
                          "shaper": {"kind": shaper["shaper"]["type"], "times_s": shaper["shaper"]["times_s"],
                                     "amplitudes": shaper["shaper"]["amplitudes"]} if shaper else None}
+    variants = {}
+    for accel in CURVE_ACCELS:
+        if st.ok(f"simulate accel {accel:g}"):
+            variants[accel] = (_loop(_read_json(f"closed-loop-accel{accel:g}.json")) or {}).get("mpc")
+    curve = C.reference_accel_curve(steps, doc["controller"]["reference_accel_mps2"],
+                                    {a: m for a, m in variants.items() if m})
+    doc["controller"]["reference_accel_curve"] = curve
+    if any(p["controller"] == "mpc" and p["swing_rms_ratio"] is not None and p["rise_ratio"] is not None for p in curve):
+        figures["reference_accel"] = F.reference_accel_curve(curve, C.THRESHOLDS)
     for name, path, title in (("steps", "closed-loop.parquet", "velocity steps"),
                               ("disturbance", "disturbance.parquet", "disturbance scenario")):
         stage = "simulate " + name

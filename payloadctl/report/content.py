@@ -83,6 +83,26 @@ def verdict(steps: dict | None, disturbance: dict | None, model_nmae: float | No
             "model_beats_baseline": bool(model_ok)}
 
 
+def reference_accel_curve(steps: dict | None, default_accel_mps2: float | None, variants: dict) -> list[dict]:
+    """The MPC's swing-vs-rise trade-off as export-mpc's --reference-accel varies, beside the
+    shapers, on one step schedule: per point {controller, reference_accel_mps2 (None for a
+    shaper), swing_rms_ratio, rise_ratio}, both ratios to PID's flight of the steps comparison
+    (`steps`: the "simulate steps" closed_loop section); `variants` {A [m/s^2]: the MPC's metrics
+    flown with that A on the same schedule}; the steps comparison's own MPC is the point at
+    `default_accel_mps2`. MPC points by increasing A, then ZV, ZVD. Empty without PID's flight."""
+    from ..control.closed_loop import ratio
+
+    pid = (steps or {}).get("pid")
+    if not pid:
+        return []
+    mpc = dict(variants)
+    if "mpc" in steps and default_accel_mps2 is not None:
+        mpc[float(default_accel_mps2)] = steps["mpc"]
+    points = [("mpc", a, mpc[a]) for a in sorted(mpc)] + [(n, None, steps[n]) for n in reversed(SHAPERS) if n in steps]
+    return [{"controller": name, "reference_accel_mps2": a, "swing_rms_ratio": ratio(m, pid, "swing_rms_rad"),
+             "rise_ratio": ratio(m, pid, "rise_time_s")} for name, a, m in points]
+
+
 def swing_mode_list(mode: dict | None) -> list[dict]:
     """[{frequency_hz, damping_ratio}] of a control.mpc.swing_mode result (empty if none)."""
     if not mode:
@@ -97,11 +117,14 @@ def integrate_position(velocity: np.ndarray, ts: float) -> np.ndarray:
 
 
 def dig(doc: dict, key: str):
-    """The value at dotted `key` in nested dicts (None where absent)."""
+    """The value at dotted `key` in nested dicts and lists (an index part: 0, 1, ...; None where absent)."""
     for part in key.split("."):
-        if not isinstance(doc, dict) or part not in doc:
+        if isinstance(doc, list) and part.isdigit() and int(part) < len(doc):
+            doc = doc[int(part)]
+        elif isinstance(doc, dict) and part in doc:
+            doc = doc[part]
+        else:
             return None
-        doc = doc[part]
     return doc
 
 

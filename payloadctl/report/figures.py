@@ -174,3 +174,25 @@ def closed_loop(time_s, velocity, reference, swing, title: str) -> str:
     axes[1].plot(t, np.degrees(s), lw=0.9, color="C3")
     axes[1].set(ylabel="swing_n [deg]", xlabel="time [s]")
     return _finish(fig, axes)
+
+
+def reference_accel_curve(points: list[dict], thresholds: dict) -> str:
+    """Swing RMS against rise time, both as ratios to PID's on one step schedule: the MPC at each
+    --reference-accel A [m/s^2] (a line, labelled with A), the ZV and ZVD shapers, PID at (1, 1),
+    and the verdict's limits dashed (report.content.reference_accel_curve's points)."""
+    plt = pyplot()
+    fig, ax = plt.subplots(figsize=(7.5, 3.8))
+    drawn = [p for p in points if p["swing_rms_ratio"] is not None and p["rise_ratio"] is not None]
+    mpc = [p for p in drawn if p["controller"] == "mpc"]
+    ax.plot([p["rise_ratio"] for p in mpc], [p["swing_rms_ratio"] for p in mpc], "o-", color="C0", label="MPC (--reference-accel A)")
+    for p in mpc:
+        ax.annotate(f"A = {p['reference_accel_mps2']:g}", (p["rise_ratio"], p["swing_rms_ratio"]), textcoords="offset points",
+                    xytext=(6, 4), fontsize=8)
+    for k, p in enumerate(q for q in drawn if q["controller"] != "mpc"):
+        ax.plot([p["rise_ratio"]], [p["swing_rms_ratio"]], "sD"[k % 2], markersize=8, color=f"C{k + 1}", label=p["controller"].upper())
+    ax.plot([1.0], [1.0], "x", markersize=9, color="k", label="PID")
+    ax.axhline(thresholds["swing_rms_ratio_max"], color="0.5", lw=0.8, ls="--")
+    ax.axvline(thresholds["rise_ratio_max"], color="0.5", lw=0.8, ls="--")
+    ax.set(xlabel="rise time / PID's [1]", ylabel="swing RMS / PID's [1]", title="swing against rise (velocity steps)")
+    ax.set_ylim(bottom=0)
+    return _finish(fig, [ax])

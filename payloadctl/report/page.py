@@ -156,6 +156,24 @@ def _loop_table(doc: dict, which: str) -> str:
     return _table(head, rows)
 
 
+def _curve(doc: dict, figures: dict) -> str:
+    """The MPC's swing-vs-rise curve over --reference-accel, beside the shapers (ratios to PID's)."""
+    points = dig(doc, "controller.reference_accel_curve") or []
+    if not points:
+        return ""
+    key = "controller.reference_accel_curve"
+    rows = [(esc(p["controller"]), number(doc, f"{key}.{i}.reference_accel_mps2", "{:.2f}") if p["controller"] == "mpc" else "",
+             number(doc, f"{key}.{i}.swing_rms_ratio", "{:.2f}"), number(doc, f"{key}.{i}.rise_ratio", "{:.2f}"))
+            for i, p in enumerate(points)]
+    return ("<h3>Swing against rise: <code>export-mpc --reference-accel</code></h3>"
+            "<p>The MPC exported with each reference ramp A and flown on the same steps, beside the shapers; "
+            "lower A: less swing, slower rise.</p>"
+            + _table(("controller", "A [m/s^2]", "swing RMS / PID", "rise / PID"), rows)
+            + _figure(figures, "reference_accel", "Swing RMS against rise time, both as ratios to PID's on the velocity steps: "
+                                                   "the MPC at each --reference-accel A, the ZV and ZVD shapers, PID at (1, 1); "
+                                                   "dashed: the verdict's limits."))
+
+
 def _controller(doc: dict, figures: dict) -> str:
     c = doc.get("controller") or {}
     v = c.get("verdict") or {}
@@ -175,10 +193,12 @@ def _controller(doc: dict, figures: dict) -> str:
                  f'{number(doc, "controller.plant.cable_length_m")} m, vehicle {number(doc, "controller.plant.vehicle_mass_kg")} kg; '
                  f'MPC reference ramp {number(doc, "controller.reference_accel_mps2", "{:.2f}", "m/s^2")}.</p>')
     body += "<h3>Velocity steps</h3>" + _loop_table(doc, "steps") + _figure(figures, "steps", "The MPC on the velocity steps.")
+    body += _curve(doc, figures)
     body += ("<h3>Disturbance scenario</h3>" + _loop_table(doc, "disturbance")
              + _figure(figures, "disturbance", "The MPC in the disturbance scenario (payload released from 15 deg, wind steps)."))
     return ("<h2 id='controller'>5. Controller</h2>"
-            + _stage_note(doc, "export-mpc", "export-shaper", "simulate steps", "simulate disturbance") + body)
+            + _stage_note(doc, "export-mpc", "export-shaper", "simulate steps", "simulate disturbance",
+                          *(s["name"] for s in doc["stages"] if " accel " in s["name"])) + body)
 
 
 def _provenance(doc: dict) -> str:
