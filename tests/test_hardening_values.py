@@ -117,6 +117,8 @@ BOUNDED = {
     "simulate --battery 1e9": (["simulate", "-o", "s.parquet", "--duration", "2", "--battery", "1e9"], "--battery"),
     "simulate --battery 0.5": (["simulate", "-o", "s.parquet", "--duration", "2", "--battery", "0.5"], "--battery"),
     "simulate --battery 16.4 --duration 3000": (["simulate", "-o", "s.parquet", "--battery", "16.4", "--duration", "3000"], "empty after"),
+    "search --delays 2:1000000": (["search", "t.parquet", "-o", "s.parquet", "--method", "dmdc", "--delays", "2:1000000"], "--delays"),
+    "search --rank 2:100000": (["search", "t.parquet", "-o", "s.parquet", "--method", "dmdc", "--rank", "2:100000"], "--rank"),
     "search --jobs 1000000": (["search", "t.parquet", "-o", "s.parquet", "--method", "dmdc", "--jobs", "1000000"], "--jobs"),
     "export-mpc --disturbance-std 1e300": (["export-mpc", "m.json", "-o", "x.json", "--disturbance-std", "1e300"], "--disturbance-std"),
     "export-mpc --weights swing=1e300": (["export-mpc", "m.json", "-o", "x.json", "--weights", "swing=1e300"], "--weights"),

@@ -22,6 +22,10 @@ JSON_OPTION = typer.Option(False, "--json", help="Print a machine-readable JSON 
 PATH_ROLE = "payloadctl_path_role"
 
 
+
+#: the largest delay count q (and so rank) that fit-* and search take [samples]
+MOST_DELAYS = 500
+
 def reads(parameter):
     """Declare a command's typer Option or Argument (a path, or a list of paths) as an input:
     checked with the command's other paths before it runs (`check_declared_paths`)."""

@@ -10,10 +10,10 @@ from ..errors import DataError
 
 from .errors import UsageError, options, window_error
 from .app import app
-from .common import END_OPTION, JSON_OPTION, START_OPTION, emit, output_option, parse_list, read_table, reads, warn
+from .common import MOST_DELAYS, END_OPTION, JSON_OPTION, START_OPTION, emit, output_option, parse_list, read_table, reads, warn
 
 TABLE_ARG = reads(typer.Argument(..., help="Smoothed flight table (.parquet) from `payloadctl smooth`."))
-DELAYS = typer.Option(..., "--delays", "-q", min=1, max=500, help="Delay coordinates q (samples, the current one included).")
+DELAYS = typer.Option(..., "--delays", "-q", min=1, max=MOST_DELAYS, help="Delay coordinates q (samples, the current one included).")
 RANK = typer.Option(..., "--rank", "-p", min=1, help="SVD truncation rank p.")
 TRAIN_SECONDS = typer.Option(None, "--train-seconds", help="Training length in seconds, floor(T / ts) samples. Default: all samples after the test window (honest) or the whole record (thesis).")
 TRAIN_SAMPLES = typer.Option(None, "--train-samples", min=2, help="Training length in samples, instead of --train-seconds.")

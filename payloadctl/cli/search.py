@@ -11,7 +11,7 @@ from ..errors import DataError, WindowError
 
 from .errors import UsageError, window_error
 from .app import app
-from .common import (END_OPTION, JSON_OPTION, START_OPTION, emit, err_console, info, output_option, parse_list,
+from .common import (MOST_DELAYS, END_OPTION, JSON_OPTION, START_OPTION, emit, err_console, info, output_option, parse_list,
                      progress, read_table, reads, warn, writes)
 
 
@@ -32,7 +32,7 @@ def parse_range(text: str, option: str, allow_q: bool = False) -> tuple[list[int
             high, step = int(parts[1]), int(parts[2]) if len(parts) == 3 else 1
             if step < 1 or high < low:
                 raise ValueError
-            values = list(range(low, high + 1, step))
+            values = list(range(low, min(high, MOST_DELAYS + 1) + 1, step))
         else:
             values = sorted({int(v) for v in parse_list(text) or []})
     except ValueError:
@@ -40,6 +40,8 @@ def parse_range(text: str, option: str, allow_q: bool = False) -> tuple[list[int
                          f"{' (HIGH may be q)' if allow_q else ''}, got {text!r}") from None
     if not values or values[0] < 1:
         raise UsageError(f"{option} needs values of at least 1, got {text!r}")
+    if values[-1] > MOST_DELAYS:
+        raise UsageError(f"{option} takes values of at most {MOST_DELAYS} (samples), got {text!r}")
     return values, values[0], False
 
 
