@@ -74,7 +74,17 @@ $(R)/closed-loop.parquet $(R)/closed-loop.json &: $(R)/controller.json $(R)/mass
 $(R)/disturbance.parquet $(R)/disturbance.json &: $(R)/controller.json $(R)/mass.json $(R)/length.json $(PROFILE)
 	$(RUN) simulate $(PLANT) --scenario disturbance --controller controller.json --compare pid,zv,zvd --profile $(VEHICLE) -o disturbance.parquet --json > disturbance.json
 
-$(R)/report.html: $(R)/prediction-whitebox.parquet $(R)/shaper.json $(R)/closed-loop.parquet $(R)/disturbance.parquet
+# the swing-vs-rise curve: the MPC with --reference-accel A (0.4, 1.6 m/s^2; 0.8 is controller.json) flown on the same steps
+CURVE_ACCELS := 0.4 1.6
+
+$(R)/controller-accel%.json: $(R)/model.json $(R)/mass.json $(R)/length.json
+	$(RUN) export-mpc model.json --mass-estimate mass.json --length-estimate length.json --reference-accel $* -o controller-accel$*.json
+
+$(R)/closed-loop-accel%.parquet $(R)/closed-loop-accel%.json: $(R)/controller-accel%.json $(R)/closed-loop.parquet $(PROFILE)
+	$(RUN) simulate $(PLANT) --duration 40 --seed 7 --min-step 2 --max-step 3 --controller controller-accel$*.json --profile $(VEHICLE) -o closed-loop-accel$*.parquet --json > closed-loop-accel$*.json
+
+$(R)/report.html: $(R)/prediction-whitebox.parquet $(R)/shaper.json $(R)/closed-loop.parquet $(R)/disturbance.parquet \
+    $(foreach a,$(CURVE_ACCELS),$(R)/controller-accel$(a).json $(R)/closed-loop-accel$(a).parquet)
 	$(PAYLOADCTL) report $(FLIGHT) --profile $(PROFILE) --reference $(NOLOAD) $(if $(KNOWN_MASS),--known-mass $(KNOWN_MASS),) -o $(OUT) --reuse
 
 .DELETE_ON_ERROR:
