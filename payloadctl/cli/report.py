@@ -61,8 +61,9 @@ def report_command(
     as_json: bool = JSON_OPTION,
 ) -> None:
     """Run ingest, estimate-mass, estimate-swing, smooth, estimate-length, search, predict,
-    export-mpc, export-shaper and a closed-loop simulate with their defaults on each flight,
-    and write one self-contained page per flight (report.html) with its numbers (report.json).
+    export-mpc, export-shaper and a closed-loop simulate with their defaults on each flight
+    (and export-mpc at --reference-accel 0.4 and 1.6 m/s^2 flown on the same steps: the
+    swing-vs-rise curve), and write one self-contained page per flight (report.html) with its numbers (report.json).
 
     A failed stage does not stop the others that do not need it: the page shows it with its
     one-line error and the exit code is 3 (2 for a usage error). Same inputs, same bytes."""
