@@ -187,7 +187,7 @@ def reference_accel_curve(points: list[dict], thresholds: dict) -> str:
     ax.plot([p["rise_ratio"] for p in mpc], [p["swing_rms_ratio"] for p in mpc], "o-", color="C0", label="MPC (--reference-accel A)")
     for p in mpc:
         ax.annotate(f"A = {p['reference_accel_mps2']:g}", (p["rise_ratio"], p["swing_rms_ratio"]), textcoords="offset points",
-                    xytext=(6, 4), fontsize=8)
+                    xytext=(4, -12), fontsize=8)
     for k, p in enumerate(q for q in drawn if q["controller"] != "mpc"):
         ax.plot([p["rise_ratio"]], [p["swing_rms_ratio"]], "sD"[k % 2], markersize=8, color=f"C{k + 1}", label=p["controller"].upper())
     ax.plot([1.0], [1.0], "x", markersize=9, color="k", label="PID")
