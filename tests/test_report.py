@@ -60,7 +60,10 @@ def test_the_example_report_runs_every_stage_and_recovers_the_payload(example_re
     assert abs(doc["identification"]["swing_modes"]["identified"]["frequency_hz"] - 0.56) < 0.05
     ident = doc["identification"]
     assert 0 < ident["test_nmae"] < 0.1 and 0 < ident["baseline"]["test_nmae"] < 1
-    assert doc["controller"]["verdict"]["decision"] in ("fly the MPC", "fly the ZVD shaper", "fly the ZV shaper", "do not fly")
+    v = doc["controller"]["verdict"]
+    assert v["decision"] in ("fly the MPC", "fly the ZVD shaper", "fly the ZV shaper", "do not fly") or (
+        v["decision"].startswith("fly the MPC with --reference-accel "))
+    assert v["file"] is None or (folder / v["file"]).is_file()  # the file to fly is in the folder
     assert summary["flights"][0]["verdict"] == doc["controller"]["verdict"]["decision"]
     # the MPC says what it is built on; the white-box estimates are offered as export-mpc's fallback
     built = json.loads((folder / "controller.json").read_text())["provenance"]["built_on"]
@@ -206,6 +209,15 @@ def test_the_verdict_follows_its_stated_thresholds():
     slow = _loop({"mpc": (0.3, THRESHOLDS["rise_ratio_max"] + 0.1), "zvd": (0.5, 1.6)})
     v = verdict(slow, disturbance, 0.03, 0.04)
     assert v["decision"] == "fly the ZVD shaper" and any("mpc: rise_ratio" in r for r in v["reasons"])
+    # the default --reference-accel too slow, a faster point of the curve passes with less swing than ZVD: that point
+    curve = [{"controller": "mpc", "reference_accel_mps2": 0.8, "swing_rms_ratio": 0.3, "rise_ratio": 2.1},
+             {"controller": "mpc", "reference_accel_mps2": 1.6, "swing_rms_ratio": 0.45, "rise_ratio": 1.5},
+             {"controller": "mpc", "reference_accel_mps2": 3.2, "swing_rms_ratio": 0.8, "rise_ratio": 1.2}]
+    v = verdict(slow, disturbance, 0.03, 0.04, curve, 0.8)
+    assert v["decision"] == "fly the MPC with --reference-accel 1.6" and v["reference_accel_mps2"] == 1.6
+    # ...but not where that point swings more than the passing shaper, nor where the model loses to ARX
+    assert verdict(slow, disturbance, 0.03, 0.04, [dict(curve[1], swing_rms_ratio=0.55)], 0.8)["decision"] == "fly the ZVD shaper"
+    assert verdict(slow, disturbance, 0.05, 0.04, curve, 0.8)["decision"] == "fly the ZVD shaper"
     assert verdict(calm, disturbance, 0.03, 0.04)["decision"] == "do not fly"
     assert verdict(None, None, None, None)["decision"] == "do not fly"
 

@@ -12,7 +12,7 @@ import numpy as np
 from ..errors import PayloadctlError
 from ..report import content as C
 from ..report import figures as F
-from .report import CURVE_ACCELS
+from .report import ARTEFACTS, CURVE_ACCELS
 
 #: canonical columns a user expects a flight to have (the rest of table.COLUMNS are optional)
 EXPECTED = ("vn", "ve", "vd", "vn_sp", "ve_sp", "an_sp", "ae_sp", "swing_n", "swing_e", "hover_thrust", "battery_v",
@@ -230,10 +230,9 @@ def _controller(doc, figures, st, plant):
     steps = _loop(_read_json("closed-loop.json")) if st.ok("simulate steps") else None
     disturbance = _loop(_read_json("disturbance.json")) if st.ok("simulate disturbance") else None
     ident = doc.get("identification") or {}
-    verdict = C.verdict(steps, disturbance, ident.get("test_nmae"), (ident.get("baseline") or {}).get("test_nmae"))
     mpc = read_controller("controller.json") if st.ok("export-mpc") else {}
     shaper = read_controller("shaper.json") if st.ok("export-shaper") else {}
-    doc["controller"] = {"plant": plant, "steps": steps, "disturbance": disturbance, "verdict": verdict,
+    doc["controller"] = {"plant": plant, "steps": steps, "disturbance": disturbance,
                          "reference_accel_mps2": (mpc.get("reference") or {}).get("acceleration_mps2"),
                          "horizon_s": mpc["horizon"] * mpc["ts"] if mpc else None,
                          "mpc_swing_frequency_hz": (mpc.get("swing_mode") or {}).get("frequency_hz"),
@@ -247,6 +246,14 @@ def _controller(doc, figures, st, plant):
     curve = C.reference_accel_curve(steps, doc["controller"]["reference_accel_mps2"],
                                     {a: m for a, m in variants.items() if m})
     doc["controller"]["reference_accel_curve"] = curve
+    doc["controller"]["verdict"] = C.verdict(steps, disturbance, ident.get("test_nmae"),
+                                             (ident.get("baseline") or {}).get("test_nmae"), curve,
+                                             doc["controller"]["reference_accel_mps2"])
+    verdict, a = doc["controller"]["verdict"], doc["controller"]["verdict"]["reference_accel_mps2"]
+    shaper_kind = (doc["controller"]["shaper"] or {}).get("kind", "")
+    verdict["file"] = (ARTEFACTS[f"export-mpc accel {a:g}"] if a is not None
+                       else "controller.json" if verdict["decision"] == "fly the MPC"
+                       else "shaper.json" if verdict["decision"] == f"fly the {shaper_kind.upper()} shaper" else None)
     if any(p["controller"] == "mpc" and p["swing_rms_ratio"] is not None and p["rise_ratio"] is not None for p in curve):
         figures["reference_accel"] = F.reference_accel_curve(curve, C.THRESHOLDS)
     for name, path, title in (("steps", "closed-loop.parquet", "velocity steps"),

@@ -47,15 +47,39 @@ def controller_checks(name: str, steps: dict | None, disturbance: dict | None) -
     return checks
 
 
+def curve_checks(point: dict, default_checks: dict) -> dict:
+    """The thresholds' checks of one --reference-accel point of the MPC's curve: its own swing and
+    rise ratios; the disturbance check of the default MPC (the reference ramp does not act on a
+    disturbance at a constant setpoint, so the feedback's rejection is the same)."""
+    checks = {}
+    for check, key, limit in (("swing_rms_ratio", "swing_rms_ratio", THRESHOLDS["swing_rms_ratio_max"]),
+                              ("rise_ratio", "rise_ratio", THRESHOLDS["rise_ratio_max"])):
+        value = point.get(key)
+        checks[check] = {"value": value, "limit": limit, "passed": value is not None and value <= limit}
+    checks["disturbance_swing_ratio"] = dict(default_checks["disturbance_swing_ratio"])
+    return checks
+
+
 def verdict(steps: dict | None, disturbance: dict | None, model_nmae: float | None,
-            baseline_nmae: float | None) -> dict:
+            baseline_nmae: float | None, curve: list[dict] | None = None,
+            default_accel_mps2: float | None = None) -> dict:
     """Fly the MPC, fly a shaper, or do not fly, with the reasons: the MPC when its model beats
-    the ARX baseline and it passes every threshold (and swings no more than a passing shaper);
-    else the best passing shaper (ZVD before ZV); else do not fly."""
+    the ARX baseline and it passes every threshold (and swings no more than a passing shaper),
+    at export-mpc's own --reference-accel (`default_accel_mps2`, the steps comparison's MPC) or,
+    where that fails, at the point of the `reference_accel_curve` that passes with the least
+    swing (named in the decision); else the best passing shaper (ZVD before ZV); else do not fly."""
     model_ok = (model_nmae is not None and baseline_nmae is not None
                 and model_nmae <= THRESHOLDS["model_to_baseline_nmae_max"] * baseline_nmae)
     candidates = {name: controller_checks(name, steps, disturbance)
                   for name in ("mpc", *SHAPERS) if name in ((steps or {}).get("ratio") or {})}
+    variants = {}  # candidate name -> A [m/s^2] of the curve's other MPC points
+    if "mpc" in candidates:
+        for point in curve or []:
+            a = point.get("reference_accel_mps2")
+            name = f"mpc at --reference-accel {a:g}" if a is not None else None
+            if point.get("controller") == "mpc" and name and a != default_accel_mps2:
+                candidates[name] = curve_checks(point, candidates["mpc"])
+                variants[name] = a
     passing = {n: c for n, c in candidates.items() if all(v["passed"] for v in c.values())}
     reasons = []
     if "mpc" in candidates and not model_ok:
@@ -67,10 +91,13 @@ def verdict(steps: dict | None, disturbance: dict | None, model_nmae: float | No
         if failed:
             reasons.append(f"{name}: " + ", ".join(failed))
     shaper = next((n for n in SHAPERS if n in passing), None)
-    if "mpc" in passing and model_ok and (shaper is None or passing["mpc"]["swing_rms_ratio"]["value"]
-                                          <= passing[shaper]["swing_rms_ratio"]["value"]):
-        decision = "fly the MPC"
-        reasons.insert(0, f"the MPC passes every threshold (swing RMS x{passing['mpc']['swing_rms_ratio']['value']:.2f} of PID)")
+    mpcs = [n for n in ("mpc", *variants) if n in passing]
+    mpc = "mpc" if "mpc" in mpcs else min(mpcs, key=lambda n: passing[n]["swing_rms_ratio"]["value"], default=None)
+    if mpc is not None and model_ok and (shaper is None or passing[mpc]["swing_rms_ratio"]["value"]
+                                         <= passing[shaper]["swing_rms_ratio"]["value"]):
+        decision = "fly the MPC" if mpc == "mpc" else f"fly the MPC with --reference-accel {variants[mpc]:g}"
+        reasons.insert(0, f"the {'MPC' if mpc == 'mpc' else mpc.replace('mpc', 'MPC')} passes every threshold "
+                          f"(swing RMS x{passing[mpc]['swing_rms_ratio']['value']:.2f} of PID)")
     elif shaper is not None:
         decision = f"fly the {shaper.upper()} shaper"
         reasons.insert(0, f"the {shaper.upper()} shaper passes every threshold "
@@ -80,7 +107,9 @@ def verdict(steps: dict | None, disturbance: dict | None, model_nmae: float | No
         if not candidates:
             reasons.insert(0, "no controller could be flown in simulation")
     return {"decision": decision, "reasons": reasons, "thresholds": dict(THRESHOLDS), "checks": candidates,
-            "model_beats_baseline": bool(model_ok)}
+            "model_beats_baseline": bool(model_ok),
+            "reference_accel_mps2": variants.get(mpc) if decision.startswith("fly the MPC") else None}
+
 
 
 def reference_accel_curve(steps: dict | None, default_accel_mps2: float | None, variants: dict) -> list[dict]:

@@ -181,6 +181,8 @@ def _controller(doc: dict, figures: dict) -> str:
     if v:
         cls = "verdict no" if v["decision"] == "do not fly" else "verdict"
         body += (f'<p class="{cls}" data-key="controller.verdict.decision">{esc(v["decision"])}</p>'
+                 + (f'<p>The file to fly: <code data-key="controller.verdict.file">{esc(v["file"])}</code></p>'
+                    if v.get("file") else "")
                  + "<ul>" + "".join(f"<li>{esc(r)}</li>" for r in v.get("reasons", [])) + "</ul>"
                  + "<p>Thresholds: " + esc("; ".join(f"{k} {val:g}" for k, val in v.get("thresholds", {}).items())) + "</p>")
     built = c.get("built_on") or {}
