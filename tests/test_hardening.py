@@ -72,7 +72,7 @@ def test_2_6_an_interrupt_exits_128_plus_signal_with_one_line_and_no_output(tmp_
     warm.mkdir()
     run_cli("simulate", "-o", warm / "w.parquet", "--duration", "2")
     shutil.rmtree(warm)
-    proc = start_cli("simulate", "-o", "out.parquet", "--duration", "7200", cwd=tmp_path)
+    proc = start_cli("simulate", "-o", "out.parquet", "--duration", "3000", cwd=tmp_path)
     assert wait_for(lambda: handlers_installed(proc.pid))
     time.sleep(1.5)
     proc.send_signal(sig)
