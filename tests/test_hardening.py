@@ -48,6 +48,14 @@ def wait_for(condition, timeout=30.0, step=0.005) -> bool:
     return False
 
 
+def _alive(pid: int) -> bool:
+    """Whether process `pid` still runs (a zombie awaiting its reaper has ended)."""
+    try:
+        return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0] != "Z"
+    except OSError:
+        return False
+
+
 def children(pid: int) -> list[int]:
     out = []
     for entry in os.listdir("/proc"):
@@ -72,9 +80,10 @@ def test_2_6_an_interrupt_exits_128_plus_signal_with_one_line_and_no_output(tmp_
     warm.mkdir()
     run_cli("simulate", "-o", warm / "w.parquet", "--duration", "2")
     shutil.rmtree(warm)
-    proc = start_cli("simulate", "-o", "out.parquet", "--duration", "3000", cwd=tmp_path)
-    assert wait_for(lambda: handlers_installed(proc.pid))
+    proc = start_cli("simulate", "-o", "out.parquet", "--duration", "7200", cwd=tmp_path)  # minutes: cannot end first
+    assert wait_for(lambda: handlers_installed(proc.pid), timeout=120)
     time.sleep(1.5)
+    assert proc.poll() is None, proc.communicate()
     proc.send_signal(sig)
     out, err = proc.communicate(timeout=60)
     assert proc.returncode == 128 + sig
@@ -85,7 +94,8 @@ def test_2_6_an_interrupt_exits_128_plus_signal_with_one_line_and_no_output(tmp_
 def test_6_sigterm_during_the_write_leaves_no_temporary_file(tmp_path):
     """Case 6: SIGTERM while the output's temporary file is being written: it is removed, no output."""
     proc = start_cli("simulate", "-o", "out.ulg", "--duration", "600", cwd=tmp_path)
-    assert wait_for(lambda: any(n.endswith(".tmp") for n in os.listdir(tmp_path)) or proc.poll() is not None, step=0.001)
+    assert wait_for(lambda: any(n.endswith(".tmp") for n in os.listdir(tmp_path)) or proc.poll() is not None, step=0.001,
+                    timeout=120)
     assert proc.poll() is None, "the write finished before the signal could be sent"
     proc.send_signal(signal.SIGTERM)
     out, err = proc.communicate(timeout=60)
@@ -98,12 +108,13 @@ def test_6_sigterm_on_search_with_workers_ends_the_workers(tmp_path):
     proc = start_cli("search", FIXTURES / "single-l1.0-mp0.2.parquet", "-o", "s.parquet", "--method", "dmdc",
                      "-j", "2", "--test-seconds", "20", "--horizon-seconds", "5", "--train-seconds", "30",
                      "--delays", "2:200", "--select-on", "test", cwd=tmp_path)
-    assert wait_for(lambda: len(children(proc.pid)) >= 3 or proc.poll() is not None)  # resource tracker + 2 workers
+    # resource tracker + 2 workers; deadlines generous (conditions, not sleeps): another pytest worker may load the cores
+    assert wait_for(lambda: len(children(proc.pid)) >= 3 or proc.poll() is not None, timeout=120)
     kids = children(proc.pid)
     proc.send_signal(signal.SIGTERM)
-    proc.communicate(timeout=60)
+    proc.communicate(timeout=120)
     assert proc.returncode == 143
-    assert wait_for(lambda: not any(Path(f"/proc/{k}").exists() for k in kids), timeout=10)
+    assert wait_for(lambda: not any(_alive(k) for k in kids), timeout=120)
     assert os.listdir(tmp_path) == []
 
 
