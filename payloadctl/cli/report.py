@@ -43,6 +43,7 @@ REPORT_FILES = ("report.json", "report.html")
 STEPS = ("--duration", "40", "--seed", "7", "--min-step", "2", "--max-step", "3")
 COMPARE = "pid,zv,zvd"
 ATTITUDE = ("qw", "qx", "qy", "qz")
+NO_PLANT = "needs estimate-mass and estimate-length (the plant the estimates describe)"
 #: ingest's error where a log cannot be segmented (logs/segment.py)
 SEGMENT_ERROR = "automatic segmentation"
 
@@ -265,6 +266,38 @@ class _Stages:
         self.records.append(record)
         return error is None
 
+    def run_chains(self, chains: list[list[dict]], pool=None, meanwhile=None):
+        """Run each chain's stages in order (`run`'s keywords), the chains at once in `pool`'s worker
+        processes (None: one after another here), and `meanwhile()` here in the meantime; its value.
+        The records come in chain order either way. A stage's "after" names stages of other chains
+        it needs: where one did not succeed, the stage is recorded skipped and its outputs removed."""
+        if pool is None:
+            value = meanwhile() if meanwhile else None
+            results = [run_chain(None, chain, self.records, self.reuse, self.notify) for chain in chains]
+        else:
+            folder = os.getcwd()
+            pending = [pool.apply_async(run_chain, (folder, chain, self.records, self.reuse)) for chain in chains]
+            for chain in chains:
+                self.notify(chain[0]["name"])
+            value = meanwhile() if meanwhile else None
+            results = [p.get() for p in pending]
+        for chain, (records, warnings, seconds) in zip(chains, results):
+            self.seconds.update(seconds)
+            for spec, record in zip(chain, records):
+                missing = [n for n in spec.get("after", ()) if not self.ok(n)]
+                if missing:
+                    if record["status"] == "ok":
+                        for stale in (ARTEFACTS.get(spec["name"]), spec.get("summary_file")):
+                            if stale:
+                                Path(stale).unlink(missing_ok=True)
+                    record = {"name": spec["name"], "status": "skipped", "command": record["command"],
+                              "error": f"needs {', '.join(missing)}"}
+                    warnings = [w for w in warnings if not w.startswith(f"{spec['name']}: ")]
+                    self.seconds.pop(spec["name"], None)
+                self.records.append(record)
+            self.warnings += warnings
+        return value
+
     def compute(self, name: str, function, needs=()):
         """Run the report's own step `function()` (no command of its own); DataError -> failed."""
         missing = [n for n in needs if not self.ok(n)]
@@ -373,6 +406,16 @@ def _pipeline(job: dict, folder: Path, notify) -> dict:
            needs=base)
     st.run("search", ["search", "smooth.parquet", "--method", "dmdc", "-o", "search.parquet", "--model", "model.json"],
            needs=("smooth",))
+    pool = stage_pool() if job.get("threads") is None else None  # flights run here, one at a time: the cores are this one's
+    try:
+        return _after_search(job, st, profile, profile_path, table, sensor, notify, pool)
+    finally:
+        if pool is not None:
+            pool.terminate()  # every task has returned by now, or an error or an interrupt ends them
+            pool.join()
+
+
+def _after_search(job, st, profile, profile_path, table, sensor, notify, pool) -> dict:
     st.run("predict", ["predict", "model.json", "smooth.parquet", "-o", "prediction.parquet"], needs=("search",))
     predicted = _prediction_meta() if st.ok("predict") else None
     starts = ["--start-seconds", ",".join(f"{s:g}" for s in predicted["starts_s"])] if predicted else []
@@ -386,8 +429,8 @@ def _pipeline(job: dict, folder: Path, notify) -> dict:
     export = ["export-mpc", "model.json", *swing_estimator, *fallback]
     st.run("export-mpc", [*export, "-o", "controller.json"], needs=("search",))
     shaper_from = "controller.json" if st.ok("export-mpc") else "length.json"
-    st.run("export-shaper", ["export-shaper", "--from", shaper_from, "--profile", profile_path, "-o", "shaper.json"],
-           needs=("export-mpc",) if st.ok("export-mpc") else ("estimate-length",))
+    chains = [[{"name": "export-shaper", "argv": ["export-shaper", "--from", shaper_from, "--profile", profile_path, "-o", "shaper.json"],
+                "needs": ("export-mpc",) if st.ok("export-mpc") else ("estimate-length",)}]]
     plant = _plant(st)
     if st.ok("export-mpc"):
         loop = ["--controller", "controller.json", "--compare", COMPARE]
@@ -395,30 +438,84 @@ def _pipeline(job: dict, folder: Path, notify) -> dict:
         loop = ["--shaper-from", "length.json", "--compare", COMPARE]
     for name, scenario, out in (("simulate steps", list(STEPS), "closed-loop.parquet"),
                                 ("simulate disturbance", ["--scenario", "disturbance"], "disturbance.parquet")):
-        summary_file = out.replace(".parquet", ".json")
         if plant is None:
-            st.skip(name, "needs estimate-mass and estimate-length (the plant the estimates describe)")
+            chains.append([{"name": name, "skip": NO_PLANT}])
             continue
-        st.run(name, ["simulate", *_plant_options(plant), *scenario, *loop, "--profile", profile_path, "-o", out],
-               needs=("export-mpc",) if st.ok("export-mpc") else ("estimate-length",), summary_file=summary_file)
+        chains.append([{"name": name, "argv": ["simulate", *_plant_options(plant), *scenario, *loop, "--profile", profile_path,
+                                                "-o", out],
+                        "needs": ("export-mpc",) if st.ok("export-mpc") else ("estimate-length",),
+                        "summary_file": out.replace(".parquet", ".json")}])
     for accel in CURVE_ACCELS:  # the swing-vs-rise curve: the MPC alone on the same steps, PID's flight is the steps stage's
         name, controller = f"accel {accel:g}", f"controller-accel{accel:g}.json"
-        st.run(f"export-mpc {name}", [*export, "--reference-accel", f"{accel:g}", "-o", controller], needs=("export-mpc",))
+        chain = [{"name": f"export-mpc {name}", "argv": [*export, "--reference-accel", f"{accel:g}", "-o", controller],
+                  "needs": ("export-mpc",)}]
         if plant is None:
-            st.skip(f"simulate {name}", "needs estimate-mass and estimate-length (the plant the estimates describe)")
-            continue
-        flown = f"closed-loop-accel{accel:g}.parquet"
-        st.run(f"simulate {name}", ["simulate", *_plant_options(plant), *STEPS, "--controller", controller, "--profile",
-                                    profile_path, "-o", flown],
-               needs=(f"export-mpc {name}", "simulate steps"), summary_file=flown.replace(".parquet", ".json"))
-    notify("page")
-    from .report_page import assemble, write_page
+            chain.append({"name": f"simulate {name}", "skip": NO_PLANT})
+        else:
+            flown = f"closed-loop-accel{accel:g}.parquet"
+            chain.append({"name": f"simulate {name}", "argv": ["simulate", *_plant_options(plant), *STEPS, "--controller",
+                                                                controller, "--profile", profile_path, "-o", flown],
+                          "needs": (f"export-mpc {name}",), "after": ("simulate steps",),
+                          "summary_file": flown.replace(".parquet", ".json")})
+        chains.append(chain)
+    from .report_page import assemble_controller, assemble_flight, write_page
 
+    def first_sections():
+        t0 = time.perf_counter()
+        value = assemble_flight(job, st, profile, table, baseline)
+        return value, time.perf_counter() - t0
+
+    (doc, figures), seconds = st.run_chains(chains, pool, first_sections)
+    notify("page")
     t0 = time.perf_counter()
-    doc, figures = assemble(job, st, profile, profile_path, table, plant, baseline)
+    assemble_controller(doc, figures, job, st, profile_path, plant)
     write_page(doc, figures)
-    st.seconds["page"] = round(time.perf_counter() - t0, 3)
+    st.seconds["page"] = round(seconds + time.perf_counter() - t0, 3)
     return {**doc, "stage_seconds": st.seconds}
+
+
+def stage_pool():
+    """Two worker processes for one flight's independent stages (its closed-loop simulations) where
+    this machine has two cores or more, else None. Started early (their imports overlap the
+    stages before); the caller closes it."""
+    if len(os.sched_getaffinity(0)) < 2:
+        return None
+    import multiprocessing as mp
+
+    return mp.get_context("spawn").Pool(2, initializer=_stage_worker_init)
+
+
+def _stage_worker_init() -> None:
+    import signal
+
+    import numba
+
+    from . import _interrupt, _register
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C reaches the whole group: the parent ends the workers
+    signal.signal(signal.SIGTERM, _interrupt)  # the parent's terminate(): outputs rolled back, no temporary file
+    _register([])
+    numba.set_num_threads(1)
+
+
+def run_chain(folder: str | None, chain: list[dict], records: list[dict], reuse: bool, notify=None):
+    """Run `chain`'s stages (`_Stages.run`'s keywords, "after" left to the caller; or {name, skip:
+    reason}) in order in
+    `folder` (None: here), given the `records` of the stages before: (records, warnings, seconds)."""
+    here = os.getcwd()
+    if folder is not None:
+        os.chdir(folder)
+    try:
+        st = _Stages(notify or (lambda name: None), reuse)
+        st.records = list(records)
+        for spec in chain:
+            if "skip" in spec:
+                st.skip(spec["name"], spec["skip"])
+            else:
+                st.run(**{k: v for k, v in spec.items() if k != "after"})
+        return st.records[len(records):], st.warnings, st.seconds
+    finally:
+        os.chdir(here)
 
 
 def _plant(st: _Stages) -> dict | None:

@@ -30,8 +30,10 @@ def _guard(doc: dict, section: str, function):
         return None
 
 
-def assemble(job: dict, st, profile, profile_path: str, table: str, plant: dict | None, baseline) -> tuple[dict, dict]:
-    """(report.json document, {figure name: SVG}) of the flight in the current folder."""
+def assemble_flight(job: dict, st, profile, table: str, baseline) -> tuple[dict, dict]:
+    """(report.json document, {figure name: SVG}) of the flight in the current folder, its first
+    sections (the flight, white box, identification): they need none of the closed-loop stages,
+    so they are drawn while those run. `assemble_controller` completes both."""
     doc = {"schema": C.SCHEMA, "schema_version": C.VERSION, "name": job["name"], "stages": st.records,
            "flight": {}, "whitebox": None, "identification": None, "controller": None}
     figures: dict[str, str] = {}
@@ -41,9 +43,13 @@ def assemble(job: dict, st, profile, profile_path: str, table: str, plant: dict 
         _guard(doc, "white box", lambda: _whitebox(doc, figures, st, profile, table))
     if st.ok("search") and st.ok("predict"):
         _guard(doc, "identification", lambda: _identification(doc, figures, st, baseline))
+    return doc, figures
+
+
+def assemble_controller(doc: dict, figures: dict, job: dict, st, profile_path: str, plant: dict | None) -> None:
+    """The controller section and the provenance, once every stage has run (`assemble_flight`'s sequel)."""
     _guard(doc, "controller", lambda: _controller(doc, figures, st, plant))
     doc["provenance"] = _provenance(job, profile_path)
-    return doc, figures
 
 
 def write_page(doc: dict, figures: dict) -> None:
