@@ -238,3 +238,54 @@ def test_the_fleet_index_has_a_row_per_flight_with_its_numbers():
     assert 'href="a/report.html"' in rows[1] and 'data-flight="a" data-key="whitebox.payload_mass_kg">0.200<' in rows[1]
     assert "do not fly" in rows[2] and "search" in rows[2] and "fly the MPC" in rows[1]
     assert "<script" not in page and "http" not in page
+
+
+@pytest.mark.slow
+def test_a_dask_scheduler_gives_the_same_pages_and_index_as_worker_processes(tmp_path):
+    """--scheduler ADDRESS (a LocalCluster started here) and -j 2 write the same bytes, index.html
+    included; the index opens offline in the browser, a row per flight with report.json's numbers,
+    each link reaching that flight's page. Two 30 s fixture flights without --reference (the mass,
+    so the plant and its simulations, fail fast: the test stays lean)."""
+    distributed = pytest.importorskip("dask.distributed")
+    pytest.importorskip("playwright.sync_api")
+    from payloadctl.report.content import dig
+
+    flights = ["--profile", EXAMPLES / "honeybee.toml", FIXTURES / "noload.ulg", FIXTURES / "single-l0.5-mp0.2-ne.ulg"]
+    run_cli("report", *flights, "-o", tmp_path / "processes", "-j", "2", check=3)
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None,
+                                  silence_logs=40) as cluster:
+        run_cli("report", *flights, "-o", tmp_path / "dask", "--scheduler", cluster.scheduler_address, check=3)
+    files = sorted(p.relative_to(tmp_path / "dask") for p in (tmp_path / "dask").rglob("*") if p.is_file())
+    assert files == sorted(p.relative_to(tmp_path / "processes") for p in (tmp_path / "processes").rglob("*") if p.is_file())
+    assert Path("index.html") in files and Path("noload/report.html") in files
+    for name in files:
+        assert (tmp_path / "dask" / name).read_bytes() == (tmp_path / "processes" / name).read_bytes(), name
+    exe = chromium()
+    if exe is None:
+        pytest.skip("no chromium on this machine (apt-get install chromium)")
+    from playwright.sync_api import sync_playwright
+
+    docs = {n: json.loads((tmp_path / "dask" / n / "report.json").read_text()) for n in ("noload", "single-l0.5-mp0.2-ne")}
+    with sync_playwright() as p:
+        browser = p.chromium.launch(executable_path=exe, args=CHROMIUM_ARGS)
+        page = browser.new_context(offline=True).new_page()
+        errors = []
+        page.on("console", lambda m: errors.append(m.text) if m.type == "error" else None)
+        page.on("pageerror", lambda e: errors.append(str(e)))
+        page.goto((tmp_path / "dask" / "index.html").as_uri())
+        links = page.eval_on_selector_all("td a", "els => els.map(a => a.textContent)")
+        cells = page.eval_on_selector_all("[data-flight]", "els => els.map(e => [e.dataset.flight, e.dataset.key, e.textContent])")
+        page.click("text=single-l0.5-mp0.2-ne")
+        page.wait_for_load_state("load")
+        reached, figures = page.url, len(page.query_selector_all("figure[data-figure] svg"))
+        browser.close()
+    assert errors == [] and links == list(docs)
+    assert cells and {f for f, _, _ in cells} == set(docs)
+    for flight, key, text in cells:
+        value = dig(docs[flight], key)
+        if isinstance(value, str):
+            assert text == value, (flight, key)
+            continue
+        decimals = len(text.split(".")[1]) if "." in text else 0
+        assert abs(float(text) - value) <= 0.5 * 10 ** -decimals + 1e-12, (flight, key, text)
+    assert reached.endswith("/single-l0.5-mp0.2-ne/report.html") and figures >= 3
