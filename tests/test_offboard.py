@@ -14,7 +14,7 @@ import pytest
 pytest.importorskip("pymavlink")
 from pymavlink import mavutil  # noqa: E402
 
-from payloadctl.control.offboard import TYPE_MASK, OffboardLink, type_mask  # noqa: E402
+from payloadctl.control.offboard import TYPE_MASK, LinkSettings, OffboardLink, type_mask  # noqa: E402
 from payloadctl.runner import Runner  # noqa: E402
 
 from mpc_helpers import controller_document  # noqa: E402
@@ -63,9 +63,9 @@ def fly(measure_for_s: float, duration_s: float, slow_tick_s: float = 0.0, late_
     if spoofer is not None:
         other = threading.Thread(target=fake_px4, args=(port, received, measure_for_s, duration_s + 0.8), kwargs=spoofer)
         other.start()
-    result = OffboardLink(runner, f"udpin:127.0.0.1:{port}", reference=(1.0, 0.0), duration_s=duration_s,
-                          prestream_s=0.5, stale_after_s=0.1, connect_timeout_s=5.0, late_after_s=late_after_s,
-                          target_system=target_system).run()
+    settings = LinkSettings(reference=(1.0, 0.0), duration_s=duration_s, prestream_s=0.5, stale_after_s=0.1,
+                            connect_timeout_s=5.0, late_after_s=late_after_s, target_system=target_system)
+    result = OffboardLink(runner, f"udpin:127.0.0.1:{port}", settings).run()
     px4.join()
     if other is not None:
         other.join()
@@ -200,7 +200,7 @@ def test_a_measurement_a_busy_machine_delays_is_not_stale():
     from payloadctl.control.offboard import STALE_AFTER_S
 
     link = OffboardLink(Runner(controller_document()[0]), "udpin:127.0.0.1:1")
-    assert link.stale_after_s == STALE_AFTER_S == 0.25
+    assert link.settings.stale_after_s == STALE_AFTER_S == 0.25
     now = time.monotonic()
     for age, fresh in [(0.15, True), (0.3, False)]:
         link.values = {name: (0.0, now - age) for name in ("vn", "swing_n", "vd")}

@@ -237,7 +237,7 @@ def run_controller(
     measurement, a missed deadline or a failed solve it stops commanding (exit 3) so PX4's
     offboard-loss failsafe takes over.
     """
-    from ..control.offboard import OffboardLink
+    from ..control.offboard import LinkSettings, OffboardLink
     from ..runner import Runner
     from ..store.profile import read_profile
     from .simulate import DEFAULT_PROFILE
@@ -268,8 +268,10 @@ def run_controller(
     kind = (f"shaper {runner.document['shaper']['type']}, {runner.shaper.duration_s:.2f} s" if runner.setpoint == "velocity"
             else f"horizon {runner.qp.horizon}")
     info(f"loaded {controller}: ts {runner.ts} s, {kind}, self-tests passed; connecting {connect}")
-    link = OffboardLink(runner, connect, ref + [0.0] * (2 - len(ref)), stale_after, prestream, not no_offboard,
-                        duration, connect_timeout, late_after_s=late_after, speed_up=speed_up, target_system=target_system)
+    settings = LinkSettings(reference=tuple(ref + [0.0] * (2 - len(ref))), stale_after_s=stale_after, prestream_s=prestream,
+                            request_offboard=not no_offboard, duration_s=duration, connect_timeout_s=connect_timeout,
+                            late_after_s=late_after, speed_up=speed_up, target_system=target_system)
+    link = OffboardLink(runner, connect, settings)
     result = link.run()
     if result["ignored_messages"]:
         warn(f"ignored {sum(result['ignored_messages'].values())} message(s) from MAVLink senders other than the autopilot "

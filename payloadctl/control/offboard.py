@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import math
 import time
+from dataclasses import dataclass
 
 from ..errors import DataError, SettingError
 from ..linear import VELOCITY_OF
@@ -63,29 +64,42 @@ def type_mask(inputs) -> int:
 STALE_AFTER_S = 0.25
 
 
-class OffboardLink:
-    """Run `runner` against a MAVLink endpoint until `duration_s` passes or a safety stop."""
+@dataclass(frozen=True)
+class LinkSettings:
+    """How OffboardLink talks to the vehicle: the fixed velocity `reference` (vn_sp, ve_sp) [m/s]
+    used where the vehicle sends none; the safety stops `stale_after_s`, `late_after_s` (None:
+    one controller period) and `duration_s` (None: until a stop) [vehicle s]; `prestream_s` of
+    setpoints before offboard mode is requested (if `request_offboard`); `connect_timeout_s` for
+    the autopilot's first heartbeat [s]; this end's MAVLink (`source_system`, `source_component`);
+    the autopilot listened to (`target_system`, None: the first); `speed_up` of a simulated vehicle."""
 
-    def __init__(self, runner, connect: str, reference=(0.0, 0.0), stale_after_s: float = STALE_AFTER_S,
-                 prestream_s: float = 1.0, request_offboard: bool = True, duration_s: float | None = None,
-                 connect_timeout_s: float = 10.0, source_system: int = 1, source_component: int = 191,
-                 late_after_s: float | None = None, speed_up: float = 1.0, target_system: int | None = None):
+    reference: tuple[float, float] = (0.0, 0.0)
+    stale_after_s: float = STALE_AFTER_S
+    prestream_s: float = 1.0
+    request_offboard: bool = True
+    duration_s: float | None = None
+    connect_timeout_s: float = 10.0
+    source_system: int = 1
+    source_component: int = 191
+    late_after_s: float | None = None
+    speed_up: float = 1.0
+    target_system: int | None = None
+
+
+class OffboardLink:
+    """Run `runner` against a MAVLink endpoint `connect` until `settings.duration_s` passes or a safety stop."""
+
+    def __init__(self, runner, connect: str, settings: LinkSettings = LinkSettings()):
         self.runner = runner
         self.connect = connect
+        reference = settings.reference
         self.reference = {"vn_sp": float(reference[0]), "ve_sp": float(reference[1] if len(reference) > 1 else 0.0)}
-        self.stale_after_s = stale_after_s
-        self.prestream_s = prestream_s
-        self.request_offboard = request_offboard
-        self.duration_s = duration_s
-        self.connect_timeout_s = connect_timeout_s
-        self.late_after_s = runner.ts if late_after_s is None else late_after_s  # deadline slack [s]
-        self.speed_up = float(speed_up)
+        self.settings = settings
+        self.late_after_s = runner.ts if settings.late_after_s is None else settings.late_after_s  # deadline slack [s]
         self.velocity = getattr(runner, "setpoint", "acceleration") == "velocity"  # a shaper runner
         self.type_mask = type_mask(None if self.velocity else runner.inputs)
-        self.source = (source_system, source_component)
         #: the autopilot listened to: (system, component) of the first autopilot HEARTBEAT (of
         #: `target_system` when given); every other sender's messages are ignored and counted
-        self.target_system = target_system
         self.target: tuple[int, int] | None = None
         self.ignored: dict[str, int] = {}  # "system/component" -> messages ignored
         self.values: dict[str, tuple[float, float]] = {}  # name -> (value, arrival monotonic time)
@@ -143,7 +157,7 @@ class OffboardLink:
     def _is_autopilot(self, msg) -> bool:
         """A HEARTBEAT of an autopilot (component 1, an autopilot type), of `target_system` when given."""
         return (msg.get_srcComponent() == 1 and msg.autopilot != MAV_AUTOPILOT_INVALID
-                and (self.target_system is None or msg.get_srcSystem() == self.target_system))
+                and (self.settings.target_system is None or msg.get_srcSystem() == self.settings.target_system))
 
     def _clock_sample(self, boot_s: float, now: float) -> None:
         if self.clock_samples:
@@ -158,15 +172,15 @@ class OffboardLink:
             return None
         (b0, w0), (b1, w1) = self.clock_samples
         rate = (b1 - b0) / (w1 - w0)
-        if abs(rate / self.speed_up - 1.0) <= 0.25:
+        if abs(rate / self.settings.speed_up - 1.0) <= 0.25:
             return None
-        return f"the vehicle's clock runs at {rate:.2f}x real time, not the {self.speed_up:g}x speed-up asked for"
+        return f"the vehicle's clock runs at {rate:.2f}x real time, not the {self.settings.speed_up:g}x speed-up asked for"
 
     def _signals(self, now: float) -> dict | None:
         """Fresh measurements by name, or None when one is missing or stale."""
         out = {}
         for name in self._needed():
-            if name not in self.values or now - self.values[name][1] > self.stale_after_s / self.speed_up:
+            if name not in self.values or now - self.values[name][1] > self.settings.stale_after_s / self.settings.speed_up:
                 return None
             out[name] = self.values[name][0]
         for name in ("vn_sp", "ve_sp"):
@@ -202,8 +216,8 @@ class OffboardLink:
 
         address = parse_connection(self.connect)
         try:
-            link = mavutil.mavlink_connection(address.pymavlink, baud=address.baud, source_system=self.source[0],
-                                              source_component=self.source[1])
+            link = mavutil.mavlink_connection(address.pymavlink, baud=address.baud, source_system=self.settings.source_system,
+                                              source_component=self.settings.source_component)
         except (OSError, ValueError, ImportError) as exc:  # a bad address, a missing device, no pyserial
             raise SettingError(f"cannot open the MAVLink connection ({exc.__class__.__name__}: {exc}); "
                              "e.g. udp://:14540, udpout://HOST:PORT, tcp://HOST:PORT or serial:///dev/ttyACM0:57600",
@@ -218,16 +232,16 @@ class OffboardLink:
         link.mav.heartbeat_send(mav.MAV_TYPE_ONBOARD_CONTROLLER, mav.MAV_AUTOPILOT_INVALID, 0, 0, mav.MAV_STATE_ACTIVE)
 
     def _loop(self, link, mav) -> dict:
-        clock = self.speed_up  # vehicle seconds per wall second
+        clock = self.settings.speed_up  # vehicle seconds per wall second
         ts, late_after = self.runner.ts / clock, self.late_after_s / clock
         start = time.monotonic()
         # wait for the autopilot and a first full set of measurements (no commands before)
         last_beat = -1.0
         while self.target is None or self._signals(time.monotonic()) is None:
             now = time.monotonic()
-            if now - start > self.connect_timeout_s:
+            if now - start > self.settings.connect_timeout_s:
                 raise DataError(f"no heartbeat and measurements ({self._sources()}) within "
-                                f"{self.connect_timeout_s:g} s", self.connect)
+                                f"{self.settings.connect_timeout_s:g} s", self.connect)
             if now - last_beat >= 1.0:
                 self._heartbeat(link, mav)
                 last_beat = now
@@ -242,7 +256,7 @@ class OffboardLink:
         requested, stop = False, None
         while True:
             now = time.monotonic()
-            if self.duration_s is not None and clock * (now - first) >= self.duration_s:
+            if self.settings.duration_s is not None and clock * (now - first) >= self.settings.duration_s:
                 break
             if now < due:
                 self._drain(link)
@@ -254,7 +268,7 @@ class OffboardLink:
             self._drain(link)
             signals = self._signals(time.monotonic())
             if signals is None:
-                stop = f"stale measurement (older than {1e3 * self.stale_after_s:.0f} ms, --stale-after)"
+                stop = f"stale measurement (older than {1e3 * self.settings.stale_after_s:.0f} ms, --stale-after)"
                 break
             if (stop := self.clock_mismatch()) is not None:
                 break
@@ -276,7 +290,7 @@ class OffboardLink:
             if now - last_beat >= 1.0:
                 self._heartbeat(link, mav)
                 last_beat = now
-            if self.request_offboard and not requested and clock * (now - first) >= self.prestream_s:
+            if self.settings.request_offboard and not requested and clock * (now - first) >= self.settings.prestream_s:
                 link.mav.command_long_send(self.target[0], self.target[1], MAV_CMD_DO_SET_MODE, 0,
                                            mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, PX4_CUSTOM_MAIN_MODE_OFFBOARD,
                                            0, 0, 0, 0, 0)

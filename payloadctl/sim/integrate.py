@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import numpy as np
 from numba import njit
 
@@ -19,16 +21,41 @@ C_RATIO, C_NSUB, C_PID = range(3)
 F_DT, F_MEST, F_IMU = 0, 1, 2
 
 
+class KernelInputs(NamedTuple):
+    """The flight's inputs per log sample, each (n, 3) north, east, down: the velocity setpoint
+    [m/s] (an external prefilter writes it as the flight goes), the wind [m/s] and the noise of
+    the velocity estimate [m/s]."""
+
+    velocity_setpoint: np.ndarray
+    wind: np.ndarray
+    velocity_noise: np.ndarray
+
+
+class KernelConfig(NamedTuple):
+    """What holds for the whole flight: the plant's parameter vector (plant.P_* layout), its
+    active coordinates (bool, 7), the velocity gains (controller.K_* layout) and the integer
+    (C_*) and float (F_*) settings."""
+
+    plant_parameters: np.ndarray
+    active: np.ndarray
+    gains: np.ndarray
+    integers: np.ndarray
+    floats: np.ndarray
+
+
 @njit(cache=True)
-def run(x, S, i0, i1, v_sp, wind, v_noise, P, K, active, icfg, fcfg, ext_acc, out):
-    """Advance state x (and controller state S) over log samples i0..i1-1, writing out[i].
+def run(x, S, i0, i1, inputs, config, ext_acc, out):
+    """Advance state x (and controller state S) over log samples i0..i1-1 of `inputs`
+    (KernelInputs) under `config` (KernelConfig), writing out[i].
 
     Row i holds the state at sample i and the acceleration setpoint in effect from it.
     At every `ratio`-th sample the velocity PID ticks (if enabled) on the measured
-    velocity x' + v_noise[i]; a finite ext_acc[k] replaces the horizontal a_sp of axis k
+    velocity x' + velocity_noise[i]; a finite ext_acc[k] replaces the horizontal a_sp of axis k
     (0 north, 1 east) from sample i0 on (the external controller's tick), whatever the PID's
     tick grid; NaN leaves the axis to the PID.
     """
+    v_sp, wind, v_noise = inputs.velocity_setpoint, inputs.wind, inputs.velocity_noise
+    P, active, K, icfg, fcfg = config.plant_parameters, config.active, config.gains, config.integers, config.floats
     dt = fcfg[F_DT]
     h = dt / icfg[C_NSUB]
     n = x.shape[0]

@@ -18,7 +18,8 @@ from ..table import Flight, new_meta
 from . import plant, sensors
 from .controller import NSTATE as NCTRL
 from .controller import S_ACC, S_INT, S_VPREV, VelocityGains
-from .integrate import C_NSUB, C_PID, C_RATIO, F_DT, F_IMU, F_MEST, NOUT, OUT_ACC, OUT_ACC_SP, OUT_ENERGY, OUT_F, OUT_Q, OUT_QD, run
+from .integrate import (C_NSUB, C_PID, C_RATIO, F_DT, F_IMU, F_MEST, NOUT, OUT_ACC, OUT_ACC_SP, OUT_ENERGY, OUT_F, OUT_Q,
+                        OUT_QD, KernelConfig, KernelInputs, run)
 from .schedule import Schedule
 
 
@@ -274,7 +275,7 @@ def simulate(params: SimParams, schedule: Schedule, duration: float = 600.0, see
     reference = v_sp[:, :2].copy()
     imu = np.array([p.imu_accel_offset[0], p.imu_accel_offset[1] if east else 0.0, 0.0])
 
-    P, active, K = _parameter_vector(p), _active(p), p.gains.vector()
+    active = _active(p)
     m_est = p.total_mass
     x = np.zeros(plant.NSTATE)
     x[2] = -p.altitude
@@ -290,17 +291,17 @@ def simulate(params: SimParams, schedule: Schedule, duration: float = 600.0, see
     x[14:17] = m_est * (S[S_ACC:S_ACC + 3] + imu - np.array([0.0, 0.0, GRAVITY]))
     ratio = int(round(p.rate_hz / p.control_rate_hz))
     icfg = np.zeros(3, dtype=np.int64)
-    velocity_setpoint = getattr(controller, "setpoint", "acceleration") == "velocity"
     icfg[C_RATIO], icfg[C_NSUB], icfg[C_PID] = ratio, p.substeps, p.velocity_control
     fcfg = np.zeros(F_IMU + 3)
     fcfg[F_DT], fcfg[F_MEST], fcfg[F_IMU:F_IMU + 3] = dt, m_est, imu
+    inputs = KernelInputs(v_sp, wind, v_noise)
+    config = KernelConfig(_parameter_vector(p), active, p.gains.vector(), icfg, fcfg)
     out = np.zeros((n, NOUT))
     ext = np.full(2, np.nan)  # no external horizontal acceleration: the PID flies both axes
     if controller is None:
-        run(x, S, 0, n, v_sp, wind, v_noise, P, K, active, icfg, fcfg, ext, out)
+        run(x, S, 0, n, inputs, config, ext, out)
     else:
-        _run_external(controller, x, S, n, dt, v_sp, reference, wind, v_noise, P, K, active, icfg, fcfg, out, p, seed,
-                      velocity_setpoint)
+        _run_external(controller, p, seed, x, S, inputs, config, reference, out)
     diverged = ~np.all(np.isfinite(out), axis=1)
     if diverged.any():
         raise SettingError(f"the simulation diverged (non-finite state) at {t_rel[np.argmax(diverged)]:.3f} s: "
@@ -308,15 +309,21 @@ def simulate(params: SimParams, schedule: Schedule, duration: float = 600.0, see
     return _assemble(p, schedule, duration, seed, t_rel, out, wind, v_noise, v_sp, reference, imu, m_est, controller)
 
 
-def _run_external(controller, x, S, n, dt, v_sp, reference, wind, v_noise, P, K, active, icfg, fcfg, out, p, seed,
-                  velocity_setpoint):
+def _run_external(controller, p: SimParams, seed: int, x: np.ndarray, S: np.ndarray, inputs: KernelInputs,
+                  config: KernelConfig, reference: np.ndarray, out: np.ndarray) -> None:
+    """Fly `controller` (see simulate) from state x, S over the rows of `out`: the kernel `run`
+    between its ticks, each command held until the next; `reference` (n, 2) the schedule's
+    velocity [m/s] it is shown."""
     ts = float(controller.ts)
     if not (ts > 0):
         raise SettingError(f"controller.ts must be positive, got {ts}")
+    n, dt = out.shape[0], float(config.floats[F_DT])
+    v_sp, v_noise = inputs.velocity_setpoint, inputs.velocity_noise
+    velocity_setpoint = getattr(controller, "setpoint", "acceleration") == "velocity"
     # the sensor noise of the swing angle, drawn exactly as _assemble will draw it
     noise = _sensor_noise(p, seed, n, dt)
     ext = np.full(2, np.nan)  # NaN: the PID flies the axis
-    m_est, imu = fcfg[F_MEST], fcfg[F_IMU:F_IMU + 3]
+    m_est, imu = config.floats[F_MEST], config.floats[F_IMU:F_IMU + 3]
     i, tick = 0, 0
     while i < n:
         nxt = min(n, int(round((tick + 1) * ts / dt)))
@@ -341,7 +348,7 @@ def _run_external(controller, x, S, n, dt, v_sp, reference, wind, v_noise, P, K,
         for k, value in enumerate(velocity_overrides):
             if math.isfinite(value) and (k == 0 or p.axes == "ne"):
                 v_sp[i:nxt, k] = value
-        run(x, S, i, nxt, v_sp, wind, v_noise, P, K, active, icfg, fcfg, ext, out)
+        run(x, S, i, nxt, inputs, config, ext, out)
         i, tick = nxt, tick + 1
 
 
