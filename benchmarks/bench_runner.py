@@ -50,7 +50,7 @@ def main() -> None:
     with single_threaded_blas():
         for q in map(int, args.delays.split(",")):
             model = identify(flight, "dmdc", q, min(2 * q, 24))
-            cm = model.linear()
+            cm = model
             cases = [(q, cm, N, bound) for N in map(int, args.horizons.split(",")) for bound in (None, 11.5)]
             structured = structured_model(cm)
             cases += [("structured", structured, N, bound) for _, _, N, bound in cases]

@@ -6,7 +6,7 @@ The public API (docs/api.md has a tour)::
     flight = pc.smooth(pc.read_flight("flight.parquet"))
     found = pc.search(flight, "dmdc", delays=range(2, 31), ranks=(2, 40))
     model = found.fit_selected(found.select("best"))
-    runner = pc.Runner(pc.to_controller(model))
+    runner = pc.Runner(pc.to_controller(model.model_))
 
 Names resolve on first use (PEP 562), so `import payloadctl.runner` onboard loads numpy and
 osqp only, and the CLI loads only what its command needs.
@@ -45,7 +45,8 @@ _API = {
     # black box
     "DMDc": ("payloadctl.models.estimators", "DMDc"),
     "HAVOK": ("payloadctl.models.estimators", "HAVOK"),
-    "IdentifiedModel": ("payloadctl.models.identified", "IdentifiedModel"),
+    "LinearModel": ("payloadctl.linear", "LinearModel"),
+    "Identification": ("payloadctl.linear", "Identification"),
     "search": ("payloadctl.models.search", "search"),
     "flight_windows": ("payloadctl.models.protocol", "flight_windows"),
     "Search": ("payloadctl.models.search", "Search"),

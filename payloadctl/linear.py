@@ -12,7 +12,8 @@ matrices (`expand_model`).
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
+from functools import cached_property
 
 import numpy as np
 
@@ -39,6 +40,18 @@ def delay_shift(top_a: np.ndarray, top_b: np.ndarray, delays: int) -> tuple[np.n
     b = np.zeros((n, top_b.shape[1]))
     b[:ny] = top_b
     return a, b
+
+
+def output_rows(a: np.ndarray, b: np.ndarray, ny: int) -> np.ndarray:
+    """G = [B, A, A_d] (ny, nu + n): the first ny rows of a delay model, the rows that predict
+    y_{k+1} from [u_k; x_k] (thesis eq. 4.5)."""
+    return np.hstack([b[:ny], a[:ny]])
+
+
+def from_output_rows(rows: np.ndarray, nu: int) -> tuple[np.ndarray, np.ndarray]:
+    """The delay-layout (A, B) of output rows G = [B, A, A_d] (ny, nu + ny q) (output_rows' inverse)."""
+    ny = rows.shape[0]
+    return delay_shift(rows[:, nu:], rows[:, :nu], (rows.shape[1] - nu) // ny)
 
 
 def is_delay_shift(a: np.ndarray, b: np.ndarray | None, ny: int) -> bool:
@@ -91,13 +104,31 @@ def wrong_way_inputs(A, B, C, ts: float, pairs) -> list[str]:
     return found
 
 
+@dataclass(frozen=True)
+class Identification:
+    """How an identified model was made: `method` ("dmdc" | "havok"), the SVD truncation `rank` p,
+    every singular value of its data matrix (none for an average), the `windows` it trained on and
+    is scored on (models.protocol.Windows.to_dict with the scoring entries), the method's own
+    `matrices` (DMDc: A, A_d, B of eq. 4.5; HAVOK: A_tilde, B_tilde of eq. 4.12, oldest first)
+    and the fit `options` (output scaling; HAVOK: stabilise; refinements; ensemble members)."""
+
+    method: str
+    rank: int
+    singular_values: np.ndarray
+    windows: dict
+    matrices: dict = field(default_factory=dict)
+    options: dict = field(default_factory=dict)
+
+
 @dataclass
 class LinearModel:
-    """x_{k+1} = A x_k + B (u_k - u_bar), y_k = C x_k, on a grid of `ts` seconds.
+    """x_{k+1} = A x_k + B (u_k - u_bar), y_k = C x_k, on a grid of `ts` seconds: the one model
+    type that identification, the model files, prediction, control design and the runner share.
 
     `output_to_state` (n, ny) is the state of constant outputs y; `layout` "delay" (x = [y_k;
     ...; y_{k-q+1}], `delays` q) or "state" (`states` names the entries); `outputs` and `inputs`
-    name the signals (units: `units`).
+    name the signals (units: `units`). An identified model carries how it was made in
+    `identification` (its method, rank, windows, ...: read through the properties of those names).
     """
 
     A: np.ndarray
@@ -112,14 +143,25 @@ class LinearModel:
     delays: int | None = None
     states: list | None = None
     provenance: dict = field(default_factory=dict)
+    identification: Identification | None = None
 
-    @property
+    @cached_property
     def eigenvalue_magnitudes(self) -> np.ndarray:
+        """|eigenvalues| of A, descending (computed on first use: O(n^3))."""
         return eigenvalue_magnitudes(self.A)
 
     @property
     def spectral_radius(self) -> float:
-        return spectral_radius(self.A)
+        return float(self.eigenvalue_magnitudes[0])
+
+    @property
+    def n_outputs(self) -> int:
+        return len(self.outputs)
+
+    @property
+    def output_rows(self) -> np.ndarray:
+        """G = [B, A, A_d] of a delay model (output_rows)."""
+        return output_rows(self.A, self.B, self.n_outputs)
 
     def units(self) -> dict:
         """Signal name -> unit, for the outputs and inputs."""
@@ -129,8 +171,28 @@ class LinearModel:
         """wrong_way_inputs of this model (empty when every input moves its velocity output forward)."""
         return wrong_way_inputs(self.A, self.B, self.C, self.ts, velocity_pairs(self.outputs, self.inputs))
 
+    @property
+    def warnings(self) -> list[str]:
+        """What makes this model a poor one, though still a model fit, search and predict read and
+        score: each input moving its velocity output the wrong way (wrong_way_inputs; a controller
+        is refused from such a model, control.export)."""
+        return self.wrong_way_inputs()
 
-def delay_model(A, B, outputs, inputs, ts, u_bar, delays, provenance=None) -> LinearModel:
+    def _identified(self) -> Identification:
+        if self.identification is None:
+            raise AttributeError("this model was not identified from data (it has no identification)")
+        return self.identification
+
+    method = property(lambda self: self._identified().method, doc="Identification.method")
+    rank = property(lambda self: self._identified().rank, doc="Identification.rank")
+    singular_values = property(lambda self: self._identified().singular_values, doc="Identification.singular_values")
+    windows = property(lambda self: self._identified().windows, doc="Identification.windows")
+    matrices = property(lambda self: self._identified().matrices, doc="Identification.matrices")
+    options = property(lambda self: self._identified().options, doc="Identification.options")
+
+
+def delay_model(A, B, outputs, inputs, ts, u_bar, delays, provenance=None,
+                identification: Identification | None = None) -> LinearModel:
     """A delay-layout model x_k = [y_k; ...; y_{k-q+1}] (thesis eq. 4.8) from its (A, B)."""
     ny = len(outputs)
     n = ny * delays
@@ -140,7 +202,7 @@ def delay_model(A, B, outputs, inputs, ts, u_bar, delays, provenance=None) -> Li
     C = np.zeros((ny, n))
     C[:, :ny] = np.eye(ny)
     return LinearModel(A, B, C, np.tile(np.eye(ny), (delays, 1)), list(outputs), list(inputs), float(ts),
-                       np.asarray(u_bar, dtype=float), "delay", delays, None, provenance or {})
+                       np.asarray(u_bar, dtype=float), "delay", delays, None, provenance or {}, identification)
 
 
 def expand_model(model: dict):
@@ -179,5 +241,4 @@ def project_eigenvalues(model: LinearModel) -> LinearModel:
         shift[:, : n - ny] = np.eye(n - ny)
         if not np.allclose(A[ny:], shift, atol=1e-12):  # no longer a pure delay line: store it whole
             layout = "state"
-    return LinearModel(A, model.B, model.C, model.output_to_state, model.outputs, model.inputs, model.ts,
-                       model.u_bar, layout, model.delays, model.states, dict(model.provenance, stabilised=True))
+    return replace(model, A=A, layout=layout, provenance=dict(model.provenance, stabilised=True))

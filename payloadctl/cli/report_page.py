@@ -166,7 +166,7 @@ def _identification(doc, figures, st, baseline):
              "test_nmae_per_output": predicted["nmae"], "rollout_starts_s": predicted["starts_s"],
              "whitebox_test_nmae": read_prediction("prediction-whitebox.parquet")[1]["nmae_mean"] if st.ok("predict white box") else None,
              "notes": search.get("notes", [])}
-    modes = {"identified": swing_mode(model.linear())}
+    modes = {"identified": swing_mode(model)}
     if doc.get("whitebox") and doc["whitebox"].get("swing_mode"):
         modes["white box"] = doc["whitebox"]["swing_mode"]
     ident["swing_modes"] = {k: C.swing_mode_list(v)[0] for k, v in modes.items() if v}

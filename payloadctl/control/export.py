@@ -1,6 +1,6 @@
 """From an identified model (or white-box estimates) to a sealed controller document.
 
-    controller = to_controller(model)      # an IdentifiedModel or a fitted DMDc/HAVOK
+    controller = to_controller(model)      # an identified LinearModel (an estimator's model_)
     runner = Runner(controller)            # accepted as it is, self-tests replayed
 
 The workflow `export-mpc` runs: the model's stability check (spectral radius, optionally the
@@ -11,7 +11,7 @@ MPC design (control.mpc.export_controller), the swing source, the checksum. No f
 from __future__ import annotations
 
 import warnings as _warnings
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 from ..errors import DataError, SettingError
 from ..store.controller import HARD_LIMITS, SWING_ESTIMATOR_KEYS, seal, validate
@@ -58,8 +58,8 @@ def control_model_of(model, stabilise: bool = False, tolerance: float = 1e-3, pr
 
     Parameters
     ----------
-    model : IdentifiedModel or DMDc or HAVOK
-        The identified model (a fitted estimator gives its `model_`).
+    model : LinearModel
+        The identified model (a fitted estimator's `model_`).
     stabilise : bool
         Project eigenvalues outside the unit circle onto it instead of refusing the model.
     tolerance : float
@@ -79,13 +79,15 @@ def control_model_of(model, stabilise: bool = False, tolerance: float = 1e-3, pr
     UnstableModelError
         The spectral radius exceeds 1 + `tolerance` and `stabilise` is off.
     """
-    m = getattr(model, "model_", model)
+    m = model
+    if m.identification is None:
+        raise SettingError("an identified model is needed (a fitted estimator's model_, or read_model's)")
     states = len(m.outputs) * m.delays
     if states > HARD_LIMITS["states_max"]:
         raise DataError(f"the model has {states} states, more than a controller may ({HARD_LIMITS['states_max']})")
     info = {"method": m.method, "delays": m.delays, "rank": m.rank, "table_sha256": m.provenance.get("table_sha256"),
             "source": m.provenance.get("source"), "windows": m.windows, **(provenance or {})}
-    cm = m.linear(info)
+    cm = replace(m, provenance=info)
     wrong = cm.wrong_way_inputs()
     if wrong:  # a poor model still predicts; a controller made from it would push the wrong way
         raise WrongWayModelError(wrong[0])
@@ -159,7 +161,7 @@ def design_controller(model, *, control_model: str = "structured", horizon: int 
         raise SettingError(f"the control model must be one of {', '.join(CONTROL_MODELS)}, got {control_model!r}",
                            setting="control_model")
     notes = []
-    whitebox = isinstance(model, LinearModel)
+    whitebox = model.identification is None
     if whitebox:
         cm, built_on = model, {"model": "whitebox", "reason": reason or "the white-box mass and length estimates"}
     else:
@@ -193,8 +195,9 @@ def to_controller(model, **options) -> dict:
 
     Parameters
     ----------
-    model : IdentifiedModel, DMDc, HAVOK or LinearModel
-        The identified model, or a white-box control model (`whitebox_model`, with an LQR gain).
+    model : LinearModel
+        The identified model (with its identification: an estimator's `model_`, read_model's), or a
+        white-box control model (`whitebox_model`, with an LQR gain).
     **options
         control_model ("structured" or "identified"), horizon [steps], weights, accel_limit
         [m/s^2], rate_limit [m/s^3], swing_limit_deg ("auto", None or degrees), stabilise,

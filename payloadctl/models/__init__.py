@@ -3,5 +3,5 @@ coordinates, their rollouts and NMAE score (sec. 4.6.2), under the honest or the
 
     from payloadctl.models.dmdc import fit_dmdc
     from payloadctl.models.havok import fit_havok
-    from payloadctl.models.identified import identify, score, IdentifiedModel
+    from payloadctl.models.identified import identify, score   # an identified linear.LinearModel
 """

@@ -7,7 +7,7 @@
 
 Parameters are set in the constructor; `fit` returns the estimator, whose fitted attributes end
 in an underscore (`A_`, `B_`, `u_bar_`, `singular_values_`, `spectral_radius_`, `model_`, the
-IdentifiedModel that `write_model` and `to_controller` take).
+LinearModel that `write_model` and `to_controller` take).
 """
 
 from __future__ import annotations
@@ -17,7 +17,8 @@ import numpy as np
 from ..errors import DataError, SettingError
 from ..table import Flight
 from .protocol import HORIZON_SECONDS, ROLLOUTS, TEST_SECONDS, Windows, rollout_starts, samples_for
-from .identified import AXES, IdentifiedModel, fit_delay_model, identify, score as score_model
+from ..linear import Identification, LinearModel, delay_model
+from .identified import AXES, fit_delay_model, identify, score as score_model
 from .metrics import nmae, output_range
 from .rollout import rollout
 
@@ -83,24 +84,29 @@ class _DelayEstimator:
         whole = (0, len(y))
         windows = Windows("honest", (0, 0), whole, whole, whole, 0).to_dict(ts)
         windows["test_seconds"] = 0.0
-        return self._set(IdentifiedModel(self.method, self.delays, self.rank, float(ts), outputs, inputs, u_bar, a, b,
-                                         singular_values, windows, {"source": {"name": "arrays"}}, matrices, options))
+        identification = Identification(self.method, self.rank, singular_values, windows, matrices, options)
+        return self._set(delay_model(a, b, outputs, inputs, float(ts), u_bar, self.delays,
+                                     {"source": {"name": "arrays"}}, identification))
 
-    def _set(self, model: IdentifiedModel):
+    def _set(self, model: LinearModel):
         self.model_ = model
-        self.A_, self.B_, self.u_bar_ = model.A, model.B, model.u_bar
-        self.singular_values_ = model.singular_values
-        self.outputs_, self.inputs_ = list(model.outputs), list(model.inputs)
-        self.spectral_radius_ = float(model.eigenvalue_magnitudes[0])
         return self
 
+    A_ = property(lambda self: self._fitted().A, doc="A (ny q, ny q) of the fitted model_.")
+    B_ = property(lambda self: self._fitted().B, doc="B (ny q, nu) of the fitted model_.")
+    u_bar_ = property(lambda self: self._fitted().u_bar, doc="The input offset u_bar (nu,) of model_.")
+    singular_values_ = property(lambda self: self._fitted().singular_values, doc="Every singular value of the data matrix.")
+    outputs_ = property(lambda self: list(self._fitted().outputs), doc="The output names.")
+    inputs_ = property(lambda self: list(self._fitted().inputs), doc="The input names.")
+    spectral_radius_ = property(lambda self: self._fitted().spectral_radius, doc="The largest |eigenvalue| of A_.")
+
     @classmethod
-    def from_model(cls, model: IdentifiedModel):
+    def from_model(cls, model: LinearModel):
         """The fitted estimator of an identified model (read from a file, or picked by a search).
 
         Parameters
         ----------
-        model : IdentifiedModel
+        model : LinearModel
             A model of this estimator's method.
 
         Returns
@@ -115,7 +121,7 @@ class _DelayEstimator:
             est.stabilise = bool(model.options["stabilise"])
         return est._set(model)
 
-    def _fitted(self) -> IdentifiedModel:
+    def _fitted(self) -> LinearModel:
         if not hasattr(self, "model_"):
             raise SettingError(f"this {type(self).__name__} is not fitted yet: call fit first")
         return self.model_
@@ -143,7 +149,7 @@ class _DelayEstimator:
         x0 = h[::-1].reshape(1, -1)
         return rollout(m.A, m.B, x0, (u - m.u_bar)[None], m.n_outputs)[0]
 
-    def score(self, y, u=None, *, rollouts: int = ROLLOUTS, horizon_seconds: float = HORIZON_SECONDS) -> float:
+    def nmae(self, y, u=None, *, rollouts: int = ROLLOUTS, horizon_seconds: float = HORIZON_SECONDS) -> float:
         """Mean NMAE (eq. 4.20) of open-loop rollouts on data the model did not train on.
 
         Parameters
@@ -174,6 +180,22 @@ class _DelayEstimator:
         preds = np.stack([self.predict(u[s:s + horizon - 1], y[s - m.delays + 1:s + 1]) for s in starts])
         measured = np.stack([y[s:s + horizon] for s in starts])
         return float(np.mean(nmae(preds, measured, output_range(y, whole))))
+
+
+    def score(self, y, u=None, *, rollouts: int = ROLLOUTS, horizon_seconds: float = HORIZON_SECONDS) -> float:
+        """`nmae` (kept until the estimators follow the scikit-learn contract).
+
+        Parameters
+        ----------
+        y, u, rollouts, horizon_seconds
+            As for `nmae`.
+
+        Returns
+        -------
+        float
+            The mean NMAE.
+        """
+        return self.nmae(y, u, rollouts=rollouts, horizon_seconds=horizon_seconds)
 
 
 class DMDc(_DelayEstimator):
@@ -220,7 +242,7 @@ class HAVOK(_DelayEstimator):
 ESTIMATORS = {"dmdc": DMDc, "havok": HAVOK}
 
 
-def estimator(model: IdentifiedModel):
+def estimator(model: LinearModel):
     """The fitted DMDc or HAVOK estimator of an identified model."""
     return ESTIMATORS[model.method].from_model(model)
 

@@ -7,8 +7,7 @@ payloadctl.store.model.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field, replace
-from functools import cached_property
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -21,8 +20,8 @@ from .protocol import (HORIZON_SECONDS, ROLLOUTS, TEST_SECONDS, Windows, check_p
 from .dmdc import fit_dmdc
 from .havok import fit_havok
 from .metrics import nmae, output_range
-from ..linear import delay_shift, eigenvalue_magnitudes, spectral_radius, velocity_pairs, wrong_way_inputs
-from .rollout import delay_states, oldest_first, rollout, run_rollouts
+from ..linear import Identification, LinearModel, delay_model, from_output_rows, spectral_radius
+from .rollout import delay_states, oldest_first, run_rollouts
 
 METHODS = ("dmdc", "havok")
 #: how outputs are scaled inside the fit (the truncated SVD is not scale-invariant):
@@ -33,93 +32,6 @@ AXES = {
     "n": (["vn", "swing_n"], ["an_sp"]),
     "ne": (["vn", "ve", "swing_n", "swing_e"], ["an_sp", "ae_sp"]),
 }
-
-
-@dataclass
-class IdentifiedModel:
-    """A delay-embedded linear model x_{k+1} = A x_k + B (u_k - u_bar), x_k = [y_k; ...; y_{k-q+1}].
-
-    Parameters
-    ----------
-    method : str
-        "dmdc" or "havok".
-    delays, rank : int
-        q and p.
-    ts : float
-        Sample time [s].
-    outputs, inputs : list of str
-        Column names of y and u.
-    u_bar : numpy.ndarray, shape (nu,)
-        Input offset (sec. 4.6.6).
-    A, B : numpy.ndarray
-        (ny q, ny q) and (ny q, nu).
-    singular_values : numpy.ndarray
-        Every singular value of the data matrix.
-    windows : dict
-        The protocol and sample ranges (Windows.to_dict).
-    provenance : dict
-        The table's sha256, source and stage history.
-    matrices : dict
-        The method's own matrices (DMDc: A, A_d, B of eq. 4.5; HAVOK: A_tilde, B_tilde of eq.
-        4.12 in the thesis's oldest-first order).
-    options : dict
-        Fit options (output scaling; HAVOK: stabilise, stabilise_passes).
-    """
-
-    method: str
-    delays: int
-    rank: int
-    ts: float
-    outputs: list[str]
-    inputs: list[str]
-    u_bar: np.ndarray  # (nu,)
-    A: np.ndarray  # (ny*q, ny*q)
-    B: np.ndarray  # (ny*q, nu)
-    singular_values: np.ndarray
-    windows: dict
-    provenance: dict
-    matrices: dict = field(default_factory=dict)
-    options: dict = field(default_factory=dict)  # havok: stabilise, stabilise_passes
-
-    @property
-    def n_outputs(self) -> int:
-        return len(self.outputs)
-
-    def linear(self, provenance: dict | None = None):
-        """The model as the shared linear.LinearModel (delay layout), what control and the runner take.
-
-        Parameters
-        ----------
-        provenance : dict, optional
-            Provenance the control design carries into the controller file.
-
-        Returns
-        -------
-        linear.LinearModel
-        """
-        from ..linear import delay_model
-
-        return delay_model(self.A, self.B, self.outputs, self.inputs, self.ts, self.u_bar, self.delays, provenance)
-
-    @property
-    def output_rows(self) -> np.ndarray:
-        """G = [B, A, A_d] (ny, nu + ny q): the rows that predict y_{k+1} from [u_k, x_k] (eq. 4.5)."""
-        return np.hstack([self.B[:self.n_outputs], self.A[:self.n_outputs]])
-
-    @cached_property
-    def eigenvalue_magnitudes(self) -> np.ndarray:
-        """|eigenvalues| of A, descending (computed on first use: O((ny q)^3))."""
-        with single_threaded_blas():
-            return eigenvalue_magnitudes(self.A)
-
-    @property
-    def warnings(self) -> list[str]:
-        """What makes this model a poor one, though still a model fit, search and predict read and
-        score: each input moving its velocity output the wrong way (linear.wrong_way_inputs; a
-        controller is refused from such a model, control.export)."""
-        n = self.n_outputs * self.delays
-        return wrong_way_inputs(self.A, self.B, np.eye(self.n_outputs, n), self.ts,
-                                velocity_pairs(self.outputs, self.inputs))
 
 
 def check_signals(outputs, inputs) -> None:
@@ -139,20 +51,20 @@ def check_signals(outputs, inputs) -> None:
                            "what it predicts", setting="inputs")
 
 
-def validate_model(model: IdentifiedModel) -> None:
+def validate_model(model: LinearModel) -> None:
     """DataError (no path) naming the first thing that makes `model` one no stage can use: what
     store.model checks before it writes a model and after it reads one. A poor model (unstable,
     or an input moving its velocity the wrong way) is still a model: that is judged where a
     controller is made (control.export)."""
     from .protocol import PROTOCOLS
 
+    if model.identification is None or model.layout != "delay":
+        raise DataError("not an identified delay model (x_k = [y_k; ...; y_{k-q+1}] with its identification)")
     if model.method not in METHODS:
         raise DataError(f"unknown model method {model.method!r}")
     if not all(isinstance(v, int) and not isinstance(v, bool) and v >= 1 for v in (model.delays, model.rank)):
         raise DataError("model delays and rank must be positive integers")
-    if not (isinstance(model.ts, (int, float)) and not isinstance(model.ts, bool) and np.isfinite(model.ts)
-            and model.ts > 0):
-        raise DataError("model ts must be a positive number of seconds")
+    check_seconds(model.ts)
     try:
         check_signals(model.outputs, model.inputs)
     except SettingError as exc:
@@ -174,6 +86,12 @@ def validate_model(model: IdentifiedModel) -> None:
     if windows.protocol not in PROTOCOLS:
         raise DataError(f"unknown protocol {windows.protocol!r} in the model windows")
     _check_scoring(model.windows)
+
+
+def check_seconds(ts) -> None:
+    """DataError unless the sample time `ts` is a positive finite number [s]."""
+    if not (isinstance(ts, (int, float)) and not isinstance(ts, bool) and np.isfinite(ts) and ts > 0):
+        raise DataError("model ts must be a positive number of seconds")
 
 
 def _check_scoring(windows: dict) -> None:
@@ -204,7 +122,7 @@ def table_arrays(flight: Flight, outputs: list[str], inputs: list[str], for_what
 def identify(flight: Flight, method: str, delays: int, rank: int, outputs: list[str] | None = None,
              inputs: list[str] | None = None, protocol: str = "honest", test_seconds: float = TEST_SECONDS,
              train_seconds: float | None = None, train_samples: int | None = None,
-             stabilise: bool = True, scaling: str = "degrees", u_bar: np.ndarray | None = None) -> IdentifiedModel:
+             stabilise: bool = True, scaling: str = "degrees", u_bar: np.ndarray | None = None) -> LinearModel:
     """Fit `method` ("dmdc" | "havok") with q = `delays`, p = `rank` to the training window of
     `flight` under `protocol`; u_bar (sec. 4.6.6; default the mean training input, or as given, as
     for the members of an ensemble) is removed from the input before fitting.
@@ -224,14 +142,10 @@ def identify(flight: Flight, method: str, delays: int, rank: int, outputs: list[
     meta = flight.meta
     windows_doc = windows.to_dict(flight.ts)
     windows_doc["test_seconds"] = float(test_seconds)
-    return IdentifiedModel(
-        method=method, delays=int(delays), rank=int(rank), ts=flight.ts, outputs=outputs, inputs=inputs,
-        u_bar=u_bar, A=a, B=b, singular_values=singular_values,
-        windows=windows_doc,
-        provenance={"table_sha256": meta.get("sha256"), "source": meta.get("source", {}),
-                    "history": meta.get("history", []), "payloadctl_version": __version__},
-        matrices=matrices, options=options,
-    )
+    provenance = {"table_sha256": meta.get("sha256"), "source": meta.get("source", {}),
+                  "history": meta.get("history", []), "payloadctl_version": __version__}
+    return delay_model(a, b, outputs, inputs, flight.ts, u_bar, int(delays), provenance,
+                       Identification(method, int(rank), singular_values, windows_doc, matrices, options))
 
 
 def fit_delay_model(method: str, y: np.ndarray, u: np.ndarray, delays: int, rank: int, outputs: list[str],
@@ -281,7 +195,7 @@ def _step_response(a: np.ndarray, b: np.ndarray, horizon: int, ny: int) -> np.nd
                      for j in range(b.shape[1])], axis=2)
 
 
-def _training_arrays(model: IdentifiedModel, flight: Flight, for_what: str) -> tuple[np.ndarray, np.ndarray]:
+def _training_arrays(model: LinearModel, flight: Flight, for_what: str) -> tuple[np.ndarray, np.ndarray]:
     """y (N, ny) and the centred u - u_bar (N, nu) of `model`'s training window of `flight`."""
     y, u = table_arrays(flight, model.outputs, model.inputs, for_what)
     t0, t1 = model.windows["train"]["start_sample"], model.windows["train"]["stop_sample"]
@@ -298,7 +212,7 @@ def offset_correction(G: np.ndarray, y: np.ndarray, u: np.ndarray, horizon: int,
     dv/T and the drag at the mean speed), and a 20 s rollout drifts with every 0.01 m/s^2 of it."""
     ny, nu = y.shape[1], u.shape[1]
     q = (G.shape[1] - nu) // ny
-    a, b = delay_shift(G[:, nu:], G[:, :nu], q)
+    a, b = from_output_rows(G, nu)
     starts = _starts_every(q, len(y), horizon, every)
     if len(starts) == 0:
         return np.zeros(nu)
@@ -313,19 +227,19 @@ def offset_correction(G: np.ndarray, y: np.ndarray, u: np.ndarray, horizon: int,
 OFFSET_EVERY_SECONDS = 1.0
 
 
-def refine_offset(model: IdentifiedModel, flight: Flight, horizon_seconds: float = HORIZON_SECONDS,
-                  every_seconds: float = OFFSET_EVERY_SECONDS) -> IdentifiedModel:
+def refine_offset(model: LinearModel, flight: Flight, horizon_seconds: float = HORIZON_SECONDS,
+                  every_seconds: float = OFFSET_EVERY_SECONDS) -> LinearModel:
     """`model` with u_bar moved by offset_correction on its training window of `flight` (rollouts
     of `horizon_seconds` from every `every_seconds`); options.input_offset records it."""
     y, u = _training_arrays(model, flight, "the input-offset refinement")
     with single_threaded_blas():
         d = offset_correction(model.output_rows, y, u, samples_for(horizon_seconds, model.ts),
                               samples_for(every_seconds, model.ts))
-    return replace(model, u_bar=model.u_bar + d,
-                   options={**model.options, "input_offset": {"refined": True, "mean_input": model.u_bar.tolist()}})
+    options = {**model.options, "input_offset": {"refined": True, "mean_input": model.u_bar.tolist()}}
+    return replace(model, u_bar=model.u_bar + d, identification=replace(model.identification, options=options))
 
 
-def average_models(models: list[IdentifiedModel]) -> IdentifiedModel:
+def average_models(models: list[LinearModel]) -> LinearModel:
     """One delay model from several of one method, outputs, inputs and u_bar (average_rows): a single
     linear model that predict and export-mpc use as any other. Windows and provenance of the member
     with the longest training window; `options.ensemble` lists the members."""
@@ -335,14 +249,12 @@ def average_models(models: list[IdentifiedModel]) -> IdentifiedModel:
     output_rows = average_rows([m.output_rows for m in models])
     u_bar = models[0].u_bar
     q = (output_rows.shape[1] - nu) // ny
-    a, b = delay_shift(output_rows[:, nu:], output_rows[:, :nu], q)
+    a, b = from_output_rows(output_rows, nu)
     longest = max(models, key=lambda m: (m.windows["train"]["samples"], m.delays))
     members = [{"delays": m.delays, "rank": m.rank, "train_samples": m.windows["train"]["samples"]} for m in models]
-    return IdentifiedModel(
-        method=longest.method, delays=q, rank=max(m.rank for m in models), ts=longest.ts, outputs=list(longest.outputs),
-        inputs=list(longest.inputs), u_bar=u_bar, A=a, B=b, singular_values=np.zeros(0), windows=longest.windows,
-        provenance=longest.provenance, matrices=method_matrices(longest.method, a, b, ny, q),
-        options={**longest.options, "ensemble": members})
+    identification = Identification(longest.method, max(m.rank for m in models), np.zeros(0), longest.windows,
+                                    method_matrices(longest.method, a, b, ny, q), {**longest.options, "ensemble": members})
+    return delay_model(a, b, longest.outputs, longest.inputs, longest.ts, u_bar, q, longest.provenance, identification)
 
 
 def output_factors(outputs: list[str], scaling: str) -> np.ndarray:
@@ -422,16 +334,16 @@ def scoring_windows(model_windows: dict, n_samples: int, ts: float, protocol: st
     return Windows(protocol, (0, n_test), w.train, w.offset, scale, w.guard)
 
 
-def with_scoring(model: IdentifiedModel, horizon_seconds: float, n_rollouts: int, rule: dict | None = None) -> IdentifiedModel:
+def with_scoring(model: LinearModel, horizon_seconds: float, n_rollouts: int, rule: dict | None = None) -> LinearModel:
     """`model` with its rollout horizon [s], rollout count and the windows rule's choice
     (protocol.FlightWindows.to_dict) recorded in its windows: what `score` then uses by default."""
     windows = {**model.windows, "horizon_seconds": float(horizon_seconds), "rollouts": int(n_rollouts)}
     if rule is not None:
         windows["rule"] = rule
-    return replace(model, windows=windows)
+    return replace(model, identification=replace(model.identification, windows=windows))
 
 
-def score(model: IdentifiedModel, flight: Flight, protocol: str | None = None, n_rollouts: int | None = None,
+def score(model: LinearModel, flight: Flight, protocol: str | None = None, n_rollouts: int | None = None,
           horizon_seconds: float | None = None, start_seconds: list[float] | None = None) -> Prediction:
     """Open-loop rollouts of `model` on `flight` from measured initial conditions (the newest
     output and the q - 1 before it) driven by the measured input minus u_bar; NMAE (eq. 4.20).
@@ -526,7 +438,7 @@ def rows_refinement(G: np.ndarray, y: np.ndarray, u: np.ndarray, horizon: int, e
     impulse[0, 0, 0] = 1.0
 
     def simulate(G):
-        a, b = delay_shift(G[:, nu:], G[:, :nu], q)
+        a, b = from_output_rows(G, nu)
         predicted = fast_rollout(a, b, x0, inputs, ny)
         return predicted, a, b, float(np.sum(((predicted - measured) * w) ** 2))
 
@@ -561,8 +473,8 @@ def rows_refinement(G: np.ndarray, y: np.ndarray, u: np.ndarray, horizon: int, e
     return G, offset_correction(G, y, u, horizon, every)
 
 
-def refine_rows(model: IdentifiedModel, flight: Flight, radius_limit: float, horizon_seconds: float = HORIZON_SECONDS,
-                every_seconds: float = OFFSET_EVERY_SECONDS) -> IdentifiedModel:
+def refine_rows(model: LinearModel, flight: Flight, radius_limit: float, horizon_seconds: float = HORIZON_SECONDS,
+                every_seconds: float = OFFSET_EVERY_SECONDS) -> LinearModel:
     """`model` with its output rows and input offset refined by rows_refinement on its training
     window of `flight` (rollouts of `horizon_seconds` from every `every_seconds`), its largest
     eigenvalue magnitude kept below `radius_limit`; options.rows_refinement records it."""
@@ -571,7 +483,9 @@ def refine_rows(model: IdentifiedModel, flight: Flight, radius_limit: float, hor
     with single_threaded_blas():
         G, d = rows_refinement(model.output_rows, y, u, samples_for(horizon_seconds, model.ts),
                                samples_for(every_seconds, model.ts), radius_limit)
-    a, b = delay_shift(G[:, nu:], G[:, :nu], model.delays)
-    return replace(model, A=a, B=b, u_bar=model.u_bar + d, matrices=method_matrices(model.method, a, b, ny, model.delays),
-                   options={**model.options, "rows_refinement": {"radius_limit": float(radius_limit),
-                                                                 "input_offset_before": model.u_bar.tolist()}})
+    a, b = from_output_rows(G, nu)
+    options = {**model.options, "rows_refinement": {"radius_limit": float(radius_limit),
+                                                    "input_offset_before": model.u_bar.tolist()}}
+    return replace(model, A=a, B=b, u_bar=model.u_bar + d,
+                   identification=replace(model.identification, matrices=method_matrices(model.method, a, b, ny, model.delays),
+                                          options=options))

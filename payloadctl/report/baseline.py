@@ -3,15 +3,16 @@ split, scored from the same rollout starts, so the page shows whether the model 
 
 from __future__ import annotations
 
-from ..models.identified import IdentifiedModel, Prediction, identify, score
+from ..linear import LinearModel
+from ..models.identified import Prediction, identify, score
 
 #: output lags of the ARX baseline y_{k+1} = sum_{i<na} A_i y_{k-i} + B u_k: two per output
 #: cover the velocity and the pendulum's angle and rate (a fixed order, never tuned on a flight)
 ARX_LAGS = 2
 
 
-def arx_baseline(model: IdentifiedModel, flight, starts_s: list[float], horizon_s: float,
-                 lags: int = ARX_LAGS) -> tuple[IdentifiedModel, Prediction]:
+def arx_baseline(model: LinearModel, flight, starts_s: list[float], horizon_s: float,
+                 lags: int = ARX_LAGS) -> tuple[LinearModel, Prediction]:
     """(ARX model, its prediction): least squares y_{k+1} = sum_i A_i y_{k-i} + B (u_k - u_bar)
     on `model`'s training window (DMDc with `lags` delays at full rank p = ny q + nu, eq. 4.10
     without truncation), rolled out from `starts_s` [s] for `horizon_s` [s] and scored by NMAE

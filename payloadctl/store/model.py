@@ -5,7 +5,8 @@ from __future__ import annotations
 import numpy as np
 
 from ..errors import DataError
-from ..models.identified import IdentifiedModel, validate_model
+from ..linear import Identification, LinearModel, delay_model
+from ..models.identified import check_seconds, validate_model
 from ..table import UNITS
 from .atomic import dumps_json, is_count, read_json, write_bytes
 from .controller import checksum
@@ -20,7 +21,7 @@ def _matrix(a: np.ndarray) -> list:
     return np.asarray(a, dtype=np.float64).tolist()
 
 
-def model_document(model: IdentifiedModel, control: IdentifiedModel | None = None) -> dict:
+def model_document(model: LinearModel, control: LinearModel | None = None) -> dict:
     """The JSON document of `model` (plain lists of floats: written back, they read bit-identical),
     with its checksum (sha256 of the canonical JSON of every other key); `control`, a single model
     for export-mpc where `model` is not one (search's ensemble or refined pick), goes under `control`."""
@@ -31,7 +32,7 @@ def model_document(model: IdentifiedModel, control: IdentifiedModel | None = Non
     return doc
 
 
-def _fields(model: IdentifiedModel) -> dict:
+def _fields(model: LinearModel) -> dict:
     """A model's entries of the document (everything but schema, version, control and checksum)."""
     return {
         "method": model.method,
@@ -53,7 +54,7 @@ def _fields(model: IdentifiedModel) -> dict:
     }
 
 
-def model_bytes(model: IdentifiedModel, control: IdentifiedModel | None = None) -> bytes:
+def model_bytes(model: LinearModel, control: LinearModel | None = None) -> bytes:
     """The canonical bytes of `model` (and its `control` model), validated first
     (models.identified.validate_model, the check read_model applies): no stage writes a model a
     later stage refuses."""
@@ -63,7 +64,7 @@ def model_bytes(model: IdentifiedModel, control: IdentifiedModel | None = None) 
     return dumps_json(model_document(model, control)).encode()
 
 
-def write_model(path, model: IdentifiedModel, control: IdentifiedModel | None = None) -> None:
+def write_model(path, model: LinearModel, control: LinearModel | None = None) -> None:
     """Write `model` atomically; the same model gives the same bytes; DataError (nothing written)
     for a model read_model would refuse.
 
@@ -71,9 +72,9 @@ def write_model(path, model: IdentifiedModel, control: IdentifiedModel | None = 
     ----------
     path : str or path-like
         The JSON model file to write (schema payloadctl.model).
-    model : IdentifiedModel
+    model : LinearModel
         The model (an estimator's `model_`).
-    control : IdentifiedModel, optional
+    control : LinearModel, optional
         The single model export-mpc builds a controller from, where `model` is not one (search:
         the single best validated combination beside its ensemble or refined pick).
     """
@@ -94,7 +95,7 @@ def _array(doc: dict, key: str, shape: tuple, path: str) -> np.ndarray:
     return a
 
 
-def read_model(path) -> IdentifiedModel:
+def read_model(path) -> LinearModel:
     """Read and validate a model file (schema, version, checksum, shapes, finiteness, meaning).
 
     Parameters
@@ -104,13 +105,13 @@ def read_model(path) -> IdentifiedModel:
 
     Returns
     -------
-    IdentifiedModel
+    LinearModel
     """
     path = str(path)
     return _parse(_document(path), path)
 
 
-def read_control_model(path) -> tuple[IdentifiedModel, bool]:
+def read_control_model(path) -> tuple[LinearModel, bool]:
     """The model export-mpc builds a controller from: the file's `control` section (search's single
     best validated model) where it has one, else its model; and whether it was the section.
 
@@ -121,7 +122,7 @@ def read_control_model(path) -> tuple[IdentifiedModel, bool]:
 
     Returns
     -------
-    (IdentifiedModel, bool)
+    (LinearModel, bool)
     """
     path = str(path)
     doc = _document(path)
@@ -147,15 +148,15 @@ def _document(path: str) -> dict:
     return doc
 
 
-def _parse(doc: dict, path: str, where: str = "") -> IdentifiedModel:
-    """The validated IdentifiedModel of a document's model entries (`where` prefixes the errors)."""
+def _parse(doc: dict, path: str, where: str = "") -> LinearModel:
+    """The validated LinearModel of a document's model entries (`where` prefixes the errors)."""
     try:
         return _entries(doc, path)
     except DataError as exc:
         raise DataError(where + exc.message, path) from None
 
 
-def _entries(doc: dict, path: str) -> IdentifiedModel:
+def _entries(doc: dict, path: str) -> LinearModel:
     try:
         method, delays, rank, ts = doc["method"], doc["delays"], doc["rank"], doc["ts"]
         outputs = [o["name"] for o in doc["outputs"]]
@@ -175,14 +176,13 @@ def _entries(doc: dict, path: str) -> IdentifiedModel:
     sv = _array(doc, "singular_values", (len(doc.get("singular_values") or []),), path) if doc.get("singular_values") else np.zeros(0)
     shapes = {"A": (ny, ny), "A_d": (ny, n - ny), "B": (ny, nu), "A_tilde": (n, n), "B_tilde": (n, nu)}
     matrices = {k: _array(matrices_doc, k, shapes.get(k, np.shape(v)), path) for k, v in matrices_doc.items()}
-    model = IdentifiedModel(method=method, delays=delays, rank=rank, ts=ts, outputs=outputs, inputs=inputs,
-                            u_bar=u_bar, A=a, B=b, singular_values=sv, windows=windows,
-                            provenance=provenance, matrices=matrices, options=options)
     try:
+        check_seconds(ts)  # before delay_model takes it as a float
+        model = delay_model(a, b, outputs, inputs, ts, u_bar, delays, provenance,
+                            Identification(method, rank, sv, windows, matrices, options))
         validate_model(model)
     except DataError as exc:
         raise DataError(exc.message, path) from None
-    model.ts = float(ts)
     return model
 
 

@@ -21,7 +21,8 @@ import numpy as np
 from ...errors import DataError, SettingError
 from ...numerics import single_threaded_blas
 from ...table import Flight
-from ..identified import IdentifiedModel, identify
+from ...linear import LinearModel
+from ..identified import identify
 from .grid import SearchSpec, Unit, model_dimension
 from .scoring import Scores
 from .select import _spread, auto_pick, ensemble, lazy_radius, select as choose
@@ -146,7 +147,7 @@ class Selection:
         What the search command reports as `selected`.
     per_flight : dict
         The best and elbow picks per flight (and pooled).
-    model : IdentifiedModel, optional
+    model : LinearModel, optional
         The auto or ensemble pick's model (averaged, its input offset and output rows refined).
     auto : bool
         True when the "auto" rule chose `how`.
@@ -156,7 +157,7 @@ class Selection:
     rows: list[int]
     summary: dict | None
     per_flight: dict
-    model: IdentifiedModel | None = None
+    model: LinearModel | None = None
     auto: bool = False
 
 
@@ -289,7 +290,7 @@ class Search:
         Returns
         -------
         DMDc or HAVOK
-            The fitted estimator; its `model_` is the IdentifiedModel to write or export.
+            The fitted estimator; its `model_` is the LinearModel to write or export.
         """
         from ..estimators import estimator
 
@@ -339,7 +340,7 @@ def _number(x) -> float | None:
     return float(x) if np.isfinite(x) else None
 
 
-def fit_row(result: SearchResult, i: int, flight: Flight) -> IdentifiedModel:
+def fit_row(result: SearchResult, i: int, flight: Flight) -> LinearModel:
     """The combination of row `i`, fitted exactly as fit-dmdc/fit-havok fit it (same function, same options)."""
     spec, c = result.spec, result.columns
     with single_threaded_blas():

@@ -190,7 +190,7 @@ class Ensemble:
     and its validation and test NMAE with their spreads (over rollouts, and folds), mean over flights."""
 
     rows: list[int]
-    model: object  # models.identified.IdentifiedModel
+    model: object  # linear.LinearModel
     validation_nmae: float
     validation_spread: float
     test_nmae: float
