@@ -11,7 +11,8 @@ import numpy as np
 
 from payloadctl.models.dmdc import fit_dmdc
 from payloadctl.models.havok import fit_havok
-from payloadctl.models.identified import identify, score
+from payloadctl.models.fitting import identify
+from payloadctl.models.prediction import score
 from payloadctl.numerics import single_threaded_blas
 from payloadctl.sim import SimParams, random_step_schedule, simulate
 from payloadctl.smoothing import smooth_flight

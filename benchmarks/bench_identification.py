@@ -9,7 +9,7 @@ window. The test window is read only for that final score.
 - payloadctl: `search`'s default pick (Search.select's "auto": models.search.default_selection, the
   single best validated combination where the folds fit every training length at full length, else
   the ensemble of models.search.ensemble; either with its input offset and output rows refined on its
-  training data, identified.offset_correction and identified.rows_refinement), and
+  training data, refinement.offset_correction and refinement.rows_refinement), and
   its single best combination on validation (`--select best`, the mean training input as offset);
 - ARX: least squares y_{k+1} = sum_i A_i y_{k-i} + sum_j B_j u_{k-j} (numpy), na output and nb input lags;
 - PyDMD DMDc (pip install pydmd): on the delay-embedded state, operator U Atilde U^T and B rolled out
@@ -242,7 +242,7 @@ def main() -> None:
         print(f"skipped: {FLIGHTS} is absent (../shared is not beside this clone)")
         return
     from payloadctl.logs import read_log
-    from payloadctl.models.identified import AXES
+    from payloadctl.models.fitting import AXES
     from payloadctl.models.search import RankRange, Search, SearchSpec, run, select, warm_up
     from payloadctl.numerics import single_threaded_blas
     from payloadctl.smoothing import smooth_flight

@@ -26,7 +26,7 @@ def main() -> None:
     from payloadctl.control.closed_loop import RunnerHook, step_test_schedule
     from payloadctl.control.mpc import export_controller
     from payloadctl.control.structured import structured_model
-    from payloadctl.models.identified import identify
+    from payloadctl.models.fitting import identify
     from payloadctl.numerics import single_threaded_blas
     from payloadctl.runner import Runner
     from payloadctl.sim import SimParams, random_step_schedule, simulate

@@ -3,7 +3,7 @@
 Grid: delays 2..30, rank 2..min(2q+1, 50), training 30/60/90 s on the real flight
 ../shared/real-flights/l1.0-mp0.2-w0.5 (processed.csv through the thesis preset, smoothed with the
 default windows), honest protocol: 2676 combinations, each 10 rollouts of 666 samples (20 s).
-Prints, in one run: the refit's time (payloadctl.models.identified.identify + score per
+Prints, in one run: the refit's time (payloadctl.models.fitting.identify + prediction.score per
 combination), the search's compute time once compiled, the speed-up, the whole `payloadctl search`
 call with a warm compile cache, and the largest relative score difference.
 
@@ -48,7 +48,8 @@ def refit_noise(flight, method, model, cols, i) -> float:
     """How much the straightforward refit itself moves when its SVD is taken of the transpose
     (mathematically the same model): the rounding floor of any comparison."""
     from payloadctl.models import dmdc, havok
-    from payloadctl.models.identified import identify, score
+    from payloadctl.models.fitting import identify
+    from payloadctl.models.prediction import score
 
     original = dmdc.np.linalg.svd
 
@@ -110,9 +111,9 @@ def _jacobi_svd(r: np.ndarray):
 def exact_reference(flight, cols, searched: np.ndarray, refitted: np.ndarray) -> None:
     """Score every DMDc combination from an extended-precision fit (G rounded to double once, rolled
     out as the refit does) and print how far the search and the double refit are from it."""
-    from payloadctl.models import dmdc, identified
+    from payloadctl.models import dmdc, fitting, prediction
 
-    factors, original = {}, identified.fit_dmdc
+    factors, original = {}, fitting.fit_dmdc
 
     def extended_fit(y, u, delays, rank):
         y, u = dmdc.check_data(y, u, delays, rank)
@@ -126,13 +127,13 @@ def exact_reference(flight, cols, searched: np.ndarray, refitted: np.ndarray) ->
         g = (((z.T @ u_r[:, :rank]) / s[:rank]) @ v_r[:, :rank].T).astype(float)
         return dmdc.DMDcFit(g[:, :ny], g[:, ny:ny * delays], g[:, ny * delays:], s.astype(float), delays, rank)
 
-    identified.fit_dmdc = extended_fit
+    fitting.fit_dmdc = extended_fit
     try:
-        exact = np.array([identified.score(identified.identify(flight, "dmdc", int(cols["delays"][i]), int(cols["rank"][i]),
-                                                               train_samples=int(cols["train_samples"][i])), flight).nmae
+        exact = np.array([prediction.score(fitting.identify(flight, "dmdc", int(cols["delays"][i]), int(cols["rank"][i]),
+                                                             train_samples=int(cols["train_samples"][i])), flight).nmae
                           for i in range(len(cols["delays"]))])
     finally:
-        identified.fit_dmdc = original
+        fitting.fit_dmdc = original
     for name, scores in (("search", searched), ("double-precision refit", refitted)):
         print(f"{name} vs the extended-precision refit: {_relative(scores, exact)}")
 
@@ -176,7 +177,8 @@ def main() -> None:
         print(f"skipped: {FLIGHT} is absent (../shared is not beside this clone)")
         return
 
-    from payloadctl.models.identified import identify, score
+    from payloadctl.models.fitting import identify
+    from payloadctl.models.prediction import score
     from payloadctl.models.protocol import samples_for
     from payloadctl.models.search import RankRange, SearchSpec, run, warm_up
     from payloadctl.store.flight import read_flight

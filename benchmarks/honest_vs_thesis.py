@@ -37,7 +37,8 @@ def thesis_best_rows() -> dict:
 def three_ways(flight, method, q, p, outputs, inputs, train_samples):
     """(thesis as published, thesis model scored honestly, honest model) mean NMAE, and the honest training length."""
     from payloadctl.models import protocol as P
-    from payloadctl.models.identified import identify, score
+    from payloadctl.models.fitting import identify
+    from payloadctl.models.prediction import score
 
     insample = identify(flight, method, q, p, outputs, inputs, protocol="thesis", train_samples=train_samples)
     guard = P.smoothing_guard(flight.meta["history"])
@@ -54,7 +55,7 @@ def main() -> None:
         print(f"skipped: {folder} is absent")
         return
     from payloadctl.logs import read_log
-    from payloadctl.models.identified import AXES
+    from payloadctl.models.fitting import AXES
     from payloadctl.smoothing import smooth_flight
 
     best = thesis_best_rows()

@@ -106,11 +106,25 @@ def wrong_way_inputs(A, B, C, ts: float, pairs) -> list[str]:
 
 @dataclass(frozen=True)
 class Identification:
-    """How an identified model was made: `method` ("dmdc" | "havok"), the SVD truncation `rank` p,
-    every singular value of its data matrix (none for an average), the `windows` it trained on and
-    is scored on (models.protocol.Windows.to_dict with the scoring entries), the method's own
-    `matrices` (DMDc: A, A_d, B of eq. 4.5; HAVOK: A_tilde, B_tilde of eq. 4.12, oldest first)
-    and the fit `options` (output scaling; HAVOK: stabilise; refinements; ensemble members)."""
+    """How an identified model was made.
+
+    Parameters
+    ----------
+    method : str
+        "dmdc" (thesis sec. 4.4) or "havok" (sec. 4.5).
+    rank : int
+        The SVD truncation rank p.
+    singular_values : numpy.ndarray
+        Every singular value of the data matrix, descending (none for an average).
+    windows : dict
+        The windows it trained on and is scored on (models.protocol.Windows.to_dict with the
+        scoring entries: test_seconds, horizon_seconds, rollouts, rule).
+    matrices : dict
+        The method's own matrices: DMDc A, A_d, B (eq. 4.5); HAVOK A_tilde, B_tilde (eq. 4.12)
+        in the thesis's oldest-first order.
+    options : dict
+        Fit options: output scaling; HAVOK stabilise; refinements; ensemble members.
+    """
 
     method: str
     rank: int
@@ -125,10 +139,29 @@ class LinearModel:
     """x_{k+1} = A x_k + B (u_k - u_bar), y_k = C x_k, on a grid of `ts` seconds: the one model
     type that identification, the model files, prediction, control design and the runner share.
 
-    `output_to_state` (n, ny) is the state of constant outputs y; `layout` "delay" (x = [y_k;
-    ...; y_{k-q+1}], `delays` q) or "state" (`states` names the entries); `outputs` and `inputs`
-    name the signals (units: `units`). An identified model carries how it was made in
-    `identification` (its method, rank, windows, ...: read through the properties of those names).
+    Parameters
+    ----------
+    A, B, C : numpy.ndarray
+        (n, n), (n, nu), (ny, n).
+    output_to_state : numpy.ndarray
+        (n, ny): the state of constant outputs y.
+    outputs, inputs : list of str
+        The signals' names (units: `units`).
+    ts : float
+        Sample time [s].
+    u_bar : numpy.ndarray
+        (nu,): the input offset (thesis sec. 4.6.6).
+    layout : str
+        "delay" (x_k = [y_k; ...; y_{k-q+1}], eq. 4.8) or "state".
+    delays : int, optional
+        q of a delay model.
+    states : list of str, optional
+        The state entries' names of a "state" model.
+    provenance : dict
+        Where the model comes from (the table's sha256, source, history; control design's notes).
+    identification : Identification, optional
+        How an identified model was made (read through `method`, `rank`, `windows`, ...); None
+        for a model built from physics (the white box).
     """
 
     A: np.ndarray
@@ -164,11 +197,22 @@ class LinearModel:
         return output_rows(self.A, self.B, self.n_outputs)
 
     def units(self) -> dict:
-        """Signal name -> unit, for the outputs and inputs."""
+        """Signal name -> unit, for the outputs and inputs.
+
+        Returns
+        -------
+        dict
+        """
         return {name: UNITS.get(name, "") for name in [*self.outputs, *self.inputs]}
 
     def wrong_way_inputs(self) -> list[str]:
-        """wrong_way_inputs of this model (empty when every input moves its velocity output forward)."""
+        """wrong_way_inputs of this model.
+
+        Returns
+        -------
+        list of str
+            One message per input moving its velocity output the wrong way; empty when none does.
+        """
         return wrong_way_inputs(self.A, self.B, self.C, self.ts, velocity_pairs(self.outputs, self.inputs))
 
     @property

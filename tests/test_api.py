@@ -90,7 +90,7 @@ def test_the_tour_predicts_and_commands(tour):
 
 
 def test_estimators_fit_flights_and_arrays_alike():
-    from payloadctl.models.identified import identify
+    from payloadctl.models.fitting import identify
 
     flight = pc.smooth(pc.read_flight(FIXTURE))
     for cls in (pc.DMDc, pc.HAVOK):

@@ -8,7 +8,8 @@ import pytest
 
 from payloadctl.errors import DataError, SettingError
 from payloadctl.models import protocol as P
-from payloadctl.models.identified import identify, score, score_whitebox
+from payloadctl.models.fitting import identify
+from payloadctl.models.prediction import score, score_whitebox
 from payloadctl.models.metrics import nmae, output_range
 from payloadctl.store.model import model_bytes, read_model, write_model
 

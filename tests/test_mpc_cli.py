@@ -16,7 +16,7 @@ from mpc_helpers import cart_pendulum
 @pytest.fixture(scope="module")
 def model_file(tmp_path_factory):
     """A DMDc model of a short simulated flight (l = 1 m), through the store's own writer."""
-    from payloadctl.models.identified import identify
+    from payloadctl.models.fitting import identify
     from payloadctl.sim import SimParams, random_step_schedule, simulate
     from payloadctl.smoothing import smooth_flight
     from payloadctl.store.model import write_model

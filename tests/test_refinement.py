@@ -1,9 +1,9 @@
-"""identified.rows_refinement: Gauss-Newton on the simulation error of a delay model's output rows."""
+"""refinement.rows_refinement: Gauss-Newton on the simulation error of a delay model's output rows."""
 
 import numpy as np
 
 from payloadctl.linear import delay_shift, eigenvalue_magnitudes
-from payloadctl.models.identified import rows_refinement
+from payloadctl.models.refinement import rows_refinement
 from payloadctl.models.rollout import delay_states, input_windows, output_windows, rollout
 
 # a lightly damped swing (0.5 Hz at ts = 0.03 s) driven by the input, read by a leaky velocity:
@@ -66,7 +66,9 @@ def test_refine_rows_fixes_a_rank_truncated_fit_of_a_known_system():
     sys.path.insert(0, str(Path(__file__).parent))
     from test_search import delay_system_flight
 
-    from payloadctl.models.identified import identify, refine_offset, refine_rows, score
+    from payloadctl.models.fitting import identify
+    from payloadctl.models.prediction import score
+    from payloadctl.models.refinement import refine_offset, refine_rows
 
     flight = delay_system_flight(160.0, seed=12)
     model = refine_offset(identify(flight, "dmdc", 4, 3, train_seconds=90.0), flight)

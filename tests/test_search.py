@@ -9,7 +9,8 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from payloadctl.models.identified import identify, score
+from payloadctl.models.fitting import identify
+from payloadctl.models.prediction import score
 from payloadctl.models.search import RankRange, Search, SearchResult, SearchSpec, model_dimension, run, select
 from payloadctl.store.flight import write_flight
 from payloadctl.store.search import read_search
@@ -350,7 +351,7 @@ def test_the_refined_input_offset_recovers_the_true_one_and_the_default_pick_car
     over the record): offset_correction moves u_bar to within 1e-3 of 0 and the test NMAE falls
     sevenfold. The default pick's model file has the refined offset and predict scores it as the
     search reported."""
-    from payloadctl.models.identified import refine_offset
+    from payloadctl.models.refinement import refine_offset
 
     flight = delay_system_flight(160.0, seed=12)
     model = identify(flight, "dmdc", 4, 8, train_seconds=90.0)
@@ -438,7 +439,7 @@ def test_validation_scores_equal_a_refit_on_each_fold_normalised_over_the_traini
     the whole training span (a quiet fold's own tiny range would dominate the mean)."""
     from payloadctl.models import protocol as P
     from payloadctl.models.dmdc import fit_dmdc
-    from payloadctl.models.identified import output_factors, unscale
+    from payloadctl.models.fitting import output_factors, unscale
     from payloadctl.models.metrics import nmae, output_range
     from payloadctl.models.rollout import delay_states, run_rollouts
 

@@ -33,7 +33,8 @@ def ours_in_table_order(row, nmae):
 @pytest.mark.real
 def test_every_row_reproduces_in_process():
     from payloadctl.logs import read_log
-    from payloadctl.models.identified import AXES, identify, score
+    from payloadctl.models.fitting import AXES, identify
+    from payloadctl.models.prediction import score
     from payloadctl.smoothing import smooth_flight
 
     rows = table_rows()

@@ -72,7 +72,8 @@ def test_window_errors_name_the_window_and_its_option(tmp_path):
 
 def test_version_2_model_files_still_load_and_bad_windows_are_refused(tmp_path):
     from payloadctl.errors import DataError
-    from payloadctl.models.identified import identify, score, with_scoring
+    from payloadctl.models.fitting import identify
+    from payloadctl.models.prediction import score, with_scoring
     from payloadctl.store.controller import checksum
     from payloadctl.store.model import model_document, read_model
 

@@ -27,7 +27,7 @@ SCALING = typer.Option("degrees", "--scaling", help="Units of the outputs inside
 
 def signal_columns(axes: str, outputs: str | None, inputs: str | None) -> tuple[list[str], list[str]]:
     """Output and input columns from --axes, overridden by --outputs/--inputs."""
-    from ..models.identified import AXES, check_signals
+    from ..models.fitting import AXES, check_signals
 
     if axes not in AXES:
         raise UsageError(f"--axes must be one of {', '.join(AXES)}, got {axes!r}")
@@ -40,7 +40,8 @@ def signal_columns(axes: str, outputs: str | None, inputs: str | None) -> tuple[
 def fit_command(method: str, table: Path, output: Path, delays: int, rank: int, train_seconds, train_samples,
                 test_seconds, outputs, inputs, axes, protocol, scaling, stabilise, as_json, start=None, end=None) -> None:
     from ..errors import WindowError
-    from ..models.identified import identify, with_scoring
+    from ..models.fitting import identify
+    from ..models.prediction import with_scoring
     from ..models.protocol import HORIZON_SECONDS, ROLLOUTS, flight_windows
     from ..numerics import single_threaded_blas
     from ..store.model import write_model

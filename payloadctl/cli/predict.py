@@ -68,7 +68,7 @@ def predict(
     it), driven by the measured input minus u_bar, scored by NMAE per output (eq. 4.20: mean
     absolute error over each run / the output's range) and averaged over the runs."""
     from ..errors import WindowError
-    from ..models.identified import score, score_whitebox
+    from ..models.prediction import score, score_whitebox
     from ..models.protocol import ROLLOUTS, flight_windows
     from ..numerics import single_threaded_blas
     from ..store.atomic import sha256_file, write_bytes

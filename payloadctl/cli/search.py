@@ -206,7 +206,7 @@ def search_command(
         fitted = _fit_selected(result, chosen, flights[0], tables[0])
     control = None
     if model is not None:
-        from ..models.identified import with_scoring
+        from ..models.prediction import with_scoring
         from ..store.model import write_model
 
         control_fit = None

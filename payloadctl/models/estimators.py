@@ -18,7 +18,8 @@ from ..errors import DataError, SettingError
 from ..table import Flight
 from .protocol import HORIZON_SECONDS, ROLLOUTS, TEST_SECONDS, Windows, rollout_starts, samples_for
 from ..linear import Identification, LinearModel, delay_model
-from .identified import AXES, fit_delay_model, identify, score as score_model
+from .fitting import AXES, fit_delay_model, identify
+from .prediction import score as score_model
 from .metrics import nmae, output_range
 from .rollout import rollout
 

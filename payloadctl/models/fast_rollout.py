@@ -1,5 +1,5 @@
 """The compiled copy of rollout.rollout for delay models (numba), for the rows refinement's many
-rollouts (identified.rows_refinement); tests/test_refinement.py checks it against the numpy one."""
+rollouts (refinement.rows_refinement); tests/test_refinement.py checks it against the numpy one."""
 
 from __future__ import annotations
 

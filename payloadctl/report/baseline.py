@@ -4,7 +4,8 @@ split, scored from the same rollout starts, so the page shows whether the model 
 from __future__ import annotations
 
 from ..linear import LinearModel
-from ..models.identified import Prediction, identify, score
+from ..models.fitting import identify
+from ..models.prediction import Prediction, score
 
 #: output lags of the ARX baseline y_{k+1} = sum_{i<na} A_i y_{k-i} + B u_k: two per output
 #: cover the velocity and the pendulum's angle and rate (a fixed order, never tuned on a flight)

@@ -6,7 +6,7 @@ import numpy as np
 
 from ..errors import DataError
 from ..linear import Identification, LinearModel, delay_model
-from ..models.identified import check_seconds, validate_model
+from ..models.validation import check_seconds, validate_model
 from ..table import UNITS
 from .atomic import dumps_json, is_count, read_json, write_bytes
 from .controller import checksum
@@ -56,7 +56,7 @@ def _fields(model: LinearModel) -> dict:
 
 def model_bytes(model: LinearModel, control: LinearModel | None = None) -> bytes:
     """The canonical bytes of `model` (and its `control` model), validated first
-    (models.identified.validate_model, the check read_model applies): no stage writes a model a
+    (models.validation.validate_model, the check read_model applies): no stage writes a model a
     later stage refuses."""
     validate_model(model)
     if control is not None:

@@ -17,7 +17,7 @@ factorisations), `kernels` (compiled rollouts, scores and radii), `scoring` (one
 `executors` (in-process, processes, Dask; `run` and `search`).
 """
 
-from ..identified import METHODS
+from ..fitting import METHODS
 from .executors import execute, run, search
 from .factors import combination_matrix, spectral_radius
 from .grid import SELECT_ON, RankRange, ScoringWindow, SearchSpec, model_dimension, scoring_window

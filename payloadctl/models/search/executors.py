@@ -7,7 +7,7 @@ from __future__ import annotations
 from ...errors import DataError, SettingError
 from ...table import Flight
 from .. import protocol as P
-from ..identified import AXES, METHODS
+from ..fitting import AXES, METHODS
 from .factors import _ranks_for
 from .grid import SELECT_ON, RankRange, SearchSpec, Unit, _split, plan
 from .result import Search, SearchResult, assemble

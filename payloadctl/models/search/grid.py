@@ -1,5 +1,5 @@
 """The grid and its windows: what a search scores (SearchSpec), the training lengths, the arrays
-each training length and validation fold is scored on (prepared exactly as models.identified fits
+each training length and validation fold is scored on (prepared exactly as models.fitting fits
 and scores), and the units of work."""
 
 from __future__ import annotations
@@ -10,7 +10,7 @@ import numpy as np
 
 from ...errors import DataError, WindowError
 from .. import protocol as P
-from ..identified import output_factors, table_arrays
+from ..fitting import output_factors, table_arrays
 from ..metrics import output_range
 
 SELECT_ON = ("validation", "test")
@@ -143,7 +143,7 @@ def _arrays(flight, spec: SearchSpec) -> tuple[np.ndarray, np.ndarray]:
 def _window(ys, u, windows: P.Windows, spec: SearchSpec, ts: float, rollouts: int, scored=None,
             name: str = "test") -> ScoringWindow:
     """Fit on windows.train (input centred with its u_bar), score on windows.test (`name` in errors:
-    test or validation), exactly as models.identified fits and scores; `scored` (ys, u, Windows)
+    test or validation), exactly as models.fitting fits and models.prediction scores; `scored` (ys, u, Windows)
     scores on another record instead."""
     u_bar = P.input_offset(u, windows)
     ys_s, u_s, on = (ys, u, windows) if scored is None else scored
@@ -161,7 +161,7 @@ def _split(flight, spec: SearchSpec, n_train: int | None) -> P.Windows:
 
 def scoring_window(flight, spec: SearchSpec, n_train: int) -> ScoringWindow:
     """The arrays one training length is scored on (test window), prepared exactly as
-    models.identified does (windows, u_bar, output scaling, NMAE normaliser, rollout starts)."""
+    models.fitting and models.prediction do (windows, u_bar, output scaling, NMAE normaliser, rollout starts)."""
     ys, u = _arrays(flight, spec)
     return _window(ys, u, _split(flight, spec, n_train), spec, flight.ts, spec.rollouts)
 

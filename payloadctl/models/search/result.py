@@ -22,7 +22,7 @@ from ...errors import DataError, SettingError
 from ...numerics import single_threaded_blas
 from ...table import Flight
 from ...linear import LinearModel
-from ..identified import identify
+from ..fitting import identify
 from .grid import SearchSpec, Unit, model_dimension
 from .scoring import Scores
 from .select import _spread, auto_pick, ensemble, lazy_radius, select as choose

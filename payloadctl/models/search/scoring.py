@@ -10,7 +10,7 @@ import numpy as np
 
 from ...errors import WindowError
 from ...numerics import single_threaded_blas
-from ..identified import METHODS
+from ..fitting import METHODS
 from . import kernels
 from .factors import _ranks_for, dmdc_blocks, havok_factors
 from .grid import RankRange, ScoringWindow, SearchSpec, Unit

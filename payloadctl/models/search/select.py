@@ -12,9 +12,10 @@ import numpy as np
 
 from ...numerics import single_threaded_blas
 from .. import protocol as P
-from ..identified import (OFFSET_EVERY_SECONDS, average_models, average_rows, identify, offset_correction,
-                          output_factors, refine_offset, refine_rows, rows_refinement,
-                          score as score_model)
+from ..ensemble import average_models, average_rows
+from ..fitting import identify, output_factors
+from ..prediction import score as score_model
+from ..refinement import OFFSET_EVERY_SECONDS, offset_correction, refine_offset, refine_rows, rows_refinement
 from ..metrics import nmae_per_run
 from . import kernels
 from .factors import combination_matrix, dmdc_factors, havok_factors, spectral_radius
@@ -236,14 +237,14 @@ def _score_rows(spec: SearchSpec, G: np.ndarray, u_bar: np.ndarray, window: Scor
 
 def ensemble(result: SearchResult, flights, validate_on=None, scope: str | None = None, bands: int = ENSEMBLE_BANDS,
              radius_limit: float = MARGINAL, members: list[int] | None = None) -> Ensemble | None:
-    """The ensemble pick: ensemble_members averaged into one delay model (identified.average_models),
+    """The ensemble pick: ensemble_members averaged into one delay model (ensemble.average_models),
     greedily in validation order, a member kept only if the average stays below `radius_limit`
     (decided on the fits of the first flight's training span). Every member is fitted with one input
     offset, the mean input over the longest training length (so the average is exact). Scored on the
     validation data (each member refitted on each fold's fit window, with the offset of the fold's
     longest fit) and once on every flight's test window. Before each score the average's input offset,
-    then its output rows and offset, are refined on the data it was fitted on (identified.offset_correction,
-    identified.rows_refinement with `radius_limit`: the fold's fit window, or the longest member's
+    then its output rows and offset, are refined on the data it was fitted on (refinement.offset_correction,
+    refinement.rows_refinement with `radius_limit`: the fold's fit window, or the longest member's
     training window). `members` (rows) replaces ensemble_members: [row] is that single combination,
     refined. None if no member qualifies. Nothing here reads the test
     window before the members are fixed."""
