@@ -12,7 +12,8 @@ matrices (`expand_model`).
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
+from functools import cached_property
 
 import numpy as np
 
@@ -39,6 +40,18 @@ def delay_shift(top_a: np.ndarray, top_b: np.ndarray, delays: int) -> tuple[np.n
     b = np.zeros((n, top_b.shape[1]))
     b[:ny] = top_b
     return a, b
+
+
+def output_rows(a: np.ndarray, b: np.ndarray, ny: int) -> np.ndarray:
+    """G = [B, A, A_d] (ny, nu + n): the first ny rows of a delay model, the rows that predict
+    y_{k+1} from [u_k; x_k] (thesis eq. 4.5)."""
+    return np.hstack([b[:ny], a[:ny]])
+
+
+def from_output_rows(rows: np.ndarray, nu: int) -> tuple[np.ndarray, np.ndarray]:
+    """The delay-layout (A, B) of output rows G = [B, A, A_d] (ny, nu + ny q) (output_rows' inverse)."""
+    ny = rows.shape[0]
+    return delay_shift(rows[:, nu:], rows[:, :nu], (rows.shape[1] - nu) // ny)
 
 
 def is_delay_shift(a: np.ndarray, b: np.ndarray | None, ny: int) -> bool:
@@ -91,13 +104,64 @@ def wrong_way_inputs(A, B, C, ts: float, pairs) -> list[str]:
     return found
 
 
+@dataclass(frozen=True)
+class Identification:
+    """How an identified model was made.
+
+    Parameters
+    ----------
+    method : str
+        "dmdc" (thesis sec. 4.4) or "havok" (sec. 4.5).
+    rank : int
+        The SVD truncation rank p.
+    singular_values : numpy.ndarray
+        Every singular value of the data matrix, descending (none for an average).
+    windows : dict
+        The windows it trained on and is scored on (models.protocol.Windows.to_dict with the
+        scoring entries: test_seconds, horizon_seconds, rollouts, rule).
+    matrices : dict
+        The method's own matrices: DMDc A, A_d, B (eq. 4.5); HAVOK A_tilde, B_tilde (eq. 4.12)
+        in the thesis's oldest-first order.
+    options : dict
+        Fit options: output scaling; HAVOK stabilise; refinements; ensemble members.
+    """
+
+    method: str
+    rank: int
+    singular_values: np.ndarray
+    windows: dict
+    matrices: dict = field(default_factory=dict)
+    options: dict = field(default_factory=dict)
+
+
 @dataclass
 class LinearModel:
-    """x_{k+1} = A x_k + B (u_k - u_bar), y_k = C x_k, on a grid of `ts` seconds.
+    """x_{k+1} = A x_k + B (u_k - u_bar), y_k = C x_k, on a grid of `ts` seconds: the one model
+    type that identification, the model files, prediction, control design and the runner share.
 
-    `output_to_state` (n, ny) is the state of constant outputs y; `layout` "delay" (x = [y_k;
-    ...; y_{k-q+1}], `delays` q) or "state" (`states` names the entries); `outputs` and `inputs`
-    name the signals (units: `units`).
+    Parameters
+    ----------
+    A, B, C : numpy.ndarray
+        (n, n), (n, nu), (ny, n).
+    output_to_state : numpy.ndarray
+        (n, ny): the state of constant outputs y.
+    outputs, inputs : list of str
+        The signals' names (units: `units`).
+    ts : float
+        Sample time [s].
+    u_bar : numpy.ndarray
+        (nu,): the input offset (thesis sec. 4.6.6).
+    layout : str
+        "delay" (x_k = [y_k; ...; y_{k-q+1}], eq. 4.8) or "state".
+    delays : int, optional
+        q of a delay model.
+    states : list of str, optional
+        The state entries' names of a "state" model.
+    provenance : dict
+        Where the model comes from (the table's sha256, source, history; control design's notes).
+    identification : Identification, optional
+        How an identified model was made (read through `method`, `rank`, `windows`, ...); None
+        for a model built from physics (the white box).
     """
 
     A: np.ndarray
@@ -112,25 +176,67 @@ class LinearModel:
     delays: int | None = None
     states: list | None = None
     provenance: dict = field(default_factory=dict)
+    identification: Identification | None = None
 
-    @property
+    @cached_property
     def eigenvalue_magnitudes(self) -> np.ndarray:
+        """|eigenvalues| of A, descending (computed on first use: O(n^3))."""
         return eigenvalue_magnitudes(self.A)
 
     @property
     def spectral_radius(self) -> float:
-        return spectral_radius(self.A)
+        return float(self.eigenvalue_magnitudes[0])
+
+    @property
+    def n_outputs(self) -> int:
+        return len(self.outputs)
+
+    @property
+    def output_rows(self) -> np.ndarray:
+        """G = [B, A, A_d] of a delay model (output_rows)."""
+        return output_rows(self.A, self.B, self.n_outputs)
 
     def units(self) -> dict:
-        """Signal name -> unit, for the outputs and inputs."""
+        """Signal name -> unit, for the outputs and inputs.
+
+        Returns
+        -------
+        dict
+        """
         return {name: UNITS.get(name, "") for name in [*self.outputs, *self.inputs]}
 
     def wrong_way_inputs(self) -> list[str]:
-        """wrong_way_inputs of this model (empty when every input moves its velocity output forward)."""
+        """wrong_way_inputs of this model.
+
+        Returns
+        -------
+        list of str
+            One message per input moving its velocity output the wrong way; empty when none does.
+        """
         return wrong_way_inputs(self.A, self.B, self.C, self.ts, velocity_pairs(self.outputs, self.inputs))
 
+    @property
+    def warnings(self) -> list[str]:
+        """What makes this model a poor one, though still a model fit, search and predict read and
+        score: each input moving its velocity output the wrong way (wrong_way_inputs; a controller
+        is refused from such a model, control.export)."""
+        return self.wrong_way_inputs()
 
-def delay_model(A, B, outputs, inputs, ts, u_bar, delays, provenance=None) -> LinearModel:
+    def _identified(self) -> Identification:
+        if self.identification is None:
+            raise AttributeError("this model was not identified from data (it has no identification)")
+        return self.identification
+
+    method = property(lambda self: self._identified().method, doc="Identification.method")
+    rank = property(lambda self: self._identified().rank, doc="Identification.rank")
+    singular_values = property(lambda self: self._identified().singular_values, doc="Identification.singular_values")
+    windows = property(lambda self: self._identified().windows, doc="Identification.windows")
+    matrices = property(lambda self: self._identified().matrices, doc="Identification.matrices")
+    options = property(lambda self: self._identified().options, doc="Identification.options")
+
+
+def delay_model(A, B, outputs, inputs, ts, u_bar, delays, provenance=None,
+                identification: Identification | None = None) -> LinearModel:
     """A delay-layout model x_k = [y_k; ...; y_{k-q+1}] (thesis eq. 4.8) from its (A, B)."""
     ny = len(outputs)
     n = ny * delays
@@ -140,7 +246,7 @@ def delay_model(A, B, outputs, inputs, ts, u_bar, delays, provenance=None) -> Li
     C = np.zeros((ny, n))
     C[:, :ny] = np.eye(ny)
     return LinearModel(A, B, C, np.tile(np.eye(ny), (delays, 1)), list(outputs), list(inputs), float(ts),
-                       np.asarray(u_bar, dtype=float), "delay", delays, None, provenance or {})
+                       np.asarray(u_bar, dtype=float), "delay", delays, None, provenance or {}, identification)
 
 
 def expand_model(model: dict):
@@ -179,5 +285,4 @@ def project_eigenvalues(model: LinearModel) -> LinearModel:
         shift[:, : n - ny] = np.eye(n - ny)
         if not np.allclose(A[ny:], shift, atol=1e-12):  # no longer a pure delay line: store it whole
             layout = "state"
-    return LinearModel(A, model.B, model.C, model.output_to_state, model.outputs, model.inputs, model.ts,
-                       model.u_bar, layout, model.delays, model.states, dict(model.provenance, stabilised=True))
+    return replace(model, A=A, layout=layout, provenance=dict(model.provenance, stabilised=True))
