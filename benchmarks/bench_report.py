@@ -7,7 +7,13 @@
    1-7) reported one after another (-j 1) and with -j 2 (goal: at most 0.6 of the serial time);
    then the first once more through a profile without a swing sensor (estimate-swing --replace).
 
-    python benchmarks/bench_report.py [--cold] [--fleet] [--no-example] [--keep DIR]
+3. With --real: the seven shared real flights (the five processed.csv, detected as thesis-csv,
+   log_124's ULog and the no-load ULog itself, against the no-load ULog) one after another and
+   with -j 2 in the same run (goal: at most 0.6 of the serial time).
+
+Every timing is printed with the load average over it (`os.getloadavg`): the machine is shared.
+
+    python benchmarks/bench_report.py [--cold] [--fleet] [--real] [--no-example] [--keep DIR]
 """
 
 from __future__ import annotations
@@ -27,12 +33,17 @@ NOLOAD = ROOT / "fixtures" / "noload.ulg"
 FLEET = [(0.5, 0.2, 1), (0.75, 0.1, 2), (1.0, 0.2, 3), (1.25, 0.3, 4), (1.5, 0.2, 5), (1.0, 0.3, 6), (0.8, 0.15, 7)]
 
 
+REAL = ROOT.parent / "shared" / "real-flights"
+
+
 def payloadctl(*args, env=None, check=True) -> float:
-    """Seconds one `payloadctl ARGS` call takes (a subprocess, as a user runs it)."""
-    t0 = time.perf_counter()
+    """Seconds one `payloadctl ARGS` call takes (a subprocess, as a user runs it); prints the
+    1-minute load average at its start and end."""
+    t0, load0 = time.perf_counter(), os.getloadavg()[0]
     proc = subprocess.run([sys.executable, "-m", "payloadctl", *map(str, args)], capture_output=True, text=True,
                           env={**os.environ, **(env or {})})
     seconds = time.perf_counter() - t0
+    print(f"  payloadctl {args[0]} ... {seconds:.1f} s, load {load0:.1f} -> {os.getloadavg()[0]:.1f}", flush=True)
     if check and proc.returncode not in (0, 3):
         raise SystemExit(f"payloadctl {' '.join(map(str, args))} exited {proc.returncode}:\n{proc.stderr[-2000:]}")
     return seconds
@@ -61,10 +72,23 @@ def fleet(work: Path) -> tuple[float, float]:
     return serial, parallel
 
 
+def real(work: Path) -> tuple[float, float]:
+    """(serial seconds, -j 2 seconds) of the seven shared real flights' report."""
+    noload = next((REAL / "noload-w0.5").glob("*.ulg"))
+    logs = [next(f for f in sorted((REAL / name).iterdir()) if f.name == "processed.csv" or f.suffix == ".ulg")
+            for name in ("l0.5-mp0.2-w0.5", "l0.5-mp0.2-w0.5-xy", "l1.0-mp0.1-w0.5", "l1.0-mp0.2-w0.5", "dp-l1.0-0.6-w0.5",
+                         "dp-l0.5-0.62-w0.5-random", "noload-w0.5")]
+    serial = payloadctl("report", *logs, "--profile", PROFILE, "--reference", noload, "-o", work / "real-serial", "--json")
+    parallel = payloadctl("report", *logs, "--profile", PROFILE, "--reference", noload, "-o", work / "real-parallel",
+                          "-j", 2, "--json")
+    return serial, parallel
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--cold", action="store_true", help="also time the example with an empty numba cache")
     parser.add_argument("--fleet", action="store_true", help="also time seven flights serially and with -j 2")
+    parser.add_argument("--real", action="store_true", help="also time the seven shared real flights serially and with -j 2")
     parser.add_argument("--no-example", action="store_true", help="skip the example's timing (with --fleet)")
     parser.add_argument("--keep", type=Path, help="work in this folder and keep the reports (default: a temporary one)")
     args = parser.parse_args()
@@ -78,6 +102,10 @@ def main() -> None:
         if args.cold:
             cold = example(work / "cold", env={"NUMBA_CACHE_DIR": str(work / "numba-cache")})
             print(f"example report, numba cache cold: {cold:6.1f} s")
+        if args.real:
+            serial, parallel = real(work)
+            print(f"seven real flights, one after another: {serial:6.1f} s; -j 2: {parallel:6.1f} s "
+                  f"({parallel / serial:.2f}x, goal 0.6x)")
         if args.fleet:
             serial, parallel = fleet(work)
             print(f"seven flights, one after another: {serial:6.1f} s; -j 2: {parallel:6.1f} s "

@@ -490,12 +490,23 @@ def _stage_worker_init() -> None:
 
     import numba
 
-    from . import _interrupt, _register
+    from . import _register
 
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C reaches the whole group: the parent ends the workers
-    signal.signal(signal.SIGTERM, _interrupt)  # the parent's terminate(): outputs rolled back, no temporary file
+    signal.signal(signal.SIGTERM, _stage_worker_stop)
     _register([])
     numba.set_num_threads(1)
+
+
+def _stage_worker_stop(signum, frame) -> None:
+    """The parent's terminate(): the stage's outputs rolled back (no temporary file), then a quiet
+    exit (SystemExit ends a pool worker without a traceback; the parent reports the interrupt)."""
+    import signal
+
+    from ..store.atomic import interrupt
+
+    signal.signal(signum, signal.SIG_IGN)
+    interrupt(SystemExit(128 + signum))
 
 
 def run_chain(folder: str | None, chain: list[dict], records: list[dict], reuse: bool, notify=None):
