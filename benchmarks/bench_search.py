@@ -113,7 +113,7 @@ def exact_reference(flight, cols, searched: np.ndarray, refitted: np.ndarray) ->
     out as the refit does) and print how far the search and the double refit are from it."""
     from payloadctl.models import dmdc, fitting, prediction
 
-    factors, original = {}, fitting.fit_dmdc
+    factors, original = {}, dmdc.fit_dmdc
 
     def extended_fit(y, u, delays, rank):
         y, u = dmdc.check_data(y, u, delays, rank)
@@ -127,13 +127,13 @@ def exact_reference(flight, cols, searched: np.ndarray, refitted: np.ndarray) ->
         g = (((z.T @ u_r[:, :rank]) / s[:rank]) @ v_r[:, :rank].T).astype(float)
         return dmdc.DMDcFit(g[:, :ny], g[:, ny:ny * delays], g[:, ny * delays:], s.astype(float), delays, rank)
 
-    fitting.fit_dmdc = extended_fit
+    dmdc.fit_dmdc = extended_fit
     try:
         exact = np.array([prediction.score(fitting.identify(flight, "dmdc", int(cols["delays"][i]), int(cols["rank"][i]),
                                                              train_samples=int(cols["train_samples"][i])), flight).nmae
                           for i in range(len(cols["delays"]))])
     finally:
-        fitting.fit_dmdc = original
+        dmdc.fit_dmdc = original
     for name, scores in (("search", searched), ("double-precision refit", refitted)):
         print(f"{name} vs the extended-precision refit: {_relative(scores, exact)}")
 

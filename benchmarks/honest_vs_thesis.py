@@ -40,11 +40,11 @@ def three_ways(flight, method, q, p, outputs, inputs, train_samples):
     from payloadctl.models.fitting import identify
     from payloadctl.models.prediction import score
 
-    insample = identify(flight, method, q, p, outputs, inputs, protocol="thesis", train_samples=train_samples)
+    insample = identify(flight, method, q, p, outputs=outputs, inputs=inputs, protocol="thesis", train_samples=train_samples)
     guard = P.smoothing_guard(flight.meta["history"])
     available = len(flight.data) - P.samples_before(P.TEST_SECONDS, flight.ts) - guard
     n = min(train_samples, available)
-    honest = identify(flight, method, q, p, outputs, inputs, protocol="honest", train_samples=n)
+    honest = identify(flight, method, q, p, outputs=outputs, inputs=inputs, protocol="honest", train_samples=n)
     return (score(insample, flight).nmae_mean, score(insample, flight, "honest").nmae_mean,
             score(honest, flight).nmae_mean, n)
 

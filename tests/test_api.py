@@ -94,18 +94,18 @@ def test_estimators_fit_flights_and_arrays_alike():
 
     flight = pc.smooth(pc.read_flight(FIXTURE))
     for cls in (pc.DMDc, pc.HAVOK):
-        est = cls(delays=6, rank=5).fit(flight, test_seconds=15)
+        est = cls(delays=6, rank=5, test_seconds=15).fit(flight)
         assert est is not None and est.spectral_radius_ > 0
         ref = identify(flight, cls.method, 6, 5, test_seconds=15)
         np.testing.assert_array_equal(est.A_, ref.A)
         t0, t1 = ref.windows["train"]["start_sample"], ref.windows["train"]["stop_sample"]
         y = flight.data[["vn", "swing_n"]].to_numpy()[t0:t1]
         u = flight.data[["an_sp"]].to_numpy()[t0:t1]
-        arrays = cls(delays=6, rank=5).fit(y, u, ts=flight.ts)
+        arrays = cls(delays=6, rank=5, ts=flight.ts).fit(y, u)
         np.testing.assert_allclose(arrays.A_, ref.A, rtol=1e-9, atol=1e-12)
         np.testing.assert_allclose(arrays.u_bar_, ref.u_bar)
         held_out = flight.data[["vn", "swing_n"]].to_numpy()[:375], flight.data[["an_sp"]].to_numpy()[:375]
-        assert 0.0 < arrays.score(*held_out, horizon_seconds=5) < 1.0
+        assert 0.0 < arrays.nmae(*held_out, horizon_seconds=5) < 1.0
 
 
 def test_errors_are_value_errors_and_unfitted_estimators_refuse():
@@ -154,13 +154,13 @@ def test_control_does_not_import_the_runner_and_one_shift_exists():
 
 
 def test_a_search_read_from_its_file_selects_as_the_fresh_one(tour, tmp_path):
-    """Search.read gives the object `search` returns: the same table, the same best and elbow
+    """read_search_object gives the object `search` returns: the same table, the same best and elbow
     picks (no flights needed), the same refit once given the flight."""
     from payloadctl.store.search import write_search
 
     found = tour["found"]
     write_search(tmp_path / "t.parquet", found.result, {}, [])
-    again = pc.Search.read(tmp_path / "t.parquet")
+    again = pc.read_search_object(tmp_path / "t.parquet")
     fresh, read = found.to_pandas(), again.to_pandas()
     assert list(read.columns) == list(fresh.columns)
     for name in fresh.columns:
@@ -168,7 +168,7 @@ def test_a_search_read_from_its_file_selects_as_the_fresh_one(tour, tmp_path):
     for how in ("best", "elbow"):
         a, b = found.select(how), again.select(how)
         assert a.rows == b.rows and a.summary == b.summary and a.per_flight == b.per_flight
-    refit = pc.Search.read(tmp_path / "t.parquet", [tour["flight"]]).fit_selected(again.select("best"))
+    refit = pc.read_search_object(tmp_path / "t.parquet", [tour["flight"]]).fit_selected(again.select("best"))
     np.testing.assert_array_equal(refit.A_, tour["model"].A_)
 
 

@@ -45,13 +45,13 @@ DESIGN = ("payloadctl.control.condensed", "payloadctl.control.mpc", "payloadctl.
 def test_store_never_imports_control_and_models_never_import_the_controller_file():
     """The file layer reads and writes the core's types but runs none of its design (the direction
     check is linear.wrong_way_inputs, the controller's matrices linear.expand_model); the models
-    never import the controller file's module."""
+    never import the file layer."""
     for module, targets in graph().items():
         if module.startswith("payloadctl.store"):
             bad = {t for t in targets if t.startswith(DESIGN)}
             assert not bad, (module, bad)
-        if module.startswith("payloadctl.models"):
-            assert "payloadctl.store.controller" not in targets, module
+        if module.startswith("payloadctl.models"):  # the core reads and writes no file (Search's file: store.search)
+            assert not {t for t in targets if t.startswith("payloadctl.store")}, module
 
 
 def test_no_import_cycle_through_the_models_wing():

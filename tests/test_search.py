@@ -66,7 +66,7 @@ def test_kernel_spectral_radius_equals_lapacks(ny):
     the previous model's roots; three outputs go to LAPACK) equals numpy's eigenvalues of the block
     companion matrix, for delay models with roots inside, near and outside the unit circle."""
     from payloadctl.models.search import kernels
-    from payloadctl.models.search import spectral_radius
+    from payloadctl.linear import from_output_rows, spectral_radius
 
     rng = np.random.default_rng(ny)
     for q in (2, 7, 20):
@@ -76,7 +76,7 @@ def test_kernel_spectral_radius_equals_lapacks(ny):
             G = rng.standard_normal((ny, 1 + n)) * scale / np.sqrt(n)
             radius, warm = kernels._radius(G, q, 1, warm, np.empty(n + 1), roots)
             assert warm == (ny <= 2)
-            assert radius == pytest.approx(spectral_radius(G, q, 1), rel=1e-9)
+            assert radius == pytest.approx(spectral_radius(from_output_rows(G, 1)[0]), rel=1e-9)
 
 
 @pytest.mark.parametrize("ny", [1, 2, 3])

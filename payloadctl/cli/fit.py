@@ -57,8 +57,9 @@ def fit_command(method: str, table: Path, output: Path, delays: int, rank: int, 
     test_seconds = rule.test_seconds if test_seconds is None else test_seconds
     try:
         with single_threaded_blas(), options({"test_seconds": "--test-seconds"}):
-            model = identify(flight, method, delays, rank, outs, ins, protocol, test_seconds, train_seconds,
-                             train_samples, stabilise, scaling)
+            model = identify(flight, method, delays, rank, outputs=outs, inputs=ins, protocol=protocol,
+                             test_seconds=test_seconds, train_seconds=train_seconds, train_samples=train_samples,
+                             stabilise=stabilise, scaling=scaling)
             radius = float(model.eigenvalue_magnitudes[0])
     except DataError as exc:
         raise window_error(exc, str(table)) from None

@@ -7,7 +7,7 @@ import numpy as np
 
 from ..errors import SettingError
 from ..linear import Identification, LinearModel, delay_model, from_output_rows
-from .fitting import method_matrices
+from .methods import method_of
 
 
 def average_rows(rows: list[np.ndarray]) -> np.ndarray:
@@ -34,5 +34,5 @@ def average_models(models: list[LinearModel]) -> LinearModel:
     longest = max(models, key=lambda m: (m.windows["train"]["samples"], m.delays))
     members = [{"delays": m.delays, "rank": m.rank, "train_samples": m.windows["train"]["samples"]} for m in models]
     identification = Identification(longest.method, max(m.rank for m in models), np.zeros(0), longest.windows,
-                                    method_matrices(longest.method, a, b, ny, q), {**longest.options, "ensemble": members})
+                                    method_of(longest.method).matrices(a, b, ny, q), {**longest.options, "ensemble": members})
     return delay_model(a, b, longest.outputs, longest.inputs, longest.ts, u_bar, q, longest.provenance, identification)

@@ -1,92 +1,141 @@
 """DMDc and HAVOK as estimator objects, in the manner of scikit-learn and pysindy.
 
     model = DMDc(delays=8, rank=6).fit(flight)        # a Flight: its training window, honest protocol
-    model = DMDc(delays=8, rank=6).fit(y, u)          # arrays: every sample trains
+    model = DMDc(delays=8, rank=6, ts=0.03).fit(y, u) # arrays: every sample trains
     y_pred = model.predict(u_future, history)         # open loop from any delay history
-    nmae = model.score(flight)                        # rollouts on the test window (eq. 4.20)
+    error = model.nmae(flight)                        # rollouts on the test window (eq. 4.20)
 
-Parameters are set in the constructor; `fit` returns the estimator, whose fitted attributes end
-in an underscore (`A_`, `B_`, `u_bar_`, `singular_values_`, `spectral_radius_`, `model_`, the
-LinearModel that `write_model` and `to_controller` take).
+The scikit-learn contract: every setting is a constructor keyword with a default (`DMDc()`
+works), stored as given (get_params/set_params); `fit` takes only data and returns the
+estimator, whose fitted attributes end in an underscore (`model_`, the identified
+linear.LinearModel that `write_model` and `to_controller` take, and read-only views of it:
+`A_`, `B_`, `u_bar_`, `singular_values_`, `spectral_radius_`); `score` is higher-is-better
+(minus `nmae`). The method itself is a models.methods object, shared with the search.
 """
 
 from __future__ import annotations
 
+import inspect
+
 import numpy as np
 
 from ..errors import DataError, SettingError
-from ..table import Flight
-from .protocol import HORIZON_SECONDS, ROLLOUTS, TEST_SECONDS, Windows, rollout_starts, samples_for
 from ..linear import Identification, LinearModel, delay_model
+from ..table import Flight
 from .fitting import AXES, fit_delay_model, identify
-from .prediction import score as score_model
 from .metrics import nmae, output_range
+from .prediction import score as score_model
+from .protocol import HORIZON_SECONDS, ROLLOUTS, TEST_SECONDS, Windows, rollout_starts, samples_for
 from .rollout import rollout
 
 
 class _DelayEstimator:
-    """What DMDc and HAVOK share: fitting, prediction from a delay history, scoring."""
+    """What DMDc and HAVOK share: the scikit-learn contract (keyword parameters with defaults that
+    `__init__` only stores, get_params/set_params, a data-only `fit`, `score` higher-is-better),
+    prediction from a delay history, and the error `nmae`."""
 
     method = ""
 
-    def __init__(self, delays: int, rank: int, scaling: str = "degrees"):
-        self.delays = int(delays)
-        self.rank = int(rank)
+    def __init__(self, delays: int = 10, rank: int = 8, *, scaling: str = "degrees", outputs=None, inputs=None,
+                 ts: float = 1.0, protocol: str = "honest", test_seconds: float = TEST_SECONDS,
+                 train_seconds: float | None = None, u_bar=None, horizon_seconds: float = HORIZON_SECONDS,
+                 rollouts: int = ROLLOUTS):
+        self.delays = delays
+        self.rank = rank
         self.scaling = scaling
+        self.outputs = outputs
+        self.inputs = inputs
+        self.ts = ts
+        self.protocol = protocol
+        self.test_seconds = test_seconds
+        self.train_seconds = train_seconds
+        self.u_bar = u_bar
+        self.horizon_seconds = horizon_seconds
+        self.rollouts = rollouts
 
-    def _options(self) -> dict:
-        return {}
+    @classmethod
+    def _parameter_names(cls) -> list[str]:
+        return [name for name in inspect.signature(cls.__init__).parameters if name != "self"]
 
-    def fit(self, y, u=None, *, outputs=None, inputs=None, ts: float = 1.0, protocol: str = "honest",
-            test_seconds: float = TEST_SECONDS, train_seconds: float | None = None, u_bar=None):
-        """Fit the model and return the estimator.
+    def get_params(self, deep: bool = True) -> dict:
+        """The constructor's parameters as set (scikit-learn's contract).
 
         Parameters
         ----------
-        y : Flight or array_like, shape (N, ny)
-            A flight table (then `u` is omitted and the columns come from `outputs` and `inputs`,
-            default vn, swing_n and an_sp), or the measured outputs.
-        u : array_like, shape (N, nu), optional
-            The measured inputs, with array outputs.
-        outputs, inputs : list of str, optional
-            Column names; with arrays they name the signals (angles in rad are scaled to degrees
-            inside the fit, as the thesis code did).
-        ts : float
-            Sample time [s] of array data.
-        protocol, test_seconds, train_seconds : optional
-            With a flight: the train/test windows (the honest protocol trains after the test window).
-        u_bar : array_like, optional
-            Input offset removed before fitting (default the mean training input, sec. 4.6.6).
+        deep : bool
+            Accepted for scikit-learn; there are no nested estimators.
+
+        Returns
+        -------
+        dict
+            Parameter name -> value; `type(est)(**est.get_params())` is an unfitted copy.
+        """
+        return {name: getattr(self, name) for name in self._parameter_names()}
+
+    def set_params(self, **params):
+        """Set constructor parameters by name (scikit-learn's contract).
+
+        Parameters
+        ----------
+        **params
+            Any of get_params' names.
 
         Returns
         -------
         self
-            The fitted estimator.
         """
+        known = self._parameter_names()
+        for name, value in params.items():
+            if name not in known:
+                raise SettingError(f"{type(self).__name__} has no parameter {name!r} (it has {', '.join(known)})")
+            setattr(self, name, value)
+        return self
+
+    def _stabilise(self) -> bool:
+        return True
+
+    def fit(self, y, u=None):
+        """Fit the model with the constructor's settings and return the estimator.
+
+        Parameters
+        ----------
+        y : Flight or array_like, shape (N, ny)
+            A flight table (then `u` is omitted; the columns are `outputs` and `inputs`, default
+            vn, swing_n and an_sp; the training window as `protocol`, `test_seconds` and
+            `train_seconds` say), or the measured outputs (every sample trains, sample time `ts`).
+        u : array_like, shape (N, nu), optional
+            The measured inputs, with array outputs.
+
+        Returns
+        -------
+        self
+            The fitted estimator (`model_`, the identified linear.LinearModel).
+        """
+        delays, rank = int(self.delays), int(self.rank)
         if isinstance(y, Flight):
             if u is not None:
                 raise SettingError("give a flight or arrays (y, u), not both")
-            model = identify(y, self.method, self.delays, self.rank, outputs, inputs, protocol, test_seconds,
-                             train_seconds, None, self._options().get("stabilise", True), self.scaling, u_bar)
+            model = identify(y, self.method, delays, rank, outputs=self.outputs, inputs=self.inputs,
+                             protocol=self.protocol, test_seconds=self.test_seconds, train_seconds=self.train_seconds,
+                             stabilise=self._stabilise(), scaling=self.scaling, u_bar=self.u_bar)
             return self._set(model)
         if u is None:
             raise SettingError("arrays need both outputs y and inputs u")
         y, u = _columns(y), _columns(u)
         if len(y) != len(u):
             raise DataError(f"outputs ({len(y)} samples) and inputs ({len(u)} samples) differ in length")
-        outputs = list(outputs or (AXES["n"][0] if y.shape[1] == 2 else [f"y{i}" for i in range(y.shape[1])]))
-        inputs = list(inputs or (AXES["n"][1] if u.shape[1] == 1 else [f"u{i}" for i in range(u.shape[1])]))
+        outputs = list(self.outputs or (AXES["n"][0] if y.shape[1] == 2 else [f"y{i}" for i in range(y.shape[1])]))
+        inputs = list(self.inputs or (AXES["n"][1] if u.shape[1] == 1 else [f"u{i}" for i in range(u.shape[1])]))
         if len(outputs) != y.shape[1] or len(inputs) != u.shape[1]:
             raise SettingError(f"{len(outputs)} output and {len(inputs)} input names for {y.shape[1]} and {u.shape[1]} columns")
-        u_bar = np.mean(u, axis=0) if u_bar is None else np.asarray(u_bar, dtype=float)
+        u_bar = np.mean(u, axis=0) if self.u_bar is None else np.asarray(self.u_bar, dtype=float)
         a, b, singular_values, matrices, options = fit_delay_model(
-            self.method, y, u - u_bar, self.delays, self.rank, outputs, self._options().get("stabilise", True),
-            self.scaling)
+            self.method, y, u - u_bar, delays, rank, outputs, self._stabilise(), self.scaling)
         whole = (0, len(y))
-        windows = Windows("honest", (0, 0), whole, whole, whole, 0).to_dict(ts)
+        windows = Windows("honest", (0, 0), whole, whole, whole, 0).to_dict(self.ts)
         windows["test_seconds"] = 0.0
-        identification = Identification(self.method, self.rank, singular_values, windows, matrices, options)
-        return self._set(delay_model(a, b, outputs, inputs, float(ts), u_bar, self.delays,
+        identification = Identification(self.method, rank, singular_values, windows, matrices, options)
+        return self._set(delay_model(a, b, outputs, inputs, float(self.ts), u_bar, delays,
                                      {"source": {"name": "arrays"}}, identification))
 
     def _set(self, model: LinearModel):
@@ -103,24 +152,29 @@ class _DelayEstimator:
 
     @classmethod
     def from_model(cls, model: LinearModel):
-        """The fitted estimator of an identified model (read from a file, or picked by a search).
+        """The fitted estimator of an identified model (read from a file, or picked by a search),
+        its parameters those the model was fitted with.
 
         Parameters
         ----------
         model : LinearModel
-            A model of this estimator's method.
+            An identified model of this estimator's method.
 
         Returns
         -------
         estimator
-            Fitted, with the model's delays and rank.
+            Fitted: `model_` is `model`.
         """
         if cls.method and model.method != cls.method:
             raise SettingError(f"a {model.method} model is not a {cls.method} estimator")
-        est = cls(model.delays, model.rank, model.options.get("output_scaling", "degrees"))
-        if "stabilise" in model.options:
-            est.stabilise = bool(model.options["stabilise"])
-        return est._set(model)
+        w = model.windows
+        params = dict(delays=model.delays, rank=model.rank, scaling=model.options.get("output_scaling", "degrees"),
+                      outputs=list(model.outputs), inputs=list(model.inputs), ts=model.ts,
+                      protocol=w.get("protocol", "honest"), test_seconds=w.get("test_seconds", TEST_SECONDS),
+                      horizon_seconds=w.get("horizon_seconds", HORIZON_SECONDS), rollouts=w.get("rollouts", ROLLOUTS))
+        if "stabilise" in cls._parameter_names():
+            params["stabilise"] = bool(model.options.get("stabilise", True))
+        return cls(**params)._set(model)
 
     def _fitted(self) -> LinearModel:
         if not hasattr(self, "model_"):
@@ -150,7 +204,7 @@ class _DelayEstimator:
         x0 = h[::-1].reshape(1, -1)
         return rollout(m.A, m.B, x0, (u - m.u_bar)[None], m.n_outputs)[0]
 
-    def nmae(self, y, u=None, *, rollouts: int = ROLLOUTS, horizon_seconds: float = HORIZON_SECONDS) -> float:
+    def nmae(self, y, u=None, *, rollouts: int | None = None, horizon_seconds: float | None = None) -> float:
         """Mean NMAE (eq. 4.20) of open-loop rollouts on data the model did not train on.
 
         Parameters
@@ -160,10 +214,10 @@ class _DelayEstimator:
             held-out outputs (scored over all of them).
         u : array_like, shape (N, nu), optional
             Held-out inputs, with array outputs.
-        rollouts : int
-            Equispaced rollout starts.
-        horizon_seconds : float
-            Length of each rollout [s].
+        rollouts : int, optional
+            Equispaced rollout starts (default the `rollouts` parameter).
+        horizon_seconds : float, optional
+            Length of each rollout [s] (default the `horizon_seconds` parameter).
 
         Returns
         -------
@@ -171,6 +225,8 @@ class _DelayEstimator:
             The mean over outputs of the NMAE (lower is better; 0 is a perfect prediction).
         """
         m = self._fitted()
+        rollouts = self.rollouts if rollouts is None else rollouts
+        horizon_seconds = self.horizon_seconds if horizon_seconds is None else horizon_seconds
         if isinstance(y, Flight):
             return score_model(m, y, n_rollouts=rollouts, horizon_seconds=horizon_seconds).nmae_mean
         y, u = _columns(y), _columns(u)
@@ -182,21 +238,20 @@ class _DelayEstimator:
         measured = np.stack([y[s:s + horizon] for s in starts])
         return float(np.mean(nmae(preds, measured, output_range(y, whole))))
 
-
-    def score(self, y, u=None, *, rollouts: int = ROLLOUTS, horizon_seconds: float = HORIZON_SECONDS) -> float:
-        """`nmae` (kept until the estimators follow the scikit-learn contract).
+    def score(self, y, u=None) -> float:
+        """Higher is better (scikit-learn's contract): minus `nmae` at its defaults.
 
         Parameters
         ----------
-        y, u, rollouts, horizon_seconds
-            As for `nmae`.
+        y, u
+            As for `nmae`: a flight, or held-out outputs and inputs.
 
         Returns
         -------
         float
-            The mean NMAE.
+            -nmae (0 is a perfect prediction).
         """
-        return self.nmae(y, u, rollouts=rollouts, horizon_seconds=horizon_seconds)
+        return -self.nmae(y, u)
 
 
 class DMDc(_DelayEstimator):
@@ -210,6 +265,19 @@ class DMDc(_DelayEstimator):
         SVD truncation rank p of the data matrix Omega.
     scaling : str
         "degrees" (angles enter the fit in degrees, as the thesis code) or "none".
+    outputs, inputs : list of str, optional
+        Column names (default vn, swing_n and an_sp); with arrays they name the signals (angles
+        in rad enter the fit in degrees under "degrees").
+    ts : float
+        Sample time [s] of array data (a flight brings its own).
+    protocol : str
+        With a flight: "honest" (train after the test window) or "thesis".
+    test_seconds, train_seconds : float, optional
+        With a flight: the test window [s] and the training length [s] (default all the rest).
+    u_bar : array_like, optional
+        Input offset removed before fitting (default the mean training input, sec. 4.6.6).
+    horizon_seconds, rollouts : float, int
+        What `nmae` and `score` roll out by default: the length [s] and number of rollouts.
     """
 
     method = "dmdc"
@@ -228,16 +296,34 @@ class HAVOK(_DelayEstimator):
         "degrees" or "none", as for DMDc.
     stabilise : bool
         The thesis code's eigenvalue correction of Lambda (protocol step 8).
+    outputs, inputs : list of str, optional
+        Column names (default vn, swing_n and an_sp); with arrays they name the signals (angles
+        in rad enter the fit in degrees under "degrees").
+    ts : float
+        Sample time [s] of array data (a flight brings its own).
+    protocol : str
+        With a flight: "honest" (train after the test window) or "thesis".
+    test_seconds, train_seconds : float, optional
+        With a flight: the test window [s] and the training length [s] (default all the rest).
+    u_bar : array_like, optional
+        Input offset removed before fitting (default the mean training input, sec. 4.6.6).
+    horizon_seconds, rollouts : float, int
+        What `nmae` and `score` roll out by default: the length [s] and number of rollouts.
     """
 
     method = "havok"
 
-    def __init__(self, delays: int, rank: int, scaling: str = "degrees", stabilise: bool = True):
-        super().__init__(delays, rank, scaling)
-        self.stabilise = bool(stabilise)
+    def __init__(self, delays: int = 10, rank: int = 8, *, scaling: str = "degrees", stabilise: bool = True,
+                 outputs=None, inputs=None, ts: float = 1.0, protocol: str = "honest",
+                 test_seconds: float = TEST_SECONDS, train_seconds: float | None = None, u_bar=None,
+                 horizon_seconds: float = HORIZON_SECONDS, rollouts: int = ROLLOUTS):
+        super().__init__(delays, rank, scaling=scaling, outputs=outputs, inputs=inputs, ts=ts, protocol=protocol,
+                         test_seconds=test_seconds, train_seconds=train_seconds, u_bar=u_bar,
+                         horizon_seconds=horizon_seconds, rollouts=rollouts)
+        self.stabilise = stabilise
 
-    def _options(self) -> dict:
-        return {"stabilise": self.stabilise}
+    def _stabilise(self) -> bool:
+        return bool(self.stabilise)
 
 
 ESTIMATORS = {"dmdc": DMDc, "havok": HAVOK}

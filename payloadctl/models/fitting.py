@@ -11,13 +11,10 @@ from ..errors import DataError, SettingError
 from ..linear import Identification, LinearModel, delay_model
 from ..numerics import single_threaded_blas
 from ..table import UNITS, Flight
-from .dmdc import fit_dmdc
-from .havok import fit_havok
+from .methods import method_of
 from .protocol import TEST_SECONDS, input_offset, smoothing_guard, split
-from .rollout import oldest_first
 
 
-METHODS = ("dmdc", "havok")
 
 
 #: how outputs are scaled inside the fit (the truncated SVD is not scale-invariant):
@@ -57,7 +54,7 @@ def table_arrays(flight: Flight, outputs: list[str], inputs: list[str], for_what
     return y, u
 
 
-def identify(flight: Flight, method: str, delays: int, rank: int, outputs: list[str] | None = None,
+def identify(flight: Flight, method: str, delays: int, rank: int, *, outputs: list[str] | None = None,
              inputs: list[str] | None = None, protocol: str = "honest", test_seconds: float = TEST_SECONDS,
              train_seconds: float | None = None, train_samples: int | None = None,
              stabilise: bool = True, scaling: str = "degrees", u_bar: np.ndarray | None = None) -> LinearModel:
@@ -92,22 +89,18 @@ def fit_delay_model(method: str, y: np.ndarray, u: np.ndarray, delays: int, rank
     (A, B) in table units, every singular value, the method's own matrices and the fit options.
 
     With `scaling` "degrees" the rad outputs (by their column names) enter the fit in degrees."""
-    if method not in METHODS:
-        raise SettingError(f"unknown method {method!r} (choose from {', '.join(METHODS)})")
+    fitter = method_of(method)
     if scaling not in SCALINGS:
         raise SettingError(f"unknown output scaling {scaling!r} (choose from {', '.join(SCALINGS)})")
     factors = output_factors(outputs, scaling)
     options = {"output_scaling": scaling, "output_factors": factors.tolist()}
     with single_threaded_blas():
-        if method == "dmdc":
-            fit = fit_dmdc(y * factors, u, delays, rank)
-        else:
-            fit = fit_havok(y * factors, u, delays, rank, stabilise_eigenvalues=stabilise)
-            options.update(stabilise=bool(stabilise), stabilise_passes=fit.stabilise_passes)
-    a, b = unscale(*fit.state_space(), factors)
+        a, b, singular_values, fit_options = fitter.fit(y * factors, u, delays, rank, stabilise)
+    options.update(fit_options)
+    a, b = unscale(a, b, factors)
     if not (np.all(np.isfinite(a)) and np.all(np.isfinite(b))):
         raise DataError(f"the {method} fit produced non-finite matrices (q = {delays}, p = {rank})")
-    return a, b, fit.singular_values, method_matrices(method, a, b, len(outputs), delays), options
+    return a, b, singular_values, fitter.matrices(a, b, len(outputs), delays), options
 
 
 def output_factors(outputs: list[str], scaling: str) -> np.ndarray:
@@ -122,12 +115,3 @@ def unscale(a: np.ndarray, b: np.ndarray, factors: np.ndarray) -> tuple[np.ndarr
     if np.all(t == 1.0):
         return a, b
     return (a * t[None, :]) / t[:, None], b / t[:, None]
-
-
-def method_matrices(method: str, a: np.ndarray, b: np.ndarray, ny: int, delays: int) -> dict:
-    """The method's own matrices from the delay-embedded form: DMDc A, A_d, B (eq. 4.5);
-    HAVOK A_tilde, B_tilde (eq. 4.12) in the thesis's oldest-first order a_k."""
-    if method == "dmdc":
-        return {"A": a[:ny, :ny], "A_d": a[:ny, ny:], "B": b[:ny]}
-    order = oldest_first(ny, delays)
-    return {"A_tilde": a[np.ix_(order, order)], "B_tilde": b[order]}

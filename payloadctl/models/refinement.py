@@ -11,7 +11,8 @@ import numpy as np
 from ..linear import LinearModel, from_output_rows, spectral_radius
 from ..numerics import single_threaded_blas
 from ..table import Flight
-from .fitting import method_matrices, table_arrays
+from .fitting import table_arrays
+from .methods import method_of
 from .metrics import output_range
 from .protocol import HORIZON_SECONDS, samples_for
 from .rollout import delay_states, run_rollouts
@@ -177,5 +178,5 @@ def refine_rows(model: LinearModel, flight: Flight, radius_limit: float, horizon
     options = {**model.options, "rows_refinement": {"radius_limit": float(radius_limit),
                                                     "input_offset_before": model.u_bar.tolist()}}
     return replace(model, A=a, B=b, u_bar=model.u_bar + d,
-                   identification=replace(model.identification, matrices=method_matrices(model.method, a, b, ny, model.delays),
+                   identification=replace(model.identification, matrices=method_of(model.method).matrices(a, b, ny, model.delays),
                                           options=options))

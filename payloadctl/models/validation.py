@@ -7,7 +7,8 @@ import numpy as np
 
 from ..errors import DataError, SettingError
 from ..linear import LinearModel
-from .fitting import METHODS, check_signals
+from .fitting import check_signals
+from .methods import METHODS
 from .protocol import PROTOCOLS, Windows
 
 

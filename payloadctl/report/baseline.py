@@ -19,6 +19,7 @@ def arx_baseline(model: LinearModel, flight, starts_s: list[float], horizon_s: f
     without truncation), rolled out from `starts_s` [s] for `horizon_s` [s] and scored by NMAE
     (eq. 4.20) with `model`'s normalisation."""
     w = model.windows
-    arx = identify(flight, "dmdc", lags, len(model.outputs) * lags + len(model.inputs), model.outputs, model.inputs,
-                   w["protocol"], float(w["test_seconds"]), train_samples=int(w["train"]["samples"]))
+    arx = identify(flight, "dmdc", lags, len(model.outputs) * lags + len(model.inputs), outputs=model.outputs,
+                   inputs=model.inputs, protocol=w["protocol"], test_seconds=float(w["test_seconds"]),
+                   train_samples=int(w["train"]["samples"]))
     return arx, score(arx, flight, w["protocol"], len(starts_s), horizon_s, list(starts_s))

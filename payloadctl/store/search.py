@@ -81,9 +81,31 @@ def read_search(path):
     return table.to_pandas(), meta
 
 
+def read_search_object(path, flights=None, validate_on=None):
+    """The search of a search table file, the same object `search` returns (select reruns on it).
+
+    Parameters
+    ----------
+    path : str or path-like
+        A search table from `payloadctl search` (or `write_search`).
+    flights : list of Flight, optional
+        The flights it scored, in its order: needed to refit, for the ensemble pick and for
+        radii left uncomputed; `select("best")` and `select("elbow")` need none.
+    validate_on : Flight, optional
+        Its cross-flight validation flight, if it had one.
+
+    Returns
+    -------
+    models.search.Search
+    """
+    from ..models.search.result import Search
+
+    return Search(read_search_result(path), list(flights or []), validate_on)
+
+
 def read_search_result(path):
-    """Read a search table back into the models.search.SearchResult that wrote it (what `Search.read`
-    wraps): the spec from the metadata, the columns in their in-memory types; radii left uncomputed
+    """Read a search table back into the models.search.SearchResult that wrote it (what
+    `read_search_object` wraps): the spec from the metadata, the columns in their in-memory types; radii left uncomputed
     (--stability selected) stay NaN and make the spec's `eigenvalues` False."""
     from ..models.search.grid import RankRange, SearchSpec
     from ..models.search.result import SearchResult

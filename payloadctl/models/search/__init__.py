@@ -17,9 +17,8 @@ factorisations), `kernels` (compiled rollouts, scores and radii), `scoring` (one
 `executors` (in-process, processes, Dask; `run` and `search`).
 """
 
-from ..fitting import METHODS
+from ..methods import METHODS
 from .executors import execute, run, search
-from .factors import combination_matrix, spectral_radius
 from .grid import SELECT_ON, RankRange, ScoringWindow, SearchSpec, model_dimension, scoring_window
 from .result import Search, SearchResult, Selection, assemble
 from .scoring import score_training_length, warm_up
@@ -27,6 +26,6 @@ from .select import (ENSEMBLE_BANDS, MARGINAL, Ensemble, default_selection, ense
                      folds_cover_lengths, lazy_radius, select)
 
 __all__ = ["ENSEMBLE_BANDS", "MARGINAL", "METHODS", "SELECT_ON", "Ensemble", "RankRange", "ScoringWindow", "Search",
-           "SearchResult", "SearchSpec", "Selection", "assemble", "combination_matrix", "default_selection", "ensemble",
+           "SearchResult", "SearchSpec", "Selection", "assemble", "default_selection", "ensemble",
            "ensemble_members", "execute", "folds_cover_lengths", "lazy_radius", "model_dimension", "run", "score_training_length", "scoring_window", "search",
-           "select", "spectral_radius", "warm_up"]
+           "select", "warm_up"]

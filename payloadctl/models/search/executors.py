@@ -7,7 +7,8 @@ from __future__ import annotations
 from ...errors import DataError, SettingError
 from ...table import Flight
 from .. import protocol as P
-from ..fitting import AXES, METHODS
+from ..fitting import AXES
+from ..methods import METHODS, method_of
 from .factors import _ranks_for
 from .grid import SELECT_ON, RankRange, SearchSpec, Unit, _split, plan
 from .result import Search, SearchResult, assemble
@@ -94,7 +95,7 @@ def run(flights, names: list[str], spec: SearchSpec, jobs: int = 1, scheduler: s
     units, lengths, notes = plan(flights, spec, groups, validate_on)
     if on_start is not None:
         ny, nu = len(spec.outputs), len(spec.inputs)
-        total = sum(len(_ranks_for(q, spec.ranks, ny, nu, len(u.window.y_train), spec.method, 10**9)) for u in units
+        total = sum(len(_ranks_for(q, spec.ranks, ny, nu, len(u.window.y_train), method_of(spec.method), 10**9)) for u in units
                     for q in u.delays)
         on_start(total)
     scores = execute(spec, units, jobs, scheduler, None if on_done is None else (lambda k, sc: on_done(len(sc.delays))))

@@ -1,22 +1,13 @@
 """The shared factorisations (thesis sec. 4.6.8): one QR per training length serves every delay
-count q and rank p (module docstring of payloadctl.models.search), and one combination's output
-rows G = [B, A, A_d] and spectral radius from them."""
+count q and rank p (module docstring of payloadctl.models.search), and the ranks a combination
+allows (methods.DelayMethod.output_rows builds a combination's G = [B, A, A_d] from these factors)."""
 
 from __future__ import annotations
 
 import numpy as np
 
 from ...errors import DataError
-from ...linear import delay_shift, spectral_radius as radius_of
-from ..eigen import correct_eigenvalues
 from . import kernels
-
-def rank_limit(delays: int, n_outputs: int, n_inputs: int, n_train: int, method: str) -> int:
-    """The largest rank the data matrix of this combination can have (min of its two sizes)."""
-    c = n_inputs + n_outputs * delays
-    columns = n_train - delays + (1 if method == "havok" else 0)
-    return max(0, min(c, columns))
-
 
 def _regressors(y: np.ndarray, u: np.ndarray, first: int, last: int, q: int) -> np.ndarray:
     """Rows k = first..last-1 of [u_k, y_k, y_{k-1}, ..., y_{k-q+1}] (needs k >= q - 1)."""
@@ -29,8 +20,10 @@ def _regressors(y: np.ndarray, u: np.ndarray, first: int, last: int, q: int) -> 
     return X
 
 
-def _ranks_for(q: int, ranks, ny: int, nu: int, n_train: int, method: str, numerical: int) -> list[int]:
-    top = min(rank_limit(q, ny, nu, n_train, method), numerical)
+def _ranks_for(q: int, ranks, ny: int, nu: int, n_train: int, method, numerical: int) -> list[int]:
+    """The ranks of `ranks(q)` that `method` (methods.DelayMethod) allows on `n_train` samples, at
+    most the factorisation's `numerical` rank."""
+    top = min(method.rank_limit(q, ny, nu, n_train), numerical)
     candidates = ranks(q)  # a range of step 1
     return list(range(max(candidates.start, 1), min(candidates.stop, top + 1)))
 
@@ -118,24 +111,3 @@ def havok_factors(y: np.ndarray, u: np.ndarray, delays: list[int], largest: int 
         pmax = min(kernels.numerical_rank(s, c, w), c, w - 1)
         out[q] = (M, last, np.ascontiguousarray(Vrt.T), s, pmax)
     return out
-
-
-def combination_matrix(method: str, factors: dict, q: int, p: int, ny: int, nu: int, stabilise: bool = True) -> np.ndarray:
-    """G (ny, nu + ny q) of one combination from the shared factors, as the kernels build it:
-    y_{k+1} = G [u_k, y_k, ..., y_{k-q+1}]."""
-    if method == "dmdc":
-        G = np.zeros(factors[q][0].shape[1:])
-        for term in factors[q][0][:p]:
-            G += term
-        return G
-    M, last, U, s, _ = factors[q]
-    L = kernels.havok_lambda(M, last, p)
-    if stabilise:
-        L, _ = correct_eigenvalues(L)
-    return (U[nu:nu + ny, :p] * s[:p]) @ L @ (U[:, :p] / s[:p]).T
-
-
-def spectral_radius(G: np.ndarray, q: int, nu: int) -> float:
-    """Largest eigenvalue magnitude of the delay-embedded state matrix whose output rows G gives."""
-    return radius_of(delay_shift(G[:, nu:], G[:, :nu], q)[0])
-

@@ -174,39 +174,14 @@ class Search:
         The flights scored (the first is refitted on).
     validate_on : Flight, optional
         The cross-flight validation flight, if any.
-    selection : Selection, optional
-        The last pick.
     """
 
     result: SearchResult
     flights: list = field(default_factory=list)
     validate_on: Flight | None = None
-    selection: Selection | None = None
 
     def __post_init__(self):
         self._evaluate = None if self.result.spec.eigenvalues else lazy_radius(self.result, self.flights)
-
-    @classmethod
-    def read(cls, path, flights=None, validate_on: Flight | None = None) -> "Search":
-        """The search of a search table file, the same object `search` returns (select reruns on it).
-
-        Parameters
-        ----------
-        path : str or path-like
-            A search table from `payloadctl search` (or `write_search`).
-        flights : list of Flight, optional
-            The flights it scored, in its order: needed to refit, for the ensemble pick and for
-            radii left uncomputed; `select("best")` and `select("elbow")` need none.
-        validate_on : Flight, optional
-            Its cross-flight validation flight, if it had one.
-
-        Returns
-        -------
-        Search
-        """
-        from ...store.search import read_search_result
-
-        return cls(read_search_result(path), list(flights or []), validate_on)
 
     def to_pandas(self):
         """The search table as a DataFrame.
@@ -226,7 +201,7 @@ class Search:
         return pd.DataFrame({n: cols[n] for n in names})
 
     def select(self, how: str | None = None, tolerance: float = 0.05, allow_unstable: bool = False) -> Selection:
-        """Select one model (thesis sec. 4.6.3, issue 13) and remember it for `fit_selected`.
+        """Select one model (thesis sec. 4.6.3, issue 13); the Search is left as it was.
 
         Parameters
         ----------
@@ -269,12 +244,10 @@ class Search:
             summary = None if pick is None else ensemble_summary(result, pick)
             if summary is not None and comparison is not None:
                 summary["auto_comparison"] = comparison
-            self.selection = (Selection(how, [], None, per_flight, auto=auto) if pick is None else
-                              Selection(how, list(pick.rows), summary, per_flight, pick.model, auto))
-        else:
-            row = picks[how]
-            self.selection = Selection(how, [] if row is None else [row], row_summary(result, row, evaluate), per_flight)
-        return self.selection
+            return (Selection(how, [], None, per_flight, auto=auto) if pick is None else
+                    Selection(how, list(pick.rows), summary, per_flight, pick.model, auto))
+        row = picks[how]
+        return Selection(how, [] if row is None else [row], row_summary(result, row, evaluate), per_flight)
 
     def fit_selected(self, selection: Selection | None = None, flight: Flight | None = None):
         """The selected model, fitted as fit-dmdc/fit-havok fit it (the auto and ensemble picks: their
@@ -283,18 +256,18 @@ class Search:
         Parameters
         ----------
         selection : Selection, optional
-            A pick of `select` (default the last one).
+            A pick of `select` (default `select()`'s).
         flight : Flight, optional
             The flight to fit on (default the first searched).
 
         Returns
         -------
         DMDc or HAVOK
-            The fitted estimator; its `model_` is the LinearModel to write or export.
+            The fitted estimator; its `model_` is the identified LinearModel to write or export.
         """
         from ..estimators import estimator
 
-        selection = selection or self.selection or self.select()
+        selection = selection or self.select()
         if not selection.rows:
             raise DataError("no stable model in the grid to fit (allow_unstable selects anyway)")
         if selection.model is not None and flight is None:
@@ -344,7 +317,7 @@ def fit_row(result: SearchResult, i: int, flight: Flight) -> LinearModel:
     """The combination of row `i`, fitted exactly as fit-dmdc/fit-havok fit it (same function, same options)."""
     spec, c = result.spec, result.columns
     with single_threaded_blas():
-        return identify(flight, spec.method, int(c["delays"][i]), int(c["rank"][i]), list(spec.outputs),
-                        list(spec.inputs), spec.protocol, spec.test_seconds, None, int(c["train_samples"][i]),
-                        spec.stabilise, spec.scaling)
+        return identify(flight, spec.method, int(c["delays"][i]), int(c["rank"][i]), outputs=list(spec.outputs),
+                        inputs=list(spec.inputs), protocol=spec.protocol, test_seconds=spec.test_seconds,
+                        train_samples=int(c["train_samples"][i]), stabilise=spec.stabilise, scaling=spec.scaling)
 

@@ -10,9 +10,9 @@ import numpy as np
 
 from ...errors import WindowError
 from ...numerics import single_threaded_blas
-from ..fitting import METHODS
+from ..methods import METHODS, method_of
 from . import kernels
-from .factors import _ranks_for, dmdc_blocks, havok_factors
+from .factors import _ranks_for
 from .grid import RankRange, ScoringWindow, SearchSpec, Unit
 
 @dataclass
@@ -74,61 +74,45 @@ def score_training_length(method: str, window: ScoringWindow, delays: list[int],
     lazily). `bins`: how many threads share the work (default: numba's thread count; the results do
     not depend on it). Scores equal fit + rollouts + NMAE of payloadctl.models up to rounding.
     """
-    if method not in METHODS:
-        raise ValueError(f"unknown method {method!r}")
+    method = method_of(method)
     t0 = time.perf_counter()
     delays = sorted(set(int(q) for q in delays))
     y = np.ascontiguousarray(window.y_train, dtype=float)
     u = np.ascontiguousarray(window.u_train, dtype=float)
     N, ny = y.shape
     nu = u.shape[1]
-    if method == "dmdc":
-        blocks = dmdc_blocks(y, u, delays, largest)
-        numerical = dict(zip(blocks[0].tolist(), blocks[5].tolist()))
-    else:
-        factors = havok_factors(y, u, delays, largest)
-        numerical = {q: factors[q][4] for q in delays}
-    ranks_by_q = {q: _ranks_for(q, ranks, ny, nu, N, method, numerical[q]) for q in delays}
-    delays = [q for q in delays if ranks_by_q[q]]
-    n = sum(len(ranks_by_q[q]) for q in delays)
-    q_col = np.concatenate([[q] * len(ranks_by_q[q]) for q in delays]).astype(np.int64) if n else np.empty(0, np.int64)
-    p_col = np.concatenate([ranks_by_q[q] for q in delays]).astype(np.int64) if n else np.empty(0, np.int64)
-    nmae = np.zeros((n, ny))
-    second = np.zeros(n)
-    radius = np.zeros(n)
-    if n:
-        dims = np.array([[q, nu + ny * q, max(ranks_by_q[q])] for q in delays], dtype=np.int64)
-        starts = np.array([np.asarray(window.starts[q], dtype=np.int64) for q in delays], dtype=np.int64)
-        if bins is None:
+    found = {}
+
+    def kernel_args(numerical: dict):
+        ranks_by_q = {q: _ranks_for(q, ranks, ny, nu, N, method, numerical[q]) for q in delays}
+        kept = [q for q in delays if ranks_by_q[q]]
+        n = sum(len(ranks_by_q[q]) for q in kept)
+        found.update(q=np.concatenate([[q] * len(ranks_by_q[q]) for q in kept]).astype(np.int64) if n else np.empty(0, np.int64),
+                     p=np.concatenate([ranks_by_q[q] for q in kept]).astype(np.int64) if n else np.empty(0, np.int64),
+                     nmae=np.zeros((n, ny)), second=np.zeros(n), radius=np.zeros(n))
+        if not n:
+            return None
+        dims = np.array([[q, nu + ny * q, max(ranks_by_q[q])] for q in kept], dtype=np.int64)
+        starts = np.array([np.asarray(window.starts[q], dtype=np.int64) for q in kept], dtype=np.int64)
+        n_bins = bins
+        if n_bins is None:
             from numba import get_num_threads
 
-            bins = get_num_threads()
-        pair, first, last, bin_start = segments(delays, ranks_by_q, ny, window.samples, starts.shape[1], bins)
-        rows = np.arange(n, dtype=np.int64)
+            n_bins = get_num_threads()
+        pair, first, last, bin_start = segments(kept, ranks_by_q, ny, window.samples, starts.shape[1], n_bins)
         yt = np.ascontiguousarray(window.y_test, dtype=float)
         ut = np.ascontiguousarray(window.u_test, dtype=float)
         weights = np.ascontiguousarray(window.weights, dtype=float)
         low = starts.min(axis=1) - (dims[:, 0] - 1)
         if starts.size and (low.min() < 0 or starts.max() + window.samples > len(yt)):
             raise WindowError("the rollouts do not fit the test window for these delays", "horizon")
-        segs = kernels.Segments(pair, first, last, bin_start, p_col, rows)
+        segs = kernels.Segments(pair, first, last, bin_start, found["p"], np.arange(n, dtype=np.int64))
         test = kernels.TestData(yt, ut, starts, int(window.samples), weights)
-        out = kernels.Outputs(nmae, second, radius)
-        if method == "dmdc":
-            order, terms, term_offsets = blocks[:3]
-            at = {q: term_offsets[j] for j, q in enumerate(order.tolist())}
-            kernels.score_dmdc(terms, np.array([at[q] for q in delays], dtype=np.int64), dims, segs, test,
-                               bool(eigenvalues), out)
-        else:
-            parts, offsets, at = [], [], 0
-            for q in delays:
-                M, lastrow, U, s, _ = factors[q]
-                block = np.concatenate([M.ravel(), lastrow, U.ravel(), s])
-                offsets.append(at)
-                parts.append(block)
-                at += block.size
-            kernels.score_havok(np.concatenate(parts), np.asarray(offsets, np.int64), dims, segs, bool(stabilise), test,
-                                bool(eigenvalues), out)
+        out = kernels.Outputs(found["nmae"], found["second"], found["radius"])
+        return dims, segs, test, bool(eigenvalues), out, bool(stabilise)
+
+    method.score(y, u, delays, largest, kernel_args)
+    q_col, p_col, nmae, second, radius = (found[k] for k in ("q", "p", "nmae", "second", "radius"))
     return Scores(q_col, p_col, nmae, second, radius, time.perf_counter() - t0)
 
 

@@ -18,7 +18,8 @@ from ..prediction import score as score_model
 from ..refinement import OFFSET_EVERY_SECONDS, offset_correction, refine_offset, refine_rows, rows_refinement
 from ..metrics import nmae_per_run
 from . import kernels
-from .factors import combination_matrix, dmdc_factors, havok_factors, spectral_radius
+from ...linear import from_output_rows, spectral_radius
+from ..methods import method_of
 from .grid import ScoringWindow, SearchSpec, _split, scoring_window, validation_windows
 
 if TYPE_CHECKING:
@@ -74,7 +75,7 @@ def lazy_radius(result: SearchResult, flights) -> callable:
     training length's shared factors (computed once per flight and length, then cached)."""
     spec, cols = result.spec, result.columns
     ny, nu = len(spec.outputs), len(spec.inputs)
-    largest = max(spec.delays)
+    largest, method = max(spec.delays), method_of(spec.method)
     index = {(cols["flight"][i], cols["train_samples"][i], cols["delays"][i], cols["rank"][i]): i
              for i in range(len(cols["delays"]))}
     cache = {}
@@ -84,10 +85,9 @@ def lazy_radius(result: SearchResult, flights) -> callable:
         with single_threaded_blas():
             if (k, n_train) not in cache:
                 window = scoring_window(flights[k], spec, n_train)
-                factor = dmdc_factors if spec.method == "dmdc" else havok_factors
-                cache[(k, n_train)] = factor(window.y_train, window.u_train, sorted(set(spec.delays)), largest)
-            G = combination_matrix(spec.method, cache[(k, n_train)], q, p, ny, nu, spec.stabilise)
-            return spectral_radius(G, q, nu)
+                cache[(k, n_train)] = method.factors(window.y_train, window.u_train, sorted(set(spec.delays)), largest)
+            G = method.output_rows(cache[(k, n_train)], q, p, ny, nu, spec.stabilise)
+            return spectral_radius(from_output_rows(G, nu)[0])
 
     def evaluate(row: int) -> None:
         key = (cols["train_samples"][row], cols["delays"][row], cols["rank"][row])
@@ -203,18 +203,18 @@ def _member_rows(spec: SearchSpec, windows: dict, members: list[tuple[int, int, 
                  u_bar) -> list[np.ndarray]:
     """Output rows G = [B, A, A_d] of each member (q, p, training-length index) fitted on its window
     `windows[index]` with the input offset `u_bar` instead of the window's own, in table units: one
-    shared factorisation per window serves all its members (factors.dmdc_factors/havok_factors)."""
-    factor = dmdc_factors if spec.method == "dmdc" else havok_factors
+    shared factorisation per window serves all its members (methods.DelayMethod.factors)."""
+    method = method_of(spec.method)
     ny, nu = len(spec.outputs), len(spec.inputs)
     shared = {}
     for j in sorted({j for _, _, j in members}):
         qs = sorted({q for q, _, jj in members if jj == j})
         window = windows[j]
         u = np.ascontiguousarray(window.u_train + (window.u_bar - u_bar))
-        shared[j] = factor(window.y_train, u, qs, qs[-1])
+        shared[j] = method.factors(window.y_train, u, qs, qs[-1])
     rows = []
     for q, p, j in members:
-        G = combination_matrix(spec.method, shared[j], q, p, ny, nu, spec.stabilise)
+        G = method.output_rows(shared[j], q, p, ny, nu, spec.stabilise)
         t = np.tile(factors, q)
         rows.append(np.hstack([G[:, :nu] / factors[:, None], G[:, nu:] * t[None, :] / factors[:, None]]))
     return rows
@@ -257,8 +257,9 @@ def ensemble(result: SearchResult, flights, validate_on=None, scope: str | None 
     with single_threaded_blas():
         def fitted(flight):
             u_bar = scoring_window(flight, spec, max(result.lengths)).u_bar
-            return {i: identify(flight, spec.method, *combo(i)[:2], list(spec.outputs), list(spec.inputs), spec.protocol,
-                                spec.test_seconds, None, combo(i)[2], spec.stabilise, spec.scaling, u_bar)
+            return {i: identify(flight, spec.method, *combo(i)[:2], outputs=list(spec.outputs), inputs=list(spec.inputs),
+                                protocol=spec.protocol, test_seconds=spec.test_seconds, train_samples=combo(i)[2],
+                                stabilise=spec.stabilise, scaling=spec.scaling, u_bar=u_bar)
                     for i in candidates}
 
         first = fitted(flights[0])
