@@ -46,8 +46,8 @@ def test_every_row_reproduces_in_process():
             raw = read_log(real_flight(name) / "processed.csv", fmt="thesis-csv")
             flights[name] = smooth_flight(raw, "loess", 20, "gaussian", 6)
         outputs, inputs = AXES[axes_of(row)]
-        model = identify(flights[name], row["method"], int(row["delays"]), int(row["rank"]), outputs, inputs,
-                         protocol="thesis", train_samples=int(row["train_samples"]))
+        model = identify(flights[name], row["method"], int(row["delays"]), int(row["rank"]), outputs=outputs,
+                         inputs=inputs, protocol="thesis", train_samples=int(row["train_samples"]))
         pred = score(model, flights[name])
         mean, per_output = reference(row)
         got = ours_in_table_order(row, pred.nmae)

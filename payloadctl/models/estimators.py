@@ -55,7 +55,13 @@ class _DelayEstimator:
 
     @classmethod
     def _parameter_names(cls) -> list[str]:
-        return [name for name in inspect.signature(cls.__init__).parameters if name != "self"]
+        """The constructor keywords of `cls` and its bases (a subclass passes the shared ones on)."""
+        names = []
+        for klass in reversed(cls.__mro__):
+            if "__init__" in vars(klass) and klass is not object:
+                names += [p.name for p in inspect.signature(klass.__init__).parameters.values()
+                          if p.name != "self" and p.kind not in (p.VAR_POSITIONAL, p.VAR_KEYWORD) and p.name not in names]
+        return names
 
     def get_params(self, deep: bool = True) -> dict:
         """The constructor's parameters as set (scikit-learn's contract).
@@ -254,8 +260,28 @@ class _DelayEstimator:
         return -self.nmae(y, u)
 
 
+#: the parameters both estimators take (numpydoc), after their own
+_SHARED_PARAMETERS = """    outputs, inputs : list of str, optional
+        Column names (default vn, swing_n and an_sp); with arrays they name the signals (angles
+        in rad enter the fit in degrees under "degrees").
+    ts : float
+        Sample time [s] of array data (a flight brings its own).
+    protocol : str
+        With a flight: "honest" (train after the test window) or "thesis".
+    test_seconds, train_seconds : float, optional
+        With a flight: the test window [s] and the training length [s] (default all the rest).
+    u_bar : array_like, optional
+        Input offset removed before fitting (default the mean training input, sec. 4.6.6).
+    horizon_seconds, rollouts : float, int
+        What `nmae` and `score` roll out by default: the length [s] and number of rollouts.
+"""
+
+
 class DMDc(_DelayEstimator):
-    """DMDc with delay coordinates (thesis sec. 4.4, eqs. 4.4-4.10).
+    method = "dmdc"
+
+
+DMDc.__doc__ = """DMDc with delay coordinates (thesis sec. 4.4, eqs. 4.4-4.10).
 
     Parameters
     ----------
@@ -265,26 +291,21 @@ class DMDc(_DelayEstimator):
         SVD truncation rank p of the data matrix Omega.
     scaling : str
         "degrees" (angles enter the fit in degrees, as the thesis code) or "none".
-    outputs, inputs : list of str, optional
-        Column names (default vn, swing_n and an_sp); with arrays they name the signals (angles
-        in rad enter the fit in degrees under "degrees").
-    ts : float
-        Sample time [s] of array data (a flight brings its own).
-    protocol : str
-        With a flight: "honest" (train after the test window) or "thesis".
-    test_seconds, train_seconds : float, optional
-        With a flight: the test window [s] and the training length [s] (default all the rest).
-    u_bar : array_like, optional
-        Input offset removed before fitting (default the mean training input, sec. 4.6.6).
-    horizon_seconds, rollouts : float, int
-        What `nmae` and `score` roll out by default: the length [s] and number of rollouts.
-    """
-
-    method = "dmdc"
+""" + _SHARED_PARAMETERS
 
 
 class HAVOK(_DelayEstimator):
-    """HAVOK with control (thesis sec. 4.5, eqs. 4.11-4.18).
+    method = "havok"
+
+    def __init__(self, delays: int = 10, rank: int = 8, *, stabilise: bool = True, **params):
+        super().__init__(delays, rank, **params)
+        self.stabilise = stabilise
+
+    def _stabilise(self) -> bool:
+        return bool(self.stabilise)
+
+
+HAVOK.__doc__ = """HAVOK with control (thesis sec. 4.5, eqs. 4.11-4.18).
 
     Parameters
     ----------
@@ -292,38 +313,11 @@ class HAVOK(_DelayEstimator):
         Delay coordinates q [samples].
     rank : int
         SVD truncation rank p of the Hankel matrix Pi.
-    scaling : str
-        "degrees" or "none", as for DMDc.
     stabilise : bool
         The thesis code's eigenvalue correction of Lambda (protocol step 8).
-    outputs, inputs : list of str, optional
-        Column names (default vn, swing_n and an_sp); with arrays they name the signals (angles
-        in rad enter the fit in degrees under "degrees").
-    ts : float
-        Sample time [s] of array data (a flight brings its own).
-    protocol : str
-        With a flight: "honest" (train after the test window) or "thesis".
-    test_seconds, train_seconds : float, optional
-        With a flight: the test window [s] and the training length [s] (default all the rest).
-    u_bar : array_like, optional
-        Input offset removed before fitting (default the mean training input, sec. 4.6.6).
-    horizon_seconds, rollouts : float, int
-        What `nmae` and `score` roll out by default: the length [s] and number of rollouts.
-    """
-
-    method = "havok"
-
-    def __init__(self, delays: int = 10, rank: int = 8, *, scaling: str = "degrees", stabilise: bool = True,
-                 outputs=None, inputs=None, ts: float = 1.0, protocol: str = "honest",
-                 test_seconds: float = TEST_SECONDS, train_seconds: float | None = None, u_bar=None,
-                 horizon_seconds: float = HORIZON_SECONDS, rollouts: int = ROLLOUTS):
-        super().__init__(delays, rank, scaling=scaling, outputs=outputs, inputs=inputs, ts=ts, protocol=protocol,
-                         test_seconds=test_seconds, train_seconds=train_seconds, u_bar=u_bar,
-                         horizon_seconds=horizon_seconds, rollouts=rollouts)
-        self.stabilise = stabilise
-
-    def _stabilise(self) -> bool:
-        return bool(self.stabilise)
+    **params
+        scaling ("degrees" or "none", as for DMDc) and the parameters below, as for DMDc.
+""" + _SHARED_PARAMETERS
 
 
 ESTIMATORS = {"dmdc": DMDc, "havok": HAVOK}

@@ -1,5 +1,5 @@
 """The identification methods as objects: DMDc (thesis sec. 4.4) and HAVOK (sec. 4.5), each with
-its fit, its rank limit, its own matrices, its shared factors for the search and its score kernel.
+its fit, its rank limit, its own matrices, its shared factors for the search and its score kernel (run_score_kernel).
 The estimators (models.estimators) and the search (models.search) ask the same object, as
 pysindy's SINDy asks its optimizer; nothing else branches on the method's name.
 
@@ -45,7 +45,7 @@ class DelayMethod:
         """G = [B, A, A_d] (ny, nu + ny q) of one combination from `factors`, as the kernels build it."""
         raise NotImplementedError
 
-    def score(self, y, u, delays: list[int], largest: int | None, kernel_args) -> None:
+    def run_score_kernel(self, y, u, delays: list[int], largest: int | None, kernel_args) -> None:
         """Run the search's compiled score kernel on one training window: `kernel_args(numerical)`
         gets {q: numerical rank} and returns the kernel's (dims, segs, test, eigenvalues, out, stabilise)
         or None when no combination is left."""
@@ -80,7 +80,7 @@ class DMDcMethod(DelayMethod):
             G += term
         return G
 
-    def score(self, y, u, delays, largest, kernel_args):
+    def run_score_kernel(self, y, u, delays, largest, kernel_args):
         from .search import kernels
         from .search.factors import dmdc_blocks
 
@@ -129,7 +129,7 @@ class HAVOKMethod(DelayMethod):
             L, _ = correct_eigenvalues(L)
         return (U[n_inputs:n_inputs + n_outputs, :rank] * s[:rank]) @ L @ (U[:, :rank] / s[:rank]).T
 
-    def score(self, y, u, delays, largest, kernel_args):
+    def run_score_kernel(self, y, u, delays, largest, kernel_args):
         from .search import kernels
 
         factors = self.factors(y, u, delays, largest)

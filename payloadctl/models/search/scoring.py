@@ -111,7 +111,7 @@ def score_training_length(method: str, window: ScoringWindow, delays: list[int],
         out = kernels.Outputs(found["nmae"], found["second"], found["radius"])
         return dims, segs, test, bool(eigenvalues), out, bool(stabilise)
 
-    method.score(y, u, delays, largest, kernel_args)
+    method.run_score_kernel(y, u, delays, largest, kernel_args)
     q_col, p_col, nmae, second, radius = (found[k] for k in ("q", "p", "nmae", "second", "radius"))
     return Scores(q_col, p_col, nmae, second, radius, time.perf_counter() - t0)
 
