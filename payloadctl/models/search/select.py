@@ -18,7 +18,7 @@ from ..prediction import score as score_model
 from ..refinement import OFFSET_EVERY_SECONDS, offset_correction, refine_offset, refine_rows, rows_refinement
 from ..metrics import nmae_per_run
 from . import kernels
-from ...linear import from_output_rows, spectral_radius
+from ...linear import LinearModel, from_output_rows, spectral_radius
 from ..methods import method_of
 from .grid import ScoringWindow, SearchSpec, _split, scoring_window, validation_windows
 
@@ -191,7 +191,7 @@ class Ensemble:
     and its validation and test NMAE with their spreads (over rollouts, and folds), mean over flights."""
 
     rows: list[int]
-    model: object  # linear.LinearModel
+    model: LinearModel  # the averaged (and refined) pick
     validation_nmae: float
     validation_spread: float
     test_nmae: float
