@@ -1,4 +1,12 @@
-"""Physical constants shared by the simulator, the controllers and the white-box models."""
+"""Constants shared across layers: physics (simulator, controllers, white-box models) and the hard
+limits and shaper kinds that both the control design and the controller-file loader check against."""
 
 #: standard gravity [m/s^2]
 GRAVITY = 9.80665
+
+#: the largest acceleration [m/s^2] and acceleration rate [m/s^3] any vehicle or file may ask for
+ACCEL_ABS_MAX = 15.0
+RATE_LIMIT_MAX = 500.0
+
+#: the input-shaper kinds control.shaper.design builds (their impulse amplitudes are non-negative)
+SHAPER_KINDS = ("zv", "zvd", "two-mode")

@@ -6,8 +6,9 @@ are the model, the rows below the exact delay shift with zero input. Here, once 
 (`delay_shift`), its test (`is_delay_shift`), the eigenvalue magnitudes and spectral radius, and
 the projection of eigenvalues onto the unit circle (`project_eigenvalues`; HAVOK's thesis
 correction of Lambda, models.eigen.correct_eigenvalues, is a different rule with another name),
-the input-effect (direction) check (`wrong_way_inputs`) and a controller file's model section as
-matrices (`expand_model`).
+the input-effect (direction) check (`wrong_way_inputs`), a controller file's model section as
+matrices (`expand_model`), the zero-order hold (`zero_order_hold`, numpy's `expm`), the Riccati
+iteration (`riccati_iteration`, control and dual) and the mode analysis (`oscillatory_modes`).
 """
 
 from __future__ import annotations
@@ -181,3 +182,87 @@ def project_eigenvalues(model: LinearModel) -> LinearModel:
             layout = "state"
     return LinearModel(A, model.B, model.C, model.output_to_state, model.outputs, model.inputs, model.ts,
                        model.u_bar, layout, model.delays, model.states, dict(model.provenance, stabilised=True))
+
+
+def expm(m: np.ndarray) -> np.ndarray:
+    """Matrix exponential e^M by scaling and squaring of a 16-term Taylor series (small matrices;
+    numpy only, so the onboard runner's swing observer can use it)."""
+    m = np.asarray(m, dtype=float)
+    s = max(0, int(np.ceil(np.log2(max(np.abs(m).sum(1).max(), 1e-300)))) + 1)  # ||M / 2^s||_inf <= 1/2
+    x = m / 2 ** s
+    e, term = np.eye(len(m)), np.eye(len(m))
+    for k in range(1, 16):
+        term = term @ x / k
+        e = e + term
+    for _ in range(s):
+        e = e @ e
+    return e
+
+
+def zero_order_hold(a: np.ndarray, b: np.ndarray, ts: float) -> tuple[np.ndarray, np.ndarray]:
+    """Discrete (A, B) of the continuous x' = a x + b u at step `ts` [s], u held between steps:
+    exp([[a, b], [0, 0]] ts) = [[A, B], [0, I]] (the white box, the structured model, the swing observer)."""
+    a, b = np.asarray(a, dtype=float), np.asarray(b, dtype=float)
+    if b.ndim == 1:
+        b = b[:, None]
+    n, m = b.shape
+    block = np.zeros((n + m, n + m))
+    block[:n, :n], block[:n, n:] = a * ts, b * ts
+    phi = expm(block)
+    return phi[:n, :n], phi[:n, n:]
+
+
+def riccati_iteration(A, B, Q, R, start=None, iterations: int = 5000,
+                      tolerance: float = 1e-10) -> tuple[np.ndarray, bool]:
+    """The Riccati difference equation X+ = Q + A' X A - A' X B (R + B' X B)^-1 B' X A iterated from
+    `start` (default Q) until no entry moves by more than `tolerance` * max(1, max |X|), toward the
+    stabilising solution of the discrete algebraic Riccati equation (numpy only). The control
+    form (A, B): the LQR cost-to-go; the dual (A', C'): a Kalman filter's prior error covariance.
+    Returns (X, converged): the last finite iterate, and whether it met the tolerance (False when it
+    diverges or `iterations` pass first)."""
+    A, B, Q, R = (np.atleast_2d(np.asarray(M, dtype=float)) for M in (A, B, Q, R))
+    X = np.array(Q if start is None else start, dtype=float)
+    with np.errstate(over="ignore", invalid="ignore"):  # a diverging iteration is an answer, not a fault
+        for _ in range(iterations):
+            BX = B.T @ X
+            nxt = Q + A.T @ X @ A - (BX @ A).T @ np.linalg.solve(R + BX @ B, BX @ A)
+            nxt = 0.5 * (nxt + nxt.T)
+            if not np.all(np.isfinite(nxt)):
+                return X, False
+            if np.max(np.abs(nxt - X)) <= tolerance * max(1.0, np.max(np.abs(nxt))):
+                return nxt, True
+            X = nxt
+    return X, False
+
+
+#: a swing mode is damped at most this much (a well-damped mode is the velocity loop's)
+SWING_DAMPING_MAX = 0.2
+
+
+def discrete_mode(z: complex, ts: float) -> dict:
+    """The oscillation of discrete eigenvalue z at step ts [s]: s = ln(z)/ts, its damped
+    frequency_hz = |Im s| / 2 pi, damping_ratio = -Re s / |s| and period_s."""
+    s = np.log(z) / ts
+    omega = abs(s)
+    return {"frequency_hz": float(abs(s.imag) / (2 * np.pi)), "damping_ratio": float(-s.real / omega),
+            "period_s": float(2 * np.pi / abs(s.imag))}
+
+
+def oscillatory_modes(A, B, C_swing, ts: float, static: bool = False) -> list:
+    """The oscillatory modes of x+ = A x + B r, ranked by their resonant peak in the swing
+    outputs, |C_s v_i| |w_i^T B| / (1 - |lambda_i|) (the mode's frequency response at its own
+    frequency: a lightly damped swing mode outranks a well-damped velocity-loop mode that
+    leans the payload as much), or with `static` by their static contribution,
+    |C_s v_i| |w_i^T B| / |1 - lambda_i| (control.mpc.swing_mode's); each `discrete_mode` with
+    its weight (share of the total score)."""
+    lam, V = np.linalg.eig(np.asarray(A, dtype=float))
+    W = np.linalg.inv(V)
+    found = []
+    for i, z in enumerate(lam):
+        if z.imag <= 0 or abs(np.angle(z)) < 1e-3 or abs(z) < 1e-6:
+            continue
+        score = np.linalg.norm(C_swing @ V[:, i]) * np.linalg.norm(W[i] @ B) / (abs(1.0 - z) if static else max(1.0 - abs(z), 1e-9))
+        found.append((float(score), z))
+    found.sort(key=lambda item: -item[0])
+    total = sum(s for s, _ in found) or 1.0
+    return [dict(discrete_mode(z, ts), weight=s / total) for s, z in found]

@@ -139,7 +139,7 @@ def test_compare_needs_a_source_and_known_names(tmp_path):
 
 def test_profile_velocity_gains_retune_the_shaper(tmp_path):
     """A stiffer velocity loop in the profile's [velocity_controller] moves the closed-loop mode."""
-    from payloadctl.cli.simulate import DEFAULT_PROFILE
+    from payloadctl.cli.common import DEFAULT_PROFILE
 
     _length_estimate(tmp_path / "length.json")
     stiff = tmp_path / "stiff.toml"

@@ -1,6 +1,6 @@
-"""The import graph of the models wing (issue 23): the file layer never imports control design or the
-search, the computing core never imports the file layer's controller or search modules, and no
-import cycle runs through them (imports inside functions count: they are edges all the same)."""
+"""The import graph of the whole package (issue 23): no import cycle between modules, and no import
+from a lower layer to a higher one, the edges (store, logs) imported only by the command line and the
+onboard runner. Imports inside functions count: they are edges all the same."""
 
 import ast
 from pathlib import Path
@@ -36,38 +36,120 @@ def graph() -> dict:
     return {m: {i for i in imports_of(p) if i in modules and i != m} for m, p in modules.items()}
 
 
-#: the modules that design or run a controller (control.limits and control.shaper's kinds are constants the file layer checks against)
-DESIGN = ("payloadctl.control.condensed", "payloadctl.control.mpc", "payloadctl.control.export",
-          "payloadctl.control.structured", "payloadctl.control.solver", "payloadctl.control.closed_loop",
-          "payloadctl.control.offboard", "payloadctl.cli", "payloadctl.runner")
+#: module prefix -> layer (the longest prefix wins): a module imports only from its own layer or lower
+LAYERS = {
+    "payloadctl": 0,  # the package itself (__version__, lazy names)
+    "payloadctl.errors": 0, "payloadctl.constants": 0, "payloadctl.px4_modes": 0,
+    "payloadctl.linear": 1, "payloadctl.numerics": 1, "payloadctl.smoothing": 1, "payloadctl.geometry": 1,
+    "payloadctl.table": 1, "payloadctl.battery": 1,
+    # value types the edges read and write: the vehicle profile, its limits, a velocity schedule
+    "payloadctl.profile": 2, "payloadctl.control.limits": 2, "payloadctl.sim.schedule": 2,
+    "payloadctl.store": 3, "payloadctl.logs": 3,  # the edges: files in and out
+    "payloadctl.models": 4, "payloadctl.whitebox": 4,
+    "payloadctl.control": 5, "payloadctl.sim": 5, "payloadctl.plotting": 5,
+    "payloadctl.report": 6, "payloadctl.runner": 6,
+    "payloadctl.cli": 7, "payloadctl.__main__": 7,
+}
+#: the edges, and the only layers above them that may import them (the core never reads a file)
+EDGES = ("payloadctl.store", "payloadctl.logs")
+EDGE_USERS = ("payloadctl.cli", "payloadctl.__main__", "payloadctl.runner")
+#: (importer, imported) pairs still against the rules, each in another helper's area this session
+KNOWN = {
+    # h23a (models wing): store.search reads the search result type and the result writes itself
+    ("payloadctl.models.search.result", "payloadctl.store.search"),
+    ("payloadctl.store.search", "payloadctl.models.search.result"),
+    ("payloadctl.store.search", "payloadctl.models.search.grid"),
+    ("payloadctl.store.model", "payloadctl.models.identified"),
+    # h21b (export-mpc): the export seals and validates the document with the controller file's rules
+    ("payloadctl.control.export", "payloadctl.store.controller"),
+    # h22 (report): the command and its page builder import each other
+    ("payloadctl.cli.report", "payloadctl.cli.report_page"),
+    ("payloadctl.cli.report_page", "payloadctl.cli.report"),
+}
 
 
-def test_store_never_imports_control_and_models_never_import_the_controller_file():
-    """The file layer reads and writes the core's types but runs none of its design (the direction
-    check is linear.wrong_way_inputs, the controller's matrices linear.expand_model); the models
-    never import the controller file's module."""
-    for module, targets in graph().items():
-        if module.startswith("payloadctl.store"):
-            bad = {t for t in targets if t.startswith(DESIGN)}
-            assert not bad, (module, bad)
-        if module.startswith("payloadctl.models"):
-            assert "payloadctl.store.controller" not in targets, module
+def layer(module: str) -> int:
+    prefix = max((p for p in LAYERS if module == p or module.startswith(p + ".")), key=len)
+    return LAYERS[prefix]
 
 
-def test_no_import_cycle_through_the_models_wing():
-    g = graph()
-    wing = [m for m in g if m.startswith(("payloadctl.models", "payloadctl.store.model", "payloadctl.linear",
-                                          "payloadctl.control.export", "payloadctl.control.condensed"))]
+def test_every_module_has_a_layer():
+    """A new top-level module or package is placed in LAYERS on purpose, not by the package's default."""
+    loose = [m for m in graph() if m != "payloadctl" and layer(m) == 0
+             and not any(m == p or m.startswith(p + ".") for p in LAYERS if p != "payloadctl")]
+    assert not loose, loose
 
-    def reaches(start, goal, seen):
-        for nxt in g[start]:
-            if nxt == goal:
-                return True
-            if nxt not in seen and nxt.startswith("payloadctl.models"):
-                seen.add(nxt)
-                if reaches(nxt, goal, seen):
-                    return True
-        return False
 
-    cycles = [m for m in wing if m.startswith("payloadctl.models") and reaches(m, m, set())]
+def up_layer_imports(g: dict) -> set:
+    """(importer, imported) pairs against the layer rules."""
+    bad = set()
+    for module, targets in g.items():
+        for target in targets:
+            if target.startswith(EDGES) and not module.startswith(EDGES + EDGE_USERS):
+                bad.add((module, target))  # the core reads no file
+            elif module.startswith(EDGES) and not target.startswith(EDGES) and layer(target) > layer(module):
+                bad.add((module, target))  # an edge imports only types and what is below them
+            elif not target.startswith(EDGES) and layer(target) > layer(module):
+                bad.add((module, target))
+    return bad
+
+
+def import_cycles(g: dict) -> list:
+    """The strongly connected components of more than one module (Tarjan)."""
+    index, low, stack, on_stack, found = {}, {}, [], set(), []
+
+    def visit(v):
+        index[v] = low[v] = len(index)
+        stack.append(v)
+        on_stack.add(v)
+        for w in sorted(g.get(v, ())):
+            if w not in index:
+                visit(w)
+                low[v] = min(low[v], low[w])
+            elif w in on_stack:
+                low[v] = min(low[v], index[w])
+        if low[v] == index[v]:
+            component = set()
+            while not component or v not in component:
+                component.add(stack.pop())
+            on_stack.difference_update(component)
+            if len(component) > 1:
+                found.append(sorted(component))
+
+    for v in sorted(g):
+        if v not in index:
+            visit(v)
+    return found
+
+
+def without_known(g: dict) -> dict:
+    return {m: {t for t in targets if (m, t) not in KNOWN} for m, targets in g.items()}
+
+
+def test_no_import_runs_up_a_layer():
+    bad = up_layer_imports(without_known(graph()))
+    assert not bad, sorted(bad)
+
+
+def test_no_import_cycle():
+    cycles = import_cycles(without_known(graph()))
     assert not cycles, cycles
+
+
+def test_the_rules_catch_what_they_forbid():
+    """Each rule fires on a made-up edge: a cycle, the core reading a file, an edge importing design."""
+    g = {"payloadctl.linear": {"payloadctl.control.mpc"}, "payloadctl.control.mpc": {"payloadctl.linear"},
+         "payloadctl.sim.plant": {"payloadctl.store.flight"}, "payloadctl.store.flight": {"payloadctl.sim.plant"},
+         "payloadctl.runner": {"payloadctl.store.controller"}, "payloadctl.store.controller": {"payloadctl.profile"}}
+    assert up_layer_imports(g) == {("payloadctl.linear", "payloadctl.control.mpc"),
+                                   ("payloadctl.sim.plant", "payloadctl.store.flight"),
+                                   ("payloadctl.store.flight", "payloadctl.sim.plant")}
+    assert import_cycles(g) == [["payloadctl.control.mpc", "payloadctl.linear"],
+                                ["payloadctl.sim.plant", "payloadctl.store.flight"]]
+
+
+def test_known_exceptions_are_still_needed():
+    """An exception that no longer matches an import is dropped from KNOWN (it would hide a regression)."""
+    g = graph()
+    stale = {(m, t) for m, t in KNOWN if t not in g.get(m, ())}
+    assert not stale, sorted(stale)

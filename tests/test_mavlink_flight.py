@@ -20,7 +20,7 @@ import pytest
 pytest.importorskip("pymavlink")
 from pymavlink import mavutil  # noqa: E402
 
-from payloadctl.logs.px4_modes import LOITER, OFFBOARD, POSCTL, custom_mode  # noqa: E402
+from payloadctl.px4_modes import LOITER, OFFBOARD, POSCTL, custom_mode  # noqa: E402
 from payloadctl.sim.mavlink_vehicle import braking_speed, setpoint_axes  # noqa: E402
 
 from conftest import run_cli  # noqa: E402

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from payloadctl.logs import read_log
-from payloadctl.logs.px4_modes import LOITER, POSCTL
+from payloadctl.px4_modes import LOITER, POSCTL
 
 sys.path.insert(0, str(Path(__file__).parent))
 from conftest import EXAMPLES, run_cli  # noqa: E402

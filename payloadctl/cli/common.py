@@ -14,6 +14,8 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TaskProgressC
 
 err_console = Console(stderr=True, soft_wrap=True)
 
+#: the vehicle profile a command reads when given none: the Honeybee's (examples/honeybee.toml)
+DEFAULT_PROFILE = Path(__file__).resolve().parents[2] / "examples" / "honeybee.toml"
 JSON_OPTION = typer.Option(False, "--json", help="Print a machine-readable JSON summary on stdout (and nothing else there).")
 
 

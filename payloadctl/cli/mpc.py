@@ -13,7 +13,7 @@ from ..errors import DataError
 
 from .errors import UsageError, options
 from .app import app
-from .common import JSON_OPTION, emit, info, input_path, output_option, reads, warn, writes
+from .common import DEFAULT_PROFILE, JSON_OPTION, emit, info, input_path, output_option, reads, warn, writes
 
 TRUST_KEY_OPTION = reads(typer.Option(None, "--trust-key", help="Accept only a controller file signed by this public key (.pub from `payloadctl keygen`); an unsigned or otherwise signed file is refused (exit 3). Needs the cryptography package.", dir_okay=False))
 WEIGHT_KEYS = ("velocity", "swing", "swing_rate", "input", "input_rate", "slack_quadratic", "slack_linear")
@@ -240,7 +240,6 @@ def run_controller(
     from ..control.offboard import LinkSettings, OffboardLink
     from ..runner import Runner
     from ..store.profile import read_profile
-    from .simulate import DEFAULT_PROFILE
 
     ref = [_float(v, "--reference") for v in reference.split(",")]
     if not 1 <= len(ref) <= 2:

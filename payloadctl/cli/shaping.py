@@ -12,7 +12,7 @@ from ..errors import DataError, SettingError
 
 from .errors import UsageError, options
 from .app import app
-from .common import JSON_OPTION, emit, input_path, output_option, reads
+from .common import DEFAULT_PROFILE, JSON_OPTION, emit, input_path, output_option, reads
 
 #: profile section with the vehicle's velocity-loop gains (PX4 names in docs/formats.md)
 GAINS_SECTION = "velocity_controller"
@@ -126,7 +126,6 @@ def export_shaper(
     from ..runner import ShaperRunner
     from ..store.controller import write_controller
     from ..store.profile import read_profile
-    from .simulate import DEFAULT_PROFILE
 
     if ts is not None and not ts > 0:
         raise UsageError(f"--ts must be positive, got {ts}")

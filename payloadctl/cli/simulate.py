@@ -11,9 +11,8 @@ from ..errors import DataError
 
 from .errors import UsageError, options
 from .app import app
-from .common import JSON_OPTION, emit, info, input_path, output_option, reads
+from .common import DEFAULT_PROFILE, JSON_OPTION, emit, info, input_path, output_option, reads
 
-DEFAULT_PROFILE = Path(__file__).resolve().parents[2] / "examples" / "honeybee.toml"
 FORMATS = {".ulg": "ulog", ".tlog": "tlog", ".mcap": "mcap", ".parquet": "parquet"}
 
 

@@ -19,6 +19,7 @@ from dataclasses import dataclass, fields
 
 import numpy as np
 
+from ..constants import ACCEL_ABS_MAX, RATE_LIMIT_MAX
 from ..errors import DataError
 from ..linear import VELOCITY_OF
 from ..table import physical_range
@@ -26,9 +27,6 @@ from ..table import physical_range
 #: the velocity references the runner takes (bounded by the speed limit, not a physical range)
 REFERENCES = tuple(reference for _, reference in VELOCITY_OF.values())
 
-#: the largest acceleration [m/s^2] and acceleration rate [m/s^3] any vehicle or file may ask for
-ACCEL_ABS_MAX = 15.0
-RATE_LIMIT_MAX = 500.0
 #: the largest horizontal speed [m/s] a vehicle's limits may allow
 SPEED_ABS_MAX = 30.0
 #: the profile section holding the limits (docs/formats.md)

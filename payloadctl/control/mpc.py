@@ -14,7 +14,7 @@ import numpy as np
 
 from ..constants import GRAVITY
 from ..errors import DataError
-from ..linear import UNITS, VELOCITY_OF, LinearModel, spectral_radius
+from ..linear import UNITS, VELOCITY_OF, LinearModel, oscillatory_modes, riccati_iteration, spectral_radius
 
 
 DEFAULT_WEIGHTS = {
@@ -107,10 +107,8 @@ def swing_mode(model: LinearModel) -> dict | None:
     """The oscillatory mode that dominates the input-to-swing response: frequency, damping, period.
 
     Each complex mode is ranked by its static contribution to the swing outputs,
-    |C_s v_i| |w_i^T B| / |1 - lambda_i| (shaper.oscillatory_modes with `static`).
+    |C_s v_i| |w_i^T B| / |1 - lambda_i| (linear.oscillatory_modes with `static`).
     """
-    from .shaper import oscillatory_modes
-
     _, isw, _ = roles(model)
     modes = oscillatory_modes(model.A, model.B, model.C[isw], model.ts, static=True)
     if not modes or not modes[0].pop("weight") > 0:
@@ -131,36 +129,29 @@ DISCOUNT = 0.999
 
 
 def riccati(A, B, Q, R, iterations: int = 5000) -> np.ndarray:
-    """Solution P of the discrete algebraic Riccati equation (terminal cost, LQR, Kalman).
+    """The solution of the discrete algebraic Riccati equation (terminal cost, LQR, Kalman).
 
     Where scipy's Schur method fails (eigenvalues on the unit circle, as after --stabilise),
     the Riccati difference equation is iterated from Q to convergence instead; where that
     diverges too (a mode on the unit circle that the input cannot reach but the cost weighs),
-    P is the discounted cost-to-go, the Riccati solution for (sqrt(DISCOUNT) A, sqrt(DISCOUNT) B)."""
+    the solution is the discounted cost-to-go, the Riccati solution for (sqrt(DISCOUNT) A, sqrt(DISCOUNT) B)."""
     from scipy.linalg import solve_discrete_are
 
     try:
-        P = solve_discrete_are(A, B, Q, R)
-        if np.all(np.isfinite(P)):
-            return 0.5 * (P + P.T)
+        solution = solve_discrete_are(A, B, Q, R)
+        if np.all(np.isfinite(solution)):
+            return 0.5 * (solution + solution.T)
     except (np.linalg.LinAlgError, ValueError):
         pass
-    P = np.array(Q, dtype=float)
-    for _ in range(iterations):
-        BP = B.T @ P
-        nxt = Q + A.T @ P @ A - (BP @ A).T @ np.linalg.solve(R + BP @ B, BP @ A)
-        nxt = 0.5 * (nxt + nxt.T)
-        if not np.all(np.isfinite(nxt)):
-            break
-        if np.max(np.abs(nxt - P)) <= 1e-10 * max(1.0, np.max(np.abs(nxt))):
-            return nxt
-        P = nxt
+    solution, converged = riccati_iteration(A, B, Q, R, iterations=iterations)
+    if converged:
+        return solution
     scale = math.sqrt(DISCOUNT) if spectral_radius(A) <= 1.0 + 1e-9 else 0.0
     if scale:
         try:
-            P = solve_discrete_are(scale * A, scale * B, Q, R)
-            if np.all(np.isfinite(P)):
-                return 0.5 * (P + P.T)
+            solution = solve_discrete_are(scale * A, scale * B, Q, R)
+            if np.all(np.isfinite(solution)):
+                return 0.5 * (solution + solution.T)
         except (np.linalg.LinAlgError, ValueError):
             pass
     raise DataError("the discrete Riccati equation has no stabilising solution; is the model stabilisable? "
@@ -169,8 +160,8 @@ def riccati(A, B, Q, R, iterations: int = 5000) -> np.ndarray:
 
 def lqr_gain(A, B, Q, R) -> np.ndarray:
     """K of u = -K (x - x_ref), the unconstrained infinite-horizon special case of the MPC."""
-    P = riccati(A, B, Q, R)
-    return np.linalg.solve(R + B.T @ P @ B, B.T @ P @ A)
+    terminal_cost = riccati(A, B, Q, R)
+    return np.linalg.solve(R + B.T @ terminal_cost @ B, B.T @ terminal_cost @ A)
 
 
 def kalman_gain(model: LinearModel, measurement_std, process_std, disturbance_std=None) -> np.ndarray:
@@ -230,7 +221,7 @@ def export_controller(model: LinearModel, horizon: int | None = None, weights: d
     Qy[isw, isw] = w["swing"]
     Q = C.T @ Qy @ C
     R = (w["input"] + 1e-9) * np.eye(len(model.inputs))
-    P = riccati(model.A, model.B, Q, R)
+    terminal_cost = riccati(model.A, model.B, Q, R)
     dist = nz.get("disturbance_std")
     L = kalman_gain(model, _per_output(model, nz["measurement_std"]), _per_output(model, nz["process_std"]), dist)
     limit = float(b["accel_limit"])
@@ -256,7 +247,7 @@ def export_controller(model: LinearModel, horizon: int | None = None, weights: d
         "model": section,
         "roles": {"velocity_outputs": iv, "swing_outputs": isw},
         "swing_mode": mode,
-        "terminal_cost": P.tolist(),
+        "terminal_cost": terminal_cost.tolist(),
         "estimator": {"kind": "steady-state kalman", "gain": L.tolist(), "input_disturbance": dist is not None,
                       "disturbance_std": dist,
                       "measurement_std": _per_output(model, nz["measurement_std"]).tolist(),

@@ -19,7 +19,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..constants import SHAPER_KINDS
 from ..errors import SettingError
+from ..linear import SWING_DAMPING_MAX, oscillatory_modes
 
 
 @dataclass(frozen=True)
@@ -90,8 +92,6 @@ def two_mode(shaper_a: Shaper, shaper_b: Shaper) -> Shaper:
 
 
 KINDS = {"zv": zv, "zvd": zvd}
-#: the shaper kinds `design` builds
-SHAPER_KINDS = ("zv", "zvd", "two-mode")
 
 
 def design(kind: str, modes: list) -> Shaper:
@@ -101,8 +101,6 @@ def design(kind: str, modes: list) -> Shaper:
     if kind in KINDS:
         return KINDS[kind](modes[0]["frequency_hz"], modes[0]["damping_ratio"])
     if kind == "two-mode":
-        from .structured import SWING_DAMPING_MAX
-
         # swing modes only: a well-damped mode is the velocity loop's (0.08 Hz on the Honeybee), not a link's
         swing = [m for m in modes if m["damping_ratio"] <= SWING_DAMPING_MAX]
         if len(swing) < 2:
@@ -143,35 +141,8 @@ class ShapedSetpoint:
         return float(np.sum(a * ((1.0 - self._frac) * h[self._whole] + self._frac * h[self._whole + 1])))
 
 
-def _mode(z: complex, ts: float) -> dict:
-    s = np.log(z) / ts
-    omega = abs(s)
-    return {"frequency_hz": float(abs(s.imag) / (2 * math.pi)), "damping_ratio": float(-s.real / omega),
-            "period_s": float(2 * math.pi / abs(s.imag))}
-
-
-def oscillatory_modes(A, B, C_swing, ts: float, static: bool = False) -> list:
-    """The oscillatory modes of x+ = A x + B r, ranked by their resonant peak in the swing
-    outputs, |C_s v_i| |w_i^T B| / (1 - |lambda_i|) (the mode's frequency response at its own
-    frequency: a lightly damped swing mode outranks a well-damped velocity-loop mode that
-    leans the payload as much), or with `static` by their static contribution,
-    |C_s v_i| |w_i^T B| / |1 - lambda_i| (mpc.swing_mode's); each {frequency_hz (damped),
-    damping_ratio, period_s, weight (share of the total score)}."""
-    lam, V = np.linalg.eig(np.asarray(A, dtype=float))
-    W = np.linalg.inv(V)
-    found = []
-    for i, z in enumerate(lam):
-        if z.imag <= 0 or abs(np.angle(z)) < 1e-3 or abs(z) < 1e-6:
-            continue
-        score = np.linalg.norm(C_swing @ V[:, i]) * np.linalg.norm(W[i] @ B) / (abs(1.0 - z) if static else max(1.0 - abs(z), 1e-9))
-        found.append((float(score), z))
-    found.sort(key=lambda item: -item[0])
-    total = sum(s for s, _ in found) or 1.0
-    return [dict(_mode(z, ts), weight=s / total) for s, z in found]
-
-
 def closed_loop_swing_modes(A, B, C, velocity_output: int, swing_outputs, ts: float, gains) -> list:
-    """Oscillatory modes (ranked, as `oscillatory_modes`) of a linear model x+ = A x + B u,
+    """Oscillatory modes (ranked, as linear.oscillatory_modes) of a linear model x+ = A x + B u,
     y = C x, driven by acceleration u and closed with the vehicle's velocity PID on output
     `velocity_output` (PX4's form, sim/controller.py: u = p e + integral(i e) - d dv/dt, dv/dt
     low-passed at veld_lp_hz), from the velocity setpoint to the swing outputs.

@@ -27,8 +27,7 @@ import math
 import numpy as np
 
 from ..errors import DataError
-from ..whitebox.cart_pendulum import zero_order_hold
-from ..linear import LinearModel
+from ..linear import SWING_DAMPING_MAX, LinearModel, oscillatory_modes, zero_order_hold
 from ..constants import GRAVITY
 
 
@@ -36,8 +35,6 @@ class NoPendulumFitError(DataError):
     """The identified model is no fit for a structured control model (no lightly damped swing mode,
     or pulse responses no pendulum fits): a smeared model, such as an average of several."""
 
-#: a swing mode is damped at most this much (a well-damped mode is the velocity loop's)
-SWING_DAMPING_MAX = 0.2
 #: fit bounds: lag tau [s], damping ratio, frequency within a factor of the identified one
 TAU_BOUNDS = (0.005, 0.5)
 DAMPING_BOUNDS = (0.0, 0.3)
@@ -56,10 +53,8 @@ class SwingModeMismatchError(NoPendulumFitError):
 
 
 def dominant_swing_mode(A: np.ndarray, B: np.ndarray, C_swing: np.ndarray, ts: float) -> dict | None:
-    """The lightly damped mode of (A, B) that moves the swing output most (shaper.oscillatory_modes'
+    """The lightly damped mode of (A, B) that moves the swing output most (linear.oscillatory_modes'
     ranking): {omega [rad/s], damping_ratio}, or None."""
-    from .shaper import oscillatory_modes
-
     for m in oscillatory_modes(A, B, C_swing, ts):
         if m["damping_ratio"] <= SWING_DAMPING_MAX:
             zeta = max(m["damping_ratio"], 0.0)
@@ -71,8 +66,6 @@ def swing_modes_text(A, B, C_swing, ts: float, count: int = 2) -> str:
     """The model's leading swing modes in words, for a refusal: a single well identified model
     shows one lightly damped mode at the pendulum's frequency; an average of models (an
     ensemble) smears it into a well-damped one, which no pendulum fits."""
-    from .shaper import oscillatory_modes
-
     modes = oscillatory_modes(A, B, C_swing, ts)[:count]
     if not modes:
         return "it shows no oscillatory mode in the swing"

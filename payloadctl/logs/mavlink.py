@@ -21,7 +21,7 @@ import numpy as np
 
 from ..errors import DataError
 from ..profile import Profile
-from .px4_modes import MAIN_OFFBOARD, MAIN_POSCTL
+from ..px4_modes import MAIN_OFFBOARD, MAIN_POSCTL
 from .raw import GROUPS, RawLog, Signal, rate_hz
 
 MAVLINK_DEFAULTS = {

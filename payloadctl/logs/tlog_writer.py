@@ -14,7 +14,7 @@ import struct
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
-from .px4_modes import BASE_MODE as VEHICLE_BASE_MODE, OFFBOARD
+from ..px4_modes import BASE_MODE as VEHICLE_BASE_MODE, OFFBOARD
 
 #: unix time [s] the autopilot clock's zero is mapped to in tlog timestamps (2021-08-20 09:00 UTC)
 EPOCH_S = 1_629_450_000

@@ -16,7 +16,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .px4_modes import NAV_STATE, OFFBOARD
+from ..px4_modes import NAV_STATE, OFFBOARD
 
 MAGIC = b"ULog\x01\x12\x35"
 VERSION = 1

@@ -26,7 +26,7 @@ import time
 import numpy as np
 
 from ..errors import DataError
-from ..logs.px4_modes import (BASE_MODE, LOITER, MAIN_AUTO, MAIN_OFFBOARD, MAIN_POSCTL, MODE_NAMES, OFFBOARD, POSCTL,
+from ..px4_modes import (BASE_MODE, LOITER, MAIN_AUTO, MAIN_OFFBOARD, MAIN_POSCTL, MODE_NAMES, OFFBOARD, POSCTL,
                               SUB_AUTO_LOITER)
 
 MAV_CMD_DO_SET_MODE = 176

@@ -18,11 +18,11 @@ from pathlib import Path
 
 import numpy as np
 
-from ..control.limits import ACCEL_ABS_MAX, RATE_LIMIT_MAX
-from ..control.shaper import SHAPER_KINDS
+from ..constants import ACCEL_ABS_MAX, RATE_LIMIT_MAX, SHAPER_KINDS
 from ..errors import DataError
 from ..linear import SWING_OUTPUTS, VELOCITY_OF, expand_model, wrong_way_inputs
 from .atomic import dumps_json, is_count, is_number, write_bytes
+from .signing import content, sign, verify
 
 SCHEMA = "payloadctl.controller"
 SCHEMA_VERSION = 1
@@ -62,12 +62,6 @@ REQUIRED = ("schema", "schema_version", "ts", "signals", "u_bar", "model", "role
 SHAPER_REQUIRED = ("schema", "schema_version", "kind", "ts", "signals", "shaper", "provenance", "self_tests", "checksum")
 
 
-def content(document: dict) -> bytes:
-    """The canonical JSON of `document` without its `checksum` and `signature`: what the
-    checksum and the signature cover."""
-    return dumps_json({k: v for k, v in document.items() if k not in ("checksum", "signature")}).encode()
-
-
 def checksum(document: dict) -> str:
     """sha256 (hex) of the document's `content`."""
     return hashlib.sha256(content(document)).hexdigest()
@@ -100,8 +94,6 @@ def write_controller(path, document: dict, sign_key=None) -> dict:
     """
     doc = seal(document)
     if sign_key is not None:
-        from .signing import sign
-
         doc = sign(doc, sign_key)
     try:
         validate(doc)  # the loader's checks: nothing written that read_controller refuses
@@ -143,8 +135,6 @@ def read_controller(path, trust_key=None) -> dict:
         if dumps_json(doc).encode() != raw:
             raise DataError("file differs from its canonical form (edited by hand?)")
         if trust_key is not None:
-            from .signing import verify
-
             verify(doc, trust_key)
     except DataError as exc:
         raise DataError(exc.message, str(path)) from None
@@ -337,7 +327,7 @@ def check_input_effect(A, B, C, ts: float, pairs) -> None:
 SHAPER_REFERENCES = ("vn_sp", "ve_sp")
 SHAPER_MAX_DURATION_S = 30.0
 #: the largest |amplitude| of any shaper's impulse (the kinds export-shaper designs, the ZV/ZVD
-#: families of control.shaper.SHAPER_KINDS, have non-negative ones; other kinds may be negative)
+#: families of SHAPER_KINDS, have non-negative ones; other kinds may be negative)
 SHAPER_AMPLITUDE_MAX = 1.0
 
 

@@ -2,8 +2,8 @@
 
 `payloadctl keygen` makes a key pair: the private key (PKCS#8 PEM, mode 0600) stays with whoever
 exports controllers; the public key (`.pub`, SubjectPublicKeyInfo PEM) goes onto the vehicle.
-`sign` adds a `signature` block over the file's canonical content (`controller.content`: every
-key but `checksum` and `signature`); the private key never enters the file. `verify` checks it
+`sign` adds a `signature` block over the file's canonical content (`content`: every key but
+`checksum` and `signature`, which the checksum covers too); the private key never enters the file. `verify` checks it
 against a trusted public key. The `cryptography` package is imported only here, on use, so the
 onboard runner needs it only when it is given a trust key.
 """
@@ -15,8 +15,15 @@ import hashlib
 from pathlib import Path
 
 from ..errors import DataError, SettingError
+from .atomic import dumps_json
 
 ALGORITHM = "ed25519"
+
+
+def content(document: dict) -> bytes:
+    """The canonical JSON of `document` without its `checksum` and `signature`: what the
+    checksum and the signature cover."""
+    return dumps_json({k: v for k, v in document.items() if k not in ("checksum", "signature")}).encode()
 
 
 def _crypto():
@@ -118,8 +125,6 @@ def _read(path, private: bool):
 
 def sign(document: dict, private_key_path) -> dict:
     """`document` (sealed) with a `signature` block by the private key in `private_key_path`."""
-    from .controller import content
-
     key = _read(private_key_path, private=True)
     value = key.sign(content(document))
     return {**document, "signature": {"algorithm": ALGORITHM, "key_id": key_id(key.public_key()),
@@ -128,8 +133,6 @@ def sign(document: dict, private_key_path) -> dict:
 
 def verify(document: dict, public_key_path) -> None:
     """Raise DataError unless `document` carries a valid signature by the key in `public_key_path`."""
-    from .controller import content
-
     _, _, InvalidSignature = _crypto()
     key = _read(public_key_path, private=False)
     block = document.get("signature")

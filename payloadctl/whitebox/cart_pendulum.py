@@ -14,10 +14,10 @@ with omega^2 = g/l (m_q + m_p)/m_q (eq. 4.3) and d the damping c/l [1/s].
 from __future__ import annotations
 
 import numpy as np
-from scipy.linalg import expm
 
 from ..constants import GRAVITY
 from ..errors import DataError
+from ..linear import zero_order_hold
 
 
 def cart_pendulum_continuous(vehicle_mass: float, payload_mass: float, length: float,
@@ -42,15 +42,6 @@ def cart_pendulum(vehicle_mass: float, payload_mass: float, length: float, ts: f
                   damping: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
     """Discrete (A, B) at step `ts` [s] under a zero-order hold on a_sp."""
     return zero_order_hold(*cart_pendulum_continuous(vehicle_mass, payload_mass, length, damping), ts)
-
-
-def zero_order_hold(a: np.ndarray, b: np.ndarray, ts: float) -> tuple[np.ndarray, np.ndarray]:
-    """Discrete (A, B) of the continuous (a, b) at step `ts` [s], input held between steps."""
-    n, m = b.shape
-    block = np.zeros((n + m, n + m))
-    block[:n, :n], block[:n, n:] = a * ts, b * ts
-    phi = expm(block)
-    return phi[:n, :n], phi[:n, n:]
 
 
 def initial_states(vn: np.ndarray, swing: np.ndarray, starts: np.ndarray, ts: float) -> np.ndarray:

@@ -41,6 +41,7 @@ import numpy as np
 from ..constants import GRAVITY
 from ..errors import DataError
 from ..geometry import body_z, heading
+from ..linear import riccati_iteration, zero_order_hold
 
 BAND_HZ = (0.05, 2.0)  # offline pass band [Hz]
 LENGTH_GRID_M = tuple(np.round(np.arange(0.3, 2.51, 0.05), 3))  # joint fit's pendulum lengths [m]
@@ -333,25 +334,20 @@ class SwingObserver:
         self.ts = float(ts)
         l, zeta = float(params["length_m"]), float(params["zeta"])
         w = np.sqrt(GRAVITY / l)
-        M = np.zeros((4, 4))  # [[Ac, b], [0, 0]]: exact discretisation with the acceleration held over the step
-        M[:3, :3] = [[0.0, 1.0, 0.0], [-w * w, -2 * zeta * w, 0.0], [0.0, 0.0, 0.0]]
-        M[1, 3] = -1.0 / l  # acceleration enters theta'' as -a / l
-        E = _expm(M * self.ts)
-        self.A, self.B = E[:3, :3], E[:3, 3]
+        a = np.array([[0.0, 1.0, 0.0], [-w * w, -2 * zeta * w, 0.0], [0.0, 0.0, 0.0]])
+        b = np.array([0.0, -1.0 / l, 0.0])  # acceleration enters theta'' as -a / l
+        self.A, B = zero_order_hold(a, b, self.ts)  # the acceleration held over the step
+        self.B = B[:, 0]
         Q = np.diag([1e-12, float(params["process_rad_s"]) ** 2, self.OFFSET_WALK ** 2]) * self.ts
         Rn = max(float(params["noise_rad"]), 1e-4) ** 2
         H = np.array([1.0, 0.0, 1.0])
-        P = np.eye(3) * 0.1
-        for _ in range(20000):  # Riccati iteration to the steady state
-            Pp = self.A @ P @ self.A.T + Q
-            K = Pp @ H / (H @ Pp @ H + Rn)
-            P_new = Pp - np.outer(K, H @ Pp)
-            done = np.max(np.abs(P_new - P)) < 1e-15
-            P = P_new
-            if done:
-                break
-        self.gain = K
-        self.std = float(np.sqrt(max(P[0, 0], 0.0)))
+        # the steady prior error covariance: the control Riccati iteration on the dual (A', H'), from
+        # the prior of the posterior 0.1 I (slow modes, the offset's, may still creep after 20000 steps)
+        start = 0.1 * self.A @ self.A.T + Q
+        prior, _ = riccati_iteration(self.A.T, H[:, None], Q, [[Rn]], start, iterations=20000, tolerance=1e-15)
+        self.gain = prior @ H / (H @ prior @ H + Rn)
+        error_covariance = prior - np.outer(self.gain, H @ prior)
+        self.std = float(np.sqrt(max(error_covariance[0, 0], 0.0)))
         self.reset()
 
     def reset(self) -> None:
@@ -388,19 +384,6 @@ def swing_observer(controller: dict, ts: float) -> SwingObserver | None:
     if controller.get("swing_source", "sensor") != "estimate":
         return None
     return SwingObserver(controller["swing_estimator"], ts)
-
-
-def _expm(M: np.ndarray) -> np.ndarray:
-    """Matrix exponential by scaling and squaring of a Taylor series (small matrices, numpy only)."""
-    s = max(0, int(np.ceil(np.log2(max(np.abs(M).sum(1).max(), 1e-300)))) + 1)
-    X = M / 2 ** s
-    E, term = np.eye(len(M)), np.eye(len(M))
-    for k in range(1, 16):
-        term = term @ X / k
-        E = E + term
-    for _ in range(s):
-        E = E @ E
-    return E
 
 
 def compare(estimate: np.ndarray, measured: np.ndarray, ts: float, max_lag_s: float = 1.0) -> dict:
