@@ -218,9 +218,9 @@ def design_of(document: dict) -> dict:
     """The `condense` input of a controller file (the model augmented with the estimator's
     input disturbance when the file asks for it)."""
     A, B, C, M = expand_model(document["model"])
-    P = np.asarray(document["terminal_cost"], dtype=float)
+    terminal_cost = np.asarray(document["terminal_cost"], dtype=float)
     if document["estimator"].get("input_disturbance"):
-        A, B, C, M, P = augment_disturbance(A, B, C, M, P)
+        A, B, C, M, terminal_cost = augment_disturbance(A, B, C, M, terminal_cost)
     return {
         "A": A,
         "B": B,
@@ -228,7 +228,7 @@ def design_of(document: dict) -> dict:
         "output_to_state": M,
         "velocity_outputs": document["roles"]["velocity_outputs"],
         "swing_outputs": document["roles"]["swing_outputs"],
-        "terminal_cost": P,
+        "terminal_cost": terminal_cost,
         "horizon": document["horizon"],
         "ts": document["ts"],
         "u_bar": document["u_bar"],

@@ -57,7 +57,7 @@ def limit_acceleration(acc, K):
 
 
 @njit(cache=True)
-def pid_tick(v, v_sp, S, K, dt, external):
+def pid_tick(v, v_sp, S, K, ts, external):
     """One controller tick: update S in place and leave a_sp in S[S_ACC:S_ACC+3].
 
     A finite `external[k]` (k = 0 north, 1 east) leaves that horizontal axis's a_sp and
@@ -66,9 +66,9 @@ def pid_tick(v, v_sp, S, K, dt, external):
     if math.isnan(S[S_VPREV]):
         for k in range(3):
             S[S_VPREV + k] = v[k]
-    alpha = 1.0 - math.exp(-2.0 * math.pi * K[K_VELD_LP] * dt)
+    alpha = 1.0 - math.exp(-2.0 * math.pi * K[K_VELD_LP] * ts)
     for k in range(3):
-        raw = (v[k] - S[S_VPREV + k]) / dt
+        raw = (v[k] - S[S_VPREV + k]) / ts
         S[S_VDOT + k] += alpha * (raw - S[S_VDOT + k])
         S[S_VPREV + k] = v[k]
     for k in range(3):
@@ -77,5 +77,5 @@ def pid_tick(v, v_sp, S, K, dt, external):
         p, i, d = (K[K_P_XY], K[K_I_XY], K[K_D_XY]) if k < 2 else (K[K_P_Z], K[K_I_Z], K[K_D_Z])
         err = v_sp[k] - v[k]
         lim = K[K_ACC_HOR] if k < 2 else max(K[K_ACC_UP], K[K_ACC_DOWN])
-        S[S_INT + k] = min(max(S[S_INT + k] + i * err * dt, -lim), lim)
+        S[S_INT + k] = min(max(S[S_INT + k] + i * err * ts, -lim), lim)
         S[S_ACC + k] = p * err + S[S_INT + k] - d * S[S_VDOT + k]

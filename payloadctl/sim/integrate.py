@@ -18,7 +18,7 @@ NOUT = 24
 #: integer configuration layout
 C_RATIO, C_NSUB, C_PID = range(3)
 #: float configuration layout: log step [s], mass the thrust setpoint assumes [kg], IMU offset (3) [m/s^2]
-F_DT, F_MEST, F_IMU = 0, 1, 2
+F_TS, F_MEST, F_IMU = 0, 1, 2
 
 
 class KernelInputs(NamedTuple):
@@ -55,21 +55,21 @@ def run(x, S, i0, i1, inputs, config, ext_acc, out):
     tick grid; NaN leaves the axis to the PID.
     """
     v_sp, wind, v_noise = inputs.velocity_setpoint, inputs.wind, inputs.velocity_noise
-    P, active, K, icfg, fcfg = config.plant_parameters, config.active, config.gains, config.integers, config.floats
-    dt = fcfg[F_DT]
-    h = dt / icfg[C_NSUB]
+    plant_parameters, active, K, icfg, fcfg = config.plant_parameters, config.active, config.gains, config.integers, config.floats
+    ts = fcfg[F_TS]
+    h = ts / icfg[C_NSUB]
     n = x.shape[0]
     k1, k2, k3, k4, xt = np.empty(n), np.empty(n), np.empty(n), np.empty(n), np.empty(n)
     W = np.zeros((12, 7))
     F_sp = np.empty(3)
     vmeas = np.empty(3)
-    ctrl_dt = dt * icfg[C_RATIO]
+    control_ts = ts * icfg[C_RATIO]
     for i in range(i0, i1):
         tick = i % icfg[C_RATIO] == 0
         if tick and icfg[C_PID]:
             for k in range(3):
                 vmeas[k] = x[7 + k] + v_noise[i, k]
-            pid_tick(vmeas, v_sp[i], S, K, ctrl_dt, ext_acc)
+            pid_tick(vmeas, v_sp[i], S, K, control_ts, ext_acc)
         external = False
         for k in range(2):  # in effect from the sample it was computed at, not from the PID's next tick
             if not np.isnan(ext_acc[k]):
@@ -81,20 +81,20 @@ def run(x, S, i0, i1, inputs, config, ext_acc, out):
             F_sp[k] = fcfg[F_MEST] * (S[S_ACC + k] + fcfg[F_IMU + k])
         F_sp[2] -= fcfg[F_MEST] * GRAVITY
         for s in range(icfg[C_NSUB]):
-            derivative(x, F_sp, wind[i], P, active, k1, W)
+            derivative(x, F_sp, wind[i], plant_parameters, active, k1, W)
             if s == 0:
                 out[i, OUT_Q:OUT_Q + NSTATE] = x
                 out[i, OUT_ACC_SP:OUT_ACC_SP + 3] = S[S_ACC:S_ACC + 3]
                 out[i, OUT_ACC:OUT_ACC + 3] = k1[7:10]
-                out[i, OUT_ENERGY] = energy(x, P)
+                out[i, OUT_ENERGY] = energy(x, plant_parameters)
             for j in range(n):
                 xt[j] = x[j] + 0.5 * h * k1[j]
-            derivative(xt, F_sp, wind[i], P, active, k2, W)
+            derivative(xt, F_sp, wind[i], plant_parameters, active, k2, W)
             for j in range(n):
                 xt[j] = x[j] + 0.5 * h * k2[j]
-            derivative(xt, F_sp, wind[i], P, active, k3, W)
+            derivative(xt, F_sp, wind[i], plant_parameters, active, k3, W)
             for j in range(n):
                 xt[j] = x[j] + h * k3[j]
-            derivative(xt, F_sp, wind[i], P, active, k4, W)
+            derivative(xt, F_sp, wind[i], plant_parameters, active, k4, W)
             for j in range(n):
                 x[j] += h / 6.0 * (k1[j] + 2.0 * k2[j] + 2.0 * k3[j] + k4[j])

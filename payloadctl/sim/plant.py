@@ -105,16 +105,16 @@ def _cholesky_solve(M, b, n):
 
 
 @njit(cache=True)
-def derivative(x, F_sp, wind, P, active, dx, W):
+def derivative(x, F_sp, wind, plant_parameters, active, dx, W):
     """dx = f(x) for the state x = [q, q', F]; W is a (12, 7) scratch array. Returns q'' in dx[7:14]."""
-    mq, m1, m2 = P[P_MQ], P[P_M1], P[P_M2]
-    l1, l2, h, c = P[P_L1], P[P_L2], P[P_H], P[P_C]
+    mq, m1, m2 = plant_parameters[P_MQ], plant_parameters[P_M1], plant_parameters[P_M2]
+    l1, l2, h, c = plant_parameters[P_L1], plant_parameters[P_L2], plant_parameters[P_H], plant_parameters[P_C]
     F = x[14:17]
     Fdot = W[0, 0:3]
     Fddot = W[0, 3:6]
     for k in range(3):
-        Fdot[k] = (F_sp[k] - F[k]) / P[P_TAU]
-        Fddot[k] = -Fdot[k] / P[P_TAU]
+        Fdot[k] = (F_sp[k] - F[k]) / plant_parameters[P_TAU]
+        Fddot[k] = -Fdot[k] / plant_parameters[P_TAU]
     z, zd, zdd = W[1, 0:3], W[1, 3:6], W[2, 0:3]
     _body_z(F, Fdot, Fddot, z, zd, zdd)
     d1, d1a, d1b, h1 = W[3, 0:3], W[3, 3:6], W[4, 0:3], W[4, 3:6]
@@ -129,11 +129,11 @@ def derivative(x, F_sp, wind, P, active, dx, W):
         beta1[k] = h * zdd[k] + l1 * h1[k]
         beta2[k] = beta1[k] + l2 * h2[k]
     fq, f1, f2 = W[9, 0:3], W[9, 3:6], W[10, 0:3]
-    _drag(P[P_KQ], wind, qd[0:3], fq, mq, GRAVITY)
+    _drag(plant_parameters[P_KQ], wind, qd[0:3], fq, mq, GRAVITY)
     for k in range(3):
         fq[k] += F[k]
-    _drag(P[P_KP], wind, v1, f1, m1, GRAVITY)
-    _drag(P[P_KP], wind, v2, f2, m2, GRAVITY)
+    _drag(plant_parameters[P_KP], wind, v1, f1, m1, GRAVITY)
+    _drag(plant_parameters[P_KP], wind, v2, f2, m2, GRAVITY)
     for k in range(3):  # effective forces on the link masses
         f1[k] -= m1 * beta1[k]
         f2[k] -= m2 * beta2[k]
@@ -188,10 +188,10 @@ def derivative(x, F_sp, wind, P, active, dx, W):
 
 
 @njit(cache=True)
-def energy(x, P):
+def energy(x, plant_parameters):
     """Kinetic plus gravitational energy, minus the work potential -F.p of a constant thrust [J]."""
-    mq, m1, m2 = P[P_MQ], P[P_M1], P[P_M2]
-    l1, l2, h = P[P_L1], P[P_L2], P[P_H]
+    mq, m1, m2 = plant_parameters[P_MQ], plant_parameters[P_M1], plant_parameters[P_M2]
+    l1, l2, h = plant_parameters[P_L1], plant_parameters[P_L2], plant_parameters[P_H]
     W = np.zeros((6, 3))
     d1, d1a, d1b, h1 = W[0], W[1], W[2], W[3]
     F = x[14:17]

@@ -14,13 +14,13 @@ import numpy as np
 from numba import njit
 
 
-def band_limited_noise(rng: np.random.Generator, n: int, std: float, cutoff_hz: float, dt: float, channels: int = 1) -> np.ndarray:
+def band_limited_noise(rng: np.random.Generator, n: int, std: float, cutoff_hz: float, ts: float, channels: int = 1) -> np.ndarray:
     """Gaussian noise of stationary standard deviation `std` through a first-order low-pass
-    of corner `cutoff_hz`, sampled every `dt` s; shape (n, channels)."""
+    of corner `cutoff_hz`, sampled every `ts` s; shape (n, channels)."""
     white = rng.standard_normal((n, channels))
     if std == 0 or n == 0:
         return np.zeros((n, channels))
-    a = float(np.exp(-2.0 * np.pi * cutoff_hz * dt))
+    a = float(np.exp(-2.0 * np.pi * cutoff_hz * ts))
     return std * _ar1(white, a)
 
 
@@ -35,7 +35,7 @@ def _ar1(white, a):
     return out
 
 
-def wind_series(rng, n, dt, mean_speed, direction_deg, gust_std, gust_time_s, axes) -> np.ndarray:
+def wind_series(rng, n, ts, mean_speed, direction_deg, gust_std, gust_time_s, axes) -> np.ndarray:
     """Air velocity (n, 3) NED [m/s]: a mean of `mean_speed` blowing toward `direction_deg`
     (clockwise from north) plus horizontal gusts, first-order Gauss-Markov processes of
     standard deviation `gust_std` and correlation time `gust_time_s` (a Dryden-like model)."""
@@ -44,7 +44,7 @@ def wind_series(rng, n, dt, mean_speed, direction_deg, gust_std, gust_time_s, ax
     w[:, 0] = mean_speed * np.cos(heading)
     w[:, 1] = mean_speed * np.sin(heading)
     if gust_std > 0:
-        gust = band_limited_noise(rng, n, gust_std, 1.0 / (2.0 * np.pi * gust_time_s), dt, channels=2)
+        gust = band_limited_noise(rng, n, gust_std, 1.0 / (2.0 * np.pi * gust_time_s), ts, channels=2)
         w[:, :2] += gust
     if axes == "n":
         w[:, 1] = 0.0

@@ -18,7 +18,7 @@ from ..table import Flight, new_meta
 from . import plant, sensors
 from .controller import NSTATE as NCTRL
 from .controller import S_ACC, S_INT, S_VPREV, VelocityGains
-from .integrate import (C_NSUB, C_PID, C_RATIO, F_DT, F_IMU, F_MEST, NOUT, OUT_ACC, OUT_ACC_SP, OUT_ENERGY, OUT_F, OUT_Q,
+from .integrate import (C_NSUB, C_PID, C_RATIO, F_TS, F_IMU, F_MEST, NOUT, OUT_ACC, OUT_ACC_SP, OUT_ENERGY, OUT_F, OUT_Q,
                         OUT_QD, KernelConfig, KernelInputs, run)
 from .schedule import Schedule
 
@@ -216,11 +216,11 @@ class SimResult:
 
 def _parameter_vector(p: SimParams) -> np.ndarray:
     m1, m2 = p.masses
-    P = np.zeros(plant.NPARAM)
-    P[plant.P_MQ], P[plant.P_M1], P[plant.P_M2] = p.vehicle_mass, m1, m2
-    P[plant.P_L1], P[plant.P_L2], P[plant.P_H] = p.length, p.length2, p.pivot_offset
-    P[plant.P_C], P[plant.P_KQ], P[plant.P_KP], P[plant.P_TAU] = p.pivot_damping, p.vehicle_drag, p.payload_drag, p.thrust_lag_s
-    return P
+    plant_parameters = np.zeros(plant.NPARAM)
+    plant_parameters[plant.P_MQ], plant_parameters[plant.P_M1], plant_parameters[plant.P_M2] = p.vehicle_mass, m1, m2
+    plant_parameters[plant.P_L1], plant_parameters[plant.P_L2], plant_parameters[plant.P_H] = p.length, p.length2, p.pivot_offset
+    plant_parameters[plant.P_C], plant_parameters[plant.P_KQ], plant_parameters[plant.P_KP], plant_parameters[plant.P_TAU] = p.pivot_damping, p.vehicle_drag, p.payload_drag, p.thrust_lag_s
+    return plant_parameters
 
 
 def _active(p: SimParams) -> np.ndarray:
@@ -252,20 +252,20 @@ def simulate(params: SimParams, schedule: Schedule, duration: float = 600.0, see
                            f"{params.battery_endurance_s():.0f} s of hover, before the {duration:g} s flight ends",
                            setting="duration")
     p = params
-    dt = 1.0 / p.rate_hz
+    ts = 1.0 / p.rate_hz
     n = int(round(duration * p.rate_hz)) + 1
-    t_rel = dt * np.arange(n)
+    t_rel = ts * np.arange(n)
     east = p.axes == "ne"
     # exogenous inputs, each from its own stream so that switching one off leaves the others
     streams = {k: np.random.default_rng([seed, i]) for i, k in enumerate(("wind", "velocity", "sensor", "hover"))}
-    wind = sensors.wind_series(streams["wind"], n, dt, p.wind_mean, p.wind_direction_deg,
+    wind = sensors.wind_series(streams["wind"], n, ts, p.wind_mean, p.wind_direction_deg,
                                p.gust_fraction * p.wind_mean, p.gust_time_s, p.axes)
     heading = math.radians(p.wind_direction_deg)
     for start, length, speed in p.gusts:
         on = (t_rel >= start) & (t_rel < start + length)
         wind[on, 0] += speed * math.cos(heading)
         wind[on, 1] += speed * math.sin(heading) if east else 0.0
-    v_noise = sensors.band_limited_noise(streams["velocity"], n, p.velocity_noise_std, p.velocity_noise_hz, dt, 3)
+    v_noise = sensors.band_limited_noise(streams["velocity"], n, p.velocity_noise_std, p.velocity_noise_hz, ts, 3)
     if not east:
         v_noise[:, 1] = 0.0
     vn_sp, ve_sp = schedule.sample(t_rel)
@@ -293,7 +293,7 @@ def simulate(params: SimParams, schedule: Schedule, duration: float = 600.0, see
     icfg = np.zeros(3, dtype=np.int64)
     icfg[C_RATIO], icfg[C_NSUB], icfg[C_PID] = ratio, p.substeps, p.velocity_control
     fcfg = np.zeros(F_IMU + 3)
-    fcfg[F_DT], fcfg[F_MEST], fcfg[F_IMU:F_IMU + 3] = dt, m_est, imu
+    fcfg[F_TS], fcfg[F_MEST], fcfg[F_IMU:F_IMU + 3] = ts, m_est, imu
     inputs = KernelInputs(v_sp, wind, v_noise)
     config = KernelConfig(_parameter_vector(p), active, p.gains.vector(), icfg, fcfg)
     out = np.zeros((n, NOUT))
@@ -314,19 +314,19 @@ def _run_external(controller, p: SimParams, seed: int, x: np.ndarray, S: np.ndar
     """Fly `controller` (see simulate) from state x, S over the rows of `out`: the kernel `run`
     between its ticks, each command held until the next; `reference` (n, 2) the schedule's
     velocity [m/s] it is shown."""
-    ts = float(controller.ts)
-    if not (ts > 0):
-        raise SettingError(f"controller.ts must be positive, got {ts}")
-    n, dt = out.shape[0], float(config.floats[F_DT])
+    controller_ts = float(controller.ts)
+    if not (controller_ts > 0):
+        raise SettingError(f"controller.ts must be positive, got {controller_ts}")
+    n, ts = out.shape[0], float(config.floats[F_TS])
     v_sp, v_noise = inputs.velocity_setpoint, inputs.velocity_noise
     velocity_setpoint = getattr(controller, "setpoint", "acceleration") == "velocity"
     # the sensor noise of the swing angle, drawn exactly as _assemble will draw it
-    noise = _sensor_noise(p, seed, n, dt)
+    noise = _sensor_noise(p, seed, n, ts)
     ext = np.full(2, np.nan)  # NaN: the PID flies the axis
     m_est, imu = config.floats[F_MEST], config.floats[F_IMU:F_IMU + 3]
     i, tick = 0, 0
     while i < n:
-        nxt = min(n, int(round((tick + 1) * ts / dt)))
+        nxt = min(n, int(round((tick + 1) * controller_ts / ts)))
         nxt = max(nxt, i + 1)
         a, b = float(x[3]), float(x[4])  # true swing: swing_n = a, swing_e = atan2(sin b, cos a cos b)
         quat = matrix_to_quaternion(sensors.tilt_rotation(x[None, 14:17] - m_est * imu))[0]
@@ -337,7 +337,7 @@ def _run_external(controller, p: SimParams, seed: int, x: np.ndarray, S: np.ndar
             "pn": float(x[0]), "pe": float(x[1]), "pd": float(x[2]),
             "qw": float(quat[0]), "qx": float(quat[1]), "qy": float(quat[2]), "qz": float(quat[3]),
         }
-        command = controller.command(p.clock_start_s + i * dt, signals)
+        command = controller.command(p.clock_start_s + i * ts, signals)
         east = float(command[1]) if p.axes == "ne" else 0.0
         if velocity_setpoint:  # a prefilter: the PID flies both axes to the returned velocity setpoints
             v_sp[i:nxt, 0], v_sp[i:nxt, 1] = float(command[0]), east
@@ -352,11 +352,11 @@ def _run_external(controller, p: SimParams, seed: int, x: np.ndarray, S: np.ndar
         i, tick = nxt, tick + 1
 
 
-def _sensor_noise(p: SimParams, seed: int, n: int, dt: float) -> np.ndarray:
-    return sensors.band_limited_noise(np.random.default_rng([seed, 2]), n, p.sensor_noise_std, p.sensor_noise_hz, dt, 2)
+def _sensor_noise(p: SimParams, seed: int, n: int, ts: float) -> np.ndarray:
+    return sensors.band_limited_noise(np.random.default_rng([seed, 2]), n, p.sensor_noise_std, p.sensor_noise_hz, ts, 2)
 
 
-def battery_state(p: SimParams, thrust_n: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray] | None:
+def battery_state(p: SimParams, thrust_n: np.ndarray, ts: float) -> tuple[np.ndarray, np.ndarray] | None:
     """Battery terminal voltage [V] and current [A] under the thrust magnitude `thrust_n` [N]
     (None without a battery model): V = V0 - k Q - R I, the open-circuit voltage falling by k [V/Ah] per charge Q
     drawn, the current I growing as thrust^1.5 (rotor power, momentum theory) from the bare
@@ -364,7 +364,7 @@ def battery_state(p: SimParams, thrust_n: np.ndarray, dt: float) -> tuple[np.nda
     if p.battery_v0 <= 0:
         return None
     current = p.battery_current_noload_a * (np.asarray(thrust_n, float) / (p.vehicle_mass * GRAVITY)) ** 1.5
-    charge_ah = np.concatenate([[0.0], np.cumsum(current[:-1]) * dt]) / 3600.0
+    charge_ah = np.concatenate([[0.0], np.cumsum(current[:-1]) * ts]) / 3600.0
     return p.battery_v0 - p.battery_v_per_ah * charge_ah - p.battery_resistance_ohm * current, current
 
 
@@ -377,17 +377,17 @@ def true_hover_thrust(p: SimParams, voltage: np.ndarray | None):
 def _hover_thrust_series(p: SimParams, seed: int, t: np.ndarray, hover_true) -> tuple[np.ndarray, np.ndarray]:
     """Logged hover-thrust estimate: converges from the bare vehicle's (tau 1 s, valid after
     3 s) to the true hover thrust `hover_true` [1], plus band-limited noise."""
-    dt = t[1] - t[0]
+    ts = t[1] - t[0]
     ht0 = p.vehicle_mass * GRAVITY / p.max_thrust
     noise = sensors.band_limited_noise(np.random.default_rng([seed, 3]), len(t), p.hover_thrust_noise_std,
-                                       1.0 / (2 * np.pi * p.hover_thrust_noise_time_s), dt)[:, 0]
+                                       1.0 / (2 * np.pi * p.hover_thrust_noise_time_s), ts)[:, 0]
     est = hover_true + (ht0 - p.hover_thrust) * np.exp(-t / 1.0) + noise
     return est, (t >= 3.0).astype(float)
 
 
 def _assemble(p, schedule, duration, seed, t_rel, out, wind, v_noise, v_sp, reference, imu, m_est, controller) -> SimResult:
     n = len(t_rel)
-    dt = t_rel[1] - t_rel[0]
+    ts = t_rel[1] - t_rel[0]
     q, qd, F = out[:, OUT_Q:OUT_Q + 7], out[:, OUT_QD:OUT_QD + 7], out[:, OUT_F:OUT_F + 3]
     acc_sp = out[:, OUT_ACC_SP:OUT_ACC_SP + 3]
     # true attitude from the lagged thrust; the estimate is off by the IMU offset's tilt
@@ -398,13 +398,13 @@ def _assemble(p, schedule, duration, seed, t_rel, out, wind, v_noise, v_sp, refe
     swing_n_true = np.arctan2(d1[:, 0], d1[:, 2])
     swing_e_true = np.arctan2(d1[:, 1], d1[:, 2])
     joy_y, joy_x = sensors.joystick_angles(R_true, d1)
-    noise = _sensor_noise(p, seed, n, dt)
+    noise = _sensor_noise(p, seed, n, ts)
     if p.payload != "none":
         joy_y, joy_x = joy_y + noise[:, 0], joy_x + noise[:, 1]
     else:  # the gimbal hangs slack: noise about its rest position
         joy_y, joy_x = noise[:, 0], noise[:, 1]
     swing_n, swing_e = sensors.compose_swing(R_est, joy_y, joy_x)
-    battery = battery_state(p, np.linalg.norm(F, axis=1), dt)
+    battery = battery_state(p, np.linalg.norm(F, axis=1), ts)
     voltage = None if battery is None else battery[0]
     hover_true = true_hover_thrust(p, voltage)
     hover, valid = _hover_thrust_series(p, seed, t_rel, hover_true)

@@ -122,20 +122,20 @@ def reference_hover_thrust(samples: HoverSamples, sag: str = "none") -> float:
 def rls(phi: np.ndarray, y: np.ndarray, forgetting: float = 1.0, p0: float = 1e6):
     """Recursive least squares with exponential forgetting (0 < forgetting <= 1).
 
-    Returns theta history (samples, params) and the final covariance factor P (params, params)
-    (the parameter covariance is sigma^2 * P)."""
+    Returns theta history (samples, params) and the final covariance factor (params, params)
+    (the parameter covariance is sigma^2 * covariance)."""
     n, k = phi.shape
     theta = np.zeros(k)
-    P = np.eye(k) * p0
+    covariance = np.eye(k) * p0
     history = np.empty((n, k))
     for i in range(n):
         f = phi[i]
-        Pf = P @ f
-        gain = Pf / (forgetting + f @ Pf)
+        covariance_f = covariance @ f
+        gain = covariance_f / (forgetting + f @ covariance_f)
         theta = theta + gain * (y[i] - f @ theta)
-        P = (P - np.outer(gain, Pf)) / forgetting
+        covariance = (covariance - np.outer(gain, covariance_f)) / forgetting
         history[i] = theta
-    return history, P
+    return history, covariance
 
 
 @dataclass
@@ -225,7 +225,7 @@ def estimate_payload_mass(samples: HoverSamples, vehicle_mass_kg: float, hover_t
     y = vehicle_mass_kg * (thrust(samples.hover_thrust, thr_mdl_fac) / ref - 1.0)
     t = samples.time - samples.time[0]
     phi = np.ones((len(y), 1)) if sag == "none" else np.stack([np.ones_like(t), t], 1)
-    history, P = rls(phi, y, forgetting)
+    history, covariance = rls(phi, y, forgetting)
     theta = history[-1]
     resid = y - phi @ theta
     # samples are strongly correlated (PX4's estimator is a filter): inflate by the lag-1 autocorrelation
@@ -233,7 +233,7 @@ def estimate_payload_mass(samples: HoverSamples, vehicle_mass_kg: float, hover_t
     rho = float(np.clip(np.dot(r[1:], r[:-1]) / max(np.dot(r, r), 1e-300), 0.0, 0.999))
     dof = max(len(y) - phi.shape[1], 1)
     sigma2 = float(np.dot(resid, resid) / dof)
-    std = float(np.sqrt(sigma2 * P[0, 0] * (1 + rho) / (1 - rho)))
+    std = float(np.sqrt(sigma2 * covariance[0, 0] * (1 + rho) / (1 - rho)))
     return MassEstimate(
         payload_mass_kg=float(theta[0]), std_kg=std, vehicle_mass_kg=float(vehicle_mass_kg),
         hover_thrust_ref=float(hover_thrust_ref), thr_mdl_fac=float(thr_mdl_fac), sag=sag,
