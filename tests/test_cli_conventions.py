@@ -14,9 +14,28 @@ def test_each_command_is_dispatched_to_the_module_that_registers_it():
     import payloadctl.cli as cli
     from payloadctl.cli.app import app
 
-    cli._register([])  # no command: every module
+    cli.register_all()
     defined = {info.name: info.callback.__module__.rsplit(".", 1)[1] for info in app.registered_commands}
     assert defined == cli.COMMANDS
+
+
+def test_the_root_help_lists_each_command_as_its_own_help_begins():
+    """app.COMMAND_SUMMARIES (what --help lists without importing the commands) names every command
+    in order and cuts each one's help where click's listing does, for any terminal width."""
+    import inspect
+
+    from typer._click.utils import make_default_short_help
+
+    import payloadctl.cli as cli
+    from payloadctl.cli.app import COMMAND_SUMMARIES, app
+
+    cli.register_all()
+    helps = {info.name: info.help or inspect.getdoc(info.callback) for info in app.registered_commands}
+    assert list(COMMAND_SUMMARIES) == list(helps)
+    for name, text in helps.items():
+        first = inspect.cleandoc(text).split("\n\n")[0]
+        for limit in range(20, 101):
+            assert make_default_short_help(COMMAND_SUMMARIES[name], limit) == make_default_short_help(first, limit), (name, limit)
 
 
 def test_unknown_command_is_a_usage_error():

@@ -143,10 +143,10 @@ def _options(command: str) -> dict:
     """{parameter name: typer OptionInfo} of a registered command."""
     import inspect
 
-    from payloadctl.cli import _register
+    from payloadctl.cli import register_all
     from payloadctl.cli.app import app
 
-    _register([])
+    register_all()
     (callback,) = [c.callback for c in app.registered_commands if c.name == command]
     return {name: p.default for name, p in inspect.signature(callback).parameters.items()}
 

@@ -5,6 +5,8 @@ import sys
 
 import pytest
 
+from payloadctl.cli import COMMANDS
+
 HEAVY = {"scipy", "pandas", "pyarrow", "numba", "llvmlite", "matplotlib", "osqp", "pymavlink", "cryptography",
          "pydantic", "dask", "threadpoolctl"}
 PROBE = """
@@ -14,7 +16,8 @@ try:
     main({args!r})
 except SystemExit:
     pass
-print(",".join(sorted({{m.split(".")[0] for m in sys.modules}})), file=sys.stderr)
+print(",".join(sorted({{m.split(".")[0] for m in sys.modules}} | {{m for m in sys.modules if m.startswith("payloadctl.cli.")}})),
+      file=sys.stderr)
 """
 
 
@@ -25,9 +28,18 @@ def loaded_by(*args) -> set:
     return set(proc.stderr.strip().splitlines()[-1].split(","))
 
 
-@pytest.mark.parametrize("args, allowed", [(["--help"], {"numpy"}), (["search", "--help"], set()),
-                                           (["export-mpc", "--help"], {"numpy"})])
-def test_help_imports_nothing_heavy(args, allowed):
-    """The root help imports every command module (numpy for the smoothers' and white box's names,
-    export-mpc's for the offboard link's signal names)."""
-    assert loaded_by(*args) & (HEAVY | {"numpy"}) <= allowed
+#: the commands whose --help loads numpy (the names their options list come from the library:
+#: smoothing methods, the white box's and swing estimator's defaults, the offboard link's limits)
+NUMPY_FOR_HELP = {"smooth", "estimate-mass", "estimate-length", "estimate-swing", "export-mpc", "run-controller"}
+
+
+@pytest.mark.parametrize("command", [None, *COMMANDS])
+def test_help_imports_nothing_heavy(command):
+    """The root help imports no command module (app.LazyCommands lists them from a table); a
+    command's help imports its own module only, and nothing heavy."""
+    args = ["--help"] if command is None else [command, "--help"]
+    loaded = loaded_by(*args)
+    allowed = {"numpy"} if command in NUMPY_FOR_HELP else set()
+    assert loaded & (HEAVY | {"numpy"}) <= allowed
+    if command is None:
+        assert not {m for m in loaded if m.startswith("payloadctl.cli.") and m.rsplit(".", 1)[1] in COMMANDS.values()}

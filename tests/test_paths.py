@@ -10,12 +10,12 @@ from pathlib import Path
 
 import pytest
 
-from payloadctl.cli import _register
+from payloadctl.cli import register_all
 from payloadctl.cli.app import app
 from payloadctl.cli.common import check_declared_paths, path_parameters
 from payloadctl.cli.errors import UsageError
 
-_register(["--help"])  # every command module
+register_all()
 COMMANDS = {command.name: command.callback for command in app.registered_commands}
 
 

@@ -47,10 +47,18 @@ COMMANDS = {
 
 
 def _register(argv: list[str]) -> None:
-    """Import the module of the command being run; all of them for help or an unknown command
-    (importing every command module costs each call about 0.1 s)."""
+    """Import the module of the command being run, none for the root help or an unknown command
+    (app.LazyCommands lists them from its table; importing every command module costs 0.3-1 s)."""
     name = next((a for a in argv if not a.startswith("-")), None)
-    modules = [COMMANDS[name]] if name in COMMANDS else list(dict.fromkeys(COMMANDS.values()))
+    _import([COMMANDS[name]] if name in COMMANDS else [])
+
+
+def register_all() -> None:
+    """Import every command module (for tests and tools that inspect all commands)."""
+    _import(list(dict.fromkeys(COMMANDS.values())))
+
+
+def _import(modules: list[str]) -> None:
     for module in modules:
         importlib.import_module(f"{__name__}.{module}")
     for command in app.registered_commands:
