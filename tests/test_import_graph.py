@@ -59,7 +59,7 @@ KNOWN = {
     ("payloadctl.models.search.result", "payloadctl.store.search"),
     ("payloadctl.store.search", "payloadctl.models.search.result"),
     ("payloadctl.store.search", "payloadctl.models.search.grid"),
-    ("payloadctl.store.model", "payloadctl.models.identified"),
+    ("payloadctl.store.model", "payloadctl.models.validation"),  # the model file's loader runs validate_model
     # h21b (export-mpc): the export seals and validates the document with the controller file's rules
     ("payloadctl.control.export", "payloadctl.store.controller"),
     # h22 (report): the command and its page builder import each other
