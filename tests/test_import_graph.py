@@ -56,7 +56,6 @@ EDGE_USERS = ("payloadctl.cli", "payloadctl.__main__", "payloadctl.runner")
 #: (importer, imported) pairs still against the rules, each in another helper's area this session
 KNOWN = {
     # h23a (models wing): store.search reads the search result type and the result writes itself
-    ("payloadctl.models.search.result", "payloadctl.store.search"),
     ("payloadctl.store.search", "payloadctl.models.search.result"),
     ("payloadctl.store.search", "payloadctl.models.search.grid"),
     ("payloadctl.store.model", "payloadctl.models.validation"),  # the model file's loader runs validate_model
