@@ -10,3 +10,7 @@ RATE_LIMIT_MAX = 500.0
 
 #: the input-shaper kinds control.shaper.design builds (their impulse amplitudes are non-negative)
 SHAPER_KINDS = ("zv", "zvd", "two-mode")
+
+#: the front end's signals: per input (an acceleration setpoint [m/s^2]) its velocity output and
+#: velocity reference (numpy-free here, so the MAVLink front end's --help loads no numpy)
+VELOCITY_OF = {"an_sp": ("vn", "vn_sp"), "ae_sp": ("ve", "ve_sp")}

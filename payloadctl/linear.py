@@ -18,11 +18,11 @@ from functools import cached_property
 
 import numpy as np
 
+from .constants import VELOCITY_OF
 from .errors import DataError
 
-#: the front end's signals: per input (an acceleration setpoint [m/s^2]) its velocity output and
-#: velocity reference; the swing angles [rad] it can measure
-VELOCITY_OF = {"an_sp": ("vn", "vn_sp"), "ae_sp": ("ve", "ve_sp")}
+#: the front end's signals: per input its velocity output and reference (constants.VELOCITY_OF);
+#: the swing angles [rad] it can measure
 SWING_OUTPUTS = ("swing_n", "swing_e", "swing2_n", "swing2_e")
 #: units of the signals a controller knows
 UNITS = {"vn": "m/s", "ve": "m/s", "swing_n": "rad", "swing_e": "rad", "swing2_n": "rad", "swing2_e": "rad",

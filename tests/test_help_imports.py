@@ -29,8 +29,8 @@ def loaded_by(*args) -> set:
 
 
 #: the commands whose --help loads numpy (the names their options list come from the library:
-#: smoothing methods, the white box's and swing estimator's defaults, the offboard link's limits)
-NUMPY_FOR_HELP = {"smooth", "estimate-mass", "estimate-length", "estimate-swing", "export-mpc", "run-controller"}
+#: smoothing methods, the white box's and swing estimator's defaults)
+NUMPY_FOR_HELP = {"smooth", "estimate-mass", "estimate-length", "estimate-swing"}
 
 
 @pytest.mark.parametrize("command", [None, *COMMANDS])

@@ -29,8 +29,8 @@ import math
 import time
 from dataclasses import dataclass
 
+from ..constants import VELOCITY_OF
 from ..errors import DataError, SettingError
-from ..linear import VELOCITY_OF
 
 #: acceleration only: ignore x, y, z, vx, vy, vz, yaw, yaw rate (bits 0-5, 10, 11); FORCE bit clear
 TYPE_MASK = 1 | 2 | 4 | 8 | 16 | 32 | 1024 | 2048
