@@ -7,6 +7,7 @@ commands that rebuild them); the report then reads the artefacts back and render
 from __future__ import annotations
 
 import contextlib
+import gc
 import io
 import json
 import math
@@ -413,6 +414,8 @@ def _pipeline(job: dict, folder: Path, notify) -> dict:
         if pool is not None:
             pool.terminate()  # every task has returned by now, or an error or an interrupt ends them
             pool.join()
+            del pool
+            gc.collect()  # its queues' semaphores released now: the CLI ends with os._exit, without teardown
 
 
 def _after_search(job, st, profile, profile_path, table, sensor, notify, pool) -> dict:
@@ -499,13 +502,16 @@ def _stage_worker_init() -> None:
 
 
 def _stage_worker_stop(signum, frame) -> None:
-    """The parent's terminate(): the stage's outputs rolled back (no temporary file), then a quiet
-    exit (SystemExit ends a pool worker without a traceback; the parent reports the interrupt)."""
+    """The parent's terminate(): a stage under way has its outputs rolled back (no temporary file;
+    `run_chain` then ends the worker), an idle worker ends at once; no teardown, no traceback
+    (the parent reports the interrupt)."""
     import signal
 
-    from ..store.atomic import interrupt
+    from ..store.atomic import in_transaction, interrupt
 
     signal.signal(signum, signal.SIG_IGN)
+    if not in_transaction():
+        os._exit(128 + signum)
     interrupt(SystemExit(128 + signum))
 
 
@@ -525,6 +531,8 @@ def run_chain(folder: str | None, chain: list[dict], records: list[dict], reuse:
             else:
                 st.run(**{k: v for k, v in spec.items() if k != "after"})
         return st.records[len(records):], st.warnings, st.seconds
+    except SystemExit as exc:  # only `_stage_worker_stop` raises it, in a worker: the stage's outputs are rolled back
+        os._exit(exc.code)
     finally:
         os.chdir(here)
 

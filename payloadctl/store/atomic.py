@@ -21,6 +21,11 @@ _journal: list[tuple[Path, Path | None]] | None = None
 _critical = {"depth": 0, "pending": None}
 
 
+def in_transaction() -> bool:
+    """Whether a `transaction` is open (outputs would be rolled back by an exception now)."""
+    return _journal is not None
+
+
 def interrupt(exc: BaseException) -> None:
     """Raise `exc` (a signal handler's Interrupted) now, or, inside a critical section (creating a
     temporary file, a commit, a rollback), as soon as it ends: a signal can reach any thread, so
