@@ -13,7 +13,9 @@ import json
 import math
 import os
 import shlex
+import sys
 import time
+import traceback
 from pathlib import Path
 
 import typer
@@ -414,8 +416,10 @@ def _pipeline(job: dict, folder: Path, notify) -> dict:
         if pool is not None:
             pool.terminate()  # every task has returned by now, or an error or an interrupt ends them
             pool.join()
-            del pool
-            gc.collect()  # its queues' semaphores released now: the CLI ends with os._exit, without teardown
+            del pool  # its queues' semaphores released now (the CLI ends with os._exit, without teardown):
+            if sys.exc_info()[1] is not None:  # an error's or interrupt's traceback would keep them referenced
+                traceback.clear_frames(sys.exc_info()[1].__traceback__)
+            gc.collect()
 
 
 def _after_search(job, st, profile, profile_path, table, sensor, notify, pool) -> dict:
