@@ -1,0 +1,66 @@
+"""Disturbance-aware DMDc: an affine term fitted inside the least squares (issue 24).
+
+DMDc's eq. 4.5 with a constant disturbance c (ny,) on the newest outputs,
+
+    y_{k+1} = A y_k + A_d d_k + B u_k + c,
+
+is the regression of eq. 4.8 with a row of ones appended to Omega. The constant is fitted exactly
+(never truncated): with means taken over the columns k = q-1 .. N-2, the rank-p fit of eqs. 4.9-4.10
+is made on the deviations, Y' - mean(Y') = G (Omega - mean(Omega)), and c = mean(Y') - G mean(Omega)
+(the least-squares constant of a regression whose other coefficients are G). A steady wind, a
+payload blown aside, an acceleration-setpoint bias: each shifts the operating point and is what the
+post-hoc offset (identified.offset_correction) otherwise absorbs after the fit.
+
+A delay model stores one input offset u_bar; `as_input_offset` carries c by the offset delta that
+reproduces it best, B_y delta = -c in least squares (exact when c lies in the span of B's output rows,
+as a disturbance entering as an acceleration does), and reports what it cannot carry.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..errors import DataError
+from .dmdc import DMDcFit, check_data, truncated_svd
+from .rollout import delay_embedding
+
+#: the --disturbance choices of fit-dmdc: none (eq. 4.5) or affine (a constant fitted with the model)
+DISTURBANCES = ("none", "affine")
+
+
+@dataclass(frozen=True)
+class AffineDMDcFit:
+    """DMDc with a constant term: `fit` holds A, A_d, B (eq. 4.5, fitted on deviations from the
+    means), `c` (ny,) the constant added to every predicted y_{k+1} (units of y)."""
+
+    fit: DMDcFit
+    c: np.ndarray
+
+
+def fit_dmdc_affine(y: np.ndarray, u: np.ndarray, delays: int, rank: int) -> AffineDMDcFit:
+    """Fit y_{k+1} = A y_k + A_d d_k + B u_k + c to outputs y (N, ny) and inputs u (N, nu) with
+    q = `delays`, p = `rank`: the rank-p truncated SVD (eq. 4.9) of the column-centred Omega of
+    eq. 4.8, G from eq. 4.10 on the centred targets, then c exactly from the means."""
+    y, u = check_data(y, u, delays, rank)
+    n, ny = y.shape
+    if n - delays < 2:
+        raise DataError(f"{n} training samples are too few for {delays} delays and a constant (need {delays + 2})")
+    omega = np.hstack([delay_embedding(y[:-1], delays), u[delays - 1:n - 1]]).T
+    target = y[delays:].T
+    omega_mean, target_mean = omega.mean(axis=1), target.mean(axis=1)
+    u_p, s_p, vt_p, s_all = truncated_svd(omega - omega_mean[:, None], rank, "centred DMDc data matrix Omega")
+    g = (((target - target_mean[:, None]) @ vt_p.T) / s_p) @ u_p.T
+    fit = DMDcFit(A=g[:, :ny], A_d=g[:, ny:ny * delays], B=g[:, ny * delays:], singular_values=s_all,
+                  delays=delays, rank=rank)
+    return AffineDMDcFit(fit=fit, c=target_mean - g @ omega_mean)
+
+
+def as_input_offset(b_outputs: np.ndarray, c: np.ndarray, weights: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(delta (nu,), residual (ny,)): the input-offset change with B_y (u - delta) carrying the
+    constant c best, B_y delta = -c in least squares weighted per output by `weights` (e.g. 1 / range),
+    and c + B_y delta, the part of c no input offset carries. B_y = B's output rows (ny, nu)."""
+    w = np.asarray(weights, dtype=float)
+    delta = np.linalg.lstsq(b_outputs * w[:, None], -c * w, rcond=None)[0]
+    return delta, c + b_outputs @ delta

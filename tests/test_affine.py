@@ -1,0 +1,41 @@
+"""Disturbance-aware DMDc (models.affine, issue 24): a known constant disturbance recovered."""
+
+import numpy as np
+
+from payloadctl.models.affine import as_input_offset, fit_dmdc_affine
+from payloadctl.models.dmdc import fit_dmdc
+
+A = np.array([[1.2, 0.1], [-0.2, 0.9]])
+A1 = np.array([[-0.4, 0.05], [0.1, -0.3]])
+B = np.array([[0.5], [-0.3]])
+C = np.array([0.08, 0.05])  # not along B: no input offset carries all of it
+
+
+def disturbed_system(n=400, seed=3):
+    """y_{k+1} = A y_k + A1 y_{k-1} + B u_k + C driven by noise (stable, settles near a non-zero point)."""
+    rng = np.random.default_rng(seed)
+    u = rng.standard_normal((n, 1))
+    y = np.zeros((n, 2))
+    for k in range(1, n - 1):
+        y[k + 1] = A @ y[k] + A1 @ y[k - 1] + B @ u[k] + C
+    return y, u
+
+
+def test_affine_fit_recovers_the_matrices_and_the_constant():
+    y, u = disturbed_system()
+    fit = fit_dmdc_affine(y, u, delays=2, rank=5)
+    np.testing.assert_allclose(fit.c, C, atol=1e-9)
+    np.testing.assert_allclose(fit.fit.A, A, atol=1e-9)
+    np.testing.assert_allclose(fit.fit.A_d, A1, atol=1e-9)
+    np.testing.assert_allclose(fit.fit.B, B, atol=1e-9)
+    # without the term the same data give a biased model: the constant is not in DMDc's eq. 4.5
+    plain = fit_dmdc(y, u, delays=2, rank=5)
+    assert np.max(np.abs(plain.B - B)) > 1e-3 or np.max(np.abs(plain.A - A)) > 1e-3
+
+
+def test_the_input_offset_carries_the_part_of_c_along_b():
+    delta, residual = as_input_offset(B, -B[:, 0] * 0.2, np.ones(2))
+    np.testing.assert_allclose(delta, [0.2], atol=1e-12)
+    np.testing.assert_allclose(residual, 0.0, atol=1e-12)
+    delta, residual = as_input_offset(B, C, np.ones(2))
+    assert abs(residual @ B[:, 0]) < 1e-12 and np.linalg.norm(residual) > 0.01
