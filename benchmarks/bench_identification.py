@@ -32,8 +32,10 @@ from __future__ import annotations
 import argparse
 import os
 import sys
+import tempfile
 import time
 import warnings
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -190,10 +192,13 @@ def n4sid_fit(split, w, h):
     ny, nu = y.shape[1], u.shape[1]
     if n > ny * rows:
         return None
-    df = pd.DataFrame(np.hstack([y, u]), columns=[f"y{i}" for i in range(ny)] + [f"u{i}" for i in range(nu)])
-    sid = NFourSID(df, output_columns=[f"y{i}" for i in range(ny)], input_columns=[f"u{i}" for i in range(nu)],
-                   num_block_rows=rows)
-    sid.subspace_identification()
+    sids = split.__dict__.setdefault("n4sid", {})  # the subspace step serves every order n
+    if (w.train, rows) not in sids:
+        df = pd.DataFrame(np.hstack([y, u]), columns=[f"y{i}" for i in range(ny)] + [f"u{i}" for i in range(nu)])
+        sids[w.train, rows] = NFourSID(df, output_columns=[f"y{i}" for i in range(ny)],
+                                       input_columns=[f"u{i}" for i in range(nu)], num_block_rows=rows)
+        sids[w.train, rows].subspace_identification()
+    sid = sids[w.train, rows]
     ss, _ = sid.system_identification(rank=n)
     A, B, C, D = (np.asarray(m, dtype=float) for m in (ss.a, ss.b, ss.c, ss.d))
     if not np.all(np.isfinite(A)) or _radius(A) >= LIMIT:
@@ -209,90 +214,221 @@ def n4sid_evaluate(split, m, w, rollouts):
     n, ny = A.shape[0], C.shape[0]
     O = np.vstack([C @ np.linalg.matrix_power(A, j) for j in range(past)])
 
-    def simulate(starts):
+    def simulate(starts):  # every rollout at once: states are columns
+        t0 = np.asarray(starts) - past + 1
+        free = np.empty((past, ny, len(starts)))
+        x = np.zeros((n, len(starts)))
+        for j in range(past):  # the input-driven part from x = 0
+            free[j] = C @ x + D @ uc[t0 + j].T
+            x = A @ x + B @ uc[t0 + j].T
+        measured = np.stack([split.y[t0 + j].T for j in range(past)])  # (past, ny, runs)
+        x = np.linalg.lstsq(O, (measured - free).reshape(past * ny, -1), rcond=None)[0]
+        for j in range(past - 1):
+            x = A @ x + B @ uc[t0 + j].T
         out = np.empty((len(starts), split.horizon, ny))
-        for r, s in enumerate(starts):
-            t0 = s - past + 1
-            free = np.zeros((past, ny))
-            x = np.zeros(n)
-            for j in range(past):  # the input-driven part from x = 0
-                free[j] = C @ x + D @ uc[t0 + j]
-                x = A @ x + B @ uc[t0 + j]
-            x0 = np.linalg.lstsq(O, (split.y[t0:s + 1] - free).reshape(-1), rcond=None)[0]
-            x = x0
-            for j in range(past - 1):
-                x = A @ x + B @ uc[t0 + j]
-            for k in range(split.horizon):  # x is the state at s + k
-                out[r, k] = C @ x + D @ uc[s + k]
-                x = A @ x + B @ uc[s + k]
+        for k in range(split.horizon):  # x is the state at s + k
+            uk = uc[np.asarray(starts) + k].T
+            out[:, k] = (C @ x + D @ uk).T
+            x = A @ x + B @ uk
         return out
 
     return _nmae(split, w, rollouts, simulate, past)
 
 
-def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--flights", default=",".join(DEFAULT))
-    parser.add_argument("--sim-seeds", default="", help="comma-separated simulator seeds (none by default)")
-    args = parser.parse_args()
-    if args.sim_seeds:
-        simulated([int(s) for s in args.sim_seeds.split(",")])
-    warnings.filterwarnings("ignore", module="pydmd")  # its condition-number warning on every delay-embedded fit
-    if not FLIGHTS.is_dir():
-        print(f"skipped: {FLIGHTS} is absent (../shared is not beside this clone)")
-        return
-    from payloadctl.logs import read_log
-    from payloadctl.models.identified import AXES
-    from payloadctl.models.search import RankRange, Search, SearchSpec, run, select, warm_up
-    from payloadctl.numerics import single_threaded_blas
-    from payloadctl.smoothing import smooth_flight
+# --- payloadctl's DMDc with and without the affine term, on one grid beside the peers --------------
 
-    peers = {"ARX": (arx_fit, arx_evaluate, ARX_LAGS, None)}
+def dmdc_fit(split, w, h, disturbance="none"):
+    """DMDc (eq. 4.5) or its affine variant (models.affine) on windows.train, u centred with its mean:
+    (A, B, q, u_bar, c) in the fit's units, c the constant on the newest outputs (zeros for "none")."""
+
+    key = (w.train, h, disturbance)
+    fits = split.__dict__.setdefault("dmdc_fits", {})  # the affine fits serve both of its evaluations
+    if key not in fits:
+        fits[key] = _dmdc_fit(split, w, h, disturbance)
+    return fits[key]
+
+
+def _dmdc_fit(split, w, h, disturbance):
+    from payloadctl.errors import DataError
+    from payloadctl.models.affine import fit_dmdc_affine
+    from payloadctl.models.dmdc import fit_dmdc
+
+    q, p = h
+    a0, a1 = w.train
+    y, u = split.y[a0:a1], split.u[a0:a1] - split.u[a0:a1].mean(axis=0)
+    ny = y.shape[1]
+    try:
+        if disturbance == "affine":
+            f = fit_dmdc_affine(y, u, q, p)
+            fit, c = f.fit, f.c
+        else:
+            fit, c = fit_dmdc(y, u, q, p), np.zeros(ny)
+    except DataError:
+        return None
+    A, B = fit.state_space()
+    if not np.all(np.isfinite(A)) or _radius(A) >= LIMIT:
+        return None
+    return A, B, q, split.u[a0:a1].mean(axis=0), c
+
+
+def dmdc_evaluate(split, m, w, rollouts, as_offset=False):
+    """Rollouts of a dmdc_fit model; the constant c enters as a column of B driven by a constant 1
+    (exact), or with `as_offset` as the input offset that carries it (models.affine.as_input_offset,
+    what a model file stores), the rest of c dropped."""
+    from payloadctl.models.affine import as_input_offset
+    from payloadctl.models.metrics import output_range
+    from payloadctl.models.rollout import delay_states, input_windows, rollout
+
+    A, B, q, u_bar, c = m
+    ny = split.y.shape[1]
+    if as_offset:
+        delta, _ = as_input_offset(B[:ny], c, 1.0 / output_range(split.y, w.scale))
+        uc = split.u - u_bar - delta
+        Bx = B
+    else:
+        uc = np.hstack([split.u - u_bar, np.ones((len(split.u), 1))])
+        Bx = np.hstack([B, np.concatenate([c, np.zeros(len(A) - ny)])[:, None]])
+    return _nmae(split, w, rollouts, lambda starts: rollout(A, Bx, delay_states(split.y, starts, q),
+                                                               input_windows(uc, starts, split.horizon), ny), q)
+
+
+#: the grid the with/without-affine comparison shares (q delays, p rank; p above ny q + nu skipped)
+AFFINE_GRID = [(q, p) for q in (5, 10, 20, 30, 45, 60) for p in (4, 6, 8, 12, 16, 24, 32)]
+DMDC_VARIANTS = {
+    "DMDc grid, no term": (lambda s, w, h: dmdc_fit(s, w, h, "none"), lambda s, m, w, r: dmdc_evaluate(s, m, w, r)),
+    "DMDc grid, affine": (lambda s, w, h: dmdc_fit(s, w, h, "affine"), lambda s, m, w, r: dmdc_evaluate(s, m, w, r)),
+    "DMDc grid, affine as offset": (lambda s, w, h: dmdc_fit(s, w, h, "affine"),
+                                    lambda s, m, w, r: dmdc_evaluate(s, m, w, r, as_offset=True)),
+}
+PEER_NAMES = ("ARX", "PyDMD DMDc", "N4SID")
+#: validation folds tried (count, seconds each): the search's default first, then more and shorter ones
+#: (no shorter than the 20 s rollout horizon they are scored with)
+FOLDS = ((2, 30.0), (4, 30.0), (4, 22.0))
+
+
+def available_peers() -> dict:
+    """name -> (fit, evaluate, grid): ARX always, PyDMD and N4SID where installed."""
+    peers = {"ARX": (arx_fit, arx_evaluate, ARX_LAGS)}
     for name, module, fns, grid in (("PyDMD DMDc", "pydmd", (dmd_fit, dmd_evaluate), DMD_GRID),
                                     ("N4SID", "nfoursid", (n4sid_fit, n4sid_evaluate), N4SID_GRID)):
         try:
             __import__(module)
-            peers[name] = (*fns, grid, None)
+            peers[name] = (*fns, grid)
         except ImportError:
             print(f"{name}: skipped ({module} is not installed: pip install '.[bench]')")
+    return peers
+
+
+def score_flight(name: str, flight, outputs, inputs, peers: dict, quick: bool) -> tuple[dict, dict, tuple]:
+    """One flight on one footing: payloadctl's default and --select best, the DMDc variants on
+    AFFINE_GRID, every peer, the oracle; (rows {method: (validation, test, pick)}, the auto rule's
+    candidates, the validation-test rank correlation). Prints the flight's table."""
+    from payloadctl.errors import WindowError
+    from payloadctl.models.search import RankRange, Search, SearchSpec, run, select
+    from payloadctl.numerics import single_threaded_blas
+
+    delays = tuple(range(2, 61, 3)) if quick else tuple(range(2, 61))
+    spec = SearchSpec("dmdc", delays, RankRange(2, 60), (30.0, 60.0, 90.0, 120.0), tuple(outputs), tuple(inputs))
+    t0 = time.perf_counter()
+    result = run([flight], [name], spec)
+    best, oracle = select(result, "best", allow_unstable=False), select(result, "best", on="test")
+    pick_ = Search(result, [flight]).select()  # the search's default, "auto"
+    seconds = time.perf_counter() - t0
+    c, rule = result.columns, pick_.how
+    rows = {"payloadctl default": (pick_.summary["validation_nmae"], pick_.summary["test_nmae"],
+                                   f"{rule}: {len(pick_.rows)} member(s), q <= {pick_.model.delays}, offset and rows refined"),
+            "payloadctl --select best": (c["validation_nmae"][best], c["nmae_mean"][best],
+                                         f"q {c['delays'][best]}, p {c['rank'][best]}, {c['train_seconds'][best]:g} s")}
+    candidates = candidate_scores(result, flight, best)
+    rho = validation_rank_correlation(result)
+    candidates["folds"] = {FOLDS[0]: (pick_.summary["test_nmae"], rho[0])}
+    for folds, seconds in FOLDS[1:]:  # the same search and default pick on other validation folds
+        try:
+            other = run([flight], [name], replace(spec, folds=folds, validation_seconds=seconds))
+        except WindowError:  # the training span holds too few samples for these folds
+            candidates["folds"][(folds, seconds)] = (np.nan, np.nan)
+            continue
+        candidates["folds"][(folds, seconds)] = (Search(other, [flight]).select().summary["test_nmae"],
+                                                 validation_rank_correlation(other)[0])
+    split = Split(flight, spec, result.lengths)
+    t1 = time.perf_counter()
+    with single_threaded_blas():
+        for method, (fit, evaluate, grid) in {**{k: (*v, AFFINE_GRID) for k, v in DMDC_VARIANTS.items()},
+                                              **peers}.items():
+            t2 = time.perf_counter()
+            v, t, h = pick(split, grid, lambda w, hh: fit(split, w, hh), lambda m, w, r: evaluate(split, m, w, r))
+            described = "-" if h is None else f"{h[1]}, {h[0] * flight.ts:.4g} s"
+            rows[method] = (v, t, f"{described} ({time.perf_counter() - t2:.0f} s)")
+    rows["oracle (--select-on test)"] = (np.nan, c["nmae_mean"][oracle],
+                                         f"q {c['delays'][oracle]}, p {c['rank'][oracle]}, {c['train_seconds'][oracle]:g} s")
+    print(f"\n{name} (search + {rule} {seconds:.1f} s, grid variants and peers {time.perf_counter() - t1:.1f} s)\n")
+    print("| method | validation NMAE | test NMAE | pick |")
+    print("|---|---|---|---|")
+    for method, (v, t, h) in rows.items():
+        print(f"| {method} | {v:.4f} | {t:.4f} | {h} |")
+    print(f"\nauto candidates: {candidates}; validation-test Spearman rho {rho[0]:.3f}")
+    sys.stdout.flush()
+    return rows, candidates, rho
+
+
+def scored(name: str, flight_of, outputs, inputs, peers: dict, quick: bool, reuse: bool) -> tuple:
+    """score_flight's result for flight `name` (`flight_of()` reads it); with `reuse` from CACHE
+    where a run of this same benchmark source, flight and --quick stored it (results/*.pkl)."""
+    import hashlib
+    import pickle
+
+    key = hashlib.sha256(Path(__file__).read_bytes() + repr((name, quick, sorted(peers))).encode()).hexdigest()[:12]
+    stored = CACHE / "results" / f"{name}-{key}.pkl"
+    if reuse and stored.is_file():
+        return pickle.loads(stored.read_bytes())
+    out = score_flight(name, flight_of(), outputs, inputs, peers, quick)
+    stored.parent.mkdir(parents=True, exist_ok=True)
+    stored.write_bytes(pickle.dumps(out))
+    return out
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--flights", default=",".join(DEFAULT), help="shared real flights (comma-separated; '' none)")
+    parser.add_argument("--simulated", default=",".join(s[0] for s in SIMULATED),
+                        help="simulated windy flights by name (comma-separated; '' none)")
+    parser.add_argument("--quick", action="store_true",
+                        help="every third delay count in the search, two real and three simulated flights (iterating)")
+    parser.add_argument("--reuse", action="store_true",
+                        help="take each flight's scores from an earlier run of this same benchmark source (cached)")
+    args = parser.parse_args()
+    warnings.filterwarnings("ignore", module="pydmd")  # its condition-number warning on every delay-embedded fit
+    from payloadctl.logs import read_log
+    from payloadctl.models.identified import AXES
+    from payloadctl.models.search import warm_up
+    from payloadctl.smoothing import smooth_flight
+
+    real = [n for n in args.flights.split(",") if n]
+    sims = [n for n in args.simulated.split(",") if n]
+    if args.quick:
+        real, sims = real[:2], sims[:3]
+    peers = available_peers()
     warm_up("dmdc")
-    table, candidates, rho = {}, {}, {}
-    for name in args.flights.split(","):
+    table, candidates, rho, group = {}, {}, {}, {}
+    if real and not FLIGHTS.is_dir():
+        print(f"real flights skipped: {FLIGHTS} is absent (../shared is not beside this clone)")
+        real = []
+    for name in real:
         csv = FLIGHTS / name / "processed.csv"
         if not csv.is_file():
             print(f"{name}: skipped (no processed.csv)")
             continue
-        flight = smooth_flight(read_log(csv, fmt="thesis-csv"), "loess", 20, "gaussian", 6)
         outputs, inputs = AXES["ne" if name.endswith("-xy") else "n"]
-        spec = SearchSpec("dmdc", tuple(range(2, 61)), RankRange(2, 60), (30.0, 60.0, 90.0, 120.0), tuple(outputs),
-                          tuple(inputs))
-        t0 = time.perf_counter()
-        result = run([flight], [name], spec)
-        best, oracle = select(result, "best", allow_unstable=False), select(result, "best", on="test")
-        pick_ = Search(result, [flight]).select()  # the search's default, "auto"
-        seconds = time.perf_counter() - t0
-        c, rule = result.columns, pick_.how
-        rows = {"payloadctl default": (pick_.summary["validation_nmae"], pick_.summary["test_nmae"],
-                                       f"{rule}: {len(pick_.rows)} member(s), q <= {pick_.model.delays}, offset and rows refined"),
-                "payloadctl --select best": (c["validation_nmae"][best], c["nmae_mean"][best],
-                                             f"q {c['delays'][best]}, p {c['rank'][best]}, {c['train_seconds'][best]:g} s")}
-        candidates[name] = candidate_scores(result, flight, best)
-        rho[name] = validation_rank_correlation(result)
-        split = Split(flight, spec, result.lengths)
-        with single_threaded_blas():
-            for peer, (fit, evaluate, grid, _) in peers.items():
-                v, t, h = pick(split, grid, lambda w, hh: fit(split, w, hh), lambda m, w, r: evaluate(split, m, w, r))
-                rows[peer] = (v, t, "-" if h is None else f"{h[1]}, {h[0] * flight.ts:.4g} s")
-        rows["oracle (--select-on test)"] = (np.nan, c["nmae_mean"][oracle],
-                                             f"q {c['delays'][oracle]}, p {c['rank'][oracle]}, {c['train_seconds'][oracle]:g} s")
-        table[name] = rows
-        print(f"\n{name} (search + {rule} {seconds:.1f} s)\n")
-        print("| method | validation NMAE | test NMAE | pick |")
-        print("|---|---|---|---|")
-        for method, (v, t, h) in rows.items():
-            print(f"| {method} | {v:.4f} | {t:.4f} | {h} |")
-        print(f"\nauto candidates: {candidates[name]}; validation-test Spearman rho {rho[name][0]:.3f}")
-        sys.stdout.flush()
+        table[name], candidates[name], rho[name] = scored(
+            name, lambda: smooth_flight(read_log(csv, fmt="thesis-csv"), "loess", 20, "gaussian", 6), outputs, inputs,
+            peers, args.quick, args.reuse)
+        group[name] = "shared"
+    settings = dict(SIMULATED)
+    for name in sims:
+        outputs, inputs = AXES["n"]
+        table[name], candidates[name], rho[name] = scored(name, lambda: simulated_flight(name, settings[name]), outputs,
+                                                          inputs, peers, args.quick, args.reuse)
+        group[name] = "simulated"
     if table:
         print("\nmean test NMAE over the flights above\n")
         print("| method | " + " | ".join(table) + " | mean |")
@@ -301,7 +437,9 @@ def main() -> None:
             values = [table[f][method][1] for f in table]
             print(f"| {method} | " + " | ".join(f"{v:.4f}" for v in values) + f" | {np.mean(values):.4f} |")
         print_rank_correlation(rho)
-        print_leave_one_flight_out(candidates, {f: {m: r[1] for m, r in rows.items()} for f, rows in table.items()})
+        print_folds(candidates)
+        print_leave_one_flight_out(candidates, {f: {m: r[1] for m, r in rows.items()} for f, rows in table.items()},
+                                   group)
 
 
 # --- the auto rule, leave one flight out ----------------------------------------------------------
@@ -351,9 +489,32 @@ def print_rank_correlation(rho: dict) -> None:
         print(f"| {name} | {r:.3f} | {n} |")
 
 
-def print_leave_one_flight_out(candidates: dict, tests: dict) -> None:
-    """Each flight scored by the auto rule whose margin was chosen on the other flights only (lowest
-    mean test NMAE there; ties to the earlier margin in MARGINS), beside the old rule and the peers."""
+def print_folds(candidates: dict) -> None:
+    """Per flight and fold setting (FOLDS): the rank correlation of validation against test over the
+    grid and the default pick's test NMAE; then each flight's test NMAE with the fold setting chosen on
+    the other flights (lowest mean test NMAE of the default pick there, ties to the search's default)."""
+    names = list(candidates)
+    print("\nvalidation folds: Spearman rho / default pick's test NMAE per fold setting (count x seconds)\n")
+    print("| flight | " + " | ".join(f"{n} x {s:g} s" for n, s in FOLDS) + " | LOFO setting | LOFO test NMAE |")
+    print("|---|" + "---|" * (len(FOLDS) + 2))
+    for name in names:
+        others = [f for f in names if f != name] or [name]
+        usable = [k for k in FOLDS if all(np.isfinite(candidates[f]["folds"][k][0]) for f in others + [name])]
+        chosen = min(usable, key=lambda k: np.mean([candidates[f]["folds"][k][0] for f in others]))
+        print(f"| {name} | " + " | ".join(f"{candidates[name]['folds'][k][1]:.3f} / {candidates[name]['folds'][k][0]:.4f}"
+                                          for k in FOLDS)
+              + f" | {chosen[0]} x {chosen[1]:g} s | {candidates[name]['folds'][chosen][0]:.4f} |")
+    print("| mean | " + " | ".join(f"{np.nanmean([candidates[f]['folds'][k][1] for f in names]):.3f} / "
+                                   f"{np.nanmean([candidates[f]['folds'][k][0] for f in names]):.4f}" for k in FOLDS)
+          + " | | |")
+
+
+def print_leave_one_flight_out(candidates: dict, tests: dict, group: dict) -> None:
+    """Each flight scored by rules chosen on the other flights only (shared and simulated together;
+    lowest mean test NMAE there, ties to the earlier candidate): the auto rule's margin (MARGINS), and
+    which of the auto rule (at that margin) and the DMDc grid variants (affine term or not) to take.
+    Per group (shared, simulated): beside the peers, the ratio to each flight's best peer, and the
+    issue's test: mean <= 0.85x the best peer's mean, no flight above 1.1x its best peer."""
     test = lambda name, margin: candidates[name][rule_pick(candidates[name], margin)][2]  # noqa: E731
     print("\ncandidates of the auto rule (validation NMAE +- spread / test NMAE)\n")
     print("| flight | folds cover lengths | ensemble | single best | validation tells apart |")
@@ -364,61 +525,94 @@ def print_leave_one_flight_out(candidates: dict, tests: dict) -> None:
         print(f"| {name} | {c['covered']} | {ve:.4f} +- {se:.4f} / {te:.4f} ({ne} members) | "
               f"{vb:.4f} +- {sb:.4f} / {tb:.4f} | {'yes' if apart else 'no'} |")
     names = list(candidates)
-    print("\nleave-one-flight-out: test NMAE, margin chosen on the other flights\n")
-    peers = [m for m in next(iter(tests.values())) if not m.startswith("payloadctl") and not m.startswith("oracle")]
-    print("| flight | margin (chosen without it) | new rule | old rule (lengths alone) | " + " | ".join(peers) + " |")
-    print("|---|---|---|---|" + "---|" * len(peers))
-    new, old = [], []
+    peers = [m for m in PEER_NAMES if m in next(iter(tests.values()))]
+    variants = [m for m in DMDC_VARIANTS if m in next(iter(tests.values()))]
+    chosen = {}
     for name in names:
         others = [f for f in names if f != name] or [name]
         margin = min(MARGINS, key=lambda m: np.mean([test(f, m) for f in others]))
-        new.append(test(name, margin))
-        old.append(test(name, np.inf))
-        print(f"| {name} | {margin:g} ({rule_pick(candidates[name], margin)}) | {new[-1]:.4f} | {old[-1]:.4f} | "
-              + " | ".join(f"{tests[name][p]:.4f}" for p in peers) + " |")
-    print(f"| mean | | {np.mean(new):.4f} | {np.mean(old):.4f} | "
-          + " | ".join(f"{np.mean([tests[n][p] for n in names]):.4f}" for p in peers) + " |")
+        options = {"auto": lambda f: test(f, margin), **{v: (lambda f, v=v: tests[f][v]) for v in variants}}
+        rule = min(options, key=lambda o: np.mean([options[o](f) for f in others]))
+        chosen[name] = (margin, rule, options[rule](name), test(name, margin), test(name, np.inf))
+    for which in ("shared", "simulated"):
+        flights = [n for n in names if group[n] == which]
+        if not flights:
+            continue
+        print(f"\nleave-one-flight-out, {which} flights: test NMAE of the rules chosen without the flight\n")
+        print("| flight | margin | rule | LOFO pick | auto (margin) | old rule | " + " | ".join(variants + peers)
+              + " | best peer | ratio |")
+        print("|---|---|---|---|---|---|" + "---|" * (len(variants) + len(peers) + 2))
+        ratios = []
+        for n in flights:
+            margin, rule, value, auto, old = chosen[n]
+            best_peer = min(tests[n][p] for p in peers)
+            ratios.append(value / best_peer)
+            print(f"| {n} | {margin:g} | {rule} | {value:.4f} | {auto:.4f} | {old:.4f} | "
+                  + " | ".join(f"{tests[n][m]:.4f}" for m in variants + peers) + f" | {best_peer:.4f} | {ratios[-1]:.2f} |")
+        means = {p: np.mean([tests[n][p] for n in flights]) for p in peers}
+        lofo = np.mean([chosen[n][2] for n in flights])
+        best = min(means, key=means.get)
+        print(f"| mean | | | {lofo:.4f} | {np.mean([chosen[n][3] for n in flights]):.4f} | "
+              f"{np.mean([chosen[n][4] for n in flights]):.4f} | "
+              + " | ".join(f"{np.mean([tests[n][m] for n in flights]):.4f}" for m in variants)
+              + " | " + " | ".join(f"{means[p]:.4f}" for p in peers) + f" | {best} {means[best]:.4f} | "
+              f"{lofo / means[best]:.2f} |")
+        worst = max(range(len(flights)), key=lambda i: ratios[i])
+        print(f"\ndone when (issue 24): mean {lofo / means[best]:.2f}x the best peer's (<= 0.85: "
+              f"{'met' if lofo <= 0.85 * means[best] else 'not met'}); worst flight {flights[worst]} "
+              f"{ratios[worst]:.2f}x its best peer (<= 1.1: {'met' if ratios[worst] <= 1.1 else 'not met'})")
     sys.stdout.flush()
 
 
-def simulated(seeds: list[int]) -> None:
-    """The sim table: per simulated 240 s flight, the default pick's test NMAE, --select best's, the
-    grid's best on the test window and the default's ratio to it (issue 13: within 10 %)."""
-    import subprocess
-    import tempfile
+# --- simulated windy flights ---------------------------------------------------------------------
 
-    from payloadctl.models.search import RankRange, Search, SearchSpec, run, select, warm_up
+#: simulated flights (240 s, random steps): name -> `payloadctl simulate` options; varied payload,
+#: cable (single 0.5-2 m, double) and mean wind 0.5-6 m/s (gusts 30 % of it), a gust seed each
+SIMULATED = (
+    ("sim-l0.5-mp0.2-w0.5", {"payload": "single", "length": 0.5, "mass": 0.2, "wind": 0.5, "seed": 11}),
+    ("sim-l1.0-mp0.1-w1", {"payload": "single", "length": 1.0, "mass": 0.1, "wind": 1.0, "seed": 12}),
+    ("sim-l2.0-mp0.3-w0.5", {"payload": "single", "length": 2.0, "mass": 0.3, "wind": 0.5, "seed": 13}),
+    ("sim-l1.0-mp0.2-w6", {"payload": "single", "length": 1.0, "mass": 0.2, "wind": 6.0, "seed": 14}),
+    ("sim-dp-l1.0-0.6-w2", {"payload": "double", "length": 1.0, "length2": 0.6, "mass": 0.2, "mass2": 0.1,
+                            "wind": 2.0, "seed": 15}),
+    ("sim-l1.5-mp0.25-w3-45deg", {"payload": "single", "length": 1.5, "mass": 0.25, "wind": 3.0,
+                                  "wind-direction": 45.0, "seed": 16}),
+    ("sim-dp-l0.5-0.62-w0.5", {"payload": "double", "length": 0.5, "length2": 0.62, "mass": 0.2, "mass2": 0.1,
+                               "wind": 0.5, "seed": 17}),
+    ("sim-l2.0-mp0.2-w4", {"payload": "single", "length": 2.0, "mass": 0.2, "wind": 4.0, "seed": 18}),
+    ("sim-l0.5-mp0.3-w5-45deg", {"payload": "single", "length": 0.5, "mass": 0.3, "wind": 5.0,
+                                 "wind-direction": 45.0, "seed": 19}),
+)
+SIM_SECONDS = 240
+#: where the simulated tables are kept between runs (never in the repository)
+CACHE = Path(os.environ.get("PAYLOADCTL_BENCH_CACHE", Path(tempfile.gettempdir()) / "payloadctl-bench-identification"))
+
+
+def simulated_flight(name: str, options: dict):
+    """`simulate` (SIM_SECONDS, `options`), `ingest --profile examples/honeybee.toml`, `smooth` with
+    its defaults; the smoothed table cached under CACHE by the options (same options, same bytes)."""
+    import hashlib
+    import json
+    import subprocess
+
     from payloadctl.store.flight import read_flight
 
-    def cli(*args):
-        subprocess.run([sys.executable, "-m", "payloadctl", *map(str, args)], check=True, capture_output=True,
-                       env={**os.environ, "PYTHONPATH": str(ROOT)})
+    key = hashlib.sha256(json.dumps([SIM_SECONDS, options], sort_keys=True).encode()).hexdigest()[:12]
+    f = CACHE / f"{name}-{key}"
+    table = f / "s.parquet"
+    if not table.is_file():
+        f.mkdir(parents=True, exist_ok=True)
 
-    def simulated_flight(seed, payload, length, folder):
-        """`simulate` (240 s), `ingest --profile examples/honeybee.toml`, `smooth` with its defaults."""
-        f = Path(folder)
-        cli("simulate", "-o", f / "sim.ulg", "--duration", 240, "--seed", seed, "--payload", payload, "--length", length)
+        def cli(*args):
+            subprocess.run([sys.executable, "-m", "payloadctl", *map(str, args)], check=True, capture_output=True,
+                           env={**os.environ, "PYTHONPATH": str(ROOT)})
+
+        flags = [x for k, v in options.items() for x in (f"--{k}", v)]
+        cli("simulate", "-o", f / "sim.ulg", "--duration", SIM_SECONDS, *flags)
         cli("ingest", f / "sim.ulg", "--profile", ROOT / "examples" / "honeybee.toml", "-o", f / "t.parquet")
-        cli("smooth", f / "t.parquet", "-o", f / "s.parquet")
-        return read_flight(f / "s.parquet")
-
-    warm_up("dmdc")
-    print("\n| simulated flight | default pick | test NMAE | --select best | grid best (test) | default / grid |")
-    print("|---|---|---|---|---|---|")
-    for seed in seeds:
-        for payload, length in (("single", 0.5), ("single", 1.0), ("single", 2.0), ("double", 0.5)):
-            with tempfile.TemporaryDirectory() as folder:
-                flight = simulated_flight(seed, payload, length, folder)
-            spec = SearchSpec("dmdc", tuple(range(2, 61)), RankRange(2, 60), (30.0, 60.0, 90.0, 120.0), ("vn", "swing_n"),
-                              ("an_sp",))
-            result = run([flight], ["sim"], spec)
-            c = result.columns
-            best, oracle = select(result, "best"), select(result, "best", on="test")
-            pick_ = Search(result, [flight]).select()  # the search's default, "auto"
-            rule, test = pick_.how, pick_.summary["test_nmae"]
-            print(f"| seed {seed}, {payload} {length:g} m | {rule} | {test:.4f} | {c['nmae_mean'][best]:.4f} | "
-                  f"{c['nmae_mean'][oracle]:.4f} | {test / c['nmae_mean'][oracle]:.2f} |")
-            sys.stdout.flush()
+        cli("smooth", f / "t.parquet", "-o", f / "s.tmp.parquet")
+        (f / "s.tmp.parquet").replace(table)
+    return read_flight(table)
 
 
 if __name__ == "__main__":
