@@ -371,13 +371,17 @@ def score_flight(name: str, flight, outputs, inputs, peers: dict, quick: bool) -
     return rows, candidates, rho
 
 
+#: bumped whenever what score_flight measures changes (it keys the --reuse cache)
+RESULTS_VERSION = 1
+
+
 def scored(name: str, flight_of, outputs, inputs, peers: dict, quick: bool, reuse: bool) -> tuple:
     """score_flight's result for flight `name` (`flight_of()` reads it); with `reuse` from CACHE
-    where a run of this same benchmark source, flight and --quick stored it (results/*.pkl)."""
+    where a run of the same RESULTS_VERSION, flight and --quick stored it (results/*.pkl)."""
     import hashlib
     import pickle
 
-    key = hashlib.sha256(Path(__file__).read_bytes() + repr((name, quick, sorted(peers))).encode()).hexdigest()[:12]
+    key = hashlib.sha256(repr((RESULTS_VERSION, name, quick, sorted(peers))).encode()).hexdigest()[:12]
     stored = CACHE / "results" / f"{name}-{key}.pkl"
     if reuse and stored.is_file():
         return pickle.loads(stored.read_bytes())
@@ -395,7 +399,7 @@ def main() -> None:
     parser.add_argument("--quick", action="store_true",
                         help="every third delay count in the search, two real and three simulated flights (iterating)")
     parser.add_argument("--reuse", action="store_true",
-                        help="take each flight's scores from an earlier run of this same benchmark source (cached)")
+                        help="take each flight's scores from an earlier run of the same RESULTS_VERSION (cached)")
     args = parser.parse_args()
     warnings.filterwarnings("ignore", module="pydmd")  # its condition-number warning on every delay-embedded fit
     from payloadctl.logs import read_log
