@@ -39,3 +39,38 @@ def test_the_input_offset_carries_the_part_of_c_along_b():
     np.testing.assert_allclose(residual, 0.0, atol=1e-12)
     delta, residual = as_input_offset(B, C, np.ones(2))
     assert abs(residual @ B[:, 0]) < 1e-12 and np.linalg.norm(residual) > 0.01
+
+
+def test_fit_dmdc_disturbance_affine_writes_the_offset_that_carries_it(tmp_path, capsys):
+    """fit-dmdc --disturbance affine on a windy simulated flight: the model file records c, the offset
+    change and what it leaves, consistent with the stored B; u_bar moved by the change; a bad choice
+    is one usage error (exit 2)."""
+    from payloadctl.cli import main
+    from payloadctl.sim import SimParams, random_step_schedule, simulate
+    from payloadctl.smoothing import smooth_flight
+    from payloadctl.store.flight import write_flight
+    from payloadctl.store.model import read_model
+
+    result = simulate(SimParams(payload="single", length=1.0, mass=0.2, wind_mean=4.0),
+                      random_step_schedule(110, seed=7), duration=110.0, seed=7)
+    table = tmp_path / "s.parquet"
+    write_flight(table, smooth_flight(result.to_flight(ts=0.03), "loess", 20, "gaussian", 8))
+
+    def run(*args):
+        try:
+            main([str(a) for a in args])
+            return 0
+        except SystemExit as exc:
+            return exc.code or 0
+
+    assert run("fit-dmdc", table, "-q", 10, "-p", 12, "-o", tmp_path / "none.json") == 0
+    assert run("fit-dmdc", table, "-q", 10, "-p", 12, "--disturbance", "affine", "-o", tmp_path / "a.json") == 0
+    plain, affine = read_model(tmp_path / "none.json"), read_model(tmp_path / "a.json")
+    d = affine.options["disturbance"]
+    assert d["kind"] == "affine" and "disturbance" not in plain.options
+    np.testing.assert_allclose(affine.u_bar, plain.u_bar + d["offset_change"], atol=1e-12)
+    np.testing.assert_allclose(affine.B[:2] @ d["offset_change"] + d["c"], d["uncarried"], atol=1e-12)
+    assert abs(d["offset_change"][0]) > 1e-3 and not np.allclose(affine.A, plain.A)
+    capsys.readouterr()
+    assert run("fit-dmdc", table, "-q", 10, "-p", 12, "--disturbance", "wind", "-o", tmp_path / "x.json") == 2
+    assert "--disturbance" in capsys.readouterr().err and not (tmp_path / "x.json").exists()

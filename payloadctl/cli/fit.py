@@ -38,13 +38,17 @@ def signal_columns(axes: str, outputs: str | None, inputs: str | None) -> tuple[
 
 
 def fit_command(method: str, table: Path, output: Path, delays: int, rank: int, train_seconds, train_samples,
-                test_seconds, outputs, inputs, axes, protocol, scaling, stabilise, as_json, start=None, end=None) -> None:
+                test_seconds, outputs, inputs, axes, protocol, scaling, stabilise, as_json, start=None, end=None,
+                disturbance: str = "none") -> None:
     from ..errors import WindowError
+    from ..models.affine import DISTURBANCES, with_affine_term
     from ..models.identified import identify, with_scoring
     from ..models.protocol import HORIZON_SECONDS, ROLLOUTS, flight_windows
     from ..numerics import single_threaded_blas
     from ..store.model import write_model
 
+    if disturbance not in DISTURBANCES:
+        raise UsageError(f"--disturbance must be one of {', '.join(DISTURBANCES)}, got {disturbance!r}")
     outs, ins = signal_columns(axes, outputs, inputs)
     flight = read_table(table, start, end)
     try:
@@ -58,6 +62,8 @@ def fit_command(method: str, table: Path, output: Path, delays: int, rank: int, 
         with single_threaded_blas(), options({"test_seconds": "--test-seconds"}):
             model = identify(flight, method, delays, rank, outs, ins, protocol, test_seconds, train_seconds,
                              train_samples, stabilise, scaling)
+            if disturbance == "affine":
+                model = with_affine_term(model, flight)
             radius = float(model.eigenvalue_magnitudes[0])
     except DataError as exc:
         raise window_error(exc, str(table)) from None
@@ -76,6 +82,7 @@ def fit_command(method: str, table: Path, output: Path, delays: int, rank: int, 
         "test": {"start_s": test["start_s"], "stop_s": test["stop_s"], "samples": test["samples"]},
         "spectral_radius": radius, "singular_values": len(model.singular_values),
         **({"stabilise_passes": model.options["stabilise_passes"]} if method == "havok" else {}),
+        **({"disturbance": model.options["disturbance"]} if "disturbance" in model.options else {}),
         "warnings": model.warnings,
     }
     emit(summary, as_json,
@@ -91,6 +98,7 @@ def fit_dmdc_command(
     delays: int = DELAYS, rank: int = RANK,
     train_seconds: float = TRAIN_SECONDS, train_samples: int = TRAIN_SAMPLES, test_seconds: float = TEST_SECONDS,
     outputs: str = OUTPUTS, inputs: str = INPUTS, axes: str = AXES_OPT, protocol: str = PROTOCOL, scaling: str = SCALING,
+    disturbance: str = typer.Option("none", "--disturbance", help="none: eq. 4.5 as the thesis fits it; affine: a constant disturbance c [output units per step] fitted inside the least squares (steady wind, a blown payload, a setpoint bias), stored as the input offset that carries it (docs/method.md)."),
     start: float = START_OPTION, end: float = END_OPTION,
     as_json: bool = JSON_OPTION,
 ) -> None:
@@ -98,7 +106,7 @@ def fit_dmdc_command(
 
     The input's training mean u_bar is removed before fitting and stored in the model."""
     fit_command("dmdc", table, output, delays, rank, train_seconds, train_samples, test_seconds, outputs, inputs,
-                axes, protocol, scaling, True, as_json, start, end)
+                axes, protocol, scaling, True, as_json, start, end, disturbance)
 
 
 @app.command("fit-havok")

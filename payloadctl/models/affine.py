@@ -64,3 +64,30 @@ def as_input_offset(b_outputs: np.ndarray, c: np.ndarray, weights: np.ndarray) -
     w = np.asarray(weights, dtype=float)
     delta = np.linalg.lstsq(b_outputs * w[:, None], -c * w, rcond=None)[0]
     return delta, c + b_outputs @ delta
+
+
+def with_affine_term(model, flight):
+    """`model` (DMDc, an identified.IdentifiedModel) refitted on its training window of `flight` with
+    the affine term (fit_dmdc_affine, same q, p and output scaling); the constant carried by the input
+    offset (as_input_offset, outputs weighted by 1 / their training range), recorded in
+    options.disturbance {kind, c (table units per step), offset_change, uncarried}."""
+    from dataclasses import replace
+
+    from ..numerics import single_threaded_blas
+    from .identified import _training_arrays, method_matrices, unscale
+    from .metrics import output_range
+
+    if model.method != "dmdc":
+        raise DataError(f"the affine term is a DMDc fit's, not {model.method}'s")
+    y, u = _training_arrays(model, flight, "the affine DMDc fit")
+    factors = np.asarray(model.options["output_factors"], dtype=float)
+    with single_threaded_blas():
+        fitted = fit_dmdc_affine(y * factors, u, model.delays, model.rank)
+    a, b = unscale(*fitted.fit.state_space(), factors)
+    c = fitted.c / factors
+    ny = model.n_outputs
+    delta, uncarried = as_input_offset(b[:ny], c, 1.0 / output_range(y, (0, len(y))))
+    disturbance = {"kind": "affine", "c": c.tolist(), "offset_change": delta.tolist(), "uncarried": uncarried.tolist()}
+    return replace(model, A=a, B=b, u_bar=model.u_bar + delta, singular_values=fitted.fit.singular_values,
+                   matrices=method_matrices("dmdc", a, b, ny, model.delays),
+                   options={**model.options, "disturbance": disturbance})
