@@ -319,7 +319,7 @@ def available_peers() -> dict:
     return peers
 
 
-def score_flight(name: str, flight, outputs, inputs, peers: dict, quick: bool) -> tuple[dict, dict, tuple]:
+def score_flight(name: str, flight, outputs, inputs, peers: dict, quick: bool, folds=FOLDS) -> tuple[dict, dict, tuple]:
     """One flight on one footing: payloadctl's default and --select best, the DMDc variants on
     AFFINE_GRID, every peer, the oracle; (rows {method: (validation, test, pick)}, the auto rule's
     candidates, the validation-test rank correlation). Prints the flight's table."""
@@ -342,7 +342,7 @@ def score_flight(name: str, flight, outputs, inputs, peers: dict, quick: bool) -
     candidates = candidate_scores(result, flight, best)
     rho = validation_rank_correlation(result)
     candidates["folds"] = {FOLDS[0]: (pick_.summary["test_nmae"], rho[0])}
-    for folds, seconds in FOLDS[1:]:  # the same search and default pick on other validation folds
+    for folds, seconds in folds[1:]:  # the same search and default pick on other validation folds
         try:
             other = run([flight], [name], replace(spec, folds=folds, validation_seconds=seconds))
         except WindowError:  # the training span holds too few samples for these folds
@@ -375,7 +375,7 @@ def score_flight(name: str, flight, outputs, inputs, peers: dict, quick: bool) -
 RESULTS_VERSION = 1
 
 
-def scored(name: str, flight_of, outputs, inputs, peers: dict, quick: bool, reuse: bool) -> tuple:
+def scored(name: str, flight_of, outputs, inputs, peers: dict, quick: bool, reuse: bool, folds=FOLDS) -> tuple:
     """score_flight's result for flight `name` (`flight_of()` reads it); with `reuse` from CACHE
     where a run of the same RESULTS_VERSION, flight and --quick stored it (results/*.pkl)."""
     import hashlib
@@ -385,7 +385,7 @@ def scored(name: str, flight_of, outputs, inputs, peers: dict, quick: bool, reus
     stored = CACHE / "results" / f"{name}-{key}.pkl"
     if reuse and stored.is_file():
         return pickle.loads(stored.read_bytes())
-    out = score_flight(name, flight_of(), outputs, inputs, peers, quick)
+    out = score_flight(name, flight_of(), outputs, inputs, peers, quick, folds)
     stored.parent.mkdir(parents=True, exist_ok=True)
     stored.write_bytes(pickle.dumps(out))
     return out
@@ -400,7 +400,10 @@ def main() -> None:
                         help="every third delay count in the search, two real and three simulated flights (iterating)")
     parser.add_argument("--reuse", action="store_true",
                         help="take each flight's scores from an earlier run of the same RESULTS_VERSION (cached)")
+    parser.add_argument("--default-folds-only", action="store_true",
+                        help="score the search's own folds only, not the other FOLDS settings (a third of the time)")
     args = parser.parse_args()
+    folds = FOLDS[:1] if args.default_folds_only else FOLDS
     warnings.filterwarnings("ignore", module="pydmd")  # its condition-number warning on every delay-embedded fit
     from payloadctl.logs import read_log
     from payloadctl.models.identified import AXES
@@ -425,13 +428,13 @@ def main() -> None:
         outputs, inputs = AXES["ne" if name.endswith("-xy") else "n"]
         table[name], candidates[name], rho[name] = scored(
             name, lambda: smooth_flight(read_log(csv, fmt="thesis-csv"), "loess", 20, "gaussian", 6), outputs, inputs,
-            peers, args.quick, args.reuse)
+            peers, args.quick, args.reuse, folds)
         group[name] = "shared"
     settings = dict(SIMULATED)
     for name in sims:
         outputs, inputs = AXES["n"]
         table[name], candidates[name], rho[name] = scored(name, lambda: simulated_flight(name, settings[name]), outputs,
-                                                          inputs, peers, args.quick, args.reuse)
+                                                          inputs, peers, args.quick, args.reuse, folds)
         group[name] = "simulated"
     if table:
         print("\nmean test NMAE over the flights above\n")
@@ -496,20 +499,21 @@ def print_rank_correlation(rho: dict) -> None:
 def print_folds(candidates: dict) -> None:
     """Per flight and fold setting (FOLDS): the rank correlation of validation against test over the
     grid and the default pick's test NMAE; then each flight's test NMAE with the fold setting chosen on
-    the other flights (lowest mean test NMAE of the default pick there, ties to the search's default)."""
-    names = list(candidates)
+    the other flights (lowest mean test NMAE of the default pick there, ties to the search's default);
+    over the flights scored with every setting (not --default-folds-only)."""
+    names = [f for f in candidates if len(candidates[f]["folds"]) == len(FOLDS)] or list(candidates)
     print("\nvalidation folds: Spearman rho / default pick's test NMAE per fold setting (count x seconds)\n")
     print("| flight | " + " | ".join(f"{n} x {s:g} s" for n, s in FOLDS) + " | LOFO setting | LOFO test NMAE |")
     print("|---|" + "---|" * (len(FOLDS) + 2))
     for name in names:
         others = [f for f in names if f != name] or [name]
-        usable = [k for k in FOLDS if all(np.isfinite(candidates[f]["folds"][k][0]) for f in others + [name])]
-        chosen = min(usable, key=lambda k: np.mean([candidates[f]["folds"][k][0] for f in others]))
-        print(f"| {name} | " + " | ".join(f"{candidates[name]['folds'][k][1]:.3f} / {candidates[name]['folds'][k][0]:.4f}"
-                                          for k in FOLDS)
+        got = lambda f, k: candidates[f]["folds"].get(k, (np.nan, np.nan))  # noqa: E731
+        usable = [k for k in FOLDS if all(np.isfinite(got(f, k)[0]) for f in others + [name])]
+        chosen = min(usable, key=lambda k: np.mean([got(f, k)[0] for f in others]))
+        print(f"| {name} | " + " | ".join(f"{got(name, k)[1]:.3f} / {got(name, k)[0]:.4f}" for k in FOLDS)
               + f" | {chosen[0]} x {chosen[1]:g} s | {candidates[name]['folds'][chosen][0]:.4f} |")
-    print("| mean | " + " | ".join(f"{np.nanmean([candidates[f]['folds'][k][1] for f in names]):.3f} / "
-                                   f"{np.nanmean([candidates[f]['folds'][k][0] for f in names]):.4f}" for k in FOLDS)
+    mean = lambda k, i: np.mean([candidates[f]["folds"].get(k, (np.nan, np.nan))[i] for f in names])  # noqa: E731
+    print("| mean | " + " | ".join(f"{mean(k, 1):.3f} / {mean(k, 0):.4f}" for k in FOLDS)
           + " | | |")
 
 
