@@ -375,9 +375,11 @@ def score_flight(name: str, flight, outputs, inputs, peers: dict, quick: bool, f
 RESULTS_VERSION = 1
 
 
-def scored(name: str, flight_of, outputs, inputs, peers: dict, quick: bool, reuse: bool, folds=FOLDS) -> tuple:
+def scored(name: str, flight_of, outputs, inputs, peers: dict, quick: bool, reuse: bool, folds=FOLDS,
+           cached_only: bool = False) -> tuple | None:
     """score_flight's result for flight `name` (`flight_of()` reads it); with `reuse` from CACHE
-    where a run of the same RESULTS_VERSION, flight and --quick stored it (results/*.pkl)."""
+    where a run of the same RESULTS_VERSION, flight and --quick stored it (results/*.pkl); with
+    `cached_only` None where none did."""
     import hashlib
     import pickle
 
@@ -385,6 +387,8 @@ def scored(name: str, flight_of, outputs, inputs, peers: dict, quick: bool, reus
     stored = CACHE / "results" / f"{name}-{key}.pkl"
     if reuse and stored.is_file():
         return pickle.loads(stored.read_bytes())
+    if cached_only:
+        return None
     out = score_flight(name, flight_of(), outputs, inputs, peers, quick, folds)
     stored.parent.mkdir(parents=True, exist_ok=True)
     stored.write_bytes(pickle.dumps(out))
@@ -400,10 +404,14 @@ def main() -> None:
                         help="every third delay count in the search, two real and three simulated flights (iterating)")
     parser.add_argument("--reuse", action="store_true",
                         help="take each flight's scores from an earlier run of the same RESULTS_VERSION (cached)")
+    parser.add_argument("--cached-only", action="store_true",
+                        help="the tables from the flights an earlier run cached only (skip the others)")
     parser.add_argument("--default-folds-only", action="store_true",
                         help="score the search's own folds only, not the other FOLDS settings (a third of the time)")
     args = parser.parse_args()
     folds = FOLDS[:1] if args.default_folds_only else FOLDS
+    if args.cached_only:
+        args.reuse = True
     warnings.filterwarnings("ignore", module="pydmd")  # its condition-number warning on every delay-embedded fit
     from payloadctl.logs import read_log
     from payloadctl.models.identified import AXES
@@ -426,16 +434,19 @@ def main() -> None:
             print(f"{name}: skipped (no processed.csv)")
             continue
         outputs, inputs = AXES["ne" if name.endswith("-xy") else "n"]
-        table[name], candidates[name], rho[name] = scored(
-            name, lambda: smooth_flight(read_log(csv, fmt="thesis-csv"), "loess", 20, "gaussian", 6), outputs, inputs,
-            peers, args.quick, args.reuse, folds)
-        group[name] = "shared"
+        got = scored(name, lambda: smooth_flight(read_log(csv, fmt="thesis-csv"), "loess", 20, "gaussian", 6),
+                     outputs, inputs, peers, args.quick, args.reuse, folds, args.cached_only)
+        if got is not None:
+            table[name], candidates[name], rho[name] = got
+            group[name] = "shared"
     settings = dict(SIMULATED)
     for name in sims:
         outputs, inputs = AXES["n"]
-        table[name], candidates[name], rho[name] = scored(name, lambda: simulated_flight(name, settings[name]), outputs,
-                                                          inputs, peers, args.quick, args.reuse, folds)
-        group[name] = "simulated"
+        got = scored(name, lambda: simulated_flight(name, settings[name]), outputs, inputs, peers, args.quick,
+                     args.reuse, folds, args.cached_only)
+        if got is not None:
+            table[name], candidates[name], rho[name] = got
+            group[name] = "simulated"
     if table:
         print("\nmean test NMAE over the flights above\n")
         print("| method | " + " | ".join(table) + " | mean |")
