@@ -37,13 +37,14 @@ def thesis_best_rows() -> dict:
 def three_ways(flight, method, q, p, outputs, inputs, train_samples):
     """(thesis as published, thesis model scored honestly, honest model) mean NMAE, and the honest training length."""
     from payloadctl.models import protocol as P
-    from payloadctl.models.identified import identify, score
+    from payloadctl.models.fitting import identify
+    from payloadctl.models.prediction import score
 
-    insample = identify(flight, method, q, p, outputs, inputs, protocol="thesis", train_samples=train_samples)
+    insample = identify(flight, method, q, p, outputs=outputs, inputs=inputs, protocol="thesis", train_samples=train_samples)
     guard = P.smoothing_guard(flight.meta["history"])
     available = len(flight.data) - P.samples_before(P.TEST_SECONDS, flight.ts) - guard
     n = min(train_samples, available)
-    honest = identify(flight, method, q, p, outputs, inputs, protocol="honest", train_samples=n)
+    honest = identify(flight, method, q, p, outputs=outputs, inputs=inputs, protocol="honest", train_samples=n)
     return (score(insample, flight).nmae_mean, score(insample, flight, "honest").nmae_mean,
             score(honest, flight).nmae_mean, n)
 
@@ -54,7 +55,7 @@ def main() -> None:
         print(f"skipped: {folder} is absent")
         return
     from payloadctl.logs import read_log
-    from payloadctl.models.identified import AXES
+    from payloadctl.models.fitting import AXES
     from payloadctl.smoothing import smooth_flight
 
     best = thesis_best_rows()

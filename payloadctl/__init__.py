@@ -6,7 +6,7 @@ The public API (docs/api.md has a tour)::
     flight = pc.smooth(pc.read_flight("flight.parquet"))
     found = pc.search(flight, "dmdc", delays=range(2, 31), ranks=(2, 40))
     model = found.fit_selected(found.select("best"))
-    runner = pc.Runner(pc.to_controller(model))
+    runner = pc.Runner(pc.to_controller(model.model_))
 
 Names resolve on first use (PEP 562), so `import payloadctl.runner` onboard loads numpy and
 osqp only, and the CLI loads only what its command needs.
@@ -23,6 +23,7 @@ _API = {
     "read_model": ("payloadctl.store.model", "read_model"),
     "write_model": ("payloadctl.store.model", "write_model"),
     "read_search": ("payloadctl.store.search", "read_search"),
+    "read_search_object": ("payloadctl.store.search", "read_search_object"),
     "read_controller": ("payloadctl.store.controller", "read_controller"),
     "write_controller": ("payloadctl.store.controller", "write_controller"),
     "read_profile": ("payloadctl.store.profile", "read_profile"),
@@ -45,7 +46,8 @@ _API = {
     # black box
     "DMDc": ("payloadctl.models.estimators", "DMDc"),
     "HAVOK": ("payloadctl.models.estimators", "HAVOK"),
-    "IdentifiedModel": ("payloadctl.models.identified", "IdentifiedModel"),
+    "LinearModel": ("payloadctl.linear", "LinearModel"),
+    "Identification": ("payloadctl.linear", "Identification"),
     "search": ("payloadctl.models.search", "search"),
     "flight_windows": ("payloadctl.models.protocol", "flight_windows"),
     "Search": ("payloadctl.models.search", "Search"),

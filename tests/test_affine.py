@@ -72,7 +72,7 @@ def test_fit_dmdc_disturbance_affine_writes_the_offset_that_carries_it(tmp_path,
     np.testing.assert_allclose(affine.B[:2] @ d["offset_change"] + d["c"], d["uncarried"], atol=1e-12)
     assert abs(d["offset_change"][0]) > 1e-3 and not np.allclose(affine.A, plain.A)
     # on its training data the stored model's mean one-step error is what the offset leaves of c
-    from payloadctl.models.identified import _training_arrays
+    from payloadctl.models.refinement import _training_arrays
     from payloadctl.models.rollout import delay_embedding
     from payloadctl.store.flight import read_flight
 

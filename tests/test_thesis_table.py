@@ -33,7 +33,8 @@ def ours_in_table_order(row, nmae):
 @pytest.mark.real
 def test_every_row_reproduces_in_process():
     from payloadctl.logs import read_log
-    from payloadctl.models.identified import AXES, identify, score
+    from payloadctl.models.fitting import AXES, identify
+    from payloadctl.models.prediction import score
     from payloadctl.smoothing import smooth_flight
 
     rows = table_rows()
@@ -45,8 +46,8 @@ def test_every_row_reproduces_in_process():
             raw = read_log(real_flight(name) / "processed.csv", fmt="thesis-csv")
             flights[name] = smooth_flight(raw, "loess", 20, "gaussian", 6)
         outputs, inputs = AXES[axes_of(row)]
-        model = identify(flights[name], row["method"], int(row["delays"]), int(row["rank"]), outputs, inputs,
-                         protocol="thesis", train_samples=int(row["train_samples"]))
+        model = identify(flights[name], row["method"], int(row["delays"]), int(row["rank"]), outputs=outputs,
+                         inputs=inputs, protocol="thesis", train_samples=int(row["train_samples"]))
         pred = score(model, flights[name])
         mean, per_output = reference(row)
         got = ours_in_table_order(row, pred.nmae)

@@ -27,7 +27,7 @@ SCALING = typer.Option("degrees", "--scaling", help="Units of the outputs inside
 
 def signal_columns(axes: str, outputs: str | None, inputs: str | None) -> tuple[list[str], list[str]]:
     """Output and input columns from --axes, overridden by --outputs/--inputs."""
-    from ..models.identified import AXES, check_signals
+    from ..models.fitting import AXES, check_signals
 
     if axes not in AXES:
         raise UsageError(f"--axes must be one of {', '.join(AXES)}, got {axes!r}")
@@ -42,7 +42,8 @@ def fit_command(method: str, table: Path, output: Path, delays: int, rank: int, 
                 disturbance: str = "none") -> None:
     from ..errors import WindowError
     from ..models.affine import DISTURBANCES, with_affine_term
-    from ..models.identified import identify, with_scoring
+    from ..models.fitting import identify
+    from ..models.prediction import with_scoring
     from ..models.protocol import HORIZON_SECONDS, ROLLOUTS, flight_windows
     from ..numerics import single_threaded_blas
     from ..store.model import write_model
@@ -60,8 +61,9 @@ def fit_command(method: str, table: Path, output: Path, delays: int, rank: int, 
     test_seconds = rule.test_seconds if test_seconds is None else test_seconds
     try:
         with single_threaded_blas(), options({"test_seconds": "--test-seconds"}):
-            model = identify(flight, method, delays, rank, outs, ins, protocol, test_seconds, train_seconds,
-                             train_samples, stabilise, scaling)
+            model = identify(flight, method, delays, rank, outputs=outs, inputs=ins, protocol=protocol,
+                             test_seconds=test_seconds, train_seconds=train_seconds, train_samples=train_samples,
+                             stabilise=stabilise, scaling=scaling)
             if disturbance == "affine":
                 model = with_affine_term(model, flight)
             radius = float(model.eigenvalue_magnitudes[0])

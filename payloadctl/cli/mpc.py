@@ -13,7 +13,7 @@ from ..errors import DataError
 
 from .errors import UsageError, options
 from .app import app
-from .common import JSON_OPTION, emit, info, input_path, output_option, reads, warn, writes
+from .common import DEFAULT_PROFILE, JSON_OPTION, emit, info, input_path, output_option, reads, warn, writes
 
 TRUST_KEY_OPTION = reads(typer.Option(None, "--trust-key", help="Accept only a controller file signed by this public key (.pub from `payloadctl keygen`); an unsigned or otherwise signed file is refused (exit 3). Needs the cryptography package.", dir_okay=False))
 WEIGHT_KEYS = ("velocity", "swing", "swing_rate", "input", "input_rate", "slack_quadratic", "slack_linear")
@@ -237,10 +237,9 @@ def run_controller(
     measurement, a missed deadline or a failed solve it stops commanding (exit 3) so PX4's
     offboard-loss failsafe takes over.
     """
-    from ..control.offboard import OffboardLink
+    from ..control.offboard import LinkSettings, OffboardLink
     from ..runner import Runner
     from ..store.profile import read_profile
-    from .simulate import DEFAULT_PROFILE
 
     ref = [_float(v, "--reference") for v in reference.split(",")]
     if not 1 <= len(ref) <= 2:
@@ -268,8 +267,10 @@ def run_controller(
     kind = (f"shaper {runner.document['shaper']['type']}, {runner.shaper.duration_s:.2f} s" if runner.setpoint == "velocity"
             else f"horizon {runner.qp.horizon}")
     info(f"loaded {controller}: ts {runner.ts} s, {kind}, self-tests passed; connecting {connect}")
-    link = OffboardLink(runner, connect, ref + [0.0] * (2 - len(ref)), stale_after, prestream, not no_offboard,
-                        duration, connect_timeout, late_after_s=late_after, speed_up=speed_up, target_system=target_system)
+    settings = LinkSettings(reference=tuple(ref + [0.0] * (2 - len(ref))), stale_after_s=stale_after, prestream_s=prestream,
+                            request_offboard=not no_offboard, duration_s=duration, connect_timeout_s=connect_timeout,
+                            late_after_s=late_after, speed_up=speed_up, target_system=target_system)
+    link = OffboardLink(runner, connect, settings)
     result = link.run()
     if result["ignored_messages"]:
         warn(f"ignored {sum(result['ignored_messages'].values())} message(s) from MAVLink senders other than the autopilot "

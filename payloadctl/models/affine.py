@@ -9,7 +9,7 @@ is the regression of eq. 4.8 with a row of ones appended to Omega. The constant 
 is made on the deviations, Y' - mean(Y') = G (Omega - mean(Omega)), and c = mean(Y') - G mean(Omega)
 (the least-squares constant of a regression whose other coefficients are G). A steady wind, a
 payload blown aside, an acceleration-setpoint bias: each shifts the operating point and is what the
-post-hoc offset (identified.offset_correction) otherwise absorbs after the fit.
+post-hoc offset (refinement.offset_correction) otherwise absorbs after the fit.
 
 A delay model stores one input offset u_bar; `as_input_offset` carries c by the offset delta that
 reproduces it best, B_y delta = -c in least squares (exact when c lies in the span of B's output rows,
@@ -67,15 +67,17 @@ def as_input_offset(b_outputs: np.ndarray, c: np.ndarray, weights: np.ndarray) -
 
 
 def with_affine_term(model, flight):
-    """`model` (DMDc, an identified.IdentifiedModel) refitted on its training window of `flight` with
+    """`model` (an identified DMDc linear.LinearModel) refitted on its training window of `flight` with
     the affine term (fit_dmdc_affine, same q, p and output scaling); the constant carried by the input
     offset (as_input_offset, outputs weighted by 1 / their training range), recorded in
     options.disturbance {kind, c (table units per step), offset_change, uncarried}."""
     from dataclasses import replace
 
     from ..numerics import single_threaded_blas
-    from .identified import _training_arrays, method_matrices, unscale
+    from .fitting import unscale
+    from .methods import method_of
     from .metrics import output_range
+    from .refinement import _training_arrays
 
     if model.method != "dmdc":
         raise DataError(f"the affine term is a DMDc fit's, not {model.method}'s")
@@ -88,6 +90,7 @@ def with_affine_term(model, flight):
     ny = model.n_outputs
     delta, uncarried = as_input_offset(b[:ny], c, 1.0 / output_range(y, (0, len(y))))
     disturbance = {"kind": "affine", "c": c.tolist(), "offset_change": delta.tolist(), "uncarried": uncarried.tolist()}
-    return replace(model, A=a, B=b, u_bar=model.u_bar + delta, singular_values=fitted.fit.singular_values,
-                   matrices=method_matrices("dmdc", a, b, ny, model.delays),
-                   options={**model.options, "disturbance": disturbance})
+    identification = replace(model.identification, singular_values=fitted.fit.singular_values,
+                             matrices=method_of("dmdc").matrices(a, b, ny, model.delays),
+                             options={**model.options, "disturbance": disturbance})
+    return replace(model, A=a, B=b, u_bar=model.u_bar + delta, identification=identification)
