@@ -481,9 +481,10 @@ def candidate_scores(result, flight, best) -> dict:
     return out
 
 
-def rule_pick(c: dict, margin: float) -> str:
-    """The auto rule with `margin` on one flight's candidates: "best" or "ensemble"."""
-    if c["covered"]:
+def rule_pick(c: dict, margin: float, coverage: bool = True) -> str:
+    """The auto rule with `margin` on one flight's candidates: "best" or "ensemble"; with `coverage`
+    (the search's rule) the single best wherever the folds cover every training length."""
+    if coverage and c["covered"]:
         return "best"
     return "ensemble" if c["ensemble"][0] <= c["best"][0] * (1.0 + margin) else "best"
 
@@ -550,7 +551,11 @@ def print_leave_one_flight_out(candidates: dict, tests: dict, group: dict) -> No
     for name in names:
         others = [f for f in names if f != name] or [name]
         margin = min(MARGINS, key=lambda m: np.mean([test(f, m) for f in others]))
-        options = {"auto": lambda f: test(f, margin), **{v: (lambda f, v=v: tests[f][v]) for v in variants}}
+        uncovered = min(MARGINS, key=lambda m: np.mean([candidates[f][rule_pick(candidates[f], m, False)][2]
+                                                        for f in others]))
+        options = {"auto": lambda f: test(f, margin),
+                   f"margin {uncovered:g} on every flight": lambda f: candidates[f][rule_pick(candidates[f], uncovered, False)][2],
+                   **{v: (lambda f, v=v: tests[f][v]) for v in variants}}
         rule = min(options, key=lambda o: np.mean([options[o](f) for f in others]))
         chosen[name] = (margin, rule, options[rule](name), test(name, margin), test(name, np.inf))
     for which in ("shared", "simulated"):
