@@ -28,9 +28,8 @@ def loaded_by(*args) -> set:
     return set(proc.stderr.strip().splitlines()[-1].split(","))
 
 
-#: the commands whose --help loads numpy (the names their options list come from the library:
-#: smoothing methods, the white box's and swing estimator's defaults)
-NUMPY_FOR_HELP = {"smooth", "estimate-mass", "estimate-length", "estimate-swing"}
+#: the commands whose --help loads numpy (smooth's option help lists the smoothing module's methods and columns)
+NUMPY_FOR_HELP = {"smooth"}
 
 
 @pytest.mark.parametrize("command", [None, *COMMANDS])

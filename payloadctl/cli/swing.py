@@ -4,7 +4,6 @@ from __future__ import annotations
 
 from pathlib import Path
 
-import numpy as np
 import typer
 
 from ..errors import DataError
@@ -59,6 +58,8 @@ def estimate_swing(
     """Swing angles [rad] from the vehicle's own signals: the cable force in the horizontal force
     balance m_q a = T_h + m_p g tan(theta) - D v (tilt from the attitude quaternion), band-limited,
     fitted jointly with the pendulum driven by the vehicle's acceleration (docs/formats.md)."""
+    import numpy as np
+
     from ..store.estimates import read_length_estimate
     from ..store.flight import write_flight
     from ..whitebox import swing_estimate as se

@@ -7,11 +7,6 @@ from pathlib import Path
 import typer
 
 from .errors import UsageError, options
-from ..store.atomic import write_bytes
-from ..store.estimates import read_mass_estimate, write_length_estimate, write_mass_estimate
-from ..store.profile import read_profile, write_profile
-from ..whitebox import length as wl
-from ..whitebox import mass as wm
 from .app import app
 from .common import END_OPTION, JSON_OPTION, START_OPTION, emit, input_path, positive, read_table, reads, warn, writes
 
@@ -41,6 +36,11 @@ def estimate_mass(
 
     Thrust curve T = (1-f) u + f u^2: f from --thr-mdl-fac, else (profile [thrust] model = "px4")
     the profile's thr_mdl_fac, else the log's THR_MDL_FAC parameter; model "linear": f = 0."""
+    from ..store.atomic import write_bytes
+    from ..store.estimates import write_mass_estimate
+    from ..store.profile import read_profile, write_profile
+    from ..whitebox import mass as wm
+
     positive({"--calibrate-known-mass": calibrate_known_mass})
     if calibrate_known_mass is not None and output is None:
         raise UsageError("--calibrate-known-mass needs a positive mass [kg] and -o CALIBRATED.toml")
@@ -103,6 +103,11 @@ def estimate_length(
 ) -> None:
     """Cable length [m] from the payload swing: FFT of the free swing (thesis) or an equation-error
     regression l th'' + c th' + g sin th = -a cos th over the whole flight; minus the profile's rigging offset."""
+    from ..store.atomic import write_bytes
+    from ..store.estimates import read_mass_estimate, write_length_estimate
+    from ..store.profile import read_profile, write_profile
+    from ..whitebox import length as wl
+
     positive({"--payload-mass": payload_mass, "--true-length": true_length, "--diff-window": diff_window,
               "--calibrate-known-length": calibrate_known_length})
     if calibrate_known_length is not None and output is None:
