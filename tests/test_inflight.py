@@ -1,0 +1,59 @@
+"""In-flight identification (issue 26): the recursive delay regression and the PID-to-MPC handover."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from payloadctl.models.recursive import RecursiveDMDc, rls_update, rls_update_reference
+
+
+def _system(n=600, seed=0):
+    """A lightly damped two-output, one-input system with an input offset (a pendulum on a cart, roughly)."""
+    rng = np.random.default_rng(seed)
+    u = np.repeat(rng.normal(size=n // 10), 10)[:, None] + 0.3
+    y = np.zeros((n, 2))
+    for k in range(2, n):
+        y[k, 0] = 0.95 * y[k - 1, 0] + 0.03 * (u[k - 1, 0] - 0.3) - 0.02 * y[k - 1, 1]
+        y[k, 1] = 1.9 * y[k - 1, 1] - 0.97 * y[k - 2, 1] - 0.01 * (u[k - 1, 0] - 0.3)
+    return y + 1e-4 * rng.normal(size=y.shape), u
+
+
+def _batch_ridge(y, u, q, delta):
+    """The batch ridge regression of y_{k+1} on [y_k; ...; y_{k-q+1}; u_k; 1] (what RLS with lambda 1 solves)."""
+    rows = [np.concatenate([y[k - j] for j in range(q)] + [u[k], [1.0]]) for k in range(q - 1, len(y) - 1)]
+    phi, target = np.array(rows), y[q:]
+    return np.linalg.solve(phi.T @ phi + delta * np.eye(phi.shape[1]), phi.T @ target)
+
+
+@pytest.mark.parametrize("compiled", [True, False])
+def test_recursive_matches_batch_least_squares(compiled):
+    y, u = _system()
+    q = 3
+    rls = RecursiveDMDc(q, forgetting=1.0, initial_covariance=1e3, compiled=compiled)
+    for k in range(len(y)):
+        rls.update(y[k], u[k])
+    theta = _batch_ridge(y, u, q, 1e-3)
+    assert rls.updates == len(y) - q
+    np.testing.assert_allclose(rls.theta, theta, rtol=1e-6, atol=1e-8)
+    model = rls.model()
+    # the model's true dynamics and offset: the swing's double pole at |z| = sqrt(0.97)
+    assert model.A.shape == (6, 6) and model.u_bar == pytest.approx([0.3], abs=0.02)
+    assert np.max(np.abs(np.linalg.eigvals(model.A))) == pytest.approx(math.sqrt(0.97), abs=2e-3)
+
+
+def test_compiled_update_is_the_reference():
+    rng = np.random.default_rng(3)
+    m, ny = 9, 2
+    a = rng.normal(size=(m, m))
+    P0, theta0 = a @ a.T + np.eye(m), rng.normal(size=(m, ny))
+    phi, target = rng.normal(size=m), rng.normal(size=ny)
+    P1, t1 = P0.copy(), theta0.copy()
+    P2, t2 = P0.copy(), theta0.copy()
+    rls_update_reference(t1, P1, phi, target, 0.99)
+    rls_update(t2, P2, phi, target, 0.99, np.zeros((2, m)))
+    assert not np.allclose(t1, theta0)
+    np.testing.assert_allclose(t2, t1, rtol=1e-12)
+    np.testing.assert_allclose(P2, P1, rtol=1e-12)
