@@ -229,7 +229,8 @@ def _active(p: SimParams) -> np.ndarray:
     return np.array([True, east, True, single, single and east, double, double and east])
 
 
-def simulate(params: SimParams, schedule: Schedule, duration: float = 600.0, seed: int = 0, controller=None) -> SimResult:
+def simulate(params: SimParams, schedule: Schedule, duration: float = 600.0, seed: int = 0, controller=None,
+             payload_change: tuple[float, SimParams] | None = None) -> SimResult:
     """Fly `schedule` for `duration` s. With `controller` (attribute ts [s], method
     command(t, signals) -> (north, east) or (an_sp, ae_sp, vn_sp, ve_sp)), its output, held
     between calls every ts seconds and in effect from the sample it was computed at, replaces
@@ -243,7 +244,16 @@ def simulate(params: SimParams, schedule: Schedule, duration: float = 600.0, see
     angles true plus the sensor noise, as an onboard estimator composing the gimbal with the
     attitude would give them; vn_sp, ve_sp the schedule's), with the vehicle's position pn, pe,
     pd [m] and attitude estimate qw, qx, qy, qz (the thrust direction tilted by the IMU offset)
-    as the logs carry them."""
+    as the logs carry them. `payload_change` (t_s, params): from t_s [s after the start] on, the
+    plant's payload is that of `params` (a payload picked up or dropped, a cable winched; same
+    payload kind), the vehicle's autopilot unchanged (its mass estimate stays)."""
+    if payload_change is not None:
+        change_s, changed = payload_change
+        if changed.payload != params.payload or not 0 < change_s < duration:
+            raise SettingError(f"a payload change keeps the payload kind ({params.payload}) and falls inside the "
+                               f"flight (0, {duration:g}) s, got {changed.payload} at {change_s:g} s", setting="change_at")
+        if controller is None:
+            controller = _PidHook()
     if not (duration >= 1.0 and math.isfinite(duration)):
         raise SettingError(f"duration must be at least 1 s, got {duration}", setting="duration")
     if duration > params.battery_endurance_s():
@@ -300,16 +310,28 @@ def simulate(params: SimParams, schedule: Schedule, duration: float = 600.0, see
         run(x, S, 0, n, v_sp, wind, v_noise, P, K, active, icfg, fcfg, ext, out)
     else:
         _run_external(controller, x, S, n, dt, v_sp, reference, wind, v_noise, P, K, active, icfg, fcfg, out, p, seed,
-                      velocity_setpoint)
+                      velocity_setpoint, payload_change)
     diverged = ~np.all(np.isfinite(out), axis=1)
     if diverged.any():
         raise SettingError(f"the simulation diverged (non-finite state) at {t_rel[np.argmax(diverged)]:.3f} s: "
                          "the parameters give no flyable plant (wind, masses, lengths?)")
-    return _assemble(p, schedule, duration, seed, t_rel, out, wind, v_noise, v_sp, reference, imu, m_est, controller)
+    result = _assemble(p, schedule, duration, seed, t_rel, out, wind, v_noise, v_sp, reference, imu, m_est, controller)
+    if payload_change is not None:
+        result.truth["payload_change"] = {"time_s": float(payload_change[0]), "params": payload_change[1].to_dict()}
+    return result
+
+
+class _PidHook:
+    """A controller hook that leaves both axes to the PID (NaN), for a PID flight with a payload change."""
+
+    ts = 0.03
+
+    def command(self, t: float, signals: dict) -> tuple[float, float]:
+        return math.nan, math.nan
 
 
 def _run_external(controller, x, S, n, dt, v_sp, reference, wind, v_noise, P, K, active, icfg, fcfg, out, p, seed,
-                  velocity_setpoint):
+                  velocity_setpoint, payload_change=None):
     ts = float(controller.ts)
     if not (ts > 0):
         raise SettingError(f"controller.ts must be positive, got {ts}")
@@ -318,9 +340,13 @@ def _run_external(controller, x, S, n, dt, v_sp, reference, wind, v_noise, P, K,
     ext = np.full(2, np.nan)  # NaN: the PID flies the axis
     m_est, imu = fcfg[F_MEST], fcfg[F_IMU:F_IMU + 3]
     i, tick = 0, 0
+    change_at = n if payload_change is None else int(round(payload_change[0] / dt))
     while i < n:
         nxt = min(n, int(round((tick + 1) * ts / dt)))
         nxt = max(nxt, i + 1)
+        if i >= change_at:  # at the first controller tick from the change on
+            P[:] = _parameter_vector(payload_change[1])
+            change_at = n
         a, b = float(x[3]), float(x[4])  # true swing: swing_n = a, swing_e = atan2(sin b, cos a cos b)
         quat = matrix_to_quaternion(sensors.tilt_rotation(x[None, 14:17] - m_est * imu))[0]
         signals = {
@@ -329,6 +355,8 @@ def _run_external(controller, x, S, n, dt, v_sp, reference, wind, v_noise, P, K,
             "vn_sp": float(reference[i, 0]), "ve_sp": float(reference[i, 1]),
             "pn": float(x[0]), "pe": float(x[1]), "pd": float(x[2]),
             "qw": float(quat[0]), "qx": float(quat[1]), "qy": float(quat[2]), "qz": float(quat[3]),
+            # the acceleration setpoint in effect just before this instant (the PID's or the controller's)
+            "an_sp": float(S[S_ACC]), "ae_sp": float(S[S_ACC + 1]),
         }
         command = controller.command(p.clock_start_s + i * dt, signals)
         east = float(command[1]) if p.axes == "ne" else 0.0

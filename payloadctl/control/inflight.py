@@ -1,0 +1,410 @@
+"""In-flight identification (issue 26): the flight so far turned into a controller, and the hand-over
+from the vehicle's velocity PID to that MPC and back.
+
+    design, checks = identify_for_control(flight_so_far)    # search, design, guard
+    handover = Handover(ts=0.03)                             # the decisions, tick by tick
+
+`identify_for_control` is export-mpc's workflow on the single best validated model of the fast
+search (thesis sec. 4.6.2-4.6.3) over windows scaled to the flight's length, with the guard of
+control.structured (the structured pendulum within FREQUENCY_GUARD of the identified model's own
+dominant swing mode, damping below SWING_DAMPING_MAX). `Handover` records what the vehicle
+measures, says when an identification is due, and engages a controller only when it passed every
+check, the swing is small and no setpoint step is in progress; it disengages back to the PID when
+the swing grows past a bound or the controller fails a tick, and re-identifies on what it sees
+after. A `RecursiveDMDc` (models.recursive) runs every tick as the change detector: when its swing
+mode leaves the engaged controller's, identification restarts on the recent data only (a payload
+picked up or dropped, a cable length change). Core module: flight tables and arrays in, controller
+documents and JSON-able events out, no files; the caller runs identifications (in simulated time,
+a thread or a worker process) and hands the results back with `deliver`.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections import deque
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..errors import DataError
+from ..models.recursive import RecursiveDMDc
+from .structured import SWING_DAMPING_MAX, dominant_swing_mode
+
+#: the signals the hand-over records each tick (ad_sp is the vertical loop's and not flown here: 0)
+RECORDED = ("vn", "ve", "vd", "swing_n", "swing_e", "an_sp", "ae_sp", "vn_sp", "ve_sp")
+
+
+def search_windows(duration_s: float) -> dict:
+    """The search's windows for a flight of `duration_s` [s] (a third for the test window, at most
+    50 s; rollout horizons of at most 20 s; training lengths of 30-120 s cut to what remains; delays
+    up to a tenth of the training samples at 0.03 s): what issue 21's measurements flew."""
+    test = min(50.0, duration_s / 3)
+    horizon = min(20.0, test / 2.5)
+    train = duration_s - test - 1.0
+    return {"test_seconds": test, "horizon_seconds": horizon, "validation_seconds": min(30.0, 2 * horizon),
+            "train_seconds": sorted({min(t, train) for t in (30, 60, 90, 120)}),
+            "delays": range(2, max(3, min(60, int(train / 0.03 / 10))) + 1)}
+
+
+def _check(name: str, passed: bool, detail: str) -> dict:
+    return {"check": name, "passed": bool(passed), "detail": detail}
+
+
+#: NO_CONTROLLER's errors by the check they fail
+_FAILED_CHECK = {"UnstableModelError": "stable", "WrongWayModelError": "direction",
+                 "SwingModeMismatchError": "guard", "NoPendulumFitError": "pendulum"}
+
+
+def identify_for_control(flight, *, smoothed: bool = False, previous_mode: dict | None = None,
+                         agree: float = 0.05, design_options: dict | None = None):
+    """The flight so far -> (design or None, checks).
+
+    Parameters
+    ----------
+    flight : Flight
+        The flight table so far (vn, swing_n, an_sp, ... on a uniform grid).
+    smoothed : bool
+        The table is already smoothed (else smoothing.smooth_flight's thesis defaults first).
+    previous_mode : dict, optional
+        The swing mode {omega [rad/s], damping_ratio} of the previous identification: the new one must
+        agree with it within `agree` (relative frequency) to pass ("consistent").
+    design_options : dict, optional
+        Options of control.export.design_controller.
+
+    Returns
+    -------
+    (control.export.Design or None, dict)
+        The design when every check passed; checks {passed, checks [{check, passed, detail}],
+        swing_mode {omega, damping_ratio} of the structured fit, model {delays, rank},
+        seconds {search, design}, samples}.
+    """
+    from ..models.search import search
+    from ..smoothing import smooth_flight
+    from .export import NO_CONTROLLER, design_controller
+
+    out = {"passed": False, "checks": [], "swing_mode": None, "model": None, "seconds": {},
+           "samples": int(len(flight.column("time")))}
+    duration = out["samples"] * flight.ts
+    t0 = time.perf_counter()
+    try:
+        table = flight if smoothed else smooth_flight(flight)
+        found = search(table, "dmdc", **search_windows(duration))
+        best = found.select("best")
+        model = found.fit_selected(best).model_
+    except DataError as exc:
+        out["checks"].append(_check("search", False, exc.message))
+        out["seconds"]["search"] = time.perf_counter() - t0
+        return None, out
+    out["seconds"]["search"] = time.perf_counter() - t0
+    out["model"] = {"delays": int(model.delays), "rank": int(model.rank)}
+    out["checks"].append(_check("search", True, f"best validated DMDc q={model.delays} p={model.rank} "
+                                f"on {duration:.1f} s"))
+    t1 = time.perf_counter()
+    try:
+        design = design_controller(model, **(design_options or {}))
+    except NO_CONTROLLER as exc:
+        out["seconds"]["design"] = time.perf_counter() - t1
+        out["checks"].append(_check(_FAILED_CHECK.get(type(exc).__name__, "design"), False, exc.message))
+        return None, out
+    out["seconds"]["design"] = time.perf_counter() - t1
+    fit = design.model.provenance["structured_fit"][0]
+    mode = {"omega": float(fit["omega_rad_s"]), "damping_ratio": float(fit["damping_ratio"])}
+    out["swing_mode"] = mode
+    out["checks"].append(_check("guard", True, f"structured pendulum {fit['omega_rad_s']:.3f} rad/s, damping "
+                                f"{fit['damping_ratio']:.3f}, the model's own mode {fit['mode_omega_rad_s']:.3f} rad/s"))
+    if previous_mode is not None:
+        off = mode["omega"] / previous_mode["omega"] - 1.0
+        out["checks"].append(_check("consistent", abs(off) <= agree, f"swing mode {100 * off:+.1f}% from the previous "
+                                    f"identification's (at most {100 * agree:g}%)"))
+    out["passed"] = all(c["passed"] for c in out["checks"])
+    return (design if out["passed"] else None), out
+
+
+@dataclass
+class HandoverSettings:
+    """The hand-over's schedule and bounds.
+
+    identify_every_s [s]: between identifications; first_after_s [s]: data before the first (and
+    after a restart); window_s [s]: identify on at most the last this many seconds; engage_below_deg
+    [deg]: the swing amplitude (largest swing over the last swing period) below which a controller
+    engages (None: half the controller's soft swing bound); disengage_above_deg [deg]: the swing that
+    hands back to the PID (None: twice the soft bound); quiet_s [s]: no setpoint change for this long
+    before engaging; agree [1]: two identifications' swing modes agree within this (the second
+    one's "consistent" check); change [1]: the recursive model's swing mode this far from the engaged
+    controller's, twice running, restarts identification on the last recent_s [s]; latency_s [s of
+    flight]: an identification's result is used this long after its data end (in-process: the
+    deterministic stand-in for its wall cost, which each event reports); recursive_delays: q of the
+    change detector.
+    """
+
+    identify_every_s: float = 5.0
+    first_after_s: float = 15.0
+    window_s: float = 120.0
+    engage_below_deg: float | None = None
+    disengage_above_deg: float | None = None
+    quiet_s: float = 3.0
+    agree: float = 0.05
+    change: float = 0.08
+    recent_s: float = 10.0
+    latency_s: float = 2.0
+    recursive_delays: int = 20
+
+    def __post_init__(self):
+        for name in ("identify_every_s", "first_after_s", "window_s", "recent_s"):
+            if not getattr(self, name) > 0:
+                raise DataError(f"{name} must be positive, got {getattr(self, name)}")
+        for name in ("engage_below_deg", "disengage_above_deg"):
+            value = getattr(self, name)
+            if value is not None and not (0 < value < 90):
+                raise DataError(f"{name} must be in (0, 90) deg, got {value}")
+        if not self.latency_s >= 0:
+            raise DataError(f"latency_s must be non-negative, got {self.latency_s}")
+
+
+@dataclass
+class Handover:
+    """The PID-to-MPC hand-over's state, tick by tick (module docstring).
+
+    Each tick: `observe(t, signals, applied)` records the measured signals (and the acceleration
+    setpoint in effect); `due(t)` says whether an identification should start on `flight_so_far()`;
+    its result goes back through `deliver(t_data_end, design, checks, wall_s)`; `step(t, signals)`
+    returns the acceleration command (NaN: the PID flies) from the engaged controller, or NaN.
+    `events` holds every identification and decision (JSON-able).
+    """
+
+    ts: float
+    settings: HandoverSettings = field(default_factory=HandoverSettings)
+    runner_factory: object = None  # document -> a runner (default: runner.Runner)
+    events: list = field(default_factory=list)
+
+    def __post_init__(self):
+        self._columns = {name: [] for name in ("time", *RECORDED)}
+        self.since = None  # the first sample identification uses (take-off, or a restart)
+        self.next_identification = None
+        self.pending = []  # (available_at, design, checks)
+        self.ready = None  # (runner, checks) passed, waiting for a small swing
+        self.engaged = None  # (runner, checks) flying
+        self.engaged_mode = None
+        self.engaged_since = None  # when the engaged controller took over (identifications before it are its own)
+        self.last_mode = None
+        self.first_engaged_s = None
+        self.recursive = RecursiveDMDc(self.settings.recursive_delays, 0.999, ts=self.ts)
+        self._detector_off = 0
+        self._swing = deque()
+        self._last_reference = None
+        self._reference_changed = -math.inf
+        self.t0 = None
+
+    # --- recording -------------------------------------------------------------------------------
+    def observe(self, t: float, signals: dict, applied: tuple[float, float]) -> None:
+        """Record one tick: the measured signals and the acceleration setpoints (north, east) [m/s^2]
+        in effect from this tick on."""
+        if self.t0 is None:
+            self.t0 = self.since = t
+            self.next_identification = t + self.settings.first_after_s
+        cols = self._columns
+        cols["time"].append(t)
+        for name in RECORDED:
+            cols[name].append(float(signals.get(name, 0.0)))
+        cols["an_sp"][-1], cols["ae_sp"][-1] = float(applied[0]), float(applied[1])
+        self.recursive.update((signals["vn"], signals["swing_n"]), (applied[0],))
+        amplitude = math.hypot(signals["swing_n"], signals.get("swing_e", 0.0))
+        self._swing.append((t, amplitude))
+        reference = (signals.get("vn_sp", 0.0), signals.get("ve_sp", 0.0))
+        if self._last_reference is not None and reference != self._last_reference:
+            self._reference_changed = t
+        self._last_reference = reference
+
+    def flight_so_far(self):
+        """The recorded flight since `since` (at most window_s), as a flight table (table.Flight)."""
+        from ..table import Flight, new_meta
+
+        time_ = np.asarray(self._columns["time"])
+        first = int(np.searchsorted(time_, max(self.since, time_[-1] - self.settings.window_s) - 1e-9))
+        data = {name: np.asarray(values[first:], dtype=float) for name, values in self._columns.items()}
+        data["time"] = time_[first] + self.ts * np.arange(len(data["time"]))  # the tick grid
+        data["ad_sp"] = np.zeros(len(data["time"]))
+        return Flight(data, new_meta(self.ts, {"name": "in-flight", "sha256": None, "format": "in-flight"}))
+
+    # --- identification --------------------------------------------------------------------------
+    def due(self, t: float) -> bool:
+        """An identification should start now (on flight_so_far()). While a controller flies, the
+        schedule runs the change detector instead (the recursive model's swing mode against the
+        engaged controller's), and an identification is due again only after it restarted."""
+        while self.next_identification is not None and t + 1e-9 >= self.next_identification:
+            self.next_identification = t + self.settings.identify_every_s
+            if self.engaged is None or self.since > self.engaged_since:
+                return True
+            self._detect_change(t)
+        return False
+
+    def deliver(self, t: float, design, checks: dict, wall_s: float, runner=None) -> None:
+        """The result of the identification started at `t`, usable from t + latency_s (`runner`: the
+        design's runner, built and self-tested by the caller off the tick; else built when used)."""
+        checks = dict(checks, wall_s=round(wall_s, 3))
+        if design is not None and runner is None:
+            runner = self._runner(design.document)
+        self.pending.append((t + self.settings.latency_s, runner, checks, t))
+
+    def _take_pending(self, t: float) -> None:
+        while self.pending and self.pending[0][0] <= t + 1e-9:
+            _, runner, checks, started = self.pending.pop(0)
+            event = {"event": "identification", "t_s": self._rel(t), "data_end_s": self._rel(started),
+                     "data_s": round(checks["samples"] * self.ts, 2), "passed": checks["passed"],
+                     "swing_mode": checks["swing_mode"], "model": checks["model"], "wall_s": checks["wall_s"],
+                     "seconds": {k: round(v, 3) for k, v in checks["seconds"].items()},
+                     "checks": checks["checks"]}
+            self.events.append(event)
+            if checks["swing_mode"] is not None:
+                self.last_mode = checks["swing_mode"]
+            if runner is None:
+                continue
+            if self.engaged is not None:
+                if not self.since > self.engaged_since:
+                    continue  # started before the engaged controller took over: nothing new
+                # identified after a restart while flying: the payload changed, fly the new controller
+                off = checks["swing_mode"]["omega"] / self.engaged_mode["omega"] - 1.0
+                self._decide(t, "swap", f"the new controller's swing mode is {100 * off:+.1f}% from the engaged one's")
+                self.engaged, self.engaged_mode, self.engaged_since = (runner, checks), checks["swing_mode"], t
+                runner.reset()
+                continue
+            self.ready = (runner, checks)
+
+    def _runner(self, document):
+        if self.runner_factory is not None:
+            return self.runner_factory(document)
+        from ..runner import Runner
+
+        return Runner(document)
+
+    # --- decisions -------------------------------------------------------------------------------
+    def _rel(self, t: float) -> float:
+        return round(t - self.t0, 3)
+
+    def _decide(self, t: float, what: str, why: str) -> None:
+        self.events.append({"event": what, "t_s": self._rel(t), "why": why})
+
+    def _amplitude(self, t: float, period_s: float) -> float:
+        """The largest swing [rad] over the last `period_s`."""
+        while self._swing and self._swing[0][0] < t - max(period_s, 10.0):
+            self._swing.popleft()
+        return max((a for s, a in self._swing if s >= t - period_s), default=0.0)
+
+    def _bounds(self, runner) -> tuple[float, float]:
+        soft = runner.document["bounds"].get("swing_limit") or math.radians(10.5)
+        s = self.settings
+        engage = math.radians(s.engage_below_deg) if s.engage_below_deg is not None else 0.5 * soft
+        disengage = math.radians(s.disengage_above_deg) if s.disengage_above_deg is not None else 2.0 * soft
+        return engage, disengage
+
+    def _restart(self, t: float, since: float, why: str) -> None:
+        """Identify afresh on the data from `since` on (the engaged controller, if any, keeps flying)."""
+        self.since = since
+        self.ready, self.last_mode, self.pending = None, None, []
+        self.next_identification = max(t, since + self.settings.first_after_s)
+        self._decide(t, "restart", why)
+
+    def _detect_change(self, t: float) -> None:
+        """The recursive model's swing mode against the engaged controller's, at each identification."""
+        try:
+            m = self.recursive.model()
+        except DataError:
+            return
+        swing = m.outputs.index("swing_n")
+        mode = dominant_swing_mode(m.A, m.B, m.C[[swing]], m.ts)
+        reference = self.engaged_mode
+        if mode is None or reference is None:
+            self._detector_off = 0
+            return
+        off = mode["omega"] / reference["omega"] - 1.0
+        self._detector_off = self._detector_off + 1 if abs(off) > self.settings.change else 0
+        if self._detector_off >= 2:
+            self._detector_off = 0
+            self._restart(t, t - self.settings.recent_s, f"the recursive model's swing mode ({mode['omega']:.3f} rad/s) "
+                          f"is {100 * off:+.1f}% from the engaged controller's: identifying on the last "
+                          f"{self.settings.recent_s:g} s")
+
+    def step(self, t: float, signals: dict) -> tuple[float, float]:
+        """The acceleration command (north, east) [m/s^2] this tick: the engaged controller's, or NaN
+        (the PID flies). Engages, disengages and takes finished identifications as it goes."""
+        self._take_pending(t)
+        if self.engaged is None and self.ready is not None:
+            runner, checks = self.ready
+            engage, _ = self._bounds(runner)
+            period = 2 * math.pi / checks["swing_mode"]["omega"]
+            amplitude = self._amplitude(t, period)
+            quiet = t - self._reference_changed >= self.settings.quiet_s
+            if amplitude < engage and quiet:
+                runner.reset()
+                self.engaged, self.engaged_mode, self.ready = (runner, checks), checks["swing_mode"], None
+                self.engaged_since = t
+                self.first_engaged_s = self._rel(t) if self.first_engaged_s is None else self.first_engaged_s
+                self._decide(t, "engage", f"swing {math.degrees(amplitude):.1f} deg over the last period "
+                             f"< {math.degrees(engage):.1f} deg, no setpoint change for {self.settings.quiet_s:g} s")
+        if self.engaged is None:
+            return math.nan, math.nan
+        runner, checks = self.engaged
+        _, disengage = self._bounds(runner)
+        swing = math.hypot(signals["swing_n"], signals.get("swing_e", 0.0))
+        why = None
+        if swing > disengage:
+            why = f"swing {math.degrees(swing):.1f} deg > {math.degrees(disengage):.1f} deg"
+        else:
+            try:
+                out = runner.command(signals)
+            except DataError as exc:
+                why = f"the controller refused a tick: {exc.message}"
+            else:
+                if runner.status not in (None, "solved", "solved inaccurate"):
+                    why = f"the MPC's solver ended {runner.status!r}"
+        if why is not None:
+            self.engaged, self.engaged_mode = None, None
+            self._decide(t, "disengage", why)
+            self._restart(t, t, "identifying on what the PID flies from now on")
+            return math.nan, math.nan
+        return out.get("an_sp", math.nan), out.get("ae_sp", math.nan)
+
+    def summary(self) -> dict:
+        """Counts and times of the flight so far (JSON-able)."""
+        kinds = [e["event"] for e in self.events]
+        return {"engaged_at_s": self.first_engaged_s, "identifications": kinds.count("identification"),
+                "passed": sum(1 for e in self.events if e["event"] == "identification" and e["passed"]),
+                "engagements": kinds.count("engage"), "disengagements": kinds.count("disengage"),
+                "swaps": kinds.count("swap"), "restarts": kinds.count("restart"),
+                "wall_s_max": max((e["wall_s"] for e in self.events if e["event"] == "identification"), default=None),
+                "engaged_now": self.engaged is not None}
+
+
+class InflightHook:
+    """The simulator's controller hook (sim.simulate's `controller`) flying a Handover in process:
+    identification runs synchronously in simulated time, its result used latency_s later; the wall
+    time of every tick without identification is kept in `tick_seconds` (the identifier's and the
+    MPC's cost, what the runner pays per tick; identifications run in a worker there)."""
+
+    def __init__(self, ts: float = 0.03, settings: HandoverSettings | None = None, identify=identify_for_control,
+                 **identify_options):
+        self.ts = ts
+        self.handover = Handover(ts, settings or HandoverSettings())
+        self.identify, self.identify_options = identify, identify_options
+        self.tick_seconds = []
+        self.commands = []  # (t, north, east) the flight's commands, NaN where the PID flew
+
+    def command(self, t: float, signals: dict) -> tuple[float, float]:
+        h = self.handover
+        start = time.perf_counter()
+        north, east = h.step(t, signals)
+        applied = (signals["an_sp"] if math.isnan(north) else north, signals["ae_sp"] if math.isnan(east) else east)
+        h.observe(t, signals, applied)
+        spent = time.perf_counter() - start
+        start = time.perf_counter()
+        due = h.due(t)
+        spent += time.perf_counter() - start
+        self.tick_seconds.append(spent)
+        if due:
+            start = time.perf_counter()
+            design, checks = self.identify(h.flight_so_far(), previous_mode=h.last_mode, agree=h.settings.agree,
+                                           **self.identify_options)
+            runner = None if design is None else h._runner(design.document)
+            h.deliver(t, design, checks, time.perf_counter() - start, runner)
+        return north, east
