@@ -11,9 +11,10 @@ dominant swing mode, damping below SWING_DAMPING_MAX). `Handover` records what t
 measures, says when an identification is due, and engages a controller only when it passed every
 check, the swing is small and no setpoint step is in progress; it disengages back to the PID when
 the swing grows past a bound or the controller fails a tick, and re-identifies on what it sees
-after. A `RecursiveDMDc` (models.recursive) runs every tick as the change detector: when its swing
-mode leaves the engaged controller's, identification restarts on the recent data only (a payload
-picked up or dropped, a cable length change). Core module: flight tables and arrays in, controller
+after. A `RecursiveDMDc` (models.recursive) runs every tick: an identification passes only when its
+swing mode agrees with the recursive model's or the previous identification's. While a controller
+flies, identification watches the recent flight and replaces the controller when the swing mode
+moved (a payload picked up or dropped, a cable length change). Core module: flight tables and arrays in, controller
 documents and JSON-able events out, no files; the caller runs identifications (in simulated time,
 a thread or a worker process) and hands the results back with `deliver`.
 """
@@ -56,7 +57,7 @@ _FAILED_CHECK = {"UnstableModelError": "stable", "WrongWayModelError": "directio
                  "SwingModeMismatchError": "guard", "NoPendulumFitError": "pendulum"}
 
 
-def identify_for_control(flight, *, smoothed: bool = False, previous_mode: dict | None = None,
+def identify_for_control(flight, *, smoothed: bool = False, previous_modes: list | None = None,
                          agree: float = 0.05, design_options: dict | None = None):
     """The flight so far -> (design or None, checks).
 
@@ -66,9 +67,11 @@ def identify_for_control(flight, *, smoothed: bool = False, previous_mode: dict 
         The flight table so far (vn, swing_n, an_sp, ... on a uniform grid).
     smoothed : bool
         The table is already smoothed (else smoothing.smooth_flight's thesis defaults first).
-    previous_mode : dict, optional
-        The swing mode {omega [rad/s], damping_ratio} of the previous identification: the new one must
-        agree with it within `agree` (relative frequency) to pass ("consistent").
+    previous_modes : list of dict, optional
+        Earlier swing modes {omega [rad/s], damping_ratio} (the recursive model's, the previous
+        identification's): the new one must agree with one of them within `agree` (relative
+        frequency) to pass ("consistent"; without any the check fails: a controller needs two
+        estimates that agree).
     design_options : dict, optional
         Options of control.export.design_controller.
 
@@ -113,10 +116,11 @@ def identify_for_control(flight, *, smoothed: bool = False, previous_mode: dict 
     out["swing_mode"] = mode
     out["checks"].append(_check("guard", True, f"structured pendulum {fit['omega_rad_s']:.3f} rad/s, damping "
                                 f"{fit['damping_ratio']:.3f}, the model's own mode {fit['mode_omega_rad_s']:.3f} rad/s"))
-    if previous_mode is not None:
-        off = mode["omega"] / previous_mode["omega"] - 1.0
-        out["checks"].append(_check("consistent", abs(off) <= agree, f"swing mode {100 * off:+.1f}% from the previous "
-                                    f"identification's (at most {100 * agree:g}%)"))
+    offs = [mode["omega"] / m["omega"] - 1.0 for m in previous_modes or []]
+    out["checks"].append(_check("consistent", any(abs(o) <= agree for o in offs),
+                                "no earlier swing mode to agree with" if not offs else
+                                f"swing mode {', '.join(f'{100 * o:+.1f}%' for o in offs)} from the recursive model's "
+                                f"or the previous identification's (at most {100 * agree:g}% from one)"))
     out["passed"] = all(c["passed"] for c in out["checks"])
     return (design if out["passed"] else None), out
 
@@ -125,17 +129,19 @@ def identify_for_control(flight, *, smoothed: bool = False, previous_mode: dict 
 class HandoverSettings:
     """The hand-over's schedule and bounds.
 
-    identify_every_s [s]: between identifications; first_after_s [s]: data before the first (and
-    after a restart); window_s [s]: identify on at most the last this many seconds; engage_below_deg
-    [deg]: the swing amplitude (largest swing over the last swing period) below which a controller
-    engages (None: half the controller's soft swing bound); disengage_above_deg [deg]: the swing that
-    hands back to the PID (None: twice the soft bound); quiet_s [s]: no setpoint change for this long
-    before engaging; agree [1]: two identifications' swing modes agree within this (the second
-    one's "consistent" check); change [1]: the recursive model's swing mode this far from the engaged
-    controller's, twice running, restarts identification on the last recent_s [s]; latency_s [s of
-    flight]: an identification's result is used this long after its data end (in-process: the
-    deterministic stand-in for its wall cost, which each event reports); recursive_delays: q of the
-    change detector.
+    identify_every_s [s]: between identifications while the PID flies; first_after_s [s]: flight
+    before the first (and after a disengagement); window_s [s]: identify on at most the last this
+    many seconds; engage_below_deg [deg]: the swing amplitude (largest swing over the last swing
+    period) below which a controller engages (None: half the controller's soft swing bound);
+    disengage_above_deg [deg]: the swing that hands back to the PID (None: twice the soft bound);
+    quiet_s [s]: no setpoint change for this long before engaging; agree [1]: an identification's
+    swing mode agrees with the recursive model's or the previous identification's within this (its
+    "consistent" check); watch_every_s, watch_s [s]: while a controller flies, identify every
+    watch_every_s on the last watch_s (a payload change); change [1]: a consistent identification
+    whose swing mode is this far from the engaged controller's replaces it; latency_s [s of flight]:
+    an identification's result is used this long after its data end (in process: the deterministic
+    stand-in for its wall cost, which each event reports); recursive_delays: q of the recursive
+    model (models.recursive) that runs every tick.
     """
 
     identify_every_s: float = 5.0
@@ -145,13 +151,14 @@ class HandoverSettings:
     disengage_above_deg: float | None = None
     quiet_s: float = 3.0
     agree: float = 0.05
-    change: float = 0.08
-    recent_s: float = 10.0
+    watch_every_s: float = 10.0
+    watch_s: float = 30.0
+    change: float = 0.10
     latency_s: float = 2.0
     recursive_delays: int = 20
 
     def __post_init__(self):
-        for name in ("identify_every_s", "first_after_s", "window_s", "recent_s"):
+        for name in ("identify_every_s", "first_after_s", "window_s", "watch_every_s", "watch_s"):
             if not getattr(self, name) > 0:
                 raise DataError(f"{name} must be positive, got {getattr(self, name)}")
         for name in ("engage_below_deg", "disengage_above_deg"):
@@ -163,14 +170,24 @@ class HandoverSettings:
 
 
 @dataclass
+class Request:
+    """An identification to run: on `flight` (table.Flight), agreeing with `previous_modes`."""
+
+    t: float
+    flight: object
+    previous_modes: list
+    kind: str  # "identify" (the PID flies) or "watch" (a controller flies)
+
+
+@dataclass
 class Handover:
     """The PID-to-MPC hand-over's state, tick by tick (module docstring).
 
-    Each tick: `observe(t, signals, applied)` records the measured signals (and the acceleration
-    setpoint in effect); `due(t)` says whether an identification should start on `flight_so_far()`;
-    its result goes back through `deliver(t_data_end, design, checks, wall_s)`; `step(t, signals)`
-    returns the acceleration command (NaN: the PID flies) from the engaged controller, or NaN.
-    `events` holds every identification and decision (JSON-able).
+    Each tick: `step(t, signals)` returns the acceleration command (north, east) [m/s^2] of the
+    engaged controller, or NaN (the PID flies); `observe(t, signals, applied)` records the measured
+    signals and the acceleration setpoints in effect; `request(t)` gives an identification to run
+    (a Request) when one is due, whose result goes back through `deliver(request, design, checks,
+    wall_s, runner)`. `events` holds every identification and decision (JSON-able).
     """
 
     ts: float
@@ -180,26 +197,23 @@ class Handover:
 
     def __post_init__(self):
         self._columns = {name: [] for name in ("time", *RECORDED)}
-        self.since = None  # the first sample identification uses (take-off, or a restart)
+        self.t0 = None
+        self.since = None  # the first instant identification uses (take-off, or a disengagement)
         self.next_identification = None
-        self.pending = []  # (available_at, design, checks)
-        self.ready = None  # (runner, checks) passed, waiting for a small swing
-        self.engaged = None  # (runner, checks) flying
-        self.engaged_mode = None
-        self.engaged_since = None  # when the engaged controller took over (identifications before it are its own)
-        self.last_mode = None
+        self.pending = []  # (available_at, runner or None, checks, request)
+        self.ready = None  # (runner, checks): passed, waiting for a small swing
+        self.engaged = None  # (runner, checks): flying
+        self.last_mode = None  # the swing mode of the last identification that had one
         self.first_engaged_s = None
         self.recursive = RecursiveDMDc(self.settings.recursive_delays, 0.999, ts=self.ts)
-        self._detector_off = 0
         self._swing = deque()
         self._last_reference = None
         self._reference_changed = -math.inf
-        self.t0 = None
 
     # --- recording -------------------------------------------------------------------------------
     def observe(self, t: float, signals: dict, applied: tuple[float, float]) -> None:
         """Record one tick: the measured signals and the acceleration setpoints (north, east) [m/s^2]
-        in effect from this tick on."""
+        in effect from this tick on; the recursive model absorbs it."""
         if self.t0 is None:
             self.t0 = self.since = t
             self.next_identification = t + self.settings.first_after_s
@@ -209,67 +223,75 @@ class Handover:
             cols[name].append(float(signals.get(name, 0.0)))
         cols["an_sp"][-1], cols["ae_sp"][-1] = float(applied[0]), float(applied[1])
         self.recursive.update((signals["vn"], signals["swing_n"]), (applied[0],))
-        amplitude = math.hypot(signals["swing_n"], signals.get("swing_e", 0.0))
-        self._swing.append((t, amplitude))
+        self._swing.append((t, math.hypot(signals["swing_n"], signals.get("swing_e", 0.0))))
         reference = (signals.get("vn_sp", 0.0), signals.get("ve_sp", 0.0))
         if self._last_reference is not None and reference != self._last_reference:
             self._reference_changed = t
         self._last_reference = reference
 
-    def flight_so_far(self):
-        """The recorded flight since `since` (at most window_s), as a flight table (table.Flight)."""
+    def flight_so_far(self, seconds: float):
+        """The recorded flight since `since`, at most its last `seconds`, as a flight table (table.Flight)."""
         from ..table import Flight, new_meta
 
         time_ = np.asarray(self._columns["time"])
-        first = int(np.searchsorted(time_, max(self.since, time_[-1] - self.settings.window_s) - 1e-9))
+        first = int(np.searchsorted(time_, max(self.since, time_[-1] - seconds) - 1e-9))
         data = {name: np.asarray(values[first:], dtype=float) for name, values in self._columns.items()}
         data["time"] = time_[first] + self.ts * np.arange(len(data["time"]))  # the tick grid
         data["ad_sp"] = np.zeros(len(data["time"]))
         return Flight(data, new_meta(self.ts, {"name": "in-flight", "sha256": None, "format": "in-flight"}))
 
-    # --- identification --------------------------------------------------------------------------
-    def due(self, t: float) -> bool:
-        """An identification should start now (on flight_so_far()). While a controller flies, the
-        schedule runs the change detector instead (the recursive model's swing mode against the
-        engaged controller's), and an identification is due again only after it restarted."""
-        while self.next_identification is not None and t + 1e-9 >= self.next_identification:
-            self.next_identification = t + self.settings.identify_every_s
-            if self.engaged is None or self.since > self.engaged_since:
-                return True
-            self._detect_change(t)
-        return False
+    def recursive_mode(self) -> dict | None:
+        """The recursive model's dominant swing mode {omega [rad/s], damping_ratio}, or None."""
+        if self.recursive.samples * self.ts < self.settings.first_after_s - 1e-9:
+            return None
+        m = self.recursive.model()
+        return dominant_swing_mode(m.A, m.B, m.C[[m.outputs.index("swing_n")]], m.ts)
 
-    def deliver(self, t: float, design, checks: dict, wall_s: float, runner=None) -> None:
-        """The result of the identification started at `t`, usable from t + latency_s (`runner`: the
-        design's runner, built and self-tested by the caller off the tick; else built when used)."""
-        checks = dict(checks, wall_s=round(wall_s, 3))
+    # --- identification --------------------------------------------------------------------------
+    def request(self, t: float) -> Request | None:
+        """The identification due now, if any: while the PID flies, on the flight since `since` (at
+        most window_s), agreeing with the recursive model or the previous identification; while a
+        controller flies, on the last watch_s, agreeing with the previous watch."""
+        if self.next_identification is None or t + 1e-9 < self.next_identification:
+            return None
+        s = self.settings
+        if self.engaged is None:
+            self.next_identification = t + s.identify_every_s
+            modes = [m for m in (self.recursive_mode(), self.last_mode) if m is not None]
+            return Request(t, self.flight_so_far(s.window_s), modes, "identify")
+        self.next_identification = t + s.watch_every_s
+        return Request(t, self.flight_so_far(s.watch_s), [self.last_mode] if self.last_mode else [], "watch")
+
+    def deliver(self, request: Request, design, checks: dict, wall_s: float, runner=None) -> None:
+        """The result of `request`, usable from request.t + latency_s (`runner`: the design's runner,
+        built and self-tested by the caller off the tick; else built here)."""
         if design is not None and runner is None:
             runner = self._runner(design.document)
-        self.pending.append((t + self.settings.latency_s, runner, checks, t))
+        self.pending.append((request.t + self.settings.latency_s, runner, dict(checks, wall_s=round(wall_s, 3)), request))
 
     def _take_pending(self, t: float) -> None:
         while self.pending and self.pending[0][0] <= t + 1e-9:
-            _, runner, checks, started = self.pending.pop(0)
-            event = {"event": "identification", "t_s": self._rel(t), "data_end_s": self._rel(started),
-                     "data_s": round(checks["samples"] * self.ts, 2), "passed": checks["passed"],
-                     "swing_mode": checks["swing_mode"], "model": checks["model"], "wall_s": checks["wall_s"],
-                     "seconds": {k: round(v, 3) for k, v in checks["seconds"].items()},
-                     "checks": checks["checks"]}
-            self.events.append(event)
+            _, runner, checks, request = self.pending.pop(0)
+            self.events.append({"event": "identification", "kind": request.kind, "t_s": self._rel(t),
+                                "data_end_s": self._rel(request.t), "data_s": round(checks["samples"] * self.ts, 2),
+                                "passed": checks["passed"], "swing_mode": checks["swing_mode"],
+                                "agree_with": request.previous_modes, "model": checks["model"],
+                                "wall_s": checks["wall_s"],
+                                "seconds": {k: round(v, 3) for k, v in checks["seconds"].items()},
+                                "checks": checks["checks"]})
             if checks["swing_mode"] is not None:
                 self.last_mode = checks["swing_mode"]
-            if runner is None:
+            if request.kind == "watch":
+                if runner is not None and self.engaged is not None:
+                    off = checks["swing_mode"]["omega"] / self.engaged[1]["swing_mode"]["omega"] - 1.0
+                    if abs(off) > self.settings.change:  # the payload changed: fly the new controller
+                        runner.reset()
+                        self.engaged = (runner, checks)
+                        self._decide(t, "swap", f"a consistent identification's swing mode is {100 * off:+.1f}% "
+                                     f"from the engaged controller's (more than {100 * self.settings.change:g}%)")
                 continue
-            if self.engaged is not None:
-                if not self.since > self.engaged_since:
-                    continue  # started before the engaged controller took over: nothing new
-                # identified after a restart while flying: the payload changed, fly the new controller
-                off = checks["swing_mode"]["omega"] / self.engaged_mode["omega"] - 1.0
-                self._decide(t, "swap", f"the new controller's swing mode is {100 * off:+.1f}% from the engaged one's")
-                self.engaged, self.engaged_mode, self.engaged_since = (runner, checks), checks["swing_mode"], t
-                runner.reset()
-                continue
-            self.ready = (runner, checks)
+            # the newest evidence while the PID flies: a passing controller waits, a failure withdraws it
+            self.ready = (runner, checks) if runner is not None and self.engaged is None else None
 
     def _runner(self, document):
         if self.runner_factory is not None:
@@ -292,59 +314,33 @@ class Handover:
         return max((a for s, a in self._swing if s >= t - period_s), default=0.0)
 
     def _bounds(self, runner) -> tuple[float, float]:
-        soft = runner.document["bounds"].get("swing_limit") or math.radians(10.5)
+        """(engage below, disengage above) [rad] for `runner`'s controller."""
+        from .mpc import SWING_LIMIT_MIN_DEG
+
+        soft = runner.document["bounds"].get("swing_limit") or math.radians(SWING_LIMIT_MIN_DEG)
         s = self.settings
         engage = math.radians(s.engage_below_deg) if s.engage_below_deg is not None else 0.5 * soft
         disengage = math.radians(s.disengage_above_deg) if s.disengage_above_deg is not None else 2.0 * soft
         return engage, disengage
 
-    def _restart(self, t: float, since: float, why: str) -> None:
-        """Identify afresh on the data from `since` on (the engaged controller, if any, keeps flying)."""
-        self.since = since
-        self.ready, self.last_mode, self.pending = None, None, []
-        self.next_identification = max(t, since + self.settings.first_after_s)
-        self._decide(t, "restart", why)
-
-    def _detect_change(self, t: float) -> None:
-        """The recursive model's swing mode against the engaged controller's, at each identification."""
-        try:
-            m = self.recursive.model()
-        except DataError:
-            return
-        swing = m.outputs.index("swing_n")
-        mode = dominant_swing_mode(m.A, m.B, m.C[[swing]], m.ts)
-        reference = self.engaged_mode
-        if mode is None or reference is None:
-            self._detector_off = 0
-            return
-        off = mode["omega"] / reference["omega"] - 1.0
-        self._detector_off = self._detector_off + 1 if abs(off) > self.settings.change else 0
-        if self._detector_off >= 2:
-            self._detector_off = 0
-            self._restart(t, t - self.settings.recent_s, f"the recursive model's swing mode ({mode['omega']:.3f} rad/s) "
-                          f"is {100 * off:+.1f}% from the engaged controller's: identifying on the last "
-                          f"{self.settings.recent_s:g} s")
-
     def step(self, t: float, signals: dict) -> tuple[float, float]:
         """The acceleration command (north, east) [m/s^2] this tick: the engaged controller's, or NaN
-        (the PID flies). Engages, disengages and takes finished identifications as it goes."""
+        (the PID flies). Takes finished identifications, engages and disengages as it goes."""
         self._take_pending(t)
         if self.engaged is None and self.ready is not None:
             runner, checks = self.ready
             engage, _ = self._bounds(runner)
-            period = 2 * math.pi / checks["swing_mode"]["omega"]
-            amplitude = self._amplitude(t, period)
-            quiet = t - self._reference_changed >= self.settings.quiet_s
-            if amplitude < engage and quiet:
+            amplitude = self._amplitude(t, 2 * math.pi / checks["swing_mode"]["omega"])
+            if amplitude < engage and t - self._reference_changed >= self.settings.quiet_s:
                 runner.reset()
-                self.engaged, self.engaged_mode, self.ready = (runner, checks), checks["swing_mode"], None
-                self.engaged_since = t
+                self.engaged, self.ready = (runner, checks), None
+                self.next_identification = t + self.settings.watch_every_s
                 self.first_engaged_s = self._rel(t) if self.first_engaged_s is None else self.first_engaged_s
                 self._decide(t, "engage", f"swing {math.degrees(amplitude):.1f} deg over the last period "
                              f"< {math.degrees(engage):.1f} deg, no setpoint change for {self.settings.quiet_s:g} s")
         if self.engaged is None:
             return math.nan, math.nan
-        runner, checks = self.engaged
+        runner, _ = self.engaged
         _, disengage = self._bounds(runner)
         swing = math.hypot(signals["swing_n"], signals.get("swing_e", 0.0))
         why = None
@@ -358,22 +354,24 @@ class Handover:
             else:
                 if runner.status not in (None, "solved", "solved inaccurate"):
                     why = f"the MPC's solver ended {runner.status!r}"
-        if why is not None:
-            self.engaged, self.engaged_mode = None, None
-            self._decide(t, "disengage", why)
-            self._restart(t, t, "identifying on what the PID flies from now on")
-            return math.nan, math.nan
-        return out.get("an_sp", math.nan), out.get("ae_sp", math.nan)
+        if why is None:
+            return out.get("an_sp", math.nan), out.get("ae_sp", math.nan)
+        # back to the PID; identify afresh on what it flies from now on
+        self.engaged, self.ready, self.last_mode, self.pending, self.since = None, None, None, [], t
+        self.recursive.reset()
+        self.next_identification = t + self.settings.first_after_s
+        self._decide(t, "disengage", why + "; identifying afresh on what the PID flies from now on")
+        return math.nan, math.nan
 
     def summary(self) -> dict:
         """Counts and times of the flight so far (JSON-able)."""
         kinds = [e["event"] for e in self.events]
+        walls = [e["wall_s"] for e in self.events if e["event"] == "identification"]
         return {"engaged_at_s": self.first_engaged_s, "identifications": kinds.count("identification"),
                 "passed": sum(1 for e in self.events if e["event"] == "identification" and e["passed"]),
                 "engagements": kinds.count("engage"), "disengagements": kinds.count("disengage"),
-                "swaps": kinds.count("swap"), "restarts": kinds.count("restart"),
-                "wall_s_max": max((e["wall_s"] for e in self.events if e["event"] == "identification"), default=None),
-                "engaged_now": self.engaged is not None}
+                "swaps": kinds.count("swap"), "wall_s_max": max(walls, default=None),
+                "wall_s_median": float(np.median(walls)) if walls else None, "engaged_now": self.engaged is not None}
 
 
 class InflightHook:
@@ -387,7 +385,8 @@ class InflightHook:
         self.ts = ts
         self.handover = Handover(ts, settings or HandoverSettings())
         self.identify, self.identify_options = identify, identify_options
-        self.tick_seconds = []
+        self.tick_seconds = []  # per tick: the hand-over's decisions, the MPC when engaged, the recording and identifier
+        self.identifier_seconds = []  # per tick: the recording, the recursive update and the schedule alone
         self.commands = []  # (t, north, east) the flight's commands, NaN where the PID flew
 
     def command(self, t: float, signals: dict) -> tuple[float, float]:
@@ -395,16 +394,16 @@ class InflightHook:
         start = time.perf_counter()
         north, east = h.step(t, signals)
         applied = (signals["an_sp"] if math.isnan(north) else north, signals["ae_sp"] if math.isnan(east) else east)
+        middle = time.perf_counter()
         h.observe(t, signals, applied)
-        spent = time.perf_counter() - start
-        start = time.perf_counter()
-        due = h.due(t)
-        spent += time.perf_counter() - start
-        self.tick_seconds.append(spent)
-        if due:
+        request = h.request(t)
+        end = time.perf_counter()
+        self.tick_seconds.append(end - start)
+        self.identifier_seconds.append(end - middle)
+        if request is not None:
             start = time.perf_counter()
-            design, checks = self.identify(h.flight_so_far(), previous_mode=h.last_mode, agree=h.settings.agree,
-                                           **self.identify_options)
+            design, checks = self.identify(request.flight, previous_modes=request.previous_modes,
+                                           agree=h.settings.agree, **self.identify_options)
             runner = None if design is None else h._runner(design.document)
-            h.deliver(t, design, checks, time.perf_counter() - start, runner)
+            h.deliver(request, design, checks, time.perf_counter() - start, runner)
         return north, east
