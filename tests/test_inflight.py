@@ -57,3 +57,22 @@ def test_compiled_update_is_the_reference():
     assert not np.allclose(t1, theta0)
     np.testing.assert_allclose(t2, t1, rtol=1e-12)
     np.testing.assert_allclose(P2, P1, rtol=1e-12)
+
+
+def test_identify_in_flight_engages_and_beats_the_pid():
+    """From take-off on a 1 m pendulum: the PID flies, identifications agree by 29.5 s, the MPC engages
+    at a small swing and damps it to well under the PID's over the same span (same seed and noise)."""
+    from payloadctl.control.inflight import HandoverSettings, fly_identifying, span_report
+    from payloadctl.sim import SimParams, random_step_schedule, simulate
+
+    params, schedule = SimParams(length=1.0), random_step_schedule(45, seed=1)
+    result, hook = fly_identifying(params, schedule, 45, seed=1, settings=HandoverSettings(watch_every_s=60.0))
+    report = span_report(result, simulate(params, schedule, 45, seed=1), hook)
+    events = [e["event"] for e in hook.handover.events]
+    assert events.count("engage") == 1 and "disengage" not in events
+    engage = next(e for e in hook.handover.events if e["event"] == "engage")
+    passed = [e for e in hook.handover.events if e["event"] == "identification" and e["passed"]]
+    assert passed and passed[0]["t_s"] <= engage["t_s"] <= 35.0
+    assert abs(passed[0]["swing_mode"]["omega"] / params.swing_frequency - 1) < 0.05
+    assert report["before"]["ratio"] == pytest.approx(1.0)  # the PID flew alone until then
+    assert report["after"]["ratio"] < 0.6

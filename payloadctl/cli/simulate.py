@@ -11,7 +11,7 @@ from ..errors import DataError
 
 from .errors import UsageError, options
 from .app import app
-from .common import JSON_OPTION, emit, info, input_path, output_option, reads
+from .common import JSON_OPTION, emit, info, input_path, output_option, reads, writes
 
 DEFAULT_PROFILE = Path(__file__).resolve().parents[2] / "examples" / "honeybee.toml"
 FORMATS = {".ulg": "ulog", ".tlog": "tlog", ".mcap": "mcap", ".parquet": "parquet"}
@@ -129,6 +129,13 @@ def simulate_command(
     speed_up: float = typer.Option(1.0, "--speed-up", help="With --mavlink: run this many times faster than real time [1] (the clock in the messages stays the vehicle's); give the peer the same (run-controller --speed-up)."),
     offboard_loss: float = typer.Option(1.0, "--offboard-loss-timeout", help="With --mavlink: PX4's COM_OF_LOSS_T [s of vehicle time]: OFFBOARD falls back to hold (AUTO.LOITER) when no valid setpoint came for this long."),
     peer_timeout: float = typer.Option(30.0, "--peer-timeout", help="With --mavlink: give up (exit 3) when no peer HEARTBEAT arrives within this [s of wall time]."),
+    identify_in_flight: bool = typer.Option(False, "--identify-in-flight", help="Identify in the air: the PID flies from take-off; every --identify-every s the flight so far is searched (DMDc), a controller designed and guarded (its swing mode against the identified model's and the recursive model's); the MPC takes over only when one passes, the swing is below --engage-below and no setpoint changed for 3 s, and hands back to the PID when the swing grows past twice the controller's soft swing bound. Reports the engagement time and the swing before and after it against the PID alone (with --compare pid); an identification's result is used 2 s of flight after its data end."),
+    engage_below: float | None = typer.Option(None, "--engage-below", min=0.1, max=45.0, help="With --identify-in-flight: engage the MPC only while the swing (its largest over the last swing period) is below this [deg] (default: half the controller's soft swing bound, 5.2 deg at the default reference acceleration)."),
+    identify_every: float = typer.Option(5.0, "--identify-every", min=1.0, max=120.0, help="With --identify-in-flight: seconds of flight between identifications while the PID flies [s] (the first after 15 s)."),
+    inflight_log: Path | None = writes(typer.Option(None, "--log", help="With --identify-in-flight: write every identification and decision here, one JSON object a line (times in s from take-off; wall_s the identification's wall time).", dir_okay=False)),
+    change_at: float | None = typer.Option(None, "--change-at", min=0.0, help="Change the payload mid-flight at this time [s from the start] (a payload picked up or dropped, a cable winched): to --change-length and/or --change-mass; the autopilot is not told."),
+    change_length: float | None = typer.Option(None, "--change-length", min=0.05, max=50.0, help="With --change-at: the cable length from then on [m] (double: the upper link)."),
+    change_mass: float | None = typer.Option(None, "--change-mass", help="With --change-at: the payload mass from then on [kg] (double: the upper mass)."),
     as_json: bool = JSON_OPTION,
 ) -> None:
     """Simulate a flight of a velocity-controlled multirotor carrying a suspended payload.
@@ -139,7 +146,9 @@ def simulate_command(
     the file (a .truth.json sidecar beside a .tlog).
     """
     fmt = output_format(output)
-    compared = _compare_list(compare, compare_pid, controller_file or mavlink, shaper_from)
+    compared = _compare_list(compare, compare_pid, controller_file or mavlink or identify_in_flight or None, shaper_from)
+    _check_inflight(identify_in_flight, engage_below, identify_every, inflight_log, controller_file, mavlink,
+                    change_at, change_length, change_mass)
     if scenario not in (None, "disturbance"):
         raise UsageError(f"--scenario must be 'disturbance', got {scenario!r}")
     if scenario is not None and schedule_file is not None:
@@ -157,6 +166,13 @@ def simulate_command(
             pivot_damping=damping, sensor_noise_std=math.radians(sensor_noise), imu_accel_offset=_pair(imu_offset, "--imu-offset"),
             battery_v0=battery,
         )
+    payload_change = None
+    if change_at is not None:
+        import dataclasses
+
+        with options({**SIM_OPTIONS, "length": "--change-length", "mass": "--change-mass"}):
+            payload_change = (change_at, dataclasses.replace(params, length=change_length or params.length,
+                                                             mass=params.mass if change_mass is None else change_mass))
     if scenario == "disturbance":
         params, schedule, scenario_duration = disturbance_scenario(params)
         duration = scenario_duration if duration is None else duration
@@ -181,13 +197,25 @@ def simulate_command(
     shapers = _shapers(compared, shaper_from or controller_file, profile, profile_path)
     from ..control.closed_loop import RunnerHook, fly
 
+    hook = None
     if mavlink is not None:
         result = fly_over_mavlink(params, schedule, duration, seed, mavlink, speed_up, offboard_loss, peer_timeout)
+    elif identify_in_flight:
+        from ..control.inflight import HandoverSettings, InflightHook
+
+        hook = InflightHook(profile.ts, HandoverSettings(identify_every_s=identify_every, engage_below_deg=engage_below))
+        info(f"identifying in flight every {identify_every:g} s from {hook.handover.settings.first_after_s:g} s on "
+             f"({duration:g} s of simulated flight)")
+        with options({"duration": "--duration", "change_at": "--change-at"}):
+            result = simulate(params, schedule, duration, seed, controller=hook, payload_change=payload_change)
     else:
         if runner is not None:
             runner.reset()
-        with options({"duration": "--duration"}):
-            result = simulate(params, schedule, duration, seed, controller=RunnerHook(runner) if runner is not None else None)
+        with options({"duration": "--duration", "change_at": "--change-at"}):
+            result = simulate(params, schedule, duration, seed, controller=RunnerHook(runner) if runner is not None else None,
+                              payload_change=payload_change)
+    if inflight_log is not None:
+        _write_events(inflight_log, hook.handover.events)
     written = write_simulation(output, fmt, result, profile, log_rate)
 
     truth = result.ground_truth()
@@ -201,17 +229,30 @@ def simulate_command(
     if mavlink is not None:
         summary["mavlink"] = result.truth["mavlink"]
     human_loop = ""
-    if runner is not None or compared or mavlink is not None:  # closed-loop metrics, and the baselines on the same schedule, seed and noise
+    if runner is not None or compared or mavlink is not None or hook is not None:  # closed-loop metrics, and the baselines on the same schedule, seed and noise
         from ..control.closed_loop import closed_loop_report
 
         # over MAVLink: the external controller's flight only where the vehicle flew OFFBOARD at all
         primary = (("mpc" if result.truth["mavlink"]["offboard_s"] > 0 else "pid") if mavlink is not None else
+                   "in-flight" if hook is not None else
                    "pid" if runner is None else ("shaper" if runner.setpoint == "velocity" else "mpc"))
         flights = {primary: result}
         for name in compared:
             if name not in flights:
-                flights[name] = fly(params, schedule, duration, seed, shapers.get(name))
+                if payload_change is None:
+                    flights[name] = fly(params, schedule, duration, seed, shapers.get(name))
+                else:
+                    shaper = shapers.get(name)
+                    if shaper is not None:
+                        shaper.reset()
+                    flights[name] = simulate(params, schedule, duration, seed, payload_change=payload_change,
+                                             controller=None if shaper is None else RunnerHook(shaper))
         summary["closed_loop"], human_loop = closed_loop_report(flights)
+    if hook is not None:
+        from ..control.inflight import span_report
+
+        summary["in_flight"] = span_report(result, flights.get("pid"), hook)
+        human_loop += _inflight_text(summary["in_flight"])
         if shapers:
             summary["shapers"] = {name: {"times_s": r.shaper.times_s.tolist(), "amplitudes": r.shaper.amplitudes.tolist(),
                                          "modes": r.document["shaper"]["modes"]} for name, r in shapers.items()}
@@ -219,6 +260,45 @@ def simulate_command(
 
 
 COMPARE_NAMES = ("pid", "zv", "zvd", "two-mode")
+
+
+def _check_inflight(identify: bool, engage_below, identify_every, log, controller, mavlink, change_at, change_length,
+                    change_mass) -> None:
+    """The in-flight and payload-change options, checked before any work."""
+    if not identify and (engage_below is not None or identify_every != 5.0 or log is not None):
+        raise UsageError("--engage-below, --identify-every and --log need --identify-in-flight")
+    if identify and controller is not None:
+        raise UsageError("--identify-in-flight and --controller exclude each other (the controller is made in flight)")
+    if identify and mavlink is not None:
+        raise UsageError("--identify-in-flight identifies in process; over --mavlink the peer identifies "
+                         "(run-controller --identify-in-flight)")
+    if (change_at is None) != (change_length is None and change_mass is None):
+        raise UsageError("--change-at takes --change-length and/or --change-mass (and they need --change-at)")
+    if change_at is not None and mavlink is not None:
+        raise UsageError("--change-at flies in process, not with --mavlink")
+
+
+def _write_events(path: Path, events: list) -> None:
+    """The in-flight events as JSON lines, written atomically."""
+    import json
+
+    from ..store.atomic import atomic_path
+
+    with atomic_path(path) as tmp:
+        tmp.write_text("".join(json.dumps(e, sort_keys=True, allow_nan=False) + "\n" for e in events))
+
+
+def _inflight_text(report: dict) -> str:
+    """The in-flight report in words."""
+    if report["engaged_at_s"] is None:
+        return (f"\nin flight: no controller engaged ({report['identifications']} identifications, "
+                f"{report['passed']} passed)")
+    text = f"\nin flight: MPC engaged at {report['engaged_at_s']:.1f} s after {report['identifications']} identifications"
+    after = report.get("after")
+    if after and after["ratio"] is not None:
+        text += (f"; swing RMS after it {math.degrees(after['swing_rms_rad']):.2f} deg, PID over the same span "
+                 f"{math.degrees(after['pid_swing_rms_rad']):.2f} deg ({after['ratio']:.2f}x)")
+    return text
 
 
 def _compare_list(compare: str | None, compare_pid: bool, controller, shaper_from) -> list[str]:

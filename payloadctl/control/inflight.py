@@ -407,3 +407,47 @@ class InflightHook:
             runner = None if design is None else h._runner(design.document)
             h.deliver(request, design, checks, time.perf_counter() - start, runner)
         return north, east
+
+
+def fly_identifying(params, schedule, duration: float, seed: int = 0, settings: HandoverSettings | None = None,
+                    payload_change=None, ts: float = 0.03):
+    """A simulated flight from take-off with the PID flying and the hand-over identifying in flight
+    (InflightHook): (sim.SimResult, the hook)."""
+    from ..sim import simulate
+
+    hook = InflightHook(ts, settings)
+    return simulate(params, schedule, duration, seed, controller=hook, payload_change=payload_change), hook
+
+
+def _swing_rms(result, first: int, last: int | None = None) -> float | None:
+    """RMS of the true swing (north and east, link 1) [rad] over samples first..last of the log grid."""
+    sig = result.truth["signals"]
+    a = np.hypot(np.asarray(sig["swing_n"])[first:last], np.asarray(sig["swing_e"])[first:last])
+    return float(np.sqrt(np.mean(a * a))) if a.size else None
+
+
+def span_report(result, pid, hook) -> dict:
+    """The in-flight flight against the PID alone (`pid`, or None) on the same schedule, seed and noise: the hand-over's
+    summary, swing RMS [rad] before and after the first engagement (and the PID's over the same
+    spans, their ratio), after the payload change if any, and the per-tick wall cost [us]."""
+    h = hook.handover
+    out = dict(h.summary())
+    time_ = np.asarray(result.truth["signals"]["time"])
+    rel = time_ - time_[0]
+    spans = {}
+    if h.first_engaged_s is not None:
+        k = int(np.searchsorted(rel, h.first_engaged_s))
+        spans["before"], spans["after"] = (0, k), (k, None)
+    change = result.truth.get("payload_change")
+    if change is not None:
+        k = int(np.searchsorted(rel, change["time_s"]))
+        spans["after_change"] = (k, None)
+    for name, (first, last) in spans.items():
+        ours, theirs = _swing_rms(result, first, last), None if pid is None else _swing_rms(pid, first, last)
+        out[name] = {"swing_rms_rad": ours, "pid_swing_rms_rad": theirs,
+                     "ratio": ours / theirs if ours is not None and theirs else None}
+    ticks = np.asarray(hook.tick_seconds) * 1e6
+    ident = np.asarray(hook.identifier_seconds) * 1e6
+    out["tick_us"] = {"median": float(np.median(ticks)), "p99": float(np.percentile(ticks, 99)),
+                      "identifier_median": float(np.median(ident)), "identifier_p99": float(np.percentile(ident, 99))}
+    return out
