@@ -76,3 +76,29 @@ def test_identify_in_flight_engages_and_beats_the_pid():
     assert abs(passed[0]["swing_mode"]["omega"] / params.swing_frequency - 1) < 0.05
     assert report["before"]["ratio"] == pytest.approx(1.0)  # the PID flew alone until then
     assert report["after"]["ratio"] < 0.6
+
+
+def test_payload_change_mid_flight_changes_the_swing_frequency():
+    """simulate's payload_change: the cable lengthened from 1 to 2 m at 20 s swings at the new
+    pendulum's frequency from then on (zero crossings), the PID flying throughout."""
+    import dataclasses
+
+    from payloadctl.sim import Schedule, SimParams, simulate
+
+    params = SimParams(length=1.0, initial_swing=(0.15, 0.0, 0.0, 0.0), sensor_noise_std=0.0)
+    longer = dataclasses.replace(params, length=2.0)
+    r = simulate(params, Schedule.steps([]), 40.0, seed=0, payload_change=(20.0, longer))
+    short, long_ = (simulate(p, Schedule.steps([]), 40.0, seed=0) for p in (params, longer))
+    t = r.truth["signals"]["time"] - r.truth["signals"]["time"][0]
+
+    def omega(result, first, last):
+        s = (t >= first) & (t < last)
+        swing = result.truth["signals"]["swing_n"][s]
+        up = np.flatnonzero((swing[:-1] < 0) & (swing[1:] >= 0))
+        return 2 * math.pi / np.mean(np.diff(t[s][up]))
+
+    before = t < 20.0
+    np.testing.assert_allclose(r.truth["signals"]["swing_n"][before], short.truth["signals"]["swing_n"][before], atol=1e-9)
+    assert omega(r, 22, 40) == pytest.approx(omega(long_, 2, 40), rel=0.02)
+    assert omega(r, 22, 40) < 0.8 * omega(short, 2, 40)
+    assert r.truth["payload_change"]["params"]["length"] == 2.0

@@ -111,9 +111,12 @@ def test_external_controller_replaces_the_horizontal_pid():
     ctl = Damper()
     r = simulate(SimParams(axes="ne"), Schedule.steps([(1.0, 1.0, 0.0)]), 12.0, controller=ctl)
     assert len(ctl.calls) == pytest.approx(12.0 / 0.03, abs=2)
-    assert set(ctl.calls[0][1]) == {"vn", "ve", "vd", "swing_n", "swing_e", "vn_sp", "ve_sp", "pn", "pe", "pd", "qw", "qx", "qy", "qz"}
+    assert set(ctl.calls[0][1]) == {"vn", "ve", "vd", "swing_n", "swing_e", "vn_sp", "ve_sp", "pn", "pe", "pd", "qw", "qx", "qy", "qz",
+                                    "an_sp", "ae_sp"}
     t0, _ = ctl.calls[100]
     i = int(round((t0 - r.log["time"][0]) * 200))
+    # the acceleration setpoint in effect just before the tick: the previous command, as logged
+    assert ctl.calls[100][1]["an_sp"] == r.log["an_sp"][i - 1] and ctl.calls[100][1]["ae_sp"] == 0.25
     np.testing.assert_allclose([ctl.calls[100][1][k] for k in ("qw", "qx", "qy", "qz")],
                                [r.log[k][i] for k in ("qw", "qx", "qy", "qz")], atol=1e-12)  # the logged attitude
     assert r.log["ae_sp"][i] == 0.25

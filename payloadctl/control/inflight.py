@@ -70,8 +70,8 @@ def identify_for_control(flight, *, smoothed: bool = False, previous_modes: list
     previous_modes : list of dict, optional
         Earlier swing modes {omega [rad/s], damping_ratio} (the recursive model's, the previous
         identification's): the new one must agree with one of them within `agree` (relative
-        frequency) to pass ("consistent"; without any the check fails: a controller needs two
-        estimates that agree).
+        frequency) to pass ("consistent"; an empty list fails it: a controller needs two estimates
+        that agree); None: no such check (a controller from a whole flight, as export-mpc makes).
     design_options : dict, optional
         Options of control.export.design_controller.
 
@@ -117,10 +117,11 @@ def identify_for_control(flight, *, smoothed: bool = False, previous_modes: list
     out["checks"].append(_check("guard", True, f"structured pendulum {fit['omega_rad_s']:.3f} rad/s, damping "
                                 f"{fit['damping_ratio']:.3f}, the model's own mode {fit['mode_omega_rad_s']:.3f} rad/s"))
     offs = [mode["omega"] / m["omega"] - 1.0 for m in previous_modes or []]
-    out["checks"].append(_check("consistent", any(abs(o) <= agree for o in offs),
-                                "no earlier swing mode to agree with" if not offs else
-                                f"swing mode {', '.join(f'{100 * o:+.1f}%' for o in offs)} from the recursive model's "
-                                f"or the previous identification's (at most {100 * agree:g}% from one)"))
+    if previous_modes is not None:
+        out["checks"].append(_check("consistent", any(abs(o) <= agree for o in offs),
+                                    "no earlier swing mode to agree with" if not offs else
+                                    f"swing mode {', '.join(f'{100 * o:+.1f}%' for o in offs)} from the recursive "
+                                    f"model's or the previous identification's (at most {100 * agree:g}% from one)"))
     out["passed"] = all(c["passed"] for c in out["checks"])
     return (design if out["passed"] else None), out
 
