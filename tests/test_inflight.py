@@ -102,3 +102,15 @@ def test_payload_change_mid_flight_changes_the_swing_frequency():
     assert omega(r, 22, 40) == pytest.approx(omega(long_, 2, 40), rel=0.02)
     assert omega(r, 22, 40) < 0.8 * omega(short, 2, 40)
     assert r.truth["payload_change"]["params"]["length"] == 2.0
+
+
+def test_inflight_options_are_checked_before_any_work(tmp_path):
+    from conftest import run_cli
+
+    out = tmp_path / "f.parquet"
+    for args, says in ((["--engage-below", "4"], "need --identify-in-flight"),
+                       (["--change-at", "30"], "--change-at takes --change-length"),
+                       (["--identify-in-flight", "--mavlink", "udp:127.0.0.1:0"], "run-controller --identify-in-flight")):
+        r = run_cli("simulate", "-o", out, "--duration", "20", *args, check=2)
+        assert says in r.stderr and "Traceback" not in r.stderr
+    assert not out.exists()

@@ -1,0 +1,152 @@
+"""Issue 26: identify in the air and hand over from the PID to the MPC, in process.
+
+Per payload (0.5, 1, 2 m single; 0.5 + 0.6 m double) and seed, from take-off on a random step
+schedule (thesis Table 4.1): the PID flies, control.inflight's hand-over identifies every 5 s and
+engages the MPC when a controller passes its checks (simulate --identify-in-flight's defaults).
+Measured: the engagement time; swing RMS after it against the PID alone over the same span (same
+seed and noise) and against the controller export-mpc's workflow makes offline from a 240 s PID
+flight of another seed, engaged at the same instant; the identifications' wall time; the per-tick
+wall cost with the recursive identifier running (the recording and RLS update alone, and the whole
+tick with the MPC). The payload-change scenario: a 1 m cable lengthened to 2 m at 90 s (a new
+controller within 30 s? the swing after the change against the PID's). One JSON line per case,
+then tables.
+
+    python benchmarks/bench_inflight.py [--seeds 11,12,13] [--payloads l0.5,l1,l2,double] [--duration 150]
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import math
+import sys
+import time
+
+import numpy as np
+
+from payloadctl.control.closed_loop import RunnerHook
+from payloadctl.control.inflight import fly_identifying, identify_for_control, span_report
+from payloadctl.numerics import single_threaded_blas
+from payloadctl.runner import Runner
+from payloadctl.sim import SimParams, random_step_schedule, simulate
+
+PAYLOADS = {"l0.5": SimParams(length=0.5), "l1": SimParams(length=1.0), "l2": SimParams(length=2.0),
+            "double": SimParams(payload="double", length=0.5, mass=0.2, length2=0.6, mass2=0.1)}
+#: the offline controller's flight: 240 s of PID on another seed (export-mpc's workflow on it)
+OFFLINE_S, OFFLINE_SEED = 240.0, 1000
+
+
+class EngageAt:
+    """The PID until `t_s` [s from take-off], then the runner (reset there): the offline controller
+    handed over at the in-flight controller's instant."""
+
+    def __init__(self, runner, t_s: float, clock_start_s: float):
+        self.hook, self.t, self.ts = RunnerHook(runner), clock_start_s + t_s, runner.ts
+        runner.reset()
+
+    def command(self, t, signals):
+        return (math.nan, math.nan) if t < self.t - 1e-9 else self.hook.command(t, signals)
+
+
+def offline_controller(params):
+    flight = simulate(params, random_step_schedule(OFFLINE_S, seed=OFFLINE_SEED), OFFLINE_S, seed=OFFLINE_SEED)
+    design, checks = identify_for_control(flight.to_flight(0.03))
+    return design, checks
+
+
+def _rms(result, first):
+    sig = result.truth["signals"]
+    a = np.hypot(sig["swing_n"][first:], sig["swing_e"][first:])
+    return float(np.sqrt(np.mean(a * a)))
+
+
+def case(name: str, seed: int, duration: float, offline: dict, change=None) -> dict:
+    params = PAYLOADS[name]
+    schedule = random_step_schedule(duration, seed=seed)
+    t0 = time.perf_counter()
+    with single_threaded_blas():
+        result, hook = fly_identifying(params, schedule, duration, seed, payload_change=change)
+    wall = time.perf_counter() - t0
+    pid = simulate(params, schedule, duration, seed, payload_change=change)
+    report = span_report(result, pid, hook)
+    out = {"payload": name, "seed": seed, "duration_s": duration, "wall_s": round(wall, 1), **report}
+    peak = float(np.max(np.abs(result.truth["signals"]["swing_n"])))
+    out["swing_peak_deg"], out["pid_swing_peak_deg"] = math.degrees(peak), math.degrees(
+        float(np.max(np.abs(pid.truth["signals"]["swing_n"]))))
+    out["events"] = [{k: e[k] for k in e if k not in ("checks", "agree_with")} |
+                     ({"failed": [c["check"] for c in e["checks"] if not c["passed"]]} if "checks" in e else {})
+                     for e in hook.handover.events]
+    design = offline.get(name)
+    if design is not None and hook.handover.first_engaged_s is not None:
+        te = hook.handover.first_engaged_s
+        other = simulate(params, schedule, duration, seed, payload_change=change,
+                         controller=EngageAt(Runner(design.document), te, params.clock_start_s))
+        k = int(np.searchsorted(result.truth["signals"]["time"] - result.truth["signals"]["time"][0], te))
+        out["offline_after_swing_rms_rad"] = _rms(other, k)
+        out["vs_offline"] = out["after"]["swing_rms_rad"] / out["offline_after_swing_rms_rad"]
+    return out
+
+
+def table(rows: list) -> str:
+    lines = [f"{'payload':>8} {'seed':>4} | {'engaged s':>9} {'ids':>3} {'swaps':>5} {'dis':>3} | {'after RMS':>9} "
+             f"{'PID':>6} {'xPID':>5} {'xoffline':>8} | {'wall med':>8} {'max':>5} | {'id p99 us':>9} {'tick p99 us':>11}"]
+    for r in rows:
+        after = r.get("after") or {}
+        lines.append(
+            f"{r['payload']:>8} {r['seed']:>4} | {str(r['engaged_at_s']):>9} {r['identifications']:>3} {r['swaps']:>5} "
+            f"{r['disengagements']:>3} | {_deg(after.get('swing_rms_rad')):>9} {_deg(after.get('pid_swing_rms_rad')):>6} "
+            f"{_num(after.get('ratio')):>5} {_num(r.get('vs_offline')):>8} | {_num(r['wall_s_median'], 1):>8} "
+            f"{_num(r['wall_s_max'], 1):>5} | {r['tick_us']['identifier_p99']:>9.0f} {r['tick_us']['p99']:>11.0f}")
+    return "\n".join(lines)
+
+
+def _deg(v):
+    return "-" if v is None else f"{math.degrees(v):.2f}"
+
+
+def _num(v, digits=2):
+    return "-" if v is None else f"{v:.{digits}f}"
+
+
+def main(argv=None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--seeds", default="11,12,13")
+    ap.add_argument("--payloads", default=",".join(PAYLOADS))
+    ap.add_argument("--duration", type=float, default=150.0)
+    ap.add_argument("--change", action=argparse.BooleanOptionalAction, default=True,
+                    help="also the payload-change scenario (1 m -> 2 m at 90 s of 180 s)")
+    a = ap.parse_args(argv)
+    seeds = [int(s) for s in a.seeds.split(",")]
+    names = a.payloads.split(",")
+    offline = {}
+    for name in names:
+        design, checks = offline_controller(PAYLOADS[name])
+        offline[name] = design
+        print(json.dumps({"offline": name, "passed": checks["passed"], "swing_mode": checks["swing_mode"],
+                          "failed": [c["check"] for c in checks["checks"] if not c["passed"]]}), flush=True)
+    rows = []
+    for seed in seeds:
+        for name in names:
+            rows.append(case(name, seed, a.duration, offline))
+            print(json.dumps(rows[-1]), flush=True)
+    print(table(rows))
+    if a.change:
+        longer = dataclasses.replace(PAYLOADS["l1"], length=2.0)
+        changed = []
+        for seed in seeds:
+            r = case("l1", seed, 180.0, {}, change=(90.0, longer))
+            swaps = [e["t_s"] for e in r["events"] if e["event"] == "swap" and e["t_s"] >= 90.0]
+            r["new_controller_after_change_s"] = swaps[0] - 90.0 if swaps else None
+            changed.append(r)
+            print(json.dumps(r), flush=True)
+        print("payload change 1 m -> 2 m at 90 s:")
+        for r in changed:
+            c = r.get("after_change") or {}
+            print(f"  seed {r['seed']}: engaged {r['engaged_at_s']} s, new controller {r['new_controller_after_change_s']} s "
+                  f"after the change, swing RMS after it {_deg(c.get('swing_rms_rad'))} deg vs PID "
+                  f"{_deg(c.get('pid_swing_rms_rad'))} ({_num(c.get('ratio'))}x), disengagements {r['disengagements']}")
+
+
+if __name__ == "__main__":
+    sys.exit(main())
