@@ -388,19 +388,23 @@ class InflightHook:
         self.identify, self.identify_options = identify, identify_options
         self.tick_seconds = []  # per tick: the hand-over's decisions, the MPC when engaged, the recording and identifier
         self.identifier_seconds = []  # per tick: the recording, the recursive update and the schedule alone
+        #: the same as this thread's CPU time (without the waits of a loaded machine's scheduler)
+        self.tick_cpu_seconds, self.identifier_cpu_seconds = [], []
         self.commands = []  # (t, north, east) the flight's commands, NaN where the PID flew
 
     def command(self, t: float, signals: dict) -> tuple[float, float]:
         h = self.handover
-        start = time.perf_counter()
+        start, cpu_start = time.perf_counter(), time.thread_time()
         north, east = h.step(t, signals)
         applied = (signals["an_sp"] if math.isnan(north) else north, signals["ae_sp"] if math.isnan(east) else east)
-        middle = time.perf_counter()
+        middle, cpu_middle = time.perf_counter(), time.thread_time()
         h.observe(t, signals, applied)
         request = h.request(t)
-        end = time.perf_counter()
+        end, cpu_end = time.perf_counter(), time.thread_time()
         self.tick_seconds.append(end - start)
         self.identifier_seconds.append(end - middle)
+        self.tick_cpu_seconds.append(cpu_end - cpu_start)
+        self.identifier_cpu_seconds.append(cpu_end - cpu_middle)
         if request is not None:
             start = time.perf_counter()
             design, checks = self.identify(request.flight, previous_modes=request.previous_modes,
@@ -430,7 +434,8 @@ def _swing_rms(result, first: int, last: int | None = None) -> float | None:
 def span_report(result, pid, hook) -> dict:
     """The in-flight flight against the PID alone (`pid`, or None) on the same schedule, seed and noise: the hand-over's
     summary, swing RMS [rad] before and after the first engagement (and the PID's over the same
-    spans, their ratio), after the payload change if any, and the per-tick wall cost [us]."""
+    spans, their ratio), after the payload change if any, and the per-tick cost [us] (wall, and this
+    thread's CPU time)."""
     h = hook.handover
     out = dict(h.summary())
     time_ = np.asarray(result.truth["signals"]["time"])
@@ -447,8 +452,9 @@ def span_report(result, pid, hook) -> dict:
         ours, theirs = _swing_rms(result, first, last), None if pid is None else _swing_rms(pid, first, last)
         out[name] = {"swing_rms_rad": ours, "pid_swing_rms_rad": theirs,
                      "ratio": ours / theirs if ours is not None and theirs else None}
-    ticks = np.asarray(hook.tick_seconds) * 1e6
-    ident = np.asarray(hook.identifier_seconds) * 1e6
-    out["tick_us"] = {"median": float(np.median(ticks)), "p99": float(np.percentile(ticks, 99)),
-                      "identifier_median": float(np.median(ident)), "identifier_p99": float(np.percentile(ident, 99))}
+    out["tick_us"] = {}
+    for key, values in (("", hook.tick_seconds), ("identifier_", hook.identifier_seconds),
+                        ("cpu_", hook.tick_cpu_seconds), ("identifier_cpu_", hook.identifier_cpu_seconds)):
+        us = np.asarray(values) * 1e6
+        out["tick_us"].update({f"{key}median": float(np.median(us)), f"{key}p99": float(np.percentile(us, 99))})
     return out
