@@ -35,9 +35,9 @@ def test_recursive_matches_batch_least_squares(compiled):
     rls = RecursiveDMDc(q, forgetting=1.0, initial_covariance=1e3, compiled=compiled)
     for k in range(len(y)):
         rls.update(y[k], u[k])
-    theta = _batch_ridge(y, u, q, 1e-3)
+    coefficients = _batch_ridge(y, u, q, 1e-3)
     assert rls.updates == len(y) - q
-    np.testing.assert_allclose(rls.theta, theta, rtol=1e-6, atol=1e-8)
+    np.testing.assert_allclose(rls.coefficients, coefficients, rtol=1e-6, atol=1e-8)
     model = rls.model()
     # the model's true dynamics and offset: the swing's double pole at |z| = sqrt(0.97)
     assert model.A.shape == (6, 6) and model.u_bar == pytest.approx([0.3], abs=0.02)

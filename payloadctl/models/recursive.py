@@ -20,30 +20,31 @@ from ..errors import DataError
 from ..linear import LinearModel, delay_model, delay_shift
 
 
-def rls_update_reference(theta: np.ndarray, P: np.ndarray, phi: np.ndarray, target: np.ndarray,
+def rls_update_reference(coefficients: np.ndarray, covariance: np.ndarray, phi: np.ndarray, target: np.ndarray,
                          forgetting: float) -> None:
     """One recursive least-squares step in place (plain numpy; `rls_update` is the compiled copy):
-    gain k = P phi / (lambda + phi' P phi), theta += k (target - theta' phi)', P = (P - k phi' P) / lambda.
-    `theta` (m, ny) regresses target (ny,) on phi (m,)."""
-    p_phi = P @ phi
+    with the parameter covariance P (`covariance`), gain k = P phi / (lambda + phi' P phi),
+    coefficients += k (target - coefficients' phi)', P = (P - k phi' P) / lambda.
+    `coefficients` (m, ny) regress target (ny,) on phi (m,): G transposed, in phi's order."""
+    p_phi = covariance @ phi
     gain = p_phi / (forgetting + phi @ p_phi)
-    theta += np.outer(gain, target - phi @ theta)
-    P -= np.outer(gain, p_phi)
-    P /= forgetting
+    coefficients += np.outer(gain, target - phi @ coefficients)
+    covariance -= np.outer(gain, p_phi)
+    covariance /= forgetting
 
 
 @njit(cache=True)
-def rls_update(theta, P, phi, target, forgetting, work):
-    """`rls_update_reference`, compiled, without temporaries (`work`: (2, m) scratch); P stays
+def rls_update(coefficients, covariance, phi, target, forgetting, work):
+    """`rls_update_reference`, compiled, without temporaries (`work`: (2, m) scratch); the covariance stays
     symmetric (the lower triangle mirrors the upper)."""
-    m, ny = theta.shape
+    m, ny = coefficients.shape
     p_phi = work[0]
     gain = work[1]
     denom = forgetting
     for i in range(m):
         s = 0.0
         for j in range(m):
-            s += P[i, j] * phi[j]
+            s += covariance[i, j] * phi[j]
         p_phi[i] = s
         denom += phi[i] * s
     for i in range(m):
@@ -51,17 +52,17 @@ def rls_update(theta, P, phi, target, forgetting, work):
     for o in range(ny):
         pred = 0.0
         for i in range(m):
-            pred += phi[i] * theta[i, o]
+            pred += phi[i] * coefficients[i, o]
         err = target[o] - pred
         for i in range(m):
-            theta[i, o] += gain[i] * err
+            coefficients[i, o] += gain[i] * err
     inv = 1.0 / forgetting
     for i in range(m):
         gi = gain[i]
         for j in range(i, m):
-            v = (P[i, j] - gi * p_phi[j]) * inv
-            P[i, j] = v
-            P[j, i] = v
+            v = (covariance[i, j] - gi * p_phi[j]) * inv
+            covariance[i, j] = v
+            covariance[j, i] = v
 
 
 class RecursiveDMDc:
@@ -99,10 +100,10 @@ class RecursiveDMDc:
         self.reset()
 
     def reset(self) -> None:
-        """Forget everything: G = 0, P = P_0, no past outputs."""
+        """Forget everything: G = 0, the covariance P_0, no past outputs."""
         m = self.n_regressors
-        self.theta = np.zeros((m, self._ny))
-        self.P = self.initial_covariance * np.eye(m)
+        self.coefficients = np.zeros((m, self._ny))
+        self.covariance = self.initial_covariance * np.eye(m)
         self._work = np.zeros((2, m))
         self._phi = np.zeros(m)
         self._phi[-1] = 1.0
@@ -122,9 +123,9 @@ class RecursiveDMDc:
         phi = self._phi
         if self.samples >= q:
             if self.compiled:
-                rls_update(self.theta, self.P, phi, y, self.forgetting, self._work)
+                rls_update(self.coefficients, self.covariance, phi, y, self.forgetting, self._work)
             else:
-                rls_update_reference(self.theta, self.P, phi, y, self.forgetting)
+                rls_update_reference(self.coefficients, self.covariance, phi, y, self.forgetting)
             self.updates += 1
         phi[ny : ny * q] = phi[: ny * (q - 1)].copy()  # the delay shift, newest first
         phi[:ny] = y
@@ -134,7 +135,7 @@ class RecursiveDMDc:
     @property
     def output_rows(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(A_top (ny, ny q), B (ny, nu), c (ny,)): y_{k+1} = A_top x_k + B u_k + c."""
-        g = self.theta.T
+        g = self.coefficients.T
         nq = self._ny * self.delays
         return g[:, :nq].copy(), g[:, nq : nq + self._nu].copy(), g[:, -1].copy()
 
