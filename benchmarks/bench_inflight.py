@@ -66,7 +66,7 @@ def case(name: str, seed: int, duration: float, offline: dict, change=None) -> d
     schedule = random_step_schedule(duration, seed=seed)
     t0 = time.perf_counter()
     with single_threaded_blas():
-        result, hook = fly_identifying(params, schedule, duration, seed, payload_change=change)
+        result, hook = fly_identifying(params, schedule, duration, Runner, seed, payload_change=change)
     wall = time.perf_counter() - t0
     pid = simulate(params, schedule, duration, seed, payload_change=change)
     report = span_report(result, pid, hook)

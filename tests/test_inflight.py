@@ -66,7 +66,9 @@ def test_identify_in_flight_engages_and_beats_the_pid():
     from payloadctl.sim import SimParams, random_step_schedule, simulate
 
     params, schedule = SimParams(length=1.0), random_step_schedule(45, seed=1)
-    result, hook = fly_identifying(params, schedule, 45, seed=1, settings=HandoverSettings(watch_every_s=60.0))
+    from payloadctl.runner import Runner
+
+    result, hook = fly_identifying(params, schedule, 45, Runner, seed=1, settings=HandoverSettings(watch_every_s=60.0))
     report = span_report(result, simulate(params, schedule, 45, seed=1), hook)
     events = [e["event"] for e in hook.handover.events]
     assert events.count("engage") == 1 and "disengage" not in events

@@ -202,7 +202,10 @@ def simulate_command(
     elif identify_in_flight:
         from ..control.inflight import HandoverSettings, InflightHook
 
-        hook = InflightHook(profile.ts, HandoverSettings(identify_every_s=identify_every, engage_below_deg=engage_below))
+        from ..runner import Runner
+
+        hook = InflightHook(lambda document: Runner(document, limits=profile.limits), profile.ts,
+                            HandoverSettings(identify_every_s=identify_every, engage_below_deg=engage_below))
         info(f"identifying in flight every {identify_every:g} s from {hook.handover.settings.first_after_s:g} s on "
              f"({duration:g} s of simulated flight)")
         with options({"duration": "--duration", "change_at": "--change-at"}):

@@ -192,8 +192,8 @@ class Handover:
     """
 
     ts: float
+    runner_factory: object  # a controller document -> its runner (runner.Runner: the layer above builds it)
     settings: HandoverSettings = field(default_factory=HandoverSettings)
-    runner_factory: object = None  # document -> a runner (default: runner.Runner)
     events: list = field(default_factory=list)
 
     def __post_init__(self):
@@ -295,11 +295,7 @@ class Handover:
             self.ready = (runner, checks) if runner is not None and self.engaged is None else None
 
     def _runner(self, document):
-        if self.runner_factory is not None:
-            return self.runner_factory(document)
-        from ..runner import Runner
-
-        return Runner(document)
+        return self.runner_factory(document)
 
     # --- decisions -------------------------------------------------------------------------------
     def _rel(self, t: float) -> float:
@@ -381,10 +377,10 @@ class InflightHook:
     time of every tick without identification is kept in `tick_seconds` (the identifier's and the
     MPC's cost, what the runner pays per tick; identifications run in a worker there)."""
 
-    def __init__(self, ts: float = 0.03, settings: HandoverSettings | None = None, identify=identify_for_control,
-                 **identify_options):
+    def __init__(self, runner_factory, ts: float = 0.03, settings: HandoverSettings | None = None,
+                 identify=identify_for_control, **identify_options):
         self.ts = ts
-        self.handover = Handover(ts, settings or HandoverSettings())
+        self.handover = Handover(ts, runner_factory, settings or HandoverSettings())
         self.identify, self.identify_options = identify, identify_options
         self.tick_seconds = []  # per tick: the hand-over's decisions, the MPC when engaged, the recording and identifier
         self.identifier_seconds = []  # per tick: the recording, the recursive update and the schedule alone
@@ -414,13 +410,13 @@ class InflightHook:
         return north, east
 
 
-def fly_identifying(params, schedule, duration: float, seed: int = 0, settings: HandoverSettings | None = None,
-                    payload_change=None, ts: float = 0.03):
+def fly_identifying(params, schedule, duration: float, runner_factory, seed: int = 0,
+                    settings: HandoverSettings | None = None, payload_change=None, ts: float = 0.03):
     """A simulated flight from take-off with the PID flying and the hand-over identifying in flight
-    (InflightHook): (sim.SimResult, the hook)."""
+    (InflightHook; `runner_factory`: document -> runner, e.g. runner.Runner): (sim.SimResult, the hook)."""
     from ..sim import simulate
 
-    hook = InflightHook(ts, settings)
+    hook = InflightHook(runner_factory, ts, settings)
     return simulate(params, schedule, duration, seed, controller=hook, payload_change=payload_change), hook
 
 
