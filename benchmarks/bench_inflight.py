@@ -6,8 +6,8 @@ engages the MPC when a controller passes its checks (simulate --identify-in-flig
 Measured: the engagement time; swing RMS after it against the PID alone over the same span (same
 seed and noise) and against the controller export-mpc's workflow makes offline from a 240 s PID
 flight of another seed, engaged at the same instant; the identifications' wall time; the per-tick
-wall cost with the recursive identifier running (the recording and RLS update alone, and the whole
-tick with the MPC). The payload-change scenario: a 1 m cable lengthened to 2 m at 90 s (a new
+cost with the recursive identifier running (the recording and RLS update alone, and the whole tick
+with the MPC; the thread's CPU time in the table, wall times in the JSON lines). The payload-change scenario: a 1 m cable lengthened to 2 m at 90 s (a new
 controller within 30 s? the swing after the change against the PID's). One JSON line per case,
 then tables.
 
@@ -90,14 +90,14 @@ def case(name: str, seed: int, duration: float, offline: dict, change=None) -> d
 
 def table(rows: list) -> str:
     lines = [f"{'payload':>8} {'seed':>4} | {'engaged s':>9} {'ids':>3} {'swaps':>5} {'dis':>3} | {'after RMS':>9} "
-             f"{'PID':>6} {'xPID':>5} {'xoffline':>8} | {'wall med':>8} {'max':>5} | {'id p99 us':>9} {'tick p99 us':>11}"]
+             f"{'PID':>6} {'xPID':>5} {'xoffline':>8} | {'wall med':>8} {'max':>5} | {'id cpu p99 us':>13} {'tick cpu p99 us':>15}"]
     for r in rows:
         after = r.get("after") or {}
         lines.append(
             f"{r['payload']:>8} {r['seed']:>4} | {str(r['engaged_at_s']):>9} {r['identifications']:>3} {r['swaps']:>5} "
             f"{r['disengagements']:>3} | {_deg(after.get('swing_rms_rad')):>9} {_deg(after.get('pid_swing_rms_rad')):>6} "
             f"{_num(after.get('ratio')):>5} {_num(r.get('vs_offline')):>8} | {_num(r['wall_s_median'], 1):>8} "
-            f"{_num(r['wall_s_max'], 1):>5} | {r['tick_us']['identifier_p99']:>9.0f} {r['tick_us']['p99']:>11.0f}")
+            f"{_num(r['wall_s_max'], 1):>5} | {r['tick_us']['identifier_cpu_p99']:>13.0f} {r['tick_us']['cpu_p99']:>15.0f}")
     return "\n".join(lines)
 
 
