@@ -11,7 +11,7 @@ with the MPC; the thread's CPU time in the table, wall times in the JSON lines).
 controller within 30 s? the swing after the change against the PID's). One JSON line per case,
 then tables.
 
-    python benchmarks/bench_inflight.py [--seeds 11,12,13] [--payloads l0.5,l1,l2,double] [--duration 150]
+    python benchmarks/bench_inflight.py [--seeds 11,12,13] [--payloads l0.5,l1,l2,double] [--duration 150] [--latency 2]
 """
 
 from __future__ import annotations
@@ -26,7 +26,7 @@ import time
 import numpy as np
 
 from payloadctl.control.closed_loop import RunnerHook
-from payloadctl.control.inflight import fly_identifying, identify_for_control, span_report
+from payloadctl.control.inflight import HandoverSettings, fly_identifying, identify_for_control, span_report
 from payloadctl.numerics import single_threaded_blas
 from payloadctl.runner import Runner
 from payloadctl.sim import SimParams, random_step_schedule, simulate
@@ -61,12 +61,13 @@ def _rms(result, first):
     return float(np.sqrt(np.mean(a * a)))
 
 
-def case(name: str, seed: int, duration: float, offline: dict, change=None) -> dict:
+def case(name: str, seed: int, duration: float, offline: dict, change=None, latency_s: float = 2.0) -> dict:
     params = PAYLOADS[name]
     schedule = random_step_schedule(duration, seed=seed)
     t0 = time.perf_counter()
     with single_threaded_blas():
-        result, hook = fly_identifying(params, schedule, duration, Runner, seed, payload_change=change)
+        result, hook = fly_identifying(params, schedule, duration, Runner, seed, payload_change=change,
+                                       settings=HandoverSettings(latency_s=latency_s))
     wall = time.perf_counter() - t0
     pid = simulate(params, schedule, duration, seed, payload_change=change)
     report = span_report(result, pid, hook)
@@ -114,6 +115,7 @@ def main(argv=None) -> None:
     ap.add_argument("--seeds", default="11,12,13")
     ap.add_argument("--payloads", default=",".join(PAYLOADS))
     ap.add_argument("--duration", type=float, default=150.0)
+    ap.add_argument("--latency", type=float, default=2.0, help="s of flight from an identification's data end to its use")
     ap.add_argument("--change", action=argparse.BooleanOptionalAction, default=True,
                     help="also the payload-change scenario (1 m -> 2 m at 90 s of 180 s)")
     a = ap.parse_args(argv)
@@ -128,14 +130,14 @@ def main(argv=None) -> None:
     rows = []
     for seed in seeds:
         for name in names:
-            rows.append(case(name, seed, a.duration, offline))
+            rows.append(case(name, seed, a.duration, offline, latency_s=a.latency))
             print(json.dumps(rows[-1]), flush=True)
     print(table(rows))
     if a.change:
         longer = dataclasses.replace(PAYLOADS["l1"], length=2.0)
         changed = []
         for seed in seeds:
-            r = case("l1", seed, 180.0, {}, change=(90.0, longer))
+            r = case("l1", seed, 180.0, {}, change=(90.0, longer), latency_s=a.latency)
             swaps = [e["t_s"] for e in r["events"] if e["event"] == "swap" and e["t_s"] >= 90.0]
             r["new_controller_after_change_s"] = swaps[0] - 90.0 if swaps else None
             changed.append(r)
