@@ -194,9 +194,9 @@ def run_flight(job: dict, on_event=None, events=None) -> dict:
     """One flight's stages in its folder `job["folder"]` (created), then report.json and
     report.html there; returns the report document. Progress goes to `on_event(name, stage,
     done)` here or, from a worker process, onto the `events` queue."""
-    from . import _register
+    from . import register_all
 
-    _register([])  # every command module, as the single commands are run from here
+    register_all()  # every command module, as the single commands are run from here
     if job.get("threads"):  # one of several flights at once: the compiled kernels on one core each
         import numba
 
