@@ -1,0 +1,118 @@
+"""In-flight identification (issue 26): the recursive delay regression and the PID-to-MPC handover."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from payloadctl.models.recursive import RecursiveDMDc, rls_update, rls_update_reference
+
+
+def _system(n=600, seed=0):
+    """A lightly damped two-output, one-input system with an input offset (a pendulum on a cart, roughly)."""
+    rng = np.random.default_rng(seed)
+    u = np.repeat(rng.normal(size=n // 10), 10)[:, None] + 0.3
+    y = np.zeros((n, 2))
+    for k in range(2, n):
+        y[k, 0] = 0.95 * y[k - 1, 0] + 0.03 * (u[k - 1, 0] - 0.3) - 0.02 * y[k - 1, 1]
+        y[k, 1] = 1.9 * y[k - 1, 1] - 0.97 * y[k - 2, 1] - 0.01 * (u[k - 1, 0] - 0.3)
+    return y + 1e-4 * rng.normal(size=y.shape), u
+
+
+def _batch_ridge(y, u, q, delta):
+    """The batch ridge regression of y_{k+1} on [y_k; ...; y_{k-q+1}; u_k; 1] (what RLS with lambda 1 solves)."""
+    rows = [np.concatenate([y[k - j] for j in range(q)] + [u[k], [1.0]]) for k in range(q - 1, len(y) - 1)]
+    phi, target = np.array(rows), y[q:]
+    return np.linalg.solve(phi.T @ phi + delta * np.eye(phi.shape[1]), phi.T @ target)
+
+
+@pytest.mark.parametrize("compiled", [True, False])
+def test_recursive_matches_batch_least_squares(compiled):
+    y, u = _system()
+    q = 3
+    rls = RecursiveDMDc(q, forgetting=1.0, initial_covariance=1e3, compiled=compiled)
+    for k in range(len(y)):
+        rls.update(y[k], u[k])
+    coefficients = _batch_ridge(y, u, q, 1e-3)
+    assert rls.updates == len(y) - q
+    np.testing.assert_allclose(rls.coefficients, coefficients, rtol=1e-6, atol=1e-8)
+    model = rls.model()
+    # the model's true dynamics and offset: the swing's double pole at |z| = sqrt(0.97)
+    assert model.A.shape == (6, 6) and model.u_bar == pytest.approx([0.3], abs=0.02)
+    assert np.max(np.abs(np.linalg.eigvals(model.A))) == pytest.approx(math.sqrt(0.97), abs=2e-3)
+
+
+def test_compiled_update_is_the_reference():
+    rng = np.random.default_rng(3)
+    m, ny = 9, 2
+    a = rng.normal(size=(m, m))
+    P0, theta0 = a @ a.T + np.eye(m), rng.normal(size=(m, ny))
+    phi, target = rng.normal(size=m), rng.normal(size=ny)
+    P1, t1 = P0.copy(), theta0.copy()
+    P2, t2 = P0.copy(), theta0.copy()
+    rls_update_reference(t1, P1, phi, target, 0.99)
+    rls_update(t2, P2, phi, target, 0.99, np.zeros((2, m)))
+    assert not np.allclose(t1, theta0)
+    np.testing.assert_allclose(t2, t1, rtol=1e-12)
+    np.testing.assert_allclose(P2, P1, rtol=1e-12)
+
+
+def test_identify_in_flight_engages_and_beats_the_pid():
+    """From take-off on a 1 m pendulum: the PID flies, identifications agree by 29.5 s, the MPC engages
+    at a small swing and damps it to well under the PID's over the same span (same seed and noise)."""
+    from payloadctl.control.inflight import HandoverSettings, fly_identifying, span_report
+    from payloadctl.sim import SimParams, random_step_schedule, simulate
+
+    params, schedule = SimParams(length=1.0), random_step_schedule(45, seed=1)
+    from payloadctl.runner import Runner
+
+    result, hook = fly_identifying(params, schedule, 45, Runner, seed=1, settings=HandoverSettings(watch_every_s=60.0))
+    report = span_report(result, simulate(params, schedule, 45, seed=1), hook)
+    events = [e["event"] for e in hook.handover.events]
+    assert events.count("engage") == 1 and "disengage" not in events
+    engage = next(e for e in hook.handover.events if e["event"] == "engage")
+    passed = [e for e in hook.handover.events if e["event"] == "identification" and e["passed"]]
+    assert passed and passed[0]["t_s"] <= engage["t_s"] <= 35.0
+    assert abs(passed[0]["swing_mode"]["omega"] / params.swing_frequency - 1) < 0.05
+    assert report["before"]["ratio"] == pytest.approx(1.0)  # the PID flew alone until then
+    assert report["after"]["ratio"] < 0.6
+
+
+def test_payload_change_mid_flight_changes_the_swing_frequency():
+    """simulate's payload_change: the cable lengthened from 1 to 2 m at 20 s swings at the new
+    pendulum's frequency from then on (zero crossings), the PID flying throughout."""
+    import dataclasses
+
+    from payloadctl.sim import Schedule, SimParams, simulate
+
+    params = SimParams(length=1.0, initial_swing=(0.15, 0.0, 0.0, 0.0), sensor_noise_std=0.0)
+    longer = dataclasses.replace(params, length=2.0)
+    r = simulate(params, Schedule.steps([]), 40.0, seed=0, payload_change=(20.0, longer))
+    short, long_ = (simulate(p, Schedule.steps([]), 40.0, seed=0) for p in (params, longer))
+    t = r.truth["signals"]["time"] - r.truth["signals"]["time"][0]
+
+    def omega(result, first, last):
+        s = (t >= first) & (t < last)
+        swing = result.truth["signals"]["swing_n"][s]
+        up = np.flatnonzero((swing[:-1] < 0) & (swing[1:] >= 0))
+        return 2 * math.pi / np.mean(np.diff(t[s][up]))
+
+    before = t < 20.0
+    np.testing.assert_allclose(r.truth["signals"]["swing_n"][before], short.truth["signals"]["swing_n"][before], atol=1e-9)
+    assert omega(r, 22, 40) == pytest.approx(omega(long_, 2, 40), rel=0.02)
+    assert omega(r, 22, 40) < 0.8 * omega(short, 2, 40)
+    assert r.truth["payload_change"]["params"]["length"] == 2.0
+
+
+def test_inflight_options_are_checked_before_any_work(tmp_path):
+    from conftest import run_cli
+
+    out = tmp_path / "f.parquet"
+    for args, says in ((["--engage-below", "4"], "need --identify-in-flight"),
+                       (["--change-at", "30"], "--change-at takes --change-length"),
+                       (["--identify-in-flight", "--mavlink", "udp:127.0.0.1:0"], "run-controller --identify-in-flight")):
+        r = run_cli("simulate", "-o", out, "--duration", "20", *args, check=2)
+        assert says in r.stderr and "Traceback" not in r.stderr
+    assert not out.exists()
