@@ -27,13 +27,14 @@ def free_port() -> int:
 
 
 def fake_px4(port: int, received: list, measure_for_s: float, run_for_s: float, vz: float = 0.02,
-             swing: float = 0.05, vn_sp=None, vx: float = 0.5, system: int = 1, start_s: float = 0.0) -> None:
+             swing: float = 0.05, vn_sp=None, vx: float = 0.5, system: int = 1, start_s: float = 0.0,
+             stop: threading.Event | None = None) -> None:
     """PX4 stand-in (MAVLink system `system`, component 1): heartbeat, LOCAL_POSITION_NED and
     NAMED_VALUE_FLOAT swing_n (and vn_sp(t) when given) at 50 Hz from `start_s` until
-    `measure_for_s`, recording every message it receives until `run_for_s`."""
+    `measure_for_s`, recording every message it receives until `run_for_s` or until `stop` is set."""
     link = mavutil.mavlink_connection(f"udpout:127.0.0.1:{port}", source_system=system, source_component=1)
     t0 = time.monotonic()
-    while (now := time.monotonic() - t0) < run_for_s:
+    while (now := time.monotonic() - t0) < run_for_s and not (stop is not None and stop.is_set()):
         if start_s <= now < measure_for_s:
             ms = int(now * 1e3)
             link.mav.heartbeat_send(2, 12, 0, 0, 4)
@@ -166,12 +167,16 @@ def test_run_controller_exits_non_zero_on_a_nan_vertical_speed(tmp_path):
 
     path = tmp_path / "c.json"
     path.write_text(dumps_json(controller_document()[0]))
-    port, received = free_port(), []
-    px4 = threading.Thread(target=fake_px4, args=(port, received, 4.0, 4.0), kwargs={"vz": float("nan")})
+    port, received, stop = free_port(), [], threading.Event()
+    # the stand-in sends until the command has ended, however long a loaded machine takes to start it
+    px4 = threading.Thread(target=fake_px4, args=(port, received, 120.0, 120.0), kwargs={"vz": float("nan"), "stop": stop})
     px4.start()
-    r = run_cli("run-controller", path, "--connect", f"udpin:127.0.0.1:{port}", "--connect-timeout", "3.5",
-                "--duration", "1", check=3)
-    px4.join()
+    try:
+        r = run_cli("run-controller", path, "--connect", f"udpin:127.0.0.1:{port}", "--connect-timeout", "3.5",
+                    "--duration", "1", check=3)
+    finally:
+        stop.set()
+        px4.join()
     assert "non-finite measurement vd = nan" in r.stderr
     assert not [m for _, m in received if m.get_type() == "SET_POSITION_TARGET_LOCAL_NED"]
 
