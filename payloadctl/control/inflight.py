@@ -1,0 +1,456 @@
+"""In-flight identification (issue 26): the flight so far turned into a controller, and the hand-over
+from the vehicle's velocity PID to that MPC and back.
+
+    design, checks = identify_for_control(flight_so_far)    # search, design, guard
+    handover = Handover(ts=0.03)                             # the decisions, tick by tick
+
+`identify_for_control` is export-mpc's workflow on the single best validated model of the fast
+search (thesis sec. 4.6.2-4.6.3) over windows scaled to the flight's length, with the guard of
+control.structured (the structured pendulum within FREQUENCY_GUARD of the identified model's own
+dominant swing mode, damping below SWING_DAMPING_MAX). `Handover` records what the vehicle
+measures, says when an identification is due, and engages a controller only when it passed every
+check, the swing is small and no setpoint step is in progress; it disengages back to the PID when
+the swing grows past a bound or the controller fails a tick, and re-identifies on what it sees
+after. A `RecursiveDMDc` (models.recursive) runs every tick: an identification passes only when its
+swing mode agrees with the recursive model's or the previous identification's. While a controller
+flies, identification watches the recent flight and replaces the controller when the swing mode
+moved (a payload picked up or dropped, a cable length change). Core module: flight tables and arrays in, controller
+documents and JSON-able events out, no files; the caller runs identifications (in simulated time,
+a thread or a worker process) and hands the results back with `deliver`.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections import deque
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..errors import DataError
+from ..models.recursive import RecursiveDMDc
+from .structured import SWING_DAMPING_MAX, dominant_swing_mode
+
+#: the signals the hand-over records each tick (ad_sp is the vertical loop's and not flown here: 0)
+RECORDED = ("vn", "ve", "vd", "swing_n", "swing_e", "an_sp", "ae_sp", "vn_sp", "ve_sp")
+
+
+def search_windows(duration_s: float) -> dict:
+    """The search's windows for a flight of `duration_s` [s] (a third for the test window, at most
+    50 s; rollout horizons of at most 20 s; training lengths of 30-120 s cut to what remains; delays
+    up to a tenth of the training samples at 0.03 s): what issue 21's measurements flew."""
+    test = min(50.0, duration_s / 3)
+    horizon = min(20.0, test / 2.5)
+    train = duration_s - test - 1.0
+    return {"test_seconds": test, "horizon_seconds": horizon, "validation_seconds": min(30.0, 2 * horizon),
+            "train_seconds": sorted({min(t, train) for t in (30, 60, 90, 120)}),
+            "delays": range(2, max(3, min(60, int(train / 0.03 / 10))) + 1)}
+
+
+def _check(name: str, passed: bool, detail: str) -> dict:
+    return {"check": name, "passed": bool(passed), "detail": detail}
+
+
+#: NO_CONTROLLER's errors by the check they fail
+_FAILED_CHECK = {"UnstableModelError": "stable", "WrongWayModelError": "direction",
+                 "SwingModeMismatchError": "guard", "NoPendulumFitError": "pendulum"}
+
+
+def identify_for_control(flight, *, smoothed: bool = False, previous_modes: list | None = None,
+                         agree: float = 0.05, design_options: dict | None = None):
+    """The flight so far -> (design or None, checks).
+
+    Parameters
+    ----------
+    flight : Flight
+        The flight table so far (vn, swing_n, an_sp, ... on a uniform grid).
+    smoothed : bool
+        The table is already smoothed (else smoothing.smooth_flight's thesis defaults first).
+    previous_modes : list of dict, optional
+        Earlier swing modes {omega [rad/s], damping_ratio} (the recursive model's, the previous
+        identification's): the new one must agree with one of them within `agree` (relative
+        frequency) to pass ("consistent"; an empty list fails it: a controller needs two estimates
+        that agree); None: no such check (a controller from a whole flight, as export-mpc makes).
+    design_options : dict, optional
+        Options of control.export.design_controller.
+
+    Returns
+    -------
+    (control.export.Design or None, dict)
+        The design when every check passed; checks {passed, checks [{check, passed, detail}],
+        swing_mode {omega, damping_ratio} of the structured fit, model {delays, rank},
+        seconds {search, design}, samples}.
+    """
+    from ..models.search import search
+    from ..smoothing import smooth_flight
+    from .export import NO_CONTROLLER, design_controller
+
+    out = {"passed": False, "checks": [], "swing_mode": None, "model": None, "seconds": {},
+           "samples": int(len(flight.column("time")))}
+    duration = out["samples"] * flight.ts
+    t0 = time.perf_counter()
+    try:
+        table = flight if smoothed else smooth_flight(flight)
+        found = search(table, "dmdc", **search_windows(duration))
+        best = found.select("best")
+        model = found.fit_selected(best).model_
+    except DataError as exc:
+        out["checks"].append(_check("search", False, exc.message))
+        out["seconds"]["search"] = time.perf_counter() - t0
+        return None, out
+    out["seconds"]["search"] = time.perf_counter() - t0
+    out["model"] = {"delays": int(model.delays), "rank": int(model.rank)}
+    out["checks"].append(_check("search", True, f"best validated DMDc q={model.delays} p={model.rank} "
+                                f"on {duration:.1f} s"))
+    t1 = time.perf_counter()
+    try:
+        design = design_controller(model, **(design_options or {}))
+    except NO_CONTROLLER as exc:
+        out["seconds"]["design"] = time.perf_counter() - t1
+        out["checks"].append(_check(_FAILED_CHECK.get(type(exc).__name__, "design"), False, exc.message))
+        return None, out
+    out["seconds"]["design"] = time.perf_counter() - t1
+    fit = design.model.provenance["structured_fit"][0]
+    mode = {"omega": float(fit["omega_rad_s"]), "damping_ratio": float(fit["damping_ratio"])}
+    out["swing_mode"] = mode
+    out["checks"].append(_check("guard", True, f"structured pendulum {fit['omega_rad_s']:.3f} rad/s, damping "
+                                f"{fit['damping_ratio']:.3f}, the model's own mode {fit['mode_omega_rad_s']:.3f} rad/s"))
+    offs = [mode["omega"] / m["omega"] - 1.0 for m in previous_modes or []]
+    if previous_modes is not None:
+        out["checks"].append(_check("consistent", any(abs(o) <= agree for o in offs),
+                                    "no earlier swing mode to agree with" if not offs else
+                                    f"swing mode {', '.join(f'{100 * o:+.1f}%' for o in offs)} from the recursive "
+                                    f"model's or the previous identification's (at most {100 * agree:g}% from one)"))
+    out["passed"] = all(c["passed"] for c in out["checks"])
+    return (design if out["passed"] else None), out
+
+
+@dataclass
+class HandoverSettings:
+    """The hand-over's schedule and bounds.
+
+    identify_every_s [s]: between identifications while the PID flies; first_after_s [s]: flight
+    before the first (and after a disengagement); window_s [s]: identify on at most the last this
+    many seconds; engage_below_deg [deg]: the swing amplitude (largest swing over the last swing
+    period) below which a controller engages (None: half the controller's soft swing bound);
+    disengage_above_deg [deg]: the swing that hands back to the PID (None: twice the soft bound);
+    quiet_s [s]: no setpoint change for this long before engaging; agree [1]: an identification's
+    swing mode agrees with the recursive model's or the previous identification's within this (its
+    "consistent" check); watch_every_s, watch_s [s]: while a controller flies, identify every
+    watch_every_s on the last watch_s (a payload change); change [1]: a consistent identification
+    whose swing mode is this far from the engaged controller's replaces it; latency_s [s of flight]:
+    an identification's result is used this long after its data end (in process: the deterministic
+    stand-in for its wall cost, which each event reports); recursive_delays: q of the recursive
+    model (models.recursive) that runs every tick.
+    """
+
+    identify_every_s: float = 5.0
+    first_after_s: float = 15.0
+    window_s: float = 120.0
+    engage_below_deg: float | None = None
+    disengage_above_deg: float | None = None
+    quiet_s: float = 3.0
+    agree: float = 0.05
+    watch_every_s: float = 10.0
+    watch_s: float = 30.0
+    change: float = 0.10
+    latency_s: float = 2.0
+    recursive_delays: int = 20
+
+    def __post_init__(self):
+        for name in ("identify_every_s", "first_after_s", "window_s", "watch_every_s", "watch_s"):
+            if not getattr(self, name) > 0:
+                raise DataError(f"{name} must be positive, got {getattr(self, name)}")
+        for name in ("engage_below_deg", "disengage_above_deg"):
+            value = getattr(self, name)
+            if value is not None and not (0 < value < 90):
+                raise DataError(f"{name} must be in (0, 90) deg, got {value}")
+        if not self.latency_s >= 0:
+            raise DataError(f"latency_s must be non-negative, got {self.latency_s}")
+
+
+@dataclass
+class Request:
+    """An identification to run: on `flight` (table.Flight), agreeing with `previous_modes`."""
+
+    t: float
+    flight: object
+    previous_modes: list
+    kind: str  # "identify" (the PID flies) or "watch" (a controller flies)
+
+
+@dataclass
+class Handover:
+    """The PID-to-MPC hand-over's state, tick by tick (module docstring).
+
+    Each tick: `step(t, signals)` returns the acceleration command (north, east) [m/s^2] of the
+    engaged controller, or NaN (the PID flies); `observe(t, signals, applied)` records the measured
+    signals and the acceleration setpoints in effect; `request(t)` gives an identification to run
+    (a Request) when one is due, whose result goes back through `deliver(request, design, checks,
+    wall_s, runner)`. `events` holds every identification and decision (JSON-able).
+    """
+
+    ts: float
+    runner_factory: object  # a controller document -> its runner (runner.Runner: the layer above builds it)
+    settings: HandoverSettings = field(default_factory=HandoverSettings)
+    events: list = field(default_factory=list)
+
+    def __post_init__(self):
+        self._columns = {name: [] for name in ("time", *RECORDED)}
+        self.t0 = None
+        self.since = None  # the first instant identification uses (take-off, or a disengagement)
+        self.next_identification = None
+        self.pending = []  # (available_at, runner or None, checks, request)
+        self.ready = None  # (runner, checks): passed, waiting for a small swing
+        self.engaged = None  # (runner, checks): flying
+        self.last_mode = None  # the swing mode of the last identification that had one
+        self.first_engaged_s = None
+        self.recursive = RecursiveDMDc(self.settings.recursive_delays, 0.999, ts=self.ts)
+        self._swing = deque()
+        self._last_reference = None
+        self._reference_changed = -math.inf
+
+    # --- recording -------------------------------------------------------------------------------
+    def observe(self, t: float, signals: dict, applied: tuple[float, float]) -> None:
+        """Record one tick: the measured signals and the acceleration setpoints (north, east) [m/s^2]
+        in effect from this tick on; the recursive model absorbs it."""
+        if self.t0 is None:
+            self.t0 = self.since = t
+            self.next_identification = t + self.settings.first_after_s
+        cols = self._columns
+        cols["time"].append(t)
+        for name in RECORDED:
+            cols[name].append(float(signals.get(name, 0.0)))
+        cols["an_sp"][-1], cols["ae_sp"][-1] = float(applied[0]), float(applied[1])
+        self.recursive.update((signals["vn"], signals["swing_n"]), (applied[0],))
+        self._swing.append((t, math.hypot(signals["swing_n"], signals.get("swing_e", 0.0))))
+        reference = (signals.get("vn_sp", 0.0), signals.get("ve_sp", 0.0))
+        if self._last_reference is not None and reference != self._last_reference:
+            self._reference_changed = t
+        self._last_reference = reference
+
+    def flight_so_far(self, seconds: float):
+        """The recorded flight since `since`, at most its last `seconds`, as a flight table (table.Flight)."""
+        from ..table import Flight, new_meta
+
+        time_ = np.asarray(self._columns["time"])
+        first = int(np.searchsorted(time_, max(self.since, time_[-1] - seconds) - 1e-9))
+        data = {name: np.asarray(values[first:], dtype=float) for name, values in self._columns.items()}
+        data["time"] = time_[first] + self.ts * np.arange(len(data["time"]))  # the tick grid
+        data["ad_sp"] = np.zeros(len(data["time"]))
+        return Flight(data, new_meta(self.ts, {"name": "in-flight", "sha256": None, "format": "in-flight"}))
+
+    def recursive_mode(self) -> dict | None:
+        """The recursive model's dominant swing mode {omega [rad/s], damping_ratio}, or None."""
+        if self.recursive.samples * self.ts < self.settings.first_after_s - 1e-9:
+            return None
+        m = self.recursive.model()
+        return dominant_swing_mode(m.A, m.B, m.C[[m.outputs.index("swing_n")]], m.ts)
+
+    # --- identification --------------------------------------------------------------------------
+    def request(self, t: float) -> Request | None:
+        """The identification due now, if any: while the PID flies, on the flight since `since` (at
+        most window_s), agreeing with the recursive model or the previous identification; while a
+        controller flies, on the last watch_s, agreeing with the previous watch."""
+        if self.next_identification is None or t + 1e-9 < self.next_identification:
+            return None
+        s = self.settings
+        if self.engaged is None:
+            self.next_identification = t + s.identify_every_s
+            modes = [m for m in (self.recursive_mode(), self.last_mode) if m is not None]
+            return Request(t, self.flight_so_far(s.window_s), modes, "identify")
+        self.next_identification = t + s.watch_every_s
+        return Request(t, self.flight_so_far(s.watch_s), [self.last_mode] if self.last_mode else [], "watch")
+
+    def deliver(self, request: Request, design, checks: dict, wall_s: float, runner=None) -> None:
+        """The result of `request`, usable from request.t + latency_s (`runner`: the design's runner,
+        built and self-tested by the caller off the tick; else built here)."""
+        if design is not None and runner is None:
+            runner = self._runner(design.document)
+        self.pending.append((request.t + self.settings.latency_s, runner, dict(checks, wall_s=round(wall_s, 3)), request))
+
+    def _take_pending(self, t: float) -> None:
+        while self.pending and self.pending[0][0] <= t + 1e-9:
+            _, runner, checks, request = self.pending.pop(0)
+            self.events.append({"event": "identification", "kind": request.kind, "t_s": self._rel(t),
+                                "data_end_s": self._rel(request.t), "data_s": round(checks["samples"] * self.ts, 2),
+                                "passed": checks["passed"], "swing_mode": checks["swing_mode"],
+                                "agree_with": request.previous_modes, "model": checks["model"],
+                                "wall_s": checks["wall_s"],
+                                "seconds": {k: round(v, 3) for k, v in checks["seconds"].items()},
+                                "checks": checks["checks"]})
+            if checks["swing_mode"] is not None:
+                self.last_mode = checks["swing_mode"]
+            if request.kind == "watch":
+                if runner is not None and self.engaged is not None:
+                    off = checks["swing_mode"]["omega"] / self.engaged[1]["swing_mode"]["omega"] - 1.0
+                    if abs(off) > self.settings.change:  # the payload changed: fly the new controller
+                        runner.reset()
+                        self.engaged = (runner, checks)
+                        self._decide(t, "swap", f"a consistent identification's swing mode is {100 * off:+.1f}% "
+                                     f"from the engaged controller's (more than {100 * self.settings.change:g}%)")
+                continue
+            # the newest evidence while the PID flies: a passing controller waits, a failure withdraws it
+            self.ready = (runner, checks) if runner is not None and self.engaged is None else None
+
+    def _runner(self, document):
+        return self.runner_factory(document)
+
+    # --- decisions -------------------------------------------------------------------------------
+    def _rel(self, t: float) -> float:
+        return round(t - self.t0, 3)
+
+    def _decide(self, t: float, what: str, why: str) -> None:
+        self.events.append({"event": what, "t_s": self._rel(t), "why": why})
+
+    def _amplitude(self, t: float, period_s: float) -> float:
+        """The largest swing [rad] over the last `period_s`."""
+        while self._swing and self._swing[0][0] < t - max(period_s, 10.0):
+            self._swing.popleft()
+        return max((a for s, a in self._swing if s >= t - period_s), default=0.0)
+
+    def _bounds(self, runner) -> tuple[float, float]:
+        """(engage below, disengage above) [rad] for `runner`'s controller."""
+        from .mpc import SWING_LIMIT_MIN_DEG
+
+        soft = runner.document["bounds"].get("swing_limit") or math.radians(SWING_LIMIT_MIN_DEG)
+        s = self.settings
+        engage = math.radians(s.engage_below_deg) if s.engage_below_deg is not None else 0.5 * soft
+        disengage = math.radians(s.disengage_above_deg) if s.disengage_above_deg is not None else 2.0 * soft
+        return engage, disengage
+
+    def step(self, t: float, signals: dict) -> tuple[float, float]:
+        """The acceleration command (north, east) [m/s^2] this tick: the engaged controller's, or NaN
+        (the PID flies). Takes finished identifications, engages and disengages as it goes."""
+        self._take_pending(t)
+        if self.engaged is None and self.ready is not None:
+            runner, checks = self.ready
+            engage, _ = self._bounds(runner)
+            amplitude = self._amplitude(t, 2 * math.pi / checks["swing_mode"]["omega"])
+            if amplitude < engage and t - self._reference_changed >= self.settings.quiet_s:
+                runner.reset()
+                self.engaged, self.ready = (runner, checks), None
+                self.next_identification = t + self.settings.watch_every_s
+                self.first_engaged_s = self._rel(t) if self.first_engaged_s is None else self.first_engaged_s
+                self._decide(t, "engage", f"swing {math.degrees(amplitude):.1f} deg over the last period "
+                             f"< {math.degrees(engage):.1f} deg, no setpoint change for {self.settings.quiet_s:g} s")
+        if self.engaged is None:
+            return math.nan, math.nan
+        runner, _ = self.engaged
+        _, disengage = self._bounds(runner)
+        swing = math.hypot(signals["swing_n"], signals.get("swing_e", 0.0))
+        why = None
+        if swing > disengage:
+            why = f"swing {math.degrees(swing):.1f} deg > {math.degrees(disengage):.1f} deg"
+        else:
+            try:
+                out = runner.command(signals)
+            except DataError as exc:
+                why = f"the controller refused a tick: {exc.message}"
+            else:
+                if runner.status not in (None, "solved", "solved inaccurate"):
+                    why = f"the MPC's solver ended {runner.status!r}"
+        if why is None:
+            return out.get("an_sp", math.nan), out.get("ae_sp", math.nan)
+        # back to the PID; identify afresh on what it flies from now on
+        self.engaged, self.ready, self.last_mode, self.pending, self.since = None, None, None, [], t
+        self.recursive.reset()
+        self.next_identification = t + self.settings.first_after_s
+        self._decide(t, "disengage", why + "; identifying afresh on what the PID flies from now on")
+        return math.nan, math.nan
+
+    def summary(self) -> dict:
+        """Counts and times of the flight so far (JSON-able)."""
+        kinds = [e["event"] for e in self.events]
+        walls = [e["wall_s"] for e in self.events if e["event"] == "identification"]
+        return {"engaged_at_s": self.first_engaged_s, "identifications": kinds.count("identification"),
+                "passed": sum(1 for e in self.events if e["event"] == "identification" and e["passed"]),
+                "engagements": kinds.count("engage"), "disengagements": kinds.count("disengage"),
+                "swaps": kinds.count("swap"), "wall_s_max": max(walls, default=None),
+                "wall_s_median": float(np.median(walls)) if walls else None, "engaged_now": self.engaged is not None}
+
+
+class InflightHook:
+    """The simulator's controller hook (sim.simulate's `controller`) flying a Handover in process:
+    identification runs synchronously in simulated time, its result used latency_s later; the wall
+    time of every tick without identification is kept in `tick_seconds` (the identifier's and the
+    MPC's cost, what the runner pays per tick; identifications run in a worker there)."""
+
+    def __init__(self, runner_factory, ts: float = 0.03, settings: HandoverSettings | None = None,
+                 identify=identify_for_control, **identify_options):
+        self.ts = ts
+        self.handover = Handover(ts, runner_factory, settings or HandoverSettings())
+        self.identify, self.identify_options = identify, identify_options
+        self.tick_seconds = []  # per tick: the hand-over's decisions, the MPC when engaged, the recording and identifier
+        self.identifier_seconds = []  # per tick: the recording, the recursive update and the schedule alone
+        #: the same as this thread's CPU time (without the waits of a loaded machine's scheduler)
+        self.tick_cpu_seconds, self.identifier_cpu_seconds = [], []
+        self.commands = []  # (t, north, east) the flight's commands, NaN where the PID flew
+
+    def command(self, t: float, signals: dict) -> tuple[float, float]:
+        h = self.handover
+        start, cpu_start = time.perf_counter(), time.thread_time()
+        north, east = h.step(t, signals)
+        applied = (signals["an_sp"] if math.isnan(north) else north, signals["ae_sp"] if math.isnan(east) else east)
+        middle, cpu_middle = time.perf_counter(), time.thread_time()
+        h.observe(t, signals, applied)
+        request = h.request(t)
+        end, cpu_end = time.perf_counter(), time.thread_time()
+        self.tick_seconds.append(end - start)
+        self.identifier_seconds.append(end - middle)
+        self.tick_cpu_seconds.append(cpu_end - cpu_start)
+        self.identifier_cpu_seconds.append(cpu_end - cpu_middle)
+        if request is not None:
+            start = time.perf_counter()
+            design, checks = self.identify(request.flight, previous_modes=request.previous_modes,
+                                           agree=h.settings.agree, **self.identify_options)
+            runner = None if design is None else h._runner(design.document)
+            h.deliver(request, design, checks, time.perf_counter() - start, runner)
+        return north, east
+
+
+def fly_identifying(params, schedule, duration: float, runner_factory, seed: int = 0,
+                    settings: HandoverSettings | None = None, payload_change=None, ts: float = 0.03):
+    """A simulated flight from take-off with the PID flying and the hand-over identifying in flight
+    (InflightHook; `runner_factory`: document -> runner, e.g. runner.Runner): (sim.SimResult, the hook)."""
+    from ..sim import simulate
+
+    hook = InflightHook(runner_factory, ts, settings)
+    return simulate(params, schedule, duration, seed, controller=hook, payload_change=payload_change), hook
+
+
+def _swing_rms(result, first: int, last: int | None = None) -> float | None:
+    """RMS of the true swing (north and east, link 1) [rad] over samples first..last of the log grid."""
+    sig = result.truth["signals"]
+    a = np.hypot(np.asarray(sig["swing_n"])[first:last], np.asarray(sig["swing_e"])[first:last])
+    return float(np.sqrt(np.mean(a * a))) if a.size else None
+
+
+def span_report(result, pid, hook) -> dict:
+    """The in-flight flight against the PID alone (`pid`, or None) on the same schedule, seed and noise: the hand-over's
+    summary, swing RMS [rad] before and after the first engagement (and the PID's over the same
+    spans, their ratio), after the payload change if any, and the per-tick cost [us] (wall, and this
+    thread's CPU time)."""
+    h = hook.handover
+    out = dict(h.summary())
+    time_ = np.asarray(result.truth["signals"]["time"])
+    rel = time_ - time_[0]
+    spans = {}
+    if h.first_engaged_s is not None:
+        k = int(np.searchsorted(rel, h.first_engaged_s))
+        spans["before"], spans["after"] = (0, k), (k, None)
+    change = result.truth.get("payload_change")
+    if change is not None:
+        k = int(np.searchsorted(rel, change["time_s"]))
+        spans["after_change"] = (k, None)
+    for name, (first, last) in spans.items():
+        ours, theirs = _swing_rms(result, first, last), None if pid is None else _swing_rms(pid, first, last)
+        out[name] = {"swing_rms_rad": ours, "pid_swing_rms_rad": theirs,
+                     "ratio": ours / theirs if ours is not None and theirs else None}
+    out["tick_us"] = {}
+    for key, values in (("", hook.tick_seconds), ("identifier_", hook.identifier_seconds),
+                        ("cpu_", hook.tick_cpu_seconds), ("identifier_cpu_", hook.identifier_cpu_seconds)):
+        us = np.asarray(values) * 1e6
+        out["tick_us"].update({f"{key}median": float(np.median(us)), f"{key}p99": float(np.percentile(us, 99))})
+    return out
