@@ -172,8 +172,8 @@ def test_run_controller_exits_non_zero_on_a_nan_vertical_speed(tmp_path):
     px4 = threading.Thread(target=fake_px4, args=(port, received, 120.0, 120.0), kwargs={"vz": float("nan"), "stop": stop})
     px4.start()
     try:
-        r = run_cli("run-controller", path, "--connect", f"udpin:127.0.0.1:{port}", "--connect-timeout", "3.5",
-                    "--duration", "1", check=3)
+        r = run_cli("run-controller", path, "--connect", f"udpin:127.0.0.1:{port}", "--connect-timeout", "60",
+                    "--duration", "1", check=3)  # the timeout a bound only: the NaN ends it at the first message
     finally:
         stop.set()
         px4.join()
