@@ -287,27 +287,26 @@ def test_the_honest_pick_is_within_ten_percent_of_the_grids_best_test_score_on_a
     assert 0 < pick.test_spread < pick.test_nmae and 0 < pick.validation_spread
 
 
-def test_the_default_rule_is_the_single_best_where_the_folds_fit_every_length_and_the_ensemble_where_they_clip():
-    """default_selection: on a flight whose training span lets both folds fit every training length
-    whole, the single best on validation (within 10 % of the grid's best test score there); on a
-    shorter one, where the folds clip the 90 s length, the ensemble; with cross-flight validation
-    (each length validated whole), the single best again. Search.select() takes the same rule."""
-    from payloadctl.models.search import default_selection, folds_cover_lengths
+def test_the_default_rule_compares_the_candidates_on_validation_on_long_and_short_records():
+    """auto_pick on a flight whose training span lets both folds fit every training length whole and
+    on a shorter one, where the folds clip the 90 s length: the single best on validation is within
+    10 % of the grid's best test score; Search.select() takes auto_pick's choice, refined, on both."""
+    from payloadctl.models.search import folds_cover_lengths
+    from payloadctl.models.search.select import auto_pick
 
     grid = spec("dmdc", delays=range(1, 9), ranks=RankRange(1, 13), train=(30.0, 60.0, 90.0))
     long = delay_system_flight(220.0, seed=12)
     result = run([long], ["f"], grid)
-    assert folds_cover_lengths([long], grid, result.lengths) and default_selection(result, [long]) == "best"
+    assert folds_cover_lengths([long], grid, result.lengths)
     c = result.columns
     assert c["nmae_mean"][select(result, "best")] <= 1.10 * c["nmae_mean"][select(result, "best", on="test")]
     short = delay_system_flight(160.0, seed=12)
     clipped = run([short], ["f"], grid)
     assert not folds_cover_lengths([short], grid, clipped.lengths)
-    assert default_selection(clipped, [short]) == "ensemble"
-    assert default_selection(clipped, [short], validate_on=long) == "best"
     found = Search(result, [long])  # the Python API's default pick is the CLI's: auto
     pick = found.select()
-    assert pick.how == "best" and pick.auto and pick.rows == [select(result, "best")]
+    how, chosen, versus = auto_pick(result, [long], select(result, "best"))
+    assert pick.how == how and pick.auto and pick.rows == chosen.rows and versus is not None
     assert pick.model.options["input_offset"]["refined"] and pick.model.delays == c["delays"][pick.rows[0]]
     assert pick.model.options["rows_refinement"]["radius_limit"] == 1.003
     assert np.max(pick.model.eigenvalue_magnitudes) < 1.003
@@ -321,8 +320,7 @@ def test_auto_on_a_short_record_compares_the_ensemble_with_the_single_best_on_va
     """auto_pick (issue 24): where the folds clip, both candidates are refined and validated; the
     ensemble is taken unless its validation NMAE is more than the margin above the single best's
     (margin -1: never; inf: always, the old rule by lengths alone), and the comparison carries both
-    scores and whether their difference exceeds the spread. On a long record: the single best, no
-    comparison. Search.select() reports the comparison in its summary."""
+    scores and whether their difference exceeds the spread. On a long record the same comparison. Search.select() reports the comparison in its summary."""
     from payloadctl.models.search import ensemble
     from payloadctl.models.search.select import AUTO_MARGIN, auto_pick
 
@@ -343,7 +341,8 @@ def test_auto_on_a_short_record_compares_the_ensemble_with_the_single_best_on_va
     assert auto_pick(result, [short], best, margin=np.inf)[1].rows == mixed.rows
     assert Search(result, [short]).select().summary["auto_comparison"] == versus
     long = delay_system_flight(220.0, seed=12)
-    assert auto_pick(run([long], ["f"], grid), [long], best)[0::2] == ("best", None)
+    long_result = run([long], ["f"], grid)
+    assert auto_pick(long_result, [long], select(long_result, "best"))[2]["margin"] == AUTO_MARGIN
 
 
 def test_the_refined_input_offset_recovers_the_true_one_and_the_default_pick_carries_it(tmp_path):

@@ -22,10 +22,10 @@ from .executors import execute, run, search
 from .grid import SELECT_ON, RankRange, ScoringWindow, SearchSpec, model_dimension, scoring_window
 from .result import Search, SearchResult, Selection, assemble
 from .scoring import score_training_length, warm_up
-from .select import (ENSEMBLE_BANDS, MARGINAL, Ensemble, default_selection, ensemble, ensemble_members,
+from .select import (ENSEMBLE_BANDS, MARGINAL, Ensemble, ensemble, ensemble_members,
                      folds_cover_lengths, lazy_radius, select)
 
 __all__ = ["ENSEMBLE_BANDS", "MARGINAL", "METHODS", "SELECT_ON", "Ensemble", "RankRange", "ScoringWindow", "Search",
-           "SearchResult", "SearchSpec", "Selection", "assemble", "default_selection", "ensemble",
+           "SearchResult", "SearchSpec", "Selection", "assemble", "ensemble",
            "ensemble_members", "execute", "folds_cover_lengths", "lazy_radius", "model_dimension", "run", "score_training_length", "scoring_window", "search",
            "select", "warm_up"]

@@ -206,9 +206,8 @@ class Search:
         Parameters
         ----------
         how : str, optional
-            "auto" (default when selecting on validation data: "best" where the validation folds
-            fit every training length whole or the validation is on another flight, else the
-            ensemble unless its validation NMAE is more than select.AUTO_MARGIN above the single best's
+            "auto" (default when selecting on validation data: the ensemble unless its validation
+            NMAE is more than select.AUTO_MARGIN above the single best's
             (select.auto_pick; the summary's `auto_comparison` says whether validation told them apart);
             either with its input offset and output rows refined on its training data), "ensemble",
             "best" (default on the test window) or "elbow".

@@ -1,6 +1,5 @@
 """Selection (thesis sec. 4.6.3, issue 13): the best and elbow picks, the lazy spectral radius,
-the default rule (default_selection: the single best where the folds fit every training length
-whole, else auto_pick compares the ensemble with the single best on validation) and the ensemble pick (an average of the best validated models, or the
+the default rule (auto_pick: the ensemble and the single best compared on validation) and the ensemble pick (an average of the best validated models, or the
 given members, with its input offset and output rows refined)."""
 
 from __future__ import annotations
@@ -121,31 +120,21 @@ def folds_cover_lengths(flights, spec: SearchSpec, lengths: list[int], validate_
     return True
 
 
-def default_selection(result: SearchResult, flights, validate_on=None) -> str:
-    """The default rule of the search with validation (issue 13): "best", the single combination with
-    the lowest validation NMAE, when the folds validate every training length at its real length (a
-    long flight, or cross-flight validation); else "ensemble", the average over training lengths and
-    delays, a hedge where the folds clipped the long lengths and so cannot tell the lengths apart.
-    Decided by the record lengths and the grid alone, never by a score."""
-    return "best" if folds_cover_lengths(flights, result.spec, result.lengths, validate_on) else "ensemble"
-
-
-# Relative margin of the auto rule on short records: the ensemble unless its validation NMAE exceeds the
-# single best's by more than this (issue 24; chosen leave-one-flight-out, benchmarks/bench_identification.py).
-AUTO_MARGIN = 0.2
+# Relative margin of the auto rule: the ensemble unless its validation NMAE exceeds the single best's by
+# more than this (issue 24; chosen leave-one-flight-out over the shared real flights and nine simulated
+# windy ones, benchmarks/bench_identification.py: 0.1 with no shortcut by record length on 12 of 13 folds).
+AUTO_MARGIN = 0.1
 
 
 def auto_pick(result: SearchResult, flights, best: int | None, validate_on=None,
               margin: float = AUTO_MARGIN) -> tuple[str, Ensemble | None, dict | None]:
-    """The "auto" pick (issue 24): where the folds fit every training length (default_selection's
-    "best"), the single best row refined; else both candidates are refined and scored on validation
-    (ensemble) and the ensemble is taken unless its validation NMAE exceeds the single best's by more
-    than `margin` (relative). Returns (how, pick, comparison); the comparison (None on long records)
-    holds both validation NMAEs and spreads and `told_apart`: their difference exceeds the larger
-    spread over rollouts and folds."""
+    """The "auto" pick (issue 24): both candidates, the ensemble and the single best row, are refined
+    and scored on validation, and the ensemble is taken unless its validation NMAE exceeds the single
+    best's by more than `margin` (relative), on every record length (the old shortcut to the single best
+    where the folds fit every training length tested up to 4.4x worse on simulated windy flights).
+    Returns (how, pick, comparison); the comparison holds both validation NMAEs and spreads and
+    `told_apart`: their difference exceeds the larger spread over rollouts and folds."""
     single = None if best is None else ensemble(result, flights, validate_on, members=[best])
-    if default_selection(result, flights, validate_on) == "best":
-        return "best", single, None
     mixed = ensemble(result, flights, validate_on)
     if mixed is None or single is None:
         return ("best", single, None) if mixed is None else ("ensemble", mixed, None)
