@@ -414,8 +414,7 @@ def _pipeline(job: dict, folder: Path, notify) -> dict:
         return _after_search(job, st, profile, profile_path, table, sensor, notify, pool)
     finally:
         if pool is not None:
-            pool.terminate()  # every task has returned by now, or an error or an interrupt ends them
-            pool.join()
+            _close_stage_pool(pool, failed=sys.exc_info()[1] is not None)
             del pool  # its queues' semaphores released now (the CLI ends with os._exit, without teardown):
             if sys.exc_info()[1] is not None:  # an error's or interrupt's traceback would keep them referenced
                 traceback.clear_frames(sys.exc_info()[1].__traceback__)
@@ -490,6 +489,28 @@ def stage_pool():
     import multiprocessing as mp
 
     return mp.get_context("spawn").Pool(2, initializer=_stage_worker_init)
+
+
+def _close_stage_pool(pool, failed: bool, grace_seconds: float = 10.0) -> None:
+    """End the stage pool: after the flight's stages (every task returned) the workers leave on
+    their own; after an error or an interrupt they are signalled (a stage under way rolls back)
+    and, should one not end within `grace_seconds` (the signal taken by one of its library threads
+    while its main thread waits for work), killed."""
+    import multiprocessing as mp
+    import threading
+
+    if not failed:
+        pool.close()
+        pool.join()
+        return
+    workers = mp.active_children()
+    ending = threading.Thread(target=lambda: (pool.terminate(), pool.join()), daemon=True)
+    ending.start()
+    ending.join(grace_seconds)
+    if ending.is_alive():
+        for worker in workers:
+            worker.kill()
+        ending.join()
 
 
 def _stage_worker_init() -> None:
