@@ -20,8 +20,9 @@ def test_each_command_is_dispatched_to_the_module_that_registers_it():
 
 
 def test_the_root_help_lists_each_command_as_its_own_help_begins():
-    """app.COMMAND_SUMMARIES (what --help lists without importing the commands) names every command
-    in order and cuts each one's help where click's listing does, for any terminal width."""
+    """app.COMMAND_SUMMARIES (what --help lists, in its order, without importing the commands) names
+    every command and no other, and cuts each one's help where click's listing does, for any terminal
+    width (the order the modules register in depends on what a process imported first)."""
     import inspect
 
     from typer._click.utils import make_default_short_help
@@ -31,7 +32,7 @@ def test_the_root_help_lists_each_command_as_its_own_help_begins():
 
     cli.register_all()
     helps = {info.name: info.help or inspect.getdoc(info.callback) for info in app.registered_commands}
-    assert list(COMMAND_SUMMARIES) == list(helps)
+    assert sorted(COMMAND_SUMMARIES) == sorted(helps) and len(helps) == len(app.registered_commands)
     for name, text in helps.items():
         first = inspect.cleandoc(text).split("\n\n")[0]
         for limit in range(20, 101):
