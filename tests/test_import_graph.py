@@ -61,9 +61,6 @@ KNOWN = {
     ("payloadctl.store.model", "payloadctl.models.validation"),  # the model file's loader runs validate_model
     # h21b (export-mpc): the export seals and validates the document with the controller file's rules
     ("payloadctl.control.export", "payloadctl.store.controller"),
-    # h22 (report): the command and its page builder import each other
-    ("payloadctl.cli.report", "payloadctl.cli.report_page"),
-    ("payloadctl.cli.report_page", "payloadctl.cli.report"),
 }
 
 

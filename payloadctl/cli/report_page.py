@@ -12,7 +12,7 @@ import numpy as np
 from ..errors import PayloadctlError
 from ..report import content as C
 from ..report import figures as F
-from .report import ARTEFACTS, CURVE_ACCELS
+from .report_files import ARTEFACTS, CURVE_ACCELS
 
 #: canonical columns a user expects a flight to have (the rest of table.COLUMNS are optional)
 EXPECTED = ("vn", "ve", "vd", "vn_sp", "ve_sp", "an_sp", "ae_sp", "swing_n", "swing_e", "hover_thrust", "battery_v",
