@@ -470,7 +470,8 @@ MARGINS = (np.inf, 0.5, 0.3, 0.2, 0.1, 0.05, 0.0)
 def candidate_scores(result, flight, best) -> dict:
     """What the auto rule could pick on `flight`: the ensemble and the single best (both refined, as
     Search.select fits them), each with its validation NMAE, spread and test NMAE, and whether the folds
-    cover every training length (then the rule takes the single best whatever the margin)."""
+    cover every training length (where the search's rule before issue 24's LOFO took the single best
+    whatever the margin)."""
     from payloadctl.models.search import ensemble
     from payloadctl.models.search.select import folds_cover_lengths
 
@@ -483,7 +484,8 @@ def candidate_scores(result, flight, best) -> dict:
 
 def rule_pick(c: dict, margin: float, coverage: bool = True) -> str:
     """The auto rule with `margin` on one flight's candidates: "best" or "ensemble"; with `coverage`
-    (the search's rule) the single best wherever the folds cover every training length."""
+    (the search's rule before issue 24's LOFO chose to compare on every record) the single best
+    wherever the folds cover every training length."""
     if coverage and c["covered"]:
         return "best"
     return "ensemble" if c["ensemble"][0] <= c["best"][0] * (1.0 + margin) else "best"
