@@ -160,12 +160,28 @@ def test_the_page_in_a_headless_browser(example_report, tmp_path):
         shutil.copy(shot, ROOT / "docs" / "report.png")
 
 
-def test_a_failing_stage_is_shown_on_the_page_and_exits_3(tmp_path):
+def flight_job(log: Path, folder: Path, **options) -> dict:
+    """`report.run_flight`'s job for `log` into `folder` (the one `payloadctl report` builds)."""
+    return {"log": str(log), "profile": str(EXAMPLES / "honeybee.toml"), "reference": None, "known_mass": None,
+            "format": None, "reuse": False, "folder": str(folder), "name": folder.name, **options}
+
+
+def no_stage_pool(workers):
+    raise AssertionError(f"a stage pool of {workers} workers was started")
+
+
+def test_a_failing_stage_is_shown_on_the_page_and_exits_3(tmp_path, monkeypatch):
     """The 30 s no-load flight has no payload: the stages that need one fail, what needs them is
     skipped, the rest stands, the page names each failed stage with its one-line error.
-    Run twice into two folders: every file byte-identical (no time stamp, no absolute path)."""
+    Run twice into two folders, with the default -j (this machine's cores: a stage pool where there
+    are two) and as -j 1 (one process: no stage pool): every file byte-identical (no time stamp,
+    no absolute path, no trace of the processes)."""
+    from payloadctl.cli import report
+
     r = run_cli("report", FIXTURES / "noload.ulg", "--profile", EXAMPLES / "honeybee.toml", "-o", tmp_path / "a", check=3)
-    run_cli("report", FIXTURES / "noload.ulg", "--profile", EXAMPLES / "honeybee.toml", "-o", tmp_path / "b", check=3)
+    monkeypatch.setattr(report, "stage_pool", no_stage_pool)
+    (tmp_path / "b").mkdir()
+    report.run_flight(flight_job(FIXTURES / "noload.ulg", tmp_path / "b" / "noload", stage_workers=1))
     folder = tmp_path / "a" / "noload"
     files = sorted(p.name for p in folder.iterdir())
     assert files == sorted(p.name for p in (tmp_path / "b" / "noload").iterdir())
@@ -182,6 +198,24 @@ def test_a_failing_stage_is_shown_on_the_page_and_exits_3(tmp_path):
     skipped = [s for s in doc["stages"] if s["status"] == "skipped"]
     assert all(s["error"].startswith("needs ") or s["name"] == "ingest reference" for s in skipped)
     assert not [p for p in folder.iterdir() if p.name.startswith(".")]
+
+
+def test_a_make_rerun_keeps_every_stage_and_starts_no_stage_pool(example_report, tmp_path, monkeypatch):
+    """`report --reuse` over a finished report (make's re-run, -j 2): every stage kept (no artefact
+    rewritten), and the closed-loop stages' worker pool never started (nothing to run)."""
+    from payloadctl.cli import report
+
+    _, folder, doc = example_report
+    copy = tmp_path / folder.name  # as deep as the fixture's folder: the same relative paths in the commands
+    shutil.copytree(folder, copy)  # with the modification times (make's rule)
+    kept = {p.name: p.stat().st_mtime_ns for p in copy.iterdir() if p.name not in ("report.json", "report.html")}
+    monkeypatch.setattr(report, "stage_pool", no_stage_pool)
+    rerun = report.run_flight(flight_job(EXAMPLES / "flight-l1.0-mp0.2.ulg", copy, reference=str(FIXTURES / "noload.ulg"),
+                                         known_mass=0.2, reuse=True, stage_workers=2))
+    assert {s["status"] for s in rerun["stages"] if s["command"]} == {"reused"}
+    assert [s["name"] for s in rerun["stages"]] == [s["name"] for s in doc["stages"]]
+    assert {p.name: p.stat().st_mtime_ns for p in copy.iterdir() if p.name in kept} == kept
+    assert (copy / "report.html").stat().st_mtime_ns > max(kept.values())
 
 
 def test_usage_errors_name_the_option(tmp_path):

@@ -33,6 +33,8 @@ ATTITUDE = ("qw", "qx", "qy", "qz")
 NO_PLANT = "needs estimate-mass and estimate-length (the plant the estimates describe)"
 #: ingest's error where a log cannot be segmented (logs/segment.py)
 SEGMENT_ERROR = "automatic segmentation"
+#: the cores this process may run on: -j's default
+CORES = len(os.sched_getaffinity(0))
 
 
 @app.command("report")
@@ -43,7 +45,7 @@ def report_command(
     known_mass: float = typer.Option(None, "--known-mass", help="Known payload mass [kg]: the mass estimate's error is reported beside it."),
     output: Path = writes(typer.Option(Path("report"), "-o", "--output", help="Folder to write: DIR/<flight>/ with every stage's artefact, report.json and report.html; DIR/index.html for several flights.", file_okay=False), folder=True),
     fmt: str = typer.Option(None, "--format", "-f", help="Log format of every FLIGHT (as ingest --format; default: detected from content)."),
-    jobs: int = typer.Option(1, "--jobs", "-j", min=1, help="Flights in parallel worker processes (1: one after another in this process)."),
+    jobs: int = typer.Option(CORES, "--jobs", "-j", min=1, show_default=False, help=f"Processes the report may use, as make -j: several flights across that many worker processes (the largest logs first), one flight's closed-loop simulations in that many; 1: this process alone, one stage after another (default: this machine's cores, {CORES})."),
     scheduler: str = typer.Option(None, "--scheduler", help="Dask scheduler ADDRESS (or 'local' for a LocalCluster of --jobs workers), one flight per task (pip install 'payloadctl[distributed]')."),
     reuse: bool = typer.Option(False, "--reuse", help="Keep each stage whose artefacts in DIR/<flight>/ are all newer than its inputs, as make does (the Makefile's `make report` chain); default: rerun every stage."),
     as_json: bool = JSON_OPTION,
@@ -114,28 +116,32 @@ def _run_all(jobs_list: list[dict], jobs: int, scheduler: str | None, quiet: boo
 
         if scheduler is not None:
             return _run_dask([{**j, "threads": 1} for j in jobs_list], jobs, scheduler, on_event)
-        if jobs <= 1 or len(jobs_list) == 1:
-            return [run_flight(j, on_event) for j in jobs_list]
-        return _run_processes([{**j, "threads": 1} for j in jobs_list], jobs, on_event)
+        if jobs == 1 or len(jobs_list) == 1:  # here: one flight's closed-loop stages in a stage pool of `jobs` workers
+            return [run_flight({**j, "stage_workers": jobs}, on_event) for j in jobs_list]
+        return _run_processes(jobs_list, jobs, on_event)
 
 
 def _run_processes(jobs_list, jobs, on_event) -> list[dict]:
+    """The flights across `jobs` worker processes (no stage pool inside them), the largest logs
+    first so that a long flight does not run alone at the end; the documents in `jobs_list`'s order."""
     import concurrent.futures as cf
     import multiprocessing as mp
     import queue as queue_module
 
+    workers = min(jobs, len(jobs_list))
+    threads = jobs // workers  # fewer flights than processes: the compiled kernels on the spare cores
+    largest_first = sorted(range(len(jobs_list)), key=lambda i: -os.path.getsize(jobs_list[i]["log"]))
     context = mp.get_context("spawn")
     with context.Manager() as manager:
         events = manager.Queue()
-        with cf.ProcessPoolExecutor(max_workers=min(jobs, len(jobs_list)), mp_context=context,
-                                    initializer=_worker_init) as pool:
-            futures = [pool.submit(run_flight, j, None, events) for j in jobs_list]
-            while not all(f.done() for f in futures):
+        with cf.ProcessPoolExecutor(max_workers=workers, mp_context=context, initializer=_worker_init) as pool:
+            futures = {i: pool.submit(run_flight, {**jobs_list[i], "threads": threads}, None, events) for i in largest_first}
+            while not all(f.done() for f in futures.values()):
                 try:
                     on_event(*events.get(timeout=0.2))
                 except queue_module.Empty:
                     pass
-            return [f.result() for f in futures]
+            return [futures[i].result() for i in range(len(jobs_list))]
 
 
 def _worker_init() -> None:
@@ -185,7 +191,7 @@ def run_flight(job: dict, on_event=None, events=None) -> dict:
     from . import register_all
 
     register_all()  # every command module, as the single commands are run from here
-    if job.get("threads"):  # one of several flights at once: the compiled kernels on one core each
+    if job.get("threads"):  # one of several flights at once: the compiled kernels on their share of the cores
         import numba
 
         numba.set_num_threads(max(1, min(job["threads"], numba.config.NUMBA_NUM_THREADS)))
@@ -235,9 +241,8 @@ class _Stages:
             self.records.append({"name": name, "status": "skipped", "command": command,
                                  "error": f"needs {', '.join(missing)}"})
             return False
-        outputs = [o for o in (ARTEFACTS.get(name), *EXTRA.get(name, ()), summary_file) if o]
-        inputs = [a for a in argv if a not in outputs and os.path.isfile(a)]
-        if self.reuse and _up_to_date(outputs, inputs):
+        outputs = _outputs(name, summary_file)
+        if self.reused(name, argv, summary_file):
             self.records.append({"name": name, "status": "reused", "command": command})
             return True
         self.notify(name)
@@ -252,6 +257,17 @@ class _Stages:
             record.update(error=error, exit_code=code)
         self.records.append(record)
         return error is None
+
+    def reused(self, name: str, argv: list[str], summary_file: str | None = None) -> bool:
+        """Whether the stage would be kept as it is (`reuse`, and its outputs newer than its inputs)."""
+        outputs = _outputs(name, summary_file)
+        return self.reuse and _up_to_date(outputs, [a for a in argv if a not in outputs and os.path.isfile(a)])
+
+    def to_run(self, chains: list[list[dict]]) -> bool:
+        """Whether any stage of `chains` (`run_chains`') would run: not skipped, not reused."""
+        return any("argv" in spec and all(self.ok(n) for n in spec.get("needs", ()))
+                   and not self.reused(spec["name"], spec["argv"], spec.get("summary_file"))
+                   for chain in chains for spec in chain)
 
     def run_chains(self, chains: list[list[dict]], pool=None, meanwhile=None):
         """Run each chain's stages in order (`run`'s keywords), the chains at once in `pool`'s worker
@@ -302,6 +318,11 @@ class _Stages:
         self.seconds[name] = round(time.perf_counter() - t0, 3)
         self.records.append({"name": name, "status": "ok", "command": ""})
         return value
+
+
+def _outputs(name: str, summary_file: str | None = None) -> list[str]:
+    """The files stage `name` writes (its artefact, extra files and kept --json summary)."""
+    return [o for o in (ARTEFACTS.get(name), *EXTRA.get(name, ()), summary_file) if o]
 
 
 def _up_to_date(outputs: list[str], inputs: list[str]) -> bool:
@@ -393,19 +414,23 @@ def _pipeline(job: dict, folder: Path, notify) -> dict:
            needs=base)
     st.run("search", ["search", "smooth.parquet", "--method", "dmdc", "-o", "search.parquet", "--model", "model.json"],
            needs=("smooth",))
-    pool = stage_pool() if job.get("threads") is None else None  # flights run here, one at a time: the cores are this one's
+    workers = job.get("stage_workers", 1)
+    # started now (its workers' imports overlap the stages before) unless a Make re-run may reuse every stage it runs
+    pools = [stage_pool(workers) if workers >= 2 and not st.reuse else None]
     try:
-        return _after_search(job, st, profile, profile_path, table, sensor, notify, pool)
+        return _after_search(job, st, profile, profile_path, table, sensor, notify, pools, workers)
     finally:
-        if pool is not None:
-            _close_stage_pool(pool, failed=sys.exc_info()[1] is not None)
-            del pool  # its queues' semaphores released now (the CLI ends with os._exit, without teardown):
+        if pools[0] is not None:
+            _close_stage_pool(pools[0], failed=sys.exc_info()[1] is not None)
+            del pools[0]  # its queues' semaphores released now (the CLI ends with os._exit, without teardown):
             if sys.exc_info()[1] is not None:  # an error's or interrupt's traceback would keep them referenced
                 traceback.clear_frames(sys.exc_info()[1].__traceback__)
             gc.collect()
 
 
-def _after_search(job, st, profile, profile_path, table, sensor, notify, pool) -> dict:
+def _after_search(job, st, profile, profile_path, table, sensor, notify, pools, workers) -> dict:
+    """The stages after search, the closed-loop ones in the stage pool `pools[0]` (started here
+    where it is None, `workers` >= 2 and a stage must run), then the page."""
     st.run("predict", ["predict", "model.json", "smooth.parquet", "-o", "prediction.parquet"], needs=("search",))
     predicted = _prediction_meta() if st.ok("predict") else None
     starts = ["--start-seconds", ",".join(f"{s:g}" for s in predicted["starts_s"])] if predicted else []
@@ -455,7 +480,9 @@ def _after_search(job, st, profile, profile_path, table, sensor, notify, pool) -
         value = assemble_flight(job, st, profile, table, baseline)
         return value, time.perf_counter() - t0
 
-    (doc, figures), seconds = st.run_chains(chains, pool, first_sections)
+    if pools[0] is None and workers >= 2 and st.to_run(chains):
+        pools[0] = stage_pool(workers)
+    (doc, figures), seconds = st.run_chains(chains, pools[0], first_sections)
     notify("page")
     t0 = time.perf_counter()
     assemble_controller(doc, figures, job, st, profile_path, plant)
@@ -464,15 +491,16 @@ def _after_search(job, st, profile, profile_path, table, sensor, notify, pool) -
     return {**doc, "stage_seconds": st.seconds}
 
 
-def stage_pool():
-    """Two worker processes for one flight's independent stages (its closed-loop simulations) where
-    this machine has two cores or more, else None. Started early (their imports overlap the
-    stages before); the caller closes it."""
-    if len(os.sched_getaffinity(0)) < 2:
-        return None
+#: the closed-loop chains `_after_search` runs at once: export-shaper, the steps, the disturbance, a curve point each
+CLOSED_LOOP_CHAINS = 3 + len(CURVE_ACCELS)
+
+
+def stage_pool(workers: int):
+    """Up to `workers` worker processes (no more than there are closed-loop chains) for one flight's
+    independent stages; the caller closes it (`_close_stage_pool`)."""
     import multiprocessing as mp
 
-    return mp.get_context("spawn").Pool(2, initializer=_stage_worker_init)
+    return mp.get_context("spawn").Pool(min(workers, CLOSED_LOOP_CHAINS), initializer=_stage_worker_init)
 
 
 def _close_stage_pool(pool, failed: bool, grace_seconds: float = 10.0) -> None:
