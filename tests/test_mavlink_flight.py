@@ -67,7 +67,7 @@ def vehicle(work, schedule: str, duration: float, output: str, *extra) -> tuple[
     (work / "schedule.csv").write_text(schedule)
     v = Process("simulate", "--mavlink", "udp:127.0.0.1:0", "--speed-up", SPEED_UP, "--schedule", "schedule.csv",
                 "--duration", duration, "--seed", 3, "--json", "-o", output, *extra, cwd=work)
-    return v, int(v.wait_for(r"vehicle on udp:127\.0\.0\.1:(\d+)").group(1))
+    return v, int(v.wait_for(r"vehicle on udp:127\.0\.0\.1:(\d+)", timeout_s=300).group(1))  # minutes: a busy machine
 
 
 @pytest.fixture(scope="module")
@@ -152,17 +152,22 @@ def test_killing_run_controller_mid_flight_falls_back_to_hold(controller, tmp_pa
     stops it; its log's heartbeats and truth record it. The swing stays bounded: braking from
     1.2 m/s at up to 2.2 m/s^2 swings the payload a little more than the PID's own 1.2 m/s step
     on the same schedule (measured 14.1 against 12.1 deg), well under 1.5 times it, and the
-    hold's position loop then damps it (under half the peak in the last 3 s)."""
+    hold's position loop then damps it (under half the peak in the last 3 s).
+    Load-proof: the waits are on the processes' own lines with deadlines of minutes; the kill comes
+    6 s of vehicle time after OFFBOARD (the vehicle's clock catches up when it lags), and the flight
+    lasts long enough that a kill seconds late still leaves more than 6 s of hold to check; the
+    runner's slack is wide enough that a busy machine does not stop it before the kill."""
     import json
 
-    v, port = vehicle(tmp_path, "time_s,vn_sp\n2,1.2\n", 16.0, "kill.tlog", "--compare-pid")
+    v, port = vehicle(tmp_path, "time_s,vn_sp\n2,1.2\n", 20.0, "kill.tlog", "--compare-pid", "--peer-timeout", "300")
     rc = Process("run-controller", controller, "--connect", f"udpout:127.0.0.1:{port}", "--speed-up", SPEED_UP,
-                 *SLACK, cwd=tmp_path)
-    v.wait_for(r"OFFBOARD: requested")
+                 "--stale-after", "0.6", "--late-after", "1.0", "--connect-timeout", "120", cwd=tmp_path)
+    offboard_s = float(v.wait_for(r"t = ([\d.]+) s: OFFBOARD: requested", timeout_s=300).group(1))
     time.sleep(6.0 / SPEED_UP)  # about 6 s of vehicle time in OFFBOARD, 5 s after the 1.2 m/s step at t = 12 s
+    assert rc.proc.poll() is None, f"run-controller stopped before the kill:\n{''.join(rc.lines)}"
     rc.proc.kill()
-    rc.finish(10)
-    code, out = v.finish()
+    rc.finish(60)
+    code, out = v.finish(300)
     assert code == 0, "".join(v.lines)
     flown = json.loads(out)
     record = flown["mavlink"]
@@ -170,7 +175,7 @@ def test_killing_run_controller_mid_flight_falls_back_to_hold(controller, tmp_pa
     lost = record["events"][1]["time_s"]
     assert "offboard lost" in record["events"][1]["event"]
     assert lost - record["last_setpoint_s"] == pytest.approx(1.0, abs=0.03)  # COM_OF_LOSS_T, one 20 ms tick
-    assert 16.0 < lost < 22.0
+    assert offboard_s + 3.0 < lost  # flown a while first (a lagging vehicle clock may take a little off the 6 s)
     # the vehicle's log says so: heartbeats OFFBOARD, then AUTO.LOITER to the end; the truth sidecar too
     log = _tlog(tmp_path / "kill.tlog")
     modes = log["mode"][:, 1].astype(int).tolist()
@@ -179,11 +184,12 @@ def test_killing_run_controller_mid_flight_falls_back_to_hold(controller, tmp_pa
     assert truth["mavlink"]["events"] == record["events"]
     # hold: swing bounded by the PID's own step response, the vehicle stopped near the hold point
     t, swing = log["swing"].T
+    assert t[-1] - lost > 6.0  # the hold long enough to judge
     after = np.abs(swing[t > lost])
     pid_peak = flown["closed_loop"]["pid"]["swing_peak_rad"]
     print(f"kill: offboard lost at {lost:.2f} s; swing peak after it {math.degrees(after.max()):.2f} deg, "
           f"last 3 s {math.degrees(after[-150:].max()):.2f} deg; PID-only step peak {math.degrees(pid_peak):.2f} deg; "
-          f"final speed {log['position'][-1, 2]:.3f} m/s")
+          f"final speed {log['position'][-1, 2]:.3f} m/s; OFFBOARD at {offboard_s:.2f} s, flight end {t[-1]:.2f} s")
     assert after.max() <= 1.5 * pid_peak
     assert after[-150:].max() <= 0.5 * after.max()  # decaying in the hold
     tp, x, vx = log["position"].T
