@@ -62,6 +62,35 @@ def run_cli(*args, check: bool | int = True, cwd=None) -> CliResult:
     return result
 
 
+def run_cli_here(*args, check: bool | int = True, cwd=None) -> CliResult:
+    """`payloadctl ARGS` in this process, through the entry point's own `main` (exit code, stdout
+    and stderr as a subprocess gives them): for the many refusals that end before any work,
+    where a subprocess's start (numba, numpy, the command's imports) would be nearly all the time."""
+    import contextlib
+    import io
+
+    from payloadctl.cli import main
+
+    out, err = io.StringIO(), io.StringIO()
+    here = os.getcwd()
+    os.chdir(cwd or here)
+    try:
+        with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+            try:
+                main([str(a) for a in args])
+                code = 0
+            except SystemExit as exc:
+                code = exc.code if isinstance(exc.code, int) else (0 if exc.code is None else 1)
+    finally:
+        os.chdir(here)
+    result = CliResult(subprocess.CompletedProcess(args, code, out.getvalue(), err.getvalue()))
+    expected = 0 if check is True else check
+    if check is not False and result.code != expected:
+        raise AssertionError(f"payloadctl {' '.join(map(str, args))} exited {result.code}, expected {expected}\n"
+                             f"stdout:\n{result.stdout}\nstderr:\n{result.stderr}")
+    return result
+
+
 @pytest.fixture
 def cli():
     return run_cli

@@ -13,7 +13,7 @@ from pathlib import Path
 
 import pytest
 
-from conftest import FIXTURES, ROOT, run_cli
+from conftest import FIXTURES, ROOT, run_cli, run_cli_here
 
 
 def start_cli(*args, cwd) -> subprocess.Popen:
@@ -165,7 +165,7 @@ def test_3_an_output_naming_an_input_is_refused_before_any_work(work, args):
     """Case 3: an output that resolves to an input (or to another output) is a usage error (exit 2),
     and the input is left byte-identical."""
     before = {p.name: p.read_bytes() for p in work.iterdir() if p.is_file()}
-    r = run_cli(*args, check=2, cwd=work)
+    r = run_cli_here(*args, check=2, cwd=work)  # in this process: the refusal is the entry point's own, before any work
     assert "refusing to overwrite" in r.stderr or "name the same file" in r.stderr or "names a file" in r.stderr
     assert len(r.stderr.strip().splitlines()) == 1
     assert {p.name: p.read_bytes() for p in work.iterdir() if p.is_file()} == before
@@ -341,7 +341,7 @@ NON_FINITE = {
 @pytest.mark.parametrize("args, option", NON_FINITE.values(), ids=NON_FINITE.keys())
 def test_9_nan_and_inf_options_are_refused(work, args, option):
     """Case 9: a NaN or infinite number in any option is a usage error naming the option (exit 2)."""
-    r = run_cli(*args, check=2, cwd=work)
+    r = run_cli_here(*args, check=2, cwd=work)  # in this process, as case 3
     assert option in r.stderr and "finite" in r.stderr and len(r.stderr.strip().splitlines()) == 1
     assert not (work / "c.json").exists() and not (work / "s.parquet").exists()
 
@@ -378,8 +378,8 @@ def test_14_bad_inputs_exit_2_or_3_with_one_line_not_an_internal_error(work, arg
     """Case 14: inputs that gave "internal error" (exit 1) or were accepted as nonsense."""
     (work / "bad.json").write_text("{not json")
     if not (work / "c.json").exists():
-        run_cli("export-mpc", "m.json", "--stabilise", "--control-model", "identified", "-o", "c.json", cwd=work)
-    r = run_cli(*args, check=code, cwd=work)
+        run_cli_here("export-mpc", "m.json", "--stabilise", "--control-model", "identified", "-o", "c.json", cwd=work)
+    r = run_cli_here(*args, check=code, cwd=work)  # in this process, as case 3
     assert message in r.stderr and "internal error" not in r.stderr
     assert not (work / "s.parquet").exists()
 

@@ -11,7 +11,7 @@ import shutil
 import numpy as np
 import pytest
 
-from conftest import FIXTURES, ROOT, run_cli
+from conftest import FIXTURES, ROOT, run_cli, run_cli_here
 
 
 def one_line_error(r, *needles):
@@ -132,8 +132,9 @@ BOUNDED = {
 @pytest.mark.parametrize("args, option", BOUNDED.values(), ids=BOUNDED.keys())
 def test_numeric_options_are_bounded_up_front(work, args, option):
     """Each was an internal error, a hang or a silent nonsense output: now exit 2 naming the option
-    (the sensor noise in the unit it was given), before any work, nothing written."""
-    r = run_cli(*args, check=2, cwd=work)
+    (the sensor noise in the unit it was given), before any work, nothing written (in this
+    process: a refusal up front is the entry point's own path; a subprocess would only add its start)."""
+    r = run_cli_here(*args, check=2, cwd=work)
     one_line_error(r, option)
     assert "RuntimeWarning" not in r.stderr and "0.0174" not in r.stderr
     assert not (work / "s.parquet").exists() and not (work / "x.json").exists()
