@@ -105,6 +105,8 @@ def test_simulate_mavlink_uses_the_same_parser():
 
 
 # --- bounded numeric options: finite, in range, refused before any work ------------------------------
+# (these and the file checks below run the entry point's main in this process, conftest.run_cli_here:
+# the same exit code and lines as a subprocess, without a subprocess's start for each refusal)
 
 BOUNDED = {
     "fit-dmdc -q 2000": (["fit-dmdc", "t.parquet", "-o", "x.json", "-q", "2000", "-p", "4"], "--delays"),
@@ -132,8 +134,7 @@ BOUNDED = {
 @pytest.mark.parametrize("args, option", BOUNDED.values(), ids=BOUNDED.keys())
 def test_numeric_options_are_bounded_up_front(work, args, option):
     """Each was an internal error, a hang or a silent nonsense output: now exit 2 naming the option
-    (the sensor noise in the unit it was given), before any work, nothing written (in this
-    process: a refusal up front is the entry point's own path; a subprocess would only add its start)."""
+    (the sensor noise in the unit it was given), before any work, nothing written."""
     r = run_cli_here(*args, check=2, cwd=work)
     one_line_error(r, option)
     assert "RuntimeWarning" not in r.stderr and "0.0174" not in r.stderr
@@ -202,7 +203,7 @@ def test_search_starts_no_more_workers_than_units(monkeypatch):
     ("--outputs", "time,vn", "time is the table's clock"),
 ])
 def test_fit_refuses_repeated_time_and_two_sided_columns(work, option, value, message):
-    r = run_cli("fit-dmdc", "t.parquet", "-o", "x.json", "-q", "3", "-p", "4", option, value, check=2, cwd=work)
+    r = run_cli_here("fit-dmdc", "t.parquet", "-o", "x.json", "-q", "3", "-p", "4", option, value, check=2, cwd=work)
     one_line_error(r, message)
     assert not (work / "x.json").exists()
 
@@ -222,8 +223,8 @@ def test_estimate_files_with_negative_masses_or_lengths_are_refused(work, tmp_pa
     _estimate(tmp_path / "mass.json", "mass-estimate", payload_mass_kg=mass, std_kg=0.01, vehicle_mass_kg=0.796)
     _estimate(tmp_path / "length.json", "length-estimate", cable_length_m=length, effective_length_m=length,
               damping_per_s=None, method="fft", peaks_hz=[0.5], vehicle_mass_kg=0.796, payload_mass_kg=None)
-    r = run_cli("export-mpc", "--whitebox", "--mass-estimate", tmp_path / "mass.json", "--length-estimate",
-                tmp_path / "length.json", "-o", tmp_path / "c.json", check=3)
+    r = run_cli_here("export-mpc", "--whitebox", "--mass-estimate", tmp_path / "mass.json", "--length-estimate",
+                     tmp_path / "length.json", "-o", tmp_path / "c.json", check=3)
     one_line_error(r, message)
     assert not (tmp_path / "c.json").exists()
 
@@ -263,7 +264,7 @@ def _resealed_model(work, tmp_path, edit):
 ])
 def test_model_files_with_json_true_counts_or_strings_are_data_errors(work, tmp_path, edit, message):
     path = _resealed_model(work, tmp_path, edit)
-    r = run_cli("predict", path, work / "t.parquet", "--horizon-seconds", "2", check=3)
+    r = run_cli_here("predict", path, work / "t.parquet", "--horizon-seconds", "2", check=3)
     one_line_error(r, message)
 
 
@@ -347,7 +348,7 @@ def _cell(column, value, rows=(50,)):
 ])
 def test_thesis_csv_out_of_range_is_refused_naming_the_csv(tmp_path, edit, message):
     csv = _thesis_csv(tmp_path / "p.csv", edit)
-    r = run_cli("ingest", csv, "--format", "thesis-csv", "-o", tmp_path / "f.parquet", check=3)
+    r = run_cli_here("ingest", csv, "--format", "thesis-csv", "-o", tmp_path / "f.parquet", check=3)
     one_line_error(r, "p.csv", message)
     assert not (tmp_path / "f.parquet").exists()
 
@@ -360,9 +361,10 @@ def test_thesis_csv_out_of_range_is_refused_naming_the_csv(tmp_path, edit, messa
 ])
 def test_thesis_csv_bad_cells_are_counted_as_gaps_not_hidden(tmp_path, edit, rows):
     csv = _thesis_csv(tmp_path / "p.csv", edit)
-    r = run_cli("ingest", csv, "--format", "thesis-csv", "-o", tmp_path / "f.parquet", "--json")
+    r = run_cli_here("ingest", csv, "--format", "thesis-csv", "-o", tmp_path / "f.parquet", "--json")
     assert len(r.json()["gaps"]) == 1 and f"{rows} row(s) of" in r.stderr and "interpolated over" in r.stderr
-    clean = run_cli("ingest", _thesis_csv(tmp_path / "q.csv"), "--format", "thesis-csv", "-o", tmp_path / "g.parquet", "--json")
+    clean = run_cli_here("ingest", _thesis_csv(tmp_path / "q.csv"), "--format", "thesis-csv", "-o", tmp_path / "g.parquet",
+                         "--json")
     assert clean.json()["gaps"] == [] and "row(s) of" not in clean.stderr
 
 
@@ -390,8 +392,8 @@ def test_flight_writer_refuses_what_the_loader_refuses(tmp_path, column, value, 
 def test_profile_numbers_must_be_finite(tmp_path, work, line, message):
     text = (ROOT / "examples" / "honeybee.toml").read_text().replace("scale_deg = 0.038980944549164", line)
     (tmp_path / "p.toml").write_text(text)
-    r = run_cli("ingest", FIXTURES / "single-l1.0-mp0.2.ulg", "--profile", tmp_path / "p.toml", "-o",
-                tmp_path / "f.parquet", check=3)
+    r = run_cli_here("ingest", FIXTURES / "single-l1.0-mp0.2.ulg", "--profile", tmp_path / "p.toml", "-o",
+                     tmp_path / "f.parquet", check=3)
     one_line_error(r, "p.toml", message)
 
 
