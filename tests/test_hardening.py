@@ -298,22 +298,25 @@ def test_4_signed_controller_loads_under_its_trust_key_and_nothing_else_does(key
 
 
 def test_4_cli_signs_on_export_and_refuses_without_a_valid_signature(keys, work, tmp_path):
+    """Case 4: export-mpc --sign-key signs; simulate and run-controller refuse an unsigned file or one
+    signed by another key (exit 3, one line) and fly the one signed by the trusted key (in this
+    process: the entry point's main, seven commands without seven interpreter starts)."""
     out = tmp_path / "c.json"
-    summary = run_cli("export-mpc", work / "m.json", "--stabilise", "--control-model", "identified", "-o", out, "--sign-key", keys / "vehicle.key",
-                      "--json").json()
+    summary = run_cli_here("export-mpc", work / "m.json", "--stabilise", "--control-model", "identified", "-o", out,
+                           "--sign-key", keys / "vehicle.key", "--json").json()
     assert summary["signed_by"] and summary["signed_by"] in out.read_text()
     plain = tmp_path / "plain.json"
-    run_cli("export-mpc", work / "m.json", "--stabilise", "--control-model", "identified", "-o", plain)
+    run_cli_here("export-mpc", work / "m.json", "--stabilise", "--control-model", "identified", "-o", plain)
     for path, trust, message in ((plain, "vehicle.pub", "unsigned"), (out, "other.pub", "not by the trusted key")):
-        r = run_cli("simulate", "-o", tmp_path / "s.parquet", "--duration", "5", "--controller", path,
-                    "--trust-key", keys / trust, check=3)
+        r = run_cli_here("simulate", "-o", tmp_path / "s.parquet", "--duration", "5", "--controller", path,
+                         "--trust-key", keys / trust, check=3)
         assert message in r.stderr and len(r.stderr.strip().splitlines()) == 1
-        r = run_cli("run-controller", path, "--trust-key", keys / trust, "--connect", "udpin:127.0.0.1:9",
-                    "--connect-timeout", "0.5", check=3)
+        r = run_cli_here("run-controller", path, "--trust-key", keys / trust, "--connect", "udpin:127.0.0.1:9",
+                         "--connect-timeout", "0.5", check=3)
         assert message in r.stderr
     assert not (tmp_path / "s.parquet").exists()
-    run_cli("simulate", "-o", tmp_path / "s.parquet", "--duration", "5", "--controller", out,
-            "--trust-key", keys / "vehicle.pub")
+    run_cli_here("simulate", "-o", tmp_path / "s.parquet", "--duration", "5", "--controller", out,
+                 "--trust-key", keys / "vehicle.pub")
     assert (tmp_path / "s.parquet").exists()
 
 
