@@ -23,7 +23,7 @@ _API = {
     "read_model": ("payloadctl.store.model", "read_model"),
     "write_model": ("payloadctl.store.model", "write_model"),
     "read_search": ("payloadctl.store.search", "read_search"),
-    "read_search_object": ("payloadctl.store.search", "read_search_object"),
+    "read_search_object": ("payloadctl.files", "read_search_object"),
     "read_controller": ("payloadctl.store.controller", "read_controller"),
     "write_controller": ("payloadctl.store.controller", "write_controller"),
     "read_profile": ("payloadctl.store.profile", "read_profile"),

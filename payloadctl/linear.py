@@ -105,6 +105,39 @@ def wrong_way_inputs(A, B, C, ts: float, pairs) -> list[str]:
     return found
 
 
+#: the identification methods (models.methods.METHODS holds one object per name) and split protocols
+#: (models.protocol) a model file may name
+METHOD_NAMES = ("dmdc", "havok")
+PROTOCOLS = ("honest", "thesis")
+
+
+@dataclass(frozen=True)
+class Windows:
+    """0-based half-open sample ranges [start, stop) of one fit or score."""
+
+    protocol: str
+    test: tuple[int, int]
+    train: tuple[int, int]
+    offset: tuple[int, int]  # samples whose mean input is u_bar
+    scale: tuple[int, int]  # samples whose output range normalises NMAE
+    guard: int  # samples skipped between test and training windows (honest)
+
+    def to_dict(self, ts: float) -> dict:
+        def span(w):
+            return {"start_sample": w[0], "stop_sample": w[1], "samples": w[1] - w[0],
+                    "start_s": round(w[0] * ts, 9), "stop_s": round(w[1] * ts, 9)}
+
+        return {"protocol": self.protocol, "test": span(self.test), "train": span(self.train),
+                "input_offset": span(self.offset), "normalisation": span(self.scale), "guard_samples": self.guard}
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "Windows":
+        def w(key):
+            return (int(d[key]["start_sample"]), int(d[key]["stop_sample"]))
+
+        return cls(d["protocol"], w("test"), w("train"), w("input_offset"), w("normalisation"), int(d["guard_samples"]))
+
+
 @dataclass(frozen=True)
 class Identification:
     """How an identified model was made.
@@ -118,7 +151,7 @@ class Identification:
     singular_values : numpy.ndarray
         Every singular value of the data matrix, descending (none for an average).
     windows : dict
-        The windows it trained on and is scored on (models.protocol.Windows.to_dict with the
+        The windows it trained on and is scored on (Windows.to_dict with the
         scoring entries: test_seconds, horizon_seconds, rollouts, rule).
     matrices : dict
         The method's own matrices: DMDc A, A_d, B (eq. 4.5); HAVOK A_tilde, B_tilde (eq. 4.12)

@@ -9,7 +9,7 @@ from __future__ import annotations
 import numpy as np
 
 from . import __version__
-from .errors import DataError
+from .errors import DataError, SettingError
 
 SCHEMA = "payloadctl.flight"
 SCHEMA_VERSION = 2
@@ -220,3 +220,20 @@ def check_uniform(time: np.ndarray, ts: float, rtol: float = 1e-6) -> None:
     steps = np.diff(time)
     if not np.all(np.abs(steps - ts) <= rtol * max(ts, 1.0) + 1e-9 * np.abs(time[1:])):
         raise DataError(f"time column is not a uniform grid of step ts = {ts} s")
+
+
+def check_signals(outputs, inputs) -> None:
+    """SettingError (setting "outputs" or "inputs") unless the outputs and the inputs are non-empty
+    lists of distinct column names, none of them `time` and none both an output and an input."""
+    for setting, names in (("outputs", list(outputs)), ("inputs", list(inputs))):
+        if not names or not all(isinstance(n, str) and n for n in names):
+            raise SettingError(f"the model needs at least one {setting[:-1]} column, got {names}", setting=setting)
+        twice = sorted({n for n in names if names.count(n) > 1})
+        if twice:
+            raise SettingError(f"{setting} name {', '.join(twice)} more than once", setting=setting)
+        if "time" in names:
+            raise SettingError(f"time is the table's clock, not a signal ({setting})", setting=setting)
+    both = [n for n in outputs if n in inputs]
+    if both:
+        raise SettingError(f"{', '.join(both)} cannot be both an output and an input: a model cannot be driven by "
+                           "what it predicts", setting="inputs")

@@ -178,7 +178,7 @@ def _controller_file(tmp_path, edit=None, name="c.json") -> Path:
     import copy
 
     from mpc_helpers import controller_document
-    from payloadctl.store.atomic import dumps_json
+    from payloadctl.canonical import dumps_json
     from payloadctl.store.controller import seal
 
     doc = copy.deepcopy(controller_document()[0])
@@ -270,7 +270,7 @@ def test_4_signed_controller_loads_under_its_trust_key_and_nothing_else_does(key
 
     from payloadctl.errors import DataError
     from payloadctl.runner import Runner
-    from payloadctl.store.atomic import dumps_json
+    from payloadctl.canonical import dumps_json
     from payloadctl.store.controller import read_controller, seal
     from payloadctl.store.signing import sign
 
@@ -510,9 +510,9 @@ def test_10_unbounded_options_are_refused_up_front(work, tmp_path, monkeypatch, 
         make_grid(0.0, 1e6, 0.001)
     # the state-size limit is checked on the model file, before the design (in-process, a small limit)
     from payloadctl import cli
-    from payloadctl.store import controller
+    from payloadctl.control import document
 
-    monkeypatch.setitem(controller.HARD_LIMITS, "states_max", 5)
+    monkeypatch.setitem(document.HARD_LIMITS, "states_max", 5)
     with pytest.raises(SystemExit) as exit_info:
         cli.main(["export-mpc", str(work / "m.json"), "-o", str(tmp_path / "c.json"), "--stabilise", "--control-model", "identified"])
     assert exit_info.value.code == 3 and "more than a controller may (5)" in capsys.readouterr().err

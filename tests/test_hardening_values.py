@@ -165,7 +165,7 @@ def test_bounded_options_show_their_type_not_a_range_metavar():
 
 
 def test_the_ts_options_match_the_controller_limits():
-    from payloadctl.store.controller import HARD_LIMITS
+    from payloadctl.control.document import HARD_LIMITS
 
     for command in ("export-mpc", "export-shaper"):
         ts = _options(command)["ts"]
@@ -245,8 +245,8 @@ def test_estimate_swing_refuses_a_zero_length_estimate(work, tmp_path):
 
 
 def _resealed_model(work, tmp_path, edit):
-    from payloadctl.store.atomic import dumps_json
-    from payloadctl.store.controller import checksum
+    from payloadctl.canonical import dumps_json
+    from payloadctl.canonical import checksum
 
     doc = json.loads((work / "m.json").read_text())
     edit(doc)

@@ -41,27 +41,20 @@ LAYERS = {
     "payloadctl": 0,  # the package itself (__version__, lazy names)
     "payloadctl.errors": 0, "payloadctl.constants": 0, "payloadctl.px4_modes": 0,
     "payloadctl.linear": 1, "payloadctl.numerics": 1, "payloadctl.smoothing": 1, "payloadctl.geometry": 1,
-    "payloadctl.table": 1, "payloadctl.battery": 1,
-    # value types the edges read and write: the vehicle profile, its limits, a velocity schedule
-    "payloadctl.profile": 2, "payloadctl.control.limits": 2, "payloadctl.sim.schedule": 2,
+    "payloadctl.table": 1, "payloadctl.battery": 1, "payloadctl.canonical": 1,
+    # value types the edges read and write: the vehicle profile, its limits, the controller document,
+    # a velocity schedule
+    "payloadctl.profile": 2, "payloadctl.control.limits": 2, "payloadctl.control.document": 2,
+    "payloadctl.sim.schedule": 2,
     "payloadctl.store": 3, "payloadctl.logs": 3,  # the edges: files in and out
     "payloadctl.models": 4, "payloadctl.whitebox": 4,
     "payloadctl.control": 5, "payloadctl.sim": 5, "payloadctl.plotting": 5,
-    "payloadctl.report": 6, "payloadctl.runner": 6,
+    "payloadctl.report": 6, "payloadctl.runner": 6, "payloadctl.files": 6,
     "payloadctl.cli": 7, "payloadctl.__main__": 7,
 }
 #: the edges, and the only layers above them that may import them (the core never reads a file)
 EDGES = ("payloadctl.store", "payloadctl.logs")
-EDGE_USERS = ("payloadctl.cli", "payloadctl.__main__", "payloadctl.runner")
-#: (importer, imported) pairs still against the rules, each in another helper's area this session
-KNOWN = {
-    # h23a (models wing): store.search reads the search result type and the result writes itself
-    ("payloadctl.store.search", "payloadctl.models.search.result"),
-    ("payloadctl.store.search", "payloadctl.models.search.grid"),
-    ("payloadctl.store.model", "payloadctl.models.validation"),  # the model file's loader runs validate_model
-    # h21b (export-mpc): the export seals and validates the document with the controller file's rules
-    ("payloadctl.control.export", "payloadctl.store.controller"),
-}
+EDGE_USERS = ("payloadctl.cli", "payloadctl.__main__", "payloadctl.runner", "payloadctl.files")
 
 
 def layer(module: str) -> int:
@@ -118,17 +111,13 @@ def import_cycles(g: dict) -> list:
     return found
 
 
-def without_known(g: dict) -> dict:
-    return {m: {t for t in targets if (m, t) not in KNOWN} for m, targets in g.items()}
-
-
 def test_no_import_runs_up_a_layer():
-    bad = up_layer_imports(without_known(graph()))
+    bad = up_layer_imports(graph())
     assert not bad, sorted(bad)
 
 
 def test_no_import_cycle():
-    cycles = import_cycles(without_known(graph()))
+    cycles = import_cycles(graph())
     assert not cycles, cycles
 
 
@@ -142,10 +131,3 @@ def test_the_rules_catch_what_they_forbid():
                                    ("payloadctl.store.flight", "payloadctl.sim.plant")}
     assert import_cycles(g) == [["payloadctl.control.mpc", "payloadctl.linear"],
                                 ["payloadctl.sim.plant", "payloadctl.store.flight"]]
-
-
-def test_known_exceptions_are_still_needed():
-    """An exception that no longer matches an import is dropped from KNOWN (it would hide a regression)."""
-    g = graph()
-    stale = {(m, t) for m, t in KNOWN if t not in g.get(m, ())}
-    assert not stale, sorted(stale)

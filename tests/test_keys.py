@@ -16,7 +16,7 @@ from mpc_helpers import controller_document  # noqa: E402
 
 from payloadctl.errors import DataError, SettingError  # noqa: E402
 from payloadctl.runner import Runner  # noqa: E402
-from payloadctl.store.atomic import dumps_json  # noqa: E402
+from payloadctl.canonical import dumps_json  # noqa: E402
 from payloadctl.store.controller import read_controller, seal, validate  # noqa: E402
 from payloadctl.store.signing import sign  # noqa: E402
 

@@ -69,3 +69,11 @@ def test_oscillatory_modes_recover_a_damped_oscillator_and_rank_the_swing_first(
     assert math.isclose(sum(m["weight"] for m in modes), 1.0) and modes[0]["weight"] > 0.9
     z = np.exp(complex(-0.1, 2 * math.pi) * ts)
     assert math.isclose(discrete_mode(z, ts)["period_s"], 1.0) and math.isclose(discrete_mode(z, ts)["frequency_hz"], 1.0)
+
+
+def test_the_method_names_a_model_file_may_carry_are_the_methods():
+    """store.model refuses a model whose method linear.METHOD_NAMES lacks: the names are the method objects'."""
+    from payloadctl.linear import METHOD_NAMES
+    from payloadctl.models.methods import METHODS
+
+    assert tuple(METHODS) == METHOD_NAMES

@@ -117,7 +117,7 @@ def test_model_file_round_trips_and_is_deterministic(sim_flight, tmp_path):
 def test_model_file_carries_its_control_model(sim_flight, tmp_path):
     """Issue 21: a search's model file carries the single model export-mpc builds on (its control
     section), validated like the model; a file without one (fit-dmdc, version 2) is its own."""
-    from payloadctl.store.controller import checksum
+    from payloadctl.canonical import checksum
     from payloadctl.store.model import read_control_model
 
     model = identify(sim_flight, "dmdc", delays=8, rank=6, train_seconds=60.0)
@@ -156,7 +156,7 @@ def test_model_file_carries_its_control_model(sim_flight, tmp_path):
 )
 def test_model_file_validation(sim_flight, tmp_path, edit, message):
     """Each edit with the checksum recomputed (so the check after it is what refuses)."""
-    from payloadctl.store.controller import checksum
+    from payloadctl.canonical import checksum
 
     model = identify(sim_flight, "dmdc", delays=5, rank=6, train_seconds=30.0)
     doc = json.loads(model_bytes(model))
@@ -173,7 +173,7 @@ def test_wrong_way_model_is_read_and_scored_but_no_controller_is_made_from_it(si
     """The direction check sits where a controller is made (issue 23, regression 1): read_model reads
     the model and reports it in `warnings`; predict scores it; control_model_of refuses it."""
     from payloadctl.control.export import control_model_of
-    from payloadctl.store.controller import checksum
+    from payloadctl.canonical import checksum
 
     model = identify(sim_flight, "dmdc", delays=5, rank=6, train_seconds=30.0)
     assert model.warnings == []

@@ -75,7 +75,7 @@ def test_unstable_model_is_refused_or_replaced_by_the_white_box(cli, model_file,
     A = np.asarray(doc["A"])
     A[:2] *= 1.02  # the fitted rows (the delay rows below stay the exact shift)
     doc["A"] = A.tolist()
-    from payloadctl.store.controller import checksum
+    from payloadctl.canonical import checksum
 
     doc["checksum"]["value"] = checksum(doc)  # a model fitted this way, not a corrupt file
     bad = tmp_path / "unstable.json"

@@ -163,7 +163,7 @@ def test_setpoint_is_checked_finite_field_by_field():
 def test_run_controller_exits_non_zero_on_a_nan_vertical_speed(tmp_path):
     """Hardening 1 through the CLI: vz = NaN from the vehicle -> nothing sent, exit 3, one line."""
     from conftest import run_cli
-    from payloadctl.store.atomic import dumps_json
+    from payloadctl.canonical import dumps_json
 
     path = tmp_path / "c.json"
     path.write_text(dumps_json(controller_document()[0]))

@@ -11,7 +11,7 @@ import pytest
 
 from payloadctl.errors import DataError
 from payloadctl.runner import Runner
-from payloadctl.store.atomic import dumps_json
+from payloadctl.canonical import dumps_json
 from payloadctl.store.controller import read_controller, seal, write_controller
 
 from mpc_helpers import controller_document

@@ -74,7 +74,7 @@ def test_version_2_model_files_still_load_and_bad_windows_are_refused(tmp_path):
     from payloadctl.errors import DataError
     from payloadctl.models.fitting import identify
     from payloadctl.models.prediction import score, with_scoring
-    from payloadctl.store.controller import checksum
+    from payloadctl.canonical import checksum
     from payloadctl.store.model import model_document, read_model
 
     flight = delay_system_flight(45.0, seed=10)

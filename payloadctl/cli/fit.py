@@ -27,7 +27,8 @@ SCALING = typer.Option("degrees", "--scaling", help="Units of the outputs inside
 
 def signal_columns(axes: str, outputs: str | None, inputs: str | None) -> tuple[list[str], list[str]]:
     """Output and input columns from --axes, overridden by --outputs/--inputs."""
-    from ..models.fitting import AXES, check_signals
+    from ..models.fitting import AXES
+    from ..table import check_signals
 
     if axes not in AXES:
         raise UsageError(f"--axes must be one of {', '.join(AXES)}, got {axes!r}")

@@ -149,10 +149,11 @@ def _whitebox(doc, figures, st, profile, table):
 def _identification(doc, figures, st, baseline):
     from ..control.mpc import swing_mode
     from ..store.model import read_model, read_prediction
-    from ..store.search import read_search, read_search_result
+    from ..models.search.result import SearchResult
+    from ..store.search import read_search
 
-    result = read_search_result("search.parquet")
-    meta = read_search("search.parquet")[1]
+    rows, meta = read_search("search.parquet")
+    result = SearchResult.from_table(rows, meta)
     search = {**meta["selection"], "method": meta["method"], "notes": meta.get("notes", []),
               "combinations": int(len(result.rows(result.scope)))}
     predicted = read_prediction("prediction.parquet")[1]

@@ -14,8 +14,8 @@ import warnings as _warnings
 from dataclasses import dataclass, replace
 
 from ..errors import DataError, SettingError
-from ..store.controller import HARD_LIMITS, SWING_ESTIMATOR_KEYS, seal, validate
 from ..linear import LinearModel, project_eigenvalues
+from .document import HARD_LIMITS, SWING_ESTIMATOR_KEYS, seal, validate
 from .mpc import DEFAULT_BOUNDS, DEFAULT_NOISE, DEFAULT_REFERENCE_ACCEL, cart_pendulum_model, export_controller
 from .structured import NoPendulumFitError, structured_model
 

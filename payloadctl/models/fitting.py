@@ -10,7 +10,7 @@ from .. import __version__
 from ..errors import DataError, SettingError
 from ..linear import Identification, LinearModel, delay_model
 from ..numerics import single_threaded_blas
-from ..table import UNITS, Flight
+from ..table import UNITS, Flight, check_signals
 from .methods import method_of
 from .protocol import TEST_SECONDS, input_offset, smoothing_guard, split
 
@@ -27,23 +27,6 @@ AXES = {
     "n": (["vn", "swing_n"], ["an_sp"]),
     "ne": (["vn", "ve", "swing_n", "swing_e"], ["an_sp", "ae_sp"]),
 }
-
-
-def check_signals(outputs, inputs) -> None:
-    """SettingError (setting "outputs" or "inputs") unless the outputs and the inputs are non-empty
-    lists of distinct column names, none of them `time` and none both an output and an input."""
-    for setting, names in (("outputs", list(outputs)), ("inputs", list(inputs))):
-        if not names or not all(isinstance(n, str) and n for n in names):
-            raise SettingError(f"the model needs at least one {setting[:-1]} column, got {names}", setting=setting)
-        twice = sorted({n for n in names if names.count(n) > 1})
-        if twice:
-            raise SettingError(f"{setting} name {', '.join(twice)} more than once", setting=setting)
-        if "time" in names:
-            raise SettingError(f"time is the table's clock, not a signal ({setting})", setting=setting)
-    both = [n for n in outputs if n in inputs]
-    if both:
-        raise SettingError(f"{', '.join(both)} cannot be both an output and an input: a model cannot be driven by "
-                           "what it predicts", setting="inputs")
 
 
 def table_arrays(flight: Flight, outputs: list[str], inputs: list[str], for_what: str | None = None) -> tuple[np.ndarray, np.ndarray]:

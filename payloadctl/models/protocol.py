@@ -23,8 +23,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..errors import DataError, SettingError, WindowError
+from ..linear import PROTOCOLS, Windows
 
-PROTOCOLS = ("honest", "thesis")
 TEST_SECONDS = 50.0
 HORIZON_SECONDS = 20.0
 VALIDATION_SECONDS = 30.0
@@ -44,33 +44,6 @@ def samples_for(seconds: float, ts: float) -> int:
 def samples_before(seconds: float, ts: float) -> int:
     """Samples with t - t0 < seconds: ceil(seconds / ts) (the test window)."""
     return int(math.ceil(seconds / ts - _EPS))
-
-
-@dataclass(frozen=True)
-class Windows:
-    """0-based half-open sample ranges [start, stop) of one fit or score."""
-
-    protocol: str
-    test: tuple[int, int]
-    train: tuple[int, int]
-    offset: tuple[int, int]  # samples whose mean input is u_bar
-    scale: tuple[int, int]  # samples whose output range normalises NMAE
-    guard: int  # samples skipped between test and training windows (honest)
-
-    def to_dict(self, ts: float) -> dict:
-        def span(w):
-            return {"start_sample": w[0], "stop_sample": w[1], "samples": w[1] - w[0],
-                    "start_s": round(w[0] * ts, 9), "stop_s": round(w[1] * ts, 9)}
-
-        return {"protocol": self.protocol, "test": span(self.test), "train": span(self.train),
-                "input_offset": span(self.offset), "normalisation": span(self.scale), "guard_samples": self.guard}
-
-    @classmethod
-    def from_dict(cls, d: dict) -> "Windows":
-        def w(key):
-            return (int(d[key]["start_sample"]), int(d[key]["stop_sample"]))
-
-        return cls(d["protocol"], w("test"), w("train"), w("input_offset"), w("normalisation"), int(d["guard_samples"]))
 
 
 def check_protocol(protocol: str) -> str:

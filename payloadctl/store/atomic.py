@@ -5,12 +5,12 @@ from __future__ import annotations
 import contextlib
 import hashlib
 import json
-import math
 import os
 import shutil
 import tempfile
 from pathlib import Path
 
+from ..canonical import dumps_json
 from ..errors import DataError, SettingError
 
 
@@ -173,14 +173,6 @@ def write_bytes(path, payload: bytes, mode: int | None = None) -> None:
         tmp.write_bytes(payload)
 
 
-def dumps_json(obj) -> str:
-    """Canonical JSON: sorted keys, two-space indent, no NaN, trailing newline."""
-    try:
-        return json.dumps(obj, sort_keys=True, indent=2, allow_nan=False) + "\n"
-    except ValueError as exc:  # NaN or inf somewhere
-        raise DataError(f"refusing to write non-finite numbers: {exc}") from exc
-
-
 def write_json(path, obj) -> None:
     write_bytes(path, dumps_json(obj).encode())
 
@@ -194,17 +186,6 @@ def read_text(path, kind: str) -> str:
         raise DataError(f"{kind} not found", str(path)) from None
     except (IsADirectoryError, UnicodeDecodeError) as exc:
         raise DataError(f"not a {kind} ({exc.__class__.__name__})", str(path)) from None
-
-
-def is_count(value) -> bool:
-    """Whether a parsed JSON value is an integer (JSON true and false are not, though Python's
-    bool is an int)."""
-    return isinstance(value, int) and not isinstance(value, bool)
-
-
-def is_number(value) -> bool:
-    """Whether a parsed JSON value is a finite number (not a bool)."""
-    return isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
 
 
 def _no_constant(name: str):

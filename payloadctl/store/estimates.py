@@ -3,7 +3,8 @@
 from __future__ import annotations
 
 from ..errors import DataError
-from .atomic import is_number, read_json, write_json
+from ..canonical import is_number
+from .atomic import read_json, write_json
 
 MASS_SCHEMA = "payloadctl.mass-estimate"
 LENGTH_SCHEMA = "payloadctl.length-estimate"

@@ -9,7 +9,8 @@ import numpy as np
 
 from ..errors import DataError
 from ..table import SCHEMA, SCHEMA_VERSION, Flight, check_uniform, physical_range, unit
-from .atomic import dumps_json, sha256_file
+from ..canonical import dumps_json
+from .atomic import sha256_file
 from .parquet import float_column, numeric_array, read_parquet, write_parquet
 
 def content_checksum(columns: dict[str, np.ndarray], meta: dict) -> str:

@@ -14,7 +14,8 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from ..errors import DataError
-from .atomic import atomic_path, dumps_json
+from ..canonical import dumps_json
+from .atomic import atomic_path
 
 META_KEY = b"payloadctl"
 

@@ -15,15 +15,9 @@ import hashlib
 from pathlib import Path
 
 from ..errors import DataError, SettingError
-from .atomic import dumps_json
+from ..canonical import content
 
 ALGORITHM = "ed25519"
-
-
-def content(document: dict) -> bytes:
-    """The canonical JSON of `document` without its `checksum` and `signature`: what the
-    checksum and the signature cover."""
-    return dumps_json({k: v for k, v in document.items() if k not in ("checksum", "signature")}).encode()
 
 
 def _crypto():

@@ -23,7 +23,7 @@ from ...numerics import single_threaded_blas
 from ...table import Flight
 from ...linear import LinearModel
 from ..fitting import identify
-from .grid import SearchSpec, Unit, model_dimension
+from .grid import RankRange, SearchSpec, Unit, model_dimension
 from .scoring import Scores
 from .select import _spread, auto_pick, ensemble, lazy_radius, select as choose
 
@@ -49,6 +49,24 @@ class SearchResult:
     def scope(self) -> str:
         """The rows a selection is made from: the pooled rows for several flights."""
         return "pooled" if len(self.flights) > 1 else self.flights[0]
+
+    @classmethod
+    def from_table(cls, rows, meta: dict) -> "SearchResult":
+        """The result a search table holds (store.search.read_search's rows and metadata): the spec
+        from the metadata, the columns in the table's types (`stable` from the radius); radii left
+        uncomputed (--stability selected) stay NaN and make the spec's `eigenvalues` False."""
+        grid, sc = meta["grid"], meta["scoring"]
+        radius = rows["max_eigenvalue_magnitude"].to_numpy(dtype=float)
+        spec = SearchSpec(meta["method"], tuple(grid["delays"]),
+                          RankRange(grid["rank_min"], None if grid["rank_max"] == "q" else grid["rank_max"]),
+                          tuple(grid["train_seconds_requested"]), tuple(sc["outputs"]), tuple(sc["inputs"]),
+                          sc["protocol"], sc["test_seconds"], sc["rollouts"], sc["horizon_seconds"], sc["stabilise"],
+                          sc["output_scaling"], eigenvalues=not np.isnan(radius).any(), select_on=sc["select_on"],
+                          folds=sc["folds"], validation_seconds=sc["validation_seconds"],
+                          validation_rollouts=sc["validation_rollouts"])
+        columns = {name: radius < 1.0 if name == "stable" else rows[name].to_numpy() for name in rows.columns}
+        return cls(spec, list(meta["flights"]), float(meta["ts"]), list(grid["train_samples"]), columns,
+                   list(meta["notes"]), list(meta["windows"]))
 
 
 def assemble(spec: SearchSpec, names: list[str], ts: float, lengths: list[int], units: list[Unit],
