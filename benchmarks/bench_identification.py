@@ -259,13 +259,11 @@ def _dmdc_fit(split, w, h, disturbance):
     ny = y.shape[1]
     try:
         if disturbance == "affine":
-            f = fit_dmdc_affine(y, u, q, p)
-            fit, c = f.fit, f.c
+            A, B, _, c = fit_dmdc_affine(y, u, q, p)
         else:
-            fit, c = fit_dmdc(y, u, q, p), np.zeros(ny)
+            (A, B, _), c = fit_dmdc(y, u, q, p), np.zeros(ny)
     except DataError:
         return None
-    A, B = fit.state_space()
     if not np.all(np.isfinite(A)) or _radius(A) >= LIMIT:
         return None
     return A, B, q, split.u[a0:a1].mean(axis=0), c

@@ -125,7 +125,7 @@ def exact_reference(flight, cols, searched: np.ndarray, refitted: np.ndarray) ->
             factors[delays, n] = (*_jacobi_svd(r[:c, :c]), r[:c, c:])
         u_r, s, v_r, z = factors[delays, n]
         g = (((z.T @ u_r[:, :rank]) / s[:rank]) @ v_r[:, :rank].T).astype(float)
-        return dmdc.DMDcFit(g[:, :ny], g[:, ny:ny * delays], g[:, ny * delays:], s.astype(float), delays, rank)
+        return (*dmdc.delay_shift(g[:, :ny * delays], g[:, ny * delays:], delays), s.astype(float))
 
     dmdc.fit_dmdc = extended_fit
     try:

@@ -23,14 +23,14 @@ def disturbed_system(n=400, seed=3):
 
 def test_affine_fit_recovers_the_matrices_and_the_constant():
     y, u = disturbed_system()
-    fit = fit_dmdc_affine(y, u, delays=2, rank=5)
-    np.testing.assert_allclose(fit.c, C, atol=1e-9)
-    np.testing.assert_allclose(fit.fit.A, A, atol=1e-9)
-    np.testing.assert_allclose(fit.fit.A_d, A1, atol=1e-9)
-    np.testing.assert_allclose(fit.fit.B, B, atol=1e-9)
+    a_ss, b_ss, _, c = fit_dmdc_affine(y, u, delays=2, rank=5)
+    np.testing.assert_allclose(c, C, atol=1e-9)
+    np.testing.assert_allclose(a_ss[:2, :2], A, atol=1e-9)
+    np.testing.assert_allclose(a_ss[:2, 2:], A1, atol=1e-9)
+    np.testing.assert_allclose(b_ss[:2], B, atol=1e-9)
     # without the term the same data give a biased model: the constant is not in DMDc's eq. 4.5
-    plain = fit_dmdc(y, u, delays=2, rank=5)
-    assert np.max(np.abs(plain.B - B)) > 1e-3 or np.max(np.abs(plain.A - A)) > 1e-3
+    plain_a, plain_b, _ = fit_dmdc(y, u, delays=2, rank=5)
+    assert np.max(np.abs(plain_b[:2] - B)) > 1e-3 or np.max(np.abs(plain_a[:2, :2] - A)) > 1e-3
 
 
 def test_the_input_offset_carries_the_part_of_c_along_b():

@@ -27,18 +27,17 @@ def delay_system(n=400, seed=1):
 
 def test_full_rank_recovers_the_matrices():
     y, u, a, a1, b = delay_system()
-    fit = fit_dmdc(y, u, delays=2, rank=5)
-    np.testing.assert_allclose(fit.A, a, atol=1e-8)
-    np.testing.assert_allclose(fit.A_d, a1, atol=1e-8)
-    np.testing.assert_allclose(fit.B, b, atol=1e-8)
-    assert fit.singular_values.shape == (5,) and np.all(np.diff(fit.singular_values) <= 0)
+    a_ss, b_ss, singular_values = fit_dmdc(y, u, delays=2, rank=5)
+    np.testing.assert_allclose(a_ss[:2, :2], a, atol=1e-8)
+    np.testing.assert_allclose(a_ss[:2, 2:], a1, atol=1e-8)
+    np.testing.assert_allclose(b_ss[:2], b, atol=1e-8)
+    assert singular_values.shape == (5,) and np.all(np.diff(singular_values) <= 0)
 
 
 def test_state_space_is_the_delay_embedding_and_rolls_out_exactly():
     y, u, a, a1, b = delay_system()
     # one delay more than the system has: Omega has rank 6 (y_k - A y_{k-1} - A1 y_{k-2} is along B)
-    fit = fit_dmdc(y, u, delays=3, rank=6)
-    a_ss, b_ss = fit.state_space()
+    a_ss, b_ss, _ = fit_dmdc(y, u, delays=3, rank=6)
     assert a_ss.shape == (6, 6) and b_ss.shape == (6, 1)
     np.testing.assert_array_equal(a_ss[2:, :4], np.eye(4))
     np.testing.assert_array_equal(b_ss[2:], 0)
@@ -52,8 +51,8 @@ def test_state_space_is_the_delay_embedding_and_rolls_out_exactly():
 
 def test_truncation_reduces_the_rank_of_G():
     y, u, *_ = delay_system()
-    fit = fit_dmdc(y, u, delays=4, rank=3)
-    g = np.hstack([fit.A, fit.A_d, fit.B])
+    a_ss, b_ss, _ = fit_dmdc(y, u, delays=4, rank=3)
+    g = np.hstack([a_ss[:2], b_ss[:2]])
     assert np.linalg.matrix_rank(g, tol=1e-10) <= 3
 
 

@@ -4,6 +4,7 @@ import numpy as np
 
 from payloadctl.models.eigen import correct_eigenvalues
 from payloadctl.models.havok import fit_havok
+from payloadctl.models.methods import HAVOKMethod
 from payloadctl.models.rollout import oldest_first
 
 from test_dmdc import delay_system
@@ -11,24 +12,23 @@ from test_dmdc import delay_system
 
 def test_full_rank_recovers_the_system_and_forces_the_shift_rows():
     y, u, a, a1, b = delay_system()
-    fit = fit_havok(y, u, delays=2, rank=5)
-    np.testing.assert_allclose(fit.A, a, atol=1e-8)
-    np.testing.assert_allclose(fit.A_d, a1, atol=1e-8)
-    np.testing.assert_allclose(fit.B, b, atol=1e-8)
-    a_ss, b_ss = fit.state_space()
+    a_ss, b_ss, *_ = fit_havok(y, u, delays=2, rank=5)
+    np.testing.assert_allclose(a_ss[:2, :2], a, atol=1e-8)
+    np.testing.assert_allclose(a_ss[:2, 2:], a1, atol=1e-8)
+    np.testing.assert_allclose(b_ss[:2], b, atol=1e-8)
     np.testing.assert_array_equal(a_ss[2:], np.hstack([np.eye(2), np.zeros((2, 2))]))
     np.testing.assert_array_equal(b_ss[2:], 0)
 
 
 def test_thesis_order_is_oldest_first():
     y, u, *_ = delay_system()
-    fit = fit_havok(y, u, delays=3, rank=6)
-    a_ss, b_ss = fit.state_space()
+    a_ss, b_ss, *_ = fit_havok(y, u, delays=3, rank=6)
+    thesis = HAVOKMethod().matrices(a_ss, b_ss, 2, 3)
     # a_k = [y_{k-2}; y_{k-1}; y_k]: the newest output's rows are the last ones, the shift is above them
-    np.testing.assert_array_equal(fit.A_tilde[-2:], a_ss[:2][:, oldest_first(2, 3)])
-    np.testing.assert_array_equal(fit.A_tilde[:4, 2:], np.eye(4))
-    np.testing.assert_array_equal(fit.B_tilde[:4], 0)
-    np.testing.assert_array_equal(fit.B_tilde[-2:], b_ss[:2])
+    np.testing.assert_array_equal(thesis["A_tilde"][-2:], a_ss[:2][:, oldest_first(2, 3)])
+    np.testing.assert_array_equal(thesis["A_tilde"][:4, 2:], np.eye(4))
+    np.testing.assert_array_equal(thesis["B_tilde"][:4], 0)
+    np.testing.assert_array_equal(thesis["B_tilde"][-2:], b_ss[:2])
 
 
 def test_stabilise_pulls_eigenvalues_inside_the_unit_circle():
@@ -46,6 +46,6 @@ def test_stabilise_pulls_eigenvalues_inside_the_unit_circle():
 def test_truncated_fit_is_stabilised_and_predicts():
     y, u, *_ = delay_system(n=600, seed=4)
     y = y + 1e-3 * np.random.default_rng(5).standard_normal(y.shape)
-    fit = fit_havok(y, u, delays=6, rank=8)
-    assert np.max(np.abs(np.linalg.eigvals(fit.Lambda))) <= 1.0
-    assert fit.singular_values.shape == (13,)
+    a_ss, b_ss, singular_values, lam, _ = fit_havok(y, u, delays=6, rank=8)
+    assert np.max(np.abs(np.linalg.eigvals(lam))) <= 1.0
+    assert singular_values.shape == (13,)

@@ -455,8 +455,9 @@ def test_validation_scores_equal_a_refit_on_each_fold_normalised_over_the_traini
         folds = []
         for fold in P.validation_folds(span, n, P.samples_for(30.0, TS), 2):
             u_bar = u[fold.train[0]:fold.train[1]].mean(axis=0)
-            fit = fit_dmdc(y[fold.train[0]:fold.train[1]] * factors, u[fold.train[0]:fold.train[1]] - u_bar, q, p)
-            a, b = unscale(*fit.state_space(), factors)
+            a_scaled, b_scaled, _ = fit_dmdc(y[fold.train[0]:fold.train[1]] * factors,
+                                             u[fold.train[0]:fold.train[1]] - u_bar, q, p)
+            a, b = unscale(a_scaled, b_scaled, factors)
             starts = P.rollout_starts(fold, q, horizon, 5)
             predicted, measured = run_rollouts(a, b, delay_states(y, starts, q), y, u - u_bar, starts, horizon)
             folds.append(np.mean(nmae(predicted, measured, scale)))

@@ -18,31 +18,23 @@ as a disturbance entering as an acceleration does), and reports what it cannot c
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import numpy as np
 
 from ..errors import DataError
-from .dmdc import DMDcFit, check_data, truncated_svd
+from ..linear import delay_shift
+from .dmdc import check_data, truncated_svd
 from .rollout import delay_embedding
 
 #: the --disturbance choices of fit-dmdc: none (eq. 4.5) or affine (a constant fitted with the model)
 DISTURBANCES = ("none", "affine")
 
 
-@dataclass(frozen=True)
-class AffineDMDcFit:
-    """DMDc with a constant term: `fit` holds A, A_d, B (eq. 4.5, fitted on deviations from the
-    means), `c` (ny,) the constant added to every predicted y_{k+1} (units of y)."""
-
-    fit: DMDcFit
-    c: np.ndarray
-
-
-def fit_dmdc_affine(y: np.ndarray, u: np.ndarray, delays: int, rank: int) -> AffineDMDcFit:
-    """Fit y_{k+1} = A y_k + A_d d_k + B u_k + c to outputs y (N, ny) and inputs u (N, nu) with
-    q = `delays`, p = `rank`: the rank-p truncated SVD (eq. 4.9) of the column-centred Omega of
-    eq. 4.8, G from eq. 4.10 on the centred targets, then c exactly from the means."""
+def fit_dmdc_affine(y: np.ndarray, u: np.ndarray, delays: int, rank: int):
+    """(A, B, singular values, c) of y_{k+1} = A y_k + A_d d_k + B u_k + c fitted to outputs y (N, ny)
+    and inputs u (N, nu) with q = `delays`, p = `rank`: the rank-p truncated SVD (eq. 4.9) of the
+    column-centred Omega of eq. 4.8, G from eq. 4.10 on the centred targets, then c (ny,), the
+    constant added to every predicted y_{k+1} (units of y), exactly from the means. A, B and the
+    singular values as fit_dmdc's (the delay layout)."""
     y, u = check_data(y, u, delays, rank)
     n, ny = y.shape
     if n - delays < 2:
@@ -52,9 +44,7 @@ def fit_dmdc_affine(y: np.ndarray, u: np.ndarray, delays: int, rank: int) -> Aff
     omega_mean, target_mean = omega.mean(axis=1), target.mean(axis=1)
     u_p, s_p, vt_p, s_all = truncated_svd(omega - omega_mean[:, None], rank, "centred DMDc data matrix Omega")
     g = (((target - target_mean[:, None]) @ vt_p.T) / s_p) @ u_p.T
-    fit = DMDcFit(A=g[:, :ny], A_d=g[:, ny:ny * delays], B=g[:, ny * delays:], singular_values=s_all,
-                  delays=delays, rank=rank)
-    return AffineDMDcFit(fit=fit, c=target_mean - g @ omega_mean)
+    return (*delay_shift(g[:, :ny * delays], g[:, ny * delays:], delays), s_all, target_mean - g @ omega_mean)
 
 
 def as_input_offset(b_outputs: np.ndarray, c: np.ndarray, weights: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -84,13 +74,13 @@ def with_affine_term(model, flight):
     y, u = _training_arrays(model, flight, "the affine DMDc fit")
     factors = np.asarray(model.options["output_factors"], dtype=float)
     with single_threaded_blas():
-        fitted = fit_dmdc_affine(y * factors, u, model.delays, model.rank)
-    a, b = unscale(*fitted.fit.state_space(), factors)
-    c = fitted.c / factors
+        a_scaled, b_scaled, singular_values, c_scaled = fit_dmdc_affine(y * factors, u, model.delays, model.rank)
+    a, b = unscale(a_scaled, b_scaled, factors)
+    c = c_scaled / factors
     ny = model.n_outputs
     delta, uncarried = as_input_offset(b[:ny], c, 1.0 / output_range(y, (0, len(y))))
     disturbance = {"kind": "affine", "c": c.tolist(), "offset_change": delta.tolist(), "uncarried": uncarried.tolist()}
-    identification = replace(model.identification, singular_values=fitted.fit.singular_values,
+    identification = replace(model.identification, singular_values=singular_values,
                              matrices=method_of("dmdc").matrices(a, b, ny, model.delays),
                              options={**model.options, "disturbance": disturbance})
     return replace(model, A=a, B=b, u_bar=model.u_bar + delta, identification=identification)

@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import numpy as np
 
 from ..errors import DataError
@@ -60,24 +58,11 @@ def pinv(matrix: np.ndarray) -> np.ndarray:
     return (vt[keep].T / s[keep]) @ u[:, keep].T
 
 
-@dataclass(frozen=True)
-class DMDcFit:
-    """A fitted DMDc model y_{k+1} = A y_k + A_d d_k + B u_k (eq. 4.5), d_k = [y_{k-1}; ...; y_{k-q+1}]."""
-
-    A: np.ndarray  # (ny, ny)
-    A_d: np.ndarray  # (ny, ny*(q-1))
-    B: np.ndarray  # (ny, nu)
-    singular_values: np.ndarray  # every singular value of Omega, descending
-    delays: int
-    rank: int
-
-    def state_space(self) -> tuple[np.ndarray, np.ndarray]:
-        """(A_ss (ny*q, ny*q), B_ss (ny*q, nu)) for x_k = [y_k; y_{k-1}; ...; y_{k-q+1}]."""
-        return delay_shift(np.hstack([self.A, self.A_d]), self.B, self.delays)
-
-
-def fit_dmdc(y: np.ndarray, u: np.ndarray, delays: int, rank: int) -> DMDcFit:
-    """Fit DMDc to outputs y (N, ny) and centred inputs u (N, nu) with q = `delays`, p = `rank`.
+def fit_dmdc(y: np.ndarray, u: np.ndarray, delays: int, rank: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(A, B, singular values) of DMDc fitted to outputs y (N, ny) and centred inputs u (N, nu) with
+    q = `delays`, p = `rank`: A (ny q, ny q), B (ny q, nu) of the delay layout x_k = [y_k; ...;
+    y_{k-q+1}] (eq. 4.8), whose top rows are eq. 4.5's [A, A_d] and B and the rows below the exact
+    shift (linear.delay_shift), and every singular value of Omega, descending.
 
     Columns k = q-1 .. N-2 (0-based) of Omega = [y_k; ...; y_{k-q+1}; u_k] (eq. 4.8) regress
     y_{k+1}; G = Y' V_p S_p^-1 U_p^T (eq. 4.10) from the rank-p truncated SVD (eq. 4.9).
@@ -91,11 +76,4 @@ def fit_dmdc(y: np.ndarray, u: np.ndarray, delays: int, rank: int) -> DMDcFit:
     target = y[delays:].T
     u_p, s_p, vt_p, s_all = truncated_svd(omega, rank, "DMDc data matrix Omega")
     g = ((target @ vt_p.T) / s_p) @ u_p.T
-    return DMDcFit(
-        A=g[:, :ny],
-        A_d=g[:, ny : ny * delays],
-        B=g[:, ny * delays :],
-        singular_values=s_all,
-        delays=delays,
-        rank=rank,
-    )
+    return (*delay_shift(g[:, : ny * delays], g[:, ny * delays :], delays), s_all)

@@ -61,8 +61,7 @@ class DMDcMethod(DelayMethod):
     def fit(self, y, u, delays, rank, stabilise=True):
         from .dmdc import fit_dmdc
 
-        fit = fit_dmdc(y, u, delays, rank)
-        return (*fit.state_space(), fit.singular_values, {})
+        return (*fit_dmdc(y, u, delays, rank), {})
 
     def matrices(self, a, b, n_outputs, delays):
         """A, A_d, B of eq. 4.5."""
@@ -104,9 +103,8 @@ class HAVOKMethod(DelayMethod):
     def fit(self, y, u, delays, rank, stabilise=True):
         from .havok import fit_havok
 
-        fit = fit_havok(y, u, delays, rank, stabilise_eigenvalues=stabilise)
-        options = {"stabilise": bool(stabilise), "stabilise_passes": fit.stabilise_passes}
-        return (*fit.state_space(), fit.singular_values, options)
+        a, b, singular_values, _, passes = fit_havok(y, u, delays, rank, stabilise_eigenvalues=stabilise)
+        return a, b, singular_values, {"stabilise": bool(stabilise), "stabilise_passes": passes}
 
     def matrices(self, a, b, n_outputs, delays):
         """A_tilde, B_tilde of eq. 4.12 in the thesis's oldest-first order a_k."""
