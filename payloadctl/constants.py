@@ -14,3 +14,9 @@ SHAPER_KINDS = ("zv", "zvd", "two-mode")
 #: the front end's signals: per input (an acceleration setpoint [m/s^2]) its velocity output and
 #: velocity reference (numpy-free here, so the MAVLink front end's --help loads no numpy)
 VELOCITY_OF = {"an_sp": ("vn", "vn_sp"), "ae_sp": ("ve", "ve_sp")}
+
+#: the smoothers of `smooth` (smoothing.smooth) and the columns the thesis smooths as states, and as
+#: inputs (sharp-edged acceleration setpoints); numpy-free here, so `smooth --help` loads no numpy
+SMOOTHERS = ("loess", "gaussian", "sgolay", "none")
+SMOOTHED_STATES = ("vn", "ve", "vd", "swing_n", "swing_e")
+SMOOTHED_INPUTS = ("an_sp", "ae_sp", "ad_sp")

@@ -20,9 +20,9 @@ from __future__ import annotations
 import numpy as np
 from numpy.lib.stride_tricks import sliding_window_view
 
+from .constants import SMOOTHED_INPUTS, SMOOTHED_STATES, SMOOTHERS
 from .errors import DataError, SettingError
 
-METHODS = ("loess", "gaussian", "sgolay", "none")
 
 
 def window_offsets(window: int) -> np.ndarray:
@@ -99,9 +99,9 @@ def _sgolay(y: np.ndarray, window: int) -> np.ndarray:
 
 
 def check_method(method: str, setting: str = "method") -> None:
-    """SettingError (naming the parameter `setting`) unless `method` is one of METHODS."""
-    if method not in METHODS:
-        raise SettingError(f"unknown smoothing method {method!r} (choose from {', '.join(METHODS)})", setting=setting)
+    """SettingError (naming the parameter `setting`) unless `method` is one of SMOOTHERS."""
+    if method not in SMOOTHERS:
+        raise SettingError(f"unknown smoothing method {method!r} (choose from {', '.join(SMOOTHERS)})", setting=setting)
 
 
 def smooth(x: np.ndarray, method: str, window: int) -> np.ndarray:
@@ -128,9 +128,6 @@ def smooth(x: np.ndarray, method: str, window: int) -> np.ndarray:
     return out[:, 0] if y.ndim == 1 else out
 
 
-#: columns the thesis smooths as states, and as inputs (sharp-edged acceleration setpoints)
-STATE_COLUMNS = ("vn", "ve", "vd", "swing_n", "swing_e")
-INPUT_COLUMNS = ("an_sp", "ae_sp", "ad_sp")
 
 
 def smooth_flight(flight, state_method: str = "loess", state_window: int = 20,
@@ -153,10 +150,10 @@ def smooth_flight(flight, state_method: str = "loess", state_window: int = 20,
     """
     check_method(state_method, "state_method")
     check_method(input_method, "input_method")
-    flight.require(STATE_COLUMNS + INPUT_COLUMNS, "smoothing")
+    flight.require(SMOOTHED_STATES + SMOOTHED_INPUTS, "smoothing")
     data = flight.data.copy()
     time = flight.data["time"].to_numpy()
-    for columns, method, window in ((STATE_COLUMNS, state_method, state_window), (INPUT_COLUMNS, input_method, input_window)):
+    for columns, method, window in ((SMOOTHED_STATES, state_method, state_window), (SMOOTHED_INPUTS, input_method, input_window)):
         block = data[list(columns)].to_numpy(dtype=np.float64)
         bad = ~np.isfinite(block)
         if bad.any():

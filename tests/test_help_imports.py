@@ -28,17 +28,12 @@ def loaded_by(*args) -> set:
     return set(proc.stderr.strip().splitlines()[-1].split(","))
 
 
-#: the commands whose --help loads numpy (smooth's option help lists the smoothing module's methods and columns)
-NUMPY_FOR_HELP = {"smooth"}
-
-
 @pytest.mark.parametrize("command", [None, *COMMANDS])
 def test_help_imports_nothing_heavy(command):
     """The root help imports no command module (app.LazyCommands lists them from a table); a
     command's help imports its own module only, and nothing heavy."""
     args = ["--help"] if command is None else [command, "--help"]
     loaded = loaded_by(*args)
-    allowed = {"numpy"} if command in NUMPY_FOR_HELP else set()
-    assert loaded & (HEAVY | {"numpy"}) <= allowed
+    assert not loaded & (HEAVY | {"numpy"})
     if command is None:
         assert not {m for m in loaded if m.startswith("payloadctl.cli.") and m.rsplit(".", 1)[1] in COMMANDS.values()}

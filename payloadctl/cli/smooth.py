@@ -8,20 +8,20 @@ import typer
 
 from ..errors import DataError
 from .errors import UsageError, options
-from ..smoothing import INPUT_COLUMNS, METHODS, STATE_COLUMNS, smooth_flight
+from ..constants import SMOOTHED_INPUTS, SMOOTHED_STATES, SMOOTHERS
 from .app import app
 from .common import END_OPTION, JSON_OPTION, START_OPTION, emit, output_option, read_table, reads
 
-_METHODS = "|".join(METHODS)
+_METHODS = "|".join(SMOOTHERS)
 
 
 @app.command("smooth")
 def smooth_command(
     table: Path = reads(typer.Argument(..., help="Flight table (.parquet) from `payloadctl ingest`.")),
     output: Path = output_option("Smoothed flight table to write (.parquet).", parquet=True),
-    state_method: str = typer.Option("loess", help=f"Smoother for {', '.join(STATE_COLUMNS)}: {_METHODS}."),
+    state_method: str = typer.Option("loess", help=f"Smoother for {', '.join(SMOOTHED_STATES)}: {_METHODS}."),
     state_window: int = typer.Option(20, help="State smoothing window [samples] (thesis: 20)."),
-    input_method: str = typer.Option("gaussian", help=f"Smoother for {', '.join(INPUT_COLUMNS)}: {_METHODS}."),
+    input_method: str = typer.Option("gaussian", help=f"Smoother for {', '.join(SMOOTHED_INPUTS)}: {_METHODS}."),
     input_window: int = typer.Option(8, help="Input smoothing window [samples] (thesis: 6 until 2021-08-27, then 8)."),
     start: float = START_OPTION, end: float = END_OPTION,
     as_json: bool = JSON_OPTION,
@@ -31,8 +31,9 @@ def smooth_command(
 
     Other columns pass through unchanged; method and window go into the table's history."""
     for name, method, window in (("state", state_method, state_window), ("input", input_method, input_window)):
-        if method in METHODS and (window < 1 or (method == "loess" and window < 3) or (method == "sgolay" and window % 2 == 0)):
+        if method in SMOOTHERS and (window < 1 or (method == "loess" and window < 3) or (method == "sgolay" and window % 2 == 0)):
             raise UsageError(f"--{name}-window {window} does not suit {method} (loess: >= 3, sgolay: odd)")
+    from ..smoothing import smooth_flight
     from ..store.flight import write_flight
 
     flight = read_table(table, start, end)
