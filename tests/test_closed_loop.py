@@ -19,13 +19,13 @@ from conftest import EXAMPLES
 
 def fly_pipeline(work, length: float) -> dict:
     """Train, identify, export and fly one cable length; the `closed_loop` summary."""
-    from conftest import run_cli
+    from conftest import run_cli_here  # in this process: six commands, their kernels loaded once
 
     schedule, duration = step_test_schedule(4, seed=0)
     (work / "steps.csv").write_text("time_s,vn_sp\n" + "".join(f"{t},{v}\n" for t, v in zip(schedule.time_s, schedule.vn_sp)))
 
     def cli(*args):
-        return run_cli(*args, cwd=work)
+        return run_cli_here(*args, cwd=work)
 
     plant = ("--length", str(length))
     cli("simulate", "-o", "train.ulg", "--duration", "300", "--seed", "1", *plant)

@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import pytest
 
-from conftest import EXAMPLES, REAL_FLIGHTS, real_flight, run_cli
+from conftest import EXAMPLES, REAL_FLIGHTS, real_flight, run_cli_here
 
 pytestmark = pytest.mark.real
 FLIGHTS = ["l1.0-mp0.1-w0.5", "l1.0-mp0.2-w0.5", "l0.5-mp0.2-w0.5", "l0.5-mp0.2-w0.5-xy", "dp-l1.0-0.6-w0.5",
@@ -84,13 +84,13 @@ def test_real_flight_to_a_controller_that_damps_its_own_swing(name, noload, tmp_
     best = found.fit_selected(found.select("best")).model_
     pc.write_model(tmp_path / "model.json", found.fit_selected(pick).model_, best if pick.model is not None else None)
 
-    exported = run_cli("export-mpc", tmp_path / "model.json", "-o", tmp_path / "controller.json", "--mass-estimate",
-                       tmp_path / "mass.json", "--length-estimate", tmp_path / "length.json", "--json").json()
+    exported = run_cli_here("export-mpc", tmp_path / "model.json", "-o", tmp_path / "controller.json", "--mass-estimate",
+                            tmp_path / "mass.json", "--length-estimate", tmp_path / "length.json", "--json").json()
     assert exported["built_on"]["model"] in ("identified", "whitebox") and exported["built_on"]["reason"]
     if exported["built_on"]["model"] == "identified":
         assert f"(q = {best.delays}, p = {best.rank})" in exported["built_on"]["reason"]  # never the ensemble
-    shaper = run_cli("export-shaper", "--from", tmp_path / "controller.json", "-o", tmp_path / "shaper.json",
-                     "--json").json()
+    shaper = run_cli_here("export-shaper", "--from", tmp_path / "controller.json", "-o", tmp_path / "shaper.json",
+                          "--json").json()
     assert shaper["kind"] == "zvd" and 0.3 < shaper["modes"][0]["frequency_hz"] < 1.0
 
     plant = SimParams(length=length["cable_length_m"], mass=max(mass["payload_mass_kg"], 0.02))
