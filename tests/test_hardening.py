@@ -127,7 +127,7 @@ def work(tmp_path_factory):
     shutil.copy(FIXTURES / "single-l1.0-mp0.2.ulg", folder / "raw.ulg")
     shutil.copy(ROOT / "examples" / "honeybee.toml", folder / "prof.toml")
     shutil.copy(FIXTURES / "single-l1.0-mp0.2.parquet", folder / "t.parquet")
-    run_cli("fit-dmdc", "t.parquet", "-o", "m.json", "-q", "3", "-p", "4", "--test-seconds", "20", cwd=folder)
+    run_cli_here("fit-dmdc", "t.parquet", "-o", "m.json", "-q", "3", "-p", "4", "--test-seconds", "20", cwd=folder)
     os.symlink("raw.ulg", folder / "link.ulg")
     os.link(folder / "raw.ulg", folder / "hard.ulg")
     return folder
@@ -350,7 +350,7 @@ def test_9_nan_and_inf_options_are_refused(work, args, option):
 
 
 def test_13_a_diverging_simulation_exits_non_zero_and_writes_nothing(tmp_path):
-    r = run_cli("simulate", "-o", "w.parquet", "--wind", "1e6", "--duration", "20", check=2, cwd=tmp_path)
+    r = run_cli_here("simulate", "-o", "w.parquet", "--wind", "1e6", "--duration", "20", check=2, cwd=tmp_path)
     assert "diverged" in r.stderr and len(r.stderr.strip().splitlines()) == 1
     assert os.listdir(tmp_path) == []
 
@@ -450,18 +450,18 @@ def test_5_a_failing_plot_or_model_leaves_no_main_output(work, tmp_path):
     would have replaced is restored)."""
     out = tmp_path / "p.parquet"
     out.write_bytes(b"old contents")
-    r = run_cli("predict", work / "m.json", work / "t.parquet", "-o", out, "--plot", "/proc/p.png", "--rollouts", "2",
-                "--horizon-seconds", "5", check=3)
+    r = run_cli_here("predict", work / "m.json", work / "t.parquet", "-o", out, "--plot", "/proc/p.png", "--rollouts", "2",
+                     "--horizon-seconds", "5", check=3)
     assert "cannot write" in r.stderr and out.read_bytes() == b"old contents"
-    r = run_cli("search", work / "t.parquet", "-o", tmp_path / "s.parquet", "--method", "dmdc", "--delays", "2:4",
-                "--rank", "2:4", "--test-seconds", "20", "--horizon-seconds", "5", "--train-seconds", "5",
-                "--select-on", "test", "--model", "/proc/m.json", check=3)
+    r = run_cli_here("search", work / "t.parquet", "-o", tmp_path / "s.parquet", "--method", "dmdc", "--delays", "2:4",
+                     "--rank", "2:4", "--test-seconds", "20", "--horizon-seconds", "5", "--train-seconds", "5",
+                     "--select-on", "test", "--model", "/proc/m.json", check=3)
     assert "cannot write" in r.stderr and not (tmp_path / "s.parquet").exists()
     assert sorted(os.listdir(tmp_path)) == ["p.parquet"]
 
 
 def test_5_search_checks_its_output_folder_before_searching(work, tmp_path):
-    r = run_cli("search", work / "t.parquet", "-o", tmp_path / "missing" / "s.parquet", "--method", "dmdc", check=2)
+    r = run_cli_here("search", work / "t.parquet", "-o", tmp_path / "missing" / "s.parquet", "--method", "dmdc", check=2)
     assert "does not exist" in r.stderr and "combinations" not in r.stderr and "search dmdc" not in r.stderr
 
 
@@ -492,7 +492,7 @@ def test_8_inspect_escapes_control_characters_from_the_log(tmp_path):
     stamp = struct.unpack(">Q", data[:8])[0]
     msg = mavlink.MAVLink_named_value_float_message(1000, b"\x1b[2J\rX\n", 0.5)
     (tmp_path / "evil.tlog").write_bytes(struct.pack(">Q", stamp + 1000) + msg.pack(mavlink.MAVLink(None, 1, 1)) + data)
-    r = run_cli("ingest", "--inspect", tmp_path / "evil.tlog")
+    r = run_cli_here("ingest", "--inspect", tmp_path / "evil.tlog")
     assert "\x1b" not in r.stderr and "\r" not in r.stderr
     assert "NAMED_VALUE_FLOAT \\x1b[2J\\rX\\n" in r.stderr
     from payloadctl.cli.common import printable
@@ -503,9 +503,9 @@ def test_8_inspect_escapes_control_characters_from_the_log(tmp_path):
 def test_10_unbounded_options_are_refused_up_front(work, tmp_path, monkeypatch, capsys):
     """Case 10: ingest --ts 1e-7, predict --rollouts 1000000 and a model too large for a
     controller are refused before any work."""
-    r = run_cli("ingest", work / "raw.ulg", "--profile", work / "prof.toml", "-o", tmp_path / "f.parquet", "--ts", "1e-7", check=2)
+    r = run_cli_here("ingest", work / "raw.ulg", "--profile", work / "prof.toml", "-o", tmp_path / "f.parquet", "--ts", "1e-7", check=2)
     assert "below 0.001 s" in r.stderr
-    r = run_cli("predict", work / "m.json", work / "t.parquet", "--rollouts", "1000000", check=2)
+    r = run_cli_here("predict", work / "m.json", work / "t.parquet", "--rollouts", "1000000", check=2)
     assert "--rollouts" in r.stderr
     from payloadctl.logs.resample import make_grid
 
@@ -543,9 +543,9 @@ def test_11_thesis_csv_time_column_must_be_strictly_increasing_and_uniform(tmp_p
     import numpy as np
 
     good = _processed_csv(tmp_path / "good.csv", 372.38 + 0.03 * np.arange(200))
-    run_cli("ingest", good, "--format", "thesis-csv", "-o", tmp_path / "good.parquet")
+    run_cli_here("ingest", good, "--format", "thesis-csv", "-o", tmp_path / "good.parquet")
     bad = _processed_csv(tmp_path / "bad.csv", edit(372.38 + 0.03 * np.arange(200)))
-    r = run_cli("ingest", bad, "--format", "thesis-csv", "-o", tmp_path / "bad.parquet", check=3)
+    r = run_cli_here("ingest", bad, "--format", "thesis-csv", "-o", tmp_path / "bad.parquet", check=3)
     assert message in r.stderr and not (tmp_path / "bad.parquet").exists()
 
 
@@ -574,18 +574,18 @@ def test_11_flight_tables_carry_a_content_checksum_and_physical_ranges(tmp_path)
     recomputed checksum fail the physical-range check; smooth refuses both (exit 3)."""
     src = FIXTURES / "single-l1.0-mp0.2.parquet"
     _rewrite_table(src, tmp_path / "edited.parquet", 1.001, reseal=False)
-    r = run_cli("smooth", tmp_path / "edited.parquet", "-o", tmp_path / "s.parquet", check=3)
+    r = run_cli_here("smooth", tmp_path / "edited.parquet", "-o", tmp_path / "s.parquet", check=3)
     assert "content checksum mismatch" in r.stderr
     _rewrite_table(src, tmp_path / "huge.parquet", 1e307, reseal=True)
-    r = run_cli("fit-dmdc", tmp_path / "huge.parquet", "-o", tmp_path / "m.json", "-q", "2", "-p", "2", check=3)
+    r = run_cli_here("fit-dmdc", tmp_path / "huge.parquet", "-o", tmp_path / "m.json", "-q", "2", "-p", "2", check=3)
     assert "column vn holds" in r.stderr and "physical range" in r.stderr
     _rewrite_table(src, tmp_path / "same.parquet", 1.0, reseal=True)  # the rewrite itself is faithful
-    run_cli("smooth", tmp_path / "same.parquet", "-o", tmp_path / "s.parquet")
+    run_cli_here("smooth", tmp_path / "same.parquet", "-o", tmp_path / "s.parquet")
     flipped = bytearray(src.read_bytes())
     for k in range(100):
         flipped[4000 + 37 * k] ^= 0xFF
     (tmp_path / "flipped.parquet").write_bytes(bytes(flipped))
-    r = run_cli("smooth", tmp_path / "flipped.parquet", "-o", tmp_path / "s2.parquet", check=3)
+    r = run_cli_here("smooth", tmp_path / "flipped.parquet", "-o", tmp_path / "s2.parquet", check=3)
     assert not (tmp_path / "s2.parquet").exists()
 
 
@@ -613,9 +613,9 @@ def test_15_debug_works_after_the_command(tmp_path):
 def test_15_truncated_tlog_is_warned_about(tmp_path):
     data = (FIXTURES / "single-l1.0-mp0.2.tlog").read_bytes()
     (tmp_path / "cut.tlog").write_bytes(data[:-7])
-    r = run_cli("ingest", tmp_path / "cut.tlog", "-o", tmp_path / "cut.parquet")
+    r = run_cli_here("ingest", tmp_path / "cut.tlog", "-o", tmp_path / "cut.parquet")
     assert "not a whole MAVLink message" in r.stderr
-    assert "not a whole" not in run_cli("ingest", "--inspect", FIXTURES / "single-l1.0-mp0.2.tlog").stderr
+    assert "not a whole" not in run_cli_here("ingest", "--inspect", FIXTURES / "single-l1.0-mp0.2.tlog").stderr
 
 
 def test_15_a_fifo_input_is_refused_instead_of_blocking(tmp_path):
@@ -630,7 +630,7 @@ def test_15_a_fifo_input_is_refused_instead_of_blocking(tmp_path):
 def test_15_output_onto_a_symlink_writes_through_it(work, tmp_path):
     (tmp_path / "real.parquet").write_bytes(b"old")
     os.symlink("real.parquet", tmp_path / "link.parquet")
-    run_cli("smooth", work / "t.parquet", "-o", tmp_path / "link.parquet")
+    run_cli_here("smooth", work / "t.parquet", "-o", tmp_path / "link.parquet")
     assert (tmp_path / "link.parquet").is_symlink() and os.readlink(tmp_path / "link.parquet") == "real.parquet"
     assert (tmp_path / "real.parquet").read_bytes()[:4] == b"PAR1"
 
@@ -642,9 +642,9 @@ def test_15_a_search_input_named_pooled_keeps_its_own_rows(work, tmp_path):
 
     shutil.copy(work / "t.parquet", tmp_path / "pooled.parquet")
     shutil.copy(FIXTURES / "double-l1.0-0.6.parquet", tmp_path / "other.parquet")
-    run_cli("search", tmp_path / "pooled.parquet", tmp_path / "other.parquet", "-o", tmp_path / "s.parquet",
-            "--method", "dmdc", "--delays", "2:3", "--rank", "2:3", "--test-seconds", "20", "--horizon-seconds", "5",
-            "--train-seconds", "5", "--select-on", "test")
+    run_cli_here("search", tmp_path / "pooled.parquet", tmp_path / "other.parquet", "-o", tmp_path / "s.parquet",
+                 "--method", "dmdc", "--delays", "2:3", "--rank", "2:3", "--test-seconds", "20", "--horizon-seconds", "5",
+                 "--train-seconds", "5", "--select-on", "test")
     flights = pq.read_table(tmp_path / "s.parquet").column("flight").to_pylist()
     assert set(flights) == {str(tmp_path / "pooled.parquet"), str(tmp_path / "other.parquet"), "pooled"}
     assert flights.count("pooled") == flights.count(str(tmp_path / "other.parquet"))
@@ -652,8 +652,8 @@ def test_15_a_search_input_named_pooled_keeps_its_own_rows(work, tmp_path):
 
 def test_15_short_option_p_means_rank_only():
     """-p is fit's rank (the thesis's p); the profile is --profile everywhere."""
-    assert "No such option: -p" in run_cli("ingest", "x.ulg", "-p", "prof.toml", "-o", "x.parquet", check=2).stderr
-    assert "-p" in run_cli("fit-dmdc", "--help").stdout
+    assert "No such option: -p" in run_cli_here("ingest", "x.ulg", "-p", "prof.toml", "-o", "x.parquet", check=2).stderr
+    assert "-p" in run_cli_here("fit-dmdc", "--help").stdout
 
 
 def test_16_a_dropout_in_an_optional_column_is_kept_in_the_metadata_not_refused(tmp_path):
@@ -667,7 +667,7 @@ def test_16_a_dropout_in_an_optional_column_is_kept_in_the_metadata_not_refused(
 
     sig = signals(rate=25.0)
     write_tlog(tmp_path / "hover.tlog", sig, hover_drop=(110.0, 111.7))
-    r = run_cli("ingest", tmp_path / "hover.tlog", "-o", tmp_path / "f.parquet", "--json")
+    r = run_cli_here("ingest", tmp_path / "hover.tlog", "-o", tmp_path / "f.parquet", "--json")
     assert "hover_thrust left empty (NaN)" in r.stderr
     flight = read_flight(tmp_path / "f.parquet")
     (drop,) = flight.meta["dropouts"]
@@ -675,14 +675,14 @@ def test_16_a_dropout_in_an_optional_column_is_kept_in_the_metadata_not_refused(
     t, hover = flight.data["time"].to_numpy(), flight.data["hover_thrust"].to_numpy()
     assert np.all(np.isnan(hover[(t > 110.0) & (t < 111.65)])) and np.isfinite(hover[t < 109.9]).all()
     assert np.isfinite(flight.data["swing_n"]).all() and flight.meta["gaps"] == []
-    run_cli("smooth", tmp_path / "f.parquet", "-o", tmp_path / "s.parquet")
-    length = run_cli("estimate-length", tmp_path / "s.parquet", "--profile", ROOT / "examples" / "honeybee.toml",
-                     "--json").json()
+    run_cli_here("smooth", tmp_path / "f.parquet", "-o", tmp_path / "s.parquet")
+    length = run_cli_here("estimate-length", tmp_path / "s.parquet", "--profile", ROOT / "examples" / "honeybee.toml",
+                          "--json").json()
     assert length["effective_length_m"] > 0
-    r = run_cli("ingest", tmp_path / "hover.tlog", "-o", tmp_path / "g.parquet", "--columns", "vn,hover_thrust", check=3)
+    r = run_cli_here("ingest", tmp_path / "hover.tlog", "-o", tmp_path / "g.parquet", "--columns", "vn,hover_thrust", check=3)
     assert "longer than the largest gap interpolated" in r.stderr
     first = float(sig["time"][0])
-    r = run_cli("ingest", tmp_path / "hover.tlog", "-o", tmp_path / "w.parquet", "--start", first - 0.3, "--end", first + 5)
+    r = run_cli_here("ingest", tmp_path / "hover.tlog", "-o", tmp_path / "w.parquet", "--start", first - 0.3, "--end", first + 5)
     assert f"window start {first - 0.3:.3f} s clipped to {first:.3f} s" in r.stderr
     assert read_flight(tmp_path / "w.parquet").data["time"].iloc[0] == pytest.approx(first)
 
