@@ -12,7 +12,7 @@ import pytest
 from payloadctl.control.closed_loop import fly, metrics, step_response_metrics
 from payloadctl.sim import Schedule, SimParams, disturbance_scenario, simulate
 
-from conftest import run_cli
+from conftest import run_cli_here
 
 
 def test_step_metrics_overshoot_classes_and_hold_oscillation():
@@ -103,15 +103,15 @@ def test_exported_shaper_round_trips_through_the_runner_and_flies(tmp_path):
     from payloadctl.runner import Runner, ShaperRunner
 
     _length_estimate(tmp_path / "length.json")
-    out = run_cli("export-shaper", "--from", tmp_path / "length.json", "--kind", "zvd", "-o", tmp_path / "zvd.json", "--json").json()
+    out = run_cli_here("export-shaper", "--from", tmp_path / "length.json", "--kind", "zvd", "-o", tmp_path / "zvd.json", "--json").json()
     assert len(out["times_s"]) == 3 and out["times_s"][1] == pytest.approx(0.5 / out["modes"][0]["frequency_hz"])
     assert 0.50 < out["modes"][0]["frequency_hz"] < 0.545  # the PID-plus-pendulum mode, below the free 0.557 Hz
     runner = Runner.load(tmp_path / "zvd.json")
     assert isinstance(runner, ShaperRunner) and runner.setpoint == "velocity"
     sched = tmp_path / "steps.csv"
     sched.write_text("time_s,vn_sp\n2,2.5\n17,0\n")
-    flown = run_cli("simulate", "-o", tmp_path / "t.parquet", "--schedule", sched, "--duration", "30",
-                    "--controller", tmp_path / "zvd.json", "--compare", "pid", "--json").json()["closed_loop"]
+    flown = run_cli_here("simulate", "-o", tmp_path / "t.parquet", "--schedule", sched, "--duration", "30",
+                         "--controller", tmp_path / "zvd.json", "--compare", "pid", "--json").json()["closed_loop"]
     assert set(flown) == {"shaper", "pid", "ratio"}
     assert flown["ratio"]["shaper"]["swing_rms_rad"] < 0.5
     assert flown["ratio"]["shaper"]["rise_time_s"] > 1.2  # scored against the unshaped reference: the delay counts
@@ -119,18 +119,18 @@ def test_exported_shaper_round_trips_through_the_runner_and_flies(tmp_path):
     doc = json.loads((tmp_path / "zvd.json").read_text())
     doc["shaper"]["amplitudes"][0] += 0.01
     (tmp_path / "bad.json").write_text(json.dumps(doc))
-    bad = run_cli("simulate", "-o", tmp_path / "t.parquet", "--duration", "5", "--controller", tmp_path / "bad.json", check=3)
+    bad = run_cli_here("simulate", "-o", tmp_path / "t.parquet", "--duration", "5", "--controller", tmp_path / "bad.json", check=3)
     assert "checksum" in bad.stderr or "canonical" in bad.stderr
 
 
 def test_compare_needs_a_source_and_known_names(tmp_path):
-    bad = run_cli("simulate", "-o", tmp_path / "t.parquet", "--duration", "5", "--compare", "zv", check=2)
+    bad = run_cli_here("simulate", "-o", tmp_path / "t.parquet", "--duration", "5", "--compare", "zv", check=2)
     assert "--controller or --shaper-from" in bad.stderr
-    bad = run_cli("simulate", "-o", tmp_path / "t.parquet", "--duration", "5", "--compare", "zx", "--shaper-from", "x", check=2)
+    bad = run_cli_here("simulate", "-o", tmp_path / "t.parquet", "--duration", "5", "--compare", "zx", "--shaper-from", "x", check=2)
     assert "unknown controller 'zx'" in bad.stderr
     _length_estimate(tmp_path / "length.json", 2.0)
-    out = run_cli("simulate", "-o", tmp_path / "t.parquet", "--scenario", "disturbance", "--duration", "20",
-                  "--shaper-from", tmp_path / "length.json", "--compare-pid", "--compare", "zv", "--json").json()
+    out = run_cli_here("simulate", "-o", tmp_path / "t.parquet", "--scenario", "disturbance", "--duration", "20",
+                       "--shaper-from", tmp_path / "length.json", "--compare-pid", "--compare", "zv", "--json").json()
     loop = out["closed_loop"]
     assert set(loop) == {"pid", "zv", "ratio"} and out["steps"] == 0
     # a hover: the shaper has nothing to shape, it flies exactly as PID
@@ -144,11 +144,11 @@ def test_profile_velocity_gains_retune_the_shaper(tmp_path):
     _length_estimate(tmp_path / "length.json")
     stiff = tmp_path / "stiff.toml"
     stiff.write_text(DEFAULT_PROFILE.read_text() + "\n[velocity_controller]\np_xy = 4.0\n")
-    base = run_cli("export-shaper", "--from", tmp_path / "length.json", "-o", tmp_path / "a.json", "--json").json()
-    other = run_cli("export-shaper", "--from", tmp_path / "length.json", "-o", tmp_path / "b.json", "--profile", stiff,
-                    "--json").json()
+    base = run_cli_here("export-shaper", "--from", tmp_path / "length.json", "-o", tmp_path / "a.json", "--json").json()
+    other = run_cli_here("export-shaper", "--from", tmp_path / "length.json", "-o", tmp_path / "b.json", "--profile", stiff,
+                         "--json").json()
     assert other["modes"][0]["frequency_hz"] < base["modes"][0]["frequency_hz"] - 0.01
     bad = tmp_path / "bad.toml"
     bad.write_text(DEFAULT_PROFILE.read_text() + "\n[velocity_controller]\np_z = 4.0\n")
-    res = run_cli("export-shaper", "--from", tmp_path / "length.json", "-o", tmp_path / "c.json", "--profile", bad, check=3)
+    res = run_cli_here("export-shaper", "--from", tmp_path / "length.json", "-o", tmp_path / "c.json", "--profile", bad, check=3)
     assert "velocity_controller.p_z" in res.stderr and "bad.toml" in res.stderr and not (tmp_path / "c.json").exists()

@@ -11,7 +11,7 @@ import pytest
 
 pytest.importorskip("cryptography")
 
-from conftest import run_cli  # noqa: E402
+from conftest import run_cli_here  # noqa: E402
 from mpc_helpers import controller_document  # noqa: E402
 
 from payloadctl.errors import DataError, SettingError  # noqa: E402
@@ -25,7 +25,7 @@ from payloadctl.store.signing import sign  # noqa: E402
 def keys(tmp_path):
     folder = tmp_path / "keys"
     folder.mkdir(mode=0o700)
-    run_cli("keygen", "-o", folder / "v.key")
+    run_cli_here("keygen", "-o", folder / "v.key")
     return folder
 
 
@@ -86,7 +86,7 @@ def test_a_fifo_or_device_as_a_key_is_refused_at_once(tmp_path, controller, keys
     for args in (["run-controller", controller, "--trust-key", fifo, "--connect-timeout", "0.5"],
                  ["simulate", "-o", tmp_path / "s.parquet", "--controller", controller, "--trust-key", "/dev/zero"],
                  ["export-mpc", "--whitebox", "-o", tmp_path / "x.json", "--sign-key", fifo]):
-        r = run_cli(*args, check=2)
+        r = run_cli_here(*args, check=2)
         assert "not a regular file" in r.stderr and len(r.stderr.strip().splitlines()) == 1
 
 
@@ -95,17 +95,17 @@ def test_export_shaper_signs_and_run_controller_verifies_it(tmp_path, keys, cont
     --sign-key; an unsigned shaper is refused under that key."""
     from test_offboard import free_port
 
-    summary = run_cli("export-shaper", "--from", controller, "-o", tmp_path / "signed.json", "--sign-key",
-                      keys / "v.key", "--json").json()
-    run_cli("export-shaper", "--from", controller, "-o", tmp_path / "plain.json")
+    summary = run_cli_here("export-shaper", "--from", controller, "-o", tmp_path / "signed.json", "--sign-key",
+                           keys / "v.key", "--json").json()
+    run_cli_here("export-shaper", "--from", controller, "-o", tmp_path / "plain.json")
     assert summary["signed_by"] and summary["signed_by"] in (tmp_path / "signed.json").read_text()
     assert Runner.load(tmp_path / "signed.json", trust_key=keys / "v.pub").setpoint == "velocity"
     with pytest.raises(DataError, match="unsigned"):
         Runner.load(tmp_path / "plain.json", trust_key=keys / "v.pub")
-    r = run_cli("run-controller", tmp_path / "signed.json", "--trust-key", keys / "v.pub", "--connect",
-                f"udpin:127.0.0.1:{free_port()}", "--connect-timeout", "0.3", check=3)
+    r = run_cli_here("run-controller", tmp_path / "signed.json", "--trust-key", keys / "v.pub", "--connect",
+                     f"udpin:127.0.0.1:{free_port()}", "--connect-timeout", "0.3", check=3)
     assert "self-tests passed" in r.stderr and "no heartbeat" in r.stderr  # loaded, verified, then no vehicle
-    r = run_cli("run-controller", tmp_path / "plain.json", "--trust-key", keys / "v.pub", check=3)
+    r = run_cli_here("run-controller", tmp_path / "plain.json", "--trust-key", keys / "v.pub", check=3)
     assert "unsigned" in r.stderr
 
 

@@ -15,6 +15,14 @@ from payloadctl.whitebox import mass as wm
 PROFILE = EXAMPLES / "honeybee.toml"
 
 
+@pytest.fixture
+def cli():
+    """`payloadctl ARGS` through the entry point's main in this process (conftest.run_cli_here)."""
+    from conftest import run_cli_here
+
+    return run_cli_here
+
+
 def test_rls_without_forgetting_is_batch_least_squares_and_forgetting_tracks():
     rng = np.random.default_rng(0)
     t = np.arange(500) * 0.1
@@ -141,11 +149,11 @@ def test_voltage_compensation_removes_the_battery_state():
 
 def _battery_log(tmp_path, name, battery_v0, seed, ext, **kw):
     """A 60 s simulated flight on a battery, written by the real writer and ingested."""
-    from conftest import run_cli
+    from conftest import run_cli_here
 
     log = tmp_path / f"{name}.{ext}"
-    run_cli("simulate", "--battery", battery_v0, "--duration", 60, "--seed", seed, "-o", log, *kw.get("args", ()))
-    run_cli("ingest", log, "--profile", PROFILE, "-o", tmp_path / f"{name}.parquet")
+    run_cli_here("simulate", "--battery", battery_v0, "--duration", 60, "--seed", seed, "-o", log, *kw.get("args", ()))
+    run_cli_here("ingest", log, "--profile", PROFILE, "-o", tmp_path / f"{name}.parquet")
     return tmp_path / f"{name}.parquet"
 
 

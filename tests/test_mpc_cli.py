@@ -13,6 +13,14 @@ from payloadctl.store.controller import read_controller
 from mpc_helpers import cart_pendulum
 
 
+@pytest.fixture
+def cli():
+    """`payloadctl ARGS` through the entry point's main in this process (conftest.run_cli_here)."""
+    from conftest import run_cli_here
+
+    return run_cli_here
+
+
 @pytest.fixture(scope="module")
 def model_file(tmp_path_factory):
     """A DMDc model of a short simulated flight (l = 1 m), through the store's own writer."""

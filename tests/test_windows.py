@@ -14,7 +14,7 @@ from payloadctl.models import protocol as P
 from payloadctl.store.flight import write_flight
 
 sys.path.insert(0, str(Path(__file__).parent))
-from conftest import EXAMPLES, run_cli  # noqa: E402
+from conftest import EXAMPLES, run_cli_here  # noqa: E402
 from test_search import delay_system_flight  # noqa: E402
 
 EXAMPLES_PROFILE = EXAMPLES / "honeybee.toml"
@@ -36,18 +36,18 @@ def test_long_flights_get_the_thesis_windows_and_short_ones_scaled():
 def test_a_short_flight_goes_through_search_and_predict_with_defaults(tmp_path):
     table = tmp_path / "short.parquet"
     write_flight(table, delay_system_flight(45.0, seed=7))
-    out = run_cli("search", table, "--method", "dmdc", "--rank", "2:8", "-o", tmp_path / "s.parquet",
-                  "--model", tmp_path / "m.json", "--json")
+    out = run_cli_here("search", table, "--method", "dmdc", "--rank", "2:8", "-o", tmp_path / "s.parquet",
+                       "--model", tmp_path / "m.json", "--json")
     windows = out.json()["windows"]
     assert windows["test_seconds"] == 25.0 and windows["horizon_seconds"] == 10.0 and windows["delays"] == [2, 30]
     assert windows["given"] == [] and windows["rule"]["scale"] == 0.5 and "scaled by 0.500" in out.stderr
     doc = json.loads((tmp_path / "m.json").read_text())
     assert doc["schema_version"] == 3 and doc["windows"]["horizon_seconds"] == 10.0 and doc["windows"]["rollouts"] == 10
     assert doc["windows"]["test_seconds"] == 25.0 and doc["windows"]["rule"]["usable_seconds"] == 45.0
-    pred = run_cli("predict", tmp_path / "m.json", table, "--json").json()
+    pred = run_cli_here("predict", tmp_path / "m.json", table, "--json").json()
     assert pred["horizon_samples"] == 333 and len(pred["starts_s"]) == 10 and pred["nmae_mean"] < 0.2
     assert pred["starts_s"][-1] == pytest.approx(25.0 - 10.0, abs=0.04)  # the last rollout ends the 25 s test window
-    again = run_cli("predict", tmp_path / "m.json", table, "--horizon-seconds", "5", "--rollouts", "3", "--json").json()
+    again = run_cli_here("predict", tmp_path / "m.json", table, "--horizon-seconds", "5", "--rollouts", "3", "--json").json()
     assert again["horizon_samples"] == 166 and len(again["starts_s"]) == 3
 
 
@@ -55,18 +55,18 @@ def test_window_errors_name_the_window_and_its_option(tmp_path):
     table = tmp_path / "short.parquet"
     write_flight(table, delay_system_flight(45.0, seed=8))
     base = ["search", table, "--method", "dmdc", "--rank", "2:4", "--delays", "2:4", "-o", tmp_path / "s.parquet"]
-    bad = run_cli(*base, "--validation-seconds", "24", check=3).stderr
+    bad = run_cli_here(*base, "--validation-seconds", "24", check=3).stderr
     assert "validation windows" in bad and "--validation-seconds" in bad and "test window" not in bad.split("(")[0]
-    bad = run_cli(*base, "--test-seconds", "20", "--horizon-seconds", "21", "--validation-seconds", "21", check=3).stderr
+    bad = run_cli_here(*base, "--test-seconds", "20", "--horizon-seconds", "21", "--validation-seconds", "21", check=3).stderr
     assert "test window is too short for 700-sample rollouts" in bad and "--horizon-seconds" in bad
-    bad = run_cli(*base, "--test-seconds", "46", check=3).stderr
+    bad = run_cli_here(*base, "--test-seconds", "46", check=3).stderr
     assert "test window" in bad and "--test-seconds" in bad
     tiny = tmp_path / "tiny.parquet"
     write_flight(tiny, delay_system_flight(20.0, seed=9))
-    bad = run_cli("search", tiny, "--method", "dmdc", "-o", tmp_path / "t.parquet", check=3).stderr
+    bad = run_cli_here("search", tiny, "--method", "dmdc", "-o", tmp_path / "t.parquet", check=3).stderr
     assert "too short for any model" in bad and "--test-seconds 11.1 --horizon-seconds 4.4 --delays 2:13 --select-on test" in bad
     assert len(bad.strip().splitlines()) == 1 and not (tmp_path / "t.parquet").exists()
-    fit = run_cli("fit-dmdc", tiny, "-q", "3", "-p", "4", "-o", tmp_path / "f.json", check=3).stderr
+    fit = run_cli_here("fit-dmdc", tiny, "-q", "3", "-p", "4", "-o", tmp_path / "f.json", check=3).stderr
     assert "too short for any model" in fit and "--test-seconds" in fit
 
 
@@ -106,7 +106,7 @@ def test_every_stage_cuts_its_table_with_start_and_end(tmp_path):
     from payloadctl.store.flight import read_flight
 
     fixture = EXAMPLES.parent / "fixtures" / "single-l1.0-mp0.2.parquet"  # 10..40 s at 0.03 s
-    run_cli("smooth", fixture, "--start", "15", "--end", "30.5", "-o", tmp_path / "s.parquet")
+    run_cli_here("smooth", fixture, "--start", "15", "--end", "30.5", "-o", tmp_path / "s.parquet")
     cut = read_flight(tmp_path / "s.parquet")  # the content checksum holds
     time = cut.data["time"].to_numpy()
     assert time[0] == pytest.approx(15.01, abs=1e-9) and time[-1] == pytest.approx(30.49, abs=1e-9) and len(cut) == 517
@@ -115,12 +115,12 @@ def test_every_stage_cuts_its_table_with_start_and_end(tmp_path):
     assert cut.meta["source"]["name"] == "payloadctl simulate" and "ground_truth" in cut.meta
     table = tmp_path / "flight.parquet"
     write_flight(table, delay_system_flight(60.0, seed=11))
-    fit = run_cli("fit-dmdc", table, "-q", "3", "-p", "5", "--start", "10", "-o", tmp_path / "m.json", "--json").json()
+    fit = run_cli_here("fit-dmdc", table, "-q", "3", "-p", "5", "--start", "10", "-o", tmp_path / "m.json", "--json").json()
     assert fit["test"]["stop_s"] == pytest.approx(27.72, abs=1e-6)  # 27.7 s: 5/9 of the 50 s kept, from its first row
-    pred = run_cli("predict", tmp_path / "m.json", table, "--start", "10", "--json").json()
+    pred = run_cli_here("predict", tmp_path / "m.json", table, "--start", "10", "--json").json()
     assert pred["starts_s"][0] == pytest.approx(0.06, abs=1e-9)  # seconds since the cut's first row (q - 1 = 2 samples)
     for command in (["search", table, "--method", "dmdc", "-o", tmp_path / "x.parquet"],
                     ["estimate-length", table, "--profile", EXAMPLES_PROFILE, "-o", tmp_path / "l.json"]):
-        bad = run_cli(*command, "--start", "70", check=3).stderr
+        bad = run_cli_here(*command, "--start", "70", check=3).stderr
         assert "holds 0 rows of the table's 0.000..59.970 s (change --start/--end)" in bad and "flight.parquet" in bad
-    assert run_cli("smooth", table, "--start", "9", "--end", "8", "-o", tmp_path / "y.parquet", check=2).code == 2
+    assert run_cli_here("smooth", table, "--start", "9", "--end", "8", "-o", tmp_path / "y.parquet", check=2).code == 2
