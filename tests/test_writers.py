@@ -9,7 +9,7 @@ import math
 
 import numpy as np
 import pytest
-from conftest import FIXTURES, real_flight, run_cli
+from conftest import FIXTURES, real_flight, run_cli, run_cli_here
 
 from payloadctl.logs.mcap_writer import write_sim_mcap
 from payloadctl.logs.tlog_writer import EPOCH_S, write_sim_tlog
@@ -165,7 +165,7 @@ def test_simulate_cli_writes_each_format_and_is_byte_identical(tmp_path):
 ])
 def test_bad_input_exits_cleanly_and_leaves_nothing(tmp_path, args, code):
     (tmp_path / "bad.csv").write_text("time_s,vn_sp\n0,1\n0,2\n")
-    result = run_cli("simulate", *[a.format(d=tmp_path) for a in args], check=code)
+    result = run_cli_here("simulate", *[a.format(d=tmp_path) for a in args], check=code)  # in this process: refusals
     assert result.stderr.startswith("payloadctl: error:") and len(result.stderr.strip().splitlines()) == 1
     assert sorted(p.name for p in tmp_path.iterdir()) == ["bad.csv"]
 
