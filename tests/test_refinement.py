@@ -104,3 +104,38 @@ def test_rollouts_of_a_delay_model_numpy_compiled_and_the_plain_recursion_agree(
     other = a.copy()
     other[ny, 0] = 0.5  # not a delay shift: the compiled copy hands it to the numpy recursion
     np.testing.assert_array_equal(fast_rollout(other, b, x0, u, ny), rollout(other, b, x0, u, ny))
+
+
+def test_the_compiled_rollout_jacobian_equals_the_impulse_response_convolution():
+    """fast_rollout.row_jacobian, the refinement's Jacobian, against its definition in numpy: each
+    rollout's predicted regressor along each direction convolved with the model's impulse response
+    from each output row, weighted, each run's best input offset (its step response) projected out."""
+    from payloadctl.models.fast_rollout import row_jacobian
+
+    rng = np.random.default_rng(7)
+    ny, q, nu, runs, horizon, k = 2, 3, 1, 2, 60, 4
+    a, b = delay_shift(rng.normal(0.0, 0.3, (ny, ny * q)), rng.normal(size=(ny, nu)), q)
+    a[:ny] /= 1.1 * np.max(eigenvalue_magnitudes(a))
+    basis, u = rng.normal(size=(k, nu + ny * q)), rng.normal(size=(runs, horizon - 1, nu))
+    history = rng.normal(size=(runs, q, ny))
+    predicted = rollout(a, b, history[:, ::-1].reshape(runs, -1), u, ny)
+    seq = np.concatenate([history, predicted[:, 1:]], axis=1)
+    weights = np.array([2.0, 0.5])
+    impulse = np.zeros((1, horizon - 1, 1))
+    impulse[0, 0, 0] = 1.0
+    h = np.stack([rollout(a, np.eye(ny * q, 1, -i), np.zeros((1, ny * q)), impulse, ny)[0] for i in range(ny)], axis=2)
+    step = np.stack([rollout(a, b[:, [j]], np.zeros((1, ny * q)), np.ones((1, horizon - 1, 1)), ny)[0]
+                     for j in range(nu)], axis=2)
+    step = (step * weights[:, None]).reshape(horizon * ny, nu)
+    expected = np.zeros((runs, horizon, ny, ny * k))
+    for r in range(runs):
+        regressor = np.hstack([u[r], np.hstack([seq[r, q - 1 - d:q - 1 - d + horizon - 1] for d in range(q)])])
+        z = regressor @ basis.T
+        for o in range(ny):
+            for i in range(ny):
+                for c in range(k):
+                    expected[r, :, o, i * k + c] = weights[o] * np.convolve(h[:, o, i], z[:, c])[:horizon]
+        flat = expected[r].reshape(horizon * ny, ny * k)
+        expected[r] = (flat - step @ (np.linalg.pinv(step) @ flat)).reshape(horizon, ny, ny * k)
+    got = row_jacobian(a[:ny], basis, u, seq, weights, step)
+    assert np.max(np.abs(got - expected)) < 1e-12 * np.max(np.abs(expected))

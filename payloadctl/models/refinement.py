@@ -75,22 +75,6 @@ def refine_offset(model: LinearModel, flight: Flight, horizon_seconds: float = H
     return replace(model, u_bar=model.u_bar + d, identification=replace(model.identification, options=options))
 
 
-def _fft_length(n: int) -> int:
-    """The smallest 2^a 3^b 5^c >= n: a length pocketfft transforms fast."""
-    best = 1 << max(0, (n - 1).bit_length())
-    f5 = 1
-    while f5 < best:
-        f35 = f5
-        while f35 < best:
-            f = f35
-            while f < n:
-                f *= 2
-            best = min(best, f)
-            f35 *= 3
-        f5 *= 5
-    return best
-
-
 def rows_refinement(G: np.ndarray, y: np.ndarray, u: np.ndarray, horizon: int, every: int, radius_limit: float,
                     directions: int | None = None, iterations: int = 4) -> tuple[np.ndarray, np.ndarray]:
     """(G', d): the output rows G = [B, A, A_d] (ny, nu + ny q) of a delay model refined by Gauss-Newton
@@ -101,17 +85,15 @@ def rows_refinement(G: np.ndarray, y: np.ndarray, u: np.ndarray, horizon: int, e
     input offset removed (its step response projected out), so that the rows fit the dynamics, not
     the offset's drift over the record. Each row moves within the `directions` (default 8 ny)
     leading principal directions of the scaled regressor [u_k; x_k]; a rollout's sensitivity to a row
-    is its predicted regressor convolved with the model's impulse response (FFT). A step is halved
-    until the plain error falls and the largest eigenvalue magnitude stays below `radius_limit`."""
-    from numpy.fft import irfft, rfft  # numpy's pocketfft: no scipy import for the refinement
-
-    from .fast_rollout import fast_rollout
-
+    is the rollout's linearisation driven by its predicted regressor along each direction
+    (fast_rollout.row_jacobian, compiled). A step is halved until the plain error falls and the
+    largest eigenvalue magnitude stays below `radius_limit`."""
+    from .fast_rollout import fast_rollout, row_jacobian
     from .rollout import input_windows, output_windows
 
     ny, nu = y.shape[1], u.shape[1]
     q = (G.shape[1] - nu) // ny
-    n, k_dir = ny * q, directions or 8 * ny
+    k_dir = directions or 8 * ny
     starts = _starts_every(q, len(y), horizon, every)
     if len(starts) == 0:
         return G, np.zeros(nu)
@@ -124,9 +106,6 @@ def rows_refinement(G: np.ndarray, y: np.ndarray, u: np.ndarray, horizon: int, e
     k_dir = len(basis)
     width = ny * k_dir
     history = np.stack([y[s - q + 1:s + 1] for s in starts])  # (runs, q, ny), oldest first
-    nfft = _fft_length(2 * horizon - 1)  # the circular convolution is the linear one
-    impulse = np.zeros((1, horizon - 1, 1))
-    impulse[0, 0, 0] = 1.0
 
     def simulate(G):
         a, b = from_output_rows(G, nu)
@@ -135,23 +114,11 @@ def rows_refinement(G: np.ndarray, y: np.ndarray, u: np.ndarray, horizon: int, e
 
     predicted, a, b, current = simulate(G)
     for _ in range(iterations):
-        # h[m, o, i]: output o at step m after a unit injection into row i; step: the response to input j held
-        h = np.stack([fast_rollout(a, np.eye(n, 1, -i), np.zeros((1, n)), impulse, ny)[0] for i in range(ny)], axis=2)
         step = (_step_response(a, b, horizon, ny) * w[:, None]).reshape(horizon * ny, nu)
-        drop = np.linalg.pinv(step)  # each rollout's offset: (nu, R ny)
-        H = rfft(h * w[:, None], nfft, axis=0)
         seq = np.concatenate([history, predicted[:, 1:]], axis=1)  # (runs, q + R - 1, ny)
-        residual = ((predicted - measured) * w).reshape(len(starts), horizon * ny)
-        normal, rhs = np.zeros((width, width)), np.zeros(width)
-        for c in range(0, len(starts), 8):  # 8 runs at a time bound the memory
-            z = inputs[c:c + 8] @ basis[:, :nu].T  # the predicted regressor along the directions: (runs, R - 1, k)
-            for j in range(q):
-                z += seq[c:c + 8, q - 1 - j:q - 1 - j + horizon - 1] @ basis[:, nu + j * ny:nu + (j + 1) * ny].T
-            sens = irfft(np.einsum("rfk,foi->rfoik", rfft(z, nfft, axis=1), H), nfft, axis=1)[:, :horizon]
-            J = sens.reshape(len(z), horizon * ny, width)  # (runs, R ny, ny k)
-            J = (J - np.einsum("ka,raw->rkw", step, np.einsum("ak,rkw->raw", drop, J))).reshape(-1, width)  # offsets out
-            normal += J.T @ J
-            rhs += J.T @ residual[c:c + 8].reshape(-1)
+        J = row_jacobian(a[:ny], basis, inputs, seq, w, step).reshape(-1, width)  # (runs R ny, ny k)
+        residual = ((predicted - measured) * w).reshape(-1)
+        normal, rhs = J.T @ J, J.T @ residual
         delta = -np.linalg.solve(normal + 1e-6 * np.trace(normal) / width * np.eye(width), rhs)
         for halving in range(6):
             trial_G = G + 0.5 ** halving * delta.reshape(ny, k_dir) @ basis
