@@ -228,9 +228,12 @@ def test_first_run_compile_is_announced(tmp_path, monkeypatch, caplog):
     said = []
     scoring.warm_up("dmdc", said.append)
     assert said == [] and scoring.kernels_cached()  # compiled (and cached) by now: nothing to announce
+    assert scoring.warm_up("dmdc", said.append) == 0.0 and said == []  # loaded in this process: nothing to do
     monkeypatch.setattr(scoring, "kernels_cached", lambda: False)
+    monkeypatch.setattr(scoring, "_WARM", set())  # as in a fresh process
     scoring.warm_up("dmdc", said.append)
     assert said == [scoring.FIRST_COMPILE] and "first run only: about 1-3 minutes" in said[0]
+    scoring._WARM.clear()
     with caplog.at_level("WARNING", logger="payloadctl"):
         scoring.warm_up("dmdc")
     assert scoring.FIRST_COMPILE in caplog.text

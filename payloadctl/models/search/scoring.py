@@ -30,17 +30,20 @@ class Scores:
 SEGMENT = 64  # most consecutive ranks of one delay count in a segment (one warm-started chain)
 
 
-def segments(delays: list[int], ranks_by_q: dict[int, list[int]], ny: int, samples: int, rollouts: int, bins: int):
+def segments(delays: list[int], ranks_by_q: dict[int, list[int]], ny: int, samples: int, rollouts: int,
+             bins: int | None, eigenvalues: bool = True):
     """Split each delay count's ranks into segments of at most SEGMENT consecutive ranks, as equal as
     possible (boundaries depend only on the rank list, so results do not depend on the split), and
-    spread them over `bins` threads, longest first onto the least loaded bin.
+    spread them over `bins` threads, longest first onto the least loaded bin; bins None: one bin per
+    segment, longest first (for threads that take the next bin as they finish one).
 
     Returns (pair, first, last, bin_start): segment h covers combinations first[h]..last[h] of delay
     index pair[h]; segments are ordered by bin, bin b holding bin_start[b]..bin_start[b + 1].
     """
-    # measured cost per combination [ns]: rollout steps (a fixed part, then the delay window) and
-    # the eigenvalues (Aberth sweeps, ~ (ny q)^2)
-    cost = {q: samples * rollouts * (7.9 + 0.085 * ny * ny * q) + 24.0 * (ny * q) ** 2 for q in delays}
+    # measured cost per combination [ns] (single segments of the benchmark's grid, one thread):
+    # rollout steps (a fixed part, then the delay window) and, where computed, the eigenvalues
+    # (Aberth sweeps, ~ (ny q)^2)
+    cost = {q: samples * rollouts * (7.8 + 0.075 * ny * ny * q) + eigenvalues * 64.0 * (ny * q) ** 2 for q in delays}
     pieces, offset = [], 0
     for j, q in enumerate(delays):
         n = len(ranks_by_q[q])
@@ -51,6 +54,7 @@ def segments(delays: list[int], ranks_by_q: dict[int, list[int]], ny: int, sampl
             length = size + (i < longer)
             pieces.append((cost[q] * length, j, first, first + length))
         offset += n
+    bins = len(pieces) if bins is None else bins
     load, assigned = [0.0] * max(bins, 1), [[] for _ in range(max(bins, 1))]
     for k in sorted(range(len(pieces)), key=lambda k: (-pieces[k][0], k)):
         b = load.index(min(load))
@@ -71,8 +75,8 @@ def score_training_length(method: str, window: ScoringWindow, delays: list[int],
     the Q of the shared factorisation (pass the grid's largest q when `delays` is part of a grid, so
     every split of the grid gives the same bits). Rows come out ordered by delays, then rank. Without
     `eigenvalues` the spectral radius is left NaN (see `select`, which can evaluate it
-    lazily). `bins`: how many threads share the work (default: numba's thread count; the results do
-    not depend on it). Scores equal fit + rollouts + NMAE of payloadctl.models up to rounding.
+    lazily). `bins`: how many static shares numba's threads split the work into (default: one per
+    segment, taken longest first by whichever thread is free; the results do not depend on it). Scores equal fit + rollouts + NMAE of payloadctl.models up to rounding.
     """
     method = method_of(method)
     t0 = time.perf_counter()
@@ -94,12 +98,8 @@ def score_training_length(method: str, window: ScoringWindow, delays: list[int],
             return None
         dims = np.array([[q, nu + ny * q, max(ranks_by_q[q])] for q in kept], dtype=np.int64)
         starts = np.array([np.asarray(window.starts[q], dtype=np.int64) for q in kept], dtype=np.int64)
-        n_bins = bins
-        if n_bins is None:
-            from numba import get_num_threads
-
-            n_bins = get_num_threads()
-        pair, first, last, bin_start = segments(kept, ranks_by_q, ny, window.samples, starts.shape[1], n_bins)
+        pair, first, last, bin_start = segments(kept, ranks_by_q, ny, window.samples, starts.shape[1], bins,
+                                                bool(eigenvalues))
         yt = np.ascontiguousarray(window.y_test, dtype=float)
         ut = np.ascontiguousarray(window.u_test, dtype=float)
         weights = np.ascontiguousarray(window.weights, dtype=float)
@@ -111,7 +111,10 @@ def score_training_length(method: str, window: ScoringWindow, delays: list[int],
         out = kernels.Outputs(found["nmae"], found["second"], found["radius"])
         return dims, segs, test, bool(eigenvalues), out, bool(stabilise)
 
-    method.run_score_kernel(y, u, delays, largest, kernel_args)
+    from numba import parallel_chunksize
+
+    with parallel_chunksize(1 if bins is None else 0):  # 1: each thread takes the next bin as it finishes one
+        method.run_score_kernel(y, u, delays, largest, kernel_args)
     q_col, p_col, nmae, second, radius = (found[k] for k in ("q", "p", "nmae", "second", "radius"))
     return Scores(q_col, p_col, nmae, second, radius, time.perf_counter() - t0)
 
@@ -140,10 +143,17 @@ def kernels_cached() -> bool:
         return False
 
 
+_WARM: set[str] = set()  # methods whose kernels this process has loaded
+
+
 def warm_up(methods=METHODS, announce=None) -> float:
-    """Load (or compile, the first time) the kernels of `methods`; returns the seconds it took.
-    Before a compile, FIRST_COMPILE goes to `announce` (the CLI: one line on stderr), else to the
-    "payloadctl" logger as a warning (shown on stderr without any logging set up)."""
+    """Load (or compile, the first time) the kernels of `methods`; returns the seconds it took
+    (0 for methods already loaded in this process). Before a compile, FIRST_COMPILE goes to
+    `announce` (the CLI: one line on stderr), else to the "payloadctl" logger as a warning (shown on
+    stderr without any logging set up)."""
+    methods = [m for m in ([methods] if isinstance(methods, str) else methods) if m not in _WARM]
+    if not methods:
+        return 0.0
     if not kernels_cached():
         if announce is None:
             import logging
@@ -154,7 +164,8 @@ def warm_up(methods=METHODS, announce=None) -> float:
     rng = np.random.default_rng(0)
     y, u = rng.standard_normal((40, 1)), rng.standard_normal((40, 1))
     window = ScoringWindow(y, u, y, u, {2: np.array([1, 5])}, 4, np.ones(1))
-    for method in [methods] if isinstance(methods, str) else methods:
+    for method in methods:
         score_training_length(method, window, [2], RankRange(2, 2))
+        _WARM.add(method)
     return time.perf_counter() - t0
 
