@@ -21,30 +21,32 @@ from numba.extending import get_cython_function_address
 CORRECTION_PASSES = 4
 
 
-def _cython_lapack():
-    """SciPy's Cython LAPACK module, loaded on its own: importing it by name runs the scipy.linalg
-    package's __init__ (about 0.2 s of imports a search never uses). Registered under its own name
-    in sys.modules, so every later import of it (numba's np.linalg, scipy.linalg's own modules)
-    finds this one instance."""
-    name = "scipy.linalg.cython_lapack"
-    if name not in sys.modules:
+def _scipy_cython(name: str):
+    """SciPy's Cython BLAS or LAPACK module (`name`: cython_blas, cython_lapack), loaded on its own:
+    importing it by name runs the scipy.linalg package's __init__ (about 0.2 s of imports neither
+    the search nor numba uses; numba imports cython_blas when it sets up, this module cython_lapack
+    for dgeev). Registered under its own name in sys.modules, so every later import of it (numba's
+    np.linalg, scipy.linalg's own modules) finds this one instance."""
+    full = f"scipy.linalg.{name}"
+    if full not in sys.modules:
         scipy = importlib.util.find_spec("scipy")  # locates the package without importing it
         folder = Path(scipy.submodule_search_locations[0]) / "linalg"
-        path = next((folder / f"cython_lapack{s}" for s in importlib.machinery.EXTENSION_SUFFIXES
-                     if (folder / f"cython_lapack{s}").is_file()), None)
+        path = next((folder / f"{name}{s}" for s in importlib.machinery.EXTENSION_SUFFIXES
+                     if (folder / f"{name}{s}").is_file()), None)
         if path is None:  # not a wheel's layout: the ordinary import
-            return importlib.import_module(name)
-        loader = importlib.machinery.ExtensionFileLoader(name, str(path))
-        module = importlib.util.module_from_spec(importlib.util.spec_from_loader(name, loader))
-        sys.modules[name] = module
+            return importlib.import_module(full)
+        loader = importlib.machinery.ExtensionFileLoader(full, str(path))
+        module = importlib.util.module_from_spec(importlib.util.spec_from_loader(full, loader))
+        sys.modules[full] = module
         loader.exec_module(module)
-    return sys.modules[name]
+    return sys.modules[full]
 
 
 # LAPACK dgeev from SciPy's Cython LAPACK (numba loads SciPy's LAPACK anyway), bound by symbol name
 # so that compiled code can be cached; numba's own np.linalg.eigvals refuses complex eigenvalues of
 # a real matrix
-_cython_lapack()  # then numba finds it by name
+_scipy_cython("cython_blas")  # before numba sets up its typing (numba.np.arraymath imports it)
+_scipy_cython("cython_lapack")  # then numba finds it by name
 llvm.add_symbol("payloadctl_dgeev", get_cython_function_address("scipy.linalg.cython_lapack", "dgeev"))
 _dgeev = types.ExternalFunction("payloadctl_dgeev", types.void(*[types.voidptr] * 14))
 
