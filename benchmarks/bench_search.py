@@ -5,9 +5,10 @@ Grid: delays 2..30, rank 2..min(2q+1, 50), training 30/60/90 s on the real fligh
 default windows), honest protocol: 2676 combinations, each 10 rollouts of 666 samples (20 s).
 Prints, in one run: the refit's time (payloadctl.models.fitting.identify + prediction.score per
 combination), the search's compute time once compiled, the speed-up, the whole `payloadctl search`
-call with a warm compile cache, and the largest relative score difference.
+call with a warm compile cache (default selection and --select best), and the largest relative
+score difference. --before TREE times the whole calls of that checkout too, interleaved.
 
-    python benchmarks/bench_search.py [--method dmdc|havok] [--thesis-grid] [--exact-reference]
+    python benchmarks/bench_search.py [--method dmdc|havok] [--thesis-grid] [--exact-reference] [--before TREE]
 
 --real-flights prints the closing note's table instead: for the five single- and double-pendulum
 flights with a processed.csv, the best and elbow picks of DMDc and HAVOK (honest protocol, delays
@@ -42,6 +43,11 @@ REAL = ("l0.5-mp0.2-w0.5", "l0.5-mp0.2-w0.5-xy", "l1.0-mp0.1-w0.5", "l1.0-mp0.2-
 def cli(*args, **kw):
     return subprocess.run([sys.executable, "-m", "payloadctl", *map(str, args)], check=True, capture_output=True,
                           text=True, **kw)
+
+
+def _with_path(tree: str | None) -> dict | None:
+    """The environment that runs the CLI from `tree` (a checkout's root) instead of this one; None: as is."""
+    return None if tree is None else {**os.environ, "PYTHONPATH": tree}
 
 
 def refit_noise(flight, method, model, cols, i) -> float:
@@ -172,6 +178,8 @@ def main() -> None:
     parser.add_argument("--real-flights", action="store_true", help="print the real-flight table instead")
     parser.add_argument("--exact-reference", action="store_true", help="compare with an extended-precision refit")
     parser.add_argument("--skip-refit", action="store_true", help="skip the (20-25 s) straightforward refit")
+    parser.add_argument("--before", metavar="TREE", help="also time the whole calls of another checkout (e.g. "
+                        "`git worktree add /tmp/before main`), interleaved with this one's: the before/after rows")
     args = parser.parse_args()
     if not (FLIGHT / "processed.csv").is_file():
         print(f"skipped: {FLIGHT} is absent (../shared is not beside this clone)")
@@ -242,14 +250,21 @@ def main() -> None:
     out = work / "search.parquet"
     cmd = ["search", table, "--method", args.method, "--delays", "2:30", "--rank", "2:50",
            "--train-seconds", "30,60,90", "-o", out, "--json"]
-    cli(*cmd)  # warm the compile cache
-    whole = np.inf
-    for _ in range(3):
-        t0 = time.perf_counter()
-        summary = json.loads(cli(*cmd).stdout)
-        whole = min(whole, time.perf_counter() - t0)
-    print(f"whole `payloadctl search` call (warm cache, best of 3): {whole:6.3f} s   (reported compute {summary['seconds']:.3f} s, "
-          f"compile/load {summary['compile_seconds']:.3f} s)")
+    trees = {"": None} if args.before is None else {"before ": str(Path(args.before).resolve()), "after ": str(ROOT)}
+    for select in ("", "best"):
+        extra = ["--select", select] if select else []
+        timed = {}
+        for tree in trees.values():
+            cli(*cmd, *extra, env=_with_path(tree))  # warm the compile cache
+        for _ in range(3):  # interleaved, so that both trees see the same machine
+            for label, tree in trees.items():
+                t0 = time.perf_counter()
+                summary = json.loads(cli(*cmd, *extra, env=_with_path(tree)).stdout)
+                if time.perf_counter() - t0 < timed.get(label, (np.inf,))[0]:
+                    timed[label] = (time.perf_counter() - t0, summary)
+        for label, (whole, summary) in timed.items():
+            print(f"{label}whole `payloadctl search{' --select ' + select if select else ''}` call (warm cache, best of 3): "
+                  f"{whole:6.3f} s   (reported compute {summary['seconds']:.3f} s, compile/load {summary['compile_seconds']:.3f} s)")
 
     if args.thesis_grid:
         lengths = ",".join(str(5 * k) for k in range(1, 25))

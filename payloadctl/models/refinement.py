@@ -15,7 +15,7 @@ from .fitting import table_arrays
 from .methods import method_of
 from .metrics import output_range
 from .protocol import HORIZON_SECONDS, samples_for
-from .rollout import delay_states, run_rollouts
+from .rollout import delay_states, input_windows, output_windows
 
 
 def _starts_every(q: int, n_samples: int, horizon: int, every: int) -> np.ndarray:
@@ -52,7 +52,10 @@ def offset_correction(G: np.ndarray, y: np.ndarray, u: np.ndarray, horizon: int,
     starts = _starts_every(q, len(y), horizon, every)
     if len(starts) == 0:
         return np.zeros(nu)
-    predicted, measured = run_rollouts(a, b, delay_states(y, starts, q), y, u, starts, horizon)
+    from .fast_rollout import fast_rollout
+
+    predicted = fast_rollout(a, b, delay_states(y, starts, q), input_windows(u, starts, horizon), ny)
+    measured = output_windows(y, starts, horizon)
     step = _step_response(a, b, horizon, ny)
     w = 1.0 / output_range(y, (0, len(y)))
     M = np.tile((step * w[None, :, None]).reshape(horizon * ny, nu), (len(starts), 1))
@@ -89,7 +92,6 @@ def rows_refinement(G: np.ndarray, y: np.ndarray, u: np.ndarray, horizon: int, e
     (fast_rollout.row_jacobian, compiled). A step is halved until the plain error falls and the
     largest eigenvalue magnitude stays below `radius_limit`."""
     from .fast_rollout import fast_rollout, row_jacobian
-    from .rollout import input_windows, output_windows
 
     ny, nu = y.shape[1], u.shape[1]
     q = (G.shape[1] - nu) // ny

@@ -30,12 +30,12 @@ class Scores:
 SEGMENT = 64  # most consecutive ranks of one delay count in a segment (one warm-started chain)
 
 
-def segments(delays: list[int], ranks_by_q: dict[int, list[int]], ny: int, samples: int, rollouts: int,
-             bins: int | None, eigenvalues: bool = True):
+def segments(delays: list[int], ranks_by_q: dict[int, list[int]], ny: int, samples: int, rollouts: int, bins: int,
+             eigenvalues: bool = True):
     """Split each delay count's ranks into segments of at most SEGMENT consecutive ranks, as equal as
     possible (boundaries depend only on the rank list, so results do not depend on the split), and
-    spread them over `bins` threads, longest first onto the least loaded bin; bins None: one bin per
-    segment, longest first (for threads that take the next bin as they finish one).
+    spread them over `bins` threads, longest first onto the least loaded bin (by a cost model that
+    counts the eigenvalues only where they are computed).
 
     Returns (pair, first, last, bin_start): segment h covers combinations first[h]..last[h] of delay
     index pair[h]; segments are ordered by bin, bin b holding bin_start[b]..bin_start[b + 1].
@@ -54,7 +54,6 @@ def segments(delays: list[int], ranks_by_q: dict[int, list[int]], ny: int, sampl
             length = size + (i < longer)
             pieces.append((cost[q] * length, j, first, first + length))
         offset += n
-    bins = len(pieces) if bins is None else bins
     load, assigned = [0.0] * max(bins, 1), [[] for _ in range(max(bins, 1))]
     for k in sorted(range(len(pieces)), key=lambda k: (-pieces[k][0], k)):
         b = load.index(min(load))
@@ -75,8 +74,8 @@ def score_training_length(method: str, window: ScoringWindow, delays: list[int],
     the Q of the shared factorisation (pass the grid's largest q when `delays` is part of a grid, so
     every split of the grid gives the same bits). Rows come out ordered by delays, then rank. Without
     `eigenvalues` the spectral radius is left NaN (see `select`, which can evaluate it
-    lazily). `bins`: how many static shares numba's threads split the work into (default: one per
-    segment, taken longest first by whichever thread is free; the results do not depend on it). Scores equal fit + rollouts + NMAE of payloadctl.models up to rounding.
+    lazily). `bins`: how many threads share the work (default: numba's thread count; the results do
+    not depend on it). Scores equal fit + rollouts + NMAE of payloadctl.models up to rounding.
     """
     method = method_of(method)
     t0 = time.perf_counter()
@@ -98,7 +97,12 @@ def score_training_length(method: str, window: ScoringWindow, delays: list[int],
             return None
         dims = np.array([[q, nu + ny * q, max(ranks_by_q[q])] for q in kept], dtype=np.int64)
         starts = np.array([np.asarray(window.starts[q], dtype=np.int64) for q in kept], dtype=np.int64)
-        pair, first, last, bin_start = segments(kept, ranks_by_q, ny, window.samples, starts.shape[1], bins,
+        n_bins = bins
+        if n_bins is None:
+            from numba import get_num_threads
+
+            n_bins = get_num_threads()
+        pair, first, last, bin_start = segments(kept, ranks_by_q, ny, window.samples, starts.shape[1], n_bins,
                                                 bool(eigenvalues))
         yt = np.ascontiguousarray(window.y_test, dtype=float)
         ut = np.ascontiguousarray(window.u_test, dtype=float)
@@ -111,10 +115,7 @@ def score_training_length(method: str, window: ScoringWindow, delays: list[int],
         out = kernels.Outputs(found["nmae"], found["second"], found["radius"])
         return dims, segs, test, bool(eigenvalues), out, bool(stabilise)
 
-    from numba import parallel_chunksize
-
-    with parallel_chunksize(1 if bins is None else 0):  # 1: each thread takes the next bin as it finishes one
-        method.run_score_kernel(y, u, delays, largest, kernel_args)
+    method.run_score_kernel(y, u, delays, largest, kernel_args)
     q_col, p_col, nmae, second, radius = (found[k] for k in ("q", "p", "nmae", "second", "radius"))
     return Scores(q_col, p_col, nmae, second, radius, time.perf_counter() - t0)
 
