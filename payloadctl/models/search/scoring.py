@@ -40,10 +40,9 @@ def segments(delays: list[int], ranks_by_q: dict[int, list[int]], ny: int, sampl
     Returns (pair, first, last, bin_start): segment h covers combinations first[h]..last[h] of delay
     index pair[h]; segments are ordered by bin, bin b holding bin_start[b]..bin_start[b + 1].
     """
-    # measured cost per combination [ns] (single segments of the benchmark's grid, one thread):
-    # rollout steps (a fixed part, then the delay window) and, where computed, the eigenvalues
-    # (Aberth sweeps, ~ (ny q)^2)
-    cost = {q: samples * rollouts * (7.8 + 0.075 * ny * ny * q) + eigenvalues * 64.0 * (ny * q) ** 2 for q in delays}
+    # measured cost per combination [ns]: rollout steps (a fixed part, then the delay window) and,
+    # where computed, the eigenvalues (Aberth sweeps, ~ (ny q)^2)
+    cost = {q: samples * rollouts * (7.9 + 0.085 * ny * ny * q) + eigenvalues * 24.0 * (ny * q) ** 2 for q in delays}
     pieces, offset = [], 0
     for j, q in enumerate(delays):
         n = len(ranks_by_q[q])
