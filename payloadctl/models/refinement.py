@@ -15,7 +15,7 @@ from .fitting import table_arrays
 from .methods import method_of
 from .metrics import output_range
 from .protocol import HORIZON_SECONDS, samples_for
-from .rollout import delay_states, input_windows, output_windows
+from .rollout import delay_embedding, delay_states, input_windows, output_windows
 
 
 def _starts_every(q: int, n_samples: int, horizon: int, every: int) -> np.ndarray:
@@ -102,7 +102,7 @@ def rows_refinement(G: np.ndarray, y: np.ndarray, u: np.ndarray, horizon: int, e
     w = 1.0 / output_range(y, (0, len(y)))
     measured, x0 = output_windows(y, starts, horizon), delay_states(y, starts, q)
     inputs = input_windows(u, starts, horizon)
-    regressor = np.hstack([u[q - 1:-1], delay_states(y, np.arange(q - 1, len(y) - 1), q)])
+    regressor = np.hstack([u[q - 1:-1], delay_embedding(y[:-1], q)])  # [u_k; x_k], k = q-1 .. N-2
     scale = 1.0 / np.concatenate([u.std(axis=0) + 1e-12, np.tile(1.0 / w, q)])
     basis = np.linalg.svd((regressor * scale).T, full_matrices=False)[0][:, :k_dir].T * scale  # (k, nu + n)
     k_dir = len(basis)
