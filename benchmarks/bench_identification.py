@@ -330,7 +330,7 @@ def score_flight(name: str, flight, outputs, inputs, peers: dict, quick: bool, f
     delays = tuple(range(2, 61, 3)) if quick else tuple(range(2, 61))
     spec = SearchSpec("dmdc", delays, RankRange(2, 60), (30.0, 60.0, 90.0, 120.0), tuple(outputs), tuple(inputs))
     t0 = time.perf_counter()
-    result = run([flight], [name], spec)
+    result = searched(name, flight, spec)
     best, oracle = select(result, "best", allow_unstable=False), select(result, "best", on="test")
     pick_ = Search(result, [flight]).select()  # the search's default, "auto"
     seconds = time.perf_counter() - t0
@@ -373,6 +373,26 @@ def score_flight(name: str, flight, outputs, inputs, peers: dict, quick: bool, f
 
 #: bumped whenever what score_flight measures changes (it keys the --reuse cache)
 RESULTS_VERSION = 1
+#: bumped whenever the search's scores of a grid change (it keys the searches' cache)
+SEARCH_VERSION = 1
+
+
+def searched(name: str, flight, spec):
+    """models.search.run on one flight, cached under CACHE/searches by (SEARCH_VERSION, name, spec):
+    the grid's scores serve later runs that weigh other candidates of the auto rule (candidate_scores)."""
+    import hashlib
+    import pickle
+
+    from payloadctl.models.search import run
+
+    key = hashlib.sha256(repr((SEARCH_VERSION, name, spec)).encode()).hexdigest()[:12]
+    stored = CACHE / "searches" / f"{name}-{key}.pkl"
+    if stored.is_file():
+        return pickle.loads(stored.read_bytes())
+    result = run([flight], [name], spec)
+    stored.parent.mkdir(parents=True, exist_ok=True)
+    stored.write_bytes(pickle.dumps(result))
+    return result
 
 
 def scored(name: str, flight_of, outputs, inputs, peers: dict, quick: bool, reuse: bool, folds=FOLDS,
@@ -537,6 +557,8 @@ def print_leave_one_flight_out(candidates: dict, tests: dict, group: dict) -> No
     which of the auto rule (at that margin) and the DMDc grid variants (affine term or not) to take.
     Per group (shared, simulated): beside the peers, the ratio to each flight's best peer, and the
     issue's test: mean <= 0.85x the best peer's mean, no flight above 1.1x its best peer."""
+    from payloadctl.models.search.select import AUTO_MARGIN
+
     test = lambda name, margin: candidates[name][rule_pick(candidates[name], margin)][2]  # noqa: E731
     print("\ncandidates of the auto rule (validation NMAE +- spread / test NMAE)\n")
     print("| flight | folds cover lengths | ensemble | single best | validation tells apart |")
@@ -559,30 +581,32 @@ def print_leave_one_flight_out(candidates: dict, tests: dict, group: dict) -> No
                    f"margin {uncovered:g} on every flight": lambda f: candidates[f][rule_pick(candidates[f], uncovered, False)][2],
                    **{v: (lambda f, v=v: tests[f][v]) for v in variants}}
         rule = min(options, key=lambda o: np.mean([options[o](f) for f in others]))
-        chosen[name] = (margin, rule, options[rule](name), test(name, margin), test(name, np.inf))
+        chosen[name] = (margin, rule, options[rule](name), test(name, margin), test(name, np.inf),
+                        candidates[name][rule_pick(candidates[name], AUTO_MARGIN, False)][2])
     for which in ("shared", "simulated"):
         flights = [n for n in names if group[n] == which]
         if not flights:
             continue
         print(f"\nleave-one-flight-out, {which} flights: test NMAE of the rules chosen without the flight\n")
-        print("| flight | margin | rule | LOFO pick | auto (margin) | old rule | " + " | ".join(variants + peers)
-              + " | best peer | ratio |")
-        print("|---|---|---|---|---|---|" + "---|" * (len(variants) + len(peers) + 2))
+        print("| flight | default | margin | rule | LOFO pick | auto (margin) | old rule | " + " | ".join(variants + peers)
+              + " | best peer | default / best peer | LOFO / best peer |")
+        print("|---|---|---|---|---|---|---|" + "---|" * (len(variants) + len(peers) + 3))
         ratios = []
         for n in flights:
-            margin, rule, value, auto, old = chosen[n]
+            margin, rule, value, auto, old, today = chosen[n]
             best_peer = min(tests[n][p] for p in peers)
             ratios.append(value / best_peer)
-            print(f"| {n} | {margin:g} | {rule} | {value:.4f} | {auto:.4f} | {old:.4f} | "
-                  + " | ".join(f"{tests[n][m]:.4f}" for m in variants + peers) + f" | {best_peer:.4f} | {ratios[-1]:.2f} |")
+            print(f"| {n} | {today:.4f} | {margin:g} | {rule} | {value:.4f} | {auto:.4f} | {old:.4f} | "
+                  + " | ".join(f"{tests[n][m]:.4f}" for m in variants + peers)
+                  + f" | {best_peer:.4f} | {today / best_peer:.2f} | {ratios[-1]:.2f} |")
         means = {p: np.mean([tests[n][p] for n in flights]) for p in peers}
         lofo = np.mean([chosen[n][2] for n in flights])
         best = min(means, key=means.get)
-        print(f"| mean | | | {lofo:.4f} | {np.mean([chosen[n][3] for n in flights]):.4f} | "
+        print(f"| mean | {np.mean([chosen[n][5] for n in flights]):.4f} | | | {lofo:.4f} | {np.mean([chosen[n][3] for n in flights]):.4f} | "
               f"{np.mean([chosen[n][4] for n in flights]):.4f} | "
               + " | ".join(f"{np.mean([tests[n][m] for n in flights]):.4f}" for m in variants)
               + " | " + " | ".join(f"{means[p]:.4f}" for p in peers) + f" | {best} {means[best]:.4f} | "
-              f"{lofo / means[best]:.2f} |")
+              f"{np.mean([chosen[n][5] for n in flights]) / means[best]:.2f} | {lofo / means[best]:.2f} |")
         worst = max(range(len(flights)), key=lambda i: ratios[i])
         print(f"\ndone when (issue 24): mean {lofo / means[best]:.2f}x the best peer's (<= 0.85: "
               f"{'met' if lofo <= 0.85 * means[best] else 'not met'}); worst flight {flights[worst]} "
