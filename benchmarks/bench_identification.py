@@ -324,11 +324,10 @@ def score_flight(name: str, flight, outputs, inputs, peers: dict, quick: bool, f
     AFFINE_GRID, every peer, the oracle; (rows {method: (validation, test, pick)}, the auto rule's
     candidates, the validation-test rank correlation). Prints the flight's table."""
     from payloadctl.errors import WindowError
-    from payloadctl.models.search import RankRange, Search, SearchSpec, run, select
+    from payloadctl.models.search import Search, run, select
     from payloadctl.numerics import single_threaded_blas
 
-    delays = tuple(range(2, 61, 3)) if quick else tuple(range(2, 61))
-    spec = SearchSpec("dmdc", delays, RankRange(2, 60), (30.0, 60.0, 90.0, 120.0), tuple(outputs), tuple(inputs))
+    spec = search_spec(outputs, inputs, quick)
     t0 = time.perf_counter()
     result = searched(name, flight, spec)
     best, oracle = select(result, "best", allow_unstable=False), select(result, "best", on="test")
@@ -375,6 +374,14 @@ def score_flight(name: str, flight, outputs, inputs, peers: dict, quick: bool, f
 RESULTS_VERSION = 1
 #: bumped whenever the search's scores of a grid change (it keys the searches' cache)
 SEARCH_VERSION = 1
+
+
+def search_spec(outputs, inputs, quick: bool):
+    """The search every flight is scored with: the default grid (every third delay count with --quick)."""
+    from payloadctl.models.search import RankRange, SearchSpec
+
+    delays = tuple(range(2, 61, 3)) if quick else tuple(range(2, 61))
+    return SearchSpec("dmdc", delays, RankRange(2, 60), (30.0, 60.0, 90.0, 120.0), tuple(outputs), tuple(inputs))
 
 
 def searched(name: str, flight, spec):
@@ -428,6 +435,8 @@ def main() -> None:
                         help="the tables from the flights an earlier run cached only (skip the others)")
     parser.add_argument("--default-folds-only", action="store_true",
                         help="score the search's own folds only, not the other FOLDS settings (a third of the time)")
+    parser.add_argument("--families", action="store_true",
+                        help="also weigh the auto rule's candidate families leave-one-flight-out (FAMILIES; cached)")
     args = parser.parse_args()
     folds = FOLDS[:1] if args.default_folds_only else FOLDS
     if args.cached_only:
@@ -448,25 +457,22 @@ def main() -> None:
     if real and not FLIGHTS.is_dir():
         print(f"real flights skipped: {FLIGHTS} is absent (../shared is not beside this clone)")
         real = []
+    flight_of, axes = {}, {}
     for name in real:
         csv = FLIGHTS / name / "processed.csv"
         if not csv.is_file():
             print(f"{name}: skipped (no processed.csv)")
             continue
-        outputs, inputs = AXES["ne" if name.endswith("-xy") else "n"]
-        got = scored(name, lambda: smooth_flight(read_log(csv, fmt="thesis-csv"), "loess", 20, "gaussian", 6),
-                     outputs, inputs, peers, args.quick, args.reuse, folds, args.cached_only)
-        if got is not None:
-            table[name], candidates[name], rho[name] = got
-            group[name] = "shared"
+        flight_of[name] = lambda csv=csv: smooth_flight(read_log(csv, fmt="thesis-csv"), "loess", 20, "gaussian", 6)
+        axes[name], group[name] = AXES["ne" if name.endswith("-xy") else "n"], "shared"
     settings = dict(SIMULATED)
     for name in sims:
-        outputs, inputs = AXES["n"]
-        got = scored(name, lambda: simulated_flight(name, settings[name]), outputs, inputs, peers, args.quick,
-                     args.reuse, folds, args.cached_only)
+        flight_of[name] = lambda name=name: simulated_flight(name, settings[name])
+        axes[name], group[name] = AXES["n"], "simulated"
+    for name in flight_of:
+        got = scored(name, flight_of[name], *axes[name], peers, args.quick, args.reuse, folds, args.cached_only)
         if got is not None:
             table[name], candidates[name], rho[name] = got
-            group[name] = "simulated"
     if table:
         print("\nmean test NMAE over the flights above\n")
         print("| method | " + " | ".join(table) + " | mean |")
@@ -478,6 +484,12 @@ def main() -> None:
         print_folds(candidates)
         print_leave_one_flight_out(candidates, {f: {m: r[1] for m, r in rows.items()} for f, rows in table.items()},
                                    group)
+        if args.families:
+            scores = {}
+            for name in table:
+                flight = flight_of[name]()
+                scores[name] = family_scores(name, flight, searched(name, flight, search_spec(*axes[name], args.quick)))
+            print_families(scores, {f: {m: r[1] for m, r in rows.items()} for f, rows in table.items()}, group)
 
 
 # --- the auto rule, leave one flight out ----------------------------------------------------------
@@ -611,6 +623,103 @@ def print_leave_one_flight_out(candidates: dict, tests: dict, group: dict) -> No
         print(f"\ndone when (issue 24): mean {lofo / means[best]:.2f}x the best peer's (<= 0.85: "
               f"{'met' if lofo <= 0.85 * means[best] else 'not met'}); worst flight {flights[worst]} "
               f"{ratios[worst]:.2f}x its best peer (<= 1.1: {'met' if ratios[worst] <= 1.1 else 'not met'})")
+    sys.stdout.flush()
+
+
+# --- the auto rule's candidate families, leave one flight out (--families) ---------------------------
+
+#: what the auto rule could compare on validation besides the refined ensemble (E, the default's
+#: first choice): the single best row (S) and the best full-rank row (F: least-squares ARX on the delay
+#: state, rank ny q + nu), each with every select.REFINEMENTS, the ensemble with lighter refinements,
+#: and the single best as the grid scored it (R: its own window's mean input as offset, unrefined)
+FAMILIES = (("E", "offset"), ("E", "none"), ("S", "rows"), ("S", "offset"), ("S", "none"), ("F", "rows"),
+            ("F", "offset"), ("F", "none"), ("R", "none"))
+#: the rules weighed: (alternatives, margin): the refined ensemble unless the alternative validating
+#: best does so by more than the margin (relative); ((S, rows),), 0.1 is the search's default
+FAMILY_RULES = ([((), np.inf)] + [((a,), m) for a in FAMILIES for m in (0.3, 0.1, 0.0)]
+                + [((("S", "rows"), a), m) for a in FAMILIES[3:] for m in (0.3, 0.1, 0.0)]
+                + [(FAMILIES, m) for m in (0.3, 0.1, 0.0)])
+
+
+def full_rank_best(result) -> int | None:
+    """The stable full-rank row (rank ny q + nu: DMDc untruncated is least-squares ARX on the delay
+    state) with the lowest validation NMAE; None if the grid holds none."""
+    c, spec = result.columns, result.spec
+    ny, nu = len(spec.outputs), len(spec.inputs)
+    rows = np.flatnonzero((c["rank"] == ny * c["delays"] + nu) & np.isfinite(c["validation_nmae"])
+                          & (c["max_eigenvalue_magnitude"] < 1.0))
+    return int(rows[np.argmin(c["validation_nmae"][rows])]) if len(rows) else None
+
+
+def family_scores(name: str, flight, result) -> dict:
+    """(validation NMAE, test NMAE) of every candidate family (FAMILIES and the default's (E, rows)) on
+    one flight's search, cached under CACHE/families by the search's cache key."""
+    import hashlib
+    import pickle
+
+    from payloadctl.models.search import ensemble, select
+
+    key = hashlib.sha256(repr((SEARCH_VERSION, name, result.spec, FAMILIES)).encode()).hexdigest()[:12]
+    stored = CACHE / "families" / f"{name}-{key}.pkl"
+    if stored.is_file():
+        return pickle.loads(stored.read_bytes())
+    best = select(result, "best", allow_unstable=False)
+    members = {"E": None, "S": [best], "F": None if full_rank_best(result) is None else [full_rank_best(result)]}
+    out = {}
+    for family, refine in (("E", "rows"),) + FAMILIES:
+        if family == "R":
+            out[family, refine] = (float(result.columns["validation_nmae"][best]), float(result.columns["nmae_mean"][best]))
+        elif family == "E" or members[family] is not None:
+            e = ensemble(result, [flight], members=members[family], refine=refine)
+            out[family, refine] = (e.validation_nmae, e.test_nmae)
+    stored.parent.mkdir(parents=True, exist_ok=True)
+    stored.write_bytes(pickle.dumps(out))
+    return out
+
+
+def family_pick(scores: dict, alternatives, margin: float) -> tuple:
+    """The family a FAMILY_RULES rule takes on one flight's `scores`."""
+    there = [a for a in alternatives if a in scores]
+    if not there:
+        return ("E", "rows")
+    a = min(there, key=lambda k: scores[k][0])
+    return a if scores[a][0] * (1.0 + margin) < scores["E", "rows"][0] else ("E", "rows")
+
+
+def print_families(scores: dict, tests: dict, group: dict) -> None:
+    """Each flight's test NMAE under the FAMILY_RULES rule chosen on the other flights (lowest mean test
+    NMAE there, ties to the earlier rule), beside the search's default and the best peer."""
+    test = lambda f, rule: scores[f][family_pick(scores[f], *rule)][1]  # noqa: E731
+    default = ((("S", "rows"),), 0.1)
+    names = list(scores)
+    print("\ncandidate families: validation / test NMAE\n")
+    keys = [("E", "rows"), *FAMILIES]
+    print("| flight | " + " | ".join(f"{f} {r}" for f, r in keys) + " |")
+    print("|---|" + "---|" * len(keys))
+    for n in names:
+        print(f"| {n} | " + " | ".join("-" if k not in scores[n] else f"{scores[n][k][0]:.4f} / {scores[n][k][1]:.4f}"
+                                       for k in keys) + " |")
+    peers = [m for m in PEER_NAMES if m in next(iter(tests.values()))]
+    for which in ("shared", "simulated"):
+        flights = [n for n in names if group[n] == which]
+        if not flights:
+            continue
+        print(f"\nleave-one-flight-out over the candidate families, {which} flights\n")
+        print("| flight | default | rule chosen without it | LOFO test NMAE | best peer | default / peer | LOFO / peer |")
+        print("|---|---|---|---|---|---|---|")
+        got = {}
+        for n in flights:
+            others = [f for f in names if f != n] or [n]
+            rule = min(FAMILY_RULES, key=lambda r: np.mean([test(f, r) for f in others]))
+            peer = min(tests[n][p] for p in peers)
+            got[n] = (test(n, default), test(n, rule), peer)
+            alternatives = ", ".join(f"{f} {r}" for f, r in rule[0]) or "ensemble only"
+            print(f"| {n} | {got[n][0]:.4f} | {alternatives}, margin {rule[1]:g} | {got[n][1]:.4f} | {peer:.4f} | "
+                  f"{got[n][0] / peer:.2f} | {got[n][1] / peer:.2f} |")
+        means = {p: np.mean([tests[n][p] for n in flights]) for p in peers}
+        best = min(means.values())
+        d, lofo = (np.mean([got[n][i] for n in flights]) for i in (0, 1))
+        print(f"| mean | {d:.4f} | | {lofo:.4f} | {best:.4f} | {d / best:.2f} | {lofo / best:.2f} |")
     sys.stdout.flush()
 
 

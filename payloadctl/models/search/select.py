@@ -147,6 +147,9 @@ def auto_pick(result: SearchResult, flights, best: int | None, validate_on=None,
     return "best", single, comparison
 
 
+#: the refinements an ensemble (or single) pick may get: offset and rows (the default), offset only, none
+REFINEMENTS = ("rows", "offset", "none")
+
 ENSEMBLE_BANDS = 5  # equal bands of the delay grid, one member per band and training length
 
 MARGINAL = 1.003  # largest eigenvalue magnitude an ensemble (and its members) may have
@@ -225,7 +228,7 @@ def _score_rows(spec: SearchSpec, G: np.ndarray, u_bar: np.ndarray, window: Scor
 
 
 def ensemble(result: SearchResult, flights, validate_on=None, scope: str | None = None, bands: int = ENSEMBLE_BANDS,
-             radius_limit: float = MARGINAL, members: list[int] | None = None) -> Ensemble | None:
+             radius_limit: float = MARGINAL, members: list[int] | None = None, refine: str = "rows") -> Ensemble | None:
     """The ensemble pick: ensemble_members averaged into one delay model (ensemble.average_models),
     greedily in validation order, a member kept only if the average stays below `radius_limit`
     (decided on the fits of the first flight's training span). Every member is fitted with one input
@@ -235,8 +238,11 @@ def ensemble(result: SearchResult, flights, validate_on=None, scope: str | None 
     then its output rows and offset, are refined on the data it was fitted on (refinement.offset_correction,
     refinement.rows_refinement with `radius_limit`: the fold's fit window, or the longest member's
     training window). `members` (rows) replaces ensemble_members: [row] is that single combination,
-    refined. None if no member qualifies. Nothing here reads the test
-    window before the members are fixed."""
+    refined. `refine` (REFINEMENTS): "rows" both refinements, "offset" the input offset only, "none"
+    neither (the longest training length's mean input as offset). None if no member qualifies. Nothing
+    here reads the test window before the members are fixed."""
+    if refine not in REFINEMENTS:
+        raise ValueError(f"unknown refinement {refine!r}")
     spec, cols = result.spec, result.columns
     candidates = ensemble_members(result, scope, bands, radius_limit) if members is None else list(members)
     if not candidates:
@@ -260,8 +266,11 @@ def ensemble(result: SearchResult, flights, validate_on=None, scope: str | None 
         val, val2, test, test2, per_output = [], [], [], [], []
         for k, flight in enumerate(flights):
             models = first if k == 0 else fitted(flight)
-            model = refine_rows(refine_offset(average_models([models[i] for i in kept]), flight, spec.horizon_seconds),
-                                flight, radius_limit, spec.horizon_seconds)
+            model = average_models([models[i] for i in kept])
+            if refine != "none":
+                model = refine_offset(model, flight, spec.horizon_seconds)
+            if refine == "rows":
+                model = refine_rows(model, flight, radius_limit, spec.horizon_seconds)
             if k == 0:
                 chosen = model
             pred = score_model(model, flight, n_rollouts=spec.rollouts, horizon_seconds=spec.horizon_seconds)
@@ -280,11 +289,13 @@ def ensemble(result: SearchResult, flights, validate_on=None, scope: str | None 
                                               factors, u_bar))
                 fit = windows[fold, len(result.lengths) - 1]
                 every = P.samples_for(OFFSET_EVERY_SECONDS, flights[k].ts)
-                u_bar = u_bar + offset_correction(G, fit.y_train / factors, fit.u_train + (fit.u_bar - u_bar),
-                                                  fit.samples, every)
-                G, d = rows_refinement(G, fit.y_train / factors, fit.u_train + (fit.u_bar - u_bar), fit.samples, every,
-                                       radius_limit)
-                u_bar = u_bar + d
+                if refine != "none":
+                    u_bar = u_bar + offset_correction(G, fit.y_train / factors, fit.u_train + (fit.u_bar - u_bar),
+                                                      fit.samples, every)
+                if refine == "rows":
+                    G, d = rows_refinement(G, fit.y_train / factors, fit.u_train + (fit.u_bar - u_bar), fit.samples,
+                                           every, radius_limit)
+                    u_bar = u_bar + d
                 err, second = _score_rows(spec, G, u_bar, windows[fold, 0], factors)
                 val.append(err.mean())
                 val2.append(second)
