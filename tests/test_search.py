@@ -345,6 +345,26 @@ def test_auto_on_a_short_record_compares_the_ensemble_with_the_single_best_on_va
     assert auto_pick(long_result, [long], select(long_result, "best"))[2]["margin"] == AUTO_MARGIN
 
 
+def test_the_ensembles_refinements_can_be_left_out_one_at_a_time():
+    """ensemble's `refine` (the benchmark's candidate families, issue 24): "none" keeps the longest
+    training length's mean input (-0.034 on the known system, whose equilibrium input is 0) and the
+    averaged rows; "offset" moves only the offset, to within 2e-3 of 0, and tests better; "rows" also
+    changes the rows (the default)."""
+    from payloadctl.models.search import ensemble
+
+    flight = delay_system_flight(160.0, seed=12)
+    result = run([flight], ["f"], spec("dmdc", delays=range(1, 9), ranks=RankRange(1, 13), train=(30.0, 60.0, 90.0)))
+    best = [select(result, "best")]
+    raw, offset = (ensemble(result, [flight], members=best, refine=r) for r in ("none", "offset"))
+    rows = ensemble(result, [flight], members=best)
+    assert raw.model.u_bar[0] == pytest.approx(-0.034, abs=2e-3) and abs(offset.model.u_bar[0]) < 2e-3
+    np.testing.assert_array_equal(offset.model.A, raw.model.A)
+    assert not np.allclose(rows.model.A, raw.model.A)
+    assert offset.test_nmae < raw.test_nmae and offset.validation_nmae < raw.validation_nmae
+    with pytest.raises(ValueError):
+        ensemble(result, [flight], members=best, refine="both")
+
+
 def test_the_refined_input_offset_recovers_the_true_one_and_the_default_pick_carries_it(tmp_path):
     """The known system's equilibrium input is 0, its mean training input -0.034 (net acceleration
     over the record): offset_correction moves u_bar to within 1e-3 of 0 and the test NMAE falls
