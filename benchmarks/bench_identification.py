@@ -628,10 +628,11 @@ def print_leave_one_flight_out(candidates: dict, tests: dict, group: dict) -> No
 
 #: what the auto rule could compare on validation besides the refined ensemble (E, the default's
 #: first choice): the single best row (S) and the best full-rank row (F: least-squares ARX on the delay
-#: state, rank ny q + nu), each with every select.REFINEMENTS, the ensemble with lighter refinements,
-#: and the single best as the grid scored it (R: its own window's mean input as offset, unrefined)
+#: state, rank ny q + nu), each with every select.REFINEMENTS, the ensemble with lighter refinements
+#: or of 3 or 10 delay bands (E3, E10; select.ENSEMBLE_BANDS is 5), and the single best as the grid
+#: scored it (R: its own window's mean input as offset, unrefined)
 FAMILIES = (("E", "offset"), ("E", "none"), ("S", "rows"), ("S", "offset"), ("S", "none"), ("F", "rows"),
-            ("F", "offset"), ("F", "none"), ("R", "none"))
+            ("F", "offset"), ("F", "none"), ("R", "none"), ("E3", "rows"), ("E10", "rows"))
 #: the rules weighed: (alternatives, margin): the refined ensemble unless the alternative validating
 #: best does so by more than the margin (relative); ((S, rows),), 0.1 is the search's default
 FAMILY_RULES = ([((), np.inf)] + [((a,), m) for a in FAMILIES for m in (0.3, 0.1, 0.0)]
@@ -662,12 +663,15 @@ def family_scores(name: str, flight, result) -> dict:
     if stored.is_file():
         return pickle.loads(stored.read_bytes())
     best = select(result, "best", allow_unstable=False)
-    members = {"E": None, "S": [best], "F": None if full_rank_best(result) is None else [full_rank_best(result)]}
+    members = {"S": [best], "F": None if full_rank_best(result) is None else [full_rank_best(result)]}
     out = {}
     for family, refine in (("E", "rows"),) + FAMILIES:
         if family == "R":
             out[family, refine] = (float(result.columns["validation_nmae"][best]), float(result.columns["nmae_mean"][best]))
-        elif family == "E" or members[family] is not None:
+        elif family.startswith("E"):
+            e = ensemble(result, [flight], refine=refine, **({"bands": int(family[1:])} if family[1:] else {}))
+            out[family, refine] = (e.validation_nmae, e.test_nmae)
+        elif members[family] is not None:
             e = ensemble(result, [flight], members=members[family], refine=refine)
             out[family, refine] = (e.validation_nmae, e.test_nmae)
     stored.parent.mkdir(parents=True, exist_ok=True)
