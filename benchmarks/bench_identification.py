@@ -6,10 +6,10 @@ inside the training span (models.protocol.validation_folds, the folds `payloadct
 the choice refitted on the training length it was validated for and scored once on the 50 s test
 window. The test window is read only for that final score.
 
-- payloadctl: `search`'s default pick (Search.select's "auto": models.search.default_selection, the
-  single best validated combination where the folds fit every training length at full length, else
-  the ensemble of models.search.ensemble; either with its input offset and output rows refined on its
-  training data, refinement.offset_correction and refinement.rows_refinement), and
+- payloadctl: `search`'s default pick (Search.select's "auto": models.search.select.auto_pick, the
+  ensemble of models.search.ensemble unless the single best validated combination validates more than
+  AUTO_MARGIN better; either with its input offset and output rows refined on its training data,
+  refinement.offset_correction and refinement.rows_refinement), and
   its single best combination on validation (`--select best`, the mean training input as offset);
 - ARX: least squares y_{k+1} = sum_i A_i y_{k-i} + sum_j B_j u_{k-j} (numpy), na output and nb input lags;
 - PyDMD DMDc (pip install pydmd): on the delay-embedded state, operator U Atilde U^T and B rolled out
@@ -20,11 +20,13 @@ window. The test window is read only for that final score.
 
 Every method may pick a marginally unstable model (largest eigenvalue magnitude below 1.003), as the
 ensemble may. Prints one Markdown table per flight and the mean. Peers not installed are skipped
-(`pip install '.[bench]'`). With --sim-seeds, also simulated 240 s flights (`payloadctl simulate`,
-single pendulum of 0.5, 1 and 2 m, double of 0.5 m, per seed): payloadctl's default pick, `--select
-best` and the grid's best on the test window.
+(`pip install '.[bench]'`). Also the nine simulated windy flights of SIMULATED (240 s, `payloadctl
+simulate`, cached under CACHE), scored the same way, and the leave-one-flight-out tables over all of
+them: the auto rule's margin, the DMDc variants, and with --families the auto rule's candidate
+families (FAMILIES). Each flight's search and scores are cached (CACHE/searches, results, families):
+--reuse / --cached-only print the tables from them.
 
-    python benchmarks/bench_identification.py [--flights NAME,...] [--sim-seeds 3,4]
+    python benchmarks/bench_identification.py [--flights NAME,...] [--simulated NAME,...] [--reuse] [--families]
 """
 
 from __future__ import annotations
