@@ -1,3 +1,4 @@
 from .cli import run
 
-run()
+if __name__ == "__main__":  # a spawned worker process imports this module as __mp_main__: no command there
+    run()

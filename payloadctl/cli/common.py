@@ -107,6 +107,14 @@ def emit(summary: dict, as_json: bool, human: str | None = None) -> None:
         err_console.print(printable(human, newlines=True), highlight=False, markup=False)
 
 
+def write_json_lines(path, records: list) -> None:
+    """`records` one JSON object a line (keys sorted), written atomically (the in-flight event logs)."""
+    from ..store.atomic import atomic_path
+
+    with atomic_path(path) as tmp:
+        tmp.write_text("".join(json.dumps(r, sort_keys=True, allow_nan=False) + "\n" for r in records))
+
+
 def info(text: str, as_json: bool = False) -> None:
     """A human message on stderr (kept even with --json: stdout stays machine-readable)."""
     err_console.print(printable(text, newlines=True), highlight=False, markup=False)

@@ -209,7 +209,7 @@ def _float(text: str, option: str) -> float:
 
 @app.command("run-controller")
 def run_controller(
-    controller: Path = reads(typer.Argument(..., help="Controller file from export-mpc, or a shaper file from export-shaper (then the shaped velocity setpoints are sent).")),
+    controller: Path | None = reads(typer.Argument(None, help="Controller file from export-mpc, or a shaper file from export-shaper (then the shaped velocity setpoints are sent); none with --identify-in-flight.")),
     connect: str = typer.Option("udp:127.0.0.1:14540", "--connect", help="MAVLink connection of the PX4 offboard link: udp://[HOST]:PORT or udpin://HOST:PORT listens, udpout://HOST:PORT sends, tcp://HOST:PORT, serial:///dev/ttyUSB0:BAUD [bit/s], or pymavlink's udp:HOST:PORT (listens), udpout:, tcp:, /dev/ttyACM0."),
     reference: str = typer.Option("0,0", "--reference", help="Velocity reference vn,ve [m/s] when PX4 sends no NAMED_VALUE_FLOAT vn_sp/ve_sp."),
     duration: float | None = typer.Option(None, "--duration", help="Stop after this many seconds [s] (default: run until a safety stop)."),
@@ -225,6 +225,11 @@ def run_controller(
     max_accel: float | None = typer.Option(None, "--max-accel", help="The vehicle's acceleration limit [m/s^2] (overrides limits.accel_mps2): acceleration setpoints and the rate of shaped velocity setpoints are clipped to it."),
     max_jerk: float | None = typer.Option(None, "--max-jerk", help="The vehicle's limit on the acceleration setpoint's rate [m/s^3] (overrides limits.jerk_mps3)."),
     target_system: int | None = typer.Option(None, "--target-system", min=1, max=255, help="Listen only to the autopilot of this MAVLink system id [1..255] (default: the first autopilot HEARTBEAT's); other senders are ignored and counted in the summary."),
+    identify_in_flight: bool = typer.Option(False, "--identify-in-flight", help="No controller file: listen while the vehicle's own PID flies (no setpoints, no mode request), record LOCAL_POSITION_NED vn, ve, vd, NAMED_VALUE_FLOAT swing_n (swing_e, vn_sp, ve_sp where sent) and POSITION_TARGET_LOCAL_NED afx, afy (the acceleration setpoint flown) every ts of --profile; identify (DMDc search, controller design, guard) every --identify-every s from 15 s on in a worker process; request OFFBOARD and fly the MPC only when a controller passed every check, the swing is below --engage-below and vn_sp/ve_sp did not change for 3 s; hand back to the PID (setpoints stop, POSCTL requested) when the swing passes --disengage-above, a tick fails or comes late, or the vehicle does not enter or leaves OFFBOARD; then identify afresh. Needs only the vehicle profile."),
+    engage_below: float | None = typer.Option(None, "--engage-below", min=0.1, max=45.0, help="With --identify-in-flight: engage only while the swing (its largest over the last swing period) is below this [deg] (default: half the controller's soft swing bound)."),
+    disengage_above: float | None = typer.Option(None, "--disengage-above", min=0.1, max=89.0, help="With --identify-in-flight: hand back to the PID when the swing exceeds this [deg] (default: twice the controller's soft swing bound)."),
+    identify_every: float = typer.Option(5.0, "--identify-every", min=1.0, max=120.0, help="With --identify-in-flight: seconds between identifications while the PID flies [vehicle s] (the first after 15 s)."),
+    inflight_log: Path | None = writes(typer.Option(None, "--log", help="With --identify-in-flight: write every identification, decision and mode change here, one JSON object a line (simulate --log's format; t_s from the first measurement [vehicle s], wall_s from request to result).", dir_okay=False)),
     as_json: bool = JSON_OPTION,
 ) -> None:
     """Run the controller onboard: PX4 measurements in, SET_POSITION_TARGET_LOCAL_NED acceleration setpoints out.
@@ -263,13 +268,25 @@ def run_controller(
 
     with options({"connect": "--connect"}):
         parse_connection(connect)
+    if (controller is None) == (not identify_in_flight):
+        raise UsageError("give a controller file or --identify-in-flight (one of them)")
+    if not identify_in_flight and (engage_below, disengage_above, identify_every, inflight_log) != (None, None, 5.0, None):
+        raise UsageError("--engage-below, --disengage-above, --identify-every and --log need --identify-in-flight")
+    settings = LinkSettings(reference=tuple(ref + [0.0] * (2 - len(ref))), stale_after_s=stale_after, prestream_s=prestream,
+                            request_offboard=not no_offboard, duration_s=duration, connect_timeout_s=connect_timeout,
+                            late_after_s=late_after, speed_up=speed_up, target_system=target_system)
+    if identify_in_flight:
+        if trust_key is not None or no_offboard or prestream != 1.0:
+            raise UsageError("--identify-in-flight makes its own controllers: --trust-key, --no-offboard and --prestream "
+                             "do not apply (the first setpoint goes with the OFFBOARD request)")
+        if engage_below is not None and disengage_above is not None and disengage_above <= engage_below:
+            raise UsageError(f"--disengage-above ({disengage_above:g} deg) must exceed --engage-below ({engage_below:g} deg)")
+        return _identify_in_flight(connect, settings, profile, limits, engage_below, disengage_above, identify_every,
+                                   inflight_log, as_json)
     runner = Runner.load(input_path(controller), trust_key, limits)
     kind = (f"shaper {runner.document['shaper']['type']}, {runner.shaper.duration_s:.2f} s" if runner.setpoint == "velocity"
             else f"horizon {runner.qp.horizon}")
     info(f"loaded {controller}: ts {runner.ts} s, {kind}, self-tests passed; connecting {connect}")
-    settings = LinkSettings(reference=tuple(ref + [0.0] * (2 - len(ref))), stale_after_s=stale_after, prestream_s=prestream,
-                            request_offboard=not no_offboard, duration_s=duration, connect_timeout_s=connect_timeout,
-                            late_after_s=late_after, speed_up=speed_up, target_system=target_system)
     link = OffboardLink(runner, connect, settings)
     result = link.run()
     if result["ignored_messages"]:
@@ -283,3 +300,40 @@ def run_controller(
                         "(PX4's offboard-loss failsafe takes over)", connect)
     emit(result, as_json, f"sent {result['setpoints_sent']} setpoints in {result['seconds']:.1f} s "
                           f"(worst tick {result['worst_tick_ms']:.2f} ms)")
+
+
+def _identify_in_flight(connect: str, settings, profile, limits, engage_below, disengage_above, identify_every: float,
+                        log: Path | None, as_json: bool) -> None:
+    """run-controller --identify-in-flight: control.offboard.InflightLink with the in-process hand-over's
+    logic (control.inflight.Handover), results used as soon as they arrive (latency_s 0)."""
+    from ..control.inflight import Handover, HandoverSettings
+    from ..control.offboard import InflightLink
+    from ..runner import Runner
+
+    from .common import write_json_lines
+
+    handover = Handover(profile.ts, lambda document: Runner(document, limits=limits),
+                        HandoverSettings(identify_every_s=identify_every, engage_below_deg=engage_below,
+                                         disengage_above_deg=disengage_above, latency_s=0.0))
+    info(f"identifying in flight on {connect}: listening while the vehicle's PID flies, an identification every "
+         f"{identify_every:g} s from {handover.settings.first_after_s:g} s on (ts {profile.ts} s)")
+    link = InflightLink(handover, connect, settings)
+    result = link.run()
+    if result.get("ignored_messages"):
+        warn(f"ignored {sum(result['ignored_messages'].values())} message(s) from MAVLink senders other than the autopilot "
+             f"{result['autopilot']}: " + ", ".join(f"{n} from {k}" for k, n in result["ignored_messages"].items()))
+    result.update(identify_in_flight=True, connect=connect, ts=profile.ts, log=None if log is None else str(log))
+    engaged = ("no controller engaged" if result["engaged_at_s"] is None else
+               f"MPC first engaged at {result['engaged_at_s']:.1f} s, {result['engagements']} engagement(s), "
+               f"{result['disengagements']} disengagement(s), {result['offboard_s']:.1f} s in OFFBOARD")
+    if result["stopped_engaged"]:  # a safety stop while the MPC flew (no log: the command failed)
+        if as_json:
+            emit(result, True)
+        raise DataError(f"stopped after {result['seconds']:.1f} s ({engaged}): {result['stopped']} "
+                        "(handed back to the vehicle's PID)", connect)
+    if log is not None:
+        write_json_lines(log, handover.events)
+    if result["stopped"]:  # while the PID flew: the vehicle's stream ended, so did the run
+        info(f"the run ended after {result['seconds']:.1f} s while the vehicle's PID flew: {result['stopped']}")
+    emit(result, as_json, f"{result['identifications']} identifications ({result['passed']} passed) in "
+                          f"{result['seconds']:.1f} s; {engaged}; tick p99 {result['tick_us']['p99'] / 1e3:.2f} ms")

@@ -11,7 +11,7 @@ from ..errors import DataError
 
 from .errors import UsageError, options
 from .app import app
-from .common import DEFAULT_PROFILE, JSON_OPTION, emit, info, input_path, output_option, reads, writes
+from .common import DEFAULT_PROFILE, JSON_OPTION, emit, info, input_path, output_option, reads, write_json_lines, writes
 
 FORMATS = {".ulg": "ulog", ".tlog": "tlog", ".mcap": "mcap", ".parquet": "parquet"}
 
@@ -128,7 +128,7 @@ def simulate_command(
     speed_up: float = typer.Option(1.0, "--speed-up", help="With --mavlink: run this many times faster than real time [1] (the clock in the messages stays the vehicle's); give the peer the same (run-controller --speed-up)."),
     offboard_loss: float = typer.Option(1.0, "--offboard-loss-timeout", help="With --mavlink: PX4's COM_OF_LOSS_T [s of vehicle time]: OFFBOARD falls back to hold (AUTO.LOITER) when no valid setpoint came for this long."),
     peer_timeout: float = typer.Option(30.0, "--peer-timeout", help="With --mavlink: give up (exit 3) when no peer HEARTBEAT arrives within this [s of wall time]."),
-    identify_in_flight: bool = typer.Option(False, "--identify-in-flight", help="Identify in the air: the PID flies from take-off; every --identify-every s the flight so far is searched (DMDc), a controller designed and guarded (its swing mode against the identified model's and the recursive model's); the MPC takes over only when one passes, the swing is below --engage-below and no setpoint changed for 3 s, and hands back to the PID when the swing grows past twice the controller's soft swing bound. Reports the engagement time and the swing before and after it against the PID alone (with --compare pid); an identification's result is used 2 s of flight after its data end."),
+    identify_in_flight: bool = typer.Option(False, "--identify-in-flight", help="Identify in the air: the PID flies from take-off; every --identify-every s the flight so far is searched (DMDc), a controller designed and guarded (its swing mode against the identified model's and the recursive model's); the MPC takes over only when one passes, the swing is below --engage-below and no setpoint changed for 3 s, and hands back to the PID when the swing grows past twice the controller's soft swing bound. Reports the engagement time and the swing before and after it against the PID alone (with --compare pid); an identification's result is used 2 s of flight after its data end. With --mavlink the vehicle flies its PID and the peer identifies (run-controller --identify-in-flight, with the same --speed-up): the report then takes the first OFFBOARD entry as the engagement."),
     engage_below: float | None = typer.Option(None, "--engage-below", min=0.1, max=45.0, help="With --identify-in-flight: engage the MPC only while the swing (its largest over the last swing period) is below this [deg] (default: half the controller's soft swing bound, 5.2 deg at the default reference acceleration)."),
     identify_every: float = typer.Option(5.0, "--identify-every", min=1.0, max=120.0, help="With --identify-in-flight: seconds of flight between identifications while the PID flies [s] (the first after 15 s)."),
     inflight_log: Path | None = writes(typer.Option(None, "--log", help="With --identify-in-flight: write every identification and decision here, one JSON object a line (times in s from take-off; wall_s the identification's wall time).", dir_okay=False)),
@@ -217,7 +217,7 @@ def simulate_command(
             result = simulate(params, schedule, duration, seed, controller=RunnerHook(runner) if runner is not None else None,
                               payload_change=payload_change)
     if inflight_log is not None:
-        _write_events(inflight_log, hook.handover.events)
+        write_json_lines(inflight_log, hook.handover.events)
     written = write_simulation(output, fmt, result, profile, log_rate)
 
     truth = result.ground_truth()
@@ -250,6 +250,9 @@ def simulate_command(
                     flights[name] = simulate(params, schedule, duration, seed, payload_change=payload_change,
                                              controller=None if shaper is None else RunnerHook(shaper))
         summary["closed_loop"], human_loop = closed_loop_report(flights)
+    if mavlink is not None and identify_in_flight:
+        summary["in_flight"] = mavlink_spans(result, flights.get("pid"))
+        human_loop += _inflight_text(summary["in_flight"])
     if hook is not None:
         from ..control.inflight import span_report
 
@@ -271,31 +274,37 @@ def _check_inflight(identify: bool, engage_below, identify_every, log, controlle
         raise UsageError("--engage-below, --identify-every and --log need --identify-in-flight")
     if identify and controller is not None:
         raise UsageError("--identify-in-flight and --controller exclude each other (the controller is made in flight)")
-    if identify and mavlink is not None:
-        raise UsageError("--identify-in-flight identifies in process; over --mavlink the peer identifies "
-                         "(run-controller --identify-in-flight)")
+    if identify and mavlink is not None and (engage_below is not None or identify_every != 5.0 or log is not None):
+        raise UsageError("with --mavlink the peer identifies: give --engage-below, --identify-every and --log to "
+                         "run-controller --identify-in-flight")
     if (change_at is None) != (change_length is None and change_mass is None):
         raise UsageError("--change-at takes --change-length and/or --change-mass (and they need --change-at)")
     if change_at is not None and mavlink is not None:
         raise UsageError("--change-at flies in process, not with --mavlink")
 
 
-def _write_events(path: Path, events: list) -> None:
-    """The in-flight events as JSON lines, written atomically."""
-    import json
+def mavlink_spans(result, pid) -> dict:
+    """The in-flight report of a flight over MAVLink as the vehicle saw it: the first OFFBOARD
+    entry as the engagement [s from take-off], the spans in and out of OFFBOARD, and the swing
+    before and after the engagement against the PID alone (`pid`, or None) over the same spans."""
+    from ..control.inflight import swing_spans
 
-    from ..store.atomic import atomic_path
-
-    with atomic_path(path) as tmp:
-        tmp.write_text("".join(json.dumps(e, sort_keys=True, allow_nan=False) + "\n" for e in events))
+    record = result.truth["mavlink"]
+    start = float(result.truth["signals"]["time"][0])
+    entries = [m["time_s"] - start for m in record["modes"] if m["mode"] == "OFFBOARD"]
+    engaged = round(entries[0], 3) if entries else None
+    return {"engaged_at_s": engaged, "engagements": len(entries), "offboard_s": record["offboard_s"],
+            "disengagements": sum(1 for a, b in zip(record["modes"], record["modes"][1:]) if a["mode"] == "OFFBOARD"),
+            **swing_spans(result, pid, engaged)}
 
 
 def _inflight_text(report: dict) -> str:
     """The in-flight report in words."""
     if report["engaged_at_s"] is None:
-        return (f"\nin flight: no controller engaged ({report['identifications']} identifications, "
-                f"{report['passed']} passed)")
-    text = f"\nin flight: MPC engaged at {report['engaged_at_s']:.1f} s after {report['identifications']} identifications"
+        return (f"\nin flight: no controller engaged" + (f" ({report['identifications']} identifications, "
+                f"{report['passed']} passed)" if "identifications" in report else ""))
+    text = f"\nin flight: MPC engaged at {report['engaged_at_s']:.1f} s" + (
+        f" after {report['identifications']} identifications" if "identifications" in report else "")
     after = report.get("after")
     if after and after["ratio"] is not None:
         text += (f"; swing RMS after it {math.degrees(after['swing_rms_rad']):.2f} deg, PID over the same span "

@@ -353,12 +353,16 @@ class Handover:
                     why = f"the MPC's solver ended {runner.status!r}"
         if why is None:
             return out.get("an_sp", math.nan), out.get("ae_sp", math.nan)
-        # back to the PID; identify afresh on what it flies from now on
+        self.disengage(t, why)
+        return math.nan, math.nan
+
+    def disengage(self, t: float, why: str) -> None:
+        """Back to the PID now (for `why`: a check of this tick, or the caller's: the link, a late
+        tick, the vehicle leaving OFFBOARD); identify afresh on what it flies from now on."""
         self.engaged, self.ready, self.last_mode, self.pending, self.since = None, None, None, [], t
         self.recursive.reset()
         self.next_identification = t + self.settings.first_after_s
         self._decide(t, "disengage", why + "; identifying afresh on what the PID flies from now on")
-        return math.nan, math.nan
 
     def summary(self) -> dict:
         """Counts and times of the flight so far (JSON-able)."""
@@ -427,18 +431,15 @@ def _swing_rms(result, first: int, last: int | None = None) -> float | None:
     return float(np.sqrt(np.mean(a * a))) if a.size else None
 
 
-def span_report(result, pid, hook) -> dict:
-    """The in-flight flight against the PID alone (`pid`, or None) on the same schedule, seed and noise: the hand-over's
-    summary, swing RMS [rad] before and after the first engagement (and the PID's over the same
-    spans, their ratio), after the payload change if any, and the per-tick cost [us] (wall, and this
-    thread's CPU time)."""
-    h = hook.handover
-    out = dict(h.summary())
+def swing_spans(result, pid, engaged_at_s: float | None) -> dict:
+    """Swing RMS [rad] of `result` before and after `engaged_at_s` [s from take-off] (None: never
+    engaged) and after the payload change if any, each with the PID's (`pid`, or None) over the same
+    span and their ratio: {before, after, after_change: {swing_rms_rad, pid_swing_rms_rad, ratio}}."""
     time_ = np.asarray(result.truth["signals"]["time"])
     rel = time_ - time_[0]
-    spans = {}
-    if h.first_engaged_s is not None:
-        k = int(np.searchsorted(rel, h.first_engaged_s))
+    spans, out = {}, {}
+    if engaged_at_s is not None:
+        k = int(np.searchsorted(rel, engaged_at_s))
         spans["before"], spans["after"] = (0, k), (k, None)
     change = result.truth.get("payload_change")
     if change is not None:
@@ -448,6 +449,17 @@ def span_report(result, pid, hook) -> dict:
         ours, theirs = _swing_rms(result, first, last), None if pid is None else _swing_rms(pid, first, last)
         out[name] = {"swing_rms_rad": ours, "pid_swing_rms_rad": theirs,
                      "ratio": ours / theirs if ours is not None and theirs else None}
+    return out
+
+
+def span_report(result, pid, hook) -> dict:
+    """The in-flight flight against the PID alone (`pid`, or None) on the same schedule, seed and noise: the hand-over's
+    summary, swing RMS [rad] before and after the first engagement (and the PID's over the same
+    spans, their ratio), after the payload change if any, and the per-tick cost [us] (wall, and this
+    thread's CPU time)."""
+    h = hook.handover
+    out = dict(h.summary())
+    out.update(swing_spans(result, pid, h.first_engaged_s))
     out["tick_us"] = {}
     for key, values in (("", hook.tick_seconds), ("identifier_", hook.identifier_seconds),
                         ("cpu_", hook.tick_cpu_seconds), ("identifier_cpu_", hook.identifier_cpu_seconds)):

@@ -39,6 +39,8 @@ VELOCITY_TYPE_MASK = 1 | 2 | 4 | 64 | 128 | 256 | 1024 | 2048
 FRAME = 1  # MAV_FRAME_LOCAL_NED
 MAV_AUTOPILOT_INVALID = 8  # the autopilot type of a GCS or companion computer's heartbeat
 PX4_CUSTOM_MAIN_MODE_OFFBOARD = 6
+PX4_CUSTOM_MAIN_MODE_POSCTL = 3  # position control: the pilot's sticks through the vehicle's velocity PID
+MAV_RESULT_ACCEPTED = 0
 MAV_CMD_DO_SET_MODE = 176
 K_VD = 1.0  # vertical speed hold gain [1/s]
 #: per horizontal axis (north, east): the controller input, its type_mask velocity and acceleration bits
@@ -86,18 +88,17 @@ class LinkSettings:
     target_system: int | None = None
 
 
-class OffboardLink:
-    """Run `runner` against a MAVLink endpoint `connect` until `settings.duration_s` passes or a safety stop."""
+class MavlinkPeer:
+    """What every peer of the autopilot does on `connect`: open the link, take the first autopilot's
+    messages (measurements, its mode, its command acknowledgements), heartbeat, check the vehicle's
+    clock. `OffboardLink` flies a controller file; `InflightLink` identifies one in flight."""
 
-    def __init__(self, runner, connect: str, settings: LinkSettings = LinkSettings()):
-        self.runner = runner
+    def __init__(self, connect: str, settings: LinkSettings, ts: float):
         self.connect = connect
         reference = settings.reference
         self.reference = {"vn_sp": float(reference[0]), "ve_sp": float(reference[1] if len(reference) > 1 else 0.0)}
         self.settings = settings
-        self.late_after_s = runner.ts if settings.late_after_s is None else settings.late_after_s  # deadline slack [s]
-        self.velocity = getattr(runner, "setpoint", "acceleration") == "velocity"  # a shaper runner
-        self.type_mask = type_mask(None if self.velocity else runner.inputs)
+        self.late_after_s = ts if settings.late_after_s is None else settings.late_after_s  # deadline slack [s]
         #: the autopilot listened to: (system, component) of the first autopilot HEARTBEAT (of
         #: `target_system` when given); every other sender's messages are ignored and counted
         self.target: tuple[int, int] | None = None
@@ -106,32 +107,27 @@ class OffboardLink:
         self.sent = 0
         self.worst_tick_s = 0.0
         self.clock_samples: list[tuple[float, float]] = []  # (vehicle time_boot [s], arrival) first and last
-
-    def _needed(self) -> list[str]:
-        if self.velocity:  # a shaper needs only the references; the vehicle's velocity shows the link is alive
-            return ["vn", "ve", "vd"]
-        names = [n for n in self.runner.outputs]
-        if self.runner.swing is not None:  # swing_source "estimate": velocity and attitude instead
-            names = [n for n in names if n not in ("swing_n", "swing_e")] + ["vn", "ve", "qw", "qx", "qy", "qz"]
-        return list(dict.fromkeys(names + ["vd"]))
+        self.vehicle_mode: int | None = None  # the autopilot's HEARTBEAT custom_mode
+        self.mode_acks: list[int] = []  # MAV_CMD_DO_SET_MODE results (MAV_RESULT) not yet looked at
 
     def _sources(self) -> str:
         """The needed measurements by the message that carries them, e.g. "LOCAL_POSITION_NED
         vn, vd; NAMED_VALUE_FLOAT swing_n"."""
         carriers = {"vn": "LOCAL_POSITION_NED", "ve": "LOCAL_POSITION_NED", "vd": "LOCAL_POSITION_NED",
                     "qw": "ATTITUDE_QUATERNION", "qx": "ATTITUDE_QUATERNION", "qy": "ATTITUDE_QUATERNION",
-                    "qz": "ATTITUDE_QUATERNION"}
+                    "qz": "ATTITUDE_QUATERNION", "an_sp": "POSITION_TARGET_LOCAL_NED",
+                    "ae_sp": "POSITION_TARGET_LOCAL_NED"}
         by_message: dict[str, list[str]] = {}
         for name in self._needed():
             by_message.setdefault(carriers.get(name, "NAMED_VALUE_FLOAT"), []).append(name)
         return "; ".join(f"{message} {', '.join(names)}" for message, names in by_message.items())
 
     def _drain(self, link) -> None:
-        now = time.monotonic()
         while True:
             msg = link.recv_match(blocking=False)
             if msg is None:
                 return
+            now = time.monotonic()
             kind = msg.get_type()
             if kind == "BAD_DATA":
                 continue
@@ -147,6 +143,13 @@ class OffboardLink:
                 self._clock_sample(msg.time_boot_ms * 1e-3, now)
                 for name, value in (("vn", msg.vx), ("ve", msg.vy), ("vd", msg.vz)):
                     self.values[name] = (float(value), now)
+            elif kind == "HEARTBEAT":
+                self.vehicle_mode = int(msg.custom_mode)
+            elif kind == "POSITION_TARGET_LOCAL_NED":  # the acceleration setpoint the vehicle flies
+                for name, value in (("an_sp", msg.afx), ("ae_sp", msg.afy)):
+                    self.values[name] = (float(value), now)
+            elif kind == "COMMAND_ACK" and msg.command == MAV_CMD_DO_SET_MODE:
+                self.mode_acks.append(int(msg.result))
             elif kind == "ATTITUDE_QUATERNION":
                 for name, value in (("qw", msg.q1), ("qx", msg.q2), ("qy", msg.q3), ("qz", msg.q4)):
                     self.values[name] = (float(value), now)
@@ -187,28 +190,6 @@ class OffboardLink:
             out[name] = self.values[name][0] if name in self.values else self.reference[name]
         return out
 
-    def setpoint(self, signals: dict) -> tuple | str:
-        """(vx, vy, vz [m/s], afx, afy, afz [m/s^2]) for one tick (a field the type_mask ignores
-        is NaN), or the reason to stop commanding: a non-finite measurement or reference, a failed
-        solve, or a non-finite field the vehicle would use is never sent."""
-        bad = [name for name, value in signals.items() if not math.isfinite(value)]
-        if bad:
-            return f"non-finite measurement {', '.join(f'{n} = {signals[n]}' for n in sorted(bad))}"
-        try:
-            command = self.runner.command(signals)
-        except DataError as exc:
-            return exc.message
-        if self.velocity:  # shaped velocity setpoints, zero vertical speed (the vehicle's velocity loop flies them)
-            values = (command["vn_sp"], command["ve_sp"], 0.0, math.nan, math.nan, math.nan)
-            return values if all(math.isfinite(v) for v in values[:3]) else f"non-finite setpoint {values}"
-        bound = self.runner.limits.accel_mps2
-        afz = min(max(-K_VD * signals["vd"], -bound), bound)
-        values = (*self._horizontal(command, signals), afz)
-        used = [values[3 + k] if name in command else values[k] for k, (name, _, _) in enumerate(AXES)] + [values[5]]
-        if not all(math.isfinite(v) for v in used):
-            return f"non-finite setpoint {values}"
-        return values
-
     def run(self) -> dict:
         from pymavlink import mavutil
 
@@ -231,9 +212,9 @@ class OffboardLink:
     def _heartbeat(self, link, mav) -> None:
         link.mav.heartbeat_send(mav.MAV_TYPE_ONBOARD_CONTROLLER, mav.MAV_AUTOPILOT_INVALID, 0, 0, mav.MAV_STATE_ACTIVE)
 
-    def _loop(self, link, mav) -> dict:
-        clock = self.settings.speed_up  # vehicle seconds per wall second
-        ts, late_after = self.runner.ts / clock, self.late_after_s / clock
+    def _wait_for_vehicle(self, link, mav) -> float:
+        """Heartbeat until the autopilot's HEARTBEAT and a first full set of measurements came (no
+        commands before); DataError after connect_timeout_s. Returns the last heartbeat's time."""
         start = time.monotonic()
         # wait for the autopilot and a first full set of measurements (no commands before)
         last_beat = -1.0
@@ -247,6 +228,73 @@ class OffboardLink:
                 last_beat = now
             self._drain(link)
             time.sleep(0.002)
+        return last_beat
+
+    def _senders(self) -> dict:
+        """The summary's autopilot listened to ("system/component") and messages ignored per other sender."""
+        return {"autopilot": f"{self.target[0]}/{self.target[1]}", "ignored_messages": dict(sorted(self.ignored.items()))}
+
+    def _acceleration_setpoint(self, command: dict, signals: dict, bound: float) -> tuple | str:
+        """(vx, vy, vz, afx, afy, afz) of an acceleration command {an_sp, ae_sp: m/s^2} (an axis it
+        lacks: the reference velocity), afz holding zero vertical speed within +-`bound` [m/s^2]; or
+        why it is not sent (a non-finite field the vehicle would use)."""
+        afz = min(max(-K_VD * signals["vd"], -bound), bound)
+        values = (*self._horizontal(command, signals), afz)
+        used = [values[3 + k] if name in command else values[k] for k, (name, _, _) in enumerate(AXES)] + [values[5]]
+        if not all(math.isfinite(v) for v in used):
+            return f"non-finite setpoint {values}"
+        return values
+
+    def _horizontal(self, command: dict, signals: dict) -> tuple:
+        """(vx, vy, vz, afx, afy): the commanded accelerations, and the reference velocity on an
+        axis without input (its acceleration field NaN, ignored by the type_mask)."""
+        velocity, accel = [0.0, 0.0, 0.0], [0.0, 0.0]
+        for k, (name, _, _) in enumerate(AXES):
+            if name in command:
+                accel[k] = command[name]
+            else:
+                velocity[k], accel[k] = signals[VELOCITY_OF[name][1]], math.nan
+        return (*velocity, *accel)
+
+
+class OffboardLink(MavlinkPeer):
+    """Run `runner` against a MAVLink endpoint `connect` until `settings.duration_s` passes or a safety stop."""
+
+    def __init__(self, runner, connect: str, settings: LinkSettings = LinkSettings()):
+        super().__init__(connect, settings, runner.ts)
+        self.runner = runner
+        self.velocity = getattr(runner, "setpoint", "acceleration") == "velocity"  # a shaper runner
+        self.type_mask = type_mask(None if self.velocity else runner.inputs)
+
+    def _needed(self) -> list[str]:
+        if self.velocity:  # a shaper needs only the references; the vehicle's velocity shows the link is alive
+            return ["vn", "ve", "vd"]
+        names = [n for n in self.runner.outputs]
+        if self.runner.swing is not None:  # swing_source "estimate": velocity and attitude instead
+            names = [n for n in names if n not in ("swing_n", "swing_e")] + ["vn", "ve", "qw", "qx", "qy", "qz"]
+        return list(dict.fromkeys(names + ["vd"]))
+
+    def setpoint(self, signals: dict) -> tuple | str:
+        """(vx, vy, vz [m/s], afx, afy, afz [m/s^2]) for one tick (a field the type_mask ignores
+        is NaN), or the reason to stop commanding: a non-finite measurement or reference, a failed
+        solve, or a non-finite field the vehicle would use is never sent."""
+        bad = [name for name, value in signals.items() if not math.isfinite(value)]
+        if bad:
+            return f"non-finite measurement {', '.join(f'{n} = {signals[n]}' for n in sorted(bad))}"
+        try:
+            command = self.runner.command(signals)
+        except DataError as exc:
+            return exc.message
+        if self.velocity:  # shaped velocity setpoints, zero vertical speed (the vehicle's velocity loop flies them)
+            values = (command["vn_sp"], command["ve_sp"], 0.0, math.nan, math.nan, math.nan)
+            return values if all(math.isfinite(v) for v in values[:3]) else f"non-finite setpoint {values}"
+        return self._acceleration_setpoint(command, signals, self.runner.limits.accel_mps2)
+
+    def _loop(self, link, mav) -> dict:
+        clock = self.settings.speed_up  # vehicle seconds per wall second
+        ts, late_after = self.runner.ts / clock, self.late_after_s / clock
+        start = time.monotonic()
+        last_beat = self._wait_for_vehicle(link, mav)
         warm = self.setpoint(self._signals(time.monotonic()))  # warm-up solve (cold start), not sent
         self.runner.reset()
         if isinstance(warm, str):
@@ -299,17 +347,312 @@ class OffboardLink:
         return {"setpoints_sent": self.sent, "offboard_requested": requested, "stopped": stop,
                 "worst_tick_ms": 1e3 * self.worst_tick_s, "seconds": clock * (time.monotonic() - first), **self._senders()}
 
-    def _senders(self) -> dict:
-        """The summary's autopilot listened to ("system/component") and messages ignored per other sender."""
-        return {"autopilot": f"{self.target[0]}/{self.target[1]}", "ignored_messages": dict(sorted(self.ignored.items()))}
 
-    def _horizontal(self, command: dict, signals: dict) -> tuple:
-        """(vx, vy, vz, afx, afy): the commanded accelerations, and the reference velocity on an
-        axis without input (its acceleration field NaN, ignored by the type_mask)."""
-        velocity, accel = [0.0, 0.0, 0.0], [0.0, 0.0]
-        for k, (name, _, _) in enumerate(AXES):
-            if name in command:
-                accel[k] = command[name]
+#: the in-flight runner re-sends an unacknowledged mode request after MODE_RETRY_S, and hands back
+#: to the PID when the vehicle has not entered OFFBOARD MODE_TIMEOUT_S after the first [vehicle s]
+MODE_RETRY_S, MODE_TIMEOUT_S = 0.3, 1.0
+#: the in-flight runner's ticks catch up on a delay of up to this [vehicle s] (the recording's grid
+#: stays the vehicle's clock); a longer one restarts the grid from then on
+CATCH_UP_S = 0.5
+
+
+def _failed_identification(flight, detail: str) -> dict:
+    """The checks of an identification that raised (Handover's checks layout)."""
+    return {"passed": False, "checks": [{"check": "identify", "passed": False, "detail": detail}], "swing_mode": None,
+            "model": None, "seconds": {}, "samples": int(len(flight.column("time")))}
+
+
+def identification_worker(jobs, results) -> None:
+    """The identification process (spawned by InflightLink): BLAS and numba on one thread, at a lower
+    priority than the tick; each job (flight, previous_modes, agree) on `jobs` gives (controller
+    document or None, checks, wall s) on `results` (control.inflight.identify_for_control); None ends it.
+    It first rehearses on a short simulated flight, so that loading the compiled search and design
+    kernels (seconds on a busy machine) happens during the flight's first 15 s, not in its first
+    identification."""
+    import numba
+
+    from ..numerics import single_threaded_blas
+    from .inflight import identify_for_control
+
+    numba.set_num_threads(1)  # the other core stays the tick's
+    with single_threaded_blas():
+        from ..sim import SimParams, random_step_schedule, simulate
+
+        rehearsal = simulate(SimParams(), random_step_schedule(20.0, seed=0), 20.0, seed=0).to_flight(0.03)
+        try:
+            identify_for_control(rehearsal, previous_modes=[])
+        except DataError:
+            pass
+    while (job := jobs.get()) is not None:
+        flight, previous_modes, agree = job
+        start = time.perf_counter()
+        try:
+            with single_threaded_blas():
+                design, checks = identify_for_control(flight, previous_modes=previous_modes, agree=agree)
+            document = None if design is None else design.document
+        except Exception as exc:  # noqa: BLE001 - a failed identification is an event of the flight, not its end
+            document, checks = None, _failed_identification(flight, f"{exc.__class__.__name__}: {exc}")
+        results.put((document, checks, time.perf_counter() - start))
+
+
+class InflightLink(MavlinkPeer):
+    """`run-controller --identify-in-flight`: identify in the air over MAVLink with `handover`
+    (control.inflight.Handover; its runner_factory builds a controller document's runner).
+
+    Listens while the vehicle's own PID flies (no setpoints sent, no mode requested): each tick
+    (handover.ts [vehicle s]) records LOCAL_POSITION_NED vn, ve, vd, NAMED_VALUE_FLOAT swing_n
+    (swing_e, vn_sp, ve_sp where sent) and POSITION_TARGET_LOCAL_NED afx, afy (the acceleration
+    setpoint the vehicle flies); identifications run one at a time in a spawned worker process
+    (`identification_worker`) and each controller's runner is built and self-tested in a thread, so
+    neither delays the tick; the hand-over engages and disengages exactly as in process. On
+    engagement the first setpoint goes out with the OFFBOARD request (as MAVSDK's offboard start
+    does) and setpoints stream every tick; on disengagement (the swing past the bound, a refused
+    tick, a late tick, the vehicle not entering OFFBOARD within MODE_TIMEOUT_S or leaving it) the
+    setpoints stop and POSCTL is requested, so the vehicle's PID flies again. A stale or non-finite
+    measurement or a vehicle clock at another rate ends the run (handed back to the PID first;
+    `stopped_engaged` in the summary says whether a controller was flying then: a safety stop,
+    else the flight's end as the runner saw it)."""
+
+    def __init__(self, handover, connect: str, settings: LinkSettings = LinkSettings()):
+        super().__init__(connect, settings, handover.ts)
+        self.handover = handover
+        self.ts = float(handover.ts)
+        self.tick_seconds: list[float] = []  # wall time of each tick's work [s]
+        self.late_ticks = 0
+        self.offboard_ticks = 0
+        self.wanted: str | None = None  # the mode requested and not yet acknowledged: "OFFBOARD" or "POSCTL"
+        self.offboard = False  # the vehicle accepted OFFBOARD and has not left it
+        self.requested_at = self.first_request_at = -math.inf
+        self.discarded = 0  # identifications on data from before a disengagement, dropped
+        self.seen_mode: int | None = None  # the vehicle's mode at the last tick
+        self.running = None  # the identification under way: (request, wall start, checks once its runner is built)
+
+    def _needed(self) -> list[str]:
+        return ["vn", "ve", "vd", "swing_n", "an_sp", "ae_sp"]
+
+    def _signals(self, now: float) -> dict | None:
+        out = super()._signals(now)
+        if out is not None:  # a north-only swing sensor sends no swing_e
+            out["swing_e"] = self.values["swing_e"][0] if "swing_e" in self.values else 0.0
+        return out
+
+    # --- modes --------------------------------------------------------------------------------------
+    def _event(self, t: float, what: str, **fields) -> None:
+        self.handover.events.append({"event": what, "t_s": round(t - (self.handover.t0 or 0.0), 3), **fields})
+
+    def _request_mode(self, link, mav, t: float, mode: str) -> None:
+        main = PX4_CUSTOM_MAIN_MODE_OFFBOARD if mode == "OFFBOARD" else PX4_CUSTOM_MAIN_MODE_POSCTL
+        link.mav.command_long_send(self.target[0], self.target[1], MAV_CMD_DO_SET_MODE, 0,
+                                   mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, main, 0, 0, 0, 0, 0)
+        if self.wanted != mode:
+            self.first_request_at = t
+            self._event(t, "mode", mode=mode, result="requested")
+        self.wanted, self.requested_at = mode, t
+
+    def _modes(self, link, mav, t: float, engaged: bool) -> None:
+        """Mode requests and their acknowledgements this tick: OFFBOARD while a controller is engaged,
+        POSCTL once it is not; the hand-over told when the vehicle refuses or leaves OFFBOARD."""
+        from ..px4_modes import MODE_NAMES, OFFBOARD
+
+        for result in self.mode_acks:
+            if self.wanted is None:
+                continue
+            if result == MAV_RESULT_ACCEPTED:
+                self.offboard = self.wanted == "OFFBOARD"
+                self._event(t, "mode", mode=self.wanted, result="accepted")
+                self.wanted = None
             else:
-                velocity[k], accel[k] = signals[VELOCITY_OF[name][1]], math.nan
-        return (*velocity, *accel)
+                self._event(t, "mode", mode=self.wanted, result=f"refused (MAV_RESULT {result})")
+        self.mode_acks.clear()
+        seen, self.seen_mode = self.seen_mode, self.vehicle_mode
+        if self.offboard and seen == OFFBOARD and self.vehicle_mode != OFFBOARD:  # its heartbeat says it left
+            self.offboard = False
+            if engaged:
+                self.handover.disengage(t, f"the vehicle left OFFBOARD "
+                                           f"({MODE_NAMES.get(self.vehicle_mode, self.vehicle_mode)})")
+                engaged = False
+        if engaged and not self.offboard:
+            if self.wanted == "OFFBOARD" and t - self.first_request_at > MODE_TIMEOUT_S:
+                self.handover.disengage(t, f"the vehicle did not enter OFFBOARD within {MODE_TIMEOUT_S:g} s")
+                engaged = False
+            elif self.wanted != "OFFBOARD" or t - self.requested_at >= MODE_RETRY_S:
+                self._request_mode(link, mav, t, "OFFBOARD")
+        if not engaged and (self.offboard or self.wanted == "OFFBOARD"):
+            self._request_mode(link, mav, t, "POSCTL")
+        elif self.wanted == "POSCTL" and t - self.requested_at >= MODE_RETRY_S:
+            self._request_mode(link, mav, t, "POSCTL")
+
+    # --- identification -----------------------------------------------------------------------------
+    def _identify(self, t: float, jobs, results, built) -> None:
+        """Hand finished identifications (and their runners, built off the tick) to the hand-over;
+        start the next one when it is due and none runs."""
+        import queue
+        import threading
+
+        h = self.handover
+        if self.running is not None and self.running[2] is None:
+            try:
+                document, checks, _ = results.get_nowait()
+            except queue.Empty:
+                return
+            request, started, _ = self.running
+            if document is None:
+                self._deliver(request, checks, started, None)
+            else:  # the runner (OSQP set-up, self-tests: 0.1-0.2 s) built in a thread
+                self.running = (request, started, checks)
+
+                def build():
+                    try:
+                        built.put((h.runner_factory(document), None))
+                    except DataError as exc:
+                        built.put((None, exc.message))
+
+                threading.Thread(target=build, daemon=True, name="payloadctl-runner").start()
+                return
+        if self.running is not None:
+            try:
+                runner, failure = built.get_nowait()
+            except queue.Empty:
+                return
+            request, started, checks = self.running
+            if failure is not None:
+                checks = {**checks, "passed": False,
+                          "checks": checks["checks"] + [{"check": "self_test", "passed": False, "detail": failure}]}
+            self._deliver(request, checks, started, runner)
+        request = h.request(t)
+        if request is not None:
+            jobs.put((request.flight, request.previous_modes, h.settings.agree))  # pickled by the queue's thread
+            self.running = (request, time.perf_counter(), None)
+
+    def _deliver(self, request, checks: dict, started: float, runner) -> None:
+        self.running = None
+        if request.t + 1e-9 < self.handover.since:  # on what flew before a disengagement: stale evidence
+            self.discarded += 1
+            return
+        self.handover.deliver(request, None, checks, time.perf_counter() - started, runner)
+
+    # --- the loop -----------------------------------------------------------------------------------
+    def warm_up(self) -> None:
+        """A throwaway hand-over on noise up to its first request: the compiled recursive update and
+        everything a tick first imports load here (3 s on a busy machine), not in the first ticks."""
+        import numpy as np
+
+        from .inflight import Handover
+
+        h = self.handover
+        rehearsal = Handover(h.ts, h.runner_factory, h.settings)
+        rng = np.random.default_rng(0)
+        t = 0.0
+        while True:
+            signals = dict(zip(("vn", "ve", "vd", "swing_n", "swing_e", "an_sp", "ae_sp"), rng.normal(0.0, 0.1, 7)))
+            rehearsal.step(t, signals)
+            rehearsal.observe(t, signals, (signals["an_sp"], signals["ae_sp"]))
+            try:
+                if rehearsal.request(t) is not None:
+                    return
+            except DataError:  # noise has no swing mode: warm all the same
+                return
+            t += h.ts
+
+    def _loop(self, link, mav) -> dict:
+        import multiprocessing
+        import queue
+        import sys
+
+        clock = self.settings.speed_up  # vehicle seconds per wall second
+        period, late_after = self.ts / clock, self.late_after_s / clock
+        h = self.handover
+        context = multiprocessing.get_context("spawn")
+        jobs, results, built = context.Queue(), context.Queue(), queue.SimpleQueue()
+        worker = context.Process(target=identification_worker, args=(jobs, results), daemon=True,
+                                 name="payloadctl-identify")
+        worker.start()
+        self.running = None
+        switch = sys.getswitchinterval()
+        sys.setswitchinterval(1e-4)  # the tick takes the interpreter from the runner-building thread at once
+        stop, tick, last_beat, first = None, 0, -1.0, time.monotonic()
+        self.stopped_engaged = False
+        try:
+            self.warm_up()
+            last_beat = self._wait_for_vehicle(link, mav)
+            first = due = time.monotonic()
+            while True:
+                now = time.monotonic()
+                if self.settings.duration_s is not None and clock * (now - first) >= self.settings.duration_s:
+                    break
+                if now < due:
+                    self._drain(link)
+                    time.sleep(min(0.001, due - now))
+                    continue
+                t = tick * self.ts
+                lateness = now - due
+                late = lateness > late_after
+                if late:  # late ticks catch up (one recorded sample per tick: the grid stays the vehicle's clock)
+                    self.late_ticks += 1
+                    if lateness > CATCH_UP_S / clock:  # too far behind: the grid goes on from now
+                        due = now
+                self._drain(link)
+                signals = self._signals(time.monotonic())
+                if signals is None:
+                    stop = f"stale measurement (older than {1e3 * self.settings.stale_after_s:.0f} ms, --stale-after)"
+                    break
+                bad = sorted(name for name, value in signals.items() if not math.isfinite(value))
+                if bad:
+                    stop = f"non-finite measurement {', '.join(f'{n} = {signals[n]}' for n in bad)}"
+                    break
+                if (stop := self.clock_mismatch()) is not None:
+                    break
+                tick_start = time.perf_counter()
+                if late and h.engaged is not None:
+                    h.disengage(t, f"tick started {1e3 * lateness:.1f} ms late (--late-after)")
+                north, east = h.step(t, signals)
+                engaged = h.engaged is not None
+                if engaged:
+                    runner = h.engaged[0]
+                    command = {name: value for name, value in (("an_sp", north), ("ae_sp", east)) if math.isfinite(value)}
+                    values = self._acceleration_setpoint(command, signals, runner.limits.accel_mps2)
+                    if isinstance(values, str):
+                        h.disengage(t, values)
+                        engaged = False
+                    else:
+                        link.mav.set_position_target_local_ned_send(
+                            int(1e3 * t) & 0xFFFFFFFF, self.target[0], self.target[1], FRAME, type_mask(runner.inputs),
+                            0.0, 0.0, 0.0, *values, 0.0, 0.0)
+                        self.sent += 1
+                self._modes(link, mav, t, engaged)
+                engaged = h.engaged is not None
+                flying = engaged and self.offboard  # what the vehicle flies: our command, else its own PID's
+                self.offboard_ticks += flying
+                applied = (north if flying and math.isfinite(north) else signals["an_sp"],
+                           east if flying and math.isfinite(east) else signals["ae_sp"])
+                h.observe(t, signals, applied)
+                self._identify(t, jobs, results, built)
+                self.tick_seconds.append(time.perf_counter() - tick_start)
+                if now - last_beat >= 1.0:
+                    self._heartbeat(link, mav)
+                    last_beat = now
+                due += period
+                tick += 1
+        finally:
+            sys.setswitchinterval(switch)
+            self.stopped_engaged = stop is not None and h.engaged is not None
+            if self.target is not None and (self.offboard or self.wanted == "OFFBOARD"):
+                if h.engaged is not None:
+                    h.disengage(tick * self.ts, stop or "the run ended")
+                self._request_mode(link, mav, tick * self.ts, "POSCTL")  # the vehicle's PID flies on
+            worker.terminate()
+            worker.join(2.0)
+            jobs.close()
+            results.close()
+        return self.summary(stop, clock * (time.monotonic() - first))
+
+    def summary(self, stop: str | None, seconds: float) -> dict:
+        """The run's summary (JSON-able): the hand-over's counts and times, the link's, the tick's wall cost."""
+        import numpy as np
+
+        us = 1e6 * np.asarray(self.tick_seconds or [0.0])
+        return {**self.handover.summary(), "setpoints_sent": self.sent, "offboard_s": round(self.offboard_ticks * self.ts, 3),
+                "stopped": stop, "stopped_engaged": self.stopped_engaged, "seconds": seconds, "ticks": len(self.tick_seconds), "late_ticks": self.late_ticks,
+                "discarded_identifications": self.discarded,
+                "tick_us": {"median": float(np.median(us)), "p99": float(np.percentile(us, 99)), "max": float(us.max())},
+                **(self._senders() if self.target is not None else {})}

@@ -3,7 +3,10 @@
 `MavlinkVehicle` is the simulator's controller hook, called every velocity-loop tick (50 Hz)
 with the measured signals: it paces the flight to the wall clock (`speed_up` times faster),
 reads what the peer sent, keeps PX4's mode logic and publishes what PX4 would, stamped with
-the vehicle's clock (time_boot_ms = the simulated autopilot clock). Modes (PX4 custom modes,
+the vehicle's clock (time_boot_ms = the simulated autopilot clock): HEARTBEAT (1 Hz),
+LOCAL_POSITION_NED, ATTITUDE_QUATERNION, POSITION_TARGET_LOCAL_NED (the velocity setpoint and
+the horizontal acceleration setpoint in effect, afx/afy) and NAMED_VALUE_FLOAT swing_n, swing_e,
+vn_sp, ve_sp every tick. Modes (PX4 custom modes,
 main mode in bits 16-23 of custom_mode, sub mode in bits 24-31):
 
 - POSCTL (3), the start: the vehicle's velocity PID flies the schedule (the pilot's sticks);
@@ -235,6 +238,10 @@ class MavlinkVehicle:
         mav = self.link.mav
         mav.local_position_ned_send(ms, s["pn"], s["pe"], s["pd"], s["vn"], s["ve"], s["vd"])
         mav.attitude_quaternion_send(ms, s["qw"], s["qx"], s["qy"], s["qz"], 0.0, 0.0, 0.0)
+        # the setpoint in effect (PX4's vehicle_local_position_setpoint): the velocity the PID tracks and the
+        # horizontal acceleration setpoint flown (the PID's, or an OFFBOARD peer's), what in-flight identification records
+        mav.position_target_local_ned_send(ms, MAV_FRAME_LOCAL_NED, sum(IGNORE_POSITION) | 1024 | 2048, 0.0, 0.0, 0.0,
+                                           s["vn_sp"], s["ve_sp"], 0.0, s["an_sp"], s["ae_sp"], 0.0, 0.0, 0.0)
         for name in ("swing_n", "swing_e", "vn_sp", "ve_sp"):
             mav.named_value_float_send(ms, name.encode(), s[name])
 
