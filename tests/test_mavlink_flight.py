@@ -325,3 +325,42 @@ def test_a_flight_no_controller_took_over_is_labelled_pid(tmp_path):
     assert code == 0, "".join(v.lines)
     flown = json.loads(out)
     assert flown["mavlink"]["offboard_s"] == 0 and "mpc" not in flown["closed_loop"] and "pid" in flown["closed_loop"]
+
+
+def test_identify_in_flight_over_mavlink_engages_and_hands_back_to_the_pid(tmp_path):
+    """Issue 26 across processes: `run-controller --identify-in-flight` listens to `simulate --mavlink`
+    (5x real time, its PID flying a random schedule), identifies in its worker, engages OFFBOARD when
+    a controller passed and the swing is small, and hands back to the PID (POSCTL) when the swing
+    passes --disengage-above; the vehicle's own record agrees. The vehicle is then stopped: the run
+    ends as the stream does, with the PID flying (exit 0), its log the summary's events. Waits are
+    on the vehicle's messages, each with a deadline."""
+    import json
+
+    speed = 5
+    v = Process("simulate", "--mavlink", "udp:127.0.0.1:0", "--speed-up", speed, "--duration", 240, "--seed", 11,
+                "--identify-in-flight", "--json", "-o", "v.parquet", cwd=tmp_path)
+    port = int(v.wait_for(r"vehicle on udp:127\.0\.0\.1:(\d+)").group(1))
+    rc = Process("run-controller", "--identify-in-flight", "--connect", f"udpout:127.0.0.1:{port}", "--speed-up", speed,
+                 "--engage-below", "3.5", "--disengage-above", "4", "--late-after", "1", "--stale-after", "0.5",
+                 "--identify-every", 4, "--log", "events.jsonl", "--json", cwd=tmp_path)
+    try:
+        v.wait_for(r"OFFBOARD: requested by 1/191", timeout_s=120)
+        v.wait_for(r"POSCTL: requested by 1/191", timeout_s=60)
+    finally:
+        v.proc.kill()
+    code, out = rc.finish(30)
+    assert code == 0, "".join(rc.lines)
+    summary = json.loads(out)
+    events = [json.loads(line) for line in (tmp_path / "events.jsonl").read_text().splitlines()]
+    kinds = [e["event"] for e in events]
+    print("\n".join(f"{e['t_s']:7.2f} {e['event']} {e.get('passed', e.get('why', e.get('result', '')))} {e.get('wall_s', '')}"
+                    for e in events), summary["tick_us"])
+    assert summary["engagements"] >= 1 and summary["disengagements"] >= 1 and summary["offboard_s"] > 0
+    assert summary["setpoints_sent"] > 0 and "stale measurement" in summary["stopped"] and not summary["stopped_engaged"]
+    engage, disengage = kinds.index("engage"), kinds.index("disengage")
+    passed = [e for e in events[:engage] if e["event"] == "identification" and e["passed"]]
+    assert passed and 15.0 <= passed[-1]["data_end_s"] <= events[engage]["t_s"]
+    assert re.match(r"swing \d+\.\d deg > 4\.0 deg", events[disengage]["why"]), events[disengage]
+    modes = [(e["mode"], e["result"]) for e in events if e["event"] == "mode"]
+    assert modes[:4] == [("OFFBOARD", "requested"), ("OFFBOARD", "accepted"), ("POSCTL", "requested"), ("POSCTL", "accepted")]
+    assert summary["identifications"] == kinds.count("identification") and summary["tick_us"]["p99"] > 0

@@ -418,6 +418,7 @@ class InflightLink(MavlinkPeer):
         self.handover = handover
         self.ts = float(handover.ts)
         self.tick_seconds: list[float] = []  # wall time of each tick's work [s]
+        self.tick_cpu_seconds: list[float] = []  # the same in this thread's CPU time (without a busy machine's waits)
         self.late_ticks = 0
         self.offboard_ticks = 0
         self.wanted: str | None = None  # the mode requested and not yet acknowledged: "OFFBOARD" or "POSCTL"
@@ -555,6 +556,7 @@ class InflightLink(MavlinkPeer):
             t += h.ts
 
     def _loop(self, link, mav) -> dict:
+        import gc
         import multiprocessing
         import queue
         import sys
@@ -574,6 +576,7 @@ class InflightLink(MavlinkPeer):
         self.stopped_engaged = False
         try:
             self.warm_up()
+            gc.freeze()  # what is loaded by now is never scanned again: no full collection pauses a tick
             last_beat = self._wait_for_vehicle(link, mav)
             first = due = time.monotonic()
             while True:
@@ -602,9 +605,9 @@ class InflightLink(MavlinkPeer):
                     break
                 if (stop := self.clock_mismatch()) is not None:
                     break
-                tick_start = time.perf_counter()
+                tick_start, cpu_start = time.perf_counter(), time.thread_time()
                 if late and h.engaged is not None:
-                    h.disengage(t, f"tick started {1e3 * lateness:.1f} ms late (--late-after)")
+                    h.disengage(t, f"tick started {1e3 * clock * lateness:.0f} ms late (--late-after)")
                 north, east = h.step(t, signals)
                 engaged = h.engaged is not None
                 if engaged:
@@ -628,6 +631,7 @@ class InflightLink(MavlinkPeer):
                 h.observe(t, signals, applied)
                 self._identify(t, jobs, results, built)
                 self.tick_seconds.append(time.perf_counter() - tick_start)
+                self.tick_cpu_seconds.append(time.thread_time() - cpu_start)
                 if now - last_beat >= 1.0:
                     self._heartbeat(link, mav)
                     last_beat = now
@@ -635,6 +639,7 @@ class InflightLink(MavlinkPeer):
                 tick += 1
         finally:
             sys.setswitchinterval(switch)
+            gc.unfreeze()
             self.stopped_engaged = stop is not None and h.engaged is not None
             if self.target is not None and (self.offboard or self.wanted == "OFFBOARD"):
                 if h.engaged is not None:
@@ -650,9 +655,10 @@ class InflightLink(MavlinkPeer):
         """The run's summary (JSON-able): the hand-over's counts and times, the link's, the tick's wall cost."""
         import numpy as np
 
-        us = 1e6 * np.asarray(self.tick_seconds or [0.0])
+        us, cpu = (1e6 * np.asarray(values or [0.0]) for values in (self.tick_seconds, self.tick_cpu_seconds))
         return {**self.handover.summary(), "setpoints_sent": self.sent, "offboard_s": round(self.offboard_ticks * self.ts, 3),
                 "stopped": stop, "stopped_engaged": self.stopped_engaged, "seconds": seconds, "ticks": len(self.tick_seconds), "late_ticks": self.late_ticks,
                 "discarded_identifications": self.discarded,
-                "tick_us": {"median": float(np.median(us)), "p99": float(np.percentile(us, 99)), "max": float(us.max())},
+                "tick_us": {"median": float(np.median(us)), "p99": float(np.percentile(us, 99)), "max": float(us.max()),
+                            "cpu_median": float(np.median(cpu)), "cpu_p99": float(np.percentile(cpu, 99))},
                 **(self._senders() if self.target is not None else {})}
