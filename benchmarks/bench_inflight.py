@@ -11,7 +11,15 @@ with the MPC; the thread's CPU time in the table, wall times in the JSON lines).
 controller within 30 s? the swing after the change against the PID's). One JSON line per case,
 then tables.
 
+Over MAVLink (`--mavlink`): the same flights flown across processes, `simulate --mavlink
+--identify-in-flight --compare pid` (the stand-in PX4 flying its PID, --speed-up times real time)
+with `run-controller --identify-in-flight` (its worker process identifying, latency its real
+wall time); the engagement is the vehicle's first OFFBOARD entry; xoffline flies the offline
+controller in process from that instant; the runner's per-tick wall cost (p50/p99, and its CPU
+time) with identification running comes from its summary.
+
     python benchmarks/bench_inflight.py [--seeds 11,12,13] [--payloads l0.5,l1,l2,double] [--duration 150] [--latency 2]
+    python benchmarks/bench_inflight.py --mavlink [--speed-up 2] [--late-after 1] ...
 """
 
 from __future__ import annotations
@@ -89,6 +97,77 @@ def case(name: str, seed: int, duration: float, offline: dict, change=None, late
     return out
 
 
+#: the vehicle's options of each payload (simulate's defaults are SimParams')
+PAYLOAD_OPTIONS = {"l0.5": ["--length", "0.5"], "l1": ["--length", "1"], "l2": ["--length", "2"],
+                   "double": ["--payload", "double", "--length", "0.5", "--mass", "0.2", "--length2", "0.6", "--mass2", "0.1"]}
+
+
+def _cli(*args, cwd):
+    import os
+    import subprocess
+
+    return subprocess.Popen([sys.executable, "-m", "payloadctl", *map(str, args)], cwd=cwd, text=True,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, env={**os.environ, "COLUMNS": "200"})
+
+
+def mavlink_case(name: str, seed: int, duration: float, offline: dict, speed_up: float, late_after: float) -> dict:
+    """One flight over loopback MAVLink: the vehicle (simulate --mavlink) and the runner (run-controller
+    --identify-in-flight) as two processes; the vehicle's in-flight report, the runner's summary."""
+    import re
+    import tempfile
+
+    with tempfile.TemporaryDirectory() as work:
+        vehicle = _cli("simulate", "--mavlink", "udp:127.0.0.1:0", "--speed-up", speed_up, "--duration", duration,
+                       "--seed", seed, *PAYLOAD_OPTIONS[name], "--identify-in-flight", "--compare", "pid", "--json",
+                       "-o", "flight.parquet", cwd=work)
+        line = vehicle.stderr.readline()
+        port = re.search(r"vehicle on udp:127\.0\.0\.1:(\d+)", line)
+        if port is None:
+            raise RuntimeError(f"the vehicle did not start: {line}{vehicle.stderr.read()}")
+        t0 = time.perf_counter()
+        runner = _cli("run-controller", "--identify-in-flight", "--connect", f"udpout:127.0.0.1:{port.group(1)}",
+                      "--speed-up", speed_up, "--duration", duration - 1.0, "--late-after", late_after,
+                      "--log", "events.jsonl", "--json", cwd=work)
+        r_out, r_err = runner.communicate(timeout=120 + 3 * duration / speed_up)
+        v_out, v_err = vehicle.communicate(timeout=60)
+        if runner.returncode != 0 or vehicle.returncode != 0:
+            raise RuntimeError(f"{name} seed {seed}: runner exit {runner.returncode} {r_err[-400:]}; vehicle exit "
+                               f"{vehicle.returncode} {v_err[-400:]}")
+        events = [json.loads(line) for line in open(f"{work}/events.jsonl")]
+    link, flown = json.loads(r_out), json.loads(v_out)
+    report = flown["in_flight"]
+    out = {"payload": name, "seed": seed, "duration_s": duration, "speed_up": speed_up, "wall_s": round(time.perf_counter() - t0, 1),
+           **report, "runner": {k: link[k] for k in ("engaged_at_s", "identifications", "passed", "engagements",
+                                                     "disengagements", "swaps", "offboard_s", "late_ticks", "ticks",
+                                                     "tick_us", "wall_s_median", "wall_s_max", "discarded_identifications")},
+           "events": [{k: e[k] for k in e if k not in ("checks", "agree_with")} for e in events
+                      if e["event"] != "identification" or e["passed"]]}
+    design = offline.get(name)
+    if design is not None and report["engaged_at_s"] is not None:
+        params, te = PAYLOADS[name], report["engaged_at_s"]
+        schedule = random_step_schedule(duration, seed=seed)
+        other = simulate(params, schedule, duration, seed, controller=EngageAt(Runner(design.document), te, params.clock_start_s))
+        k = int(np.searchsorted(other.truth["signals"]["time"] - other.truth["signals"]["time"][0], te))
+        out["offline_after_swing_rms_rad"] = _rms(other, k)
+        out["vs_offline"] = report["after"]["swing_rms_rad"] / out["offline_after_swing_rms_rad"]
+    return out
+
+
+def mavlink_table(rows: list) -> str:
+    lines = [f"{'payload':>8} {'seed':>4} | {'engaged s':>9} {'ids':>3} {'pass':>4} {'eng':>3} {'dis':>3} {'OFFB s':>6} | "
+             f"{'after RMS':>9} {'PID':>6} {'xPID':>5} {'xoffline':>8} | {'id wall med':>11} {'max':>5} | "
+             f"{'tick p50 us':>11} {'p99 us':>7} {'cpu p99':>7} {'late':>4}"]
+    for r in rows:
+        after, run = r.get("after") or {}, r["runner"]
+        lines.append(
+            f"{r['payload']:>8} {r['seed']:>4} | {str(r['engaged_at_s']):>9} {run['identifications']:>3} {run['passed']:>4} "
+            f"{r['engagements']:>3} {r['disengagements']:>3} {r['offboard_s']:>6.1f} | {_deg(after.get('swing_rms_rad')):>9} "
+            f"{_deg(after.get('pid_swing_rms_rad')):>6} {_num(after.get('ratio')):>5} {_num(r.get('vs_offline')):>8} | "
+            f"{_num(run['wall_s_median'], 1):>11} {_num(run['wall_s_max'], 1):>5} | {run['tick_us']['median']:>11.0f} "
+            f"{run['tick_us']['p99']:>7.0f} {run['tick_us']['cpu_p99']:>7.0f} {run['late_ticks']:>4}")
+    return "\n".join(lines)
+
+
 def table(rows: list) -> str:
     lines = [f"{'payload':>8} {'seed':>4} | {'engaged s':>9} {'ids':>3} {'swaps':>5} {'dis':>3} | {'after RMS':>9} "
              f"{'PID':>6} {'xPID':>5} {'xoffline':>8} | {'wall med':>8} {'max':>5} | {'id cpu p99 us':>13} {'tick cpu p99 us':>15}"]
@@ -118,6 +197,10 @@ def main(argv=None) -> None:
     ap.add_argument("--latency", type=float, default=2.0, help="s of flight from an identification's data end to its use")
     ap.add_argument("--change", action=argparse.BooleanOptionalAction, default=True,
                     help="also the payload-change scenario (1 m -> 2 m at 90 s of 180 s)")
+    ap.add_argument("--mavlink", action="store_true", help="fly over loopback MAVLink across processes instead")
+    ap.add_argument("--speed-up", type=float, default=2.0, help="--mavlink: the vehicle's speed-up [1]")
+    ap.add_argument("--late-after", type=float, default=1.0,
+                    help="--mavlink: run-controller's --late-after [vehicle s] (a loaded machine's scheduler is late)")
     a = ap.parse_args(argv)
     seeds = [int(s) for s in a.seeds.split(",")]
     names = a.payloads.split(",")
@@ -128,6 +211,13 @@ def main(argv=None) -> None:
         print(json.dumps({"offline": name, "passed": checks["passed"], "swing_mode": checks["swing_mode"],
                           "failed": [c["check"] for c in checks["checks"] if not c["passed"]]}), flush=True)
     rows = []
+    if a.mavlink:
+        for seed in seeds:
+            for name in names:
+                rows.append(mavlink_case(name, seed, a.duration, offline, a.speed_up, a.late_after))
+                print(json.dumps(rows[-1]), flush=True)
+        print(mavlink_table(rows))
+        return
     for seed in seeds:
         for name in names:
             rows.append(case(name, seed, a.duration, offline, latency_s=a.latency))
