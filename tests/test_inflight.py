@@ -112,7 +112,8 @@ def test_inflight_options_are_checked_before_any_work(tmp_path):
     out = tmp_path / "f.parquet"
     for args, says in ((["--engage-below", "4"], "need --identify-in-flight"),
                        (["--change-at", "30"], "--change-at takes --change-length"),
-                       (["--identify-in-flight", "--mavlink", "udp:127.0.0.1:0"], "run-controller --identify-in-flight")):
+                       (["--identify-in-flight", "--mavlink", "udp:127.0.0.1:0", "--engage-below", "4"],
+                        "run-controller --identify-in-flight")):
         r = run_cli("simulate", "-o", out, "--duration", "20", *args, check=2)
         assert says in r.stderr and "Traceback" not in r.stderr
     assert not out.exists()
