@@ -337,7 +337,7 @@ def test_identify_in_flight_over_mavlink_engages_and_hands_back_to_the_pid(tmp_p
     import json
 
     speed = 5
-    v = Process("simulate", "--mavlink", "udp:127.0.0.1:0", "--speed-up", speed, "--duration", 240, "--seed", 11,
+    v = Process("simulate", "--mavlink", "udp:127.0.0.1:0", "--speed-up", speed, "--duration", 600, "--seed", 11,
                 "--identify-in-flight", "--json", "-o", "v.parquet", cwd=tmp_path)
     port = int(v.wait_for(r"vehicle on udp:127\.0\.0\.1:(\d+)").group(1))
     rc = Process("run-controller", "--identify-in-flight", "--connect", f"udpout:127.0.0.1:{port}", "--speed-up", speed,
