@@ -354,6 +354,8 @@ MODE_RETRY_S, MODE_TIMEOUT_S = 0.3, 1.0
 #: the in-flight runner's ticks catch up on a delay of up to this [vehicle s] (the recording's grid
 #: stays the vehicle's clock); a longer one restarts the grid from then on
 CATCH_UP_S = 0.5
+#: an identification without a result after this [wall s] counts as failed, its worker replaced (as one that died)
+IDENTIFY_TIMEOUT_S = 90.0
 
 
 def _failed_identification(flight, detail: str) -> dict:
@@ -404,7 +406,8 @@ class InflightLink(MavlinkPeer):
     (swing_e, vn_sp, ve_sp where sent) and POSITION_TARGET_LOCAL_NED afx, afy (the acceleration
     setpoint the vehicle flies); identifications run one at a time in a spawned worker process
     (`identification_worker`) and each controller's runner is built and self-tested in a thread, so
-    neither delays the tick; the hand-over engages and disengages exactly as in process. On
+    neither delays the tick (a worker that dies or takes IDENTIFY_TIMEOUT_S is replaced, the
+    identification counted as failed); the hand-over engages and disengages exactly as in process. On
     engagement the first setpoint goes out with the OFFBOARD request (as MAVSDK's offboard start
     does) and setpoints stream every tick; on disengagement (the swing past the bound, a refused
     tick, a late tick, the vehicle not entering OFFBOARD within MODE_TIMEOUT_S or leaving it) the
@@ -484,7 +487,18 @@ class InflightLink(MavlinkPeer):
             self._request_mode(link, mav, t, "POSCTL")
 
     # --- identification -----------------------------------------------------------------------------
-    def _identify(self, t: float, jobs, results, built) -> None:
+    def _start_worker(self) -> None:
+        """A spawned `identification_worker` with its job and result queues."""
+        import multiprocessing
+
+        context = multiprocessing.get_context("spawn")
+        self.jobs, self.results = context.Queue(), context.Queue()
+        self.worker = context.Process(target=identification_worker, args=(self.jobs, self.results), daemon=True,
+                                      name="payloadctl-identify")
+        self.worker.start()
+        self.workers.append(self.worker)
+
+    def _identify(self, t: float, built) -> None:
         """Hand finished identifications (and their runners, built off the tick) to the hand-over;
         start the next one when it is due and none runs."""
         import queue
@@ -493,8 +507,18 @@ class InflightLink(MavlinkPeer):
         h = self.handover
         if self.running is not None and self.running[2] is None:
             try:
-                document, checks, _ = results.get_nowait()
+                document, checks, _ = self.results.get_nowait()
             except queue.Empty:
+                request, started, _ = self.running
+                failure = (f"the identification worker ended (exit code {self.worker.exitcode})"
+                           if not self.worker.is_alive() else
+                           f"no result within {IDENTIFY_TIMEOUT_S:g} s" if time.perf_counter() - started > IDENTIFY_TIMEOUT_S
+                           else None)
+                if failure is not None:  # a fresh worker for the next one
+                    self._deliver(request, _failed_identification(request.flight, failure + "; a new worker started"),
+                                  started, None)
+                    self.worker.terminate()
+                    self._start_worker()
                 return
             request, started, _ = self.running
             if document is None:
@@ -522,7 +546,7 @@ class InflightLink(MavlinkPeer):
             self._deliver(request, checks, started, runner)
         request = h.request(t)
         if request is not None:
-            jobs.put((request.flight, request.previous_modes, h.settings.agree))  # pickled by the queue's thread
+            self.jobs.put((request.flight, request.previous_modes, h.settings.agree))  # pickled by the queue's thread
             self.running = (request, time.perf_counter(), None)
 
     def _deliver(self, request, checks: dict, started: float, runner) -> None:
@@ -557,18 +581,15 @@ class InflightLink(MavlinkPeer):
 
     def _loop(self, link, mav) -> dict:
         import gc
-        import multiprocessing
         import queue
         import sys
 
         clock = self.settings.speed_up  # vehicle seconds per wall second
         period, late_after = self.ts / clock, self.late_after_s / clock
         h = self.handover
-        context = multiprocessing.get_context("spawn")
-        jobs, results, built = context.Queue(), context.Queue(), queue.SimpleQueue()
-        worker = context.Process(target=identification_worker, args=(jobs, results), daemon=True,
-                                 name="payloadctl-identify")
-        worker.start()
+        built = queue.SimpleQueue()
+        self.workers = []
+        self._start_worker()
         self.running = None
         switch = sys.getswitchinterval()
         sys.setswitchinterval(1e-4)  # the tick takes the interpreter from the runner-building thread at once
@@ -629,7 +650,7 @@ class InflightLink(MavlinkPeer):
                 applied = (north if flying and math.isfinite(north) else signals["an_sp"],
                            east if flying and math.isfinite(east) else signals["ae_sp"])
                 h.observe(t, signals, applied)
-                self._identify(t, jobs, results, built)
+                self._identify(t, built)
                 self.tick_seconds.append(time.perf_counter() - tick_start)
                 self.tick_cpu_seconds.append(time.thread_time() - cpu_start)
                 if now - last_beat >= 1.0:
@@ -645,10 +666,12 @@ class InflightLink(MavlinkPeer):
                 if h.engaged is not None:
                     h.disengage(tick * self.ts, stop or "the run ended")
                 self._request_mode(link, mav, tick * self.ts, "POSCTL")  # the vehicle's PID flies on
-            worker.terminate()
-            worker.join(2.0)
-            jobs.close()
-            results.close()
+            for worker in self.workers:
+                worker.terminate()
+            for worker in self.workers:
+                worker.join(2.0)
+            self.jobs.close()
+            self.results.close()
         return self.summary(stop, clock * (time.monotonic() - first))
 
     def summary(self, stop: str | None, seconds: float) -> dict:
