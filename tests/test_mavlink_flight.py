@@ -329,23 +329,23 @@ def test_a_flight_no_controller_took_over_is_labelled_pid(tmp_path):
 
 def test_identify_in_flight_over_mavlink_engages_and_hands_back_to_the_pid(tmp_path):
     """Issue 26 across processes: `run-controller --identify-in-flight` listens to `simulate --mavlink`
-    (5x real time, its PID flying a random schedule), identifies in its worker, engages OFFBOARD when
+    (4x real time, its PID flying a random schedule), identifies in its worker, engages OFFBOARD when
     a controller passed and the swing is small, and hands back to the PID (POSCTL) when the swing
     passes --disengage-above; the vehicle's own record agrees. The vehicle is then stopped: the run
     ends as the stream does, with the PID flying (exit 0), its log the summary's events. Waits are
     on the vehicle's messages, each with a deadline."""
     import json
 
-    speed = 5
-    v = Process("simulate", "--mavlink", "udp:127.0.0.1:0", "--speed-up", speed, "--duration", 600, "--seed", 11,
+    speed = 4  # a loaded machine's identifications take longer in vehicle time: the vehicle flies long, the waits end it
+    v = Process("simulate", "--mavlink", "udp:127.0.0.1:0", "--speed-up", speed, "--duration", 1200, "--seed", 11,
                 "--identify-in-flight", "--json", "-o", "v.parquet", cwd=tmp_path)
     port = int(v.wait_for(r"vehicle on udp:127\.0\.0\.1:(\d+)").group(1))
     rc = Process("run-controller", "--identify-in-flight", "--connect", f"udpout:127.0.0.1:{port}", "--speed-up", speed,
                  "--engage-below", "3.5", "--disengage-above", "4", "--late-after", "1", "--stale-after", "0.5",
                  "--identify-every", 4, "--log", "events.jsonl", "--json", cwd=tmp_path)
     try:
-        v.wait_for(r"OFFBOARD: requested by 1/191", timeout_s=120)
-        v.wait_for(r"POSCTL: requested by 1/191", timeout_s=60)
+        v.wait_for(r"OFFBOARD: requested by 1/191", timeout_s=240)
+        v.wait_for(r"POSCTL: requested by 1/191", timeout_s=120)
     finally:
         v.proc.kill()
     code, out = rc.finish(30)

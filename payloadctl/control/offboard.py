@@ -562,6 +562,7 @@ class InflightLink(MavlinkPeer):
         everything a tick first imports load here (3 s on a busy machine), not in the first ticks."""
         import numpy as np
 
+        from . import mpc  # noqa: F401 - the hand-over's bounds at the first engagement (0.2 s of import)
         from .inflight import Handover
 
         h = self.handover
