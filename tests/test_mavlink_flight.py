@@ -373,14 +373,14 @@ def test_the_vehicle_reports_the_in_flight_spans_from_its_modes():
     from payloadctl.sim import Schedule, SimParams, simulate
 
     params = SimParams(initial_swing=(0.1, 0.0, 0.0, 0.0))
-    flown = simulate(params, Schedule.steps([(2.0, 1.0)]), 20.0, seed=1)
-    pid = simulate(params, Schedule.steps([(2.0, -1.0)]), 20.0, seed=1)  # another flight: ratios not 1
+    flown = simulate(params, Schedule.steps([(2.0, 1.0)]), 12.0, seed=1)
+    pid = simulate(params, Schedule.steps([(2.0, -1.0)]), 12.0, seed=1)  # another flight: ratios not 1
     start = float(flown.truth["signals"]["time"][0])
-    flown.truth["mavlink"] = {"offboard_s": 6.0, "modes": [
-        {"time_s": start, "mode": "POSCTL"}, {"time_s": start + 8.0, "mode": "OFFBOARD"},
-        {"time_s": start + 14.0, "mode": "POSCTL"}, {"time_s": start + 17.0, "mode": "OFFBOARD"}]}
+    flown.truth["mavlink"] = {"offboard_s": 4.0, "modes": [
+        {"time_s": start, "mode": "POSCTL"}, {"time_s": start + 6.0, "mode": "OFFBOARD"},
+        {"time_s": start + 9.0, "mode": "POSCTL"}, {"time_s": start + 11.0, "mode": "OFFBOARD"}]}
     report = mavlink_spans(flown, pid)
-    assert report["engaged_at_s"] == 8.0 and report["engagements"] == 2 and report["disengagements"] == 1
+    assert report["engaged_at_s"] == 6.0 and report["engagements"] == 2 and report["disengagements"] == 1
 
     def rms(result, first, last):
         t = result.truth["signals"]["time"] - start
@@ -388,6 +388,6 @@ def test_the_vehicle_reports_the_in_flight_spans_from_its_modes():
         a = np.hypot(result.truth["signals"]["swing_n"][s], result.truth["signals"]["swing_e"][s])
         return float(np.sqrt(np.mean(a * a)))
 
-    for span, (first, last) in (("before", (0, 8.0)), ("after", (8.0, 99))):
+    for span, (first, last) in (("before", (0, 6.0)), ("after", (6.0, 99))):
         assert report[span]["swing_rms_rad"] == pytest.approx(rms(flown, first, last), rel=1e-3)
         assert report[span]["ratio"] == pytest.approx(rms(flown, first, last) / rms(pid, first, last), rel=1e-3)
