@@ -12,6 +12,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import DataError, SettingError
+from ..table import physical_range
 from .atomic import atomic_path, make_folder, write_bytes
 
 #: the time stamp OSQP's code generator writes into its sources' headers, dropped
@@ -21,21 +22,41 @@ PREFIX = "payloadctl_"
 BINARY = "payloadctl_runner"
 OSQP_INFTY = 1e30  # OSQP's infinity (bounds beyond it are clamped)
 
-RUNNER_C = r"""/* payloadctl C runner: the controller's first command from (state, reference, previous command).
+RUNNER_C = r"""/* payloadctl C runner: the controller's commands, as payloadctl's Python runner computes them.
  *
- *   payloadctl_command(x, r, u_prev, u_out)   one QP solve (warm-started from the last one); with a
- *                                             reference ramp (PC_REF_ACCEL > 0) the QP tracks the
- *                                             generator's ramp toward r, as the Python runner does
+ *   payloadctl_tick(y, r, u_out)              one control period, the Python runner's tick: the
+ *                                             plausibility check (below), the estimator step, the QP,
+ *                                             and the command bounded by the vehicle's limits as well
+ *                                             as the file's; returns PC_OK or an error code
+ *   payloadctl_command(x, r, u_prev, u_out)   one QP solve (warm-started from the last one; shifted by one
+ *                                             step where the file says so); with a reference ramp
+ *                                             (PC_REF_ACCEL > 0) the QP tracks the generator's ramp toward r
  *   payloadctl_update_state(x, y, u_prev)     the estimator step: x = A x + B (u - u_bar); x += L (y - C x)
- *   payloadctl_reset()                        forget the generator (its next value starts at the state's velocity)
+ *   payloadctl_reset()                        forget the measured history (the next tick starts the state from
+ *                                             its measurement, the generator from the state's velocity)
+ *
+ * payloadctl_tick refuses (PC_ERR_MEASUREMENT) a measured output outside its physical range
+ * [PC_Y_MIN, PC_Y_MAX] or not finite, and (PC_ERR_REFERENCE) a velocity reference beyond the
+ * vehicle's speed limit PC_VEHICLE_SPEED or not finite; PC_ERR_SOLVE: the QP failed. On any error
+ * u_out holds the last command and nothing else changes (a refusal leaves the state as it was):
+ * the caller stops commanding, as run-controller does (PX4's offboard-loss failsafe takes over).
  *
  * Built as a program it reads n + nr + nu numbers (state, reference, previous command) from
- * stdin, solves from a cold start (the first tick after a reset), and prints the commands [m/s^2], one per line.
+ * stdin, solves from a cold start (the first tick after a reset), and prints the commands [m/s^2],
+ * one per line. With --ticks it reads ny + nr numbers a tick (measured outputs, references) until
+ * the input ends, and prints for each tick its code and the nu numbers of u_out on one line.
  */
+#include <math.h>
 #include <stdio.h>
+#include <string.h>
 #include "osqp.h"
 #include "payloadctl_workspace.h"
 #include "controller_data.h"
+
+#define PC_OK 0
+#define PC_ERR_SOLVE 1
+#define PC_ERR_MEASUREMENT 2
+#define PC_ERR_REFERENCE 3
 
 static double clip(double v, double lo, double hi) { return v < lo ? lo : (v > hi ? hi : v); }
 
@@ -54,8 +75,11 @@ static void affine(double *out, const double *v0, const double *Mx, const double
  * (the state's velocity, PC_CV x, on the first tick after a reset), which then advances to r_1 */
 static double pc_generator[PC_NR];
 static int pc_generator_set = 0;
+/* payloadctl_tick's model state and last command (none before the first tick after a reset) */
+static double pc_state[PC_N], pc_last_command[PC_NU];
+static int pc_started = 0;
 
-void payloadctl_reset(void) { pc_generator_set = 0; }
+void payloadctl_reset(void) { pc_generator_set = 0; pc_started = 0; }
 
 static void ramp(const double *x, const double *r, double *trajectory) {
   if (!pc_generator_set) {
@@ -90,13 +114,21 @@ int payloadctl_command(const double *x, const double *r, const double *u_prev, d
   OSQPInt flag = osqp_solve(&payloadctl_solver);
   OSQPInt status = payloadctl_solver.info->status_val;
   if (flag || (status != OSQP_SOLVED && status != OSQP_SOLVED_INACCURATE && status != OSQP_MAX_ITER_REACHED))
-    return 1;
+    return PC_ERR_SOLVE;
+  for (int j = 0; j < PC_NU; j++)
+    if (!isfinite(payloadctl_solver.solution->x[j])) return PC_ERR_SOLVE;
+  if (PC_SHIFTED_WARM_START) { /* start the next solve from this plan advanced by one step */
+    static double xs[PC_NZ], ys[PC_M];
+    for (int i = 0; i < PC_NZ; i++) xs[i] = payloadctl_solver.solution->x[PC_SHIFT_VARIABLES[i]];
+    for (int i = 0; i < PC_M; i++) ys[i] = payloadctl_solver.solution->y[PC_SHIFT_ROWS[i]];
+    osqp_warm_start(&payloadctl_solver, xs, ys);
+  }
   for (int j = 0; j < PC_NU; j++) {
     double v = payloadctl_solver.solution->x[j] + PC_U_BAR[j];
     v = clip(v, u_prev[j] - PC_RATE_STEP, u_prev[j] + PC_RATE_STEP);
     u_out[j] = clip(v, PC_ACCEL_MIN, PC_ACCEL_MAX);
   }
-  return 0;
+  return PC_OK;
 }
 
 void payloadctl_update_state(double *x, const double *y, const double *u_prev) {
@@ -119,9 +151,55 @@ void payloadctl_update_state(double *x, const double *y, const double *u_prev) {
   }
 }
 
+int payloadctl_tick(const double *y, const double *r, double *u_out) {
+  double u[PC_NU];
+  if (!pc_started) memcpy(pc_last_command, PC_U_BAR, sizeof pc_last_command);
+  memcpy(u_out, pc_last_command, sizeof pc_last_command);
+  for (int i = 0; i < PC_NY; i++)
+    if (!(PC_Y_MIN[i] <= y[i] && y[i] <= PC_Y_MAX[i])) return PC_ERR_MEASUREMENT;
+  for (int j = 0; j < PC_NR; j++)
+    if (!(fabs(r[j]) <= PC_VEHICLE_SPEED)) return PC_ERR_REFERENCE;
+  for (int i = 0; i < PC_NY; i++)
+    if (!isfinite(y[i])) return PC_ERR_MEASUREMENT;
+  if (!pc_started) {
+    for (int i = 0; i < PC_N; i++) {
+      double s = 0.0;
+      for (int j = 0; j < PC_NY; j++) s += PC_OUTPUT_TO_STATE[i * PC_NY + j] * (y[j] * PC_SCALE[j]);
+      pc_state[i] = s;
+    }
+    pc_started = 1;
+  } else {
+    payloadctl_update_state(pc_state, y, pc_last_command);
+  }
+  if (payloadctl_command(pc_state, r, pc_last_command, u)) return PC_ERR_SOLVE;
+  for (int j = 0; j < PC_NU; j++) { /* the vehicle's bounds: |a| <= accel, |a - a_prev| <= jerk ts */
+    double v = clip(u[j], pc_last_command[j] - PC_VEHICLE_JERK_STEP, pc_last_command[j] + PC_VEHICLE_JERK_STEP);
+    pc_last_command[j] = u_out[j] = clip(v, -PC_VEHICLE_ACCEL, PC_VEHICLE_ACCEL);
+  }
+  return PC_OK;
+}
+
 #ifndef PAYLOADCTL_NO_MAIN
-int main(void) {
+static int ticks(void) {
+  double y[PC_NY], r[PC_NR], cmd[PC_NU];
+  osqp_cold_start(&payloadctl_solver);
+  payloadctl_reset();
+  for (;;) {
+    for (int i = 0; i < PC_NY; i++) if (scanf("%lf", &y[i]) != 1) return i == 0 && feof(stdin) ? 0 : 2;
+    for (int i = 0; i < PC_NR; i++) if (scanf("%lf", &r[i]) != 1) return 2;
+    printf("%d", payloadctl_tick(y, r, cmd));
+    for (int j = 0; j < PC_NU; j++) printf(" %.17g", cmd[j]);
+    printf("\n");
+  }
+}
+
+int main(int argc, char **argv) {
   double x[PC_N], r[PC_NR], u_prev[PC_NU], cmd[PC_NU];
+  if (argc > 1) {
+    if (argc == 2 && strcmp(argv[1], "--ticks") == 0) return ticks();
+    fprintf(stderr, "usage: payloadctl_runner [--ticks] < numbers\n");
+    return 2;
+  }
   for (int i = 0; i < PC_N; i++) if (scanf("%lf", &x[i]) != 1) return 2;
   for (int i = 0; i < PC_NR; i++) if (scanf("%lf", &r[i]) != 1) return 2;
   for (int i = 0; i < PC_NU; i++) if (scanf("%lf", &u_prev[i]) != 1) return 2;
@@ -146,6 +224,17 @@ def _c_array(name: str, values) -> str:
         flat = np.zeros(1)
     body = ",\n  ".join(", ".join(repr(float(v)) for v in flat[i : i + 6]) for i in range(0, flat.size, 6))
     return f"static const double {name}[{flat.size}] = {{\n  {body}\n}};\n"
+
+
+def _c_range(name: str, values) -> str:
+    """A C array of range ends, an infinite one as HUGE_VAL (math.h): `low <= y <= high` in C as in Python."""
+    items = ", ".join("HUGE_VAL" if v == np.inf else "-HUGE_VAL" if v == -np.inf else repr(float(v)) for v in values)
+    return f"static const double {name}[{len(values)}] = {{{items}}};\n"
+
+
+def _c_index(name: str, values) -> str:
+    items = ",\n  ".join(", ".join(str(int(v)) for v in values[i : i + 12]) for i in range(0, len(values), 12))
+    return f"static const int {name}[{len(values)}] = {{\n  {items}\n}};\n"
 
 
 #: the list of what a previous `emit` wrote into the folder (relative paths, one a line)
@@ -202,6 +291,8 @@ def emit(runner, folder) -> list[str]:
     qp = runner.qp
     n, nu, ny = runner.A.shape[0], runner.nu, len(runner.outputs)
     nr = len(runner.references)
+    limits = runner.limits
+    ranges = [physical_range(name) for name in runner.outputs]
     header = [
         "/* Generated by payloadctl export-mpc --codegen: the controller's data (row-major). */",
         "#ifndef PAYLOADCTL_CONTROLLER_DATA_H",
@@ -210,14 +301,21 @@ def emit(runner, folder) -> list[str]:
         f"#define PC_NZ {qp.hessian.shape[0]}", f"#define PC_M {qp.A.shape[0]}",
         f"#define PC_TS {runner.ts!r}", f"#define PC_RATE_STEP {runner.rate_step!r}",
         f"#define PC_ACCEL_MIN {runner.accel_min!r}", f"#define PC_ACCEL_MAX {runner.accel_max!r}",
-        f"#define PC_HORIZON {qp.horizon}", f"#define PC_REF_ACCEL {float(runner.reference_accel or 0.0)!r}", "",
+        f"#define PC_HORIZON {qp.horizon}", f"#define PC_REF_ACCEL {float(runner.reference_accel or 0.0)!r}",
+        f"#define PC_SHIFTED_WARM_START {int(runner.mpc.shifted_warm_start)}",
+        "/* the vehicle's limits (the profile's [limits]): speed [m/s], acceleration [m/s^2], jerk [m/s^3] x ts */",
+        f"#define PC_VEHICLE_SPEED {limits.speed_mps!r}", f"#define PC_VEHICLE_ACCEL {limits.accel_mps2!r}",
+        f"#define PC_VEHICLE_JERK_STEP {limits.jerk_mps3 * runner.ts!r}", "",
+        "/* each measured output's physical range (the flight-table loader's) */",
+        _c_range("PC_Y_MIN", [low for low, _ in ranges]), _c_range("PC_Y_MAX", [high for _, high in ranges]),
         _c_array("PC_U_BAR", runner.u_bar), _c_array("PC_SCALE", runner.scale),
         _c_array("PC_Q0", qp.q0), _c_array("PC_QX", qp.q_x), _c_array("PC_QR", qp.q_r), _c_array("PC_QU", qp.q_u),
         _c_array("PC_QT", qp.q_trajectory), _c_array("PC_CV", runner.C[runner.velocity_outputs]),
         _c_array("PC_L0", qp.l0), _c_array("PC_U0", qp.u0), _c_array("PC_BX", qp.bound_x),
         _c_array("PC_BU", qp.bound_u), _c_array("PC_ZERO_M", np.zeros(qp.A.shape[0])),
         _c_array("PC_A", runner.A), _c_array("PC_B", runner.B), _c_array("PC_C", runner.C),
-        _c_array("PC_L", runner.gain),
+        _c_array("PC_L", runner.gain), _c_array("PC_OUTPUT_TO_STATE", runner.output_to_state),
+        _c_index("PC_SHIFT_VARIABLES", qp.shift_variables), _c_index("PC_SHIFT_ROWS", qp.shift_rows),
         "#endif",
     ]
     write_bytes(folder / "controller_data.h", ("\n".join(header) + "\n").encode())
