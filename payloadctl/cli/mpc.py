@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from pathlib import Path
 
@@ -83,7 +84,8 @@ def export_mpc(
     length_estimate: Path | None = reads(typer.Option(None, "--length-estimate", help="Length estimate from estimate-length: with --whitebox the model, with a MODEL file the white-box fallback.")),
     ts: float = typer.Option(0.03, "--ts", min=0.002, max=0.5, help="With --whitebox: controller sample time [s] (the fallback takes the model's)."),
     swing_estimator: Path | None = reads(typer.Option(None, "--swing-estimator", help="A table written by `estimate-swing --replace` (the model learnt the estimated swing): the runner then estimates swing_n/swing_e each tick from velocity and attitude with that table's estimator (swing_source \"estimate\").", dir_okay=False)),
-    codegen: Path | None = writes(typer.Option(None, "--codegen", help="Also write OSQP's generated C solver, a tiny C runner and build.sh (gcc) into this folder."), folder=True),
+    codegen: Path | None = writes(typer.Option(None, "--codegen", help="Also write OSQP's generated C solver, a tiny C runner and build.sh (gcc) into this folder; its tick applies the vehicle's limits (--profile) and the Python runner's plausibility checks."), folder=True),
+    profile_path: Path | None = reads(typer.Option(None, "--profile", help="With --codegen: the vehicle profile (TOML) whose [limits] the C runner bakes in, as run-controller applies them (default: the Honeybee's; left out there: PX4's MPC_XY_VEL_MAX 12 m/s, MPC_ACC_HOR_MAX 5 m/s^2, jerk 500 m/s^3): a reference beyond speed_mps [m/s] is refused, the acceleration setpoint is clipped to accel_mps2 [m/s^2] and its rate to jerk_mps3 [m/s^3], whatever the controller file allows.", dir_okay=False)),
     sign_key: Path | None = reads(typer.Option(None, "--sign-key", help="Sign the controller file with this private key (from `payloadctl keygen`); the vehicle then loads it with --trust-key KEY.pub.", dir_okay=False)),
     as_json: bool = JSON_OPTION,
 ) -> None:
@@ -122,6 +124,13 @@ def export_mpc(
     ramp = None if reference_accel.strip().lower() == "none" else _float(reference_accel, "--reference-accel")
     if ramp is not None and not 0 < ramp <= 15:
         raise UsageError("--reference-accel must be in (0, 15] m/s^2 or 'none'")
+    if profile_path is not None and codegen is None:
+        raise UsageError("--profile gives the C runner's vehicle limits: it needs --codegen (run-controller takes its own --profile)")
+    limits = None
+    if codegen is not None:
+        from ..store.profile import read_profile
+
+        limits = read_profile(input_path(profile_path or DEFAULT_PROFILE)).limits
     source = str(model) if model is not None else str(length_estimate)
     estimator = None
     if swing_estimator is not None:
@@ -167,7 +176,7 @@ def export_mpc(
         for text in design.warnings:
             warn(f"{source}: {text}")
         sealed = write_controller(output, doc, sign_key)
-        runner = Runner(sealed, str(output))  # replays the self-tests, as the vehicle will
+        runner = Runner(sealed, str(output), limits=limits)  # replays the self-tests, as the vehicle will
         written = [str(output)]
         build = None
         if codegen is not None:
@@ -189,11 +198,13 @@ def export_mpc(
         "signed_by": sealed.get("signature", {}).get("key_id"),
         "lqr_gain": doc.get("lqr", {}).get("gain"), "build": build, "warnings": design.warnings,
         "swing_source": doc["swing_source"], "built_on": design.built_on,
+        "codegen_vehicle_limits": None if limits is None else dataclasses.asdict(limits),
     }
     human = (f"wrote {output}: built on the {design.built_on['model']} model ({design.built_on['reason']}), horizon {doc['horizon']} steps ({doc['horizon'] * cm.ts:.2f} s), "
              f"{summary['states']} states, {summary['qp_variables']} QP variables, self-tests passed")
     if build:
-        human += f"\nC runner in {codegen}: build with `sh {codegen}/build.sh`"
+        human += (f"\nC runner in {codegen} (vehicle limits {limits.speed_mps:g} m/s, {limits.accel_mps2:g} m/s^2, "
+                  f"{limits.jerk_mps3:g} m/s^3): build with `sh {codegen}/build.sh`")
     emit(summary, as_json, human)
 
 
