@@ -1,7 +1,8 @@
 """C code for vehicles whose runner is C/C++: OSQP's generated solver for the exported QP,
 the tick's affine data (q, l, u from state, reference or the reference ramp over the horizon,
-and previous command, and the estimator), a tiny C runner with the reference generator, and the
-gcc build line (no network, no cmake)."""
+and previous command, and the estimator), a tiny C runner with the reference generator and the
+Python runner's tick (its plausibility checks and the vehicle's limits, `runner.limits`, baked
+in), and the gcc build line (no network, no cmake)."""
 
 from __future__ import annotations
 
