@@ -130,3 +130,21 @@ def test_usage_errors(cli, model_file, tmp_path):
     assert "unknown weight 'swingg'" in result.stderr
     result = cli("export-mpc", tmp_path / "missing.json", "-o", tmp_path / "x.json", check=3)
     assert "missing.json: file not found" in result.stderr
+
+
+def test_codegen_bakes_in_the_profiles_vehicle_limits(cli, tmp_path, estimates):
+    """export-mpc --codegen --profile: the C runner gets the profile's [limits] (as run-controller
+    applies them); --profile without --codegen is a usage error naming the option that fixes it."""
+    from pathlib import Path
+
+    profile = tmp_path / "tight.toml"
+    honeybee = Path(__file__).resolve().parents[1] / "examples" / "honeybee.toml"
+    profile.write_text(honeybee.read_text() + "\n[limits]\nspeed_mps = 2.5\naccel_mps2 = 1.25\njerk_mps3 = 40.0\n")
+    args = ["export-mpc", "--whitebox", "--mass-estimate", estimates[0], "--length-estimate", estimates[1]]
+    summary = cli(*args, "-o", tmp_path / "c.json", "--codegen", tmp_path / "gen", "--profile", profile, "--json").json()
+    assert summary["codegen_vehicle_limits"] == {"speed_mps": 2.5, "accel_mps2": 1.25, "jerk_mps3": 40.0}
+    header = (tmp_path / "gen" / "controller_data.h").read_text()
+    for define in ("PC_VEHICLE_SPEED 2.5", "PC_VEHICLE_ACCEL 1.25", f"PC_VEHICLE_JERK_STEP {40.0 * summary['ts']!r}"):
+        assert f"#define {define}\n" in header
+    result = cli(*args, "-o", tmp_path / "d.json", "--profile", profile, check=2)
+    assert "--codegen" in result.stderr and not (tmp_path / "d.json").exists()
