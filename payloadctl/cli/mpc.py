@@ -175,6 +175,9 @@ def export_mpc(
         doc, cm = design.document, design.model
         for text in design.warnings:
             warn(f"{source}: {text}")
+        if codegen is not None and doc["swing_source"] == "estimate":
+            warn(f"{codegen}: the C runner has no swing estimator: its caller supplies swing_n, swing_e "
+                 "(the Python runner estimates them from velocity and attitude)")
         sealed = write_controller(output, doc, sign_key)
         runner = Runner(sealed, str(output), limits=limits)  # replays the self-tests, as the vehicle will
         written = [str(output)]
