@@ -331,3 +331,69 @@ def test_a_flight_no_controller_took_over_is_labelled_pid(tmp_path):
     assert code == 0, "".join(v.lines)
     flown = json.loads(out)
     assert flown["mavlink"]["offboard_s"] == 0 and "mpc" not in flown["closed_loop"] and "pid" in flown["closed_loop"]
+
+
+def test_identify_in_flight_over_mavlink_engages_and_hands_back_to_the_pid(tmp_path):
+    """Issue 26 across processes: `run-controller --identify-in-flight` listens to `simulate --mavlink`
+    (4x real time, its PID flying a random schedule), identifies in its worker, engages OFFBOARD when
+    a controller passed and the swing is small, and hands back to the PID (POSCTL) when the swing
+    passes --disengage-above; the vehicle's own record agrees. The vehicle is then stopped: the run
+    ends as the stream does, with the PID flying (exit 0), its log the summary's events. Waits are
+    on the vehicle's messages, each with a deadline."""
+    import json
+
+    speed = 4  # a loaded machine's identifications take longer in vehicle time: the vehicle flies long, the waits end it
+    v = Process("simulate", "--mavlink", "udp:127.0.0.1:0", "--speed-up", speed, "--duration", 1200, "--seed", 11,
+                "--identify-in-flight", "--json", "-o", "v.parquet", cwd=tmp_path)
+    port = int(v.wait_for(r"vehicle on udp:127\.0\.0\.1:(\d+)").group(1))
+    rc = Process("run-controller", "--identify-in-flight", "--connect", f"udpout:127.0.0.1:{port}", "--speed-up", speed,
+                 "--engage-below", "3.5", "--disengage-above", "4", "--late-after", "1", "--stale-after", "0.5",
+                 "--identify-every", 4, "--log", "events.jsonl", "--json", cwd=tmp_path)
+    try:
+        v.wait_for(r"OFFBOARD: requested by 1/191", timeout_s=240)
+        v.wait_for(r"POSCTL: requested by 1/191", timeout_s=120)
+    finally:
+        v.proc.kill()
+    code, out = rc.finish(30)
+    assert code == 0, "".join(rc.lines)
+    summary = json.loads(out)
+    events = [json.loads(line) for line in (tmp_path / "events.jsonl").read_text().splitlines()]
+    kinds = [e["event"] for e in events]
+    print("\n".join(f"{e['t_s']:7.2f} {e['event']} {e.get('passed', e.get('why', e.get('result', '')))} {e.get('wall_s', '')}"
+                    for e in events), summary["tick_us"])
+    assert summary["engagements"] >= 1 and summary["disengagements"] >= 1 and summary["offboard_s"] > 0
+    assert summary["setpoints_sent"] > 0 and "stale measurement" in summary["stopped"] and not summary["stopped_engaged"]
+    engage, disengage = kinds.index("engage"), kinds.index("disengage")
+    passed = [e for e in events[:engage] if e["event"] == "identification" and e["passed"]]
+    assert passed and 15.0 <= passed[-1]["data_end_s"] <= events[engage]["t_s"]
+    assert re.match(r"swing \d+\.\d deg > 4\.0 deg", events[disengage]["why"]), events[disengage]
+    modes = [(e["mode"], e["result"]) for e in events if e["event"] == "mode"]
+    assert modes[:4] == [("OFFBOARD", "requested"), ("OFFBOARD", "accepted"), ("POSCTL", "requested"), ("POSCTL", "accepted")]
+    assert summary["identifications"] == kinds.count("identification") and summary["tick_us"]["p99"] > 0
+
+
+def test_the_vehicle_reports_the_in_flight_spans_from_its_modes():
+    """simulate --mavlink --identify-in-flight's in_flight: the first OFFBOARD entry is the engagement,
+    the swing RMS before and after it against the PID flight over the same spans."""
+    from payloadctl.cli.simulate import mavlink_spans
+    from payloadctl.sim import Schedule, SimParams, simulate
+
+    params = SimParams(initial_swing=(0.1, 0.0, 0.0, 0.0))
+    flown = simulate(params, Schedule.steps([(2.0, 1.0)]), 12.0, seed=1)
+    pid = simulate(params, Schedule.steps([(2.0, -1.0)]), 12.0, seed=1)  # another flight: ratios not 1
+    start = float(flown.truth["signals"]["time"][0])
+    flown.truth["mavlink"] = {"offboard_s": 4.0, "modes": [
+        {"time_s": start, "mode": "POSCTL"}, {"time_s": start + 6.0, "mode": "OFFBOARD"},
+        {"time_s": start + 9.0, "mode": "POSCTL"}, {"time_s": start + 11.0, "mode": "OFFBOARD"}]}
+    report = mavlink_spans(flown, pid)
+    assert report["engaged_at_s"] == 6.0 and report["engagements"] == 2 and report["disengagements"] == 1
+
+    def rms(result, first, last):
+        t = result.truth["signals"]["time"] - start
+        s = (t >= first) & (t < last)
+        a = np.hypot(result.truth["signals"]["swing_n"][s], result.truth["signals"]["swing_e"][s])
+        return float(np.sqrt(np.mean(a * a)))
+
+    for span, (first, last) in (("before", (0, 6.0)), ("after", (6.0, 99))):
+        assert report[span]["swing_rms_rad"] == pytest.approx(rms(flown, first, last), rel=1e-3)
+        assert report[span]["ratio"] == pytest.approx(rms(flown, first, last) / rms(pid, first, last), rel=1e-3)

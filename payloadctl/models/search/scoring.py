@@ -30,17 +30,19 @@ class Scores:
 SEGMENT = 64  # most consecutive ranks of one delay count in a segment (one warm-started chain)
 
 
-def segments(delays: list[int], ranks_by_q: dict[int, list[int]], ny: int, samples: int, rollouts: int, bins: int):
+def segments(delays: list[int], ranks_by_q: dict[int, list[int]], ny: int, samples: int, rollouts: int, bins: int,
+             eigenvalues: bool = True):
     """Split each delay count's ranks into segments of at most SEGMENT consecutive ranks, as equal as
     possible (boundaries depend only on the rank list, so results do not depend on the split), and
-    spread them over `bins` threads, longest first onto the least loaded bin.
+    spread them over `bins` threads, longest first onto the least loaded bin (by a cost model that
+    counts the eigenvalues only where they are computed).
 
     Returns (pair, first, last, bin_start): segment h covers combinations first[h]..last[h] of delay
     index pair[h]; segments are ordered by bin, bin b holding bin_start[b]..bin_start[b + 1].
     """
-    # measured cost per combination [ns]: rollout steps (a fixed part, then the delay window) and
-    # the eigenvalues (Aberth sweeps, ~ (ny q)^2)
-    cost = {q: samples * rollouts * (7.9 + 0.085 * ny * ny * q) + 24.0 * (ny * q) ** 2 for q in delays}
+    # measured cost per combination [ns]: rollout steps (a fixed part, then the delay window) and,
+    # where computed, the eigenvalues (Aberth sweeps, ~ (ny q)^2)
+    cost = {q: samples * rollouts * (7.9 + 0.085 * ny * ny * q) + eigenvalues * 24.0 * (ny * q) ** 2 for q in delays}
     pieces, offset = [], 0
     for j, q in enumerate(delays):
         n = len(ranks_by_q[q])
@@ -99,7 +101,8 @@ def score_training_length(method: str, window: ScoringWindow, delays: list[int],
             from numba import get_num_threads
 
             n_bins = get_num_threads()
-        pair, first, last, bin_start = segments(kept, ranks_by_q, ny, window.samples, starts.shape[1], n_bins)
+        pair, first, last, bin_start = segments(kept, ranks_by_q, ny, window.samples, starts.shape[1], n_bins,
+                                                bool(eigenvalues))
         yt = np.ascontiguousarray(window.y_test, dtype=float)
         ut = np.ascontiguousarray(window.u_test, dtype=float)
         weights = np.ascontiguousarray(window.weights, dtype=float)
@@ -140,10 +143,17 @@ def kernels_cached() -> bool:
         return False
 
 
+_WARM: set[str] = set()  # methods whose kernels this process has loaded
+
+
 def warm_up(methods=METHODS, announce=None) -> float:
-    """Load (or compile, the first time) the kernels of `methods`; returns the seconds it took.
-    Before a compile, FIRST_COMPILE goes to `announce` (the CLI: one line on stderr), else to the
-    "payloadctl" logger as a warning (shown on stderr without any logging set up)."""
+    """Load (or compile, the first time) the kernels of `methods`; returns the seconds it took
+    (0 for methods already loaded in this process). Before a compile, FIRST_COMPILE goes to
+    `announce` (the CLI: one line on stderr), else to the "payloadctl" logger as a warning (shown on
+    stderr without any logging set up)."""
+    methods = [m for m in ([methods] if isinstance(methods, str) else methods) if m not in _WARM]
+    if not methods:
+        return 0.0
     if not kernels_cached():
         if announce is None:
             import logging
@@ -154,7 +164,8 @@ def warm_up(methods=METHODS, announce=None) -> float:
     rng = np.random.default_rng(0)
     y, u = rng.standard_normal((40, 1)), rng.standard_normal((40, 1))
     window = ScoringWindow(y, u, y, u, {2: np.array([1, 5])}, 4, np.ones(1))
-    for method in [methods] if isinstance(methods, str) else methods:
+    for method in methods:
         score_training_length(method, window, [2], RankRange(2, 2))
+        _WARM.add(method)
     return time.perf_counter() - t0
 
