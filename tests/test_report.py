@@ -216,6 +216,9 @@ def test_a_make_rerun_keeps_every_stage_and_starts_no_stage_pool(example_report,
     assert [s["name"] for s in rerun["stages"]] == [s["name"] for s in doc["stages"]]
     assert {p.name: p.stat().st_mtime_ns for p in copy.iterdir() if p.name in kept} == kept
     assert (copy / "report.html").stat().st_mtime_ns > max(kept.values())
+    # the reused stages' warnings are the page's as before (the first run's were its stages' own)
+    stage_warnings = [w for w in doc["flight"]["warnings"] if w.split(": ", 1)[0] in {s["name"] for s in doc["stages"]}]
+    assert stage_warnings and rerun["flight"]["warnings"] == doc["flight"]["warnings"]
 
 
 def test_usage_errors_name_the_option(tmp_path):
