@@ -7,11 +7,15 @@ Measured: the engagement time; swing RMS after it against the PID alone over the
 seed and noise) and against the controller export-mpc's workflow makes offline from a 240 s PID
 flight of another seed, engaged at the same instant; the identifications' wall time; the per-tick
 cost with the recursive identifier running (the recording and RLS update alone, and the whole tick
-with the MPC; the thread's CPU time in the table, wall times in the JSON lines). The payload-change scenario: a 1 m cable lengthened to 2 m at 90 s (a new
-controller within 30 s? the swing after the change against the PID's). One JSON line per case,
-then tables.
+with the MPC; the thread's CPU time in the table, wall times in the JSON lines). The payload
+changes at 90 s of 150 s (CHANGES: a 1 m cable lengthened to 2 m, a 2 m one shortened to 0.5 m,
+the 1 m payload's mass 0.2 -> 0.3 kg): the time from the change to the new controller (the first
+swap after it: a probe of the engaged controller identified a swing mode more than 10 % away),
+the swing between the change and the swap and after it against the PID's over the same spans
+(no oscillation in between?), and any disengagement. One JSON line per case, then tables.
 
-    python benchmarks/bench_inflight.py [--seeds 11,12,13] [--payloads l0.5,l1,l2,double] [--duration 150] [--latency 2]
+    python benchmarks/bench_inflight.py [--seeds 11,12,13] [--payloads l0.5,l1,l2,double] [--duration 150]
+        [--latency 2|measured] [--changes l1-l2,l2-l0.5,l1-m0.3] [--no-change]
 """
 
 from __future__ import annotations
@@ -35,6 +39,11 @@ PAYLOADS = {"l0.5": SimParams(length=0.5), "l1": SimParams(length=1.0), "l2": Si
             "double": SimParams(payload="double", length=0.5, mass=0.2, length2=0.6, mass2=0.1)}
 #: the offline controller's flight: 240 s of PID on another seed (export-mpc's workflow on it)
 OFFLINE_S, OFFLINE_SEED = 240.0, 1000
+#: the payload changes: (payload flown from take-off, the payload from CHANGE_AT_S on)
+CHANGES = {"l1-l2": ("l1", dataclasses.replace(PAYLOADS["l1"], length=2.0)),
+           "l2-l0.5": ("l2", dataclasses.replace(PAYLOADS["l2"], length=0.5)),
+           "l1-m0.3": ("l1", dataclasses.replace(PAYLOADS["l1"], mass=0.3))}
+CHANGE_AT_S, CHANGE_FLIGHT_S = 90.0, 150.0
 
 
 class EngageAt:
@@ -55,13 +64,24 @@ def offline_controller(params):
     return design, checks
 
 
-def _rms(result, first):
+def _peak_deg(result, first, last=None):
     sig = result.truth["signals"]
-    a = np.hypot(sig["swing_n"][first:], sig["swing_e"][first:])
-    return float(np.sqrt(np.mean(a * a)))
+    a = np.hypot(sig["swing_n"][first:last], sig["swing_e"][first:last])
+    return math.degrees(float(np.max(a))) if a.size else None
 
 
-def case(name: str, seed: int, duration: float, offline: dict, change=None, latency_s: float = 2.0) -> dict:
+def _rms(result, first, last=None):
+    sig = result.truth["signals"]
+    a = np.hypot(sig["swing_n"][first:last], sig["swing_e"][first:last])
+    return float(np.sqrt(np.mean(a * a))) if a.size else None
+
+
+def case(name: str, seed: int, duration: float, offline: dict, change=None, latency_s: float | None = 2.0) -> dict:
+    """One in-flight flight against the PID and the offline controller (the module docstring)."""
+    return _fly(name, seed, duration, offline, change, latency_s)[0]
+
+
+def _fly(name, seed, duration, offline, change, latency_s):
     params = PAYLOADS[name]
     schedule = random_step_schedule(duration, seed=seed)
     t0 = time.perf_counter()
@@ -86,7 +106,25 @@ def case(name: str, seed: int, duration: float, offline: dict, change=None, late
         k = int(np.searchsorted(result.truth["signals"]["time"] - result.truth["signals"]["time"][0], te))
         out["offline_after_swing_rms_rad"] = _rms(other, k)
         out["vs_offline"] = out["after"]["swing_rms_rad"] / out["offline_after_swing_rms_rad"]
-    return out
+    return out, result, pid
+
+
+def change_case(change: str, seed: int, latency_s) -> dict:
+    """A payload change mid-flight (CHANGES[change] at CHANGE_AT_S): case's report plus the time from
+    the change to the new controller and the swing between them and after (against the PID's)."""
+    name, changed = CHANGES[change]
+    r, result, pid = _fly(name, seed, CHANGE_FLIGHT_S, {}, (CHANGE_AT_S, changed), latency_s)
+    swaps = [e["t_s"] for e in r["events"] if e["event"] == "swap" and e["t_s"] >= CHANGE_AT_S]
+    r["change"], r["new_controller_after_change_s"] = change, (round(swaps[0] - CHANGE_AT_S, 2) if swaps else None)
+    r["disengaged_after_change"] = any(e["event"] == "disengage" and e["t_s"] >= CHANGE_AT_S for e in r["events"])
+    end = CHANGE_AT_S + (r["new_controller_after_change_s"] or CHANGE_FLIGHT_S - CHANGE_AT_S)
+    rel = result.truth["signals"]["time"] - result.truth["signals"]["time"][0]
+    k0, k1 = (int(np.searchsorted(rel, v)) for v in (CHANGE_AT_S, end))
+    for span, (first, last) in (("between", (k0, k1)), ("after_swap", (k1, None))):
+        ours, theirs = _rms(result, first, last), _rms(pid, first, last)
+        r[span] = {"swing_rms_rad": ours, "pid_swing_rms_rad": theirs, "ratio": ours / theirs if ours and theirs else None,
+                   "peak_deg": _peak_deg(result, first, last), "pid_peak_deg": _peak_deg(pid, first, last)}
+    return r
 
 
 def table(rows: list) -> str:
@@ -115,39 +153,50 @@ def main(argv=None) -> None:
     ap.add_argument("--seeds", default="11,12,13")
     ap.add_argument("--payloads", default=",".join(PAYLOADS))
     ap.add_argument("--duration", type=float, default=150.0)
-    ap.add_argument("--latency", type=float, default=2.0, help="s of flight from an identification's data end to its use")
+    ap.add_argument("--latency", default="2",
+                    help="s of flight from an identification's data end to its use, or 'measured': its wall time")
+    ap.add_argument("--changes", default=",".join(CHANGES), help="the payload-change scenarios (CHANGES)")
     ap.add_argument("--change", action=argparse.BooleanOptionalAction, default=True,
-                    help="also the payload-change scenario (1 m -> 2 m at 90 s of 180 s)")
+                    help="also the payload-change scenarios")
+    ap.add_argument("--take-off", action=argparse.BooleanOptionalAction, default=True,
+                    help="the flights from take-off (4 payloads, against the offline controller)")
     a = ap.parse_args(argv)
+    latency = None if a.latency == "measured" else float(a.latency)
     seeds = [int(s) for s in a.seeds.split(",")]
     names = a.payloads.split(",")
-    offline = {}
-    for name in names:
-        design, checks = offline_controller(PAYLOADS[name])
-        offline[name] = design
-        print(json.dumps({"offline": name, "passed": checks["passed"], "swing_mode": checks["swing_mode"],
-                          "failed": [c["check"] for c in checks["checks"] if not c["passed"]]}), flush=True)
-    rows = []
-    for seed in seeds:
+    if a.take_off:
+        offline = {}
         for name in names:
-            rows.append(case(name, seed, a.duration, offline, latency_s=a.latency))
-            print(json.dumps(rows[-1]), flush=True)
-    print(table(rows))
+            design, checks = offline_controller(PAYLOADS[name])
+            offline[name] = design
+            print(json.dumps({"offline": name, "passed": checks["passed"], "swing_mode": checks["swing_mode"],
+                              "failed": [c["check"] for c in checks["checks"] if not c["passed"]]}), flush=True)
+        rows = []
+        for seed in seeds:
+            for name in names:
+                rows.append(case(name, seed, a.duration, offline, latency_s=latency))
+                print(json.dumps(rows[-1]), flush=True)
+        print(table(rows))
     if a.change:
-        longer = dataclasses.replace(PAYLOADS["l1"], length=2.0)
         changed = []
         for seed in seeds:
-            r = case("l1", seed, 180.0, {}, change=(90.0, longer), latency_s=a.latency)
-            swaps = [e["t_s"] for e in r["events"] if e["event"] == "swap" and e["t_s"] >= 90.0]
-            r["new_controller_after_change_s"] = swaps[0] - 90.0 if swaps else None
-            changed.append(r)
-            print(json.dumps(r), flush=True)
-        print("payload change 1 m -> 2 m at 90 s:")
-        for r in changed:
-            c = r.get("after_change") or {}
-            print(f"  seed {r['seed']}: engaged {r['engaged_at_s']} s, new controller {r['new_controller_after_change_s']} s "
-                  f"after the change, swing RMS after it {_deg(c.get('swing_rms_rad'))} deg vs PID "
-                  f"{_deg(c.get('pid_swing_rms_rad'))} ({_num(c.get('ratio'))}x), disengagements {r['disengagements']}")
+            for change in a.changes.split(","):
+                changed.append(change_case(change, seed, latency))
+                print(json.dumps(changed[-1]), flush=True)
+        print(change_table(changed))
+
+
+def change_table(rows: list) -> str:
+    lines = [f"{'change':>8} {'seed':>4} | {'engaged s':>9} {'new ctl s':>9} {'dis':>3} | {'between':>7} {'PID':>6} "
+             f"{'xPID':>5} | {'after':>6} {'PID':>6} {'xPID':>5} | {'peak':>5} {'PID':>5} | {'tick cpu p99 us':>15}"]
+    for r in rows:
+        b, a = r["between"], r["after_swap"]
+        lines.append(
+            f"{r['change']:>8} {r['seed']:>4} | {str(r['engaged_at_s']):>9} {str(r['new_controller_after_change_s']):>9} "
+            f"{int(r['disengaged_after_change']):>3} | {_deg(b['swing_rms_rad']):>7} {_deg(b['pid_swing_rms_rad']):>6} "
+            f"{_num(b['ratio']):>5} | {_deg(a['swing_rms_rad']):>6} {_deg(a['pid_swing_rms_rad']):>6} {_num(a['ratio']):>5} | "
+            f"{_num(b['peak_deg'], 1):>5} {_num(b['pid_peak_deg'], 1):>5} | {r['tick_us']['cpu_p99']:>15.0f}")
+    return "\n".join(lines) + "\n(swing RMS in deg: between the change and the new controller, and after it; the peak swing between them)"
 
 
 if __name__ == "__main__":

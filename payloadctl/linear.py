@@ -112,7 +112,7 @@ class Identification:
     Parameters
     ----------
     method : str
-        "dmdc" (thesis sec. 4.4) or "havok" (sec. 4.5).
+        "dmdc" (thesis sec. 4.4), "havok" (sec. 4.5) or "recursive-dmdc" (models.recursive).
     rank : int
         The SVD truncation rank p.
     singular_values : numpy.ndarray

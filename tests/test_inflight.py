@@ -59,25 +59,53 @@ def test_compiled_update_is_the_reference():
     np.testing.assert_allclose(P2, P1, rtol=1e-12)
 
 
-def test_identify_in_flight_engages_and_beats_the_pid():
+def test_identify_in_flight_engages_beats_the_pid_and_swaps_after_a_payload_change():
     """From take-off on a 1 m pendulum: the PID flies, identifications agree by 29.5 s, the MPC engages
-    at a small swing and damps it to well under the PID's over the same span (same seed and noise)."""
+    at a small swing and damps it to well under the PID's over the same span (same seed and noise).
+    The cable is lengthened to 2 m at 40 s: the first probe after it (a dither on the MPC's command,
+    its 10 s identified by the recursive fit) finds the 2 m pendulum and its controller replaces the
+    1 m one within 20 s, the MPC flying throughout."""
+    import dataclasses
+
     from payloadctl.control.inflight import HandoverSettings, fly_identifying, span_report
+    from payloadctl.runner import Runner
     from payloadctl.sim import SimParams, random_step_schedule, simulate
 
-    params, schedule = SimParams(length=1.0), random_step_schedule(45, seed=1)
-    from payloadctl.runner import Runner
-
-    result, hook = fly_identifying(params, schedule, 45, Runner, seed=1, settings=HandoverSettings(watch_every_s=60.0))
-    report = span_report(result, simulate(params, schedule, 45, seed=1), hook)
-    events = [e["event"] for e in hook.handover.events]
-    assert events.count("engage") == 1 and "disengage" not in events
-    engage = next(e for e in hook.handover.events if e["event"] == "engage")
-    passed = [e for e in hook.handover.events if e["event"] == "identification" and e["passed"]]
+    params, schedule = SimParams(length=1.0), random_step_schedule(60, seed=1)
+    longer = dataclasses.replace(params, length=2.0)
+    change = (40.0, longer)
+    result, hook = fly_identifying(params, schedule, 60, Runner, seed=1, settings=HandoverSettings(), payload_change=change)
+    report = span_report(result, simulate(params, schedule, 60, seed=1, payload_change=change), hook)
+    events = hook.handover.events
+    kinds = [e["event"] for e in events]
+    assert kinds.count("engage") == 1 and "disengage" not in kinds
+    engage = next(e for e in events if e["event"] == "engage")
+    passed = [e for e in events if e["event"] == "identification" and e["passed"]]
     assert passed and passed[0]["t_s"] <= engage["t_s"] <= 35.0
     assert abs(passed[0]["swing_mode"]["omega"] / params.swing_frequency - 1) < 0.05
     assert report["before"]["ratio"] == pytest.approx(1.0)  # the PID flew alone until then
-    assert report["after"]["ratio"] < 0.6
+    swap = next(e for e in events if e["event"] == "swap")
+    probe = events[events.index(swap) - 1]
+    assert probe["kind"] == "watch" and probe["data_end_s"] - probe["data_s"] >= 40.0  # on data after the change
+    assert abs(probe["swing_mode"]["omega"] / longer.swing_frequency - 1) < 0.05
+    assert 40.0 < swap["t_s"] <= 60.0
+    assert report["after"]["ratio"] < 0.6 and report["after_change"]["ratio"] < 0.8
+
+
+def test_recursive_identification_for_control_from_ten_seconds_of_pid_flight():
+    """identify_for_control's recursive method on 10 s of a 2 m pendulum's PID flight: a controller
+    whose swing mode is within 3 % of the pendulum's, agreeing with the fit's own snapshot."""
+    from payloadctl.control.inflight import identify_for_control
+    from payloadctl.sim import SimParams, random_step_schedule, simulate
+
+    params = SimParams(length=2.0)
+    flight = simulate(params, random_step_schedule(40, seed=2), 40, seed=2).to_flight(0.03)
+    start = float(flight.column("time")[0])
+    design, checks = identify_for_control(flight.cut(start + 30, start + 40), method="recursive", previous_modes=[])
+    assert checks["passed"] and design is not None, checks["checks"]
+    assert checks["model"] == {"delays": 20, "rank": 40}
+    assert abs(checks["swing_mode"]["omega"] / params.swing_frequency - 1) < 0.03
+    assert [c["check"] for c in checks["checks"]] == ["search", "guard", "consistent"]
 
 
 def test_payload_change_mid_flight_changes_the_swing_frequency():

@@ -28,7 +28,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..errors import DataError
+from ..errors import DataError, SettingError
 from ..models.recursive import RecursiveDMDc
 from .structured import SWING_DAMPING_MAX, dominant_swing_mode
 
@@ -57,8 +57,25 @@ _FAILED_CHECK = {"UnstableModelError": "stable", "WrongWayModelError": "directio
                  "SwingModeMismatchError": "guard", "NoPendulumFitError": "pendulum"}
 
 
+def recursive_fit(flight, delays: int = 20, early: float = 0.75):
+    """The recursive delay regression (models.recursive, forgetting 1: least squares) over a flight
+    table's north axis (vn, swing_n from an_sp): (its model, the dominant swing mode {omega [rad/s],
+    damping_ratio} of its snapshot after the first `early` fraction of the samples, or None)."""
+    rls = RecursiveDMDc(delays, 1.0, ts=flight.ts)
+    y = np.column_stack([flight.column("vn"), flight.column("swing_n")])
+    u = flight.column("an_sp")[:, None]
+    snapshot, mode = int(early * len(u)), None
+    for k in range(len(u)):
+        rls.update(y[k], u[k])
+        if k + 1 == snapshot and rls.updates:
+            m = rls.model()
+            mode = dominant_swing_mode(m.A, m.B, m.C[[m.outputs.index("swing_n")]], m.ts)
+    return rls.model(), mode
+
+
 def identify_for_control(flight, *, smoothed: bool = False, previous_modes: list | None = None,
-                         agree: float = 0.05, design_options: dict | None = None):
+                         agree: float = 0.05, design_options: dict | None = None, method: str = "search",
+                         recursive_delays: int = 20):
     """The flight so far -> (design or None, checks).
 
     Parameters
@@ -66,12 +83,19 @@ def identify_for_control(flight, *, smoothed: bool = False, previous_modes: list
     flight : Flight
         The flight table so far (vn, swing_n, an_sp, ... on a uniform grid).
     smoothed : bool
-        The table is already smoothed (else smoothing.smooth_flight's thesis defaults first).
+        The table is already smoothed (else smoothing.smooth_flight's thesis defaults first; the
+        recursive method takes the raw table).
     previous_modes : list of dict, optional
         Earlier swing modes {omega [rad/s], damping_ratio} (the recursive model's, the previous
         identification's): the new one must agree with one of them within `agree` (relative
         frequency) to pass ("consistent"; an empty list fails it: a controller needs two estimates
         that agree); None: no such check (a controller from a whole flight, as export-mpc makes).
+    method : str
+        "search": the single best validated DMDc of the fast search (thesis sec. 4.6.2-4.6.3);
+        "recursive": the recursive delay regression over the whole table (`recursive_fit`, q =
+        `recursive_delays`), its swing mode also checked against its own snapshot at three
+        quarters of the table (two estimates that agree, whatever `previous_modes` holds): milliseconds
+        instead of seconds, and it identifies data flown under a dithered MPC (Handover's probe).
     design_options : dict, optional
         Options of control.export.design_controller.
 
@@ -79,30 +103,37 @@ def identify_for_control(flight, *, smoothed: bool = False, previous_modes: list
     -------
     (control.export.Design or None, dict)
         The design when every check passed; checks {passed, checks [{check, passed, detail}],
-        swing_mode {omega, damping_ratio} of the structured fit, model {delays, rank},
+        swing_mode {omega [rad/s], damping_ratio, k_mps2_rad (the payload's coupling g m_p / m_q)} of
+        the structured fit, model {delays, rank},
         seconds {search, design}, samples}.
     """
     from ..models.search import search
     from ..smoothing import smooth_flight
     from .export import NO_CONTROLLER, design_controller
 
+    if method not in ("search", "recursive"):
+        raise SettingError(f"method must be 'search' or 'recursive', got {method!r}", setting="method")
     out = {"passed": False, "checks": [], "swing_mode": None, "model": None, "seconds": {},
            "samples": int(len(flight.column("time")))}
     duration = out["samples"] * flight.ts
     t0 = time.perf_counter()
     try:
-        table = flight if smoothed else smooth_flight(flight)
-        found = search(table, "dmdc", **search_windows(duration))
-        best = found.select("best")
-        model = found.fit_selected(best).model_
+        if method == "recursive":
+            model, early = recursive_fit(flight, recursive_delays)
+            previous_modes = list(previous_modes or []) + ([early] if early is not None else [])
+            found = f"recursive DMDc q={model.delays} (least squares)"
+        elif method == "search":
+            table = flight if smoothed else smooth_flight(flight)
+            searched = search(table, "dmdc", **search_windows(duration))
+            model = searched.fit_selected(searched.select("best")).model_
+            found = f"best validated DMDc q={model.delays} p={model.rank}"
     except DataError as exc:
         out["checks"].append(_check("search", False, exc.message))
         out["seconds"]["search"] = time.perf_counter() - t0
         return None, out
     out["seconds"]["search"] = time.perf_counter() - t0
     out["model"] = {"delays": int(model.delays), "rank": int(model.rank)}
-    out["checks"].append(_check("search", True, f"best validated DMDc q={model.delays} p={model.rank} "
-                                f"on {duration:.1f} s"))
+    out["checks"].append(_check("search", True, f"{found} on {duration:.1f} s"))
     t1 = time.perf_counter()
     try:
         design = design_controller(model, **(design_options or {}))
@@ -112,7 +143,8 @@ def identify_for_control(flight, *, smoothed: bool = False, previous_modes: list
         return None, out
     out["seconds"]["design"] = time.perf_counter() - t1
     fit = design.model.provenance["structured_fit"][0]
-    mode = {"omega": float(fit["omega_rad_s"]), "damping_ratio": float(fit["damping_ratio"])}
+    mode = {"omega": float(fit["omega_rad_s"]), "damping_ratio": float(fit["damping_ratio"]),
+            "k_mps2_rad": float(fit["k_mps2_rad"])}
     out["swing_mode"] = mode
     out["checks"].append(_check("guard", True, f"structured pendulum {fit['omega_rad_s']:.3f} rad/s, damping "
                                 f"{fit['damping_ratio']:.3f}, the model's own mode {fit['mode_omega_rad_s']:.3f} rad/s"))
@@ -120,8 +152,9 @@ def identify_for_control(flight, *, smoothed: bool = False, previous_modes: list
     if previous_modes is not None:
         out["checks"].append(_check("consistent", any(abs(o) <= agree for o in offs),
                                     "no earlier swing mode to agree with" if not offs else
-                                    f"swing mode {', '.join(f'{100 * o:+.1f}%' for o in offs)} from the recursive "
-                                    f"model's or the previous identification's (at most {100 * agree:g}% from one)"))
+                                    f"swing mode {', '.join(f'{100 * o:+.1f}%' for o in offs)} from the earlier estimates "
+                                    f"(the recursive model's, the previous identification's, a recursive fit's own "
+                                    f"snapshot; at most {100 * agree:g}% from one)"))
     out["passed"] = all(c["passed"] for c in out["checks"])
     return (design if out["passed"] else None), out
 
@@ -137,12 +170,16 @@ class HandoverSettings:
     disengage_above_deg [deg]: the swing that hands back to the PID (None: twice the soft bound);
     quiet_s [s]: no setpoint change for this long before engaging; agree [1]: an identification's
     swing mode agrees with the recursive model's or the previous identification's within this (its
-    "consistent" check); watch_every_s, watch_s [s]: while a controller flies, identify every
-    watch_every_s on the last watch_s (a payload change); change [1]: a consistent identification
-    whose swing mode is this far from the engaged controller's replaces it; latency_s [s of flight]:
-    an identification's result is used this long after its data end (in process: the deterministic
-    stand-in for its wall cost, which each event reports); recursive_delays: q of the recursive
-    model (models.recursive) that runs every tick.
+    "consistent" check); watch_every_s, watch_s [s]: while a controller flies, a probe starts every
+    watch_every_s: for watch_s a dither of +-dither_mps2 [m/s^2] (each axis, held 0.3-1.5 s at random)
+    rides on the controller's command, and the probe's data alone are identified by the recursive
+    fit (identify_for_control's method "recursive": data flown under an undithered MPC identify
+    poorly, its swing damped and its input a function of its state); change [1]: a passing probe
+    whose swing mode is this far from the engaged controller's replaces it (a payload picked up or
+    dropped, a cable length change); latency_s [s of flight]: an identification's result is used
+    this long after its data end (None: after its measured wall time, which each event reports; a
+    number is the deterministic stand-in); recursive_delays: q of the recursive model
+    (models.recursive) that runs every tick.
     """
 
     identify_every_s: float = 5.0
@@ -152,10 +189,11 @@ class HandoverSettings:
     disengage_above_deg: float | None = None
     quiet_s: float = 3.0
     agree: float = 0.05
-    watch_every_s: float = 10.0
-    watch_s: float = 30.0
+    watch_every_s: float = 15.0
+    watch_s: float = 10.0
+    dither_mps2: float = 0.3
     change: float = 0.10
-    latency_s: float = 2.0
+    latency_s: float | None = 2.0
     recursive_delays: int = 20
 
     def __post_init__(self):
@@ -166,18 +204,23 @@ class HandoverSettings:
             value = getattr(self, name)
             if value is not None and not (0 < value < 90):
                 raise DataError(f"{name} must be in (0, 90) deg, got {value}")
-        if not self.latency_s >= 0:
+        if self.latency_s is not None and not self.latency_s >= 0:
             raise DataError(f"latency_s must be non-negative, got {self.latency_s}")
+        if not 0 <= self.dither_mps2 <= 2.0:
+            raise DataError(f"dither_mps2 must be in [0, 2] m/s^2, got {self.dither_mps2}")
+        if not self.watch_s <= self.watch_every_s:
+            raise DataError(f"a probe (watch_s {self.watch_s} s) must fit between probes (watch_every_s {self.watch_every_s} s)")
 
 
 @dataclass
 class Request:
-    """An identification to run: on `flight` (table.Flight), agreeing with `previous_modes`."""
+    """An identification to run: identify_for_control(flight, previous_modes=..., **options)."""
 
     t: float
     flight: object
     previous_modes: list
-    kind: str  # "identify" (the PID flies) or "watch" (a controller flies)
+    kind: str  # "identify" (the PID flies) or "watch" (a probe of the controller flying)
+    options: dict = field(default_factory=dict)  # identify_for_control's (a probe's: method "recursive")
 
 
 @dataclass
@@ -210,6 +253,10 @@ class Handover:
         self._swing = deque()
         self._last_reference = None
         self._reference_changed = -math.inf
+        self.probe_from = None  # the start of the probe under way (the dither on), or None
+        self._dither = np.zeros(2)  # the dither [m/s^2] (north, east) and when it next switches [s]
+        self._dither_switch = -math.inf
+        self._dither_rng = np.random.default_rng(26)  # deterministic: the same flight gives the same dither
 
     # --- recording -------------------------------------------------------------------------------
     def observe(self, t: float, signals: dict, applied: tuple[float, float]) -> None:
@@ -252,7 +299,7 @@ class Handover:
     def request(self, t: float) -> Request | None:
         """The identification due now, if any: while the PID flies, on the flight since `since` (at
         most window_s), agreeing with the recursive model or the previous identification; while a
-        controller flies, on the last watch_s, agreeing with the previous watch."""
+        controller flies, at the end of each probe, on the probe's data (the recursive fit)."""
         if self.next_identification is None or t + 1e-9 < self.next_identification:
             return None
         s = self.settings
@@ -260,15 +307,22 @@ class Handover:
             self.next_identification = t + s.identify_every_s
             modes = [m for m in (self.recursive_mode(), self.last_mode) if m is not None]
             return Request(t, self.flight_so_far(s.window_s), modes, "identify")
-        self.next_identification = t + s.watch_every_s
-        return Request(t, self.flight_so_far(s.watch_s), [self.last_mode] if self.last_mode else [], "watch")
+        if self.probe_from is None:  # the dither on from now; identify when it has flown watch_s
+            self.probe_from, self.next_identification = t, t + s.watch_s
+            return None
+        start, self.probe_from = self.probe_from, None
+        self.next_identification = start + s.watch_every_s
+        return Request(t, self.flight_so_far(t - start), [], "watch",
+                       {"method": "recursive", "recursive_delays": s.recursive_delays})
 
     def deliver(self, request: Request, design, checks: dict, wall_s: float, runner=None) -> None:
-        """The result of `request`, usable from request.t + latency_s (`runner`: the design's runner,
-        built and self-tested by the caller off the tick; else built here)."""
+        """The result of `request`, usable from request.t + latency_s (None: + `wall_s`, its measured
+        cost) (`runner`: the design's runner, built and self-tested by the caller off the tick; else built here)."""
         if design is not None and runner is None:
             runner = self._runner(design.document)
-        self.pending.append((request.t + self.settings.latency_s, runner, dict(checks, wall_s=round(wall_s, 3)), request))
+        latency = wall_s if self.settings.latency_s is None else self.settings.latency_s
+        self.pending.append((request.t + latency, runner, dict(checks, wall_s=round(wall_s, 3)), request))
+        self.pending.sort(key=lambda p: p[0])
 
     def _take_pending(self, t: float) -> None:
         while self.pending and self.pending[0][0] <= t + 1e-9:
@@ -282,14 +336,20 @@ class Handover:
                                 "checks": checks["checks"]})
             if checks["swing_mode"] is not None:
                 self.last_mode = checks["swing_mode"]
-            if request.kind == "watch":
-                if runner is not None and self.engaged is not None:
+            if request.kind == "watch" and self.engaged is not None:
+                swapped = False
+                if runner is not None:
                     off = checks["swing_mode"]["omega"] / self.engaged[1]["swing_mode"]["omega"] - 1.0
                     if abs(off) > self.settings.change:  # the payload changed: fly the new controller
                         runner.reset()
-                        self.engaged = (runner, checks)
-                        self._decide(t, "swap", f"a consistent identification's swing mode is {100 * off:+.1f}% "
-                                     f"from the engaged controller's (more than {100 * self.settings.change:g}%)")
+                        self.engaged, swapped = (runner, checks), True
+                        self._decide(t, "swap", f"a probe's swing mode is {100 * off:+.1f}% from the engaged "
+                                     f"controller's (more than {100 * self.settings.change:g}%)")
+                if (runner is None or swapped) and self.probe_from is None:
+                    # a failed probe (the payload changing under it?) or a new controller: probe again now
+                    self.next_identification = min(self.next_identification, t)
+                continue
+            if request.kind == "watch":
                 continue
             # the newest evidence while the PID flies: a passing controller waits, a failure withdraws it
             self.ready = (runner, checks) if runner is not None and self.engaged is None else None
@@ -352,13 +412,31 @@ class Handover:
                 if runner.status not in (None, "solved", "solved inaccurate"):
                     why = f"the MPC's solver ended {runner.status!r}"
         if why is None:
+            if self.probe_from is not None and self.settings.dither_mps2 > 0:
+                out = self._dithered(t, runner, out, signals)
             return out.get("an_sp", math.nan), out.get("ae_sp", math.nan)
         # back to the PID; identify afresh on what it flies from now on
         self.engaged, self.ready, self.last_mode, self.pending, self.since = None, None, None, [], t
+        self.probe_from = None
         self.recursive.reset()
         self.next_identification = t + self.settings.first_after_s
         self._decide(t, "disengage", why + "; identifying afresh on what the PID flies from now on")
         return math.nan, math.nan
+
+    def _dithered(self, t: float, runner, out: dict, signals: dict) -> dict:
+        """The controller's command `out` with the probe's dither added (a random +-dither_mps2
+        per axis, held 0.3-1.5 s), within the controller's and the vehicle's acceleration bounds
+        and the vehicle's jerk bound from the setpoint in effect; the runner told what flies (its
+        estimator predicts with the command applied)."""
+        if t + 1e-9 >= self._dither_switch:
+            self._dither = self.settings.dither_mps2 * self._dither_rng.choice((-1.0, 1.0), size=2)
+            self._dither_switch = t + self._dither_rng.uniform(0.3, 1.5)
+        names = list(runner.inputs)
+        previous = np.array([float(signals.get(n, 0.0)) for n in names])
+        wanted = np.array([out[n] + self._dither[("an_sp", "ae_sp").index(n)] for n in names])
+        applied = runner.limits.bound_acceleration(np.clip(wanted, runner.accel_min, runner.accel_max), previous, runner.ts)
+        runner.last_command = applied
+        return dict(zip(names, applied.tolist()))
 
     def summary(self) -> dict:
         """Counts and times of the flight so far (JSON-able)."""
@@ -404,7 +482,7 @@ class InflightHook:
         if request is not None:
             start = time.perf_counter()
             design, checks = self.identify(request.flight, previous_modes=request.previous_modes,
-                                           agree=h.settings.agree, **self.identify_options)
+                                           agree=h.settings.agree, **{**self.identify_options, **request.options})
             runner = None if design is None else h._runner(design.document)
             h.deliver(request, design, checks, time.perf_counter() - start, runner)
         return north, east

@@ -17,7 +17,7 @@ import numpy as np
 from numba import njit
 
 from ..errors import DataError
-from ..linear import LinearModel, delay_model, delay_shift
+from ..linear import Identification, LinearModel, delay_model, delay_shift
 
 
 def rls_update_reference(coefficients: np.ndarray, covariance: np.ndarray, phi: np.ndarray, target: np.ndarray,
@@ -141,7 +141,9 @@ class RecursiveDMDc:
 
     def model(self, provenance: dict | None = None) -> LinearModel:
         """The delay-layout LinearModel x_{k+1} = A x_k + B (u_k - u_bar) (thesis eq. 4.8), the constant
-        term turned into the input offset u_bar = -B^+ c (least squares where ny > nu)."""
+        term turned into the input offset u_bar = -B^+ c (least squares where ny > nu); identified
+        (method "recursive-dmdc", full rank, no windows), so control.export designs on it as on a
+        searched model."""
         if self.updates == 0:
             raise DataError("the recursive identifier has absorbed no samples yet")
         top_a, top_b, c = self.output_rows
@@ -149,5 +151,7 @@ class RecursiveDMDc:
         a, b = delay_shift(top_a, top_b, self.delays)
         info = {"method": "recursive-dmdc", "delays": self.delays, "forgetting": self.forgetting,
                 "updates": self.updates, **(provenance or {})}
-        return delay_model(a, b, self.outputs, self.inputs, self.ts, u_bar, self.delays, info)
+        identification = Identification("recursive-dmdc", len(self.outputs) * self.delays, np.zeros(0), {},
+                                        options={"forgetting": self.forgetting, "updates": self.updates})
+        return delay_model(a, b, self.outputs, self.inputs, self.ts, u_bar, self.delays, info, identification)
 
