@@ -144,3 +144,34 @@ def test_inflight_options_are_checked_before_any_work(tmp_path):
         r = run_cli("simulate", "-o", out, "--duration", "20", *args, check=2)
         assert says in r.stderr and "Traceback" not in r.stderr
     assert not out.exists()
+
+
+def test_the_unconstrained_shortcut_is_the_qp_optimum(tmp_path):
+    """The solver's unconstrained_shortcut (the in-flight controllers' tick): where no bound binds its
+    command is the QP's optimum (OSQP run to 1e-9 from a cold start), taken without OSQP (0
+    iterations); where a bound binds OSQP solves, and both still agree."""
+    from mpc_helpers import controller_document
+
+    from payloadctl.runner import Runner
+
+    tight = {"eps_abs": 1e-9, "eps_rel": 1e-9, "max_iter": 100000}
+    fast = Runner(controller_document(length=0.7, solver={**tight, "unconstrained_shortcut": True})[0])
+    exact = Runner(controller_document(length=0.7, solver=tight)[0])
+    assert fast.mpc.unconstrained_shortcut and not exact.mpc.unconstrained_shortcut
+    rng = np.random.default_rng(4)
+    iterations = []
+    for k in range(24):
+        state = rng.standard_normal(fast.A.shape[0]) * (0.02 if k % 2 else 0.5)
+        reference, previous = [rng.uniform(-1, 1)], [rng.uniform(-0.5, 0.5)]
+        got = fast.solve(state, reference, previous)
+        iterations.append(fast.iterations)
+        exact.mpc.cold_start()
+        np.testing.assert_allclose(got, exact.solve(state, reference, previous), atol=1e-6)
+    shortcut = sum(i == 0 for i in iterations)
+    assert 6 <= shortcut <= len(iterations) - 6  # both paths taken
+    from payloadctl.errors import SettingError
+    from payloadctl.store import codegen
+
+    with pytest.raises(SettingError, match="unconstrained_shortcut has no C counterpart"):
+        codegen.emit(fast, tmp_path / "c")
+    assert not (tmp_path / "c").exists()

@@ -52,6 +52,7 @@ SOLVER_SETTINGS = {
     "eps_rel": (1e-9, 1e-2), "eps_prim_inf": (1e-9, 1.0), "eps_dual_inf": (1e-9, 1.0),
     "scaled_termination": _BOOL, "check_termination": (0, 10000), "check_dualgap": _BOOL,
     "warm_starting": _BOOL, "shifted_warm_start": _BOOL, "polishing": _BOOL, "polish_refine_iter": (0, 100),
+    "unconstrained_shortcut": _BOOL,
     "delta": (1e-9, 1.0), "time_limit": (0.0, 1.0), "verbose": _OFF,
 }
 

@@ -147,12 +147,13 @@ def design_controller(model, *, control_model: str = "structured", horizon: int 
                       disturbance_std: float = DEFAULT_NOISE["disturbance_std"],
                       reference_accel: float | None = DEFAULT_REFERENCE_ACCEL,
                       swing_estimator: dict | None = None, provenance: dict | None = None,
-                      fallback: LinearModel | None = None, reason: str | None = None) -> Design:
+                      fallback: LinearModel | None = None, reason: str | None = None,
+                      solver: dict | None = None) -> Design:
     """`to_controller` with the control model, the warnings and what it was built on returned (what
     export-mpc reports). Where the identified model gives no acceptable controller (unstable, no
     pendulum fits it, or its structured pendulum is not its own swing mode) and `fallback` (a
     `whitebox_model`) is given, the controller is built on the white box instead; `reason` says
-    why the model given is the one to build on."""
+    why the model given is the one to build on; `solver` overrides mpc.DEFAULT_SOLVER's settings."""
     import osqp
 
     from .. import __version__
@@ -183,7 +184,8 @@ def design_controller(model, *, control_model: str = "structured", horizon: int 
     doc, warned = export_controller(
         cm, horizon=horizon, weights=weights,
         bounds={"accel_limit": accel_limit, "rate_limit": rate_limit, "swing_limit_deg": swing_limit_deg},
-        noise={"disturbance_std": disturbance_std or None}, with_lqr=whitebox, reference_accel=reference_accel)
+        noise={"disturbance_std": disturbance_std or None}, with_lqr=whitebox, reference_accel=reference_accel,
+        solver=solver)
     doc.update(swing_source(swing_estimator))
     sealed = seal(doc)
     validate(sealed)

@@ -52,6 +52,10 @@ def _check(name: str, passed: bool, detail: str) -> dict:
     return {"check": name, "passed": bool(passed), "detail": detail}
 
 
+#: the in-flight controllers' design options: the solver's unconstrained shortcut (control.solver: the
+#: exact optimum in tens of microseconds where no bound binds, OSQP only where one does; the tick's p99)
+INFLIGHT_DESIGN = {"solver": {"unconstrained_shortcut": True}}
+
 #: NO_CONTROLLER's errors by the check they fail
 _FAILED_CHECK = {"UnstableModelError": "stable", "WrongWayModelError": "direction",
                  "SwingModeMismatchError": "guard", "NoPendulumFitError": "pendulum"}
@@ -97,7 +101,7 @@ def identify_for_control(flight, *, smoothed: bool = False, previous_modes: list
         quarters of the table (two estimates that agree, whatever `previous_modes` holds): milliseconds
         instead of seconds, and it identifies data flown under a dithered MPC (Handover's probe).
     design_options : dict, optional
-        Options of control.export.design_controller.
+        Options of control.export.design_controller (default INFLIGHT_DESIGN).
 
     Returns
     -------
@@ -136,7 +140,7 @@ def identify_for_control(flight, *, smoothed: bool = False, previous_modes: list
     out["checks"].append(_check("search", True, f"{found} on {duration:.1f} s"))
     t1 = time.perf_counter()
     try:
-        design = design_controller(model, **(design_options or {}))
+        design = design_controller(model, **(INFLIGHT_DESIGN if design_options is None else design_options))
     except NO_CONTROLLER as exc:
         out["seconds"]["design"] = time.perf_counter() - t1
         out["checks"].append(_check(_FAILED_CHECK.get(type(exc).__name__, "design"), False, exc.message))

@@ -1,6 +1,12 @@
 """The MPC's quadratic program set up in OSQP and solved warm-started (numpy, scipy.sparse and
 osqp only). The onboard runner solves each tick with it, and the controller design computes the
-self-tests' expected commands with it: one code path, so the self-tests replay exactly."""
+self-tests' expected commands with it: one code path, so the self-tests replay exactly.
+
+With the solver setting `unconstrained_shortcut` a tick first tries the QP's unconstrained
+minimiser, U = -H_uu^-1 q_u with the swing slacks at zero: where it satisfies every constraint
+(input, rate and swing bounds) it is the QP's exact optimum (the slacks' cost is non-negative on
+e >= 0, and H does not couple them to the inputs), found in a few tens of microseconds; OSQP
+solves only the ticks where a bound binds (issue 26: the tick's p99)."""
 
 from __future__ import annotations
 
@@ -29,6 +35,13 @@ class MPCSolver:
         self.rate_step = float(b["rate_limit"]) * float(design["ts"])
         settings = {**settings, "verbose": False}  # never a banner on stdout (--json, the vehicle's tick)
         self.shifted_warm_start = bool(settings.pop("shifted_warm_start", False))
+        self.unconstrained_shortcut = bool(settings.pop("unconstrained_shortcut", False))
+        n_u = self.qp.horizon * self.nu
+        #: the unconstrained minimiser's gain -H_uu^-1 (on q's input part) and the constraint rows' input
+        #: columns; the plan a shortcut tick leaves for OSQP's next warm start
+        self._gain = -np.linalg.inv(self.qp.hessian[:n_u, :n_u]) if self.unconstrained_shortcut else None
+        self._rows = np.ascontiguousarray(self.qp.A[:, :n_u]) if self.unconstrained_shortcut else None
+        self._shortcut_plan = None
         self.solver = osqp.OSQP()
         hessian = sparse.triu(sparse.csc_matrix(self.qp.hessian), format="csc")
         q, lo, hi = self.qp.vectors(np.zeros(design["A"].shape[0]), np.zeros(len(design["velocity_outputs"])),
@@ -39,6 +52,15 @@ class MPCSolver:
     def cold_start(self) -> None:
         """Forget the previous plan (the next solve starts from zero)."""
         self.solver.warm_start(x=np.zeros(self.qp.hessian.shape[0]), y=np.zeros(self.qp.A.shape[0]))
+        self._shortcut_plan = None
+
+    def _unconstrained(self, q, lo, hi):
+        """The unconstrained minimiser (inputs; slacks zero) where it satisfies every constraint, else None."""
+        plan = self._gain @ q[: self._gain.shape[0]]
+        rows = self._rows @ plan
+        if np.all(rows >= lo) and np.all(rows <= hi):
+            return plan
+        return None
 
     def solve(self, state, reference, previous_input) -> np.ndarray:
         """First command [m/s^2] from a model state, references and the previous command, clipped
@@ -47,6 +69,16 @@ class MPCSolver:
         r = np.asarray(reference, dtype=float)
         previous_input = np.asarray(previous_input, dtype=float)
         q, lo, hi = self.qp.vectors(x, r, previous_input - self.u_bar)
+        plan = self._unconstrained(q, lo, hi) if self.unconstrained_shortcut else None
+        if plan is not None:
+            self.status, self.iterations, self._shortcut_plan = "solved", 0, plan
+            return self._bounded(plan[: self.nu], previous_input)
+        if self._shortcut_plan is not None:  # OSQP starts from the last shortcut's plan (duals: none bound)
+            start = np.zeros(self.qp.hessian.shape[0])
+            start[: len(self._shortcut_plan)] = self._shortcut_plan
+            shift = self.qp.shift_variables if self.shifted_warm_start else slice(None)
+            self.solver.warm_start(x=start[shift], y=np.zeros(self.qp.A.shape[0]))
+            self._shortcut_plan = None
         self.solver.update(q=q, l=lo, u=hi)
         result = self.solver.solve(raise_error=False)
         self.status = result.info.status
@@ -55,6 +87,10 @@ class MPCSolver:
             raise DataError(f"QP solver failed ({self.status})", self.path)
         if self.shifted_warm_start:  # start the next solve from this plan advanced by one step
             self.solver.warm_start(x=result.x[self.qp.shift_variables], y=result.y[self.qp.shift_rows])
-        u = result.x[: self.nu] + self.u_bar
+        return self._bounded(result.x[: self.nu], previous_input)
+
+    def _bounded(self, first, previous_input) -> np.ndarray:
+        """The first centred input as a command [m/s^2], clipped to the rate and input bounds."""
+        u = first + self.u_bar
         u = np.clip(u, previous_input - self.rate_step, previous_input + self.rate_step)
         return np.clip(u, self.accel_min, self.accel_max)

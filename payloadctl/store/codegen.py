@@ -181,6 +181,9 @@ def emit(runner, folder) -> list[str]:
     Only what a previous emit wrote there (listed in MARKER) is replaced; a foreign file in the
     way is refused (SettingError) before anything is written. Every file is written atomically."""
     folder = Path(folder)
+    if getattr(runner.mpc, "unconstrained_shortcut", False):
+        raise SettingError("the controller's solver setting unconstrained_shortcut has no C counterpart: "
+                           "export the controller without it for --codegen", runner.path)
     if folder.exists() and not folder.is_dir():
         raise SettingError("codegen output exists and is not a folder", str(folder))
     make_folder(folder)
