@@ -316,8 +316,11 @@ class Handover:
             return None
         start, self.probe_from = self.probe_from, None
         self.next_identification = start + s.watch_every_s
-        return Request(t, self.flight_so_far(t - start), [], "watch",
-                       {"method": "recursive", "recursive_delays": s.recursive_delays})
+        return Request(t, self.flight_so_far(t - start), [], "watch", {
+            "method": "recursive", "recursive_delays": s.recursive_delays,
+            # a least-squares fit of a lightly damped pendulum on 10 s may land just outside the unit
+            # circle: projected onto it (the structured model and its guard decide what flies)
+            "design_options": {**INFLIGHT_DESIGN, "stabilise": True}})
 
     def deliver(self, request: Request, design, checks: dict, wall_s: float, runner=None) -> None:
         """The result of `request`, usable from request.t + latency_s (None: + `wall_s`, its measured
