@@ -343,23 +343,27 @@ class Handover:
                                 "checks": checks["checks"]})
             if checks["swing_mode"] is not None:
                 self.last_mode = checks["swing_mode"]
-            if request.kind == "watch" and self.engaged is not None:
-                swapped = False
-                if runner is not None:
-                    off = checks["swing_mode"]["omega"] / self.engaged[1]["swing_mode"]["omega"] - 1.0
-                    if abs(off) > self.settings.change:  # the payload changed: fly the new controller
-                        runner.reset()
-                        self.engaged, swapped = (runner, checks), True
-                        self._decide(t, "swap", f"a probe's swing mode is {100 * off:+.1f}% from the engaged "
-                                     f"controller's (more than {100 * self.settings.change:g}%)")
-                if (runner is None or swapped) and self.probe_from is None:
-                    # a failed probe (the payload changing under it?) or a new controller: probe again now
-                    self.next_identification = min(self.next_identification, t)
-                continue
             if request.kind == "watch":
+                if self.engaged is not None:
+                    self._probed(t, runner, checks)
                 continue
             # the newest evidence while the PID flies: a passing controller waits, a failure withdraws it
             self.ready = (runner, checks) if runner is not None and self.engaged is None else None
+
+    def _probed(self, t: float, runner, checks: dict) -> None:
+        """A probe's result while a controller flies: its controller (`runner`, None where it failed)
+        replaces the engaged one when its swing mode moved more than `change`; a failed probe (the
+        payload changing under it?) or a swap starts the next probe at once."""
+        swapped = False
+        if runner is not None:
+            off = checks["swing_mode"]["omega"] / self.engaged[1]["swing_mode"]["omega"] - 1.0
+            if abs(off) > self.settings.change:  # the payload changed: fly the new controller
+                runner.reset()
+                self.engaged, swapped = (runner, checks), True
+                self._decide(t, "swap", f"a probe's swing mode is {100 * off:+.1f}% from the engaged "
+                             f"controller's (more than {100 * self.settings.change:g}%)")
+        if (runner is None or swapped) and self.probe_from is None:
+            self.next_identification = min(self.next_identification, t)
 
     def _runner(self, document):
         return self.runner_factory(document)
