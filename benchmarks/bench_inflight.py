@@ -9,13 +9,15 @@ flight of another seed, engaged at the same instant; the identifications' wall t
 cost with the recursive identifier running (the recording and RLS update alone, and the whole tick
 with the MPC; the thread's CPU time in the table, wall times in the JSON lines). The payload
 changes at 90 s of 150 s (CHANGES: a 1 m cable lengthened to 2 m, a 2 m one shortened to 0.5 m,
-the 1 m payload's mass 0.2 -> 0.3 kg): the time from the change to the new controller (the first
-swap after it: a probe of the engaged controller identified a swing mode more than 10 % away),
+the 1 m payload's mass 0.2 -> 0.3 kg), flown with probes every 15 s (HandoverSettings.watch_every_s;
+the flights from take-off without, unless --probe-every): the time from the change to the new
+controller (the first swap after it: a probe of the engaged controller identified a swing mode more
+than 10 % away),
 the swing between the change and the swap and after it against the PID's over the same spans
 (no oscillation in between?), and any disengagement. One JSON line per case, then tables.
 
     python benchmarks/bench_inflight.py [--seeds 11,12,13] [--payloads l0.5,l1,l2,double] [--duration 150]
-        [--latency 2|measured] [--changes l1-l2,l2-l0.5,l1-m0.3] [--no-change]
+        [--latency 2|measured] [--probe-every S] [--changes l1-l2,l2-l0.5,l1-m0.3] [--no-change] [--no-take-off]
 """
 
 from __future__ import annotations
@@ -76,18 +78,19 @@ def _rms(result, first, last=None):
     return float(np.sqrt(np.mean(a * a))) if a.size else None
 
 
-def case(name: str, seed: int, duration: float, offline: dict, change=None, latency_s: float | None = 2.0) -> dict:
+def case(name: str, seed: int, duration: float, offline: dict, change=None, latency_s: float | None = 2.0,
+         probe_every_s: float | None = None) -> dict:
     """One in-flight flight against the PID and the offline controller (the module docstring)."""
-    return _fly(name, seed, duration, offline, change, latency_s)[0]
+    return _fly(name, seed, duration, offline, change, latency_s, probe_every_s)[0]
 
 
-def _fly(name, seed, duration, offline, change, latency_s):
+def _fly(name, seed, duration, offline, change, latency_s, probe_every_s=None):
     params = PAYLOADS[name]
     schedule = random_step_schedule(duration, seed=seed)
     t0 = time.perf_counter()
     with single_threaded_blas():
         result, hook = fly_identifying(params, schedule, duration, Runner, seed, payload_change=change,
-                                       settings=HandoverSettings(latency_s=latency_s))
+                                       settings=HandoverSettings(latency_s=latency_s, watch_every_s=probe_every_s))
     wall = time.perf_counter() - t0
     pid = simulate(params, schedule, duration, seed, payload_change=change)
     report = span_report(result, pid, hook)
@@ -109,11 +112,11 @@ def _fly(name, seed, duration, offline, change, latency_s):
     return out, result, pid
 
 
-def change_case(change: str, seed: int, latency_s) -> dict:
+def change_case(change: str, seed: int, latency_s, probe_every_s: float = 15.0) -> dict:
     """A payload change mid-flight (CHANGES[change] at CHANGE_AT_S): case's report plus the time from
     the change to the new controller and the swing between them and after (against the PID's)."""
     name, changed = CHANGES[change]
-    r, result, pid = _fly(name, seed, CHANGE_FLIGHT_S, {}, (CHANGE_AT_S, changed), latency_s)
+    r, result, pid = _fly(name, seed, CHANGE_FLIGHT_S, {}, (CHANGE_AT_S, changed), latency_s, probe_every_s)
     swaps = [e["t_s"] for e in r["events"] if e["event"] == "swap" and e["t_s"] >= CHANGE_AT_S]
     r["change"], r["new_controller_after_change_s"] = change, (round(swaps[0] - CHANGE_AT_S, 2) if swaps else None)
     r["disengaged_after_change"] = any(e["event"] == "disengage" and e["t_s"] >= CHANGE_AT_S for e in r["events"])
@@ -155,6 +158,8 @@ def main(argv=None) -> None:
     ap.add_argument("--duration", type=float, default=150.0)
     ap.add_argument("--latency", default="2",
                     help="s of flight from an identification's data end to its use, or 'measured': its wall time")
+    ap.add_argument("--probe-every", type=float, default=None,
+                    help="s between probes of the flights from take-off (default none; the change scenarios: 15)")
     ap.add_argument("--changes", default=",".join(CHANGES), help="the payload-change scenarios (CHANGES)")
     ap.add_argument("--change", action=argparse.BooleanOptionalAction, default=True,
                     help="also the payload-change scenarios")
@@ -174,14 +179,14 @@ def main(argv=None) -> None:
         rows = []
         for seed in seeds:
             for name in names:
-                rows.append(case(name, seed, a.duration, offline, latency_s=latency))
+                rows.append(case(name, seed, a.duration, offline, latency_s=latency, probe_every_s=a.probe_every))
                 print(json.dumps(rows[-1]), flush=True)
         print(table(rows))
     if a.change:
         changed = []
         for seed in seeds:
             for change in a.changes.split(","):
-                changed.append(change_case(change, seed, latency))
+                changed.append(change_case(change, seed, latency, a.probe_every or 15.0))
                 print(json.dumps(changed[-1]), flush=True)
         print(change_table(changed))
 

@@ -74,7 +74,8 @@ def test_identify_in_flight_engages_beats_the_pid_and_swaps_after_a_payload_chan
     params, schedule = SimParams(length=1.0), random_step_schedule(60, seed=1)
     longer = dataclasses.replace(params, length=2.0)
     change = (40.0, longer)
-    result, hook = fly_identifying(params, schedule, 60, Runner, seed=1, settings=HandoverSettings(), payload_change=change)
+    result, hook = fly_identifying(params, schedule, 60, Runner, seed=1, settings=HandoverSettings(watch_every_s=15.0),
+                                   payload_change=change)
     report = span_report(result, simulate(params, schedule, 60, seed=1, payload_change=change), hook)
     events = hook.handover.events
     kinds = [e["event"] for e in events]
@@ -140,6 +141,7 @@ def test_inflight_options_are_checked_before_any_work(tmp_path):
     out = tmp_path / "f.parquet"
     for args, says in ((["--engage-below", "4"], "need --identify-in-flight"),
                        (["--change-at", "30"], "--change-at takes --change-length"),
+                       (["--probe-every", "20"], "--probe-every needs --identify-in-flight"),
                        (["--identify-in-flight", "--mavlink", "udp:127.0.0.1:0"], "run-controller --identify-in-flight")):
         r = run_cli("simulate", "-o", out, "--duration", "20", *args, check=2)
         assert says in r.stderr and "Traceback" not in r.stderr

@@ -128,13 +128,14 @@ def simulate_command(
     speed_up: float = typer.Option(1.0, "--speed-up", help="With --mavlink: run this many times faster than real time [1] (the clock in the messages stays the vehicle's); give the peer the same (run-controller --speed-up)."),
     offboard_loss: float = typer.Option(1.0, "--offboard-loss-timeout", help="With --mavlink: PX4's COM_OF_LOSS_T [s of vehicle time]: OFFBOARD falls back to hold (AUTO.LOITER) when no valid setpoint came for this long."),
     peer_timeout: float = typer.Option(30.0, "--peer-timeout", help="With --mavlink: give up (exit 3) when no peer HEARTBEAT arrives within this [s of wall time]."),
-    identify_in_flight: bool = typer.Option(False, "--identify-in-flight", help="Identify in the air: the PID flies from take-off; every --identify-every s the flight so far is searched (DMDc), a controller designed and guarded (its swing mode against the identified model's and the recursive model's); the MPC takes over only when one passes, the swing is below --engage-below and no setpoint changed for 3 s, and hands back to the PID when the swing grows past twice the controller's soft swing bound. While it flies, every 15 s a 10 s probe (a +-0.3 m/s^2 dither on its command) is identified, and a controller whose swing mode moved more than 10 % (a payload change) replaces it. Reports the engagement time and the swing before and after it against the PID alone (with --compare pid); an identification's result is used 2 s of flight after its data end."),
+    identify_in_flight: bool = typer.Option(False, "--identify-in-flight", help="Identify in the air: the PID flies from take-off; every --identify-every s the flight so far is searched (DMDc), a controller designed and guarded (its swing mode against the identified model's and the recursive model's); the MPC takes over only when one passes, the swing is below --engage-below and no setpoint changed for 3 s, and hands back to the PID when the swing grows past twice the controller's soft swing bound. Reports the engagement time and the swing before and after it against the PID alone (with --compare pid); an identification's result is used 2 s of flight after its data end."),
     engage_below: float | None = typer.Option(None, "--engage-below", min=0.1, max=45.0, help="With --identify-in-flight: engage the MPC only while the swing (its largest over the last swing period) is below this [deg] (default: half the controller's soft swing bound, 5.2 deg at the default reference acceleration)."),
     identify_every: float = typer.Option(5.0, "--identify-every", min=1.0, max=120.0, help="With --identify-in-flight: seconds of flight between identifications while the PID flies [s] (the first after 15 s)."),
     inflight_log: Path | None = writes(typer.Option(None, "--log", help="With --identify-in-flight: write every identification and decision here, one JSON object a line (times in s from take-off; wall_s the identification's wall time).", dir_okay=False)),
     change_at: float | None = typer.Option(None, "--change-at", min=0.0, help="Change the payload mid-flight at this time [s from the start] (a payload picked up or dropped, a cable winched): to --change-length and/or --change-mass; the autopilot is not told."),
     change_length: float | None = typer.Option(None, "--change-length", min=0.05, max=50.0, help="With --change-at: the cable length from then on [m] (double: the upper link)."),
     change_mass: float | None = typer.Option(None, "--change-mass", help="With --change-at: the payload mass from then on [kg] (double: the upper mass)."),
+    probe_every: float | None = typer.Option(None, "--probe-every", min=10.0, max=600.0, help="With --identify-in-flight: while the MPC flies, start a 10 s probe every this many seconds [s] (a +-0.3 m/s^2 dither on its command, the probe's data identified by the recursive fit) and swap in a controller whose swing mode moved more than 10 % (a payload picked up or dropped, a cable length change); the dither costs swing (default: no probes)."),
     as_json: bool = JSON_OPTION,
 ) -> None:
     """Simulate a flight of a velocity-controlled multirotor carrying a suspended payload.
@@ -146,6 +147,8 @@ def simulate_command(
     """
     fmt = output_format(output)
     compared = _compare_list(compare, compare_pid, controller_file or mavlink or identify_in_flight or None, shaper_from)
+    if probe_every is not None and not identify_in_flight:
+        raise UsageError("--probe-every needs --identify-in-flight")
     _check_inflight(identify_in_flight, engage_below, identify_every, inflight_log, controller_file, mavlink,
                     change_at, change_length, change_mass)
     if scenario not in (None, "disturbance"):
@@ -205,7 +208,8 @@ def simulate_command(
         from ..runner import Runner
 
         hook = InflightHook(lambda document: Runner(document, limits=profile.limits), profile.ts,
-                            HandoverSettings(identify_every_s=identify_every, engage_below_deg=engage_below))
+                            HandoverSettings(identify_every_s=identify_every, engage_below_deg=engage_below,
+                                             watch_every_s=probe_every))
         info(f"identifying in flight every {identify_every:g} s from {hook.handover.settings.first_after_s:g} s on "
              f"({duration:g} s of simulated flight)")
         with options({"duration": "--duration", "change_at": "--change-at"}):

@@ -175,7 +175,8 @@ class HandoverSettings:
     quiet_s [s]: no setpoint change for this long before engaging; agree [1]: an identification's
     swing mode agrees with the recursive model's or the previous identification's within this (its
     "consistent" check); watch_every_s, watch_s [s]: while a controller flies, a probe starts every
-    watch_every_s: for watch_s a dither of +-dither_mps2 [m/s^2] (each axis, held 0.3-1.5 s at random)
+    watch_every_s (None: no probes; the dither costs swing, 1.3-1.8x the undithered controller's
+    RMS at 15 s): for watch_s a dither of +-dither_mps2 [m/s^2] (each axis, held 0.3-1.5 s at random)
     rides on the controller's command, and the probe's data alone are identified by the recursive
     fit (identify_for_control's method "recursive": data flown under an undithered MPC identify
     poorly, its swing damped and its input a function of its state); change [1]: a passing probe
@@ -193,7 +194,7 @@ class HandoverSettings:
     disengage_above_deg: float | None = None
     quiet_s: float = 3.0
     agree: float = 0.05
-    watch_every_s: float = 15.0
+    watch_every_s: float | None = None
     watch_s: float = 10.0
     dither_mps2: float = 0.3
     change: float = 0.10
@@ -201,7 +202,7 @@ class HandoverSettings:
     recursive_delays: int = 20
 
     def __post_init__(self):
-        for name in ("identify_every_s", "first_after_s", "window_s", "watch_every_s", "watch_s"):
+        for name in ("identify_every_s", "first_after_s", "window_s", "watch_s"):
             if not getattr(self, name) > 0:
                 raise DataError(f"{name} must be positive, got {getattr(self, name)}")
         for name in ("engage_below_deg", "disengage_above_deg"):
@@ -212,7 +213,7 @@ class HandoverSettings:
             raise DataError(f"latency_s must be non-negative, got {self.latency_s}")
         if not 0 <= self.dither_mps2 <= 2.0:
             raise DataError(f"dither_mps2 must be in [0, 2] m/s^2, got {self.dither_mps2}")
-        if not self.watch_s <= self.watch_every_s:
+        if self.watch_every_s is not None and not self.watch_s <= self.watch_every_s:
             raise DataError(f"a probe (watch_s {self.watch_s} s) must fit between probes (watch_every_s {self.watch_every_s} s)")
 
 
@@ -311,8 +312,9 @@ class Handover:
             self.next_identification = t + s.identify_every_s
             modes = [m for m in (self.recursive_mode(), self.last_mode) if m is not None]
             return Request(t, self.flight_so_far(s.window_s), modes, "identify")
-        if self.probe_from is None:  # the dither on from now; identify when it has flown watch_s
+        if self.probe_from is None:  # the dither on from now (from zero); identify when it has flown watch_s
             self.probe_from, self.next_identification = t, t + s.watch_s
+            self._dither, self._dither_switch = np.zeros(2), -math.inf
             return None
         start, self.probe_from = self.probe_from, None
         self.next_identification = start + s.watch_every_s
@@ -402,7 +404,8 @@ class Handover:
             if amplitude < engage and t - self._reference_changed >= self.settings.quiet_s:
                 runner.reset()
                 self.engaged, self.ready = (runner, checks), None
-                self.next_identification = t + self.settings.watch_every_s
+                w = self.settings.watch_every_s
+                self.next_identification = None if w is None else t + w
                 self.first_engaged_s = self._rel(t) if self.first_engaged_s is None else self.first_engaged_s
                 self._decide(t, "engage", f"swing {math.degrees(amplitude):.1f} deg over the last period "
                              f"< {math.degrees(engage):.1f} deg, no setpoint change for {self.settings.quiet_s:g} s")
