@@ -135,7 +135,7 @@ def simulate_command(
     change_at: float | None = typer.Option(None, "--change-at", min=0.0, help="Change the payload mid-flight at this time [s from the start] (a payload picked up or dropped, a cable winched): to --change-length and/or --change-mass; the autopilot is not told."),
     change_length: float | None = typer.Option(None, "--change-length", min=0.05, max=50.0, help="With --change-at: the cable length from then on [m] (double: the upper link)."),
     change_mass: float | None = typer.Option(None, "--change-mass", help="With --change-at: the payload mass from then on [kg] (double: the upper mass)."),
-    probe_every: float | None = typer.Option(None, "--probe-every", min=10.0, max=600.0, help="With --identify-in-flight: while the MPC flies, start a 10 s probe every this many seconds [s] (a +-0.3 m/s^2 dither on its command, the probe's data identified by the recursive fit) and swap in a controller whose swing mode moved more than 10 % (a payload picked up or dropped, a cable length change); the dither costs swing (default: no probes)."),
+    probe_every: float | None = typer.Option(None, "--probe-every", min=10.0, max=600.0, help="With --identify-in-flight: while the MPC flies, start a 10 s probe every this many seconds [s] (a +-0.3 m/s^2 dither on its north command, the probe's data identified by the recursive fit) and swap in a controller whose swing mode moved more than 10 % (a payload picked up or dropped, a cable length change); the dither costs swing (default: no probes)."),
     as_json: bool = JSON_OPTION,
 ) -> None:
     """Simulate a flight of a velocity-controlled multirotor carrying a suspended payload.

@@ -13,8 +13,9 @@ check, the swing is small and no setpoint step is in progress; it disengages bac
 the swing grows past a bound or the controller fails a tick, and re-identifies on what it sees
 after. A `RecursiveDMDc` (models.recursive) runs every tick: an identification passes only when its
 swing mode agrees with the recursive model's or the previous identification's. While a controller
-flies, identification watches the recent flight and replaces the controller when the swing mode
-moved (a payload picked up or dropped, a cable length change). Core module: flight tables and arrays in, controller
+flies, probes (HandoverSettings.watch_every_s, off by default: a dither on the MPC's command, the
+probe's data identified by the recursive fit) replace the controller when the swing mode moved (a
+payload picked up or dropped, a cable length change). Core module: flight tables and arrays in, controller
 documents and JSON-able events out, no files; the caller runs identifications (in simulated time,
 a thread or a worker process) and hands the results back with `deliver`.
 """
@@ -176,7 +177,7 @@ class HandoverSettings:
     swing mode agrees with the recursive model's or the previous identification's within this (its
     "consistent" check); watch_every_s, watch_s [s]: while a controller flies, a probe starts every
     watch_every_s (None: no probes; the dither costs swing, 1.3-1.8x the undithered controller's
-    RMS at 15 s): for watch_s a dither of +-dither_mps2 [m/s^2] (each axis, held 0.3-1.5 s at random)
+    RMS at 15 s): for watch_s a dither of +-dither_mps2 [m/s^2] (north, held 0.3-1.5 s at random)
     rides on the controller's command, and the probe's data alone are identified by the recursive
     fit (identify_for_control's method "recursive": data flown under an undithered MPC identify
     poorly, its swing damped and its input a function of its state); change [1]: a passing probe
@@ -438,12 +439,14 @@ class Handover:
         return math.nan, math.nan
 
     def _dithered(self, t: float, runner, out: dict, signals: dict) -> dict:
-        """The controller's command `out` with the probe's dither added (a random +-dither_mps2
-        per axis, held 0.3-1.5 s), within the controller's and the vehicle's acceleration bounds
+        """The controller's command `out` with the probe's dither added (a random +-dither_mps2 on
+        the north axis, held 0.3-1.5 s), within the controller's and the vehicle's acceleration bounds
         and the vehicle's jerk bound from the setpoint in effect; the runner told what flies (its
         estimator predicts with the command applied)."""
         if t + 1e-9 >= self._dither_switch:
-            self._dither = self.settings.dither_mps2 * self._dither_rng.choice((-1.0, 1.0), size=2)
+            # north only: the axis the recursive fit identifies (an east dither only costs swing, and on a
+            # vehicle flying north alone it winds the east disturbance estimate up to the input bound)
+            self._dither = self.settings.dither_mps2 * self._dither_rng.choice((-1.0, 1.0), size=2) * (1.0, 0.0)
             self._dither_switch = t + self._dither_rng.uniform(0.3, 1.5)
         names = list(runner.inputs)
         previous = np.array([float(signals.get(n, 0.0)) for n in names])
