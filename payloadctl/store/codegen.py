@@ -183,7 +183,7 @@ def emit(runner, folder) -> list[str]:
     folder = Path(folder)
     if getattr(runner.mpc, "unconstrained_shortcut", False):
         raise SettingError("the controller's solver setting unconstrained_shortcut has no C counterpart: "
-                           "export the controller without it for --codegen", runner.path)
+                           "export the controller without it to generate C code", runner.path)
     if folder.exists() and not folder.is_dir():
         raise SettingError("codegen output exists and is not a folder", str(folder))
     make_folder(folder)
