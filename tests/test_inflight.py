@@ -149,9 +149,9 @@ def test_inflight_options_are_checked_before_any_work(tmp_path):
 
 
 def test_the_unconstrained_shortcut_is_the_qp_optimum(tmp_path):
-    """The solver's unconstrained_shortcut (the in-flight controllers' tick): where no bound binds its
-    command is the QP's optimum (OSQP run to 1e-9 from a cold start), taken without OSQP (0
-    iterations); where a bound binds OSQP solves, and both still agree."""
+    """The solver's unconstrained_shortcut (the in-flight controllers' tick): where no bound binds, or
+    input bounds alone, its command is the QP's optimum (OSQP run to 1e-9 from a cold start), taken
+    without OSQP (0 iterations); where a rate or swing bound binds OSQP solves, and both still agree."""
     from mpc_helpers import controller_document
 
     from payloadctl.runner import Runner
@@ -171,6 +171,20 @@ def test_the_unconstrained_shortcut_is_the_qp_optimum(tmp_path):
         np.testing.assert_allclose(got, exact.solve(state, reference, previous), atol=1e-6)
     shortcut = sum(i == 0 for i in iterations)
     assert 6 <= shortcut <= len(iterations) - 6  # both paths taken
+    # where input bounds alone bind (no swing bound, a loose rate bound), the active sets solve every tick
+    loose = {"accel_limit": 1.0, "rate_limit": 400.0, "swing_limit_deg": None}
+    fast = Runner(controller_document(length=0.7, bounds=loose, solver={**tight, "unconstrained_shortcut": True})[0])
+    exact = Runner(controller_document(length=0.7, bounds=loose, solver=tight)[0])
+    saturated = 0
+    for k in range(24):
+        state = rng.standard_normal(fast.A.shape[0]) * (0.02 if k % 3 == 0 else 0.5)
+        reference, previous = [rng.uniform(-1, 1)], [rng.uniform(-0.5, 0.5)]
+        got = fast.solve(state, reference, previous)
+        assert fast.iterations == 0
+        exact.mpc.cold_start()
+        np.testing.assert_allclose(got, exact.solve(state, reference, previous), atol=1e-6)
+        saturated += bool(np.isclose(abs(got[0]), 1.0))
+    assert saturated >= 6
     from payloadctl.errors import SettingError
     from payloadctl.store import codegen
 

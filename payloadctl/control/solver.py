@@ -54,12 +54,32 @@ class MPCSolver:
         self.solver.warm_start(x=np.zeros(self.qp.hessian.shape[0]), y=np.zeros(self.qp.A.shape[0]))
         self._shortcut_plan = None
 
-    def _unconstrained(self, q, lo, hi):
-        """The unconstrained minimiser (inputs; slacks zero) where it satisfies every constraint, else None."""
-        plan = self._gain @ q[: self._gain.shape[0]]
-        rows = self._rows @ plan
-        if np.all(rows >= lo) and np.all(rows <= hi):
-            return plan
+    def _unconstrained(self, q, lo, hi, rounds: int = 8):
+        """The QP's optimum where at most input bounds bind (slacks zero), else None: the unconstrained
+        minimiser, then active sets of input bounds (z = z_free - G_W y, y = G_WW^-1 (z_free_W - b_W),
+        G = H_uu^-1), accepted only where the KKT conditions hold: every row within its bounds, each
+        bound's multiplier of its side's sign (convex: the global optimum)."""
+        n_u = self._gain.shape[0]
+        free = self._gain @ q[:n_u]
+        plan, active, bound = free, np.zeros(0, dtype=int), np.zeros(0)
+        for _ in range(rounds):
+            rows = self._rows @ plan
+            low, high = rows < lo - 1e-9, rows > hi + 1e-9  # an active bound holds to rounding
+            if not (low.any() or high.any()):
+                return plan
+            if (low[n_u:] | high[n_u:]).any():
+                return None  # a rate or swing bound binds: OSQP
+            add = np.setdiff1d(np.flatnonzero(low[:n_u] | high[:n_u]), active)
+            active = np.concatenate([active, add])
+            bound = np.concatenate([bound, np.where(high[add], hi[add], lo[add])])
+            while active.size:
+                g = -self._gain[:, active]  # G's columns of the active inputs
+                y = np.linalg.solve(g[active], free[active] - bound)
+                wrong = np.where(bound >= hi[active], y < 0, y > 0)  # upper: y >= 0; lower: y <= 0
+                if not wrong.any():
+                    break
+                active, bound = active[~wrong], bound[~wrong]
+            plan = free - g @ y if active.size else free
         return None
 
     def solve(self, state, reference, previous_input) -> np.ndarray:
