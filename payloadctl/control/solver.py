@@ -3,10 +3,12 @@ osqp only). The onboard runner solves each tick with it, and the controller desi
 self-tests' expected commands with it: one code path, so the self-tests replay exactly.
 
 With the solver setting `unconstrained_shortcut` a tick first tries the QP's unconstrained
-minimiser, U = -H_uu^-1 q_u with the swing slacks at zero: where it satisfies every constraint
-(input, rate and swing bounds) it is the QP's exact optimum (the slacks' cost is non-negative on
-e >= 0, and H does not couple them to the inputs), found in a few tens of microseconds; OSQP
-solves only the ticks where a bound binds (issue 26: the tick's p99)."""
+minimiser, U = -H_uu^-1 q_u with the swing slacks at zero, then, where only input bounds are
+violated, a few active sets of them: a point meeting every constraint whose bound multipliers
+have their sides' signs satisfies the KKT conditions, so it is the QP's exact optimum (the slacks'
+cost is non-negative on e >= 0, and H does not couple them to the inputs), found in tens to a few
+hundred microseconds; OSQP solves only the ticks where a rate or swing bound binds (issue 26: the
+tick's p99)."""
 
 from __future__ import annotations
 
