@@ -65,15 +65,13 @@ class MPCSolver:
         free = self._gain @ q[:n_u]
         plan, active, bound = free, np.zeros(0, dtype=int), np.zeros(0)
         for _ in range(rounds):
-            rows = self._rows @ plan
-            low, high = rows < lo - 1e-9, rows > hi + 1e-9  # an active bound holds to rounding
-            if not (low.any() or high.any()):
-                return plan
-            if (low[n_u:] | high[n_u:]).any():
-                return None  # a rate or swing bound binds: OSQP
-            add = np.setdiff1d(np.flatnonzero(low[:n_u] | high[:n_u]), active)
+            # the input-bound rows are the plan itself (condense: identity rows first); an active one holds to rounding
+            add = np.setdiff1d(np.flatnonzero((plan < lo[:n_u] - 1e-9) | (plan > hi[:n_u] + 1e-9)), active)
+            if not add.size:
+                rows = self._rows @ plan  # then the rate and swing rows
+                return plan if np.all(rows[n_u:] >= lo[n_u:] - 1e-9) and np.all(rows[n_u:] <= hi[n_u:] + 1e-9) else None
             active = np.concatenate([active, add])
-            bound = np.concatenate([bound, np.where(high[add], hi[add], lo[add])])
+            bound = np.concatenate([bound, np.where(plan[add] > hi[add], hi[add], lo[add])])
             while active.size:
                 g = -self._gain[:, active]  # G's columns of the active inputs
                 y = np.linalg.solve(g[active], free[active] - bound)
