@@ -59,25 +59,54 @@ def test_compiled_update_is_the_reference():
     np.testing.assert_allclose(P2, P1, rtol=1e-12)
 
 
-def test_identify_in_flight_engages_and_beats_the_pid():
+def test_identify_in_flight_engages_beats_the_pid_and_swaps_after_a_payload_change():
     """From take-off on a 1 m pendulum: the PID flies, identifications agree by 29.5 s, the MPC engages
-    at a small swing and damps it to well under the PID's over the same span (same seed and noise)."""
+    at a small swing and damps it to well under the PID's over the same span (same seed and noise).
+    The cable is lengthened to 2 m at 40 s: the first probe after it (a dither on the MPC's command,
+    its 10 s identified by the recursive fit) finds the 2 m pendulum and its controller replaces the
+    1 m one within 20 s, the MPC flying throughout."""
+    import dataclasses
+
     from payloadctl.control.inflight import HandoverSettings, fly_identifying, span_report
+    from payloadctl.runner import Runner
     from payloadctl.sim import SimParams, random_step_schedule, simulate
 
-    params, schedule = SimParams(length=1.0), random_step_schedule(45, seed=1)
-    from payloadctl.runner import Runner
-
-    result, hook = fly_identifying(params, schedule, 45, Runner, seed=1, settings=HandoverSettings(watch_every_s=60.0))
-    report = span_report(result, simulate(params, schedule, 45, seed=1), hook)
-    events = [e["event"] for e in hook.handover.events]
-    assert events.count("engage") == 1 and "disengage" not in events
-    engage = next(e for e in hook.handover.events if e["event"] == "engage")
-    passed = [e for e in hook.handover.events if e["event"] == "identification" and e["passed"]]
+    params, schedule = SimParams(length=1.0), random_step_schedule(60, seed=1)
+    longer = dataclasses.replace(params, length=2.0)
+    change = (40.0, longer)
+    result, hook = fly_identifying(params, schedule, 60, Runner, seed=1, settings=HandoverSettings(watch_every_s=15.0),
+                                   payload_change=change)
+    report = span_report(result, simulate(params, schedule, 60, seed=1, payload_change=change), hook)
+    events = hook.handover.events
+    kinds = [e["event"] for e in events]
+    assert kinds.count("engage") == 1 and "disengage" not in kinds
+    engage = next(e for e in events if e["event"] == "engage")
+    passed = [e for e in events if e["event"] == "identification" and e["passed"]]
     assert passed and passed[0]["t_s"] <= engage["t_s"] <= 35.0
     assert abs(passed[0]["swing_mode"]["omega"] / params.swing_frequency - 1) < 0.05
     assert report["before"]["ratio"] == pytest.approx(1.0)  # the PID flew alone until then
-    assert report["after"]["ratio"] < 0.6
+    swap = next(e for e in events if e["event"] == "swap")
+    probe = events[events.index(swap) - 1]
+    assert probe["kind"] == "watch" and probe["data_end_s"] - probe["data_s"] >= 40.0  # on data after the change
+    assert abs(probe["swing_mode"]["omega"] / longer.swing_frequency - 1) < 0.05
+    assert 40.0 < swap["t_s"] <= 60.0
+    assert report["after"]["ratio"] < 0.6 and report["after_change"]["ratio"] < 0.8
+
+
+def test_recursive_identification_for_control_from_ten_seconds_of_pid_flight():
+    """identify_for_control's recursive method on 10 s of a 2 m pendulum's PID flight: a controller
+    whose swing mode is within 3 % of the pendulum's, agreeing with the fit's own snapshot."""
+    from payloadctl.control.inflight import identify_for_control
+    from payloadctl.sim import SimParams, random_step_schedule, simulate
+
+    params = SimParams(length=2.0)
+    flight = simulate(params, random_step_schedule(40, seed=2), 40, seed=2).to_flight(0.03)
+    start = float(flight.column("time")[0])
+    design, checks = identify_for_control(flight.cut(start + 30, start + 40), method="recursive", previous_modes=[])
+    assert checks["passed"] and design is not None, checks["checks"]
+    assert checks["model"] == {"delays": 20, "rank": 40}
+    assert abs(checks["swing_mode"]["omega"] / params.swing_frequency - 1) < 0.03
+    assert [c["check"] for c in checks["checks"]] == ["search", "guard", "consistent"]
 
 
 def test_payload_change_mid_flight_changes_the_swing_frequency():
@@ -112,8 +141,54 @@ def test_inflight_options_are_checked_before_any_work(tmp_path):
     out = tmp_path / "f.parquet"
     for args, says in ((["--engage-below", "4"], "need --identify-in-flight"),
                        (["--change-at", "30"], "--change-at takes --change-length"),
+                       (["--probe-every", "20"], "--probe-every needs --identify-in-flight"),
                        (["--identify-in-flight", "--mavlink", "udp:127.0.0.1:0", "--engage-below", "4"],
                         "run-controller --identify-in-flight")):
         r = run_cli("simulate", "-o", out, "--duration", "20", *args, check=2)
         assert says in r.stderr and "Traceback" not in r.stderr
     assert not out.exists()
+
+
+def test_the_unconstrained_shortcut_is_the_qp_optimum(tmp_path):
+    """The solver's unconstrained_shortcut (the in-flight controllers' tick): where no bound binds, or
+    input bounds alone, its command is the QP's optimum (OSQP run to 1e-9 from a cold start), taken
+    without OSQP (0 iterations); where a rate or swing bound binds OSQP solves, and both still agree."""
+    from mpc_helpers import controller_document
+
+    from payloadctl.runner import Runner
+
+    tight = {"eps_abs": 1e-9, "eps_rel": 1e-9, "max_iter": 100000}
+    fast = Runner(controller_document(length=0.7, solver={**tight, "unconstrained_shortcut": True})[0])
+    exact = Runner(controller_document(length=0.7, solver=tight)[0])
+    assert fast.mpc.unconstrained_shortcut and not exact.mpc.unconstrained_shortcut
+    rng = np.random.default_rng(4)
+    iterations = []
+    for k in range(24):
+        state = rng.standard_normal(fast.A.shape[0]) * (0.02 if k % 2 else 0.5)
+        reference, previous = [rng.uniform(-1, 1)], [rng.uniform(-0.5, 0.5)]
+        got = fast.solve(state, reference, previous)
+        iterations.append(fast.iterations)
+        exact.mpc.cold_start()
+        np.testing.assert_allclose(got, exact.solve(state, reference, previous), atol=1e-6)
+    shortcut = sum(i == 0 for i in iterations)
+    assert 6 <= shortcut <= len(iterations) - 6  # both paths taken
+    # where input bounds alone bind (no swing bound, a loose rate bound), the active sets solve every tick
+    loose = {"accel_limit": 1.0, "rate_limit": 400.0, "swing_limit_deg": None}
+    fast = Runner(controller_document(length=0.7, bounds=loose, solver={**tight, "unconstrained_shortcut": True})[0])
+    exact = Runner(controller_document(length=0.7, bounds=loose, solver=tight)[0])
+    saturated = 0
+    for k in range(24):
+        state = rng.standard_normal(fast.A.shape[0]) * (0.02 if k % 3 == 0 else 0.5)
+        reference, previous = [rng.uniform(-1, 1)], [rng.uniform(-0.5, 0.5)]
+        got = fast.solve(state, reference, previous)
+        assert fast.iterations == 0
+        exact.mpc.cold_start()
+        np.testing.assert_allclose(got, exact.solve(state, reference, previous), atol=1e-6)
+        saturated += bool(np.isclose(abs(got[0]), 1.0))
+    assert saturated >= 6
+    from payloadctl.errors import SettingError
+    from payloadctl.store import codegen
+
+    with pytest.raises(SettingError, match="unconstrained_shortcut has no C counterpart"):
+        codegen.emit(fast, tmp_path / "c")
+    assert not (tmp_path / "c").exists()

@@ -135,6 +135,7 @@ def simulate_command(
     change_at: float | None = typer.Option(None, "--change-at", min=0.0, help="Change the payload mid-flight at this time [s from the start] (a payload picked up or dropped, a cable winched): to --change-length and/or --change-mass; the autopilot is not told."),
     change_length: float | None = typer.Option(None, "--change-length", min=0.05, max=50.0, help="With --change-at: the cable length from then on [m] (double: the upper link)."),
     change_mass: float | None = typer.Option(None, "--change-mass", help="With --change-at: the payload mass from then on [kg] (double: the upper mass)."),
+    probe_every: float | None = typer.Option(None, "--probe-every", min=10.0, max=600.0, help="With --identify-in-flight: while the MPC flies, start a 10 s probe every this many seconds [s] (a +-0.3 m/s^2 dither on its north command, the probe's data identified by the recursive fit) and swap in a controller whose swing mode moved more than 10 % (a payload picked up or dropped, a cable length change); the dither costs swing (default: no probes)."),
     as_json: bool = JSON_OPTION,
 ) -> None:
     """Simulate a flight of a velocity-controlled multirotor carrying a suspended payload.
@@ -146,6 +147,8 @@ def simulate_command(
     """
     fmt = output_format(output)
     compared = _compare_list(compare, compare_pid, controller_file or mavlink or identify_in_flight or None, shaper_from)
+    if probe_every is not None and not identify_in_flight:
+        raise UsageError("--probe-every needs --identify-in-flight")
     _check_inflight(identify_in_flight, engage_below, identify_every, inflight_log, controller_file, mavlink,
                     change_at, change_length, change_mass)
     if scenario not in (None, "disturbance"):
@@ -205,7 +208,8 @@ def simulate_command(
         from ..runner import Runner
 
         hook = InflightHook(lambda document: Runner(document, limits=profile.limits), profile.ts,
-                            HandoverSettings(identify_every_s=identify_every, engage_below_deg=engage_below))
+                            HandoverSettings(identify_every_s=identify_every, engage_below_deg=engage_below,
+                                             watch_every_s=probe_every))
         info(f"identifying in flight every {identify_every:g} s from {hook.handover.settings.first_after_s:g} s on "
              f"({duration:g} s of simulated flight)")
         with options({"duration": "--duration", "change_at": "--change-at"}):
