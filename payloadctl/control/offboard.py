@@ -366,7 +366,7 @@ def _failed_identification(flight, detail: str) -> dict:
 
 def identification_worker(jobs, results) -> None:
     """The identification process (spawned by InflightLink): BLAS and numba on one thread, at a lower
-    priority than the tick; each job (flight, previous_modes, agree) on `jobs` gives (controller
+    priority than the tick; each job (flight, previous_modes, agree, options) on `jobs` gives (controller
     document or None, checks, wall s) on `results` (control.inflight.identify_for_control); None ends it.
     It first rehearses on a short simulated flight, so that loading the compiled search and design
     kernels (seconds on a busy machine) happens during the flight's first 15 s, not in its first
@@ -386,11 +386,11 @@ def identification_worker(jobs, results) -> None:
         except DataError:
             pass
     while (job := jobs.get()) is not None:
-        flight, previous_modes, agree = job
+        flight, previous_modes, agree, options = job
         start = time.perf_counter()
         try:
             with single_threaded_blas():
-                design, checks = identify_for_control(flight, previous_modes=previous_modes, agree=agree)
+                design, checks = identify_for_control(flight, previous_modes=previous_modes, agree=agree, **options)
             document = None if design is None else design.document
         except Exception as exc:  # noqa: BLE001 - a failed identification is an event of the flight, not its end
             document, checks = None, _failed_identification(flight, f"{exc.__class__.__name__}: {exc}")
@@ -546,7 +546,7 @@ class InflightLink(MavlinkPeer):
             self._deliver(request, checks, started, runner)
         request = h.request(t)
         if request is not None:
-            self.jobs.put((request.flight, request.previous_modes, h.settings.agree))  # pickled by the queue's thread
+            self.jobs.put((request.flight, request.previous_modes, h.settings.agree, request.options))  # pickled by the queue's thread
             self.running = (request, time.perf_counter(), None)
 
     def _deliver(self, request, checks: dict, started: float, runner) -> None:
