@@ -215,13 +215,15 @@ def run_flight(job: dict, on_event=None, events=None) -> dict:
 
 class _Stages:
     """The stages run so far: status, command, one-line error and warnings. With `reuse`, a
-    stage whose outputs are all newer than its inputs is kept, as make would keep it."""
+    stage whose outputs are all newer than its inputs is kept, as make would keep it, with the
+    warnings the page that made them recorded for it."""
 
     def __init__(self, notify, reuse: bool = False):
         self.records: list[dict] = []
         self.warnings: list[str] = []
         self.notify = notify
         self.reuse = reuse
+        self.kept_warnings = _page_warnings() if reuse else []
         self.seconds: dict[str, float] = {}  # wall time per stage run (the --json summary's, never a file's)
 
     def ok(self, name: str) -> bool:
@@ -244,6 +246,7 @@ class _Stages:
         outputs = _outputs(name, summary_file)
         if self.reused(name, argv, summary_file):
             self.records.append({"name": name, "status": "reused", "command": command})
+            self.warnings += [w for w in self.kept_warnings if w.startswith(f"{name}: ")]
             return True
         self.notify(name)
         for stale in outputs:
@@ -333,6 +336,18 @@ def _up_to_date(outputs: list[str], inputs: list[str]) -> bool:
     return all(os.path.getmtime(i) <= oldest for i in inputs)
 
 
+def _page_warnings() -> list[str]:
+    """The warnings the flight's report.json (in this folder, from the run before) lists, or none:
+    a reused stage's are its own ("stage: warning"), as its outputs are."""
+    from ..store.atomic import read_json
+
+    try:
+        warnings = read_json("report.json")["flight"]["warnings"]
+    except (PayloadctlError, KeyError, TypeError):
+        return []
+    return [w for w in warnings if isinstance(w, str)]
+
+
 def run_command(argv: list[str], summary_file: str | None = None) -> tuple[dict | None, str | None, int, list[str]]:
     """(--json summary, one-line error or None, exit code, warnings) of one single command run
     in this process, its outputs (and the summary in `summary_file`) in a transaction of their
@@ -341,7 +356,7 @@ def run_command(argv: list[str], summary_file: str | None = None) -> tuple[dict 
     from .common import printable
 
     out, err = io.StringIO(), io.StringIO()
-    console_file = err_console.file
+    pinned = err_console._file  # None (rich's Console follows sys.stderr), as it must again after
     err_console.file = err
     error, code = None, 0
     try:
@@ -360,7 +375,7 @@ def run_command(argv: list[str], summary_file: str | None = None) -> tuple[dict 
         else:
             error, code = f"internal error: {exc.__class__.__name__}: {printable(exc)}", 1
     finally:
-        err_console.file = console_file
+        err_console.file = pinned
     warnings = [line.split("warning:", 1)[1].strip() for line in err.getvalue().splitlines() if "warning:" in line]
     if error is not None:
         return None, error, code, warnings
