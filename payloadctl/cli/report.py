@@ -45,7 +45,7 @@ def report_command(
     known_mass: float = typer.Option(None, "--known-mass", help="Known payload mass [kg]: the mass estimate's error is reported beside it."),
     output: Path = writes(typer.Option(Path("report"), "-o", "--output", help="Folder to write: DIR/<flight>/ with every stage's artefact, report.json and report.html; DIR/index.html for several flights.", file_okay=False), folder=True),
     fmt: str = typer.Option(None, "--format", "-f", help="Log format of every FLIGHT (as ingest --format; default: detected from content)."),
-    jobs: int = typer.Option(CORES, "--jobs", "-j", min=1, show_default=False, help=f"Processes the report may use, as make -j: several flights across that many worker processes (the largest logs first), one flight's closed-loop simulations in that many; 1: this process alone, one stage after another (default: this machine's cores, {CORES})."),
+    jobs: int = typer.Option(CORES, "--jobs", "-j", min=1, show_default=False, help=f"Cores the report may use, as make -j: several flights across that many worker processes (the largest logs first), one flight's closed-loop simulations in that many processes and its compiled kernels on that many threads; 1: this process alone on one core, one stage after another (default: this machine's cores, {CORES})."),
     scheduler: str = typer.Option(None, "--scheduler", help="Dask scheduler ADDRESS (or 'local' for a LocalCluster of --jobs workers), one flight per task (pip install 'payloadctl[distributed]')."),
     reuse: bool = typer.Option(False, "--reuse", help="Keep each stage whose artefacts in DIR/<flight>/ are all newer than its inputs, as make does (the Makefile's `make report` chain); default: rerun every stage."),
     as_json: bool = JSON_OPTION,
@@ -116,8 +116,9 @@ def _run_all(jobs_list: list[dict], jobs: int, scheduler: str | None, quiet: boo
 
         if scheduler is not None:
             return _run_dask([{**j, "threads": 1} for j in jobs_list], jobs, scheduler, on_event)
-        if jobs == 1 or len(jobs_list) == 1:  # here: one flight's closed-loop stages in a stage pool of `jobs` workers
-            return [run_flight({**j, "stage_workers": jobs}, on_event) for j in jobs_list]
+        if jobs == 1 or len(jobs_list) == 1:  # here: one flight's closed-loop stages in a stage pool of `jobs`
+            # workers, its compiled kernels on `jobs` threads (-j 1: one core)
+            return [run_flight({**j, "stage_workers": jobs, "threads": jobs}, on_event) for j in jobs_list]
         return _run_processes(jobs_list, jobs, on_event)
 
 
@@ -191,7 +192,7 @@ def run_flight(job: dict, on_event=None, events=None) -> dict:
     from . import register_all
 
     register_all()  # every command module, as the single commands are run from here
-    if job.get("threads"):  # one of several flights at once: the compiled kernels on their share of the cores
+    if job.get("threads"):  # the compiled kernels on the flight's share of the cores (-j)
         import numba
 
         numba.set_num_threads(max(1, min(job["threads"], numba.config.NUMBA_NUM_THREADS)))
