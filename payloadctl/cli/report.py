@@ -124,14 +124,16 @@ def _run_all(jobs_list: list[dict], jobs: int, scheduler: str | None, quiet: boo
 
 def _run_processes(jobs_list, jobs, on_event) -> list[dict]:
     """The flights across `jobs` worker processes (no stage pool inside them), the largest logs
-    first so that a long flight does not run alone at the end; the documents in `jobs_list`'s order."""
+    first so that a long flight does not run alone at the end, and the no-load reference flight
+    itself (if reported) last, as its payload stages end at once; the documents in `jobs_list`'s order."""
     import concurrent.futures as cf
     import multiprocessing as mp
     import queue as queue_module
 
     workers = min(jobs, len(jobs_list))
     threads = jobs // workers  # fewer flights than processes: the compiled kernels on the spare cores
-    largest_first = sorted(range(len(jobs_list)), key=lambda i: -os.path.getsize(jobs_list[i]["log"]))
+    largest_first = sorted(range(len(jobs_list)), key=lambda i: (jobs_list[i]["log"] == jobs_list[i]["reference"],
+                                                                 -os.path.getsize(jobs_list[i]["log"])))
     context = mp.get_context("spawn")
     with context.Manager() as manager:
         events = manager.Queue()
