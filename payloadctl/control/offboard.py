@@ -212,6 +212,18 @@ class MavlinkPeer:
     def _heartbeat(self, link, mav) -> None:
         link.mav.heartbeat_send(mav.MAV_TYPE_ONBOARD_CONTROLLER, mav.MAV_AUTOPILOT_INVALID, 0, 0, mav.MAV_STATE_ACTIVE)
 
+    def _next_tick(self, link, first: float, due: float, clock: float) -> float | None:
+        """Drain the link until the tick due at `due` (time.monotonic s): the time it starts, or None
+        once the flight's duration (settings.duration_s, vehicle s at `clock` x) since `first` has passed."""
+        while True:
+            now = time.monotonic()
+            if self.settings.duration_s is not None and clock * (now - first) >= self.settings.duration_s:
+                return None
+            if now >= due:
+                return now
+            self._drain(link)
+            time.sleep(min(0.001, due - now))
+
     def _wait_for_vehicle(self, link, mav) -> float:
         """Heartbeat until the autopilot's HEARTBEAT and a first full set of measurements came (no
         commands before); DataError after connect_timeout_s. Returns the last heartbeat's time."""
@@ -303,13 +315,9 @@ class OffboardLink(MavlinkPeer):
         first = due = time.monotonic()
         requested, stop = False, None
         while True:
-            now = time.monotonic()
-            if self.settings.duration_s is not None and clock * (now - first) >= self.settings.duration_s:
+            now = self._next_tick(link, first, due, clock)
+            if now is None:
                 break
-            if now < due:
-                self._drain(link)
-                time.sleep(min(0.001, due - now))
-                continue
             if now - due > late_after:
                 stop = f"missed deadline (tick started {1e3 * (now - due):.1f} ms late)"
                 break
@@ -602,13 +610,9 @@ class InflightLink(MavlinkPeer):
             last_beat = self._wait_for_vehicle(link, mav)
             first = due = time.monotonic()
             while True:
-                now = time.monotonic()
-                if self.settings.duration_s is not None and clock * (now - first) >= self.settings.duration_s:
+                now = self._next_tick(link, first, due, clock)
+                if now is None:
                     break
-                if now < due:
-                    self._drain(link)
-                    time.sleep(min(0.001, due - now))
-                    continue
                 t = tick * self.ts
                 lateness = now - due
                 late = lateness > late_after
