@@ -375,7 +375,7 @@ def test_identify_in_flight_over_mavlink_engages_and_hands_back_to_the_pid(tmp_p
 def test_the_vehicle_reports_the_in_flight_spans_from_its_modes():
     """simulate --mavlink --identify-in-flight's in_flight: the first OFFBOARD entry is the engagement,
     the swing RMS before and after it against the PID flight over the same spans."""
-    from payloadctl.cli.simulate import mavlink_spans
+    from payloadctl.control.inflight import mavlink_spans
     from payloadctl.sim import Schedule, SimParams, simulate
 
     params = SimParams(initial_swing=(0.1, 0.0, 0.0, 0.0))

@@ -255,6 +255,8 @@ def simulate_command(
                                              controller=None if shaper is None else RunnerHook(shaper))
         summary["closed_loop"], human_loop = closed_loop_report(flights)
     if mavlink is not None and identify_in_flight:
+        from ..control.inflight import mavlink_spans
+
         summary["in_flight"] = mavlink_spans(result, flights.get("pid"))
         human_loop += _inflight_text(summary["in_flight"])
     if hook is not None:
@@ -287,25 +289,10 @@ def _check_inflight(identify: bool, engage_below, identify_every, log, controlle
         raise UsageError("--change-at flies in process, not with --mavlink")
 
 
-def mavlink_spans(result, pid) -> dict:
-    """The in-flight report of a flight over MAVLink as the vehicle saw it: the first OFFBOARD
-    entry as the engagement [s from take-off], the spans in and out of OFFBOARD, and the swing
-    before and after the engagement against the PID alone (`pid`, or None) over the same spans."""
-    from ..control.inflight import swing_spans
-
-    record = result.truth["mavlink"]
-    start = float(result.truth["signals"]["time"][0])
-    entries = [m["time_s"] - start for m in record["modes"] if m["mode"] == "OFFBOARD"]
-    engaged = round(entries[0], 3) if entries else None
-    return {"engaged_at_s": engaged, "engagements": len(entries), "offboard_s": record["offboard_s"],
-            "disengagements": sum(1 for a, b in zip(record["modes"], record["modes"][1:]) if a["mode"] == "OFFBOARD"),
-            **swing_spans(result, pid, engaged)}
-
-
 def _inflight_text(report: dict) -> str:
     """The in-flight report in words."""
     if report["engaged_at_s"] is None:
-        return (f"\nin flight: no controller engaged" + (f" ({report['identifications']} identifications, "
+        return ("\nin flight: no controller engaged" + (f" ({report['identifications']} identifications, "
                 f"{report['passed']} passed)" if "identifications" in report else ""))
     text = f"\nin flight: MPC engaged at {report['engaged_at_s']:.1f} s" + (
         f" after {report['identifications']} identifications" if "identifications" in report else "")

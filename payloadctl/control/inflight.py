@@ -31,7 +31,7 @@ import numpy as np
 
 from ..errors import DataError, SettingError
 from ..models.recursive import RecursiveDMDc
-from .structured import SWING_DAMPING_MAX, dominant_swing_mode
+from .structured import dominant_swing_mode
 
 #: the signals the hand-over records each tick (ad_sp is the vertical loop's and not flown here: 0)
 RECORDED = ("vn", "ve", "vd", "swing_n", "swing_e", "an_sp", "ae_sp", "vn_sp", "ve_sp")
@@ -545,6 +545,19 @@ def swing_spans(result, pid, engaged_at_s: float | None) -> dict:
         out[name] = {"swing_rms_rad": ours, "pid_swing_rms_rad": theirs,
                      "ratio": ours / theirs if ours is not None and theirs else None}
     return out
+
+
+def mavlink_spans(result, pid) -> dict:
+    """The in-flight report of a flight over MAVLink as the vehicle saw it: the first OFFBOARD
+    entry as the engagement [s from take-off], the spans in and out of OFFBOARD, and the swing
+    before and after the engagement against the PID alone (`pid`, or None) over the same spans."""
+    record = result.truth["mavlink"]
+    start = float(result.truth["signals"]["time"][0])
+    entries = [m["time_s"] - start for m in record["modes"] if m["mode"] == "OFFBOARD"]
+    engaged = round(entries[0], 3) if entries else None
+    return {"engaged_at_s": engaged, "engagements": len(entries), "offboard_s": record["offboard_s"],
+            "disengagements": sum(1 for a, b in zip(record["modes"], record["modes"][1:]) if a["mode"] == "OFFBOARD"),
+            **swing_spans(result, pid, engaged)}
 
 
 def span_report(result, pid, hook) -> dict:
