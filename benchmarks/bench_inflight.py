@@ -68,6 +68,18 @@ class EngageAt:
         return (math.nan, math.nan) if t < self.t - 1e-9 else self.hook.command(t, signals)
 
 
+class EngageThenSwap:
+    """EngageAt's offline controller until `swap_s` [s from take-off], then `after` (reset there): the
+    offline controllers of the payload before and after a change, handed over at our instants."""
+
+    def __init__(self, before, t_s: float, after, swap_s: float, clock_start_s: float):
+        self.first, self.second = EngageAt(before, t_s, clock_start_s), EngageAt(after, swap_s, clock_start_s)
+        self.swap, self.ts = clock_start_s + swap_s, before.ts
+
+    def command(self, t, signals):
+        return (self.first if t < self.swap - 1e-9 else self.second).command(t, signals)
+
+
 def offline_controller(params):
     flight = simulate(params, random_step_schedule(OFFLINE_S, seed=OFFLINE_SEED), OFFLINE_S, seed=OFFLINE_SEED)
     design, checks = identify_for_control(flight.to_flight(0.03))
@@ -120,21 +132,37 @@ def _fly(name, seed, duration, offline, change, latency_s, probe_every_s=None):
     return out, result, pid
 
 
-def change_case(change: str, seed: int, latency_s, probe_every_s: float = 15.0) -> dict:
+def change_case(change: str, seed: int, latency_s, probe_every_s: float | None = None, offline: dict | None = None) -> dict:
     """A payload change mid-flight (CHANGES[change] at CHANGE_AT_S): case's report plus the time from
-    the change to the new controller and the swing between them and after (against the PID's)."""
+    the change to the new controller and the swing between them and after (against the PID's, and
+    after it against the offline controllers of both payloads (`offline`: {name: design}) handed
+    over at our engagement and swap)."""
     name, changed = CHANGES[change]
     r, result, pid = _fly(name, seed, CHANGE_FLIGHT_S, {}, (CHANGE_AT_S, changed), latency_s, probe_every_s)
     swaps = [e["t_s"] for e in r["events"] if e["event"] == "swap" and e["t_s"] >= CHANGE_AT_S]
     r["change"], r["new_controller_after_change_s"] = change, (round(swaps[0] - CHANGE_AT_S, 2) if swaps else None)
     r["disengaged_after_change"] = any(e["event"] == "disengage" and e["t_s"] >= CHANGE_AT_S for e in r["events"])
+    detected = [e["t_s"] for e in r["events"] if e["event"] == "change" and e["t_s"] >= CHANGE_AT_S]
+    r["detected_after_change_s"] = round(detected[0] - CHANGE_AT_S, 2) if detected else None
+    r["probes_before_change"] = sum(1 for e in r["events"] if e["event"] == "identification" and e["kind"] == "watch"
+                                    and e["t_s"] < CHANGE_AT_S)
     end = CHANGE_AT_S + (r["new_controller_after_change_s"] or CHANGE_FLIGHT_S - CHANGE_AT_S)
+    r["probes_after_swap"] = sum(1 for e in r["events"] if e["event"] == "identification" and e["kind"] == "watch"
+                                 and e["t_s"] > end)
     rel = result.truth["signals"]["time"] - result.truth["signals"]["time"][0]
     k0, k1 = (int(np.searchsorted(rel, v)) for v in (CHANGE_AT_S, end))
     for span, (first, last) in (("between", (k0, k1)), ("after_swap", (k1, None))):
         ours, theirs = _rms(result, first, last), _rms(pid, first, last)
         r[span] = {"swing_rms_rad": ours, "pid_swing_rms_rad": theirs, "ratio": ours / theirs if ours and theirs else None,
                    "peak_deg": _peak_deg(result, first, last), "pid_peak_deg": _peak_deg(pid, first, last)}
+    if offline and r["new_controller_after_change_s"] is not None and r["engaged_at_s"] is not None:
+        params = PAYLOADS[name]
+        other = simulate(params, random_step_schedule(CHANGE_FLIGHT_S, seed=seed), CHANGE_FLIGHT_S, seed,
+                         payload_change=(CHANGE_AT_S, changed),
+                         controller=EngageThenSwap(Runner(offline[name].document), r["engaged_at_s"],
+                                                   Runner(offline[change].document), end, params.clock_start_s))
+        r["after_swap"]["offline_swing_rms_rad"] = _rms(other, k1)
+        r["after_swap"]["vs_offline"] = r["after_swap"]["swing_rms_rad"] / r["after_swap"]["offline_swing_rms_rad"]
     return r
 
 
@@ -238,7 +266,7 @@ def main(argv=None) -> None:
     ap.add_argument("--latency", default="2",
                     help="s of flight from an identification's data end to its use, or 'measured': its wall time")
     ap.add_argument("--probe-every", type=float, default=None,
-                    help="s between probes of the flights from take-off (default none; the change scenarios: 15)")
+                    help="s between probes besides those the change detection starts (default none)")
     ap.add_argument("--changes", default=",".join(CHANGES), help="the payload-change scenarios (CHANGES)")
     ap.add_argument("--change", action=argparse.BooleanOptionalAction, default=True,
                     help="also the payload-change scenarios (in process)")
@@ -273,24 +301,31 @@ def main(argv=None) -> None:
                 print(json.dumps(rows[-1]), flush=True)
         print(table(rows))
     if a.change:
-        changed = []
+        changed, offline = [], {}
+        for change in a.changes.split(","):  # the offline controllers of both payloads
+            for key, params in ((CHANGES[change][0], PAYLOADS[CHANGES[change][0]]), (change, CHANGES[change][1])):
+                if key not in offline:
+                    offline[key] = offline_controller(params)[0]
         for seed in seeds:
             for change in a.changes.split(","):
-                changed.append(change_case(change, seed, latency, a.probe_every or 15.0))
+                changed.append(change_case(change, seed, latency, a.probe_every, offline))
                 print(json.dumps(changed[-1]), flush=True)
         print(change_table(changed))
 
 
 def change_table(rows: list) -> str:
     lines = [f"{'change':>8} {'seed':>4} | {'engaged s':>9} {'new ctl s':>9} {'dis':>3} | {'between':>7} {'PID':>6} "
-             f"{'xPID':>5} | {'after':>6} {'PID':>6} {'xPID':>5} | {'peak':>5} {'PID':>5} | {'tick cpu p99 us':>15}"]
+             f"{'xPID':>5} | {'after':>6} {'PID':>6} {'xPID':>5} {'xoff':>5} | {'peak':>5} {'PID':>5} | {'det s':>5} "
+             f"{'probes pre/post':>15} | {'tick cpu p99 us':>15}"]
     for r in rows:
         b, a = r["between"], r["after_swap"]
         lines.append(
             f"{r['change']:>8} {r['seed']:>4} | {str(r['engaged_at_s']):>9} {str(r['new_controller_after_change_s']):>9} "
             f"{int(r['disengaged_after_change']):>3} | {_deg(b['swing_rms_rad']):>7} {_deg(b['pid_swing_rms_rad']):>6} "
-            f"{_num(b['ratio']):>5} | {_deg(a['swing_rms_rad']):>6} {_deg(a['pid_swing_rms_rad']):>6} {_num(a['ratio']):>5} | "
-            f"{_num(b['peak_deg'], 1):>5} {_num(b['pid_peak_deg'], 1):>5} | {r['tick_us']['cpu_p99']:>15.0f}")
+            f"{_num(b['ratio']):>5} | {_deg(a['swing_rms_rad']):>6} {_deg(a['pid_swing_rms_rad']):>6} {_num(a['ratio']):>5} "
+            f"{_num(a.get('vs_offline')):>5} | {_num(b['peak_deg'], 1):>5} {_num(b['pid_peak_deg'], 1):>5} | "
+            f"{str(r['detected_after_change_s']):>5} {r['probes_before_change']:>7}/{r['probes_after_swap']:<7} | "
+            f"{r['tick_us']['cpu_p99']:>15.0f}")
     return "\n".join(lines) + "\n(swing RMS in deg: between the change and the new controller, and after it; the peak swing between them)"
 
 

@@ -192,3 +192,36 @@ def test_the_unconstrained_shortcut_is_the_qp_optimum(tmp_path):
     with pytest.raises(SettingError, match="unconstrained_shortcut has no C counterpart"):
         codegen.emit(fast, tmp_path / "c")
     assert not (tmp_path / "c").exists()
+
+
+def test_swing_law_monitor_recovers_the_pendulum_under_feedback():
+    """SwingLawMonitor on the structured pendulum (control.structured's axis: lag tau, mode w, damping
+    z, coupling k) flown in closed loop (the command a function of velocity and swing, plus steps of
+    the reference): its swing mode w and coupling k within 1.5 % of the model's, as under no feedback;
+    after a swap to a 2 m cable's (w, k) its estimate follows within 1.5 % on 20 s of the new one."""
+    from payloadctl.control.structured import axis_matrices
+    from payloadctl.models.recursive import SwingLawMonitor
+
+    ts, tau = 0.03, 0.06
+
+    def fly(monitor, w, k, seconds, seed):
+        A, B, C = axis_matrices(tau, w, 0.02, k, ts)
+        rng = np.random.default_rng(seed)
+        x, reference = np.zeros(4), 0.0
+        for j in range(int(seconds / ts)):
+            if j % 200 == 0:
+                reference = rng.uniform(-2, 2)
+            v, theta = C @ x
+            u = float(np.clip(1.2 * (reference - v) + 4.0 * theta, -3, 3))  # a swing-damping feedback
+            monitor.update(theta, u, v)
+            x = A @ x + B[:, 0] * u
+        return monitor.estimate()
+
+    monitor = SwingLawMonitor(ts, tau)
+    est = fly(monitor, 3.5, 2.46, 40, 0)
+    assert est["evidence_s"] > 2.0
+    assert est["omega"] == pytest.approx(3.5, rel=0.015) and est["k_mps2_rad"] == pytest.approx(2.46, rel=0.015)
+    monitor.reset()
+    est = fly(monitor, 2.48, 2.46, 20, 1)
+    assert est["omega"] == pytest.approx(2.48, rel=0.015) and est["k_mps2_rad"] == pytest.approx(2.46, rel=0.015)
+    assert est["omega_pendulum"] == pytest.approx(2.48 / math.sqrt(1 + 2.46 / 9.80665), rel=0.015)

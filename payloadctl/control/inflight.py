@@ -13,9 +13,12 @@ check, the swing is small and no setpoint step is in progress; it disengages bac
 the swing grows past a bound or the controller fails a tick, and re-identifies on what it sees
 after. A `RecursiveDMDc` (models.recursive) runs every tick: an identification passes only when its
 swing mode agrees with the recursive model's or the previous identification's. While a controller
-flies, probes (HandoverSettings.watch_every_s, off by default: a dither on the MPC's command, the
-probe's data identified by the recursive fit) replace the controller when the swing mode moved (a
-payload picked up or dropped, a cable length change). Core module: flight tables and arrays in, controller
+flies, a SwingLawMonitor (models.recursive: the pendulum's and the vehicle's laws, which identify
+under any controller) watches the swing mode w and the coupling k; when they move from what the
+monitor saw as the controller engaged (a payload picked up or dropped, a cable length change), a
+probe starts (a dither on the MPC's command, the probe's data identified by the recursive fit) and
+its controller replaces the engaged one when its own (w, k) moved too. No change, no probe: the
+dither costs swing (periodic probes, HandoverSettings.watch_every_s, are off by default). Core module: flight tables and arrays in, controller
 documents and JSON-able events out, no files; the caller runs identifications (in simulated time,
 a thread or a worker process) and hands the results back with `deliver`.
 """
@@ -30,7 +33,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..errors import DataError, SettingError
-from ..models.recursive import RecursiveDMDc
+from ..models.recursive import RecursiveDMDc, SwingLawMonitor
 from .structured import dominant_swing_mode
 
 #: the signals the hand-over records each tick (ad_sp is the vertical loop's and not flown here: 0)
@@ -108,8 +111,8 @@ def identify_for_control(flight, *, smoothed: bool = False, previous_modes: list
     -------
     (control.export.Design or None, dict)
         The design when every check passed; checks {passed, checks [{check, passed, detail}],
-        swing_mode {omega [rad/s], damping_ratio, k_mps2_rad (the payload's coupling g m_p / m_q)} of
-        the structured fit, model {delays, rank},
+        swing_mode {omega [rad/s], damping_ratio, k_mps2_rad (the payload's coupling g m_p / m_q),
+        tau_s (the thrust lag)} of the structured fit, model {delays, rank},
         seconds {search, design}, samples}.
     """
     from ..models.search import search
@@ -149,7 +152,7 @@ def identify_for_control(flight, *, smoothed: bool = False, previous_modes: list
     out["seconds"]["design"] = time.perf_counter() - t1
     fit = design.model.provenance["structured_fit"][0]
     mode = {"omega": float(fit["omega_rad_s"]), "damping_ratio": float(fit["damping_ratio"]),
-            "k_mps2_rad": float(fit["k_mps2_rad"])}
+            "k_mps2_rad": float(fit["k_mps2_rad"]), "tau_s": float(fit["tau_s"])}
     out["swing_mode"] = mode
     out["checks"].append(_check("guard", True, f"structured pendulum {fit['omega_rad_s']:.3f} rad/s, damping "
                                 f"{fit['damping_ratio']:.3f}, the model's own mode {fit['mode_omega_rad_s']:.3f} rad/s"))
@@ -175,14 +178,19 @@ class HandoverSettings:
     disengage_above_deg [deg]: the swing that hands back to the PID (None: twice the soft bound);
     quiet_s [s]: no setpoint change for this long before engaging; agree [1]: an identification's
     swing mode agrees with the recursive model's or the previous identification's within this (its
-    "consistent" check); watch_every_s, watch_s [s]: while a controller flies, a probe starts every
-    watch_every_s (None: no probes; the dither costs swing, 1.3-1.8x the undithered controller's
-    RMS at 15 s): for watch_s a dither of +-dither_mps2 [m/s^2] (north, held 0.3-1.5 s at random)
-    rides on the controller's command, and the probe's data alone are identified by the recursive
-    fit (identify_for_control's method "recursive": data flown under an undithered MPC identify
-    poorly, its swing damped and its input a function of its state); change [1]: a passing probe
-    whose swing mode is this far from the engaged controller's replaces it (a payload picked up or
-    dropped, a cable length change); latency_s [s of flight]: an identification's result is used
+    "consistent" check); detect: while a controller flies, the SwingLawMonitor's swing mode w and
+    coupling k (models.recursive; on at least detect_evidence_s [s] of swing) against its own at the
+    engagement (or the first after a swap) start a probe when either moved more than change,
+    change_k [1] (relative) (False: no detection); watch_every_s, watch_s [s]: besides, a probe
+    starts every watch_every_s (None: only on a detection; the dither costs swing, 1.3-1.8x the
+    undithered controller's RMS at 15 s): for watch_s a dither of +-dither_mps2 [m/s^2] (north,
+    held 0.3-1.5 s at random) rides on the controller's command, and the probe's data alone are
+    identified by the recursive fit (identify_for_control's method "recursive": data flown under an
+    undithered MPC identify poorly, its swing damped and its input a function of its state); a
+    passing probe whose structured fit's w or k moved more than change, change_k from the engaged
+    controller's replaces it (a payload picked up or dropped, a cable length change); a failed one
+    lets the monitor start another; thrust_lag_s [s]: the monitor's lag before a controller gives
+    its fit's; latency_s [s of flight]: an identification's result is used
     this long after its data end (None: after its measured wall time, which each event reports; a
     number is the deterministic stand-in); recursive_delays: q of the recursive model
     (models.recursive) that runs every tick.
@@ -195,15 +203,19 @@ class HandoverSettings:
     disengage_above_deg: float | None = None
     quiet_s: float = 3.0
     agree: float = 0.05
+    detect: bool = True
+    detect_evidence_s: float = 2.0
     watch_every_s: float | None = None
     watch_s: float = 10.0
     dither_mps2: float = 0.3
-    change: float = 0.10
+    change: float = 0.05
+    change_k: float = 0.3
+    thrust_lag_s: float = 0.06
     latency_s: float | None = 2.0
     recursive_delays: int = 20
 
     def __post_init__(self):
-        for name in ("identify_every_s", "first_after_s", "window_s", "watch_s"):
+        for name in ("identify_every_s", "first_after_s", "window_s", "watch_s", "change", "change_k", "thrust_lag_s"):
             if not getattr(self, name) > 0:
                 raise DataError(f"{name} must be positive, got {getattr(self, name)}")
         for name in ("engage_below_deg", "disengage_above_deg"):
@@ -256,6 +268,8 @@ class Handover:
         self.last_mode = None  # the swing mode of the last identification that had one
         self.first_engaged_s = None
         self.recursive = RecursiveDMDc(self.settings.recursive_delays, 0.999, ts=self.ts)
+        self.monitor = SwingLawMonitor(self.ts, self.settings.thrust_lag_s)
+        self.baseline = None  # the monitor's estimate the engaged controller is compared with (None: not yet)
         self._swing = deque()
         self._last_reference = None
         self._reference_changed = -math.inf
@@ -277,6 +291,7 @@ class Handover:
             cols[name].append(float(signals.get(name, 0.0)))
         cols["an_sp"][-1], cols["ae_sp"][-1] = float(applied[0]), float(applied[1])
         self.recursive.update((signals["vn"], signals["swing_n"]), (applied[0],))
+        self.monitor.update(signals["swing_n"], applied[0], signals["vn"])
         self._swing.append((t, math.hypot(signals["swing_n"], signals.get("swing_e", 0.0))))
         reference = (signals.get("vn_sp", 0.0), signals.get("ve_sp", 0.0))
         if self._last_reference is not None and reference != self._last_reference:
@@ -318,7 +333,7 @@ class Handover:
             self._dither, self._dither_switch = np.zeros(2), -math.inf
             return None
         start, self.probe_from = self.probe_from, None
-        self.next_identification = start + s.watch_every_s
+        self.next_identification = None if s.watch_every_s is None else start + s.watch_every_s
         return Request(t, self.flight_so_far(t - start), [], "watch", {
             "method": "recursive", "recursive_delays": s.recursive_delays,
             # a least-squares fit of a lightly damped pendulum on 10 s may land just outside the unit
@@ -359,14 +374,43 @@ class Handover:
         payload changing under it?) or a swap starts the next probe at once."""
         swapped = False
         if runner is not None:
-            off = checks["swing_mode"]["omega"] / self.engaged[1]["swing_mode"]["omega"] - 1.0
-            if abs(off) > self.settings.change:  # the payload changed: fly the new controller
+            moved = self._moved(checks["swing_mode"], self.engaged[1]["swing_mode"])
+            if moved is not None:  # the payload changed: fly the new controller
                 runner.reset()
                 self.engaged, swapped = (runner, checks), True
-                self._decide(t, "swap", f"a probe's swing mode is {100 * off:+.1f}% from the engaged "
-                             f"controller's (more than {100 * self.settings.change:g}%)")
-        if (runner is None or swapped) and self.probe_from is None:
+                self._decide(t, "swap", f"a probe's {moved} from the engaged controller's")
+                self.monitor.set_lag(checks["swing_mode"]["tau_s"])
+                self.monitor.reset()  # the new payload's evidence alone from now on
+            self.baseline = None  # the monitor's estimate from now on is what the flying controller is compared with
+        if self.settings.watch_every_s is not None and (runner is None or swapped) and self.probe_from is None:
             self.next_identification = min(self.next_identification, t)
+
+    def _moved(self, mode: dict, reference: dict) -> str | None:
+        """How the swing mode w or the coupling k of `mode` moved from `reference`'s by more than
+        change, change_k (relative), in words; None where neither did."""
+        s = self.settings
+        dw = mode["omega"] / reference["omega"] - 1.0
+        dk = (mode["k_mps2_rad"] - reference["k_mps2_rad"]) / abs(reference["k_mps2_rad"])
+        if abs(dw) <= s.change and abs(dk) <= s.change_k:
+            return None
+        return (f"swing mode w {100 * dw:+.1f}% and coupling k {100 * dk:+.0f}% (more than {100 * s.change:g}% "
+                f"or {100 * s.change_k:g}%)")
+
+    def _watch(self, t: float) -> None:
+        """While a controller flies and no probe is under way: the monitor's estimate against its
+        baseline (taken first); a move starts a probe now."""
+        estimate = self.monitor.estimate()
+        if estimate is None or estimate["evidence_s"] < self.settings.detect_evidence_s:
+            return
+        if self.baseline is None:
+            self.baseline = estimate
+            return
+        moved = self._moved(estimate, self.baseline)
+        if moved is not None:
+            self.next_identification = t if self.next_identification is None else min(self.next_identification, t)
+            self.events.append({"event": "change", "t_s": self._rel(t), "why": f"the monitor's {moved} from "
+                                "what it saw as the controller engaged: a probe", "monitor": estimate,
+                                "baseline": self.baseline})
 
     def _runner(self, document):
         return self.runner_factory(document)
@@ -407,11 +451,15 @@ class Handover:
                 self.engaged, self.ready = (runner, checks), None
                 w = self.settings.watch_every_s
                 self.next_identification = None if w is None else t + w
+                self.monitor.set_lag(checks["swing_mode"]["tau_s"])
+                self.baseline = None
                 self.first_engaged_s = self._rel(t) if self.first_engaged_s is None else self.first_engaged_s
                 self._decide(t, "engage", f"swing {math.degrees(amplitude):.1f} deg over the last period "
                              f"< {math.degrees(engage):.1f} deg, no setpoint change for {self.settings.quiet_s:g} s")
         if self.engaged is None:
             return math.nan, math.nan
+        if self.settings.detect and self.probe_from is None and not self.pending and self.monitor.samples % 10 == 0:
+            self._watch(t)
         runner, _ = self.engaged
         _, disengage = self._bounds(runner)
         swing = math.hypot(signals["swing_n"], signals.get("swing_e", 0.0))
@@ -437,7 +485,7 @@ class Handover:
         """Back to the PID now (for `why`: a check of this tick, or the caller's: the link, a late
         tick, the vehicle leaving OFFBOARD); identify afresh on what it flies from now on."""
         self.engaged, self.ready, self.last_mode, self.pending, self.since = None, None, None, [], t
-        self.probe_from = None
+        self.probe_from, self.baseline = None, None
         self.recursive.reset()
         self.next_identification = t + self.settings.first_after_s
         self._decide(t, "disengage", why + "; identifying afresh on what the PID flies from now on")
@@ -466,7 +514,7 @@ class Handover:
         return {"engaged_at_s": self.first_engaged_s, "identifications": kinds.count("identification"),
                 "passed": sum(1 for e in self.events if e["event"] == "identification" and e["passed"]),
                 "engagements": kinds.count("engage"), "disengagements": kinds.count("disengage"),
-                "swaps": kinds.count("swap"), "wall_s_max": max(walls, default=None),
+                "swaps": kinds.count("swap"), "changes_detected": kinds.count("change"), "wall_s_max": max(walls, default=None),
                 "wall_s_median": float(np.median(walls)) if walls else None, "engaged_now": self.engaged is not None}
 
 

@@ -13,6 +13,8 @@ numpy statement). A core module: numpy arrays in, a linear.LinearModel out, no f
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from numba import njit
 
@@ -155,3 +157,122 @@ class RecursiveDMDc:
                                         options={"forgetting": self.forgetting, "updates": self.updates})
         return delay_model(a, b, self.outputs, self.inputs, self.ts, u_bar, self.delays, info, identification)
 
+
+
+
+def band_pass_filter(low_rad_s: float, high_rad_s: float, ts: float) -> tuple[np.ndarray, np.ndarray, float]:
+    """The state-variable filter F(s) = w_h^3 s^2 / ((s + w_l)^2 (s + w_h)^3) discretised with the input
+    held over each tick: (Ad (5, 5), Bd (5,), gain). With the state z of D(s) = (s + w_l)^2 (s + w_h)^3's
+    controllable form (z_i = s^i X / D), gain * z[2:5] are F x, s F x and s^2 F x: a signal and its
+    first two derivatives, each band-passed alike, so a linear law between signals holds between their
+    filtered copies; offsets and slow drifts (drag at speed, an input offset) are taken out."""
+    from scipy.linalg import expm
+
+    d = np.polymul(np.polymul([1.0, low_rad_s], [1.0, low_rad_s]),
+                   np.polymul(np.polymul([1.0, high_rad_s], [1.0, high_rad_s]), [1.0, high_rad_s]))
+    n = len(d) - 1
+    a = np.zeros((n, n))
+    a[:-1, 1:] = np.eye(n - 1)
+    a[-1] = -d[:0:-1]  # -(d_0, d_1, ..., d_{n-1}) for s^0..s^{n-1}
+    b = np.zeros(n)
+    b[-1] = 1.0
+    block = np.zeros((n + 1, n + 1))
+    block[:n, :n], block[:n, n] = a * ts, b * ts
+    e = expm(block)
+    return e[:n, :n], e[:n, n].copy(), high_rad_s**3
+
+
+class SwingLawMonitor:
+    """The suspended pendulum's laws (thesis sec. 3.5, eq. 4.3; control.structured) fitted recursively
+    to what any controller flies, no probe needed:
+
+        theta'' = -w_0^2 (theta + v' / g) - 2 z w_0 theta'      (the pendulum under its pivot's acceleration)
+        v' - a  = k (theta + a / g)                             (the vehicle, k = g m_p / m_q)
+
+    v' the vehicle's measured acceleration, a its thrust acceleration: the commanded acceleration u
+    [m/s^2] through the lag tau [s] (the engaged controller's fit). Together they give the structured
+    model's swing mode, w = w_0 sqrt(1 + k / g). Both are physics, not the feedback loop, so unlike a
+    black-box regression they identify under an MPC. Every signal passes the same band-pass
+    (band_pass_filter) that gives the derivatives and removes offsets and drag's slow drift; least
+    squares over the samples whose filtered swing is above `min_swing_rad` (its RMS over about a
+    second: below it the sensor noise biases w_0 upward; a damped swing carries no information about
+    the pendulum, a changed payload rings), with a memory of `memory_s` [s] (exponential forgetting:
+    while the swing is quiet the estimate holds, on the evidence of fewer and fewer seconds).
+    One `update` per tick (tens of microseconds); `estimate()` gives the laws' parameters.
+    """
+
+    def __init__(self, ts: float, tau_s: float, *, band_rad_s: tuple[float, float] = (1.0, 8.0),
+                 memory_s: float = 8.0, min_swing_rad: float = 0.01):
+        if not (ts > 0 and tau_s > 0 and 0 < band_rad_s[0] < band_rad_s[1] and memory_s > 0 and min_swing_rad >= 0):
+            raise DataError("ts, tau_s, the band (low < high) and memory_s must be positive, min_swing_rad non-negative")
+        self.ts, self.tau_s, self.min_swing_rad = float(ts), float(tau_s), float(min_swing_rad)
+        self._ad, self._bd, self._gain = band_pass_filter(band_rad_s[0], band_rad_s[1], ts)
+        self._lag = math.exp(-ts / tau_s)
+        self._forget = math.exp(-ts / memory_s)
+        self._rms_decay = math.exp(-ts / 1.0)
+        self._settle = 3.0 / band_rad_s[0]  # [s] the filter's start-up transient
+        self._a = 0.0  # the thrust acceleration [m/s^2]
+        self._state = np.zeros((5, 3))  # the filter's state (rows) of (theta, a, v) (columns)
+        self._power = 0.0  # the filtered swing's mean square over about a second [rad^2]
+        self.samples = 0
+        self.reset()
+
+    def set_lag(self, tau_s: float) -> None:
+        """The thrust lag tau [s] from now on (a controller's fit)."""
+        if not tau_s > 0:
+            raise DataError(f"the thrust lag must be positive, got {tau_s}")
+        self.tau_s, self._lag = float(tau_s), math.exp(-self.ts / tau_s)
+
+    def reset(self) -> None:
+        """Forget the evidence (a new payload); the filters run on."""
+        self._swing_normal = np.zeros((2, 2))  # forgetting normal equations of the swing law
+        self._swing_rhs = np.zeros(2)
+        self._vehicle_normal = 0.0  # and of the vehicle's
+        self._vehicle_rhs = 0.0
+        self.evidence_s = 0.0  # the forgetting-weighted seconds of swing above min_swing_rad
+
+    def update(self, swing_rad: float, command_mps2: float, velocity_mps: float) -> None:
+        """One tick: the measured swing [rad] and velocity [m/s] now, the command [m/s^2] in effect
+        from now to the next tick."""
+        if not (math.isfinite(swing_rad) and math.isfinite(command_mps2) and math.isfinite(velocity_mps)):
+            return
+        z = self._state
+        if self.samples * self.ts > self._settle:
+            g = self._gain
+            theta, dtheta, ddtheta = g * z[2, 0], g * z[3, 0], g * z[4, 0]
+            a_f, dv = g * z[2, 1], g * z[3, 2]
+            self._power = self._rms_decay * self._power + (1 - self._rms_decay) * theta * theta
+            f = self._forget
+            self._swing_normal *= f
+            self._swing_rhs *= f
+            self._vehicle_normal *= f
+            self._vehicle_rhs *= f
+            self.evidence_s *= f
+            if self._power > self.min_swing_rad**2:
+                phi = np.array([theta + dv / 9.80665, dtheta])
+                self._swing_normal += np.outer(phi, phi)
+                self._swing_rhs += phi * -ddtheta
+                x = theta + a_f / 9.80665
+                self._vehicle_normal += x * x
+                self._vehicle_rhs += x * (dv - a_f)
+                self.evidence_s += self.ts
+        # the filter and the lag advance with this tick's samples (the command held over the tick)
+        self._state = self._ad @ z + np.outer(self._bd, (swing_rad, self._a, velocity_mps))
+        self._a = self._lag * self._a + (1 - self._lag) * command_mps2
+        self.samples += 1
+
+    def estimate(self) -> dict | None:
+        """{omega [rad/s] (the swing mode w), omega_pendulum [rad/s] (w_0), damping_ratio, k_mps2_rad,
+        evidence_s [s]} of the laws so far, or None (no swing above min_swing_rad yet, or no pendulum)."""
+        if self.evidence_s <= 0 or not self._vehicle_normal > 0:
+            return None
+        try:
+            w2, two_zw = np.linalg.solve(self._swing_normal, self._swing_rhs)
+        except np.linalg.LinAlgError:
+            return None
+        k = self._vehicle_rhs / self._vehicle_normal
+        if not (w2 > 0 and k > -9.80665):
+            return None
+        w0 = math.sqrt(w2)
+        return {"omega": w0 * math.sqrt(1 + k / 9.80665), "omega_pendulum": w0, "damping_ratio": float(two_zw / (2 * w0)),
+                "k_mps2_rad": float(k), "evidence_s": round(self.evidence_s, 3)}
