@@ -14,11 +14,12 @@ the swing grows past a bound or the controller fails a tick, and re-identifies o
 after. A `RecursiveDMDc` (models.recursive) runs every tick: an identification passes only when its
 swing mode agrees with the recursive model's or the previous identification's. While a controller
 flies, a SwingLawMonitor (models.recursive: the pendulum's and the vehicle's laws, which identify
-under any controller) watches the swing mode w and the coupling k; when they move from what the
-monitor saw as the controller engaged (a payload picked up or dropped, a cable length change), a
-probe starts (a dither on the MPC's command, the probe's data identified by the recursive fit) and
-its controller replaces the engaged one when its own (w, k) moved too. No change, no probe: the
-dither costs swing (periodic probes, HandoverSettings.watch_every_s, are off by default). Core module: flight tables and arrays in, controller
+under any controller) watches the pendulum's own frequency w_0 (its length) and the coupling k (the
+payload's mass); when either moves from what the monitor saw as the controller engaged (a payload
+picked up or dropped, a cable length change), a probe starts (a dither on the MPC's command, the
+probe's data identified by the recursive fit) and its controller, where it passes, replaces the
+engaged one. No change, no probe: the dither costs swing (periodic probes,
+HandoverSettings.watch_every_s, are off by default). Core module: flight tables and arrays in, controller
 documents and JSON-able events out, no files; the caller runs identifications (in simulated time,
 a thread or a worker process) and hands the results back with `deliver`.
 """
@@ -178,19 +179,19 @@ class HandoverSettings:
     disengage_above_deg [deg]: the swing that hands back to the PID (None: twice the soft bound);
     quiet_s [s]: no setpoint change for this long before engaging; agree [1]: an identification's
     swing mode agrees with the recursive model's or the previous identification's within this (its
-    "consistent" check); detect: while a controller flies, the SwingLawMonitor's swing mode w and
-    coupling k (models.recursive; on at least detect_evidence_s [s] of swing) against its own at the
-    engagement (or the first after a swap) start a probe when either moved more than change,
-    change_k [1] (relative) (False: no detection); watch_every_s, watch_s [s]: besides, a probe
-    starts every watch_every_s (None: only on a detection; the dither costs swing, 1.3-1.8x the
-    undithered controller's RMS at 15 s): for watch_s a dither of +-dither_mps2 [m/s^2] (north,
-    held 0.3-1.5 s at random) rides on the controller's command, and the probe's data alone are
-    identified by the recursive fit (identify_for_control's method "recursive": data flown under an
-    undithered MPC identify poorly, its swing damped and its input a function of its state); a
-    passing probe whose structured fit's w or k moved more than change, change_k from the engaged
-    controller's replaces it (a payload picked up or dropped, a cable length change); a failed one
-    lets the monitor start another; thrust_lag_s [s]: the monitor's lag before a controller gives
-    its fit's; latency_s [s of flight]: an identification's result is used
+    "consistent" check); detect: while a controller flies, the SwingLawMonitor's pendulum frequency
+    w_0 and coupling k (models.recursive, memory monitor_memory_s [s]) against its own at the
+    engagement (or the first after a swap) start a probe when w_0 moved more than detect_omega or k
+    more than detect_k [1] (relative), each on at least detect_evidence_s, detect_k_evidence_s [s] of
+    swing (k, from the vehicle's small reaction to the swing, needs more) (False: no detection), and a passing probe so started replaces the engaged controller;
+    watch_every_s, watch_s [s]: besides, a probe starts every watch_every_s (None: only on a
+    detection; the dither costs swing, 1.3-1.8x the undithered controller's RMS at 15 s): for
+    watch_s a dither of +-dither_mps2 [m/s^2] (north, held 0.3-1.5 s at random) rides on the
+    controller's command, and the probe's data alone are identified by the recursive fit
+    (identify_for_control's method "recursive": data flown under an undithered MPC identify poorly,
+    its swing damped and its input a function of its state); a passing periodic probe whose swing
+    mode is `change` [1] from the engaged controller's replaces it; thrust_lag_s [s]: the monitor's
+    lag before a controller gives its fit's; latency_s [s of flight]: an identification's result is used
     this long after its data end (None: after its measured wall time, which each event reports; a
     number is the deterministic stand-in); recursive_delays: q of the recursive model
     (models.recursive) that runs every tick.
@@ -204,18 +205,22 @@ class HandoverSettings:
     quiet_s: float = 3.0
     agree: float = 0.05
     detect: bool = True
-    detect_evidence_s: float = 2.0
+    detect_omega: float = 0.05
+    detect_k: float = 0.4
+    detect_evidence_s: float = 4.0
+    detect_k_evidence_s: float = 6.0
+    monitor_memory_s: float = 12.0
     watch_every_s: float | None = None
     watch_s: float = 10.0
     dither_mps2: float = 0.3
-    change: float = 0.05
-    change_k: float = 0.3
+    change: float = 0.10
     thrust_lag_s: float = 0.06
     latency_s: float | None = 2.0
     recursive_delays: int = 20
 
     def __post_init__(self):
-        for name in ("identify_every_s", "first_after_s", "window_s", "watch_s", "change", "change_k", "thrust_lag_s"):
+        for name in ("identify_every_s", "first_after_s", "window_s", "watch_s", "change", "detect_omega", "detect_k",
+                     "detect_evidence_s", "detect_k_evidence_s", "monitor_memory_s", "thrust_lag_s"):
             if not getattr(self, name) > 0:
                 raise DataError(f"{name} must be positive, got {getattr(self, name)}")
         for name in ("engage_below_deg", "disengage_above_deg"):
@@ -268,8 +273,10 @@ class Handover:
         self.last_mode = None  # the swing mode of the last identification that had one
         self.first_engaged_s = None
         self.recursive = RecursiveDMDc(self.settings.recursive_delays, 0.999, ts=self.ts)
-        self.monitor = SwingLawMonitor(self.ts, self.settings.thrust_lag_s)
+        self.monitor = SwingLawMonitor(self.ts, self.settings.thrust_lag_s, memory_s=self.settings.monitor_memory_s)
         self.baseline = None  # the monitor's estimate the engaged controller is compared with (None: not yet)
+        self.baseline_k = None  # and its first on the evidence k needs
+        self.detected = None  # the detection that started the probe under way, or None
         self._swing = deque()
         self._last_reference = None
         self._reference_changed = -math.inf
@@ -370,47 +377,52 @@ class Handover:
 
     def _probed(self, t: float, runner, checks: dict) -> None:
         """A probe's result while a controller flies: its controller (`runner`, None where it failed)
-        replaces the engaged one when its swing mode moved more than `change`; a failed probe (the
-        payload changing under it?) or a swap starts the next probe at once."""
-        swapped = False
+        replaces the engaged one when the monitor's detection started the probe, or (a periodic
+        probe) its swing mode moved more than `change`. After a failed probe the monitor's baseline
+        stays (a change still seen starts another probe); with periodic probes, a failed probe or a
+        swap starts the next at once."""
+        swapped, detected, self.detected = False, self.detected, None
         if runner is not None:
-            moved = self._moved(checks["swing_mode"], self.engaged[1]["swing_mode"])
-            if moved is not None:  # the payload changed: fly the new controller
+            off = checks["swing_mode"]["omega"] / self.engaged[1]["swing_mode"]["omega"] - 1.0
+            why = (f"the monitor saw the payload change ({detected}) and the probe's controller passed (swing mode "
+                   f"{100 * off:+.1f}% from the engaged one's)" if detected is not None else
+                   f"a probe's swing mode is {100 * off:+.1f}% from the engaged controller's (more than "
+                   f"{100 * self.settings.change:g}%)" if abs(off) > self.settings.change else None)
+            if why is not None:  # the payload changed: fly the new controller
                 runner.reset()
                 self.engaged, swapped = (runner, checks), True
-                self._decide(t, "swap", f"a probe's {moved} from the engaged controller's")
+                self._decide(t, "swap", why)
                 self.monitor.set_lag(checks["swing_mode"]["tau_s"])
                 self.monitor.reset()  # the new payload's evidence alone from now on
-            self.baseline = None  # the monitor's estimate from now on is what the flying controller is compared with
+            self.baseline = self.baseline_k = None  # the monitor's next estimates are what the flying controller is compared with
         if self.settings.watch_every_s is not None and (runner is None or swapped) and self.probe_from is None:
             self.next_identification = min(self.next_identification, t)
 
-    def _moved(self, mode: dict, reference: dict) -> str | None:
-        """How the swing mode w or the coupling k of `mode` moved from `reference`'s by more than
-        change, change_k (relative), in words; None where neither did."""
-        s = self.settings
-        dw = mode["omega"] / reference["omega"] - 1.0
-        dk = (mode["k_mps2_rad"] - reference["k_mps2_rad"]) / abs(reference["k_mps2_rad"])
-        if abs(dw) <= s.change and abs(dk) <= s.change_k:
-            return None
-        return (f"swing mode w {100 * dw:+.1f}% and coupling k {100 * dk:+.0f}% (more than {100 * s.change:g}% "
-                f"or {100 * s.change_k:g}%)")
-
     def _watch(self, t: float) -> None:
-        """While a controller flies and no probe is under way: the monitor's estimate against its
-        baseline (taken first); a move starts a probe now."""
+        """While a controller flies and no probe is under way: the monitor's pendulum frequency w_0
+        and coupling k against its baselines (taken first); a move of w_0 by more than detect_omega or
+        of k by more than detect_k (relative; k's to at least 1 m/s^2/rad) starts a probe now."""
+        s = self.settings
         estimate = self.monitor.estimate()
-        if estimate is None or estimate["evidence_s"] < self.settings.detect_evidence_s:
+        if estimate is None or estimate["evidence_s"] < s.detect_evidence_s:
             return
         if self.baseline is None:
             self.baseline = estimate
-            return
-        moved = self._moved(estimate, self.baseline)
-        if moved is not None:
+        if self.baseline_k is None and estimate["evidence_s"] >= s.detect_k_evidence_s:
+            self.baseline_k = estimate
+        dw = estimate["omega_pendulum"] / self.baseline["omega_pendulum"] - 1.0
+        moved = [f"pendulum frequency {100 * dw:+.1f}% (more than {100 * s.detect_omega:g}%)"] if abs(dw) > s.detect_omega else []
+        if self.baseline_k is not None and estimate["evidence_s"] >= s.detect_k_evidence_s:
+            dk = (estimate["k_mps2_rad"] - self.baseline_k["k_mps2_rad"]) / max(abs(self.baseline_k["k_mps2_rad"]), 1.0)
+            if abs(dk) > s.detect_k:
+                moved.append(f"coupling {100 * dk:+.0f}% (more than {100 * s.detect_k:g}%)")
+        if moved:
+            moved = " and ".join(moved)
             self.next_identification = t if self.next_identification is None else min(self.next_identification, t)
+            self.detected = moved
             self.events.append({"event": "change", "t_s": self._rel(t), "why": f"the monitor's {moved} from "
                                 "what it saw as the controller engaged: a probe", "monitor": estimate,
-                                "baseline": self.baseline})
+                                "baseline": self.baseline, "baseline_k": self.baseline_k})
 
     def _runner(self, document):
         return self.runner_factory(document)
@@ -452,7 +464,7 @@ class Handover:
                 w = self.settings.watch_every_s
                 self.next_identification = None if w is None else t + w
                 self.monitor.set_lag(checks["swing_mode"]["tau_s"])
-                self.baseline = None
+                self.baseline = self.baseline_k = None
                 self.first_engaged_s = self._rel(t) if self.first_engaged_s is None else self.first_engaged_s
                 self._decide(t, "engage", f"swing {math.degrees(amplitude):.1f} deg over the last period "
                              f"< {math.degrees(engage):.1f} deg, no setpoint change for {self.settings.quiet_s:g} s")
@@ -485,7 +497,7 @@ class Handover:
         """Back to the PID now (for `why`: a check of this tick, or the caller's: the link, a late
         tick, the vehicle leaving OFFBOARD); identify afresh on what it flies from now on."""
         self.engaged, self.ready, self.last_mode, self.pending, self.since = None, None, None, [], t
-        self.probe_from, self.baseline = None, None
+        self.probe_from, self.baseline, self.baseline_k, self.detected = None, None, None, None
         self.recursive.reset()
         self.next_identification = t + self.settings.first_after_s
         self._decide(t, "disengage", why + "; identifying afresh on what the PID flies from now on")

@@ -187,9 +187,9 @@ class SwingLawMonitor:
     to what any controller flies, no probe needed:
 
         theta'' = -w_0^2 (theta + v' / g) - 2 z w_0 theta'      (the pendulum under its pivot's acceleration)
-        v' - a  = k (theta + a / g)                             (the vehicle, k = g m_p / m_q)
+        v' - a  = k (theta + a / g) + d v |v|                   (the vehicle, k = g m_p / m_q; d its drag)
 
-    v' the vehicle's measured acceleration, a its thrust acceleration: the commanded acceleration u
+    v' the vehicle's measured acceleration, a its thrust acceleration (d v |v| its quadratic drag): the commanded acceleration u
     [m/s^2] through the lag tau [s] (the engaged controller's fit). Together they give the structured
     model's swing mode, w = w_0 sqrt(1 + k / g). Both are physics, not the feedback loop, so unlike a
     black-box regression they identify under an MPC. Every signal passes the same band-pass
@@ -212,7 +212,7 @@ class SwingLawMonitor:
         self._rms_decay = math.exp(-ts / 1.0)
         self._settle = 3.0 / band_rad_s[0]  # [s] the filter's start-up transient
         self._a = 0.0  # the thrust acceleration [m/s^2]
-        self._state = np.zeros((5, 3))  # the filter's state (rows) of (theta, a, v) (columns)
+        self._state = np.zeros((5, 4))  # the filter's state (rows) of (theta, a, v, v |v|) (columns)
         self._power = 0.0  # the filtered swing's mean square over about a second [rad^2]
         self.samples = 0
         self.reset()
@@ -227,8 +227,8 @@ class SwingLawMonitor:
         """Forget the evidence (a new payload); the filters run on."""
         self._swing_normal = np.zeros((2, 2))  # forgetting normal equations of the swing law
         self._swing_rhs = np.zeros(2)
-        self._vehicle_normal = 0.0  # and of the vehicle's
-        self._vehicle_rhs = 0.0
+        self._vehicle_normal = np.zeros((2, 2))  # and of the vehicle's
+        self._vehicle_rhs = np.zeros(2)
         self.evidence_s = 0.0  # the forgetting-weighted seconds of swing above min_swing_rad
 
     def update(self, swing_rad: float, command_mps2: float, velocity_mps: float) -> None:
@@ -240,7 +240,7 @@ class SwingLawMonitor:
         if self.samples * self.ts > self._settle:
             g = self._gain
             theta, dtheta, ddtheta = g * z[2, 0], g * z[3, 0], g * z[4, 0]
-            a_f, dv = g * z[2, 1], g * z[3, 2]
+            a_f, dv, drag = g * z[2, 1], g * z[3, 2], g * z[2, 3]
             self._power = self._rms_decay * self._power + (1 - self._rms_decay) * theta * theta
             f = self._forget
             self._swing_normal *= f
@@ -252,25 +252,25 @@ class SwingLawMonitor:
                 phi = np.array([theta + dv / 9.80665, dtheta])
                 self._swing_normal += np.outer(phi, phi)
                 self._swing_rhs += phi * -ddtheta
-                x = theta + a_f / 9.80665
-                self._vehicle_normal += x * x
-                self._vehicle_rhs += x * (dv - a_f)
+                psi = np.array([theta + a_f / 9.80665, drag])
+                self._vehicle_normal += np.outer(psi, psi)
+                self._vehicle_rhs += psi * (dv - a_f)
                 self.evidence_s += self.ts
         # the filter and the lag advance with this tick's samples (the command held over the tick)
-        self._state = self._ad @ z + np.outer(self._bd, (swing_rad, self._a, velocity_mps))
+        self._state = self._ad @ z + np.outer(self._bd, (swing_rad, self._a, velocity_mps, velocity_mps * abs(velocity_mps)))
         self._a = self._lag * self._a + (1 - self._lag) * command_mps2
         self.samples += 1
 
     def estimate(self) -> dict | None:
         """{omega [rad/s] (the swing mode w), omega_pendulum [rad/s] (w_0), damping_ratio, k_mps2_rad,
         evidence_s [s]} of the laws so far, or None (no swing above min_swing_rad yet, or no pendulum)."""
-        if self.evidence_s <= 0 or not self._vehicle_normal > 0:
+        if self.evidence_s <= 0:
             return None
         try:
             w2, two_zw = np.linalg.solve(self._swing_normal, self._swing_rhs)
+            k, _ = np.linalg.solve(self._vehicle_normal, self._vehicle_rhs)
         except np.linalg.LinAlgError:
             return None
-        k = self._vehicle_rhs / self._vehicle_normal
         if not (w2 > 0 and k > -9.80665):
             return None
         w0 = math.sqrt(w2)
