@@ -196,7 +196,8 @@ class SwingLawMonitor:
     (band_pass_filter) that gives the derivatives and removes offsets and drag's slow drift; least
     squares over the samples whose filtered swing is above `min_swing_rad` (its RMS over about a
     second: below it the sensor noise biases w_0 upward; a damped swing carries no information about
-    the pendulum, a changed payload rings), with a memory of `memory_s` [s] (exponential forgetting:
+    the pendulum, a changed payload rings), each weighted by the inverse of that RMS (least squares
+    weighs a swing by its square: without it a large swing long ago outweighs a small one now), with a memory of `memory_s` [s] (exponential forgetting:
     while the swing is quiet the estimate holds, on the evidence of fewer and fewer seconds).
     One `update` per tick (tens of microseconds); `estimate()` gives the laws' parameters.
     """
@@ -249,12 +250,13 @@ class SwingLawMonitor:
             self._vehicle_rhs *= f
             self.evidence_s *= f
             if self._power > self.min_swing_rad**2:
+                weight = 1.0 / math.sqrt(self._power)  # a large swing long ago does not outweigh a small one now
                 phi = np.array([theta + dv / 9.80665, dtheta])
-                self._swing_normal += np.outer(phi, phi)
-                self._swing_rhs += phi * -ddtheta
+                self._swing_normal += weight * np.outer(phi, phi)
+                self._swing_rhs += weight * phi * -ddtheta
                 psi = np.array([theta + a_f / 9.80665, drag])
-                self._vehicle_normal += np.outer(psi, psi)
-                self._vehicle_rhs += psi * (dv - a_f)
+                self._vehicle_normal += weight * np.outer(psi, psi)
+                self._vehicle_rhs += weight * psi * (dv - a_f)
                 self.evidence_s += self.ts
         # the filter and the lag advance with this tick's samples (the command held over the tick)
         self._state = self._ad @ z + np.outer(self._bd, (swing_rad, self._a, velocity_mps, velocity_mps * abs(velocity_mps)))
