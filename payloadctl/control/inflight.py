@@ -183,7 +183,11 @@ class HandoverSettings:
     w_0 and coupling k (models.recursive, memory monitor_memory_s [s]) against its own at the
     engagement (or the first after a swap) start a probe when w_0 moved more than detect_omega or k
     more than detect_k [1] (relative), each on at least detect_evidence_s, detect_k_evidence_s [s] of
-    swing (k, from the vehicle's small reaction to the swing, needs more) (False: no detection), and a passing probe so started replaces the engaged controller;
+    swing (False: no detection; detect_k None, the default: not on k, which comes from the
+    vehicle's small reaction to the swing: on seeds 1-4 a setpoint step under the MPC moved it by
+    60-150 % with no change, a mass change by 50-130 %; w_0 moved 5-14 % on a double pendulum's
+    flights with no change, 20-100 % after a cable length change), and a passing probe so started
+    replaces the engaged controller;
     watch_every_s, watch_s [s]: besides, a probe starts every watch_every_s (None: only on a
     detection; the dither costs swing, 1.3-1.8x the undithered controller's RMS at 15 s): for
     watch_s a dither of +-dither_mps2 [m/s^2] (north, held 0.3-1.5 s at random) rides on the
@@ -205,8 +209,8 @@ class HandoverSettings:
     quiet_s: float = 3.0
     agree: float = 0.05
     detect: bool = True
-    detect_omega: float = 0.05
-    detect_k: float = 0.4
+    detect_omega: float = 0.15
+    detect_k: float | None = None
     detect_evidence_s: float = 4.0
     detect_k_evidence_s: float = 6.0
     monitor_memory_s: float = 12.0
@@ -219,7 +223,7 @@ class HandoverSettings:
     recursive_delays: int = 20
 
     def __post_init__(self):
-        for name in ("identify_every_s", "first_after_s", "window_s", "watch_s", "change", "detect_omega", "detect_k",
+        for name in ("identify_every_s", "first_after_s", "window_s", "watch_s", "change", "detect_omega",
                      "detect_evidence_s", "detect_k_evidence_s", "monitor_memory_s", "thrust_lag_s"):
             if not getattr(self, name) > 0:
                 raise DataError(f"{name} must be positive, got {getattr(self, name)}")
@@ -408,11 +412,11 @@ class Handover:
             return
         if self.baseline is None:
             self.baseline = estimate
-        if self.baseline_k is None and estimate["evidence_s"] >= s.detect_k_evidence_s:
+        if s.detect_k is not None and self.baseline_k is None and estimate["evidence_s"] >= s.detect_k_evidence_s:
             self.baseline_k = estimate
         dw = estimate["omega_pendulum"] / self.baseline["omega_pendulum"] - 1.0
         moved = [f"pendulum frequency {100 * dw:+.1f}% (more than {100 * s.detect_omega:g}%)"] if abs(dw) > s.detect_omega else []
-        if self.baseline_k is not None and estimate["evidence_s"] >= s.detect_k_evidence_s:
+        if s.detect_k is not None and self.baseline_k is not None and estimate["evidence_s"] >= s.detect_k_evidence_s:
             dk = (estimate["k_mps2_rad"] - self.baseline_k["k_mps2_rad"]) / max(abs(self.baseline_k["k_mps2_rad"]), 1.0)
             if abs(dk) > s.detect_k:
                 moved.append(f"coupling {100 * dk:+.0f}% (more than {100 * s.detect_k:g}%)")
