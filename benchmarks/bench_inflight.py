@@ -9,12 +9,14 @@ flight of another seed, engaged at the same instant; the identifications' wall t
 cost with the recursive identifier running (the recording and RLS update alone, and the whole tick
 with the MPC; the thread's CPU time in the table, wall times in the JSON lines). The payload
 changes at 90 s of 150 s (CHANGES: a 1 m cable lengthened to 2 m, a 2 m one shortened to 0.5 m,
-the 1 m payload's mass 0.2 -> 0.3 kg), flown with probes every 15 s (HandoverSettings.watch_every_s;
-the flights from take-off without, unless --probe-every): the time from the change to the new
-controller (the first swap after it: a probe of the engaged controller identified a swing mode more
-than 10 % away),
-the swing between the change and the swap and after it against the PID's over the same spans
-(no oscillation in between?), and any disengagement. One JSON line per case, then tables.
+the 1 m payload's mass 0.2 -> 0.3 kg), flown with the hand-over's defaults (the change detection
+starts a probe, no periodic probes unless --probe-every): the time from the change to its
+detection and to the new controller (the first swap after it), the swing between the change and
+the swap and after it against the PID's over the same spans (no oscillation in between?) and after
+it against the offline controllers of both payloads handed over at our engagement and swap, the
+probes before the change and after the swap (each costs swing), and any disengagement. The flights
+from take-off fly the defaults too (a probe there is a false detection). One JSON line per case,
+then tables.
 
 Over MAVLink (`--mavlink`): the same flights flown across processes, `simulate --mavlink
 --identify-in-flight --compare pid` (the stand-in PX4 flying its PID, --speed-up times real time)

@@ -183,7 +183,9 @@ class HandoverSettings:
     w_0 and coupling k (models.recursive, memory monitor_memory_s [s]) against its own at the
     engagement (or the first after a swap) start a probe when w_0 moved more than detect_omega or k
     more than detect_k [1] (relative), each on at least detect_evidence_s, detect_k_evidence_s [s] of
-    swing (False: no detection; detect_k None, the default: not on k, which comes from the
+    swing (the baseline once the swing law explains detect_explained of the swing's acceleration: a
+    single pendulum's 0.9-0.99 under the PID, a double pendulum's upper link 0.6-0.88, its
+    frequency wandering; False: no detection; detect_k None, the default: not on k, which comes from the
     vehicle's small reaction to the swing: on seeds 1-4 a setpoint step under the MPC moved it by
     60-150 % with no change, a mass change by 50-130 %; w_0 moved 5-14 % on a double pendulum's
     flights with no change, 20-100 % after a cable length change), and a passing probe so started
@@ -212,6 +214,7 @@ class HandoverSettings:
     detect_omega: float = 0.15
     detect_k: float | None = None
     detect_evidence_s: float = 4.0
+    detect_explained: float = 0.88
     detect_k_evidence_s: float = 6.0
     monitor_memory_s: float = 12.0
     watch_every_s: float | None = None
@@ -224,7 +227,7 @@ class HandoverSettings:
 
     def __post_init__(self):
         for name in ("identify_every_s", "first_after_s", "window_s", "watch_s", "change", "detect_omega",
-                     "detect_evidence_s", "detect_k_evidence_s", "monitor_memory_s", "thrust_lag_s"):
+                     "detect_evidence_s", "detect_explained", "detect_k_evidence_s", "monitor_memory_s", "thrust_lag_s"):
             if not getattr(self, name) > 0:
                 raise DataError(f"{name} must be positive, got {getattr(self, name)}")
         for name in ("engage_below_deg", "disengage_above_deg"):
@@ -235,6 +238,8 @@ class HandoverSettings:
             raise DataError(f"latency_s must be non-negative, got {self.latency_s}")
         if not 0 <= self.dither_mps2 <= 2.0:
             raise DataError(f"dither_mps2 must be in [0, 2] m/s^2, got {self.dither_mps2}")
+        if self.detect_k is not None and not self.detect_k > 0:
+            raise DataError(f"detect_k must be positive or None, got {self.detect_k}")
         if self.watch_every_s is not None and not self.watch_s <= self.watch_every_s:
             raise DataError(f"a probe (watch_s {self.watch_s} s) must fit between probes (watch_every_s {self.watch_every_s} s)")
 
@@ -281,6 +286,7 @@ class Handover:
         self.baseline = None  # the monitor's estimate the engaged controller is compared with (None: not yet)
         self.baseline_k = None  # and its first on the evidence k needs
         self.detected = None  # the detection that started the probe under way, or None
+        self.failed_probes = 0  # the detection's probes that failed in a row
         self._swing = deque()
         self._last_reference = None
         self._reference_changed = -math.inf
@@ -383,9 +389,13 @@ class Handover:
         """A probe's result while a controller flies: its controller (`runner`, None where it failed)
         replaces the engaged one when the monitor's detection started the probe, or (a periodic
         probe) its swing mode moved more than `change`. After a failed probe the monitor's baseline
-        stays (a change still seen starts another probe); with periodic probes, a failed probe or a
-        swap starts the next at once."""
+        stays (a change still seen starts another probe), after a second in a row it is taken anew;
+        with periodic probes, a failed probe or a swap starts the next at once."""
         swapped, detected, self.detected = False, self.detected, None
+        self.failed_probes = self.failed_probes + 1 if runner is None and detected is not None else 0
+        if self.failed_probes >= 2:  # the detection's second failed probe: the monitor's reference anew
+            self.baseline = self.baseline_k = None
+            self.failed_probes = 0
         if runner is not None:
             off = checks["swing_mode"]["omega"] / self.engaged[1]["swing_mode"]["omega"] - 1.0
             why = (f"the monitor saw the payload change ({detected}) and the probe's controller passed (swing mode "
@@ -411,7 +421,9 @@ class Handover:
         if estimate is None or estimate["evidence_s"] < s.detect_evidence_s:
             return
         if self.baseline is None:
-            self.baseline = estimate
+            if estimate["explained"] >= s.detect_explained:
+                self.baseline = estimate
+            return
         if s.detect_k is not None and self.baseline_k is None and estimate["evidence_s"] >= s.detect_k_evidence_s:
             self.baseline_k = estimate
         dw = estimate["omega_pendulum"] / self.baseline["omega_pendulum"] - 1.0

@@ -228,6 +228,7 @@ class SwingLawMonitor:
         """Forget the evidence (a new payload); the filters run on."""
         self._swing_normal = np.zeros((2, 2))  # forgetting normal equations of the swing law
         self._swing_rhs = np.zeros(2)
+        self._swing_target = 0.0  # the swing law's weighted sum of squared targets (its fit's scale)
         self._vehicle_normal = np.zeros((2, 2))  # and of the vehicle's
         self._vehicle_rhs = np.zeros(2)
         self.evidence_s = 0.0  # the forgetting-weighted seconds of swing above min_swing_rad
@@ -246,6 +247,7 @@ class SwingLawMonitor:
             f = self._forget
             self._swing_normal *= f
             self._swing_rhs *= f
+            self._swing_target *= f
             self._vehicle_normal *= f
             self._vehicle_rhs *= f
             self.evidence_s *= f
@@ -254,6 +256,7 @@ class SwingLawMonitor:
                 phi = np.array([theta + dv / 9.80665, dtheta])
                 self._swing_normal += weight * np.outer(phi, phi)
                 self._swing_rhs += weight * phi * -ddtheta
+                self._swing_target += weight * ddtheta * ddtheta
                 psi = np.array([theta + a_f / 9.80665, drag])
                 self._vehicle_normal += weight * np.outer(psi, psi)
                 self._vehicle_rhs += weight * psi * (dv - a_f)
@@ -265,7 +268,9 @@ class SwingLawMonitor:
 
     def estimate(self) -> dict | None:
         """{omega [rad/s] (the swing mode w), omega_pendulum [rad/s] (w_0), damping_ratio, k_mps2_rad,
-        evidence_s [s]} of the laws so far, or None (no swing above min_swing_rad yet, or no pendulum)."""
+        explained (the share of the swing's weighted squared acceleration the swing law explains: near 1
+        for a single pendulum, less where a lower link swings too), evidence_s [s]} of the laws so
+        far, or None (no swing above min_swing_rad yet, or no pendulum)."""
         if self.evidence_s <= 0:
             return None
         try:
@@ -276,5 +281,6 @@ class SwingLawMonitor:
         if not (w2 > 0 and k > -9.80665):
             return None
         w0 = math.sqrt(w2)
+        explained = 1.0 - max(self._swing_target - self._swing_rhs @ (w2, two_zw), 0.0) / self._swing_target
         return {"omega": w0 * math.sqrt(1 + k / 9.80665), "omega_pendulum": w0, "damping_ratio": float(two_zw / (2 * w0)),
-                "k_mps2_rad": float(k), "evidence_s": round(self.evidence_s, 3)}
+                "k_mps2_rad": float(k), "explained": float(explained), "evidence_s": round(self.evidence_s, 3)}
