@@ -183,9 +183,9 @@ class HandoverSettings:
     w_0 and coupling k (models.recursive, memory monitor_memory_s [s]) against its own at the
     engagement (or the first after a swap) start a probe when w_0 moved more than detect_omega or k
     more than detect_k [1] (relative), each on at least detect_evidence_s, detect_k_evidence_s [s] of
-    swing (the baseline once the swing law explains detect_explained of the swing's acceleration: a
-    single pendulum's 0.9-0.99 under the PID, a double pendulum's upper link 0.6-0.88, its
-    frequency wandering; False: no detection; detect_k None, the default: not on k, which comes from the
+    swing; only where, while the PID flew, the swing law explained at least detect_explained of the
+    swing's acceleration (a single pendulum: at best 0.96-0.99 over 150 s, a double pendulum's upper
+    link 0.86-0.88, its frequency under the MPC wandering by 5-21 %); False: no detection; detect_k None, the default: not on k, which comes from the
     vehicle's small reaction to the swing: on seeds 1-4 a setpoint step under the MPC moved it by
     60-150 % with no change, a mass change by 50-130 %; w_0 moved 5-14 % on a double pendulum's
     flights with no change, 20-100 % after a cable length change), and a passing probe so started
@@ -214,7 +214,7 @@ class HandoverSettings:
     detect_omega: float = 0.15
     detect_k: float | None = None
     detect_evidence_s: float = 4.0
-    detect_explained: float = 0.88
+    detect_explained: float = 0.92
     detect_k_evidence_s: float = 6.0
     monitor_memory_s: float = 12.0
     watch_every_s: float | None = None
@@ -287,6 +287,7 @@ class Handover:
         self.baseline_k = None  # and its first on the evidence k needs
         self.detected = None  # the detection that started the probe under way, or None
         self.failed_probes = 0  # the detection's probes that failed in a row
+        self.pendulum_explained = 0.0  # the most of the swing the monitor's swing law explained while the PID flew
         self._swing = deque()
         self._last_reference = None
         self._reference_changed = -math.inf
@@ -421,9 +422,7 @@ class Handover:
         if estimate is None or estimate["evidence_s"] < s.detect_evidence_s:
             return
         if self.baseline is None:
-            if estimate["explained"] >= s.detect_explained:
-                self.baseline = estimate
-            return
+            self.baseline = estimate
         if s.detect_k is not None and self.baseline_k is None and estimate["evidence_s"] >= s.detect_k_evidence_s:
             self.baseline_k = estimate
         dw = estimate["omega_pendulum"] / self.baseline["omega_pendulum"] - 1.0
@@ -484,10 +483,16 @@ class Handover:
                 self.first_engaged_s = self._rel(t) if self.first_engaged_s is None else self.first_engaged_s
                 self._decide(t, "engage", f"swing {math.degrees(amplitude):.1f} deg over the last period "
                              f"< {math.degrees(engage):.1f} deg, no setpoint change for {self.settings.quiet_s:g} s")
+        if self.monitor.samples % 10 == 0:
+            if self.engaged is None:
+                estimate = self.monitor.estimate()
+                if estimate is not None and estimate["evidence_s"] >= self.settings.detect_evidence_s:
+                    self.pendulum_explained = max(self.pendulum_explained, estimate["explained"])
+            elif (self.settings.detect and self.probe_from is None and not self.pending
+                  and self.pendulum_explained >= self.settings.detect_explained):
+                self._watch(t)
         if self.engaged is None:
             return math.nan, math.nan
-        if self.settings.detect and self.probe_from is None and not self.pending and self.monitor.samples % 10 == 0:
-            self._watch(t)
         runner, _ = self.engaged
         _, disengage = self._bounds(runner)
         swing = math.hypot(signals["swing_n"], signals.get("swing_e", 0.0))
