@@ -196,8 +196,8 @@ class SwingLawMonitor:
     (band_pass_filter) that gives the derivatives and removes offsets and drag's slow drift; least
     squares over the samples whose filtered swing is above `min_swing_rad` (its RMS over about a
     second: below it the sensor noise biases w_0 upward; a damped swing carries no information about
-    the pendulum, a changed payload rings), each weighted by the inverse of that RMS (least squares
-    weighs a swing by its square: without it a large swing long ago outweighs a small one now), with a memory of `memory_s` [s] (exponential forgetting:
+    the pendulum, a changed payload rings), each weighted by the inverse of that mean square (every
+    second of evidence counts alike: a large swing long ago does not outweigh a small one now), with a memory of `memory_s` [s] (exponential forgetting:
     while the swing is quiet the estimate holds, on the evidence of fewer and fewer seconds).
     One `update` per tick (tens of microseconds); `estimate()` gives the laws' parameters.
     """
@@ -252,7 +252,7 @@ class SwingLawMonitor:
             self._vehicle_rhs *= f
             self.evidence_s *= f
             if self._power > self.min_swing_rad**2:
-                weight = 1.0 / math.sqrt(self._power)  # a large swing long ago does not outweigh a small one now
+                weight = 1.0 / self._power  # each second of swing counts alike, large or small
                 phi = np.array([theta + dv / 9.80665, dtheta])
                 self._swing_normal += weight * np.outer(phi, phi)
                 self._swing_rhs += weight * phi * -ddtheta
