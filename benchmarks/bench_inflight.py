@@ -141,7 +141,8 @@ def change_case(change: str, seed: int, latency_s, probe_every_s: float | None =
     over at our engagement and swap)."""
     name, changed = CHANGES[change]
     r, result, pid = _fly(name, seed, CHANGE_FLIGHT_S, {}, (CHANGE_AT_S, changed), latency_s, probe_every_s)
-    swaps = [e["t_s"] for e in r["events"] if e["event"] == "swap" and e["t_s"] >= CHANGE_AT_S]
+    # the new controller: a swap, or an engagement after a disengagement (the PID flew in between)
+    swaps = [e["t_s"] for e in r["events"] if e["event"] in ("swap", "engage") and e["t_s"] >= CHANGE_AT_S]
     r["change"], r["new_controller_after_change_s"] = change, (round(swaps[0] - CHANGE_AT_S, 2) if swaps else None)
     r["disengaged_after_change"] = any(e["event"] == "disengage" and e["t_s"] >= CHANGE_AT_S for e in r["events"])
     detected = [e["t_s"] for e in r["events"] if e["event"] == "change" and e["t_s"] >= CHANGE_AT_S]
@@ -154,6 +155,9 @@ def change_case(change: str, seed: int, latency_s, probe_every_s: float | None =
     rel = result.truth["signals"]["time"] - result.truth["signals"]["time"][0]
     k0, k1 = (int(np.searchsorted(rel, v)) for v in (CHANGE_AT_S, end))
     for span, (first, last) in (("between", (k0, k1)), ("after_swap", (k1, None))):
+        if first >= len(rel) - 1:  # no new controller: nothing after it
+            r[span] = {key: None for key in ("swing_rms_rad", "pid_swing_rms_rad", "ratio", "peak_deg", "pid_peak_deg")}
+            continue
         ours, theirs = _rms(result, first, last), _rms(pid, first, last)
         r[span] = {"swing_rms_rad": ours, "pid_swing_rms_rad": theirs, "ratio": ours / theirs if ours and theirs else None,
                    "peak_deg": _peak_deg(result, first, last), "pid_peak_deg": _peak_deg(pid, first, last)}
