@@ -11,6 +11,7 @@ from ..errors import DataError
 from ..linear import LinearModel
 from ..numerics import single_threaded_blas
 from ..table import Flight
+from .disturbance import OnlineOffset, online_offsets
 from .fitting import AXES, table_arrays
 from .metrics import nmae, output_range
 from .protocol import (HORIZON_SECONDS, ROLLOUTS, TEST_SECONDS, Windows, check_protocol, input_offset, rollout_starts,
@@ -82,10 +83,14 @@ def with_scoring(model: LinearModel, horizon_seconds: float, n_rollouts: int, ru
 
 
 def score(model: LinearModel, flight: Flight, protocol: str | None = None, n_rollouts: int | None = None,
-          horizon_seconds: float | None = None, start_seconds: list[float] | None = None) -> Prediction:
+          horizon_seconds: float | None = None, start_seconds: list[float] | None = None,
+          online_offset: bool = True) -> Prediction:
     """Open-loop rollouts of `model` on `flight` from measured initial conditions (the newest
     output and the q - 1 before it) driven by the measured input minus u_bar; NMAE (eq. 4.20).
-    Rollout count and horizon [s] default to the model's own (`with_scoring`), else 10 and 20 s."""
+    Rollout count and horizon [s] default to the model's own (`with_scoring`), else 10 and 20 s.
+    Where the model records an online input-disturbance estimate (options.online_offset,
+    models.disturbance) and `online_offset`, each rollout's input is also minus its own estimate
+    from the samples before its start."""
     n_rollouts = int(model.windows.get("rollouts", ROLLOUTS)) if n_rollouts is None else n_rollouts
     horizon_seconds = float(model.windows.get("horizon_seconds", HORIZON_SECONDS)) if horizon_seconds is None else horizon_seconds
     if abs(flight.ts - model.ts) > 1e-9 * model.ts:
@@ -96,8 +101,11 @@ def score(model: LinearModel, flight: Flight, protocol: str | None = None, n_rol
     windows = scoring_windows(model.windows, len(y), flight.ts, protocol)
     starts, horizon = plan_scoring(len(y), flight.ts, model.delays, windows, n_rollouts, horizon_seconds, start_seconds)
     x0 = delay_states(y, starts, model.delays)
+    estimate = model.options.get("online_offset") if online_offset else None
     with single_threaded_blas():
-        predicted, measured = run_rollouts(model.A, model.B, x0, y, u - model.u_bar, starts, horizon)
+        offsets = None if estimate is None else online_offsets(model.output_rows, y, u - model.u_bar, starts,
+                                                               OnlineOffset.from_dict(estimate), model.ts)
+        predicted, measured = run_rollouts(model.A, model.B, x0, y, u - model.u_bar, starts, horizon, offsets)
     scale = output_range(y, windows.scale)
     return Prediction(list(model.outputs), starts, predicted, measured, scale, nmae(predicted, measured, scale))
 

@@ -38,11 +38,12 @@ def _training_arrays(model: LinearModel, flight: Flight, for_what: str) -> tuple
     return y[t0:t1], u[t0:t1] - model.u_bar
 
 
-def offset_correction(G: np.ndarray, y: np.ndarray, u: np.ndarray, horizon: int, every: int) -> np.ndarray:
+def offset_correction(G: np.ndarray, y: np.ndarray, u: np.ndarray, horizon: int, every: int,
+                      weights: np.ndarray | None = None) -> np.ndarray:
     """The input offset d (nu,) that minimises the simulation error of the delay model G = [B, A, A_d]
     (ny, nu + ny q) on its own training data y (N, ny), u (N, nu) (u already centred): open-loop
     rollouts of `horizon` samples from every `every`-th sample, each output's error weighted by
-    1 / its range; the model predicts with u - d. Linear least squares: a rollout is linear in d
+    1 / its range (or by `weights`, ny); the model predicts with u - d. Linear least squares: a rollout is linear in d
     (its prediction minus d times the model's step response). The mean training input is a poor
     offset where the record's mean acceleration or velocity is not zero (the offset then carries
     dv/T and the drag at the mean speed), and a 20 s rollout drifts with every 0.01 m/s^2 of it."""
@@ -57,7 +58,7 @@ def offset_correction(G: np.ndarray, y: np.ndarray, u: np.ndarray, horizon: int,
     predicted = fast_rollout(a, b, delay_states(y, starts, q), input_windows(u, starts, horizon), ny)
     measured = output_windows(y, starts, horizon)
     step = _step_response(a, b, horizon, ny)
-    w = 1.0 / output_range(y, (0, len(y)))
+    w = 1.0 / output_range(y, (0, len(y))) if weights is None else np.asarray(weights, dtype=float)
     M = np.tile((step * w[None, :, None]).reshape(horizon * ny, nu), (len(starts), 1))
     return np.linalg.lstsq(M, ((predicted - measured) * w).reshape(-1), rcond=None)[0]
 

@@ -84,9 +84,13 @@ def check_in_range(starts: np.ndarray, horizon: int, n_samples: int) -> None:
 
 
 def run_rollouts(a: np.ndarray, b: np.ndarray, x0: np.ndarray, y: np.ndarray, u: np.ndarray,
-                 starts: np.ndarray, horizon: int) -> tuple[np.ndarray, np.ndarray]:
+                 starts: np.ndarray, horizon: int, offsets: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Rollouts of (A, B) from initial states x0 (runs, n) at `starts`, driven by the centred
-    input u (N, nu): (predicted, measured), each (runs, horizon, ny) with ny = y.shape[1]."""
+    input u (N, nu), each run's minus its own constant `offsets` row (runs, nu) where given:
+    (predicted, measured), each (runs, horizon, ny) with ny = y.shape[1]."""
     check_in_range(starts, horizon, len(y))
-    predicted = rollout(a, b, x0, input_windows(u, starts, horizon), y.shape[1])
+    inputs = input_windows(u, starts, horizon)
+    if offsets is not None:
+        inputs = inputs - np.asarray(offsets, dtype=float)[:, None, :]
+    predicted = rollout(a, b, x0, inputs, y.shape[1])
     return predicted, output_windows(y, starts, horizon)
