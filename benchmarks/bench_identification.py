@@ -23,10 +23,11 @@ ensemble may. Prints one Markdown table per flight and the mean. Peers not insta
 (`pip install '.[bench]'`). Also the nine simulated windy flights of SIMULATED (240 s, `payloadctl
 simulate`, cached under CACHE), scored the same way, and the leave-one-flight-out tables over all of
 them: the auto rule's margin, the DMDc variants, and with --families the auto rule's candidate
-families (FAMILIES). Each flight's search and scores are cached (CACHE/searches, results, families):
---reuse / --cached-only print the tables from them.
+families (FAMILIES), with --online-offset the online input-disturbance estimates of the default pick
+(ONLINE_GRID, models.disturbance). Each flight's search and scores are cached (CACHE/searches, results,
+families, online): --reuse / --cached-only print the tables from them.
 
-    python benchmarks/bench_identification.py [--flights NAME,...] [--simulated NAME,...] [--reuse] [--families]
+    python benchmarks/bench_identification.py [--flights NAME,...] [--simulated NAME,...] [--reuse] [--families] [--online-offset]
 """
 
 from __future__ import annotations
@@ -437,6 +438,8 @@ def main() -> None:
                         help="score the search's own folds only, not the other FOLDS settings (a third of the time)")
     parser.add_argument("--families", action="store_true",
                         help="also weigh the auto rule's candidate families leave-one-flight-out (FAMILIES; cached)")
+    parser.add_argument("--online-offset", action="store_true",
+                        help="also weigh the online input-disturbance estimates leave-one-flight-out (ONLINE_GRID; cached)")
     args = parser.parse_args()
     folds = FOLDS[:1] if args.default_folds_only else FOLDS
     if args.cached_only:
@@ -490,6 +493,12 @@ def main() -> None:
                 flight = flight_of[name]()
                 scores[name] = family_scores(name, flight, searched(name, flight, search_spec(*axes[name], args.quick)))
             print_families(scores, {f: {m: r[1] for m, r in rows.items()} for f, rows in table.items()}, group)
+        if args.online_offset:
+            online = {}
+            for name in table:
+                flight = flight_of[name]()
+                online[name] = online_scores(name, flight, searched(name, flight, search_spec(*axes[name], args.quick)))
+            print_online(online, {f: {m: r[1] for m, r in rows.items()} for f, rows in table.items()}, group)
 
 
 # --- the auto rule, leave one flight out ----------------------------------------------------------
@@ -724,6 +733,81 @@ def print_families(scores: dict, tests: dict, group: dict) -> None:
         best = min(means.values())
         d, lofo = (np.mean([got[n][i] for n in flights]) for i in (0, 1))
         print(f"| mean | {d:.4f} | | {lofo:.4f} | {best:.4f} | {d / best:.2f} | {lofo / best:.2f} |")
+    sys.stdout.flush()
+
+
+# --- the input disturbance estimated online, leave one flight out (--online-offset) ------------------
+
+#: the online estimates weighed (models.disturbance): (past rollouts' seconds P, shrink kappa); (0, 0) is none
+ONLINE_GRID = ((0.0, 0.0),) + tuple((p, g) for p in (2.0, 3.0, 6.0) for g in (0.25, 1.0 / 3.0, 0.5, 2.0 / 3.0, 1.0))
+
+
+def online_scores(name: str, flight, result) -> dict:
+    """Test NMAE of the search's default pick (Search.select, "auto") with each ONLINE_GRID estimate of
+    its input disturbance (models.disturbance.with_online_offset; kappa 0: none), cached under CACHE/online."""
+    import hashlib
+    import pickle
+
+    from payloadctl.models.disturbance import with_online_offset
+    from payloadctl.models.prediction import score
+    from payloadctl.models.search import Search
+
+    key = hashlib.sha256(repr((SEARCH_VERSION, name, result.spec, ONLINE_GRID)).encode()).hexdigest()[:12]
+    stored = CACHE / "online" / f"{name}-{key}.pkl"
+    if stored.is_file():
+        return pickle.loads(stored.read_bytes())
+    model, spec = Search(result, [flight]).select().model, result.spec
+    out = {(p, g): score(with_online_offset(model, flight, p, g), flight, n_rollouts=spec.rollouts,
+                         horizon_seconds=spec.horizon_seconds).nmae_mean for p, g in ONLINE_GRID}
+    stored.parent.mkdir(parents=True, exist_ok=True)
+    stored.write_bytes(pickle.dumps(out))
+    return out
+
+
+def print_online(scores: dict, tests: dict, group: dict) -> None:
+    """Each flight's test NMAE with the ONLINE_GRID estimate chosen on the other flights (lowest mean
+    ratio of test NMAE to each flight's best peer there, the issue's measure; ties to the earlier
+    setting), beside no estimate and the peers; then each setting over all flights, and the choice by
+    mean test NMAE instead."""
+    peers = [m for m in PEER_NAMES if m in next(iter(tests.values()))]
+    names = list(scores)
+    best = {n: min(tests[n][p] for p in peers) for n in names}
+    label = lambda k: "none" if k[1] == 0 else f"{k[0]:g} s, {k[1]:.2f}"  # noqa: E731
+    criteria = {"mean ratio to the best peer": lambda f, k: scores[f][k] / best[f],
+                "mean test NMAE": lambda f, k: scores[f][k]}
+    for criterion, value in criteria.items():
+        for which in ("shared", "simulated"):
+            flights = [n for n in names if group[n] == which]
+            if not flights:
+                continue
+            print(f"\nonline input-disturbance estimate, leave one flight out by {criterion}, {which} flights\n")
+            print("| flight | no estimate | estimate chosen without it | LOFO test NMAE | " + " | ".join(peers)
+                  + " | best peer | none / peer | LOFO / peer |")
+            print("|---|---|---|---|" + "---|" * (len(peers) + 3))
+            got = []
+            for n in flights:
+                others = [f for f in names if f != n] or [n]
+                k = min(ONLINE_GRID, key=lambda k: np.mean([value(f, k) for f in others]))
+                got.append((scores[n][ONLINE_GRID[0]], scores[n][k]))
+                print(f"| {n} | {got[-1][0]:.4f} | {label(k)} | {got[-1][1]:.4f} | "
+                      + " | ".join(f"{tests[n][p]:.4f}" for p in peers)
+                      + f" | {best[n]:.4f} | {got[-1][0] / best[n]:.2f} | {got[-1][1] / best[n]:.2f} |")
+            means = {p: np.mean([tests[n][p] for n in flights]) for p in peers}
+            peer = min(means.values())
+            none, lofo = (np.mean([g[i] for g in got]) for i in (0, 1))
+            worst = max(g[1] / best[n] for g, n in zip(got, flights))
+            print(f"| mean | {none:.4f} | | {lofo:.4f} | " + " | ".join(f"{means[p]:.4f}" for p in peers)
+                  + f" | {peer:.4f} | {none / peer:.2f} | {lofo / peer:.2f} |")
+            print(f"\ndone when (issue 24): mean {lofo / peer:.2f}x the best peer's (<= 0.85: "
+                  f"{'met' if lofo <= 0.85 * peer else 'not met'}); worst flight {worst:.2f}x its best peer, "
+                  f"{sum(g[1] / best[n] > 1.1 for g, n in zip(got, flights))} of {len(flights)} above 1.1x")
+    print("\nonline estimate settings over every flight: mean test NMAE, mean and worst ratio to the best peer, flights above 1.1x\n")
+    print("| setting | mean test NMAE | mean ratio | worst ratio | above 1.1x |")
+    print("|---|---|---|---|---|")
+    for k in ONLINE_GRID:
+        r = [scores[n][k] / best[n] for n in names]
+        print(f"| {label(k)} | {np.mean([scores[n][k] for n in names]):.4f} | {np.mean(r):.3f} | {max(r):.2f} | "
+              f"{sum(x > 1.1 for x in r)} |")
     sys.stdout.flush()
 
 

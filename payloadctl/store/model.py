@@ -86,6 +86,25 @@ def validate_model(model: LinearModel) -> None:
     if windows.protocol not in PROTOCOLS:
         raise DataError(f"unknown protocol {windows.protocol!r} in the model windows")
     _check_scoring(model.windows)
+    _check_online_offset(model.options.get("online_offset"), model.n_outputs)
+
+
+def _check_online_offset(estimate, ny: int) -> None:
+    """options.online_offset (models.disturbance), where present: past_seconds a positive number,
+    gain in (0, 1], weights ny positive finite numbers."""
+    if estimate is None:
+        return
+    try:
+        past, gain = estimate["past_seconds"], estimate["gain"]
+        weights = np.asarray(estimate["weights"], dtype=float)
+    except (KeyError, TypeError, ValueError):
+        raise DataError("model options.online_offset must hold past_seconds, gain and weights") from None
+    if not all(isinstance(v, (int, float)) and not isinstance(v, bool) and np.isfinite(v) for v in (past, gain)):
+        raise DataError("model options.online_offset past_seconds and gain must be numbers")
+    if not (past > 0 and 0 < gain <= 1):
+        raise DataError(f"model options.online_offset needs past_seconds > 0 and 0 < gain <= 1, got {past!r}, {gain!r}")
+    if weights.shape != (ny,) or not np.all(np.isfinite(weights) & (weights > 0)):
+        raise DataError(f"model options.online_offset weights must be {ny} positive numbers (1 / each output's range)")
 
 
 def check_seconds(ts) -> None:
