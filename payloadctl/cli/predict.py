@@ -61,6 +61,7 @@ def predict(
     length_estimate: Path = reads(typer.Option(None, "--length-estimate", help="Length estimate (.json from estimate-length): effective swing length (m), damping (1/s).", dir_okay=False)),
     test_seconds: float = typer.Option(None, "--test-seconds", help="With --whitebox: the test window, the first this many seconds [s] (a model file brings its own). Default by the windows rule: 50 s on a flight of 90 s or more, else 5/9 of it."),
     plot: Path = writes(typer.Option(None, "--plot", help="Write a PNG of measured against predicted signals per output and rollout.", dir_okay=False)),
+    online_offset: bool = typer.Option(True, "--online-offset/--no-online-offset", help="Apply the online input-disturbance estimate a model file records (options.online_offset: search's auto and ensemble picks): each rollout's input offset estimated from the samples before its start. --no-online-offset: the model as fitted."),
     start: float = START_OPTION, end: float = END_OPTION,
     as_json: bool = JSON_OPTION,
 ) -> None:
@@ -103,7 +104,7 @@ def predict(
                                         horizon_seconds=horizon_seconds, start_seconds=starts)
                 used = "honest"
             else:
-                result = score(model, flight, protocol, rollouts, horizon_seconds, starts)
+                result = score(model, flight, protocol, rollouts, horizon_seconds, starts, online_offset)
                 used = protocol or model.windows["protocol"]
     except DataError as exc:
         raise window_error(exc, str(table), PREDICT_WINDOWS) from None

@@ -64,6 +64,7 @@ def search_command(
     validation_rollouts: int = typer.Option(5, "--validation-rollouts", min=1, help="Equispaced rollouts per validation fold."),
     tolerance: float = typer.Option(0.05, "--tolerance", min=0.0, help="Relative NMAE tolerance of --select elbow (0.05 = within 5% of the best)."),
     allow_unstable: bool = typer.Option(False, "--allow-unstable", help="Let models with an eigenvalue magnitude >= 1 be selected."),
+    online_offset: bool = typer.Option(True, "--online-offset/--no-online-offset", help="The auto and ensemble picks: before each rollout of their test score (and of predict with their model file), estimate the input disturbance [m/s^2] from the samples before its start (the input offset that fits the 2 s rollouts of the past, at most 30 s, shrunk to a third toward the training offset) and hold it over the rollout; chosen leave one flight out (docs/method.md). The validation folds are scored without it."),
     protocol: str = typer.Option("honest", "--protocol", help="honest: training after the test window; thesis: the thesis code's in-sample protocol."),
     axes: str = typer.Option("n", "--axes", help="Plant preset: n (y = vn, swing_n; u = an_sp) or ne (y = vn, ve, swing_n, swing_e; u = an_sp, ae_sp)."),
     outputs: str = typer.Option(None, "--outputs", help="Comma-separated output columns (default from --axes)."),
@@ -186,7 +187,7 @@ def search_command(
 
     found = Search(result, flights, other)
     try:
-        pick = found.select(select, tolerance, allow_unstable)
+        pick = found.select(select, tolerance, allow_unstable, online_offset)
     except DataError as exc:
         raise window_error(exc, str(tables[0])) from None
     per_flight, sel_row = pick.per_flight, pick.summary

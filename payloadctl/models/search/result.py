@@ -25,7 +25,7 @@ from ...linear import LinearModel
 from ..fitting import identify
 from .grid import RankRange, SearchSpec, Unit, model_dimension
 from .scoring import Scores
-from .select import _spread, auto_pick, ensemble, lazy_radius, select as choose
+from .select import ONLINE_OFFSET, _spread, auto_pick, ensemble, lazy_radius, select as choose
 
 SELECTIONS = ("auto", "ensemble", "best", "elbow")
 
@@ -218,7 +218,8 @@ class Search:
                   "max_eigenvalue_magnitude"]
         return pd.DataFrame({n: cols[n] for n in names})
 
-    def select(self, how: str | None = None, tolerance: float = 0.05, allow_unstable: bool = False) -> Selection:
+    def select(self, how: str | None = None, tolerance: float = 0.05, allow_unstable: bool = False,
+               online_offset: bool = True) -> Selection:
         """Select one model (thesis sec. 4.6.3, issue 13); the Search is left as it was.
 
         Parameters
@@ -233,6 +234,9 @@ class Search:
             Relative NMAE tolerance of the elbow pick.
         allow_unstable : bool
             Let models with an eigenvalue magnitude >= 1 be picked (best, elbow).
+        online_offset : bool
+            The auto and ensemble picks record the online input-disturbance estimate
+            (select.ONLINE_OFFSET, models.disturbance) that their test score and `predict` apply.
 
         Returns
         -------
@@ -254,10 +258,11 @@ class Search:
         per_flight = {name: {h: row_summary(result, i, evaluate) for h, i in r.items()} for name, r in rows.items()}
         if auto or how == "ensemble":
             comparison = None
+            online = ONLINE_OFFSET if online_offset else None
             if auto:
-                how, pick, comparison = auto_pick(result, self.flights, picks["best"], self.validate_on)
+                how, pick, comparison = auto_pick(result, self.flights, picks["best"], self.validate_on, online=online)
             else:
-                pick = ensemble(result, self.flights, self.validate_on)
+                pick = ensemble(result, self.flights, self.validate_on, online=online)
             summary = None if pick is None else ensemble_summary(result, pick)
             if summary is not None and comparison is not None:
                 summary["auto_comparison"] = comparison

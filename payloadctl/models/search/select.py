@@ -11,6 +11,7 @@ import numpy as np
 
 from ...numerics import single_threaded_blas
 from .. import protocol as P
+from ..disturbance import DEFAULT_GAIN, DEFAULT_PAST_SECONDS, with_online_offset
 from ..ensemble import average_models, average_rows
 from ..fitting import identify, output_factors
 from ..prediction import score as score_model
@@ -125,17 +126,21 @@ def folds_cover_lengths(flights, spec: SearchSpec, lengths: list[int], validate_
 # windy ones, benchmarks/bench_identification.py: 0.1 with no shortcut by record length on 12 of 13 folds).
 AUTO_MARGIN = 0.1
 
+#: the online input-disturbance estimate (past seconds, gain) the ensemble and auto picks record by default
+#: (issue 24: chosen leave one flight out, benchmarks/bench_identification.py --online-offset)
+ONLINE_OFFSET = (DEFAULT_PAST_SECONDS, DEFAULT_GAIN)
+
 
 def auto_pick(result: SearchResult, flights, best: int | None, validate_on=None,
-              margin: float = AUTO_MARGIN) -> tuple[str, Ensemble | None, dict | None]:
+              margin: float = AUTO_MARGIN, online=ONLINE_OFFSET) -> tuple[str, Ensemble | None, dict | None]:
     """The "auto" pick (issue 24): both candidates, the ensemble and the single best row, are refined
     and scored on validation, and the ensemble is taken unless its validation NMAE exceeds the single
     best's by more than `margin` (relative), on every record length (the old shortcut to the single best
     where the folds fit every training length tested up to 4.4x worse on simulated windy flights).
     Returns (how, pick, comparison); the comparison holds both validation NMAEs and spreads and
-    `told_apart`: their difference exceeds the larger spread over rollouts and folds."""
-    single = None if best is None else ensemble(result, flights, validate_on, members=[best])
-    mixed = ensemble(result, flights, validate_on)
+    `told_apart`: their difference exceeds the larger spread over rollouts and folds. `online`: as ensemble's."""
+    single = None if best is None else ensemble(result, flights, validate_on, members=[best], online=online)
+    mixed = ensemble(result, flights, validate_on, online=online)
     if mixed is None or single is None:
         return ("best", single, None) if mixed is None else ("ensemble", mixed, None)
     comparison = {"ensemble_validation_nmae": mixed.validation_nmae, "ensemble_validation_spread": mixed.validation_spread,
@@ -228,7 +233,8 @@ def _score_rows(spec: SearchSpec, G: np.ndarray, u_bar: np.ndarray, window: Scor
 
 
 def ensemble(result: SearchResult, flights, validate_on=None, scope: str | None = None, bands: int = ENSEMBLE_BANDS,
-             radius_limit: float = MARGINAL, members: list[int] | None = None, refine: str = "rows") -> Ensemble | None:
+             radius_limit: float = MARGINAL, members: list[int] | None = None, refine: str = "rows",
+             online=ONLINE_OFFSET) -> Ensemble | None:
     """The ensemble pick: ensemble_members averaged into one delay model (ensemble.average_models),
     greedily in validation order, a member kept only if the average stays below `radius_limit`
     (decided on the fits of the first flight's training span). Every member is fitted with one input
@@ -239,8 +245,11 @@ def ensemble(result: SearchResult, flights, validate_on=None, scope: str | None 
     refinement.rows_refinement with `radius_limit`: the fold's fit window, or the longest member's
     training window). `members` (rows) replaces ensemble_members: [row] is that single combination,
     refined. `refine` (REFINEMENTS): "rows" both refinements, "offset" the input offset only, "none"
-    neither (the longest training length's mean input as offset). None if no member qualifies. Nothing
-    here reads the test window before the members are fixed."""
+    neither (the longest training length's mean input as offset). `online` (past seconds, gain) or
+    None: the model records that online input-disturbance estimate (disturbance.with_online_offset),
+    applied to its test score (each rollout's from the samples before it; the 30 s validation folds
+    hold too little past for it and are scored without). None if no member qualifies. Nothing here
+    reads the test window before the members are fixed."""
     if refine not in REFINEMENTS:
         raise ValueError(f"unknown refinement {refine!r}")
     spec, cols = result.spec, result.columns
@@ -271,6 +280,8 @@ def ensemble(result: SearchResult, flights, validate_on=None, scope: str | None 
                 model = refine_offset(model, flight, spec.horizon_seconds)
             if refine == "rows":
                 model = refine_rows(model, flight, radius_limit, spec.horizon_seconds)
+            if online is not None:
+                model = with_online_offset(model, flight, *online)
             if k == 0:
                 chosen = model
             pred = score_model(model, flight, n_rollouts=spec.rollouts, horizon_seconds=spec.horizon_seconds)
