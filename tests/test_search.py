@@ -386,6 +386,13 @@ def test_the_refined_input_offset_recovers_the_true_one_and_the_default_pick_car
     assert summary["selected"]["test_nmae"] < summary["best"]["test_nmae"]
     predicted = run_cli("predict", tmp_path / "m.json", table, "-o", tmp_path / "p.parquet", "--json").json()
     assert predicted["nmae_mean"] == pytest.approx(summary["selected"]["test_nmae"], rel=1e-9)
+    # the online input-disturbance estimate the pick's score applied is the model file's; predict can drop it
+    from payloadctl.store.model import read_model
+
+    estimate = summary["selected"]["online_offset"]
+    assert estimate == read_model(tmp_path / "m.json").options["online_offset"] and estimate["gain"] == pytest.approx(1 / 3)
+    plain = run_cli("predict", tmp_path / "m.json", table, "--no-online-offset", "--json").json()
+    assert plain["nmae_mean"] != pytest.approx(predicted["nmae_mean"], rel=1e-6)
 
 
 def test_the_ensemble_is_one_model_that_predict_scores_as_the_search_does(tmp_path):

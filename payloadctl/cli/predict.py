@@ -125,6 +125,7 @@ def predict(
         "starts_s": [round(int(s) * ts, 9) for s in result.starts],
         "horizon_samples": int(result.predicted.shape[1]),
         "model": str(model_path) if model_path else "whitebox",
+        "online_offset": None if whitebox or not online_offset else model.options.get("online_offset"),
         **({"whitebox": params} if whitebox else {}),
         "warnings": [] if whitebox else model.warnings,
     }

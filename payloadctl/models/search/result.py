@@ -315,7 +315,8 @@ def row_summary(result: SearchResult, i, evaluate=None) -> dict | None:
 
 def ensemble_summary(result: SearchResult, pick) -> dict:
     """The ensemble pick as a JSON object: its members, the averaged model's size and stability, its
-    validation and test NMAE with their spreads."""
+    validation and test NMAE with their spreads, the online input-disturbance estimate its test score
+    applied (None: none)."""
     c, m = result.columns, pick.model
     ny, nu = m.n_outputs, len(m.inputs)
     radius = float(m.eigenvalue_magnitudes[0])
@@ -327,7 +328,7 @@ def ensemble_summary(result: SearchResult, pick) -> dict:
             "test_nmae": pick.test_nmae, "test_spread": pick.test_spread,
             "validation_nmae": pick.validation_nmae, "validation_spread": pick.validation_spread,
             "model_dimension": int(model_dimension(m.delays, ny, nu)), "stable": radius < 1.0,
-            "max_eigenvalue_magnitude": radius}
+            "max_eigenvalue_magnitude": radius, "online_offset": m.options.get("online_offset")}
 
 
 def _number(x) -> float | None:
