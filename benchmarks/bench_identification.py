@@ -9,7 +9,9 @@ window. The test window is read only for that final score.
 - payloadctl: `search`'s default pick (Search.select's "auto": models.search.select.auto_pick, the
   ensemble of models.search.ensemble unless the single best validated combination validates more than
   AUTO_MARGIN better; either with its input offset and output rows refined on its training data,
-  refinement.offset_correction and refinement.rows_refinement), and
+  refinement.offset_correction and refinement.rows_refinement; since issue 24's online estimate its test
+  rollouts each start with the input disturbance estimated from the samples before them,
+  models.disturbance: results cached before it lack it, --online-offset weighs it on the cached picks), and
   its single best combination on validation (`--select best`, the mean training input as offset);
 - ARX: least squares y_{k+1} = sum_i A_i y_{k-i} + sum_j B_j u_{k-j} (numpy), na output and nb input lags;
 - PyDMD DMDc (pip install pydmd): on the delay-embedded state, operator U Atilde U^T and B rolled out
