@@ -14,9 +14,10 @@ training range w,
 S_j the model's step response (a rollout is linear in d), and the rollout uses d(s) = kappa d_LS(s),
 kappa = `gain` in [0, 1]: the least-squares offset shrunk toward the training offset (kappa = 0 is the
 model as fitted; kappa = 1/(1 + mu) is the ridge mu tr(M'M) / nu toward 0 for one input). A moving-
-horizon estimate of a constant disturbance state with a Gaussian prior at the training offset; the
-one-step (Kalman) filter of the same state lost: a near-integrating delay model explains each step
-from its own delays, so one-step residuals hardly see an offset that shows over seconds. The past
+horizon estimate of a constant disturbance state shrunk by a fixed fraction toward its prior, the
+training offset (a prior of fixed weight, n / (n + mu) d_LS over n past rollouts, lost leave one flight
+out, as did the one-step (Kalman) filter of the same state: a near-integrating delay model explains each step
+from its own delays, so one-step residuals hardly see an offset that shows over seconds). The past
 spans at most PAST_WINDOW_SECONDS, starting at the record's first full delay state; a start with less
 than P seconds before it keeps the training offset. P and kappa were chosen leave-one-flight-out over
 the shared real and simulated windy flights (benchmarks/bench_identification.py)."""
