@@ -60,6 +60,8 @@ def test_the_example_report_runs_every_stage_and_recovers_the_payload(example_re
     assert abs(doc["identification"]["swing_modes"]["identified"]["frequency_hz"] - 0.56) < 0.05
     ident = doc["identification"]
     assert 0 < ident["test_nmae"] < 0.1 and 0 < ident["baseline"]["test_nmae"] < 1
+    # the baseline is scored as the pick is: with the pick's online input-disturbance estimate
+    assert ident["baseline"]["online_offset"] is True
     v = doc["controller"]["verdict"]
     assert v["decision"] in ("fly the MPC", "fly the ZVD shaper", "fly the ZV shaper", "do not fly") or (
         v["decision"].startswith("fly the MPC with --reference-accel "))

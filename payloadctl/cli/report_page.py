@@ -179,7 +179,8 @@ def _identification(doc, figures, st, baseline):
     ident["swing_modes"] = {k: C.swing_mode_list(v)[0] for k, v in modes.items() if v}
     if baseline is not None:
         arx, pred = baseline
-        ident["baseline"] = {"method": "ARX least squares", "lags": int(arx.delays), "test_nmae": pred.nmae_mean,
+        ident["baseline"] = {"method": "ARX least squares", "lags": int(arx.delays),
+                             "online_offset": "online_offset" in arx.options, "test_nmae": pred.nmae_mean,
                              "test_nmae_per_output": pred.summary()["nmae"],
                              "model_to_baseline": float(predicted["nmae_mean"]) / pred.nmae_mean}
     doc["identification"] = ident
