@@ -56,6 +56,8 @@ CHANGES = {"l1-l2": ("l1", dataclasses.replace(PAYLOADS["l1"], length=2.0)),
            "l2-l0.5": ("l2", dataclasses.replace(PAYLOADS["l2"], length=0.5)),
            "l1-m0.3": ("l1", dataclasses.replace(PAYLOADS["l1"], mass=0.3))}
 CHANGE_AT_S, CHANGE_FLIGHT_S = 90.0, 150.0
+#: HandoverSettings beyond the defaults for every in-process flight (main's --detect-k)
+HANDOVER_OPTIONS = {}
 
 
 class EngageAt:
@@ -112,7 +114,8 @@ def _fly(name, seed, duration, offline, change, latency_s, probe_every_s=None):
     t0 = time.perf_counter()
     with single_threaded_blas():
         result, hook = fly_identifying(params, schedule, duration, Runner, seed, payload_change=change,
-                                       settings=HandoverSettings(latency_s=latency_s, watch_every_s=probe_every_s))
+                                       settings=HandoverSettings(latency_s=latency_s, watch_every_s=probe_every_s,
+                                                                 **HANDOVER_OPTIONS))
     wall = time.perf_counter() - t0
     pid = simulate(params, schedule, duration, seed, payload_change=change)
     report = span_report(result, pid, hook)
@@ -274,6 +277,8 @@ def main(argv=None) -> None:
     ap.add_argument("--probe-every", type=float, default=None,
                     help="s between probes besides those the change detection starts (default none)")
     ap.add_argument("--changes", default=",".join(CHANGES), help="the payload-change scenarios (CHANGES)")
+    ap.add_argument("--detect-k", type=float, default=None,
+                    help="also detect a change of the coupling k (the payload's mass) beyond this fraction (default: off)")
     ap.add_argument("--change", action=argparse.BooleanOptionalAction, default=True,
                     help="also the payload-change scenarios (in process)")
     ap.add_argument("--take-off", action=argparse.BooleanOptionalAction, default=True,
@@ -284,6 +289,8 @@ def main(argv=None) -> None:
                     help="--mavlink: run-controller's --late-after [vehicle s] (a loaded machine's scheduler is late)")
     a = ap.parse_args(argv)
     latency = None if a.latency == "measured" else float(a.latency)
+    if a.detect_k is not None:
+        HANDOVER_OPTIONS["detect_k"] = a.detect_k
     seeds = [int(s) for s in a.seeds.split(",")]
     names = a.payloads.split(",")
     if a.take_off or a.mavlink:
