@@ -14,9 +14,9 @@ the swing grows past a bound or the controller fails a tick, and re-identifies o
 after. A `RecursiveDMDc` (models.recursive) runs every tick: an identification passes only when its
 swing mode agrees with the recursive model's or the previous identification's. While a controller
 flies, a SwingLawMonitor (models.recursive: the pendulum's and the vehicle's laws, which identify
-under any controller) watches the pendulum's own frequency w_0 (its length) and the coupling k (the
-payload's mass); when either moves from what the monitor saw as the controller engaged (a payload
-picked up or dropped, a cable length change), a probe starts (a dither on the MPC's command, the
+under any controller) watches the pendulum's own frequency w_0 (its length; optionally the
+coupling k, the payload's mass); when it moves from what the monitor saw as the controller engaged
+(a payload picked up or dropped, a cable length change), a probe starts (a dither on the MPC's command, the
 probe's data identified by the recursive fit) and its controller, where it passes, replaces the
 engaged one. No change, no probe: the dither costs swing (periodic probes,
 HandoverSettings.watch_every_s, are off by default). Core module: flight tables and arrays in, controller
@@ -179,17 +179,17 @@ class HandoverSettings:
     disengage_above_deg [deg]: the swing that hands back to the PID (None: twice the soft bound);
     quiet_s [s]: no setpoint change for this long before engaging; agree [1]: an identification's
     swing mode agrees with the recursive model's or the previous identification's within this (its
-    "consistent" check); detect: while a controller flies, the SwingLawMonitor's pendulum frequency
-    w_0 and coupling k (models.recursive, memory monitor_memory_s [s]) against its own at the
-    engagement (or the first after a swap) start a probe when w_0 moved more than detect_omega or k
-    more than detect_k [1] (relative), each on at least detect_evidence_s, detect_k_evidence_s [s] of
-    swing; only where, while the PID flew, the swing law explained at least detect_explained of the
-    swing's acceleration (a single pendulum: at best 0.96-0.99 over 150 s, a double pendulum's upper
-    link 0.86-0.88, its frequency under the MPC wandering by 5-21 %); False: no detection; detect_k None, the default: not on k, which comes from the
-    vehicle's small reaction to the swing: on seeds 1-4 a setpoint step under the MPC moved it by
-    60-150 % with no change, a mass change by 50-130 %; w_0 moved 5-14 % on a double pendulum's
-    flights with no change, 20-100 % after a cable length change), and a passing probe so started
-    replaces the engaged controller;
+    "consistent" check); detect: while a controller flies, a move of the SwingLawMonitor's
+    pendulum frequency w_0 (models.recursive, memory monitor_memory_s [s]) by more than
+    detect_omega [1] (relative) from its estimate as the controller engaged (or the first after a
+    swap), each on at least detect_evidence_s [s] of swing, starts a probe, and a passing probe so
+    started replaces the engaged controller (False: no detection). Only for a payload whose swing
+    the swing law explained, while the PID flew, to detect_explained at best (a single pendulum
+    0.96-0.99 over 150 s; a double pendulum's upper link 0.86-0.88, its fitted frequency wandering
+    by 5-21 % under the MPC with no change; a cable length change moves it 20-100 %). detect_k [1]:
+    also on the coupling k (the payload's mass) moving by more than this, on detect_k_evidence_s
+    [s] (None, the default: k comes from the vehicle's small reaction to the swing, and on seeds
+    1-4 a setpoint step under the MPC moved it by 60-150 % with no change, a mass change by 50-130 %);
     watch_every_s, watch_s [s]: besides, a probe starts every watch_every_s (None: only on a
     detection; the dither costs swing, 1.3-1.8x the undithered controller's RMS at 15 s): for
     watch_s a dither of +-dither_mps2 [m/s^2] (north, held 0.3-1.5 s at random) rides on the
