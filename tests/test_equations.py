@@ -1,7 +1,7 @@
 """Each equation once, its compiled copy tested against it: the spectral radius (linear.spectral_radius,
-numpy; models.eigen.largest_magnitude, compiled), the NMAE of eq. 4.20 (models.metrics.nmae, numpy;
-the search kernels' rollout score, compiled) and the output-rows convention (linear.output_rows and
-its inverse from_output_rows)."""
+numpy; search.kernels.polynomial_radius, compiled), the NMAE of eq. 4.20 (models.metrics.nmae, numpy;
+the search kernels' rollout score, compiled, and its numpy reference) and the output-rows convention
+(linear.output_rows and its inverse from_output_rows)."""
 
 from __future__ import annotations
 
@@ -14,15 +14,19 @@ from payloadctl.models.rollout import delay_states, input_windows, output_window
 
 
 def test_compiled_spectral_radius_equals_numpys():
-    from payloadctl.models.eigen import largest_magnitude
+    from payloadctl.models.search.kernels import polynomial_radius
 
     rng = np.random.default_rng(3)
-    for n in (1, 2, 5, 12, 40):
-        for scale in (0.2, 1.0, 3.0):
-            a = rng.standard_normal((n, n)) * scale / np.sqrt(n)
-            assert largest_magnitude(a) == pytest.approx(spectral_radius(a), rel=1e-12)
-    rotation = np.array([[0.0, -1.1], [1.1, 0.0]])  # complex pair: |lambda| = 1.1
-    assert largest_magnitude(rotation) == pytest.approx(1.1, rel=1e-14) == spectral_radius(rotation)
+    for ny in (1, 2):
+        for q in (1, 2, 5, 20):
+            for scale in (0.2, 1.0, 3.0):
+                G = rng.standard_normal((ny, 1 + ny * q)) * scale / np.sqrt(ny * q)
+                expected = spectral_radius(from_output_rows(G, 1)[0])
+                if ny * q >= 2:
+                    assert polynomial_radius(G, q, 1) == pytest.approx(expected, rel=1e-9)
+    rotation = np.array([[0.5, 0.0, -1.21]])  # y_{k+1} = -1.21 y_{k-1}: roots +-1.1i
+    assert polynomial_radius(rotation, 2, 1) == pytest.approx(1.1, rel=1e-14) == spectral_radius(
+        from_output_rows(rotation, 1)[0])
 
 
 def test_output_rows_round_trip_the_delay_layout():
@@ -37,10 +41,15 @@ def test_output_rows_round_trip_the_delay_layout():
     np.testing.assert_array_equal(b2, b)
 
 
-def test_compiled_rollout_score_equals_the_numpy_nmae():
-    """kernels._rollouts (the search's score of a combination) against rollout + metrics.nmae."""
+@pytest.mark.parametrize("compiled", [True, False])
+def test_compiled_rollout_score_equals_the_numpy_nmae(compiled, monkeypatch):
+    """kernels.rollout_score (the search's score of a combination), compiled and without the compiled
+    library (its numpy reference), against rollout + metrics.nmae."""
+    from payloadctl.models import native
     from payloadctl.models.search import kernels
 
+    if not compiled:
+        monkeypatch.setitem(native._state, "lib", None)
     rng = np.random.default_rng(1)
     ny, nu, q, samples = 2, 1, 4, 30
     G = rng.standard_normal((ny, nu + ny * q)) * 0.3 / np.sqrt(ny * q)
@@ -51,9 +60,8 @@ def test_compiled_rollout_score_equals_the_numpy_nmae():
     a, b = from_output_rows(G, nu)
     predicted = rollout(a, b, delay_states(y, starts, q), input_windows(u, starts, samples), ny)
     measured = output_windows(y, starts, samples)
-    err = np.empty(ny)
-    second = kernels._rollouts(G, q, y, u, starts, samples, 1.0 / scale, np.empty(len(starts) * (samples + q) * ny),
-                               np.empty(len(starts) * ny), err)
+    assert (native.load() is not None) == compiled
+    err, second = kernels.rollout_score(G, q, y, u, starts, samples, 1.0 / scale)
     np.testing.assert_allclose(err, nmae(predicted, measured, scale), rtol=1e-10)
     per_run = np.mean(nmae_per_run(predicted, measured, scale), axis=1)
     assert second == pytest.approx(np.mean(per_run ** 2), rel=1e-10)

@@ -1,6 +1,7 @@
 """refinement.rows_refinement: Gauss-Newton on the simulation error of a delay model's output rows."""
 
 import numpy as np
+import pytest
 
 from payloadctl.linear import delay_shift, eigenvalue_magnitudes
 from payloadctl.models.refinement import rows_refinement
@@ -106,11 +107,17 @@ def test_rollouts_of_a_delay_model_numpy_compiled_and_the_plain_recursion_agree(
     np.testing.assert_array_equal(fast_rollout(other, b, x0, u, ny), rollout(other, b, x0, u, ny))
 
 
-def test_the_compiled_rollout_jacobian_equals_the_impulse_response_convolution():
-    """fast_rollout.row_jacobian, the refinement's Jacobian, against its definition in numpy: each
-    rollout's predicted regressor along each direction convolved with the model's impulse response
-    from each output row, weighted, each run's best input offset (its step response) projected out."""
+@pytest.mark.parametrize("compiled", [True, False])
+def test_the_compiled_rollout_jacobian_equals_the_impulse_response_convolution(compiled, monkeypatch):
+    """fast_rollout.row_jacobian, the refinement's Jacobian (compiled, and without the compiled library
+    its numpy reference), against its definition in numpy: each rollout's predicted regressor along
+    each direction convolved with the model's impulse response from each output row, weighted, each
+    run's best input offset (its step response) projected out."""
+    from payloadctl.models import native
     from payloadctl.models.fast_rollout import row_jacobian
+
+    if not compiled:
+        monkeypatch.setitem(native._state, "lib", None)
 
     rng = np.random.default_rng(7)
     ny, q, nu, runs, horizon, k = 2, 3, 1, 2, 60, 4
@@ -138,4 +145,5 @@ def test_the_compiled_rollout_jacobian_equals_the_impulse_response_convolution()
         flat = expected[r].reshape(horizon * ny, ny * k)
         expected[r] = (flat - step @ (np.linalg.pinv(step) @ flat)).reshape(horizon, ny, ny * k)
     got = row_jacobian(a[:ny], basis, u, seq, weights, step)
+    assert (native.load() is not None) == compiled
     assert np.max(np.abs(got - expected)) < 1e-12 * np.max(np.abs(expected))

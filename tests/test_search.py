@@ -71,11 +71,14 @@ def test_kernel_spectral_radius_equals_lapacks(ny):
     rng = np.random.default_rng(ny)
     for q in (2, 7, 20):
         n = ny * q
-        roots, warm = np.zeros((2, n)), False
+        roots, warm = np.zeros((2, n)), False  # cold first, then from the previous model's roots
         for scale in (0.3, 0.9, 1.0, 1.1, 2.0):
             G = rng.standard_normal((ny, 1 + n)) * scale / np.sqrt(n)
-            radius, warm = kernels._radius(G, q, 1, warm, np.empty(n + 1), roots)
+            radius = kernels.polynomial_radius(G, q, 1, roots, warm)
+            warm = not np.isnan(radius)
             assert warm == (ny <= 2)
+            if ny > 2:
+                radius = kernels.companion_radius(G, q, 1)
             assert radius == pytest.approx(spectral_radius(from_output_rows(G, 1)[0]), rel=1e-9)
 
 
@@ -92,8 +95,7 @@ def test_kernel_rollouts_equal_a_plain_loop(ny, rollouts):
     y, u = rng.standard_normal((200, ny)), rng.standard_normal((200, nu))
     starts = np.sort(rng.choice(np.arange(q, 200 - samples), rollouts, replace=False)).astype(np.int64)
     weights = rng.uniform(0.5, 2.0, ny)
-    err = np.empty(ny)
-    kernels._rollouts(G, q, y, u, starts, samples, weights, np.empty(rollouts * (samples + q) * ny), np.empty(rollouts * ny), err)
+    err, _ = kernels.rollout_score(G, q, y, u, starts, samples, weights)
     total = np.zeros(ny)
     for s in starts:
         window = [y[s - j] for j in range(q)]  # newest first
@@ -114,8 +116,7 @@ def test_a_diverging_rollout_scores_infinite_not_a_finite_number():
     G[:, 1:3] = 3.0 * np.eye(2)  # y_{k+1} = 3 y_k: overflows within 700 steps
     y, u = np.ones((samples + 20, 2)), np.zeros((samples + 20, 1))
     starts = np.array([5, 7, 9, 11, 13], dtype=np.int64)
-    err = np.empty(2)
-    kernels._rollouts(G, q, y, u, starts, samples, np.ones(2), np.empty(len(starts) * (samples + q) * 2), np.empty(len(starts) * 2), err)
+    err, _ = kernels.rollout_score(G, q, y, u, starts, samples, np.ones(2))
     assert not np.any(np.isfinite(err))
 
 

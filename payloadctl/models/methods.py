@@ -46,9 +46,10 @@ class DelayMethod:
         raise NotImplementedError
 
     def run_score_kernel(self, y, u, delays: list[int], largest: int | None, kernel_args) -> None:
-        """Run the search's compiled score kernel on one training window: `kernel_args(numerical)`
-        gets {q: numerical rank} and returns the kernel's (dims, segs, test, eigenvalues, out, stabilise)
-        or None when no combination is left."""
+        """Score one training window's combinations: `kernel_args(numerical)` gets {q: numerical rank}
+        and returns None when no combination is left, else (q, p, stabilise, score): the combinations'
+        delays and ranks (int arrays, in order) and score(Gs, offset), which scores combination i's
+        output rows G (ny, nu + ny q) at Gs[offset[i]:] (search.kernels.score_rows)."""
         raise NotImplementedError
 
 
@@ -80,17 +81,24 @@ class DMDcMethod(DelayMethod):
         return G
 
     def run_score_kernel(self, y, u, delays, largest, kernel_args):
-        from .search import kernels
+        """G_p of every rank at once: the running sum of the rank-one terms (the sum of output_rows, in
+        its order)."""
         from .search.factors import dmdc_blocks
 
         order, terms, term_offsets, _, _, pmax = dmdc_blocks(y, u, delays, largest)
         args = kernel_args(dict(zip(order.tolist(), pmax.tolist())))
         if args is None:
             return
-        dims, segs, test, eigenvalues, out, _ = args
-        at = {q: term_offsets[j] for j, q in enumerate(order.tolist())}
-        kernels.score_dmdc(terms, np.array([at[int(q)] for q in dims[:, 0]], dtype=np.int64), dims, segs, test,
-                           eigenvalues, out)
+        q_col, p_col, _, score = args
+        ny, nu = y.shape[1], u.shape[1]
+        Gs = np.empty_like(terms)
+        for j in range(len(order)):
+            size = ny * (nu + ny * int(order[j]))
+            block = slice(term_offsets[j], term_offsets[j] + pmax[j] * size)
+            np.cumsum(terms[block].reshape(pmax[j], size), axis=0, out=Gs[block].reshape(pmax[j], size))
+        at = dict(zip(order.tolist(), term_offsets.tolist()))
+        offset = np.array([at[q] for q in q_col.tolist()], dtype=np.int64) + (p_col - 1) * ny * (nu + ny * q_col)
+        score(Gs, offset)
 
 
 class HAVOKMethod(DelayMethod):
@@ -119,31 +127,24 @@ class HAVOKMethod(DelayMethod):
     def output_rows(self, factors, delays, rank, n_outputs, n_inputs, stabilise=True):
         """(U_p S_p) Lambda pinv(U_p S_p) of eq. 4.18, newest-output rows, Lambda corrected as the fit does."""
         from .eigen import correct_eigenvalues
-        from .search import kernels
+        from .search.kernels import havok_lambda
 
         M, last, U, s, _ = factors[delays]
-        L = kernels.havok_lambda(M, last, rank)
+        L = havok_lambda(M, last, rank)
         if stabilise:
             L, _ = correct_eigenvalues(L)
         return (U[n_inputs:n_inputs + n_outputs, :rank] * s[:rank]) @ L @ (U[:, :rank] / s[:rank]).T
 
     def run_score_kernel(self, y, u, delays, largest, kernel_args):
-        from .search import kernels
-
         factors = self.factors(y, u, delays, largest)
         args = kernel_args({q: factors[q][4] for q in delays})
         if args is None:
             return
-        dims, segs, test, eigenvalues, out, stabilise = args
-        parts, offsets, at = [], [], 0
-        for q in dims[:, 0].tolist():
-            M, lastrow, U, s, _ = factors[q]
-            block = np.concatenate([M.ravel(), lastrow, U.ravel(), s])
-            offsets.append(at)
-            parts.append(block)
-            at += block.size
-        kernels.score_havok(np.concatenate(parts), np.asarray(offsets, np.int64), dims, segs, stabilise, test,
-                            eigenvalues, out)
+        q_col, p_col, stabilise, score = args
+        ny, nu = y.shape[1], u.shape[1]
+        rows = [self.output_rows(factors, q, p, ny, nu, stabilise).ravel() for q, p in zip(q_col.tolist(), p_col.tolist())]
+        sizes = ny * (nu + ny * q_col)
+        score(np.concatenate(rows) if rows else np.empty(0), np.concatenate([[0], np.cumsum(sizes)[:-1]]).astype(np.int64))
 
 
 #: the methods by name

@@ -48,9 +48,34 @@ def dmdc_blocks(y: np.ndarray, u: np.ndarray, delays: list[int], largest: int | 
     sval_offsets = np.concatenate([[0], np.cumsum(widths)]).astype(np.int64)
     terms, svals = np.zeros(term_offsets[-1]), np.zeros(sval_offsets[-1])
     pmax = np.zeros(len(order), dtype=np.int64)
-    kernels.dmdc_prefix_factors(R, np.ascontiguousarray(y), np.ascontiguousarray(u), order, Q, terms,
-                                term_offsets[:-1], svals, sval_offsets[:-1], pmax)
+    for j, q in enumerate(order.tolist()):
+        block, s = _prefix_terms(R, y, u, q, Q)
+        terms[term_offsets[j]:term_offsets[j] + block.size] = block.ravel()
+        svals[sval_offsets[j]:sval_offsets[j] + len(s)] = s
+        pmax[j] = len(block)
     return order, terms, term_offsets[:-1], svals, sval_offsets[:-1], pmax
+
+
+def _prefix_terms(R: np.ndarray, y: np.ndarray, u: np.ndarray, q: int, Q: int) -> tuple[np.ndarray, np.ndarray]:
+    """(terms (pmax, ny, c), s (c,)) of delay count q: the rank-one terms v_i (u_i^T z) / s_i of G^T
+    (eq. 4.10) up to the usable rank pmax (numerical_rank), and the singular values. R is the
+    triangular factor of [x_k, y_{k+1}] over k = Q-1..N-2 for the largest delay count Q; q uses its
+    column prefix plus the rows k = q-1..Q-2 only it can use (one small QR), then the SVD of the
+    c x c factor."""
+    N, ny = y.shape
+    nu = u.shape[1]
+    C, c = nu + ny * Q, nu + ny * q
+    top = min(c, R.shape[0])
+    B = np.vstack([np.hstack([R[:top, :c], R[:top, C:C + ny]]),
+                   np.hstack([_regressors(y, u, q - 1, Q - 1, q), y[q:Q]])])  # rows k = q-1..Q-2: target y_{k+1}
+    Rq = np.linalg.qr(B, mode="r")
+    kk = min(c, Rq.shape[0])
+    Rcc, z = np.zeros((c, c)), np.zeros((c, ny))
+    Rcc[:kk], z[:kk] = Rq[:kk, :c], Rq[:kk, c:c + ny]
+    Ur, s, Vrt = np.linalg.svd(Rcc)
+    rank = min(kernels.numerical_rank(s, c, N - q), c, N - q)
+    coeff = (Ur[:, :rank].T @ z) / s[:rank, None]  # (rank, ny)
+    return coeff[:, :, None] * Vrt[:rank, None, :], s
 
 
 def dmdc_factors(y: np.ndarray, u: np.ndarray, delays: list[int], largest: int | None = None):

@@ -1,5 +1,5 @@
 """Scoring one training length: every (delays, rank) combination's NMAE and spectral radius, in
-the compiled kernels, work split into segments of consecutive ranks over numba's threads."""
+the compiled kernels, work split into segments of consecutive ranks over the kernels' threads."""
 
 from __future__ import annotations
 
@@ -11,9 +11,10 @@ import numpy as np
 from ...errors import WindowError
 from ...numerics import single_threaded_blas
 from ..methods import METHODS, method_of
+from .. import native
 from . import kernels
 from .factors import _ranks_for
-from .grid import RankRange, ScoringWindow, SearchSpec, Unit
+from .grid import ScoringWindow, SearchSpec, Unit
 
 @dataclass
 class Scores:
@@ -73,7 +74,7 @@ def score_training_length(method: str, window: ScoringWindow, delays: list[int],
     the Q of the shared factorisation (pass the grid's largest q when `delays` is part of a grid, so
     every split of the grid gives the same bits). Rows come out ordered by delays, then rank. Without
     `eigenvalues` the spectral radius is left NaN (see `select`, which can evaluate it
-    lazily). `bins`: how many threads share the work (default: numba's thread count; the results do
+    lazily). `bins`: how many threads share the work (default: native.threads(); the results do
     not depend on it). Scores equal fit + rollouts + NMAE of payloadctl.models up to rounding.
     """
     method = method_of(method)
@@ -96,11 +97,7 @@ def score_training_length(method: str, window: ScoringWindow, delays: list[int],
             return None
         dims = np.array([[q, nu + ny * q, max(ranks_by_q[q])] for q in kept], dtype=np.int64)
         starts = np.array([np.asarray(window.starts[q], dtype=np.int64) for q in kept], dtype=np.int64)
-        n_bins = bins
-        if n_bins is None:
-            from numba import get_num_threads
-
-            n_bins = get_num_threads()
+        n_bins = native.threads() if bins is None else bins
         pair, first, last, bin_start = segments(kept, ranks_by_q, ny, window.samples, starts.shape[1], n_bins,
                                                 bool(eigenvalues))
         yt = np.ascontiguousarray(window.y_test, dtype=float)
@@ -109,10 +106,16 @@ def score_training_length(method: str, window: ScoringWindow, delays: list[int],
         low = starts.min(axis=1) - (dims[:, 0] - 1)
         if starts.size and (low.min() < 0 or starts.max() + window.samples > len(yt)):
             raise WindowError("the rollouts do not fit the test window for these delays", "horizon")
-        segs = kernels.Segments(pair, first, last, bin_start, found["p"], np.arange(n, dtype=np.int64))
+        start_row = np.repeat(np.arange(len(kept), dtype=np.int64), [len(ranks_by_q[q]) for q in kept])
+        segs = kernels.Segments(first, last, bin_start)
         test = kernels.TestData(yt, ut, starts, int(window.samples), weights)
         out = kernels.Outputs(found["nmae"], found["second"], found["radius"])
-        return dims, segs, test, bool(eigenvalues), out, bool(stabilise)
+
+        def score(Gs, offset):
+            models = kernels.Models(Gs, offset, found["q"], start_row)
+            kernels.score_rows(models, ny, nu, segs, test, bool(eigenvalues), out)
+
+        return found["q"], found["p"], bool(stabilise), score
 
     method.run_score_kernel(y, u, delays, largest, kernel_args)
     q_col, p_col, nmae, second, radius = (found[k] for k in ("q", "p", "nmae", "second", "radius"))
@@ -120,8 +123,8 @@ def score_training_length(method: str, window: ScoringWindow, delays: list[int],
 
 
 def run_unit(spec: SearchSpec, unit: Unit) -> Scores:
-    """Score one unit with BLAS single-threaded; the kernels parallelise over combinations with
-    numba's threads (which the OpenMP limit of payloadctl.numerics would also cap, hence BLAS only).
+    """Score one unit with BLAS single-threaded; the kernels parallelise over combinations on their
+    own OpenMP threads (native.threads()).
     Validation units skip the spectral radius: a row's stability is that of its training-span fit."""
     with single_threaded_blas():
         return score_training_length(spec.method, unit.window, unit.delays, spec.ranks, spec.stabilise, unit.largest,
@@ -129,18 +132,13 @@ def run_unit(spec: SearchSpec, unit: Unit) -> Scores:
 
 
 #: the one announcement of the first run's compile (docs/api.md)
-FIRST_COMPILE = ("compiling the search kernels (numba, first run only: about 1-3 minutes on 2 cores; "
-                 "cached on disk for every later run)")
+FIRST_COMPILE = native.FIRST_BUILD
 
 
 def kernels_cached() -> bool:
-    """Whether numba's on-disk cache holds any search kernel for the current source (a first run,
-    or a run after the kernels changed, compiles them)."""
-    try:
-        return any(f._cache._cache_file._load_index() for f in vars(kernels).values()
-                   if getattr(f, "py_func", None) is not None and f.py_func.__module__ == kernels.__name__)
-    except Exception:  # numba's cache layout is internal: when it cannot be read, say a compile may come
-        return False
+    """Whether the compiled kernels of the current source are built (a first run, or a run after
+    the kernels changed, compiles them)."""
+    return native.library_path() is not None
 
 
 _WARM: set[str] = set()  # methods whose kernels this process has loaded
@@ -154,18 +152,6 @@ def warm_up(methods=METHODS, announce=None) -> float:
     methods = [m for m in ([methods] if isinstance(methods, str) else methods) if m not in _WARM]
     if not methods:
         return 0.0
-    if not kernels_cached():
-        if announce is None:
-            import logging
-
-            announce = logging.getLogger("payloadctl").warning
-        announce(FIRST_COMPILE)
-    t0 = time.perf_counter()
-    rng = np.random.default_rng(0)
-    y, u = rng.standard_normal((40, 1)), rng.standard_normal((40, 1))
-    window = ScoringWindow(y, u, y, u, {2: np.array([1, 5])}, 4, np.ones(1))
-    for method in methods:
-        score_training_length(method, window, [2], RankRange(2, 2))
-        _WARM.add(method)
-    return time.perf_counter() - t0
-
+    seconds = native.build_seconds(announce)
+    _WARM.update(methods)
+    return seconds

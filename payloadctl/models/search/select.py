@@ -219,12 +219,8 @@ def _score_rows(spec: SearchSpec, G: np.ndarray, u_bar: np.ndarray, window: Scor
     t = np.tile(factors, q)
     Gs = np.ascontiguousarray(np.hstack([G[:, :nu] * factors[:, None], G[:, nu:] * factors[:, None] / t[None, :]]))
     u = np.ascontiguousarray(window.u_test + (window.u_bar - u_bar))
-    starts = np.asarray(window.starts[q], dtype=np.int64)
-    err = np.empty(ny)
-    second = kernels._rollouts(Gs, q, np.ascontiguousarray(window.y_test), u, starts, int(window.samples),
-                               np.ascontiguousarray(window.weights), np.empty(len(starts) * (window.samples + q) * ny),
-                               np.empty(len(starts) * ny), err)
-    return err, second
+    return kernels.rollout_score(Gs, q, window.y_test, u, np.asarray(window.starts[q], dtype=np.int64),
+                                 int(window.samples), window.weights)
 
 
 def ensemble(result: SearchResult, flights, validate_on=None, scope: str | None = None, bands: int = ENSEMBLE_BANDS,

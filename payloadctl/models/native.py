@@ -1,0 +1,151 @@
+"""The compiled kernels (native.c): built once with the system C compiler, loaded with ctypes.
+
+The search's rollout scores and spectral radii (search.kernels) and the rows refinement's
+rollouts and Jacobian (fast_rollout) run in one small shared library, compiled at first use
+(about 2 s, announced in one line) into a cache directory beside the package (its __pycache__,
+else ~/.cache/payloadctl), keyed on the source, the compiler flags and the CPU; every later
+process loads it in a millisecond. Calls release the GIL and spread over `threads()` OpenMP
+threads. Without a working compiler, `load()` returns None and every caller runs its numpy
+reference instead (slower, same results to rounding).
+"""
+
+from __future__ import annotations
+
+import ctypes
+import hashlib
+import os
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+SOURCE = Path(__file__).with_name("native.c")
+#: IEEE arithmetic (no -ffast-math); contraction into FMA, and the source's omp simd reductions
+FLAGS = ("-O3", "-march=native", "-fopenmp", "-fPIC", "-shared", "-std=gnu11", "-ffp-contract=fast")
+#: the one announcement of a build (docs/api.md)
+FIRST_BUILD = "compiling the kernels (C, first run only: a few seconds; cached on disk for every later run)"
+
+_P = ctypes.c_void_p
+_I = ctypes.c_int64
+_SIGNATURES = {
+    "rollout_score": (ctypes.c_double, [_P, _I, _I, _I, _P, _P, _P, _I, _I, _P, _P, _P, _P]),
+    "score_rows": (None, [_P, _P, _P, _P, _I, _I, _P, _P, _P, _I, _P, _P, _P, _I, _I, _P, ctypes.c_int, _P, _P, _P,
+                          ctypes.c_int]),
+    "polynomial_radius": (ctypes.c_double, [_P, _I, _I, _I, ctypes.c_int, _P, _P]),
+    "delay_rollouts": (None, [_P, _P, _I, _I, _I, _P, _P, _I, _I, _P]),
+    "row_jacobian": (None, [_P, _P, _I, _I, _I, _I, _P, _P, _P, _P, _P, _I, _I, _P, ctypes.c_int]),
+}
+
+_state: dict = {}
+
+
+def threads() -> int:
+    """How many threads a kernel call uses (default: the cores this process may run on)."""
+    if "threads" not in _state:
+        _state["threads"] = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
+    return _state["threads"]
+
+
+def set_threads(n: int) -> None:
+    """Let every later kernel call use `n` threads (at least 1)."""
+    _state["threads"] = max(1, int(n))
+
+
+def _compiler() -> str | None:
+    return os.environ.get("CC") or shutil.which("gcc") or shutil.which("cc")
+
+
+def _key(compiler: str) -> str:
+    """Hash of the source, the compiler and its flags, and the CPU (-march=native code is the CPU's)."""
+    h = hashlib.sha256(SOURCE.read_bytes())
+    h.update(repr((compiler, FLAGS, sys.platform)).encode())
+    try:
+        with open("/proc/cpuinfo") as f:
+            h.update(next((line for line in f if line.startswith("flags")), "").encode())
+    except OSError:
+        pass
+    return h.hexdigest()[:16]
+
+
+def _folders() -> list[Path]:
+    cache = Path(os.environ.get("XDG_CACHE_HOME", Path.home() / ".cache")) / "payloadctl"
+    return [SOURCE.parent / "__pycache__", cache]
+
+
+def library_path() -> Path | None:
+    """Where the built library of the current source is (None: not built yet, or no compiler)."""
+    compiler = _compiler()
+    if compiler is None:
+        return None
+    name = f"native-{_key(compiler)}.so"
+    return next((folder / name for folder in _folders() if (folder / name).is_file()), None)
+
+
+def _build(compiler: str, announce) -> Path | None:
+    """Compile native.c into the first writable cache folder (atomically: a temporary file renamed)."""
+    name = f"native-{_key(compiler)}.so"
+    announce(FIRST_BUILD)
+    for folder in _folders():
+        try:
+            folder.mkdir(parents=True, exist_ok=True)
+            fd, tmp = tempfile.mkstemp(suffix=".so", dir=folder)
+            os.close(fd)
+        except OSError:
+            continue
+        try:
+            done = subprocess.run([compiler, *FLAGS, str(SOURCE), "-o", tmp, "-lm"], capture_output=True, text=True)
+            if done.returncode != 0:
+                _state["error"] = done.stderr.strip().splitlines()[-1:] or ["compiler failed"]
+                return None
+            os.replace(tmp, folder / name)
+            return folder / name
+        finally:
+            if os.path.exists(tmp):
+                os.unlink(tmp)
+    return None
+
+
+def load(announce=None):
+    """The loaded library (ctypes.CDLL with typed functions), building it first if needed; None when
+    it cannot be built (no C compiler, or the build failed): callers then run their numpy reference.
+    `announce` gets the build's one line (default: the "payloadctl" logger's warning)."""
+    if "lib" in _state:
+        return _state["lib"]
+    lib = None
+    if os.environ.get("PAYLOADCTL_NATIVE", "1") != "0":
+        compiler = _compiler()
+        path = library_path()
+        if path is None and compiler is not None:
+            if announce is None:
+                import logging
+
+                announce = logging.getLogger("payloadctl").warning
+            path = _build(compiler, announce)
+        if path is not None:
+            try:
+                lib = ctypes.CDLL(str(path))
+            except OSError as exc:
+                _state["error"] = [str(exc)]
+                lib = None
+        if lib is not None:
+            for fname, (restype, argtypes) in _SIGNATURES.items():
+                f = getattr(lib, fname)
+                f.restype, f.argtypes = restype, argtypes
+    _state["lib"] = lib
+    return lib
+
+
+def build_seconds(announce=None) -> float:
+    """Load the library (building it the first time); the seconds it took (0 when already loaded)."""
+    if "lib" in _state:
+        return 0.0
+    t0 = time.perf_counter()
+    load(announce)
+    return time.perf_counter() - t0
+
+
+def ptr(a) -> int:
+    """The data address of a C-contiguous numpy array (the caller keeps the array alive)."""
+    return a.ctypes.data
