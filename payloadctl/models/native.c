@@ -5,7 +5,7 @@
  *
  * Arrays are C-contiguous float64 / int64. Every kernel follows IEEE arithmetic (no -ffast-math):
  * a division by zero or a diverged rollout gives inf or NaN, which the scores carry. Only the dot
- * products reassociate (omp simd reductions), which vectorises them (rounding at 1e-16).
+ * products reassociate (four lanes; omp simd in the radius), which vectorises them (rounding at 1e-16).
  *
  * Delay-model layout: output rows G = [B, A, A_d] (ny, nu + ny q), the regressor
  * x_k = [u_k, y_k, ..., y_{k-q+1}]; a trajectory buffer holds the outputs newest-first, so the
@@ -21,13 +21,25 @@
 #endif
 
 typedef int64_t i64;
+typedef double v4 __attribute__((vector_size(32)));  /* four doubles: one AVX register (two SSE ones) */
+
+static inline v4 load4(const double *p)
+{
+    v4 v;
+    memcpy(&v, p, sizeof v);  /* unaligned */
+    return v;
+}
+
+static inline double hsum(v4 v) { return (v[0] + v[2]) + (v[1] + v[3]); }
 
 #define ABERTH_ITERATIONS 200
 
 /* ---------------------------------------------------------------- rollout score (eq. 4.20) */
 
-static inline void advance(const double *G, i64 c, i64 nu, i64 ny, i64 o, i64 o2, double a, double b, i64 k,
-                           i64 slot, double *buf, const double *y, const double *u, double *runs, i64 e)
+static inline __attribute__((always_inline)) void advance(const double *restrict G, i64 c, i64 nu, i64 ny, i64 o,
+                                                          i64 o2, double a, double b, i64 k, i64 slot,
+                                                          double *restrict buf, const double *restrict y,
+                                                          const double *restrict u, double *restrict runs, i64 e)
 {
     for (i64 i = 0; i < nu; i++) {
         a += G[o * c + i] * u[k * nu + i];
@@ -46,8 +58,9 @@ static inline void advance(const double *G, i64 c, i64 nu, i64 ny, i64 o, i64 o2
  * and its own predictions; `samples` counts the scored samples, the exact first one included.
  * Five (then two) rollouts advance in lockstep, two outputs per pass over the delay window.
  * buf: scratch of nr (samples + q) ny, runs: of nr ny. */
-double rollout_score(const double *G, i64 ny, i64 nu, i64 q, const double *y, const double *u, const i64 *starts,
-                     i64 nr, i64 samples, const double *weights, double *buf, double *runs, double *err)
+double rollout_score(const double *restrict G, i64 ny, i64 nu, i64 q, const double *restrict y,
+                     const double *restrict u, const i64 *restrict starts, i64 nr, i64 samples,
+                     const double *restrict weights, double *restrict buf, double *restrict runs, double *restrict err)
 {
     const i64 width = ny * q, stride = (samples + q) * ny, c = nu + width;
     for (i64 m = 0; m < nr * ny; m++)
@@ -69,19 +82,35 @@ double rollout_score(const double *G, i64 ny, i64 nu, i64 q, const double *y, co
                 for (i64 o = 0; o < ny; o += 2) {
                     i64 o2 = o + 1 < ny ? o + 1 : ny - 1;
                     const double *g0 = G + o * c + nu, *g1 = G + o2 * c + nu;
-                    double a0 = 0, b0 = 0, a1 = 0, b1 = 0, a2 = 0, b2 = 0, a3 = 0, b3 = 0, a4 = 0, b4 = 0;
-#pragma omp simd reduction(+ : a0, b0, a1, b1, a2, b2, a3, b3, a4, b4)
-                    for (i64 m = 0; m < width; m++) {
+                    v4 A0 = {0}, B0 = {0}, A1 = {0}, B1 = {0}, A2 = {0}, B2 = {0}, A3 = {0}, B3 = {0}, A4 = {0},
+                       B4 = {0};
+                    i64 m = 0;
+                    for (; m + 4 <= width; m += 4) {  /* four lanes: the sums reassociate (1e-16) */
+                        v4 h0 = load4(g0 + m), h1 = load4(g1 + m), x;
+                        x = load4(x0 + m); A0 += h0 * x; B0 += h1 * x;
+                        x = load4(x1 + m); A1 += h0 * x; B1 += h1 * x;
+                        x = load4(x2 + m); A2 += h0 * x; B2 += h1 * x;
+                        x = load4(x3 + m); A3 += h0 * x; B3 += h1 * x;
+                        x = load4(x4 + m); A4 += h0 * x; B4 += h1 * x;
+                    }
+                    double a0 = hsum(A0), b0 = hsum(B0), a1 = hsum(A1), b1 = hsum(B1), a2 = hsum(A2), b2 = hsum(B2),
+                           a3 = hsum(A3), b3 = hsum(B3), a4 = hsum(A4), b4 = hsum(B4);
+                    for (; m < width; m++) {
                         a0 += g0[m] * x0[m]; b0 += g1[m] * x0[m];
                         a1 += g0[m] * x1[m]; b1 += g1[m] * x1[m];
                         a2 += g0[m] * x2[m]; b2 += g1[m] * x2[m];
                         a3 += g0[m] * x3[m]; b3 += g1[m] * x3[m];
                         a4 += g0[m] * x4[m]; b4 += g1[m] * x4[m];
                     }
-                    double as[5] = {a0, a1, a2, a3, a4}, bs[5] = {b0, b1, b2, b3, b4};
-                    for (i64 t = 0; t < 5; t++)
-                        advance(G, c, nu, ny, o, o2, as[t], bs[t], starts[r + t] + step, p0 + t * stride - ny, buf, y,
-                                u, runs, (r + t) * ny);
+                    advance(G, c, nu, ny, o, o2, a0, b0, starts[r] + step, p0 - ny, buf, y, u, runs, r * ny);
+                    advance(G, c, nu, ny, o, o2, a1, b1, starts[r + 1] + step, p0 + stride - ny, buf, y, u, runs,
+                            (r + 1) * ny);
+                    advance(G, c, nu, ny, o, o2, a2, b2, starts[r + 2] + step, p0 + 2 * stride - ny, buf, y, u, runs,
+                            (r + 2) * ny);
+                    advance(G, c, nu, ny, o, o2, a3, b3, starts[r + 3] + step, p0 + 3 * stride - ny, buf, y, u, runs,
+                            (r + 3) * ny);
+                    advance(G, c, nu, ny, o, o2, a4, b4, starts[r + 4] + step, p0 + 4 * stride - ny, buf, y, u, runs,
+                            (r + 4) * ny);
                 }
                 r += 5;
             } else {
@@ -91,9 +120,15 @@ double rollout_score(const double *G, i64 ny, i64 nu, i64 q, const double *y, co
                 for (i64 o = 0; o < ny; o += 2) {
                     i64 o2 = o + 1 < ny ? o + 1 : ny - 1;
                     const double *g0 = G + o * c + nu, *g1 = G + o2 * c + nu;
-                    double a0 = 0, b0 = 0, a1 = 0, b1 = 0;
-#pragma omp simd reduction(+ : a0, b0, a1, b1)
-                    for (i64 m = 0; m < width; m++) {
+                    v4 A0 = {0}, B0 = {0}, A1 = {0}, B1 = {0};
+                    i64 m = 0;
+                    for (; m + 4 <= width; m += 4) {
+                        v4 h0 = load4(g0 + m), h1 = load4(g1 + m), x;
+                        x = load4(x0 + m); A0 += h0 * x; B0 += h1 * x;
+                        x = load4(x1 + m); A1 += h0 * x; B1 += h1 * x;
+                    }
+                    double a0 = hsum(A0), b0 = hsum(B0), a1 = hsum(A1), b1 = hsum(B1);
+                    for (; m < width; m++) {
                         a0 += g0[m] * x0[m]; b0 += g1[m] * x0[m];
                         a1 += g0[m] * x1[m]; b1 += g1[m] * x1[m];
                     }

@@ -23,7 +23,7 @@ from pathlib import Path
 
 SOURCE = Path(__file__).with_name("native.c")
 #: IEEE arithmetic (no -ffast-math); contraction into FMA, and the source's omp simd reductions
-FLAGS = ("-O3", "-march=native", "-fopenmp", "-fPIC", "-shared", "-std=gnu11", "-ffp-contract=fast")
+FLAGS = ("-O2", "-march=native", "-fopenmp", "-fPIC", "-shared", "-std=gnu11", "-ffp-contract=fast")
 #: the one announcement of a build (docs/api.md)
 FIRST_BUILD = "compiling the kernels (C, first run only: a few seconds; cached on disk for every later run)"
 

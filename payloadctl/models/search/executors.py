@@ -5,7 +5,9 @@ cluster (the scores do not depend on where); `run` plans, executes and assembles
 from __future__ import annotations
 
 from ...errors import DataError, SettingError
+from ...numerics import single_threaded_blas
 from ...table import Flight
+from .. import native
 from .. import protocol as P
 from ..fitting import AXES
 from ..methods import METHODS, method_of
@@ -15,11 +17,14 @@ from .result import Search, SearchResult, assemble
 from .scoring import Scores, run_unit, warm_up
 
 def _unit_task(spec: SearchSpec, unit: Unit, threads: int) -> Scores:
-    """A unit run by a worker process (local pool or Dask): `threads` numba threads."""
-    import numba
+    """A unit run by a worker process (local pool or Dask): its kernels on `threads` threads."""
+    return run_unit(spec, unit, threads)
 
-    numba.set_num_threads(max(1, min(threads, numba.config.NUMBA_NUM_THREADS)))
-    return run_unit(spec, unit)
+
+def _unit_cost(unit: Unit) -> float:
+    """A unit's relative cost: its rollout steps per combination times its delay counts' widths."""
+    window = unit.window
+    return window.samples * len(next(iter(window.starts.values()))) * sum(unit.delays)
 
 
 def _worker_init(method: str) -> None:
@@ -31,9 +36,10 @@ def _worker_init(method: str) -> None:
 
 def execute(spec: SearchSpec, units: list[Unit], jobs: int = 1, scheduler: str | None = None,
             on_done=None) -> list[Scores]:
-    """Run the units: in this process (jobs 1), in `jobs` local worker processes, or on a Dask
-    cluster (`scheduler` an address, or "local" for a LocalCluster of `jobs` workers). `on_done(k,
-    scores)` is called as each unit finishes. The scores do not depend on where a unit ran."""
+    """Run the units: in this process (jobs 1: on native.threads() threads, a unit each, its kernel on
+    one), in `jobs` local worker processes, or on a Dask cluster (`scheduler` an address, or "local"
+    for a LocalCluster of `jobs` workers). `on_done(k, scores)` is called as each unit finishes. The
+    scores do not depend on where a unit ran."""
     results: list[Scores | None] = [None] * len(units)
 
     def finished(k, sc):
@@ -66,11 +72,22 @@ def execute(spec: SearchSpec, units: list[Unit], jobs: int = 1, scheduler: str |
             if cluster is not None:
                 cluster.close()
         return results
-    if jobs <= 1:
-        for k, unit in enumerate(units):
-            finished(k, run_unit(spec, unit))
-        return results
     import concurrent.futures as cf
+
+    if jobs <= 1:
+        threads = min(native.threads(), len(units))
+        if threads <= 1:
+            for k, unit in enumerate(units):
+                finished(k, run_unit(spec, unit))
+            return results
+        # units on threads (the kernels and LAPACK release the GIL), so that one unit's Python
+        # work overlaps another's kernel; the costliest first, so the threads end together
+        order = sorted(range(len(units)), key=lambda k: -_unit_cost(units[k]))
+        with single_threaded_blas(), cf.ThreadPoolExecutor(threads) as pool:
+            futures = {pool.submit(run_unit, spec, units[k], 1): k for k in order}
+            for future in cf.as_completed(futures):
+                finished(futures[future], future.result())
+        return results
     import multiprocessing as mp
 
     with cf.ProcessPoolExecutor(max_workers=min(jobs, len(units)), mp_context=mp.get_context("spawn"), initializer=_worker_init,

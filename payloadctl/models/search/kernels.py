@@ -98,10 +98,11 @@ def polynomial_radius(G, q, nu, roots: np.ndarray | None = None, warm: bool = Fa
                                  native.ptr(roots[1]))
 
 
-def score_rows(models: Models, ny: int, nu: int, segs: Segments, test: TestData, eigen: bool, out: Outputs) -> None:
+def score_rows(models: Models, ny: int, nu: int, segs: Segments, test: TestData, eigen: bool, out: Outputs,
+               threads: int | None = None) -> None:
     """Every combination's scores into `out` (its rows in combination order): rollout_score, and with
     `eigen` the spectral radius (Aberth from the previous rank's roots within a segment; LAPACK where
-    that fails), else NaN. Compiled on native.threads() threads, else the numpy reference."""
+    that fails), else NaN. Compiled on `threads` threads (default native.threads()), else the numpy reference."""
     nmae, second, radius = out
     n = len(models.q)
     lib = native.load()
@@ -125,7 +126,7 @@ def score_rows(models: Models, ny: int, nu: int, segs: Segments, test: TestData,
     p = native.ptr
     lib.score_rows(p(Gs), p(offset), p(q_of), p(start_row), ny, nu, p(first), p(last), p(bin_start), len(bin_start) - 1,
                    p(y), p(u), p(starts), starts.shape[1], int(test.samples), p(weights), int(bool(eigen)),
-                   p(res[0]), p(res[1]), p(res[2]), native.threads())
+                   p(res[0]), p(res[1]), p(res[2]), threads or native.threads())
     nmae[:], second[:], radius[:] = res
     if eigen:
         for i in np.flatnonzero(np.isnan(res[2])):

@@ -67,15 +67,16 @@ def segments(delays: list[int], ranks_by_q: dict[int, list[int]], ny: int, sampl
 
 
 def score_training_length(method: str, window: ScoringWindow, delays: list[int], ranks, stabilise: bool = True,
-                          largest: int | None = None, eigenvalues: bool = True, bins: int | None = None) -> Scores:
+                          largest: int | None = None, eigenvalues: bool = True, bins: int | None = None,
+                          threads: int | None = None) -> Scores:
     """Score every (delays, rank) combination on one training length.
 
     `ranks(q)` gives the candidate ranks for q as a range (clipped here to what the data matrix allows); `largest`
     the Q of the shared factorisation (pass the grid's largest q when `delays` is part of a grid, so
     every split of the grid gives the same bits). Rows come out ordered by delays, then rank. Without
     `eigenvalues` the spectral radius is left NaN (see `select`, which can evaluate it
-    lazily). `bins`: how many threads share the work (default: native.threads(); the results do
-    not depend on it). Scores equal fit + rollouts + NMAE of payloadctl.models up to rounding.
+    lazily). `bins`: how many pieces the work is split into, `threads`: the kernel's threads (both
+    default native.threads(); the results depend on neither). Scores equal fit + rollouts + NMAE of payloadctl.models up to rounding.
     """
     method = method_of(method)
     t0 = time.perf_counter()
@@ -97,7 +98,7 @@ def score_training_length(method: str, window: ScoringWindow, delays: list[int],
             return None
         dims = np.array([[q, nu + ny * q, max(ranks_by_q[q])] for q in kept], dtype=np.int64)
         starts = np.array([np.asarray(window.starts[q], dtype=np.int64) for q in kept], dtype=np.int64)
-        n_bins = native.threads() if bins is None else bins
+        n_bins = (threads or native.threads()) if bins is None else bins
         pair, first, last, bin_start = segments(kept, ranks_by_q, ny, window.samples, starts.shape[1], n_bins,
                                                 bool(eigenvalues))
         yt = np.ascontiguousarray(window.y_test, dtype=float)
@@ -113,7 +114,7 @@ def score_training_length(method: str, window: ScoringWindow, delays: list[int],
 
         def score(Gs, offset):
             models = kernels.Models(Gs, offset, found["q"], start_row)
-            kernels.score_rows(models, ny, nu, segs, test, bool(eigenvalues), out)
+            kernels.score_rows(models, ny, nu, segs, test, bool(eigenvalues), out, threads)
 
         return found["q"], found["p"], bool(stabilise), score
 
@@ -122,13 +123,13 @@ def score_training_length(method: str, window: ScoringWindow, delays: list[int],
     return Scores(q_col, p_col, nmae, second, radius, time.perf_counter() - t0)
 
 
-def run_unit(spec: SearchSpec, unit: Unit) -> Scores:
-    """Score one unit with BLAS single-threaded; the kernels parallelise over combinations on their
-    own OpenMP threads (native.threads()).
+def run_unit(spec: SearchSpec, unit: Unit, threads: int | None = None) -> Scores:
+    """Score one unit with BLAS single-threaded; the kernels parallelise over combinations on
+    `threads` OpenMP threads (default native.threads()).
     Validation units skip the spectral radius: a row's stability is that of its training-span fit."""
     with single_threaded_blas():
         return score_training_length(spec.method, unit.window, unit.delays, spec.ranks, spec.stabilise, unit.largest,
-                                     spec.eigenvalues and unit.fold < 0)
+                                     spec.eigenvalues and unit.fold < 0, threads=threads)
 
 
 #: the one announcement of the first run's compile (docs/api.md)
