@@ -107,20 +107,18 @@ def test_rollouts_of_a_delay_model_numpy_compiled_and_the_plain_recursion_agree(
     np.testing.assert_array_equal(fast_rollout(other, b, x0, u, ny), rollout(other, b, x0, u, ny))
 
 
-@pytest.mark.parametrize("compiled", [True, False])
-def test_the_compiled_rollout_jacobian_equals_the_impulse_response_convolution(compiled, monkeypatch):
-    """fast_rollout.row_jacobian, the refinement's Jacobian (compiled, and without the compiled library
-    its numpy reference), against its definition in numpy: each rollout's predicted regressor along
-    each direction convolved with the model's impulse response from each output row, weighted, each
-    run's best input offset (its step response) projected out."""
+@pytest.mark.parametrize("k", [5, 17])  # 10 and 34 columns: the compiled feedback's 8-, 32- and 1-column blocks
+def test_the_rollout_jacobian_equals_the_impulse_response_convolution_and_gives_the_compiled_normal_equations(k, monkeypatch):
+    """fast_rollout.row_jacobian, the refinement's Jacobian, against its definition in numpy: each
+    rollout's predicted regressor along each direction convolved with the model's impulse response
+    from each output row, weighted, each run's best input offset (its step response) projected out;
+    then the compiled normal equations (J never stored) against J^T J and J^T r, and without the
+    compiled library the same through row_jacobian."""
     from payloadctl.models import native
-    from payloadctl.models.fast_rollout import row_jacobian
-
-    if not compiled:
-        monkeypatch.setitem(native._state, "lib", None)
+    from payloadctl.models.fast_rollout import row_jacobian, row_normal_equations
 
     rng = np.random.default_rng(7)
-    ny, q, nu, runs, horizon, k = 2, 3, 1, 2, 60, 4
+    ny, q, nu, runs, horizon = 2, 3, 1, 3, 60
     a, b = delay_shift(rng.normal(0.0, 0.3, (ny, ny * q)), rng.normal(size=(ny, nu)), q)
     a[:ny] /= 1.1 * np.max(eigenvalue_magnitudes(a))
     basis, u = rng.normal(size=(k, nu + ny * q)), rng.normal(size=(runs, horizon - 1, nu))
@@ -145,5 +143,14 @@ def test_the_compiled_rollout_jacobian_equals_the_impulse_response_convolution(c
         flat = expected[r].reshape(horizon * ny, ny * k)
         expected[r] = (flat - step @ (np.linalg.pinv(step) @ flat)).reshape(horizon, ny, ny * k)
     got = row_jacobian(a[:ny], basis, u, seq, weights, step)
-    assert (native.load() is not None) == compiled
     assert np.max(np.abs(got - expected)) < 1e-12 * np.max(np.abs(expected))
+    residual = rng.normal(size=(runs, horizon, ny))
+    J = expected.reshape(-1, ny * k)
+    normal, rhs = J.T @ J, J.T @ residual.reshape(-1)
+    for compiled in (True, False):
+        if not compiled:
+            monkeypatch.setitem(native._state, "lib", None)
+        assert (native.load() is not None) == compiled
+        got_normal, got_rhs = row_normal_equations(a[:ny], basis, u, seq, weights, step, residual)
+        assert np.max(np.abs(got_normal - normal)) < 1e-11 * np.max(np.abs(normal))
+        assert np.max(np.abs(got_rhs - rhs)) < 1e-11 * np.max(np.abs(rhs))

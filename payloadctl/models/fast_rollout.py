@@ -1,7 +1,8 @@
 """Compiled rollouts of delay models (models.native) for the refinements (models.refinement): the
-copy of rollout.rollout (`fast_rollout`) and the rollouts' Jacobian with respect to the output rows
-(`row_jacobian`, its numpy reference `row_jacobian_reference`); tests/test_refinement.py checks them
-against the numpy rollout and the impulse-response convolution."""
+copy of rollout.rollout (`fast_rollout`), the rollouts' Jacobian with respect to the output rows
+(`row_jacobian`, numpy) and the Gauss-Newton normal equations built from it (`row_normal_equations`,
+compiled: the Jacobian is never stored); tests/test_refinement.py checks them against the numpy
+rollout, the impulse-response convolution and J^T J of row_jacobian."""
 
 from __future__ import annotations
 
@@ -30,7 +31,7 @@ def fast_rollout(a: np.ndarray, b: np.ndarray, x0: np.ndarray, u: np.ndarray, n_
     return out
 
 
-def row_jacobian_reference(top_a: np.ndarray, basis: np.ndarray, u: np.ndarray, seq: np.ndarray, weights: np.ndarray,
+def row_jacobian(top_a: np.ndarray, basis: np.ndarray, u: np.ndarray, seq: np.ndarray, weights: np.ndarray,
                            step: np.ndarray) -> np.ndarray:
     """The Jacobian (runs, R, ny, ny k) of weighted delay-model rollouts with respect to moves of the
     model's output rows along `basis` (k, nu + ny q) (refinement.rows_refinement's; column i k + c:
@@ -64,18 +65,23 @@ def row_jacobian_reference(top_a: np.ndarray, basis: np.ndarray, u: np.ndarray, 
     return out
 
 
-def row_jacobian(top_a: np.ndarray, basis: np.ndarray, u: np.ndarray, seq: np.ndarray, weights: np.ndarray,
-                 step: np.ndarray) -> np.ndarray:
-    """row_jacobian_reference (same arguments and result, to rounding), compiled, runs in parallel."""
+def row_normal_equations(top_a: np.ndarray, basis: np.ndarray, u: np.ndarray, seq: np.ndarray, weights: np.ndarray,
+                         step: np.ndarray, residual: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(J^T J, J^T r) of the Gauss-Newton step, J = row_jacobian(top_a, basis, u, seq, weights, step)
+    as (runs R ny, ny k) and r = residual (runs, R, ny) flattened: compiled, the runs in parallel,
+    without storing J (its rows are summed as the linearised rollouts produce them); numpy (through
+    row_jacobian) without the compiled library."""
     lib = native.load()
-    if lib is None:
-        return row_jacobian_reference(top_a, basis, u, seq, weights, step)
     ny, n = top_a.shape
+    width = ny * basis.shape[0]
+    if lib is None:
+        J = row_jacobian(top_a, basis, u, seq, weights, step).reshape(-1, width)
+        return J.T @ J, J.T @ residual.reshape(-1)
     runs, steps = u.shape[0], u.shape[1] + 1
-    out = np.empty((runs, steps, ny, ny * basis.shape[0]))
     top_a, along, u, seq, weights, step = _c(top_a), _c(basis.T), _c(u), _c(seq), _c(weights), _c(step)
-    drop = _c(np.linalg.pinv(step))
+    drop, residual = _c(np.linalg.pinv(step)), _c(residual)
+    normal, rhs = np.empty((width, width)), np.empty(width)
     p = native.ptr
-    lib.row_jacobian(p(top_a), p(along), ny, u.shape[2], n, along.shape[1], p(u), p(seq), p(weights), p(step), p(drop),
-                     runs, steps, p(out), native.threads())
-    return out
+    lib.row_normal_equations(p(top_a), p(along), ny, u.shape[2], n, along.shape[1], p(u), p(seq), p(weights), p(step),
+                             p(drop), p(residual), runs, steps, p(normal), p(rhs), native.threads())
+    return 0.5 * (normal + normal.T), rhs

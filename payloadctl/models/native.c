@@ -424,76 +424,223 @@ void delay_rollouts(const double *top_a, const double *top_b, i64 ny, i64 nu, i6
     free(buf);
 }
 
-/* models.fast_rollout.row_jacobian: out[r, m, o, i k + c] (runs, steps, ny, width = ny k), the change
- * of output o (times weights[o]) at step m of run r per unit move of row i of G along direction c,
- * the run's best input offset projected out. The rollout's linearisation: the predicted regressor
- * along c, z_m = along[:, c] . [u_m; x_m] (along (nu + n, k)), injected into output row i at every
- * step and fed back through top_a (ny, n); then out[r] -= step (drop out[r]) over the (step, output)
- * rows (step (steps ny, nu), drop (nu, steps ny)). seq (runs, q + steps - 1, ny): each run's measured
- * history (oldest first) then its predicted outputs. Runs in parallel. */
-void row_jacobian(const double *top_a, const double *along, i64 ny, i64 nu, i64 n, i64 k_dir, const double *u,
-                  const double *seq, const double *weights, const double *step, const double *drop, i64 runs,
-                  i64 steps, double *out, int threads)
+/* acc[o, v] = sum over mm < n of top_a[o, mm] b[mm, v] (b: n rows of `width`), the accumulators in
+ * registers: blocks of 32, then 8 columns, then single ones. */
+static inline void feedback(const double *restrict top_a, const double *restrict b, i64 ny, i64 n, i64 width,
+                            double *restrict acc)
 {
-    const i64 width = ny * k_dir, q = n / ny, rows = steps * ny;
-#pragma omp parallel for schedule(dynamic, 1) num_threads(threads)
+    for (i64 o = 0; o < ny; o++) {
+        const double *ta = top_a + o * n;
+        double *ao = acc + o * width;
+        i64 v = 0;
+        for (; v + 32 <= width; v += 32) {
+            v4 s0 = {0}, s1 = {0}, s2 = {0}, s3 = {0}, s4 = {0}, s5 = {0}, s6 = {0}, s7 = {0};
+            for (i64 mm = 0; mm < n; mm++) {
+                const double *bm = b + mm * width + v;
+                double t = ta[mm];
+                s0 += t * load4(bm); s1 += t * load4(bm + 4); s2 += t * load4(bm + 8); s3 += t * load4(bm + 12);
+                s4 += t * load4(bm + 16); s5 += t * load4(bm + 20); s6 += t * load4(bm + 24);
+                s7 += t * load4(bm + 28);
+            }
+            memcpy(ao + v, &s0, 32); memcpy(ao + v + 4, &s1, 32); memcpy(ao + v + 8, &s2, 32);
+            memcpy(ao + v + 12, &s3, 32); memcpy(ao + v + 16, &s4, 32); memcpy(ao + v + 20, &s5, 32);
+            memcpy(ao + v + 24, &s6, 32); memcpy(ao + v + 28, &s7, 32);
+        }
+        for (; v + 8 <= width; v += 8) {
+            v4 s0 = {0}, s1 = {0};
+            for (i64 mm = 0; mm < n; mm++) {
+                const double *bm = b + mm * width + v;
+                s0 += ta[mm] * load4(bm);
+                s1 += ta[mm] * load4(bm + 4);
+            }
+            memcpy(ao + v, &s0, 32);
+            memcpy(ao + v + 4, &s1, 32);
+        }
+        for (; v < width; v++) {
+            double s0 = 0.0;
+            for (i64 mm = 0; mm < n; mm++)
+                s0 += ta[mm] * b[mm * width + v];
+            ao[v] = s0;
+        }
+    }
+}
+
+/* z[c] = sum over i < len of along[i, c] x[i] (along: len x k), the sums in registers: blocks of
+ * 8 directions (two chains each), then single ones. */
+static inline void project(const double *restrict along, const double *restrict x, i64 len, i64 k,
+                           double *restrict z)
+{
+    i64 c = 0;
+    for (; c + 8 <= k; c += 8) {
+        v4 s0 = {0}, s1 = {0}, t0 = {0}, t1 = {0};
+        i64 i = 0;
+        for (; i + 2 <= len; i += 2) {
+            const double *a0 = along + i * k + c, *a1 = a0 + k;
+            s0 += x[i] * load4(a0); s1 += x[i] * load4(a0 + 4);
+            t0 += x[i + 1] * load4(a1); t1 += x[i + 1] * load4(a1 + 4);
+        }
+        if (i < len) {
+            s0 += x[i] * load4(along + i * k + c);
+            s1 += x[i] * load4(along + i * k + c + 4);
+        }
+        s0 += t0;
+        s1 += t1;
+        memcpy(z + c, &s0, 32);
+        memcpy(z + c + 4, &s1, 32);
+    }
+    for (; c < k; c++) {
+        double sum = 0.0;
+        for (i64 i = 0; i < len; i++)
+            sum += along[i * k + c] * x[i];
+        z[c] = sum;
+    }
+}
+
+/* N[a, v] += sum over t < rows of K[t, a] K[t, v] (K: rows x width): blocks of 4 x 8 entries of N in
+ * registers, the rest one entry at a time. */
+static void gram(const double *restrict K, i64 rows, i64 width, double *restrict N)
+{
+    i64 a = 0;
+    for (; a + 4 <= width; a += 4) {
+        i64 v = 0;
+        for (; v + 8 <= width; v += 8) {
+            v4 s00 = {0}, s01 = {0}, s10 = {0}, s11 = {0}, s20 = {0}, s21 = {0}, s30 = {0}, s31 = {0};
+            for (i64 t = 0; t < rows; t++) {
+                const double *kt = K + t * width;
+                v4 x0 = load4(kt + v), x1 = load4(kt + v + 4);
+                double k0 = kt[a], k1 = kt[a + 1], k2 = kt[a + 2], k3 = kt[a + 3];
+                s00 += k0 * x0; s01 += k0 * x1; s10 += k1 * x0; s11 += k1 * x1;
+                s20 += k2 * x0; s21 += k2 * x1; s30 += k3 * x0; s31 += k3 * x1;
+            }
+            v4 *rows4[8] = {&s00, &s01, &s10, &s11, &s20, &s21, &s30, &s31};
+            for (int i = 0; i < 4; i++)
+                for (int h = 0; h < 2; h++) {
+                    v4 sum = *rows4[2 * i + h];
+                    for (int l = 0; l < 4; l++)
+                        N[(a + i) * width + v + 4 * h + l] += sum[l];
+                }
+        }
+        for (; v < width; v++)
+            for (i64 i = a; i < a + 4; i++) {
+                double sum = 0.0;
+                for (i64 t = 0; t < rows; t++)
+                    sum += K[t * width + i] * K[t * width + v];
+                N[i * width + v] += sum;
+            }
+    }
+    for (; a < width; a++)
+        for (i64 v = 0; v < width; v++) {
+            double sum = 0.0;
+            for (i64 t = 0; t < rows; t++)
+                sum += K[t * width + a] * K[t * width + v];
+            N[a * width + v] += sum;
+        }
+}
+
+/* models.fast_rollout.row_normal_equations: J^T J (width x width) into normal and J^T res (width)
+ * into rhs, J the rows refinement's Jacobian (fast_rollout.row_jacobian_reference: runs, steps, ny,
+ * width = ny k) of weighted delay-model rollouts with respect to moves of output row i along
+ * direction c (column i k + c), each run's best input offset projected out, res (runs, steps, ny)
+ * the weighted residuals; J itself is never stored. Run r's raw rows K (steps ny, width) come from
+ * the rollout's linearisation: the predicted regressor along c, z_m = along[:, c] . [u_m; x_m]
+ * (along (nu + n, k)), injected into output row i at every step and fed back through top_a (ny, n);
+ * its projected rows J_r = K - step (drop K) (step (steps ny, nu), drop = pinv(step)) give
+ * J_r^T J_r = K^T K - (step^T K)^T (drop K) and J_r^T res_r = K^T res_r - (drop K)^T (step^T res_r).
+ * seq (runs, q + steps - 1, ny): each run's measured history (oldest first) then its predicted
+ * outputs. Runs in parallel; the per-run sums are added in run order (deterministic). */
+void row_normal_equations(const double *restrict top_a, const double *restrict along, i64 ny, i64 nu, i64 n,
+                          i64 k_dir, const double *restrict u, const double *restrict seq,
+                          const double *restrict weights, const double *restrict step, const double *restrict drop,
+                          const double *restrict res, i64 runs, i64 steps, double *restrict normal,
+                          double *restrict rhs, int threads)
+{
+    const i64 width = ny * k_dir, q = n / ny, rows = steps * ny, ww = width * width;
+    double *per_run = malloc(sizeof(double) * runs * (ww + width));
+#pragma omp parallel num_threads(threads)
+    {
+    /* one set of buffers per thread, reused run after run (fresh pages cost more than the work) */
+    double *buf = malloc(sizeof(double) * ((steps - 1) * ny + n) * width);
+    double *K = malloc(sizeof(double) * rows * width);  /* a run's weighted rows; row 0 (the data) is zero */
+    double *acc = malloc(sizeof(double) * (ny * width + k_dir + 2 * nu * width + nu + nu + n));
+    double *z = acc + ny * width, *SK = z + k_dir, *DK = SK + nu * width, *Sr = DK + nu * width, *x = Sr + nu;
+#pragma omp for schedule(dynamic, 1)
     for (i64 r = 0; r < runs; r++) {
-        double *buf = calloc(((steps - 1) * ny + n) * width, sizeof(double));
-        double *acc = malloc(sizeof(double) * (ny * width + k_dir + nu * width));
-        double *z = acc + ny * width, *offset = z + k_dir;
-        double *o_r = out + r * rows * width;
+        for (i64 v = (steps - 1) * ny * width; v < ((steps - 1) * ny + n) * width; v++)
+            buf[v] = 0.0;  /* the initial state's sensitivity; every later row is written before it is read */
         for (i64 v = 0; v < ny * width; v++)
-            o_r[v] = 0.0;
+            K[v] = 0.0;
+        double *N = per_run + r * (ww + width), *R = N + ww;
+        const double *res_r = res + r * rows;
         i64 at = (steps - 1) * ny;
         for (i64 m = 0; m < steps - 1; m++) {
-            for (i64 c = 0; c < k_dir; c++)
-                z[c] = 0.0;
-            for (i64 j = 0; j < nu; j++)
-                for (i64 c = 0; c < k_dir; c++)
-                    z[c] += along[j * k_dir + c] * u[(r * (steps - 1) + m) * nu + j];
+            for (i64 j = 0; j < nu; j++)  /* the regressor [u_m; x_m], x_m newest first */
+                x[j] = u[(r * (steps - 1) + m) * nu + j];
             for (i64 d = 0; d < q; d++)
-                for (i64 o = 0; o < ny; o++) {
-                    double x = seq[(r * (q + steps - 1) + q - 1 + m - d) * ny + o];
-                    for (i64 c = 0; c < k_dir; c++)
-                        z[c] += along[(nu + d * ny + o) * k_dir + c] * x;
-                }
-            for (i64 v = 0; v < ny * width; v++)
-                acc[v] = 0.0;
-            for (i64 mm = 0; mm < n; mm++) {
-                const double *bm = buf + (at + mm) * width;
-                for (i64 o = 0; o < ny; o++) {
-                    double coefficient = top_a[o * n + mm];
-                    double *ao = acc + o * width;
-                    for (i64 v = 0; v < width; v++)
-                        ao[v] += coefficient * bm[v];
-                }
-            }
+                for (i64 o = 0; o < ny; o++)
+                    x[nu + d * ny + o] = seq[(r * (q + steps - 1) + q - 1 + m - d) * ny + o];
+            project(along, x, nu + n, k_dir, z);
+            feedback(top_a, buf + at * width, ny, n, width, acc);
             at -= ny;
             for (i64 o = 0; o < ny; o++) {
-                double *ao = acc + o * width;
+                double *ao = acc + o * width, *kt = K + ((m + 1) * ny + o) * width;
                 for (i64 c = 0; c < k_dir; c++)
                     ao[o * k_dir + c] += z[c];
                 memcpy(buf + (at + o) * width, ao, sizeof(double) * width);
-                double *dst = o_r + ((m + 1) * ny + o) * width;
                 for (i64 v = 0; v < width; v++)
-                    dst[v] = ao[v] * weights[o];
+                    kt[v] = ao[v] * weights[o];
             }
         }
-        for (i64 v = 0; v < nu * width; v++)
-            offset[v] = 0.0;
-        for (i64 t = 0; t < rows; t++)
-            for (i64 j = 0; j < nu; j++) {
-                double d = drop[j * rows + t];
-                for (i64 v = 0; v < width; v++)
-                    offset[j * width + v] += d * o_r[t * width + v];
+        for (i64 v = 0; v < ww; v++)
+            N[v] = 0.0;
+        gram(K, rows, width, N);
+        for (i64 j = 0; j < nu; j++) {  /* step^T K, drop K, step^T res_r */
+            double *sk = SK + j * width, *dk = DK + j * width, sr = 0.0;
+            for (i64 v = 0; v < width; v++)
+                sk[v] = dk[v] = 0.0;
+            for (i64 t = 0; t < rows; t++) {
+                double sj = step[t * nu + j], dj = drop[j * rows + t];
+                const double *kt = K + t * width;
+                for (i64 v = 0; v < width; v++) {
+                    sk[v] += sj * kt[v];
+                    dk[v] += dj * kt[v];
+                }
+                sr += sj * res_r[t];
             }
-        for (i64 t = 0; t < rows; t++)
-            for (i64 j = 0; j < nu; j++) {
-                double s = step[t * nu + j];
-                for (i64 v = 0; v < width; v++)
-                    o_r[t * width + v] -= s * offset[j * width + v];
+            Sr[j] = sr;
+        }
+        for (i64 v = 0; v < width; v++)
+            R[v] = 0.0;
+        for (i64 t = 0; t < rows; t++) {  /* K^T res_r */
+            const double *kt = K + t * width;
+            double e = res_r[t];
+            for (i64 v = 0; v < width; v++)
+                R[v] += kt[v] * e;
+        }
+        for (i64 a = 0; a < width; a++) {
+            for (i64 b = 0; b < width; b++) {
+                double sum = 0.0;
+                for (i64 j = 0; j < nu; j++)
+                    sum += SK[j * width + a] * DK[j * width + b];
+                N[a * width + b] -= sum;
             }
-        free(buf);
-        free(acc);
+            double sum = 0.0;
+            for (i64 j = 0; j < nu; j++)
+                sum += DK[j * width + a] * Sr[j];
+            R[a] -= sum;
+        }
     }
+    free(buf);
+    free(K);
+    free(acc);
+    }
+    for (i64 v = 0; v < ww + width; v++) {
+        double sum = 0.0;
+        for (i64 r = 0; r < runs; r++)
+            sum += per_run[r * (ww + width) + v];
+        if (v < ww)
+            normal[v] = sum;
+        else
+            rhs[v - ww] = sum;
+    }
+    free(per_run);
 }

@@ -23,7 +23,7 @@ from pathlib import Path
 
 SOURCE = Path(__file__).with_name("native.c")
 #: IEEE arithmetic (no -ffast-math); contraction into FMA, and the source's omp simd reductions
-FLAGS = ("-O2", "-march=native", "-fopenmp", "-fPIC", "-shared", "-std=gnu11", "-ffp-contract=fast")
+FLAGS = ("-O3", "-march=native", "-fopenmp", "-fPIC", "-shared", "-std=gnu11", "-ffp-contract=fast")
 #: the one announcement of a build (docs/api.md)
 FIRST_BUILD = "compiling the kernels (C, first run only: a few seconds; cached on disk for every later run)"
 
@@ -35,7 +35,7 @@ _SIGNATURES = {
                           ctypes.c_int]),
     "polynomial_radius": (ctypes.c_double, [_P, _I, _I, _I, ctypes.c_int, _P, _P]),
     "delay_rollouts": (None, [_P, _P, _I, _I, _I, _P, _P, _I, _I, _P]),
-    "row_jacobian": (None, [_P, _P, _I, _I, _I, _I, _P, _P, _P, _P, _P, _I, _I, _P, ctypes.c_int]),
+    "row_normal_equations": (None, [_P, _P, _I, _I, _I, _I, _P, _P, _P, _P, _P, _P, _I, _I, _P, _P, ctypes.c_int]),
 }
 
 _state: dict = {}

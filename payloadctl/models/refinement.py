@@ -89,9 +89,9 @@ def rows_refinement(G: np.ndarray, y: np.ndarray, u: np.ndarray, horizon: int, e
     the offset's drift over the record. Each row moves within the `directions` (default 8 ny)
     leading principal directions of the scaled regressor [u_k; x_k]; a rollout's sensitivity to a row
     is the rollout's linearisation driven by its predicted regressor along each direction
-    (fast_rollout.row_jacobian, compiled). A step is halved until the plain error falls and the
+    (fast_rollout.row_jacobian; its normal equations compiled, fast_rollout.row_normal_equations). A step is halved until the plain error falls and the
     largest eigenvalue magnitude stays below `radius_limit`."""
-    from .fast_rollout import fast_rollout, row_jacobian
+    from .fast_rollout import fast_rollout, row_normal_equations
 
     ny, nu = y.shape[1], u.shape[1]
     q = (G.shape[1] - nu) // ny
@@ -118,9 +118,7 @@ def rows_refinement(G: np.ndarray, y: np.ndarray, u: np.ndarray, horizon: int, e
     for _ in range(iterations):
         step = (_step_response(a, b, horizon, ny) * w[:, None]).reshape(horizon * ny, nu)
         seq = np.concatenate([history, predicted[:, 1:]], axis=1)  # (runs, q + R - 1, ny)
-        J = row_jacobian(a[:ny], basis, inputs, seq, w, step).reshape(-1, width)  # (runs R ny, ny k)
-        residual = ((predicted - measured) * w).reshape(-1)
-        normal, rhs = J.T @ J, J.T @ residual
+        normal, rhs = row_normal_equations(a[:ny], basis, inputs, seq, w, step, (predicted - measured) * w)
         delta = -np.linalg.solve(normal + 1e-6 * np.trace(normal) / width * np.eye(width), rhs)
         for halving in range(6):
             trial_G = G + 0.5 ** halving * delta.reshape(ny, k_dir) @ basis
