@@ -212,28 +212,45 @@ def test_the_whitebox_calls_write_what_the_cli_writes(tmp_path):
         pc.estimate_length(namespace["flight"], namespace["profile"], "spline")
 
 
-def test_first_run_compile_is_announced(tmp_path, monkeypatch, caplog):
-    """Issue 21: before numba compiles the search kernels (first run, 1-3 min) one line says so:
-    to the CLI's callback, else as a "payloadctl" log warning; a cached run says nothing."""
-    import os
-    import subprocess
-    import sys
+def test_without_a_c_compiler_the_kernels_fall_back_to_numpy(tmp_path, monkeypatch):
+    """A build that cannot run (no such compiler) leaves models.native.load() None, says why, and the
+    kernels' callers run their numpy references (tests/test_search.py checks they agree)."""
+    from payloadctl.models import native
+    from payloadctl.models.search import kernels
 
+    monkeypatch.setenv("PAYLOADCTL_NATIVE_DIR", str(tmp_path))
+    monkeypatch.setenv("CC", str(tmp_path / "no-such-cc"))
+    monkeypatch.setattr(native, "_state", {})
+    assert native.load(lambda line: None) is None and "no-such-cc" in native._state["error"][0]
+    y, u = np.ones((40, 1)), np.zeros((40, 1))
+    err, second = kernels.rollout_score(np.array([[0.0, 1.0, 0.0]]), 2, y, u, np.array([3, 9]), 10, np.ones(1))
+    assert err.tolist() == [0.0] and second == 0.0  # y_{k+1} = y_k on a constant record: exact
+
+
+def test_first_run_compile_is_announced(tmp_path, monkeypatch, caplog):
+    """Issue 21: before the compiled kernels are built (first run, a few seconds) one line says so:
+    to the CLI's callback, else as a "payloadctl" log warning; a built library says nothing, and a
+    changed source (another key) builds anew."""
+    from payloadctl.models import native
     from payloadctl.models.search import scoring
 
-    empty = subprocess.run([sys.executable, "-c", "from payloadctl.models.search.scoring import kernels_cached; "
-                            "print(kernels_cached())"], capture_output=True, text=True,
-                           env={**os.environ, "NUMBA_CACHE_DIR": str(tmp_path)})
-    assert empty.stdout.strip() == "False"  # an empty cache: the next search compiles
+    monkeypatch.setenv("PAYLOADCTL_NATIVE_DIR", str(tmp_path / "a"))
+    monkeypatch.setattr(native, "_state", {})  # as in a fresh process
+    monkeypatch.setattr(scoring, "_WARM", set())
+    assert not scoring.kernels_cached()  # an empty cache: the next search compiles
     said = []
     scoring.warm_up("dmdc", said.append)
-    assert said == [] and scoring.kernels_cached()  # compiled (and cached) by now: nothing to announce
-    assert scoring.warm_up("dmdc", said.append) == 0.0 and said == []  # loaded in this process: nothing to do
-    monkeypatch.setattr(scoring, "kernels_cached", lambda: False)
-    monkeypatch.setattr(scoring, "_WARM", set())  # as in a fresh process
+    assert said == [scoring.FIRST_COMPILE] and "first run only" in said[0]
+    assert scoring.kernels_cached() and len(list((tmp_path / "a").glob("native-*.so"))) == 1
+    assert scoring.warm_up("dmdc", said.append) == 0.0 and len(said) == 1  # loaded in this process: nothing to do
+    monkeypatch.setattr(native, "_state", {})
+    scoring._WARM.clear()
     scoring.warm_up("dmdc", said.append)
-    assert said == [scoring.FIRST_COMPILE] and "first run only: about 1-3 minutes" in said[0]
+    assert len(said) == 1 and native.load() is not None  # built by an earlier process: loaded, nothing said
+    monkeypatch.setattr(native, "_key", lambda compiler: "changed-source")
+    assert not scoring.kernels_cached()
+    monkeypatch.setattr(native, "_state", {})
     scoring._WARM.clear()
     with caplog.at_level("WARNING", logger="payloadctl"):
         scoring.warm_up("dmdc")
-    assert scoring.FIRST_COMPILE in caplog.text
+    assert scoring.FIRST_COMPILE in caplog.text and (tmp_path / "a" / "native-changed-source.so").is_file()

@@ -39,24 +39,20 @@ def test_help_imports_nothing_heavy(command):
         assert not {m for m in loaded if m.startswith("payloadctl.cli.") and m.rsplit(".", 1)[1] in COMMANDS.values()}
 
 
-def test_the_search_kernels_load_scipys_cython_lapack_without_the_scipy_linalg_package():
-    """models.eigen binds dgeev from SciPy's Cython LAPACK and numba imports its Cython BLAS when it
-    sets up: both are loaded on their own (the scipy.linalg package costs 0.2 s of imports the
-    search never uses), and a later import of scipy.linalg finds the same modules."""
-    import json
+def test_a_search_and_its_default_pick_import_neither_numba_nor_scipy():
+    """The search's kernels, the refinements of its default pick and its model's scores are the compiled
+    library (models.native, ctypes) and numpy: a search process pays no numba start-up (about 1 s: its
+    typing registries, its cache) and no scipy import."""
+    from pathlib import Path
 
-    probe = ("import json, sys, numpy as np\n"
-             "from payloadctl.models.search import warm_up\n"
-             "from payloadctl.models.eigen import largest_magnitude\n"
-             "warm_up('dmdc')\n"
-             "loaded = [m in sys.modules for m in ('scipy.linalg', 'scipy.linalg.cython_lapack', 'scipy.linalg.cython_blas')]\n"
-             "lapack = sys.modules['scipy.linalg.cython_lapack']\n"
-             "import scipy.linalg\n"
-             "from scipy.linalg import cython_lapack\n"
-             "rotation = np.array([[0.0, 2.0], [-2.0, 0.0]])\n"
-             "print(json.dumps([loaded, cython_lapack is lapack, largest_magnitude(rotation),\n"
-             "                  float(np.max(np.abs(scipy.linalg.eigvals(rotation))))]))\n")
+    probe = ("import sys\n"
+             f"sys.path.insert(0, {str(Path(__file__).parent)!r})\n"
+             "from test_search import delay_system_flight, spec\n"
+             "from payloadctl.models.search import RankRange, Search, run\n"
+             "flight = delay_system_flight(100.0, seed=3)\n"
+             "result = run([flight], ['f'], spec('dmdc', delays=range(2, 6), ranks=RankRange(2, 8), train=(30.0,)))\n"
+             "pick = Search(result, [flight]).select('auto')\n"
+             "assert pick.model is not None\n"
+             "print(sorted(m for m in sys.modules if m.split('.')[0] in ('numba', 'llvmlite', 'scipy')))\n")
     out = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, check=True).stdout
-    loaded, same, compiled, scipy_radius = json.loads(out.splitlines()[-1])
-    assert loaded == [False, True, True] and same
-    assert compiled == pytest.approx(2.0, rel=1e-15) and scipy_radius == pytest.approx(2.0, rel=1e-15)
+    assert out.splitlines()[-1] == "[]"

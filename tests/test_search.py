@@ -60,6 +60,28 @@ def test_scores_equal_a_refit(method, protocol):
         assert c["model_dimension"][i] == (2 * c["delays"][i]) ** 2 + 2 * c["delays"][i]
 
 
+def test_without_the_compiled_kernels_the_numpy_references_give_the_same_search_and_pick(monkeypatch):
+    """No C compiler (models.native.load() None): every kernel's numpy reference runs instead, and the
+    table and the default (refined) pick equal the compiled ones to rounding."""
+    from payloadctl.models import native
+
+    flight = delay_system_flight(100.0, seed=2)
+    grid = spec("dmdc", delays=range(2, 5), ranks=RankRange(2, 6), train=(30.0,))
+    results = []
+    for compiled in (True, False):
+        if not compiled:
+            monkeypatch.setitem(native._state, "lib", None)
+        assert (native.load() is not None) == compiled
+        result = run([flight], ["f"], grid)
+        results.append((result.columns, Search(result, [flight]).select("auto").summary))
+    (compiled_cols, compiled_pick), (numpy_cols, numpy_pick) = results
+    for key in ("nmae_vn", "nmae_swing_n", "validation_nmae", "max_eigenvalue_magnitude"):
+        np.testing.assert_allclose(numpy_cols[key], compiled_cols[key], rtol=1e-9)
+    assert numpy_pick["delays"] == compiled_pick["delays"] and numpy_pick["rank"] == compiled_pick["rank"]
+    assert numpy_pick["validation_nmae"] == pytest.approx(compiled_pick["validation_nmae"], rel=1e-9)
+    assert numpy_pick["test_nmae"] == pytest.approx(compiled_pick["test_nmae"], rel=1e-9)
+
+
 @pytest.mark.parametrize("ny", [1, 2, 3])
 def test_kernel_spectral_radius_equals_lapacks(ny):
     """The kernels' spectral radius (characteristic polynomial + Aberth iteration, warm-started from

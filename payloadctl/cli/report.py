@@ -197,7 +197,10 @@ def run_flight(job: dict, on_event=None, events=None) -> dict:
     if job.get("threads"):  # the compiled kernels on the flight's share of the cores (-j)
         import numba
 
+        from ..models import native
+
         numba.set_num_threads(max(1, min(job["threads"], numba.config.NUMBA_NUM_THREADS)))
+        native.set_threads(job["threads"])
     folder = Path(job["folder"])
     folder.mkdir(exist_ok=True)
 
@@ -548,12 +551,14 @@ def _stage_worker_init() -> None:
 
     import numba
 
+    from ..models import native
     from . import register_all
 
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C reaches the whole group: the parent ends the workers
     signal.signal(signal.SIGTERM, _stage_worker_stop)
     register_all()
     numba.set_num_threads(1)
+    native.set_threads(1)
 
 
 def _stage_worker_stop(signum, frame) -> None:

@@ -381,10 +381,12 @@ def identification_worker(jobs, results) -> None:
     identification."""
     import numba
 
+    from ..models import native
     from ..numerics import single_threaded_blas
     from .inflight import identify_for_control
 
     numba.set_num_threads(1)  # the other core stays the tick's
+    native.set_threads(1)
     with single_threaded_blas():
         from ..sim import SimParams, random_step_schedule, simulate
 

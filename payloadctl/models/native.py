@@ -3,8 +3,9 @@
 The search's rollout scores and spectral radii (search.kernels) and the rows refinement's
 rollouts and Jacobian (fast_rollout) run in one small shared library, compiled at first use
 (about 2 s, announced in one line) into a cache directory beside the package (its __pycache__,
-else ~/.cache/payloadctl), keyed on the source, the compiler flags and the CPU; every later
-process loads it in a millisecond. Calls release the GIL and spread over `threads()` OpenMP
+else ~/.cache/payloadctl; PAYLOADCTL_NATIVE_DIR overrides both), keyed on the source, the
+compiler and its flags and the CPU (a changed source builds anew); every later process loads it
+in a millisecond. PAYLOADCTL_NATIVE=0 turns the library off. Calls release the GIL and spread over `threads()` OpenMP
 threads. Without a working compiler, `load()` returns None and every caller runs its numpy
 reference instead (slower, same results to rounding).
 """
@@ -70,6 +71,10 @@ def _key(compiler: str) -> str:
 
 
 def _folders() -> list[Path]:
+    """Where the build may be: PAYLOADCTL_NATIVE_DIR alone when set, else the package's __pycache__
+    (as numba's cache), else the user's cache folder (a read-only install)."""
+    if os.environ.get("PAYLOADCTL_NATIVE_DIR"):
+        return [Path(os.environ["PAYLOADCTL_NATIVE_DIR"])]
     cache = Path(os.environ.get("XDG_CACHE_HOME", Path.home() / ".cache")) / "payloadctl"
     return [SOURCE.parent / "__pycache__", cache]
 
@@ -95,7 +100,11 @@ def _build(compiler: str, announce) -> Path | None:
         except OSError:
             continue
         try:
-            done = subprocess.run([compiler, *FLAGS, str(SOURCE), "-o", tmp, "-lm"], capture_output=True, text=True)
+            try:
+                done = subprocess.run([compiler, *FLAGS, str(SOURCE), "-o", tmp, "-lm"], capture_output=True, text=True)
+            except OSError as exc:  # no such compiler
+                _state["error"] = [str(exc)]
+                return None
             if done.returncode != 0:
                 _state["error"] = done.stderr.strip().splitlines()[-1:] or ["compiler failed"]
                 return None
