@@ -27,7 +27,7 @@ def fast_rollout(a: np.ndarray, b: np.ndarray, x0: np.ndarray, u: np.ndarray, n_
     out = np.empty((u.shape[0], u.shape[1] + 1, n_outputs))
     p = native.ptr
     lib.delay_rollouts(p(top_a), p(top_b), n_outputs, top_b.shape[1], top_a.shape[1], p(x0), p(u), u.shape[0],
-                       u.shape[1] + 1, p(out))
+                       u.shape[1] + 1, p(out), native.threads())
     return out
 
 

@@ -397,11 +397,14 @@ double polynomial_radius(const double *G, i64 ny, i64 nu, i64 q, int warm, doubl
 /* ---------------------------------------------------------------- refinement rollouts */
 
 /* models.fast_rollout.fast_rollout (rollout.rollout's delay-shift branch): out[r, k] = y_k of run r
- * from x0[r] (n) under u[r] (steps - 1, nu); out (runs, steps, ny). */
+ * from x0[r] (n) under u[r] (steps - 1, nu); out (runs, steps, ny). Runs in parallel. */
 void delay_rollouts(const double *top_a, const double *top_b, i64 ny, i64 nu, i64 n, const double *x0,
-                    const double *u, i64 runs, i64 steps, double *out)
+                    const double *u, i64 runs, i64 steps, double *out, int threads)
 {
+#pragma omp parallel num_threads(runs > 1 ? threads : 1)
+    {
     double *buf = malloc(sizeof(double) * ((steps - 1) * ny + n));
+#pragma omp for schedule(static)
     for (i64 r = 0; r < runs; r++) {
         i64 at = (steps - 1) * ny;
         memcpy(buf + at, x0 + r * n, sizeof(double) * n);
@@ -422,6 +425,7 @@ void delay_rollouts(const double *top_a, const double *top_b, i64 ny, i64 nu, i6
         }
     }
     free(buf);
+    }
 }
 
 /* acc[o, v] = sum over mm < n of top_a[o, mm] b[mm, v] (b: n rows of `width`), the accumulators in

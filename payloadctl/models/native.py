@@ -35,7 +35,7 @@ _SIGNATURES = {
     "score_rows": (None, [_P, _P, _P, _P, _I, _I, _P, _P, _P, _I, _P, _P, _P, _I, _I, _P, ctypes.c_int, _P, _P, _P,
                           ctypes.c_int]),
     "polynomial_radius": (ctypes.c_double, [_P, _I, _I, _I, ctypes.c_int, _P, _P]),
-    "delay_rollouts": (None, [_P, _P, _I, _I, _I, _P, _P, _I, _I, _P]),
+    "delay_rollouts": (None, [_P, _P, _I, _I, _I, _P, _P, _I, _I, _P, ctypes.c_int]),
     "row_normal_equations": (None, [_P, _P, _I, _I, _I, _I, _P, _P, _P, _P, _P, _P, _I, _I, _P, _P, ctypes.c_int]),
 }
 
@@ -133,6 +133,9 @@ def load(announce=None):
                 announce = logging.getLogger("payloadctl").warning
             path = _build(compiler, announce)
         if path is not None:
+            # idle kernel threads sleep instead of spinning on the core the Python work between
+            # kernel calls needs (read when OpenMP starts, so before the library's first load)
+            os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
             try:
                 lib = ctypes.CDLL(str(path))
             except OSError as exc:

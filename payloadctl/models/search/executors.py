@@ -115,8 +115,9 @@ def run(flights, names: list[str], spec: SearchSpec, jobs: int = 1, scheduler: s
         total = sum(len(_ranks_for(q, spec.ranks, ny, nu, len(u.window.y_train), method_of(spec.method), 10**9)) for u in units
                     for q in u.delays)
         on_start(total)
-    scores = execute(spec, units, jobs, scheduler, None if on_done is None else (lambda k, sc: on_done(len(sc.delays))))
-    result = assemble(spec, names, flights[0].ts, lengths, units, scores, notes)
+    with single_threaded_blas():
+        scores = execute(spec, units, jobs, scheduler, None if on_done is None else (lambda k, sc: on_done(len(sc.delays))))
+        result = assemble(spec, names, flights[0].ts, lengths, units, scores, notes)
     result.windows = [_split(f, spec, max(lengths)).to_dict(f.ts) for f in flights]
     return result
 

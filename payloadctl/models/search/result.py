@@ -239,6 +239,10 @@ class Search:
         Selection
             The pick; its `summary` is None when nothing qualifies.
         """
+        with single_threaded_blas():  # small matrices throughout: threaded BLAS only spins on the other core
+            return self._select(how, tolerance, allow_unstable)
+
+    def _select(self, how, tolerance, allow_unstable) -> Selection:
         result, spec = self.result, self.result.spec
         how = how or ("best" if spec.select_on == "test" else "auto")
         if how not in SELECTIONS:
