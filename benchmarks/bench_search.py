@@ -45,9 +45,11 @@ def cli(*args, **kw):
                           text=True, **kw)
 
 
-def _with_path(tree: str | None) -> dict | None:
-    """The environment that runs the CLI from `tree` (a checkout's root) instead of this one; None: as is."""
-    return None if tree is None else {**os.environ, "PYTHONPATH": tree}
+def _with_path(tree: str | None) -> dict:
+    """The arguments that run the CLI from `tree` (a checkout's root) instead of this one: its
+    PYTHONPATH, and that folder as the working directory (`python -m` puts the working directory
+    before PYTHONPATH: run from another checkout's root, it would time that one); {}: as is."""
+    return {} if tree is None else {"env": {**os.environ, "PYTHONPATH": tree}, "cwd": tree}
 
 
 def refit_noise(flight, method, model, cols, i) -> float:
@@ -255,11 +257,11 @@ def main() -> None:
         extra = ["--select", select] if select else []
         timed = {}
         for tree in trees.values():
-            cli(*cmd, *extra, env=_with_path(tree))  # warm the compile cache
+            cli(*cmd, *extra, **_with_path(tree))  # warm the compile cache
         for _ in range(3):  # interleaved, so that both trees see the same machine
             for label, tree in trees.items():
                 t0 = time.perf_counter()
-                summary = json.loads(cli(*cmd, *extra, env=_with_path(tree)).stdout)
+                summary = json.loads(cli(*cmd, *extra, **_with_path(tree)).stdout)
                 if time.perf_counter() - t0 < timed.get(label, (np.inf,))[0]:
                     timed[label] = (time.perf_counter() - t0, summary)
         for label, (whole, summary) in timed.items():
