@@ -19,7 +19,9 @@ import shutil
 import subprocess
 import sys
 import tempfile
+import threading
 import time
+from contextlib import contextmanager
 from pathlib import Path
 
 SOURCE = Path(__file__).with_name("native.c")
@@ -40,10 +42,15 @@ _SIGNATURES = {
 }
 
 _state: dict = {}
+_local = threading.local()
 
 
 def threads() -> int:
-    """How many threads a kernel call uses (default: the cores this process may run on)."""
+    """How many threads a kernel call uses (default: the cores this process may run on; within
+    `sharing`, that thread's share)."""
+    share = getattr(_local, "threads", None)
+    if share is not None:
+        return share
     if "threads" not in _state:
         _state["threads"] = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
     return _state["threads"]
@@ -52,6 +59,18 @@ def threads() -> int:
 def set_threads(n: int) -> None:
     """Let every later kernel call use `n` threads (at least 1)."""
     _state["threads"] = max(1, int(n))
+
+
+@contextmanager
+def sharing(n: int):
+    """Within this context, the kernels called from this thread use `n` threads (a thread pool's
+    share of the cores)."""
+    before = getattr(_local, "threads", None)
+    _local.threads = max(1, int(n))
+    try:
+        yield
+    finally:
+        _local.threads = before
 
 
 def _compiler() -> str | None:

@@ -4,12 +4,14 @@ given members, with its input offset and output rows refined)."""
 
 from __future__ import annotations
 
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
 import numpy as np
 
 from ...numerics import single_threaded_blas
+from .. import native
 from .. import protocol as P
 from ..ensemble import average_models, average_rows
 from ..fitting import identify, output_factors
@@ -120,6 +122,23 @@ def folds_cover_lengths(flights, spec: SearchSpec, lengths: list[int], validate_
     return True
 
 
+def _both(first, second):
+    """(first(), second()), on two threads when the machine has the cores (each its share of the
+    kernels' threads; the kernels and LAPACK release the GIL, so one's Python work overlaps the
+    other's kernels); the results do not depend on it."""
+    cores = native.threads()
+    if cores < 2:
+        return first(), second()
+
+    def shared(f):
+        with native.sharing(cores // 2):
+            return f()
+
+    with ThreadPoolExecutor(2) as pool:
+        later = pool.submit(shared, second)
+        return shared(first), later.result()
+
+
 # Relative margin of the auto rule: the ensemble unless its validation NMAE exceeds the single best's by
 # more than this (issue 24; chosen leave-one-flight-out over the shared real flights and nine simulated
 # windy ones, benchmarks/bench_identification.py: 0.1 with no shortcut by record length on 12 of 13 folds).
@@ -134,8 +153,8 @@ def auto_pick(result: SearchResult, flights, best: int | None, validate_on=None,
     where the folds fit every training length tested up to 4.4x worse on simulated windy flights).
     Returns (how, pick, comparison); the comparison holds both validation NMAEs and spreads and
     `told_apart`: their difference exceeds the larger spread over rollouts and folds."""
-    single = None if best is None else ensemble(result, flights, validate_on, members=[best])
-    mixed = ensemble(result, flights, validate_on)
+    single, mixed = _both(lambda: None if best is None else ensemble(result, flights, validate_on, members=[best]),
+                          lambda: ensemble(result, flights, validate_on))
     if mixed is None or single is None:
         return ("best", single, None) if mixed is None else ("ensemble", mixed, None)
     comparison = {"ensemble_validation_nmae": mixed.validation_nmae, "ensemble_validation_spread": mixed.validation_spread,
