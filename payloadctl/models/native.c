@@ -58,6 +58,8 @@ static inline __attribute__((always_inline)) void advance(const double *restrict
  * and its own predictions; `samples` counts the scored samples, the exact first one included.
  * Five (then two) rollouts advance in lockstep, two outputs per pass over the delay window.
  * buf: scratch of nr (samples + q) ny, runs: of nr ny. */
+__attribute__((optimize("no-tree-vectorize")))  /* its dot products are vectorised by hand; gcc's own
+                                                    vectorising of the rest costs a tenth */
 double rollout_score(const double *restrict G, i64 ny, i64 nu, i64 q, const double *restrict y,
                      const double *restrict u, const i64 *restrict starts, i64 nr, i64 samples,
                      const double *restrict weights, double *restrict buf, double *restrict runs, double *restrict err)
