@@ -47,10 +47,10 @@ _local = threading.local()
 
 def threads() -> int:
     """How many threads a kernel call uses (default: the cores this process may run on; within
-    `sharing`, that thread's share)."""
-    share = getattr(_local, "threads", None)
+    `sharing`, that thread's current share)."""
+    share = getattr(_local, "share", None)
     if share is not None:
-        return share
+        return max(1, int(share[0]))
     if "threads" not in _state:
         _state["threads"] = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
     return _state["threads"]
@@ -62,15 +62,15 @@ def set_threads(n: int) -> None:
 
 
 @contextmanager
-def sharing(n: int):
-    """Within this context, the kernels called from this thread use `n` threads (a thread pool's
-    share of the cores)."""
-    before = getattr(_local, "threads", None)
-    _local.threads = max(1, int(n))
+def sharing(share: list):
+    """Within this context, the kernels called from this thread use share[0] threads, read at each
+    call (a thread pool's share of the cores, which a pool may raise as its other work ends)."""
+    before = getattr(_local, "share", None)
+    _local.share = share
     try:
         yield
     finally:
-        _local.threads = before
+        _local.share = before
 
 
 def _compiler() -> str | None:

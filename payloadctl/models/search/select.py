@@ -123,16 +123,20 @@ def folds_cover_lengths(flights, spec: SearchSpec, lengths: list[int], validate_
 
 
 def _both(first, second):
-    """(first(), second()), on two threads when the machine has the cores (each its share of the
-    kernels' threads; the kernels and LAPACK release the GIL, so one's Python work overlaps the
-    other's kernels); the results do not depend on it."""
+    """(first(), second()), on two threads when the machine has the cores (each with half the
+    kernels' threads, and all of them once the other is done; the kernels and LAPACK release the
+    GIL, so one's Python work overlaps the other's kernels); the results do not depend on it."""
     cores = native.threads()
     if cores < 2:
         return first(), second()
+    share = [cores // 2]
 
     def shared(f):
-        with native.sharing(cores // 2):
-            return f()
+        try:
+            with native.sharing(share):
+                return f()
+        finally:
+            share[0] = cores  # the other one alone now
 
     with ThreadPoolExecutor(2) as pool:
         later = pool.submit(shared, second)
