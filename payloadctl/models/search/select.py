@@ -4,8 +4,10 @@ given members, with its input offset and output rows refined)."""
 
 from __future__ import annotations
 
+import threading
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
+from functools import partial
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -122,25 +124,27 @@ def folds_cover_lengths(flights, spec: SearchSpec, lengths: list[int], validate_
     return True
 
 
-def _both(first, second):
-    """(first(), second()), on two threads when the machine has the cores (each with half the
-    kernels' threads, and all of them once the other is done; the kernels and LAPACK release the
-    GIL, so one's Python work overlaps the other's kernels); the results do not depend on it."""
+def _parallel(tasks: list) -> list:
+    """[task() for task in tasks], on up to native.threads() threads, each with its share of the
+    kernels' threads (raised as the others end); the kernels and LAPACK release the GIL, so one
+    task's Python work overlaps another's kernels. The results do not depend on it."""
     cores = native.threads()
-    if cores < 2:
-        return first(), second()
-    share = [cores // 2]
+    if cores < 2 or len(tasks) < 2:
+        return [task() for task in tasks]
+    left, lock = [len(tasks)], threading.Lock()
+    share = [max(1, cores // len(tasks))]
 
-    def shared(f):
+    def shared(task):
         try:
             with native.sharing(share):
-                return f()
+                return task()
         finally:
-            share[0] = cores  # the other one alone now
+            with lock:
+                left[0] -= 1
+                share[0] = max(1, cores // max(1, left[0]))
 
-    with ThreadPoolExecutor(2) as pool:
-        later = pool.submit(shared, second)
-        return shared(first), later.result()
+    with ThreadPoolExecutor(min(cores, len(tasks))) as pool:
+        return list(pool.map(shared, tasks))
 
 
 # Relative margin of the auto rule: the ensemble unless its validation NMAE exceeds the single best's by
@@ -157,8 +161,8 @@ def auto_pick(result: SearchResult, flights, best: int | None, validate_on=None,
     where the folds fit every training length tested up to 4.4x worse on simulated windy flights).
     Returns (how, pick, comparison); the comparison holds both validation NMAEs and spreads and
     `told_apart`: their difference exceeds the larger spread over rollouts and folds."""
-    single, mixed = _both(lambda: None if best is None else ensemble(result, flights, validate_on, members=[best]),
-                          lambda: ensemble(result, flights, validate_on))
+    single = None if best is None else ensemble(result, flights, validate_on, members=[best])
+    mixed = ensemble(result, flights, validate_on)
     if mixed is None or single is None:
         return ("best", single, None) if mixed is None else ("ensemble", mixed, None)
     comparison = {"ensemble_validation_nmae": mixed.validation_nmae, "ensemble_validation_spread": mixed.validation_spread,
@@ -285,29 +289,31 @@ def ensemble(result: SearchResult, flights, validate_on=None, scope: str | None 
         val, val2, test, test2, per_output = [], [], [], [], []
         for k, flight in enumerate(flights):
             models = first if k == 0 else fitted(flight)
-            model = average_models([models[i] for i in kept])
-            if refine != "none":
-                model = refine_offset(model, flight, spec.horizon_seconds)
-            if refine == "rows":
-                model = refine_rows(model, flight, radius_limit, spec.horizon_seconds)
-            if k == 0:
-                chosen = model
-            pred = score_model(model, flight, n_rollouts=spec.rollouts, horizon_seconds=spec.horizon_seconds)
-            runs = nmae_per_run(pred.predicted, pred.measured, pred.scale).mean(axis=1)
-            test.append(runs.mean())
-            test2.append(np.mean(runs * runs))
-            per_output.append(pred.nmae)
+
+            def on_flight(models, flight):
+                """The pick on this flight: averaged, refined on its training window, scored on its test window."""
+                model = average_models([models[i] for i in kept])
+                if refine != "none":
+                    model = refine_offset(model, flight, spec.horizon_seconds)
+                if refine == "rows":
+                    model = refine_rows(model, flight, radius_limit, spec.horizon_seconds)
+                pred = score_model(model, flight, n_rollouts=spec.rollouts, horizon_seconds=spec.horizon_seconds)
+                runs = nmae_per_run(pred.predicted, pred.measured, pred.scale).mean(axis=1)
+                return model, runs.mean(), np.mean(runs * runs), pred.nmae
+
             windows = {}
             for fold, js, window in validation_windows(flight, spec, result.lengths, validate_on):
                 for j in js:
                     windows[fold, j] = window
-            for fold in sorted({f for f, _ in windows}):
+            every = P.samples_for(OFFSET_EVERY_SECONDS, flight.ts)
+
+            def on_fold(fold, windows, every):
+                """The members refitted on this fold's fit window, averaged, refined there, scored on validation."""
                 u_bar = windows[fold, len(result.lengths) - 1].u_bar
                 G = average_rows(_member_rows(spec, {j: windows[fold, j] for j in range(len(result.lengths))},
                                               [(*combo(i)[:2], result.lengths.index(combo(i)[2])) for i in kept],
                                               factors, u_bar))
                 fit = windows[fold, len(result.lengths) - 1]
-                every = P.samples_for(OFFSET_EVERY_SECONDS, flights[k].ts)
                 if refine != "none":
                     u_bar = u_bar + offset_correction(G, fit.y_train / factors, fit.u_train + (fit.u_bar - u_bar),
                                                       fit.samples, every)
@@ -316,8 +322,19 @@ def ensemble(result: SearchResult, flights, validate_on=None, scope: str | None 
                                            every, radius_limit)
                     u_bar = u_bar + d
                 err, second = _score_rows(spec, G, u_bar, windows[fold, 0], factors)
-                val.append(err.mean())
-                val2.append(second)
+                return err.mean(), second
+
+            (model, mean, moment, nmae), *scored = _parallel(
+                [partial(on_flight, models, flight)]
+                + [partial(on_fold, fold, windows, every) for fold in sorted({f for f, _ in windows})])
+            if k == 0:
+                chosen = model
+            test.append(mean)
+            test2.append(moment)
+            per_output.append(nmae)
+            for mean, moment in scored:
+                val.append(mean)
+                val2.append(moment)
     v, t = float(np.mean(val)), float(np.mean(test))
     return Ensemble(kept, chosen, v, float(_spread(v, np.mean(val2))), t, float(_spread(t, np.mean(test2))),
                     np.mean(per_output, axis=0))
