@@ -45,15 +45,17 @@ _state: dict = {}
 _local = threading.local()
 
 
-def threads() -> int:
-    """How many threads a kernel call uses (default: the cores this process may run on; within
-    `sharing`, that thread's current share)."""
-    share = getattr(_local, "share", None)
-    if share is not None:
-        return max(1, int(share[0]))
+def cores() -> int:
+    """The threads the kernels may use in all (default: the cores this process may run on)."""
     if "threads" not in _state:
         _state["threads"] = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
     return _state["threads"]
+
+
+def threads() -> int:
+    """How many threads a kernel call uses: cores(), or within `sharing` this thread's current share."""
+    share = getattr(_local, "share", None)
+    return max(1, int(share[0])) if share is not None else cores()
 
 
 def set_threads(n: int) -> None:
@@ -64,13 +66,48 @@ def set_threads(n: int) -> None:
 @contextmanager
 def sharing(share: list):
     """Within this context, the kernels called from this thread use share[0] threads, read at each
-    call (a thread pool's share of the cores, which a pool may raise as its other work ends)."""
+    call (a thread pool's share of the cores, which the pool raises as its other work ends)."""
     before = getattr(_local, "share", None)
     _local.share = share
     try:
         yield
     finally:
         _local.share = before
+
+
+def parallel_map(tasks: list, on_done=None) -> list:
+    """[task() for task in tasks], on up to threads() threads, each task with its share of the
+    kernels' threads (raised as the others end); the kernels and LAPACK release the GIL, so one
+    task's Python work overlaps another's kernels. Tasks must not depend on each other.
+    `on_done(i, result)` is called as task i ends, one call at a time."""
+    total, lock = threads(), threading.Lock()
+    if total < 2 or len(tasks) < 2:
+        results = []
+        for i, task in enumerate(tasks):
+            results.append(task())
+            if on_done is not None:
+                on_done(i, results[-1])
+        return results
+    from concurrent.futures import ThreadPoolExecutor
+
+    left, share = [len(tasks)], [max(1, total // len(tasks))]
+
+    def shared(i):
+        done = False
+        try:
+            with sharing(share):
+                result = tasks[i]()
+            done = True
+            return result
+        finally:
+            with lock:
+                left[0] -= 1
+                share[0] = max(1, total // max(1, left[0]))
+                if done and on_done is not None:
+                    on_done(i, result)
+
+    with ThreadPoolExecutor(min(total, len(tasks))) as pool:
+        return list(pool.map(shared, range(len(tasks))))
 
 
 def _compiler() -> str | None:

@@ -4,6 +4,8 @@ cluster (the scores do not depend on where); `run` plans, executes and assembles
 
 from __future__ import annotations
 
+from functools import partial
+
 from ...errors import DataError, SettingError
 from ...numerics import single_threaded_blas
 from ...table import Flight
@@ -75,18 +77,12 @@ def execute(spec: SearchSpec, units: list[Unit], jobs: int = 1, scheduler: str |
     import concurrent.futures as cf
 
     if jobs <= 1:
-        threads = min(native.threads(), len(units))
-        if threads <= 1:
-            for k, unit in enumerate(units):
-                finished(k, run_unit(spec, unit))
-            return results
-        # units on threads (the kernels and LAPACK release the GIL), so that one unit's Python
-        # work overlaps another's kernel; the costliest first, so the threads end together
+        # the costliest units first, so that the threads end together; each unit's kernels get its
+        # share of the threads (native.parallel_map)
         order = sorted(range(len(units)), key=lambda k: -_unit_cost(units[k]))
-        with single_threaded_blas(), cf.ThreadPoolExecutor(threads) as pool:
-            futures = {pool.submit(run_unit, spec, units[k], 1): k for k in order}
-            for future in cf.as_completed(futures):
-                finished(futures[future], future.result())
+        with single_threaded_blas():
+            native.parallel_map([partial(run_unit, spec, units[k]) for k in order],
+                                lambda i, sc: finished(order[i], sc))
         return results
     import multiprocessing as mp
 

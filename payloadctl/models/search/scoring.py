@@ -75,8 +75,8 @@ def score_training_length(method: str, window: ScoringWindow, delays: list[int],
     the Q of the shared factorisation (pass the grid's largest q when `delays` is part of a grid, so
     every split of the grid gives the same bits). Rows come out ordered by delays, then rank. Without
     `eigenvalues` the spectral radius is left NaN (see `select`, which can evaluate it
-    lazily). `bins`: how many pieces the work is split into, `threads`: the kernel's threads (both
-    default native.threads(); the results depend on neither). Scores equal fit + rollouts + NMAE of payloadctl.models up to rounding.
+    lazily). `bins`: how many pieces the work is split into (default native.cores()), `threads`: the
+    kernel's threads (default native.threads()); the results depend on neither. Scores equal fit + rollouts + NMAE of payloadctl.models up to rounding.
     """
     method = method_of(method)
     t0 = time.perf_counter()
@@ -98,7 +98,7 @@ def score_training_length(method: str, window: ScoringWindow, delays: list[int],
             return None
         dims = np.array([[q, nu + ny * q, max(ranks_by_q[q])] for q in kept], dtype=np.int64)
         starts = np.array([np.asarray(window.starts[q], dtype=np.int64) for q in kept], dtype=np.int64)
-        n_bins = (threads or native.threads()) if bins is None else bins
+        n_bins = native.cores() if bins is None else bins
         pair, first, last, bin_start = segments(kept, ranks_by_q, ny, window.samples, starts.shape[1], n_bins,
                                                 bool(eigenvalues))
         yt = np.ascontiguousarray(window.y_test, dtype=float)

@@ -4,8 +4,6 @@ given members, with its input offset and output rows refined)."""
 
 from __future__ import annotations
 
-import threading
-from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from functools import partial
 from typing import TYPE_CHECKING
@@ -122,29 +120,6 @@ def folds_cover_lengths(flights, spec: SearchSpec, lengths: list[int], validate_
             if any(w.train[1] - w.train[0] < n for w in P.validation_folds(span, n, n_val, spec.folds)):
                 return False
     return True
-
-
-def _parallel(tasks: list) -> list:
-    """[task() for task in tasks], on up to native.threads() threads, each with its share of the
-    kernels' threads (raised as the others end); the kernels and LAPACK release the GIL, so one
-    task's Python work overlaps another's kernels. The results do not depend on it."""
-    cores = native.threads()
-    if cores < 2 or len(tasks) < 2:
-        return [task() for task in tasks]
-    left, lock = [len(tasks)], threading.Lock()
-    share = [max(1, cores // len(tasks))]
-
-    def shared(task):
-        try:
-            with native.sharing(share):
-                return task()
-        finally:
-            with lock:
-                left[0] -= 1
-                share[0] = max(1, cores // max(1, left[0]))
-
-    with ThreadPoolExecutor(min(cores, len(tasks))) as pool:
-        return list(pool.map(shared, tasks))
 
 
 # Relative margin of the auto rule: the ensemble unless its validation NMAE exceeds the single best's by
@@ -324,7 +299,7 @@ def ensemble(result: SearchResult, flights, validate_on=None, scope: str | None 
                 err, second = _score_rows(spec, G, u_bar, windows[fold, 0], factors)
                 return err.mean(), second
 
-            (model, mean, moment, nmae), *scored = _parallel(
+            (model, mean, moment, nmae), *scored = native.parallel_map(
                 [partial(on_flight, models, flight)]
                 + [partial(on_fold, fold, windows, every) for fold in sorted({f for f, _ in windows})])
             if k == 0:
