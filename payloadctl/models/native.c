@@ -206,28 +206,42 @@ static inline cplx cdiv(cplx a, cplx b)
 }
 
 /* p(z), p'(z) and Horner's rounding bound sum |c_k| |z|^(n-k) of the real polynomial (degree n >= 2)
- * by division by the real quadratic (t - z)(t - conj z) (Knuth, TAOCP 4.6.4), for z = (zr, zi). */
-static inline void quadratic_horner(const double *poly, const double *mags, i64 n, double zr, double zi,
-                                    cplx *value, cplx *slope, double *bound)
+ * at two points z = (zr, zi) and w = (wr, wi), the two recurrences interleaved (independent chains:
+ * twice the throughput of one), by division by the real quadratic (t - z)(t - conj z) = t^2 - a t - b:
+ * the remainder B1 (t - a) + B0 gives p(z) = B1 (z - a) + B0, the quotient s gives p'(z) =
+ * (z - conj z) s(z) + B1 (Knuth, TAOCP 4.6.4). Each recurrence adds its older term first, so that
+ * only one multiply-add per step waits for the previous step. */
+static inline void quadratic_horner2(const double *poly, const double *mags, i64 n, double zr, double zi, double wr,
+                                     double wi, cplx *zvalue, cplx *zslope, double *zbound, cplx *wvalue,
+                                     cplx *wslope, double *wbound)
 {
-    double a = 2.0 * zr, b = -(zr * zr + zi * zi), sz = hypot(zr, zi);
-    double z2 = 0.0, z1 = poly[0], d2 = 0.0, d1 = poly[0], bd = fabs(poly[0]);
+    double az = 2.0 * zr, bz = -(zr * zr + zi * zi), sz = hypot(zr, zi);
+    double aw = 2.0 * wr, bw = -(wr * wr + wi * wi), sw = hypot(wr, wi);
+    double z2 = 0.0, z1 = poly[0], zd2 = 0.0, zd1 = poly[0], zb = fabs(poly[0]);
+    double w2 = 0.0, w1 = poly[0], wd2 = 0.0, wd1 = poly[0], wb = zb;
     for (i64 k = 1; k < n - 1; k++) {
-        double nz = (poly[k] + b * z2) + a * z1;
+        double nz = (poly[k] + bz * z2) + az * z1, nw = (poly[k] + bw * w2) + aw * w1;
         z2 = z1; z1 = nz;
-        double nd = (z1 + b * d2) + a * d1;
-        d2 = d1; d1 = nd;
-        bd = bd * sz + mags[k];
+        w2 = w1; w1 = nw;
+        double ndz = (z1 + bz * zd2) + az * zd1, ndw = (w1 + bw * wd2) + aw * wd1;
+        zd2 = zd1; zd1 = ndz;
+        wd2 = wd1; wd1 = ndw;
+        zb = zb * sz + mags[k];
+        wb = wb * sw + mags[k];
     }
-    double nz = (poly[n - 1] + b * z2) + a * z1;
+    double nz = (poly[n - 1] + bz * z2) + az * z1, nw = (poly[n - 1] + bw * w2) + aw * w1;
     z2 = z1; z1 = nz;
-    double z0 = (poly[n] + b * z2) + a * z1;
-    *bound = (bd * sz + mags[n - 1]) * sz + mags[n];
-    cplx zs = {-zr, zi};  /* z - a */
-    *value = (cplx){z1 * zs.re + z0, z1 * zs.im};
-    cplx inner = {d2 * zs.re + d1, d2 * zs.im};
-    cplx t = cmul((cplx){0.0, 2.0 * zi}, inner);
-    *slope = (cplx){t.re + z1, t.im};
+    w2 = w1; w1 = nw;
+    double z0 = (poly[n] + bz * z2) + az * z1, w0 = (poly[n] + bw * w2) + aw * w1;
+    *zbound = (zb * sz + mags[n - 1]) * sz + mags[n];
+    *wbound = (wb * sw + mags[n - 1]) * sw + mags[n];
+    cplx zs = {-zr, zi}, ws = {-wr, wi};  /* z - a */
+    *zvalue = (cplx){z1 * zs.re + z0, z1 * zs.im};
+    *wvalue = (cplx){w1 * ws.re + w0, w1 * ws.im};
+    cplx tz = cmul((cplx){0.0, 2.0 * zi}, (cplx){zd2 * zs.re + zd1, zd2 * zs.im});
+    cplx tw = cmul((cplx){0.0, 2.0 * wi}, (cplx){wd2 * ws.re + wd1, wd2 * ws.im});
+    *zslope = (cplx){tz.re + z1, tz.im};
+    *wslope = (cplx){tw.re + w1, tw.im};
 }
 
 /* sum over first <= j < last of 1 / (z - x_j) */
@@ -273,11 +287,12 @@ static int aberth(const double *poly, i64 n, double *re, double *im, int cold, d
                 active[count++] = i;
         if (count == 0)
             return 1;
-        for (i64 t = 0; t < count; t++) {  /* every unfinished root's p, p' first (Gauss-Seidel below) */
-            i64 i = active[t];
-            cplx v, s;
-            quadratic_horner(poly, mags, n, re[i], im[i], &v, &s, &bounds[i]);
-            vre[i] = v.re; vim[i] = v.im; sre[i] = s.re; sim[i] = s.im;
+        for (i64 t = 0; t < count; t += 2) {  /* every unfinished root's p, p' first, two at a time */
+            i64 i = active[t], j = active[t + 1 < count ? t + 1 : count - 1];
+            cplx vi, si, vj, sj;
+            quadratic_horner2(poly, mags, n, re[i], im[i], re[j], im[j], &vi, &si, &bounds[i], &vj, &sj, &bounds[j]);
+            vre[i] = vi.re; vim[i] = vi.im; sre[i] = si.re; sim[i] = si.im;
+            vre[j] = vj.re; vim[j] = vj.im; sre[j] = sj.re; sim[j] = sj.im;
         }
         for (i64 t = 0; t < count; t++) {
             i64 i = active[t];
