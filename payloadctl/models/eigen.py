@@ -13,14 +13,27 @@ from ..linear import spectral_radius
 CORRECTION_PASSES = 4
 
 
-def correct_eigenvalues(L: np.ndarray) -> tuple[np.ndarray, int]:
+def lambda_radii(Ls: list) -> np.ndarray:
+    """The largest eigenvalue magnitude of each of the square matrices Ls (one size), as
+    linear.spectral_radius gives it (the same LAPACK call, batched); NaN for one with non-finite entries."""
+    stack = np.asarray(Ls, dtype=float)
+    finite = np.all(np.isfinite(stack), axis=(1, 2))
+    radii = np.full(len(stack), np.nan)
+    if np.any(finite):
+        radii[finite] = np.max(np.abs(np.linalg.eigvals(stack[finite])), axis=1)
+    return radii
+
+
+def correct_eigenvalues(L: np.ndarray, radius: float | None = None) -> tuple[np.ndarray, int]:
     """The thesis code's eigenvalue correction of Lambda (thesis-protocol.md step 8): while an
     eigenvalue has |lambda| > 1 (at most CORRECTION_PASSES passes, c = 0..3), move each such one to
     lambda/|lambda| - 10^(-14 + 2c) and rebuild the matrix from its eigendecomposition, keeping the
     real part. Returns (the corrected matrix, the number of passes that changed it); a Lambda
     without such eigenvalues (the usual case), or with non-finite entries, is returned after an
-    eigenvalues-only check."""
-    if not np.all(np.isfinite(L)) or spectral_radius(L) <= 1.0:
+    eigenvalues-only check (`radius`: its result when already known, lambda_radii)."""
+    if radius is None:
+        radius = spectral_radius(L) if np.all(np.isfinite(L)) else np.nan
+    if not radius > 1.0:  # NaN: non-finite entries
         return L, 0
     passes = 0
     for c in range(CORRECTION_PASSES):

@@ -133,18 +133,37 @@ class HAVOKMethod(DelayMethod):
         L = havok_lambda(M, last, rank)
         if stabilise:
             L, _ = correct_eigenvalues(L)
-        return (U[n_inputs:n_inputs + n_outputs, :rank] * s[:rank]) @ L @ (U[:, :rank] / s[:rank]).T
+        return _havok_rows(U, s, L, n_outputs, n_inputs)
 
     def run_score_kernel(self, y, u, delays, largest, kernel_args):
+        """Every combination's G as output_rows builds it, the correction's eigenvalue check batched per rank."""
+        from .eigen import correct_eigenvalues, lambda_radii
+        from .search.kernels import havok_lambda
+
         factors = self.factors(y, u, delays, largest)
         args = kernel_args({q: factors[q][4] for q in delays})
         if args is None:
             return
         q_col, p_col, stabilise, score = args
         ny, nu = y.shape[1], u.shape[1]
-        rows = [self.output_rows(factors, q, p, ny, nu, stabilise).ravel() for q, p in zip(q_col.tolist(), p_col.tolist())]
+        combos = list(zip(q_col.tolist(), p_col.tolist()))
+        Ls = [havok_lambda(*factors[q][:2], p) for q, p in combos]
+        if stabilise:
+            by_rank = {}
+            for i, (_, p) in enumerate(combos):
+                by_rank.setdefault(p, []).append(i)
+            for at in by_rank.values():
+                for i, radius in zip(at, lambda_radii([Ls[i] for i in at])):
+                    Ls[i] = correct_eigenvalues(Ls[i], radius)[0]
+        rows = [_havok_rows(factors[q][2], factors[q][3], L, ny, nu).ravel() for (q, _), L in zip(combos, Ls)]
         sizes = ny * (nu + ny * q_col)
         score(np.concatenate(rows) if rows else np.empty(0), np.concatenate([[0], np.cumsum(sizes)[:-1]]).astype(np.int64))
+
+
+def _havok_rows(U: np.ndarray, s: np.ndarray, L: np.ndarray, n_outputs: int, n_inputs: int) -> np.ndarray:
+    """The newest-output rows (U_p S_p) L pinv(U_p S_p) (eq. 4.18) of a p x p Lambda L."""
+    p = len(L)
+    return (U[n_inputs:n_inputs + n_outputs, :p] * s[:p]) @ L @ (U[:, :p] / s[:p]).T
 
 
 #: the methods by name
