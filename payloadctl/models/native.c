@@ -517,14 +517,14 @@ static inline void project(const double *restrict along, const double *restrict 
     }
 }
 
-/* N[a, v] += sum over t < rows of K[t, a] K[t, v] (K: rows x width): blocks of 4 x 8 entries of N in
- * registers, the rest one entry at a time. */
+/* N = K^T K (K: rows x width; N zeroed by the caller): the upper triangle in blocks of 4 x 8 entries
+ * held in registers (the rest one entry at a time), then mirrored (each entry is the same sum in
+ * the same order wherever it is computed). */
 static void gram(const double *restrict K, i64 rows, i64 width, double *restrict N)
 {
-    i64 a = 0;
+    i64 a = 0, v8 = width - width % 8;
     for (; a + 4 <= width; a += 4) {
-        i64 v = 0;
-        for (; v + 8 <= width; v += 8) {
+        for (i64 v = a - a % 8; v < v8; v += 8) {
             v4 s00 = {0}, s01 = {0}, s10 = {0}, s11 = {0}, s20 = {0}, s21 = {0}, s30 = {0}, s31 = {0};
             for (i64 t = 0; t < rows; t++) {
                 const double *kt = K + t * width;
@@ -533,16 +533,14 @@ static void gram(const double *restrict K, i64 rows, i64 width, double *restrict
                 s00 += k0 * x0; s01 += k0 * x1; s10 += k1 * x0; s11 += k1 * x1;
                 s20 += k2 * x0; s21 += k2 * x1; s30 += k3 * x0; s31 += k3 * x1;
             }
-            v4 *rows4[8] = {&s00, &s01, &s10, &s11, &s20, &s21, &s30, &s31};
+            v4 *sums[8] = {&s00, &s01, &s10, &s11, &s20, &s21, &s30, &s31};
             for (int i = 0; i < 4; i++)
-                for (int h = 0; h < 2; h++) {
-                    v4 sum = *rows4[2 * i + h];
+                for (int h = 0; h < 2; h++)
                     for (int l = 0; l < 4; l++)
-                        N[(a + i) * width + v + 4 * h + l] += sum[l];
-                }
+                        N[(a + i) * width + v + 4 * h + l] += (*sums[2 * i + h])[l];
         }
-        for (; v < width; v++)
-            for (i64 i = a; i < a + 4; i++) {
+        for (i64 i = a; i < a + 4; i++)
+            for (i64 v = v8 > i ? v8 : i; v < width; v++) {
                 double sum = 0.0;
                 for (i64 t = 0; t < rows; t++)
                     sum += K[t * width + i] * K[t * width + v];
@@ -550,12 +548,15 @@ static void gram(const double *restrict K, i64 rows, i64 width, double *restrict
             }
     }
     for (; a < width; a++)
-        for (i64 v = 0; v < width; v++) {
+        for (i64 v = a; v < width; v++) {
             double sum = 0.0;
             for (i64 t = 0; t < rows; t++)
                 sum += K[t * width + a] * K[t * width + v];
             N[a * width + v] += sum;
         }
+    for (i64 i = 1; i < width; i++)
+        for (i64 j = 0; j < i; j++)
+            N[i * width + j] = N[j * width + i];
 }
 
 /* models.fast_rollout.row_normal_equations: J^T J (width x width) into normal and J^T res (width)
