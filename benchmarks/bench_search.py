@@ -6,7 +6,8 @@ default windows), honest protocol: 2676 combinations, each 10 rollouts of 666 sa
 Prints, in one run: the refit's time (payloadctl.models.fitting.identify + prediction.score per
 combination), the search's compute time once compiled, the speed-up, the whole `payloadctl search`
 call with a warm compile cache (default selection and --select best), and the largest relative
-score difference. --before TREE times the whole calls of that checkout too, interleaved.
+score difference. --before TREE times the whole calls of that checkout too, interleaved (each
+checkout run from its own root; the compute row is this checkout's only).
 
     python benchmarks/bench_search.py [--method dmdc|havok] [--thesis-grid] [--exact-reference] [--before TREE]
 
