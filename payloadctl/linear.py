@@ -71,7 +71,12 @@ def eigenvalue_magnitudes(a: np.ndarray) -> np.ndarray:
 
 def spectral_radius(a: np.ndarray) -> float:
     """The largest eigenvalue magnitude of A."""
-    return float(np.max(np.abs(np.linalg.eigvals(a))))
+    return float(spectral_radii(a))
+
+
+def spectral_radii(a: np.ndarray) -> np.ndarray:
+    """The largest eigenvalue magnitude of each matrix of a stack (..., n, n) (one LAPACK call each)."""
+    return np.max(np.abs(np.linalg.eigvals(a)), axis=-1)
 
 
 #: the seconds over which an input's step must have moved its own velocity output forward

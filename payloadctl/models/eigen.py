@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..linear import spectral_radius
+from ..linear import spectral_radii, spectral_radius
 
 #: at most this many passes of the correction (thesis-protocol.md step 8: c = 0..3)
 CORRECTION_PASSES = 4
@@ -15,12 +15,12 @@ CORRECTION_PASSES = 4
 
 def lambda_radii(Ls: list) -> np.ndarray:
     """The largest eigenvalue magnitude of each of the square matrices Ls (one size), as
-    linear.spectral_radius gives it (the same LAPACK call, batched); NaN for one with non-finite entries."""
+    linear.spectral_radius gives it (linear.spectral_radii); NaN for one with non-finite entries."""
     stack = np.asarray(Ls, dtype=float)
     finite = np.all(np.isfinite(stack), axis=(1, 2))
     radii = np.full(len(stack), np.nan)
     if np.any(finite):
-        radii[finite] = np.max(np.abs(np.linalg.eigvals(stack[finite])), axis=1)
+        radii[finite] = spectral_radii(stack[finite])
     return radii
 
 

@@ -250,10 +250,12 @@ def ensemble(result: SearchResult, flights, validate_on=None, scope: str | None 
     with single_threaded_blas():
         def fitted(flight):
             u_bar = scoring_window(flight, spec, max(result.lengths)).u_bar
-            return {i: identify(flight, spec.method, *combo(i)[:2], outputs=list(spec.outputs), inputs=list(spec.inputs),
-                                protocol=spec.protocol, test_seconds=spec.test_seconds, train_samples=combo(i)[2],
-                                stabilise=spec.stabilise, scaling=spec.scaling, u_bar=u_bar)
-                    for i in candidates}
+            fits = native.parallel_map([partial(identify, flight, spec.method, *combo(i)[:2], outputs=list(spec.outputs),
+                                                inputs=list(spec.inputs), protocol=spec.protocol,
+                                                test_seconds=spec.test_seconds, train_samples=combo(i)[2],
+                                                stabilise=spec.stabilise, scaling=spec.scaling, u_bar=u_bar)
+                                        for i in candidates])
+            return dict(zip(candidates, fits))
 
         first = fitted(flights[0])
         kept = []
