@@ -29,7 +29,7 @@ def fit_havok(y: np.ndarray, u: np.ndarray, delays: int, rank: int, stabilise_ei
     lam = vt_p[:, 1:] @ pinv(vt_p[:, :-1])
     passes = 0
     if stabilise_eigenvalues:
-        from .eigen import correct_eigenvalues  # compiled (numba): loaded only where a fit needs it
+        from .eigen import correct_eigenvalues
 
         lam, passes = correct_eigenvalues(lam)
     us = u_p * s_p

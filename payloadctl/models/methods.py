@@ -3,7 +3,7 @@ its fit, its rank limit, its own matrices, its shared factors for the search and
 The estimators (models.estimators) and the search (models.search) ask the same object, as
 pysindy's SINDy asks its optimizer; nothing else branches on the method's name.
 
-The search's factors and kernels are compiled (numba): they are imported where first used, so
+The search's factors and kernels (models.native, compiled C) are imported where first used, so
 that fitting one model, and `--help`, load none of them.
 """
 
