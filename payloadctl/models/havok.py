@@ -6,6 +6,7 @@ import numpy as np
 
 from ..errors import DataError
 from .dmdc import check_data, pinv, truncated_svd
+from .eigen import correct_eigenvalues
 from ..linear import delay_shift
 from .rollout import delay_embedding
 
@@ -29,8 +30,6 @@ def fit_havok(y: np.ndarray, u: np.ndarray, delays: int, rank: int, stabilise_ei
     lam = vt_p[:, 1:] @ pinv(vt_p[:, :-1])
     passes = 0
     if stabilise_eigenvalues:
-        from .eigen import correct_eigenvalues
-
         lam, passes = correct_eigenvalues(lam)
     us = u_p * s_p
     top = (us[:ny] @ lam) @ (u_p.T / s_p[:, None])
