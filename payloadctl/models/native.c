@@ -32,6 +32,10 @@ static inline v4 load4(const double *p)
 
 static inline double hsum(v4 v) { return (v[0] + v[2]) + (v[1] + v[3]); }
 
+/* Keep a loaded vector in a register: gcc would fold the load into both of its multiply-adds,
+ * two loads where one does (the dot products are load-bound on two load ports). */
+#define IN_REGISTER(x) __asm__("" : "+x"(x))
+
 #define ABERTH_ITERATIONS 200
 
 /* ---------------------------------------------------------------- rollout score (eq. 4.20) */
@@ -89,11 +93,11 @@ double rollout_score(const double *restrict G, i64 ny, i64 nu, i64 q, const doub
                     i64 m = 0;
                     for (; m + 4 <= width; m += 4) {  /* four lanes: the sums reassociate (1e-16) */
                         v4 h0 = load4(g0 + m), h1 = load4(g1 + m), x;
-                        x = load4(x0 + m); A0 += h0 * x; B0 += h1 * x;
-                        x = load4(x1 + m); A1 += h0 * x; B1 += h1 * x;
-                        x = load4(x2 + m); A2 += h0 * x; B2 += h1 * x;
-                        x = load4(x3 + m); A3 += h0 * x; B3 += h1 * x;
-                        x = load4(x4 + m); A4 += h0 * x; B4 += h1 * x;
+                        x = load4(x0 + m); IN_REGISTER(x); A0 += h0 * x; B0 += h1 * x;
+                        x = load4(x1 + m); IN_REGISTER(x); A1 += h0 * x; B1 += h1 * x;
+                        x = load4(x2 + m); IN_REGISTER(x); A2 += h0 * x; B2 += h1 * x;
+                        x = load4(x3 + m); IN_REGISTER(x); A3 += h0 * x; B3 += h1 * x;
+                        x = load4(x4 + m); IN_REGISTER(x); A4 += h0 * x; B4 += h1 * x;
                     }
                     double a0 = hsum(A0), b0 = hsum(B0), a1 = hsum(A1), b1 = hsum(B1), a2 = hsum(A2), b2 = hsum(B2),
                            a3 = hsum(A3), b3 = hsum(B3), a4 = hsum(A4), b4 = hsum(B4);
@@ -126,8 +130,8 @@ double rollout_score(const double *restrict G, i64 ny, i64 nu, i64 q, const doub
                     i64 m = 0;
                     for (; m + 4 <= width; m += 4) {
                         v4 h0 = load4(g0 + m), h1 = load4(g1 + m), x;
-                        x = load4(x0 + m); A0 += h0 * x; B0 += h1 * x;
-                        x = load4(x1 + m); A1 += h0 * x; B1 += h1 * x;
+                        x = load4(x0 + m); IN_REGISTER(x); A0 += h0 * x; B0 += h1 * x;
+                        x = load4(x1 + m); IN_REGISTER(x); A1 += h0 * x; B1 += h1 * x;
                     }
                     double a0 = hsum(A0), b0 = hsum(B0), a1 = hsum(A1), b1 = hsum(B1);
                     for (; m < width; m++) {
