@@ -44,7 +44,7 @@ def row_jacobian(top_a: np.ndarray, basis: np.ndarray, u: np.ndarray, seq: np.nd
     injected into output row i at every step and fed back through the output rows top_a, all runs
     at once (the sensitivity newest-first in one buffer, as rollout.rollout)."""
     ny, n = top_a.shape
-    k_dir, nu = basis.shape[0], u.shape[2]
+    k_dir = basis.shape[0]
     runs, steps, q = u.shape[0], u.shape[1] + 1, n // ny
     width = ny * k_dir
     regressors = np.concatenate([u, np.stack([seq[:, q - 1 - d:q - 1 - d + steps - 1] for d in range(q)], axis=2)

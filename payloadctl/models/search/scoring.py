@@ -38,21 +38,21 @@ def segments(delays: list[int], ranks_by_q: dict[int, list[int]], ny: int, sampl
     spread them over `bins` threads, longest first onto the least loaded bin (by a cost model that
     counts the eigenvalues only where they are computed).
 
-    Returns (pair, first, last, bin_start): segment h covers combinations first[h]..last[h] of delay
-    index pair[h]; segments are ordered by bin, bin b holding bin_start[b]..bin_start[b + 1].
+    Returns (first, last, bin_start): segment h covers combinations first[h]..last[h] (of one delay
+    count); segments are ordered by bin, bin b holding bin_start[b]..bin_start[b + 1].
     """
     # measured cost per combination [ns]: rollout steps (a fixed part, then the delay window) and,
     # where computed, the eigenvalues (Aberth sweeps, ~ (ny q)^2)
     cost = {q: samples * rollouts * (7.9 + 0.085 * ny * ny * q) + eigenvalues * 24.0 * (ny * q) ** 2 for q in delays}
     pieces, offset = [], 0
-    for j, q in enumerate(delays):
+    for q in delays:
         n = len(ranks_by_q[q])
         parts = -(-n // SEGMENT)
         size, longer = divmod(n, parts)  # the first `longer` parts are one longer (as np.array_split)
         for i in range(parts):
             first = offset + i * size + min(i, longer)
             length = size + (i < longer)
-            pieces.append((cost[q] * length, j, first, first + length))
+            pieces.append((cost[q] * length, first, first + length))
         offset += n
     load, assigned = [0.0] * max(bins, 1), [[] for _ in range(max(bins, 1))]
     for k in sorted(range(len(pieces)), key=lambda k: (-pieces[k][0], k)):
@@ -62,8 +62,7 @@ def segments(delays: list[int], ranks_by_q: dict[int, list[int]], ny: int, sampl
     order = [k for b in assigned for k in sorted(b)]
     as_int = lambda v: np.asarray(v, dtype=np.int64)  # noqa: E731
     bin_start = as_int(np.cumsum([0] + [len(b) for b in assigned]))
-    return (as_int([pieces[k][1] for k in order]), as_int([pieces[k][2] for k in order]),
-            as_int([pieces[k][3] for k in order]), bin_start)
+    return as_int([pieces[k][1] for k in order]), as_int([pieces[k][2] for k in order]), bin_start
 
 
 def score_training_length(method: str, window: ScoringWindow, delays: list[int], ranks, stabilise: bool = True,
@@ -96,15 +95,14 @@ def score_training_length(method: str, window: ScoringWindow, delays: list[int],
                      nmae=np.zeros((n, ny)), second=np.zeros(n), radius=np.zeros(n))
         if not n:
             return None
-        dims = np.array([[q, nu + ny * q, max(ranks_by_q[q])] for q in kept], dtype=np.int64)
         starts = np.array([np.asarray(window.starts[q], dtype=np.int64) for q in kept], dtype=np.int64)
         n_bins = native.cores() if bins is None else bins
-        pair, first, last, bin_start = segments(kept, ranks_by_q, ny, window.samples, starts.shape[1], n_bins,
-                                                bool(eigenvalues))
+        first, last, bin_start = segments(kept, ranks_by_q, ny, window.samples, starts.shape[1], n_bins,
+                                          bool(eigenvalues))
         yt = np.ascontiguousarray(window.y_test, dtype=float)
         ut = np.ascontiguousarray(window.u_test, dtype=float)
         weights = np.ascontiguousarray(window.weights, dtype=float)
-        low = starts.min(axis=1) - (dims[:, 0] - 1)
+        low = starts.min(axis=1) - (np.array(kept) - 1)
         if starts.size and (low.min() < 0 or starts.max() + window.samples > len(yt)):
             raise WindowError("the rollouts do not fit the test window for these delays", "horizon")
         start_row = np.repeat(np.arange(len(kept), dtype=np.int64), [len(ranks_by_q[q]) for q in kept])
