@@ -505,3 +505,23 @@ def test_validation_scores_equal_a_refit_on_each_fold_normalised_over_the_traini
             predicted, measured = run_rollouts(a, b, delay_states(y, starts, q), y, u - u_bar, starts, horizon)
             folds.append(np.mean(nmae(predicted, measured, scale)))
         assert c["validation_nmae"][i] == pytest.approx(np.mean(folds), rel=1e-8)
+            predicted, measured = run_rollouts(a, b, delay_states(y, starts, q), y, u - u_bar, starts, horizon)
+            folds.append(np.mean(nmae(predicted, measured, scale)))
+        assert c["validation_nmae"][i] == pytest.approx(np.mean(folds), rel=1e-8)
+
+
+def test_three_outputs_take_lapacks_spectral_radius_in_the_kernels():
+    """With more than two outputs the kernels' polynomial radius does not apply: every combination's
+    radius comes from LAPACK (kernels.score_rows fills them in) and equals the refit's."""
+    base = delay_system_flight(100.0, seed=4)
+    rng = np.random.default_rng(4)
+    table = base.data.assign(ve=0.5 * base.data["vn"] + 0.002 * rng.standard_normal(len(base.data)))
+    flight = Flight(table, base.meta)
+    outputs = ("vn", "swing_n", "ve")
+    result = run([flight], ["f"], SearchSpec("dmdc", (2, 3), RankRange(2, 5), (30.0,), outputs, ("an_sp",)))
+    c = result.columns
+    assert len(c["delays"]) == 8 and np.all(np.isfinite(c["max_eigenvalue_magnitude"]))
+    for i in range(len(c["delays"])):
+        model = identify(flight, "dmdc", int(c["delays"][i]), int(c["rank"][i]), outputs=list(outputs),
+                         train_samples=int(c["train_samples"][i]))
+        np.testing.assert_allclose(c["max_eigenvalue_magnitude"][i], model.eigenvalue_magnitudes[0], rtol=1e-9)
