@@ -409,6 +409,13 @@ def test_the_refined_input_offset_recovers_the_true_one_and_the_default_pick_car
     assert summary["selected"]["test_nmae"] < summary["best"]["test_nmae"]
     predicted = run_cli("predict", tmp_path / "m.json", table, "-o", tmp_path / "p.parquet", "--json").json()
     assert predicted["nmae_mean"] == pytest.approx(summary["selected"]["test_nmae"], rel=1e-9)
+    # the online input-disturbance estimate the pick's score applied is the model file's; predict can drop it
+    from payloadctl.store.model import read_model
+
+    estimate = summary["selected"]["online_offset"]
+    assert estimate == read_model(tmp_path / "m.json").options["online_offset"] and estimate["gain"] == pytest.approx(1 / 3)
+    plain = run_cli("predict", tmp_path / "m.json", table, "--no-online-offset", "--json").json()
+    assert plain["nmae_mean"] != pytest.approx(predicted["nmae_mean"], rel=1e-6)
 
 
 def test_the_ensemble_is_one_model_that_predict_scores_as_the_search_does(tmp_path):
@@ -502,9 +509,6 @@ def test_validation_scores_equal_a_refit_on_each_fold_normalised_over_the_traini
                                              u[fold.train[0]:fold.train[1]] - u_bar, q, p)
             a, b = unscale(a_scaled, b_scaled, factors)
             starts = P.rollout_starts(fold, q, horizon, 5)
-            predicted, measured = run_rollouts(a, b, delay_states(y, starts, q), y, u - u_bar, starts, horizon)
-            folds.append(np.mean(nmae(predicted, measured, scale)))
-        assert c["validation_nmae"][i] == pytest.approx(np.mean(folds), rel=1e-8)
             predicted, measured = run_rollouts(a, b, delay_states(y, starts, q), y, u - u_bar, starts, horizon)
             folds.append(np.mean(nmae(predicted, measured, scale)))
         assert c["validation_nmae"][i] == pytest.approx(np.mean(folds), rel=1e-8)

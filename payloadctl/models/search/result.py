@@ -25,7 +25,7 @@ from ...linear import LinearModel
 from ..fitting import identify
 from .grid import RankRange, SearchSpec, Unit, model_dimension
 from .scoring import Scores
-from .select import _spread, auto_pick, ensemble, lazy_radius, select as choose
+from .select import ONLINE_OFFSET, _spread, auto_pick, ensemble, lazy_radius, select as choose
 
 SELECTIONS = ("auto", "ensemble", "best", "elbow")
 
@@ -218,7 +218,8 @@ class Search:
                   "max_eigenvalue_magnitude"]
         return pd.DataFrame({n: cols[n] for n in names})
 
-    def select(self, how: str | None = None, tolerance: float = 0.05, allow_unstable: bool = False) -> Selection:
+    def select(self, how: str | None = None, tolerance: float = 0.05, allow_unstable: bool = False,
+               online_offset: bool = True) -> Selection:
         """Select one model (thesis sec. 4.6.3, issue 13); the Search is left as it was.
 
         Parameters
@@ -233,6 +234,9 @@ class Search:
             Relative NMAE tolerance of the elbow pick.
         allow_unstable : bool
             Let models with an eigenvalue magnitude >= 1 be picked (best, elbow).
+        online_offset : bool
+            The auto and ensemble picks record the online input-disturbance estimate
+            (select.ONLINE_OFFSET, models.disturbance) that their test score and `predict` apply.
 
         Returns
         -------
@@ -240,9 +244,9 @@ class Search:
             The pick; its `summary` is None when nothing qualifies.
         """
         with single_threaded_blas():  # small matrices throughout: threaded BLAS only spins on the other core
-            return self._select(how, tolerance, allow_unstable)
+            return self._select(how, tolerance, allow_unstable, online_offset)
 
-    def _select(self, how, tolerance, allow_unstable) -> Selection:
+    def _select(self, how, tolerance, allow_unstable, online_offset) -> Selection:
         result, spec = self.result, self.result.spec
         how = how or ("best" if spec.select_on == "test" else "auto")
         if how not in SELECTIONS:
@@ -258,10 +262,11 @@ class Search:
         per_flight = {name: {h: row_summary(result, i, evaluate) for h, i in r.items()} for name, r in rows.items()}
         if auto or how == "ensemble":
             comparison = None
+            online = ONLINE_OFFSET if online_offset else None
             if auto:
-                how, pick, comparison = auto_pick(result, self.flights, picks["best"], self.validate_on)
+                how, pick, comparison = auto_pick(result, self.flights, picks["best"], self.validate_on, online=online)
             else:
-                pick = ensemble(result, self.flights, self.validate_on)
+                pick = ensemble(result, self.flights, self.validate_on, online=online)
             summary = None if pick is None else ensemble_summary(result, pick)
             if summary is not None and comparison is not None:
                 summary["auto_comparison"] = comparison
@@ -314,7 +319,8 @@ def row_summary(result: SearchResult, i, evaluate=None) -> dict | None:
 
 def ensemble_summary(result: SearchResult, pick) -> dict:
     """The ensemble pick as a JSON object: its members, the averaged model's size and stability, its
-    validation and test NMAE with their spreads."""
+    validation and test NMAE with their spreads, the online input-disturbance estimate its test score
+    applied (None: none)."""
     c, m = result.columns, pick.model
     ny, nu = m.n_outputs, len(m.inputs)
     radius = float(m.eigenvalue_magnitudes[0])
@@ -326,7 +332,7 @@ def ensemble_summary(result: SearchResult, pick) -> dict:
             "test_nmae": pick.test_nmae, "test_spread": pick.test_spread,
             "validation_nmae": pick.validation_nmae, "validation_spread": pick.validation_spread,
             "model_dimension": int(model_dimension(m.delays, ny, nu)), "stable": radius < 1.0,
-            "max_eigenvalue_magnitude": radius}
+            "max_eigenvalue_magnitude": radius, "online_offset": m.options.get("online_offset")}
 
 
 def _number(x) -> float | None:
