@@ -34,7 +34,11 @@ static inline double hsum(v4 v) { return (v[0] + v[2]) + (v[1] + v[3]); }
 
 /* Keep a loaded vector in a register: gcc would fold the load into both of its multiply-adds,
  * two loads where one does (the dot products are load-bound on two load ports). */
+#if defined(__x86_64__) || defined(__i386__)
 #define IN_REGISTER(x) __asm__("" : "+x"(x))
+#else
+#define IN_REGISTER(x) ((void)0)
+#endif
 
 #define ABERTH_ITERATIONS 200
 

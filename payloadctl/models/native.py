@@ -131,8 +131,12 @@ def _folders() -> list[Path]:
     (as numba's cache), else the user's cache folder (a read-only install)."""
     if os.environ.get("PAYLOADCTL_NATIVE_DIR"):
         return [Path(os.environ["PAYLOADCTL_NATIVE_DIR"])]
-    cache = Path(os.environ.get("XDG_CACHE_HOME", Path.home() / ".cache")) / "payloadctl"
-    return [SOURCE.parent / "__pycache__", cache]
+    folders = [SOURCE.parent / "__pycache__"]
+    try:
+        folders.append(Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "payloadctl")
+    except RuntimeError:  # no home folder
+        pass
+    return folders
 
 
 def library_path() -> Path | None:
@@ -182,11 +186,11 @@ def load(announce=None):
     if os.environ.get("PAYLOADCTL_NATIVE", "1") != "0":
         compiler = _compiler()
         path = library_path()
-        if path is None and compiler is not None:
-            if announce is None:
-                import logging
+        if announce is None:
+            import logging
 
-                announce = logging.getLogger("payloadctl").warning
+            announce = logging.getLogger("payloadctl").warning
+        if path is None and compiler is not None:
             path = _build(compiler, announce)
         if path is not None:
             # idle kernel threads sleep instead of spinning on the core the Python work between
@@ -201,6 +205,10 @@ def load(announce=None):
             for fname, (restype, argtypes) in _SIGNATURES.items():
                 f = getattr(lib, fname)
                 f.restype, f.argtypes = restype, argtypes
+        else:
+            why = "; ".join(_state.get("error", ["no C compiler (gcc, cc or $CC) found"]))
+            announce(f"the compiled kernels could not be built ({why}): the numpy references run instead, "
+                     "tens of times slower")
     _state["lib"] = lib
     return lib
 
