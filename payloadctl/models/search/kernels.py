@@ -18,7 +18,7 @@ from collections import namedtuple
 import numpy as np
 
 from .. import native
-from ...linear import from_output_rows, spectral_radius
+from ...linear import from_output_rows, spectral_radii, spectral_radius
 from ..rollout import delay_states, input_windows, output_windows, rollout
 
 #: the work of a scoring kernel: segment h covers the combinations first[h]..last[h] (exclusive);
@@ -128,9 +128,12 @@ def score_rows(models: Models, ny: int, nu: int, segs: Segments, test: TestData,
                    p(y), p(u), p(starts), starts.shape[1], int(test.samples), p(weights), int(bool(eigen)),
                    p(res[0]), p(res[1]), p(res[2]), threads or native.threads())
     nmae[:], second[:], radius[:] = res
-    if eigen:
-        for i in np.flatnonzero(np.isnan(res[2])):
-            radius[i] = companion_radius(G_of(i), int(q_of[i]), nu)
+    if eigen:  # LAPACK where the polynomial roots did not serve: one batched call per delay count
+        missing = np.flatnonzero(np.isnan(res[2]))
+        for q in np.unique(q_of[missing]).tolist():
+            at = [i for i in missing[q_of[missing] == q] if np.all(np.isfinite(G_of(i)))]
+            if at:
+                radius[at] = spectral_radii(np.stack([from_output_rows(G_of(i), nu)[0] for i in at]))
 
 
 def havok_lambda(M, last, p):
