@@ -223,8 +223,8 @@ static inline void quadratic_horner2(const double *poly, const double *mags, i64
                                      double wi, cplx *zvalue, cplx *zslope, double *zbound, cplx *wvalue,
                                      cplx *wslope, double *wbound)
 {
-    double az = 2.0 * zr, bz = -(zr * zr + zi * zi), sz = hypot(zr, zi);
-    double aw = 2.0 * wr, bw = -(wr * wr + wi * wi), sw = hypot(wr, wi);
+    double az = 2.0 * zr, bz = -(zr * zr + zi * zi), sz = sqrt(-bz);  /* |z|: an overflow only fails the test */
+    double aw = 2.0 * wr, bw = -(wr * wr + wi * wi), sw = sqrt(-bw);
     double z2 = 0.0, z1 = poly[0], zd2 = 0.0, zd1 = poly[0], zb = fabs(poly[0]);
     double w2 = 0.0, w1 = poly[0], wd2 = 0.0, wd1 = poly[0], wb = zb;
     for (i64 k = 1; k < n - 1; k++) {
