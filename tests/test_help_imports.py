@@ -56,3 +56,27 @@ def test_a_search_and_its_default_pick_import_neither_numba_nor_scipy():
              "print(sorted(m for m in sys.modules if m.split('.')[0] in ('numba', 'llvmlite', 'scipy')))\n")
     out = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, check=True).stdout
     assert out.splitlines()[-1] == "[]"
+
+
+def test_a_command_s_unset_and_plain_options_skip_typer_s_pydantic_coercion(tmp_path):
+    """Options left unset, defaults of their own type, strs and paths are passed on without typer's
+    pydantic adapters (cli._plain_coercion: 0.12 s a search); a value that needs converting (an int
+    given as text) still gets typer's own coercion and its usage error."""
+    probe = ("import sys\n"
+             "from payloadctl.cli import main\n"
+             "try:\n"
+             f"    main(sys.argv[1:])\n"
+             "except SystemExit as exc:\n"
+             "    print('exit', exc.code, 'pydantic' in sys.modules)\n")
+    missing = tmp_path / "absent.parquet"
+
+    def probe_run(*extra):
+        proc = subprocess.run([sys.executable, "-c", probe, "search", str(missing), "--method", "dmdc",
+                               "--delays", "2:4", "-o", str(tmp_path / "s.parquet"), *extra],
+                              capture_output=True, text=True)
+        return proc.stdout.splitlines()[-1], proc.stderr
+
+    status, err = probe_run()
+    assert status == "exit 3 False" and "absent.parquet" in err
+    status, err = probe_run("--rollouts", "many")
+    assert status == "exit 2 True" and "--rollouts" in err and "valid integer" in err

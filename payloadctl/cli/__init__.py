@@ -46,6 +46,55 @@ COMMANDS = {
 }
 
 
+def _plain_coercion() -> None:
+    """Let typer skip its pydantic coercion where it would hand the value back as it is: an option
+    left unset (None), a str, int or float value of exactly its annotated type (a default) and a
+    Path or list of Paths (made Paths, then typer's own path checks). Any other value still goes
+    through typer's adapter, built when first needed. Typer builds one pydantic adapter per option
+    on every call (28 for `search`, 0.12 s with pydantic's import); the values are the same."""
+    try:
+        from typer._coercion import build_runtime_param
+        from typer._param_types import coerce_cli_path
+        from typer.core import _TyperParameter
+    except ImportError:  # another typer: its own coercion
+        return
+    from pathlib import Path
+    from typing import get_args, get_origin
+
+    class Plain:
+        full = None  # typer's own, built at the first value it must coerce
+
+        def coerce(self, value, param, ctx):
+            descriptor = param.type_descriptor
+            annotation, info = descriptor.validation_annotation, descriptor.parameter_info
+            multi = param.multiple or param.nargs == -1
+            simple = info.parser is None and descriptor.file_annotation is None and not descriptor.is_choice
+            if value is None:
+                return () if multi else None
+            if simple and not multi and annotation in (str, int, float) and type(value) is annotation \
+                    and (annotation is str or info.min is info.max is None and not info.clamp):
+                return value
+            if simple and info.path_type is None:
+                if annotation is Path and not multi and isinstance(value, (str, Path)):
+                    return coerce_cli_path(Path(value), info, path_type=Path, param=param, ctx=ctx)
+                if multi and get_origin(annotation) is list and get_args(annotation) == (Path,) \
+                        and isinstance(value, (list, tuple)) and all(isinstance(v, (str, Path)) for v in value):
+                    return [coerce_cli_path(Path(v), info, path_type=Path, param=param, ctx=ctx) for v in value]
+            if self.full is None:
+                self.full = build_runtime_param(param.type_descriptor)
+            return self.full.coerce(value, param=param, ctx=ctx)
+
+    def get_runtime_param(self):
+        if self._runtime_param is None:
+            self._runtime_param = Plain()
+        return self._runtime_param
+
+    _TyperParameter.get_runtime_param = get_runtime_param
+
+
+_plain_coercion()
+
+
 def _register(argv: list[str]) -> None:
     """Import the module of the command being run, none for the root help or an unknown command
     (app.LazyCommands lists them from its table; importing every command module costs 0.3-1 s)."""
