@@ -130,7 +130,7 @@ def score_rows(models: Models, ny: int, nu: int, segs: Segments, test: TestData,
     nmae[:], second[:], radius[:] = res
     if eigen:  # LAPACK where the polynomial roots did not serve: one batched call per delay count
         missing = np.flatnonzero(np.isnan(res[2]))
-        for q in np.unique(q_of[missing]).tolist():
+        for q in sorted(set(q_of[missing].tolist())):  # (np.unique would import numpy.ma: 10 ms)
             at = [i for i in missing[q_of[missing] == q] if np.all(np.isfinite(G_of(i)))]
             if at:
                 radius[at] = spectral_radii(np.stack([from_output_rows(G_of(i), nu)[0] for i in at]))

@@ -141,8 +141,16 @@ def auto_pick(result: SearchResult, flights, best: int | None, validate_on=None,
     where the folds fit every training length tested up to 4.4x worse on simulated windy flights).
     Returns (how, pick, comparison); the comparison holds both validation NMAEs and spreads and
     `told_apart`: their difference exceeds the larger spread over rollouts and folds. `online`: as ensemble's."""
-    single = None if best is None else ensemble(result, flights, validate_on, members=[best], online=online)
-    mixed = ensemble(result, flights, validate_on, online=online)
+    plans = [None if best is None else _ensemble_plan(result, flights, validate_on, None, ENSEMBLE_BANDS, MARGINAL,
+                                                      [best], "rows", online),
+             _ensemble_plan(result, flights, validate_on, None, ENSEMBLE_BANDS, MARGINAL, None, "rows", online)]
+    tasks = [(c, k, task) for c, plan in enumerate(plans) if plan is not None for k, task in enumerate(plan[0])]
+    tasks.sort(key=lambda t: t[1] > 0)  # both picks on the flights first: the longest tasks (one pool, both candidates)
+    with single_threaded_blas():
+        done = native.parallel_map([task for _, _, task in tasks])
+    single, mixed = (None if plan is None else
+                     plan[1]([r for (cc, _, _), r in sorted(zip(tasks, done), key=lambda t: t[0][:2]) if cc == c])
+                     for c, plan in enumerate(plans))
     if mixed is None or single is None:
         return ("best", single, None) if mixed is None else ("ensemble", mixed, None)
     comparison = {"ensemble_validation_nmae": mixed.validation_nmae, "ensemble_validation_spread": mixed.validation_spread,
@@ -248,6 +256,19 @@ def ensemble(result: SearchResult, flights, validate_on=None, scope: str | None 
     applied to its test score (each rollout's from the samples before it; the 30 s validation folds
     hold too little past for it and are scored without). None if no member qualifies. Nothing here
     reads the test window before the members are fixed."""
+    plan = _ensemble_plan(result, flights, validate_on, scope, bands, radius_limit, members, refine, online)
+    if plan is None:
+        return None
+    tasks, finish = plan
+    with single_threaded_blas():
+        return finish(native.parallel_map(tasks))
+
+
+def _ensemble_plan(result: SearchResult, flights, validate_on, scope, bands, radius_limit, members, refine, online):
+    """`ensemble`'s work up to its members fixed (fitted on every flight), the rest as independent
+    tasks (the pick on each flight, each fold of each flight), and the function that makes the
+    Ensemble of their results in task order: (tasks, finish), or None if no member qualifies.
+    auto_pick runs both of its candidates' tasks in one pool."""
     if refine not in REFINEMENTS:
         raise ValueError(f"unknown refinement {refine!r}")
     spec, cols = result.spec, result.columns
@@ -272,58 +293,66 @@ def ensemble(result: SearchResult, flights, validate_on=None, scope: str | None 
             trial = average_models([first[k] for k in kept + [i]])
             if not kept or np.max(trial.eigenvalue_magnitudes) < radius_limit:
                 kept.append(i)
-        val, val2, test, test2, per_output = [], [], [], [], []
+
+        def on_flight(models, flight):
+            """The pick on this flight: averaged, refined on its training window, scored on its test window."""
+            model = average_models([models[i] for i in kept])
+            if refine != "none":
+                model = refine_offset(model, flight, spec.horizon_seconds)
+            if refine == "rows":
+                model = refine_rows(model, flight, radius_limit, spec.horizon_seconds)
+            if online is not None:
+                model = with_online_offset(model, flight, *online)
+            pred = score_model(model, flight, n_rollouts=spec.rollouts, horizon_seconds=spec.horizon_seconds)
+            runs = nmae_per_run(pred.predicted, pred.measured, pred.scale).mean(axis=1)
+            return model, runs.mean(), np.mean(runs * runs), pred.nmae
+
+        def on_fold(fold, windows, every):
+            """The members refitted on this fold's fit window, averaged, refined there, scored on validation."""
+            u_bar = windows[fold, len(result.lengths) - 1].u_bar
+            G = average_rows(_member_rows(spec, {j: windows[fold, j] for j in range(len(result.lengths))},
+                                          [(*combo(i)[:2], result.lengths.index(combo(i)[2])) for i in kept],
+                                          factors, u_bar))
+            fit = windows[fold, len(result.lengths) - 1]
+            if refine != "none":
+                u_bar = u_bar + offset_correction(G, fit.y_train / factors, fit.u_train + (fit.u_bar - u_bar),
+                                                  fit.samples, every)
+            if refine == "rows":
+                G, d = rows_refinement(G, fit.y_train / factors, fit.u_train + (fit.u_bar - u_bar), fit.samples,
+                                       every, radius_limit)
+                u_bar = u_bar + d
+            err, second = _score_rows(spec, G, u_bar, windows[fold, 0], factors)
+            return err.mean(), second
+
+        tasks, counts = [], []
         for k, flight in enumerate(flights):
             models = first if k == 0 else fitted(flight)
-
-            def on_flight(models, flight):
-                """The pick on this flight: averaged, refined on its training window, scored on its test window."""
-                model = average_models([models[i] for i in kept])
-                if refine != "none":
-                    model = refine_offset(model, flight, spec.horizon_seconds)
-                if refine == "rows":
-                    model = refine_rows(model, flight, radius_limit, spec.horizon_seconds)
-                if online is not None:
-                    model = with_online_offset(model, flight, *online)
-                pred = score_model(model, flight, n_rollouts=spec.rollouts, horizon_seconds=spec.horizon_seconds)
-                runs = nmae_per_run(pred.predicted, pred.measured, pred.scale).mean(axis=1)
-                return model, runs.mean(), np.mean(runs * runs), pred.nmae
-
             windows = {}
             for fold, js, window in validation_windows(flight, spec, result.lengths, validate_on):
                 for j in js:
                     windows[fold, j] = window
             every = P.samples_for(OFFSET_EVERY_SECONDS, flight.ts)
+            folds = sorted({f for f, _ in windows})
+            tasks += [partial(on_flight, models, flight)] + [partial(on_fold, fold, windows, every) for fold in folds]
+            counts.append(1 + len(folds))
 
-            def on_fold(fold, windows, every):
-                """The members refitted on this fold's fit window, averaged, refined there, scored on validation."""
-                u_bar = windows[fold, len(result.lengths) - 1].u_bar
-                G = average_rows(_member_rows(spec, {j: windows[fold, j] for j in range(len(result.lengths))},
-                                              [(*combo(i)[:2], result.lengths.index(combo(i)[2])) for i in kept],
-                                              factors, u_bar))
-                fit = windows[fold, len(result.lengths) - 1]
-                if refine != "none":
-                    u_bar = u_bar + offset_correction(G, fit.y_train / factors, fit.u_train + (fit.u_bar - u_bar),
-                                                      fit.samples, every)
-                if refine == "rows":
-                    G, d = rows_refinement(G, fit.y_train / factors, fit.u_train + (fit.u_bar - u_bar), fit.samples,
-                                           every, radius_limit)
-                    u_bar = u_bar + d
-                err, second = _score_rows(spec, G, u_bar, windows[fold, 0], factors)
-                return err.mean(), second
-
-            (model, mean, moment, nmae), *scored = native.parallel_map(
-                [partial(on_flight, models, flight)]
-                + [partial(on_fold, fold, windows, every) for fold in sorted({f for f, _ in windows})])
-            if k == 0:
+    def finish(results) -> Ensemble:
+        val, val2, test, test2, per_output = [], [], [], [], []
+        at = 0
+        for n in counts:
+            (model, mean, moment, nmae), *scored = results[at:at + n]
+            if at == 0:
                 chosen = model
+            at += n
             test.append(mean)
             test2.append(moment)
             per_output.append(nmae)
             for mean, moment in scored:
                 val.append(mean)
                 val2.append(moment)
-    v, t = float(np.mean(val)), float(np.mean(test))
-    return Ensemble(kept, chosen, v, float(_spread(v, np.mean(val2))), t, float(_spread(t, np.mean(test2))),
-                    np.mean(per_output, axis=0))
+        v, t = float(np.mean(val)), float(np.mean(test))
+        return Ensemble(kept, chosen, v, float(_spread(v, np.mean(val2))), t, float(_spread(t, np.mean(test2))),
+                        np.mean(per_output, axis=0))
+
+    return tasks, finish
 
