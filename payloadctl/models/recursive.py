@@ -18,8 +18,9 @@ import math
 import numpy as np
 from numba import njit
 
+from ..constants import GRAVITY
 from ..errors import DataError
-from ..linear import Identification, LinearModel, delay_model, delay_shift
+from ..linear import Identification, LinearModel, delay_model, delay_shift, zero_order_hold
 
 
 def rls_update_reference(coefficients: np.ndarray, covariance: np.ndarray, phi: np.ndarray, target: np.ndarray,
@@ -158,16 +159,12 @@ class RecursiveDMDc:
         return delay_model(a, b, self.outputs, self.inputs, self.ts, u_bar, self.delays, info, identification)
 
 
-
-
 def band_pass_filter(low_rad_s: float, high_rad_s: float, ts: float) -> tuple[np.ndarray, np.ndarray, float]:
     """The state-variable filter F(s) = w_h^3 s^2 / ((s + w_l)^2 (s + w_h)^3) discretised with the input
     held over each tick: (Ad (5, 5), Bd (5,), gain). With the state z of D(s) = (s + w_l)^2 (s + w_h)^3's
     controllable form (z_i = s^i X / D), gain * z[2:5] are F x, s F x and s^2 F x: a signal and its
     first two derivatives, each band-passed alike, so a linear law between signals holds between their
     filtered copies; offsets and slow drifts (drag at speed, an input offset) are taken out."""
-    from scipy.linalg import expm
-
     d = np.polymul(np.polymul([1.0, low_rad_s], [1.0, low_rad_s]),
                    np.polymul(np.polymul([1.0, high_rad_s], [1.0, high_rad_s]), [1.0, high_rad_s]))
     n = len(d) - 1
@@ -176,10 +173,8 @@ def band_pass_filter(low_rad_s: float, high_rad_s: float, ts: float) -> tuple[np
     a[-1] = -d[:0:-1]  # -(d_0, d_1, ..., d_{n-1}) for s^0..s^{n-1}
     b = np.zeros(n)
     b[-1] = 1.0
-    block = np.zeros((n + 1, n + 1))
-    block[:n, :n], block[:n, n] = a * ts, b * ts
-    e = expm(block)
-    return e[:n, :n], e[:n, n].copy(), high_rad_s**3
+    ad, bd = zero_order_hold(a, b, ts)
+    return ad, bd[:, 0], high_rad_s**3
 
 
 class SwingLawMonitor:
@@ -253,11 +248,11 @@ class SwingLawMonitor:
             self.evidence_s *= f
             if self._power > self.min_swing_rad**2:
                 weight = 1.0 / self._power  # each second of swing counts alike, large or small
-                phi = np.array([theta + dv / 9.80665, dtheta])
+                phi = np.array([theta + dv / GRAVITY, dtheta])
                 self._swing_normal += weight * np.outer(phi, phi)
                 self._swing_rhs += weight * phi * -ddtheta
                 self._swing_target += weight * ddtheta * ddtheta
-                psi = np.array([theta + a_f / 9.80665, drag])
+                psi = np.array([theta + a_f / GRAVITY, drag])
                 self._vehicle_normal += weight * np.outer(psi, psi)
                 self._vehicle_rhs += weight * psi * (dv - a_f)
                 self.evidence_s += self.ts
@@ -278,9 +273,9 @@ class SwingLawMonitor:
             k, _ = np.linalg.solve(self._vehicle_normal, self._vehicle_rhs)
         except np.linalg.LinAlgError:
             return None
-        if not (w2 > 0 and k > -9.80665):
+        if not (w2 > 0 and k > -GRAVITY):
             return None
         w0 = math.sqrt(w2)
         explained = 1.0 - max(self._swing_target - self._swing_rhs @ (w2, two_zw), 0.0) / self._swing_target
-        return {"omega": w0 * math.sqrt(1 + k / 9.80665), "omega_pendulum": w0, "damping_ratio": float(two_zw / (2 * w0)),
+        return {"omega": w0 * math.sqrt(1 + k / GRAVITY), "omega_pendulum": w0, "damping_ratio": float(two_zw / (2 * w0)),
                 "k_mps2_rad": float(k), "explained": float(explained), "evidence_s": round(self.evidence_s, 3)}
