@@ -84,11 +84,12 @@ def test_refine_rows_fixes_a_rank_truncated_fit_of_a_known_system():
 
 def test_rollouts_of_a_delay_model_numpy_compiled_and_the_plain_recursion_agree():
     """rollout.rollout's delay branch (a shift-free buffer) and its compiled copy fast_rollout, which
-    the refinement uses, against the plain recursion x_{k+1} = A x_k + B u_k (q = 5, two inputs)."""
+    the refinement uses, against the plain recursion x_{k+1} = A x_k + B u_k (q = 5, two inputs; six
+    runs: four advanced in lockstep, two one by one)."""
     from payloadctl.models.fast_rollout import fast_rollout
 
     rng = np.random.default_rng(4)
-    ny, q, nu, runs, horizon = 2, 5, 2, 3, 400
+    ny, q, nu, runs, horizon = 2, 5, 2, 6, 400
     top = rng.normal(0.0, 0.3, (ny, ny * q))
     a, b = delay_shift(top, rng.normal(size=(ny, nu)), q)
     a[:ny] /= 1.05 * np.max(eigenvalue_magnitudes(a))  # stable: the rollouts stay bounded
