@@ -11,7 +11,7 @@ import pytest
 
 from payloadctl.errors import DataError
 from payloadctl.runner import Runner
-from payloadctl.canonical import dumps_json
+from payloadctl.canonical import checksum, dumps_json
 from payloadctl.store.controller import read_controller, seal, write_controller
 
 from mpc_helpers import controller_document
@@ -65,16 +65,35 @@ def test_any_changed_byte_is_refused(written, edit):
 
 def test_wrong_version_and_failing_self_test_are_refused(tmp_path, sealed):
     doc = json.loads(dumps_json(sealed))
-    doc["schema_version"] = 2
-    path = tmp_path / "v2.json"
+    doc["schema_version"] = 3
+    path = tmp_path / "v3.json"
     path.write_text(dumps_json(doc))
-    with pytest.raises(DataError, match="version 2 is not supported"):
+    with pytest.raises(DataError, match="version 3 is not supported"):
         Runner.load(path)
     doc = json.loads(dumps_json(sealed))
     doc["self_tests"][1]["expected_command"][0] += 0.01  # re-sealed: the checksum is fine, the test is not
     write_controller(path, doc)
     with pytest.raises(DataError, match="self-test 1 failed"):
         Runner.load(path)
+
+
+def test_the_shortcut_setting_makes_a_version_2_file_and_both_versions_load(tmp_path, sealed):
+    """A controller with the solver setting unconstrained_shortcut (the in-flight ones) is sealed as
+    version 2, so a payloadctl reading version 1 only refuses it by its version; one without stays
+    version 1; both load, and so does a version-1 file carrying the setting (written before version 2)."""
+    from payloadctl.control.inflight import INFLIGHT_DESIGN
+
+    assert sealed["schema_version"] == 1 and "unconstrained_shortcut" not in sealed["solver"]["settings"]
+    fast = controller_document(solver=INFLIGHT_DESIGN["solver"])[0]
+    assert fast["schema_version"] == 2 and fast["solver"]["settings"]["unconstrained_shortcut"] is True
+    for name, doc in (("v1", sealed), ("v2", fast)):
+        write_controller(tmp_path / f"{name}.json", doc)
+        assert Runner.load(tmp_path / f"{name}.json").document["schema_version"] == doc["schema_version"]
+    assert Runner.load(tmp_path / "v2.json").mpc.unconstrained_shortcut
+    older = {k: v for k, v in fast.items() if k != "checksum"} | {"schema_version": 1}
+    older["checksum"] = {"algorithm": "sha256", "value": checksum(older)}
+    (tmp_path / "older.json").write_text(dumps_json(older))
+    assert Runner.load(tmp_path / "older.json").mpc.unconstrained_shortcut
 
 
 @pytest.mark.parametrize("key, value, message", [

@@ -1,4 +1,4 @@
-"""The controller document (`controller.json`, schema `payloadctl.controller` v1, docs/formats.md):
+"""The controller document (`controller.json`, schema `payloadctl.controller` v1 or v2, docs/formats.md):
 its schema, the hard limits no controller may exceed, its seal (checksum) and its validation.
 What the control design (control.export) and the file loader (store.controller) share, as the
 vehicle limits are (control.limits); pure functions on parsed JSON, no file.
@@ -24,7 +24,12 @@ from ..errors import DataError
 from ..linear import SWING_OUTPUTS, VELOCITY_OF, expand_model, wrong_way_inputs
 
 SCHEMA = "payloadctl.controller"
-SCHEMA_VERSION = 1
+#: the versions this payloadctl reads: 2 where the solver settings carry `unconstrained_shortcut` (a
+#: reader of version 1 refuses that setting, so it refuses the version instead, naming it), else 1
+#: (`schema_version_of`); a version-1 file written with the shortcut before version 2 existed loads too
+READ_VERSIONS = (1, 2)
+#: the solver settings that need version 2
+VERSION_2_SETTINGS = ("unconstrained_shortcut",)
 
 #: limits no controller file may exceed, whatever it asks for
 HARD_LIMITS = {
@@ -62,10 +67,17 @@ REQUIRED = ("schema", "schema_version", "ts", "signals", "u_bar", "model", "role
 SHAPER_REQUIRED = ("schema", "schema_version", "kind", "ts", "signals", "shaper", "provenance", "self_tests", "checksum")
 
 
+def schema_version_of(document: dict) -> int:
+    """The oldest schema version that holds `document`: 2 where its solver settings carry a setting of
+    VERSION_2_SETTINGS, else 1 (what every payloadctl reads)."""
+    settings = (document.get("solver") or {}).get("settings") or {}
+    return 2 if any(key in settings for key in VERSION_2_SETTINGS) else 1
+
+
 def seal(document: dict) -> dict:
-    """`document` with schema, version and a fresh checksum (unsigned)."""
+    """`document` with schema, version (`schema_version_of`) and a fresh checksum (unsigned)."""
     doc = {k: v for k, v in document.items() if k not in ("checksum", "signature")}
-    doc["schema"], doc["schema_version"] = SCHEMA, SCHEMA_VERSION
+    doc["schema"], doc["schema_version"] = SCHEMA, schema_version_of(doc)
     doc["checksum"] = {"algorithm": "sha256", "value": checksum(doc)}
     return doc
 
@@ -87,9 +99,10 @@ def validate(doc) -> None:
     """Raise DataError (no path) naming the first problem of a parsed controller document."""
     if not isinstance(doc, dict) or doc.get("schema") != SCHEMA:
         raise DataError(f"not a controller file (schema {doc.get('schema') if isinstance(doc, dict) else None!r})")
-    if doc.get("schema_version") != SCHEMA_VERSION:
-        raise DataError(f"controller file version {doc.get('schema_version')!r} is not supported "
-                        f"(this payloadctl reads version {SCHEMA_VERSION})")
+    version = doc.get("schema_version")
+    if isinstance(version, bool) or version not in READ_VERSIONS:
+        raise DataError(f"controller file version {version!r} is not supported "
+                        f"(this payloadctl reads versions {', '.join(map(str, READ_VERSIONS))})")
     missing = [k for k in (SHAPER_REQUIRED if doc.get("kind") == "shaper" else REQUIRED) if k not in doc]
     if missing:
         raise DataError(f"controller file lacks {', '.join(missing)}")

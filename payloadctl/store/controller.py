@@ -1,4 +1,4 @@
-"""Controller files (`controller.json`), schema `payloadctl.controller` v1 (docs/formats.md): read
+"""Controller files (`controller.json`), schema `payloadctl.controller` v1 or v2 (docs/formats.md): read
 and written here; the document's rules (schema, limits, seal, validation) are control.document's.
 
 Light on purpose: json, hashlib and numpy only, so the onboard runner can load it. A file must be
