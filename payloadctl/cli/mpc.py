@@ -243,6 +243,7 @@ def run_controller(
     engage_below: float | None = typer.Option(None, "--engage-below", min=0.1, max=45.0, help="With --identify-in-flight: engage only while the swing (its largest over the last swing period) is below this [deg] (default: half the controller's soft swing bound)."),
     disengage_above: float | None = typer.Option(None, "--disengage-above", min=0.1, max=89.0, help="With --identify-in-flight: hand back to the PID when the swing exceeds this [deg] (default: twice the controller's soft swing bound)."),
     identify_every: float = typer.Option(5.0, "--identify-every", min=1.0, max=120.0, help="With --identify-in-flight: seconds between identifications while the PID flies [vehicle s] (the first after 15 s)."),
+    probe_every: float | None = typer.Option(None, "--probe-every", min=10.0, max=600.0, help="With --identify-in-flight: while the MPC flies, start a 10 s probe every this many seconds [vehicle s] (a +-0.3 m/s^2 dither on its north command, the probe's data identified by the recursive fit in the worker) and swap in a controller whose swing mode moved more than 10 % (a payload picked up or dropped, a cable length change); the dither costs swing (default: no probes, as simulate --probe-every)."),
     inflight_log: Path | None = writes(typer.Option(None, "--log", help="With --identify-in-flight: write every identification, decision and mode change here, one JSON object a line (simulate --log's format; t_s from the first measurement [vehicle s], wall_s from request to result).", dir_okay=False)),
     as_json: bool = JSON_OPTION,
 ) -> None:
@@ -284,8 +285,8 @@ def run_controller(
         parse_connection(connect)
     if (controller is None) == (not identify_in_flight):
         raise UsageError("give a controller file or --identify-in-flight (one of them)")
-    if not identify_in_flight and (engage_below, disengage_above, identify_every, inflight_log) != (None, None, 5.0, None):
-        raise UsageError("--engage-below, --disengage-above, --identify-every and --log need --identify-in-flight")
+    if not identify_in_flight and (engage_below, disengage_above, identify_every, inflight_log, probe_every) != (None, None, 5.0, None, None):
+        raise UsageError("--engage-below, --disengage-above, --identify-every, --probe-every and --log need --identify-in-flight")
     settings = LinkSettings(reference=tuple(ref + [0.0] * (2 - len(ref))), stale_after_s=stale_after, prestream_s=prestream,
                             request_offboard=not no_offboard, duration_s=duration, connect_timeout_s=connect_timeout,
                             late_after_s=late_after, speed_up=speed_up, target_system=target_system)
@@ -296,7 +297,7 @@ def run_controller(
         if engage_below is not None and disengage_above is not None and disengage_above <= engage_below:
             raise UsageError(f"--disengage-above ({disengage_above:g} deg) must exceed --engage-below ({engage_below:g} deg)")
         return _identify_in_flight(connect, settings, profile, limits, engage_below, disengage_above, identify_every,
-                                   inflight_log, as_json)
+                                   probe_every, inflight_log, as_json)
     runner = Runner.load(input_path(controller), trust_key, limits)
     kind = (f"shaper {runner.document['shaper']['type']}, {runner.shaper.duration_s:.2f} s" if runner.setpoint == "velocity"
             else f"horizon {runner.qp.horizon}")
@@ -317,7 +318,7 @@ def run_controller(
 
 
 def _identify_in_flight(connect: str, settings, profile, limits, engage_below, disengage_above, identify_every: float,
-                        log: Path | None, as_json: bool) -> None:
+                        probe_every: float | None, log: Path | None, as_json: bool) -> None:
     """run-controller --identify-in-flight: control.offboard.InflightLink with the in-process hand-over's
     logic (control.inflight.Handover), results used as soon as they arrive (latency_s 0)."""
     from ..control.inflight import Handover, HandoverSettings
@@ -328,9 +329,10 @@ def _identify_in_flight(connect: str, settings, profile, limits, engage_below, d
 
     handover = Handover(profile.ts, lambda document: Runner(document, limits=limits),
                         HandoverSettings(identify_every_s=identify_every, engage_below_deg=engage_below,
-                                         disengage_above_deg=disengage_above, latency_s=0.0))
+                                         disengage_above_deg=disengage_above, watch_every_s=probe_every, latency_s=0.0))
     info(f"identifying in flight on {connect}: listening while the vehicle's PID flies, an identification every "
-         f"{identify_every:g} s from {handover.settings.first_after_s:g} s on (ts {profile.ts} s)")
+         f"{identify_every:g} s from {handover.settings.first_after_s:g} s on (ts {profile.ts} s)"
+         + ("" if probe_every is None else f"; probing the engaged controller every {probe_every:g} s"))
     link = InflightLink(handover, connect, settings)
     result = link.run()
     if result.get("ignored_messages"):

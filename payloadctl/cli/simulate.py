@@ -150,7 +150,7 @@ def simulate_command(
     if probe_every is not None and not identify_in_flight:
         raise UsageError("--probe-every needs --identify-in-flight")
     _check_inflight(identify_in_flight, engage_below, identify_every, inflight_log, controller_file, mavlink,
-                    change_at, change_length, change_mass)
+                    change_at, change_length, change_mass, probe_every)
     if scenario not in (None, "disturbance"):
         raise UsageError(f"--scenario must be 'disturbance', got {scenario!r}")
     if scenario is not None and schedule_file is not None:
@@ -274,15 +274,16 @@ COMPARE_NAMES = ("pid", "zv", "zvd", "two-mode")
 
 
 def _check_inflight(identify: bool, engage_below, identify_every, log, controller, mavlink, change_at, change_length,
-                    change_mass) -> None:
+                    change_mass, probe_every) -> None:
     """The in-flight and payload-change options, checked before any work."""
     if not identify and (engage_below is not None or identify_every != 5.0 or log is not None):
         raise UsageError("--engage-below, --identify-every and --log need --identify-in-flight")
     if identify and controller is not None:
         raise UsageError("--identify-in-flight and --controller exclude each other (the controller is made in flight)")
-    if identify and mavlink is not None and (engage_below is not None or identify_every != 5.0 or log is not None):
-        raise UsageError("with --mavlink the peer identifies: give --engage-below, --identify-every and --log to "
-                         "run-controller --identify-in-flight")
+    if identify and mavlink is not None and (engage_below is not None or identify_every != 5.0 or log is not None
+                                             or probe_every is not None):
+        raise UsageError("with --mavlink the peer identifies: give --engage-below, --identify-every, --probe-every and "
+                         "--log to run-controller --identify-in-flight")
     if (change_at is None) != (change_length is None and change_mass is None):
         raise UsageError("--change-at takes --change-length and/or --change-mass (and they need --change-at)")
     if change_at is not None and mavlink is not None:

@@ -26,7 +26,7 @@ from ..linear import SWING_OUTPUTS, VELOCITY_OF, expand_model, wrong_way_inputs
 SCHEMA = "payloadctl.controller"
 #: the versions this payloadctl reads: 2 where the solver settings carry `unconstrained_shortcut` (a
 #: reader of version 1 refuses that setting, so it refuses the version instead, naming it), else 1
-#: (`schema_version_of`); a version-1 file written with the shortcut before version 2 existed loads too
+#: (`schema_version_of`); a version-1 file with the shortcut (written before version 2 existed) loads too
 READ_VERSIONS = (1, 2)
 #: the solver settings that need version 2
 VERSION_2_SETTINGS = ("unconstrained_shortcut",)
@@ -68,10 +68,11 @@ SHAPER_REQUIRED = ("schema", "schema_version", "kind", "ts", "signals", "shaper"
 
 
 def schema_version_of(document: dict) -> int:
-    """The oldest schema version that holds `document`: 2 where its solver settings carry a setting of
+    """The oldest schema version that holds `document`: 2 where its solver settings carry one of
     VERSION_2_SETTINGS, else 1 (what every payloadctl reads)."""
-    settings = (document.get("solver") or {}).get("settings") or {}
-    return 2 if any(key in settings for key in VERSION_2_SETTINGS) else 1
+    solver = document.get("solver")
+    settings = solver.get("settings") if isinstance(solver, dict) else None
+    return 2 if isinstance(settings, dict) and any(key in settings for key in VERSION_2_SETTINGS) else 1
 
 
 def seal(document: dict) -> dict:

@@ -2,13 +2,13 @@
 osqp only). The onboard runner solves each tick with it, and the controller design computes the
 self-tests' expected commands with it: one code path, so the self-tests replay exactly.
 
-With the solver setting `unconstrained_shortcut` a tick first tries the QP's unconstrained
-minimiser, U = -H_uu^-1 q_u with the swing slacks at zero, then, where only input bounds are
-violated, a few active sets of them: a point meeting every constraint whose bound multipliers
-have their sides' signs satisfies the KKT conditions, so it is the QP's exact optimum (the slacks'
-cost is non-negative on e >= 0, and H does not couple them to the inputs), found in tens to a few
-hundred microseconds; OSQP solves only the ticks where a rate or swing bound binds (issue 26: the
-tick's p99)."""
+With the solver setting `unconstrained_shortcut` a tick first tries `KKTShortcut`: the QP's
+unconstrained minimiser, U = -H_uu^-1 q_u with the swing slacks at zero, then, where input bounds are
+violated, a few active sets of them (from the last tick's): a point meeting every constraint whose
+bound multipliers have their sides' signs satisfies the KKT conditions, so it is the QP's exact
+optimum (the slacks' cost is non-negative on e >= 0, and H does not couple them to the inputs),
+found in tens of microseconds; OSQP solves only the ticks where a rate or swing bound binds
+(issue 26: the tick's p99)."""
 
 from __future__ import annotations
 
@@ -17,11 +17,96 @@ import osqp
 import scipy.sparse as sparse  # already loaded by osqp itself
 
 from ..errors import DataError
-from .condensed import condense
+from .condensed import CondensedQP, condense
 
 #: OSQP statuses whose solution is used (an inaccurate or iteration-capped iterate is still
 #: feasible-ish and is clipped to the bounds; anything else is a failure)
 USABLE = {"solved", "solved inaccurate", "maximum iterations reached"}
+#: a row within this of its bound meets it (rounding of the active-set solves)
+KKT_TOLERANCE = 1e-9
+#: the active sets whose factors KKTShortcut keeps
+FACTORS_KEPT = 8
+
+
+class KKTShortcut:
+    """The condensed QP's exact optimum where at most input bounds bind (module docstring), or None.
+
+    With G = H_uu^-1, the free plan U_f = -G q_u is affine in (x0, r, u_prev) and precomputed so;
+    an active set W of input bounds (U_W = b_W) gives U = U_f - G_{:,W} y with y = G_WW^-1 (U_f,W - b_W),
+    and the KKT conditions hold when every row is within its bounds and y >= 0 on upper, y <= 0 on
+    lower bounds. The other rows (rate, and the swing rows at zero slack) are only checked."""
+
+    def __init__(self, qp: CondensedQP):
+        n_u = qp.horizon * qp.n_inputs
+        self.inverse = np.linalg.inv(qp.hessian[:n_u, :n_u])
+        self.inverse = 0.5 * (self.inverse + self.inverse.T)
+        self.n_references = qp.q_r.shape[1]
+        self.free = [-self.inverse @ m[:n_u] for m in (qp.q0, qp.q_x, qp.q_r, qp.q_trajectory, qp.q_u)]
+        on_inputs = qp.A[:, :n_u]
+        # the input bounds: condense's identity rows first, one per input variable
+        if not np.array_equal(on_inputs[:n_u], np.eye(n_u)) or np.any(qp.A[:n_u, n_u:]):
+            raise ValueError("the condensed QP's first rows are not the input bounds")
+        others = n_u + np.flatnonzero(np.any(on_inputs[n_u:] != 0, axis=1))  # rate and swing rows
+        # each distinct input part once (the swing rows' upper and lower sides share theirs)
+        distinct, self.other_of_row = np.unique(on_inputs[others], axis=0, return_inverse=True)
+        self.other_rows, self.other_of_row = np.ascontiguousarray(distinct), self.other_of_row.ravel()
+        self.bounds = [(qp.l0[i], qp.u0[i], qp.bound_x[i], qp.bound_u[i]) for i in (np.arange(n_u), others)]
+        self._factors: dict = {}
+        self.forget()
+
+    def _limits(self, which: int, x0, u_prev):
+        low, high, by_state, by_input = self.bounds[which]
+        shift = by_state @ x0 + by_input @ u_prev
+        return low + shift, high + shift
+
+    def forget(self) -> None:
+        """Start the next solve from no active bound (a cold start)."""
+        self._active = (np.zeros(0, dtype=int), np.zeros(0, dtype=bool))
+
+    def _factor(self, active: np.ndarray):
+        """(G_WW^-1, G_{:,W}) of the active input bounds W, kept for the last few active sets (a bound
+        that stays active for many ticks costs one inversion)."""
+        key = active.tobytes()
+        factor = self._factors.pop(key, None)
+        if factor is None:
+            factor = (np.linalg.inv(self.inverse[np.ix_(active, active)]), np.ascontiguousarray(self.inverse[:, active]))
+            if len(self._factors) >= FACTORS_KEPT:
+                self._factors.pop(next(iter(self._factors)))
+        self._factors[key] = factor  # the most recent last
+        return factor
+
+    def solve(self, x0: np.ndarray, r: np.ndarray, u_prev: np.ndarray, rounds: int = 8) -> np.ndarray | None:
+        """The optimal centred input plan U (N nu) from the state, the reference (held or its ramp)
+        and the previous centred input, or None where a rate or swing bound binds or the active sets
+        do not settle. The search starts from the last solve's active set."""
+        f0, fx, fr, ft, fu = self.free
+        free = f0 + fx @ x0 + (fr if r.size == self.n_references else ft) @ r + fu @ u_prev
+        low, high = self._limits(0, x0, u_prev)
+        active, upper = self._active
+        self.forget()
+        for _ in range(rounds):
+            while active.size:  # the multipliers of the active bounds; those of the wrong sign leave
+                inverse, columns = self._factor(active)
+                y = inverse @ (free[active] - np.where(upper, high[active], low[active]))
+                wrong = np.where(upper, y < 0, y > 0)
+                if not wrong.any():
+                    break
+                active, upper = active[~wrong], upper[~wrong]
+            plan = free - columns @ y if active.size else free
+            out = (plan < low - KKT_TOLERANCE) | (plan > high + KKT_TOLERANCE)
+            out[active] = False
+            if not out.any():
+                others = (self.other_rows @ plan)[self.other_of_row]
+                other_low, other_high = self._limits(1, x0, u_prev)
+                if np.all(others >= other_low - KKT_TOLERANCE) and np.all(others <= other_high + KKT_TOLERANCE):
+                    self._active = (active, upper)
+                    return plan
+                return None
+            add = np.flatnonzero(out)
+            order = np.argsort(np.concatenate([active, add]), kind="stable")  # sorted: one key per active set
+            active = np.concatenate([active, add])[order]
+            upper = np.concatenate([upper, plan[add] > high[add]])[order]
+        return None
 
 
 class MPCSolver:
@@ -38,11 +123,9 @@ class MPCSolver:
         settings = {**settings, "verbose": False}  # never a banner on stdout (--json, the vehicle's tick)
         self.shifted_warm_start = bool(settings.pop("shifted_warm_start", False))
         self.unconstrained_shortcut = bool(settings.pop("unconstrained_shortcut", False))
-        n_u = self.qp.horizon * self.nu
-        #: the unconstrained minimiser's gain -H_uu^-1 (on q's input part) and the constraint rows' input
-        #: columns; the plan a shortcut tick leaves for OSQP's next warm start
-        self._gain = -np.linalg.inv(self.qp.hessian[:n_u, :n_u]) if self.unconstrained_shortcut else None
-        self._rows = np.ascontiguousarray(self.qp.A[:, :n_u]) if self.unconstrained_shortcut else None
+        #: the exact optimum where no swing bound binds (None: OSQP every tick); the plan a shortcut tick
+        #: leaves for OSQP's next warm start
+        self.shortcut = KKTShortcut(self.qp) if self.unconstrained_shortcut else None
         self._shortcut_plan = None
         self.solver = osqp.OSQP()
         hessian = sparse.triu(sparse.csc_matrix(self.qp.hessian), format="csc")
@@ -55,32 +138,8 @@ class MPCSolver:
         """Forget the previous plan (the next solve starts from zero)."""
         self.solver.warm_start(x=np.zeros(self.qp.hessian.shape[0]), y=np.zeros(self.qp.A.shape[0]))
         self._shortcut_plan = None
-
-    def _unconstrained(self, q, lo, hi, rounds: int = 8):
-        """The QP's optimum where at most input bounds bind (slacks zero), else None: the unconstrained
-        minimiser, then active sets of input bounds (z = z_free - G_W y, y = G_WW^-1 (z_free_W - b_W),
-        G = H_uu^-1), accepted only where the KKT conditions hold: every row within its bounds, each
-        bound's multiplier of its side's sign (convex: the global optimum)."""
-        n_u = self._gain.shape[0]
-        free = self._gain @ q[:n_u]
-        plan, active, bound = free, np.zeros(0, dtype=int), np.zeros(0)
-        for _ in range(rounds):
-            # the input-bound rows are the plan itself (condense: identity rows first); an active one holds to rounding
-            add = np.setdiff1d(np.flatnonzero((plan < lo[:n_u] - 1e-9) | (plan > hi[:n_u] + 1e-9)), active)
-            if not add.size:
-                rows = self._rows @ plan  # then the rate and swing rows
-                return plan if np.all(rows[n_u:] >= lo[n_u:] - 1e-9) and np.all(rows[n_u:] <= hi[n_u:] + 1e-9) else None
-            active = np.concatenate([active, add])
-            bound = np.concatenate([bound, np.where(plan[add] > hi[add], hi[add], lo[add])])
-            while active.size:
-                g = -self._gain[:, active]  # G's columns of the active inputs
-                y = np.linalg.solve(g[active], free[active] - bound)
-                wrong = np.where(bound >= hi[active], y < 0, y > 0)  # upper: y >= 0; lower: y <= 0
-                if not wrong.any():
-                    break
-                active, bound = active[~wrong], bound[~wrong]
-            plan = free - g @ y if active.size else free
-        return None
+        if self.shortcut is not None:
+            self.shortcut.forget()
 
     def solve(self, state, reference, previous_input) -> np.ndarray:
         """First command [m/s^2] from a model state, references and the previous command, clipped
@@ -88,8 +147,7 @@ class MPCSolver:
         x = np.asarray(state, dtype=float)
         r = np.asarray(reference, dtype=float)
         previous_input = np.asarray(previous_input, dtype=float)
-        q, lo, hi = self.qp.vectors(x, r, previous_input - self.u_bar)
-        plan = self._unconstrained(q, lo, hi) if self.unconstrained_shortcut else None
+        plan = None if self.shortcut is None else self.shortcut.solve(x, r.ravel(), previous_input - self.u_bar)
         if plan is not None:
             self.status, self.iterations, self._shortcut_plan = "solved", 0, plan
             return self._bounded(plan[: self.nu], previous_input)
@@ -99,6 +157,7 @@ class MPCSolver:
             shift = self.qp.shift_variables if self.shifted_warm_start else slice(None)
             self.solver.warm_start(x=start[shift], y=np.zeros(self.qp.A.shape[0]))
             self._shortcut_plan = None
+        q, lo, hi = self.qp.vectors(x, r, previous_input - self.u_bar)
         self.solver.update(q=q, l=lo, u=hi)
         result = self.solver.solve(raise_error=False)
         self.status = result.info.status
