@@ -84,7 +84,7 @@ class Runner:
         #: from the present generator value toward the reference, previewed over the horizon
         self.reference_accel = (document.get("reference") or {}).get("acceleration_mps2")
         self.mpc = MPCSolver(design, document["solver"]["settings"], path)
-        self.qp, self.solver = self.mpc.qp, self.mpc.solver
+        self.qp = self.mpc.qp
         #: the ramp's reach a k ts [m/s] at steps k = 1..N of the horizon (None: the reference held)
         self.reach = (None if self.reference_accel is None
                       else float(self.reference_accel) * self.ts * np.arange(1, self.qp.horizon + 1)[:, None])
@@ -92,7 +92,7 @@ class Runner:
         self.swing = swing_observer(document, self.ts)  # None: the swing comes from a sensor
         self.reset()
         if self_test:
-            self._self_test(float(document["solver"]["self_test_tolerance"]))
+            self.mpc.self_test(document["self_tests"], float(document["solver"]["self_test_tolerance"]))
 
     #: what `command` returns: acceleration setpoints (a ShaperRunner's are velocity setpoints)
     setpoint = "acceleration"
@@ -128,6 +128,11 @@ class Runner:
         self.generator = None
         self.last_command = self.u_bar.copy()
         self.mpc.status, self.mpc.iterations = None, 0
+
+    @property
+    def solver(self):
+        """The QP in OSQP (`MPCSolver.solver`)."""
+        return self.mpc.solver
 
     @property
     def status(self) -> str | None:
@@ -229,6 +234,10 @@ class Runner:
         y = measurement if isinstance(measurement, dict) else dict(zip(self.outputs, np.asarray(measurement, dtype=float)))
         _check_signals(self.limits, {**{name: y[name] for name in self.outputs},
                                      **dict(zip(self.references, np.ravel(reference)))}, self.path)
+        return self._checked_tick(measurement, reference)
+
+    def _checked_tick(self, measurement, reference) -> np.ndarray:
+        """`tick` on signals already checked (`command` checks them all at once)."""
         x = self.update_state(measurement)
         u = self.solve(x, self.trajectory(reference), self.last_command)
         self.last_command = self.limits.bound_acceleration(u, self.last_command, self.ts)
@@ -251,23 +260,11 @@ class Runner:
         """
         _check_signals(self.limits, signals, self.path)
         if self.swing is not None:
-            signals = {**signals, **self.swing.signals(signals)}
-        u = self.tick(signals, [signals[name] for name in self.references])
+            estimated = self.swing.signals(signals)
+            _check_signals(self.limits, estimated, self.path)
+            signals = {**signals, **estimated}
+        u = self._checked_tick(signals, [signals[name] for name in self.references])
         return dict(zip(self.inputs, u.tolist()))
-
-    def _self_test(self, tolerance: float) -> None:
-        for i, case in enumerate(self.document["self_tests"]):
-            self.mpc.cold_start()
-            got = self.solve(case["state"], case["reference"], case["previous_input"])
-            want = np.asarray(case["expected_command"])
-            if not np.allclose(got, want, rtol=0.0, atol=tolerance):
-                raise DataError(
-                    f"self-test {i} failed: command {got.tolist()} differs from the expected "
-                    f"{want.tolist()} by more than {tolerance} m/s^2",
-                    self.path,
-                )
-        self.mpc.cold_start()
-
 
 
 class ShaperRunner:

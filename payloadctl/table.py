@@ -6,6 +6,8 @@ on a uniform time grid of step `ts` seconds; metadata is a plain dict.
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 
 from . import __version__
@@ -55,6 +57,7 @@ UNIT_RANGE = {"qw": (-1.01, 1.01), "qx": (-1.01, 1.01), "qy": (-1.01, 1.01), "qz
               "hover_thrust": (0.0, 1.5)}
 
 
+@functools.cache  # the onboard runner checks every measurement each tick by it
 def physical_range(name: str) -> tuple[float, float]:
     """(low, high) a signal of this name can physically take, in its unit (`unit`): the range a
     flight table's columns are checked against on load and the onboard runner's measurements

@@ -47,16 +47,21 @@ class KKTShortcut:
         if not np.array_equal(on_inputs[:n_u], np.eye(n_u)) or np.any(qp.A[:n_u, n_u:]):
             raise ValueError("the condensed QP's first rows are not the input bounds")
         others = n_u + np.flatnonzero(np.any(on_inputs[n_u:] != 0, axis=1))  # rate and swing rows
-        # each distinct input part once (the swing rows' upper and lower sides share theirs)
-        distinct, self.other_of_row = np.unique(on_inputs[others], axis=0, return_inverse=True)
-        self.other_rows, self.other_of_row = np.ascontiguousarray(distinct), self.other_of_row.ravel()
-        self.bounds = [(qp.l0[i], qp.u0[i], qp.bound_x[i], qp.bound_u[i]) for i in (np.arange(n_u), others)]
+        # each distinct input part once (the swing rows' upper and lower sides share theirs); found by their
+        # bytes, as np.unique(axis=0) holds the interpreter for 12 ms beside a flying runner
+        rows, first = on_inputs[others], {}
+        self.other_of_row = np.array([first.setdefault(row.tobytes(), (len(first), i))[0] for i, row in enumerate(rows)],
+                                     dtype=int)
+        self.other_rows = np.ascontiguousarray(rows[[i for _, i in first.values()]])
+        #: per row group (input bounds, the others): low, high and their parts affine in x0 and u_prev (None: none)
+        self.bounds = [(qp.l0[i], qp.u0[i], *(m[i] if np.any(m[i]) else None for m in (qp.bound_x, qp.bound_u)))
+                       for i in (np.arange(n_u), others)]
         self._factors: dict = {}
         self.forget()
 
     def _limits(self, which: int, x0, u_prev):
         low, high, by_state, by_input = self.bounds[which]
-        shift = by_state @ x0 + by_input @ u_prev
+        shift = (0.0 if by_state is None else by_state @ x0) + (0.0 if by_input is None else by_input @ u_prev)
         return low + shift, high + shift
 
     def forget(self) -> None:
@@ -127,16 +132,30 @@ class MPCSolver:
         #: leaves for OSQP's next warm start
         self.shortcut = KKTShortcut(self.qp) if self.unconstrained_shortcut else None
         self._shortcut_plan = None
-        self.solver = osqp.OSQP()
-        hessian = sparse.triu(sparse.csc_matrix(self.qp.hessian), format="csc")
-        q, lo, hi = self.qp.vectors(np.zeros(design["A"].shape[0]), np.zeros(len(design["velocity_outputs"])),
-                                    np.zeros(self.nu))
-        self.solver.setup(hessian, q, sparse.csc_matrix(self.qp.A), lo, hi, **settings)
+        self._settings, self._osqp = settings, None
+        if self.shortcut is None:
+            self._setup()
         self.status, self.iterations = None, 0
+
+    def _setup(self) -> None:
+        self._osqp = osqp.OSQP()
+        hessian = sparse.triu(sparse.csc_matrix(self.qp.hessian), format="csc")
+        q, lo, hi = self.qp.vectors(np.zeros(self.qp.q_x.shape[1]), np.zeros(self.qp.q_r.shape[1]), np.zeros(self.nu))
+        self._osqp.setup(hessian, q, sparse.csc_matrix(self.qp.A), lo, hi, **self._settings)
+
+    @property
+    def solver(self):
+        """The QP in OSQP; with the shortcut set up on first use (the first tick a rate or swing bound
+        binds, perhaps never: its 5-15 ms set-up, one call that holds the interpreter, stays out of
+        building a runner beside a flying one)."""
+        if self._osqp is None:
+            self._setup()
+        return self._osqp
 
     def cold_start(self) -> None:
         """Forget the previous plan (the next solve starts from zero)."""
-        self.solver.warm_start(x=np.zeros(self.qp.hessian.shape[0]), y=np.zeros(self.qp.A.shape[0]))
+        if self._osqp is not None:  # a fresh OSQP starts from zero
+            self._osqp.warm_start(x=np.zeros(self.qp.hessian.shape[0]), y=np.zeros(self.qp.A.shape[0]))
         self._shortcut_plan = None
         if self.shortcut is not None:
             self.shortcut.forget()
@@ -168,8 +187,19 @@ class MPCSolver:
             self.solver.warm_start(x=result.x[self.qp.shift_variables], y=result.y[self.qp.shift_rows])
         return self._bounded(result.x[: self.nu], previous_input)
 
+    def self_test(self, cases: list, tolerance: float) -> None:
+        """Replay a controller document's self-tests (each from a cold start); DataError naming the first
+        whose command differs from its expected one by more than `tolerance` [m/s^2]. Ends cold."""
+        for i, case in enumerate(cases):
+            self.cold_start()
+            got = self.solve(case["state"], case["reference"], case["previous_input"])
+            want = np.asarray(case["expected_command"])
+            if not np.allclose(got, want, rtol=0.0, atol=tolerance):
+                raise DataError(f"self-test {i} failed: command {got.tolist()} differs from the expected "
+                                f"{want.tolist()} by more than {tolerance} m/s^2", self.path)
+        self.cold_start()
+
     def _bounded(self, first, previous_input) -> np.ndarray:
         """The first centred input as a command [m/s^2], clipped to the rate and input bounds."""
-        u = first + self.u_bar
-        u = np.clip(u, previous_input - self.rate_step, previous_input + self.rate_step)
-        return np.clip(u, self.accel_min, self.accel_max)
+        u = np.minimum(np.maximum(first + self.u_bar, previous_input - self.rate_step), previous_input + self.rate_step)
+        return np.minimum(np.maximum(u, self.accel_min), self.accel_max)  # np.clip's dispatch costs more than these
