@@ -77,6 +77,9 @@ class Runner:
                                  document["model"].get("states"))
         self.A, self.B, self.C, self.output_to_state = self.model.A, self.model.B, self.model.C, self.model.output_to_state
         self.gain = np.asarray(document["estimator"]["gain"], dtype=float)
+        #: the estimator step x = (I - L C) (A x + B (u - u_bar)) + L y as one matrix on (x, u - u_bar, y)
+        correct = np.eye(self.A.shape[0]) - self.gain @ self.C
+        self._estimator = np.ascontiguousarray(np.hstack([correct @ self.A, correct @ self.B, self.gain]))
         self.u_bar = np.asarray(document["u_bar"], dtype=float)
         self.nu = len(self.inputs)
         self.velocity_outputs = list(document["roles"]["velocity_outputs"])
@@ -180,14 +183,13 @@ class Runner:
             y = np.array([measurement[name] for name in self.outputs], dtype=float)
         else:
             y = np.asarray(measurement, dtype=float)
-        if not np.all(np.isfinite(y)):
+        if not np.isfinite(y).all():
             raise DataError(f"non-finite measurement {dict(zip(self.outputs, y.tolist()))}", self.path)
         y = y * self.scale
         if self.state is None:
             self.state = self.output_to_state @ y
-        else:
-            pred = self.A @ self.state + self.B @ (self.last_command - self.u_bar)
-            self.state = pred + self.gain @ (y - self.C @ pred)
+        else:  # predict with the last command, correct with y (pred + L (y - C pred), folded)
+            self.state = self._estimator @ np.concatenate((self.state, self.last_command - self.u_bar, y))
         return self.state
 
     def trajectory(self, reference) -> np.ndarray:
@@ -210,7 +212,7 @@ class Runner:
             return r
         if self.generator is None:
             self.generator = (self.C @ self.state)[self.velocity_outputs]
-        ramp = self.generator + np.clip(r - self.generator, -self.reach, self.reach)
+        ramp = self.generator + np.minimum(np.maximum(r - self.generator, -self.reach), self.reach)
         self.generator = ramp[0]
         return ramp
 

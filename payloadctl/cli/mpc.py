@@ -327,7 +327,8 @@ def _identify_in_flight(connect: str, settings, profile, limits, engage_below, d
 
     from .common import write_json_lines
 
-    handover = Handover(profile.ts, lambda document: Runner(document, limits=limits),
+    # each document's self-tests are replayed in the identification worker (control.offboard.identification_worker)
+    handover = Handover(profile.ts, lambda document: Runner(document, limits=limits, self_test=False),
                         HandoverSettings(identify_every_s=identify_every, engage_below_deg=engage_below,
                                          disengage_above_deg=disengage_above, watch_every_s=probe_every, latency_s=0.0))
     info(f"identifying in flight on {connect}: listening while the vehicle's PID flies, an identification every "

@@ -97,6 +97,6 @@ class VehicleLimits:
 
     def bound_acceleration(self, value, previous, ts: float) -> np.ndarray:
         """An acceleration setpoint [m/s^2] within +-accel_mps2 and within jerk_mps3 ts of `previous`."""
-        step = self.jerk_mps3 * ts
-        a = np.clip(np.asarray(value, dtype=float), np.asarray(previous) - step, np.asarray(previous) + step)
-        return np.clip(a, -self.accel_mps2, self.accel_mps2)
+        step, previous = self.jerk_mps3 * ts, np.asarray(previous, dtype=float)
+        a = np.minimum(np.maximum(np.asarray(value, dtype=float), previous - step), previous + step)
+        return np.minimum(np.maximum(a, -self.accel_mps2), self.accel_mps2)  # np.clip's dispatch costs more

@@ -364,6 +364,10 @@ MODE_RETRY_S, MODE_TIMEOUT_S = 0.3, 1.0
 CATCH_UP_S = 0.5
 #: an identification without a result after this [wall s] counts as failed, its worker replaced (as one that died)
 IDENTIFY_TIMEOUT_S = 90.0
+#: the in-flight tick's phases timed in its summary (tick_phases_us): the measurements received and
+#: checked, the hand-over's step (its decisions and the MPC: estimator, QP), the setpoint, mode requests
+#: and heartbeat sent, the tick recorded (the recursive identifier's update), the identifications' queue
+TICK_PHASES = ("receive", "step", "send", "record", "identify")
 
 
 def _failed_identification(flight, detail: str) -> dict:
@@ -373,16 +377,18 @@ def _failed_identification(flight, detail: str) -> dict:
 
 
 def identification_worker(jobs, results) -> None:
-    """The identification process (spawned by InflightLink): BLAS and numba on one thread, at a lower
-    priority than the tick; each job (flight, previous_modes, agree, options) on `jobs` gives (controller
-    document or None, checks, wall s) on `results` (control.inflight.identify_for_control); None ends it.
-    It first rehearses on a short simulated flight, so that loading the compiled search and design
-    kernels (seconds on a busy machine) happens during the flight's first 15 s, not in its first
-    identification."""
+    """The identification process (spawned by InflightLink): BLAS and numba on one thread; each job
+    (flight, previous_modes, agree, options) on `jobs` gives (controller document or None, checks, wall s)
+    on `results` (control.inflight.identify_for_control, and the document's self-tests replayed here,
+    MPCSolver.self_test: a failure withdraws it, check "self_test"); None ends it. It first rehearses
+    on a short simulated flight, so that loading the compiled search and design kernels (seconds on a
+    busy machine) happens during the flight's first 15 s, not in its first identification."""
     import numba
 
     from ..numerics import single_threaded_blas
+    from .condensed import design_of
     from .inflight import identify_for_control
+    from .solver import MPCSolver
 
     numba.set_num_threads(1)  # the other core stays the tick's
     with single_threaded_blas():
@@ -399,10 +405,47 @@ def identification_worker(jobs, results) -> None:
         try:
             with single_threaded_blas():
                 design, checks = identify_for_control(flight, previous_modes=previous_modes, agree=agree, **options)
-            document = None if design is None else design.document
+                document = None if design is None else design.document
+                if document is not None:
+                    try:
+                        solver = document["solver"]
+                        MPCSolver(design_of(document), solver["settings"]).self_test(document["self_tests"],
+                                                                                     float(solver["self_test_tolerance"]))
+                    except DataError as exc:
+                        document = None
+                        checks = {**checks, "passed": False, "checks": checks["checks"] + [
+                            {"check": "self_test", "passed": False, "detail": exc.message}]}
         except Exception as exc:  # noqa: BLE001 - a failed identification is an event of the flight, not its end
             document, checks = None, _failed_identification(flight, f"{exc.__class__.__name__}: {exc}")
         results.put((document, checks, time.perf_counter() - start))
+
+
+#: the tick thread's real-time priority (SCHED_FIFO, 1..99) where the system allows it: the tick then
+#: preempts every ordinary process, so a busy machine's scheduler no longer delays it (wall p99)
+REALTIME_PRIORITY = 10
+
+
+def realtime_tick() -> bool:
+    """Make the calling thread a SCHED_FIFO thread at REALTIME_PRIORITY whose forked children start
+    ordinary (SCHED_RESET_ON_FORK); False where the system refuses (no privilege, not Linux)."""
+    import os
+
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO | os.SCHED_RESET_ON_FORK, os.sched_param(REALTIME_PRIORITY))
+    except (AttributeError, OSError):
+        return False
+    return True
+
+
+def ordinary_thread() -> None:
+    """Back to the ordinary scheduler for the calling thread (a thread started by a real-time one
+    inherits its policy; SCHED_RESET_ON_FORK does not cover threads)."""
+    import os
+
+    try:
+        os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+    except (AttributeError, OSError):
+        pass
 
 
 class InflightLink(MavlinkPeer):
@@ -413,9 +456,10 @@ class InflightLink(MavlinkPeer):
     (handover.ts [vehicle s]) records LOCAL_POSITION_NED vn, ve, vd, NAMED_VALUE_FLOAT swing_n
     (swing_e, vn_sp, ve_sp where sent) and POSITION_TARGET_LOCAL_NED afx, afy (the acceleration
     setpoint the vehicle flies); identifications run one at a time in a spawned worker process
-    (`identification_worker`) and each controller's runner is built and self-tested in a thread, so
-    neither delays the tick (a worker that dies or takes IDENTIFY_TIMEOUT_S is replaced, the
-    identification counted as failed); the hand-over engages and disengages exactly as in process. On
+    (`identification_worker`, which also replays each controller's self-tests) and each controller's
+    runner is built in a thread (its result unpickled there too), so neither delays the tick (a worker
+    that dies or takes IDENTIFY_TIMEOUT_S is replaced, the identification counted as failed); the tick
+    thread runs at real-time priority where the system allows (`realtime_tick`); the hand-over engages and disengages exactly as in process. On
     engagement the first setpoint goes out with the OFFBOARD request (as MAVSDK's offboard start
     does) and setpoints stream every tick; on disengagement (the swing past the bound, a refused
     tick, a late tick, the vehicle not entering OFFBOARD within MODE_TIMEOUT_S or leaving it) the
@@ -430,6 +474,8 @@ class InflightLink(MavlinkPeer):
         self.ts = float(handover.ts)
         self.tick_seconds: list[float] = []  # wall time of each tick's work [s]
         self.tick_cpu_seconds: list[float] = []  # the same in this thread's CPU time (without a busy machine's waits)
+        self.phase_seconds: list[tuple] = []  # each tick's wall time per phase (TICK_PHASES) [s]
+        self.realtime = False  # the tick thread runs at real-time priority (realtime_tick)
         self.late_ticks = 0
         self.offboard_ticks = 0
         self.wanted: str | None = None  # the mode requested and not yet acknowledged: "OFFBOARD" or "POSCTL"
@@ -437,7 +483,7 @@ class InflightLink(MavlinkPeer):
         self.requested_at = self.first_request_at = -math.inf
         self.discarded = 0  # identifications on data from before a disengagement, dropped
         self.seen_mode: int | None = None  # the vehicle's mode at the last tick
-        self.running = None  # the identification under way: (request, wall start, checks once its runner is built)
+        self.running = None  # the identification under way: (request, wall start)
 
     def _needed(self) -> list[str]:
         return ["vn", "ve", "vd", "swing_n", "an_sp", "ae_sp"]
@@ -496,28 +542,47 @@ class InflightLink(MavlinkPeer):
 
     # --- identification -----------------------------------------------------------------------------
     def _start_worker(self) -> None:
-        """A spawned `identification_worker` with its job and result queues."""
+        """A spawned `identification_worker` with its job and result queues, and the thread that takes
+        its results and builds their runners (`_receive`) into the queue the tick polls."""
         import multiprocessing
-
-        context = multiprocessing.get_context("spawn")
-        self.jobs, self.results = context.Queue(), context.Queue()
-        self.worker = context.Process(target=identification_worker, args=(self.jobs, self.results), daemon=True,
-                                      name="payloadctl-identify")
-        self.worker.start()
-        self.workers.append(self.worker)
-
-    def _identify(self, t: float, built) -> None:
-        """Hand finished identifications (and their runners, built off the tick) to the hand-over;
-        start the next one when it is due and none runs."""
         import queue
         import threading
 
+        context = multiprocessing.get_context("spawn")
+        self.jobs, self.results, self.built = context.Queue(), context.Queue(), queue.SimpleQueue()
+        self.worker = context.Process(target=identification_worker, args=(self.jobs, self.results), daemon=True,
+                                      name="payloadctl-identify")
+        self.worker.start()
+        self.workers.append((self.worker, self.jobs, self.results))
+        threading.Thread(target=self._receive, args=(self.results, self.built), daemon=True,
+                         name="payloadctl-receive").start()
+
+    def _receive(self, results, built) -> None:
+        """The worker's results, each controller document's runner built here (validation, the QP;
+        its self-tests replayed in the worker), so neither unpickling nor building runs on the tick
+        thread: (runner or None, checks, failure or None) on `built`; None on `results` ends it."""
+        ordinary_thread()
+        while (result := results.get()) is not None:
+            document, checks, _ = result
+            runner, failure = None, None
+            if document is not None:
+                try:
+                    runner = self.handover.runner_factory(document)
+                except DataError as exc:
+                    failure = exc.message
+            built.put((runner, checks, failure))
+
+    def _identify(self, t: float) -> None:
+        """Hand finished identifications (and their runners, built off the tick) to the hand-over;
+        start the next one when it is due and none runs."""
+        import queue
+
         h = self.handover
-        if self.running is not None and self.running[2] is None:
+        if self.running is not None:
+            request, started = self.running
             try:
-                document, checks, _ = self.results.get_nowait()
+                runner, checks, failure = self.built.get_nowait()
             except queue.Empty:
-                request, started, _ = self.running
                 failure = (f"the identification worker ended (exit code {self.worker.exitcode})"
                            if not self.worker.is_alive() else
                            f"no result within {IDENTIFY_TIMEOUT_S:g} s" if time.perf_counter() - started > IDENTIFY_TIMEOUT_S
@@ -526,36 +591,17 @@ class InflightLink(MavlinkPeer):
                     self._deliver(request, _failed_identification(request.flight, failure + "; a new worker started"),
                                   started, None)
                     self.worker.terminate()
+                    self.results.put(None)  # its receiving thread ends
                     self._start_worker()
                 return
-            request, started, _ = self.running
-            if document is None:
-                self._deliver(request, checks, started, None)
-            else:  # the runner (OSQP set-up, self-tests: 0.1-0.2 s) built in a thread
-                self.running = (request, started, checks)
-
-                def build():
-                    try:
-                        built.put((h.runner_factory(document), None))
-                    except DataError as exc:
-                        built.put((None, exc.message))
-
-                threading.Thread(target=build, daemon=True, name="payloadctl-runner").start()
-                return
-        if self.running is not None:
-            try:
-                runner, failure = built.get_nowait()
-            except queue.Empty:
-                return
-            request, started, checks = self.running
             if failure is not None:
                 checks = {**checks, "passed": False,
-                          "checks": checks["checks"] + [{"check": "self_test", "passed": False, "detail": failure}]}
+                          "checks": checks["checks"] + [{"check": "runner", "passed": False, "detail": failure}]}
             self._deliver(request, checks, started, runner)
         request = h.request(t)
         if request is not None:
             self.jobs.put((request.flight, request.previous_modes, h.settings.agree, request.options))  # pickled by the queue's thread
-            self.running = (request, time.perf_counter(), None)
+            self.running = (request, time.perf_counter())
 
     def _deliver(self, request, checks: dict, started: float, runner) -> None:
         self.running = None
@@ -590,13 +636,11 @@ class InflightLink(MavlinkPeer):
 
     def _loop(self, link, mav) -> dict:
         import gc
-        import queue
         import sys
 
         clock = self.settings.speed_up  # vehicle seconds per wall second
         period, late_after = self.ts / clock, self.late_after_s / clock
         h = self.handover
-        built = queue.SimpleQueue()
         self.workers = []
         self._start_worker()
         self.running = None
@@ -607,12 +651,14 @@ class InflightLink(MavlinkPeer):
         try:
             self.warm_up()
             gc.freeze()  # what is loaded by now is never scanned again: no full collection pauses a tick
+            self.realtime = realtime_tick()
             last_beat = self._wait_for_vehicle(link, mav)
             first = due = time.monotonic()
             while True:
                 now = self._next_tick(link, first, due, clock)
                 if now is None:
                     break
+                tick_start, cpu_start = time.perf_counter(), time.thread_time()
                 t = tick * self.ts
                 lateness = now - due
                 late = lateness > late_after
@@ -631,10 +677,11 @@ class InflightLink(MavlinkPeer):
                     break
                 if (stop := self.clock_mismatch()) is not None:
                     break
-                tick_start, cpu_start = time.perf_counter(), time.thread_time()
+                received = time.perf_counter()
                 if late and h.engaged is not None:
                     h.disengage(t, f"tick started {1e3 * clock * lateness:.0f} ms late (--late-after)")
                 north, east = h.step(t, signals)
+                stepped = time.perf_counter()
                 engaged = h.engaged is not None
                 if engaged:
                     runner = h.engaged[0]
@@ -649,34 +696,42 @@ class InflightLink(MavlinkPeer):
                             0.0, 0.0, 0.0, *values, 0.0, 0.0)
                         self.sent += 1
                 self._modes(link, mav, t, engaged)
+                if now - last_beat >= 1.0:
+                    self._heartbeat(link, mav)
+                    last_beat = now
+                sent = time.perf_counter()
                 engaged = h.engaged is not None
                 flying = engaged and self.offboard  # what the vehicle flies: our command, else its own PID's
                 self.offboard_ticks += flying
                 applied = (north if flying and math.isfinite(north) else signals["an_sp"],
                            east if flying and math.isfinite(east) else signals["ae_sp"])
                 h.observe(t, signals, applied)
-                self._identify(t, built)
-                self.tick_seconds.append(time.perf_counter() - tick_start)
+                recorded = time.perf_counter()
+                self._identify(t)
+                end = time.perf_counter()
+                self.tick_seconds.append(end - tick_start)
                 self.tick_cpu_seconds.append(time.thread_time() - cpu_start)
-                if now - last_beat >= 1.0:
-                    self._heartbeat(link, mav)
-                    last_beat = now
+                self.phase_seconds.append((received - tick_start, stepped - received, sent - stepped, recorded - sent,
+                                           end - recorded))
                 due += period
                 tick += 1
         finally:
             sys.setswitchinterval(switch)
             gc.unfreeze()
+            if self.realtime:
+                ordinary_thread()
             self.stopped_engaged = stop is not None and h.engaged is not None
             if self.target is not None and (self.offboard or self.wanted == "OFFBOARD"):
                 if h.engaged is not None:
                     h.disengage(tick * self.ts, stop or "the run ended")
                 self._request_mode(link, mav, tick * self.ts, "POSCTL")  # the vehicle's PID flies on
-            for worker in self.workers:
+            for worker, _, _ in self.workers:
                 worker.terminate()
-            for worker in self.workers:
+            for worker, jobs, results in self.workers:
                 worker.join(2.0)
-            self.jobs.close()
-            self.results.close()
+                results.put(None)  # its receiving thread ends
+                jobs.close()
+                results.close()
         return self.summary(stop, clock * (time.monotonic() - first))
 
     def summary(self, stop: str | None, seconds: float) -> dict:
@@ -684,9 +739,12 @@ class InflightLink(MavlinkPeer):
         import numpy as np
 
         us, cpu = (1e6 * np.asarray(values or [0.0]) for values in (self.tick_seconds, self.tick_cpu_seconds))
+        phases = 1e6 * np.asarray(self.phase_seconds or [(0.0,) * len(TICK_PHASES)])
         return {**self.handover.summary(), "setpoints_sent": self.sent, "offboard_s": round(self.offboard_ticks * self.ts, 3),
                 "stopped": stop, "stopped_engaged": self.stopped_engaged, "seconds": seconds, "ticks": len(self.tick_seconds), "late_ticks": self.late_ticks,
-                "discarded_identifications": self.discarded,
+                "discarded_identifications": self.discarded, "realtime": self.realtime,
                 "tick_us": {"median": float(np.median(us)), "p99": float(np.percentile(us, 99)), "max": float(us.max()),
                             "cpu_median": float(np.median(cpu)), "cpu_p99": float(np.percentile(cpu, 99))},
+                "tick_phases_us": {name: {"median": float(np.median(phases[:, k])), "p99": float(np.percentile(phases[:, k], 99)),
+                                          "max": float(phases[:, k].max())} for k, name in enumerate(TICK_PHASES)},
                 **(self._senders() if self.target is not None else {})}

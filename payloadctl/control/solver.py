@@ -31,50 +31,58 @@ FACTORS_KEPT = 8
 class KKTShortcut:
     """The condensed QP's exact optimum where at most input bounds bind (module docstring), or None.
 
-    With G = H_uu^-1, the free plan U_f = -G q_u is affine in (x0, r, u_prev) and precomputed so;
-    an active set W of input bounds (U_W = b_W) gives U = U_f - G_{:,W} y with y = G_WW^-1 (U_f,W - b_W),
-    and the KKT conditions hold when every row is within its bounds and y >= 0 on upper, y <= 0 on
-    lower bounds. The other rows (rate, and the swing rows at zero slack) are only checked."""
+    With G = H_uu^-1, the free plan U_f = -G q_u is affine in z = (1, x0, r, u_prev), and so is each
+    other row's value less its bounds' shift (rate rows; swing rows at zero slack): both come from one
+    precomputed matrix per reference layout (held, or its ramp over the horizon). An active set W of
+    input bounds (U_W = b_W) gives U = U_f - G_{:,W} y with y = G_WW^-1 (U_f,W - b_W), and the KKT
+    conditions hold when every row is within its bounds and y >= 0 on upper, y <= 0 on lower bounds."""
 
     def __init__(self, qp: CondensedQP):
         n_u = qp.horizon * qp.n_inputs
-        self.inverse = np.linalg.inv(qp.hessian[:n_u, :n_u])
-        self.inverse = 0.5 * (self.inverse + self.inverse.T)
-        self.n_references = qp.q_r.shape[1]
-        self.free = [-self.inverse @ m[:n_u] for m in (qp.q0, qp.q_x, qp.q_r, qp.q_trajectory, qp.q_u)]
+        inverse = np.linalg.inv(qp.hessian[:n_u, :n_u])
+        self.inverse = 0.5 * (inverse + inverse.T)
         on_inputs = qp.A[:, :n_u]
-        # the input bounds: condense's identity rows first, one per input variable
-        if not np.array_equal(on_inputs[:n_u], np.eye(n_u)) or np.any(qp.A[:n_u, n_u:]):
-            raise ValueError("the condensed QP's first rows are not the input bounds")
-        others = n_u + np.flatnonzero(np.any(on_inputs[n_u:] != 0, axis=1))  # rate and swing rows
-        # each distinct input part once (the swing rows' upper and lower sides share theirs); found by their
-        # bytes, as np.unique(axis=0) holds the interpreter for 12 ms beside a flying runner
-        rows, first = on_inputs[others], {}
-        self.other_of_row = np.array([first.setdefault(row.tobytes(), (len(first), i))[0] for i, row in enumerate(rows)],
-                                     dtype=int)
-        self.other_rows = np.ascontiguousarray(rows[[i for _, i in first.values()]])
-        #: per row group (input bounds, the others): low, high and their parts affine in x0 and u_prev (None: none)
-        self.bounds = [(qp.l0[i], qp.u0[i], *(m[i] if np.any(m[i]) else None for m in (qp.bound_x, qp.bound_u)))
-                       for i in (np.arange(n_u), others)]
+        # the input bounds: condense's identity rows first, one per input variable, bounds fixed
+        if (not np.array_equal(on_inputs[:n_u], np.eye(n_u)) or np.any(qp.A[:n_u, n_u:]) or np.any(qp.bound_x[:n_u])
+                or np.any(qp.bound_u[:n_u])):
+            raise ValueError("the condensed QP's first rows are not fixed input bounds")
+        self.low, self.high = qp.l0[:n_u], qp.u0[:n_u]
+        self.low_met, self.high_met = self.low - KKT_TOLERANCE, self.high + KKT_TOLERANCE
+        # the other rows, each distinct (input part, bound shift) once with the intersection of its rows'
+        # bounds (a swing row's upper and lower sides share theirs); found by their bytes, as
+        # np.unique(axis=0) holds the interpreter for 12 ms beside a flying runner
+        others, first = n_u + np.flatnonzero(np.any(on_inputs[n_u:] != 0, axis=1)), {}
+        index = np.array([first.setdefault(on_inputs[i].tobytes() + qp.bound_x[i].tobytes() + qp.bound_u[i].tobytes(),
+                                           (len(first), i))[0] for i in others], dtype=int)
+        kept = np.array([i for _, i in first.values()], dtype=int)
+        low, high = np.full(len(kept), -np.inf), np.full(len(kept), np.inf)
+        np.maximum.at(low, index, qp.l0[others])
+        np.minimum.at(high, index, qp.u0[others])
+        self.other_low, self.other_high = low - KKT_TOLERANCE, high + KKT_TOLERANCE
+        self.other_rows = np.ascontiguousarray(on_inputs[kept])
+        #: reference size -> [U_f; other rows' value - shift] as one matrix on z
+        self.maps = {}
+        for q_reference in (qp.q_r, qp.q_trajectory):
+            plan = -self.inverse @ np.hstack([qp.q0[:n_u, None], qp.q_x[:n_u], q_reference[:n_u], qp.q_u[:n_u]])
+            shift = np.hstack([np.zeros((len(kept), 1)), qp.bound_x[kept], np.zeros((len(kept), q_reference.shape[1])),
+                               qp.bound_u[kept]])
+            self.maps[q_reference.shape[1]] = np.ascontiguousarray(np.vstack([plan, self.other_rows @ plan - shift]))
+        self.n_u = n_u
         self._factors: dict = {}
         self.forget()
-
-    def _limits(self, which: int, x0, u_prev):
-        low, high, by_state, by_input = self.bounds[which]
-        shift = (0.0 if by_state is None else by_state @ x0) + (0.0 if by_input is None else by_input @ u_prev)
-        return low + shift, high + shift
 
     def forget(self) -> None:
         """Start the next solve from no active bound (a cold start)."""
         self._active = (np.zeros(0, dtype=int), np.zeros(0, dtype=bool))
 
     def _factor(self, active: np.ndarray):
-        """(G_WW^-1, G_{:,W}) of the active input bounds W, kept for the last few active sets (a bound
-        that stays active for many ticks costs one inversion)."""
+        """(G_WW^-1, G_{:,W}, the other rows' G_{:,W}) of the active input bounds W, kept for the last few
+        active sets (a bound that stays active for many ticks costs one inversion)."""
         key = active.tobytes()
         factor = self._factors.pop(key, None)
         if factor is None:
-            factor = (np.linalg.inv(self.inverse[np.ix_(active, active)]), np.ascontiguousarray(self.inverse[:, active]))
+            columns = np.ascontiguousarray(self.inverse[:, active])
+            factor = (np.linalg.inv(self.inverse[np.ix_(active, active)]), columns, self.other_rows @ columns)
             if len(self._factors) >= FACTORS_KEPT:
                 self._factors.pop(next(iter(self._factors)))
         self._factors[key] = factor  # the most recent last
@@ -84,33 +92,33 @@ class KKTShortcut:
         """The optimal centred input plan U (N nu) from the state, the reference (held or its ramp)
         and the previous centred input, or None where a rate or swing bound binds or the active sets
         do not settle. The search starts from the last solve's active set."""
-        f0, fx, fr, ft, fu = self.free
-        free = f0 + fx @ x0 + (fr if r.size == self.n_references else ft) @ r + fu @ u_prev
-        low, high = self._limits(0, x0, u_prev)
+        values = self.maps[r.size] @ np.concatenate(([1.0], x0, r, u_prev))
+        free, margin = values[: self.n_u], values[self.n_u:]
         active, upper = self._active
         self.forget()
+        plan, others = free, margin
         for _ in range(rounds):
             while active.size:  # the multipliers of the active bounds; those of the wrong sign leave
-                inverse, columns = self._factor(active)
-                y = inverse @ (free[active] - np.where(upper, high[active], low[active]))
+                inverse, columns, other_columns = self._factor(active)
+                y = inverse @ (free[active] - np.where(upper, self.high[active], self.low[active]))
                 wrong = np.where(upper, y < 0, y > 0)
                 if not wrong.any():
+                    plan, others = free - columns @ y, margin - other_columns @ y
                     break
                 active, upper = active[~wrong], upper[~wrong]
-            plan = free - columns @ y if active.size else free
-            out = (plan < low - KKT_TOLERANCE) | (plan > high + KKT_TOLERANCE)
+            if not active.size:
+                plan, others = free, margin
+            out = (plan < self.low_met) | (plan > self.high_met)
             out[active] = False
             if not out.any():
-                others = (self.other_rows @ plan)[self.other_of_row]
-                other_low, other_high = self._limits(1, x0, u_prev)
-                if np.all(others >= other_low - KKT_TOLERANCE) and np.all(others <= other_high + KKT_TOLERANCE):
+                if ((others >= self.other_low) & (others <= self.other_high)).all():
                     self._active = (active, upper)
                     return plan
                 return None
             add = np.flatnonzero(out)
             order = np.argsort(np.concatenate([active, add]), kind="stable")  # sorted: one key per active set
             active = np.concatenate([active, add])[order]
-            upper = np.concatenate([upper, plan[add] > high[add]])[order]
+            upper = np.concatenate([upper, plan[add] > self.high[add]])[order]
         return None
 
 
