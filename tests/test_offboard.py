@@ -210,3 +210,29 @@ def test_a_measurement_a_busy_machine_delays_is_not_stale():
     for age, fresh in [(0.15, True), (0.3, False)]:
         link.values = {name: (0.0, now - age) for name in ("vn", "swing_n", "vd")}
         assert (link._signals(now) is not None) is fresh, age
+
+
+def test_run_controller_probe_every_reaches_the_in_flight_hand_over(monkeypatch):
+    """Issue 26: `run-controller --identify-in-flight --probe-every S` probes the engaged controller every
+    S vehicle seconds (the hand-over's watch_every_s; a run without it never probes); --probe-every
+    alone is a usage error naming --identify-in-flight, and --help states its unit."""
+    from conftest import run_cli_here
+
+    from payloadctl.control.offboard import InflightLink
+    from payloadctl.errors import DataError
+
+    seen = []
+
+    def run(self):  # no vehicle: the hand-over the command built is all this test needs
+        seen.append(self.handover.settings)
+        raise DataError("no vehicle in this test", self.connect)
+
+    monkeypatch.setattr(InflightLink, "run", run)
+    for extra, probes in ((["--probe-every", "20"], 20.0), ([], None)):
+        r = run_cli_here("run-controller", "--identify-in-flight", "--connect", "udpin:127.0.0.1:14999", *extra, check=3)
+        assert "no vehicle in this test" in r.stderr and seen[-1].watch_every_s == probes
+    r = run_cli_here("run-controller", "c.json", "--probe-every", "20", check=2)
+    assert "--probe-every" in r.stderr and "need --identify-in-flight" in r.stderr
+    r = run_cli_here("run-controller", "--help")
+    text = " ".join(r.stdout.split("--probe-every", 1)[1].split("--log", 1)[0].split())
+    assert "seconds [vehicle s]" in text and "10 <= x <= 600" in text

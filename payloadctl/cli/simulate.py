@@ -201,7 +201,9 @@ def simulate_command(
 
     hook = None
     if mavlink is not None:
-        result = fly_over_mavlink(params, schedule, duration, seed, mavlink, speed_up, offboard_loss, peer_timeout)
+        with options({"duration": "--duration", "change_at": "--change-at"}):
+            result = fly_over_mavlink(params, schedule, duration, seed, mavlink, speed_up, offboard_loss, peer_timeout,
+                                      payload_change)
     elif identify_in_flight:
         from ..control.inflight import HandoverSettings, InflightHook
 
@@ -286,8 +288,6 @@ def _check_inflight(identify: bool, engage_below, identify_every, log, controlle
                          "--log to run-controller --identify-in-flight")
     if (change_at is None) != (change_length is None and change_mass is None):
         raise UsageError("--change-at takes --change-length and/or --change-mass (and they need --change-at)")
-    if change_at is not None and mavlink is not None:
-        raise UsageError("--change-at flies in process, not with --mavlink")
 
 
 def _inflight_text(report: dict) -> str:
@@ -369,9 +369,10 @@ def check_vehicle_link(connect: str, speed_up: float, offboard_loss: float, peer
 
 
 def fly_over_mavlink(params, schedule, duration: float, seed: int, connect: str, speed_up: float,
-                     offboard_loss: float, peer_timeout: float):
+                     offboard_loss: float, peer_timeout: float, payload_change=None):
     """The simulated flight as a PX4-like vehicle on `connect` (sim.mavlink_vehicle), with its
-    MAVLink record in the result; mode changes are reported on stderr as they happen."""
+    MAVLink record in the result (and the payload changed mid-flight as `payload_change` says: sim.simulate's);
+    mode changes are reported on stderr as they happen."""
     from ..sim import simulate
     from ..sim.mavlink_vehicle import MavlinkVehicle
 
@@ -382,7 +383,7 @@ def fly_over_mavlink(params, schedule, duration: float, seed: int, connect: str,
         info(f"vehicle on {vehicle.address}: waiting up to {peer_timeout:g} s for a peer HEARTBEAT")
         vehicle.wait_for_peer(peer_timeout)
         info(f"peer connected: flying {duration:g} s at {speed_up:g}x real time in POSCTL")
-        result = simulate(params, schedule, duration, seed, controller=vehicle)
+        result = simulate(params, schedule, duration, seed, controller=vehicle, payload_change=payload_change)
     vehicle.record(result)
     info(f"flight over: {vehicle.received} setpoints taken, {sum(vehicle.rejected.values())} refused, "
          f"final mode {result.truth['mavlink']['final_mode']}, worst lag behind the clock {1e3 * vehicle.worst_lag_s:.1f} ms")
