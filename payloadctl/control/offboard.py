@@ -598,6 +598,7 @@ class InflightLink(MavlinkPeer):
                 checks = {**checks, "passed": False,
                           "checks": checks["checks"] + [{"check": "runner", "passed": False, "detail": failure}]}
             self._deliver(request, checks, started, runner)
+            return  # the next request after the hand-over took this result (its swing mode is one to agree with)
         request = h.request(t)
         if request is not None:
             self.jobs.put((request.flight, request.previous_modes, h.settings.agree, request.options))  # pickled by the queue's thread
