@@ -25,7 +25,7 @@ time) with identification running comes from its summary.
 
     python benchmarks/bench_inflight.py [--seeds 11,12,13] [--payloads l0.5,l1,l2,double] [--duration 150]
         [--latency 2|measured] [--probe-every S] [--changes l1-l2,l2-l0.5,l1-m0.3] [--no-change] [--no-take-off]
-    python benchmarks/bench_inflight.py --mavlink [--speed-up 2] [--late-after 1] ...
+    python benchmarks/bench_inflight.py --mavlink [--speed-up 2] [--late-after 1] [--mavlink-changes [--no-take-off]] ...
 """
 
 from __future__ import annotations
@@ -151,16 +151,18 @@ def _cli(*args, cwd):
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, env={**os.environ, "COLUMNS": "200"})
 
 
-def mavlink_case(name: str, seed: int, duration: float, offline: dict, speed_up: float, late_after: float) -> dict:
-    """One flight over loopback MAVLink: the vehicle (simulate --mavlink) and the runner (run-controller
-    --identify-in-flight) as two processes; the vehicle's in-flight report, the runner's summary."""
+def mavlink_case(name: str, seed: int, duration: float, offline: dict, speed_up: float, late_after: float,
+                 vehicle_args=(), runner_args=()) -> dict:
+    """One flight over loopback MAVLink: the vehicle (simulate --mavlink, and `vehicle_args`) and the runner
+    (run-controller --identify-in-flight, and `runner_args`) as two processes; the vehicle's in-flight
+    report, the runner's summary."""
     import re
     import tempfile
 
     with tempfile.TemporaryDirectory() as work:
         vehicle = _cli("simulate", "--mavlink", "udp:127.0.0.1:0", "--speed-up", speed_up, "--duration", duration,
                        "--seed", seed, *PAYLOAD_OPTIONS[name], "--identify-in-flight", "--compare", "pid", "--json",
-                       "-o", "flight.parquet", cwd=work)
+                       "-o", "flight.parquet", *vehicle_args, cwd=work)
         line = vehicle.stderr.readline()
         port = re.search(r"vehicle on udp:127\.0\.0\.1:(\d+)", line)
         if port is None:
@@ -168,7 +170,7 @@ def mavlink_case(name: str, seed: int, duration: float, offline: dict, speed_up:
         t0 = time.perf_counter()
         runner = _cli("run-controller", "--identify-in-flight", "--connect", f"udpout:127.0.0.1:{port.group(1)}",
                       "--speed-up", speed_up, "--duration", duration - 1.0, "--late-after", late_after,
-                      "--log", "events.jsonl", "--json", cwd=work)
+                      "--log", "events.jsonl", "--json", *runner_args, cwd=work)
         r_out, r_err = runner.communicate(timeout=120 + 3 * duration / speed_up)
         v_out, v_err = vehicle.communicate(timeout=60)
         if runner.returncode != 0 or vehicle.returncode != 0:
@@ -193,6 +195,33 @@ def mavlink_case(name: str, seed: int, duration: float, offline: dict, speed_up:
         out["offline_after_swing_rms_rad"] = _rms(other, k)
         out["vs_offline"] = report["after"]["swing_rms_rad"] / out["offline_after_swing_rms_rad"]
     return out
+
+
+def mavlink_change_case(change: str, seed: int, speed_up: float, late_after: float, probe_every_s: float) -> dict:
+    """A payload change mid-flight over MAVLink (CHANGES[change] at CHANGE_AT_S on the vehicle, probes every
+    `probe_every_s` by the runner): mavlink_case's report plus the time from the change to the new controller
+    (the runner's first swap after it) and whether it disengaged in between."""
+    name, changed = CHANGES[change]
+    params = PAYLOADS[name]
+    options = ["--change-at", CHANGE_AT_S] + (["--change-length", changed.length] if changed.length != params.length else []) + (
+        ["--change-mass", changed.mass] if changed.mass != params.mass else [])
+    r = mavlink_case(name, seed, CHANGE_FLIGHT_S, {}, speed_up, late_after, options, ["--probe-every", probe_every_s])
+    swaps = [e["t_s"] for e in r["events"] if e["event"] == "swap" and e["t_s"] >= CHANGE_AT_S]
+    r["change"], r["new_controller_after_change_s"] = change, (round(swaps[0] - CHANGE_AT_S, 2) if swaps else None)
+    r["disengaged_after_change"] = any(e["event"] == "disengage" and CHANGE_AT_S <= e["t_s"] < CHANGE_FLIGHT_S - 1.5
+                                       for e in r["events"])
+    return r
+
+
+def mavlink_change_table(rows: list) -> str:
+    lines = [f"{'change':>8} {'seed':>4} | {'engaged s':>9} {'new ctl s':>9} {'dis':>3} | {'after change':>12} {'PID':>6} "
+             f"{'xPID':>5} | {'tick p99 us':>11} {'cpu p99':>7}"]
+    for r in rows:
+        a = r.get("after_change") or {}
+        lines.append(f"{r['change']:>8} {r['seed']:>4} | {str(r['engaged_at_s']):>9} {str(r['new_controller_after_change_s']):>9} "
+                     f"{int(r['disengaged_after_change']):>3} | {_deg(a.get('swing_rms_rad')):>12} {_deg(a.get('pid_swing_rms_rad')):>6} "
+                     f"{_num(a.get('ratio')):>5} | {r['runner']['tick_us']['p99']:>11.0f} {r['runner']['tick_us']['cpu_p99']:>7.0f}")
+    return "\n".join(lines) + "\n(swing RMS in deg from the change on)"
 
 
 def mavlink_table(rows: list) -> str:
@@ -247,12 +276,23 @@ def main(argv=None) -> None:
                     help="the flights from take-off (4 payloads, against the offline controller)")
     ap.add_argument("--mavlink", action="store_true", help="fly over loopback MAVLink across processes instead")
     ap.add_argument("--speed-up", type=float, default=2.0, help="--mavlink: the vehicle's speed-up [1]")
+    ap.add_argument("--mavlink-changes", action="store_true",
+                    help="--mavlink: also the payload-change scenarios over MAVLink (probes every --probe-every, default 15 s)")
     ap.add_argument("--late-after", type=float, default=1.0,
                     help="--mavlink: run-controller's --late-after [vehicle s] (a loaded machine's scheduler is late)")
     a = ap.parse_args(argv)
     latency = None if a.latency == "measured" else float(a.latency)
     seeds = [int(s) for s in a.seeds.split(",")]
     names = a.payloads.split(",")
+    if a.mavlink and a.mavlink_changes:
+        changed = []
+        for seed in seeds:
+            for change in a.changes.split(","):
+                changed.append(mavlink_change_case(change, seed, a.speed_up, a.late_after, a.probe_every or 15.0))
+                print(json.dumps(changed[-1]), flush=True)
+        print(mavlink_change_table(changed))
+        if not a.take_off:
+            return
     if a.take_off or a.mavlink:
         offline = {}
         for name in names:
