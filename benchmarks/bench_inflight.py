@@ -21,7 +21,9 @@ Over MAVLink (`--mavlink`): the same flights flown across processes, `simulate -
 with `run-controller --identify-in-flight` (its worker process identifying, latency its real
 wall time); the engagement is the vehicle's first OFFBOARD entry; xoffline flies the offline
 controller in process from that instant; the runner's per-tick wall cost (p50/p99, and its CPU
-time) with identification running comes from its summary.
+time) with identification running comes from its summary (and per phase, tick_phases_us). With
+`--mavlink-changes` the payload-change scenarios fly over MAVLink too (the vehicle changes the
+payload, run-controller --probe-every probes): the time from the change to the runner's first swap.
 
     python benchmarks/bench_inflight.py [--seeds 11,12,13] [--payloads l0.5,l1,l2,double] [--duration 150]
         [--latency 2|measured] [--probe-every S] [--changes l1-l2,l2-l0.5,l1-m0.3] [--no-change] [--no-take-off]
