@@ -459,11 +459,11 @@ class InflightLink(MavlinkPeer):
     (`identification_worker`, which also replays each controller's self-tests) and each controller's
     runner is built in a thread (its result unpickled there too), so neither delays the tick (a worker
     that dies or takes IDENTIFY_TIMEOUT_S is replaced, the identification counted as failed); the tick
-    thread runs at real-time priority where the system allows (`realtime_tick`); the hand-over engages and disengages exactly as in process. On
-    engagement the first setpoint goes out with the OFFBOARD request (as MAVSDK's offboard start
-    does) and setpoints stream every tick; on disengagement (the swing past the bound, a refused
-    tick, a late tick, the vehicle not entering OFFBOARD within MODE_TIMEOUT_S or leaving it) the
-    setpoints stop and POSCTL is requested, so the vehicle's PID flies again. A stale or non-finite
+    thread runs at real-time priority where the system allows (`realtime_tick`); the hand-over engages
+    and disengages exactly as in process. On engagement the first setpoint goes out with the OFFBOARD
+    request (as MAVSDK's offboard start does) and setpoints stream every tick; on disengagement (the
+    swing past the bound, a refused tick, a late tick, the vehicle not entering OFFBOARD within
+    MODE_TIMEOUT_S or leaving it) the setpoints stop and POSCTL is requested, so the vehicle's PID flies again. A stale or non-finite
     measurement or a vehicle clock at another rate ends the run (handed back to the PID first;
     `stopped_engaged` in the summary says whether a controller was flying then: a safety stop,
     else the flight's end as the runner saw it)."""

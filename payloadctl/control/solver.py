@@ -136,8 +136,8 @@ class MPCSolver:
         settings = {**settings, "verbose": False}  # never a banner on stdout (--json, the vehicle's tick)
         self.shifted_warm_start = bool(settings.pop("shifted_warm_start", False))
         self.unconstrained_shortcut = bool(settings.pop("unconstrained_shortcut", False))
-        #: the exact optimum where no swing bound binds (None: OSQP every tick); the plan a shortcut tick
-        #: leaves for OSQP's next warm start
+        #: the exact optimum where at most input bounds bind (None: OSQP every tick); the plan a shortcut
+        #: tick leaves for OSQP's next warm start
         self.shortcut = KKTShortcut(self.qp) if self.unconstrained_shortcut else None
         self._shortcut_plan = None
         self._settings, self._osqp = settings, None
