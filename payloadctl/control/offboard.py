@@ -364,8 +364,8 @@ MODE_RETRY_S, MODE_TIMEOUT_S = 0.3, 1.0
 CATCH_UP_S = 0.5
 #: an identification without a result after this [wall s] counts as failed, its worker replaced (as one that died)
 IDENTIFY_TIMEOUT_S = 90.0
-#: the in-flight tick's phases timed in its summary (tick_phases_us): the measurements received and
-#: checked, the hand-over's step (its decisions and the MPC: estimator, QP), the setpoint, mode requests
+#: the in-flight tick's phases timed in its summary (tick_phases_us): the measurements (parsed while
+#: waiting for the tick) taken and checked, the hand-over's step (its decisions and the MPC: estimator, QP), the setpoint, mode requests
 #: and heartbeat sent, the tick recorded (the recursive identifier's update), the identifications' queue
 TICK_PHASES = ("receive", "step", "send", "record", "identify")
 
@@ -475,6 +475,8 @@ class InflightLink(MavlinkPeer):
         self.tick_seconds: list[float] = []  # wall time of each tick's work [s]
         self.tick_cpu_seconds: list[float] = []  # the same in this thread's CPU time (without a busy machine's waits)
         self.phase_seconds: list[tuple] = []  # each tick's wall time per phase (TICK_PHASES) [s]
+        self.start_late_seconds: list[float] = []  # each tick's start after it was due [wall s]
+        self.unprepared: list = []  # runners delivered whose OSQP is not set up yet (MPCSolver.prepare)
         self.realtime = False  # the tick thread runs at real-time priority (realtime_tick)
         self.late_ticks = 0
         self.offboard_ticks = 0
@@ -598,6 +600,8 @@ class InflightLink(MavlinkPeer):
                 checks = {**checks, "passed": False,
                           "checks": checks["checks"] + [{"check": "runner", "passed": False, "detail": failure}]}
             self._deliver(request, checks, started, runner)
+            if runner is not None:
+                self.unprepared.append(runner)
             return  # the next request after the hand-over took this result (its swing mode is one to agree with)
         request = h.request(t)
         if request is not None:
@@ -667,7 +671,7 @@ class InflightLink(MavlinkPeer):
                     self.late_ticks += 1
                     if lateness > CATCH_UP_S / clock:  # too far behind: the grid goes on from now
                         due = now
-                self._drain(link)
+                # the messages are parsed while waiting for the tick (MavlinkPeer._next_tick: at most 1 ms old)
                 signals = self._signals(time.monotonic())
                 if signals is None:
                     stop = f"stale measurement (older than {1e3 * self.settings.stale_after_s:.0f} ms, --stale-after)"
@@ -714,8 +718,11 @@ class InflightLink(MavlinkPeer):
                 self.tick_cpu_seconds.append(time.thread_time() - cpu_start)
                 self.phase_seconds.append((received - tick_start, stepped - received, sent - stepped, recorded - sent,
                                            end - recorded))
+                self.start_late_seconds.append(lateness)
                 due += period
                 tick += 1
+                if self.unprepared and due - time.monotonic() > 0.5 * period:  # idle time: a new runner's OSQP
+                    self.unprepared.pop().mpc.prepare()
         finally:
             sys.setswitchinterval(switch)
             gc.unfreeze()
@@ -741,11 +748,13 @@ class InflightLink(MavlinkPeer):
 
         us, cpu = (1e6 * np.asarray(values or [0.0]) for values in (self.tick_seconds, self.tick_cpu_seconds))
         phases = 1e6 * np.asarray(self.phase_seconds or [(0.0,) * len(TICK_PHASES)])
+        late = 1e6 * np.asarray(self.start_late_seconds or [0.0])
         return {**self.handover.summary(), "setpoints_sent": self.sent, "offboard_s": round(self.offboard_ticks * self.ts, 3),
                 "stopped": stop, "stopped_engaged": self.stopped_engaged, "seconds": seconds, "ticks": len(self.tick_seconds), "late_ticks": self.late_ticks,
                 "discarded_identifications": self.discarded, "realtime": self.realtime,
                 "tick_us": {"median": float(np.median(us)), "p99": float(np.percentile(us, 99)), "max": float(us.max()),
                             "cpu_median": float(np.median(cpu)), "cpu_p99": float(np.percentile(cpu, 99))},
+                "start_late_us": {"median": float(np.median(late)), "p99": float(np.percentile(late, 99)), "max": float(late.max())},
                 "tick_phases_us": {name: {"median": float(np.median(phases[:, k])), "p99": float(np.percentile(phases[:, k], 99)),
                                           "max": float(phases[:, k].max())} for k, name in enumerate(TICK_PHASES)},
                 **(self._senders() if self.target is not None else {})}

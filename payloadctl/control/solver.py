@@ -160,6 +160,12 @@ class MPCSolver:
             self._setup()
         return self._osqp
 
+    def prepare(self) -> None:
+        """Set OSQP up and solve once, then cold start: the one-time costs of its first fallback tick
+        (5-15 ms of set-up, a slower first solve), paid in a caller's idle time instead."""
+        self.solver.solve(raise_error=False)
+        self.cold_start()
+
     def cold_start(self) -> None:
         """Forget the previous plan (the next solve starts from zero)."""
         if self._osqp is not None:  # a fresh OSQP starts from zero
