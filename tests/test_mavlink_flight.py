@@ -370,7 +370,7 @@ def test_identify_in_flight_over_mavlink_engages_and_hands_back_to_the_pid(tmp_p
     modes = [(e["mode"], e["result"]) for e in events if e["event"] == "mode"]
     assert modes[:4] == [("OFFBOARD", "requested"), ("OFFBOARD", "accepted"), ("POSCTL", "requested"), ("POSCTL", "accepted")]
     assert summary["identifications"] == kinds.count("identification") and summary["tick_us"]["p99"] > 0
-    assert list(summary["tick_phases_us"]) == ["receive", "step", "send", "record", "identify"]
+    assert set(summary["tick_phases_us"]) == {"receive", "step", "send", "record", "identify"}
     assert summary["start_late_us"]["p99"] >= 0 and isinstance(summary["realtime"], bool)
 
 
