@@ -236,3 +236,36 @@ def test_run_controller_probe_every_reaches_the_in_flight_hand_over(monkeypatch)
     r = run_cli_here("run-controller", "--help")
     text = " ".join(r.stdout.split("--probe-every", 1)[1].split("--log", 1)[0].split())
     assert "seconds [vehicle s]" in text and "10 <= x <= 600" in text
+
+
+def test_the_in_flight_link_asks_anew_only_after_the_hand_over_took_the_last_result():
+    """Over MAVLink an identification often takes longer than --identify-every: the next one is due as the
+    last result arrives. It must be asked for after the hand-over took that result, so that its swing
+    mode is among those the next one must agree with ("consistent"; asked in the same tick, the mode was
+    missing and the double pendulum seed 11 failed twice)."""
+    import queue
+
+    from payloadctl.control.inflight import Handover, HandoverSettings
+    from payloadctl.control.offboard import InflightLink
+
+    h = Handover(0.03, Runner, HandoverSettings(latency_s=0.0))  # as run-controller: a result is used on arrival
+    rng = np.random.default_rng(1)
+    t, signals = 0.0, {}
+    while (request := h.request(t)) is None:  # noise up to the first identification, due at 15 s
+        signals = dict(zip(("vn", "ve", "vd", "swing_n", "swing_e", "an_sp", "ae_sp"), rng.normal(0.0, 0.1, 7)))
+        h.observe(t, signals, (signals["an_sp"], signals["ae_sp"]))
+        t += 0.03
+    link = InflightLink(h, "udpin:127.0.0.1:1")
+    jobs = []
+    link.jobs = type("Jobs", (), {"put": lambda self, job: jobs.append(job)})()
+    link.worker = type("Worker", (), {"is_alive": lambda self: True, "exitcode": None})()
+    link.built, link.running = queue.SimpleQueue(), (request, time.perf_counter())
+    found = {"omega": 3.7, "damping_ratio": 0.05, "k_mps2_rad": 2.5}
+    link.built.put((None, {"passed": False, "checks": [{"check": "consistent", "passed": False, "detail": "alone"}],
+                           "swing_mode": found, "model": None, "seconds": {}, "samples": 500}, None))
+    h.next_identification = t  # the next one is due already (the last took longer than the period)
+    link._identify(t)
+    assert jobs == [] and link.running is None  # the result delivered; nothing asked in its tick
+    h.step(t + 0.03, signals)  # the hand-over takes it
+    link._identify(t + 0.03)
+    assert len(jobs) == 1 and found in jobs[0][1]  # the next one agrees with it or fails
