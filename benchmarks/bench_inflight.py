@@ -184,7 +184,7 @@ def mavlink_case(name: str, seed: int, duration: float, offline: dict, speed_up:
     out = {"payload": name, "seed": seed, "duration_s": duration, "speed_up": speed_up, "wall_s": round(time.perf_counter() - t0, 1),
            **report, "runner": {k: link[k] for k in ("engaged_at_s", "identifications", "passed", "engagements",
                                                      "disengagements", "swaps", "offboard_s", "late_ticks", "ticks",
-                                                     "tick_us", "tick_phases_us", "realtime", "wall_s_median",
+                                                     "tick_us", "tick_phases_us", "start_late_us", "realtime", "wall_s_median",
                                                      "wall_s_max", "discarded_identifications")},
            "events": [{k: e[k] for k in e if k not in ("checks", "agree_with")} for e in events
                       if e["event"] != "identification" or e["passed"]]}
