@@ -76,13 +76,12 @@ class KKTShortcut:
         self._active = (np.zeros(0, dtype=int), np.zeros(0, dtype=bool))
 
     def _factor(self, active: np.ndarray):
-        """(G_WW^-1, G_{:,W}, the other rows' G_{:,W}) of the active input bounds W, kept for the last few
-        active sets (a bound that stays active for many ticks costs one inversion)."""
+        """(G_WW^-1, G_{:,W}) of the active input bounds W, kept for the last few active sets (a bound that
+        stays active for many ticks costs one inversion)."""
         key = active.tobytes()
         factor = self._factors.pop(key, None)
         if factor is None:
-            columns = np.ascontiguousarray(self.inverse[:, active])
-            factor = (np.linalg.inv(self.inverse[np.ix_(active, active)]), columns, self.other_rows @ columns)
+            factor = (np.linalg.inv(self.inverse[np.ix_(active, active)]), np.ascontiguousarray(self.inverse[:, active]))
             if len(self._factors) >= FACTORS_KEPT:
                 self._factors.pop(next(iter(self._factors)))
         self._factors[key] = factor  # the most recent last
@@ -99,11 +98,12 @@ class KKTShortcut:
         plan, others = free, margin
         for _ in range(rounds):
             while active.size:  # the multipliers of the active bounds; those of the wrong sign leave
-                inverse, columns, other_columns = self._factor(active)
+                inverse, columns = self._factor(active)
                 y = inverse @ (free[active] - np.where(upper, self.high[active], self.low[active]))
                 wrong = np.where(upper, y < 0, y > 0)
-                if not wrong.any():
-                    plan, others = free - columns @ y, margin - other_columns @ y
+                if not wrong.any():  # (the other rows' G_{:,W} for each new active set cost milliseconds)
+                    step = columns @ y
+                    plan, others = free - step, margin - self.other_rows @ step
                     break
                 active, upper = active[~wrong], upper[~wrong]
             if not active.size:
