@@ -9,12 +9,14 @@ flight of another seed, engaged at the same instant; the identifications' wall t
 cost with the recursive identifier running (the recording and RLS update alone, and the whole tick
 with the MPC; the thread's CPU time in the table, wall times in the JSON lines). The payload
 changes at 90 s of 150 s (CHANGES: a 1 m cable lengthened to 2 m, a 2 m one shortened to 0.5 m,
-the 1 m payload's mass 0.2 -> 0.3 kg), flown with probes every 15 s (HandoverSettings.watch_every_s;
-the flights from take-off without, unless --probe-every): the time from the change to the new
-controller (the first swap after it: a probe of the engaged controller identified a swing mode more
-than 10 % away),
-the swing between the change and the swap and after it against the PID's over the same spans
-(no oscillation in between?), and any disengagement. One JSON line per case, then tables.
+the 1 m payload's mass 0.2 -> 0.3 kg), flown with the hand-over's defaults (the change detection
+starts a probe, no periodic probes unless --probe-every): the time from the change to its
+detection and to the new controller (the first swap after it), the swing between the change and
+the swap and after it against the PID's over the same spans (no oscillation in between?) and after
+it against the offline controllers of both payloads handed over at our engagement and swap, the
+probes before the change and after the swap (each costs swing), and any disengagement. The flights
+from take-off fly the defaults too (a probe there is a false detection). One JSON line per case,
+then tables.
 
 Over MAVLink (`--mavlink`): the same flights flown across processes, `simulate --mavlink
 --identify-in-flight --compare pid` (the stand-in PX4 flying its PID, --speed-up times real time)
@@ -56,6 +58,8 @@ CHANGES = {"l1-l2": ("l1", dataclasses.replace(PAYLOADS["l1"], length=2.0)),
            "l2-l0.5": ("l2", dataclasses.replace(PAYLOADS["l2"], length=0.5)),
            "l1-m0.3": ("l1", dataclasses.replace(PAYLOADS["l1"], mass=0.3))}
 CHANGE_AT_S, CHANGE_FLIGHT_S = 90.0, 150.0
+#: HandoverSettings beyond the defaults for every in-process flight (main's --detect-k)
+HANDOVER_OPTIONS = {}
 
 
 class EngageAt:
@@ -68,6 +72,18 @@ class EngageAt:
 
     def command(self, t, signals):
         return (math.nan, math.nan) if t < self.t - 1e-9 else self.hook.command(t, signals)
+
+
+class EngageThenSwap:
+    """EngageAt's offline controller until `swap_s` [s from take-off], then `after` (reset there): the
+    offline controllers of the payload before and after a change, handed over at our instants."""
+
+    def __init__(self, before, t_s: float, after, swap_s: float, clock_start_s: float):
+        self.first, self.second = EngageAt(before, t_s, clock_start_s), EngageAt(after, swap_s, clock_start_s)
+        self.swap, self.ts = clock_start_s + swap_s, before.ts
+
+    def command(self, t, signals):
+        return (self.first if t < self.swap - 1e-9 else self.second).command(t, signals)
 
 
 def offline_controller(params):
@@ -100,7 +116,8 @@ def _fly(name, seed, duration, offline, change, latency_s, probe_every_s=None):
     t0 = time.perf_counter()
     with single_threaded_blas():
         result, hook = fly_identifying(params, schedule, duration, Runner, seed, payload_change=change,
-                                       settings=HandoverSettings(latency_s=latency_s, watch_every_s=probe_every_s))
+                                       settings=HandoverSettings(latency_s=latency_s, watch_every_s=probe_every_s,
+                                                                 **HANDOVER_OPTIONS))
     wall = time.perf_counter() - t0
     pid = simulate(params, schedule, duration, seed, payload_change=change)
     report = span_report(result, pid, hook)
@@ -122,21 +139,41 @@ def _fly(name, seed, duration, offline, change, latency_s, probe_every_s=None):
     return out, result, pid
 
 
-def change_case(change: str, seed: int, latency_s, probe_every_s: float = 15.0) -> dict:
+def change_case(change: str, seed: int, latency_s, probe_every_s: float | None = None, offline: dict | None = None) -> dict:
     """A payload change mid-flight (CHANGES[change] at CHANGE_AT_S): case's report plus the time from
-    the change to the new controller and the swing between them and after (against the PID's)."""
+    the change to the new controller and the swing between them and after (against the PID's, and
+    after it against the offline controllers of both payloads (`offline`: {name: design}) handed
+    over at our engagement and swap)."""
     name, changed = CHANGES[change]
     r, result, pid = _fly(name, seed, CHANGE_FLIGHT_S, {}, (CHANGE_AT_S, changed), latency_s, probe_every_s)
-    swaps = [e["t_s"] for e in r["events"] if e["event"] == "swap" and e["t_s"] >= CHANGE_AT_S]
+    # the new controller: a swap, or an engagement after a disengagement (the PID flew in between)
+    swaps = [e["t_s"] for e in r["events"] if e["event"] in ("swap", "engage") and e["t_s"] >= CHANGE_AT_S]
     r["change"], r["new_controller_after_change_s"] = change, (round(swaps[0] - CHANGE_AT_S, 2) if swaps else None)
     r["disengaged_after_change"] = any(e["event"] == "disengage" and e["t_s"] >= CHANGE_AT_S for e in r["events"])
+    detected = [e["t_s"] for e in r["events"] if e["event"] == "change" and e["t_s"] >= CHANGE_AT_S]
+    r["detected_after_change_s"] = round(detected[0] - CHANGE_AT_S, 2) if detected else None
+    r["probes_before_change"] = sum(1 for e in r["events"] if e["event"] == "identification" and e["kind"] == "watch"
+                                    and e["t_s"] < CHANGE_AT_S)
     end = CHANGE_AT_S + (r["new_controller_after_change_s"] or CHANGE_FLIGHT_S - CHANGE_AT_S)
+    r["probes_after_swap"] = sum(1 for e in r["events"] if e["event"] == "identification" and e["kind"] == "watch"
+                                 and e["t_s"] > end)
     rel = result.truth["signals"]["time"] - result.truth["signals"]["time"][0]
     k0, k1 = (int(np.searchsorted(rel, v)) for v in (CHANGE_AT_S, end))
     for span, (first, last) in (("between", (k0, k1)), ("after_swap", (k1, None))):
+        if first >= len(rel) - 1:  # no new controller: nothing after it
+            r[span] = {key: None for key in ("swing_rms_rad", "pid_swing_rms_rad", "ratio", "peak_deg", "pid_peak_deg")}
+            continue
         ours, theirs = _rms(result, first, last), _rms(pid, first, last)
         r[span] = {"swing_rms_rad": ours, "pid_swing_rms_rad": theirs, "ratio": ours / theirs if ours and theirs else None,
                    "peak_deg": _peak_deg(result, first, last), "pid_peak_deg": _peak_deg(pid, first, last)}
+    if offline and r["new_controller_after_change_s"] is not None and r["engaged_at_s"] is not None:
+        params = PAYLOADS[name]
+        other = simulate(params, random_step_schedule(CHANGE_FLIGHT_S, seed=seed), CHANGE_FLIGHT_S, seed,
+                         payload_change=(CHANGE_AT_S, changed),
+                         controller=EngageThenSwap(Runner(offline[name].document), r["engaged_at_s"],
+                                                   Runner(offline[change].document), end, params.clock_start_s))
+        r["after_swap"]["offline_swing_rms_rad"] = _rms(other, k1)
+        r["after_swap"]["vs_offline"] = r["after_swap"]["swing_rms_rad"] / r["after_swap"]["offline_swing_rms_rad"]
     return r
 
 
@@ -270,8 +307,10 @@ def main(argv=None) -> None:
     ap.add_argument("--latency", default="2",
                     help="s of flight from an identification's data end to its use, or 'measured': its wall time")
     ap.add_argument("--probe-every", type=float, default=None,
-                    help="s between probes of the flights from take-off (default none; the change scenarios: 15)")
+                    help="s between probes besides those the change detection starts (default none)")
     ap.add_argument("--changes", default=",".join(CHANGES), help="the payload-change scenarios (CHANGES)")
+    ap.add_argument("--detect-k", type=float, default=None,
+                    help="also detect a change of the coupling k (the payload's mass) beyond this fraction (default: off)")
     ap.add_argument("--change", action=argparse.BooleanOptionalAction, default=True,
                     help="also the payload-change scenarios (in process)")
     ap.add_argument("--take-off", action=argparse.BooleanOptionalAction, default=True,
@@ -284,6 +323,8 @@ def main(argv=None) -> None:
                     help="--mavlink: run-controller's --late-after [vehicle s] (a loaded machine's scheduler is late)")
     a = ap.parse_args(argv)
     latency = None if a.latency == "measured" else float(a.latency)
+    if a.detect_k is not None:
+        HANDOVER_OPTIONS["detect_k"] = a.detect_k
     seeds = [int(s) for s in a.seeds.split(",")]
     names = a.payloads.split(",")
     if a.mavlink and a.mavlink_changes:
@@ -316,24 +357,31 @@ def main(argv=None) -> None:
                 print(json.dumps(rows[-1]), flush=True)
         print(table(rows))
     if a.change:
-        changed = []
+        changed, offline = [], {}
+        for change in a.changes.split(","):  # the offline controllers of both payloads
+            for key, params in ((CHANGES[change][0], PAYLOADS[CHANGES[change][0]]), (change, CHANGES[change][1])):
+                if key not in offline:
+                    offline[key] = offline_controller(params)[0]
         for seed in seeds:
             for change in a.changes.split(","):
-                changed.append(change_case(change, seed, latency, a.probe_every or 15.0))
+                changed.append(change_case(change, seed, latency, a.probe_every, offline))
                 print(json.dumps(changed[-1]), flush=True)
         print(change_table(changed))
 
 
 def change_table(rows: list) -> str:
     lines = [f"{'change':>8} {'seed':>4} | {'engaged s':>9} {'new ctl s':>9} {'dis':>3} | {'between':>7} {'PID':>6} "
-             f"{'xPID':>5} | {'after':>6} {'PID':>6} {'xPID':>5} | {'peak':>5} {'PID':>5} | {'tick cpu p99 us':>15}"]
+             f"{'xPID':>5} | {'after':>6} {'PID':>6} {'xPID':>5} {'xoff':>5} | {'peak':>5} {'PID':>5} | {'det s':>5} "
+             f"{'probes pre/post':>15} | {'tick cpu p99 us':>15}"]
     for r in rows:
         b, a = r["between"], r["after_swap"]
         lines.append(
             f"{r['change']:>8} {r['seed']:>4} | {str(r['engaged_at_s']):>9} {str(r['new_controller_after_change_s']):>9} "
             f"{int(r['disengaged_after_change']):>3} | {_deg(b['swing_rms_rad']):>7} {_deg(b['pid_swing_rms_rad']):>6} "
-            f"{_num(b['ratio']):>5} | {_deg(a['swing_rms_rad']):>6} {_deg(a['pid_swing_rms_rad']):>6} {_num(a['ratio']):>5} | "
-            f"{_num(b['peak_deg'], 1):>5} {_num(b['pid_peak_deg'], 1):>5} | {r['tick_us']['cpu_p99']:>15.0f}")
+            f"{_num(b['ratio']):>5} | {_deg(a['swing_rms_rad']):>6} {_deg(a['pid_swing_rms_rad']):>6} {_num(a['ratio']):>5} "
+            f"{_num(a.get('vs_offline')):>5} | {_num(b['peak_deg'], 1):>5} {_num(b['pid_peak_deg'], 1):>5} | "
+            f"{str(r['detected_after_change_s']):>5} {r['probes_before_change']:>7}/{r['probes_after_swap']:<7} | "
+            f"{r['tick_us']['cpu_p99']:>15.0f}")
     return "\n".join(lines) + "\n(swing RMS in deg: between the change and the new controller, and after it; the peak swing between them)"
 
 

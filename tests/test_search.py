@@ -60,6 +60,28 @@ def test_scores_equal_a_refit(method, protocol):
         assert c["model_dimension"][i] == (2 * c["delays"][i]) ** 2 + 2 * c["delays"][i]
 
 
+def test_without_the_compiled_kernels_the_numpy_references_give_the_same_search_and_pick(monkeypatch):
+    """No C compiler (models.native.load() None): every kernel's numpy reference runs instead, and the
+    table and the default (refined) pick equal the compiled ones to rounding."""
+    from payloadctl.models import native
+
+    flight = delay_system_flight(100.0, seed=2)
+    grid = spec("dmdc", delays=range(2, 5), ranks=RankRange(2, 6), train=(30.0,))
+    results = []
+    for compiled in (True, False):
+        if not compiled:
+            monkeypatch.setitem(native._state, "lib", None)
+        assert (native.load() is not None) == compiled
+        result = run([flight], ["f"], grid)
+        results.append((result.columns, Search(result, [flight]).select("auto").summary))
+    (compiled_cols, compiled_pick), (numpy_cols, numpy_pick) = results
+    for key in ("nmae_vn", "nmae_swing_n", "validation_nmae", "max_eigenvalue_magnitude"):
+        np.testing.assert_allclose(numpy_cols[key], compiled_cols[key], rtol=1e-9)
+    assert numpy_pick["delays"] == compiled_pick["delays"] and numpy_pick["rank"] == compiled_pick["rank"]
+    assert numpy_pick["validation_nmae"] == pytest.approx(compiled_pick["validation_nmae"], rel=1e-9)
+    assert numpy_pick["test_nmae"] == pytest.approx(compiled_pick["test_nmae"], rel=1e-9)
+
+
 @pytest.mark.parametrize("ny", [1, 2, 3])
 def test_kernel_spectral_radius_equals_lapacks(ny):
     """The kernels' spectral radius (characteristic polynomial + Aberth iteration, warm-started from
@@ -71,11 +93,14 @@ def test_kernel_spectral_radius_equals_lapacks(ny):
     rng = np.random.default_rng(ny)
     for q in (2, 7, 20):
         n = ny * q
-        roots, warm = np.zeros((2, n)), False
+        roots, warm = np.zeros((2, n)), False  # cold first, then from the previous model's roots
         for scale in (0.3, 0.9, 1.0, 1.1, 2.0):
             G = rng.standard_normal((ny, 1 + n)) * scale / np.sqrt(n)
-            radius, warm = kernels._radius(G, q, 1, warm, np.empty(n + 1), roots)
+            radius = kernels.polynomial_radius(G, q, 1, roots, warm)
+            warm = not np.isnan(radius)
             assert warm == (ny <= 2)
+            if ny > 2:
+                radius = kernels.companion_radius(G, q, 1)
             assert radius == pytest.approx(spectral_radius(from_output_rows(G, 1)[0]), rel=1e-9)
 
 
@@ -92,8 +117,7 @@ def test_kernel_rollouts_equal_a_plain_loop(ny, rollouts):
     y, u = rng.standard_normal((200, ny)), rng.standard_normal((200, nu))
     starts = np.sort(rng.choice(np.arange(q, 200 - samples), rollouts, replace=False)).astype(np.int64)
     weights = rng.uniform(0.5, 2.0, ny)
-    err = np.empty(ny)
-    kernels._rollouts(G, q, y, u, starts, samples, weights, np.empty(rollouts * (samples + q) * ny), np.empty(rollouts * ny), err)
+    err, _ = kernels.rollout_score(G, q, y, u, starts, samples, weights)
     total = np.zeros(ny)
     for s in starts:
         window = [y[s - j] for j in range(q)]  # newest first
@@ -114,8 +138,7 @@ def test_a_diverging_rollout_scores_infinite_not_a_finite_number():
     G[:, 1:3] = 3.0 * np.eye(2)  # y_{k+1} = 3 y_k: overflows within 700 steps
     y, u = np.ones((samples + 20, 2)), np.zeros((samples + 20, 1))
     starts = np.array([5, 7, 9, 11, 13], dtype=np.int64)
-    err = np.empty(2)
-    kernels._rollouts(G, q, y, u, starts, samples, np.ones(2), np.empty(len(starts) * (samples + q) * 2), np.empty(len(starts) * 2), err)
+    err, _ = kernels.rollout_score(G, q, y, u, starts, samples, np.ones(2))
     assert not np.any(np.isfinite(err))
 
 
@@ -489,3 +512,20 @@ def test_validation_scores_equal_a_refit_on_each_fold_normalised_over_the_traini
             predicted, measured = run_rollouts(a, b, delay_states(y, starts, q), y, u - u_bar, starts, horizon)
             folds.append(np.mean(nmae(predicted, measured, scale)))
         assert c["validation_nmae"][i] == pytest.approx(np.mean(folds), rel=1e-8)
+
+
+def test_three_outputs_take_lapacks_spectral_radius_in_the_kernels():
+    """With more than two outputs the kernels' polynomial radius does not apply: every combination's
+    radius comes from LAPACK (kernels.score_rows fills them in) and equals the refit's."""
+    base = delay_system_flight(100.0, seed=4)
+    rng = np.random.default_rng(4)
+    table = base.data.assign(ve=0.5 * base.data["vn"] + 0.002 * rng.standard_normal(len(base.data)))
+    flight = Flight(table, base.meta)
+    outputs = ("vn", "swing_n", "ve")
+    result = run([flight], ["f"], SearchSpec("dmdc", (2, 3), RankRange(2, 5), (30.0,), outputs, ("an_sp",)))
+    c = result.columns
+    assert len(c["delays"]) == 8 and np.all(np.isfinite(c["max_eigenvalue_magnitude"]))
+    for i in range(len(c["delays"])):
+        model = identify(flight, "dmdc", int(c["delays"][i]), int(c["rank"][i]), outputs=list(outputs),
+                         train_samples=int(c["train_samples"][i]))
+        np.testing.assert_allclose(c["max_eigenvalue_magnitude"][i], model.eigenvalue_magnitudes[0], rtol=1e-9)

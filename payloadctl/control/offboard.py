@@ -385,12 +385,14 @@ def identification_worker(jobs, results) -> None:
     busy machine) happens during the flight's first 15 s, not in its first identification."""
     import numba
 
+    from ..models import native
     from ..numerics import single_threaded_blas
     from .condensed import design_of
     from .inflight import identify_for_control
     from .solver import MPCSolver
 
     numba.set_num_threads(1)  # the other core stays the tick's
+    native.set_threads(1)
     with single_threaded_blas():
         from ..sim import SimParams, random_step_schedule, simulate
 

@@ -1,5 +1,5 @@
 """Scoring one training length: every (delays, rank) combination's NMAE and spectral radius, in
-the compiled kernels, work split into segments of consecutive ranks over numba's threads."""
+the compiled kernels, work split into segments of consecutive ranks over the kernels' threads."""
 
 from __future__ import annotations
 
@@ -11,9 +11,10 @@ import numpy as np
 from ...errors import WindowError
 from ...numerics import single_threaded_blas
 from ..methods import METHODS, method_of
+from .. import native
 from . import kernels
 from .factors import _ranks_for
-from .grid import RankRange, ScoringWindow, SearchSpec, Unit
+from .grid import ScoringWindow, SearchSpec, Unit
 
 @dataclass
 class Scores:
@@ -37,21 +38,21 @@ def segments(delays: list[int], ranks_by_q: dict[int, list[int]], ny: int, sampl
     spread them over `bins` threads, longest first onto the least loaded bin (by a cost model that
     counts the eigenvalues only where they are computed).
 
-    Returns (pair, first, last, bin_start): segment h covers combinations first[h]..last[h] of delay
-    index pair[h]; segments are ordered by bin, bin b holding bin_start[b]..bin_start[b + 1].
+    Returns (first, last, bin_start): segment h covers combinations first[h]..last[h] (of one delay
+    count); segments are ordered by bin, bin b holding bin_start[b]..bin_start[b + 1].
     """
     # measured cost per combination [ns]: rollout steps (a fixed part, then the delay window) and,
     # where computed, the eigenvalues (Aberth sweeps, ~ (ny q)^2)
     cost = {q: samples * rollouts * (7.9 + 0.085 * ny * ny * q) + eigenvalues * 24.0 * (ny * q) ** 2 for q in delays}
     pieces, offset = [], 0
-    for j, q in enumerate(delays):
+    for q in delays:
         n = len(ranks_by_q[q])
         parts = -(-n // SEGMENT)
         size, longer = divmod(n, parts)  # the first `longer` parts are one longer (as np.array_split)
         for i in range(parts):
             first = offset + i * size + min(i, longer)
             length = size + (i < longer)
-            pieces.append((cost[q] * length, j, first, first + length))
+            pieces.append((cost[q] * length, first, first + length))
         offset += n
     load, assigned = [0.0] * max(bins, 1), [[] for _ in range(max(bins, 1))]
     for k in sorted(range(len(pieces)), key=lambda k: (-pieces[k][0], k)):
@@ -61,20 +62,20 @@ def segments(delays: list[int], ranks_by_q: dict[int, list[int]], ny: int, sampl
     order = [k for b in assigned for k in sorted(b)]
     as_int = lambda v: np.asarray(v, dtype=np.int64)  # noqa: E731
     bin_start = as_int(np.cumsum([0] + [len(b) for b in assigned]))
-    return (as_int([pieces[k][1] for k in order]), as_int([pieces[k][2] for k in order]),
-            as_int([pieces[k][3] for k in order]), bin_start)
+    return as_int([pieces[k][1] for k in order]), as_int([pieces[k][2] for k in order]), bin_start
 
 
 def score_training_length(method: str, window: ScoringWindow, delays: list[int], ranks, stabilise: bool = True,
-                          largest: int | None = None, eigenvalues: bool = True, bins: int | None = None) -> Scores:
+                          largest: int | None = None, eigenvalues: bool = True, bins: int | None = None,
+                          threads: int | None = None) -> Scores:
     """Score every (delays, rank) combination on one training length.
 
     `ranks(q)` gives the candidate ranks for q as a range (clipped here to what the data matrix allows); `largest`
     the Q of the shared factorisation (pass the grid's largest q when `delays` is part of a grid, so
     every split of the grid gives the same bits). Rows come out ordered by delays, then rank. Without
     `eigenvalues` the spectral radius is left NaN (see `select`, which can evaluate it
-    lazily). `bins`: how many threads share the work (default: numba's thread count; the results do
-    not depend on it). Scores equal fit + rollouts + NMAE of payloadctl.models up to rounding.
+    lazily). `bins`: how many pieces the work is split into (default native.cores()), `threads`: the
+    kernel's threads (default native.threads()); the results depend on neither. Scores equal fit + rollouts + NMAE of payloadctl.models up to rounding.
     """
     method = method_of(method)
     t0 = time.perf_counter()
@@ -94,53 +95,49 @@ def score_training_length(method: str, window: ScoringWindow, delays: list[int],
                      nmae=np.zeros((n, ny)), second=np.zeros(n), radius=np.zeros(n))
         if not n:
             return None
-        dims = np.array([[q, nu + ny * q, max(ranks_by_q[q])] for q in kept], dtype=np.int64)
         starts = np.array([np.asarray(window.starts[q], dtype=np.int64) for q in kept], dtype=np.int64)
-        n_bins = bins
-        if n_bins is None:
-            from numba import get_num_threads
-
-            n_bins = get_num_threads()
-        pair, first, last, bin_start = segments(kept, ranks_by_q, ny, window.samples, starts.shape[1], n_bins,
-                                                bool(eigenvalues))
+        n_bins = native.cores() if bins is None else bins
+        first, last, bin_start = segments(kept, ranks_by_q, ny, window.samples, starts.shape[1], n_bins,
+                                          bool(eigenvalues))
         yt = np.ascontiguousarray(window.y_test, dtype=float)
         ut = np.ascontiguousarray(window.u_test, dtype=float)
         weights = np.ascontiguousarray(window.weights, dtype=float)
-        low = starts.min(axis=1) - (dims[:, 0] - 1)
+        low = starts.min(axis=1) - (np.array(kept) - 1)
         if starts.size and (low.min() < 0 or starts.max() + window.samples > len(yt)):
             raise WindowError("the rollouts do not fit the test window for these delays", "horizon")
-        segs = kernels.Segments(pair, first, last, bin_start, found["p"], np.arange(n, dtype=np.int64))
+        start_row = np.repeat(np.arange(len(kept), dtype=np.int64), [len(ranks_by_q[q]) for q in kept])
+        segs = kernels.Segments(first, last, bin_start)
         test = kernels.TestData(yt, ut, starts, int(window.samples), weights)
         out = kernels.Outputs(found["nmae"], found["second"], found["radius"])
-        return dims, segs, test, bool(eigenvalues), out, bool(stabilise)
+
+        def score(Gs, offset):
+            models = kernels.Models(Gs, offset, found["q"], start_row)
+            kernels.score_rows(models, ny, nu, segs, test, bool(eigenvalues), out, threads)
+
+        return found["q"], found["p"], bool(stabilise), score
 
     method.run_score_kernel(y, u, delays, largest, kernel_args)
     q_col, p_col, nmae, second, radius = (found[k] for k in ("q", "p", "nmae", "second", "radius"))
     return Scores(q_col, p_col, nmae, second, radius, time.perf_counter() - t0)
 
 
-def run_unit(spec: SearchSpec, unit: Unit) -> Scores:
-    """Score one unit with BLAS single-threaded; the kernels parallelise over combinations with
-    numba's threads (which the OpenMP limit of payloadctl.numerics would also cap, hence BLAS only).
+def run_unit(spec: SearchSpec, unit: Unit, threads: int | None = None) -> Scores:
+    """Score one unit with BLAS single-threaded; the kernels parallelise over combinations on
+    `threads` OpenMP threads (default native.threads()).
     Validation units skip the spectral radius: a row's stability is that of its training-span fit."""
     with single_threaded_blas():
         return score_training_length(spec.method, unit.window, unit.delays, spec.ranks, spec.stabilise, unit.largest,
-                                     spec.eigenvalues and unit.fold < 0)
+                                     spec.eigenvalues and unit.fold < 0, threads=threads)
 
 
 #: the one announcement of the first run's compile (docs/api.md)
-FIRST_COMPILE = ("compiling the search kernels (numba, first run only: about 1-3 minutes on 2 cores; "
-                 "cached on disk for every later run)")
+FIRST_COMPILE = native.FIRST_BUILD
 
 
 def kernels_cached() -> bool:
-    """Whether numba's on-disk cache holds any search kernel for the current source (a first run,
-    or a run after the kernels changed, compiles them)."""
-    try:
-        return any(f._cache._cache_file._load_index() for f in vars(kernels).values()
-                   if getattr(f, "py_func", None) is not None and f.py_func.__module__ == kernels.__name__)
-    except Exception:  # numba's cache layout is internal: when it cannot be read, say a compile may come
-        return False
+    """Whether the compiled kernels of the current source are built (a first run, or a run after
+    the kernels changed, compiles them)."""
+    return native.library_path() is not None
 
 
 _WARM: set[str] = set()  # methods whose kernels this process has loaded
@@ -154,18 +151,6 @@ def warm_up(methods=METHODS, announce=None) -> float:
     methods = [m for m in ([methods] if isinstance(methods, str) else methods) if m not in _WARM]
     if not methods:
         return 0.0
-    if not kernels_cached():
-        if announce is None:
-            import logging
-
-            announce = logging.getLogger("payloadctl").warning
-        announce(FIRST_COMPILE)
-    t0 = time.perf_counter()
-    rng = np.random.default_rng(0)
-    y, u = rng.standard_normal((40, 1)), rng.standard_normal((40, 1))
-    window = ScoringWindow(y, u, y, u, {2: np.array([1, 5])}, 4, np.ones(1))
-    for method in methods:
-        score_training_length(method, window, [2], RankRange(2, 2))
-        _WARM.add(method)
-    return time.perf_counter() - t0
-
+    seconds = native.build_seconds(announce)
+    _WARM.update(methods)
+    return seconds

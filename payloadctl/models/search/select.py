@@ -5,11 +5,13 @@ given members, with its input offset and output rows refined)."""
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import partial
 from typing import TYPE_CHECKING
 
 import numpy as np
 
 from ...numerics import single_threaded_blas
+from .. import native
 from .. import protocol as P
 from ..disturbance import DEFAULT_GAIN, DEFAULT_PAST_SECONDS, with_online_offset
 from ..ensemble import average_models, average_rows
@@ -224,12 +226,8 @@ def _score_rows(spec: SearchSpec, G: np.ndarray, u_bar: np.ndarray, window: Scor
     t = np.tile(factors, q)
     Gs = np.ascontiguousarray(np.hstack([G[:, :nu] * factors[:, None], G[:, nu:] * factors[:, None] / t[None, :]]))
     u = np.ascontiguousarray(window.u_test + (window.u_bar - u_bar))
-    starts = np.asarray(window.starts[q], dtype=np.int64)
-    err = np.empty(ny)
-    second = kernels._rollouts(Gs, q, np.ascontiguousarray(window.y_test), u, starts, int(window.samples),
-                               np.ascontiguousarray(window.weights), np.empty(len(starts) * (window.samples + q) * ny),
-                               np.empty(len(starts) * ny), err)
-    return err, second
+    return kernels.rollout_score(Gs, q, window.y_test, u, np.asarray(window.starts[q], dtype=np.int64),
+                                 int(window.samples), window.weights)
 
 
 def ensemble(result: SearchResult, flights, validate_on=None, scope: str | None = None, bands: int = ENSEMBLE_BANDS,
@@ -261,10 +259,12 @@ def ensemble(result: SearchResult, flights, validate_on=None, scope: str | None 
     with single_threaded_blas():
         def fitted(flight):
             u_bar = scoring_window(flight, spec, max(result.lengths)).u_bar
-            return {i: identify(flight, spec.method, *combo(i)[:2], outputs=list(spec.outputs), inputs=list(spec.inputs),
-                                protocol=spec.protocol, test_seconds=spec.test_seconds, train_samples=combo(i)[2],
-                                stabilise=spec.stabilise, scaling=spec.scaling, u_bar=u_bar)
-                    for i in candidates}
+            fits = native.parallel_map([partial(identify, flight, spec.method, *combo(i)[:2], outputs=list(spec.outputs),
+                                                inputs=list(spec.inputs), protocol=spec.protocol,
+                                                test_seconds=spec.test_seconds, train_samples=combo(i)[2],
+                                                stabilise=spec.stabilise, scaling=spec.scaling, u_bar=u_bar)
+                                        for i in candidates])
+            return dict(zip(candidates, fits))
 
         first = fitted(flights[0])
         kept = []
@@ -275,31 +275,33 @@ def ensemble(result: SearchResult, flights, validate_on=None, scope: str | None 
         val, val2, test, test2, per_output = [], [], [], [], []
         for k, flight in enumerate(flights):
             models = first if k == 0 else fitted(flight)
-            model = average_models([models[i] for i in kept])
-            if refine != "none":
-                model = refine_offset(model, flight, spec.horizon_seconds)
-            if refine == "rows":
-                model = refine_rows(model, flight, radius_limit, spec.horizon_seconds)
-            if online is not None:
-                model = with_online_offset(model, flight, *online)
-            if k == 0:
-                chosen = model
-            pred = score_model(model, flight, n_rollouts=spec.rollouts, horizon_seconds=spec.horizon_seconds)
-            runs = nmae_per_run(pred.predicted, pred.measured, pred.scale).mean(axis=1)
-            test.append(runs.mean())
-            test2.append(np.mean(runs * runs))
-            per_output.append(pred.nmae)
+
+            def on_flight(models, flight):
+                """The pick on this flight: averaged, refined on its training window, scored on its test window."""
+                model = average_models([models[i] for i in kept])
+                if refine != "none":
+                    model = refine_offset(model, flight, spec.horizon_seconds)
+                if refine == "rows":
+                    model = refine_rows(model, flight, radius_limit, spec.horizon_seconds)
+                if online is not None:
+                    model = with_online_offset(model, flight, *online)
+                pred = score_model(model, flight, n_rollouts=spec.rollouts, horizon_seconds=spec.horizon_seconds)
+                runs = nmae_per_run(pred.predicted, pred.measured, pred.scale).mean(axis=1)
+                return model, runs.mean(), np.mean(runs * runs), pred.nmae
+
             windows = {}
             for fold, js, window in validation_windows(flight, spec, result.lengths, validate_on):
                 for j in js:
                     windows[fold, j] = window
-            for fold in sorted({f for f, _ in windows}):
+            every = P.samples_for(OFFSET_EVERY_SECONDS, flight.ts)
+
+            def on_fold(fold, windows, every):
+                """The members refitted on this fold's fit window, averaged, refined there, scored on validation."""
                 u_bar = windows[fold, len(result.lengths) - 1].u_bar
                 G = average_rows(_member_rows(spec, {j: windows[fold, j] for j in range(len(result.lengths))},
                                               [(*combo(i)[:2], result.lengths.index(combo(i)[2])) for i in kept],
                                               factors, u_bar))
                 fit = windows[fold, len(result.lengths) - 1]
-                every = P.samples_for(OFFSET_EVERY_SECONDS, flights[k].ts)
                 if refine != "none":
                     u_bar = u_bar + offset_correction(G, fit.y_train / factors, fit.u_train + (fit.u_bar - u_bar),
                                                       fit.samples, every)
@@ -308,8 +310,19 @@ def ensemble(result: SearchResult, flights, validate_on=None, scope: str | None 
                                            every, radius_limit)
                     u_bar = u_bar + d
                 err, second = _score_rows(spec, G, u_bar, windows[fold, 0], factors)
-                val.append(err.mean())
-                val2.append(second)
+                return err.mean(), second
+
+            (model, mean, moment, nmae), *scored = native.parallel_map(
+                [partial(on_flight, models, flight)]
+                + [partial(on_fold, fold, windows, every) for fold in sorted({f for f, _ in windows})])
+            if k == 0:
+                chosen = model
+            test.append(mean)
+            test2.append(moment)
+            per_output.append(nmae)
+            for mean, moment in scored:
+                val.append(mean)
+                val2.append(moment)
     v, t = float(np.mean(val)), float(np.mean(test))
     return Ensemble(kept, chosen, v, float(_spread(v, np.mean(val2))), t, float(_spread(t, np.mean(test2))),
                     np.mean(per_output, axis=0))
