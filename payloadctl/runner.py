@@ -77,6 +77,9 @@ class Runner:
                                  document["model"].get("states"))
         self.A, self.B, self.C, self.output_to_state = self.model.A, self.model.B, self.model.C, self.model.output_to_state
         self.gain = np.asarray(document["estimator"]["gain"], dtype=float)
+        #: the estimator step x = (I - L C) (A x + B (u - u_bar)) + L y as one matrix on (x, u - u_bar, y)
+        correct = np.eye(self.A.shape[0]) - self.gain @ self.C
+        self._estimator = np.ascontiguousarray(np.hstack([correct @ self.A, correct @ self.B, self.gain]))
         self.u_bar = np.asarray(document["u_bar"], dtype=float)
         self.nu = len(self.inputs)
         self.velocity_outputs = list(document["roles"]["velocity_outputs"])
@@ -84,7 +87,7 @@ class Runner:
         #: from the present generator value toward the reference, previewed over the horizon
         self.reference_accel = (document.get("reference") or {}).get("acceleration_mps2")
         self.mpc = MPCSolver(design, document["solver"]["settings"], path)
-        self.qp, self.solver = self.mpc.qp, self.mpc.solver
+        self.qp = self.mpc.qp
         #: the ramp's reach a k ts [m/s] at steps k = 1..N of the horizon (None: the reference held)
         self.reach = (None if self.reference_accel is None
                       else float(self.reference_accel) * self.ts * np.arange(1, self.qp.horizon + 1)[:, None])
@@ -92,7 +95,7 @@ class Runner:
         self.swing = swing_observer(document, self.ts)  # None: the swing comes from a sensor
         self.reset()
         if self_test:
-            self._self_test(float(document["solver"]["self_test_tolerance"]))
+            self.mpc.self_test(document["self_tests"], float(document["solver"]["self_test_tolerance"]))
 
     #: what `command` returns: acceleration setpoints (a ShaperRunner's are velocity setpoints)
     setpoint = "acceleration"
@@ -128,6 +131,11 @@ class Runner:
         self.generator = None
         self.last_command = self.u_bar.copy()
         self.mpc.status, self.mpc.iterations = None, 0
+
+    @property
+    def solver(self):
+        """The QP in OSQP (`MPCSolver.solver`)."""
+        return self.mpc.solver
 
     @property
     def status(self) -> str | None:
@@ -175,14 +183,13 @@ class Runner:
             y = np.array([measurement[name] for name in self.outputs], dtype=float)
         else:
             y = np.asarray(measurement, dtype=float)
-        if not np.all(np.isfinite(y)):
+        if not np.isfinite(y).all():
             raise DataError(f"non-finite measurement {dict(zip(self.outputs, y.tolist()))}", self.path)
         y = y * self.scale
         if self.state is None:
             self.state = self.output_to_state @ y
-        else:
-            pred = self.A @ self.state + self.B @ (self.last_command - self.u_bar)
-            self.state = pred + self.gain @ (y - self.C @ pred)
+        else:  # predict with the last command, correct with y (pred + L (y - C pred), folded)
+            self.state = self._estimator @ np.concatenate((self.state, self.last_command - self.u_bar, y))
         return self.state
 
     def trajectory(self, reference) -> np.ndarray:
@@ -205,7 +212,7 @@ class Runner:
             return r
         if self.generator is None:
             self.generator = (self.C @ self.state)[self.velocity_outputs]
-        ramp = self.generator + np.clip(r - self.generator, -self.reach, self.reach)
+        ramp = self.generator + np.minimum(np.maximum(r - self.generator, -self.reach), self.reach)
         self.generator = ramp[0]
         return ramp
 
@@ -229,6 +236,10 @@ class Runner:
         y = measurement if isinstance(measurement, dict) else dict(zip(self.outputs, np.asarray(measurement, dtype=float)))
         _check_signals(self.limits, {**{name: y[name] for name in self.outputs},
                                      **dict(zip(self.references, np.ravel(reference)))}, self.path)
+        return self._checked_tick(measurement, reference)
+
+    def _checked_tick(self, measurement, reference) -> np.ndarray:
+        """`tick` on signals already checked (`command` checks them all at once)."""
         x = self.update_state(measurement)
         u = self.solve(x, self.trajectory(reference), self.last_command)
         self.last_command = self.limits.bound_acceleration(u, self.last_command, self.ts)
@@ -251,23 +262,11 @@ class Runner:
         """
         _check_signals(self.limits, signals, self.path)
         if self.swing is not None:
-            signals = {**signals, **self.swing.signals(signals)}
-        u = self.tick(signals, [signals[name] for name in self.references])
+            estimated = self.swing.signals(signals)
+            _check_signals(self.limits, estimated, self.path)
+            signals = {**signals, **estimated}
+        u = self._checked_tick(signals, [signals[name] for name in self.references])
         return dict(zip(self.inputs, u.tolist()))
-
-    def _self_test(self, tolerance: float) -> None:
-        for i, case in enumerate(self.document["self_tests"]):
-            self.mpc.cold_start()
-            got = self.solve(case["state"], case["reference"], case["previous_input"])
-            want = np.asarray(case["expected_command"])
-            if not np.allclose(got, want, rtol=0.0, atol=tolerance):
-                raise DataError(
-                    f"self-test {i} failed: command {got.tolist()} differs from the expected "
-                    f"{want.tolist()} by more than {tolerance} m/s^2",
-                    self.path,
-                )
-        self.mpc.cold_start()
-
 
 
 class ShaperRunner:

@@ -150,7 +150,7 @@ def simulate_command(
     if probe_every is not None and not identify_in_flight:
         raise UsageError("--probe-every needs --identify-in-flight")
     _check_inflight(identify_in_flight, engage_below, identify_every, inflight_log, controller_file, mavlink,
-                    change_at, change_length, change_mass)
+                    change_at, change_length, change_mass, probe_every)
     if scenario not in (None, "disturbance"):
         raise UsageError(f"--scenario must be 'disturbance', got {scenario!r}")
     if scenario is not None and schedule_file is not None:
@@ -201,7 +201,9 @@ def simulate_command(
 
     hook = None
     if mavlink is not None:
-        result = fly_over_mavlink(params, schedule, duration, seed, mavlink, speed_up, offboard_loss, peer_timeout)
+        with options({"duration": "--duration", "change_at": "--change-at"}):
+            result = fly_over_mavlink(params, schedule, duration, seed, mavlink, speed_up, offboard_loss, peer_timeout,
+                                      payload_change)
     elif identify_in_flight:
         from ..control.inflight import HandoverSettings, InflightHook
 
@@ -274,19 +276,18 @@ COMPARE_NAMES = ("pid", "zv", "zvd", "two-mode")
 
 
 def _check_inflight(identify: bool, engage_below, identify_every, log, controller, mavlink, change_at, change_length,
-                    change_mass) -> None:
+                    change_mass, probe_every) -> None:
     """The in-flight and payload-change options, checked before any work."""
     if not identify and (engage_below is not None or identify_every != 5.0 or log is not None):
         raise UsageError("--engage-below, --identify-every and --log need --identify-in-flight")
     if identify and controller is not None:
         raise UsageError("--identify-in-flight and --controller exclude each other (the controller is made in flight)")
-    if identify and mavlink is not None and (engage_below is not None or identify_every != 5.0 or log is not None):
-        raise UsageError("with --mavlink the peer identifies: give --engage-below, --identify-every and --log to "
-                         "run-controller --identify-in-flight")
+    if identify and mavlink is not None and (engage_below is not None or identify_every != 5.0 or log is not None
+                                             or probe_every is not None):
+        raise UsageError("with --mavlink the peer identifies: give --engage-below, --identify-every, --probe-every and "
+                         "--log to run-controller --identify-in-flight")
     if (change_at is None) != (change_length is None and change_mass is None):
         raise UsageError("--change-at takes --change-length and/or --change-mass (and they need --change-at)")
-    if change_at is not None and mavlink is not None:
-        raise UsageError("--change-at flies in process, not with --mavlink")
 
 
 def _inflight_text(report: dict) -> str:
@@ -368,9 +369,10 @@ def check_vehicle_link(connect: str, speed_up: float, offboard_loss: float, peer
 
 
 def fly_over_mavlink(params, schedule, duration: float, seed: int, connect: str, speed_up: float,
-                     offboard_loss: float, peer_timeout: float):
+                     offboard_loss: float, peer_timeout: float, payload_change=None):
     """The simulated flight as a PX4-like vehicle on `connect` (sim.mavlink_vehicle), with its
-    MAVLink record in the result; mode changes are reported on stderr as they happen."""
+    MAVLink record in the result (and the payload changed mid-flight as `payload_change` says: sim.simulate's);
+    mode changes are reported on stderr as they happen."""
     from ..sim import simulate
     from ..sim.mavlink_vehicle import MavlinkVehicle
 
@@ -381,7 +383,7 @@ def fly_over_mavlink(params, schedule, duration: float, seed: int, connect: str,
         info(f"vehicle on {vehicle.address}: waiting up to {peer_timeout:g} s for a peer HEARTBEAT")
         vehicle.wait_for_peer(peer_timeout)
         info(f"peer connected: flying {duration:g} s at {speed_up:g}x real time in POSCTL")
-        result = simulate(params, schedule, duration, seed, controller=vehicle)
+        result = simulate(params, schedule, duration, seed, controller=vehicle, payload_change=payload_change)
     vehicle.record(result)
     info(f"flight over: {vehicle.received} setpoints taken, {sum(vehicle.rejected.values())} refused, "
          f"final mode {result.truth['mavlink']['final_mode']}, worst lag behind the clock {1e3 * vehicle.worst_lag_s:.1f} ms")
