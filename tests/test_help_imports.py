@@ -68,6 +68,12 @@ def test_a_command_s_unset_and_plain_options_skip_typer_s_pydantic_coercion(tmp_
              f"    main(sys.argv[1:])\n"
              "except SystemExit as exc:\n"
              "    print('exit', exc.code, 'pydantic' in sys.modules)\n")
+    import typer
+
+    from payloadctl.cli import TYPER_COERCION_VERSION
+
+    if not typer.__version__.startswith(TYPER_COERCION_VERSION):
+        pytest.skip(f"typer {typer.__version__}: its own coercion (the shortcut is for {TYPER_COERCION_VERSION}x)")
     missing = tmp_path / "absent.parquet"
 
     def probe_run(*extra):

@@ -46,12 +46,18 @@ COMMANDS = {
 }
 
 
+#: the typer release series whose private coercion API `_plain_coercion` was written and tested against
+TYPER_COERCION_VERSION = "0.29."
+
+
 def _plain_coercion() -> None:
     """Let typer skip its pydantic coercion where it would hand the value back as it is: an option
     left unset (None), a str, int or float value of exactly its annotated type (a default) and a
     Path or list of Paths (made Paths, then typer's own path checks). Any other value still goes
     through typer's adapter, built when first needed. Typer builds one pydantic adapter per option
     on every call (28 for `search`, 0.12 s with pydantic's import); the values are the same."""
+    if not typer.__version__.startswith(TYPER_COERCION_VERSION):  # other internals: typer's own coercion
+        return
     try:
         from typer._coercion import build_runtime_param
         from typer._param_types import coerce_cli_path
