@@ -49,8 +49,11 @@ def cli(*args, **kw):
 def _with_path(tree: str | None) -> dict:
     """The arguments that run the CLI from `tree` (a checkout's root) instead of this one: its
     PYTHONPATH, and that folder as the working directory (`python -m` puts the working directory
-    before PYTHONPATH: run from another checkout's root, it would time that one); {}: as is."""
-    return {} if tree is None else {"env": {**os.environ, "PYTHONPATH": tree}, "cwd": tree}
+    before PYTHONPATH: run from another checkout's root, it would time that one). Either way Python
+    may cache its bytecode, as an installed copy does (an inherited PYTHONDONTWRITEBYTECODE would
+    recompile every module on every call, tens of ms that no user pays)."""
+    env = {k: v for k, v in os.environ.items() if k != "PYTHONDONTWRITEBYTECODE"}
+    return {"env": env} if tree is None else {"env": {**env, "PYTHONPATH": tree}, "cwd": tree}
 
 
 def refit_noise(flight, method, model, cols, i) -> float:
@@ -256,18 +259,20 @@ def main() -> None:
     trees = {"": None} if args.before is None else {"before ": str(Path(args.before).resolve()), "after ": str(ROOT)}
     for select in ("", "best"):
         extra = ["--select", select] if select else []
-        timed = {}
+        timed, walls = {}, {label: [] for label in trees}
         for tree in trees.values():
             cli(*cmd, *extra, **_with_path(tree))  # warm the compile cache
-        for _ in range(3):  # interleaved, so that both trees see the same machine
+        for _ in range(5):  # interleaved, so that both trees see the same machine
             for label, tree in trees.items():
                 t0 = time.perf_counter()
                 summary = json.loads(cli(*cmd, *extra, **_with_path(tree)).stdout)
-                if time.perf_counter() - t0 < timed.get(label, (np.inf,))[0]:
-                    timed[label] = (time.perf_counter() - t0, summary)
-        for label, (whole, summary) in timed.items():
-            print(f"{label}whole `payloadctl search{' --select ' + select if select else ''}` call (warm cache, best of 3): "
-                  f"{whole:6.3f} s   (reported compute {summary['seconds']:.3f} s, compile/load {summary['compile_seconds']:.3f} s)")
+                walls[label].append(time.perf_counter() - t0)
+                if walls[label][-1] <= min(walls[label]):
+                    timed[label] = summary
+        for label, summary in timed.items():
+            print(f"{label}whole `payloadctl search{' --select ' + select if select else ''}` call (warm caches, 5 runs): "
+                  f"best {min(walls[label]):6.3f} s, median {np.median(walls[label]):6.3f} s   (reported compute "
+                  f"{summary['seconds']:.3f} s, compile/load {summary['compile_seconds']:.3f} s)")
 
     if args.thesis_grid:
         lengths = ",".join(str(5 * k) for k in range(1, 25))
