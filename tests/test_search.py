@@ -209,7 +209,8 @@ def test_cli_model_bytes_jobs_dask_and_clipping(tmp_path):
     assert sel["test_nmae"] == sel["nmae_mean"] == pytest.approx(
         rows["nmae_mean"][(rows["delays"] == sel["delays"]) & (rows["rank"] == sel["rank"])
                           & (rows["train_samples"] == sel["train_samples"])].item(), rel=1e-15)
-    run_cli(*args, "--select", "elbow", "-o", tmp_path / "two.parquet", "--jobs", "2")
+    # --method left out: dmdc, the default (the same bytes)
+    run_cli(*args[:2], *args[4:], "--select", "elbow", "-o", tmp_path / "two.parquet", "--jobs", "2")
     run_cli(*args, "--select", "elbow", "-o", tmp_path / "dask.parquet", "--scheduler", "local", "--jobs", "2")
     reference = (tmp_path / "one.parquet").read_bytes()
     assert (tmp_path / "two.parquet").read_bytes() == reference

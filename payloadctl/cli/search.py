@@ -49,7 +49,7 @@ def parse_range(text: str, option: str, allow_q: bool = False) -> tuple[list[int
 def search_command(
     tables: list[Path] = reads(typer.Argument(..., help="Smoothed flight table(s) (.parquet); several are scored per flight and pooled (mean NMAE).")),
     output: Path = output_option("Search table to write (.parquet, schema payloadctl.search): one row per flight and combination.", parquet=True),
-    method: str = typer.Option(..., "--method", help="dmdc (eqs. 4.4-4.10) or havok (eqs. 4.11-4.18)."),
+    method: str = typer.Option("dmdc", "--method", help="dmdc (eqs. 4.4-4.10) or havok (eqs. 4.11-4.18); default dmdc, as `report` searches."),
     delays: str = typer.Option(None, "--delays", help="Delay counts q [samples]: LOW:HIGH, LOW:HIGH:STEP or a comma list. Default by the windows rule: 2:60, the 60 scaled on flights under 90 s."),
     rank: str = typer.Option("2:60", "--rank", help="SVD ranks p: LOW:HIGH (HIGH may be q: p <= q, the thesis's range), clipped per q to what the data matrix allows."),
     train_seconds: str = typer.Option(None, "--train-seconds", help="Training lengths [s], comma-separated; longer than the flight holds after the test window is clipped. Default by the windows rule: 30,60,90,120, scaled on flights under 90 s."),
