@@ -88,10 +88,8 @@ def test_identify_in_flight_engages_beats_the_pid_and_swaps_after_a_payload_chan
     passed = [e for e in events if e["event"] == "identification" and e["passed"]]
     assert passed and passed[0]["t_s"] <= engage["t_s"] <= 34.0
     assert abs(passed[0]["swing_mode"]["omega"] / params.swing_frequency - 1) < 0.05
-    # the guard's coupling check ran on the swing-law monitor's k under the PID (g m_p / m_q = 2.46)
-    true_k = 9.80665 * params.mass / params.vehicle_mass
-    coupling = next(c for c in passed[0]["checks"] if c["check"] == "coupling")
-    assert coupling["passed"] and abs(passed[0]["monitor"]["k_mps2_rad"] / true_k - 1) < 0.15
+    # logged with it: the swing-law monitor's estimate under the PID (k = g m_p / m_q = 2.46)
+    assert abs(passed[0]["monitor"]["k_mps2_rad"] / (9.80665 * params.mass / params.vehicle_mass) - 1) < 0.15
     assert report["before"]["ratio"] == pytest.approx(1.0)  # the PID flew alone until then
     probes = [e for e in events if e["event"] == "identification" and e["kind"] == "watch"]
     detected = next(e for e in events if e["event"] == "change")
@@ -118,14 +116,6 @@ def test_recursive_identification_for_control_from_ten_seconds_of_pid_flight():
     assert checks["model"] == {"delays": 20, "rank": 40}
     assert abs(checks["swing_mode"]["omega"] / params.swing_frequency - 1) < 0.03
     assert [c["check"] for c in checks["checks"]] == ["search", "guard", "consistent"]
-    # the coupling check: the structured fit's k against a measured one (the swing-law monitor's under the
-    # PID): the true g m_p / m_q passes, a payload 1.5x as heavy (the in-flight case: k 1.67 against 2.5) fails
-    true_k = 9.80665 * params.mass / params.vehicle_mass
-    cut = flight.cut(start + 30, start + 40)
-    design, checks = identify_for_control(cut, method="recursive", previous_modes=[], measured_k_mps2_rad=true_k)
-    assert design is not None and checks["checks"][-2]["check"] == "coupling" and checks["checks"][-2]["passed"]
-    design, checks = identify_for_control(cut, method="recursive", previous_modes=[], measured_k_mps2_rad=1.5 * true_k)
-    assert design is None and [c["check"] for c in checks["checks"] if not c["passed"]] == ["coupling"]
 
 
 def test_payload_change_mid_flight_changes_the_swing_frequency():

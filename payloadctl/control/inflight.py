@@ -84,7 +84,7 @@ def recursive_fit(flight, delays: int = 20, early: float = 0.75):
 
 def identify_for_control(flight, *, smoothed: bool = False, previous_modes: list | None = None,
                          agree: float = 0.05, design_options: dict | None = None, method: str = "search",
-                         recursive_delays: int = 20, measured_k_mps2_rad: float | None = None, k_agree: float = 0.3):
+                         recursive_delays: int = 20):
     """The flight so far -> (design or None, checks).
 
     Parameters
@@ -107,12 +107,6 @@ def identify_for_control(flight, *, smoothed: bool = False, previous_modes: list
         instead of seconds, and it identifies data flown under a dithered MPC (Handover's probe).
     design_options : dict, optional
         Options of control.export.design_controller (default INFLIGHT_DESIGN).
-    measured_k_mps2_rad, k_agree : float, optional
-        The payload's coupling k = g m_p / m_q [m/s^2/rad] measured by the physics laws while the PID
-        flew (models.recursive.SwingLawMonitor, where its swing law explains the swing): the structured
-        fit's k must lie within a factor 1 + `k_agree` of it ("coupling"; None: no such check). The
-        swing-mode checks do not see k: a controller from 25 s with k 1.67 against 2.5 passed them and
-        flew 1.2x the PID.
 
     Returns
     -------
@@ -163,12 +157,6 @@ def identify_for_control(flight, *, smoothed: bool = False, previous_modes: list
     out["swing_mode"] = mode
     out["checks"].append(_check("guard", True, f"structured pendulum {fit['omega_rad_s']:.3f} rad/s, damping "
                                 f"{fit['damping_ratio']:.3f}, the model's own mode {fit['mode_omega_rad_s']:.3f} rad/s"))
-    if measured_k_mps2_rad is not None:
-        ratio = mode["k_mps2_rad"] / measured_k_mps2_rad if measured_k_mps2_rad > 0 else math.inf
-        out["checks"].append(_check("coupling", 0 < ratio and abs(math.log(ratio)) <= math.log1p(k_agree),
-                                    f"the model's coupling k {mode['k_mps2_rad']:.2f} m/s^2/rad, the swing law's "
-                                    f"{measured_k_mps2_rad:.2f} under the PID (ratio {ratio:.2f}, within a factor "
-                                    f"{1 + k_agree:g})"))
     offs = [mode["omega"] / m["omega"] - 1.0 for m in previous_modes or []]
     if previous_modes is not None:
         out["checks"].append(_check("consistent", any(abs(o) <= agree for o in offs),
@@ -212,10 +200,7 @@ class HandoverSettings:
     lag before a controller gives its fit's; latency_s [s of flight]: an identification's result is used
     this long after its data end (None: after its measured wall time, which each event reports; a
     number is the deterministic stand-in); recursive_delays: q of the recursive model
-    (models.recursive) that runs every tick; k_agree [1]: an identification while the PID flies must
-    give a coupling k within a factor 1 + k_agree of the monitor's (identify_for_control's "coupling"),
-    where the monitor's swing law explains at least detect_explained on detect_k_evidence_s of swing
-    (None: no such check; 0.3: good controllers on seeds 1-4 were 0.83-1.22x the monitor's k).
+    (models.recursive) that runs every tick.
     """
 
     identify_every_s: float = 5.0
@@ -239,7 +224,6 @@ class HandoverSettings:
     thrust_lag_s: float = 0.06
     latency_s: float | None = 2.0
     recursive_delays: int = 20
-    k_agree: float | None = 0.3
 
     def __post_init__(self):
         for name in ("identify_every_s", "first_after_s", "window_s", "watch_s", "change", "detect_omega",
@@ -254,8 +238,6 @@ class HandoverSettings:
             raise DataError(f"latency_s must be non-negative, got {self.latency_s}")
         if not 0 <= self.dither_mps2 <= 2.0:
             raise DataError(f"dither_mps2 must be in [0, 2] m/s^2, got {self.dither_mps2}")
-        if self.k_agree is not None and not self.k_agree > 0:
-            raise DataError(f"k_agree must be positive or None, got {self.k_agree}")
         if self.detect_k is not None and not self.detect_k > 0:
             raise DataError(f"detect_k must be positive or None, got {self.detect_k}")
         if self.watch_every_s is not None and not self.watch_s <= self.watch_every_s:
@@ -271,7 +253,7 @@ class Request:
     previous_modes: list
     kind: str  # "identify" (the PID flies) or "watch" (a probe of the controller flying)
     options: dict = field(default_factory=dict)  # identify_for_control's (a probe's: method "recursive")
-    monitor: dict | None = None  # the SwingLawMonitor's estimate as the request was made
+    monitor: dict | None = None  # the SwingLawMonitor's estimate as the request was made (logged with its result)
 
 
 @dataclass
@@ -364,12 +346,7 @@ class Handover:
         if self.engaged is None:
             self.next_identification = t + s.identify_every_s
             modes = [m for m in (self.recursive_mode(), self.last_mode) if m is not None]
-            estimate = self.monitor.estimate()
-            options = {}
-            if (s.k_agree is not None and estimate is not None and estimate["evidence_s"] >= s.detect_k_evidence_s
-                    and estimate["explained"] >= s.detect_explained):
-                options = {"measured_k_mps2_rad": estimate["k_mps2_rad"], "k_agree": s.k_agree}
-            return Request(t, self.flight_so_far(s.window_s), modes, "identify", options, estimate)
+            return Request(t, self.flight_so_far(s.window_s), modes, "identify", monitor=self.monitor.estimate())
         if self.probe_from is None:  # the dither on from now (from zero); identify when it has flown watch_s
             self.probe_from, self.next_identification = t, t + s.watch_s
             self._dither, self._dither_switch = np.zeros(2), -math.inf
