@@ -18,7 +18,6 @@ import math
 import sys
 import time
 
-import numpy as np
 
 import payloadctl as pc
 from payloadctl.control import structured

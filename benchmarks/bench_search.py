@@ -59,7 +59,7 @@ def _with_path(tree: str | None) -> dict:
 def refit_noise(flight, method, model, cols, i) -> float:
     """How much the straightforward refit itself moves when its SVD is taken of the transpose
     (mathematically the same model): the rounding floor of any comparison."""
-    from payloadctl.models import dmdc, havok
+    from payloadctl.models import dmdc
     from payloadctl.models.fitting import identify
     from payloadctl.models.prediction import score
 

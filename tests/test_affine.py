@@ -72,11 +72,11 @@ def test_fit_dmdc_disturbance_affine_writes_the_offset_that_carries_it(tmp_path,
     np.testing.assert_allclose(affine.B[:2] @ d["offset_change"] + d["c"], d["uncarried"], atol=1e-12)
     assert abs(d["offset_change"][0]) > 1e-3 and not np.allclose(affine.A, plain.A)
     # on its training data the stored model's mean one-step error is what the offset leaves of c
-    from payloadctl.models.refinement import _training_arrays
+    from payloadctl.models.refinement import training_arrays
     from payloadctl.models.rollout import delay_embedding
     from payloadctl.store.flight import read_flight
 
-    y, u = _training_arrays(affine, read_flight(table), "the test")
+    y, u = training_arrays(affine, read_flight(table), "the test")
     x = delay_embedding(y[:-1], affine.delays)
     error = y[affine.delays:] - x @ affine.A[:2].T - u[affine.delays - 1:-1] @ affine.B[:2].T
     np.testing.assert_allclose(error.mean(axis=0), d["uncarried"], rtol=1e-6, atol=1e-12)

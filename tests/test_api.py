@@ -54,7 +54,6 @@ def test_the_tour_is_short_and_imports_only_the_public_api():
 def test_the_tour_gives_the_search_commands_values(tour, tmp_path):
     """The tour's pick, refit and score are what `search --select best` reports and writes."""
     from payloadctl.cli import main
-    from payloadctl.store.model import model_bytes
 
     pick, model, table = tour["pick"], tour["model"], tour["table"]
     assert len(table) == len(tour["found"].result.columns["delays"]) and set(table["flight"]) == {"flight0"}

@@ -65,7 +65,7 @@ def test_a_command_s_unset_and_plain_options_skip_typer_s_pydantic_coercion(tmp_
     probe = ("import sys\n"
              "from payloadctl.cli import main\n"
              "try:\n"
-             f"    main(sys.argv[1:])\n"
+             "    main(sys.argv[1:])\n"
              "except SystemExit as exc:\n"
              "    print('exit', exc.code, 'pydantic' in sys.modules)\n")
     import typer

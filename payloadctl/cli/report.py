@@ -24,7 +24,7 @@ from ..errors import DataError, PayloadctlError
 from .app import app
 from .common import JSON_OPTION, emit, err_console, input_path, positive, progress, reads, writes
 
-from .report_files import ARTEFACTS, CURVE_ACCELS, EXTRA, REPORT_FILES
+from .report_files import ARTEFACTS, CURVE_ACCELS, EXTRA
 
 #: the closed-loop check flown in simulation: 40 s of 2-3 m/s steps (seed 7), then the disturbance scenario
 STEPS = ("--duration", "40", "--seed", "7", "--min-step", "2", "--max-step", "3")

@@ -67,11 +67,11 @@ def with_affine_term(model, flight):
     from .fitting import unscale
     from .methods import method_of
     from .metrics import output_range
-    from .refinement import _training_arrays
+    from .refinement import training_arrays
 
     if model.method != "dmdc":
         raise DataError(f"the affine term is a DMDc fit's, not {model.method}'s")
-    y, u = _training_arrays(model, flight, "the affine DMDc fit")
+    y, u = training_arrays(model, flight, "the affine DMDc fit")
     factors = np.asarray(model.options["output_factors"], dtype=float)
     with single_threaded_blas():
         a_scaled, b_scaled, singular_values, c_scaled = fit_dmdc_affine(y * factors, u, model.delays, model.rank)

@@ -30,7 +30,7 @@ import numpy as np
 
 from .metrics import output_range
 from .protocol import samples_for
-from .refinement import OFFSET_EVERY_SECONDS, _training_arrays, offset_correction
+from .refinement import OFFSET_EVERY_SECONDS, training_arrays, offset_correction
 
 #: the longest past [s] an estimate looks at (the honest test window's last start has 30 s before it)
 PAST_WINDOW_SECONDS = 30.0
@@ -84,6 +84,6 @@ def with_online_offset(model, flight, past_seconds: float = DEFAULT_PAST_SECONDS
     `flight`) in options.online_offset, which prediction.score applies; gain 0 removes it."""
     options = {k: v for k, v in model.options.items() if k != "online_offset"}
     if gain > 0.0:
-        y, _ = _training_arrays(model, flight, "the online input-disturbance estimate")
+        y, _ = training_arrays(model, flight, "the online input-disturbance estimate")
         options["online_offset"] = OnlineOffset(past_seconds, gain, 1.0 / output_range(y, (0, len(y)))).to_dict()
     return replace(model, identification=replace(model.identification, options=options))

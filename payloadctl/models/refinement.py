@@ -31,7 +31,7 @@ def _step_response(a: np.ndarray, b: np.ndarray, horizon: int, ny: int) -> np.nd
                      for j in range(b.shape[1])], axis=2)
 
 
-def _training_arrays(model: LinearModel, flight: Flight, for_what: str) -> tuple[np.ndarray, np.ndarray]:
+def training_arrays(model: LinearModel, flight: Flight, for_what: str) -> tuple[np.ndarray, np.ndarray]:
     """y (N, ny) and the centred u - u_bar (N, nu) of `model`'s training window of `flight`."""
     y, u = table_arrays(flight, model.outputs, model.inputs, for_what)
     t0, t1 = model.windows["train"]["start_sample"], model.windows["train"]["stop_sample"]
@@ -71,7 +71,7 @@ def refine_offset(model: LinearModel, flight: Flight, horizon_seconds: float = H
                   every_seconds: float = OFFSET_EVERY_SECONDS) -> LinearModel:
     """`model` with u_bar moved by offset_correction on its training window of `flight` (rollouts
     of `horizon_seconds` from every `every_seconds`); options.input_offset records it."""
-    y, u = _training_arrays(model, flight, "the input-offset refinement")
+    y, u = training_arrays(model, flight, "the input-offset refinement")
     with single_threaded_blas():
         d = offset_correction(model.output_rows, y, u, samples_for(horizon_seconds, model.ts),
                               samples_for(every_seconds, model.ts))
@@ -138,7 +138,7 @@ def refine_rows(model: LinearModel, flight: Flight, radius_limit: float, horizon
     """`model` with its output rows and input offset refined by rows_refinement on its training
     window of `flight` (rollouts of `horizon_seconds` from every `every_seconds`), its largest
     eigenvalue magnitude kept below `radius_limit`; options.rows_refinement records it."""
-    y, u = _training_arrays(model, flight, "the rows refinement")
+    y, u = training_arrays(model, flight, "the rows refinement")
     ny, nu = model.n_outputs, len(model.inputs)
     with single_threaded_blas():
         G, d = rows_refinement(model.output_rows, y, u, samples_for(horizon_seconds, model.ts),
