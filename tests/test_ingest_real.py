@@ -94,3 +94,15 @@ def test_double_pendulum_segment_auto_shows_the_swing(tmp_path):
     spectrum = np.abs(np.fft.rfft(x))
     freq = np.fft.rfftfreq(len(x), flight.ts)
     assert 0.2 < freq[np.argmax(spectrum)] < 1.5  # pendulum frequencies of a 0.5 + 0.62 m double pendulum
+
+
+def test_a_joystick_log_without_a_profile_names_the_option(tmp_path):
+    """The swing sensor's calibration is the profile's: without --profile, one line naming the log
+    and the option (exit 2), and no output."""
+    from conftest import run_cli_here
+
+    ulg = next(real_flight("dp-l0.5-0.62-w0.5-random").glob("log_124_*.ulg"))
+    out = tmp_path / "dp.parquet"
+    r = run_cli_here("ingest", ulg, "-o", out, check=2)
+    assert r.stderr.count("\n") == 1 and str(ulg) in r.stderr and "--profile" in r.stderr
+    assert not out.exists()

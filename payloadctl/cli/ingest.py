@@ -6,7 +6,7 @@ from pathlib import Path
 
 import typer
 
-from .errors import UsageError
+from .errors import UsageError, options
 from .app import app
 from .common import JSON_OPTION, emit, info, output_option, parse_list, printable as p, reads, warn
 
@@ -44,7 +44,9 @@ def ingest(
         raise UsageError("ingest needs -o/--output FLIGHT.parquet (or --inspect)")
     if segment not in (None, "auto"):
         raise UsageError(f"--segment must be 'auto', got {segment!r}")
-    flight = read_log(log, prof, fmt=fmt, ts=ts, start=start, end=end, segment=segment, columns=parse_list(columns), max_gap=max_gap)
+    with options({"profile": f"{log}: give --profile VEHICLE.toml (the Honeybee's: examples/honeybee.toml)"}):
+        flight = read_log(log, prof, fmt=fmt, ts=ts, start=start, end=end, segment=segment, columns=parse_list(columns),
+                          max_gap=max_gap)
     for text in flight.meta["warnings"]:
         warn(f"{log}: {text}")
     write_flight(output, flight)

@@ -11,7 +11,7 @@ from typing import Mapping
 
 import numpy as np
 
-from ..errors import DataError
+from ..errors import DataError, SettingError
 from ..profile import Profile
 from .raw import GROUPS, JOYSTICK, RawLog, Signal
 from .segment import bridge, height_condition
@@ -103,7 +103,8 @@ def extract(topics: Mapping[str, Topic], raw: RawLog, groups, profile: Profile |
             raw.expected["swing"] = f"{source} (profile swing_sensor.source)"
         else:
             if profile is None:
-                raise DataError(f"the swing angles come from {source}, whose calibration needs a vehicle profile")
+                raise SettingError(f"the swing angles come from {source}, whose calibration needs a vehicle profile",
+                                   setting="profile")
             raw.signals["joystick"] = _joystick(topics[source], source, profile)
             raw.sources["swing"] = raw.signals["joystick"].source + (
                 " composed with vehicle_attitude.q" if profile.compose_with_attitude else ""
